@@ -1,0 +1,97 @@
+"""The ``charanim`` command line: one ``main(argv=None) -> int`` with subcommands.
+
+Each subcommand lives in its own module under :mod:`charanim_usd.commands` and defines
+``add_parser(subparsers)``, which adds its parser and sets ``func`` (``func(args) -> int``).
+Any :class:`~charanim_usd.errors.CharanimError` becomes one line on stderr and exit code 1;
+``--verbose`` shows its traceback as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import traceback
+
+from charanim_usd.errors import CharanimError
+
+#: Subcommand modules, in the order ``--help`` lists them.
+COMMANDS = [
+    "info",
+    "plugin_path",
+]
+
+log = logging.getLogger("charanim_usd")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level parser with every subcommand registered."""
+    from charanim_usd import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="charanim",
+        description="Fit a UsdSkel-rigged template to a character image, re-texture it and animate it.",
+    )
+    parser.add_argument("--version", action="version", version=f"charanim {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    noise = common.add_mutually_exclusive_group()
+    noise.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    noise.add_argument("-v", "--verbose", action="store_true", help="more output; tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        module = importlib.import_module(f"charanim_usd.commands.{name}")
+        module.add_parser(sub, parents=[common])
+    return parser
+
+
+def _setup_logging(args) -> None:
+    level = logging.WARNING
+    if getattr(args, "quiet", False):
+        level = logging.ERROR
+    elif getattr(args, "verbose", False):
+        level = logging.DEBUG
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("charanim: %(levelname)s: %(message)s"))
+    log.handlers[:] = [handler]
+    log.setLevel(level)
+    log.propagate = False
+
+
+def main(argv=None) -> int:
+    """Run the ``charanim`` command line and return its exit code.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` when None.
+
+    Returns
+    -------
+    int
+        0 on success, 1 on a :class:`CharanimError` (one line on stderr), 2 on a usage error
+        (argparse) or where a subcommand defines it (``validate`` on an unopenable stage).
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0)
+    _setup_logging(args)
+    try:
+        return int(args.func(args) or 0)
+    except CharanimError as exc:
+        if getattr(args, "verbose", False):
+            traceback.print_exc()
+        print(f"charanim: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("charanim: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
