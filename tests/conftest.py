@@ -1,0 +1,31 @@
+"""Shared fixtures: the bundled sample stages and the real test material in ../shared/realdata."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "sample_stages"
+
+
+def realdata_dir() -> Path:
+    """The real-data folder: ``$CHARANIM_REALDATA`` or ``../shared/realdata`` beside the project."""
+    return Path(os.environ.get("CHARANIM_REALDATA", ROOT.parent / "shared" / "realdata"))
+
+
+@pytest.fixture(scope="session")
+def realdata() -> Path:
+    """Path of the real test material; skips the test where it is absent."""
+    path = realdata_dir()
+    if not (path / "README.md").is_file():
+        pytest.skip(f"real data not found at {path} (set CHARANIM_REALDATA)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def samples() -> Path:
+    """Path of the bundled sample stages."""
+    return SAMPLES
