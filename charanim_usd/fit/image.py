@@ -1,0 +1,190 @@
+"""Reading and writing images with OpenImageIO, as float arrays in [0, 1].
+
+Every format OpenImageIO reads (PNG, JPEG, TIFF, EXR...) at any bit depth (8, 16 bit, half, float)
+with 1 to 4 channels comes back as an ``(H, W, C)`` float32 array. Straight (unassociated) alpha is
+read exactly: the read config sets ``oiio:UnassociatedAlpha=1`` so that OpenImageIO does not
+premultiply colour by alpha (see PERF-NOTES.md).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from ..errors import ImageError
+
+__all__ = ["ImageInfo", "read_image", "write_image"]
+
+
+@dataclass(frozen=True)
+class ImageInfo:
+    """What :func:`read_image` learned about a file besides its pixels.
+
+    Attributes
+    ----------
+    path : str
+        The file read.
+    width, height : int
+        Resolution in pixels.
+    channel_names : tuple of str
+        One name per channel, as the file names them (e.g. ``('R', 'G', 'B', 'A')``, ``('Y',)``).
+    alpha_channel : int or None
+        Index of the alpha channel, or None when the image has none.
+    format : str
+        OpenImageIO's name of the file format (``'png'``, ``'openexr'``...).
+    pixel_type : str
+        The stored pixel data type (``'uint8'``, ``'uint16'``, ``'half'``, ``'float'``...).
+    """
+
+    path: str
+    width: int
+    height: int
+    channel_names: tuple
+    alpha_channel: int | None
+    format: str
+    pixel_type: str
+
+
+def _oiio_reason(default: str) -> str:
+    msg = oiio.geterror()
+    return msg.strip() if msg else default
+
+
+def read_image(path) -> tuple[np.ndarray, ImageInfo]:
+    """Read an image file as float32 pixels in [0, 1].
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any file OpenImageIO reads. Only the first subimage and MIP level is read.
+
+    Returns
+    -------
+    pixels : (H, W, C) float32 ndarray
+        Values in [0, 1] (float images are clipped; NaN becomes 0). Alpha is straight (not premultiplied).
+    info : ImageInfo
+        Channel names, which channel is alpha, resolution and format.
+
+    Raises
+    ------
+    ImageError
+        The file does not exist, is empty, is not an image OpenImageIO can read (the message gives
+        OpenImageIO's reason), or has zero width or height.
+    """
+    path = str(path)
+    if not os.path.isfile(path):
+        raise ImageError(f"{path}: no such image file")
+    if os.path.getsize(path) == 0:
+        raise ImageError(f"{path}: the file is empty (0 bytes), not an image")
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(path, config)
+    if inp is None:
+        raise ImageError(f"{path}: cannot read the image: {_oiio_reason('unknown OpenImageIO error')}")
+    try:
+        spec = inp.spec()
+        width, height, nch = spec.width, spec.height, spec.nchannels
+        if width <= 0 or height <= 0 or nch <= 0:
+            raise ImageError(f"{path}: the image is empty ({width}x{height} pixels, {nch} channels)")
+        pixels = inp.read_image(0, 0, 0, nch, "float")
+        if pixels is None:
+            raise ImageError(f"{path}: cannot read the pixels: {_oiio_reason('unknown OpenImageIO error')}")
+        info = ImageInfo(
+            path=path,
+            width=width,
+            height=height,
+            channel_names=tuple(spec.channelnames),
+            alpha_channel=spec.alpha_channel if 0 <= spec.alpha_channel < nch else None,
+            format=inp.format_name(),
+            pixel_type=str(spec.format),
+        )
+    finally:
+        inp.close()
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(height, width, nch)
+    pixels = np.nan_to_num(pixels, nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(pixels, 0.0, 1.0, out=pixels)
+    return pixels, info
+
+
+_TYPES = {8: oiio.UINT8, 16: oiio.UINT16, 32: oiio.FLOAT, "half": oiio.HALF}
+
+
+def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None, attributes=None) -> Path:
+    """Write an array as an image file, atomically (temporary file in the destination folder, then rename).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination; the extension picks the format (8-bit PNG by default).
+    pixels : (H, W) or (H, W, C) array
+        Float values in [0, 1] (clipped), bool (False -> 0, True -> 1) or uint8/uint16 (scaled to [0, 1]).
+    bits : {8, 16, 32, 'half'}
+        Stored data type: 8 or 16-bit unsigned, 32-bit float or half float.
+    channel_names : sequence of str, optional
+        Defaults to Y, YA, RGB, RGBA by channel count.
+    alpha_channel : int, optional
+        Index of alpha; defaults to the last channel for 2 or 4 channels. Alpha is written straight.
+    attributes : dict, optional
+        Extra OpenImageIO spec attributes (e.g. ``{'png:compressionLevel': 1}``).
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+
+    Raises
+    ------
+    ImageError
+        Bad array shape or bit depth, or OpenImageIO failed to write (the partial file is removed).
+    """
+    path = Path(path)
+    arr = np.asarray(pixels)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or not 1 <= arr.shape[2] <= 4 or arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise ImageError(f"{path}: cannot write an array of shape {np.shape(pixels)} as an image "
+                         "(expected (H, W) or (H, W, C) with 1-4 channels)")
+    if bits not in _TYPES:
+        raise ImageError(f"{path}: unsupported bit depth {bits!r} (use 8, 16, 32 or 'half')")
+    if arr.dtype == bool:
+        arr = arr.astype(np.float32)
+    elif np.issubdtype(arr.dtype, np.integer):
+        arr = arr.astype(np.float32) / float(np.iinfo(arr.dtype).max)
+    arr = np.clip(np.nan_to_num(arr.astype(np.float32)), 0.0, 1.0)
+    h, w, nch = arr.shape
+    spec = oiio.ImageSpec(w, h, nch, _TYPES[bits])
+    names = list(channel_names) if channel_names else [["Y"], ["Y", "A"], ["R", "G", "B"], ["R", "G", "B", "A"]][nch - 1]
+    if len(names) != nch:
+        raise ImageError(f"{path}: {len(names)} channel names for {nch} channels")
+    spec.channelnames = tuple(names)
+    if alpha_channel is None and nch in (2, 4):
+        alpha_channel = nch - 1
+    spec.alpha_channel = -1 if alpha_channel is None else int(alpha_channel)
+    spec.attribute("oiio:UnassociatedAlpha", 1)
+    for key, value in (attributes or {}).items():
+        spec.attribute(key, value)
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(str(path))
+        if out is None:
+            raise ImageError(f"{path}: cannot write this format: {_oiio_reason('no OpenImageIO writer')}")
+        if not out.open(tmp, spec):
+            raise ImageError(f"{path}: cannot open for writing: {out.geterror() or _oiio_reason('unknown')}")
+        ok = out.write_image(np.ascontiguousarray(arr))
+        err = out.geterror() if not ok else ""
+        out.close()
+        if not ok:
+            raise ImageError(f"{path}: writing failed: {err or _oiio_reason('unknown')}")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
