@@ -1,0 +1,716 @@
+"""BVH (Biovision Hierarchy) motion capture: reader and forward kinematics (numpy only).
+
+The reader follows the BVH format as written by the common exporters (Biovision, CMU/cgspeed,
+MotionBuilder, Blender, Mixamo, MakeHuman): a ``HIERARCHY`` block of ``ROOT``/``JOINT``/``End Site``
+nodes with ``OFFSET`` and ``CHANNELS``, then a ``MOTION`` block with ``Frames:``, ``Frame Time:`` and
+one line of channel values per frame.
+
+Conventions
+-----------
+* Euler rotation channels compose in the order listed, in column-vector terms: for
+  ``Zrotation Xrotation Yrotation`` the local rotation is ``R = Rz @ Rx @ Ry`` applied to a column
+  vector. Angles are degrees. Several orders in one file are supported (joint by joint).
+* Local transform of a joint (column-vector terms): ``T(t) @ R`` where ``t`` is the local translation.
+* Matrices returned by :meth:`BVHMotion.world_transforms` follow USD's row-vector convention of
+  ``notes/interfaces.md``: ``[x, y, z, 1] @ M``, translation in ``M[3, :3]``,
+  ``world_child = local_child @ world_parent``.
+* Quaternions are ``(w, x, y, z)`` (real part first), unit length, Hamilton product; the quaternion
+  ``q`` represents the column-vector rotation ``R(q)``; the row-vector matrix is ``R(q).T``.
+* Position channels: on the root (and any other joint) they are read either as the whole local
+  translation replacing ``OFFSET`` (``"replace"``: Blender, Bandai Namco dataset, usdBVHAnim) or as a
+  delta added to ``OFFSET`` (``"delta"``: MakeHuman). ``position_mode="auto"`` decides joint by joint
+  from the data (see :func:`detect_position_modes`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from charanim_usd.errors import BVHParseError
+
+__all__ = [
+    "BVHMotion",
+    "read_bvh",
+    "parse_bvh",
+    "detect_position_modes",
+    "euler_to_quat",
+    "quat_to_matrix",
+    "quat_multiply",
+    "POSITION_MODES",
+]
+
+#: Accepted values of ``position_mode``.
+POSITION_MODES = ("auto", "replace", "delta")
+
+_CHANNEL_NAMES = {
+    "xposition": ("position", 0),
+    "yposition": ("position", 1),
+    "zposition": ("position", 2),
+    "xrotation": ("rotation", 0),
+    "yrotation": ("rotation", 1),
+    "zrotation": ("rotation", 2),
+}
+_CANONICAL = ["Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"]
+_AXES = "XYZ"
+
+
+@dataclass
+class BVHMotion:
+    """A parsed BVH file.
+
+    Attributes
+    ----------
+    path : str
+        The file read (or ``"<string>"``).
+    joint_names : list of str
+        Joint names in file order (``ROOT``/``JOINT``; End Sites excluded), length J.
+    parents : ndarray, shape (J,), int
+        Parent index of each joint, -1 for the root(s). Parents precede children.
+    offsets : ndarray, shape (J, 3), float64
+        ``OFFSET`` of each joint (rest local translation).
+    channels : list of list of str
+        Channel names per joint, as listed (canonical capitalisation, e.g. ``"Zrotation"``).
+    rotation_orders : list of str
+        Rotation order per joint, e.g. ``"ZXY"`` (``""`` for a joint without rotation channels,
+        fewer than 3 letters where only some rotation channels exist).
+    end_sites : dict of int to ndarray (k, 3)
+        ``OFFSET`` of the End Site leaves of each joint that has any (leaf data, not joints).
+    frame_time : float
+        Seconds per frame.
+    motion : ndarray, shape (F, C), float64
+        Channel values, one row per frame, C = total channel count.
+    channel_start : ndarray, shape (J,), int
+        Column of the first channel of each joint in :attr:`motion`.
+    position_modes : list of (str or None)
+        ``"replace"`` or ``"delta"`` for each joint with position channels (what was used), None
+        for a joint without position channels.
+    line_count : int
+        Lines in the file.
+    """
+
+    path: str
+    joint_names: list
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: list
+    rotation_orders: list
+    end_sites: dict
+    frame_time: float
+    motion: np.ndarray
+    channel_start: np.ndarray
+    position_modes: list
+    line_count: int = 0
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def num_joints(self) -> int:
+        """Number of joints J (End Sites excluded)."""
+        return len(self.joint_names)
+
+    @property
+    def num_frames(self) -> int:
+        """Number of frames F."""
+        return int(self.motion.shape[0])
+
+    @property
+    def fps(self) -> float:
+        """Frames per second, ``1 / frame_time``."""
+        return 1.0 / self.frame_time
+
+    # ------------------------------------------------------------ kinematics
+    def local_translations(self) -> np.ndarray:
+        """Local translation of every joint at every frame.
+
+        Returns
+        -------
+        ndarray, shape (F, J, 3), float64
+            ``OFFSET`` with the position channels applied per :attr:`position_modes`.
+        """
+        if "t" not in self._cache:
+            F, J = self.num_frames, self.num_joints
+            t = np.broadcast_to(self.offsets, (F, J, 3)).copy()
+            for j, chans in enumerate(self.channels):
+                mode = self.position_modes[j]
+                if mode is None:
+                    continue
+                base = self.channel_start[j]
+                for k, name in enumerate(chans):
+                    kind, axis = _CHANNEL_NAMES[name.lower()]
+                    if kind != "position":
+                        continue
+                    col = self.motion[:, base + k]
+                    if mode == "replace":
+                        t[:, j, axis] = col
+                    else:
+                        t[:, j, axis] += col
+            self._cache["t"] = t
+        return self._cache["t"]
+
+    def local_quaternions(self) -> np.ndarray:
+        """Local rotation of every joint at every frame as unit quaternions.
+
+        Returns
+        -------
+        ndarray, shape (F, J, 4), float64
+            ``(w, x, y, z)``; identity for a joint without rotation channels.
+        """
+        if "q" not in self._cache:
+            F, J = self.num_frames, self.num_joints
+            q = np.zeros((F, J, 4))
+            q[..., 0] = 1.0
+            groups: dict = {}
+            for j, chans in enumerate(self.channels):
+                cols = [self.channel_start[j] + k for k, c in enumerate(chans) if c.endswith("rotation")]
+                if cols:
+                    groups.setdefault(self.rotation_orders[j], []).append((j, cols))
+            for order, members in groups.items():
+                idx = np.array([j for j, _ in members])
+                cols = np.array([c for _, c in members])  # (k, n)
+                angles = self.motion[:, cols]  # (F, k, n)
+                q[:, idx] = euler_to_quat(angles, order)
+            self._cache["q"] = q
+        return self._cache["q"]
+
+    def local_rotations(self) -> np.ndarray:
+        """Local rotation matrices, column-vector convention (``v' = R @ v``).
+
+        Returns
+        -------
+        ndarray, shape (F, J, 3, 3), float64
+            Transpose the last two axes for the row-vector convention of USD.
+        """
+        return quat_to_matrix(self.local_quaternions())
+
+    def local_transforms(self) -> np.ndarray:
+        """Local 4x4 transforms in USD's row-vector convention.
+
+        Returns
+        -------
+        ndarray, shape (F, J, 4, 4), float64
+            ``M[:3, :3] = R.T``, ``M[3, :3] = t``.
+        """
+        F, J = self.num_frames, self.num_joints
+        m = np.zeros((F, J, 4, 4))
+        m[..., :3, :3] = np.swapaxes(self.local_rotations(), -1, -2)
+        m[..., 3, :3] = self.local_translations()
+        m[..., 3, 3] = 1.0
+        return m
+
+    def world_transforms(self) -> np.ndarray:
+        """Forward kinematics: joint-to-world 4x4 transforms, row-vector convention.
+
+        Returns
+        -------
+        ndarray, shape (F, J, 4, 4), float64
+            ``world[j] = local[j] @ world[parent[j]]`` (BVH space, no unit or up-axis change).
+        """
+        if "w" not in self._cache:
+            self._cache["w"] = forward_kinematics(self.local_transforms(), self.parents)
+        return self._cache["w"]
+
+    def world_positions(self) -> np.ndarray:
+        """Joint world positions.
+
+        Returns
+        -------
+        ndarray, shape (F, J, 3), float64
+        """
+        return self.world_transforms()[..., 3, :3]
+
+    def rest_world_transforms(self) -> np.ndarray:
+        """Rest pose (translations = ``OFFSET``, no rotation) joint-to-world transforms.
+
+        Returns
+        -------
+        ndarray, shape (J, 4, 4), float64
+            Row-vector convention; these are the skeleton-space bind transforms.
+        """
+        local = np.broadcast_to(np.eye(4), (1, self.num_joints, 4, 4)).copy()
+        local[0, :, 3, :3] = self.offsets
+        return forward_kinematics(local, self.parents)[0]
+
+    def depth(self) -> np.ndarray:
+        """Depth of each joint in the hierarchy, shape (J,), 0 for roots."""
+        d = np.zeros(self.num_joints, dtype=int)
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                d[j] = d[p] + 1
+        return d
+
+    def position_mode_summary(self) -> str:
+        """One line: the position mode used for the root(s) and for the other joints."""
+        parts = []
+        for label, is_root in (("root", True), ("non-root joints", False)):
+            counts: dict = {}
+            for j, mode in enumerate(self.position_modes):
+                if mode is not None and (self.parents[j] < 0) == is_root:
+                    counts[mode] = counts.get(mode, 0) + 1
+            if counts:
+                parts.append(label + " " + ", ".join(f"{n} {m}" for m, n in sorted(counts.items())))
+        if not parts:
+            return "position channels: none"
+        return "position channels: " + "; ".join(parts)
+
+
+# ---------------------------------------------------------------------- rotation helpers
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of ``(w, x, y, z)`` quaternions, shapes broadcast (..., 4)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def euler_to_quat(angles_deg: np.ndarray, order: str) -> np.ndarray:
+    """Quaternion of intrinsic Euler angles composed in the listed order.
+
+    Parameters
+    ----------
+    angles_deg : ndarray, shape (..., n)
+        Angles in degrees, one per letter of ``order``.
+    order : str
+        Axes, e.g. ``"ZXY"``: ``R = Rz(a0) @ Rx(a1) @ Ry(a2)`` (column-vector terms).
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        Unit quaternions ``(w, x, y, z)``.
+    """
+    half = np.radians(np.asarray(angles_deg, dtype=np.float64)) * 0.5
+    c, s = np.cos(half), np.sin(half)
+    q = None
+    for k, axis in enumerate(order):
+        e = np.zeros(half.shape[:-1] + (4,))
+        e[..., 0] = c[..., k]
+        e[..., 1 + _AXES.index(axis)] = s[..., k]
+        q = e if q is None else quat_multiply(q, e)
+    if q is None:
+        q = np.zeros(half.shape[:-1] + (4,))
+        q[..., 0] = 1.0
+    return q
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Column-vector rotation matrices of ``(w, x, y, z)`` quaternions.
+
+    Parameters
+    ----------
+    q : ndarray, shape (..., 4)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+        ``R`` with ``v' = R @ v`` (its transpose is USD's row-vector rotation).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def forward_kinematics(local: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """Compose local transforms down the hierarchy (row-vector convention).
+
+    Parameters
+    ----------
+    local : ndarray, shape (F, J, 4, 4)
+        Joint-to-parent transforms.
+    parents : ndarray, shape (J,), int
+        Parent index, -1 for roots; parents must precede children.
+
+    Returns
+    -------
+    ndarray, shape (F, J, 4, 4)
+        Joint-to-world ``world[j] = local[j] @ world[parents[j]]``, vectorised level by level.
+    """
+    parents = np.asarray(parents)
+    J = len(parents)
+    depth = np.zeros(J, dtype=int)
+    for j in range(J):
+        if parents[j] >= 0:
+            depth[j] = depth[parents[j]] + 1
+    world = np.array(local, dtype=np.float64, copy=True)
+    for d in range(1, int(depth.max(initial=0)) + 1):
+        idx = np.nonzero(depth == d)[0]
+        world[:, idx] = local[:, idx] @ world[:, parents[idx]]
+    return world
+
+
+# ---------------------------------------------------------------------- position modes
+def detect_position_modes(offsets, channels, channel_start, motion, joint_names=None) -> list:
+    """Decide joint by joint whether position channels replace ``OFFSET`` or add to it.
+
+    For every joint with position channels, the per-channel median over frames ``v`` is compared
+    with the offset components ``o`` of the same axes: replacing values sit near the offset
+    (``|v - o|`` small), deltas sit near zero (``|v|`` small). Ties (e.g. a zero offset, where both
+    readings give the same translation) resolve to ``"replace"``.
+
+    Parameters
+    ----------
+    offsets : ndarray, shape (J, 3)
+    channels : list of list of str
+    channel_start : ndarray, shape (J,), int
+    motion : ndarray, shape (F, C)
+
+    Returns
+    -------
+    list of (str or None), length J
+        ``"replace"``, ``"delta"`` or None (no position channels).
+    """
+    modes: list = []
+    for j, chans in enumerate(channels):
+        cols, axes = [], []
+        for k, name in enumerate(chans):
+            kind, axis = _CHANNEL_NAMES[name.lower()]
+            if kind == "position":
+                cols.append(channel_start[j] + k)
+                axes.append(axis)
+        if not cols:
+            modes.append(None)
+            continue
+        if motion.shape[0] == 0:
+            modes.append("replace")
+            continue
+        v = np.median(motion[:, cols], axis=0)
+        o = np.asarray(offsets[j])[axes]
+        d_replace = float(np.linalg.norm(v - o))
+        d_delta = float(np.linalg.norm(v))
+        modes.append("delta" if d_delta < d_replace else "replace")
+    return modes
+
+
+# ---------------------------------------------------------------------- parsing
+def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
+    """Read a BVH file.
+
+    Parameters
+    ----------
+    path : str or path-like
+    position_mode : {"auto", "replace", "delta"}
+        How position channels combine with ``OFFSET``; ``"auto"`` decides per joint
+        (:func:`detect_position_modes`). The choice is recorded in ``BVHMotion.position_modes``.
+
+    Returns
+    -------
+    BVHMotion
+
+    Raises
+    ------
+    BVHParseError
+        The file cannot be read or is malformed (message ``file:line: what was expected``).
+    ValueError
+        ``position_mode`` is not one of :data:`POSITION_MODES`.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise BVHParseError(str(path), None, f"cannot read file: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")
+    return parse_bvh(text, path=str(path), position_mode=position_mode)
+
+
+def _tokens(lines, start, stop):
+    """Whitespace tokens of ``lines[start:stop]`` with 1-based line numbers."""
+    out = []
+    for i in range(start, stop):
+        for tok in lines[i].split():
+            out.append((tok, i + 1))
+    return out
+
+
+def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
+    """Parse BVH text (see :func:`read_bvh`; ``path`` only names the source in errors)."""
+    if position_mode not in POSITION_MODES:
+        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    lines = text.split("\n")
+
+    def fail(line, msg):
+        raise BVHParseError(path, line, msg)
+
+    # locate HIERARCHY and MOTION lines (keywords are case-sensitive in practice; accept any case)
+    first = 0
+    while first < len(lines) and not lines[first].strip():
+        first += 1
+    if first == len(lines):
+        fail(None, "empty file, expected 'HIERARCHY'")
+    head = lines[first].split()
+    if head[0].upper() != "HIERARCHY":
+        fail(first + 1, f"expected 'HIERARCHY', got {head[0]!r}")
+    motion_line = None
+    for i in range(first + 1, len(lines)):
+        s = lines[i].lstrip()
+        if s[:6].upper() == "MOTION" and (len(s) == 6 or s[6].isspace()):
+            motion_line = i
+            break
+    hier_stop = motion_line if motion_line is not None else len(lines)
+    toks = _tokens(lines, first, hier_stop)
+    toks[0:1] = []  # HIERARCHY
+    extra_head = head[1:]
+    if extra_head:
+        fail(first + 1, f"unexpected {extra_head[0]!r} after 'HIERARCHY'")
+
+    names: list = []
+    parents: list = []
+    offsets: list = []
+    channels: list = []
+    orders: list = []
+    end_sites: dict = {}
+    name_line: dict = {}
+    pos = 0
+    n = len(toks)
+    last_line = hier_stop if hier_stop > first else first + 1
+
+    def peek():
+        return toks[pos] if pos < n else (None, last_line)
+
+    def take(what):
+        nonlocal pos
+        if pos >= n:
+            where = "'MOTION'" if motion_line is not None else "end of file"
+            fail(last_line if motion_line is None else motion_line + 1, f"expected {what}, got {where}")
+        tok = toks[pos]
+        pos += 1
+        return tok
+
+    def expect(word):
+        tok, line = take(repr(word))
+        if tok != word and tok.upper() != word.upper():
+            fail(line, f"expected {word!r}, got {tok!r}")
+        return line
+
+    def read_floats(k, what):
+        vals = []
+        for _ in range(k):
+            tok, line = take(what)
+            try:
+                v = float(tok)
+            except ValueError:
+                fail(line, f"expected a number for {what}, got {tok!r}")
+            if not math.isfinite(v):
+                fail(line, f"{what} is not finite: {tok!r}")
+            vals.append(v)
+        return vals
+
+    def parse_node(parent, kw_line, is_end):
+        nonlocal pos
+        # name: the rest of the keyword's line (names may contain spaces), minus a trailing '{'
+        if is_end:
+            # "End Site" (the word after End is normally "Site"; tolerate anything on that line)
+            while pos < n and toks[pos][1] == kw_line and toks[pos][0] != "{":
+                pos += 1
+        else:
+            parts = []
+            while pos < n and toks[pos][1] == kw_line and toks[pos][0] != "{":
+                parts.append(toks[pos][0])
+                pos += 1
+            if not parts:
+                fail(kw_line, "expected a joint name")
+            name = " ".join(parts)
+            if name in name_line:
+                fail(kw_line, f"duplicate joint name {name!r} (first defined on line {name_line[name]})")
+            name_line[name] = kw_line
+        expect("{")
+        tok, line = take("'OFFSET'")
+        if tok.upper() != "OFFSET":
+            fail(line, f"expected 'OFFSET', got {tok!r}")
+        off = read_floats(3, "OFFSET")
+        if is_end:
+            end_sites.setdefault(parent, []).append(off)
+            tok, line = take("'}'")
+            if tok != "}":
+                fail(line, f"expected '}}' closing End Site, got {tok!r}")
+            return
+        j = len(names)
+        names.append(name)
+        parents.append(parent)
+        offsets.append(off)
+        tok, line = take("'CHANNELS'")
+        if tok.upper() != "CHANNELS":
+            fail(line, f"expected 'CHANNELS', got {tok!r}")
+        tok, line = take("channel count")
+        try:
+            count = int(tok)
+        except ValueError:
+            fail(line, f"expected a channel count, got {tok!r}")
+        if count < 0 or count > 6:
+            fail(line, f"channel count must be 0..6, got {count}")
+        chans = []
+        for i in range(count):
+            tok, cline = take(f"{count} channel names")
+            key = tok.lower()
+            if key not in _CHANNEL_NAMES:
+                if tok.upper() in ("JOINT", "END", "}", "{", "ROOT", "OFFSET", "CHANNELS"):
+                    fail(cline, f"channel count mismatch: CHANNELS {count} lists only {i} channel names, got {tok!r}")
+                fail(cline, f"unknown channel name {tok!r} (expected X/Y/Z position/rotation)")
+            canon = _CANONICAL[["xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"].index(key)]
+            if canon in chans:
+                fail(cline, f"channel {canon} listed twice for joint {name!r}")
+            chans.append(canon)
+        channels.append(chans)
+        orders.append("".join(c[0] for c in chans if c.endswith("rotation")))
+        while True:
+            if pos >= n:
+                fail(
+                    last_line if motion_line is None else motion_line + 1,
+                    f"unbalanced braces: joint {name!r} (line {name_line[name]}) is not closed with '}}'",
+                )
+            tok, line = take("'JOINT', 'End Site' or '}'")
+            up = tok.upper()
+            if up == "JOINT":
+                parse_node(j, line, False)
+            elif up == "END":
+                parse_node(j, line, True)
+            elif tok == "}":
+                return
+            elif tok.lower() in _CHANNEL_NAMES:
+                fail(line, f"channel count mismatch: CHANNELS {count} but more channel names follow ({tok!r})")
+            else:
+                fail(line, f"expected 'JOINT', 'End Site' or '}}', got {tok!r}")
+
+    tok, line = peek()
+    if tok is None or tok.upper() != "ROOT":
+        if tok is None:
+            fail(last_line, "missing ROOT: expected 'ROOT', got end of HIERARCHY")
+        fail(line, f"expected 'ROOT', got {tok!r}")
+    while pos < n:
+        tok, line = take("'ROOT'")
+        if tok.upper() != "ROOT":
+            if tok == "}":
+                fail(line, "unbalanced braces: '}' without a matching '{'")
+            fail(line, f"expected 'ROOT' or 'MOTION', got {tok!r}")
+        parse_node(-1, line, False)
+
+    if motion_line is None:
+        fail(len(lines), "truncated file: expected 'MOTION' after the HIERARCHY")
+
+    # ------------------------------------------------------------------ MOTION header
+    C = sum(len(c) for c in channels)
+    J = len(names)
+    i = motion_line + 1
+
+    def header(i, key):
+        while i < len(lines) and not lines[i].strip():
+            i += 1
+        if i >= len(lines):
+            fail(len(lines), f"truncated MOTION: expected '{key}', got end of file")
+        s = lines[i].strip()
+        k = s.find(":")
+        label = s[:k] if k >= 0 else s
+        if k < 0 or " ".join(label.split()).lower() != key.lower():
+            fail(i + 1, f"expected '{key}:', got {s[:40]!r}")
+        return i, s[k + 1 :].strip()
+
+    i, value = header(i, "Frames")
+    try:
+        F = int(value)
+    except ValueError:
+        fail(i + 1, f"expected an integer frame count after 'Frames:', got {value!r}")
+    if F < 0:
+        fail(i + 1, f"frame count must be >= 0, got {F}")
+    i, value = header(i + 1, "Frame Time")
+    try:
+        frame_time = float(value)
+    except ValueError:
+        fail(i + 1, f"expected a number after 'Frame Time:', got {value!r}")
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        fail(i + 1, f"frame time must be a positive number, got {value!r}")
+    data_start = i + 1
+    data = "\n".join(lines[data_start:])
+
+    # ------------------------------------------------------------------ MOTION data, in bulk
+    values = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            values = np.fromstring(data, dtype=np.float64, sep=" ") if data.strip() else np.zeros(0)
+    except (ValueError, DeprecationWarning):
+        values = None
+    ok = values is not None and values.size == F * C
+    if ok:
+        # one frame per non-blank line, each with C values
+        counts = [len(s.split()) for s in lines[data_start:] if s.strip()]
+        ok = len(counts) == F and all(c == C for c in counts)
+    if not ok:
+        _scan_motion(lines, data_start, F, C, path)
+        fail(data_start + 1, f"MOTION data does not hold {F} frames of {C} values")  # pragma: no cover
+    motion = values.reshape(F, C)
+    if not np.isfinite(motion).all():
+        bad = np.argwhere(~np.isfinite(motion))[0]
+        row_lines = [k for k in range(data_start, len(lines)) if lines[k].strip()]
+        fail(row_lines[bad[0]] + 1, f"frame {bad[0]}: value {bad[1] + 1} is not finite ({motion[bad[0], bad[1]]})")
+
+    starts = np.zeros(J, dtype=int)
+    if J:
+        starts[1:] = np.cumsum([len(c) for c in channels])[:-1]
+    offsets_a = np.array(offsets, dtype=np.float64).reshape(J, 3)
+    if position_mode == "auto":
+        modes = detect_position_modes(offsets_a, channels, starts, motion)
+    else:
+        modes = [position_mode if any(c.endswith("position") for c in ch) else None for ch in channels]
+    return BVHMotion(
+        path=path,
+        joint_names=names,
+        parents=np.array(parents, dtype=int),
+        offsets=offsets_a,
+        channels=channels,
+        rotation_orders=orders,
+        end_sites={j: np.array(v, dtype=np.float64) for j, v in end_sites.items()},
+        frame_time=frame_time,
+        motion=motion,
+        channel_start=starts,
+        position_modes=modes,
+        line_count=len(lines),
+    )
+
+
+def _scan_motion(lines, data_start, F, C, path):
+    """Slow path: find the first bad MOTION line and raise :class:`BVHParseError` naming it."""
+    frame = 0
+    for k in range(data_start, len(lines)):
+        toks = lines[k].split()
+        if not toks:
+            continue
+        if frame >= F:
+            raise BVHParseError(path, k + 1, f"more frame lines than 'Frames: {F}'")
+        for t in toks:
+            try:
+                float(t)
+            except ValueError:
+                raise BVHParseError(path, k + 1, f"frame {frame}: expected a number, got {t!r}") from None
+        if len(toks) != C:
+            what = "too few" if len(toks) < C else "too many"
+            raise BVHParseError(path, k + 1, f"frame {frame}: {what} values: expected {C}, got {len(toks)}")
+        frame += 1
+    if frame < F:
+        raise BVHParseError(path, len(lines), f"truncated MOTION: 'Frames: {F}' but only {frame} frame lines")
