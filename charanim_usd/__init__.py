@@ -12,7 +12,7 @@ __version__ = "0.1.0"
 
 _register_schemas()
 
-# (template reader import added below once it lands)
+from charanim_usd.template import SkinnedMesh, Template, read_template  # noqa: E402
 
 __all__ = [
     "CharanimError",
