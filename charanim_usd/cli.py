@@ -20,6 +20,7 @@ from charanim_usd.errors import CharanimError
 COMMANDS = [
     "info",
     "plugin_path",
+    "bvh2usd",
 ]
 
 log = logging.getLogger("charanim_usd")

@@ -42,6 +42,10 @@ __all__ = [
     "quat_to_matrix",
     "quat_multiply",
     "POSITION_MODES",
+    "SkelSpaceMotion",
+    "to_stage_space",
+    "up_axis_rotation",
+    "forward_kinematics",
 ]
 
 #: Accepted values of ``position_mode``.
@@ -714,3 +718,137 @@ def _scan_motion(lines, data_start, F, C, path):
         frame += 1
     if frame < F:
         raise BVHParseError(path, len(lines), f"truncated MOTION: 'Frames: {F}' but only {frame} frame lines")
+
+
+# ---------------------------------------------------------------------- stage space
+@dataclass
+class SkelSpaceMotion:
+    """A BVH motion converted to a stage's space (unit scale applied, Y up), ready for UsdSkel.
+
+    Attributes
+    ----------
+    joint_names : list of str, length J
+    parents : ndarray, shape (J,), int
+    translations : ndarray, shape (F, J, 3)
+        Joint-local translations, scaled.
+    rotations : ndarray, shape (F, J, 4)
+        Joint-local unit quaternions ``(w, x, y, z)``; roots carry the up-axis rotation.
+    rest : ndarray, shape (J, 4, 4)
+        Joint-local rest transforms (translation = scaled ``OFFSET``), row-vector convention.
+    bind : ndarray, shape (J, 4, 4)
+        Skeleton-space rest pose transforms, row-vector convention.
+    world : ndarray, shape (F, J, 4, 4)
+        Skeleton-space joint transforms at every frame (forward kinematics of the above).
+    scale : float
+    up_axis : str
+        Up axis of the source ("Y" or "Z"); the result is always Y up.
+    frame_time : float
+    """
+
+    joint_names: list
+    parents: np.ndarray
+    translations: np.ndarray
+    rotations: np.ndarray
+    rest: np.ndarray
+    bind: np.ndarray
+    world: np.ndarray
+    scale: float
+    up_axis: str
+    frame_time: float
+
+
+def up_axis_rotation(up_axis: str) -> np.ndarray:
+    """Column-vector rotation taking a ``up_axis``-up space to Y up, shape (3, 3).
+
+    Z up -> Y up is a -90 degree turn about X: ``(x, y, z) -> (x, z, -y)`` (a Z-up character facing
+    -Y then faces +Z).
+
+    Raises
+    ------
+    ValueError
+        ``up_axis`` is not "Y" or "Z" (any case).
+    """
+    up = str(up_axis).upper()
+    if up == "Y":
+        return np.eye(3)
+    if up == "Z":
+        return np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    raise ValueError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}")
+
+
+def _matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) of one column-vector rotation matrix (3, 3) (Shepperd's method)."""
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, 0.0]
+        q[0] = (r[k, j] - r[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (r[j, i] + r[i, j]) / s
+        q[1 + k] = (r[k, i] + r[i, k]) / s
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
+def to_stage_space(motion: BVHMotion, scale: float = 1.0, up_axis: str = "Y") -> SkelSpaceMotion:
+    """Convert a motion to a Y-up stage space with lengths multiplied by ``scale``.
+
+    Every local translation (and ``OFFSET``) is multiplied by ``scale``; the root joints' local
+    transforms are then rotated by :func:`up_axis_rotation` (applied after them, in the parent
+    space), so every joint's skeleton-space transform is ``world_bvh`` (scaled) ``@ C`` with ``C``
+    the row-vector up-axis rotation.
+
+    Parameters
+    ----------
+    motion : BVHMotion
+    scale : float
+        Length multiplier (e.g. 0.01 for centimetres to metres).
+    up_axis : {"Y", "Z"}
+        Up axis of the BVH data.
+
+    Returns
+    -------
+    SkelSpaceMotion
+
+    Raises
+    ------
+    ValueError
+        ``scale`` is not a positive finite number or ``up_axis`` is unknown.
+    """
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive number, got {scale!r}")
+    rc = up_axis_rotation(up_axis)
+    qc = _matrix_to_quat(rc)
+    roots = motion.parents < 0
+    t = motion.local_translations() * scale
+    q = motion.local_quaternions().copy()
+    t[:, roots] = t[:, roots] @ rc.T
+    q[:, roots] = quat_multiply(qc, q[:, roots])
+    J = motion.num_joints
+    rest = np.broadcast_to(np.eye(4), (J, 4, 4)).copy()
+    rest[:, 3, :3] = motion.offsets * scale
+    rest[roots, :3, :3] = rc.T
+    rest[roots, 3, :3] = rest[roots, 3, :3] @ rc.T
+    bind = forward_kinematics(rest[None], motion.parents)[0]
+    local = np.zeros(t.shape[:2] + (4, 4))
+    local[..., :3, :3] = np.swapaxes(quat_to_matrix(q), -1, -2)
+    local[..., 3, :3] = t
+    local[..., 3, 3] = 1.0
+    world = forward_kinematics(local, motion.parents)
+    return SkelSpaceMotion(
+        joint_names=list(motion.joint_names),
+        parents=motion.parents.copy(),
+        translations=t,
+        rotations=q,
+        rest=rest,
+        bind=bind,
+        world=world,
+        scale=float(scale),
+        up_axis=str(up_axis).upper(),
+        frame_time=motion.frame_time,
+    )
