@@ -1,0 +1,184 @@
+"""UV atlas of a fitted mesh with xatlas, as an indexed face-varying ``st`` that leaves skinning alone.
+
+xatlas (Young, after Zhou et al. 2004's "Iso-charts" segmentation and a Tetris-style packer) splits
+vertices along chart seams. The fitted mesh must keep its points, its topology and its joint
+influences, so the split vertices are not written back as points: the atlas becomes an *indexed
+face-varying* primvar, one ``st`` value per xatlas output vertex and, per triangle corner, the index of
+the value that corner uses (``st[st_indices[3 * f + c]]``). xatlas keeps the input face order (verified
+here, and by ``tests/test_atlas.py``), and its vertex mapping sends every output vertex back to the
+input point it came from.
+
+Texture-space convention: ``st`` is in [0, 1]^2 with (0, 0) at the texture's bottom-left (USD's
+convention); the atlas is scaled uniformly (the same factor on s and t) so that texels are square.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from charanim_usd.errors import TextureError
+
+__all__ = ["Atlas", "build_atlas"]
+
+
+@dataclass(frozen=True)
+class Atlas:
+    """An indexed face-varying UV set.
+
+    Attributes
+    ----------
+    st : (k, 2) float64
+        UV values in [0, 1]^2, (0, 0) bottom-left.
+    st_indices : (3m,) int64
+        Corner ``c`` of triangle ``f`` uses ``st[st_indices[3 * f + c]]``.
+    vmapping : (k,) int64
+        Input point each ``st`` value belongs to: ``vmapping[st_indices] == faces.ravel()``.
+    chart_count : int
+        Number of charts xatlas made.
+    width, height : int
+        The size in texels of xatlas's own atlas before the uniform rescale to [0, 1].
+    skipped_faces : (m,) bool
+        Faces left out of the parametrization (zero area); their corners reuse a value of the same
+        point from a kept face, or the value ``st[-1]`` when the point has none.
+    """
+
+    st: np.ndarray
+    st_indices: np.ndarray
+    vmapping: np.ndarray
+    chart_count: int
+    width: int
+    height: int
+    skipped_faces: np.ndarray
+
+    @property
+    def corner_st(self) -> np.ndarray:
+        """(m, 3, 2) float64: the UV of every triangle corner."""
+        return self.st[self.st_indices].reshape(-1, 3, 2)
+
+
+def _check_mesh(vertices, faces):
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise TextureError(f"atlas: vertices must be a non-empty (n, 3) array, got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise TextureError(f"atlas: faces must be a non-empty (m, 3) array, got shape {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise TextureError(f"atlas: faces must be integers, got {faces.dtype}")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise TextureError(
+            f"atlas: face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+    if not np.isfinite(vertices).all():
+        raise TextureError("atlas: vertices contain NaN or infinity")
+    return vertices, faces.astype(np.int64)
+
+
+def zero_area_faces(vertices: np.ndarray, faces: np.ndarray, rel_tol: float = 1e-12) -> np.ndarray:
+    """Faces whose area is zero (to ``rel_tol`` times the squared bounding-box diagonal).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    (m,) bool
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    diag2 = float(np.sum((v.max(0) - v.min(0)) ** 2)) or 1.0
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return np.linalg.norm(cross, axis=1) <= rel_tol * diag2
+
+
+def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048, padding: int = 8,
+                skip_faces: np.ndarray | None = None, bilinear: bool = True) -> Atlas:
+    """Parametrize a triangle mesh with xatlas into one square atlas.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Points (any space; front view space for the fitted character).
+    faces : (m, 3) int
+        Triangles indexing ``vertices``.
+    resolution : int
+        Target atlas size in texels, passed to xatlas's ``PackOptions.resolution`` (xatlas matches it
+        approximately; the result is then scaled uniformly into [0, 1]^2).
+    padding : int
+        Texels between charts, ``PackOptions.padding``, at ``resolution``.
+    skip_faces : (m,) bool, optional
+        Faces to leave out of the parametrization (see :func:`charanim_usd.fit.meshcheck.check_mesh`'s
+        ``atlas_skip``). Defaults to the zero-area faces.
+    bilinear : bool
+        ``PackOptions.bilinear``: leave room for bilinear filtering around charts.
+
+    Returns
+    -------
+    Atlas
+
+    Raises
+    ------
+    TextureError
+        On malformed arrays, when every face is skipped, or when xatlas fails or reorders faces.
+    """
+    import xatlas
+
+    vertices, faces = _check_mesh(vertices, faces)
+    m = len(faces)
+    if skip_faces is None:
+        skip = zero_area_faces(vertices, faces)
+    else:
+        skip = np.asarray(skip_faces, dtype=bool)
+        if skip.shape != (m,):
+            raise TextureError(f"atlas: skip_faces must have shape ({m},), got {skip.shape}")
+    if resolution < 8 or padding < 0:
+        raise TextureError(f"atlas: resolution must be >= 8 and padding >= 0, got {resolution}, {padding}")
+    kept = np.flatnonzero(~skip)
+    if len(kept) == 0:
+        raise TextureError("atlas: every face has zero area; nothing to parametrize")
+
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.ascontiguousarray(vertices, dtype=np.float32),
+                   np.ascontiguousarray(faces[kept], dtype=np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = int(resolution)
+    pack.padding = int(padding)
+    pack.bilinear = bool(bilinear)
+    try:
+        atlas.generate(pack_options=pack)
+    except Exception as exc:  # xatlas raises RuntimeError on bad meshes
+        raise TextureError(f"atlas: xatlas failed: {exc}") from exc
+    if atlas.atlas_count != 1:
+        raise TextureError(f"atlas: xatlas made {atlas.atlas_count} atlases, expected one")
+    vmapping, indices, uvs = atlas.get_mesh(0)
+    vmapping = vmapping.astype(np.int64)
+    indices = indices.astype(np.int64)
+    if indices.shape != (len(kept), 3) or not np.array_equal(vmapping[indices], faces[kept]):
+        raise TextureError("atlas: xatlas changed the face order or corners; cannot map UVs back")
+
+    width, height = int(atlas.width), int(atlas.height)
+    # xatlas normalizes u by width and v by height; rescale uniformly so texels stay square.
+    texel = uvs.astype(np.float64) * np.array([width, height], dtype=np.float64)
+    scale = float(max(width, height))
+    st = texel / scale
+    # xatlas's v grows downwards in its image; USD's t grows upwards.
+    st[:, 1] = 1.0 - st[:, 1]
+
+    st_indices = np.empty((m, 3), dtype=np.int64)
+    st_indices[kept] = indices
+    if len(kept) < m:
+        # Corners of skipped faces reuse a value of the same point where a kept face has one.
+        first = np.full(len(vertices), -1, dtype=np.int64)
+        order = np.arange(len(vmapping))[::-1]
+        first[vmapping[order]] = order  # smallest output index per point
+        fallback = len(st)
+        st = np.vstack([st, [[0.0, 0.0]]])
+        vmapping = np.append(vmapping, -1)
+        corners = first[faces[skip]]
+        corners[corners < 0] = fallback
+        st_indices[skip] = corners
+    return Atlas(st=st, st_indices=st_indices.ravel(), vmapping=vmapping,
+                 chart_count=int(atlas.chart_count), width=width, height=height, skipped_faces=skip)

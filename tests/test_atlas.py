@@ -1,0 +1,69 @@
+"""UV atlas: xatlas keeps face order, the face-varying st maps back to the input points."""
+
+from __future__ import annotations
+
+import numpy as np
+import pymeshlab
+import pytest
+
+from charanim_usd.errors import TextureError
+from charanim_usd.fit.atlas import build_atlas, zero_area_faces
+
+
+def sphere(subdiv=3):
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(subdiv=subdiv)
+    m = ms.current_mesh()
+    return m.vertex_matrix().copy(), m.face_matrix().astype(np.int64)
+
+
+def test_xatlas_face_order_and_vmapping():
+    import xatlas
+
+    v, f = sphere()
+    vm, ind, _ = xatlas.parametrize(v.astype(np.float32), f.astype(np.uint32))
+    assert ind.shape == f.shape
+    np.testing.assert_array_equal(vm[ind], f)
+
+
+def test_atlas_is_face_varying_on_the_same_points():
+    v, f = sphere()
+    a = build_atlas(v, f, resolution=256, padding=2)
+    assert a.st_indices.shape == (3 * len(f),)
+    # Each corner's st value belongs to the corner's own input point.
+    np.testing.assert_array_equal(a.vmapping[a.st_indices], f.ravel())
+    # Seams split points: more st values than points, and every point has one.
+    assert len(a.st) > len(v)
+    assert set(np.unique(a.vmapping)) == set(range(len(v)))
+    assert a.st.min() >= 0.0 and a.st.max() <= 1.0
+    # Uniform scale: the longer side of xatlas's atlas spans [0, 1].
+    span = a.st.max(0) - a.st.min(0)
+    assert span.max() > 0.97
+    # Charts do not overlap: the UV areas add up to no more than the unit square.
+    uv = a.corner_st
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    area = 0.5 * np.abs(signed)
+    assert 0.3 < area.sum() <= 1.0
+    # All UV triangles share one orientation (no flipped triangle).
+    assert (signed > 0).all() or (signed < 0).all()
+
+
+def test_zero_area_faces_are_skipped_and_reuse_a_corner():
+    v, f = sphere(2)
+    f2 = np.vstack([f, [[0, 0, 1]], [[3, 4, 3]]])
+    skip = zero_area_faces(v, f2)
+    np.testing.assert_array_equal(np.flatnonzero(skip), [len(f), len(f) + 1])
+    a = build_atlas(v, f2, resolution=128)
+    np.testing.assert_array_equal(a.skipped_faces, skip)
+    np.testing.assert_array_equal(a.vmapping[a.st_indices], f2.ravel())
+
+
+def test_bad_input_raises():
+    v, f = sphere(1)
+    with pytest.raises(TextureError, match="face indices"):
+        build_atlas(v, f + len(v))
+    with pytest.raises(TextureError, match=r"\(n, 3\)"):
+        build_atlas(v[:, :2], f)
+    with pytest.raises(TextureError, match="zero area"):
+        build_atlas(v, np.array([[0, 0, 1]]))
