@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -214,11 +215,17 @@ def open_stage(path, what: str = "stage"):
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        reason = " ".join(str(exc).split())
-        raise StageReadError(f"{path}: USD cannot read this file: {reason[:300]}") from None
+        raise StageReadError(f"{path}: USD cannot read this file: {_tf_reason(exc)}") from None
     if stage is None:
         raise StageReadError(f"{path}: USD cannot read this file")
     return stage
+
+
+def _tf_reason(exc) -> str:
+    """The message of a pxr Tf error without its C++ function and source location."""
+    text = " ".join(str(exc).split())
+    found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
+    return (found[0] if found else text)[:300]
 
 
 def triangulate(counts: np.ndarray, indices: np.ndarray, where: str = "mesh"):
@@ -287,7 +294,7 @@ def _find_skel_roots(stage, file: str, skel_root):
     return roots
 
 
-def _diagnose_unbound(stage, file: str, root) -> str:
+def diagnose_unbound(stage, file: str, root) -> str:
     """Explain why a SkelRoot resolves no skinning."""
     from pxr import Usd, UsdGeom, UsdSkel
 
@@ -387,7 +394,7 @@ def read_template(path, skel_root=None) -> Template:
         if usable:
             candidates.append((root, usable))
         else:
-            problems.append(_diagnose_unbound(stage, file, root))
+            problems.append(diagnose_unbound(stage, file, root))
     if not candidates:
         raise TemplateError(problems[0])
     if len(candidates) > 1:

@@ -1,0 +1,157 @@
+"""A summary of a stage that a TD wants at a glance (``charanim info``).
+
+Works on any stage: a template, a fitted character, a motion asset, or a stage with no UsdSkel at all.
+"""
+
+from __future__ import annotations
+
+import os
+
+from charanim_usd.schemas import SCHEMA_TYPES
+from charanim_usd.template import diagnose_unbound, open_stage
+
+__all__ = ["summarize_stage", "format_summary"]
+
+
+def _depth(parents) -> int:
+    depth = [0] * len(parents)
+    best = 0
+    for j, p in enumerate(parents):  # UsdSkel orders parents before children
+        depth[j] = depth[p] + 1 if p >= 0 else 1
+        best = max(best, depth[j])
+    return best
+
+
+def summarize_stage(path) -> dict:
+    """Summarize a USD stage.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``file``, ``upAxis``, ``metersPerUnit``, ``timeRange`` (start, end,
+        timeCodesPerSecond), ``skelRoots`` (each with its skeletons: joint count, hierarchy depth,
+        animation source; and its skinned meshes: points, faces, influences per point,
+        interpolation), and ``charanimPrims`` (path and type of every charanim schema prim, and
+        prims with CharanimFitAPI).
+
+    Raises
+    ------
+    StageReadError
+        When the file cannot be opened as USD.
+    """
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    stage = open_stage(path)
+    info = {
+        "file": os.fspath(path),
+        "defaultPrim": str(stage.GetDefaultPrim().GetPath()) if stage.GetDefaultPrim() else None,
+        "upAxis": str(UsdGeom.GetStageUpAxis(stage)),
+        "metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)),
+        "timeRange": None,
+        "skelRoots": [],
+        "animations": [],
+        "charanimPrims": [],
+    }
+    if stage.HasAuthoredTimeCodeRange():
+        info["timeRange"] = {
+            "start": stage.GetStartTimeCode(),
+            "end": stage.GetEndTimeCode(),
+            "timeCodesPerSecond": stage.GetTimeCodesPerSecond(),
+        }
+    cache = UsdSkel.Cache()
+    predicate = Usd.TraverseInstanceProxies()
+    for prim in stage.Traverse(predicate):
+        type_name = str(prim.GetTypeName())
+        if type_name in SCHEMA_TYPES:
+            info["charanimPrims"].append({"path": str(prim.GetPath()), "type": type_name})
+        if "CharanimFitAPI" in prim.GetAppliedSchemas():
+            info["charanimPrims"].append({"path": str(prim.GetPath()), "type": "CharanimFitAPI"})
+        if prim.IsA(UsdSkel.Animation):
+            anim = UsdSkel.Animation(prim)
+            samples = anim.GetRotationsAttr().GetTimeSamples() or anim.GetTranslationsAttr().GetTimeSamples()
+            info["animations"].append(
+                {
+                    "path": str(prim.GetPath()),
+                    "joints": len(anim.GetJointsAttr().Get() or []),
+                    "samples": len(samples),
+                    "range": [samples[0], samples[-1]] if samples else None,
+                }
+            )
+        if not prim.IsA(UsdSkel.Root):
+            continue
+        root = UsdSkel.Root(prim)
+        cache.Populate(root, predicate)
+        entry = {"path": str(prim.GetPath()), "skeletons": [], "skinnedMeshes": []}
+        for binding in cache.ComputeSkelBindings(root, predicate):
+            skel = binding.GetSkeleton()
+            query = cache.GetSkelQuery(skel)
+            parents = list(query.GetTopology().GetParentIndices()) if query else []
+            anim_query = query.GetAnimQuery() if query else None
+            entry["skeletons"].append(
+                {
+                    "path": str(skel.GetPrim().GetPath()),
+                    "joints": len(parents),
+                    "depth": _depth(parents),
+                    "animationSource": str(anim_query.GetPrim().GetPath()) if anim_query else None,
+                }
+            )
+            for sq in binding.GetSkinningTargets():
+                mesh_prim = sq.GetPrim()
+                mesh = UsdGeom.Mesh(mesh_prim)
+                points = mesh.GetPointsAttr().Get() if mesh else None
+                counts = mesh.GetFaceVertexCountsAttr().Get() if mesh else None
+                entry["skinnedMeshes"].append(
+                    {
+                        "path": str(mesh_prim.GetPath()),
+                        "skeleton": str(skel.GetPrim().GetPath()),
+                        "points": len(points or []),
+                        "faces": len(counts or []),
+                        "influencesPerPoint": int(sq.GetNumInfluencesPerComponent()),
+                        "interpolation": str(sq.GetInterpolation()),
+                    }
+                )
+        if not entry["skinnedMeshes"]:
+            entry["problem"] = diagnose_unbound(stage, os.fspath(path), prim)
+        info["skelRoots"].append(entry)
+    return info
+
+
+def format_summary(info: dict) -> str:
+    """The human-readable form of :func:`summarize_stage`'s result."""
+    lines = [info["file"]]
+    lines.append(f"  up axis {info['upAxis']}, metersPerUnit {info['metersPerUnit']:g}"
+                 + (f", default prim {info['defaultPrim']}" if info["defaultPrim"] else ""))
+    tr = info["timeRange"]
+    if tr:
+        lines.append(f"  time {tr['start']:g} to {tr['end']:g} at {tr['timeCodesPerSecond']:g} time codes/s")
+    else:
+        lines.append("  no authored time range")
+    if not info["skelRoots"]:
+        lines.append("  no SkelRoot")
+    for root in info["skelRoots"]:
+        lines.append(f"  SkelRoot {root['path']}")
+        for skel in root["skeletons"]:
+            anim = skel["animationSource"] or "none"
+            lines.append(
+                f"    Skeleton {skel['path']}: {skel['joints']} joints, depth {skel['depth']}, animation {anim}"
+            )
+        for mesh in root["skinnedMeshes"]:
+            lines.append(
+                f"    Mesh {mesh['path']}: {mesh['points']} points, {mesh['faces']} faces, "
+                f"{mesh['influencesPerPoint']} influences per point ({mesh['interpolation']})"
+            )
+        if root.get("problem"):
+            lines.append(f"    no skinning resolves: {root['problem'].split(': ', 1)[-1]}")
+    for anim in info["animations"]:
+        rng = f"{anim['range'][0]:g}-{anim['range'][1]:g}" if anim["range"] else "no samples"
+        lines.append(f"  SkelAnimation {anim['path']}: {anim['joints']} joints, {anim['samples']} samples ({rng})")
+    if info["charanimPrims"]:
+        for p in info["charanimPrims"]:
+            lines.append(f"  {p['type']} {p['path']}")
+    else:
+        lines.append("  no charanim prims")
+    return "\n".join(lines)
