@@ -1,0 +1,459 @@
+"""As-rigid-as-possible deformation of the projected template mesh (two-step closed form).
+
+Follows T. Igarashi, T. Moscovich, J. F. Hughes, "As-rigid-as-possible shape manipulation",
+ACM SIGGRAPH 2005, sections 4.1-4.2 (the two-step closed-form method):
+
+* **Step 1, similarity transformation.** For every triangle and every choice of base edge
+  (v0, v1), the third vertex has local coordinates z = x + i*y with
+  ``v2 - v0 = z * (v1 - v0)`` (complex notation, i = 90 degree rotation). The quadratic error
+  ``E1 = sum |v2' - v0' - z (v1' - v0')|^2`` is minimized with the constrained vertices eliminated
+  (moved to the right-hand side), so the matrix depends only on the rest mesh and on WHICH
+  vertices are constrained; it is factored once.
+* **Step 2, scale adjustment.** Each triangle of the rest mesh is fitted to its step-1 image by a
+  rotation (the similarity fit of the paper scaled back to the original size; in 2D the
+  Procrustes rotation ``R = z/|z|`` with ``z = sum conj(p_c) q_c``, vectorized over all
+  triangles), then the edge error ``E2 = sum |(v_j'' - v_i'') - R_t (v_j - v_i)|^2`` is minimized,
+  again with the constrained vertices eliminated. x and y decouple and share one matrix,
+  factored once.
+
+A new set of constraint positions is then two back-substitutions and the vectorized rotation fit
+(:meth:`ARAPDeformer.solve`). Factorization: SuperLU (``scipy.sparse.linalg.splu``) with
+``permc_spec='MMD_AT_PLUS_A'``, ``SymmetricMode`` and ``diag_pivot_thresh=0`` (both matrices are
+symmetric positive definite; see ``bench/bench_arap.py``).
+
+The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each hazard is handled:
+
+* **Overlapping layers** (front and back project onto each other): nothing special is needed;
+  the energies are sums over triangles and never assume a planar embedding. Triangles whose
+  projection is flipped (back faces) have local coordinates with y < 0, which is just as valid.
+* **Degenerate triangles** (side triangles seen edge-on, zero area, repeated vertices):
+  with the default ``weighting='quality'`` each triangle is weighted by its shape quality
+  ``q = 4*sqrt(3)*area / (l0^2 + l1^2 + l2^2)`` (1 for equilateral, 0 for degenerate), floored at
+  ``QUALITY_FLOOR`` so that sliver triangles still keep their vertices attached (a tiny
+  regularizer rather than a dropped term), and each step-1 term is divided by ``1 + |z|^2``,
+  which keeps a short base edge (large |z|) from amplifying errors. A step-1 term whose base
+  edge has (numerically) zero length has no local coordinates and is skipped; the step-2 terms
+  of such a triangle remain (its zero-length edges keep the coincident vertices together). A
+  triangle whose step-1 image is degenerate gets the identity rotation in step 2.
+  Both weightings keep the energies invariant under similarity transforms of the rest mesh.
+* **Rank deficiency that survives the above** (a vertex whose step-1 terms were all skipped, a
+  piece joined to the rest by a single vertex, a component with only one constrained vertex, all
+  of which leave step 1 with a rotation/scale null space): a Tikhonov term of relative weight
+  ``TIKHONOV`` (1e-8 of the mean diagonal) pulls every free vertex, in step 1, towards the rest
+  mesh mapped by the similarity that best fits the constrained vertices (rest -> target), and in
+  step 2 towards its step-1 position. Both systems are therefore strictly positive definite;
+  the term vanishes for similarity motions of the constraints (so those stay exact) and biases a
+  well-constrained solution by about 1e-8 relative.
+* **Components with no constrained vertex** (eyes, accessories, other meshes; connectivity
+  through the triangles and the optional ``links``): they are left out of both systems and
+  follow their surroundings: each is moved by the similarity transform (translation, rotation,
+  uniform scale; least squares, 2D Procrustes) that best maps the rest positions of the
+  constrained-component vertices nearest to it (``NEIGHBOURS`` nearest in 2D rest position per
+  vertex) to their solved positions. Isolated vertices (in no triangle) are handled the same way.
+* **Duplicate vertices**: coincident vertices in the same component are harmless (their shared
+  triangles keep them together); the same 3D point split over several meshes or UV seams can be
+  welded with ``links``: pairs kept together by a stiff spring (``LINK_WEIGHT`` times the mean
+  triangle weight) in both steps, target offset = the rest offset, which is 0 for coincident
+  pairs (see :func:`coincident_pairs`; for non-coincident pairs the term is translation- but not
+  rotation-invariant).
+* No constrained vertex at all is refused (:class:`~charanim_usd.errors.FitError`); a solve that
+  is not finite raises FitError rather than returning NaN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+from charanim_usd.errors import FitError
+
+__all__ = ["ARAPDeformer", "coincident_pairs", "QUALITY_FLOOR", "TIKHONOV", "NEIGHBOURS", "LINK_WEIGHT"]
+
+QUALITY_FLOOR = 1e-3
+TIKHONOV = 1e-8
+NEIGHBOURS = 4
+LINK_WEIGHT = 1e3  # relative to the mean triangle weight
+_EDGE_TOL = 1e-12  # relative to the mesh's bounding-box diagonal
+
+
+def _factor(matrix: sp.spmatrix, what: str):
+    """SuperLU factorization of a symmetric positive definite matrix (symmetric mode)."""
+    try:
+        return splu(
+            sp.csc_matrix(matrix),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options=dict(SymmetricMode=True),
+        )
+    except RuntimeError as exc:  # "Factor is exactly singular"
+        raise FitError(f"ARAP {what} matrix could not be factored: {exc}") from exc
+
+
+def _similarity(p: np.ndarray, q: np.ndarray, groups: np.ndarray | None = None, ngroups: int = 1):
+    """Least-squares 2D similarity q ~ cq + z (p - cp) per group (complex arrays).
+
+    Returns (cp, cq, z), each (ngroups,) complex; z = 1 where the p points of a group coincide.
+    """
+    if groups is None:
+        groups = np.zeros(p.shape[0], dtype=np.int64)
+    cnt = np.bincount(groups, minlength=ngroups).astype(np.float64)
+    cnt = np.maximum(cnt, 1.0)
+
+    def gsum(x):
+        return np.bincount(groups, x.real, ngroups) + 1j * np.bincount(groups, x.imag, ngroups)
+
+    cp = gsum(p) / cnt
+    cq = gsum(q) / cnt
+    pc = p - cp[groups]
+    qc = q - cq[groups]
+    num = gsum(np.conj(pc) * qc)
+    den = np.bincount(groups, (pc * np.conj(pc)).real, ngroups)
+    scale = np.maximum(den.max(initial=0.0), 1e-300)
+    ok = den > 1e-24 * scale
+    z = np.where(ok, num / np.where(ok, den, 1.0), 1.0 + 0j)
+    return cp, cq, z
+
+
+def coincident_pairs(points, tol: float = 0.0) -> np.ndarray:
+    """Pairs of vertices at the same position (for the ``links`` of :class:`ARAPDeformer`).
+
+    Parameters
+    ----------
+    points : (n, d) array_like of float
+        Vertex positions, typically the 3D points of all meshes concatenated (so that front and
+        back vertices that only coincide in the 2D projection are NOT linked).
+    tol : float
+        Distance below which two vertices count as one.
+
+    Returns
+    -------
+    pairs : (L, 2) ndarray of int
+        Each pair once, ``i < j``.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    pairs = cKDTree(points).query_pairs(r=max(float(tol), 0.0), output_type="ndarray")
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+class ARAPDeformer:
+    """Two-step as-rigid-as-possible deformation with hard positional constraints.
+
+    Igarashi, Moscovich and Hughes 2005 (see the module docstring for the method and for how a
+    projected 3D mesh's degeneracies are handled). Both systems are built and factored here;
+    :meth:`solve` is back-substitution only.
+
+    Parameters
+    ----------
+    vertices_xy : (n, 2) array_like of float
+        Rest positions (the template's front-view x-y).
+    faces : (m, 3) array_like of int
+        Triangles (any orientation, may be degenerate).
+    constrained : (k,) array_like of int
+        Indices of the constrained (handle) vertices, distinct, k >= 1.
+    links : (L, 2) array_like of int, optional
+        Pairs of vertices to keep together (e.g. :func:`coincident_pairs` of the 3D points).
+    weighting : {'quality', 'uniform'}
+        'quality' (default) weights triangles by shape quality and normalizes step-1 terms (robust
+        on projected meshes); 'uniform' is the paper's unweighted energy.
+
+    Raises
+    ------
+    FitError
+        Malformed arrays, indices out of range, repeated or no constrained vertices, or a
+        factorization failure.
+
+    Attributes
+    ----------
+    n_vertices, n_free : int
+        Vertex count; unknowns per coordinate (vertices of constrained components that are not
+        constrained).
+    components : (n,) ndarray of int
+        Connected component of every vertex.
+    anchored : (n,) ndarray of bool
+        Vertex belongs to a component with at least one constrained vertex.
+    skipped_terms : int
+        Step-1 terms skipped for a zero-length base edge.
+    """
+
+    def __init__(self, vertices_xy, faces, constrained, links=None, weighting: str = "quality"):
+        P = np.asarray(vertices_xy, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] == 0:
+            raise FitError(f"ARAP: vertices must be a non-empty (n, 2) array, got shape {P.shape}")
+        if not np.all(np.isfinite(P)):
+            raise FitError("ARAP: vertex positions contain NaN or inf")
+        n = P.shape[0]
+        F = self._index_array(faces, n, "faces", 3)
+        C = self._index_array(constrained, n, "constrained", None)
+        if C.size == 0:
+            raise FitError("ARAP: no constrained vertex (the deformation would be undetermined)")
+        uniq, counts = np.unique(C, return_counts=True)
+        if np.any(counts > 1):
+            raise FitError(f"ARAP: constrained vertex {int(uniq[counts > 1][0])} is listed twice")
+        Lk = (np.zeros((0, 2), np.int64) if links is None else self._index_array(links, n, "links", 2))
+        if weighting not in ("quality", "uniform"):
+            raise FitError(f"ARAP: weighting must be 'quality' or 'uniform', got {weighting!r}")
+
+        self.n_vertices = n
+        self.constrained = C
+        self.rest = P
+        self._Pc = P[:, 0] + 1j * P[:, 1]
+        span = P.max(axis=0) - P.min(axis=0)
+        diag = float(np.hypot(*span)) or 1.0
+
+        # --- components (triangle connectivity plus links) -----------------------------------
+        ei = np.concatenate([F[:, 0], F[:, 1], F[:, 2], Lk[:, 0]])
+        ej = np.concatenate([F[:, 1], F[:, 2], F[:, 0], Lk[:, 1]])
+        adj = sp.coo_matrix((np.ones(ei.size), (ei, ej)), shape=(n, n))
+        ncomp, labels = connected_components(adj, directed=False)
+        is_con = np.zeros(n, dtype=bool)
+        is_con[C] = True
+        comp_anchored = np.bincount(labels[C], minlength=ncomp) > 0
+        anchored = comp_anchored[labels]
+        self.components = labels
+        self.anchored = anchored
+        free = np.flatnonzero(anchored & ~is_con)
+        nf = free.size
+        self.n_free = nf
+        self._free = free
+        col = np.full(n, -1, dtype=np.int64)
+        col[free] = np.arange(nf)
+        ccol = np.full(n, -1, dtype=np.int64)
+        ccol[C] = np.arange(C.size)
+
+        Fa = F[anchored[F[:, 0]]]  # a triangle lies wholly in one component
+        self._faces = Fa
+        Pz = self._Pc
+
+        # --- triangle weights -------------------------------------------------------------
+        a, b, c = Pz[Fa[:, 0]], Pz[Fa[:, 1]], Pz[Fa[:, 2]]
+        if weighting == "quality":
+            area2 = np.abs(((b - a) * np.conj(c - a)).imag)  # twice the area
+            l2 = np.abs(b - a) ** 2 + np.abs(c - b) ** 2 + np.abs(a - c) ** 2
+            q = np.divide(2.0 * np.sqrt(3.0) * area2, l2, out=np.zeros_like(l2), where=l2 > 0)
+            wt = np.maximum(q, QUALITY_FLOOR)
+        else:
+            wt = np.ones(Fa.shape[0])
+
+        # --- step 1: similarity energy ---------------------------------------------------------
+        rows, cols, vals = [], [], []
+        nrow = 0
+        skipped = 0
+        for k in range(3):
+            i0, i1, i2 = Fa[:, k], Fa[:, (k + 1) % 3], Fa[:, (k + 2) % 3]
+            e = Pz[i1] - Pz[i0]
+            ok = np.abs(e) > _EDGE_TOL * diag
+            skipped += int((~ok).sum())
+            i0, i1, i2, e = i0[ok], i1[ok], i2[ok], e[ok]
+            z = (Pz[i2] - Pz[i0]) / e
+            w = wt[ok]
+            if weighting == "quality":
+                w = w / (1.0 + np.abs(z) ** 2)
+            sw = np.sqrt(w)
+            r = nrow + 2 * np.arange(z.size)
+            nrow += 2 * z.size
+            for idx, coef in ((i0, z - 1.0), (i1, -z), (i2, np.ones_like(z))):
+                cr, ci = coef.real * sw, coef.imag * sw
+                # re row: cr*X - ci*Y ; im row: ci*X + cr*Y
+                rows += [r, r, r + 1, r + 1]
+                cols += [idx, n + idx, idx, n + idx]
+                vals += [cr, -ci, ci, cr]
+        wl = np.sqrt(LINK_WEIGHT * (float(wt.mean()) if wt.size else 1.0))
+        for s in (0, 1):  # links: (v_i - v_j) = (p_i - p_j) per coordinate
+            r = nrow + np.arange(Lk.shape[0])
+            nrow += Lk.shape[0]
+            rows += [r, r]
+            cols += [Lk[:, 0] + s * n, Lk[:, 1] + s * n]
+            vals += [np.full(r.size, wl), np.full(r.size, -wl)]
+        self.skipped_terms = skipped
+        A1 = sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrow, 2 * n)
+        )
+        fcols = np.concatenate([free, n + free])
+        ccols = np.concatenate([C, n + C])
+        A1f, A1c = A1[:, fcols], A1[:, ccols]
+        # link rows carry a constant right-hand side: the rest offsets
+        self._link_rhs1 = None
+        if Lk.shape[0]:
+            off = np.zeros(nrow)
+            off[nrow - 2 * Lk.shape[0]: nrow - Lk.shape[0]] = wl * (P[Lk[:, 0], 0] - P[Lk[:, 1], 0])
+            off[nrow - Lk.shape[0]:] = wl * (P[Lk[:, 0], 1] - P[Lk[:, 1], 1])
+            self._link_rhs1 = A1f.T @ off
+
+        # --- step 2: edge energy -------------------------------------------------------------
+        ea = np.concatenate([Fa[:, 0], Fa[:, 1], Fa[:, 2], Lk[:, 0]])
+        eb = np.concatenate([Fa[:, 1], Fa[:, 2], Fa[:, 0], Lk[:, 1]])
+        w2 = np.concatenate([wt, wt, wt, np.full(Lk.shape[0], wl**2)])
+        sw2 = np.sqrt(w2)
+        ne = ea.size
+        r = np.arange(ne)
+        D = sp.csc_matrix(
+            (np.concatenate([sw2, -sw2]), (np.concatenate([r, r]), np.concatenate([eb, ea]))), shape=(ne, n)
+        )
+        Df, Dc = D[:, free], D[:, C]
+        self._edge_a, self._edge_b = ea, eb
+        self._n_tri_edges = 3 * Fa.shape[0]
+        # rhs = Df^T (sw2 * target) - Dc-part; fold sw2 into one operator
+        self._W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
+
+        self._lu1 = self._lu2 = None
+        if nf:
+            G1 = sp.csc_matrix(A1f.T @ A1f)
+            self._eps1 = TIKHONOV * float(np.mean(G1.diagonal())) or TIKHONOV
+            G1 = G1 + self._eps1 * sp.identity(2 * nf, format="csc")
+            self._B1 = sp.csr_matrix(A1f.T @ A1c)
+            G2 = sp.csc_matrix(Df.T @ Df)
+            self._eps2 = TIKHONOV * float(np.mean(G2.diagonal())) or TIKHONOV
+            G2 = G2 + self._eps2 * sp.identity(nf, format="csc")
+            self._B2 = sp.csr_matrix(Df.T @ Dc)
+            self._lu1 = _factor(G1, "step 1 (similarity)")
+            self._lu2 = _factor(G2, "step 2 (scale adjustment)")
+
+        # --- free components: neighbours in the anchored part -----------------------------------
+        loose = np.flatnonzero(~anchored)
+        self._loose = loose
+        if loose.size:
+            anch_idx = np.flatnonzero(anchored)
+            kq = min(NEIGHBOURS, anch_idx.size)
+            _, nb = cKDTree(P[anch_idx]).query(P[loose], k=kq)
+            nb = anch_idx[np.asarray(nb).reshape(loose.size, kq)]
+            lc = labels[loose]
+            pairs = np.unique(np.stack([np.repeat(lc, kq), nb.ravel()], axis=1), axis=0)
+            comps, group = np.unique(pairs[:, 0], return_inverse=True)
+            self._loose_group_of_vertex = np.searchsorted(comps, lc)
+            self._loose_ngroups = comps.size
+            self._loose_pair_group = group.ravel()
+            self._loose_pair_vertex = pairs[:, 1]
+
+    @staticmethod
+    def _index_array(arr, n: int, what: str, width):
+        a = np.asarray(arr)
+        if a.size == 0:
+            shape = (0,) if width is None else (0, width)
+            return np.zeros(shape, dtype=np.int64)
+        if a.dtype.kind not in "iu":
+            raise FitError(f"ARAP: {what} must be integer indices, got dtype {a.dtype}")
+        if width is None:
+            if a.ndim != 1:
+                raise FitError(f"ARAP: {what} must be a 1-D index array, got shape {a.shape}")
+        elif a.ndim != 2 or a.shape[1] != width:
+            raise FitError(f"ARAP: {what} must be an (m, {width}) index array, got shape {a.shape}")
+        bad = (a < 0) | (a >= n)
+        if np.any(bad):
+            raise FitError(
+                f"ARAP: {what} index {int(a[bad][0])} is outside the {n} vertices"
+            )
+        return a.astype(np.int64)
+
+    # ------------------------------------------------------------------------------------------
+    def _check_q(self, constraint_positions) -> np.ndarray:
+        q = np.asarray(constraint_positions, dtype=np.float64)
+        k = self.constrained.size
+        if q.shape != (k, 2):
+            raise FitError(f"ARAP: constraint positions must have shape ({k}, 2), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise FitError("ARAP: constraint positions contain NaN or inf")
+        return q
+
+    def _place_loose(self, out: np.ndarray) -> None:
+        if not self._loose.size:
+            return
+        P = self._Pc
+        v = self._loose_pair_vertex
+        qv = out[v, 0] + 1j * out[v, 1]
+        cp, cq, z = _similarity(P[v], qv, self._loose_pair_group, self._loose_ngroups)
+        g = self._loose_group_of_vertex
+        w = cq[g] + z[g] * (P[self._loose] - cp[g])
+        out[self._loose, 0] = w.real
+        out[self._loose, 1] = w.imag
+
+    def _step1(self, q: np.ndarray) -> np.ndarray:
+        n, f, nf = self.n_vertices, self._free, self.n_free
+        out = np.empty((n, 2))
+        out[self.constrained] = q
+        if nf:
+            cp, cq, z = _similarity(self._Pc[self.constrained], q[:, 0] + 1j * q[:, 1])
+            tgt = cq[0] + z[0] * (self._Pc[f] - cp[0])
+            rhs = -(self._B1 @ np.concatenate([q[:, 0], q[:, 1]]))
+            rhs += self._eps1 * np.concatenate([tgt.real, tgt.imag])
+            if self._link_rhs1 is not None:
+                rhs += self._link_rhs1
+            x = self._lu1.solve(rhs)
+            out[f, 0] = x[:nf]
+            out[f, 1] = x[nf:]
+        return out
+
+    def _step2(self, q: np.ndarray, inter: np.ndarray) -> np.ndarray:
+        f, nf = self._free, self.n_free
+        out = inter.copy()
+        if not nf:
+            return out
+        Fa = self._faces
+        P = self._Pc
+        Q = inter[:, 0] + 1j * inter[:, 1]
+        p3, q3 = P[Fa], Q[Fa]
+        pc = p3 - p3.mean(axis=1, keepdims=True)
+        qc = q3 - q3.mean(axis=1, keepdims=True)
+        zt = np.sum(np.conj(pc) * qc, axis=1)
+        az = np.abs(zt)
+        tiny = 1e-30 + 1e-24 * (az.max(initial=0.0))
+        rot = np.where(az > tiny, zt / np.where(az > tiny, az, 1.0), 1.0 + 0j)
+        ea, eb = self._edge_a, self._edge_b
+        R = np.concatenate([rot, rot, rot, np.ones(ea.size - self._n_tri_edges)])
+        tgt = R * (P[eb] - P[ea])
+        rhs = self._W2 @ np.stack([tgt.real, tgt.imag], axis=1)
+        rhs -= self._B2 @ q
+        rhs += self._eps2 * inter[f]
+        out[f] = self._lu2.solve(np.ascontiguousarray(rhs))
+        return out
+
+    def _finish(self, out: np.ndarray, what: str) -> np.ndarray:
+        self._place_loose(out)
+        if not np.all(np.isfinite(out)):
+            raise FitError(f"ARAP {what}: the solution is not finite")
+        return out
+
+    def solve_similarity(self, constraint_positions) -> np.ndarray:
+        """Step 1 only (the similarity-transformation result of the paper).
+
+        Parameters
+        ----------
+        constraint_positions : (k, 2) array_like of float
+            Target of each constrained vertex, in the order of ``constrained``.
+
+        Returns
+        -------
+        (n, 2) ndarray of float
+
+        Raises
+        ------
+        FitError
+            Wrong shape or non-finite positions; non-finite solution.
+        """
+        q = self._check_q(constraint_positions)
+        return self._finish(self._step1(q), "step 1")
+
+    def solve(self, constraint_positions) -> np.ndarray:
+        """Deformed positions of all vertices (step 1 then step 2 of the paper).
+
+        Parameters
+        ----------
+        constraint_positions : (k, 2) array_like of float
+            Target of each constrained vertex, in the order of ``constrained``.
+
+        Returns
+        -------
+        positions : (n, 2) ndarray of float
+            Constrained vertices exactly at their targets.
+
+        Raises
+        ------
+        FitError
+            Wrong shape or non-finite positions; non-finite solution.
+        """
+        q = self._check_q(constraint_positions)
+        inter = self._step1(q)
+        self._place_loose(inter)  # not needed by step 2, but keeps the intermediate complete
+        return self._finish(self._step2(q, inter), "step 2")
