@@ -369,8 +369,10 @@ def detect_position_modes(offsets, channels, channel_start, motion, joint_names=
 
     For every joint with position channels, the per-channel median over frames ``v`` is compared
     with the offset components ``o`` of the same axes: replacing values sit near the offset
-    (``|v - o|`` small), deltas sit near zero (``|v|`` small). Ties (e.g. a zero offset, where both
-    readings give the same translation) resolve to ``"replace"``.
+    (``|v - o|`` small), deltas sit near zero (``|v|`` small). ``"delta"`` is chosen only when the
+    evidence is clear, ``|v| < 0.5 |v - o|``; otherwise ``"replace"`` (the convention of Blender and
+    usdBVHAnim, and the only sensible reading of a root that travels far from its offset). A zero
+    offset gives the same translation either way.
 
     Parameters
     ----------
@@ -402,7 +404,7 @@ def detect_position_modes(offsets, channels, channel_start, motion, joint_names=
         o = np.asarray(offsets[j])[axes]
         d_replace = float(np.linalg.norm(v - o))
         d_delta = float(np.linalg.norm(v))
-        modes.append("delta" if d_delta < d_replace else "replace")
+        modes.append("delta" if d_delta < 0.5 * d_replace else "replace")
     return modes
 
 
