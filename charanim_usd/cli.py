@@ -21,6 +21,7 @@ COMMANDS = [
     "info",
     "plugin_path",
     "bvh2usd",
+    "verify",
 ]
 
 log = logging.getLogger("charanim_usd")
