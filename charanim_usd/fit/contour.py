@@ -1,0 +1,405 @@
+"""The contour loop C of a character image: its outer outline as an evenly spaced closed loop in stage space.
+
+Following "Animating Character Images in 3D Space", the character's silhouette mask is found, its outer
+boundary traced with sub-pixel accuracy and resampled by arc length, and mapped by a 2D similarity onto the
+template's front-view silhouette (same height, same ground line, same horizontal centre).
+
+Pixel coordinates are continuous: x to the right, y DOWN, the image spans [0, W] x [0, H], so the centre
+of pixel (column i, row j) is at (i + 0.5, j + 0.5). 3x3 matrices follow the row-vector convention of the
+project's 4x4 matrices: a point maps as ``[x, y, 1] @ M``, translation in ``M[2, :2]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage as ndi
+from skimage import color, filters, measure, morphology, transform
+
+from ..errors import ContourError
+from .image import read_image
+
+__all__ = [
+    "Contour",
+    "extract_contour",
+    "silhouette_mask",
+    "background_key_mask",
+    "trace_outer_boundary",
+    "resample_closed_loop",
+    "similarity_to_bbox",
+    "apply_transform_2d",
+    "signed_area",
+]
+
+
+@dataclass
+class Contour:
+    """The contour loop C of an image.
+
+    Attributes
+    ----------
+    points_px : (N, 2) float64
+        Loop in pixel coordinates (x right, y down, pixel centres at +0.5).
+    points : (N, 2) float64
+        The same loop in front-view stage space (y up), counter-clockwise, closed implicitly, evenly spaced by
+        arc length; point 0 is the topmost point (largest stage y).
+    pixel_to_stage : (3, 3) float64
+        ``[x, y, 1] @ pixel_to_stage`` maps pixel to stage coordinates (a similarity with a y flip).
+    resolution : tuple of int
+        ``(W, H)`` of the image.
+    mask : (H, W) bool
+        The silhouette: largest connected component, holes filled.
+    mask_source : str
+        ``'mask'``, ``'alpha'`` or ``'backgroundKey'``.
+    image_path : str
+        The image read.
+    mask_path : str or None
+        The mask file when ``mask_source == 'mask'``.
+    """
+
+    points_px: np.ndarray
+    points: np.ndarray
+    pixel_to_stage: np.ndarray
+    resolution: tuple
+    mask: np.ndarray
+    mask_source: str
+    image_path: str
+    mask_path: str | None = None
+    info: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+
+def signed_area(points) -> float:
+    """Shoelace signed area of a closed polygon (N, 2); positive when counter-clockwise in a y-up frame."""
+    p = np.asarray(points, dtype=np.float64)
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def apply_transform_2d(points, matrix) -> np.ndarray:
+    """Map (N, 2) points by a 3x3 row-vector matrix: ``[x, y, 1] @ matrix`` (divided by w)."""
+    p = np.asarray(points, dtype=np.float64)
+    h = np.column_stack([p, np.ones(len(p))]) @ np.asarray(matrix, dtype=np.float64)
+    return h[:, :2] / h[:, 2:3]
+
+
+def similarity_to_bbox(points_px, target_bbox) -> np.ndarray:
+    """The pixel -> stage similarity that puts a loop on a target front-view bounding box.
+
+    Same height, same ground line (the loop's lowest point lands on the target's min y), same horizontal
+    centre (bounding-box centres). Image y points down, so the map flips y.
+
+    Parameters
+    ----------
+    points_px : (N, 2) array
+        Loop in pixel coordinates.
+    target_bbox : (2, 2) array
+        ``[[xmin, ymin], [xmax, ymax]]`` of the template silhouette in front view (y up).
+
+    Returns
+    -------
+    (3, 3) float64
+        Row-vector matrix: ``[x, y, 1] @ M``.
+
+    Raises
+    ------
+    ContourError
+        Degenerate loop or target (zero height).
+    """
+    p = np.asarray(points_px, dtype=np.float64)
+    b = np.asarray(target_bbox, dtype=np.float64).reshape(2, 2)
+    h_px = p[:, 1].max() - p[:, 1].min()
+    h_t = b[1, 1] - b[0, 1]
+    if not (h_px > 0 and h_t > 0 and np.all(np.isfinite(b))):
+        raise ContourError(f"cannot fit the contour (height {h_px} px) onto the template box {b.tolist()}: "
+                           "zero or invalid height")
+    s = h_t / h_px
+    cx_px = 0.5 * (p[:, 0].min() + p[:, 0].max())
+    cx_t = 0.5 * (b[0, 0] + b[1, 0])
+    m = np.zeros((3, 3))
+    m[0, 0], m[1, 1], m[2, 2] = s, -s, 1.0
+    m[2, 0] = cx_t - s * cx_px
+    m[2, 1] = b[0, 1] + s * p[:, 1].max()
+    return m
+
+
+def resample_closed_loop(points, n_points=None, spacing=None) -> np.ndarray:
+    """Resample a closed polyline (implicitly closed) to points evenly spaced by arc length.
+
+    Parameters
+    ----------
+    points : (M, 2) array
+    n_points : int, optional
+        Number of output points.
+    spacing : float, optional
+        Target spacing (in the points' units) when ``n_points`` is not given; default 1.0.
+
+    Returns
+    -------
+    (N, 2) float64
+        Starts at ``points[0]``; same direction.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    closed = np.vstack([p, p[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        raise ContourError("cannot resample a contour of zero length")
+    if n_points is None:
+        n_points = max(8, int(round(total / float(spacing or 1.0))))
+    if n_points < 3:
+        raise ContourError(f"a contour loop needs at least 3 points, got n_points={n_points}")
+    t = np.arange(n_points) * (total / n_points)
+    return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
+
+
+# ----------------------------------------------------------------------------------------------- masks
+
+def _largest_component(mask):
+    lbl, n = ndi.label(mask)
+    if n == 0:
+        return np.zeros_like(mask, dtype=bool)
+    sizes = np.bincount(lbl.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    return lbl == int(np.argmax(sizes))
+
+
+def _close(mask, radius):
+    if radius < 1:
+        return mask
+    r = int(radius)
+    padded = np.pad(mask, r + 1)
+    return ndi.binary_closing(padded, morphology.disk(r))[r + 1:-r - 1, r + 1:-r - 1] | mask
+
+
+def background_key_mask(pixels, *, band=0.02, k_mad=5.0, lightness_weight=0.25, close_radius=0.015,
+                        max_side=1024, max_border_contact=0.3):
+    """Silhouette mask of a drawing without alpha, keyed against a background estimated from the border.
+
+    The border band's median colour (CIELAB, lightness weighted down so paper shading matters less) is the
+    background; the distance image is thresholded at ``min(Otsu, median + k_mad * 1.4826 * MAD)`` of the band
+    distances (at least 2 Delta-E), strokes are joined by a morphological closing and enclosed regions
+    filled. If the largest region covers much of the border (a sheet of paper photographed on a table), the
+    key is repeated inside that region with its own inner border band (up to 3 levels).
+
+    Parameters
+    ----------
+    pixels : (H, W, C) float array in [0, 1]
+    band : float
+        Border band width as a fraction of min(H, W).
+    k_mad : float
+        Threshold in robust standard deviations of the band's distances.
+    lightness_weight : float
+        Weight of L* against a*, b* in the colour distance.
+    close_radius : float
+        Closing radius as a fraction of max(H, W) (of the working resolution).
+    max_side : int
+        The key is computed on a box-filtered copy whose longest side is at most this; the mask is
+        upsampled back (bilinear, level 0.5).
+    max_border_contact : float
+        Fraction of the band covered above which a region is taken as background layer, not character.
+
+    Returns
+    -------
+    (H, W) float32
+        Soft mask in [0, 1] (level 0.5 is the outline); 0 everywhere when nothing was found.
+    """
+    h, w = pixels.shape[:2]
+    rgb = pixels[..., :3] if pixels.shape[2] >= 3 else np.repeat(pixels[..., :1], 3, axis=2)
+    f = 1
+    while max(h, w) / f > max_side:
+        f *= 2
+    if f > 1:
+        rgb = transform.downscale_local_mean(rgb, (f, f, 1)).astype(np.float32)
+    hh, ww = rgb.shape[:2]
+    lab = color.rgb2lab(np.clip(rgb, 0, 1))
+    lab[..., 0] *= lightness_weight
+    b = max(2, int(round(band * min(hh, ww))))
+    r = max(1, int(round(close_radius * max(hh, ww))))
+    domain = np.ones((hh, ww), bool)
+    m = np.zeros((hh, ww), bool)
+    for _ in range(3):
+        inner = ndi.binary_erosion(np.pad(domain, 1), iterations=b)[1:-1, 1:-1]
+        ring = domain & ~inner
+        if ring.sum() < 8 or inner.sum() < 8:
+            break
+        med = np.median(lab[ring], axis=0)
+        d = np.linalg.norm(lab - med, axis=2)
+        dr = d[ring]
+        md = np.median(dr)
+        mad = 1.4826 * np.median(np.abs(dr - md))
+        dd = d[domain]
+        otsu = filters.threshold_otsu(dd) if dd.max() > dd.min() else dd.max()
+        t = max(2.0, min(otsu, md + k_mad * mad))
+        fg = (d > t) & domain
+        filled = ndi.binary_fill_holes(_close(fg, r)) & domain
+        m = _largest_component(filled)
+        if not m.any() or m[ring].sum() / ring.sum() < max_border_contact:
+            break
+        domain = ndi.binary_erosion(m, iterations=b)
+    soft = m.astype(np.float32)
+    if f > 1:
+        soft = transform.resize(soft, (h, w), order=1, mode="edge", anti_aliasing=False).astype(np.float32)
+    return soft
+
+
+def silhouette_mask(pixels, info, mask=None):
+    """Choose the silhouette source: a user mask file, else a varying alpha channel, else a background key.
+
+    Parameters
+    ----------
+    pixels : (H, W, C) float array
+    info : ImageInfo
+    mask : str or path, optional
+        Mask image (its first channel, or alpha if it has one; > 0.5 is character).
+
+    Returns
+    -------
+    soft : (H, W) float32
+        Soft mask in [0, 1].
+    source : str
+        ``'mask'``, ``'alpha'`` or ``'backgroundKey'``.
+    mask_path : str or None
+
+    Raises
+    ------
+    ContourError
+        The mask file's resolution differs from the image's.
+    ImageError
+        The mask file cannot be read.
+    """
+    h, w = pixels.shape[:2]
+    if mask is not None:
+        mp, minfo = read_image(mask)
+        if mp.shape[:2] != (h, w):
+            raise ContourError(f"{mask}: the mask is {mp.shape[1]}x{mp.shape[0]} pixels but the image "
+                               f"{info.path} is {w}x{h}: pass a mask of the same size")
+        ch = minfo.alpha_channel if minfo.alpha_channel is not None and mp.shape[2] > 1 else 0
+        soft = mp[..., ch]
+        if minfo.alpha_channel is not None and np.ptp(soft) == 0:
+            soft = mp[..., 0]
+        return soft.astype(np.float32), "mask", str(mask)
+    if info.alpha_channel is not None:
+        alpha = pixels[..., info.alpha_channel]
+        if float(alpha.max()) - float(alpha.min()) > 0.5:
+            return alpha.astype(np.float32), "alpha", None
+    return background_key_mask(pixels), "backgroundKey", None
+
+
+# ----------------------------------------------------------------------------------------------- tracing
+
+def trace_outer_boundary(soft, component, smooth_sigma=1.0):
+    """Outer boundary of a mask component with sub-pixel accuracy.
+
+    The soft mask is restricted to a neighbourhood of the (hole-filled) component, lightly smoothed, and
+    traced at level 0.5 with marching squares (``skimage.measure.find_contours``); the outer boundary is the
+    traced loop enclosing the largest area.
+
+    Parameters
+    ----------
+    soft : (H, W) float array in [0, 1]
+    component : (H, W) bool
+        The filled largest component.
+    smooth_sigma : float
+        Gaussian sigma in pixels (0 disables).
+
+    Returns
+    -------
+    (M, 2) float64
+        Boundary in pixel coordinates (x right, y down, pixel centres at +0.5), not repeated at the end.
+    """
+    near = ndi.binary_dilation(component, iterations=2)
+    field_ = np.where(near, soft, 0.0).astype(np.float64)
+    # Inside the filled component, holes of the soft mask are filled as well.
+    field_ = np.where(ndi.binary_erosion(component, iterations=2), 1.0, field_)
+    field_ = np.pad(field_, 3)
+    if smooth_sigma > 0:
+        field_ = ndi.gaussian_filter(field_, smooth_sigma)
+    loops = [c for c in measure.find_contours(field_, 0.5) if len(c) >= 4]
+    if not loops:
+        raise ContourError("no outline could be traced")
+    areas = [abs(signed_area(c[:, ::-1])) for c in loops]
+    c = loops[int(np.argmax(areas))]
+    if np.allclose(c[0], c[-1]):
+        c = c[:-1]
+    return c[:, ::-1] - 3.0 + 0.5
+
+
+def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage=None, n_points=None,
+                    spacing=None, smooth_sigma=1.0, max_border_fraction=0.5) -> Contour:
+    """The contour loop C of a character image.
+
+    Parameters
+    ----------
+    image_path : str or path
+        Character drawing (any format OpenImageIO reads).
+    mask : str or path, optional
+        Silhouette mask image (same size; > 0.5 is character). Without it, the alpha channel is used when it
+        varies, otherwise a background key (:func:`background_key_mask`).
+    template_bbox : (2, 2) array, optional
+        ``[[xmin, ymin], [xmax, ymax]]`` of the template's front-view silhouette; the pixel -> stage similarity
+        then puts the character on it (:func:`similarity_to_bbox`).
+    pixel_to_stage : (3, 3) array, optional
+        A user-given pixel -> stage matrix (row-vector); wins over ``template_bbox``. Without either, the
+        map is a y flip with unit scale (stage = (x, H - y)).
+    n_points : int, optional
+        Number of loop points. Default: ``spacing`` (pixels, default 1.0).
+    spacing : float, optional
+        Target spacing in pixels along the outline.
+    smooth_sigma : float
+        Gaussian smoothing (pixels) of the mask before sub-pixel tracing.
+    max_border_fraction : float
+        Refuse a mask that covers more than this fraction of the image border.
+
+    Returns
+    -------
+    Contour
+
+    Raises
+    ------
+    ImageError
+        The image or mask cannot be read, or is empty.
+    ContourError
+        Empty mask, a mask covering (most of) the image or its border, or a degenerate outline.
+    """
+    image_path = str(image_path)
+    pixels, info = read_image(image_path)
+    h, w = pixels.shape[:2]
+    soft, source, mask_path = silhouette_mask(pixels, info, mask)
+    where = mask_path or image_path
+    hint = {"mask": "check the mask file (character > 0.5, background 0)",
+            "alpha": "pass --mask with a silhouette mask",
+            "backgroundKey": "pass --mask with a silhouette mask, or give the image an alpha channel"}[source]
+    binary = soft >= 0.5
+    if not binary.any():
+        raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
+    comp = ndi.binary_fill_holes(_largest_component(binary))
+    border = np.concatenate([comp[0], comp[-1], comp[:, 0], comp[:, -1]])
+    if comp.all() or border.mean() > max_border_fraction:
+        raise ContourError(
+            f"{where}: the silhouette mask (from {source}) covers {'the whole image' if comp.all() else f'{border.mean():.0%} of the image border'}"
+            f"; a mask covering the whole image is not a silhouette: {hint}")
+    if comp.sum() < 9:
+        raise ContourError(f"{where}: the silhouette (from {source}) is only {int(comp.sum())} pixels: {hint}")
+    outline = trace_outer_boundary(soft, comp, smooth_sigma)
+    if pixel_to_stage is not None:
+        m = np.asarray(pixel_to_stage, dtype=np.float64)
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:2, :2])) < 1e-300:
+            raise ContourError(f"pixel_to_stage must be an invertible 3x3 matrix, got {m.tolist()}")
+    elif template_bbox is not None:
+        m = similarity_to_bbox(outline, template_bbox)
+    else:
+        m = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, float(h), 1.0]])
+    # Counter-clockwise in stage space.
+    if signed_area(apply_transform_2d(outline, m)) < 0:
+        outline = outline[::-1]
+    stage = apply_transform_2d(outline, m)
+    start = int(np.argmax(stage[:, 1]))
+    outline = np.roll(outline, -start, axis=0)
+    pts_px = resample_closed_loop(outline, n_points=n_points, spacing=spacing)
+    return Contour(points_px=pts_px, points=apply_transform_2d(pts_px, m), pixel_to_stage=m, resolution=(w, h),
+                   mask=comp, mask_source=source, image_path=image_path, mask_path=mask_path,
+                   info={"channel_names": info.channel_names, "alpha_channel": info.alpha_channel})
