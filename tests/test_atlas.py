@@ -67,3 +67,57 @@ def test_bad_input_raises():
         build_atlas(v[:, :2], f)
     with pytest.raises(TextureError, match="zero area"):
         build_atlas(v, np.array([[0, 0, 1]]))
+
+
+# --- mesh hygiene (fit/meshcheck.py) feeding the atlas ---------------------------------------------
+
+from charanim_usd.fit.meshcheck import check_mesh  # noqa: E402
+
+
+def test_meshcheck_clean_sphere():
+    v, f = sphere(2)
+    rep = check_mesh(v, f)
+    assert rep.clean
+    assert (rep.points, rep.faces, rep.boundary_edges, rep.connected_components) == (len(v), len(f), 0, 1)
+
+
+def test_meshcheck_counts_each_defect_and_keeps_points():
+    v, f = sphere(2)
+    n = len(v)
+    # A duplicate of point 0 (used by a new face), a fin on edge (f0[0], f0[1]) to a new point,
+    # two zero-area faces on three collinear points of their own, and one unreferenced point.
+    a, b = f[0, 0], f[0, 1]
+    extra = np.array([v[0], [3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [6.0, 6.0, 6.0], [7.0, 7.0, 7.0],
+                      [9.0, 9.0, 9.0]])
+    v2 = np.vstack([v, extra])
+    dup, fin_tip, c1, c2, c3 = n, n + 1, n + 2, n + 3, n + 4
+    f2 = np.vstack([f, [[a, b, fin_tip]], [[dup, b, fin_tip]], [[c1, c2, c3]], [[c1, c3, c3]]])
+    rep = check_mesh(v2, f2)
+    assert rep.points == len(v2) and rep.faces == len(f2)
+    assert rep.duplicate_vertices == 1
+    assert rep.zero_area_faces == 2
+    np.testing.assert_array_equal(np.flatnonzero(rep.atlas_skip), [len(f) + 2, len(f) + 3])
+    assert rep.non_manifold_edges == 1  # edge (a, b) now has three faces
+    assert rep.faces_on_non_manifold_edges >= 3
+    assert rep.unreferenced_vertices == 1
+    assert not rep.clean and "2 zero-area faces" in rep.summary()
+    # The repair feeds the atlas and leaves the point count alone.
+    atlas = build_atlas(v2, f2, resolution=128, skip_faces=rep.atlas_skip)
+    np.testing.assert_array_equal(atlas.skipped_faces, rep.atlas_skip)
+    assert atlas.st_indices.shape == (3 * len(f2),)
+
+
+def test_meshcheck_non_manifold_vertex():
+    # Two triangles sharing only vertex 0: a bow-tie.
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 3, 4]])
+    rep = check_mesh(v, f)
+    assert rep.non_manifold_vertices == 1
+    assert rep.non_manifold_edges == 0 and rep.boundary_edges == 6
+
+
+def test_meshcheck_bad_input():
+    with pytest.raises(TextureError, match="body: face indices"):
+        check_mesh(np.zeros((3, 3)), np.array([[0, 1, 3]]), name="body")
+    with pytest.raises(TextureError, match="NaN"):
+        check_mesh(np.full((3, 3), np.nan), np.array([[0, 1, 2]]))
