@@ -62,6 +62,8 @@ The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each 
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
@@ -176,9 +178,16 @@ class ARAPDeformer:
         Vertex belongs to a component with at least one constrained vertex.
     skipped_terms : int
         Step-1 terms skipped for a zero-length base edge.
+    matrices : tuple of scipy.sparse matrices
+        (G1 (2*n_free, 2*n_free), G2 (n_free, n_free)): the factored systems, G1 the real form of
+        step 1's Hermitian matrix (unknowns all x then all y), G2 step 2's (shared by x and y);
+        empty if n_free == 0.
+    timings : dict
+        Seconds spent in the constructor: ``{'build': ..., 'factor': ...}``.
     """
 
     def __init__(self, vertices_xy, faces, constrained, links=None, weighting: str = "quality"):
+        t0 = time.perf_counter()
         P = np.asarray(vertices_xy, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] == 0:
             raise FitError(f"ARAP: vertices must be a non-empty (n, 2) array, got shape {P.shape}")
@@ -238,6 +247,12 @@ class ARAPDeformer:
             wt = np.ones(Fa.shape[0])
 
         # --- step 1: similarity energy ---------------------------------------------------------
+        # The residual v2' - v0' - z (v1' - v0') is complex-linear in the complex vertex positions
+        # x + i y, so E1 = |M v|^2 with a complex M (one row per term) and the normal equations
+        # are one Hermitian positive definite system G of n_free complex unknowns. It is factored
+        # in its real form [[Re G, -Im G], [Im G, Re G]] (symmetric positive definite, 2 n_free
+        # unknowns): SuperLU's complex kernels were measured 3-4x slower than the real ones on
+        # the real form despite a quarter of the fill (bench/bench_arap.py, 20k vertices).
         rows, cols, vals = [], [], []
         nrow = 0
         skipped = 0
@@ -252,35 +267,30 @@ class ARAPDeformer:
             if weighting == "quality":
                 w = w / (1.0 + np.abs(z) ** 2)
             sw = np.sqrt(w)
-            r = nrow + 2 * np.arange(z.size)
-            nrow += 2 * z.size
-            for idx, coef in ((i0, z - 1.0), (i1, -z), (i2, np.ones_like(z))):
-                cr, ci = coef.real * sw, coef.imag * sw
-                # re row: cr*X - ci*Y ; im row: ci*X + cr*Y
-                rows += [r, r, r + 1, r + 1]
-                cols += [idx, n + idx, idx, n + idx]
-                vals += [cr, -ci, ci, cr]
+            r = nrow + np.arange(z.size)
+            nrow += z.size
+            rows += [r, r, r]
+            cols += [i0, i1, i2]
+            vals += [(z - 1.0) * sw, -z * sw, sw.astype(np.complex128)]
         wl = np.sqrt(LINK_WEIGHT * (float(wt.mean()) if wt.size else 1.0))
-        for s in (0, 1):  # links: (v_i - v_j) = (p_i - p_j) per coordinate
-            r = nrow + np.arange(Lk.shape[0])
-            nrow += Lk.shape[0]
-            rows += [r, r]
-            cols += [Lk[:, 0] + s * n, Lk[:, 1] + s * n]
-            vals += [np.full(r.size, wl), np.full(r.size, -wl)]
+        # links: (v_i - v_j) = (p_i - p_j)
+        r = nrow + np.arange(Lk.shape[0])
+        nrow += Lk.shape[0]
+        rows += [r, r]
+        cols += [Lk[:, 0], Lk[:, 1]]
+        vals += [np.full(r.size, wl, np.complex128), np.full(r.size, -wl, np.complex128)]
         self.skipped_terms = skipped
-        A1 = sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrow, 2 * n)
+        M1 = sp.csc_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrow, n)
         )
-        fcols = np.concatenate([free, n + free])
-        ccols = np.concatenate([C, n + C])
-        A1f, A1c = A1[:, fcols], A1[:, ccols]
+        M1f, M1c = M1[:, free], M1[:, C]
+        M1fH = sp.csr_matrix(M1f.conj().T)
         # link rows carry a constant right-hand side: the rest offsets
         self._link_rhs1 = None
         if Lk.shape[0]:
-            off = np.zeros(nrow)
-            off[nrow - 2 * Lk.shape[0]: nrow - Lk.shape[0]] = wl * (P[Lk[:, 0], 0] - P[Lk[:, 1], 0])
-            off[nrow - Lk.shape[0]:] = wl * (P[Lk[:, 0], 1] - P[Lk[:, 1], 1])
-            self._link_rhs1 = A1f.T @ off
+            off = np.zeros(nrow, dtype=np.complex128)
+            off[nrow - Lk.shape[0]:] = wl * (Pz[Lk[:, 0]] - Pz[Lk[:, 1]])
+            self._link_rhs1 = M1fH @ off
 
         # --- step 2: edge energy -------------------------------------------------------------
         ea = np.concatenate([Fa[:, 0], Fa[:, 1], Fa[:, 2], Lk[:, 0]])
@@ -294,22 +304,33 @@ class ARAPDeformer:
         )
         Df, Dc = D[:, free], D[:, C]
         self._edge_a, self._edge_b = ea, eb
+        p3 = Pz[Fa]
+        self._rest_centred = p3 - p3.sum(axis=1, keepdims=True) / 3.0
+        self._rest_edges = Pz[eb] - Pz[ea]
+        self._link_edges = self._rest_edges[3 * Fa.shape[0]:]
         self._n_tri_edges = 3 * Fa.shape[0]
         # rhs = Df^T (sw2 * target) - Dc-part; fold sw2 into one operator
         self._W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
 
         self._lu1 = self._lu2 = None
         if nf:
-            G1 = sp.csc_matrix(A1f.T @ A1f)
-            self._eps1 = TIKHONOV * float(np.mean(G1.diagonal())) or TIKHONOV
-            G1 = G1 + self._eps1 * sp.identity(2 * nf, format="csc")
-            self._B1 = sp.csr_matrix(A1f.T @ A1c)
+            G1c = sp.csc_matrix(M1fH @ M1f)
+            self._eps1 = TIKHONOV * float(np.mean(G1c.diagonal().real)) or TIKHONOV
+            G1c = G1c + self._eps1 * sp.identity(nf, format="csc")
+            G1 = sp.bmat([[G1c.real, -G1c.imag], [G1c.imag, G1c.real]], format="csc")
+            self._B1 = sp.csr_matrix(M1fH @ M1c)
             G2 = sp.csc_matrix(Df.T @ Df)
             self._eps2 = TIKHONOV * float(np.mean(G2.diagonal())) or TIKHONOV
             G2 = G2 + self._eps2 * sp.identity(nf, format="csc")
             self._B2 = sp.csr_matrix(Df.T @ Dc)
+            self.matrices = (G1, G2)
+            t1 = time.perf_counter()
             self._lu1 = _factor(G1, "step 1 (similarity)")
             self._lu2 = _factor(G2, "step 2 (scale adjustment)")
+            t2 = time.perf_counter()
+        else:
+            self.matrices = ()
+            t1 = t2 = time.perf_counter()
 
         # --- free components: neighbours in the anchored part -----------------------------------
         loose = np.flatnonzero(~anchored)
@@ -326,6 +347,7 @@ class ARAPDeformer:
             self._loose_ngroups = comps.size
             self._loose_pair_group = group.ravel()
             self._loose_pair_vertex = pairs[:, 1]
+        self.timings = {"build": (t1 - t0) + (time.perf_counter() - t2), "factor": t2 - t1}
 
     @staticmethod
     def _index_array(arr, n: int, what: str, width):
@@ -376,11 +398,10 @@ class ARAPDeformer:
         if nf:
             cp, cq, z = _similarity(self._Pc[self.constrained], q[:, 0] + 1j * q[:, 1])
             tgt = cq[0] + z[0] * (self._Pc[f] - cp[0])
-            rhs = -(self._B1 @ np.concatenate([q[:, 0], q[:, 1]]))
-            rhs += self._eps1 * np.concatenate([tgt.real, tgt.imag])
+            rhs = self._eps1 * tgt - self._B1 @ (q[:, 0] + 1j * q[:, 1])
             if self._link_rhs1 is not None:
                 rhs += self._link_rhs1
-            x = self._lu1.solve(rhs)
+            x = self._lu1.solve(np.concatenate([rhs.real, rhs.imag]))
             out[f, 0] = x[:nf]
             out[f, 1] = x[nf:]
         return out
@@ -390,19 +411,15 @@ class ARAPDeformer:
         out = inter.copy()
         if not nf:
             return out
-        Fa = self._faces
-        P = self._Pc
         Q = inter[:, 0] + 1j * inter[:, 1]
-        p3, q3 = P[Fa], Q[Fa]
-        pc = p3 - p3.mean(axis=1, keepdims=True)
-        qc = q3 - q3.mean(axis=1, keepdims=True)
-        zt = np.sum(np.conj(pc) * qc, axis=1)
+        # sum conj(p_c) q_c == sum conj(p_c) q because the centred rest coordinates sum to 0
+        zt = np.einsum("ij,ij->i", np.conj(self._rest_centred), Q[self._faces])
         az = np.abs(zt)
         tiny = 1e-30 + 1e-24 * (az.max(initial=0.0))
-        rot = np.where(az > tiny, zt / np.where(az > tiny, az, 1.0), 1.0 + 0j)
-        ea, eb = self._edge_a, self._edge_b
-        R = np.concatenate([rot, rot, rot, np.ones(ea.size - self._n_tri_edges)])
-        tgt = R * (P[eb] - P[ea])
+        ok = az > tiny
+        rot = np.ones_like(zt)
+        rot[ok] = zt[ok] / az[ok]
+        tgt = np.concatenate([np.tile(rot, 3) * self._rest_edges[: self._n_tri_edges], self._link_edges])
         rhs = self._W2 @ np.stack([tgt.real, tgt.imag], axis=1)
         rhs -= self._B2 @ q
         rhs += self._eps2 * inter[f]
