@@ -1,0 +1,99 @@
+"""Background plate: the drawing with the character cut out and the hole filled from its surroundings.
+
+The method cuts the character out of the image and inpaints where it was, so that the animated
+character can play in front of its own drawing's background. The mask is dilated a few pixels (the
+anti-aliased outline and pencil strokes around it belong to the character), then the hole is filled
+with OpenImageIO's push-pull hole filling (``ImageBufAlgo.fillholes_pushpull``: a pyramid of
+alpha-weighted downsamplings, pulled back up; Gortler et al. 1996's push-pull). scikit-image's
+biharmonic inpainting (``method="biharmonic"``) is offered for comparison; ``bench/bench_texture.py``
+measures both (time, and error on a hole cut in known background).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from charanim_usd.errors import ImageError
+
+__all__ = ["make_plate", "hole_mask"]
+
+
+def hole_mask(mask: np.ndarray, dilate: int = 3) -> np.ndarray:
+    """The character's mask (H, W) bool dilated by ``dilate`` pixels (8-connected): the plate's hole."""
+    mask = np.asarray(mask, dtype=bool)
+    if dilate <= 0:
+        return mask.copy()
+    return ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=int(dilate))
+
+
+def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str = "pushpull"
+               ) -> np.ndarray:
+    """The image with the character removed and the hole filled from around it.
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        The drawing (values in [0, 1]); an alpha channel, if any, is filled like the colours.
+    mask : (H, W) bool
+        The character's silhouette.
+    dilate : int
+        Pixels the mask is grown by before filling.
+    method : {"pushpull", "biharmonic"}
+        OpenImageIO push-pull (fast, smooth) or scikit-image biharmonic inpainting.
+
+    Returns
+    -------
+    (H, W, C) float32
+        Equal to ``image`` outside the dilated mask; filled inside.
+
+    Raises
+    ------
+    ImageError
+        A mask that does not match the image, an empty mask, or a mask (dilated) covering the whole
+        image (nothing to fill from).
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    mask = np.asarray(mask, dtype=bool)
+    if img.ndim != 3 or mask.shape != img.shape[:2]:
+        raise ImageError(f"plate: mask shape {mask.shape} does not match image shape {img.shape}")
+    if not mask.any():
+        raise ImageError("plate: the mask is empty")
+    hole = hole_mask(mask, dilate)
+    if hole.all():
+        raise ImageError("plate: the (dilated) mask covers the whole image; no background to fill from")
+    if method == "pushpull":
+        filled = _pushpull(img, hole)
+    elif method == "biharmonic":
+        from skimage.restoration import inpaint_biharmonic
+
+        filled = inpaint_biharmonic(img.astype(np.float64), hole, channel_axis=-1).astype(np.float32)
+    else:
+        raise ImageError(f"plate: unknown method {method!r} (pushpull or biharmonic)")
+    lo = img[~hole].min(axis=0)
+    hi = img[~hole].max(axis=0)
+    plate = img.copy()
+    plate[hole] = np.clip(filled[hole], lo, hi)
+    return plate
+
+
+def _pushpull(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    h, w, c = img.shape
+    rgba = np.empty((h, w, c + 1), dtype=np.float32)
+    keep = (~hole).astype(np.float32)[:, :, None]
+    rgba[:, :, :c] = img * keep  # push-pull expects associated (premultiplied) colours
+    rgba[:, :, c] = keep[:, :, 0]
+    spec = oiio.ImageSpec(w, h, c + 1, oiio.FLOAT)
+    spec.alpha_channel = c
+    src = oiio.ImageBuf(spec)
+    src.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, c + 1), rgba)
+    dst = oiio.ImageBuf()
+    if not oiio.ImageBufAlgo.fillholes_pushpull(dst, src):
+        raise ImageError(f"plate: hole filling failed: {oiio.geterror()}")
+    out = dst.get_pixels(oiio.FLOAT)
+    alpha = np.maximum(out[:, :, c:c + 1], 1e-12)
+    return out[:, :, :c] / alpha
