@@ -1,0 +1,580 @@
+"""Landmarks on a closed outline: head top, hand tips, feet, crotch, armpits, shoulders, neck sides.
+
+Used on both loops of "Animating Character Images in 3D Space": the silhouette loop S of the
+template (guided by its skeleton) and the contour loop C of the drawing (guided by 2D joint
+annotations, or located through the alignment of :mod:`charanim_usd.fit.correspondence`). The same
+definitions are applied to both loops so that the landmarks correspond.
+
+Sides are SCREEN sides: ``screen_left_*`` is the part of the outline with the smaller x in front
+view space (x to screen right, y up). A character facing the viewer has its own left hand on the
+screen right; joint names give the character's side (``LeftHand``), and :func:`screen_roles` turns
+them into screen sides from the joints' x positions, so the loop landmarks never depend on which way
+the character faces.
+
+Definitions (loops are counter-clockwise, y up; listed in their order along the loop from the head
+top, :data:`LANDMARK_ORDER`):
+
+- ``head_top``: highest point above the head joint (within 0.15 bbox heights of it horizontally);
+  without joints the highest point of the loop.
+- ``screen_*_hand``: the point farthest along the forearm direction (elbow -> hand) within 1.2 forearm
+  lengths of the hand joint; without joints the leftmost / rightmost point.
+- ``screen_*_foot``: the lowest outer point (largest ``-y + 0.3 * outward x``) within 0.6 shin lengths of
+  the foot or toe joint; without joints the same extremum over that screen half.
+- ``crotch``: the highest point of the loop between the two feet (the arc that avoids the head).
+- ``screen_*_armpit``: on the arc between the hand tip and the foot of that side, the point nearest to
+  the shoulder joint below it; without joints the deepest point of the arc inside its chord.
+- ``screen_*_shoulder``: on the arc between the head top and the hand tip, the lowest crossing of the
+  vertical line through the shoulder joint (without joints: through the armpit) above it.
+- ``screen_*_neck``: on the arc between the head top and the shoulder, the point nearest to the neck
+  joint; without a neck joint the deepest point of the arc inside its chord.
+
+Landmarks with a direction (all but the shoulders) are then moved to the local maximum of
+``dot(point, direction)`` within 1.5 % of the perimeter, so that both loops use the same extremal
+characterization (see :attr:`Landmark.direction`).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from charanim_usd.errors import CorrespondenceError
+
+__all__ = [
+    "ROLES",
+    "LANDMARK_ORDER",
+    "Landmark",
+    "joint_roles",
+    "screen_roles",
+    "find_landmarks",
+    "skeleton_landmarks",
+    "refine_extremal",
+    "cyclic_order_keep",
+]
+
+log = logging.getLogger(__name__)
+
+_SIDED = ("shoulder", "elbow", "hand", "upleg", "knee", "foot", "toe")
+#: Character-side joint roles: central ones and ``left_*`` / ``right_*`` of the sided ones.
+#: ``shoulder`` is the shoulder JOINT (root of the upper arm), not the clavicle.
+ROLES: tuple[str, ...] = ("head_top", "head", "neck", "chest", "pelvis") + tuple(
+    f"{side}_{r}" for side in ("left", "right") for r in _SIDED
+)
+
+#: Landmark names in counter-clockwise loop order, starting at the head top.
+LANDMARK_ORDER: tuple[str, ...] = (
+    "head_top",
+    "screen_left_neck",
+    "screen_left_shoulder",
+    "screen_left_hand",
+    "screen_left_armpit",
+    "screen_left_foot",
+    "crotch",
+    "screen_right_foot",
+    "screen_right_armpit",
+    "screen_right_hand",
+    "screen_right_shoulder",
+    "screen_right_neck",
+)
+
+
+@dataclass
+class Landmark:
+    """One landmark found on a loop.
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`LANDMARK_ORDER`.
+    index : int
+        Position in the loop (row of the loop's (n, 2) points).
+    direction : (2,) ndarray of float or None
+        Unit vector such that the landmark is a local maximum of ``dot(point, direction)`` along the
+        loop (None when it is not an extremal landmark, e.g. the shoulder tops).
+    """
+
+    name: str
+    index: int
+    direction: np.ndarray | None
+
+
+# ----------------------------------------------------------------------------- joint names
+
+_VOCAB = ("hand", "foot", "shldr", "forearm", "thigh", "shin", "collar", "toe", "hip", "shoulder",
+          "elbow", "knee", "wrist", "ankle", "uparm", "foream", "fingers", "thumb", "index", "buttock")
+_DROP = {"skeleton", "joint", "jnt", "mixamorig", "bip", "def", "bone", "end", "site"}
+_HEAD_TOP = {"headtop", "headend", "headsite", "headtopend", "head"}  # 'head' only when flagged 'end'
+
+
+def _tokens(name: str) -> list[str]:
+    base = re.split(r"[:/|]", name)[-1]
+    out: list[str] = []
+    for part in re.split(r"[^A-Za-z0-9]+", base):
+        for t in re.findall(r"[A-Z]+(?=[A-Z][a-z]|\d|$)|[A-Z]?[a-z]+|[A-Z]+|\d+", part):
+            t = t.lower()
+            if len(t) > 1 and t[0] in "lr" and t[1:] in _VOCAB:
+                out += [t[0], t[1:]]
+            else:
+                out.append(t)
+    return out
+
+
+def _parse(name: str) -> tuple[str | None, str, bool]:
+    """(character side 'left'/'right'/None, body word, is an end/site joint) of a joint name."""
+    toks = _tokens(name)
+    side = None
+    body = []
+    for t in toks:
+        if t in ("left", "l") and side is None:
+            side = "left"
+        elif t in ("right", "r") and side is None:
+            side = "right"
+        elif t.isdigit():
+            continue
+        elif t not in _DROP:
+            body.append(t)
+    is_end = any(t in ("end", "site") for t in toks)
+    return side, "".join(body), is_end
+
+
+_UPPERARM = {"arm", "uparm", "upperarm", "shldr", "humerus"}
+_ELBOW = {"elbow", "forearm", "lowarm", "lowerarm"}
+_HAND = {"hand", "wrist"}
+_UPLEG = {"upleg", "upperleg", "thigh", "hip", "femur"}
+_KNEE = {"knee", "leg", "lowleg", "lowerleg", "shin", "calf"}
+_FOOT = {"foot", "ankle"}
+
+
+def _depths(parents: np.ndarray) -> np.ndarray:
+    J = parents.shape[0]
+    depth = np.full(J, -1, dtype=np.int64)
+    for j in range(J):
+        chain = []
+        k = j
+        while k >= 0 and depth[k] < 0 and len(chain) <= J:
+            chain.append(k)
+            k = int(parents[k])
+        d = depth[k] if k >= 0 else -1
+        for c in reversed(chain):
+            d += 1
+            depth[c] = d
+    return depth
+
+
+def joint_roles(joint_names: Sequence[str], parents) -> dict[str, int]:
+    """Identify joint roles from joint names.
+
+    Covers CMU/cgspeed (``Head``, ``LeftArm``, ``LeftForeArm``, ``LeftHand``, ``LeftUpLeg``, ``LeftLeg``,
+    ``LeftFoot``, ``LeftToeBase``), Daz-style CMU (``LeftCollar``/``LeftShoulder``/``LeftElbow``,
+    ``lhand``, ``LeftHip``, ``LeftAnkle``, ``lShldr``, ``lThigh``...), Mixamo and any ``prefix:``
+    (``mixamorig:LeftHand``, ``Beta:Head``), CesiumMan/RiggedFigure (``arm_joint_L_1..3``,
+    ``leg_joint_L_1..5``, ``neck_joint_1..2``: chains numbered from the root) and MakeHuman
+    (``upperarm01.L``, ``lowerarm01.L``, ``wrist.L``, ``upperleg01.L``, ``foot.L``, ``head``).
+
+    Parameters
+    ----------
+    joint_names : sequence of str, length J
+        Joint names (last path token or full paths).
+    parents : (J,) array_like of int
+        Parent index of each joint, -1 for roots.
+
+    Returns
+    -------
+    dict of str -> int
+        Role (see :data:`ROLES`; CHARACTER sides, from the names) -> joint index. Roles that cannot
+        be identified are absent.
+
+    Raises
+    ------
+    CorrespondenceError
+        ``parents`` does not have one entry per joint.
+    """
+    names = [str(n) for n in joint_names]
+    par = np.asarray(parents, dtype=np.int64).reshape(-1)
+    if par.shape[0] != len(names):
+        raise CorrespondenceError(f"{len(names)} joint names but {par.shape[0]} parents")
+    depth = _depths(par)
+    parsed = [_parse(n) for n in names]
+    roles: dict[str, int] = {}
+
+    def rootmost(cands):
+        return min(cands, key=lambda j: (depth[j], j)) if cands else None
+
+    def deepest(cands):
+        return max(cands, key=lambda j: (depth[j], -j)) if cands else None
+
+    def pick(role, cands):
+        j = rootmost(cands)
+        if j is not None and role not in roles:
+            roles[role] = j
+
+    central = [j for j, (s, _, _) in enumerate(parsed) if s is None]
+    head_top = [j for j in range(len(names)) if parsed[j][1] in ("headtop", "headtopend", "headend")
+                or (parsed[j][1] == "head" and parsed[j][2])]
+    pick("head_top", head_top)
+    pick("head", [j for j in central if parsed[j][1] == "head" and not parsed[j][2]])
+    necks = [j for j in central if "neck" in parsed[j][1]]
+    pick("neck", necks)
+    if "head" not in roles and len(necks) > 1:  # neck chain without a head joint (CesiumMan)
+        roles["head"] = deepest(necks)
+    pick("chest", [j for j in central if parsed[j][1] in ("chest", "spine2", "chest2", "upperchest")])
+    pick("pelvis", [j for j in central if parsed[j][1] in ("hips", "hip", "pelvis", "root")])
+
+    for side in ("left", "right"):
+        mine = [j for j, (s, _, _) in enumerate(parsed) if s == side]
+        bodies = {}
+        for j in mine:
+            bodies.setdefault(parsed[j][1], []).append(j)
+        for word, slots in (("arm", ("shoulder", "elbow", "hand")), ("leg", ("upleg", "knee", "foot", "toe"))):
+            chain = sorted(bodies.get(word, []), key=lambda j: (depth[j], j))
+            if len(chain) >= 3:  # a numbered chain of identical names: position along it is the role
+                for slot, j in zip(slots, chain):
+                    roles.setdefault(f"{side}_{slot}", j)
+        hands = [j for j in mine if parsed[j][1] == "hand"] or [j for j in mine if parsed[j][1] == "wrist"]
+        pick(f"{side}_hand", hands)
+        pick(f"{side}_elbow", [j for j in mine if parsed[j][1] in _ELBOW])
+        upper = [j for j in mine if parsed[j][1] in _UPPERARM]
+        if not upper:
+            upper = [j for j in mine if parsed[j][1] == "shoulder"]
+        pick(f"{side}_shoulder", upper)
+        pick(f"{side}_upleg", [j for j in mine if parsed[j][1] in _UPLEG])
+        pick(f"{side}_knee", [j for j in mine if parsed[j][1] in _KNEE])
+        feet = [j for j in mine if parsed[j][1] == "foot"] or [j for j in mine if parsed[j][1] == "ankle"]
+        pick(f"{side}_foot", feet)
+        pick(f"{side}_toe", [j for j in mine if parsed[j][1].startswith("toe")])
+    return roles
+
+
+def screen_roles(roles: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Turn character-side role positions into screen-side ones.
+
+    Parameters
+    ----------
+    roles : mapping of str -> (2,) array_like
+        Character-side roles (:data:`ROLES`) -> front-view position (x screen right, y up).
+
+    Returns
+    -------
+    dict of str -> (2,) ndarray
+        Central roles unchanged; ``screen_left_<r>`` / ``screen_right_<r>`` for the sided ones. An arm's
+        (leg's) screen side is decided by the x of its shoulder (upper leg) joint, else of its hand
+        (foot): the smaller x is screen left. A limb present on one side only is placed by comparing
+        its x with the mean x of all the given joints.
+    """
+    pos = {k: np.asarray(v, dtype=np.float64).reshape(2) for k, v in roles.items()}
+    out = {k: v for k, v in pos.items() if k in ("head_top", "head", "neck", "chest", "pelvis")}
+    centre_x = float(np.mean([v[0] for v in pos.values()])) if pos else 0.0
+    for limb, keys in (("arm", ("shoulder", "elbow", "hand")), ("leg", ("upleg", "knee", "foot", "toe"))):
+        ref = {}
+        for side in ("left", "right"):
+            order = ("shoulder", "hand", "elbow") if limb == "arm" else ("upleg", "foot", "knee", "toe")
+            for k in order:
+                if f"{side}_{k}" in pos:
+                    ref[side] = pos[f"{side}_{k}"][0]
+                    break
+        if "left" in ref and "right" in ref:
+            left_is_screen_left = ref["left"] <= ref["right"]
+            mapping = {"left": "screen_left" if left_is_screen_left else "screen_right",
+                       "right": "screen_right" if left_is_screen_left else "screen_left"}
+        else:
+            mapping = {s: ("screen_left" if x < centre_x else "screen_right") for s, x in ref.items()}
+        for side, scr in mapping.items():
+            for k in keys:
+                if f"{side}_{k}" in pos:
+                    out[f"{scr}_{k}"] = pos[f"{side}_{k}"]
+    return out
+
+
+# ----------------------------------------------------------------------------- loop geometry
+
+def _arc(n: int, a: int, b: int) -> np.ndarray:
+    """Loop indices from a to b (both included) walking forward."""
+    return (a + np.arange((b - a) % n + 1)) % n
+
+
+def _deepest_inside_chord(loop: np.ndarray, arc: np.ndarray) -> int:
+    """Point of an arc farthest on the interior side (left, for a CCW loop) of its chord."""
+    a, b = loop[arc[0]], loop[arc[-1]]
+    d = b - a
+    nrm = np.linalg.norm(d)
+    if arc.size < 3 or nrm == 0:
+        return int(arc[arc.size // 2])
+    left = (d[0] * (loop[arc, 1] - a[1]) - d[1] * (loop[arc, 0] - a[0])) / nrm
+    inner = arc[1:-1]
+    return int(inner[np.argmax(left[1:-1])])
+
+
+def refine_extremal(loop, index: int, direction, window: int) -> int:
+    """Move a loop position to the local maximum of ``dot(point, direction)`` nearby.
+
+    Parameters
+    ----------
+    loop : (n, 2) array_like of float
+        Closed loop.
+    index : int
+        Starting position.
+    direction : (2,) array_like of float
+        Direction of the extremum.
+    window : int
+        Half-width of the search window in loop positions.
+
+    Returns
+    -------
+    int
+        The position of the maximum within ``index +- window``; ``index`` itself when that maximum
+        lies at the window's border (no local extremum inside: the characterization does not hold
+        there).
+    """
+    loop = np.asarray(loop, dtype=np.float64)
+    n = loop.shape[0]
+    w = int(min(max(window, 1), (n - 1) // 2))
+    idx = (index + np.arange(-w, w + 1)) % n
+    score = loop[idx] @ np.asarray(direction, dtype=np.float64)
+    k = int(np.argmax(score))
+    border = max(1, w // 8)
+    if k < border or k > 2 * w - border:
+        return int(index)
+    return int(idx[k])
+
+
+def _signed_area(loop: np.ndarray) -> float:
+    x, y = loop[:, 0], loop[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v)
+    return v / n if n > 0 else v
+
+
+def cyclic_order_keep(values: np.ndarray, period: float) -> np.ndarray:
+    """Largest subset of a sequence that is strictly cyclically increasing, from its first element.
+
+    Parameters
+    ----------
+    values : (m,) array_like of float
+        Positions on a cycle of length ``period``, in their intended order.
+    period : float
+        Length of the cycle.
+
+    Returns
+    -------
+    keep : (m,) ndarray of bool
+        ``values[keep]`` winds around the cycle at most once and strictly increases from
+        ``values[0]`` (kept). Computed as a longest increasing subsequence of the offsets from
+        ``values[0]``.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    m = v.shape[0]
+    keep = np.zeros(m, dtype=bool)
+    if m == 0:
+        return keep
+    off = np.mod(v - v[0], period)
+    best = np.zeros(m, dtype=np.int64)  # length of the best chain ending at i (0: i unusable)
+    prev = np.full(m, -1, dtype=np.int64)
+    best[0] = 1
+    for i in range(1, m):
+        if not off[i] > 0:
+            continue
+        ok = np.flatnonzero((best[:i] > 0) & (off[:i] < off[i]))
+        k = int(ok[np.argmax(best[ok])])  # ok always holds 0
+        best[i], prev[i] = best[k] + 1, k
+    i = int(np.argmax(best))
+    while i >= 0:
+        keep[i] = True
+        i = int(prev[i])
+    return keep
+
+
+def find_landmarks(loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop") -> list[Landmark]:
+    """Find the landmarks of :data:`LANDMARK_ORDER` on a closed counter-clockwise loop.
+
+    Parameters
+    ----------
+    loop : (n, 2) array_like of float
+        Closed loop, counter-clockwise, y up (front view space or y-up pixels), n >= 24.
+    joints : mapping of str -> (2,) array_like, optional
+        SCREEN-side joint roles (see :func:`screen_roles`) -> positions in the loop's frame. Each
+        landmark uses the joints it needs when present and falls back to geometry otherwise (module
+        docstring).
+    what : str
+        Name of the loop in error and log messages.
+
+    Returns
+    -------
+    list of Landmark
+        In loop order starting from ``head_top``, strictly cyclically increasing positions; a
+        landmark that would break that order is dropped with a logged warning.
+
+    Raises
+    ------
+    CorrespondenceError
+        The loop is not (n, 2) finite with n >= 24, or is clockwise.
+    """
+    loop = np.asarray(loop, dtype=np.float64)
+    if loop.ndim != 2 or loop.shape[1] != 2 or loop.shape[0] < 24 or not np.all(np.isfinite(loop)):
+        raise CorrespondenceError(f"{what}: landmarks need a finite (n, 2) loop with n >= 24, got shape {loop.shape}")
+    if _signed_area(loop) <= 0:
+        raise CorrespondenceError(f"{what}: loop is clockwise (or degenerate); landmarks need a counter-clockwise loop")
+    n = loop.shape[0]
+    J = {k: np.asarray(v, dtype=np.float64).reshape(2) for k, v in (joints or {}).items()}
+    lo, hi = loop.min(axis=0), loop.max(axis=0)
+    height = float(hi[1] - lo[1]) or float(hi[0] - lo[0])
+    cx = 0.5 * float(lo[0] + hi[0])
+    seg = np.linalg.norm(np.roll(loop, -1, axis=0) - loop, axis=1)
+    per_pt = seg.sum() / n
+    refine_w = max(2, int(round(0.015 * seg.sum() / per_pt)))
+    x, y = loop[:, 0], loop[:, 1]
+    found: dict[str, Landmark] = {}
+    sides = (("screen_left", -1.0), ("screen_right", 1.0))
+
+    def near(center, radius):
+        return np.flatnonzero(np.linalg.norm(loop - center, axis=1) <= radius)
+
+    # head top
+    d_up = np.array([0.0, 1.0])
+    head = J.get("head_top", J.get("head", J.get("neck")))
+    cand = np.array([], dtype=np.int64)
+    if head is not None:
+        cand = np.flatnonzero((np.abs(x - head[0]) < 0.15 * height) & (y > head[1]))
+    i_head = int(cand[np.argmax(y[cand])]) if cand.size else int(np.argmax(y))
+    found["head_top"] = Landmark("head_top", i_head, d_up)
+
+    # hand tips and feet
+    for side, s in sides:
+        hand, elbow = J.get(f"{side}_hand"), J.get(f"{side}_elbow")
+        if hand is not None:
+            d = _unit(hand - elbow) if elbow is not None and np.linalg.norm(hand - elbow) > 0 else np.array([s, 0.0])
+            radius = 1.2 * np.linalg.norm(hand - elbow) if elbow is not None else 0.15 * height
+            cand = near(hand, max(radius, 1e-12))
+            if cand.size == 0:
+                cand = np.argsort(np.linalg.norm(loop - hand, axis=1))[:5]
+            i = int(cand[np.argmax((loop[cand] - hand) @ d)])
+        else:
+            d = np.array([s, 0.0])
+            i = int(np.argmax(s * x))
+        found[f"{side}_hand"] = Landmark(f"{side}_hand", i, d)
+
+        d = _unit([0.3 * s, -1.0])
+        foot, toe, knee = J.get(f"{side}_foot"), J.get(f"{side}_toe"), J.get(f"{side}_knee")
+        if foot is not None or toe is not None:
+            ref = foot if foot is not None else toe
+            radius = 0.6 * np.linalg.norm(ref - knee) if knee is not None else 0.12 * height
+            radius = max(radius, 0.05 * height)
+            cand = near(ref, radius)
+            if toe is not None:
+                cand = np.union1d(cand, near(toe, radius))
+            if cand.size == 0:
+                cand = np.argsort(np.linalg.norm(loop - ref, axis=1))[:5]
+        else:
+            cand = np.flatnonzero(s * (x - cx) > 0)
+            if cand.size == 0:
+                cand = np.arange(n)
+        i = int(cand[np.argmax(loop[cand] @ d)])
+        found[f"{side}_foot"] = Landmark(f"{side}_foot", i, d)
+
+    # crotch: highest point between the feet (arc screen-left foot -> screen-right foot, CCW)
+    arc = _arc(n, found["screen_left_foot"].index, found["screen_right_foot"].index)
+    if arc.size >= 3:
+        inner = arc[1:-1]
+        found["crotch"] = Landmark("crotch", int(inner[np.argmax(y[inner])]), d_up)
+
+    # armpits
+    for side, s in sides:
+        ih, ifoot = found[f"{side}_hand"].index, found[f"{side}_foot"].index
+        arc = _arc(n, ih, ifoot) if s < 0 else _arc(n, ifoot, ih)
+        if arc.size < 3:
+            continue
+        sh = J.get(f"{side}_shoulder")
+        inner = arc[1:-1]
+        cand = inner[y[inner] < sh[1]] if sh is not None else inner[:0]
+        if cand.size:
+            i = int(cand[np.argmin(np.linalg.norm(loop[cand] - sh, axis=1))])
+        else:
+            i = _deepest_inside_chord(loop, arc)
+        found[f"{side}_armpit"] = Landmark(f"{side}_armpit", i, _unit([-s, 1.0]))
+
+    # shoulders: lowest crossing, above the reference, of the vertical through the shoulder joint
+    for side, s in sides:
+        ih = found[f"{side}_hand"].index
+        arc = _arc(n, i_head, ih) if s < 0 else _arc(n, ih, i_head)
+        if arc.size < 3:
+            continue
+        sh = J.get(f"{side}_shoulder")
+        if sh is not None:
+            xs, ys = sh
+        elif f"{side}_armpit" in found:
+            xs, ys = loop[found[f"{side}_armpit"].index]
+        else:
+            continue
+        f = x[arc] - xs
+        cross = np.flatnonzero((np.sign(f[:-1]) != np.sign(f[1:])) | (f[:-1] == 0))
+        cross = cross[y[arc[cross]] >= ys]
+        if cross.size:
+            k = cross[np.argmin(y[arc[cross]])]
+            i = int(arc[k] if abs(f[k]) <= abs(f[k + 1]) else arc[k + 1])
+        else:
+            i = int(arc[np.argmin(np.abs(f) + 1e9 * (y[arc] < ys))])
+        found[f"{side}_shoulder"] = Landmark(f"{side}_shoulder", i, None)
+
+    # neck sides
+    for side, s in sides:
+        if f"{side}_shoulder" not in found:
+            continue
+        ish = found[f"{side}_shoulder"].index
+        arc = _arc(n, i_head, ish) if s < 0 else _arc(n, ish, i_head)
+        if arc.size < 3:
+            continue
+        inner = arc[1:-1]
+        neck = J.get("neck")
+        if neck is not None:
+            i = int(inner[np.argmin(np.linalg.norm(loop[inner] - neck, axis=1))])
+        else:
+            i = _deepest_inside_chord(loop, arc)
+        found[f"{side}_neck"] = Landmark(f"{side}_neck", i, np.array([-s, 0.0]))
+
+    for lm in found.values():
+        if lm.direction is not None:
+            lm.index = refine_extremal(loop, lm.index, lm.direction, refine_w)
+
+    ordered = [found[k] for k in LANDMARK_ORDER if k in found]
+    idx = np.array([lm.index for lm in ordered], dtype=np.float64)
+    keep = cyclic_order_keep(idx, float(n))
+    for lm, k in zip(ordered, keep):
+        if not k:
+            log.warning("%s: landmark %s at position %d breaks the loop order; dropped", what, lm.name, lm.index)
+    return [lm for lm, k in zip(ordered, keep) if k]
+
+
+def skeleton_landmarks(loop, joints_xy, joint_names: Sequence[str], parents, *, what: str = "silhouette") -> list[Landmark]:
+    """Landmarks of a silhouette loop guided by the template's skeleton.
+
+    Parameters
+    ----------
+    loop : (n, 2) array_like of float
+        Silhouette loop positions in front view space, counter-clockwise.
+    joints_xy : (J, 2) array_like of float
+        Front-view positions of the joints.
+    joint_names : sequence of str, length J
+    parents : (J,) array_like of int
+
+    Returns
+    -------
+    list of Landmark
+        See :func:`find_landmarks`.
+
+    Raises
+    ------
+    CorrespondenceError
+        Shapes disagree, or the loop is unusable.
+    """
+    xy = np.asarray(joints_xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] != len(joint_names):
+        raise CorrespondenceError(f"joints_xy must be ({len(joint_names)}, 2), got shape {xy.shape}")
+    roles = joint_roles(joint_names, parents)
+    return find_landmarks(loop, screen_roles({r: xy[j] for r, j in roles.items()}), what=what)
