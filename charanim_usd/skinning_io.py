@@ -99,6 +99,7 @@ class AnimationData:
     to_skeleton: np.ndarray
     time_samples: list
     _query: object = field(default=None, repr=False, compare=False)
+    _stage: object = field(default=None, repr=False, compare=False)  # keeps the stage (and prims) alive
 
     def components(self, time):
         """Translations (A,3), rotations (A,4) as (w, x, y, z), scales (A,3) at ``time``, float64.
@@ -222,6 +223,7 @@ class SkeletonData:
     animation: AnimationData | None
     meshes: list
     _prim: object = field(default=None, repr=False, compare=False)
+    _stage: object = field(default=None, repr=False, compare=False)  # keeps the stage (and prims) alive
 
     @property
     def joint_names(self) -> list:
@@ -363,6 +365,7 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
             to_skeleton=to_skel,
             time_samples=[float(t) for t in anim_query.GetJointTransformTimeSamples()],
             _query=anim_query,
+            _stage=prim.GetStage(),
         )
 
     meshes = [_read_skinned_mesh(q, joints, file) for q in binding.GetSkinningTargets()]
@@ -376,6 +379,7 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
         animation=animation,
         meshes=meshes,
         _prim=prim,
+        _stage=prim.GetStage(),
     )
 
 
@@ -433,7 +437,12 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
             raise TemplateError(f"{where}: jointIndices value {idx[p, i]} is out of range for {len(skel_joints)} joints")
 
     geom_bind = np.array(query.GetGeomBindTransform(_EARLIEST))
-    time_varying = bool(query.GetTimeSamples())
+    # (SkinningQuery.GetTimeSamples throws on a mesh without geomBindTransform: ask the attributes)
+    api = UsdSkel.BindingAPI(prim)
+    time_varying = any(
+        attr and attr.HasAuthoredValue() and attr.ValueMightBeTimeVarying()
+        for attr in (api.GetJointIndicesAttr(), api.GetJointWeightsAttr(), api.GetGeomBindTransformAttr())
+    )
     return SkinnedMeshData(
         path=str(prim.GetPath()),
         points=points,
