@@ -8,7 +8,8 @@ over every frame by:
 - ``UsdSkel.SkinPointsLBS`` with the skinning matrices of each frame, serial (the Python default)
   and ``inSerial=False`` (work-stealing threads), the baseline.
 
-Prints million point-frames per second (points x frames / seconds), the median of ``--repeat`` runs,
+Prints million point-frames per second (points x frames / seconds), best and median of ``--repeat``
+round-robin runs,
 and the largest deviation between the two results (they must agree to float precision).
 
 Usage: ``/work/venv/bin/python bench/bench_lbs.py [--points 50000] [--joints 60] [--frames 100]``
@@ -44,16 +45,6 @@ def _random_rig(n_points, n_joints, n_influences, n_frames, seed=0):
     return points, indices, weights, geom_bind, bind, skel
 
 
-def _median_time(fn, repeat):
-    times = []
-    result = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=50_000)
@@ -72,8 +63,6 @@ def main(argv=None) -> int:
         return LinearBlendSkinner(points, indices, weights, geom_bind, bind).solve(skel)
 
     skinner = LinearBlendSkinner(points, indices, weights, geom_bind, bind)
-    t_ours, ours = _median_time(lambda: skinner.solve(skel), args.repeat)
-    t_ours_setup, _ = _median_time(ours_with_setup, args.repeat)
 
     # UsdSkel inputs, converted once outside the timing (as a pipeline would hold them)
     skinning = np.linalg.inv(bind)[None] @ skel
@@ -92,22 +81,34 @@ def main(argv=None) -> int:
             out.append(pts)
         return out
 
-    t_serial, pxr_pts = _median_time(lambda: usdskel(True), args.repeat)
-    t_par, _ = _median_time(lambda: usdskel(False), args.repeat)
+    methods = [
+        ("UsdSkel.SkinPointsLBS serial (default)   [baseline]", lambda: usdskel(True)),
+        ("UsdSkel.SkinPointsLBS inSerial=False", lambda: usdskel(False)),
+        ("LinearBlendSkinner.solve, all frames", lambda: skinner.solve(skel)),
+        ("LinearBlendSkinner constructor + solve", ours_with_setup),
+    ]
+    # round robin, so that load from other processes hits every method alike
+    times = {name: [] for name, _ in methods}
+    results = {}
+    for _ in range(args.repeat):
+        for name, fn in methods:
+            results[name] = None  # free the previous result before timing the next run
+            t0 = time.perf_counter()
+            results[name] = fn()
+            times[name].append(time.perf_counter() - t0)
+    ours = results[methods[2][0]]
+    pxr_pts = results[methods[0][0]]
     dev = max(float(np.abs(np.asarray(pxr_pts[f]) - ours[f]).max()) for f in range(args.frames))
+    t_base = min(times[methods[0][0]])
 
     print(
         f"{args.points} points, {args.joints} joints, {args.influences} influences, {args.frames} frames "
-        f"(median of {args.repeat}); million point-frames/s:"
+        f"(best and median of {args.repeat}, round robin); million point-frames/s:"
     )
-    rows = [
-        ("UsdSkel.SkinPointsLBS serial (default)   [baseline]", t_serial),
-        ("UsdSkel.SkinPointsLBS inSerial=False", t_par),
-        ("LinearBlendSkinner.solve, all frames", t_ours),
-        ("LinearBlendSkinner constructor + solve", t_ours_setup),
-    ]
-    for name, t in rows:
-        print(f"  {name:<52s} {work / t:8.1f}   ({t * 1e3:7.1f} ms, x{t_serial / t:4.2f} vs baseline)")
+    for name, _ in methods:
+        best, med = min(times[name]), statistics.median(times[name])
+        print(f"  {name:<52s} best {work / best:7.1f}  median {work / med:7.1f}   "
+              f"({best * 1e3:6.1f} ms, x{t_base / best:4.2f} vs baseline)")
     print(f"  largest |ours - UsdSkel| = {dev:.3g} (points ~N(0,1); float32 in UsdSkel)")
     return 0
 
