@@ -286,10 +286,10 @@ def test_stage_space_conversion(realdata):
     rc = up_axis_rotation("Z")
     np.testing.assert_allclose(rc @ [0, 0, 1], [0, 1, 0])
     expected = m.world_positions() * 2.0 @ rc.T
-    np.testing.assert_allclose(sk.world[..., 3, :3], expected, atol=1e-9)
+    np.testing.assert_allclose(sk.world_transforms()[..., 3, :3], expected, atol=1e-9)
     np.testing.assert_allclose(sk.bind[:, 3, :3], 2.0 * m.rest_world_transforms()[:, 3, :3] @ rc.T, atol=1e-9)
     # Y is now up: the head is above the feet
-    pos = sk.world[0, :, 3, :3]
+    pos = sk.world_transforms()[0, :, 3, :3]
     assert pos[m.joint_names.index("head"), 1] > pos[m.joint_names.index("foot.R"), 1]
     with pytest.raises(ValueError):
         to_stage_space(m, up_axis="x")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
-from charanim_usd.anim.bvh import parse_bvh, quat_to_matrix, read_bvh, up_axis_rotation
+from charanim_usd.anim.bvh import parse_bvh, quat_to_matrix, read_bvh, to_stage_space, up_axis_rotation
 from charanim_usd.anim.skel_writer import (
     JOINT_NAMES_ATTR,
     bind_animation,
@@ -153,6 +153,8 @@ def test_every_real_file_matches_usdskel(realdata, tmp_path):
         err = np.abs(got[..., 3, :3] - expected[..., 3, :3]).max()
         assert err <= 1e-4 * height, (f.name, err, height)
         np.testing.assert_allclose(got[..., :3, :3], expected[..., :3, :3], atol=1e-5)
+        sk_world = to_stage_space(m, scale=s, up_axis=up).world_transforms()
+        assert np.abs(sk_world[..., 3, :3] - got[..., 3, :3]).max() <= 1e-4 * height
         # stage metadata
         assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
         assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.01)

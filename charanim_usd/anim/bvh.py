@@ -294,17 +294,28 @@ def euler_to_quat(angles_deg: np.ndarray, order: str) -> np.ndarray:
         Unit quaternions ``(w, x, y, z)``.
     """
     half = np.radians(np.asarray(angles_deg, dtype=np.float64)) * 0.5
-    c, s = np.cos(half), np.sin(half)
-    q = None
-    for k, axis in enumerate(order):
-        e = np.zeros(half.shape[:-1] + (4,))
-        e[..., 0] = c[..., k]
-        e[..., 1 + _AXES.index(axis)] = s[..., k]
-        q = e if q is None else quat_multiply(q, e)
-    if q is None:
-        q = np.zeros(half.shape[:-1] + (4,))
+    shape = half.shape[:-1]
+    if not order:
+        q = np.zeros(shape + (4,))
         q[..., 0] = 1.0
-    return q
+        return q
+    # contiguous component arrays; multiply by one elementary quaternion (c, s e_a) at a time:
+    # w' = w c - s v_a, v'_a = v_a c + s w, v'_b = v_b c + s v_d, v'_d = v_d c - s v_b ((a, b, d) cyclic)
+    c = [np.ascontiguousarray(np.cos(half[..., k])) for k in range(len(order))]
+    sn = [np.ascontiguousarray(np.sin(half[..., k])) for k in range(len(order))]
+    zero = np.zeros(shape)
+    a0 = _AXES.index(order[0])
+    w = c[0]
+    v = [zero, zero, zero]
+    v[a0] = sn[0]
+    for k in range(1, len(order)):
+        a = _AXES.index(order[k])
+        b, d = (a + 1) % 3, (a + 2) % 3
+        ck, sk = c[k], sn[k]
+        w, va, vb, vd = w * ck - sk * v[a], v[a] * ck + sk * w, v[b] * ck + sk * v[d], v[d] * ck - sk * v[b]
+        v = [None, None, None]
+        v[a], v[b], v[d] = va, vb, vd
+    return np.stack([w, v[0], v[1], v[2]], axis=-1)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -320,8 +331,8 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
         ``R`` with ``v' = R @ v`` (its transpose is USD's row-vector rotation).
     """
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
+    comp = np.moveaxis(q, -1, 0)
+    w, x, y, z = comp / np.sqrt(np.einsum("i...,i...->...", comp, comp))
     r = np.empty(q.shape[:-1] + (3, 3))
     r[..., 0, 0] = 1 - 2 * (y * y + z * z)
     r[..., 0, 1] = 2 * (x * y - w * z)
@@ -386,24 +397,31 @@ def detect_position_modes(offsets, channels, channel_start, motion, joint_names=
     list of (str or None), length J
         ``"replace"``, ``"delta"`` or None (no position channels).
     """
-    modes: list = []
+    per_joint = []
+    all_cols = []
     for j, chans in enumerate(channels):
         cols, axes = [], []
         for k, name in enumerate(chans):
             kind, axis = _CHANNEL_NAMES[name.lower()]
             if kind == "position":
-                cols.append(channel_start[j] + k)
+                cols.append(int(channel_start[j]) + k)
                 axes.append(axis)
-        if not cols:
+        per_joint.append((len(all_cols), axes))
+        all_cols.extend(cols)
+    if all_cols and motion.shape[0]:
+        med = np.median(motion[:, all_cols], axis=0).tolist()
+    else:
+        med = [0.0] * len(all_cols)
+    offsets = np.asarray(offsets, dtype=np.float64).tolist()
+    modes: list = []
+    for j, (first, axes) in enumerate(per_joint):
+        if not axes:
             modes.append(None)
             continue
-        if motion.shape[0] == 0:
-            modes.append("replace")
-            continue
-        v = np.median(motion[:, cols], axis=0)
-        o = np.asarray(offsets[j])[axes]
-        d_replace = float(np.linalg.norm(v - o))
-        d_delta = float(np.linalg.norm(v))
+        v = med[first : first + len(axes)]
+        o = [offsets[j][a] for a in axes]
+        d_replace = math.sqrt(sum((x - y) ** 2 for x, y in zip(v, o)))
+        d_delta = math.sqrt(sum(x * x for x in v))
         modes.append("delta" if d_delta < 0.5 * d_replace else "replace")
     return modes
 
@@ -444,11 +462,7 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
 
 def _tokens(lines, start, stop):
     """Whitespace tokens of ``lines[start:stop]`` with 1-based line numbers."""
-    out = []
-    for i in range(start, stop):
-        for tok in lines[i].split():
-            out.append((tok, i + 1))
-    return out
+    return [(tok, i + 1) for i in range(start, stop) for tok in lines[i].split()]
 
 
 def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
@@ -516,8 +530,17 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
         return line
 
     def read_floats(k, what):
+        nonlocal pos
+        chunk = toks[pos : pos + k]
+        try:
+            vals = [float(t) for t, _ in chunk]
+            if len(vals) == k and all(map(math.isfinite, vals)):
+                pos += k
+                return vals
+        except ValueError:
+            pass
         vals = []
-        for _ in range(k):
+        for _ in range(k):  # slow path: name the culprit
             tok, line = take(what)
             try:
                 v = float(tok)
@@ -526,7 +549,7 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
             if not math.isfinite(v):
                 fail(line, f"{what} is not finite: {tok!r}")
             vals.append(v)
-        return vals
+        return vals  # pragma: no cover
 
     def parse_node(parent, kw_line, is_end):
         nonlocal pos
@@ -652,25 +675,23 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
     if not (math.isfinite(frame_time) and frame_time > 0):
         fail(i + 1, f"frame time must be a positive number, got {value!r}")
     data_start = i + 1
-    data = "\n".join(lines[data_start:])
 
     # ------------------------------------------------------------------ MOTION data, in bulk
+    # numpy's C loadtxt parses every line at once and refuses ragged rows; on any failure the
+    # per-line scan names the first bad line.
     values = None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            values = np.fromstring(data, dtype=np.float64, sep=" ") if data.strip() else np.zeros(0)
-    except (ValueError, DeprecationWarning):
+            values = np.loadtxt(lines[data_start:], dtype=np.float64, comments=None, ndmin=2)
+    except (ValueError, UserWarning):
         values = None
-    ok = values is not None and values.size == F * C
-    if ok:
-        # one frame per non-blank line, each with C values
-        counts = [len(s.split()) for s in lines[data_start:] if s.strip()]
-        ok = len(counts) == F and all(c == C for c in counts)
-    if not ok:
+    if values is not None and F == 0 and values.size == 0:
+        values = np.zeros((0, C))
+    if values is None or values.shape != (F, C):
         _scan_motion(lines, data_start, F, C, path)
         fail(data_start + 1, f"MOTION data does not hold {F} frames of {C} values")  # pragma: no cover
-    motion = values.reshape(F, C)
+    motion = values
     if not np.isfinite(motion).all():
         bad = np.argwhere(~np.isfinite(motion))[0]
         row_lines = [k for k in range(data_start, len(lines)) if lines[k].strip()]
@@ -739,8 +760,6 @@ class SkelSpaceMotion:
         Joint-local rest transforms (translation = scaled ``OFFSET``), row-vector convention.
     bind : ndarray, shape (J, 4, 4)
         Skeleton-space rest pose transforms, row-vector convention.
-    world : ndarray, shape (F, J, 4, 4)
-        Skeleton-space joint transforms at every frame (forward kinematics of the above).
     scale : float
     up_axis : str
         Up axis of the source ("Y" or "Z"); the result is always Y up.
@@ -753,10 +772,23 @@ class SkelSpaceMotion:
     rotations: np.ndarray
     rest: np.ndarray
     bind: np.ndarray
-    world: np.ndarray
     scale: float
     up_axis: str
     frame_time: float
+    _world: np.ndarray = field(default=None, repr=False, compare=False)
+
+    def world_transforms(self) -> np.ndarray:
+        """Skeleton-space joint transforms at every frame (FK of the above), shape (F, J, 4, 4).
+
+        Row-vector convention; computed on first use.
+        """
+        if self._world is None:
+            local = np.zeros(self.translations.shape[:2] + (4, 4))
+            local[..., :3, :3] = np.swapaxes(quat_to_matrix(self.rotations), -1, -2)
+            local[..., 3, :3] = self.translations
+            local[..., 3, 3] = 1.0
+            self._world = forward_kinematics(local, self.parents)
+        return self._world
 
 
 def up_axis_rotation(up_axis: str) -> np.ndarray:
@@ -837,11 +869,6 @@ def to_stage_space(motion: BVHMotion, scale: float = 1.0, up_axis: str = "Y") ->
     rest[roots, :3, :3] = rc.T
     rest[roots, 3, :3] = rest[roots, 3, :3] @ rc.T
     bind = forward_kinematics(rest[None], motion.parents)[0]
-    local = np.zeros(t.shape[:2] + (4, 4))
-    local[..., :3, :3] = np.swapaxes(quat_to_matrix(q), -1, -2)
-    local[..., 3, :3] = t
-    local[..., 3, 3] = 1.0
-    world = forward_kinematics(local, motion.parents)
     return SkelSpaceMotion(
         joint_names=list(motion.joint_names),
         parents=motion.parents.copy(),
@@ -849,7 +876,6 @@ def to_stage_space(motion: BVHMotion, scale: float = 1.0, up_axis: str = "Y") ->
         rotations=q,
         rest=rest,
         bind=bind,
-        world=world,
         scale=float(scale),
         up_axis=str(up_axis).upper(),
         frame_time=motion.frame_time,
