@@ -190,6 +190,13 @@ def test_malformed(name, mutate, needle, words):
         assert e.line == next(i + 1 for i, s in enumerate(text.split("\n")) if needle in s), (name, str(e))
 
 
+def test_zero_frames():
+    m = parse_bvh(CHAIN.split("Frames: 2")[0] + "Frames: 0\nFrame Time: 0.5\n")
+    assert m.motion.shape == (0, 12) and m.world_transforms().shape == (0, 3, 4, 4)
+    e = _err(CHAIN.replace("Frames: 2", "Frames: 0"))
+    assert "more frame lines" in str(e)
+
+
 def test_unreadable_file(tmp_path):
     with pytest.raises(BVHParseError) as info:
         read_bvh(tmp_path / "absent.bvh")

@@ -680,14 +680,16 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
     # numpy's C loadtxt parses every line at once and refuses ragged rows; on any failure the
     # per-line scan names the first bad line.
     values = None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            values = np.loadtxt(lines[data_start:], dtype=np.float64, comments=None, ndmin=2)
-    except (ValueError, UserWarning):
-        values = None
-    if values is not None and F == 0 and values.size == 0:
+    if F == 0:
+        _scan_motion(lines, data_start, F, C, path)  # raises on any frame line
         values = np.zeros((0, C))
+    else:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                values = np.loadtxt(lines[data_start:], dtype=np.float64, comments=None, ndmin=2)
+        except (ValueError, UserWarning):
+            values = None
     if values is None or values.shape != (F, C):
         _scan_motion(lines, data_start, F, C, path)
         fail(data_start + 1, f"MOTION data does not hold {F} frames of {C} values")  # pragma: no cover
