@@ -138,7 +138,7 @@ class Correspondences:
             bad = [k for k, v in enumerate(sil.tolist()) if isinstance(v, bool) or not float(v).is_integer()]
             if bad or sil.dtype.kind not in "f":
                 k = bad[0] if bad else 0
-                raise CorrespondenceError(f"pair {k}: silhouette position {sil[k]!r} is not an integer")
+                raise CorrespondenceError(f"pair {k}: silhouette position {sil.tolist()[k]!r} is not an integer")
         sil = sil.astype(np.int64)
         for k in range(m):
             if not 0 <= sil[k] < n_sil:

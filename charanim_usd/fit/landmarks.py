@@ -308,7 +308,7 @@ def _deepest_inside_chord(loop: np.ndarray, arc: np.ndarray) -> int:
     return int(inner[np.argmax(left[1:-1])])
 
 
-def refine_extremal(loop, index: int, direction, window: int) -> int:
+def refine_extremal(loop, index: int, direction, window: int, tol: float | None = None) -> int:
     """Move a loop position to the local maximum of ``dot(point, direction)`` nearby.
 
     Parameters
@@ -321,24 +321,37 @@ def refine_extremal(loop, index: int, direction, window: int) -> int:
         Direction of the extremum.
     window : int
         Half-width of the search window in loop positions.
+    tol : float, optional
+        Scores within ``tol`` of the maximum count as maximal (default 0.2 % of the loop's bounding
+        box diagonal), so that a flat extremum (the sole of a foot, a straight neck) resolves to the
+        middle of its flat run rather than to whichever end the loop's direction reaches first.
 
     Returns
     -------
     int
-        The position of the maximum within ``index +- window``; ``index`` itself when that maximum
-        lies at the window's border (no local extremum inside: the characterization does not hold
-        there).
+        The middle of the run of maximal points within ``index +- window``; ``index`` itself when that
+        run reaches the window's border (no local extremum inside: the characterization does not
+        hold there).
     """
     loop = np.asarray(loop, dtype=np.float64)
     n = loop.shape[0]
     w = int(min(max(window, 1), (n - 1) // 2))
     idx = (index + np.arange(-w, w + 1)) % n
     score = loop[idx] @ np.asarray(direction, dtype=np.float64)
+    if tol is None:
+        tol = 2e-3 * float(np.linalg.norm(loop.max(axis=0) - loop.min(axis=0)))
     k = int(np.argmax(score))
+    top = score >= score[k] - tol
+    lo = k
+    while lo > 0 and top[lo - 1]:
+        lo -= 1
+    hi = k
+    while hi < 2 * w and top[hi + 1]:
+        hi += 1
     border = max(1, w // 8)
-    if k < border or k > 2 * w - border:
+    if lo < border or hi > 2 * w - border:
         return int(index)
-    return int(idx[k])
+    return int(idx[(lo + hi) // 2])
 
 
 def _signed_area(loop: np.ndarray) -> float:
