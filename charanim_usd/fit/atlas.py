@@ -41,7 +41,10 @@ class Atlas:
         The size in texels of xatlas's own atlas before the uniform rescale to [0, 1].
     skipped_faces : (m,) bool
         Faces left out of the parametrization (zero area); their corners reuse a value of the same
-        point from a kept face, or the value ``st[-1]`` when the point has none.
+        point from a kept face, or the value ``st[-1]`` when the point has none (``vmapping`` -1).
+    gap_texels : float
+        The realized padding between charts in texels of a ``resolution``-sized texture (xatlas
+        matches the requested size only approximately, and the atlas is scaled to fit [0, 1]).
     """
 
     st: np.ndarray
@@ -51,6 +54,7 @@ class Atlas:
     width: int
     height: int
     skipped_faces: np.ndarray
+    gap_texels: float = 0.0
 
     @property
     def corner_st(self) -> np.ndarray:
@@ -95,7 +99,8 @@ def zero_area_faces(vertices: np.ndarray, faces: np.ndarray, rel_tol: float = 1e
 
 
 def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048, padding: int = 8,
-                skip_faces: np.ndarray | None = None, bilinear: bool = True) -> Atlas:
+                skip_faces: np.ndarray | None = None, bilinear: bool = True, chart_faces: int | None = 200,
+                pack_resolution: int | None = 1024) -> Atlas:
     """Parametrize a triangle mesh with xatlas into one square atlas.
 
     Parameters
@@ -114,6 +119,16 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
         ``atlas_skip``). Defaults to the zero-area faces.
     bilinear : bool
         ``PackOptions.bilinear``: leave room for bilinear filtering around charts.
+    chart_faces : int or None
+        Bounds each chart's area to ``chart_faces`` times the mean face area
+        (``ChartOptions.max_chart_area``). xatlas's chart growing and per-chart parametrization cost
+        grows faster than linearly with chart size; on a 41k-triangle smooth mesh this bound (about
+        200 charts) makes xatlas ~5x faster (``bench/bench_texture.py``). None: xatlas's default
+        (unbounded).
+    pack_resolution : int or None
+        Resolution xatlas packs at (padding scaled to match), at most ``resolution``. Packing cost
+        grows with it while the UVs, normalized to [0, 1], keep full float precision; only the
+        charts' placement is on the coarser grid. None packs at ``resolution``.
 
     Returns
     -------
@@ -143,12 +158,19 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     atlas = xatlas.Atlas()
     atlas.add_mesh(np.ascontiguousarray(vertices, dtype=np.float32),
                    np.ascontiguousarray(faces[kept], dtype=np.uint32))
+    pack_res = int(resolution) if pack_resolution is None else min(int(pack_resolution), int(resolution))
     pack = xatlas.PackOptions()
-    pack.resolution = int(resolution)
-    pack.padding = int(padding)
+    pack.resolution = pack_res
+    pack.padding = int(np.ceil(padding * pack_res / resolution))
     pack.bilinear = bool(bilinear)
+    charts = xatlas.ChartOptions()
+    if chart_faces is not None:
+        v_k, f_k = vertices, faces[kept]
+        area = 0.5 * np.linalg.norm(np.cross(v_k[f_k[:, 1]] - v_k[f_k[:, 0]], v_k[f_k[:, 2]] - v_k[f_k[:, 0]]),
+                                    axis=1)
+        charts.max_chart_area = float(area.mean() * chart_faces)
     try:
-        atlas.generate(pack_options=pack)
+        atlas.generate(chart_options=charts, pack_options=pack)
     except Exception as exc:  # xatlas raises RuntimeError on bad meshes
         raise TextureError(f"atlas: xatlas failed: {exc}") from exc
     if atlas.atlas_count != 1:
@@ -181,4 +203,5 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
         corners[corners < 0] = fallback
         st_indices[skip] = corners
     return Atlas(st=st, st_indices=st_indices.ravel(), vmapping=vmapping,
-                 chart_count=int(atlas.chart_count), width=width, height=height, skipped_faces=skip)
+                 chart_count=int(atlas.chart_count), width=width, height=height, skipped_faces=skip,
+                 gap_texels=float(pack.padding) * resolution / scale)
