@@ -51,8 +51,11 @@ PARENT = {"Spine": "Hips", "Neck": "Spine", "Head": "Neck", "LeftArm": "Spine", 
 PARENTS = [NAMES.index(PARENT[n]) if n in PARENT else -1 for n in NAMES]
 
 
-def stick_figure(size=400):
+def stick_figure(size=400, arm_drop=0.0, fat=1.0):
     """Rasterized stick figure facing the viewer (its LeftHand on screen right), T-pose.
+
+    ``arm_drop`` lowers the arms by that many degrees from the shoulders; ``fat`` scales the limbs'
+    thickness.
 
     Returns the mask (row 0 at the top) and the joints' (J, 2) positions in y-up pixels
     (y = size - 1 - row).
@@ -69,18 +72,21 @@ def stick_figure(size=400):
         mask[np.hypot(xx - p[0] - t * d[0], Y - p[1] - t * d[1]) <= r] = True
 
     j = {"Hips": (200, 190), "Spine": (200, 260), "Neck": (200, 300), "Head": (200, 320),
-         "LeftArm": (230, 290), "LeftForeArm": (290, 290), "LeftHand": (350, 290),
-         "RightArm": (170, 290), "RightForeArm": (110, 290), "RightHand": (50, 290),
+         "LeftArm": (230, 290), "RightArm": (170, 290),
          "LeftUpLeg": (205, 185), "LeftLeg": (235, 110), "LeftFoot": (245, 40),
          "RightUpLeg": (195, 185), "RightLeg": (165, 110), "RightFoot": (155, 40)}
+    a = np.radians(arm_drop)
+    for s, o in (("Left", 1), ("Right", -1)):
+        j[s + "ForeArm"] = (200 + o * (30 + 60 * np.cos(a)), 290 - 60 * np.sin(a))
+        j[s + "Hand"] = (200 + o * (30 + 120 * np.cos(a)), 290 - 120 * np.sin(a))
     mask[(xx >= 168) & (xx <= 232) & (Y >= 185) & (Y <= 298)] = True  # torso box
     capsule((200, 290), (200, 315), 12)  # neck: x in [188, 212]
     capsule((200, 335), (200, 345), 26)  # head: top at y = 371, bottom at 309
     for s, o in (("Left", 1), ("Right", -1)):
-        capsule(j[s + "Arm"], j[s + "ForeArm"], 10)  # arm: y in [280, 300]
-        capsule(j[s + "ForeArm"], j[s + "Hand"], 9)
-        capsule(j[s + "UpLeg"], j[s + "Leg"], 14)  # the inner edges of the thighs cross at x = 200
-        capsule(j[s + "Leg"], j[s + "Foot"], 12)
+        capsule(j[s + "Arm"], j[s + "ForeArm"], 10 * fat)  # arm: y in [280, 300]
+        capsule(j[s + "ForeArm"], j[s + "Hand"], 9 * fat)
+        capsule(j[s + "UpLeg"], j[s + "Leg"], 14 * fat)  # the inner edges of the thighs cross at x = 200
+        capsule(j[s + "Leg"], j[s + "Foot"], 12 * fat)
         f = j[s + "Foot"]
         capsule((f[0], f[1] - 5), (f[0] + 15 * o, f[1] - 15), 10)
     return mask, np.array([j[n] for n in NAMES], dtype=np.float64)
@@ -417,3 +423,19 @@ def test_real_drawing_with_annotations(realdata):
     geo = {lm.name: S[lm.index] for lm in find_landmarks(S)}
     for name in ("head_top", "screen_left_hand", "screen_right_hand", "screen_left_foot", "screen_right_foot", "crotch"):
         assert np.linalg.norm(got[name] - geo[name]) / perimeter(loop) < 0.03, name
+
+
+@pytest.mark.parametrize("arm_drop,fat", [(25.0, 1.0), (0.0, 1.4), (35.0, 1.3)])
+def test_auto_pairs_across_different_shapes(figure, arm_drop, fat):
+    """A T-pose template silhouette against a drawing with lowered and/or thicker limbs: each pair
+    lands near the drawing's own landmark of that name (found there with the drawing's joints)."""
+    loop, joints = figure
+    mask, cj = stick_figure(arm_drop=arm_drop, fat=fat)
+    C = np.roll(loop_from_mask(mask, height=mask.shape[0] - 1), -333, axis=0)
+    S = loop[::4]
+    c = auto_correspondences(S, C, joints_xy=joints, joint_names=NAMES, parents=PARENTS)
+    assert len(c) >= 10
+    truth = {lm.name: C[lm.index] for lm in skeleton_landmarks(C, cj, NAMES, PARENTS)}
+    got = dict(zip(c.names, point_at(C, c.contour_u)))
+    err = {k: float(np.linalg.norm(got[k] - truth[k]) / perimeter(C)) for k in got}
+    assert max(err.values()) < 0.01, err

@@ -470,10 +470,6 @@ def align_loops(sil_xy, contour, samples: int = 256, penalty: float = 0.02) -> L
 
 # ----------------------------------------------------------------------------- automatic pairs
 
-def _arc_param_of_index(loop: np.ndarray) -> np.ndarray:
-    return arc_length_parameters(loop)
-
-
 def auto_correspondences(sil_xy, contour, *, joints_xy=None, joint_names: Sequence[str] | None = None,
                          parents=None, contour_joints: Mapping[str, np.ndarray] | None = None,
                          samples: int = 256, window: float = 0.03) -> Correspondences:

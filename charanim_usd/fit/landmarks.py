@@ -107,7 +107,6 @@ class Landmark:
 _VOCAB = ("hand", "foot", "shldr", "forearm", "thigh", "shin", "collar", "toe", "hip", "shoulder",
           "elbow", "knee", "wrist", "ankle", "uparm", "foream", "fingers", "thumb", "index", "buttock")
 _DROP = {"skeleton", "joint", "jnt", "mixamorig", "bip", "def", "bone", "end", "site"}
-_HEAD_TOP = {"headtop", "headend", "headsite", "headtopend", "head"}  # 'head' only when flagged 'end'
 
 
 def _tokens(name: str) -> list[str]:
@@ -143,10 +142,8 @@ def _parse(name: str) -> tuple[str | None, str, bool]:
 
 _UPPERARM = {"arm", "uparm", "upperarm", "shldr", "humerus"}
 _ELBOW = {"elbow", "forearm", "lowarm", "lowerarm"}
-_HAND = {"hand", "wrist"}
 _UPLEG = {"upleg", "upperleg", "thigh", "hip", "femur"}
 _KNEE = {"knee", "leg", "lowleg", "lowerleg", "shin", "calf"}
-_FOOT = {"foot", "ankle"}
 
 
 def _depths(parents: np.ndarray) -> np.ndarray:
