@@ -116,6 +116,14 @@ def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
                              [len(ids)]])
     inv_det = np.zeros_like(det)
     inv_det[valid] = 1.0 / det[valid]
+    # l1 = k0 x + k1 y + k2 and l2 = k3 x + k4 y + k5 per triangle: one gather per sample.
+    k = np.empty((len(det), 6), dtype=np.float64)
+    k[:, 0] = (c[:, 1] - a[:, 1]) * inv_det
+    k[:, 1] = -(c[:, 0] - a[:, 0]) * inv_det
+    k[:, 2] = -(k[:, 0] * a[:, 0] + k[:, 1] * a[:, 1])
+    k[:, 3] = -(b[:, 1] - a[:, 1]) * inv_det
+    k[:, 4] = (b[:, 0] - a[:, 0]) * inv_det
+    k[:, 5] = -(k[:, 3] * a[:, 0] + k[:, 4] * a[:, 1])
     for s, e in zip(starts[:-1], starts[1:]):
         if e <= s:
             continue
@@ -124,12 +132,12 @@ def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
         tri = np.repeat(t_ids, n)
         local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
         w = bw[tri]
-        x = x0[tri] + local % w
-        y = y0[tri] + local // w
-        ax, ay = a[tri, 0], a[tri, 1]
-        px, py = x - ax, y - ay
-        l1 = (px * (c[tri, 1] - ay) - (c[tri, 0] - ax) * py) * inv_det[tri]
-        l2 = ((b[tri, 0] - ax) * py - px * (b[tri, 1] - ay)) * inv_det[tri]
+        y, x = np.divmod(local, w)
+        x += x0[tri]
+        y += y0[tri]
+        kk = k[tri]
+        l1 = kk[:, 0] * x + kk[:, 1] * y + kk[:, 2]
+        l2 = kk[:, 3] * x + kk[:, 4] * y + kk[:, 5]
         l0 = 1.0 - l1 - l2
         eps = -1e-9
         inside = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
@@ -196,20 +204,22 @@ def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
     Returns
     -------
-    (N, C) float64
+    (N, C), the image's float dtype
     """
     h, w = image.shape[:2]
+    flat = image.reshape(h * w, -1)
     x = np.clip(xy[:, 0], 0, w - 1)
     y = np.clip(xy[:, 1], 0, h - 1)
-    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2 if w > 1 else 0)
-    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2 if h > 1 else 0)
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
-    bot = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
-    return top * (1 - fy) + bot * fy
+    x0 = np.minimum(x.astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(y.astype(np.int64), max(h - 2, 0))
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    fx = (x - x0).astype(flat.dtype)[:, None]
+    fy = (y - y0).astype(flat.dtype)[:, None]
+    i = y0 * w + x0
+    top = flat[i] + (flat[i + dx] - flat[i]) * fx
+    bot = flat[i + dy] + (flat[i + dy + dx] - flat[i + dy]) * fx
+    return top + (bot - top) * fy
 
 
 def sample_texture(texture: np.ndarray, st: np.ndarray) -> np.ndarray:
@@ -231,7 +241,7 @@ def fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     -------
     (H, W, C) same dtype as ``image``; equal to ``image`` inside the mask.
     """
-    _, (iy, ix) = ndimage.distance_transform_edt(~mask, return_distances=True, return_indices=True)
+    iy, ix = ndimage.distance_transform_edt(~mask, return_distances=False, return_indices=True)
     return image[iy, ix]
 
 
@@ -356,10 +366,10 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     t0 = time.perf_counter()
     if back == "nearest" and seen.any():
         src = seen
-        _, (ny, nx) = ndimage.distance_transform_edt(~src, return_indices=True)
+        ny, nx = ndimage.distance_transform_edt(~src, return_distances=False, return_indices=True)
         texture = texture[ny, nx]
     elif covered.any():
-        _, (ny, nx) = ndimage.distance_transform_edt(~covered, return_indices=True)
+        ny, nx = ndimage.distance_transform_edt(~covered, return_distances=False, return_indices=True)
         texture = texture[ny, nx]
     timings["pad"] = time.perf_counter() - t0
     return Bake(texture=texture, covered=covered, seen=seen, timings=timings)
