@@ -20,6 +20,7 @@ from charanim_usd.errors import CharanimError
 COMMANDS = [
     "info",
     "plugin_path",
+    "fit",
     "bvh2usd",
     "verify",
 ]

@@ -1,0 +1,359 @@
+"""The fit, step by step, on arrays: contour, silhouette, correspondences, arc-length targets, ARAP,
+skeleton refit, thickness refit, figures.
+
+Follows "Animating Character Images in 3D Space" (steps 1 to 6). Each step is its own module in
+:mod:`charanim_usd.fit`; :func:`fit_template` runs them in order on a
+:class:`~charanim_usd.template.Template` (plain arrays: no pxr here) and returns a :class:`FitResult`
+that :mod:`charanim_usd.fit_writer` turns into a stage.
+
+Where the time goes is recorded per step in ``FitResult.timings`` (seconds).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from charanim_usd.errors import CorrespondenceError, FitError
+from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
+from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
+from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
+from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
+from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
+from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
+from charanim_usd.fit.texture import rasterize_triangles
+from charanim_usd.fit.thickness import refit_thickness
+
+__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou", "flipped_triangles"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FitResult:
+    """What a fit produces: arrays for the writer, and the figures.
+
+    Attributes
+    ----------
+    template : Template
+        The template that was fitted (unchanged).
+    points_bind : list of ndarray, each (n_i, 3)
+        Fitted skeleton-space points of every skinned mesh (``template.meshes`` order).
+    bind_transforms, rest_transforms : ndarray, shape (J, 4, 4)
+        Fitted skeleton-space bind and joint-local rest transforms (rest pose = bind pose).
+    front_points : ndarray, shape (N, 3)
+        All fitted points in front view space (meshes concatenated).
+    contour : Contour
+    contour_u : ndarray, shape (K,)
+        Arc-length parameter of each contour point.
+    silhouette : ndarray of int, shape (n,)
+        The silhouette loop (indices into the concatenated points).
+    correspondences : Correspondences
+    targets : ndarray, shape (n, 2)
+        Where the silhouette vertices were placed on the contour.
+    thickness_ratios : ndarray, shape (J,)
+    iou : float
+        Silhouette IoU of the fitted mesh's front projection against the image's mask.
+    flipped : int
+        Front-facing triangles that the fit turned over.
+    plane_depth : float
+        Front-view depth of the plane the contour is drawn on (the template's front-most depth).
+    parameters : dict
+        The options of the fit (JSON-ready).
+    timings : dict
+        Seconds per step.
+    """
+
+    template: object
+    points_bind: list
+    bind_transforms: np.ndarray
+    rest_transforms: np.ndarray
+    front_points: np.ndarray
+    contour: Contour
+    contour_u: np.ndarray
+    silhouette: np.ndarray
+    correspondences: Correspondences
+    targets: np.ndarray
+    thickness_ratios: np.ndarray
+    iou: float
+    flipped: int
+    plane_depth: float
+    parameters: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    joints_front: np.ndarray | None = None
+    joints_front_before: np.ndarray | None = None
+
+    def report(self) -> dict:
+        """The figures as a JSON-ready dict."""
+        names = self.template.joint_names
+        return {
+            "template": self.template.path,
+            "image": self.contour.image_path,
+            "maskSource": self.contour.mask_source,
+            "silhouetteIoU": round(float(self.iou), 6),
+            "flippedTriangles": int(self.flipped),
+            "silhouetteVertices": int(len(self.silhouette)),
+            "contourPoints": int(len(self.contour.points)),
+            "correspondences": [
+                {"name": str(n), "silhouette": int(s), "contour": round(float(u), 6), "source": str(src)}
+                for s, u, src, n in zip(
+                    self.correspondences.sil_pos,
+                    self.correspondences.contour_u,
+                    self.correspondences.source,
+                    self.correspondences.names,
+                )
+            ],
+            "thicknessRatios": {n: round(float(r), 6) for n, r in zip(names, self.thickness_ratios)},
+            "timings": {k: round(v, 4) for k, v in self.timings.items()},
+            "parameters": self.parameters,
+        }
+
+
+def template_arrays(template):
+    """The template's meshes as one front-view mesh with padded influences.
+
+    Returns
+    -------
+    front : ndarray, shape (N, 3)
+    faces : ndarray of int, shape (M, 3)
+    offsets : ndarray of int, shape (len(meshes) + 1,)
+    joint_indices : ndarray of int, shape (N, k)
+    joint_weights : ndarray, shape (N, k)
+        ``k`` is the largest influence count of any mesh; shorter ones are padded with weight 0.
+    """
+    points, faces, offsets = template.concatenated()
+    k = max(m.influences for m in template.meshes)
+    ji = np.zeros((len(points), k), dtype=np.int64)
+    jw = np.zeros((len(points), k))
+    for i, mesh in enumerate(template.meshes):
+        a, b = offsets[i], offsets[i + 1]
+        ji[a:b, : mesh.influences] = mesh.joint_indices
+        jw[a:b, : mesh.influences] = mesh.joint_weights
+    return template.to_front(points), faces, offsets, ji, jw
+
+
+def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) -> float:
+    """IoU of a mesh's front projection, rasterized in the image's pixel grid, against the image's mask.
+
+    Parameters
+    ----------
+    front_xy : ndarray, shape (N, 2)
+        Front-view x-y of the mesh's points.
+    faces : ndarray of int, shape (M, 3)
+    contour : Contour
+        Gives the pixel-to-stage similarity, the resolution and the mask.
+
+    Returns
+    -------
+    float
+        |A and B| / |A or B| over pixels (a pixel is covered when its centre is).
+    """
+    width, height = (int(v) for v in contour.resolution)
+    px = apply_transform_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
+    # rasterize_triangles samples integer coordinates; pixel (i, j) has its centre at (i + 0.5, j + 0.5)
+    tri, x, y, _ = rasterize_triangles(px[faces] - 0.5, width, height)
+    covered = np.zeros((height, width), dtype=bool)
+    covered[y, x] = True
+    mask = np.asarray(contour.mask, dtype=bool)
+    union = np.count_nonzero(covered | mask)
+    return float(np.count_nonzero(covered & mask) / union) if union else 0.0
+
+
+def flipped_triangles(before_xy: np.ndarray, after_xy: np.ndarray, faces: np.ndarray, normals_z=None) -> int:
+    """Front-facing triangles whose projected orientation the fit reversed.
+
+    A triangle is front-facing when its projected signed area is clearly positive (counter-clockwise
+    seen from the front, i.e. its normal points at the viewer). Near-degenerate triangles (edge-on
+    sides, area below 1e-6 of the largest) are not counted.
+    """
+    def signed(xy):
+        a, b, c = xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]]
+        return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+
+    s0, s1 = signed(before_xy), signed(after_xy)
+    if not len(s0):
+        return 0
+    front = s0 > 1e-6 * np.abs(s0).max()
+    return int(np.count_nonzero(front & (s1 < 0)))
+
+
+def fit_template(
+    template,
+    image,
+    *,
+    mask=None,
+    pixel_to_stage=None,
+    correspondences=None,
+    correspondence_file=None,
+    silhouette=None,
+    annotations=None,
+    contour_spacing: float = 1.0,
+    contour=None,
+) -> FitResult:
+    """Fit a template's shape and skeleton to the character in an image.
+
+    Parameters
+    ----------
+    template : Template
+        From :func:`charanim_usd.template.read_template`.
+    image : str or path-like
+        The character drawing.
+    mask : path-like, optional
+        A silhouette mask image; without it the alpha channel or a background key is used.
+    pixel_to_stage : ndarray, shape (3, 3), optional
+        A user-given pixel-to-front-view similarity; by default the character is put on the
+        template's silhouette (same height, ground line and horizontal centre).
+    correspondences : Correspondences, optional
+        Pairs given directly (for example read back from an edited stage).
+    correspondence_file : path-like, optional
+        A correspondence JSON file (format in :mod:`charanim_usd.fit.correspondence`).
+    silhouette : ndarray of int, shape (n,), optional
+        A silhouette loop to use instead of computing it (the one stored with edited correspondences).
+    annotations : Annotations, optional
+        2D joint annotations of the drawing (from :func:`charanim_usd.fit.annotations.read_annotations`).
+    contour_spacing : float
+        Spacing of the contour samples, in image pixels.
+    contour : Contour, optional
+        A contour already extracted (skips step 1).
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    ImageError, ContourError, SilhouetteError, CorrespondenceError, FitError
+        From the step that failed; the message names the file or what is wrong.
+    """
+    timings = {}
+    clock = time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = now - clock
+        clock = now
+
+    front, faces, offsets, ji, jw = template_arrays(template)
+    lap("arrays")
+
+    # step 2: the silhouette loop S
+    if silhouette is None:
+        sil: Silhouette = silhouette_loop(front, faces)
+        loop = sil.loop
+    else:
+        loop = np.asarray(silhouette, dtype=np.int64)
+        if loop.ndim != 1 or len(loop) < 3 or loop.min() < 0 or loop.max() >= len(front):
+            raise CorrespondenceError(
+                f"the stored silhouette loop indexes vertices outside the template's {len(front)} points"
+            )
+    sil_xy = front[loop, :2]
+    lap("silhouette")
+
+    # step 1: the contour loop C, put on the template's silhouette
+    if contour is None:
+        bbox = np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)])
+        contour = extract_contour(
+            image, mask=mask, template_bbox=bbox, pixel_to_stage=pixel_to_stage, spacing=contour_spacing
+        )
+    contour_u = arc_length_parameters(contour.points)
+    lap("contour")
+
+    # step 3: correspondences
+    joints_skel = template.joint_positions()
+    joints_front = template.to_front(joints_skel)
+    source = "given"
+    if correspondences is None and correspondence_file is not None:
+        from charanim_usd.fit.correspondence import load_correspondences_json
+
+        correspondences = load_correspondences_json(correspondence_file, contour.points_px, len(loop))
+        source = "file"
+    if correspondences is None:
+        contour_joints = None
+        if annotations is not None:
+            from charanim_usd.fit.annotations import annotation_roles
+
+            contour_joints = annotation_roles(
+                annotations, lambda px: apply_transform_2d(px, contour.pixel_to_stage)
+            )
+            source = "annotations"
+        else:
+            source = "auto"
+        correspondences = auto_correspondences(
+            sil_xy,
+            contour.points,
+            joints_xy=joints_front[:, :2],
+            joint_names=template.joint_names,
+            parents=template.parents,
+            contour_joints=contour_joints,
+        )
+    correspondences.validate(len(loop))
+    lap("correspondences")
+
+    # step 3 (cont.): every silhouette vertex on C, evenly by arc length between correspondences
+    targets = arc_length_targets(contour.points, len(loop), correspondences.sil_pos, correspondences.contour_u)
+    lap("arclength")
+
+    # step 4: ARAP on T_xy with the silhouette as hard constraints
+    height = max(float(np.ptp(front[:, 1])), 1e-12)
+    links = coincident_pairs(front, 1e-6 * height)
+    deformer = ARAPDeformer(front[:, :2], faces, loop, links=links)
+    lap("arap_factor")
+    xy = deformer.solve(targets)
+    if not np.all(np.isfinite(xy)):
+        raise FitError("the ARAP solve produced non-finite positions")
+    lap("arap_solve")
+
+    # step 5: skeleton refit
+    refit = SkeletonRefit(joints_front, front, faces, ji, jw, template.parents)
+    joints_after = refit.solve(xy)
+    lap("skeleton")
+
+    # step 6: thickness refit
+    z, ratios = refit_thickness(front, xy, joints_front, joints_after, template.parents, ji, jw, loop)
+    fitted_front = np.c_[xy, z]
+    if not np.all(np.isfinite(fitted_front)):
+        raise FitError("the thickness refit produced non-finite depths")
+    lap("thickness")
+
+    fitted_skel = template.from_front(fitted_front)
+    joints_skel_after = template.from_front(joints_after)
+    bind, rest = rebuild_transforms(template.bind_transforms, template.parents, joints_skel_after)
+    points_bind = [fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))]
+
+    iou = silhouette_iou(xy, faces, contour)
+    flipped = flipped_triangles(front[:, :2], xy, faces)
+    lap("figures")
+    if flipped:
+        log.warning("the fit turned over %d front-facing triangles", flipped)
+
+    parameters = {
+        "correspondenceSource": source,
+        "correspondences": int(len(correspondences.sil_pos)),
+        "contourSpacingPx": float(contour_spacing),
+        "maskSource": contour.mask_source,
+        "userPixelToStage": pixel_to_stage is not None,
+    }
+    return FitResult(
+        template=template,
+        points_bind=points_bind,
+        bind_transforms=bind,
+        rest_transforms=rest,
+        front_points=fitted_front,
+        contour=contour,
+        contour_u=contour_u,
+        silhouette=loop,
+        correspondences=correspondences,
+        targets=targets,
+        thickness_ratios=np.asarray(ratios, dtype=np.float64),
+        iou=iou,
+        flipped=flipped,
+        plane_depth=float(front[:, 2].max()),
+        parameters=parameters,
+        timings=timings,
+        joints_front=joints_after,
+        joints_front_before=joints_front,
+    )

@@ -1,0 +1,235 @@
+"""Write a fit as USD: the fitted SkelRoot plus the contour, silhouette and correspondence prims.
+
+The output is non-destructive by default: its root layer sublayers the template (by a path relative to
+the output) and holds only the fit's opinions (mesh points and extents, skeleton bind and rest
+transforms, the ``Charanim*`` prims, ``CharanimFitAPI`` with the fit's figures). ``flatten=True``
+writes one self-contained layer instead. The template is never modified.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from charanim_usd import __version__
+from charanim_usd.errors import CharanimError
+from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
+from charanim_usd.template import open_stage, transform_points
+
+__all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims"]
+
+#: Name of the Scope under the SkelRoot that holds the fit's data prims.
+FIT_SCOPE = "CharanimFit"
+
+
+def _front_to_local(template, root_to_world: np.ndarray) -> np.ndarray:
+    """4x4 (row-vector) from front view space to the SkelRoot's local space."""
+    world_to_front = np.linalg.inv(template.skel_to_world) @ template.front
+    return np.linalg.inv(world_to_front) @ np.linalg.inv(root_to_world)
+
+
+def _curve(prim_schema, points: np.ndarray, width: float) -> None:
+    from pxr import UsdGeom, Vt
+
+    curves = UsdGeom.BasisCurves(prim_schema.GetPrim())
+    curves.CreateTypeAttr().Set(UsdGeom.Tokens.linear)
+    curves.CreateWrapAttr().Set(UsdGeom.Tokens.periodic)
+    curves.CreateCurveVertexCountsAttr().Set(Vt.IntArray([len(points)]))
+    curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    curves.CreateWidthsAttr().Set(Vt.FloatArray([width]))
+    curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    curves.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo - width, hi + width], dtype=np.float32)))
+    curves.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+
+
+def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
+    """Write a fit result as a new stage.
+
+    Parameters
+    ----------
+    result : charanim_usd.fit.pipeline.FitResult
+        The fitted arrays, the template they came from, the contour, the silhouette loop, the
+        correspondences and the figures.
+    out_path : path-like
+        ``.usda``, ``.usdc`` or ``.usd``. Written atomically.
+    flatten : bool
+        Write one self-contained layer instead of opinions over the sublayered template.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    CharanimError
+        The output would overwrite the template, or USD refused an edit.
+    """
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    template = result.template
+    out = Path(out_path)
+    if out.resolve() == Path(template.path).resolve():
+        raise CharanimError(f"{out}: refusing to overwrite the template; write the fit to a new file")
+    src = open_stage(template.path, "template")
+    stage = new_layer_stage(out, [template.path])
+    copy_stage_metadata(src, stage)
+
+    with Sdf.ChangeBlock():
+        for mesh, points_bind in zip(template.meshes, result.points_bind):
+            prim = stage.GetPrimAtPath(mesh.path)
+            local = transform_points(points_bind, np.linalg.inv(mesh.geom_bind))
+            geom = UsdGeom.Mesh(prim)
+            geom.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(local.astype(np.float32)))
+            lo, hi = local.min(axis=0), local.max(axis=0)
+            geom.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo, hi], dtype=np.float32)))
+            if geom.GetNormalsAttr().HasAuthoredValue():
+                # the template's normals no longer match the fitted shape: let renderers compute them
+                geom.GetNormalsAttr().Block()
+        skel = stage.GetPrimAtPath(template.skeleton_path)
+        skel.GetAttribute("bindTransforms").Set(Vt.Matrix4dArray.FromNumpy(result.bind_transforms))
+        skel.GetAttribute("restTransforms").Set(Vt.Matrix4dArray.FromNumpy(result.rest_transforms))
+
+    root = stage.GetPrimAtPath(template.skel_root_path)
+    xf = UsdGeom.XformCache(Usd.TimeCode.Default())
+    root_to_world = np.array(xf.GetLocalToWorldTransform(root), dtype=np.float64)
+    to_local = _front_to_local(template, root_to_world)
+    height = max(template.height(), 1e-9)
+    width = 0.004 * height
+    scope_path = root.GetPath().AppendChild(FIT_SCOPE)
+    UsdGeom.Scope.Define(stage, scope_path)
+
+    contour = result.contour
+    depth = result.plane_depth
+    c3 = np.c_[contour.points, np.full(len(contour.points), depth)]
+    cprim = stage.DefinePrim(scope_path.AppendChild("Contour"), "CharanimContour")
+    _curve(UsdGeom.BasisCurves(cprim), transform_points(c3, to_local), width)
+    UsdGeom.Gprim(cprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(1.0, 0.3, 0.1)]))
+    cprim.GetAttribute("charanim:pointsPx").Set(Vt.Vec2fArray.FromNumpy(contour.points_px.astype(np.float32)))
+    cprim.GetAttribute("charanim:arcLength").Set(Vt.FloatArray.FromNumpy(result.contour_u.astype(np.float32)))
+    cprim.GetAttribute("charanim:image").Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
+    cprim.GetAttribute("charanim:imageResolution").Set(Gf.Vec2i(*[int(v) for v in contour.resolution]))
+    cprim.GetAttribute("charanim:pixelToStage").Set(Gf.Matrix3d(*np.asarray(contour.pixel_to_stage, float).ravel()))
+    cprim.GetAttribute("charanim:maskSource").Set(contour.mask_source)
+    if contour.mask_path:
+        cprim.GetAttribute("charanim:maskFile").Set(Sdf.AssetPath(relative_asset_path(contour.mask_path, out)))
+    cprim.GetAttribute("charanim:planeDepth").Set(float(depth))
+
+    sil = result.silhouette
+    sprim = stage.DefinePrim(scope_path.AppendChild("Silhouette"), "CharanimSilhouette")
+    points, _, offsets = template.concatenated()
+    fitted_all = np.concatenate(result.points_bind)
+    sil_front = template.to_front(fitted_all[sil])
+    _curve(UsdGeom.BasisCurves(sprim), transform_points(sil_front, to_local), width)
+    UsdGeom.Gprim(sprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.5, 1.0)]))
+    sprim.GetAttribute("charanim:vertexIndices").Set(Vt.IntArray.FromNumpy(np.asarray(sil, dtype=np.int32)))
+    sprim.GetAttribute("charanim:meshPointOffsets").Set(Vt.IntArray.FromNumpy(offsets[:-1].astype(np.int32)))
+    sprim.GetRelationship("charanim:meshes").SetTargets([Sdf.Path(m.path) for m in template.meshes])
+
+    corr = result.correspondences
+    kprim = stage.DefinePrim(scope_path.AppendChild("Correspondences"), "CharanimCorrespondences")
+    kprim.GetAttribute("charanim:silhouettePositions").Set(Vt.IntArray([int(v) for v in corr.sil_pos]))
+    kprim.GetAttribute("charanim:contourParameters").Set(Vt.FloatArray([float(v) for v in corr.contour_u]))
+    kprim.GetAttribute("charanim:contourIndices").Set(Vt.IntArray([-1] * len(corr.sil_pos)))
+    kprim.GetAttribute("charanim:sources").Set(Vt.TokenArray([str(s) for s in corr.source]))
+    kprim.GetAttribute("charanim:names").Set(Vt.StringArray([str(s) for s in corr.names]))
+    kprim.GetRelationship("charanim:contour").SetTargets([cprim.GetPath()])
+    kprim.GetRelationship("charanim:silhouette").SetTargets([sprim.GetPath()])
+
+    root.ApplyAPI("CharanimFitAPI")
+    root.GetAttribute("charanim:fit:template").Set(Sdf.AssetPath(relative_asset_path(template.path, out)))
+    root.GetAttribute("charanim:fit:image").Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
+    root.GetAttribute("charanim:fit:parameters").Set(json.dumps(result.parameters, sort_keys=True))
+    root.GetAttribute("charanim:fit:version").Set(__version__)
+    root.GetAttribute("charanim:fit:silhouetteIoU").Set(float(result.iou))
+    root.GetAttribute("charanim:fit:joints").Set(Vt.TokenArray(list(template.joints)))
+    root.GetAttribute("charanim:fit:thicknessRatios").Set(
+        Vt.FloatArray.FromNumpy(np.asarray(result.thickness_ratios, dtype=np.float32))
+    )
+    del points
+
+    layer = stage.GetRootLayer()
+    if flatten:
+        layer = stage.Flatten()
+        _relativize_asset_paths(layer, out)
+    return save_layer(layer, out)
+
+
+def _relativize_asset_paths(layer, out: Path) -> None:
+    """Make absolute file asset paths of a flattened layer relative to where it is written."""
+    from pxr import UsdUtils
+
+    def fix(path: str) -> str:
+        if path and Path(path.split("[", 1)[0]).is_absolute():
+            outer, bracket, inner = path.partition("[")
+            return relative_asset_path(outer, out) + (bracket + inner if bracket else "")
+        return path
+
+    UsdUtils.ModifyAssetPaths(layer, fix)
+
+
+def read_fit_prims(stage_path, skel_root=None) -> dict:
+    """Read back the correspondence data a fit wrote (for ``charanim fit --from-stage``).
+
+    Returns
+    -------
+    dict
+        ``silhouette`` (k,) int vertex indices, ``sil_pos`` (m,) int, ``contour_u`` (m,) float,
+        ``source`` (m,) str, ``names`` (m,) str, ``contour_points_px`` (N, 2), ``skel_root`` str.
+
+    Raises
+    ------
+    CharanimError
+        No CharanimCorrespondences prim, or one whose relationships do not lead to its loops.
+    """
+    from pxr import Usd
+
+    stage = open_stage(stage_path)
+    prims = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.GetTypeName() == "CharanimCorrespondences"]
+    if skel_root:
+        prims = [p for p in prims if str(p.GetPath()).startswith(str(skel_root).rstrip("/") + "/")]
+    if not prims:
+        raise CharanimError(f"{stage_path}: no CharanimCorrespondences prim to fit from")
+    if len(prims) > 1:
+        raise CharanimError(
+            f"{stage_path}: several CharanimCorrespondences prims ({', '.join(str(p.GetPath()) for p in prims)}); "
+            "choose one with --skel-root"
+        )
+    kprim = prims[0]
+    where = f"{stage_path}: {kprim.GetPath()}"
+
+    def target(rel_name, type_name):
+        targets = kprim.GetRelationship(rel_name).GetForwardedTargets()
+        prim = stage.GetPrimAtPath(targets[0]) if targets else None
+        if not prim or prim.GetTypeName() != type_name:
+            raise CharanimError(f"{where}: {rel_name} must target a {type_name} prim")
+        return prim
+
+    cprim = target("charanim:contour", "CharanimContour")
+    sprim = target("charanim:silhouette", "CharanimSilhouette")
+
+    def get(prim, name):
+        value = prim.GetAttribute(name).Get()
+        return [] if value is None else list(value)
+
+    sil_pos = np.array(get(kprim, "charanim:silhouettePositions"), dtype=np.int64)
+    contour_u = np.array(get(kprim, "charanim:contourParameters"), dtype=np.float64)
+    source = [str(s) for s in get(kprim, "charanim:sources")] or ["user"] * len(sil_pos)
+    names = [str(s) for s in get(kprim, "charanim:names")] or [""] * len(sil_pos)
+    if not (len(sil_pos) == len(contour_u) == len(source) == len(names)):
+        raise CharanimError(
+            f"{where}: charanim:silhouettePositions ({len(sil_pos)}), charanim:contourParameters "
+            f"({len(contour_u)}), charanim:sources ({len(source)}) and charanim:names ({len(names)}) "
+            "must have the same length"
+        )
+    return {
+        "skel_root": str(kprim.GetParent().GetParent().GetPath()),
+        "silhouette": np.array(get(sprim, "charanim:vertexIndices"), dtype=np.int64),
+        "sil_pos": sil_pos,
+        "contour_u": contour_u,
+        "source": source,
+        "names": names,
+        "contour_points_px": np.array(get(cprim, "charanim:pointsPx"), dtype=np.float64).reshape(-1, 2),
+    }

@@ -1,0 +1,115 @@
+"""Writing stages and layers: atomically, with relative asset paths, never touching an input.
+
+Every stage charanim writes goes through :func:`save_layer`: the layer is exported to a temporary file
+in the destination folder and renamed into place, so a failed or killed run leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from charanim_usd.errors import CharanimError
+
+__all__ = ["save_layer", "relative_asset_path", "new_layer_stage", "copy_stage_metadata"]
+
+
+def relative_asset_path(target, out_path) -> str:
+    """The asset path of ``target`` as written in a layer saved at ``out_path``.
+
+    Relative (``./x`` or ``../x``) when both are on one file system tree, so the output folder can be
+    moved together with what it refers to; POSIX separators.
+    """
+    target = Path(target).resolve()
+    folder = Path(out_path).resolve().parent
+    try:
+        rel = os.path.relpath(target, folder)
+    except ValueError:  # different drives on Windows
+        return target.as_posix()
+    rel = Path(rel).as_posix()
+    return rel if rel.startswith("../") else f"./{rel}"
+
+
+def new_layer_stage(out_path, sublayers=()):
+    """An in-memory stage whose root layer will be saved at ``out_path``.
+
+    Parameters
+    ----------
+    out_path : path-like
+        Where the layer will be written; fixes the file format and anchors relative asset paths.
+    sublayers : sequence of path-like
+        Layers to sublayer, strongest first; written relative to ``out_path``.
+
+    Returns
+    -------
+    pxr.Usd.Stage
+    """
+    from pxr import Sdf, Usd
+
+    out = Path(out_path).resolve()
+    ext = out.suffix.lower().lstrip(".") or "usda"
+    fmt = Sdf.FileFormat.FindByExtension("usda" if ext == "usda" else "usdc")
+    # an in-memory layer whose identifier is the final path: relative asset paths anchor there
+    layer = Sdf.Layer.New(fmt, str(out))
+    if layer is None:  # the identifier is taken by a layer already open in this process
+        layer = Sdf.Layer.CreateAnonymous(f"charanim.{fmt.primaryFileExtension}")
+    layer.subLayerPaths[:] = [relative_asset_path(p, out) for p in sublayers]
+    stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+    return stage
+
+
+def copy_stage_metadata(src_stage, dst_stage) -> None:
+    """Copy upAxis, metersPerUnit, time codes per second, frames per second and the default prim."""
+    from pxr import UsdGeom
+
+    UsdGeom.SetStageUpAxis(dst_stage, UsdGeom.GetStageUpAxis(src_stage))
+    UsdGeom.SetStageMetersPerUnit(dst_stage, UsdGeom.GetStageMetersPerUnit(src_stage))
+    src = src_stage.GetRootLayer()
+    if src.HasTimeCodesPerSecond():
+        dst_stage.SetTimeCodesPerSecond(src_stage.GetTimeCodesPerSecond())
+    if src.HasFramesPerSecond():
+        dst_stage.SetFramesPerSecond(src_stage.GetFramesPerSecond())
+    if src_stage.HasAuthoredTimeCodeRange():
+        dst_stage.SetStartTimeCode(src_stage.GetStartTimeCode())
+        dst_stage.SetEndTimeCode(src_stage.GetEndTimeCode())
+    if src.defaultPrim:
+        dst_stage.GetRootLayer().defaultPrim = src.defaultPrim
+
+
+def save_layer(layer, out_path) -> Path:
+    """Write a layer to ``out_path`` atomically (temporary file in the same folder, then rename).
+
+    Parameters
+    ----------
+    layer : pxr.Sdf.Layer
+    out_path : path-like
+        ``.usda`` (text), ``.usdc`` or ``.usd`` (crate).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    CharanimError
+        The output folder does not exist or the export failed; nothing is left at ``out_path``.
+    """
+    out = Path(out_path)
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise CharanimError(f"{out}: output folder {folder} does not exist")
+    ext = out.suffix.lower() or ".usda"
+    if ext not in (".usda", ".usdc", ".usd"):
+        raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext})")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=ext, dir=folder)
+    os.close(fd)
+    try:
+        args = {"format": "usdc"} if ext == ".usd" else {}
+        if not layer.Export(tmp, args=args):
+            raise CharanimError(f"{out}: USD export failed")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
