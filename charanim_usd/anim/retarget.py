@@ -1,0 +1,852 @@
+"""Retarget a BVH motion onto any skeleton: joint map, rest-pose alignment, root motion (no pxr).
+
+Method
+------
+Both skeletons are put in one *common frame*: Y up, the character's left along +X, facing +Z (the
+front view space of ``notes/interfaces.md``). The source (a BVH) is converted with
+:func:`charanim_usd.anim.bvh.to_stage_space` (its up axis detected from the spine, or given), the
+target with its ``front`` matrix (skeleton space -> front view); each is then turned about Y by a
+multiple of 90 degrees so that its left-right axis (mean of the left minus right joints of the
+paired roles) is +X (:func:`facing_rotation`). Only rotations (and the target's ``front`` scale)
+enter these frames, so bone directions are comparable.
+
+For every mapped target joint ``j`` with source joint ``s`` (column-vector rotations, world =
+common frame, ``G`` a joint's world orientation, subscript 0 the rest pose)::
+
+    G_t[j](f) = S_j(f) * D_s(f) * A_j * G_t0[j]      with   D_s(f) = G_s[s](f) * G_s0[s]^-1
+
+* ``D_s`` is the source joint's world-space motion relative to its own rest pose.
+* ``A_j`` is the *rest alignment*, computed once: the swing that turns the target's rest bone
+  direction onto the source's rest bone direction (so a T-pose source drives an A-pose target),
+  followed, for a joint with several branches (hips, chest), by the twist about that bone that best
+  aligns the other branches (least squares, in the plane normal to the bone).
+* ``S_j(f)`` is a per-frame swing that makes the bone direction exact when the source has joints
+  between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack and
+  Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone.
+
+A *bone* of ``j`` is the segment to the first mapped joint ``c`` down each branch of the target
+(unmapped joints between them keep their rest pose, so the segment is rigid with ``j``). A
+zero-length target segment is not a bone (its end joint carries its own bones); a zero-length
+source segment (CMU's Neck sits on Spine1) is extended down the source chain (to the child with the
+largest subtree) until it has a length. The *primary* bone of ``j`` is the branch most aligned with
+the bone coming into ``j`` (or with up for the root); its direction matches the source's exactly at
+every frame (:attr:`Retargeted.bones`); the other branches follow as well as a rigid joint allows.
+A joint without a bone (a hand, a head) just applies ``D_s``. Unmapped target joints keep their
+rest local rotation. World orientations are turned into local ones through the target hierarchy.
+
+Root motion: the top mapped joint (normally the hips) takes the translation. Horizontally it moves
+by the source root's travel since the first frame times ``k``, the ratio of hip heights (target
+hip height over the source's, both measured with the target posed in the source's rest pose, from
+the root down to the lowest foot joint), so the stride fits the new legs; ``in_place`` removes it.
+Vertically, the source's foot clearance (height of its lowest foot joint, each foot joint counted
+above its own rest height, over the motion's floor, see :func:`_floor`) times ``k`` becomes the
+height of the target's lowest point above its rest ground (the lowest skinned point near the feet
+when the mesh is given, else the lowest foot joint), and the root is placed accordingly through the
+target's own leg pose:
+the feet stay on the ground (no floating, no sinking) even when leg proportions differ, and this
+equals scaling the root height by ``k`` when they do not. *Foot joints* are the mapped target joints
+whose rest height is within 15 % of the root's height above the lowest mapped joint.
+
+Quaternions are ``(w, x, y, z)``; 4x4 matrices follow USD's row-vector convention.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from charanim_usd.anim.profiles import detect_profile, name_candidates
+from charanim_usd.errors import RetargetError
+
+__all__ = [
+    "JointMap",
+    "read_map_file",
+    "build_joint_map",
+    "detect_up_axis",
+    "facing_rotation",
+    "Retargeter",
+    "Retargeted",
+    "resample",
+    "slerp",
+]
+
+log = logging.getLogger(__name__)
+
+_LR_PARTS = ("hip", "thigh", "shin", "foot", "upperarm", "forearm", "hand", "clavicle", "toe")
+
+
+# ---------------------------------------------------------------------------------------- joint map
+@dataclass
+class JointMap:
+    """Which source joint drives each target joint.
+
+    Attributes
+    ----------
+    source_names, target_names : list of str
+        Joint names of the source (BVH) and the target (last token of the UsdSkel joint path).
+    pairs : dict of int to int
+        Target joint index -> source joint index.
+    source_profile, target_profile : str or None
+        Names of the detected profiles (:mod:`charanim_usd.anim.profiles`).
+    source_roles, target_roles : dict of int to str
+        Joint index -> role under those profiles.
+    origin : dict of int to str
+        Target joint index -> ``"profile"`` or ``"user"`` (from the map file).
+    """
+
+    source_names: list
+    target_names: list
+    pairs: dict
+    source_profile: str | None = None
+    target_profile: str | None = None
+    source_roles: dict = field(default_factory=dict)
+    target_roles: dict = field(default_factory=dict)
+    origin: dict = field(default_factory=dict)
+
+    @property
+    def unmapped_target(self) -> list:
+        """Names of the target joints no source joint drives (they keep their rest pose)."""
+        return [n for i, n in enumerate(self.target_names) if i not in self.pairs]
+
+    def as_dict(self) -> dict:
+        """JSON-ready description; its ``"map"`` entry is a valid map file (:func:`read_map_file`)."""
+        return {
+            "source_profile": self.source_profile,
+            "target_profile": self.target_profile,
+            "map": {self.target_names[t]: self.source_names[s] for t, s in sorted(self.pairs.items())},
+            "roles": {self.target_names[t]: self.target_roles.get(t) for t in sorted(self.pairs)},
+            "origin": {self.target_names[t]: self.origin.get(t, "profile") for t in sorted(self.pairs)},
+            "unmapped": self.unmapped_target,
+        }
+
+
+def read_map_file(path) -> dict:
+    """Read a user joint map file.
+
+    The file is JSON or YAML (by extension ``.json``, ``.yaml``/``.yml``; other extensions are
+    tried as JSON then YAML) holding ``{"map": {"TargetJoint": "SourceJoint", ...}}``: target joint
+    names (or full UsdSkel joint paths) to BVH joint names. A ``null`` value unmaps a target joint.
+    Entries override the automatic map and extend it.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    dict of str to (str or None)
+
+    Raises
+    ------
+    RetargetError
+        Unreadable file, bad syntax, or not of the form above (the message names the file).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RetargetError(f"{p}: cannot read joint map file: {exc.strerror or exc}") from None
+    data = None
+    errors = []
+    kinds = {".json": ["json"], ".yaml": ["yaml"], ".yml": ["yaml"]}.get(p.suffix.lower(), ["json", "yaml"])
+    for kind in kinds:
+        try:
+            if kind == "json":
+                data = json.loads(text)
+            else:
+                import yaml
+
+                data = yaml.safe_load(text)
+            break
+        except Exception as exc:  # json.JSONDecodeError, yaml.YAMLError
+            errors.append(f"{kind}: {' '.join(str(exc).split())[:200]}")
+    else:
+        raise RetargetError(f"{p}: not a valid joint map file ({'; '.join(errors)})")
+    if not isinstance(data, dict) or not isinstance(data.get("map"), dict):
+        raise RetargetError(f"{p}: a joint map file must hold {{\"map\": {{\"TargetJoint\": \"SourceJoint\", ...}}}}")
+    out = {}
+    for key, value in data["map"].items():
+        if value is not None and not isinstance(value, str):
+            raise RetargetError(f"{p}: map entry {key!r}: expected a source joint name or null, got {value!r}")
+        out[str(key)] = value
+    return out
+
+
+def build_joint_map(source_names, target_names, user_map=None, target_paths=None, map_path=None) -> JointMap:
+    """Map target joints to source joints through the detected profiles, then apply a user map.
+
+    Parameters
+    ----------
+    source_names : sequence of str
+        Source (BVH) joint names.
+    target_names : sequence of str
+        Target joint names (last token of each UsdSkel joint path).
+    user_map : dict of str to (str or None), optional
+        Target joint name or path -> source joint name (None unmaps); see :func:`read_map_file`.
+    target_paths : sequence of str, optional
+        Full UsdSkel joint paths of the target, so user map keys may be paths.
+    map_path : str, optional
+        Names the map file in error messages.
+
+    Returns
+    -------
+    JointMap
+
+    Raises
+    ------
+    RetargetError
+        A user map names a joint that does not exist, or no target joint ends up mapped.
+    """
+    source_names = [str(n) for n in source_names]
+    target_names = [str(n) for n in target_names]
+    sprof, sroles = detect_profile(source_names)
+    tprof, troles = detect_profile(target_names)
+    by_role = {}
+    for i, role in sroles.items():
+        by_role.setdefault(role, i)
+    pairs = {t: by_role[role] for t, role in troles.items() if role in by_role}
+    origin = {t: "profile" for t in pairs}
+    where = map_path or "joint map"
+    if user_map:
+        tindex = {n: i for i, n in enumerate(target_names)}
+        if target_paths is not None:
+            tindex.update({str(p): i for i, p in enumerate(target_paths)})
+        sindex = {n: i for i, n in enumerate(source_names)}
+        for i, n in enumerate(source_names):
+            for cand in name_candidates(n)[1:]:
+                sindex.setdefault(cand, i)
+        for key, value in user_map.items():
+            if key not in tindex:
+                raise RetargetError(f"{where}: target joint {key!r} is not in the target skeleton")
+            t = tindex[key]
+            if value is None:
+                pairs.pop(t, None)
+                origin.pop(t, None)
+                continue
+            if value not in sindex:
+                raise RetargetError(f"{where}: source joint {value!r} (for {key!r}) is not in the motion")
+            pairs[t] = sindex[value]
+            origin[t] = "user"
+    if not pairs:
+        raise RetargetError(
+            "no common joints between the motion and the target: source profile "
+            f"{sprof.name if sprof else 'none'} ({len(source_names)} joints), target profile "
+            f"{tprof.name if tprof else 'none'} ({len(target_names)} joints); give a joint map file (--map)"
+        )
+    return JointMap(
+        source_names=source_names,
+        target_names=target_names,
+        pairs=dict(sorted(pairs.items())),
+        source_profile=sprof.name if sprof else None,
+        target_profile=tprof.name if tprof else None,
+        source_roles=sroles,
+        target_roles=troles,
+        origin=origin,
+    )
+
+
+# ---------------------------------------------------------------------------------------- frames
+def detect_up_axis(rest_positions, roles) -> str:
+    """Up axis of a BVH from its rest pose: the axis the spine (hips -> chest/neck/head) runs along.
+
+    Parameters
+    ----------
+    rest_positions : ndarray, shape (J, 3)
+        Rest joint positions in BVH space.
+    roles : dict of int to str
+
+    Returns
+    -------
+    str
+        ``"Z"`` when the spine runs along +Z, else ``"Y"`` (also when the roles are not enough).
+    """
+    idx = {r: i for i, r in roles.items()}
+    if "hips" not in idx:
+        return "Y"
+    for top in ("head", "neck1", "neck", "chest", "spine1", "spine"):
+        if top in idx:
+            v = np.asarray(rest_positions[idx[top]]) - np.asarray(rest_positions[idx["hips"]])
+            if np.linalg.norm(v) > 0:
+                axis = int(np.argmax(np.abs(v)))
+                return "Z" if axis == 2 and v[2] > 0 else "Y"
+    return "Y"
+
+
+def facing_rotation(positions, roles) -> np.ndarray:
+    """Turn about Y, by a multiple of 90 degrees, taking the character's left to +X.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (J, 3)
+        Rest joint positions in a Y-up space.
+    roles : dict of int to str
+        Joint roles; the left-right axis is the mean of ``l_* - r_*`` over paired roles.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Row-vector rotation (``p @ R``); the identity when no pair is known.
+    """
+    idx = {r: i for i, r in roles.items()}
+    vecs = [positions[idx["l_" + p]] - positions[idx["r_" + p]] for p in _LR_PARTS if "l_" + p in idx and "r_" + p in idx]
+    if not vecs:
+        return np.eye(3)
+    v = np.mean(vecs, axis=0)
+    ang = math.atan2(-v[2], v[0])  # angle of the left vector from +X, turning about +Y
+    k = int(round(ang / (math.pi / 2))) % 4
+    c, s = [(1, 0), (0, 1), (-1, 0), (0, -1)][k]
+    # rotate by -ang about Y (column vector): x' = c x - s z ... written as a row-vector matrix
+    rot = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]]).T
+    return rot
+
+
+def _polar(m):
+    """Nearest rotation matrices of (..., 3, 3) matrices (SVD polar decomposition)."""
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    neg = np.linalg.det(r) < 0
+    if np.any(neg):
+        u = u.copy()
+        u[neg, :, -1] *= -1
+        r = u @ vt
+    return r
+
+
+def _swing(a, b):
+    """Rotations (scipy) taking unit vectors ``a`` to ``b``, shapes (..., 3), the shortest arc."""
+    a = np.atleast_2d(a)
+    b = np.atleast_2d(b)
+    a, b = np.broadcast_arrays(a, b)
+    d = np.sum(a * b, axis=-1)
+    c = np.cross(a, b)
+    w = 1.0 + d
+    q = np.concatenate([w[:, None], c], axis=1)
+    opposite = w < 1e-9
+    if np.any(opposite):
+        aa = a[opposite]
+        perp = np.cross(aa, np.array([1.0, 0.0, 0.0]))
+        small = np.linalg.norm(perp, axis=1) < 1e-6
+        perp[small] = np.cross(aa[small], np.array([0.0, 1.0, 0.0]))
+        q[opposite] = np.concatenate([np.zeros((len(aa), 1)), perp], axis=1)
+    return Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True), scalar_first=True)
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _children(parents):
+    kids = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    return kids
+
+
+def _subtree_sizes(parents):
+    size = np.ones(len(parents), dtype=int)
+    for j in range(len(parents) - 1, -1, -1):
+        if parents[j] >= 0:
+            size[parents[j]] += size[j]
+    return size
+
+
+def _check_order(parents, what):
+    for j, p in enumerate(parents):
+        if p >= j:
+            raise RetargetError(f"{what}: joint {j} comes before its parent {p}; parents must precede children")
+
+
+# ---------------------------------------------------------------------------------------- solver
+@dataclass
+class Bone:
+    """A mapped bone: target segment ``joint -> child`` driven by source segment ``source -> source_end``."""
+
+    joint: int
+    child: int
+    source: int
+    source_end: int
+    primary: bool
+
+
+@dataclass
+class Retargeted:
+    """A retargeted motion in the target's joint order, ready for a SkelAnimation.
+
+    Attributes
+    ----------
+    translations : ndarray, shape (F, J, 3)
+        Joint-local translations (skeleton units).
+    rotations : ndarray, shape (F, J, 4)
+        Joint-local unit quaternions ``(w, x, y, z)``, sign-continuous over frames.
+    scales : ndarray, shape (J, 3)
+        Joint-local scales (those of the rest pose).
+    root : int
+        Index of the target joint carrying the root motion.
+    hip_ratio : float
+        ``k``, target hip height over source hip height.
+    bones : list of Bone
+    source_to_common : ndarray, shape (3, 3)
+        Row-vector rotation from the source's Y-up stage space to the common frame.
+    target_to_common : ndarray, shape (4, 4)
+        Row-vector transform from the target's skeleton space to the common frame.
+    """
+
+    translations: np.ndarray
+    rotations: np.ndarray
+    scales: np.ndarray
+    root: int
+    hip_ratio: float
+    bones: list
+    source_to_common: np.ndarray
+    target_to_common: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.translations.shape[0])
+
+
+class Retargeter:
+    """Retarget source joint motion onto a target skeleton (the method of the module docstring).
+
+    The constructor precomputes the common frames, the bones, the rest alignments and the hip
+    ratio; :meth:`solve` maps any number of frames.
+
+    Parameters
+    ----------
+    source_parents : array-like, shape (Js,), int
+        Parents precede children.
+    source_bind : ndarray, shape (Js, 4, 4)
+        Source rest pose, joint-to-stage transforms (Y up; ``SkelSpaceMotion.bind``).
+    target_parents : array-like, shape (Jt,), int
+    target_bind : ndarray, shape (Jt, 4, 4)
+        Target bind transforms, skeleton space. Its rest local transforms are taken as
+        ``bind_j @ inv(bind_parent)`` (the pose the meshes are bound in).
+    pairs : dict of int to int
+        Target joint -> source joint (:attr:`JointMap.pairs`).
+    source_to_common : ndarray, shape (3, 3)
+        Row-vector rotation, source stage space -> common frame.
+    target_to_common : ndarray, shape (4, 4)
+        Row-vector transform, target skeleton space -> common frame.
+    foot_joints : sequence of int, optional
+        Target joints used for ground contact; by default the mapped joints near the ground.
+    ground_points : tuple (points (n, 3), joint_indices (n, k), joint_weights (n, k)), optional
+        The target's skinned rest points (skeleton space, bind pose) with their influences (target
+        joint indices, weights summing to 1). When given, the target's ground contact is the lowest
+        skinned point near the feet (rest height within 15 % of the root height above the lowest
+        point) rather than the lowest foot joint: what a viewer sees touching the ground.
+
+    Raises
+    ------
+    RetargetError
+        No pairs, an index out of range or a hierarchy whose parents do not precede children.
+    """
+
+    def __init__(self, source_parents, source_bind, target_parents, target_bind, pairs,
+                 source_to_common=None, target_to_common=None, foot_joints=None, ground_points=None):
+        self.sp = np.asarray(source_parents, dtype=int)
+        self.tp = np.asarray(target_parents, dtype=int)
+        _check_order(self.sp, "source skeleton")
+        _check_order(self.tp, "target skeleton")
+        sb = np.asarray(source_bind, dtype=np.float64)
+        tb = np.asarray(target_bind, dtype=np.float64)
+        self.tb = tb
+        Js, Jt = len(self.sp), len(self.tp)
+        if sb.shape != (Js, 4, 4) or tb.shape != (Jt, 4, 4):
+            raise RetargetError(f"bind transforms must be (J, 4, 4): got source {sb.shape}, target {tb.shape}")
+        self.pairs = {int(t): int(s) for t, s in pairs.items()}
+        if not self.pairs:
+            raise RetargetError("no mapped joints to retarget")
+        for t, s in self.pairs.items():
+            if not (0 <= t < Jt and 0 <= s < Js):
+                raise RetargetError(f"joint pair ({t}, {s}) out of range ({Jt} target, {Js} source joints)")
+        self.cs = np.eye(3) if source_to_common is None else np.asarray(source_to_common, dtype=np.float64)
+        self.mt = np.eye(4) if target_to_common is None else np.asarray(target_to_common, dtype=np.float64)
+        self.mt_inv = np.linalg.inv(self.mt)
+        self.ct = Rotation.from_matrix(_polar(self.mt[:3, :3]).T)  # column-vector, skel -> common
+
+        # rest poses in the common frame
+        self.ps0 = sb[:, 3, :3] @ self.cs
+        self.gs0 = Rotation.from_matrix(np.swapaxes(_polar(sb[:, :3, :3] @ self.cs), -1, -2))
+        self.pt0 = tb[:, 3, :3] @ self.mt[:3, :3] + self.mt[3, :3]
+        self.gt0 = Rotation.from_matrix(np.swapaxes(_polar(tb[:, :3, :3] @ self.mt[:3, :3]), -1, -2))
+        # target rest locals (bind-derived): translation, rotation, scale
+        local = tb.copy()
+        for j, p in enumerate(self.tp):
+            if p >= 0:
+                local[j] = tb[j] @ np.linalg.inv(tb[p])
+        self.rest_local_t = local[:, 3, :3].copy()
+        self.rest_local_s = np.linalg.norm(local[:, :3, :3], axis=2)
+        self.rest_local_r = [None] * Jt
+        for j, p in enumerate(self.tp):
+            self.rest_local_r[j] = (self.gt0[p].inv() * self.gt0[j]) if p >= 0 else self.gt0[j]
+        # offset of each joint in its parent's rest frame (common units), for FK
+        self.offset = np.zeros((Jt, 3))
+        for j, p in enumerate(self.tp):
+            if p >= 0:
+                self.offset[j] = self.gt0[p].inv().apply(self.pt0[j] - self.pt0[p])
+
+        mapped_pts = np.array([self.pt0[t] for t in self.pairs])
+        span = float(np.ptp(mapped_pts, axis=0).max()) if len(mapped_pts) > 1 else 1.0
+        self.eps_t = 1e-3 * max(span, 1e-12)
+        src_pts = np.array([self.ps0[s] for s in self.pairs.values()])
+        self.eps_s = 1e-3 * max(float(np.ptp(src_pts, axis=0).max()) if len(src_pts) > 1 else 1.0, 1e-12)
+        self.root = self._root_joint()
+        self.bones = []
+        self.align = {}
+        self.primary = {}
+        self._build_bones()
+        low = min(self.pt0[t, 1] for t in self.pairs)
+        h = self.pt0[self.root, 1] - low
+        if foot_joints is None:
+            foot_joints = [t for t in self.pairs if t != self.root and self.pt0[t, 1] - low <= 0.15 * h]
+        self.feet = [int(t) for t in foot_joints if int(t) in self.pairs]
+        self.ground = float(min(self.pt0[t, 1] for t in self.feet)) if self.feet else None
+        if self.feet:
+            ys = np.array([self.ps0[self.pairs[t], 1] for t in self.feet])
+            self.feet_rest_s = ys - ys.min()
+            self.feet_rest_t = np.array([self.pt0[t, 1] for t in self.feet]) - self.ground
+        self.hip_ratio = self._hip_ratio()
+        self.ground_points = None
+        if ground_points is not None and self.feet:
+            self._set_ground_points(*ground_points, height=h)
+
+    def _set_ground_points(self, points, joint_indices, joint_weights, height):
+        """Keep the skinned points near the ground (rest height < 15 % of the root's height)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3) @ self.mt[:3, :3] + self.mt[3, :3]
+        ji = np.asarray(joint_indices, dtype=int).reshape(len(pts), -1)
+        jw = np.asarray(joint_weights, dtype=np.float64).reshape(len(pts), -1)
+        if len(pts) == 0:
+            return
+        low = pts[:, 1].min()
+        keep = pts[:, 1] - low <= 0.15 * max(height, 1e-12)
+        self.mesh_ground = float(low)
+        self.ground_points = pts[keep]
+        self.ground_ji = ji[keep]
+        self.ground_jw = jw[keep]
+        # each influence's rest offset in its joint's rest frame
+        self.ground_local = np.stack(
+            [self.gt0[self.ground_ji[:, i]].inv().apply(self.ground_points - self.pt0[self.ground_ji[:, i]])
+             for i in range(ji.shape[1])], axis=1)  # (n, k, 3)
+
+    def _lowest_point(self, rots, pos) -> np.ndarray:
+        """Lowest height (F,) of the kept skinned points (linear blend skinning in the common frame)."""
+        F = pos.shape[0]
+        n, k = self.ground_ji.shape
+        y = np.zeros((F, n))
+        for j in np.unique(self.ground_ji):
+            sel = self.ground_ji == j  # (n, k)
+            rows, cols = np.nonzero(sel)
+            w = self.ground_jw[rows, cols]
+            local = self.ground_local[rows, cols]  # (m, 3)
+            m = rots[j].as_matrix()  # (F, 3, 3)
+            world_y = np.einsum("fc,mc->fm", m[:, 1, :], local) + pos[:, j, 1][:, None]
+            np.add.at(y, (slice(None), rows), w[None, :] * world_y)
+        return y.min(axis=1)
+
+    # -------------------------------------------------------------- setup
+    def _root_joint(self) -> int:
+        def mapped_ancestor(t):
+            p = self.tp[t]
+            while p >= 0:
+                if p in self.pairs:
+                    return True
+                p = self.tp[p]
+            return False
+
+        tops = [t for t in self.pairs if not mapped_ancestor(t)]
+        mapped = np.zeros(len(self.tp), dtype=int)
+        for t in self.pairs:
+            mapped[t] = 1
+        count = mapped.copy()
+        for j in range(len(self.tp) - 1, -1, -1):
+            if self.tp[j] >= 0:
+                count[self.tp[j]] += count[j]
+        return max(tops, key=lambda t: (count[t], -t))
+
+    def _first_mapped(self, j):
+        out, stack = [], list(reversed(_children(self.tp)[j]))
+        kids = _children(self.tp)
+        while stack:
+            c = stack.pop()
+            if c in self.pairs:
+                out.append(c)
+            else:
+                stack.extend(reversed(kids[c]))
+        return out
+
+    def _build_bones(self):
+        skids = _children(self.sp)
+        ssize = _subtree_sizes(self.sp)
+        for j, s in self.pairs.items():
+            cands = []
+            for c in self._first_mapped(j):
+                vt = self.pt0[c] - self.pt0[j]
+                if np.linalg.norm(vt) < self.eps_t:
+                    continue
+                e = self.pairs[c]
+                vs = self.ps0[e] - self.ps0[s]
+                while np.linalg.norm(vs) < self.eps_s:
+                    if not skids[e]:
+                        e = None
+                        break
+                    e = max(skids[e], key=lambda k: (ssize[k], -k))
+                    vs = self.ps0[e] - self.ps0[s]
+                if e is None:
+                    continue
+                cands.append((c, e, _unit(vt), _unit(vs)))
+            if not cands:
+                continue
+            # reference direction: the bone coming into j, or up for a joint without one
+            ref = np.array([0.0, 1.0, 0.0])
+            p = self.tp[j]
+            while p >= 0:
+                v = self.pt0[j] - self.pt0[p]
+                if np.linalg.norm(v) >= self.eps_t:
+                    ref = _unit(v)
+                    break
+                p = self.tp[p]
+            k = int(np.argmax([float(vt @ ref) for _, _, vt, _ in cands]))
+            c, e, vt, vs = cands[k]
+            swing = _swing(vt, vs)[0]
+            others = [x for i, x in enumerate(cands) if i != k]
+            twist = Rotation.identity()
+            if others:
+                u = swing.apply(np.array([x[2] for x in others]))
+                v = np.array([x[3] for x in others])
+                u = u - np.outer(u @ vs, vs)
+                v = v - np.outer(v @ vs, vs)
+                sin = float(np.sum(np.cross(u, v) @ vs))
+                cos = float(np.sum(u * v))
+                if abs(sin) + abs(cos) > 1e-12:
+                    twist = Rotation.from_rotvec(math.atan2(sin, cos) * vs)
+            self.align[j] = twist * swing
+            self.primary[j] = (c, e, vs)
+            for i, (cc, ee, _, _) in enumerate(cands):
+                self.bones.append(Bone(j, cc, s, ee, i == k))
+
+    def _world_rotations(self, gs, ps):
+        """Target world orientations (list of Rotation of length F) from source ones."""
+        F = len(ps)
+        out = [None] * len(self.tp)
+        for j in range(len(self.tp)):
+            if j in self.pairs:
+                s = self.pairs[j]
+                d = gs[s] * self.gs0[s].inv()
+                if j in self.align:
+                    c, e, vs = self.primary[j]
+                    a = d.apply(vs)
+                    b = _unit(ps[:, e] - ps[:, s])
+                    g = _swing(_unit(a), b) * d * (self.align[j] * self.gt0[j])
+                else:
+                    g = d * self.gt0[j]
+            else:
+                p = self.tp[j]
+                if p >= 0:
+                    g = out[p] * self.rest_local_r[j]
+                else:
+                    g = Rotation.from_quat(np.tile(self.gt0[j].as_quat(), (F, 1)))
+            out[j] = g
+        return out
+
+    def _positions(self, rots, root_pos):
+        """FK positions (F, Jt, 3) of the target in the common frame, root joint at ``root_pos``."""
+        F = len(root_pos)
+        pos = np.zeros((F, len(self.tp), 3))
+        for j, p in enumerate(self.tp):
+            if j == self.root:
+                pos[:, j] = root_pos
+            elif p < 0:
+                pos[:, j] = self.pt0[j]
+            else:
+                pos[:, j] = pos[:, p] + rots[p].apply(self.offset[j])
+        return pos
+
+    def _hip_ratio(self) -> float:
+        sr = self.pairs[self.root]
+        gs = [self.gs0[i:i + 1] for i in range(len(self.sp))]
+        rots = self._world_rotations(gs, self.ps0[None])
+        pos = self._positions(rots, self.pt0[self.root][None])[0]
+        if self.feet:
+            ht = self.pt0[self.root, 1] - min(pos[t, 1] for t in self.feet)
+            hs = self.ps0[sr, 1] - min(self.ps0[self.pairs[t], 1] for t in self.feet)
+            if ht > 0 and hs > 0:
+                return float(ht / hs)
+        ext_t = np.ptp([pos[t] for t in self.pairs], axis=0).max()
+        ext_s = np.ptp([self.ps0[s] for s in self.pairs.values()], axis=0).max()
+        return float(ext_t / ext_s) if ext_s > 0 else 1.0
+
+    # -------------------------------------------------------------- solve
+    def solve(self, source_world, in_place: bool = False, frame_time=None, floor_window: float = 0.5) -> Retargeted:
+        """Retarget frames of source joint transforms.
+
+        Parameters
+        ----------
+        source_world : ndarray, shape (F, Js, 4, 4)
+            Source joint-to-stage transforms per frame (``SkelSpaceMotion.world_transforms()``), F >= 1.
+        in_place : bool
+            Remove the root's horizontal travel.
+        frame_time : float, optional
+            Seconds per frame; with it the source's floor is followed over time (see :func:`_floor`),
+            without it the floor is the lowest foot height of the whole motion.
+        floor_window : float
+            Seconds over which the floor is taken as the lowest foot contact.
+
+        Returns
+        -------
+        Retargeted
+        """
+        w = np.asarray(source_world, dtype=np.float64)
+        if w.ndim != 4 or w.shape[1:] != (len(self.sp), 4, 4) or w.shape[0] < 1:
+            raise RetargetError(f"source_world must be (F, {len(self.sp)}, 4, 4) with F >= 1, got {w.shape}")
+        F, Js = w.shape[:2]
+        ps = w[..., 3, :3] @ self.cs
+        rs = np.swapaxes(_polar(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
+        gs = [Rotation.from_matrix(rs[:, i]) for i in range(Js)]
+        rots = self._world_rotations(gs, ps)
+        sr = self.pairs[self.root]
+        rest_root = np.broadcast_to(self.pt0[self.root], (F, 3))
+        pos = self._positions(rots, rest_root)
+        root = rest_root.copy()
+        k = self.hip_ratio
+        if not in_place:
+            root[:, [0, 2]] += k * (ps[:, sr, [0, 2]] - ps[0, sr, [0, 2]])
+        if self.feet:
+            # clearance of each foot joint: its height above the floor minus its rest height
+            src = (np.stack([ps[:, self.pairs[t], 1] for t in self.feet], axis=1) - self.feet_rest_s).min(axis=1)
+            src_clear = src - _floor(src, floor_window, frame_time)
+            if self.ground_points is not None:
+                tgt_clear = self._lowest_point(rots, pos) - self.mesh_ground
+            else:
+                tgt = np.stack([pos[:, t, 1] for t in self.feet], axis=1) - self.feet_rest_t
+                tgt_clear = tgt.min(axis=1) - self.ground
+            root[:, 1] += k * src_clear - tgt_clear
+        else:
+            root[:, 1] += k * (ps[:, sr, 1] - ps[0, sr, 1])
+
+        Jt = len(self.tp)
+        quats = np.zeros((F, Jt, 4))
+        for j, p in enumerate(self.tp):
+            local = (rots[p].inv() * rots[j]) if p >= 0 else (self.ct.inv() * rots[j])
+            quats[:, j] = local.as_quat(scalar_first=True)
+        # sign continuity (q and -q are one rotation; interpolation wants the near one)
+        flip = np.sum(quats[1:] * quats[:-1], axis=-1) < 0
+        sign = np.concatenate([np.ones((1, Jt)), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
+        quats *= sign[..., None]
+        trans = np.broadcast_to(self.rest_local_t, (F, Jt, 3)).copy()
+        skel_root = (root - self.mt[3, :3]) @ self.mt_inv[:3, :3]
+        p = self.tp[self.root]
+        if p >= 0:
+            # ancestors of the root joint are unmapped: they hold their rest (bind) pose
+            inv = np.linalg.inv(self.tb[p])
+            trans[:, self.root] = skel_root @ inv[:3, :3] + inv[3, :3]
+        else:
+            trans[:, self.root] = skel_root
+        return Retargeted(
+            translations=trans,
+            rotations=quats,
+            scales=self.rest_local_s.copy(),
+            root=int(self.root),
+            hip_ratio=float(k),
+            bones=list(self.bones),
+            source_to_common=self.cs.copy(),
+            target_to_common=self.mt.copy(),
+        )
+
+
+def _floor(height, window: float, frame_time) -> np.ndarray:
+    """The source's floor height at every frame, from the height of its lowest foot joint (F,).
+
+    Mocap floors are rarely level (calibration tilt: ``cmu_walk.bvh`` rises by 7 % of the body
+    height over its 3 s), so the floor is the lower envelope of the foot height: its minimum over a
+    sliding window of ``window`` seconds, smoothed by a moving average over the same window, and
+    never above the foot itself. Flight phases shorter than the window (jumps, runs) keep their
+    height. Without ``frame_time`` the floor is the global minimum.
+    """
+    from scipy.ndimage import minimum_filter1d, uniform_filter1d
+
+    h = np.asarray(height, dtype=np.float64)
+    if frame_time is None or not (frame_time > 0) or len(h) < 3:
+        return np.full_like(h, h.min())
+    size = max(1, int(round(window / frame_time)))
+    size += 1 - size % 2
+    env = uniform_filter1d(minimum_filter1d(h, size, mode="nearest"), size, mode="nearest")
+    return np.minimum(env, h)
+
+
+# ---------------------------------------------------------------------------------------- resampling
+def slerp(q0, q1, t):
+    """Spherical linear interpolation of unit quaternions, shortest arc.
+
+    Parameters
+    ----------
+    q0, q1 : ndarray, shape (..., 4)
+    t : ndarray, broadcastable to shape (...,)
+        0 gives ``q0``, 1 gives ``q1`` (up to sign).
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+    """
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    d = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(d < 0, -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    sin = np.sin(theta)
+    small = sin < 1e-6
+    safe = np.where(small, 1.0, sin)
+    a = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    b = np.where(small, t, np.sin(t * theta) / safe)
+    q = a * q0 + b * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def resample(translations, rotations, src_fps: float, dst_fps: float):
+    """Resample an animation to another frame rate (lerp translations, slerp rotations).
+
+    Output frame ``k`` is at time ``k / dst_fps`` seconds, for every such time within the source's
+    duration ``(F - 1) / src_fps``.
+
+    Parameters
+    ----------
+    translations : ndarray, shape (F, J, 3)
+    rotations : ndarray, shape (F, J, 4)
+        Unit quaternions ``(w, x, y, z)``.
+    src_fps, dst_fps : float
+        Positive frame rates.
+
+    Returns
+    -------
+    translations : ndarray, shape (G, J, 3)
+    rotations : ndarray, shape (G, J, 4)
+
+    Raises
+    ------
+    RetargetError
+        A frame rate is not positive and finite.
+    """
+    for name, v in (("source fps", src_fps), ("fps", dst_fps)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise RetargetError(f"{name} must be a positive number, got {v!r}")
+    t = np.asarray(translations, dtype=np.float64)
+    q = np.asarray(rotations, dtype=np.float64)
+    F = t.shape[0]
+    n = int(math.floor((F - 1) * dst_fps / src_fps + 1e-9)) + 1
+    u = np.arange(n) * (src_fps / dst_fps)
+    i0 = np.minimum(np.floor(u + 1e-9).astype(int), F - 1)
+    i1 = np.minimum(i0 + 1, F - 1)
+    a = np.clip(u - i0, 0.0, 1.0)
+    t_out = t[i0] * (1 - a)[:, None, None] + t[i1] * a[:, None, None]
+    q_out = slerp(q[i0], q[i1], np.broadcast_to(a[:, None], q[i0].shape[:2]))
+    flip = np.sum(q_out[1:] * q_out[:-1], axis=-1) < 0
+    sign = np.concatenate([np.ones((1, q.shape[1])), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
+    return t_out, q_out * sign[..., None]

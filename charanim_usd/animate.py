@@ -1,0 +1,384 @@
+"""Animate a UsdSkel character with BVH motions: retarget and write SkelAnimations into a new stage.
+
+The output stage never modifies the input: its root layer *sublayers* the input (by a path relative
+to the output file) and adds, in its own (stronger) layer:
+
+* upAxis and metersPerUnit copied from the input (a sublayer's stage metadata is not used), the
+  default prim, and the time metadata: ``timeCodesPerSecond = framesPerSecond`` = the first
+  motion's frame rate (or ``fps``), ``startTimeCode = 0``, ``endTimeCode`` = the last frame of the
+  longest motion, so a player runs every motion at its real speed (a motion at another rate has its
+  samples at ``frame * timeCodesPerSecond / its fps``).
+* a SkelAnimation ``<SkelRoot>/CharanimMotion`` (the Skeleton's joint order, float3 translations,
+  quatf rotations per frame, half3 scales constant), bound to the Skeleton with
+  ``skel:animationSource`` (SkelBindingAPI applied), which overrides any binding of the input.
+* with several motions, a variant set ``motion`` on the SkelRoot with one variant per motion, named
+  after its file (made a valid variant name, unique); each variant holds its own
+  ``CharanimMotion`` prim, so switching the variant switches the bound animation. The first
+  motion is selected.
+
+Retargeting is :mod:`charanim_usd.anim.retarget` (its docstring states the method and frames).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from charanim_usd.anim.bvh import read_bvh, to_stage_space
+from charanim_usd.anim.retarget import (
+    Retargeter,
+    build_joint_map,
+    detect_up_axis,
+    facing_rotation,
+    read_map_file,
+    resample,
+)
+from charanim_usd.errors import CharanimError, RetargetError
+
+__all__ = [
+    "ANIMATION_NAME",
+    "VARIANT_SET",
+    "MotionResult",
+    "retarget_motion",
+    "parse_range",
+    "variant_name",
+    "animate_stage",
+]
+
+log = logging.getLogger(__name__)
+
+#: Name of the SkelAnimation prim written under the SkelRoot.
+ANIMATION_NAME = "CharanimMotion"
+#: Name of the variant set holding several motions.
+VARIANT_SET = "motion"
+_OUT_EXT = (".usd", ".usda", ".usdc")
+
+
+@dataclass
+class MotionResult:
+    """One motion retargeted onto a character.
+
+    Attributes
+    ----------
+    path : str
+        The BVH file.
+    joint_map : JointMap
+    retargeted : Retargeted
+        All frames of the motion.
+    fps : float
+        The motion's frame rate (``1 / Frame Time``, snapped to an integer within 0.1 %).
+    up_axis : str
+        Up axis used for the BVH (``"Y"`` or ``"Z"``).
+    """
+
+    path: str
+    joint_map: object
+    retargeted: object
+    fps: float
+    up_axis: str
+
+
+def _fps(frame_time: float) -> float:
+    fps = 1.0 / frame_time
+    r = round(fps)
+    return float(r) if r > 0 and abs(fps - r) <= 1e-3 * fps else fps
+
+
+def _target_to_common(template, roles) -> np.ndarray:
+    """Skeleton space -> common frame: the template's ``front`` then a quarter-turn fix from its roles."""
+    front = np.asarray(template.front, dtype=np.float64)
+    pts = template.bind_transforms[:, 3, :3] @ front[:3, :3] + front[3, :3]
+    yaw = np.eye(4)
+    yaw[:3, :3] = facing_rotation(pts, roles)
+    return front @ yaw
+
+
+def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=False, up="auto",
+                    position_mode="auto", motion=None) -> MotionResult:
+    """Read a BVH and retarget all its frames onto a template's skeleton.
+
+    Parameters
+    ----------
+    bvh_path : str or path-like
+    template : charanim_usd.template.Template
+    user_map : dict, optional
+        Target joint -> source joint overrides (:func:`~charanim_usd.anim.retarget.read_map_file`).
+    map_path : str, optional
+        Names the map file in messages.
+    in_place : bool
+        Remove the root's horizontal travel.
+    up : {"auto", "y", "z"}
+        Up axis of the BVH; ``auto`` detects it from the spine.
+    position_mode : {"auto", "replace", "delta"}
+        Passed to :func:`~charanim_usd.anim.bvh.read_bvh`.
+    motion : BVHMotion, optional
+        An already read motion (then ``bvh_path`` only names it).
+
+    Returns
+    -------
+    MotionResult
+
+    Raises
+    ------
+    BVHParseError
+        Malformed BVH.
+    RetargetError
+        No frames, no common joints, a bad user map.
+    """
+    if motion is None:
+        motion = read_bvh(bvh_path, position_mode=position_mode)
+    if motion.num_frames == 0:
+        raise RetargetError(f"{bvh_path}: the motion has no frames")
+    jm = build_joint_map(motion.joint_names, template.joint_names, user_map=user_map,
+                         target_paths=template.joints, map_path=map_path)
+    if up == "auto":
+        up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
+    else:
+        up_axis = str(up).upper()
+        if up_axis not in ("Y", "Z"):
+            raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
+    sk = to_stage_space(motion, 1.0, up_axis)
+    cs = facing_rotation(sk.bind[:, 3, :3], jm.source_roles)
+    mt = _target_to_common(template, jm.target_roles)
+    unmapped = jm.unmapped_target
+    if unmapped:
+        log.warning(
+            "%s: %d of %d target joints have no source joint and keep their rest pose: %s",
+            bvh_path, len(unmapped), len(jm.target_names), ", ".join(unmapped),
+        )
+    ground = None
+    if template.meshes:
+        weights = [m.joint_weights for m in template.meshes]
+        k = max(w.shape[1] for w in weights)
+        pad = lambda a, v: np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=v)  # noqa: E731
+        ground = (
+            np.concatenate([m.points_bind for m in template.meshes]),
+            np.concatenate([pad(m.joint_indices, 0) for m in template.meshes]),
+            np.concatenate([pad(m.joint_weights, 0.0) for m in template.meshes]),
+        )
+    solver = Retargeter(motion.parents, sk.bind, template.parents, template.bind_transforms, jm.pairs,
+                        source_to_common=cs, target_to_common=mt, ground_points=ground)
+    result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
+    return MotionResult(path=str(bvh_path), joint_map=jm, retargeted=result, fps=_fps(motion.frame_time),
+                        up_axis=up_axis)
+
+
+def parse_range(text, frames: int) -> slice:
+    """Parse ``a:b`` (frame indices, half-open like a Python slice; ``a`` or ``b`` may be omitted).
+
+    Raises
+    ------
+    RetargetError
+        Not of that form, or selecting no frame of a ``frames``-frame motion.
+    """
+    m = re.fullmatch(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*", str(text))
+    if not m:
+        raise RetargetError(f"--range must be a:b (frame indices, b excluded), got {text!r}")
+    a = int(m.group(1)) if m.group(1) not in ("", "-") else None
+    b = int(m.group(2)) if m.group(2) not in ("", "-") else None
+    sl = slice(a, b)
+    n = len(range(*sl.indices(frames)))
+    if n == 0:
+        raise RetargetError(f"--range {text} selects no frame of a {frames}-frame motion")
+    return sl
+
+
+def variant_name(stem: str, used) -> str:
+    """A valid, unique variant name from a file stem (invalid characters become ``_``)."""
+    name = re.sub(r"[^A-Za-z0-9_|\-]", "_", str(stem)) or "motion"
+    cand, k = name, 0
+    while cand in used:
+        k += 1
+        cand = f"{name}_{k}"
+    return cand
+
+
+def _save_layer(layer, out: Path) -> None:
+    """Export ``layer`` to ``out`` atomically (temporary file in the same folder, then os.replace)."""
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise CharanimError(f"{out}: output folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=folder)
+    os.close(fd)
+    try:
+        args = {"format": "usdc"} if out.suffix == ".usd" else {}
+        if not layer.Export(tmp, args=args):
+            raise CharanimError(f"{out}: USD export failed")
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, in_place=False,
+                  frame_range=None, fps=None, skel_root=None, up="auto", position_mode="auto") -> dict:
+    """Retarget BVH motions onto a character stage and write a new, animated stage.
+
+    Parameters
+    ----------
+    stage_path : str or path-like
+        The character: a stage with a UsdSkel SkelRoot, Skeleton and skinned meshes. Not modified.
+    motions : sequence of str or path-like
+        BVH files; several become variants of the ``motion`` variant set.
+    out_path : str or path-like
+        ``.usd``, ``.usda`` or ``.usdc``; written atomically, after everything else succeeded.
+    map_file : str or path-like, optional
+        User joint map (JSON or YAML, :func:`~charanim_usd.anim.retarget.read_map_file`).
+    user_map : dict, optional
+        The same as a dict (applied after ``map_file``).
+    in_place : bool
+        Remove the root's horizontal travel.
+    frame_range : str, optional
+        ``a:b``, frames of each motion to keep (:func:`parse_range`).
+    fps : float, optional
+        Resample every motion to this rate (slerp rotations, lerp translations).
+    skel_root : str, optional
+        Prim path of the SkelRoot when the stage has several.
+    up : {"auto", "y", "z"}
+        Up axis of the BVH files.
+    position_mode : {"auto", "replace", "delta"}
+
+    Returns
+    -------
+    dict
+        ``out`` (str), ``skel_root``, ``skeleton``, ``animation`` (prim path), ``time_codes_per_second``,
+        ``end_time_code``, ``motions``: list of dicts (``file``, ``variant`` (or None), ``frames``,
+        ``fps``, ``source_profile``, ``target_profile``, ``mapped``, ``unmapped``, ``hip_ratio``).
+
+    Raises
+    ------
+    StageReadError, TemplateError
+        The stage cannot be read as a rigged character.
+    BVHParseError
+        A malformed BVH.
+    RetargetError
+        No common joints, a bad map, range or fps.
+    CharanimError
+        A bad output path.
+    """
+    from pxr import Sdf, Usd, UsdGeom
+
+    from charanim_usd.anim.skel_writer import bind_animation, set_stage_timing, write_animation
+    from charanim_usd.template import read_template
+
+    out = Path(out_path)
+    if out.suffix not in _OUT_EXT:
+        raise CharanimError(f"{out}: output must end in .usd, .usda or .usdc")
+    src = Path(stage_path)
+    if out.exists() and src.exists() and os.path.samefile(out, src):
+        raise CharanimError(f"{out}: the output would overwrite the input stage")
+    motions = [str(m) for m in motions]
+    if not motions:
+        raise RetargetError("no motion given")
+    if fps is not None and not (math.isfinite(float(fps)) and float(fps) > 0):
+        raise RetargetError(f"--fps must be a positive number, got {fps}")
+    umap = dict(read_map_file(map_file)) if map_file is not None else {}
+    if user_map:
+        umap.update(user_map)
+    template = read_template(stage_path, skel_root=skel_root)
+
+    results = []
+    for m in motions:
+        r = retarget_motion(m, template, user_map=umap or None, map_path=str(map_file) if map_file else None,
+                            in_place=in_place, up=up, position_mode=position_mode)
+        rt = r.retargeted
+        t, q = rt.translations, rt.rotations
+        if frame_range is not None:
+            sl = parse_range(frame_range, rt.num_frames)
+            t, q = t[sl], q[sl]
+        rate = r.fps
+        if fps is not None and abs(float(fps) - rate) > 1e-9:
+            t, q = resample(t, q, rate, float(fps))
+            rate = float(fps)
+        results.append((r, t, q, rate))
+
+    tcps = float(fps) if fps is not None else results[0][3]
+    # --------------------------------------------------------------- author
+    layer = Sdf.Layer.CreateAnonymous("charanim_animate.usda")
+    layer.subLayerPaths.append(str(src.resolve()))
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, template.up_axis)
+    UsdGeom.SetStageMetersPerUnit(stage, template.meters_per_unit)
+    in_layer = Sdf.Layer.FindOrOpen(str(src.resolve()))
+    if in_layer is not None and in_layer.defaultPrim:
+        layer.defaultPrim = in_layer.defaultPrim
+    root_path = Sdf.Path(template.skel_root_path)
+    anim_path = root_path.AppendChild(ANIMATION_NAME)
+    k = 0
+    while stage.GetPrimAtPath(anim_path):
+        k += 1
+        anim_path = root_path.AppendChild(f"{ANIMATION_NAME}_{k}")
+    skel_prim = stage.GetPrimAtPath(template.skeleton_path)
+    bind_animation(skel_prim, anim_path)
+    ends = []
+    info = []
+    used: set = set()
+    multi = len(results) > 1
+    vset = stage.GetPrimAtPath(root_path).GetVariantSets().AddVariantSet(VARIANT_SET) if multi else None
+    for r, t, q, rate in results:
+        codes = np.arange(len(t), dtype=np.float64) * (tcps / rate)
+        ends.append(float(codes[-1]))
+        vname = None
+        if multi:
+            vname = variant_name(Path(r.path).stem, used)
+            used.add(vname)
+            tmp = Usd.Stage.CreateInMemory()
+            write_animation(tmp, "/Anim", template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
+            _annotate(tmp.GetPrimAtPath("/Anim"), r, rate)
+            vset.AddVariant(vname)
+            dst = root_path.AppendVariantSelection(VARIANT_SET, vname).AppendChild(anim_path.name)
+            if not Sdf.CopySpec(tmp.GetRootLayer(), Sdf.Path("/Anim"), layer, dst):
+                raise CharanimError(f"{out}: could not write the animation of {r.path} into variant {vname}")
+        else:
+            write_animation(stage, anim_path, template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
+            _annotate(stage.GetPrimAtPath(anim_path), r, rate)
+        jm = r.joint_map
+        info.append({
+            "file": r.path,
+            "variant": vname,
+            "frames": int(len(t)),
+            "fps": rate,
+            "source_profile": jm.source_profile,
+            "target_profile": jm.target_profile,
+            "mapped": len(jm.pairs),
+            "unmapped": jm.unmapped_target,
+            "hip_ratio": r.retargeted.hip_ratio,
+        })
+    if multi:
+        vset.SetVariantSelection(info[0]["variant"])
+    set_stage_timing(stage, tcps, 0.0, max(ends))
+
+    # --------------------------------------------------------------- save with a relative sublayer path
+    rel = os.path.relpath(src.resolve(), out.resolve().parent)
+    if not rel.startswith("."):
+        rel = "./" + rel
+    final = Sdf.Layer.CreateAnonymous("charanim_out" + out.suffix)
+    final.TransferContent(layer)
+    final.subLayerPaths.clear()
+    final.subLayerPaths.append(rel.replace(os.sep, "/"))
+    _save_layer(final, out)
+    return {
+        "out": str(out),
+        "skel_root": template.skel_root_path,
+        "skeleton": template.skeleton_path,
+        "animation": str(anim_path),
+        "time_codes_per_second": tcps,
+        "end_time_code": max(ends),
+        "motions": info,
+    }
+
+
+def _annotate(prim, result, rate) -> None:
+    """Record where a SkelAnimation came from (customData)."""
+    prim.SetCustomDataByKey("charanim:sourceBvh", Path(result.path).name)
+    prim.SetCustomDataByKey("charanim:fps", float(rate))
+    prim.SetCustomDataByKey("charanim:sourceProfile", result.joint_map.source_profile or "")
+    prim.SetCustomDataByKey("charanim:hipRatio", float(result.retargeted.hip_ratio))
