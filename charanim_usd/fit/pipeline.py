@@ -22,12 +22,13 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
+from charanim_usd.fit.foldover import contain, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.texture import rasterize_triangles
 from charanim_usd.fit.thickness import refit_thickness
 
-__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou", "flipped_triangles"]
+__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
 
 log = logging.getLogger(__name__)
 
@@ -162,24 +163,6 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
     return float(np.count_nonzero(covered & mask) / union) if union else 0.0
 
 
-def flipped_triangles(before_xy: np.ndarray, after_xy: np.ndarray, faces: np.ndarray, normals_z=None) -> int:
-    """Front-facing triangles whose projected orientation the fit reversed.
-
-    A triangle is front-facing when its projected signed area is clearly positive (counter-clockwise
-    seen from the front, i.e. its normal points at the viewer). Near-degenerate triangles (edge-on
-    sides, area below 1e-6 of the largest) are not counted.
-    """
-    def signed(xy):
-        a, b, c = xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]]
-        return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
-
-    s0, s1 = signed(before_xy), signed(after_xy)
-    if not len(s0):
-        return 0
-    front = s0 > 1e-6 * np.abs(s0).max()
-    return int(np.count_nonzero(front & (s1 < 0)))
-
-
 def fit_template(
     template,
     image,
@@ -306,6 +289,9 @@ def fit_template(
     if not np.all(np.isfinite(xy)):
         raise FitError("the ARAP solve produced non-finite positions")
     lap("arap_solve")
+    xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
+    xy, flipped, repaired = untangle(front[:, :2], xy, faces, loop)
+    lap("foldover")
 
     # step 5: skeleton refit
     refit = SkeletonRefit(joints_front, front, faces, ji, jw, template.parents)
@@ -325,10 +311,11 @@ def fit_template(
     points_bind = [fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))]
 
     iou = silhouette_iou(xy, faces, contour)
-    flipped = flipped_triangles(front[:, :2], xy, faces)
     lap("figures")
+    if repaired:
+        log.info("fold-over repair moved %d free vertices", repaired)
     if flipped:
-        log.warning("the fit turned over %d front-facing triangles", flipped)
+        log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
 
     parameters = {
         "correspondenceSource": source,
@@ -336,6 +323,8 @@ def fit_template(
         "contourSpacingPx": float(contour_spacing),
         "maskSource": contour.mask_source,
         "userPixelToStage": pixel_to_stage is not None,
+        "foldoverRepairedVertices": int(repaired),
+        "spilledVerticesPulledIn": int(spilled),
     }
     return FitResult(
         template=template,
