@@ -137,7 +137,7 @@ def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=F
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
     jm = build_joint_map(motion.joint_names, template.joint_names, user_map=user_map,
-                         target_paths=template.joints, map_path=map_path)
+                         target_paths=template.joints, map_path=map_path, source_path=str(bvh_path))
     if up == "auto":
         up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
     else:

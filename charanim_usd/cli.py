@@ -23,6 +23,8 @@ COMMANDS = [
     "fit",
     "bvh2usd",
     "verify",
+    "retarget_map",
+    "animate",
 ]
 
 log = logging.getLogger("charanim_usd")

@@ -178,7 +178,8 @@ def read_map_file(path) -> dict:
     return out
 
 
-def build_joint_map(source_names, target_names, user_map=None, target_paths=None, map_path=None) -> JointMap:
+def build_joint_map(source_names, target_names, user_map=None, target_paths=None, map_path=None,
+                    source_path=None) -> JointMap:
     """Map target joints to source joints through the detected profiles, then apply a user map.
 
     Parameters
@@ -193,6 +194,8 @@ def build_joint_map(source_names, target_names, user_map=None, target_paths=None
         Full UsdSkel joint paths of the target, so user map keys may be paths.
     map_path : str, optional
         Names the map file in error messages.
+    source_path : str, optional
+        Names the motion file in error messages.
 
     Returns
     -------
@@ -235,7 +238,7 @@ def build_joint_map(source_names, target_names, user_map=None, target_paths=None
             origin[t] = "user"
     if not pairs:
         raise RetargetError(
-            "no common joints between the motion and the target: source profile "
+            f"{source_path or 'motion'}: no common joints with the target: source profile "
             f"{sprof.name if sprof else 'none'} ({len(source_names)} joints), target profile "
             f"{tprof.name if tprof else 'none'} ({len(target_names)} joints); give a joint map file (--map)"
         )
