@@ -23,6 +23,7 @@ COMMANDS = [
     "fit",
     "bvh2usd",
     "verify",
+    "texture",
     "retarget_map",
     "animate",
 ]

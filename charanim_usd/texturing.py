@@ -414,7 +414,7 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     surface = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("PreviewSurface")))
     tex = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("diffuseTexture")))
     diffuse = surface.GetInput("diffuseColor")
-    diffuse.DisconnectSource()
+    diffuse.ClearSources()
     diffuse.Set(Gf.Vec3f(0.0, 0.0, 0.0))
     surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.GetOutput("rgb"))
     return card, material

@@ -1,0 +1,57 @@
+"""``charanim texture FITTED.usd -o OUT.usd``: re-texture a fitted character from its drawing."""
+
+from __future__ import annotations
+
+import logging
+
+log = logging.getLogger("charanim_usd")
+
+
+def add_parser(sub, parents):
+    p = sub.add_parser(
+        "texture",
+        parents=parents,
+        help="UV atlas, projected texture bake, UsdPreviewSurface material and backdrop for a fitted stage",
+        description="Re-texture a stage written by 'charanim fit': a UV atlas of the fitted mesh (xatlas), "
+        "the drawing baked onto it through the fit's pixel-to-stage map (unseen surface mirrored from the "
+        "front), a UsdPreviewSurface material, and the drawing's background (character removed, hole "
+        "filled) on a card behind the character. Writes a new layer over FITTED, the texture and the "
+        "plate next to it.",
+        epilog="example: charanim texture fitted.usda -o textured.usda --resolution 2048 --report texture.json",
+    )
+    p.add_argument("fitted", help="fitted stage (written by 'charanim fit')")
+    p.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc, .usd)")
+    p.add_argument("--resolution", type=int, default=2048, help="texture size in texels (default 2048)")
+    p.add_argument("--format", dest="fmt", choices=("png", "exr", "tx"), default="png",
+                   help="texture file format (default png; tx: tiled, mip-mapped)")
+    p.add_argument("--back", choices=("mirror", "nearest"), default="mirror",
+                   help="colour of surface the front does not see: the image at the same x-y (mirror, "
+                   "default) or the nearest seen texel")
+    p.add_argument("--no-backdrop", dest="backdrop", action="store_false",
+                   help="leave out the background plate and its card")
+    p.add_argument("--skel-root", help="SkelRoot prim path, when the stage has several")
+    p.add_argument("--report", metavar="JSON", help="write the figures as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from charanim_usd.texturing import texture_character
+
+    result = texture_character(
+        args.fitted,
+        args.output,
+        resolution=args.resolution,
+        fmt=args.fmt,
+        back=args.back,
+        backdrop=args.backdrop,
+        skel_root=args.skel_root,
+        report=args.report,
+    )
+    if not args.quiet:
+        mae = ", ".join(f"{v * 255:.2f}" for v in result.front_mae)
+        print(
+            f"{args.output}: {result.resolution}x{result.resolution} texture {result.texture_path.name}, "
+            f"{result.chart_count} charts, seen {result.seen_fraction:.1%}, front MAE ({mae})/255, "
+            f"{result.timings.get('total', 0.0):.2f} s"
+        )
+    return 0
