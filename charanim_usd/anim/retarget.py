@@ -115,11 +115,16 @@ class JointMap:
         return [n for i, n in enumerate(self.target_names) if i not in self.pairs]
 
     def as_dict(self) -> dict:
-        """JSON-ready description; its ``"map"`` entry is a valid map file (:func:`read_map_file`)."""
+        """JSON-ready description; its ``"map"`` entry is a valid map file (:func:`read_map_file`).
+
+        ``"map"`` lists every target joint, unmapped ones as None, so that reading it back as a user
+        map reproduces this map exactly.
+        """
         return {
             "source_profile": self.source_profile,
             "target_profile": self.target_profile,
-            "map": {self.target_names[t]: self.source_names[s] for t, s in sorted(self.pairs.items())},
+            "map": {n: (self.source_names[self.pairs[t]] if t in self.pairs else None)
+                    for t, n in enumerate(self.target_names)},
             "roles": {self.target_names[t]: self.target_roles.get(t) for t in sorted(self.pairs)},
             "origin": {self.target_names[t]: self.origin.get(t, "profile") for t in sorted(self.pairs)},
             "unmapped": self.unmapped_target,

@@ -61,6 +61,8 @@ def run(args) -> int:
     print(f"target profile: {d['target_profile'] or 'none'} ({len(jm.target_names)} joints)")
     width = max((len(t) for t in d["map"]), default=0)
     for t, s in d["map"].items():
+        if s is None:
+            continue
         role = d["roles"].get(t) or "-"
         print(f"  {t:<{width}}  <- {s}  ({role}, {d['origin'][t]})")
     if d["unmapped"]:
