@@ -7,6 +7,10 @@ from pathlib import Path
 
 import pytest
 
+# Register charanim's schemas before any test touches pxr: USD's schema registry is built once per
+# process, and a registry built without them cannot learn them later.
+import charanim_usd  # noqa: F401
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_stages"
 
