@@ -23,6 +23,7 @@ COMMANDS = [
     "fit",
     "bvh2usd",
     "verify",
+    "preview",
     "texture",
     "retarget_map",
     "animate",
