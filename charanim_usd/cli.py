@@ -23,6 +23,7 @@ COMMANDS = [
     "fit",
     "bvh2usd",
     "verify",
+    "validate",
     "preview",
     "texture",
     "retarget_map",
