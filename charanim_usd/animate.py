@@ -41,6 +41,7 @@ from charanim_usd.anim.retarget import (
     resample,
 )
 from charanim_usd.errors import CharanimError, RetargetError
+from charanim_usd.stage_io import save_layer
 
 __all__ = [
     "ANIMATION_NAME",
@@ -200,24 +201,6 @@ def variant_name(stem: str, used) -> str:
     return cand
 
 
-def _save_layer(layer, out: Path) -> None:
-    """Export ``layer`` to ``out`` atomically (temporary file in the same folder, then os.replace)."""
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise CharanimError(f"{out}: output folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=folder)
-    os.close(fd)
-    try:
-        args = {"format": "usdc"} if out.suffix == ".usd" else {}
-        if not layer.Export(tmp, args=args):
-            raise CharanimError(f"{out}: USD export failed")
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, in_place=False,
                   frame_range=None, fps=None, skel_root=None, up="auto", position_mode="auto") -> dict:
     """Retarget BVH motions onto a character stage and write a new, animated stage.
@@ -364,7 +347,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     final.TransferContent(layer)
     final.subLayerPaths.clear()
     final.subLayerPaths.append(rel.replace(os.sep, "/"))
-    _save_layer(final, out)
+    save_layer(final, out)
     return {
         "out": str(out),
         "skel_root": template.skel_root_path,

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
+from charanim_usd.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.pipeline import FitResult, fit_template
 from charanim_usd.template import Template, read_template
@@ -22,15 +22,7 @@ log = logging.getLogger(__name__)
 
 def write_report(report: dict, path) -> Path:
     """Write a JSON report atomically."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(report, indent=2, sort_keys=False) + "\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return atomic_write_text(path, json.dumps(report, indent=2) + "\n")
 
 
 def fit_character(

@@ -7,9 +7,9 @@ in the destination folder and renamed into place, so a failed or killed run leav
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
+from charanim_usd.atomic import atomic_path
 from charanim_usd.errors import CharanimError
 
 __all__ = ["save_layer", "relative_asset_path", "new_layer_stage", "copy_stage_metadata"]
@@ -96,20 +96,11 @@ def save_layer(layer, out_path) -> Path:
         The output folder does not exist or the export failed; nothing is left at ``out_path``.
     """
     out = Path(out_path)
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise CharanimError(f"{out}: output folder {folder} does not exist")
-    ext = out.suffix.lower() or ".usda"
+    ext = out.suffix.lower()
     if ext not in (".usda", ".usdc", ".usd"):
-        raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext})")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=ext, dir=folder)
-    os.close(fd)
-    try:
+        raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext or 'no extension'})")
+    with atomic_path(out) as tmp:
         args = {"format": "usdc"} if ext == ".usd" else {}
-        if not layer.Export(tmp, args=args):
+        if not layer.Export(str(tmp), args=args):
             raise CharanimError(f"{out}: USD export failed")
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return out

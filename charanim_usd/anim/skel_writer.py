@@ -13,8 +13,6 @@ Arrays in (numpy), USD out. Conventions:
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -242,21 +240,7 @@ def save_stage(stage, out_path) -> Path:
     CharanimError
         The folder does not exist or the export failed.
     """
-    out = Path(out_path)
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise CharanimError(f"{out}: output folder {folder} does not exist")
-    ext = out.suffix or ".usda"
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=ext, dir=folder)
-    os.close(fd)
-    try:
-        args = {"format": "usdc"} if ext == ".usd" else {}
-        if not stage.GetRootLayer().Export(tmp, args=args):
-            raise CharanimError(f"{out}: USD export failed")
-        os.replace(tmp, out)
-    except Exception:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return out
+    from charanim_usd.stage_io import save_layer
+
+    return save_layer(stage.GetRootLayer(), out_path)
 

@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -43,7 +41,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from charanim_usd.errors import ContourError, CorrespondenceError
+from charanim_usd.atomic import atomic_write_text
+from charanim_usd.errors import CharanimError, ContourError, CorrespondenceError
 from charanim_usd.fit.arclength import arc_length_parameters, point_at
 from charanim_usd.fit.landmarks import (
     Landmark,
@@ -307,19 +306,10 @@ def save_correspondences_json(path, corr: Correspondences) -> Path:
         pair["source"] = str(src)
         pairs.append(pair)
     text = json.dumps({"version": 1, "pairs": pairs}, indent=1) + "\n"
-    folder = p.parent if str(p.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise CorrespondenceError(f"{p}: cannot write ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except OSError as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise CorrespondenceError(f"{p}: cannot write ({exc.strerror})") from None
+        atomic_write_text(p, text)
+    except (OSError, CharanimError) as exc:
+        raise CorrespondenceError(f"{p}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
     return p
 
 

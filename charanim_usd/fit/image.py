@@ -9,13 +9,13 @@ premultiply colour by alpha (see PERF-NOTES.md).
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
+from ..atomic import atomic_path
 from ..errors import ImageError
 
 __all__ = ["ImageInfo", "read_image", "write_image"]
@@ -169,22 +169,17 @@ def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None,
     for key, value in (attributes or {}).items():
         spec.attribute(key, value)
     folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
-    os.close(fd)
-    try:
+    if not folder.is_dir():
+        raise ImageError(f"{path}: image folder {folder} does not exist")
+    with atomic_path(path, what="image") as tmp:
         out = oiio.ImageOutput.create(str(path))
         if out is None:
             raise ImageError(f"{path}: cannot write this format: {_oiio_reason('no OpenImageIO writer')}")
-        if not out.open(tmp, spec):
+        if not out.open(str(tmp), spec):
             raise ImageError(f"{path}: cannot open for writing: {out.geterror() or _oiio_reason('unknown')}")
         ok = out.write_image(np.ascontiguousarray(arr))
         err = out.geterror() if not ok else ""
         out.close()
         if not ok:
             raise ImageError(f"{path}: writing failed: {err or _oiio_reason('unknown')}")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path

@@ -32,14 +32,13 @@ Conventions
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
+from charanim_usd.atomic import atomic_path
 from charanim_usd.errors import ImageError, TextureError
 
 __all__ = ["Bake", "bake_texture", "rasterize_triangles", "depth_buffer", "sample_bilinear",
@@ -375,12 +374,6 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     return Bake(texture=texture, covered=covered, seen=seen, timings=timings)
 
 
-def _atomic_target(path: Path):
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return tmp
-
-
 def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) -> Path:
     """Write a texture atomically with OpenImageIO; the format follows the extension.
 
@@ -415,8 +408,8 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
     if tex.ndim == 2:
         tex = tex[:, :, None]
     h, w, c = tex.shape
-    tmp = _atomic_target(path)
-    try:
+    with atomic_path(path, what="texture") as tmp_path:
+        tmp = str(tmp_path)
         if ext == ".tx":
             spec = oiio.ImageSpec(w, h, c, oiio.FLOAT)
             buf = oiio.ImageBuf(spec)
@@ -445,10 +438,6 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
             out.close()
             if not ok:
                 raise TextureError(f"{path}: write failed: {oiio.geterror()}")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
