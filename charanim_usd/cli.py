@@ -21,6 +21,8 @@ COMMANDS = [
     "info",
     "plugin_path",
     "fit",
+    "run",
+    "demo",
     "bvh2usd",
     "verify",
     "validate",

@@ -1,0 +1,265 @@
+"""``charanim run``: contour, silhouette, correspondences, fit, texture, backdrop, animation and
+verification in one go, into one output folder.
+
+Each step writes its own layer and each layer sublayers the one before it::
+
+    character.usda        the root stage a person opens (sublayers animation.usda)
+    animation.usda        SkelAnimation(s), a ``motion`` variant set with several motions
+    material.usda         UV atlas, UsdPreviewSurface material, backdrop card
+    fit.usda              the fitted SkelRoot and the Charanim* prims, over the template
+    texture.png, backdrop.png, report.json, preview.png
+
+so a later step can be redone (``charanim texture fit.usda -o material.usda``, ``charanim animate``)
+without redoing the ones before. Everything is first written into a scratch folder beside the output
+folder (at the same depth, so relative paths to the inputs stay right) and moved into place at the end,
+root stage last: a run that fails leaves no half-written stage behind.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from charanim_usd.errors import CharanimError
+
+__all__ = ["RunResult", "run_pipeline", "LAYERS"]
+
+log = logging.getLogger(__name__)
+
+#: File names of the layers a run writes (the root stage's name is configurable).
+LAYERS = {"fit": "fit.usda", "material": "material.usda", "animation": "animation.usda"}
+
+
+@dataclass
+class RunResult:
+    """What a run wrote and measured.
+
+    Attributes
+    ----------
+    out_dir : Path
+    root : Path
+        The root stage.
+    files : list of Path
+        Everything written into ``out_dir``.
+    report : dict
+        The figures of every step (also written as ``report.json``).
+    """
+
+    out_dir: Path
+    root: Path
+    files: list = field(default_factory=list)
+    report: dict = field(default_factory=dict)
+
+
+def _progress(quiet: bool, message: str) -> None:
+    """One progress line on stderr (stdout stays for results)."""
+    if not quiet:
+        print(f"charanim: {message}", file=sys.stderr, flush=True)
+
+
+def run_pipeline(
+    template,
+    image,
+    motions,
+    out_dir,
+    *,
+    root_name: str = "character",
+    fmt: str = "usda",
+    mask=None,
+    correspondences=None,
+    annotations=None,
+    skel_root=None,
+    contour_spacing: float = 1.0,
+    resolution: int = 2048,
+    texture_format: str = "png",
+    backdrop: bool = True,
+    back: str = "mirror",
+    map_file=None,
+    in_place: bool = False,
+    frame_range=None,
+    fps=None,
+    up: str = "auto",
+    verify_frames="all",
+    tolerance: float = 1e-5,
+    preview: bool = True,
+    quiet: bool = True,
+) -> RunResult:
+    """Run every step of charanim and write the layered result into ``out_dir``.
+
+    Parameters
+    ----------
+    template : path-like
+        UsdSkel-rigged template.
+    image : path-like
+        Character drawing.
+    motions : sequence of path-like
+        BVH files (at least one); several become variants of a ``motion`` variant set.
+    out_dir : path-like
+        Output folder (created; existing files of the same names are replaced at the end).
+    root_name : str
+        File stem of the root stage.
+    fmt : {"usda", "usdc", "usdz"}
+        Format of the root stage; ``usdz`` packages every layer and image into one file.
+    mask, correspondences, annotations, skel_root, contour_spacing
+        Options of the fit (:func:`charanim_usd.fitting.fit_character`).
+    resolution, texture_format, backdrop, back
+        Options of the texture step (:func:`charanim_usd.texturing.texture_character`).
+    map_file, in_place, frame_range, fps, up
+        Options of the animation step (:func:`charanim_usd.animate.animate_stage`).
+    verify_frames, tolerance
+        The verification of the written stage (:func:`charanim_usd.commands.verify.verify_stage`).
+    preview : bool
+        Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
+    quiet : bool
+        No progress lines.
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    CharanimError
+        From the step that failed (nothing is left in ``out_dir`` from this run).
+    """
+    from charanim_usd.animate import animate_stage
+    from charanim_usd.commands.verify import verify_stage
+    from charanim_usd.fitting import fit_character, write_report
+    from charanim_usd.stage_io import new_layer_stage, save_layer
+    from charanim_usd.texturing import texture_character
+
+    motions = [Path(m) for m in motions]
+    if not motions:
+        raise CharanimError("charanim run needs at least one BVH motion")
+    if fmt not in ("usda", "usdc", "usdz"):
+        raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
+    out_dir = Path(out_dir)
+    parent = out_dir.resolve().parent
+    if not parent.is_dir():
+        raise CharanimError(f"{out_dir}: its parent folder {parent} does not exist")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CharanimError(f"{out_dir}: exists and is not a folder")
+    for src in [template, image, mask, *motions]:
+        if src is not None and Path(src).resolve().parent == out_dir.resolve():
+            # the scratch folder would not see it at the same relative path, and we could replace it
+            raise CharanimError(f"{src}: inputs must not live in the output folder {out_dir}")
+
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=parent))
+    report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
+    timings = {}
+    try:
+        clock = time.perf_counter()
+        _progress(quiet, f"fitting {Path(template).name} to {Path(image).name}")
+        fit_path = scratch / LAYERS["fit"]
+        fit = fit_character(
+            template, image, fit_path, skel_root=skel_root, mask=mask, correspondences=correspondences,
+            annotations=annotations, contour_spacing=contour_spacing,
+        )
+        report["fit"] = fit.report()
+        timings["fit"] = time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        _progress(quiet, f"texturing ({resolution} x {resolution})")
+        material_path = scratch / LAYERS["material"]
+        tex = texture_character(
+            fit_path, material_path, resolution=resolution, fmt=texture_format, back=back,
+            backdrop=backdrop, skel_root=skel_root,
+        )
+        report["texture"] = tex.report()
+        timings["texture"] = time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        _progress(quiet, f"animating {len(motions)} motion(s)")
+        anim_path = scratch / LAYERS["animation"]
+        anim = animate_stage(
+            material_path, motions, anim_path, map_file=map_file, in_place=in_place,
+            frame_range=frame_range, fps=fps, skel_root=skel_root, up=up,
+        )
+        report["animation"] = _jsonable(anim)
+        timings["animation"] = time.perf_counter() - clock
+
+        root_ext = "usdc" if fmt == "usdc" else "usda"
+        root_path = scratch / f"{root_name}.{root_ext}"
+        stage = new_layer_stage(root_path, [anim_path])
+        from charanim_usd.stage_io import copy_stage_metadata
+        from charanim_usd.template import open_stage
+
+        copy_stage_metadata(open_stage(anim_path), stage)
+        save_layer(stage.GetRootLayer(), root_path)
+
+        clock = time.perf_counter()
+        _progress(quiet, "verifying skinning against UsdSkel")
+        check = verify_stage(root_path, frames=verify_frames, tolerance=tolerance)
+        report["verify"] = check.to_dict()
+        timings["verify"] = time.perf_counter() - clock
+        if not check.ok:
+            raise CharanimError(f"{root_path.name}: verification failed: {check.format().splitlines()[-1]}")
+
+        if preview:
+            clock = time.perf_counter()
+            _progress(quiet, "rendering preview.png")
+            _render_preview(root_path, scratch / "preview.png", report)
+            timings["preview"] = time.perf_counter() - clock
+
+        if fmt == "usdz":
+            from pxr import Sdf, UsdUtils
+
+            package = scratch / f"{root_name}.usdz"
+            if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package)):
+                raise CharanimError(f"{package.name}: USD could not package the stage")
+            root_path = package
+        report["timings"] = {k: round(v, 3) for k, v in timings.items()}
+        report["root"] = root_path.name
+        write_report(report, scratch / "report.json")
+        files = _move_into_place(scratch, out_dir, root_path.name)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
+    """Render the contact sheet; a missing renderer is a warning, not a failed run."""
+    try:
+        from charanim_usd import preview as preview_module
+    except ImportError as exc:  # pragma: no cover - depends on the machine
+        log.warning("no preview: %s", exc)
+        report["preview"] = None
+        return
+    try:
+        info = preview_module.render_contact_sheet(stage_path, png)
+    except CharanimError as exc:
+        log.warning("no preview: %s", exc)
+        report["preview"] = None
+        return
+    report["preview"] = {"file": png.name, **(info if isinstance(info, dict) else {})}
+
+
+def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:
+    """Move the scratch folder's files into ``out_dir``, the root stage last."""
+    out_dir.mkdir(exist_ok=True)
+    names = sorted(p.name for p in scratch.iterdir() if p.is_file() and p.name != root_name)
+    moved = []
+    for name in names + [root_name]:
+        os.replace(scratch / name, out_dir / name)
+        moved.append(out_dir / name)
+    return moved
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)
