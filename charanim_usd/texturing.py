@@ -395,9 +395,12 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     parent_to_world = np.array(xf.GetLocalToWorldTransform(parent), dtype=np.float64)
     to_local = front_to_world @ np.linalg.inv(parent_to_world)
     local = transform_points(corners_front, to_local)
-    order = [0, 1, 2, 3]
-    if np.linalg.det(to_local[:3, :3]) < 0:  # a reflection: keep the quad facing the viewer
-        order = [0, 3, 2, 1]
+    # counter-clockwise seen from the front (normal toward the viewer); the image's corners in
+    # pixel order (y down) are clockwise under a y-flipping pixelToStage. A reflection in to_local
+    # needs no change: renderers flip the winding of a mirrored prim themselves.
+    x, y = corners_front[:, 0], corners_front[:, 1]
+    ccw = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) > 0
+    order = [0, 1, 2, 3] if ccw else [0, 3, 2, 1]
     path = parent.GetPath().AppendChild(BACKDROP_NAME)
     card = UsdGeom.Mesh.Define(stage, path)
     card.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(local.astype(np.float32)))
@@ -418,6 +421,50 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     diffuse.Set(Gf.Vec3f(0.0, 0.0, 0.0))
     surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.GetOutput("rgb"))
     return card, material
+
+
+def _deactivate_broken_unbound_materials(stage, keep) -> list:
+    """Deactivate (in the edit target) Materials nothing binds any more that fail USD validation.
+
+    The template's own material is replaced by the new binding; when it is also invalid (e.g.
+    CesiumMan's ``token`` ``inputs:varname`` where UsdPrimvarReader wants a ``string``), it would make
+    the output fail ``pxr.UsdValidation`` although no prim uses it. Materials still bound by a prim,
+    and valid ones, are left alone. Returns the deactivated paths.
+    """
+    from pxr import Usd, UsdShade, UsdValidation
+
+    bound = set(keep)
+    materials = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if prim.IsA(UsdShade.Material):
+            materials.append(prim.GetPath())
+        rel = UsdShade.MaterialBindingAPI(prim).GetDirectBindingRel()
+        if rel:
+            bound.update(str(t) for t in rel.GetTargets())
+    unbound = [m for m in materials if str(m) not in bound]
+    if not unbound:
+        return []
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    broken = set()
+    for err in errors:
+        if err.GetType() != UsdValidation.ValidationErrorType.Error:
+            continue
+        for site in err.GetSites():
+            if site.IsProperty():
+                path = site.GetProperty().GetPath().GetPrimPath()
+            elif site.IsPrim():
+                path = site.GetPrim().GetPath()
+            else:
+                continue
+            for m in unbound:
+                if path.HasPrefix(m):
+                    broken.add(m)
+    for m in sorted(broken):
+        stage.GetPrimAtPath(m).SetActive(False)
+        log.warning("%s: deactivated the template's material, no longer bound and invalid for USD "
+                    "validation", m)
+    return [str(m) for m in sorted(broken)]
 
 
 # ------------------------------------------------------------------------------------------ the step
@@ -471,7 +518,7 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     ImageError, ContourError
         The image or mask cannot be read, or no silhouette can be rebuilt from them.
     """
-    from pxr import UsdGeom, UsdShade
+    from pxr import Sdf, UsdGeom, UsdShade
 
     from charanim_usd.fit.atlas import build_atlas
     from charanim_usd.fit.contour import apply_transform_2d, extract_contour
@@ -582,6 +629,12 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     # ---- the layer
     stage = new_layer_stage(out, [fitted])
     copy_stage_metadata(src, stage)
+    if not stage.GetRootLayer().defaultPrim:
+        # the default prim is a root-layer opinion: take the first one of the layer stack, else the
+        # SkelRoot's top-level ancestor, so that the output can be referenced like the template
+        names = [layer.defaultPrim for layer in src.GetLayerStack() if layer.defaultPrim]
+        stage.GetRootLayer().defaultPrim = names[0] if names else \
+            Sdf.Path(tpl.skel_root_path).GetPrefixes()[0].name
     tex_rel = relative_asset_path(tex_path, out)
     triangulated = []
     material = None
@@ -616,6 +669,8 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
             if subset.GetFamilyNameAttr().Get() == UsdShade.Tokens.materialBind or \
                     UsdShade.MaterialBindingAPI(subset.GetPrim()).GetDirectBindingRel():
                 UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(material)
+
+    _deactivate_broken_unbound_materials(stage, {str(material.GetPath())})
 
     backdrop_prim = None
     if backdrop:
