@@ -43,7 +43,8 @@ Rules (in order):
 - ``asset-paths``: every asset / asset[] attribute value (default and time samples) and every
   sublayer, reference and payload resolves (``Sdf.ComputeAssetPathRelativeToLayer`` in the layer
   that authors it, then ``Ar.GetResolver().Resolve`` in the stage's resolver context).
-- ``extents``: every Gprim (Mesh, BasisCurves, Points, ...) and PointInstancer authors an extent,
+- ``extents``: every Gprim (Mesh, BasisCurves, Points, ...) and PointInstancer authors an extent
+  (missing on a skinned mesh: warning),
   well-formed and containing what ``UsdGeom.Boundable.ComputeExtentFromPlugins`` computes; a
   SkelRoot with skinned meshes but no ``extentsHint``: info.
 - ``time-range``: with SkelAnimation samples, the stage authors startTimeCode/endTimeCode covering
@@ -513,8 +514,8 @@ def _front_positions(ctx, prim):
     l2w = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(ctx.earliest), dtype=np.float64)
     world = pts @ l2w[:3, :3] + l2w[3, :3]
     viewer = np.array([0.0, 0.0, 1.0]) if UsdGeom.GetStageUpAxis(ctx.stage) == "Y" else np.array([0.0, -1.0, 0.0])
-    c, u, v, normal, _ = _plane_basis(world)
-    facing = float(normal @ viewer)
+    c, u, v, _, _ = _plane_basis(world)
+    facing = float(np.cross(u, v) @ viewer)
     if abs(facing) < 0.5:
         return None, f"its plane is seen edge-on from the stage's conventional viewer {viewer.tolist()}"
     if facing < 0:
@@ -1236,7 +1237,8 @@ def rule_extents(ctx) -> list:
     """Gprims and PointInstancers author a well-formed extent that bounds them.
 
     usdview and renderers frame and cull with ``extent``: every Gprim (Mesh, BasisCurves, Points,
-    Nurbs..., implicit shapes) and PointInstancer must author one (error), with min <= max, finite,
+    Nurbs..., implicit shapes) and PointInstancer must author one (error; a warning for a skinned
+    mesh bound to a skeleton, whose bounds UsdSkel derives from the SkelRoot), with min <= max, finite,
     containing ``UsdGeom.Boundable.ComputeExtentFromPlugins`` at the earliest time (1e-4 of its size).
     A SkelRoot with skinned meshes and no ``extentsHint`` is reported as info (UsdSkel then computes
     the animated bounds itself, more slowly).
@@ -1257,9 +1259,15 @@ def rule_extents(ctx) -> list:
         boundable = UsdGeom.Boundable(prim)
         attr = boundable.GetExtentAttr()
         if not attr.HasAuthoredValue():
-            out.append(Finding(name, "error", where,
-                               f"{prim.GetTypeName()} has no authored extent (usdview and renderers need it to "
-                               "frame and cull; compute it with UsdGeom.Boundable.ComputeExtentFromPlugins)"))
+            if prim.HasAttribute("primvars:skel:jointIndices") and UsdSkel.BindingAPI(prim).GetInheritedSkeleton():
+                out.append(Finding(name, "warning", where,
+                                   f"skinned {prim.GetTypeName()} has no authored extent (UsdSkel bounds the "
+                                   "SkelRoot from the skeleton padded by the rest extents; author it with "
+                                   "UsdGeom.Boundable.ComputeExtentFromPlugins)"))
+            else:
+                out.append(Finding(name, "error", where,
+                                   f"{prim.GetTypeName()} has no authored extent (usdview and renderers need it to "
+                                   "frame and cull; compute it with UsdGeom.Boundable.ComputeExtentFromPlugins)"))
             continue
         ext = attr.Get(ctx.earliest)
         ext = np.asarray(ext if ext is not None else [], dtype=np.float64).reshape(-1, 3)
