@@ -469,3 +469,18 @@ def test_sample_template_character(samples, tmp_path):
     _, mae, count = _real_fidelity(fit, image, None, tmp_path / "textured.usda", 2048)
     assert count > 10000
     assert mae.max() <= 2.0 / 255, mae * 255
+
+
+def test_polygon_st_indices_hand_case():
+    """A quad and a triangle: kept as polygons when the quad's two triangles agree on shared corners."""
+    from charanim_usd.texturing import _face_vertex_positions, _polygon_st_indices
+
+    counts = np.array([4, 3])
+    _, face_map = triangulate(counts, np.arange(7))
+    fvpos = _face_vertex_positions(counts, face_map)
+    assert fvpos.tolist() == [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
+    agree = np.array([[10, 11, 12], [10, 12, 13], [20, 21, 22]])
+    assert _polygon_st_indices(fvpos, agree, 7).tolist() == [10, 11, 12, 13, 20, 21, 22]
+    seam = agree.copy()
+    seam[1, 1] = 14  # the second triangle uses another st value on the diagonal's corner 2
+    assert _polygon_st_indices(fvpos, seam, 7) is None
