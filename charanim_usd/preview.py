@@ -703,7 +703,8 @@ class Camera:
     window : tuple (xmin, xmax, ymin, ymax)
         View-space rectangle mapped onto the image.
     depth : tuple (zmin, zmax)
-        View-space depth range drawn (zmax nearest the viewer).
+        View-space depth range (zmax nearest the viewer); :meth:`Renderer.render` widens it to
+        everything it draws, so nothing is clipped in depth.
     size : tuple (width, height) in pixels
     """
 
@@ -932,11 +933,17 @@ class Renderer:
         self.fbo.clear(*self.background, 1.0, depth=1.0)
         prog = self.program
         prog["window"].value = tuple(float(v) for v in camera.window)
-        prog["depth"].value = tuple(float(v) for v in camera.depth)
         prog["ambient"].value = self.ambient
         view = camera.view
-        for mesh, points in zip(scene.meshes, points_list):
-            pv = np.asarray(points, dtype=np.float64) @ view[:3, :3] + view[3, :3]
+        in_view = [np.asarray(p, dtype=np.float64).reshape(-1, 3) @ view[:3, :3] + view[3, :3] for p in points_list]
+        zs = [v[:, 2] for v in in_view if len(v)]
+        zlo, zhi = camera.depth
+        if zs:  # everything drawn fits in depth (a backdrop behind the framed character too)
+            z = np.concatenate(zs)
+            pad = 0.01 * max(float(z.max() - z.min()), zhi - zlo) + 1e-9
+            zlo, zhi = min(zlo, float(z.min()) - pad), max(zhi, float(z.max()) + pad)
+        prog["depth"].value = (zlo, zhi)
+        for mesh, pv in zip(scene.meshes, in_view):
             all_tris = np.concatenate([p.triangles for p in mesh.parts])
             normals = vertex_normals(pv, all_tris)
             for part in mesh.parts:
