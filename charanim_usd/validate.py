@@ -252,7 +252,7 @@ def loop_self_intersections(points: np.ndarray, limit: int = 10, max_pairs: int 
     ----------
     points : ndarray, shape (n, 2)
     limit : int
-        Stop after this many pairs of each kind.
+        Stop after this many crossings (and keep at most this many touchings).
     max_pairs : int
         Chunk size (candidate pairs held in memory at once).
 
@@ -279,7 +279,7 @@ def loop_self_intersections(points: np.ndarray, limit: int = 10, max_pairs: int 
     end = np.searchsorted(xlo_sorted, hi[order, 0], side="right")
     counts = np.maximum(end - np.arange(n) - 1, 0)
     start = 0
-    while start < n and (len(crossings) < limit or len(touchings) < limit):
+    while start < n and len(crossings) < limit:  # crossings are what matters; touchings as found
         cum = np.cumsum(counts[start:])
         stop = start + max(1, int(np.searchsorted(cum, max_pairs, side="right")))
         c = counts[start:stop]
