@@ -474,8 +474,6 @@ class PreviewScene:
         return arr[rows]
 
     def _look(self, material, where) -> Look:
-        from pxr import UsdShade
-
         if not material:
             return Look()
         look = Look(material=str(material.GetPath()))
@@ -608,7 +606,7 @@ class PreviewScene:
 
     def rest_points(self) -> list:
         """World-space points of every mesh at the rest (bind) pose: list of (n_i, 3) float64."""
-        from pxr import Usd, UsdGeom
+        from pxr import Usd
 
         out = []
         earliest = Usd.TimeCode.EarliestTime()
