@@ -14,6 +14,7 @@ import logging
 import sys
 import traceback
 
+from charanim_usd import progress
 from charanim_usd.errors import CharanimError
 
 #: Subcommand modules, in the order ``--help`` lists them.
@@ -56,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _setup_logging(args) -> None:
+def _setup_logging(args):
+    """Send the package's log to stderr for this command; returns what to restore afterwards."""
+    saved = (list(log.handlers), log.level, log.propagate)
     level = logging.WARNING
     if getattr(args, "quiet", False):
         level = logging.ERROR
@@ -67,6 +70,12 @@ def _setup_logging(args) -> None:
     log.handlers[:] = [handler]
     log.setLevel(level)
     log.propagate = False
+    return saved
+
+
+def _restore_logging(saved) -> None:
+    log.handlers[:], level, log.propagate = saved[0], saved[1], saved[2]
+    log.setLevel(level)
 
 
 def main(argv=None) -> int:
@@ -88,7 +97,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code or 0)
-    _setup_logging(args)
+    saved = _setup_logging(args)
+    progress.configure(enabled=False if getattr(args, "quiet", False) else None)
     try:
         return int(args.func(args) or 0)
     except CharanimError as exc:
@@ -96,11 +106,18 @@ def main(argv=None) -> int:
             traceback.print_exc()
         print(f"charanim: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # a file system refusal (permissions, disk full) on input or output
+        if getattr(args, "verbose", False):
+            traceback.print_exc()
+        print(f"charanim: error: {exc.filename or ''}: {exc.strerror or exc}".replace(": : ", ": "), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("charanim: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 1
+    finally:
+        _restore_logging(saved)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -39,6 +39,7 @@ import numpy as np
 from scipy import ndimage
 
 from charanim_usd.atomic import atomic_path
+from charanim_usd.progress import progress
 from charanim_usd.errors import ImageError, TextureError
 
 __all__ = ["Bake", "bake_texture", "rasterize_triangles", "depth_buffer", "sample_bilinear",
@@ -123,7 +124,10 @@ def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
     k[:, 3] = -(b[:, 1] - a[:, 1]) * inv_det
     k[:, 4] = (b[:, 0] - a[:, 0]) * inv_det
     k[:, 5] = -(k[:, 3] * a[:, 0] + k[:, 4] * a[:, 1])
-    for s, e in zip(starts[:-1], starts[1:]):
+    chunks = list(zip(starts[:-1], starts[1:]))
+    if len(chunks) > 4:  # a long raster (a 2048 bake): a progress bar in a terminal
+        chunks = progress(chunks, desc="rasterizing", unit="chunk")
+    for s, e in chunks:
         if e <= s:
             continue
         t_ids = ids[s:e]
