@@ -2,24 +2,45 @@
 
 "Animating Character Images in 3D Space" matches the image contour against the template's silhouette seen
 from the front. A projected closed mesh has no boundary edges, so the silhouette is the outer boundary of
-the UNION of all projected triangles. It is computed exactly, in the plane, by an outer-boundary walk over
-the projected mesh edges (gift wrapping on the edge arrangement): start at the leftmost vertex, and at every
-point take the incident edge piece that turns first counter-clockwise from the way back (so the outside stays
-on the right and the loop runs counter-clockwise), walking along it only up to the first point where another
-edge crosses or touches it. Edge crossings are followed through intersection points, which are not mesh
-vertices and so are not part of the loop; every mesh vertex met on the outline is. A uniform grid over the
-edges keeps each step local.
+the UNION of all projected triangles (x-y). It is computed in three steps:
+
+1. **Contour edges** (numpy). Vertices that project to the same x-y are welded (exactly equal
+   coordinates only, so nothing moves). A projected edge that has a non-degenerate triangle on each of
+   its two sides is covered on both sides along its whole open length, so no point of it can be on the
+   outline; the other edges (boundary edges, fold edges where the surface turns away from the viewer,
+   non-manifold edges) are the contour edges. Every outline point lies on a contour edge (or on a vertex
+   of one), so the outer boundary of the union of the triangles incident to contour edges is the outer
+   boundary of the union of all triangles: those few hundred triangles (of tens of thousands) are all
+   that is unioned. The side of each edge a triangle lies on comes from the sign of the triangle's
+   area, so every triangle is either used whole or dropped (zero or near-zero projected area) whole.
+2. **Union** of those triangles with shapely 2 (GEOS OverlayNG, robust predicates); on a GEOS topology
+   failure, again with snap rounding on a grid of ``eps``. The outer boundary is the boundary of the
+   unbounded piece of ``bounding box - union``: its holes are the filled outlines of the disjoint pieces
+   (this also holds where pieces of the union touch only at points, e.g. the chain of edge-on slivers
+   along the rim of a smooth closed mesh). The largest one is the outline.
+3. **Loop**: the outline's coordinates that are mesh vertices (within ``eps``), in boundary order, mapped
+   to vertex indices. Outline corners where two projected edges cross are no mesh vertices and are left
+   out (they stay in ``outline``). Leaving one out replaces two outline segments by a chord; where such a
+   chord would cross or touch another loop segment (thin overlapping limbs), the loop vertex whose
+   removal changes the enclosed area least among the two segments' ends is dropped too, until the
+   vertex loop is a simple polygon. So the loop is: the mesh vertices on the outer outline, in order,
+   minus the few whose chords would make it self-intersect.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
+from scipy.spatial import cKDTree
 
 from ..errors import SilhouetteError
 
 __all__ = ["Silhouette", "silhouette_loop", "polygon_area"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -30,16 +51,19 @@ class Silhouette:
     ----------
     loop : (k,) int64
         Indices into the input vertex array of the mesh vertices on the outer outline, in boundary order,
-        counter-clockwise in front view (x right, y up), each at most once; loop[0] is the topmost one.
-        Where several vertices project to the same point (within eps), the lowest index stands for all of them.
+        counter-clockwise in front view (x right, y up), each at most once, forming a simple polygon;
+        loop[0] is the topmost one (the leftmost of those). Where several vertices project to the same
+        point, the lowest index stands for all of them.
     points : (k, 2) float64
         ``vertices[loop, :2]``.
     area : float
         Area enclosed by the exact outline (including crossing points), front-view units squared.
     outline : (p, 2) float64
-        The exact outline polygon, crossing points included (CCW).
+        The exact outline polygon, crossing points included, counter-clockwise, not repeating its first
+        point; it starts at ``points[0]``.
     component_areas : (c,) float64
-        Areas of all disjoint pieces of the projected union found, largest first; the loop is the largest.
+        Areas enclosed by the outer outlines of all disjoint pieces of the projected union, largest first
+        (at most ``max_components``); the loop is the outline of the first.
     """
 
     loop: np.ndarray
@@ -55,136 +79,125 @@ def polygon_area(points) -> float:
     return 0.5 * float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(np.roll(p[:, 0], -1), p[:, 1]))
 
 
-class _EdgeGrid:
-    """Uniform grid of edge bounding boxes (CSR): which edges may touch a query box."""
-
-    def __init__(self, P, E, cell):
-        self.P, self.E, self.h = P, E, cell
-        a, b = P[E[:, 0]], P[E[:, 1]]
-        self.o = P.min(axis=0) - cell
-        lo = np.floor((np.minimum(a, b) - self.o) / cell).astype(np.int64)
-        hi = np.floor((np.maximum(a, b) - self.o) / cell).astype(np.int64)
-        self.n = (np.floor((P.max(axis=0) - self.o) / cell).astype(np.int64) + 2)
-        cnt_x, cnt_y = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-        cnt = cnt_x * cnt_y
-        rep = np.repeat(np.arange(len(E)), cnt)
-        k = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        ix = lo[rep, 0] + k // cnt_y[rep]
-        iy = lo[rep, 1] + k % cnt_y[rep]
-        cell_id = ix * self.n[1] + iy
-        order = np.argsort(cell_id, kind="stable")
-        self.edges = rep[order]
-        self.starts = np.searchsorted(cell_id[order], np.arange(self.n[0] * self.n[1] + 1))
-
-    def query(self, lo, hi):
-        i0 = np.clip(np.floor((np.asarray(lo) - self.o) / self.h).astype(np.int64), 0, self.n - 1)
-        i1 = np.clip(np.floor((np.asarray(hi) - self.o) / self.h).astype(np.int64), 0, self.n - 1)
-        parts = []
-        for ix in range(i0[0], i1[0] + 1):
-            c0 = ix * self.n[1] + i0[1]
-            c1 = ix * self.n[1] + i1[1]
-            parts.append(self.edges[self.starts[c0]:self.starts[c1 + 1]])
-        if not parts:
-            return np.zeros(0, np.int64)
-        return np.unique(np.concatenate(parts))
-
-
 def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _walk(P, E, grid, start, eps, max_steps, trace=None):
-    """One outer-boundary walk from node ``start`` (leftmost of its piece). Returns (node list, outline)."""
-    p = P[start].copy()
-    back = np.array([-1.0, 0.0])
-    cur = start
-    nodes = [start]
-    outline = [p.copy()]
-    first_target = None
-    moves = {}
-    for _ in range(max_steps):
-        cand = grid.query(p - eps, p + eps)
-        a, b = P[E[cand, 0]], P[E[cand, 1]]
-        w = b - a
-        ww = np.einsum("ij,ij->i", w, w)
-        tproj = np.clip(np.einsum("ij,ij->i", p - a, w) / np.where(ww > 0, ww, 1.0), 0.0, 1.0)
-        dist = np.linalg.norm(a + tproj[:, None] * w - p, axis=1)
-        on = cand[dist <= eps]
-        targets = np.unique(E[on].ravel())
-        d = P[targets] - p
-        dl = np.linalg.norm(d, axis=1)
-        keep = dl > eps
-        targets, d, dl = targets[keep], d[keep], dl[keep]
-        if len(targets) == 0:
-            raise SilhouetteError("the outline walk reached a point with no way on (degenerate projection)")
-        ang = np.arctan2(_cross(back, d), d @ back) % (2 * np.pi)
-        ang[ang < 1e-9] = 2 * np.pi
-        best = np.flatnonzero(ang <= ang.min() + 1e-12)
-        target = int(targets[best[np.argmin(dl[best])]])
-        if trace is not None:
-            trace.append((p.copy(), cur, target, float(ang.min())))
-        if first_target is None:
-            first_target = target
-        elif cur == start and target == first_target:
-            return nodes, np.array(outline[:-1])
-        if cur >= 0:
-            if (cur, target) in moves:
-                # Back on a move already made: the walk has closed on itself there (it can happen when the
-                # start was reached through a near-degenerate sliver); that cycle is the outline.
-                i_node, i_out = moves[(cur, target)]
-                return nodes[i_node:-1], np.array(outline[i_out:-1])
-            moves[(cur, target)] = (len(nodes) - 1, len(outline) - 1)
-        # Walk from p toward the target up to the first crossing or touching edge.
-        q = P[target]
-        v = q - p
-        L = float(np.linalg.norm(v))
-        cand = grid.query(np.minimum(p, q) - eps, np.maximum(p, q) + eps)
-        a, b = P[E[cand, 0]], P[E[cand, 1]]
-        w = b - a
-        wl = np.linalg.norm(w, axis=1)
-        ap = a - p
-        den = _cross(v, w)
-        tt = eps / L
-        ts = eps / np.where(wl > 0, wl, 1.0)
-        nonpar = np.abs(den) > 1e-12 * L * wl
-        safe = np.where(nonpar, den, 1.0)
-        t = _cross(ap, w) / safe
-        s = _cross(ap, v) / safe
-        hit = nonpar & (t > tt) & (t < 1 - tt) & (s >= -ts) & (s <= 1 + ts)
-        ev_t = [t[hit]]
-        ev_node = [np.where(s[hit] < ts[hit], E[cand[hit], 0], np.where(s[hit] > 1 - ts[hit], E[cand[hit], 1], -1))]
-        col = ~nonpar & (np.abs(_cross(ap, v)) / L <= eps)
-        for end in (0, 1):
-            te = np.einsum("ij,j->i", P[E[cand[col], end]] - p, v) / (L * L)
-            ok = (te > tt) & (te < 1 - tt)
-            ev_t.append(te[ok])
-            ev_node.append(E[cand[col][ok], end])
-        ev_t = np.concatenate(ev_t)
-        ev_node = np.concatenate(ev_node)
-        p_old = p
-        if len(ev_t):
-            tmin = ev_t.min()
-            near = ev_t <= tmin + tt
-            vnodes = ev_node[near & (ev_node >= 0)]
-            if len(vnodes):
-                cur = int(vnodes[np.argmin(np.linalg.norm(P[vnodes] - (p + tmin * v), axis=1))])
-                p = P[cur].copy()
-            else:
-                cur = -1
-                p = p + tmin * v
-        else:
-            cur = target
-            p = q.copy()
-        back = p_old - p
-        back /= np.linalg.norm(back)
-        outline.append(p.copy())
-        if cur >= 0:
-            nodes.append(cur)
-    raise SilhouetteError(f"the outline walk did not close after {max_steps} steps (degenerate projection)")
+def _contour_triangles(P, T):
+    """Non-degenerate triangles of ``T`` (node indices into ``P`` (q, 2)) and those incident to a contour edge.
+
+    Returns ``(kept (t, 3), contour (c, 3))``.
+    """
+    a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
+    area2 = _cross(b - a, c - a)
+    scale = np.maximum(np.maximum(np.abs(b - a).max(axis=1), np.abs(c - b).max(axis=1)), np.abs(a - c).max(axis=1))
+    good = np.abs(area2) > 1e-12 * scale * scale
+    T, area2 = T[good], area2[good]
+    m = len(T)
+    E = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    # The third vertex is left of the directed edge a->b (b->c, c->a) iff the triangle is CCW.
+    left = np.tile(area2 > 0, 3) == (E[:, 0] < E[:, 1])
+    E = np.sort(E, axis=1)
+    key = E[:, 0] * np.int64(len(P)) + E[:, 1]
+    _, inv = np.unique(key, return_inverse=True)
+    bits = np.zeros(int(inv.max()) + 1 if len(inv) else 0, dtype=np.int8)
+    np.bitwise_or.at(bits, inv, np.where(left, 1, 2).astype(np.int8))
+    on_contour = bits[inv] != 3
+    incident = np.zeros(m, bool)
+    np.logical_or.at(incident, np.tile(np.arange(m), 3), on_contour)
+    return T, T[incident]
+
+
+def _outer_rings(P, T, eps):
+    """Exterior rings of the filled pieces of the union of triangles ``P[T]`` (shapely LinearRings)."""
+    polys = shapely.polygons(P[T])
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    pad = float((hi - lo).max())
+    box = shapely.box(*(lo - pad), *(hi + pad))
+    for grid in (None, eps):
+        try:
+            union = shapely.union_all(polys, grid_size=grid)
+            outside = shapely.get_parts(shapely.difference(box, union, grid_size=grid))
+            break
+        except shapely.errors.GEOSException as exc:
+            if grid is not None:
+                raise SilhouetteError(f"the union of the projected triangles failed in GEOS: {exc}") from exc
+            log.debug("silhouette: GEOS overlay failed (%s); retrying with snap rounding on a %.3g grid", exc, eps)
+    # The unbounded piece is the one whose exterior is the padded box (the largest exterior).
+    ext_area = shapely.area(shapely.polygons(shapely.get_exterior_ring(outside)))
+    o = outside[int(np.argmax(ext_area))]
+    n = int(shapely.get_num_interior_rings(o))
+    return shapely.get_interior_ring(o, np.arange(n))
+
+
+def _vertices_on_outline(P, ring, eps):
+    """Nodes of ``P`` (q, 2) within ``eps`` of the closed polygon ``ring`` (p, 2), in ring order, each once.
+
+    Besides the ring's own corners this finds vertices lying on a ring segment (T-junctions, collinear
+    overlapping edges, vertices of edge-on triangles); crossing points of the ring are no nodes.
+    """
+    p = len(ring)
+    seg = shapely.linestrings(np.stack([ring, np.roll(ring, -1, axis=0)], axis=1))
+    lo, hi = ring.min(axis=0) - eps, ring.max(axis=0) + eps
+    cand = np.flatnonzero(np.all((P >= lo) & (P <= hi), axis=1))
+    pi, si = shapely.STRtree(seg).query(shapely.points(P[cand]), predicate="dwithin", distance=eps)
+    a, b = ring[si], ring[(si + 1) % p]
+    w = b - a
+    q = P[cand[pi]]
+    t = np.clip(np.einsum("ij,ij->i", q - a, w) / np.maximum(np.einsum("ij,ij->i", w, w), 1e-300), 0.0, 1.0)
+    d = np.linalg.norm(a + t[:, None] * w - q, axis=1)
+    # one place per node: its nearest segment; order by segment then by position along it
+    best = np.lexsort((d, pi))
+    best = best[np.r_[True, pi[best][1:] != pi[best][:-1]]]
+    key = (si[best] + t[best]) % p
+    seq = cand[pi[best]][np.argsort(key, kind="stable")]
+    if len(seq) > 1:  # nodes closer than eps to the previous one along the outline count once
+        step = np.linalg.norm(np.diff(P[seq], axis=0), axis=1)
+        seq = seq[np.r_[True, step > eps]]
+        if len(seq) > 1 and np.linalg.norm(P[seq[-1]] - P[seq[0]]) <= eps:
+            seq = seq[:-1]
+    return seq
+
+
+def _crossing_pairs(Q):
+    """Pairs (i, j), i < j, of non-adjacent segments of the closed polygon Q (k, 2) that intersect or touch."""
+    k = len(Q)
+    if k < 4:
+        return np.zeros((0, 2), np.int64)
+    seg = shapely.linestrings(np.stack([Q, np.roll(Q, -1, axis=0)], axis=1))
+    i, j = shapely.STRtree(seg).query(seg, predicate="intersects")
+    d = (j - i) % k
+    keep = (i < j) & (d != 1) & (d != k - 1)
+    return np.column_stack([i[keep], j[keep]])
+
+
+def _make_simple(order, Q, max_drop):
+    """Drop loop vertices until the closed polygon ``Q[order]`` is simple; returns the kept positions."""
+    order = np.asarray(order)
+    dropped = 0
+    while len(order) > 3:
+        pairs = _crossing_pairs(Q[order])
+        if len(pairs) == 0:
+            return order, True
+        k = len(order)
+        # Candidates: the ends of the first offending pair's segments; drop the one whose removal changes
+        # the enclosed area least (the tip of the smallest triangle prev-v-next).
+        i, j = pairs[0]
+        cand = np.unique(np.array([i, (i + 1) % k, j, (j + 1) % k]))
+        prv, nxt = Q[order[(cand - 1) % k]], Q[order[(cand + 1) % k]]
+        tri = np.abs(_cross(Q[order[cand]] - prv, nxt - prv))
+        order = np.delete(order, cand[int(np.argmin(tri))])
+        dropped += 1
+        if dropped >= max_drop:
+            break
+    return order, len(_crossing_pairs(Q[order])) == 0
 
 
 def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouette:
     """The front-view silhouette loop S of a template: outer boundary of the union of projected triangles.
+
+    Follows the silhouette step of "Animating Character Images in 3D Space" (the template's outline seen
+    from the front, as an ordered loop of mesh vertices); the method is described in the module docstring.
 
     Parameters
     ----------
@@ -193,10 +206,11 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     faces : (m, 3) int array
         Triangles indexing ``vertices``.
     eps : float, optional
-        Geometric tolerance (default ``1e-9`` times the projected bounding-box diagonal): points closer
-        than this coincide (vertices are welded on a grid of this size).
+        Geometric tolerance (default ``1e-9`` times the projected bounding-box diagonal): an outline point
+        within ``eps`` of a mesh vertex is that vertex; also the snap-rounding grid used if GEOS fails on
+        the plain floating-point overlay.
     max_components : int
-        How many disjoint pieces of the projection are traced at most.
+        How many disjoint pieces of the projection are reported in ``component_areas`` at most.
 
     Returns
     -------
@@ -205,8 +219,8 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     Raises
     ------
     SilhouetteError
-        Bad array shapes or indices, no triangle with a non-zero projected area (no front-facing
-        silhouette), or the walk failed to close.
+        Bad array shapes or indices, non-finite coordinates, no triangle with a non-zero projected area
+        (no front-facing silhouette), or the union failed in GEOS even with snap rounding.
     """
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces)
@@ -216,61 +230,49 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
         raise SilhouetteError(f"faces must be a non-empty (m, 3) integer array, got shape {F.shape} {F.dtype}")
     if F.min() < 0 or F.max() >= len(V):
         raise SilhouetteError(f"faces index vertices outside 0..{len(V) - 1} (min {F.min()}, max {F.max()})")
-    V2 = V[:, :2]
-    if not np.all(np.isfinite(V2[np.unique(F)])):
-        raise SilhouetteError("vertices used by faces have non-finite coordinates")
+    V2 = np.ascontiguousarray(V[:, :2])
     used = np.unique(F)
+    if not np.all(np.isfinite(V2[used])):
+        raise SilhouetteError("vertices used by faces have non-finite coordinates")
     diag = float(np.linalg.norm(V2[used].max(axis=0) - V2[used].min(axis=0)))
     if diag <= 0:
         raise SilhouetteError("all vertices project to one point: no front-facing silhouette")
-    eps = float(eps) if eps is not None else 1e-7 * diag
-    a, b, c = V2[F[:, 0]], V2[F[:, 1]], V2[F[:, 2]]
-    area2 = _cross(b - a, c - a)
-    F = F[np.abs(area2) > 1e-12 * diag * diag]
-    if len(F) == 0:
-        raise SilhouetteError("every triangle is degenerate seen from the front (zero projected area): "
-                              "no front-facing silhouette")
-    # Weld vertices that project to exactly the same point; the lowest index represents them.
-    used = np.unique(F)
-    _, first, inv = np.unique(np.round(V2[used] / eps), axis=0, return_index=True, return_inverse=True)
+    eps = float(eps) if eps is not None else 1e-9 * diag
+    if not eps > 0:
+        raise SilhouetteError(f"eps must be > 0, got {eps}")
+
+    # Weld vertices with exactly the same x-y into nodes; the lowest vertex index represents a node.
+    P, first, inv = np.unique(V2[used], axis=0, return_index=True, return_inverse=True)
     inv = inv.ravel()
-    P = V2[used][first]
-    rep = np.full(len(P), np.iinfo(np.int64).max, dtype=np.int64)
-    np.minimum.at(rep, inv, used)
+    rep = used[first]  # np.unique's first occurrence in ascending ``used`` is the lowest index
     node_of = np.full(len(V), -1, dtype=np.int64)
     node_of[used] = inv
-    Fn = node_of[F]
-    E = np.sort(np.concatenate([Fn[:, [0, 1]], Fn[:, [1, 2]], Fn[:, [2, 0]]]), axis=1)
-    E = np.unique(E[E[:, 0] != E[:, 1]], axis=0)
-    lengths = np.linalg.norm(P[E[:, 1]] - P[E[:, 0]], axis=1)
-    grid = _EdgeGrid(P, E, max(float(np.median(lengths)) * 2.0, diag / 2048.0))
-    max_steps = 4 * len(E) + 100
-    import skimage.measure as skm
+    kept, contour = _contour_triangles(P, node_of[F])
+    if len(kept) == 0:
+        raise SilhouetteError("every triangle is degenerate seen from the front (zero projected area): "
+                              "no front-facing silhouette")
 
-    remaining = np.ones(len(P), bool)
-    pieces = []
-    for _ in range(max_components):
-        idx = np.flatnonzero(remaining)
-        if len(idx) == 0:
-            break
-        start = int(idx[np.lexsort((P[idx, 1], P[idx, 0]))[0]])
-        nodes, outline = _walk(P, E, grid, start, eps, max_steps)
-        area = polygon_area(outline)
-        pieces.append((area, nodes, outline))
-        remaining[nodes] = False
-        if len(outline) >= 3 and area > 0:
-            inside = skm.points_in_poly(P[idx], outline)
-            remaining[idx[inside]] = False
-        # Nodes on this outline's edges but not visited are on it too (touching within eps): drop them.
-        remaining[start] = False
-    pieces.sort(key=lambda t: -t[0])
-    area, nodes, outline = pieces[0]
-    if not area > 0:
-        raise SilhouetteError("the projected outline encloses no area: no front-facing silhouette")
-    _, first = np.unique(np.asarray(nodes), return_index=True)
-    order = np.asarray(nodes)[np.sort(first)]
-    loop = rep[order]
+    rings = _outer_rings(P, contour, eps)
+    if len(rings) == 0:
+        raise SilhouetteError("the projected triangles enclose no area: no front-facing silhouette")
+    areas = shapely.area(shapely.polygons(rings))
+    rank = np.argsort(-areas, kind="stable")
+    ring = shapely.get_coordinates(rings[rank[0]])[:-1]
+    if polygon_area(ring) < 0:
+        ring = ring[::-1]
+
+    seq = _vertices_on_outline(P, ring, eps)
+    if len(seq) < 3:
+        raise SilhouetteError(f"only {len(seq)} mesh vertices lie on the outer outline: no usable silhouette loop")
+    seq, simple = _make_simple(seq, P, max_drop=len(seq))
+    if not simple:
+        log.warning("silhouette: the vertex loop of %d vertices still self-intersects", len(seq))
+    if polygon_area(P[seq]) < 0:  # cannot happen for a simple subsequence of a CCW outline, but be sure
+        seq = seq[::-1]
+    loop = rep[seq]
     top = int(np.lexsort((V2[loop, 0], -V2[loop, 1]))[0])
     loop = np.roll(loop, -top)
-    return Silhouette(loop=loop, points=V2[loop].copy(), area=float(area), outline=outline,
-                      component_areas=np.array([t[0] for t in pieces]))
+    points = V2[loop].copy()
+    start = int(np.argmin(np.linalg.norm(ring - points[0], axis=1)))
+    return Silhouette(loop=loop, points=points, area=float(areas[rank[0]]), outline=np.roll(ring, -start, axis=0),
+                      component_areas=areas[rank[:max_components]].astype(np.float64))
