@@ -22,6 +22,7 @@ __all__ = [
     "RetargetError",
     "ValidationError",
     "ManifestError",
+    "PreviewError",
 ]
 
 
@@ -86,3 +87,7 @@ class ValidationError(CharanimError):
 
 class ManifestError(CharanimError):
     """A batch manifest is malformed (the message names the entry)."""
+
+
+class PreviewError(CharanimError):
+    """A preview cannot be rendered (no headless OpenGL context, nothing to draw)."""

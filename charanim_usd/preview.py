@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from charanim_usd.errors import CharanimError, ImageError, TemplateError
+from charanim_usd.errors import CharanimError, ImageError, PreviewError, TemplateError
 
 log = logging.getLogger("charanim_usd")
 
@@ -78,10 +78,6 @@ NEUTRAL_GREY = (0.62, 0.62, 0.62)
 REST_VIEWS = (("front", 0.0), ("side", 90.0), ("back", 180.0))
 #: Debian packages that provide headless EGL + Mesa llvmpipe (see .ci/system-deps.sh).
 SYSTEM_PACKAGES = ("libegl1", "libgl1", "libegl-mesa0", "libgl1-mesa-dri", "libgbm1")
-
-
-class PreviewError(CharanimError):
-    """The preview cannot be rendered (no headless OpenGL context, nothing to draw)."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -942,6 +938,8 @@ class Renderer:
             zlo, zhi = min(zlo, float(z.min()) - pad), max(zhi, float(z.max()) + pad)
         prog["depth"].value = (zlo, zhi)
         for mesh, pv in zip(scene.meshes, in_view):
+            if not len(pv):  # left out of this view
+                continue
             all_tris = np.concatenate([p.triangles for p in mesh.parts])
             normals = vertex_normals(pv, all_tris)
             for part in mesh.parts:
@@ -1222,7 +1220,11 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
     others = [p for p, keep in zip(rest, mask) if not keep]
     exts = np.array([np.diff(Camera.bounds(chars, v), axis=0)[0, :2] for v in views])
     shared = exts.max(axis=0)
-    rows.append([draw(rest, Camera.fit(chars, v, size, margin, extent=shared, depth_points=others)) for v in views])
+    # the side and back views show the character alone: a backdrop card would hide it from behind
+    alone = [p if keep else np.zeros((0, 3)) for p, keep in zip(rest, mask)]
+    rows.append([draw(rest if yaw == 0 else alone,
+                      Camera.fit(chars, v, size, margin, extent=shared, depth_points=others if yaw == 0 else None))
+                 for v, (_, yaw) in zip(views, REST_VIEWS)])
     labels.append(("rest", [name for name, _ in REST_VIEWS]))
 
     front = views[0]

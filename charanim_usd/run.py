@@ -224,20 +224,18 @@ def run_pipeline(
 
 
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
-    """Render the contact sheet; a missing renderer is a warning, not a failed run."""
+    """Render the contact sheet; no headless OpenGL here is a warning, not a failed run."""
+    from charanim_usd.errors import PreviewError
+    from charanim_usd.preview import render_preview
+
     try:
-        from charanim_usd import preview as preview_module
-    except ImportError as exc:  # pragma: no cover - depends on the machine
+        result = render_preview(stage_path, png, frames=4)
+    except PreviewError as exc:
         log.warning("no preview: %s", exc)
         report["preview"] = None
         return
-    try:
-        info = preview_module.render_contact_sheet(stage_path, png)
-    except CharanimError as exc:
-        log.warning("no preview: %s", exc)
-        report["preview"] = None
-        return
-    report["preview"] = {"file": png.name, **(info if isinstance(info, dict) else {})}
+    report["preview"] = {"file": png.name, "tiles": result.tiles_rendered,
+                         "seconds": round(float(result.render_seconds), 3)}
 
 
 def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:

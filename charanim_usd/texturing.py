@@ -577,8 +577,19 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
         raise TextureError(f"{fitted}: {data['prim']}: charanim:imageResolution is {data['resolution']} but "
                            f"{data['image']} is {w}x{h}")
     mask = np.asarray(contour.mask, dtype=bool)
-    pixels, _ = read_image(data["image"])
+    pixels, pixel_info = read_image(data["image"])
     image = _rgb(pixels)
+    if backdrop and pixel_info.alpha_channel is not None and data.get("mask_source") == "alpha":
+        from scipy import ndimage
+
+        # well away from the character (past its anti-aliased edge), is the drawing transparent?
+        outside = ~ndimage.binary_dilation(mask, iterations=3)
+        alpha = pixels[..., pixel_info.alpha_channel]
+        if outside.any() and float(np.mean(alpha[outside] < 1.0 / 255.0)) > 0.99:
+            # an alpha-cut drawing: there is no background to put behind the character
+            log.info("%s: transparent outside the character: no backdrop", data["image"])
+            backdrop = False
+            plate_path = None
     p2s = data["pixel_to_stage"]
     lap("silhouette")
 
