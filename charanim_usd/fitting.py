@@ -15,7 +15,10 @@ from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.pipeline import FitResult, fit_template
 from charanim_usd.template import Template, read_template
 
-__all__ = ["fit_character", "write_report"]
+__all__ = ["fit_character", "write_report", "LOW_IOU"]
+
+#: Below this silhouette IoU a fit is reported with a warning.
+LOW_IOU = 0.95
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +121,12 @@ def fit_character(
     result = fit_template(
         tpl, image, mask=mask, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
     )
+    if result.iou < LOW_IOU:
+        log.warning(
+            "%s: silhouette IoU %.3f is low: the drawing's outline differs from what the template can "
+            "take (extra or missing limbs, props?); check the fit, or give --correspondences",
+            image, result.iou,
+        )
     if out is not None:
         from charanim_usd.fit_writer import write_fit_stage
 
