@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
+from scipy.ndimage import binary_fill_holes
+from scipy.spatial import cKDTree
 from skimage.draw import polygon as draw_polygon
 
 from charanim_usd.errors import SilhouetteError
@@ -57,7 +60,8 @@ def segments_intersect_count(P):
     return int(np.sum((o1 * o2 < 0) & (o3 * o4 < 0)))
 
 
-def raster_union_area(V2, F, res=1500):
+def raster_filled_area(V2, F, res=1500):
+    """Area of the rasterized union of the triangles with its holes filled (the outer outline's area)."""
     lo, hi = V2.min(0), V2.max(0)
     s = (res - 1) / (hi - lo).max()
     img = np.zeros((int((hi[1] - lo[1]) * s) + 3, int((hi[0] - lo[0]) * s) + 3), bool)
@@ -65,7 +69,44 @@ def raster_union_area(V2, F, res=1500):
     for f in F:
         rr, cc = draw_polygon(q[f, 1], q[f, 0], img.shape)
         img[rr, cc] = True
-    return img.sum() / s**2
+    return binary_fill_holes(img).sum() / s**2
+
+
+def brute_outline(V2, F):
+    """Reference outline: exterior ring of the largest piece of the shapely union of ALL triangles."""
+    tri = V2[F]
+    a = (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0])
+    parts = shapely.get_parts(shapely.union_all(shapely.polygons(tri[a != 0])))
+    filled = shapely.polygons(shapely.get_exterior_ring(parts))
+    return filled[np.argmax(shapely.area(filled))]
+
+
+def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0):
+    """The invariants every silhouette must satisfy, against independent references."""
+    V2 = np.asarray(V2, float)[:, :2]
+    diag = np.linalg.norm(V2[np.unique(F)].max(0) - V2[np.unique(F)].min(0))
+    np.testing.assert_array_equal(s.points, V2[s.loop])
+    assert len(np.unique(s.loop)) == len(s.loop) >= 3
+    assert polygon_area(s.points) > 0 and polygon_area(s.outline) > 0          # CCW
+    assert segments_intersect_count(s.points) == 0                            # simple
+    assert shapely.LinearRing(s.points).is_simple
+    top = s.points[:, 1].max()
+    assert s.points[0, 1] == top and s.points[0, 0] == s.points[s.points[:, 1] == top, 0].min()
+    ref = brute_outline(V2, F)
+    # every loop vertex on the exact outline, and the outline is the reference's
+    assert shapely.distance(shapely.points(s.points), ref.exterior).max() <= 2e-9 * diag
+    assert shapely.hausdorff_distance(shapely.LinearRing(s.outline), ref.exterior) <= 2e-9 * diag
+    assert s.area == pytest.approx(ref.area, rel=1e-9)
+    assert s.area == pytest.approx(polygon_area(s.outline), rel=1e-12)
+    # every mesh vertex on the outline (within eps) is in the loop, up to welded twins and the
+    # max_dropped left out to keep the loop simple
+    near = V2[shapely.distance(shapely.points(V2), ref.exterior) <= 1e-9 * diag]
+    gap, _ = cKDTree(s.points).query(near)
+    assert len({tuple(p) for p in near[gap > 2e-9 * diag]}) <= max_dropped
+    raster = raster_filled_area(V2, F)
+    assert abs(s.area - raster) / raster < area_tol
+    assert abs(polygon_area(s.points) - s.area) / s.area < loop_area_tol
+    assert s.component_areas[0] == s.area and np.all(np.diff(s.component_areas) <= 0)
 
 
 def test_flat_grid_boundary_exact():
@@ -133,54 +174,117 @@ def test_refuses_degenerate_projection():
         silhouette_loop(V, F + 100)
 
 
-def _read_rig(path):
-    from pxr import Usd, UsdGeom
-
-    stage = Usd.Stage.Open(str(path))
-    cache = UsdGeom.XformCache()
-    Vs, Fs, off = [], [], 0
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh):
-            continue
-        mesh = UsdGeom.Mesh(prim)
-        pts = np.array(mesh.GetPointsAttr().Get(), float)
-        M = np.array(cache.GetLocalToWorldTransform(prim))
-        world = (np.column_stack([pts, np.ones(len(pts))]) @ M)[:, :3]
-        cnt = np.array(mesh.GetFaceVertexCountsAttr().Get())
-        idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
-        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-        tris = [np.column_stack([idx[first[cnt > k + 1]], idx[first[cnt > k + 1] + k], idx[first[cnt > k + 1] + k + 1]])
-                for k in range(1, cnt.max() - 1)]
-        Vs.append(world)
-        Fs.append(np.vstack(tris) + off)
-        off += len(pts)
-    return UsdGeom.GetStageUpAxis(stage), np.vstack(Vs), np.vstack(Fs)
 
 
-@pytest.mark.realdata
-@pytest.mark.parametrize("name, vertex_loop_simple", [
-    ("CesiumMan.usdz", True),
-    pytest.param("RiggedFigure.usdz", False, marks=pytest.mark.xfail(
-        strict=True, reason="known bug: the walk closes on a small cycle on the stick figure's overlapping limbs")),
-])
-def test_real_rig_front_silhouette(realdata, name, vertex_loop_simple):
-    up, V, F = _read_rig(realdata / "rigs" / name)
-    # World space is Y-up for both (CesiumMan's Z_UP Xform rotates it): height along y.
-    ext = V.max(0) - V.min(0)
-    assert ext[1] == ext.max()
+def test_t_junctions_and_edge_on_triangles():
+    # Left: the unit square as 2 triangles. Right: [1, 2] x [0, 1] as a 2 x 2 grid, another mesh, whose
+    # vertex (1, 0.5) is a T-junction on the shared edge. Top: an edge-on "wall" (zero projected area)
+    # whose vertex (0.5, 1) lies on the outline without being a corner of any area triangle.
+    VL = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    FL = np.array([[0, 1, 2], [0, 2, 3]])
+    VR, FR = grid_mesh(2, 2, x0=1.0, step=0.5)
+    VW = np.array([[0, 1, 0.2], [0.5, 1, 0.5], [1, 1, 0.2]])
+    V = np.vstack([VL, VR + [0, 0, -0.1], VW])
+    F = np.vstack([FL, FR + 4, [[13, 14, 15]]])
     s = silhouette_loop(V, F)
-    P = s.points
-    assert polygon_area(P) > 0
-    assert len(np.unique(s.loop)) == len(s.loop)
-    # The exact outline (with crossing points) is simple; the vertex-only loop drops the crossing points,
-    # which on the thin, overlapping limbs of the stick figure makes one chord cut across a neighbour.
-    assert segments_intersect_count(s.outline) == 0
-    assert (segments_intersect_count(P) == 0) == vertex_loop_simple
-    assert abs(polygon_area(P) - s.area) / s.area < 0.02
-    raster = raster_union_area(V[:, :2], F)
-    assert abs(s.area - raster) / raster < 0.03
-    # Every mesh vertex lies inside or on the exact outline.
-    from skimage.measure import points_in_poly
-    inside = points_in_poly(V[:, :2], s.outline)
-    on = np.isin(np.arange(len(V)), s.loop)
-    assert np.mean(inside | on) > 0.99
+    expected = [(0, 1), (0, 0), (1, 0), (1.5, 0), (2, 0), (2, 0.5), (2, 1), (1.5, 1), (1, 1), (0.5, 1)]
+    assert [tuple(p) for p in s.points] == expected      # CCW from the top-left corner, lowest index of twins
+    assert s.loop[0] == 3 and s.loop[2] == 1 and 14 in s.loop
+    assert s.area == pytest.approx(2.0)
+    check_silhouette(V, F, s)
+
+
+def test_dropped_crossing_points_keep_the_loop_simple():
+    # Body: unit square; a column [1, 1.2] x [0, 2.2] on its right; a spike from inside the body up to
+    # (0.2, 3) and a hook from the column pointing left to (0.7, 1.7). Leaving out the crossing points,
+    # the chord (1, 1) -> (0.2, 3) would cross the hook's edge (1, 2.2) -> (0.7, 1.7); of the four ends
+    # of those segments, dropping the body corner (1, 1) changes the area least (0.02 against 0.18).
+    V = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [1.2, 0], [1.2, 2.2], [1, 2.2],
+                  [0.8, 0.5], [0.9, 0.5], [0.2, 3], [1.2, 1.5], [1.2, 1.6], [0.7, 1.7]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [8, 9, 10], [11, 12, 13]])
+    s = silhouette_loop(V, F)
+    assert s.loop.tolist() == [10, 3, 0, 1, 5, 11, 12, 6, 7, 13]
+    assert 2 not in s.loop
+    out = shapely.LinearRing(s.outline)
+    assert out.distance(shapely.Point(1, 1)) == 0                   # (1, 1) IS on the exact outline
+    with_it = np.insert(s.points, 10, [1, 1], axis=0)                # ... but would make the loop cross
+    assert segments_intersect_count(with_it) == 1
+    # 15 outline corners: the 10 loop vertices, the dropped one, 4 crossing points
+    assert len(s.outline) == 15
+    # square + column + spike above y = 1 (base 0.08, height 2) + hook left of x = 1 (base 0.06, depth 0.3)
+    assert s.area == pytest.approx(1 + 0.44 + 0.5 * 0.08 * 2 + 0.5 * 0.06 * 0.3)
+    check_silhouette(V, F, s, loop_area_tol=1.0, max_dropped=1)
+
+
+def _pymeshlab(create, **kw):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    getattr(ms, create)(**kw)
+    m = ms.current_mesh()
+    return m.vertex_matrix(), m.face_matrix()
+
+
+VIEWS = {"front": [0, 1], "side": [2, 1], "top": [0, 2]}
+
+
+@pytest.mark.parametrize("view", list(VIEWS))
+def test_closed_torus_20k(view):
+    V, F = _pymeshlab("create_torus", hradius=1.0, vradius=0.3, hsubdiv=200, vsubdiv=100)
+    assert len(V) == 20000
+    V2 = V[:, VIEWS[view]]
+    s = silhouette_loop(V2, F)
+    check_silhouette(V2, F, s)
+    if view == "front":  # the hole is no part of the outline: the outer circle of radius 1.3
+        assert np.hypot(*s.points.T).min() > 1.3 * np.cos(np.pi / 200) - 1e-9
+        assert len(s.loop) == 200
+
+
+def test_overlapping_closed_meshes():
+    A, FA = _pymeshlab("create_sphere", subdiv=3)
+    B, FB = _pymeshlab("create_torus", hradius=1.0, vradius=0.25, hsubdiv=48, vsubdiv=16)
+    B = B @ np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]]) + [1.2, 0.4, 0.3]       # tilted, half over the sphere
+    V = np.vstack([A, B])
+    F = np.vstack([FA, FB + len(A)])
+    for view in VIEWS.values():
+        s = silhouette_loop(V[:, view], F)
+        check_silhouette(V[:, view], F, s)
+        assert len(s.outline) > len(s.loop)          # the outlines cross: crossing points in the outline
+        assert np.any(s.loop < len(A)) and np.any(s.loop >= len(A))
+
+
+def _template_views(path):
+    from charanim_usd.template import read_template
+
+    t = read_template(path)
+    points, faces, _ = t.concatenated()
+    return t.to_front(points), faces
+
+
+# RiggedFigure is a stick figure: each crossing point left out of the loop (limbs overlapping the body)
+# turns a narrow notch into a chord, so the vertex loop encloses more than the exact outline; seen from
+# the top its thin arms make that 32 %.
+@pytest.mark.realdata
+@pytest.mark.parametrize("name, loop_area_tol", [("CesiumMan.usdz", {"front": 0.02, "side": 0.02, "top": 0.02}),
+                                                 ("RiggedFigure.usdz", {"front": 0.03, "side": 0.04, "top": 0.4})])
+def test_real_rig_silhouettes(realdata, name, loop_area_tol):
+    front, F = _template_views(realdata / "rigs" / name)
+    ext = front.max(0) - front.min(0)
+    assert ext[1] == ext.max()                          # front view: y up, the figure stands
+    for view, cols in VIEWS.items():
+        s = silhouette_loop(front[:, cols], F)
+        check_silhouette(front[:, cols], F, s, loop_area_tol=loop_area_tol[view])
+        assert len(s.component_areas) == 1
+
+
+def test_bundled_template_silhouettes(samples):
+    path = samples / "template_humanoid.usda"
+    if not path.is_file():
+        pytest.skip(f"{path} not generated yet")
+    front, F = _template_views(path)
+    assert 10_000 <= len(front) <= 30_000
+    for cols in VIEWS.values():
+        s = silhouette_loop(front[:, cols], F)
+        check_silhouette(front[:, cols], F, s)
+    s = silhouette_loop(front, F)                        # (n, 3) input as the fit pipeline passes it
+    np.testing.assert_array_equal(s.loop, silhouette_loop(front[:, :2], F).loop)

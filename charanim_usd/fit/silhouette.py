@@ -130,8 +130,11 @@ def _outer_rings(P, T, eps):
     return shapely.get_interior_ring(o, np.arange(n))
 
 
-def _vertices_on_outline(P, ring, eps):
+def _vertices_on_outline(P, rep, ring, eps):
     """Nodes of ``P`` (q, 2) within ``eps`` of the closed polygon ``ring`` (p, 2), in ring order, each once.
+
+    ``rep`` (q,) is the lowest vertex index of each node; of nodes within ``eps`` of each other, the one
+    with the lowest ``rep`` is kept.
 
     Besides the ring's own corners this finds vertices lying on a ring segment (T-junctions, collinear
     overlapping edges, vertices of edge-on triangles); crossing points of the ring are no nodes.
@@ -151,11 +154,14 @@ def _vertices_on_outline(P, ring, eps):
     best = best[np.r_[True, pi[best][1:] != pi[best][:-1]]]
     key = (si[best] + t[best]) % p
     seq = cand[pi[best]][np.argsort(key, kind="stable")]
-    if len(seq) > 1:  # nodes closer than eps to the previous one along the outline count once
-        step = np.linalg.norm(np.diff(P[seq], axis=0), axis=1)
-        seq = seq[np.r_[True, step > eps]]
-        if len(seq) > 1 and np.linalg.norm(P[seq[-1]] - P[seq[0]]) <= eps:
-            seq = seq[:-1]
+    if len(seq) > 1:  # a run of nodes closer than eps to each other along the outline is one loop vertex
+        step = np.linalg.norm(np.diff(P[seq], axis=0, append=P[seq[:1]]), axis=1) > eps
+        run = np.cumsum(np.r_[False, step[:-1]])
+        if not step[-1] and run[-1] > 0:  # the last run continues the first one
+            run[run == run[-1]] = 0
+        # the node whose vertex index is lowest stands for its run; runs stay in outline order
+        o = np.lexsort((rep[seq], run))
+        seq = seq[o][np.r_[True, run[o][1:] != run[o][:-1]]]
     return seq
 
 
@@ -261,7 +267,7 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     if polygon_area(ring) < 0:
         ring = ring[::-1]
 
-    seq = _vertices_on_outline(P, ring, eps)
+    seq = _vertices_on_outline(P, rep, ring, eps)
     if len(seq) < 3:
         raise SilhouetteError(f"only {len(seq)} mesh vertices lie on the outer outline: no usable silhouette loop")
     seq, simple = _make_simple(seq, P, max_drop=len(seq))
