@@ -31,6 +31,7 @@ COMMANDS = [
     "texture",
     "retarget_map",
     "animate",
+    "batch",
 ]
 
 log = logging.getLogger("charanim_usd")

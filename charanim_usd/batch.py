@@ -1,0 +1,699 @@
+"""Batch: many characters times many motions as one Dask task graph, idempotent and resumable.
+
+The graph has the pipeline's real dependency structure. Per character ``c`` and each of its motions
+``m``::
+
+    fit:c ──► texture:c ──┬─► animate:c/m ──► verify:c/m
+                          │         (one per motion)
+                          └─► ... ──► assemble:c   (needs every animate:c/*)
+
+and writes, into ``OUTDIR/<c>/``::
+
+    fit.usda                         fit_character        (sublayers the template)
+    material.usda, material_texture.png, material_backdrop.png     texture_character (sublayers fit.usda)
+    motions/<m>.usda                 animate_stage, one motion (sublayers ../material.usda): a complete stage
+    motions/<m>.verify.json          verify_stage of that stage (our LBS against UsdSkel)
+    character.usda                   the root stage: sublayers material.usda and holds a ``motion`` variant
+                                     set on the SkelRoot, one variant per motion, each referencing the
+                                     SkelAnimation of ``motions/<m>.usda``; the first motion is selected
+
+Every task has a key: a SHA-256 of its kind, the charanim version, its options, the contents of its
+input files, the relative paths from its output to them (a layer stores those), and its dependencies'
+keys. After a task's outputs are in place (each written atomically by the step functions), a stamp
+``.<output>.charanim-task.json`` is written atomically beside the first output, recording the key and
+the SHA-256 of every output. A task whose stamp holds its key and whose outputs still hash as recorded is
+skipped, so a batch killed at any moment and started again redoes only what has no valid stamp.
+
+A task that raises a :class:`~charanim_usd.errors.CharanimError` (a bad image, a malformed BVH...) is
+recorded as failed with that message; the tasks that need it fail with "needs <task>, which failed";
+every other task still runs. The root stage of a character with some failed motions is written with the
+motions that succeeded (without a stamp, so the next run builds it again).
+
+Tasks run on a :class:`dask.distributed.Client`: a ``LocalCluster`` of worker *processes* with one thread
+each by default (the steps hold the GIL in numpy/pxr code, and pxr is not fork-safe: Dask's nannies
+spawn their workers), or any cluster the caller connects to. The workers must see the inputs and the
+output folder at the same paths as the machine that builds the graph (a shared file system).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import sys
+import time
+import traceback
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from charanim_usd.atomic import atomic_write_text
+from charanim_usd.errors import CharanimError, ManifestError
+
+__all__ = ["Task", "Graph", "Summary", "build_graph", "run_batch", "run_task", "task_key", "stamp_path",
+           "SUMMARY_NAME", "STAMP_SUFFIX"]
+
+log = logging.getLogger(__name__)
+
+#: The summary written into the output folder.
+SUMMARY_NAME = "batch-summary.json"
+#: Stamps are ``.<output name>`` + this suffix, beside the task's first output.
+STAMP_SUFFIX = ".charanim-task.json"
+KINDS = ("fit", "texture", "animate", "verify", "assemble")
+
+
+@dataclass
+class Task:
+    """One node of the batch graph (picklable: plain strings, numbers and dicts).
+
+    Attributes
+    ----------
+    name : str
+        ``fit:<c>``, ``texture:<c>``, ``animate:<c>/<m>``, ``verify:<c>/<m>``, ``assemble:<c>``.
+    kind : str
+        One of ``KINDS``.
+    character : str
+    motion : str or None
+    deps : list of str
+        Names of the tasks whose outputs this one reads.
+    args : dict
+        What the step needs (absolute paths, options).
+    outputs : list of str
+        Absolute paths of the files the task always writes; the first one carries the stamp (which also
+        records files a step writes only sometimes, such as the backdrop plate).
+    key : str
+        SHA-256 hex digest of everything the outputs depend on.
+    """
+
+    name: str
+    kind: str
+    character: str
+    motion: str | None
+    deps: list
+    args: dict
+    outputs: list
+    key: str = ""
+
+
+@dataclass
+class Graph:
+    """A batch task graph: tasks in dependency order (every task after the tasks it needs).
+
+    Attributes
+    ----------
+    out_dir : Path
+    tasks : dict
+        Name -> Task, topologically ordered.
+    """
+
+    out_dir: Path
+    tasks: dict = field(default_factory=dict)
+
+    def levels(self) -> dict:
+        """Name -> depth (0 for tasks without dependencies, else 1 + the deepest dependency)."""
+        depth = {}
+        for name, t in self.tasks.items():
+            depth[name] = 1 + max((depth[d] for d in t.deps), default=-1)
+        return depth
+
+
+@dataclass
+class Summary:
+    """What a batch did.
+
+    Attributes
+    ----------
+    out_dir : str
+    tasks : list of dict
+        Per task, in graph order: ``task``, ``kind``, ``character``, ``motion``, ``status``
+        (``done``, ``skipped`` or ``failed``), ``error`` (None or the message), ``note``, ``seconds``
+        (time spent in the task, 0 when skipped before submission), ``worker``.
+    seconds : float
+        Wall-clock time of the whole batch.
+    scheduler : str
+        ``serial``, ``local`` (a LocalCluster started for this batch), or the scheduler address.
+    """
+
+    out_dir: str
+    tasks: list
+    seconds: float
+    scheduler: str
+
+    def _with(self, status):
+        return [t for t in self.tasks if t["status"] == status]
+
+    @property
+    def done(self) -> list:
+        return self._with("done")
+
+    @property
+    def skipped(self) -> list:
+        return self._with("skipped")
+
+    @property
+    def failed(self) -> list:
+        return self._with("failed")
+
+    @property
+    def ok(self) -> bool:
+        """True when no task failed."""
+        return not self.failed
+
+    def status(self, name: str) -> str:
+        """The status of the task called ``name``."""
+        for t in self.tasks:
+            if t["task"] == name:
+                return t["status"]
+        raise KeyError(name)
+
+    def to_dict(self) -> dict:
+        return {
+            "out_dir": self.out_dir,
+            "scheduler": self.scheduler,
+            "seconds": round(self.seconds, 3),
+            "counts": {"done": len(self.done), "skipped": len(self.skipped), "failed": len(self.failed),
+                       "total": len(self.tasks)},
+            "failed": [{"task": t["task"], "error": t["error"]} for t in self.failed],
+            "tasks": self.tasks,
+        }
+
+    def format(self) -> str:
+        """A few human-readable lines: the counts, then one line per failed task with its reason."""
+        lines = [f"batch: {len(self.done)} done, {len(self.skipped)} skipped, {len(self.failed)} failed "
+                 f"of {len(self.tasks)} tasks in {self.seconds:.1f} s ({self.scheduler})"]
+        for t in self.failed:
+            lines.append(f"  FAILED {t['task']}: {t['error']}")
+        for t in self.tasks:
+            if t.get("note") and t["status"] != "failed":
+                lines.append(f"  note {t['task']}: {t['note']}")
+        return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ keys
+
+def _sha256_file(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def task_key(kind: str, options: dict, inputs: dict, out: str, deps=(), hashes=None) -> str:
+    """The key of a task: SHA-256 over what its outputs depend on.
+
+    Parameters
+    ----------
+    kind : str
+    options : dict
+        JSON-serialisable options of the step.
+    inputs : dict
+        Role -> absolute path (or None) of each input file read directly.
+    out : str
+        The task's first output; the relative paths from it to the inputs are part of the key (the
+        layers store relative asset paths).
+    deps : sequence of str
+        Keys of the tasks it depends on.
+    hashes : dict, optional
+        Path -> SHA-256 cache (filled in).
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    from charanim_usd import __version__
+
+    hashes = {} if hashes is None else hashes
+    files = {}
+    folder = Path(out).parent
+    for role, p in sorted(inputs.items()):
+        if p is None:
+            files[role] = None
+            continue
+        if p not in hashes:
+            hashes[p] = _sha256_file(p)
+        files[role] = [hashes[p], Path(os.path.relpath(p, folder)).as_posix()]
+    doc = {"kind": kind, "charanim": __version__, "options": options, "inputs": files, "deps": list(deps),
+           "out": Path(out).name}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def stamp_path(task: Task) -> Path:
+    """Where a task's stamp lives: ``.<first output name>.charanim-task.json`` beside that output."""
+    first = Path(task.outputs[0])
+    return first.with_name(f".{first.name}{STAMP_SUFFIX}")
+
+
+def read_stamp(task: Task):
+    """The task's stamp if it is valid (same key, every output present with the recorded hash), else None."""
+    path = stamp_path(task)
+    try:
+        stamp = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(stamp, dict) or stamp.get("key") != task.key:
+        return None
+    recorded = stamp.get("outputs")
+    folder = Path(task.outputs[0]).parent
+    if not isinstance(recorded, dict) or not {Path(o).name for o in task.outputs} <= set(recorded):
+        return None
+    for name, digest in recorded.items():
+        if Path(name).name != name:
+            return None
+        try:
+            if _sha256_file(folder / name) != digest:
+                return None
+        except OSError:
+            return None
+    return stamp
+
+
+def _write_stamp(task: Task, result: dict, seconds: float) -> None:
+    from charanim_usd import __version__
+
+    stamp = {
+        "task": task.name,
+        "key": task.key,
+        "charanim": __version__,
+        "outputs": {Path(o).name: _sha256_file(o) for o in [*task.outputs, *result.pop("files", [])]},
+        "seconds": round(seconds, 3),
+        "result": result,
+    }
+    atomic_write_text(stamp_path(task), json.dumps(stamp, indent=2, sort_keys=True) + "\n")
+
+
+# ------------------------------------------------------------------------------------------ graph
+
+def build_graph(jobs, out_dir) -> Graph:
+    """Build the task graph of a list of character jobs.
+
+    Parameters
+    ----------
+    jobs : sequence of charanim_usd.manifest.CharacterJob
+        As :func:`charanim_usd.manifest.read_manifest` returns them (or built by a script: absolute paths,
+        every option of ``FIT_OPTIONS``/``TEXTURE_OPTIONS`` on the character and of
+        ``ANIMATION_OPTIONS``/``VERIFY_OPTIONS`` on each motion; missing ones take their defaults).
+    out_dir : path-like
+        The batch output folder; character ``c`` goes to ``out_dir/c``.
+
+    Returns
+    -------
+    Graph
+        ``3 + 2 M`` tasks per character with ``M`` motions: fit, texture, assemble, and an animate and a
+        verify task per motion.
+
+    Raises
+    ------
+    ManifestError
+        Duplicate character or motion names, a character without motions, a missing input file.
+    """
+    from charanim_usd.manifest import ANIMATION_OPTIONS, FIT_OPTIONS, OPTION_DEFAULTS, TEXTURE_OPTIONS, VERIFY_OPTIONS
+
+    out_dir = Path(out_dir).resolve()
+    graph = Graph(out_dir=out_dir)
+    hashes: dict = {}
+    seen = set()
+    for job in jobs:
+        c = job.name
+        if c in seen:
+            raise ManifestError(f"character {c!r}: duplicate name")
+        seen.add(c)
+        if not job.motions:
+            raise ManifestError(f"character {c!r}: no motion")
+        for role in ("template", "image", "mask", "annotations", "correspondences"):
+            p = getattr(job, role)
+            if p is not None and not Path(p).is_file():
+                raise ManifestError(f"character {c!r}: {role} {str(p)!r} does not exist")
+        opts = {**OPTION_DEFAULTS, **job.options}
+        cdir = out_dir / c
+        fit_out = cdir / "fit.usda"
+        fit_opts = {k: opts[k] for k in FIT_OPTIONS}
+        fit_opts["skel_root"] = job.skel_root
+        fit_in = {"template": job.template, "image": job.image, "mask": job.mask, "annotations": job.annotations,
+                  "correspondences": job.correspondences}
+        fit = Task(f"fit:{c}", "fit", c, None, [], {**fit_in, **fit_opts}, [str(fit_out)])
+        fit.key = task_key("fit", fit_opts, fit_in, str(fit_out), hashes=hashes)
+
+        tex_out = cdir / "material.usda"
+        tex_opts = {k: opts[k] for k in TEXTURE_OPTIONS}
+        tex_opts["skel_root"] = job.skel_root
+        ext = {"png": ".png", "exr": ".exr", "tx": ".tx"}[tex_opts["texture_format"]]
+        outs = [str(tex_out), str(cdir / f"material_texture{ext}")]
+        # the backdrop plate (written unless the image is transparent outside the character) is recorded
+        # in the stamp by the step itself
+        tex = Task(f"texture:{c}", "texture", c, None, [fit.name], {"fit": str(fit_out), **tex_opts}, outs)
+        # the image and mask are read again by the texture step: their content is in fit.key already
+        tex.key = task_key("texture", tex_opts, {}, str(tex_out), deps=[fit.key])
+        graph.tasks[fit.name] = fit
+        graph.tasks[tex.name] = tex
+
+        anim_names = []
+        motion_names = set()
+        for mj in job.motions:
+            m = mj.name
+            if m in motion_names:
+                raise ManifestError(f"character {c!r}: motion {m!r} listed twice")
+            motion_names.add(m)
+            if not Path(mj.path).is_file():
+                raise ManifestError(f"character {c!r}: motion {m!r}: {mj.path!r} does not exist")
+            mopts = {**OPTION_DEFAULTS, **mj.options}
+            a_out = cdir / "motions" / f"{m}.usda"
+            a_opts = {k: mopts[k] for k in ANIMATION_OPTIONS if k != "map_file"}
+            a_opts["skel_root"] = job.skel_root
+            a_in = {"bvh": mj.path, "map_file": mopts["map_file"]}
+            anim = Task(f"animate:{c}/{m}", "animate", c, m, [tex.name],
+                        {"material": str(tex_out), **a_in, **a_opts}, [str(a_out)])
+            anim.key = task_key("animate", a_opts, a_in, str(a_out), deps=[tex.key], hashes=hashes)
+            v_out = cdir / "motions" / f"{m}.verify.json"
+            v_opts = {k: mopts[k] for k in VERIFY_OPTIONS}
+            ver = Task(f"verify:{c}/{m}", "verify", c, m, [anim.name], {"stage": str(a_out), **v_opts}, [str(v_out)])
+            ver.key = task_key("verify", v_opts, {}, str(v_out), deps=[anim.key])
+            graph.tasks[anim.name] = anim
+            graph.tasks[ver.name] = ver
+            anim_names.append(anim.name)
+        root = cdir / "character.usda"
+        asm = Task(f"assemble:{c}", "assemble", c, None, anim_names,
+                   {"material": str(tex_out), "motions": [j.name for j in job.motions]}, [str(root)])
+        asm.key = task_key("assemble", {"motions": [j.name for j in job.motions]}, {}, str(root),
+                           deps=[graph.tasks[n].key for n in anim_names])
+        graph.tasks[asm.name] = asm
+    return graph
+
+
+# ------------------------------------------------------------------------------------------ the steps
+
+def _step_fit(task: Task, deps) -> dict:
+    from charanim_usd.fitting import fit_character
+
+    a = task.args
+    Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
+    result = fit_character(a["template"], a["image"], task.outputs[0], skel_root=a["skel_root"], mask=a["mask"],
+                           correspondences=a["correspondences"], annotations=a["annotations"],
+                           contour_spacing=a["contour_spacing"])
+    rep = result.report()
+    return {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
+
+
+def _step_texture(task: Task, deps) -> dict:
+    from charanim_usd.texturing import texture_character
+
+    a = task.args
+    tex = texture_character(a["fit"], task.outputs[0], resolution=a["resolution"], fmt=a["texture_format"],
+                            back=a["back"], backdrop=a["backdrop"], skel_root=a["skel_root"])
+    rep = tex.report()
+    out = {k: rep[k] for k in ("frontFidelityMAE255",) if k in rep}
+    if tex.backdrop_path is not None:
+        out["files"] = [str(tex.backdrop_path)]
+    return out
+
+
+def _step_animate(task: Task, deps) -> dict:
+    from charanim_usd.animate import animate_stage
+
+    a = task.args
+    Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
+    info = animate_stage(a["material"], [a["bvh"]], task.outputs[0], map_file=a["map_file"], in_place=a["in_place"],
+                         frame_range=a["frame_range"], fps=a["fps"], skel_root=a["skel_root"], up=a["up"])
+    m = info["motions"][0]
+    return {"skel_root": info["skel_root"], "skeleton": info["skeleton"], "animation": info["animation"],
+            "time_codes_per_second": float(info["time_codes_per_second"]),
+            "end_time_code": float(info["end_time_code"]), "frames": int(m["frames"]), "mapped": int(m["mapped"])}
+
+
+def _step_verify(task: Task, deps) -> dict:
+    from charanim_usd.commands.verify import verify_stage
+
+    a = task.args
+    report = verify_stage(a["stage"], frames=a["verify_frames"], tolerance=a["tolerance"])
+    doc = report.to_dict()
+    doc["path"] = Path(a["stage"]).name  # relative: the output must not depend on where OUTDIR is
+    atomic_write_text(task.outputs[0], json.dumps(doc, indent=2, sort_keys=True) + "\n")
+    if not report.ok:
+        raise CharanimError(f"{Path(a['stage']).name}: verification failed: {report.format().splitlines()[-1]}")
+    return {"max_relative": report.max_relative, "frames": len(report.frames)}
+
+
+def _step_assemble(task: Task, deps) -> dict:
+    """The root stage: the material layer plus a ``motion`` variant set referencing each motion's animation."""
+    from charanim_usd.anim.skel_writer import bind_animation, set_stage_timing
+    from charanim_usd.animate import VARIANT_SET, variant_name
+    from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
+    from charanim_usd.template import open_stage
+
+    root = Path(task.outputs[0])
+    ok = [(d, Path(d["outputs"][0])) for d in deps if d["status"] != "failed"]
+    missing = [d for d in deps if d["status"] == "failed"]
+    if not ok:
+        raise CharanimError(f"{task.character}: no motion could be animated")
+    stage = new_layer_stage(root, [task.args["material"]])
+    copy_stage_metadata(open_stage(task.args["material"], "material layer"), stage)
+    first = ok[0][0]["result"]
+    tcps = first["time_codes_per_second"]
+    skel_root = stage.OverridePrim(first["skel_root"])
+    bind_animation(stage.GetPrimAtPath(first["skeleton"]), first["animation"])
+    vset = skel_root.GetVariantSets().AddVariantSet(VARIANT_SET)
+    used, names, end = set(), [], 0.0
+    for d, layer in ok:
+        r = d["result"]
+        name = variant_name(d["motion"], used)
+        used.add(name)
+        names.append(name)
+        vset.AddVariant(name)
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            anim = stage.OverridePrim(r["animation"])
+            anim.GetReferences().AddReference(relative_asset_path(layer, root), r["animation"])
+        end = max(end, r["end_time_code"] * tcps / r["time_codes_per_second"])
+    vset.SetVariantSelection(names[0])
+    set_stage_timing(stage, tcps, 0.0, end)
+    save_layer(stage.GetRootLayer(), root)
+    out = {"variants": names}
+    if missing:
+        out["partial"] = True
+        out["note"] = "written without motion(s) " + ", ".join(d["motion"] for d in missing) + " (failed)"
+    return out
+
+
+_STEPS = {"fit": _step_fit, "texture": _step_texture, "animate": _step_animate, "verify": _step_verify,
+          "assemble": _step_assemble}
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return "serial"
+
+
+def run_task(task: Task, *deps) -> dict:
+    """Run one task (on a Dask worker or in this process) unless its stamp says it is done.
+
+    Parameters
+    ----------
+    task : Task
+    *deps : dict
+        The results of the tasks named in ``task.deps``, in that order.
+
+    Returns
+    -------
+    dict
+        ``task``, ``kind``, ``character``, ``motion``, ``status`` (``done``/``skipped``/``failed``),
+        ``error``, ``note``, ``seconds``, ``worker``, ``outputs``, ``result`` (the step's figures, also
+        kept in the stamp). Never raises for a failed step: a CharanimError becomes ``error``, any other
+        exception ``internal error: Type: message``.
+    """
+    t0 = time.perf_counter()
+    out = {"task": task.name, "kind": task.kind, "character": task.character, "motion": task.motion,
+           "status": "failed", "error": None, "note": None, "seconds": 0.0, "worker": _worker_name(),
+           "outputs": list(task.outputs), "result": None}
+    bad = [d for d in deps if d["status"] == "failed"]
+    if bad and (task.kind != "assemble" or len(bad) == len(deps)):
+        out["error"] = f"needs {bad[0]['task']}, which failed"
+        return out
+    stamp = None if bad else read_stamp(task)
+    if stamp is not None:
+        out.update(status="skipped", result=stamp.get("result"))
+        return out
+    try:
+        result = _STEPS[task.kind](task, deps)
+        if not result.get("partial"):
+            _write_stamp(task, result, time.perf_counter() - t0)
+        out.update(status="done", result=result, note=result.get("note"))
+    except CharanimError as exc:
+        out["error"] = str(exc)
+    except Exception as exc:  # a bug, not bad input: keep the batch going, keep the traceback in the log
+        log.error("%s: %s", task.name, traceback.format_exc())
+        out["error"] = f"internal error: {type(exc).__name__}: {exc}"
+    out["seconds"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ running
+
+class _Bar:
+    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+
+    def __init__(self, total: int, enabled=None):
+        self.total, self.n, self.failed = total, 0, 0
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+
+    def update(self, result: dict) -> None:
+        self.n += 1
+        self.failed += result["status"] == "failed"
+        if self.enabled:
+            width = 30
+            fill = int(width * self.n / max(self.total, 1))
+            sys.stderr.write(f"\rcharanim batch [{'#' * fill}{'.' * (width - fill)}] {self.n}/{self.total} tasks"
+                             f"{f', {self.failed} failed' if self.failed else ''}  ")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _record(result: dict) -> dict:
+    return {k: result[k] for k in ("task", "kind", "character", "motion", "status", "error", "note", "seconds",
+                                   "worker")}
+
+
+def _result(task: Task, status: str, error=None, result=None) -> dict:
+    return {"task": task.name, "kind": task.kind, "character": task.character, "motion": task.motion,
+            "status": status, "error": error, "note": None, "seconds": 0.0, "worker": None,
+            "outputs": list(task.outputs), "result": result}
+
+
+def run_batch(graph_or_manifest, out_dir=None, *, client=None, workers: int = 2, scheduler=None,
+              progress=None, quiet: bool = True, write_summary: bool = True) -> Summary:
+    """Run a batch graph: skip what is done, run the rest on Dask, record and write the summary.
+
+    Parameters
+    ----------
+    graph_or_manifest : Graph or path-like
+        A graph from :func:`build_graph`, or a manifest file (then ``out_dir`` is required).
+    out_dir : path-like, optional
+        The output folder, for a manifest.
+    client : dask.distributed.Client, optional
+        Run on this client (not closed afterwards).
+    workers : int
+        Without ``client`` or ``scheduler``: the number of worker processes of the LocalCluster started
+        for the batch (one thread each); ``0`` runs every task in this process, in graph order.
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:8786``) to connect to instead.
+    progress : bool, optional
+        Draw a progress bar on stderr (default: when stderr is a terminal).
+    quiet : bool
+        No lines on stderr (the dashboard address).
+    write_summary : bool
+        Write ``batch-summary.json`` into the output folder.
+
+    Returns
+    -------
+    Summary
+
+    Raises
+    ------
+    ManifestError
+        A malformed manifest (before any task runs).
+    CharanimError
+        The output folder cannot be created, or the scheduler cannot be reached.
+    """
+    t_start = time.perf_counter()
+    if isinstance(graph_or_manifest, Graph):
+        graph = graph_or_manifest
+    else:
+        from charanim_usd.manifest import read_manifest
+
+        if out_dir is None:
+            raise CharanimError("run_batch: give out_dir with a manifest")
+        graph = build_graph(read_manifest(graph_or_manifest), out_dir)
+    try:
+        graph.out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CharanimError(f"{graph.out_dir}: cannot create the output folder: {exc}") from None
+    tasks = graph.tasks
+    results: dict = {}
+    # A task whose stamp is valid and whose dependencies are all skipped is skipped here, without a
+    # cluster; any other task goes to the workers, which check its stamp again once its inputs exist.
+    for name, t in tasks.items():
+        if all(results.get(d, {}).get("status") == "skipped" for d in t.deps):
+            stamp = read_stamp(t)
+            if stamp is not None:
+                results[name] = _result(t, "skipped", result=stamp.get("result"))
+    todo = [n for n in tasks if n not in results]
+    bar = _Bar(len(tasks), progress)
+    for name in results:
+        bar.update(results[name])
+    mode = "serial" if (client is None and scheduler is None and workers == 0) else (
+        "local" if client is None and scheduler is None else (scheduler or _address(client)))
+    try:
+        if todo and mode == "serial":
+            for name in todo:
+                t = tasks[name]
+                results[name] = run_task(t, *[results[d] for d in t.deps])
+                bar.update(results[name])
+        elif todo:
+            _run_on_dask(tasks, todo, results, bar, client=client, workers=workers, scheduler=scheduler,
+                         quiet=quiet)
+    finally:
+        bar.close()
+    summary = Summary(out_dir=str(graph.out_dir), tasks=[_record(results[n]) for n in tasks],
+                      seconds=time.perf_counter() - t_start, scheduler=mode)
+    if write_summary:
+        atomic_write_text(graph.out_dir / SUMMARY_NAME, json.dumps(summary.to_dict(), indent=2) + "\n")
+    return summary
+
+
+def _address(client) -> str:
+    try:
+        return client.scheduler.address
+    except AttributeError:  # pragma: no cover - depends on the client
+        return "client"
+
+
+def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - a dependency
+        raise CharanimError(f"charanim batch needs dask.distributed: {exc}") from None
+    cluster = own = None
+    if client is None:
+        if scheduler is not None:
+            try:
+                own = client = Client(scheduler, timeout="20s")
+            except OSError as exc:
+                raise CharanimError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+        else:
+            if int(workers) < 1:
+                raise CharanimError(f"--workers must be at least 1, got {workers}")
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
+            own = client = Client(cluster)
+    try:
+        dash = client.scheduler_info().get("services", {}).get("dashboard")
+        if dash and not quiet:
+            print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
+        futures = {}
+        token = uuid.uuid4().hex[:8]
+        for name in todo:
+            t = tasks[name]
+            args = [futures[d] if d in futures else results[d] for d in t.deps]
+            futures[name] = client.submit(run_task, t, *args, key=f"charanim-{name}-{token}", pure=False)
+        by_key = {f.key: n for n, f in futures.items()}
+        for fut in as_completed(list(futures.values())):
+            name = by_key[fut.key]
+            try:
+                results[name] = fut.result()
+            except Exception as exc:  # the worker died (KilledWorker) or the task could not be pickled
+                results[name] = _result(tasks[name], "failed", f"task lost: {type(exc).__name__}: {exc}")
+            bar.update(results[name])
+    finally:
+        if own is not None:
+            own.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,49 @@
+"""``charanim batch MANIFEST.yaml -o OUTDIR [--workers N] [--scheduler tcp://HOST:PORT]``.
+
+Many characters times many motions as one Dask task graph (:mod:`charanim_usd.batch`); the manifest
+format is documented in :mod:`charanim_usd.manifest` and ``docs/batch.md``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def add_parser(sub, parents):
+    p = sub.add_parser(
+        "batch",
+        parents=parents,
+        help="fit, texture and animate many characters with many motions on a Dask cluster",
+        description="Run the pipeline for every character of a manifest and every motion it lists, as a "
+        "Dask task graph (fit -> texture -> one animation and one verification per motion -> root stage). "
+        "Tasks whose inputs did not change since their outputs were written are skipped, so an interrupted "
+        "batch resumes where it stopped. A failed task fails only the tasks that need it. The summary is "
+        "printed and written to OUTDIR/batch-summary.json; the exit code is 1 if any task failed.",
+        epilog="example: charanim batch batch.yaml -o out/ --workers 2",
+    )
+    p.add_argument("manifest", help="the batch manifest (YAML or JSON)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=2, metavar="N",
+                       help="worker processes of the local Dask cluster (default 2; 0 runs serially in this process)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+
+    from charanim_usd.batch import build_graph, run_batch
+    from charanim_usd.errors import CharanimError
+    from charanim_usd.manifest import read_manifest
+
+    if args.workers is not None and args.workers < 0:
+        raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
+    graph = build_graph(read_manifest(args.manifest), args.output)  # a bad manifest fails here, before any task
+    summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+    if args.json:
+        print(json.dumps(summary.to_dict(), indent=2))
+    elif not args.quiet or not summary.ok:
+        print(summary.format(), file=sys.stdout if summary.ok else sys.stderr)
+    return 0 if summary.ok else 1

@@ -1,0 +1,361 @@
+"""Batch manifests: read and validate the YAML/JSON file that lists templates, characters and motions.
+
+A manifest names every input once and says which motions go with which character::
+
+    version: 1
+    defaults: {resolution: 1024, frame_range: "0:120"}
+    templates:
+      humanoid: rigs/humanoid.usda                 # name: path, or {path: ..., skel_root: /Root}
+    motions:
+      - {name: walk, file: bvh/walk.bvh}
+      - {name: jump, file: bvh/jump.bvh, options: {in_place: true}}
+    characters:
+      - name: hero
+        image: drawings/hero.png
+        mask: drawings/hero_mask.png               # optional
+        annotations: drawings/hero.yaml            # optional (or correspondences:)
+        template: humanoid
+        motions: [walk, jump]                      # optional: every motion when left out
+        options: {resolution: 2048}                # optional per-entry overrides
+
+Relative paths are relative to the manifest's folder. Options merge ``defaults`` < character
+``options`` < motion ``options`` (a motion may only carry animation and verification options).
+Everything wrong with the manifest itself (unknown key, missing file, unknown name, duplicate name,
+bad option value) is a :class:`~charanim_usd.errors.ManifestError` naming the entry, raised before any
+task runs, e.g. ``batch.yaml: characters[2] 'bob': image 'bob.png' does not exist``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from charanim_usd.errors import ManifestError
+
+__all__ = ["MotionJob", "CharacterJob", "FIT_OPTIONS", "TEXTURE_OPTIONS", "ANIMATION_OPTIONS",
+           "VERIFY_OPTIONS", "OPTION_DEFAULTS", "read_manifest", "load_manifest", "check_options"]
+
+#: Options of each step, with their defaults (those of ``charanim run``).
+FIT_OPTIONS = {"contour_spacing": 1.0}
+TEXTURE_OPTIONS = {"resolution": 2048, "texture_format": "png", "backdrop": True, "back": "mirror"}
+ANIMATION_OPTIONS = {"map_file": None, "in_place": False, "frame_range": None, "fps": None, "up": "auto"}
+VERIFY_OPTIONS = {"verify_frames": "all", "tolerance": 1e-5}
+OPTION_DEFAULTS = {**FIT_OPTIONS, **TEXTURE_OPTIONS, **ANIMATION_OPTIONS, **VERIFY_OPTIONS}
+
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
+_TOP_KEYS = {"version", "defaults", "templates", "characters", "motions"}
+_CHAR_KEYS = {"name", "image", "mask", "annotations", "correspondences", "template", "motions", "options"}
+_MOTION_KEYS = {"name", "file", "options"}
+_TEMPLATE_KEYS = {"path", "skel_root"}
+
+
+@dataclass
+class MotionJob:
+    """One motion given to one character.
+
+    Attributes
+    ----------
+    name : str
+        Names the motion's layer (``motions/<name>.usda``) and its variant.
+    path : str
+        The BVH file (absolute).
+    options : dict
+        Animation and verification options (every key of ``ANIMATION_OPTIONS`` and ``VERIFY_OPTIONS``).
+    """
+
+    name: str
+    path: str
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class CharacterJob:
+    """One character: its inputs, its fit and texture options and its motions.
+
+    Attributes
+    ----------
+    name : str
+        Names the character's output folder ``OUTDIR/<name>``.
+    template, image : str
+        Absolute paths.
+    mask, annotations, correspondences, skel_root : str or None
+    options : dict
+        Fit and texture options (every key of ``FIT_OPTIONS`` and ``TEXTURE_OPTIONS``).
+    motions : list of MotionJob
+    """
+
+    name: str
+    template: str
+    image: str
+    mask: str | None = None
+    annotations: str | None = None
+    correspondences: str | None = None
+    skel_root: str | None = None
+    options: dict = field(default_factory=dict)
+    motions: list = field(default_factory=list)
+
+
+def _check_value(key, value, where) -> object:
+    """Check one option's value; returns it normalised. ``where`` prefixes the message."""
+    def bad(expected):
+        return ManifestError(f"{where}: option {key!r} must be {expected}, got {value!r}")
+
+    if key in ("backdrop", "in_place"):
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    if key == "resolution":
+        if isinstance(value, bool) or not isinstance(value, int) or value < 16:
+            raise bad("an integer >= 16")
+        return value
+    if key in ("contour_spacing", "tolerance", "fps"):
+        if key == "fps" and value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise bad("a positive number")
+        return float(value)
+    choices = {"texture_format": ("png", "exr", "tx"), "back": ("mirror", "nearest"), "up": ("auto", "y", "z")}
+    if key in choices:
+        if value not in choices[key]:
+            raise bad(" or ".join(choices[key]))
+        return value
+    if key == "frame_range":
+        if value is None:
+            return None
+        if not isinstance(value, str) or not re.fullmatch(r"\s*-?\d*\s*:\s*-?\d*\s*", value):
+            raise bad("a string 'A:B' (frame indices, B excluded)")
+        return value
+    if key == "verify_frames":
+        if isinstance(value, bool) or not isinstance(value, (str, int)):
+            raise bad("'all', 'A:B' or a number of frames")
+        return str(value)
+    if key == "map_file":
+        if value is not None and not isinstance(value, str):
+            raise bad("a file path")
+        return value
+    raise ManifestError(f"{where}: unknown option {key!r} (known: {', '.join(sorted(OPTION_DEFAULTS))})")
+
+
+def check_options(options, where: str, allowed=None) -> dict:
+    """Validate an option mapping; returns a normalised copy.
+
+    Parameters
+    ----------
+    options : dict or None
+    where : str
+        Prefix of the error messages (file and entry).
+    allowed : iterable of str, optional
+        The keys allowed here (default: every option).
+
+    Raises
+    ------
+    ManifestError
+        Not a mapping, an unknown or not-allowed key, a bad value.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ManifestError(f"{where}: options must be a mapping, got {type(options).__name__}")
+    allowed = set(OPTION_DEFAULTS if allowed is None else allowed)
+    out = {}
+    for key, value in options.items():
+        if key in OPTION_DEFAULTS and key not in allowed:
+            raise ManifestError(f"{where}: option {key!r} cannot be set here (allowed: {', '.join(sorted(allowed))})")
+        out[key] = _check_value(key, value, where)
+    return out
+
+
+def _load(path: Path):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ManifestError(f"{path}: manifest does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ManifestError(f"{path}: cannot read the manifest: {exc}") from None
+    if path.suffix.lower() == ".json":
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ManifestError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ManifestError(f"{path}{line}: not valid YAML: {problem}") from None
+
+
+def read_manifest(path) -> list:
+    """Read and validate a manifest; returns its jobs.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.yaml``/``.yml`` or ``.json``.
+
+    Returns
+    -------
+    list of CharacterJob
+        In manifest order, each with its motions in the order the character lists them.
+
+    Raises
+    ------
+    ManifestError
+        The manifest is unreadable or malformed; one line naming the file and the entry.
+    """
+    path = Path(path)
+    return load_manifest(_load(path), base=path.resolve().parent, name=path.name)
+
+
+def _file(value, base: Path, where: str, role: str, required: bool = True):
+    if value is None:
+        if required:
+            raise ManifestError(f"{where}: {role} is required")
+        return None
+    if not isinstance(value, str) or not value:
+        raise ManifestError(f"{where}: {role} must be a file path, got {value!r}")
+    p = Path(value)
+    p = p if p.is_absolute() else base / p
+    if not p.is_file():
+        raise ManifestError(f"{where}: {role} {value!r} does not exist")
+    return str(p.resolve())
+
+
+def _entries(data, key: str, name: str) -> list:
+    value = data.get(key)
+    if value is None:
+        raise ManifestError(f"{name}: '{key}' is required (a list)")
+    if not isinstance(value, list) or not value:
+        raise ManifestError(f"{name}: '{key}' must be a non-empty list")
+    return value
+
+
+def _entry_name(entry, where: str, seen: dict) -> str:
+    name = entry.get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ManifestError(f"{where}: 'name' must be letters, digits, '_' or '-' (got {name!r})")
+    if name in seen:
+        raise ManifestError(f"{where} {name!r}: duplicate name (also {seen[name]})")
+    seen[name] = where
+    return name
+
+
+def load_manifest(data, base=".", name: str = "manifest") -> list:
+    """Validate an already-parsed manifest (a dict as YAML/JSON gives it); returns its jobs.
+
+    Parameters
+    ----------
+    data : dict
+    base : path-like
+        Folder relative paths are taken from.
+    name : str
+        Names the manifest in messages.
+
+    Returns
+    -------
+    list of CharacterJob
+
+    Raises
+    ------
+    ManifestError
+    """
+    base = Path(base).resolve()
+    if not isinstance(data, dict):
+        raise ManifestError(f"{name}: the manifest must be a mapping with 'templates', 'characters' and 'motions'")
+    unknown = sorted(set(data) - _TOP_KEYS, key=str)
+    if unknown:
+        raise ManifestError(f"{name}: unknown key {unknown[0]!r} (known: {', '.join(sorted(_TOP_KEYS))})")
+    if data.get("version", 1) != 1:
+        raise ManifestError(f"{name}: version {data.get('version')!r} is not supported (1)")
+    defaults = check_options(data.get("defaults"), f"{name}: defaults")
+
+    templates_raw = data.get("templates")
+    if not isinstance(templates_raw, dict) or not templates_raw:
+        raise ManifestError(f"{name}: 'templates' must be a non-empty mapping of name: path")
+    templates = {}
+    for tname, entry in templates_raw.items():
+        where = f"{name}: templates {tname!r}"
+        if not isinstance(tname, str) or not _NAME.match(tname):
+            raise ManifestError(f"{where}: template names must be letters, digits, '_' or '-'")
+        if isinstance(entry, str):
+            entry = {"path": entry}
+        if not isinstance(entry, dict):
+            raise ManifestError(f"{where}: must be a path or a mapping with 'path'")
+        bad = sorted(set(entry) - _TEMPLATE_KEYS, key=str)
+        if bad:
+            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_TEMPLATE_KEYS))})")
+        skel_root = entry.get("skel_root")
+        if skel_root is not None and (not isinstance(skel_root, str) or not skel_root.startswith("/")):
+            raise ManifestError(f"{where}: skel_root must be an absolute prim path, got {skel_root!r}")
+        templates[tname] = (_file(entry.get("path"), base, where, "path"), skel_root)
+
+    motions = {}
+    seen: dict = {}
+    motion_allowed = set(ANIMATION_OPTIONS) | set(VERIFY_OPTIONS)
+    for i, entry in enumerate(_entries(data, "motions", name)):
+        where = f"{name}: motions[{i}]"
+        if not isinstance(entry, dict):
+            raise ManifestError(f"{where}: must be a mapping with 'name' and 'file'")
+        mname = _entry_name(entry, where, seen)
+        where = f"{where} {mname!r}"
+        bad = sorted(set(entry) - _MOTION_KEYS, key=str)
+        if bad:
+            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_MOTION_KEYS))})")
+        opts = check_options(entry.get("options"), where, allowed=motion_allowed)
+        if opts.get("map_file") is not None:
+            opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
+        motions[mname] = (_file(entry.get("file"), base, where, "file"), opts)
+
+    if defaults.get("map_file") is not None:
+        defaults["map_file"] = _file(defaults["map_file"], base, f"{name}: defaults", "map_file")
+    jobs = []
+    seen = {}
+    for i, entry in enumerate(_entries(data, "characters", name)):
+        where = f"{name}: characters[{i}]"
+        if not isinstance(entry, dict):
+            raise ManifestError(f"{where}: must be a mapping with 'name', 'image' and 'template'")
+        cname = _entry_name(entry, where, seen)
+        where = f"{where} {cname!r}"
+        bad = sorted(set(entry) - _CHAR_KEYS, key=str)
+        if bad:
+            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_CHAR_KEYS))})")
+        tname = entry.get("template")
+        if tname is None and len(templates) == 1:
+            tname = next(iter(templates))
+        if tname not in templates:
+            raise ManifestError(f"{where}: template {tname!r} is not in 'templates' ({', '.join(templates)})")
+        opts = check_options(entry.get("options"), where)
+        if opts.get("map_file") is not None:
+            opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
+        image = _file(entry.get("image"), base, where, "image")
+        mask = _file(entry.get("mask"), base, where, "mask", required=False)
+        ann = _file(entry.get("annotations"), base, where, "annotations", required=False)
+        corr = _file(entry.get("correspondences"), base, where, "correspondences", required=False)
+        if ann is not None and corr is not None:
+            raise ManifestError(f"{where}: give annotations or correspondences, not both")
+        names = entry.get("motions", list(motions))
+        if not isinstance(names, list) or not names or not all(isinstance(m, str) for m in names):
+            raise ManifestError(f"{where}: 'motions' must be a non-empty list of motion names")
+        if len(set(names)) != len(names):
+            dup = next(m for m in names if names.count(m) > 1)
+            raise ManifestError(f"{where}: motion {dup!r} is listed twice")
+        merged = {**OPTION_DEFAULTS, **defaults, **opts}
+        job = CharacterJob(
+            name=cname, template=templates[tname][0], skel_root=templates[tname][1], image=image, mask=mask,
+            annotations=ann, correspondences=corr,
+            options={k: merged[k] for k in (*FIT_OPTIONS, *TEXTURE_OPTIONS)},
+        )
+        for mname in names:
+            if mname not in motions:
+                raise ManifestError(f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})")
+            mpath, mopts = motions[mname]
+            mm = {**merged, **mopts}
+            job.motions.append(MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)}))
+        jobs.append(job)
+    return jobs
