@@ -3,6 +3,11 @@
 Importing the package registers the charanim USD schemas (see :mod:`charanim_usd.schemas`); it
 raises :class:`~charanim_usd.errors.SchemaRegistrationError` when that is no longer possible in
 this process, with the ``PXR_PLUGINPATH_NAME`` remedy in its message.
+
+The public names: :func:`read_template` (a template as arrays), :func:`fit_character` (the fit),
+:func:`texture_character`, :func:`animate_stage`, :func:`run_pipeline` (every step into one
+folder), :func:`verify_stage` and :func:`validate_stage` (checks), and :class:`CharanimError`, the
+base of every error raised on bad input. The heavier ones are imported on first use.
 """
 
 from charanim_usd.errors import CharanimError, SchemaRegistrationError
@@ -14,6 +19,15 @@ _register_schemas()
 
 from charanim_usd.template import SkinnedMesh, Template, read_template  # noqa: E402
 
+_LAZY = {
+    "fit_character": "charanim_usd.fitting",
+    "texture_character": "charanim_usd.texturing",
+    "animate_stage": "charanim_usd.animate",
+    "run_pipeline": "charanim_usd.run",
+    "verify_stage": "charanim_usd.commands.verify",
+    "validate_stage": "charanim_usd.validate",
+}
+
 __all__ = [
     "CharanimError",
     "SchemaRegistrationError",
@@ -22,4 +36,15 @@ __all__ = [
     "__version__",
     "plugin_path",
     "read_template",
+    *_LAZY,
 ]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'charanim_usd' has no attribute {name!r}")

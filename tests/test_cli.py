@@ -69,3 +69,11 @@ def test_subprocess_console_entry_and_module(realdata):
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1
     assert bad.stderr.strip().count("\n") == 0 and "README.md: not a USD file" in bad.stderr
+
+
+def test_public_names_resolve():
+    import charanim_usd
+
+    for name in charanim_usd.__all__:
+        assert getattr(charanim_usd, name) is not None, name
+    assert callable(charanim_usd.fit_character) and callable(charanim_usd.run_pipeline)
