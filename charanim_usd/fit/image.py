@@ -77,6 +77,8 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
         OpenImageIO's reason), or has zero width or height.
     """
     path = str(path)
+    if os.path.isdir(path):
+        raise ImageError(f"{path}: is a folder, not an image")
     if not os.path.isfile(path):
         raise ImageError(f"{path}: no such image file")
     if os.path.getsize(path) == 0:
