@@ -476,6 +476,23 @@ def _step_assemble(task: Task, deps) -> dict:
     return out
 
 
+def _remove_stale_temporaries(task: Task) -> None:
+    """Delete temporary files a killed run left beside this task's outputs (``atomic_path`` names them
+    ``.<stem>.<random>.tmp<suffix>``); the task is about to rewrite those outputs, so no one else owns them."""
+    import re
+
+    for o in [*map(Path, task.outputs), stamp_path(task)]:
+        if not o.parent.is_dir():
+            continue
+        pattern = re.compile(rf"\.{re.escape(o.stem)}\.[A-Za-z0-9_]{{8}}\.tmp{re.escape(o.suffix)}")
+        for tmp in o.parent.iterdir():
+            if pattern.fullmatch(tmp.name):
+                try:
+                    tmp.unlink()
+                except OSError:
+                    pass
+
+
 _STEPS = {"fit": _step_fit, "texture": _step_texture, "animate": _step_animate, "verify": _step_verify,
           "assemble": _step_assemble}
 
@@ -518,6 +535,7 @@ def run_task(task: Task, *deps) -> dict:
     if stamp is not None:
         out.update(status="skipped", result=stamp.get("result"))
         return out
+    _remove_stale_temporaries(task)
     try:
         result = _STEPS[task.kind](task, deps)
         if not result.get("partial"):

@@ -9,13 +9,14 @@ A manifest names every input once and says which motions go with which character
     motions:
       - {name: walk, file: bvh/walk.bvh}
       - {name: jump, file: bvh/jump.bvh, options: {in_place: true}}
+      - {name: wave, file: bvh/wave.bvh, characters: [hero]}   # or say here who gets it
     characters:
       - name: hero
         image: drawings/hero.png
         mask: drawings/hero_mask.png               # optional
         annotations: drawings/hero.yaml            # optional (or correspondences:)
         template: humanoid
-        motions: [walk, jump]                      # optional: every motion when left out
+        motions: [walk, jump]                      # optional: every motion that names no characters
         options: {resolution: 2048}                # optional per-entry overrides
 
 Relative paths are relative to the manifest's folder. Options merge ``defaults`` < character
@@ -48,7 +49,7 @@ OPTION_DEFAULTS = {**FIT_OPTIONS, **TEXTURE_OPTIONS, **ANIMATION_OPTIONS, **VERI
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _TOP_KEYS = {"version", "defaults", "templates", "characters", "motions"}
 _CHAR_KEYS = {"name", "image", "mask", "annotations", "correspondences", "template", "motions", "options"}
-_MOTION_KEYS = {"name", "file", "options"}
+_MOTION_KEYS = {"name", "file", "options", "characters"}
 _TEMPLATE_KEYS = {"path", "skel_root"}
 
 
@@ -310,7 +311,11 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
         opts = check_options(entry.get("options"), where, allowed=motion_allowed)
         if opts.get("map_file") is not None:
             opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
-        motions[mname] = (_file(entry.get("file"), base, where, "file"), opts)
+        chars = entry.get("characters")
+        if chars is not None and (not isinstance(chars, list) or not chars
+                                  or not all(isinstance(c, str) for c in chars)):
+            raise ManifestError(f"{where}: 'characters' must be a non-empty list of character names")
+        motions[mname] = (_file(entry.get("file"), base, where, "file"), opts, chars)
 
     if defaults.get("map_file") is not None:
         defaults["map_file"] = _file(defaults["map_file"], base, f"{name}: defaults", "map_file")
@@ -339,12 +344,22 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
         corr = _file(entry.get("correspondences"), base, where, "correspondences", required=False)
         if ann is not None and corr is not None:
             raise ManifestError(f"{where}: give annotations or correspondences, not both")
-        names = entry.get("motions", list(motions))
-        if not isinstance(names, list) or not names or not all(isinstance(m, str) for m in names):
-            raise ManifestError(f"{where}: 'motions' must be a non-empty list of motion names")
-        if len(set(names)) != len(names):
-            dup = next(m for m in names if names.count(m) > 1)
-            raise ManifestError(f"{where}: motion {dup!r} is listed twice")
+        names = entry.get("motions")
+        if names is not None:
+            if not isinstance(names, list) or not names or not all(isinstance(m, str) for m in names):
+                raise ManifestError(f"{where}: 'motions' must be a non-empty list of motion names")
+            if len(set(names)) != len(names):
+                dup = next(m for m in names if names.count(m) > 1)
+                raise ManifestError(f"{where}: motion {dup!r} is listed twice")
+        # a motion naming its characters goes to them; a character listing its motions gets those;
+        # a motion naming no character goes to every character that lists none
+        named = [m for m, (_, _, chars) in motions.items() if chars is not None and cname in chars]
+        if names is None:
+            names = [m for m, (_, _, chars) in motions.items() if chars is None] + named
+        else:
+            names = names + [m for m in named if m not in names]
+        if not names:
+            raise ManifestError(f"{where}: no motion goes with this character")
         merged = {**OPTION_DEFAULTS, **defaults, **opts}
         job = CharacterJob(
             name=cname, template=templates[tname][0], skel_root=templates[tname][1], image=image, mask=mask,
@@ -354,8 +369,13 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
         for mname in names:
             if mname not in motions:
                 raise ManifestError(f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})")
-            mpath, mopts = motions[mname]
+            mpath, mopts, _ = motions[mname]
             mm = {**merged, **mopts}
             job.motions.append(MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)}))
         jobs.append(job)
+    for i, entry in enumerate(data["motions"]):
+        for c in entry.get("characters") or ():
+            if c not in seen:
+                raise ManifestError(f"{name}: motions[{i}] {entry['name']!r}: character {c!r} does not exist "
+                                    f"in 'characters' ({', '.join(seen)})")
     return jobs

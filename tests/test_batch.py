@@ -1,0 +1,293 @@
+"""charanim batch: manifest validation, the task graph, a real local Dask cluster against a serial run,
+isolated failures, stamps, and a batch killed half-way then resumed.
+
+One small manifest serves every run: two good characters (the bundled drawing, the second with other
+fit options) and a broken image, three motions (two short ranges of the bundled walk, one malformed
+BVH), 64-texel textures. Each run goes to its own folder at the same depth, so the relative asset
+paths the layers store are the same and the files can be compared byte for byte.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from charanim_usd.batch import SUMMARY_NAME, STAMP_SUFFIX, build_graph, read_stamp, run_batch, task_key
+from charanim_usd.cli import main
+from charanim_usd.errors import ManifestError
+from charanim_usd.manifest import load_manifest, read_manifest
+
+GOOD = {"a", "b"}
+MANIFEST = {
+    "version": 1,
+    "defaults": {"resolution": 64, "contour_spacing": 3.0, "frame_range": "0:6", "verify_frames": "3"},
+    "templates": {"humanoid": "template_humanoid.usda"},
+    "motions": [
+        {"name": "walk", "file": "walk.bvh"},
+        {"name": "stride", "file": "walk.bvh", "options": {"frame_range": "4:9", "in_place": True}},
+        {"name": "broken", "file": "broken.bvh", "characters": ["a"]},
+    ],
+    "characters": [
+        {"name": "a", "image": "character.png", "template": "humanoid"},
+        {"name": "b", "image": "character.png", "options": {"contour_spacing": 4.0}, "motions": ["walk", "stride"]},
+        {"name": "bad", "image": "broken.png", "motions": ["walk"]},
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory, samples):
+    """A folder with the inputs and the manifest; runs write beside it."""
+    root = tmp_path_factory.mktemp("batch")
+    inp = root / "in"
+    inp.mkdir()
+    for name in ("template_humanoid.usda", "character.png", "walk.bvh"):
+        shutil.copy(samples / name, inp / name)
+    (inp / "broken.png").write_bytes((samples / "character.png").read_bytes()[:300])
+    lines = (samples / "walk.bvh").read_text().splitlines()
+    lines[5] = lines[5].replace("JOINT", "JIONT")
+    (inp / "broken.bvh").write_text("\n".join(lines) + "\n")
+    (inp / "batch.yaml").write_text(yaml.safe_dump(MANIFEST, sort_keys=False))
+    return root
+
+
+def _tree(folder: Path) -> dict:
+    """Relative path -> bytes of every output (not the stamps, not the summary)."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(STAMP_SUFFIX) and p.name != SUMMARY_NAME}
+
+
+def _check_statuses(summary) -> None:
+    st = {t["task"]: t for t in summary.tasks}
+    assert len(st) == 3 + 2 * 3 + 3 + 2 * 2 + 3 + 2 * 1  # fit, texture, assemble + animate/verify per motion
+    assert st["fit:bad"]["status"] == "failed" and "broken.png" in st["fit:bad"]["error"]
+    for name in ("texture:bad", "animate:bad/walk", "verify:bad/walk", "assemble:bad"):
+        assert st[name]["status"] == "failed" and "which failed" in st[name]["error"], name
+    assert st["animate:a/broken"]["status"] == "failed"
+    assert "broken.bvh:6:" in st["animate:a/broken"]["error"] and "JIONT" in st["animate:a/broken"]["error"]
+    assert st["verify:a/broken"]["error"] == "needs animate:a/broken, which failed"
+    failed = {t["task"] for t in summary.failed}
+    assert failed == {"fit:bad", "texture:bad", "animate:bad/walk", "verify:bad/walk", "assemble:bad",
+                      "animate:a/broken", "verify:a/broken"}
+    assert "broken" in st["assemble:a"]["note"]
+
+
+@pytest.fixture(scope="module")
+def serial(work):
+    """The reference: every task in this process, in graph order."""
+    out = work / "serial"
+    summary = run_batch(work / "in" / "batch.yaml", out, workers=0)
+    return out, summary
+
+
+def test_serial_run_outputs_and_failures(serial):
+    out, summary = serial
+    _check_statuses(summary)
+    assert all(t["status"] == "done" for t in summary.tasks if t["task"] not in {x["task"] for x in summary.failed})
+    doc = json.loads((out / SUMMARY_NAME).read_text())
+    assert doc["counts"] == {"done": 14, "skipped": 0, "failed": 7, "total": 21}
+    assert {f["task"] for f in doc["failed"]} == {t["task"] for t in summary.failed}
+    for c in GOOD:
+        for f in ("fit.usda", "material.usda", "material_texture.png", "character.usda"):
+            assert (out / c / f).is_file()
+    assert not (out / "bad").exists() or not any((out / "bad").rglob("*.usda"))
+    verify = json.loads((out / "a" / "motions" / "walk.verify.json").read_text())
+    assert verify["ok"] and verify["path"] == "walk.usda" and verify["frames"][0] == 0.0 and verify["frames"][-1] == 5.0
+    assert len(verify["frames"]) == 3
+
+
+def test_root_stage_variants_compose_each_motion_layer(serial):
+    """Each variant of character.usda animates the skeleton exactly as the motion's own layer does."""
+    from pxr import Usd, UsdSkel
+
+    out, _ = serial
+    root = Usd.Stage.Open(str(out / "a" / "character.usda"))
+    prim = root.GetDefaultPrim()
+    vset = prim.GetVariantSets().GetVariantSet("motion")
+    assert vset.GetVariantNames() == ["stride", "walk"]  # 'broken' failed and is left out
+    assert vset.GetVariantSelection() == "walk"
+    assert root.GetEndTimeCode() == 5.0  # both ranges keep 6 resp. 5 frames at 30 fps
+    for name in ("walk", "stride"):
+        vset.SetVariantSelection(name)
+        motion = Usd.Stage.Open(str(out / "a" / "motions" / f"{name}.usda"))
+        got, want = [], []
+        for stage, acc in ((root, got), (motion, want)):
+            cache = UsdSkel.Cache()
+            skel_root = UsdSkel.Root(stage.GetDefaultPrim())
+            cache.Populate(skel_root, Usd.TraverseInstanceProxies())
+            skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"{skel_root.GetPath()}/Skeleton"))
+            query = cache.GetSkelQuery(skel)
+            assert query.GetAnimQuery().IsValid()
+            for t in (0.0, 2.0, 4.0):
+                acc.append(np.array(query.ComputeJointLocalTransforms(t)))
+        assert np.array_equal(np.array(got), np.array(want))
+        assert np.ptp(np.array(got)[:, :, 3, :3], axis=0).max() > 0  # it moves
+
+
+def test_keys_follow_inputs_and_options(work):
+    jobs = read_manifest(work / "in" / "batch.yaml")
+    g1 = build_graph(jobs, work / "keys")
+    jobs[1].options["resolution"] = 128
+    g2 = build_graph(jobs, work / "keys")
+    same = {n for n in g1.tasks if g1.tasks[n].key == g2.tasks[n].key}
+    changed = set(g1.tasks) - same
+    # a texture option of b changes b's texture and everything after it, nothing of a or bad
+    assert changed == {"texture:b", "animate:b/walk", "verify:b/walk", "animate:b/stride", "verify:b/stride",
+                       "assemble:b"}
+    levels = g1.levels()
+    assert [levels[n] for n in ("fit:a", "texture:a", "animate:a/walk", "verify:a/walk", "assemble:a")] == [0, 1, 2, 3, 3]
+    assert g1.tasks["assemble:a"].deps == ["animate:a/walk", "animate:a/stride", "animate:a/broken"]
+    # the key is the file's content, not its name or time
+    tpl = work / "in" / "template_humanoid.usda"
+    k1 = task_key("fit", {}, {"template": str(tpl)}, str(work / "keys" / "a" / "fit.usda"))
+    os.utime(tpl, (1, 1))
+    assert task_key("fit", {}, {"template": str(tpl)}, str(work / "keys" / "a" / "fit.usda")) == k1
+
+
+def test_stamp_invalid_when_output_changes(serial, work):
+    out, _ = serial
+    graph = build_graph(read_manifest(work / "in" / "batch.yaml"), out)
+    t = graph.tasks["verify:b/walk"]
+    assert read_stamp(t) is not None
+    path = Path(t.outputs[0])
+    keep = path.read_bytes()
+    try:
+        path.write_bytes(keep + b" ")
+        assert read_stamp(t) is None
+    finally:
+        path.write_bytes(keep)
+    assert read_stamp(t) is not None
+
+
+def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, capsys):
+    """Kill the CLI and its workers once some stamps exist; resume on a 3-process LocalCluster through the
+    Python API: it finishes, redoes nothing that was done, and gives the serial run's bytes; a third run
+    (the CLI) skips every good task."""
+    from distributed import Client, LocalCluster
+
+    ref_dir, _ = serial
+    out = work / "killed"
+    manifest = work / "in" / "batch.yaml"
+    cmd = [sys.executable, "-m", "charanim_usd", "batch", str(manifest), "-o", str(out), "--workers", "2", "-q"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 150
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list(out.rglob(f"*{STAMP_SUFFIX}"))) >= 2:
+                break
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    stamps = sorted(p.name for p in out.rglob(f"*{STAMP_SUFFIX}"))
+    assert 2 <= len(stamps) < 13, stamps  # killed half-way
+    assert not (out / SUMMARY_NAME).exists()
+    graph = build_graph(read_manifest(manifest), out)
+    valid = {n for n, t in graph.tasks.items() if read_stamp(t) is not None}
+    assert len(valid) == len(stamps)  # every stamp left behind belongs to complete outputs
+
+    with LocalCluster(n_workers=3, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        resumed = run_batch(graph, client=client)
+    _check_statuses(resumed)
+    assert {t["task"] for t in resumed.skipped} == valid
+    assert len(resumed.done) == 14 - len(valid)
+    workers = {t["worker"] for t in resumed.done}
+    assert len(workers) >= 2, workers  # the tasks really spread over worker processes
+    ref, got = _tree(ref_dir), _tree(out)
+    assert sorted(got) == sorted(ref)  # no temporary file of the killed run is left
+    assert [k for k in ref if ref[k] != got[k]] == []
+
+    capsys.readouterr()
+    assert main(["batch", str(manifest), "-o", str(out), "--workers", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "batch: 1 done, 13 skipped, 7 failed of 21 tasks" in err and "FAILED animate:a/broken: " in err
+    third = json.loads((out / SUMMARY_NAME).read_text())
+    # only what failed, and the root stage written without its failed motion, run again
+    assert [t["task"] for t in third["tasks"] if t["status"] == "done"] == ["assemble:a"]
+    assert _tree(out) == ref
+
+
+# ------------------------------------------------------------------------------------------ manifests
+
+def _bad(work, tmp_path, edit):
+    data = json.loads(json.dumps(MANIFEST))
+    edit(data)
+    path = work / "in" / f"bad-{tmp_path.name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+CASES = [
+    (lambda d: d["characters"][2].update(image="bob.png"),
+     "characters[2] 'bad': image 'bob.png' does not exist"),
+    (lambda d: d["characters"][1].update(colour="red"), "characters[1] 'b': unknown key 'colour'"),
+    (lambda d: d.update(extra=1), "unknown key 'extra'"),
+    (lambda d: d["characters"][0].update(motions=["walk", "run"]),
+     "characters[0] 'a': motion 'run' does not exist in 'motions'"),
+    (lambda d: d["motions"][2].update(characters=["zed"]),
+     "motions[2] 'broken': character 'zed' does not exist in 'characters'"),
+    (lambda d: d["characters"][2].update(name="a"), "characters[2] 'a': duplicate name (also"),
+    (lambda d: d["motions"][0].update(file="nowhere/run.bvh"),
+     "motions[0] 'walk': file 'nowhere/run.bvh' does not exist"),
+    (lambda d: d["motions"][1]["options"].update(resolution=512),
+     "motions[1] 'stride': option 'resolution' cannot be set here"),
+    (lambda d: d["characters"][1]["options"].update(resolution="big"),
+     "characters[1] 'b': option 'resolution' must be an integer >= 16, got 'big'"),
+    (lambda d: d["defaults"].update(speed=2), "defaults: unknown option 'speed'"),
+    (lambda d: d["characters"][0].update(template="robot"), "characters[0] 'a': template 'robot' is not in"),
+]
+
+
+@pytest.mark.parametrize("edit,message", CASES, ids=[c[1].split(":")[0] + str(i) for i, c in enumerate(CASES)])
+def test_malformed_manifest_one_line_error(work, tmp_path, capsys, edit, message):
+    path = _bad(work, tmp_path, edit)
+    with pytest.raises(ManifestError) as err:
+        read_manifest(path)
+    assert str(err.value) == f"{path.name}: {message}" or str(err.value).startswith(f"{path.name}: {message}")
+    out = tmp_path / "out"
+    assert main(["batch", str(path), "-o", str(out)]) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
+    assert not out.exists()  # nothing ran
+
+
+def test_manifest_assignment_rules(work):
+    jobs = {j.name: j for j in read_manifest(work / "in" / "batch.yaml")}
+    assert [m.name for m in jobs["a"].motions] == ["walk", "stride", "broken"]
+    assert [m.name for m in jobs["b"].motions] == ["walk", "stride"]
+    assert jobs["b"].options["contour_spacing"] == 4.0 and jobs["a"].options["contour_spacing"] == 3.0
+    stride = jobs["a"].motions[1]
+    assert stride.options["frame_range"] == "4:9" and stride.options["in_place"] is True
+    assert jobs["a"].motions[0].options["frame_range"] == "0:6" and jobs["a"].motions[0].options["in_place"] is False
+    assert jobs["a"].options["resolution"] == 64 and jobs["a"].options["texture_format"] == "png"
+    assert Path(jobs["a"].template).is_absolute()
+    with pytest.raises(ManifestError, match=r"^m\.json: 'characters' is required"):
+        load_manifest({"templates": {"t": str(work / "in" / "template_humanoid.usda")},
+                       "motions": [{"name": "w", "file": str(work / "in" / "walk.bvh")}]}, name="m.json")
+
+
+def test_json_manifest_and_syntax_error(work, tmp_path):
+    path = tmp_path / "batch.json"
+    data = json.loads(json.dumps(MANIFEST))
+    for key in ("templates",):
+        data[key] = {k: str(work / "in" / v) for k, v in data[key].items()}
+    for entry in data["motions"]:
+        entry["file"] = str(work / "in" / entry["file"])
+    for entry in data["characters"]:
+        entry["image"] = str(work / "in" / entry["image"])
+    path.write_text(json.dumps(data))
+    assert [j.name for j in read_manifest(path)] == ["a", "b", "bad"]
+    path.write_text('{"templates": {')
+    with pytest.raises(ManifestError, match=r"^batch\.json:1: not valid JSON"):
+        read_manifest(path)
