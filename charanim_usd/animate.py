@@ -11,6 +11,9 @@ to the output file) and adds, in its own (stronger) layer:
 * a SkelAnimation ``<SkelRoot>/CharanimMotion`` (the Skeleton's joint order, float3 translations,
   quatf rotations per frame, half3 scales constant), bound to the Skeleton with
   ``skel:animationSource`` (SkelBindingAPI applied), which overrides any binding of the input.
+* time-sampled bounds at every time code of the motions: the Skeleton's ``extent`` and the SkelRoot's
+  ``extent`` and ``extentsHint``, exactly what ``UsdGeom.Boundable.ComputeExtentFromPlugins`` and
+  ``UsdGeom.ModelAPI.ComputeExtentsHint`` give for the animated pose (:func:`author_animated_extents`).
 * with several motions, a variant set ``motion`` on the SkelRoot with one variant per motion, named
   after its file (made a valid variant name, unique); each variant holds its own
   ``CharanimMotion`` prim, so switching the variant switches the bound animation. The first
@@ -51,6 +54,7 @@ __all__ = [
     "parse_range",
     "variant_name",
     "animate_stage",
+    "author_animated_extents",
 ]
 
 log = logging.getLogger(__name__)
@@ -302,6 +306,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     skel_prim = stage.GetPrimAtPath(template.skeleton_path)
     bind_animation(skel_prim, anim_path)
     ends = []
+    times: set = set()
     info = []
     used: set = set()
     multi = len(results) > 1
@@ -309,6 +314,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     for r, t, q, rate in results:
         codes = np.arange(len(t), dtype=np.float64) * (tcps / rate)
         ends.append(float(codes[-1]))
+        times.update(float(c) for c in codes)
         vname = None
         if multi:
             vname = variant_name(Path(r.path).stem, used)
@@ -338,6 +344,8 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     if multi:
         vset.SetVariantSelection(info[0]["variant"])
     set_stage_timing(stage, tcps, 0.0, max(ends))
+    author_animated_extents(stage, root_path, template.skeleton_path, times,
+                            [m["variant"] for m in info] if multi else None)
 
     # --------------------------------------------------------------- save with a relative sublayer path
     rel = os.path.relpath(src.resolve(), out.resolve().parent)
@@ -365,3 +373,83 @@ def _annotate(prim, result, rate) -> None:
     prim.SetCustomDataByKey("charanim:fps", float(rate))
     prim.SetCustomDataByKey("charanim:sourceProfile", result.joint_map.source_profile or "")
     prim.SetCustomDataByKey("charanim:hipRatio", float(result.retargeted.hip_ratio))
+
+
+def author_animated_extents(stage, root_path, skeleton_path, times, variants=None) -> None:
+    """Author the animated bounds of a SkelRoot and its Skeleton at every time code.
+
+    At each time code the Skeleton's ``extent`` is ``UsdGeom.Boundable.ComputeExtentFromPlugins`` of the
+    Skeleton (its animated joints), the SkelRoot's ``extent`` that of the SkelRoot (UsdSkel: the joints
+    padded by the skinned meshes' rest extents) and its ``extentsHint``
+    ``UsdGeom.ModelAPI.ComputeExtentsHint`` (per purpose, from a ``UsdGeom.BBoxCache`` at that time),
+    so viewers frame and cull the moving character without skinning it. Everything is computed before
+    anything is authored, on the stage as composed with the animation bound.
+
+    With a ``motion`` variant set, the values are the union over the variants at each time code (a
+    motion shorter than another holds its last pose), authored as local opinions of the edit target.
+    They cannot go inside the variants: the fitted and template layers author ``extent`` on these
+    prims as local opinions of the same layer stack, which are stronger than any variant opinion
+    (LIVRPS), so per-variant bounds would be ignored. The union bounds every motion, whichever is
+    selected (exact for a single motion).
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+        Edit target: the animation layer.
+    root_path, skeleton_path : str or pxr.Sdf.Path
+    times : iterable of float
+        Time codes (the union of the motions' samples).
+    variants : sequence of str, optional
+        Names of the ``motion`` variants to bound; the first is selected again at the end.
+
+    Raises
+    ------
+    CharanimError
+        USD cannot compute a bound.
+    """
+    from pxr import Usd, UsdGeom, Vt
+
+    root_prim = stage.GetPrimAtPath(str(root_path))
+    skel = UsdGeom.Boundable(stage.GetPrimAtPath(str(skeleton_path)))
+    root = UsdGeom.Boundable(root_prim)
+    model = UsdGeom.ModelAPI(root_prim)
+    purposes = UsdGeom.Imageable.GetOrderedPurposeTokens()
+    codes = sorted(float(t) for t in times)
+    vset = root_prim.GetVariantSets().GetVariantSet(VARIANT_SET) if variants else None
+
+    def compute(boundable, t):
+        value = UsdGeom.Boundable.ComputeExtentFromPlugins(boundable, Usd.TimeCode(t))
+        if value is None or len(value) != 2:
+            raise CharanimError(f"{boundable.GetPath()}: USD could not compute its extent at time {t}")
+        return np.asarray(value, dtype=np.float32)
+
+    def hint(t):
+        cache = UsdGeom.BBoxCache(Usd.TimeCode(t), purposes, useExtentsHint=False)
+        value = np.asarray(model.ComputeExtentsHint(cache), dtype=np.float32).reshape(-1, 2, 3)
+        full = np.tile(np.array([[np.finfo(np.float32).max] * 3, [-np.finfo(np.float32).max] * 3],
+                                dtype=np.float32), (len(purposes), 1, 1))
+        full[: len(value)] = value  # purposes past the last non-empty one are empty boxes
+        return full
+
+    found = []
+    for name in variants or [None]:
+        if vset is not None:
+            vset.SetVariantSelection(name)
+        found.append((np.stack([compute(skel, t) for t in codes]), np.stack([compute(root, t) for t in codes]),
+                      np.stack([hint(t) for t in codes])))
+    if vset is not None:
+        vset.SetVariantSelection(variants[0])
+
+    def union(arrays):  # (..., 2, 3) boxes: min of the mins, max of the maxes
+        a = np.stack(arrays)
+        return np.stack([a[:, ..., 0, :].min(axis=0), a[:, ..., 1, :].max(axis=0)], axis=-2)
+
+    skel_ext, root_ext, hints = (union([f[i] for f in found]) for i in range(3))
+    # as ComputeExtentsHint does, drop the trailing purposes that bound nothing (at any time here)
+    nonempty = (hints[:, :, 0, :] <= hints[:, :, 1, :]).all(axis=-1).any(axis=0)
+    hints = hints[:, : int(np.flatnonzero(nonempty).max()) + 1 if nonempty.any() else 1]
+    skel_attr, root_attr = skel.CreateExtentAttr(), root.CreateExtentAttr()
+    for k, t in enumerate(codes):
+        skel_attr.Set(Vt.Vec3fArray.FromNumpy(skel_ext[k]), Usd.TimeCode(t))
+        root_attr.Set(Vt.Vec3fArray.FromNumpy(root_ext[k]), Usd.TimeCode(t))
+        model.SetExtentsHint(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(hints[k].reshape(-1, 3))), Usd.TimeCode(t))

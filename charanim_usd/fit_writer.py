@@ -18,7 +18,7 @@ from charanim_usd.errors import CharanimError
 from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
 from charanim_usd.template import open_stage, transform_points
 
-__all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims"]
+__all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims", "vertex_normals"]
 
 #: Name of the Scope under the SkelRoot that holds the fit's data prims.
 FIT_SCOPE = "CharanimFit"
@@ -40,9 +40,81 @@ def _curve(prim_schema, points: np.ndarray, width: float) -> None:
     curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
     curves.CreateWidthsAttr().Set(Vt.FloatArray([width]))
     curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    curves.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo - width, hi + width], dtype=np.float32)))
     curves.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+    _author_extent(curves)
+
+
+def _author_extent(boundable) -> None:
+    """Author ``extent`` as USD computes it (points padded by half the widest width for curves)."""
+    from pxr import Usd, UsdGeom
+
+    extent = UsdGeom.Boundable.ComputeExtentFromPlugins(boundable, Usd.TimeCode.Default())
+    if extent is None:
+        raise CharanimError(f"{boundable.GetPath()}: USD could not compute its extent")
+    boundable.CreateExtentAttr().Set(extent)
+
+
+def vertex_normals(points: np.ndarray, faces: np.ndarray, left_handed: bool = False) -> np.ndarray:
+    """Area-weighted vertex normals of a triangle mesh.
+
+    Each triangle adds its unnormalized normal ``(b - a) x (c - a)`` (twice its area times its unit
+    normal) to its three corners; the sums are normalized. A right-handed mesh's counter-clockwise
+    faces give outward normals; ``left_handed`` (``orientation = "leftHanded"``) negates them.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) float vertex positions.
+    faces : numpy.ndarray
+        (m, 3) int triangles (a polygon mesh's fan triangulation, in authored winding).
+    left_handed : bool
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) float32 unit normals; a vertex that no non-degenerate triangle uses gets (0, 0, 0).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    acc = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(acc, f[:, k], face_n)
+    length = np.linalg.norm(acc, axis=1, keepdims=True)
+    out = np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+    return (-out if left_handed else out).astype(np.float32)
+
+
+def _author_normals(geom, local: np.ndarray, faces: np.ndarray) -> None:
+    """Replace a fitted mesh's normals by ones computed from its fitted points (vertex interpolation,
+    so UsdSkel skins them with the points).
+
+    A subdivision surface gets no normals (the subdivision defines them; authored ones would be stale and
+    contradict the scheme, so they are blocked). Where the template authored ``primvars:normals`` (which
+    wins over ``normals``), that primvar is rewritten, un-indexed, and ``normals`` is blocked, so only
+    one set exists.
+    """
+    from pxr import UsdGeom, Vt
+
+    primvar = UsdGeom.PrimvarsAPI(geom).GetPrimvar(UsdGeom.Tokens.normals)
+    if geom.GetSubdivisionSchemeAttr().Get() != UsdGeom.Tokens.none:
+        if geom.GetNormalsAttr().HasAuthoredValue():
+            geom.GetNormalsAttr().Block()
+        if primvar and primvar.HasAuthoredValue():
+            primvar.GetAttr().Block()
+        return
+    left = geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
+    normals = Vt.Vec3fArray.FromNumpy(vertex_normals(local, faces, left_handed=left))
+    if primvar and primvar.HasAuthoredValue():
+        primvar.Set(normals)
+        primvar.SetInterpolation(UsdGeom.Tokens.vertex)
+        if primvar.IsIndexed():
+            primvar.BlockIndices()
+        if geom.GetNormalsAttr().HasAuthoredValue():
+            geom.GetNormalsAttr().Block()
+        return
+    geom.CreateNormalsAttr().Set(normals)
+    geom.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
 
 
 def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
@@ -83,11 +155,11 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
             local = transform_points(points_bind, np.linalg.inv(mesh.geom_bind))
             geom = UsdGeom.Mesh(prim)
             geom.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(local.astype(np.float32)))
-            lo, hi = local.min(axis=0), local.max(axis=0)
-            geom.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo, hi], dtype=np.float32)))
-            if geom.GetNormalsAttr().HasAuthoredValue():
-                # the template's normals no longer match the fitted shape: let renderers compute them
-                geom.GetNormalsAttr().Block()
+            # the template's normals no longer match the fitted shape: fresh ones from the fitted points
+            _author_normals(geom, local, mesh.faces)
+    for mesh in template.meshes:
+        _author_extent(UsdGeom.Mesh(stage.GetPrimAtPath(mesh.path)))
+    with Sdf.ChangeBlock():
         skel = stage.GetPrimAtPath(template.skeleton_path)
         skel.GetAttribute("bindTransforms").Set(Vt.Matrix4dArray.FromNumpy(result.bind_transforms))
         skel.GetAttribute("restTransforms").Set(Vt.Matrix4dArray.FromNumpy(result.rest_transforms))

@@ -3,14 +3,20 @@ verification in one go, into one output folder.
 
 Each step writes its own layer and each layer sublayers the one before it::
 
-    character.usda        the root stage a person opens (sublayers animation.usda)
-    animation.usda        SkelAnimation(s), a ``motion`` variant set with several motions
-    material.usda         UV atlas, UsdPreviewSurface material, backdrop card
-    fit.usda              the fitted SkelRoot and the Charanim* prims, over the template
-    texture.png, backdrop.png, report.json, preview.png
+    character.usda        the root stage a person opens (sublayers animation.usdc); small text
+    animation.usdc        SkelAnimation(s), time-sampled Skeleton/SkelRoot extents, a ``motion``
+                          variant set with several motions
+    material.usdc         UV atlas, UsdPreviewSurface material, backdrop card
+    fit.usdc              the fitted SkelRoot (points, normals, extents) and the Charanim* prims,
+                          over the template
+    material_texture.png, material_backdrop.png, report.json, preview.png
 
-so a later step can be redone (``charanim texture fit.usda -o material.usda``, ``charanim animate``)
-without redoing the ones before. Everything is first written into a scratch folder beside the output
+so a later step can be redone (``charanim texture fit.usdc -o material.usdc``, ``charanim animate``)
+without redoing the ones before. The three step layers hold big arrays (points, UVs, weights) and
+per-frame samples, so they are written as crate (binary) files, which USD reads much faster than
+text and NVIDIA's asset validator asks for (``UsdAsciiPerformanceChecker``); the root stage only
+sublayers and carries the stage metadata, so it stays a small ``.usda`` you can read (``--format
+usdc`` or ``usdz`` changes only it). Everything is first written into a scratch folder beside the output
 folder (at the same depth, so relative paths to the inputs stay right) and moved into place at the end,
 root stage last: a run that fails leaves no half-written stage behind.
 """
@@ -33,7 +39,7 @@ __all__ = ["RunResult", "run_pipeline", "LAYERS"]
 log = logging.getLogger(__name__)
 
 #: File names of the layers a run writes (the root stage's name is configurable).
-LAYERS = {"fit": "fit.usda", "material": "material.usda", "animation": "animation.usda"}
+LAYERS = {"fit": "fit.usdc", "material": "material.usdc", "animation": "animation.usdc"}
 
 
 @dataclass
