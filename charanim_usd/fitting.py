@@ -23,6 +23,14 @@ LOW_IOU = 0.95
 log = logging.getLogger(__name__)
 
 
+def default_contour_spacing(image) -> float:
+    """Contour spacing (pixels) that gives an image about 1024 pixels' worth of outline resolution."""
+    from charanim_usd.fit.image import read_image_size
+
+    width, height = read_image_size(image)
+    return max(1.0, max(width, height) / 1024.0)
+
+
 def write_report(report: dict, path) -> Path:
     """Write a JSON report atomically."""
     return atomic_write_text(path, json.dumps(report, indent=2) + "\n")
@@ -39,7 +47,7 @@ def fit_character(
     correspondences=None,
     from_stage=None,
     annotations=None,
-    contour_spacing: float = 1.0,
+    contour_spacing: float | None = None,
     flatten: bool = False,
     report=None,
 ) -> FitResult:
@@ -66,8 +74,10 @@ def fit_character(
         loop are used.
     annotations : path-like, optional
         2D joint annotations (AnimatedDrawings ``char_cfg.yaml`` or the JSON equivalent).
-    contour_spacing : float
-        Contour sample spacing in pixels.
+    contour_spacing : float, optional
+        Contour sample spacing in pixels; by default 1 pixel for images up to 1024 pixels on their
+        long side, and proportionally more above (a 4032-pixel photo is sampled every 4 pixels), so
+        the contour has about as many samples whatever the image's resolution.
     flatten : bool
         Write one self-contained layer instead of opinions over the template.
     report : path-like, optional
@@ -118,6 +128,8 @@ def fit_character(
         from charanim_usd.fit.annotations import read_annotations
 
         kwargs["annotations"] = read_annotations(annotations)
+    if contour_spacing is None:
+        contour_spacing = default_contour_spacing(image)
     result = fit_template(
         tpl, image, mask=mask, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
     )

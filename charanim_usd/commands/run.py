@@ -13,7 +13,8 @@ def add_run_options(p) -> None:
     src.add_argument("--correspondences", metavar="JSON", help="correspondence file")
     src.add_argument("--annotations", metavar="FILE", help="2D joint annotations (char_cfg.yaml or JSON)")
     fit.add_argument("--skel-root", help="SkelRoot prim path, when the template has several")
-    fit.add_argument("--contour-spacing", type=float, default=1.0, help="contour sample spacing in pixels")
+    fit.add_argument("--contour-spacing", type=float, help="contour sample spacing in pixels "
+                     "(default: 1, or long side / 1024 for bigger images)")
     tex = p.add_argument_group("texture")
     tex.add_argument("--resolution", type=int, default=2048, help="texture size in texels (default 2048)")
     tex.add_argument("--texture-format", choices=["png", "exr", "tx"], default="png")

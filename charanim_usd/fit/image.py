@@ -18,7 +18,7 @@ import OpenImageIO as oiio
 from ..atomic import atomic_path
 from ..errors import ImageError
 
-__all__ = ["ImageInfo", "read_image", "write_image"]
+__all__ = ["ImageInfo", "read_image", "read_image_size", "write_image"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,18 @@ def _oiio_reason(default: str) -> str:
     return msg.strip() if msg else default
 
 
+def _check_file(path) -> str:
+    """The path as str, or an ImageError for a folder, a missing file or an empty one."""
+    path = str(path)
+    if os.path.isdir(path):
+        raise ImageError(f"{path}: is a folder, not an image")
+    if not os.path.isfile(path):
+        raise ImageError(f"{path}: no such image file")
+    if os.path.getsize(path) == 0:
+        raise ImageError(f"{path}: the file is empty (0 bytes), not an image")
+    return path
+
+
 def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     """Read an image file as float32 pixels in [0, 1].
 
@@ -76,13 +88,7 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
         The file does not exist, is empty, is not an image OpenImageIO can read (the message gives
         OpenImageIO's reason), or has zero width or height.
     """
-    path = str(path)
-    if os.path.isdir(path):
-        raise ImageError(f"{path}: is a folder, not an image")
-    if not os.path.isfile(path):
-        raise ImageError(f"{path}: no such image file")
-    if os.path.getsize(path) == 0:
-        raise ImageError(f"{path}: the file is empty (0 bytes), not an image")
+    path = _check_file(path)
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
     inp = oiio.ImageInput.open(path, config)
@@ -114,6 +120,25 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
 
 
 _TYPES = {8: oiio.UINT8, 16: oiio.UINT16, 32: oiio.FLOAT, "half": oiio.HALF}
+
+
+def read_image_size(path) -> tuple[int, int]:
+    """Width and height of an image, from its header only.
+
+    Raises
+    ------
+    ImageError
+        As :func:`read_image`, for a missing, empty or unreadable file.
+    """
+    path = _check_file(path)
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise ImageError(f"{path}: cannot read the image: {_oiio_reason('unknown OpenImageIO error')}")
+    spec = inp.spec()
+    inp.close()
+    if spec.width <= 0 or spec.height <= 0:
+        raise ImageError(f"{path}: the image is {spec.width}x{spec.height} pixels (zero-sized)")
+    return int(spec.width), int(spec.height)
 
 
 def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None, attributes=None) -> Path:
