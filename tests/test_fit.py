@@ -261,3 +261,15 @@ def test_refuses_to_overwrite_an_input(realdata, tmp_path):
     with pytest.raises(CharanimError, match="refusing to overwrite"):
         fit_character(realdata / "rigs" / "CesiumMan.usdz", image, image.with_suffix(".png"))
     assert image.read_bytes() == before
+
+
+def test_default_contour_spacing_follows_the_image_size(realdata, tmp_path):
+    from charanim_usd.fitting import default_contour_spacing
+
+    assert default_contour_spacing(realdata / "images" / "char1" / "texture.png") == 1.0  # 508 x 602
+    assert default_contour_spacing(realdata / "images" / "garlic_nomask.png") == pytest.approx(4032 / 1024)
+    big = _write_png(tmp_path / "big.png", np.zeros((3000, 10)))
+    assert default_contour_spacing(big) == pytest.approx(3000 / 1024)
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ImageError, match="is a folder"):
+        default_contour_spacing(tmp_path / "d")
