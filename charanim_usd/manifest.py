@@ -208,10 +208,10 @@ def read_manifest(path) -> list:
     Raises
     ------
     ManifestError
-        The manifest is unreadable or malformed; one line naming the file and the entry.
+        The manifest is unreadable or malformed; one line naming the file (as given) and the entry.
     """
     path = Path(path)
-    return load_manifest(_load(path), base=path.resolve().parent, name=path.name)
+    return load_manifest(_load(path), base=path.resolve().parent, name=str(path))
 
 
 def _file(value, base: Path, where: str, role: str, required: bool = True):

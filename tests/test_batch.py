@@ -127,7 +127,7 @@ def test_root_stage_variants_compose_each_motion_layer(serial):
             cache.Populate(skel_root, Usd.TraverseInstanceProxies())
             skel = UsdSkel.Skeleton(stage.GetPrimAtPath(f"{skel_root.GetPath()}/Skeleton"))
             query = cache.GetSkelQuery(skel)
-            assert query.GetAnimQuery().IsValid()
+            assert query.GetAnimQuery()
             for t in (0.0, 2.0, 4.0):
                 acc.append(np.array(query.ComputeJointLocalTransforms(t)))
         assert np.array_equal(np.array(got), np.array(want))
@@ -169,6 +169,7 @@ def test_stamp_invalid_when_output_changes(serial, work):
     assert read_stamp(t) is not None
 
 
+@pytest.mark.slow
 def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, capsys):
     """Kill the CLI and its workers once some stamps exist; resume on a 3-process LocalCluster through the
     Python API: it finishes, redoes nothing that was done, and gives the serial run's bytes; a third run
@@ -254,7 +255,7 @@ def test_malformed_manifest_one_line_error(work, tmp_path, capsys, edit, message
     path = _bad(work, tmp_path, edit)
     with pytest.raises(ManifestError) as err:
         read_manifest(path)
-    assert str(err.value) == f"{path.name}: {message}" or str(err.value).startswith(f"{path.name}: {message}")
+    assert str(err.value).startswith(f"{path}: {message}")
     out = tmp_path / "out"
     assert main(["batch", str(path), "-o", str(out)]) == 1
     lines = capsys.readouterr().err.strip().splitlines()
@@ -289,5 +290,5 @@ def test_json_manifest_and_syntax_error(work, tmp_path):
     path.write_text(json.dumps(data))
     assert [j.name for j in read_manifest(path)] == ["a", "b", "bad"]
     path.write_text('{"templates": {')
-    with pytest.raises(ManifestError, match=r"^batch\.json:1: not valid JSON"):
+    with pytest.raises(ManifestError, match=r"batch\.json:1: not valid JSON"):
         read_manifest(path)
