@@ -1,15 +1,32 @@
 """Repair of triangles that the 2D deformation turned over (fold-overs).
 
-The ARAP solve (:mod:`charanim_usd.fit.arap`) pins every silhouette vertex on the contour. Triangles at
-the silhouette rim of a projected 3D mesh are nearly edge-on, and where the contour bends more sharply
-than the template (armpits, crotch, neck) the pinned rim can overtake the free vertex next to it, so
-that a front-facing triangle comes out clockwise. :func:`untangle` moves only free vertices: a folded
-rim sliver (two pinned corners) gets its free corner mirrored across the pinned edge; any other folded
-triangle's free corners (and their one-ring) move to the mean of their neighbours over front-facing
-triangles (a local Laplacian step, repeated on what is still folded). Constrained vertices never move,
-so the silhouette still lands exactly on the contour. What cannot be lifted is counted and reported.
+The ARAP solve (:mod:`charanim_usd.fit.arap`) pins every silhouette vertex on the contour. A projected
+3D mesh has nearly edge-on triangles at its rim and several layers that overlap in projection; where the
+drawing's outline bends differently from the template's (armpits, crotch, hands, feet), the pinned rim
+can overtake free vertices next to it and front-facing triangles come out clockwise.
 
-:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside it.
+:func:`untangle` is a local, monotone untangler on the front-facing triangles, in the spirit of
+Freitag and Plassmann, "Local optimization-based simplicial mesh untangling and improvement" (IJNME
+2000): a free vertex moves only to a position where every front-facing triangle around it keeps (or
+gets) a positive area, so a move never turns any other triangle over and the number of folded
+triangles never grows. Per round, an independent set of candidate vertices (no two on a common
+front-facing triangle; Luby's random priorities) moves at once, vectorized:
+
+* a vertex of a folded triangle goes to the nearest point of its *kernel* (the convex polygon where all
+  its front-facing triangles have area >= a small margin; exact, by enumerating the projections on
+  the half-plane lines and their pairwise intersections);
+* when that kernel is empty, it maximizes the smallest signed distance to the lines of its folded
+  triangles while keeping the others positive (a 3-variable linear program solved by enumerating its
+  vertices, the step bounded by the local edge length);
+* the free front-facing neighbours of a vertex that is still stuck take a Laplacian step towards the
+  mean of their neighbours, clipped to their own kernel, which makes room.
+
+Constrained vertices never move, so the silhouette still lands exactly on the contour. A folded
+triangle whose three corners are all constrained cannot be repaired here: :func:`ear_targets` moves
+the middle vertex of such an "ear" (three consecutive silhouette vertices where the drawing turns the
+other way than the template) a fraction of a pixel inwards before the solve.
+
+:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside.
 """
 
 from __future__ import annotations
@@ -17,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["signed_areas", "folded", "untangle"]
+__all__ = ["signed_areas", "folded", "untangle", "contain", "ear_targets"]
 
 
 def signed_areas(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -49,88 +66,311 @@ def folded(rest_xy: np.ndarray, xy: np.ndarray, faces: np.ndarray, rel: float = 
     return front & (signed_areas(xy, faces) < 0)
 
 
-def untangle(rest_xy, xy, faces, fixed, iterations: int = 200):
-    """Lift fold-overs by local Laplacian steps on free vertices.
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _incidence(faces: np.ndarray, n: int):
+    """CSR incidence vertex -> (face, corner): ``ptr`` (n + 1,), ``face`` and ``corner`` (3 m,)."""
+    v = faces.ravel()
+    order = np.argsort(v, kind="stable")
+    ptr = np.zeros(n + 1, np.int64)
+    np.add.at(ptr, v + 1, 1)
+    return np.cumsum(ptr), order // 3, order % 3
+
+
+def _half_planes(xy, faces, verts, ptr, face_of, corner_of, tau):
+    """Half-planes ``N . v >= c`` saying 'triangle t around vertex v has area >= tau[t]'.
+
+    Returns face (m, K), N (m, K, 2), c (m, K), valid (m, K) for the m vertices ``verts`` (K: largest
+    number of triangles around one of them; padding is invalid).
+    """
+    cnt = ptr[verts + 1] - ptr[verts]
+    k = int(cnt.max(initial=0))
+    j = np.arange(k)
+    valid = j[None, :] < cnt[:, None]
+    at = np.where(valid, ptr[verts][:, None] + j[None, :], 0)
+    f, cr = face_of[at], corner_of[at]
+    a = xy[faces[f, (cr + 1) % 3]]
+    b = xy[faces[f, (cr + 2) % 3]]
+    e = b - a
+    # area(v, a, b) = (a x b + (b - a) x v) / 2
+    N = np.stack([-e[..., 1], e[..., 0]], axis=-1)
+    c = 2.0 * tau[f] - _cross(a, b)
+    return f, N, c, valid
+
+
+def _nearest_in_kernel(P, N, c, valid):
+    """Nearest point to each P (m, 2) of the polygon {v : N_k . v >= c_k for valid k}.
+
+    Exact for a 2D convex polygon: the nearest point is P itself, its projection on one line, or the
+    intersection of two lines. Returns (points (m, 2), found (m,) bool); found is False where the
+    polygon is empty.
+    """
+    m, k = c.shape
+    nn = np.einsum("mkd,mkd->mk", N, N)
+    good = valid & (nn > 0)
+    tol = 1e-9 * (np.abs(c) + np.sqrt(nn) * np.abs(P).max(axis=1, keepdims=True)) + 1e-300
+    s = (c - np.einsum("mkd,md->mk", N, P)) / np.where(good, nn, 1.0)
+    cands = [P[:, None, :], np.where(good[..., None], P[:, None, :] + s[..., None] * N, np.inf)]
+    if k >= 2:
+        i, j = np.triu_indices(k, 1)
+        a1, a2 = N[:, i], N[:, j]
+        det = _cross(a1, a2)
+        ok = good[:, i] & good[:, j] & (np.abs(det) > 1e-12 * np.sqrt(nn[:, i] * nn[:, j]))
+        det = np.where(ok, det, 1.0)
+        x = (c[:, i] * a2[..., 1] - c[:, j] * a1[..., 1]) / det
+        y = (a1[..., 0] * c[:, j] - a2[..., 0] * c[:, i]) / det
+        cands.append(np.where(ok[..., None], np.stack([x, y], -1), np.inf))
+    X = np.concatenate(cands, axis=1)
+    finite = np.all(np.isfinite(X), axis=2)
+    X0 = np.where(finite[..., None], X, 0.0)
+    g = np.einsum("mkd,mqd->mqk", N, X0) - c[:, None, :]
+    feas = finite & np.all((g >= -tol[:, None, :]) | ~good[:, None, :], axis=2)
+    d = np.where(feas, np.sum((X0 - P[:, None, :]) ** 2, axis=2), np.inf)
+    q = np.argmin(d, axis=1)
+    rows = np.arange(m)
+    return X0[rows, q], np.isfinite(d[rows, q])
+
+
+_TRIPLES: dict = {}
+
+
+def _triples(k: int) -> np.ndarray:
+    if k not in _TRIPLES:
+        i, j, l = np.meshgrid(np.arange(k), np.arange(k), np.arange(k), indexing="ij")
+        keep = (i < j) & (j < l)
+        _TRIPLES[k] = np.stack([i[keep], j[keep], l[keep]], axis=1)
+    return _TRIPLES[k]
+
+
+def _max_min(P, N, c, valid, soft, radius):
+    """Maximize the smallest signed distance to the ``soft`` lines, keeping the other (hard) half-planes
+    and ``|v - P|_inf <= radius``: a linear program in (v, t), solved by enumerating the vertices of its
+    feasible set (triples of active constraints). P itself is a candidate, so the result is never worse.
+    """
+    m, k = c.shape
+    nrm = np.sqrt(np.einsum("mkd,mkd->mk", N, N))
+    valid = valid & (nrm > 0)
+    Nn = N / np.where(valid, nrm, 1.0)[..., None]
+    cn = c / np.where(valid, nrm, 1.0)
+    box = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # radius - e.(v - P) >= 0
+    Nn = np.concatenate([Nn, np.broadcast_to(box, (m, 4, 2))], axis=1)
+    cn = np.concatenate([cn, np.einsum("bd,md->mb", box, P) - radius[:, None]], axis=1)
+    valid = np.concatenate([valid, np.ones((m, 4), bool)], axis=1)
+    soft = np.concatenate([soft & valid[:, :k], np.zeros((m, 4), bool)], axis=1)
+    tr = _triples(k + 4)
+    # Cramer's rule on the 3x3 systems [n_x n_y s] (x, y, t) = c, one per triple (s = -1 soft, 0 hard)
+    nx, ny, b = Nn[..., 0][:, tr], Nn[..., 1][:, tr], cn[:, tr]
+    sv = np.where(soft, -1.0, 0.0)[:, tr]
+    r0, r1, r2 = (slice(None), slice(None), 0), (slice(None), slice(None), 1), (slice(None), slice(None), 2)
+
+    def det3(a, bb, cc):
+        return (a[r0] * (bb[r1] * cc[r2] - bb[r2] * cc[r1]) - a[r1] * (bb[r0] * cc[r2] - bb[r2] * cc[r0])
+                + a[r2] * (bb[r0] * cc[r1] - bb[r1] * cc[r0]))
+
+    det = det3(nx, ny, sv)
+    ok = valid[:, tr].all(axis=2) & soft[:, tr].any(axis=2) & (np.abs(det) > 1e-12)
+    det = np.where(ok, det, 1.0)
+    V = np.stack([det3(b, ny, sv) / det, det3(nx, b, sv) / det], axis=-1)
+    V = np.where(ok[..., None], V, 0.0)
+    V = np.concatenate([V, P[:, None, :]], axis=1)
+    ok = np.concatenate([ok, np.ones((m, 1), bool)], axis=1)
+    g = np.einsum("mkd,mqd->mqk", Nn, V) - cn[:, None, :]
+    hard_ok = np.all((g >= -1e-9 * (1.0 + np.abs(cn[:, None, :]))) | soft[:, None, :] | ~valid[:, None, :], axis=2)
+    t = np.where(soft[:, None, :], g, np.inf).min(axis=2)
+    t = np.where(ok & hard_ok, t, -np.inf)
+    t[:, -1] += 1e-12 * (1.0 + np.abs(t[:, -1]))  # on a tie, stay
+    q = np.argmax(t, axis=1)
+    return V[np.arange(m), q]
+
+
+def _front_faces(rest_xy, faces, rel):
+    s0 = signed_areas(rest_xy, faces)
+    if not len(s0):
+        return np.zeros(0, dtype=bool), s0
+    return s0 > rel * np.abs(s0).max(), s0
+
+
+def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0.02, rel: float = 1e-6,
+             seed: int = 0, patience: int = 15):
+    """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
 
     Parameters
     ----------
     rest_xy : ndarray, shape (n, 2)
-        Projected rest points (decide which triangles are front-facing).
+        Projected rest points (decide which triangles are front-facing, as :func:`folded`).
     xy : ndarray, shape (n, 2)
         Deformed points; not modified.
     faces : ndarray of int, shape (m, 3)
     fixed : ndarray of int, shape (k,)
         Vertices that must not move (the constrained silhouette).
     iterations : int
-        Upper bound on repair sweeps.
+        Upper bound on rounds (each round moves one independent set of candidate vertices).
+    margin : float
+        A repaired triangle gets at least ``margin`` times its rest area (scaled by the deformation's
+        overall area ratio), so that it stays counter-clockwise after rounding to float32.
+    rel : float
+        Front-facing threshold, as in :func:`folded`.
+    seed : int
+        Seed of the random priorities (the result is deterministic).
+    patience : int
+        Stop after this many rounds without fewer folded triangles.
 
     Returns
     -------
     xy : ndarray, shape (n, 2)
-        Repaired points.
+        Repaired points: ``xy[fixed]`` unchanged; no front-facing triangle that was counter-clockwise
+        is turned over.
     remaining : int
-        Front-facing triangles still turned over (those whose three vertices are all fixed cannot
-        be repaired here).
+        Front-facing triangles still turned over (those with three fixed corners cannot be repaired).
     moved : int
         Vertices that were moved.
     """
     xy = np.array(xy, dtype=np.float64, copy=True)
-    faces = np.asarray(faces, dtype=np.int64)
+    rest_xy = np.asarray(rest_xy, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     n = len(xy)
+    front, s0 = _front_faces(rest_xy, faces, rel)
+    F = faces[front]
+    area = signed_areas(xy, F)
+    bad = area < 0
+    if not bad.any():
+        return xy, 0, 0
     is_fixed = np.zeros(n, dtype=bool)
     is_fixed[np.asarray(fixed, dtype=np.int64)] = True
-    # neighbours through front-facing triangles only: averaging over the back layer, which overlaps
-    # the front one in projection, would pull a vertex across the fold instead of out of it
-    s0 = signed_areas(np.asarray(rest_xy, dtype=np.float64), faces)
-    front_faces = faces[s0 > 1e-6 * np.abs(s0).max()] if len(s0) else faces
-    rows = front_faces[:, [0, 1, 2, 1, 2, 0]].ravel()
-    cols = front_faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    scale2 = np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300)
+    eps = margin * s0[front] * scale2
+    ptr, face_of, corner_of = _incidence(F, n)
+    rows = F[:, [0, 1, 2, 1, 2, 0]].ravel()
+    cols = F[:, [1, 2, 0, 0, 1, 2]].ravel()
     adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     adj.data[:] = 1.0
-    degree = np.asarray(adj.sum(axis=1)).ravel()
-    is_fixed |= degree == 0  # a vertex on no front-facing triangle has nothing to follow
-    degree[degree == 0] = 1.0
+    degree = np.diff(adj.indptr).astype(np.float64)
+    rng = np.random.default_rng(seed)
     moved = np.zeros(n, dtype=bool)
-    bad = folded(rest_xy, xy, faces)
-    # free corners of rim slivers (triangles with two pinned corners): the Laplacian step must not
-    # undo their mirroring
-    rim_free = np.zeros(n, dtype=bool)
-    two = is_fixed[faces].sum(axis=1) == 2
-    rim_free[faces[two][~is_fixed[faces[two]]]] = True
+    stuck = np.zeros(n, dtype=bool)
+    best, since = int(bad.sum()), 0
     for _ in range(iterations):
-        if not bad.any():
+        nbad = int(np.count_nonzero(bad))
+        if not nbad:
             break
-        # a folded sliver on the rim (two pinned corners): mirror its free corner across the
-        # pinned edge, which restores its orientation and its area
-        tri = faces[bad]
-        sliver = tri[is_fixed[tri].sum(axis=1) == 2]
-        if len(sliver):
-            order = np.argsort(is_fixed[sliver], axis=1, kind="stable")  # free corner first
-            c, a, b = (np.take_along_axis(sliver, order, axis=1)[:, i] for i in range(3))
-            d = xy[b] - xy[a]
-            t = np.einsum("ij,ij->i", xy[c] - xy[a], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
-            foot = xy[a] + t[:, None] * d
-            xy[c] = 2.0 * foot - xy[c]
-            moved[c] = True
-            bad = folded(rest_xy, xy, faces)
-            if not bad.any():
-                break
-        tri = faces[bad]
-        tri = tri[is_fixed[tri].sum(axis=1) < 2]
-        seeds = np.unique(tri)
-        seeds = seeds[~is_fixed[seeds] & ~rim_free[seeds]]
-        if not len(seeds):
-            # only rim slivers are left: let their free corners follow their neighbours too
-            seeds = np.unique(faces[bad])
-            seeds = seeds[~is_fixed[seeds]]
-            if not len(seeds):
-                break
-        ring = np.unique(adj[seeds].indices)
-        verts = np.union1d(seeds, ring[~is_fixed[ring] & ~rim_free[ring]])
-        xy[verts] = (adj[verts] @ xy) / degree[verts, None]
-        moved[verts] = True
-        bad = folded(rest_xy, xy, faces)
+        best, since = (nbad, 0) if nbad < best else (best, since + 1)
+        if since > patience:
+            break
+        cand = np.zeros(n, dtype=bool)
+        cand[F[bad].ravel()] = True
+        if stuck.any():
+            cand[adj[np.flatnonzero(stuck)].indices] = True
+        cand &= ~is_fixed
+        cv = np.flatnonzero(cand)
+        if not len(cv):
+            break
+        # an independent set: higher priority than every candidate sharing a front-facing triangle
+        prio = rng.random(n) * cand
+        sub = adj[cv]
+        nb = np.zeros(len(cv))
+        has = np.diff(sub.indptr) > 0
+        if sub.nnz:
+            nb[has] = np.maximum.reduceat(prio[sub.indices], sub.indptr[:-1][has])
+        sel = cv[prio[cv] > nb]
+        f, N, c, valid = _half_planes(xy, F, sel, ptr, face_of, corner_of,
+                                      np.where(area > 0, np.minimum(eps, area), eps))
+        P = xy[sel]
+        g0 = np.einsum("mkd,md->mk", N, P) - c
+        viol = valid & (g0 < 0) & (area[f] <= 0)
+        has_viol = viol.any(axis=1)
+        X, found = _nearest_in_kernel(P, N, c, valid)
+        new = np.where((found & has_viol)[:, None], X, P)
+        lp = has_viol & ~found
+        if lp.any():
+            radius = np.where(valid[lp], np.sqrt(np.einsum("mkd,mkd->mk", N[lp], N[lp])), 0.0).max(axis=1)
+            new[lp] = _max_min(P[lp], N[lp], c[lp], valid[lp], viol[lp], radius)
+        sm = ~has_viol & (degree[sel] > 0)
+        if sm.any():
+            # make room for a stuck neighbour: a Laplacian step, clipped so that every front-facing
+            # triangle around the vertex stays at least at its current area or the margin
+            d = (adj[sel[sm]] @ xy) / degree[sel[sm], None] - P[sm]
+            nd = np.einsum("mkd,md->mk", N[sm], d)
+            lim = np.where(valid[sm] & (nd < 0), np.maximum(g0[sm], 0.0) / np.where(nd < 0, -nd, 1.0), np.inf)
+            new[sm] = P[sm] + np.minimum(1.0, 0.9 * lim.min(axis=1))[:, None] * d
+        xy[sel] = new
+        moved[sel[np.any(new != P, axis=1)]] = True
+        stuck[:] = False
+        stuck[sel[lp]] = True
+        touched = np.unique(f[valid])
+        area[touched] = signed_areas(xy, F[touched])
+        bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
+
+
+def ear_targets(rest_xy, targets, faces, loop, keep=(), margin: float = 0.02, rel: float = 1e-6):
+    """Move constraint targets a little inwards where a front-facing triangle has all three corners
+    on the silhouette loop and the targets turn it over.
+
+    Such an "ear" (three consecutive silhouette vertices where the drawing's outline turns the other
+    way than the template's) cannot be repaired by moving free vertices. The corner that needs the
+    smallest move (not one of ``keep``, the correspondences) goes perpendicular to the opposite edge
+    until the triangle has ``margin`` times its rest area (scaled by the loops' area ratio): a fraction
+    of a contour sample for the ears met in practice.
+
+    Parameters
+    ----------
+    rest_xy : ndarray, shape (n, 2)
+    targets : ndarray, shape (k, 2)
+        Target of each loop vertex (``loop`` order); not modified.
+    faces : ndarray of int, shape (m, 3)
+    loop : ndarray of int, shape (k,)
+    keep : sequence of int
+        Loop positions that must not move.
+    margin, rel : float
+        As in :func:`untangle`.
+
+    Returns
+    -------
+    targets : ndarray, shape (k, 2)
+    moved : ndarray of int
+        Loop positions that were moved.
+    """
+    targets = np.array(targets, dtype=np.float64, copy=True)
+    rest_xy = np.asarray(rest_xy, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    loop = np.asarray(loop, dtype=np.int64)
+    pos = np.full(len(rest_xy), -1, dtype=np.int64)
+    pos[loop] = np.arange(len(loop))
+    front, s0 = _front_faces(rest_xy, faces, rel)
+    ear = front & np.all(pos[faces] >= 0, axis=1)
+    if not ear.any():
+        return targets, np.zeros(0, dtype=np.int64)
+    scale2 = abs(_shoelace(targets)) / max(abs(_shoelace(rest_xy[loop])), 1e-300)
+    locked = np.zeros(len(loop), dtype=bool)
+    locked[np.asarray(keep, dtype=np.int64)] = True
+    moved = []
+    for t in np.flatnonzero(ear):
+        p = pos[faces[t]]
+        tau = margin * s0[t] * scale2
+        best = None
+        for k in range(3):
+            m, a, b = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
+            if locked[m]:
+                continue
+            e = targets[b] - targets[a]
+            nrm = np.array([-e[1], e[0]])
+            need = 2.0 * tau - _cross(targets[a], targets[b]) - nrm @ targets[m]
+            if need <= 0:
+                best = None
+                break
+            step = need / max(nrm @ nrm, 1e-300) * nrm
+            if best is None or step @ step < best[1] @ best[1]:
+                best = (m, step)
+        if best is not None:
+            targets[best[0]] += best[1]
+            moved.append(best[0])
+    return targets, np.asarray(sorted(set(moved)), dtype=np.int64)
+
+
+def _shoelace(p: np.ndarray) -> float:
+    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
 
 
 def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):

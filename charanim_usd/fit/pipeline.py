@@ -22,7 +22,7 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
-from charanim_usd.fit.foldover import contain, untangle
+from charanim_usd.fit.foldover import contain, ear_targets, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.texture import rasterize_triangles
@@ -278,6 +278,9 @@ def fit_template(
 
     # step 3 (cont.): every silhouette vertex on C, evenly by arc length between correspondences
     targets = arc_length_targets(contour.points, len(loop), correspondences.sil_pos, correspondences.contour_u)
+    # an "ear" (a front-facing triangle with its three corners on the loop) that the targets turn over
+    # cannot be repaired by free vertices: nudge one corner a fraction of a pixel inwards
+    targets, ears = ear_targets(front[:, :2], targets, faces, loop, keep=correspondences.sil_pos)
     lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints
@@ -325,6 +328,7 @@ def fit_template(
         "userPixelToStage": pixel_to_stage is not None,
         "foldoverRepairedVertices": int(repaired),
         "spilledVerticesPulledIn": int(spilled),
+        "earTargetsMovedInwards": int(len(ears)),
     }
     return FitResult(
         template=template,
