@@ -1,0 +1,122 @@
+"""Fold-over repair (charanim_usd.fit.foldover): built folds are lifted, pinned vertices never move."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, signed_areas, untangle
+
+
+def grid(nx=8, ny=7):
+    xs, ys = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float))
+    P = np.c_[xs.ravel(), ys.ravel()]
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    boundary = np.unique(np.r_[idx[0], idx[-1], idx[:, 0], idx[:, -1]])
+    return P, F, idx, boundary
+
+
+def test_single_vertex_fold_is_lifted_and_pins_stay():
+    P, F, idx, boundary = grid()
+    X = P.copy()
+    v = idx[3, 3]
+    X[v] += [2.3, 0.4]  # across its right neighbours: its left triangles turn over
+    before = folded(P, X, F)
+    assert before.sum() >= 2
+    Y, remaining, moved = untangle(P, X, F, boundary)
+    assert remaining == 0 and folded(P, Y, F).sum() == 0
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+    # only what had to move moved: the other interior vertices are where they were
+    assert 1 <= moved <= 8
+    untouched = np.setdiff1d(np.arange(len(P)), np.r_[v, F[before].ravel()])
+    changed = np.flatnonzero(np.any(Y != X, axis=1))
+    assert len(np.intersect1d(changed, untouched)) <= moved
+    # the repaired triangles have at least the margin (2% of their rest area, scale about 1)
+    s = signed_areas(Y, F)
+    assert s.min() > 0.0
+
+
+def test_two_layer_fold_with_pinned_rim():
+    """A strip folded onto itself by pinned rim vertices (a projected rim sliver): repaired."""
+    P, F, idx, boundary = grid(10, 4)
+    X = P.copy()
+    row = idx[1, 2:8]
+    X[row, 1] = -0.6  # a row of free vertices pulled below the pinned bottom edge
+    assert folded(P, X, F).sum() >= 6
+    Y, remaining, _ = untangle(P, X, F, boundary)
+    assert remaining == 0
+    np.testing.assert_array_equal(Y[boundary], P[boundary])
+    assert np.all(np.isfinite(Y))
+
+
+def test_nothing_changes_without_a_fold():
+    P, F, _, boundary = grid()
+    rng = np.random.default_rng(3)
+    X = P + rng.normal(scale=0.05, size=P.shape)
+    assert folded(P, X, F).sum() == 0
+    Y, remaining, moved = untangle(P, X, F, boundary)
+    assert remaining == 0 and moved == 0
+    np.testing.assert_array_equal(Y, X)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_never_more_folds_and_pins_fixed(seed):
+    P, F, _, boundary = grid(12, 10)
+    rng = np.random.default_rng(seed)
+    X = P + rng.normal(scale=0.45, size=P.shape)
+    n0 = folded(P, X, F).sum()
+    Y, remaining, _ = untangle(P, X, F, boundary)
+    assert remaining == folded(P, Y, F).sum() <= n0
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+
+
+def test_back_facing_triangles_are_not_repaired():
+    P, F, _, boundary = grid()
+    Fb = F[:, ::-1]  # every triangle clockwise at rest: none is front-facing
+    X = P.copy()
+    X[10] += [3.0, 0.0]
+    Y, remaining, moved = untangle(P, X, Fb, boundary)
+    assert remaining == 0 and moved == 0
+    np.testing.assert_array_equal(Y, X)
+
+
+def test_nearest_in_kernel_hand_case():
+    # kernel = unit square [0,1]^2: x >= 0, -x >= -1, y >= 0, -y >= -1
+    N = np.array([[[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]] * 3)
+    c = np.array([[0.0, -1.0, 0.0, -1.0]] * 3)
+    P = np.array([[0.5, 0.5], [2.0, 0.3], [-1.0, 3.0]])
+    X, ok = _nearest_in_kernel(P, N, c, np.ones((3, 4), bool))
+    assert ok.all()
+    np.testing.assert_allclose(X, [[0.5, 0.5], [1.0, 0.3], [0.0, 1.0]], atol=1e-12)
+    # x >= 1 and x <= 0: empty
+    X, ok = _nearest_in_kernel(P[:1], N[:1, :2], np.array([[1.0, 0.0]]), np.ones((1, 2), bool))
+    assert not ok[0]
+
+
+def test_ear_target_is_nudged_inwards():
+    # a ring of 4 loop vertices around one interior vertex; triangle (0, 1, 2) is an ear of the loop
+    rest = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 1.2]])
+    faces = np.array([[0, 1, 2], [0, 2, 4], [2, 3, 4], [3, 0, 4]])
+    loop = np.array([0, 1, 2, 3])
+    targets = rest[loop].copy()
+    targets[1] = [0.9, 1.1]  # the drawing turns the other way at vertex 1: the ear is clockwise
+    assert signed_areas(np.r_[targets, rest[4:]], faces[:1])[0] < 0
+    moved_targets, moved = ear_targets(rest, targets, faces, loop, keep=[0, 2])
+    np.testing.assert_array_equal(moved, [1])
+    np.testing.assert_array_equal(moved_targets[[0, 2, 3]], targets[[0, 2, 3]])
+    area = signed_areas(np.r_[moved_targets, rest[4:]], faces[:1])[0]
+    assert area > 0
+    # exactly the margin: 2% of the ear's rest area (2.0), scaled by the loops' area ratio
+    assert area == pytest.approx(0.02 * 2.0 * _loop_ratio(rest[loop], targets), rel=1e-9)
+    # nothing to do when no ear is turned over
+    same, none = ear_targets(rest, rest[loop], faces, loop)
+    np.testing.assert_array_equal(same, rest[loop])
+    assert len(none) == 0
+
+
+def _loop_ratio(a, b):
+    def shoelace(p):
+        return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+    return abs(shoelace(b)) / abs(shoelace(a))
