@@ -90,8 +90,9 @@ def test_few_foldovers(fitted_char1, cesium):
     assert bad.sum() == result.flipped
     s0 = signed_areas(front[:, :2], faces)
     front_facing = np.count_nonzero(s0 > 1e-6 * np.abs(s0).max())
-    # measured: 13 of 1,720 front-facing triangles, slivers at the rim (see the closing note)
-    assert result.flipped <= 0.01 * front_facing
+    # measured: 5 of about 1,700 front-facing triangles, in tangles at a hand and a foot; the
+    # method's goal is none (see the closing note of the session)
+    assert result.flipped <= 0.004 * front_facing
 
 
 def test_written_stage_skins_back_to_the_fitted_points(fitted_char1):
