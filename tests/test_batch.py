@@ -292,3 +292,19 @@ def test_json_manifest_and_syntax_error(work, tmp_path):
     path.write_text('{"templates": {')
     with pytest.raises(ManifestError, match=r"batch\.json:1: not valid JSON"):
         read_manifest(path)
+
+
+def test_progress_bar_only_on_a_terminal(capsys):
+    from charanim_usd.batch import _Bar
+
+    bar = _Bar(4, enabled=None)  # pytest's captured stderr is not a terminal
+    bar.update({"status": "done"})
+    bar.close()
+    assert capsys.readouterr().err == ""
+    bar = _Bar(4, enabled=True)
+    for status in ("done", "failed", "skipped"):
+        bar.update({"status": status})
+    bar.close()
+    err = capsys.readouterr().err
+    assert err.count("\r") == 3 and "3/4 tasks, 1 failed" in err and err.endswith("\n")
+    assert "[" + "#" * 22 + "." * 8 + "]" in err  # 3/4 of 30 columns
