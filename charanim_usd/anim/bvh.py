@@ -25,6 +25,7 @@ Conventions
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -397,32 +398,39 @@ def detect_position_modes(offsets, channels, channel_start, motion, joint_names=
     list of (str or None), length J
         ``"replace"``, ``"delta"`` or None (no position channels).
     """
-    per_joint = []
-    all_cols = []
+    cols, joints, axes = [], [], []
     for j, chans in enumerate(channels):
-        cols, axes = [], []
         for k, name in enumerate(chans):
             kind, axis = _CHANNEL_NAMES[name.lower()]
             if kind == "position":
                 cols.append(int(channel_start[j]) + k)
+                joints.append(j)
                 axes.append(axis)
-        per_joint.append((len(all_cols), axes))
-        all_cols.extend(cols)
-    if all_cols and motion.shape[0]:
-        med = np.median(motion[:, all_cols], axis=0).tolist()
+    return _position_modes(np.asarray(offsets, dtype=np.float64), motion, cols, joints, axes, len(channels))
+
+
+def _position_modes(offsets, motion, cols, joints, axes, J):
+    """:func:`detect_position_modes` from the position columns.
+
+    ``cols[i]`` is a motion column holding axis ``axes[i]`` of joint ``joints[i]`` (non-decreasing).
+    """
+    modes: list = [None] * J
+    if not cols:
+        return modes
+    F = motion.shape[0]
+    if F == 0:
+        v = np.zeros(len(cols))
+    elif F == 1:
+        v = motion[0, cols]  # the median of one value (exactly what np.median returns)
     else:
-        med = [0.0] * len(all_cols)
-    offsets = np.asarray(offsets, dtype=np.float64).tolist()
-    modes: list = []
-    for j, (first, axes) in enumerate(per_joint):
-        if not axes:
-            modes.append(None)
-            continue
-        v = med[first : first + len(axes)]
-        o = [offsets[j][a] for a in axes]
-        d_replace = math.sqrt(sum((x - y) ** 2 for x, y in zip(v, o)))
-        d_delta = math.sqrt(sum(x * x for x in v))
-        modes.append("delta" if d_delta < 0.5 * d_replace else "replace")
+        v = np.median(motion[:, cols], axis=0)
+    joints = np.asarray(joints)
+    d = v - offsets[joints, axes]
+    first = np.flatnonzero(np.r_[True, joints[1:] != joints[:-1]])
+    d_replace = np.sqrt(np.add.reduceat(d * d, first))
+    d_delta = np.sqrt(np.add.reduceat(v * v, first))
+    for j, is_delta in zip(joints[first].tolist(), (d_delta < 0.5 * d_replace).tolist()):
+        modes[j] = "delta" if is_delta else "replace"
     return modes
 
 
@@ -448,9 +456,10 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
     ValueError
         ``position_mode`` is not one of :data:`POSITION_MODES`.
     """
-    p = Path(path)
+    name = path if type(path) is str else str(Path(path))  # Path(): same TypeError as before for non-paths
     try:
-        raw = p.read_bytes()
+        with open(name, "rb") as fh:
+            raw = fh.read()
     except OSError as exc:
         raise BVHParseError(str(path), None, f"cannot read file: {exc.strerror or exc}") from None
     try:
@@ -460,15 +469,213 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
     return parse_bvh(text, path=str(path), position_mode=position_mode)
 
 
+def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
+    """Parse BVH text (see :func:`read_bvh`; ``path`` only names the source in errors).
+
+    A fast path reads files written the usual way in a few C-level passes (one regular expression
+    over the HIERARCHY, :func:`numpy.loadtxt` or one ``str.split`` over the MOTION data, no line
+    bookkeeping). It accepts a text only when its result is certain to equal the line-by-line
+    reference parser's; anything else (every malformed file, and valid but unusual spellings:
+    lower-case keywords, names with spaces, CR-only line ends...) goes to the reference parser,
+    which produces the result or the ``file:line`` error.
+    """
+    if position_mode not in POSITION_MODES:
+        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
+    fast = _parse_fast(text, path, position_mode)
+    if fast is not None:
+        return fast
+    return _parse_bvh_reference(text, path, position_mode)
+
+
+# Fast path. Every token must be followed by whitespace (the reference splits lines into
+# whitespace tokens), keywords are spelled exactly, numbers are plain ASCII decimals (what float()
+# and numpy parse identically), a name is one token on its keyword's line.
+_NUM = r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
+_FAST_HEAD = re.compile(r"\s*HIERARCHY[ \t]*(?:\r\n?|\n)")
+_FAST_MOTION_END = re.compile(r"MOTION[ \t]*(?:\r\n?|\n)")
+_FAST_ITEM = re.compile(
+    # ROOT/JOINT header: kind, name, offset x y z, channel count, channel names, closing braces
+    rf"(ROOT|JOINT)[ \t]+([^\s{{}}]+)\s+\{{\s+OFFSET\s+({_NUM})\s+({_NUM})\s+({_NUM})\s+CHANNELS\s+([0-6])\s+"
+    r"((?:[XYZ](?:position|rotation)\s+)*)((?:\}\s+)*)"
+    # End Site: offset x y z, closing braces after its own
+    rf"|End[ \t]+Site\s+\{{\s+OFFSET\s+({_NUM})\s+({_NUM})\s+({_NUM})\s+\}}\s+((?:\}}\s+)*)"
+    # anything else: the fast path declines the text
+    r"|(\S+)"
+)
+_FAST_FRAMES = re.compile(
+    rf"\s*Frames:[ \t]*([0-9]+)[ \t]*(?:\r\n?|\n)\s*Frame Time:[ \t]*({_NUM})[ \t]*(?:\r\n?|\n|\Z)"
+)
+#: channel list as written -> (count as written, channel names, rotation order, position (k, axis))
+_CHANNEL_SPECS: dict = {}
+
+
+def _channel_spec(written):
+    """Decode one run of canonical channel names (cached); None if a channel repeats."""
+    spec = _CHANNEL_SPECS.get(written)
+    if spec is None:
+        chans = written.split()
+        if len(set(chans)) != len(chans):
+            return None
+        order = "".join(c[0] for c in chans if c[1] == "r")
+        pos = tuple((k, _AXES.index(c[0])) for k, c in enumerate(chans) if c[1] == "p")
+        spec = (str(len(chans)), tuple(chans), order, pos)
+        if len(_CHANNEL_SPECS) > 256:
+            _CHANNEL_SPECS.clear()
+        _CHANNEL_SPECS[written] = spec
+    return spec
+
+
+def _parse_fast(text, path, position_mode):
+    """The whole parse for usual files, or None whenever the reference parser must decide."""
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    head = _FAST_HEAD.match(text)
+    if head is None:
+        return None
+    has_cr = "\r" in text
+    motion_kw = _find_motion_line(text, head.end(), has_cr)
+    if motion_kw is None:
+        return None
+    names, parents, offs, channels, orders, starts = [], [], [], [], [], []
+    pos_cols, pos_joints, pos_axes = [], [], []
+    es_parents, es_offs = [], []
+    stack = []
+    total = 0
+    spec_of = _CHANNEL_SPECS.get
+    for kind, name, x, y, z, count, written, closing, ex, ey, ez, es_closing, junk in _FAST_ITEM.findall(
+        text, head.end(), motion_kw.start() + 1
+    ):
+        if kind:
+            if (kind == "ROOT") == bool(stack):
+                return None  # ROOT inside a joint or JOINT at the top level
+            spec = spec_of(written) or _channel_spec(written)
+            if spec is None or spec[0] != count:
+                return None
+            j = len(names)
+            names.append(name)
+            parents.append(stack[-1] if stack else -1)
+            offs += (x, y, z)
+            channels.append(list(spec[1]))
+            orders.append(spec[2])
+            starts.append(total)
+            for k, axis in spec[3]:
+                pos_cols.append(total + k)
+                pos_joints.append(j)
+                pos_axes.append(axis)
+            total += len(spec[1])
+            stack.append(j)
+        elif junk:
+            return None
+        else:
+            if not stack:
+                return None
+            es_parents.append(stack[-1])
+            es_offs += (ex, ey, ez)
+            closing = es_closing
+        if closing:
+            n = closing.count("}")
+            if n > len(stack):
+                return None
+            del stack[len(stack) - n :]
+    if stack or not names or len(set(names)) != len(names):
+        return None
+    frames = _FAST_FRAMES.match(text, motion_kw.end())
+    if frames is None:
+        return None
+    F = int(frames.group(1))
+    frame_time = float(frames.group(2))
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        return None
+    data = frames.end()
+    values, block_lines = _motion_fast(text[data:], F, total, has_cr)
+    if values is None:
+        return None
+
+    J = len(names)
+    offsets = np.array(list(map(float, offs)), dtype=np.float64).reshape(J, 3)
+    end_sites = {}
+    if es_parents:
+        es = np.array(list(map(float, es_offs)), dtype=np.float64).reshape(-1, 3)
+        rows: dict = {}
+        for i, p in enumerate(es_parents):
+            rows.setdefault(p, []).append(i)
+        for p, r in rows.items():
+            end_sites[p] = es[r[0] : r[0] + 1] if len(r) == 1 else es[r]
+    if position_mode == "auto":
+        modes = _position_modes(offsets, values, pos_cols, pos_joints, pos_axes, J)
+    else:
+        modes = [None] * J
+        for j in pos_joints:
+            modes[j] = position_mode
+    # lines of the text with CRLF and CR read as line ends, like the reference parser
+    line_count = text.count("\n", 0, data) + block_lines
+    if has_cr:
+        line_count += text.count("\r", 0, data) - text.count("\r\n", 0, data)
+    return BVHMotion(
+        path=path,
+        joint_names=names,
+        parents=np.array(parents, dtype=int),
+        offsets=offsets,
+        channels=channels,
+        rotation_orders=orders,
+        end_sites=end_sites,
+        frame_time=frame_time,
+        motion=values,
+        channel_start=np.array(starts, dtype=int),
+        position_modes=modes,
+        line_count=line_count,
+    )
+
+
+def _find_motion_line(text, start, has_cr):
+    """Match of the first line after ``start`` holding only ``MOTION``, or None."""
+    pos = text.find("MOTION", start)
+    while pos >= 0:
+        line_start = text.rfind("\n", 0, pos)
+        if has_cr:
+            line_start = max(line_start, text.rfind("\r", 0, pos))
+        if line_start >= start - 1 and (line_start == pos - 1 or text[line_start + 1 : pos].isspace()):
+            return _FAST_MOTION_END.match(text, pos)
+        pos = text.find("MOTION", pos + 1)
+    return None
+
+
+def _motion_fast(block, F, C, has_cr):
+    """Frame values of ``block`` and its line count (CRLF, CR and LF ends), or (None, 0).
+
+    The values are an (F, C) float64 array, returned only when :func:`numpy.loadtxt` (the reference
+    parser's own reader) finds exactly F lines of C finite numbers in the block.
+    """
+    if has_cr and "\r" in block:
+        block = block.replace("\r\n", "\n").replace("\r", "\n")
+    lines = block.split("\n")
+    if F == 0:
+        return (np.zeros((0, C)) if (not block or block.isspace()) else None), len(lines)
+    if C == 0:
+        return None, 0
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            values = np.loadtxt(lines, dtype=np.float64, comments=None, ndmin=2)
+    except (ValueError, UserWarning):
+        return None, 0
+    if values.shape != (F, C) or not np.isfinite(values).all():
+        return None, 0
+    return values, len(lines)
+
+
 def _tokens(lines, start, stop):
     """Whitespace tokens of ``lines[start:stop]`` with 1-based line numbers."""
     return [(tok, i + 1) for i in range(start, stop) for tok in lines[i].split()]
 
 
-def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
-    """Parse BVH text (see :func:`read_bvh`; ``path`` only names the source in errors)."""
-    if position_mode not in POSITION_MODES:
-        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
+def _parse_bvh_reference(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
+    """The line-by-line parser: the reference for every result and every error message.
+
+    :func:`parse_bvh` runs it whenever its fast path declines a text (any malformed or unusual
+    file), so errors always come from here, with the line numbers of the text after CRLF/CR
+    normalisation. Same parameters, result and exceptions as :func:`parse_bvh`.
+    """
     if text.startswith("\ufeff"):
         text = text[1:]
     if "\r" in text:
