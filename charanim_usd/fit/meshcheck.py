@@ -77,6 +77,50 @@ class MeshReport:
                 f"{self.boundary_edges} boundary edges, {self.connected_components} components")
 
 
+def edge_face_counts(faces: np.ndarray, n_points: int) -> np.ndarray:
+    """Faces on each undirected edge of a triangle mesh.
+
+    Parameters
+    ----------
+    faces : (m, 3) int
+    n_points : int
+
+    Returns
+    -------
+    (E,) int64
+        For every distinct undirected edge (edges of a repeated corner dropped), how many faces use
+        it; a face that lists one edge twice (a degenerate face) counts once.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    a = f[:, [0, 1, 2]]
+    b = f[:, [1, 2, 0]]
+    key = np.minimum(a, b) * np.int64(n_points) + np.maximum(a, b)  # (m, 3), int64 keys
+    key[a == b] = -1
+    key[:, 1] = np.where(key[:, 1] == key[:, 0], -1, key[:, 1])
+    key[:, 2] = np.where((key[:, 2] == key[:, 0]) | (key[:, 2] == key[:, 1]), -1, key[:, 2])
+    key = key.ravel()
+    _, count = np.unique(key[key >= 0], return_counts=True)
+    return count
+
+
+def _check_pymeshlab(v: np.ndarray, f: np.ndarray):
+    """(faces_on_non_manifold_edges, non_manifold_vertices, boundary_edges, unreferenced,
+    components, non_manifold_edges): pymeshlab's topology filters, edges counted directly."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
+    topo = ms.get_topological_measures()
+    ms.compute_selection_by_non_manifold_edges_per_face()
+    nm_faces = int(ms.current_mesh().selected_face_number())
+    ms.set_selection_none()
+    ms.compute_selection_by_non_manifold_per_vertex()
+    nm_vertices = int(ms.current_mesh().selected_vertex_number())
+    edge_count = edge_face_counts(f, len(v))
+    return (nm_faces, nm_vertices, int(topo["boundary_edges"]), int(topo["unreferenced_vertices"]),
+            int(topo["connected_components_number"]), int((edge_count > 2).sum()))
+
+
 def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> MeshReport:
     """Report the defects of a triangle mesh that break atlases and bakes.
 
@@ -95,9 +139,13 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> M
     ------
     TextureError
         Malformed arrays (wrong shape, indices out of range, non-finite points).
-    """
-    import pymeshlab
 
+    Notes
+    -----
+    Duplicate points by one lexicographic sort; edges counted on int64 keys
+    ``min * n + max`` with a 1-D ``np.unique`` (a row-wise ``np.unique(axis=0)`` was most of the
+    time on a 30k-triangle mesh); the rest from pymeshlab.
+    """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -108,25 +156,14 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> M
         raise TextureError(f"{name}: points contain NaN or infinity")
     f = f.astype(np.int64)
 
-    _, first = np.unique(v, axis=0, return_index=True)
-    duplicates = len(v) - len(first)
+    order = np.lexsort(v.T[::-1])
+    sv = v[order]
+    duplicates = int(np.all(sv[1:] == sv[:-1], axis=1).sum())
     skip = zero_area_faces(v, f)
-    edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    face_edges = np.c_[np.repeat(np.arange(len(f)), 3), edges]
-    face_edges = np.unique(face_edges[edges[:, 0] != edges[:, 1]], axis=0)  # each face counts once
-    _, edge_count = np.unique(face_edges[:, 1:], axis=0, return_counts=True)
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
-    topo = ms.get_topological_measures()
-    ms.compute_selection_by_non_manifold_edges_per_face()
-    nm_faces = int(ms.current_mesh().selected_face_number())
-    ms.set_selection_none()
-    ms.compute_selection_by_non_manifold_per_vertex()
-    nm_vertices = int(ms.current_mesh().selected_vertex_number())
+    nm_faces, nm_vertices, boundary, unreferenced, components, nm_edges = \
+        _check_pymeshlab(v, f)
     return MeshReport(
-        points=len(v), faces=len(f), duplicate_vertices=int(duplicates), zero_area_faces=int(skip.sum()),
-        non_manifold_edges=int((edge_count > 2).sum()), faces_on_non_manifold_edges=nm_faces,
-        non_manifold_vertices=nm_vertices, boundary_edges=int(topo["boundary_edges"]),
-        unreferenced_vertices=int(topo["unreferenced_vertices"]),
-        connected_components=int(topo["connected_components_number"]), atlas_skip=skip)
+        points=len(v), faces=len(f), duplicate_vertices=duplicates, zero_area_faces=int(skip.sum()),
+        non_manifold_edges=nm_edges, faces_on_non_manifold_edges=nm_faces,
+        non_manifold_vertices=nm_vertices, boundary_edges=boundary,
+        unreferenced_vertices=unreferenced, connected_components=components, atlas_skip=skip)

@@ -43,10 +43,7 @@ from charanim_usd.progress import progress
 from charanim_usd.errors import ImageError, TextureError
 
 __all__ = ["Bake", "bake_texture", "rasterize_triangles", "depth_buffer", "sample_bilinear",
-           "sample_texture", "fill_outside", "write_texture", "read_image"]
-
-_CHUNK = 2_000_000  # candidate samples per vectorised chunk
-
+           "sample_texture", "fill_outside", "pad_texture", "write_texture", "read_image"]
 
 @dataclass(frozen=True)
 class Bake:
@@ -70,6 +67,154 @@ class Bake:
     timings: dict
 
 
+_CHUNK = 2_000_000  # samples per vectorised chunk
+_EPS = 1e-9  # barycentric tolerance of the inside test: a sample on an edge is covered
+
+
+def _edge_coefficients(tri_xy: np.ndarray):
+    """Barycentric coordinates of 2D triangles as affine functions of the sample position.
+
+    Returns ``k`` (m, 3, 3) float64 with ``l_i(x, y) = k[:, i, 0] x + k[:, i, 1] y + k[:, i, 2]``, and
+    ``valid`` (m,) bool (finite, non-zero area).
+    """
+    a, b, c = tri_xy[:, 0], tri_xy[:, 1], tri_xy[:, 2]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    valid = (np.abs(det) > 1e-12) & np.isfinite(det) & np.isfinite(tri_xy).all(axis=(1, 2))
+    inv_det = np.divide(1.0, det, out=np.zeros_like(det), where=valid)
+    k = np.zeros((len(det), 3, 3), dtype=np.float64)
+    k[:, 1, 0] = (c[:, 1] - a[:, 1]) * inv_det
+    k[:, 1, 1] = -(c[:, 0] - a[:, 0]) * inv_det
+    k[:, 1, 2] = -(k[:, 1, 0] * a[:, 0] + k[:, 1, 1] * a[:, 1])
+    k[:, 2, 0] = -(b[:, 1] - a[:, 1]) * inv_det
+    k[:, 2, 1] = (b[:, 0] - a[:, 0]) * inv_det
+    k[:, 2, 2] = -(k[:, 2, 0] * a[:, 0] + k[:, 2, 1] * a[:, 1])
+    k[:, 0] = -k[:, 1] - k[:, 2]
+    k[:, 0, 2] += 1.0
+    k[~valid] = 0.0
+    return k, valid
+
+
+def _row_spans(tri_xy: np.ndarray, width: int, height: int, widen: float = 1e-6):
+    """Per triangle and sample row, the span of sample columns the triangle covers.
+
+    Parameters
+    ----------
+    tri_xy : (m, 3, 2) float64
+    width, height : int
+    widen : float
+        Each span reaches ``widen`` of a sample beyond the triangle's edges (so that it holds every
+        sample the barycentric test with tolerance 1e-9 covers, despite rounding).
+
+    Returns
+    -------
+    k : (m, 3, 3) float64
+        Barycentric coefficients (see :func:`_edge_coefficients`).
+    row_tri, row_y, row_x0, row_n : (R,) int64
+        For each non-empty span: its triangle, its row, its first column and its length, in
+        triangle then row order.
+    """
+    k, valid = _edge_coefficients(tri_xy)
+    big = np.float64(4.0 * (width + height + 8))
+    with np.errstate(invalid="ignore"):
+        y0 = np.clip(np.ceil(tri_xy[..., 1].min(1) - 1e-9), 0, height)
+        y1 = np.clip(np.floor(tri_xy[..., 1].max(1) + 1e-9), -1, height - 1)
+        x0 = np.clip(np.ceil(tri_xy[..., 0].min(1) - 1e-9), 0, width)
+        x1 = np.clip(np.floor(tri_xy[..., 0].max(1) + 1e-9), -1, width - 1)
+    nrows = np.where(valid, np.maximum(y1 - y0 + 1, 0), 0).astype(np.int64)
+    empty = np.zeros(0, dtype=np.int64)
+    if nrows.sum() == 0:
+        return k, empty, empty, empty, empty
+    row_tri = np.repeat(np.arange(len(nrows)), nrows)
+    row_y = (np.arange(len(row_tri)) - np.repeat(np.cumsum(nrows) - nrows, nrows)
+             + y0.astype(np.int64)[row_tri])
+    kr = k[row_tri]  # (R, 3, 3)
+    a = kr[:, :, 0]
+    # inside: l_i = a_i x + cst_i >= 0 for the three i, with cst_i = b_i y + c_i + eps
+    cst = kr[:, :, 1] * row_y[:, None].astype(np.float64) + kr[:, :, 2] + _EPS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -cst / a
+    lo = np.where(a > 0, bound, -big).max(axis=1)
+    hi = np.where(a < 0, bound, big).min(axis=1)
+    flat_out = ((a == 0) & (cst < 0)).any(axis=1)  # an edge parallel to the row, row outside it
+    xs = np.maximum(np.ceil(np.clip(lo, -big, big) - widen), x0[row_tri])
+    xe = np.minimum(np.floor(np.clip(hi, -big, big) + widen), x1[row_tri])
+    n = np.where(flat_out, 0, np.maximum(xe - xs + 1, 0)).astype(np.int64)
+    keep = n > 0
+    return k, row_tri[keep], row_y[keep], xs[keep].astype(np.int64), n[keep]
+
+
+def _span_chunks(row_n: np.ndarray, chunk: int = _CHUNK):
+    """(start, end) row ranges of about ``chunk`` samples each."""
+    if len(row_n) == 0:
+        return []
+    csum = np.cumsum(row_n)
+    cuts = np.searchsorted(csum, np.arange(chunk, csum[-1], chunk), "right")
+    starts = np.concatenate([[0], cuts, [len(row_n)]])
+    return [(int(s), int(e)) for s, e in zip(starts[:-1], starts[1:]) if e > s]
+
+
+def _expand(row_x0, row_n, s, e):
+    """Samples of rows ``s:e``: (row index (N,), column (N,)), int64."""
+    n = row_n[s:e]
+    rows = np.repeat(np.arange(s, e), n)
+    x = np.arange(int(n.sum()), dtype=np.int64) - np.repeat(np.cumsum(n) - n, n) + row_x0[rows]
+    return rows, x
+
+
+def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: int, desc: str = ""):
+    """Rasterise 2D triangles and interpolate per-corner values linearly at each covered sample.
+
+    Parameters
+    ----------
+    tri_xy : (m, 3, 2) float
+        Corners in sample coordinates (sample (i, j) centred at (i, j)).
+    values : (m, 3, q) float
+        Per-corner values.
+    width, height : int
+    desc : str
+        Progress bar label for a long raster (none when empty).
+
+    Returns
+    -------
+    tri : (N,) int64
+    key : (N,) int64
+        ``y * width + x`` of each covered sample.
+    vals : (N, q) float64
+        The interpolated values.
+
+    Notes
+    -----
+    The covered samples are those of :func:`rasterize_triangles` plus any within 1e-7 of a sample
+    outside a triangle's edge (rounding): the spans are exact, so no sample is tested in vain.
+    The barycentric interpolation is one affine map of the sample position per triangle, evaluated
+    per row once and per sample with one multiply-add per value.
+    """
+    tri_xy = np.asarray(tri_xy, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    k, row_tri, row_y, row_x0, row_n = _row_spans(tri_xy, width, height, widen=1e-7)
+    q = values.shape[2]
+    # value(x, y) = sum_i l_i(x, y) V_i = gx x + gy y + g0 per triangle
+    g = np.einsum("mic,miq->mcq", k, values)  # (m, 3 [x, y, 1], q)
+    gr = g[row_tri]
+    slope = np.ascontiguousarray(gr[:, 0])  # (R, q)
+    base = gr[:, 1] * row_y[:, None].astype(np.float64) + gr[:, 2]
+    row_key = row_y * width
+    out_t, out_k, out_v = [], [], []
+    chunks = _span_chunks(row_n)
+    if len(chunks) > 4 and desc:
+        chunks = progress(chunks, desc=desc, unit="chunk")
+    for s, e in chunks:
+        rows, x = _expand(row_x0, row_n, s, e)
+        out_v.append(slope[rows] * x[:, None].astype(np.float64) + base[rows])
+        out_t.append(row_tri[rows])
+        out_k.append(row_key[rows] + x)
+    if not out_t:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, q))
+    if len(out_t) == 1:
+        return out_t[0], out_k[0], out_v[0]
+    return np.concatenate(out_t), np.concatenate(out_k), np.concatenate(out_v)
+
+
 def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
     """Sample centres (integer coordinates) covered by 2D triangles.
 
@@ -91,63 +236,36 @@ def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
 
     Notes
     -----
-    Degenerate triangles (zero area in 2D) cover nothing. Each triangle's bounding box is enumerated
-    with ``np.repeat`` in chunks of about two million candidates, and a barycentric inside test keeps
-    the covered ones: no Python loop per triangle.
+    A sample is covered when its three barycentric coordinates are >= -1e-9. Degenerate triangles
+    (zero area in 2D) cover nothing. Scanline rasterisation, vectorised: each triangle's rows get
+    the column span its three edges leave (so only a few samples per row are tested in vain), the
+    spans are expanded with ``np.repeat`` in chunks of about two million samples, and the exact
+    barycentric test keeps the covered ones. Samples come in triangle, row, column order.
     """
     tri_xy = np.asarray(tri_xy, dtype=np.float64)
-    a, b, c = tri_xy[:, 0], tri_xy[:, 1], tri_xy[:, 2]
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-    x0 = np.maximum(np.ceil(tri_xy[..., 0].min(1) - 1e-9), 0).astype(np.int64)
-    x1 = np.minimum(np.floor(tri_xy[..., 0].max(1) + 1e-9), width - 1).astype(np.int64)
-    y0 = np.maximum(np.ceil(tri_xy[..., 1].min(1) - 1e-9), 0).astype(np.int64)
-    y1 = np.minimum(np.floor(tri_xy[..., 1].max(1) + 1e-9), height - 1).astype(np.int64)
-    bw = np.maximum(x1 - x0 + 1, 0)
-    bh = np.maximum(y1 - y0 + 1, 0)
-    valid = (np.abs(det) > 1e-12) & np.isfinite(det)
-    count = np.where(valid, bw * bh, 0)
-    ids = np.flatnonzero(count)
+    k, row_tri, row_y, row_x0, row_n = _row_spans(tri_xy, width, height)
     out_t, out_x, out_y, out_b = [], [], [], []
-    if len(ids) == 0:
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, empty, np.zeros((0, 3))
-    csum = np.cumsum(count[ids])
-    starts = np.concatenate([[0], np.searchsorted(csum, np.arange(_CHUNK, csum[-1], _CHUNK), "right"),
-                             [len(ids)]])
-    inv_det = np.zeros_like(det)
-    inv_det[valid] = 1.0 / det[valid]
-    # l1 = k0 x + k1 y + k2 and l2 = k3 x + k4 y + k5 per triangle: one gather per sample.
-    k = np.empty((len(det), 6), dtype=np.float64)
-    k[:, 0] = (c[:, 1] - a[:, 1]) * inv_det
-    k[:, 1] = -(c[:, 0] - a[:, 0]) * inv_det
-    k[:, 2] = -(k[:, 0] * a[:, 0] + k[:, 1] * a[:, 1])
-    k[:, 3] = -(b[:, 1] - a[:, 1]) * inv_det
-    k[:, 4] = (b[:, 0] - a[:, 0]) * inv_det
-    k[:, 5] = -(k[:, 3] * a[:, 0] + k[:, 4] * a[:, 1])
-    chunks = list(zip(starts[:-1], starts[1:]))
+    chunks = _span_chunks(row_n)
     if len(chunks) > 4:  # a long raster (a 2048 bake): a progress bar in a terminal
         chunks = progress(chunks, desc="rasterizing", unit="chunk")
     for s, e in chunks:
-        if e <= s:
-            continue
-        t_ids = ids[s:e]
-        n = count[t_ids]
-        tri = np.repeat(t_ids, n)
-        local = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-        w = bw[tri]
-        y, x = np.divmod(local, w)
-        x += x0[tri]
-        y += y0[tri]
-        kk = k[tri]
-        l1 = kk[:, 0] * x + kk[:, 1] * y + kk[:, 2]
-        l2 = kk[:, 3] * x + kk[:, 4] * y + kk[:, 5]
+        rows, x = _expand(row_x0, row_n, s, e)
+        t = row_tri[rows]
+        y = row_y[rows]
+        kk = k[t]
+        xf = x.astype(np.float64)
+        yf = y.astype(np.float64)
+        l1 = kk[:, 1, 0] * xf + kk[:, 1, 1] * yf + kk[:, 1, 2]
+        l2 = kk[:, 2, 0] * xf + kk[:, 2, 1] * yf + kk[:, 2, 2]
         l0 = 1.0 - l1 - l2
-        eps = -1e-9
-        inside = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
-        out_t.append(tri[inside])
+        inside = (l0 >= -_EPS) & (l1 >= -_EPS) & (l2 >= -_EPS)
+        out_t.append(t[inside])
         out_x.append(x[inside])
         out_y.append(y[inside])
         out_b.append(np.stack([l0[inside], l1[inside], l2[inside]], axis=1))
+    if not out_t:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty, np.zeros((0, 3))
     return (np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y),
             np.concatenate(out_b))
 
@@ -188,11 +306,11 @@ def depth_buffer(vertices: np.ndarray, faces: np.ndarray, pixel_to_stage: np.nda
         Largest z of the surface at each pixel centre, ``-inf`` where no triangle covers it.
     """
     v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
     pix = to_pixels(v[:, :2], _check_similarity(pixel_to_stage))
-    tri, x, y, bary = rasterize_triangles(pix[faces], width, height)
-    z = np.einsum("ij,ij->i", bary, v[faces[tri], 2])
+    _, key, z = _raster_affine(pix[f], v[f][:, :, 2:], width, height)
     depth = np.full(width * height, -np.inf)
-    np.maximum.at(depth, y * width + x, z)
+    np.maximum.at(depth, key, z[:, 0])
     return depth.reshape(height, width)
 
 
@@ -248,10 +366,63 @@ def fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return image[iy, ix]
 
 
+def pad_texture(texture: np.ndarray, covered: np.ndarray, factor: int = 2) -> np.ndarray:
+    """Fill every uncovered texel with an edge-extended colour of the covered ones (the gutter).
+
+    Parameters
+    ----------
+    texture : (R, S, C) float
+    covered : (R, S) bool, with at least one True
+    factor : int
+        1: each uncovered texel takes the colour of its nearest covered texel (Euclidean distance
+        transform at full resolution). ``f > 1``: the same on a grid ``f`` times coarser, whose
+        cells hold the mean colour of their covered texels (one push-pull level): an uncovered texel
+        takes the mean of the covered texels of its own cell, else that of the nearest cell with
+        any, so the first ring around a chart is the chart's own adjacent colour and the rest of
+        the gutter is the nearest chart's colour to within ``f`` texels. About ``f**2`` times
+        cheaper than ``factor=1``.
+
+    Returns
+    -------
+    (R, S, C) float32
+        Equal to ``texture`` on covered texels. Only covered texels' colours are ever copied, so no
+        colour that no chart holds (a background) appears in the gutter.
+    """
+    tex = np.asarray(texture, dtype=np.float32)
+    cov = np.asarray(covered, dtype=bool)
+    if tex.ndim == 2:
+        tex = tex[:, :, None]
+    h, w, c = tex.shape
+    if factor <= 1:
+        ny, nx = ndimage.distance_transform_edt(~cov, return_distances=False, return_indices=True)
+        return tex[ny, nx]
+    f = int(factor)
+    hc, wc = -(-h // f), -(-w // f)
+    if (hc * f, wc * f) != (h, w):
+        tex_p = np.zeros((hc * f, wc * f, c), dtype=np.float32)
+        cov_p = np.zeros((hc * f, wc * f), dtype=bool)
+        tex_p[:h, :w] = tex
+        cov_p[:h, :w] = cov
+    else:
+        tex_p, cov_p = tex, cov
+    zeroed = np.where(cov_p[..., None], tex_p, np.float32(0.0))
+    count = cov_p.reshape(hc * f, wc, f).sum(axis=2, dtype=np.float32).reshape(hc, f, wc).sum(axis=1)
+    total = zeroed.reshape(hc * f, wc, f, c).sum(axis=2).reshape(hc, f, wc, c).sum(axis=1)
+    have = count > 0
+    mean = total / np.maximum(count, 1.0)[..., None]
+    ny, nx = ndimage.distance_transform_edt(~have, return_distances=False, return_indices=True)
+    coarse = mean[ny, nx]  # (hc, wc, c)
+    up = np.empty((hc, f, wc, f, c), dtype=np.float32)
+    up[...] = coarse[:, None, :, None, :]
+    out = up.reshape(hc * f, wc * f, c)[:h, :w]
+    np.copyto(out, tex, where=cov[..., None])
+    return out
+
+
 def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_indices: np.ndarray,
                  image: np.ndarray, mask: np.ndarray, pixel_to_stage: np.ndarray,
-                 resolution: int = 2048, back: str = "mirror", depth_epsilon: float | None = None
-                 ) -> Bake:
+                 resolution: int = 2048, back: str = "mirror", depth_epsilon: float | None = None,
+                 pad_factor: int = 2) -> Bake:
     """Bake the image onto the mesh's UV atlas (front projection, depth-tested).
 
     Parameters
@@ -326,8 +497,12 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     t0 = time.perf_counter()
     uv = st[st_indices].reshape(-1, 3, 2)
     tex_xy = np.stack([uv[..., 0] * r - 0.5, (1.0 - uv[..., 1]) * r - 0.5], axis=-1)
-    tri, tx, ty, bary = rasterize_triangles(tex_xy, r, r)
-    points = np.einsum("ij,ijk->ik", bary, v[f[tri]])
+    corners = v[f]  # (m, 3, 3)
+    # Per covered texel: its pixel (x, y) in the image and its depth, interpolated as one affine map
+    # of the texel position per triangle (the barycentric interpolation of the corners' values).
+    corner_vals = np.concatenate([to_pixels(corners[..., :2].reshape(-1, 2), p2s).reshape(-1, 3, 2),
+                                  corners[..., 2:]], axis=2)
+    tri, key, vals = _raster_affine(tex_xy, corner_vals, r, r, desc="baking")
     timings["raster"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -335,45 +510,45 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     timings["depth"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    e1 = v[f[:, 1]] - v[f[:, 0]]
-    e2 = v[f[:, 2]] - v[f[:, 0]]
-    normal = np.cross(e1, e2)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.linalg.norm(normal, axis=1)
     nz = np.divide(normal[:, 2], norm, out=np.zeros(len(f)), where=norm > 0)
     pixel_size = float(np.sqrt(abs(np.linalg.det(p2s[:2, :2]))))
     base_eps = 0.5 * pixel_size if depth_epsilon is None else float(depth_epsilon)
     slope = np.sqrt(np.maximum(1.0 - nz ** 2, 0.0)) / np.maximum(nz, 0.05)
-    tol = base_eps + pixel_size * slope[tri]
-    pix = to_pixels(points[:, :2], p2s)
-    ix = np.rint(pix[:, 0]).astype(np.int64)
-    iy = np.rint(pix[:, 1]).astype(np.int64)
+    # per triangle: front-facing, and the depth tolerance (base plus one pixel of depth slope)
+    tol = base_eps + pixel_size * slope
+    pix = vals[:, :2]
+    ix = np.rint(pix[:, 0])
+    iy = np.rint(pix[:, 1])
     inside_img = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-    d = np.full(len(tri), -np.inf)
-    d[inside_img] = depth[iy[inside_img], ix[inside_img]]
-    seen_s = (nz[tri] > 0) & inside_img & (points[:, 2] >= d - tol)
+    pkey = np.where(inside_img, iy * w + ix, 0).astype(np.int64)
+    seen_s = inside_img & (nz > 0)[tri]
+    seen_s[seen_s] = vals[seen_s, 2] >= depth.ravel()[pkey[seen_s]] - tol[tri[seen_s]]
 
     filled = fill_outside(image.astype(np.float32, copy=False), mask)
-    colour = sample_bilinear(filled, pix).astype(np.float32)
+    colour = sample_bilinear(filled, pix)
     c = image.shape[2]
-    texture = np.zeros((r, r, c), dtype=np.float32)
-    covered = np.zeros((r, r), dtype=bool)
-    seen = np.zeros((r, r), dtype=bool)
-    # A texel on an edge shared by two triangles is written twice; either sample is right.
-    texture[ty, tx] = colour
-    covered[ty, tx] = True
-    # Seen wins over unseen on shared texels (written last).
-    seen[ty[seen_s], tx[seen_s]] = True
-    texture[ty[seen_s], tx[seen_s]] = colour[seen_s]
+    texture = np.zeros((r * r, c), dtype=np.float32)
+    covered = np.zeros(r * r, dtype=bool)
+    seen = np.zeros(r * r, dtype=bool)
+    # A texel on an edge shared by two triangles is written twice; either sample is right, but
+    # seen wins over unseen (written last).
+    texture[key] = colour
+    covered[key] = True
+    seen[key[seen_s]] = True
+    texture[key[seen_s]] = colour[seen_s]
+    texture = texture.reshape(r, r, c)
+    covered = covered.reshape(r, r)
+    seen = seen.reshape(r, r)
     timings["shade"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if back == "nearest" and seen.any():
-        src = seen
-        ny, nx = ndimage.distance_transform_edt(~src, return_distances=False, return_indices=True)
+        ny, nx = ndimage.distance_transform_edt(~seen, return_distances=False, return_indices=True)
         texture = texture[ny, nx]
     elif covered.any():
-        ny, nx = ndimage.distance_transform_edt(~covered, return_distances=False, return_indices=True)
-        texture = texture[ny, nx]
+        texture = pad_texture(texture, covered, factor=pad_factor)
     timings["pad"] = time.perf_counter() - t0
     return Bake(texture=texture, covered=covered, seen=seen, timings=timings)
 
