@@ -421,12 +421,13 @@ def _position_modes(offsets, motion, cols, joints, axes, J):
     if F == 0:
         v = np.zeros(len(cols))
     elif F == 1:
-        v = motion[0, cols]  # the median of one value (exactly what np.median returns)
-    else:
-        v = np.median(motion[:, cols], axis=0)
+        v = motion[0, cols]
+    else:  # np.median's result (middle value, or the mean of the two middle ones), without its overhead
+        a = np.sort(motion[:, cols], axis=0)
+        v = a[F // 2] if F % 2 else (a[F // 2 - 1] + a[F // 2]) / 2
+    first = [i for i in range(len(joints)) if i == 0 or joints[i] != joints[i - 1]]
     joints = np.asarray(joints)
     d = v - offsets[joints, axes]
-    first = np.flatnonzero(np.r_[True, joints[1:] != joints[:-1]])
     d_replace = np.sqrt(np.add.reduceat(d * d, first))
     d_delta = np.sqrt(np.add.reduceat(v * v, first))
     for j, is_delta in zip(joints[first].tolist(), (d_delta < 0.5 * d_replace).tolist()):
@@ -537,13 +538,13 @@ def _parse_fast(text, path, position_mode):
     if motion_kw is None:
         return None
     names, parents, offs, channels, orders, starts = [], [], [], [], [], []
-    pos_cols, pos_joints, pos_axes = [], [], []
+    pos_entries = []
     es_parents, es_offs = [], []
     stack = []
     total = 0
     spec_of = _CHANNEL_SPECS.get
     for kind, name, x, y, z, count, written, closing, ex, ey, ez, es_closing, junk in _FAST_ITEM.findall(
-        text, head.end(), motion_kw.start() + 1
+        text, head.end(), motion_kw.start()
     ):
         if kind:
             if (kind == "ROOT") == bool(stack):
@@ -558,10 +559,8 @@ def _parse_fast(text, path, position_mode):
             channels.append(list(spec[1]))
             orders.append(spec[2])
             starts.append(total)
-            for k, axis in spec[3]:
-                pos_cols.append(total + k)
-                pos_joints.append(j)
-                pos_axes.append(axis)
+            if spec[3]:
+                pos_entries.append((j, total, spec[3]))
             total += len(spec[1])
             stack.append(j)
         elif junk:
@@ -602,10 +601,13 @@ def _parse_fast(text, path, position_mode):
         for p, r in rows.items():
             end_sites[p] = es[r[0] : r[0] + 1] if len(r) == 1 else es[r]
     if position_mode == "auto":
-        modes = _position_modes(offsets, values, pos_cols, pos_joints, pos_axes, J)
+        cols = [s + k for _, s, pos in pos_entries for k, _ in pos]
+        pos_joints = [j for j, _, pos in pos_entries for _ in pos]
+        axes = [a for _, _, pos in pos_entries for _, a in pos]
+        modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
     else:
         modes = [None] * J
-        for j in pos_joints:
+        for j, _, _ in pos_entries:
             modes[j] = position_mode
     # lines of the text with CRLF and CR read as line ends, like the reference parser
     line_count = text.count("\n", 0, data) + block_lines
