@@ -100,7 +100,7 @@ def zero_area_faces(vertices: np.ndarray, faces: np.ndarray, rel_tol: float = 1e
 
 def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048, padding: int = 8,
                 skip_faces: np.ndarray | None = None, bilinear: bool = True, chart_faces: int | None = 200,
-                pack_resolution: int | None = 1024) -> Atlas:
+                pack_resolution: int | None = 1024, max_iterations: int = 0) -> Atlas:
     """Parametrize a triangle mesh with xatlas into one square atlas.
 
     Parameters
@@ -129,6 +129,11 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
         Resolution xatlas packs at (padding scaled to match), at most ``resolution``. Packing cost
         grows with it while the UVs, normalized to [0, 1], keep full float precision; only the
         charts' placement is on the coarser grid. None packs at ``resolution``.
+    max_iterations : int
+        ``ChartOptions.max_iterations``: rounds of re-seeding and re-growing the charts after the
+        first growth (xatlas's default is 1). 0 keeps the first charts: on the fitted bundled template
+        (32k triangles) xatlas takes half the time for ~30% more charts, the same atlas utilization and
+        the same front fidelity (``bench/bench_texture.py`` prints both).
 
     Returns
     -------
@@ -163,7 +168,10 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     pack.resolution = pack_res
     pack.padding = int(np.ceil(padding * pack_res / resolution))
     pack.bilinear = bool(bilinear)
+    if max_iterations < 0:
+        raise TextureError(f"atlas: max_iterations must be >= 0, got {max_iterations}")
     charts = xatlas.ChartOptions()
+    charts.max_iterations = int(max_iterations)
     if chart_faces is not None:
         v_k, f_k = vertices, faces[kept]
         area = 0.5 * np.linalg.norm(np.cross(v_k[f_k[:, 1]] - v_k[f_k[:, 0]], v_k[f_k[:, 2]] - v_k[f_k[:, 0]]),
