@@ -2,8 +2,9 @@
 
 Run: ``/work/venv/bin/python bench/bench_bvh.py [--realdata DIR] [--repeat N]``
 
-Prints, for every real BVH file, the best-of-N read time of :func:`charanim_usd.anim.bvh.read_bvh`
-and of ``bvhio.readAsBvh`` (the baseline, measured in the same run; targets: >= 20x faster), then
+Prints, for every real BVH file, the best-of-N read time (wall and CPU; the two readers timed in
+turn, round by round) of :func:`charanim_usd.anim.bvh.read_bvh` and of ``bvhio.readAsBvh`` (the
+baseline, measured in the same run; target: >= 20x faster), the total over all files, then
 the time of ``bvh2usd`` (read + convert + author + save) of a synthetic 10,000-frame, 60-joint
 motion to ``.usdc`` (target: <= 2 s). ``bvhio`` is only needed here:
 ``/work/venv/bin/pip install bvhio``.
@@ -35,6 +36,35 @@ def best_of(fn, repeat):
         fn()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def _calls_per_sample(fn, floor=0.005):
+    """How many calls of ``fn`` make one timing sample of at least ``floor`` seconds (1 for slow calls)."""
+    t0 = time.perf_counter()
+    fn()
+    once = time.perf_counter() - t0
+    return max(1, min(1000, int(floor / max(once, 1e-7))))
+
+
+def best_of_interleaved(fns, repeat):
+    """Best per-call (wall, CPU) seconds of each function in ``fns``, sampled in turn.
+
+    The readers are timed round-robin (``repeat`` rounds, each sample ``n`` calls with ``n`` chosen so
+    that a sample lasts >= 5 ms), so that both see the same machine load; the CPU time
+    (``time.process_time``) is not inflated by other processes on a shared machine.
+    """
+    counts = [_calls_per_sample(fn) for fn in fns]
+    wall = [float("inf")] * len(fns)
+    cpu = [float("inf")] * len(fns)
+    for _ in range(repeat):
+        for i, (fn, n) in enumerate(zip(fns, counts)):
+            c0, t0 = time.process_time(), time.perf_counter()
+            for _ in range(n):
+                fn()
+            t1, c1 = time.perf_counter(), time.process_time()
+            wall[i] = min(wall[i], (t1 - t0) / n)
+            cpu[i] = min(cpu[i], (c1 - c0) / n)
+    return wall, cpu
 
 
 def synthetic_bvh(path, frames=10_000, joints=60, seed=0):
@@ -84,22 +114,40 @@ def main(argv=None):
     if not files:
         print(f"no BVH files under {args.realdata}/bvh: read benchmark skipped")
     else:
-        print(f"BVH read, best of {args.repeat} (ours: read_bvh parse only; ours+FK adds world_transforms)")
-        print(f"{'file':32s} {'KB':>6s} {'ours ms':>9s} {'ours+FK ms':>11s} {'bvhio ms':>10s} {'speed-up':>9s}")
-        ratios = []
+        print(
+            f"BVH read, best of {args.repeat} interleaved rounds (ours: read_bvh parse only; ours+FK adds "
+            "world_transforms; x wall / x CPU: bvhio time over ours)"
+        )
+        print(
+            f"{'file':30s} {'KB':>5s} {'ours ms':>8s} {'ours+FK ms':>10s} {'bvhio ms':>9s} {'x wall':>7s} "
+            f"{'ours cpu':>9s} {'bvhio cpu':>9s} {'x CPU':>6s}"
+        )
+        ratios, totals = [], [0.0, 0.0, 0.0, 0.0]
         for f in files:
-            ours = best_of(lambda: read_bvh(f), args.repeat)
             ours_fk = best_of(lambda: read_bvh(f).world_transforms(), args.repeat)
             if bvhio is not None:
-                base = best_of(lambda: bvhio.readAsBvh(str(f)), max(1, args.repeat // 2))
-                ratio = base / ours
-                ratios.append(ratio)
-                tail = f"{base * 1e3:10.1f} {ratio:8.1f}x"
+                (ours, base), (ours_cpu, base_cpu) = best_of_interleaved(
+                    [lambda: read_bvh(f), lambda: bvhio.readAsBvh(str(f))], args.repeat
+                )
+                ratios.append((base / ours, base_cpu / ours_cpu))
+                for k, v in enumerate((ours, base, ours_cpu, base_cpu)):
+                    totals[k] += v
+                tail = f"{base * 1e3:9.2f} {base / ours:6.1f}x {ours_cpu * 1e3:9.3f} {base_cpu * 1e3:9.2f} {base_cpu / ours_cpu:5.1f}x"
             else:
-                tail = f"{'-':>10s} {'-':>9s}"
-            print(f"{f.name:32s} {f.stat().st_size / 1024:6.0f} {ours * 1e3:9.2f} {ours_fk * 1e3:11.2f} {tail}")
+                (ours,), _ = best_of_interleaved([lambda: read_bvh(f)], args.repeat)
+                tail = f"{'-':>9s}"
+            print(f"{f.name:30s} {f.stat().st_size / 1024:5.0f} {ours * 1e3:8.3f} {ours_fk * 1e3:10.2f} {tail}")
         if ratios:
-            print(f"speed-up vs bvhio.readAsBvh: median {statistics.median(ratios):.1f}x, min {min(ratios):.1f}x (target >= 20x)")
+            wall_r, cpu_r = [r[0] for r in ratios], [r[1] for r in ratios]
+            print(
+                f"all {len(files)} files: ours {totals[0] * 1e3:.2f} ms, bvhio {totals[1] * 1e3:.1f} ms wall "
+                f"({totals[1] / totals[0]:.1f}x); CPU {totals[2] * 1e3:.2f} ms vs {totals[3] * 1e3:.1f} ms "
+                f"({totals[3] / totals[2]:.1f}x)"
+            )
+            print(
+                f"speed-up vs bvhio.readAsBvh per file: wall median {statistics.median(wall_r):.1f}x, "
+                f"min {min(wall_r):.1f}x; CPU median {statistics.median(cpu_r):.1f}x, min {min(cpu_r):.1f}x (target >= 20x)"
+            )
 
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "synthetic.bvh"

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from charanim_usd.anim import bvh as bvh_module
 from charanim_usd.anim.bvh import (
+    BVHMotion,
     euler_to_quat,
     parse_bvh,
     quat_to_matrix,
@@ -150,6 +152,14 @@ def test_typo_names_file_line_and_expected():
     assert e.path == "walk.bvh" and e.line == _chain_line("JOINT C")
 
 
+def _with_line_ends(text, eol):
+    """``text`` with its LF line ends replaced by ``eol`` ("mixed": CRLF, LF and CR in turn)."""
+    if eol != "mixed":
+        return text.replace("\n", eol)
+    parts = text.split("\n")
+    return "".join(p + ("\r\n", "\n", "\r")[i % 3] for i, p in enumerate(parts[:-1])) + parts[-1]
+
+
 def _line_before_motion(text):
     return text.split("\n").index("MOTION")
 
@@ -179,9 +189,10 @@ def _line_before_motion(text):
         ("empty", lambda s: "\n\n", None, "empty file"),
     ],
 )
-def test_malformed(name, mutate, needle, words):
+@pytest.mark.parametrize("eol", ["\n", "\r\n", "\r", "mixed"])
+def test_malformed(name, mutate, needle, words, eol):
     text = mutate(CHAIN)
-    e = _err(text)
+    e = _err(_with_line_ends(text, eol))  # line numbers are those of the LF text whatever the line ends
     assert words in str(e), str(e)
     assert str(e).startswith(f"walk.bvh:{e.line}: ") or e.line is None
     if callable(needle):
@@ -302,3 +313,108 @@ def test_stage_space_conversion(realdata):
         to_stage_space(m, up_axis="x")
     with pytest.raises(ValueError):
         to_stage_space(m, scale=0.0)
+
+
+# ---------------------------------------------------------------------- fast path vs reference parser
+def _same_motion(a: BVHMotion, b: BVHMotion):
+    for name in ("path", "joint_names", "channels", "rotation_orders", "frame_time", "position_modes", "line_count"):
+        assert getattr(a, name) == getattr(b, name), name
+    for name in ("parents", "offsets", "motion", "channel_start"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        np.testing.assert_array_equal(x, y, err_msg=name)
+        assert (np.signbit(x) == np.signbit(y)).all(), name  # -0.0 stays -0.0
+    assert list(a.end_sites) == list(b.end_sites)
+    for j in a.end_sites:
+        assert a.end_sites[j].dtype == b.end_sites[j].dtype
+        np.testing.assert_array_equal(a.end_sites[j], b.end_sites[j])
+        assert a.end_sites[j].shape == b.end_sites[j].shape
+
+
+def _outcome(fn, text):
+    """("ok", motion) or ("error", message, line) of one parser on ``text``."""
+    try:
+        return ("ok", fn(text, "walk.bvh", "auto"))
+    except BVHParseError as e:
+        return ("error", str(e), e.line)
+
+
+def _assert_same_outcome(text):
+    got = _outcome(bvh_module.parse_bvh, text)
+    want = _outcome(bvh_module._parse_bvh_reference, text)
+    assert got[0] == want[0], (text, got, want)
+    if got[0] == "ok":
+        _same_motion(got[1], want[1])
+    else:
+        assert got == want, text
+    return bvh_module._parse_fast(text, "walk.bvh", "auto") is not None
+
+
+@pytest.mark.parametrize("eol", ["\n", "\r\n", "\r", "mixed"])
+def test_line_ends_parse_identically_and_count_lines(eol):
+    text = _with_line_ends(CHAIN, eol)
+    m = parse_bvh(text)
+    _same_motion(m, bvh_module._parse_bvh_reference(text))
+    assert m.line_count == len(CHAIN.split("\n"))
+    assert bvh_module._parse_fast(text, "<string>", "auto") is not None  # no fall-back for any line end
+
+
+def test_fast_path_takes_real_files_and_matches_reference(realdata):
+    for f in _real_files(realdata):
+        text = f.read_bytes().decode("utf-8")
+        for mode in ("auto", "replace", "delta"):
+            fast = bvh_module._parse_fast(text, str(f), mode)
+            assert fast is not None, f.name  # a usual file must not fall back to the slow parser
+            _same_motion(fast, bvh_module._parse_bvh_reference(text, str(f), mode))
+        _same_motion(read_bvh(f), bvh_module._parse_bvh_reference(text, str(f)))
+
+
+_MUTATION_TOKENS = [
+    "{", "}", "}}", "JOINT", "ROOT", "End", "Site", "OFFSET", "CHANNELS", "MOTION", "motion", "Frames:", "Frame",
+    "Time:", "joint", "offset", "Xrotation", "xrotation", "Xposition", "3", "6", "7", "-1", "1.5", "1e999", "nan",
+    "1_0", "0x10", ".", "-", "+.5e-3", "\u0663", "{x", "a b", "\t", "\n", "\r", "\r\n", "\n\n", "\x0c", "\x85",
+]
+
+
+def _mutate(text, rng):
+    """One random edit of a BVH text at a token boundary (delete, insert, replace, join or split)."""
+    spans = [m.span() for m in re.finditer(r"\S+", text)]
+    a, b = spans[rng.integers(len(spans))]
+    tok = _MUTATION_TOKENS[rng.integers(len(_MUTATION_TOKENS))]
+    kind = rng.integers(6)
+    if kind == 0:
+        return text[:a] + text[b:]  # delete a token
+    if kind == 1:
+        return text[:a] + tok + " " + text[a:]  # insert a token before another
+    if kind == 2:
+        return text[:a] + tok + text[b:]  # replace a token
+    if kind == 3:
+        return text[:b] + tok + text[b:]  # glue something to a token's end
+    if kind == 4:  # change the whitespace after a token
+        c = b + len(text[b:]) - len(text[b:].lstrip())
+        return text[:b] + rng.choice([" ", "\n", "\r\n", "\t", "\n \n", ""]) + text[c:]
+    return text[:a] + text[a:b].lower() + text[b:]  # lower-case a token
+
+
+def test_fuzzed_texts_parse_like_the_reference():
+    """Random edits of valid files: parse_bvh must give the reference parser's result or its exact error."""
+    rng = np.random.default_rng(5)
+    bases = [CHAIN, CHAIN.replace("\n", "\r\n"), _with_line_ends(CHAIN, "mixed"), _with_position_values("0.1 0.2 0")]
+    fast = total = 0
+    for base in bases:
+        for _ in range(400):
+            text = base
+            for _ in range(rng.integers(1, 3)):
+                text = _mutate(text, rng)
+            fast += _assert_same_outcome(text)
+            total += 1
+    assert 0.05 * total < fast < 0.95 * total  # both paths were exercised
+
+
+def test_fuzzed_real_header_parses_like_the_reference(realdata):
+    text = (realdata / "bvh" / "bvhio_example.bvh").read_bytes().decode("utf-8")
+    rng = np.random.default_rng(7)
+    fast = 0
+    for _ in range(150):
+        fast += _assert_same_outcome(_mutate(text, rng))
+    assert fast > 10

@@ -477,7 +477,7 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
     over the HIERARCHY, :func:`numpy.loadtxt` or one ``str.split`` over the MOTION data, no line
     bookkeeping). It accepts a text only when its result is certain to equal the line-by-line
     reference parser's; anything else (every malformed file, and valid but unusual spellings:
-    lower-case keywords, names with spaces, CR-only line ends...) goes to the reference parser,
+    lower-case keywords, names with spaces, a brace glued to a name...) goes to the reference parser,
     which produces the result or the ``file:line`` error.
     """
     if position_mode not in POSITION_MODES:
@@ -592,9 +592,11 @@ def _parse_fast(text, path, position_mode):
 
     J = len(names)
     offsets = np.array(list(map(float, offs)), dtype=np.float64).reshape(J, 3)
+    es = np.array(list(map(float, es_offs)), dtype=np.float64).reshape(-1, 3)
+    if not (np.isfinite(offsets).all() and np.isfinite(es).all()):
+        return None  # e.g. 1e999
     end_sites = {}
     if es_parents:
-        es = np.array(list(map(float, es_offs)), dtype=np.float64).reshape(-1, 3)
         rows: dict = {}
         for i, p in enumerate(es_parents):
             rows.setdefault(p, []).append(i)
