@@ -75,18 +75,32 @@ def tree(folder: Path) -> dict:
 
 
 def schedule(tasks: dict, durations: dict, nodes: int) -> float:
-    """Makespan of a greedy list schedule: in graph order, each task starts on the first free node once
-    its dependencies are finished (no transfer cost: a shared file system)."""
-    free = [0.0] * nodes
-    heapq.heapify(free)
-    finish = {}
-    for name, t in tasks.items():
-        ready = max((finish[d] for d in t.deps), default=0.0)
-        node = heapq.heappop(free)
-        start = max(node, ready)
-        finish[name] = start + durations[name]
-        heapq.heappush(free, finish[name])
-    return max(finish.values())
+    """Makespan of a greedy list schedule on ``nodes`` single-slot nodes: whenever a node is free it takes
+    the ready task (all dependencies finished) that comes first in graph order. No transfer cost: the
+    data goes through a shared file system."""
+    order = {n: i for i, n in enumerate(tasks)}
+    waiting = {n: len(t.deps) for n, t in tasks.items()}
+    children = defaultdict(list)
+    for n, t in tasks.items():
+        for d in t.deps:
+            children[d].append(n)
+    ready = [order[n] for n, k in waiting.items() if k == 0]
+    heapq.heapify(ready)
+    names = list(tasks)
+    running, now, free, end = [], 0.0, nodes, 0.0
+    while ready or running:
+        while free and ready:
+            n = names[heapq.heappop(ready)]
+            heapq.heappush(running, (now + durations[n], order[n]))
+            free -= 1
+        now, i = heapq.heappop(running)
+        end = max(end, now)
+        free += 1
+        for c in children[names[i]]:
+            waiting[c] -= 1
+            if waiting[c] == 0:
+                heapq.heappush(ready, order[c])
+    return end
 
 
 def critical_path(tasks: dict, durations: dict) -> tuple:
