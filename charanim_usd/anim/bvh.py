@@ -650,9 +650,9 @@ def _motion_fast(block, F, C, has_cr):
     The values are an (F, C) float64 array, returned only when :func:`numpy.loadtxt` (the reference
     parser's own reader) finds exactly F lines of C finite numbers in the block.
     """
-    if has_cr and "\r" in block:
-        block = block.replace("\r\n", "\n").replace("\r", "\n")
-    lines = block.split("\n")
+    if has_cr and "\r" in block and block.count("\r") != block.count("\r\n"):
+        block = block.replace("\r\n", "\n").replace("\r", "\n")  # a lone CR ends a line too
+    lines = block.split("\n")  # CRLF: the CR left at a line's end is whitespace to loadtxt
     if F == 0:
         return (np.zeros((0, C)) if (not block or block.isspace()) else None), len(lines)
     if C == 0:
