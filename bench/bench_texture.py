@@ -1,8 +1,16 @@
-"""Benchmark: atlas + 2048 bake of a 20k-point mesh, texture writers, background plate methods.
+"""Benchmark: atlas + 2048 bake of the fitted bundled template and of a 20k-point mesh.
 
-Run: /work/venv/bin/python bench/bench_texture.py [--resolution 2048] [--realdata PATH]
-Prints each phase's time; same-run baselines: PNG at OpenImageIO's default compression vs level 1,
-and push-pull vs biharmonic inpainting (time and error on a hole cut in known background).
+Run: /work/venv/bin/python bench/bench_texture.py [--resolution 2048] [--repeat 3] [--no-plate]
+
+Meshes: the bundled template (``sample_stages/template_humanoid.usda``, 16k points, 32k triangles)
+fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.fitting.fit_character` (its
+``front_points``, its contour's mask and pixel-to-stage map: what ``charanim texture`` bakes), and a
+20,484-point two-sphere mesh. Every phase is timed ``--repeat`` times and the best is printed, as
+wall and CPU seconds, with the load average (the machine is shared). Same-run baselines: xatlas
+with its default chart growing (``max_iterations=1``) vs the tuned default (0), the exact
+nearest-texel gutter (``pad_factor=1``) vs the coarse one (2), PNG at OpenImageIO's default
+compression vs level 1. Front fidelity (``charanim_usd.texturing.front_fidelity`` on the 8-bit
+texture) is printed for each atlas, so a faster option that costs quality shows.
 """
 
 from __future__ import annotations
@@ -15,89 +23,165 @@ from pathlib import Path
 
 import numpy as np
 import pymeshlab
-from scipy import ndimage
 
 from charanim_usd.fit.atlas import build_atlas
 from charanim_usd.fit.meshcheck import check_mesh
-from charanim_usd.fit.plate import make_plate
-from charanim_usd.fit.texture import bake_texture, depth_buffer, read_image, write_texture
+from charanim_usd.fit.texture import bake_texture, depth_buffer, write_texture
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def character_mesh():
-    """~20k points: a squashed body sphere and a head sphere (10,242 points each)."""
+def load():
+    return os.getloadavg()[0]
+
+
+def best_of(n, fn, *a, **k):
+    """(result of the last call, best wall seconds, CPU seconds of that call)."""
+    best = (np.inf, np.inf)
+    out = None
+    for _ in range(n):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn(*a, **k)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if wall < best[0]:
+            best = (wall, cpu)
+    return out, best[0], best[1]
+
+
+def line(label, wall, cpu, extra=""):
+    print(f"  {label:<34s} {wall:6.2f} s wall {cpu:6.2f} s cpu   {extra}", flush=True)
+
+
+def template_case():
+    """The fitted bundled template: front points, faces, RGB image, mask, bake pixel-to-stage."""
+    from charanim_usd.fit.image import read_image
+    from charanim_usd.fitting import fit_character
+    from charanim_usd.template import read_template
+    from charanim_usd.texturing import bake_pixel_to_stage
+
+    tpl = read_template(ROOT / "sample_stages" / "template_humanoid.usda")
+    image_path = ROOT / "sample_stages" / "character.png"
+    res = fit_character(tpl, image_path)
+    pixels, _ = read_image(image_path)
+    image = np.ascontiguousarray(pixels[..., :3], dtype=np.float32)
+    faces = np.concatenate([m.faces for m in tpl.meshes]) if len(tpl.meshes) == 1 else None
+    if faces is None:
+        offsets = np.cumsum([0] + [len(m.points) for m in tpl.meshes])
+        faces = np.concatenate([m.faces + o for m, o in zip(tpl.meshes, offsets)])
+    return ("fitted bundled template", res.front_points, faces.astype(np.int64), image,
+            np.asarray(res.contour.mask, bool), bake_pixel_to_stage(res.contour.pixel_to_stage),
+            res.contour.pixel_to_stage)
+
+
+def spheres_case():
+    """~20k points: a squashed body sphere and a head sphere (10,242 points each), a test card."""
     ms = pymeshlab.MeshSet()
     ms.create_sphere(subdiv=5)
     v = ms.current_mesh().vertex_matrix()
     f = ms.current_mesh().face_matrix().astype(np.int64)
-    body = v * [0.8, 1.0, 0.5]
-    head = v * 0.45 + [0.0, 1.3, 0.1]
-    return np.vstack([body, head]), np.vstack([f, f + len(v)])
+    verts = np.vstack([v * [0.8, 1.0, 0.5], v * 0.45 + [0.0, 1.3, 0.1]])
+    faces = np.vstack([f, f + len(v)])
+    yy, xx = np.mgrid[0:1024, 0:768]
+    image = np.stack([(xx // 20 + yy // 20) % 2, xx / 768, yy / 1024], -1).astype(np.float32)
+    h, w = image.shape[:2]
+    s = 2.4 / (0.9 * h)
+    p2s = np.array([[s, 0, 0], [0, -s, 0], [-w / 2 * s, (h / 2) * s + 0.35, 1]])
+    mask = np.isfinite(depth_buffer(verts, faces, p2s, w, h))
+    # the stored (+0.5 pixel centre) convention for front_fidelity
+    stored = p2s.copy()
+    stored[2, :2] -= 0.5 * (p2s[0, :2] + p2s[1, :2])
+    return "two spheres", verts, faces, image, mask, p2s, stored
 
 
-def timed(fn, *a, **k):
-    t = time.perf_counter()
-    out = fn(*a, **k)
-    return out, time.perf_counter() - t
+def fidelity(v, f, atlas, texture, image, mask, stored_p2s):
+    from charanim_usd.texturing import front_fidelity
+
+    written = np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0
+    mae, _ = front_fidelity(v, f, atlas.corner_st, written, image, mask, stored_p2s)
+    return mae * 255
+
+
+def run_case(case, r, n):
+    name, v, f, image, mask, p2s, stored = case
+    print(f"\n{name}: {len(v)} points, {len(f)} triangles, image {image.shape[1]}x{image.shape[0]}, "
+          f"texture {r}x{r}; load {load():.2f}")
+    rep, t_check, c_check = best_of(n, check_mesh, v, f)
+    line("meshcheck", t_check, c_check, rep.summary()[:60])
+    atl = {}
+    for label, it in (("xatlas max_iterations=1 (baseline)", 1), ("xatlas max_iterations=0", 0)):
+        a, t, c = best_of(n, build_atlas, v, f, resolution=r, padding=8, skip_faces=rep.atlas_skip,
+                          max_iterations=it)
+        atl[it] = (a, t, c)
+        line(label, t, c, f"{a.chart_count} charts, gap {a.gap_texels:.1f} texels")
+    atlas, t_atlas, c_atlas = atl[0]
+    bakes = {}
+    for pf in (1, 2):
+        b, t, c = best_of(n, bake_texture, v, f, atlas.st, atlas.st_indices, image, mask, p2s,
+                          resolution=r, pad_factor=pf)
+        bakes[pf] = (b, t, c)
+    bake, t_bake, c_bake = bakes[2]
+    for k, t in bake.timings.items():
+        print(f"    bake {k:<30s} {t:6.2f} s wall")
+    line("bake, gutter exact (pad_factor=1)", bakes[1][1], bakes[1][2],
+         f"pad {bakes[1][0].timings['pad']:.2f} s")
+    line("bake (pad_factor=2)", t_bake, c_bake,
+         f"covered {bake.covered.mean():.1%}, seen {bake.seen.sum() / bake.covered.sum():.1%}")
+    for it in (1, 0):
+        a = atl[it][0]
+        tex = bakes[2][0].texture if it == 0 else bake_texture(
+            v, f, a.st, a.st_indices, image, mask, p2s, resolution=r).texture
+        print(f"  front MAE x255, max_iterations={it}, pad_factor=2: "
+              f"{np.round(fidelity(v, f, a, tex, image, mask, stored), 3)}")
+    print(f"  front MAE x255, max_iterations=0, pad_factor=1: "
+          f"{np.round(fidelity(v, f, atlas, bakes[1][0].texture, image, mask, stored), 3)}")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _, t_def, c_def = best_of(1, write_texture, Path(tmp) / "def.png", bake.texture,
+                                  compression_level=None)
+        _, t_png, c_png = best_of(n, write_texture, Path(tmp) / "l1.png", bake.texture)
+        _, t_exr, c_exr = best_of(1, write_texture, Path(tmp) / "t.exr", bake.texture)
+        sizes = {p.name: p.stat().st_size / 1e6 for p in Path(tmp).iterdir()}
+    line("write PNG default level (baseline)", t_def, c_def, f"{sizes['def.png']:.1f} MB")
+    line("write PNG level 1", t_png, c_png, f"{sizes['l1.png']:.1f} MB")
+    line("write EXR half zip", t_exr, c_exr, f"{sizes['t.exr']:.1f} MB")
+    total = t_check + t_atlas + t_bake + t_png
+    ctotal = c_check + c_atlas + c_bake + c_png
+    base = t_check + atl[1][1] + bakes[1][1] + t_def
+    print(f"  TOTAL meshcheck + atlas + bake + PNG level 1: {total:.2f} s wall, {ctotal:.2f} s cpu "
+          f"(xatlas {t_atlas / total:.0%}, rasterisation and shading {t_bake / total:.0%}, "
+          f"I/O {t_png / total:.0%}, meshcheck {t_check / total:.0%}); "
+          f"same run with the baselines (max_iterations=1, exact gutter, default PNG): {base:.2f} s; "
+          f"load {load():.2f}")
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--resolution", type=int, default=2048)
-    ap.add_argument("--realdata", default=os.environ.get("CHARANIM_REALDATA",
-                                                         str(ROOT.parent / "shared" / "realdata")))
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-plate", action="store_true", help="skip the background plate figures")
     args = ap.parse_args()
-    r = args.resolution
-    v, f = character_mesh()
-    print(f"mesh: {len(v)} points, {len(f)} triangles; texture {r}x{r}")
+    print(f"load average at start: {load():.2f} (2 cores shared: compare ratios within a run)")
+    t = time.perf_counter()
+    case = template_case()
+    print(f"fit of the bundled template (setup, not timed below): {time.perf_counter() - t:.1f} s")
+    run_case(case, args.resolution, args.repeat)
+    run_case(spheres_case(), args.resolution, args.repeat)
+    if not args.no_plate:
+        plate_figures(case)
 
-    char = Path(args.realdata) / "images" / "char1"
-    if (char / "texture.png").is_file():
-        image = read_image(char / "texture.png")[:, :, :3]
-        mask = read_image(char / "mask.png")[:, :, 0] > 0.5
-        print(f"image: {char / 'texture.png'} {image.shape[1]}x{image.shape[0]}")
-    else:
-        yy, xx = np.mgrid[0:600, 0:500]
-        image = np.stack([(xx // 20 + yy // 20) % 2, xx / 500, yy / 600], -1).astype(np.float32)
-        mask = None
-    h, w = image.shape[:2]
-    s = 2.4 / (0.9 * h)  # mesh height ~2.4 over 90% of the image height
-    p2s = np.array([[s, 0, 0], [0, -s, 0], [-w / 2 * s, (h / 2) * s + 0.35, 1]])
-    if mask is None:
-        mask = np.isfinite(depth_buffer(v, f, p2s, w, h))
 
-    rep, t_check = timed(check_mesh, v, f)
-    print(f"meshcheck (pymeshlab)      {t_check:6.2f} s   {rep.summary()}")
-    atlas, t_atlas = timed(build_atlas, v, f, resolution=r, padding=8, skip_faces=rep.atlas_skip)
-    print(f"xatlas                     {t_atlas:6.2f} s   {atlas.chart_count} charts, "
-          f"{len(atlas.st)} st values")
-    bake, t_bake = timed(bake_texture, v, f, atlas.st, atlas.st_indices, image, mask, p2s, resolution=r)
-    for k, t in bake.timings.items():
-        print(f"  bake {k:<21s} {t:6.2f} s")
-    print(f"bake total                 {t_bake:6.2f} s   covered {bake.covered.mean():.1%} of texels, "
-          f"seen {bake.seen.sum() / bake.covered.sum():.1%} of covered")
+def plate_figures(case):
+    """Background plate: push-pull vs biharmonic on the drawing's mask, and on holes in known paper."""
+    from scipy import ndimage
 
-    with tempfile.TemporaryDirectory() as tmp:
-        _, t_png_def = timed(write_texture, Path(tmp) / "def.png", bake.texture, compression_level=None)
-        _, t_png1 = timed(write_texture, Path(tmp) / "l1.png", bake.texture, compression_level=1)
-        _, t_exr = timed(write_texture, Path(tmp) / "t.exr", bake.texture)
-        _, t_tx = timed(write_texture, Path(tmp) / "t.tx", bake.texture)
-        sizes = {n: (Path(tmp) / n).stat().st_size / 1e6 for n in ("def.png", "l1.png", "t.exr", "t.tx")}
-    print(f"write PNG default level    {t_png_def:6.2f} s   {sizes['def.png']:.1f} MB  (baseline)")
-    print(f"write PNG level 1          {t_png1:6.2f} s   {sizes['l1.png']:.1f} MB")
-    print(f"write EXR half zip         {t_exr:6.2f} s   {sizes['t.exr']:.1f} MB")
-    print(f"write .tx (maketx, mipmap) {t_tx:6.2f} s   {sizes['t.tx']:.1f} MB")
-    total = t_check + t_atlas + t_bake + t_png1
-    print(f"TOTAL meshcheck + atlas + bake + PNG level 1: {total:.2f} s "
-          f"(xatlas {t_atlas / total:.0%}, bake {t_bake / total:.0%}, I/O {t_png1 / total:.0%})")
+    from charanim_usd.fit.plate import make_plate
 
-    # Plate: push-pull vs biharmonic, on the drawing's mask, and on holes cut in known background.
-    print("\nbackground plate")
+    _, _, _, image, mask, _, _ = case
+    h, w = mask.shape
+    print(f"\nbackground plate ({w}x{h}); load {load():.2f}")
+    yy, xx = np.mgrid[0:h, 0:w]
     for method in ("pushpull", "biharmonic"):
-        _, t = timed(make_plate, image, mask, method=method)
-        yy, xx = np.mgrid[0:h, 0:w]
-        # Known background: the character's own mask shifted sideways into the paper where it fits.
+        _, t, c = best_of(1, make_plate, image, mask, method=method)
         errs = []
         for cx, cy, rad in ((40, 40, 25), (w - 45, 45, 30), (45, h - 45, 30), (w - 40, h - 40, 25)):
             hole = (xx - cx) ** 2 + (yy - cy) ** 2 <= rad ** 2
@@ -106,8 +190,7 @@ def main():
             plate = make_plate(image, hole, dilate=0, method=method)
             errs.append(np.abs(plate[hole] - image[hole]).mean())
         err = np.mean(errs) * 255 if errs else float("nan")
-        print(f"  {method:<10s} {t:6.2f} s on the character's mask; MAE {err:5.2f}/255 on {len(errs)} "
-              "discs cut in known background")
+        line(method, t, c, f"MAE {err:5.2f}/255 on {len(errs)} discs cut in known background")
 
 
 if __name__ == "__main__":

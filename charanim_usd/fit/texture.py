@@ -328,18 +328,21 @@ def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     (N, C), the image's float dtype
     """
     h, w = image.shape[:2]
-    flat = image.reshape(h * w, -1)
+    flat = np.ascontiguousarray(image.reshape(h * w, -1))
     x = np.clip(xy[:, 0], 0, w - 1)
     y = np.clip(xy[:, 1], 0, h - 1)
     x0 = np.minimum(x.astype(np.int64), max(w - 2, 0))
     y0 = np.minimum(y.astype(np.int64), max(h - 2, 0))
-    dx = 1 if w > 1 else 0
-    dy = w if h > 1 else 0
     fx = (x - x0).astype(flat.dtype)[:, None]
     fy = (y - y0).astype(flat.dtype)[:, None]
     i = y0 * w + x0
-    top = flat[i] + (flat[i + dx] - flat[i]) * fx
-    bot = flat[i + dy] + (flat[i + dy + dx] - flat[i + dy]) * fx
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    # np.take on rows: a few times faster than fancy indexing flat[i] for (N, C) gathers
+    p00 = np.take(flat, i, axis=0)
+    top = p00 + (np.take(flat, i + dx, axis=0) - p00) * fx
+    p01 = np.take(flat, i + dy, axis=0)
+    bot = p01 + (np.take(flat, i + dy + dx, axis=0) - p01) * fx
     return top + (bot - top) * fy
 
 
@@ -406,12 +409,17 @@ def pad_texture(texture: np.ndarray, covered: np.ndarray, factor: int = 2) -> np
     else:
         tex_p, cov_p = tex, cov
     zeroed = np.where(cov_p[..., None], tex_p, np.float32(0.0))
-    count = cov_p.reshape(hc * f, wc, f).sum(axis=2, dtype=np.float32).reshape(hc, f, wc).sum(axis=1)
-    total = zeroed.reshape(hc * f, wc, f, c).sum(axis=2).reshape(hc, f, wc, c).sum(axis=1)
+    weight = cov_p.astype(np.float32)
+    count = np.zeros((hc, wc), dtype=np.float32)
+    total = np.zeros((hc, wc, c), dtype=np.float32)
+    for dy in range(f):  # strided slices: cheaper than a reduction over interleaved axes
+        for dx in range(f):
+            count += weight[dy::f, dx::f]
+            total += zeroed[dy::f, dx::f]
     have = count > 0
     mean = total / np.maximum(count, 1.0)[..., None]
     ny, nx = ndimage.distance_transform_edt(~have, return_distances=False, return_indices=True)
-    coarse = mean[ny, nx]  # (hc, wc, c)
+    coarse = np.take(mean.reshape(-1, c), (ny * wc + nx).ravel(), axis=0).reshape(hc, wc, c)
     up = np.empty((hc, f, wc, f, c), dtype=np.float32)
     up[...] = coarse[:, None, :, None, :]
     out = up.reshape(hc * f, wc * f, c)[:h, :w]
