@@ -73,15 +73,25 @@ def raster_filled_area(V2, F, res=1500):
 
 
 def brute_outline(V2, F):
-    """Reference outline: exterior ring of the largest piece of the shapely union of ALL triangles."""
+    """Reference outline from the shapely union of ALL triangles (but those with a projected area below
+    1e-12 times their longest edge squared, which silhouette_loop drops too): the largest hole of the
+    unbounded piece of box - union. Unlike the exterior of the largest union polygon, this counts
+    pieces that touch at two points as one, the gap they enclose filled."""
     tri = V2[F]
     a = (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0])
-    parts = shapely.get_parts(shapely.union_all(shapely.polygons(tri[a != 0])))
-    filled = shapely.polygons(shapely.get_exterior_ring(parts))
-    return filled[np.argmax(shapely.area(filled))]
+    sc = np.max(np.abs(tri - np.roll(tri, 1, axis=1)), axis=(1, 2))
+    union = shapely.union_all(shapely.polygons(tri[np.abs(a) > 1e-12 * sc * sc]))
+    if union.geom_type == "Polygon":
+        return shapely.Polygon(union.exterior)
+    lo, hi = V2.min(0), V2.max(0)
+    box = shapely.box(*(lo - 1), *(hi + 1))
+    parts = shapely.get_parts(box.difference(union))
+    outside = parts[np.argmax(shapely.area(parts))]
+    holes = [shapely.Polygon(r) for r in outside.interiors]
+    return max(holes, key=lambda h: h.area)
 
 
-def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0):
+def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0, raster=True):
     """The invariants every silhouette must satisfy, against independent references."""
     V2 = np.asarray(V2, float)[:, :2]
     diag = np.linalg.norm(V2[np.unique(F)].max(0) - V2[np.unique(F)].min(0))
@@ -103,8 +113,9 @@ def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0
     near = V2[shapely.distance(shapely.points(V2), ref.exterior) <= 1e-9 * diag]
     gap, _ = cKDTree(s.points).query(near)
     assert len({tuple(p) for p in near[gap > 2e-9 * diag]}) <= max_dropped
-    raster = raster_filled_area(V2, F)
-    assert abs(s.area - raster) / raster < area_tol
+    if raster:  # all pieces, filled: the outermost pieces' areas add up (pieces touching at points excepted)
+        filled = raster_filled_area(V2, F)
+        assert abs(s.component_areas.sum() - filled) / filled < area_tol
     assert abs(polygon_area(s.points) - s.area) / s.area < loop_area_tol
     assert s.component_areas[0] == s.area and np.all(np.diff(s.component_areas) <= 0)
 
@@ -288,3 +299,25 @@ def test_bundled_template_silhouettes(samples):
         check_silhouette(front[:, cols], F, s)
     s = silhouette_loop(front, F)                        # (n, 3) input as the fit pipeline passes it
     np.testing.assert_array_equal(s.loop, silhouette_loop(front[:, :2], F).loop)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_triangle_soups_on_a_grid(seed):
+    # Integer coordinates (some moved by ~1e-10): collinear overlapping edges, T-junctions, edges crossing
+    # exactly at vertices, twins, pinches, near-degenerate slivers.
+    rng = np.random.default_rng(seed)
+    checked = 0
+    for it in range(60):
+        k = int(rng.integers(2, 14))
+        V = rng.integers(0, 6, size=(3 * k, 2)).astype(float)
+        if it % 2:
+            V += rng.normal(scale=1e-10, size=V.shape) * (rng.random(V.shape) < 0.3)
+        F = np.arange(3 * k).reshape(k, 3)
+        try:
+            s = silhouette_loop(V, F)
+        except SilhouetteError as exc:       # only for soups with no area at all
+            assert "no front-facing silhouette" in str(exc)
+            continue
+        check_silhouette(V, F, s, loop_area_tol=10, max_dropped=len(V), raster=False)
+        checked += 1
+    assert checked > 50
