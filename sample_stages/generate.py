@@ -6,7 +6,9 @@ Writes, next to this script (or into ``--out DIR``):
 - ``template_humanoid.usda``: a UsdSkel-rigged humanoid template (Y-up, centimetres, T-pose, facing +Z),
   one closed manifold genus-0 triangle mesh built as a smooth signed-distance union of round cones and
   ellipsoids, polygonized with ``skimage.measure.marching_cubes`` and remeshed with pymeshlab; a
-  25-joint CMU/cgspeed skeleton; smooth 4-influence skin weights; xatlas UVs.
+  25-joint CMU/cgspeed skeleton; smooth 4-influence skin weights; xatlas UVs; vertex normals. A small
+  text layer (stage metadata, prims, skeleton) that sublayers ``template_humanoid.usdc``, a crate file
+  with the big arrays (points, topology, normals, UVs, skin weights).
 - ``character.png``: an RGBA drawing (big head, wide body, short legs, arms out) whose alpha is its silhouette.
 - ``walk.bvh``: two walk cycles on the same skeleton (cgspeed names, T-pose rest, centimetres).
 
@@ -34,6 +36,11 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 TEMPLATE_NAME = "template_humanoid.usda"
+#: The template's big arrays (points, topology, normals, UVs, skin weights), sublayered by TEMPLATE_NAME.
+TEMPLATE_DATA_NAME = "template_humanoid.usdc"
+#: Arrays longer than this go to the crate file (NVIDIA's UsdAsciiPerformanceChecker flags > 64 in text).
+CRATE_ARRAY_LIMIT = 64
+NORMAL_DECIMALS = 5
 IMAGE_NAME = "character.png"
 BVH_NAME = "walk.bvh"
 
@@ -522,16 +529,43 @@ def bind_and_rest(skeleton):
     return bind, rest
 
 
-def template_layer_text(skeleton, body, indices, weights, uvs, uv_indices):
-    """Author the template stage in memory and return its root layer as usda text.
+def vertex_normals(points, faces):
+    """Area-weighted vertex normals, rounded to ``NORMAL_DECIMALS``.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) float.
+    faces : numpy.ndarray
+        (m, 3) int, counter-clockwise seen from outside (right-handed).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) float32 outward unit normals: the normalized sum of the unnormalized normals
+        ``(b - a) x (c - a)`` of the triangles around each vertex.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    acc = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(acc, f[:, k], face_n)
+    acc /= np.linalg.norm(acc, axis=1, keepdims=True)
+    return np.round(acc, NORMAL_DECIMALS).astype(np.float32)
+
+
+def template_layer(skeleton, body, indices, weights, uvs, uv_indices):
+    """Author the template stage in memory and return its root layer.
 
     Layout: ``/Humanoid`` (SkelRoot, default prim, kind component) with ``Skeleton`` and ``Body``
     (Mesh with SkelBindingAPI, skel:skeleton, joint indices/weights elementSize 4, geomBindTransform
-    identity, faceVarying indexed ``primvars:st``). Y-up, metersPerUnit 0.01.
+    identity, faceVarying indexed ``primvars:st``, vertex ``normals``). Y-up, metersPerUnit 0.01.
     """
     from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
-    stage = Usd.Stage.CreateInMemory()
+    layer = Sdf.Layer.CreateAnonymous("template.usda")  # held here: a stage's root layer is a weak handle
+    stage = Usd.Stage.Open(layer)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
     root = UsdSkel.Root.Define(stage, "/Humanoid")
@@ -555,10 +589,11 @@ def template_layer_text(skeleton, body, indices, weights, uvs, uv_indices):
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
     mesh.CreateDoubleSidedAttr(False)
+    mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(vertex_normals(pts, body.faces)))
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     extent = Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))])
     mesh.CreateExtentAttr(extent)
-    root.CreateExtentAttr(extent)
     st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
     st.Set(Vt.Vec2fArray.FromNumpy(uvs))
     st.SetIndices(Vt.IntArray.FromNumpy(uv_indices.reshape(-1).astype(np.int32)))
@@ -568,7 +603,64 @@ def template_layer_text(skeleton, body, indices, weights, uvs, uv_indices):
     binding.CreateJointIndicesPrimvar(False, indices.shape[1]).Set(Vt.IntArray.FromNumpy(indices.reshape(-1)))
     binding.CreateJointWeightsPrimvar(False, weights.shape[1]).Set(Vt.FloatArray.FromNumpy(weights.reshape(-1)))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
-    return stage.GetRootLayer().ExportToString()
+    # the SkelRoot's extent as UsdSkel computes it: the joints padded by the skinned mesh's rest extent
+    root.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(root, Usd.TimeCode.Default()))
+    return layer
+
+
+def split_layer(layer, crate_name=TEMPLATE_DATA_NAME, limit=CRATE_ARRAY_LIMIT):
+    """Split a layer into a small text layer and a crate layer with its big arrays.
+
+    Every attribute whose value is an array longer than ``limit`` moves, whole (value and metadata such
+    as interpolation), into the crate layer, under ``over`` prims at the same paths; the text layer
+    keeps everything else (stage metadata, prim types, API schemas, relationships, the skeleton) and
+    sublayers the crate layer as ``./crate_name``.
+
+    Returns
+    -------
+    text, crate : pxr.Sdf.Layer
+        Anonymous layers (usda, usdc).
+    """
+    from pxr import Sdf
+
+    text = Sdf.Layer.CreateAnonymous("template.usda")
+    text.TransferContent(layer)
+    crate = Sdf.Layer.CreateAnonymous("template.usdc")
+    big = []
+
+    def visit(path):
+        if not path.IsPrimPath():
+            return
+        spec = text.GetPrimAtPath(path)
+        for attr in spec.attributes:
+            value = attr.default
+            if attr.typeName.isArray and value is not None and len(value) > limit:
+                big.append(attr.path)
+
+    text.Traverse(Sdf.Path.absoluteRootPath, visit)
+    for path in sorted(big):
+        Sdf.CreatePrimInLayer(crate, path.GetPrimPath())
+        if not Sdf.CopySpec(text, path, crate, path):
+            raise RuntimeError(f"could not move {path} into the crate layer")
+        prim = text.GetPrimAtPath(path.GetPrimPath())
+        prim.RemoveProperty(prim.properties[path.name])
+    text.subLayerPaths.append(f"./{crate_name}")
+    return text, crate
+
+
+def layer_bytes(layer, suffix):
+    """The bytes of a layer as a ``suffix`` (``.usda`` / ``.usdc``) file."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"layer{suffix}"
+        if not layer.Export(str(path)):
+            raise RuntimeError(f"USD could not export a {suffix} layer")
+        return path.read_bytes()
+
+
+def template_files(skeleton, body, indices, weights, uvs, uv_indices):
+    """The template's two files: {TEMPLATE_NAME: usda bytes, TEMPLATE_DATA_NAME: usdc bytes}."""
+    text, crate = split_layer(template_layer(skeleton, body, indices, weights, uvs, uv_indices))
+    return {TEMPLATE_NAME: text.ExportToString().encode("utf-8"), TEMPLATE_DATA_NAME: layer_bytes(crate, ".usdc")}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -902,15 +994,18 @@ def build_template():
 
 
 def generate(out_dir=HERE, verbose=False):
-    """Write the three sample files into ``out_dir``; return {file name: seconds spent}."""
+    """Write the sample files into ``out_dir``; return {file name: seconds spent} (the template's two
+    files under TEMPLATE_NAME)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     timings = {}
 
     t = time.perf_counter()
     skeleton, body, indices, weights, uvs, uv_indices = build_template()
-    text = template_layer_text(skeleton, body, indices, weights, uvs, uv_indices)
-    _write_atomic(out_dir / TEMPLATE_NAME, text.encode("utf-8"))
+    files = template_files(skeleton, body, indices, weights, uvs, uv_indices)
+    # the data first: the text layer that sublayers it appears last
+    _write_atomic(out_dir / TEMPLATE_DATA_NAME, files[TEMPLATE_DATA_NAME])
+    _write_atomic(out_dir / TEMPLATE_NAME, files[TEMPLATE_NAME])
     timings[TEMPLATE_NAME] = time.perf_counter() - t
 
     t = time.perf_counter()

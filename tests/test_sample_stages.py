@@ -14,7 +14,8 @@ from conftest import SAMPLES
 TEMPLATE = SAMPLES / "template_humanoid.usda"
 IMAGE = SAMPLES / "character.png"
 BVH = SAMPLES / "walk.bvh"
-FILES = ("template_humanoid.usda", "character.png", "walk.bvh")
+TEMPLATE_DATA = SAMPLES / "template_humanoid.usdc"
+FILES = ("template_humanoid.usda", "template_humanoid.usdc", "character.png", "walk.bvh")
 
 
 def _load_generator():
@@ -129,14 +130,73 @@ def test_mesh_placement_and_pose(mesh_arrays, skeleton_arrays):
     assert hand[0] > 50 and abs(hand[1] - bind[names.index("LeftArm"), 3, 1]) < 1e-9
 
 
+def test_text_layer_is_small_and_sublayers_the_crate_data():
+    """NVIDIA's UsdAsciiPerformanceChecker flags text layers with arrays of more than 64 elements."""
+    from pxr import Sdf
+
+    text = Sdf.Layer.FindOrOpen(str(TEMPLATE))
+    assert text.GetFileFormat().formatId == "usda"
+    assert list(text.subLayerPaths) == ["./template_humanoid.usdc"]
+    assert TEMPLATE_DATA.read_bytes()[:8] == b"PXR-USDC"
+    longest = []
+
+    def visit(path):
+        spec = text.GetAttributeAtPath(path) if path.IsPropertyPath() else None
+        if isinstance(spec, Sdf.AttributeSpec) and spec.typeName.isArray and spec.default is not None:
+            longest.append(len(spec.default))
+
+    text.Traverse(Sdf.Path.absoluteRootPath, visit)
+    assert 0 < max(longest) <= 64  # the skeleton's 25-joint arrays stay readable in the text
+    data = Sdf.Layer.FindOrOpen(str(TEMPLATE_DATA))
+    body = data.GetPrimAtPath("/Humanoid/Body")
+    assert body.specifier == Sdf.SpecifierOver and data.GetPrimAtPath("/Humanoid").specifier == Sdf.SpecifierOver
+    assert sorted(body.attributes.keys()) == sorted([
+        "faceVertexCounts", "faceVertexIndices", "normals", "points", "primvars:skel:jointIndices",
+        "primvars:skel:jointWeights", "primvars:st", "primvars:st:indices"])
+    # nothing is in both layers
+    assert not set(body.attributes.keys()) & set(text.GetPrimAtPath("/Humanoid/Body").attributes.keys())
+
+
+def test_normals_are_outward_area_weighted(mesh_arrays):
+    import pymeshlab
+    from pxr import UsdGeom
+
+    mesh, points, _counts, faces = mesh_arrays
+    assert mesh.GetNormalsInterpolation() == UsdGeom.Tokens.vertex
+    normals = np.array(mesh.GetNormalsAttr().Get(), dtype=np.float64)
+    assert normals.shape == points.shape
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=2e-5)  # rounded to 1e-5
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(points, faces.astype(np.int32)))
+    ms.compute_normal_per_vertex(weightmode="By Area")
+    ref = ms.current_mesh().vertex_normal_matrix()
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    assert np.einsum("ij,ij->i", normals, ref).min() > 1 - 1e-4
+    # outward: the sum of n . (p - centroid) over the closed surface is positive
+    assert np.einsum("ij,ij->i", normals, points - points.mean(axis=0)).mean() > 0
+
+
+def test_extents_are_what_usd_computes(stage):
+    """NVIDIA's ExtentsChecker compares extent with ComputeExtentFromPlugins to 1e-10."""
+    from pxr import Usd, UsdGeom
+
+    for prim in Usd.PrimRange(stage.GetDefaultPrim()):
+        b = UsdGeom.Boundable(prim)
+        if b:
+            computed = UsdGeom.Boundable.ComputeExtentFromPlugins(b, Usd.TimeCode.Default())
+            np.testing.assert_allclose(np.array(b.GetExtentAttr().Get()), np.array(computed), rtol=0, atol=1e-10,
+                                       err_msg=str(prim.GetPath()))
+
+
 def test_extents_authored(stage, mesh_arrays):
     from pxr import UsdGeom
 
     mesh, points, _counts, _faces = mesh_arrays
     extent = np.array(mesh.GetExtentAttr().Get())
     np.testing.assert_allclose(extent, [points.min(axis=0), points.max(axis=0)], atol=1e-4)
+    # the SkelRoot's (UsdSkel's conservative bound: joints padded by the rest extent) contains the mesh
     root_extent = np.array(UsdGeom.Boundable(stage.GetDefaultPrim()).GetExtentAttr().Get())
-    np.testing.assert_allclose(root_extent, extent)
+    assert np.all(root_extent[0] <= extent[0]) and np.all(root_extent[1] >= extent[1])
 
 
 def test_skeleton_hierarchy_and_transforms(skeleton_arrays):
