@@ -121,3 +121,63 @@ def test_meshcheck_bad_input():
         check_mesh(np.zeros((3, 3)), np.array([[0, 1, 3]]), name="body")
     with pytest.raises(TextureError, match="NaN"):
         check_mesh(np.full((3, 3), np.nan), np.array([[0, 1, 2]]))
+
+
+def test_edge_face_counts_hand_case():
+    from charanim_usd.fit.meshcheck import edge_face_counts
+
+    # two triangles on edge (1, 2), a third on it too (a fin), and a degenerate face (3, 3, 4)
+    # listing edge (3, 4) twice: counted once
+    f = np.array([[0, 1, 2], [2, 1, 3], [1, 2, 4], [3, 3, 4]])
+    counts = edge_face_counts(f, 5)
+    # edges: 01 02 12 13 23 14 24 34
+    assert sorted(counts.tolist()) == sorted([1, 1, 3, 1, 1, 1, 1, 1])
+    assert counts.sum() == 10
+
+
+def test_meshcheck_agrees_with_row_unique_edge_count():
+    v, f = sphere(3)
+    rng = np.random.default_rng(5)
+    f2 = np.vstack([f, f[rng.choice(len(f), 7)][:, [1, 0, 2]]])  # 7 doubled faces: edges with 4 faces
+    rep = check_mesh(v, f2)
+    edges = np.sort(f2[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    assert rep.non_manifold_edges == int((count > 2).sum()) > 0
+
+
+@pytest.mark.parametrize("iterations", [0, 1])
+def test_chart_iterations_give_valid_atlases(iterations):
+    v, f = sphere(3)
+    a = build_atlas(v, f, resolution=256, padding=2, max_iterations=iterations)
+    np.testing.assert_array_equal(a.vmapping[a.st_indices], f.ravel())
+    uv = a.corner_st
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    assert 0.3 < area.sum() <= 1.0 and (area > 1e-9).all()
+    # charts do not overlap: rasterised at 256, no texel is covered by two charts' triangles
+    from charanim_usd.fit.texture import rasterize_triangles
+
+    chart_of = np.full(len(f), -1)
+    # faces of one chart share st values (seams split them): connected components over st indices
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    idx = a.st_indices.reshape(-1, 3)
+    rows = np.repeat(np.arange(len(f)), 3)
+    g = coo_matrix((np.ones(rows.size), (rows, len(f) + idx.ravel())), shape=(len(f) + len(a.st),) * 2)
+    _, label = connected_components(g, directed=False)
+    chart_of[:] = label[:len(f)]
+    xy = np.stack([uv[..., 0] * 256 - 0.5, (1 - uv[..., 1]) * 256 - 0.5], -1)
+    t, x, y, bary = rasterize_triangles(xy, 256, 256)
+    interior = bary.min(axis=1) > 1e-3  # not on a shared edge
+    key = y[interior] * 256 + x[interior]
+    charts = chart_of[t[interior]]
+    pairs = np.unique(np.c_[key, charts], axis=0)
+    assert len(np.unique(pairs[:, 0])) == len(pairs)  # one chart per texel
+    assert len(np.unique(label[:len(f)])) == a.chart_count
+
+
+def test_max_iterations_must_be_non_negative():
+    v, f = sphere(1)
+    with pytest.raises(TextureError, match="max_iterations"):
+        build_atlas(v, f, max_iterations=-1)

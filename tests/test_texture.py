@@ -9,8 +9,8 @@ from scipy import ndimage
 
 from charanim_usd.errors import ImageError, TextureError
 from charanim_usd.fit.atlas import build_atlas
-from charanim_usd.fit.texture import (bake_texture, depth_buffer, rasterize_triangles, read_image,
-                                      sample_bilinear, write_texture)
+from charanim_usd.fit.texture import (bake_texture, depth_buffer, pad_texture, rasterize_triangles,
+                                      read_image, sample_bilinear, write_texture)
 
 H = W = 128
 SCALE = 50.0
@@ -100,6 +100,93 @@ def test_rasterize_hand_computed_triangle():
     np.testing.assert_allclose(bary @ np.array([[0, 0], [4, 0], [0, 4]]), np.c_[x, y])
 
 
+def brute_force_raster(tri_xy, width, height):
+    """Every sample of each triangle's bounding box, kept by the barycentric test (tolerance 1e-9)."""
+    out = set()
+    bary = {}
+    for t, (a, b, c) in enumerate(np.asarray(tri_xy, float)):
+        det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+        if abs(det) <= 1e-12:
+            continue
+        xs = range(max(int(np.ceil(min(a[0], b[0], c[0]) - 1e-9)), 0),
+                   min(int(np.floor(max(a[0], b[0], c[0]) + 1e-9)), width - 1) + 1)
+        ys = range(max(int(np.ceil(min(a[1], b[1], c[1]) - 1e-9)), 0),
+                   min(int(np.floor(max(a[1], b[1], c[1]) + 1e-9)), height - 1) + 1)
+        for y in ys:
+            for x in xs:
+                l1 = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det
+                l2 = ((b[0] - a[0]) * (y - a[1]) - (x - a[0]) * (b[1] - a[1])) / det
+                if min(l1, l2, 1 - l1 - l2) >= -1e-9:
+                    out.add((t, x, y))
+                    bary[(t, x, y)] = (1 - l1 - l2, l1, l2)
+    return out, bary
+
+
+def test_rasterize_matches_brute_force():
+    rng = np.random.default_rng(3)
+    tri = rng.random((400, 3, 2)) * 30 - 3  # some reach outside the 24 x 20 grid
+    tri[:60] = np.round(tri[:60])  # corners on sample centres: samples exactly on edges
+    tri[60:80, 2] = tri[60:80, 1]  # degenerate
+    tri[80:120, 1, 1] = tri[80:120, 0, 1]
+    tri[80:120, :2, 1] = np.round(tri[80:120, :2, 1])  # an edge along a sample row
+    tri[120:160, 1, 0] = tri[120:160, 0, 0]
+    tri[120:160, :2, 0] = np.round(tri[120:160, :2, 0])  # an edge along a sample column
+    tri[160:170] *= 1e-3  # tiny
+    t, x, y, b = rasterize_triangles(tri, 24, 20)
+    want, bary = brute_force_raster(tri, 24, 20)
+    got = list(zip(t.tolist(), x.tolist(), y.tolist()))
+    assert len(got) == len(set(got))  # each (triangle, sample) once
+    assert set(got) == want and len(want) > 1000
+    np.testing.assert_allclose(b, [bary[k] for k in got], atol=1e-12)
+    # triangle, then row, then column order
+    assert np.all(np.diff(t * 10 ** 6 + y * 1000 + x) > 0)
+
+
+def test_bake_covers_every_rasterized_texel(baked_sphere):
+    v, f, atlas, img, mask, bake = baked_sphere
+    uv = atlas.corner_st
+    tex_xy = np.stack([uv[..., 0] * 512 - 0.5, (1 - uv[..., 1]) * 512 - 0.5], -1)
+    _, tx, ty, _ = rasterize_triangles(tex_xy, 512, 512)
+    ref = np.zeros((512, 512), bool)
+    ref[ty, tx] = True
+    assert bake.covered[ref].all()  # no hole
+    # and nothing more than rounding at edges
+    assert (bake.covered & ~ref).sum() <= 1e-4 * ref.sum()
+
+
+def test_pad_texture_hand_cases():
+    tex = np.zeros((16, 16, 3), np.float32)
+    cov = np.zeros((16, 16), bool)
+    cov[2:5, 1:4] = True
+    tex[2:5, 1:4] = [1, 0, 0]
+    cov[10:14, 11:15] = True
+    tex[10:14, 11:15] = [0, 0, 1]
+    tex[~cov] = [1, 0, 1]  # what was there (a background) must not survive
+    for factor in (1, 2, 4):
+        out = pad_texture(tex, cov, factor=factor)
+        np.testing.assert_array_equal(out[cov], tex[cov])
+        # every gutter texel is one of the two chart colours: nearest-chart edge extension
+        red = np.all(out == [1, 0, 0], axis=2)
+        blue = np.all(out == [0, 0, 1], axis=2)
+        assert (red | blue).all()
+        yy, xx = np.mgrid[0:16, 0:16]
+        d_red = np.hypot(np.clip(yy - 4, 0, None) + np.clip(2 - yy, 0, None),
+                         np.clip(xx - 3, 0, None) + np.clip(1 - xx, 0, None))
+        d_blue = np.hypot(np.clip(yy - 13, 0, None) + np.clip(10 - yy, 0, None),
+                          np.clip(xx - 14, 0, None) + np.clip(11 - xx, 0, None))
+        margin = 2 * factor  # a coarse cell decides for its f x f texels
+        assert red[d_red + margin < d_blue].all() and blue[d_blue + margin < d_red].all()
+    # factor 1 is the exact nearest covered texel; the first ring of a coarse cell is its own chart
+    exact = pad_texture(tex, cov, factor=1)
+    coarse = pad_texture(tex, cov, factor=2)
+    ring = ndimage.binary_dilation(cov) & ~cov
+    np.testing.assert_array_equal(coarse[ring], exact[ring])
+    # odd sizes are padded internally
+    out = pad_texture(tex[:15, :13], cov[:15, :13], factor=4)
+    assert out.shape == (15, 13, 3)
+    np.testing.assert_array_equal(out[cov[:15, :13]], tex[:15, :13][cov[:15, :13]])
+
+
 def test_front_fidelity(baked_sphere):
     v, f, atlas, img, mask, bake = baked_sphere
     inner = ndimage.binary_erosion(mask, iterations=2)
@@ -126,6 +213,11 @@ def test_no_holes_and_no_background(baked_sphere):
     bake2 = bake_texture(v, f, atlas.st, atlas.st_indices, img2, mask, P, resolution=512)
     dist = np.abs(bake2.texture - np.array([1.0, 0.0, 1.0])).max(axis=2)
     assert dist.min() > 0.1
+    # nor in any mip level (2 x 2 box filter down to 1 x 1): the gutter holds chart colours only
+    level = bake2.texture
+    while level.shape[0] > 1:
+        level = 0.25 * (level[0::2, 0::2] + level[1::2, 0::2] + level[0::2, 1::2] + level[1::2, 1::2])
+        assert np.abs(level - np.array([1.0, 0.0, 1.0])).max(axis=2).min() > 0.1, level.shape
     # Inside the mask the magenta does not matter: both bakes agree on seen texels 2 px in.
     np.testing.assert_allclose(bake2.texture[bake.seen].mean(0), bake.texture[bake.seen].mean(0),
                                atol=0.02)
@@ -244,3 +336,9 @@ def test_sample_bilinear_hand_computed():
     img = np.array([[[0.0], [1.0]], [[2.0], [3.0]]])
     np.testing.assert_allclose(sample_bilinear(img, np.array([[0.5, 0.5], [0.0, 1.0], [5, -1]]))[:, 0],
                                [1.5, 2.0, 1.0])
+    # one column, one row: clamped, interpolated along the other axis only
+    col = np.array([[[0.0]], [[4.0]], [[8.0]]])
+    np.testing.assert_allclose(sample_bilinear(col, np.array([[0.7, 1.25], [-3, 9]]))[:, 0], [5.0, 8.0])
+    row = np.array([[[0.0, 10.0], [4.0, 20.0]]])
+    np.testing.assert_allclose(sample_bilinear(row, np.array([[0.25, 0.0], [2.0, 0.5]])),
+                               [[1.0, 12.5], [4.0, 20.0]])
