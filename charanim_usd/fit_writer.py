@@ -221,6 +221,9 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
         Vt.FloatArray.FromNumpy(np.asarray(result.thickness_ratios, dtype=np.float32))
     )
     del points
+    # the refitted joints and the fitted meshes and curves move the Skeleton's and the SkelRoot's bounds
+    _author_extent(UsdGeom.Boundable(skel))
+    _author_extent(UsdGeom.Boundable(root))
 
     layer = stage.GetRootLayer()
     if flatten:

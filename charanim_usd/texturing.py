@@ -388,6 +388,7 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     """A one-quad Mesh with st under ``parent``, its corners at ``corners_front`` (4, 3) front view."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+    from charanim_usd.fit_writer import vertex_normals
     from charanim_usd.material import author_material, author_st
     from charanim_usd.template import transform_points
 
@@ -408,6 +409,10 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     card.CreateFaceVertexIndicesAttr().Set(Vt.IntArray(order))
     card.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
     card.CreateDoubleSidedAttr().Set(True)
+    # a polygonal mesh (no subdivision) needs authored normals (NVIDIA's NormalsExistChecker)
+    quad = np.array([[order[0], order[1], order[2]], [order[0], order[2], order[3]]])
+    card.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(vertex_normals(local, quad)))
+    card.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     card.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([local.min(0), local.max(0)], dtype=np.float32)))
     # corners: image top-left, top-right, bottom-right, bottom-left -> st (0,1), (1,1), (1,0), (0,0)
     st = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float64)
