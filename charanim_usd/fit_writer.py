@@ -1,8 +1,11 @@
 """Write a fit as USD: the fitted SkelRoot plus the contour, silhouette and correspondence prims.
 
 The output is non-destructive by default: its root layer sublayers the template (by a path relative to
-the output) and holds only the fit's opinions (mesh points and extents, skeleton bind and rest
-transforms, the ``Charanim*`` prims, ``CharanimFitAPI`` with the fit's figures). ``flatten=True``
+the output) and holds only the fit's opinions (mesh points, normals and extents, skeleton bind and rest
+transforms, the Skeleton's and SkelRoot's extents, the ``Charanim*`` prims, ``CharanimFitAPI`` with the
+fit's figures). Every extent is what ``UsdGeom.Boundable.ComputeExtentFromPlugins`` computes (what
+NVIDIA's asset validator checks); a polygonal mesh gets fresh area-weighted vertex normals of its
+fitted points (:func:`vertex_normals`), which UsdSkel skins with the points. ``flatten=True``
 writes one self-contained layer instead. The template is never modified.
 """
 
