@@ -18,7 +18,7 @@ and writes, into ``OUTDIR/<c>/``::
                                      SkelAnimation of ``motions/<m>.usda``; the first motion is selected
 
 Every task has a key: a SHA-256 of its kind, the charanim version, its options, the contents of its
-input files, the relative paths from its output to them (a layer stores those), and its dependencies'
+input files (for the template, also of the layers and assets it composes), the relative paths from its output to them (a layer stores those), and its dependencies'
 keys. After a task's outputs are in place (each written atomically by the step functions), a stamp
 ``.<output>.charanim-task.json`` is written atomically beside the first output, recording the key and
 the SHA-256 of every output. A task whose stamp holds its key and whose outputs still hash as recorded is
@@ -314,6 +314,7 @@ def build_graph(jobs, out_dir) -> Graph:
     out_dir = Path(out_dir).resolve()
     graph = Graph(out_dir=out_dir)
     hashes: dict = {}
+    deps_cache: dict = {}
     seen = set()
     for job in jobs:
         c = job.name
@@ -334,7 +335,9 @@ def build_graph(jobs, out_dir) -> Graph:
         fit_in = {"template": job.template, "image": job.image, "mask": job.mask, "annotations": job.annotations,
                   "correspondences": job.correspondences}
         fit = Task(f"fit:{c}", "fit", c, None, [], {**fit_in, **fit_opts}, [str(fit_out)])
-        fit.key = task_key("fit", fit_opts, fit_in, str(fit_out), hashes=hashes)
+        # the layers and assets the template itself brings in (sublayers, references, textures)
+        extra = {f"template_dep{i}": p for i, p in enumerate(_template_dependencies(job.template, deps_cache))}
+        fit.key = task_key("fit", fit_opts, {**fit_in, **extra}, str(fit_out), hashes=hashes)
 
         tex_out = cdir / "material.usda"
         tex_opts = {k: opts[k] for k in TEXTURE_OPTIONS}
@@ -380,6 +383,25 @@ def build_graph(jobs, out_dir) -> Graph:
                            deps=[graph.tasks[n].key for n in anim_names])
         graph.tasks[asm.name] = asm
     return graph
+
+
+def _template_dependencies(template: str, cache: dict) -> list:
+    """Files other than ``template`` that its stage composes (sublayers, references, payloads, assets),
+    sorted; a ``.usdz`` is one file. Unresolvable ones are left to the fit to report."""
+    if template not in cache:
+        files = set()
+        if not template.lower().endswith(".usdz"):
+            from pxr import UsdUtils
+
+            try:
+                layers, assets, _ = UsdUtils.ComputeAllDependencies(template)
+            except Exception:  # pxr raises Tf errors on unreadable layers: the fit task will say why
+                layers, assets = [], []
+            for item in [*(lay.realPath for lay in layers), *assets]:
+                if item and Path(item).is_file() and Path(item).resolve() != Path(template).resolve():
+                    files.add(str(Path(item).resolve()))
+        cache[template] = sorted(files)
+    return cache[template]
 
 
 # ------------------------------------------------------------------------------------------ the steps

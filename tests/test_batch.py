@@ -51,8 +51,9 @@ def work(tmp_path_factory, samples):
     root = tmp_path_factory.mktemp("batch")
     inp = root / "in"
     inp.mkdir()
-    for name in ("template_humanoid.usda", "character.png", "walk.bvh"):
-        shutil.copy(samples / name, inp / name)
+    for name in ("template_humanoid.usda", "template_humanoid.usdc", "character.png", "walk.bvh"):
+        if (samples / name).is_file():
+            shutil.copy(samples / name, inp / name)
     (inp / "broken.png").write_bytes((samples / "character.png").read_bytes()[:300])
     lines = (samples / "walk.bvh").read_text().splitlines()
     lines[5] = lines[5].replace("JOINT", "JIONT")
@@ -147,6 +148,16 @@ def test_keys_follow_inputs_and_options(work):
     levels = g1.levels()
     assert [levels[n] for n in ("fit:a", "texture:a", "animate:a/walk", "verify:a/walk", "assemble:a")] == [0, 1, 2, 3, 3]
     assert g1.tasks["assemble:a"].deps == ["animate:a/walk", "animate:a/stride", "animate:a/broken"]
+    # a layer the template sublayers is part of the fit's key
+    sub = work / "in" / "template_humanoid.usdc"
+    if sub.is_file():
+        keep = sub.read_bytes()
+        try:
+            sub.write_bytes(keep + b"\0")
+            g3 = build_graph(read_manifest(work / "in" / "batch.yaml"), work / "keys")
+        finally:
+            sub.write_bytes(keep)
+        assert g3.tasks["fit:a"].key != g1.tasks["fit:a"].key
     # the key is the file's content, not its name or time
     tpl = work / "in" / "template_humanoid.usda"
     k1 = task_key("fit", {}, {"template": str(tpl)}, str(work / "keys" / "a" / "fit.usda"))
