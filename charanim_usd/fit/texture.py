@@ -6,9 +6,10 @@ see takes the colour of the image at the same x-y (the "mirrored front").
 
 Every texel whose centre a triangle covers in UV space gets the colour of its surface point:
 
-1. the atlas is rasterised in UV space (vectorised barycentric test over each triangle's texel
-   bounding box, in chunks) giving, per covered texel, its triangle and barycentric coordinates and
-   so its 3D point in front view space;
+1. the atlas is rasterised in UV space by vectorised scanline spans (per triangle and texel row,
+   the column span its three edges leave; no per-triangle Python loop), and each covered texel's
+   pixel position and depth in the front view are evaluated from one affine map of the texel
+   position per triangle (the barycentric interpolation of its corners);
 2. a depth buffer of the mesh seen from the front (orthographic, camera at +z looking down -z) is
    rasterised in the image's pixel grid through the pixel-to-stage similarity;
 3. a texel is *seen* when its triangle is front-facing (normal z > 0) and its depth is within a
@@ -18,8 +19,10 @@ Every texel whose centre a triangle covers in UV space gets the colour of its su
    the silhouette blends in the background. Seen texels take the colour at their pixel; unseen ones,
    by default (``back="mirror"``), the colour at the same x-y, which is inside the silhouette or
    filled from its nearest inside colour;
-5. every texel no triangle covers takes the colour of its nearest covered texel (edge extension over
-   the whole gutter), so mip-mapping and filtering never bleed a background colour into a chart.
+5. every texel no triangle covers takes an edge-extended colour of the covered texels
+   (:func:`pad_texture`: the mean of the covered texels of its 2 x 2 cell, else of the nearest
+   cell with any, over the whole gutter), so mip-mapping and filtering never bleed a background
+   colour into a chart.
 
 Conventions
 -----------
@@ -205,9 +208,12 @@ def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: i
         chunks = progress(chunks, desc=desc, unit="chunk")
     for s, e in chunks:
         rows, x = _expand(row_x0, row_n, s, e)
-        out_v.append(slope[rows] * x[:, None].astype(np.float64) + base[rows])
-        out_t.append(row_tri[rows])
-        out_k.append(row_key[rows] + x)
+        val = np.take(slope, rows, axis=0)
+        val *= x[:, None]
+        val += np.take(base, rows, axis=0)
+        out_v.append(val)
+        out_t.append(np.take(row_tri, rows))
+        out_k.append(np.take(row_key, rows) + x)
     if not out_t:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, q))
     if len(out_t) == 1:
@@ -458,6 +464,8 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     depth_epsilon : float, optional
         Base depth tolerance in front-view units; default half a pixel's size. A slope term (one
         pixel times the triangle's depth gradient) is added per texel.
+    pad_factor : int
+        Cell size of the gutter fill (:func:`pad_texture`); 1 is the exact nearest covered texel.
 
     Returns
     -------
