@@ -326,6 +326,12 @@ def test_bad_inputs(tmp_path):
         bake_texture(v, f, st, sti[:-1], img, mask, P, resolution=16)
     with pytest.raises(TextureError, match="back"):
         bake_texture(v, f, st, sti, img, mask, P, resolution=16, back="grey")
+    with pytest.raises(TextureError, match="pad_factor"):
+        bake_texture(v, f, st, sti, img, mask, P, resolution=16, pad_factor=0)
+    with pytest.raises(TextureError, match="at least one texel"):
+        pad_texture(np.zeros((4, 4, 3)), np.zeros((4, 4), bool))
+    with pytest.raises(TextureError, match="at least one texel"):
+        pad_texture(np.zeros((4, 4, 3)), np.ones((4, 5), bool))
     with pytest.raises(TextureError, match=r"\.png, \.exr or \.tx"):
         write_texture(tmp_path / "t.jpg", np.zeros((4, 4, 3)))
     with pytest.raises(ImageError, match="cannot read"):

@@ -387,22 +387,32 @@ def pad_texture(texture: np.ndarray, covered: np.ndarray, factor: int = 2) -> np
         transform at full resolution). ``f > 1``: the same on a grid ``f`` times coarser, whose
         cells hold the mean colour of their covered texels (one push-pull level): an uncovered texel
         takes the mean of the covered texels of its own cell, else that of the nearest cell with
-        any, so the first ring around a chart is the chart's own adjacent colour and the rest of
-        the gutter is the nearest chart's colour to within ``f`` texels. About ``f**2`` times
-        cheaper than ``factor=1``.
+        any. So a texel next to a chart gets the mean of that chart's texels in its cell (within
+        ``f`` texels of it), and the rest of the gutter the nearest chart's colour to within ``f``
+        texels. The distance transform runs on ``f**2`` times fewer cells.
 
     Returns
     -------
     (R, S, C) float32
-        Equal to ``texture`` on covered texels. Only covered texels' colours are ever copied, so no
-        colour that no chart holds (a background) appears in the gutter.
+        Equal to ``texture`` on covered texels. The gutter holds covered texels' colours or means
+        of them, so no colour that no chart holds (a background) appears there.
+
+    Raises
+    ------
+    TextureError
+        Mismatched shapes, no covered texel, a factor below 1.
     """
     tex = np.asarray(texture, dtype=np.float32)
     cov = np.asarray(covered, dtype=bool)
     if tex.ndim == 2:
         tex = tex[:, :, None]
     h, w, c = tex.shape
-    if factor <= 1:
+    if cov.shape != (h, w) or not cov.any():
+        raise TextureError(f"pad: covered must be a ({h}, {w}) mask with at least one texel, "
+                           f"got shape {cov.shape}")
+    if int(factor) < 1:
+        raise TextureError(f"pad: factor must be >= 1, got {factor}")
+    if factor == 1:
         ny, nx = ndimage.distance_transform_edt(~cov, return_distances=False, return_indices=True)
         return tex[ny, nx]
     f = int(factor)
@@ -474,7 +484,7 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     Raises
     ------
     TextureError
-        Malformed arrays, a singular ``pixel_to_stage``, an unknown ``back``.
+        Malformed arrays, a singular ``pixel_to_stage``, an unknown ``back``, ``pad_factor < 1``.
     ImageError
         An image/mask size mismatch or an empty mask.
     """
@@ -498,6 +508,8 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
         raise TextureError(f"bake: back must be 'mirror' or 'nearest', got {back!r}")
     if resolution < 2:
         raise TextureError(f"bake: resolution must be >= 2, got {resolution}")
+    if int(pad_factor) < 1:
+        raise TextureError(f"bake: pad_factor must be >= 1, got {pad_factor}")
     image = np.asarray(image)
     if image.ndim == 2:
         image = image[:, :, None]
