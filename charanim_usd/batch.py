@@ -9,11 +9,11 @@ The graph has the pipeline's real dependency structure. Per character ``c`` and 
 
 and writes, into ``OUTDIR/<c>/``::
 
-    fit.usda                         fit_character        (sublayers the template)
-    material.usda, material_texture.png, material_backdrop.png     texture_character (sublayers fit.usda)
-    motions/<m>.usda                 animate_stage, one motion (sublayers ../material.usda): a complete stage
+    fit.usdc                         fit_character        (sublayers the template)
+    material.usdc, material_texture.png, material_backdrop.png     texture_character (sublayers fit.usdc)
+    motions/<m>.usdc                 animate_stage, one motion (sublayers ../material.usdc): a complete stage
     motions/<m>.verify.json          verify_stage of that stage (our LBS against UsdSkel)
-    character.usda                   the root stage: sublayers material.usda and holds a ``motion`` variant
+    character.usda                   the root stage: sublayers material.usdc and holds a ``motion`` variant
                                      set on the SkelRoot, one variant per motion, each referencing the
                                      SkelAnimation of ``motions/<m>.usda``; the first motion is selected
 
@@ -50,6 +50,7 @@ from pathlib import Path
 
 from charanim_usd.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, ManifestError
+from charanim_usd.run import LAYERS
 
 __all__ = ["Task", "Graph", "Summary", "build_graph", "run_batch", "run_task", "task_key", "stamp_path",
            "SUMMARY_NAME", "STAMP_SUFFIX"]
@@ -329,7 +330,7 @@ def build_graph(jobs, out_dir) -> Graph:
                 raise ManifestError(f"character {c!r}: {role} {str(p)!r} does not exist")
         opts = {**OPTION_DEFAULTS, **job.options}
         cdir = out_dir / c
-        fit_out = cdir / "fit.usda"
+        fit_out = cdir / LAYERS["fit"]
         fit_opts = {k: opts[k] for k in FIT_OPTIONS}
         fit_opts["skel_root"] = job.skel_root
         fit_in = {"template": job.template, "image": job.image, "mask": job.mask, "annotations": job.annotations,
@@ -339,7 +340,7 @@ def build_graph(jobs, out_dir) -> Graph:
         extra = {f"template_dep{i}": p for i, p in enumerate(_template_dependencies(job.template, deps_cache))}
         fit.key = task_key("fit", fit_opts, {**fit_in, **extra}, str(fit_out), hashes=hashes)
 
-        tex_out = cdir / "material.usda"
+        tex_out = cdir / LAYERS["material"]
         tex_opts = {k: opts[k] for k in TEXTURE_OPTIONS}
         tex_opts["skel_root"] = job.skel_root
         ext = {"png": ".png", "exr": ".exr", "tx": ".tx"}[tex_opts["texture_format"]]
@@ -362,7 +363,7 @@ def build_graph(jobs, out_dir) -> Graph:
             if not Path(mj.path).is_file():
                 raise ManifestError(f"character {c!r}: motion {m!r}: {mj.path!r} does not exist")
             mopts = {**OPTION_DEFAULTS, **mj.options}
-            a_out = cdir / "motions" / f"{m}.usda"
+            a_out = cdir / "motions" / f"{m}.usdc"
             a_opts = {k: mopts[k] for k in ANIMATION_OPTIONS if k != "map_file"}
             a_opts["skel_root"] = job.skel_root
             a_in = {"bvh": mj.path, "map_file": mopts["map_file"]}

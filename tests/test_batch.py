@@ -99,11 +99,11 @@ def test_serial_run_outputs_and_failures(serial):
     assert doc["counts"] == {"done": 14, "skipped": 0, "failed": 7, "total": 21}
     assert {f["task"] for f in doc["failed"]} == {t["task"] for t in summary.failed}
     for c in GOOD:
-        for f in ("fit.usda", "material.usda", "material_texture.png", "character.usda"):
+        for f in ("fit.usdc", "material.usdc", "material_texture.png", "character.usda"):
             assert (out / c / f).is_file()
-    assert not (out / "bad").exists() or not any((out / "bad").rglob("*.usda"))
+    assert not (out / "bad").exists() or not any((out / "bad").rglob("*.usd*"))
     verify = json.loads((out / "a" / "motions" / "walk.verify.json").read_text())
-    assert verify["ok"] and verify["path"] == "walk.usda" and verify["frames"][0] == 0.0 and verify["frames"][-1] == 5.0
+    assert verify["ok"] and verify["path"] == "walk.usdc" and verify["frames"][0] == 0.0 and verify["frames"][-1] == 5.0
     assert len(verify["frames"]) == 3
 
 
@@ -120,7 +120,7 @@ def test_root_stage_variants_compose_each_motion_layer(serial):
     assert root.GetEndTimeCode() == 5.0  # both ranges keep 6 resp. 5 frames at 30 fps
     for name in ("walk", "stride"):
         vset.SetVariantSelection(name)
-        motion = Usd.Stage.Open(str(out / "a" / "motions" / f"{name}.usda"))
+        motion = Usd.Stage.Open(str(out / "a" / "motions" / f"{name}.usdc"))
         got, want = [], []
         for stage, acc in ((root, got), (motion, want)):
             cache = UsdSkel.Cache()
