@@ -81,8 +81,13 @@ def spheres_case():
     f = ms.current_mesh().face_matrix().astype(np.int64)
     verts = np.vstack([v * [0.8, 1.0, 0.5], v * 0.45 + [0.0, 1.3, 0.1]])
     faces = np.vstack([f, f + len(v)])
+    from scipy import ndimage
+
     yy, xx = np.mgrid[0:1024, 0:768]
+    # a checker and ramps, anti-aliased like a drawing (a hard-edged checker cannot be resampled
+    # to within 2/255 by any texture)
     image = np.stack([(xx // 20 + yy // 20) % 2, xx / 768, yy / 1024], -1).astype(np.float32)
+    image = ndimage.gaussian_filter(image, (1.0, 1.0, 0)).astype(np.float32)
     h, w = image.shape[:2]
     s = 2.4 / (0.9 * h)
     p2s = np.array([[s, 0, 0], [0, -s, 0], [-w / 2 * s, (h / 2) * s + 0.35, 1]])
@@ -97,8 +102,8 @@ def fidelity(v, f, atlas, texture, image, mask, stored_p2s):
     from charanim_usd.texturing import front_fidelity
 
     written = np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0
-    mae, _ = front_fidelity(v, f, atlas.corner_st, written, image, mask, stored_p2s)
-    return mae * 255
+    mae, count = front_fidelity(v, f, atlas.corner_st, written, image, mask, stored_p2s)
+    return np.round(mae * 255, 3), count
 
 
 def run_case(case, r, n):
@@ -128,12 +133,13 @@ def run_case(case, r, n):
          f"covered {bake.covered.mean():.1%}, seen {bake.seen.sum() / bake.covered.sum():.1%}")
     for it in (1, 0):
         a = atl[it][0]
-        tex = bakes[2][0].texture if it == 0 else bake_texture(
-            v, f, a.st, a.st_indices, image, mask, p2s, resolution=r).texture
-        print(f"  front MAE x255, max_iterations={it}, pad_factor=2: "
-              f"{np.round(fidelity(v, f, a, tex, image, mask, stored), 3)}")
-    print(f"  front MAE x255, max_iterations=0, pad_factor=1: "
-          f"{np.round(fidelity(v, f, atlas, bakes[1][0].texture, image, mask, stored), 3)}")
+        b = bakes[2][0] if it == 0 else bake_texture(v, f, a.st, a.st_indices, image, mask, p2s,
+                                                     resolution=r)
+        mae, count = fidelity(v, f, a, b.texture, image, mask, stored)
+        print(f"  front MAE x255, max_iterations={it}, pad_factor=2: {mae} "
+              f"({b.seen.sum() / count:.2f} seen texels per measured pixel)")
+    mae, _ = fidelity(v, f, atlas, bakes[1][0].texture, image, mask, stored)
+    print(f"  front MAE x255, max_iterations=0, pad_factor=1: {mae}")
 
     with tempfile.TemporaryDirectory() as tmp:
         _, t_def, c_def = best_of(1, write_texture, Path(tmp) / "def.png", bake.texture,
@@ -159,6 +165,9 @@ def main():
     ap.add_argument("--resolution", type=int, default=2048)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-plate", action="store_true", help="skip the background plate figures")
+    ap.add_argument("--realdata", default=os.environ.get("CHARANIM_REALDATA",
+                                                         str(ROOT.parent / "shared" / "realdata")),
+                    help="for the plate figures: images/char1 (drawing on paper, with its mask)")
     args = ap.parse_args()
     print(f"load average at start: {load():.2f} (2 cores shared: compare ratios within a run)")
     t = time.perf_counter()
@@ -167,18 +176,25 @@ def main():
     run_case(case, args.resolution, args.repeat)
     run_case(spheres_case(), args.resolution, args.repeat)
     if not args.no_plate:
-        plate_figures(case)
+        plate_figures(case, Path(args.realdata) / "images" / "char1")
 
 
-def plate_figures(case):
+def plate_figures(case, char):
     """Background plate: push-pull vs biharmonic on the drawing's mask, and on holes in known paper."""
     from scipy import ndimage
 
     from charanim_usd.fit.plate import make_plate
+    from charanim_usd.fit.texture import read_image
 
-    _, _, _, image, mask, _, _ = case
+    if (char / "texture.png").is_file() and (char / "mask.png").is_file():
+        image = read_image(char / "texture.png")[:, :, :3]
+        mask = read_image(char / "mask.png")[:, :, 0] > 0.5
+        src = char / "texture.png"
+    else:  # the bundled drawing is alpha-cut: its "paper" is transparent black
+        _, _, _, image, mask, _, _ = case
+        src = "bundled character.png"
     h, w = mask.shape
-    print(f"\nbackground plate ({w}x{h}); load {load():.2f}")
+    print(f"\nbackground plate, {src} ({w}x{h}); load {load():.2f}")
     yy, xx = np.mgrid[0:h, 0:w]
     for method in ("pushpull", "biharmonic"):
         _, t, c = best_of(1, make_plate, image, mask, method=method)
