@@ -132,8 +132,8 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     max_iterations : int
         ``ChartOptions.max_iterations``: rounds of re-seeding and re-growing the charts after the
         first growth (xatlas's default is 1). 0 keeps the first charts: on the fitted bundled template
-        (32k triangles) xatlas takes half the time for ~30% more charts, the same atlas utilization and
-        the same front fidelity (``bench/bench_texture.py`` prints both).
+        (32k triangles) xatlas takes 40-50% less time for 20-30% more charts, the same utilization and
+        a front fidelity within 0.03/255 (``bench/bench_texture.py`` prints both).
 
     Returns
     -------
