@@ -164,7 +164,8 @@ def _expand(row_x0, row_n, s, e):
     return rows, x
 
 
-def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: int, desc: str = ""):
+def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: int, desc: str = "",
+                   dtype=np.float64):
     """Rasterise 2D triangles and interpolate per-corner values linearly at each covered sample.
 
     Parameters
@@ -176,13 +177,18 @@ def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: i
     width, height : int
     desc : str
         Progress bar label for a long raster (none when empty).
+    dtype : numpy float type
+        Of the interpolated values. The per-triangle maps are built in float64 and the row's value at
+        column 0 is cast once, so float32 (what the bake uses: pixel positions and depths in front
+        view units) errs by ~1e-7 of the value plus the span, far below a pixel or the depth test's
+        half-pixel tolerance, and halves the memory traffic.
 
     Returns
     -------
     tri : (N,) int64
     key : (N,) int64
         ``y * width + x`` of each covered sample.
-    vals : (N, q) float64
+    vals : (N, q) ``dtype``
         The interpolated values.
 
     Notes
@@ -199,8 +205,9 @@ def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: i
     # value(x, y) = sum_i l_i(x, y) V_i = gx x + gy y + g0 per triangle
     g = np.einsum("mic,miq->mcq", k, values)  # (m, 3 [x, y, 1], q)
     gr = g[row_tri]
-    slope = np.ascontiguousarray(gr[:, 0])  # (R, q)
-    base = gr[:, 1] * row_y[:, None].astype(np.float64) + gr[:, 2]
+    slope = np.ascontiguousarray(gr[:, 0], dtype=dtype)  # (R, q)
+    # the row's value at column 0, in float64 before the cast: per sample only slope * x is added
+    base = (gr[:, 1] * row_y[:, None].astype(np.float64) + gr[:, 2]).astype(dtype)
     row_key = row_y * width
     out_t, out_k, out_v = [], [], []
     chunks = _span_chunks(row_n)
@@ -209,7 +216,7 @@ def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: i
     for s, e in chunks:
         rows, x = _expand(row_x0, row_n, s, e)
         val = np.take(slope, rows, axis=0)
-        val *= x[:, None]
+        val *= x[:, None].astype(dtype)
         val += np.take(base, rows, axis=0)
         out_v.append(val)
         out_t.append(np.take(row_tri, rows))
@@ -530,7 +537,7 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     # of the texel position per triangle (the barycentric interpolation of the corners' values).
     corner_vals = np.concatenate([to_pixels(corners[..., :2].reshape(-1, 2), p2s).reshape(-1, 3, 2),
                                   corners[..., 2:]], axis=2)
-    tri, key, vals = _raster_affine(tex_xy, corner_vals, r, r, desc="baking")
+    tri, key, vals = _raster_affine(tex_xy, corner_vals, r, r, desc="baking", dtype=np.float32)
     timings["raster"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
