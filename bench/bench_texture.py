@@ -146,10 +146,12 @@ def run_case(case, r, n):
                                   compression_level=None)
         _, t_png, c_png = best_of(n, write_texture, Path(tmp) / "l1.png", bake.texture)
         _, t_exr, c_exr = best_of(1, write_texture, Path(tmp) / "t.exr", bake.texture)
+        _, t_tx, c_tx = best_of(1, write_texture, Path(tmp) / "t.tx", bake.texture)
         sizes = {p.name: p.stat().st_size / 1e6 for p in Path(tmp).iterdir()}
     line("write PNG default level (baseline)", t_def, c_def, f"{sizes['def.png']:.1f} MB")
     line("write PNG level 1", t_png, c_png, f"{sizes['l1.png']:.1f} MB")
     line("write EXR half zip", t_exr, c_exr, f"{sizes['t.exr']:.1f} MB")
+    line("write .tx (maketx, mip-mapped)", t_tx, c_tx, f"{sizes['t.tx']:.1f} MB")
     total = t_check + t_atlas + t_bake + t_png
     ctotal = c_check + c_atlas + c_bake + c_png
     base = t_check + atl[1][1] + bakes[1][1] + t_def
