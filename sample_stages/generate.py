@@ -333,8 +333,8 @@ class Body:
 def build_body(skeleton=None, target_faces=TARGET_FACES):
     """Polygonize and remesh the body.
 
-    Smooth SDF union on a grid -> marching cubes -> pymeshlab quadric decimation, isotropic explicit
-    remeshing, decimation to exactly ``target_faces`` -> duplicate removal and a topology check.
+    Smooth SDF union on a grid -> marching cubes -> pymeshlab quadric decimation to exactly
+    ``target_faces`` -> duplicate removal and a topology check.
 
     Parameters
     ----------
@@ -368,17 +368,13 @@ def build_body(skeleton=None, target_faces=TARGET_FACES):
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(verts, faces))
     ms.meshing_remove_duplicate_vertices()
+    # Quadric edge collapse straight to the budget. (pymeshlab's isotropic explicit remeshing gives
+    # other triangles in another Python environment on the same machine, so the bytes would not be
+    # reproducible; the decimation is.) Planar quadrics and the quality threshold keep triangles
+    # well shaped.
     ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=4 * target_faces, preservetopology=True, preservenormal=True, qualitythr=0.5
-    )
-    area = ms.get_geometric_measures()["surface_area"]
-    # Equilateral triangles of edge L: area sqrt(3)/4 L^2 each. Aim 10% finer than the budget, then decimate.
-    edge = float(np.sqrt(4.0 * area / (np.sqrt(3.0) * 1.1 * target_faces)))
-    ms.meshing_isotropic_explicit_remeshing(
-        iterations=6, targetlen=pymeshlab.PureValue(edge), featuredeg=180.0, adaptive=False
-    )
-    ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=target_faces, preservetopology=True, preservenormal=True, qualitythr=0.5
+        targetfacenum=target_faces, preservetopology=True, preservenormal=True, qualitythr=0.5,
+        optimalplacement=True, planarquadric=True,
     )
     ms.meshing_remove_duplicate_vertices()
     ms.meshing_remove_unreferenced_vertices()

@@ -207,7 +207,7 @@ def test_redo_the_material_layer_alone(demo, tmp_path_factory):
     from charanim_usd.texturing import texture_character
     from charanim_usd.validate import validate_stage
 
-    redo = demo.parent.parent / (demo.parent.name + "-redo")  # same depth: relative paths stay right
+    redo = demo.parent / (demo.name + "-redo")  # a sibling, at the same depth: relative paths stay right
     shutil.copytree(demo, redo)
     before = (redo / "material_texture.png").read_bytes()
     texture_character(redo / "fit.usdc", redo / "material.usdc", resolution=256)
