@@ -81,7 +81,7 @@ def run_pipeline(
     correspondences=None,
     annotations=None,
     skel_root=None,
-    contour_spacing: float = 1.0,
+    contour_spacing: float | None = None,
     resolution: int = 2048,
     texture_format: str = "png",
     backdrop: bool = True,
@@ -143,6 +143,11 @@ def run_pipeline(
     motions = [Path(m) for m in motions]
     if not motions:
         raise CharanimError("charanim run needs at least one BVH motion")
+    # read every motion first: a malformed BVH fails the run before the minutes of fitting and baking
+    from charanim_usd.anim.bvh import read_bvh
+
+    for motion in motions:
+        read_bvh(motion)
     if fmt not in ("usda", "usdc", "usdz"):
         raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
     out_dir = Path(out_dir)

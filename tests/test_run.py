@@ -224,13 +224,28 @@ def test_a_failing_run_leaves_nothing(tmp_path, samples):
     inputs = tmp_path / "inputs"
     inputs.mkdir()
     bad = inputs / "bad.bvh"
-    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")  # truncated: fails after fit and texture
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")  # truncated: refused before any step runs
     out = tmp_path / "out"
     with pytest.raises(BVHParseError, match="bad.bvh"):
         run_pipeline(samples / "template_humanoid.usda", samples / "character.png", [bad], out,
                      resolution=128, preview=False)
     assert not out.exists() or list(out.iterdir()) == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["inputs"]  # no scratch folder beside it
+
+
+def test_a_run_failing_at_its_last_step_leaves_nothing(tmp_path, samples):
+    """Every layer is written, then the verification fails (a zero tolerance): nothing lands."""
+    from charanim_usd.errors import CharanimError
+    from charanim_usd.run import run_pipeline
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("a file of the user's")
+    with pytest.raises(CharanimError, match="verification failed"):
+        run_pipeline(samples / "template_humanoid.usda", samples / "character.png", [samples / "walk.bvh"], out,
+                     resolution=64, preview=False, tolerance=0.0, frame_range="0:4")
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no scratch folder beside it
 
 
 # ------------------------------------------------------------------------------------------ backdrop
