@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from charanim_usd.errors import CharanimError, ImageError, PreviewError, TemplateError
+from charanim_usd.progress import progress
 
 log = logging.getLogger("charanim_usd")
 
@@ -1260,7 +1261,7 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
             times, gif_fps = _gif_times(motion.times, scene.time_codes_per_second, max_gif_fps, max_gif_frames)
             posed = scene.points_at(times, motion)
             cams = _frame_cameras(posed, mask, front, size, margin)
-            images = [draw(p, c) for p, c in zip(posed, cams)]
+            images = [draw(p, c) for p, c in progress(list(zip(posed, cams)), desc="GIF frames", unit="frame")]
             gif_name = motion.name
         else:
             scene.select_motion(None)
