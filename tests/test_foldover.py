@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, signed_areas, untangle
+from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, reembed, signed_areas, untangle
 
 
 def grid(nx=8, ny=7):
@@ -120,3 +120,42 @@ def _loop_ratio(a, b):
     def shoelace(p):
         return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
     return abs(shoelace(b)) / abs(shoelace(a))
+
+
+def test_reembed_unmirrors_a_patch_that_untangle_cannot():
+    """The interior of a 10 x 10 grid mirrored left-right inside its pinned border: a local minimum of
+    the monotone untangler; the Tutte re-embedding lifts every fold."""
+    P, F, _, boundary = grid(10, 10)
+    X = P.copy()
+    inner = np.setdiff1d(np.arange(len(P)), boundary)
+    X[inner, 0] = 9.0 - X[inner, 0]
+    assert folded(P, X, F).sum() >= 100
+    _, stuck, _ = untangle(P, X, F, boundary)
+    assert stuck > 0
+    Y, regions = reembed(P, X, F, boundary)
+    assert regions == 1
+    assert folded(P, Y, F).sum() == 0
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+    # uniform barycentric weights on this grid (six neighbours, the two diagonal ones opposite): every
+    # interior vertex at the mean of its neighbours is exactly the unmirrored grid
+    np.testing.assert_allclose(Y, P, atol=1e-9)
+
+
+def test_reembed_keeps_what_it_cannot_improve_and_leaves_the_rest():
+    P, F, idx, boundary = grid()
+    X = P.copy()
+    Y, regions = reembed(P, X, F, boundary)  # no fold: nothing to do
+    assert regions == 0
+    np.testing.assert_array_equal(Y, X)
+    # a fold next to the pinned border, far from a vertex two cells away that must not move
+    X[idx[1, 1]] = [-0.5, -0.5]
+    n0 = folded(P, X, F).sum()
+    Y, regions = reembed(P, X, F, boundary, rings=1)
+    assert folded(P, Y, F).sum() <= n0
+    far = idx[5, 6]
+    np.testing.assert_array_equal(Y[far], X[far])
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+    # back-facing triangles (all clockwise at rest) are never front-facing: nothing to repair
+    Yb, rb = reembed(P, X, F[:, ::-1], boundary)
+    assert rb == 0
+    np.testing.assert_array_equal(Yb, X)

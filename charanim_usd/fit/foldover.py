@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["signed_areas", "folded", "untangle", "contain", "ear_targets"]
+__all__ = ["signed_areas", "folded", "reembed", "untangle", "contain", "ear_targets"]
 
 
 def signed_areas(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -192,6 +192,19 @@ def _front_faces(rest_xy, faces, rel):
     return s0 > rel * np.abs(s0).max(), s0
 
 
+def _by_count(rows: np.ndarray, cnt: np.ndarray):
+    """Yield (row indices, count) for the selected ``rows`` (bool) grouped by their constraint count, so
+    that the vectorized kernels work on (m, count) blocks without padding up to the largest valence."""
+    idx = np.flatnonzero(rows)
+    if not len(idx):
+        return
+    order = idx[np.argsort(cnt[idx], kind="stable")]
+    ks, starts = np.unique(cnt[order], return_index=True)
+    for k, a, b in zip(ks, starts, np.r_[starts[1:], len(order)]):
+        if k > 0:
+            yield order[a:b], int(k)
+
+
 def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0.02, rel: float = 1e-6,
              seed: int = 0, patience: int = 15):
     """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
@@ -280,12 +293,16 @@ def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0
         g0 = np.einsum("mkd,md->mk", N, P) - c
         viol = valid & (g0 < 0) & (area[f] <= 0)
         has_viol = viol.any(axis=1)
-        X, found = _nearest_in_kernel(P, N, c, valid)
+        cnt = valid.sum(axis=1)
+        X, found = P.copy(), np.zeros(len(sel), dtype=bool)
+        for rows, k in _by_count(has_viol, cnt):
+            X[rows], found[rows] = _nearest_in_kernel(P[rows], N[rows, :k], c[rows, :k], valid[rows, :k])
         new = np.where((found & has_viol)[:, None], X, P)
         lp = has_viol & ~found
-        if lp.any():
-            radius = np.where(valid[lp], np.sqrt(np.einsum("mkd,mkd->mk", N[lp], N[lp])), 0.0).max(axis=1)
-            new[lp] = _max_min(P[lp], N[lp], c[lp], valid[lp], viol[lp], radius)
+        for rows, k in _by_count(lp, cnt):
+            Nr = N[rows, :k]
+            radius = np.where(valid[rows, :k], np.sqrt(np.einsum("mkd,mkd->mk", Nr, Nr)), 0.0).max(axis=1)
+            new[rows] = _max_min(P[rows], Nr, c[rows, :k], valid[rows, :k], viol[rows, :k], radius)
         sm = ~has_viol & (degree[sel] > 0)
         if sm.any():
             # make room for a stuck neighbour: a Laplacian step, clipped so that every front-facing
@@ -302,6 +319,91 @@ def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0
         area[touched] = signed_areas(xy, F[touched])
         bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
+
+
+def reembed(rest_xy, xy, faces, fixed, rings: int = 3, rel: float = 1e-6):
+    """Re-embed the neighbourhood of every folded region by a Tutte embedding, where that folds less.
+
+    A patch that the deformation mirrored as a whole (every triangle turned over, its rim free) is a
+    local minimum of any monotone untangler: no single vertex can move without turning another
+    triangle. Here the front-facing triangles within ``rings`` rings of the folded ones form regions;
+    the free vertices of a region (those whose every triangle, front- or back-facing, lies in the region
+    and that are not ``fixed``) go to the uniform-weight barycentric (Tutte) embedding of the region
+    with its other vertices held where they are, following W. T. Tutte, "How to draw a graph" (Proc.
+    London Math. Soc. 1963): fold-free where the held boundary is convex, and in practice much less
+    folded than the mirrored patch elsewhere. A region keeps its re-embedding only if it then has fewer
+    folded triangles than before; the others are left as they were. Run :func:`untangle` afterwards.
+
+    Parameters
+    ----------
+    rest_xy, xy : ndarray, shape (n, 2)
+        Projected rest and deformed points; ``xy`` is not modified.
+    faces : ndarray of int, shape (m, 3)
+    fixed : ndarray of int, shape (k,)
+        Vertices that must not move (the constrained silhouette).
+    rings : int
+        How many rings of front-facing triangles around the folded ones a region takes in.
+    rel : float
+        Front-facing threshold, as in :func:`folded`.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+        ``xy[fixed]`` and every vertex outside an accepted region unchanged.
+    accepted : int
+        Regions re-embedded.
+    """
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse.linalg import splu
+
+    xy = np.array(xy, dtype=np.float64, copy=True)
+    rest_xy = np.asarray(rest_xy, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n = len(xy)
+    front, _ = _front_faces(rest_xy, faces, rel)
+    F = faces[front]
+    bad = signed_areas(xy, F) < 0
+    if not bad.any():
+        return xy, 0
+    m = len(F)
+    M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
+    region = bad.copy()
+    for _ in range(int(rings)):
+        near = (M.T @ region.astype(np.float64)) > 0
+        region = (M @ near.astype(np.float64)) > 0
+    R = F[region]
+    held = np.ones(n, dtype=bool)
+    held[R.ravel()] = False
+    held[F[~region].ravel()] = True
+    held[faces[~front].ravel()] = True  # rim vertices keep the layers' outlines where they are
+    held[np.asarray(fixed, dtype=np.int64)] = True
+    rows = R[:, [0, 1, 2, 1, 2, 0]].ravel()
+    cols = R[:, [1, 2, 0, 0, 1, 2]].ravel()
+    A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    A.data[:] = 1.0
+    _, label = connected_components(A, directed=False)
+    # a free component that touches no held vertex has no boundary to hang on: leave it
+    touches = np.zeros(label.max() + 1, dtype=bool)
+    touches[label[(A @ held.astype(np.float64) > 0) & ~held]] = True
+    # a vertex with two neighbours would land on the midpoint of their edge: a degenerate triangle
+    free = ~held & touches[label] & (np.diff(A.indptr) >= 3)
+    fi = np.flatnonzero(free)
+    if not len(fi):
+        return xy, 0
+    L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    Lf = L[fi]
+    hi = np.flatnonzero(~free)
+    new = xy.copy()
+    new[fi] = splu(Lf[:, fi].tocsc()).solve(-(Lf[:, hi] @ xy[hi]))
+    # keep a region's re-embedding only where it folds less (regions: components of the region graph)
+    fl = label[R[:, 0]]
+    k = label.max() + 1
+    before = np.bincount(fl[signed_areas(xy, R) < 0], minlength=k)
+    after = np.bincount(fl[signed_areas(new, R) < 0], minlength=k)
+    keep = (after < before) & np.isin(np.arange(k), label[fi])
+    take = free & keep[label]
+    xy[take] = new[take]
+    return xy, int(np.count_nonzero(keep))
 
 
 def ear_targets(rest_xy, targets, faces, loop, keep=(), margin: float = 0.02, rel: float = 1e-6):

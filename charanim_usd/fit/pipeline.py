@@ -22,7 +22,7 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
-from charanim_usd.fit.foldover import contain, ear_targets, untangle
+from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.texture import rasterize_triangles
@@ -293,7 +293,19 @@ def fit_template(
         raise FitError("the ARAP solve produced non-finite positions")
     lap("arap_solve")
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    xy, flipped, repaired = untangle(front[:, :2], xy, faces, loop)
+    # mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
+    # then the monotone untangler on what is left; a second pass catches what the first one uncovered
+    reembedded = repaired = 0
+    flipped = 1
+    for k in range(2):
+        xy, regions = reembed(front[:, :2], xy, faces, loop)
+        reembedded += regions
+        if k and not regions:
+            break
+        xy, flipped, moved = untangle(front[:, :2], xy, faces, loop)
+        repaired += moved
+        if not flipped:
+            break
     lap("foldover")
 
     # step 5: skeleton refit
@@ -327,6 +339,7 @@ def fit_template(
         "maskSource": contour.mask_source,
         "userPixelToStage": pixel_to_stage is not None,
         "foldoverRepairedVertices": int(repaired),
+        "foldoverRegionsReembedded": int(reembedded),
         "spilledVerticesPulledIn": int(spilled),
         "earTargetsMovedInwards": int(len(ears)),
     }
