@@ -1,7 +1,7 @@
 """Benchmark of the whole fit (charanim_usd.fit.pipeline.fit_template): where the time goes.
 
 Runs the fit of the bundled template (16,002 points) to ``sample_stages/character.png`` (768 x 1024
-pixels) and, when the real data is present, of CesiumMan to char1, ``--repeat`` times each, and
+pixels) and, when the real data is present, of CesiumMan to char1 and char2, ``--repeat`` times each, and
 prints the best time of every step (``FitResult.timings``), the fold count and the IoU. Then the
 ARAP factorization and re-solve of the bundled template's actual system, against scipy's default
 ``splu`` (COLAMD, partial pivoting) on the same matrices as the same-run baseline. Prints the load
@@ -86,10 +86,11 @@ def main() -> None:
     print(load())
     tpl = bench_case("bundled template + character.png", ROOT / "sample_stages" / "template_humanoid.usda",
                      ROOT / "sample_stages" / "character.png", None, args.repeat)
-    d = REALDATA / "images" / "char1"
     if (REALDATA / "rigs" / "CesiumMan.usdz").exists():
-        bench_case("CesiumMan + char1", REALDATA / "rigs" / "CesiumMan.usdz", d / "texture.png", d / "mask.png",
-                   args.repeat)
+        for char in ("char1", "char2"):
+            d = REALDATA / "images" / char
+            bench_case(f"CesiumMan + {char}", REALDATA / "rigs" / "CesiumMan.usdz", d / "texture.png",
+                       d / "mask.png", args.repeat)
     bench_arap(tpl, args.repeat)
     print("\n" + load())
 
