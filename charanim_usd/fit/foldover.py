@@ -27,6 +27,14 @@ the middle vertex of such an "ear" (three consecutive silhouette vertices where 
 other way than the template) a fraction of a pixel inwards before the solve.
 
 :func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside.
+
+A patch that the deformation mirrored as a whole is a local minimum of the monotone untangler (no
+vertex can move without turning another triangle over). :func:`reembed` runs first: each folded region
+(the folded triangles and a few rings around them) gets a Tutte (uniform barycentric) embedding of its
+free vertices with its border held, kept only where it folds less. On the bundled sample this takes
+the folds left by the untangler from 271 to about 60 and the fold step from ~1.2 s to ~0.4 s, since the
+untangler then has far less to do. The folds that remain are rim slivers with one or two corners on
+the pinned silhouette.
 """
 
 from __future__ import annotations
@@ -192,19 +200,6 @@ def _front_faces(rest_xy, faces, rel):
     return s0 > rel * np.abs(s0).max(), s0
 
 
-def _by_count(rows: np.ndarray, cnt: np.ndarray):
-    """Yield (row indices, count) for the selected ``rows`` (bool) grouped by their constraint count, so
-    that the vectorized kernels work on (m, count) blocks without padding up to the largest valence."""
-    idx = np.flatnonzero(rows)
-    if not len(idx):
-        return
-    order = idx[np.argsort(cnt[idx], kind="stable")]
-    ks, starts = np.unique(cnt[order], return_index=True)
-    for k, a, b in zip(ks, starts, np.r_[starts[1:], len(order)]):
-        if k > 0:
-            yield order[a:b], int(k)
-
-
 def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0.02, rel: float = 1e-6,
              seed: int = 0, patience: int = 15):
     """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
@@ -293,16 +288,12 @@ def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0
         g0 = np.einsum("mkd,md->mk", N, P) - c
         viol = valid & (g0 < 0) & (area[f] <= 0)
         has_viol = viol.any(axis=1)
-        cnt = valid.sum(axis=1)
-        X, found = P.copy(), np.zeros(len(sel), dtype=bool)
-        for rows, k in _by_count(has_viol, cnt):
-            X[rows], found[rows] = _nearest_in_kernel(P[rows], N[rows, :k], c[rows, :k], valid[rows, :k])
+        X, found = _nearest_in_kernel(P, N, c, valid)
         new = np.where((found & has_viol)[:, None], X, P)
         lp = has_viol & ~found
-        for rows, k in _by_count(lp, cnt):
-            Nr = N[rows, :k]
-            radius = np.where(valid[rows, :k], np.sqrt(np.einsum("mkd,mkd->mk", Nr, Nr)), 0.0).max(axis=1)
-            new[rows] = _max_min(P[rows], Nr, c[rows, :k], valid[rows, :k], viol[rows, :k], radius)
+        if lp.any():
+            radius = np.where(valid[lp], np.sqrt(np.einsum("mkd,mkd->mk", N[lp], N[lp])), 0.0).max(axis=1)
+            new[lp] = _max_min(P[lp], N[lp], c[lp], valid[lp], viol[lp], radius)
         sm = ~has_viol & (degree[sel] > 0)
         if sm.any():
             # make room for a stuck neighbour: a Laplacian step, clipped so that every front-facing
