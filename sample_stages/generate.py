@@ -5,7 +5,8 @@ Writes, next to this script (or into ``--out DIR``):
 
 - ``template_humanoid.usda``: a UsdSkel-rigged humanoid template (Y-up, centimetres, T-pose, facing +Z),
   one closed manifold genus-0 triangle mesh built as a smooth signed-distance union of round cones and
-  ellipsoids, polygonized with ``skimage.measure.marching_cubes`` and remeshed with pymeshlab; a
+  ellipsoids, polygonized with ``skimage.measure.marching_cubes``, decimated with pymeshlab and
+  relaxed tangentially on the isosurface; a
   25-joint CMU/cgspeed skeleton; smooth 4-influence skin weights; xatlas UVs; vertex normals. A small
   text layer (stage metadata, prims, skeleton) that sublayers ``template_humanoid.usdc``, a crate file
   with the big arrays (points, topology, normals, UVs, skin weights).
@@ -49,6 +50,11 @@ TARGET_FACES = 32000
 GRID_SPACING = 0.6  # cm, marching-cubes voxel size
 SKIN_SMOOTH_ITERATIONS = 40
 MAX_INFLUENCES = 4
+#: Decimation's planar-quadric weight (pymeshlab's default 0.001): higher keeps triangles rounder.
+PLANAR_WEIGHT = 0.1
+#: Tangential relaxation of the decimated body: iterations and step (fraction of the way to the centroid).
+RELAX_ITERATIONS = 10
+RELAX_STEP = 0.5
 
 # ---------------------------------------------------------------------------------------------------
 # Skeleton: (name, parent, position in skeleton space, cm). Depth-first CMU/cgspeed order, so the
@@ -305,6 +311,94 @@ def topology(v, f):
     return out
 
 
+def _sample_grid(grid, points, origin, spacing):
+    from scipy.ndimage import map_coordinates
+
+    return map_coordinates(grid, ((points - origin) / spacing).T, order=1, mode="nearest")
+
+
+def project_to_isosurface(points, field, origin, spacing, iterations=1, grads=None):
+    """Newton steps of ``points`` onto the zero level set of a gridded signed distance.
+
+    ``p <- p - phi(p) grad(p) / |grad(p)|^2`` with ``phi`` and its central-difference gradient
+    interpolated trilinearly (``scipy.ndimage.map_coordinates``, order 1).
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) float64 positions.
+    field : numpy.ndarray
+        (X, Y, Z) float signed distance, sample ``[i, j, k]`` at ``origin + spacing * (i, j, k)``.
+    origin : numpy.ndarray
+        (3,) float position of sample ``[0, 0, 0]``.
+    spacing : float
+        Grid step.
+    iterations : int
+        Newton steps.
+    grads : tuple of numpy.ndarray, optional
+        ``np.gradient(field, spacing)``, computed when omitted.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) float64 projected positions.
+    """
+    grads = np.gradient(field, spacing) if grads is None else grads
+    for _ in range(iterations):
+        phi = _sample_grid(field, points, origin, spacing)
+        g = np.stack([_sample_grid(a, points, origin, spacing) for a in grads], axis=1)
+        points = points - (phi / np.maximum(np.einsum("ij,ij->i", g, g), 1e-12))[:, None] * g
+    return points
+
+
+def tangential_relaxation(points, faces, field, origin, spacing, iterations=RELAX_ITERATIONS, step=RELAX_STEP):
+    """Even out a triangle mesh lying on an isosurface without changing its connectivity.
+
+    Each iteration moves every vertex ``step`` of the way toward the area-weighted centroid of the
+    triangles around it, projected onto the vertex's tangent plane (area-weighted normal), then takes
+    one Newton step back onto the isosurface (:func:`project_to_isosurface`); three more steps at the
+    end. The tangential smoothing of Botsch et al., "Polygon Mesh Processing" (2010), sec. 6.5.2,
+    without the split/collapse/flip passes. Deterministic: numpy arithmetic in vertex/face order.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) float64 vertices on (or near) the zero level set of ``field``.
+    faces : numpy.ndarray
+        (m, 3) int triangles, counter-clockwise seen from outside.
+    field, origin, spacing
+        See :func:`project_to_isosurface`.
+    iterations : int
+    step : float
+        In (0, 1].
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 3) float64 relaxed vertices.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    grads = np.gradient(field, spacing)
+    for _ in range(iterations):
+        a, b, c = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
+        cross = np.cross(b - a, c - a)
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        weighted = (a + b + c) / 3.0 * area[:, None]
+        acc = np.zeros_like(p)
+        wsum = np.zeros(len(p))
+        normal = np.zeros_like(p)
+        for k in range(3):
+            np.add.at(acc, f[:, k], weighted)
+            np.add.at(wsum, f[:, k], area)
+            np.add.at(normal, f[:, k], cross)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        delta = acc / wsum[:, None] - p
+        delta -= np.einsum("ij,ij->i", delta, normal)[:, None] * normal
+        p = project_to_isosurface(p + step * delta, field, origin, spacing, 1, grads)
+    return project_to_isosurface(p, field, origin, spacing, 3, grads)
+
+
 @dataclass
 class Body:
     """The template body mesh.
@@ -334,7 +428,8 @@ def build_body(skeleton=None, target_faces=TARGET_FACES):
     """Polygonize and remesh the body.
 
     Smooth SDF union on a grid -> marching cubes -> pymeshlab quadric decimation to exactly
-    ``target_faces`` -> duplicate removal and a topology check.
+    ``target_faces`` -> duplicate removal -> :func:`tangential_relaxation` on the SDF's zero level
+    set -> a topology check.
 
     Parameters
     ----------
@@ -368,13 +463,15 @@ def build_body(skeleton=None, target_faces=TARGET_FACES):
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(verts, faces))
     ms.meshing_remove_duplicate_vertices()
-    # Quadric edge collapse straight to the budget. (pymeshlab's isotropic explicit remeshing gives
-    # other triangles in another Python environment on the same machine, so the bytes would not be
-    # reproducible; the decimation is.) Planar quadrics and the quality threshold keep triangles
-    # well shaped.
+    # Quadric edge collapse straight to the budget, then tangential relaxation onto the SDF surface.
+    # (pymeshlab's isotropic explicit remeshing gives other triangles in another Python environment
+    # on the same machine, so the bytes would not be reproducible; the decimation is, and the
+    # relaxation is plain numpy/scipy in vertex order.) A strong planar-quadric weight and the
+    # highest quality threshold favour well-shaped triangles over the last 0.1 cm of accuracy, which
+    # the relaxation's projection onto the isosurface gives back.
     ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=target_faces, preservetopology=True, preservenormal=True, qualitythr=0.5,
-        optimalplacement=True, planarquadric=True,
+        targetfacenum=target_faces, preservetopology=True, preservenormal=True, qualitythr=1.0,
+        optimalplacement=True, planarquadric=True, planarweight=PLANAR_WEIGHT,
     )
     ms.meshing_remove_duplicate_vertices()
     ms.meshing_remove_unreferenced_vertices()
@@ -383,6 +480,7 @@ def build_body(skeleton=None, target_faces=TARGET_FACES):
     tris = mesh.face_matrix().astype(np.int32)
     if _signed_volume(points, tris) < 0:
         tris = tris[:, ::-1].copy()
+    points = tangential_relaxation(points, tris, field, origin, GRID_SPACING)
 
     ground = float(points[:, 1].min())
     points[:, 1] -= ground
@@ -635,9 +733,18 @@ def split_layer(layer, crate_name=TEMPLATE_DATA_NAME, limit=CRATE_ARRAY_LIMIT):
 
     text.Traverse(Sdf.Path.absoluteRootPath, visit)
     for path in sorted(big):
-        Sdf.CreatePrimInLayer(crate, path.GetPrimPath())
-        if not Sdf.CopySpec(text, path, crate, path):
+        # Not Sdf.CopySpec: it sets the fields in an order that depends on token addresses (it
+        # differs between Python environments), and the crate writer keeps the order fields were
+        # set in. Set them by hand, sorted by name, so the crate bytes are the same everywhere.
+        src = text.GetAttributeAtPath(path)
+        dst = Sdf.AttributeSpec(
+            Sdf.CreatePrimInLayer(crate, path.GetPrimPath()), path.name, src.typeName, src.variability,
+            src.custom,
+        )
+        if not dst:
             raise RuntimeError(f"could not move {path} into the crate layer")
+        for key in sorted(str(k) for k in src.ListInfoKeys()):
+            dst.SetInfo(key, src.GetInfo(key))
         prim = text.GetPrimAtPath(path.GetPrimPath())
         prim.RemoveProperty(prim.properties[path.name])
     text.subLayerPaths.append(f"./{crate_name}")

@@ -111,6 +111,83 @@ def test_mesh_size_and_topology(mesh_arrays):
     assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0 > 0
 
 
+
+def _triangle_shape(points, faces):
+    """(m,) radius ratio R / (2 r) (1 for an equilateral triangle) and (m,) smallest angle, degrees."""
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    la, lb, lc = np.linalg.norm(b - c, axis=1), np.linalg.norm(c - a, axis=1), np.linalg.norm(a - b, axis=1)
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    ratio = (la * lb * lc / (4.0 * area)) / (2.0 * area / (0.5 * (la + lb + lc)))
+    lengths = np.stack([la, lb, lc], axis=1)
+    shortest = lengths.min(axis=1)
+    others = np.sort(lengths, axis=1)[:, 1:]
+    cos = (others[:, 0] ** 2 + others[:, 1] ** 2 - shortest**2) / (2.0 * others[:, 0] * others[:, 1])
+    return ratio, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def test_triangle_shape_measure_on_hand_computed_triangles():
+    points = np.array([[0, 0, 0], [2, 0, 0], [1, np.sqrt(3), 0], [0, 1, 0]], dtype=np.float64)
+    ratio, min_angle = _triangle_shape(points, np.array([[0, 1, 2], [0, 1, 3]]))
+    np.testing.assert_allclose(ratio[0], 1.0)
+    np.testing.assert_allclose(min_angle, [60.0, np.degrees(np.arctan(0.5))])
+    # right triangle with legs 2 and 1: R = sqrt(5) / 2, r = (2 + 1 - sqrt(5)) / 2
+    np.testing.assert_allclose(ratio[1], (np.sqrt(5) / 2) / (3 - np.sqrt(5)))
+
+
+def test_mesh_triangles_are_well_shaped(mesh_arrays):
+    # Decimation alone left slivers (99th percentile ratio 10.4, smallest angle 0.35 degrees), which
+    # fold when the fit moves the template; the tangential relaxation evens them out.
+    _mesh, points, _counts, faces = mesh_arrays
+    ratio, min_angle = _triangle_shape(points, faces)
+    assert np.percentile(ratio, 99) < 2.0
+    assert ratio.max() < 4.0
+    assert min_angle.min() > 15.0
+    assert np.median(min_angle) > 40.0
+
+
+def _sphere_grid(radius=1.0, spacing=0.05):
+    axis = np.arange(-1.5, 1.5 + spacing / 2, spacing)
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    return np.sqrt(x**2 + y**2 + z**2) - radius, np.full(3, axis[0]), spacing
+
+
+def test_projection_lands_on_a_sphere(gen):
+    field, origin, spacing = _sphere_grid()
+    points = np.array([[0.5, 0.0, 0.0], [0.0, 1.3, 0.0], [0.4, -0.4, 0.8], [-0.9, 0.3, -0.6]])
+    out = gen.project_to_isosurface(points, field, origin, spacing, iterations=3)
+    # moved along the radius (to the accuracy of the interpolated gradient), onto the sphere
+    # (trilinear interpolation of |p| - 1 is off by < h^2 / (8 r) = 3e-4)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-3)
+    np.testing.assert_allclose(out / np.linalg.norm(out, axis=1, keepdims=True),
+                               points / np.linalg.norm(points, axis=1, keepdims=True), atol=1e-4)
+
+
+def test_tangential_relaxation_evens_out_a_random_sphere_mesh(gen):
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(7)
+    points = rng.normal(size=(400, 3))
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    faces = ConvexHull(points).simplices
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    flip = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    field, origin, spacing = _sphere_grid()
+    out = gen.tangential_relaxation(points, faces, field, origin, spacing, iterations=10, step=0.5)
+    assert out.shape == points.shape
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-3)
+    before, before_angle = _triangle_shape(points, faces)
+    after, after_angle = _triangle_shape(out, faces)
+    assert np.percentile(after, 99) < 0.6 * np.percentile(before, 99)
+    assert after_angle.min() > 2.0 * before_angle.min()
+    # still outward: no triangle turned over
+    a, b, c = out[faces[:, 0]], out[faces[:, 1]], out[faces[:, 2]]
+    assert np.all(np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) > 0)
+    # the same numbers every call
+    again = gen.tangential_relaxation(points, faces, field, origin, spacing, iterations=10, step=0.5)
+    assert np.array_equal(out, again)
+
+
 def test_mesh_placement_and_pose(mesh_arrays, skeleton_arrays):
     _mesh, p, _counts, _faces = mesh_arrays
     joints, _parents, bind, _rest = skeleton_arrays
