@@ -8,7 +8,7 @@ ARAP factorization and re-solve of the bundled template's actual system, against
 average before and after: the machine is shared, compare ratios. Targets (issue 3): whole fit of a
 20,000-point template to a 1,000-pixel-tall image <= 2 s, factor <= 0.5 s, re-solve <= 20 ms.
 
-Run: /work/venv/bin/python bench/bench_fit.py [--repeat 3]
+Run: /work/venv/bin/python bench/bench_fit.py [--repeat 3] [--template stage.usda]
 """
 
 from __future__ import annotations
@@ -82,9 +82,11 @@ def bench_arap(template, repeat):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--template", type=Path, default=ROOT / "sample_stages" / "template_humanoid.usda",
+                    help="the template fitted to sample_stages/character.png (default: the bundled one)")
     args = ap.parse_args()
     print(load())
-    tpl = bench_case("bundled template + character.png", ROOT / "sample_stages" / "template_humanoid.usda",
+    tpl = bench_case(f"{args.template.name} + character.png", args.template,
                      ROOT / "sample_stages" / "character.png", None, args.repeat)
     if (REALDATA / "rigs" / "CesiumMan.usdz").exists():
         for char in ("char1", "char2"):
