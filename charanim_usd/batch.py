@@ -697,6 +697,49 @@ def _address(client) -> str:
         return "client"
 
 
+#: Rough relative cost of each kind of task (seconds at 512^2 textures on this machine), used only to
+#: order the ready tasks: the scheduler runs first the task with the longest remaining chain.
+KIND_COST = {"fit": 3.5, "texture": 2.0, "animate": 0.15, "verify": 0.1, "assemble": 0.02}
+
+#: Set in the environment of the LocalCluster's worker processes before they start.
+WORKER_ENVIRON = {"PXR_WORK_THREAD_LIMIT": 1}
+
+
+def _upward_rank(tasks: dict) -> dict:
+    """Name -> an integer priority: the estimated cost (``KIND_COST``, in ms) of the longest chain from
+    the task to the end of the graph, itself included (HEFT's upward rank). Higher runs first."""
+    children: dict = {n: [] for n in tasks}
+    for n, t in tasks.items():
+        for d in t.deps:
+            children[d].append(n)
+    rank: dict = {}
+    for n in reversed(list(tasks)):
+        rank[n] = KIND_COST.get(tasks[n].kind, 1.0) + max((rank[c] for c in children[n]), default=0.0)
+    return {n: int(round(1000 * r)) for n, r in rank.items()}
+
+
+def prepare_worker() -> None:
+    """Import what the steps use and give OpenImageIO's thread pool one thread.
+
+    Run once in each worker process before its first task (the LocalCluster preloads this module; on a farm,
+    ``dask worker --preload charanim_usd.batch``), so the imports overlap the cluster start-up instead of
+    the first task of each kind. One process per core: a library thread pool per process would
+    oversubscribe the cores.
+    """
+    import OpenImageIO as oiio
+
+    oiio.attribute("threads", 1)
+    import charanim_usd.animate  # noqa: F401
+    import charanim_usd.commands.verify  # noqa: F401
+    import charanim_usd.fitting  # noqa: F401
+    import charanim_usd.texturing  # noqa: F401
+
+
+def dask_setup(worker) -> None:
+    """Dask preload hook (``--preload charanim_usd.batch``): :func:`prepare_worker` in the worker."""
+    prepare_worker()
+
+
 def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -712,8 +755,15 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
         else:
             if int(workers) < 1:
                 raise CharanimError(f"--workers must be at least 1, got {workers}")
-            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR)
+            import dask
+
+            # Two worker processes on two cores: each library's thread pool limited to one thread (Dask
+            # already sets OMP/MKL/OpenBLAS to 1 before spawning; pxr's TBB pool reads its limit at load).
+            env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENVIRON}
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+                cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                       dashboard_address=":0", silence_logs=logging.ERROR,
+                                       preload=[__name__])
             own = client = Client(cluster)
     try:
         dash = client.scheduler_info().get("services", {}).get("dashboard")
@@ -721,10 +771,12 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
             print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
         futures = {}
         token = uuid.uuid4().hex[:8]
+        rank = _upward_rank(tasks)
         for name in todo:
             t = tasks[name]
             args = [futures[d] if d in futures else results[d] for d in t.deps]
-            futures[name] = client.submit(run_task, t, *args, key=f"charanim-{name}-{token}", pure=False)
+            futures[name] = client.submit(run_task, t, *args, key=f"charanim-{name}-{token}", pure=False,
+                                          priority=rank[name])
         by_key = {f.key: n for n, f in futures.items()}
         for fut in as_completed(list(futures.values())):
             name = by_key[fut.key]

@@ -319,3 +319,36 @@ def test_progress_bar_only_on_a_terminal(capsys):
     err = capsys.readouterr().err
     assert err.count("\r") == 3 and "3/4 tasks, 1 failed" in err and err.endswith("\n")
     assert "[" + "#" * 22 + "." * 8 + "]" in err  # 3/4 of 30 columns
+
+
+def test_priority_is_the_longest_remaining_chain(work):
+    """Hand-computed upward ranks (KIND_COST in ms) on the test manifest's graph: a character's fit is its
+    own cost plus texture, animate and verify; every task outranks the tasks that need it."""
+    from charanim_usd.batch import KIND_COST, _upward_rank
+
+    graph = build_graph(read_manifest(work / "in" / "batch.yaml"), work / "rank")
+    rank = _upward_rank(graph.tasks)
+    ms = {k: 1000 * v for k, v in KIND_COST.items()}
+    chain = ms["fit"] + ms["texture"] + ms["animate"] + max(ms["verify"], ms["assemble"])
+    assert rank["fit:a"] == round(chain)
+    assert rank["texture:a"] == round(chain - ms["fit"])
+    assert rank["assemble:a"] == round(ms["assemble"])
+    for name, t in graph.tasks.items():
+        for d in t.deps:
+            assert rank[d] > rank[name], (d, name)
+    kinds = {t.kind: rank[n] for n, t in graph.tasks.items()}
+    assert kinds["fit"] > kinds["texture"] > kinds["animate"] > kinds["verify"]
+
+
+def test_prepare_worker_limits_openimageio_threads():
+    import OpenImageIO as oiio
+
+    from charanim_usd.batch import prepare_worker
+
+    before = oiio.get_int_attribute("threads")
+    try:
+        prepare_worker()
+        assert oiio.get_int_attribute("threads") == 1
+        assert "charanim_usd.fitting" in sys.modules and "charanim_usd.texturing" in sys.modules
+    finally:
+        oiio.attribute("threads", before)
