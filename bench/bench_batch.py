@@ -7,6 +7,9 @@ can be compared byte for byte):
 2. parallel: a LocalCluster of 2 worker processes, 1 thread each (cluster start-up included);
 3. again: the parallel batch run a second time with nothing changed (every task skipped by its stamp).
 
+With ``--repeat N`` the serial and parallel runs alternate N times (same background load for both)
+and the best of each is reported; the outputs are compared after every pair.
+
 Targets (issue 7): parallel <= 0.65 x serial on a 2-core machine; the second run < 5 % of the first.
 Then the serial run's per-task durations are used to describe how the graph would spread over a
 50-node farm: the width of each level of the graph, the critical path, and a greedy list schedule
@@ -14,13 +17,14 @@ Then the serial run's per-task durations are used to describe how the graph woul
 
 Usage::
 
-    /work/venv/bin/python bench/bench_batch.py [--resolution 512] [--workers 2] [--keep DIR]
+    /work/venv/bin/python bench/bench_batch.py [--resolution 512] [--workers 2] [--repeat N] [--keep DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import heapq
+import os
 import shutil
 import sys
 import tempfile
@@ -171,6 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", help="keep the outputs in this folder")
+    ap.add_argument("--repeat", type=int, default=1, help="alternate serial and parallel runs N times, keep the best")
     args = ap.parse_args(argv)
     folder = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="charanim-bench-batch-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -182,15 +187,28 @@ def main(argv=None) -> int:
         n_motions = sum(len(j.motions) for j in jobs)
         print(f"manifest: {len(jobs)} characters, {n_motions} (character, motion) pairs, texture {args.resolution}^2")
 
-        g_serial = build_graph(jobs, folder / "serial")
-        t = time.perf_counter()
-        s_serial = run_batch(g_serial, workers=0)
-        t_serial = time.perf_counter() - t
-
-        g_par = build_graph(jobs, folder / "parallel")
-        t = time.perf_counter()
-        s_par = run_batch(g_par, workers=args.workers)
-        t_par = time.perf_counter() - t
+        # serial and parallel alternate, so both see the same background load; the best of each is kept
+        t_serial = t_par = float("inf")
+        same = True
+        for i in range(args.repeat):
+            for sub in ("serial", "parallel"):
+                shutil.rmtree(folder / sub, ignore_errors=True)
+            load = os.getloadavg()[0]
+            g = build_graph(jobs, folder / "serial")
+            t = time.perf_counter()
+            s = run_batch(g, workers=0)
+            dt_serial = time.perf_counter() - t
+            if dt_serial < t_serial:
+                g_serial, s_serial, t_serial = g, s, dt_serial
+            g_par = build_graph(jobs, folder / "parallel")
+            t = time.perf_counter()
+            s_par = run_batch(g_par, workers=args.workers)
+            dt_par = time.perf_counter() - t
+            t_par = min(t_par, dt_par)
+            same = same and tree(folder / "serial") == tree(folder / "parallel")
+            print(f"run {i + 1}/{args.repeat}: serial {dt_serial:6.1f} s, parallel {dt_par:6.1f} s "
+                  f"(ratio {dt_par / dt_serial:.2f}), load average {load:.2f} before, {os.getloadavg()[0]:.2f} after",
+                  flush=True)
 
         t = time.perf_counter()
         s_again = run_batch(build_graph(read_manifest(manifest), folder / "parallel"), workers=args.workers)
@@ -200,10 +218,10 @@ def main(argv=None) -> int:
             if not s.ok:
                 print(f"{name}: {s.format()}")
                 return 1
-        same = tree(folder / "serial") == tree(folder / "parallel")
+        best = f"best of {args.repeat}, " if args.repeat > 1 else ""
         print(f"serial (1 process):            {t_serial:7.1f} s   {len(s_serial.done)} tasks done")
         print(f"parallel ({args.workers} worker processes): {t_par:7.1f} s   ratio {t_par / t_serial:.2f} "
-              f"(target <= 0.65)   outputs byte-identical to serial: {same}")
+              f"({best}target <= 0.65)   outputs byte-identical to serial (every run): {same}")
         print(f"second run, nothing changed:   {t_again:7.2f} s   {len(s_again.skipped)} skipped, "
               f"{t_again / t_par:.1%} of the first (target < 5 %)")
         kinds = defaultdict(float)

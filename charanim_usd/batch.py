@@ -701,10 +701,6 @@ def _address(client) -> str:
 #: order the ready tasks: the scheduler runs first the task with the longest remaining chain.
 KIND_COST = {"fit": 3.5, "texture": 2.0, "animate": 0.15, "verify": 0.1, "assemble": 0.02}
 
-#: Set in the environment of the LocalCluster's worker processes before they start.
-WORKER_ENVIRON = {"PXR_WORK_THREAD_LIMIT": 1}
-
-
 def _upward_rank(tasks: dict) -> dict:
     """Name -> an integer priority: the estimated cost (``KIND_COST``, in ms) of the longest chain from
     the task to the end of the graph, itself included (HEFT's upward rank). Higher runs first."""
@@ -728,6 +724,8 @@ def prepare_worker() -> None:
     """
     import OpenImageIO as oiio
 
+    # (not pxr's Work.SetConcurrencyLimit(1): measured, it doubles the CPU time of the texture step,
+    # a second thread busy at 100 % for no speed-up)
     oiio.attribute("threads", 1)
     import charanim_usd.animate  # noqa: F401
     import charanim_usd.commands.verify  # noqa: F401
@@ -757,13 +755,16 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
                 raise CharanimError(f"--workers must be at least 1, got {workers}")
             import dask
 
-            # Two worker processes on two cores: each library's thread pool limited to one thread (Dask
-            # already sets OMP/MKL/OpenBLAS to 1 before spawning; pxr's TBB pool reads its limit at load).
-            env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENVIRON}
+            # One process per core, thread pools at one thread: Dask sets OMP, MKL and OpenBLAS to 1
+            # before spawning; the preload hook (dask_setup) does OpenImageIO and imports the steps.
+            # Dask also sets MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's dynamic mmap threshold:
+            # every large numpy temporary becomes an mmap/munmap pair with fresh page faults (measured:
+            # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
+            env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+                   if k != "MALLOC_TRIM_THRESHOLD_"}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
                 cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                       dashboard_address=":0", silence_logs=logging.ERROR,
-                                       preload=[__name__])
+                                       dashboard_address=":0", silence_logs=logging.ERROR, preload=[__name__])
             own = client = Client(cluster)
     try:
         dash = client.scheduler_info().get("services", {}).get("dashboard")

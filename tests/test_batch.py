@@ -340,7 +340,7 @@ def test_priority_is_the_longest_remaining_chain(work):
     assert kinds["fit"] > kinds["texture"] > kinds["animate"] > kinds["verify"]
 
 
-def test_prepare_worker_limits_openimageio_threads():
+def test_prepare_worker_limits_thread_pools():
     import OpenImageIO as oiio
 
     from charanim_usd.batch import prepare_worker
