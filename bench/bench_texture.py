@@ -186,11 +186,11 @@ def plate_figures(case, char):
     from scipy import ndimage
 
     from charanim_usd.fit.plate import make_plate
-    from charanim_usd.fit.texture import read_image
+    from charanim_usd.fit.image import read_image
 
     if (char / "texture.png").is_file() and (char / "mask.png").is_file():
-        image = read_image(char / "texture.png")[:, :, :3]
-        mask = read_image(char / "mask.png")[:, :, 0] > 0.5
+        image = read_image(char / "texture.png")[0][:, :, :3]
+        mask = read_image(char / "mask.png")[0][:, :, 0] > 0.5
         src = char / "texture.png"
     else:  # the bundled drawing is alpha-cut: its "paper" is transparent black
         _, _, _, image, mask, _, _ = case

@@ -8,7 +8,7 @@ from scipy import ndimage
 
 from charanim_usd.errors import ImageError
 from charanim_usd.fit.plate import hole_mask, make_plate
-from charanim_usd.fit.texture import read_image
+from charanim_usd.fit.image import read_image
 
 
 def disc(h=80, w=100, cx=50, cy=40, r=15):
@@ -58,8 +58,8 @@ def test_gradient_background_pushpull_is_close():
 
 def test_real_drawing(realdata):
     folder = realdata / "images" / "char1"
-    img = read_image(folder / "texture.png")[:, :, :3]
-    mask = read_image(folder / "mask.png")[:, :, 0] > 0.5
+    img = read_image(folder / "texture.png")[0][:, :, :3]
+    mask = read_image(folder / "mask.png")[0][:, :, 0] > 0.5
     plate = make_plate(img, mask)
     hole = hole_mask(mask, 3)
     np.testing.assert_array_equal(plate[~hole], img[~hole])

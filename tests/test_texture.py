@@ -9,8 +9,9 @@ from scipy import ndimage
 
 from charanim_usd.errors import ImageError, TextureError
 from charanim_usd.fit.atlas import build_atlas
+from charanim_usd.fit.image import read_image
 from charanim_usd.fit.texture import (bake_texture, depth_buffer, pad_texture, rasterize_triangles,
-                                      read_image, sample_bilinear, write_texture)
+                                      sample_bilinear, write_texture)
 
 H = W = 128
 SCALE = 50.0
@@ -293,7 +294,7 @@ def test_write_read_round_trip(tmp_path, ext, tol):
     tex = ndimage.gaussian_filter(rng.random((64, 64, 3)), (2, 2, 0)).astype(np.float32)
     out = write_texture(tmp_path / f"t{ext}", tex)
     assert out.exists() and [p.name for p in tmp_path.iterdir()] == [f"t{ext}"]
-    back = read_image(out)
+    back, _ = read_image(out)
     assert back.shape == tex.shape
     np.testing.assert_allclose(back, tex, atol=tol)
     if ext == ".tx":
@@ -334,7 +335,7 @@ def test_bad_inputs(tmp_path):
         pad_texture(np.zeros((4, 4, 3)), np.ones((4, 5), bool))
     with pytest.raises(TextureError, match=r"\.png, \.exr or \.tx"):
         write_texture(tmp_path / "t.jpg", np.zeros((4, 4, 3)))
-    with pytest.raises(ImageError, match="cannot read"):
+    with pytest.raises(ImageError, match="no such image file"):
         read_image(tmp_path / "missing.png")
 
 

@@ -46,7 +46,7 @@ from charanim_usd.progress import progress
 from charanim_usd.errors import ImageError, TextureError
 
 __all__ = ["Bake", "bake_texture", "rasterize_triangles", "depth_buffer", "sample_bilinear",
-           "sample_texture", "fill_outside", "pad_texture", "write_texture", "read_image"]
+           "sample_texture", "fill_outside", "pad_texture", "write_texture"]
 
 @dataclass(frozen=True)
 class Bake:
@@ -653,29 +653,3 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
             if not ok:
                 raise TextureError(f"{path}: write failed: {oiio.geterror()}")
     return path
-
-
-def read_image(path) -> np.ndarray:
-    """Read an image with OpenImageIO as (H, W, C) float32 in [0, 1], straight (unassociated) alpha.
-
-    Raises
-    ------
-    ImageError
-        The file cannot be read or is empty.
-    """
-    import OpenImageIO as oiio
-
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)
-    inp = oiio.ImageInput.open(str(path), config)
-    if inp is None:
-        raise ImageError(f"{path}: cannot read image: {oiio.geterror()}")
-    try:
-        data = inp.read_image(oiio.FLOAT)
-    finally:
-        inp.close()
-    if data is None or data.size == 0:
-        raise ImageError(f"{path}: image has no pixels")
-    if data.ndim == 2:
-        data = data[:, :, None]
-    return np.asarray(data, dtype=np.float32)
