@@ -29,8 +29,7 @@ FIT_SCOPE = "CharanimFit"
 
 def _front_to_local(template, root_to_world: np.ndarray) -> np.ndarray:
     """4x4 (row-vector) from front view space to the SkelRoot's local space."""
-    world_to_front = np.linalg.inv(template.skel_to_world) @ template.front
-    return np.linalg.inv(world_to_front) @ np.linalg.inv(root_to_world)
+    return np.linalg.inv(template.world_to_front) @ np.linalg.inv(root_to_world)
 
 
 def _curve(prim_schema, points: np.ndarray, width: float) -> None:

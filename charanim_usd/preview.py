@@ -551,7 +551,7 @@ class PreviewScene:
 
         try:
             tpl = read_template(self.path)
-            return np.linalg.inv(tpl.skel_to_world) @ tpl.front
+            return tpl.world_to_front
         except CharanimError:
             pass
         m = np.eye(4)

@@ -153,6 +153,11 @@ class Template:
         )
         return points, faces, offsets
 
+    @property
+    def world_to_front(self) -> np.ndarray:
+        """World space to front view space, shape (4, 4): ``inv(skel_to_world) @ front``."""
+        return np.linalg.inv(self.skel_to_world) @ self.front
+
     def to_front(self, points: np.ndarray) -> np.ndarray:
         """Skeleton-space points (n, 3) to front view space (n, 3)."""
         return transform_points(points, self.front)

@@ -695,9 +695,8 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
         height = max(float(verts[:, 1].max() - verts[:, 1].min()), 1e-9)
         z = float(verts[:, 2].min()) - backdrop_margin * height
         corners = np.c_[xy, np.full(4, z)]
-        world_to_front = np.linalg.inv(tpl.skel_to_world) @ tpl.front
         parent = _backdrop_parent(stage, tpl.skel_root_path)
-        card, _ = _author_backdrop(stage, parent, corners, np.linalg.inv(world_to_front),
+        card, _ = _author_backdrop(stage, parent, corners, np.linalg.inv(tpl.world_to_front),
                                    relative_asset_path(plate_path, out))
         backdrop_prim = str(card.GetPath())
     lap("author")

@@ -61,6 +61,7 @@ def test_front_view_of_z_up_rig_puts_up_on_y(realdata):
     # the world up direction, taken into skeleton space then into front space, is +y
     world_to_front = np.linalg.inv(t.skel_to_world[:3, :3]) @ t.front[:3, :3]
     np.testing.assert_allclose(np.array([0.0, 0.0, 1.0]) @ world_to_front, [0, 1, 0], atol=1e-9)
+    np.testing.assert_allclose(t.world_to_front[:3, :3], world_to_front, atol=1e-12)
     # Blender convention: the character faces -Y, so world -Y is front +z
     np.testing.assert_allclose(np.array([0.0, -1.0, 0.0]) @ world_to_front, [0, 0, 1], atol=1e-9)
     np.testing.assert_allclose(world_to_front @ world_to_front.T, np.eye(3), atol=1e-9)
