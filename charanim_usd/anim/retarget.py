@@ -509,6 +509,7 @@ class Retargeter:
         self.bones = []
         self.align = {}
         self.primary = {}
+        self.branches = []
         self._build_bones()
         low = min(self.pt0[t, 1] for t in self.pairs)
         h = self.pt0[self.root, 1] - low
@@ -638,6 +639,22 @@ class Retargeter:
             self.primary[j] = (c, e, vs)
             for i, (cc, ee, _, _) in enumerate(cands):
                 self.bones.append(Bone(j, cc, s, ee, i == k))
+                if i != k and ee == self.pairs[cc]:
+                    self._add_branch(j, cc, s, ee)
+
+    def _add_branch(self, j, c, s, e):
+        """Record side branch ``j -> c`` (source ``s -> e``) whose child translation follows the source.
+
+        The segment from ``j`` to ``c`` in ``j``'s rest-oriented frame is ``a + B t`` with ``t`` the
+        offset of ``c`` in its parent's rest-oriented frame, ``a`` the (rigid) offset of that parent
+        and ``B`` its rest orientation relative to ``j`` (unmapped joints in between are rigid).
+        """
+        p = self.tp[c]
+        b = self.gt0[j].inv() * self.gt0[p]
+        a = self.gt0[j].inv().apply(self.pt0[p] - self.pt0[j])
+        # offset (common units, parent rest orientation) -> joint-local translation (skeleton units)
+        lin = self.tb[p][:3, :3] @ self.mt[:3, :3] @ self.gt0[p].as_matrix()
+        self.branches.append((j, c, s, e, a, b, np.linalg.inv(lin)))
 
     def _world_rotations(self, gs, ps):
         """Target world orientations (list of Rotation of length F) from source ones."""
@@ -663,9 +680,33 @@ class Retargeter:
             out[j] = g
         return out
 
-    def _positions(self, rots, root_pos):
-        """FK positions (F, Jt, 3) of the target in the common frame, root joint at ``root_pos``."""
+    def _offsets(self, rots, ps):
+        """Joint offsets (F, Jt, 3) in each parent's rest-oriented frame (common units), side branches turned.
+
+        For each side branch ``j -> c`` the offset of ``c`` keeps its length and is turned so that the
+        segment ``j -> c`` points along the source's ``s -> e`` at every frame: with ``u`` that
+        direction in ``j``'s frame, ``a + B t = lambda u`` and ``|t| = |t0|`` give
+        ``lambda = u.a + sqrt((u.a)^2 - |a|^2 + |t0|^2)`` (``a = 0`` for a direct child: ``t = |t0| u``).
+        """
+        F = len(ps)
+        off = np.broadcast_to(self.offset, (F, len(self.tp), 3)).copy()
+        for j, c, s, e, a, b, _ in self.branches:
+            u = _unit(rots[j].inv().apply(_unit(ps[:, e] - ps[:, s])))  # (F, 3)
+            length = float(np.linalg.norm(self.offset[c]))
+            ua = u @ a
+            lam = ua + np.sqrt(np.maximum(ua * ua - a @ a + length * length, 0.0))
+            t = b.inv().apply(lam[:, None] * u - a)
+            norm = np.linalg.norm(t, axis=-1, keepdims=True)
+            off[:, c] = np.where(norm > 0, t * (length / np.where(norm > 0, norm, 1.0)), self.offset[c])
+        return off
+
+    def _positions(self, rots, root_pos, offsets=None):
+        """FK positions (F, Jt, 3) of the target in the common frame, root joint at ``root_pos``.
+
+        ``offsets`` (F, Jt, 3) are the joint offsets of :meth:`_offsets` (default: the rest ones).
+        """
         F = len(root_pos)
+        off = np.broadcast_to(self.offset, (F, len(self.tp), 3)) if offsets is None else offsets
         pos = np.zeros((F, len(self.tp), 3))
         for j, p in enumerate(self.tp):
             if j == self.root:
@@ -673,14 +714,14 @@ class Retargeter:
             elif p < 0:
                 pos[:, j] = self.pt0[j]
             else:
-                pos[:, j] = pos[:, p] + rots[p].apply(self.offset[j])
+                pos[:, j] = pos[:, p] + rots[p].apply(off[:, j])
         return pos
 
     def _hip_ratio(self) -> float:
         sr = self.pairs[self.root]
         gs = [self.gs0[i:i + 1] for i in range(len(self.sp))]
         rots = self._world_rotations(gs, self.ps0[None])
-        pos = self._positions(rots, self.pt0[self.root][None])[0]
+        pos = self._positions(rots, self.pt0[self.root][None], self._offsets(rots, self.ps0[None]))[0]
         if self.feet:
             ht = self.pt0[self.root, 1] - min(pos[t, 1] for t in self.feet)
             hs = self.ps0[sr, 1] - min(self.ps0[self.pairs[t], 1] for t in self.feet)
@@ -718,9 +759,10 @@ class Retargeter:
         rs = np.swapaxes(_polar(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
         gs = [Rotation.from_matrix(rs[:, i]) for i in range(Js)]
         rots = self._world_rotations(gs, ps)
+        off = self._offsets(rots, ps)
         sr = self.pairs[self.root]
         rest_root = np.broadcast_to(self.pt0[self.root], (F, 3))
-        pos = self._positions(rots, rest_root)
+        pos = self._positions(rots, rest_root, off)
         root = rest_root.copy()
         k = self.hip_ratio
         if not in_place:
@@ -748,6 +790,8 @@ class Retargeter:
         sign = np.concatenate([np.ones((1, Jt)), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
         quats *= sign[..., None]
         trans = np.broadcast_to(self.rest_local_t, (F, Jt, 3)).copy()
+        for _, c, _, _, _, _, to_local in self.branches:
+            trans[:, c] = off[:, c] @ to_local
         skel_root = (root - self.mt[3, :3]) @ self.mt_inv[:3, :3]
         p = self.tp[self.root]
         if p >= 0:
