@@ -11,6 +11,8 @@ they keep their place in the mesh's topology. Everything else is reported.
 
 from __future__ import annotations
 
+import sys
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +20,7 @@ import numpy as np
 from charanim_usd.errors import TextureError
 from charanim_usd.fit.atlas import zero_area_faces
 
-__all__ = ["MeshReport", "check_mesh"]
+__all__ = ["MeshReport", "check_mesh", "import_pymeshlab"]
 
 
 @dataclass(frozen=True)
@@ -103,10 +105,54 @@ def edge_face_counts(faces: np.ndarray, n_points: int) -> np.ndarray:
     return count
 
 
+_IMPORT_LOCK = threading.Lock()
+
+
+def import_pymeshlab():
+    """Import pymeshlab, from a thread that lives as long as the process.
+
+    pymeshlab's first import loads MeshLab's plugins as Qt objects owned by the importing thread's
+    Qt thread data. When that thread ends before the process (a worker thread, a Dask executor
+    thread), Qt frees that data while the plugins still point at it; their destruction at exit then
+    writes into freed memory and glibc aborts the interpreter's exit with
+    ``malloc_consolidate(): unaligned fastbin chunk detected`` (exit code 134). So the first import
+    happens on the main thread, or else on a daemon thread that imports it and then waits forever
+    (it never ends, so its Qt thread data is never freed). Later imports are the cached module.
+
+    Returns
+    -------
+    module
+        ``pymeshlab``.
+    """
+    if "pymeshlab" in sys.modules:
+        return sys.modules["pymeshlab"]
+    with _IMPORT_LOCK:
+        if "pymeshlab" not in sys.modules:
+            if threading.current_thread() is threading.main_thread():
+                import pymeshlab  # noqa: F401
+            else:
+                done = threading.Event()
+                failure = []
+
+                def keeper():
+                    try:
+                        import pymeshlab  # noqa: F401
+                    except BaseException as exc:  # re-raised in the caller's thread
+                        failure.append(exc)
+                    done.set()
+                    threading.Event().wait()  # never set: the thread stays until the process exits
+
+                threading.Thread(target=keeper, name="charanim-pymeshlab", daemon=True).start()
+                done.wait()
+                if failure:
+                    raise failure[0]
+    return sys.modules["pymeshlab"]
+
+
 def _check_pymeshlab(v: np.ndarray, f: np.ndarray):
     """(faces_on_non_manifold_edges, non_manifold_vertices, boundary_edges, unreferenced,
     components, non_manifold_edges): pymeshlab's topology filters, edges counted directly."""
-    import pymeshlab
+    pymeshlab = import_pymeshlab()
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
