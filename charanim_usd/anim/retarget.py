@@ -20,19 +20,44 @@ common frame, ``G`` a joint's world orientation, subscript 0 the rest pose)::
   direction onto the source's rest bone direction (so a T-pose source drives an A-pose target),
   followed, for a joint with several branches (hips, chest), by the twist about that bone that best
   aligns the other branches (least squares, in the plane normal to the bone).
-* ``S_j(f)`` is a per-frame swing that makes the bone direction exact when the source has joints
-  between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack and
-  Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone.
+* ``S_j(f)`` is a per-frame swing that makes the main bone direction exact when the source has
+  joints between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack
+  and Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone, and
+  it is not applied when the main bone is *extended* (below): the joint then turns exactly as its
+  source joint does.
 
 A *bone* of ``j`` is the segment to the first mapped joint ``c`` down each branch of the target
 (unmapped joints between them keep their rest pose, so the segment is rigid with ``j``). A
-zero-length target segment is not a bone (its end joint carries its own bones); a zero-length
-source segment (CMU's Neck sits on Spine1) is extended down the source chain (to the child with the
-largest subtree) until it has a length. The *primary* bone of ``j`` is the branch most aligned with
-the bone coming into ``j`` (or with up for the root); its direction matches the source's exactly at
-every frame (:attr:`Retargeted.bones`); the other branches follow as well as a rigid joint allows.
+zero-length target segment is not a bone (its end joint carries its own bones). A zero-length
+source segment (CMU's Neck and collars sit on Spine1, its LHipJoint and LowerBack on Hips) is
+*extended* down the source chain (to the child with the largest subtree) until it has a length; it
+orients the joint at rest but is not a bone of the accuracy figure (:attr:`Bone.primary` is False),
+since the source gives it no direction. The *main* bone of ``j`` is the branch most aligned with the
+bone coming into ``j`` (or with up for the root).
+
+Several branches of one joint (hips -> spine and thighs, chest -> neck and shoulders) cannot all be
+aligned by a rotation when the angles between them differ between the source and target rest poses
+(CesiumMan's shoulders sit 10-20 degrees away from where CMU's chest -> arm segments point). So:
+
+1. The joint's rotation is the weighted best fit of its branches with the main one weighted
+   infinitely: the swing that aligns the main bone, then the twist about it that best aligns the
+   others (least squares, in the plane normal to the bone).
+2. For each remaining side branch ``j -> c`` with a real source segment, ``c``'s local translation
+   (in its parent's frame) is turned, keeping its length, so that ``j -> c`` points exactly along the
+   source's ``s -> src(c)`` at every frame (:meth:`Retargeter._offsets`). UsdSkel animations carry
+   per-joint translations, so this is an ordinary animation; no bone stretches.
+
+What an animator sees: the pelvis and the chest turn exactly as the source's pelvis and chest (not
+with its lower back or neck, which is why extended main bones get no per-frame swing), and the
+shoulder and hip sockets move on the chest and pelvis only as the source's collar and hip joints
+move; with the CMU files, whose collars hold still, the socket offset is a constant turn (the rest
+mismatch, about 7-20 degrees, up to 2 % of the height on CesiumMan) and does not move from frame
+to frame. Targets whose side branches already match (the bundled template) are untouched. Every
+mapped bone of the accuracy figure then has the source's world direction at every frame.
+
 A joint without a bone (a hand, a head) just applies ``D_s``. Unmapped target joints keep their
-rest local rotation. World orientations are turned into local ones through the target hierarchy.
+rest local rotation and translation. World orientations are turned into local ones through the
+target hierarchy.
 
 Root motion: the top mapped joint (normally the hips) takes the translation. Horizontally it moves
 by the source root's travel since the first frame times ``k``, the ratio of hip heights (target
@@ -374,13 +399,30 @@ def _check_order(parents, what):
 # ---------------------------------------------------------------------------------------- solver
 @dataclass
 class Bone:
-    """A mapped bone: target segment ``joint -> child`` driven by source segment ``source -> source_end``."""
+    """A target segment ``joint -> child`` driven by the source segment ``source -> source_end``.
+
+    Attributes
+    ----------
+    joint, child : int
+        Target joints; ``joint`` is ``child``'s nearest mapped ancestor.
+    source, source_end : int
+        Source joints: those mapped to ``joint`` and ``child``, or for an *extended* segment (the
+        source's ``child`` joint sits on its ``joint``) a joint further down the source chain.
+    primary : bool
+        True for a mapped bone of the accuracy figure (its source segment has a length): its world
+        direction is the source's at every frame. False for an extended segment, which only orients
+        the joint in the rest alignment.
+    main : bool
+        True for the branch that orients ``joint``; False for a side branch, whose ``child``
+        translation is turned instead.
+    """
 
     joint: int
     child: int
     source: int
     source_end: int
     primary: bool
+    main: bool = True
 
 
 @dataclass
@@ -638,7 +680,7 @@ class Retargeter:
             self.align[j] = twist * swing
             self.primary[j] = (c, e, vs)
             for i, (cc, ee, _, _) in enumerate(cands):
-                self.bones.append(Bone(j, cc, s, ee, i == k))
+                self.bones.append(Bone(j, cc, s, ee, ee == self.pairs[cc], i == k))
                 if i != k and ee == self.pairs[cc]:
                     self._add_branch(j, cc, s, ee)
 
@@ -664,11 +706,13 @@ class Retargeter:
             if j in self.pairs:
                 s = self.pairs[j]
                 d = gs[s] * self.gs0[s].inv()
-                if j in self.align:
+                if j in self.align and self.primary[j][1] == self.pairs[self.primary[j][0]]:
                     c, e, vs = self.primary[j]
                     a = d.apply(vs)
                     b = _unit(ps[:, e] - ps[:, s])
                     g = _swing(_unit(a), b) * d * (self.align[j] * self.gt0[j])
+                elif j in self.align:  # extended source bone: the joint follows its source joint only
+                    g = d * (self.align[j] * self.gt0[j])
                 else:
                     g = d * self.gt0[j]
             else:
