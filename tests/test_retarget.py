@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.bvh import read_bvh, to_stage_space
 from charanim_usd.anim.lbs import local_to_skel, make_transforms
@@ -75,6 +76,44 @@ def test_elbow_bent_90_degrees_transfers_to_a_differently_posed_target():
     np.testing.assert_allclose(np.linalg.norm(fore, axis=-1), 2.0, atol=1e-9)
     # the primary bones are reported
     assert {(b.joint, b.child) for b in res.bones if b.primary} == {(0, 1), (1, 2)}
+
+
+def test_side_branches_follow_the_source_by_turning_the_child_translation():
+    # chest (0) with a neck (1, main branch) and two shoulders (2, 3); the target's shoulders sit at
+    # other angles from the chest than the source's, so no rotation of the chest aligns all three
+    sp = np.array([-1, 0, 0, 0])
+    s_pos = np.array([[0.0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0]])
+    rng = np.random.default_rng(5)
+    rots = Rotation.from_rotvec(rng.normal(scale=0.6, size=(6, 3)))
+    rots = Rotation.concatenate([Rotation.identity(), rots])
+    world = np.tile(np.eye(4), (len(rots), 4, 1, 1))
+    world[:, :, :3, :3] = np.swapaxes(rots.as_matrix(), -1, -2)[:, None]  # row-vector, rigid upper body
+    world[:, :, 3, :3] = np.einsum("fij,kj->fki", rots.as_matrix(), s_pos)
+    tp = np.array([-1, 0, 0, 0])
+    t_pos = np.array([[0.0, 0, 0], [0, 2, 0], [1.5, 0, 0], [-0.6, 0.9, 0.3]]) + [0.0, 5.0, 0.0]
+    t_bind = _bind(t_pos, np.array([np.eye(3), _rot_z(20).T, _rot_z(-30).T, np.eye(3)]))
+    res = Retargeter(sp, _bind(s_pos), tp, t_bind, {0: 0, 1: 1, 2: 2, 3: 3}).solve(world)
+    pos = _target_positions(res, tp)
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    src = world[:, :, 3, :3]
+    for c in (1, 2, 3):
+        np.testing.assert_allclose(unit(pos[:, c] - pos[:, 0]), unit(src[:, c] - src[:, 0]), atol=1e-9)
+    # no stretching: every local translation keeps its rest length
+    rest_len = np.linalg.norm(t_pos[1:] - t_pos[0], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(res.translations[:, 1:], axis=-1), np.broadcast_to(rest_len, (7, 3)),
+                               rtol=1e-12)
+    # the main branch's translation is the rest one; the side ones are turned by a constant (the
+    # source is rigid, so the shoulders hold still on the chest)
+    np.testing.assert_allclose(res.translations[:, 1], np.broadcast_to(t_pos[1] - t_pos[0], (7, 3)), atol=1e-12)
+    for c in (2, 3):
+        np.testing.assert_allclose(res.translations[:, c], np.broadcast_to(res.translations[0, c], (7, 3)),
+                                   atol=1e-9)
+    assert not np.allclose(res.translations[0, 3], t_pos[3] - t_pos[0], atol=1e-3)
+    # the chest turns exactly as the source chest (relative to the rest alignment of frame 0)
+    q = res.rotations[:, 0]
+    chest = Rotation.from_quat(q, scalar_first=True)
+    np.testing.assert_allclose((chest * chest[0].inv()).as_matrix(), rots.as_matrix(), atol=1e-9)
+    assert [(b.joint, b.child, b.main) for b in res.bones] == [(0, 1, True), (0, 2, False), (0, 3, False)]
 
 
 def test_unmapped_joint_keeps_its_rest_local_rotation():

@@ -69,11 +69,15 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
 
     Returns
     -------
-    bones : list of (str, str, float, float)
-        Per mapped bone: target parent and child joint names, mean and max angle (degrees).
+    bones : list of (str, str, float, float, float, float)
+        Per mapped bone: target parent and child joint names, mean and max angle (degrees), and the
+        largest frame-to-frame turn (degrees) of the bone seen from its parent joint, in the target
+        (UsdSkel) and in the source (BVH).
     feet : tuple of float
         Lowest skinned foot point minus the rest ground, over the character's height: (min, max)
         over the checked frames.
+    stretch : float
+        Largest relative change, over joints and frames, of a joint's distance to its parent.
     """
     from pxr import Usd
 
@@ -98,6 +102,7 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
     rest_s = motion.rest_world_transforms()[:, 3, :3] @ up_axis_rotation(UP).T
     rot = _frame(rest_t, troles).T @ _frame(rest_s, sroles)
     pt = pt @ rot
+    sw = motion.world_transforms()[frames]
     height_s = np.ptp(rest_s, axis=0).max()
     bones = []
     for j in sorted(pairs):
@@ -112,7 +117,11 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
         dt = pt[:, j] - pt[:, p]
         cos = np.sum(dt * ds, -1) / np.linalg.norm(dt, axis=-1) / np.linalg.norm(ds, axis=-1)
         ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        bones.append((tnames[p], tnames[j], float(ang.mean()), float(ang.max())))
+        # the bone seen from its parent joint's frame: does it move there more than the source's does?
+        local_t = np.einsum("fi,fki->fk", world[:, j, 3, :3] - world[:, p, 3, :3], world[:, p, :3, :3])
+        local_s = np.einsum("fi,fki->fk", sw[:, pairs[j], 3, :3] - sw[:, pairs[p], 3, :3], sw[:, pairs[p], :3, :3])
+        bones.append((tnames[p], tnames[j], float(ang.mean()), float(ang.max()), _max_step(local_t),
+                      _max_step(local_s)))
     # feet: lowest skinned point near the feet against the rest ground, in the target's up direction
     up = _frame(rest_t, troles)[1]
     height = template.height()
@@ -125,7 +134,20 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
         rest_lows.append((to_world(mesh.points_bind) @ up).min())
         lows.append((to_world(skin.solve(skel)) @ up).min(axis=1))
     dev = (np.min(lows, axis=0) - min(rest_lows)) / height
-    return bones, (float(dev.min()), float(dev.max()))
+    # no stretching: every joint keeps its rest distance to its parent
+    par = template.parents
+    kids = np.nonzero(par >= 0)[0]
+    rest_len = np.linalg.norm(rest_t[kids] - rest_t[par[kids]], axis=-1)
+    big = rest_len > 1e-6 * height
+    lens = np.linalg.norm(world[:, kids, 3, :3] - world[:, par[kids], 3, :3], axis=-1)
+    stretch = float(np.max(np.abs(lens[:, big] - rest_len[big]) / rest_len[big]))
+    return bones, (float(dev.min()), float(dev.max())), stretch
+
+
+def _max_step(v):
+    """Largest angle (degrees) between consecutive rows of ``v`` (F, 3)."""
+    u = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return float(np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], -1), -1.0, 1.0))).max()) if len(u) > 1 else 0.0
 
 
 def _targets(realdata, samples):
@@ -135,12 +157,18 @@ def _targets(realdata, samples):
 @pytest.mark.parametrize("bvh", MOTIONS)
 @pytest.mark.parametrize("target", ["template", "CesiumMan"])
 def test_every_mapped_bone_follows_its_source(realdata, samples, tmp_path, target, bvh):
-    bones, feet = measure(_targets(realdata, samples)[target], realdata / "bvh" / bvh, tmp_path / "out.usdc")
-    for parent, child, mean, worst in sorted(bones, key=lambda b: -b[2])[:5]:
-        print(f"{target} {bvh}: {parent} -> {child}: mean {mean:.3f} deg, max {worst:.3f} deg")
-    assert len(bones) >= 14  # legs, arms, spine, neck
-    bad = [(p, c, round(mean, 3)) for p, c, mean, _ in bones if mean > 2.0]
+    bones, feet, stretch = measure(_targets(realdata, samples)[target], realdata / "bvh" / bvh,
+                                   tmp_path / "out.usdc")
+    for parent, child, mean, worst, step_t, step_s in sorted(bones, key=lambda b: -b[2])[:5]:
+        print(f"{target} {bvh}: {parent} -> {child}: mean {mean:.3f} deg, max {worst:.3f} deg, "
+              f"largest turn per frame seen from the parent {step_t:.3f} (source {step_s:.3f}) deg")
+    assert len(bones) >= 16  # legs, arms, spine, neck, and the side branches of hips or chest
+    bad = [(p, c, round(mean, 3)) for p, c, mean, *_ in bones if mean > 2.0]
     assert not bad
+    # sockets do not jump: no bone moves on its parent more than the source's bone does
+    jumpy = [(p, c, round(t, 3), round(s, 3)) for p, c, _, _, t, s in bones if t > s + 0.05]
+    assert not jumpy
+    assert stretch <= 1e-5
     if bvh == "cmu_walk.bvh":
         assert -0.03 <= feet[0] and feet[1] <= 0.03, feet
 
@@ -159,10 +187,13 @@ if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as tmp:
         for name, stage_path in targets.items():
             for bvh in MOTIONS:
-                bones, feet = measure(stage_path, realdata_dir() / "bvh" / bvh, Path(tmp) / "out.usdc", args.stride)
+                bones, feet, stretch = measure(stage_path, realdata_dir() / "bvh" / bvh, Path(tmp) / "out.usdc",
+                                               args.stride)
                 worst = max(bones, key=lambda b: b[2])
                 print(f"== {name} / {bvh}: {len(bones)} bones, worst mean {worst[2]:.3f} deg "
-                      f"({worst[0]} -> {worst[1]}), feet {feet[0]:+.4f} .. {feet[1]:+.4f} of height")
-                for p, c, mean, mx in bones:
-                    print(f"   {p:>18} -> {c:<18} mean {mean:7.3f}  max {mx:7.3f}")
+                      f"({worst[0]} -> {worst[1]}), feet {feet[0]:+.4f} .. {feet[1]:+.4f} of height, "
+                      f"largest bone length change {stretch:.1e}")
+                for p, c, mean, mx, step_t, step_s in bones:
+                    print(f"   {p:>24} -> {c:<24} mean {mean:7.3f}  max {mx:7.3f} deg; "
+                          f"turn/frame on parent {step_t:6.3f} (source {step_s:6.3f})")
     sys.exit(0)
