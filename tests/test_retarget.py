@@ -116,6 +116,32 @@ def test_side_branches_follow_the_source_by_turning_the_child_translation():
     assert [(b.joint, b.child, b.main) for b in res.bones] == [(0, 1, True), (0, 2, False), (0, 3, False)]
 
 
+def test_side_branch_through_an_unmapped_joint():
+    # as above, but the target's left shoulder (3) hangs under an unmapped joint (2) with its own
+    # offset and a turned bind frame: the segment chest -> shoulder is a + B t, solved for |t| = |t0|
+    sp = np.array([-1, 0, 0, 0])
+    s_pos = np.array([[0.0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0]])
+    rots = Rotation.concatenate([Rotation.identity(),
+                                 Rotation.from_rotvec(np.random.default_rng(1).normal(scale=0.6, size=(5, 3)))])
+    world = np.tile(np.eye(4), (len(rots), 4, 1, 1))
+    world[:, :, :3, :3] = np.swapaxes(rots.as_matrix(), -1, -2)[:, None]
+    world[:, :, 3, :3] = np.einsum("fij,kj->fki", rots.as_matrix(), s_pos)
+    tp = np.array([-1, 0, 0, 2, 0])
+    t_pos = np.array([[0.0, 0, 0], [0, 2, 0], [0.3, 0.2, 0.1], [1.5, 0, 0], [-0.6, 0.9, 0.3]])
+    turned = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix().T
+    t_bind = _bind(t_pos, np.array([np.eye(3), np.eye(3), turned, np.eye(3), np.eye(3)]))
+    res = Retargeter(sp, _bind(s_pos), tp, t_bind, {0: 0, 1: 1, 3: 2, 4: 3}).solve(world)
+    pos = _target_positions(res, tp)
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    src = world[:, :, 3, :3]
+    for c, s in ((1, 1), (3, 2), (4, 3)):
+        np.testing.assert_allclose(unit(pos[:, c] - pos[:, 0]), unit(src[:, s] - src[:, 0]), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(res.translations[:, 3], axis=-1), np.linalg.norm(t_pos[3] - t_pos[2]),
+                               rtol=1e-12)
+    # the unmapped joint keeps its rest local transform
+    np.testing.assert_allclose(res.translations[:, 2], np.broadcast_to(t_pos[2], (len(rots), 3)), atol=1e-12)
+
+
 def test_unmapped_joint_keeps_its_rest_local_rotation():
     sp = np.array([-1, 0, 1])
     s_bind = _bind(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]))
