@@ -647,16 +647,24 @@ def _find_motion_line(text, start, has_cr):
 def _motion_fast(block, F, C, has_cr):
     """Frame values of ``block`` and its line count (CRLF, CR and LF ends), or (None, 0).
 
-    The values are an (F, C) float64 array, returned only when :func:`numpy.loadtxt` (the reference
-    parser's own reader) finds exactly F lines of C finite numbers in the block.
+    The values are an (F, C) float64 array, returned only when the block holds exactly F non-blank
+    lines of C finite numbers, each as float() and :func:`numpy.loadtxt` (the reference parser's own
+    reader) read them. Plain decimals (``-12.345``, the usual BVH spelling) are converted in bulk by
+    :func:`_plain_decimals`; any other spelling (exponents, ``nan``...) goes to loadtxt.
     """
+    if F > 0 and C > 0 and len(block) >= _BULK_MIN and block.isascii():  # (smaller: loadtxt's fixed cost wins)
+        raw = block.encode("ascii")
+        if not raw.translate(None, _PLAIN_CHARS):
+            got = _plain_decimals(raw, F * C, C)  # declines a lone CR
+            if got is not None:
+                return got[0].reshape(F, C), got[1] + 1
     if has_cr and "\r" in block and block.count("\r") != block.count("\r\n"):
         block = block.replace("\r\n", "\n").replace("\r", "\n")  # a lone CR ends a line too
-    lines = block.split("\n")  # CRLF: the CR left at a line's end is whitespace to loadtxt
     if F == 0:
-        return (np.zeros((0, C)) if (not block or block.isspace()) else None), len(lines)
+        return (np.zeros((0, C)) if (not block or block.isspace()) else None), block.count("\n") + 1
     if C == 0:
         return None, 0
+    lines = block.split("\n")  # CRLF: the CR left at a line's end is whitespace to loadtxt
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
@@ -666,6 +674,182 @@ def _motion_fast(block, F, C, has_cr):
     if values.shape != (F, C) or not np.isfinite(values).all():
         return None, 0
     return values, len(lines)
+
+
+# Bulk decimal conversion (SWAR: "SIMD within a register", eight characters per uint64, on whole
+# arrays of tokens). A token's last eight characters are read as one little-endian word (its last
+# character in the most significant byte), bytes before the token are replaced by '0', the dot is
+# taken out by shifting the digits before it one byte up, and the eight digits are combined with
+# three multiplications (the method of simdjson, Langdale & Lemire 2019, "Parsing gigabytes of JSON
+# per second", section on number parsing). value = mantissa / 10**digits_after_dot, with both
+# exact in float64 (mantissa < 2**53, power <= 10**15): IEEE division rounds correctly, so the result
+# is bit for bit float(token) (Clinger's fast path).
+_PLAIN_CHARS = b"0123456789.-+ \t\r\n"
+_BULK_MIN = 16384  # characters of MOTION data from which the bulk conversion is used
+_U64 = np.uint64
+_ZEROS = _U64(0x3030303030303030)
+_LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
+_HIGH = _U64(0x8080808080808080)
+_DOTS = _U64(0x2E2E2E2E2E2E2E2E)
+#: _KEEP[n]: the n most significant bytes of a word (a token's last n characters)
+_KEEP = np.array([0] + [(1 << 64) - (1 << (8 * (8 - n))) for n in range(1, 9)], dtype=np.uint64)
+_POW10_U = np.array([10**k for k in range(17)], dtype=np.uint64)
+_POW10_F = np.array([10.0**k for k in range(17)])
+_FILL = _ZEROS & ~_KEEP
+# dot in byte j (0..7) of a short token's word, or none (j = 8): the bytes below and above it, and
+# the signed divisor 10**(digits after the dot) (index j + 9 * negative)
+_BELOW = np.array([(1 << (8 * j)) - 1 for j in range(8)] + [0], dtype=np.uint64)
+_ABOVE = np.array([(1 << 64) - (1 << (8 * (j + 1))) for j in range(8)] + [(1 << 64) - 1], dtype=np.uint64)
+_DIVISOR = np.array([10.0 ** (7 - j) for j in range(8)] + [1.0])
+_DIVISOR = np.concatenate([_DIVISOR, -_DIVISOR])
+_PAD = 16  # spaces before a piece, so that every token's two words lie inside the buffer
+_PIECE = 131072  # bytes per piece: temporaries stay small (in cache, reused by the allocator)
+
+
+def _swar8(v):
+    """Values of 8 decimal digits per word (byte values 0..9, first digit in the lowest byte)."""
+    v = v * _U64(10) + (v >> _U64(8))
+    v = ((v & _U64(0x000000FF000000FF)) * _U64(100 + (1000000 << 32))) + (
+        ((v >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))
+    )
+    return v >> _U64(32)
+
+
+def _dot_flags(w):
+    """0x80 in every byte of ``w`` that holds '.', 0 elsewhere (exact zero-byte test of ``w ^ '....'``)."""
+    x = w ^ _DOTS
+    return ~(((x & _LOW7) + _LOW7) | x) & _HIGH
+
+
+def _long_decimals(words, e, n, neg):
+    """Values of tokens of 9..16 characters after the sign (last character at ``e - 1``), or None.
+
+    Both words of each token are read, the dot is replaced by '0' and removed arithmetically
+    (``int * 10**(k+1) + frac  ->  int * 10**k + frac``, k digits after the dot).
+    """
+    parts, flags = [], []
+    for back, keep in ((8, np.minimum(n, 8)), (16, n - 8)):
+        k = _KEEP[keep]
+        w = (words[e - back] & k) | (_ZEROS & ~k)
+        fl = _dot_flags(w)
+        parts.append(w + (fl >> _U64(6)) - _ZEROS)
+        flags.append(fl)
+    f1 = _swar8(parts[1]) * _U64(10**8) + _swar8(parts[0])
+    fl_lo, fl_hi = flags
+    dots = np.bitwise_count(fl_lo) + np.bitwise_count(fl_hi)
+    if dots.max() > 1:
+        return None
+    has_lo = fl_lo != 0
+    hasdot = has_lo | (fl_hi != 0)
+    col = np.where(has_lo, 8 + (np.bitwise_count(fl_lo - _U64(1)) >> 3), np.bitwise_count(fl_hi - _U64(1)) >> 3)
+    k = np.where(hasdot, 15 - col.astype(np.intp), 0)
+    frac = f1 % _POW10_U[k + 1]
+    m = np.where(hasdot, (f1 - frac) // _U64(10) + frac, f1)  # exact: f1 < 10**16 < 2**64
+    if m.max() >= 2**53:
+        return None  # not exact in float64
+    v = m.astype(np.float64) / _POW10_F[k]
+    np.negative(v, out=v, where=neg)
+    return v, np.count_nonzero(hasdot)
+
+
+def _plain_decimals(raw, T, C):
+    """The T numbers of ``raw`` (ASCII digits, '.', '+', '-' and whitespace only), or None.
+
+    None unless every whitespace-separated token is a plain decimal (optional sign, digits with at
+    most one dot, at least one digit, at most 16 characters after the sign, < 2**53 as an integer),
+    there are exactly T tokens and every non-blank LF-separated line holds exactly C of them.
+    The block is converted in pieces of whole lines of about :data:`_PIECE` bytes, so that every
+    temporary array stays small (in cache, and reused by the allocator instead of fresh pages).
+
+    Returns
+    -------
+    values : ndarray, shape (T,), float64
+        Equal bit for bit to ``float(token)`` of each token in order.
+    newlines : int
+        LF characters in ``raw`` (None is returned for a CR not followed by LF).
+    """
+    out = np.empty(T)
+    done = start = lines = 0
+    size = len(raw)
+    while start < size:
+        stop = raw.find(b"\n", start + _PIECE) + 1 if start + _PIECE < size else size
+        if stop <= 0:
+            stop = size
+        got = _plain_piece(raw[start:stop], C, out, done)
+        if got is None:
+            return None
+        done += got[0]
+        lines += got[1]
+        start = stop
+    return (out, lines) if done == T else None
+
+
+def _plain_piece(raw, C, out, done):
+    """Convert the numbers of the whole lines ``raw`` into ``out[done:]``: (numbers, LFs), or None."""
+    pb = b" " * _PAD + raw + b" "
+    b = np.frombuffer(pb, np.uint8)
+    ws = b <= 32
+    edges = np.flatnonzero(ws[1:] != ws[:-1])  # token start - 1, token end - 1, alternating
+    T = len(edges) // 2
+    if done + T > len(out):
+        return None
+    edges += 1
+    s = edges[0::2]
+    e = edges[1::2]
+    # tokens per line: every non-blank line holds C; a CR only before an LF (a lone CR ends a line)
+    lf = b == 10
+    line_ends = np.flatnonzero(lf)
+    cr = b == 13
+    if np.count_nonzero(cr) != np.count_nonzero(cr[:-1] & lf[1:]):
+        return None
+    per_line = np.diff(np.searchsorted(s, line_ends), prepend=0, append=T)
+    if not ((per_line == 0) | (per_line == C)).all():
+        return None
+    first = b[s]
+    neg = first == 45
+    signed = neg | (first == 43)
+    n = e - s
+    n -= signed  # characters after the sign
+    words = np.ndarray(shape=(len(pb) - 7,), dtype=np.uint64, buffer=pb, strides=(1,))  # word at every byte
+    w = words[e - 8]
+    long = np.flatnonzero(n > 8)
+    short_n = np.minimum(n, 8) if len(long) else n
+    w &= _KEEP[short_n]
+    w |= _FILL[short_n]  # '0' before the token (and over its sign)
+    j = _dot_flags(w)
+    j -= _U64(1)
+    j = np.bitwise_count(j)
+    j >>= _U64(3)
+    j = j.astype(np.intp)  # byte of the dot, 8 without a dot
+    nodot = j == 8
+    if (short_n - 1 + nodot).min() < 1:
+        return None  # no digit ('', '-', '.', '-.')
+    dots = T - np.count_nonzero(nodot)
+    above = _ABOVE[j]
+    above &= w
+    w &= _BELOW[j]
+    w <<= _U64(8)  # digits before the dot, one byte up over it
+    w |= above
+    w |= _U64(0x30)  # byte 0 of a shifted word; no change to a digit there
+    w -= _ZEROS
+    m = _swar8(w)
+    j += 9 * neg
+    res = out[done : done + T]
+    np.divide(m, _DIVISOR[j], out=res)
+    if len(long):
+        if n[long].max() > 16:
+            return None
+        got = _long_decimals(words, e[long], n[long], neg[long])
+        if got is None:
+            return None
+        dots += got[1] - (len(long) - np.count_nonzero(nodot[long]))
+        res[long] = got[0]
+    # every sign is its token's first character and every dot its token's only one
+    if np.count_nonzero(signed) != np.count_nonzero(b == 45) + np.count_nonzero(b == 43):
+        return None
+    if dots != np.count_nonzero(b == 46):
+        return None
+    return T, len(line_ends)
 
 
 def _tokens(lines, start, stop):
