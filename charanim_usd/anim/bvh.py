@@ -1129,6 +1129,8 @@ def _scan_motion(lines, data_start, F, C, path):
             raise BVHParseError(path, k + 1, f"more frame lines than 'Frames: {F}'")
         for t in toks:
             try:
+                if "_" in t or not t.isascii():  # float() reads "1_0" and "\u0663" (3), numpy's reader does not
+                    raise ValueError(t)
                 float(t)
             except ValueError:
                 raise BVHParseError(path, k + 1, f"frame {frame}: expected a number, got {t!r}") from None
