@@ -40,6 +40,14 @@ ROOT A
 MOTION
 """
 C = 12
+
+
+@pytest.fixture(autouse=True)
+def _bulk_for_every_size(monkeypatch):
+    """Every MOTION block of these tests takes the bulk path (by default only very large ones do)."""
+    monkeypatch.setattr(bvh, "_BULK_MIN", 0)
+
+
 HEAD_LINES = HEAD.count("\n")  # lines before "Frames:"
 
 

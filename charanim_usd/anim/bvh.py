@@ -685,7 +685,9 @@ def _motion_fast(block, F, C, has_cr):
 # exact in float64 (mantissa < 2**53, power <= 10**15): IEEE division rounds correctly, so the result
 # is bit for bit float(token) (Clinger's fast path).
 _PLAIN_CHARS = b"0123456789.-+ \t\r\n"
-_BULK_MIN = 16384  # characters of MOTION data from which the bulk conversion is used
+#: characters of MOTION data from which the bulk conversion is used: below it, loadtxt's lower fixed
+#: cost per call wins (measured with bench/bench_bvh.py: 1.2x faster on an 880 KB block, 0.8-1.0x on 250 KB)
+_BULK_MIN = 400_000
 _U64 = np.uint64
 _ZEROS = _U64(0x3030303030303030)
 _LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
