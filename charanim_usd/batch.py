@@ -714,6 +714,17 @@ def _upward_rank(tasks: dict) -> dict:
     return {n: int(round(1000 * r)) for n, r in rank.items()}
 
 
+def _import_steps() -> None:
+    """Import every step's modules (pxr, scipy, scikit-image, OpenImageIO, xatlas, pymeshlab...)."""
+    import charanim_usd.animate  # noqa: F401
+    import charanim_usd.commands.verify  # noqa: F401
+    import charanim_usd.fitting  # noqa: F401
+    import charanim_usd.texturing  # noqa: F401
+    from charanim_usd.fit.meshcheck import import_pymeshlab
+
+    import_pymeshlab()
+
+
 def prepare_worker() -> None:
     """Import what the steps use and give OpenImageIO's thread pool one thread.
 
@@ -727,15 +738,51 @@ def prepare_worker() -> None:
     # (not pxr's Work.SetConcurrencyLimit(1): measured, it doubles the CPU time of the texture step,
     # a second thread busy at 100 % for no speed-up)
     oiio.attribute("threads", 1)
-    import charanim_usd.animate  # noqa: F401
-    import charanim_usd.commands.verify  # noqa: F401
-    import charanim_usd.fitting  # noqa: F401
-    import charanim_usd.texturing  # noqa: F401
+    _import_steps()
 
 
 def dask_setup(worker) -> None:
     """Dask preload hook (``--preload charanim_usd.batch``): :func:`prepare_worker` in the worker."""
     prepare_worker()
+
+
+#: Name of the worker that a LocalCluster started by :func:`run_batch` runs inside the calling process.
+IN_PROCESS_WORKER = "charanim-in-process"
+
+
+def _local_cluster(workers: int):
+    """A LocalCluster for ``workers`` workers of one thread each, returned as soon as it can take tasks.
+
+    One worker runs in this process (on the cluster's event loop, tasks in its executor thread): it
+    takes the first tasks while the ``workers - 1`` worker processes spawn and import the steps'
+    libraries (about 1.5-2 s of this machine's CPU each), which the calling process has often already
+    done. The worker processes are added without waiting for them; the scheduler hands them queued
+    tasks when they connect. Dask's ``worker-saturation`` is 1.0 here, so that a worker holds one
+    queued root task (a fit) per thread and a late-starting worker still finds fits to take.
+
+    The in-process worker leaves this process's thread pools alone (no :func:`prepare_worker`): the
+    caller may run other work afterwards (a serial baseline, another batch).
+    """
+    import dask
+    from distributed import LocalCluster, Worker
+
+    # One process per core, thread pools at one thread: Dask sets OMP, MKL and OpenBLAS to 1 before
+    # spawning; the preload hook (dask_setup) does OpenImageIO and imports the steps.
+    # Dask also sets MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's dynamic mmap threshold:
+    # every large numpy temporary becomes an mmap/munmap pair with fresh page faults (measured:
+    # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
+    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+           if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env,
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR, preload=[__name__])
+        cluster.worker_spec[IN_PROCESS_WORKER] = {"cls": Worker, "options": {"nthreads": 1,
+                                                                              "name": IN_PROCESS_WORKER}}
+        cluster.sync(cluster._correct_state)  # the scheduler and the in-process worker, a fraction of a second
+        if workers > 1:
+            cluster.scale(workers)  # the worker processes, not waited for
+    return cluster
 
 
 def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
@@ -753,18 +800,7 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
         else:
             if int(workers) < 1:
                 raise CharanimError(f"--workers must be at least 1, got {workers}")
-            import dask
-
-            # One process per core, thread pools at one thread: Dask sets OMP, MKL and OpenBLAS to 1
-            # before spawning; the preload hook (dask_setup) does OpenImageIO and imports the steps.
-            # Dask also sets MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's dynamic mmap threshold:
-            # every large numpy temporary becomes an mmap/munmap pair with fresh page faults (measured:
-            # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
-            env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-                   if k != "MALLOC_TRIM_THRESHOLD_"}
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-                cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                       dashboard_address=":0", silence_logs=logging.ERROR, preload=[__name__])
+            cluster = _local_cluster(int(workers))
             own = client = Client(cluster)
     try:
         dash = client.scheduler_info().get("services", {}).get("dashboard")

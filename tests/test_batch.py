@@ -352,3 +352,28 @@ def test_prepare_worker_limits_thread_pools():
         assert "charanim_usd.fitting" in sys.modules and "charanim_usd.texturing" in sys.modules
     finally:
         oiio.attribute("threads", before)
+
+
+def test_local_cluster_hosts_one_worker_in_process_and_leaves_its_pools_alone(work, serial):
+    """``workers=2`` without a client: one worker in this process (tasks in its executor thread, so the
+    texture step runs outside the main thread here), one spawned; same bytes as serial, same failures;
+    this process's OpenImageIO pool is not narrowed (a serial run after it is not slowed down)."""
+    import OpenImageIO as oiio
+
+    from charanim_usd.batch import IN_PROCESS_WORKER, _local_cluster
+
+    ref_dir, _ = serial
+    before = oiio.get_int_attribute("threads")
+    out = work / "local2"
+    summary = run_batch(work / "in" / "batch.yaml", out, workers=2)
+    assert oiio.get_int_attribute("threads") == before
+    assert summary.scheduler == "local"
+    _check_statuses(summary)
+    ref, got = _tree(ref_dir), _tree(out)
+    assert sorted(got) == sorted(ref) and [k for k in ref if ref[k] != got[k]] == []
+    cluster = _local_cluster(1)  # workers=1: the in-process worker only, nothing spawned
+    try:
+        names = [w["name"] for w in cluster.scheduler_info["workers"].values()]
+        assert names == [IN_PROCESS_WORKER] and cluster.worker_spec[IN_PROCESS_WORKER]["options"]["nthreads"] == 1
+    finally:
+        cluster.close()
