@@ -83,16 +83,46 @@ def test_silhouette_lands_on_contour(fitted_char1):
     np.testing.assert_allclose(sil_xy[corr.sil_pos], point_at(result.contour.points, corr.contour_u), atol=1e-6)
 
 
-def test_few_foldovers(fitted_char1, cesium):
-    result, _ = fitted_char1
-    front, faces, *_ = template_arrays(cesium)
-    bad = folded(front[:, :2], result.front_points[:, :2], faces)
-    assert bad.sum() == result.flipped
-    s0 = signed_areas(front[:, :2], faces)
-    front_facing = np.count_nonzero(s0 > 1e-6 * np.abs(s0).max())
-    # measured: 5 of about 1,700 front-facing triangles, in tangles at a hand and a foot; the
-    # method's goal is none (see the closing note of the session)
-    assert result.flipped <= 0.004 * front_facing
+def stage_front_triangles(path, template):
+    """Every skinned mesh's triangles in front view, read from a stage with pxr: (t, 3, 2)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    tris = []
+    for mesh in template.meshes:
+        prim = stage.GetPrimAtPath(mesh.path)
+        points = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
+        world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+        front = np.c_[points, np.ones(len(points))] @ world @ template.world_to_front
+        tris.append(front[:, :2][mesh.faces])
+    return np.concatenate(tris)
+
+
+def tri_areas(t):
+    return 0.5 * ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+                  - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+
+
+@pytest.mark.parametrize("rig, char", [
+    ("bundled", "character"), ("bundled", "char1"), ("bundled", "char2"), ("cesium", "char1"), ("cesium", "char2"),
+])
+def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, rig, char):
+    """Counted from the written stage against the template's own stage, both read with pxr."""
+    template_path = samples / "template_humanoid.usda" if rig == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
+    template = read_template(template_path)
+    if char == "character":
+        image, mask = samples / "character.png", None
+    else:
+        image, mask = realdata / "images" / char / "texture.png", realdata / "images" / char / "mask.png"
+    out = tmp_path / "fit.usdc"
+    result = fit_character(template, image, out, mask=mask)
+    rest = tri_areas(stage_front_triangles(template_path, template))
+    fitted = tri_areas(stage_front_triangles(out, template))
+    assert np.all(np.isfinite(fitted))
+    front_facing = rest > 1e-6 * np.abs(rest).max()
+    turned = np.count_nonzero(front_facing & (fitted < 0))
+    assert turned == 0 == result.flipped, f"{rig} + {char}: {turned} front-facing triangles turned over"
+    assert result.iou >= (0.97 if char == "character" else 0.93)
 
 
 def test_written_stage_skins_back_to_the_fitted_points(fitted_char1):
@@ -154,7 +184,7 @@ def test_from_stage_round_trip_and_edit(fitted_char1, realdata, tmp_path):
     result, out = fitted_char1
     d = realdata / "images" / "char1"
     again = fit_character(result.template, d / "texture.png", mask=d / "mask.png", from_stage=out)
-    np.testing.assert_allclose(again.front_points, result.front_points, atol=1e-5)
+    np.testing.assert_allclose(again.front_points, result.front_points, atol=1e-9)
     assert set(again.correspondences.source) == set(result.correspondences.source)
     # the artist's edit, done through the stage: shift pair 3 along the contour
     edited = tmp_path / "edited.usda"

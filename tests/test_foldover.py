@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, reembed, signed_areas, untangle
+from charanim_usd.fit.foldover import (
+    _Barrier,
+    _fatten,
+    _nearest_in_kernel,
+    barrier_untangle,
+    ear_targets,
+    folded,
+    reembed,
+    signed_areas,
+    untangle,
+)
 
 
 def grid(nx=8, ny=7):
@@ -159,3 +169,79 @@ def test_reembed_keeps_what_it_cannot_improve_and_leaves_the_rest():
     Yb, rb = reembed(P, X, F[:, ::-1], boundary)
     assert rb == 0
     np.testing.assert_array_equal(Yb, X)
+
+
+def horseshoe():
+    """A 14 x 14 grid whose pinned border is a horseshoe (the top edge pushed 9 cells down between two
+    prongs) and whose interior is still the square: the local steps cannot lift all of its folds."""
+    P, F, idx, boundary = grid(14, 14)
+    X = P.copy()
+    top = boundary[P[boundary, 1] == 13]
+    X[top, 1] = 13 - 9.0 * np.exp(-((P[top, 0] - 6.5) / 2.5) ** 2)
+    return P, F, boundary, X
+
+
+def test_barrier_lifts_the_folds_the_local_steps_leave():
+    P, F, boundary, X = horseshoe()
+    Z, _ = reembed(P, X, F, boundary)
+    W, stuck, _ = untangle(P, Z, F, boundary)
+    assert stuck > 0  # the local steps alone leave folds here
+    Y, remaining, moved = barrier_untangle(P, W, F, boundary)
+    assert remaining == 0 and folded(P, Y, F).sum() == 0
+    assert moved > 0
+    np.testing.assert_array_equal(Y[boundary], W[boundary])
+    assert np.all(np.isfinite(Y))
+    # every triangle keeps a margin that survives rounding to float32 (as the stage stores points)
+    assert signed_areas(Y.astype(np.float32).astype(np.float64), F).min() > 0.0
+
+
+def test_barrier_changes_nothing_without_a_fold_and_keeps_far_vertices():
+    P, F, idx, boundary = grid()
+    rng = np.random.default_rng(4)
+    X = P + rng.normal(scale=0.05, size=P.shape)
+    Y, remaining, moved = barrier_untangle(P, X, F, boundary)
+    assert remaining == 0 and moved == 0
+    np.testing.assert_array_equal(Y, X)
+    # one folded vertex: only its region (rings around the fold) may move
+    P, F, idx, boundary = grid(16, 16)
+    X = P.copy()
+    X[idx[3, 3]] += [2.3, 0.4]
+    Y, remaining, _ = barrier_untangle(P, X, F, boundary, rings=(2,))
+    assert remaining == 0
+    far = idx[10:, 10:].ravel()
+    np.testing.assert_array_equal(Y[far], X[far])
+
+
+def test_barrier_energy_derivatives_match_finite_differences():
+    """The gradient and the Hessian (before its projection on the PSD cone) of the untangling energy."""
+    P, F, idx, boundary = grid(5, 5)
+    rng = np.random.default_rng(5)
+    X = P + rng.normal(scale=0.15, size=P.shape)
+    free = np.setdiff1d(np.arange(len(P)), boundary)
+    T = F[np.any(np.isin(F, free), axis=1)]
+    bar = _Barrier(_fatten(P[T], 0.05), X, T, free, np.zeros(len(T), dtype=np.int64))
+    x = X[free].ravel()
+    eps = np.full(len(T), 0.3)
+    _, g, H = bar.energy(x, eps, 1, derivatives=True)
+    h = 1e-6
+    fd = np.array([(bar.energy(x + h * e, eps, 1)[0] - bar.energy(x - h * e, eps, 1)[0]) / (2 * h)
+                   for e in np.eye(len(x))])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7 * np.abs(g).max())
+    _, _, H = bar.energy(x, eps, 1, derivatives=True, project=False)
+    fdH = np.array([(bar.energy(x + h * e, eps, 1, True)[1] - bar.energy(x - h * e, eps, 1, True)[1]) / (2 * h)
+                    for e in np.eye(len(x))])
+    np.testing.assert_allclose(H.toarray(), fdH, rtol=1e-4, atol=1e-5 * np.abs(fdH).max())
+    # the projected Hessian is positive semi-definite (Newton steps go downhill)
+    _, _, Hp = bar.energy(x, eps, 1, derivatives=True)
+    assert np.linalg.eigvalsh(Hp.toarray()).min() > -1e-9 * np.abs(fdH).max()
+
+
+def test_fatten_lifts_only_slivers_and_keeps_orientation():
+    tri = np.array([[[0.0, 0.0], [10.0, 0.0], [5.0, 0.01]],   # a sliver: area 0.05, 0.05 L^2 = 5
+                    [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])    # fine as it is
+    out = _fatten(tri, 0.05)
+    np.testing.assert_array_equal(out[1], tri[1])
+    area = 0.5 * ((out[0, 1, 0] - out[0, 0, 0]) * (out[0, 2, 1] - out[0, 0, 1])
+                  - (out[0, 2, 0] - out[0, 0, 0]) * (out[0, 1, 1] - out[0, 0, 1]))
+    assert area == pytest.approx(0.05 * 100.0)
+    assert out[0, 2, 0] == pytest.approx(5.0)  # lifted straight off the long edge

@@ -33,8 +33,15 @@ vertex can move without turning another triangle over). :func:`reembed` runs fir
 (the folded triangles and a few rings around them) gets a Tutte (uniform barycentric) embedding of its
 free vertices with its border held, kept only where it folds less. On the bundled sample this takes
 the folds left by the untangler from 271 to about 60 and the fold step from ~1.2 s to ~0.4 s, since the
-untangler then has far less to do. The folds that remain are rim slivers with one or two corners on
-the pinned silhouette.
+untangler then has far less to do.
+
+What these local steps leave (folds hemmed in by the pinned rim, mirrored patches wider than a
+region) goes to :func:`barrier_untangle`: the foldover-free maps method of Garanzha et al. (2021),
+an untangling energy with a barrier on each triangle's determinant, minimized by projected Newton on
+regions of growing size around each group of folds, with a weak proximity term so that no vertex
+shoots out as a spike. On the shared drawings it takes every required fit (bundled template and
+CesiumMan, with the bundled drawing, char1 and char2) to zero turned-over front-facing triangles;
+see ``bench/bench_fit.py`` for what it costs.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["signed_areas", "folded", "reembed", "untangle", "contain", "ear_targets"]
+__all__ = ["signed_areas", "folded", "reembed", "untangle", "barrier_untangle", "contain", "ear_targets"]
 
 
 def signed_areas(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -517,3 +524,291 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
     moved_px = np.c_[target, np.ones(len(target))] @ np.asarray(pixel_to_stage, dtype=np.float64)
     xy[out] = moved_px[:, :2] / moved_px[:, 2:3]
     return xy, int(np.count_nonzero(out))
+
+
+# --- the last resort: a barrier untangler on regions around the folds that are left ------------------
+
+_THETA = 1.0 / 128.0  # weight of the area term against the shape term (Garanzha et al. 2021)
+# Hessian of det(J) with respect to vec(J) = (J00, J01, J10, J11)
+_HDET = np.array([[0.0, 0, 0, 1], [0, 0, -1, 0], [0, -1, 0, 0], [1, 0, 0, 0]])
+
+
+def _chi(d, eps):
+    """The regularized determinant (d + sqrt(eps^2 + d^2)) / 2, evaluated without cancellation."""
+    s = np.sqrt(eps * eps + d * d)
+    return np.where(d >= 0, 0.5 * (d + s), 0.5 * eps * eps / np.maximum(s - d, 1e-300))
+
+
+def _fatten(P: np.ndarray, quality: float) -> np.ndarray:
+    """Reference triangles (t, 3, 2) with the apex of slivers lifted off their longest edge until
+    area = ``quality`` * longest edge^2 (an edge-on rim triangle would make the energy needlessly stiff)."""
+    P = np.array(P, dtype=np.float64, copy=True)
+    L2 = np.stack([np.sum((P[:, (i + 1) % 3] - P[:, i]) ** 2, axis=1) for i in range(3)], axis=1)
+    k = np.argmax(L2, axis=1)
+    r = np.arange(len(P))
+    a, b, c = P[r, k], P[r, (k + 1) % 3], P[r, (k + 2) % 3]
+    e = b - a
+    L = np.sqrt(np.maximum(L2[r, k], 1e-300))
+    nrm = np.stack([-e[:, 1], e[:, 0]], axis=1) / L[:, None]
+    area = 0.5 * _cross(e, c - a)
+    want = quality * L * L
+    thin = area < want
+    foot = a + (np.sum((c - a) * e, axis=1) / (L * L))[:, None] * e
+    lifted = foot + (2.0 * want / L)[:, None] * nrm
+    P[r[thin], (k[thin] + 2) % 3] = lifted[thin]
+    return P
+
+
+class _Barrier:
+    """Garanzha's untangling energy of triangles ``T`` (t, 3) over the ``free`` vertices: value,
+    gradient and a PSD-projected sparse Hessian, with one regularization ``eps`` per component."""
+
+    def __init__(self, ref: np.ndarray, xy: np.ndarray, T: np.ndarray, free: np.ndarray, comp: np.ndarray,
+                 proximity: float = 0.1):
+        self.xy, self.T, self.comp = xy, T, comp
+        Dm = np.stack([ref[:, 1] - ref[:, 0], ref[:, 2] - ref[:, 0]], axis=-1)  # edges as columns
+        Dinv = np.linalg.inv(Dm)
+        t = len(T)
+        # vec(J) = B q, q = the triangle's corners (x0, y0, x1, y1, x2, y2), J = Ds Dm^-1
+        B = np.zeros((t, 4, 6))
+        for i in range(2):
+            for j in range(2):
+                for k in range(2):
+                    B[:, 2 * i + j, 2 * (k + 1) + i] += Dinv[:, k, j]
+                    B[:, 2 * i + j, i] -= Dinv[:, k, j]
+        self.B, self.Bt = B, np.ascontiguousarray(B.transpose(0, 2, 1))
+        self.w = 1.0 / np.bincount(comp)[comp]  # every component weighs the same
+        local = np.full(len(xy), -1, dtype=np.int64)
+        local[free] = np.arange(len(free))
+        self.free = free
+        loc = local[T]
+        dof = np.stack([2 * loc, 2 * loc + 1], axis=-1).reshape(t, 6)
+        dof[np.repeat(loc < 0, 2, axis=1)] = -1
+        self.dof = dof
+        ok = (dof[:, :, None] >= 0) & (dof[:, None, :] >= 0)
+        self.ok, self.rows = ok, np.broadcast_to(dof[:, :, None], (t, 6, 6))[ok]
+        self.cols = np.broadcast_to(dof[:, None, :], (t, 6, 6))[ok]
+        # a proximity term keeps free vertices near where they start: without it a vertex that only
+        # a few front-facing triangles hold can shoot far out (a spike) to lift a fold elsewhere;
+        # moving every vertex of a group by one mean edge length costs ``proximity``
+        vcomp = np.zeros(len(free), dtype=np.int64)
+        vcomp[loc[loc >= 0]] = np.repeat(comp, 3).reshape(-1, 3)[loc >= 0]
+        edge2 = np.mean(np.sum((xy[T] - xy[np.roll(T, 1, axis=1)]) ** 2, axis=2))
+        self.vcomp = vcomp
+        self.x0 = xy[free].ravel().copy()
+        self.wv = np.repeat(proximity / (np.bincount(vcomp)[vcomp] * max(edge2, 1e-300)), 2)
+
+    def jacobians(self, x):
+        q = self.xy.copy()
+        q[self.free] = x.reshape(-1, 2)
+        return (self.B @ q[self.T].reshape(len(self.T), 6, 1))[:, :, 0]
+
+    def dets(self, x):
+        j = self.jacobians(x)
+        return j[:, 0] * j[:, 3] - j[:, 1] * j[:, 2]
+
+    def energy(self, x, eps_t, ncomp, derivatives=False, project=True):
+        j = self.jacobians(x)
+        d = j[:, 0] * j[:, 3] - j[:, 1] * j[:, 2]
+        c = _chi(d, eps_t)
+        a = (1 - _THETA) * np.einsum("tr,tr->t", j, j) + _THETA * (d * d + 1)
+        f = a / c
+        dx = x - self.x0
+        per = np.bincount(self.comp, self.w * f, minlength=ncomp) + np.bincount(
+            np.repeat(self.vcomp, 2), self.wv * dx * dx, minlength=ncomp)
+        if not derivatives:
+            return per
+        s = np.sqrt(eps_t * eps_t + d * d)
+        c1, c2 = c / s, 0.5 * eps_t * eps_t / s**3  # chi' and chi''
+        gd = np.stack([j[:, 3], -j[:, 2], -j[:, 1], j[:, 0]], axis=-1)
+        ga = 2 * (1 - _THETA) * j + 2 * _THETA * d[:, None] * gd
+        gf = ga / c[:, None] - (a * c1 / c**2)[:, None] * gd
+        dd = gd[:, :, None] * gd[:, None, :]
+        ad = ga[:, :, None] * gd[:, None, :]
+        Hf = (
+            (2 * (1 - _THETA) * np.eye(4) + 2 * _THETA * (dd + d[:, None, None] * _HDET)) / c[:, None, None]
+            - (c1 / c**2)[:, None, None] * (ad + ad.transpose(0, 2, 1))
+            - (a / c**2)[:, None, None] * (c2[:, None, None] * dd + c1[:, None, None] * _HDET)
+            + (2 * a * c1**2 / c**3)[:, None, None] * dd
+        )
+        if project:  # each 4x4 onto the PSD cone (the energy is polyconvex, not convex, in J)
+            lam, V = np.linalg.eigh(Hf)
+            lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
+            Hf = (V * lam[:, None, :]) @ V.transpose(0, 2, 1)
+        gq = (self.Bt @ gf[:, :, None])[:, :, 0] * self.w[:, None]
+        Hq = (self.Bt @ Hf @ self.B) * self.w[:, None, None]
+        nf = 2 * len(self.free)
+        g = np.zeros(nf)
+        has = self.dof >= 0
+        np.add.at(g, self.dof[has], gq[has])
+        g += 2.0 * self.wv * dx
+        H = sp.csc_matrix((Hq[self.ok], (self.rows, self.cols)), shape=(nf, nf)) + sp.diags(2.0 * self.wv)
+        return per, g, H
+
+
+def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=4):
+    """Minimize the barrier energy with a decreasing eps per component (Garanzha et al. 2021, section 3),
+    by projected Newton with a backtracking line search per component. Returns (x, solved (ncomp,))."""
+    from scipy.sparse.linalg import splu
+
+    comp_t = bar.comp
+    comp_dof = np.zeros(2 * len(bar.free), dtype=np.int64)
+    has = bar.dof >= 0
+    comp_dof[bar.dof[has]] = np.repeat(comp_t, 6).reshape(-1, 6)[has]
+
+    def dmin(x):
+        return np.minimum.reduceat(*_grouped(bar.dets(x), comp_t, ncomp))
+
+    dm = dmin(x)
+    eps = np.sqrt(1e-12 + 0.04 * np.minimum(dm, 0.0) ** 2)
+    solved = dm > margin
+    active = ~solved
+    best, since = dm.copy(), np.zeros(ncomp, dtype=np.int64)
+    for _ in range(stages):
+        if not active.any():
+            break
+        E0 = bar.energy(x, eps[comp_t], ncomp)
+        for _ in range(newton):
+            E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
+            act = np.flatnonzero(active[comp_dof])
+            Ha = H[act][:, act].tocsc()
+            Ha = Ha + sp.identity(len(act), format="csc") * (1e-12 * abs(Ha.diagonal()).max())
+            dx = np.zeros_like(x)
+            dx[act] = -splu(Ha, permc_spec="MMD_AT_PLUS_A").solve(g[act])
+            slope = np.bincount(comp_dof, g * dx, minlength=ncomp)
+            step = np.where(active, 1.0, 0.0)
+            for _ in range(40):
+                En = bar.energy(x + step[comp_dof] * dx, eps[comp_t], ncomp)
+                good = np.isfinite(En) & (En <= E + 1e-4 * step * slope)
+                retry = active & ~good & (step > 1e-10)
+                if not retry.any():
+                    break
+                step = np.where(retry, 0.5 * step, step)
+            step = np.where(np.isfinite(En) & (En <= E + 1e-4 * step * slope), step, 0.0)
+            x = x + step[comp_dof] * dx
+            if np.all(np.abs(E - En)[active] <= 1e-9 * np.abs(E[active])):
+                break
+        E1 = bar.energy(x, eps[comp_t], ncomp)
+        dm = dmin(x)
+        sigma = np.maximum(1.0 - E1 / E0, 0.6)
+        mu = (1.0 - sigma) * _chi(dm, eps)
+        eps = np.where(dm < mu, 2.0 * np.sqrt(np.maximum(mu * (mu - dm), 0.0)), 1e-10)
+        solved |= active & (dm > margin)
+        improved = dm > best + 1e-3 * np.abs(best)
+        best = np.maximum(best, dm)
+        since = np.where(improved, 0, since + 1)
+        active &= ~solved & (since < patience)
+    return x, solved
+
+
+def _grouped(values, groups, ngroups):
+    """``values`` sorted by group and the reduceat offsets (every group non-empty)."""
+    order = np.argsort(groups, kind="stable")
+    starts = np.searchsorted(groups[order], np.arange(ngroups))
+    return values[order], starts
+
+
+def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), rel: float = 1e-6,
+                     quality: float = 0.05, margin: float = 1e-3, stages: int = 20, newton: int = 4):
+    """Lift the folds that are left by a global barrier method on the regions around them.
+
+    Follows V. Garanzha, I. Kaporin, L. Kudryavtseva, F. Protais, N. Ray, D. Sokolov, "Foldover-free
+    maps in 50 lines of code" (ACM TOG 40(4), SIGGRAPH 2021): the free vertices of a region minimize
+    ``sum_t (1 - theta) |J_t|^2 / chi(det J_t, eps) + theta (det J_t^2 + 1) / chi(det J_t, eps)``,
+    ``J_t`` the Jacobian from the rest triangle (scaled to the region's current area; slivers
+    fattened to ``quality``) to the deformed one, ``chi`` a regularized determinant whose ``eps`` is
+    lowered between minimizations as in the paper until every determinant is positive; each
+    minimization is a projected Newton method (per-triangle Hessians projected on the PSD cone, one
+    sparse factorization per step). Unlike the local untangler, whole patches move together, so it
+    lifts what :func:`untangle` and :func:`reembed` leave stuck (folds hemmed in by the pinned rim).
+
+    A region is the front-facing triangles within ``rings`` rings of a connected group of folds; its
+    border and ``fixed`` are held. Each group is solved on its own (its own ``eps``) and kept only if it
+    ends with fewer folded triangles; groups that are not solved are tried again with the next, larger
+    ``rings``.
+
+    Parameters
+    ----------
+    rest_xy, xy : ndarray, shape (n, 2)
+        Projected rest and deformed points; ``xy`` is not modified.
+    faces : ndarray of int, shape (m, 3)
+    fixed : ndarray of int, shape (k,)
+        Vertices that must not move (the constrained silhouette).
+    rings : sequence of int
+        Region sizes tried in turn.
+    rel : float
+        Front-facing threshold, as in :func:`folded`.
+    quality, margin : float
+        Sliver threshold of the reference triangles; smallest determinant of a solved region.
+    stages, newton : int
+        Bounds on eps decreases and on Newton steps per decrease.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+        ``xy[fixed]`` unchanged; only vertices of accepted regions moved.
+    remaining : int
+        Front-facing triangles still turned over.
+    moved : int
+        Vertices that were moved.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    xy = np.array(xy, dtype=np.float64, copy=True)
+    rest_xy = np.asarray(rest_xy, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n = len(xy)
+    front, _ = _front_faces(rest_xy, faces, rel)
+    F = faces[front]
+    m = len(F)
+    if not m:
+        return xy, 0, 0
+    is_fixed = np.zeros(n, dtype=bool)
+    is_fixed[np.asarray(fixed, dtype=np.int64)] = True
+    M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
+    moved = np.zeros(n, dtype=bool)
+    for r in rings:
+        bad = signed_areas(xy, F) < 0
+        if not bad.any():
+            break
+        region = bad.copy()
+        for _ in range(int(r)):
+            region = (M @ ((M.T @ region.astype(np.float64)) > 0).astype(np.float64)) > 0
+        held = np.ones(n, dtype=bool)
+        held[F[region].ravel()] = False
+        held[F[~region].ravel()] = True
+        held |= is_fixed
+        T = F[region & np.any(~held[F], axis=1)]
+        if not len(T):
+            continue
+        # groups: free vertices joined by a region triangle (held vertices do not couple them)
+        loose = ~held[T]
+        rows = np.repeat(T[:, :, None], 3, axis=2)[loose[:, :, None] & loose[:, None, :]]
+        cols = np.repeat(T[:, None, :], 3, axis=1)[loose[:, :, None] & loose[:, None, :]]
+        A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+        ncomp, label = connected_components(A, directed=False)
+        first_free = T[np.arange(len(T)), np.argmax(loose, axis=1)]
+        comp_t = label[first_free]
+        used, comp_t = np.unique(comp_t, return_inverse=True)
+        ncomp = len(used)
+        free = np.flatnonzero(~held & np.isin(label, used) & (np.bincount(T.ravel(), minlength=n) > 0))
+        # reference: rest triangles scaled per group to the group's current area
+        area_now = np.bincount(comp_t, np.abs(signed_areas(xy, T)), minlength=ncomp)
+        area_rest = np.bincount(comp_t, signed_areas(rest_xy, T), minlength=ncomp)
+        scale = np.sqrt(area_now / np.maximum(area_rest, 1e-300))[comp_t]
+        ref = _fatten(rest_xy[T] * scale[:, None, None], quality)
+        bar = _Barrier(ref, xy, T, free, comp_t)
+        x, solved = _barrier_solve(bar, xy[free].ravel(), ncomp, stages, newton, margin)
+        new = xy.copy()
+        new[free] = x.reshape(-1, 2)
+        # keep a group's result where it folds less (its triangles are the only ones that changed)
+        before = np.bincount(comp_t, signed_areas(xy, T) < 0, minlength=ncomp)
+        after = np.bincount(comp_t, signed_areas(new, T) < 0, minlength=ncomp)
+        keep = after < before
+        label_of = np.full(n, -1, dtype=np.int64)
+        label_of[free] = np.searchsorted(used, label[free])
+        take = free[keep[label_of[free]]]
+        moved[take[np.any(new[take] != xy[take], axis=1)]] = True
+        xy[take] = new[take]
+    remaining = int(np.count_nonzero(signed_areas(xy, F) < 0))
+    return xy, remaining, int(np.count_nonzero(moved))

@@ -22,7 +22,7 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
-from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
+from charanim_usd.fit.foldover import barrier_untangle, contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.texture import rasterize_triangles
@@ -273,6 +273,9 @@ def fit_template(
             parents=template.parents,
             contour_joints=contour_joints,
         )
+    # the stage stores the contour parameters as float32: fit with exactly the values it will store,
+    # so that fitting again from the written stage (the edit loop) reproduces this fit
+    correspondences.contour_u = correspondences.contour_u.astype(np.float32).astype(np.float64) % 1.0
     correspondences.validate(len(loop))
     lap("correspondences")
 
@@ -306,6 +309,10 @@ def fit_template(
         repaired += moved
         if not flipped:
             break
+    # what the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method
+    barrier_moved = 0
+    if flipped:
+        xy, flipped, barrier_moved = barrier_untangle(front[:, :2], xy, faces, loop)
     lap("foldover")
 
     # step 5: skeleton refit
@@ -340,6 +347,7 @@ def fit_template(
         "userPixelToStage": pixel_to_stage is not None,
         "foldoverRepairedVertices": int(repaired),
         "foldoverRegionsReembedded": int(reembedded),
+        "foldoverBarrierMovedVertices": int(barrier_moved),
         "spilledVerticesPulledIn": int(spilled),
         "earTargetsMovedInwards": int(len(ears)),
     }
