@@ -674,7 +674,8 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=4):
             Ha = H[act][:, act].tocsc()
             Ha = Ha + sp.identity(len(act), format="csc") * (1e-12 * abs(Ha.diagonal()).max())
             dx = np.zeros_like(x)
-            dx[act] = -splu(Ha, permc_spec="MMD_AT_PLUS_A").solve(g[act])
+            dx[act] = -splu(Ha, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                            options={"SymmetricMode": True}).solve(g[act])
             slope = np.bincount(comp_dof, g * dx, minlength=ncomp)
             step = np.where(active, 1.0, 0.0)
             for _ in range(40):
