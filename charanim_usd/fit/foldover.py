@@ -646,7 +646,7 @@ class _Barrier:
         return per, g, H
 
 
-def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=4):
+def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=8):
     """Minimize the barrier energy with a decreasing eps per component (Garanzha et al. 2021, section 3),
     by projected Newton with a backtracking line search per component. Returns (x, solved (ncomp,))."""
     from scipy.sparse.linalg import splu
