@@ -38,6 +38,7 @@ output folder at the same paths as the machine that builds the graph (a shared f
 from __future__ import annotations
 
 import hashlib
+import heapq
 import json
 import logging
 import os
@@ -787,7 +788,7 @@ def _local_cluster(workers: int):
 
 def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client
     except ImportError as exc:  # pragma: no cover - a dependency
         raise CharanimError(f"charanim batch needs dask.distributed: {exc}") from None
     cluster = own = None
@@ -801,29 +802,89 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
             if int(workers) < 1:
                 raise CharanimError(f"--workers must be at least 1, got {workers}")
             cluster = _local_cluster(int(workers))
-            own = client = Client(cluster)
+            # by address: Client(cluster) waits for every worker of the cluster's spec, i.e. for the
+            # worker processes to spawn and import (measured 1.0 s before the first task could start)
+            own = client = Client(cluster.scheduler_address)
     try:
         dash = client.scheduler_info().get("services", {}).get("dashboard")
         if dash and not quiet:
             print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
-        futures = {}
-        token = uuid.uuid4().hex[:8]
-        rank = _upward_rank(tasks)
-        for name in todo:
-            t = tasks[name]
-            args = [futures[d] if d in futures else results[d] for d in t.deps]
-            futures[name] = client.submit(run_task, t, *args, key=f"charanim-{name}-{token}", pure=False,
-                                          priority=rank[name])
-        by_key = {f.key: n for n, f in futures.items()}
-        for fut in as_completed(list(futures.values())):
-            name = by_key[fut.key]
-            try:
-                results[name] = fut.result()
-            except Exception as exc:  # the worker died (KilledWorker) or the task could not be pickled
-                results[name] = _result(tasks[name], "failed", f"task lost: {type(exc).__name__}: {exc}")
-            bar.update(results[name])
+        _dispatch(client, tasks, todo, results, bar)
     finally:
         if own is not None:
             own.close()
         if cluster is not None:
             cluster.close()
+
+
+def _free_slots(client) -> int:
+    """The number of worker threads the scheduler has now (at least 1: a worker may still be starting)."""
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # the scheduler is busy or between workers: keep going with one
+        return 1
+
+
+def _dispatch(client, tasks: dict, todo: list, results: dict, bar, poll: float = 0.2) -> None:
+    """Run the tasks ``todo`` on ``client``: a list schedule over Dask's workers.
+
+    A task is submitted only once every task it needs has finished (its dependencies' results, small
+    dicts, go with it as plain arguments) and only while fewer tasks are running than the cluster has
+    worker threads; the ready task with the highest upward rank (:func:`_upward_rank`, ties in graph
+    order) goes first. Dask places it on the idle worker and runs it (retrying it elsewhere if its
+    worker dies). Submitting the whole graph at once instead lets Dask assign each task, the moment its
+    dependency finishes, to the worker holding that dependency's result, even when that worker has just
+    started a long fit and the other one is idle (measured: a texture waited 7-17 s behind another
+    character's fit). A task whose dependencies failed is recorded here without a worker.
+
+    The number of threads is read from the scheduler every ``poll`` seconds, so workers that join late
+    (the LocalCluster's processes, a farm growing) get tasks as soon as they connect.
+    """
+    from distributed import wait
+
+    rank = _upward_rank(tasks)
+    position = {n: i for i, n in enumerate(tasks)}
+    pending = set(todo)
+    children: dict = {n: [] for n in tasks}
+    for n in todo:
+        for d in tasks[n].deps:
+            children[d].append(n)
+    waiting = {n: sum(d in pending for d in tasks[n].deps) for n in todo}
+    ready = [(-rank[n], position[n], n) for n in todo if waiting[n] == 0]
+    heapq.heapify(ready)
+    token = uuid.uuid4().hex[:8]
+    running: dict = {}  # future -> task name
+
+    def finished(name: str, result: dict) -> None:
+        results[name] = result
+        bar.update(result)
+        for c in children[name]:
+            waiting[c] -= 1
+            if waiting[c] == 0:
+                heapq.heappush(ready, (-rank[c], position[c], c))
+
+    while ready or running:
+        slots = _free_slots(client) if ready else 0
+        while ready and len(running) < slots:
+            _, _, name = heapq.heappop(ready)
+            t = tasks[name]
+            deps = [results[d] for d in t.deps]
+            if any(d["status"] == "failed" for d in deps) and (t.kind != "assemble"
+                                                               or all(d["status"] == "failed" for d in deps)):
+                finished(name, run_task(t, *deps))  # "needs X, which failed": nothing to run
+                continue
+            fut = client.submit(run_task, t, *deps, key=f"charanim-{name}-{token}", pure=False, priority=rank[name])
+            running[fut] = name
+        if not running:
+            continue
+        try:
+            wait(list(running), timeout=poll, return_when="FIRST_COMPLETED")
+        except TimeoutError:  # none finished: look again at the number of workers
+            pass
+        for fut in [f for f in running if f.done()]:
+            name = running.pop(fut)
+            try:
+                result = fut.result()
+            except Exception as exc:  # the worker died (KilledWorker) or the task could not be pickled
+                result = _result(tasks[name], "failed", f"task lost: {type(exc).__name__}: {exc}")
+            finished(name, result)
