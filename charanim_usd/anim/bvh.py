@@ -467,7 +467,13 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
-    return parse_bvh(text, path=str(path), position_mode=position_mode)
+        raw = None
+    if position_mode not in POSITION_MODES:
+        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
+    fast = _parse_fast(text, str(path), position_mode, raw if len(raw) == len(text) else None)  # ASCII
+    if fast is not None:
+        return fast
+    return _parse_bvh_reference(text, str(path), position_mode)
 
 
 def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
@@ -526,8 +532,11 @@ def _channel_spec(written):
     return spec
 
 
-def _parse_fast(text, path, position_mode):
-    """The whole parse for usual files, or None whenever the reference parser must decide."""
+def _parse_fast(text, path, position_mode, raw=None):
+    """The whole parse for usual files, or None whenever the reference parser must decide.
+
+    ``raw``: ``text`` as ASCII bytes, if the caller has them (spares encoding the MOTION block).
+    """
     if text.startswith("\ufeff"):
         text = text[1:]
     head = _FAST_HEAD.match(text)
@@ -586,7 +595,7 @@ def _parse_fast(text, path, position_mode):
     if not (math.isfinite(frame_time) and frame_time > 0):
         return None
     data = frames.end()
-    values, block_lines = _motion_fast(text[data:], F, total, has_cr)
+    values, block_lines = _motion_fast(text, data, F, total, has_cr, raw)
     if values is None:
         return None
 
@@ -644,20 +653,28 @@ def _find_motion_line(text, start, has_cr):
     return None
 
 
-def _motion_fast(block, F, C, has_cr):
-    """Frame values of ``block`` and its line count (CRLF, CR and LF ends), or (None, 0).
+def _motion_fast(text, data, F, C, has_cr, raw=None):
+    """Frame values of the block ``text[data:]`` and its line count (CRLF, CR and LF ends), or (None, 0).
 
     The values are an (F, C) float64 array, returned only when the block holds exactly F non-blank
     lines of C finite numbers, each as float() and :func:`numpy.loadtxt` (the reference parser's own
     reader) read them. Plain decimals (``-12.345``, the usual BVH spelling) are converted in bulk by
-    :func:`_plain_decimals`; any other spelling (exponents, ``nan``...) goes to loadtxt.
+    :func:`_plain_decimals`; any other spelling (exponents, ``nan``...) goes to loadtxt. ``raw``, if
+    given, is ``text`` encoded as ASCII (it spares copying and encoding the block).
     """
-    if F > 0 and C > 0 and len(block) >= _BULK_MIN and block.isascii():  # (smaller: loadtxt's fixed cost wins)
-        raw = block.encode("ascii")
-        if not raw.translate(None, _PLAIN_CHARS):
-            got = _plain_decimals(raw, F * C, C)  # declines a lone CR
+    block = None
+    if F > 0 and C > 0 and len(text) - data >= _BULK_MIN:  # (smaller: loadtxt's fixed cost wins)
+        if raw is not None:
+            raw = memoryview(raw)[data:]
+        else:
+            block = text[data:]
+            raw = block.encode("ascii") if block.isascii() else None
+        if raw is not None:
+            got = _plain_decimals(raw, F * C, C)  # declines other characters and a lone CR
             if got is not None:
                 return got[0].reshape(F, C), got[1] + 1
+    if block is None:
+        block = text[data:]
     if has_cr and "\r" in block and block.count("\r") != block.count("\r\n"):
         block = block.replace("\r\n", "\n").replace("\r", "\n")  # a lone CR ends a line too
     if F == 0:
@@ -678,33 +695,36 @@ def _motion_fast(block, F, C, has_cr):
 
 # Bulk decimal conversion (SWAR: "SIMD within a register", eight characters per uint64, on whole
 # arrays of tokens). A token's last eight characters are read as one little-endian word (its last
-# character in the most significant byte), bytes before the token are replaced by '0', the dot is
-# taken out by shifting the digits before it one byte up, and the eight digits are combined with
-# three multiplications (the method of simdjson, Langdale & Lemire 2019, "Parsing gigabytes of JSON
-# per second", section on number parsing). value = mantissa / 10**digits_after_dot, with both
-# exact in float64 (mantissa < 2**53, power <= 10**15): IEEE division rounds correctly, so the result
-# is bit for bit float(token) (Clinger's fast path).
+# character in the most significant byte) and XORed with '00000000' (digits become 0..9, and every
+# other allowed character has bit 4 set); the bytes before the token (and its sign) are cleared, the
+# dot is taken out by shifting the characters after it one byte down (a digit 0 then ends the
+# word), and the eight digits are combined with three multiplications (the method of simdjson,
+# Langdale & Lemire 2019, "Parsing gigabytes of JSON per second", section on number parsing).
+# value = mantissa / 10**(digits after the dot, + 1 for the appended 0), both exact in float64
+# (mantissa < 2**53, power <= 10**16): IEEE division rounds correctly, so the result is bit for bit
+# float(token) (Clinger's fast path).
 _PLAIN_CHARS = b"0123456789.-+ \t\r\n"
 #: characters of MOTION data from which the bulk conversion is used: below it, loadtxt's lower fixed
-#: cost per call wins (measured with bench/bench_bvh.py: 1.2x faster on an 880 KB block, 0.8-1.0x on 250 KB)
-_BULK_MIN = 400_000
+#: cost per call wins (measured on a quiet machine with bench/bench_bvh.py, see the module's git log)
+_BULK_MIN = 16_000
 _U64 = np.uint64
 _ZEROS = _U64(0x3030303030303030)
 _LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
 _HIGH = _U64(0x8080808080808080)
 _DOTS = _U64(0x2E2E2E2E2E2E2E2E)
+_BIT4 = _U64(0x1010101010101010)
 #: _KEEP[n]: the n most significant bytes of a word (a token's last n characters)
 _KEEP = np.array([0] + [(1 << 64) - (1 << (8 * (8 - n))) for n in range(1, 9)], dtype=np.uint64)
 _POW10_U = np.array([10**k for k in range(17)], dtype=np.uint64)
 _POW10_F = np.array([10.0**k for k in range(17)])
-_FILL = _ZEROS & ~_KEEP
-# dot in byte j (0..7) of a short token's word, or none (j = 8): the bytes below and above it, and
-# the signed divisor 10**(digits after the dot) (index j + 9 * negative)
-_BELOW = np.array([(1 << (8 * j)) - 1 for j in range(8)] + [0], dtype=np.uint64)
-_ABOVE = np.array([(1 << 64) - (1 << (8 * (j + 1))) for j in range(8)] + [(1 << 64) - 1], dtype=np.uint64)
-_DIVISOR = np.array([10.0 ** (7 - j) for j in range(8)] + [1.0])
-_DIVISOR = np.concatenate([_DIVISOR, -_DIVISOR])
-_PAD = 16  # spaces before a piece, so that every token's two words lie inside the buffer
+#: signed divisor of a short token, index: bits of the mask below its dot (8 * dot byte, 64 without a
+#: dot) + 65 if negative; the mantissa carries one appended 0 when there is a dot
+_DIVISOR = np.ones(130)
+for _j in range(8):
+    _DIVISOR[8 * _j] = 10.0 ** (8 - _j)
+_DIVISOR[65:] = -_DIVISOR[:65]
+del _j
+_PAD = b" " * 16  # spaces before the block, so that every token's two words lie inside the buffer
 _PIECE = 131072  # bytes per piece: temporaries stay small (in cache, reused by the allocator)
 
 
@@ -732,7 +752,7 @@ def _long_decimals(words, e, n, neg):
     parts, flags = [], []
     for back, keep in ((8, np.minimum(n, 8)), (16, n - 8)):
         k = _KEEP[keep]
-        w = (words[e - back] & k) | (_ZEROS & ~k)
+        w = (words.take(e - back) & k) | (_ZEROS & ~k)
         fl = _dot_flags(w)
         parts.append(w + (fl >> _U64(6)) - _ZEROS)
         flags.append(fl)
@@ -755,11 +775,12 @@ def _long_decimals(words, e, n, neg):
 
 
 def _plain_decimals(raw, T, C):
-    """The T numbers of ``raw`` (ASCII digits, '.', '+', '-' and whitespace only), or None.
+    """The T numbers of ``raw`` (bytes), or None.
 
-    None unless every whitespace-separated token is a plain decimal (optional sign, digits with at
-    most one dot, at least one digit, at most 16 characters after the sign, < 2**53 as an integer),
-    there are exactly T tokens and every non-blank LF-separated line holds exactly C of them.
+    None unless ``raw`` holds only ASCII digits, '.', '+', '-', spaces, tabs and line ends (LF or
+    CRLF), every whitespace-separated token is a plain decimal (optional sign, digits with at most
+    one dot, at least one digit, at most 16 characters after the sign, < 2**53 as an integer),
+    there are exactly T tokens and every non-blank line holds exactly C of them.
     The block is converted in pieces of whole lines of about :data:`_PIECE` bytes, so that every
     temporary array stays small (in cache, and reused by the allocator instead of fresh pages).
 
@@ -768,16 +789,24 @@ def _plain_decimals(raw, T, C):
     values : ndarray, shape (T,), float64
         Equal bit for bit to ``float(token)`` of each token in order.
     newlines : int
-        LF characters in ``raw`` (None is returned for a CR not followed by LF).
+        LF characters in ``raw``.
     """
+    pb = b"".join((_PAD, raw, b" "))
+    if pb.translate(None, _PLAIN_CHARS):
+        return None  # other characters
+    whole = np.frombuffer(pb, np.uint8)
+    if pb.find(b"\r") >= 0 and not (whole[np.flatnonzero(whole == 13) + 1] == 10).all():
+        return None  # a lone CR (a line end of its own); (bytes.count is a byte-by-byte loop)
+    words = np.ndarray(shape=(len(pb) - 7,), dtype=np.uint64, buffer=pb, strides=(1,))  # word at every byte
     out = np.empty(T)
-    done = start = lines = 0
-    size = len(raw)
+    done = lines = 0
+    start = len(_PAD)
+    size = len(pb)
     while start < size:
-        stop = raw.find(b"\n", start + _PIECE) + 1 if start + _PIECE < size else size
+        stop = pb.find(b"\n", start + _PIECE) + 1 if start + _PIECE < size else size
         if stop <= 0:
             stop = size
-        got = _plain_piece(raw[start:stop], C, out, done)
+        got = _plain_piece(whole, words, start, stop, C, out, done)
         if got is None:
             return None
         done += got[0]
@@ -786,72 +815,79 @@ def _plain_decimals(raw, T, C):
     return (out, lines) if done == T else None
 
 
-def _plain_piece(raw, C, out, done):
-    """Convert the numbers of the whole lines ``raw`` into ``out[done:]``: (numbers, LFs), or None."""
-    pb = b" " * _PAD + raw + b" "
-    b = np.frombuffer(pb, np.uint8)
+def _plain_piece(whole, words, start, stop, C, out, done):
+    """Convert the numbers of the whole lines ``whole[start:stop]`` into ``out[done:]``: (numbers, LFs), or None.
+
+    ``whole`` is the padded block (bytes ``start - 1`` and ``stop - 1`` are whitespace), ``words`` the
+    little-endian uint64 starting at each of its bytes.
+    """
+    b = whole[start - 1 : stop]
+    p = b[1:]  # the piece
     ws = b <= 32
-    edges = np.flatnonzero(ws[1:] != ws[:-1])  # token start - 1, token end - 1, alternating
-    T = len(edges) // 2
+    edges = np.flatnonzero(ws[1:] != ws[:-1])  # token starts and ends (first whitespace) in p, alternating
+    T = len(edges) >> 1
     if done + T > len(out):
         return None
-    edges += 1
     s = edges[0::2]
     e = edges[1::2]
-    # tokens per line: every non-blank line holds C; a CR only before an LF (a lone CR ends a line)
-    lf = b == 10
-    line_ends = np.flatnonzero(lf)
-    cr = b == 13
-    if np.count_nonzero(cr) != np.count_nonzero(cr[:-1] & lf[1:]):
+    # tokens per line: every non-blank line holds 0 or C
+    line_ends = np.flatnonzero(p == 10)
+    L = len(line_ends)
+    cum = np.empty(L + 2, dtype=np.intp)
+    cum[0] = 0
+    cum[-1] = T
+    cum[1:-1] = s.searchsorted(line_ends)
+    per_line = cum[1:] - cum[:-1]
+    if not (per_line * (per_line - C) == 0).all():
         return None
-    per_line = np.diff(np.searchsorted(s, line_ends), prepend=0, append=T)
-    if not ((per_line == 0) | (per_line == C)).all():
-        return None
-    first = b[s]
-    neg = first == 45
-    signed = neg | (first == 43)
+    if T == 0:
+        return 0, L
+    first = p[s]
+    signed = first < 46  # '+' or '-' (the other characters are '.' and digits)
     n = e - s
     n -= signed  # characters after the sign
-    words = np.ndarray(shape=(len(pb) - 7,), dtype=np.uint64, buffer=pb, strides=(1,))  # word at every byte
-    w = words[e - 8]
-    long = np.flatnonzero(n > 8)
-    short_n = np.minimum(n, 8) if len(long) else n
-    w &= _KEEP[short_n]
-    w |= _FILL[short_n]  # '0' before the token (and over its sign)
-    j = _dot_flags(w)
-    j -= _U64(1)
-    j = np.bitwise_count(j)
-    j >>= _U64(3)
-    j = j.astype(np.intp)  # byte of the dot, 8 without a dot
-    nodot = j == 8
-    if (short_n - 1 + nodot).min() < 1:
+    w = words[start - 8 : stop].take(e)  # the token's last eight characters (take copies its source if unaligned: a slice)
+    w ^= _ZEROS  # digits 0..9, '.' 0x1e, '+' 0x1b, '-' 0x1d, whitespace 0x10, 0x39, 0x3a, 0x3d
+    long = None
+    if n.max() > 8:
+        long = np.flatnonzero(n > 8)
+        w &= _KEEP[np.minimum(n, 8)]
+    else:
+        w &= _KEEP[n]  # the token after its sign
+    nd = w & _BIT4  # bit 4 of its non-digits
+    one = nd >> _U64(4)
+    below = one - _U64(1)  # the bytes below its dot (all of them without a dot)
+    if np.bitwise_count(nd).max() > 1:
+        return None  # two dots, or a dot and a sign inside
+    hasdot = one != 0
+    if (n <= hasdot).any():
         return None  # no digit ('', '-', '.', '-.')
-    dots = T - np.count_nonzero(nodot)
-    above = _ABOVE[j]
-    above &= w
-    w &= _BELOW[j]
-    w <<= _U64(8)  # digits before the dot, one byte up over it
-    w |= above
-    w |= _U64(0x30)  # byte 0 of a shifted word; no change to a digit there
-    w -= _ZEROS
+    dots = np.count_nonzero(hasdot)  # a dot, or a sign after the first character (checked below)
+    up = w >> _U64(8)
+    w ^= up
+    w &= below
+    w ^= up  # bytes above the dot moved one down over it (a 0 enters at the top)
     m = _swar8(w)
-    j += 9 * neg
+    j = np.bitwise_count(below).astype(np.intp)
+    j += 65 * (first == 45)
     res = out[done : done + T]
-    np.divide(m, _DIVISOR[j], out=res)
-    if len(long):
+    np.divide(m.view(np.int64), _DIVISOR[j], out=res)
+    if long is not None:
         if n[long].max() > 16:
             return None
-        got = _long_decimals(words, e[long], n[long], neg[long])
+        nl = n[long]
+        got = _long_decimals(words, e[long] + start, nl, first[long] == 45)
         if got is None:
             return None
-        dots += got[1] - (len(long) - np.count_nonzero(nodot[long]))
+        dots += got[1] - np.count_nonzero(hasdot[long])
         res[long] = got[0]
-    # every sign is its token's first character and every dot its token's only one
-    if np.count_nonzero(signed) != np.count_nonzero(b == 45) + np.count_nonzero(b == 43):
+        # signs: only a token's first character
+        if np.count_nonzero(signed) != np.count_nonzero(p == 45) + np.count_nonzero(p == 43):
+            return None
+    # every dot is its token's only non-digit (and so no sign hides inside a short token)
+    if dots != np.count_nonzero(p == 46):
         return None
-    if dots != np.count_nonzero(b == 46):
-        return None
-    return T, len(line_ends)
+    return T, L
 
 
 def _tokens(lines, start, stop):
