@@ -31,8 +31,10 @@ motions that succeeded (without a stamp, so the next run builds it again).
 
 Tasks run on a :class:`dask.distributed.Client`: a ``LocalCluster`` of worker *processes* with one thread
 each by default (the steps hold the GIL in numpy/pxr code, and pxr is not fork-safe: Dask's nannies
-spawn their workers), or any cluster the caller connects to. The workers must see the inputs and the
-output folder at the same paths as the machine that builds the graph (a shared file system).
+spawn their workers), or any cluster the caller connects to. The driver submits a task once the tasks it needs are done, at
+most one per worker thread, the longest remaining chain first (:func:`_dispatch`); Dask places and
+runs it. The workers must see the inputs and the output folder at the same paths as the machine that
+builds the graph (a shared file system).
 """
 
 from __future__ import annotations
@@ -757,9 +759,9 @@ def _local_cluster(workers: int):
     One worker runs in this process (on the cluster's event loop, tasks in its executor thread): it
     takes the first tasks while the ``workers - 1`` worker processes spawn and import the steps'
     libraries (about 1.5-2 s of this machine's CPU each), which the calling process has often already
-    done. The worker processes are added without waiting for them; the scheduler hands them queued
-    tasks when they connect. Dask's ``worker-saturation`` is 1.0 here, so that a worker holds one
-    queued root task (a fit) per thread and a late-starting worker still finds fits to take.
+    done. The worker processes are added without waiting for them: :func:`_dispatch` gives them tasks
+    when they connect (connect a client by ``cluster.scheduler_address``: ``Client(cluster)`` waits
+    for every worker).
 
     The in-process worker leaves this process's thread pools alone (no :func:`prepare_worker`): the
     caller may run other work afterwards (a serial baseline, another batch).
@@ -774,8 +776,7 @@ def _local_cluster(workers: int):
     # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env,
-                          "distributed.scheduler.worker-saturation": 1.0}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
         cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR, preload=[__name__])
         cluster.worker_spec[IN_PROCESS_WORKER] = {"cls": Worker, "options": {"nthreads": 1,

@@ -377,3 +377,50 @@ def test_local_cluster_hosts_one_worker_in_process_and_leaves_its_pools_alone(wo
         assert names == [IN_PROCESS_WORKER] and cluster.worker_spec[IN_PROCESS_WORKER]["options"]["nthreads"] == 1
     finally:
         cluster.close()
+
+
+def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
+    """The driver submits a task only after the tasks it needs have finished, never more at once than the
+    cluster has threads, and on one thread in rank order: every task of the finished serial output runs
+    on the worker (and finds its stamp), its start after every dependency's end (Dask's task stream)."""
+    from distributed import Client, LocalCluster, get_task_stream
+
+    from charanim_usd.batch import _Bar, _dispatch, _upward_rank
+
+    ref_dir, _ = serial
+    for nthreads in (1, 2):
+        out = work / f"dispatch{nthreads}"  # a copy of the serial output, at the same depth (same keys)
+        shutil.rmtree(out, ignore_errors=True)
+        shutil.copytree(ref_dir, out)
+        graph = build_graph(read_manifest(work / "in" / "batch.yaml"), out)
+        tasks = graph.tasks
+        stamped = {n for n, t in tasks.items() if read_stamp(t) is not None}
+        results: dict = {}
+        with LocalCluster(n_workers=1, threads_per_worker=nthreads, processes=False, dashboard_address=None) \
+                as cluster, Client(cluster) as client, get_task_stream(client) as stream:
+            _dispatch(client, tasks, list(tasks), results, _Bar(len(tasks), False))
+        assert sorted(results) == sorted(tasks)
+        ran = {n for n, r in results.items() if r["worker"] != "serial"}
+        # the failed tasks' dependents are recorded by the driver; everything else ran on the worker
+        assert ran == {n for n, r in results.items() if not (r["error"] or "").startswith("needs ")}
+        assert {n for n in tasks if results[n]["status"] == "skipped"} == stamped
+        span = {}
+        for rec in stream.data:
+            (ss,) = [s for s in rec["startstops"] if s["action"] == "compute"]
+            span[next(n for n in ran if rec["key"].startswith(f"charanim-{n}-"))] = (ss["start"], ss["stop"])
+        assert set(span) == ran
+        for n in ran:
+            assert all(span[n][0] >= span[d][1] for d in tasks[n].deps if d in span), n
+        events = sorted([(a, 1) for a, _ in span.values()] + [(b, -1) for _, b in span.values()],
+                        key=lambda e: (e[0], e[1]))
+        running = peak = 0
+        for _, step in events:
+            running += step
+            peak = max(peak, running)
+        assert 1 <= peak <= nthreads
+        if nthreads == 1:  # one thread: among the ready tasks, the highest rank always went first
+            rank = _upward_rank(tasks)
+            order = sorted(ran, key=lambda n: span[n][0])
+            fits = [n for n in order if tasks[n].kind == "fit"]
+            assert order[:len(fits)] == fits  # the fits (highest rank, no dependencies) first
+            assert [rank[n] for n in fits] == sorted((rank[n] for n in fits), reverse=True)
