@@ -114,6 +114,8 @@ def main(argv=None):
     if not files:
         print(f"no BVH files under {args.realdata}/bvh: read benchmark skipped")
     else:
+        load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+        print(f"load average (1, 5, 15 min): {load} on {os.cpu_count()} CPUs")
         print(
             f"BVH read, best of {args.repeat} interleaved rounds (ours: read_bvh parse only; ours+FK adds "
             "world_transforms; x wall / x CPU: bvhio time over ours)"

@@ -44,7 +44,7 @@ C = 12
 
 @pytest.fixture(autouse=True)
 def _bulk_for_every_size(monkeypatch):
-    """Every MOTION block of these tests takes the bulk path (by default only very large ones do)."""
+    """Every MOTION block of these tests takes the bulk path (by default only blocks >= 28 KB do)."""
     monkeypatch.setattr(bvh, "_BULK_MIN", 0)
 
 
@@ -129,7 +129,8 @@ def test_plain_decimals_bit_identical_to_float():
 @pytest.mark.parametrize(
     "token",
     ["1e5", "1E-3", "nan", "inf", "1.2.3", "--1", "+-1", "1-2", "1+", ".", "-", "+", "-.", "12345678901234567",
-     "9007199254740993", "0x10", "1_0", "\u0663"],
+     "9007199254740993", "0x10", "1_0", "\u0663",
+     "1234567-89.5", "12345678.-1", "-1234567.8+", "5.-", "1.-"],
 )
 def test_plain_decimals_declines_other_spellings(token):
     rows = _rows(400)

@@ -705,8 +705,9 @@ def _motion_fast(text, data, F, C, has_cr, raw=None):
 # float(token) (Clinger's fast path).
 _PLAIN_CHARS = b"0123456789.-+ \t\r\n"
 #: characters of MOTION data from which the bulk conversion is used: below it, loadtxt's lower fixed
-#: cost per call wins (measured on a quiet machine with bench/bench_bvh.py, see the module's git log)
-_BULK_MIN = 16_000
+#: cost per call wins. Measured on a quiet machine (best of 30): bulk about 0.10 ms + 2.9 us/KB,
+#: loadtxt about 6.6 us/KB (9 KB: 0.13 vs 0.056 ms; 89 KB: 0.36 vs 0.59 ms; 905 KB: ~3.2 vs 6.5 ms)
+_BULK_MIN = 28_000
 _U64 = np.uint64
 _ZEROS = _U64(0x3030303030303030)
 _LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
