@@ -4,7 +4,7 @@ Measured in one run, on the same inputs, each into its own output folder (same d
 can be compared byte for byte):
 
 1. serial: every task in this process, in graph order (``run_batch(..., workers=0)``);
-2. parallel: a LocalCluster of 2 workers, 1 thread each, one in this process (cluster start-up included);
+2. parallel: a LocalCluster of 2 worker processes, 1 thread each (cluster start-up and shut-down included);
 3. again: the parallel batch run a second time with nothing changed (every task skipped by its stamp).
 
 With ``--repeat N`` the serial and parallel runs alternate N times (same background load for both)
@@ -220,7 +220,7 @@ def main(argv=None) -> int:
                 return 1
         best = f"best of {args.repeat}, " if args.repeat > 1 else ""
         print(f"serial (1 process):            {t_serial:7.1f} s   {len(s_serial.done)} tasks done")
-        print(f"parallel ({args.workers} workers, 1 in-process): {t_par:7.1f} s   ratio {t_par / t_serial:.2f} "
+        print(f"parallel ({args.workers} worker processes): {t_par:7.1f} s   ratio {t_par / t_serial:.2f} "
               f"({best}target <= 0.65)   outputs byte-identical to serial (every run): {same}")
         print(f"second run, nothing changed:   {t_again:7.2f} s   {len(s_again.skipped)} skipped, "
               f"{t_again / t_par:.1%} of the first (target < 5 %)")

@@ -749,25 +749,17 @@ def dask_setup(worker) -> None:
     prepare_worker()
 
 
-#: Name of the worker that a LocalCluster started by :func:`run_batch` runs inside the calling process.
-IN_PROCESS_WORKER = "charanim-in-process"
-
-
 def _local_cluster(workers: int):
-    """A LocalCluster for ``workers`` workers of one thread each, returned as soon as it can take tasks.
+    """A LocalCluster of ``workers`` worker processes of one thread each, started and ready.
 
-    One worker runs in this process (on the cluster's event loop, tasks in its executor thread): it
-    takes the first tasks while the ``workers - 1`` worker processes spawn and import the steps'
-    libraries (about 1.5-2 s of this machine's CPU each), which the calling process has often already
-    done. The worker processes are added without waiting for them: :func:`_dispatch` gives them tasks
-    when they connect (connect a client by ``cluster.scheduler_address``: ``Client(cluster)`` waits
-    for every worker).
-
-    The in-process worker leaves this process's thread pools alone (no :func:`prepare_worker`): the
-    caller may run other work afterwards (a serial baseline, another batch).
+    No worker runs in the calling process, and the workers are waited for rather than added while
+    the first tasks run: measured on this 2-core machine (the bench manifest, alternating runs), a
+    worker sharing the process (and its GIL) with the scheduler and the client made the batch
+    15.4-17.1 s against 12.7-14.7 s for two worker processes, and adding the processes without waiting
+    for them 14.9 s against 12.7 s.
     """
     import dask
-    from distributed import LocalCluster, Worker
+    from distributed import LocalCluster
 
     # One process per core, thread pools at one thread: Dask sets OMP, MKL and OpenBLAS to 1 before
     # spawning; the preload hook (dask_setup) does OpenImageIO and imports the steps.
@@ -777,14 +769,8 @@ def _local_cluster(workers: int):
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-        cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR, preload=[__name__])
-        cluster.worker_spec[IN_PROCESS_WORKER] = {"cls": Worker, "options": {"nthreads": 1,
-                                                                              "name": IN_PROCESS_WORKER}}
-        cluster.sync(cluster._correct_state)  # the scheduler and the in-process worker, a fraction of a second
-        if workers > 1:
-            cluster.scale(workers)  # the worker processes, not waited for
-    return cluster
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                            silence_logs=logging.ERROR, preload=[__name__])
 
 
 def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:

@@ -354,13 +354,12 @@ def test_prepare_worker_limits_thread_pools():
         oiio.attribute("threads", before)
 
 
-def test_local_cluster_hosts_one_worker_in_process_and_leaves_its_pools_alone(work, serial):
-    """``workers=2`` without a client: one worker in this process (tasks in its executor thread, so the
-    texture step runs outside the main thread here), one spawned; same bytes as serial, same failures;
-    this process's OpenImageIO pool is not narrowed (a serial run after it is not slowed down)."""
+def test_local_cluster_of_worker_processes_leaves_this_process_alone(work, serial):
+    """``workers=2`` without a client: two worker processes; same bytes as serial, same failures; this
+    process's OpenImageIO pool is not narrowed (a serial run after it is not slowed down)."""
     import OpenImageIO as oiio
 
-    from charanim_usd.batch import IN_PROCESS_WORKER, _local_cluster
+    from charanim_usd.batch import _local_cluster
 
     ref_dir, _ = serial
     before = oiio.get_int_attribute("threads")
@@ -371,10 +370,10 @@ def test_local_cluster_hosts_one_worker_in_process_and_leaves_its_pools_alone(wo
     _check_statuses(summary)
     ref, got = _tree(ref_dir), _tree(out)
     assert sorted(got) == sorted(ref) and [k for k in ref if ref[k] != got[k]] == []
-    cluster = _local_cluster(1)  # workers=1: the in-process worker only, nothing spawned
+    cluster = _local_cluster(1)
     try:
-        names = [w["name"] for w in cluster.scheduler_info["workers"].values()]
-        assert names == [IN_PROCESS_WORKER] and cluster.worker_spec[IN_PROCESS_WORKER]["options"]["nthreads"] == 1
+        assert len(cluster.scheduler_info["workers"]) == 1 == len(cluster.worker_spec)
+        assert all(spec["options"]["nthreads"] == 1 for spec in cluster.worker_spec.values())
     finally:
         cluster.close()
 
