@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from charanim_usd.fit.foldover import (
+    _THETA,
     _Barrier,
+    _chi,
+    _eigensystem,
     _fatten,
     _nearest_in_kernel,
     barrier_untangle,
@@ -245,3 +248,26 @@ def test_fatten_lifts_only_slivers_and_keeps_orientation():
                   - (out[0, 2, 0] - out[0, 0, 0]) * (out[0, 1, 1] - out[0, 0, 1]))
     assert area == pytest.approx(0.05 * 100.0)
     assert out[0, 2, 0] == pytest.approx(5.0)  # lifted straight off the long edge
+
+
+def test_closed_form_eigensystem_is_the_energy_hessian():
+    """The analytic eigensystem (signed SVD frame) rebuilds the finite-difference Hessian of the
+    per-triangle energy f(J), inverted and upright J alike, with orthonormal eigenvectors."""
+    rng = np.random.default_rng(6)
+    h = 1e-5
+    for _ in range(20):
+        j0, eps = rng.normal(size=4), float(rng.uniform(0.05, 1.0))
+
+        def f(j):
+            d = j[0] * j[3] - j[1] * j[2]
+            return ((1 - _THETA) * j @ j + _THETA * (d * d + 1)) / _chi(np.array(d), eps)
+
+        fd = np.array([[(f(j0 + h * a + h * b) - f(j0 + h * a - h * b) - f(j0 - h * a + h * b)
+                         + f(j0 - h * a - h * b)) / (4 * h * h) for b in np.eye(4)] for a in np.eye(4)])
+        d = j0[0] * j0[3] - j0[1] * j0[2]
+        s = np.sqrt(eps * eps + d * d)
+        c = _chi(np.array([d]), eps)
+        a = np.array([(1 - _THETA) * j0 @ j0 + _THETA * (d * d + 1)])
+        V, lam = _eigensystem(j0[None], np.array([d]), a, c, c / s, np.array([0.5 * eps * eps / s**3]))
+        np.testing.assert_allclose(V[0].T @ V[0], np.eye(4), atol=1e-12)
+        np.testing.assert_allclose((V[0] * lam[0]) @ V[0].T, fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())

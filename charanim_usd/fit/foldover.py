@@ -559,6 +559,50 @@ def _fatten(P: np.ndarray, quality: float) -> np.ndarray:
     return P
 
 
+def _eigensystem(j, d, a, c, c1, c2):
+    """Eigenvectors (t, 4, 4), as columns, and eigenvalues (t, 4) of the untangling energy's Hessian in J.
+
+    The energy is isotropic, a function of I2 = |J|^2 and I3 = det J, so its Hessian has a closed-form
+    eigensystem in the frame of J's signed SVD ``J = U diag(s1, s2) V^T`` (U, V rotations; B. Smith,
+    F. de Goes, T. Kim, "Analytic eigensystems for isotropic distortion energies", ACM TOG 2019): the
+    twist ``U [[0, -1], [1, 0]] V^T / sqrt 2`` with ``2 f_I2 + f_I3``, the flip ``U [[0, 1], [1, 0]] V^T
+    / sqrt 2`` with ``2 f_I2 - f_I3``, and two scalings mixing ``U diag(1, 0) V^T`` and
+    ``U diag(0, 1) V^T`` by the 2x2 Hessian of f in (s1, s2). Replaces a batched ``eigh``.
+    """
+    E, F = 0.5 * (j[:, 0] + j[:, 3]), 0.5 * (j[:, 0] - j[:, 3])
+    G, H = 0.5 * (j[:, 2] + j[:, 1]), 0.5 * (j[:, 2] - j[:, 1])
+    Q, R = np.hypot(E, H), np.hypot(F, G)
+    s1, s2 = Q + R, Q - R
+    a1, a2 = np.arctan2(G, F), np.arctan2(H, E)
+    phi, theta = 0.5 * (a2 + a1), 0.5 * (a2 - a1)
+    u0 = np.stack([np.cos(phi), np.sin(phi)], axis=-1)   # U's columns
+    u1 = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+    v0 = np.stack([np.cos(theta), -np.sin(theta)], axis=-1)  # V^T's rows
+    v1 = np.stack([np.sin(theta), np.cos(theta)], axis=-1)
+
+    def outer(p, q):
+        return (p[:, :, None] * q[:, None, :]).reshape(-1, 4)
+
+    f2 = (1 - _THETA) / c                                   # df/dI2
+    f23 = -(1 - _THETA) * c1 / c**2                         # d2f/dI2 dI3
+    da, dda = 2 * _THETA * d, 2 * _THETA
+    f3 = (da * c - a * c1) / c**2                           # df/dI3
+    f33 = dda / c - 2 * da * c1 / c**2 - a * c2 / c**2 + 2 * a * c1**2 / c**3
+    # the scaling block: d2f/ds_i ds_j, with dI2/ds = 2 s and dI3/ds = (s2, s1)
+    A11 = 2 * f2 + 4 * s1 * s2 * f23 + s2 * s2 * f33
+    A22 = 2 * f2 + 4 * s1 * s2 * f23 + s1 * s1 * f33
+    A12 = f3 + 2 * (s1 * s1 + s2 * s2) * f23 + s1 * s2 * f33
+    mean, half = 0.5 * (A11 + A22), np.hypot(0.5 * (A11 - A22), A12)
+    ang = 0.5 * np.arctan2(2 * A12, A11 - A22)
+    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    D1, D2 = outer(u0, v0), outer(u1, v1)
+    r2 = np.sqrt(0.5)
+    vecs = np.stack([ca * D1 + sa * D2, -sa * D1 + ca * D2,
+                     r2 * (outer(u1, v0) - outer(u0, v1)), r2 * (outer(u0, v1) + outer(u1, v0))], axis=-1)
+    lam = np.stack([mean + half, mean - half, 2 * f2 + f3, 2 * f2 - f3], axis=-1)
+    return vecs, lam
+
+
 class _Barrier:
     """Garanzha's untangling energy of triangles ``T`` (t, 3) over the ``free`` vertices: value,
     gradient and a PSD-projected sparse Hessian, with one regularization ``eps`` per component."""
@@ -632,9 +676,9 @@ class _Barrier:
             + (2 * a * c1**2 / c**3)[:, None, None] * dd
         )
         if project:  # each 4x4 onto the PSD cone (the energy is polyconvex, not convex, in J)
-            lam, V = np.linalg.eigh(Hf)
+            vecs, lam = _eigensystem(j, d, a, c, c1, c2)
             lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
-            Hf = (V * lam[:, None, :]) @ V.transpose(0, 2, 1)
+            Hf = (vecs * lam[:, None, :]) @ vecs.transpose(0, 2, 1)
         gq = (self.Bt @ gf[:, :, None])[:, :, 0] * self.w[:, None]
         Hq = (self.Bt @ Hf @ self.B) * self.w[:, None, None]
         nf = 2 * len(self.free)
