@@ -189,7 +189,7 @@ def test_barrier_lifts_the_folds_the_local_steps_leave():
     Z, _ = reembed(P, X, F, boundary)
     W, stuck, _ = untangle(P, Z, F, boundary)
     assert stuck > 0  # the local steps alone leave folds here
-    Y, remaining, moved = barrier_untangle(P, W, F, boundary)
+    Y, remaining, moved = barrier_untangle(P, W, F, boundary, max_move=1.0)
     assert remaining == 0 and folded(P, Y, F).sum() == 0
     assert moved > 0
     np.testing.assert_array_equal(Y[boundary], W[boundary])
@@ -209,10 +209,15 @@ def test_barrier_changes_nothing_without_a_fold_and_keeps_far_vertices():
     P, F, idx, boundary = grid(16, 16)
     X = P.copy()
     X[idx[3, 3]] += [2.3, 0.4]
-    Y, remaining, _ = barrier_untangle(P, X, F, boundary, rings=(2,))
+    Y, remaining, _ = barrier_untangle(P, X, F, boundary, rings=(2,), max_move=1.0)
     assert remaining == 0
     far = idx[10:, 10:].ravel()
     np.testing.assert_array_equal(Y[far], X[far])
+    # the fix moves that vertex 2.3 cells back, 15 % of the grid's height: over max_move, it is refused
+    n0 = folded(P, X, F).sum()
+    Y, remaining, moved = barrier_untangle(P, X, F, boundary, rings=(2,), max_move=0.1)
+    assert remaining == n0 and moved == 0
+    np.testing.assert_array_equal(Y, X)
 
 
 def test_barrier_energy_derivatives_match_finite_differences():

@@ -41,7 +41,9 @@ an untangling energy with a barrier on each triangle's determinant, minimized by
 regions of growing size around each group of folds, with a weak proximity term so that no vertex
 shoots out as a spike. On the shared drawings it takes every required fit (bundled template and
 CesiumMan, with the bundled drawing, char1 and char2) to zero turned-over front-facing triangles;
-see ``bench/bench_fit.py`` for what it costs.
+see ``bench/bench_fit.py`` for what it costs. Where lifting a group of folds would move a vertex
+further than a tenth of the character's height (the six-armed char5, the garlic photo: the template
+cannot follow the outline), the group keeps its folds rather than get a spike, and the fit warns.
 """
 
 from __future__ import annotations
@@ -754,7 +756,8 @@ def _grouped(values, groups, ngroups):
 
 
 def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), rel: float = 1e-6,
-                     quality: float = 0.05, margin: float = 1e-3, stages: int = 20, newton: int = 4):
+                     quality: float = 0.05, margin: float = 1e-3, stages: int = 20, newton: int = 4,
+                     max_move: float = 0.1):
     """Lift the folds that are left by a global barrier method on the regions around them.
 
     Follows V. Garanzha, I. Kaporin, L. Kudryavtseva, F. Protais, N. Ray, D. Sokolov, "Foldover-free
@@ -770,7 +773,9 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
     A region is the front-facing triangles within ``rings`` rings of a connected group of folds; its
     border and ``fixed`` are held. Each group is solved on its own (its own ``eps``) and kept only if it
     ends with fewer folded triangles; groups that are not solved are tried again with the next, larger
-    ``rings``.
+    ``rings``. A group whose result moves a vertex further than ``max_move`` times the height of the
+    ``fixed`` vertices (the character) is not kept either: on drawings the template cannot follow (six
+    arms), lifting every fold can cost a spike, which an artist sees more than a fold.
 
     Parameters
     ----------
@@ -787,6 +792,8 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
         Sliver threshold of the reference triangles; smallest determinant of a solved region.
     stages, newton : int
         Bounds on eps decreases and on Newton steps per decrease.
+    max_move : float
+        Largest move of a vertex in a kept group, relative to the height of ``fixed``.
 
     Returns
     -------
@@ -810,6 +817,7 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
         return xy, 0, 0
     is_fixed = np.zeros(n, dtype=bool)
     is_fixed[np.asarray(fixed, dtype=np.int64)] = True
+    height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
     M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
     moved = np.zeros(n, dtype=bool)
     for r in rings:
@@ -846,12 +854,15 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
         x, solved = _barrier_solve(bar, xy[free].ravel(), ncomp, stages, newton, margin)
         new = xy.copy()
         new[free] = x.reshape(-1, 2)
-        # keep a group's result where it folds less (its triangles are the only ones that changed)
+        # keep a group's result where it folds less (its triangles are the only ones that changed) and
+        # no vertex went further than max_move of the character's height (a spike is worse than a fold)
         before = np.bincount(comp_t, signed_areas(xy, T) < 0, minlength=ncomp)
         after = np.bincount(comp_t, signed_areas(new, T) < 0, minlength=ncomp)
-        keep = after < before
         label_of = np.full(n, -1, dtype=np.int64)
         label_of[free] = np.searchsorted(used, label[free])
+        travel = np.zeros(ncomp)
+        np.maximum.at(travel, label_of[free], np.linalg.norm(new[free] - xy[free], axis=1))
+        keep = (after < before) & (travel <= max_move * height)
         take = free[keep[label_of[free]]]
         moved[take[np.any(new[take] != xy[take], axis=1)]] = True
         xy[take] = new[take]
