@@ -157,6 +157,24 @@ def test_plain_decimals_declines_wrong_counts_and_lone_cr():
     assert bvh._plain_decimals("\r".join(rows).encode(), 300 * C, C) is None  # lone CR: a line end
 
 
+def test_plain_decimals_in_place_after_a_header():
+    # the block at the end of the file's bytes: read in place, the header's letters and CRs ignored
+    rows = _rows(300)
+    block = ("\n".join(rows) + "\n").encode()
+    header = b"HIERARCHY\rROOT x{\r\nFrame Time: 0.0333333\n"
+    ref = bvh._plain_decimals(block, 300 * C, C)
+    got = bvh._plain_decimals(header + block, 300 * C, C, len(header))
+    _same_bits(got[0], ref[0])
+    assert got[1] == ref[1] == 300
+    # other characters and a lone CR are still found in the block, and only there
+    for bad in (b"1.5x", b"1.5\r2.5"):
+        edited = header + block.replace(rows[7].split(" ")[0].encode(), bad, 1)
+        assert bvh._plain_decimals(edited, 300 * C, C, len(header)) is None
+    # no final line end: copied with padding, same numbers
+    got = bvh._plain_decimals(header + block[:-1], 300 * C, C, len(header))
+    _same_bits(got[0], ref[0])
+
+
 def test_real_files_take_the_bulk_path(realdata):
     for f in sorted((realdata / "bvh").glob("*.bvh")):
         text = f.read_bytes().decode("utf-8")

@@ -412,10 +412,10 @@ def detect_position_modes(offsets, channels, channel_start, motion, joint_names=
 def _position_modes(offsets, motion, cols, joints, axes, J):
     """:func:`detect_position_modes` from the position columns.
 
-    ``cols[i]`` is a motion column holding axis ``axes[i]`` of joint ``joints[i]`` (non-decreasing).
+    ``cols[i]`` is a motion column holding axis ``axes[i]`` of joint ``joints[i]`` (non-decreasing); lists or (P,) int arrays.
     """
     modes: list = [None] * J
-    if not cols:
+    if len(cols) == 0:
         return modes
     F = motion.shape[0]
     if F == 0:
@@ -425,8 +425,11 @@ def _position_modes(offsets, motion, cols, joints, axes, J):
     else:  # np.median's result (middle value, or the mean of the two middle ones), without its overhead
         a = np.sort(motion[:, cols], axis=0)
         v = a[F // 2] if F % 2 else (a[F // 2 - 1] + a[F // 2]) / 2
-    first = [i for i in range(len(joints)) if i == 0 or joints[i] != joints[i - 1]]
-    joints = np.asarray(joints)
+    if type(joints) is list:
+        first = [i for i in range(len(joints)) if i == 0 or joints[i] != joints[i - 1]]
+        joints = np.asarray(joints)
+    else:
+        first = np.flatnonzero(np.concatenate(([True], joints[1:] != joints[:-1])))
     d = v - offsets[joints, axes]
     d_replace = np.sqrt(np.add.reduceat(d * d, first))
     d_delta = np.sqrt(np.add.reduceat(v * v, first))
@@ -525,7 +528,8 @@ def _channel_spec(written):
             return None
         order = "".join(c[0] for c in chans if c[1] == "r")
         pos = tuple((k, _AXES.index(c[0])) for k, c in enumerate(chans) if c[1] == "p")
-        spec = (str(len(chans)), tuple(chans), order, pos)
+        spec = (str(len(chans)), tuple(chans), order, pos, np.array([k for k, _ in pos], dtype=np.intp),
+                np.array([a for _, a in pos], dtype=np.intp))
         if len(_CHANNEL_SPECS) > 256:
             _CHANNEL_SPECS.clear()
         _CHANNEL_SPECS[written] = spec
@@ -569,7 +573,7 @@ def _parse_fast(text, path, position_mode, raw=None):
             orders.append(spec[2])
             starts.append(total)
             if spec[3]:
-                pos_entries.append((j, total, spec[3]))
+                pos_entries.append((j, total, spec))
             total += len(spec[1])
             stack.append(j)
         elif junk:
@@ -612,10 +616,18 @@ def _parse_fast(text, path, position_mode, raw=None):
         for p, r in rows.items():
             end_sites[p] = es[r[0] : r[0] + 1] if len(r) == 1 else es[r]
     if position_mode == "auto":
-        cols = [s + k for _, s, pos in pos_entries for k, _ in pos]
-        pos_joints = [j for j, _, pos in pos_entries for _ in pos]
-        axes = [a for _, _, pos in pos_entries for _, a in pos]
-        modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
+        if len(pos_entries) <= 8:  # (numpy's fixed costs win only for many joints)
+            cols = [s + k for _, s, sp in pos_entries for k, _ in sp[3]]
+            pos_joints = [j for j, _, sp in pos_entries for _ in sp[3]]
+            axes = [a for _, _, sp in pos_entries for _, a in sp[3]]
+            modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
+        else:
+            pj, ps, specs = zip(*pos_entries)
+            counts = [len(sp[3]) for sp in specs]
+            pos_joints = np.repeat(pj, counts)
+            cols = np.repeat(ps, counts) + np.concatenate([sp[4] for sp in specs])
+            axes = np.concatenate([sp[5] for sp in specs])
+            modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
     else:
         modes = [None] * J
         for j, _, _ in pos_entries:
@@ -664,13 +676,13 @@ def _motion_fast(text, data, F, C, has_cr, raw=None):
     """
     block = None
     if F > 0 and C > 0 and len(text) - data >= _BULK_MIN:  # (smaller: loadtxt's fixed cost wins)
-        if raw is not None:
-            raw = memoryview(raw)[data:]
-        else:
+        begin = data
+        if raw is None:
             block = text[data:]
             raw = block.encode("ascii") if block.isascii() else None
+            begin = 0
         if raw is not None:
-            got = _plain_decimals(raw, F * C, C)  # declines other characters and a lone CR
+            got = _plain_decimals(raw, F * C, C, begin)  # declines other characters and a lone CR
             if got is not None:
                 return got[0].reshape(F, C), got[1] + 1
     if block is None:
@@ -775,10 +787,10 @@ def _long_decimals(words, e, n, neg):
     return v, np.count_nonzero(hasdot)
 
 
-def _plain_decimals(raw, T, C):
-    """The T numbers of ``raw`` (bytes), or None.
+def _plain_decimals(raw, T, C, begin=0):
+    """The T numbers of the block ``raw[begin:]`` (bytes), or None.
 
-    None unless ``raw`` holds only ASCII digits, '.', '+', '-', spaces, tabs and line ends (LF or
+    None unless the block holds only ASCII digits, '.', '+', '-', spaces, tabs and line ends (LF or
     CRLF), every whitespace-separated token is a plain decimal (optional sign, digits with at most
     one dot, at least one digit, at most 16 characters after the sign, < 2**53 as an integer),
     there are exactly T tokens and every non-blank line holds exactly C of them.
@@ -790,18 +802,26 @@ def _plain_decimals(raw, T, C):
     values : ndarray, shape (T,), float64
         Equal bit for bit to ``float(token)`` of each token in order.
     newlines : int
-        LF characters in ``raw``.
+        LF characters in the block.
     """
-    pb = b"".join((_PAD, raw, b" "))
-    if pb.translate(None, _PLAIN_CHARS):
-        return None  # other characters
+    if begin >= len(_PAD) and raw[-1] in b" \t\n":
+        # in place (no copy of a large block): the bytes before it stand in for the padding, and
+        # the other characters are those of raw[:begin] only
+        pb = raw
+        if raw.translate(None, _PLAIN_CHARS) != raw[:begin].translate(None, _PLAIN_CHARS):
+            return None
+        start = begin
+    else:
+        pb = b"".join((_PAD, raw[begin:], b" "))
+        if pb.translate(None, _PLAIN_CHARS):
+            return None  # other characters
+        start = len(_PAD)
     whole = np.frombuffer(pb, np.uint8)
-    if pb.find(b"\r") >= 0 and not (whole[np.flatnonzero(whole == 13) + 1] == 10).all():
+    if pb.find(b"\r", start) >= 0 and not (whole[np.flatnonzero(whole[start:] == 13) + (start + 1)] == 10).all():
         return None  # a lone CR (a line end of its own); (bytes.count is a byte-by-byte loop)
     words = np.ndarray(shape=(len(pb) - 7,), dtype=np.uint64, buffer=pb, strides=(1,))  # word at every byte
     out = np.empty(T)
     done = lines = 0
-    start = len(_PAD)
     size = len(pb)
     while start < size:
         stop = pb.find(b"\n", start + _PIECE) + 1 if start + _PIECE < size else size
@@ -843,7 +863,7 @@ def _plain_piece(whole, words, start, stop, C, out, done):
         return None
     if T == 0:
         return 0, L
-    first = p[s]
+    first = p.take(s)
     signed = first < 46  # '+' or '-' (the other characters are '.' and digits)
     n = e - s
     n -= signed  # characters after the sign
@@ -872,7 +892,7 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     j = np.bitwise_count(below).astype(np.intp)
     j += 65 * (first == 45)
     res = out[done : done + T]
-    np.divide(m.view(np.int64), _DIVISOR[j], out=res)
+    np.divide(m.view(np.int64), _DIVISOR.take(j), out=res)
     if long is not None:
         if n[long].max() > 16:
             return None
