@@ -692,9 +692,10 @@ class _Barrier:
         return per, g, H
 
 
-def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=8):
+def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, patience=8):
     """Minimize the barrier energy with a decreasing eps per component (Garanzha et al. 2021, section 3),
-    by projected Newton with a backtracking line search per component. Returns (x, solved (ncomp,))."""
+    by projected Newton with a backtracking line search per component. ``budget`` is a one-element list
+    of the triangle-steps (triangles times Newton steps) left, spent here. Returns (x, solved (ncomp,))."""
     from scipy.sparse.linalg import splu
 
     comp_t = bar.comp
@@ -715,6 +716,9 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=8):
             break
         E0 = bar.energy(x, eps[comp_t], ncomp)
         for _ in range(newton):
+            if budget[0] <= 0:
+                break
+            budget[0] -= len(bar.T)
             E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
             act = np.flatnonzero(active[comp_dof])
             Ha = H[act][:, act].tocsc()
@@ -744,7 +748,7 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, patience=8):
         improved = dm > best + 1e-3 * np.abs(best)
         best = np.maximum(best, dm)
         since = np.where(improved, 0, since + 1)
-        active &= ~solved & (since < patience)
+        active &= ~solved & (since < patience) & (budget[0] > 0)
     return x, solved
 
 
@@ -757,7 +761,7 @@ def _grouped(values, groups, ngroups):
 
 def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), rel: float = 1e-6,
                      quality: float = 0.05, margin: float = 1e-3, stages: int = 20, newton: int = 4,
-                     max_move: float = 0.1):
+                     max_move: float = 0.1, work: int = 1_500_000):
     """Lift the folds that are left by a global barrier method on the regions around them.
 
     Follows V. Garanzha, I. Kaporin, L. Kudryavtseva, F. Protais, N. Ray, D. Sokolov, "Foldover-free
@@ -794,6 +798,9 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
         Bounds on eps decreases and on Newton steps per decrease.
     max_move : float
         Largest move of a vertex in a kept group, relative to the height of ``fixed``.
+    work : int
+        Bound on the whole call's effort, in triangle-steps (triangles of a region times Newton steps;
+        deterministic, unlike a time limit): bundled template + char2 needs 0.8 million, about 4 s here.
 
     Returns
     -------
@@ -820,9 +827,10 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
     height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
     M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
     moved = np.zeros(n, dtype=bool)
+    budget = [int(work)]
     for r in rings:
         bad = signed_areas(xy, F) < 0
-        if not bad.any():
+        if not bad.any() or budget[0] <= 0:
             break
         region = bad.copy()
         for _ in range(int(r)):
@@ -851,7 +859,7 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
         scale = np.sqrt(area_now / np.maximum(area_rest, 1e-300))[comp_t]
         ref = _fatten(rest_xy[T] * scale[:, None, None], quality)
         bar = _Barrier(ref, xy, T, free, comp_t)
-        x, solved = _barrier_solve(bar, xy[free].ravel(), ncomp, stages, newton, margin)
+        x, solved = _barrier_solve(bar, xy[free].ravel(), ncomp, stages, newton, margin, budget)
         new = xy.copy()
         new[free] = x.reshape(-1, 2)
         # keep a group's result where it folds less (its triangles are the only ones that changed) and
