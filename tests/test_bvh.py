@@ -418,3 +418,14 @@ def test_fuzzed_real_header_parses_like_the_reference(realdata):
     for _ in range(150):
         fast += _assert_same_outcome(_mutate(text, rng))
     assert fast > 10
+
+
+def test_latin1_file_reads(tmp_path):
+    # not UTF-8: decoded as Latin-1 (the name keeps its accented letter), values as in a UTF-8 file
+    text = "HIERARCHY\nROOT h\xe9\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n1 2 3\n4 5 6.5\n"
+    path = tmp_path / "latin1.bvh"
+    path.write_bytes(text.encode("latin-1"))
+    m = read_bvh(path)
+    assert m.joint_names == ["h\xe9"]
+    np.testing.assert_array_equal(m.motion, [[1, 2, 3], [4, 5, 6.5]])
+    assert m.line_count == text.count("\n") + 1

@@ -8,7 +8,9 @@ with ``float()`` (bit for bit, sign of zero included) or with the line-by-line r
 
 from __future__ import annotations
 
+import os
 import re
+import tempfile
 
 import numpy as np
 import pytest
@@ -73,6 +75,25 @@ def _same_bits(a, b):
     assert (np.signbit(a) == np.signbit(b)).all()
 
 
+@pytest.fixture(autouse=True)
+def _head_only_for_every_size(monkeypatch):
+    """read_bvh decodes only the lines up to 'Frame Time' of every ASCII file (by default of files > 32 KB)."""
+    monkeypatch.setattr(bvh, "_HEAD_ONLY", 0)
+
+
+def _read_as_file(text, path, position_mode):
+    """read_bvh of ``text`` written to a file, errors reported under ``path``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        f = os.path.join(tmp, "messy.bvh")
+        with open(f, "wb") as fh:
+            fh.write(text.encode("utf-8"))
+        try:
+            return read_bvh(f, position_mode)
+        except BVHParseError as e:
+            raise BVHParseError(path, e.line, str(e).replace(f, path).split(": ", 1)[1] if e.line is None else
+                                str(e).split(f"{f}:{e.line}: ", 1)[1]) from None
+
+
 def _outcome(fn, text):
     try:
         return ("ok", fn(text, "messy.bvh", "auto"))
@@ -84,6 +105,13 @@ def _same_as_reference(text):
     """parse_bvh gives the reference parser's result or exactly its error; the outcome."""
     got, want = _outcome(parse_bvh, text), _outcome(bvh._parse_bvh_reference, text)
     assert got[0] == want[0], (got, want)
+    from_file = _outcome(_read_as_file, text)  # read_bvh: the file's bytes, its head only decoded
+    assert from_file[0] == want[0], (from_file, want)
+    if from_file[0] == "ok":
+        _same_bits(from_file[1].motion, want[1].motion)
+        assert from_file[1].line_count == want[1].line_count
+    else:
+        assert from_file == want
     if got[0] == "ok":
         _same_bits(got[1].motion, want[1].motion)
         assert got[1].line_count == want[1].line_count

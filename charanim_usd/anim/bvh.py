@@ -466,17 +466,30 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
             raw = fh.read()
     except OSError as exc:
         raise BVHParseError(str(path), None, f"cannot read file: {exc.strerror or exc}") from None
+    if position_mode not in POSITION_MODES:
+        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
+    if len(raw) > _HEAD_ONLY and raw.isascii():
+        # a large ASCII file: the fast path decodes only the lines up to 'Frame Time' (the MOTION block
+        # is read from the bytes); whenever it declines, the whole text is decoded as usual
+        end = raw.find(b"Frame Time")
+        end = raw.find(b"\n", end) if end >= 0 else -1
+        if end >= 0:
+            fast = _parse_fast(raw[: end + 1].decode("ascii"), str(path), position_mode, raw)
+            if fast is not None:
+                return fast
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
         raw = None
-    if position_mode not in POSITION_MODES:
-        raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
-    fast = _parse_fast(text, str(path), position_mode, raw if len(raw) == len(text) else None)  # ASCII
+    fast = _parse_fast(text, str(path), position_mode, raw if raw is not None and len(raw) == len(text) else None)  # ASCII
     if fast is not None:
         return fast
     return _parse_bvh_reference(text, str(path), position_mode)
+
+
+#: files larger than this (bytes) are decoded only up to the MOTION data by the fast path of read_bvh
+_HEAD_ONLY = 32_768
 
 
 def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") -> BVHMotion:
@@ -539,14 +552,15 @@ def _channel_spec(written):
 def _parse_fast(text, path, position_mode, raw=None):
     """The whole parse for usual files, or None whenever the reference parser must decide.
 
-    ``raw``: ``text`` as ASCII bytes, if the caller has them (spares encoding the MOTION block).
+    ``raw``: the text as ASCII bytes, if the caller has them (spares encoding the MOTION block); then
+    ``text`` may be only its beginning, up to (at least) the end of the ``Frame Time`` line.
     """
     if text.startswith("\ufeff"):
         text = text[1:]
     head = _FAST_HEAD.match(text)
     if head is None:
         return None
-    has_cr = "\r" in text
+    has_cr = "\r" in text if raw is None else raw.find(b"\r") >= 0
     motion_kw = _find_motion_line(text, head.end(), has_cr)
     if motion_kw is None:
         return None
@@ -672,10 +686,11 @@ def _motion_fast(text, data, F, C, has_cr, raw=None):
     lines of C finite numbers, each as float() and :func:`numpy.loadtxt` (the reference parser's own
     reader) read them. Plain decimals (``-12.345``, the usual BVH spelling) are converted in bulk by
     :func:`_plain_decimals`; any other spelling (exponents, ``nan``...) goes to loadtxt. ``raw``, if
-    given, is ``text`` encoded as ASCII (it spares copying and encoding the block).
+    given, is the whole text encoded as ASCII (it spares copying and encoding the block; ``text`` may
+    then be only its beginning, up to ``data`` at least).
     """
     block = None
-    if F > 0 and C > 0 and len(text) - data >= _BULK_MIN:  # (smaller: loadtxt's fixed cost wins)
+    if F > 0 and C > 0 and (len(text) if raw is None else len(raw)) - data >= _BULK_MIN:  # (smaller: loadtxt's fixed cost wins)
         begin = data
         if raw is None:
             block = text[data:]
@@ -686,7 +701,7 @@ def _motion_fast(text, data, F, C, has_cr, raw=None):
             if got is not None:
                 return got[0].reshape(F, C), got[1] + 1
     if block is None:
-        block = text[data:]
+        block = text[data:] if raw is None else raw[data:].decode("ascii")
     if has_cr and "\r" in block and block.count("\r") != block.count("\r\n"):
         block = block.replace("\r\n", "\n").replace("\r", "\n")  # a lone CR ends a line too
     if F == 0:
