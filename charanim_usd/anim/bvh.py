@@ -753,7 +753,8 @@ for _j in range(8):
 _DIVISOR[65:] = -_DIVISOR[:65]
 del _j
 _PAD = b" " * 16  # spaces before the block, so that every token's two words lie inside the buffer
-_PIECE = 131072  # bytes per piece: temporaries stay small (in cache, reused by the allocator)
+_PIECE = 65536  # bytes per piece: temporaries stay small (in cache, reused by the allocator); 32-64 KB measured
+# best when each read follows another program's (bvhio in bench/bench_bvh.py): 2-5% less than 128 KB in total
 
 
 def _swar8(v):
