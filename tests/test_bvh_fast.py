@@ -301,3 +301,19 @@ def test_scientific_notation_in_a_long_block_reads_exactly():
     rows = [" ".join(f"{float(t):.6e}" if i % 3 == 0 else t for i, t in enumerate(r.split())) for r in rows]
     m = _same_as_reference(_text(rows))[1]
     _same_bits(m.motion, _floats(rows))
+
+
+@pytest.mark.parametrize("token", ["1_0", "\u0663", "1e2", "-.5", "nan", "inf", "1e999", "abc", "1}", "{", "CHANNELS"])
+@pytest.mark.parametrize("where", ["\t\tOFFSET 0 1 0", "\t\t\t\tOFFSET 1 0 0"])
+def test_offset_spellings_read_like_the_reference(token, where):
+    # any token float() reads as a finite number is an OFFSET value, in a joint and in an End Site
+    text = _text(_rows(5)).replace(where, where.replace(" 1 ", f" {token} "), 1)
+    assert text != _text(_rows(5))
+    out = _same_as_reference(text)
+    if token in ("1_0", "\u0663", "1e2", "-.5"):
+        assert out[0] == "ok"
+        m = out[1]
+        read = m.offsets[1] if where.count("\t") == 2 else m.end_sites[2][0]
+        np.testing.assert_array_equal(read, [0, float(token), 0] if where.count("\t") == 2 else [float(token), 0, 0])
+    else:
+        assert out[0] == "error"

@@ -511,17 +511,20 @@ def parse_bvh(text: str, path: str = "<string>", position_mode: str = "auto") ->
 
 
 # Fast path. Every token must be followed by whitespace (the reference splits lines into
-# whitespace tokens), keywords are spelled exactly, numbers are plain ASCII decimals (what float()
-# and numpy parse identically), a name is one token on its keyword's line.
+# whitespace tokens), keywords are spelled exactly, frame values and the frame time are plain ASCII
+# decimals (what float() and numpy parse identically), OFFSET values are any token float() reads as
+# a finite number (as in the reference parser), a name is one token on its keyword's line.
 _NUM = r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
 _FAST_HEAD = re.compile(r"\s*HIERARCHY[ \t]*(?:\r\n?|\n)")
 _FAST_MOTION_END = re.compile(r"MOTION[ \t]*(?:\r\n?|\n)")
 _FAST_ITEM = re.compile(
-    # ROOT/JOINT header: kind, name, offset x y z, channel count, channel names, closing braces
-    rf"(ROOT|JOINT)[ \t]+([^\s{{}}]+)\s+\{{\s+OFFSET\s+({_NUM})\s+({_NUM})\s+({_NUM})\s+CHANNELS\s+([0-6])\s+"
+    # ROOT/JOINT header: kind, name, offset "x y z", channel count, channel names, closing braces. The
+    # offsets are any three tokens (one group: fewer groups, a faster match), converted by float()
+    # as the reference parser does (a token float() refuses makes the fast path decline)
+    r"(ROOT|JOINT)[ \t]+([^\s{}]+)\s+\{\s+OFFSET\s+(\S+\s+\S+\s+\S+)\s+CHANNELS\s+([0-6])\s+"
     r"((?:[XYZ](?:position|rotation)\s+)*)((?:\}\s+)*)"
-    # End Site: offset x y z, closing braces after its own
-    rf"|End[ \t]+Site\s+\{{\s+OFFSET\s+({_NUM})\s+({_NUM})\s+({_NUM})\s+\}}\s+((?:\}}\s+)*)"
+    # End Site: offset "x y z", closing braces after its own
+    r"|End[ \t]+Site\s+\{\s+OFFSET\s+(\S+\s+\S+\s+\S+)\s+\}\s+((?:\}\s+)*)"
     # anything else: the fast path declines the text
     r"|(\S+)"
 )
@@ -570,7 +573,7 @@ def _parse_fast(text, path, position_mode, raw=None):
     stack = []
     total = 0
     spec_of = _CHANNEL_SPECS.get
-    for kind, name, x, y, z, count, written, closing, ex, ey, ez, es_closing, junk in _FAST_ITEM.findall(
+    for kind, name, xyz, count, written, closing, exyz, es_closing, junk in _FAST_ITEM.findall(
         text, head.end(), motion_kw.start()
     ):
         if kind:
@@ -582,7 +585,7 @@ def _parse_fast(text, path, position_mode, raw=None):
             j = len(names)
             names.append(name)
             parents.append(stack[-1] if stack else -1)
-            offs += (x, y, z)
+            offs.append(xyz)
             channels.append(list(spec[1]))
             orders.append(spec[2])
             starts.append(total)
@@ -596,7 +599,7 @@ def _parse_fast(text, path, position_mode, raw=None):
             if not stack:
                 return None
             es_parents.append(stack[-1])
-            es_offs += (ex, ey, ez)
+            es_offs.append(exyz)
             closing = es_closing
         if closing:
             n = closing.count("}")
@@ -618,8 +621,11 @@ def _parse_fast(text, path, position_mode, raw=None):
         return None
 
     J = len(names)
-    offsets = np.array(list(map(float, offs)), dtype=np.float64).reshape(J, 3)
-    es = np.array(list(map(float, es_offs)), dtype=np.float64).reshape(-1, 3)
+    try:
+        offsets = np.array(list(map(float, " ".join(offs).split())), dtype=np.float64).reshape(J, 3)
+        es = np.array(list(map(float, " ".join(es_offs).split())), dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        return None  # not a number
     if not (np.isfinite(offsets).all() and np.isfinite(es).all()):
         return None  # e.g. 1e999
     end_sites = {}
