@@ -429,3 +429,19 @@ def test_latin1_file_reads(tmp_path):
     assert m.joint_names == ["h\xe9"]
     np.testing.assert_array_equal(m.motion, [[1, 2, 3], [4, 5, 6.5]])
     assert m.line_count == text.count("\n") + 1
+
+
+def test_position_modes_one_joint_shortcut_matches_the_array_path():
+    # one joint's columns as lists take a pure-Python shortcut; as arrays the reduceat path: same choices
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        F = int(rng.integers(0, 6))
+        motion = rng.normal(size=(F, 9)) * rng.choice([0.01, 1.0, 100.0])
+        offsets = rng.normal(size=(3, 3)) * rng.choice([0.0, 0.01, 1.0, 100.0])
+        if trial % 7 == 0:
+            motion[:, 3:6] = offsets[1] * 0.75  # near the boundary |v| = 0.5 |v - o| ... and beyond
+        cols, axes = [3, 4, 5][: 1 + trial % 3], [2, 0, 1][: 1 + trial % 3]
+        joints = [1] * len(cols)
+        short = bvh_module._position_modes(offsets, motion, cols, joints, axes, 3)
+        full = bvh_module._position_modes(offsets, motion, np.array(cols), np.array(joints), np.array(axes), 3)
+        assert short == full and short[1] in ("delta", "replace") and short[0] is None

@@ -425,6 +425,14 @@ def _position_modes(offsets, motion, cols, joints, axes, J):
     else:  # np.median's result (middle value, or the mean of the two middle ones), without its overhead
         a = np.sort(motion[:, cols], axis=0)
         v = a[F // 2] if F % 2 else (a[F // 2 - 1] + a[F // 2]) / 2
+    if type(joints) is list and joints[0] == joints[-1]:  # one joint (usually the root): the same sums in Python
+        o = offsets[joints[0]].tolist()
+        d_replace = d_delta = 0.0
+        for x, a in zip(v.tolist(), axes):
+            d_replace += (x - o[a]) * (x - o[a])
+            d_delta += x * x
+        modes[joints[0]] = "delta" if math.sqrt(d_delta) < 0.5 * math.sqrt(d_replace) else "replace"
+        return modes
     if type(joints) is list:
         first = [i for i in range(len(joints)) if i == 0 or joints[i] != joints[i - 1]]
         joints = np.asarray(joints)
@@ -757,6 +765,8 @@ _DIVISOR = np.ones(130)
 for _j in range(8):
     _DIVISOR[8 * _j] = 10.0 ** (8 - _j)
 _DIVISOR[65:] = -_DIVISOR[:65]
+_SIGN_INDEX = np.zeros(256, dtype=np.intp)  # by a token's first character: 65 for '-'
+_SIGN_INDEX[ord("-")] = 65
 del _j
 _PAD = b" " * 16  # spaces before the block, so that every token's two words lie inside the buffer
 _PIECE = 65536  # bytes per piece: temporaries stay small (in cache, reused by the allocator); 32-64 KB measured
@@ -894,9 +904,9 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     long = None
     if n.max() > 8:
         long = np.flatnonzero(n > 8)
-        w &= _KEEP[np.minimum(n, 8)]
+        w &= _KEEP.take(np.minimum(n, 8))
     else:
-        w &= _KEEP[n]  # the token after its sign
+        w &= _KEEP.take(n)  # the token after its sign
     nd = w & _BIT4  # bit 4 of its non-digits
     one = nd >> _U64(4)
     below = one - _U64(1)  # the bytes below its dot (all of them without a dot)
@@ -912,7 +922,7 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     w ^= up  # bytes above the dot moved one down over it (a 0 enters at the top)
     m = _swar8(w)
     j = np.bitwise_count(below).astype(np.intp)
-    j += 65 * (first == 45)
+    j += _SIGN_INDEX.take(first)
     res = out[done : done + T]
     np.divide(m.view(np.int64), _DIVISOR.take(j), out=res)
     if long is not None:
