@@ -774,12 +774,21 @@ _PIECE = 65536  # bytes per piece: temporaries stay small (in cache, reused by t
 
 
 def _swar8(v):
-    """Values of 8 decimal digits per word (byte values 0..9, first digit in the lowest byte)."""
-    v = v * _U64(10) + (v >> _U64(8))
-    v = ((v & _U64(0x000000FF000000FF)) * _U64(100 + (1000000 << 32))) + (
-        ((v >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))
-    )
-    return v >> _U64(32)
+    """Values of 8 decimal digits per word (byte values 0..9, first digit in the lowest byte).
+
+    Computed in place in ``v`` (returned), with one temporary: no fresh arrays per step.
+    """
+    t = v >> _U64(8)
+    v *= _U64(10)
+    v += t
+    np.right_shift(v, _U64(16), out=t)
+    t &= _U64(0x000000FF000000FF)
+    t *= _U64(1 + (10000 << 32))
+    v &= _U64(0x000000FF000000FF)
+    v *= _U64(100 + (1000000 << 32))
+    v += t
+    v >>= _U64(32)
+    return v
 
 
 def _dot_flags(w):
@@ -907,11 +916,11 @@ def _plain_piece(whole, words, start, stop, C, out, done):
         w &= _KEEP.take(np.minimum(n, 8))
     else:
         w &= _KEEP.take(n)  # the token after its sign
-    nd = w & _BIT4  # bit 4 of its non-digits
-    one = nd >> _U64(4)
-    below = one - _U64(1)  # the bytes below its dot (all of them without a dot)
-    if np.bitwise_count(nd).max() > 1:
+    one = w & _BIT4  # bit 4 of its non-digits
+    one >>= _U64(4)  # (bit 0)
+    if np.bitwise_count(one).max() > 1:
         return None  # two dots, or a dot and a sign inside
+    below = one - _U64(1)  # the bytes below its dot (all of them without a dot)
     hasdot = one != 0
     if (n <= hasdot).any():
         return None  # no digit ('', '-', '.', '-.')
