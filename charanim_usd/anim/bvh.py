@@ -910,12 +910,12 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     n -= signed  # characters after the sign
     w = words[start - 8 : stop].take(e)  # the token's last eight characters (take copies its source if unaligned: a slice)
     w ^= _ZEROS  # digits 0..9, '.' 0x1e, '+' 0x1b, '-' 0x1d, whitespace 0x10, 0x39, 0x3a, 0x3d
-    long = None
-    if n.max() > 8:
+    try:
+        w &= _KEEP.take(n)  # the token after its sign (an IndexError: some are longer than 8)
+        long = None
+    except IndexError:
         long = np.flatnonzero(n > 8)
         w &= _KEEP.take(np.minimum(n, 8))
-    else:
-        w &= _KEEP.take(n)  # the token after its sign
     one = w & _BIT4  # bit 4 of its non-digits
     one >>= _U64(4)  # (bit 0)
     if np.bitwise_count(one).max() > 1:
