@@ -317,3 +317,29 @@ def test_offset_spellings_read_like_the_reference(token, where):
         np.testing.assert_array_equal(read, [0, float(token), 0] if where.count("\t") == 2 else [float(token), 0, 0])
     else:
         assert out[0] == "error"
+
+
+def test_plain_decimals_declines_every_other_byte_anywhere():
+    # the characters are checked per token and by counts (no whole-block translate): every byte value
+    # outside digits, '.', '+', '-', space, tab, CR and LF is declined at a token's start, inside a
+    # short or a long token, at its end and in place of a space; in place after a header and copied
+    rows = _rows(300)
+    header = b"HIERARCHY\nFrame Time: 0.0333333\n"
+    first, rest = rows[7].split(" ", 1)
+    allowed = set(bvh._PLAIN_CHARS)
+    spots = [b"%s12.5", b"-1%s2.5", b"-12.5%s", b"-12345%s6789.25", b"%s123456789.25", b"-12345678.%s5", b"-1%s",
+             b"12%s456789", b"123456789%s", b"1.23456789%s", b"000000001%s2"]
+    checked = 0
+    for byte in range(256):
+        ch = bytes([byte])
+        edits = [(spot % ch).decode("latin-1") + " " + rest for spot in spots] + [first + ch.decode("latin-1") + rest]
+        for line in edits:
+            block = ("\n".join(rows[:7] + [line] + rows[8:]) + "\n").encode("latin-1")
+            for got in (bvh._plain_decimals(header + block, 300 * C, C, len(header)),
+                        bvh._plain_decimals(block[:-1], 300 * C, C)):
+                if byte in b"0123456789" and line is not edits[-1]:  # a digit: read (the test can fail)
+                    assert got is not None and got[0][7 * C] == float(line.split()[0])
+                elif byte not in allowed:
+                    assert got is None, (byte, line[:20])
+                    checked += 1
+    assert checked == 2 * len(edits) * (256 - len(allowed))

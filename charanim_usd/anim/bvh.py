@@ -765,8 +765,11 @@ _DIVISOR = np.ones(130)
 for _j in range(8):
     _DIVISOR[8 * _j] = 10.0 ** (8 - _j)
 _DIVISOR[65:] = -_DIVISOR[:65]
-_SIGN_INDEX = np.zeros(256, dtype=np.intp)  # by a token's first character: 65 for '-'
+#: by a token's first character: 65 for '-', 0 for '+', '.' and digits, out of _DIVISOR's range for the
+#: other characters (take raises IndexError: the block is declined)
+_SIGN_INDEX = np.full(256, 1 << 20, dtype=np.intp)
 _SIGN_INDEX[ord("-")] = 65
+_SIGN_INDEX[list(b"+.0123456789")] = 0
 del _j
 _PAD = b" " * 16  # spaces before the block, so that every token's two words lie inside the buffer
 _PIECE = 65536  # bytes per piece: temporaries stay small (in cache, reused by the allocator); 32-64 KB measured
@@ -808,7 +811,10 @@ def _long_decimals(words, e, n, neg):
         k = _KEEP[keep]
         w = (words.take(e - back) & k) | (_ZEROS & ~k)
         fl = _dot_flags(w)
-        parts.append(w + (fl >> _U64(6)) - _ZEROS)
+        x = (w + (fl >> _U64(6))) ^ _ZEROS  # the dot made '0', then digits 0..9 (other bytes 10..0x1f)
+        if ((x + _U64(0x7676767676767676)) & _HIGH).any():
+            return None  # another character than digits and one dot
+        parts.append(x)
         flags.append(fl)
     f1 = _swar8(parts[1]) * _U64(10**8) + _swar8(parts[0])
     fl_lo, fl_hi = flags
@@ -846,20 +852,25 @@ def _plain_decimals(raw, T, C, begin=0):
         LF characters in the block.
     """
     if begin >= len(_PAD) and raw[-1] in b" \t\n":
-        # in place (no copy of a large block): the bytes before it stand in for the padding, and
-        # the other characters are those of raw[:begin] only
-        pb = raw
-        if raw.translate(None, _PLAIN_CHARS) != raw[:begin].translate(None, _PLAIN_CHARS):
-            return None
+        pb = raw  # in place (no copy of a large block): the bytes before it stand in for the padding
         start = begin
     else:
         pb = b"".join((_PAD, raw[begin:], b" "))
-        if pb.translate(None, _PLAIN_CHARS):
-            return None  # other characters
         start = len(_PAD)
     whole = np.frombuffer(pb, np.uint8)
-    if pb.find(b"\r", start) >= 0 and not (whole[np.flatnonzero(whole[start:] == 13) + (start + 1)] == 10).all():
-        return None  # a lone CR (a line end of its own); (bytes.count is a byte-by-byte loop)
+    blk = whole[start:]
+    # other characters (no whole-block bytes.translate): above '9' here; control characters by their
+    # count below; those of ' '..'/' in the tokens (_plain_piece, _long_decimals)
+    if blk.max() > 57:
+        return None
+    controls = np.count_nonzero(blk < 32)  # LF, CR and tab only (checked after the pieces)
+    if pb.find(b"\t", start) >= 0:
+        controls -= np.count_nonzero(blk == 9)
+    if pb.find(b"\r", start) >= 0:
+        crs = np.flatnonzero(blk == 13)
+        if not (whole[crs + (start + 1)] == 10).all():
+            return None  # a lone CR (a line end of its own); (bytes.count is a byte-by-byte loop)
+        controls -= len(crs)
     words = np.ndarray(shape=(len(pb) - 7,), dtype=np.uint64, buffer=pb, strides=(1,))  # word at every byte
     out = np.empty(T)
     done = lines = 0
@@ -874,7 +885,7 @@ def _plain_decimals(raw, T, C, begin=0):
         done += got[0]
         lines += got[1]
         start = stop
-    return (out, lines) if done == T else None
+    return (out, lines) if done == T and controls == lines else None
 
 
 def _plain_piece(whole, words, start, stop, C, out, done):
@@ -933,7 +944,11 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     j = np.bitwise_count(below).astype(np.intp)
     j += _SIGN_INDEX.take(first)
     res = out[done : done + T]
-    np.divide(m.view(np.int64), _DIVISOR.take(j), out=res)
+    try:
+        div = _DIVISOR.take(j)
+    except IndexError:
+        return None  # a token starts with another character
+    np.divide(m.view(np.int64), div, out=res)
     if long is not None:
         if n[long].max() > 16:
             return None
