@@ -899,10 +899,9 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     ws = b <= 32
     edges = np.flatnonzero(ws[1:] != ws[:-1])  # token starts and ends (first whitespace) in p, alternating
     T = len(edges) >> 1
-    if done + T > len(out):
+    if done + T > len(out) or len(edges) & 1:
         return None
-    s = edges[0::2]
-    e = edges[1::2]
+    s, e = edges.reshape(T, 2).T.copy()  # contiguous (faster gathers and arithmetic than strided views)
     # tokens per line: every non-blank line holds 0 or C
     line_ends = np.flatnonzero(p == 10)
     L = len(line_ends)
