@@ -431,8 +431,8 @@ def test_latin1_file_reads(tmp_path):
     assert m.line_count == text.count("\n") + 1
 
 
-def test_position_modes_one_joint_shortcut_matches_the_array_path():
-    # one joint's columns as lists take a pure-Python shortcut; as arrays the reduceat path: same choices
+def test_position_modes_follow_the_documented_rule():
+    # per joint: "delta" exactly when |median v| < 0.5 |median v - offset| over its position axes
     rng = np.random.default_rng(3)
     for trial in range(300):
         F = int(rng.integers(0, 6))
@@ -442,6 +442,7 @@ def test_position_modes_one_joint_shortcut_matches_the_array_path():
             motion[:, 3:6] = offsets[1] * 0.75  # near the boundary |v| = 0.5 |v - o| ... and beyond
         cols, axes = [3, 4, 5][: 1 + trial % 3], [2, 0, 1][: 1 + trial % 3]
         joints = [1] * len(cols)
-        short = bvh_module._position_modes(offsets, motion, cols, joints, axes, 3)
-        full = bvh_module._position_modes(offsets, motion, np.array(cols), np.array(joints), np.array(axes), 3)
-        assert short == full and short[1] in ("delta", "replace") and short[0] is None
+        got = bvh_module._position_modes(offsets, motion, cols, joints, axes, 3)
+        v = np.median(motion[:, cols], axis=0) if F else np.zeros(len(cols))
+        want = "delta" if np.linalg.norm(v) < 0.5 * np.linalg.norm(v - offsets[1, axes]) else "replace"
+        assert got == [None, want, None]

@@ -425,19 +425,8 @@ def _position_modes(offsets, motion, cols, joints, axes, J):
     else:  # np.median's result (middle value, or the mean of the two middle ones), without its overhead
         a = np.sort(motion[:, cols], axis=0)
         v = a[F // 2] if F % 2 else (a[F // 2 - 1] + a[F // 2]) / 2
-    if type(joints) is list and joints[0] == joints[-1]:  # one joint (usually the root): the same sums in Python
-        o = offsets[joints[0]].tolist()
-        d_replace = d_delta = 0.0
-        for x, a in zip(v.tolist(), axes):
-            d_replace += (x - o[a]) * (x - o[a])
-            d_delta += x * x
-        modes[joints[0]] = "delta" if math.sqrt(d_delta) < 0.5 * math.sqrt(d_replace) else "replace"
-        return modes
-    if type(joints) is list:
-        first = [i for i in range(len(joints)) if i == 0 or joints[i] != joints[i - 1]]
-        joints = np.asarray(joints)
-    else:
-        first = np.flatnonzero(np.concatenate(([True], joints[1:] != joints[:-1])))
+    joints, axes = np.asarray(joints, dtype=np.int64), np.asarray(axes, dtype=np.int64)
+    first = np.flatnonzero(np.concatenate(([True], joints[1:] != joints[:-1])))
     d = v - offsets[joints, axes]
     d_replace = np.sqrt(np.add.reduceat(d * d, first))
     d_delta = np.sqrt(np.add.reduceat(v * v, first))
@@ -643,19 +632,14 @@ def _parse_fast(text, path, position_mode, raw=None):
             rows.setdefault(p, []).append(i)
         for p, r in rows.items():
             end_sites[p] = es[r[0] : r[0] + 1] if len(r) == 1 else es[r]
-    if position_mode == "auto":
-        if len(pos_entries) <= 8:  # (numpy's fixed costs win only for many joints)
-            cols = [s + k for _, s, sp in pos_entries for k, _ in sp[3]]
-            pos_joints = [j for j, _, sp in pos_entries for _ in sp[3]]
-            axes = [a for _, _, sp in pos_entries for _, a in sp[3]]
-            modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
-        else:
-            pj, ps, specs = zip(*pos_entries)
-            counts = [len(sp[3]) for sp in specs]
-            pos_joints = np.repeat(pj, counts)
-            cols = np.repeat(ps, counts) + np.concatenate([sp[4] for sp in specs])
-            axes = np.concatenate([sp[5] for sp in specs])
-            modes = _position_modes(offsets, values, cols, pos_joints, axes, J)
+    if position_mode == "auto" and not pos_entries:
+        modes = [None] * J
+    elif position_mode == "auto":
+        pj, ps, specs = zip(*pos_entries)
+        counts = [len(sp[3]) for sp in specs]
+        cols = np.repeat(ps, counts) + np.concatenate([sp[4] for sp in specs])
+        axes = np.concatenate([sp[5] for sp in specs])
+        modes = _position_modes(offsets, values, cols, np.repeat(pj, counts), axes, J)
     else:
         modes = [None] * J
         for j, _, _ in pos_entries:
