@@ -321,6 +321,21 @@ def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
 
 
+def _grow_region(F: np.ndarray, seed: np.ndarray, n: int, rings: int):
+    """Triangles (m,) bool within ``rings`` rings (through shared vertices) of the ``seed`` triangles of
+    ``F`` (m, 3) on ``n`` vertices, and the vertices (n,) bool held around them: those of a triangle
+    outside the region."""
+    m = len(F)
+    M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
+    region = np.asarray(seed, dtype=bool).copy()
+    for _ in range(int(rings)):
+        region = (M @ ((M.T @ region.astype(np.float64)) > 0).astype(np.float64)) > 0
+    held = np.ones(n, dtype=bool)
+    held[F[region].ravel()] = False
+    held[F[~region].ravel()] = True
+    return region, held
+
+
 def reembed(rest_xy, xy, faces, fixed, rings: int = 3, rel: float = 1e-6):
     """Re-embed the neighbourhood of every folded region by a Tutte embedding, where that folds less.
 
@@ -365,16 +380,8 @@ def reembed(rest_xy, xy, faces, fixed, rings: int = 3, rel: float = 1e-6):
     bad = signed_areas(xy, F) < 0
     if not bad.any():
         return xy, 0
-    m = len(F)
-    M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
-    region = bad.copy()
-    for _ in range(int(rings)):
-        near = (M.T @ region.astype(np.float64)) > 0
-        region = (M @ near.astype(np.float64)) > 0
+    region, held = _grow_region(F, bad, n, rings)
     R = F[region]
-    held = np.ones(n, dtype=bool)
-    held[R.ravel()] = False
-    held[F[~region].ravel()] = True
     held[faces[~front].ravel()] = True  # rim vertices keep the layers' outlines where they are
     held[np.asarray(fixed, dtype=np.int64)] = True
     rows = R[:, [0, 1, 2, 1, 2, 0]].ravel()
@@ -825,19 +832,13 @@ def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), 
     is_fixed = np.zeros(n, dtype=bool)
     is_fixed[np.asarray(fixed, dtype=np.int64)] = True
     height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
-    M = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
     moved = np.zeros(n, dtype=bool)
     budget = [int(work)]
     for r in rings:
         bad = signed_areas(xy, F) < 0
         if not bad.any() or budget[0] <= 0:
             break
-        region = bad.copy()
-        for _ in range(int(r)):
-            region = (M @ ((M.T @ region.astype(np.float64)) > 0).astype(np.float64)) > 0
-        held = np.ones(n, dtype=bool)
-        held[F[region].ravel()] = False
-        held[F[~region].ravel()] = True
+        region, held = _grow_region(F, bad, n, r)
         held |= is_fixed
         T = F[region & np.any(~held[F], axis=1)]
         if not len(T):
