@@ -17,7 +17,12 @@ Then the serial run's per-task durations are used to describe how the graph woul
 
 Usage::
 
-    /work/venv/bin/python bench/bench_batch.py [--resolution 512] [--workers 2] [--repeat N] [--keep DIR]
+    /work/venv/bin/python bench/bench_batch.py [--resolution N] [--verify-frames F] [--workers 2] [--repeat N] [--keep DIR]
+
+The manifest uses the tool's own option defaults (``charanim run``'s: 2048^2 textures, every frame
+verified), as a studio manifest that sets nothing would; ``--resolution`` and ``--verify-frames`` set
+them in the manifest's ``defaults`` (e.g. ``--resolution 512 --verify-frames 10``, a lighter batch in which
+the cluster's fixed start-up and shut-down weigh more).
 """
 
 from __future__ import annotations
@@ -39,14 +44,17 @@ sys.path.insert(0, str(ROOT))
 
 import charanim_usd  # noqa: E402,F401
 from charanim_usd.batch import STAMP_SUFFIX, SUMMARY_NAME, build_graph, run_batch  # noqa: E402
-from charanim_usd.manifest import read_manifest  # noqa: E402
+from charanim_usd.manifest import OPTION_DEFAULTS, read_manifest  # noqa: E402
 
 SAMPLES = ROOT / "sample_stages"
 REAL = ROOT.parent / "shared" / "realdata"
 
 
-def write_manifest(folder: Path, resolution: int) -> Path:
-    """4 characters x 3 motions; real drawings and mocap when ../shared/realdata is there."""
+def write_manifest(folder: Path, resolution=None, verify_frames=None) -> Path:
+    """4 characters x 3 motions; real drawings and mocap when ../shared/realdata is there.
+
+    ``resolution`` and ``verify_frames`` (None: the tool's defaults) go into the manifest's ``defaults``.
+    """
     real = (REAL / "README.md").is_file()
     chars = [
         {"name": "sample", "image": str(SAMPLES / "character.png")},
@@ -65,7 +73,8 @@ def write_manifest(folder: Path, resolution: int) -> Path:
                   for i, s in ((3, 1.5), (4, 2.5))]
         motions += [{"name": "walk_b", "file": str(SAMPLES / "walk.bvh"), "options": {"in_place": True}},
                     {"name": "walk_c", "file": str(SAMPLES / "walk.bvh"), "options": {"frame_range": "0:20"}}]
-    data = {"version": 1, "defaults": {"resolution": resolution, "verify_frames": "10"},
+    defaults = {k: v for k, v in (("resolution", resolution), ("verify_frames", verify_frames)) if v is not None}
+    data = {"version": 1, "defaults": defaults,
             "templates": {"humanoid": str(SAMPLES / "template_humanoid.usda")},
             "motions": motions, "characters": chars}
     path = folder / "bench.yaml"
@@ -172,7 +181,8 @@ def farm_report(graph, summary, nodes: int = 50) -> list:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--resolution", type=int, help=f"texture size (default: the tool's, {OPTION_DEFAULTS['resolution']})")
+    ap.add_argument("--verify-frames", help=f"frames verified (default: the tool's, {OPTION_DEFAULTS['verify_frames']!r})")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", help="keep the outputs in this folder")
     ap.add_argument("--repeat", type=int, default=1, help="alternate serial and parallel runs N times, keep the best")
@@ -182,10 +192,13 @@ def main(argv=None) -> int:
     try:
         for sub in ("serial", "parallel"):
             shutil.rmtree(folder / sub, ignore_errors=True)
-        manifest = write_manifest(folder, args.resolution)
+        manifest = write_manifest(folder, args.resolution, args.verify_frames)
         jobs = read_manifest(manifest)
         n_motions = sum(len(j.motions) for j in jobs)
-        print(f"manifest: {len(jobs)} characters, {n_motions} (character, motion) pairs, texture {args.resolution}^2")
+        res = args.resolution or OPTION_DEFAULTS["resolution"]
+        frames = args.verify_frames or OPTION_DEFAULTS["verify_frames"]
+        print(f"manifest: {len(jobs)} characters, {n_motions} (character, motion) pairs, texture {res}^2, "
+              f"verify frames {frames!r}")
 
         # serial and parallel alternate, so both see the same background load; the best of each is kept
         t_serial = t_par = float("inf")

@@ -524,11 +524,16 @@ _STEPS = {"fit": _step_fit, "texture": _step_texture, "animate": _step_animate, 
 
 
 def _worker_name() -> str:
-    try:
-        from distributed import get_worker
+    """The Dask worker's address, or ``serial`` outside a worker.
 
-        return get_worker().address
-    except (ImportError, ValueError):
+    A Dask worker has imported ``distributed``; a serial run need not import it (0.6 s) to learn so.
+    """
+    distributed = sys.modules.get("distributed")
+    if distributed is None:
+        return "serial"
+    try:
+        return distributed.get_worker().address
+    except ValueError:
         return "serial"
 
 
