@@ -774,8 +774,20 @@ def _local_cluster(workers: int):
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0",
                             silence_logs=logging.ERROR, preload=[__name__])
+
+
+def dashboard_available() -> bool:
+    """Whether this process can serve Dask's dashboard: it needs ``bokeh>=3.1`` (the ``dashboard`` extra).
+
+    Without it, Dask's scheduler still serves the dashboard's address (and its ``/health`` and
+    ``/metrics`` routes), but the dashboard's pages only say to install bokeh.
+    """
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
 
 
 def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
@@ -798,9 +810,13 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
             # worker processes to spawn and import (measured 1.0 s before the first task could start)
             own = client = Client(cluster.scheduler_address)
     try:
+        # a cluster of the user's: its scheduler says whether it serves one; ours: only with bokeh here
         dash = client.scheduler_info().get("services", {}).get("dashboard")
-        if dash and not quiet:
+        if dash and (cluster is None or dashboard_available()) and not quiet:
             print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
+        elif cluster is not None and not quiet:
+            print("charanim: no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')",
+                  file=sys.stderr, flush=True)
         _dispatch(client, tasks, todo, results, bar)
     finally:
         if own is not None:

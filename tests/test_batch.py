@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 import yaml
 
-from charanim_usd.batch import SUMMARY_NAME, STAMP_SUFFIX, build_graph, read_stamp, run_batch, task_key
+from charanim_usd.batch import (SUMMARY_NAME, STAMP_SUFFIX, build_graph, dashboard_available, read_stamp, run_batch,
+                                 task_key)
 from charanim_usd.cli import main
 from charanim_usd.errors import ManifestError
 from charanim_usd.manifest import load_manifest, read_manifest
@@ -224,6 +225,11 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
     assert main(["batch", str(manifest), "-o", str(out), "--workers", "2"]) == 1
     err = capsys.readouterr().err
     assert "batch: 1 done, 13 skipped, 7 failed of 21 tasks" in err and "FAILED animate:a/broken: " in err
+    # the dashboard's address only when it can serve pages (Dask's needs bokeh), else why not
+    if dashboard_available():
+        assert "charanim: Dask dashboard at http" in err
+    else:
+        assert "Dask dashboard at" not in err and "charanim: no Dask dashboard: it needs bokeh>=3.1" in err
     third = json.loads((out / SUMMARY_NAME).read_text())
     # only what failed, and the root stage written without its failed motion, run again
     assert [t["task"] for t in third["tasks"] if t["status"] == "done"] == ["assemble:a"]
