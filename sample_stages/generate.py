@@ -613,13 +613,17 @@ def bind_and_rest(skeleton):
     bind : numpy.ndarray
         (J, 4, 4): identity rotation, translation = joint position.
     rest : numpy.ndarray
-        (J, 4, 4): ``bind_j @ inv(bind_parent)`` (the root's rest is its bind).
+        (J, 4, 4): ``bind_j @ inv(bind_parent)`` (the root's rest is its bind), i.e. the translation
+        ``position_j - position_parent``, formed exactly rather than through ``numpy.linalg.inv``, whose
+        last bits depend on the LAPACK build (one build wrote ``0.9999999999999999`` and ``6e-18``
+        where another wrote 1 and 0, so the committed bytes were not reproducible).
     """
-    bind = np.stack([_translation(p) for p in skeleton.positions])
+    positions = np.asarray(skeleton.positions, dtype=np.float64)
+    bind = np.stack([_translation(p) for p in positions])
     rest = bind.copy()
     for j, p in enumerate(skeleton.parents):
         if p >= 0:
-            rest[j] = bind[j] @ np.linalg.inv(bind[p])
+            rest[j] = _translation(positions[j] - positions[p])
     return bind, rest
 
 
