@@ -1,7 +1,9 @@
 """Animate a UsdSkel character with BVH motions: retarget and write SkelAnimations into a new stage.
 
-The output stage never modifies the input: its root layer *sublayers* the input (by a path relative
-to the output file) and adds, in its own (stronger) layer:
+The output stage never modifies the input: its root layer brings the input in by a path relative to
+the output file, as a *sublayer* for one motion, and by a *reference* to the input's root prim for
+several (when the input has one root prim, as an asset does; else as a sublayer), so that each
+variant's bounds are stronger than the input's own (below), and adds, in its own (stronger) layer:
 
 * upAxis and metersPerUnit copied from the input (a sublayer's stage metadata is not used), the
   default prim, and the time metadata: ``timeCodesPerSecond = framesPerSecond`` = the first
@@ -16,8 +18,8 @@ to the output file) and adds, in its own (stronger) layer:
   ``UsdGeom.ModelAPI.ComputeExtentsHint`` give for the animated pose (:func:`author_animated_extents`).
 * with several motions, a variant set ``motion`` on the SkelRoot with one variant per motion, named
   after its file (made a valid variant name, unique); each variant holds its own
-  ``CharanimMotion`` prim, so switching the variant switches the bound animation. The first
-  motion is selected.
+  ``CharanimMotion`` prim and that motion's bounds, so switching the variant switches the bound
+  animation and its extents. The first motion is selected.
 
 Retargeting is :mod:`charanim_usd.anim.retarget` (its docstring states the method and frames).
 """
@@ -44,7 +46,7 @@ from charanim_usd.anim.retarget import (
     resample,
 )
 from charanim_usd.errors import CharanimError, RetargetError
-from charanim_usd.stage_io import save_layer
+from charanim_usd.stage_io import relative_asset_path, save_layer
 
 __all__ = [
     "ANIMATION_NAME",
@@ -55,6 +57,7 @@ __all__ = [
     "variant_name",
     "animate_stage",
     "author_animated_extents",
+    "single_root_prim",
 ]
 
 log = logging.getLogger(__name__)
@@ -288,9 +291,19 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
         results.append((r, t, q, rate))
 
     tcps = float(fps) if fps is not None else results[0][3]
+    multi = len(results) > 1
     # --------------------------------------------------------------- author
     layer = Sdf.Layer.CreateAnonymous("charanim_animate.usda")
-    layer.subLayerPaths.append(str(src.resolve()))
+    # several motions: the input comes in by reference to its one root prim, so that each variant's
+    # bounds (variant opinions) are stronger than the input's static ones; else (one motion, or an
+    # input with several root prims) by sublayer
+    referenced = single_root_prim(src) if multi else None
+    if referenced is not None:
+        spec = Sdf.CreatePrimInLayer(layer, referenced)
+        spec.specifier = Sdf.SpecifierDef
+        spec.referenceList.Prepend(Sdf.Reference(str(src.resolve()), referenced))
+    else:
+        layer.subLayerPaths.append(str(src.resolve()))
     stage = Usd.Stage.Open(layer)
     UsdGeom.SetStageUpAxis(stage, template.up_axis)
     UsdGeom.SetStageMetersPerUnit(stage, template.meters_per_unit)
@@ -309,7 +322,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     times: set = set()
     info = []
     used: set = set()
-    multi = len(results) > 1
+    times_of: dict = {}
     vset = stage.GetPrimAtPath(root_path).GetVariantSets().AddVariantSet(VARIANT_SET) if multi else None
     for r, t, q, rate in results:
         codes = np.arange(len(t), dtype=np.float64) * (tcps / rate)
@@ -319,6 +332,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
         if multi:
             vname = variant_name(Path(r.path).stem, used)
             used.add(vname)
+            times_of[vname] = codes
             tmp = Usd.Stage.CreateInMemory()
             write_animation(tmp, "/Anim", template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
             _annotate(tmp.GetPrimAtPath("/Anim"), r, rate)
@@ -344,17 +358,21 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     if multi:
         vset.SetVariantSelection(info[0]["variant"])
     set_stage_timing(stage, tcps, 0.0, max(ends))
-    author_animated_extents(stage, root_path, template.skeleton_path, times,
-                            [m["variant"] for m in info] if multi else None)
+    if referenced is not None:
+        author_animated_extents(stage, root_path, template.skeleton_path, times_of)
+    else:
+        author_animated_extents(stage, root_path, template.skeleton_path, times,
+                                [m["variant"] for m in info] if multi else None)
 
-    # --------------------------------------------------------------- save with a relative sublayer path
-    rel = os.path.relpath(src.resolve(), out.resolve().parent)
-    if not rel.startswith("."):
-        rel = "./" + rel
+    # --------------------------------------------------------------- save with a relative asset path
+    rel = relative_asset_path(src, out)
     final = Sdf.Layer.CreateAnonymous("charanim_out" + out.suffix)
     final.TransferContent(layer)
-    final.subLayerPaths.clear()
-    final.subLayerPaths.append(rel.replace(os.sep, "/"))
+    if referenced is not None:
+        final.GetPrimAtPath(referenced).referenceList.prependedItems = [Sdf.Reference(rel, referenced)]
+    else:
+        final.subLayerPaths.clear()
+        final.subLayerPaths.append(rel)
     save_layer(final, out)
     return {
         "out": str(out),
@@ -365,6 +383,21 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
         "end_time_code": max(ends),
         "motions": info,
     }
+
+
+def single_root_prim(path):
+    """The path of the stage's only root prim, or None if it has several (classes and overs counted).
+
+    A reference to that prim brings in the whole stage, relationships included; with several root
+    prims, a relationship from one to another would not survive a reference.
+    """
+    from pxr import Usd
+
+    from charanim_usd.template import open_stage
+
+    stage = open_stage(path)
+    roots = stage.GetPseudoRoot().GetFilteredChildren(Usd.PrimAllPrimsPredicate)
+    return roots[0].GetPath() if len(roots) == 1 else None
 
 
 def _annotate(prim, result, rate) -> None:
@@ -385,37 +418,46 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
     so viewers frame and cull the moving character without skinning it. Everything is computed before
     anything is authored, on the stage as composed with the animation bound.
 
-    With a ``motion`` variant set, the values are the union over the variants at each time code (a
-    motion shorter than another holds its last pose), authored as local opinions of the edit target.
-    They cannot go inside the variants: the fitted and template layers author ``extent`` on these
-    prims as local opinions of the same layer stack, which are stronger than any variant opinion
-    (LIVRPS), so per-variant bounds would be ignored. The union bounds every motion, whichever is
-    selected (exact for a single motion).
+    With a ``motion`` variant set there are two cases:
+
+    * ``times`` a dict (variant name -> its time codes): each variant's bounds at its own time codes,
+      authored *inside* that variant, exact whichever motion is selected. Right only when the
+      character comes into the stage by reference (as :func:`animate_stage` and ``charanim batch``
+      write it with several motions): variant opinions are stronger than referenced ones (LIVRPS).
+    * ``times`` the union of the time codes and ``variants`` the names: the union over the variants at
+      each time code (a motion shorter than another holds its last pose), authored as local opinions
+      of the edit target. For a character *sublayered* into the stage: its layers author ``extent``
+      on these prims as local opinions of the same layer stack, stronger than any variant opinion,
+      so per-variant bounds would be ignored. The union bounds every motion but is larger than the
+      selected motion's bound (validators that compare the extent with the posed bound flag it).
 
     Parameters
     ----------
     stage : pxr.Usd.Stage
         Edit target: the animation layer.
     root_path, skeleton_path : str or pxr.Sdf.Path
-    times : iterable of float
-        Time codes (the union of the motions' samples).
+    times : iterable of float, or dict of str to iterable of float
+        Time codes (the union of the motions' samples), or each variant's own.
     variants : sequence of str, optional
-        Names of the ``motion`` variants to bound; the first is selected again at the end.
+        With ``times`` an iterable: names of the ``motion`` variants to bound (their union).
 
     Raises
     ------
     CharanimError
         USD cannot compute a bound.
     """
-    from pxr import Usd, UsdGeom, Vt
+    from pxr import Sdf, Usd, UsdGeom
 
     root_prim = stage.GetPrimAtPath(str(root_path))
     skel = UsdGeom.Boundable(stage.GetPrimAtPath(str(skeleton_path)))
     root = UsdGeom.Boundable(root_prim)
     model = UsdGeom.ModelAPI(root_prim)
     purposes = UsdGeom.Imageable.GetOrderedPurposeTokens()
-    codes = sorted(float(t) for t in times)
+    per_variant = isinstance(times, dict)
+    if per_variant:
+        variants = list(times)
     vset = root_prim.GetVariantSets().GetVariantSet(VARIANT_SET) if variants else None
+    selected = vset.GetVariantSelection() if vset is not None else None
 
     def compute(boundable, t):
         value = UsdGeom.Boundable.ComputeExtentFromPlugins(boundable, Usd.TimeCode(t))
@@ -431,25 +473,45 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
         full[: len(value)] = value  # purposes past the last non-empty one are empty boxes
         return full
 
-    found = []
+    found = []  # (variant or None, its time codes, (skeleton extents, root extents, extents hints))
     for name in variants or [None]:
         if vset is not None:
             vset.SetVariantSelection(name)
-        found.append((np.stack([compute(skel, t) for t in codes]), np.stack([compute(root, t) for t in codes]),
-                      np.stack([hint(t) for t in codes])))
+        codes = sorted(float(t) for t in (times[name] if per_variant else times))
+        found.append((name, codes, (np.stack([compute(skel, t) for t in codes]),
+                                    np.stack([compute(root, t) for t in codes]), np.stack([hint(t) for t in codes]))))
+    if not per_variant and len(found) > 1:
+        def union(arrays):  # (..., 2, 3) boxes: min of the mins, max of the maxes
+            a = np.stack(arrays)
+            return np.stack([a[:, ..., 0, :].min(axis=0), a[:, ..., 1, :].max(axis=0)], axis=-2)
+
+        found = [(None, found[0][1], tuple(union([f[2][i] for f in found]) for i in range(3)))]
+    layer = stage.GetEditTarget().GetLayer()
+    for name, codes, boxes in found:
+        # the specs of the edit target's layer, at the stage's time codes (the root layer's own)
+        owner = Sdf.Path(str(root_path))
+        spec_root = owner.AppendVariantSelection(VARIANT_SET, name) if per_variant else owner
+        spec_skel = Sdf.Path(str(skeleton_path)).ReplacePrefix(owner, spec_root)
+        _set_extents(layer, spec_root, spec_skel, codes, *boxes)
     if vset is not None:
-        vset.SetVariantSelection(variants[0])
+        vset.SetVariantSelection(selected)
 
-    def union(arrays):  # (..., 2, 3) boxes: min of the mins, max of the maxes
-        a = np.stack(arrays)
-        return np.stack([a[:, ..., 0, :].min(axis=0), a[:, ..., 1, :].max(axis=0)], axis=-2)
 
-    skel_ext, root_ext, hints = (union([f[i] for f in found]) for i in range(3))
+def _set_extents(layer, root_spec, skel_spec, codes, skel_ext, root_ext, hints) -> None:
+    """Author the bounds found by :func:`author_animated_extents` as time samples of specs in ``layer``.
+
+    ``root_spec``, ``skel_spec``: the SkelRoot's and the Skeleton's spec paths (inside a variant, or not).
+    """
+    from pxr import Sdf, UsdGeom, Vt
+
     # as ComputeExtentsHint does, drop the trailing purposes that bound nothing (at any time here)
     nonempty = (hints[:, :, 0, :] <= hints[:, :, 1, :]).all(axis=-1).any(axis=0)
     hints = hints[:, : int(np.flatnonzero(nonempty).max()) + 1 if nonempty.any() else 1]
-    skel_attr, root_attr = skel.CreateExtentAttr(), root.CreateExtentAttr()
-    for k, t in enumerate(codes):
-        skel_attr.Set(Vt.Vec3fArray.FromNumpy(skel_ext[k]), Usd.TimeCode(t))
-        root_attr.Set(Vt.Vec3fArray.FromNumpy(root_ext[k]), Usd.TimeCode(t))
-        model.SetExtentsHint(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(hints[k].reshape(-1, 3))), Usd.TimeCode(t))
+    for path, name, values in ((skel_spec, UsdGeom.Tokens.extent, skel_ext),
+                               (root_spec, UsdGeom.Tokens.extent, root_ext),
+                               (root_spec, UsdGeom.Tokens.extentsHint, hints.reshape(len(codes), -1, 3))):
+        prim = layer.GetPrimAtPath(path) or Sdf.CreatePrimInLayer(layer, path)
+        attr = prim.attributes.get(name) or Sdf.AttributeSpec(prim, name, Sdf.ValueTypeNames.Float3Array,
+                                                               Sdf.VariabilityVarying, declaresCustom=False)
+        for t, v in zip(codes, values):
+            layer.SetTimeSample(attr.path, float(t), Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(v)))

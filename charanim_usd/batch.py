@@ -13,9 +13,10 @@ and writes, into ``OUTDIR/<c>/``::
     material.usdc, material_texture.png, material_backdrop.png     texture_character (sublayers fit.usdc)
     motions/<m>.usdc                 animate_stage, one motion (sublayers ../material.usdc): a complete stage
     motions/<m>.verify.json          verify_stage of that stage (our LBS against UsdSkel)
-    character.usda                   the root stage: sublayers material.usdc and holds a ``motion`` variant
-                                     set on the SkelRoot, one variant per motion, each referencing the
-                                     SkelAnimation of ``motions/<m>.usda``; the first motion is selected
+    character.usda                   the root stage: references material.usdc's root prim and holds a
+                                     ``motion`` variant set on the SkelRoot, one variant per motion, each
+                                     referencing the SkelAnimation of ``motions/<m>.usdc`` and holding
+                                     that motion's bounds; the first motion is selected
 
 Every task has a key: a SHA-256 of its kind, the charanim version, its options, the contents of its
 input files (for the template, also of the layers and assets it composes), the relative paths from its output to them (a layer stores those), and its dependencies'
@@ -464,7 +465,9 @@ def _step_verify(task: Task, deps) -> dict:
 def _step_assemble(task: Task, deps) -> dict:
     """The root stage: the material layer plus a ``motion`` variant set referencing each motion's animation."""
     from charanim_usd.anim.skel_writer import bind_animation, set_stage_timing
-    from charanim_usd.animate import VARIANT_SET, variant_name
+    from pxr import UsdSkel
+
+    from charanim_usd.animate import VARIANT_SET, author_animated_extents, single_root_prim, variant_name
     from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
     from charanim_usd.template import open_stage
 
@@ -473,8 +476,14 @@ def _step_assemble(task: Task, deps) -> dict:
     missing = [d for d in deps if d["status"] == "failed"]
     if not ok:
         raise CharanimError(f"{task.character}: no motion could be animated")
-    stage = new_layer_stage(root, [task.args["material"]])
-    copy_stage_metadata(open_stage(task.args["material"], "material layer"), stage)
+    material = task.args["material"]
+    # the character by reference to its root prim, so that each variant's bounds are stronger than
+    # the material layer's static ones (an input with several root prims: sublayered, union bounds)
+    referenced = single_root_prim(material)
+    stage = new_layer_stage(root, [] if referenced is not None else [material])
+    if referenced is not None:
+        stage.DefinePrim(referenced).GetReferences().AddReference(relative_asset_path(material, root), referenced)
+    copy_stage_metadata(open_stage(material, "material layer"), stage)
     first = ok[0][0]["result"]
     tcps = first["time_codes_per_second"]
     skel_root = stage.OverridePrim(first["skel_root"])
@@ -494,6 +503,19 @@ def _step_assemble(task: Task, deps) -> dict:
         end = max(end, r["end_time_code"] * tcps / r["time_codes_per_second"])
     vset.SetVariantSelection(names[0])
     set_stage_timing(stage, tcps, 0.0, end)
+    # each variant's bounds at its motion's time codes as this stage maps them (after its
+    # timeCodesPerSecond is set: a motion layer's rate differing from the stage's scales its times)
+    times = {}
+    for name in names:
+        vset.SetVariantSelection(name)
+        anim = UsdSkel.Animation(stage.GetPrimAtPath(first["animation"]))
+        times[name] = anim.GetRotationsAttr().GetTimeSamples() or [0.0]
+    vset.SetVariantSelection(names[0])
+    if referenced is not None:
+        author_animated_extents(stage, first["skel_root"], first["skeleton"], times)
+    else:
+        author_animated_extents(stage, first["skel_root"], first["skeleton"], sorted(set().union(*times.values())),
+                                names)
     save_layer(stage.GetRootLayer(), root)
     out = {"variants": names}
     if missing:

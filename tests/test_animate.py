@@ -21,6 +21,7 @@ from charanim_usd.anim.lbs import LinearBlendSkinner
 from charanim_usd.animate import ANIMATION_NAME, VARIANT_SET, animate_stage, retarget_motion
 from charanim_usd.cli import main
 from charanim_usd.template import read_template
+from extents_check import check_animated_extents
 
 STRIDE = 4  # frames checked: every 4th (a full run is several times slower and finds the same figures)
 
@@ -113,9 +114,13 @@ def test_variants_time_metadata_and_untouched_input(realdata, tmp_path):
     assert hashlib.sha256(rig.read_bytes()).hexdigest() == before
     assert [m["variant"] for m in info["motions"]] == ["cmu_walk", "cmu_jumping_jacks"]
     layer = Sdf.Layer.FindOrOpen(str(out))
-    (sub,) = layer.subLayerPaths
-    assert not Path(sub).is_absolute() and (out.parent / sub).resolve() == rig.resolve()
+    # the rig comes in by a relative reference to its root prim (variant opinions are stronger)
+    assert not layer.subLayerPaths
+    (ref,) = layer.GetPrimAtPath("/CesiumMan").referenceList.prependedItems
+    assert ref.primPath == "/CesiumMan"
+    assert not Path(ref.assetPath).is_absolute() and (out.parent / ref.assetPath).resolve() == rig.resolve()
     stage = Usd.Stage.Open(str(out))
+    assert not stage.GetCompositionErrors()
     # walk 120 fps: 344 frames at codes 0..343; jumping jacks 30 fps keep real speed at 4 codes a frame
     assert stage.GetTimeCodesPerSecond() == 120 and stage.GetFramesPerSecond() == 120
     assert stage.GetStartTimeCode() == 0 and stage.GetEndTimeCode() == pytest.approx(124 * 4)
@@ -139,10 +144,14 @@ def test_variants_time_metadata_and_untouched_input(realdata, tmp_path):
 
     t_walk, r_walk = bound_samples()
     assert len(t_walk) == 344 and t_walk[-1] == 343
+    # each variant's bounds are its own motion's, exactly what USD computes (not a union of both)
+    walk_ext = check_animated_extents(stage, template.skel_root_path, template.skeleton_path)
     vset.SetVariantSelection("cmu_jumping_jacks")
     t_jacks, r_jacks = bound_samples()
     assert len(t_jacks) == 125 and t_jacks[1] == pytest.approx(4.0)
     assert np.abs(r_walk - r_jacks).max() > 0.05
+    jacks_ext = check_animated_extents(stage, template.skel_root_path, template.skeleton_path)
+    assert np.abs(walk_ext[0] - jacks_ext[0]).max() > 1e-3
     # same joints, in the skeleton's order
     anim = UsdSkel.Animation(stage.GetPrimAtPath(anim_path))
     assert list(anim.GetJointsAttr().Get()) == template.joints

@@ -27,6 +27,7 @@ from charanim_usd.batch import (SUMMARY_NAME, STAMP_SUFFIX, build_graph, dashboa
 from charanim_usd.cli import main
 from charanim_usd.errors import ManifestError
 from charanim_usd.manifest import load_manifest, read_manifest
+from extents_check import check_animated_extents
 
 GOOD = {"a", "b"}
 MANIFEST = {
@@ -133,7 +134,11 @@ def test_root_stage_variants_compose_each_motion_layer(serial):
             for t in (0.0, 2.0, 4.0):
                 acc.append(np.array(query.ComputeJointLocalTransforms(t)))
         assert np.array_equal(np.array(got), np.array(want))
+        # and its bounds are that motion's, what USD computes (the material layer's static ones lose)
         assert np.ptp(np.array(got)[:, :, 3, :3], axis=0).max() > 0  # it moves
+        # and its bounds are that motion's, what USD computes (the material layer's static ones lose)
+        check_animated_extents(root, prim.GetPath(), prim.GetPath().AppendChild("Skeleton"))
+    assert not root.GetCompositionErrors()
 
 
 def test_keys_follow_inputs_and_options(work):

@@ -12,6 +12,7 @@ import pytest
 
 import charanim_usd  # noqa: F401  (registers its USD schemas before pxr's schema registry is built)
 from charanim_usd.errors import BVHParseError
+from extents_check import check_animated_extents
 
 TEMPLATE_LAYERS = ("template_humanoid.usda", "template_humanoid.usdc")
 
@@ -118,29 +119,10 @@ def test_animated_extents_are_what_usd_computes(stage):
     """NVIDIA's ExtentsChecker, re-checked: at every joint-transform sample of the bound animation, the
     authored Skeleton and SkelRoot extents equal ComputeExtentFromPlugins (to 1e-10), and extentsHint
     equals ModelAPI.ComputeExtentsHint."""
-    from pxr import Usd, UsdGeom, UsdSkel
-
-    root = stage.GetDefaultPrim()
-    skel = stage.GetPrimAtPath("/Humanoid/Skeleton")
-    cache = UsdSkel.Cache()
-    cache.Populate(UsdSkel.Root(root), Usd.PrimAllPrimsPredicate)
-    times = cache.GetSkelQuery(UsdSkel.Skeleton(skel)).GetAnimQuery().GetJointTransformTimeSamples()
-    assert len(times) == 72
-    heights = []
-    for t in times:
-        code = Usd.TimeCode(t)
-        for prim in (skel, root):
-            b = UsdGeom.Boundable(prim)
-            authored = np.array(b.GetExtentAttr().Get(code))
-            computed = np.array(UsdGeom.Boundable.ComputeExtentFromPlugins(b, code))
-            np.testing.assert_allclose(authored, computed, rtol=0, atol=1e-10, err_msg=f"{prim.GetPath()} @ {t}")
-        cache_t = UsdGeom.BBoxCache(code, UsdGeom.Imageable.GetOrderedPurposeTokens(), useExtentsHint=False)
-        model = UsdGeom.ModelAPI(root)
-        np.testing.assert_array_equal(np.array(model.GetExtentsHint(code)),
-                                      np.array(model.ComputeExtentsHint(cache_t)))
-        heights.append(np.array(UsdGeom.Boundable(root).GetExtentAttr().Get(code))[:, 2])
+    extents = check_animated_extents(stage, "/Humanoid", "/Humanoid/Skeleton")
+    assert len(extents) == 72
     # the character walks along +Z, so its bound moves: the extents really are animated
-    assert np.ptp(np.array(heights)[:, 1]) > 50.0
+    assert np.ptp(np.array(extents)[:, 1, 2]) > 50.0
 
 
 def test_static_extents_and_normals_of_the_fit(stage, samples):
@@ -291,9 +273,11 @@ def test_drawing_with_a_background_gets_the_backdrop_card(realdata, samples, tmp
 # -------------------------------------------------------------------------------------- variants
 
 
-def test_several_motions_union_of_their_bounds(demo, tmp_path, samples):
-    """With a motion variant set the authored bounds contain every motion's (their union per time)."""
-    from pxr import Usd, UsdGeom
+def test_several_motions_each_variant_has_its_own_bounds(demo, tmp_path, samples):
+    """With a motion variant set, each variant's authored bounds are its own motion's, exactly what USD
+    computes with that variant selected (not a union of the motions), at every time code: the
+    character comes in by reference, so the variants' bounds are stronger than its static ones."""
+    from pxr import Sdf, Usd, UsdGeom
 
     from charanim_usd.animate import animate_stage
 
@@ -302,27 +286,28 @@ def test_several_motions_union_of_their_bounds(demo, tmp_path, samples):
     lines = motion.splitlines()
     short = tmp_path / "short.bvh"
     short.write_text(header + "MOTION\nFrames: 20\n" + lines[1] + "\n" + "\n".join(lines[2:22]) + "\n")
-    # beside the demo's layers so the relative sublayer path is the same
     out = demo / "two_motions.usdc"
     try:
         animate_stage(demo / "material.usdc", [samples / "walk.bvh", short], out)
+        layer = Sdf.Layer.FindOrOpen(str(out))
+        (ref,) = layer.GetPrimAtPath("/Humanoid").referenceList.prependedItems
+        assert ref.assetPath == "./material.usdc"
         stage = Usd.Stage.Open(str(out))
+        assert not stage.GetCompositionErrors()
         root, skel = stage.GetDefaultPrim(), stage.GetPrimAtPath("/Humanoid/Skeleton")
         vset = root.GetVariantSets().GetVariantSet("motion")
         assert vset.GetVariantNames() == ["short", "walk"] and vset.GetVariantSelection() == "walk"
         times = [Usd.TimeCode(t) for t in range(72)]
-        computed = {}
+        computed, authored = {}, {}
         for name in ("walk", "short"):
             vset.SetVariantSelection(name)
-            computed[name] = np.array([[UsdGeom.Boundable.ComputeExtentFromPlugins(UsdGeom.Boundable(p), t)
-                                        for t in times] for p in (skel, root)], dtype=np.float64)
-        authored = np.array([[UsdGeom.Boundable(p).GetExtentAttr().Get(t) for t in times] for p in (skel, root)])
-        union = np.stack([np.minimum(computed["walk"][..., 0, :], computed["short"][..., 0, :]),
-                          np.maximum(computed["walk"][..., 1, :], computed["short"][..., 1, :])], axis=-2)
-        np.testing.assert_array_equal(authored, union)
-        # the short motion holds its last pose after frame 19, so after it the union is not the walk's alone
+            computed[name], authored[name] = (
+                np.array([[f(UsdGeom.Boundable(p), t) for t in times] for p in (skel, root)], dtype=np.float64)
+                for f in (UsdGeom.Boundable.ComputeExtentFromPlugins, lambda b, t: b.GetExtentAttr().Get(t)))
+            # the short motion's samples stop at 19 and hold its last pose, as its animation does
+            assert UsdGeom.Boundable(skel).GetExtentAttr().GetTimeSamples()[-1] == (71 if name == "walk" else 19)
+            np.testing.assert_array_equal(authored[name], computed[name])
         assert np.abs(computed["walk"][:, 40:] - computed["short"][:, 40:]).max() > 10.0
-        assert (authored != computed["walk"]).any() and (authored != computed["short"]).any()
     finally:
         out.unlink(missing_ok=True)
 
