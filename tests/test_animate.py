@@ -238,3 +238,27 @@ def test_cli_errors_one_line_exit_1_no_output(realdata, tmp_path, capsys, case):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("charanim: error:") and expect in err[0]
     assert not out.exists() and list(tmp_path.glob(".out.usda*")) == []
+
+
+def test_missing_mesh_extent_is_authored_in_the_output(realdata, tmp_path):
+    """CesiumMan's skinned mesh has no extent; the animated stage gives it its rest extent, exactly what
+    USD computes, so charanim's own validator finds nothing about extents in the output."""
+    from pxr import Usd, UsdGeom
+
+    from charanim_usd.validate import validate_stage
+
+    rig = realdata / "rigs" / "CesiumMan.usdz"
+    template = read_template(rig)
+    (mesh_path,) = [m.path for m in template.meshes]
+    src = Usd.Stage.Open(str(rig))
+    assert not UsdGeom.Boundable(src.GetPrimAtPath(mesh_path)).GetExtentAttr().HasAuthoredValue()
+    out = tmp_path / "cesium_walk.usdc"
+    animate_stage(rig, [realdata / "bvh" / "cmu_walk.bvh"], out, frame_range="0:30")
+    stage = Usd.Stage.Open(str(out))
+    mesh = UsdGeom.Boundable(stage.GetPrimAtPath(mesh_path))
+    authored = np.array(mesh.GetExtentAttr().Get())
+    computed = np.array(UsdGeom.Boundable.ComputeExtentFromPlugins(mesh, Usd.TimeCode.Default()))
+    np.testing.assert_array_equal(authored, computed)
+    assert authored[1, 2] - authored[0, 2] > 1.0  # a real bound: CesiumMan is 1.5 m tall along z
+    findings = [f for f in validate_stage(str(out)).findings if f.rule == "extents"]
+    assert findings == []
