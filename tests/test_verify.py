@@ -180,6 +180,62 @@ def test_wrong_joint_mapping_would_be_caught(built, tmp_path):
     assert verify_stage(other, frames=2).ok
 
 
+def test_every_motion_variant_is_verified(built, tmp_path):
+    """A SkelRoot with a ``motion`` variant set is verified once per variant (in the session layer: the
+    file and the session's own selection are left as they were)."""
+    from pxr import Sdf
+
+    path, _, _ = built
+    top = tmp_path / "variants.usda"
+    top.write_text(f"""#usda 1.0
+(
+    startTimeCode = 0
+    endTimeCode = 4
+    upAxis = "Y"
+)
+
+def "Char" (
+    prepend references = @{path}@</Char>
+    variants = {{
+        string motion = "moving"
+    }}
+    prepend variantSets = "motion"
+)
+{{
+    variantSet "motion" = {{
+        "moving" {{
+        }}
+        "rest" {{
+            over "Skel"
+            {{
+                rel skel:animationSource = None
+            }}
+        }}
+    }}
+}}
+""")
+    before = top.read_bytes()
+    report = verify_stage(str(top))
+    assert report.ok
+    by_variant = {(m.mesh, m.variant): m for m in report.meshes}
+    assert sorted(by_variant) == [("/Char/Body", "moving"), ("/Char/Body", "rest"), ("/Char/Hat", "moving"),
+                                  ("/Char/Hat", "rest")]
+    # each variant really was evaluated with its own animation: the moving one deviates by float32
+    # rounding of posed points, the rest pose by the rounding of the bind pose alone
+    moving, rest = by_variant[("/Char/Body", "moving")], by_variant[("/Char/Body", "rest")]
+    assert moving.rms_relative != rest.rms_relative and moving.max_relative > 0
+    assert top.read_bytes() == before
+    # a stage passed in: its session layer's selection is put back
+    stage = Usd.Stage.Open(str(top))
+    vset = stage.GetPrimAtPath("/Char").GetVariantSets().GetVariantSet("motion")
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        vset.SetVariantSelection("rest")
+    assert len(verify_stage(stage, frames=2).meshes) == 4
+    assert vset.GetVariantSelection() == "rest"
+    assert stage.GetSessionLayer().GetPrimAtPath("/Char").variantSelections["motion"] == "rest"
+    assert isinstance(stage.GetRootLayer(), Sdf.Layer) and not stage.GetRootLayer().dirty
+
+
 def test_select_frames(built, realdata):
     data = read_skinning(built[0])
     assert select_frames("all", data) == [0.0, 1.0, 2.0, 3.0, 4.0]

@@ -1,6 +1,7 @@
 """``charanim verify STAGE``: our reference linear blend skinning against UsdSkel's own, frame by frame.
 
-For every skinned mesh of every SkelRoot and each selected frame, the points are skinned twice:
+For every skinned mesh of every SkelRoot and each selected frame (and, for a SkelRoot with a
+``motion`` variant set, with each of its variants selected), the points are skinned twice:
 
 - by us: the animation's raw joint components (mapped to the skeleton's joint order,
   :mod:`charanim_usd.skinning_io`) -> ``lbs.make_transforms`` -> ``lbs.local_to_skel`` ->
@@ -28,6 +29,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from charanim_usd.errors import TemplateError, ValidationError
+
+#: charanim's variant set of motions (charanim_usd.animate.VARIANT_SET; not imported: that module
+#: pulls in retargeting, which verify does not need)
+VARIANT_SET = "motion"
 
 log = logging.getLogger("charanim_usd")
 
@@ -58,6 +63,7 @@ class MeshDeviation:
     worst_time: float | None
     worst_point: int
     weight_sum_error: float
+    variant: str | None = None
 
 
 @dataclass
@@ -73,6 +79,8 @@ class VerifyReport:
         Time codes evaluated (None: the default time code).
     up_axis : str
     meshes : list of MeshDeviation
+        One per mesh, and per ``motion`` variant of its SkelRoot when it has that variant set
+        (``MeshDeviation.variant``: the variant's name).
     skipped : list of dict
         ``{"path", "reason"}`` for skinned meshes not compared (e.g. dual-quaternion skinning).
     unbound : list of dict
@@ -119,8 +127,9 @@ class VerifyReport:
         lines = [f"{self.path}: our LBS vs UsdSkel at {when}, tolerance {self.tolerance:g} of height"]
         for m in self.meshes:
             status = "ok" if m.max_relative <= self.tolerance else "FAIL"
+            variant = f" [{VARIANT_SET}={m.variant}]" if m.variant is not None else ""
             lines.append(
-                f"  {m.mesh}: {m.points} points{' (rigid)' if m.rigid else ''}, height {m.height:.4g}: "
+                f"  {m.mesh}{variant}: {m.points} points{' (rigid)' if m.rigid else ''}, height {m.height:.4g}: "
                 f"max {m.max_relative:.3g} of height ({m.max_deviation:.3g} units, point {m.worst_point} "
                 f"at t={_fmt_time(m.worst_time)}), rms {m.rms_relative:.3g}  {status}"
             )
@@ -219,6 +228,10 @@ def _to_world(points: np.ndarray, xf: np.ndarray) -> np.ndarray:
 def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> VerifyReport:
     """Compare our linear blend skinning with UsdSkel's for every skinned mesh of a stage.
 
+    A SkelRoot with a ``motion`` variant set (several motions, as ``charanim animate`` writes them) is
+    verified with each of its variants selected in turn, in the stage's session layer (the file is not
+    touched; the session layer's own selection, if any, is put back afterwards).
+
     Parameters
     ----------
     path : str, os.PathLike or pxr.Usd.Stage
@@ -241,9 +254,8 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
     ValidationError
         On a malformed frame spec or a negative tolerance.
     """
-    from pxr import Usd, UsdSkel, Vt
+    from pxr import Usd, UsdSkel
 
-    from charanim_usd.anim.lbs import LinearBlendSkinner
     from charanim_usd.skinning_io import read_skinning
 
     tolerance = float(tolerance)
@@ -257,65 +269,100 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
     times = select_frames(frames, skinning)
     codes = [Usd.TimeCode.Default() if t is None else Usd.TimeCode(t) for t in times]
     report = VerifyReport(path=skinning.path, tolerance=tolerance, frames=times, up_axis=skinning.up_axis)
-
     stage = skinning.stage
+    motion_sets = {}  # SkelRoot path -> its motion variant names
+    for character in skinning.characters:
+        vset = stage.GetPrimAtPath(character.path).GetVariantSets().GetVariantSet(VARIANT_SET)
+        if vset and vset.GetVariantNames():
+            motion_sets[character.path] = vset.GetVariantNames()
+    for character in skinning.characters:
+        report.unbound.extend({"path": u.path, "reason": u.reason} for u in character.unbound_meshes)
+        if character.path not in motion_sets:
+            _compare(stage, character, codes, times, report, None)
+    session = stage.GetSessionLayer()
+    for root_path, names in motion_sets.items():
+        spec = session.GetPrimAtPath(root_path)
+        before = spec.variantSelections.get(VARIANT_SET) if spec else None
+        vset = stage.GetPrimAtPath(root_path).GetVariantSets().GetVariantSet(VARIANT_SET)
+        with Usd.EditContext(stage, session):
+            try:
+                for name in names:
+                    vset.SetVariantSelection(name)
+                    (character,) = [c for c in read_skinning(stage).characters if c.path == root_path]
+                    _compare(stage, character, codes, times, report, name)
+            finally:  # the session layer as it was
+                if before is None:
+                    vset.ClearVariantSelection()
+                    if not spec:
+                        session.RemoveInertSceneDescription()
+                else:
+                    vset.SetVariantSelection(before)
+    return report
+
+
+def _compare(stage, character, codes, times, report, variant) -> None:
+    """Skin the meshes of one SkelRoot (as composed now) both ways; append to ``report``."""
+    from pxr import Usd, UsdSkel, Vt
+
+    from charanim_usd.anim.lbs import LinearBlendSkinner
+
     predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
     cache = UsdSkel.Cache()
-    for character in skinning.characters:
-        cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(character.path)), predicate)
-        report.unbound.extend({"path": u.path, "reason": u.reason} for u in character.unbound_meshes)
-        rest_world = [
-            m.points_bind @ s.skel_to_world[:3, :3] + s.skel_to_world[3, :3]
-            for s in character.skeletons for m in s.meshes
-        ]
-        if not rest_world:
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(character.path)), predicate)
+    rest_world = [
+        m.points_bind @ s.skel_to_world[:3, :3] + s.skel_to_world[3, :3]
+        for s in character.skeletons for m in s.meshes
+    ]
+    if not rest_world:
+        return
+    height = _height(np.vstack(rest_world), report.up_axis)
+    for skel in character.skeletons:
+        if not skel.meshes:
             continue
-        height = _height(np.vstack(rest_world), skinning.up_axis)
-        for skel in character.skeletons:
-            if not skel.meshes:
-                continue
-            ours_skel = skel.skel_transforms(codes)  # (F, J, 4, 4)
-            to_world = skel.skel_to_world_at(codes)  # (F, 4, 4)
-            query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skel.path)))
-            theirs_xf = [query.ComputeSkinningTransforms(c) for c in codes]
-            for mesh in skel.meshes:
-                if mesh.skinning_method != "classicLinear":
+        ours_skel = skel.skel_transforms(codes)  # (F, J, 4, 4)
+        to_world = skel.skel_to_world_at(codes)  # (F, 4, 4)
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skel.path)))
+        theirs_xf = [query.ComputeSkinningTransforms(c) for c in codes]
+        for mesh in skel.meshes:
+            if mesh.skinning_method != "classicLinear":
+                if variant is None or not any(x["path"] == mesh.path for x in report.skipped):
                     report.skipped.append({"path": mesh.path, "reason": f"skel:skinningMethod is {mesh.skinning_method}"})
-                    continue
-                if mesh.time_varying_binding:
-                    log.warning("%s: joint influences or geomBindTransform are time-sampled; "
-                                "read at the earliest time only", mesh.path)
-                skinner = LinearBlendSkinner(mesh.points, mesh.joint_indices, mesh.joint_weights,
-                                             mesh.geom_bind, skel.bind_transforms)
-                ours = skinner.solve(ours_skel)  # (F, n, 3) skeleton space
-                skq = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh.path))
-                rest32 = mesh.points.astype(np.float32)
-                theirs = np.empty_like(ours)
-                failed = False
-                for f, code in enumerate(codes):
-                    pts = Vt.Vec3fArray.FromNumpy(rest32)
-                    xf = theirs_xf[f]
-                    if xf is None or len(xf) != len(skel.joints) or not skq.ComputeSkinnedPoints(xf, pts, code):
-                        report.failures.append({"path": mesh.path, "time": times[f],
-                                                "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed"})
-                        failed = True
-                        break
-                    theirs[f] = np.asarray(pts, dtype=np.float64)
-                if failed:
-                    continue
-                dist = np.linalg.norm(_to_world(ours, to_world) - _to_world(theirs, to_world), axis=-1)  # (F, n)
-                worst_f, worst_p = np.unravel_index(int(np.argmax(dist)), dist.shape)
-                max_dev = float(dist[worst_f, worst_p])
-                rms_dev = float(np.sqrt(np.mean(dist ** 2)))
-                report.meshes.append(MeshDeviation(
-                    skel_root=character.path, skeleton=skel.path, mesh=mesh.path,
-                    points=int(mesh.points.shape[0]), frames=len(codes), rigid=mesh.rigid, height=height,
-                    max_deviation=max_dev, rms_deviation=rms_dev,
-                    max_relative=max_dev / height, rms_relative=rms_dev / height,
-                    worst_time=times[worst_f], worst_point=int(worst_p),
-                    weight_sum_error=float(np.abs(mesh.joint_weights.sum(axis=1) - 1.0).max()),
-                ))
-    return report
+                continue
+            if mesh.time_varying_binding:
+                log.warning("%s: joint influences or geomBindTransform are time-sampled; "
+                            "read at the earliest time only", mesh.path)
+            skinner = LinearBlendSkinner(mesh.points, mesh.joint_indices, mesh.joint_weights,
+                                         mesh.geom_bind, skel.bind_transforms)
+            ours = skinner.solve(ours_skel)  # (F, n, 3) skeleton space
+            skq = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh.path))
+            rest32 = mesh.points.astype(np.float32)
+            theirs = np.empty_like(ours)
+            failed = False
+            for f, code in enumerate(codes):
+                pts = Vt.Vec3fArray.FromNumpy(rest32)
+                xf = theirs_xf[f]
+                if xf is None or len(xf) != len(skel.joints) or not skq.ComputeSkinnedPoints(xf, pts, code):
+                    where = mesh.path if variant is None else f"{mesh.path} [{VARIANT_SET}={variant}]"
+                    report.failures.append({"path": where, "time": times[f],
+                                            "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed"})
+                    failed = True
+                    break
+                theirs[f] = np.asarray(pts, dtype=np.float64)
+            if failed:
+                continue
+            dist = np.linalg.norm(_to_world(ours, to_world) - _to_world(theirs, to_world), axis=-1)  # (F, n)
+            worst_f, worst_p = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            max_dev = float(dist[worst_f, worst_p])
+            rms_dev = float(np.sqrt(np.mean(dist ** 2)))
+            report.meshes.append(MeshDeviation(
+                skel_root=character.path, skeleton=skel.path, mesh=mesh.path,
+                points=int(mesh.points.shape[0]), frames=len(codes), rigid=mesh.rigid, height=height,
+                max_deviation=max_dev, rms_deviation=rms_dev,
+                max_relative=max_dev / height, rms_relative=rms_dev / height,
+                worst_time=times[worst_f], worst_point=int(worst_p),
+                weight_sum_error=float(np.abs(mesh.joint_weights.sum(axis=1) - 1.0).max()),
+                variant=variant,
+            ))
 
 
 def _frames_arg(text: str) -> str:
