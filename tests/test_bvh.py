@@ -446,3 +446,26 @@ def test_position_modes_follow_the_documented_rule():
         v = np.median(motion[:, cols], axis=0) if F else np.zeros(len(cols))
         want = "delta" if np.linalg.norm(v) < 0.5 * np.linalg.norm(v - offsets[1, axes]) else "replace"
         assert got == [None, want, None]
+
+
+def test_channel_order_of_positions_and_rotations_does_not_matter():
+    """Some exporters list a joint's rotation channels before its position channels; a joint's local
+    transform is still its translation, then its rotations in the order listed (as Blender reads it):
+    the same motion with its columns in the other order gives the same world transforms."""
+    rng = np.random.default_rng(3)
+    values = rng.uniform(-40, 40, size=(4, 9)).round(4)
+
+    def text(root_channels, cols):
+        rows = "\n".join(" ".join(f"{v:.4f}" for v in row[cols]) for row in values)
+        return (f"HIERARCHY\nROOT Hips\n{{\n  OFFSET 0 0 0\n  CHANNELS 6 {root_channels}\n  JOINT Spine\n  {{\n"
+                "    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n"
+                "      OFFSET 0 5 0\n    }\n  }\n}\n"
+                f"MOTION\nFrames: 4\nFrame Time: 0.04\n{rows}\n")
+
+    first = parse_bvh(text("Xposition Yposition Zposition Zrotation Xrotation Yrotation", np.arange(9)))
+    last = parse_bvh(text("Zrotation Xrotation Yrotation Xposition Yposition Zposition",
+                          np.array([3, 4, 5, 0, 1, 2, 6, 7, 8])))
+    assert last.rotation_orders == first.rotation_orders == ["ZXY", "ZXY"]
+    np.testing.assert_allclose(last.world_transforms(), first.world_transforms(), rtol=0, atol=1e-12)
+    # and the root really moves by those positions
+    np.testing.assert_allclose(first.world_positions()[:, 0], values[:, :3], atol=1e-12)
