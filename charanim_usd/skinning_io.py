@@ -27,15 +27,13 @@ influences or geomBindTransform are time-sampled is flagged ``time_varying_bindi
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-from pxr import Tf, Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdGeom, UsdSkel
 
 from charanim_usd.anim import lbs
-from charanim_usd.errors import StageReadError, TemplateError
+from charanim_usd.errors import TemplateError
 
 __all__ = [
     "open_stage",
@@ -59,23 +57,14 @@ def open_stage(stage) -> tuple[Usd.Stage, str]:
     Raises
     ------
     StageReadError
-        If the file is missing or USD cannot open it.
+        If the file is missing or USD cannot open it (:func:`charanim_usd.template.open_stage`).
     """
     if isinstance(stage, Usd.Stage):
         layer = stage.GetRootLayer()
         return stage, (layer.realPath or layer.identifier)
-    path = str(stage)
-    if not Path(path).is_file():
-        raise StageReadError(f"{path}: no such file")
-    try:
-        opened = Usd.Stage.Open(path)
-    except Tf.ErrorException as exc:
-        found = re.findall(r"'([^']+)'\s*(?:$|Error in)", " ".join(str(exc).split()) + " Error in")
-        msg = "; ".join(found) if found else " ".join(str(exc).split())
-        raise StageReadError(f"{path}: USD cannot open it as a stage: {msg}") from None
-    if opened is None:
-        raise StageReadError(f"{path}: USD cannot open it as a stage")
-    return opened, path
+    from charanim_usd.template import open_stage as open_file
+
+    return open_file(stage), str(stage)
 
 
 @dataclass
