@@ -630,6 +630,7 @@ class _Barrier:
                     B[:, 2 * i + j, 2 * (k + 1) + i] += Dinv[:, k, j]
                     B[:, 2 * i + j, i] -= Dinv[:, k, j]
         self.B, self.Bt = B, np.ascontiguousarray(B.transpose(0, 2, 1))
+        self.Dinv_cols = np.ascontiguousarray(Dinv.reshape(t, 4).T)  # Dinv00, Dinv01, Dinv10, Dinv11
         self.w = 1.0 / np.bincount(comp)[comp]  # every component weighs the same
         local = np.full(len(xy), -1, dtype=np.int64)
         local[free] = np.arange(len(free))
@@ -638,9 +639,18 @@ class _Barrier:
         dof = np.stack([2 * loc, 2 * loc + 1], axis=-1).reshape(t, 6)
         dof[np.repeat(loc < 0, 2, axis=1)] = -1
         self.dof = dof
+        self.has = dof >= 0
         ok = (dof[:, :, None] >= 0) & (dof[:, None, :] >= 0)
         self.ok, self.rows = ok, np.broadcast_to(dof[:, :, None], (t, 6, 6))[ok]
         self.cols = np.broadcast_to(dof[:, None, :], (t, 6, 6))[ok]
+        # the Hessian's CSC pattern, once: entry k of the triangles' blocks (then the diagonal) adds
+        # into data[slot[k]], so each assembly is one bincount instead of a COO sort
+        nf = 2 * len(free)
+        rows = np.concatenate([self.rows, np.arange(nf)])
+        cols = np.concatenate([self.cols, np.arange(nf)])
+        keys, self.slot = np.unique(cols * nf + rows, return_inverse=True)
+        self.indices = (keys % nf).astype(np.int32)
+        self.indptr = np.searchsorted(keys // nf, np.arange(nf + 1)).astype(np.int32)
         # a proximity term keeps free vertices near where they start: without it a vertex that only
         # a few front-facing triangles hold can shoot far out (a spike) to lift a fold elsewhere;
         # moving every vertex of a group by one mean edge length costs ``proximity``
@@ -648,13 +658,19 @@ class _Barrier:
         vcomp[loc[loc >= 0]] = np.repeat(comp, 3).reshape(-1, 3)[loc >= 0]
         edge2 = np.mean(np.sum((xy[T] - xy[np.roll(T, 1, axis=1)]) ** 2, axis=2))
         self.vcomp = vcomp
+        self.vcomp2 = np.repeat(vcomp, 2)
         self.x0 = xy[free].ravel().copy()
         self.wv = np.repeat(proximity / (np.bincount(vcomp)[vcomp] * max(edge2, 1e-300)), 2)
 
     def jacobians(self, x):
+        """vec(J) (t, 4) = (J00, J01, J10, J11) of every triangle: J = Ds Dm^-1, elementwise."""
         q = self.xy.copy()
         q[self.free] = x.reshape(-1, 2)
-        return (self.B @ q[self.T].reshape(len(self.T), 6, 1))[:, :, 0]
+        P = q[self.T]
+        e1, e2 = (P[:, 1] - P[:, 0]).T, (P[:, 2] - P[:, 0]).T  # Ds's columns, as rows
+        D = self.Dinv_cols
+        return np.stack([e1[0] * D[0] + e2[0] * D[2], e1[0] * D[1] + e2[0] * D[3],
+                         e1[1] * D[0] + e2[1] * D[2], e1[1] * D[1] + e2[1] * D[3]], axis=1)
 
     def dets(self, x):
         j = self.jacobians(x)
@@ -668,7 +684,7 @@ class _Barrier:
         f = a / c
         dx = x - self.x0
         per = np.bincount(self.comp, self.w * f, minlength=ncomp) + np.bincount(
-            np.repeat(self.vcomp, 2), self.wv * dx * dx, minlength=ncomp)
+            self.vcomp2, self.wv * dx * dx, minlength=ncomp)
         if not derivatives:
             return per
         s = np.sqrt(eps_t * eps_t + d * d)
@@ -676,26 +692,27 @@ class _Barrier:
         gd = np.stack([j[:, 3], -j[:, 2], -j[:, 1], j[:, 0]], axis=-1)
         ga = 2 * (1 - _THETA) * j + 2 * _THETA * d[:, None] * gd
         gf = ga / c[:, None] - (a * c1 / c**2)[:, None] * gd
-        dd = gd[:, :, None] * gd[:, None, :]
-        ad = ga[:, :, None] * gd[:, None, :]
-        Hf = (
-            (2 * (1 - _THETA) * np.eye(4) + 2 * _THETA * (dd + d[:, None, None] * _HDET)) / c[:, None, None]
-            - (c1 / c**2)[:, None, None] * (ad + ad.transpose(0, 2, 1))
-            - (a / c**2)[:, None, None] * (c2[:, None, None] * dd + c1[:, None, None] * _HDET)
-            + (2 * a * c1**2 / c**3)[:, None, None] * dd
-        )
         if project:  # each 4x4 onto the PSD cone (the energy is polyconvex, not convex, in J)
             vecs, lam = _eigensystem(j, d, a, c, c1, c2)
             lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
-            Hf = (vecs * lam[:, None, :]) @ vecs.transpose(0, 2, 1)
-        gq = (self.Bt @ gf[:, :, None])[:, :, 0] * self.w[:, None]
-        Hq = (self.Bt @ Hf @ self.B) * self.w[:, None, None]
+            # B^T (V diag(lam) V^T) B = W diag(lam) W^T with W = B^T V, the eigenvectors in corner space
+            W = self.Bt @ vecs  # (t, 6, 4)
+            Hq = (W * (lam * self.w[:, None])[:, None, :]) @ W.transpose(0, 2, 1)
+        else:  # the exact Hessian in J
+            dd = gd[:, :, None] * gd[:, None, :]
+            ad = ga[:, :, None] * gd[:, None, :]
+            Hf = (
+                (2 * (1 - _THETA) * np.eye(4) + 2 * _THETA * (dd + d[:, None, None] * _HDET)) / c[:, None, None]
+                - (c1 / c**2)[:, None, None] * (ad + ad.transpose(0, 2, 1))
+                - (a / c**2)[:, None, None] * (c2[:, None, None] * dd + c1[:, None, None] * _HDET)
+                + (2 * a * c1**2 / c**3)[:, None, None] * dd
+            )
+            Hq = (self.Bt @ Hf @ self.B) * self.w[:, None, None]
+        gq = np.einsum("tqk,tk->tq", self.Bt, gf) * self.w[:, None]
         nf = 2 * len(self.free)
-        g = np.zeros(nf)
-        has = self.dof >= 0
-        np.add.at(g, self.dof[has], gq[has])
-        g += 2.0 * self.wv * dx
-        H = sp.csc_matrix((Hq[self.ok], (self.rows, self.cols)), shape=(nf, nf)) + sp.diags(2.0 * self.wv)
+        g = np.bincount(self.dof[self.has], gq[self.has], minlength=nf) + 2.0 * self.wv * dx
+        data = np.bincount(self.slot, np.concatenate([Hq[self.ok], 2.0 * self.wv]), minlength=len(self.indices))
+        H = sp.csc_matrix((data, self.indices, self.indptr), shape=(nf, nf))
         return per, g, H
 
 
@@ -728,8 +745,9 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
             budget[0] -= len(bar.T)
             E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
             act = np.flatnonzero(active[comp_dof])
-            Ha = H[act][:, act].tocsc()
-            Ha = Ha + sp.identity(len(act), format="csc") * (1e-12 * abs(Ha.diagonal()).max())
+            Ha = H if len(act) == H.shape[0] else H[act][:, act].tocsc()
+            diag = Ha.diagonal()  # every diagonal entry is stored (the proximity term)
+            Ha.setdiag(diag + 1e-12 * np.abs(diag).max())
             dx = np.zeros_like(x)
             dx[act] = -splu(Ha, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                             options={"SymmetricMode": True}).solve(g[act])
