@@ -776,6 +776,22 @@ def dask_setup(worker) -> None:
     prepare_worker()
 
 
+#: Dask settings of the LocalCluster that ``charanim batch`` starts (not of a cluster of the user's): its
+#: periodic housekeeping is slowed down. Measured on this 2-core machine, an idle 2-worker cluster used
+#: 10-11 % of a core with Dask's defaults (the workers' statistical profiler sampling every 10 ms, the
+#: system monitor every 0.5 s, the event-loop tick every 20 ms, work stealing every 100 ms, the
+#: nannies' memory monitor every 0.1 s), 1.6-1.8 % with these; all of it is taken from the tasks. The
+#: driver dispatches every task itself, so work stealing has nothing to do; the dashboard's profile
+#: page stays empty.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "1s",
+    "distributed.scheduler.work-stealing": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 def _local_cluster(workers: int):
     """A LocalCluster of ``workers`` worker processes of one thread each, started and ready.
 
@@ -795,7 +811,7 @@ def _local_cluster(workers: int):
     # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **LOCAL_CLUSTER_CONFIG}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0",
                             silence_logs=logging.ERROR, preload=[__name__])
