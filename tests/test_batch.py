@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import dask
 import numpy as np
 import pytest
 import yaml
@@ -385,6 +386,15 @@ def test_local_cluster_of_worker_processes_leaves_this_process_alone(work, seria
     try:
         assert len(cluster.scheduler_info["workers"]) == 1 == len(cluster.worker_spec)
         assert all(spec["options"]["nthreads"] == 1 for spec in cluster.worker_spec.values())
+        # the slowed-down housekeeping reaches the worker process (its profiler is off, its memory
+        # monitor runs every second), and this process's own Dask config is as it was
+        from distributed import Client
+
+        with Client(cluster.scheduler_address) as client:
+            (seen,) = client.run(lambda: (dask.config.get("distributed.worker.profile.enabled"),
+                                          dask.config.get("distributed.worker.memory.monitor-interval"))).values()
+        assert tuple(seen) == (False, "1s")
+        assert dask.config.get("distributed.worker.profile.enabled") is True
     finally:
         cluster.close()
 
