@@ -167,6 +167,26 @@ def _largest_component(mask):
     return lbl == int(np.argmax(sizes))
 
 
+def _box(mask, margin):
+    """Slices of the bounding box of ``mask``'s True pixels grown by ``margin`` (clipped to the array)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return (slice(max(rows[0] - margin, 0), rows[-1] + margin + 1),
+            slice(max(cols[0] - margin, 0), cols[-1] + margin + 1))
+
+
+def _fill_holes(mask):
+    """``ndi.binary_fill_holes`` of a non-empty mask, computed on its bounding box grown by one pixel.
+
+    Exact: the grown box's rim is background and connected, so a background region reaches the
+    box's rim exactly when it reaches the image's border (on a photograph the character may cover
+    a small part of the image; the fill then costs that part only).
+    """
+    box = _box(mask, 1)
+    out = np.zeros_like(mask, dtype=bool)
+    out[box] = ndi.binary_fill_holes(mask[box])
+    return out
+
+
 def _close(mask, radius):
     if radius < 1:
         return mask
@@ -311,6 +331,14 @@ def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     (M, 2) float64
         Boundary in pixel coordinates (x right, y down, pixel centres at +0.5), not repeated at the end.
     """
+    if not component.any():
+        raise ContourError("no outline could be traced")
+    # Everything below happens within 2 pixels of the component plus the smoothing's reach: on its
+    # bounding box grown by that much (the same values: the field is 0 outside, and the Gaussian's
+    # reflection at the box's edge only mirrors zeros), not on the whole image.
+    reach = 2 + (int(4.0 * smooth_sigma + 0.5) if smooth_sigma > 0 else 0) + 1
+    box = _box(component, reach)
+    component, soft = component[box], soft[box]
     near = ndi.binary_dilation(component, iterations=2)
     field_ = np.where(near, soft, 0.0).astype(np.float64)
     # Inside the filled component, holes of the soft mask are filled as well.
@@ -325,7 +353,7 @@ def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     c = loops[int(np.argmax(areas))]
     if np.allclose(c[0], c[-1]):
         c = c[:-1]
-    return c[:, ::-1] - 3.0 + 0.5
+    return c[:, ::-1] - 3.0 + 0.5 + np.array([box[1].start, box[0].start], dtype=np.float64)
 
 
 def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage=None, n_points=None,
@@ -376,7 +404,7 @@ def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage
     binary = soft >= 0.5
     if not binary.any():
         raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
-    comp = ndi.binary_fill_holes(_largest_component(binary))
+    comp = _fill_holes(_largest_component(binary))
     border = np.concatenate([comp[0], comp[-1], comp[:, 0], comp[:, -1]])
     if comp.all() or border.mean() > max_border_fraction:
         raise ContourError(

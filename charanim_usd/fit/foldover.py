@@ -523,9 +523,16 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
     out[np.asarray(fixed, dtype=np.int64)] = False
     if not out.any():
         return xy, 0
-    # nearest inside pixel of every outside pixel, and the direction toward the inside
-    _, (ir, ic) = ndimage.distance_transform_edt(~mask, return_indices=True)
-    tr, tc = ir[row[out], col[out]], ic[row[out], col[out]]
+    if not mask.any():
+        return xy, 0
+    # nearest inside pixel of every outside vertex's pixel, and the direction toward the inside; on the
+    # bounding box of the mask and those pixels (it holds every inside pixel: the same nearest ones),
+    # not on the whole image (a photograph's character may cover a small part of it)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    r0, r1 = min(rows[0], row[out].min()), max(rows[-1], row[out].max()) + 1
+    c0, c1 = min(cols[0], col[out].min()), max(cols[-1], col[out].max()) + 1
+    _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
+    tr, tc = ir[row[out] - r0, col[out] - c0] + r0, ic[row[out] - r0, col[out] - c0] + c0
     target = np.c_[tc + 0.5, tr + 0.5]
     step = target - px[out]
     norm = np.linalg.norm(step, axis=1, keepdims=True)
