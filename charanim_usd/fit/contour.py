@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage as ndi
-from skimage import color, filters, measure, morphology, transform
+from skimage import color, filters, measure, transform
 
 from ..errors import ContourError
 from .image import read_image
@@ -187,12 +187,29 @@ def _fill_holes(mask):
     return out
 
 
+def _eroded(mask, n):
+    """``ndi.binary_erosion(mask, iterations=n)`` (the cross, outside the image background), computed as
+    the pixels farther than ``n`` from the background in the city-block metric: one distance transform
+    instead of ``n`` erosion passes (n crosses make the diamond of radius n)."""
+    return ndi.distance_transform_cdt(np.pad(mask, 1), metric="taxicab")[1:-1, 1:-1] > n
+
+
 def _close(mask, radius):
+    """Morphological closing by the digital disk of radius ``int(radius)`` (``skimage.morphology.disk``),
+    the image surrounded by background, then OR the mask.
+
+    Computed with two exact Euclidean distance transforms instead of ``ndi.binary_closing``: a pixel is
+    in the dilation when a mask pixel is within ``r`` of it, in the erosion of that when no pixel
+    outside it is within ``r`` (the disk is ``x^2 + y^2 <= r^2``, and the distance of integer offsets
+    compares exactly with the integer ``r``).
+    """
     if radius < 1:
         return mask
     r = int(radius)
     padded = np.pad(mask, r + 1)
-    return ndi.binary_closing(padded, morphology.disk(r))[r + 1:-r - 1, r + 1:-r - 1] | mask
+    dilated = ndi.distance_transform_edt(~padded) <= r
+    closed = ndi.distance_transform_edt(dilated) > r
+    return closed[r + 1:-r - 1, r + 1:-r - 1] | mask
 
 
 def background_key_mask(pixels, *, band=0.02, k_mad=5.0, lightness_weight=0.25, close_radius=0.015,
@@ -242,7 +259,7 @@ def background_key_mask(pixels, *, band=0.02, k_mad=5.0, lightness_weight=0.25, 
     domain = np.ones((hh, ww), bool)
     m = np.zeros((hh, ww), bool)
     for _ in range(3):
-        inner = ndi.binary_erosion(np.pad(domain, 1), iterations=b)[1:-1, 1:-1]
+        inner = _eroded(domain, b)
         ring = domain & ~inner
         if ring.sum() < 8 or inner.sum() < 8:
             break
@@ -259,7 +276,7 @@ def background_key_mask(pixels, *, band=0.02, k_mad=5.0, lightness_weight=0.25, 
         m = _largest_component(filled)
         if not m.any() or m[ring].sum() / ring.sum() < max_border_contact:
             break
-        domain = ndi.binary_erosion(m, iterations=b)
+        domain = _eroded(m, b)
     soft = m.astype(np.float32)
     if f > 1:
         soft = transform.resize(soft, (h, w), order=1, mode="edge", anti_aliasing=False).astype(np.float32)

@@ -114,8 +114,9 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32).reshape(height, width, nch)
-    pixels = np.nan_to_num(pixels, nan=0.0, posinf=1.0, neginf=0.0)
-    np.clip(pixels, 0.0, 1.0, out=pixels)
+    if spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE):  # integer pixels arrive in [0, 1]
+        np.nan_to_num(pixels, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+        np.clip(pixels, 0.0, 1.0, out=pixels)
     return pixels, info
 
 
