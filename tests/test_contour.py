@@ -152,3 +152,23 @@ def test_garlic_without_mask(realdata):
     border = np.concatenate([c.mask[0], c.mask[-1], c.mask[:, 0], c.mask[:, -1]])
     assert not border.any()
     assert signed_area(c.points) > 0
+
+
+def test_distance_transform_morphology_equals_scipy_morphology():
+    """The background key's erosions (city-block distance) and closing (Euclidean distances) are the
+    iterated cross erosion and the closing by skimage's disk, pixel for pixel, on random masks."""
+    from scipy import ndimage as ndi
+    from skimage import morphology
+
+    from charanim_usd.fit.contour import _close, _eroded
+
+    rng = np.random.default_rng(2)
+    for _ in range(25):
+        h, w = (int(v) for v in rng.integers(3, 120, size=2))
+        m = ndi.binary_opening(rng.random((h, w)) > rng.uniform(0.3, 0.8))
+        n = int(rng.integers(1, 15))
+        assert np.array_equal(_eroded(m, n), ndi.binary_erosion(m, iterations=n))
+        r = int(rng.integers(1, 15))
+        padded = np.pad(m, r + 1)
+        want = ndi.binary_closing(padded, morphology.disk(r))[r + 1:-r - 1, r + 1:-r - 1] | m
+        assert np.array_equal(_close(m, r), want)
