@@ -45,6 +45,7 @@ from charanim_usd.anim.retarget import (
     read_map_file,
     resample,
 )
+from charanim_usd.anim.skel_writer import VARIANT_SET
 from charanim_usd.errors import CharanimError, RetargetError
 from charanim_usd.stage_io import relative_asset_path, save_layer
 
@@ -64,8 +65,6 @@ log = logging.getLogger(__name__)
 
 #: Name of the SkelAnimation prim written under the SkelRoot.
 ANIMATION_NAME = "CharanimMotion"
-#: Name of the variant set holding several motions.
-VARIANT_SET = "motion"
 _OUT_EXT = (".usd", ".usda", ".usdc")
 
 

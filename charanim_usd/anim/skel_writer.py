@@ -22,6 +22,7 @@ from charanim_usd.errors import CharanimError
 
 __all__ = [
     "JOINT_NAMES_ATTR",
+    "VARIANT_SET",
     "make_joint_paths",
     "write_skeleton",
     "write_animation",
@@ -32,6 +33,8 @@ __all__ = [
 
 #: Custom attribute (string[]) on the Skeleton holding the original (e.g. BVH) joint names.
 JOINT_NAMES_ATTR = "charanim:bvhJointNames"
+#: Name of the variant set holding several motions on a SkelRoot (one variant per motion).
+VARIANT_SET = "motion"
 
 
 def make_joint_paths(names, parents) -> list:

@@ -28,11 +28,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from charanim_usd.anim.skel_writer import VARIANT_SET
 from charanim_usd.errors import TemplateError, ValidationError
-
-#: charanim's variant set of motions (charanim_usd.animate.VARIANT_SET; not imported: that module
-#: pulls in retargeting, which verify does not need)
-VARIANT_SET = "motion"
 
 log = logging.getLogger("charanim_usd")
 
