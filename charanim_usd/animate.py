@@ -319,7 +319,6 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     bind_animation(skel_prim, anim_path)
     _author_missing_extents(stage, root_path)
     ends = []
-    times: set = set()
     info = []
     used: set = set()
     times_of: dict = {}
@@ -327,12 +326,10 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     for r, t, q, rate in results:
         codes = np.arange(len(t), dtype=np.float64) * (tcps / rate)
         ends.append(float(codes[-1]))
-        times.update(float(c) for c in codes)
         vname = None
         if multi:
             vname = variant_name(Path(r.path).stem, used)
             used.add(vname)
-            times_of[vname] = codes
             tmp = Usd.Stage.CreateInMemory()
             write_animation(tmp, "/Anim", template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
             _annotate(tmp.GetPrimAtPath("/Anim"), r, rate)
@@ -343,6 +340,7 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
         else:
             write_animation(stage, anim_path, template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
             _annotate(stage.GetPrimAtPath(anim_path), r, rate)
+        times_of[vname] = codes
         jm = r.joint_map
         info.append({
             "file": r.path,
@@ -358,11 +356,8 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     if multi:
         vset.SetVariantSelection(info[0]["variant"])
     set_stage_timing(stage, tcps, 0.0, max(ends))
-    if referenced is not None:
-        author_animated_extents(stage, root_path, template.skeleton_path, times_of)
-    else:
-        author_animated_extents(stage, root_path, template.skeleton_path, times,
-                                [m["variant"] for m in info] if multi else None)
+    author_animated_extents(stage, root_path, template.skeleton_path, times_of,
+                            inside_variants=referenced is not None)
 
     # --------------------------------------------------------------- save with a relative asset path
     rel = relative_asset_path(src, out)
@@ -414,17 +409,19 @@ def _author_missing_extents(stage, root_path) -> list:
     return done
 
 
-def single_root_prim(path):
+def single_root_prim(stage):
     """The path of the stage's only root prim, or None if it has several (classes and overs counted).
 
-    A reference to that prim brings in the whole stage, relationships included; with several root
-    prims, a relationship from one to another would not survive a reference.
+    ``stage``: a ``Usd.Stage``, or a path to open. A reference to that prim brings in the whole stage,
+    relationships included; with several root prims, a relationship from one to another would not
+    survive a reference.
     """
     from pxr import Usd
 
     from charanim_usd.template import open_stage
 
-    stage = open_stage(path)
+    if not isinstance(stage, Usd.Stage):
+        stage = open_stage(stage)
     roots = stage.GetPseudoRoot().GetFilteredChildren(Usd.PrimAllPrimsPredicate)
     return roots[0].GetPath() if len(roots) == 1 else None
 
@@ -437,7 +434,7 @@ def _annotate(prim, result, rate) -> None:
     prim.SetCustomDataByKey("charanim:hipRatio", float(result.retargeted.hip_ratio))
 
 
-def author_animated_extents(stage, root_path, skeleton_path, times, variants=None) -> None:
+def author_animated_extents(stage, root_path, skeleton_path, times, inside_variants=False) -> None:
     """Author the animated bounds of a SkelRoot and its Skeleton at every time code.
 
     At each time code the Skeleton's ``extent`` is ``UsdGeom.Boundable.ComputeExtentFromPlugins`` of the
@@ -449,26 +446,26 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
 
     With a ``motion`` variant set there are two cases:
 
-    * ``times`` a dict (variant name -> its time codes): each variant's bounds at its own time codes,
-      authored *inside* that variant, exact whichever motion is selected. Right only when the
-      character comes into the stage by reference (as :func:`animate_stage` and ``charanim batch``
-      write it with several motions): variant opinions are stronger than referenced ones (LIVRPS).
-    * ``times`` the union of the time codes and ``variants`` the names: the union over the variants at
-      each time code (a motion shorter than another holds its last pose), authored as local opinions
-      of the edit target. For a character *sublayered* into the stage: its layers author ``extent``
-      on these prims as local opinions of the same layer stack, stronger than any variant opinion,
-      so per-variant bounds would be ignored. The union bounds every motion but is larger than the
-      selected motion's bound (validators that compare the extent with the posed bound flag it).
+    * ``inside_variants``: each variant's bounds at its own time codes, authored *inside* that
+      variant, exact whichever motion is selected. Right only when the character comes into the
+      stage by reference (as :func:`animate_stage` and ``charanim batch`` write it with several
+      motions): variant opinions are stronger than referenced ones (LIVRPS).
+    * otherwise: the union over the variants at each time code of all of them (a motion shorter than
+      another holds its last pose), authored as local opinions of the edit target. For a character
+      *sublayered* into the stage: its layers author ``extent`` on these prims as local opinions of
+      the same layer stack, stronger than any variant opinion, so per-variant bounds would be
+      ignored. The union bounds every motion but is larger than the selected motion's bound
+      (validators that compare the extent with the posed bound flag it).
 
     Parameters
     ----------
     stage : pxr.Usd.Stage
         Edit target: the animation layer.
     root_path, skeleton_path : str or pxr.Sdf.Path
-    times : iterable of float, or dict of str to iterable of float
-        Time codes (the union of the motions' samples), or each variant's own.
-    variants : sequence of str, optional
-        With ``times`` an iterable: names of the ``motion`` variants to bound (their union).
+    times : dict of (str or None) to iterable of float
+        Each ``motion`` variant's time codes; ``{None: codes}`` without a variant set.
+    inside_variants : bool
+        Author each variant's bounds inside it (else the union, as local opinions).
 
     Raises
     ------
@@ -482,9 +479,9 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
     root = UsdGeom.Boundable(root_prim)
     model = UsdGeom.ModelAPI(root_prim)
     purposes = UsdGeom.Imageable.GetOrderedPurposeTokens()
-    per_variant = isinstance(times, dict)
-    if per_variant:
-        variants = list(times)
+    variants = [name for name in times if name is not None]
+    per_variant = bool(inside_variants and variants)
+    union_codes = sorted({float(t) for codes in times.values() for t in codes})
     vset = root_prim.GetVariantSets().GetVariantSet(VARIANT_SET) if variants else None
     selected = vset.GetVariantSelection() if vset is not None else None
 
@@ -506,7 +503,7 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
     for name in variants or [None]:
         if vset is not None:
             vset.SetVariantSelection(name)
-        codes = sorted(float(t) for t in (times[name] if per_variant else times))
+        codes = sorted(float(t) for t in times[name]) if per_variant else union_codes
         found.append((name, codes, (np.stack([compute(skel, t) for t in codes]),
                                     np.stack([compute(root, t) for t in codes]), np.stack([hint(t) for t in codes]))))
     if not per_variant and len(found) > 1:
@@ -515,10 +512,9 @@ def author_animated_extents(stage, root_path, skeleton_path, times, variants=Non
             return np.stack([a[:, ..., 0, :].min(axis=0), a[:, ..., 1, :].max(axis=0)], axis=-2)
 
         found = [(None, found[0][1], tuple(union([f[2][i] for f in found]) for i in range(3)))]
-    layer = stage.GetEditTarget().GetLayer()
+    # the specs of the edit target's layer, at the stage's time codes (the root layer's own)
+    layer, owner = stage.GetEditTarget().GetLayer(), Sdf.Path(str(root_path))
     for name, codes, boxes in found:
-        # the specs of the edit target's layer, at the stage's time codes (the root layer's own)
-        owner = Sdf.Path(str(root_path))
         spec_root = owner.AppendVariantSelection(VARIANT_SET, name) if per_variant else owner
         spec_skel = Sdf.Path(str(skeleton_path)).ReplacePrefix(owner, spec_root)
         _set_extents(layer, spec_root, spec_skel, codes, *boxes)

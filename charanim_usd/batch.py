@@ -479,11 +479,12 @@ def _step_assemble(task: Task, deps) -> dict:
     material = task.args["material"]
     # the character by reference to its root prim, so that each variant's bounds are stronger than
     # the material layer's static ones (an input with several root prims: sublayered, union bounds)
-    referenced = single_root_prim(material)
+    material_stage = open_stage(material, "material layer")
+    referenced = single_root_prim(material_stage)
     stage = new_layer_stage(root, [] if referenced is not None else [material])
     if referenced is not None:
         stage.DefinePrim(referenced).GetReferences().AddReference(relative_asset_path(material, root), referenced)
-    copy_stage_metadata(open_stage(material, "material layer"), stage)
+    copy_stage_metadata(material_stage, stage)
     first = ok[0][0]["result"]
     tcps = first["time_codes_per_second"]
     skel_root = stage.OverridePrim(first["skel_root"])
@@ -511,11 +512,7 @@ def _step_assemble(task: Task, deps) -> dict:
         anim = UsdSkel.Animation(stage.GetPrimAtPath(first["animation"]))
         times[name] = anim.GetRotationsAttr().GetTimeSamples() or [0.0]
     vset.SetVariantSelection(names[0])
-    if referenced is not None:
-        author_animated_extents(stage, first["skel_root"], first["skeleton"], times)
-    else:
-        author_animated_extents(stage, first["skel_root"], first["skeleton"], sorted(set().union(*times.values())),
-                                names)
+    author_animated_extents(stage, first["skel_root"], first["skeleton"], times, inside_variants=referenced is not None)
     save_layer(stage.GetRootLayer(), root)
     out = {"variants": names}
     if missing:

@@ -33,3 +33,13 @@ def realdata() -> Path:
 def samples() -> Path:
     """Path of the bundled sample stages."""
     return SAMPLES
+
+
+@pytest.fixture
+def short_walk(samples, tmp_path) -> Path:
+    """``short.bvh``: the first 20 frames of the bundled ``walk.bvh`` (a second, shorter motion)."""
+    header, motion = (samples / "walk.bvh").read_text().split("MOTION\n")
+    lines = motion.splitlines()
+    short = tmp_path / "short.bvh"
+    short.write_text(header + "MOTION\nFrames: 20\n" + lines[1] + "\n" + "\n".join(lines[2:22]) + "\n")
+    return short

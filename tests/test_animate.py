@@ -262,3 +262,32 @@ def test_missing_mesh_extent_is_authored_in_the_output(realdata, tmp_path):
     assert authored[1, 2] - authored[0, 2] > 1.0  # a real bound: CesiumMan is 1.5 m tall along z
     findings = [f for f in validate_stage(str(out)).findings if f.rule == "extents"]
     assert findings == []
+
+
+def test_input_with_several_root_prims_keeps_the_sublayer_and_union_bounds(samples, tmp_path, short_walk):
+    """A reference cannot carry a relationship between root prims, so an input with several root prims
+    is sublayered; its own extents are then stronger than any variant's, and the authored bounds are
+    the union of the motions' bounds at each time code (each motion's own bound is inside them)."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    char = tmp_path / "two_roots.usda"
+    char.write_text(f'#usda 1.0\n(\n    defaultPrim = "Humanoid"\n    subLayers = [@{samples / "template_humanoid.usda"}@]\n)\n\n'
+                    'def Scope "Extra"\n{\n}\n')
+    out = tmp_path / "out.usda"
+    animate_stage(char, [samples / "walk.bvh", short_walk], out)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert len(layer.subLayerPaths) == 1 and not layer.GetPrimAtPath("/Humanoid").referenceList.prependedItems
+    stage = Usd.Stage.Open(str(out))
+    root, skel = stage.GetPrimAtPath("/Humanoid"), stage.GetPrimAtPath("/Humanoid/Skeleton")
+    vset = root.GetVariantSets().GetVariantSet(VARIANT_SET)
+    times = [Usd.TimeCode(t) for t in range(72)]
+    computed = {}
+    for name in ("walk", "short"):
+        vset.SetVariantSelection(name)
+        computed[name] = np.array([[UsdGeom.Boundable.ComputeExtentFromPlugins(UsdGeom.Boundable(p), t)
+                                    for t in times] for p in (skel, root)], dtype=np.float64)
+    authored = np.array([[UsdGeom.Boundable(p).GetExtentAttr().Get(t) for t in times] for p in (skel, root)])
+    union = np.stack([np.minimum(computed["walk"][..., 0, :], computed["short"][..., 0, :]),
+                      np.maximum(computed["walk"][..., 1, :], computed["short"][..., 1, :])], axis=-2)
+    np.testing.assert_array_equal(authored, union)
+    assert np.abs(computed["walk"][:, 40:] - computed["short"][:, 40:]).max() > 10.0

@@ -273,7 +273,7 @@ def test_drawing_with_a_background_gets_the_backdrop_card(realdata, samples, tmp
 # -------------------------------------------------------------------------------------- variants
 
 
-def test_several_motions_each_variant_has_its_own_bounds(demo, tmp_path, samples):
+def test_several_motions_each_variant_has_its_own_bounds(demo, samples, short_walk):
     """With a motion variant set, each variant's authored bounds are its own motion's, exactly what USD
     computes with that variant selected (not a union of the motions), at every time code: the
     character comes in by reference, so the variants' bounds are stronger than its static ones."""
@@ -281,14 +281,9 @@ def test_several_motions_each_variant_has_its_own_bounds(demo, tmp_path, samples
 
     from charanim_usd.animate import animate_stage
 
-    text = (samples / "walk.bvh").read_text()
-    header, motion = text.split("MOTION\n")
-    lines = motion.splitlines()
-    short = tmp_path / "short.bvh"
-    short.write_text(header + "MOTION\nFrames: 20\n" + lines[1] + "\n" + "\n".join(lines[2:22]) + "\n")
     out = demo / "two_motions.usdc"
     try:
-        animate_stage(demo / "material.usdc", [samples / "walk.bvh", short], out)
+        animate_stage(demo / "material.usdc", [samples / "walk.bvh", short_walk], out)
         layer = Sdf.Layer.FindOrOpen(str(out))
         (ref,) = layer.GetPrimAtPath("/Humanoid").referenceList.prependedItems
         assert ref.assetPath == "./material.usdc"
