@@ -167,7 +167,7 @@ def _largest_component(mask):
     return lbl == int(np.argmax(sizes))
 
 
-def _box(mask, margin):
+def mask_box(mask, margin):
     """Slices of the bounding box of ``mask``'s True pixels grown by ``margin`` (clipped to the array)."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     return (slice(max(rows[0] - margin, 0), rows[-1] + margin + 1),
@@ -181,7 +181,7 @@ def _fill_holes(mask):
     box's rim exactly when it reaches the image's border (on a photograph the character may cover
     a small part of the image; the fill then costs that part only).
     """
-    box = _box(mask, 1)
+    box = mask_box(mask, 1)
     out = np.zeros_like(mask, dtype=bool)
     out[box] = ndi.binary_fill_holes(mask[box])
     return out
@@ -354,7 +354,7 @@ def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     # bounding box grown by that much (the same values: the field is 0 outside, and the Gaussian's
     # reflection at the box's edge only mirrors zeros), not on the whole image.
     reach = 2 + (int(4.0 * smooth_sigma + 0.5) if smooth_sigma > 0 else 0) + 1
-    box = _box(component, reach)
+    box = mask_box(component, reach)
     component, soft = component[box], soft[box]
     near = ndi.binary_dilation(component, iterations=2)
     field_ = np.where(near, soft, 0.0).astype(np.float64)

@@ -510,6 +510,8 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
     """
     from scipy import ndimage
 
+    from charanim_usd.fit.contour import mask_box
+
     xy = np.array(xy, dtype=np.float64, copy=True)
     mask = np.asarray(mask, dtype=bool)
     h, w = mask.shape
@@ -528,9 +530,9 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
     # nearest inside pixel of every outside vertex's pixel, and the direction toward the inside; on the
     # bounding box of the mask and those pixels (it holds every inside pixel: the same nearest ones),
     # not on the whole image (a photograph's character may cover a small part of it)
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    r0, r1 = min(rows[0], row[out].min()), max(rows[-1], row[out].max()) + 1
-    c0, c1 = min(cols[0], col[out].min()), max(cols[-1], col[out].max()) + 1
+    rows, cols = mask_box(mask, 0)
+    r0, r1 = min(rows.start, row[out].min()), max(rows.stop, row[out].max() + 1)
+    c0, c1 = min(cols.start, col[out].min()), max(cols.stop, col[out].max() + 1)
     _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
     tr, tc = ir[row[out] - r0, col[out] - c0] + r0, ic[row[out] - r0, col[out] - c0] + c0
     target = np.c_[tc + 0.5, tr + 0.5]
@@ -737,8 +739,7 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
     comp_t = bar.comp
     solver, solver_act = None, None
     comp_dof = np.zeros(2 * len(bar.free), dtype=np.int64)
-    has = bar.dof >= 0
-    comp_dof[bar.dof[has]] = np.repeat(comp_t, 6).reshape(-1, 6)[has]
+    comp_dof[bar.dof[bar.has]] = np.repeat(comp_t, 6).reshape(-1, 6)[bar.has]
 
     def dmin(x):
         return np.minimum.reduceat(*_grouped(bar.dets(x), comp_t, ncomp))
