@@ -380,21 +380,15 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     }
 
 
-def _author_missing_extents(stage, root_path) -> list:
+def _author_missing_extents(stage, root_path) -> None:
     """Author the rest ``extent`` of every Gprim under the SkelRoot that has none (e.g. CesiumMan's mesh).
 
     Viewers frame and cull with it, UsdSkel pads the SkelRoot's bound with it, and validators
     (``charanim validate``, NVIDIA's ExtentsChecker) report its absence; the input asset is left as it
     is, the value goes into the output layer. Gprims with time-sampled points are left alone.
-
-    Returns
-    -------
-    list of str
-        The prim paths given an extent.
     """
     from pxr import Usd, UsdGeom
 
-    done = []
     for prim in Usd.PrimRange(stage.GetPrimAtPath(str(root_path))):
         if not prim.IsA(UsdGeom.Gprim):
             continue
@@ -405,8 +399,6 @@ def _author_missing_extents(stage, root_path) -> list:
         value = UsdGeom.Boundable.ComputeExtentFromPlugins(gprim, Usd.TimeCode.Default())
         if value is not None and len(value) == 2:
             gprim.CreateExtentAttr().Set(value)
-            done.append(str(prim.GetPath()))
-    return done
 
 
 def single_root_prim(stage):
