@@ -156,10 +156,15 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
             raise TextureError(f"atlas: skip_faces must have shape ({m},), got {skip.shape}")
     if resolution < 8 or padding < 0:
         raise TextureError(f"atlas: resolution must be >= 8 and padding >= 0, got {resolution}, {padding}")
+    if max_iterations < 0:
+        raise TextureError(f"atlas: max_iterations must be >= 0, got {max_iterations}")
     kept = np.flatnonzero(~skip)
     if len(kept) == 0:
         raise TextureError("atlas: every face has zero area; nothing to parametrize")
 
+    # every argument is checked before the Atlas exists: destroying an Atlas right after add_mesh
+    # (an exception raised in between) once hung in xatlas's TaskScheduler destructor, joining a
+    # worker thread that never woke up (seen in CI, test_max_iterations_must_be_non_negative)
     atlas = xatlas.Atlas()
     atlas.add_mesh(np.ascontiguousarray(vertices, dtype=np.float32),
                    np.ascontiguousarray(faces[kept], dtype=np.uint32))
@@ -168,8 +173,6 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     pack.resolution = pack_res
     pack.padding = int(np.ceil(padding * pack_res / resolution))
     pack.bilinear = bool(bilinear)
-    if max_iterations < 0:
-        raise TextureError(f"atlas: max_iterations must be >= 0, got {max_iterations}")
     charts = xatlas.ChartOptions()
     charts.max_iterations = int(max_iterations)
     if chart_faces is not None:
