@@ -43,8 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import charanim_usd  # noqa: E402,F401
-from charanim_usd.batch import STAMP_SUFFIX, SUMMARY_NAME, build_graph, run_batch  # noqa: E402
-from charanim_usd.manifest import OPTION_DEFAULTS, read_manifest  # noqa: E402
+from charanim_usd.batch.graph import STAMP_SUFFIX, SUMMARY_NAME, build_graph, run_batch  # noqa: E402
+from charanim_usd.batch.manifest import OPTION_DEFAULTS, read_manifest  # noqa: E402
 
 SAMPLES = ROOT / "sample_stages"
 REAL = ROOT.parent / "shared" / "realdata"
@@ -153,7 +153,7 @@ def farm_report(graph, summary, nodes: int = 50) -> list:
         by_kind[t.kind].append(dur[n])
     mean = {k: sum(v) / len(v) for k, v in by_kind.items()}
     # a season: 200 characters x 20 motions, with this run's mean task durations
-    from charanim_usd.batch import Graph, Task
+    from charanim_usd.batch.graph import Graph, Task
 
     big = Graph(out_dir=graph.out_dir)
     bdur = {}

@@ -24,7 +24,7 @@ from scipy.sparse.linalg import splu
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.fit.silhouette import silhouette_loop
-from charanim_usd.template import read_template
+from charanim_usd.usd.template import read_template
 
 ROOT = Path(__file__).resolve().parents[1]
 REALDATA = Path(os.environ.get("CHARANIM_REALDATA", ROOT.parent / "shared" / "realdata"))

@@ -3,13 +3,13 @@
 Run: /work/venv/bin/python bench/bench_texture.py [--resolution 2048] [--repeat 3] [--no-plate]
 
 Meshes: the bundled template (``sample_stages/template_humanoid.usda``, 16k points, 32k triangles)
-fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.fitting.fit_character` (its
+fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.layers.fit.fit_character` (its
 ``front_points``, its contour's mask and pixel-to-stage map: what ``charanim texture`` bakes), and a
 20,484-point two-sphere mesh. Every phase is timed ``--repeat`` times and the best is printed, as
 wall and CPU seconds, with the load average (the machine is shared). Same-run baselines: xatlas
 with its default chart growing (``max_iterations=1``) vs the tuned default (0), the exact
 nearest-texel gutter (``pad_factor=1``) vs the coarse one (2), PNG at OpenImageIO's default
-compression vs level 1. Front fidelity (``charanim_usd.texturing.front_fidelity`` on the 8-bit
+compression vs level 1. Front fidelity (``charanim_usd.layers.material.front_fidelity`` on the 8-bit
 texture) is printed for each atlas, so a faster option that costs quality shows.
 """
 
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import pymeshlab
 
-from charanim_usd.fit.atlas import build_atlas
-from charanim_usd.fit.meshcheck import check_mesh
-from charanim_usd.fit.texture import bake_texture, depth_buffer, write_texture
+from charanim_usd.texture.atlas import build_atlas
+from charanim_usd.texture.meshcheck import check_mesh
+from charanim_usd.texture.bake import bake_texture, depth_buffer, write_texture
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,10 +54,10 @@ def line(label, wall, cpu, extra=""):
 
 def template_case():
     """The fitted bundled template: front points, faces, RGB image, mask, bake pixel-to-stage."""
-    from charanim_usd.fit.image import read_image
-    from charanim_usd.fitting import fit_character
-    from charanim_usd.template import read_template
-    from charanim_usd.texturing import bake_pixel_to_stage
+    from charanim_usd.io.image import read_image
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.usd.template import read_template
+    from charanim_usd.layers.material import bake_pixel_to_stage
 
     tpl = read_template(ROOT / "sample_stages" / "template_humanoid.usda")
     image_path = ROOT / "sample_stages" / "character.png"
@@ -99,7 +99,7 @@ def spheres_case():
 
 
 def fidelity(v, f, atlas, texture, image, mask, stored_p2s):
-    from charanim_usd.texturing import front_fidelity
+    from charanim_usd.layers.material import front_fidelity
 
     written = np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0
     mae, count = front_fidelity(v, f, atlas.corner_st, written, image, mask, stored_p2s)
@@ -185,8 +185,8 @@ def plate_figures(case, char):
     """Background plate: push-pull vs biharmonic on the drawing's mask, and on holes in known paper."""
     from scipy import ndimage
 
-    from charanim_usd.fit.plate import make_plate
-    from charanim_usd.fit.image import read_image
+    from charanim_usd.texture.plate import make_plate
+    from charanim_usd.io.image import read_image
 
     if (char / "texture.png").is_file() and (char / "mask.png").is_file():
         image = read_image(char / "texture.png")[0][:, :, :3]

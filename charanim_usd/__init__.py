@@ -17,15 +17,15 @@ __version__ = "0.1.0"
 
 _register_schemas()
 
-from charanim_usd.template import SkinnedMesh, Template, read_template  # noqa: E402
+from charanim_usd.usd.template import SkinnedMesh, Template, read_template  # noqa: E402
 
 _LAZY = {
-    "fit_character": "charanim_usd.fitting",
-    "texture_character": "charanim_usd.texturing",
-    "animate_stage": "charanim_usd.animate",
-    "run_pipeline": "charanim_usd.run",
-    "verify_stage": "charanim_usd.commands.verify",
-    "validate_stage": "charanim_usd.validate",
+    "fit_character": "charanim_usd.layers.fit",
+    "texture_character": "charanim_usd.layers.material",
+    "animate_stage": "charanim_usd.layers.animation",
+    "run_pipeline": "charanim_usd.layers.run",
+    "verify_stage": "charanim_usd.checks.verify",
+    "validate_stage": "charanim_usd.checks.validate",
 }
 
 __all__ = [

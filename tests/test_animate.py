@@ -18,9 +18,9 @@ import pytest
 
 from charanim_usd.anim.bvh import read_bvh, up_axis_rotation
 from charanim_usd.anim.lbs import LinearBlendSkinner
-from charanim_usd.animate import ANIMATION_NAME, VARIANT_SET, animate_stage, retarget_motion
+from charanim_usd.layers.animation import ANIMATION_NAME, VARIANT_SET, animate_stage, retarget_motion
 from charanim_usd.cli import main
-from charanim_usd.template import read_template
+from charanim_usd.usd.template import read_template
 from extents_check import check_animated_extents
 
 STRIDE = 4  # frames checked: every 4th (a full run is several times slower and finds the same figures)
@@ -98,7 +98,7 @@ def test_quality_on_cesiumman(realdata, tmp_path, bvh):
 def test_quality_on_bundled_template(realdata, samples, tmp_path, bvh):
     template = samples / "template_humanoid.usda"
     if not template.is_file():
-        pytest.skip(f"{template} not generated yet (run sample_stages/generate.py)")
+        pytest.skip(f"{template} not generated yet (run tools/generate_samples.py)")
     _check_quality(template, realdata / "bvh" / bvh, tmp_path / "out.usdc", walk=bvh == "cmu_walk.bvh")
 
 
@@ -245,7 +245,7 @@ def test_missing_mesh_extent_is_authored_in_the_output(realdata, tmp_path):
     USD computes, so charanim's own validator finds nothing about extents in the output."""
     from pxr import Usd, UsdGeom
 
-    from charanim_usd.validate import validate_stage
+    from charanim_usd.checks.validate import validate_stage
 
     rig = realdata / "rigs" / "CesiumMan.usdz"
     template = read_template(rig)

@@ -7,7 +7,7 @@ import pymeshlab
 import pytest
 
 from charanim_usd.errors import TextureError
-from charanim_usd.fit.atlas import build_atlas, zero_area_faces
+from charanim_usd.texture.atlas import build_atlas, zero_area_faces
 
 
 def sphere(subdiv=3):
@@ -71,7 +71,7 @@ def test_bad_input_raises():
 
 # --- mesh hygiene (fit/meshcheck.py) feeding the atlas ---------------------------------------------
 
-from charanim_usd.fit.meshcheck import check_mesh  # noqa: E402
+from charanim_usd.texture.meshcheck import check_mesh  # noqa: E402
 
 
 def test_meshcheck_clean_sphere():
@@ -124,7 +124,7 @@ def test_meshcheck_bad_input():
 
 
 def test_edge_face_counts_hand_case():
-    from charanim_usd.fit.meshcheck import edge_face_counts
+    from charanim_usd.texture.meshcheck import edge_face_counts
 
     # two triangles on edge (1, 2), a third on it too (a fin), and a degenerate face (3, 3, 4)
     # listing edge (3, 4) twice: counted once
@@ -155,7 +155,7 @@ def test_chart_iterations_give_valid_atlases(iterations):
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     assert 0.3 < area.sum() <= 1.0 and (area > 1e-9).all()
     # charts do not overlap: rasterised at 256, no texel is covered by two charts' triangles
-    from charanim_usd.fit.texture import rasterize_triangles
+    from charanim_usd.texture.bake import rasterize_triangles
 
     chart_of = np.full(len(f), -1)
     # faces of one chart share st values (seams split them): connected components over st indices

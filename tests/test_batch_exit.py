@@ -3,7 +3,7 @@
 pymeshlab's first import creates MeshLab's plugin Qt objects owned by the importing thread; when that
 thread ended before the process, their destruction at exit wrote into freed memory and glibc aborted
 the exit (``malloc_consolidate(): unaligned fastbin chunk detected``, exit code 134).
-:func:`charanim_usd.fit.meshcheck.import_pymeshlab` does the first import on a thread that lives as long
+:func:`charanim_usd.texture.meshcheck.import_pymeshlab` does the first import on a thread that lives as long
 as the process. The reproduction runs in a fresh interpreter, so the first import is the thread's.
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 
 SCRIPT = textwrap.dedent("""
     import sys, threading
-    from charanim_usd.fitting import fit_character
-    from charanim_usd.texturing import texture_character
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.layers.material import texture_character
 
     samples, out = sys.argv[1], sys.argv[2]
     fit_character(f"{samples}/template_humanoid.usda", f"{samples}/character.png", f"{out}/fit.usdc",
@@ -52,7 +52,7 @@ def test_exit_code_zero_after_texture_in_a_thread(samples, tmp_path):
 
 
 def test_import_pymeshlab_from_a_thread_is_the_same_module_on_a_living_thread():
-    from charanim_usd.fit.meshcheck import check_mesh, import_pymeshlab
+    from charanim_usd.texture.meshcheck import check_mesh, import_pymeshlab
 
     got = []
     t = threading.Thread(target=lambda: got.append(import_pymeshlab()))

@@ -1,4 +1,4 @@
-"""Tests of charanim_usd.anim.skel_writer and ``charanim bvh2usd``: UsdSkel is the judge of the FK."""
+"""Tests of charanim_usd.usd.skel_writer and ``charanim bvh2usd``: UsdSkel is the judge of the FK."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
 from charanim_usd.anim.bvh import parse_bvh, quat_to_matrix, read_bvh, to_stage_space, up_axis_rotation
-from charanim_usd.anim.skel_writer import (
+from charanim_usd.usd.skel_writer import (
     JOINT_NAMES_ATTR,
     bind_animation,
     make_joint_paths,

@@ -7,7 +7,7 @@ import pytest
 
 from charanim_usd.errors import ContourError, ImageError
 from charanim_usd.fit.contour import apply_transform_2d, extract_contour, signed_area, similarity_to_bbox
-from charanim_usd.fit.image import read_image, write_image
+from charanim_usd.io.image import read_image, write_image
 
 H, W, CX, CY, R = 120, 160, 70.3, 58.7, 40.0
 

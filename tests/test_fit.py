@@ -15,8 +15,8 @@ from charanim_usd.fit.contour import apply_transform_2d
 from charanim_usd.fit.foldover import folded, signed_areas
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
-from charanim_usd.fitting import fit_character
-from charanim_usd.template import read_template
+from charanim_usd.layers.fit import fit_character
+from charanim_usd.usd.template import read_template
 
 ROLES = [
     "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_hand", "right_hand",
@@ -241,7 +241,7 @@ def test_annotations_drive_the_correspondences(realdata, cesium):
 
 
 def _write_png(path, array):
-    from charanim_usd.fit.image import write_image
+    from charanim_usd.io.image import write_image
 
     write_image(path, array)
     return path
@@ -295,7 +295,7 @@ def test_refuses_to_overwrite_an_input(realdata, tmp_path):
 
 
 def test_default_contour_spacing_follows_the_image_size(realdata, tmp_path):
-    from charanim_usd.fitting import default_contour_spacing
+    from charanim_usd.layers.fit import default_contour_spacing
 
     assert default_contour_spacing(realdata / "images" / "char1" / "texture.png") == 1.0  # 508 x 602
     assert default_contour_spacing(realdata / "images" / "garlic_nomask.png") == pytest.approx(4032 / 1024)

@@ -9,7 +9,7 @@ import pytest
 from pxr import Ar, Sdf, Usd, UsdGeom, UsdShade, UsdValidation
 
 from charanim_usd.errors import TextureError
-from charanim_usd.material import TEMPLATE_ST_NAME, author_material, author_st
+from charanim_usd.usd.material import TEMPLATE_ST_NAME, author_material, author_st
 
 # Two triangles of a unit square.
 POINTS = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]

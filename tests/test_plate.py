@@ -7,8 +7,8 @@ import pytest
 from scipy import ndimage
 
 from charanim_usd.errors import ImageError
-from charanim_usd.fit.plate import hole_mask, make_plate
-from charanim_usd.fit.image import read_image
+from charanim_usd.texture.plate import hole_mask, make_plate
+from charanim_usd.io.image import read_image
 
 
 def disc(h=80, w=100, cx=50, cy=40, r=15):

@@ -13,7 +13,7 @@ import glob
 import numpy as np
 import pytest
 
-from charanim_usd import preview as pv
+from charanim_usd.preview import render as pv
 
 SIZE = (120, 160)  # tile (width, height): small keeps the suite fast, still 2 px = 1.7 % of the width
 
@@ -276,7 +276,7 @@ def test_render_preview_sheet_and_gif(realdata, gl, tmp_path):
     import OpenImageIO as oiio
     from pxr import Usd, UsdSkel
 
-    from charanim_usd.fit.image import read_image
+    from charanim_usd.io.image import read_image
 
     path = realdata / "rigs" / "CesiumMan.usdz"
     before = path.read_bytes()
@@ -412,7 +412,7 @@ def test_motion_variants_display_colour_and_backdrop(gl, tmp_path):
 
 def test_cli_preview(realdata, gl, tmp_path, capsys):
     from charanim_usd.cli import main
-    from charanim_usd.fit.image import read_image
+    from charanim_usd.io.image import read_image
 
     out = tmp_path / "rf.png"
     rc = main(["preview", str(realdata / "rigs" / "RiggedFigure.usdz"), "-o", str(out), "--size", "64x96",

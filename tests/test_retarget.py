@@ -196,7 +196,7 @@ def test_profile_detection_on_real_bvh(realdata, name):
 
 
 def test_cesiumman_roles_follow_joint_positions(realdata):
-    from charanim_usd.template import read_template
+    from charanim_usd.usd.template import read_template
 
     t = read_template(realdata / "rigs" / "CesiumMan.usdz")
     profile, roles = detect_profile(t.joint_names)

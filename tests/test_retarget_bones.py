@@ -29,8 +29,8 @@ from charanim_usd.anim.bvh import read_bvh, up_axis_rotation
 from charanim_usd.anim.lbs import LinearBlendSkinner
 from charanim_usd.anim.profiles import detect_profile
 from charanim_usd.anim.retarget import build_joint_map
-from charanim_usd.animate import animate_stage
-from charanim_usd.template import read_template
+from charanim_usd.layers.animation import animate_stage
+from charanim_usd.usd.template import read_template
 
 MOTIONS = ["cmu_walk.bvh", "cmu_jumping_jacks.bvh"]
 UP = "Y"  # both CMU files are Y up (shared/realdata/README.md)

@@ -46,7 +46,7 @@ def _real(layer):
 def test_layered_files_and_formats(demo):
     from pxr import Sdf
 
-    from charanim_usd.run import LAYERS
+    from charanim_usd.layers.run import LAYERS
 
     names = {p.name for p in demo.iterdir()}
     assert {"character.usda", "material_texture.png", "report.json", *LAYERS.values()} <= names
@@ -100,7 +100,7 @@ def test_no_text_layer_holds_big_arrays_or_many_samples(stage):
 
 
 def test_charanim_validator_strict_is_clean(stage):
-    from charanim_usd.validate import validate_stage
+    from charanim_usd.checks.validate import validate_stage
 
     report = validate_stage(stage)
     assert [f.message for f in report.errors] == []
@@ -109,7 +109,7 @@ def test_charanim_validator_strict_is_clean(stage):
 
 
 def test_skinning_verifies(demo):
-    from charanim_usd.commands.verify import verify_stage
+    from charanim_usd.checks.verify import verify_stage
 
     check = verify_stage(demo / "character.usda")
     assert check.ok, check.format()
@@ -131,7 +131,7 @@ def test_static_extents_and_normals_of_the_fit(stage, samples):
     import pymeshlab
     from pxr import Usd, UsdGeom
 
-    from charanim_usd.template import read_template
+    from charanim_usd.usd.template import read_template
 
     for prim in Usd.PrimRange(stage.GetDefaultPrim()):
         if prim.IsA(UsdGeom.Gprim):
@@ -166,7 +166,7 @@ def test_static_extents_and_normals_of_the_fit(stage, samples):
 
 def test_vertex_normals_hand_case():
     """Unit tetrahedron (origin and the three axis points, outward counter-clockwise faces)."""
-    from charanim_usd.fit_writer import vertex_normals
+    from charanim_usd.usd.fit_prims import vertex_normals
 
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [5, 5, 5]], dtype=float)  # 4 is unused
     f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
@@ -185,9 +185,9 @@ def test_vertex_normals_hand_case():
 def test_redo_the_material_layer_alone(demo, tmp_path_factory):
     from pxr import Usd
 
-    from charanim_usd.commands.verify import verify_stage
-    from charanim_usd.texturing import texture_character
-    from charanim_usd.validate import validate_stage
+    from charanim_usd.checks.verify import verify_stage
+    from charanim_usd.layers.material import texture_character
+    from charanim_usd.checks.validate import validate_stage
 
     redo = demo.parent / (demo.name + "-redo")  # a sibling, at the same depth: relative paths stay right
     shutil.copytree(demo, redo)
@@ -201,7 +201,7 @@ def test_redo_the_material_layer_alone(demo, tmp_path_factory):
 
 
 def test_a_failing_run_leaves_nothing(tmp_path, samples):
-    from charanim_usd.run import run_pipeline
+    from charanim_usd.layers.run import run_pipeline
 
     inputs = tmp_path / "inputs"
     inputs.mkdir()
@@ -218,7 +218,7 @@ def test_a_failing_run_leaves_nothing(tmp_path, samples):
 def test_a_run_failing_at_its_last_step_leaves_nothing(tmp_path, samples):
     """Every layer is written, then the verification fails (a zero tolerance): nothing lands."""
     from charanim_usd.errors import CharanimError
-    from charanim_usd.run import run_pipeline
+    from charanim_usd.layers.run import run_pipeline
 
     out = tmp_path / "out"
     out.mkdir()
@@ -236,7 +236,7 @@ def test_a_run_failing_at_its_last_step_leaves_nothing(tmp_path, samples):
 def test_alpha_cut_drawing_gets_no_backdrop(demo, stage):
     import json
 
-    from charanim_usd.texturing import BACKDROP_NAME
+    from charanim_usd.layers.material import BACKDROP_NAME
 
     report = json.loads((demo / "report.json").read_text())
     assert report["texture"]["backdrop"] is None and report["texture"]["backdropPrim"] is None
@@ -247,8 +247,8 @@ def test_alpha_cut_drawing_gets_no_backdrop(demo, stage):
 def test_drawing_with_a_background_gets_the_backdrop_card(realdata, samples, tmp_path):
     from pxr import Usd, UsdGeom
 
-    from charanim_usd.run import run_pipeline
-    from charanim_usd.validate import validate_stage
+    from charanim_usd.layers.run import run_pipeline
+    from charanim_usd.checks.validate import validate_stage
 
     char = realdata / "images" / "char1"
     result = run_pipeline(samples / "template_humanoid.usda", char / "texture.png", [samples / "walk.bvh"],
@@ -279,7 +279,7 @@ def test_several_motions_each_variant_has_its_own_bounds(demo, samples, short_wa
     character comes in by reference, so the variants' bounds are stronger than its static ones."""
     from pxr import Sdf, Usd, UsdGeom
 
-    from charanim_usd.animate import animate_stage
+    from charanim_usd.layers.animation import animate_stage
 
     out = demo / "two_motions.usdc"
     try:

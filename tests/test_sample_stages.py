@@ -1,4 +1,4 @@
-"""The bundled sample stages: reproducible from sample_stages/generate.py, and usable as pipeline input."""
+"""The bundled sample stages: reproducible from tools/generate_samples.py, and usable as pipeline input."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ FILES = ("template_humanoid.usda", "template_humanoid.usdc", "character.png", "w
 
 
 def _load_generator():
-    spec = importlib.util.spec_from_file_location("charanim_sample_generate", SAMPLES / "generate.py")
+    spec = importlib.util.spec_from_file_location("charanim_sample_generate", SAMPLES.parent / "tools" / "generate_samples.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
@@ -390,7 +390,7 @@ def test_bending_an_arm_moves_only_that_arm(stage, mesh_arrays, skeleton_arrays)
 
 
 def test_the_project_template_reader_accepts_it(skeleton_arrays, mesh_arrays):
-    from charanim_usd.template import read_template
+    from charanim_usd.usd.template import read_template
 
     template = read_template(TEMPLATE)
     joints, parents, bind, _rest = skeleton_arrays

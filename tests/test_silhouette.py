@@ -265,7 +265,7 @@ def test_overlapping_closed_meshes():
 
 
 def _template_views(path):
-    from charanim_usd.template import read_template
+    from charanim_usd.usd.template import read_template
 
     t = read_template(path)
     points, faces, _ = t.concatenated()

@@ -19,7 +19,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 import charanim_usd  # noqa: F401  (registers the charanim schemas)
 from charanim_usd.cli import main
 from charanim_usd.errors import StageReadError, ValidationError
-from charanim_usd.validate import (
+from charanim_usd.checks.validate import (
     RULES,
     Finding,
     loop_self_intersections,

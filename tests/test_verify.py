@@ -13,9 +13,9 @@ from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 from charanim_usd.anim import lbs
 from charanim_usd.cli import main
-from charanim_usd.commands.verify import select_frames, verify_stage
+from charanim_usd.checks.verify import select_frames, verify_stage
 from charanim_usd.errors import StageReadError, TemplateError, ValidationError
-from charanim_usd.skinning_io import read_skinning
+from charanim_usd.usd.skinning import read_skinning
 
 SKEL_JOINTS = ["hip", "hip/spine", "hip/spine/head", "hip/leg"]
 PARENTS = np.array([-1, 0, 1, 0])

@@ -43,7 +43,7 @@ def add_parser(subparsers, parents=()):
 
 def run(args) -> int:
     """Entry point of ``charanim animate``; returns 0 (errors raise CharanimError)."""
-    from charanim_usd.animate import animate_stage
+    from charanim_usd.layers.animation import animate_stage
 
     info = animate_stage(
         args.stage,

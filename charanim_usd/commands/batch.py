@@ -1,7 +1,7 @@
 """``charanim batch MANIFEST.yaml -o OUTDIR [--workers N] [--scheduler tcp://HOST:PORT]``.
 
-Many characters times many motions as one Dask task graph (:mod:`charanim_usd.batch`); the manifest
-format is documented in :mod:`charanim_usd.manifest` and ``docs/batch.md``.
+Many characters times many motions as one Dask task graph (:mod:`charanim_usd.batch.graph`); the manifest
+format is documented in :mod:`charanim_usd.batch.manifest` and ``docs/batch.md``.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ def add_parser(sub, parents):
 def run(args) -> int:
     import json
 
-    from charanim_usd.batch import build_graph, run_batch
+    from charanim_usd.batch.graph import build_graph, run_batch
     from charanim_usd.errors import CharanimError
-    from charanim_usd.manifest import read_manifest
+    from charanim_usd.batch.manifest import read_manifest
 
     if args.workers is not None and args.workers < 0:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")

@@ -94,7 +94,7 @@ def convert(bvh_path, out_path, scale=None, units=None, up="y", position_mode="a
     from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
     from charanim_usd.anim.bvh import read_bvh, to_stage_space
-    from charanim_usd.anim.skel_writer import (
+    from charanim_usd.usd.skel_writer import (
         bind_animation,
         make_joint_paths,
         save_stage,

@@ -35,7 +35,7 @@ def add_parser(sub, parents):
 
 
 def run(args) -> int:
-    from charanim_usd.fitting import fit_character
+    from charanim_usd.layers.fit import fit_character
 
     result = fit_character(
         args.template,

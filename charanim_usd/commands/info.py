@@ -21,7 +21,7 @@ def add_parser(sub, parents):
 
 
 def run(args) -> int:
-    from charanim_usd.summary import format_summary, summarize_stage
+    from charanim_usd.usd.summary import format_summary, summarize_stage
 
     infos = [summarize_stage(path) for path in args.stages]
     if args.json:

@@ -2,14 +2,14 @@
 
 Renders the character headless (OpenGL on EGL, Mesa's software rasterizer when there is no GPU):
 a contact sheet of the rest pose from the front, side and back and a few frames of each motion,
-and optionally an animated GIF of a motion. See :mod:`charanim_usd.preview`.
+and optionally an animated GIF of a motion. See :mod:`charanim_usd.preview.render`.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from charanim_usd.preview import DEFAULT_SIZE, parse_frames, parse_size, render_preview
+from charanim_usd.preview.render import DEFAULT_SIZE, parse_frames, parse_size, render_preview
 
 __all__ = ["add_parser", "run"]
 

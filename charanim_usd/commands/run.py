@@ -52,7 +52,7 @@ def add_parser(sub, parents):
 
 
 def run_from_args(args, template, image, motions, out_dir) -> int:
-    from charanim_usd.run import run_pipeline
+    from charanim_usd.layers.run import run_pipeline
 
     result = run_pipeline(
         template, image, motions, out_dir,

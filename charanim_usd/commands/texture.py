@@ -35,7 +35,7 @@ def add_parser(sub, parents):
 
 
 def run(args) -> int:
-    from charanim_usd.texturing import texture_character
+    from charanim_usd.layers.material import texture_character
 
     result = texture_character(
         args.fitted,

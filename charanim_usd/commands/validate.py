@@ -1,6 +1,6 @@
 """``charanim validate STAGE [STAGE ...]``: what a CI job runs on stages.
 
-Runs the rules of :mod:`charanim_usd.validate` (pxr's own UsdValidation validators plus charanim's
+Runs the rules of :mod:`charanim_usd.checks.validate` (pxr's own UsdValidation validators plus charanim's
 rules) on each stage and prints the findings grouped per stage, then a summary line; ``--json``
 prints one JSON document instead, ``--junit FILE`` also writes a JUnit XML report (one testsuite
 per stage, one testcase per rule, one ``failure`` element per error finding, and per warning with
@@ -37,7 +37,7 @@ def _frames_arg(text: str) -> int:
 def add_parser(sub, parents):
     import argparse
 
-    from charanim_usd.validate import DEFAULT_FRAMES, RULES
+    from charanim_usd.checks.validate import DEFAULT_FRAMES, RULES
 
     rules = "\n".join(f"  {r.name:<28} {r.doc}" for r in RULES)
     p = sub.add_parser(
@@ -153,7 +153,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def run(args) -> int:
-    from charanim_usd.validate import _select_rules, validate_stage
+    from charanim_usd.checks.validate import _select_rules, validate_stage
 
     _select_rules(args.rules)  # an unknown rule name is a usage problem: stop before any work
     reports, unopened = [], []

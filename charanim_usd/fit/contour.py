@@ -17,8 +17,8 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage import color, filters, measure, transform
 
-from ..errors import ContourError
-from .image import read_image
+from charanim_usd.errors import ContourError
+from charanim_usd.io.image import read_image
 
 __all__ = [
     "Contour",

@@ -41,7 +41,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from charanim_usd.atomic import atomic_write_text
+from charanim_usd.io.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, ContourError, CorrespondenceError
 from charanim_usd.fit.arclength import arc_length_parameters, point_at
 from charanim_usd.fit.landmarks import (

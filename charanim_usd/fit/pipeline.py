@@ -3,8 +3,8 @@ skeleton refit, thickness refit, figures.
 
 Follows "Animating Character Images in 3D Space" (steps 1 to 6). Each step is its own module in
 :mod:`charanim_usd.fit`; :func:`fit_template` runs them in order on a
-:class:`~charanim_usd.template.Template` (plain arrays: no pxr here) and returns a :class:`FitResult`
-that :mod:`charanim_usd.fit_writer` turns into a stage.
+:class:`~charanim_usd.usd.template.Template` (plain arrays: no pxr here) and returns a :class:`FitResult`
+that :mod:`charanim_usd.usd.fit_prims` turns into a stage.
 
 Where the time goes is recorded per step in ``FitResult.timings`` (seconds).
 """
@@ -25,7 +25,7 @@ from charanim_usd.fit.correspondence import Correspondences, auto_correspondence
 from charanim_usd.fit.foldover import barrier_untangle, contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
-from charanim_usd.fit.texture import rasterize_triangles
+from charanim_usd.texture.bake import rasterize_triangles
 from charanim_usd.fit.thickness import refit_thickness
 
 __all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
@@ -181,7 +181,7 @@ def fit_template(
     Parameters
     ----------
     template : Template
-        From :func:`charanim_usd.template.read_template`.
+        From :func:`charanim_usd.usd.template.read_template`.
     image : str or path-like
         The character drawing.
     mask : path-like, optional

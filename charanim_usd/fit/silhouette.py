@@ -36,7 +36,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from ..errors import SilhouetteError
+from charanim_usd.errors import SilhouetteError
 
 __all__ = ["Silhouette", "silhouette_loop", "polygon_area"]
 

@@ -45,9 +45,9 @@ from charanim_usd.anim.retarget import (
     read_map_file,
     resample,
 )
-from charanim_usd.anim.skel_writer import VARIANT_SET
+from charanim_usd.usd.skel_writer import VARIANT_SET
 from charanim_usd.errors import CharanimError, RetargetError
-from charanim_usd.stage_io import relative_asset_path, save_layer
+from charanim_usd.usd.stage import relative_asset_path, save_layer
 
 __all__ = [
     "ANIMATION_NAME",
@@ -114,7 +114,7 @@ def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=F
     Parameters
     ----------
     bvh_path : str or path-like
-    template : charanim_usd.template.Template
+    template : charanim_usd.usd.template.Template
     user_map : dict, optional
         Target joint -> source joint overrides (:func:`~charanim_usd.anim.retarget.read_map_file`).
     map_path : str, optional
@@ -255,8 +255,8 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
     """
     from pxr import Sdf, Usd, UsdGeom
 
-    from charanim_usd.anim.skel_writer import bind_animation, set_stage_timing, write_animation
-    from charanim_usd.template import read_template
+    from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing, write_animation
+    from charanim_usd.usd.template import read_template
 
     out = Path(out_path)
     if out.suffix not in _OUT_EXT:
@@ -410,7 +410,7 @@ def single_root_prim(stage):
     """
     from pxr import Usd
 
-    from charanim_usd.template import open_stage
+    from charanim_usd.usd.template import open_stage
 
     if not isinstance(stage, Usd.Stage):
         stage = open_stage(stage)

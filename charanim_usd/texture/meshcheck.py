@@ -5,7 +5,7 @@ What breaks UV atlases and bakes: zero-area faces (no UV area, NaN normals), dup
 vertices (xatlas must cut them into separate charts; depth tests see fins), unreferenced points.
 Skinning depends on the point count and order, so nothing here merges or removes points: the only
 repair is to leave zero-area faces out of the atlas input (``MeshReport.atlas_skip``, accepted by
-:func:`charanim_usd.fit.atlas.build_atlas`), where they would only make degenerate UV triangles;
+:func:`charanim_usd.texture.atlas.build_atlas`), where they would only make degenerate UV triangles;
 they keep their place in the mesh's topology. Everything else is reported.
 """
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from charanim_usd.errors import TextureError
-from charanim_usd.fit.atlas import zero_area_faces
+from charanim_usd.texture.atlas import zero_area_faces
 
 __all__ = ["MeshReport", "check_mesh", "import_pymeshlab"]
 

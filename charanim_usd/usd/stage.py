@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from charanim_usd.atomic import atomic_path
+from charanim_usd.io.atomic import atomic_path
 from charanim_usd.errors import CharanimError
 
 __all__ = ["save_layer", "relative_asset_path", "new_layer_stage", "copy_stage_metadata"]

@@ -52,9 +52,9 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from charanim_usd.atomic import atomic_write_text
+from charanim_usd.io.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, ManifestError
-from charanim_usd.run import LAYERS
+from charanim_usd.layers.run import LAYERS
 
 __all__ = ["Task", "Graph", "Summary", "build_graph", "run_batch", "run_task", "task_key", "stamp_path",
            "SUMMARY_NAME", "STAMP_SUFFIX"]
@@ -296,8 +296,8 @@ def build_graph(jobs, out_dir) -> Graph:
 
     Parameters
     ----------
-    jobs : sequence of charanim_usd.manifest.CharacterJob
-        As :func:`charanim_usd.manifest.read_manifest` returns them (or built by a script: absolute paths,
+    jobs : sequence of charanim_usd.batch.manifest.CharacterJob
+        As :func:`charanim_usd.batch.manifest.read_manifest` returns them (or built by a script: absolute paths,
         every option of ``FIT_OPTIONS``/``TEXTURE_OPTIONS`` on the character and of
         ``ANIMATION_OPTIONS``/``VERIFY_OPTIONS`` on each motion; missing ones take their defaults).
     out_dir : path-like
@@ -314,7 +314,7 @@ def build_graph(jobs, out_dir) -> Graph:
     ManifestError
         Duplicate character or motion names, a character without motions, a missing input file.
     """
-    from charanim_usd.manifest import ANIMATION_OPTIONS, FIT_OPTIONS, OPTION_DEFAULTS, TEXTURE_OPTIONS, VERIFY_OPTIONS
+    from charanim_usd.batch.manifest import ANIMATION_OPTIONS, FIT_OPTIONS, OPTION_DEFAULTS, TEXTURE_OPTIONS, VERIFY_OPTIONS
 
     out_dir = Path(out_dir).resolve()
     graph = Graph(out_dir=out_dir)
@@ -412,7 +412,7 @@ def _template_dependencies(template: str, cache: dict) -> list:
 # ------------------------------------------------------------------------------------------ the steps
 
 def _step_fit(task: Task, deps) -> dict:
-    from charanim_usd.fitting import fit_character
+    from charanim_usd.layers.fit import fit_character
 
     a = task.args
     Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
@@ -424,7 +424,7 @@ def _step_fit(task: Task, deps) -> dict:
 
 
 def _step_texture(task: Task, deps) -> dict:
-    from charanim_usd.texturing import texture_character
+    from charanim_usd.layers.material import texture_character
 
     a = task.args
     tex = texture_character(a["fit"], task.outputs[0], resolution=a["resolution"], fmt=a["texture_format"],
@@ -437,7 +437,7 @@ def _step_texture(task: Task, deps) -> dict:
 
 
 def _step_animate(task: Task, deps) -> dict:
-    from charanim_usd.animate import animate_stage
+    from charanim_usd.layers.animation import animate_stage
 
     a = task.args
     Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
@@ -450,7 +450,7 @@ def _step_animate(task: Task, deps) -> dict:
 
 
 def _step_verify(task: Task, deps) -> dict:
-    from charanim_usd.commands.verify import verify_stage
+    from charanim_usd.checks.verify import verify_stage
 
     a = task.args
     report = verify_stage(a["stage"], frames=a["verify_frames"], tolerance=a["tolerance"])
@@ -464,12 +464,12 @@ def _step_verify(task: Task, deps) -> dict:
 
 def _step_assemble(task: Task, deps) -> dict:
     """The root stage: the material layer plus a ``motion`` variant set referencing each motion's animation."""
-    from charanim_usd.anim.skel_writer import bind_animation, set_stage_timing
+    from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing
     from pxr import UsdSkel
 
-    from charanim_usd.animate import VARIANT_SET, author_animated_extents, single_root_prim, variant_name
-    from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
-    from charanim_usd.template import open_stage
+    from charanim_usd.layers.animation import VARIANT_SET, author_animated_extents, single_root_prim, variant_name
+    from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
+    from charanim_usd.usd.template import open_stage
 
     root = Path(task.outputs[0])
     ok = [(d, Path(d["outputs"][0])) for d in deps if d["status"] != "failed"]
@@ -675,7 +675,7 @@ def run_batch(graph_or_manifest, out_dir=None, *, client=None, workers: int = 2,
     if isinstance(graph_or_manifest, Graph):
         graph = graph_or_manifest
     else:
-        from charanim_usd.manifest import read_manifest
+        from charanim_usd.batch.manifest import read_manifest
 
         if out_dir is None:
             raise CharanimError("run_batch: give out_dir with a manifest")
@@ -743,11 +743,11 @@ def _upward_rank(tasks: dict) -> dict:
 
 def _import_steps() -> None:
     """Import every step's modules (pxr, scipy, scikit-image, OpenImageIO, xatlas, pymeshlab...)."""
-    import charanim_usd.animate  # noqa: F401
-    import charanim_usd.commands.verify  # noqa: F401
-    import charanim_usd.fitting  # noqa: F401
-    import charanim_usd.texturing  # noqa: F401
-    from charanim_usd.fit.meshcheck import import_pymeshlab
+    import charanim_usd.layers.animation  # noqa: F401
+    import charanim_usd.checks.verify  # noqa: F401
+    import charanim_usd.layers.fit  # noqa: F401
+    import charanim_usd.layers.material  # noqa: F401
+    from charanim_usd.texture.meshcheck import import_pymeshlab
 
     import_pymeshlab()
 
@@ -756,7 +756,7 @@ def prepare_worker() -> None:
     """Import what the steps use and give OpenImageIO's thread pool one thread.
 
     Run once in each worker process before its first task (the LocalCluster preloads this module; on a farm,
-    ``dask worker --preload charanim_usd.batch``), so the imports overlap the cluster start-up instead of
+    ``dask worker --preload charanim_usd.batch.graph``), so the imports overlap the cluster start-up instead of
     the first task of each kind. One process per core: a library thread pool per process would
     oversubscribe the cores.
     """
@@ -769,7 +769,7 @@ def prepare_worker() -> None:
 
 
 def dask_setup(worker) -> None:
-    """Dask preload hook (``--preload charanim_usd.batch``): :func:`prepare_worker` in the worker."""
+    """Dask preload hook (``--preload charanim_usd.batch.graph``): :func:`prepare_worker` in the worker."""
     prepare_worker()
 
 

@@ -115,7 +115,7 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     padding : int
         Texels between charts, ``PackOptions.padding``, at ``resolution``.
     skip_faces : (m,) bool, optional
-        Faces to leave out of the parametrization (see :func:`charanim_usd.fit.meshcheck.check_mesh`'s
+        Faces to leave out of the parametrization (see :func:`charanim_usd.texture.meshcheck.check_mesh`'s
         ``atlas_skip``). Defaults to the zero-area faces.
     bilinear : bool
         ``PackOptions.bilinear``: leave room for bilinear filtering around charts.

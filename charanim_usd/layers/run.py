@@ -113,13 +113,13 @@ def run_pipeline(
     fmt : {"usda", "usdc", "usdz"}
         Format of the root stage; ``usdz`` packages every layer and image into one file.
     mask, correspondences, annotations, skel_root, contour_spacing
-        Options of the fit (:func:`charanim_usd.fitting.fit_character`).
+        Options of the fit (:func:`charanim_usd.layers.fit.fit_character`).
     resolution, texture_format, backdrop, back
-        Options of the texture step (:func:`charanim_usd.texturing.texture_character`).
+        Options of the texture step (:func:`charanim_usd.layers.material.texture_character`).
     map_file, in_place, frame_range, fps, up
-        Options of the animation step (:func:`charanim_usd.animate.animate_stage`).
+        Options of the animation step (:func:`charanim_usd.layers.animation.animate_stage`).
     verify_frames, tolerance
-        The verification of the written stage (:func:`charanim_usd.commands.verify.verify_stage`).
+        The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
     quiet : bool
@@ -134,11 +134,11 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    from charanim_usd.animate import animate_stage
-    from charanim_usd.commands.verify import verify_stage
-    from charanim_usd.fitting import fit_character, write_report
-    from charanim_usd.stage_io import new_layer_stage, save_layer
-    from charanim_usd.texturing import texture_character
+    from charanim_usd.layers.animation import animate_stage
+    from charanim_usd.checks.verify import verify_stage
+    from charanim_usd.layers.fit import fit_character, write_report
+    from charanim_usd.usd.stage import new_layer_stage, save_layer
+    from charanim_usd.layers.material import texture_character
 
     motions = [Path(m) for m in motions]
     if not motions:
@@ -198,8 +198,8 @@ def run_pipeline(
         root_ext = "usdc" if fmt == "usdc" else "usda"
         root_path = scratch / f"{root_name}.{root_ext}"
         stage = new_layer_stage(root_path, [anim_path])
-        from charanim_usd.stage_io import copy_stage_metadata
-        from charanim_usd.template import open_stage
+        from charanim_usd.usd.stage import copy_stage_metadata
+        from charanim_usd.usd.template import open_stage
 
         copy_stage_metadata(open_stage(anim_path), stage)
         save_layer(stage.GetRootLayer(), root_path)
@@ -237,7 +237,7 @@ def run_pipeline(
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
     """Render the contact sheet; no headless OpenGL here is a warning, not a failed run."""
     from charanim_usd.errors import PreviewError
-    from charanim_usd.preview import render_preview
+    from charanim_usd.preview.render import render_preview
 
     try:
         result = render_preview(stage_path, png, frames=4)

@@ -8,9 +8,9 @@ import pytest
 from scipy import ndimage
 
 from charanim_usd.errors import ImageError, TextureError
-from charanim_usd.fit.atlas import build_atlas
-from charanim_usd.fit.image import read_image
-from charanim_usd.fit.texture import (bake_texture, depth_buffer, pad_texture, rasterize_triangles,
+from charanim_usd.texture.atlas import build_atlas
+from charanim_usd.io.image import read_image
+from charanim_usd.texture.bake import (bake_texture, depth_buffer, pad_texture, rasterize_triangles,
                                       sample_bilinear, write_texture)
 
 H = W = 128

@@ -243,7 +243,7 @@ def save_stage(stage, out_path) -> Path:
     CharanimError
         The folder does not exist or the export failed.
     """
-    from charanim_usd.stage_io import save_layer
+    from charanim_usd.usd.stage import save_layer
 
     return save_layer(stage.GetRootLayer(), out_path)
 

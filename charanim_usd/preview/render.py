@@ -8,7 +8,7 @@ depth test, 4x multisampling and mipmapped texture sampling. Nothing is rasteriz
 What is drawn (read with pxr, :class:`PreviewScene`):
 
 - every visible Mesh (purpose default or render); a mesh UsdSkel skins is posed by
-  :mod:`charanim_usd.skinning_io` + :class:`charanim_usd.anim.lbs.LinearBlendSkinner` (UsdSkel's
+  :mod:`charanim_usd.usd.skinning` + :class:`charanim_usd.anim.lbs.LinearBlendSkinner` (UsdSkel's
   linear blend skinning in numpy) and taken to world space by its skeleton's local-to-world
   transform; any other mesh (a backdrop card, a prop) by its own local-to-world transform;
 - its look: the material bound for the ``preview`` purpose (GeomSubsets of the ``materialBind``
@@ -22,7 +22,7 @@ What is drawn (read with pxr, :class:`PreviewScene`):
 on). Motions are the variants of a ``motion`` variant set on a SkelRoot (or one of its ancestors),
 selected in the stage's session layer (the input is never modified); without one, the stage's bound
 animation over its time samples. The front is the direction the character faces
-(:func:`charanim_usd.template.read_template`'s ``front``; for a Y-up stage +Z by default).
+(:func:`charanim_usd.usd.template.read_template`'s ``front``; for a Y-up stage +Z by default).
 
 Public API: :func:`render_preview` (what ``charanim preview`` runs), :func:`open_scene`,
 :class:`PreviewScene`, :class:`Camera`, :func:`view_matrix`, :class:`Renderer`,
@@ -273,7 +273,7 @@ class PreviewScene:
     Parameters
     ----------
     stage : str, os.PathLike or pxr.Usd.Stage
-        Opened read-only (a path is opened with :func:`charanim_usd.template.open_stage`); variant
+        Opened read-only (a path is opened with :func:`charanim_usd.usd.template.open_stage`); variant
         selections go into the stage's session layer, never into a file.
 
     Attributes
@@ -301,7 +301,7 @@ class PreviewScene:
     def __init__(self, stage):
         from pxr import Usd
 
-        from charanim_usd.template import open_stage
+        from charanim_usd.usd.template import open_stage
 
         if isinstance(stage, Usd.Stage):
             self.stage = stage
@@ -341,7 +341,7 @@ class PreviewScene:
         from pxr import Usd, UsdGeom, UsdSkel
 
         from charanim_usd.anim.lbs import LinearBlendSkinner
-        from charanim_usd.skinning_io import read_skinning
+        from charanim_usd.usd.skinning import read_skinning
 
         stage = self.stage
         predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
@@ -382,7 +382,7 @@ class PreviewScene:
     def _read_parts(self, prim):
         from pxr import Usd, UsdGeom, UsdShade
 
-        from charanim_usd.template import triangulate
+        from charanim_usd.usd.template import triangulate
 
         mesh = UsdGeom.Mesh(prim)
         where = f"{self.path}: {prim.GetPath()}"
@@ -507,7 +507,7 @@ class PreviewScene:
         """Read the image of an asset path (resolved relative to its layer) into the cache; its key."""
         from pxr import Ar
 
-        from charanim_usd.fit.image import read_image
+        from charanim_usd.io.image import read_image
 
         if asset is None:
             return None
@@ -547,7 +547,7 @@ class PreviewScene:
     def _front(self) -> np.ndarray:
         from pxr import UsdGeom
 
-        from charanim_usd.template import read_template
+        from charanim_usd.usd.template import read_template
 
         try:
             tpl = read_template(self.path)
@@ -1190,7 +1190,7 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
     TemplateError
         Malformed skinning data (the message names the prim).
     """
-    from charanim_usd.fit.image import write_image
+    from charanim_usd.io.image import write_image
 
     t_start = _time.perf_counter()
     output = Path(output)

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from charanim_usd.atomic import atomic_path
+from charanim_usd.io.atomic import atomic_path
 from charanim_usd.progress import progress
 from charanim_usd.errors import ImageError, TextureError
 

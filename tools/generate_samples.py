@@ -14,7 +14,7 @@ Writes, next to this script (or into ``--out DIR``):
 - ``walk.bvh``: two walk cycles on the same skeleton (cgspeed names, T-pose rest, centimetres).
 
 Every run writes the same bytes: there is no randomness, no timestamp, and floats are rounded to fixed
-decimals before they are written. Run it as ``/work/venv/bin/python sample_stages/generate.py``.
+decimals before they are written. Run it as ``python tools/generate_samples.py``.
 
 Joint orientation convention: every bind transform (skeleton space) is a pure translation (identity
 rotation), as BVH joints are; the rest transforms are the local offsets ``bind_j @ inv(bind_parent)``
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
+SAMPLES = Path(__file__).resolve().parent.parent / "sample_stages"
 
 TEMPLATE_NAME = "template_humanoid.usda"
 #: The template's big arrays (points, topology, normals, UVs, skin weights), sublayered by TEMPLATE_NAME.
@@ -1100,7 +1100,7 @@ def build_template():
     return skeleton, body, indices, weights, uvs, uv_indices
 
 
-def generate(out_dir=HERE, verbose=False):
+def generate(out_dir=SAMPLES, verbose=False):
     """Write the sample files into ``out_dir``; return {file name: seconds spent} (the template's two
     files under TEMPLATE_NAME)."""
     out_dir = Path(out_dir)
@@ -1137,7 +1137,7 @@ def walk_bvh_text(skeleton):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=str(HERE), help="output folder (default: next to this script)")
+    parser.add_argument("--out", default=str(SAMPLES), help="output folder (default: the repository's sample_stages/)")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
     generate(args.out, verbose=not args.quiet)

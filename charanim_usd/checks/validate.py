@@ -39,7 +39,7 @@ Rules (in order):
   finite and invertible; animation components one value per animation joint, animation joints
   present in the skeletons that use the animation.
 - ``lbs-vs-usdskel``: charanim's reference LBS and UsdSkel agree on sampled frames
-  (:func:`charanim_usd.commands.verify.verify_stage`; deviation above ``tolerance`` x height: error).
+  (:func:`charanim_usd.checks.verify.verify_stage`; deviation above ``tolerance`` x height: error).
 - ``asset-paths``: every asset / asset[] attribute value (default and time samples) and every
   sublayer, reference and payload resolves (``Sdf.ComputeAssetPathRelativeToLayer`` in the layer
   that authors it, then ``Ar.GetResolver().Resolve`` in the stage's resolver context).
@@ -1121,7 +1121,7 @@ def rule_lbs_vs_usdskel(ctx) -> list:
     time range; a largest deviation above the tolerance (1e-5 of the character's height) is an
     error, so is a mesh UsdSkel cannot skin or data the reference cannot read.
     """
-    from charanim_usd.commands.verify import verify_stage
+    from charanim_usd.checks.verify import verify_stage
 
     name = "lbs-vs-usdskel"
     if not _has_skinned_mesh(ctx):
@@ -1375,7 +1375,7 @@ def validate_stage(path_or_stage, rules=None, frames=DEFAULT_FRAMES, tolerance: 
         Names of the rules to run (a comma-separated string is accepted); all of :data:`RULES` when
         None.
     frames : int, str or sequence of float
-        Frames for ``lbs-vs-usdskel`` (see :func:`charanim_usd.commands.verify.select_frames`):
+        Frames for ``lbs-vs-usdskel`` (see :func:`charanim_usd.checks.verify.select_frames`):
         N evenly spaced frames by default (5).
     tolerance : float
         Largest deviation of our LBS from UsdSkel's, relative to the character's height.
@@ -1398,7 +1398,7 @@ def validate_stage(path_or_stage, rules=None, frames=DEFAULT_FRAMES, tolerance: 
     """
     from pxr import Tf, Usd
 
-    from charanim_usd.template import open_stage
+    from charanim_usd.usd.template import open_stage
 
     selected = _select_rules(rules)
     if isinstance(path_or_stage, Usd.Stage):

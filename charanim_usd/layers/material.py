@@ -3,9 +3,9 @@
 The method ("Animating Character Images in 3D Space") transfers the colours and patterns of the
 image to the fitted model as its texture and plays the character in front of its drawing's
 background with the character cut out. This module is the USD edge of that step; the work is done
-on arrays by :mod:`charanim_usd.fit.meshcheck` (hygiene), :mod:`charanim_usd.fit.atlas` (xatlas UV
-atlas), :mod:`charanim_usd.fit.texture` (projected bake), :mod:`charanim_usd.fit.plate` (background
-plate) and :mod:`charanim_usd.material` (UsdPreviewSurface network and ``st``).
+on arrays by :mod:`charanim_usd.texture.meshcheck` (hygiene), :mod:`charanim_usd.texture.atlas` (xatlas UV
+atlas), :mod:`charanim_usd.texture.bake` (projected bake), :mod:`charanim_usd.texture.plate` (background
+plate) and :mod:`charanim_usd.usd.material` (UsdPreviewSurface network and ``st``).
 
 The output is a new layer that sublayers the fitted stage (by a relative path) and holds only the
 texturing opinions: the meshes' ``primvars:st`` (indexed face-varying; the template's own UVs stay
@@ -16,7 +16,7 @@ Pixel conventions
 -----------------
 The fit's ``charanim:pixelToStage`` (the contour module's convention) maps continuous pixel
 coordinates in which pixel (column i, row j) has its centre at (i + 0.5, j + 0.5) and the image
-spans [0, W] x [0, H]. The bake (:mod:`charanim_usd.fit.texture`) puts pixel centres at integer
+spans [0, W] x [0, H]. The bake (:mod:`charanim_usd.texture.bake`) puts pixel centres at integer
 coordinates. :func:`bake_pixel_to_stage` converts the first to the second (a half-pixel
 translation), so that a surface point at the centre of pixel (i, j) takes exactly that pixel's colour.
 
@@ -142,7 +142,7 @@ def bake_pixel_to_stage(pixel_to_stage: np.ndarray) -> np.ndarray:
     Returns
     -------
     (3, 3) float64
-        The map of pixel coordinates with centres at integers (:mod:`charanim_usd.fit.texture`):
+        The map of pixel coordinates with centres at integers (:mod:`charanim_usd.texture.bake`):
         ``[i, j, 1] @ result == [i + 0.5, j + 0.5, 1] @ pixel_to_stage``.
     """
     shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 1.0]])
@@ -247,7 +247,7 @@ def front_fidelity(vertices: np.ndarray, faces: np.ndarray, corner_st: np.ndarra
     corner_st : (m, 3, 2) float
         UV of every triangle corner.
     texture : (R, R, C) float
-        Row 0 at t = 1 (as :func:`charanim_usd.fit.texture.bake_texture` makes it).
+        Row 0 at t = 1 (as :func:`charanim_usd.texture.bake.bake_texture` makes it).
     image : (H, W, C) float
     mask : (H, W) bool
     pixel_to_stage : (3, 3) float
@@ -264,7 +264,7 @@ def front_fidelity(vertices: np.ndarray, faces: np.ndarray, corner_st: np.ndarra
     """
     from scipy import ndimage
 
-    from charanim_usd.fit.texture import rasterize_triangles, sample_texture, to_pixels
+    from charanim_usd.texture.bake import rasterize_triangles, sample_texture, to_pixels
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -388,9 +388,9 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     """A one-quad Mesh with st under ``parent``, its corners at ``corners_front`` (4, 3) front view."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
-    from charanim_usd.fit_writer import vertex_normals
-    from charanim_usd.material import author_material, author_st
-    from charanim_usd.template import transform_points
+    from charanim_usd.usd.fit_prims import vertex_normals
+    from charanim_usd.usd.material import author_material, author_st
+    from charanim_usd.usd.template import transform_points
 
     xf = UsdGeom.XformCache(Usd.TimeCode.Default())
     parent_to_world = np.array(xf.GetLocalToWorldTransform(parent), dtype=np.float64)
@@ -492,7 +492,7 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     fmt : {"png", "exr", "tx"}
         8-bit PNG, half-float EXR, or tiled mip-mapped 8-bit ``.tx`` (OpenImageIO maketx).
     back : {"mirror", "nearest"}
-        Colour of surface the front view does not see (see :func:`charanim_usd.fit.texture.bake_texture`).
+        Colour of surface the front view does not see (see :func:`charanim_usd.texture.bake.bake_texture`).
     backdrop : bool
         Write the background plate and its card behind the character.
     skel_root : str, optional
@@ -505,7 +505,7 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     backdrop_margin : float
         The card's depth behind the mesh's rearmost point, as a fraction of the character's height.
     plate_method : {"pushpull", "biharmonic"}
-        Hole filling of the plate (:func:`charanim_usd.fit.plate.make_plate`).
+        Hole filling of the plate (:func:`charanim_usd.texture.plate.make_plate`).
     report : path-like, optional
         Also write :meth:`TextureResult.report` as JSON.
 
@@ -525,15 +525,15 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     """
     from pxr import Sdf, UsdGeom, UsdShade
 
-    from charanim_usd.fit.atlas import build_atlas
+    from charanim_usd.texture.atlas import build_atlas
     from charanim_usd.fit.contour import apply_transform_2d, extract_contour
-    from charanim_usd.fit.image import read_image
-    from charanim_usd.fit.meshcheck import check_mesh
-    from charanim_usd.fit.plate import make_plate
-    from charanim_usd.fit.texture import bake_texture, write_texture
-    from charanim_usd.material import author_material, author_st
-    from charanim_usd.stage_io import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
-    from charanim_usd.template import open_stage, read_template
+    from charanim_usd.io.image import read_image
+    from charanim_usd.texture.meshcheck import check_mesh
+    from charanim_usd.texture.plate import make_plate
+    from charanim_usd.texture.bake import bake_texture, write_texture
+    from charanim_usd.usd.material import author_material, author_st
+    from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
+    from charanim_usd.usd.template import open_stage, read_template
 
     timings = {}
     t_start = time.perf_counter()
@@ -726,7 +726,7 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
         covered_fraction=float(bake.covered.mean()), front_mae=mae, fidelity_pixels=count,
         triangulated=triangulated, mesh_reports=reports, timings=timings)
     if report is not None:
-        from charanim_usd.fitting import write_report
+        from charanim_usd.layers.fit import write_report
 
         write_report(result.report(), report)
     return result

@@ -10,10 +10,10 @@ import json
 import logging
 from pathlib import Path
 
-from charanim_usd.atomic import atomic_write_text
+from charanim_usd.io.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.pipeline import FitResult, fit_template
-from charanim_usd.template import Template, read_template
+from charanim_usd.usd.template import Template, read_template
 
 __all__ = ["fit_character", "write_report", "LOW_IOU"]
 
@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 def default_contour_spacing(image) -> float:
     """Contour spacing (pixels) that gives an image about 1024 pixels' worth of outline resolution."""
-    from charanim_usd.fit.image import read_image_size
+    from charanim_usd.io.image import read_image_size
 
     width, height = read_image_size(image)
     return max(1.0, max(width, height) / 1024.0)
@@ -107,7 +107,7 @@ def fit_character(
     kwargs = {}
     if from_stage is not None:
         from charanim_usd.fit.correspondence import Correspondences
-        from charanim_usd.fit_writer import read_fit_prims
+        from charanim_usd.usd.fit_prims import read_fit_prims
 
         data = read_fit_prims(from_stage, skel_root=skel_root or tpl.skel_root_path)
         n_points = sum(len(m.points) for m in tpl.meshes)
@@ -140,7 +140,7 @@ def fit_character(
             image, result.iou,
         )
     if out is not None:
-        from charanim_usd.fit_writer import write_fit_stage
+        from charanim_usd.usd.fit_prims import write_fit_stage
 
         write_fit_stage(result, out, flatten=flatten)
     if report is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 
 from charanim_usd.schemas import SCHEMA_TYPES
-from charanim_usd.template import diagnose_unbound, open_stage
+from charanim_usd.usd.template import diagnose_unbound, open_stage
 
 __all__ = ["summarize_stage", "format_summary"]
 

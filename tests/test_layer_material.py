@@ -1,6 +1,6 @@
 """charanim texture: the re-textured stage read back with pxr and OpenImageIO, checked against the image.
 
-The fidelity figure here is measured independently of :func:`charanim_usd.texturing.front_fidelity`:
+The fidelity figure here is measured independently of :func:`charanim_usd.layers.material.front_fidelity`:
 topology and ``primvars:st`` come from the WRITTEN stage (pxr), the texture from the WRITTEN file
 (OpenImageIO), the lookup is scipy's ``map_coordinates``.
 """
@@ -21,9 +21,9 @@ from scipy import ndimage
 from charanim_usd.cli import main
 from charanim_usd.errors import TextureError
 from charanim_usd.fit.contour import apply_transform_2d
-from charanim_usd.fit.texture import rasterize_triangles, to_pixels
-from charanim_usd.template import read_template, transform_points, triangulate
-from charanim_usd.texturing import BACKDROP_NAME, bake_pixel_to_stage, texture_character
+from charanim_usd.texture.bake import rasterize_triangles, to_pixels
+from charanim_usd.usd.template import read_template, transform_points, triangulate
+from charanim_usd.layers.material import BACKDROP_NAME, bake_pixel_to_stage, texture_character
 
 # ---------------------------------------------------------------------------------------- helpers
 
@@ -263,8 +263,8 @@ def test_triangle_mesh_front_fidelity_from_written_stage(tri_run):
 
 def test_half_pixel_shift_would_fail_fidelity(tri_run):
     """The same bake with the stored matrix used as if centres were integers is measurably worse."""
-    from charanim_usd.fit.atlas import build_atlas
-    from charanim_usd.fit.texture import bake_texture
+    from charanim_usd.texture.atlas import build_atlas
+    from charanim_usd.texture.bake import bake_texture
 
     folder, fit, out, result, _ = tri_run
     verts, faces, _, _, _ = written_front_mesh(out)
@@ -444,7 +444,7 @@ def _real_fidelity(fit, image, mask_path, out, resolution):
 
 
 def test_real_cesiumman_char1(realdata, tmp_path):
-    from charanim_usd.fitting import fit_character
+    from charanim_usd.layers.fit import fit_character
 
     image = realdata / "images" / "char1" / "texture.png"
     mask = realdata / "images" / "char1" / "mask.png"
@@ -461,7 +461,7 @@ def test_sample_template_character(samples, tmp_path):
     template, image = samples / "template_humanoid.usda", samples / "character.png"
     if not (template.is_file() and image.is_file()):
         pytest.skip("sample template/character not generated yet")
-    from charanim_usd.fitting import fit_character
+    from charanim_usd.layers.fit import fit_character
 
     fit = tmp_path / "fitted.usda"
     fit_character(template, image, fit)
@@ -473,7 +473,7 @@ def test_sample_template_character(samples, tmp_path):
 
 def test_polygon_st_indices_hand_case():
     """A quad and a triangle: kept as polygons when the quad's two triangles agree on shared corners."""
-    from charanim_usd.texturing import _face_vertex_positions, _polygon_st_indices
+    from charanim_usd.layers.material import _face_vertex_positions, _polygon_st_indices
 
     counts = np.array([4, 3])
     _, face_map = triangulate(counts, np.arange(7))

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from ..atomic import atomic_path
-from ..errors import ImageError
+from charanim_usd.io.atomic import atomic_path
+from charanim_usd.errors import ImageError
 
 __all__ = ["ImageInfo", "read_image", "read_image_size", "write_image"]
 
