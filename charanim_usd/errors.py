@@ -12,6 +12,7 @@ __all__ = [
     "SchemaRegistrationError",
     "StageReadError",
     "TemplateError",
+    "HierarchyError",
     "ImageError",
     "ContourError",
     "SilhouetteError",
@@ -40,6 +41,10 @@ class StageReadError(CharanimError):
 
 class TemplateError(CharanimError):
     """A stage opened, but it is not a usable UsdSkel-rigged template (prim path in the message)."""
+
+
+class HierarchyError(TemplateError):
+    """A joint hierarchy (parent array) is malformed: a bad parent index or a cycle."""
 
 
 class ImageError(CharanimError):

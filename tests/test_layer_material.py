@@ -22,7 +22,8 @@ from charanim_usd.cli import main
 from charanim_usd.errors import TextureError
 from charanim_usd.fit.contour import apply_transform_2d
 from charanim_usd.texture.bake import rasterize_triangles, to_pixels
-from charanim_usd.usd.template import read_template, transform_points, triangulate
+from charanim_usd.core.geometry import transform_points, triangulate
+from charanim_usd.usd.template import read_template
 from charanim_usd.layers.material import BACKDROP_NAME, bake_pixel_to_stage, texture_character
 
 # ---------------------------------------------------------------------------------------- helpers

@@ -113,3 +113,23 @@ def test_registry_built_too_early_gives_a_clear_error():
 def test_import_is_idempotent():
     charanim_usd.schemas.register()
     charanim_usd.schemas.register()
+
+
+def test_token_constants_match_the_generated_schema():
+    """Every property of the generated schema has a token constant, and every constant names one."""
+    from pxr import Sdf
+
+    from charanim_usd.schemas import tokens
+
+    layer = Sdf.Layer.FindOrOpen(str(plugin_path() / "generatedSchema.usda"))
+    names = set()
+    types = set()
+    for prim in layer.rootPrims:
+        if prim.name in ("GLOBAL",):
+            continue
+        types.add(prim.name)
+        names.update(prop.name for prop in prim.properties if prop.name.startswith("charanim:"))
+    assert types == set(tokens.SCHEMA_TYPES)
+    assert names == set(tokens.PROPERTY_NAMES)
+    mask_source = layer.GetAttributeAtPath(f"/{tokens.CONTOUR}.{tokens.MASK_SOURCE}")
+    assert tuple(mask_source.allowedTokens) == tokens.MASK_SOURCES

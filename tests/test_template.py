@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from charanim_usd.errors import CharanimError, StageReadError, TemplateError
-from charanim_usd.usd.template import read_template, triangulate
+from charanim_usd.core.geometry import triangulate
+from charanim_usd.usd.template import read_template
 
 RIGS = {
     # file: (joints, points, influences, up axis)

@@ -390,7 +390,7 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
 
     from charanim_usd.usd.fit_prims import vertex_normals
     from charanim_usd.usd.material import author_material, author_st
-    from charanim_usd.usd.template import transform_points
+    from charanim_usd.core.geometry import transform_points
 
     xf = UsdGeom.XformCache(Usd.TimeCode.Default())
     parent_to_world = np.array(xf.GetLocalToWorldTransform(parent), dtype=np.float64)

@@ -382,7 +382,7 @@ class PreviewScene:
     def _read_parts(self, prim):
         from pxr import Usd, UsdGeom, UsdShade
 
-        from charanim_usd.usd.template import triangulate
+        from charanim_usd.core.geometry import triangulate
 
         mesh = UsdGeom.Mesh(prim)
         where = f"{self.path}: {prim.GetPath()}"

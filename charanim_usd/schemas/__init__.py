@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from charanim_usd.errors import SchemaRegistrationError
+from charanim_usd.schemas.tokens import CONTOUR, CORRESPONDENCES, FIT_API, SCHEMA_TYPES, SILHOUETTE
 
 __all__ = [
     "CONTOUR",
@@ -23,11 +24,6 @@ __all__ = [
     "register",
 ]
 
-CONTOUR = "CharanimContour"
-SILHOUETTE = "CharanimSilhouette"
-CORRESPONDENCES = "CharanimCorrespondences"
-FIT_API = "CharanimFitAPI"
-SCHEMA_TYPES = (CONTOUR, SILHOUETTE, CORRESPONDENCES, FIT_API)
 
 
 def plugin_path() -> Path:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from charanim_usd.core.geometry import transform_points, triangulate
 from charanim_usd.errors import StageReadError, TemplateError
 
 __all__ = ["SkinnedMesh", "Template", "open_stage", "read_template", "triangulate", "USD_EXTENSIONS"]
@@ -179,12 +180,6 @@ class Template:
         return float(y.max() - y.min())
 
 
-def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """Apply a row-vector 4x4 matrix to points of shape (n, 3); returns (n, 3)."""
-    points = np.asarray(points, dtype=np.float64)
-    return points @ matrix[:3, :3] + matrix[3, :3]
-
-
 def open_stage(path, what: str = "stage"):
     """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
 
@@ -231,48 +226,6 @@ def _tf_reason(exc) -> str:
     text = " ".join(str(exc).split())
     found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
     return (found[0] if found else text)[:300]
-
-
-def triangulate(counts: np.ndarray, indices: np.ndarray, where: str = "mesh"):
-    """Fan-triangulate polygons.
-
-    Parameters
-    ----------
-    counts : ndarray of int, shape (F,)
-        faceVertexCounts.
-    indices : ndarray of int, shape (sum(counts),)
-        faceVertexIndices.
-    where : str
-        Names the mesh in error messages.
-
-    Returns
-    -------
-    faces : ndarray of int, shape (M, 3)
-    face_map : ndarray of int, shape (M,)
-        The polygon each triangle comes from.
-
-    Raises
-    ------
-    TemplateError
-        A polygon with fewer than 3 vertices, or counts that do not add up to the indices.
-    """
-    counts = np.asarray(counts, dtype=np.int64)
-    indices = np.asarray(indices, dtype=np.int64)
-    if counts.size and counts.min() < 3:
-        bad = int(np.argmax(counts < 3))
-        raise TemplateError(f"{where}: face {bad} has {counts[bad]} vertices (at least 3 needed)")
-    if counts.sum() != indices.size:
-        raise TemplateError(
-            f"{where}: faceVertexCounts add up to {counts.sum()} but faceVertexIndices has {indices.size} entries"
-        )
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ntri = counts - 2
-    face_map = np.repeat(np.arange(counts.size), ntri)
-    # corner k of fan triangle t of face f: (start, start + t + 1, start + t + 2)
-    tri_in_face = np.arange(face_map.size) - np.repeat(np.cumsum(ntri) - ntri, ntri)
-    base = starts[face_map]
-    faces = np.stack([base, base + tri_in_face + 1, base + tri_in_face + 2], axis=1)
-    return indices[faces], face_map
 
 
 def _matrices(values) -> np.ndarray:
