@@ -25,7 +25,7 @@ from charanim_usd.fit.arap import ARAPDeformer, _factor
 def ellipsoid(n: int):
     i = np.arange(n) + 0.5
     phi = np.arccos(1 - 2 * i / n)
-    th = np.pi * (1 + 5 ** 0.5) * i
+    th = np.pi * (1 + 5**0.5) * i
     X = np.c_[np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)]
     return X * [0.4, 1.0, 0.25], ConvexHull(X).simplices
 
@@ -55,8 +55,10 @@ def main() -> None:
     arap = ARAPDeformer(P, F, con)
     total = time.perf_counter() - t
     G1, G2 = arap.matrices
-    print(f"constructor total           {total * 1e3:8.1f} ms  (build {arap.timings['build'] * 1e3:.1f} ms,"
-          f" factor {arap.timings['factor'] * 1e3:.1f} ms)")
+    print(
+        f"constructor total           {total * 1e3:8.1f} ms  (build {arap.timings['build'] * 1e3:.1f} ms,"
+        f" factor {arap.timings['factor'] * 1e3:.1f} ms)"
+    )
 
     f_ours = median_time(lambda: (_factor(G1, "1"), _factor(G2, "2")), args.repeat)
     f_def = median_time(lambda: (splu(G1.tocsc()), splu(G2.tocsc())), args.repeat)
@@ -74,8 +76,10 @@ def main() -> None:
     b_def = median_time(lambda: (lu1d.solve(rhs1), lu2d.solve(rhs2)), 20)
     print(f"back-substitution only, ours          {b_ours * 1e3:8.1f} ms")
     print(f"back-substitution only, default splu  {b_def * 1e3:8.1f} ms   baseline, x{b_def / b_ours:.1f}")
-    print(f"fill: ours L+U nnz {arap._lu1.L.nnz + arap._lu1.U.nnz + arap._lu2.L.nnz + arap._lu2.U.nnz}, "
-          f"default {lu1d.L.nnz + lu1d.U.nnz + lu2d.L.nnz + lu2d.U.nnz}")
+    print(
+        f"fill: ours L+U nnz {arap._lu1.L.nnz + arap._lu1.U.nnz + arap._lu2.L.nnz + arap._lu2.U.nnz}, "
+        f"default {lu1d.L.nnz + lu1d.U.nnz + lu2d.L.nnz + lu2d.U.nnz}"
+    )
 
 
 if __name__ == "__main__":

@@ -58,33 +58,62 @@ def write_manifest(folder: Path, resolution=None, verify_frames=None) -> Path:
     real = (REAL / "README.md").is_file()
     chars = [
         {"name": "sample", "image": str(SAMPLES / "character.png")},
-        {"name": "sample_coarse", "image": str(SAMPLES / "character.png"), "options": {"contour_spacing": 2.0}},
+        {
+            "name": "sample_coarse",
+            "image": str(SAMPLES / "character.png"),
+            "options": {"contour_spacing": 2.0},
+        },
     ]
     motions = [{"name": "walk", "file": str(SAMPLES / "walk.bvh")}]
     if real:
         for c in ("char1", "char2"):
             d = REAL / "images" / c
-            chars.append({"name": c, "image": str(d / "texture.png"), "mask": str(d / "mask.png"),
-                          "annotations": str(d / "char_cfg.yaml")})
-        motions += [{"name": "cmu_walk", "file": str(REAL / "bvh" / "cmu_walk.bvh"), "options": {"frame_range": "0:120"}},
-                    {"name": "jumping_jacks", "file": str(REAL / "bvh" / "cmu_jumping_jacks.bvh")}]
+            chars.append(
+                {
+                    "name": c,
+                    "image": str(d / "texture.png"),
+                    "mask": str(d / "mask.png"),
+                    "annotations": str(d / "char_cfg.yaml"),
+                }
+            )
+        motions += [
+            {
+                "name": "cmu_walk",
+                "file": str(REAL / "bvh" / "cmu_walk.bvh"),
+                "options": {"frame_range": "0:120"},
+            },
+            {"name": "jumping_jacks", "file": str(REAL / "bvh" / "cmu_jumping_jacks.bvh")},
+        ]
     else:
-        chars += [{"name": f"sample{i}", "image": str(SAMPLES / "character.png"), "options": {"contour_spacing": s}}
-                  for i, s in ((3, 1.5), (4, 2.5))]
-        motions += [{"name": "walk_b", "file": str(SAMPLES / "walk.bvh"), "options": {"in_place": True}},
-                    {"name": "walk_c", "file": str(SAMPLES / "walk.bvh"), "options": {"frame_range": "0:20"}}]
-    defaults = {k: v for k, v in (("resolution", resolution), ("verify_frames", verify_frames)) if v is not None}
-    data = {"version": 1, "defaults": defaults,
-            "templates": {"humanoid": str(SAMPLES / "template_humanoid.usda")},
-            "motions": motions, "characters": chars}
+        chars += [
+            {"name": f"sample{i}", "image": str(SAMPLES / "character.png"), "options": {"contour_spacing": s}}
+            for i, s in ((3, 1.5), (4, 2.5))
+        ]
+        motions += [
+            {"name": "walk_b", "file": str(SAMPLES / "walk.bvh"), "options": {"in_place": True}},
+            {"name": "walk_c", "file": str(SAMPLES / "walk.bvh"), "options": {"frame_range": "0:20"}},
+        ]
+    defaults = {
+        k: v for k, v in (("resolution", resolution), ("verify_frames", verify_frames)) if v is not None
+    }
+    data = {
+        "version": 1,
+        "defaults": defaults,
+        "templates": {"humanoid": str(SAMPLES / "template_humanoid.usda")},
+        "motions": motions,
+        "characters": chars,
+    }
     path = folder / "bench.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
 
 def tree(folder: Path) -> dict:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and not p.name.endswith(STAMP_SUFFIX) and p.name != SUMMARY_NAME}
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and not p.name.endswith(STAMP_SUFFIX) and p.name != SUMMARY_NAME
+    }
 
 
 def schedule(tasks: dict, durations: dict, nodes: int) -> float:
@@ -140,14 +169,18 @@ def farm_report(graph, summary, nodes: int = 50) -> list:
     lines.append("graph levels (tasks that can run at once once the level before is done):")
     for lv in sorted(width):
         secs = [dur[n] for n in tasks if levels[n] == lv]
-        lines.append(f"  level {lv}: {sum(width[lv].values()):3d} tasks ({', '.join(f'{v} {k}' for k, v in width[lv].items())})"
-                     f", {min(secs):.2f}-{max(secs):.2f} s each")
+        lines.append(
+            f"  level {lv}: {sum(width[lv].values()):3d} tasks ({', '.join(f'{v} {k}' for k, v in width[lv].items())})"
+            f", {min(secs):.2f}-{max(secs):.2f} s each"
+        )
     cp, path = critical_path(tasks, dur)
     work = sum(dur.values())
     lines.append(f"critical path {cp:.1f} s ({' -> '.join(path)}); total work {work:.1f} s")
-    lines.append(f"this batch on {nodes} nodes: {schedule(tasks, dur, nodes):.1f} s "
-                 f"(= the critical path: only {len(graph.tasks) and max(sum(c.values()) for c in width.values())} "
-                 f"tasks are ever ready at once)")
+    lines.append(
+        f"this batch on {nodes} nodes: {schedule(tasks, dur, nodes):.1f} s "
+        f"(= the critical path: only {len(graph.tasks) and max(sum(c.values()) for c in width.values())} "
+        f"tasks are ever ready at once)"
+    )
     by_kind = defaultdict(list)
     for n, t in tasks.items():
         by_kind[t.kind].append(dur[n])
@@ -172,20 +205,31 @@ def farm_report(graph, summary, nodes: int = 50) -> list:
     bwork = sum(bdur.values())
     bspan = schedule(big.tasks, bdur, nodes)
     bcp, _ = critical_path(big.tasks, bdur)
-    lines.append(f"a season, 200 characters x 20 motions ({len(big.tasks)} tasks, mean durations of this run: "
-                 + ", ".join(f"{k} {v:.2f} s" for k, v in mean.items()) + "):")
-    lines.append(f"  serial {bwork / 3600:.2f} h; on {nodes} nodes {bspan / 60:.1f} min (critical path {bcp:.1f} s,"
-                 f" lower bound work/{nodes} = {bwork / nodes / 60:.1f} min, efficiency {bwork / nodes / bspan:.0%})")
+    lines.append(
+        f"a season, 200 characters x 20 motions ({len(big.tasks)} tasks, mean durations of this run: "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in mean.items())
+        + "):"
+    )
+    lines.append(
+        f"  serial {bwork / 3600:.2f} h; on {nodes} nodes {bspan / 60:.1f} min (critical path {bcp:.1f} s,"
+        f" lower bound work/{nodes} = {bwork / nodes / 60:.1f} min, efficiency {bwork / nodes / bspan:.0%})"
+    )
     return lines
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--resolution", type=int, help=f"texture size (default: the tool's, {OPTION_DEFAULTS['resolution']})")
-    ap.add_argument("--verify-frames", help=f"frames verified (default: the tool's, {OPTION_DEFAULTS['verify_frames']!r})")
+    ap.add_argument(
+        "--resolution", type=int, help=f"texture size (default: the tool's, {OPTION_DEFAULTS['resolution']})"
+    )
+    ap.add_argument(
+        "--verify-frames", help=f"frames verified (default: the tool's, {OPTION_DEFAULTS['verify_frames']!r})"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--keep", help="keep the outputs in this folder")
-    ap.add_argument("--repeat", type=int, default=1, help="alternate serial and parallel runs N times, keep the best")
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="alternate serial and parallel runs N times, keep the best"
+    )
     args = ap.parse_args(argv)
     folder = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="charanim-bench-batch-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -197,8 +241,10 @@ def main(argv=None) -> int:
         n_motions = sum(len(j.motions) for j in jobs)
         res = args.resolution or OPTION_DEFAULTS["resolution"]
         frames = args.verify_frames or OPTION_DEFAULTS["verify_frames"]
-        print(f"manifest: {len(jobs)} characters, {n_motions} (character, motion) pairs, texture {res}^2, "
-              f"verify frames {frames!r}")
+        print(
+            f"manifest: {len(jobs)} characters, {n_motions} (character, motion) pairs, texture {res}^2, "
+            f"verify frames {frames!r}"
+        )
 
         # serial and parallel alternate, so both see the same background load; the best of each is kept
         t_serial = t_par = float("inf")
@@ -219,9 +265,11 @@ def main(argv=None) -> int:
             dt_par = time.perf_counter() - t
             t_par = min(t_par, dt_par)
             same = same and tree(folder / "serial") == tree(folder / "parallel")
-            print(f"run {i + 1}/{args.repeat}: serial {dt_serial:6.1f} s, parallel {dt_par:6.1f} s "
-                  f"(ratio {dt_par / dt_serial:.2f}), load average {load:.2f} before, {os.getloadavg()[0]:.2f} after",
-                  flush=True)
+            print(
+                f"run {i + 1}/{args.repeat}: serial {dt_serial:6.1f} s, parallel {dt_par:6.1f} s "
+                f"(ratio {dt_par / dt_serial:.2f}), load average {load:.2f} before, {os.getloadavg()[0]:.2f} after",
+                flush=True,
+            )
 
         t = time.perf_counter()
         s_again = run_batch(build_graph(read_manifest(manifest), folder / "parallel"), workers=args.workers)
@@ -233,10 +281,14 @@ def main(argv=None) -> int:
                 return 1
         best = f"best of {args.repeat}, " if args.repeat > 1 else ""
         print(f"serial (1 process):            {t_serial:7.1f} s   {len(s_serial.done)} tasks done")
-        print(f"parallel ({args.workers} worker processes): {t_par:7.1f} s   ratio {t_par / t_serial:.2f} "
-              f"({best}target <= 0.65)   outputs byte-identical to serial (every run): {same}")
-        print(f"second run, nothing changed:   {t_again:7.2f} s   {len(s_again.skipped)} skipped, "
-              f"{t_again / t_par:.1%} of the first (target < 5 %)")
+        print(
+            f"parallel ({args.workers} worker processes): {t_par:7.1f} s   ratio {t_par / t_serial:.2f} "
+            f"({best}target <= 0.65)   outputs byte-identical to serial (every run): {same}"
+        )
+        print(
+            f"second run, nothing changed:   {t_again:7.2f} s   {len(s_again.skipped)} skipped, "
+            f"{t_again / t_par:.1%} of the first (target < 5 %)"
+        )
         kinds = defaultdict(float)
         for task in s_serial.tasks:
             kinds[task["kind"]] += task["seconds"]

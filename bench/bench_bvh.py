@@ -81,15 +81,24 @@ def synthetic_bvh(path, frames=10_000, joints=60, seed=0):
     lines = ["HIERARCHY"]
     depth = 0
     # 6 limbs of 10 joints off the root
-    lines += ["ROOT Hips", "{", "  OFFSET 0 90 0", "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+    lines += [
+        "ROOT Hips",
+        "{",
+        "  OFFSET 0 90 0",
+        "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+    ]
     count = 1
     limb = 0
     while count < joints:
         n = min(10, joints - count)
         for k in range(n):
             ind = "  " * (k + 1)
-            lines += [f"{ind}JOINT limb{limb}_{k}", f"{ind}{{", f"{ind}  OFFSET {rng.uniform(-5, 5):.4f} {rng.uniform(1, 9):.4f} 0",
-                      f"{ind}  CHANNELS 3 Zrotation Xrotation Yrotation"]
+            lines += [
+                f"{ind}JOINT limb{limb}_{k}",
+                f"{ind}{{",
+                f"{ind}  OFFSET {rng.uniform(-5, 5):.4f} {rng.uniform(1, 9):.4f} 0",
+                f"{ind}  CHANNELS 3 Zrotation Xrotation Yrotation",
+            ]
         ind = "  " * (n + 1)
         lines += [f"{ind}End Site", f"{ind}{{", f"{ind}  OFFSET 0 3 0", f"{ind}}}"]
         for k in reversed(range(n)):
@@ -108,7 +117,9 @@ def synthetic_bvh(path, frames=10_000, joints=60, seed=0):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--realdata", default=os.environ.get("CHARANIM_REALDATA", str(ROOT.parent / "shared" / "realdata")))
+    ap.add_argument(
+        "--realdata", default=os.environ.get("CHARANIM_REALDATA", str(ROOT.parent / "shared" / "realdata"))
+    )
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args(argv)
 
@@ -137,18 +148,23 @@ def main(argv=None):
             ours_fk = best_of(lambda: read_bvh(f).world_transforms(), args.repeat)
             if bvhio is not None:
                 (ours, base, floor), (ours_cpu, base_cpu, _) = best_of_interleaved(
-                    [lambda: read_bvh(f), lambda: bvhio.readAsBvh(str(f)), lambda: _read_bytes(f)], args.repeat
+                    [lambda: read_bvh(f), lambda: bvhio.readAsBvh(str(f)), lambda: _read_bytes(f)],
+                    args.repeat,
                 )
                 floors.append((f.name, base / 20 - floor, base / ours))
                 ratios.append((base / ours, base_cpu / ours_cpu))
                 for k, v in enumerate((ours, base, ours_cpu, base_cpu)):
                     totals[k] += v
-                tail = (f"{base * 1e3:9.2f} {base / ours:6.1f}x {ours_cpu * 1e3:9.3f} {base_cpu * 1e3:9.2f} "
-                        f"{base_cpu / ours_cpu:5.1f}x {floor * 1e3:8.3f} {base / floor:5.0f}x")
+                tail = (
+                    f"{base * 1e3:9.2f} {base / ours:6.1f}x {ours_cpu * 1e3:9.3f} {base_cpu * 1e3:9.2f} "
+                    f"{base_cpu / ours_cpu:5.1f}x {floor * 1e3:8.3f} {base / floor:5.0f}x"
+                )
             else:
                 (ours,), _ = best_of_interleaved([lambda: read_bvh(f)], args.repeat)
                 tail = f"{'-':>9s}"
-            print(f"{f.name:30s} {f.stat().st_size / 1024:5.0f} {ours * 1e3:8.3f} {ours_fk * 1e3:10.2f} {tail}")
+            print(
+                f"{f.name:30s} {f.stat().st_size / 1024:5.0f} {ours * 1e3:8.3f} {ours_fk * 1e3:10.2f} {tail}"
+            )
         if ratios:
             wall_r, cpu_r = [r[0] for r in ratios], [r[1] for r in ratios]
             print(

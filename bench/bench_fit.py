@@ -54,9 +54,11 @@ def bench_case(name, template_path, image, mask, repeat):
     total, r = min(runs, key=lambda x: x[0])
     steps = {k: min(run.timings[k] for _, run in runs) for k in r.timings}
     n = len(r.front_points)
-    print(f"\n{name}: {n} points, image {r.contour.resolution[0]}x{r.contour.resolution[1]}; "
-          f"IoU {r.iou:.4f}, folded {r.flipped}, best whole fit {total:.3f} s "
-          f"({total / n * 2e4:.3f} s scaled to 20,000 points)")
+    print(
+        f"\n{name}: {n} points, image {r.contour.resolution[0]}x{r.contour.resolution[1]}; "
+        f"IoU {r.iou:.4f}, folded {r.flipped}, best whole fit {total:.3f} s "
+        f"({total / n * 2e4:.3f} s scaled to 20,000 points)"
+    )
     for k, v in sorted(steps.items(), key=lambda kv: -kv[1]):
         print(f"  {k:16s} {v * 1e3:8.1f} ms")
     return template
@@ -73,8 +75,10 @@ def bench_arap(template, repeat):
     arap.solve(q)
     t_solve, _ = best(lambda: arap.solve(q), 10)
     print(f"\nARAP on the bundled template ({arap.n_free} free vertices, {len(loop)} constrained):")
-    print(f"  constructor (build + factor)        {t_ctor * 1e3:8.1f} ms  (factor {arap.timings['factor'] * 1e3:.1f} ms;"
-          f" target <= 500)")
+    print(
+        f"  constructor (build + factor)        {t_ctor * 1e3:8.1f} ms  (factor {arap.timings['factor'] * 1e3:.1f} ms;"
+        f" target <= 500)"
+    )
     print(f"  factor, scipy default splu          {t_def * 1e3:8.1f} ms  baseline")
     print(f"  re-solve (both steps)               {t_solve * 1e3:8.1f} ms  (target <= 20)")
 
@@ -82,17 +86,31 @@ def bench_arap(template, repeat):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--template", type=Path, default=ROOT / "sample_stages" / "template_humanoid.usda",
-                    help="the template fitted to sample_stages/character.png (default: the bundled one)")
+    ap.add_argument(
+        "--template",
+        type=Path,
+        default=ROOT / "sample_stages" / "template_humanoid.usda",
+        help="the template fitted to sample_stages/character.png (default: the bundled one)",
+    )
     args = ap.parse_args()
     print(load())
-    tpl = bench_case(f"{args.template.name} + character.png", args.template,
-                     ROOT / "sample_stages" / "character.png", None, args.repeat)
+    tpl = bench_case(
+        f"{args.template.name} + character.png",
+        args.template,
+        ROOT / "sample_stages" / "character.png",
+        None,
+        args.repeat,
+    )
     if (REALDATA / "rigs" / "CesiumMan.usdz").exists():
         for char in ("char1", "char2"):
             d = REALDATA / "images" / char
-            bench_case(f"CesiumMan + {char}", REALDATA / "rigs" / "CesiumMan.usdz", d / "texture.png",
-                       d / "mask.png", args.repeat)
+            bench_case(
+                f"CesiumMan + {char}",
+                REALDATA / "rigs" / "CesiumMan.usdz",
+                d / "texture.png",
+                d / "mask.png",
+                args.repeat,
+            )
     bench_arap(tpl, args.repeat)
     print("\n" + load())
 

@@ -107,8 +107,10 @@ def main(argv=None) -> int:
     )
     for name, _ in methods:
         best, med = min(times[name]), statistics.median(times[name])
-        print(f"  {name:<52s} best {work / best:7.1f}  median {work / med:7.1f}   "
-              f"({best * 1e3:6.1f} ms, x{t_base / best:4.2f} vs baseline)")
+        print(
+            f"  {name:<52s} best {work / best:7.1f}  median {work / med:7.1f}   "
+            f"({best * 1e3:6.1f} ms, x{t_base / best:4.2f} vs baseline)"
+        )
     print(f"  largest |ours - UsdSkel| = {dev:.3g} (points ~N(0,1); float32 in UsdSkel)")
     return 0
 

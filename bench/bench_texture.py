@@ -68,9 +68,15 @@ def template_case():
     if faces is None:
         offsets = np.cumsum([0] + [len(m.points) for m in tpl.meshes])
         faces = np.concatenate([m.faces + o for m, o in zip(tpl.meshes, offsets)])
-    return ("fitted bundled template", res.front_points, faces.astype(np.int64), image,
-            np.asarray(res.contour.mask, bool), bake_pixel_to_stage(res.contour.pixel_to_stage),
-            res.contour.pixel_to_stage)
+    return (
+        "fitted bundled template",
+        res.front_points,
+        faces.astype(np.int64),
+        image,
+        np.asarray(res.contour.mask, bool),
+        bake_pixel_to_stage(res.contour.pixel_to_stage),
+        res.contour.pixel_to_stage,
+    )
 
 
 def spheres_case():
@@ -108,42 +114,56 @@ def fidelity(v, f, atlas, texture, image, mask, stored_p2s):
 
 def run_case(case, r, n):
     name, v, f, image, mask, p2s, stored = case
-    print(f"\n{name}: {len(v)} points, {len(f)} triangles, image {image.shape[1]}x{image.shape[0]}, "
-          f"texture {r}x{r}; load {load():.2f}")
+    print(
+        f"\n{name}: {len(v)} points, {len(f)} triangles, image {image.shape[1]}x{image.shape[0]}, "
+        f"texture {r}x{r}; load {load():.2f}"
+    )
     rep, t_check, c_check = best_of(n, check_mesh, v, f)
     line("meshcheck", t_check, c_check, rep.summary()[:60])
     atl = {}
     for label, it in (("xatlas max_iterations=1 (baseline)", 1), ("xatlas max_iterations=0", 0)):
-        a, t, c = best_of(n, build_atlas, v, f, resolution=r, padding=8, skip_faces=rep.atlas_skip,
-                          max_iterations=it)
+        a, t, c = best_of(
+            n, build_atlas, v, f, resolution=r, padding=8, skip_faces=rep.atlas_skip, max_iterations=it
+        )
         atl[it] = (a, t, c)
         line(label, t, c, f"{a.chart_count} charts, gap {a.gap_texels:.1f} texels")
     atlas, t_atlas, c_atlas = atl[0]
     bakes = {}
     for pf in (1, 2):
-        b, t, c = best_of(n, bake_texture, v, f, atlas.st, atlas.st_indices, image, mask, p2s,
-                          resolution=r, pad_factor=pf)
+        b, t, c = best_of(
+            n, bake_texture, v, f, atlas.st, atlas.st_indices, image, mask, p2s, resolution=r, pad_factor=pf
+        )
         bakes[pf] = (b, t, c)
     bake, t_bake, c_bake = bakes[2]
     for k, t in bake.timings.items():
         print(f"    bake {k:<30s} {t:6.2f} s wall")
-    line("bake, gutter exact (pad_factor=1)", bakes[1][1], bakes[1][2],
-         f"pad {bakes[1][0].timings['pad']:.2f} s")
-    line("bake (pad_factor=2)", t_bake, c_bake,
-         f"covered {bake.covered.mean():.1%}, seen {bake.seen.sum() / bake.covered.sum():.1%}")
+    line(
+        "bake, gutter exact (pad_factor=1)",
+        bakes[1][1],
+        bakes[1][2],
+        f"pad {bakes[1][0].timings['pad']:.2f} s",
+    )
+    line(
+        "bake (pad_factor=2)",
+        t_bake,
+        c_bake,
+        f"covered {bake.covered.mean():.1%}, seen {bake.seen.sum() / bake.covered.sum():.1%}",
+    )
     for it in (1, 0):
         a = atl[it][0]
-        b = bakes[2][0] if it == 0 else bake_texture(v, f, a.st, a.st_indices, image, mask, p2s,
-                                                     resolution=r)
+        b = bakes[2][0] if it == 0 else bake_texture(v, f, a.st, a.st_indices, image, mask, p2s, resolution=r)
         mae, count = fidelity(v, f, a, b.texture, image, mask, stored)
-        print(f"  front MAE x255, max_iterations={it}, pad_factor=2: {mae} "
-              f"({b.seen.sum() / count:.2f} seen texels per measured pixel)")
+        print(
+            f"  front MAE x255, max_iterations={it}, pad_factor=2: {mae} "
+            f"({b.seen.sum() / count:.2f} seen texels per measured pixel)"
+        )
     mae, _ = fidelity(v, f, atlas, bakes[1][0].texture, image, mask, stored)
     print(f"  front MAE x255, max_iterations=0, pad_factor=1: {mae}")
 
     with tempfile.TemporaryDirectory() as tmp:
-        _, t_def, c_def = best_of(1, write_texture, Path(tmp) / "def.png", bake.texture,
-                                  compression_level=None)
+        _, t_def, c_def = best_of(
+            1, write_texture, Path(tmp) / "def.png", bake.texture, compression_level=None
+        )
         _, t_png, c_png = best_of(n, write_texture, Path(tmp) / "l1.png", bake.texture)
         _, t_exr, c_exr = best_of(1, write_texture, Path(tmp) / "t.exr", bake.texture)
         _, t_tx, c_tx = best_of(1, write_texture, Path(tmp) / "t.tx", bake.texture)
@@ -155,11 +175,13 @@ def run_case(case, r, n):
     total = t_check + t_atlas + t_bake + t_png
     ctotal = c_check + c_atlas + c_bake + c_png
     base = t_check + atl[1][1] + bakes[1][1] + t_def
-    print(f"  TOTAL meshcheck + atlas + bake + PNG level 1: {total:.2f} s wall, {ctotal:.2f} s cpu "
-          f"(xatlas {t_atlas / total:.0%}, rasterisation and shading {t_bake / total:.0%}, "
-          f"I/O {t_png / total:.0%}, meshcheck {t_check / total:.0%}); "
-          f"same run with the baselines (max_iterations=1, exact gutter, default PNG): {base:.2f} s; "
-          f"load {load():.2f}")
+    print(
+        f"  TOTAL meshcheck + atlas + bake + PNG level 1: {total:.2f} s wall, {ctotal:.2f} s cpu "
+        f"(xatlas {t_atlas / total:.0%}, rasterisation and shading {t_bake / total:.0%}, "
+        f"I/O {t_png / total:.0%}, meshcheck {t_check / total:.0%}); "
+        f"same run with the baselines (max_iterations=1, exact gutter, default PNG): {base:.2f} s; "
+        f"load {load():.2f}"
+    )
 
 
 def main():
@@ -167,9 +189,11 @@ def main():
     ap.add_argument("--resolution", type=int, default=2048)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-plate", action="store_true", help="skip the background plate figures")
-    ap.add_argument("--realdata", default=os.environ.get("CHARANIM_REALDATA",
-                                                         str(ROOT.parent / "shared" / "realdata")),
-                    help="for the plate figures: images/char1 (drawing on paper, with its mask)")
+    ap.add_argument(
+        "--realdata",
+        default=os.environ.get("CHARANIM_REALDATA", str(ROOT.parent / "shared" / "realdata")),
+        help="for the plate figures: images/char1 (drawing on paper, with its mask)",
+    )
     args = ap.parse_args()
     print(f"load average at start: {load():.2f} (2 cores shared: compare ratios within a run)")
     t = time.perf_counter()
@@ -202,7 +226,7 @@ def plate_figures(case, char):
         _, t, c = best_of(1, make_plate, image, mask, method=method)
         errs = []
         for cx, cy, rad in ((40, 40, 25), (w - 45, 45, 30), (45, h - 45, 30), (w - 40, h - 40, 25)):
-            hole = (xx - cx) ** 2 + (yy - cy) ** 2 <= rad ** 2
+            hole = (xx - cx) ** 2 + (yy - cy) ** 2 <= rad**2
             if (hole & ndimage.binary_dilation(mask, iterations=10)).any():
                 continue
             plate = make_plate(image, hole, dilate=0, method=method)

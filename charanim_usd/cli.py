@@ -110,7 +110,10 @@ def main(argv=None) -> int:
     except OSError as exc:  # a file system refusal (permissions, disk full) on input or output
         if getattr(args, "verbose", False):
             traceback.print_exc()
-        print(f"charanim: error: {exc.filename or ''}: {exc.strerror or exc}".replace(": : ", ": "), file=sys.stderr)
+        print(
+            f"charanim: error: {exc.filename or ''}: {exc.strerror or exc}".replace(": : ", ": "),
+            file=sys.stderr,
+        )
         return 1
     except KeyboardInterrupt:
         print("charanim: interrupted", file=sys.stderr)

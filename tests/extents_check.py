@@ -33,8 +33,12 @@ def check_animated_extents(stage, root_path, skeleton_path) -> list:
             b = UsdGeom.Boundable(prim)
             authored = np.array(b.GetExtentAttr().Get(code))
             computed = np.array(UsdGeom.Boundable.ComputeExtentFromPlugins(b, code))
-            np.testing.assert_allclose(authored, computed, rtol=0, atol=1e-10, err_msg=f"{prim.GetPath()} @ {t}")
+            np.testing.assert_allclose(
+                authored, computed, rtol=0, atol=1e-10, err_msg=f"{prim.GetPath()} @ {t}"
+            )
         bbox = UsdGeom.BBoxCache(code, UsdGeom.Imageable.GetOrderedPurposeTokens(), useExtentsHint=False)
-        np.testing.assert_array_equal(np.array(model.GetExtentsHint(code)), np.array(model.ComputeExtentsHint(bbox)))
+        np.testing.assert_array_equal(
+            np.array(model.GetExtentsHint(code)), np.array(model.ComputeExtentsHint(bbox))
+        )
         found.append(np.array(UsdGeom.Boundable(root).GetExtentAttr().Get(code)))
     return found

@@ -76,8 +76,9 @@ def _check_quality(stage_path, bvh_path, out, walk: bool):
     height = template.height()
     lows, rest_lows = [], []
     for mesh in template.meshes:
-        skin = LinearBlendSkinner(mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind,
-                                  template.bind_transforms)
+        skin = LinearBlendSkinner(
+            mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind, template.bind_transforms
+        )
         rest = mesh.points_bind @ template.front[:3, :3] + template.front[3, :3]
         rest_lows.append(rest[:, 1].min())
         posed = skin.solve(skel) @ template.front[:3, :3] + template.front[3, :3]  # (F, n, 3)
@@ -90,8 +91,12 @@ def _check_quality(stage_path, bvh_path, out, walk: bool):
 
 @pytest.mark.parametrize("bvh", ["cmu_walk.bvh", "cmu_jumping_jacks.bvh"])
 def test_quality_on_cesiumman(realdata, tmp_path, bvh):
-    _check_quality(realdata / "rigs" / "CesiumMan.usdz", realdata / "bvh" / bvh, tmp_path / "out.usdc",
-                   walk=bvh == "cmu_walk.bvh")
+    _check_quality(
+        realdata / "rigs" / "CesiumMan.usdz",
+        realdata / "bvh" / bvh,
+        tmp_path / "out.usdc",
+        walk=bvh == "cmu_walk.bvh",
+    )
 
 
 @pytest.mark.parametrize("bvh", ["cmu_walk.bvh", "cmu_jumping_jacks.bvh"])
@@ -199,7 +204,10 @@ def test_cli_animate_and_retarget_map(realdata, tmp_path, capsys):
     assert main(["retarget-map", str(walk), str(rig), "--map", str(mapf)]) == 0
     assert "unmapped target joints (rest pose): Skeleton_neck_joint_2" in capsys.readouterr().out
     out = tmp_path / "cli.usda"
-    assert main(["animate", "-q", str(rig), str(walk), "-o", str(out), "--map", str(mapf), "--range", "0:20"]) == 0
+    assert (
+        main(["animate", "-q", str(rig), str(walk), "-o", str(out), "--map", str(mapf), "--range", "0:20"])
+        == 0
+    )
     from pxr import Usd, UsdSkel
 
     stage = Usd.Stage.Open(str(out))
@@ -271,8 +279,10 @@ def test_input_with_several_root_prims_keeps_the_sublayer_and_union_bounds(sampl
     from pxr import Sdf, Usd, UsdGeom
 
     char = tmp_path / "two_roots.usda"
-    char.write_text(f'#usda 1.0\n(\n    defaultPrim = "Humanoid"\n    subLayers = [@{samples / "template_humanoid.usda"}@]\n)\n\n'
-                    'def Scope "Extra"\n{\n}\n')
+    char.write_text(
+        f'#usda 1.0\n(\n    defaultPrim = "Humanoid"\n    subLayers = [@{samples / "template_humanoid.usda"}@]\n)\n\n'
+        'def Scope "Extra"\n{\n}\n'
+    )
     out = tmp_path / "out.usda"
     animate_stage(char, [samples / "walk.bvh", short_walk], out)
     layer = Sdf.Layer.FindOrOpen(str(out))
@@ -284,10 +294,20 @@ def test_input_with_several_root_prims_keeps_the_sublayer_and_union_bounds(sampl
     computed = {}
     for name in ("walk", "short"):
         vset.SetVariantSelection(name)
-        computed[name] = np.array([[UsdGeom.Boundable.ComputeExtentFromPlugins(UsdGeom.Boundable(p), t)
-                                    for t in times] for p in (skel, root)], dtype=np.float64)
+        computed[name] = np.array(
+            [
+                [UsdGeom.Boundable.ComputeExtentFromPlugins(UsdGeom.Boundable(p), t) for t in times]
+                for p in (skel, root)
+            ],
+            dtype=np.float64,
+        )
     authored = np.array([[UsdGeom.Boundable(p).GetExtentAttr().Get(t) for t in times] for p in (skel, root)])
-    union = np.stack([np.minimum(computed["walk"][..., 0, :], computed["short"][..., 0, :]),
-                      np.maximum(computed["walk"][..., 1, :], computed["short"][..., 1, :])], axis=-2)
+    union = np.stack(
+        [
+            np.minimum(computed["walk"][..., 0, :], computed["short"][..., 0, :]),
+            np.maximum(computed["walk"][..., 1, :], computed["short"][..., 1, :]),
+        ],
+        axis=-2,
+    )
     np.testing.assert_array_equal(authored, union)
     assert np.abs(computed["walk"][:, 40:] - computed["short"][:, 40:]).max() > 10.0

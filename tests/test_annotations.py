@@ -18,8 +18,9 @@ from charanim_usd.fit.annotations import (
 from charanim_usd.fit.landmarks import screen_roles
 
 
-@pytest.mark.parametrize("char,count,size", [("char1", 16, (508, 602)), ("char2", 16, (333, 392)),
-                                             ("char5", 28, (257, 279))])
+@pytest.mark.parametrize(
+    "char,count,size", [("char1", 16, (508, 602)), ("char2", 16, (333, 392)), ("char5", 28, (257, 279))]
+)
 def test_read_char_cfg(realdata, char, count, size):
     path = realdata / "images" / char / "char_cfg.yaml"
     ann = read_annotations(path)
@@ -41,8 +42,12 @@ def test_left_is_the_characters_left(realdata, char):
     for part in ("hand", "elbow", "shoulder", "hip", "knee", "foot"):
         assert ann.joints[f"left_{part}"][0] > ann.joints[f"right_{part}"][0]
     scr = screen_roles(annotation_roles(ann, pixels_to_y_up(ann.height)))
-    np.testing.assert_allclose(scr["screen_right_hand"], [ann.joints["left_hand"][0], ann.height - ann.joints["left_hand"][1]])
-    np.testing.assert_allclose(scr["screen_left_foot"], [ann.joints["right_foot"][0], ann.height - ann.joints["right_foot"][1]])
+    np.testing.assert_allclose(
+        scr["screen_right_hand"], [ann.joints["left_hand"][0], ann.height - ann.joints["left_hand"][1]]
+    )
+    np.testing.assert_allclose(
+        scr["screen_left_foot"], [ann.joints["right_foot"][0], ann.height - ann.joints["right_foot"][1]]
+    )
     # neck is the head centre in AnimatedDrawings: the 'head' role, above the torso (y up)
     assert scr["head"][1] > scr["chest"][1] > scr["pelvis"][1]
 
@@ -52,7 +57,7 @@ def test_six_arms_keep_one_arm_per_side(realdata):
     roles = annotation_roles(ann, pixels_to_y_up(ann.height))
     torso_x = ann.joints["torso"][0]
     for side in ("left", "right"):
-        nums = [k[len(f"{side}_hand"):] for k in ann.joints if k.startswith(f"{side}_hand")]
+        nums = [k[len(f"{side}_hand") :] for k in ann.joints if k.startswith(f"{side}_hand")]
         assert len(nums) == 3
         far = max(nums, key=lambda k: abs(ann.joints[f"{side}_hand{k}"][0] - torso_x))
         for part in ("hand", "elbow", "shoulder"):  # the whole arm comes from the same limb number
@@ -63,9 +68,16 @@ def test_six_arms_keep_one_arm_per_side(realdata):
 def test_json_equivalent_matches_yaml(realdata, tmp_path):
     src = read_annotations(realdata / "images" / "char2" / "char_cfg.yaml")
     path = tmp_path / "char2.json"
-    path.write_text(json.dumps({"width": src.width, "height": src.height,
-                                "joints": {k: list(v) for k, v in src.joints.items()},
-                                "parents": src.parents}))
+    path.write_text(
+        json.dumps(
+            {
+                "width": src.width,
+                "height": src.height,
+                "joints": {k: list(v) for k, v in src.joints.items()},
+                "parents": src.parents,
+            }
+        )
+    )
     ann = read_annotations(path)
     assert (ann.width, ann.height) == (src.width, src.height)
     assert ann.joints == src.joints and ann.parents == src.parents
@@ -88,11 +100,26 @@ BAD_YAML = [
     ("height: 5\nskeleton:\n- {name: a, loc: [1, 2], parent: null}\n", r"bad\.yaml: missing key 'width'"),
     ("width: 0\nheight: 5\nskeleton: []\n", r"bad\.yaml: 'width' must be a positive integer"),
     ("width: 4\nheight: 5\nskeleton: []\n", r"bad\.yaml: 'skeleton' must be a non-empty list"),
-    ("width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1], parent: null}\n", r"bad\.yaml: skeleton\[0\]\.loc \('a'\)"),
-    ("width: 4\nheight: 5\nskeleton:\n- {name: a, parent: null}\n", r"bad\.yaml: skeleton\[0\] \('a'\) has no 'loc'"),
-    ("width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, x], parent: null}\n", r"skeleton\[0\]\.loc \('a'\)\[1\] must be a finite number"),
-    ("width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, 2], parent: b}\n", r"bad\.yaml: joint 'a' has unknown parent 'b'"),
-    ("width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, 2]}\n- {name: a, loc: [1, 2]}\n", r"skeleton\[1\]: joint 'a' appears twice"),
+    (
+        "width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1], parent: null}\n",
+        r"bad\.yaml: skeleton\[0\]\.loc \('a'\)",
+    ),
+    (
+        "width: 4\nheight: 5\nskeleton:\n- {name: a, parent: null}\n",
+        r"bad\.yaml: skeleton\[0\] \('a'\) has no 'loc'",
+    ),
+    (
+        "width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, x], parent: null}\n",
+        r"skeleton\[0\]\.loc \('a'\)\[1\] must be a finite number",
+    ),
+    (
+        "width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, 2], parent: b}\n",
+        r"bad\.yaml: joint 'a' has unknown parent 'b'",
+    ),
+    (
+        "width: 4\nheight: 5\nskeleton:\n- {name: a, loc: [1, 2]}\n- {name: a, loc: [1, 2]}\n",
+        r"skeleton\[1\]: joint 'a' appears twice",
+    ),
     ("- 1\n- 2\n", r"bad\.yaml: expected a mapping"),
 ]
 
@@ -109,8 +136,14 @@ BAD_JSON = [
     ('{"width": 4,\n "height": 5,\n "joints": {"a": [1, 2],}}', r"bad\.json:3: not valid JSON"),
     ('{"width": 4, "height": 5}', r"bad\.json: 'joints' must be a non-empty object"),
     ('{"width": 4, "height": 5, "joints": {"a": [1, 2, 3]}}', r"bad\.json: joints\.a must be a pair"),
-    ('{"width": 4, "height": 5, "joints": {"a": [1, 2]}, "parents": {"b": "a"}}', r"bad\.json: parents\.b: no such joint"),
-    ('{"width": 4.5, "height": 5, "joints": {"a": [1, 2]}}', r"bad\.json: 'width' must be a positive integer"),
+    (
+        '{"width": 4, "height": 5, "joints": {"a": [1, 2]}, "parents": {"b": "a"}}',
+        r"bad\.json: parents\.b: no such joint",
+    ),
+    (
+        '{"width": 4.5, "height": 5, "joints": {"a": [1, 2]}}',
+        r"bad\.json: 'width' must be a positive integer",
+    ),
 ]
 
 

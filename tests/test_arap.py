@@ -24,7 +24,7 @@ def sphere(n, centre=(0.0, 0.0, 0.0), radii=(1.0, 1.0, 1.0), seed=0):
     """Closed triangulated ellipsoid (convex hull of Fibonacci points), 3D points and faces."""
     i = np.arange(n) + 0.5
     phi = np.arccos(1 - 2 * i / n)
-    th = np.pi * (1 + 5 ** 0.5) * i
+    th = np.pi * (1 + 5**0.5) * i
     X = np.c_[np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)]
     F = ConvexHull(X).simplices
     return X * radii + centre, F
@@ -66,7 +66,7 @@ def test_similarity_exact_in_step1_and_rigid_exact_in_step2():
     V, F, con, nbody, _ = projected_character()
     P = V[:, :2]
     arap = ARAPDeformer(P, F, con)
-    assert not arap.anchored[nbody:nbody + 40].any()  # the eye is a free component
+    assert not arap.anchored[nbody : nbody + 40].any()  # the eye is a free component
     T = similarity(P)
     np.testing.assert_allclose(arap.solve_similarity(T[con]), T, atol=1e-8)
     Rg = similarity(P, s=1.0, th=-2.1, t=(0.5, 3.0))
@@ -116,7 +116,7 @@ def _dense_reference(P, F, con, q):
     sol = np.linalg.lstsq(A[:, fc], -A[:, cc] @ np.r_[q[:, 0], q[:, 1]], rcond=None)[0]
     v1 = np.zeros((n, 2))
     v1[con] = q
-    v1[free] = np.c_[sol[: len(free)], sol[len(free):]]
+    v1[free] = np.c_[sol[: len(free)], sol[len(free) :]]
     # step 2
     E, T = [], []
     for tri in F:

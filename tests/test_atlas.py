@@ -87,8 +87,9 @@ def test_meshcheck_counts_each_defect_and_keeps_points():
     # A duplicate of point 0 (used by a new face), a fin on edge (f0[0], f0[1]) to a new point,
     # two zero-area faces on three collinear points of their own, and one unreferenced point.
     a, b = f[0, 0], f[0, 1]
-    extra = np.array([v[0], [3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [6.0, 6.0, 6.0], [7.0, 7.0, 7.0],
-                      [9.0, 9.0, 9.0]])
+    extra = np.array(
+        [v[0], [3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [6.0, 6.0, 6.0], [7.0, 7.0, 7.0], [9.0, 9.0, 9.0]]
+    )
     v2 = np.vstack([v, extra])
     dup, fin_tip, c1, c2, c3 = n, n + 1, n + 2, n + 3, n + 4
     f2 = np.vstack([f, [[a, b, fin_tip]], [[dup, b, fin_tip]], [[c1, c2, c3]], [[c1, c3, c3]]])
@@ -166,7 +167,7 @@ def test_chart_iterations_give_valid_atlases(iterations):
     rows = np.repeat(np.arange(len(f)), 3)
     g = coo_matrix((np.ones(rows.size), (rows, len(f) + idx.ravel())), shape=(len(f) + len(a.st),) * 2)
     _, label = connected_components(g, directed=False)
-    chart_of[:] = label[:len(f)]
+    chart_of[:] = label[: len(f)]
     xy = np.stack([uv[..., 0] * 256 - 0.5, (1 - uv[..., 1]) * 256 - 0.5], -1)
     t, x, y, bary = rasterize_triangles(xy, 256, 256)
     interior = bary.min(axis=1) > 1e-3  # not on a shared edge
@@ -174,7 +175,7 @@ def test_chart_iterations_give_valid_atlases(iterations):
     charts = chart_of[t[interior]]
     pairs = np.unique(np.c_[key, charts], axis=0)
     assert len(np.unique(pairs[:, 0])) == len(pairs)  # one chart per texel
-    assert len(np.unique(label[:len(f)])) == a.chart_count
+    assert len(np.unique(label[: len(f)])) == a.chart_count
 
 
 def test_max_iterations_must_be_non_negative():

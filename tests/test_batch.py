@@ -23,8 +23,15 @@ import numpy as np
 import pytest
 import yaml
 
-from charanim_usd.batch.graph import (SUMMARY_NAME, STAMP_SUFFIX, build_graph, dashboard_available, read_stamp, run_batch,
-                                 task_key)
+from charanim_usd.batch.graph import (
+    SUMMARY_NAME,
+    STAMP_SUFFIX,
+    build_graph,
+    dashboard_available,
+    read_stamp,
+    run_batch,
+    task_key,
+)
 from charanim_usd.cli import main
 from charanim_usd.errors import ManifestError
 from charanim_usd.batch.manifest import load_manifest, read_manifest
@@ -42,7 +49,12 @@ MANIFEST = {
     ],
     "characters": [
         {"name": "a", "image": "character.png", "template": "humanoid"},
-        {"name": "b", "image": "character.png", "options": {"contour_spacing": 4.0}, "motions": ["walk", "stride"]},
+        {
+            "name": "b",
+            "image": "character.png",
+            "options": {"contour_spacing": 4.0},
+            "motions": ["walk", "stride"],
+        },
         {"name": "bad", "image": "broken.png", "motions": ["walk"]},
     ],
 }
@@ -67,8 +79,11 @@ def work(tmp_path_factory, samples):
 
 def _tree(folder: Path) -> dict:
     """Relative path -> bytes of every output (not the stamps, not the summary)."""
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and not p.name.endswith(STAMP_SUFFIX) and p.name != SUMMARY_NAME}
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and not p.name.endswith(STAMP_SUFFIX) and p.name != SUMMARY_NAME
+    }
 
 
 def _check_statuses(summary) -> None:
@@ -81,8 +96,15 @@ def _check_statuses(summary) -> None:
     assert "broken.bvh:6:" in st["animate:a/broken"]["error"] and "JIONT" in st["animate:a/broken"]["error"]
     assert st["verify:a/broken"]["error"] == "needs animate:a/broken, which failed"
     failed = {t["task"] for t in summary.failed}
-    assert failed == {"fit:bad", "texture:bad", "animate:bad/walk", "verify:bad/walk", "assemble:bad",
-                      "animate:a/broken", "verify:a/broken"}
+    assert failed == {
+        "fit:bad",
+        "texture:bad",
+        "animate:bad/walk",
+        "verify:bad/walk",
+        "assemble:bad",
+        "animate:a/broken",
+        "verify:a/broken",
+    }
     assert "broken" in st["assemble:a"]["note"]
 
 
@@ -97,7 +119,9 @@ def serial(work):
 def test_serial_run_outputs_and_failures(serial):
     out, summary = serial
     _check_statuses(summary)
-    assert all(t["status"] == "done" for t in summary.tasks if t["task"] not in {x["task"] for x in summary.failed})
+    assert all(
+        t["status"] == "done" for t in summary.tasks if t["task"] not in {x["task"] for x in summary.failed}
+    )
     doc = json.loads((out / SUMMARY_NAME).read_text())
     assert doc["counts"] == {"done": 14, "skipped": 0, "failed": 7, "total": 21}
     assert {f["task"] for f in doc["failed"]} == {t["task"] for t in summary.failed}
@@ -106,7 +130,12 @@ def test_serial_run_outputs_and_failures(serial):
             assert (out / c / f).is_file()
     assert not (out / "bad").exists() or not any((out / "bad").rglob("*.usd*"))
     verify = json.loads((out / "a" / "motions" / "walk.verify.json").read_text())
-    assert verify["ok"] and verify["path"] == "walk.usdc" and verify["frames"][0] == 0.0 and verify["frames"][-1] == 5.0
+    assert (
+        verify["ok"]
+        and verify["path"] == "walk.usdc"
+        and verify["frames"][0] == 0.0
+        and verify["frames"][-1] == 5.0
+    )
     assert len(verify["frames"]) == 3
 
 
@@ -150,10 +179,22 @@ def test_keys_follow_inputs_and_options(work):
     same = {n for n in g1.tasks if g1.tasks[n].key == g2.tasks[n].key}
     changed = set(g1.tasks) - same
     # a texture option of b changes b's texture and everything after it, nothing of a or bad
-    assert changed == {"texture:b", "animate:b/walk", "verify:b/walk", "animate:b/stride", "verify:b/stride",
-                       "assemble:b"}
+    assert changed == {
+        "texture:b",
+        "animate:b/walk",
+        "verify:b/walk",
+        "animate:b/stride",
+        "verify:b/stride",
+        "assemble:b",
+    }
     levels = g1.levels()
-    assert [levels[n] for n in ("fit:a", "texture:a", "animate:a/walk", "verify:a/walk", "assemble:a")] == [0, 1, 2, 3, 3]
+    assert [levels[n] for n in ("fit:a", "texture:a", "animate:a/walk", "verify:a/walk", "assemble:a")] == [
+        0,
+        1,
+        2,
+        3,
+        3,
+    ]
     assert g1.tasks["assemble:a"].deps == ["animate:a/walk", "animate:a/stride", "animate:a/broken"]
     # a layer the template sublayers is part of the fit's key
     sub = work / "in" / "template_humanoid.usdc"
@@ -197,7 +238,18 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
     ref_dir, _ = serial
     out = work / "killed"
     manifest = work / "in" / "batch.yaml"
-    cmd = [sys.executable, "-m", "charanim_usd", "batch", str(manifest), "-o", str(out), "--workers", "2", "-q"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "charanim_usd",
+        "batch",
+        str(manifest),
+        "-o",
+        str(out),
+        "--workers",
+        "2",
+        "-q",
+    ]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 150
     try:
@@ -215,8 +267,10 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
     valid = {n for n, t in graph.tasks.items() if read_stamp(t) is not None}
     assert len(valid) == len(stamps)  # every stamp left behind belongs to complete outputs
 
-    with LocalCluster(n_workers=3, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=3, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         resumed = run_batch(graph, client=client)
     _check_statuses(resumed)
     assert {t["task"] for t in resumed.skipped} == valid
@@ -244,6 +298,7 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
 
 # ------------------------------------------------------------------------------------------ manifests
 
+
 def _bad(work, tmp_path, edit):
     data = json.loads(json.dumps(MANIFEST))
     edit(data)
@@ -253,27 +308,41 @@ def _bad(work, tmp_path, edit):
 
 
 CASES = [
-    (lambda d: d["characters"][2].update(image="bob.png"),
-     "characters[2] 'bad': image 'bob.png' does not exist"),
+    (
+        lambda d: d["characters"][2].update(image="bob.png"),
+        "characters[2] 'bad': image 'bob.png' does not exist",
+    ),
     (lambda d: d["characters"][1].update(colour="red"), "characters[1] 'b': unknown key 'colour'"),
     (lambda d: d.update(extra=1), "unknown key 'extra'"),
-    (lambda d: d["characters"][0].update(motions=["walk", "run"]),
-     "characters[0] 'a': motion 'run' does not exist in 'motions'"),
-    (lambda d: d["motions"][2].update(characters=["zed"]),
-     "motions[2] 'broken': character 'zed' does not exist in 'characters'"),
+    (
+        lambda d: d["characters"][0].update(motions=["walk", "run"]),
+        "characters[0] 'a': motion 'run' does not exist in 'motions'",
+    ),
+    (
+        lambda d: d["motions"][2].update(characters=["zed"]),
+        "motions[2] 'broken': character 'zed' does not exist in 'characters'",
+    ),
     (lambda d: d["characters"][2].update(name="a"), "characters[2] 'a': duplicate name (also"),
-    (lambda d: d["motions"][0].update(file="nowhere/run.bvh"),
-     "motions[0] 'walk': file 'nowhere/run.bvh' does not exist"),
-    (lambda d: d["motions"][1]["options"].update(resolution=512),
-     "motions[1] 'stride': option 'resolution' cannot be set here"),
-    (lambda d: d["characters"][1]["options"].update(resolution="big"),
-     "characters[1] 'b': option 'resolution' must be an integer >= 16, got 'big'"),
+    (
+        lambda d: d["motions"][0].update(file="nowhere/run.bvh"),
+        "motions[0] 'walk': file 'nowhere/run.bvh' does not exist",
+    ),
+    (
+        lambda d: d["motions"][1]["options"].update(resolution=512),
+        "motions[1] 'stride': option 'resolution' cannot be set here",
+    ),
+    (
+        lambda d: d["characters"][1]["options"].update(resolution="big"),
+        "characters[1] 'b': option 'resolution' must be an integer >= 16, got 'big'",
+    ),
     (lambda d: d["defaults"].update(speed=2), "defaults: unknown option 'speed'"),
     (lambda d: d["characters"][0].update(template="robot"), "characters[0] 'a': template 'robot' is not in"),
 ]
 
 
-@pytest.mark.parametrize("edit,message", CASES, ids=[c[1].split(":")[0] + str(i) for i, c in enumerate(CASES)])
+@pytest.mark.parametrize(
+    "edit,message", CASES, ids=[c[1].split(":")[0] + str(i) for i, c in enumerate(CASES)]
+)
 def test_malformed_manifest_one_line_error(work, tmp_path, capsys, edit, message):
     path = _bad(work, tmp_path, edit)
     with pytest.raises(ManifestError) as err:
@@ -293,12 +362,20 @@ def test_manifest_assignment_rules(work):
     assert jobs["b"].options["contour_spacing"] == 4.0 and jobs["a"].options["contour_spacing"] == 3.0
     stride = jobs["a"].motions[1]
     assert stride.options["frame_range"] == "4:9" and stride.options["in_place"] is True
-    assert jobs["a"].motions[0].options["frame_range"] == "0:6" and jobs["a"].motions[0].options["in_place"] is False
+    assert (
+        jobs["a"].motions[0].options["frame_range"] == "0:6"
+        and jobs["a"].motions[0].options["in_place"] is False
+    )
     assert jobs["a"].options["resolution"] == 64 and jobs["a"].options["texture_format"] == "png"
     assert Path(jobs["a"].template).is_absolute()
     with pytest.raises(ManifestError, match=r"^m\.json: 'characters' is required"):
-        load_manifest({"templates": {"t": str(work / "in" / "template_humanoid.usda")},
-                       "motions": [{"name": "w", "file": str(work / "in" / "walk.bvh")}]}, name="m.json")
+        load_manifest(
+            {
+                "templates": {"t": str(work / "in" / "template_humanoid.usda")},
+                "motions": [{"name": "w", "file": str(work / "in" / "walk.bvh")}],
+            },
+            name="m.json",
+        )
 
 
 def test_json_manifest_and_syntax_error(work, tmp_path):
@@ -391,8 +468,12 @@ def test_local_cluster_of_worker_processes_leaves_this_process_alone(work, seria
         from distributed import Client
 
         with Client(cluster.scheduler_address) as client:
-            (seen,) = client.run(lambda: (dask.config.get("distributed.worker.profile.enabled"),
-                                          dask.config.get("distributed.worker.memory.monitor-interval"))).values()
+            (seen,) = client.run(
+                lambda: (
+                    dask.config.get("distributed.worker.profile.enabled"),
+                    dask.config.get("distributed.worker.memory.monitor-interval"),
+                )
+            ).values()
         assert tuple(seen) == (False, "1s")
         assert dask.config.get("distributed.worker.profile.enabled") is True
     finally:
@@ -416,8 +497,13 @@ def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
         tasks = graph.tasks
         stamped = {n for n, t in tasks.items() if read_stamp(t) is not None}
         results: dict = {}
-        with LocalCluster(n_workers=1, threads_per_worker=nthreads, processes=False, dashboard_address=None) \
-                as cluster, Client(cluster) as client, get_task_stream(client) as stream:
+        with (
+            LocalCluster(
+                n_workers=1, threads_per_worker=nthreads, processes=False, dashboard_address=None
+            ) as cluster,
+            Client(cluster) as client,
+            get_task_stream(client) as stream,
+        ):
             _dispatch(client, tasks, list(tasks), results, _Bar(len(tasks), False))
         assert sorted(results) == sorted(tasks)
         ran = {n for n, r in results.items() if r["worker"] != "serial"}
@@ -431,8 +517,10 @@ def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
         assert set(span) == ran
         for n in ran:
             assert all(span[n][0] >= span[d][1] for d in tasks[n].deps if d in span), n
-        events = sorted([(a, 1) for a, _ in span.values()] + [(b, -1) for _, b in span.values()],
-                        key=lambda e: (e[0], e[1]))
+        events = sorted(
+            [(a, 1) for a, _ in span.values()] + [(b, -1) for _, b in span.values()],
+            key=lambda e: (e[0], e[1]),
+        )
         running = peak = 0
         for _, step in events:
             running += step
@@ -442,5 +530,5 @@ def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
             rank = _upward_rank(tasks)
             order = sorted(ran, key=lambda n: span[n][0])
             fits = [n for n in order if tasks[n].kind == "fit"]
-            assert order[:len(fits)] == fits  # the fits (highest rank, no dependencies) first
+            assert order[: len(fits)] == fits  # the fits (highest rank, no dependencies) first
             assert [rank[n] for n in fits] == sorted((rank[n] for n in fits), reverse=True)

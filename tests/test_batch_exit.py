@@ -43,8 +43,12 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_exit_code_zero_after_texture_in_a_thread(samples, tmp_path):
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(samples), str(tmp_path)],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(samples), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert "malloc" not in proc.stderr, proc.stderr[-2000:]
     assert proc.returncode == 0, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
     assert "errors [] keepers ['charanim-pymeshlab']" in proc.stdout

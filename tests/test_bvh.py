@@ -112,7 +112,9 @@ def test_formatting_variants_parse_identically():
     base = parse_bvh(CHAIN)
     crlf = parse_bvh(CHAIN.replace("\n", "\r\n"))
     mixed = parse_bvh("".join(s + ("\r\n" if i % 2 else "\n") for i, s in enumerate(CHAIN.split("\n"))))
-    spaced = CHAIN.replace("\t", "   ").replace("JOINT B\n", "\n\nJOINT B\n\n").replace("0 0 2", "0.0e0 0 2e+0")
+    spaced = (
+        CHAIN.replace("\t", "   ").replace("JOINT B\n", "\n\nJOINT B\n\n").replace("0 0 2", "0.0e0 0 2e+0")
+    )
     spaced = spaced.replace("Frame Time: 0.5", "Frame Time:\t.5").replace("Frames: 2", "Frames:\t2")
     for other in (crlf, mixed, parse_bvh(spaced)):
         assert other.joint_names == base.joint_names
@@ -169,20 +171,81 @@ def _line_before_motion(text):
     [
         ("truncated", lambda s: s.rsplit("0 0 0 0 0 0 0 0 0 90 90 0", 1)[0], None, "truncated MOTION"),
         ("no frames block", lambda s: s.split("MOTION")[0], None, "MOTION"),
-        ("too few", lambda s: s.replace("10 0 0 90 0 0 0 90 0 0 0 0", "10 0 0 90 0 0 0 90 0 0 0"), "10 0 0 90", "too few values: expected 12, got 11"),
-        ("too many", lambda s: s.replace("10 0 0 90 0 0 0 90 0 0 0 0", "10 0 0 90 0 0 0 90 0 0 0 0 7"), "10 0 0 90", "too many values: expected 12, got 13"),
-        ("extra frame", lambda s: s + "0 0 0 0 0 0 0 0 0 0 0 7\n", "0 0 0 0 0 0 0 0 0 0 0 7", "more frame lines"),
+        (
+            "too few",
+            lambda s: s.replace("10 0 0 90 0 0 0 90 0 0 0 0", "10 0 0 90 0 0 0 90 0 0 0"),
+            "10 0 0 90",
+            "too few values: expected 12, got 11",
+        ),
+        (
+            "too many",
+            lambda s: s.replace("10 0 0 90 0 0 0 90 0 0 0 0", "10 0 0 90 0 0 0 90 0 0 0 0 7"),
+            "10 0 0 90",
+            "too many values: expected 12, got 13",
+        ),
+        (
+            "extra frame",
+            lambda s: s + "0 0 0 0 0 0 0 0 0 0 0 7\n",
+            "0 0 0 0 0 0 0 0 0 0 0 7",
+            "more frame lines",
+        ),
         ("nan", lambda s: s.replace("10 0 0 90", "10 nan 0 90"), "10 nan", "not finite"),
-        ("inf", lambda s: s.replace("0 0 0 0 0 0 0 0 0 90 90 0", "0 0 0 0 0 0 0 0 0 90 -inf 0"), "-inf", "not finite"),
-        ("junk number", lambda s: s.replace("10 0 0 90", "10 0 zero 90"), "zero", "expected a number, got 'zero'"),
-        ("unknown channel", lambda s: s.replace("3 Zrotation Xrotation Yrotation\n\t\tJOINT", "3 Zrotation Xrotation Wrotation\n\t\tJOINT"), "Wrotation", "unknown channel name 'Wrotation'"),
-        ("count too big", lambda s: s.replace("CHANNELS 3 Xrotation Zrotation Yrotation", "CHANNELS 4 Xrotation Zrotation Yrotation"), "End Site", "channel count mismatch: CHANNELS 4 lists only 3"),
-        ("count too small", lambda s: s.replace("CHANNELS 3 Xrotation Zrotation Yrotation", "CHANNELS 2 Xrotation Zrotation Yrotation"), "CHANNELS 2", "channel count mismatch: CHANNELS 2 but more"),
-        ("duplicate", lambda s: s.replace("JOINT C", "JOINT A"), "JOINT A", "duplicate joint name 'A' (first defined on line 2)"),
+        (
+            "inf",
+            lambda s: s.replace("0 0 0 0 0 0 0 0 0 90 90 0", "0 0 0 0 0 0 0 0 0 90 -inf 0"),
+            "-inf",
+            "not finite",
+        ),
+        (
+            "junk number",
+            lambda s: s.replace("10 0 0 90", "10 0 zero 90"),
+            "zero",
+            "expected a number, got 'zero'",
+        ),
+        (
+            "unknown channel",
+            lambda s: s.replace(
+                "3 Zrotation Xrotation Yrotation\n\t\tJOINT", "3 Zrotation Xrotation Wrotation\n\t\tJOINT"
+            ),
+            "Wrotation",
+            "unknown channel name 'Wrotation'",
+        ),
+        (
+            "count too big",
+            lambda s: s.replace(
+                "CHANNELS 3 Xrotation Zrotation Yrotation", "CHANNELS 4 Xrotation Zrotation Yrotation"
+            ),
+            "End Site",
+            "channel count mismatch: CHANNELS 4 lists only 3",
+        ),
+        (
+            "count too small",
+            lambda s: s.replace(
+                "CHANNELS 3 Xrotation Zrotation Yrotation", "CHANNELS 2 Xrotation Zrotation Yrotation"
+            ),
+            "CHANNELS 2",
+            "channel count mismatch: CHANNELS 2 but more",
+        ),
+        (
+            "duplicate",
+            lambda s: s.replace("JOINT C", "JOINT A"),
+            "JOINT A",
+            "duplicate joint name 'A' (first defined on line 2)",
+        ),
         ("missing root", lambda s: s.replace("ROOT A", "JOINT A"), "JOINT A", "expected 'ROOT', got 'JOINT'"),
         ("unclosed brace", lambda s: s.replace("}\nMOTION", "MOTION"), "MOTION", "unbalanced braces"),
-        ("extra brace", lambda s: s.replace("}\nMOTION", "}\n}\nMOTION"), _line_before_motion, "unbalanced braces"),
-        ("bad offset", lambda s: s.replace("OFFSET 0 1 0", "OFFSET 0 one 0"), "one", "expected a number for OFFSET, got 'one'"),
+        (
+            "extra brace",
+            lambda s: s.replace("}\nMOTION", "}\n}\nMOTION"),
+            _line_before_motion,
+            "unbalanced braces",
+        ),
+        (
+            "bad offset",
+            lambda s: s.replace("OFFSET 0 1 0", "OFFSET 0 one 0"),
+            "one",
+            "expected a number for OFFSET, got 'one'",
+        ),
         ("bad frames", lambda s: s.replace("Frames: 2", "Frames: two"), "two", "integer frame count"),
         ("bad frame time", lambda s: s.replace("Frame Time: 0.5", "Frame Time: 0"), "Frame Time", "positive"),
         ("no hierarchy", lambda s: s.replace("HIERARCHY", "HIERARCHI"), "HIERARCHI", "expected 'HIERARCHY'"),
@@ -253,7 +316,9 @@ def test_real_files_read(realdata):
         pos = w[..., 3, :3]
         rigid = [j for j in range(1, m.num_joints) if m.position_modes[j] is None]
         bone = np.linalg.norm(pos[:, rigid] - pos[:, m.parents[rigid]], axis=-1)
-        np.testing.assert_allclose(bone, np.broadcast_to(np.linalg.norm(m.offsets[rigid], axis=-1), bone.shape), atol=1e-9)
+        np.testing.assert_allclose(
+            bone, np.broadcast_to(np.linalg.norm(m.offsets[rigid], axis=-1), bone.shape), atol=1e-9
+        )
         # plausible size: the posed extent is comparable with the rest skeleton's
         rest = m.rest_world_transforms()[:, 3, :3]
         rest_size = np.ptp(rest, axis=0).max()
@@ -290,7 +355,9 @@ def test_makehuman_delta_positions_keep_legs_apart(realdata):
     apart = np.linalg.norm(m.world_positions()[0, r] - m.world_positions()[0, l])
     assert apart > 0.1 * height
     # feet below the head in Z (Z up)
-    assert m.world_positions()[0, r, 2] < m.world_positions()[0, m.joint_names.index("head"), 2] - 0.5 * height
+    assert (
+        m.world_positions()[0, r, 2] < m.world_positions()[0, m.joint_names.index("head"), 2] - 0.5 * height
+    )
     # read as replacing, the legs collapse (why the detection matters)
     bad = read_bvh(path, position_mode="replace")
     collapsed = np.linalg.norm(bad.world_positions()[0, r] - bad.world_positions()[0, l])
@@ -317,7 +384,15 @@ def test_stage_space_conversion(realdata):
 
 # ---------------------------------------------------------------------- fast path vs reference parser
 def _same_motion(a: BVHMotion, b: BVHMotion):
-    for name in ("path", "joint_names", "channels", "rotation_orders", "frame_time", "position_modes", "line_count"):
+    for name in (
+        "path",
+        "joint_names",
+        "channels",
+        "rotation_orders",
+        "frame_time",
+        "position_modes",
+        "line_count",
+    ):
         assert getattr(a, name) == getattr(b, name), name
     for name in ("parents", "offsets", "motion", "channel_start"):
         x, y = getattr(a, name), getattr(b, name)
@@ -370,9 +445,47 @@ def test_fast_path_takes_real_files_and_matches_reference(realdata):
 
 
 _MUTATION_TOKENS = [
-    "{", "}", "}}", "JOINT", "ROOT", "End", "Site", "OFFSET", "CHANNELS", "MOTION", "motion", "Frames:", "Frame",
-    "Time:", "joint", "offset", "Xrotation", "xrotation", "Xposition", "3", "6", "7", "-1", "1.5", "1e999", "nan",
-    "1_0", "0x10", ".", "-", "+.5e-3", "\u0663", "{x", "a b", "\t", "\n", "\r", "\r\n", "\n\n", "\x0c", "\x85",
+    "{",
+    "}",
+    "}}",
+    "JOINT",
+    "ROOT",
+    "End",
+    "Site",
+    "OFFSET",
+    "CHANNELS",
+    "MOTION",
+    "motion",
+    "Frames:",
+    "Frame",
+    "Time:",
+    "joint",
+    "offset",
+    "Xrotation",
+    "xrotation",
+    "Xposition",
+    "3",
+    "6",
+    "7",
+    "-1",
+    "1.5",
+    "1e999",
+    "nan",
+    "1_0",
+    "0x10",
+    ".",
+    "-",
+    "+.5e-3",
+    "\u0663",
+    "{x",
+    "a b",
+    "\t",
+    "\n",
+    "\r",
+    "\r\n",
+    "\n\n",
+    "\x0c",
+    "\x85",
 ]
 
 
@@ -399,7 +512,12 @@ def _mutate(text, rng):
 def test_fuzzed_texts_parse_like_the_reference():
     """Random edits of valid files: parse_bvh must give the reference parser's result or its exact error."""
     rng = np.random.default_rng(5)
-    bases = [CHAIN, CHAIN.replace("\n", "\r\n"), _with_line_ends(CHAIN, "mixed"), _with_position_values("0.1 0.2 0")]
+    bases = [
+        CHAIN,
+        CHAIN.replace("\n", "\r\n"),
+        _with_line_ends(CHAIN, "mixed"),
+        _with_position_values("0.1 0.2 0"),
+    ]
     fast = total = 0
     for base in bases:
         for _ in range(400):
@@ -457,14 +575,20 @@ def test_channel_order_of_positions_and_rotations_does_not_matter():
 
     def text(root_channels, cols):
         rows = "\n".join(" ".join(f"{v:.4f}" for v in row[cols]) for row in values)
-        return (f"HIERARCHY\nROOT Hips\n{{\n  OFFSET 0 0 0\n  CHANNELS 6 {root_channels}\n  JOINT Spine\n  {{\n"
-                "    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n"
-                "      OFFSET 0 5 0\n    }\n  }\n}\n"
-                f"MOTION\nFrames: 4\nFrame Time: 0.04\n{rows}\n")
+        return (
+            f"HIERARCHY\nROOT Hips\n{{\n  OFFSET 0 0 0\n  CHANNELS 6 {root_channels}\n  JOINT Spine\n  {{\n"
+            "    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n"
+            "      OFFSET 0 5 0\n    }\n  }\n}\n"
+            f"MOTION\nFrames: 4\nFrame Time: 0.04\n{rows}\n"
+        )
 
     first = parse_bvh(text("Xposition Yposition Zposition Zrotation Xrotation Yrotation", np.arange(9)))
-    last = parse_bvh(text("Zrotation Xrotation Yrotation Xposition Yposition Zposition",
-                          np.array([3, 4, 5, 0, 1, 2, 6, 7, 8])))
+    last = parse_bvh(
+        text(
+            "Zrotation Xrotation Yrotation Xposition Yposition Zposition",
+            np.array([3, 4, 5, 0, 1, 2, 6, 7, 8]),
+        )
+    )
     assert last.rotation_orders == first.rotation_orders == ["ZXY", "ZXY"]
     np.testing.assert_allclose(last.world_transforms(), first.world_transforms(), rtol=0, atol=1e-12)
     # and the root really moves by those positions

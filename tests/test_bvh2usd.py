@@ -16,7 +16,13 @@ from charanim_usd.usd.skel_writer import (
     write_skeleton,
 )
 from charanim_usd.cli import main
-from charanim_usd.commands.bvh2usd import ANIMATION_PATH, SKEL_ROOT_PATH, SKELETON_PATH, convert, frames_per_second
+from charanim_usd.commands.bvh2usd import (
+    ANIMATION_PATH,
+    SKEL_ROOT_PATH,
+    SKELETON_PATH,
+    convert,
+    frames_per_second,
+)
 
 
 def _usdskel_world(path):
@@ -62,7 +68,9 @@ def test_writer_quaternion_layouts_and_scales(tmp_path):
     s = rng.uniform(0.5, 2, size=(F, J, 3)).astype(np.float16)
     for layout, rot in (("wxyz", q), ("xyzw", q[..., [1, 2, 3, 0]])):
         stage = Usd.Stage.CreateInMemory()
-        anim = write_animation(stage, "/A", joints, t, rot, scales=s, time_codes=np.arange(F) * 2.0, quat_layout=layout)
+        anim = write_animation(
+            stage, "/A", joints, t, rot, scales=s, time_codes=np.arange(F) * 2.0, quat_layout=layout
+        )
         assert anim.GetRotationsAttr().GetTimeSamples() == [0.0, 2.0, 4.0, 6.0]
         got = anim.GetRotationsAttr().Get(4.0)
         g = got[1]
@@ -199,7 +207,9 @@ def test_cli_in_process(realdata, tmp_path, capsys):
 
 def test_cli_error_path(tmp_path, capsys):
     bad = tmp_path / "walk.bvh"
-    bad.write_text("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n JIONT B\n}\n")
+    bad.write_text(
+        "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n JIONT B\n}\n"
+    )
     out = tmp_path / "walk.usdc"
     assert main(["bvh2usd", str(bad), "-o", str(out)]) == 1
     err = capsys.readouterr().err.strip().splitlines()

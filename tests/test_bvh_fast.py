@@ -90,8 +90,13 @@ def _read_as_file(text, path, position_mode):
         try:
             return read_bvh(f, position_mode)
         except BVHParseError as e:
-            raise BVHParseError(path, e.line, str(e).replace(f, path).split(": ", 1)[1] if e.line is None else
-                                str(e).split(f"{f}:{e.line}: ", 1)[1]) from None
+            raise BVHParseError(
+                path,
+                e.line,
+                str(e).replace(f, path).split(": ", 1)[1]
+                if e.line is None
+                else str(e).split(f"{f}:{e.line}: ", 1)[1],
+            ) from None
 
 
 def _outcome(fn, text):
@@ -136,7 +141,17 @@ def _random_tokens(n, rng):
 
 def test_plain_decimals_bit_identical_to_float():
     rng = np.random.default_rng(1)
-    toks = _random_tokens(60_000, rng) + ["0", "-0", "-0.000000", ".5", "5.", "-.5", "+7", "00012.50", "9007199254740991"]
+    toks = _random_tokens(60_000, rng) + [
+        "0",
+        "-0",
+        "-0.000000",
+        ".5",
+        "5.",
+        "-.5",
+        "+7",
+        "00012.50",
+        "9007199254740991",
+    ]
     toks += ["123456789012345.", ".000000000000001", "-99999999.9999999", "12345678", "1234567.8", ".1234567"]
     k = len(toks) // 4 * 4
     toks = toks[:k]
@@ -156,9 +171,31 @@ def test_plain_decimals_bit_identical_to_float():
 
 @pytest.mark.parametrize(
     "token",
-    ["1e5", "1E-3", "nan", "inf", "1.2.3", "--1", "+-1", "1-2", "1+", ".", "-", "+", "-.", "12345678901234567",
-     "9007199254740993", "0x10", "1_0", "\u0663",
-     "1234567-89.5", "12345678.-1", "-1234567.8+", "5.-", "1.-"],
+    [
+        "1e5",
+        "1E-3",
+        "nan",
+        "inf",
+        "1.2.3",
+        "--1",
+        "+-1",
+        "1-2",
+        "1+",
+        ".",
+        "-",
+        "+",
+        "-.",
+        "12345678901234567",
+        "9007199254740993",
+        "0x10",
+        "1_0",
+        "\u0663",
+        "1234567-89.5",
+        "12345678.-1",
+        "-1234567.8+",
+        "5.-",
+        "1.-",
+    ],
 )
 def test_plain_decimals_declines_other_spellings(token):
     rows = _rows(400)
@@ -245,7 +282,11 @@ def test_trailing_whitespace_no_final_newline_blank_lines_tabs():
     messy = [r.replace(" ", "\t", 3) + (" \t " if i % 7 == 0 else "") for i, r in enumerate(rows)]
     messy.insert(100, "")
     messy.insert(200, "   \t")
-    for text in (_text(messy, frames=300), _text(rows, final_eol=False), _text(rows, eol="\r\n", final_eol=False)):
+    for text in (
+        _text(messy, frames=300),
+        _text(rows, final_eol=False),
+        _text(rows, eol="\r\n", final_eol=False),
+    ):
         m = _same_as_reference(text)[1]
         _same_bits(m.motion, want)
         assert bvh._parse_fast(text, "messy.bvh", "auto") is not None  # all of these stay on the fast path
@@ -265,7 +306,9 @@ def test_frame_count_larger_or_smaller_than_the_data(eol):
     first_data = HEAD_LINES + 3  # 1-based line of frame 0
     with pytest.raises(BVHParseError) as e:
         parse_bvh(_text(rows, frames=301, eol=eol), path="long.bvh")
-    assert str(e.value).startswith("long.bvh:") and "truncated MOTION" in str(e.value) and "301" in str(e.value)
+    assert (
+        str(e.value).startswith("long.bvh:") and "truncated MOTION" in str(e.value) and "301" in str(e.value)
+    )
     with pytest.raises(BVHParseError) as e:
         parse_bvh(_text(rows, frames=299, eol=eol), path="long.bvh")
     assert e.value.line == first_data + 299 and "more frame lines than 'Frames: 299'" in str(e.value)
@@ -283,8 +326,16 @@ def test_values_split_across_lines_are_an_error():
     assert "frame 40: too few values: expected 12, got 6" in str(e.value)
 
 
-@pytest.mark.parametrize("bad, what", [("nan", "not finite"), ("-inf", "not finite"), ("1e999", "not finite"),
-                                       ("1.2.3", "expected a number"), ("12,5", "expected a number")])
+@pytest.mark.parametrize(
+    "bad, what",
+    [
+        ("nan", "not finite"),
+        ("-inf", "not finite"),
+        ("1e999", "not finite"),
+        ("1.2.3", "expected a number"),
+        ("12,5", "expected a number"),
+    ],
+)
 def test_bad_value_in_a_long_block_names_its_line(bad, what):
     rows = _rows(300)
     parts = rows[250].split()
@@ -303,7 +354,9 @@ def test_scientific_notation_in_a_long_block_reads_exactly():
     _same_bits(m.motion, _floats(rows))
 
 
-@pytest.mark.parametrize("token", ["1_0", "\u0663", "1e2", "-.5", "nan", "inf", "1e999", "abc", "1}", "{", "CHANNELS"])
+@pytest.mark.parametrize(
+    "token", ["1_0", "\u0663", "1e2", "-.5", "nan", "inf", "1e999", "abc", "1}", "{", "CHANNELS"]
+)
 @pytest.mark.parametrize("where", ["\t\tOFFSET 0 1 0", "\t\t\t\tOFFSET 1 0 0"])
 def test_offset_spellings_read_like_the_reference(token, where):
     # any token float() reads as a finite number is an OFFSET value, in a joint and in an End Site
@@ -314,7 +367,9 @@ def test_offset_spellings_read_like_the_reference(token, where):
         assert out[0] == "ok"
         m = out[1]
         read = m.offsets[1] if where.count("\t") == 2 else m.end_sites[2][0]
-        np.testing.assert_array_equal(read, [0, float(token), 0] if where.count("\t") == 2 else [float(token), 0, 0])
+        np.testing.assert_array_equal(
+            read, [0, float(token), 0] if where.count("\t") == 2 else [float(token), 0, 0]
+        )
     else:
         assert out[0] == "error"
 
@@ -327,16 +382,31 @@ def test_plain_decimals_declines_every_other_byte_anywhere():
     header = b"HIERARCHY\nFrame Time: 0.0333333\n"
     first, rest = rows[7].split(" ", 1)
     allowed = set(bvh._PLAIN_CHARS)
-    spots = [b"%s12.5", b"-1%s2.5", b"-12.5%s", b"-12345%s6789.25", b"%s123456789.25", b"-12345678.%s5", b"-1%s",
-             b"12%s456789", b"123456789%s", b"1.23456789%s", b"000000001%s2"]
+    spots = [
+        b"%s12.5",
+        b"-1%s2.5",
+        b"-12.5%s",
+        b"-12345%s6789.25",
+        b"%s123456789.25",
+        b"-12345678.%s5",
+        b"-1%s",
+        b"12%s456789",
+        b"123456789%s",
+        b"1.23456789%s",
+        b"000000001%s2",
+    ]
     checked = 0
     for byte in range(256):
         ch = bytes([byte])
-        edits = [(spot % ch).decode("latin-1") + " " + rest for spot in spots] + [first + ch.decode("latin-1") + rest]
+        edits = [(spot % ch).decode("latin-1") + " " + rest for spot in spots] + [
+            first + ch.decode("latin-1") + rest
+        ]
         for line in edits:
             block = ("\n".join(rows[:7] + [line] + rows[8:]) + "\n").encode("latin-1")
-            for got in (bvh._plain_decimals(header + block, 300 * C, C, len(header)),
-                        bvh._plain_decimals(block[:-1], 300 * C, C)):
+            for got in (
+                bvh._plain_decimals(header + block, 300 * C, C, len(header)),
+                bvh._plain_decimals(block[:-1], 300 * C, C),
+            ):
                 if byte in b"0123456789" and line is not edits[-1]:  # a digit: read (the test can fail)
                     assert got is not None and got[0][7 * C] == float(line.split()[0])
                 elif byte not in allowed:

@@ -61,12 +61,20 @@ def test_usage_error_is_exit_2(capsys):
 
 def test_subprocess_console_entry_and_module(realdata):
     """``python -m charanim_usd`` behaves as the console script, exit codes included."""
-    ok = subprocess.run([sys.executable, "-m", "charanim_usd", "info", str(realdata / "rigs" / "RiggedSimple.usdz")],
-                        capture_output=True, text=True, timeout=120)
+    ok = subprocess.run(
+        [sys.executable, "-m", "charanim_usd", "info", str(realdata / "rigs" / "RiggedSimple.usdz")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stderr
     assert "2 joints" in ok.stdout
-    bad = subprocess.run([sys.executable, "-m", "charanim_usd", "info", str(realdata / "README.md")],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "charanim_usd", "info", str(realdata / "README.md")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 1
     assert bad.stderr.strip().count("\n") == 0 and "README.md: not a USD file" in bad.stderr
 

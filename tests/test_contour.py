@@ -37,10 +37,10 @@ def test_disc_from_alpha_geometry(tmp_path):
     assert abs(np.sqrt(abs(signed_area(c.points_px)) / np.pi) - R) < 0.1
     assert abs(perimeter(c.points_px) - 2 * np.pi * R) < 0.5
     seg = np.linalg.norm(np.roll(c.points, -1, 0) - c.points, axis=1)
-    assert seg.std() / seg.mean() < 0.01           # even spacing, including the closing segment
-    assert signed_area(c.points) > 0               # CCW in stage space (y up)...
-    assert signed_area(c.points_px) < 0            # ...which is CW in pixels (y down)
-    assert np.argmax(c.points[:, 1]) == 0           # starts at the top
+    assert seg.std() / seg.mean() < 0.01  # even spacing, including the closing segment
+    assert signed_area(c.points) > 0  # CCW in stage space (y up)...
+    assert signed_area(c.points_px) < 0  # ...which is CW in pixels (y down)
+    assert np.argmax(c.points[:, 1]) == 0  # starts at the top
     assert c.mask.shape == (H, W) and c.resolution == (W, H)
 
 
@@ -68,8 +68,8 @@ def test_similarity_maps_bbox():
     box = np.array([[-0.3, 0.0], [0.5, 1.8]])
     M = similarity_to_bbox(pts, box)
     q = apply_transform_2d(pts, M)
-    assert q[:, 1].min() == pytest.approx(0.0)          # ground line: lowest pixel point (y = 105)
-    assert q[:, 1].max() == pytest.approx(1.8)          # same height
+    assert q[:, 1].min() == pytest.approx(0.0)  # ground line: lowest pixel point (y = 105)
+    assert q[:, 1].max() == pytest.approx(1.8)  # same height
     assert q[2, 1] == pytest.approx(0.0)
     assert 0.5 * (q[:, 0].min() + q[:, 0].max()) == pytest.approx(0.1)
     assert np.linalg.det(M[:2, :2]) < 0 and M[0, 0] == pytest.approx(-M[1, 1])  # similarity with a y flip
@@ -133,7 +133,7 @@ def test_real_drawings(realdata, name, min_iou):
     given = extract_contour(folder / "texture.png", mask=folder / "mask.png")
     assert given.mask_source == "mask"
     keyed = extract_contour(folder / "texture.png")
-    assert keyed.mask_source == "backgroundKey"     # texture.png's alpha is fully opaque
+    assert keyed.mask_source == "backgroundKey"  # texture.png's alpha is fully opaque
     iou = (given.mask & keyed.mask).sum() / (given.mask | keyed.mask).sum()
     assert iou >= min_iou
     for c in (given, keyed):
@@ -145,10 +145,11 @@ def test_real_drawings(realdata, name, min_iou):
 def test_garlic_without_mask(realdata):
     c = extract_contour(realdata / "images" / "garlic_nomask.png", spacing=4.0)
     from scipy import ndimage as ndi
+
     assert c.mask_source == "backgroundKey"
     assert ndi.label(c.mask)[1] == 1
     frac = c.mask.mean()
-    assert 0.05 < frac < 0.4                          # the garlic, not the sheet of paper (~70 %)
+    assert 0.05 < frac < 0.4  # the garlic, not the sheet of paper (~70 %)
     border = np.concatenate([c.mask[0], c.mask[-1], c.mask[:, 0], c.mask[:, -1]])
     assert not border.any()
     assert signed_area(c.points) > 0
@@ -170,5 +171,5 @@ def test_distance_transform_morphology_equals_scipy_morphology():
         assert np.array_equal(_eroded(m, n), ndi.binary_erosion(m, iterations=n))
         r = int(rng.integers(1, 15))
         padded = np.pad(m, r + 1)
-        want = ndi.binary_closing(padded, morphology.disk(r))[r + 1:-r - 1, r + 1:-r - 1] | m
+        want = ndi.binary_closing(padded, morphology.disk(r))[r + 1 : -r - 1, r + 1 : -r - 1] | m
         assert np.array_equal(_close(m, r), want)

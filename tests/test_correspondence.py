@@ -42,12 +42,41 @@ def loop_from_mask(mask, height=None):
     return np.ascontiguousarray(_ccw(np.column_stack([c[:, 1] - 1, h - (c[:, 0] - 1)])))
 
 
-NAMES = ["Hips", "Spine", "Neck", "Head", "LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm",
-         "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
-PARENT = {"Spine": "Hips", "Neck": "Spine", "Head": "Neck", "LeftArm": "Spine", "LeftForeArm": "LeftArm",
-          "LeftHand": "LeftForeArm", "RightArm": "Spine", "RightForeArm": "RightArm", "RightHand": "RightForeArm",
-          "LeftUpLeg": "Hips", "LeftLeg": "LeftUpLeg", "LeftFoot": "LeftLeg", "RightUpLeg": "Hips",
-          "RightLeg": "RightUpLeg", "RightFoot": "RightLeg"}
+NAMES = [
+    "Hips",
+    "Spine",
+    "Neck",
+    "Head",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+]
+PARENT = {
+    "Spine": "Hips",
+    "Neck": "Spine",
+    "Head": "Neck",
+    "LeftArm": "Spine",
+    "LeftForeArm": "LeftArm",
+    "LeftHand": "LeftForeArm",
+    "RightArm": "Spine",
+    "RightForeArm": "RightArm",
+    "RightHand": "RightForeArm",
+    "LeftUpLeg": "Hips",
+    "LeftLeg": "LeftUpLeg",
+    "LeftFoot": "LeftLeg",
+    "RightUpLeg": "Hips",
+    "RightLeg": "RightUpLeg",
+    "RightFoot": "RightLeg",
+}
 PARENTS = [NAMES.index(PARENT[n]) if n in PARENT else -1 for n in NAMES]
 
 
@@ -71,10 +100,20 @@ def stick_figure(size=400, arm_drop=0.0, fat=1.0):
         t = np.clip(((xx - p[0]) * d[0] + (Y - p[1]) * d[1]) / (d @ d), 0, 1)
         mask[np.hypot(xx - p[0] - t * d[0], Y - p[1] - t * d[1]) <= r] = True
 
-    j = {"Hips": (200, 190), "Spine": (200, 260), "Neck": (200, 300), "Head": (200, 320),
-         "LeftArm": (230, 290), "RightArm": (170, 290),
-         "LeftUpLeg": (205, 185), "LeftLeg": (235, 110), "LeftFoot": (245, 40),
-         "RightUpLeg": (195, 185), "RightLeg": (165, 110), "RightFoot": (155, 40)}
+    j = {
+        "Hips": (200, 190),
+        "Spine": (200, 260),
+        "Neck": (200, 300),
+        "Head": (200, 320),
+        "LeftArm": (230, 290),
+        "RightArm": (170, 290),
+        "LeftUpLeg": (205, 185),
+        "LeftLeg": (235, 110),
+        "LeftFoot": (245, 40),
+        "RightUpLeg": (195, 185),
+        "RightLeg": (165, 110),
+        "RightFoot": (155, 40),
+    }
     a = np.radians(arm_drop)
     for s, o in (("Left", 1), ("Right", -1)):
         j[s + "ForeArm"] = (200 + o * (30 + 60 * np.cos(a)), 290 - 60 * np.sin(a))
@@ -113,6 +152,7 @@ def perimeter(xy):
 
 # ----------------------------------------------------------------------------- validation
 
+
 def corr(sil, u, source="user", names=""):
     return Correspondences(np.array(sil), np.array(u, dtype=float), source, names)
 
@@ -126,40 +166,68 @@ def test_valid_pairs_may_start_anywhere():
     assert c.names.tolist() == ["a", "b", "c"]
 
 
-@pytest.mark.parametrize("sil,u,n,pattern", [
-    ([2, 5, 12], [0.1, 0.4, 0.8], 10, r"pair 2: silhouette position 12 is past the loop \(valid 0 \.\. 9\)"),
-    ([2, -1, 5], [0.1, 0.4, 0.8], 10, r"pair 1: silhouette position -1 is past the loop"),
-    ([2, 5, 9], [0.1, 1.0, 0.8], 10, r"pair 1: contour parameter 1\.0 is outside \[0, 1\)"),
-    ([2, 5, 5], [0.1, 0.4, 0.8], 10, r"pairs 1 and 2 share the silhouette position 5"),
-    ([2, 5, 9], [0.4, 0.1, 0.4], 10, r"pairs 0 and 2 share the contour parameter 0\.4"),
-    ([2, 9, 5], [0.1, 0.4, 0.8], 10, r"silhouette positions are not cyclically increasing: pair 2 \(silhouette 5\) "
-                                     r"follows pair 1 \(silhouette 9\)"),
-    ([2, 5, 9], [0.1, 0.8, 0.4], 10, r"contour parameters are not cyclically increasing in silhouette order: pair 2 "
-                                     r"\(silhouette 9, contour 0\.4\) follows pair 1 \(silhouette 5, contour 0\.8\)"),
-    # winds twice around C: 0.1 -> 0.6 -> 0.2 -> 0.7
-    ([1, 3, 5, 7], [0.1, 0.6, 0.2, 0.7], 10, r"pair 2 \(silhouette 5, contour 0\.2\) follows pair 1"),
-    ([1.5, 3], [0.1, 0.2], 10, r"pair 0: silhouette position 1\.5 is not an integer"),
-])
+@pytest.mark.parametrize(
+    "sil,u,n,pattern",
+    [
+        (
+            [2, 5, 12],
+            [0.1, 0.4, 0.8],
+            10,
+            r"pair 2: silhouette position 12 is past the loop \(valid 0 \.\. 9\)",
+        ),
+        ([2, -1, 5], [0.1, 0.4, 0.8], 10, r"pair 1: silhouette position -1 is past the loop"),
+        ([2, 5, 9], [0.1, 1.0, 0.8], 10, r"pair 1: contour parameter 1\.0 is outside \[0, 1\)"),
+        ([2, 5, 5], [0.1, 0.4, 0.8], 10, r"pairs 1 and 2 share the silhouette position 5"),
+        ([2, 5, 9], [0.4, 0.1, 0.4], 10, r"pairs 0 and 2 share the contour parameter 0\.4"),
+        (
+            [2, 9, 5],
+            [0.1, 0.4, 0.8],
+            10,
+            r"silhouette positions are not cyclically increasing: pair 2 \(silhouette 5\) "
+            r"follows pair 1 \(silhouette 9\)",
+        ),
+        (
+            [2, 5, 9],
+            [0.1, 0.8, 0.4],
+            10,
+            r"contour parameters are not cyclically increasing in silhouette order: pair 2 "
+            r"\(silhouette 9, contour 0\.4\) follows pair 1 \(silhouette 5, contour 0\.8\)",
+        ),
+        # winds twice around C: 0.1 -> 0.6 -> 0.2 -> 0.7
+        ([1, 3, 5, 7], [0.1, 0.6, 0.2, 0.7], 10, r"pair 2 \(silhouette 5, contour 0\.2\) follows pair 1"),
+        ([1.5, 3], [0.1, 0.2], 10, r"pair 0: silhouette position 1\.5 is not an integer"),
+    ],
+)
 def test_validation_errors(sil, u, n, pattern):
     with pytest.raises(CorrespondenceError, match=pattern):
         corr(sil, u).validate(n)
 
 
 def test_validation_of_sources_and_lengths():
-    with pytest.raises(CorrespondenceError, match=r"pair 1: source 'robot' is not one of user, annotation, auto"):
-        Correspondences(np.array([1, 2]), np.array([0.1, 0.2]), np.array(["user", "robot"], dtype=object), "").validate(5)
+    with pytest.raises(
+        CorrespondenceError, match=r"pair 1: source 'robot' is not one of user, annotation, auto"
+    ):
+        Correspondences(
+            np.array([1, 2]), np.array([0.1, 0.2]), np.array(["user", "robot"], dtype=object), ""
+        ).validate(5)
     with pytest.raises(CorrespondenceError, match=r"2 silhouette positions but 3 entries in contour_u"):
         Correspondences(np.array([1, 2]), np.array([0.1, 0.2, 0.3]), "user", "").validate(5)
     with pytest.raises(CorrespondenceError, match=r"no correspondences"):
-        Correspondences(np.array([], dtype=int), np.array([]), np.array([], dtype=object), np.array([], dtype=object)).validate(5)
+        Correspondences(
+            np.array([], dtype=int), np.array([]), np.array([], dtype=object), np.array([], dtype=object)
+        ).validate(5)
 
 
 # ----------------------------------------------------------------------------- JSON file
 
+
 def test_json_round_trip(tmp_path):
-    c = Correspondences(np.array([7, 1, 4]), np.array([0.9, 0.123456789012345, 0.5]),
-                        np.array(["auto", "user", "annotation"], dtype=object),
-                        np.array(["crotch", "", "screen_left_hand"], dtype=object))
+    c = Correspondences(
+        np.array([7, 1, 4]),
+        np.array([0.9, 0.123456789012345, 0.5]),
+        np.array(["auto", "user", "annotation"], dtype=object),
+        np.array(["crotch", "", "screen_left_hand"], dtype=object),
+    )
     contour = star(300)
     path = save_correspondences_json(tmp_path / "pairs.json", c)
     assert [p.name for p in tmp_path.iterdir()] == ["pairs.json"]  # no temporary left behind
@@ -173,32 +241,63 @@ def test_json_contour_index_and_pixels(tmp_path):
     contour = star(300) * 100 + 200
     u = arc_length_parameters(contour)
     path = tmp_path / "p.json"
-    path.write_text(json.dumps({"version": 1, "pairs": [
-        {"silhouette": 3, "contour_index": 40, "name": "a"},
-        {"silhouette": 8, "contour_px": (contour[150] + [0.3, -0.2]).tolist()},
-        {"silhouette": 12, "contour": 0.875}]}))
+    path.write_text(
+        json.dumps(
+            {
+                "version": 1,
+                "pairs": [
+                    {"silhouette": 3, "contour_index": 40, "name": "a"},
+                    {"silhouette": 8, "contour_px": (contour[150] + [0.3, -0.2]).tolist()},
+                    {"silhouette": 12, "contour": 0.875},
+                ],
+            }
+        )
+    )
     c = load_correspondences_json(path, contour, 20)
     np.testing.assert_array_equal(c.contour_u, [u[40], u[150], 0.875])
     assert c.source.tolist() == ["user"] * 3 and c.names.tolist() == ["a", "", ""]
 
 
-@pytest.mark.parametrize("doc,pattern", [
-    ('{"version": 1, "pairs": [{"silhouette": 1, "contour": 0.1},\n {"silhouette": 2, "contour": 0.2},]}',
-     r"p\.json:2: not valid JSON"),
-    ('{"version": 2, "pairs": []}', r"p\.json: unsupported version 2"),
-    ('{"pairs": [{"contour": 0.1}]}', r"p\.json: pair 0: 'silhouette' must be an integer"),
-    ('{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 2}]}',
-     r"p\.json: pair 1: needs exactly one of 'contour', 'contour_index', 'contour_px'"),
-    ('{"pairs": [{"silhouette": 1, "contour": 0.1, "contour_index": 3}]}', r"pair 0: needs exactly one .* \(has contour, contour_index\)"),
-    ('{"pairs": [{"silhouette": 1, "contour": 1.5}]}', r"p\.json: pair 0: 'contour' must be a number in \[0, 1\)"),
-    ('{"pairs": [{"silhouette": 1, "contour_index": 300}]}', r"pair 0: 'contour_index' must be an integer in \[0, 300\)"),
-    ('{"pairs": [{"silhouette": 1, "contour_px": [1]}]}', r"pair 0: 'contour_px' must be \[x, y\]"),
-    ('{"pairs": [{"silhouette": 1, "contour": 0.1, "source": "magic"}]}', r"pair 0: 'source' must be one of"),
-    ('{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 5, "contour": 0.3}, {"silhouette": 3, "contour": 0.2}]}',
-     r"p\.json: silhouette positions are not cyclically increasing: pair 2 \(silhouette 3\)"),
-    ('{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 50, "contour": 0.3}]}',
-     r"p\.json: pair 1: silhouette position 50 is past the loop"),
-])
+@pytest.mark.parametrize(
+    "doc,pattern",
+    [
+        (
+            '{"version": 1, "pairs": [{"silhouette": 1, "contour": 0.1},\n {"silhouette": 2, "contour": 0.2},]}',
+            r"p\.json:2: not valid JSON",
+        ),
+        ('{"version": 2, "pairs": []}', r"p\.json: unsupported version 2"),
+        ('{"pairs": [{"contour": 0.1}]}', r"p\.json: pair 0: 'silhouette' must be an integer"),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 2}]}',
+            r"p\.json: pair 1: needs exactly one of 'contour', 'contour_index', 'contour_px'",
+        ),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 0.1, "contour_index": 3}]}',
+            r"pair 0: needs exactly one .* \(has contour, contour_index\)",
+        ),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 1.5}]}',
+            r"p\.json: pair 0: 'contour' must be a number in \[0, 1\)",
+        ),
+        (
+            '{"pairs": [{"silhouette": 1, "contour_index": 300}]}',
+            r"pair 0: 'contour_index' must be an integer in \[0, 300\)",
+        ),
+        ('{"pairs": [{"silhouette": 1, "contour_px": [1]}]}', r"pair 0: 'contour_px' must be \[x, y\]"),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 0.1, "source": "magic"}]}',
+            r"pair 0: 'source' must be one of",
+        ),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 5, "contour": 0.3}, {"silhouette": 3, "contour": 0.2}]}',
+            r"p\.json: silhouette positions are not cyclically increasing: pair 2 \(silhouette 3\)",
+        ),
+        (
+            '{"pairs": [{"silhouette": 1, "contour": 0.1}, {"silhouette": 50, "contour": 0.3}]}',
+            r"p\.json: pair 1: silhouette position 50 is past the loop",
+        ),
+    ],
+)
 def test_json_errors_name_file_and_pair(tmp_path, doc, pattern):
     path = tmp_path / "p.json"
     path.write_text(doc)
@@ -213,46 +312,102 @@ def test_json_missing_file(tmp_path):
 
 # ----------------------------------------------------------------------------- joint roles
 
+
 def test_joint_roles_of_naming_conventions():
-    cg = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "Spine", "Neck", "Head",
-          "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftHandIndex1"]
+    cg = [
+        "Hips",
+        "LHipJoint",
+        "LeftUpLeg",
+        "LeftLeg",
+        "LeftFoot",
+        "LeftToeBase",
+        "Spine",
+        "Neck",
+        "Head",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+        "LeftHandIndex1",
+    ]
     cgp = [-1, 0, 1, 2, 3, 4, 0, 6, 7, 6, 9, 10, 11, 12]
     r = {k: cg[v] for k, v in joint_roles(cg, cgp).items()}
     assert r["left_shoulder"] == "LeftArm"  # cgspeed: LeftShoulder is the clavicle
-    assert (r["left_elbow"], r["left_hand"], r["left_knee"], r["left_foot"], r["left_toe"]) == \
-        ("LeftForeArm", "LeftHand", "LeftLeg", "LeftFoot", "LeftToeBase")
+    assert (r["left_elbow"], r["left_hand"], r["left_knee"], r["left_foot"], r["left_toe"]) == (
+        "LeftForeArm",
+        "LeftHand",
+        "LeftLeg",
+        "LeftFoot",
+        "LeftToeBase",
+    )
     assert (r["head"], r["neck"]) == ("Head", "Neck")
-    daz = ["Hips", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "lhand", "rhand", "LeftHip", "lowerneck", "Head"]
+    daz = [
+        "Hips",
+        "LeftCollar",
+        "LeftShoulder",
+        "LeftElbow",
+        "LeftWrist",
+        "lhand",
+        "rhand",
+        "LeftHip",
+        "lowerneck",
+        "Head",
+    ]
     dzp = [-1, 0, 1, 2, 3, 4, 0, 0, 0, 8]
     r = {k: daz[v] for k, v in joint_roles(daz, dzp).items()}
-    assert (r["left_shoulder"], r["left_elbow"], r["left_hand"], r["right_hand"]) == \
-        ("LeftShoulder", "LeftElbow", "lhand", "rhand")
+    assert (r["left_shoulder"], r["left_elbow"], r["left_hand"], r["right_hand"]) == (
+        "LeftShoulder",
+        "LeftElbow",
+        "lhand",
+        "rhand",
+    )
     assert (r["left_upleg"], r["neck"]) == ("LeftHip", "lowerneck")
-    mx = ["mixamorig:Hips", "mixamorig:Head", "mixamorig:HeadTop_End", "mixamorig:RightArm", "mixamorig:RightHand",
-          "Beta:LeftFoot"]
+    mx = [
+        "mixamorig:Hips",
+        "mixamorig:Head",
+        "mixamorig:HeadTop_End",
+        "mixamorig:RightArm",
+        "mixamorig:RightHand",
+        "Beta:LeftFoot",
+    ]
     r = {k: mx[v] for k, v in joint_roles(mx, [-1, 0, 1, 0, 3, 0]).items()}
-    assert (r["head"], r["head_top"], r["right_shoulder"], r["right_hand"], r["left_foot"]) == \
-        ("mixamorig:Head", "mixamorig:HeadTop_End", "mixamorig:RightArm", "mixamorig:RightHand", "Beta:LeftFoot")
+    assert (r["head"], r["head_top"], r["right_shoulder"], r["right_hand"], r["left_foot"]) == (
+        "mixamorig:Head",
+        "mixamorig:HeadTop_End",
+        "mixamorig:RightArm",
+        "mixamorig:RightHand",
+        "Beta:LeftFoot",
+    )
     mh = ["root", "upperarm01.L", "upperarm02.L", "lowerarm01.L", "lowerarm02.L", "wrist.L", "foot.R", "head"]
     r = {k: mh[v] for k, v in joint_roles(mh, [-1, 0, 1, 2, 3, 4, 0, 0]).items()}
-    assert (r["left_shoulder"], r["left_elbow"], r["left_hand"], r["right_foot"], r["head"]) == \
-        ("upperarm01.L", "lowerarm01.L", "wrist.L", "foot.R", "head")
+    assert (r["left_shoulder"], r["left_elbow"], r["left_hand"], r["right_foot"], r["head"]) == (
+        "upperarm01.L",
+        "lowerarm01.L",
+        "wrist.L",
+        "foot.R",
+        "head",
+    )
 
 
 def test_joint_roles_of_cesiumman(realdata):
     pxr = pytest.importorskip("pxr")
     from pxr import Usd, UsdSkel
+
     stage = Usd.Stage.Open(str(realdata / "rigs" / "CesiumMan.usdz"))
     skel = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
     joints = [str(j) for j in skel.GetJointsAttr().Get()]
     names = [j.split("/")[-1] for j in joints]
     parents = list(UsdSkel.Topology(joints).GetParentIndices())
     from pxr import UsdGeom
+
     world = np.array(UsdGeom.Xformable(skel.GetPrim()).ComputeLocalToWorldTransform(0))  # Y-up stage
     bind = (np.array([np.array(m) for m in skel.GetBindTransformsAttr().Get()]) @ world)[:, 3, :3]
     roles = joint_roles(names, parents)
-    need = {"head", "neck"} | {f"{s}_{r}" for s in ("left", "right") for r in ("shoulder", "elbow", "hand", "upleg",
-                                                                                  "knee", "foot", "toe")}
+    need = {"head", "neck"} | {
+        f"{s}_{r}"
+        for s in ("left", "right")
+        for r in ("shoulder", "elbow", "hand", "upleg", "knee", "foot", "toe")
+    }
     assert need <= set(roles)
     assert pxr is not None
     for s in ("left", "right"):
@@ -266,7 +421,12 @@ def test_joint_roles_of_cesiumman(realdata):
 
 
 def test_screen_sides_follow_positions_not_names():
-    facing = {"left_hand": (5.0, 0.0), "right_hand": (-5.0, 0.0), "left_foot": (1.0, -5.0), "right_foot": (-1.0, -5.0)}
+    facing = {
+        "left_hand": (5.0, 0.0),
+        "right_hand": (-5.0, 0.0),
+        "left_foot": (1.0, -5.0),
+        "right_foot": (-1.0, -5.0),
+    }
     scr = screen_roles(facing)
     np.testing.assert_array_equal(scr["screen_right_hand"], [5.0, 0.0])
     np.testing.assert_array_equal(scr["screen_left_foot"], [-1.0, -5.0])
@@ -288,6 +448,7 @@ def test_cyclic_order_keep():
 
 # ----------------------------------------------------------------------------- landmarks
 
+
 def test_stick_figure_landmarks(figure):
     loop, joints = figure
     lms = skeleton_landmarks(loop, joints, NAMES, PARENTS)
@@ -302,7 +463,9 @@ def test_stick_figure_landmarks(figure):
     for s, o in (("screen_left", -1), ("screen_right", 1)):
         foot = p[f"{s}_foot"]
         assert foot[1] <= y.min() + 2 and o * (foot[0] - 200) > 40  # bottom outer corner of the foot
-        arm = p[f"{s}_armpit"]  # corner between the arm's lower edge (y = 280) and the torso side (x = 168 / 232)
+        arm = p[
+            f"{s}_armpit"
+        ]  # corner between the arm's lower edge (y = 280) and the torso side (x = 168 / 232)
         assert abs(arm[0] - (200 + o * 32)) <= 6 and 268 <= arm[1] <= 282
         sh = p[f"{s}_shoulder"]  # on the vertical through the shoulder joint (x = 170 / 230), on top
         assert abs(sh[0] - (200 + o * 30)) <= 2 and sh[1] >= 298
@@ -311,7 +474,9 @@ def test_stick_figure_landmarks(figure):
     cr = p["crotch"]
     assert abs(cr[0] - 200) <= 2 and 150 <= cr[1] < 185
     # the crotch is the highest point of the inner arc between the feet
-    arc = np.arange(lms[5].index, lms[7].index + (len(loop) if lms[7].index < lms[5].index else 0)) % len(loop)
+    arc = np.arange(lms[5].index, lms[7].index + (len(loop) if lms[7].index < lms[5].index else 0)) % len(
+        loop
+    )
     assert cr[1] == y[arc].max()
 
 
@@ -320,8 +485,18 @@ def test_geometry_fallback_agrees_on_extremal_landmarks(figure):
     with_joints = {lm.name: loop[lm.index] for lm in skeleton_landmarks(loop, joints, NAMES, PARENTS)}
     geo = {lm.name: loop[lm.index] for lm in find_landmarks(loop)}
     assert set(geo) == set(LANDMARK_ORDER)
-    for name in ("head_top", "screen_left_hand", "screen_right_hand", "screen_left_foot", "screen_right_foot",
-                 "crotch", "screen_left_armpit", "screen_right_armpit", "screen_left_neck", "screen_right_neck"):
+    for name in (
+        "head_top",
+        "screen_left_hand",
+        "screen_right_hand",
+        "screen_left_foot",
+        "screen_right_foot",
+        "crotch",
+        "screen_left_armpit",
+        "screen_right_armpit",
+        "screen_left_neck",
+        "screen_right_neck",
+    ):
         assert np.linalg.norm(geo[name] - with_joints[name]) <= 4, name
     for name in ("screen_left_shoulder", "screen_right_shoulder"):  # above the armpit instead of the joint
         assert np.linalg.norm(geo[name] - with_joints[name]) <= 8, name
@@ -347,6 +522,7 @@ def test_landmarks_refuse_clockwise_loops(figure):
 
 
 # ----------------------------------------------------------------------------- alignment and auto pairs
+
 
 @pytest.mark.parametrize("start_s,start_c", [(0, 0), (0, 613), (151, 0), (77, 1003)])
 def test_star_alignment_independent_of_start(start_s, start_c):
@@ -421,7 +597,14 @@ def test_real_drawing_with_annotations(realdata):
     assert joints["screen_left_upleg"][0] < got["crotch"][0] < joints["screen_right_upleg"][0]
     # the geometric landmarks of the coarse loop are on the same features (within 3 % of the perimeter)
     geo = {lm.name: S[lm.index] for lm in find_landmarks(S)}
-    for name in ("head_top", "screen_left_hand", "screen_right_hand", "screen_left_foot", "screen_right_foot", "crotch"):
+    for name in (
+        "head_top",
+        "screen_left_hand",
+        "screen_right_hand",
+        "screen_left_foot",
+        "screen_right_foot",
+        "crotch",
+    ):
         assert np.linalg.norm(got[name] - geo[name]) / perimeter(loop) < 0.03, name
 
 

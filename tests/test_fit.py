@@ -12,15 +12,25 @@ from charanim_usd.cli import main
 from charanim_usd.errors import CharanimError, ContourError, CorrespondenceError, ImageError
 from charanim_usd.fit.annotations import annotation_roles, read_annotations
 from charanim_usd.fit.contour import apply_transform_2d
-from charanim_usd.fit.foldover import folded, signed_areas
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
 from charanim_usd.layers.fit import fit_character
 from charanim_usd.usd.template import read_template
 
 ROLES = [
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_hand", "right_hand",
-    "left_upleg", "right_upleg", "left_knee", "right_knee", "left_foot", "right_foot", "neck",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_hand",
+    "right_hand",
+    "left_upleg",
+    "right_upleg",
+    "left_knee",
+    "right_knee",
+    "left_foot",
+    "right_foot",
+    "neck",
 ]
 
 
@@ -33,7 +43,9 @@ def cesium(realdata):
 def fitted_char1(realdata, cesium, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "char1.usda"
     d = realdata / "images" / "char1"
-    result = fit_character(cesium, d / "texture.png", out, mask=d / "mask.png", report=out.with_suffix(".json"))
+    result = fit_character(
+        cesium, d / "texture.png", out, mask=d / "mask.png", report=out.with_suffix(".json")
+    )
     return result, out
 
 
@@ -62,12 +74,17 @@ def test_iou_and_skeleton_on_real_drawings(realdata, cesium, char):
     assert iou == pytest.approx(result.iou, abs=0.01)
     assert iou >= 0.93, f"{char}: silhouette IoU {iou:.4f}"
     # skeleton placement against the drawing's own joint annotations
-    ann = annotation_roles(read_annotations(d / "char_cfg.yaml"),
-                           lambda px: apply_transform_2d(px, result.contour.pixel_to_stage))
+    ann = annotation_roles(
+        read_annotations(d / "char_cfg.yaml"),
+        lambda px: apply_transform_2d(px, result.contour.pixel_to_stage),
+    )
     roles = joint_roles(cesium.joint_names, cesium.parents)
     height = np.ptp(result.contour.points[:, 1])
-    errors = [np.linalg.norm(result.joints_front[roles[r], :2] - ann[r]) / height
-              for r in ROLES if r in roles and r in ann]
+    errors = [
+        np.linalg.norm(result.joints_front[roles[r], :2] - ann[r]) / height
+        for r in ROLES
+        if r in roles and r in ann
+    ]
     assert len(errors) >= 10
     assert np.median(errors) <= 0.06, f"{char}: median joint error {np.median(errors):.3f} of the height"
 
@@ -80,7 +97,9 @@ def test_silhouette_lands_on_contour(fitted_char1):
     from charanim_usd.fit.arclength import point_at
 
     corr = result.correspondences
-    np.testing.assert_allclose(sil_xy[corr.sil_pos], point_at(result.contour.points, corr.contour_u), atol=1e-6)
+    np.testing.assert_allclose(
+        sil_xy[corr.sil_pos], point_at(result.contour.points, corr.contour_u), atol=1e-6
+    )
 
 
 def stage_front_triangles(path, template):
@@ -99,16 +118,27 @@ def stage_front_triangles(path, template):
 
 
 def tri_areas(t):
-    return 0.5 * ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                  - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1]))
+    return 0.5 * (
+        (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+        - (t[:, 2, 0] - t[:, 0, 0]) * (t[:, 1, 1] - t[:, 0, 1])
+    )
 
 
-@pytest.mark.parametrize("rig, char", [
-    ("bundled", "character"), ("bundled", "char1"), ("bundled", "char2"), ("cesium", "char1"), ("cesium", "char2"),
-])
+@pytest.mark.parametrize(
+    "rig, char",
+    [
+        ("bundled", "character"),
+        ("bundled", "char1"),
+        ("bundled", "char2"),
+        ("cesium", "char1"),
+        ("cesium", "char2"),
+    ],
+)
 def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, rig, char):
     """Counted from the written stage against the template's own stage, both read with pxr."""
-    template_path = samples / "template_humanoid.usda" if rig == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
+    template_path = (
+        samples / "template_humanoid.usda" if rig == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
+    )
     template = read_template(template_path)
     if char == "character":
         image, mask = samples / "character.png", None
@@ -202,8 +232,9 @@ def test_from_stage_round_trip_and_edit(fitted_char1, realdata, tmp_path):
     from charanim_usd.fit.arclength import point_at
 
     k = int(refit.correspondences.sil_pos[3])
-    np.testing.assert_allclose(refit.front_points[refit.silhouette[k], :2], point_at(result.contour.points, [u[3]])[0],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        refit.front_points[refit.silhouette[k], :2], point_at(result.contour.points, [u[3]])[0], atol=1e-4
+    )
     assert list(refit.correspondences.source)[3] == "user"
     del Sdf
 
@@ -211,9 +242,12 @@ def test_from_stage_round_trip_and_edit(fitted_char1, realdata, tmp_path):
 def test_correspondence_json_file(fitted_char1, realdata, tmp_path):
     result, _ = fitted_char1
     d = realdata / "images" / "char1"
-    pairs = [{"silhouette": int(s), "contour": float(u), "name": str(n)}
-             for s, u, n in zip(result.correspondences.sil_pos, result.correspondences.contour_u,
-                                result.correspondences.names)]
+    pairs = [
+        {"silhouette": int(s), "contour": float(u), "name": str(n)}
+        for s, u, n in zip(
+            result.correspondences.sil_pos, result.correspondences.contour_u, result.correspondences.names
+        )
+    ]
     path = tmp_path / "pairs.json"
     path.write_text(json.dumps({"version": 1, "pairs": pairs}))
     again = fit_character(result.template, d / "texture.png", mask=d / "mask.png", correspondences=path)
@@ -273,14 +307,26 @@ def test_bad_images_are_refused_with_no_output(realdata, tmp_path, case, capsys)
     assert issubclass(expected, CharanimError)
 
 
-@pytest.mark.parametrize("rig, needle", [
-    ("edge_cases/usdskel-001.usda", "SkelBindingAPI"),
-    ("edge_cases/fail-case_usdskel-002.usda", "no joints"),
-])
+@pytest.mark.parametrize(
+    "rig, needle",
+    [
+        ("edge_cases/usdskel-001.usda", "SkelBindingAPI"),
+        ("edge_cases/fail-case_usdskel-002.usda", "no joints"),
+    ],
+)
 def test_bad_templates_are_refused(realdata, tmp_path, rig, needle, capsys):
     out = tmp_path / "out.usda"
-    code = main(["fit", str(realdata / "rigs" / rig), str(realdata / "images" / "char1" / "texture.png"),
-                 "--mask", str(realdata / "images" / "char1" / "mask.png"), "-o", str(out)])
+    code = main(
+        [
+            "fit",
+            str(realdata / "rigs" / rig),
+            str(realdata / "images" / "char1" / "texture.png"),
+            "--mask",
+            str(realdata / "images" / "char1" / "mask.png"),
+            "-o",
+            str(out),
+        ]
+    )
     assert code == 1 and not out.exists()
     assert needle in capsys.readouterr().err
 

@@ -132,6 +132,7 @@ def test_ear_target_is_nudged_inwards():
 def _loop_ratio(a, b):
     def shoelace(p):
         return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+
     return abs(shoelace(b)) / abs(shoelace(a))
 
 
@@ -180,7 +181,7 @@ def horseshoe():
     P, F, idx, boundary = grid(14, 14)
     X = P.copy()
     top = boundary[P[boundary, 1] == 13]
-    X[top, 1] = 13 - 9.0 * np.exp(-((P[top, 0] - 6.5) / 2.5) ** 2)
+    X[top, 1] = 13 - 9.0 * np.exp(-(((P[top, 0] - 6.5) / 2.5) ** 2))
     return P, F, boundary, X
 
 
@@ -232,12 +233,20 @@ def test_barrier_energy_derivatives_match_finite_differences():
     eps = np.full(len(T), 0.3)
     _, g, H = bar.energy(x, eps, 1, derivatives=True)
     h = 1e-6
-    fd = np.array([(bar.energy(x + h * e, eps, 1)[0] - bar.energy(x - h * e, eps, 1)[0]) / (2 * h)
-                   for e in np.eye(len(x))])
+    fd = np.array(
+        [
+            (bar.energy(x + h * e, eps, 1)[0] - bar.energy(x - h * e, eps, 1)[0]) / (2 * h)
+            for e in np.eye(len(x))
+        ]
+    )
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7 * np.abs(g).max())
     _, _, H = bar.energy(x, eps, 1, derivatives=True, project=False)
-    fdH = np.array([(bar.energy(x + h * e, eps, 1, True)[1] - bar.energy(x - h * e, eps, 1, True)[1]) / (2 * h)
-                    for e in np.eye(len(x))])
+    fdH = np.array(
+        [
+            (bar.energy(x + h * e, eps, 1, True)[1] - bar.energy(x - h * e, eps, 1, True)[1]) / (2 * h)
+            for e in np.eye(len(x))
+        ]
+    )
     np.testing.assert_allclose(H.toarray(), fdH, rtol=1e-4, atol=1e-5 * np.abs(fdH).max())
     # the projected Hessian is positive semi-definite (Newton steps go downhill)
     _, _, Hp = bar.energy(x, eps, 1, derivatives=True)
@@ -245,12 +254,18 @@ def test_barrier_energy_derivatives_match_finite_differences():
 
 
 def test_fatten_lifts_only_slivers_and_keeps_orientation():
-    tri = np.array([[[0.0, 0.0], [10.0, 0.0], [5.0, 0.01]],   # a sliver: area 0.05, 0.05 L^2 = 5
-                    [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])    # fine as it is
+    tri = np.array(
+        [
+            [[0.0, 0.0], [10.0, 0.0], [5.0, 0.01]],  # a sliver: area 0.05, 0.05 L^2 = 5
+            [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
+        ]
+    )  # fine as it is
     out = _fatten(tri, 0.05)
     np.testing.assert_array_equal(out[1], tri[1])
-    area = 0.5 * ((out[0, 1, 0] - out[0, 0, 0]) * (out[0, 2, 1] - out[0, 0, 1])
-                  - (out[0, 2, 0] - out[0, 0, 0]) * (out[0, 1, 1] - out[0, 0, 1]))
+    area = 0.5 * (
+        (out[0, 1, 0] - out[0, 0, 0]) * (out[0, 2, 1] - out[0, 0, 1])
+        - (out[0, 2, 0] - out[0, 0, 0]) * (out[0, 1, 1] - out[0, 0, 1])
+    )
     assert area == pytest.approx(0.05 * 100.0)
     assert out[0, 2, 0] == pytest.approx(5.0)  # lifted straight off the long edge
 
@@ -267,8 +282,21 @@ def test_closed_form_eigensystem_is_the_energy_hessian():
             d = j[0] * j[3] - j[1] * j[2]
             return ((1 - _THETA) * j @ j + _THETA * (d * d + 1)) / _chi(np.array(d), eps)
 
-        fd = np.array([[(f(j0 + h * a + h * b) - f(j0 + h * a - h * b) - f(j0 - h * a + h * b)
-                         + f(j0 - h * a - h * b)) / (4 * h * h) for b in np.eye(4)] for a in np.eye(4)])
+        fd = np.array(
+            [
+                [
+                    (
+                        f(j0 + h * a + h * b)
+                        - f(j0 + h * a - h * b)
+                        - f(j0 - h * a + h * b)
+                        + f(j0 - h * a - h * b)
+                    )
+                    / (4 * h * h)
+                    for b in np.eye(4)
+                ]
+                for a in np.eye(4)
+            ]
+        )
         d = j0[0] * j0[3] - j0[1] * j0[2]
         s = np.sqrt(eps * eps + d * d)
         c = _chi(np.array([d]), eps)

@@ -71,9 +71,14 @@ def cube_sphere(n=10):
 def pattern_image():
     """Smooth but busy colours: stripes (period 12 px), rings, a gradient."""
     yy, xx = np.mgrid[0:H, 0:W] + 0.5
-    img = np.stack([0.5 + 0.45 * np.sin(2 * np.pi * xx / 12.0),
-                    0.5 + 0.45 * np.cos(2 * np.pi * np.hypot(xx - 90, yy - 100) / 16.0),
-                    yy / H], axis=-1)
+    img = np.stack(
+        [
+            0.5 + 0.45 * np.sin(2 * np.pi * xx / 12.0),
+            0.5 + 0.45 * np.cos(2 * np.pi * np.hypot(xx - 90, yy - 100) / 16.0),
+            yy / H,
+        ],
+        axis=-1,
+    )
     return ndimage.gaussian_filter(img, (0.7, 0.7, 0)).astype(np.float32)
 
 
@@ -197,8 +202,10 @@ def measured_fidelity(verts, faces, corner_st, texture, image, mask, p2s, inset=
     st = np.einsum("ij,ijk->ik", bary[sel], corner_st[tri[sel]])
     r = texture.shape[0]
     rows, cols = (1.0 - st[:, 1]) * r - 0.5, st[:, 0] * r - 0.5
-    got = np.stack([ndimage.map_coordinates(texture[..., c], [rows, cols], order=1, mode="nearest")
-                    for c in range(3)], axis=1)
+    got = np.stack(
+        [ndimage.map_coordinates(texture[..., c], [rows, cols], order=1, mode="nearest") for c in range(3)],
+        axis=1,
+    )
     return np.abs(got - image[y[sel], x[sel], :3]).mean(axis=0), len(sel)
 
 
@@ -225,6 +232,7 @@ def cli_logging():
 
 
 # ---------------------------------------------------------------------------------------- tests
+
 
 def test_half_pixel_convention_hand_case():
     p2s = np.array([[0.02, 0, 0], [0, -0.02, 0], [-1.3, 2.1, 1]])
@@ -337,8 +345,11 @@ def test_backdrop_card_behind_in_image_place(tri_run):
     cache = UsdSkel.Cache()
     root = UsdSkel.Root(stage.GetPrimAtPath("/Char"))
     cache.Populate(root, Usd.PrimDefaultPredicate)
-    targets = [str(t.GetPrim().GetPath()) for b in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
-               for t in b.GetSkinningTargets()]
+    targets = [
+        str(t.GetPrim().GetPath())
+        for b in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+        for t in b.GetSkinningTargets()
+    ]
     assert targets == ["/Char/Body"]
     # the plate: the character removed (inside the hole it no longer shows the stripes)
     plate = read_png(result.backdrop_path)
@@ -357,7 +368,9 @@ def test_moved_folder_still_resolves(tri_run, tmp_path):
     stage = Usd.Stage.Open(str(moved / "out" / "textured.usda"))
     for prim in ("/Char/Body", f"/Char/{BACKDROP_NAME}"):
         mat = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(prim)).ComputeBoundMaterial()[0]
-        asset = stage.GetPrimAtPath(mat.GetPath().AppendChild("diffuseTexture")).GetAttribute("inputs:file").Get()
+        asset = (
+            stage.GetPrimAtPath(mat.GetPath().AppendChild("diffuseTexture")).GetAttribute("inputs:file").Get()
+        )
         resolved = Path(asset.resolvedPath)
         assert resolved.is_file() and resolved.is_relative_to(moved.resolve())
 
@@ -394,8 +407,9 @@ def test_quad_mesh(tmp_path, topology):
     a, b = read_template(fit), read_template(out)
     assert np.array_equal(a.meshes[0].joint_indices, b.meshes[0].joint_indices)
     verts, faces, corner_st, texture, _ = written_front_mesh(out)
-    mae, _ = measured_fidelity(verts, faces, corner_st, texture, read_png(tmp_path / "drawing.png"),
-                               ellipse_mask(), M)
+    mae, _ = measured_fidelity(
+        verts, faces, corner_st, texture, read_png(tmp_path / "drawing.png"), ellipse_mask(), M
+    )
     assert mae.max() <= 2.0 / 255, mae * 255
 
 
@@ -403,8 +417,21 @@ def test_cli_formats_report_and_no_backdrop(tmp_path, capsys, cli_logging):
     fit = make_fitted(tmp_path / "in", quads=False)
     out = tmp_path / "cli.usda"
     report = tmp_path / "r.json"
-    code = main(["texture", str(fit), "-o", str(out), "--resolution", "128", "--format", "exr",
-                 "--no-backdrop", "--report", str(report)])
+    code = main(
+        [
+            "texture",
+            str(fit),
+            "-o",
+            str(out),
+            "--resolution",
+            "128",
+            "--format",
+            "exr",
+            "--no-backdrop",
+            "--report",
+            str(report),
+        ]
+    )
     assert code == 0
     assert (tmp_path / "cli_texture.exr").is_file()
     assert not (tmp_path / "cli_backdrop.exr").exists()

@@ -35,7 +35,9 @@ def test_make_transform_matches_usdskel():
         q = rng.normal(size=4).astype(np.float32)  # deliberately not unit: USD does not renormalize
         s = rng.uniform(0.2, 3.0, 3).astype(np.float16)
         ours = lbs.make_transforms(t, q, s)
-        theirs = np.array(UsdSkel.MakeTransform(Gf.Vec3f(*t.tolist()), Gf.Quatf(*q.tolist()), Gf.Vec3h(*s.tolist())))
+        theirs = np.array(
+            UsdSkel.MakeTransform(Gf.Vec3f(*t.tolist()), Gf.Quatf(*q.tolist()), Gf.Vec3h(*s.tolist()))
+        )
         np.testing.assert_allclose(ours, theirs, atol=2e-6 * max(1.0, np.abs(theirs).max()))
 
 
@@ -99,8 +101,14 @@ def test_fast_path_equals_reference_and_usdskel():
     for f in range(len(skel)):
         xf = Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(lbs.skinning_transforms(skel[f], bind)))
         pts = Vt.Vec3fArray.FromNumpy(points.astype(np.float32))
-        assert UsdSkel.SkinPointsLBS(Gf.Matrix4d(gb.tolist()), xf, Vt.IntArray(indices.ravel().tolist()),
-                                     Vt.FloatArray(weights.ravel().tolist()), 4, pts)
+        assert UsdSkel.SkinPointsLBS(
+            Gf.Matrix4d(gb.tolist()),
+            xf,
+            Vt.IntArray(indices.ravel().tolist()),
+            Vt.FloatArray(weights.ravel().tolist()),
+            4,
+            pts,
+        )
         np.testing.assert_allclose(np.asarray(pts), ref[f], atol=1e-5 * np.abs(ref[f]).max())
 
 

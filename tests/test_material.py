@@ -28,8 +28,9 @@ def make_stage(path, with_template_st=False):
     mesh.CreateFaceVertexIndicesAttr(FACES.ravel().tolist())
     mesh.CreateExtentAttr([(0, 0, 0), (1, 1, 0)])
     if with_template_st:
-        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                     UsdGeom.Tokens.vertex)
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex
+        )
         pv.Set([(0, 0), (1, 0), (1, 1), (0, 1)])
     return stage, mesh
 

@@ -24,8 +24,11 @@ def _missing_system_library():
             ctypes.CDLL(lib)
         except OSError:
             return f"{lib} is not installed (run .ci/system-deps.sh)"
-    if not glob.glob("/usr/lib/*/dri/swrast_dri.so") + glob.glob("/usr/lib/dri/swrast_dri.so") + \
-            glob.glob("/usr/lib/*/dri/libdril_dri.so"):
+    if (
+        not glob.glob("/usr/lib/*/dri/swrast_dri.so")
+        + glob.glob("/usr/lib/dri/swrast_dri.so")
+        + glob.glob("/usr/lib/*/dri/libdril_dri.so")
+    ):
         return "Mesa's software rasterizer (libgl1-mesa-dri) is not installed (run .ci/system-deps.sh)"
     return None
 
@@ -66,7 +69,9 @@ def _pxr_rest_points(path):
             binding = UsdSkel.BindingAPI(prim)
             gb = np.array(binding.GetGeomBindTransformAttr().Get())
             skel = binding.GetInheritedSkeleton()
-            w = np.array(UsdGeom.Xformable(skel.GetPrim()).ComputeLocalToWorldTransform(Usd.TimeCode.EarliestTime()))
+            w = np.array(
+                UsdGeom.Xformable(skel.GetPrim()).ComputeLocalToWorldTransform(Usd.TimeCode.EarliestTime())
+            )
             m = gb @ w
             out[str(prim.GetPath())] = pts @ m[:3, :3] + m[3, :3]
     return out
@@ -174,7 +179,9 @@ def test_front_silhouette_is_the_projected_bounds(cesium, realdata):
     assert (y1 - y0) > (x1 - x0)
     # outside the projected bounds (2 px slack) every pixel is the background colour exactly
     outside = np.ones_like(mask)
-    outside[max(0, int(ey0) - 2):int(np.ceil(ey1)) + 2, max(0, int(ex0) - 2):int(np.ceil(ex1)) + 2] = False
+    outside[max(0, int(ey0) - 2) : int(np.ceil(ey1)) + 2, max(0, int(ex0) - 2) : int(np.ceil(ex1)) + 2] = (
+        False
+    )
     assert np.abs(img[outside] - np.asarray(pv.BACKGROUND, np.float32)).max() <= 1 / 255 + 1e-6
     assert 0.05 < mask.mean() < 0.6
 
@@ -280,8 +287,9 @@ def test_render_preview_sheet_and_gif(realdata, gl, tmp_path):
 
     path = realdata / "rigs" / "CesiumMan.usdz"
     before = path.read_bytes()
-    res = pv.render_preview(path, tmp_path / "sheet.png", frames=5, gif=tmp_path / "anim.gif", size=SIZE,
-                            max_gif_fps=12.0)
+    res = pv.render_preview(
+        path, tmp_path / "sheet.png", frames=5, gif=tmp_path / "anim.gif", size=SIZE, max_gif_fps=12.0
+    )
     assert path.read_bytes() == before  # the input is never written
     sheet, info = read_image(tmp_path / "sheet.png")
     gap = 4
@@ -303,7 +311,7 @@ def test_render_preview_sheet_and_gif(realdata, gl, tmp_path):
     assert n == expected_frames == res.gif_frames
     assert abs(fps[0] / fps[1] - 12.0) < 0.6  # GIF delays are whole 1/100 s
     # the rest row's front tile is the character on the background
-    tile = sheet[gap:gap + SIZE[1], gap:gap + SIZE[0], :3]
+    tile = sheet[gap : gap + SIZE[1], gap : gap + SIZE[0], :3]
     assert 0.05 < _covered(tile, tol=4 / 255).mean() < 0.6
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left
 
@@ -325,7 +333,9 @@ def _build_stage(path):
     skel.CreateJointsAttr(["a", "a/b"])
     bind = Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))])
     skel.CreateBindTransformsAttr(bind)
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))]))
+    skel.CreateRestTransformsAttr(
+        Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))])
+    )
     # a box from y=1 to y=2 around x=0, bound to joint b
     x, z = 0.25, 0.25
     corners = [(-x, 1, -z), (x, 1, -z), (x, 2, -z), (-x, 2, -z), (-x, 1, z), (x, 1, z), (x, 2, z), (-x, 2, z)]
@@ -364,7 +374,9 @@ def _build_stage(path):
         vset.AddVariant(name)
         vset.SetVariantSelection(name)
         with vset.GetVariantEditContext():
-            UsdSkel.BindingAPI(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([Sdf.Path(f"/Anims/{name}")])
+            UsdSkel.BindingAPI(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
+                [Sdf.Path(f"/Anims/{name}")]
+            )
     vset.SetVariantSelection("raise")
     stage.GetRootLayer().Save()
     return path
@@ -397,8 +409,9 @@ def test_motion_variants_display_colour_and_backdrop(gl, tmp_path):
     assert abs(x0 - px[:, 0].min()) <= 2 and abs(x1 - px[:, 0].max()) <= 2
     assert abs(y0 - px[:, 1].min()) <= 2 and abs(y1 - px[:, 1].max()) <= 2
     # the whole sheet: rest row + one row per motion; the file on disk is untouched
-    res = pv.render_preview(path, tmp_path / "p.png", frames=2, gif=tmp_path / "p.gif", size=SIZE,
-                            gif_motion="nod")
+    res = pv.render_preview(
+        path, tmp_path / "p.png", frames=2, gif=tmp_path / "p.gif", size=SIZE, gif_motion="nod"
+    )
     assert [r[0] for r in res.rows] == ["rest", "nod", "raise"] and res.gif_motion == "nod"
     assert res.gif_frames == 11
     assert path.read_bytes() == before
@@ -415,8 +428,20 @@ def test_cli_preview(realdata, gl, tmp_path, capsys):
     from charanim_usd.io.image import read_image
 
     out = tmp_path / "rf.png"
-    rc = main(["preview", str(realdata / "rigs" / "RiggedFigure.usdz"), "-o", str(out), "--size", "64x96",
-               "--frames", "0,15,30", "--gif", str(tmp_path / "rf.gif")])
+    rc = main(
+        [
+            "preview",
+            str(realdata / "rigs" / "RiggedFigure.usdz"),
+            "-o",
+            str(out),
+            "--size",
+            "64x96",
+            "--frames",
+            "0,15,30",
+            "--gif",
+            str(tmp_path / "rf.gif"),
+        ]
+    )
     assert rc == 0
     _, info = read_image(out)
     assert (info.width, info.height) == (3 * 64 + 4 * 4, 2 * 96 + 3 * 4)

@@ -39,7 +39,9 @@ def _rot_z(deg):
 
 
 def _target_positions(result, parents):
-    local = make_transforms(result.translations, result.rotations, np.broadcast_to(result.scales, result.translations.shape))
+    local = make_transforms(
+        result.translations, result.rotations, np.broadcast_to(result.scales, result.translations.shape)
+    )
     return local_to_skel(local, parents)[..., 3, :3]
 
 
@@ -66,7 +68,7 @@ def test_elbow_bent_90_degrees_transfers_to_a_differently_posed_target():
     pos = _target_positions(res, tp)
     upper = pos[:, 1] - pos[:, 0]
     fore = pos[:, 2] - pos[:, 1]
-    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
     np.testing.assert_allclose(unit(upper), [[1, 0, 0], [1, 0, 0]], atol=1e-9)
     np.testing.assert_allclose(unit(fore), [[1, 0, 0], [0, 1, 0]], atol=1e-9)
     bend = np.degrees(np.arccos(np.sum(unit(upper) * unit(fore), axis=-1)))
@@ -94,20 +96,24 @@ def test_side_branches_follow_the_source_by_turning_the_child_translation():
     t_bind = _bind(t_pos, np.array([np.eye(3), _rot_z(20).T, _rot_z(-30).T, np.eye(3)]))
     res = Retargeter(sp, _bind(s_pos), tp, t_bind, {0: 0, 1: 1, 2: 2, 3: 3}).solve(world)
     pos = _target_positions(res, tp)
-    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
     src = world[:, :, 3, :3]
     for c in (1, 2, 3):
         np.testing.assert_allclose(unit(pos[:, c] - pos[:, 0]), unit(src[:, c] - src[:, 0]), atol=1e-9)
     # no stretching: every local translation keeps its rest length
     rest_len = np.linalg.norm(t_pos[1:] - t_pos[0], axis=-1)
-    np.testing.assert_allclose(np.linalg.norm(res.translations[:, 1:], axis=-1), np.broadcast_to(rest_len, (7, 3)),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.norm(res.translations[:, 1:], axis=-1), np.broadcast_to(rest_len, (7, 3)), rtol=1e-12
+    )
     # the main branch's translation is the rest one; the side ones are turned by a constant (the
     # source is rigid, so the shoulders hold still on the chest)
-    np.testing.assert_allclose(res.translations[:, 1], np.broadcast_to(t_pos[1] - t_pos[0], (7, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        res.translations[:, 1], np.broadcast_to(t_pos[1] - t_pos[0], (7, 3)), atol=1e-12
+    )
     for c in (2, 3):
-        np.testing.assert_allclose(res.translations[:, c], np.broadcast_to(res.translations[0, c], (7, 3)),
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            res.translations[:, c], np.broadcast_to(res.translations[0, c], (7, 3)), atol=1e-9
+        )
     assert not np.allclose(res.translations[0, 3], t_pos[3] - t_pos[0], atol=1e-3)
     # the chest turns exactly as the source chest (relative to the rest alignment of frame 0)
     q = res.rotations[:, 0]
@@ -121,8 +127,9 @@ def test_side_branch_through_an_unmapped_joint():
     # offset and a turned bind frame: the segment chest -> shoulder is a + B t, solved for |t| = |t0|
     sp = np.array([-1, 0, 0, 0])
     s_pos = np.array([[0.0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0]])
-    rots = Rotation.concatenate([Rotation.identity(),
-                                 Rotation.from_rotvec(np.random.default_rng(1).normal(scale=0.6, size=(5, 3)))])
+    rots = Rotation.concatenate(
+        [Rotation.identity(), Rotation.from_rotvec(np.random.default_rng(1).normal(scale=0.6, size=(5, 3)))]
+    )
     world = np.tile(np.eye(4), (len(rots), 4, 1, 1))
     world[:, :, :3, :3] = np.swapaxes(rots.as_matrix(), -1, -2)[:, None]
     world[:, :, 3, :3] = np.einsum("fij,kj->fki", rots.as_matrix(), s_pos)
@@ -132,12 +139,13 @@ def test_side_branch_through_an_unmapped_joint():
     t_bind = _bind(t_pos, np.array([np.eye(3), np.eye(3), turned, np.eye(3), np.eye(3)]))
     res = Retargeter(sp, _bind(s_pos), tp, t_bind, {0: 0, 1: 1, 3: 2, 4: 3}).solve(world)
     pos = _target_positions(res, tp)
-    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
     src = world[:, :, 3, :3]
     for c, s in ((1, 1), (3, 2), (4, 3)):
         np.testing.assert_allclose(unit(pos[:, c] - pos[:, 0]), unit(src[:, s] - src[:, 0]), atol=1e-9)
-    np.testing.assert_allclose(np.linalg.norm(res.translations[:, 3], axis=-1), np.linalg.norm(t_pos[3] - t_pos[2]),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.norm(res.translations[:, 3], axis=-1), np.linalg.norm(t_pos[3] - t_pos[2]), rtol=1e-12
+    )
     # the unmapped joint keeps its rest local transform
     np.testing.assert_allclose(res.translations[:, 2], np.broadcast_to(t_pos[2], (len(rots), 3)), atol=1e-12)
 
@@ -151,7 +159,9 @@ def test_unmapped_joint_keeps_its_rest_local_rotation():
     world = local.copy()
     for j in (1, 2):
         world[:, j] = local[:, j] @ world[:, sp[j]]
-    t_bind = _bind(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([np.eye(3), _rot_z(20).T, np.eye(3)]))
+    t_bind = _bind(
+        np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([np.eye(3), _rot_z(20).T, np.eye(3)])
+    )
     res = Retargeter(sp, s_bind, np.array([-1, 0, 1]), t_bind, {0: 0, 1: 1}).solve(world)
     # joint 2 is unmapped: its local rotation is the rest one, bind_2 @ inv(bind_1) = Rz(-20)
     rest_local = t_bind[2] @ np.linalg.inv(t_bind[1])
@@ -181,8 +191,20 @@ def test_profile_detection_on_real_bvh(realdata, name):
         return
     got = set(roles.values())
     # every humanoid file names the limbs of both sides and the head
-    for role in ("hips", "head", "l_upperarm", "r_upperarm", "l_forearm", "r_forearm", "l_thigh", "r_thigh",
-                 "l_shin", "r_shin", "l_foot", "r_foot"):
+    for role in (
+        "hips",
+        "head",
+        "l_upperarm",
+        "r_upperarm",
+        "l_forearm",
+        "r_forearm",
+        "l_thigh",
+        "r_thigh",
+        "l_shin",
+        "r_shin",
+        "l_foot",
+        "r_foot",
+    ):
         assert role in got, (name, role)
     # left joints are on the character's left: in the rest pose, l_* and r_* are mirror images in x
     rest = motion.rest_world_transforms()[:, 3, :3]
@@ -201,7 +223,7 @@ def test_cesiumman_roles_follow_joint_positions(realdata):
     t = read_template(realdata / "rigs" / "CesiumMan.usdz")
     profile, roles = detect_profile(t.joint_names)
     assert profile.name == "cesiumman" and len(roles) == len(t.joint_names)
-    y = (t.bind_transforms[:, 3, :3] @ t.front[:3, :3] + t.front[3, :3])
+    y = t.bind_transforms[:, 3, :3] @ t.front[:3, :3] + t.front[3, :3]
     idx = {r: i for i, r in roles.items()}
     for side in "lr":
         chain = [f"{side}_upperarm", f"{side}_forearm", f"{side}_hand"]
@@ -225,12 +247,24 @@ def test_name_candidates_strip_namespaces_and_prefixes():
 # ------------------------------------------------------------------------------ joint maps
 def test_joint_map_through_roles_and_user_overrides(tmp_path):
     src = ["Hips", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LeftUpLeg", "RightUpLeg"]
-    tgt = ["mixamorig_Hips", "mixamorig_Spine", "mixamorig_Spine2", "mixamorig_Head", "mixamorig_LeftUpLeg", "Tail"]
+    tgt = [
+        "mixamorig_Hips",
+        "mixamorig_Spine",
+        "mixamorig_Spine2",
+        "mixamorig_Head",
+        "mixamorig_LeftUpLeg",
+        "Tail",
+    ]
     jm = build_joint_map(src, tgt)
     assert jm.source_profile == "cmu" and jm.target_profile == "mixamo"
     by_name = {tgt[t]: src[s] for t, s in jm.pairs.items()}
-    assert by_name == {"mixamorig_Hips": "Hips", "mixamorig_Spine": "LowerBack", "mixamorig_Spine2": "Spine1",
-                       "mixamorig_Head": "Head", "mixamorig_LeftUpLeg": "LeftUpLeg"}
+    assert by_name == {
+        "mixamorig_Hips": "Hips",
+        "mixamorig_Spine": "LowerBack",
+        "mixamorig_Spine2": "Spine1",
+        "mixamorig_Head": "Head",
+        "mixamorig_LeftUpLeg": "LeftUpLeg",
+    }
     assert jm.unmapped_target == ["Tail"]
     # a user map (JSON) overrides, extends and unmaps
     f = tmp_path / "map.json"
@@ -288,7 +322,9 @@ def test_same_skeleton_twice_as_big_doubles_root_travel_and_keeps_the_pose(reald
     np.testing.assert_allclose(travel_t, 2 * travel_s, atol=1e-6 * np.ptp(src))
     # in place: no horizontal travel at all
     still = _target_positions(solver.solve(world, in_place=True), motion.parents)
-    np.testing.assert_allclose(still[:, 0, [0, 2]], np.broadcast_to(bind2[0, 3, [0, 2]], (len(world), 2)), atol=1e-9)
+    np.testing.assert_allclose(
+        still[:, 0, [0, 2]], np.broadcast_to(bind2[0, 3, [0, 2]], (len(world), 2)), atol=1e-9
+    )
 
 
 # ------------------------------------------------------------------------------ resampling
@@ -310,7 +346,9 @@ def test_slerp_and_resample():
     np.testing.assert_allclose(q2, q[::4], atol=1e-12)
     t3, q3 = resample(t, q, 10.0, 20.0)  # midpoints in between
     assert len(t3) == 2 * F - 1
-    np.testing.assert_allclose(t3[1::2, :, 0], np.repeat(np.arange(F - 1)[:, None] + 0.5, J, axis=1), atol=1e-12)
+    np.testing.assert_allclose(
+        t3[1::2, :, 0], np.repeat(np.arange(F - 1)[:, None] + 0.5, J, axis=1), atol=1e-12
+    )
     ang = 2 * np.degrees(np.arctan2(q3[1::2, 0, 3], q3[1::2, 0, 0]))
     np.testing.assert_allclose(ang, (angles[:-1] + angles[1:]) / 2, atol=1e-9)
     with pytest.raises(RetargetError):

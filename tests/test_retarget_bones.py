@@ -49,8 +49,14 @@ def _frame(points, roles):
     """Row-vector rotation (3, 3) whose rows are the snapped left, up and forward axes of a rest pose."""
     idx = {r: i for i, r in roles.items()}
     up = _snap(points[idx["head"]] - points[idx["hips"]])
-    left = np.sum([points[idx["l_" + p]] - points[idx["r_" + p]] for p in _SIDED
-                   if "l_" + p in idx and "r_" + p in idx], axis=0)
+    left = np.sum(
+        [
+            points[idx["l_" + p]] - points[idx["r_" + p]]
+            for p in _SIDED
+            if "l_" + p in idx and "r_" + p in idx
+        ],
+        axis=0,
+    )
     left = _snap(left - (left @ up) * up)
     return np.array([left, up, np.cross(left, up)])
 
@@ -60,8 +66,14 @@ def _usdskel_world(stage, skeleton_path, times):
     from pxr import UsdGeom, UsdSkel
 
     query = UsdSkel.Cache().GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skeleton_path)))
-    return np.array([np.array(query.ComputeJointWorldTransforms(UsdGeom.XformCache(float(t))), dtype=np.float64)
-                     .reshape(-1, 4, 4) for t in times])
+    return np.array(
+        [
+            np.array(
+                query.ComputeJointWorldTransforms(UsdGeom.XformCache(float(t))), dtype=np.float64
+            ).reshape(-1, 4, 4)
+            for t in times
+        ]
+    )
 
 
 def measure(stage_path, bvh_path, out_path, stride: int = 1):
@@ -119,18 +131,29 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
         ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         # the bone seen from its parent joint's frame: does it move there more than the source's does?
         local_t = np.einsum("fi,fki->fk", world[:, j, 3, :3] - world[:, p, 3, :3], world[:, p, :3, :3])
-        local_s = np.einsum("fi,fki->fk", sw[:, pairs[j], 3, :3] - sw[:, pairs[p], 3, :3], sw[:, pairs[p], :3, :3])
-        bones.append((tnames[p], tnames[j], float(ang.mean()), float(ang.max()), _max_step(local_t),
-                      _max_step(local_s)))
+        local_s = np.einsum(
+            "fi,fki->fk", sw[:, pairs[j], 3, :3] - sw[:, pairs[p], 3, :3], sw[:, pairs[p], :3, :3]
+        )
+        bones.append(
+            (
+                tnames[p],
+                tnames[j],
+                float(ang.mean()),
+                float(ang.max()),
+                _max_step(local_t),
+                _max_step(local_s),
+            )
+        )
     # feet: lowest skinned point near the feet against the rest ground, in the target's up direction
     up = _frame(rest_t, troles)[1]
     height = template.height()
     skel = world @ np.linalg.inv(template.skel_to_world)
     lows, rest_lows = [], []
     for mesh in template.meshes:
-        skin = LinearBlendSkinner(mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind,
-                                  template.bind_transforms)
-        to_world = lambda x: x @ template.skel_to_world[:3, :3] + template.skel_to_world[3, :3]  # noqa: E731
+        skin = LinearBlendSkinner(
+            mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind, template.bind_transforms
+        )
+        to_world = lambda x: x @ template.skel_to_world[:3, :3] + template.skel_to_world[3, :3]
         rest_lows.append((to_world(mesh.points_bind) @ up).min())
         lows.append((to_world(skin.solve(skel)) @ up).min(axis=1))
     dev = (np.min(lows, axis=0) - min(rest_lows)) / height
@@ -147,7 +170,11 @@ def measure(stage_path, bvh_path, out_path, stride: int = 1):
 def _max_step(v):
     """Largest angle (degrees) between consecutive rows of ``v`` (F, 3)."""
     u = v / np.linalg.norm(v, axis=-1, keepdims=True)
-    return float(np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], -1), -1.0, 1.0))).max()) if len(u) > 1 else 0.0
+    return (
+        float(np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], -1), -1.0, 1.0))).max())
+        if len(u) > 1
+        else 0.0
+    )
 
 
 def _targets(realdata, samples):
@@ -157,11 +184,14 @@ def _targets(realdata, samples):
 @pytest.mark.parametrize("bvh", MOTIONS)
 @pytest.mark.parametrize("target", ["template", "CesiumMan"])
 def test_every_mapped_bone_follows_its_source(realdata, samples, tmp_path, target, bvh):
-    bones, feet, stretch = measure(_targets(realdata, samples)[target], realdata / "bvh" / bvh,
-                                   tmp_path / "out.usdc")
+    bones, feet, stretch = measure(
+        _targets(realdata, samples)[target], realdata / "bvh" / bvh, tmp_path / "out.usdc"
+    )
     for parent, child, mean, worst, step_t, step_s in sorted(bones, key=lambda b: -b[2])[:5]:
-        print(f"{target} {bvh}: {parent} -> {child}: mean {mean:.3f} deg, max {worst:.3f} deg, "
-              f"largest turn per frame seen from the parent {step_t:.3f} (source {step_s:.3f}) deg")
+        print(
+            f"{target} {bvh}: {parent} -> {child}: mean {mean:.3f} deg, max {worst:.3f} deg, "
+            f"largest turn per frame seen from the parent {step_t:.3f} (source {step_s:.3f}) deg"
+        )
     assert len(bones) >= 16  # legs, arms, spine, neck, and the side branches of hips or chest
     bad = [(p, c, round(mean, 3)) for p, c, mean, *_ in bones if mean > 2.0]
     assert not bad
@@ -170,7 +200,7 @@ def test_every_mapped_bone_follows_its_source(realdata, samples, tmp_path, targe
     assert not jumpy
     assert stretch <= 1e-5
     if bvh == "cmu_walk.bvh":
-        assert -0.03 <= feet[0] and feet[1] <= 0.03, feet
+        assert feet[0] >= -0.03 and feet[1] <= 0.03, feet
 
 
 if __name__ == "__main__":
@@ -187,13 +217,18 @@ if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as tmp:
         for name, stage_path in targets.items():
             for bvh in MOTIONS:
-                bones, feet, stretch = measure(stage_path, realdata_dir() / "bvh" / bvh, Path(tmp) / "out.usdc",
-                                               args.stride)
+                bones, feet, stretch = measure(
+                    stage_path, realdata_dir() / "bvh" / bvh, Path(tmp) / "out.usdc", args.stride
+                )
                 worst = max(bones, key=lambda b: b[2])
-                print(f"== {name} / {bvh}: {len(bones)} bones, worst mean {worst[2]:.3f} deg "
-                      f"({worst[0]} -> {worst[1]}), feet {feet[0]:+.4f} .. {feet[1]:+.4f} of height, "
-                      f"largest bone length change {stretch:.1e}")
+                print(
+                    f"== {name} / {bvh}: {len(bones)} bones, worst mean {worst[2]:.3f} deg "
+                    f"({worst[0]} -> {worst[1]}), feet {feet[0]:+.4f} .. {feet[1]:+.4f} of height, "
+                    f"largest bone length change {stretch:.1e}"
+                )
                 for p, c, mean, mx, step_t, step_s in bones:
-                    print(f"   {p:>24} -> {c:<24} mean {mean:7.3f}  max {mx:7.3f} deg; "
-                          f"turn/frame on parent {step_t:6.3f} (source {step_s:6.3f})")
+                    print(
+                        f"   {p:>24} -> {c:<24} mean {mean:7.3f}  max {mx:7.3f} deg; "
+                        f"turn/frame on parent {step_t:6.3f} (source {step_s:6.3f})"
+                    )
     sys.exit(0)

@@ -76,7 +76,9 @@ def test_no_text_layer_holds_big_arrays_or_many_samples(stage):
     from pxr import Sdf
 
     usda = Sdf.FileFormat.FindById("usda")
-    text = [layer for layer in stage.GetLayerStack(includeSessionLayers=False) if layer.GetFileFormat() == usda]
+    text = [
+        layer for layer in stage.GetLayerStack(includeSessionLayers=False) if layer.GetFileFormat() == usda
+    ]
     assert [_real(layer).name for layer in text] == ["character.usda", "template_humanoid.usda"]
     for layer in text:
         long = []
@@ -88,7 +90,9 @@ def test_no_text_layer_holds_big_arrays_or_many_samples(stage):
             if layer.GetNumTimeSamplesForPath(path) > 4:
                 long.append(str(path))
             elif isinstance(spec, Sdf.AttributeSpec) and spec.typeName.isArray:
-                values = [spec.default] + [layer.QueryTimeSample(path, t) for t in layer.ListTimeSamplesForPath(path)]
+                values = [spec.default] + [
+                    layer.QueryTimeSample(path, t) for t in layer.ListTimeSamplesForPath(path)
+                ]
                 if any(v is not None and v != Sdf.ValueBlock() and len(v) > 64 for v in values):
                     long.append(str(path))
 
@@ -136,9 +140,13 @@ def test_static_extents_and_normals_of_the_fit(stage, samples):
     for prim in Usd.PrimRange(stage.GetDefaultPrim()):
         if prim.IsA(UsdGeom.Gprim):
             b = UsdGeom.Boundable(prim)
-            np.testing.assert_allclose(np.array(b.GetExtentAttr().Get()),
-                                       np.array(UsdGeom.Boundable.ComputeExtentFromPlugins(b, Usd.TimeCode.Default())),
-                                       rtol=0, atol=1e-10, err_msg=str(prim.GetPath()))
+            np.testing.assert_allclose(
+                np.array(b.GetExtentAttr().Get()),
+                np.array(UsdGeom.Boundable.ComputeExtentFromPlugins(b, Usd.TimeCode.Default())),
+                rtol=0,
+                atol=1e-10,
+                err_msg=str(prim.GetPath()),
+            )
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Humanoid/Body"))
     assert mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
     assert mesh.GetNormalsInterpolation() == UsdGeom.Tokens.vertex
@@ -160,7 +168,9 @@ def test_static_extents_and_normals_of_the_fit(stage, samples):
     assert np.einsum("ij,ij->i", normals, centred).mean() > 0
     # fresh: not the template's (the fit reshaped the body)
     template = Usd.Stage.Open(str(samples / "template_humanoid.usda"))
-    old = np.array(UsdGeom.Mesh(template.GetPrimAtPath("/Humanoid/Body")).GetNormalsAttr().Get(), dtype=np.float64)
+    old = np.array(
+        UsdGeom.Mesh(template.GetPrimAtPath("/Humanoid/Body")).GetNormalsAttr().Get(), dtype=np.float64
+    )
     assert np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", old, normals), -1, 1))).max() > 30.0
 
 
@@ -209,8 +219,14 @@ def test_a_failing_run_leaves_nothing(tmp_path, samples):
     bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")  # truncated: refused before any step runs
     out = tmp_path / "out"
     with pytest.raises(BVHParseError, match="bad.bvh"):
-        run_pipeline(samples / "template_humanoid.usda", samples / "character.png", [bad], out,
-                     resolution=128, preview=False)
+        run_pipeline(
+            samples / "template_humanoid.usda",
+            samples / "character.png",
+            [bad],
+            out,
+            resolution=128,
+            preview=False,
+        )
     assert not out.exists() or list(out.iterdir()) == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["inputs"]  # no scratch folder beside it
 
@@ -224,8 +240,16 @@ def test_a_run_failing_at_its_last_step_leaves_nothing(tmp_path, samples):
     out.mkdir()
     (out / "keep.txt").write_text("a file of the user's")
     with pytest.raises(CharanimError, match="verification failed"):
-        run_pipeline(samples / "template_humanoid.usda", samples / "character.png", [samples / "walk.bvh"], out,
-                     resolution=64, preview=False, tolerance=0.0, frame_range="0:4")
+        run_pipeline(
+            samples / "template_humanoid.usda",
+            samples / "character.png",
+            [samples / "walk.bvh"],
+            out,
+            resolution=64,
+            preview=False,
+            tolerance=0.0,
+            frame_range="0:4",
+        )
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no scratch folder beside it
 
@@ -251,8 +275,15 @@ def test_drawing_with_a_background_gets_the_backdrop_card(realdata, samples, tmp
     from charanim_usd.checks.validate import validate_stage
 
     char = realdata / "images" / "char1"
-    result = run_pipeline(samples / "template_humanoid.usda", char / "texture.png", [samples / "walk.bvh"],
-                          tmp_path / "out", mask=char / "mask.png", resolution=256, preview=False)
+    result = run_pipeline(
+        samples / "template_humanoid.usda",
+        char / "texture.png",
+        [samples / "walk.bvh"],
+        tmp_path / "out",
+        mask=char / "mask.png",
+        resolution=256,
+        preview=False,
+    )
     prim_path = result.report["texture"]["backdropPrim"]
     assert prim_path and (tmp_path / "out" / "material_backdrop.png").is_file()
     stage = Usd.Stage.Open(str(result.root))
@@ -297,10 +328,15 @@ def test_several_motions_each_variant_has_its_own_bounds(demo, samples, short_wa
         for name in ("walk", "short"):
             vset.SetVariantSelection(name)
             computed[name], authored[name] = (
-                np.array([[f(UsdGeom.Boundable(p), t) for t in times] for p in (skel, root)], dtype=np.float64)
-                for f in (UsdGeom.Boundable.ComputeExtentFromPlugins, lambda b, t: b.GetExtentAttr().Get(t)))
+                np.array(
+                    [[f(UsdGeom.Boundable(p), t) for t in times] for p in (skel, root)], dtype=np.float64
+                )
+                for f in (UsdGeom.Boundable.ComputeExtentFromPlugins, lambda b, t: b.GetExtentAttr().Get(t))
+            )
             # the short motion's samples stop at 19 and hold its last pose, as its animation does
-            assert UsdGeom.Boundable(skel).GetExtentAttr().GetTimeSamples()[-1] == (71 if name == "walk" else 19)
+            assert UsdGeom.Boundable(skel).GetExtentAttr().GetTimeSamples()[-1] == (
+                71 if name == "walk" else 19
+            )
             np.testing.assert_array_equal(authored[name], computed[name])
         assert np.abs(computed["walk"][:, 40:] - computed["short"][:, 40:]).max() > 10.0
     finally:
@@ -312,7 +348,22 @@ def test_several_motions_each_variant_has_its_own_bounds(demo, samples, short_wa
 
 def test_python_m_demo_exits_zero(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "charanim_usd", "demo", "-o", str(out), "-q",
-                           "--resolution", "256", "--no-preview"], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "charanim_usd",
+            "demo",
+            "-o",
+            str(out),
+            "-q",
+            "--resolution",
+            "256",
+            "--no-preview",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert (out / "character.usda").is_file() and (out / "animation.usdc").is_file()

@@ -19,7 +19,9 @@ FILES = ("template_humanoid.usda", "template_humanoid.usdc", "character.png", "w
 
 
 def _load_generator():
-    spec = importlib.util.spec_from_file_location("charanim_sample_generate", SAMPLES.parent / "tools" / "generate_samples.py")
+    spec = importlib.util.spec_from_file_location(
+        "charanim_sample_generate", SAMPLES.parent / "tools" / "generate_samples.py"
+    )
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
@@ -111,7 +113,6 @@ def test_mesh_size_and_topology(mesh_arrays):
     assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0 > 0
 
 
-
 def _triangle_shape(points, faces):
     """(m,) radius ratio R / (2 r) (1 for an equilateral triangle) and (m,) smallest angle, degrees."""
     a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
@@ -158,8 +159,11 @@ def test_projection_lands_on_a_sphere(gen):
     # moved along the radius (to the accuracy of the interpolated gradient), onto the sphere
     # (trilinear interpolation of |p| - 1 is off by < h^2 / (8 r) = 3e-4)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-3)
-    np.testing.assert_allclose(out / np.linalg.norm(out, axis=1, keepdims=True),
-                               points / np.linalg.norm(points, axis=1, keepdims=True), atol=1e-4)
+    np.testing.assert_allclose(
+        out / np.linalg.norm(out, axis=1, keepdims=True),
+        points / np.linalg.norm(points, axis=1, keepdims=True),
+        atol=1e-4,
+    )
 
 
 def test_tangential_relaxation_evens_out_a_random_sphere_mesh(gen):
@@ -226,10 +230,21 @@ def test_text_layer_is_small_and_sublayers_the_crate_data():
     assert 0 < max(longest) <= 64  # the skeleton's 25-joint arrays stay readable in the text
     data = Sdf.Layer.FindOrOpen(str(TEMPLATE_DATA))
     body = data.GetPrimAtPath("/Humanoid/Body")
-    assert body.specifier == Sdf.SpecifierOver and data.GetPrimAtPath("/Humanoid").specifier == Sdf.SpecifierOver
-    assert sorted(body.attributes.keys()) == sorted([
-        "faceVertexCounts", "faceVertexIndices", "normals", "points", "primvars:skel:jointIndices",
-        "primvars:skel:jointWeights", "primvars:st", "primvars:st:indices"])
+    assert (
+        body.specifier == Sdf.SpecifierOver and data.GetPrimAtPath("/Humanoid").specifier == Sdf.SpecifierOver
+    )
+    assert sorted(body.attributes.keys()) == sorted(
+        [
+            "faceVertexCounts",
+            "faceVertexIndices",
+            "normals",
+            "points",
+            "primvars:skel:jointIndices",
+            "primvars:skel:jointWeights",
+            "primvars:st",
+            "primvars:st:indices",
+        ]
+    )
     # nothing is in both layers
     assert not set(body.attributes.keys()) & set(text.GetPrimAtPath("/Humanoid/Body").attributes.keys())
 
@@ -261,8 +276,13 @@ def test_extents_are_what_usd_computes(stage):
         b = UsdGeom.Boundable(prim)
         if b:
             computed = UsdGeom.Boundable.ComputeExtentFromPlugins(b, Usd.TimeCode.Default())
-            np.testing.assert_allclose(np.array(b.GetExtentAttr().Get()), np.array(computed), rtol=0, atol=1e-10,
-                                       err_msg=str(prim.GetPath()))
+            np.testing.assert_allclose(
+                np.array(b.GetExtentAttr().Get()),
+                np.array(computed),
+                rtol=0,
+                atol=1e-10,
+                err_msg=str(prim.GetPath()),
+            )
 
 
 def test_extents_authored(stage, mesh_arrays):
@@ -281,8 +301,22 @@ def test_skeleton_hierarchy_and_transforms(skeleton_arrays):
     assert 20 <= len(joints) <= 30
     assert joints[0] == "Hips" and parents[0] == -1 and np.all(parents[1:] >= 0)
     names = [j.split("/")[-1] for j in joints]
-    for name in ("LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightToeBase", "Spine", "Spine1",
-                 "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "RightHand"):
+    for name in (
+        "LeftUpLeg",
+        "LeftLeg",
+        "LeftFoot",
+        "LeftToeBase",
+        "RightToeBase",
+        "Spine",
+        "Spine1",
+        "Neck",
+        "Head",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+        "RightHand",
+    ):
         assert name in names
     assert "Hips/LowerBack/Spine/Spine1/Neck/Neck1/Head" in joints
     # Bind: identity rotations; rest local = bind_j @ inv(bind_parent) (row-vector convention).
@@ -437,12 +471,12 @@ def test_drawing_has_cartoon_proportions_and_arms_out():
     height = bottom - top + 1
     centre = alpha.shape[1] // 2
     # The gap between the legs (transparent centre column under the body) is short: short legs.
-    gap = np.flatnonzero(~alpha[top:bottom + 1, centre])
+    gap = np.flatnonzero(~alpha[top : bottom + 1, centre])
     assert 0.05 * height < len(gap) < 0.35 * height
     # The head is big: the silhouette's top 30 % is nearly as wide as the body below the arms (the
     # template's head is about half its chest width).
     width = alpha.sum(axis=1)
-    assert width[top:top + int(0.3 * height)].max() > 0.75 * width[top + int(0.6 * height)]
+    assert width[top : top + int(0.3 * height)].max() > 0.75 * width[top + int(0.6 * height)]
     # Arms out: the widest row spans most of the image, above the middle of the figure.
     widest = np.argmax(np.ptp(np.where(alpha, np.arange(alpha.shape[1]), centre), axis=1))
     assert widest < top + 0.55 * height
@@ -454,7 +488,9 @@ def test_drawing_has_cartoon_proportions_and_arms_out():
 def test_walk_bvh_channels_per_frame():
     text = BVH.read_text()
     header, motion = text.split("MOTION\n")
-    channels = sum(int(line.split()[1]) for line in header.splitlines() if line.strip().startswith("CHANNELS"))
+    channels = sum(
+        int(line.split()[1]) for line in header.splitlines() if line.strip().startswith("CHANNELS")
+    )
     lines = motion.splitlines()
     assert lines[0] == "Frames: 72" and lines[1] == "Frame Time: 0.033333"
     frames = lines[2:]
@@ -469,7 +505,14 @@ def test_walk_bvh_matches_template_and_walks(skeleton_arrays):
     motion = read_bvh(BVH)
     joints, _parents, bind, _rest = skeleton_arrays
     assert motion.joint_names == [j.split("/")[-1] for j in joints]
-    assert motion.channels[0] == ["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"]
+    assert motion.channels[0] == [
+        "Xposition",
+        "Yposition",
+        "Zposition",
+        "Zrotation",
+        "Yrotation",
+        "Xrotation",
+    ]
     assert all(c == ["Zrotation", "Yrotation", "Xrotation"] for c in motion.channels[1:])
     assert motion.num_frames == 72 and motion.fps == pytest.approx(30.0, rel=1e-4)
     # Rest pose = the template's bind pose (T-pose, cm), root offset 0 as in CMU files.

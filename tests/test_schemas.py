@@ -19,7 +19,9 @@ def test_committed_files_are_what_usdgenschema_produces(tmp_path):
     for name in GENERATED:
         committed = (plugin_path() / name).read_text()
         regenerated = (tmp_path / name).read_text()
-        assert committed == regenerated, f"{name} differs from usdGenSchema's output: run python -m charanim_usd.schemas.generate"
+        assert committed == regenerated, (
+            f"{name} differs from usdGenSchema's output: run python -m charanim_usd.schemas.generate"
+        )
 
 
 def test_types_known_after_import():

@@ -28,7 +28,12 @@ def uv_sphere(nu=48, nv=25, r=1.0):
     th = np.linspace(0, np.pi, nv + 1)[1:-1]
     ph = np.linspace(0, 2 * np.pi, nu, endpoint=False)
     T, PH = np.meshgrid(th, ph, indexing="ij")
-    pts = np.column_stack([(np.sin(T) * np.cos(PH)).ravel(), np.cos(T).ravel(), (np.sin(T) * np.sin(PH)).ravel()]) * r
+    pts = (
+        np.column_stack(
+            [(np.sin(T) * np.cos(PH)).ravel(), np.cos(T).ravel(), (np.sin(T) * np.sin(PH)).ravel()]
+        )
+        * r
+    )
     pts = np.vstack([pts, [[0, r, 0], [0, -r, 0]]])
     n = len(pts)
     F = []
@@ -78,7 +83,9 @@ def brute_outline(V2, F):
     unbounded piece of box - union. Unlike the exterior of the largest union polygon, this counts
     pieces that touch at two points as one, the gap they enclose filled."""
     tri = V2[F]
-    a = (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0])
+    a = (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1]) - (tri[:, 1, 1] - tri[:, 0, 1]) * (
+        tri[:, 2, 0] - tri[:, 0, 0]
+    )
     sc = np.max(np.abs(tri - np.roll(tri, 1, axis=1)), axis=(1, 2))
     union = shapely.union_all(shapely.polygons(tri[np.abs(a) > 1e-12 * sc * sc]))
     if union.geom_type == "Polygon":
@@ -97,8 +104,8 @@ def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0
     diag = np.linalg.norm(V2[np.unique(F)].max(0) - V2[np.unique(F)].min(0))
     np.testing.assert_array_equal(s.points, V2[s.loop])
     assert len(np.unique(s.loop)) == len(s.loop) >= 3
-    assert polygon_area(s.points) > 0 and polygon_area(s.outline) > 0          # CCW
-    assert segments_intersect_count(s.points) == 0                            # simple
+    assert polygon_area(s.points) > 0 and polygon_area(s.outline) > 0  # CCW
+    assert segments_intersect_count(s.points) == 0  # simple
     assert shapely.LinearRing(s.points).is_simple
     top = s.points[:, 1].max()
     assert s.points[0, 1] == top and s.points[0, 0] == s.points[s.points[:, 1] == top, 0].min()
@@ -144,8 +151,8 @@ def test_sphere_silhouette_is_the_outer_ring():
 
 
 def test_two_overlapping_squares_union():
-    V1, F1 = grid_mesh(2, 2)                      # [0,2]^2
-    V2, F2 = grid_mesh(2, 2, x0=1.5, y0=0.5)      # [1.5,3.5] x [0.5,2.5]
+    V1, F1 = grid_mesh(2, 2)  # [0,2]^2
+    V2, F2 = grid_mesh(2, 2, x0=1.5, y0=0.5)  # [1.5,3.5] x [0.5,2.5]
     V = np.vstack([V1, V2 + [0, 0, 1]])
     F = np.vstack([F1, F2 + len(V1)])
     s = silhouette_loop(V, F)
@@ -166,12 +173,14 @@ def test_two_overlapping_squares_union():
 
 def test_l_shape_concavity():
     V, F = grid_mesh(3, 3)
-    keep = [k for k, f in enumerate(F) if not np.all(V[f, 0] >= 1 - 1e-12) or not np.all(V[f, 1] >= 1 - 1e-12)]
+    keep = [
+        k for k, f in enumerate(F) if not np.all(V[f, 0] >= 1 - 1e-12) or not np.all(V[f, 1] >= 1 - 1e-12)
+    ]
     F = F[keep]
     s = silhouette_loop(V, F)
     assert s.area == pytest.approx(9 - 4)
     pts = s.points
-    assert (1.0, 1.0) in {tuple(p) for p in pts}          # the reflex corner
+    assert (1.0, 1.0) in {tuple(p) for p in pts}  # the reflex corner
     assert len(s.loop) == 12
     assert polygon_area(pts) == pytest.approx(5.0)
 
@@ -183,8 +192,6 @@ def test_refuses_degenerate_projection():
         silhouette_loop(V, F)
     with pytest.raises(SilhouetteError, match="faces index"):
         silhouette_loop(V, F + 100)
-
-
 
 
 def test_t_junctions_and_edge_on_triangles():
@@ -199,7 +206,7 @@ def test_t_junctions_and_edge_on_triangles():
     F = np.vstack([FL, FR + 4, [[13, 14, 15]]])
     s = silhouette_loop(V, F)
     expected = [(0, 1), (0, 0), (1, 0), (1.5, 0), (2, 0), (2, 0.5), (2, 1), (1.5, 1), (1, 1), (0.5, 1)]
-    assert [tuple(p) for p in s.points] == expected      # CCW from the top-left corner, lowest index of twins
+    assert [tuple(p) for p in s.points] == expected  # CCW from the top-left corner, lowest index of twins
     assert s.loop[0] == 3 and s.loop[2] == 1 and 14 in s.loop
     assert s.area == pytest.approx(2.0)
     check_silhouette(V, F, s)
@@ -210,15 +217,31 @@ def test_dropped_crossing_points_keep_the_loop_simple():
     # (0.2, 3) and a hook from the column pointing left to (0.7, 1.7). Leaving out the crossing points,
     # the chord (1, 1) -> (0.2, 3) would cross the hook's edge (1, 2.2) -> (0.7, 1.7); of the four ends
     # of those segments, dropping the body corner (1, 1) changes the area least (0.02 against 0.18).
-    V = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [1.2, 0], [1.2, 2.2], [1, 2.2],
-                  [0.8, 0.5], [0.9, 0.5], [0.2, 3], [1.2, 1.5], [1.2, 1.6], [0.7, 1.7]])
+    V = np.array(
+        [
+            [0, 0],
+            [1, 0],
+            [1, 1],
+            [0, 1],
+            [1, 0],
+            [1.2, 0],
+            [1.2, 2.2],
+            [1, 2.2],
+            [0.8, 0.5],
+            [0.9, 0.5],
+            [0.2, 3],
+            [1.2, 1.5],
+            [1.2, 1.6],
+            [0.7, 1.7],
+        ]
+    )
     F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [8, 9, 10], [11, 12, 13]])
     s = silhouette_loop(V, F)
     assert s.loop.tolist() == [10, 3, 0, 1, 5, 11, 12, 6, 7, 13]
     assert 2 not in s.loop
     out = shapely.LinearRing(s.outline)
-    assert out.distance(shapely.Point(1, 1)) == 0                   # (1, 1) IS on the exact outline
-    with_it = np.insert(s.points, 10, [1, 1], axis=0)                # ... but would make the loop cross
+    assert out.distance(shapely.Point(1, 1)) == 0  # (1, 1) IS on the exact outline
+    with_it = np.insert(s.points, 10, [1, 1], axis=0)  # ... but would make the loop cross
     assert segments_intersect_count(with_it) == 1
     # 15 outline corners: the 10 loop vertices, the dropped one, 4 crossing points
     assert len(s.outline) == 15
@@ -254,13 +277,13 @@ def test_closed_torus_20k(view):
 def test_overlapping_closed_meshes():
     A, FA = _pymeshlab("create_sphere", subdiv=3)
     B, FB = _pymeshlab("create_torus", hradius=1.0, vradius=0.25, hsubdiv=48, vsubdiv=16)
-    B = B @ np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]]) + [1.2, 0.4, 0.3]       # tilted, half over the sphere
+    B = B @ np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]]) + [1.2, 0.4, 0.3]  # tilted, half over the sphere
     V = np.vstack([A, B])
     F = np.vstack([FA, FB + len(A)])
     for view in VIEWS.values():
         s = silhouette_loop(V[:, view], F)
         check_silhouette(V[:, view], F, s)
-        assert len(s.outline) > len(s.loop)          # the outlines cross: crossing points in the outline
+        assert len(s.outline) > len(s.loop)  # the outlines cross: crossing points in the outline
         assert np.any(s.loop < len(A)) and np.any(s.loop >= len(A))
 
 
@@ -276,12 +299,17 @@ def _template_views(path):
 # turns a narrow notch into a chord, so the vertex loop encloses more than the exact outline; seen from
 # the top its thin arms make that 32 %.
 @pytest.mark.realdata
-@pytest.mark.parametrize("name, loop_area_tol", [("CesiumMan.usdz", {"front": 0.02, "side": 0.02, "top": 0.02}),
-                                                 ("RiggedFigure.usdz", {"front": 0.03, "side": 0.04, "top": 0.4})])
+@pytest.mark.parametrize(
+    "name, loop_area_tol",
+    [
+        ("CesiumMan.usdz", {"front": 0.02, "side": 0.02, "top": 0.02}),
+        ("RiggedFigure.usdz", {"front": 0.03, "side": 0.04, "top": 0.4}),
+    ],
+)
 def test_real_rig_silhouettes(realdata, name, loop_area_tol):
     front, F = _template_views(realdata / "rigs" / name)
     ext = front.max(0) - front.min(0)
-    assert ext[1] == ext.max()                          # front view: y up, the figure stands
+    assert ext[1] == ext.max()  # front view: y up, the figure stands
     for view, cols in VIEWS.items():
         s = silhouette_loop(front[:, cols], F)
         check_silhouette(front[:, cols], F, s, loop_area_tol=loop_area_tol[view])
@@ -297,7 +325,7 @@ def test_bundled_template_silhouettes(samples):
     for cols in VIEWS.values():
         s = silhouette_loop(front[:, cols], F)
         check_silhouette(front[:, cols], F, s)
-    s = silhouette_loop(front, F)                        # (n, 3) input as the fit pipeline passes it
+    s = silhouette_loop(front, F)  # (n, 3) input as the fit pipeline passes it
     np.testing.assert_array_equal(s.loop, silhouette_loop(front[:, :2], F).loop)
 
 
@@ -315,7 +343,7 @@ def test_random_triangle_soups_on_a_grid(seed):
         F = np.arange(3 * k).reshape(k, 3)
         try:
             s = silhouette_loop(V, F)
-        except SilhouetteError as exc:       # only for soups with no area at all
+        except SilhouetteError as exc:  # only for soups with no area at all
             assert "no front-facing silhouette" in str(exc)
             continue
         check_silhouette(V, F, s, loop_area_tol=10, max_dropped=len(V), raster=False)

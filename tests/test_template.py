@@ -52,7 +52,9 @@ def test_real_rigs_read_and_match_usdskel(realdata, name):
     rest_world = np.array(squery.ComputeJointSkelTransforms(Usd.TimeCode.Default(), True))
     skin = np.linalg.inv(t.bind_transforms) @ rest_world
     hom = np.c_[mesh.points_bind, np.ones(len(mesh.points))]
-    ours = np.einsum("nk,nkj->nj", mesh.joint_weights, np.einsum("ni,nkij->nkj", hom, skin[mesh.joint_indices]))[:, :3]
+    ours = np.einsum(
+        "nk,nkj->nj", mesh.joint_weights, np.einsum("ni,nkij->nkj", hom, skin[mesh.joint_indices])
+    )[:, :3]
     height = max(np.ptp(skinned, axis=0).max(), 1e-9)
     assert np.abs(ours - skinned).max() <= 1e-5 * height
 
@@ -113,12 +115,15 @@ def test_no_skelroot(tmp_path):
         read_template(path)
 
 
-@pytest.mark.parametrize("content, ext, needle", [
-    (b"this is not USD at all", ".usda", "USD cannot read"),
-    (b"\x89PNG\r\n\x1a\n0000", ".usdc", "USD cannot read"),
-    (b"", ".usd", "empty file"),
-    (b"hello", ".txt", "not a USD file"),
-])
+@pytest.mark.parametrize(
+    "content, ext, needle",
+    [
+        (b"this is not USD at all", ".usda", "USD cannot read"),
+        (b"\x89PNG\r\n\x1a\n0000", ".usdc", "USD cannot read"),
+        (b"", ".usd", "empty file"),
+        (b"hello", ".txt", "not a USD file"),
+    ],
+)
 def test_not_usd(tmp_path, content, ext, needle):
     path = tmp_path / f"thing{ext}"
     path.write_bytes(content)
@@ -144,7 +149,9 @@ def _two_joint_stage(path, *, constant=False, mesh_joints=None, skel_root=True):
     skel.GetJointsAttr().Set(["a", "a/b"])
     bind = [Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))]
     skel.GetBindTransformsAttr().Set(Vt.Matrix4dArray(bind))
-    skel.GetRestTransformsAttr().Set(Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))]))
+    skel.GetRestTransformsAttr().Set(
+        Vt.Matrix4dArray([Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))])
+    )
     mesh = UsdGeom.Mesh.Define(stage, "/Char/Mesh")
     mesh.GetPointsAttr().Set([(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 2, 0), (1, 2, 0)])
     mesh.GetFaceVertexCountsAttr().Set([4, 4])

@@ -10,8 +10,14 @@ from scipy import ndimage
 from charanim_usd.errors import ImageError, TextureError
 from charanim_usd.texture.atlas import build_atlas
 from charanim_usd.io.image import read_image
-from charanim_usd.texture.bake import (bake_texture, depth_buffer, pad_texture, rasterize_triangles,
-                                      sample_bilinear, write_texture)
+from charanim_usd.texture.bake import (
+    bake_texture,
+    depth_buffer,
+    pad_texture,
+    rasterize_triangles,
+    sample_bilinear,
+    write_texture,
+)
 
 H = W = 128
 SCALE = 50.0
@@ -28,9 +34,14 @@ def sphere(subdiv=4, radius=1.0, centre=(0, 0, 0)):
 
 def pattern():
     yy, xx = np.mgrid[0:H, 0:W]
-    img = np.stack([((xx // 16 + yy // 16) % 2).astype(float),  # checker
-                    0.5 + 0.45 * np.sin(xx / 4.0),  # stripes
-                    yy / H], axis=-1)
+    img = np.stack(
+        [
+            ((xx // 16 + yy // 16) % 2).astype(float),  # checker
+            0.5 + 0.45 * np.sin(xx / 4.0),  # stripes
+            yy / H,
+        ],
+        axis=-1,
+    )
     return ndimage.gaussian_filter(img, (1.0, 1.0, 0)).astype(np.float32)
 
 
@@ -45,19 +56,23 @@ def visible_points(v, f, pixels):
     det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
     ok = np.abs(det) > 1e-12
     for i0 in range(0, len(pixels), 256):
-        p = pixels[i0:i0 + 256, None, :]
+        p = pixels[i0 : i0 + 256, None, :]
         with np.errstate(divide="ignore", invalid="ignore"):
-            l1 = ((p[..., 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1])) / det
-            l2 = ((b[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1]) - (p[..., 0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
+            l1 = (
+                (p[..., 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1])
+            ) / det
+            l2 = (
+                (b[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1]) - (p[..., 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+            ) / det
             l0 = 1 - l1 - l2
             inside = ok & (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
             z = l0 * v[f[:, 0], 2] + l1 * v[f[:, 1], 2] + l2 * v[f[:, 2], 2]
             z = np.where(inside, z, -np.inf)
         t = z.argmax(1)
         r = np.arange(len(t))
-        best_z[i0:i0 + 256] = z[r, t]
-        best_t[i0:i0 + 256] = np.where(np.isfinite(z[r, t]), t, -1)
-        best_b[i0:i0 + 256] = np.stack([l0[r, t], l1[r, t], l2[r, t]], 1)
+        best_z[i0 : i0 + 256] = z[r, t]
+        best_t[i0 : i0 + 256] = np.where(np.isfinite(z[r, t]), t, -1)
+        best_b[i0 : i0 + 256] = np.stack([l0[r, t], l1[r, t], l2[r, t]], 1)
     return best_t, best_b, best_z
 
 
@@ -66,8 +81,13 @@ def lookup(texture, st):
     r = texture.shape[0]
     rows = (1 - st[:, 1]) * r - 0.5
     cols = st[:, 0] * r - 0.5
-    return np.stack([ndimage.map_coordinates(texture[..., k], [rows, cols], order=1, mode="nearest")
-                     for k in range(texture.shape[2])], axis=1)
+    return np.stack(
+        [
+            ndimage.map_coordinates(texture[..., k], [rows, cols], order=1, mode="nearest")
+            for k in range(texture.shape[2])
+        ],
+        axis=1,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +110,7 @@ def test_depth_buffer_matches_brute_force():
     # A sphere of radius 1 seen from the front: depth is close to sqrt(1 - r^2).
     inside = np.isfinite(z)
     xy = (np.c_[pix[inside], np.ones(inside.sum())] @ P)[:, :2]
-    np.testing.assert_allclose(z[inside], np.sqrt(np.clip(1 - (xy ** 2).sum(1), 0, 1)), atol=0.03)
+    np.testing.assert_allclose(z[inside], np.sqrt(np.clip(1 - (xy**2).sum(1), 0, 1)), atol=0.03)
 
 
 def test_rasterize_hand_computed_triangle():
@@ -109,10 +129,14 @@ def brute_force_raster(tri_xy, width, height):
         det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
         if abs(det) <= 1e-12:
             continue
-        xs = range(max(int(np.ceil(min(a[0], b[0], c[0]) - 1e-9)), 0),
-                   min(int(np.floor(max(a[0], b[0], c[0]) + 1e-9)), width - 1) + 1)
-        ys = range(max(int(np.ceil(min(a[1], b[1], c[1]) - 1e-9)), 0),
-                   min(int(np.floor(max(a[1], b[1], c[1]) + 1e-9)), height - 1) + 1)
+        xs = range(
+            max(int(np.ceil(min(a[0], b[0], c[0]) - 1e-9)), 0),
+            min(int(np.floor(max(a[0], b[0], c[0]) + 1e-9)), width - 1) + 1,
+        )
+        ys = range(
+            max(int(np.ceil(min(a[1], b[1], c[1]) - 1e-9)), 0),
+            min(int(np.floor(max(a[1], b[1], c[1]) + 1e-9)), height - 1) + 1,
+        )
         for y in ys:
             for x in xs:
                 l1 = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det
@@ -140,7 +164,7 @@ def test_rasterize_matches_brute_force():
     assert set(got) == want and len(want) > 1000
     np.testing.assert_allclose(b, [bary[k] for k in got], atol=1e-12)
     # triangle, then row, then column order
-    assert np.all(np.diff(t * 10 ** 6 + y * 1000 + x) > 0)
+    assert np.all(np.diff(t * 10**6 + y * 1000 + x) > 0)
 
 
 def test_bake_covers_every_rasterized_texel(baked_sphere):
@@ -171,10 +195,14 @@ def test_pad_texture_hand_cases():
         blue = np.all(out == [0, 0, 1], axis=2)
         assert (red | blue).all()
         yy, xx = np.mgrid[0:16, 0:16]
-        d_red = np.hypot(np.clip(yy - 4, 0, None) + np.clip(2 - yy, 0, None),
-                         np.clip(xx - 3, 0, None) + np.clip(1 - xx, 0, None))
-        d_blue = np.hypot(np.clip(yy - 13, 0, None) + np.clip(10 - yy, 0, None),
-                          np.clip(xx - 14, 0, None) + np.clip(11 - xx, 0, None))
+        d_red = np.hypot(
+            np.clip(yy - 4, 0, None) + np.clip(2 - yy, 0, None),
+            np.clip(xx - 3, 0, None) + np.clip(1 - xx, 0, None),
+        )
+        d_blue = np.hypot(
+            np.clip(yy - 13, 0, None) + np.clip(10 - yy, 0, None),
+            np.clip(xx - 14, 0, None) + np.clip(11 - xx, 0, None),
+        )
         margin = 2 * factor  # a coarse cell decides for its f x f texels
         assert red[d_red + margin < d_blue].all() and blue[d_blue + margin < d_red].all()
     # factor 1 is the exact nearest covered texel; the first ring of a coarse cell is its own chart
@@ -220,8 +248,7 @@ def test_no_holes_and_no_background(baked_sphere):
         level = 0.25 * (level[0::2, 0::2] + level[1::2, 0::2] + level[0::2, 1::2] + level[1::2, 1::2])
         assert np.abs(level - np.array([1.0, 0.0, 1.0])).max(axis=2).min() > 0.1, level.shape
     # Inside the mask the magenta does not matter: both bakes agree on seen texels 2 px in.
-    np.testing.assert_allclose(bake2.texture[bake.seen].mean(0), bake.texture[bake.seen].mean(0),
-                               atol=0.02)
+    np.testing.assert_allclose(bake2.texture[bake.seen].mean(0), bake.texture[bake.seen].mean(0), atol=0.02)
 
 
 def test_back_is_the_mirrored_front(baked_sphere):
@@ -233,6 +260,7 @@ def test_back_is_the_mirrored_front(baked_sphere):
     back_pts = v[front] * np.array([1, 1, -1])
     # Find back vertices by position.
     from scipy.spatial import cKDTree
+
     d, back = cKDTree(v).query(back_pts)
     assert d.max() < 1e-6  # the icosphere is mirror-symmetric in z
     vm = atlas.vmapping[atlas.st_indices]
@@ -341,11 +369,13 @@ def test_bad_inputs(tmp_path):
 
 def test_sample_bilinear_hand_computed():
     img = np.array([[[0.0], [1.0]], [[2.0], [3.0]]])
-    np.testing.assert_allclose(sample_bilinear(img, np.array([[0.5, 0.5], [0.0, 1.0], [5, -1]]))[:, 0],
-                               [1.5, 2.0, 1.0])
+    np.testing.assert_allclose(
+        sample_bilinear(img, np.array([[0.5, 0.5], [0.0, 1.0], [5, -1]]))[:, 0], [1.5, 2.0, 1.0]
+    )
     # one column, one row: clamped, interpolated along the other axis only
     col = np.array([[[0.0]], [[4.0]], [[8.0]]])
     np.testing.assert_allclose(sample_bilinear(col, np.array([[0.7, 1.25], [-3, 9]]))[:, 0], [5.0, 8.0])
     row = np.array([[[0.0, 10.0], [4.0, 20.0]]])
-    np.testing.assert_allclose(sample_bilinear(row, np.array([[0.25, 0.0], [2.0, 0.5]])),
-                               [[1.0, 12.5], [4.0, 20.0]])
+    np.testing.assert_allclose(
+        sample_bilinear(row, np.array([[0.25, 0.0], [2.0, 0.5]])), [[1.0, 12.5], [4.0, 20.0]]
+    )

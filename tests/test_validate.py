@@ -90,8 +90,9 @@ def build_good(tmp_path, name="good.usda"):
     for f in range(5):
         a = 0.1 * f
         anim.CreateTranslationsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(0, 1, 0)]), f)
-        anim.CreateRotationsAttr().Set(Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0),
-                                                      Gf.Quatf(math.cos(a), 0, 0, math.sin(a))]), f)
+        anim.CreateRotationsAttr().Set(
+            Vt.QuatfArray([Gf.Quatf(1, 0, 0, 0), Gf.Quatf(math.cos(a), 0, 0, math.sin(a))]), f
+        )
         anim.CreateScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)] * 2), f)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
 
@@ -266,6 +267,7 @@ def test_stage_without_charanim_or_skel_prims(tmp_path):
 def test_clockwise_contour(good):
     def flip(stage):
         _set_contour(stage.GetPrimAtPath("/Char/CharanimFit/Contour"), _circle(N_CONTOUR, 0.55, cy=1.0)[::-1])
+
     report = validate_stage(_edit(good, flip), rules="charanim-loops-ccw")
     msgs = [f.message for f in _of(report, "charanim-loops-ccw")]
     assert any("charanim:pointsPx is clockwise" in m for m in msgs)
@@ -277,9 +279,12 @@ def test_clockwise_silhouette(good):
         sil = stage.GetPrimAtPath("/Char/CharanimFit/Silhouette")
         pts = np.asarray(UsdGeom.BasisCurves(sil).GetPointsAttr().Get())
         UsdGeom.BasisCurves(sil).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts[::-1].copy()))
+
     report = validate_stage(_edit(good, flip), rules="charanim-loops-ccw")
     (f,) = _of(report, "charanim-loops-ccw")
-    assert f.prim == "/Char/CharanimFit/Silhouette" and "clockwise" in f.message and "front view of" in f.message
+    assert (
+        f.prim == "/Char/CharanimFit/Silhouette" and "clockwise" in f.message and "front view of" in f.message
+    )
 
 
 def test_ccw_without_contour_uses_stage_convention(good):
@@ -288,6 +293,7 @@ def test_ccw_without_contour_uses_stage_convention(good):
         sil = stage.GetPrimAtPath("/Char/CharanimFit/Silhouette")
         pts = np.asarray(UsdGeom.BasisCurves(sil).GetPointsAttr().Get())
         UsdGeom.BasisCurves(sil).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts[::-1].copy()))
+
     report = validate_stage(_edit(good, drop_contour), rules="charanim-loops-ccw")
     (f,) = report.findings
     assert f.severity == "error" and "plane of best fit" in f.message
@@ -298,6 +304,7 @@ def test_self_intersecting_contour(good):
         c = _circle(N_CONTOUR, 0.55, cy=1.0)
         c[[5, 25]] = c[[25, 5]]
         _set_contour(stage.GetPrimAtPath("/Char/CharanimFit/Contour"), c)
+
     report = validate_stage(_edit(good, cross), rules="charanim-loops-simple")
     (f,) = _of(report, "charanim-loops-simple")
     assert f.prim == "/Char/CharanimFit/Contour" and "crosses itself" in f.message
@@ -308,6 +315,7 @@ def test_open_loop(good):
         curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Char/CharanimFit/Contour"))
         curves.GetWrapAttr().Set(UsdGeom.Tokens.nonperiodic)
         curves.GetCurveVertexCountsAttr().Set(Vt.IntArray([N_CONTOUR - 1]))
+
     report = validate_stage(_edit(good, open_it))
     msgs = [f.message for f in _of(report, "charanim-loops-closed")]
     assert len(msgs) == 2 and any("wrap is 'nonperiodic'" in m for m in msgs)
@@ -321,6 +329,7 @@ def test_contour_arrays(good):
         pts = np.array(UsdGeom.BasisCurves(c).GetPointsAttr().Get())
         pts[5, 0] += 0.2  # one point moved without its pixel (a rotation or reflection would still fit)
         UsdGeom.BasisCurves(c).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
+
     report = validate_stage(_edit(good, break_arrays), rules="charanim-contour-arrays")
     msgs = [f.message for f in _of(report, "charanim-contour-arrays")]
     assert any(f"2 entries for {N_CONTOUR} points" in m for m in msgs)
@@ -334,6 +343,7 @@ def test_silhouette_index_out_of_range(good):
         idx[4] = 999
         sil.GetAttribute("charanim:vertexIndices").Set(Vt.IntArray(idx))
         sil.GetAttribute("charanim:meshPointOffsets").Set(Vt.IntArray([3]))
+
     report = validate_stage(_edit(good, bad_index), rules="charanim-silhouette-indices")
     msgs = [f.message for f in _of(report, "charanim-silhouette-indices")]
     assert any(f"out of range [0, {N_RIM + 1})" in m and "position 4 has 999" in m for m in msgs)
@@ -341,15 +351,27 @@ def test_silhouette_index_out_of_range(good):
 
 
 def test_silhouette_target_not_a_mesh(good):
-    _edit(good, lambda s: s.GetPrimAtPath("/Char/CharanimFit/Silhouette").GetRelationship(
-        "charanim:meshes").SetTargets([Sdf.Path("/Char/Skel")]))
+    _edit(
+        good,
+        lambda s: (
+            s.GetPrimAtPath("/Char/CharanimFit/Silhouette")
+            .GetRelationship("charanim:meshes")
+            .SetTargets([Sdf.Path("/Char/Skel")])
+        ),
+    )
     (f,) = validate_stage(good, rules="charanim-silhouette-indices").findings
     assert "a Skeleton, not a Mesh" in f.message
 
 
 def test_correspondences_not_cyclic(good):
-    _edit(good, lambda s: s.GetPrimAtPath("/Char/CharanimFit/Correspondences").GetAttribute(
-        "charanim:silhouettePositions").Set(Vt.IntArray([0, 6, 3, 9])))
+    _edit(
+        good,
+        lambda s: (
+            s.GetPrimAtPath("/Char/CharanimFit/Correspondences")
+            .GetAttribute("charanim:silhouettePositions")
+            .Set(Vt.IntArray([0, 6, 3, 9]))
+        ),
+    )
     (f,) = validate_stage(good, rules="charanim-correspondences").findings
     assert f.severity == "error" and "Correspondences" in f.prim and f"of {N_RIM} vertices" in f.message
 
@@ -359,6 +381,7 @@ def test_correspondences_relationships_and_lengths(good):
         k = stage.GetPrimAtPath("/Char/CharanimFit/Correspondences")
         k.GetRelationship("charanim:contour").SetTargets([Sdf.Path("/Char/CharanimFit/Silhouette")])
         k.GetAttribute("charanim:names").Set(Vt.StringArray(["a"]))
+
     report = validate_stage(_edit(good, bad), rules="charanim-correspondences")
     msgs = [f.message for f in report.findings]
     assert any("a CharanimSilhouette prim, not a CharanimContour" in m for m in msgs)
@@ -371,11 +394,15 @@ def test_fit_api(good):
         r.GetAttribute("charanim:fit:silhouetteIoU").Set(1.5)
         r.GetAttribute("charanim:fit:thicknessRatios").Set(Vt.FloatArray([0.0, float("nan"), 1.0]))
         r.GetAttribute("charanim:fit:parameters").Set("[1, 2")
+
     report = validate_stage(_edit(good, bad), rules="charanim-fit-api")
     msgs = " | ".join(f.message for f in _of(report, "charanim-fit-api"))
     assert "silhouetteIoU is 1.5" in msgs and "2 value(s) not finite and positive" in msgs
     assert "3 values for 2 charanim:fit:joints" in msgs and "not a JSON object" in msgs
-    _edit(good, lambda s: s.GetPrimAtPath("/Char").GetAttribute("charanim:fit:joints").Set(Vt.TokenArray(["hip"])))
+    _edit(
+        good,
+        lambda s: s.GetPrimAtPath("/Char").GetAttribute("charanim:fit:joints").Set(Vt.TokenArray(["hip"])),
+    )
     msgs = [f.message for f in validate_stage(good, rules="charanim-fit-api").errors]
     assert any("charanim:fit:joints has 1 joints, the skeleton has 2" in m for m in msgs)
 
@@ -393,6 +420,7 @@ def _set_weights(stage, fn):
 def test_weights_summing_to_07(good):
     def scale(w):
         w[3] *= 0.7
+
     _edit(good, lambda s: _set_weights(s, scale))
     report = validate_stage(good)
     (f,) = _of(report, "skin-weights")
@@ -403,12 +431,14 @@ def test_weights_summing_to_07(good):
 def test_negative_and_nan_weights(good):
     def neg(w):
         w[2] = [1.2, -0.2]
+
     _edit(good, lambda s: _set_weights(s, neg))
     (f,) = validate_stage(good, rules="skin-weights").findings
     assert "1 jointWeights are negative (index 5: -0.2)" in f.message
 
     def nan(w):
         w[1, 0] = np.nan
+
     _edit(good, lambda s: _set_weights(s, nan))
     msgs = [f.message for f in validate_stage(good, rules="skin-weights").findings]
     assert any("are not finite" in m for m in msgs) and any("not summing to 1" in m for m in msgs)
@@ -420,6 +450,7 @@ def test_joint_index_out_of_range(good):
         idx = list(b.GetJointIndicesPrimvar().Get())
         idx[7] = 5
         b.GetJointIndicesPrimvar().Set(Vt.IntArray(idx))
+
     report = validate_stage(_edit(good, bad))
     (f,) = _of(report, "skin-joint-indices")
     assert "1 jointIndices out of range [0, 2)" in f.message and "index 7: 5" in f.message
@@ -431,6 +462,7 @@ def test_element_size_and_skel_joints(good):
         b = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Char/Body"))
         b.GetJointWeightsPrimvar().SetElementSize(1)
         b.CreateJointsAttr(["hip", "hip/tail"])
+
     report = validate_stage(_edit(good, bad), rules="skin-influences,skin-joint-indices")
     msgs = [f.message for f in report.errors]
     assert any("elementSize of jointIndices (2) and jointWeights (1) differ" in m for m in msgs)
@@ -445,6 +477,7 @@ def test_skeleton_and_animation(good):
         skel.GetBindTransformsAttr().Set(Vt.Matrix4dArray.FromNumpy(m))
         skel.GetRestTransformsAttr().Set(Vt.Matrix4dArray.FromNumpy(m[:1]))
         UsdSkel.Animation(stage.GetPrimAtPath("/Char/Anim")).GetJointsAttr().Set(["hip", "tail"])
+
     report = validate_stage(_edit(good, bad), rules="skel-joints")
     msgs = " | ".join(f.message for f in report.findings)
     assert "1 bindTransforms are not invertible (joint 'hip/spine')" in msgs
@@ -458,6 +491,7 @@ def test_lbs_disagreement(good):
         attr = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Char/Body")).GetGeomBindTransformAttr()
         attr.Set(Gf.Matrix4d(1.0), 0)
         attr.Set(Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(0.3, 0, 0)), 4)
+
     report = validate_stage(_edit(good, bad), rules="lbs-vs-usdskel", frames=5)
     (f,) = report.findings
     assert f.severity == "error" and f.prim == "/Char/Body" and "of the height at time" in f.message
@@ -472,12 +506,15 @@ def test_usd_validator_missing_skel_binding_api(good):
         mesh.CreateFaceVertexCountsAttr([3])
         mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
         mesh.CreateExtentAttr([(0, 0, 0), (1, 1, 0)])
-        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("skel:jointIndices", Sdf.ValueTypeNames.IntArray,
-                                                      UsdGeom.Tokens.vertex, 1)
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "skel:jointIndices", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex, 1
+        )
         pv.Set([0, 0, 0])
-        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("skel:jointWeights", Sdf.ValueTypeNames.FloatArray,
-                                                      UsdGeom.Tokens.vertex, 1)
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "skel:jointWeights", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex, 1
+        )
         pv.Set([1, 1, 1])
+
     report = validate_stage(_edit(good, bad))
     (f,) = [f for f in report.errors if f.rule == "usdSkelValidators:SkelBindingApiAppliedValidator"]
     assert f.prim == "/Char/Prop" and "MissingSkelBindingAPI" in f.message
@@ -492,6 +529,7 @@ def test_missing_texture(good):
         shader = UsdShade.Shader.Define(stage, "/Char/Looks/Tex")
         shader.CreateIdAttr("UsdUVTexture")
         shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./nothere.png"))
+
     report = validate_stage(_edit(good, bad), rules="asset-paths")
     (f,) = report.findings
     assert f.prim == "/Char/Looks/Tex.inputs:file" and "@./nothere.png@ does not resolve" in f.message
@@ -501,6 +539,7 @@ def test_missing_sublayer_and_reference(good):
     def bad(stage):
         stage.GetRootLayer().subLayerPaths.append("./gone.usda")
         stage.DefinePrim("/Char/Ref").GetReferences().AddReference("./absent.usda", "/X")
+
     report = validate_stage(_edit(good, bad))
     msgs = {f.prim: f.message for f in _of(report, "asset-paths")}
     assert "sublayer @./gone.usda@ does not resolve" in msgs[str(good)]
@@ -517,6 +556,7 @@ def test_mesh_without_extent_and_stale_extent(good):
         prop.CreateFaceVertexIndicesAttr([0, 1, 2])
         curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Char/CharanimFit/Contour"))
         curves.GetExtentAttr().Set([(0, 0, 0), (0.1, 0.1, 0.1)])
+
     report = validate_stage(_edit(good, bad), rules="extents")
     errors = {f.prim: f.message for f in report.errors}
     assert "Mesh has no authored extent" in errors["/Prop"]
@@ -529,6 +569,7 @@ def test_time_range_not_covering_samples(good):
     def bad(stage):
         stage.SetEndTimeCode(2)
         stage.SetFramesPerSecond(30)
+
     report = validate_stage(_edit(good, bad), rules="time-range")
     (e,) = report.errors
     assert "span 0..4" in e.message and "time range 0..2" in e.message
@@ -554,8 +595,18 @@ def test_finding_rejects_unknown_severity():
 def fitted(realdata, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit") / "fitted.usda"
     img = realdata / "images" / "char1"
-    code = main(["fit", "-q", str(realdata / "rigs" / "CesiumMan.usdz"), str(img / "texture.png"),
-                 "--mask", str(img / "mask.png"), "-o", str(out)])
+    code = main(
+        [
+            "fit",
+            "-q",
+            str(realdata / "rigs" / "CesiumMan.usdz"),
+            str(img / "texture.png"),
+            "--mask",
+            str(img / "mask.png"),
+            "-o",
+            str(out),
+        ]
+    )
     assert code == 0
     return out
 
@@ -564,7 +615,11 @@ def test_cesiumman_reports_its_real_defects(realdata):
     report = validate_stage(realdata / "rigs" / "CesiumMan.usdz")
     assert report.rules_run == rule_names()
     assert [(f.rule, f.prim) for f in report.errors] == [
-        ("usdShadeValidators:ShaderSdrCompliance", "/CesiumMan/Materials/Cesium_Man_effect/uvReader_st.inputs:varname")]
+        (
+            "usdShadeValidators:ShaderSdrCompliance",
+            "/CesiumMan/Materials/Cesium_Man_effect/uvReader_st.inputs:varname",
+        )
+    ]
     # its skinned mesh authors no extent (reported, not hidden), nothing else from charanim's rules
     assert [(f.rule, f.prim.rsplit("/", 1)[-1]) for f in report.warnings] == [("extents", "Cesium_Man_2")]
 
@@ -634,6 +689,7 @@ def test_cli_junit(good, tmp_path, capsys):
         _set_weights(stage, lambda w: w.__imul__(0.7))  # one error (skin-weights)
         stage.SetEndTimeCode(1)  # one error (time-range)
         stage.GetRootLayer().ClearTimeCodesPerSecond()  # one warning
+
     _edit(broken, bad)
     xml = tmp_path / "reports.xml"
     for strict, failures in ((False, 2), (True, 3)):

@@ -73,7 +73,9 @@ def build_stage(path, mesh_joints=MESH_JOINTS, frames=5):
     w /= w.sum(axis=1, keepdims=True)
     b.CreateJointIndicesPrimvar(False, 2).Set(Vt.IntArray(idx.ravel().tolist()))
     b.CreateJointWeightsPrimvar(False, 2).Set(Vt.FloatArray(w.ravel().tolist()))
-    b.CreateGeomBindTransformAttr(Gf.Matrix4d(np.array(lbs.make_transforms([0, 0.1, 0.2], [1.0, 0, 0, 0])).tolist()))
+    b.CreateGeomBindTransformAttr(
+        Gf.Matrix4d(np.array(lbs.make_transforms([0, 0.1, 0.2], [1.0, 0, 0, 0])).tolist())
+    )
 
     hat = UsdGeom.Mesh.Define(stage, "/Char/Hat")
     hat.CreatePointsAttr([(0, 2.1, 0), (0.1, 2.2, 0), (-0.1, 2.2, 0.1)])
@@ -172,10 +174,12 @@ def test_wrong_joint_mapping_would_be_caught(built, tmp_path):
     body_a = next(m for m in a.meshes if m.path == "/Char/Body")
     body_b = next(m for m in b.meshes if m.path == "/Char/Body")
     skel_t = a.skel_transforms([3.0])
-    pa = lbs.LinearBlendSkinner(body_a.points, body_a.joint_indices, body_a.joint_weights,
-                                body_a.geom_bind, a.bind_transforms).solve(skel_t)
-    pb = lbs.LinearBlendSkinner(body_b.points, body_b.joint_indices, body_b.joint_weights,
-                                body_b.geom_bind, b.bind_transforms).solve(skel_t)
+    pa = lbs.LinearBlendSkinner(
+        body_a.points, body_a.joint_indices, body_a.joint_weights, body_a.geom_bind, a.bind_transforms
+    ).solve(skel_t)
+    pb = lbs.LinearBlendSkinner(
+        body_b.points, body_b.joint_indices, body_b.joint_weights, body_b.geom_bind, b.bind_transforms
+    ).solve(skel_t)
     assert np.abs(pa - pb).max() > 1e-2
     assert verify_stage(other, frames=2).ok
 
@@ -218,8 +222,12 @@ def "Char" (
     report = verify_stage(str(top))
     assert report.ok
     by_variant = {(m.mesh, m.variant): m for m in report.meshes}
-    assert sorted(by_variant) == [("/Char/Body", "moving"), ("/Char/Body", "rest"), ("/Char/Hat", "moving"),
-                                  ("/Char/Hat", "rest")]
+    assert sorted(by_variant) == [
+        ("/Char/Body", "moving"),
+        ("/Char/Body", "rest"),
+        ("/Char/Hat", "moving"),
+        ("/Char/Hat", "rest"),
+    ]
     # each variant really was evaluated with its own animation: the moving one deviates by float32
     # rounding of posed points, the rest pose by the rounding of the bind pose alone
     moving, rest = by_variant[("/Char/Body", "moving")], by_variant[("/Char/Body", "rest")]
@@ -286,7 +294,11 @@ def test_cli_in_process(built, capsys, tmp_path):
 
 
 def test_cli_subprocess(built):
-    proc = subprocess.run([sys.executable, "-m", "charanim_usd", "verify", str(built[0]), "--frames", "1:2"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "charanim_usd", "verify", str(built[0]), "--frames", "1:2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "result: OK" in proc.stdout and "/Char/Hat" in proc.stdout

@@ -154,7 +154,9 @@ def build_skeleton():
         p = parents[j]
         paths.append(name if p < 0 else paths[p] + "/" + name)
     positions = np.array([row[2] for row in table], dtype=np.float64)
-    return Skeleton(names, paths, parents, positions, {k: np.array(v, dtype=np.float64) for k, v in ends.items()})
+    return Skeleton(
+        names, paths, parents, positions, {k: np.array(v, dtype=np.float64) for k, v in ends.items()}
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -263,9 +265,7 @@ def body_sdf_grid(prims, spacing=GRID_SPACING):
         margin = 1.5 * prim.blend + 2.0 * spacing
         i0 = np.maximum(np.floor((plo - margin - lo) / spacing).astype(int), 0)
         i1 = np.minimum(np.ceil((phi + margin - lo) / spacing).astype(int) + 1, shape)
-        sub = np.stack(
-            np.meshgrid(*[axes[i][i0[i] : i1[i]] for i in range(3)], indexing="ij"), axis=-1
-        )
+        sub = np.stack(np.meshgrid(*[axes[i][i0[i] : i1[i]] for i in range(3)], indexing="ij"), axis=-1)
         block = (slice(i0[0], i1[0]), slice(i0[1], i1[1]), slice(i0[2], i1[2]))
         field[block] = _smooth_min(field[block], prim.sdf(sub), prim.blend)
     return field, lo
@@ -351,7 +351,9 @@ def project_to_isosurface(points, field, origin, spacing, iterations=1, grads=No
     return points
 
 
-def tangential_relaxation(points, faces, field, origin, spacing, iterations=RELAX_ITERATIONS, step=RELAX_STEP):
+def tangential_relaxation(
+    points, faces, field, origin, spacing, iterations=RELAX_ITERATIONS, step=RELAX_STEP
+):
     """Even out a triangle mesh lying on an isosurface without changing its connectivity.
 
     Each iteration moves every vertex ``step`` of the way toward the area-weighted centroid of the
@@ -470,8 +472,13 @@ def build_body(skeleton=None, target_faces=TARGET_FACES):
     # highest quality threshold favour well-shaped triangles over the last 0.1 cm of accuracy, which
     # the relaxation's projection onto the isosurface gives back.
     ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=target_faces, preservetopology=True, preservenormal=True, qualitythr=1.0,
-        optimalplacement=True, planarquadric=True, planarweight=PLANAR_WEIGHT,
+        targetfacenum=target_faces,
+        preservetopology=True,
+        preservenormal=True,
+        qualitythr=1.0,
+        optimalplacement=True,
+        planarquadric=True,
+        planarweight=PLANAR_WEIGHT,
     )
     ms.meshing_remove_duplicate_vertices()
     ms.meshing_remove_unreferenced_vertices()
@@ -582,7 +589,9 @@ def uv_atlas(points, faces):
     import xatlas
 
     atlas = xatlas.Atlas()
-    atlas.add_mesh(np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32))
+    atlas.add_mesh(
+        np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32)
+    )
     chart = xatlas.ChartOptions()
     pack = xatlas.PackOptions()
     pack.resolution = 1024
@@ -692,14 +701,18 @@ def template_layer(skeleton, body, indices, weights, uvs, uv_indices):
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     extent = Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))])
     mesh.CreateExtentAttr(extent)
-    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+    )
     st.Set(Vt.Vec2fArray.FromNumpy(uvs))
     st.SetIndices(Vt.IntArray.FromNumpy(uv_indices.reshape(-1).astype(np.int32)))
 
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
     binding.CreateJointIndicesPrimvar(False, indices.shape[1]).Set(Vt.IntArray.FromNumpy(indices.reshape(-1)))
-    binding.CreateJointWeightsPrimvar(False, weights.shape[1]).Set(Vt.FloatArray.FromNumpy(weights.reshape(-1)))
+    binding.CreateJointWeightsPrimvar(False, weights.shape[1]).Set(
+        Vt.FloatArray.FromNumpy(weights.reshape(-1))
+    )
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
     # the SkelRoot's extent as UsdSkel computes it: the joints padded by the skinned mesh's rest extent
     root.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(root, Usd.TimeCode.Default()))
@@ -742,7 +755,10 @@ def split_layer(layer, crate_name=TEMPLATE_DATA_NAME, limit=CRATE_ARRAY_LIMIT):
         # set in. Set them by hand, sorted by name, so the crate bytes are the same everywhere.
         src = text.GetAttributeAtPath(path)
         dst = Sdf.AttributeSpec(
-            Sdf.CreatePrimInLayer(crate, path.GetPrimPath()), path.name, src.typeName, src.variability,
+            Sdf.CreatePrimInLayer(crate, path.GetPrimPath()),
+            path.name,
+            src.typeName,
+            src.variability,
             src.custom,
         )
         if not dst:
@@ -767,7 +783,10 @@ def layer_bytes(layer, suffix):
 def template_files(skeleton, body, indices, weights, uvs, uv_indices):
     """The template's two files: {TEMPLATE_NAME: usda bytes, TEMPLATE_DATA_NAME: usdc bytes}."""
     text, crate = split_layer(template_layer(skeleton, body, indices, weights, uvs, uv_indices))
-    return {TEMPLATE_NAME: text.ExportToString().encode("utf-8"), TEMPLATE_DATA_NAME: layer_bytes(crate, ".usdc")}
+    return {
+        TEMPLATE_NAME: text.ExportToString().encode("utf-8"),
+        TEMPLATE_DATA_NAME: layer_bytes(crate, ".usdc"),
+    }
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -1019,7 +1038,10 @@ def walk_root_positions(skeleton, rots):
 def bvh_text(skeleton, rots, root_positions, fps=WALK_FPS):
     """Write a BVH (HIERARCHY + MOTION) with %.6f values: Hips 6 channels, the others 3, all ZYX."""
     lines = ["HIERARCHY"]
-    children = {j: [c for c in range(len(skeleton.names)) if skeleton.parents[c] == j] for j in range(len(skeleton.names))}
+    children = {
+        j: [c for c in range(len(skeleton.names)) if skeleton.parents[c] == j]
+        for j in range(len(skeleton.names))
+    }
 
     def fmt(v):
         return " ".join("%.6f" % (0.0 if abs(x) < 5e-7 else x) for x in v)
@@ -1137,7 +1159,9 @@ def walk_bvh_text(skeleton):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=str(SAMPLES), help="output folder (default: the repository's sample_stages/)")
+    parser.add_argument(
+        "--out", default=str(SAMPLES), help="output folder (default: the repository's sample_stages/)"
+    )
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
     generate(args.out, verbose=not args.quiet)

@@ -479,7 +479,9 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
         raw = None
-    fast = _parse_fast(text, str(path), position_mode, raw if raw is not None and len(raw) == len(text) else None)  # ASCII
+    fast = _parse_fast(
+        text, str(path), position_mode, raw if raw is not None and len(raw) == len(text) else None
+    )  # ASCII
     if fast is not None:
         return fast
     return _parse_bvh_reference(text, str(path), position_mode)
@@ -541,8 +543,14 @@ def _channel_spec(written):
             return None
         order = "".join(c[0] for c in chans if c[1] == "r")
         pos = tuple((k, _AXES.index(c[0])) for k, c in enumerate(chans) if c[1] == "p")
-        spec = (str(len(chans)), tuple(chans), order, pos, np.array([k for k, _ in pos], dtype=np.intp),
-                np.array([a for _, a in pos], dtype=np.intp))
+        spec = (
+            str(len(chans)),
+            tuple(chans),
+            order,
+            pos,
+            np.array([k for k, _ in pos], dtype=np.intp),
+            np.array([a for _, a in pos], dtype=np.intp),
+        )
         if len(_CHANNEL_SPECS) > 256:
             _CHANNEL_SPECS.clear()
         _CHANNEL_SPECS[written] = spec
@@ -688,7 +696,9 @@ def _motion_fast(text, data, F, C, has_cr, raw=None):
     then be only its beginning, up to ``data`` at least).
     """
     block = None
-    if F > 0 and C > 0 and (len(text) if raw is None else len(raw)) - data >= _BULK_MIN:  # (smaller: loadtxt's fixed cost wins)
+    if (
+        F > 0 and C > 0 and (len(text) if raw is None else len(raw)) - data >= _BULK_MIN
+    ):  # (smaller: loadtxt's fixed cost wins)
         begin = data
         if raw is None:
             block = text[data:]
@@ -756,7 +766,9 @@ _SIGN_INDEX[ord("-")] = 65
 _SIGN_INDEX[list(b"+.0123456789")] = 0
 del _j
 _PAD = b" " * 16  # spaces before the block, so that every token's two words lie inside the buffer
-_PIECE = 65536  # bytes per piece: temporaries stay small (in cache, reused by the allocator); 32-64 KB measured
+_PIECE = (
+    65536  # bytes per piece: temporaries stay small (in cache, reused by the allocator); 32-64 KB measured
+)
 # best when each read follows another program's (bvhio in bench/bench_bvh.py): 2-5% less than 128 KB in total
 
 
@@ -807,7 +819,9 @@ def _long_decimals(words, e, n, neg):
         return None
     has_lo = fl_lo != 0
     hasdot = has_lo | (fl_hi != 0)
-    col = np.where(has_lo, 8 + (np.bitwise_count(fl_lo - _U64(1)) >> 3), np.bitwise_count(fl_hi - _U64(1)) >> 3)
+    col = np.where(
+        has_lo, 8 + (np.bitwise_count(fl_lo - _U64(1)) >> 3), np.bitwise_count(fl_hi - _U64(1)) >> 3
+    )
     k = np.where(hasdot, 15 - col.astype(np.intp), 0)
     frac = f1 % _POW10_U[k + 1]
     m = np.where(hasdot, (f1 - frac) // _U64(10) + frac, f1)  # exact: f1 < 10**16 < 2**64
@@ -902,7 +916,9 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     signed = first < 46  # '+' or '-' (the other characters are '.' and digits)
     n = e - s
     n -= signed  # characters after the sign
-    w = words[start - 8 : stop].take(e)  # the token's last eight characters (take copies its source if unaligned: a slice)
+    w = words[start - 8 : stop].take(
+        e
+    )  # the token's last eight characters (take copies its source if unaligned: a slice)
     w ^= _ZEROS  # digits 0..9, '.' 0x1e, '+' 0x1b, '-' 0x1d, whitespace 0x10, 0x39, 0x3a, 0x3d
     try:
         w &= _KEEP.take(n)  # the token after its sign (an IndexError: some are longer than 8)
@@ -1093,9 +1109,14 @@ def _parse_bvh_reference(text: str, path: str = "<string>", position_mode: str =
             key = tok.lower()
             if key not in _CHANNEL_NAMES:
                 if tok.upper() in ("JOINT", "END", "}", "{", "ROOT", "OFFSET", "CHANNELS"):
-                    fail(cline, f"channel count mismatch: CHANNELS {count} lists only {i} channel names, got {tok!r}")
+                    fail(
+                        cline,
+                        f"channel count mismatch: CHANNELS {count} lists only {i} channel names, got {tok!r}",
+                    )
                 fail(cline, f"unknown channel name {tok!r} (expected X/Y/Z position/rotation)")
-            canon = _CANONICAL[["xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"].index(key)]
+            canon = _CANONICAL[
+                ["xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"].index(key)
+            ]
             if canon in chans:
                 fail(cline, f"channel {canon} listed twice for joint {name!r}")
             chans.append(canon)
@@ -1116,7 +1137,9 @@ def _parse_bvh_reference(text: str, path: str = "<string>", position_mode: str =
             elif tok == "}":
                 return
             elif tok.lower() in _CHANNEL_NAMES:
-                fail(line, f"channel count mismatch: CHANNELS {count} but more channel names follow ({tok!r})")
+                fail(
+                    line, f"channel count mismatch: CHANNELS {count} but more channel names follow ({tok!r})"
+                )
             else:
                 fail(line, f"expected 'JOINT', 'End Site' or '}}', got {tok!r}")
 
@@ -1190,7 +1213,10 @@ def _parse_bvh_reference(text: str, path: str = "<string>", position_mode: str =
     if not np.isfinite(motion).all():
         bad = np.argwhere(~np.isfinite(motion))[0]
         row_lines = [k for k in range(data_start, len(lines)) if lines[k].strip()]
-        fail(row_lines[bad[0]] + 1, f"frame {bad[0]}: value {bad[1] + 1} is not finite ({motion[bad[0], bad[1]]})")
+        fail(
+            row_lines[bad[0]] + 1,
+            f"frame {bad[0]}: value {bad[1] + 1} is not finite ({motion[bad[0], bad[1]]})",
+        )
 
     starts = np.zeros(J, dtype=int)
     if J:
@@ -1227,7 +1253,9 @@ def _scan_motion(lines, data_start, F, C, path):
             raise BVHParseError(path, k + 1, f"more frame lines than 'Frames: {F}'")
         for t in toks:
             try:
-                if "_" in t or not t.isascii():  # float() reads "1_0" and "\u0663" (3), numpy's reader does not
+                if (
+                    "_" in t or not t.isascii()
+                ):  # float() reads "1_0" and "\u0663" (3), numpy's reader does not
                     raise ValueError(t)
                 float(t)
             except ValueError:

@@ -181,7 +181,9 @@ def skinning_transforms(skel_transforms, bind_transforms) -> np.ndarray:
     skel = np.asarray(skel_transforms, dtype=np.float64)
     bind = np.asarray(bind_transforms, dtype=np.float64)
     if bind.ndim != 3 or skel.shape[-3:] != bind.shape:
-        raise TemplateError(f"skeleton-space transforms {skel.shape} do not match bind transforms {bind.shape}")
+        raise TemplateError(
+            f"skeleton-space transforms {skel.shape} do not match bind transforms {bind.shape}"
+        )
     return _inverse_bind(bind) @ skel
 
 
@@ -209,9 +211,7 @@ def _check_influences(n_points: int, joint_indices, joint_weights, n_joints: int
     bad = (idx < 0) | (idx >= n_joints)
     if np.any(bad & (wts != 0)):
         p, i = np.argwhere(bad & (wts != 0))[0]
-        raise TemplateError(
-            f"joint_indices[{p}, {i}] = {idx[p, i]} is out of range for {n_joints} joints"
-        )
+        raise TemplateError(f"joint_indices[{p}, {i}] = {idx[p, i]} is out of range for {n_joints} joints")
     return idx, wts
 
 

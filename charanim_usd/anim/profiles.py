@@ -50,7 +50,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ROLES", "Profile", "PROFILES", "name_candidates", "match_profile", "detect_profile", "mirror_role"]
+__all__ = [
+    "ROLES",
+    "Profile",
+    "PROFILES",
+    "name_candidates",
+    "match_profile",
+    "detect_profile",
+    "mirror_role",
+]
 
 _SIDED = ["hip", "thigh", "shin", "foot", "toe", "clavicle", "upperarm", "forearm", "hand"]
 #: Every canonical role.
@@ -95,51 +103,178 @@ def _left_right(name: str) -> str:
     return name.replace("Left", "Right").replace("LHip", "RHip")
 
 
-_CMU = {"Hips": "hips", "LowerBack": "spine", "Spine": "spine1", "Spine1": "chest", "Neck": "neck",
-        "Neck1": "neck1", "Head": "head"}
-_CMU.update(_sided({"LHipJoint": "l_hip", "LeftUpLeg": "l_thigh", "LeftLeg": "l_shin", "LeftFoot": "l_foot",
-                    "LeftToeBase": "l_toe", "LeftShoulder": "l_clavicle", "LeftArm": "l_upperarm",
-                    "LeftForeArm": "l_forearm", "LeftHand": "l_hand"}, _left_right))
+_CMU = {
+    "Hips": "hips",
+    "LowerBack": "spine",
+    "Spine": "spine1",
+    "Spine1": "chest",
+    "Neck": "neck",
+    "Neck1": "neck1",
+    "Head": "head",
+}
+_CMU.update(
+    _sided(
+        {
+            "LHipJoint": "l_hip",
+            "LeftUpLeg": "l_thigh",
+            "LeftLeg": "l_shin",
+            "LeftFoot": "l_foot",
+            "LeftToeBase": "l_toe",
+            "LeftShoulder": "l_clavicle",
+            "LeftArm": "l_upperarm",
+            "LeftForeArm": "l_forearm",
+            "LeftHand": "l_hand",
+        },
+        _left_right,
+    )
+)
 
-_MIXAMO = {"Hips": "hips", "Spine": "spine", "Spine1": "spine1", "Spine2": "chest", "Neck": "neck",
-           "Neck1": "neck1", "Head": "head"}
-_MIXAMO.update(_sided({"LeftUpLeg": "l_thigh", "LeftLeg": "l_shin", "LeftFoot": "l_foot", "LeftToeBase": "l_toe",
-                       "LeftShoulder": "l_clavicle", "LeftArm": "l_upperarm", "LeftForeArm": "l_forearm",
-                       "LeftHand": "l_hand"}, _left_right))
+_MIXAMO = {
+    "Hips": "hips",
+    "Spine": "spine",
+    "Spine1": "spine1",
+    "Spine2": "chest",
+    "Neck": "neck",
+    "Neck1": "neck1",
+    "Head": "head",
+}
+_MIXAMO.update(
+    _sided(
+        {
+            "LeftUpLeg": "l_thigh",
+            "LeftLeg": "l_shin",
+            "LeftFoot": "l_foot",
+            "LeftToeBase": "l_toe",
+            "LeftShoulder": "l_clavicle",
+            "LeftArm": "l_upperarm",
+            "LeftForeArm": "l_forearm",
+            "LeftHand": "l_hand",
+        },
+        _left_right,
+    )
+)
 
 _BIOVISION = {"Hips": "hips", "Chest": "spine", "Chest2": "chest", "Neck": "neck", "Head": "head"}
-_BIOVISION.update(_sided({"LeftCollar": "l_clavicle", "LeftShoulder": "l_upperarm", "LeftUpArm": "l_upperarm",
-                          "LeftElbow": "l_forearm", "LeftLowArm": "l_forearm", "LeftWrist": "l_hand",
-                          "LeftHand": "l_hand", "LeftHip": "l_thigh", "LeftUpLeg": "l_thigh",
-                          "LeftKnee": "l_shin", "LeftLowLeg": "l_shin", "LeftAnkle": "l_foot",
-                          "LeftFoot": "l_foot", "LeftToe": "l_toe"}, _left_right))
+_BIOVISION.update(
+    _sided(
+        {
+            "LeftCollar": "l_clavicle",
+            "LeftShoulder": "l_upperarm",
+            "LeftUpArm": "l_upperarm",
+            "LeftElbow": "l_forearm",
+            "LeftLowArm": "l_forearm",
+            "LeftWrist": "l_hand",
+            "LeftHand": "l_hand",
+            "LeftHip": "l_thigh",
+            "LeftUpLeg": "l_thigh",
+            "LeftKnee": "l_shin",
+            "LeftLowLeg": "l_shin",
+            "LeftAnkle": "l_foot",
+            "LeftFoot": "l_foot",
+            "LeftToe": "l_toe",
+        },
+        _left_right,
+    )
+)
 
-_CMU_DAZ = {"Hips": "hips", "lowerback": "spine", "Chest": "spine1", "Chest2": "chest", "lowerneck": "neck",
-            "Neck": "neck1", "Head": "head"}
-_CMU_DAZ.update(_sided({"LHipJoint": "l_hip", "LeftHip": "l_thigh", "LeftKnee": "l_shin", "LeftAnkle": "l_foot",
-                        "LeftToe": "l_toe", "LeftCollar": "l_clavicle", "LeftShoulder": "l_upperarm",
-                        "LeftElbow": "l_forearm", "LeftWrist": "l_hand"}, _left_right))
+_CMU_DAZ = {
+    "Hips": "hips",
+    "lowerback": "spine",
+    "Chest": "spine1",
+    "Chest2": "chest",
+    "lowerneck": "neck",
+    "Neck": "neck1",
+    "Head": "head",
+}
+_CMU_DAZ.update(
+    _sided(
+        {
+            "LHipJoint": "l_hip",
+            "LeftHip": "l_thigh",
+            "LeftKnee": "l_shin",
+            "LeftAnkle": "l_foot",
+            "LeftToe": "l_toe",
+            "LeftCollar": "l_clavicle",
+            "LeftShoulder": "l_upperarm",
+            "LeftElbow": "l_forearm",
+            "LeftWrist": "l_hand",
+        },
+        _left_right,
+    )
+)
 
-_DAZ = {"hip": "hips", "abdomen": "spine", "abdomen2": "spine1", "chest": "chest", "neck": "neck", "head": "head"}
-_DAZ.update(_sided({"lThigh": "l_thigh", "lShin": "l_shin", "lFoot": "l_foot", "lToe": "l_toe",
-                    "lCollar": "l_clavicle", "lShldr": "l_upperarm", "lForeArm": "l_forearm", "lHand": "l_hand"},
-                   lambda n: "r" + n[1:]))
+_DAZ = {
+    "hip": "hips",
+    "abdomen": "spine",
+    "abdomen2": "spine1",
+    "chest": "chest",
+    "neck": "neck",
+    "head": "head",
+}
+_DAZ.update(
+    _sided(
+        {
+            "lThigh": "l_thigh",
+            "lShin": "l_shin",
+            "lFoot": "l_foot",
+            "lToe": "l_toe",
+            "lCollar": "l_clavicle",
+            "lShldr": "l_upperarm",
+            "lForeArm": "l_forearm",
+            "lHand": "l_hand",
+        },
+        lambda n: "r" + n[1:],
+    )
+)
 
-_MAKEHUMAN = {"root": "hips", "spine05": "spine", "spine04": "spine1", "spine03": "spine2", "spine01": "chest",
-              "neck01": "neck", "neck02": "neck1", "head": "head"}
-_MAKEHUMAN.update(_sided({"pelvis.L": "l_hip", "upperleg01.L": "l_thigh", "lowerleg01.L": "l_shin",
-                          "foot.L": "l_foot", "toe3-1.L": "l_toe", "clavicle.L": "l_clavicle",
-                          "upperarm01.L": "l_upperarm", "lowerarm01.L": "l_forearm", "wrist.L": "l_hand"},
-                         lambda n: n[:-2] + ".R"))
+_MAKEHUMAN = {
+    "root": "hips",
+    "spine05": "spine",
+    "spine04": "spine1",
+    "spine03": "spine2",
+    "spine01": "chest",
+    "neck01": "neck",
+    "neck02": "neck1",
+    "head": "head",
+}
+_MAKEHUMAN.update(
+    _sided(
+        {
+            "pelvis.L": "l_hip",
+            "upperleg01.L": "l_thigh",
+            "lowerleg01.L": "l_shin",
+            "foot.L": "l_foot",
+            "toe3-1.L": "l_toe",
+            "clavicle.L": "l_clavicle",
+            "upperarm01.L": "l_upperarm",
+            "lowerarm01.L": "l_forearm",
+            "wrist.L": "l_hand",
+        },
+        lambda n: n[:-2] + ".R",
+    )
+)
 
-_CESIUMMAN = {"torso_joint_1": "hips", "torso_joint_2": "spine", "torso_joint_3": "chest",
-              "neck_joint_1": "neck", "neck_joint_2": "head",
-              "arm_joint_L__4_": "l_upperarm", "arm_joint_L__3_": "l_forearm", "arm_joint_L__2_": "l_hand",
-              "arm_joint_R": "r_upperarm", "arm_joint_R__2_": "r_forearm", "arm_joint_R__3_": "r_hand",
-              "leg_joint_L_1": "l_thigh", "leg_joint_L_2": "l_shin", "leg_joint_L_3": "l_foot",
-              "leg_joint_L_5": "l_toe",
-              "leg_joint_R_1": "r_thigh", "leg_joint_R_2": "r_shin", "leg_joint_R_3": "r_foot",
-              "leg_joint_R_5": "r_toe"}
+_CESIUMMAN = {
+    "torso_joint_1": "hips",
+    "torso_joint_2": "spine",
+    "torso_joint_3": "chest",
+    "neck_joint_1": "neck",
+    "neck_joint_2": "head",
+    "arm_joint_L__4_": "l_upperarm",
+    "arm_joint_L__3_": "l_forearm",
+    "arm_joint_L__2_": "l_hand",
+    "arm_joint_R": "r_upperarm",
+    "arm_joint_R__2_": "r_forearm",
+    "arm_joint_R__3_": "r_hand",
+    "leg_joint_L_1": "l_thigh",
+    "leg_joint_L_2": "l_shin",
+    "leg_joint_L_3": "l_foot",
+    "leg_joint_L_5": "l_toe",
+    "leg_joint_R_1": "r_thigh",
+    "leg_joint_R_2": "r_shin",
+    "leg_joint_R_3": "r_foot",
+    "leg_joint_R_5": "r_toe",
+}
 
 #: Built-in profiles, in tie-break order.
 PROFILES = [

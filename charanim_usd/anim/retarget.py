@@ -148,8 +148,10 @@ class JointMap:
         return {
             "source_profile": self.source_profile,
             "target_profile": self.target_profile,
-            "map": {n: (self.source_names[self.pairs[t]] if t in self.pairs else None)
-                    for t, n in enumerate(self.target_names)},
+            "map": {
+                n: (self.source_names[self.pairs[t]] if t in self.pairs else None)
+                for t, n in enumerate(self.target_names)
+            },
             "roles": {self.target_names[t]: self.target_roles.get(t) for t in sorted(self.pairs)},
             "origin": {self.target_names[t]: self.origin.get(t, "profile") for t in sorted(self.pairs)},
             "unmapped": self.unmapped_target,
@@ -199,17 +201,22 @@ def read_map_file(path) -> dict:
     else:
         raise RetargetError(f"{p}: not a valid joint map file ({'; '.join(errors)})")
     if not isinstance(data, dict) or not isinstance(data.get("map"), dict):
-        raise RetargetError(f"{p}: a joint map file must hold {{\"map\": {{\"TargetJoint\": \"SourceJoint\", ...}}}}")
+        raise RetargetError(
+            f'{p}: a joint map file must hold {{"map": {{"TargetJoint": "SourceJoint", ...}}}}'
+        )
     out = {}
     for key, value in data["map"].items():
         if value is not None and not isinstance(value, str):
-            raise RetargetError(f"{p}: map entry {key!r}: expected a source joint name or null, got {value!r}")
+            raise RetargetError(
+                f"{p}: map entry {key!r}: expected a source joint name or null, got {value!r}"
+            )
         out[str(key)] = value
     return out
 
 
-def build_joint_map(source_names, target_names, user_map=None, target_paths=None, map_path=None,
-                    source_path=None) -> JointMap:
+def build_joint_map(
+    source_names, target_names, user_map=None, target_paths=None, map_path=None, source_path=None
+) -> JointMap:
     """Map target joints to source joints through the detected profiles, then apply a user map.
 
     Parameters
@@ -327,7 +334,11 @@ def facing_rotation(positions, roles) -> np.ndarray:
         Row-vector rotation (``p @ R``); the identity when no pair is known.
     """
     idx = {r: i for i, r in roles.items()}
-    vecs = [positions[idx["l_" + p]] - positions[idx["r_" + p]] for p in _LR_PARTS if "l_" + p in idx and "r_" + p in idx]
+    vecs = [
+        positions[idx["l_" + p]] - positions[idx["r_" + p]]
+        for p in _LR_PARTS
+        if "l_" + p in idx and "r_" + p in idx
+    ]
     if not vecs:
         return np.eye(3)
     v = np.mean(vecs, axis=0)
@@ -393,7 +404,9 @@ def _subtree_sizes(parents):
 def _check_order(parents, what):
     for j, p in enumerate(parents):
         if p >= j:
-            raise RetargetError(f"{what}: joint {j} comes before its parent {p}; parents must precede children")
+            raise RetargetError(
+                f"{what}: joint {j} comes before its parent {p}; parents must precede children"
+            )
 
 
 # ---------------------------------------------------------------------------------------- solver
@@ -498,8 +511,18 @@ class Retargeter:
         No pairs, an index out of range or a hierarchy whose parents do not precede children.
     """
 
-    def __init__(self, source_parents, source_bind, target_parents, target_bind, pairs,
-                 source_to_common=None, target_to_common=None, foot_joints=None, ground_points=None):
+    def __init__(
+        self,
+        source_parents,
+        source_bind,
+        target_parents,
+        target_bind,
+        pairs,
+        source_to_common=None,
+        target_to_common=None,
+        foot_joints=None,
+        ground_points=None,
+    ):
         self.sp = np.asarray(source_parents, dtype=int)
         self.tp = np.asarray(target_parents, dtype=int)
         _check_order(self.sp, "source skeleton")
@@ -509,7 +532,9 @@ class Retargeter:
         self.tb = tb
         Js, Jt = len(self.sp), len(self.tp)
         if sb.shape != (Js, 4, 4) or tb.shape != (Jt, 4, 4):
-            raise RetargetError(f"bind transforms must be (J, 4, 4): got source {sb.shape}, target {tb.shape}")
+            raise RetargetError(
+                f"bind transforms must be (J, 4, 4): got source {sb.shape}, target {tb.shape}"
+            )
         self.pairs = {int(t): int(s) for t, s in pairs.items()}
         if not self.pairs:
             raise RetargetError("no mapped joints to retarget")
@@ -583,8 +608,14 @@ class Retargeter:
         self.ground_jw = jw[keep]
         # each influence's rest offset in its joint's rest frame
         self.ground_local = np.stack(
-            [self.gt0[self.ground_ji[:, i]].inv().apply(self.ground_points - self.pt0[self.ground_ji[:, i]])
-             for i in range(ji.shape[1])], axis=1)  # (n, k, 3)
+            [
+                self.gt0[self.ground_ji[:, i]]
+                .inv()
+                .apply(self.ground_points - self.pt0[self.ground_ji[:, i]])
+                for i in range(ji.shape[1])
+            ],
+            axis=1,
+        )  # (n, k, 3)
 
     def _lowest_point(self, rots, pos) -> np.ndarray:
         """Lowest height (F,) of the kept skinned points (linear blend skinning in the common frame)."""
@@ -763,7 +794,7 @@ class Retargeter:
 
     def _hip_ratio(self) -> float:
         sr = self.pairs[self.root]
-        gs = [self.gs0[i:i + 1] for i in range(len(self.sp))]
+        gs = [self.gs0[i : i + 1] for i in range(len(self.sp))]
         rots = self._world_rotations(gs, self.ps0[None])
         pos = self._positions(rots, self.pt0[self.root][None], self._offsets(rots, self.ps0[None]))[0]
         if self.feet:
@@ -776,7 +807,9 @@ class Retargeter:
         return float(ext_t / ext_s) if ext_s > 0 else 1.0
 
     # -------------------------------------------------------------- solve
-    def solve(self, source_world, in_place: bool = False, frame_time=None, floor_window: float = 0.5) -> Retargeted:
+    def solve(
+        self, source_world, in_place: bool = False, frame_time=None, floor_window: float = 0.5
+    ) -> Retargeted:
         """Retarget frames of source joint transforms.
 
         Parameters
@@ -813,7 +846,9 @@ class Retargeter:
             root[:, [0, 2]] += k * (ps[:, sr, [0, 2]] - ps[0, sr, [0, 2]])
         if self.feet:
             # clearance of each foot joint: its height above the floor minus its rest height
-            src = (np.stack([ps[:, self.pairs[t], 1] for t in self.feet], axis=1) - self.feet_rest_s).min(axis=1)
+            src = (np.stack([ps[:, self.pairs[t], 1] for t in self.feet], axis=1) - self.feet_rest_s).min(
+                axis=1
+            )
             src_clear = src - _floor(src, floor_window, frame_time)
             if self.ground_points is not None:
                 tgt_clear = self._lowest_point(rots, pos) - self.mesh_ground

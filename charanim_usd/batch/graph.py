@@ -49,15 +49,25 @@ import sys
 import time
 import traceback
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from charanim_usd.io.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, ManifestError
 from charanim_usd.layers.run import LAYERS
 
-__all__ = ["Task", "Graph", "Summary", "build_graph", "run_batch", "run_task", "task_key", "stamp_path",
-           "SUMMARY_NAME", "STAMP_SUFFIX"]
+__all__ = [
+    "Task",
+    "Graph",
+    "Summary",
+    "build_graph",
+    "run_batch",
+    "run_task",
+    "task_key",
+    "stamp_path",
+    "SUMMARY_NAME",
+    "STAMP_SUFFIX",
+]
 
 log = logging.getLogger(__name__)
 
@@ -177,16 +187,22 @@ class Summary:
             "out_dir": self.out_dir,
             "scheduler": self.scheduler,
             "seconds": round(self.seconds, 3),
-            "counts": {"done": len(self.done), "skipped": len(self.skipped), "failed": len(self.failed),
-                       "total": len(self.tasks)},
+            "counts": {
+                "done": len(self.done),
+                "skipped": len(self.skipped),
+                "failed": len(self.failed),
+                "total": len(self.tasks),
+            },
             "failed": [{"task": t["task"], "error": t["error"]} for t in self.failed],
             "tasks": self.tasks,
         }
 
     def format(self) -> str:
         """A few human-readable lines: the counts, then one line per failed task with its reason."""
-        lines = [f"batch: {len(self.done)} done, {len(self.skipped)} skipped, {len(self.failed)} failed "
-                 f"of {len(self.tasks)} tasks in {self.seconds:.1f} s ({self.scheduler})"]
+        lines = [
+            f"batch: {len(self.done)} done, {len(self.skipped)} skipped, {len(self.failed)} failed "
+            f"of {len(self.tasks)} tasks in {self.seconds:.1f} s ({self.scheduler})"
+        ]
         for t in self.failed:
             lines.append(f"  FAILED {t['task']}: {t['error']}")
         for t in self.tasks:
@@ -196,6 +212,7 @@ class Summary:
 
 
 # ------------------------------------------------------------------------------------------ keys
+
 
 def _sha256_file(path) -> str:
     h = hashlib.sha256()
@@ -240,8 +257,14 @@ def task_key(kind: str, options: dict, inputs: dict, out: str, deps=(), hashes=N
         if p not in hashes:
             hashes[p] = _sha256_file(p)
         files[role] = [hashes[p], Path(os.path.relpath(p, folder)).as_posix()]
-    doc = {"kind": kind, "charanim": __version__, "options": options, "inputs": files, "deps": list(deps),
-           "out": Path(out).name}
+    doc = {
+        "kind": kind,
+        "charanim": __version__,
+        "options": options,
+        "inputs": files,
+        "deps": list(deps),
+        "out": Path(out).name,
+    }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -291,6 +314,7 @@ def _write_stamp(task: Task, result: dict, seconds: float) -> None:
 
 # ------------------------------------------------------------------------------------------ graph
 
+
 def build_graph(jobs, out_dir) -> Graph:
     """Build the task graph of a list of character jobs.
 
@@ -314,7 +338,13 @@ def build_graph(jobs, out_dir) -> Graph:
     ManifestError
         Duplicate character or motion names, a character without motions, a missing input file.
     """
-    from charanim_usd.batch.manifest import ANIMATION_OPTIONS, FIT_OPTIONS, OPTION_DEFAULTS, TEXTURE_OPTIONS, VERIFY_OPTIONS
+    from charanim_usd.batch.manifest import (
+        ANIMATION_OPTIONS,
+        FIT_OPTIONS,
+        OPTION_DEFAULTS,
+        TEXTURE_OPTIONS,
+        VERIFY_OPTIONS,
+    )
 
     out_dir = Path(out_dir).resolve()
     graph = Graph(out_dir=out_dir)
@@ -337,11 +367,18 @@ def build_graph(jobs, out_dir) -> Graph:
         fit_out = cdir / LAYERS["fit"]
         fit_opts = {k: opts[k] for k in FIT_OPTIONS}
         fit_opts["skel_root"] = job.skel_root
-        fit_in = {"template": job.template, "image": job.image, "mask": job.mask, "annotations": job.annotations,
-                  "correspondences": job.correspondences}
+        fit_in = {
+            "template": job.template,
+            "image": job.image,
+            "mask": job.mask,
+            "annotations": job.annotations,
+            "correspondences": job.correspondences,
+        }
         fit = Task(f"fit:{c}", "fit", c, None, [], {**fit_in, **fit_opts}, [str(fit_out)])
         # the layers and assets the template itself brings in (sublayers, references, textures)
-        extra = {f"template_dep{i}": p for i, p in enumerate(_template_dependencies(job.template, deps_cache))}
+        extra = {
+            f"template_dep{i}": p for i, p in enumerate(_template_dependencies(job.template, deps_cache))
+        }
         fit.key = task_key("fit", fit_opts, {**fit_in, **extra}, str(fit_out), hashes=hashes)
 
         tex_out = cdir / LAYERS["material"]
@@ -371,21 +408,42 @@ def build_graph(jobs, out_dir) -> Graph:
             a_opts = {k: mopts[k] for k in ANIMATION_OPTIONS if k != "map_file"}
             a_opts["skel_root"] = job.skel_root
             a_in = {"bvh": mj.path, "map_file": mopts["map_file"]}
-            anim = Task(f"animate:{c}/{m}", "animate", c, m, [tex.name],
-                        {"material": str(tex_out), **a_in, **a_opts}, [str(a_out)])
+            anim = Task(
+                f"animate:{c}/{m}",
+                "animate",
+                c,
+                m,
+                [tex.name],
+                {"material": str(tex_out), **a_in, **a_opts},
+                [str(a_out)],
+            )
             anim.key = task_key("animate", a_opts, a_in, str(a_out), deps=[tex.key], hashes=hashes)
             v_out = cdir / "motions" / f"{m}.verify.json"
             v_opts = {k: mopts[k] for k in VERIFY_OPTIONS}
-            ver = Task(f"verify:{c}/{m}", "verify", c, m, [anim.name], {"stage": str(a_out), **v_opts}, [str(v_out)])
+            ver = Task(
+                f"verify:{c}/{m}", "verify", c, m, [anim.name], {"stage": str(a_out), **v_opts}, [str(v_out)]
+            )
             ver.key = task_key("verify", v_opts, {}, str(v_out), deps=[anim.key])
             graph.tasks[anim.name] = anim
             graph.tasks[ver.name] = ver
             anim_names.append(anim.name)
         root = cdir / "character.usda"
-        asm = Task(f"assemble:{c}", "assemble", c, None, anim_names,
-                   {"material": str(tex_out), "motions": [j.name for j in job.motions]}, [str(root)])
-        asm.key = task_key("assemble", {"motions": [j.name for j in job.motions]}, {}, str(root),
-                           deps=[graph.tasks[n].key for n in anim_names])
+        asm = Task(
+            f"assemble:{c}",
+            "assemble",
+            c,
+            None,
+            anim_names,
+            {"material": str(tex_out), "motions": [j.name for j in job.motions]},
+            [str(root)],
+        )
+        asm.key = task_key(
+            "assemble",
+            {"motions": [j.name for j in job.motions]},
+            {},
+            str(root),
+            deps=[graph.tasks[n].key for n in anim_names],
+        )
         graph.tasks[asm.name] = asm
     return graph
 
@@ -411,14 +469,22 @@ def _template_dependencies(template: str, cache: dict) -> list:
 
 # ------------------------------------------------------------------------------------------ the steps
 
+
 def _step_fit(task: Task, deps) -> dict:
     from charanim_usd.layers.fit import fit_character
 
     a = task.args
     Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
-    result = fit_character(a["template"], a["image"], task.outputs[0], skel_root=a["skel_root"], mask=a["mask"],
-                           correspondences=a["correspondences"], annotations=a["annotations"],
-                           contour_spacing=a["contour_spacing"])
+    result = fit_character(
+        a["template"],
+        a["image"],
+        task.outputs[0],
+        skel_root=a["skel_root"],
+        mask=a["mask"],
+        correspondences=a["correspondences"],
+        annotations=a["annotations"],
+        contour_spacing=a["contour_spacing"],
+    )
     rep = result.report()
     return {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
 
@@ -427,8 +493,15 @@ def _step_texture(task: Task, deps) -> dict:
     from charanim_usd.layers.material import texture_character
 
     a = task.args
-    tex = texture_character(a["fit"], task.outputs[0], resolution=a["resolution"], fmt=a["texture_format"],
-                            back=a["back"], backdrop=a["backdrop"], skel_root=a["skel_root"])
+    tex = texture_character(
+        a["fit"],
+        task.outputs[0],
+        resolution=a["resolution"],
+        fmt=a["texture_format"],
+        back=a["back"],
+        backdrop=a["backdrop"],
+        skel_root=a["skel_root"],
+    )
     rep = tex.report()
     out = {k: rep[k] for k in ("frontFidelityMAE255",) if k in rep}
     if tex.backdrop_path is not None:
@@ -441,12 +514,27 @@ def _step_animate(task: Task, deps) -> dict:
 
     a = task.args
     Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
-    info = animate_stage(a["material"], [a["bvh"]], task.outputs[0], map_file=a["map_file"], in_place=a["in_place"],
-                         frame_range=a["frame_range"], fps=a["fps"], skel_root=a["skel_root"], up=a["up"])
+    info = animate_stage(
+        a["material"],
+        [a["bvh"]],
+        task.outputs[0],
+        map_file=a["map_file"],
+        in_place=a["in_place"],
+        frame_range=a["frame_range"],
+        fps=a["fps"],
+        skel_root=a["skel_root"],
+        up=a["up"],
+    )
     m = info["motions"][0]
-    return {"skel_root": info["skel_root"], "skeleton": info["skeleton"], "animation": info["animation"],
-            "time_codes_per_second": float(info["time_codes_per_second"]),
-            "end_time_code": float(info["end_time_code"]), "frames": int(m["frames"]), "mapped": int(m["mapped"])}
+    return {
+        "skel_root": info["skel_root"],
+        "skeleton": info["skeleton"],
+        "animation": info["animation"],
+        "time_codes_per_second": float(info["time_codes_per_second"]),
+        "end_time_code": float(info["end_time_code"]),
+        "frames": int(m["frames"]),
+        "mapped": int(m["mapped"]),
+    }
 
 
 def _step_verify(task: Task, deps) -> dict:
@@ -458,7 +546,9 @@ def _step_verify(task: Task, deps) -> dict:
     doc["path"] = Path(a["stage"]).name  # relative: the output must not depend on where OUTDIR is
     atomic_write_text(task.outputs[0], json.dumps(doc, indent=2, sort_keys=True) + "\n")
     if not report.ok:
-        raise CharanimError(f"{Path(a['stage']).name}: verification failed: {report.format().splitlines()[-1]}")
+        raise CharanimError(
+            f"{Path(a['stage']).name}: verification failed: {report.format().splitlines()[-1]}"
+        )
     return {"max_relative": report.max_relative, "frames": len(report.frames)}
 
 
@@ -467,7 +557,12 @@ def _step_assemble(task: Task, deps) -> dict:
     from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing
     from pxr import UsdSkel
 
-    from charanim_usd.layers.animation import VARIANT_SET, author_animated_extents, single_root_prim, variant_name
+    from charanim_usd.layers.animation import (
+        VARIANT_SET,
+        author_animated_extents,
+        single_root_prim,
+        variant_name,
+    )
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
     from charanim_usd.usd.template import open_stage
 
@@ -483,7 +578,9 @@ def _step_assemble(task: Task, deps) -> dict:
     referenced = single_root_prim(material_stage)
     stage = new_layer_stage(root, [] if referenced is not None else [material])
     if referenced is not None:
-        stage.DefinePrim(referenced).GetReferences().AddReference(relative_asset_path(material, root), referenced)
+        stage.DefinePrim(referenced).GetReferences().AddReference(
+            relative_asset_path(material, root), referenced
+        )
     copy_stage_metadata(material_stage, stage)
     first = ok[0][0]["result"]
     tcps = first["time_codes_per_second"]
@@ -512,7 +609,9 @@ def _step_assemble(task: Task, deps) -> dict:
         anim = UsdSkel.Animation(stage.GetPrimAtPath(first["animation"]))
         times[name] = anim.GetRotationsAttr().GetTimeSamples() or [0.0]
     vset.SetVariantSelection(names[0])
-    author_animated_extents(stage, first["skel_root"], first["skeleton"], times, inside_variants=referenced is not None)
+    author_animated_extents(
+        stage, first["skel_root"], first["skeleton"], times, inside_variants=referenced is not None
+    )
     save_layer(stage.GetRootLayer(), root)
     out = {"variants": names}
     if missing:
@@ -538,8 +637,13 @@ def _remove_stale_temporaries(task: Task) -> None:
                     pass
 
 
-_STEPS = {"fit": _step_fit, "texture": _step_texture, "animate": _step_animate, "verify": _step_verify,
-          "assemble": _step_assemble}
+_STEPS = {
+    "fit": _step_fit,
+    "texture": _step_texture,
+    "animate": _step_animate,
+    "verify": _step_verify,
+    "assemble": _step_assemble,
+}
 
 
 def _worker_name() -> str:
@@ -574,9 +678,19 @@ def run_task(task: Task, *deps) -> dict:
         exception ``internal error: Type: message``.
     """
     t0 = time.perf_counter()
-    out = {"task": task.name, "kind": task.kind, "character": task.character, "motion": task.motion,
-           "status": "failed", "error": None, "note": None, "seconds": 0.0, "worker": _worker_name(),
-           "outputs": list(task.outputs), "result": None}
+    out = {
+        "task": task.name,
+        "kind": task.kind,
+        "character": task.character,
+        "motion": task.motion,
+        "status": "failed",
+        "error": None,
+        "note": None,
+        "seconds": 0.0,
+        "worker": _worker_name(),
+        "outputs": list(task.outputs),
+        "result": None,
+    }
     bad = [d for d in deps if d["status"] == "failed"]
     if bad and (task.kind != "assemble" or len(bad) == len(deps)):
         out["error"] = f"needs {bad[0]['task']}, which failed"
@@ -602,6 +716,7 @@ def run_task(task: Task, *deps) -> dict:
 
 # ------------------------------------------------------------------------------------------ running
 
+
 class _Bar:
     """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
 
@@ -615,8 +730,10 @@ class _Bar:
         if self.enabled:
             width = 30
             fill = int(width * self.n / max(self.total, 1))
-            sys.stderr.write(f"\rcharanim batch [{'#' * fill}{'.' * (width - fill)}] {self.n}/{self.total} tasks"
-                             f"{f', {self.failed} failed' if self.failed else ''}  ")
+            sys.stderr.write(
+                f"\rcharanim batch [{'#' * fill}{'.' * (width - fill)}] {self.n}/{self.total} tasks"
+                f"{f', {self.failed} failed' if self.failed else ''}  "
+            )
             sys.stderr.flush()
 
     def close(self) -> None:
@@ -626,18 +743,39 @@ class _Bar:
 
 
 def _record(result: dict) -> dict:
-    return {k: result[k] for k in ("task", "kind", "character", "motion", "status", "error", "note", "seconds",
-                                   "worker")}
+    return {
+        k: result[k]
+        for k in ("task", "kind", "character", "motion", "status", "error", "note", "seconds", "worker")
+    }
 
 
 def _result(task: Task, status: str, error=None, result=None) -> dict:
-    return {"task": task.name, "kind": task.kind, "character": task.character, "motion": task.motion,
-            "status": status, "error": error, "note": None, "seconds": 0.0, "worker": None,
-            "outputs": list(task.outputs), "result": result}
+    return {
+        "task": task.name,
+        "kind": task.kind,
+        "character": task.character,
+        "motion": task.motion,
+        "status": status,
+        "error": error,
+        "note": None,
+        "seconds": 0.0,
+        "worker": None,
+        "outputs": list(task.outputs),
+        "result": result,
+    }
 
 
-def run_batch(graph_or_manifest, out_dir=None, *, client=None, workers: int = 2, scheduler=None,
-              progress=None, quiet: bool = True, write_summary: bool = True) -> Summary:
+def run_batch(
+    graph_or_manifest,
+    out_dir=None,
+    *,
+    client=None,
+    workers: int = 2,
+    scheduler=None,
+    progress=None,
+    quiet: bool = True,
+    write_summary: bool = True,
+) -> Summary:
     """Run a batch graph: skip what is done, run the rest on Dask, record and write the summary.
 
     Parameters
@@ -697,8 +835,11 @@ def run_batch(graph_or_manifest, out_dir=None, *, client=None, workers: int = 2,
     bar = _Bar(len(tasks), progress)
     for name in results:
         bar.update(results[name])
-    mode = "serial" if (client is None and scheduler is None and workers == 0) else (
-        "local" if client is None and scheduler is None else (scheduler or _address(client)))
+    mode = (
+        "serial"
+        if (client is None and scheduler is None and workers == 0)
+        else ("local" if client is None and scheduler is None else (scheduler or _address(client)))
+    )
     try:
         if todo and mode == "serial":
             for name in todo:
@@ -706,12 +847,17 @@ def run_batch(graph_or_manifest, out_dir=None, *, client=None, workers: int = 2,
                 results[name] = run_task(t, *[results[d] for d in t.deps])
                 bar.update(results[name])
         elif todo:
-            _run_on_dask(tasks, todo, results, bar, client=client, workers=workers, scheduler=scheduler,
-                         quiet=quiet)
+            _run_on_dask(
+                tasks, todo, results, bar, client=client, workers=workers, scheduler=scheduler, quiet=quiet
+            )
     finally:
         bar.close()
-    summary = Summary(out_dir=str(graph.out_dir), tasks=[_record(results[n]) for n in tasks],
-                      seconds=time.perf_counter() - t_start, scheduler=mode)
+    summary = Summary(
+        out_dir=str(graph.out_dir),
+        tasks=[_record(results[n]) for n in tasks],
+        seconds=time.perf_counter() - t_start,
+        scheduler=mode,
+    )
     if write_summary:
         atomic_write_text(graph.out_dir / SUMMARY_NAME, json.dumps(summary.to_dict(), indent=2) + "\n")
     return summary
@@ -728,6 +874,7 @@ def _address(client) -> str:
 #: order the ready tasks: the scheduler runs first the task with the longest remaining chain.
 KIND_COST = {"fit": 3.5, "texture": 2.0, "animate": 0.15, "verify": 0.1, "assemble": 0.02}
 
+
 def _upward_rank(tasks: dict) -> dict:
     """Name -> an integer priority: the estimated cost (``KIND_COST``, in ms) of the longest chain from
     the task to the end of the graph, itself included (HEFT's upward rank). Higher runs first."""
@@ -743,9 +890,9 @@ def _upward_rank(tasks: dict) -> dict:
 
 def _import_steps() -> None:
     """Import every step's modules (pxr, scipy, scikit-image, OpenImageIO, xatlas, pymeshlab...)."""
-    import charanim_usd.layers.animation  # noqa: F401
-    import charanim_usd.checks.verify  # noqa: F401
-    import charanim_usd.layers.fit  # noqa: F401
+    import charanim_usd.layers.animation
+    import charanim_usd.checks.verify
+    import charanim_usd.layers.fit
     import charanim_usd.layers.material  # noqa: F401
     from charanim_usd.texture.meshcheck import import_pymeshlab
 
@@ -806,12 +953,20 @@ def _local_cluster(workers: int):
     # Dask also sets MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's dynamic mmap threshold:
     # every large numpy temporary becomes an mmap/munmap pair with fresh page faults (measured:
     # fit 1.6 -> 2.2 s, texture 1.6 -> 2.1 s); the workers keep glibc's default, as `--workers 0` does.
-    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
-           if k != "MALLOC_TRIM_THRESHOLD_"}
+    env = {
+        k: v
+        for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+        if k != "MALLOC_TRIM_THRESHOLD_"
+    }
     with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **LOCAL_CLUSTER_CONFIG}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=":0",
-                            silence_logs=logging.ERROR, preload=[__name__])
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+            preload=[__name__],
+        )
 
 
 def dashboard_available() -> bool:
@@ -850,8 +1005,11 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
         if dash and (cluster is None or dashboard_available()) and not quiet:
             print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
         elif cluster is not None and not quiet:
-            print("charanim: no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')",
-                  file=sys.stderr, flush=True)
+            print(
+                "charanim: no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')",
+                file=sys.stderr,
+                flush=True,
+            )
         _dispatch(client, tasks, todo, results, bar)
     finally:
         if own is not None:
@@ -912,11 +1070,14 @@ def _dispatch(client, tasks: dict, todo: list, results: dict, bar, poll: float =
             _, _, name = heapq.heappop(ready)
             t = tasks[name]
             deps = [results[d] for d in t.deps]
-            if any(d["status"] == "failed" for d in deps) and (t.kind != "assemble"
-                                                               or all(d["status"] == "failed" for d in deps)):
+            if any(d["status"] == "failed" for d in deps) and (
+                t.kind != "assemble" or all(d["status"] == "failed" for d in deps)
+            ):
                 finished(name, run_task(t, *deps))  # "needs X, which failed": nothing to run
                 continue
-            fut = client.submit(run_task, t, *deps, key=f"charanim-{name}-{token}", pure=False, priority=rank[name])
+            fut = client.submit(
+                run_task, t, *deps, key=f"charanim-{name}-{token}", pure=False, priority=rank[name]
+            )
             running[fut] = name
         if not running:
             continue

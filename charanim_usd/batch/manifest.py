@@ -36,8 +36,18 @@ from pathlib import Path
 
 from charanim_usd.errors import ManifestError
 
-__all__ = ["MotionJob", "CharacterJob", "FIT_OPTIONS", "TEXTURE_OPTIONS", "ANIMATION_OPTIONS",
-           "VERIFY_OPTIONS", "OPTION_DEFAULTS", "read_manifest", "load_manifest", "check_options"]
+__all__ = [
+    "MotionJob",
+    "CharacterJob",
+    "FIT_OPTIONS",
+    "TEXTURE_OPTIONS",
+    "ANIMATION_OPTIONS",
+    "VERIFY_OPTIONS",
+    "OPTION_DEFAULTS",
+    "read_manifest",
+    "load_manifest",
+    "check_options",
+]
 
 #: Options of each step, with their defaults (those of ``charanim run``).
 FIT_OPTIONS = {"contour_spacing": 1.0}
@@ -101,6 +111,7 @@ class CharacterJob:
 
 def _check_value(key, value, where) -> object:
     """Check one option's value; returns it normalised. ``where`` prefixes the message."""
+
     def bad(expected):
         return ManifestError(f"{where}: option {key!r} must be {expected}, got {value!r}")
 
@@ -115,10 +126,19 @@ def _check_value(key, value, where) -> object:
     if key in ("contour_spacing", "tolerance", "fps"):
         if key == "fps" and value is None:
             return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value <= 0
+        ):
             raise bad("a positive number")
         return float(value)
-    choices = {"texture_format": ("png", "exr", "tx"), "back": ("mirror", "nearest"), "up": ("auto", "y", "z")}
+    choices = {
+        "texture_format": ("png", "exr", "tx"),
+        "back": ("mirror", "nearest"),
+        "up": ("auto", "y", "z"),
+    }
     if key in choices:
         if value not in choices[key]:
             raise bad(" or ".join(choices[key]))
@@ -164,7 +184,9 @@ def check_options(options, where: str, allowed=None) -> dict:
     out = {}
     for key, value in options.items():
         if key in OPTION_DEFAULTS and key not in allowed:
-            raise ManifestError(f"{where}: option {key!r} cannot be set here (allowed: {', '.join(sorted(allowed))})")
+            raise ManifestError(
+                f"{where}: option {key!r} cannot be set here (allowed: {', '.join(sorted(allowed))})"
+            )
         out[key] = _check_value(key, value, where)
     return out
 
@@ -268,7 +290,9 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
     """
     base = Path(base).resolve()
     if not isinstance(data, dict):
-        raise ManifestError(f"{name}: the manifest must be a mapping with 'templates', 'characters' and 'motions'")
+        raise ManifestError(
+            f"{name}: the manifest must be a mapping with 'templates', 'characters' and 'motions'"
+        )
     unknown = sorted(set(data) - _TOP_KEYS, key=str)
     if unknown:
         raise ManifestError(f"{name}: unknown key {unknown[0]!r} (known: {', '.join(sorted(_TOP_KEYS))})")
@@ -290,7 +314,9 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
             raise ManifestError(f"{where}: must be a path or a mapping with 'path'")
         bad = sorted(set(entry) - _TEMPLATE_KEYS, key=str)
         if bad:
-            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_TEMPLATE_KEYS))})")
+            raise ManifestError(
+                f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_TEMPLATE_KEYS))})"
+            )
         skel_root = entry.get("skel_root")
         if skel_root is not None and (not isinstance(skel_root, str) or not skel_root.startswith("/")):
             raise ManifestError(f"{where}: skel_root must be an absolute prim path, got {skel_root!r}")
@@ -312,8 +338,9 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
         if opts.get("map_file") is not None:
             opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
         chars = entry.get("characters")
-        if chars is not None and (not isinstance(chars, list) or not chars
-                                  or not all(isinstance(c, str) for c in chars)):
+        if chars is not None and (
+            not isinstance(chars, list) or not chars or not all(isinstance(c, str) for c in chars)
+        ):
             raise ManifestError(f"{where}: 'characters' must be a non-empty list of character names")
         motions[mname] = (_file(entry.get("file"), base, where, "file"), opts, chars)
 
@@ -362,20 +389,31 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
             raise ManifestError(f"{where}: no motion goes with this character")
         merged = {**OPTION_DEFAULTS, **defaults, **opts}
         job = CharacterJob(
-            name=cname, template=templates[tname][0], skel_root=templates[tname][1], image=image, mask=mask,
-            annotations=ann, correspondences=corr,
+            name=cname,
+            template=templates[tname][0],
+            skel_root=templates[tname][1],
+            image=image,
+            mask=mask,
+            annotations=ann,
+            correspondences=corr,
             options={k: merged[k] for k in (*FIT_OPTIONS, *TEXTURE_OPTIONS)},
         )
         for mname in names:
             if mname not in motions:
-                raise ManifestError(f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})")
+                raise ManifestError(
+                    f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})"
+                )
             mpath, mopts, _ = motions[mname]
             mm = {**merged, **mopts}
-            job.motions.append(MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)}))
+            job.motions.append(
+                MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)})
+            )
         jobs.append(job)
     for i, entry in enumerate(data["motions"]):
         for c in entry.get("characters") or ():
             if c not in seen:
-                raise ManifestError(f"{name}: motions[{i}] {entry['name']!r}: character {c!r} does not exist "
-                                    f"in 'characters' ({', '.join(seen)})")
+                raise ManifestError(
+                    f"{name}: motions[{i}] {entry['name']!r}: character {c!r} does not exist "
+                    f"in 'characters' ({', '.join(seen)})"
+                )
     return jobs

@@ -307,13 +307,16 @@ def loop_self_intersections(points: np.ndarray, limit: int = 10, max_pairs: int 
         o4 = orient(a[j], b[j], b[i])
         s1, s2, s3, s4 = (np.where(np.abs(o) <= eps, 0, np.sign(o)) for o in (o1, o2, o3, o4))
         proper = (s1 * s2 < 0) & (s3 * s4 < 0)
+
         # touching: some orientation is zero and that point lies within the other segment's box
         def on_seg(k_seg, q):
             return np.all((q >= lo[k_seg] - 1e-12 * scale) & (q <= hi[k_seg] + 1e-12 * scale), axis=1)
 
         touch = ~proper & (
-            ((s1 == 0) & on_seg(i, a[j])) | ((s2 == 0) & on_seg(i, b[j]))
-            | ((s3 == 0) & on_seg(j, a[i])) | ((s4 == 0) & on_seg(j, b[i]))
+            ((s1 == 0) & on_seg(i, a[j]))
+            | ((s2 == 0) & on_seg(i, b[j]))
+            | ((s3 == 0) & on_seg(j, a[i]))
+            | ((s4 == 0) & on_seg(j, b[i]))
         )
         touch &= (s1 * s2 <= 0) & (s3 * s4 <= 0)
         for mask, out in ((proper, crossings), (touch, touchings)):
@@ -460,9 +463,17 @@ def rule_usd_validators(ctx) -> list:
             elif s.GetLayer():
                 sites.append(s.GetLayer().identifier)
         where = sites[0] if sites else "/"
-        more = f" (also at {', '.join(sites[1:4])}{'...' if len(sites) > 4 else ''})" if len(sites) > 1 else ""
-        out.append(Finding(name, severity.get(e.GetType(), "info"), where,
-                           f"[{e.GetName()}] {' '.join(e.GetMessage().split())}{more}"))
+        more = (
+            f" (also at {', '.join(sites[1:4])}{'...' if len(sites) > 4 else ''})" if len(sites) > 1 else ""
+        )
+        out.append(
+            Finding(
+                name,
+                severity.get(e.GetType(), "info"),
+                where,
+                f"[{e.GetName()}] {' '.join(e.GetMessage().split())}{more}",
+            )
+        )
     return out
 
 
@@ -486,14 +497,23 @@ def rule_loops_closed(ctx) -> list:
             out.append(Finding(name, "error", where, f"'points' has {n} point(s); a loop needs at least 3"))
         wrap = curves.GetWrapAttr().Get()
         if wrap != UsdGeom.Tokens.periodic:
-            out.append(Finding(name, "error", where,
-                               f"wrap is '{wrap}': the loop is open; author wrap = \"periodic\""))
+            out.append(
+                Finding(
+                    name, "error", where, f"wrap is '{wrap}': the loop is open; author wrap = \"periodic\""
+                )
+            )
         counts = ctx.get(prim, "curveVertexCounts")
         counts = [] if counts is None else [int(c) for c in counts]
         if counts != [n]:
-            out.append(Finding(name, "error", where,
-                               f"curveVertexCounts is {counts[:5]}{'...' if len(counts) > 5 else ''}, "
-                               f"expected [{n}] (one curve through all {n} points)"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"curveVertexCounts is {counts[:5]}{'...' if len(counts) > 5 else ''}, "
+                    f"expected [{n}] (one curve through all {n} points)",
+                )
+            )
         ctype = curves.GetTypeAttr().Get()
         if ctype != UsdGeom.Tokens.linear:
             out.append(Finding(name, "warning", where, f"type is '{ctype}', expected 'linear'"))
@@ -513,7 +533,9 @@ def _front_positions(ctx, prim):
 
     l2w = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(ctx.earliest), dtype=np.float64)
     world = pts @ l2w[:3, :3] + l2w[3, :3]
-    viewer = np.array([0.0, 0.0, 1.0]) if UsdGeom.GetStageUpAxis(ctx.stage) == "Y" else np.array([0.0, -1.0, 0.0])
+    viewer = (
+        np.array([0.0, 0.0, 1.0]) if UsdGeom.GetStageUpAxis(ctx.stage) == "Y" else np.array([0.0, -1.0, 0.0])
+    )
     c, u, v, _, _ = _plane_basis(world)
     facing = float(np.cross(u, v) @ viewer)
     if abs(facing) < 0.5:
@@ -540,9 +562,15 @@ def rule_loops_ccw(ctx) -> list:
             if front_px is not None and len(front_px) >= 3:
                 area = loop_signed_area(front_px)
                 if not area > 0:
-                    out.append(Finding(name, "error", where,
-                                       f"charanim:pointsPx is clockwise seen from the front (signed area "
-                                       f"{area:.4g} after charanim:pixelToStage, y up; expected > 0)"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"charanim:pointsPx is clockwise seen from the front (signed area "
+                            f"{area:.4g} after charanim:pixelToStage, y up; expected > 0)",
+                        )
+                    )
         got = _front_positions(ctx, prim)
         if got is None:
             continue
@@ -552,9 +580,15 @@ def rule_loops_ccw(ctx) -> list:
             continue
         area = loop_signed_area(pos)
         if not area > 0:
-            out.append(Finding(name, "error", where,
-                               f"'points' loop is clockwise seen from the front (signed area {area:.4g} in "
-                               f"the {how}; expected > 0)"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"'points' loop is clockwise seen from the front (signed area {area:.4g} in "
+                    f"the {how}; expected > 0)",
+                )
+            )
     return out
 
 
@@ -583,13 +617,25 @@ def rule_loops_simple(ctx) -> list:
         where = str(prim.GetPath())
         if crossings:
             pairs = ", ".join(f"{i}-{j}" for i, j in crossings[:5])
-            out.append(Finding(name, "error", where,
-                               f"the loop crosses itself: segments {pairs}{' ...' if len(crossings) > 5 else ''} "
-                               f"(segment i joins point i to i+1)"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"the loop crosses itself: segments {pairs}{' ...' if len(crossings) > 5 else ''} "
+                    f"(segment i joins point i to i+1)",
+                )
+            )
         if touchings:
             pairs = ", ".join(f"{i}-{j}" for i, j in touchings[:5])
-            out.append(Finding(name, "warning", where,
-                               f"the loop touches itself: segments {pairs}{' ...' if len(touchings) > 5 else ''}"))
+            out.append(
+                Finding(
+                    name,
+                    "warning",
+                    where,
+                    f"the loop touches itself: segments {pairs}{' ...' if len(touchings) > 5 else ''}",
+                )
+            )
     return out
 
 
@@ -608,26 +654,56 @@ def rule_contour_arrays(ctx) -> list:
         n = len(ctx.points(prim))
         px = ctx.get(prim, "charanim:pointsPx")
         if px is None:
-            out.append(Finding(name, "warning", where, "charanim:pointsPx is not authored (cannot check the fit against the image)"))
+            out.append(
+                Finding(
+                    name,
+                    "warning",
+                    where,
+                    "charanim:pointsPx is not authored (cannot check the fit against the image)",
+                )
+            )
         elif len(px) != n:
-            out.append(Finding(name, "error", where, f"charanim:pointsPx has {len(px)} entries for {n} points"))
+            out.append(
+                Finding(name, "error", where, f"charanim:pointsPx has {len(px)} entries for {n} points")
+            )
         u = ctx.get(prim, "charanim:arcLength")
         if u is not None:
             u = np.asarray(u, dtype=np.float64)
             if len(u) != n:
-                out.append(Finding(name, "error", where, f"charanim:arcLength has {len(u)} entries for {n} points"))
+                out.append(
+                    Finding(name, "error", where, f"charanim:arcLength has {len(u)} entries for {n} points")
+                )
             elif n:
                 if not np.isfinite(u).all() or u.min() < 0 or u.max() >= 1:
-                    out.append(Finding(name, "error", where, "charanim:arcLength values must be finite and in [0, 1)"))
+                    out.append(
+                        Finding(
+                            name, "error", where, "charanim:arcLength values must be finite and in [0, 1)"
+                        )
+                    )
                 elif abs(u[0]) > 1e-6:
-                    out.append(Finding(name, "error", where, f"charanim:arcLength starts at {u[0]:.6g}, expected 0 (point 0)"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"charanim:arcLength starts at {u[0]:.6g}, expected 0 (point 0)",
+                        )
+                    )
                 if np.isfinite(u).all() and (np.diff(u) <= 0).any():
                     k = int(np.flatnonzero(np.diff(u) <= 0)[0])
-                    out.append(Finding(name, "error", where,
-                                       f"charanim:arcLength does not increase at point {k + 1} ({u[k]:.6g} -> {u[k + 1]:.6g})"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"charanim:arcLength does not increase at point {k + 1} ({u[k]:.6g} -> {u[k + 1]:.6g})",
+                        )
+                    )
         res = ctx.get(prim, "charanim:imageResolution")
         if res is not None and not (int(res[0]) > 0 and int(res[1]) > 0):
-            out.append(Finding(name, "error", where, f"charanim:imageResolution is {tuple(res)}, expected positive"))
+            out.append(
+                Finding(name, "error", where, f"charanim:imageResolution is {tuple(res)}, expected positive")
+            )
         m = ctx.get(prim, "charanim:pixelToStage")
         if m is not None:
             m = np.array(m, dtype=np.float64).reshape(3, 3)
@@ -637,10 +713,16 @@ def rule_contour_arrays(ctx) -> list:
             elif px is not None and len(px) == n:
                 fit = _contour_fit(ctx, prim)
                 if fit is not None and not fit[1] <= 1e-3:
-                    out.append(Finding(name, "error", where,
-                                       f"'points' are not charanim:pointsPx mapped by charanim:pixelToStage "
-                                       f"(an affine fit misses by {fit[1]:.3g} of the loop's size; points "
-                                       "reordered or edited without the pixels?)"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"'points' are not charanim:pointsPx mapped by charanim:pixelToStage "
+                            f"(an affine fit misses by {fit[1]:.3g} of the loop's size; points "
+                            "reordered or edited without the pixels?)",
+                        )
+                    )
     return out
 
 
@@ -670,8 +752,14 @@ def rule_silhouette_indices(ctx) -> list:
         for t in targets:
             mesh = ctx.stage.GetPrimAtPath(t)
             if not mesh or not mesh.IsA(UsdGeom.Mesh):
-                out.append(Finding(name, "error", where,
-                                   f"charanim:meshes target {t} is {'missing' if not mesh else 'a ' + mesh.GetTypeName()}, not a Mesh"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:meshes target {t} is {'missing' if not mesh else 'a ' + mesh.GetTypeName()}, not a Mesh",
+                    )
+                )
                 counts = None
                 break
             counts.append(len(ctx.points(mesh)))
@@ -682,25 +770,45 @@ def rule_silhouette_indices(ctx) -> list:
         idx = np.asarray(idx, dtype=np.int64)
         n = len(ctx.points(prim))
         if len(idx) != n:
-            out.append(Finding(name, "error", where, f"charanim:vertexIndices has {len(idx)} entries for {n} points"))
+            out.append(
+                Finding(name, "error", where, f"charanim:vertexIndices has {len(idx)} entries for {n} points")
+            )
         if not counts:
             continue
         expected = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
         offsets = ctx.get(prim, "charanim:meshPointOffsets")
         if offsets is None:
             if len(counts) > 1:
-                out.append(Finding(name, "error", where,
-                                   f"charanim:meshPointOffsets is not authored for {len(counts)} meshes"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:meshPointOffsets is not authored for {len(counts)} meshes",
+                    )
+                )
         elif np.asarray(offsets, dtype=np.int64).tolist() != expected.tolist():
-            out.append(Finding(name, "error", where,
-                               f"charanim:meshPointOffsets is {list(offsets)[:6]}, expected {expected.tolist()[:6]} "
-                               "(running point counts of the charanim:meshes targets)"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"charanim:meshPointOffsets is {list(offsets)[:6]}, expected {expected.tolist()[:6]} "
+                    "(running point counts of the charanim:meshes targets)",
+                )
+            )
         total = int(sum(counts))
         bad = np.flatnonzero((idx < 0) | (idx >= total))
         if len(bad):
-            out.append(Finding(name, "error", where,
-                               f"{len(bad)} charanim:vertexIndices out of range [0, {total}): "
-                               f"loop position {int(bad[0])} has {int(idx[bad[0]])}"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"{len(bad)} charanim:vertexIndices out of range [0, {total}): "
+                    f"loop position {int(bad[0])} has {int(idx[bad[0]])}",
+                )
+            )
     return out
 
 
@@ -725,17 +833,31 @@ def rule_correspondences(ctx) -> list:
             targets = _mesh_targets(prim, rel_name)
             target = ctx.stage.GetPrimAtPath(targets[0]) if len(targets) == 1 else None
             if len(targets) != 1:
-                out.append(Finding(name, "error", where, f"{rel_name} has {len(targets)} targets, expected 1 {type_name}"))
+                out.append(
+                    Finding(
+                        name, "error", where, f"{rel_name} has {len(targets)} targets, expected 1 {type_name}"
+                    )
+                )
             elif not target or target.GetTypeName() != type_name:
                 got = "a missing prim" if not target else f"a {target.GetTypeName() or 'typeless'} prim"
-                out.append(Finding(name, "error", where, f"{rel_name} targets {targets[0]}, {got}, not a {type_name}"))
+                out.append(
+                    Finding(
+                        name, "error", where, f"{rel_name} targets {targets[0]}, {got}, not a {type_name}"
+                    )
+                )
             else:
                 loops[type_name] = target
         sil_pos = ctx.get(prim, "charanim:silhouettePositions")
         contour_u = ctx.get(prim, "charanim:contourParameters")
         if sil_pos is None or contour_u is None:
-            out.append(Finding(name, "error", where,
-                               "charanim:silhouettePositions and charanim:contourParameters must both be authored"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    "charanim:silhouettePositions and charanim:contourParameters must both be authored",
+                )
+            )
             continue
         m = len(sil_pos)
         arrays = {"charanim:contourParameters": contour_u}
@@ -746,7 +868,11 @@ def rule_correspondences(ctx) -> list:
         short = False
         for key, value in arrays.items():
             if len(value) != m:
-                out.append(Finding(name, "error", where, f"{key} has {len(value)} entries for {m} silhouette positions"))
+                out.append(
+                    Finding(
+                        name, "error", where, f"{key} has {len(value)} entries for {m} silhouette positions"
+                    )
+                )
                 short = True
         if short:
             continue
@@ -755,9 +881,15 @@ def rule_correspondences(ctx) -> list:
             nc = len(ctx.points(loops[_CONTOUR]))
             bad = np.flatnonzero((ci < -1) | (ci >= nc))
             if len(bad):
-                out.append(Finding(name, "error", where,
-                                   f"charanim:contourIndices: pair {int(bad[0])} has {int(ci[bad[0]])}, "
-                                   f"expected -1 or a contour point in [0, {nc})"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:contourIndices: pair {int(bad[0])} has {int(ci[bad[0]])}, "
+                        f"expected -1 or a contour point in [0, {nc})",
+                    )
+                )
         if _SILHOUETTE not in loops:
             continue
         sil_prim = loops[_SILHOUETTE]
@@ -772,7 +904,11 @@ def rule_correspondences(ctx) -> list:
         try:
             corr.validate(n_sil)
         except CharanimError as exc:
-            out.append(Finding(name, "error", where, f"{exc} (silhouette loop {sil_prim.GetPath()} of {n_sil} vertices)"))
+            out.append(
+                Finding(
+                    name, "error", where, f"{exc} (silhouette loop {sil_prim.GetPath()} of {n_sil} vertices)"
+                )
+            )
     return out
 
 
@@ -813,9 +949,24 @@ def rule_fit_api(ctx) -> list:
             continue
         where = str(prim.GetPath())
         if not prim.IsA(UsdSkel.Root):
-            out.append(Finding(name, "warning", where, f"CharanimFitAPI is applied to a {prim.GetTypeName() or 'typeless'} prim, expected a SkelRoot"))
+            out.append(
+                Finding(
+                    name,
+                    "warning",
+                    where,
+                    f"CharanimFitAPI is applied to a {prim.GetTypeName() or 'typeless'} prim, expected a SkelRoot",
+                )
+            )
         values = {}
-        for attr in ("template", "image", "parameters", "version", "silhouetteIoU", "joints", "thicknessRatios"):
+        for attr in (
+            "template",
+            "image",
+            "parameters",
+            "version",
+            "silhouetteIoU",
+            "joints",
+            "thicknessRatios",
+        ):
             value = ctx.get(prim, f"charanim:fit:{attr}")
             if value is None:
                 out.append(Finding(name, "error", where, f"charanim:fit:{attr} is not authored"))
@@ -826,31 +977,59 @@ def rule_fit_api(ctx) -> list:
                 if not isinstance(params, dict):
                     raise ValueError("not an object")
             except ValueError as exc:
-                out.append(Finding(name, "error", where, f"charanim:fit:parameters is not a JSON object ({exc})"))
+                out.append(
+                    Finding(name, "error", where, f"charanim:fit:parameters is not a JSON object ({exc})")
+                )
         iou = values["silhouetteIoU"]
         if iou is not None and not (math.isfinite(iou) and 0.0 <= iou <= 1.0):
-            out.append(Finding(name, "error", where, f"charanim:fit:silhouetteIoU is {iou!r}, expected in [0, 1]"))
+            out.append(
+                Finding(name, "error", where, f"charanim:fit:silhouetteIoU is {iou!r}, expected in [0, 1]")
+            )
         joints = [str(j) for j in values["joints"]] if values["joints"] is not None else None
         ratios = values["thicknessRatios"]
         if ratios is not None:
             r = np.asarray(ratios, dtype=np.float64)
             bad = np.flatnonzero(~(np.isfinite(r) & (r > 0)))
             if len(bad):
-                out.append(Finding(name, "error", where,
-                                   f"charanim:fit:thicknessRatios: {len(bad)} value(s) not finite and positive "
-                                   f"(joint {int(bad[0])}: {r[bad[0]]!r})"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:fit:thicknessRatios: {len(bad)} value(s) not finite and positive "
+                        f"(joint {int(bad[0])}: {r[bad[0]]!r})",
+                    )
+                )
             if joints is not None and len(r) != len(joints):
-                out.append(Finding(name, "error", where,
-                                   f"charanim:fit:thicknessRatios has {len(r)} values for {len(joints)} charanim:fit:joints"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:fit:thicknessRatios has {len(r)} values for {len(joints)} charanim:fit:joints",
+                    )
+                )
         if joints is not None and prim.IsA(UsdSkel.Root):
             skeletons = _bound_skeleton_joints(ctx, prim)
             if skeletons and not any(len(s) == len(joints) for s in skeletons):
-                out.append(Finding(name, "error", where,
-                                   f"charanim:fit:joints has {len(joints)} joints, the skeleton has "
-                                   f"{' / '.join(str(len(s)) for s in skeletons)}"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"charanim:fit:joints has {len(joints)} joints, the skeleton has "
+                        f"{' / '.join(str(len(s)) for s in skeletons)}",
+                    )
+                )
             elif skeletons and joints not in skeletons:
-                out.append(Finding(name, "warning", where,
-                                   "charanim:fit:joints are not the skeleton's joints in skeleton order"))
+                out.append(
+                    Finding(
+                        name,
+                        "warning",
+                        where,
+                        "charanim:fit:joints are not the skeleton's joints in skeleton order",
+                    )
+                )
     return out
 
 
@@ -879,8 +1058,10 @@ def _influences(ctx, prim):
     if jw_pv and jw_pv.HasAuthoredValue():
         jw = np.asarray(jw_pv.Get(ctx.earliest), dtype=np.float64)
     if ji is None or jw is None:
-        problems.append(f"{'jointWeights' if ji is not None else 'jointIndices'} is not authored "
-                        f"(primvars:skel:jointIndices and primvars:skel:jointWeights go together)")
+        problems.append(
+            f"{'jointWeights' if ji is not None else 'jointIndices'} is not authored "
+            f"(primvars:skel:jointIndices and primvars:skel:jointWeights go together)"
+        )
         return ji, jw, None, None, problems
     es_i, es_w = ji_pv.GetElementSize(), jw_pv.GetElementSize()
     in_i, in_w = ji_pv.GetInterpolation(), jw_pv.GetInterpolation()
@@ -928,12 +1109,20 @@ def rule_skin_influences(ctx) -> list:
         gb = api.GetGeomBindTransformAttr()
         if gb and gb.HasAuthoredValue():
             m = np.array(gb.Get(ctx.earliest), dtype=np.float64)
-            if not np.isfinite(m).all() or abs(np.linalg.det(m)) < 1e-12 * max(1.0, np.abs(m[:3, :3]).max() ** 3):
+            if not np.isfinite(m).all() or abs(np.linalg.det(m)) < 1e-12 * max(
+                1.0, np.abs(m[:3, :3]).max() ** 3
+            ):
                 out.append(Finding(name, "error", where, "primvars:skel:geomBindTransform is not invertible"))
         if not api.GetInheritedSkeleton():
-            out.append(Finding(name, "warning", where,
-                               "joint influences are authored but no skeleton is bound (skel:skeleton on the "
-                               "prim or an ancestor): UsdSkel will not deform it"))
+            out.append(
+                Finding(
+                    name,
+                    "warning",
+                    where,
+                    "joint influences are authored but no skeleton is bound (skel:skeleton on the "
+                    "prim or an ancestor): UsdSkel will not deform it",
+                )
+            )
     return out
 
 
@@ -954,21 +1143,40 @@ def rule_skin_weights(ctx) -> list:
         finite = np.isfinite(jw)
         if not finite.all():
             k = int(np.flatnonzero(~finite)[0])
-            out.append(Finding(name, "error", where,
-                               f"{int((~finite).sum())} jointWeights are not finite (index {k}: {jw[k]!r})"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"{int((~finite).sum())} jointWeights are not finite (index {k}: {jw[k]!r})",
+                )
+            )
         neg = finite & (jw < 0)
         if neg.any():
             k = int(np.flatnonzero(neg)[0])
-            out.append(Finding(name, "error", where, f"{int(neg.sum())} jointWeights are negative (index {k}: {jw[k]:.6g})"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"{int(neg.sum())} jointWeights are negative (index {k}: {jw[k]:.6g})",
+                )
+            )
         if es is None:
             continue
         sums = jw.reshape(-1, es).sum(axis=1)
         off = ~(np.abs(sums - 1.0) <= WEIGHT_SUM_TOLERANCE)
         if off.any():
             worst = int(np.nanargmax(np.where(np.isfinite(sums), np.abs(sums - 1.0), np.inf)))
-            out.append(Finding(name, "error", where,
-                               f"{int(off.sum())} of {len(sums)} point(s) have weights not summing to 1 "
-                               f"(point {worst}: sum {sums[worst]:.6g}; tolerance {WEIGHT_SUM_TOLERANCE:g})"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"{int(off.sum())} of {len(sums)} point(s) have weights not summing to 1 "
+                    f"(point {worst}: sum {sums[worst]:.6g}; tolerance {WEIGHT_SUM_TOLERANCE:g})",
+                )
+            )
     return out
 
 
@@ -998,18 +1206,30 @@ def rule_skin_joint_indices(ctx) -> list:
                 known = set(skel_joints)
                 missing = [j for j in mesh_joints if j not in known]
                 if missing:
-                    out.append(Finding(name, "error", where,
-                                       f"skel:joints names {len(missing)} joint(s) the skeleton {skel.GetPath()} "
-                                       f"does not have: {', '.join(missing[:3])}"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"skel:joints names {len(missing)} joint(s) the skeleton {skel.GetPath()} "
+                            f"does not have: {', '.join(missing[:3])}",
+                        )
+                    )
         order = mesh_joints if mesh_joints is not None else skel_joints
         if order is None:
             continue
         what = "skel:joints" if mesh_joints is not None else f"joints of {skel.GetPath()}"
         bad = np.flatnonzero((ji < 0) | (ji >= len(order)))
         if len(bad):
-            out.append(Finding(name, "error", where,
-                               f"{len(bad)} jointIndices out of range [0, {len(order)}) of the {what} "
-                               f"(index {int(bad[0])}: {int(ji[bad[0]])})"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"{len(bad)} jointIndices out of range [0, {len(order)}) of the {what} "
+                    f"(index {int(bad[0])}: {int(ji[bad[0]])})",
+                )
+            )
     return out
 
 
@@ -1054,7 +1274,11 @@ def rule_skel_joints(ctx) -> list:
                 continue
             m = np.asarray(value, dtype=np.float64).reshape(-1, 4, 4)
             if len(m) != len(joints):
-                out.append(Finding(name, "error", where, f"{attr_name} has {len(m)} matrices for {len(joints)} joints"))
+                out.append(
+                    Finding(
+                        name, "error", where, f"{attr_name} has {len(m)} matrices for {len(joints)} joints"
+                    )
+                )
                 continue
             if attr_name == "bindTransforms":
                 finite = np.isfinite(m).all(axis=(1, 2))
@@ -1062,8 +1286,14 @@ def rule_skel_joints(ctx) -> list:
                 scale = np.maximum(np.abs(m[:, :3, :3]).max(axis=(1, 2)), 1e-300) ** 3
                 bad = np.flatnonzero(~finite | (np.abs(det) <= 1e-12 * scale))
                 if len(bad):
-                    out.append(Finding(name, "error", where,
-                                       f"{len(bad)} bindTransforms are not invertible (joint '{joints[bad[0]]}')"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"{len(bad)} bindTransforms are not invertible (joint '{joints[bad[0]]}')",
+                        )
+                    )
     for prim in ctx.prims:
         if not prim.IsA(UsdSkel.Animation):
             continue
@@ -1078,8 +1308,14 @@ def rule_skel_joints(ctx) -> list:
                 value = attr.Get() if t is None else attr.Get(t)
                 if value is not None and len(value) != len(joints):
                     when = "default" if t is None else f"time {t:g}"
-                    out.append(Finding(name, "error", where,
-                                       f"{attr.GetName()} at {when} has {len(value)} values for {len(joints)} joints"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            where,
+                            f"{attr.GetName()} at {when} has {len(value)} values for {len(joints)} joints",
+                        )
+                    )
                     break
         for skel_path, skel_joints in skeleton_joints.items():
             skel_prim = ctx.stage.GetPrimAtPath(skel_path)
@@ -1090,12 +1326,24 @@ def rule_skel_joints(ctx) -> list:
             known = set(skel_joints)
             missing = [j for j in joints if j not in known]
             if missing and len(missing) == len(joints):
-                out.append(Finding(name, "error", where,
-                                   f"none of the animation's {len(joints)} joints is a joint of {skel_path}"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"none of the animation's {len(joints)} joints is a joint of {skel_path}",
+                    )
+                )
             elif missing:
-                out.append(Finding(name, "warning", where,
-                                   f"{len(missing)} animation joint(s) are not joints of {skel_path} and are "
-                                   f"ignored: {', '.join(missing[:3])}"))
+                out.append(
+                    Finding(
+                        name,
+                        "warning",
+                        where,
+                        f"{len(missing)} animation joint(s) are not joints of {skel_path} and are "
+                        f"ignored: {', '.join(missing[:3])}",
+                    )
+                )
     return out
 
 
@@ -1108,7 +1356,8 @@ def _has_skinned_mesh(ctx) -> bool:
         if prim.IsA(UsdSkel.Root):
             root = UsdSkel.Root(prim)
             if cache.Populate(root, predicate) and any(
-                    b.GetSkinningTargets() for b in cache.ComputeSkelBindings(root, predicate)):
+                b.GetSkinningTargets() for b in cache.ComputeSkelBindings(root, predicate)
+            ):
                 return True
     return False
 
@@ -1133,9 +1382,15 @@ def rule_lbs_vs_usdskel(ctx) -> list:
     out = []
     for m in report.meshes:
         if not m.max_relative <= ctx.tolerance:
-            out.append(Finding(name, "error", m.mesh,
-                               f"our LBS and UsdSkel differ by {m.max_relative:.3g} of the height at time "
-                               f"{m.worst_time} (point {m.worst_point}); tolerance {ctx.tolerance:g}"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    m.mesh,
+                    f"our LBS and UsdSkel differ by {m.max_relative:.3g} of the height at time "
+                    f"{m.worst_time} (point {m.worst_point}); tolerance {ctx.tolerance:g}",
+                )
+            )
     for f in report.failures:
         out.append(Finding(name, "error", f["path"], f"at time {f['time']}: {f['reason']}"))
     for s in report.skipped:
@@ -1199,20 +1454,34 @@ def rule_asset_paths(ctx) -> list:
                             continue
                         seen.add(raw)
                         if "<UDIM>" in raw:
-                            out.append(Finding(name, "info", str(attr.GetPath()), f"UDIM path @{raw}@ not checked"))
+                            out.append(
+                                Finding(name, "info", str(attr.GetPath()), f"UDIM path @{raw}@ not checked")
+                            )
                             continue
                         if _resolves(_authoring_layer(attr, t), raw):
                             continue
                         when = "" if t is None else f" at time {t:g}"
-                        out.append(Finding(name, "error", str(attr.GetPath()),
-                                           f"asset path @{raw}@{when} does not resolve"))
+                        out.append(
+                            Finding(
+                                name,
+                                "error",
+                                str(attr.GetPath()),
+                                f"asset path @{raw}@{when} does not resolve",
+                            )
+                        )
         for layer in ctx.stage.GetUsedLayers():
             if layer.anonymous and not layer.subLayerPaths and not layer.rootPrims:
                 continue
             for sub in layer.subLayerPaths:
                 if not _resolves(layer, sub):
-                    out.append(Finding(name, "error", layer.identifier,
-                                       f"sublayer @{sub}@ does not resolve (relative to {layer.identifier})"))
+                    out.append(
+                        Finding(
+                            name,
+                            "error",
+                            layer.identifier,
+                            f"sublayer @{sub}@ does not resolve (relative to {layer.identifier})",
+                        )
+                    )
             specs = []
             layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
             for path in specs:
@@ -1225,8 +1494,14 @@ def rule_asset_paths(ctx) -> list:
                         items.update(getattr(listop, attr))
                     for item in items:
                         if item.assetPath and not _resolves(layer, item.assetPath):
-                            out.append(Finding(name, "error", str(path),
-                                               f"{kind} @{item.assetPath}@ does not resolve (in {layer.identifier})"))
+                            out.append(
+                                Finding(
+                                    name,
+                                    "error",
+                                    str(path),
+                                    f"{kind} @{item.assetPath}@ does not resolve (in {layer.identifier})",
+                                )
+                            )
     finally:
         del binder
     return out
@@ -1250,8 +1525,14 @@ def rule_extents(ctx) -> list:
     for prim in ctx.prims:
         if prim.IsA(UsdSkel.Root):
             if not UsdGeom.ModelAPI(prim).GetExtentsHintAttr().HasAuthoredValue() and _root_has_skinned(prim):
-                out.append(Finding(name, "info", str(prim.GetPath()),
-                                   "no extentsHint on this SkelRoot (UsdGeom.BBoxCache computes the skinned bounds)"))
+                out.append(
+                    Finding(
+                        name,
+                        "info",
+                        str(prim.GetPath()),
+                        "no extentsHint on this SkelRoot (UsdGeom.BBoxCache computes the skinned bounds)",
+                    )
+                )
             continue
         if not (prim.IsA(UsdGeom.Gprim) or prim.IsA(UsdGeom.PointInstancer)):
             continue
@@ -1259,20 +1540,37 @@ def rule_extents(ctx) -> list:
         boundable = UsdGeom.Boundable(prim)
         attr = boundable.GetExtentAttr()
         if not attr.HasAuthoredValue():
-            if prim.HasAttribute("primvars:skel:jointIndices") and UsdSkel.BindingAPI(prim).GetInheritedSkeleton():
-                out.append(Finding(name, "warning", where,
-                                   f"skinned {prim.GetTypeName()} has no authored extent (UsdSkel bounds the "
-                                   "SkelRoot from the skeleton padded by the rest extents; author it with "
-                                   "UsdGeom.Boundable.ComputeExtentFromPlugins)"))
+            if (
+                prim.HasAttribute("primvars:skel:jointIndices")
+                and UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+            ):
+                out.append(
+                    Finding(
+                        name,
+                        "warning",
+                        where,
+                        f"skinned {prim.GetTypeName()} has no authored extent (UsdSkel bounds the "
+                        "SkelRoot from the skeleton padded by the rest extents; author it with "
+                        "UsdGeom.Boundable.ComputeExtentFromPlugins)",
+                    )
+                )
             else:
-                out.append(Finding(name, "error", where,
-                                   f"{prim.GetTypeName()} has no authored extent (usdview and renderers need it to "
-                                   "frame and cull; compute it with UsdGeom.Boundable.ComputeExtentFromPlugins)"))
+                out.append(
+                    Finding(
+                        name,
+                        "error",
+                        where,
+                        f"{prim.GetTypeName()} has no authored extent (usdview and renderers need it to "
+                        "frame and cull; compute it with UsdGeom.Boundable.ComputeExtentFromPlugins)",
+                    )
+                )
             continue
         ext = attr.Get(ctx.earliest)
         ext = np.asarray(ext if ext is not None else [], dtype=np.float64).reshape(-1, 3)
         if ext.shape != (2, 3) or not np.isfinite(ext).all() or (ext[0] > ext[1]).any():
-            out.append(Finding(name, "error", where, f"extent is malformed: {ext.tolist()} (expected [min, max])"))
+            out.append(
+                Finding(name, "error", where, f"extent is malformed: {ext.tolist()} (expected [min, max])")
+            )
             continue
         computed = UsdGeom.Boundable.ComputeExtentFromPlugins(boundable, ctx.earliest)
         if computed is None or len(computed) != 2:
@@ -1282,9 +1580,15 @@ def rule_extents(ctx) -> list:
             continue
         tol = 1e-4 * max(float(np.ptp(comp, axis=0).max()), 1e-9)
         if (comp[0] < ext[0] - tol).any() or (comp[1] > ext[1] + tol).any():
-            out.append(Finding(name, "error", where,
-                               f"authored extent {np.round(ext, 6).tolist()} does not contain the prim's computed "
-                               f"extent {np.round(comp, 6).tolist()} (stale extent?)"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    where,
+                    f"authored extent {np.round(ext, 6).tolist()} does not contain the prim's computed "
+                    f"extent {np.round(comp, 6).tolist()} (stale extent?)",
+                )
+            )
     return out
 
 
@@ -1315,8 +1619,12 @@ def rule_time_range(ctx) -> list:
         if not prim.IsA(UsdSkel.Animation):
             continue
         anim = UsdSkel.Animation(prim)
-        for attr in (anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr(),
-                     anim.GetBlendShapeWeightsAttr()):
+        for attr in (
+            anim.GetTranslationsAttr(),
+            anim.GetRotationsAttr(),
+            anim.GetScalesAttr(),
+            anim.GetBlendShapeWeightsAttr(),
+        ):
             times = attr.GetTimeSamples() if attr else []
             if times:
                 if times[0] < lo:
@@ -1328,24 +1636,48 @@ def rule_time_range(ctx) -> list:
         return out
     stage, layer = ctx.stage, ctx.stage.GetRootLayer()
     if not stage.HasAuthoredTimeCodeRange():
-        out.append(Finding(name, "error", "/",
-                           f"SkelAnimation samples span {lo:g}..{hi:g} (e.g. {where}) but the stage authors no "
-                           "startTimeCode/endTimeCode"))
+        out.append(
+            Finding(
+                name,
+                "error",
+                "/",
+                f"SkelAnimation samples span {lo:g}..{hi:g} (e.g. {where}) but the stage authors no "
+                "startTimeCode/endTimeCode",
+            )
+        )
     else:
         start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
         if start > end:
             out.append(Finding(name, "error", "/", f"startTimeCode {start:g} is after endTimeCode {end:g}"))
         elif lo < start or hi > end:
-            out.append(Finding(name, "error", "/",
-                               f"SkelAnimation samples span {lo:g}..{hi:g} (e.g. {where}), outside the stage's "
-                               f"time range {start:g}..{end:g}"))
+            out.append(
+                Finding(
+                    name,
+                    "error",
+                    "/",
+                    f"SkelAnimation samples span {lo:g}..{hi:g} (e.g. {where}), outside the stage's "
+                    f"time range {start:g}..{end:g}",
+                )
+            )
     if not layer.HasTimeCodesPerSecond():
-        out.append(Finding(name, "warning", "/",
-                           "timeCodesPerSecond is not authored on the root layer (it defaults to 24)"))
+        out.append(
+            Finding(
+                name,
+                "warning",
+                "/",
+                "timeCodesPerSecond is not authored on the root layer (it defaults to 24)",
+            )
+        )
     if layer.HasFramesPerSecond() and layer.framesPerSecond != stage.GetTimeCodesPerSecond():
-        out.append(Finding(name, "warning", "/",
-                           f"framesPerSecond {layer.framesPerSecond:g} differs from timeCodesPerSecond "
-                           f"{stage.GetTimeCodesPerSecond():g}"))
+        out.append(
+            Finding(
+                name,
+                "warning",
+                "/",
+                f"framesPerSecond {layer.framesPerSecond:g} differs from timeCodesPerSecond "
+                f"{stage.GetTimeCodesPerSecond():g}",
+            )
+        )
     return out
 
 
@@ -1365,7 +1697,9 @@ def _select_rules(rules) -> list:
     return [by_name[n] for n in names]
 
 
-def validate_stage(path_or_stage, rules=None, frames=DEFAULT_FRAMES, tolerance: float = LBS_TOLERANCE) -> ValidationReport:
+def validate_stage(
+    path_or_stage, rules=None, frames=DEFAULT_FRAMES, tolerance: float = LBS_TOLERANCE
+) -> ValidationReport:
     """Run validation rules on a stage and collect their findings.
 
     Parameters
@@ -1413,9 +1747,22 @@ def validate_stage(path_or_stage, rules=None, frames=DEFAULT_FRAMES, tolerance: 
     for rule in selected:
         try:
             found = list(rule.func(ctx))
-        except (CharanimError, Tf.ErrorException, ValueError, TypeError, IndexError, np.linalg.LinAlgError) as exc:
-            found = [Finding(rule.name, "error", "/",
-                             f"the rule could not run: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}")]
+        except (
+            CharanimError,
+            Tf.ErrorException,
+            ValueError,
+            TypeError,
+            IndexError,
+            np.linalg.LinAlgError,
+        ) as exc:
+            found = [
+                Finding(
+                    rule.name,
+                    "error",
+                    "/",
+                    f"the rule could not run: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
+                )
+            ]
         report.findings.extend(found)
         report.rules_run.append(rule.name)
     report.validators_run = list(ctx.validators_run)

@@ -21,7 +21,6 @@ Meshes skinned with ``dualQuaternion`` are listed as skipped; meshes UsdSkel doe
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field
@@ -131,7 +130,9 @@ class VerifyReport:
                 f"at t={_fmt_time(m.worst_time)}), rms {m.rms_relative:.3g}  {status}"
             )
             if m.weight_sum_error > 1e-3:
-                lines.append(f"    note: joint weights do not sum to 1 (off by up to {m.weight_sum_error:.3g})")
+                lines.append(
+                    f"    note: joint weights do not sum to 1 (off by up to {m.weight_sum_error:.3g})"
+                )
         for s in self.skipped:
             lines.append(f"  {s['path']}: skipped ({s['reason']})")
         for u in self.unbound:
@@ -251,7 +252,7 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
     ValidationError
         On a malformed frame spec or a negative tolerance.
     """
-    from pxr import Usd, UsdSkel
+    from pxr import Usd
 
     from charanim_usd.usd.skinning import read_skinning
 
@@ -308,7 +309,8 @@ def _compare(stage, character, codes, times, report, variant) -> None:
     cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(character.path)), predicate)
     rest_world = [
         m.points_bind @ s.skel_to_world[:3, :3] + s.skel_to_world[3, :3]
-        for s in character.skeletons for m in s.meshes
+        for s in character.skeletons
+        for m in s.meshes
     ]
     if not rest_world:
         return
@@ -323,13 +325,19 @@ def _compare(stage, character, codes, times, report, variant) -> None:
         for mesh in skel.meshes:
             if mesh.skinning_method != "classicLinear":
                 if variant is None or not any(x["path"] == mesh.path for x in report.skipped):
-                    report.skipped.append({"path": mesh.path, "reason": f"skel:skinningMethod is {mesh.skinning_method}"})
+                    report.skipped.append(
+                        {"path": mesh.path, "reason": f"skel:skinningMethod is {mesh.skinning_method}"}
+                    )
                 continue
             if mesh.time_varying_binding:
-                log.warning("%s: joint influences or geomBindTransform are time-sampled; "
-                            "read at the earliest time only", mesh.path)
-            skinner = LinearBlendSkinner(mesh.points, mesh.joint_indices, mesh.joint_weights,
-                                         mesh.geom_bind, skel.bind_transforms)
+                log.warning(
+                    "%s: joint influences or geomBindTransform are time-sampled; "
+                    "read at the earliest time only",
+                    mesh.path,
+                )
+            skinner = LinearBlendSkinner(
+                mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind, skel.bind_transforms
+            )
             ours = skinner.solve(ours_skel)  # (F, n, 3) skeleton space
             skq = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh.path))
             rest32 = mesh.points.astype(np.float32)
@@ -340,8 +348,13 @@ def _compare(stage, character, codes, times, report, variant) -> None:
                 xf = theirs_xf[f]
                 if xf is None or len(xf) != len(skel.joints) or not skq.ComputeSkinnedPoints(xf, pts, code):
                     where = mesh.path if variant is None else f"{mesh.path} [{VARIANT_SET}={variant}]"
-                    report.failures.append({"path": where, "time": times[f],
-                                            "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed"})
+                    report.failures.append(
+                        {
+                            "path": where,
+                            "time": times[f],
+                            "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed",
+                        }
+                    )
                     failed = True
                     break
                 theirs[f] = np.asarray(pts, dtype=np.float64)
@@ -350,13 +363,23 @@ def _compare(stage, character, codes, times, report, variant) -> None:
             dist = np.linalg.norm(_to_world(ours, to_world) - _to_world(theirs, to_world), axis=-1)  # (F, n)
             worst_f, worst_p = np.unravel_index(int(np.argmax(dist)), dist.shape)
             max_dev = float(dist[worst_f, worst_p])
-            rms_dev = float(np.sqrt(np.mean(dist ** 2)))
-            report.meshes.append(MeshDeviation(
-                skel_root=character.path, skeleton=skel.path, mesh=mesh.path,
-                points=int(mesh.points.shape[0]), frames=len(codes), rigid=mesh.rigid, height=height,
-                max_deviation=max_dev, rms_deviation=rms_dev,
-                max_relative=max_dev / height, rms_relative=rms_dev / height,
-                worst_time=times[worst_f], worst_point=int(worst_p),
-                weight_sum_error=float(np.abs(mesh.joint_weights.sum(axis=1) - 1.0).max()),
-                variant=variant,
-            ))
+            rms_dev = float(np.sqrt(np.mean(dist**2)))
+            report.meshes.append(
+                MeshDeviation(
+                    skel_root=character.path,
+                    skeleton=skel.path,
+                    mesh=mesh.path,
+                    points=int(mesh.points.shape[0]),
+                    frames=len(codes),
+                    rigid=mesh.rigid,
+                    height=height,
+                    max_deviation=max_dev,
+                    rms_deviation=rms_dev,
+                    max_relative=max_dev / height,
+                    rms_relative=rms_dev / height,
+                    worst_time=times[worst_f],
+                    worst_point=int(worst_p),
+                    weight_sum_error=float(np.abs(mesh.joint_weights.sum(axis=1) - 1.0).max()),
+                    variant=variant,
+                )
+            )

@@ -30,13 +30,17 @@ def add_parser(subparsers, parents=()):
     )
     p.add_argument("stage", metavar="STAGE", help="the character stage (not modified)")
     p.add_argument("motions", metavar="MOTION.bvh", nargs="+", help="one or more BVH files")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.usd", help="stage to write (.usd, .usda, .usdc)")
+    p.add_argument(
+        "-o", "--output", required=True, metavar="OUT.usd", help="stage to write (.usd, .usda, .usdc)"
+    )
     p.add_argument("--map", dest="map_file", metavar="FILE", help="user joint map (JSON or YAML)")
     p.add_argument("--in-place", action="store_true", help="remove the root's horizontal travel")
     p.add_argument("--range", dest="frame_range", metavar="a:b", help="frames a..b-1 of each motion")
     p.add_argument("--fps", type=float, metavar="F", help="resample to F frames per second")
     p.add_argument("--skel-root", metavar="PATH", help="SkelRoot prim path when the stage has several")
-    p.add_argument("--up", choices=["auto", "y", "z"], default="auto", help="up axis of the BVH (default auto)")
+    p.add_argument(
+        "--up", choices=["auto", "y", "z"], default="auto", help="up axis of the BVH (default auto)"
+    )
     p.set_defaults(func=run)
     return p
 
@@ -59,8 +63,12 @@ def run(args) -> int:
     if not getattr(args, "quiet", False):
         for m in info["motions"]:
             where = f" (variant {m['variant']})" if m["variant"] else ""
-            print(f"{m['file']}{where}: {m['frames']} frames at {m['fps']:g} fps, {m['mapped']} joints mapped "
-                  f"({m['source_profile'] or 'user map'} -> {m['target_profile'] or 'user map'}), "
-                  f"hip ratio {m['hip_ratio']:.3g}")
-        print(f"wrote {info['out']}: {info['animation']}, {info['time_codes_per_second']:g} time codes per second")
+            print(
+                f"{m['file']}{where}: {m['frames']} frames at {m['fps']:g} fps, {m['mapped']} joints mapped "
+                f"({m['source_profile'] or 'user map'} -> {m['target_profile'] or 'user map'}), "
+                f"hip ratio {m['hip_ratio']:.3g}"
+            )
+        print(
+            f"wrote {info['out']}: {info['animation']}, {info['time_codes_per_second']:g} time codes per second"
+        )
     return 0

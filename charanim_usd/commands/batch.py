@@ -24,8 +24,13 @@ def add_parser(sub, parents):
     p.add_argument("manifest", help="the batch manifest (YAML or JSON)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=2, metavar="N",
-                       help="worker processes of the local Dask cluster (default 2; 0 runs serially in this process)")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        metavar="N",
+        help="worker processes of the local Dask cluster (default 2; 0 runs serially in this process)",
+    )
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=run)
@@ -40,7 +45,9 @@ def run(args) -> int:
 
     if args.workers is not None and args.workers < 0:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
-    graph = build_graph(read_manifest(args.manifest), args.output)  # a bad manifest fails here, before any task
+    graph = build_graph(
+        read_manifest(args.manifest), args.output
+    )  # a bad manifest fails here, before any task
     summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))

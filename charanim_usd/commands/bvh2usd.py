@@ -42,10 +42,16 @@ def add_parser(subparsers, parents=()):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("bvh", metavar="MOTION.bvh", help="BVH file to convert")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.usd", help="stage to write (.usd, .usdc or .usda)")
+    p.add_argument(
+        "-o", "--output", required=True, metavar="OUT.usd", help="stage to write (.usd, .usdc or .usda)"
+    )
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--scale", type=float, metavar="S", help="multiply every length by S (result in centimetres)")
-    size.add_argument("--units", choices=sorted(UNITS), default=None, help="unit of the BVH lengths (default cm)")
+    size.add_argument(
+        "--scale", type=float, metavar="S", help="multiply every length by S (result in centimetres)"
+    )
+    size.add_argument(
+        "--units", choices=sorted(UNITS), default=None, help="unit of the BVH lengths (default cm)"
+    )
     p.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the BVH (default y)")
     p.add_argument(
         "--position-mode",

@@ -25,10 +25,15 @@ def add_parser(sub, parents):
     p.add_argument("--mask", help="silhouette mask image (0 = background)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--correspondences", metavar="JSON", help="correspondence file (see README)")
-    src.add_argument("--from-stage", metavar="STAGE", help="reuse the (edited) correspondences of a fitted stage")
+    src.add_argument(
+        "--from-stage", metavar="STAGE", help="reuse the (edited) correspondences of a fitted stage"
+    )
     src.add_argument("--annotations", metavar="FILE", help="2D joint annotations (char_cfg.yaml or JSON)")
-    p.add_argument("--contour-spacing", type=float, help="contour sample spacing in pixels "
-                   "(default: 1, or long side / 1024 for bigger images)")
+    p.add_argument(
+        "--contour-spacing",
+        type=float,
+        help="contour sample spacing in pixels (default: 1, or long side / 1024 for bigger images)",
+    )
     p.add_argument("--flatten", action="store_true", help="write one self-contained layer")
     p.add_argument("--report", metavar="JSON", help="write the fit's figures as JSON")
     p.set_defaults(func=run)

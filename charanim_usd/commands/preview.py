@@ -41,18 +41,29 @@ def add_parser(sub, parents):
     )
     p.add_argument("stage", metavar="STAGE", help="USD stage to render (.usd, .usda, .usdc, .usdz)")
     p.add_argument("-o", "--output", required=True, metavar="PNG", help="contact sheet to write (PNG)")
-    p.add_argument("--frames", type=_frames_arg, default=4, metavar="N|t1,t2,...",
-                   help="frames per motion: a count N evenly spaced over the motion (default 4) or time codes")
+    p.add_argument(
+        "--frames",
+        type=_frames_arg,
+        default=4,
+        metavar="N|t1,t2,...",
+        help="frames per motion: a count N evenly spaced over the motion (default 4) or time codes",
+    )
     p.add_argument("--gif", metavar="GIF", help="also write an animated GIF of a motion")
     p.add_argument("--gif-motion", metavar="NAME", help="motion of the GIF (default: the first)")
-    p.add_argument("--size", type=_size_arg, default=DEFAULT_SIZE, metavar="WxH",
-                   help=f"tile size in pixels (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
+    p.add_argument(
+        "--size",
+        type=_size_arg,
+        default=DEFAULT_SIZE,
+        metavar="WxH",
+        help=f"tile size in pixels (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    result = render_preview(args.stage, args.output, frames=args.frames, gif=args.gif,
-                            size=args.size, gif_motion=args.gif_motion)
+    result = render_preview(
+        args.stage, args.output, frames=args.frames, gif=args.gif, size=args.size, gif_motion=args.gif_motion
+    )
     if not getattr(args, "quiet", False):
         print(result.format())
     return 0

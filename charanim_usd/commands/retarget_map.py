@@ -46,8 +46,14 @@ def joint_map_for(bvh, target, map_file=None, skel_root=None):
     user = read_map_file(map_file) if map_file else None
     motion = read_bvh(bvh)
     template = read_template(target, skel_root=skel_root)
-    return build_joint_map(motion.joint_names, template.joint_names, user_map=user,
-                           target_paths=template.joints, map_path=map_file, source_path=str(bvh))
+    return build_joint_map(
+        motion.joint_names,
+        template.joint_names,
+        user_map=user,
+        target_paths=template.joints,
+        map_path=map_file,
+        source_path=str(bvh),
+    )
 
 
 def run(args) -> int:

@@ -13,13 +13,18 @@ def add_run_options(p) -> None:
     src.add_argument("--correspondences", metavar="JSON", help="correspondence file")
     src.add_argument("--annotations", metavar="FILE", help="2D joint annotations (char_cfg.yaml or JSON)")
     fit.add_argument("--skel-root", help="SkelRoot prim path, when the template has several")
-    fit.add_argument("--contour-spacing", type=float, help="contour sample spacing in pixels "
-                     "(default: 1, or long side / 1024 for bigger images)")
+    fit.add_argument(
+        "--contour-spacing",
+        type=float,
+        help="contour sample spacing in pixels (default: 1, or long side / 1024 for bigger images)",
+    )
     tex = p.add_argument_group("texture")
     tex.add_argument("--resolution", type=int, default=2048, help="texture size in texels (default 2048)")
     tex.add_argument("--texture-format", choices=["png", "exr", "tx"], default="png")
     tex.add_argument("--no-backdrop", action="store_true", help="leave out the background plate card")
-    tex.add_argument("--back", choices=["mirror", "nearest"], default="mirror", help="colour of unseen surface")
+    tex.add_argument(
+        "--back", choices=["mirror", "nearest"], default="mirror", help="colour of unseen surface"
+    )
     anim = p.add_argument_group("animation")
     anim.add_argument("--map", dest="map_file", metavar="FILE", help="joint map file (JSON or YAML)")
     anim.add_argument("--in-place", action="store_true", help="remove horizontal root travel")
@@ -28,7 +33,9 @@ def add_run_options(p) -> None:
     anim.add_argument("--up", choices=["auto", "y", "z"], default="auto", help="up axis of the BVH files")
     chk = p.add_argument_group("verification")
     chk.add_argument("--verify-frames", default="all", help="frames to verify: all, A:B or N (default all)")
-    chk.add_argument("--tolerance", type=float, default=1e-5, help="skinning tolerance, fraction of the height")
+    chk.add_argument(
+        "--tolerance", type=float, default=1e-5, help="skinning tolerance, fraction of the height"
+    )
     chk.add_argument("--no-preview", action="store_true", help="do not render preview.png")
 
 
@@ -55,13 +62,30 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
     from charanim_usd.layers.run import run_pipeline
 
     result = run_pipeline(
-        template, image, motions, out_dir,
-        root_name=args.name, fmt=args.format, mask=args.mask, correspondences=args.correspondences,
-        annotations=args.annotations, skel_root=args.skel_root, contour_spacing=args.contour_spacing,
-        resolution=args.resolution, texture_format=args.texture_format, backdrop=not args.no_backdrop,
-        back=args.back, map_file=args.map_file, in_place=args.in_place, frame_range=args.frame_range,
-        fps=args.fps, up=args.up, verify_frames=args.verify_frames, tolerance=args.tolerance,
-        preview=not args.no_preview, quiet=args.quiet,
+        template,
+        image,
+        motions,
+        out_dir,
+        root_name=args.name,
+        fmt=args.format,
+        mask=args.mask,
+        correspondences=args.correspondences,
+        annotations=args.annotations,
+        skel_root=args.skel_root,
+        contour_spacing=args.contour_spacing,
+        resolution=args.resolution,
+        texture_format=args.texture_format,
+        backdrop=not args.no_backdrop,
+        back=args.back,
+        map_file=args.map_file,
+        in_place=args.in_place,
+        frame_range=args.frame_range,
+        fps=args.fps,
+        up=args.up,
+        verify_frames=args.verify_frames,
+        tolerance=args.tolerance,
+        preview=not args.no_preview,
+        quiet=args.quiet,
     )
     if not args.quiet:
         fit = result.report["fit"]
@@ -70,7 +94,7 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
             f"{result.root}: silhouette IoU {fit['silhouetteIoU']:.4f}, texture front error "
             f"{max(tex['frontFidelityMAE255']):.2f}/255, skinning within "
             f"{result.report['verify'].get('max_relative', 0.0):.1e} of the height; "
-            f"open it with: PXR_PLUGINPATH_NAME=\"$(charanim plugin-path)\" usdview {result.root}"
+            f'open it with: PXR_PLUGINPATH_NAME="$(charanim plugin-path)" usdview {result.root}'
         )
     return 0
 

@@ -22,13 +22,26 @@ def add_parser(sub, parents):
     p.add_argument("fitted", help="fitted stage (written by 'charanim fit')")
     p.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc, .usd)")
     p.add_argument("--resolution", type=int, default=2048, help="texture size in texels (default 2048)")
-    p.add_argument("--format", dest="fmt", choices=("png", "exr", "tx"), default="png",
-                   help="texture file format (default png; tx: tiled, mip-mapped)")
-    p.add_argument("--back", choices=("mirror", "nearest"), default="mirror",
-                   help="colour of surface the front does not see: the image at the same x-y (mirror, "
-                   "default) or the nearest seen texel")
-    p.add_argument("--no-backdrop", dest="backdrop", action="store_false",
-                   help="leave out the background plate and its card")
+    p.add_argument(
+        "--format",
+        dest="fmt",
+        choices=("png", "exr", "tx"),
+        default="png",
+        help="texture file format (default png; tx: tiled, mip-mapped)",
+    )
+    p.add_argument(
+        "--back",
+        choices=("mirror", "nearest"),
+        default="mirror",
+        help="colour of surface the front does not see: the image at the same x-y (mirror, "
+        "default) or the nearest seen texel",
+    )
+    p.add_argument(
+        "--no-backdrop",
+        dest="backdrop",
+        action="store_false",
+        help="leave out the background plate and its card",
+    )
     p.add_argument("--skel-root", help="SkelRoot prim path, when the stage has several")
     p.add_argument("--report", metavar="JSON", help="write the figures as JSON")
     p.set_defaults(func=run)

@@ -58,8 +58,13 @@ def add_parser(sub, parents):
     p.add_argument("--junit", metavar="FILE", help="also write a JUnit XML report to FILE")
     p.add_argument("--strict", action="store_true", help="warnings fail too")
     p.add_argument("--rules", metavar="a,b", help="run only these rules (comma-separated names, see below)")
-    p.add_argument("--frames", type=_frames_arg, default=DEFAULT_FRAMES, metavar="N",
-                   help=f"frames sampled by lbs-vs-usdskel (default {DEFAULT_FRAMES})")
+    p.add_argument(
+        "--frames",
+        type=_frames_arg,
+        default=DEFAULT_FRAMES,
+        metavar="N",
+        help=f"frames sampled by lbs-vs-usdskel (default {DEFAULT_FRAMES})",
+    )
     p.set_defaults(func=run)
 
 
@@ -187,8 +192,10 @@ def run(args) -> int:
     elif not quiet or code:
         failed = sum(1 for r in reports if not r.ok(args.strict))
         verdict = {0: "OK", 1: "FAILED", 2: "FAILED (a stage could not be opened)"}[code]
-        print(f"summary: {len(reports) + len(unopened)} stage(s), {failed} failing, {len(unopened)} not opened; "
-              f"{errors} error(s), {warnings} warning(s){' (strict)' if args.strict else ''}: {verdict}")
+        print(
+            f"summary: {len(reports) + len(unopened)} stage(s), {failed} failing, {len(unopened)} not opened; "
+            f"{errors} error(s), {warnings} warning(s){' (strict)' if args.strict else ''}: {verdict}"
+        )
     if args.junit:
         _write_atomic(Path(args.junit), junit_xml(reports, unopened, args.strict))
     return code

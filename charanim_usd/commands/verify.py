@@ -18,7 +18,9 @@ def _frames_arg(text: str) -> str:
             if int(t) < 1:
                 raise ValueError
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected 'all', 'a:b' or a count N >= 1, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"expected 'all', 'a:b' or a count N >= 1, got {text!r}"
+            ) from None
     return t
 
 
@@ -46,11 +48,20 @@ def add_parser(sub, parents):
         epilog="example: charanim verify CesiumMan.usdz --frames 10 --tolerance 1e-5 --json",
     )
     p.add_argument("stage", metavar="STAGE", help="USD file to verify")
-    p.add_argument("--frames", default="all", type=_frames_arg, metavar="all|a:b|N",
-                   help="all frames of the stage's time range (default; the default time when nothing is "
-                   "animated), frames a..b inclusive, or N evenly spaced frames")
-    p.add_argument("--tolerance", type=_tolerance_arg, default=DEFAULT_TOLERANCE,
-                   help=f"largest allowed deviation relative to the height (default {DEFAULT_TOLERANCE:g})")
+    p.add_argument(
+        "--frames",
+        default="all",
+        type=_frames_arg,
+        metavar="all|a:b|N",
+        help="all frames of the stage's time range (default; the default time when nothing is "
+        "animated), frames a..b inclusive, or N evenly spaced frames",
+    )
+    p.add_argument(
+        "--tolerance",
+        type=_tolerance_arg,
+        default=DEFAULT_TOLERANCE,
+        help=f"largest allowed deviation relative to the height (default {DEFAULT_TOLERANCE:g})",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 

@@ -38,7 +38,9 @@ def check_parents(parents, n_joints: int, where: str = "skeleton") -> np.ndarray
     """
     p = np.asarray(parents)
     if p.shape != (n_joints,) or p.dtype.kind not in "iu":
-        raise HierarchyError(f"{where}: parents must be a ({n_joints},) integer array, got {p.shape} {p.dtype}")
+        raise HierarchyError(
+            f"{where}: parents must be a ({n_joints},) integer array, got {p.shape} {p.dtype}"
+        )
     p = p.astype(np.int64)
     bad = np.flatnonzero((p < -1) | (p >= n_joints) | (p == np.arange(n_joints)))
     if bad.size:

@@ -33,7 +33,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import yaml
@@ -237,7 +237,9 @@ def pixels_to_y_up(height: float) -> Callable[[np.ndarray], np.ndarray]:
 _LIMB_NUMBER = re.compile(r"^(.*?)(\d+)$")
 
 
-def annotation_roles(annotations: Annotations, to_front: Callable[[np.ndarray], np.ndarray]) -> dict[str, np.ndarray]:
+def annotation_roles(
+    annotations: Annotations, to_front: Callable[[np.ndarray], np.ndarray]
+) -> dict[str, np.ndarray]:
     """Character-side joint roles of AnimatedDrawings annotations, mapped into the contour's frame.
 
     Parameters

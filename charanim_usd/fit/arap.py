@@ -201,7 +201,7 @@ class ARAPDeformer:
         uniq, counts = np.unique(C, return_counts=True)
         if np.any(counts > 1):
             raise FitError(f"ARAP: constrained vertex {int(uniq[counts > 1][0])} is listed twice")
-        Lk = (np.zeros((0, 2), np.int64) if links is None else self._index_array(links, n, "links", 2))
+        Lk = np.zeros((0, 2), np.int64) if links is None else self._index_array(links, n, "links", 2)
         if weighting not in ("quality", "uniform"):
             raise FitError(f"ARAP: weighting must be 'quality' or 'uniform', got {weighting!r}")
 
@@ -289,7 +289,7 @@ class ARAPDeformer:
         self._link_rhs1 = None
         if Lk.shape[0]:
             off = np.zeros(nrow, dtype=np.complex128)
-            off[nrow - Lk.shape[0]:] = wl * (Pz[Lk[:, 0]] - Pz[Lk[:, 1]])
+            off[nrow - Lk.shape[0] :] = wl * (Pz[Lk[:, 0]] - Pz[Lk[:, 1]])
             self._link_rhs1 = M1fH @ off
 
         # --- step 2: edge energy -------------------------------------------------------------
@@ -307,7 +307,7 @@ class ARAPDeformer:
         p3 = Pz[Fa]
         self._rest_centred = p3 - p3.sum(axis=1, keepdims=True) / 3.0
         self._rest_edges = Pz[eb] - Pz[ea]
-        self._link_edges = self._rest_edges[3 * Fa.shape[0]:]
+        self._link_edges = self._rest_edges[3 * Fa.shape[0] :]
         self._n_tri_edges = 3 * Fa.shape[0]
         # rhs = Df^T (sw2 * target) - Dc-part; fold sw2 into one operator
         self._W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
@@ -364,9 +364,7 @@ class ARAPDeformer:
             raise FitError(f"ARAP: {what} must be an (m, {width}) index array, got shape {a.shape}")
         bad = (a < 0) | (a >= n)
         if np.any(bad):
-            raise FitError(
-                f"ARAP: {what} index {int(a[bad][0])} is outside the {n} vertices"
-            )
+            raise FitError(f"ARAP: {what} index {int(a[bad][0])} is outside the {n} vertices")
         return a.astype(np.int64)
 
     # ------------------------------------------------------------------------------------------

@@ -132,9 +132,7 @@ def _check_cyclic(values: np.ndarray, period, what: str) -> None:
             "after the loop has already wrapped around once"
         )
     if values[-1] == values[0]:
-        raise CorrespondenceError(
-            f"correspondences 0 and {m - 1} have the same {what} ({values[0]!r})"
-        )
+        raise CorrespondenceError(f"correspondences 0 and {m - 1} have the same {what} ({values[0]!r})")
 
 
 def _check_correspondences(n, sil_pos, u) -> tuple[int, np.ndarray, np.ndarray]:
@@ -157,11 +155,17 @@ def _check_correspondences(n, sil_pos, u) -> tuple[int, np.ndarray, np.ndarray]:
     if sil_raw.shape[0] == 0:
         raise CorrespondenceError("no correspondences: at least one is needed to place the silhouette")
     if sil_raw.dtype.kind not in "iu":
-        if sil_raw.dtype.kind != "f" or not np.all(np.isfinite(sil_raw)) or np.any(sil_raw != np.round(sil_raw)):
+        if (
+            sil_raw.dtype.kind != "f"
+            or not np.all(np.isfinite(sil_raw))
+            or np.any(sil_raw != np.round(sil_raw))
+        ):
             raise CorrespondenceError(f"silhouette positions must be integers, got {sil_raw.tolist()[:8]}")
     sil = sil_raw.astype(np.int64)
     if sil.shape[0] > n:
-        raise CorrespondenceError(f"{sil.shape[0]} correspondences for a silhouette loop of only {n} vertices")
+        raise CorrespondenceError(
+            f"{sil.shape[0]} correspondences for a silhouette loop of only {n} vertices"
+        )
     bad = np.flatnonzero((sil < 0) | (sil >= n))
     if bad.size:
         i = int(bad[0])

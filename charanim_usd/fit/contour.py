@@ -71,6 +71,7 @@ class Contour:
 
 # ----------------------------------------------------------------------------------------------- geometry
 
+
 def signed_area(points) -> float:
     """Shoelace signed area of a closed polygon (N, 2); positive when counter-clockwise in a y-up frame."""
     p = np.asarray(points, dtype=np.float64)
@@ -113,8 +114,10 @@ def similarity_to_bbox(points_px, target_bbox) -> np.ndarray:
     h_px = p[:, 1].max() - p[:, 1].min()
     h_t = b[1, 1] - b[0, 1]
     if not (h_px > 0 and h_t > 0 and np.all(np.isfinite(b))):
-        raise ContourError(f"cannot fit the contour (height {h_px} px) onto the template box {b.tolist()}: "
-                           "zero or invalid height")
+        raise ContourError(
+            f"cannot fit the contour (height {h_px} px) onto the template box {b.tolist()}: "
+            "zero or invalid height"
+        )
     s = h_t / h_px
     cx_px = 0.5 * (p[:, 0].min() + p[:, 0].max())
     cx_t = 0.5 * (b[0, 0] + b[1, 0])
@@ -158,6 +161,7 @@ def resample_closed_loop(points, n_points=None, spacing=None) -> np.ndarray:
 
 # ----------------------------------------------------------------------------------------------- masks
 
+
 def _largest_component(mask):
     lbl, n = ndi.label(mask)
     if n == 0:
@@ -170,8 +174,10 @@ def _largest_component(mask):
 def mask_box(mask, margin):
     """Slices of the bounding box of ``mask``'s True pixels grown by ``margin`` (clipped to the array)."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    return (slice(max(rows[0] - margin, 0), rows[-1] + margin + 1),
-            slice(max(cols[0] - margin, 0), cols[-1] + margin + 1))
+    return (
+        slice(max(rows[0] - margin, 0), rows[-1] + margin + 1),
+        slice(max(cols[0] - margin, 0), cols[-1] + margin + 1),
+    )
 
 
 def _fill_holes(mask):
@@ -209,11 +215,19 @@ def _close(mask, radius):
     padded = np.pad(mask, r + 1)
     dilated = ndi.distance_transform_edt(~padded) <= r
     closed = ndi.distance_transform_edt(dilated) > r
-    return closed[r + 1:-r - 1, r + 1:-r - 1] | mask
+    return closed[r + 1 : -r - 1, r + 1 : -r - 1] | mask
 
 
-def background_key_mask(pixels, *, band=0.02, k_mad=5.0, lightness_weight=0.25, close_radius=0.015,
-                        max_side=1024, max_border_contact=0.3):
+def background_key_mask(
+    pixels,
+    *,
+    band=0.02,
+    k_mad=5.0,
+    lightness_weight=0.25,
+    close_radius=0.015,
+    max_side=1024,
+    max_border_contact=0.3,
+):
     """Silhouette mask of a drawing without alpha, keyed against a background estimated from the border.
 
     The border band's median colour (CIELAB, lightness weighted down so paper shading matters less) is the
@@ -312,8 +326,10 @@ def silhouette_mask(pixels, info, mask=None):
     if mask is not None:
         mp, minfo = read_image(mask)
         if mp.shape[:2] != (h, w):
-            raise ContourError(f"{mask}: the mask is {mp.shape[1]}x{mp.shape[0]} pixels but the image "
-                               f"{info.path} is {w}x{h}: pass a mask of the same size")
+            raise ContourError(
+                f"{mask}: the mask is {mp.shape[1]}x{mp.shape[0]} pixels but the image "
+                f"{info.path} is {w}x{h}: pass a mask of the same size"
+            )
         ch = minfo.alpha_channel if minfo.alpha_channel is not None and mp.shape[2] > 1 else 0
         soft = mp[..., ch]
         if minfo.alpha_channel is not None and np.ptp(soft) == 0:
@@ -327,6 +343,7 @@ def silhouette_mask(pixels, info, mask=None):
 
 
 # ----------------------------------------------------------------------------------------------- tracing
+
 
 def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     """Outer boundary of a mask component with sub-pixel accuracy.
@@ -373,8 +390,17 @@ def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     return c[:, ::-1] - 3.0 + 0.5 + np.array([box[1].start, box[0].start], dtype=np.float64)
 
 
-def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage=None, n_points=None,
-                    spacing=None, smooth_sigma=1.0, max_border_fraction=0.5) -> Contour:
+def extract_contour(
+    image_path,
+    *,
+    mask=None,
+    template_bbox=None,
+    pixel_to_stage=None,
+    n_points=None,
+    spacing=None,
+    smooth_sigma=1.0,
+    max_border_fraction=0.5,
+) -> Contour:
     """The contour loop C of a character image.
 
     Parameters
@@ -415,9 +441,11 @@ def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage
     h, w = pixels.shape[:2]
     soft, source, mask_path = silhouette_mask(pixels, info, mask)
     where = mask_path or image_path
-    hint = {"mask": "check the mask file (character > 0.5, background 0)",
-            "alpha": "pass --mask with a silhouette mask",
-            "backgroundKey": "pass --mask with a silhouette mask, or give the image an alpha channel"}[source]
+    hint = {
+        "mask": "check the mask file (character > 0.5, background 0)",
+        "alpha": "pass --mask with a silhouette mask",
+        "backgroundKey": "pass --mask with a silhouette mask, or give the image an alpha channel",
+    }[source]
     binary = soft >= 0.5
     if not binary.any():
         raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
@@ -426,9 +454,12 @@ def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage
     if comp.all() or border.mean() > max_border_fraction:
         raise ContourError(
             f"{where}: the silhouette mask (from {source}) covers {'the whole image' if comp.all() else f'{border.mean():.0%} of the image border'}"
-            f"; a mask covering the whole image is not a silhouette: {hint}")
+            f"; a mask covering the whole image is not a silhouette: {hint}"
+        )
     if comp.sum() < 9:
-        raise ContourError(f"{where}: the silhouette (from {source}) is only {int(comp.sum())} pixels: {hint}")
+        raise ContourError(
+            f"{where}: the silhouette (from {source}) is only {int(comp.sum())} pixels: {hint}"
+        )
     outline = trace_outer_boundary(soft, comp, smooth_sigma)
     if pixel_to_stage is not None:
         m = np.asarray(pixel_to_stage, dtype=np.float64)
@@ -445,6 +476,14 @@ def extract_contour(image_path, *, mask=None, template_bbox=None, pixel_to_stage
     start = int(np.argmax(stage[:, 1]))
     outline = np.roll(outline, -start, axis=0)
     pts_px = resample_closed_loop(outline, n_points=n_points, spacing=spacing)
-    return Contour(points_px=pts_px, points=apply_transform_2d(pts_px, m), pixel_to_stage=m, resolution=(w, h),
-                   mask=comp, mask_source=source, image_path=image_path, mask_path=mask_path,
-                   info={"channel_names": info.channel_names, "alpha_channel": info.alpha_channel})
+    return Contour(
+        points_px=pts_px,
+        points=apply_transform_2d(pts_px, m),
+        pixel_to_stage=m,
+        resolution=(w, h),
+        mask=comp,
+        mask_source=source,
+        image_path=image_path,
+        mask_path=mask_path,
+        info={"channel_names": info.channel_names, "alpha_channel": info.alpha_channel},
+    )

@@ -36,7 +36,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -95,8 +95,12 @@ class Correspondences:
         self.sil_pos = np.asarray(self.sil_pos).reshape(-1)
         self.contour_u = np.asarray(self.contour_u, dtype=np.float64).reshape(-1)
         m = self.sil_pos.shape[0]
-        self.source = np.asarray(self.source if np.ndim(self.source) else [self.source] * m, dtype=object).reshape(-1)
-        self.names = np.asarray(self.names if np.ndim(self.names) else [self.names] * m, dtype=object).reshape(-1)
+        self.source = np.asarray(
+            self.source if np.ndim(self.source) else [self.source] * m, dtype=object
+        ).reshape(-1)
+        self.names = np.asarray(
+            self.names if np.ndim(self.names) else [self.names] * m, dtype=object
+        ).reshape(-1)
 
     def __len__(self) -> int:
         return int(self.sil_pos.shape[0])
@@ -137,17 +141,22 @@ class Correspondences:
             bad = [k for k, v in enumerate(sil.tolist()) if isinstance(v, bool) or not float(v).is_integer()]
             if bad or sil.dtype.kind not in "f":
                 k = bad[0] if bad else 0
-                raise CorrespondenceError(f"pair {k}: silhouette position {sil.tolist()[k]!r} is not an integer")
+                raise CorrespondenceError(
+                    f"pair {k}: silhouette position {sil.tolist()[k]!r} is not an integer"
+                )
         sil = sil.astype(np.int64)
         for k in range(m):
             if not 0 <= sil[k] < n_sil:
                 raise CorrespondenceError(
-                    f"pair {k}: silhouette position {int(sil[k])} is past the loop (valid 0 .. {n_sil - 1})")
+                    f"pair {k}: silhouette position {int(sil[k])} is past the loop (valid 0 .. {n_sil - 1})"
+                )
             u = self.contour_u[k]
             if not (np.isfinite(u) and 0.0 <= u < 1.0):
                 raise CorrespondenceError(f"pair {k}: contour parameter {float(u)!r} is outside [0, 1)")
             if self.source[k] not in SOURCES:
-                raise CorrespondenceError(f"pair {k}: source {self.source[k]!r} is not one of {', '.join(SOURCES)}")
+                raise CorrespondenceError(
+                    f"pair {k}: source {self.source[k]!r} is not one of {', '.join(SOURCES)}"
+                )
         for arr, what in ((sil, "silhouette position"), (self.contour_u, "contour parameter")):
             order = np.argsort(arr, kind="stable")
             same = np.flatnonzero(np.diff(arr[order]) == 0)
@@ -164,7 +173,8 @@ class Correspondences:
             a, b = int(rot[down[0]]), int(rot[down[0] + 1])
             raise CorrespondenceError(
                 f"silhouette positions are not cyclically increasing: pair {b} (silhouette {int(sil[b])}) "
-                f"follows pair {a} (silhouette {int(sil[a])}) but lies before it on the loop")
+                f"follows pair {a} (silhouette {int(sil[a])}) but lies before it on the loop"
+            )
         off = np.mod(self.contour_u[rot] - self.contour_u[rot[0]], 1.0)
         down = np.flatnonzero(np.diff(off) <= 0)
         if down.size:
@@ -173,18 +183,26 @@ class Correspondences:
                 f"contour parameters are not cyclically increasing in silhouette order: pair {b} "
                 f"(silhouette {int(sil[b])}, contour {float(self.contour_u[b]):.6g}) follows pair {a} "
                 f"(silhouette {int(sil[a])}, contour {float(self.contour_u[a]):.6g}) on S but not on C "
-                "(the contour parameters must wind around C exactly once)")
+                "(the contour parameters must wind around C exactly once)"
+            )
 
-    def canonical(self) -> "Correspondences":
+    def canonical(self) -> Correspondences:
         """The same pairs rotated so that the smallest silhouette position comes first (a copy)."""
         if len(self) == 0:
-            return Correspondences(self.sil_pos.copy(), self.contour_u.copy(), self.source.copy(), self.names.copy())
+            return Correspondences(
+                self.sil_pos.copy(), self.contour_u.copy(), self.source.copy(), self.names.copy()
+            )
         rot = np.roll(np.arange(len(self)), -int(np.argmin(self.sil_pos)))
-        return Correspondences(self.sil_pos[rot].astype(np.int64), self.contour_u[rot].copy(),
-                               self.source[rot].copy(), self.names[rot].copy())
+        return Correspondences(
+            self.sil_pos[rot].astype(np.int64),
+            self.contour_u[rot].copy(),
+            self.source[rot].copy(),
+            self.names[rot].copy(),
+        )
 
 
 # ----------------------------------------------------------------------------- JSON file
+
 
 def _pair_error(path, k, msg) -> CorrespondenceError:
     return CorrespondenceError(f"{path}: pair {k}: {msg}")
@@ -220,7 +238,9 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise CorrespondenceError(f"{p}: cannot read correspondence file ({exc.__class__.__name__}: {exc})") from None
+        raise CorrespondenceError(
+            f"{p}: cannot read correspondence file ({exc.__class__.__name__}: {exc})"
+        ) from None
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -228,7 +248,9 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
     if not isinstance(doc, dict) or not isinstance(doc.get("pairs"), list):
         raise CorrespondenceError(f"{p}: expected an object with a 'pairs' list")
     if doc.get("version", 1) != 1:
-        raise CorrespondenceError(f"{p}: unsupported version {doc.get('version')!r} (this reader knows version 1)")
+        raise CorrespondenceError(
+            f"{p}: unsupported version {doc.get('version')!r} (this reader knows version 1)"
+        )
     try:
         pts = np.asarray(contour_points_px, dtype=np.float64)
         u_pts = arc_length_parameters(pts)
@@ -243,8 +265,12 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
             raise _pair_error(p, k, f"'silhouette' must be an integer loop position, got {s!r}")
         keys = [key for key in ("contour", "contour_index", "contour_px") if key in pair]
         if len(keys) != 1:
-            raise _pair_error(p, k, "needs exactly one of 'contour', 'contour_index', 'contour_px'"
-                              + (f" (has {', '.join(keys)})" if keys else ""))
+            raise _pair_error(
+                p,
+                k,
+                "needs exactly one of 'contour', 'contour_index', 'contour_px'"
+                + (f" (has {', '.join(keys)})" if keys else ""),
+            )
         key, v = keys[0], pair[keys[0]]
         if key == "contour":
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
@@ -252,11 +278,16 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
             u = float(v)
         elif key == "contour_index":
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < pts.shape[0]:
-                raise _pair_error(p, k, f"'contour_index' must be an integer in [0, {pts.shape[0]}), got {v!r}")
+                raise _pair_error(
+                    p, k, f"'contour_index' must be an integer in [0, {pts.shape[0]}), got {v!r}"
+                )
             u = float(u_pts[v])
         else:
-            if (not isinstance(v, list) or len(v) != 2
-                    or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)):
+            if (
+                not isinstance(v, list)
+                or len(v) != 2
+                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)
+            ):
                 raise _pair_error(p, k, f"'contour_px' must be [x, y] in pixels, got {v!r}")
             u = float(u_pts[int(np.argmin(np.linalg.norm(pts - np.asarray(v, float), axis=1)))])
         name = pair.get("name", "")
@@ -269,8 +300,12 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
         us.append(u)
         src.append(source)
         names.append(name)
-    corr = Correspondences(np.array(sil, dtype=np.int64), np.array(us, dtype=np.float64),
-                           np.array(src, dtype=object), np.array(names, dtype=object))
+    corr = Correspondences(
+        np.array(sil, dtype=np.int64),
+        np.array(us, dtype=np.float64),
+        np.array(src, dtype=object),
+        np.array(names, dtype=object),
+    )
     try:
         corr.validate(n_sil)
     except CorrespondenceError as exc:
@@ -299,7 +334,9 @@ def save_correspondences_json(path, corr: Correspondences) -> Path:
     """
     p = Path(path)
     pairs = []
-    for s, u, src, name in zip(corr.sil_pos.tolist(), corr.contour_u.tolist(), corr.source.tolist(), corr.names.tolist()):
+    for s, u, src, name in zip(
+        corr.sil_pos.tolist(), corr.contour_u.tolist(), corr.source.tolist(), corr.names.tolist()
+    ):
         pair = {"silhouette": int(s), "contour": float(u)}
         if name:
             pair["name"] = str(name)
@@ -314,6 +351,7 @@ def save_correspondences_json(path, corr: Correspondences) -> Path:
 
 
 # ----------------------------------------------------------------------------- alignment
+
 
 def _features(pts: np.ndarray) -> np.ndarray:
     """Per-point shape descriptor of a loop resampled uniformly by arc length: (K, 7)."""
@@ -460,9 +498,18 @@ def align_loops(sil_xy, contour, samples: int = 256, penalty: float = 0.02) -> L
 
 # ----------------------------------------------------------------------------- automatic pairs
 
-def auto_correspondences(sil_xy, contour, *, joints_xy=None, joint_names: Sequence[str] | None = None,
-                         parents=None, contour_joints: Mapping[str, np.ndarray] | None = None,
-                         samples: int = 256, window: float = 0.03) -> Correspondences:
+
+def auto_correspondences(
+    sil_xy,
+    contour,
+    *,
+    joints_xy=None,
+    joint_names: Sequence[str] | None = None,
+    parents=None,
+    contour_joints: Mapping[str, np.ndarray] | None = None,
+    samples: int = 256,
+    window: float = 0.03,
+) -> Correspondences:
     """Correspondences found without a user.
 
     Landmarks (:data:`charanim_usd.fit.landmarks.LANDMARK_ORDER`, 12 for a humanoid) are found on S
@@ -533,8 +580,12 @@ def auto_correspondences(sil_xy, contour, *, joints_xy=None, joint_names: Sequen
             continue
         if alignment is None:
             alignment = align_loops(sil_xy, contour, samples=samples)
-            log.info("S/C alignment: offset %d of %d samples, mean cost %.4g", alignment.offset,
-                     alignment.samples, alignment.cost)
+            log.info(
+                "S/C alignment: offset %d of %d samples, mean cost %.4g",
+                alignment.offset,
+                alignment.samples,
+                alignment.cost,
+            )
         u = float(alignment.map(u_sil[lm.index]))
         if lm.direction is not None:
             near = int(np.argmin(np.abs(np.mod(u_con - u + 0.5, 1.0) - 0.5)))
@@ -559,12 +610,20 @@ def auto_correspondences(sil_xy, contour, *, joints_xy=None, joint_names: Sequen
     keep = cyclic_order_keep(np.array([r[1] for r in uniq]), 1.0)
     for r, k in zip(uniq, keep):
         if not k:
-            log.warning("landmark %s (silhouette %d, contour %.4f) breaks the cyclic order on the contour; dropped",
-                        r[3], r[0], r[1])
+            log.warning(
+                "landmark %s (silhouette %d, contour %.4f) breaks the cyclic order on the contour; dropped",
+                r[3],
+                r[0],
+                r[1],
+            )
     uniq = [r for r, k in zip(uniq, keep) if k]
     if len(uniq) < 3:
         raise CorrespondenceError(f"only {len(uniq)} consistent landmarks found; at least 3 are needed")
-    corr = Correspondences(np.array([r[0] for r in uniq], dtype=np.int64), np.array([r[1] for r in uniq]),
-                           np.array([r[2] for r in uniq], dtype=object), np.array([r[3] for r in uniq], dtype=object))
+    corr = Correspondences(
+        np.array([r[0] for r in uniq], dtype=np.int64),
+        np.array([r[1] for r in uniq]),
+        np.array([r[2] for r in uniq], dtype=object),
+        np.array([r[3] for r in uniq], dtype=object),
+    )
     corr.validate(n)
     return corr

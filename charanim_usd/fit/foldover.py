@@ -183,8 +183,11 @@ def _max_min(P, N, c, valid, soft, radius):
     r0, r1, r2 = (slice(None), slice(None), 0), (slice(None), slice(None), 1), (slice(None), slice(None), 2)
 
     def det3(a, bb, cc):
-        return (a[r0] * (bb[r1] * cc[r2] - bb[r2] * cc[r1]) - a[r1] * (bb[r0] * cc[r2] - bb[r2] * cc[r0])
-                + a[r2] * (bb[r0] * cc[r1] - bb[r1] * cc[r0]))
+        return (
+            a[r0] * (bb[r1] * cc[r2] - bb[r2] * cc[r1])
+            - a[r1] * (bb[r0] * cc[r2] - bb[r2] * cc[r0])
+            + a[r2] * (bb[r0] * cc[r1] - bb[r1] * cc[r0])
+        )
 
     det = det3(nx, ny, sv)
     ok = valid[:, tr].all(axis=2) & soft[:, tr].any(axis=2) & (np.abs(det) > 1e-12)
@@ -194,7 +197,9 @@ def _max_min(P, N, c, valid, soft, radius):
     V = np.concatenate([V, P[:, None, :]], axis=1)
     ok = np.concatenate([ok, np.ones((m, 1), bool)], axis=1)
     g = np.einsum("mkd,mqd->mqk", Nn, V) - cn[:, None, :]
-    hard_ok = np.all((g >= -1e-9 * (1.0 + np.abs(cn[:, None, :]))) | soft[:, None, :] | ~valid[:, None, :], axis=2)
+    hard_ok = np.all(
+        (g >= -1e-9 * (1.0 + np.abs(cn[:, None, :]))) | soft[:, None, :] | ~valid[:, None, :], axis=2
+    )
     t = np.where(soft[:, None, :], g, np.inf).min(axis=2)
     t = np.where(ok & hard_ok, t, -np.inf)
     t[:, -1] += 1e-12 * (1.0 + np.abs(t[:, -1]))  # on a tie, stay
@@ -209,8 +214,17 @@ def _front_faces(rest_xy, faces, rel):
     return s0 > rel * np.abs(s0).max(), s0
 
 
-def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0.02, rel: float = 1e-6,
-             seed: int = 0, patience: int = 15):
+def untangle(
+    rest_xy,
+    xy,
+    faces,
+    fixed,
+    iterations: int = 200,
+    margin: float = 0.02,
+    rel: float = 1e-6,
+    seed: int = 0,
+    patience: int = 15,
+):
     """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
 
     Parameters
@@ -291,8 +305,9 @@ def untangle(rest_xy, xy, faces, fixed, iterations: int = 200, margin: float = 0
         if sub.nnz:
             nb[has] = np.maximum.reduceat(prio[sub.indices], sub.indptr[:-1][has])
         sel = cv[prio[cv] > nb]
-        f, N, c, valid = _half_planes(xy, F, sel, ptr, face_of, corner_of,
-                                      np.where(area > 0, np.minimum(eps, area), eps))
+        f, N, c, valid = _half_planes(
+            xy, F, sel, ptr, face_of, corner_of, np.where(area > 0, np.minimum(eps, area), eps)
+        )
         P = xy[sel]
         g0 = np.einsum("mkd,md->mk", N, P) - c
         viol = valid & (g0 < 0) & (area[f] <= 0)
@@ -593,7 +608,7 @@ def _eigensystem(j, d, a, c, c1, c2):
     s1, s2 = Q + R, Q - R
     a1, a2 = np.arctan2(G, F), np.arctan2(H, E)
     phi, theta = 0.5 * (a2 + a1), 0.5 * (a2 - a1)
-    u0 = np.stack([np.cos(phi), np.sin(phi)], axis=-1)   # U's columns
+    u0 = np.stack([np.cos(phi), np.sin(phi)], axis=-1)  # U's columns
     u1 = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
     v0 = np.stack([np.cos(theta), -np.sin(theta)], axis=-1)  # V^T's rows
     v1 = np.stack([np.sin(theta), np.cos(theta)], axis=-1)
@@ -601,10 +616,10 @@ def _eigensystem(j, d, a, c, c1, c2):
     def outer(p, q):
         return (p[:, :, None] * q[:, None, :]).reshape(-1, 4)
 
-    f2 = (1 - _THETA) / c                                   # df/dI2
-    f23 = -(1 - _THETA) * c1 / c**2                         # d2f/dI2 dI3
+    f2 = (1 - _THETA) / c  # df/dI2
+    f23 = -(1 - _THETA) * c1 / c**2  # d2f/dI2 dI3
     da, dda = 2 * _THETA * d, 2 * _THETA
-    f3 = (da * c - a * c1) / c**2                           # df/dI3
+    f3 = (da * c - a * c1) / c**2  # df/dI3
     f33 = dda / c - 2 * da * c1 / c**2 - a * c2 / c**2 + 2 * a * c1**2 / c**3
     # the scaling block: d2f/ds_i ds_j, with dI2/ds = 2 s and dI3/ds = (s2, s1)
     A11 = 2 * f2 + 4 * s1 * s2 * f23 + s2 * s2 * f33
@@ -615,8 +630,15 @@ def _eigensystem(j, d, a, c, c1, c2):
     ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
     D1, D2 = outer(u0, v0), outer(u1, v1)
     r2 = np.sqrt(0.5)
-    vecs = np.stack([ca * D1 + sa * D2, -sa * D1 + ca * D2,
-                     r2 * (outer(u1, v0) - outer(u0, v1)), r2 * (outer(u0, v1) + outer(u1, v0))], axis=-1)
+    vecs = np.stack(
+        [
+            ca * D1 + sa * D2,
+            -sa * D1 + ca * D2,
+            r2 * (outer(u1, v0) - outer(u0, v1)),
+            r2 * (outer(u0, v1) + outer(u1, v0)),
+        ],
+        axis=-1,
+    )
     lam = np.stack([mean + half, mean - half, 2 * f2 + f3, 2 * f2 - f3], axis=-1)
     return vecs, lam
 
@@ -625,8 +647,15 @@ class _Barrier:
     """Garanzha's untangling energy of triangles ``T`` (t, 3) over the ``free`` vertices: value,
     gradient and a PSD-projected sparse Hessian, with one regularization ``eps`` per component."""
 
-    def __init__(self, ref: np.ndarray, xy: np.ndarray, T: np.ndarray, free: np.ndarray, comp: np.ndarray,
-                 proximity: float = 0.1):
+    def __init__(
+        self,
+        ref: np.ndarray,
+        xy: np.ndarray,
+        T: np.ndarray,
+        free: np.ndarray,
+        comp: np.ndarray,
+        proximity: float = 0.1,
+    ):
         self.xy, self.T, self.comp = xy, T, comp
         Dm = np.stack([ref[:, 1] - ref[:, 0], ref[:, 2] - ref[:, 0]], axis=-1)  # edges as columns
         Dinv = np.linalg.inv(Dm)
@@ -678,8 +707,15 @@ class _Barrier:
         P = q[self.T]
         e1, e2 = (P[:, 1] - P[:, 0]).T, (P[:, 2] - P[:, 0]).T  # Ds's columns, as rows
         D = self.Dinv_cols
-        return np.stack([e1[0] * D[0] + e2[0] * D[2], e1[0] * D[1] + e2[0] * D[3],
-                         e1[1] * D[0] + e2[1] * D[2], e1[1] * D[1] + e2[1] * D[3]], axis=1)
+        return np.stack(
+            [
+                e1[0] * D[0] + e2[0] * D[2],
+                e1[0] * D[1] + e2[0] * D[3],
+                e1[1] * D[0] + e2[1] * D[2],
+                e1[1] * D[1] + e2[1] * D[3],
+            ],
+            axis=1,
+        )
 
     def dets(self, x):
         j = self.jacobians(x)
@@ -693,7 +729,8 @@ class _Barrier:
         f = a / c
         dx = x - self.x0
         per = np.bincount(self.comp, self.w * f, minlength=ncomp) + np.bincount(
-            self.vcomp2, self.wv * dx * dx, minlength=ncomp)
+            self.vcomp2, self.wv * dx * dx, minlength=ncomp
+        )
         if not derivatives:
             return per
         s = np.sqrt(eps_t * eps_t + d * d)
@@ -711,7 +748,8 @@ class _Barrier:
             dd = gd[:, :, None] * gd[:, None, :]
             ad = ga[:, :, None] * gd[:, None, :]
             Hf = (
-                (2 * (1 - _THETA) * np.eye(4) + 2 * _THETA * (dd + d[:, None, None] * _HDET)) / c[:, None, None]
+                (2 * (1 - _THETA) * np.eye(4) + 2 * _THETA * (dd + d[:, None, None] * _HDET))
+                / c[:, None, None]
                 - (c1 / c**2)[:, None, None] * (ad + ad.transpose(0, 2, 1))
                 - (a / c**2)[:, None, None] * (c2[:, None, None] * dd + c1[:, None, None] * _HDET)
                 + (2 * a * c1**2 / c**3)[:, None, None] * dd
@@ -720,7 +758,9 @@ class _Barrier:
         gq = np.einsum("tqk,tk->tq", self.Bt, gf) * self.w[:, None]
         nf = 2 * len(self.free)
         g = np.bincount(self.dof[self.has], gq[self.has], minlength=nf) + 2.0 * self.wv * dx
-        data = np.bincount(self.slot, np.concatenate([Hq[self.ok], 2.0 * self.wv]), minlength=len(self.indices))
+        data = np.bincount(
+            self.slot, np.concatenate([Hq[self.ok], 2.0 * self.wv]), minlength=len(self.indices)
+        )
         H = sp.csc_matrix((data, self.indices, self.indptr), shape=(nf, nf))
         return per, g, H
 
@@ -801,9 +841,20 @@ def _grouped(values, groups, ngroups):
     return values[order], starts
 
 
-def barrier_untangle(rest_xy, xy, faces, fixed, rings=(4, 12, 36, 1, 3, 9, 27), rel: float = 1e-6,
-                     quality: float = 0.05, margin: float = 1e-3, stages: int = 20, newton: int = 4,
-                     max_move: float = 0.1, work: int = 1_500_000):
+def barrier_untangle(
+    rest_xy,
+    xy,
+    faces,
+    fixed,
+    rings=(4, 12, 36, 1, 3, 9, 27),
+    rel: float = 1e-6,
+    quality: float = 0.05,
+    margin: float = 1e-3,
+    stages: int = 20,
+    newton: int = 4,
+    max_move: float = 0.1,
+    work: int = 1_500_000,
+):
     """Lift the folds that are left by a global barrier method on the regions around them.
 
     Follows V. Garanzha, I. Kaporin, L. Kudryavtseva, F. Protais, N. Ray, D. Sokolov, "Foldover-free

@@ -38,7 +38,7 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -104,8 +104,28 @@ class Landmark:
 
 # ----------------------------------------------------------------------------- joint names
 
-_VOCAB = ("hand", "foot", "shldr", "forearm", "thigh", "shin", "collar", "toe", "hip", "shoulder",
-          "elbow", "knee", "wrist", "ankle", "uparm", "foream", "fingers", "thumb", "index", "buttock")
+_VOCAB = (
+    "hand",
+    "foot",
+    "shldr",
+    "forearm",
+    "thigh",
+    "shin",
+    "collar",
+    "toe",
+    "hip",
+    "shoulder",
+    "elbow",
+    "knee",
+    "wrist",
+    "ankle",
+    "uparm",
+    "foream",
+    "fingers",
+    "thumb",
+    "index",
+    "buttock",
+)
 _DROP = {"skeleton", "joint", "jnt", "mixamorig", "bip", "def", "bone", "end", "site"}
 
 
@@ -210,8 +230,11 @@ def joint_roles(joint_names: Sequence[str], parents) -> dict[str, int]:
             roles[role] = j
 
     central = [j for j, (s, _, _) in enumerate(parsed) if s is None]
-    head_top = [j for j in range(len(names)) if parsed[j][1] in ("headtop", "headtopend", "headend")
-                or (parsed[j][1] == "head" and parsed[j][2])]
+    head_top = [
+        j
+        for j in range(len(names))
+        if parsed[j][1] in ("headtop", "headtopend", "headend") or (parsed[j][1] == "head" and parsed[j][2])
+    ]
     pick("head_top", head_top)
     pick("head", [j for j in central if parsed[j][1] == "head" and not parsed[j][2]])
     necks = [j for j in central if "neck" in parsed[j][1]]
@@ -226,7 +249,10 @@ def joint_roles(joint_names: Sequence[str], parents) -> dict[str, int]:
         bodies = {}
         for j in mine:
             bodies.setdefault(parsed[j][1], []).append(j)
-        for word, slots in (("arm", ("shoulder", "elbow", "hand")), ("leg", ("upleg", "knee", "foot", "toe"))):
+        for word, slots in (
+            ("arm", ("shoulder", "elbow", "hand")),
+            ("leg", ("upleg", "knee", "foot", "toe")),
+        ):
             chain = sorted(bodies.get(word, []), key=lambda j: (depth[j], j))
             if len(chain) >= 3:  # a numbered chain of identical names: position along it is the role
                 for slot, j in zip(slots, chain):
@@ -275,8 +301,10 @@ def screen_roles(roles: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
                     break
         if "left" in ref and "right" in ref:
             left_is_screen_left = ref["left"] <= ref["right"]
-            mapping = {"left": "screen_left" if left_is_screen_left else "screen_right",
-                       "right": "screen_right" if left_is_screen_left else "screen_left"}
+            mapping = {
+                "left": "screen_left" if left_is_screen_left else "screen_right",
+                "right": "screen_right" if left_is_screen_left else "screen_left",
+            }
         else:
             mapping = {s: ("screen_left" if x < centre_x else "screen_right") for s, x in ref.items()}
         for side, scr in mapping.items():
@@ -287,6 +315,7 @@ def screen_roles(roles: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- loop geometry
+
 
 def _arc(n: int, a: int, b: int) -> np.ndarray:
     """Loop indices from a to b (both included) walking forward."""
@@ -401,7 +430,9 @@ def cyclic_order_keep(values: np.ndarray, period: float) -> np.ndarray:
     return keep
 
 
-def find_landmarks(loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop") -> list[Landmark]:
+def find_landmarks(
+    loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop"
+) -> list[Landmark]:
     """Find the landmarks of :data:`LANDMARK_ORDER` on a closed counter-clockwise loop.
 
     Parameters
@@ -428,9 +459,13 @@ def find_landmarks(loop, joints: Mapping[str, np.ndarray] | None = None, *, what
     """
     loop = np.asarray(loop, dtype=np.float64)
     if loop.ndim != 2 or loop.shape[1] != 2 or loop.shape[0] < 24 or not np.all(np.isfinite(loop)):
-        raise CorrespondenceError(f"{what}: landmarks need a finite (n, 2) loop with n >= 24, got shape {loop.shape}")
+        raise CorrespondenceError(
+            f"{what}: landmarks need a finite (n, 2) loop with n >= 24, got shape {loop.shape}"
+        )
     if _signed_area(loop) <= 0:
-        raise CorrespondenceError(f"{what}: loop is clockwise (or degenerate); landmarks need a counter-clockwise loop")
+        raise CorrespondenceError(
+            f"{what}: loop is clockwise (or degenerate); landmarks need a counter-clockwise loop"
+        )
     n = loop.shape[0]
     J = {k: np.asarray(v, dtype=np.float64).reshape(2) for k, v in (joints or {}).items()}
     lo, hi = loop.min(axis=0), loop.max(axis=0)
@@ -459,7 +494,11 @@ def find_landmarks(loop, joints: Mapping[str, np.ndarray] | None = None, *, what
     for side, s in sides:
         hand, elbow = J.get(f"{side}_hand"), J.get(f"{side}_elbow")
         if hand is not None:
-            d = _unit(hand - elbow) if elbow is not None and np.linalg.norm(hand - elbow) > 0 else np.array([s, 0.0])
+            d = (
+                _unit(hand - elbow)
+                if elbow is not None and np.linalg.norm(hand - elbow) > 0
+                else np.array([s, 0.0])
+            )
             radius = 1.2 * np.linalg.norm(hand - elbow) if elbow is not None else 0.15 * height
             cand = near(hand, max(radius, 1e-12))
             if cand.size == 0:
@@ -557,11 +596,15 @@ def find_landmarks(loop, joints: Mapping[str, np.ndarray] | None = None, *, what
     keep = cyclic_order_keep(idx, float(n))
     for lm, k in zip(ordered, keep):
         if not k:
-            log.warning("%s: landmark %s at position %d breaks the loop order; dropped", what, lm.name, lm.index)
+            log.warning(
+                "%s: landmark %s at position %d breaks the loop order; dropped", what, lm.name, lm.index
+            )
     return [lm for lm, k in zip(ordered, keep) if k]
 
 
-def skeleton_landmarks(loop, joints_xy, joint_names: Sequence[str], parents, *, what: str = "silhouette") -> list[Landmark]:
+def skeleton_landmarks(
+    loop, joints_xy, joint_names: Sequence[str], parents, *, what: str = "silhouette"
+) -> list[Landmark]:
     """Landmarks of a silhouette loop guided by the template's skeleton.
 
     Parameters

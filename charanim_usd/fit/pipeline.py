@@ -280,7 +280,9 @@ def fit_template(
     lap("correspondences")
 
     # step 3 (cont.): every silhouette vertex on C, evenly by arc length between correspondences
-    targets = arc_length_targets(contour.points, len(loop), correspondences.sil_pos, correspondences.contour_u)
+    targets = arc_length_targets(
+        contour.points, len(loop), correspondences.sil_pos, correspondences.contour_u
+    )
     # an "ear" (a front-facing triangle with its three corners on the loop) that the targets turn over
     # cannot be repaired by free vertices: nudge one corner a fraction of a pixel inwards
     targets, ears = ear_targets(front[:, :2], targets, faces, loop, keep=correspondences.sil_pos)

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy.spatial import cKDTree
 
 from charanim_usd.errors import SilhouetteError
 
@@ -90,7 +89,9 @@ def _contour_triangles(P, T):
     """
     a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
     area2 = _cross(b - a, c - a)
-    scale = np.maximum(np.maximum(np.abs(b - a).max(axis=1), np.abs(c - b).max(axis=1)), np.abs(a - c).max(axis=1))
+    scale = np.maximum(
+        np.maximum(np.abs(b - a).max(axis=1), np.abs(c - b).max(axis=1)), np.abs(a - c).max(axis=1)
+    )
     good = np.abs(area2) > 1e-12 * scale * scale
     T, area2 = T[good], area2[good]
     m = len(T)
@@ -122,7 +123,9 @@ def _outer_rings(P, T, eps):
         except shapely.errors.GEOSException as exc:
             if grid is not None:
                 raise SilhouetteError(f"the union of the projected triangles failed in GEOS: {exc}") from exc
-            log.debug("silhouette: GEOS overlay failed (%s); retrying with snap rounding on a %.3g grid", exc, eps)
+            log.debug(
+                "silhouette: GEOS overlay failed (%s); retrying with snap rounding on a %.3g grid", exc, eps
+            )
     # The unbounded piece is the one whose exterior is the padded box (the largest exterior).
     ext_area = shapely.area(shapely.polygons(shapely.get_exterior_ring(outside)))
     o = outside[int(np.argmax(ext_area))]
@@ -142,7 +145,7 @@ def _vertices_on_outline(P, rep, ring, eps):
     p = len(ring)
     seg = shapely.linestrings(np.stack([ring, np.roll(ring, -1, axis=0)], axis=1))
     lo, hi = ring.min(axis=0) - eps, ring.max(axis=0) + eps
-    cand = np.flatnonzero(np.all((P >= lo) & (P <= hi), axis=1))
+    cand = np.flatnonzero(np.all((lo <= P) & (hi >= P), axis=1))
     pi, si = shapely.STRtree(seg).query(shapely.points(P[cand]), predicate="dwithin", distance=eps)
     a, b = ring[si], ring[(si + 1) % p]
     w = b - a
@@ -233,7 +236,9 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     if V.ndim != 2 or V.shape[1] not in (2, 3) or len(V) < 3:
         raise SilhouetteError(f"vertices must be an (n, 3) array with n >= 3, got shape {V.shape}")
     if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or not np.issubdtype(F.dtype, np.integer):
-        raise SilhouetteError(f"faces must be a non-empty (m, 3) integer array, got shape {F.shape} {F.dtype}")
+        raise SilhouetteError(
+            f"faces must be a non-empty (m, 3) integer array, got shape {F.shape} {F.dtype}"
+        )
     if F.min() < 0 or F.max() >= len(V):
         raise SilhouetteError(f"faces index vertices outside 0..{len(V) - 1} (min {F.min()}, max {F.max()})")
     V2 = np.ascontiguousarray(V[:, :2])
@@ -255,8 +260,10 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     node_of[used] = inv
     kept, contour = _contour_triangles(P, node_of[F])
     if len(kept) == 0:
-        raise SilhouetteError("every triangle is degenerate seen from the front (zero projected area): "
-                              "no front-facing silhouette")
+        raise SilhouetteError(
+            "every triangle is degenerate seen from the front (zero projected area): "
+            "no front-facing silhouette"
+        )
 
     rings = _outer_rings(P, contour, eps)
     if len(rings) == 0:
@@ -269,7 +276,9 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
 
     seq = _vertices_on_outline(P, rep, ring, eps)
     if len(seq) < 3:
-        raise SilhouetteError(f"only {len(seq)} mesh vertices lie on the outer outline: no usable silhouette loop")
+        raise SilhouetteError(
+            f"only {len(seq)} mesh vertices lie on the outer outline: no usable silhouette loop"
+        )
     seq, simple = _make_simple(seq, P, max_drop=len(seq))
     if not simple:
         log.warning("silhouette: the vertex loop of %d vertices still self-intersects", len(seq))
@@ -280,5 +289,10 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     loop = np.roll(loop, -top)
     points = V2[loop].copy()
     start = int(np.argmin(np.linalg.norm(ring - points[0], axis=1)))
-    return Silhouette(loop=loop, points=points, area=float(areas[rank[0]]), outline=np.roll(ring, -start, axis=0),
-                      component_areas=areas[rank[:max_components]].astype(np.float64))
+    return Silhouette(
+        loop=loop,
+        points=points,
+        area=float(areas[rank[0]]),
+        outline=np.roll(ring, -start, axis=0),
+        component_areas=areas[rank[:max_components]].astype(np.float64),
+    )

@@ -175,8 +175,10 @@ def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None,
     if arr.ndim == 2:
         arr = arr[:, :, None]
     if arr.ndim != 3 or not 1 <= arr.shape[2] <= 4 or arr.shape[0] == 0 or arr.shape[1] == 0:
-        raise ImageError(f"{path}: cannot write an array of shape {np.shape(pixels)} as an image "
-                         "(expected (H, W) or (H, W, C) with 1-4 channels)")
+        raise ImageError(
+            f"{path}: cannot write an array of shape {np.shape(pixels)} as an image "
+            "(expected (H, W) or (H, W, C) with 1-4 channels)"
+        )
     if bits not in _TYPES:
         raise ImageError(f"{path}: unsupported bit depth {bits!r} (use 8, 16, 32 or 'half')")
     if arr.dtype == bool:
@@ -186,7 +188,11 @@ def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None,
     arr = np.clip(np.nan_to_num(arr.astype(np.float32)), 0.0, 1.0)
     h, w, nch = arr.shape
     spec = oiio.ImageSpec(w, h, nch, _TYPES[bits])
-    names = list(channel_names) if channel_names else [["Y"], ["Y", "A"], ["R", "G", "B"], ["R", "G", "B", "A"]][nch - 1]
+    names = (
+        list(channel_names)
+        if channel_names
+        else [["Y"], ["Y", "A"], ["R", "G", "B"], ["R", "G", "B", "A"]][nch - 1]
+    )
     if len(names) != nch:
         raise ImageError(f"{path}: {len(names)} channel names for {nch} channels")
     spec.channelnames = tuple(names)

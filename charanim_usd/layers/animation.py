@@ -30,7 +30,6 @@ import logging
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,8 +106,16 @@ def _target_to_common(template, roles) -> np.ndarray:
     return front @ yaw
 
 
-def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=False, up="auto",
-                    position_mode="auto", motion=None) -> MotionResult:
+def retarget_motion(
+    bvh_path,
+    template,
+    user_map=None,
+    map_path=None,
+    in_place=False,
+    up="auto",
+    position_mode="auto",
+    motion=None,
+) -> MotionResult:
     """Read a BVH and retarget all its frames onto a template's skeleton.
 
     Parameters
@@ -143,8 +150,14 @@ def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=F
         motion = read_bvh(bvh_path, position_mode=position_mode)
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
-    jm = build_joint_map(motion.joint_names, template.joint_names, user_map=user_map,
-                         target_paths=template.joints, map_path=map_path, source_path=str(bvh_path))
+    jm = build_joint_map(
+        motion.joint_names,
+        template.joint_names,
+        user_map=user_map,
+        target_paths=template.joints,
+        map_path=map_path,
+        source_path=str(bvh_path),
+    )
     if up == "auto":
         up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
     else:
@@ -158,23 +171,35 @@ def retarget_motion(bvh_path, template, user_map=None, map_path=None, in_place=F
     if unmapped:
         log.warning(
             "%s: %d of %d target joints have no source joint and keep their rest pose: %s",
-            bvh_path, len(unmapped), len(jm.target_names), ", ".join(unmapped),
+            bvh_path,
+            len(unmapped),
+            len(jm.target_names),
+            ", ".join(unmapped),
         )
     ground = None
     if template.meshes:
         weights = [m.joint_weights for m in template.meshes]
         k = max(w.shape[1] for w in weights)
-        pad = lambda a, v: np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=v)  # noqa: E731
+        pad = lambda a, v: np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=v)
         ground = (
             np.concatenate([m.points_bind for m in template.meshes]),
             np.concatenate([pad(m.joint_indices, 0) for m in template.meshes]),
             np.concatenate([pad(m.joint_weights, 0.0) for m in template.meshes]),
         )
-    solver = Retargeter(motion.parents, sk.bind, template.parents, template.bind_transforms, jm.pairs,
-                        source_to_common=cs, target_to_common=mt, ground_points=ground)
+    solver = Retargeter(
+        motion.parents,
+        sk.bind,
+        template.parents,
+        template.bind_transforms,
+        jm.pairs,
+        source_to_common=cs,
+        target_to_common=mt,
+        ground_points=ground,
+    )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
-    return MotionResult(path=str(bvh_path), joint_map=jm, retargeted=result, fps=_fps(motion.frame_time),
-                        up_axis=up_axis)
+    return MotionResult(
+        path=str(bvh_path), joint_map=jm, retargeted=result, fps=_fps(motion.frame_time), up_axis=up_axis
+    )
 
 
 def parse_range(text, frames: int) -> slice:
@@ -207,8 +232,19 @@ def variant_name(stem: str, used) -> str:
     return cand
 
 
-def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, in_place=False,
-                  frame_range=None, fps=None, skel_root=None, up="auto", position_mode="auto") -> dict:
+def animate_stage(
+    stage_path,
+    motions,
+    out_path,
+    map_file=None,
+    user_map=None,
+    in_place=False,
+    frame_range=None,
+    fps=None,
+    skel_root=None,
+    up="auto",
+    position_mode="auto",
+) -> dict:
     """Retarget BVH motions onto a character stage and write a new, animated stage.
 
     Parameters
@@ -276,8 +312,15 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
 
     results = []
     for m in motions:
-        r = retarget_motion(m, template, user_map=umap or None, map_path=str(map_file) if map_file else None,
-                            in_place=in_place, up=up, position_mode=position_mode)
+        r = retarget_motion(
+            m,
+            template,
+            user_map=umap or None,
+            map_path=str(map_file) if map_file else None,
+            in_place=in_place,
+            up=up,
+            position_mode=position_mode,
+        )
         rt = r.retargeted
         t, q = rt.translations, rt.rotations
         if frame_range is not None:
@@ -338,26 +381,31 @@ def animate_stage(stage_path, motions, out_path, map_file=None, user_map=None, i
             if not Sdf.CopySpec(tmp.GetRootLayer(), Sdf.Path("/Anim"), layer, dst):
                 raise CharanimError(f"{out}: could not write the animation of {r.path} into variant {vname}")
         else:
-            write_animation(stage, anim_path, template.joints, t, q, scales=r.retargeted.scales, time_codes=codes)
+            write_animation(
+                stage, anim_path, template.joints, t, q, scales=r.retargeted.scales, time_codes=codes
+            )
             _annotate(stage.GetPrimAtPath(anim_path), r, rate)
         times_of[vname] = codes
         jm = r.joint_map
-        info.append({
-            "file": r.path,
-            "variant": vname,
-            "frames": int(len(t)),
-            "fps": rate,
-            "source_profile": jm.source_profile,
-            "target_profile": jm.target_profile,
-            "mapped": len(jm.pairs),
-            "unmapped": jm.unmapped_target,
-            "hip_ratio": r.retargeted.hip_ratio,
-        })
+        info.append(
+            {
+                "file": r.path,
+                "variant": vname,
+                "frames": int(len(t)),
+                "fps": rate,
+                "source_profile": jm.source_profile,
+                "target_profile": jm.target_profile,
+                "mapped": len(jm.pairs),
+                "unmapped": jm.unmapped_target,
+                "hip_ratio": r.retargeted.hip_ratio,
+            }
+        )
     if multi:
         vset.SetVariantSelection(info[0]["variant"])
     set_stage_timing(stage, tcps, 0.0, max(ends))
-    author_animated_extents(stage, root_path, template.skeleton_path, times_of,
-                            inside_variants=referenced is not None)
+    author_animated_extents(
+        stage, root_path, template.skeleton_path, times_of, inside_variants=referenced is not None
+    )
 
     # --------------------------------------------------------------- save with a relative asset path
     rel = relative_asset_path(src, out)
@@ -486,8 +534,10 @@ def author_animated_extents(stage, root_path, skeleton_path, times, inside_varia
     def hint(t):
         cache = UsdGeom.BBoxCache(Usd.TimeCode(t), purposes, useExtentsHint=False)
         value = np.asarray(model.ComputeExtentsHint(cache), dtype=np.float32).reshape(-1, 2, 3)
-        full = np.tile(np.array([[np.finfo(np.float32).max] * 3, [-np.finfo(np.float32).max] * 3],
-                                dtype=np.float32), (len(purposes), 1, 1))
+        full = np.tile(
+            np.array([[np.finfo(np.float32).max] * 3, [-np.finfo(np.float32).max] * 3], dtype=np.float32),
+            (len(purposes), 1, 1),
+        )
         full[: len(value)] = value  # purposes past the last non-empty one are empty boxes
         return full
 
@@ -496,9 +546,19 @@ def author_animated_extents(stage, root_path, skeleton_path, times, inside_varia
         if vset is not None:
             vset.SetVariantSelection(name)
         codes = sorted(float(t) for t in times[name]) if per_variant else union_codes
-        found.append((name, codes, (np.stack([compute(skel, t) for t in codes]),
-                                    np.stack([compute(root, t) for t in codes]), np.stack([hint(t) for t in codes]))))
+        found.append(
+            (
+                name,
+                codes,
+                (
+                    np.stack([compute(skel, t) for t in codes]),
+                    np.stack([compute(root, t) for t in codes]),
+                    np.stack([hint(t) for t in codes]),
+                ),
+            )
+        )
     if not per_variant and len(found) > 1:
+
         def union(arrays):  # (..., 2, 3) boxes: min of the mins, max of the maxes
             a = np.stack(arrays)
             return np.stack([a[:, ..., 0, :].min(axis=0), a[:, ..., 1, :].max(axis=0)], axis=-2)
@@ -524,11 +584,14 @@ def _set_extents(layer, root_spec, skel_spec, codes, skel_ext, root_ext, hints) 
     # as ComputeExtentsHint does, drop the trailing purposes that bound nothing (at any time here)
     nonempty = (hints[:, :, 0, :] <= hints[:, :, 1, :]).all(axis=-1).any(axis=0)
     hints = hints[:, : int(np.flatnonzero(nonempty).max()) + 1 if nonempty.any() else 1]
-    for path, name, values in ((skel_spec, UsdGeom.Tokens.extent, skel_ext),
-                               (root_spec, UsdGeom.Tokens.extent, root_ext),
-                               (root_spec, UsdGeom.Tokens.extentsHint, hints.reshape(len(codes), -1, 3))):
+    for path, name, values in (
+        (skel_spec, UsdGeom.Tokens.extent, skel_ext),
+        (root_spec, UsdGeom.Tokens.extent, root_ext),
+        (root_spec, UsdGeom.Tokens.extentsHint, hints.reshape(len(codes), -1, 3)),
+    ):
         prim = layer.GetPrimAtPath(path) or Sdf.CreatePrimInLayer(layer, path)
-        attr = prim.attributes.get(name) or Sdf.AttributeSpec(prim, name, Sdf.ValueTypeNames.Float3Array,
-                                                               Sdf.VariabilityVarying, declaresCustom=False)
+        attr = prim.attributes.get(name) or Sdf.AttributeSpec(
+            prim, name, Sdf.ValueTypeNames.Float3Array, Sdf.VariabilityVarying, declaresCustom=False
+        )
         for t, v in zip(codes, values):
             layer.SetTimeSample(attr.path, float(t), Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(v)))

@@ -92,10 +92,19 @@ def fit_character(
     CharanimError
         Any bad input or failed step; the message names the file, prim or value.
     """
-    given = [name for name, v in (("correspondences", correspondences), ("from_stage", from_stage),
-                                  ("annotations", annotations)) if v is not None]
+    given = [
+        name
+        for name, v in (
+            ("correspondences", correspondences),
+            ("from_stage", from_stage),
+            ("annotations", annotations),
+        )
+        if v is not None
+    ]
     if len(given) > 1:
-        raise CharanimError(f"give at most one of --correspondences, --from-stage, --annotations (got {', '.join(given)})")
+        raise CharanimError(
+            f"give at most one of --correspondences, --from-stage, --annotations (got {', '.join(given)})"
+        )
     if out is not None:
         out = Path(out)
         if not out.parent.resolve().is_dir():
@@ -137,7 +146,8 @@ def fit_character(
         log.warning(
             "%s: silhouette IoU %.3f is low: the drawing's outline differs from what the template can "
             "take (extra or missing limbs, props?); check the fit, or give --correspondences",
-            image, result.iou,
+            image,
+            result.iou,
         )
     if out is not None:
         from charanim_usd.usd.fit_prims import write_fit_stage

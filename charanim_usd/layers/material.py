@@ -46,8 +46,15 @@ import numpy as np
 
 from charanim_usd.errors import CharanimError, TextureError
 
-__all__ = ["TextureResult", "texture_character", "read_contour_prim", "bake_pixel_to_stage",
-           "front_fidelity", "FORMATS", "BACKDROP_NAME"]
+__all__ = [
+    "TextureResult",
+    "texture_character",
+    "read_contour_prim",
+    "bake_pixel_to_stage",
+    "front_fidelity",
+    "FORMATS",
+    "BACKDROP_NAME",
+]
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +137,7 @@ class TextureResult:
 
 # ------------------------------------------------------------------------------------------ conventions
 
+
 def bake_pixel_to_stage(pixel_to_stage: np.ndarray) -> np.ndarray:
     """The fit's pixel-to-stage matrix in the bake's pixel convention.
 
@@ -150,6 +158,7 @@ def bake_pixel_to_stage(pixel_to_stage: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------ reading
+
 
 def read_contour_prim(stage, skel_root_path: str, where: str) -> dict:
     """The fit's CharanimContour data.
@@ -180,14 +189,25 @@ def read_contour_prim(stage, skel_root_path: str, where: str) -> dict:
     root = stage.GetPrimAtPath(skel_root_path)
     prim = stage.GetPrimAtPath(Sdf.Path(skel_root_path).AppendPath(Sdf.Path("CharanimFit/Contour")))
     if not prim or prim.GetTypeName() != "CharanimContour":
-        found = [p for p in Usd.PrimRange(root, Usd.TraverseInstanceProxies())
-                 if p.GetTypeName() == "CharanimContour"] if root else []
+        found = (
+            [
+                p
+                for p in Usd.PrimRange(root, Usd.TraverseInstanceProxies())
+                if p.GetTypeName() == "CharanimContour"
+            ]
+            if root
+            else []
+        )
         if not found:
-            raise TextureError(f"{where}: no CharanimContour prim under {skel_root_path}: texture a stage "
-                               "written by 'charanim fit'")
+            raise TextureError(
+                f"{where}: no CharanimContour prim under {skel_root_path}: texture a stage "
+                "written by 'charanim fit'"
+            )
         if len(found) > 1:
-            raise TextureError(f"{where}: several CharanimContour prims under {skel_root_path} "
-                               f"({', '.join(str(p.GetPath()) for p in found)})")
+            raise TextureError(
+                f"{where}: several CharanimContour prims under {skel_root_path} "
+                f"({', '.join(str(p.GetPath()) for p in found)})"
+            )
         prim = found[0]
     at = f"{where}: {prim.GetPath()}"
 
@@ -208,7 +228,11 @@ def read_contour_prim(stage, skel_root_path: str, where: str) -> dict:
         return resolved
 
     m = np.array(get("charanim:pixelToStage"), dtype=np.float64).reshape(3, 3)
-    if not np.isfinite(m).all() or abs(np.linalg.det(m[:2, :2])) < 1e-300 or not np.allclose(m[:, 2], [0, 0, 1]):
+    if (
+        not np.isfinite(m).all()
+        or abs(np.linalg.det(m[:2, :2])) < 1e-300
+        or not np.allclose(m[:, 2], [0, 0, 1])
+    ):
         raise TextureError(f"{at}: charanim:pixelToStage is not an invertible 2D affine map: {m.tolist()}")
     source = str(get("charanim:maskSource"))
     if source not in ("mask", "alpha", "backgroundKey"):
@@ -235,8 +259,17 @@ def _rgb(pixels: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------ measuring
 
-def front_fidelity(vertices: np.ndarray, faces: np.ndarray, corner_st: np.ndarray, texture: np.ndarray,
-                   image: np.ndarray, mask: np.ndarray, pixel_to_stage: np.ndarray, inset: int = 2):
+
+def front_fidelity(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    corner_st: np.ndarray,
+    texture: np.ndarray,
+    image: np.ndarray,
+    mask: np.ndarray,
+    pixel_to_stage: np.ndarray,
+    inset: int = 2,
+):
     """Front fidelity of a texture: texture at each pixel's front-most surface point vs the pixel.
 
     Parameters
@@ -283,11 +316,12 @@ def front_fidelity(vertices: np.ndarray, faces: np.ndarray, corner_st: np.ndarra
         return np.full(texture.shape[2], np.nan), 0
     st = np.einsum("ij,ijk->ik", bary[sel], np.asarray(corner_st)[tri[sel]])
     got = sample_texture(np.asarray(texture, dtype=np.float32), st)
-    want = image[y[sel], x[sel], :texture.shape[2]]
+    want = image[y[sel], x[sel], : texture.shape[2]]
     return np.abs(got.astype(np.float64) - want).mean(axis=0), int(len(sel))
 
 
 # ------------------------------------------------------------------------------------------ topology
+
 
 def _face_vertex_positions(counts: np.ndarray, face_map: np.ndarray) -> np.ndarray:
     """(m, 3) int: the authored face-vertex position of every fan-triangle corner."""
@@ -308,8 +342,9 @@ def _polygon_st_indices(fvpos: np.ndarray, tri_idx: np.ndarray, n_fv: int):
     return per_fv
 
 
-def _triangulate_topology(mesh, faces: np.ndarray, face_map: np.ndarray, fvpos: np.ndarray,
-                          skip_primvars=("st",)) -> list:
+def _triangulate_topology(
+    mesh, faces: np.ndarray, face_map: np.ndarray, fvpos: np.ndarray, skip_primvars=("st",)
+) -> list:
     """Author a mesh's fan triangulation on the edit target and remap its topology-bound data.
 
     Returns the list of what was remapped or blocked, for the log.
@@ -368,11 +403,14 @@ def _triangulate_topology(mesh, faces: np.ndarray, face_map: np.ndarray, fvpos: 
         subset.GetIndicesAttr().Set(Vt.IntArray.FromNumpy(new_idx))
         done.append(f"remapped subset {subset.GetPrim().GetName()}")
     mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(faces.ravel(), dtype=np.int32)))
+    mesh.GetFaceVertexIndicesAttr().Set(
+        Vt.IntArray.FromNumpy(np.ascontiguousarray(faces.ravel(), dtype=np.int32))
+    )
     return done
 
 
 # ------------------------------------------------------------------------------------------ backdrop
+
 
 def _backdrop_parent(stage, skel_root_path: str):
     """Where the card goes: the SkelRoot's parent, or the SkelRoot itself when it is a root prim."""
@@ -383,8 +421,7 @@ def _backdrop_parent(stage, skel_root_path: str):
     return parent
 
 
-def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: np.ndarray,
-                     plate_rel: str):
+def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: np.ndarray, plate_rel: str):
     """A one-quad Mesh with st under ``parent``, its corners at ``corners_front`` (4, 3) front view."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
@@ -413,7 +450,9 @@ def _author_backdrop(stage, parent, corners_front: np.ndarray, front_to_world: n
     quad = np.array([[order[0], order[1], order[2]], [order[0], order[2], order[3]]])
     card.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(vertex_normals(local, quad)))
     card.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    card.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([local.min(0), local.max(0)], dtype=np.float32)))
+    card.CreateExtentAttr().Set(
+        Vt.Vec3fArray.FromNumpy(np.array([local.min(0), local.max(0)], dtype=np.float32))
+    )
     # corners: image top-left, top-right, bottom-right, bottom-left -> st (0,1), (1,1), (1,0), (0,0)
     st = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float64)
     author_st(card, st[order], np.arange(4))
@@ -467,17 +506,30 @@ def _deactivate_broken_unbound_materials(stage, keep) -> list:
                     broken.add(m)
     for m in sorted(broken):
         stage.GetPrimAtPath(m).SetActive(False)
-        log.warning("%s: deactivated the template's material, no longer bound and invalid for USD "
-                    "validation", m)
+        log.warning(
+            "%s: deactivated the template's material, no longer bound and invalid for USD validation", m
+        )
     return [str(m) for m in sorted(broken)]
 
 
 # ------------------------------------------------------------------------------------------ the step
 
-def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: str = "png",
-                      back: str = "mirror", backdrop: bool = True, skel_root=None,
-                      topology: str = "auto", padding: int = 8, backdrop_margin: float = 0.1,
-                      plate_method: str = "pushpull", report=None) -> TextureResult:
+
+def texture_character(
+    fitted_stage,
+    out_path,
+    *,
+    resolution: int = 2048,
+    fmt: str = "png",
+    back: str = "mirror",
+    backdrop: bool = True,
+    skel_root=None,
+    topology: str = "auto",
+    padding: int = 8,
+    backdrop_margin: float = 0.1,
+    plate_method: str = "pushpull",
+    report=None,
+) -> TextureResult:
     """Re-texture a fitted character from its drawing and write the result as a new layer.
 
     Parameters
@@ -572,15 +624,24 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     lap("read")
 
     # The silhouette, rebuilt the way the fit made it (same source, same map).
-    contour = extract_contour(data["image"], mask=data["mask_file"] if data["mask_source"] == "mask" else None,
-                              pixel_to_stage=data["pixel_to_stage"])
+    contour = extract_contour(
+        data["image"],
+        mask=data["mask_file"] if data["mask_source"] == "mask" else None,
+        pixel_to_stage=data["pixel_to_stage"],
+    )
     if contour.mask_source != data["mask_source"]:
-        log.warning("%s: the fit's silhouette came from %s but the image now gives %s", fitted,
-                    data["mask_source"], contour.mask_source)
+        log.warning(
+            "%s: the fit's silhouette came from %s but the image now gives %s",
+            fitted,
+            data["mask_source"],
+            contour.mask_source,
+        )
     w, h = contour.resolution
     if (w, h) != tuple(data["resolution"]):
-        raise TextureError(f"{fitted}: {data['prim']}: charanim:imageResolution is {data['resolution']} but "
-                           f"{data['image']} is {w}x{h}")
+        raise TextureError(
+            f"{fitted}: {data['prim']}: charanim:imageResolution is {data['resolution']} but "
+            f"{data['image']} is {w}x{h}"
+        )
     mask = np.asarray(contour.mask, dtype=bool)
     pixels, pixel_info = read_image(data["image"])
     image = _rgb(pixels)
@@ -621,7 +682,7 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     for i, m in enumerate(tpl.meshes):
         rep = check_mesh(vs[i], fs[i] - offsets[i], name=m.path)
         reports[m.path] = rep.summary()
-        skip[tri_offsets[i]:tri_offsets[i + 1]] = rep.atlas_skip
+        skip[tri_offsets[i] : tri_offsets[i + 1]] = rep.atlas_skip
         (log.info if rep.clean else log.warning)("%s: %s", m.path, rep.summary())
     lap("meshcheck")
 
@@ -629,14 +690,26 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     lap("atlas")
     st_idx = atlas.st_indices.reshape(-1, 3)
     bake_idx = np.where(flipped[:, None], st_idx[:, [0, 2, 1]], st_idx).ravel()
-    bake = bake_texture(verts, bake_faces, atlas.st, bake_idx, image, mask, bake_pixel_to_stage(p2s),
-                        resolution=resolution, back=back)
+    bake = bake_texture(
+        verts,
+        bake_faces,
+        atlas.st,
+        bake_idx,
+        image,
+        mask,
+        bake_pixel_to_stage(p2s),
+        resolution=resolution,
+        back=back,
+    )
     for k, v in bake.timings.items():
         timings[f"bake_{k}"] = v
     tic = time.perf_counter()
     texture = bake.texture
-    written = np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0 if fmt in ("png", "tx") else \
-        np.clip(texture, 0, 1).astype(np.float16).astype(np.float32)
+    written = (
+        np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0
+        if fmt in ("png", "tx")
+        else np.clip(texture, 0, 1).astype(np.float16).astype(np.float32)
+    )
     mae, count = front_fidelity(verts, faces, atlas.corner_st, written, image, mask, p2s)
     lap("fidelity")
     plate = make_plate(image, mask, method=plate_method) if backdrop else None
@@ -649,14 +722,15 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
         # the default prim is a root-layer opinion: take the first one of the layer stack, else the
         # SkelRoot's top-level ancestor, so that the output can be referenced like the template
         names = [layer.defaultPrim for layer in src.GetLayerStack() if layer.defaultPrim]
-        stage.GetRootLayer().defaultPrim = names[0] if names else \
-            Sdf.Path(tpl.skel_root_path).GetPrefixes()[0].name
+        stage.GetRootLayer().defaultPrim = (
+            names[0] if names else Sdf.Path(tpl.skel_root_path).GetPrefixes()[0].name
+        )
     tex_rel = relative_asset_path(tex_path, out)
     triangulated = []
     material = None
     for i, m in enumerate(tpl.meshes):
         geom = UsdGeom.Mesh(stage.GetPrimAtPath(m.path))
-        idx = st_idx[tri_offsets[i]:tri_offsets[i + 1]]
+        idx = st_idx[tri_offsets[i] : tri_offsets[i + 1]]
         used, inv = np.unique(idx, return_inverse=True)
         local_idx = inv.reshape(idx.shape)
         st_m = atlas.st[used]
@@ -670,8 +744,11 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
                 raise TextureError(f"{m.path}: atlas indices do not match the triangle corners")
             done = _triangulate_topology(geom, m.faces, m.face_map, fvpos)
             triangulated.append(m.path)
-            log.info("%s: authored the fan triangulation (a UV seam cuts a polygon)%s", m.path,
-                     ": " + ", ".join(done) if done else "")
+            log.info(
+                "%s: authored the fan triangulation (a UV seam cuts a polygon)%s",
+                m.path,
+                ": " + ", ".join(done) if done else "",
+            )
             per_fv = local_idx.ravel()
         author_st(geom, st_m, per_fv)
     for i, m in enumerate(tpl.meshes):
@@ -682,8 +759,10 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
             UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
         # face subsets bound to the template's own materials would override the new look
         for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Mesh(prim)):
-            if subset.GetFamilyNameAttr().Get() == UsdShade.Tokens.materialBind or \
-                    UsdShade.MaterialBindingAPI(subset.GetPrim()).GetDirectBindingRel():
+            if (
+                subset.GetFamilyNameAttr().Get() == UsdShade.Tokens.materialBind
+                or UsdShade.MaterialBindingAPI(subset.GetPrim()).GetDirectBindingRel()
+            ):
                 UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(material)
 
     _deactivate_broken_unbound_materials(stage, {str(material.GetPath())})
@@ -696,8 +775,9 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
         z = float(verts[:, 2].min()) - backdrop_margin * height
         corners = np.c_[xy, np.full(4, z)]
         parent = _backdrop_parent(stage, tpl.skel_root_path)
-        card, _ = _author_backdrop(stage, parent, corners, np.linalg.inv(tpl.world_to_front),
-                                   relative_asset_path(plate_path, out))
+        card, _ = _author_backdrop(
+            stage, parent, corners, np.linalg.inv(tpl.world_to_front), relative_asset_path(plate_path, out)
+        )
         backdrop_prim = str(card.GetPath())
     lap("author")
 
@@ -720,14 +800,23 @@ def texture_character(fitted_stage, out_path, *, resolution: int = 2048, fmt: st
     timings["total"] = time.perf_counter() - t_start
 
     result = TextureResult(
-        stage_path=out, texture_path=tex_path, backdrop_path=plate_path, backdrop_prim=backdrop_prim,
-        material_path=str(material.GetPath()), resolution=resolution, chart_count=atlas.chart_count,
+        stage_path=out,
+        texture_path=tex_path,
+        backdrop_path=plate_path,
+        backdrop_prim=backdrop_prim,
+        material_path=str(material.GetPath()),
+        resolution=resolution,
+        chart_count=atlas.chart_count,
         seen_fraction=float(bake.seen.sum() / max(bake.covered.sum(), 1)),
-        covered_fraction=float(bake.covered.mean()), front_mae=mae, fidelity_pixels=count,
-        triangulated=triangulated, mesh_reports=reports, timings=timings)
+        covered_fraction=float(bake.covered.mean()),
+        front_mae=mae,
+        fidelity_pixels=count,
+        triangulated=triangulated,
+        mesh_reports=reports,
+        timings=timings,
+    )
     if report is not None:
         from charanim_usd.layers.fit import write_report
 
         write_report(result.report(), report)
     return result
-

@@ -169,8 +169,14 @@ def run_pipeline(
         _progress(quiet, f"fitting {Path(template).name} to {Path(image).name}")
         fit_path = scratch / LAYERS["fit"]
         fit = fit_character(
-            template, image, fit_path, skel_root=skel_root, mask=mask, correspondences=correspondences,
-            annotations=annotations, contour_spacing=contour_spacing,
+            template,
+            image,
+            fit_path,
+            skel_root=skel_root,
+            mask=mask,
+            correspondences=correspondences,
+            annotations=annotations,
+            contour_spacing=contour_spacing,
         )
         report["fit"] = fit.report()
         timings["fit"] = time.perf_counter() - clock
@@ -179,8 +185,13 @@ def run_pipeline(
         _progress(quiet, f"texturing ({resolution} x {resolution})")
         material_path = scratch / LAYERS["material"]
         tex = texture_character(
-            fit_path, material_path, resolution=resolution, fmt=texture_format, back=back,
-            backdrop=backdrop, skel_root=skel_root,
+            fit_path,
+            material_path,
+            resolution=resolution,
+            fmt=texture_format,
+            back=back,
+            backdrop=backdrop,
+            skel_root=skel_root,
         )
         report["texture"] = tex.report()
         timings["texture"] = time.perf_counter() - clock
@@ -189,8 +200,15 @@ def run_pipeline(
         _progress(quiet, f"animating {len(motions)} motion(s)")
         anim_path = scratch / LAYERS["animation"]
         anim = animate_stage(
-            material_path, motions, anim_path, map_file=map_file, in_place=in_place,
-            frame_range=frame_range, fps=fps, skel_root=skel_root, up=up,
+            material_path,
+            motions,
+            anim_path,
+            map_file=map_file,
+            in_place=in_place,
+            frame_range=frame_range,
+            fps=fps,
+            skel_root=skel_root,
+            up=up,
         )
         report["animation"] = _jsonable(anim)
         timings["animation"] = time.perf_counter() - clock
@@ -245,8 +263,11 @@ def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
         log.warning("no preview: %s", exc)
         report["preview"] = None
         return
-    report["preview"] = {"file": png.name, "tiles": result.tiles_rendered,
-                         "seconds": round(float(result.render_seconds), 3)}
+    report["preview"] = {
+        "file": png.name,
+        "tiles": result.tiles_rendered,
+        "seconds": round(float(result.render_seconds), 3),
+    }
 
 
 def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:

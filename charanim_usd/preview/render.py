@@ -368,10 +368,21 @@ class PreviewScene:
                 continue
             if path in skinned:
                 skel, data = skinned[path]
-                mesh = PreviewMesh(path, parts, True,
-                                   _skinner=LinearBlendSkinner(data.points, data.joint_indices, data.joint_weights,
-                                                               data.geom_bind, skel.bind_transforms),
-                                   _skeleton=skel, _rest=data.points_bind, _prim=prim)
+                mesh = PreviewMesh(
+                    path,
+                    parts,
+                    True,
+                    _skinner=LinearBlendSkinner(
+                        data.points,
+                        data.joint_indices,
+                        data.joint_weights,
+                        data.geom_bind,
+                        skel.bind_transforms,
+                    ),
+                    _skeleton=skel,
+                    _rest=data.points_bind,
+                    _prim=prim,
+                )
             else:
                 mesh = PreviewMesh(path, parts, False, _prim=prim)
             meshes.append(mesh)
@@ -426,7 +437,9 @@ class PreviewScene:
         if look.texture is not None:
             st = self._corners(prim, look.st_name or "st", sel, info)
             if st is None:
-                log.warning("%s: no usable primvar '%s' for the texture; drawn without it", where, look.st_name)
+                log.warning(
+                    "%s: no usable primvar '%s' for the texture; drawn without it", where, look.st_name
+                )
             else:
                 st = st[..., :2].astype(np.float32)
         colour = None
@@ -465,8 +478,14 @@ class PreviewScene:
         else:  # faceVarying
             need, rows = int(counts.sum()), tri_fv[sel]
         if len(arr) < need:
-            log.warning("%s: primvar '%s' has %d values for %s interpolation (%d needed); ignored",
-                        where, name, len(arr), interp, need)
+            log.warning(
+                "%s: primvar '%s' has %d values for %s interpolation (%d needed); ignored",
+                where,
+                name,
+                len(arr),
+                interp,
+                need,
+            )
             return None
         return arr[rows]
 
@@ -484,8 +503,11 @@ class PreviewScene:
                 look.colour = _vec3(value, NEUTRAL_GREY)
             return look
         if _shader_id(texture) != "UsdUVTexture":
-            log.warning("%s: diffuseColor comes from a %s shader, not a UsdUVTexture; drawn grey",
-                        where, _shader_id(texture) or "unknown")
+            log.warning(
+                "%s: diffuseColor comes from a %s shader, not a UsdUVTexture; drawn grey",
+                where,
+                _shader_id(texture) or "unknown",
+            )
             return look
         fallback = _input_value(texture, "fallback")
         asset = _input_value(texture, "file")
@@ -499,8 +521,9 @@ class PreviewScene:
         look.st_name = str(varname) if varname else "st"
         look.scale = _vec3(_input_value(texture, "scale"), (1.0, 1.0, 1.0))
         look.bias = _vec3(_input_value(texture, "bias"), (0.0, 0.0, 0.0))
-        look.repeat = tuple(str(_input_value(texture, w) or "repeat") not in ("clamp", "black")
-                            for w in ("wrapS", "wrapT"))
+        look.repeat = tuple(
+            str(_input_value(texture, w) or "repeat") not in ("clamp", "black") for w in ("wrapS", "wrapT")
+        )
         return look
 
     def _texture(self, asset, shader, where):
@@ -528,7 +551,7 @@ class PreviewScene:
                 data = blob.GetBuffer() if blob else None
                 if not data:
                     raise ImageError(f"{resolved}: cannot read the packaged file")
-                suffix = Path(resolved[resolved.rfind("[") + 1:-1]).suffix
+                suffix = Path(resolved[resolved.rfind("[") + 1 : -1]).suffix
                 fd, tmp = tempfile.mkstemp(suffix=suffix)
                 try:
                     with os.fdopen(fd, "wb") as fh:
@@ -718,7 +741,7 @@ class Camera:
         return np.array([v.min(axis=0), v.max(axis=0)])
 
     @classmethod
-    def fit(cls, points_list, view, size, margin: float = 0.06, extent=None, depth_points=None) -> "Camera":
+    def fit(cls, points_list, view, size, margin: float = 0.06, extent=None, depth_points=None) -> Camera:
         """Frame ``points_list`` (world space, list of (n, 3)) with ``margin`` (fraction) on each side.
 
         ``extent`` (width, height) in view units overrides the framed size (to share a scale across
@@ -733,7 +756,12 @@ class Camera:
         aspect = w / h
         width = max(ext[0], ext[1] * aspect)
         height = width / aspect
-        window = (centre[0] - width / 2, centre[0] + width / 2, centre[1] - height / 2, centre[1] + height / 2)
+        window = (
+            centre[0] - width / 2,
+            centre[0] + width / 2,
+            centre[1] - height / 2,
+            centre[1] + height / 2,
+        )
         if depth_points is not None:
             dlo, dhi = cls.bounds(list(points_list) + list(depth_points), view)
             lo, hi = np.minimum(lo, dlo), np.maximum(hi, dhi)
@@ -806,14 +834,18 @@ def _context():
         try:
             import moderngl
         except ImportError as exc:
-            raise PreviewError(f"the renderer needs the Python package moderngl ({exc}); pip install moderngl") from None
+            raise PreviewError(
+                f"the renderer needs the Python package moderngl ({exc}); pip install moderngl"
+            ) from None
         try:
-            _CONTEXT = moderngl.create_standalone_context(require=330, backend="egl",
-                                                          libgl="libGL.so.1", libegl="libEGL.so.1")
+            _CONTEXT = moderngl.create_standalone_context(
+                require=330, backend="egl", libgl="libGL.so.1", libegl="libEGL.so.1"
+            )
         except Exception as exc:  # glcontext raises plain Exceptions with the EGL reason
             raise PreviewError(
                 f"cannot create a headless OpenGL context (EGL, Mesa llvmpipe): {' '.join(str(exc).split())}; "
-                f"install the Debian packages {' '.join(SYSTEM_PACKAGES)} (.ci/system-deps.sh)") from None
+                f"install the Debian packages {' '.join(SYSTEM_PACKAGES)} (.ci/system-deps.sh)"
+            ) from None
     return _CONTEXT
 
 
@@ -870,10 +902,13 @@ class Renderer:
         if self.samples:
             self.fbo = ctx.framebuffer(
                 color_attachments=[ctx.renderbuffer(self.size, 4, samples=self.samples)],
-                depth_attachment=ctx.depth_renderbuffer(self.size, samples=self.samples))
+                depth_attachment=ctx.depth_renderbuffer(self.size, samples=self.samples),
+            )
         else:
-            self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4)],
-                                       depth_attachment=ctx.depth_renderbuffer(self.size))
+            self.fbo = ctx.framebuffer(
+                color_attachments=[ctx.renderbuffer(self.size, 4)],
+                depth_attachment=ctx.depth_renderbuffer(self.size),
+            )
         self._textures = {}
 
     @property
@@ -930,7 +965,9 @@ class Renderer:
         prog["window"].value = tuple(float(v) for v in camera.window)
         prog["ambient"].value = self.ambient
         view = camera.view
-        in_view = [np.asarray(p, dtype=np.float64).reshape(-1, 3) @ view[:3, :3] + view[3, :3] for p in points_list]
+        in_view = [
+            np.asarray(p, dtype=np.float64).reshape(-1, 3) @ view[:3, :3] + view[3, :3] for p in points_list
+        ]
         zs = [v[:, 2] for v in in_view if len(v)]
         zlo, zhi = camera.depth
         if zs:  # everything drawn fits in depth (a backdrop behind the framed character too)
@@ -1031,7 +1068,9 @@ def write_gif(path, frames, fps: float) -> Path:
     try:
         out = oiio.ImageOutput.create("gif")
         if out is None or not out.open(tmp, specs):
-            raise ImageError(f"{path}: cannot write a GIF: {oiio.geterror() or (out.geterror() if out else '')}")
+            raise ImageError(
+                f"{path}: cannot write a GIF: {oiio.geterror() or (out.geterror() if out else '')}"
+            )
         for i, frame in enumerate(frames):
             if i and not out.open(tmp, specs[i], "AppendSubimage"):
                 raise ImageError(f"{path}: cannot append frame {i}: {out.geterror()}")
@@ -1100,15 +1139,21 @@ class PreviewResult:
         return self.render_seconds / max(1, self.tiles_rendered)
 
     def format(self) -> str:
-        lines = [f"{self.png}: {self.sheet_size[0]}x{self.sheet_size[1]} contact sheet, tiles "
-                 f"{self.tile_size[0]}x{self.tile_size[1]}"]
+        lines = [
+            f"{self.png}: {self.sheet_size[0]}x{self.sheet_size[1]} contact sheet, tiles "
+            f"{self.tile_size[0]}x{self.tile_size[1]}"
+        ]
         for label, tiles in self.rows:
-            lines.append(f"  {label}: " + ", ".join(f"{t:g}" if isinstance(t, float) else str(t) for t in tiles))
+            lines.append(
+                f"  {label}: " + ", ".join(f"{t:g}" if isinstance(t, float) else str(t) for t in tiles)
+            )
         if self.gif is not None:
             what = self.gif_motion if self.gif_motion is not None else "turntable of the rest pose"
             lines.append(f"{self.gif}: {self.gif_frames} frames at {self.gif_fps:g} fps ({what})")
-        lines.append(f"{self.tiles_rendered} tiles in {self.render_seconds:.2f} s "
-                     f"({1000 * self.seconds_per_tile:.1f} ms each) on {self.renderer}; total {self.total_seconds:.2f} s")
+        lines.append(
+            f"{self.tiles_rendered} tiles in {self.render_seconds:.2f} s "
+            f"({1000 * self.seconds_per_tile:.1f} ms each) on {self.renderer}; total {self.total_seconds:.2f} s"
+        )
         return "\n".join(lines)
 
 
@@ -1146,9 +1191,20 @@ def _gif_times(times, tcps: float, max_fps: float, max_frames: int):
     return [t0 + k * step for k in range(count)], tcps / step
 
 
-def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_motion=None,
-                   max_gif_fps: float = 25.0, max_gif_frames: int = 120, background=BACKGROUND,
-                   margin: float = 0.06, gap: int = 4) -> PreviewResult:
+def render_preview(
+    stage,
+    output,
+    *,
+    frames=4,
+    gif=None,
+    size=DEFAULT_SIZE,
+    gif_motion=None,
+    max_gif_fps: float = 25.0,
+    max_gif_frames: int = 120,
+    background=BACKGROUND,
+    margin: float = 0.06,
+    gap: int = 4,
+) -> PreviewResult:
     """Render a contact sheet of a character (and optionally an animated GIF of one motion).
 
     The sheet's first row is the rest (bind) pose from the front, side (+90 degrees) and back (one
@@ -1223,9 +1279,15 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
     shared = exts.max(axis=0)
     # the side and back views show the character alone: a backdrop card would hide it from behind
     alone = [p if keep else np.zeros((0, 3)) for p, keep in zip(rest, mask)]
-    rows.append([draw(rest if yaw == 0 else alone,
-                      Camera.fit(chars, v, size, margin, extent=shared, depth_points=others if yaw == 0 else None))
-                 for v, (_, yaw) in zip(views, REST_VIEWS)])
+    rows.append(
+        [
+            draw(
+                rest if yaw == 0 else alone,
+                Camera.fit(chars, v, size, margin, extent=shared, depth_points=others if yaw == 0 else None),
+            )
+            for v, (_, yaw) in zip(views, REST_VIEWS)
+        ]
+    )
     labels.append(("rest", [name for name, _ in REST_VIEWS]))
 
     front = views[0]
@@ -1243,7 +1305,7 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
     for r, row in enumerate(rows):
         for c, tile in enumerate(row):
             y, x = gap + r * (h + gap), gap + c * (w + gap)
-            sheet[y:y + h, x:x + w] = tile
+            sheet[y : y + h, x : x + w] = tile
     write_image(output, sheet, attributes={"png:compressionLevel": 6})
 
     gif_frames, gif_fps, gif_name = 0, 0.0, None
@@ -1258,25 +1320,40 @@ def render_preview(stage, output, *, frames=4, gif=None, size=DEFAULT_SIZE, gif_
         elif scene.motions:
             motion = scene.motions[0]
         if motion is not None:
-            times, gif_fps = _gif_times(motion.times, scene.time_codes_per_second, max_gif_fps, max_gif_frames)
+            times, gif_fps = _gif_times(
+                motion.times, scene.time_codes_per_second, max_gif_fps, max_gif_frames
+            )
             posed = scene.points_at(times, motion)
             cams = _frame_cameras(posed, mask, front, size, margin)
-            images = [draw(p, c) for p, c in progress(list(zip(posed, cams)), desc="GIF frames", unit="frame")]
+            images = [
+                draw(p, c) for p, c in progress(list(zip(posed, cams)), desc="GIF frames", unit="frame")
+            ]
             gif_name = motion.name
         else:
             scene.select_motion(None)
             turn = [view_matrix(scene.world_to_front, a) for a in np.arange(24) * 15.0]
             radius = max(float(np.linalg.norm(np.diff(Camera.bounds(chars, front), axis=0)[0, [0, 2]])), 1e-9)
             height = float(np.diff(Camera.bounds(chars, front), axis=0)[0, 1])
-            images = [draw(rest, Camera.fit(chars, v, size, margin, extent=(radius, height), depth_points=others))
-                      for v in turn]
+            images = [
+                draw(rest, Camera.fit(chars, v, size, margin, extent=(radius, height), depth_points=others))
+                for v in turn
+            ]
             gif_fps = 12.0
         write_gif(gif, images, gif_fps)
         gif_frames = len(images)
     scene.select_motion(None)
     renderer.release()
     return PreviewResult(
-        png=output, gif=gif, rows=labels, tile_size=size, sheet_size=(sheet.shape[1], sheet.shape[0]),
-        gif_frames=gif_frames, gif_fps=gif_fps, gif_motion=gif_name, tiles_rendered=n_tiles,
-        render_seconds=render_time, total_seconds=_time.perf_counter() - t_start, renderer=renderer.info,
+        png=output,
+        gif=gif,
+        rows=labels,
+        tile_size=size,
+        sheet_size=(sheet.shape[1], sheet.shape[0]),
+        gif_frames=gif_frames,
+        gif_fps=gif_fps,
+        gif_motion=gif_name,
+        tiles_rendered=n_tiles,
+        render_seconds=render_time,
+        total_seconds=_time.perf_counter() - t_start,
+        renderer=renderer.info,
     )

@@ -25,7 +25,6 @@ __all__ = [
 ]
 
 
-
 def plugin_path() -> Path:
     """The folder holding the schemas' ``plugInfo.json``: the value for ``PXR_PLUGINPATH_NAME``."""
     return Path(__file__).resolve().parent

@@ -73,7 +73,8 @@ def _check_mesh(vertices, faces):
         raise TextureError(f"atlas: faces must be integers, got {faces.dtype}")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise TextureError(
-            f"atlas: face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+            f"atlas: face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]"
+        )
     if not np.isfinite(vertices).all():
         raise TextureError("atlas: vertices contain NaN or infinity")
     return vertices, faces.astype(np.int64)
@@ -98,9 +99,17 @@ def zero_area_faces(vertices: np.ndarray, faces: np.ndarray, rel_tol: float = 1e
     return np.linalg.norm(cross, axis=1) <= rel_tol * diag2
 
 
-def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048, padding: int = 8,
-                skip_faces: np.ndarray | None = None, bilinear: bool = True, chart_faces: int | None = 200,
-                pack_resolution: int | None = 1024, max_iterations: int = 0) -> Atlas:
+def build_atlas(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    resolution: int = 2048,
+    padding: int = 8,
+    skip_faces: np.ndarray | None = None,
+    bilinear: bool = True,
+    chart_faces: int | None = 200,
+    pack_resolution: int | None = 1024,
+    max_iterations: int = 0,
+) -> Atlas:
     """Parametrize a triangle mesh with xatlas into one square atlas.
 
     Parameters
@@ -166,8 +175,9 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     # (an exception raised in between) once hung in xatlas's TaskScheduler destructor, joining a
     # worker thread that never woke up (seen in CI, test_max_iterations_must_be_non_negative)
     atlas = xatlas.Atlas()
-    atlas.add_mesh(np.ascontiguousarray(vertices, dtype=np.float32),
-                   np.ascontiguousarray(faces[kept], dtype=np.uint32))
+    atlas.add_mesh(
+        np.ascontiguousarray(vertices, dtype=np.float32), np.ascontiguousarray(faces[kept], dtype=np.uint32)
+    )
     pack_res = int(resolution) if pack_resolution is None else min(int(pack_resolution), int(resolution))
     pack = xatlas.PackOptions()
     pack.resolution = pack_res
@@ -177,8 +187,9 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
     charts.max_iterations = int(max_iterations)
     if chart_faces is not None:
         v_k, f_k = vertices, faces[kept]
-        area = 0.5 * np.linalg.norm(np.cross(v_k[f_k[:, 1]] - v_k[f_k[:, 0]], v_k[f_k[:, 2]] - v_k[f_k[:, 0]]),
-                                    axis=1)
+        area = 0.5 * np.linalg.norm(
+            np.cross(v_k[f_k[:, 1]] - v_k[f_k[:, 0]], v_k[f_k[:, 2]] - v_k[f_k[:, 0]]), axis=1
+        )
         charts.max_chart_area = float(area.mean() * chart_faces)
     try:
         atlas.generate(chart_options=charts, pack_options=pack)
@@ -213,6 +224,13 @@ def build_atlas(vertices: np.ndarray, faces: np.ndarray, resolution: int = 2048,
         corners = first[faces[skip]]
         corners[corners < 0] = fallback
         st_indices[skip] = corners
-    return Atlas(st=st, st_indices=st_indices.ravel(), vmapping=vmapping,
-                 chart_count=int(atlas.chart_count), width=width, height=height, skipped_faces=skip,
-                 gap_texels=float(pack.padding) * resolution / scale)
+    return Atlas(
+        st=st,
+        st_indices=st_indices.ravel(),
+        vmapping=vmapping,
+        chart_count=int(atlas.chart_count),
+        width=width,
+        height=height,
+        skipped_faces=skip,
+        gap_texels=float(pack.padding) * resolution / scale,
+    )

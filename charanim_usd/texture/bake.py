@@ -45,8 +45,18 @@ from charanim_usd.io.atomic import atomic_path
 from charanim_usd.progress import progress
 from charanim_usd.errors import ImageError, TextureError
 
-__all__ = ["Bake", "bake_texture", "rasterize_triangles", "depth_buffer", "sample_bilinear",
-           "sample_texture", "fill_outside", "pad_texture", "write_texture"]
+__all__ = [
+    "Bake",
+    "bake_texture",
+    "rasterize_triangles",
+    "depth_buffer",
+    "sample_bilinear",
+    "sample_texture",
+    "fill_outside",
+    "pad_texture",
+    "write_texture",
+]
+
 
 @dataclass(frozen=True)
 class Bake:
@@ -128,8 +138,9 @@ def _row_spans(tri_xy: np.ndarray, width: int, height: int, widen: float = 1e-6)
     if nrows.sum() == 0:
         return k, empty, empty, empty, empty
     row_tri = np.repeat(np.arange(len(nrows)), nrows)
-    row_y = (np.arange(len(row_tri)) - np.repeat(np.cumsum(nrows) - nrows, nrows)
-             + y0.astype(np.int64)[row_tri])
+    row_y = (
+        np.arange(len(row_tri)) - np.repeat(np.cumsum(nrows) - nrows, nrows) + y0.astype(np.int64)[row_tri]
+    )
     kr = k[row_tri]  # (R, 3, 3)
     a = kr[:, :, 0]
     # inside: l_i = a_i x + cst_i >= 0 for the three i, with cst_i = b_i y + c_i + eps
@@ -164,8 +175,9 @@ def _expand(row_x0, row_n, s, e):
     return rows, x
 
 
-def _raster_affine(tri_xy: np.ndarray, values: np.ndarray, width: int, height: int, desc: str = "",
-                   dtype=np.float64):
+def _raster_affine(
+    tri_xy: np.ndarray, values: np.ndarray, width: int, height: int, desc: str = "", dtype=np.float64
+):
     """Rasterise 2D triangles and interpolate per-corner values linearly at each covered sample.
 
     Parameters
@@ -279,8 +291,7 @@ def rasterize_triangles(tri_xy: np.ndarray, width: int, height: int):
     if not out_t:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty, np.zeros((0, 3))
-    return (np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y),
-            np.concatenate(out_b))
+    return (np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_b))
 
 
 def _check_similarity(pixel_to_stage):
@@ -288,8 +299,9 @@ def _check_similarity(pixel_to_stage):
     if m.shape != (3, 3) or not np.isfinite(m).all():
         raise TextureError(f"bake: pixel_to_stage must be a finite (3, 3) matrix, got shape {m.shape}")
     if abs(np.linalg.det(m[:2, :2])) < 1e-18 or not np.allclose(m[:, 2], [0, 0, 1]):
-        raise TextureError("bake: pixel_to_stage must be an invertible row-vector 2D affine map "
-                           "(last column [0, 0, 1])")
+        raise TextureError(
+            "bake: pixel_to_stage must be an invertible row-vector 2D affine map (last column [0, 0, 1])"
+        )
     return m
 
 
@@ -299,8 +311,9 @@ def to_pixels(points_xy: np.ndarray, pixel_to_stage: np.ndarray) -> np.ndarray:
     return points_xy @ inv[:2, :2] + inv[2, :2]
 
 
-def depth_buffer(vertices: np.ndarray, faces: np.ndarray, pixel_to_stage: np.ndarray,
-                 width: int, height: int) -> np.ndarray:
+def depth_buffer(
+    vertices: np.ndarray, faces: np.ndarray, pixel_to_stage: np.ndarray, width: int, height: int
+) -> np.ndarray:
     """Orthographic front-view depth buffer in the image's pixel grid.
 
     Parameters
@@ -415,8 +428,9 @@ def pad_texture(texture: np.ndarray, covered: np.ndarray, factor: int = 2) -> np
         tex = tex[:, :, None]
     h, w, c = tex.shape
     if cov.shape != (h, w) or not cov.any():
-        raise TextureError(f"pad: covered must be a ({h}, {w}) mask with at least one texel, "
-                           f"got shape {cov.shape}")
+        raise TextureError(
+            f"pad: covered must be a ({h}, {w}) mask with at least one texel, got shape {cov.shape}"
+        )
     if int(factor) < 1:
         raise TextureError(f"pad: factor must be >= 1, got {factor}")
     if factor == 1:
@@ -450,10 +464,19 @@ def pad_texture(texture: np.ndarray, covered: np.ndarray, factor: int = 2) -> np
     return out
 
 
-def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_indices: np.ndarray,
-                 image: np.ndarray, mask: np.ndarray, pixel_to_stage: np.ndarray,
-                 resolution: int = 2048, back: str = "mirror", depth_epsilon: float | None = None,
-                 pad_factor: int = 2) -> Bake:
+def bake_texture(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    st: np.ndarray,
+    st_indices: np.ndarray,
+    image: np.ndarray,
+    mask: np.ndarray,
+    pixel_to_stage: np.ndarray,
+    resolution: int = 2048,
+    back: str = "mirror",
+    depth_epsilon: float | None = None,
+    pad_factor: int = 2,
+) -> Bake:
     """Bake the image onto the mesh's UV atlas (front projection, depth-tested).
 
     Parameters
@@ -507,8 +530,9 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     if f.min() < 0 or f.max() >= len(v):
         raise TextureError(f"bake: face indices out of range [0, {len(v)})")
     if st.ndim != 2 or st.shape[1] != 2 or st_indices.shape != (3 * len(f),):
-        raise TextureError(f"bake: need st (k, 2) and st_indices ({3 * len(f)},), "
-                           f"got {st.shape} and {st_indices.shape}")
+        raise TextureError(
+            f"bake: need st (k, 2) and st_indices ({3 * len(f)},), got {st.shape} and {st_indices.shape}"
+        )
     if st_indices.min() < 0 or st_indices.max() >= len(st):
         raise TextureError(f"bake: st_indices out of range [0, {len(st)})")
     if back not in ("mirror", "nearest"):
@@ -535,8 +559,9 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     corners = v[f]  # (m, 3, 3)
     # Per covered texel: its pixel (x, y) in the image and its depth, interpolated as one affine map
     # of the texel position per triangle (the barycentric interpolation of the corners' values).
-    corner_vals = np.concatenate([to_pixels(corners[..., :2].reshape(-1, 2), p2s).reshape(-1, 3, 2),
-                                  corners[..., 2:]], axis=2)
+    corner_vals = np.concatenate(
+        [to_pixels(corners[..., :2].reshape(-1, 2), p2s).reshape(-1, 3, 2), corners[..., 2:]], axis=2
+    )
     tri, key, vals = _raster_affine(tex_xy, corner_vals, r, r, desc="baking", dtype=np.float32)
     timings["raster"] = time.perf_counter() - t0
 
@@ -550,7 +575,7 @@ def bake_texture(vertices: np.ndarray, faces: np.ndarray, st: np.ndarray, st_ind
     nz = np.divide(normal[:, 2], norm, out=np.zeros(len(f)), where=norm > 0)
     pixel_size = float(np.sqrt(abs(np.linalg.det(p2s[:2, :2]))))
     base_eps = 0.5 * pixel_size if depth_epsilon is None else float(depth_epsilon)
-    slope = np.sqrt(np.maximum(1.0 - nz ** 2, 0.0)) / np.maximum(nz, 0.05)
+    slope = np.sqrt(np.maximum(1.0 - nz**2, 0.0)) / np.maximum(nz, 0.05)
     # per triangle: front-facing, and the depth tolerance (base plus one pixel of depth slope)
     tol = base_eps + pixel_size * slope
     pix = vals[:, :2]

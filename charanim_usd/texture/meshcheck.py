@@ -67,16 +67,23 @@ class MeshReport:
     @property
     def clean(self) -> bool:
         """True when no defect was found (boundaries and several components are not defects)."""
-        return not (self.duplicate_vertices or self.zero_area_faces or self.non_manifold_edges
-                    or self.non_manifold_vertices or self.unreferenced_vertices)
+        return not (
+            self.duplicate_vertices
+            or self.zero_area_faces
+            or self.non_manifold_edges
+            or self.non_manifold_vertices
+            or self.unreferenced_vertices
+        )
 
     def summary(self) -> str:
         """One line for logs and CLI output."""
-        return (f"{self.points} points, {self.faces} faces: {self.duplicate_vertices} duplicate vertices, "
-                f"{self.zero_area_faces} zero-area faces (left out of the atlas), "
-                f"{self.non_manifold_edges} non-manifold edges, {self.non_manifold_vertices} "
-                f"non-manifold vertices, {self.unreferenced_vertices} unreferenced points, "
-                f"{self.boundary_edges} boundary edges, {self.connected_components} components")
+        return (
+            f"{self.points} points, {self.faces} faces: {self.duplicate_vertices} duplicate vertices, "
+            f"{self.zero_area_faces} zero-area faces (left out of the atlas), "
+            f"{self.non_manifold_edges} non-manifold edges, {self.non_manifold_vertices} "
+            f"non-manifold vertices, {self.unreferenced_vertices} unreferenced points, "
+            f"{self.boundary_edges} boundary edges, {self.connected_components} components"
+        )
 
 
 def edge_face_counts(faces: np.ndarray, n_points: int) -> np.ndarray:
@@ -163,8 +170,14 @@ def _check_pymeshlab(v: np.ndarray, f: np.ndarray):
     ms.compute_selection_by_non_manifold_per_vertex()
     nm_vertices = int(ms.current_mesh().selected_vertex_number())
     edge_count = edge_face_counts(f, len(v))
-    return (nm_faces, nm_vertices, int(topo["boundary_edges"]), int(topo["unreferenced_vertices"]),
-            int(topo["connected_components_number"]), int((edge_count > 2).sum()))
+    return (
+        nm_faces,
+        nm_vertices,
+        int(topo["boundary_edges"]),
+        int(topo["unreferenced_vertices"]),
+        int(topo["connected_components_number"]),
+        int((edge_count > 2).sum()),
+    )
 
 
 def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> MeshReport:
@@ -206,10 +219,17 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> M
     sv = v[order]
     duplicates = int(np.all(sv[1:] == sv[:-1], axis=1).sum())
     skip = zero_area_faces(v, f)
-    nm_faces, nm_vertices, boundary, unreferenced, components, nm_edges = \
-        _check_pymeshlab(v, f)
+    nm_faces, nm_vertices, boundary, unreferenced, components, nm_edges = _check_pymeshlab(v, f)
     return MeshReport(
-        points=len(v), faces=len(f), duplicate_vertices=duplicates, zero_area_faces=int(skip.sum()),
-        non_manifold_edges=nm_edges, faces_on_non_manifold_edges=nm_faces,
-        non_manifold_vertices=nm_vertices, boundary_edges=boundary,
-        unreferenced_vertices=unreferenced, connected_components=components, atlas_skip=skip)
+        points=len(v),
+        faces=len(f),
+        duplicate_vertices=duplicates,
+        zero_area_faces=int(skip.sum()),
+        non_manifold_edges=nm_edges,
+        faces_on_non_manifold_edges=nm_faces,
+        non_manifold_vertices=nm_vertices,
+        boundary_edges=boundary,
+        unreferenced_vertices=unreferenced,
+        connected_components=components,
+        atlas_skip=skip,
+    )

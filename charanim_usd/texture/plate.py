@@ -27,8 +27,7 @@ def hole_mask(mask: np.ndarray, dilate: int = 3) -> np.ndarray:
     return ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=int(dilate))
 
 
-def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str = "pushpull"
-               ) -> np.ndarray:
+def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str = "pushpull") -> np.ndarray:
     """The image with the character removed and the hole filled from around it.
 
     Parameters
@@ -95,5 +94,5 @@ def _pushpull(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
     if not oiio.ImageBufAlgo.fillholes_pushpull(dst, src):
         raise ImageError(f"plate: hole filling failed: {oiio.geterror()}")
     out = dst.get_pixels(oiio.FLOAT)
-    alpha = np.maximum(out[:, :, c:c + 1], 1e-12)
+    alpha = np.maximum(out[:, :, c : c + 1], 1e-12)
     return out[:, :, :c] / alpha

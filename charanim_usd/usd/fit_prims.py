@@ -186,10 +186,14 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
     cprim.GetAttribute("charanim:arcLength").Set(Vt.FloatArray.FromNumpy(result.contour_u.astype(np.float32)))
     cprim.GetAttribute("charanim:image").Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
     cprim.GetAttribute("charanim:imageResolution").Set(Gf.Vec2i(*[int(v) for v in contour.resolution]))
-    cprim.GetAttribute("charanim:pixelToStage").Set(Gf.Matrix3d(*np.asarray(contour.pixel_to_stage, float).ravel()))
+    cprim.GetAttribute("charanim:pixelToStage").Set(
+        Gf.Matrix3d(*np.asarray(contour.pixel_to_stage, float).ravel())
+    )
     cprim.GetAttribute("charanim:maskSource").Set(contour.mask_source)
     if contour.mask_path:
-        cprim.GetAttribute("charanim:maskFile").Set(Sdf.AssetPath(relative_asset_path(contour.mask_path, out)))
+        cprim.GetAttribute("charanim:maskFile").Set(
+            Sdf.AssetPath(relative_asset_path(contour.mask_path, out))
+        )
     cprim.GetAttribute("charanim:planeDepth").Set(float(depth))
 
     sil = result.silhouette
@@ -265,7 +269,11 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
     from pxr import Usd
 
     stage = open_stage(stage_path)
-    prims = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.GetTypeName() == "CharanimCorrespondences"]
+    prims = [
+        p
+        for p in stage.Traverse(Usd.TraverseInstanceProxies())
+        if p.GetTypeName() == "CharanimCorrespondences"
+    ]
     if skel_root:
         prims = [p for p in prims if str(p.GetPath()).startswith(str(skel_root).rstrip("/") + "/")]
     if not prims:

@@ -36,8 +36,13 @@ def _mesh(stage_or_mesh, path=None) -> UsdGeom.Mesh:
     return UsdGeom.Mesh(prim)
 
 
-def author_st(mesh: UsdGeom.Mesh, st: np.ndarray, st_indices: np.ndarray, name: str = "st",
-              keep_as: str = TEMPLATE_ST_NAME) -> UsdGeom.Primvar:
+def author_st(
+    mesh: UsdGeom.Mesh,
+    st: np.ndarray,
+    st_indices: np.ndarray,
+    name: str = "st",
+    keep_as: str = TEMPLATE_ST_NAME,
+) -> UsdGeom.Primvar:
     """Author an indexed face-varying texture-coordinate primvar on a triangle mesh.
 
     Parameters
@@ -75,8 +80,10 @@ def author_st(mesh: UsdGeom.Mesh, st: np.ndarray, st_indices: np.ndarray, name: 
     if st.ndim != 2 or st.shape[1] != 2:
         raise TextureError(f"{prim_path}: st must be (k, 2), got {st.shape}")
     if idx.shape != (n_fv,):
-        raise TextureError(f"{prim_path}: st_indices has {idx.size} entries but the mesh has {n_fv} "
-                           "face-vertices (author on the triangulated mesh)")
+        raise TextureError(
+            f"{prim_path}: st_indices has {idx.size} entries but the mesh has {n_fv} "
+            "face-vertices (author on the triangulated mesh)"
+        )
     if n_fv and (idx.min() < 0 or idx.max() >= len(st)):
         raise TextureError(f"{prim_path}: st_indices out of range [0, {len(st)})")
 
@@ -94,9 +101,17 @@ def author_st(mesh: UsdGeom.Mesh, st: np.ndarray, st_indices: np.ndarray, name: 
     return pv
 
 
-def author_material(stage, mesh_prim_path, texture_path_relative: str, material_path=None,
-                    wrap: str = "clamp", source_color_space: str = "sRGB", has_alpha: bool = False,
-                    st_name: str = "st", roughness: float = 0.8) -> UsdShade.Material:
+def author_material(
+    stage,
+    mesh_prim_path,
+    texture_path_relative: str,
+    material_path=None,
+    wrap: str = "clamp",
+    source_color_space: str = "sRGB",
+    has_alpha: bool = False,
+    st_name: str = "st",
+    roughness: float = 0.8,
+) -> UsdShade.Material:
     """Author a UsdPreviewSurface material reading a texture through ``st`` and bind it to a mesh.
 
     Parameters

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Tf, UsdSkel, Vt
 
-from charanim_usd.errors import CharanimError
 
 __all__ = [
     "JOINT_NAMES_ATTR",
@@ -246,4 +245,3 @@ def save_stage(stage, out_path) -> Path:
     from charanim_usd.usd.stage import save_layer
 
     return save_layer(stage.GetRootLayer(), out_path)
-

@@ -110,7 +110,9 @@ class AnimationData:
             a = np.asarray(value, dtype=np.float64).reshape(-1, width) if value is not None else None
             if a is None or len(a) != n:
                 got = "nothing" if a is None else f"{len(a)} values"
-                raise TemplateError(f"{self.path}: '{name}' at time {tc} has {got}, expected {n} (one per joint)")
+                raise TemplateError(
+                    f"{self.path}: '{name}' at time {tc} has {got}, expected {n} (one per joint)"
+                )
             arrays.append(a)
         t, r, s = arrays
         return t, r[:, [3, 0, 1, 2]], s  # Vt.QuatfArray as numpy is (x, y, z, w)
@@ -259,10 +261,16 @@ class SkeletonData:
     def skel_to_world_at(self, times) -> np.ndarray:
         """The skeleton's local-to-world transform (F, 4, 4) at ``times``."""
         xf = UsdGeom.Xformable(self._prim)
-        return np.array([
-            np.array(xf.ComputeLocalToWorldTransform(t if isinstance(t, Usd.TimeCode) else Usd.TimeCode(float(t))))
-            for t in times
-        ]).reshape(-1, 4, 4)
+        return np.array(
+            [
+                np.array(
+                    xf.ComputeLocalToWorldTransform(
+                        t if isinstance(t, Usd.TimeCode) else Usd.TimeCode(float(t))
+                    )
+                )
+                for t in times
+            ]
+        ).reshape(-1, 4, 4)
 
 
 @dataclass
@@ -328,7 +336,9 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
     where = f"{file}: {prim.GetPath()}"
     query = cache.GetSkelQuery(skeleton)
     if not query:
-        raise TemplateError(f"{where}: UsdSkel cannot build a query for this Skeleton (invalid joints or topology)")
+        raise TemplateError(
+            f"{where}: UsdSkel cannot build a query for this Skeleton (invalid joints or topology)"
+        )
     joints = [str(j) for j in query.GetJointOrder()]
     if not joints:
         raise TemplateError(f"{where}: the Skeleton has no joints")
@@ -336,8 +346,11 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
     parents = np.asarray(topology.GetParentIndices(), dtype=np.int64)
     bind = _matrices(skeleton.GetBindTransformsAttr().Get(_EARLIEST), "bindTransforms", len(joints), where)
     rest_value = skeleton.GetRestTransformsAttr().Get(_EARLIEST)
-    rest = None if rest_value is None or len(rest_value) == 0 else _matrices(
-        rest_value, "restTransforms", len(joints), where)
+    rest = (
+        None
+        if rest_value is None or len(rest_value) == 0
+        else _matrices(rest_value, "restTransforms", len(joints), where)
+    )
     skel_to_world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(_EARLIEST))
 
     animation = None
@@ -347,7 +360,9 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
         index = {j: i for i, j in enumerate(joints)}
         to_skel = np.array([index.get(j, -1) for j in anim_joints], dtype=np.int64)
         if anim_joints and not (to_skel >= 0).any():
-            log.warning("%s: animation %s shares no joint with the skeleton", where, anim_query.GetPrim().GetPath())
+            log.warning(
+                "%s: animation %s shares no joint with the skeleton", where, anim_query.GetPrim().GetPath()
+            )
         animation = AnimationData(
             path=str(anim_query.GetPrim().GetPath()),
             joints=anim_joints,
@@ -387,22 +402,30 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
     n = len(points)
     result = query.ComputeJointInfluences(_EARLIEST)
     if not result:
-        raise TemplateError(f"{where}: joint influences cannot be read (sizes of jointIndices/jointWeights disagree?)")
+        raise TemplateError(
+            f"{where}: joint influences cannot be read (sizes of jointIndices/jointWeights disagree?)"
+        )
     indices, weights = result
     k = int(query.GetNumInfluencesPerComponent())
     idx = np.asarray(indices, dtype=np.int64)
     wts = np.asarray(weights, dtype=np.float64)
     rigid = bool(query.IsRigidlyDeformed())
     if idx.size != wts.size or k <= 0 or idx.size % k:
-        raise TemplateError(f"{where}: {idx.size} joint indices and {wts.size} weights for {k} influences per point")
+        raise TemplateError(
+            f"{where}: {idx.size} joint indices and {wts.size} weights for {k} influences per point"
+        )
     if rigid:
         if idx.size != k:
-            raise TemplateError(f"{where}: constant joint influences must have exactly {k} values, got {idx.size}")
+            raise TemplateError(
+                f"{where}: constant joint influences must have exactly {k} values, got {idx.size}"
+            )
         idx = np.tile(idx, (n, 1))
         wts = np.tile(wts, (n, 1))
     else:
         if idx.size != n * k:
-            raise TemplateError(f"{where}: {idx.size} joint indices for {n} points x {k} influences per point")
+            raise TemplateError(
+                f"{where}: {idx.size} joint indices for {n} points x {k} influences per point"
+            )
         idx = idx.reshape(n, k)
         wts = wts.reshape(n, k)
 
@@ -412,18 +435,24 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
         index = {j: i for i, j in enumerate(skel_joints)}
         missing = [j for j in mesh_joints if j not in index]
         if missing:
-            raise TemplateError(f"{where}: skel:joints names joint '{missing[0]}' that the skeleton does not have")
+            raise TemplateError(
+                f"{where}: skel:joints names joint '{missing[0]}' that the skeleton does not have"
+            )
         to_skel = np.array([index[j] for j in mesh_joints], dtype=np.int64)
         bad = (idx < 0) | (idx >= len(to_skel))
         if bad.any():
             p, i = np.argwhere(bad)[0]
-            raise TemplateError(f"{where}: jointIndices value {idx[p, i]} is out of range for {len(to_skel)} skel:joints")
+            raise TemplateError(
+                f"{where}: jointIndices value {idx[p, i]} is out of range for {len(to_skel)} skel:joints"
+            )
         idx = to_skel[idx]
     else:
         bad = (idx < 0) | (idx >= len(skel_joints))
         if bad.any():
             p, i = np.argwhere(bad)[0]
-            raise TemplateError(f"{where}: jointIndices value {idx[p, i]} is out of range for {len(skel_joints)} joints")
+            raise TemplateError(
+                f"{where}: jointIndices value {idx[p, i]} is out of range for {len(skel_joints)} joints"
+            )
 
     geom_bind = np.array(query.GetGeomBindTransform(_EARLIEST))
     # (SkinningQuery.GetTimeSamples throws on a mesh without geomBindTransform: ask the attributes)
@@ -485,10 +514,17 @@ def read_skinning(stage) -> StageSkinning:
             if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in skinned:
                 binding = UsdSkel.BindingAPI(prim)
                 has_influences = bool(binding.GetJointIndicesAttr().HasAuthoredValue())
-                reason = ("joint influences authored but not bound by UsdSkel (no SkelBindingAPI or "
-                          "skel:skeleton, or invalid influences)") if has_influences else "no skeleton binding"
-                points = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(_EARLIEST) or [],
-                                    dtype=np.float64).reshape(-1, 3)
+                reason = (
+                    (
+                        "joint influences authored but not bound by UsdSkel (no SkelBindingAPI or "
+                        "skel:skeleton, or invalid influences)"
+                    )
+                    if has_influences
+                    else "no skeleton binding"
+                )
+                points = np.asarray(
+                    UsdGeom.Mesh(prim).GetPointsAttr().Get(_EARLIEST) or [], dtype=np.float64
+                ).reshape(-1, 3)
                 l2w = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(_EARLIEST))
                 unbound.append(UnboundMeshData(str(prim.GetPath()), points, l2w, reason))
         characters.append(CharacterData(str(root_prim.GetPath()), skeletons, unbound))

@@ -123,8 +123,10 @@ def summarize_stage(path) -> dict:
 def format_summary(info: dict) -> str:
     """The human-readable form of :func:`summarize_stage`'s result."""
     lines = [info["file"]]
-    lines.append(f"  up axis {info['upAxis']}, metersPerUnit {info['metersPerUnit']:g}"
-                 + (f", default prim {info['defaultPrim']}" if info["defaultPrim"] else ""))
+    lines.append(
+        f"  up axis {info['upAxis']}, metersPerUnit {info['metersPerUnit']:g}"
+        + (f", default prim {info['defaultPrim']}" if info["defaultPrim"] else "")
+    )
     tr = info["timeRange"]
     if tr:
         lines.append(f"  time {tr['start']:g} to {tr['end']:g} at {tr['timeCodesPerSecond']:g} time codes/s")
@@ -148,7 +150,9 @@ def format_summary(info: dict) -> str:
             lines.append(f"    no skinning resolves: {root['problem'].split(': ', 1)[-1]}")
     for anim in info["animations"]:
         rng = f"{anim['range'][0]:g}-{anim['range'][1]:g}" if anim["range"] else "no samples"
-        lines.append(f"  SkelAnimation {anim['path']}: {anim['joints']} joints, {anim['samples']} samples ({rng})")
+        lines.append(
+            f"  SkelAnimation {anim['path']}: {anim['joints']} joints, {anim['samples']} samples ({rng})"
+        )
     if info["charanimPrims"]:
         for p in info["charanimPrims"]:
             lines.append(f"  {p['type']} {p['path']}")

@@ -242,7 +242,9 @@ def _find_skel_roots(stage, file: str, skel_root):
         if not prim or not prim.IsValid():
             raise TemplateError(f"{file}: no prim at {skel_root}")
         if not prim.IsA(UsdSkel.Root):
-            raise TemplateError(f"{file}: {skel_root} is a {prim.GetTypeName() or 'typeless prim'}, not a SkelRoot")
+            raise TemplateError(
+                f"{file}: {skel_root} is a {prim.GetTypeName() or 'typeless prim'}, not a SkelRoot"
+            )
         return [prim]
     roots = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdSkel.Root)]
     if not roots:
@@ -265,7 +267,7 @@ def diagnose_unbound(stage, file: str, root) -> str:
                 f"{file}: {mesh.GetPath()} has skinning primvars (primvars:skel:jointIndices) but no "
                 f"SkelBindingAPI, so UsdSkel ignores them (a legacy asset). Fix: apply the API to the "
                 f"mesh and to the prim holding skel:skeleton, e.g. add 'prepend apiSchemas = "
-                f"[\"SkelBindingAPI\"]' in the .usda or call UsdSkel.BindingAPI.Apply(prim)"
+                f'["SkelBindingAPI"]\' in the .usda or call UsdSkel.BindingAPI.Apply(prim)'
             )
     if not skels:
         return f"{file}: {root.GetPath()} holds no Skeleton"
@@ -357,11 +359,16 @@ def read_template(path, skel_root=None) -> Template:
         raise TemplateError(problems[0])
     if len(candidates) > 1:
         names = ", ".join(str(r.GetPath()) for r, _ in candidates)
-        raise TemplateError(f"{file}: several SkelRoots with skinned meshes ({names}); choose one with --skel-root")
+        raise TemplateError(
+            f"{file}: several SkelRoots with skinned meshes ({names}); choose one with --skel-root"
+        )
     root, bindings = candidates[0]
     if len(bindings) > 1:
         log.warning(
-            "%s: %s binds %d skeletons; reading %s", file, root.GetPath(), len(bindings),
+            "%s: %s binds %d skeletons; reading %s",
+            file,
+            root.GetPath(),
+            len(bindings),
             bindings[0].GetSkeleton().GetPrim().GetPath(),
         )
     binding = bindings[0]
@@ -376,9 +383,7 @@ def read_template(path, skel_root=None) -> Template:
     parents = np.array(skel_query.GetTopology().GetParentIndices(), dtype=np.int64)
     bind = _matrices(skeleton.GetBindTransformsAttr().Get())
     if bind.shape[0] != len(joints):
-        raise TemplateError(
-            f"{file}: {skel_path}: {bind.shape[0]} bindTransforms for {len(joints)} joints"
-        )
+        raise TemplateError(f"{file}: {skel_path}: {bind.shape[0]} bindTransforms for {len(joints)} joints")
     rest = _matrices(skel_query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), True))
     if rest.shape[0] != len(joints):
         rest = _local_from_world(bind, parents)
@@ -394,7 +399,9 @@ def read_template(path, skel_root=None) -> Template:
             log.info("%s: skipping skinned %s (not a Mesh)", where, prim.GetTypeName())
             continue
         mesh = UsdGeom.Mesh(prim)
-        points = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()) or [], dtype=np.float64).reshape(-1, 3)
+        points = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()) or [], dtype=np.float64).reshape(
+            -1, 3
+        )
         if len(points) == 0:
             raise TemplateError(f"{where}: the Mesh has no points")
         counts = np.array(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
@@ -427,9 +434,13 @@ def read_template(path, skel_root=None) -> Template:
             names = [str(j) for j in mesh_joints]
             missing = [n for n in names if n not in joint_index]
             if missing:
-                raise TemplateError(f"{where}: skel:joints names joints the Skeleton lacks: {', '.join(missing[:5])}")
+                raise TemplateError(
+                    f"{where}: skel:joints names joints the Skeleton lacks: {', '.join(missing[:5])}"
+                )
             if ji.max() >= len(names) or ji.min() < 0:
-                raise TemplateError(f"{where}: joint index {ji.max()} past the mesh's {len(names)} skel:joints")
+                raise TemplateError(
+                    f"{where}: joint index {ji.max()} past the mesh's {len(names)} skel:joints"
+                )
             ji = np.array([joint_index[n] for n in names], dtype=np.int64)[ji]
         elif ji.max() >= len(joints) or ji.min() < 0:
             raise TemplateError(f"{where}: joint index {ji.max()} past the skeleton's {len(joints)} joints")
