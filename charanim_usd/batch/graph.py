@@ -564,7 +564,7 @@ def _step_assemble(task: Task, deps) -> dict:
         variant_name,
     )
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
-    from charanim_usd.usd.template import open_stage
+    from charanim_usd.usd.stage import open_stage
 
     root = Path(task.outputs[0])
     ok = [(d, Path(d["outputs"][0])) for d in deps if d["status"] != "failed"]

@@ -1732,7 +1732,7 @@ def validate_stage(
     """
     from pxr import Tf, Usd
 
-    from charanim_usd.usd.template import open_stage
+    from charanim_usd.usd.stage import open_stage
 
     selected = _select_rules(rules)
     if isinstance(path_or_stage, Usd.Stage):

@@ -458,7 +458,7 @@ def single_root_prim(stage):
     """
     from pxr import Usd
 
-    from charanim_usd.usd.template import open_stage
+    from charanim_usd.usd.stage import open_stage
 
     if not isinstance(stage, Usd.Stage):
         stage = open_stage(stage)

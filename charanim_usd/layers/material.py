@@ -585,7 +585,8 @@ def texture_character(
     from charanim_usd.texture.bake import bake_texture, write_texture
     from charanim_usd.usd.material import author_material, author_st
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
-    from charanim_usd.usd.template import open_stage, read_template
+    from charanim_usd.usd.stage import open_stage
+    from charanim_usd.usd.template import read_template
 
     timings = {}
     t_start = time.perf_counter()

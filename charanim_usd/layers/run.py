@@ -217,7 +217,7 @@ def run_pipeline(
         root_path = scratch / f"{root_name}.{root_ext}"
         stage = new_layer_stage(root_path, [anim_path])
         from charanim_usd.usd.stage import copy_stage_metadata
-        from charanim_usd.usd.template import open_stage
+        from charanim_usd.usd.stage import open_stage
 
         copy_stage_metadata(open_stage(anim_path), stage)
         save_layer(stage.GetRootLayer(), root_path)

@@ -273,7 +273,7 @@ class PreviewScene:
     Parameters
     ----------
     stage : str, os.PathLike or pxr.Usd.Stage
-        Opened read-only (a path is opened with :func:`charanim_usd.usd.template.open_stage`); variant
+        Opened read-only (a path is opened with :func:`charanim_usd.usd.stage.open_stage`); variant
         selections go into the stage's session layer, never into a file.
 
     Attributes
@@ -301,7 +301,7 @@ class PreviewScene:
     def __init__(self, stage):
         from pxr import Usd
 
-        from charanim_usd.usd.template import open_stage
+        from charanim_usd.usd.stage import open_stage
 
         if isinstance(stage, Usd.Stage):
             self.stage = stage

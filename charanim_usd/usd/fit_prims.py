@@ -20,7 +20,7 @@ from charanim_usd import __version__
 from charanim_usd.errors import CharanimError
 from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
 from charanim_usd.core.geometry import transform_points
-from charanim_usd.usd.template import open_stage
+from charanim_usd.usd.stage import open_stage
 
 __all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims", "vertex_normals"]
 

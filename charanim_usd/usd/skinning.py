@@ -57,12 +57,12 @@ def open_stage(stage) -> tuple[Usd.Stage, str]:
     Raises
     ------
     StageReadError
-        If the file is missing or USD cannot open it (:func:`charanim_usd.usd.template.open_stage`).
+        If the file is missing or USD cannot open it (:func:`charanim_usd.usd.stage.open_stage`).
     """
     if isinstance(stage, Usd.Stage):
         layer = stage.GetRootLayer()
         return stage, (layer.realPath or layer.identifier)
-    from charanim_usd.usd.template import open_stage as open_file
+    from charanim_usd.usd.stage import open_stage as open_file
 
     return open_file(stage), str(stage)
 

@@ -7,12 +7,22 @@ in the destination folder and renamed into place, so a failed or killed run leav
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 from charanim_usd.io.atomic import atomic_path
-from charanim_usd.errors import CharanimError
+from charanim_usd.errors import CharanimError, StageReadError
 
-__all__ = ["save_layer", "relative_asset_path", "new_layer_stage", "copy_stage_metadata"]
+USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
+
+__all__ = [
+    "USD_EXTENSIONS",
+    "open_stage",
+    "save_layer",
+    "relative_asset_path",
+    "new_layer_stage",
+    "copy_stage_metadata",
+]
 
 
 def relative_asset_path(target, out_path) -> str:
@@ -104,3 +114,51 @@ def save_layer(layer, out_path) -> Path:
         if not layer.Export(str(tmp), args=args):
             raise CharanimError(f"{out}: USD export failed")
     return out
+
+
+def open_stage(path, what: str = "stage"):
+    """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
+    what : str
+        How the message names the file's role ("template", "stage").
+
+    Returns
+    -------
+    pxr.Usd.Stage
+
+    Raises
+    ------
+    StageReadError
+        Missing file, unknown extension, or a file USD cannot read.
+    """
+    from pxr import Tf, Usd
+
+    path = Path(path)
+    if not path.exists():
+        raise StageReadError(f"{path}: no such file")
+    if path.is_dir():
+        raise StageReadError(f"{path}: is a folder, not a USD {what}")
+    if path.suffix.lower() not in USD_EXTENSIONS:
+        raise StageReadError(
+            f"{path}: not a USD file (extension {path.suffix or 'none'}; expected one of {', '.join(USD_EXTENSIONS)})"
+        )
+    if path.stat().st_size == 0:
+        raise StageReadError(f"{path}: empty file, not a USD {what}")
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        raise StageReadError(f"{path}: USD cannot read this file: {_tf_reason(exc)}") from None
+    if stage is None:
+        raise StageReadError(f"{path}: USD cannot read this file")
+    return stage
+
+
+def _tf_reason(exc) -> str:
+    """The message of a pxr Tf error without its C++ function and source location."""
+    text = " ".join(str(exc).split())
+    found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
+    return (found[0] if found else text)[:300]

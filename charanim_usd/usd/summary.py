@@ -8,7 +8,8 @@ from __future__ import annotations
 import os
 
 from charanim_usd.schemas import SCHEMA_TYPES
-from charanim_usd.usd.template import diagnose_unbound, open_stage
+from charanim_usd.usd.stage import open_stage
+from charanim_usd.usd.template import diagnose_unbound
 
 __all__ = ["summarize_stage", "format_summary"]
 

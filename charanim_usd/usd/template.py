@@ -16,20 +16,17 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from charanim_usd.core.geometry import transform_points, triangulate
-from charanim_usd.errors import StageReadError, TemplateError
+from charanim_usd.errors import TemplateError
+from charanim_usd.usd.stage import open_stage
 
-__all__ = ["SkinnedMesh", "Template", "open_stage", "read_template", "triangulate", "USD_EXTENSIONS"]
+__all__ = ["SkinnedMesh", "Template", "read_template"]
 
 log = logging.getLogger(__name__)
-
-USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 
 
 @dataclass
@@ -178,54 +175,6 @@ class Template:
             return 0.0
         y = self.to_front(points)[:, 1]
         return float(y.max() - y.min())
-
-
-def open_stage(path, what: str = "stage"):
-    """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
-    what : str
-        How the message names the file's role ("template", "stage").
-
-    Returns
-    -------
-    pxr.Usd.Stage
-
-    Raises
-    ------
-    StageReadError
-        Missing file, unknown extension, or a file USD cannot read.
-    """
-    from pxr import Tf, Usd
-
-    path = Path(path)
-    if not path.exists():
-        raise StageReadError(f"{path}: no such file")
-    if path.is_dir():
-        raise StageReadError(f"{path}: is a folder, not a USD {what}")
-    if path.suffix.lower() not in USD_EXTENSIONS:
-        raise StageReadError(
-            f"{path}: not a USD file (extension {path.suffix or 'none'}; expected one of {', '.join(USD_EXTENSIONS)})"
-        )
-    if path.stat().st_size == 0:
-        raise StageReadError(f"{path}: empty file, not a USD {what}")
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        raise StageReadError(f"{path}: USD cannot read this file: {_tf_reason(exc)}") from None
-    if stage is None:
-        raise StageReadError(f"{path}: USD cannot read this file")
-    return stage
-
-
-def _tf_reason(exc) -> str:
-    """The message of a pxr Tf error without its C++ function and source location."""
-    text = " ".join(str(exc).split())
-    found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
-    return (found[0] if found else text)[:300]
 
 
 def _matrices(values) -> np.ndarray:
