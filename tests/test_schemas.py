@@ -112,9 +112,19 @@ def test_registry_built_too_early_gives_a_clear_error():
     assert "PXR_PLUGINPATH_NAME" in message and str(plugin_path()) in message
 
 
-def test_import_is_idempotent():
+def test_register_is_idempotent():
+    """Registering again (as a second import path would) adds no second plugin and keeps every type."""
+    from pxr import Plug, Usd
+
     charanim_usd.schemas.register()
     charanim_usd.schemas.register()
+    plugins = [p for p in Plug.Registry().GetAllPlugins() if p.name == "charanim"]
+    assert len(plugins) == 1
+    assert os.path.realpath(plugins[0].path) == os.path.realpath(str(plugin_path()))
+    registry = Usd.SchemaRegistry()
+    for name in SCHEMA_TYPES[:3]:
+        assert registry.FindConcretePrimDefinition(name) is not None
+    assert registry.FindAppliedAPIPrimDefinition(SCHEMA_TYPES[3]) is not None
 
 
 def test_token_constants_match_the_generated_schema():
