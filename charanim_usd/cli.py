@@ -34,7 +34,9 @@ COMMANDS = [
     "batch",
 ]
 
-log = logging.getLogger("charanim_usd")
+#: The package's root logger: every module logs to ``logging.getLogger(__name__)``, a child of it, and
+#: the command line sends it to stderr.
+package_log = logging.getLogger("charanim_usd")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _setup_logging(args):
     """Send the package's log to stderr for this command; returns what to restore afterwards."""
-    saved = (list(log.handlers), log.level, log.propagate)
+    saved = (list(package_log.handlers), package_log.level, package_log.propagate)
     level = logging.WARNING
     if getattr(args, "quiet", False):
         level = logging.ERROR
@@ -68,15 +70,15 @@ def _setup_logging(args):
         level = logging.DEBUG
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("charanim: %(levelname)s: %(message)s"))
-    log.handlers[:] = [handler]
-    log.setLevel(level)
-    log.propagate = False
+    package_log.handlers[:] = [handler]
+    package_log.setLevel(level)
+    package_log.propagate = False
     return saved
 
 
 def _restore_logging(saved) -> None:
-    log.handlers[:], level, log.propagate = saved[0], saved[1], saved[2]
-    log.setLevel(level)
+    package_log.handlers[:], level, package_log.propagate = saved[0], saved[1], saved[2]
+    package_log.setLevel(level)
 
 
 def main(argv=None) -> int:
