@@ -13,7 +13,12 @@ import glob
 import numpy as np
 import pytest
 
-from charanim_usd.preview import render as pv
+from charanim_usd.errors import PreviewError
+from charanim_usd.preview.camera import Camera, view_matrix
+from charanim_usd.preview.gif import gif_times
+from charanim_usd.preview.gl import BACKGROUND, Renderer, renderer_status
+from charanim_usd.preview.scene import NEUTRAL_GREY, open_scene
+from charanim_usd.preview.sheet import parse_frames, parse_size, render_preview
 
 SIZE = (120, 160)  # tile (width, height): small keeps the suite fast, still 2 px = 1.7 % of the width
 
@@ -38,17 +43,17 @@ def gl():
     reason = _missing_system_library()
     if reason:
         pytest.skip(reason)
-    status = pv.renderer_status()
+    status = renderer_status()
     assert status is None, status  # libraries are there: the renderer must work
     return True
 
 
 @pytest.fixture(scope="module")
 def cesium(realdata, gl):
-    return pv.open_scene(realdata / "rigs" / "CesiumMan.usdz")
+    return open_scene(realdata / "rigs" / "CesiumMan.usdz")
 
 
-def _covered(img, background=pv.BACKGROUND, tol=3 / 255):
+def _covered(img, background=BACKGROUND, tol=3 / 255):
     return np.abs(img - np.asarray(background, np.float32)).max(axis=-1) > tol
 
 
@@ -106,22 +111,22 @@ def _pxr_skinned_points(path, time):
 
 
 def test_parse_size_and_frames():
-    assert pv.parse_size("64x96") == (64, 96)
-    assert pv.parse_size("200X300") == (200, 300)
+    assert parse_size("64x96") == (64, 96)
+    assert parse_size("200X300") == (200, 300)
     for bad in ("64", "x96", "8x8", "64x96x2", "axb", "5000x10"):
         with pytest.raises(ValueError):
-            pv.parse_size(bad)
-    assert pv.parse_frames("6") == 6
-    assert pv.parse_frames("0,10,20.5") == [0.0, 10.0, 20.5]
+            parse_size(bad)
+    assert parse_frames("6") == 6
+    assert parse_frames("0,10,20.5") == [0.0, 10.0, 20.5]
     for bad in ("0", "65", "a,b", ",", "nan,1"):
         with pytest.raises(ValueError):
-            pv.parse_frames(bad)
+            parse_frames(bad)
 
 
 def test_view_matrix_turns_about_up():
     front = np.eye(4)
-    side = pv.view_matrix(front, 90.0)
-    back = pv.view_matrix(front, 180.0)
+    side = view_matrix(front, 90.0)
+    back = view_matrix(front, 180.0)
     p = np.array([0.0, 0.0, 1.0])  # a point in front of the character (toward the viewer)
     assert np.allclose(p @ side[:3, :3], [1.0, 0.0, 0.0])  # the character's front points to screen right
     assert np.allclose(p @ back[:3, :3], [0.0, 0.0, -1.0])
@@ -130,7 +135,7 @@ def test_view_matrix_turns_about_up():
 
 def test_camera_fit_projects_bounds_to_margins():
     pts = np.array([[-0.5, 0.0, 0.0], [0.5, 4.0, 0.5]])
-    cam = pv.Camera.fit([pts], np.eye(4), (100, 200), margin=0.0)
+    cam = Camera.fit([pts], np.eye(4), (100, 200), margin=0.0)
     px = cam.project(pts)
     # height 4 -> 200 px (the limiting axis, window 2 x 4 units); width 1 -> 50 px centred in 100
     assert np.allclose(px[:, 1], [200.0, 0.0])
@@ -139,11 +144,11 @@ def test_camera_fit_projects_bounds_to_margins():
 
 
 def test_gif_times_cap_fps_and_count():
-    times, fps = pv._gif_times([1.0, 48.0], 24.0, 25.0, 120)
+    times, fps = gif_times([1.0, 48.0], 24.0, 25.0, 120)
     assert times == [float(t) for t in range(1, 49)] and fps == 24.0
-    times, fps = pv._gif_times([0.0, 30.0], 24.0, 12.0, 120)
+    times, fps = gif_times([0.0, 30.0], 24.0, 12.0, 120)
     assert times[1] - times[0] == 2.0 and fps == 12.0 and times[-1] == 30.0
-    times, fps = pv._gif_times([0.0, 999.0], 120.0, 25.0, 50)
+    times, fps = gif_times([0.0, 999.0], 120.0, 25.0, 50)
     assert len(times) <= 50 and times[0] == 0.0
 
 
@@ -165,8 +170,8 @@ def test_rest_points_match_pxr(cesium, realdata):
 
 def test_front_silhouette_is_the_projected_bounds(cesium, realdata):
     pts = cesium.rest_points()
-    cam = pv.Camera.fit(pts, pv.view_matrix(cesium.world_to_front, 0.0), SIZE)
-    img = pv.Renderer(SIZE).render(cesium, pts, cam)
+    cam = Camera.fit(pts, view_matrix(cesium.world_to_front, 0.0), SIZE)
+    img = Renderer(SIZE).render(cesium, pts, cam)
     assert img.shape == (SIZE[1], SIZE[0], 3)
     expected = np.concatenate(list(_pxr_rest_points(realdata / "rigs" / "CesiumMan.usdz").values()))
     px = cam.project(expected)
@@ -182,7 +187,7 @@ def test_front_silhouette_is_the_projected_bounds(cesium, realdata):
     outside[max(0, int(ey0) - 2) : int(np.ceil(ey1)) + 2, max(0, int(ex0) - 2) : int(np.ceil(ex1)) + 2] = (
         False
     )
-    assert np.abs(img[outside] - np.asarray(pv.BACKGROUND, np.float32)).max() <= 1 / 255 + 1e-6
+    assert np.abs(img[outside] - np.asarray(BACKGROUND, np.float32)).max() <= 1 / 255 + 1e-6
     assert 0.05 < mask.mean() < 0.6
 
 
@@ -214,11 +219,11 @@ def test_texture_colours_appear(cesium):
 
     uv_mean, whole_mean = _uv_covered_texture_mean(cesium)
     pts = cesium.rest_points()
-    unlit = pv.Renderer(SIZE, ambient=1.0)
-    lit = pv.Renderer(SIZE)
+    unlit = Renderer(SIZE, ambient=1.0)
+    lit = Renderer(SIZE)
     means = []
     for yaw in (0.0, 180.0):
-        cam = pv.Camera.fit(pts, pv.view_matrix(cesium.world_to_front, yaw), SIZE)
+        cam = Camera.fit(pts, view_matrix(cesium.world_to_front, yaw), SIZE)
         flat = unlit.render(cesium, pts, cam)
         shaded = lit.render(cesium, pts, cam)
         inner = binary_erosion(_covered(flat), iterations=1)
@@ -230,18 +235,18 @@ def test_texture_colours_appear(cesium):
     both = np.mean(means, axis=0)
     assert np.abs(both - uv_mean).max() < 0.035
     assert np.abs(whole_mean - uv_mean).max() > 0.035  # the tolerance separates these
-    assert np.abs(np.asarray(pv.NEUTRAL_GREY) - uv_mean).min() > 0.035
+    assert np.abs(np.asarray(NEUTRAL_GREY) - uv_mean).min() > 0.035
 
 
 def test_front_side_back(cesium):
     pts = cesium.rest_points()
-    r = pv.Renderer(SIZE)
-    lo = [pv.Camera.bounds(pts, pv.view_matrix(cesium.world_to_front, yaw)) for yaw in (0.0, 180.0)]
+    r = Renderer(SIZE)
+    lo = [Camera.bounds(pts, view_matrix(cesium.world_to_front, yaw)) for yaw in (0.0, 180.0)]
     extent = np.maximum(lo[0][1] - lo[0][0], lo[1][1] - lo[1][0])[:2]
     imgs = {}
     for name, yaw in (("front", 0.0), ("side", 90.0), ("back", 180.0)):
-        v = pv.view_matrix(cesium.world_to_front, yaw)
-        imgs[name] = r.render(cesium, pts, pv.Camera.fit(pts, v, SIZE, extent=extent))
+        v = view_matrix(cesium.world_to_front, yaw)
+        imgs[name] = r.render(cesium, pts, Camera.fit(pts, v, SIZE, extent=extent))
     front, back = _covered(imgs["front"]), _covered(imgs["back"])
     # orthographic: the back silhouette is the mirror image of the front one
     mirrored = back[:, ::-1]
@@ -266,10 +271,10 @@ def test_animation_frame_matches_usdskel(cesium, realdata):
     height = np.ptp(np.concatenate(cesium.rest_points())[:, 1])
     for m, p in zip(cesium.meshes, posed):
         assert np.abs(p - expected[m.path]).max() < 1e-4 * height  # float32 in UsdSkel
-    view = pv.view_matrix(cesium.world_to_front, 0.0)
+    view = view_matrix(cesium.world_to_front, 0.0)
     rest = cesium.rest_points()
-    cam = pv.Camera.fit(rest + posed, view, SIZE)  # one camera for both
-    r = pv.Renderer(SIZE)
+    cam = Camera.fit(rest + posed, view, SIZE)  # one camera for both
+    r = Renderer(SIZE)
     img_rest, img_t = r.render(cesium, rest, cam), r.render(cesium, posed, cam)
     m_rest, m_t = _covered(img_rest), _covered(img_t)
     assert (m_rest ^ m_t).sum() > 0.2 * m_rest.sum()  # the arms came down: silhouettes differ a lot
@@ -287,7 +292,7 @@ def test_render_preview_sheet_and_gif(realdata, gl, tmp_path):
 
     path = realdata / "rigs" / "CesiumMan.usdz"
     before = path.read_bytes()
-    res = pv.render_preview(
+    res = render_preview(
         path, tmp_path / "sheet.png", frames=5, gif=tmp_path / "anim.gif", size=SIZE, max_gif_fps=12.0
     )
     assert path.read_bytes() == before  # the input is never written
@@ -385,7 +390,7 @@ def _build_stage(path):
 def test_motion_variants_display_colour_and_backdrop(gl, tmp_path):
     path = _build_stage(tmp_path / "char.usda")
     before = path.read_bytes()
-    scene = pv.open_scene(path)
+    scene = open_scene(path)
     assert sorted(m.name for m in scene.motions) == ["nod", "raise"]
     assert all(m.times == [0.0, 10.0] for m in scene.motions)
     paths = [m.path for m in scene.meshes]
@@ -398,9 +403,9 @@ def test_motion_variants_display_colour_and_backdrop(gl, tmp_path):
     assert np.allclose(nodded[0][6], [0.25, 0.75, 1.0], atol=1e-6)  # about x: (y, z) = (1, .25) -> (-.25, 1)
     assert np.allclose(nodded[1], raised[1]) and np.allclose(raised[1][:, 2], -5.0)  # the card stays put
     # unlit render of the front at 'raise' t=10: red box where projected, the card's green elsewhere
-    view = pv.view_matrix(scene.world_to_front, 0.0)
-    cam = pv.Camera.fit([raised[0]], view, SIZE)
-    img = pv.Renderer(SIZE, ambient=1.0, samples=0).render(scene, raised, cam)
+    view = view_matrix(scene.world_to_front, 0.0)
+    cam = Camera.fit([raised[0]], view, SIZE)
+    img = Renderer(SIZE, ambient=1.0, samples=0).render(scene, raised, cam)
     red = np.all(np.abs(img - np.float32([0.9, 0.1, 0.1])) < 2 / 255, axis=-1)
     green = np.all(np.abs(img - np.float32([0.1, 0.6, 0.2])) < 2 / 255, axis=-1)
     assert (red | green).all()
@@ -409,14 +414,14 @@ def test_motion_variants_display_colour_and_backdrop(gl, tmp_path):
     assert abs(x0 - px[:, 0].min()) <= 2 and abs(x1 - px[:, 0].max()) <= 2
     assert abs(y0 - px[:, 1].min()) <= 2 and abs(y1 - px[:, 1].max()) <= 2
     # the whole sheet: rest row + one row per motion; the file on disk is untouched
-    res = pv.render_preview(
+    res = render_preview(
         path, tmp_path / "p.png", frames=2, gif=tmp_path / "p.gif", size=SIZE, gif_motion="nod"
     )
     assert [r[0] for r in res.rows] == ["rest", "nod", "raise"] and res.gif_motion == "nod"
     assert res.gif_frames == 11
     assert path.read_bytes() == before
-    with pytest.raises(pv.PreviewError, match="no motion named 'walk'"):
-        pv.render_preview(path, tmp_path / "q.png", gif=tmp_path / "q.gif", size=SIZE, gif_motion="walk")
+    with pytest.raises(PreviewError, match="no motion named 'walk'"):
+        render_preview(path, tmp_path / "q.png", gif=tmp_path / "q.gif", size=SIZE, gif_motion="walk")
 
 
 # ------------------------------------------------------------------------------------------------

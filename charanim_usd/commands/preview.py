@@ -2,30 +2,28 @@
 
 Renders the character headless (OpenGL on EGL, Mesa's software rasterizer when there is no GPU):
 a contact sheet of the rest pose from the front, side and back and a few frames of each motion,
-and optionally an animated GIF of a motion. See :mod:`charanim_usd.preview.render`.
+and optionally an animated GIF of a motion. See :mod:`charanim_usd.preview`.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from charanim_usd.preview.render import DEFAULT_SIZE, parse_frames, parse_size, render_preview
+from charanim_usd.preview import DEFAULT_SIZE, parse_frames, parse_size, render_preview
 
 __all__ = ["add_parser", "run"]
 
 
-def _size_arg(text):
-    try:
-        return parse_size(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+def _argument_type(parse):
+    """An argparse ``type`` that runs ``parse`` and reports its ValueError as a usage error."""
 
+    def convert(text):
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
-def _frames_arg(text):
-    try:
-        return parse_frames(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return convert
 
 
 def add_parser(sub, parents):
@@ -43,7 +41,7 @@ def add_parser(sub, parents):
     p.add_argument("-o", "--output", required=True, metavar="PNG", help="contact sheet to write (PNG)")
     p.add_argument(
         "--frames",
-        type=_frames_arg,
+        type=_argument_type(parse_frames),
         default=4,
         metavar="N|t1,t2,...",
         help="frames per motion: a count N evenly spaced over the motion (default 4) or time codes",
@@ -52,7 +50,7 @@ def add_parser(sub, parents):
     p.add_argument("--gif-motion", metavar="NAME", help="motion of the GIF (default: the first)")
     p.add_argument(
         "--size",
-        type=_size_arg,
+        type=_argument_type(parse_size),
         default=DEFAULT_SIZE,
         metavar="WxH",
         help=f"tile size in pixels (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",

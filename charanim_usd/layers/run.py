@@ -255,7 +255,7 @@ def run_pipeline(
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
     """Render the contact sheet; no headless OpenGL here is a warning, not a failed run."""
     from charanim_usd.errors import PreviewError
-    from charanim_usd.preview.render import render_preview
+    from charanim_usd.preview import render_preview
 
     try:
         result = render_preview(stage_path, png, frames=4)
