@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from charanim_usd.core.geometry import transform_points
+
 __all__ = ["Camera", "frame_cameras", "view_matrix"]
 
 
@@ -56,7 +58,7 @@ class Camera:
         pts = [np.asarray(p, dtype=np.float64) for p in points_list if len(p)]
         if not pts:
             return np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
-        v = np.concatenate(pts) @ view[:3, :3] + view[3, :3]
+        v = transform_points(np.concatenate(pts), view)
         return np.array([v.min(axis=0), v.max(axis=0)])
 
     @classmethod
@@ -90,7 +92,7 @@ class Camera:
     def project(self, points) -> np.ndarray:
         """Pixel coordinates (n, 2) of world points (n, 3): x to the right, y down, pixel (i, j) spans
         [i, i+1) x [j, j+1) (its centre at i + 0.5, j + 0.5)."""
-        v = np.asarray(points, dtype=np.float64) @ self.view[:3, :3] + self.view[3, :3]
+        v = transform_points(points, self.view)
         x0, x1, y0, y1 = self.window
         w, h = self.size
         return np.stack([(v[:, 0] - x0) / (x1 - x0) * w, (y1 - v[:, 1]) / (y1 - y0) * h], axis=1)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from charanim_usd.core.geometry import vertex_normals
+from charanim_usd.core.geometry import transform_points, vertex_normals
 from charanim_usd.errors import PreviewError
 from charanim_usd.preview.camera import Camera
 from charanim_usd.preview.scene import PreviewScene
@@ -199,7 +199,7 @@ class Renderer:
         prog["ambient"].value = self.ambient
         view = camera.view
         in_view = [
-            np.asarray(p, dtype=np.float64).reshape(-1, 3) @ view[:3, :3] + view[3, :3] for p in points_list
+            transform_points(np.asarray(p, dtype=np.float64).reshape(-1, 3), view) for p in points_list
         ]
         zs = [v[:, 2] for v in in_view if len(v)]
         zlo, zhi = camera.depth

@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from charanim_usd.core.geometry import transform_points, triangulate
 from charanim_usd.errors import CharanimError, ImageError, PreviewError, TemplateError
+from charanim_usd.usd.skel_writer import VARIANT_SET
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +223,7 @@ class PreviewScene:
         self._motion_prim = self._find_motion_prim()
         self._initial_variant = None
         if self._motion_prim is not None:
-            vset = self._motion_prim.GetVariantSets().GetVariantSet("motion")
+            vset = self._motion_prim.GetVariantSets().GetVariantSet(VARIANT_SET)
             self._initial_variant = vset.GetVariantSelection() or None
         self._load()
         self.world_to_front = self._front()
@@ -229,37 +231,42 @@ class PreviewScene:
 
     # ---- loading
 
-    def _find_motion_prim(self):
-        from pxr import Usd, UsdSkel
+    def _traverse(self):
+        """The stage's prims, instance proxies included."""
+        from pxr import Usd
 
-        predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-        roots = [p for p in self.stage.Traverse(predicate) if p.IsA(UsdSkel.Root)]
+        return self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+
+    def _find_motion_prim(self):
+        """The SkelRoot, or the nearest of its ancestors, that has the motion variant set (or None)."""
+        from pxr import UsdSkel
+
+        roots = [p for p in self._traverse() if p.IsA(UsdSkel.Root)]
         for root in roots:
             prim = root
             while prim and not prim.IsPseudoRoot():
-                if prim.GetVariantSets().HasVariantSet("motion"):
+                if prim.GetVariantSets().HasVariantSet(VARIANT_SET):
                     return prim
                 prim = prim.GetParent()
         return None
 
     def _load(self):
+        """Read the meshes to draw (and the skinning) under the current variant selection."""
         from pxr import Usd, UsdGeom, UsdSkel
 
         from charanim_usd.anim.lbs import LinearBlendSkinner
         from charanim_usd.usd.skinning import read_skinning
 
-        stage = self.stage
-        predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
         self._skinning = None
         skinned = {}
-        if any(p.IsA(UsdSkel.Root) for p in stage.Traverse(predicate)):
-            self._skinning = read_skinning(stage)
+        if any(p.IsA(UsdSkel.Root) for p in self._traverse()):
+            self._skinning = read_skinning(self.stage)
             for skel in self._skinning.skeletons:
                 for m in skel.meshes:
                     skinned[m.path] = (skel, m)
         meshes = []
         earliest = Usd.TimeCode.EarliestTime()
-        for prim in stage.Traverse(predicate):
+        for prim in self._traverse():
             if not prim.IsA(UsdGeom.Mesh):
                 continue
             img = UsdGeom.Imageable(prim)
@@ -297,8 +304,6 @@ class PreviewScene:
 
     def _read_parts(self, prim):
         from pxr import Usd, UsdGeom, UsdShade
-
-        from charanim_usd.core.geometry import triangulate
 
         mesh = UsdGeom.Mesh(prim)
         where = f"{self.path}: {prim.GetPath()}"
@@ -489,7 +494,7 @@ class PreviewScene:
 
     def _list_motions(self) -> list:
         if self._motion_prim is not None:
-            vset = self._motion_prim.GetVariantSets().GetVariantSet("motion")
+            vset = self._motion_prim.GetVariantSets().GetVariantSet(VARIANT_SET)
             motions = []
             for name in vset.GetVariantNames():
                 self._select(name)
@@ -512,7 +517,7 @@ class PreviewScene:
 
         if self._motion_prim is None:
             return
-        vset = self._motion_prim.GetVariantSets().GetVariantSet("motion")
+        vset = self._motion_prim.GetVariantSets().GetVariantSet(VARIANT_SET)
         current = vset.GetVariantSelection() or None
         if current == variant:
             return
@@ -538,7 +543,7 @@ class PreviewScene:
         for m in self.meshes:
             if m.skinned:
                 w = m._skeleton.skel_to_world
-                out.append(m._rest @ w[:3, :3] + w[3, :3])
+                out.append(transform_points(m._rest, w))
             else:
                 out.append(self._static_points(m, earliest))
         return out
@@ -548,7 +553,7 @@ class PreviewScene:
 
         pts = np.asarray(UsdGeom.Mesh(m._prim).GetPointsAttr().Get(tc) or [], dtype=np.float64).reshape(-1, 3)
         w = np.array(UsdGeom.Xformable(m._prim).ComputeLocalToWorldTransform(tc))
-        return pts @ w[:3, :3] + w[3, :3]
+        return transform_points(pts, w)
 
     def points_at(self, times, motion: Motion | None = None) -> list:
         """World-space points of every mesh at each time code.
@@ -578,8 +583,7 @@ class PreviewScene:
                 skel_xf, to_world = poses[id(skel)]
                 skinned = m._skinner.solve(skel_xf)  # (F, n, 3) skeleton space
                 for f in range(len(times)):
-                    w = to_world[f]
-                    frames[f][i] = skinned[f] @ w[:3, :3] + w[3, :3]
+                    frames[f][i] = transform_points(skinned[f], to_world[f])
             else:
                 for f, t in enumerate(times):
                     frames[f][i] = self._static_points(m, Usd.TimeCode(t))
