@@ -162,7 +162,7 @@ def test_rest_points_match_pxr(cesium, realdata):
     assert [m.path for m in cesium.meshes] == list(expected)
     for m, p in zip(cesium.meshes, got):
         assert np.abs(p - expected[m.path]).max() < 1e-6
-    # the packaged texture was found and read through Ar
+    # the packaged texture is found and read through Ar
     look = cesium.meshes[0].parts[0].look
     assert look.texture is not None and look.texture.endswith(".jpg]") and look.st_name == "st"
     assert cesium.textures[look.texture].shape[:2] == (1024, 1024)
@@ -210,10 +210,10 @@ def test_texture_colours_appear(cesium):
 
     Front and back together see (almost) the whole surface, so the mean colour of their covered
     pixels (eroded by one pixel: no blend with the background) estimates the texture's mean over the
-    UV-covered texels. Measured at 120x160: max channel error 0.017 (front alone 0.027, back alone
-    0.061: each sees half the surface, weighted by projected area). The tolerance 0.035 is twice
-    the measured error, yet discriminating: the mean over the WHOLE texture is 0.09 away in red
-    (texels outside the UV charts count there) and a neutral grey 0.16+ away in every channel.
+    UV-covered texels, to within 0.035 per channel (each view weights texels by projected area).
+    The tolerance still discriminates: the mean over the WHOLE texture (texels outside the UV charts
+    count there) and a neutral grey are both further than that from the UV-covered mean, as the
+    last two assertions check.
     """
     from scipy.ndimage import binary_erosion
 
