@@ -24,6 +24,7 @@ __all__ = [
     "ValidationError",
     "ManifestError",
     "PreviewError",
+    "SkinningError",
 ]
 
 
@@ -96,3 +97,7 @@ class ManifestError(CharanimError):
 
 class PreviewError(CharanimError):
     """A preview cannot be rendered (no headless OpenGL context, nothing to draw)."""
+
+
+class SkinningError(CharanimError):
+    """Skinning inputs are inconsistent: array shapes, joint indices out of range, a singular bind transform."""

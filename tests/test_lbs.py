@@ -7,7 +7,7 @@ import pytest
 from pxr import Gf, UsdSkel, Vt
 
 from charanim_usd.anim import lbs
-from charanim_usd.errors import TemplateError
+from charanim_usd.errors import HierarchyError, SkinningError
 
 
 def _rig(n=300, n_joints=7, k=3, n_frames=4, seed=1):
@@ -63,7 +63,7 @@ def test_local_to_skel_matches_usdskel_and_allows_any_parent_order():
     inv = np.argsort(perm)
     parents_perm = np.where(parents[perm] < 0, -1, inv[np.maximum(parents[perm], 0)])
     np.testing.assert_allclose(lbs.local_to_skel(local[perm], parents_perm), ours[perm], atol=1e-12)
-    with pytest.raises(TemplateError):
+    with pytest.raises(HierarchyError):
         lbs.local_to_skel(local[:2], [1, 0])  # a cycle
 
 
@@ -121,12 +121,12 @@ def test_weights_are_not_renormalized():
 
 def test_bad_influences_raise():
     bind = np.tile(np.eye(4), (2, 1, 1))
-    with pytest.raises(TemplateError, match="out of range"):
+    with pytest.raises(SkinningError, match="out of range"):
         lbs.LinearBlendSkinner([[0, 0, 0]], [[2]], [[1.0]], np.eye(4), bind)
-    with pytest.raises(TemplateError, match="must both be"):
+    with pytest.raises(SkinningError, match="must both be"):
         lbs.LinearBlendSkinner([[0, 0, 0]], [[0, 1]], [[1.0]], np.eye(4), bind)
     skinner = lbs.LinearBlendSkinner([[0, 0, 0]], [[1]], [[1.0]], np.eye(4), bind)
-    with pytest.raises(TemplateError, match="skeleton-space transforms"):
+    with pytest.raises(SkinningError, match="skeleton-space transforms"):
         skinner.solve(np.tile(np.eye(4), (3, 1, 1)))
-    with pytest.raises(TemplateError, match="singular"):
+    with pytest.raises(SkinningError, match="singular"):
         lbs.LinearBlendSkinner([[0, 0, 0]], [[0]], [[1.0]], np.eye(4), np.zeros((1, 4, 4)))

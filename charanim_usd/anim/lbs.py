@@ -14,6 +14,8 @@ does not renormalize them); joint influences with weight 0 are skipped.
 Matrices follow USD's row-vector convention (``np.array(Gf.Matrix4d)``): a point is
 ``[x, y, z, 1] @ M``, translation in ``M[3, :3]``, ``world_child = local_child @ world_parent``.
 All matrices are assumed affine (last column ``(0, 0, 0, 1)``), as UsdSkel's skinning assumes.
+Quaternions and rotation matrices are those of :mod:`charanim_usd.core.rotations`; joint
+hierarchies those of :mod:`charanim_usd.core.hierarchy`.
 
 Contents
 --------
@@ -31,50 +33,17 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from charanim_usd.errors import TemplateError
+from charanim_usd.core.hierarchy import check_parents, topological_order
+from charanim_usd.core.rotations import quat_to_matrix
+from charanim_usd.errors import SkinningError
 
 __all__ = [
-    "quat_to_matrix3",
     "make_transforms",
     "local_to_skel",
     "skinning_transforms",
     "reference",
     "LinearBlendSkinner",
 ]
-
-
-def quat_to_matrix3(quats) -> np.ndarray:
-    """Row-vector rotation matrices of quaternions given as (w, x, y, z).
-
-    The quaternion is used as given, not renormalized, exactly as ``GfMatrix3d::SetRotate(GfQuatd)``
-    does (so a non-unit quaternion also scales, as it does in USD).
-
-    Parameters
-    ----------
-    quats : array_like, shape (..., 4)
-        Quaternions, real part first.
-
-    Returns
-    -------
-    numpy.ndarray, shape (..., 3, 3), float64
-        ``R`` such that a row vector rotates as ``v @ R``.
-    """
-    q = np.asarray(quats, dtype=np.float64)
-    if q.shape[-1:] != (4,):
-        raise TemplateError(f"quaternions must have shape (..., 4) (w, x, y, z), got {q.shape}")
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3))
-    # Row-vector convention: this is the transpose of the usual column-vector matrix.
-    r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[..., 0, 1] = 2.0 * (x * y + z * w)
-    r[..., 0, 2] = 2.0 * (z * x - y * w)
-    r[..., 1, 0] = 2.0 * (x * y - z * w)
-    r[..., 1, 1] = 1.0 - 2.0 * (z * z + x * x)
-    r[..., 1, 2] = 2.0 * (y * z + x * w)
-    r[..., 2, 0] = 2.0 * (z * x + y * w)
-    r[..., 2, 1] = 2.0 * (y * z - x * w)
-    r[..., 2, 2] = 1.0 - 2.0 * (y * y + x * x)
-    return r
 
 
 def make_transforms(translations, rotations, scales=None) -> np.ndarray:
@@ -86,7 +55,8 @@ def make_transforms(translations, rotations, scales=None) -> np.ndarray:
     ----------
     translations : array_like, shape (..., 3)
     rotations : array_like, shape (..., 4)
-        Quaternions (w, x, y, z) (note: ``Vt.QuatfArray`` as numpy is (x, y, z, w): reorder first).
+        Quaternions (w, x, y, z), used as given (a non-unit quaternion also scales, as in USD);
+        ``Vt.QuatfArray`` as numpy is (x, y, z, w): reorder first.
     scales : array_like, shape (..., 3), optional
         Per-axis scales; ones when None.
 
@@ -96,14 +66,17 @@ def make_transforms(translations, rotations, scales=None) -> np.ndarray:
 
     Raises
     ------
-    TemplateError
+    SkinningError
         If the component shapes do not agree.
     """
     t = np.asarray(translations, dtype=np.float64)
-    rot = quat_to_matrix3(rotations)
+    q = np.asarray(rotations, dtype=np.float64)
+    if q.shape[-1:] != (4,):
+        raise SkinningError(f"quaternions must have shape (..., 4) (w, x, y, z), got {q.shape}")
+    rot = quat_to_matrix(q)  # used as given, not renormalized, as GfMatrix3d::SetRotate(GfQuatd)
     s = np.ones(t.shape) if scales is None else np.asarray(scales, dtype=np.float64)
     if t.shape[-1:] != (3,) or s.shape != t.shape or rot.shape[:-2] != t.shape[:-1]:
-        raise TemplateError(
+        raise SkinningError(
             f"joint transform components disagree: translations {t.shape}, "
             f"rotations {rot.shape[:-2] + (4,)}, scales {s.shape}"
         )
@@ -112,25 +85,6 @@ def make_transforms(translations, rotations, scales=None) -> np.ndarray:
     m[..., 3, :3] = t
     m[..., 3, 3] = 1.0
     return m
-
-
-def _topological_order(parents: np.ndarray) -> np.ndarray:
-    """Joint indices ordered so that every parent comes before its children."""
-    n = len(parents)
-    depth = np.full(n, -1)
-    for j in range(n):
-        chain = []
-        k = j
-        while k >= 0 and depth[k] < 0:
-            if len(chain) > n:
-                raise TemplateError(f"joint hierarchy has a cycle through joint {j}")
-            chain.append(k)
-            k = parents[k]
-        d = -1 if k < 0 else depth[k]
-        for c in reversed(chain):
-            d += 1
-            depth[c] = d
-    return np.argsort(depth, kind="stable")
 
 
 def local_to_skel(local, parents) -> np.ndarray:
@@ -150,17 +104,18 @@ def local_to_skel(local, parents) -> np.ndarray:
 
     Raises
     ------
-    TemplateError
-        If the shapes disagree, a parent index is out of range or the hierarchy has a cycle.
+    SkinningError
+        If the shapes disagree.
+    HierarchyError
+        If a parent index is out of range or the hierarchy has a cycle.
     """
     loc = np.asarray(local, dtype=np.float64)
     par = np.asarray(parents, dtype=np.int64).reshape(-1)
     if loc.ndim not in (3, 4) or loc.shape[-2:] != (4, 4) or loc.shape[-3] != len(par):
-        raise TemplateError(f"local transforms {loc.shape} do not match {len(par)} parents")
-    if np.any((par < -1) | (par >= len(par))) or np.any(par == np.arange(len(par))):
-        raise TemplateError(f"invalid parent indices {par.tolist()} for {len(par)} joints")
+        raise SkinningError(f"local transforms {loc.shape} do not match {len(par)} parents")
+    check_parents(par, len(par))
     out = np.empty_like(loc)
-    for j in _topological_order(par):
+    for j in topological_order(par):
         p = par[j]
         out[..., j, :, :] = loc[..., j, :, :] if p < 0 else loc[..., j, :, :] @ out[..., p, :, :]
     return out
@@ -181,7 +136,7 @@ def skinning_transforms(skel_transforms, bind_transforms) -> np.ndarray:
     skel = np.asarray(skel_transforms, dtype=np.float64)
     bind = np.asarray(bind_transforms, dtype=np.float64)
     if bind.ndim != 3 or skel.shape[-3:] != bind.shape:
-        raise TemplateError(
+        raise SkinningError(
             f"skeleton-space transforms {skel.shape} do not match bind transforms {bind.shape}"
         )
     return _inverse_bind(bind) @ skel
@@ -191,7 +146,7 @@ def _inverse_bind(bind: np.ndarray) -> np.ndarray:
     try:
         return np.linalg.inv(bind)
     except np.linalg.LinAlgError as exc:
-        raise TemplateError(f"a bind transform is singular: {exc}") from None
+        raise SkinningError(f"a bind transform is singular: {exc}") from None
 
 
 def _check_influences(n_points: int, joint_indices, joint_weights, n_joints: int):
@@ -202,16 +157,16 @@ def _check_influences(n_points: int, joint_indices, joint_weights, n_joints: int
     if wts.ndim == 1:
         wts = wts[:, None]
     if idx.shape != wts.shape or idx.ndim != 2 or idx.shape[0] != n_points:
-        raise TemplateError(
+        raise SkinningError(
             f"joint_indices {idx.shape} and joint_weights {wts.shape} must both be ({n_points}, k)"
         )
     if idx.size and not np.issubdtype(idx.dtype, np.integer):
-        raise TemplateError(f"joint_indices must be integers, got {idx.dtype}")
+        raise SkinningError(f"joint_indices must be integers, got {idx.dtype}")
     idx = idx.astype(np.int64)
     bad = (idx < 0) | (idx >= n_joints)
     if np.any(bad & (wts != 0)):
         p, i = np.argwhere(bad & (wts != 0))[0]
-        raise TemplateError(f"joint_indices[{p}, {i}] = {idx[p, i]} is out of range for {n_joints} joints")
+        raise SkinningError(f"joint_indices[{p}, {i}] = {idx[p, i]} is out of range for {n_joints} joints")
     return idx, wts
 
 
@@ -240,7 +195,7 @@ def reference(points_local, joint_indices, joint_weights, geom_bind, bind_transf
 
     Raises
     ------
-    TemplateError
+    SkinningError
         On inconsistent shapes or a joint index out of range.
     """
     p = np.asarray(points_local, dtype=np.float64).reshape(-1, 3)
@@ -278,7 +233,7 @@ class LinearBlendSkinner:
 
     Raises
     ------
-    TemplateError
+    SkinningError
         On inconsistent shapes, a joint index out of range or a singular bind transform.
     """
 
@@ -286,10 +241,10 @@ class LinearBlendSkinner:
         p = np.asarray(points_local, dtype=np.float64).reshape(-1, 3)
         bind = np.asarray(bind_transforms, dtype=np.float64)
         if bind.ndim != 3 or bind.shape[1:] != (4, 4):
-            raise TemplateError(f"bind_transforms must be (J, 4, 4), got {bind.shape}")
+            raise SkinningError(f"bind_transforms must be (J, 4, 4), got {bind.shape}")
         gb = np.asarray(geom_bind, dtype=np.float64)
         if gb.shape != (4, 4):
-            raise TemplateError(f"geom_bind must be (4, 4), got {gb.shape}")
+            raise SkinningError(f"geom_bind must be (4, 4), got {gb.shape}")
         idx, wts = _check_influences(len(p), joint_indices, joint_weights, len(bind))
         self.n_points = len(p)
         self.n_joints = len(bind)
@@ -320,7 +275,7 @@ class LinearBlendSkinner:
 
         Raises
         ------
-        TemplateError
+        SkinningError
             If the transforms do not have J joints.
         """
         skel = np.asarray(skel_transforms, dtype=np.float64)
@@ -328,7 +283,7 @@ class LinearBlendSkinner:
         if single:
             skel = skel[None]
         if skel.ndim != 4 or skel.shape[1:] != (self.n_joints, 4, 4):
-            raise TemplateError(
+            raise SkinningError(
                 f"skeleton-space transforms must be (F, {self.n_joints}, 4, 4), got {skel.shape}"
             )
         n_frames = skel.shape[0]
