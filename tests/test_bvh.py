@@ -9,15 +9,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim import bvh as bvh_module
-from charanim_usd.anim.bvh import (
-    BVHMotion,
-    euler_to_quat,
-    parse_bvh,
-    quat_to_matrix,
-    read_bvh,
-    to_stage_space,
-    up_axis_rotation,
-)
+from charanim_usd.anim.bvh import BVHMotion, parse_bvh, read_bvh, to_stage_space, up_axis_rotation
+from charanim_usd.anim.bvh.fast import parse_fast
+from charanim_usd.anim.bvh.parser import parse_bvh_reference
+from charanim_usd.anim.bvh.positions import position_modes_of_columns
+from charanim_usd.core.rotations import euler_to_quat, quat_to_matrix
 from charanim_usd.errors import BVHParseError, CharanimError
 
 CHAIN = """HIERARCHY
@@ -65,10 +61,10 @@ def test_chain_hand_computed_fk():
     np.testing.assert_allclose(pos[1, 2], [0, 1, 2], atol=1e-12)
     end_site = np.array([1.0, 0, 0, 1]) @ w[1, 2]
     np.testing.assert_allclose(end_site[:3], [0, 1, 3], atol=1e-12)
-    # row-vector convention: translation in the last row, rotation part is R.T
-    r_col = m.local_rotations()[1, 2]
-    np.testing.assert_allclose(r_col @ [1, 0, 0], [0, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(m.local_transforms()[1, 2, :3, :3], r_col.T)
+    # row-vector convention: translation in the last row, rotation part the row-vector rotation
+    r_row = m.local_rotations()[1, 2]
+    np.testing.assert_allclose([1, 0, 0] @ r_row, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(m.local_transforms()[1, 2, :3, :3], r_row)
     np.testing.assert_allclose(w[0, 1, 3, :3], pos[0, 1])
 
 
@@ -78,7 +74,7 @@ def test_euler_matches_scipy_intrinsic():
     for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
         q = euler_to_quat(angles, order)
         ref = Rotation.from_euler(order, angles, degrees=True).as_matrix()  # uppercase = intrinsic
-        np.testing.assert_allclose(quat_to_matrix(q), ref, atol=1e-12)
+        np.testing.assert_allclose(quat_to_matrix(q, normalize=True), np.swapaxes(ref, -1, -2), atol=1e-12)
         np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
 
 
@@ -330,7 +326,8 @@ def test_real_files_read(realdata):
             cols = [m.channel_start[j] + k for k, c in enumerate(chans) if c.endswith("rotation")]
             if len(cols) == 3:
                 ref = Rotation.from_euler(m.rotation_orders[j], m.motion[:, cols], degrees=True).as_matrix()
-                np.testing.assert_allclose(quat_to_matrix(q[:, j]), ref, atol=1e-9)
+                row = quat_to_matrix(q[:, j], normalize=True)
+                np.testing.assert_allclose(row, np.swapaxes(ref, -1, -2), atol=1e-9)
 
 
 def test_real_mixed_orders_and_names(realdata):
@@ -351,8 +348,8 @@ def test_makehuman_delta_positions_keep_legs_apart(realdata):
     non_root = [mode for j, mode in enumerate(m.position_modes) if m.parents[j] >= 0 and mode]
     assert len(non_root) == 143 and set(non_root) == {"delta"}  # every "CHANNELS 6" but the root's
     height = np.ptp(m.world_positions()[0, :, 2])
-    r, l = m.joint_names.index("foot.R"), m.joint_names.index("foot.L")
-    apart = np.linalg.norm(m.world_positions()[0, r] - m.world_positions()[0, l])
+    r, left = m.joint_names.index("foot.R"), m.joint_names.index("foot.L")
+    apart = np.linalg.norm(m.world_positions()[0, r] - m.world_positions()[0, left])
     assert apart > 0.1 * height
     # feet below the head in Z (Z up)
     assert (
@@ -360,7 +357,7 @@ def test_makehuman_delta_positions_keep_legs_apart(realdata):
     )
     # read as replacing, the legs collapse (why the detection matters)
     bad = read_bvh(path, position_mode="replace")
-    collapsed = np.linalg.norm(bad.world_positions()[0, r] - bad.world_positions()[0, l])
+    collapsed = np.linalg.norm(bad.world_positions()[0, r] - bad.world_positions()[0, left])
     assert collapsed < 0.02 * height
     assert "143 delta" in m.position_mode_summary()
 
@@ -416,32 +413,32 @@ def _outcome(fn, text):
 
 def _assert_same_outcome(text):
     got = _outcome(bvh_module.parse_bvh, text)
-    want = _outcome(bvh_module._parse_bvh_reference, text)
+    want = _outcome(parse_bvh_reference, text)
     assert got[0] == want[0], (text, got, want)
     if got[0] == "ok":
         _same_motion(got[1], want[1])
     else:
         assert got == want, text
-    return bvh_module._parse_fast(text, "walk.bvh", "auto") is not None
+    return parse_fast(text, "walk.bvh", "auto") is not None
 
 
 @pytest.mark.parametrize("eol", ["\n", "\r\n", "\r", "mixed"])
 def test_line_ends_parse_identically_and_count_lines(eol):
     text = _with_line_ends(CHAIN, eol)
     m = parse_bvh(text)
-    _same_motion(m, bvh_module._parse_bvh_reference(text))
+    _same_motion(m, parse_bvh_reference(text))
     assert m.line_count == len(CHAIN.split("\n"))
-    assert bvh_module._parse_fast(text, "<string>", "auto") is not None  # no fall-back for any line end
+    assert parse_fast(text, "<string>", "auto") is not None  # no fall-back for any line end
 
 
 def test_fast_path_takes_real_files_and_matches_reference(realdata):
     for f in _real_files(realdata):
         text = f.read_bytes().decode("utf-8")
         for mode in ("auto", "replace", "delta"):
-            fast = bvh_module._parse_fast(text, str(f), mode)
+            fast = parse_fast(text, str(f), mode)
             assert fast is not None, f.name  # a usual file must not fall back to the slow parser
-            _same_motion(fast, bvh_module._parse_bvh_reference(text, str(f), mode))
-        _same_motion(read_bvh(f), bvh_module._parse_bvh_reference(text, str(f)))
+            _same_motion(fast, parse_bvh_reference(text, str(f), mode))
+        _same_motion(read_bvh(f), parse_bvh_reference(text, str(f)))
 
 
 _MUTATION_TOKENS = [
@@ -560,7 +557,7 @@ def test_position_modes_follow_the_documented_rule():
             motion[:, 3:6] = offsets[1] * 0.75  # near the boundary |v| = 0.5 |v - o| ... and beyond
         cols, axes = [3, 4, 5][: 1 + trial % 3], [2, 0, 1][: 1 + trial % 3]
         joints = [1] * len(cols)
-        got = bvh_module._position_modes(offsets, motion, cols, joints, axes, 3)
+        got = position_modes_of_columns(offsets, motion, cols, joints, axes, 3)
         v = np.median(motion[:, cols], axis=0) if F else np.zeros(len(cols))
         want = "delta" if np.linalg.norm(v) < 0.5 * np.linalg.norm(v - offsets[1, axes]) else "replace"
         assert got == [None, want, None]

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
-from charanim_usd.anim.bvh import parse_bvh, quat_to_matrix, read_bvh, to_stage_space, up_axis_rotation
+from charanim_usd.anim.bvh import parse_bvh, read_bvh, to_stage_space, up_axis_rotation
+from charanim_usd.core.rotations import quat_to_matrix
 from charanim_usd.usd.skel_writer import (
     JOINT_NAMES_ATTR,
     bind_animation,
@@ -80,7 +81,7 @@ def test_writer_quaternion_layouts_and_scales(tmp_path):
         # UsdSkel's local matrix: scale, then R(q).T (row vectors), then translate
         local = np.array(UsdSkel.Cache().GetAnimQuery(anim).ComputeJointLocalTransforms(2.0))
         expect = np.zeros((J, 4, 4))
-        expect[:, :3, :3] = s[1].astype(float)[:, :, None] * np.swapaxes(quat_to_matrix(q[1]), -1, -2)
+        expect[:, :3, :3] = s[1].astype(float)[:, :, None] * quat_to_matrix(q[1], normalize=True)
         expect[:, 3, :3] = t[1]
         expect[:, 3, 3] = 1
         np.testing.assert_allclose(local, expect, atol=1e-5)
@@ -94,9 +95,9 @@ def test_local_matrix_convention_matches_gf():
     rng = np.random.default_rng(2)
     q = rng.normal(size=(20, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    for qi, r in zip(q, quat_to_matrix(q)):
+    for qi, r in zip(q, quat_to_matrix(q, normalize=True)):
         gm = np.array(Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Quatd(*qi))))
-        np.testing.assert_allclose(gm[:3, :3], r.T, atol=1e-12)  # Gf is row-vector: R(q).T
+        np.testing.assert_allclose(gm[:3, :3], r, atol=1e-12)  # Gf and quat_to_matrix: row-vector
 
 
 def test_skeleton_and_binding_round_trip(tmp_path):

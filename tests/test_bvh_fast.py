@@ -1,7 +1,7 @@
-"""Tests of the bulk MOTION conversion of charanim_usd.anim.bvh and of messy, held-out BVH inputs.
+"""Tests of the bulk MOTION conversion of charanim_usd.anim.bvh.decimals and of messy, held-out BVH inputs.
 
-The bulk path (:func:`bvh._plain_decimals`) only runs on MOTION blocks of at least
-``bvh._BULK_MIN`` characters, so every text here is large enough to take it. Every result is compared
+The bulk path (:func:`decimals.plain_decimals`) only runs on MOTION blocks of at least
+``fast._BULK_MIN`` characters, so every text here is large enough to take it. Every result is compared
 with ``float()`` (bit for bit, sign of zero included) or with the line-by-line reference parser
 (same result or the same ``file:line`` error).
 """
@@ -15,8 +15,7 @@ import tempfile
 import numpy as np
 import pytest
 
-from charanim_usd.anim import bvh
-from charanim_usd.anim.bvh import parse_bvh, read_bvh
+from charanim_usd.anim.bvh import decimals, fast, parse_bvh, parser, read_bvh
 from charanim_usd.errors import BVHParseError
 
 HEAD = """HIERARCHY
@@ -47,7 +46,7 @@ C = 12
 @pytest.fixture(autouse=True)
 def _bulk_for_every_size(monkeypatch):
     """Every MOTION block of these tests takes the bulk path (by default only blocks >= 28 KB do)."""
-    monkeypatch.setattr(bvh, "_BULK_MIN", 0)
+    monkeypatch.setattr(fast, "_BULK_MIN", 0)
 
 
 HEAD_LINES = HEAD.count("\n")  # lines before "Frames:"
@@ -78,7 +77,7 @@ def _same_bits(a, b):
 @pytest.fixture(autouse=True)
 def _head_only_for_every_size(monkeypatch):
     """read_bvh decodes only the lines up to 'Frame Time' of every ASCII file (by default of files > 32 KB)."""
-    monkeypatch.setattr(bvh, "_HEAD_ONLY", 0)
+    monkeypatch.setattr(parser, "_HEAD_ONLY", 0)
 
 
 def _read_as_file(text, path, position_mode):
@@ -108,7 +107,7 @@ def _outcome(fn, text):
 
 def _same_as_reference(text):
     """parse_bvh gives the reference parser's result or exactly its error; the outcome."""
-    got, want = _outcome(parse_bvh, text), _outcome(bvh._parse_bvh_reference, text)
+    got, want = _outcome(parse_bvh, text), _outcome(parser.parse_bvh_reference, text)
     assert got[0] == want[0], (got, want)
     from_file = _outcome(_read_as_file, text)  # read_bvh: the file's bytes, its head only decoded
     assert from_file[0] == want[0], (from_file, want)
@@ -157,16 +156,16 @@ def test_plain_decimals_bit_identical_to_float():
     toks = toks[:k]
     rows = [" ".join(toks[i : i + 4]) for i in range(0, k, 4)]
     raw = ("\n".join(rows) + "\n").encode()
-    values, newlines = bvh._plain_decimals(raw, k, 4)
+    values, newlines = decimals.plain_decimals(raw, k, 4)
     _same_bits(values, np.array([float(t) for t in toks]))
     assert newlines == len(rows)
     # pieces of whole lines: a small piece size gives the same numbers
-    old = bvh._PIECE
+    old = decimals._PIECE
     try:
-        bvh._PIECE = 97
-        _same_bits(bvh._plain_decimals(raw, k, 4)[0], values)
+        decimals._PIECE = 97
+        _same_bits(decimals.plain_decimals(raw, k, 4)[0], values)
     finally:
-        bvh._PIECE = old
+        decimals._PIECE = old
 
 
 @pytest.mark.parametrize(
@@ -201,8 +200,8 @@ def test_plain_decimals_declines_other_spellings(token):
     rows = _rows(400)
     rows[123] = rows[123].split(" ", 1)[1] + " " + token  # one value replaced, at the line's end
     raw = "\n".join(rows).encode("utf-8")
-    if token.isascii() and not raw.translate(None, bvh._PLAIN_CHARS):
-        assert bvh._plain_decimals(raw, 400 * C, C) is None
+    if token.isascii() and not raw.translate(None, decimals.PLAIN_CHARS):
+        assert decimals.plain_decimals(raw, 400 * C, C) is None
     # the whole parser: the reference outcome (loadtxt for valid spellings, else the file:line error)
     out = _same_as_reference(_text(rows))
     if token in ("1e5", "1E-3", "9007199254740993", "12345678901234567"):
@@ -214,12 +213,12 @@ def test_plain_decimals_declines_other_spellings(token):
 def test_plain_decimals_declines_wrong_counts_and_lone_cr():
     rows = _rows(300)
     raw = "\n".join(rows).encode()
-    assert bvh._plain_decimals(raw, 300 * C, C) is not None
-    assert bvh._plain_decimals(raw, 300 * C, C - 1) is None  # lines of C values, not C - 1
-    assert bvh._plain_decimals(raw, 299 * C, C) is None  # more values than expected
+    assert decimals.plain_decimals(raw, 300 * C, C) is not None
+    assert decimals.plain_decimals(raw, 300 * C, C - 1) is None  # lines of C values, not C - 1
+    assert decimals.plain_decimals(raw, 299 * C, C) is None  # more values than expected
     moved = rows[:10] + [rows[10] + " " + rows[11].split(" ", 1)[0], rows[11].split(" ", 1)[1]] + rows[12:]
-    assert bvh._plain_decimals("\n".join(moved).encode(), 300 * C, C) is None  # same total, ragged lines
-    assert bvh._plain_decimals("\r".join(rows).encode(), 300 * C, C) is None  # lone CR: a line end
+    assert decimals.plain_decimals("\n".join(moved).encode(), 300 * C, C) is None  # same total, ragged lines
+    assert decimals.plain_decimals("\r".join(rows).encode(), 300 * C, C) is None  # lone CR: a line end
 
 
 def test_plain_decimals_in_place_after_a_header():
@@ -227,16 +226,16 @@ def test_plain_decimals_in_place_after_a_header():
     rows = _rows(300)
     block = ("\n".join(rows) + "\n").encode()
     header = b"HIERARCHY\rROOT x{\r\nFrame Time: 0.0333333\n"
-    ref = bvh._plain_decimals(block, 300 * C, C)
-    got = bvh._plain_decimals(header + block, 300 * C, C, len(header))
+    ref = decimals.plain_decimals(block, 300 * C, C)
+    got = decimals.plain_decimals(header + block, 300 * C, C, len(header))
     _same_bits(got[0], ref[0])
     assert got[1] == ref[1] == 300
     # other characters and a lone CR are still found in the block, and only there
     for bad in (b"1.5x", b"1.5\r2.5"):
         edited = header + block.replace(rows[7].split(" ")[0].encode(), bad, 1)
-        assert bvh._plain_decimals(edited, 300 * C, C, len(header)) is None
+        assert decimals.plain_decimals(edited, 300 * C, C, len(header)) is None
     # no final line end: copied with padding, same numbers
-    got = bvh._plain_decimals(header + block[:-1], 300 * C, C, len(header))
+    got = decimals.plain_decimals(header + block[:-1], 300 * C, C, len(header))
     _same_bits(got[0], ref[0])
 
 
@@ -245,11 +244,11 @@ def test_real_files_take_the_bulk_path(realdata):
         text = f.read_bytes().decode("utf-8")
         m = read_bvh(f)
         block = text[text.index("Frame Time") :].split("\n", 1)[1]
-        if len(block) < bvh._BULK_MIN:
+        if len(block) < fast._BULK_MIN:
             continue
-        got = bvh._plain_decimals(block.encode(), m.motion.size, m.motion.shape[1])
+        got = decimals.plain_decimals(block.encode(), m.motion.size, m.motion.shape[1])
         assert got is not None, f.name
-        _same_bits(got[0].reshape(m.motion.shape), bvh._parse_bvh_reference(text, str(f)).motion)
+        _same_bits(got[0].reshape(m.motion.shape), parser.parse_bvh_reference(text, str(f)).motion)
 
 
 # ---------------------------------------------------------------------- messy, held-out inputs
@@ -289,7 +288,7 @@ def test_trailing_whitespace_no_final_newline_blank_lines_tabs():
     ):
         m = _same_as_reference(text)[1]
         _same_bits(m.motion, want)
-        assert bvh._parse_fast(text, "messy.bvh", "auto") is not None  # all of these stay on the fast path
+        assert fast.parse_fast(text, "messy.bvh", "auto") is not None  # all of these stay on the fast path
 
 
 def test_frame_time_with_extra_spaces_reads():
@@ -381,7 +380,7 @@ def test_plain_decimals_declines_every_other_byte_anywhere():
     rows = _rows(300)
     header = b"HIERARCHY\nFrame Time: 0.0333333\n"
     first, rest = rows[7].split(" ", 1)
-    allowed = set(bvh._PLAIN_CHARS)
+    allowed = set(decimals.PLAIN_CHARS)
     spots = [
         b"%s12.5",
         b"-1%s2.5",
@@ -404,8 +403,8 @@ def test_plain_decimals_declines_every_other_byte_anywhere():
         for line in edits:
             block = ("\n".join(rows[:7] + [line] + rows[8:]) + "\n").encode("latin-1")
             for got in (
-                bvh._plain_decimals(header + block, 300 * C, C, len(header)),
-                bvh._plain_decimals(block[:-1], 300 * C, C),
+                decimals.plain_decimals(header + block, 300 * C, C, len(header)),
+                decimals.plain_decimals(block[:-1], 300 * C, C),
             ):
                 if byte in b"0123456789" and line is not edits[-1]:  # a digit: read (the test can fail)
                     assert got is not None and got[0][7 * C] == float(line.split()[0])
