@@ -12,15 +12,8 @@ from scipy.spatial.transform import Rotation
 from charanim_usd.anim.bvh import read_bvh, to_stage_space
 from charanim_usd.anim.lbs import local_to_skel, make_transforms
 from charanim_usd.anim.profiles import PROFILES, detect_profile, name_candidates
-from charanim_usd.anim.retarget import (
-    Retargeter,
-    build_joint_map,
-    detect_up_axis,
-    facing_rotation,
-    read_map_file,
-    resample,
-    slerp,
-)
+from charanim_usd.anim.jointmap import build_joint_map, read_map_file
+from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample, slerp
 from charanim_usd.errors import RetargetError
 
 

@@ -28,7 +28,7 @@ import pytest
 from charanim_usd.anim.bvh import read_bvh, up_axis_rotation
 from charanim_usd.anim.lbs import LinearBlendSkinner
 from charanim_usd.anim.profiles import detect_profile
-from charanim_usd.anim.retarget import build_joint_map
+from charanim_usd.anim.jointmap import build_joint_map
 from charanim_usd.layers.animation import animate_stage
 from charanim_usd.usd.template import read_template
 

@@ -38,9 +38,9 @@ def add_parser(subparsers, parents=()):
 
 
 def joint_map_for(bvh, target, map_file=None, skel_root=None):
-    """The :class:`~charanim_usd.anim.retarget.JointMap` of a BVH file onto a character stage."""
+    """The :class:`~charanim_usd.anim.jointmap.JointMap` of a BVH file onto a character stage."""
     from charanim_usd.anim.bvh import read_bvh
-    from charanim_usd.anim.retarget import build_joint_map, read_map_file
+    from charanim_usd.anim.jointmap import build_joint_map, read_map_file
     from charanim_usd.usd.template import read_template
 
     user = read_map_file(map_file) if map_file else None

@@ -36,14 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from charanim_usd.anim.bvh import read_bvh, to_stage_space
-from charanim_usd.anim.retarget import (
-    Retargeter,
-    build_joint_map,
-    detect_up_axis,
-    facing_rotation,
-    read_map_file,
-    resample,
-)
+from charanim_usd.anim.jointmap import build_joint_map, read_map_file
+from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
 from charanim_usd.usd.skel_writer import VARIANT_SET
 from charanim_usd.errors import CharanimError, RetargetError
 from charanim_usd.usd.stage import relative_asset_path, save_layer
