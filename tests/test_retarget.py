@@ -13,7 +13,8 @@ from charanim_usd.anim.bvh import read_bvh, to_stage_space
 from charanim_usd.anim.lbs import local_to_skel, make_transforms
 from charanim_usd.anim.profiles import PROFILES, detect_profile, name_candidates
 from charanim_usd.anim.jointmap import build_joint_map, read_map_file
-from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample, slerp
+from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
+from charanim_usd.core.rotations import slerp
 from charanim_usd.errors import RetargetError
 
 

@@ -16,27 +16,25 @@ dropping a namespace prefix up to the last ``:`` or ``|`` (``mixamorig:Hips``, `
 dropping a first ``word_`` prefix (``mixamorig_Hips`` as written by ``bvh2usd``,
 ``Skeleton_torso_joint_1``).
 
-Profiles (what they were read from):
+Profiles (the naming conventions they cover):
 
-* ``cmu``: CMU mocap in the cgspeed BVH conversion (``cmu_walk.bvh``) and the bundled template
+* ``cmu``: CMU mocap in the cgspeed BVH conversion and the bundled template
   ``sample_stages/template_humanoid.usda``, which uses the same names: Hips, LHipJoint, LeftUpLeg,
   LeftLeg, LeftFoot, LeftToeBase, LowerBack, Spine, Spine1, Neck, Neck1, Head, LeftShoulder (the
   collar bone), LeftArm, LeftForeArm, LeftHand.
 * ``mixamo``: Mixamo and Mixamo-derived rigs, with or without a ``prefix:`` (``mixamorig:Hips``,
   ``Beta:Hips``): Hips, Spine, Spine1, Spine2, Neck, Neck1, Head, LeftShoulder, LeftArm,
   LeftForeArm, LeftHand, LeftUpLeg, LeftLeg, LeftFoot, LeftToeBase.
-* ``biovision``: classic Biovision/MotionBuilder names (``mocapbank_crlf.bvh``,
-  ``bvhio_example.bvh``): Hips, Chest, Chest2, Neck, Head, LeftCollar, LeftShoulder/LeftUpArm,
-  LeftElbow/LeftLowArm, LeftWrist/LeftHand, LeftHip/LeftUpLeg, LeftKnee/LeftLowLeg,
-  LeftAnkle/LeftFoot.
-* ``cmu_daz``: the CMU conversion with Daz-style names of ``cmu_jumping_jacks.bvh`` (AnimatedDrawings):
+* ``biovision``: classic Biovision/MotionBuilder names: Hips, Chest, Chest2, Neck, Head,
+  LeftCollar, LeftShoulder/LeftUpArm, LeftElbow/LeftLowArm, LeftWrist/LeftHand, LeftHip/LeftUpLeg,
+  LeftKnee/LeftLowLeg, LeftAnkle/LeftFoot.
+* ``cmu_daz``: the CMU conversion with Daz-style names (as in AnimatedDrawings' motions):
   Hips, LHipJoint, LeftHip, LeftKnee, LeftAnkle, LeftToe, lowerback, Chest, Chest2, lowerneck, Neck,
   Head, LeftCollar, LeftShoulder (the upper arm), LeftElbow, LeftWrist (the hand; ``lhand`` is a
   zero-length child of it).
 * ``daz``: Daz/Poser Genesis names: hip, abdomen, abdomen2, chest, neck, head, lCollar, lShldr,
   lForeArm, lHand, lThigh, lShin, lFoot, lToe.
-* ``makehuman``: the MakeHuman default skeleton (``makehuman_tpose_zup.bvh``): root, spine05 (lowest)
-  ... spine01, neck01, neck02, head, pelvis.L, upperleg01.L, lowerleg01.L, foot.L, toe3-1.L,
+* ``makehuman``: the MakeHuman default skeleton: root, spine05 (lowest) ... spine01, neck01, neck02, head, pelvis.L, upperleg01.L, lowerleg01.L, foot.L, toe3-1.L,
   clavicle.L, upperarm01.L, lowerarm01.L, wrist.L (the twist joints upperleg02, lowerleg02,
   upperarm02, lowerarm02 and shoulder01 have no role).
 * ``cesiumman``: the CesiumMan glTF sample rig, identified from its rest joint positions:
@@ -103,6 +101,18 @@ def _left_right(name: str) -> str:
     return name.replace("Left", "Right").replace("LHip", "RHip")
 
 
+#: the left limbs as CMU and Mixamo both name them
+_CMU_MIXAMO_LIMBS = {
+    "LeftUpLeg": "l_thigh",
+    "LeftLeg": "l_shin",
+    "LeftFoot": "l_foot",
+    "LeftToeBase": "l_toe",
+    "LeftShoulder": "l_clavicle",
+    "LeftArm": "l_upperarm",
+    "LeftForeArm": "l_forearm",
+    "LeftHand": "l_hand",
+}
+
 _CMU = {
     "Hips": "hips",
     "LowerBack": "spine",
@@ -112,22 +122,7 @@ _CMU = {
     "Neck1": "neck1",
     "Head": "head",
 }
-_CMU.update(
-    _sided(
-        {
-            "LHipJoint": "l_hip",
-            "LeftUpLeg": "l_thigh",
-            "LeftLeg": "l_shin",
-            "LeftFoot": "l_foot",
-            "LeftToeBase": "l_toe",
-            "LeftShoulder": "l_clavicle",
-            "LeftArm": "l_upperarm",
-            "LeftForeArm": "l_forearm",
-            "LeftHand": "l_hand",
-        },
-        _left_right,
-    )
-)
+_CMU.update(_sided({"LHipJoint": "l_hip", **_CMU_MIXAMO_LIMBS}, _left_right))
 
 _MIXAMO = {
     "Hips": "hips",
@@ -138,21 +133,7 @@ _MIXAMO = {
     "Neck1": "neck1",
     "Head": "head",
 }
-_MIXAMO.update(
-    _sided(
-        {
-            "LeftUpLeg": "l_thigh",
-            "LeftLeg": "l_shin",
-            "LeftFoot": "l_foot",
-            "LeftToeBase": "l_toe",
-            "LeftShoulder": "l_clavicle",
-            "LeftArm": "l_upperarm",
-            "LeftForeArm": "l_forearm",
-            "LeftHand": "l_hand",
-        },
-        _left_right,
-    )
-)
+_MIXAMO.update(_sided(_CMU_MIXAMO_LIMBS, _left_right))
 
 _BIOVISION = {"Hips": "hips", "Chest": "spine", "Chest2": "chest", "Neck": "neck", "Head": "head"}
 _BIOVISION.update(

@@ -86,6 +86,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp
 from charanim_usd.errors import RetargetError
 
 __all__ = [
@@ -94,7 +95,6 @@ __all__ = [
     "Retargeter",
     "Retargeted",
     "resample",
-    "slerp",
 ]
 
 log = logging.getLogger(__name__)
@@ -161,18 +161,6 @@ def facing_rotation(positions, roles) -> np.ndarray:
     return rot
 
 
-def _polar(m):
-    """Nearest rotation matrices of (..., 3, 3) matrices (SVD polar decomposition)."""
-    u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    neg = np.linalg.det(r) < 0
-    if np.any(neg):
-        u = u.copy()
-        u[neg, :, -1] *= -1
-        r = u @ vt
-    return r
-
-
 def _swing(a, b):
     """Rotations (scipy) taking unit vectors ``a`` to ``b``, shapes (..., 3), the shortest arc."""
     a = np.atleast_2d(a)
@@ -204,12 +192,13 @@ def _children(parents):
     return kids
 
 
-def _subtree_sizes(parents):
-    size = np.ones(len(parents), dtype=int)
+def _subtree_sums(parents, counts):
+    """Sum of ``counts`` (J,) over each joint's subtree, itself included; parents precede children."""
+    total = np.array(counts, dtype=int)
     for j in range(len(parents) - 1, -1, -1):
         if parents[j] >= 0:
-            size[parents[j]] += size[j]
-    return size
+            total[parents[j]] += total[j]
+    return total
 
 
 def _check_order(parents, what):
@@ -355,13 +344,15 @@ class Retargeter:
         self.cs = np.eye(3) if source_to_common is None else np.asarray(source_to_common, dtype=np.float64)
         self.mt = np.eye(4) if target_to_common is None else np.asarray(target_to_common, dtype=np.float64)
         self.mt_inv = np.linalg.inv(self.mt)
-        self.ct = Rotation.from_matrix(_polar(self.mt[:3, :3]).T)  # column-vector, skel -> common
+        self.ct = Rotation.from_matrix(nearest_rotation(self.mt[:3, :3]).T)  # column-vector, skel -> common
 
         # rest poses in the common frame
         self.ps0 = sb[:, 3, :3] @ self.cs
-        self.gs0 = Rotation.from_matrix(np.swapaxes(_polar(sb[:, :3, :3] @ self.cs), -1, -2))
+        self.gs0 = Rotation.from_matrix(np.swapaxes(nearest_rotation(sb[:, :3, :3] @ self.cs), -1, -2))
         self.pt0 = tb[:, 3, :3] @ self.mt[:3, :3] + self.mt[3, :3]
-        self.gt0 = Rotation.from_matrix(np.swapaxes(_polar(tb[:, :3, :3] @ self.mt[:3, :3]), -1, -2))
+        self.gt0 = Rotation.from_matrix(
+            np.swapaxes(nearest_rotation(tb[:, :3, :3] @ self.mt[:3, :3]), -1, -2)
+        )
         # target rest locals (bind-derived): translation, rotation, scale
         local = tb.copy()
         for j, p in enumerate(self.tp):
@@ -457,10 +448,7 @@ class Retargeter:
         mapped = np.zeros(len(self.tp), dtype=int)
         for t in self.pairs:
             mapped[t] = 1
-        count = mapped.copy()
-        for j in range(len(self.tp) - 1, -1, -1):
-            if self.tp[j] >= 0:
-                count[self.tp[j]] += count[j]
+        count = _subtree_sums(self.tp, mapped)
         return max(tops, key=lambda t: (count[t], -t))
 
     def _first_mapped(self, j):
@@ -476,7 +464,7 @@ class Retargeter:
 
     def _build_bones(self):
         skids = _children(self.sp)
-        ssize = _subtree_sizes(self.sp)
+        ssize = _subtree_sums(self.sp, np.ones(len(self.sp), dtype=int))
         for j, s in self.pairs.items():
             cands = []
             for c in self._first_mapped(j):
@@ -644,7 +632,7 @@ class Retargeter:
             raise RetargetError(f"source_world must be (F, {len(self.sp)}, 4, 4) with F >= 1, got {w.shape}")
         F, Js = w.shape[:2]
         ps = w[..., 3, :3] @ self.cs
-        rs = np.swapaxes(_polar(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
+        rs = np.swapaxes(nearest_rotation(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
         gs = [Rotation.from_matrix(rs[:, i]) for i in range(Js)]
         rots = self._world_rotations(gs, ps)
         off = self._offsets(rots, ps)
@@ -675,10 +663,7 @@ class Retargeter:
         for j, p in enumerate(self.tp):
             local = (rots[p].inv() * rots[j]) if p >= 0 else (self.ct.inv() * rots[j])
             quats[:, j] = local.as_quat(scalar_first=True)
-        # sign continuity (q and -q are one rotation; interpolation wants the near one)
-        flip = np.sum(quats[1:] * quats[:-1], axis=-1) < 0
-        sign = np.concatenate([np.ones((1, Jt)), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
-        quats *= sign[..., None]
+        quats = sign_continuous(quats)  # q and -q are one rotation; interpolation wants the near one
         trans = np.broadcast_to(self.rest_local_t, (F, Jt, 3)).copy()
         for _, c, _, _, _, _, to_local in self.branches:
             trans[:, c] = off[:, c] @ to_local
@@ -705,8 +690,8 @@ class Retargeter:
 def _floor(height, window: float, frame_time) -> np.ndarray:
     """The source's floor height at every frame, from the height of its lowest foot joint (F,).
 
-    Mocap floors are rarely level (calibration tilt: ``cmu_walk.bvh`` rises by 7 % of the body
-    height over its 3 s), so the floor is the lower envelope of the foot height: its minimum over a
+    Mocap floors are rarely level (a calibration tilt makes the floor of a long walk rise or sink by
+    a few percent of the body height), so the floor is the lower envelope of the foot height: its minimum over a
     sliding window of ``window`` seconds, smoothed by a moving average over the same window, and
     never above the foot itself. Flight phases shorter than the window (jumps, runs) keep their
     height. Without ``frame_time`` the floor is the global minimum.
@@ -723,35 +708,6 @@ def _floor(height, window: float, frame_time) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------- resampling
-def slerp(q0, q1, t):
-    """Spherical linear interpolation of unit quaternions, shortest arc.
-
-    Parameters
-    ----------
-    q0, q1 : ndarray, shape (..., 4)
-    t : ndarray, broadcastable to shape (...,)
-        0 gives ``q0``, 1 gives ``q1`` (up to sign).
-
-    Returns
-    -------
-    ndarray, shape (..., 4)
-    """
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(d < 0, -q1, q1)
-    d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    sin = np.sin(theta)
-    small = sin < 1e-6
-    safe = np.where(small, 1.0, sin)
-    a = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
-    b = np.where(small, t, np.sin(t * theta) / safe)
-    q = a * q0 + b * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def resample(translations, rotations, src_fps: float, dst_fps: float):
     """Resample an animation to another frame rate (lerp translations, slerp rotations).
 
@@ -789,6 +745,4 @@ def resample(translations, rotations, src_fps: float, dst_fps: float):
     a = np.clip(u - i0, 0.0, 1.0)
     t_out = t[i0] * (1 - a)[:, None, None] + t[i1] * a[:, None, None]
     q_out = slerp(q[i0], q[i1], np.broadcast_to(a[:, None], q[i0].shape[:2]))
-    flip = np.sum(q_out[1:] * q_out[:-1], axis=-1) < 0
-    sign = np.concatenate([np.ones((1, q.shape[1])), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
-    return t_out, q_out * sign[..., None]
+    return t_out, sign_continuous(q_out)

@@ -20,7 +20,15 @@ import math
 
 import numpy as np
 
-__all__ = ["quat_multiply", "euler_to_quat", "quat_to_matrix", "matrix_to_quat"]
+__all__ = [
+    "quat_multiply",
+    "euler_to_quat",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "nearest_rotation",
+    "slerp",
+    "sign_continuous",
+]
 
 _AXES = "XYZ"
 
@@ -165,3 +173,81 @@ def matrix_to_quat(m) -> np.ndarray:
         q[1 + k] = (r[k, i] + r[i, k]) / s
     q = np.array(q)
     return q / np.linalg.norm(q)
+
+
+def nearest_rotation(m) -> np.ndarray:
+    """Nearest rotation matrices of 3x3 matrices (SVD polar decomposition).
+
+    The nearest rotation of ``m.T`` is the transpose of that of ``m``, so this holds in either
+    matrix convention.
+
+    Parameters
+    ----------
+    m : numpy.ndarray
+        (..., 3, 3) matrices.
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., 3, 3) rotations (determinant +1).
+    """
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    neg = np.linalg.det(r) < 0
+    if np.any(neg):
+        u = u.copy()
+        u[neg, :, -1] *= -1
+        r = u @ vt
+    return r
+
+
+def slerp(q0, q1, t):
+    """Spherical linear interpolation of unit quaternions, shortest arc.
+
+    Parameters
+    ----------
+    q0, q1 : numpy.ndarray
+        (..., 4) unit quaternions ``(w, x, y, z)``.
+    t : numpy.ndarray
+        Broadcastable to shape (...,): 0 gives ``q0``, 1 gives ``q1`` (up to sign).
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., 4) unit quaternions.
+    """
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    d = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(d < 0, -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    sin = np.sin(theta)
+    small = sin < 1e-6
+    safe = np.where(small, 1.0, sin)
+    a = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    b = np.where(small, t, np.sin(t * theta) / safe)
+    q = a * q0 + b * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def sign_continuous(q) -> np.ndarray:
+    """Quaternion tracks with the sign of each frame chosen nearest the previous frame.
+
+    ``q`` and ``-q`` are one rotation; interpolating between frames wants the near one.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        (F, J, 4) quaternions, F frames of J tracks.
+
+    Returns
+    -------
+    numpy.ndarray
+        (F, J, 4) ``q`` with some frames negated so that consecutive frames have a dot product >= 0
+        (the first frame unchanged).
+    """
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    sign = np.concatenate([np.ones((1, q.shape[1])), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
+    return q * sign[..., None]
