@@ -1,15 +1,15 @@
 """Benchmark: BVH read speed against ``bvhio``, and ``bvh2usd`` of a long synthetic motion.
 
-Run: ``/work/venv/bin/python bench/bench_bvh.py [--realdata DIR] [--repeat N]``
+Run: ``python bench/bench_bvh.py [--realdata DIR] [--repeat N]``
 
 Prints, for every real BVH file, the best-of-N read time (wall and CPU; the readers timed in
 turn, round by round) of :func:`charanim_usd.anim.bvh.read_bvh` and of ``bvhio.readAsBvh`` (the
 baseline, measured in the same run), and of opening and reading the file's bytes alone (the floor
-under any reader); the total over all files (target: >= 20x faster than bvhio); for the files
-below 20x on their own, the time a 20x reader would have left to parse once the file is read; then
-the time of ``bvh2usd`` (read + convert + author + save) of a synthetic 10,000-frame, 60-joint
-motion to ``.usdc`` (target: <= 2 s). ``bvhio`` is only needed here:
-``/work/venv/bin/pip install bvhio``.
+under any reader); the total over all files against the speed-up target the script prints; for
+the files below that target on their own, the time a reader meeting it would have left to parse
+once the file is read; then the time of ``bvh2usd`` (read + convert + author + save) of a
+synthetic 10,000-frame, 60-joint motion to ``.usdc``. ``bvhio`` is only needed here
+(``pip install bvhio``).
 """
 
 from __future__ import annotations
@@ -145,10 +145,14 @@ def main(argv=None):
         )
         ratios, floors, totals = [], [], [0.0, 0.0, 0.0, 0.0]
         for f in files:
-            ours_fk = best_of(lambda: read_bvh(f).world_transforms(), args.repeat)
+            ours_fk = best_of(lambda f=f: read_bvh(f).world_transforms(), args.repeat)
             if bvhio is not None:
                 (ours, base, floor), (ours_cpu, base_cpu, _) = best_of_interleaved(
-                    [lambda: read_bvh(f), lambda: bvhio.readAsBvh(str(f)), lambda: _read_bytes(f)],
+                    [
+                        lambda f=f: read_bvh(f),
+                        lambda f=f: bvhio.readAsBvh(str(f)),
+                        lambda f=f: _read_bytes(f),
+                    ],
                     args.repeat,
                 )
                 floors.append((f.name, base / 20 - floor, base / ours))
@@ -160,7 +164,7 @@ def main(argv=None):
                     f"{base_cpu / ours_cpu:5.1f}x {floor * 1e3:8.3f} {base / floor:5.0f}x"
                 )
             else:
-                (ours,), _ = best_of_interleaved([lambda: read_bvh(f)], args.repeat)
+                (ours,), _ = best_of_interleaved([lambda f=f: read_bvh(f)], args.repeat)
                 tail = f"{'-':>9s}"
             print(
                 f"{f.name:30s} {f.stat().st_size / 1024:5.0f} {ours * 1e3:8.3f} {ours_fk * 1e3:10.2f} {tail}"

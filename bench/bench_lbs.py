@@ -9,10 +9,10 @@ over every frame by:
   and ``inSerial=False`` (work-stealing threads), the baseline.
 
 Prints million point-frames per second (points x frames / seconds), best and median of ``--repeat``
-round-robin runs,
-and the largest deviation between the two results (they must agree to float precision).
+round-robin runs, and the largest deviation between the two results (they must agree to float
+precision).
 
-Usage: ``/work/venv/bin/python bench/bench_lbs.py [--points 50000] [--joints 60] [--frames 100]``
+Usage: ``python bench/bench_lbs.py [--points 50000] [--joints 60] [--frames 100]``
 """
 
 from __future__ import annotations

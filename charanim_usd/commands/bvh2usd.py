@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 from pathlib import Path
 
 from charanim_usd.errors import CharanimError
-
-log = logging.getLogger("charanim_usd")
 
 #: Metres per unit of the ``--units`` choices.
 UNITS = {"cm": 0.01, "m": 1.0, "inch": 0.0254}
@@ -17,6 +14,10 @@ UNITS = {"cm": 0.01, "m": 1.0, "inch": 0.0254}
 SKEL_ROOT_PATH = "/Motion"
 SKELETON_PATH = "/Motion/Skeleton"
 ANIMATION_PATH = "/Motion/Animation"
+#: Custom attribute of the Skeleton: the position mode used for each joint ("" without position channels).
+POSITION_MODES_ATTR = "charanim:bvhPositionModes"
+#: customData key of the Skeleton: the BVH file converted.
+SOURCE_BVH_KEY = "charanim:sourceBvh"
 
 EPILOG = """\
 example:
@@ -137,9 +138,9 @@ def convert(bvh_path, out_path, scale=None, units=None, up="y", position_mode="a
     stage.SetDefaultPrim(root.GetPrim())
     skel = write_skeleton(stage, SKELETON_PATH, joints, sk.bind, sk.rest, joint_names=motion.joint_names)
     prim = skel.GetPrim()
-    modes = prim.CreateAttribute("charanim:bvhPositionModes", Sdf.ValueTypeNames.StringArray, custom=True)
+    modes = prim.CreateAttribute(POSITION_MODES_ATTR, Sdf.ValueTypeNames.StringArray, custom=True)
     modes.Set(Vt.StringArray([m or "" for m in motion.position_modes]))
-    prim.SetCustomDataByKey("charanim:sourceBvh", str(bvh_path))
+    prim.SetCustomDataByKey(SOURCE_BVH_KEY, str(bvh_path))
     write_animation(stage, ANIMATION_PATH, joints, sk.translations, sk.rotations)
     bind_animation(skel, ANIMATION_PATH)
     save_stage(stage, out)
