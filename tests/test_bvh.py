@@ -13,7 +13,7 @@ from charanim_usd.anim.bvh import BVHMotion, parse_bvh, read_bvh, to_stage_space
 from charanim_usd.anim.bvh.fast import parse_fast
 from charanim_usd.anim.bvh.parser import parse_bvh_reference
 from charanim_usd.anim.bvh.positions import position_modes_of_columns
-from charanim_usd.core.rotations import euler_to_quat, quat_to_matrix
+from charanim_usd.core.rotations import euler_to_quat, matrix_to_quat, quat_multiply, quat_to_matrix
 from charanim_usd.errors import BVHParseError, CharanimError
 
 CHAIN = """HIERARCHY
@@ -76,6 +76,30 @@ def test_euler_matches_scipy_intrinsic():
         ref = Rotation.from_euler(order, angles, degrees=True).as_matrix()  # uppercase = intrinsic
         np.testing.assert_allclose(quat_to_matrix(q, normalize=True), np.swapaxes(ref, -1, -2), atol=1e-12)
         np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+
+
+def test_rotation_convention_products_round_trips_and_scale():
+    """core.rotations: row-vector matrices, ``a * b`` turns by b first, matrix_to_quat inverts."""
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(2, 40, 4))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b /= np.linalg.norm(b, axis=-1, keepdims=True)
+    ab = quat_multiply(a, b)
+    np.testing.assert_allclose(quat_to_matrix(ab), quat_to_matrix(b) @ quat_to_matrix(a), atol=1e-12)
+    v = rng.normal(size=3)
+    ref = Rotation.from_quat(a, scalar_first=True).apply(v)  # scipy: column vectors
+    np.testing.assert_allclose(v @ quat_to_matrix(a), ref, atol=1e-12)
+    # round trips through both branches of Shepperd's method (trace > 0 and the largest diagonal)
+    half_turns = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    for q in np.concatenate([a, half_turns, [[0.1, 0.7, -0.7, 0.1]]]):
+        q = q / np.linalg.norm(q)
+        back = matrix_to_quat(quat_to_matrix(q))
+        np.testing.assert_allclose(back * np.sign(back @ q), q, atol=1e-12)
+    # a non-unit quaternion is used as given (no rotation then), unless normalize=True
+    assert not np.allclose(quat_to_matrix(2.0 * a[0]), quat_to_matrix(a[0]))
+    np.testing.assert_allclose(quat_to_matrix(2.0 * a[0], normalize=True), quat_to_matrix(a[0]), atol=1e-12)
+    with pytest.raises(ValueError):
+        quat_to_matrix(np.zeros(3))
 
 
 def _with_position_values(values):

@@ -55,7 +55,7 @@ def make_transforms(translations, rotations, scales=None) -> np.ndarray:
     ----------
     translations : array_like, shape (..., 3)
     rotations : array_like, shape (..., 4)
-        Quaternions (w, x, y, z), used as given (a non-unit quaternion also scales, as in USD);
+        Quaternions (w, x, y, z), used as given, not renormalized, as USD does;
         ``Vt.QuatfArray`` as numpy is (x, y, z, w): reorder first.
     scales : array_like, shape (..., 3), optional
         Per-axis scales; ones when None.

@@ -74,7 +74,9 @@ the feet stay on the ground (no floating, no sinking) even when leg proportions 
 equals scaling the root height by ``k`` when they do not. *Foot joints* are the mapped target joints
 whose rest height is within 15 % of the root's height above the lowest mapped joint.
 
-Quaternions are ``(w, x, y, z)``; 4x4 matrices follow USD's row-vector convention.
+Quaternions are ``(w, x, y, z)`` and matrices exchanged with callers follow USD's row-vector
+convention (:mod:`charanim_usd.core.rotations`); inside, orientations are scipy ``Rotation`` objects,
+which act on column vectors (the formulas above are written in those terms).
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Conventions
 * The product ``a * b`` rotates by ``b`` first, then by ``a``; its row-vector matrix is
   ``M(b) @ M(a)``.
 * Quaternions are used as given unless ``normalize=True`` is asked for: a non-unit quaternion then
-  also scales, exactly as ``GfMatrix3d::SetRotate(GfQuatd)`` does.
+  gives a matrix that is not a rotation, exactly as ``GfMatrix3d::SetRotate(GfQuatd)`` does.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def quat_to_matrix(q, normalize: bool = False) -> np.ndarray:
         (..., 4) quaternions, real part first.
     normalize : bool
         Divide each quaternion by its length first. When False the quaternion is used as given, as
-        ``GfMatrix3d::SetRotate(GfQuatd)`` does (a non-unit quaternion also scales).
+        ``GfMatrix3d::SetRotate(GfQuatd)`` does (a non-unit quaternion gives no rotation matrix).
 
     Returns
     -------
