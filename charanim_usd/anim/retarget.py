@@ -1,9 +1,11 @@
-"""Retarget a BVH motion onto any skeleton: joint map, rest-pose alignment, root motion (no pxr).
+"""Retarget a BVH motion onto any skeleton: rest-pose alignment, root motion (no pxr).
+
+Which source joint drives which target joint is the joint map of :mod:`charanim_usd.anim.jointmap`.
 
 Method
 ------
 Both skeletons are put in one *common frame*: Y up, the character's left along +X, facing +Z (the
-front view space of ``notes/interfaces.md``). The source (a BVH) is converted with
+front view space of the fitted character). The source (a BVH) is converted with
 :func:`charanim_usd.anim.bvh.to_stage_space` (its up axis detected from the spine, or given), the
 target with its ``front`` matrix (skeleton space -> front view); each is then turned about Y by a
 multiple of 90 degrees so that its left-right axis (mean of the left minus right joints of the
@@ -72,223 +74,34 @@ the feet stay on the ground (no floating, no sinking) even when leg proportions 
 equals scaling the root height by ``k`` when they do not. *Foot joints* are the mapped target joints
 whose rest height is within 15 % of the root's height above the lowest mapped joint.
 
-Quaternions are ``(w, x, y, z)``; 4x4 matrices follow USD's row-vector convention.
+Quaternions are ``(w, x, y, z)`` and matrices exchanged with callers follow USD's row-vector
+convention (:mod:`charanim_usd.core.rotations`); inside, orientations are scipy ``Rotation`` objects,
+which act on column vectors (the formulas above are written in those terms).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from charanim_usd.anim.profiles import detect_profile, name_candidates
+from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp
 from charanim_usd.errors import RetargetError
 
 __all__ = [
-    "JointMap",
-    "read_map_file",
-    "build_joint_map",
     "detect_up_axis",
     "facing_rotation",
     "Retargeter",
     "Retargeted",
     "resample",
-    "slerp",
 ]
 
 log = logging.getLogger(__name__)
 
 _LR_PARTS = ("hip", "thigh", "shin", "foot", "upperarm", "forearm", "hand", "clavicle", "toe")
-
-
-# ---------------------------------------------------------------------------------------- joint map
-@dataclass
-class JointMap:
-    """Which source joint drives each target joint.
-
-    Attributes
-    ----------
-    source_names, target_names : list of str
-        Joint names of the source (BVH) and the target (last token of the UsdSkel joint path).
-    pairs : dict of int to int
-        Target joint index -> source joint index.
-    source_profile, target_profile : str or None
-        Names of the detected profiles (:mod:`charanim_usd.anim.profiles`).
-    source_roles, target_roles : dict of int to str
-        Joint index -> role under those profiles.
-    origin : dict of int to str
-        Target joint index -> ``"profile"`` or ``"user"`` (from the map file).
-    """
-
-    source_names: list
-    target_names: list
-    pairs: dict
-    source_profile: str | None = None
-    target_profile: str | None = None
-    source_roles: dict = field(default_factory=dict)
-    target_roles: dict = field(default_factory=dict)
-    origin: dict = field(default_factory=dict)
-
-    @property
-    def unmapped_target(self) -> list:
-        """Names of the target joints no source joint drives (they keep their rest pose)."""
-        return [n for i, n in enumerate(self.target_names) if i not in self.pairs]
-
-    def as_dict(self) -> dict:
-        """JSON-ready description; its ``"map"`` entry is a valid map file (:func:`read_map_file`).
-
-        ``"map"`` lists every target joint, unmapped ones as None, so that reading it back as a user
-        map reproduces this map exactly.
-        """
-        return {
-            "source_profile": self.source_profile,
-            "target_profile": self.target_profile,
-            "map": {
-                n: (self.source_names[self.pairs[t]] if t in self.pairs else None)
-                for t, n in enumerate(self.target_names)
-            },
-            "roles": {self.target_names[t]: self.target_roles.get(t) for t in sorted(self.pairs)},
-            "origin": {self.target_names[t]: self.origin.get(t, "profile") for t in sorted(self.pairs)},
-            "unmapped": self.unmapped_target,
-        }
-
-
-def read_map_file(path) -> dict:
-    """Read a user joint map file.
-
-    The file is JSON or YAML (by extension ``.json``, ``.yaml``/``.yml``; other extensions are
-    tried as JSON then YAML) holding ``{"map": {"TargetJoint": "SourceJoint", ...}}``: target joint
-    names (or full UsdSkel joint paths) to BVH joint names. A ``null`` value unmaps a target joint.
-    Entries override the automatic map and extend it.
-
-    Parameters
-    ----------
-    path : str or path-like
-
-    Returns
-    -------
-    dict of str to (str or None)
-
-    Raises
-    ------
-    RetargetError
-        Unreadable file, bad syntax, or not of the form above (the message names the file).
-    """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RetargetError(f"{p}: cannot read joint map file: {exc.strerror or exc}") from None
-    data = None
-    errors = []
-    kinds = {".json": ["json"], ".yaml": ["yaml"], ".yml": ["yaml"]}.get(p.suffix.lower(), ["json", "yaml"])
-    for kind in kinds:
-        try:
-            if kind == "json":
-                data = json.loads(text)
-            else:
-                import yaml
-
-                data = yaml.safe_load(text)
-            break
-        except Exception as exc:  # json.JSONDecodeError, yaml.YAMLError
-            errors.append(f"{kind}: {' '.join(str(exc).split())[:200]}")
-    else:
-        raise RetargetError(f"{p}: not a valid joint map file ({'; '.join(errors)})")
-    if not isinstance(data, dict) or not isinstance(data.get("map"), dict):
-        raise RetargetError(
-            f'{p}: a joint map file must hold {{"map": {{"TargetJoint": "SourceJoint", ...}}}}'
-        )
-    out = {}
-    for key, value in data["map"].items():
-        if value is not None and not isinstance(value, str):
-            raise RetargetError(
-                f"{p}: map entry {key!r}: expected a source joint name or null, got {value!r}"
-            )
-        out[str(key)] = value
-    return out
-
-
-def build_joint_map(
-    source_names, target_names, user_map=None, target_paths=None, map_path=None, source_path=None
-) -> JointMap:
-    """Map target joints to source joints through the detected profiles, then apply a user map.
-
-    Parameters
-    ----------
-    source_names : sequence of str
-        Source (BVH) joint names.
-    target_names : sequence of str
-        Target joint names (last token of each UsdSkel joint path).
-    user_map : dict of str to (str or None), optional
-        Target joint name or path -> source joint name (None unmaps); see :func:`read_map_file`.
-    target_paths : sequence of str, optional
-        Full UsdSkel joint paths of the target, so user map keys may be paths.
-    map_path : str, optional
-        Names the map file in error messages.
-    source_path : str, optional
-        Names the motion file in error messages.
-
-    Returns
-    -------
-    JointMap
-
-    Raises
-    ------
-    RetargetError
-        A user map names a joint that does not exist, or no target joint ends up mapped.
-    """
-    source_names = [str(n) for n in source_names]
-    target_names = [str(n) for n in target_names]
-    sprof, sroles = detect_profile(source_names)
-    tprof, troles = detect_profile(target_names)
-    by_role = {}
-    for i, role in sroles.items():
-        by_role.setdefault(role, i)
-    pairs = {t: by_role[role] for t, role in troles.items() if role in by_role}
-    origin = {t: "profile" for t in pairs}
-    where = map_path or "joint map"
-    if user_map:
-        tindex = {n: i for i, n in enumerate(target_names)}
-        if target_paths is not None:
-            tindex.update({str(p): i for i, p in enumerate(target_paths)})
-        sindex = {n: i for i, n in enumerate(source_names)}
-        for i, n in enumerate(source_names):
-            for cand in name_candidates(n)[1:]:
-                sindex.setdefault(cand, i)
-        for key, value in user_map.items():
-            if key not in tindex:
-                raise RetargetError(f"{where}: target joint {key!r} is not in the target skeleton")
-            t = tindex[key]
-            if value is None:
-                pairs.pop(t, None)
-                origin.pop(t, None)
-                continue
-            if value not in sindex:
-                raise RetargetError(f"{where}: source joint {value!r} (for {key!r}) is not in the motion")
-            pairs[t] = sindex[value]
-            origin[t] = "user"
-    if not pairs:
-        raise RetargetError(
-            f"{source_path or 'motion'}: no common joints with the target: source profile "
-            f"{sprof.name if sprof else 'none'} ({len(source_names)} joints), target profile "
-            f"{tprof.name if tprof else 'none'} ({len(target_names)} joints); give a joint map file (--map)"
-        )
-    return JointMap(
-        source_names=source_names,
-        target_names=target_names,
-        pairs=dict(sorted(pairs.items())),
-        source_profile=sprof.name if sprof else None,
-        target_profile=tprof.name if tprof else None,
-        source_roles=sroles,
-        target_roles=troles,
-        origin=origin,
-    )
 
 
 # ---------------------------------------------------------------------------------------- frames
@@ -350,18 +163,6 @@ def facing_rotation(positions, roles) -> np.ndarray:
     return rot
 
 
-def _polar(m):
-    """Nearest rotation matrices of (..., 3, 3) matrices (SVD polar decomposition)."""
-    u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    neg = np.linalg.det(r) < 0
-    if np.any(neg):
-        u = u.copy()
-        u[neg, :, -1] *= -1
-        r = u @ vt
-    return r
-
-
 def _swing(a, b):
     """Rotations (scipy) taking unit vectors ``a`` to ``b``, shapes (..., 3), the shortest arc."""
     a = np.atleast_2d(a)
@@ -393,12 +194,13 @@ def _children(parents):
     return kids
 
 
-def _subtree_sizes(parents):
-    size = np.ones(len(parents), dtype=int)
+def _subtree_sums(parents, counts):
+    """Sum of ``counts`` (J,) over each joint's subtree, itself included; parents precede children."""
+    total = np.array(counts, dtype=int)
     for j in range(len(parents) - 1, -1, -1):
         if parents[j] >= 0:
-            size[parents[j]] += size[j]
-    return size
+            total[parents[j]] += total[j]
+    return total
 
 
 def _check_order(parents, what):
@@ -492,7 +294,7 @@ class Retargeter:
         Target bind transforms, skeleton space. Its rest local transforms are taken as
         ``bind_j @ inv(bind_parent)`` (the pose the meshes are bound in).
     pairs : dict of int to int
-        Target joint -> source joint (:attr:`JointMap.pairs`).
+        Target joint -> source joint (:attr:`charanim_usd.anim.jointmap.JointMap.pairs`).
     source_to_common : ndarray, shape (3, 3)
         Row-vector rotation, source stage space -> common frame.
     target_to_common : ndarray, shape (4, 4)
@@ -544,13 +346,15 @@ class Retargeter:
         self.cs = np.eye(3) if source_to_common is None else np.asarray(source_to_common, dtype=np.float64)
         self.mt = np.eye(4) if target_to_common is None else np.asarray(target_to_common, dtype=np.float64)
         self.mt_inv = np.linalg.inv(self.mt)
-        self.ct = Rotation.from_matrix(_polar(self.mt[:3, :3]).T)  # column-vector, skel -> common
+        self.ct = Rotation.from_matrix(nearest_rotation(self.mt[:3, :3]).T)  # column-vector, skel -> common
 
         # rest poses in the common frame
         self.ps0 = sb[:, 3, :3] @ self.cs
-        self.gs0 = Rotation.from_matrix(np.swapaxes(_polar(sb[:, :3, :3] @ self.cs), -1, -2))
+        self.gs0 = Rotation.from_matrix(np.swapaxes(nearest_rotation(sb[:, :3, :3] @ self.cs), -1, -2))
         self.pt0 = tb[:, 3, :3] @ self.mt[:3, :3] + self.mt[3, :3]
-        self.gt0 = Rotation.from_matrix(np.swapaxes(_polar(tb[:, :3, :3] @ self.mt[:3, :3]), -1, -2))
+        self.gt0 = Rotation.from_matrix(
+            np.swapaxes(nearest_rotation(tb[:, :3, :3] @ self.mt[:3, :3]), -1, -2)
+        )
         # target rest locals (bind-derived): translation, rotation, scale
         local = tb.copy()
         for j, p in enumerate(self.tp):
@@ -646,10 +450,7 @@ class Retargeter:
         mapped = np.zeros(len(self.tp), dtype=int)
         for t in self.pairs:
             mapped[t] = 1
-        count = mapped.copy()
-        for j in range(len(self.tp) - 1, -1, -1):
-            if self.tp[j] >= 0:
-                count[self.tp[j]] += count[j]
+        count = _subtree_sums(self.tp, mapped)
         return max(tops, key=lambda t: (count[t], -t))
 
     def _first_mapped(self, j):
@@ -665,7 +466,7 @@ class Retargeter:
 
     def _build_bones(self):
         skids = _children(self.sp)
-        ssize = _subtree_sizes(self.sp)
+        ssize = _subtree_sums(self.sp, np.ones(len(self.sp), dtype=int))
         for j, s in self.pairs.items():
             cands = []
             for c in self._first_mapped(j):
@@ -833,7 +634,7 @@ class Retargeter:
             raise RetargetError(f"source_world must be (F, {len(self.sp)}, 4, 4) with F >= 1, got {w.shape}")
         F, Js = w.shape[:2]
         ps = w[..., 3, :3] @ self.cs
-        rs = np.swapaxes(_polar(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
+        rs = np.swapaxes(nearest_rotation(w[..., :3, :3] @ self.cs), -1, -2)  # (F, Js, 3, 3) column
         gs = [Rotation.from_matrix(rs[:, i]) for i in range(Js)]
         rots = self._world_rotations(gs, ps)
         off = self._offsets(rots, ps)
@@ -864,10 +665,7 @@ class Retargeter:
         for j, p in enumerate(self.tp):
             local = (rots[p].inv() * rots[j]) if p >= 0 else (self.ct.inv() * rots[j])
             quats[:, j] = local.as_quat(scalar_first=True)
-        # sign continuity (q and -q are one rotation; interpolation wants the near one)
-        flip = np.sum(quats[1:] * quats[:-1], axis=-1) < 0
-        sign = np.concatenate([np.ones((1, Jt)), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
-        quats *= sign[..., None]
+        quats = sign_continuous(quats)  # q and -q are one rotation; interpolation wants the near one
         trans = np.broadcast_to(self.rest_local_t, (F, Jt, 3)).copy()
         for _, c, _, _, _, _, to_local in self.branches:
             trans[:, c] = off[:, c] @ to_local
@@ -894,8 +692,8 @@ class Retargeter:
 def _floor(height, window: float, frame_time) -> np.ndarray:
     """The source's floor height at every frame, from the height of its lowest foot joint (F,).
 
-    Mocap floors are rarely level (calibration tilt: ``cmu_walk.bvh`` rises by 7 % of the body
-    height over its 3 s), so the floor is the lower envelope of the foot height: its minimum over a
+    Mocap floors are rarely level (a calibration tilt makes the floor of a long walk rise or sink by
+    a few percent of the body height), so the floor is the lower envelope of the foot height: its minimum over a
     sliding window of ``window`` seconds, smoothed by a moving average over the same window, and
     never above the foot itself. Flight phases shorter than the window (jumps, runs) keep their
     height. Without ``frame_time`` the floor is the global minimum.
@@ -912,35 +710,6 @@ def _floor(height, window: float, frame_time) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------- resampling
-def slerp(q0, q1, t):
-    """Spherical linear interpolation of unit quaternions, shortest arc.
-
-    Parameters
-    ----------
-    q0, q1 : ndarray, shape (..., 4)
-    t : ndarray, broadcastable to shape (...,)
-        0 gives ``q0``, 1 gives ``q1`` (up to sign).
-
-    Returns
-    -------
-    ndarray, shape (..., 4)
-    """
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(d < 0, -q1, q1)
-    d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    sin = np.sin(theta)
-    small = sin < 1e-6
-    safe = np.where(small, 1.0, sin)
-    a = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
-    b = np.where(small, t, np.sin(t * theta) / safe)
-    q = a * q0 + b * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def resample(translations, rotations, src_fps: float, dst_fps: float):
     """Resample an animation to another frame rate (lerp translations, slerp rotations).
 
@@ -978,6 +747,4 @@ def resample(translations, rotations, src_fps: float, dst_fps: float):
     a = np.clip(u - i0, 0.0, 1.0)
     t_out = t[i0] * (1 - a)[:, None, None] + t[i1] * a[:, None, None]
     q_out = slerp(q[i0], q[i1], np.broadcast_to(a[:, None], q[i0].shape[:2]))
-    flip = np.sum(q_out[1:] * q_out[:-1], axis=-1) < 0
-    sign = np.concatenate([np.ones((1, q.shape[1])), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
-    return t_out, q_out * sign[..., None]
+    return t_out, sign_continuous(q_out)
