@@ -144,7 +144,7 @@ def _two_joint_stage(path, *, constant=False, mesh_joints=None, skel_root=True):
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    root = UsdSkel.Root.Define(stage, "/Char") if skel_root else UsdGeom.Xform.Define(stage, "/Char")
+    (UsdSkel.Root if skel_root else UsdGeom.Xform).Define(stage, "/Char")
     skel = UsdSkel.Skeleton.Define(stage, "/Char/Skel")
     skel.GetJointsAttr().Set(["a", "a/b"])
     bind = [Gf.Matrix4d(1), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 1, 0))]
@@ -177,8 +177,16 @@ def test_small_stage_arrays(tmp_path):
     assert t.joints == ["a", "a/b"] and t.joint_names == ["a", "b"] and t.parents.tolist() == [-1, 0]
     assert mesh.faces.tolist() == [[0, 1, 3], [0, 3, 2], [2, 3, 5], [2, 5, 4]]
     assert mesh.face_map.tolist() == [0, 0, 1, 1]
-    # weights (0, 2) normalize to (0, 1)
-    np.testing.assert_allclose(mesh.joint_weights[4], [0, 1])
+    # weights are read as authored, as UsdSkel skins with them; (0, 2) normalize to (0, 1)
+    np.testing.assert_array_equal(mesh.joint_weights[4], [0, 2])
+    assert not mesh.weights_normalized
+    normalized = t.normalized()
+    np.testing.assert_allclose(normalized.meshes[0].joint_weights[4], [0, 1])
+    assert (
+        normalized.meshes[0].weights_normalized and normalized.normalized().meshes[0] is normalized.meshes[0]
+    )
+    np.testing.assert_allclose(normalized.meshes[0].joint_weights.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(mesh.joint_weights[4], [0, 2])  # the original is not modified
     np.testing.assert_allclose(mesh.points_bind[:, 2], 5.0)
     assert t.facing == "+Z"
     np.testing.assert_allclose(t.front, np.eye(4))

@@ -1,14 +1,44 @@
-"""Read everything linear blend skinning needs from a UsdSkel stage, as plain arrays.
+"""The one reader of UsdSkel skeletons and skinning: every SkelRoot of a stage as plain arrays.
 
-For every SkelRoot of a stage (``UsdSkel.Cache`` + ``ComputeSkelBindings``), each bound Skeleton
-gives a :class:`SkeletonData`: joints, parents, bind and rest transforms, the skeleton's
-local-to-world transform, its animation source (``UsdSkel.AnimQuery``, whose joint order may differ
-from the skeleton's: :class:`AnimationData` maps it), and its skinned meshes
-(:class:`SkinnedMeshData`: a mesh's own ``skel:joints`` subset is resolved to skeleton indices,
-constant interpolation expanded to every point, weights kept as authored).
-:meth:`SkeletonData.skel_transforms` then returns skeleton-space joint transforms at any time codes,
-composed by :mod:`charanim_usd.anim.lbs` from the animation's raw components, so that
-``lbs.LinearBlendSkinner`` evaluates the skinned points without pxr.
+This is the only module that runs UsdSkel's skeleton and skinning queries (``UsdSkel.Cache``,
+``Populate``, ``ComputeSkelBindings``, ``GetSkelQuery``, ``GetSkinningQuery``,
+``ComputeJointInfluences``, ``ComputeSkinningTransforms``, ``ComputeSkinnedPoints``). The template
+reader (:mod:`charanim_usd.usd.template`), ``verify``, ``validate``, ``info`` and the preview build on
+its results, so all of them see the same skeletons, influences and rest data.
+
+For every SkelRoot (``UsdSkel.Cache`` + ``ComputeSkelBindings``), each bound Skeleton gives a
+:class:`SkeletonData`: joints, parents, bind and rest transforms, the skeleton's local-to-world
+transform, its animation source (``UsdSkel.AnimQuery``, whose joint order may differ from the
+skeleton's: :class:`AnimationData` maps it), and its skinned meshes (:class:`SkinnedMeshData`: a
+mesh's own ``skel:joints`` subset is resolved to skeleton indices, constant interpolation expanded to
+every point). :meth:`SkeletonData.skel_transforms` then returns skeleton-space joint transforms at any
+time codes, composed by :mod:`charanim_usd.anim.lbs` from the animation's raw components, so that
+``lbs.LinearBlendSkinner`` evaluates the skinned points without pxr. These classes are defined in
+:mod:`charanim_usd.usd.skel_data` and importable from here.
+
+Besides the full read (:func:`read_skinning`, :func:`read_character`), the module gives the SkelRoot
+search (:func:`find_skel_roots`, :func:`skel_root_prims`), the explanation of a SkelRoot that skins
+nothing (:func:`diagnose_unbound`), a lenient overview of the bindings for summaries and validation
+rules (:func:`skel_bindings`, :func:`bound_skeleton_joints`, :func:`has_skinned_mesh`), and UsdSkel's
+own skinning as the reference charanim's skinning is checked against (:class:`UsdSkelEvaluator`).
+
+Skin weights
+------------
+Weights are returned **as authored**, which is how UsdSkel uses them: ``SkinningQuery.
+ComputeJointInfluences`` returns the authored ``primvars:skel:jointWeights`` unchanged and
+``ComputeSkinnedPoints`` (``UsdSkelSkinPointsLBS``) blends with them without renormalizing (weights
+``(2, 0.5)`` of one joint at rest scale the points by 2 and 0.5). A consumer that wants weights summing
+to 1 per point normalizes explicitly with :func:`normalize_weights`.
+
+Rest-data time
+--------------
+Static data (points, influences, geomBindTransform, bind and rest transforms, local-to-world
+transforms) are read at :data:`REST_TIME`, ``Usd.TimeCode.EarliestTime()``. USD's value resolution at
+``Usd.TimeCode.Default()`` considers default values only, so an attribute that has nothing but time
+samples reads as empty there; at ``EarliestTime`` it resolves to its first time sample, and an
+attribute with only a default value resolves to that default. (When both are authored the time
+sample wins at ``EarliestTime``, as it does at any numeric time a renderer asks for.) A mesh whose
+influences or geomBindTransform are time-sampled is flagged ``time_varying_binding``.
 
 "Rigid" meshes. Two cases are distinguished:
 
@@ -18,309 +48,55 @@ composed by :mod:`charanim_usd.anim.lbs` from the animation's raw components, so
 - an *unbound* mesh is a Mesh under the SkelRoot that UsdSkel does not skin (no ``skel:skeleton``
   binding or no valid joint influences): it follows its own xform (:class:`UnboundMeshData`).
   UsdSkel computes nothing for it, so ``verify`` lists it and compares nothing.
-
-Static data (points, influences, geomBindTransform, bind/rest transforms) are read at
-``Usd.TimeCode.EarliestTime()`` (the default value, else the first time sample); a mesh whose
-influences or geomBindTransform are time-sampled is flagged ``time_varying_binding``.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
-
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdGeom, UsdSkel, Vt
 
-from charanim_usd.anim import lbs
 from charanim_usd.errors import TemplateError
+from charanim_usd.usd.skel_data import (
+    AnimationData,
+    BindingOverview,
+    CharacterData,
+    SkeletonData,
+    SkinnedMeshData,
+    StageSkinning,
+    UnboundMeshData,
+    time_code,
+)
+from charanim_usd.usd.stage import as_stage
 
 __all__ = [
-    "open_stage",
+    "REST_TIME",
     "read_skinning",
+    "read_character",
+    "find_skel_roots",
+    "skel_root_prims",
+    "diagnose_unbound",
+    "normalize_weights",
+    "skel_bindings",
+    "bound_skeleton_joints",
+    "has_skinned_mesh",
+    "UsdSkelEvaluator",
     "StageSkinning",
     "CharacterData",
     "SkeletonData",
     "AnimationData",
     "SkinnedMeshData",
     "UnboundMeshData",
+    "BindingOverview",
 ]
 
-log = logging.getLogger("charanim_usd")
+log = logging.getLogger(__name__)
 
-_EARLIEST = Usd.TimeCode.EarliestTime()
+REST_TIME = Usd.TimeCode.EarliestTime()
+"""The time code static (rest) data are read at: see the module docstring."""
 
-
-def open_stage(stage) -> tuple[Usd.Stage, str]:
-    """Open ``stage`` (a path or an already open ``Usd.Stage``) and return it with its file name.
-
-    Raises
-    ------
-    StageReadError
-        If the file is missing or USD cannot open it (:func:`charanim_usd.usd.stage.open_stage`).
-    """
-    if isinstance(stage, Usd.Stage):
-        layer = stage.GetRootLayer()
-        return stage, (layer.realPath or layer.identifier)
-    from charanim_usd.usd.stage import open_stage as open_file
-
-    return open_file(stage), str(stage)
-
-
-@dataclass
-class AnimationData:
-    """A SkelAnimation bound to a skeleton, with its joint order mapped to the skeleton's.
-
-    Attributes
-    ----------
-    path : str
-        Prim path of the SkelAnimation (it may live outside the SkelRoot).
-    joints : list of str
-        The animation's own joint order.
-    to_skeleton : numpy.ndarray of int, shape (A,)
-        Skeleton index of each animation joint, -1 where the skeleton has no such joint (ignored).
-    time_samples : list of float
-        Time codes at which joint transforms are sampled.
-    """
-
-    path: str
-    joints: list
-    to_skeleton: np.ndarray
-    time_samples: list
-    _query: object = field(default=None, repr=False, compare=False)
-    _stage: object = field(default=None, repr=False, compare=False)  # keeps the stage (and prims) alive
-
-    def components(self, time):
-        """Translations (A,3), rotations (A,4) as (w, x, y, z), scales (A,3) at ``time``, float64.
-
-        Raises
-        ------
-        TemplateError
-            If a component is missing or its size is not the number of animation joints.
-        """
-        tc = time if isinstance(time, Usd.TimeCode) else Usd.TimeCode(float(time))
-        prim = self._query.GetPrim()
-        anim = UsdSkel.Animation(prim)
-        n = len(self.joints)
-        t = anim.GetTranslationsAttr().Get(tc)
-        r = anim.GetRotationsAttr().Get(tc)
-        s = anim.GetScalesAttr().Get(tc)
-        arrays = []
-        for name, value, width in (("translations", t, 3), ("rotations", r, 4), ("scales", s, 3)):
-            a = np.asarray(value, dtype=np.float64).reshape(-1, width) if value is not None else None
-            if a is None or len(a) != n:
-                got = "nothing" if a is None else f"{len(a)} values"
-                raise TemplateError(
-                    f"{self.path}: '{name}' at time {tc} has {got}, expected {n} (one per joint)"
-                )
-            arrays.append(a)
-        t, r, s = arrays
-        return t, r[:, [3, 0, 1, 2]], s  # Vt.QuatfArray as numpy is (x, y, z, w)
-
-
-@dataclass
-class SkinnedMeshData:
-    """One skinned mesh, its influences resolved to the skeleton's joint order.
-
-    Attributes
-    ----------
-    path : str
-    points : numpy.ndarray, shape (n, 3), float64
-        Points as authored (mesh local space).
-    joint_indices : numpy.ndarray of int, shape (n, k)
-        Indices into the SKELETON's joint order (``skel:joints`` of the mesh resolved; constant
-        interpolation expanded to every point).
-    joint_weights : numpy.ndarray, shape (n, k), float64
-        Weights as authored (UsdSkel does not renormalize them).
-    geom_bind : numpy.ndarray, shape (4, 4)
-        ``primvars:skel:geomBindTransform`` (identity when absent).
-    interpolation : str
-        ``'vertex'`` or ``'constant'``.
-    rigid : bool
-        True for constant interpolation (a rigidly bound mesh: one set of influences for all points).
-    skinning_method : str
-        ``skel:skinningMethod`` (``'classicLinear'`` or ``'dualQuaternion'``).
-    mesh_joints : list of str or None
-        The mesh's own ``skel:joints`` order when authored.
-    has_blend_shapes : bool
-    time_varying_binding : bool
-        Influences or geomBindTransform are time-sampled (read at the earliest time here).
-    """
-
-    path: str
-    points: np.ndarray
-    joint_indices: np.ndarray
-    joint_weights: np.ndarray
-    geom_bind: np.ndarray
-    interpolation: str
-    rigid: bool
-    skinning_method: str
-    mesh_joints: list | None
-    has_blend_shapes: bool
-    time_varying_binding: bool
-
-    @property
-    def points_bind(self) -> np.ndarray:
-        """(n, 3) rest points in skeleton space: ``[points, 1] @ geom_bind``."""
-        return self.points @ self.geom_bind[:3, :3] + self.geom_bind[3, :3]
-
-
-@dataclass
-class UnboundMeshData:
-    """A Mesh under a SkelRoot that UsdSkel does not skin: it follows its own transform.
-
-    Attributes
-    ----------
-    path : str
-    points : numpy.ndarray, shape (n, 3), float64 (local space)
-    local_to_world : numpy.ndarray, shape (4, 4), at the earliest time
-    reason : str
-        Why it is not skinned (e.g. "no skeleton binding", "invalid joint influences").
-    """
-
-    path: str
-    points: np.ndarray
-    local_to_world: np.ndarray
-    reason: str
-
-
-@dataclass
-class SkeletonData:
-    """A bound Skeleton, its animation and the meshes it skins.
-
-    Attributes
-    ----------
-    path : str
-    joints : list of str
-        UsdSkel joint paths, skeleton order.
-    parents : numpy.ndarray of int, shape (J,)
-        -1 for roots.
-    bind_transforms : numpy.ndarray, shape (J, 4, 4)
-        Skeleton space.
-    rest_transforms : numpy.ndarray, shape (J, 4, 4), or None when not authored
-        Joint local space.
-    skel_to_world : numpy.ndarray, shape (4, 4)
-        The Skeleton prim's local-to-world transform at the earliest time.
-    animation : AnimationData or None
-    meshes : list of SkinnedMeshData
-    """
-
-    path: str
-    joints: list
-    parents: np.ndarray
-    bind_transforms: np.ndarray
-    rest_transforms: np.ndarray | None
-    skel_to_world: np.ndarray
-    animation: AnimationData | None
-    meshes: list
-    _prim: object = field(default=None, repr=False, compare=False)
-    _stage: object = field(default=None, repr=False, compare=False)  # keeps the stage (and prims) alive
-
-    @property
-    def joint_names(self) -> list:
-        """Last path token of each joint."""
-        return [j.rsplit("/", 1)[-1] for j in self.joints]
-
-    def local_transforms(self, times) -> np.ndarray:
-        """Joint local transforms (F, J, 4, 4) at ``times`` (sequence of time codes or ``Usd.TimeCode``).
-
-        Animated joints take the animation's components (mapped by joint name); the others take
-        the rest transforms; without an animation every joint is at rest.
-
-        Raises
-        ------
-        TemplateError
-            If a joint needs a rest transform that is not authored, or the animation is malformed.
-        """
-        times = list(times)
-        n_joints = len(self.joints)
-        out = np.empty((len(times), n_joints, 4, 4))
-        animated = np.zeros(n_joints, dtype=bool)
-        if self.animation is not None:
-            keep = self.animation.to_skeleton >= 0
-            animated[self.animation.to_skeleton[keep]] = True
-        if not animated.all():
-            if self.rest_transforms is None:
-                missing = self.joints[int(np.flatnonzero(~animated)[0])]
-                raise TemplateError(
-                    f"{self.path}: joint '{missing}' is not animated and the skeleton has no restTransforms"
-                )
-            out[:] = self.rest_transforms
-        if self.animation is not None:
-            keep = self.animation.to_skeleton >= 0
-            dst = self.animation.to_skeleton[keep]
-            for f, time in enumerate(times):
-                t, r, s = self.animation.components(time)
-                out[f, dst] = lbs.make_transforms(t[keep], r[keep], s[keep])
-        return out
-
-    def skel_transforms(self, times) -> np.ndarray:
-        """Skeleton-space joint transforms (F, J, 4, 4) at ``times`` (see :meth:`local_transforms`)."""
-        return lbs.local_to_skel(self.local_transforms(times), self.parents)
-
-    def skel_to_world_at(self, times) -> np.ndarray:
-        """The skeleton's local-to-world transform (F, 4, 4) at ``times``."""
-        xf = UsdGeom.Xformable(self._prim)
-        return np.array(
-            [
-                np.array(
-                    xf.ComputeLocalToWorldTransform(
-                        t if isinstance(t, Usd.TimeCode) else Usd.TimeCode(float(t))
-                    )
-                )
-                for t in times
-            ]
-        ).reshape(-1, 4, 4)
-
-
-@dataclass
-class CharacterData:
-    """One SkelRoot: its skeletons (with their meshes) and the meshes UsdSkel does not skin."""
-
-    path: str
-    skeletons: list
-    unbound_meshes: list
-
-
-@dataclass
-class StageSkinning:
-    """Everything skinning needs from one stage.
-
-    Attributes
-    ----------
-    path : str
-    up_axis : str ('Y' or 'Z')
-    meters_per_unit : float
-    start_time, end_time : float
-        The stage's time code range (0, 0 when not authored).
-    has_time_range : bool
-        Whether the stage authors startTimeCode/endTimeCode.
-    time_codes_per_second : float
-    characters : list of CharacterData
-    """
-
-    path: str
-    up_axis: str
-    meters_per_unit: float
-    start_time: float
-    end_time: float
-    has_time_range: bool
-    time_codes_per_second: float
-    characters: list
-    stage: object = field(default=None, repr=False, compare=False)
-
-    @property
-    def skeletons(self) -> list:
-        """Every SkeletonData of every character."""
-        return [s for c in self.characters for s in c.skeletons]
-
-    def animation_times(self) -> list:
-        """Sorted union of the joint-transform time samples of every bound animation."""
-        times = set()
-        for skel in self.skeletons:
-            if skel.animation is not None:
-                times.update(skel.animation.time_samples)
-        return sorted(times)
+_EARLIEST = REST_TIME
+_PREDICATE = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
 
 
 def _matrices(value, what: str, expected: int, where: str) -> np.ndarray:
@@ -395,11 +171,16 @@ def _read_points(prim, where: str) -> np.ndarray:
     return np.asarray(value, dtype=np.float64).reshape(-1, 3)
 
 
-def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
-    prim = query.GetPrim()
-    where = f"{file}: {prim.GetPath()}"
-    points = _read_points(prim, where)
-    n = len(points)
+def _check_joint_indices(idx: np.ndarray, count: int, what: str, where: str) -> None:
+    """Raise when an influence index is outside ``[0, count)``; ``what`` names the joint list."""
+    bad = (idx < 0) | (idx >= count)
+    if bad.any():
+        p, i = np.argwhere(bad)[0]
+        raise TemplateError(f"{where}: jointIndices value {idx[p, i]} is out of range for {count} {what}")
+
+
+def _influences(query, n: int, where: str):
+    """(indices (n, k), weights (n, k), rigid) of a skinning query, constant interpolation expanded."""
     result = query.ComputeJointInfluences(_EARLIEST)
     if not result:
         raise TemplateError(
@@ -419,16 +200,17 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
             raise TemplateError(
                 f"{where}: constant joint influences must have exactly {k} values, got {idx.size}"
             )
-        idx = np.tile(idx, (n, 1))
-        wts = np.tile(wts, (n, 1))
-    else:
-        if idx.size != n * k:
-            raise TemplateError(
-                f"{where}: {idx.size} joint indices for {n} points x {k} influences per point"
-            )
-        idx = idx.reshape(n, k)
-        wts = wts.reshape(n, k)
+        return np.tile(idx, (n, 1)), np.tile(wts, (n, 1)), rigid
+    if idx.size != n * k:
+        raise TemplateError(f"{where}: {idx.size} joint indices for {n} points x {k} influences per point")
+    return idx.reshape(n, k), wts.reshape(n, k), rigid
 
+
+def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
+    prim = query.GetPrim()
+    where = f"{file}: {prim.GetPath()}"
+    points = _read_points(prim, where)
+    idx, wts, rigid = _influences(query, len(points), where)
     order = query.GetJointOrder()
     mesh_joints = None if order is None else [str(j) for j in order]
     if mesh_joints is not None:
@@ -439,20 +221,10 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
                 f"{where}: skel:joints names joint '{missing[0]}' that the skeleton does not have"
             )
         to_skel = np.array([index[j] for j in mesh_joints], dtype=np.int64)
-        bad = (idx < 0) | (idx >= len(to_skel))
-        if bad.any():
-            p, i = np.argwhere(bad)[0]
-            raise TemplateError(
-                f"{where}: jointIndices value {idx[p, i]} is out of range for {len(to_skel)} skel:joints"
-            )
+        _check_joint_indices(idx, len(to_skel), "skel:joints", where)
         idx = to_skel[idx]
     else:
-        bad = (idx < 0) | (idx >= len(skel_joints))
-        if bad.any():
-            p, i = np.argwhere(bad)[0]
-            raise TemplateError(
-                f"{where}: jointIndices value {idx[p, i]} is out of range for {len(skel_joints)} joints"
-            )
+        _check_joint_indices(idx, len(skel_joints), "joints", where)
 
     geom_bind = np.array(query.GetGeomBindTransform(_EARLIEST))
     # (SkinningQuery.GetTimeSamples throws on a mesh without geomBindTransform: ask the attributes)
@@ -473,7 +245,143 @@ def _read_skinned_mesh(query, skel_joints: list, file: str) -> SkinnedMeshData:
         mesh_joints=mesh_joints,
         has_blend_shapes=bool(query.HasBlendShapes()),
         time_varying_binding=time_varying,
+        type_name=str(prim.GetTypeName()),
     )
+
+
+def skel_root_prims(stage) -> list:
+    """Every SkelRoot prim of ``stage`` (instance proxies included), in traversal order."""
+    return [p for p in stage.Traverse(_PREDICATE) if p.IsA(UsdSkel.Root)]
+
+
+def find_skel_roots(stage, file: str, skel_root=None) -> list:
+    """The SkelRoot prims to read: the one at ``skel_root`` when given, else all of the stage's.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+    file : str
+        Names the stage in messages.
+    skel_root : str, optional
+        Prim path of one SkelRoot.
+
+    Returns
+    -------
+    list of pxr.Usd.Prim
+        At least one.
+
+    Raises
+    ------
+    TemplateError
+        ``skel_root`` is not a SkelRoot prim, or the stage has no SkelRoot.
+    """
+    if skel_root:
+        prim = stage.GetPrimAtPath(str(skel_root))
+        if not prim or not prim.IsValid():
+            raise TemplateError(f"{file}: no prim at {skel_root}")
+        if not prim.IsA(UsdSkel.Root):
+            raise TemplateError(
+                f"{file}: {skel_root} is a {prim.GetTypeName() or 'typeless prim'}, not a SkelRoot"
+            )
+        return [prim]
+    roots = skel_root_prims(stage)
+    if not roots:
+        raise TemplateError(
+            f"{file}: no SkelRoot in this stage; UsdSkel needs a SkelRoot holding a Skeleton and "
+            "skinned meshes"
+        )
+    return roots
+
+
+def diagnose_unbound(stage, file: str, root) -> str:
+    """Explain why a SkelRoot resolves no skinning.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+    file : str
+        Names the stage in the message.
+    root : pxr.Usd.Prim
+        The SkelRoot.
+
+    Returns
+    -------
+    str
+        A message naming the file and the prim at fault, with the fix when there is a common one.
+    """
+    meshes = [p for p in Usd.PrimRange(root, _PREDICATE) if p.IsA(UsdGeom.Mesh)]
+    skels = [p for p in Usd.PrimRange(root, _PREDICATE) if p.IsA(UsdSkel.Skeleton)]
+    for mesh in meshes:
+        has_primvars = mesh.HasAttribute("primvars:skel:jointIndices")
+        if has_primvars and not mesh.HasAPI(UsdSkel.BindingAPI):
+            return (
+                f"{file}: {mesh.GetPath()} has skinning primvars (primvars:skel:jointIndices) but no "
+                f"SkelBindingAPI, so UsdSkel ignores them (a legacy asset). Fix: apply the API to the "
+                f"mesh and to the prim holding skel:skeleton, e.g. add 'prepend apiSchemas = "
+                f'["SkelBindingAPI"]\' in the .usda or call UsdSkel.BindingAPI.Apply(prim)'
+            )
+    if not skels:
+        return f"{file}: {root.GetPath()} holds no Skeleton"
+    for skel in skels:
+        joints = UsdSkel.Skeleton(skel).GetJointsAttr().Get()
+        if not joints:
+            return f"{file}: {skel.GetPath()}: the Skeleton has no joints"
+    if not meshes:
+        return f"{file}: {root.GetPath()} holds no Mesh to skin"
+    return (
+        f"{file}: {root.GetPath()}: no mesh is bound to a skeleton (a skinned mesh needs SkelBindingAPI "
+        f"with primvars:skel:jointIndices and primvars:skel:jointWeights, and skel:skeleton on it or an ancestor)"
+    )
+
+
+def _unbound_mesh(prim, reason: str) -> UnboundMeshData:
+    points = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(_EARLIEST) or [], dtype=np.float64).reshape(
+        -1, 3
+    )
+    l2w = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(_EARLIEST))
+    return UnboundMeshData(str(prim.GetPath()), points, l2w, reason)
+
+
+def read_character(stage, root_prim, file: str) -> CharacterData:
+    """Read one SkelRoot: its bound skeletons with their skinned meshes, and its unbound meshes.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+    root_prim : pxr.Usd.Prim
+        A SkelRoot prim of ``stage``.
+    file : str
+        Names the stage in messages.
+
+    Returns
+    -------
+    CharacterData
+
+    Raises
+    ------
+    TemplateError
+        UsdSkel cannot populate the SkelRoot, or a skeleton or skinned mesh is malformed.
+    """
+    root = UsdSkel.Root(root_prim)
+    cache = UsdSkel.Cache()
+    if not cache.Populate(root, _PREDICATE):
+        raise TemplateError(f"{file}: {root_prim.GetPath()}: UsdSkel cannot populate this SkelRoot")
+    skeletons = [_read_skeleton(cache, b, file) for b in cache.ComputeSkelBindings(root, _PREDICATE)]
+    skinned = {m.path for s in skeletons for m in s.meshes}
+    unbound = []
+    for prim in Usd.PrimRange(root_prim, _PREDICATE):
+        if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in skinned:
+            has_influences = bool(UsdSkel.BindingAPI(prim).GetJointIndicesAttr().HasAuthoredValue())
+            reason = (
+                (
+                    "joint influences authored but not bound by UsdSkel (no SkelBindingAPI or "
+                    "skel:skeleton, or invalid influences)"
+                )
+                if has_influences
+                else "no skeleton binding"
+            )
+            unbound.append(_unbound_mesh(prim, reason))
+    return CharacterData(str(root_prim.GetPath()), skeletons, unbound)
 
 
 def read_skinning(stage) -> StageSkinning:
@@ -495,39 +403,8 @@ def read_skinning(stage) -> StageSkinning:
         If the stage has no SkelRoot, or a skeleton or skinned mesh is malformed (the message names
         the file and the prim).
     """
-    stage, file = open_stage(stage)
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    cache = UsdSkel.Cache()
-    characters = []
-    roots = [p for p in stage.Traverse(predicate) if p.IsA(UsdSkel.Root)]
-    if not roots:
-        raise TemplateError(f"{file}: no SkelRoot prim found")
-    for root_prim in roots:
-        root = UsdSkel.Root(root_prim)
-        if not cache.Populate(root, predicate):
-            raise TemplateError(f"{file}: {root_prim.GetPath()}: UsdSkel cannot populate this SkelRoot")
-        bindings = cache.ComputeSkelBindings(root, predicate)
-        skeletons = [_read_skeleton(cache, b, file) for b in bindings]
-        skinned = {m.path for s in skeletons for m in s.meshes}
-        unbound = []
-        for prim in Usd.PrimRange(root_prim, predicate):
-            if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in skinned:
-                binding = UsdSkel.BindingAPI(prim)
-                has_influences = bool(binding.GetJointIndicesAttr().HasAuthoredValue())
-                reason = (
-                    (
-                        "joint influences authored but not bound by UsdSkel (no SkelBindingAPI or "
-                        "skel:skeleton, or invalid influences)"
-                    )
-                    if has_influences
-                    else "no skeleton binding"
-                )
-                points = np.asarray(
-                    UsdGeom.Mesh(prim).GetPointsAttr().Get(_EARLIEST) or [], dtype=np.float64
-                ).reshape(-1, 3)
-                l2w = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(_EARLIEST))
-                unbound.append(UnboundMeshData(str(prim.GetPath()), points, l2w, reason))
-        characters.append(CharacterData(str(root_prim.GetPath()), skeletons, unbound))
+    stage, file = as_stage(stage)
+    characters = [read_character(stage, root, file) for root in find_skel_roots(stage, file)]
     return StageSkinning(
         path=file,
         up_axis=str(UsdGeom.GetStageUpAxis(stage)),
@@ -539,3 +416,146 @@ def read_skinning(stage) -> StageSkinning:
         characters=characters,
         stage=stage,
     )
+
+
+def normalize_weights(weights, where: str = "mesh") -> np.ndarray:
+    """Skin weights rescaled to sum to 1 per point.
+
+    UsdSkel skins with the weights as authored; a consumer that relies on a partition of unity
+    (the fit) calls this explicitly.
+
+    Parameters
+    ----------
+    weights : array_like, shape (n, k)
+    where : str
+        Names the mesh in the error message.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, k), float64
+        ``weights / weights.sum(axis=1)``.
+
+    Raises
+    ------
+    TemplateError
+        A point's weights sum to zero or less.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    sums = w.sum(axis=1, keepdims=True)
+    if np.any(sums <= 0):
+        raise TemplateError(f"{where}: point {int(np.argmax(sums[:, 0] <= 0))} has all-zero skin weights")
+    return w / sums
+
+
+def skel_bindings(root_prim) -> list:
+    """The skeleton bindings UsdSkel resolves under a SkelRoot, without validating anything.
+
+    Parameters
+    ----------
+    root_prim : pxr.Usd.Prim
+        A SkelRoot prim.
+
+    Returns
+    -------
+    list of BindingOverview
+        Empty when UsdSkel cannot populate the SkelRoot.
+    """
+    root = UsdSkel.Root(root_prim)
+    cache = UsdSkel.Cache()
+    if not cache.Populate(root, _PREDICATE):
+        return []
+    out = []
+    for binding in cache.ComputeSkelBindings(root, _PREDICATE):
+        skel = binding.GetSkeleton()
+        query = cache.GetSkelQuery(skel)
+        anim_query = query.GetAnimQuery() if query else None
+        out.append(
+            BindingOverview(
+                skeleton=str(skel.GetPrim().GetPath()),
+                joints=[str(j) for j in (skel.GetJointsAttr().Get() or [])],
+                parents=list(query.GetTopology().GetParentIndices()) if query else [],
+                animation_source=str(anim_query.GetPrim().GetPath()) if anim_query else None,
+                targets=[
+                    (
+                        str(sq.GetPrim().GetPath()),
+                        int(sq.GetNumInfluencesPerComponent()),
+                        str(sq.GetInterpolation()),
+                    )
+                    for sq in binding.GetSkinningTargets()
+                ],
+            )
+        )
+    return out
+
+
+def bound_skeleton_joints(root_prim) -> list:
+    """Authored joint paths of the skeletons bound under a SkelRoot (a list of lists of str).
+
+    When UsdSkel binds nothing, the joints of every Skeleton under the SkelRoot.
+    """
+    out = [b.joints for b in skel_bindings(root_prim)]
+    if not out:  # skeletons present but nothing bound
+        for p in Usd.PrimRange(root_prim):
+            if p.IsA(UsdSkel.Skeleton):
+                out.append([str(j) for j in (UsdSkel.Skeleton(p).GetJointsAttr().Get() or [])])
+    return out
+
+
+def has_skinned_mesh(prims) -> bool:
+    """Whether any SkelRoot among ``prims`` has a prim UsdSkel skins."""
+    return any(any(b.targets for b in skel_bindings(prim)) for prim in prims if prim.IsA(UsdSkel.Root))
+
+
+class UsdSkelEvaluator:
+    """UsdSkel's own skinning of one SkelRoot, as the stage composes it now.
+
+    The reference that ``verify`` compares charanim's linear blend skinning with:
+    ``SkeletonQuery.ComputeSkinningTransforms`` then ``SkinningQuery.ComputeSkinnedPoints`` on
+    float32 points.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+    skel_root_path : str
+        Prim path of the SkelRoot.
+    """
+
+    def __init__(self, stage, skel_root_path: str):
+        self._stage = stage
+        self._cache = UsdSkel.Cache()
+        self._cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(skel_root_path)), _PREDICATE)
+
+    def skinning_transforms(self, skeleton_path: str, times) -> list:
+        """UsdSkel's skinning transforms of a skeleton at each of ``times`` (None where it fails).
+
+        Returns
+        -------
+        list of pxr.Vt.Matrix4dArray or None
+            One per time, each of J matrices (skeleton space, bind inverse applied).
+        """
+        query = self._cache.GetSkelQuery(UsdSkel.Skeleton(self._stage.GetPrimAtPath(skeleton_path)))
+        return [query.ComputeSkinningTransforms(time_code(t)) for t in times]
+
+    def skinned_points(self, mesh_path: str, points, transforms, time) -> np.ndarray | None:
+        """Points skinned by UsdSkel at ``time``.
+
+        Parameters
+        ----------
+        mesh_path : str
+            Prim path of a skinned prim of this SkelRoot.
+        points : array_like, shape (n, 3)
+            Rest points as authored; skinned in float32, as UsdSkel stores points.
+        transforms : pxr.Vt.Matrix4dArray
+            From :meth:`skinning_transforms` at ``time``.
+        time : float or pxr.Usd.TimeCode
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 3), float64, or None
+            Skeleton space; None when UsdSkel fails.
+        """
+        query = self._cache.GetSkinningQuery(self._stage.GetPrimAtPath(mesh_path))
+        pts = Vt.Vec3fArray.FromNumpy(np.asarray(points, dtype=np.float32))
+        if transforms is None or not query.ComputeSkinnedPoints(transforms, pts, time_code(time)):
+            return None
+        return np.asarray(pts, dtype=np.float64)

@@ -1,7 +1,11 @@
-"""Writing stages and layers: atomically, with relative asset paths, never touching an input.
+"""Opening and writing stages and layers: the pxr file edge.
 
-Every stage charanim writes goes through :func:`save_layer`: the layer is exported to a temporary file
-in the destination folder and renamed into place, so a failed or killed run leaves no partial output.
+:func:`open_stage` is the one way charanim opens a USD file (every failure becomes a
+:class:`~charanim_usd.errors.StageReadError` naming the file); :func:`as_stage` accepts an already open
+stage as well. Every stage charanim writes goes through :func:`save_layer`, which writes through
+:func:`charanim_usd.io.atomic.atomic_path`: the layer is exported to a temporary file in the destination
+folder and renamed into place, so a failed or killed run leaves no partial output. Asset paths are
+written relative to the output (:func:`relative_asset_path`), and an input is never overwritten.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 __all__ = [
     "USD_EXTENSIONS",
     "open_stage",
+    "as_stage",
     "save_layer",
     "relative_asset_path",
     "new_layer_stage",
@@ -88,7 +93,10 @@ def copy_stage_metadata(src_stage, dst_stage) -> None:
 
 
 def save_layer(layer, out_path) -> Path:
-    """Write a layer to ``out_path`` atomically (temporary file in the same folder, then rename).
+    """Write a layer to ``out_path`` atomically, through :func:`charanim_usd.io.atomic.atomic_path`.
+
+    The layer is exported to a temporary file in the destination folder, then renamed over
+    ``out_path``.
 
     Parameters
     ----------
@@ -155,6 +163,35 @@ def open_stage(path, what: str = "stage"):
     if stage is None:
         raise StageReadError(f"{path}: USD cannot read this file")
     return stage
+
+
+def as_stage(stage, what: str = "stage"):
+    """``stage`` as an open stage, with the name messages give it.
+
+    Parameters
+    ----------
+    stage : str, os.PathLike or pxr.Usd.Stage
+        A file, opened with :func:`open_stage`, or a stage already open (returned as it is).
+    what : str
+        How messages name the file's role.
+
+    Returns
+    -------
+    stage : pxr.Usd.Stage
+    name : str
+        The path as given, or the open stage's root layer file (its identifier when in memory).
+
+    Raises
+    ------
+    StageReadError
+        As :func:`open_stage`.
+    """
+    from pxr import Usd
+
+    if isinstance(stage, Usd.Stage):
+        layer = stage.GetRootLayer()
+        return stage, (layer.realPath or layer.identifier)
+    return open_stage(stage, what), os.fspath(stage)
 
 
 def _tf_reason(exc) -> str:

@@ -7,20 +7,63 @@ from __future__ import annotations
 
 import os
 
-from charanim_usd.schemas import SCHEMA_TYPES
+from charanim_usd.core.hierarchy import joint_depths
+from charanim_usd.schemas.tokens import FIT_API, SCHEMA_TYPES
+from charanim_usd.usd.skinning import diagnose_unbound, skel_bindings
 from charanim_usd.usd.stage import open_stage
-from charanim_usd.usd.template import diagnose_unbound
 
 __all__ = ["summarize_stage", "format_summary"]
 
 
 def _depth(parents) -> int:
-    depth = [0] * len(parents)
-    best = 0
-    for j, p in enumerate(parents):  # UsdSkel orders parents before children
-        depth[j] = depth[p] + 1 if p >= 0 else 1
-        best = max(best, depth[j])
-    return best
+    """Number of joint levels of a hierarchy (1 for a lone root, 0 for no joint)."""
+    return int(joint_depths(parents).max()) + 1 if len(parents) else 0
+
+
+def _animation_entry(prim) -> dict:
+    from pxr import UsdSkel
+
+    anim = UsdSkel.Animation(prim)
+    samples = anim.GetRotationsAttr().GetTimeSamples() or anim.GetTranslationsAttr().GetTimeSamples()
+    return {
+        "path": str(prim.GetPath()),
+        "joints": len(anim.GetJointsAttr().Get() or []),
+        "samples": len(samples),
+        "range": [samples[0], samples[-1]] if samples else None,
+    }
+
+
+def _skel_root_entry(stage, prim, file: str) -> dict:
+    """One SkelRoot's skeletons and skinned meshes, from the UsdSkel reader's binding overview."""
+    from pxr import UsdGeom
+
+    entry = {"path": str(prim.GetPath()), "skeletons": [], "skinnedMeshes": []}
+    for binding in skel_bindings(prim):
+        entry["skeletons"].append(
+            {
+                "path": binding.skeleton,
+                "joints": len(binding.parents),
+                "depth": _depth(binding.parents),
+                "animationSource": binding.animation_source,
+            }
+        )
+        for path, influences, interpolation in binding.targets:
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
+            points = mesh.GetPointsAttr().Get() if mesh else None
+            counts = mesh.GetFaceVertexCountsAttr().Get() if mesh else None
+            entry["skinnedMeshes"].append(
+                {
+                    "path": path,
+                    "skeleton": binding.skeleton,
+                    "points": len(points or []),
+                    "faces": len(counts or []),
+                    "influencesPerPoint": influences,
+                    "interpolation": interpolation,
+                }
+            )
+    if not entry["skinnedMeshes"]:
+        entry["problem"] = diagnose_unbound(stage, file, prim)
+    return entry
 
 
 def summarize_stage(path) -> dict:
@@ -63,61 +106,16 @@ def summarize_stage(path) -> dict:
             "end": stage.GetEndTimeCode(),
             "timeCodesPerSecond": stage.GetTimeCodesPerSecond(),
         }
-    cache = UsdSkel.Cache()
-    predicate = Usd.TraverseInstanceProxies()
-    for prim in stage.Traverse(predicate):
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
         type_name = str(prim.GetTypeName())
         if type_name in SCHEMA_TYPES:
             info["charanimPrims"].append({"path": str(prim.GetPath()), "type": type_name})
-        if "CharanimFitAPI" in prim.GetAppliedSchemas():
-            info["charanimPrims"].append({"path": str(prim.GetPath()), "type": "CharanimFitAPI"})
+        if FIT_API in prim.GetAppliedSchemas():
+            info["charanimPrims"].append({"path": str(prim.GetPath()), "type": FIT_API})
         if prim.IsA(UsdSkel.Animation):
-            anim = UsdSkel.Animation(prim)
-            samples = anim.GetRotationsAttr().GetTimeSamples() or anim.GetTranslationsAttr().GetTimeSamples()
-            info["animations"].append(
-                {
-                    "path": str(prim.GetPath()),
-                    "joints": len(anim.GetJointsAttr().Get() or []),
-                    "samples": len(samples),
-                    "range": [samples[0], samples[-1]] if samples else None,
-                }
-            )
-        if not prim.IsA(UsdSkel.Root):
-            continue
-        root = UsdSkel.Root(prim)
-        cache.Populate(root, predicate)
-        entry = {"path": str(prim.GetPath()), "skeletons": [], "skinnedMeshes": []}
-        for binding in cache.ComputeSkelBindings(root, predicate):
-            skel = binding.GetSkeleton()
-            query = cache.GetSkelQuery(skel)
-            parents = list(query.GetTopology().GetParentIndices()) if query else []
-            anim_query = query.GetAnimQuery() if query else None
-            entry["skeletons"].append(
-                {
-                    "path": str(skel.GetPrim().GetPath()),
-                    "joints": len(parents),
-                    "depth": _depth(parents),
-                    "animationSource": str(anim_query.GetPrim().GetPath()) if anim_query else None,
-                }
-            )
-            for sq in binding.GetSkinningTargets():
-                mesh_prim = sq.GetPrim()
-                mesh = UsdGeom.Mesh(mesh_prim)
-                points = mesh.GetPointsAttr().Get() if mesh else None
-                counts = mesh.GetFaceVertexCountsAttr().Get() if mesh else None
-                entry["skinnedMeshes"].append(
-                    {
-                        "path": str(mesh_prim.GetPath()),
-                        "skeleton": str(skel.GetPrim().GetPath()),
-                        "points": len(points or []),
-                        "faces": len(counts or []),
-                        "influencesPerPoint": int(sq.GetNumInfluencesPerComponent()),
-                        "interpolation": str(sq.GetInterpolation()),
-                    }
-                )
-        if not entry["skinnedMeshes"]:
-            entry["problem"] = diagnose_unbound(stage, os.fspath(path), prim)
-        info["skelRoots"].append(entry)
+            info["animations"].append(_animation_entry(prim))
+        if prim.IsA(UsdSkel.Root):
+            info["skelRoots"].append(_skel_root_entry(stage, prim, os.fspath(path)))
     return info
 
 

@@ -1,7 +1,12 @@
 """Read a UsdSkel-rigged template character into plain arrays.
 
-Everything is resolved through UsdSkel's own queries (``UsdSkel.Cache``, ``SkeletonQuery``,
-``SkinningQuery``), so what charanim sees is what any USD consumer skins.
+The skeleton and skinning come from :mod:`charanim_usd.usd.skinning`, the one reader of UsdSkel's
+queries, so the template the fit, the texture and the animation see is what ``verify`` and any USD
+consumer skin: weights as authored, rest data read at :data:`~charanim_usd.usd.skinning.REST_TIME`
+(the earliest time code). This module adds what a template needs on top: one SkelRoot and one
+skeleton chosen, the mesh topology triangulated, the weights checked (finite, non-negative, not all
+zero for a point), and the front view. A consumer that wants weights summing to 1 per point calls
+:meth:`Template.normalized`.
 
 Conventions
 -----------
@@ -14,6 +19,7 @@ transforms as ``[x, y, z, 1] @ M`` and ``world_child = local_child @ world_paren
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from dataclasses import dataclass, field
@@ -22,6 +28,13 @@ import numpy as np
 
 from charanim_usd.core.geometry import transform_points, triangulate
 from charanim_usd.errors import TemplateError
+from charanim_usd.usd.skinning import (
+    REST_TIME,
+    diagnose_unbound,
+    find_skel_roots,
+    normalize_weights,
+    read_character,
+)
 from charanim_usd.usd.stage import open_stage
 
 __all__ = ["SkinnedMesh", "Template", "read_template"]
@@ -38,7 +51,7 @@ class SkinnedMesh:
     path : str
         Prim path of the mesh.
     points : ndarray, shape (n, 3)
-        Points as authored (mesh-local, default time).
+        Points as authored (mesh-local, at the earliest time code).
     points_bind : ndarray, shape (n, 3)
         ``points @ geom_bind``: the rest shape in skeleton space, where UsdSkel skins it.
     faces : ndarray of int, shape (m, 3)
@@ -51,11 +64,14 @@ class SkinnedMesh:
         Influences per point, as indices into the *skeleton's* joint order (the mesh's own
         ``skel:joints`` order resolved; constant interpolation expanded to every point).
     joint_weights : ndarray, shape (n, k)
-        Weights of those influences, non-negative, summing to 1 per point.
+        Weights of those influences as authored (how UsdSkel skins with them): finite, non-negative,
+        not all zero for a point. They sum to 1 per point after :meth:`normalized`.
     geom_bind : ndarray, shape (4, 4)
         The mesh's geomBindTransform.
     interpolation : str
         The authored influence interpolation, ``"vertex"`` or ``"constant"``.
+    weights_normalized : bool
+        Whether ``joint_weights`` were rescaled to sum to 1 per point (:meth:`normalized`).
     """
 
     path: str
@@ -69,11 +85,26 @@ class SkinnedMesh:
     joint_weights: np.ndarray
     geom_bind: np.ndarray
     interpolation: str
+    weights_normalized: bool = False
 
     @property
     def influences(self) -> int:
         """Influences per point (k)."""
         return int(self.joint_indices.shape[1])
+
+    def normalized(self) -> SkinnedMesh:
+        """This mesh with its weights rescaled to sum to 1 per point (itself when they already are).
+
+        Raises
+        ------
+        TemplateError
+            A point's weights are all zero.
+        """
+        if self.weights_normalized:
+            return self
+        return dataclasses.replace(
+            self, joint_weights=normalize_weights(self.joint_weights, self.path), weights_normalized=True
+        )
 
 
 @dataclass
@@ -101,7 +132,7 @@ class Template:
     rest_transforms : ndarray, shape (J, 4, 4)
         Joint-local rest transforms.
     skel_to_world : ndarray, shape (4, 4)
-        The Skeleton prim's local-to-world transform at the default time.
+        The Skeleton prim's local-to-world transform at the earliest time code.
     front : ndarray, shape (4, 4)
         Skeleton space to front view space (x right, y up, z toward the viewer).
     facing : str
@@ -128,6 +159,10 @@ class Template:
     @property
     def joint_count(self) -> int:
         return len(self.joints)
+
+    def normalized(self) -> Template:
+        """This template with every mesh's weights summing to 1 per point (:meth:`SkinnedMesh.normalized`)."""
+        return dataclasses.replace(self, meshes=[m.normalized() for m in self.meshes])
 
     def concatenated(self):
         """All meshes as one mesh in skeleton space.
@@ -177,61 +212,6 @@ class Template:
         return float(y.max() - y.min())
 
 
-def _matrices(values) -> np.ndarray:
-    if values is None or len(values) == 0:
-        return np.zeros((0, 4, 4))
-    return np.array([np.array(m) for m in values], dtype=np.float64).reshape(-1, 4, 4)
-
-
-def _find_skel_roots(stage, file: str, skel_root):
-    from pxr import Usd, UsdSkel
-
-    if skel_root:
-        prim = stage.GetPrimAtPath(str(skel_root))
-        if not prim or not prim.IsValid():
-            raise TemplateError(f"{file}: no prim at {skel_root}")
-        if not prim.IsA(UsdSkel.Root):
-            raise TemplateError(
-                f"{file}: {skel_root} is a {prim.GetTypeName() or 'typeless prim'}, not a SkelRoot"
-            )
-        return [prim]
-    roots = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdSkel.Root)]
-    if not roots:
-        raise TemplateError(
-            f"{file}: no SkelRoot in this stage; a template needs a UsdSkel SkelRoot holding a Skeleton and skinned meshes"
-        )
-    return roots
-
-
-def diagnose_unbound(stage, file: str, root) -> str:
-    """Explain why a SkelRoot resolves no skinning."""
-    from pxr import Usd, UsdGeom, UsdSkel
-
-    meshes = [p for p in Usd.PrimRange(root, Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)]
-    skels = [p for p in Usd.PrimRange(root, Usd.TraverseInstanceProxies()) if p.IsA(UsdSkel.Skeleton)]
-    for mesh in meshes:
-        has_primvars = mesh.HasAttribute("primvars:skel:jointIndices")
-        if has_primvars and not mesh.HasAPI(UsdSkel.BindingAPI):
-            return (
-                f"{file}: {mesh.GetPath()} has skinning primvars (primvars:skel:jointIndices) but no "
-                f"SkelBindingAPI, so UsdSkel ignores them (a legacy asset). Fix: apply the API to the "
-                f"mesh and to the prim holding skel:skeleton, e.g. add 'prepend apiSchemas = "
-                f'["SkelBindingAPI"]\' in the .usda or call UsdSkel.BindingAPI.Apply(prim)'
-            )
-    if not skels:
-        return f"{file}: {root.GetPath()} holds no Skeleton"
-    for skel in skels:
-        joints = UsdSkel.Skeleton(skel).GetJointsAttr().Get()
-        if not joints:
-            return f"{file}: {skel.GetPath()}: the Skeleton has no joints"
-    if not meshes:
-        return f"{file}: {root.GetPath()} holds no Mesh to skin"
-    return (
-        f"{file}: {root.GetPath()}: no mesh is bound to a skeleton (a skinned mesh needs SkelBindingAPI "
-        f"with primvars:skel:jointIndices and primvars:skel:jointWeights, and skel:skeleton on it or an ancestor)"
-    )
-
-
 def _facing(joint_names, world_joints: np.ndarray, up_axis: str):
     """Guess which world axis the character faces: from foot-to-toe directions, else the convention."""
     up = np.array([0.0, 1.0, 0.0]) if up_axis == "Y" else np.array([0.0, 0.0, 1.0])
@@ -266,8 +246,72 @@ def _world_to_front(up_axis: str, facing: str) -> np.ndarray:
     return m
 
 
+def _choose_skeleton(stage, file: str, skel_root):
+    """The one SkelRoot with skinning (CharacterData) and its first skeleton that skins meshes."""
+    candidates = []
+    problems = []
+    for root in find_skel_roots(stage, file, skel_root):
+        character = read_character(stage, root, file)
+        usable = [s for s in character.skeletons if s.meshes]
+        if usable:
+            candidates.append((character, usable))
+        else:
+            problems.append(diagnose_unbound(stage, file, root))
+    if not candidates:
+        raise TemplateError(problems[0])
+    if len(candidates) > 1:
+        names = ", ".join(c.path for c, _ in candidates)
+        raise TemplateError(
+            f"{file}: several SkelRoots with skinned meshes ({names}); choose one with --skel-root"
+        )
+    character, skeletons = candidates[0]
+    if len(skeletons) > 1:
+        log.warning(
+            "%s: %s binds %d skeletons; reading %s", file, character.path, len(skeletons), skeletons[0].path
+        )
+    return character, skeletons[0]
+
+
+def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
+    """A template mesh from the reader's SkinnedMeshData: topology triangulated, weights checked."""
+    from pxr import UsdGeom
+
+    where = f"{file}: {data.path}"
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(data.path))
+    n = len(data.points)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get(REST_TIME) or [], dtype=np.int64)
+    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get(REST_TIME) or [], dtype=np.int64)
+    if counts.size == 0:
+        raise TemplateError(f"{where}: the Mesh has no faces")
+    if indices.size and (indices.min() < 0 or indices.max() >= n):
+        raise TemplateError(f"{where}: faceVertexIndices reach point {indices.max()} of {n}")
+    faces, face_map = triangulate(counts, indices, where)
+    jw = data.joint_weights
+    if not np.all(np.isfinite(jw)) or jw.min() < 0:
+        raise TemplateError(f"{where}: skin weights must be finite and non-negative")
+    if np.any(jw.sum(axis=1) <= 0):
+        raise TemplateError(f"{where}: point {int(np.argmax(jw.sum(axis=1) <= 0))} has all-zero skin weights")
+    return SkinnedMesh(
+        path=data.path,
+        points=data.points,
+        points_bind=transform_points(data.points, data.geom_bind),
+        faces=faces,
+        face_map=face_map,
+        face_vertex_counts=counts,
+        face_vertex_indices=indices,
+        joint_indices=data.joint_indices,
+        joint_weights=jw,
+        geom_bind=data.geom_bind,
+        interpolation=data.interpolation,
+    )
+
+
 def read_template(path, skel_root=None) -> Template:
     """Read a UsdSkel-rigged template into arrays.
+
+    The skeleton and the skinning come from :func:`charanim_usd.usd.skinning.read_character`:
+    weights as authored, rest data at the earliest time code. Skinned prims that are not Meshes are
+    skipped; a skeleton without authored restTransforms gets them from its bind transforms.
 
     Parameters
     ----------
@@ -286,150 +330,38 @@ def read_template(path, skel_root=None) -> Template:
         The file is missing or not USD.
     TemplateError
         No SkelRoot, several candidates, an empty skeleton or mesh, meshes without SkelBindingAPI,
-        malformed influences. The message names the file and the prim.
+        malformed influences, weights negative or all zero for a point. The message names the file
+        and the prim.
     """
-    from pxr import Usd, UsdGeom, UsdSkel
+    from pxr import UsdGeom
 
     file = os.fspath(path)
     stage = open_stage(path, "template")
-    roots = _find_skel_roots(stage, file, skel_root)
-    cache = UsdSkel.Cache()
-    candidates = []
-    problems = []
-    for root in roots:
-        cache.Populate(UsdSkel.Root(root), Usd.TraverseInstanceProxies())
-        bindings = cache.ComputeSkelBindings(UsdSkel.Root(root), Usd.TraverseInstanceProxies())
-        usable = [b for b in bindings if b.GetSkeleton() and len(b.GetSkinningTargets()) > 0]
-        if usable:
-            candidates.append((root, usable))
-        else:
-            problems.append(diagnose_unbound(stage, file, root))
-    if not candidates:
-        raise TemplateError(problems[0])
-    if len(candidates) > 1:
-        names = ", ".join(str(r.GetPath()) for r, _ in candidates)
-        raise TemplateError(
-            f"{file}: several SkelRoots with skinned meshes ({names}); choose one with --skel-root"
-        )
-    root, bindings = candidates[0]
-    if len(bindings) > 1:
-        log.warning(
-            "%s: %s binds %d skeletons; reading %s",
-            file,
-            root.GetPath(),
-            len(bindings),
-            bindings[0].GetSkeleton().GetPrim().GetPath(),
-        )
-    binding = bindings[0]
-    skeleton = binding.GetSkeleton()
-    skel_path = str(skeleton.GetPrim().GetPath())
-    skel_query = cache.GetSkelQuery(skeleton)
-    if not skel_query:
-        raise TemplateError(f"{file}: {skel_path}: UsdSkel cannot resolve this Skeleton")
-    joints = [str(j) for j in skel_query.GetJointOrder()]
-    if not joints:
-        raise TemplateError(f"{file}: {skel_path}: the Skeleton has no joints")
-    parents = np.array(skel_query.GetTopology().GetParentIndices(), dtype=np.int64)
-    bind = _matrices(skeleton.GetBindTransformsAttr().Get())
-    if bind.shape[0] != len(joints):
-        raise TemplateError(f"{file}: {skel_path}: {bind.shape[0]} bindTransforms for {len(joints)} joints")
-    rest = _matrices(skel_query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), True))
-    if rest.shape[0] != len(joints):
-        rest = _local_from_world(bind, parents)
-    xf_cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    skel_to_world = np.array(xf_cache.GetLocalToWorldTransform(skeleton.GetPrim()), dtype=np.float64)
-
-    joint_index = {name: i for i, name in enumerate(joints)}
+    character, skel = _choose_skeleton(stage, file, skel_root)
     meshes = []
-    for sq in binding.GetSkinningTargets():
-        prim = sq.GetPrim()
-        where = f"{file}: {prim.GetPath()}"
-        if not prim.IsA(UsdGeom.Mesh):
-            log.info("%s: skipping skinned %s (not a Mesh)", where, prim.GetTypeName())
+    for data in skel.meshes:
+        if data.type_name != "Mesh":
+            log.info("%s: %s: skipping skinned %s (not a Mesh)", file, data.path, data.type_name)
             continue
-        mesh = UsdGeom.Mesh(prim)
-        points = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()) or [], dtype=np.float64).reshape(
-            -1, 3
-        )
-        if len(points) == 0:
-            raise TemplateError(f"{where}: the Mesh has no points")
-        counts = np.array(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
-        indices = np.array(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
-        if counts.size == 0:
-            raise TemplateError(f"{where}: the Mesh has no faces")
-        if indices.size and (indices.min() < 0 or indices.max() >= len(points)):
-            raise TemplateError(f"{where}: faceVertexIndices reach point {indices.max()} of {len(points)}")
-        faces, face_map = triangulate(counts, indices, where)
-        ji, jw = sq.ComputeJointInfluences(Usd.TimeCode.Default())
-        k = sq.GetNumInfluencesPerComponent()
-        ji = np.array(ji, dtype=np.int64)
-        jw = np.array(jw, dtype=np.float64)
-        if k < 1 or ji.size == 0 or ji.size != jw.size or ji.size % k:
-            raise TemplateError(f"{where}: malformed skel:jointIndices / skel:jointWeights (elementSize {k})")
-        ji = ji.reshape(-1, k)
-        jw = jw.reshape(-1, k)
-        interpolation = str(sq.GetInterpolation())
-        if interpolation == "constant":
-            ji = np.repeat(ji[:1], len(points), axis=0)
-            jw = np.repeat(jw[:1], len(points), axis=0)
-        elif ji.shape[0] != len(points):
-            raise TemplateError(
-                f"{where}: {ji.shape[0]} influence tuples for {len(points)} points (vertex interpolation)"
-            )
-        if not np.all(np.isfinite(jw)) or jw.min() < 0:
-            raise TemplateError(f"{where}: skin weights must be finite and non-negative")
-        mesh_joints = sq.GetJointOrder()
-        if mesh_joints:
-            names = [str(j) for j in mesh_joints]
-            missing = [n for n in names if n not in joint_index]
-            if missing:
-                raise TemplateError(
-                    f"{where}: skel:joints names joints the Skeleton lacks: {', '.join(missing[:5])}"
-                )
-            if ji.max() >= len(names) or ji.min() < 0:
-                raise TemplateError(
-                    f"{where}: joint index {ji.max()} past the mesh's {len(names)} skel:joints"
-                )
-            ji = np.array([joint_index[n] for n in names], dtype=np.int64)[ji]
-        elif ji.max() >= len(joints) or ji.min() < 0:
-            raise TemplateError(f"{where}: joint index {ji.max()} past the skeleton's {len(joints)} joints")
-        sums = jw.sum(axis=1, keepdims=True)
-        if np.any(sums <= 0):
-            raise TemplateError(f"{where}: point {int(np.argmax(sums[:, 0] <= 0))} has all-zero skin weights")
-        jw = jw / sums
-        geom_bind = np.array(sq.GetGeomBindTransform(Usd.TimeCode.Default()), dtype=np.float64)
-        points_bind = transform_points(points, geom_bind)
-        meshes.append(
-            SkinnedMesh(
-                path=str(prim.GetPath()),
-                points=points,
-                points_bind=points_bind,
-                faces=faces,
-                face_map=face_map,
-                face_vertex_counts=counts,
-                face_vertex_indices=indices,
-                joint_indices=ji,
-                joint_weights=jw,
-                geom_bind=geom_bind,
-                interpolation=interpolation,
-            )
-        )
+        meshes.append(_skinned_mesh(stage, data, file))
     if not meshes:
-        raise TemplateError(f"{file}: {root.GetPath()}: no skinned Mesh under the SkelRoot")
-
+        raise TemplateError(f"{file}: {character.path}: no skinned Mesh under the SkelRoot")
+    bind = skel.bind_transforms
+    rest = skel.rest_transforms if skel.rest_transforms is not None else _local_from_world(bind, skel.parents)
+    skel_to_world = skel.skel_to_world
     up_axis = str(UsdGeom.GetStageUpAxis(stage))
-    world_joints = bind[:, 3, :3] @ skel_to_world[:3, :3] + skel_to_world[3, :3]
-    facing, facing_source = _facing([j.rsplit("/", 1)[-1] for j in joints], world_joints, up_axis)
+    world_joints = transform_points(bind[:, 3, :3], skel_to_world)
+    facing, facing_source = _facing(skel.joint_names, world_joints, up_axis)
     front = skel_to_world @ _world_to_front(up_axis, facing)
     return Template(
         path=file,
-        skel_root_path=str(root.GetPath()),
-        skeleton_path=skel_path,
+        skel_root_path=character.path,
+        skeleton_path=skel.path,
         up_axis=up_axis,
         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-        joints=joints,
-        joint_names=[j.rsplit("/", 1)[-1] for j in joints],
-        parents=parents,
+        joints=skel.joints,
+        joint_names=skel.joint_names,
+        parents=skel.parents,
         bind_transforms=bind,
         rest_transforms=rest,
         skel_to_world=skel_to_world,
