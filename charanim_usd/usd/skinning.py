@@ -254,7 +254,7 @@ def skel_root_prims(stage) -> list:
     return [p for p in stage.Traverse(_PREDICATE) if p.IsA(UsdSkel.Root)]
 
 
-def find_skel_roots(stage, file: str, skel_root=None) -> list:
+def find_skel_roots(stage, file: str, skel_root=None, *, what: str = "a template") -> list:
     """The SkelRoot prims to read: the one at ``skel_root`` when given, else all of the stage's.
 
     Parameters
@@ -264,6 +264,8 @@ def find_skel_roots(stage, file: str, skel_root=None) -> list:
         Names the stage in messages.
     skel_root : str, optional
         Prim path of one SkelRoot.
+    what : str
+        What needs the SkelRoot, for the message when there is none.
 
     Returns
     -------
@@ -287,7 +289,7 @@ def find_skel_roots(stage, file: str, skel_root=None) -> list:
     roots = skel_root_prims(stage)
     if not roots:
         raise TemplateError(
-            f"{file}: no SkelRoot in this stage; UsdSkel needs a SkelRoot holding a Skeleton and "
+            f"{file}: no SkelRoot in this stage; {what} needs a UsdSkel SkelRoot holding a Skeleton and "
             "skinned meshes"
         )
     return roots
@@ -404,7 +406,7 @@ def read_skinning(stage) -> StageSkinning:
         the file and the prim).
     """
     stage, file = as_stage(stage)
-    characters = [read_character(stage, root, file) for root in find_skel_roots(stage, file)]
+    characters = [read_character(stage, root, file) for root in find_skel_roots(stage, file, what="skinning")]
     return StageSkinning(
         path=file,
         up_axis=str(UsdGeom.GetStageUpAxis(stage)),
