@@ -206,17 +206,9 @@ class PreviewScene:
     """
 
     def __init__(self, stage):
-        from pxr import Usd
+        from charanim_usd.usd.stage import as_stage
 
-        from charanim_usd.usd.stage import open_stage
-
-        if isinstance(stage, Usd.Stage):
-            self.stage = stage
-            layer = stage.GetRootLayer()
-            self.path = layer.realPath or layer.identifier
-        else:
-            self.path = os.fspath(stage)
-            self.stage = open_stage(stage, "stage")
+        self.stage, self.path = as_stage(stage)
         self.textures: dict = {}
         self._missing_textures: set = set()
         self.time_codes_per_second = float(self.stage.GetTimeCodesPerSecond() or 24.0)
