@@ -217,3 +217,22 @@ def test_triangulate_fan_and_errors():
         triangulate(np.array([3, 2]), np.arange(5), "m")
     with pytest.raises(TemplateError, match="add up to 3"):
         triangulate(np.array([3]), np.arange(4), "m")
+
+
+def test_a_malformed_second_skel_root_does_not_hide_the_template(tmp_path, caplog):
+    """The reader refuses one SkelRoot (a joint index beyond the skeleton); the other is read, with a warning."""
+    from pxr import Sdf, Usd, UsdSkel
+
+    good = _two_joint_stage(tmp_path / "good.usda")
+    stage = Usd.Stage.Open(str(good))
+    Sdf.CopySpec(stage.GetRootLayer(), "/Char", stage.GetRootLayer(), "/Broken")
+    broken = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Broken/Mesh"))
+    broken.GetSkeletonRel().SetTargets(["/Broken/Skel"])
+    broken.GetJointIndicesPrimvar().Set([0, 7] * 6)
+    stage.Save()
+    with pytest.raises(TemplateError):
+        read_template(good, skel_root="/Broken")
+    with caplog.at_level("WARNING"):
+        t = read_template(good)
+    assert t.skel_root_path == "/Char" and len(t.meshes) == 1
+    assert any("/Broken" in r.getMessage() for r in caplog.records)

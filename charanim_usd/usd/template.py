@@ -247,11 +247,20 @@ def _world_to_front(up_axis: str, facing: str) -> np.ndarray:
 
 
 def _choose_skeleton(stage, file: str, skel_root):
-    """The one SkelRoot with skinning (CharacterData) and its first skeleton that skins meshes."""
+    """The one SkelRoot with skinning (CharacterData) and its first skeleton that skins meshes.
+
+    A SkelRoot the reader refuses is reported (a warning) and passed over, so a malformed second
+    character does not hide a good one; when none is usable, the first problem is the error.
+    """
     candidates = []
     problems = []
     for root in find_skel_roots(stage, file, skel_root):
-        character = read_character(stage, root, file)
+        try:
+            character = read_character(stage, root, file)
+        except TemplateError as exc:  # another SkelRoot may still be the template
+            problems.append(str(exc))
+            log.warning("%s", exc)
+            continue
         usable = [s for s in character.skeletons if s.meshes]
         if usable:
             candidates.append((character, usable))
