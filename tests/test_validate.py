@@ -705,7 +705,7 @@ def test_cli_junit(good, tmp_path, capsys):
         assert set(rule_names()) - {"usd-validators"} <= set(names)
         failing = {c.get("name") for c in suites[1].findall("testcase") if c.find("failure") is not None}
         assert failing == {"skin-weights", "time-range"}
-    assert not list(tmp_path.glob(".reports.xml.*"))  # no temporary file left behind
+    assert not list(tmp_path.glob(".reports.*"))  # no temporary file left behind
     assert main(["validate", str(good), "--junit", str(tmp_path / "nofolder" / "r.xml")]) == 1
     capsys.readouterr()
 

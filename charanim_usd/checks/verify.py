@@ -30,7 +30,7 @@ import numpy as np
 from charanim_usd.usd.skel_writer import VARIANT_SET
 from charanim_usd.errors import TemplateError, ValidationError
 
-log = logging.getLogger("charanim_usd")
+log = logging.getLogger(__name__)
 
 __all__ = ["verify_stage", "select_frames", "VerifyReport", "MeshDeviation", "DEFAULT_TOLERANCE"]
 

@@ -12,14 +12,13 @@ on stderr naming the file; the other stages are still validated).
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from charanim_usd.errors import StageReadError, ValidationError
+from charanim_usd.io.atomic import atomic_write_text
 
-__all__ = ["add_parser", "run", "junit_xml", "exit_code"]
+__all__ = ["add_parser", "run", "exit_code"]
 
 
 def _frames_arg(text: str) -> int:
@@ -75,92 +74,17 @@ def exit_code(reports, unopened, strict: bool) -> int:
     return 0 if all(r.ok(strict) for r in reports) else 1
 
 
-def junit_xml(reports, unopened, strict: bool) -> str:
-    """JUnit XML text: one testsuite per stage, one testcase per rule (and per pxr validator).
-
-    Parameters
-    ----------
-    reports : list of ValidationReport
-    unopened : list of (str, str)
-        (stage path, reason) of stages that could not be opened: a testsuite with one ``open``
-        testcase holding an ``error`` element.
-    strict : bool
-        Warnings become ``failure`` elements too.
-    """
-    import xml.etree.ElementTree as ET
-
-    root = ET.Element("testsuites", name="charanim validate")
-    failing = ("error", "warning") if strict else ("error",)
-    total_tests = total_failures = total_errors = 0
-    for report in reports:
-        cases = []
-        for rule in report.rules_run:
-            if rule == "usd-validators":
-                cases.extend((v, "usd-validators") for v in report.validators_run)
-            else:
-                cases.append((rule, "charanim"))
-        names = {c[0] for c in cases}
-        for f in report.findings:  # a finding whose rule is no testcase (should not happen): keep it visible
-            if f.rule not in names:
-                names.add(f.rule)
-                cases.append((f.rule, "other"))
-        suite = ET.SubElement(root, "testsuite", name=report.path)
-        failures = 0
-        for rule, classname in cases:
-            case = ET.SubElement(suite, "testcase", name=rule, classname=classname)
-            notes = []
-            for f in report.findings:
-                if f.rule != rule:
-                    continue
-                if f.severity in failing:
-                    el = ET.SubElement(case, "failure", message=f"{f.prim}: {f.message}", type=f.severity)
-                    el.text = f"{f.severity} {f.rule} {f.prim}: {f.message}"
-                    failures += 1
-                else:
-                    notes.append(f"{f.severity} {f.prim}: {f.message}")
-            if notes:
-                ET.SubElement(case, "system-out").text = "\n".join(notes)
-        suite.set("tests", str(len(cases)))
-        suite.set("failures", str(failures))
-        suite.set("errors", "0")
-        total_tests += len(cases)
-        total_failures += failures
-    for path, reason in unopened:
-        suite = ET.SubElement(root, "testsuite", name=path, tests="1", failures="0", errors="1")
-        case = ET.SubElement(suite, "testcase", name="open", classname="charanim")
-        ET.SubElement(case, "error", message=reason, type="StageReadError").text = reason
-        total_tests += 1
-        total_errors += 1
-    root.set("tests", str(total_tests))
-    root.set("failures", str(total_failures))
-    root.set("errors", str(total_errors))
-    ET.indent(root)
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    folder = path.parent if str(path.parent) else Path(".")
+def _write_junit(path: Path, text: str) -> None:
     if path.is_dir():
         raise ValidationError(f"{path}: is a folder; --junit expects a file name")
-    if not folder.is_dir():
-        raise ValidationError(f"{path}: folder {folder} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise ValidationError(f"{path}: cannot write there ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, text)
 
 
 def run(args) -> int:
-    from charanim_usd.checks.validate import _select_rules, validate_stage
+    from charanim_usd.checks.junit import junit_xml
+    from charanim_usd.checks.validate import select_rules, validate_stage
 
-    _select_rules(args.rules)  # an unknown rule name is a usage problem: stop before any work
+    select_rules(args.rules)  # an unknown rule name is a usage problem: stop before any work
     reports, unopened = [], []
     quiet = getattr(args, "quiet", False)
     for path in args.stages:
@@ -197,5 +121,5 @@ def run(args) -> int:
             f"{errors} error(s), {warnings} warning(s){' (strict)' if args.strict else ''}: {verdict}"
         )
     if args.junit:
-        _write_atomic(Path(args.junit), junit_xml(reports, unopened, args.strict))
+        _write_junit(Path(args.junit), junit_xml(reports, unopened, args.strict))
     return code
