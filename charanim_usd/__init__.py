@@ -2,7 +2,8 @@
 
 Importing the package registers the charanim USD schemas (see :mod:`charanim_usd.schemas`); it
 raises :class:`~charanim_usd.errors.SchemaRegistrationError` when that is no longer possible in
-this process, with the ``PXR_PLUGINPATH_NAME`` remedy in its message.
+this process, with the ``PXR_PLUGINPATH_NAME`` remedy in its message. It also registers charanim's
+validation rules as ``pxr.UsdValidation`` validators (see :mod:`charanim_usd.checks.usd_plugin`).
 
 The public names: :func:`read_template` (a template as arrays), :func:`fit_character` (the fit),
 :func:`texture_character`, :func:`animate_stage`, :func:`run_pipeline` (every step into one
@@ -16,6 +17,10 @@ from charanim_usd.schemas import plugin_path, register as _register_schemas
 __version__ = "0.1.0"
 
 _register_schemas()
+
+from charanim_usd.checks.usd_plugin import register as _register_validators  # noqa: E402
+
+_register_validators()
 
 from charanim_usd.usd.template import SkinnedMesh, Template, read_template  # noqa: E402
 

@@ -1,14 +1,19 @@
-"""The rule that runs pxr's own validators: every ``pxr.UsdValidation`` validator."""
+"""The rule that runs pxr's own validators: every ``pxr.UsdValidation`` validator but charanim's.
+
+charanim's rules are registered as UsdValidation validators too (:mod:`charanim_usd.checks.usd_plugin`);
+this rule leaves them out, since :func:`charanim_usd.checks.validate.validate_stage` runs them as rules.
+"""
 
 from __future__ import annotations
 
 from charanim_usd.checks.findings import Finding, Rule
+from charanim_usd.checks.usd_plugin import is_charanim_validator
 
 __all__ = ["RULES", "rule_usd_validators"]
 
 
 def rule_usd_validators(ctx) -> list:
-    """Every validator of pxr.UsdValidation's registry that applies, run on the stage.
+    """Every validator of pxr.UsdValidation's registry that applies (charanim's excepted), run on the stage.
 
     ``ValidationContext(validators).Validate(stage)`` runs each validator on the stage, layers and
     prims it applies to (by schema type); each ValidationError becomes a finding named after its
@@ -16,7 +21,11 @@ def rule_usd_validators(ctx) -> list:
     """
     from pxr import UsdValidation
 
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    validators = [
+        v
+        for v in UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+        if not is_charanim_validator(v.GetMetadata().name)
+    ]
     ctx.validators_run = sorted(v.GetMetadata().name for v in validators)
     errors = UsdValidation.ValidationContext(validators).Validate(ctx.stage)
     severity = {

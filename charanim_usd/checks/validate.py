@@ -51,7 +51,8 @@ Rules (in order):
   them (error), authors timeCodesPerSecond (warning) and a framesPerSecond equal to it (warning).
 
 "Seen from the front" is defined in :mod:`charanim_usd.checks.loops`. The rules live in modules by
-domain (``rules_usd``, ``rules_charanim``, ``rules_skinning``, ``rules_assets``, ``rules_extents``).
+domain (``rules_usd``, ``rules_charanim``, ``rules_skinning``, ``rules_assets``, ``rules_extents``);
+the same rules are ``pxr.UsdValidation`` validators too (:mod:`charanim_usd.checks.usd_plugin`).
 """
 
 from __future__ import annotations
