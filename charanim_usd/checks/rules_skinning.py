@@ -232,11 +232,19 @@ def rule_skel_joints(ctx) -> list:
     joint at every sample; the joints of an animation exist in each skeleton that uses it (none:
     error; some missing: warning, UsdSkel ignores them).
     """
+    out = []
+    skeleton_joints = {}
+    out.extend(_skeleton_findings(ctx, skeleton_joints))
+    out.extend(_animation_findings(ctx, skeleton_joints))
+    return out
+
+
+def _skeleton_findings(ctx, skeleton_joints: dict) -> list:
+    """``skel-joints`` on the Skeletons; fills ``skeleton_joints`` (Skeleton path -> joint names)."""
     from pxr import UsdSkel
 
     out = []
     name = "skel-joints"
-    skeleton_joints = {}
     for prim in ctx.prims:
         if not prim.IsA(UsdSkel.Skeleton):
             continue
@@ -283,6 +291,15 @@ def rule_skel_joints(ctx) -> list:
                             f"{len(bad)} bindTransforms are not invertible (joint '{joints[bad[0]]}')",
                         )
                     )
+    return out
+
+
+def _animation_findings(ctx, skeleton_joints: dict) -> list:
+    """``skel-joints`` on the SkelAnimations, against the skeletons that use them."""
+    from pxr import UsdSkel
+
+    out = []
+    name = "skel-joints"
     for prim in ctx.prims:
         if not prim.IsA(UsdSkel.Animation):
             continue

@@ -300,7 +300,7 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
 
 def _compare(stage, character, codes, times, report, variant) -> None:
     """Skin the meshes of one SkelRoot (as composed now) both ways; append to ``report``."""
-    from pxr import Usd, UsdSkel, Vt
+    from pxr import Usd, UsdSkel
 
     from charanim_usd.anim.lbs import LinearBlendSkinner
 
@@ -340,25 +340,16 @@ def _compare(stage, character, codes, times, report, variant) -> None:
             )
             ours = skinner.solve(ours_skel)  # (F, n, 3) skeleton space
             skq = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh.path))
-            rest32 = mesh.points.astype(np.float32)
-            theirs = np.empty_like(ours)
-            failed = False
-            for f, code in enumerate(codes):
-                pts = Vt.Vec3fArray.FromNumpy(rest32)
-                xf = theirs_xf[f]
-                if xf is None or len(xf) != len(skel.joints) or not skq.ComputeSkinnedPoints(xf, pts, code):
-                    where = mesh.path if variant is None else f"{mesh.path} [{VARIANT_SET}={variant}]"
-                    report.failures.append(
-                        {
-                            "path": where,
-                            "time": times[f],
-                            "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed",
-                        }
-                    )
-                    failed = True
-                    break
-                theirs[f] = np.asarray(pts, dtype=np.float64)
-            if failed:
+            theirs, failed_frame = _usdskel_points(skq, mesh.points, theirs_xf, codes, len(skel.joints))
+            if theirs is None:
+                where = mesh.path if variant is None else f"{mesh.path} [{VARIANT_SET}={variant}]"
+                report.failures.append(
+                    {
+                        "path": where,
+                        "time": times[failed_frame],
+                        "reason": "ComputeSkinningTransforms/ComputeSkinnedPoints failed",
+                    }
+                )
                 continue
             dist = np.linalg.norm(_to_world(ours, to_world) - _to_world(theirs, to_world), axis=-1)  # (F, n)
             worst_f, worst_p = np.unravel_index(int(np.argmax(dist)), dist.shape)
@@ -383,3 +374,37 @@ def _compare(stage, character, codes, times, report, variant) -> None:
                     variant=variant,
                 )
             )
+
+
+def _usdskel_points(skinning_query, points: np.ndarray, xforms: list, codes: list, n_joints: int):
+    """UsdSkel's skinned points of one mesh at each time code.
+
+    Parameters
+    ----------
+    skinning_query : pxr.UsdSkel.SkinningQuery
+    points : ndarray, shape (n, 3)
+        Rest points (skinned as float32, as UsdSkel stores them).
+    xforms : list of pxr.Vt.Matrix4dArray or None
+        ``SkeletonQuery.ComputeSkinningTransforms`` at each time code (None where it failed).
+    codes : list of pxr.Usd.TimeCode
+    n_joints : int
+        Joints of the skeleton: a transform array of another length is a failure.
+
+    Returns
+    -------
+    skinned : ndarray, shape (F, n, 3), or None
+        Skeleton-space points, float64; None when UsdSkel failed at some frame.
+    failed_frame : int or None
+        Index in ``codes`` of the first frame UsdSkel failed at.
+    """
+    from pxr import Vt
+
+    rest32 = points.astype(np.float32)
+    skinned = np.empty((len(codes), len(points), 3), dtype=np.float64)
+    for f, code in enumerate(codes):
+        pts = Vt.Vec3fArray.FromNumpy(rest32)
+        xf = xforms[f]
+        if xf is None or len(xf) != n_joints or not skinning_query.ComputeSkinnedPoints(xf, pts, code):
+            return None, f
+        skinned[f] = np.asarray(pts, dtype=np.float64)
+    return skinned, None
