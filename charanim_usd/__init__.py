@@ -2,8 +2,9 @@
 
 Importing the package registers the charanim USD schemas (see :mod:`charanim_usd.schemas`); it
 raises :class:`~charanim_usd.errors.SchemaRegistrationError` when that is no longer possible in
-this process, with the ``PXR_PLUGINPATH_NAME`` remedy in its message. It also registers charanim's
-validation rules as ``pxr.UsdValidation`` validators (see :mod:`charanim_usd.checks.usd_plugin`).
+this process, with the ``PXR_PLUGINPATH_NAME`` remedy in its message. It also registers what
+charanim's ``pxr.UsdValidation`` validators run when Plug knows their plugin (see
+:mod:`charanim_usd.checks.usd_plugin`).
 
 The public names: :func:`read_template` (a template as arrays), :func:`fit_character` (the fit),
 :func:`texture_character`, :func:`animate_stage`, :func:`run_pipeline` (every step into one
@@ -18,7 +19,7 @@ __version__ = "0.1.0"
 
 _register_schemas()
 
-from charanim_usd.checks.usd_plugin import register as _register_validators  # noqa: E402
+from charanim_usd.checks.usd_plugin import register_declared as _register_validators  # noqa: E402
 
 _register_validators()
 

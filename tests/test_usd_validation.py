@@ -54,11 +54,13 @@ def rows(errors):
         for e in errors if not e.HasNoError()
     ]
 
-early = len(sys.argv) > 2
+mode = sys.argv[2]
 registry = UsdValidation.ValidationRegistry()
-if early:  # the registry built (every plugin validator loaded) before charanim_usd is imported
+if mode == "register":  # the registry built (every plugin validator loaded) before charanim_usd registers
     registry.GetOrLoadAllValidators()
-    import charanim_usd  # noqa: F401
+    import charanim_usd
+    assert not [m for m in registry.GetAllValidatorMetadata() if str(m.name).startswith("charanim_usd:")]
+    charanim_usd.checks.usd_plugin.register()
 declared = sorted(str(m.name) for m in registry.GetValidatorMetadataForKeyword("charanim"))
 imported_before = "charanim_usd" in sys.modules
 stage = Usd.Stage.Open(sys.argv[1])
@@ -87,10 +89,10 @@ def _broken(tmp_path):
     return _edit(build_good(tmp_path), bad)
 
 
-def _client(stage_path, plugin_folder, early=False) -> dict:
+def _client(stage_path, plugin_folder, mode="plain") -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PXR_")}
     env["PXR_PLUGINPATH_NAME"] = str(plugin_folder)
-    args = [sys.executable, "-W", "error", "-c", CLIENT, str(stage_path)] + (["early"] if early else [])
+    args = [sys.executable, "-W", "error", "-c", CLIENT, str(stage_path), mode]
     out = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
@@ -139,10 +141,14 @@ def test_plugin_path_alone_lets_a_client_that_never_imports_charanim_run_its_val
     assert "sum" in by_name[4]
 
 
-def test_registry_built_before_import_gets_the_validators_registered_explicitly(tmp_path):
+def test_register_in_a_process_that_imports_charanim(tmp_path):
+    """Importing charanim_usd adds no validator; register() adds them, explicitly here.
+
+    Only the schemas' folder is on the plugin path and the registry is built first: it never reads
+    the validators' plugInfo.json, so register() gives the metadata itself.
+    """
     broken = _broken(tmp_path)
-    # only the schemas' folder on the plugin path: the registry never sees the validators' plugInfo
-    got = _client(broken, schemas_plugin_path(), early=True)
+    got = _client(broken, schemas_plugin_path(), mode="register")
     assert got["imported_before"]
     assert got["declared"] == sorted(validator_name(r.name) for r in RULES if r.name != "usd-validators")
     assert sorted(got["by_keyword"]) == _expected(broken)

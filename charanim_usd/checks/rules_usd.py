@@ -7,7 +7,7 @@ this rule leaves them out, since :func:`charanim_usd.checks.validate.validate_st
 from __future__ import annotations
 
 from charanim_usd.checks.findings import Finding, Rule
-from charanim_usd.checks.usd_plugin import is_charanim_validator
+from charanim_usd.checks.usd_plugin import pxr_validators
 
 __all__ = ["RULES", "rule_usd_validators"]
 
@@ -21,11 +21,7 @@ def rule_usd_validators(ctx) -> list:
     """
     from pxr import UsdValidation
 
-    validators = [
-        v
-        for v in UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-        if not is_charanim_validator(v.GetMetadata().name)
-    ]
+    validators = pxr_validators()
     ctx.validators_run = sorted(v.GetMetadata().name for v in validators)
     errors = UsdValidation.ValidationContext(validators).Validate(ctx.stage)
     severity = {

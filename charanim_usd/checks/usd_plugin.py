@@ -10,16 +10,21 @@ becomes one ``ValidationError`` named after the rule, of the finding's severity 
 warning: ``Warn``, info: ``Info``), its site the finding's prim or property (or layer), its message
 the finding's message.
 
-Two ways a process learns the plugin:
+Two ways a process gets the validators:
 
-- :func:`register`, called when :mod:`charanim_usd` is imported, registers the folder with Plug and
-  the task functions with the registry (explicitly, with the metadata of ``plugInfo.json``, when the
-  registry was built before the folder was registered and so does not know the plugin);
 - ``PXR_PLUGINPATH_NAME`` holding :func:`plugin_path` (its ``plugInfo.json`` includes the schemas'
   one): the registry knows the validators from the start and, when a client first asks for one,
-  Plug loads the plugin with ``import charanim_usd``, whose import runs :func:`register`. The
-  process never names charanim_usd itself; ``charanim_usd`` must be importable (installed, or on
-  ``PYTHONPATH``).
+  Plug loads the plugin with ``import charanim_usd``, whose import registers the task functions
+  (:func:`register_declared`). The client never imports charanim_usd itself; ``charanim_usd`` must
+  be importable (installed, or on ``PYTHONPATH``).
+- :func:`register`, in a process that imports charanim_usd: it registers the folder with Plug and
+  the task functions with the registry (explicitly, with the metadata of ``plugInfo.json``, when
+  the registry was built before the folder was registered and so does not know the plugin).
+
+Importing charanim_usd alone does not add the validators to a process that has not asked for them:
+``GetOrLoadAllValidators`` callers that mean pxr's validators (the material layer, the tests that
+check outputs against "every validator") keep getting exactly those; :func:`pxr_validators` is that
+list where charanim's may be registered.
 
 The task functions import the rules when they first run, so importing charanim_usd stays light.
 """
@@ -40,6 +45,8 @@ __all__ = [
     "plugin_info",
     "to_validation_errors",
     "register",
+    "register_declared",
+    "pxr_validators",
 ]
 
 #: The plugin's name: the module Plug imports to load it, and the prefix of the validators' names.
@@ -171,8 +178,36 @@ def _rule_name(name: str, keywords) -> str:
     return rule_name
 
 
+def register_declared() -> None:
+    """Register the task functions of the validators Plug declares from ``plugInfo.json`` (idempotent).
+
+    What ``import charanim_usd`` runs. In a process whose ``PXR_PLUGINPATH_NAME`` holds
+    :func:`plugin_path`, the registry knows the validators and Plug loads the plugin by importing
+    charanim_usd: this registers what they run. In any other process Plug does not know the plugin
+    and nothing happens (the validation registry is not even built): charanim's validators join
+    the registry only through :func:`register`.
+    """
+    from pxr import Plug
+
+    if Plug.Registry().GetPluginWithName(PLUGIN_NAME) is None:
+        return
+    from pxr import UsdValidation
+
+    declared = _declared()
+    registry = UsdValidation.ValidationRegistry()
+    for metadata in registry.GetValidatorMetadataForPlugin(PLUGIN_NAME):
+        name = str(metadata.name)
+        if name in declared and not registry.HasValidator(name):
+            registry.RegisterPluginStageValidator(name, _stage_task(_rule_name(name, declared[name][1])))
+
+
 def register() -> None:
     """Register charanim's validators with ``pxr.UsdValidation`` in this process (idempotent).
+
+    Registers :func:`plugin_path` with Plug, then each validator's task function: as a plugin
+    validator when the registry knows the plugin's metadata, explicitly with the metadata of
+    ``plugInfo.json`` when the registry was built before the folder was registered. From then on
+    ``GetOrLoadAllValidators`` and keyword queries include charanim's validators.
 
     Raises
     ------
@@ -197,3 +232,18 @@ def register() -> None:
             metadata = UsdValidation.ValidatorMetadata(name=name, doc=doc, keywords=keywords)
             registry.RegisterStageValidator(metadata, task)
     _state["registered"] = True
+
+
+def pxr_validators() -> list:
+    """Every validator of the registry but charanim's (``GetOrLoadAllValidators`` less :func:`is_charanim_validator`).
+
+    For code that means pxr's own validators (and those of other plugins) in a process where
+    charanim's may be registered too.
+    """
+    from pxr import UsdValidation
+
+    return [
+        v
+        for v in UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+        if not is_charanim_validator(v.GetMetadata().name)
+    ]
