@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 
 _register_schemas()
 
-from charanim_usd.checks.usd_plugin import register_declared as _register_validators  # noqa: E402
+from charanim_usd.checks.usd_plugin import register as _register_validators  # noqa: E402
 
 _register_validators()
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from charanim_usd.checks.usd_plugin import pxr_validators
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdValidation, Vt
 from scipy import ndimage
 
@@ -210,8 +211,7 @@ def measured_fidelity(verts, faces, corner_st, texture, image, mask, p2s, inset=
 
 
 def validation_errors(stage):
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    errs = UsdValidation.ValidationContext(validators).Validate(stage)
+    errs = UsdValidation.ValidationContext(pxr_validators()).Validate(stage)
     return [e.GetMessage() for e in errs if e.GetType() == UsdValidation.ValidationErrorType.Error]
 
 

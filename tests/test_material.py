@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
+from charanim_usd.checks.usd_plugin import pxr_validators
 from pxr import Ar, Sdf, Usd, UsdGeom, UsdShade, UsdValidation
 
 from charanim_usd.errors import TextureError
@@ -36,8 +37,7 @@ def make_stage(path, with_template_st=False):
 
 
 def errors_of(stage):
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    errs = UsdValidation.ValidationContext(validators).Validate(stage)
+    errs = UsdValidation.ValidationContext(pxr_validators()).Validate(stage)
     return [e for e in errs if e.GetType() == UsdValidation.ValidationErrorType.Error]
 
 

@@ -369,14 +369,20 @@ def test_uvs_are_indexed_face_varying(mesh_arrays):
 
 
 def test_all_usd_validators_pass(stage):
+    """pxr's validators find nothing at all; charanim's (registered on import) no error or warning."""
     from pxr import UsdValidation
 
+    from charanim_usd.checks.usd_plugin import is_charanim_validator, pxr_validators
+
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    assert len(validators) > 10
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
-    found = [(str(e.GetErrorType()), e.GetName(), e.GetMessage()) for e in errors]
-    assert [f for f in found if f[0].endswith("Error")] == []
+    ours = [v for v in validators if is_charanim_validator(v.GetMetadata().name)]
+    theirs = pxr_validators()
+    assert len(theirs) > 10 and len(ours) > 10 and len(ours) + len(theirs) == len(validators)
+    found = [(e.GetName(), e.GetMessage()) for e in UsdValidation.ValidationContext(theirs).Validate(stage)]
     assert found == []  # not even warnings
+    serious = (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)
+    errors = UsdValidation.ValidationContext(ours).Validate(stage)
+    assert [(e.GetName(), e.GetMessage()) for e in errors if e.GetType() in serious] == []
 
 
 def test_usdskel_resolves_skinning_and_rest_is_identity(stage, mesh_arrays):

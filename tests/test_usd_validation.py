@@ -58,9 +58,10 @@ mode = sys.argv[2]
 registry = UsdValidation.ValidationRegistry()
 if mode == "register":  # the registry built (every plugin validator loaded) before charanim_usd registers
     registry.GetOrLoadAllValidators()
-    import charanim_usd
     assert not [m for m in registry.GetAllValidatorMetadata() if str(m.name).startswith("charanim_usd:")]
-    charanim_usd.checks.usd_plugin.register()
+    import charanim_usd  # registers the validators with the metadata of plugInfo.json
+    assert [m for m in registry.GetAllValidatorMetadata() if str(m.name).startswith("charanim_usd:")]
+    charanim_usd.checks.usd_plugin.register()  # idempotent
 declared = sorted(str(m.name) for m in registry.GetValidatorMetadataForKeyword("charanim"))
 imported_before = "charanim_usd" in sys.modules
 stage = Usd.Stage.Open(sys.argv[1])

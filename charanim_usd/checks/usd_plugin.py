@@ -12,19 +12,17 @@ the finding's message.
 
 Two ways a process gets the validators:
 
-- ``PXR_PLUGINPATH_NAME`` holding :func:`plugin_path` (its ``plugInfo.json`` includes the schemas'
-  one): the registry knows the validators from the start and, when a client first asks for one,
-  Plug loads the plugin with ``import charanim_usd``, whose import registers the task functions
-  (:func:`register_declared`). The client never imports charanim_usd itself; ``charanim_usd`` must
-  be importable (installed, or on ``PYTHONPATH``).
-- :func:`register`, in a process that imports charanim_usd: it registers the folder with Plug and
-  the task functions with the registry (explicitly, with the metadata of ``plugInfo.json``, when
-  the registry was built before the folder was registered and so does not know the plugin).
+- ``PXR_PLUGINPATH_NAME`` holding :func:`plugin_path` (what ``charanim plugin-path`` prints; its
+  ``plugInfo.json`` includes the schemas' one): the registry knows the validators from the start
+  and, when a client first asks for one, Plug loads the plugin with ``import charanim_usd``, whose
+  import registers the task functions. The client never imports charanim_usd itself;
+  ``charanim_usd`` must be importable (installed, or on ``PYTHONPATH``).
+- ``import charanim_usd`` in any process: the import runs :func:`register`, which registers the
+  folder with Plug and the task functions with the registry (explicitly, with the metadata of
+  ``plugInfo.json``, when the registry was built before the folder was registered).
 
-Importing charanim_usd alone does not add the validators to a process that has not asked for them:
-``GetOrLoadAllValidators`` callers that mean pxr's validators (the material layer, the tests that
-check outputs against "every validator") keep getting exactly those; :func:`pxr_validators` is that
-list where charanim's may be registered.
+From then on ``GetOrLoadAllValidators`` includes charanim's validators; code that means pxr's own
+(the material layer's check of unbound materials) asks for :func:`pxr_validators`.
 
 The task functions import the rules when they first run, so importing charanim_usd stays light.
 """
@@ -45,7 +43,6 @@ __all__ = [
     "plugin_info",
     "to_validation_errors",
     "register",
-    "register_declared",
     "pxr_validators",
 ]
 
@@ -176,29 +173,6 @@ def _rule_name(name: str, keywords) -> str:
     """The rule a declared validator runs: its keyword that is a rule name (not :data:`KEYWORD`)."""
     (rule_name,) = [k for k in keywords if k != KEYWORD and validator_name(k) == name]
     return rule_name
-
-
-def register_declared() -> None:
-    """Register the task functions of the validators Plug declares from ``plugInfo.json`` (idempotent).
-
-    What ``import charanim_usd`` runs. In a process whose ``PXR_PLUGINPATH_NAME`` holds
-    :func:`plugin_path`, the registry knows the validators and Plug loads the plugin by importing
-    charanim_usd: this registers what they run. In any other process Plug does not know the plugin
-    and nothing happens (the validation registry is not even built): charanim's validators join
-    the registry only through :func:`register`.
-    """
-    from pxr import Plug
-
-    if Plug.Registry().GetPluginWithName(PLUGIN_NAME) is None:
-        return
-    from pxr import UsdValidation
-
-    declared = _declared()
-    registry = UsdValidation.ValidationRegistry()
-    for metadata in registry.GetValidatorMetadataForPlugin(PLUGIN_NAME):
-        name = str(metadata.name)
-        if name in declared and not registry.HasValidator(name):
-            registry.RegisterPluginStageValidator(name, _stage_task(_rule_name(name, declared[name][1])))
 
 
 def register() -> None:

@@ -7,16 +7,18 @@ def add_parser(sub, parents):
     p = sub.add_parser(
         "plugin-path",
         parents=parents,
-        help="print the folder to add to PXR_PLUGINPATH_NAME so usdview knows the charanim schemas",
-        description="Print the folder holding the charanim schemas' plugInfo.json. Processes that never "
-        "import charanim_usd (usdview, a DCC) know the charanim types when PXR_PLUGINPATH_NAME holds it.",
+        help="print the folder to add to PXR_PLUGINPATH_NAME so usdview and UsdValidation clients know charanim",
+        description="Print the folder of charanim's USD plugin: its plugInfo.json declares charanim's "
+        "validators and includes the schemas' one. Processes that never import charanim_usd (usdview, a DCC, "
+        "a UsdValidation client) know the charanim types when PXR_PLUGINPATH_NAME holds it, and run "
+        "charanim's validators when charanim_usd is importable there.",
         epilog='example: PXR_PLUGINPATH_NAME="$(charanim plugin-path)" usdview character.usda',
     )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from charanim_usd.schemas import plugin_path
+    from charanim_usd.checks.usd_plugin import plugin_path
 
     print(plugin_path())
     return 0

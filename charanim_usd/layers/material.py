@@ -488,8 +488,9 @@ def _deactivate_broken_unbound_materials(stage, keep) -> list:
     unbound = [m for m in materials if str(m) not in bound]
     if not unbound:
         return []
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    from charanim_usd.checks.usd_plugin import pxr_validators
+
+    errors = UsdValidation.ValidationContext(pxr_validators()).Validate(stage)
     broken = set()
     for err in errors:
         if err.GetType() != UsdValidation.ValidationErrorType.Error:
