@@ -9,7 +9,7 @@ fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.layers.f
 wall and CPU seconds, with the load average (the machine is shared). Same-run baselines: xatlas
 with its default chart growing (``max_iterations=1``) vs the tuned default (0), the exact
 nearest-texel gutter (``pad_factor=1``) vs the coarse one (2), PNG at OpenImageIO's default
-compression vs level 1. Front fidelity (``charanim_usd.layers.material.front_fidelity`` on the 8-bit
+compression vs level 1. Front fidelity (``charanim_usd.texture.pipeline.front_fidelity`` on the 8-bit
 texture) is printed for each atlas, so a faster option that costs quality shows.
 """
 
@@ -53,11 +53,10 @@ def line(label, wall, cpu, extra=""):
 
 
 def template_case():
-    """The fitted bundled template: front points, faces, RGB image, mask, bake pixel-to-stage."""
+    """The fitted bundled template: front points, faces, RGB image, mask, pixel-to-stage."""
     from charanim_usd.io.image import read_image
     from charanim_usd.layers.fit import fit_character
     from charanim_usd.usd.template import read_template
-    from charanim_usd.layers.material import bake_pixel_to_stage
 
     tpl = read_template(ROOT / "sample_stages" / "template_humanoid.usda")
     image_path = ROOT / "sample_stages" / "character.png"
@@ -74,7 +73,6 @@ def template_case():
         faces.astype(np.int64),
         image,
         np.asarray(res.contour.mask, bool),
-        bake_pixel_to_stage(res.contour.pixel_to_stage),
         res.contour.pixel_to_stage,
     )
 
@@ -98,22 +96,19 @@ def spheres_case():
     s = 2.4 / (0.9 * h)
     p2s = np.array([[s, 0, 0], [0, -s, 0], [-w / 2 * s, (h / 2) * s + 0.35, 1]])
     mask = np.isfinite(depth_buffer(verts, faces, p2s, w, h))
-    # the stored (+0.5 pixel centre) convention for front_fidelity
-    stored = p2s.copy()
-    stored[2, :2] -= 0.5 * (p2s[0, :2] + p2s[1, :2])
-    return "two spheres", verts, faces, image, mask, p2s, stored
+    return "two spheres", verts, faces, image, mask, p2s
 
 
-def fidelity(v, f, atlas, texture, image, mask, stored_p2s):
-    from charanim_usd.layers.material import front_fidelity
+def fidelity(v, f, atlas, texture, image, mask, p2s):
+    from charanim_usd.texture.pipeline import front_fidelity, written_values
 
-    written = np.rint(np.clip(texture, 0, 1) * 255.0) / 255.0
-    mae, count = front_fidelity(v, f, atlas.corner_st, written, image, mask, stored_p2s)
+    written = written_values(texture, "png")
+    mae, count = front_fidelity(v, f, atlas.corner_st, written, image, mask, p2s)
     return np.round(mae * 255, 3), count
 
 
 def run_case(case, r, n):
-    name, v, f, image, mask, p2s, stored = case
+    name, v, f, image, mask, p2s = case
     print(
         f"\n{name}: {len(v)} points, {len(f)} triangles, image {image.shape[1]}x{image.shape[0]}, "
         f"texture {r}x{r}; load {load():.2f}"
@@ -152,12 +147,12 @@ def run_case(case, r, n):
     for it in (1, 0):
         a = atl[it][0]
         b = bakes[2][0] if it == 0 else bake_texture(v, f, a.st, a.st_indices, image, mask, p2s, resolution=r)
-        mae, count = fidelity(v, f, a, b.texture, image, mask, stored)
+        mae, count = fidelity(v, f, a, b.texture, image, mask, p2s)
         print(
             f"  front MAE x255, max_iterations={it}, pad_factor=2: {mae} "
             f"({b.seen.sum() / count:.2f} seen texels per measured pixel)"
         )
-    mae, _ = fidelity(v, f, atlas, bakes[1][0].texture, image, mask, stored)
+    mae, _ = fidelity(v, f, atlas, bakes[1][0].texture, image, mask, p2s)
     print(f"  front MAE x255, max_iterations=0, pad_factor=1: {mae}")
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -217,7 +212,7 @@ def plate_figures(case, char):
         mask = read_image(char / "mask.png")[0][:, :, 0] > 0.5
         src = char / "texture.png"
     else:  # the bundled drawing is alpha-cut: its "paper" is transparent black
-        _, _, _, image, mask, _, _ = case
+        _, _, _, image, mask, _ = case
         src = "bundled character.png"
     h, w = mask.shape
     print(f"\nbackground plate, {src} ({w}x{h}); load {load():.2f}")

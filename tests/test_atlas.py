@@ -156,7 +156,7 @@ def test_chart_iterations_give_valid_atlases(iterations):
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     assert 0.3 < area.sum() <= 1.0 and (area > 1e-9).all()
     # charts do not overlap: rasterised at 256, no texel is covered by two charts' triangles
-    from charanim_usd.texture.bake import rasterize_triangles
+    from charanim_usd.core.raster import rasterize_triangles
 
     chart_of = np.full(len(f), -1)
     # faces of one chart share st values (seams split them): connected components over st indices
@@ -168,7 +168,7 @@ def test_chart_iterations_give_valid_atlases(iterations):
     g = coo_matrix((np.ones(rows.size), (rows, len(f) + idx.ravel())), shape=(len(f) + len(a.st),) * 2)
     _, label = connected_components(g, directed=False)
     chart_of[:] = label[: len(f)]
-    xy = np.stack([uv[..., 0] * 256 - 0.5, (1 - uv[..., 1]) * 256 - 0.5], -1)
+    xy = np.stack([uv[..., 0] * 256, (1 - uv[..., 1]) * 256], -1)
     t, x, y, bary = rasterize_triangles(xy, 256, 256)
     interior = bary.min(axis=1) > 1e-3  # not on a shared edge
     key = y[interior] * 256 + x[interior]

@@ -1,6 +1,6 @@
 """charanim texture: the re-textured stage read back with pxr and OpenImageIO, checked against the image.
 
-The fidelity figure here is measured independently of :func:`charanim_usd.layers.material.front_fidelity`:
+The fidelity figure here is measured independently of :func:`charanim_usd.texture.pipeline.front_fidelity`:
 topology and ``primvars:st`` come from the WRITTEN stage (pxr), the texture from the WRITTEN file
 (OpenImageIO), the lookup is scipy's ``map_coordinates``.
 """
@@ -20,11 +20,10 @@ from scipy import ndimage
 
 from charanim_usd.cli import main
 from charanim_usd.errors import TextureError
-from charanim_usd.fit.contour import apply_transform_2d
-from charanim_usd.texture.bake import rasterize_triangles, to_pixels
-from charanim_usd.core.geometry import transform_points, triangulate
+from charanim_usd.core.geometry import transform_points, transform_points_2d, triangulate
+from charanim_usd.core.raster import CENTRE, rasterize_triangles, to_centres, to_pixels
+from charanim_usd.layers.material import BACKDROP_NAME, texture_character
 from charanim_usd.usd.template import read_template
-from charanim_usd.layers.material import BACKDROP_NAME, bake_pixel_to_stage, texture_character
 
 # ---------------------------------------------------------------------------------------- helpers
 
@@ -84,7 +83,7 @@ def pattern_image():
 
 def ellipse_mask():
     yy, xx = np.mgrid[0:H, 0:W] + 0.5
-    xy = apply_transform_2d(np.c_[xx.ravel(), yy.ravel()], M).reshape(H, W, 2)
+    xy = transform_points_2d(np.c_[xx.ravel(), yy.ravel()], M).reshape(H, W, 2)
     return (xy[..., 0] / RADII[0]) ** 2 + ((xy[..., 1] - 1.0) / RADII[1]) ** 2 <= 1.0
 
 
@@ -191,7 +190,7 @@ def written_front_mesh(out: Path):
 def measured_fidelity(verts, faces, corner_st, texture, image, mask, p2s, inset=2):
     """MAE per channel of the texture at each pixel's front-most surface point vs the pixel."""
     pix = verts[:, :2] @ np.linalg.inv(p2s)[:2, :2] + np.linalg.inv(p2s)[2, :2]  # continuous pixels
-    tri, x, y, bary = rasterize_triangles(pix[faces] - 0.5, mask.shape[1], mask.shape[0])
+    tri, x, y, bary = rasterize_triangles(pix[faces], mask.shape[1], mask.shape[0])
     z = np.einsum("ij,ij->i", bary, verts[faces[tri], 2])
     key = y * mask.shape[1] + x
     order = np.lexsort((-z, key))
@@ -236,13 +235,13 @@ def cli_logging():
 
 def test_half_pixel_convention_hand_case():
     p2s = np.array([[0.02, 0, 0], [0, -0.02, 0], [-1.3, 2.1, 1]])
-    bake = bake_pixel_to_stage(p2s)
+    assert CENTRE == 0.5
     for i, j in [(0, 0), (3, 7), (199, 219)]:
-        # the stage point of the centre of pixel (i, j), contour convention (i + 0.5, j + 0.5)
-        centre = apply_transform_2d([[i + 0.5, j + 0.5]], p2s)
-        assert np.allclose(apply_transform_2d([[i, j]], bake), centre)
-        # and the bake's own inverse sends it back to the integer centre
-        assert np.allclose(to_pixels(centre, bake), [[i, j]])
+        # the stage point of the centre of pixel (i, j), the stored convention (i + 0.5, j + 0.5)
+        centre = transform_points_2d([[i + 0.5, j + 0.5]], p2s)
+        assert np.allclose(to_pixels(centre, p2s), [[i + 0.5, j + 0.5]])
+        # and its centre coordinates (the lookups' index space) are the integer point (i, j)
+        assert np.allclose(to_centres(to_pixels(centre, p2s)), [[i, j]])
 
 
 @pytest.fixture(scope="module")
@@ -281,7 +280,9 @@ def test_half_pixel_shift_would_fail_fidelity(tri_run):
     mask = ellipse_mask()
     atlas = build_atlas(verts, faces, resolution=512)
     errs = {}
-    for name, p2s in (("right", bake_pixel_to_stage(M)), ("shifted", M)):
+    # "shifted": the stored matrix read as if pixel centres were at integer coordinates
+    shifted = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.5, -0.5, 1.0]]) @ M
+    for name, p2s in (("right", M), ("shifted", shifted)):
         tex = bake_texture(verts, faces, atlas.st, atlas.st_indices, image, mask, p2s, resolution=512).texture
         errs[name] = measured_fidelity(verts, faces, atlas.corner_st, tex, image, mask, M)[0].max()
     assert errs["right"] <= 2.0 / 255
@@ -327,7 +328,7 @@ def test_backdrop_card_behind_in_image_place(tri_run):
     world = transform_points(local, np.array(xf.GetLocalToWorldTransform(card.GetPrim())))
     # world -> front view: the inverse of the front map's world part
     front = transform_points(world, np.linalg.inv(tpl.skel_to_world) @ tpl.front)
-    corners = apply_transform_2d([[0, 0], [W, 0], [W, H], [0, H]], M)
+    corners = transform_points_2d([[0, 0], [W, 0], [W, H], [0, H]], M)
     fvi = np.array(card.GetFaceVertexIndicesAttr().Get())
     st = np.array(UsdGeom.PrimvarsAPI(card).GetPrimvar("st").ComputeFlattened())
     st_of_point = dict(zip(fvi.tolist(), map(tuple, st)))
@@ -501,14 +502,13 @@ def test_sample_template_character(samples, tmp_path):
 
 def test_polygon_st_indices_hand_case():
     """A quad and a triangle: kept as polygons when the quad's two triangles agree on shared corners."""
-    from charanim_usd.layers.material import _face_vertex_positions, _polygon_st_indices
+    from charanim_usd.texture.pipeline import face_vertex_positions, polygon_st_indices
 
     counts = np.array([4, 3])
-    _, face_map = triangulate(counts, np.arange(7))
-    fvpos = _face_vertex_positions(counts, face_map)
+    fvpos = face_vertex_positions(counts)
     assert fvpos.tolist() == [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
     agree = np.array([[10, 11, 12], [10, 12, 13], [20, 21, 22]])
-    assert _polygon_st_indices(fvpos, agree, 7).tolist() == [10, 11, 12, 13, 20, 21, 22]
+    assert polygon_st_indices(fvpos, agree, 7).tolist() == [10, 11, 12, 13, 20, 21, 22]
     seam = agree.copy()
     seam[1, 1] = 14  # the second triangle uses another st value on the diagonal's corner 2
-    assert _polygon_st_indices(fvpos, seam, 7) is None
+    assert polygon_st_indices(fvpos, seam, 7) is None

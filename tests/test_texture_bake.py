@@ -10,19 +10,14 @@ from scipy import ndimage
 from charanim_usd.errors import ImageError, TextureError
 from charanim_usd.texture.atlas import build_atlas
 from charanim_usd.io.image import read_image
-from charanim_usd.texture.bake import (
-    bake_texture,
-    depth_buffer,
-    pad_texture,
-    rasterize_triangles,
-    sample_bilinear,
-    write_texture,
-)
+from charanim_usd.core.raster import rasterize_triangles, sample_bilinear
+from charanim_usd.texture.bake import bake_texture, depth_buffer, pad_texture, write_texture
 
 H = W = 128
 SCALE = 50.0
-# [x, y, 1] @ P: pixel (x right, y down) -> front view (X right, Y up), centre pixel (63.5, 63.5) at 0.
-P = np.array([[1 / SCALE, 0, 0], [0, -1 / SCALE, 0], [-63.5 / SCALE, 63.5 / SCALE, 1]])
+# [x, y, 1] @ P: pixel coordinates (x right, y down, pixel (i, j) centred at (i + 0.5, j + 0.5)) ->
+# front view (X right, Y up), the image's centre (64, 64) at 0.
+P = np.array([[1 / SCALE, 0, 0], [0, -1 / SCALE, 0], [-64 / SCALE, 64 / SCALE, 1]])
 
 
 def sphere(subdiv=4, radius=1.0, centre=(0, 0, 0)):
@@ -46,7 +41,10 @@ def pattern():
 
 
 def visible_points(v, f, pixels):
-    """Brute force: the nearest (largest z) triangle under each pixel centre, and barycentrics."""
+    """Brute force: the nearest (largest z) triangle under each pixel's centre, and barycentrics.
+
+    ``pixels`` (N, 2) are pixel (column, row) indices; their centres are at +0.5.
+    """
     inv = np.linalg.inv(P)
     pv = v[:, :2] @ inv[:2, :2] + inv[2, :2]
     best_z = np.full(len(pixels), -np.inf)
@@ -56,7 +54,7 @@ def visible_points(v, f, pixels):
     det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
     ok = np.abs(det) > 1e-12
     for i0 in range(0, len(pixels), 256):
-        p = pixels[i0 : i0 + 256, None, :]
+        p = pixels[i0 : i0 + 256, None, :] + 0.5
         with np.errstate(divide="ignore", invalid="ignore"):
             l1 = (
                 (p[..., 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[..., 1] - a[:, 1])
@@ -109,20 +107,24 @@ def test_depth_buffer_matches_brute_force():
     np.testing.assert_allclose(depth[pix[:, 1], pix[:, 0]], z, atol=1e-9)
     # A sphere of radius 1 seen from the front: depth is close to sqrt(1 - r^2).
     inside = np.isfinite(z)
-    xy = (np.c_[pix[inside], np.ones(inside.sum())] @ P)[:, :2]
+    xy = (np.c_[pix[inside] + 0.5, np.ones(inside.sum())] @ P)[:, :2]
     np.testing.assert_allclose(z[inside], np.sqrt(np.clip(1 - (xy**2).sum(1), 0, 1)), atol=0.03)
 
 
 def test_rasterize_hand_computed_triangle():
-    # Right triangle (0,0) (4,0) (0,4): sample centres with x + y <= 4 -> 15 samples.
-    tri, x, y, bary = rasterize_triangles(np.array([[[0, 0], [4, 0], [0, 4]]], float), 10, 10)
+    # Right triangle (0.5,0.5) (4.5,0.5) (0.5,4.5): pixel centres (x + 0.5, y + 0.5) with x + y <= 4 -> 15.
+    corners = np.array([[0.5, 0.5], [4.5, 0.5], [0.5, 4.5]])
+    tri, x, y, bary = rasterize_triangles(corners[None], 10, 10)
     assert len(tri) == 15
     assert ((x + y) <= 4).all()
-    np.testing.assert_allclose(bary @ np.array([[0, 0], [4, 0], [0, 4]]), np.c_[x, y])
+    np.testing.assert_allclose(bary @ corners, np.c_[x, y] + 0.5)
 
 
 def brute_force_raster(tri_xy, width, height):
-    """Every sample of each triangle's bounding box, kept by the barycentric test (tolerance 1e-9)."""
+    """Every pixel of each triangle's bounding box, kept by the barycentric test (tolerance 1e-9).
+
+    ``tri_xy`` are in centre coordinates: pixel (i, j)'s centre at (i, j).
+    """
     out = set()
     bary = {}
     for t, (a, b, c) in enumerate(np.asarray(tri_xy, float)):
@@ -150,14 +152,14 @@ def brute_force_raster(tri_xy, width, height):
 def test_rasterize_matches_brute_force():
     rng = np.random.default_rng(3)
     tri = rng.random((400, 3, 2)) * 30 - 3  # some reach outside the 24 x 20 grid
-    tri[:60] = np.round(tri[:60])  # corners on sample centres: samples exactly on edges
+    tri[:60] = np.round(tri[:60])  # corners on pixel centres: centres exactly on edges
     tri[60:80, 2] = tri[60:80, 1]  # degenerate
     tri[80:120, 1, 1] = tri[80:120, 0, 1]
     tri[80:120, :2, 1] = np.round(tri[80:120, :2, 1])  # an edge along a sample row
     tri[120:160, 1, 0] = tri[120:160, 0, 0]
     tri[120:160, :2, 0] = np.round(tri[120:160, :2, 0])  # an edge along a sample column
     tri[160:170] *= 1e-3  # tiny
-    t, x, y, b = rasterize_triangles(tri, 24, 20)
+    t, x, y, b = rasterize_triangles(tri + 0.5, 24, 20)
     want, bary = brute_force_raster(tri, 24, 20)
     got = list(zip(t.tolist(), x.tolist(), y.tolist()))
     assert len(got) == len(set(got))  # each (triangle, sample) once
@@ -170,7 +172,7 @@ def test_rasterize_matches_brute_force():
 def test_bake_covers_every_rasterized_texel(baked_sphere):
     v, f, atlas, img, mask, bake = baked_sphere
     uv = atlas.corner_st
-    tex_xy = np.stack([uv[..., 0] * 512 - 0.5, (1 - uv[..., 1]) * 512 - 0.5], -1)
+    tex_xy = np.stack([uv[..., 0] * 512, (1 - uv[..., 1]) * 512], -1)
     _, tx, ty, _ = rasterize_triangles(tex_xy, 512, 512)
     ref = np.zeros((512, 512), bool)
     ref[ty, tx] = True
@@ -287,7 +289,7 @@ def test_occluded_surface_is_unseen():
     # Texel centres of the big sphere's front-facing triangles: those under the small sphere
     # (x-y within 0.35 of its centre) are unseen, those far from it (> 0.5) are seen.
     uv = atlas.corner_st
-    tex_xy = np.stack([uv[..., 0] * 512 - 0.5, (1 - uv[..., 1]) * 512 - 0.5], -1)
+    tex_xy = np.stack([uv[..., 0] * 512, (1 - uv[..., 1]) * 512], -1)
     tri, tx, ty, bary = rasterize_triangles(tex_xy, 512, 512)
     pts = np.einsum("ij,ijk->ik", bary, v[f[tri]])
     big_front = (tri < n_big) & (pts[:, 2] > 0.3)

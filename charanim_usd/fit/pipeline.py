@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from charanim_usd.core.raster import rasterize_triangles
 from charanim_usd.errors import CorrespondenceError, FitError
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
@@ -25,7 +26,6 @@ from charanim_usd.fit.correspondence import Correspondences, auto_correspondence
 from charanim_usd.fit.foldover import barrier_untangle, contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
-from charanim_usd.texture.bake import rasterize_triangles
 from charanim_usd.fit.thickness import refit_thickness
 
 __all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
@@ -154,8 +154,7 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
     """
     width, height = (int(v) for v in contour.resolution)
     px = apply_transform_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
-    # rasterize_triangles samples integer coordinates; pixel (i, j) has its centre at (i + 0.5, j + 0.5)
-    tri, x, y, _ = rasterize_triangles(px[faces] - 0.5, width, height)
+    tri, x, y, _ = rasterize_triangles(px[faces], width, height)
     covered = np.zeros((height, width), dtype=bool)
     covered[y, x] = True
     mask = np.asarray(contour.mask, dtype=bool)

@@ -15,6 +15,7 @@ import numpy as np
 from scipy import ndimage
 
 from charanim_usd.errors import ImageError
+from charanim_usd.texture.images import image_and_mask
 
 __all__ = ["make_plate", "hole_mask"]
 
@@ -52,14 +53,7 @@ def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str
         A mask that does not match the image, an empty mask, or a mask (dilated) covering the whole
         image (nothing to fill from).
     """
-    img = np.asarray(image, dtype=np.float32)
-    if img.ndim == 2:
-        img = img[:, :, None]
-    mask = np.asarray(mask, dtype=bool)
-    if img.ndim != 3 or mask.shape != img.shape[:2]:
-        raise ImageError(f"plate: mask shape {mask.shape} does not match image shape {img.shape}")
-    if not mask.any():
-        raise ImageError("plate: the mask is empty")
+    img, mask = image_and_mask(image, mask, "plate", dtype=np.float32)
     hole = hole_mask(mask, dilate)
     if hole.all():
         raise ImageError("plate: the (dilated) mask covers the whole image; no background to fill from")

@@ -14,14 +14,26 @@ target), so the output folder can be moved as a whole.
 
 from __future__ import annotations
 
+import logging
 from pathlib import PurePosixPath
 
 import numpy as np
-from pxr import Sdf, UsdGeom, UsdShade, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+from charanim_usd.core.geometry import transform_points, vertex_normals
 from charanim_usd.errors import TextureError
 
-__all__ = ["author_material", "author_st", "TEMPLATE_ST_NAME"]
+__all__ = [
+    "author_material",
+    "author_st",
+    "author_fan_triangulation",
+    "backdrop_parent",
+    "author_backdrop_card",
+    "deactivate_broken_unbound_materials",
+    "TEMPLATE_ST_NAME",
+]
+
+log = logging.getLogger(__name__)
 
 #: Name under which a mesh's pre-existing ``st`` values are kept when new UVs are authored.
 TEMPLATE_ST_NAME = "st_template"
@@ -198,3 +210,201 @@ def author_material(
     binding = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
     binding.Bind(material)
     return material
+
+
+def author_fan_triangulation(
+    mesh: UsdGeom.Mesh, faces: np.ndarray, face_map: np.ndarray, fvpos: np.ndarray
+) -> list:
+    """Author a mesh's fan triangulation on the edit target and remap its topology-bound data.
+
+    Parameters
+    ----------
+    mesh : UsdGeom.Mesh
+    faces : (m, 3) int
+        The fan triangles (point indices).
+    face_map : (m,) int
+        The polygon each triangle comes from.
+    fvpos : (m, 3) int
+        The authored face-vertex position of every triangle corner.
+
+    Returns
+    -------
+    list of str
+        What was remapped, expanded or blocked, for the log. Face-varying and uniform primvars
+        become indexed primvars picking, per triangle corner (per triangle), the authored value;
+        those with ``elementSize`` > 1 are blocked. A face-varying or uniform ``normals`` is
+        expanded; ``holeIndices`` and face ``GeomSubset`` indices are remapped to the triangles.
+    """
+    done = []
+    prim = mesh.GetPrim()
+    fv_flat = fvpos.ravel().astype(np.int32)
+    tri_face = np.asarray(face_map, dtype=np.int32)
+    api = UsdGeom.PrimvarsAPI(prim)
+    for pv in api.GetPrimvarsWithAuthoredValues():
+        interp = pv.GetInterpolation()
+        if interp not in (UsdGeom.Tokens.faceVarying, UsdGeom.Tokens.uniform):
+            continue
+        name = pv.GetPrimvarName()
+        if pv.GetElementSize() != 1:
+            pv.GetAttr().Block()
+            if pv.IsIndexed():
+                pv.BlockIndices()
+            done.append(f"blocked {name} ({interp}, elementSize {pv.GetElementSize()})")
+            continue
+        pick = fv_flat if interp == UsdGeom.Tokens.faceVarying else tri_face
+        values = pv.Get(Usd.TimeCode.Default())
+        if values is None:
+            continue
+        if pv.IsIndexed():
+            old = np.asarray(pv.GetIndices(), dtype=np.int32)
+            new = old[pick]
+        else:
+            new = pick
+        pv.Set(values)
+        pv.SetIndices(Vt.IntArray.FromNumpy(np.ascontiguousarray(new, dtype=np.int32)))
+        done.append(f"remapped {name} ({interp})")
+    normals = mesh.GetNormalsAttr()
+    if normals and normals.HasValue():
+        interp = mesh.GetNormalsInterpolation()
+        if interp in (UsdGeom.Tokens.faceVarying, UsdGeom.Tokens.uniform):
+            n = np.asarray(normals.Get(), dtype=np.float32).reshape(-1, 3)
+            pick = fv_flat if interp == UsdGeom.Tokens.faceVarying else tri_face
+            normals.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(n[pick])))
+            mesh.SetNormalsInterpolation(interp)
+            done.append(f"expanded normals ({interp})")
+    holes = mesh.GetHoleIndicesAttr().Get()
+    if holes is not None and len(holes):
+        new_holes = np.flatnonzero(np.isin(tri_face, np.asarray(holes))).astype(np.int32)
+        mesh.GetHoleIndicesAttr().Set(Vt.IntArray.FromNumpy(new_holes))
+        done.append("remapped holeIndices")
+    for subset in UsdGeom.Subset.GetAllGeomSubsets(mesh):
+        if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
+            continue
+        idx = subset.GetIndicesAttr().Get()
+        if idx is None:
+            continue
+        new_idx = np.flatnonzero(np.isin(tri_face, np.asarray(idx))).astype(np.int32)
+        subset.GetIndicesAttr().Set(Vt.IntArray.FromNumpy(new_idx))
+        done.append(f"remapped subset {subset.GetPrim().GetName()}")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+    mesh.GetFaceVertexIndicesAttr().Set(
+        Vt.IntArray.FromNumpy(np.ascontiguousarray(faces.ravel(), dtype=np.int32))
+    )
+    return done
+
+
+def backdrop_parent(stage, skel_root_path: str):
+    """Where the card goes: the SkelRoot's parent, or the SkelRoot itself when it is a root prim."""
+    root = stage.GetPrimAtPath(skel_root_path)
+    parent = root.GetParent()
+    if parent.IsPseudoRoot():
+        return root
+    return parent
+
+
+def author_backdrop_card(
+    stage, path, corners_front: np.ndarray, front_to_world: np.ndarray, plate_rel: str
+) -> tuple[UsdGeom.Mesh, UsdShade.Material]:
+    """A one-quad Mesh at ``path`` showing the plate, unlit, its corners at ``corners_front``.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+        Authoring happens on its edit target.
+    path : Sdf.Path
+        The card; its parent prim must exist.
+    corners_front : (4, 3) float
+        The image's corners (top-left, top-right, bottom-right, bottom-left) in front view space.
+    front_to_world : (4, 4) float
+        Row-vector map of front view space to world space.
+    plate_rel : str
+        The plate image, relative to the edit target layer.
+
+    Returns
+    -------
+    card : UsdGeom.Mesh
+    material : UsdShade.Material
+        Its material: the plate drives ``emissiveColor``, ``diffuseColor`` is black.
+    """
+    parent = stage.GetPrimAtPath(Sdf.Path(path).GetParentPath())
+    xf = UsdGeom.XformCache(Usd.TimeCode.Default())
+    parent_to_world = np.array(xf.GetLocalToWorldTransform(parent), dtype=np.float64)
+    to_local = front_to_world @ np.linalg.inv(parent_to_world)
+    local = transform_points(corners_front, to_local)
+    # counter-clockwise seen from the front (normal toward the viewer); the image's corners in
+    # pixel order (y down) are clockwise under a y-flipping pixelToStage. A reflection in to_local
+    # needs no change: renderers flip the winding of a mirrored prim themselves.
+    x, y = corners_front[:, 0], corners_front[:, 1]
+    ccw = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) > 0
+    order = [0, 1, 2, 3] if ccw else [0, 3, 2, 1]
+    card = UsdGeom.Mesh.Define(stage, path)
+    card.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(local.astype(np.float32)))
+    card.CreateFaceVertexCountsAttr().Set(Vt.IntArray([4]))
+    card.CreateFaceVertexIndicesAttr().Set(Vt.IntArray(order))
+    card.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
+    card.CreateDoubleSidedAttr().Set(True)
+    # a polygonal mesh (no subdivision) needs authored normals (NVIDIA's NormalsExistChecker)
+    quad = np.array([[order[0], order[1], order[2]], [order[0], order[2], order[3]]])
+    normals = vertex_normals(local, quad).astype(np.float32)
+    card.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(normals))
+    card.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    card.CreateExtentAttr().Set(
+        Vt.Vec3fArray.FromNumpy(np.array([local.min(0), local.max(0)], dtype=np.float32))
+    )
+    # corners: image top-left, top-right, bottom-right, bottom-left -> st (0,1), (1,1), (1,0), (0,0)
+    st = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float64)
+    author_st(card, st[order], np.arange(4))
+    material = author_material(stage, path, plate_rel, wrap="clamp", roughness=1.0)
+    # unlit look: the plate drives emission, no diffuse response to lights
+    surface = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("PreviewSurface")))
+    tex = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("diffuseTexture")))
+    diffuse = surface.GetInput("diffuseColor")
+    diffuse.ClearSources()
+    diffuse.Set(Gf.Vec3f(0.0, 0.0, 0.0))
+    surface.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.GetOutput("rgb"))
+    return card, material
+
+
+def deactivate_broken_unbound_materials(stage, keep) -> list:
+    """Deactivate (in the edit target) Materials nothing binds any more that fail USD validation.
+
+    The template's own material is replaced by the new binding; when it is also invalid (e.g.
+    CesiumMan's ``token`` ``inputs:varname`` where UsdPrimvarReader wants a ``string``), it would make
+    the output fail ``pxr.UsdValidation`` although no prim uses it. Materials still bound by a prim,
+    and valid ones, are left alone. Returns the deactivated paths.
+    """
+    from pxr import UsdValidation
+
+    bound = set(keep)
+    materials = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if prim.IsA(UsdShade.Material):
+            materials.append(prim.GetPath())
+        rel = UsdShade.MaterialBindingAPI(prim).GetDirectBindingRel()
+        if rel:
+            bound.update(str(t) for t in rel.GetTargets())
+    unbound = [m for m in materials if str(m) not in bound]
+    if not unbound:
+        return []
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    broken = set()
+    for err in errors:
+        if err.GetType() != UsdValidation.ValidationErrorType.Error:
+            continue
+        for site in err.GetSites():
+            if site.IsProperty():
+                path = site.GetProperty().GetPath().GetPrimPath()
+            elif site.IsPrim():
+                path = site.GetPrim().GetPath()
+            else:
+                continue
+            for m in unbound:
+                if path.HasPrefix(m):
+                    broken.add(m)
+    for m in sorted(broken):
+        stage.GetPrimAtPath(m).SetActive(False)
+        log.warning(
+            "%s: deactivated the template's material, no longer bound and invalid for USD validation", m
+        )
+    return [str(m) for m in sorted(broken)]
