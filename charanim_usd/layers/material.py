@@ -230,6 +230,31 @@ def _check_options(fmt: str, back: str, topology: str, resolution) -> None:
         raise TextureError(f"texture resolution must be at least 16, got {resolution}")
 
 
+def _output_paths(out: Path, fmt: str, backdrop: bool):
+    """The texture's and the plate's paths next to the layer (the plate None without a backdrop)."""
+    if not out.parent.resolve().is_dir():
+        raise CharanimError(f"{out}: output folder {out.parent} does not exist")
+    ext = FORMATS[fmt]
+    tex_path = out.with_name(f"{out.stem}_texture{ext}")
+    plate_path = out.with_name(f"{out.stem}_backdrop{ext}") if backdrop else None
+    return tex_path, plate_path
+
+
+def _read_inputs(fitted: Path, skel_root, targets):
+    """The fitted template, its stage and its contour data; refuses ``targets`` that are inputs."""
+    from charanim_usd.usd.stage import open_stage
+    from charanim_usd.usd.template import read_template
+
+    tpl = read_template(fitted, skel_root=skel_root)
+    src = open_stage(fitted, "fitted stage")
+    data = read_contour_prim(src, tpl.skel_root_path, str(fitted))
+    inputs = {Path(p).resolve() for p in (fitted, data["image"], data["mask_file"]) if p}
+    for target in targets:
+        if target is not None and target.resolve() in inputs:
+            raise CharanimError(f"{target}: refusing to overwrite an input file")
+    return tpl, src, data
+
+
 def _silhouette(data: dict, fitted: Path, backdrop: bool):
     """The drawing's colours and the silhouette, rebuilt the way the fit made it (same source, same map).
 
@@ -339,10 +364,14 @@ def _author_meshes_st(stage, tpl, arrays, topology: str) -> list:
 
 
 def _bind_material(stage, tpl, tex_rel: str):
-    """One material for every mesh, bound to the meshes and to their material-bound face subsets."""
+    """One material for every mesh, bound to the meshes and to their material-bound face subsets.
+
+    The template's materials that nothing binds any more and that fail USD validation are
+    deactivated (:func:`charanim_usd.usd.material.deactivate_broken_unbound_materials`).
+    """
     from pxr import UsdGeom, UsdShade
 
-    from charanim_usd.usd.material import author_material
+    from charanim_usd.usd.material import author_material, deactivate_broken_unbound_materials
 
     material = None
     for m in tpl.meshes:
@@ -358,15 +387,22 @@ def _bind_material(stage, tpl, tex_rel: str):
                 or UsdShade.MaterialBindingAPI(subset.GetPrim()).GetDirectBindingRel()
             ):
                 UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(material)
+    deactivate_broken_unbound_materials(stage, {str(material.GetPath())})
     return material
 
 
-def _author_backdrop(stage, tpl, p2s, size, verts, margin: float, plate_rel: str) -> str:
-    """The backdrop card: the image's rectangle in front view, ``margin`` heights behind the rearmost point."""
+def _author_backdrop(stage, out: Path, tpl, p2s, shape, arrays, plate_path, margin: float):
+    """The backdrop card showing ``plate_path``: the (H, W) ``shape`` image's rectangle in front view,
+    ``margin`` character heights behind the rearmost point. Returns its path (None without a plate)."""
     from charanim_usd.core.geometry import transform_points_2d
     from charanim_usd.usd.material import author_backdrop_card, backdrop_parent
+    from charanim_usd.usd.stage import relative_asset_path
 
-    w, h = size
+    if plate_path is None:
+        return None
+    verts = arrays.vertices
+    plate_rel = relative_asset_path(plate_path, out)
+    h, w = shape
     corners_px = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float64)
     xy = transform_points_2d(corners_px, p2s)
     height = max(float(verts[:, 1].max() - verts[:, 1].min()), 1e-9)
@@ -395,6 +431,19 @@ def _write_files(stage, out: Path, textures, laps) -> None:
                 p.unlink()
         raise
     laps("write_stage")
+
+
+def _figures(arrays) -> dict:
+    """:class:`TextureResult` fields measured on the arrays."""
+    bake = arrays.bake
+    return {
+        "chart_count": arrays.atlas.chart_count,
+        "seen_fraction": float(bake.seen.sum() / max(bake.covered.sum(), 1)),
+        "covered_fraction": float(bake.covered.mean()),
+        "front_mae": arrays.front_mae,
+        "fidelity_pixels": arrays.fidelity_pixels,
+        "mesh_reports": arrays.mesh_reports,
+    }
 
 
 # ------------------------------------------------------------------------------------------ the step
@@ -461,33 +510,18 @@ def texture_character(
         The image or mask cannot be read, or no silhouette can be rebuilt from them.
     """
     from charanim_usd.texture.pipeline import Laps, texture_arrays
-    from charanim_usd.usd.material import deactivate_broken_unbound_materials
-    from charanim_usd.usd.stage import open_stage, relative_asset_path
-    from charanim_usd.usd.template import read_template
+    from charanim_usd.usd.stage import relative_asset_path
 
     laps = Laps()
     _check_options(fmt, back, topology, resolution)
     resolution = int(resolution)
-    fitted = Path(fitted_stage)
-    out = Path(out_path)
-    if not out.parent.resolve().is_dir():
-        raise CharanimError(f"{out}: output folder {out.parent} does not exist")
-    ext = FORMATS[fmt]
-    tex_path = out.with_name(f"{out.stem}_texture{ext}")
-    plate_path = out.with_name(f"{out.stem}_backdrop{ext}") if backdrop else None
-
-    tpl = read_template(fitted, skel_root=skel_root)
-    src = open_stage(fitted, "fitted stage")
-    data = read_contour_prim(src, tpl.skel_root_path, str(fitted))
-    inputs = {Path(p).resolve() for p in (fitted, data["image"], data["mask_file"]) if p}
-    for target in (out, tex_path, plate_path):
-        if target is not None and target.resolve() in inputs:
-            raise CharanimError(f"{target}: refusing to overwrite an input file")
+    fitted, out = Path(fitted_stage), Path(out_path)
+    tex_path, plate_path = _output_paths(out, fmt, backdrop)
+    tpl, src, data = _read_inputs(fitted, skel_root, (out, tex_path, plate_path))
     laps("read")
 
     image, mask, backdrop = _silhouette(data, fitted, backdrop)
-    if not backdrop:
-        plate_path = None
+    plate_path = plate_path if backdrop else None
     p2s = data["pixel_to_stage"]
     laps("silhouette")
 
@@ -508,19 +542,13 @@ def texture_character(
     stage = _new_layer(src, out, fitted, tpl.skel_root_path)
     triangulated = _author_meshes_st(stage, tpl, arrays, topology)
     material = _bind_material(stage, tpl, relative_asset_path(tex_path, out))
-    deactivate_broken_unbound_materials(stage, {str(material.GetPath())})
-    backdrop_prim = None
-    if backdrop:
-        size = (mask.shape[1], mask.shape[0])
-        plate_rel = relative_asset_path(plate_path, out)
-        backdrop_prim = _author_backdrop(stage, tpl, p2s, size, arrays.vertices, backdrop_margin, plate_rel)
+    backdrop_prim = _author_backdrop(stage, out, tpl, p2s, mask.shape, arrays, plate_path, backdrop_margin)
     laps("author")
 
     textures = [(tex_path, arrays.bake.texture)] + ([(plate_path, arrays.plate)] if backdrop else [])
     _write_files(stage, out, textures, laps)
     laps.timings["total"] = laps.elapsed()
 
-    bake = arrays.bake
     result = TextureResult(
         stage_path=out,
         texture_path=tex_path,
@@ -528,14 +556,9 @@ def texture_character(
         backdrop_prim=backdrop_prim,
         material_path=str(material.GetPath()),
         resolution=resolution,
-        chart_count=arrays.atlas.chart_count,
-        seen_fraction=float(bake.seen.sum() / max(bake.covered.sum(), 1)),
-        covered_fraction=float(bake.covered.mean()),
-        front_mae=arrays.front_mae,
-        fidelity_pixels=arrays.fidelity_pixels,
         triangulated=triangulated,
-        mesh_reports=arrays.mesh_reports,
         timings=laps.timings,
+        **_figures(arrays),
     )
     if report is not None:
         from charanim_usd.layers.fit import write_report

@@ -29,6 +29,7 @@ import shutil
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -135,22 +136,82 @@ def run_pipeline(
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
     from charanim_usd.layers.animation import animate_stage
-    from charanim_usd.checks.verify import verify_stage
-    from charanim_usd.layers.fit import fit_character, write_report
-    from charanim_usd.usd.stage import new_layer_stage, save_layer
+    from charanim_usd.layers.fit import fit_character
     from charanim_usd.layers.material import texture_character
 
     motions = [Path(m) for m in motions]
+    out_dir = Path(out_dir)
+    _check_run_inputs(template, image, mask, motions, out_dir, fmt)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=out_dir.resolve().parent))
+    report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
+    timings = {}
+    fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
+    try:
+        with _step(timings, "fit", quiet, f"fitting {Path(template).name} to {Path(image).name}"):
+            report["fit"] = fit_character(
+                template,
+                image,
+                fit_path,
+                skel_root=skel_root,
+                mask=mask,
+                correspondences=correspondences,
+                annotations=annotations,
+                contour_spacing=contour_spacing,
+            ).report()
+        with _step(timings, "texture", quiet, f"texturing ({resolution} x {resolution})"):
+            report["texture"] = texture_character(
+                fit_path,
+                material_path,
+                resolution=resolution,
+                fmt=texture_format,
+                back=back,
+                backdrop=backdrop,
+                skel_root=skel_root,
+            ).report()
+        with _step(timings, "animation", quiet, f"animating {len(motions)} motion(s)"):
+            anim = animate_stage(
+                material_path,
+                motions,
+                anim_path,
+                map_file=map_file,
+                in_place=in_place,
+                frame_range=frame_range,
+                fps=fps,
+                skel_root=skel_root,
+                up=up,
+            )
+            report["animation"] = _jsonable(anim)
+        root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
+        root_path = _verify_and_finish(
+            root_path, report, timings, quiet, verify_frames, tolerance, preview, usdz=fmt == "usdz"
+        )
+        files = _move_into_place(scratch, out_dir, root_path.name)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+@contextmanager
+def _step(timings: dict, name: str, quiet: bool, message: str):
+    """Print the step's progress line and book its seconds under ``name`` (when it succeeds)."""
+    clock = time.perf_counter()
+    _progress(quiet, message)
+    yield
+    timings[name] = time.perf_counter() - clock
+
+
+def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: str) -> None:
+    """Fail before any work: no or malformed motions, an unknown format, an unusable output folder,
+    inputs inside it."""
+    from charanim_usd.anim.bvh import read_bvh
+
     if not motions:
         raise CharanimError("charanim run needs at least one BVH motion")
     # read every motion first: a malformed BVH fails the run before the minutes of fitting and baking
-    from charanim_usd.anim.bvh import read_bvh
-
     for motion in motions:
         read_bvh(motion)
     if fmt not in ("usda", "usdc", "usdz"):
         raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
-    out_dir = Path(out_dir)
     parent = out_dir.resolve().parent
     if not parent.is_dir():
         raise CharanimError(f"{out_dir}: its parent folder {parent} does not exist")
@@ -161,95 +222,56 @@ def run_pipeline(
             # the scratch folder would not see it at the same relative path, and we could replace it
             raise CharanimError(f"{src}: inputs must not live in the output folder {out_dir}")
 
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=parent))
-    report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
-    timings = {}
-    try:
-        clock = time.perf_counter()
-        _progress(quiet, f"fitting {Path(template).name} to {Path(image).name}")
-        fit_path = scratch / LAYERS["fit"]
-        fit = fit_character(
-            template,
-            image,
-            fit_path,
-            skel_root=skel_root,
-            mask=mask,
-            correspondences=correspondences,
-            annotations=annotations,
-            contour_spacing=contour_spacing,
-        )
-        report["fit"] = fit.report()
-        timings["fit"] = time.perf_counter() - clock
 
-        clock = time.perf_counter()
-        _progress(quiet, f"texturing ({resolution} x {resolution})")
-        material_path = scratch / LAYERS["material"]
-        tex = texture_character(
-            fit_path,
-            material_path,
-            resolution=resolution,
-            fmt=texture_format,
-            back=back,
-            backdrop=backdrop,
-            skel_root=skel_root,
-        )
-        report["texture"] = tex.report()
-        timings["texture"] = time.perf_counter() - clock
+def _verify_and_finish(
+    root_path: Path,
+    report: dict,
+    timings: dict,
+    quiet: bool,
+    frames,
+    tolerance: float,
+    preview: bool,
+    usdz: bool,
+) -> Path:
+    """Verify the written stage, render the preview, package a usdz and write ``report.json``, all
+    beside ``root_path``. Returns the root stage to move into place (the package for a usdz)."""
+    from charanim_usd.checks.verify import verify_stage
+    from charanim_usd.layers.fit import write_report
 
-        clock = time.perf_counter()
-        _progress(quiet, f"animating {len(motions)} motion(s)")
-        anim_path = scratch / LAYERS["animation"]
-        anim = animate_stage(
-            material_path,
-            motions,
-            anim_path,
-            map_file=map_file,
-            in_place=in_place,
-            frame_range=frame_range,
-            fps=fps,
-            skel_root=skel_root,
-            up=up,
-        )
-        report["animation"] = _jsonable(anim)
-        timings["animation"] = time.perf_counter() - clock
-
-        root_ext = "usdc" if fmt == "usdc" else "usda"
-        root_path = scratch / f"{root_name}.{root_ext}"
-        stage = new_layer_stage(root_path, [anim_path])
-        from charanim_usd.usd.stage import copy_stage_metadata
-        from charanim_usd.usd.stage import open_stage
-
-        copy_stage_metadata(open_stage(anim_path), stage)
-        save_layer(stage.GetRootLayer(), root_path)
-
-        clock = time.perf_counter()
-        _progress(quiet, "verifying skinning against UsdSkel")
-        check = verify_stage(root_path, frames=verify_frames, tolerance=tolerance)
+    scratch = root_path.parent
+    with _step(timings, "verify", quiet, "verifying skinning against UsdSkel"):
+        check = verify_stage(root_path, frames=frames, tolerance=tolerance)
         report["verify"] = check.to_dict()
-        timings["verify"] = time.perf_counter() - clock
-        if not check.ok:
-            raise CharanimError(f"{root_path.name}: verification failed: {check.format().splitlines()[-1]}")
-
-        if preview:
-            clock = time.perf_counter()
-            _progress(quiet, "rendering preview.png")
+    if not check.ok:
+        raise CharanimError(f"{root_path.name}: verification failed: {check.format().splitlines()[-1]}")
+    if preview:
+        with _step(timings, "preview", quiet, "rendering preview.png"):
             _render_preview(root_path, scratch / "preview.png", report)
-            timings["preview"] = time.perf_counter() - clock
+    if usdz:
+        root_path = _package_usdz(root_path, root_path.with_suffix(".usdz"))
+    report["timings"] = {k: round(v, 3) for k, v in timings.items()}
+    report["root"] = root_path.name
+    write_report(report, scratch / "report.json")
+    return root_path
 
-        if fmt == "usdz":
-            from pxr import Sdf, UsdUtils
 
-            package = scratch / f"{root_name}.usdz"
-            if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package)):
-                raise CharanimError(f"{package.name}: USD could not package the stage")
-            root_path = package
-        report["timings"] = {k: round(v, 3) for k, v in timings.items()}
-        report["root"] = root_path.name
-        write_report(report, scratch / "report.json")
-        files = _move_into_place(scratch, out_dir, root_path.name)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+def _write_root(root_path: Path, anim_path: Path) -> Path:
+    """The root stage: it sublayers the animation layer and carries the stage metadata."""
+    from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, open_stage, save_layer
+
+    stage = new_layer_stage(root_path, [anim_path])
+    copy_stage_metadata(open_stage(anim_path), stage)
+    save_layer(stage.GetRootLayer(), root_path)
+    return root_path
+
+
+def _package_usdz(root_path: Path, package: Path) -> Path:
+    """Package the root stage with every layer and image it uses into ``package``."""
+    from pxr import Sdf, UsdUtils
+
+    if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package)):
+        raise CharanimError(f"{package.name}: USD could not package the stage")
+    return package
 
 
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from charanim_usd.core.geometry import face_normals
 from charanim_usd.errors import TextureError
 
 __all__ = ["Atlas", "build_atlas"]
@@ -93,10 +94,46 @@ def zero_area_faces(vertices: np.ndarray, faces: np.ndarray, rel_tol: float = 1e
     (m,) bool
     """
     v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
     diag2 = float(np.sum((v.max(0) - v.min(0)) ** 2)) or 1.0
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    return np.linalg.norm(cross, axis=1) <= rel_tol * diag2
+    return np.linalg.norm(face_normals(v, faces), axis=1) <= rel_tol * diag2
+
+
+def _options(vertices, kept_faces, resolution, padding, bilinear, chart_faces, pack_resolution):
+    """xatlas's ChartOptions and PackOptions for :func:`build_atlas`'s arguments."""
+    import xatlas
+
+    pack_res = int(resolution) if pack_resolution is None else min(int(pack_resolution), int(resolution))
+    pack = xatlas.PackOptions()
+    pack.resolution = pack_res
+    pack.padding = int(np.ceil(padding * pack_res / resolution))
+    pack.bilinear = bool(bilinear)
+    charts = xatlas.ChartOptions()
+    if chart_faces is not None:
+        area = 0.5 * np.linalg.norm(face_normals(vertices, kept_faces), axis=1)
+        charts.max_chart_area = float(area.mean() * chart_faces)
+    return charts, pack
+
+
+def _with_skipped_faces(st, indices, vmapping, faces, skip, n_points):
+    """The atlas's per-corner indices for every face, the skipped ones included.
+
+    Corners of skipped faces reuse a value of the same point where a kept face has one, else a
+    (0, 0) value appended to ``st`` (with vmapping -1). Returns ``st``, ``st_indices`` (m, 3) int64
+    and ``vmapping``.
+    """
+    st_indices = np.empty((len(faces), 3), dtype=np.int64)
+    st_indices[~skip] = indices
+    if skip.any():
+        first = np.full(n_points, -1, dtype=np.int64)
+        order = np.arange(len(vmapping))[::-1]
+        first[vmapping[order]] = order  # smallest output index per point
+        fallback = len(st)
+        st = np.vstack([st, [[0.0, 0.0]]])
+        vmapping = np.append(vmapping, -1)
+        corners = first[faces[skip]]
+        corners[corners < 0] = fallback
+        st_indices[skip] = corners
+    return st, st_indices, vmapping
 
 
 def build_atlas(
@@ -131,18 +168,16 @@ def build_atlas(
     chart_faces : int or None
         Bounds each chart's area to ``chart_faces`` times the mean face area
         (``ChartOptions.max_chart_area``). xatlas's chart growing and per-chart parametrization cost
-        grows faster than linearly with chart size; on a 41k-triangle smooth mesh this bound (about
-        200 charts) makes xatlas ~5x faster (``bench/bench_texture.py``). None: xatlas's default
-        (unbounded).
+        grows faster than linearly with chart size, so bounded charts are much faster to make
+        (``bench/bench_texture.py`` measures it). None: xatlas's default (unbounded).
     pack_resolution : int or None
         Resolution xatlas packs at (padding scaled to match), at most ``resolution``. Packing cost
         grows with it while the UVs, normalized to [0, 1], keep full float precision; only the
         charts' placement is on the coarser grid. None packs at ``resolution``.
     max_iterations : int
         ``ChartOptions.max_iterations``: rounds of re-seeding and re-growing the charts after the
-        first growth (xatlas's default is 1). 0 keeps the first charts: on the fitted bundled template
-        (32k triangles) xatlas takes 40-50% less time for 20-30% more charts, the same utilization and
-        a front fidelity within 0.03/255 (``bench/bench_texture.py`` prints both).
+        first growth (xatlas's default is 1). 0 keeps the first charts: less time for somewhat more
+        charts at the same utilization and front fidelity (``bench/bench_texture.py`` prints both).
 
     Returns
     -------
@@ -172,25 +207,16 @@ def build_atlas(
         raise TextureError("atlas: every face has zero area; nothing to parametrize")
 
     # every argument is checked before the Atlas exists: destroying an Atlas right after add_mesh
-    # (an exception raised in between) once hung in xatlas's TaskScheduler destructor, joining a
-    # worker thread that never woke up (seen in CI, test_max_iterations_must_be_non_negative)
+    # (an exception raised in between) can hang in xatlas's TaskScheduler destructor, joining a
+    # worker thread that never wakes up
+    charts, pack = _options(
+        vertices, faces[kept], resolution, padding, bilinear, chart_faces, pack_resolution
+    )
+    charts.max_iterations = int(max_iterations)
     atlas = xatlas.Atlas()
     atlas.add_mesh(
         np.ascontiguousarray(vertices, dtype=np.float32), np.ascontiguousarray(faces[kept], dtype=np.uint32)
     )
-    pack_res = int(resolution) if pack_resolution is None else min(int(pack_resolution), int(resolution))
-    pack = xatlas.PackOptions()
-    pack.resolution = pack_res
-    pack.padding = int(np.ceil(padding * pack_res / resolution))
-    pack.bilinear = bool(bilinear)
-    charts = xatlas.ChartOptions()
-    charts.max_iterations = int(max_iterations)
-    if chart_faces is not None:
-        v_k, f_k = vertices, faces[kept]
-        area = 0.5 * np.linalg.norm(
-            np.cross(v_k[f_k[:, 1]] - v_k[f_k[:, 0]], v_k[f_k[:, 2]] - v_k[f_k[:, 0]]), axis=1
-        )
-        charts.max_chart_area = float(area.mean() * chart_faces)
     try:
         atlas.generate(chart_options=charts, pack_options=pack)
     except Exception as exc:  # xatlas raises RuntimeError on bad meshes
@@ -211,19 +237,7 @@ def build_atlas(
     # xatlas's v grows downwards in its image; USD's t grows upwards.
     st[:, 1] = 1.0 - st[:, 1]
 
-    st_indices = np.empty((m, 3), dtype=np.int64)
-    st_indices[kept] = indices
-    if len(kept) < m:
-        # Corners of skipped faces reuse a value of the same point where a kept face has one.
-        first = np.full(len(vertices), -1, dtype=np.int64)
-        order = np.arange(len(vmapping))[::-1]
-        first[vmapping[order]] = order  # smallest output index per point
-        fallback = len(st)
-        st = np.vstack([st, [[0.0, 0.0]]])
-        vmapping = np.append(vmapping, -1)
-        corners = first[faces[skip]]
-        corners[corners < 0] = fallback
-        st_indices[skip] = corners
+    st, st_indices, vmapping = _with_skipped_faces(st, indices, vmapping, faces, skip, len(vertices))
     return Atlas(
         st=st,
         st_indices=st_indices.ravel(),
