@@ -181,7 +181,7 @@ def rasterize_triangles(tri_px: np.ndarray, width: int, height: int):
     k, row_tri, row_y, row_x0, row_n = _row_spans(tri_xy, width, height)
     out_t, out_x, out_y, out_b = [], [], [], []
     chunks = _span_chunks(row_n)
-    if len(chunks) > 4:  # a long raster (a 2048 bake): a progress bar in a terminal
+    if len(chunks) > 4:  # a long raster: a progress bar in a terminal
         chunks = progress(chunks, desc="rasterizing", unit="chunk")
     for s, e in chunks:
         rows, x = _expand(row_x0, row_n, s, e)
@@ -292,7 +292,7 @@ def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     i = y0 * w + x0
     dx = 1 if w > 1 else 0
     dy = w if h > 1 else 0
-    # np.take on rows: a few times faster than fancy indexing flat[i] for (N, C) gathers
+    # np.take on rows: faster than fancy indexing flat[i] for (N, C) gathers
     p00 = np.take(flat, i, axis=0)
     top = p00 + (np.take(flat, i + dx, axis=0) - p00) * fx
     p01 = np.take(flat, i + dy, axis=0)

@@ -402,8 +402,8 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
         ``ImageBufAlgo.make_texture``, 8-bit).
     texture : (R, R, C) float in [0, 1]
     compression_level : int or None
-        PNG ``png:compressionLevel`` (1 is ~4x faster than the default at a slightly larger file);
-        None keeps OpenImageIO's default.
+        PNG ``png:compressionLevel`` (1 writes much faster than the default, for a slightly larger
+        file); None keeps OpenImageIO's default.
 
     Returns
     -------

@@ -202,8 +202,8 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -> M
     Notes
     -----
     Duplicate points by one lexicographic sort; edges counted on int64 keys
-    ``min * n + max`` with a 1-D ``np.unique`` (a row-wise ``np.unique(axis=0)`` was most of the
-    time on a 30k-triangle mesh); the rest from pymeshlab.
+    ``min * n + max`` with a 1-D ``np.unique`` (much cheaper than a row-wise ``np.unique(axis=0)``);
+    the rest from pymeshlab.
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)

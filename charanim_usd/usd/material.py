@@ -10,6 +10,11 @@ applied to the mesh.
 
 The texture file is authored as an asset path RELATIVE to the layer being written (the stage's edit
 target), so the output folder can be moved as a whole.
+
+The re-textured character's other opinions are authored here too: a mesh's fan triangulation with
+its topology-bound data remapped (:func:`author_fan_triangulation`), the backdrop card showing the
+background plate (:func:`author_backdrop_card`), and the deactivation of the template's materials
+that nothing binds any more and that fail USD validation (:func:`deactivate_broken_unbound_materials`).
 """
 
 from __future__ import annotations
