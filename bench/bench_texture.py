@@ -1,6 +1,6 @@
 """Benchmark: atlas + 2048 bake of the fitted bundled template and of a 20k-point mesh.
 
-Run: /work/venv/bin/python bench/bench_texture.py [--resolution 2048] [--repeat 3] [--no-plate]
+Run: python bench/bench_texture.py [--resolution 2048] [--repeat 3] [--no-plate]
 
 Meshes: the bundled template (``sample_stages/template_humanoid.usda``, 16k points, 32k triangles)
 fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.layers.fit.fit_character` (its
