@@ -10,7 +10,8 @@ from scipy.spatial import cKDTree
 from skimage.draw import polygon as draw_polygon
 
 from charanim_usd.errors import SilhouetteError
-from charanim_usd.fit.silhouette import polygon_area, silhouette_loop
+from charanim_usd.core.geometry import signed_area as polygon_area
+from charanim_usd.fit.silhouette import silhouette_loop
 
 
 def grid_mesh(nx, ny, x0=0.0, y0=0.0, step=1.0):

@@ -5,13 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from charanim_usd.core.geometry import transform_points
 from charanim_usd.errors import FitError
-from charanim_usd.fit.skeleton import (
-    SkeletonRefit,
-    joint_positions,
-    rebuild_transforms,
-    transform_points,
-)
+from charanim_usd.fit.skeleton import SkeletonRefit, joint_positions, rebuild_transforms
 
 
 def slab(nx=9, ny=13, depth=0.5):

@@ -9,7 +9,10 @@ from charanim_usd.errors import FitError
 from charanim_usd.fit.thickness import bone_segments, distance_to_bones, refit_thickness
 
 
-def cylinder(zc=0.0, x0=0.0, y0=0.0, radius=0.4, n_ring=24, heights=np.linspace(0.1, 1.9, 10)):
+HEIGHTS = np.linspace(0.1, 1.9, 10)
+
+
+def cylinder(zc=0.0, x0=0.0, y0=0.0, radius=0.4, n_ring=24, heights=HEIGHTS):
     """Points on an elliptic cylinder around the vertical bone (x0, y0..y0+2, zc)."""
     t = np.linspace(0, 2 * np.pi, n_ring, endpoint=False)
     ring = np.c_[radius * np.cos(t), 0.6 * radius * np.sin(t)]

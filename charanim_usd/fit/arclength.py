@@ -154,13 +154,10 @@ def _check_correspondences(n, sil_pos, u) -> tuple[int, np.ndarray, np.ndarray]:
         )
     if sil_raw.shape[0] == 0:
         raise CorrespondenceError("no correspondences: at least one is needed to place the silhouette")
-    if sil_raw.dtype.kind not in "iu":
-        if (
-            sil_raw.dtype.kind != "f"
-            or not np.all(np.isfinite(sil_raw))
-            or np.any(sil_raw != np.round(sil_raw))
-        ):
-            raise CorrespondenceError(f"silhouette positions must be integers, got {sil_raw.tolist()[:8]}")
+    if sil_raw.dtype.kind not in "iu" and (
+        sil_raw.dtype.kind != "f" or not np.all(np.isfinite(sil_raw)) or np.any(sil_raw != np.round(sil_raw))
+    ):
+        raise CorrespondenceError(f"silhouette positions must be integers, got {sil_raw.tolist()[:8]}")
     sil = sil_raw.astype(np.int64)
     if sil.shape[0] > n:
         raise CorrespondenceError(

@@ -42,6 +42,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from charanim_usd.core.geometry import signed_area
+from charanim_usd.core.hierarchy import joint_depths
 from charanim_usd.errors import CorrespondenceError
 
 __all__ = [
@@ -166,22 +168,6 @@ _UPLEG = {"upleg", "upperleg", "thigh", "hip", "femur"}
 _KNEE = {"knee", "leg", "lowleg", "lowerleg", "shin", "calf"}
 
 
-def _depths(parents: np.ndarray) -> np.ndarray:
-    J = parents.shape[0]
-    depth = np.full(J, -1, dtype=np.int64)
-    for j in range(J):
-        chain = []
-        k = j
-        while k >= 0 and depth[k] < 0 and len(chain) <= J:
-            chain.append(k)
-            k = int(parents[k])
-        d = depth[k] if k >= 0 else -1
-        for c in reversed(chain):
-            d += 1
-            depth[c] = d
-    return depth
-
-
 def joint_roles(joint_names: Sequence[str], parents) -> dict[str, int]:
     """Identify joint roles from joint names.
 
@@ -209,12 +195,14 @@ def joint_roles(joint_names: Sequence[str], parents) -> dict[str, int]:
     ------
     CorrespondenceError
         ``parents`` does not have one entry per joint.
+    HierarchyError
+        The parents form a cycle.
     """
     names = [str(n) for n in joint_names]
     par = np.asarray(parents, dtype=np.int64).reshape(-1)
     if par.shape[0] != len(names):
         raise CorrespondenceError(f"{len(names)} joint names but {par.shape[0]} parents")
-    depth = _depths(par)
+    depth = joint_depths(par)
     parsed = [_parse(n) for n in names]
     roles: dict[str, int] = {}
 
@@ -380,11 +368,6 @@ def refine_extremal(loop, index: int, direction, window: int, tol: float | None 
     return int(idx[(lo + hi) // 2])
 
 
-def _signed_area(loop: np.ndarray) -> float:
-    x, y = loop[:, 0], loop[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     n = np.linalg.norm(v)
@@ -462,7 +445,7 @@ def find_landmarks(
         raise CorrespondenceError(
             f"{what}: landmarks need a finite (n, 2) loop with n >= 24, got shape {loop.shape}"
         )
-    if _signed_area(loop) <= 0:
+    if signed_area(loop) <= 0:
         raise CorrespondenceError(
             f"{what}: loop is clockwise (or degenerate); landmarks need a counter-clockwise loop"
         )

@@ -35,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from charanim_usd.core.geometry import signed_area
 from charanim_usd.errors import SilhouetteError
 
-__all__ = ["Silhouette", "silhouette_loop", "polygon_area"]
+__all__ = ["Silhouette", "silhouette_loop"]
 
 log = logging.getLogger(__name__)
 
@@ -70,12 +71,6 @@ class Silhouette:
     area: float
     outline: np.ndarray
     component_areas: np.ndarray
-
-
-def polygon_area(points) -> float:
-    """Signed shoelace area of a closed (N, 2) polygon; positive when counter-clockwise (y up)."""
-    p = np.asarray(points, dtype=np.float64)
-    return 0.5 * float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(np.roll(p[:, 0], -1), p[:, 1]))
 
 
 def _cross(a, b):
@@ -271,7 +266,7 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     areas = shapely.area(shapely.polygons(rings))
     rank = np.argsort(-areas, kind="stable")
     ring = shapely.get_coordinates(rings[rank[0]])[:-1]
-    if polygon_area(ring) < 0:
+    if signed_area(ring) < 0:
         ring = ring[::-1]
 
     seq = _vertices_on_outline(P, rep, ring, eps)
@@ -282,7 +277,7 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     seq, simple = _make_simple(seq, P, max_drop=len(seq))
     if not simple:
         log.warning("silhouette: the vertex loop of %d vertices still self-intersects", len(seq))
-    if polygon_area(P[seq]) < 0:  # cannot happen for a simple subsequence of a CCW outline, but be sure
+    if signed_area(P[seq]) < 0:  # cannot happen for a simple subsequence of a CCW outline, but be sure
         seq = seq[::-1]
     loop = rep[seq]
     top = int(np.lexsort((V2[loop, 0], -V2[loop, 1]))[0])

@@ -27,7 +27,7 @@ scale) rows and get the new joint positions as translation; the rest transforms 
 consistent with them, ``rest_j = bind_j @ inv(bind_parent(j))`` (roots: ``rest_j = bind_j``), so
 the fitted character's rest pose is its bind pose and skinning it there is the identity.
 
-Matrices follow USD's row-vector convention (``notes/interfaces.md``): a point transforms as
+Matrices follow USD's row-vector convention: a point transforms as
 ``[x, y, z, 1] @ M``, translation in ``M[3, :3]``. No pxr here.
 """
 
@@ -36,34 +36,16 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from charanim_usd.errors import FitError
+from charanim_usd.core.hierarchy import check_parents
+from charanim_usd.errors import FitError, HierarchyError
 
 __all__ = [
     "SkeletonRefit",
     "rebuild_transforms",
     "joint_positions",
-    "transform_points",
+    "checked_parents",
     "skin_weight_matrix",
 ]
-
-
-def transform_points(points, matrix) -> np.ndarray:
-    """Transform points by a 4x4 row-vector matrix: ``[p, 1] @ M``.
-
-    Parameters
-    ----------
-    points : (n, 3) array_like of float
-    matrix : (4, 4) array_like of float
-
-    Returns
-    -------
-    (n, 3) ndarray of float (divided by w when the matrix is projective).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    M = np.asarray(matrix, dtype=np.float64)
-    h = p @ M[:3, :] + M[3, :]
-    w = h[:, 3:4]
-    return h[:, :3] if np.allclose(M[:, 3], [0, 0, 0, 1]) else h[:, :3] / w
 
 
 def joint_positions(transforms) -> np.ndarray:
@@ -71,16 +53,19 @@ def joint_positions(transforms) -> np.ndarray:
     return np.asarray(transforms, dtype=np.float64)[:, 3, :3].copy()
 
 
-def _check_parents(parents, J: int) -> np.ndarray:
-    p = np.asarray(parents)
-    if p.shape != (J,) or p.dtype.kind not in "iu":
-        raise FitError(f"skeleton: parents must be a ({J},) integer array, got {p.shape} {p.dtype}")
-    p = p.astype(np.int64)
-    bad = np.flatnonzero((p < -1) | (p >= J) | (p == np.arange(J)))
-    if bad.size:
-        j = int(bad[0])
-        raise FitError(f"skeleton: joint {j} has an invalid parent index {int(p[j])}")
-    return p
+def checked_parents(parents, n_joints: int) -> np.ndarray:
+    """:func:`charanim_usd.core.hierarchy.check_parents` for the fit: (J,) int64 parents.
+
+    Raises
+    ------
+    FitError
+        As :func:`~charanim_usd.core.hierarchy.check_parents` (the fit's steps raise FitError on bad
+        arrays).
+    """
+    try:
+        return check_parents(parents, n_joints, "skeleton")
+    except HierarchyError as exc:
+        raise FitError(str(exc)) from None
 
 
 def skin_weight_matrix(joint_indices, joint_weights, n_joints: int) -> sp.csr_matrix:
@@ -155,7 +140,7 @@ class SkeletonRefit:
         if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
             raise FitError(f"skeleton: a face index is outside the {V.shape[0]} vertices")
         J = X.shape[0]
-        par = _check_parents(parents, J)
+        par = checked_parents(parents, J)
         W = skin_weight_matrix(joint_indices, joint_weights, J)
         if W.shape[0] != V.shape[0]:
             raise FitError(f"skin: {W.shape[0]} influence rows for {V.shape[0]} vertices")
@@ -275,7 +260,7 @@ def rebuild_transforms(bind_transforms, parents, joints) -> tuple[np.ndarray, np
     if B.ndim != 3 or B.shape[1:] != (4, 4):
         raise FitError(f"skeleton: bind transforms must be (J, 4, 4), got {B.shape}")
     J = B.shape[0]
-    par = _check_parents(parents, J)
+    par = checked_parents(parents, J)
     X = np.asarray(joints, dtype=np.float64)
     if X.shape != (J, 3) or not np.all(np.isfinite(X)):
         raise FitError(f"skeleton: joints must be a finite ({J}, 3) array, got {X.shape}")

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from charanim_usd.errors import FitError
-from charanim_usd.fit.skeleton import _check_parents
+from charanim_usd.fit.skeleton import checked_parents
 
 __all__ = ["bone_segments", "distance_to_bones", "refit_thickness"]
 
@@ -52,7 +52,7 @@ def bone_segments(joints, parents):
         Segment end points.
     """
     X = np.asarray(joints, dtype=np.float64)
-    par = _check_parents(parents, X.shape[0])
+    par = checked_parents(parents, X.shape[0])
     J = X.shape[0]
     child = np.flatnonzero(par >= 0)
     has_child = np.zeros(J, dtype=bool)
@@ -162,7 +162,7 @@ def refit_thickness(
         if not np.all(np.isfinite(arr)):
             raise FitError(f"thickness: {name} contain NaN or inf")
     J = X0.shape[0]
-    par = _check_parents(parents, J)
+    par = checked_parents(parents, J)
     ji = np.asarray(joint_indices)
     jw = np.asarray(joint_weights, dtype=np.float64)
     if ji.ndim == 1:
