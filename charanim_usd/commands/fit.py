@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import logging
-
-log = logging.getLogger("charanim_usd")
-
 
 def add_parser(sub, parents):
     p = sub.add_parser(

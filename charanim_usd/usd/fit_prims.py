@@ -17,10 +17,17 @@ from pathlib import Path
 import numpy as np
 
 from charanim_usd import __version__
-from charanim_usd.errors import CharanimError
-from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, relative_asset_path, save_layer
+from charanim_usd.core import geometry
 from charanim_usd.core.geometry import transform_points
-from charanim_usd.usd.stage import open_stage
+from charanim_usd.errors import CharanimError
+from charanim_usd.schemas import tokens as tk
+from charanim_usd.usd.stage import (
+    copy_stage_metadata,
+    new_layer_stage,
+    open_stage,
+    relative_asset_path,
+    save_layer,
+)
 
 __all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims", "vertex_normals"]
 
@@ -58,11 +65,10 @@ def _author_extent(boundable) -> None:
 
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray, left_handed: bool = False) -> np.ndarray:
-    """Area-weighted vertex normals of a triangle mesh.
+    """Unit area-weighted vertex normals of a triangle mesh, as USD stores them.
 
-    Each triangle adds its unnormalized normal ``(b - a) x (c - a)`` (twice its area times its unit
-    normal) to its three corners; the sums are normalized. A right-handed mesh's counter-clockwise
-    faces give outward normals; ``left_handed`` (``orientation = "leftHanded"``) negates them.
+    :func:`charanim_usd.core.geometry.vertex_normals`; ``left_handed`` (``orientation =
+    "leftHanded"``) negates them.
 
     Parameters
     ----------
@@ -77,14 +83,7 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray, left_handed: bool = Fa
     numpy.ndarray
         (n, 3) float32 unit normals; a vertex that no non-degenerate triangle uses gets (0, 0, 0).
     """
-    p = np.asarray(points, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    acc = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(acc, f[:, k], face_n)
-    length = np.linalg.norm(acc, axis=1, keepdims=True)
-    out = np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+    out = geometry.vertex_normals(points, faces)
     return (-out if left_handed else out).astype(np.float32)
 
 
@@ -142,7 +141,7 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
     CharanimError
         The output would overwrite the template, or USD refused an edit.
     """
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Sdf, Usd, UsdGeom, Vt
 
     template = result.template
     out = Path(out_path)
@@ -176,58 +175,10 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
     scope_path = root.GetPath().AppendChild(FIT_SCOPE)
     UsdGeom.Scope.Define(stage, scope_path)
 
-    contour = result.contour
-    depth = result.plane_depth
-    c3 = np.c_[contour.points, np.full(len(contour.points), depth)]
-    cprim = stage.DefinePrim(scope_path.AppendChild("Contour"), "CharanimContour")
-    _curve(UsdGeom.BasisCurves(cprim), transform_points(c3, to_local), width)
-    UsdGeom.Gprim(cprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(1.0, 0.3, 0.1)]))
-    cprim.GetAttribute("charanim:pointsPx").Set(Vt.Vec2fArray.FromNumpy(contour.points_px.astype(np.float32)))
-    cprim.GetAttribute("charanim:arcLength").Set(Vt.FloatArray.FromNumpy(result.contour_u.astype(np.float32)))
-    cprim.GetAttribute("charanim:image").Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
-    cprim.GetAttribute("charanim:imageResolution").Set(Gf.Vec2i(*[int(v) for v in contour.resolution]))
-    cprim.GetAttribute("charanim:pixelToStage").Set(
-        Gf.Matrix3d(*np.asarray(contour.pixel_to_stage, float).ravel())
-    )
-    cprim.GetAttribute("charanim:maskSource").Set(contour.mask_source)
-    if contour.mask_path:
-        cprim.GetAttribute("charanim:maskFile").Set(
-            Sdf.AssetPath(relative_asset_path(contour.mask_path, out))
-        )
-    cprim.GetAttribute("charanim:planeDepth").Set(float(depth))
-
-    sil = result.silhouette
-    sprim = stage.DefinePrim(scope_path.AppendChild("Silhouette"), "CharanimSilhouette")
-    points, _, offsets = template.concatenated()
-    fitted_all = np.concatenate(result.points_bind)
-    sil_front = template.to_front(fitted_all[sil])
-    _curve(UsdGeom.BasisCurves(sprim), transform_points(sil_front, to_local), width)
-    UsdGeom.Gprim(sprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.5, 1.0)]))
-    sprim.GetAttribute("charanim:vertexIndices").Set(Vt.IntArray.FromNumpy(np.asarray(sil, dtype=np.int32)))
-    sprim.GetAttribute("charanim:meshPointOffsets").Set(Vt.IntArray.FromNumpy(offsets[:-1].astype(np.int32)))
-    sprim.GetRelationship("charanim:meshes").SetTargets([Sdf.Path(m.path) for m in template.meshes])
-
-    corr = result.correspondences
-    kprim = stage.DefinePrim(scope_path.AppendChild("Correspondences"), "CharanimCorrespondences")
-    kprim.GetAttribute("charanim:silhouettePositions").Set(Vt.IntArray([int(v) for v in corr.sil_pos]))
-    kprim.GetAttribute("charanim:contourParameters").Set(Vt.FloatArray([float(v) for v in corr.contour_u]))
-    kprim.GetAttribute("charanim:contourIndices").Set(Vt.IntArray([-1] * len(corr.sil_pos)))
-    kprim.GetAttribute("charanim:sources").Set(Vt.TokenArray([str(s) for s in corr.source]))
-    kprim.GetAttribute("charanim:names").Set(Vt.StringArray([str(s) for s in corr.names]))
-    kprim.GetRelationship("charanim:contour").SetTargets([cprim.GetPath()])
-    kprim.GetRelationship("charanim:silhouette").SetTargets([sprim.GetPath()])
-
-    root.ApplyAPI("CharanimFitAPI")
-    root.GetAttribute("charanim:fit:template").Set(Sdf.AssetPath(relative_asset_path(template.path, out)))
-    root.GetAttribute("charanim:fit:image").Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
-    root.GetAttribute("charanim:fit:parameters").Set(json.dumps(result.parameters, sort_keys=True))
-    root.GetAttribute("charanim:fit:version").Set(__version__)
-    root.GetAttribute("charanim:fit:silhouetteIoU").Set(float(result.iou))
-    root.GetAttribute("charanim:fit:joints").Set(Vt.TokenArray(list(template.joints)))
-    root.GetAttribute("charanim:fit:thicknessRatios").Set(
-        Vt.FloatArray.FromNumpy(np.asarray(result.thickness_ratios, dtype=np.float32))
-    )
-    del points
+    cprim = _author_contour(stage, scope_path, result, to_local, width, out)
+    sprim = _author_silhouette(stage, scope_path, result, to_local, width)
+    _author_correspondences(stage, scope_path, result.correspondences, cprim, sprim)
+    _author_fit_api(root, result, out)
     # the refitted joints and the fitted meshes and curves move the Skeleton's and the SkelRoot's bounds
     _author_extent(UsdGeom.Boundable(skel))
     _author_extent(UsdGeom.Boundable(root))
@@ -237,6 +188,78 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
         layer = stage.Flatten()
         _relativize_asset_paths(layer, out)
     return save_layer(layer, out)
+
+
+def _author_contour(stage, scope_path, result, to_local, width, out: Path):
+    """The CharanimContour prim: the contour loop as a guide curve on the plane, with its pixel data."""
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    contour = result.contour
+    depth = result.plane_depth
+    c3 = np.c_[contour.points, np.full(len(contour.points), depth)]
+    cprim = stage.DefinePrim(scope_path.AppendChild("Contour"), tk.CONTOUR)
+    _curve(UsdGeom.BasisCurves(cprim), transform_points(c3, to_local), width)
+    UsdGeom.Gprim(cprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(1.0, 0.3, 0.1)]))
+    cprim.GetAttribute(tk.POINTS_PX).Set(Vt.Vec2fArray.FromNumpy(contour.points_px.astype(np.float32)))
+    cprim.GetAttribute(tk.ARC_LENGTH).Set(Vt.FloatArray.FromNumpy(result.contour_u.astype(np.float32)))
+    cprim.GetAttribute(tk.IMAGE).Set(Sdf.AssetPath(relative_asset_path(contour.image_path, out)))
+    cprim.GetAttribute(tk.IMAGE_RESOLUTION).Set(Gf.Vec2i(*[int(v) for v in contour.resolution]))
+    cprim.GetAttribute(tk.PIXEL_TO_STAGE).Set(Gf.Matrix3d(*np.asarray(contour.pixel_to_stage, float).ravel()))
+    cprim.GetAttribute(tk.MASK_SOURCE).Set(contour.mask_source)
+    if contour.mask_path:
+        cprim.GetAttribute(tk.MASK_FILE).Set(Sdf.AssetPath(relative_asset_path(contour.mask_path, out)))
+    cprim.GetAttribute(tk.PLANE_DEPTH).Set(float(depth))
+    return cprim
+
+
+def _author_silhouette(stage, scope_path, result, to_local, width):
+    """The CharanimSilhouette prim: the silhouette loop of the fitted meshes as a guide curve, with its
+    vertex indices into the concatenated meshes."""
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    template = result.template
+    sil = result.silhouette
+    sprim = stage.DefinePrim(scope_path.AppendChild("Silhouette"), tk.SILHOUETTE)
+    _, _, offsets = template.concatenated()
+    fitted_all = np.concatenate(result.points_bind)
+    sil_front = template.to_front(fitted_all[sil])
+    _curve(UsdGeom.BasisCurves(sprim), transform_points(sil_front, to_local), width)
+    UsdGeom.Gprim(sprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.5, 1.0)]))
+    sprim.GetAttribute(tk.VERTEX_INDICES).Set(Vt.IntArray.FromNumpy(np.asarray(sil, dtype=np.int32)))
+    sprim.GetAttribute(tk.MESH_POINT_OFFSETS).Set(Vt.IntArray.FromNumpy(offsets[:-1].astype(np.int32)))
+    sprim.GetRelationship(tk.MESHES).SetTargets([Sdf.Path(m.path) for m in template.meshes])
+    return sprim
+
+
+def _author_correspondences(stage, scope_path, corr, cprim, sprim) -> None:
+    """The CharanimCorrespondences prim: the pairs, related to the contour and silhouette prims."""
+    from pxr import Vt
+
+    kprim = stage.DefinePrim(scope_path.AppendChild("Correspondences"), tk.CORRESPONDENCES)
+    kprim.GetAttribute(tk.SILHOUETTE_POSITIONS).Set(Vt.IntArray([int(v) for v in corr.sil_pos]))
+    kprim.GetAttribute(tk.CONTOUR_PARAMETERS).Set(Vt.FloatArray([float(v) for v in corr.contour_u]))
+    kprim.GetAttribute(tk.CONTOUR_INDICES).Set(Vt.IntArray([-1] * len(corr.sil_pos)))
+    kprim.GetAttribute(tk.SOURCES).Set(Vt.TokenArray([str(s) for s in corr.source]))
+    kprim.GetAttribute(tk.NAMES).Set(Vt.StringArray([str(s) for s in corr.names]))
+    kprim.GetRelationship(tk.CONTOUR_REL).SetTargets([cprim.GetPath()])
+    kprim.GetRelationship(tk.SILHOUETTE_REL).SetTargets([sprim.GetPath()])
+
+
+def _author_fit_api(root, result, out: Path) -> None:
+    """CharanimFitAPI on the SkelRoot, with the fit's inputs, options and figures."""
+    from pxr import Sdf, Vt
+
+    template = result.template
+    root.ApplyAPI(tk.FIT_API)
+    root.GetAttribute(tk.FIT_TEMPLATE).Set(Sdf.AssetPath(relative_asset_path(template.path, out)))
+    root.GetAttribute(tk.FIT_IMAGE).Set(Sdf.AssetPath(relative_asset_path(result.contour.image_path, out)))
+    root.GetAttribute(tk.FIT_PARAMETERS).Set(json.dumps(result.parameters, sort_keys=True))
+    root.GetAttribute(tk.FIT_VERSION).Set(__version__)
+    root.GetAttribute(tk.FIT_SILHOUETTE_IOU).Set(float(result.iou))
+    root.GetAttribute(tk.FIT_JOINTS).Set(Vt.TokenArray(list(template.joints)))
+    root.GetAttribute(tk.FIT_THICKNESS_RATIOS).Set(
+        Vt.FloatArray.FromNumpy(np.asarray(result.thickness_ratios, dtype=np.float32))
+    )
 
 
 def _relativize_asset_paths(layer, out: Path) -> None:
@@ -270,17 +293,15 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
 
     stage = open_stage(stage_path)
     prims = [
-        p
-        for p in stage.Traverse(Usd.TraverseInstanceProxies())
-        if p.GetTypeName() == "CharanimCorrespondences"
+        p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.GetTypeName() == tk.CORRESPONDENCES
     ]
     if skel_root:
         prims = [p for p in prims if str(p.GetPath()).startswith(str(skel_root).rstrip("/") + "/")]
     if not prims:
-        raise CharanimError(f"{stage_path}: no CharanimCorrespondences prim to fit from")
+        raise CharanimError(f"{stage_path}: no {tk.CORRESPONDENCES} prim to fit from")
     if len(prims) > 1:
         raise CharanimError(
-            f"{stage_path}: several CharanimCorrespondences prims ({', '.join(str(p.GetPath()) for p in prims)}); "
+            f"{stage_path}: several {tk.CORRESPONDENCES} prims ({', '.join(str(p.GetPath()) for p in prims)}); "
             "choose one with --skel-root"
         )
     kprim = prims[0]
@@ -293,29 +314,29 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
             raise CharanimError(f"{where}: {rel_name} must target a {type_name} prim")
         return prim
 
-    cprim = target("charanim:contour", "CharanimContour")
-    sprim = target("charanim:silhouette", "CharanimSilhouette")
+    cprim = target(tk.CONTOUR_REL, tk.CONTOUR)
+    sprim = target(tk.SILHOUETTE_REL, tk.SILHOUETTE)
 
     def get(prim, name):
         value = prim.GetAttribute(name).Get()
         return [] if value is None else list(value)
 
-    sil_pos = np.array(get(kprim, "charanim:silhouettePositions"), dtype=np.int64)
-    contour_u = np.array(get(kprim, "charanim:contourParameters"), dtype=np.float64)
-    source = [str(s) for s in get(kprim, "charanim:sources")] or ["user"] * len(sil_pos)
-    names = [str(s) for s in get(kprim, "charanim:names")] or [""] * len(sil_pos)
+    sil_pos = np.array(get(kprim, tk.SILHOUETTE_POSITIONS), dtype=np.int64)
+    contour_u = np.array(get(kprim, tk.CONTOUR_PARAMETERS), dtype=np.float64)
+    source = [str(s) for s in get(kprim, tk.SOURCES)] or [tk.SOURCE_USER] * len(sil_pos)
+    names = [str(s) for s in get(kprim, tk.NAMES)] or [""] * len(sil_pos)
     if not (len(sil_pos) == len(contour_u) == len(source) == len(names)):
         raise CharanimError(
-            f"{where}: charanim:silhouettePositions ({len(sil_pos)}), charanim:contourParameters "
-            f"({len(contour_u)}), charanim:sources ({len(source)}) and charanim:names ({len(names)}) "
+            f"{where}: {tk.SILHOUETTE_POSITIONS} ({len(sil_pos)}), {tk.CONTOUR_PARAMETERS} "
+            f"({len(contour_u)}), {tk.SOURCES} ({len(source)}) and {tk.NAMES} ({len(names)}) "
             "must have the same length"
         )
     return {
         "skel_root": str(kprim.GetParent().GetParent().GetPath()),
-        "silhouette": np.array(get(sprim, "charanim:vertexIndices"), dtype=np.int64),
+        "silhouette": np.array(get(sprim, tk.VERTEX_INDICES), dtype=np.int64),
         "sil_pos": sil_pos,
         "contour_u": contour_u,
         "source": source,
         "names": names,
-        "contour_points_px": np.array(get(cprim, "charanim:pointsPx"), dtype=np.float64).reshape(-1, 2),
+        "contour_points_px": np.array(get(cprim, tk.POINTS_PX), dtype=np.float64).reshape(-1, 2),
     }
