@@ -1,6 +1,6 @@
 """Benchmark of the whole fit (charanim_usd.fit.pipeline.fit_template): where the time goes.
 
-Runs the fit of the bundled template (16,002 points) to ``sample_stages/character.png`` (768 x 1024
+Runs the fit (on the image's arrays, read once beforehand) of the bundled template (16,002 points) to ``sample_stages/character.png`` (768 x 1024
 pixels) and, when the real data is present, of CesiumMan to char1 and char2, ``--repeat`` times each, and
 prints the best time of every step (``FitResult.timings``), the fold count and the IoU. Then the
 ARAP factorization and re-solve of the bundled template's actual system, against scipy's default
@@ -24,6 +24,7 @@ from scipy.sparse.linalg import splu
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.fit.silhouette import silhouette_loop
+from charanim_usd.io.image import read_image, read_mask
 from charanim_usd.usd.template import read_template
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +32,8 @@ REALDATA = Path(os.environ.get("CHARANIM_REALDATA", ROOT.parent / "shared" / "re
 
 
 def load() -> str:
-    return "load average %.2f %.2f %.2f" % os.getloadavg()
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f}"
 
 
 def best(fn, repeat):
@@ -46,10 +48,12 @@ def best(fn, repeat):
 
 def bench_case(name, template_path, image, mask, repeat):
     template = read_template(template_path)
+    pixels, info = read_image(image)
+    soft = None if mask is None else read_mask(mask)
     runs = []
     for _ in range(repeat):
         t = time.perf_counter()
-        r = fit_template(template, image, mask=mask)
+        r = fit_template(template, pixels, info, mask=soft, mask_path=mask)
         runs.append((time.perf_counter() - t, r))
     total, r = min(runs, key=lambda x: x[0])
     steps = {k: min(run.timings[k] for _, run in runs) for k in r.timings}

@@ -13,9 +13,9 @@ from charanim_usd.fit.annotations import (
     ANIMATED_DRAWINGS_ROLES,
     annotation_roles,
     pixels_to_y_up,
-    read_annotations,
 )
 from charanim_usd.fit.landmarks import screen_roles
+from charanim_usd.io.annotations import read_annotations
 
 
 @pytest.mark.parametrize(

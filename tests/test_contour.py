@@ -1,4 +1,4 @@
-"""Tests of fit/image.py and fit/contour.py: reading images, silhouette masks, the contour loop C."""
+"""Tests of io/image.py and fit/contour.py: reading images, silhouette masks, the contour loop C."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from charanim_usd.errors import ContourError, ImageError
-from charanim_usd.fit.contour import apply_transform_2d, extract_contour, signed_area, similarity_to_bbox
+from charanim_usd.core.geometry import signed_area, transform_points_2d
+from charanim_usd.fit.contour import extract_contour, similarity_to_bbox
 from charanim_usd.io.image import read_image, write_image
+from charanim_usd.layers.fit import read_contour
 
 H, W, CX, CY, R = 120, 160, 70.3, 58.7, 40.0
 
@@ -30,7 +32,7 @@ def perimeter(p):
 def test_disc_from_alpha_geometry(tmp_path):
     alpha = aa_disc()
     path = write_image(tmp_path / "disc.png", np.dstack([np.full((H, W, 3), 0.3), alpha]), bits=16)
-    c = extract_contour(path, spacing=1.0)
+    c = read_contour(path, spacing=1.0)
     assert c.mask_source == "alpha"
     r = np.hypot(c.points_px[:, 0] - CX, c.points_px[:, 1] - CY)
     assert np.abs(r - R).max() < 0.1
@@ -48,7 +50,7 @@ def test_binary_rectangle_via_background_key_and_mask(tmp_path):
     img = np.ones((100, 140, 3), np.float32)
     img[20:70, 30:110] = [0.8, 0.1, 0.1]  # 80 x 50 px red rectangle on white, no alpha
     path = write_image(tmp_path / "rect.png", img)
-    c = extract_contour(path, n_points=400)
+    c = read_contour(path, n_points=400)
     assert c.mask_source == "backgroundKey" and len(c.points) == 400
     # Within 0.5 px of the true edges everywhere (the smoothed corners are slightly rounded).
     assert abs(abs(signed_area(c.points_px)) - 80 * 50) < 0.5 * 260
@@ -58,7 +60,7 @@ def test_binary_rectangle_via_background_key_and_mask(tmp_path):
     mask = np.zeros((100, 140), np.float32)
     mask[20:70, 30:110] = 1
     mpath = write_image(tmp_path / "rect_mask.png", mask)
-    cm = extract_contour(path, mask=mpath, n_points=400)
+    cm = read_contour(path, mask=mpath, n_points=400)
     assert cm.mask_source == "mask" and cm.mask_path == str(mpath)
     assert abs(perimeter(cm.points_px) - 2 * (80 + 50)) < 0.05 * 260
 
@@ -67,7 +69,7 @@ def test_similarity_maps_bbox():
     pts = np.array([[10.0, 5.0], [30.0, 5.0], [30.0, 105.0], [10.0, 105.0]])
     box = np.array([[-0.3, 0.0], [0.5, 1.8]])
     M = similarity_to_bbox(pts, box)
-    q = apply_transform_2d(pts, M)
+    q = transform_points_2d(pts, M)
     assert q[:, 1].min() == pytest.approx(0.0)  # ground line: lowest pixel point (y = 105)
     assert q[:, 1].max() == pytest.approx(1.8)  # same height
     assert q[2, 1] == pytest.approx(0.0)
@@ -77,7 +79,7 @@ def test_similarity_maps_bbox():
 
 def test_contour_on_template_bbox(tmp_path):
     path = write_image(tmp_path / "disc.png", aa_disc())  # 1 channel: grey disc on black, keyed
-    c = extract_contour(path, template_bbox=[[-1, 0], [1, 2]])
+    c = read_contour(path, template_bbox=[[-1, 0], [1, 2]])
     assert c.points[:, 1].min() == pytest.approx(0, abs=1e-9)
     assert c.points[:, 1].max() == pytest.approx(2, abs=1e-9)
     assert signed_area(c.points) > 0
@@ -106,33 +108,43 @@ def test_straight_alpha_exact_round_trip(tmp_path):
     assert np.abs(got[0, 1:, :3] - np.round(0.8 * 255) / 255).max() < 1e-6
 
 
+def test_extract_contour_takes_arrays(tmp_path):
+    """The step reads no file: the arrays of an image give the contour its file gives."""
+    pixels = np.dstack([np.full((H, W, 3), 0.3), aa_disc()]).astype(np.float32)
+    path = write_image(tmp_path / "disc.png", pixels, bits=16)
+    read, info = read_image(path)
+    c = extract_contour(read, info, spacing=1.0)
+    assert c.image_path == str(path) and c.mask_source == "alpha" and c.mask_path is None
+    np.testing.assert_array_equal(c.points_px, read_contour(path, spacing=1.0).points_px)
+
+
 def test_refusals(tmp_path):
     empty = tmp_path / "empty.png"
     empty.write_bytes(b"")
     with pytest.raises(ImageError, match="empty.png.*0 bytes"):
-        extract_contour(empty)
+        read_contour(empty)
     text = tmp_path / "notes.png"
     text.write_text("hello, not a picture\n")
     with pytest.raises(ImageError, match="notes.png: cannot read"):
-        extract_contour(text)
+        read_contour(text)
     blank = write_image(tmp_path / "blank.png", np.ones((20, 30, 3)))
     with pytest.raises(ContourError, match="empty.*--mask"):
-        extract_contour(blank)
+        read_contour(blank)
     full = write_image(tmp_path / "full.png", np.ones((20, 30)))
     with pytest.raises(ContourError, match="whole image is not a silhouette"):
-        extract_contour(blank, mask=full)
+        read_contour(blank, mask=full)
     small = write_image(tmp_path / "small.png", np.ones((10, 10)))
     with pytest.raises(ContourError, match="same size"):
-        extract_contour(blank, mask=small)
+        read_contour(blank, mask=small)
 
 
 @pytest.mark.realdata
 @pytest.mark.parametrize("name, min_iou", [("char1", 0.95), ("char2", 0.82), ("char5", 0.87)])
 def test_real_drawings(realdata, name, min_iou):
     folder = realdata / "images" / name
-    given = extract_contour(folder / "texture.png", mask=folder / "mask.png")
+    given = read_contour(folder / "texture.png", mask=folder / "mask.png")
     assert given.mask_source == "mask"
-    keyed = extract_contour(folder / "texture.png")
+    keyed = read_contour(folder / "texture.png")
     assert keyed.mask_source == "backgroundKey"  # texture.png's alpha is fully opaque
     iou = (given.mask & keyed.mask).sum() / (given.mask | keyed.mask).sum()
     assert iou >= min_iou
@@ -143,7 +155,7 @@ def test_real_drawings(realdata, name, min_iou):
 
 @pytest.mark.realdata
 def test_garlic_without_mask(realdata):
-    c = extract_contour(realdata / "images" / "garlic_nomask.png", spacing=4.0)
+    c = read_contour(realdata / "images" / "garlic_nomask.png", spacing=4.0)
     from scipy import ndimage as ndi
 
     assert c.mask_source == "backgroundKey"

@@ -9,15 +9,15 @@ import pytest
 from skimage import io, measure
 
 from charanim_usd.errors import CorrespondenceError
-from charanim_usd.fit.annotations import annotation_roles, pixels_to_y_up, read_annotations
+from charanim_usd.fit.annotations import annotation_roles, pixels_to_y_up
 from charanim_usd.fit.arclength import arc_length_parameters, point_at
 from charanim_usd.fit.correspondence import (
     Correspondences,
     align_loops,
     auto_correspondences,
-    load_correspondences_json,
-    save_correspondences_json,
 )
+from charanim_usd.io.annotations import read_annotations
+from charanim_usd.io.correspondences import load_correspondences_json, save_correspondences_json
 from charanim_usd.fit.landmarks import (
     LANDMARK_ORDER,
     cyclic_order_keep,

@@ -10,8 +10,9 @@ import pytest
 
 from charanim_usd.cli import main
 from charanim_usd.errors import CharanimError, ContourError, CorrespondenceError, ImageError
-from charanim_usd.fit.annotations import annotation_roles, read_annotations
-from charanim_usd.fit.contour import apply_transform_2d
+from charanim_usd.core.geometry import transform_points_2d
+from charanim_usd.fit.annotations import annotation_roles
+from charanim_usd.io.annotations import read_annotations
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
 from charanim_usd.layers.fit import fit_character
@@ -54,7 +55,7 @@ def independent_iou(front_xy, faces, contour) -> float:
     from skimage.draw import polygon
 
     width, height = contour.resolution
-    px = apply_transform_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
+    px = transform_points_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
     covered = np.zeros((height, width), dtype=bool)
     for tri in px[faces]:
         # skimage samples integer coordinates; pixel (c, r) has its centre at (c + 0.5, r + 0.5)
@@ -76,7 +77,7 @@ def test_iou_and_skeleton_on_real_drawings(realdata, cesium, char):
     # skeleton placement against the drawing's own joint annotations
     ann = annotation_roles(
         read_annotations(d / "char_cfg.yaml"),
-        lambda px: apply_transform_2d(px, result.contour.pixel_to_stage),
+        lambda px: transform_points_2d(px, result.contour.pixel_to_stage),
     )
     roles = joint_roles(cesium.joint_names, cesium.parents)
     height = np.ptp(result.contour.points[:, 1])

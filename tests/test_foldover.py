@@ -1,24 +1,13 @@
-"""Fold-over repair (charanim_usd.fit.foldover): built folds are lifted, pinned vertices never move."""
+"""Fold-over repair (charanim_usd.fit.foldover and fit.barrier): built folds are lifted, pinned vertices never move."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from charanim_usd.fit.foldover import (
-    _THETA,
-    _Barrier,
-    _chi,
-    _eigensystem,
-    _fatten,
-    _nearest_in_kernel,
-    barrier_untangle,
-    ear_targets,
-    folded,
-    reembed,
-    signed_areas,
-    untangle,
-)
+from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
+from charanim_usd.fit.barrier import _THETA, _Barrier, _chi, _eigensystem, _fatten, barrier_untangle
+from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, reembed, untangle
 
 
 def grid(nx=8, ny=7):
@@ -278,7 +267,7 @@ def test_closed_form_eigensystem_is_the_energy_hessian():
     for _ in range(20):
         j0, eps = rng.normal(size=4), float(rng.uniform(0.05, 1.0))
 
-        def f(j):
+        def f(j, eps=eps):
             d = j[0] * j[3] - j[1] * j[2]
             return ((1 - _THETA) * j @ j + _THETA * (d * d + 1)) / _chi(np.array(d), eps)
 

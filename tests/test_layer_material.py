@@ -20,7 +20,7 @@ from scipy import ndimage
 
 from charanim_usd.cli import main
 from charanim_usd.errors import TextureError
-from charanim_usd.fit.contour import apply_transform_2d
+from charanim_usd.core.geometry import transform_points_2d as apply_transform_2d
 from charanim_usd.texture.bake import rasterize_triangles, to_pixels
 from charanim_usd.core.geometry import transform_points, triangulate
 from charanim_usd.usd.template import read_template
@@ -462,7 +462,7 @@ def _real_fidelity(fit, image, mask_path, out, resolution):
     stage = Usd.Stage.Open(str(fit))
     contour = [p for p in stage.Traverse() if p.GetTypeName() == "CharanimContour"][0]
     p2s = np.array(contour.GetAttribute("charanim:pixelToStage").Get())
-    from charanim_usd.fit.contour import extract_contour
+    from charanim_usd.layers.fit import read_contour as extract_contour
 
     mask = extract_contour(image, mask=mask_path, pixel_to_stage=p2s).mask
     img = read_png(image)

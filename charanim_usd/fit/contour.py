@@ -17,8 +17,9 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage import color, filters, measure, transform
 
+from charanim_usd.core.geometry import signed_area, transform_points_2d
 from charanim_usd.errors import ContourError
-from charanim_usd.io.image import read_image
+from charanim_usd.schemas.tokens import MASK_SOURCE_ALPHA, MASK_SOURCE_BACKGROUND_KEY, MASK_SOURCE_MASK
 
 __all__ = [
     "Contour",
@@ -28,8 +29,6 @@ __all__ = [
     "trace_outer_boundary",
     "resample_closed_loop",
     "similarity_to_bbox",
-    "apply_transform_2d",
-    "signed_area",
 ]
 
 
@@ -53,9 +52,11 @@ class Contour:
     mask_source : str
         ``'mask'``, ``'alpha'`` or ``'backgroundKey'``.
     image_path : str
-        The image read.
+        Name of the image file the pixels came from.
     mask_path : str or None
-        The mask file when ``mask_source == 'mask'``.
+        Name of the mask file when ``mask_source == 'mask'``.
+    info : dict
+        ``channel_names`` and ``alpha_channel`` of the image.
     """
 
     points_px: np.ndarray
@@ -70,20 +71,6 @@ class Contour:
 
 
 # ----------------------------------------------------------------------------------------------- geometry
-
-
-def signed_area(points) -> float:
-    """Shoelace signed area of a closed polygon (N, 2); positive when counter-clockwise in a y-up frame."""
-    p = np.asarray(points, dtype=np.float64)
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-
-
-def apply_transform_2d(points, matrix) -> np.ndarray:
-    """Map (N, 2) points by a 3x3 row-vector matrix: ``[x, y, 1] @ matrix`` (divided by w)."""
-    p = np.asarray(points, dtype=np.float64)
-    h = np.column_stack([p, np.ones(len(p))]) @ np.asarray(matrix, dtype=np.float64)
-    return h[:, :2] / h[:, 2:3]
 
 
 def similarity_to_bbox(points_px, target_bbox) -> np.ndarray:
@@ -297,15 +284,19 @@ def background_key_mask(
     return soft
 
 
-def silhouette_mask(pixels, info, mask=None):
-    """Choose the silhouette source: a user mask file, else a varying alpha channel, else a background key.
+def silhouette_mask(pixels, info, mask=None, mask_path=None):
+    """Choose the silhouette source: a user mask, else a varying alpha channel, else a background key.
 
     Parameters
     ----------
     pixels : (H, W, C) float array
     info : ImageInfo
-    mask : str or path, optional
-        Mask image (its first channel, or alpha if it has one; > 0.5 is character).
+        What :func:`charanim_usd.io.image.read_image` learned about the image (its ``path`` and
+        ``alpha_channel`` are used).
+    mask : (H, W) float array, optional
+        Soft mask of a mask file (:func:`charanim_usd.io.image.read_mask`; > 0.5 is character).
+    mask_path : str, optional
+        Name of the mask file, for messages.
 
     Returns
     -------
@@ -313,33 +304,25 @@ def silhouette_mask(pixels, info, mask=None):
         Soft mask in [0, 1].
     source : str
         ``'mask'``, ``'alpha'`` or ``'backgroundKey'``.
-    mask_path : str or None
 
     Raises
     ------
     ContourError
-        The mask file's resolution differs from the image's.
-    ImageError
-        The mask file cannot be read.
+        The mask's resolution differs from the image's.
     """
     h, w = pixels.shape[:2]
     if mask is not None:
-        mp, minfo = read_image(mask)
-        if mp.shape[:2] != (h, w):
+        if mask.shape[:2] != (h, w):
             raise ContourError(
-                f"{mask}: the mask is {mp.shape[1]}x{mp.shape[0]} pixels but the image "
+                f"{mask_path}: the mask is {mask.shape[1]}x{mask.shape[0]} pixels but the image "
                 f"{info.path} is {w}x{h}: pass a mask of the same size"
             )
-        ch = minfo.alpha_channel if minfo.alpha_channel is not None and mp.shape[2] > 1 else 0
-        soft = mp[..., ch]
-        if minfo.alpha_channel is not None and np.ptp(soft) == 0:
-            soft = mp[..., 0]
-        return soft.astype(np.float32), "mask", str(mask)
+        return mask.astype(np.float32), MASK_SOURCE_MASK
     if info.alpha_channel is not None:
         alpha = pixels[..., info.alpha_channel]
         if float(alpha.max()) - float(alpha.min()) > 0.5:
-            return alpha.astype(np.float32), "alpha", None
-    return background_key_mask(pixels), "backgroundKey", None
+            return alpha.astype(np.float32), MASK_SOURCE_ALPHA
+    return background_key_mask(pixels), MASK_SOURCE_BACKGROUND_KEY
 
 
 # ----------------------------------------------------------------------------------------------- tracing
@@ -390,10 +373,58 @@ def trace_outer_boundary(soft, component, smooth_sigma=1.0):
     return c[:, ::-1] - 3.0 + 0.5 + np.array([box[1].start, box[0].start], dtype=np.float64)
 
 
+_HINTS = {
+    MASK_SOURCE_MASK: "check the mask file (character > 0.5, background 0)",
+    MASK_SOURCE_ALPHA: "pass --mask with a silhouette mask",
+    MASK_SOURCE_BACKGROUND_KEY: "pass --mask with a silhouette mask, or give the image an alpha channel",
+}
+
+
+def _silhouette_component(soft, source, where, max_border_fraction):
+    """The largest connected component of ``soft >= 0.5``, holes filled, (H, W) bool.
+
+    Raises
+    ------
+    ContourError
+        The mask is empty, covers the whole image or more than ``max_border_fraction`` of its border,
+        or has fewer than 9 pixels; ``where`` names the file in the message.
+    """
+    hint = _HINTS[source]
+    binary = soft >= 0.5
+    if not binary.any():
+        raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
+    comp = _fill_holes(_largest_component(binary))
+    border = np.concatenate([comp[0], comp[-1], comp[:, 0], comp[:, -1]])
+    if comp.all() or border.mean() > max_border_fraction:
+        raise ContourError(
+            f"{where}: the silhouette mask (from {source}) covers {'the whole image' if comp.all() else f'{border.mean():.0%} of the image border'}"
+            f"; a mask covering the whole image is not a silhouette: {hint}"
+        )
+    if comp.sum() < 9:
+        raise ContourError(
+            f"{where}: the silhouette (from {source}) is only {int(comp.sum())} pixels: {hint}"
+        )
+    return comp
+
+
+def _pixel_to_stage(outline, height, template_bbox, pixel_to_stage) -> np.ndarray:
+    """The (3, 3) pixel -> stage matrix: the user's, else onto the template's box, else a y flip."""
+    if pixel_to_stage is not None:
+        m = np.asarray(pixel_to_stage, dtype=np.float64)
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:2, :2])) < 1e-300:
+            raise ContourError(f"pixel_to_stage must be an invertible 3x3 matrix, got {m.tolist()}")
+        return m
+    if template_bbox is not None:
+        return similarity_to_bbox(outline, template_bbox)
+    return np.array([[1.0, 0, 0], [0, -1.0, 0], [0, float(height), 1.0]])
+
+
 def extract_contour(
-    image_path,
+    pixels,
+    info,
     *,
     mask=None,
+    mask_path=None,
     template_bbox=None,
     pixel_to_stage=None,
     n_points=None,
@@ -405,11 +436,16 @@ def extract_contour(
 
     Parameters
     ----------
-    image_path : str or path
-        Character drawing (any format OpenImageIO reads).
-    mask : str or path, optional
-        Silhouette mask image (same size; > 0.5 is character). Without it, the alpha channel is used when it
-        varies, otherwise a background key (:func:`background_key_mask`).
+    pixels : (H, W, C) float array in [0, 1]
+        The character drawing (:func:`charanim_usd.io.image.read_image`).
+    info : ImageInfo
+        The drawing's :class:`charanim_usd.io.image.ImageInfo` (file name, alpha channel, channels).
+    mask : (H, W) float array, optional
+        Silhouette mask (same size; > 0.5 is character), from :func:`charanim_usd.io.image.read_mask`.
+        Without it, the alpha channel is used when it varies, otherwise a background key
+        (:func:`background_key_mask`).
+    mask_path : str, optional
+        Name of the mask file, for messages and :attr:`Contour.mask_path`.
     template_bbox : (2, 2) array, optional
         ``[[xmin, ymin], [xmax, ymax]]`` of the template's front-view silhouette; the pixel -> stage similarity
         then puts the character on it (:func:`similarity_to_bbox`).
@@ -431,59 +467,31 @@ def extract_contour(
 
     Raises
     ------
-    ImageError
-        The image or mask cannot be read, or is empty.
     ContourError
-        Empty mask, a mask covering (most of) the image or its border, or a degenerate outline.
+        A mask of another size, an empty mask, a mask covering (most of) the image or its border, or a
+        degenerate outline.
     """
-    image_path = str(image_path)
-    pixels, info = read_image(image_path)
     h, w = pixels.shape[:2]
-    soft, source, mask_path = silhouette_mask(pixels, info, mask)
-    where = mask_path or image_path
-    hint = {
-        "mask": "check the mask file (character > 0.5, background 0)",
-        "alpha": "pass --mask with a silhouette mask",
-        "backgroundKey": "pass --mask with a silhouette mask, or give the image an alpha channel",
-    }[source]
-    binary = soft >= 0.5
-    if not binary.any():
-        raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
-    comp = _fill_holes(_largest_component(binary))
-    border = np.concatenate([comp[0], comp[-1], comp[:, 0], comp[:, -1]])
-    if comp.all() or border.mean() > max_border_fraction:
-        raise ContourError(
-            f"{where}: the silhouette mask (from {source}) covers {'the whole image' if comp.all() else f'{border.mean():.0%} of the image border'}"
-            f"; a mask covering the whole image is not a silhouette: {hint}"
-        )
-    if comp.sum() < 9:
-        raise ContourError(
-            f"{where}: the silhouette (from {source}) is only {int(comp.sum())} pixels: {hint}"
-        )
+    mask_path = str(mask_path) if mask is not None and mask_path is not None else None
+    soft, source = silhouette_mask(pixels, info, mask, mask_path)
+    comp = _silhouette_component(soft, source, mask_path or info.path, max_border_fraction)
     outline = trace_outer_boundary(soft, comp, smooth_sigma)
-    if pixel_to_stage is not None:
-        m = np.asarray(pixel_to_stage, dtype=np.float64)
-        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:2, :2])) < 1e-300:
-            raise ContourError(f"pixel_to_stage must be an invertible 3x3 matrix, got {m.tolist()}")
-    elif template_bbox is not None:
-        m = similarity_to_bbox(outline, template_bbox)
-    else:
-        m = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, float(h), 1.0]])
+    m = _pixel_to_stage(outline, h, template_bbox, pixel_to_stage)
     # Counter-clockwise in stage space.
-    if signed_area(apply_transform_2d(outline, m)) < 0:
+    if signed_area(transform_points_2d(outline, m)) < 0:
         outline = outline[::-1]
-    stage = apply_transform_2d(outline, m)
+    stage = transform_points_2d(outline, m)
     start = int(np.argmax(stage[:, 1]))
     outline = np.roll(outline, -start, axis=0)
     pts_px = resample_closed_loop(outline, n_points=n_points, spacing=spacing)
     return Contour(
         points_px=pts_px,
-        points=apply_transform_2d(pts_px, m),
+        points=transform_points_2d(pts_px, m),
         pixel_to_stage=m,
         resolution=(w, h),
         mask=comp,
         mask_source=source,
-        image_path=image_path,
+        image_path=str(info.path),
         mask_path=mask_path,
         info={"channel_names": info.channel_names, "alpha_channel": info.alpha_channel},
     )

@@ -8,41 +8,22 @@ and on C either with 2D joint annotations (:mod:`charanim_usd.fit.annotations`, 
 ``"annotation"``) or through a cyclic dynamic-time-warping alignment of the two closed curves
 (:func:`align_loops`, source ``"auto"``). A user can still give them in a JSON file (source ``"user"``).
 
-Correspondence file (JSON, UTF-8)
----------------------------------
-::
-
-    {"version": 1,
-     "pairs": [
-        {"silhouette": 12, "contour": 0.25, "name": "head_top"},
-        {"silhouette": 40, "contour_index": 370, "name": "screen_left_hand"},
-        {"silhouette": 77, "contour_px": [312.5, 580.0]},
-        ...]}
-
-- ``silhouette``: integer position in the silhouette loop S (0 .. n-1).
-- exactly one of ``contour`` (normalized arc-length parameter on C in [0, 1), measured from contour
-  point 0 in the loop's direction), ``contour_index`` (integer index of one of the contour's points) or
-  ``contour_px`` (pixel position ``[x, y]`` in the image, snapped to the nearest contour point).
-- ``name`` (optional): landmark name, e.g. one of :data:`charanim_usd.fit.landmarks.LANDMARK_ORDER`.
-- ``source`` (optional, default ``"user"``): ``"user"``, ``"annotation"`` or ``"auto"``.
-
-The pairs must be cyclically increasing on both loops (see :meth:`Correspondences.validate`).
-:func:`save_correspondences_json` always writes ``contour`` parameters.
+A correspondence file (:mod:`charanim_usd.io.correspondences`) gives pairs as JSON objects;
+:func:`correspondences_from_pairs` turns them into :class:`Correspondences` against a contour, and
+:func:`correspondence_pairs` turns correspondences back into such objects (``contour`` parameters).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from charanim_usd.io.atomic import atomic_write_text
-from charanim_usd.errors import CharanimError, ContourError, CorrespondenceError
+from charanim_usd.errors import ContourError, CorrespondenceError
+from charanim_usd.schemas.tokens import PAIR_SOURCES, SOURCE_ANNOTATION, SOURCE_AUTO, SOURCE_USER
 from charanim_usd.fit.arclength import arc_length_parameters, point_at
 from charanim_usd.fit.landmarks import (
     Landmark,
@@ -56,8 +37,8 @@ from charanim_usd.fit.landmarks import (
 __all__ = [
     "SOURCES",
     "Correspondences",
-    "load_correspondences_json",
-    "save_correspondences_json",
+    "correspondences_from_pairs",
+    "correspondence_pairs",
     "LoopAlignment",
     "align_loops",
     "auto_correspondences",
@@ -65,8 +46,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Allowed values of :attr:`Correspondences.source`.
-SOURCES = ("user", "annotation", "auto")
+#: Allowed values of :attr:`Correspondences.source` (the values of ``charanim:sources``).
+SOURCES = PAIR_SOURCES
 
 
 @dataclass
@@ -201,26 +182,59 @@ class Correspondences:
         )
 
 
-# ----------------------------------------------------------------------------- JSON file
+# ----------------------------------------------------------------------------- file pairs
 
 
-def _pair_error(path, k, msg) -> CorrespondenceError:
-    return CorrespondenceError(f"{path}: pair {k}: {msg}")
+def _pair_error(where, k, msg) -> CorrespondenceError:
+    return CorrespondenceError(f"{where}: pair {k}: {msg}")
 
 
-def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspondences:
-    """Read a correspondence file (format in the module docstring).
+def _pair_contour_u(pair, k, where, pts, u_pts) -> float:
+    """The contour parameter of one file pair, from its ``contour``, ``contour_index`` or ``contour_px``."""
+    keys = [key for key in ("contour", "contour_index", "contour_px") if key in pair]
+    if len(keys) != 1:
+        raise _pair_error(
+            where,
+            k,
+            "needs exactly one of 'contour', 'contour_index', 'contour_px'"
+            + (f" (has {', '.join(keys)})" if keys else ""),
+        )
+    key, v = keys[0], pair[keys[0]]
+    if key == "contour":
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
+            raise _pair_error(where, k, f"'contour' must be a number in [0, 1), got {v!r}")
+        return float(v)
+    if key == "contour_index":
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < pts.shape[0]:
+            raise _pair_error(
+                where, k, f"'contour_index' must be an integer in [0, {pts.shape[0]}), got {v!r}"
+            )
+        return float(u_pts[v])
+    if (
+        not isinstance(v, list)
+        or len(v) != 2
+        or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)
+    ):
+        raise _pair_error(where, k, f"'contour_px' must be [x, y] in pixels, got {v!r}")
+    return float(u_pts[int(np.argmin(np.linalg.norm(pts - np.asarray(v, float), axis=1)))])
+
+
+def correspondences_from_pairs(pairs, contour_points_px, n_sil: int, where: str = "") -> Correspondences:
+    """Correspondences from the pair objects of a correspondence file (:mod:`charanim_usd.io.correspondences`).
 
     Parameters
     ----------
-    path : str or os.PathLike
-        The JSON file.
+    pairs : list
+        The file's ``pairs``: objects with ``silhouette`` and one of ``contour``, ``contour_index``,
+        ``contour_px``, optionally ``name`` and ``source``.
     contour_points_px : (N, 2) array_like of float
         The contour loop's points in image pixels (the frame of ``contour_px``; ``contour_index``
         indexes its rows). Arc-length parameters are the same in pixels and in front view space
         since the pixel -> front transform is a similarity.
     n_sil : int
         Number of vertices of the silhouette loop.
+    where : str
+        Names the file in messages.
 
     Returns
     -------
@@ -230,72 +244,28 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
     Raises
     ------
     CorrespondenceError
-        Missing or unreadable file, invalid JSON (with its line), wrong version, malformed pair (the
-        message names the file and the pair index), or pairs that fail
-        :meth:`Correspondences.validate` (prefixed with the file name).
+        Unusable contour points, a malformed pair (the message names the file and the pair index), or
+        pairs that fail :meth:`Correspondences.validate` (prefixed with the file name).
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CorrespondenceError(
-            f"{p}: cannot read correspondence file ({exc.__class__.__name__}: {exc})"
-        ) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CorrespondenceError(f"{p}:{exc.lineno}: not valid JSON ({exc.msg})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("pairs"), list):
-        raise CorrespondenceError(f"{p}: expected an object with a 'pairs' list")
-    if doc.get("version", 1) != 1:
-        raise CorrespondenceError(
-            f"{p}: unsupported version {doc.get('version')!r} (this reader knows version 1)"
-        )
     try:
         pts = np.asarray(contour_points_px, dtype=np.float64)
         u_pts = arc_length_parameters(pts)
     except (ContourError, ValueError) as exc:
-        raise CorrespondenceError(f"{p}: unusable contour points: {exc}") from None
+        raise CorrespondenceError(f"{where}: unusable contour points: {exc}") from None
     sil, us, src, names = [], [], [], []
-    for k, pair in enumerate(doc["pairs"]):
+    for k, pair in enumerate(pairs):
         if not isinstance(pair, dict):
-            raise _pair_error(p, k, f"expected an object, got {pair!r}")
+            raise _pair_error(where, k, f"expected an object, got {pair!r}")
         s = pair.get("silhouette")
         if isinstance(s, bool) or not isinstance(s, int):
-            raise _pair_error(p, k, f"'silhouette' must be an integer loop position, got {s!r}")
-        keys = [key for key in ("contour", "contour_index", "contour_px") if key in pair]
-        if len(keys) != 1:
-            raise _pair_error(
-                p,
-                k,
-                "needs exactly one of 'contour', 'contour_index', 'contour_px'"
-                + (f" (has {', '.join(keys)})" if keys else ""),
-            )
-        key, v = keys[0], pair[keys[0]]
-        if key == "contour":
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
-                raise _pair_error(p, k, f"'contour' must be a number in [0, 1), got {v!r}")
-            u = float(v)
-        elif key == "contour_index":
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < pts.shape[0]:
-                raise _pair_error(
-                    p, k, f"'contour_index' must be an integer in [0, {pts.shape[0]}), got {v!r}"
-                )
-            u = float(u_pts[v])
-        else:
-            if (
-                not isinstance(v, list)
-                or len(v) != 2
-                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v)
-            ):
-                raise _pair_error(p, k, f"'contour_px' must be [x, y] in pixels, got {v!r}")
-            u = float(u_pts[int(np.argmin(np.linalg.norm(pts - np.asarray(v, float), axis=1)))])
+            raise _pair_error(where, k, f"'silhouette' must be an integer loop position, got {s!r}")
+        u = _pair_contour_u(pair, k, where, pts, u_pts)
         name = pair.get("name", "")
         if not isinstance(name, str):
-            raise _pair_error(p, k, f"'name' must be a string, got {name!r}")
-        source = pair.get("source", "user")
+            raise _pair_error(where, k, f"'name' must be a string, got {name!r}")
+        source = pair.get("source", SOURCE_USER)
         if source not in SOURCES:
-            raise _pair_error(p, k, f"'source' must be one of {', '.join(SOURCES)}, got {source!r}")
+            raise _pair_error(where, k, f"'source' must be one of {', '.join(SOURCES)}, got {source!r}")
         sil.append(s)
         us.append(u)
         src.append(source)
@@ -309,30 +279,13 @@ def load_correspondences_json(path, contour_points_px, n_sil: int) -> Correspond
     try:
         corr.validate(n_sil)
     except CorrespondenceError as exc:
-        raise CorrespondenceError(f"{p}: {exc}") from None
+        raise CorrespondenceError(f"{where}: {exc}") from None
     return corr
 
 
-def save_correspondences_json(path, corr: Correspondences) -> Path:
-    """Write correspondences as a version-1 file (``contour`` parameters), atomically.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        Destination; written to a temporary file in the same folder, then renamed into place.
-    corr : Correspondences
-
-    Returns
-    -------
-    pathlib.Path
-        The written path.
-
-    Raises
-    ------
-    CorrespondenceError
-        The destination folder does not exist or cannot be written.
-    """
-    p = Path(path)
+def correspondence_pairs(corr: Correspondences) -> list[dict]:
+    """The pair objects of a correspondence file for ``corr``: ``silhouette``, ``contour`` (the
+    parameter), ``name`` where there is one, ``source``."""
     pairs = []
     for s, u, src, name in zip(
         corr.sil_pos.tolist(), corr.contour_u.tolist(), corr.source.tolist(), corr.names.tolist()
@@ -342,12 +295,7 @@ def save_correspondences_json(path, corr: Correspondences) -> Path:
             pair["name"] = str(name)
         pair["source"] = str(src)
         pairs.append(pair)
-    text = json.dumps({"version": 1, "pairs": pairs}, indent=1) + "\n"
-    try:
-        atomic_write_text(p, text)
-    except (OSError, CharanimError) as exc:
-        raise CorrespondenceError(f"{p}: cannot write ({getattr(exc, 'strerror', None) or exc})") from None
-    return p
+    return pairs
 
 
 # ----------------------------------------------------------------------------- alignment
@@ -558,25 +506,40 @@ def auto_correspondences(
     """
     sil_xy = np.asarray(sil_xy, dtype=np.float64)
     contour = np.asarray(contour, dtype=np.float64)
-    n, N = sil_xy.shape[0], contour.shape[0]
     if joints_xy is not None:
         if joint_names is None or parents is None:
             raise CorrespondenceError("joints_xy needs joint_names and parents")
         sil_lms = skeleton_landmarks(sil_xy, joints_xy, joint_names, parents)
     else:
         sil_lms = find_landmarks(sil_xy, what="silhouette")
+    rows = _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window)
+    rows = _consistent_pairs(rows)
+    corr = Correspondences(
+        np.array([r[0] for r in rows], dtype=np.int64),
+        np.array([r[1] for r in rows]),
+        np.array([r[2] for r in rows], dtype=object),
+        np.array([r[3] for r in rows], dtype=object),
+    )
+    corr.validate(sil_xy.shape[0])
+    return corr
+
+
+def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -> list[tuple]:
+    """One (silhouette position, contour parameter, source, name) row per silhouette landmark: from the
+    annotation-guided contour landmark of the same name, else from the loop alignment (refined to the
+    landmark direction's extremum within the window)."""
+    N = contour.shape[0]
     u_sil = arc_length_parameters(sil_xy)
     u_con = arc_length_parameters(contour)
-
     con_by_name: dict[str, Landmark] = {}
     if contour_joints is not None:
         for lm in find_landmarks(contour, screen_roles(contour_joints), what="contour"):
             con_by_name[lm.name] = lm
     alignment = None
-    rows = []  # (sil_pos, u, source, name)
+    rows = []
     for lm in sil_lms:
         if lm.name in con_by_name:
-            rows.append((lm.index, float(u_con[con_by_name[lm.name].index]), "annotation", lm.name))
+            rows.append((lm.index, float(u_con[con_by_name[lm.name].index]), SOURCE_ANNOTATION, lm.name))
             continue
         if alignment is None:
             alignment = align_loops(sil_xy, contour, samples=samples)
@@ -593,9 +556,19 @@ def auto_correspondences(
             k = refine_extremal(contour, near, lm.direction, w)
             if k != near:
                 u = float(u_con[k])
-        rows.append((lm.index, u, "auto", lm.name))
+        rows.append((lm.index, u, SOURCE_AUTO, lm.name))
+    return rows
 
-    # one pair per silhouette vertex, canonical rotation, cyclic order on C
+
+def _consistent_pairs(rows: list[tuple]) -> list[tuple]:
+    """The rows with one pair per silhouette vertex, rotated to the smallest silhouette position, in
+    cyclic order on the contour (the others dropped with a logged warning).
+
+    Raises
+    ------
+    CorrespondenceError
+        Fewer than 3 rows are left.
+    """
     seen, uniq = set(), []
     for r in rows:
         if r[0] in seen:
@@ -619,11 +592,4 @@ def auto_correspondences(
     uniq = [r for r, k in zip(uniq, keep) if k]
     if len(uniq) < 3:
         raise CorrespondenceError(f"only {len(uniq)} consistent landmarks found; at least 3 are needed")
-    corr = Correspondences(
-        np.array([r[0] for r in uniq], dtype=np.int64),
-        np.array([r[1] for r in uniq]),
-        np.array([r[2] for r in uniq], dtype=object),
-        np.array([r[3] for r in uniq], dtype=object),
-    )
-    corr.validate(n)
-    return corr
+    return uniq

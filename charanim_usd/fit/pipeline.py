@@ -6,7 +6,7 @@ Follows "Animating Character Images in 3D Space" (steps 1 to 6). Each step is it
 :class:`~charanim_usd.usd.template.Template` (plain arrays: no pxr here) and returns a :class:`FitResult`
 that :mod:`charanim_usd.usd.fit_prims` turns into a stage.
 
-Where the time goes is recorded per step in ``FitResult.timings`` (seconds).
+The seconds each step takes are recorded in ``FitResult.timings``.
 """
 
 from __future__ import annotations
@@ -17,13 +17,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.errors import CorrespondenceError, FitError
+from charanim_usd.fit.annotations import annotation_roles
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
-from charanim_usd.fit.contour import Contour, apply_transform_2d, extract_contour
-from charanim_usd.fit.correspondence import Correspondences, auto_correspondences
-from charanim_usd.fit.foldover import barrier_untangle, contain, ear_targets, reembed, untangle
-from charanim_usd.fit.silhouette import Silhouette, silhouette_loop
+from charanim_usd.fit.barrier import barrier_untangle
+from charanim_usd.fit.contour import Contour, extract_contour
+from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
+from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
+from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.texture.bake import rasterize_triangles
 from charanim_usd.fit.thickness import refit_thickness
@@ -153,7 +156,7 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
         |A and B| / |A or B| over pixels (a pixel is covered when its centre is).
     """
     width, height = (int(v) for v in contour.resolution)
-    px = apply_transform_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
+    px = transform_points_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
     # rasterize_triangles samples integer coordinates; pixel (i, j) has its centre at (i + 0.5, j + 0.5)
     tri, x, y, _ = rasterize_triangles(px[faces] - 0.5, width, height)
     covered = np.zeros((height, width), dtype=bool)
@@ -163,13 +166,29 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
     return float(np.count_nonzero(covered & mask) / union) if union else 0.0
 
 
+class _Clock:
+    """Seconds per step: :meth:`lap` records the time since the previous lap under a step's name."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = now - self._last
+        self._last = now
+
+
 def fit_template(
     template,
-    image,
+    pixels,
+    info,
     *,
     mask=None,
+    mask_path=None,
     pixel_to_stage=None,
     correspondences=None,
+    correspondence_pairs=None,
     correspondence_file=None,
     silhouette=None,
     annotations=None,
@@ -182,21 +201,26 @@ def fit_template(
     ----------
     template : Template
         From :func:`charanim_usd.usd.template.read_template`.
-    image : str or path-like
-        The character drawing.
-    mask : path-like, optional
-        A silhouette mask image; without it the alpha channel or a background key is used.
+    pixels : (H, W, C) float array
+        The character drawing (:func:`charanim_usd.io.image.read_image`); unused when ``contour`` is
+        given.
+    info : ImageInfo
+        The drawing's :class:`charanim_usd.io.image.ImageInfo`.
+    mask, mask_path : (H, W) float array and str, optional
+        A silhouette mask (:func:`charanim_usd.io.image.read_mask`) and its file's name; without it the
+        alpha channel or a background key is used.
     pixel_to_stage : ndarray, shape (3, 3), optional
         A user-given pixel-to-front-view similarity; by default the character is put on the
         template's silhouette (same height, ground line and horizontal centre).
     correspondences : Correspondences, optional
         Pairs given directly (for example read back from an edited stage).
-    correspondence_file : path-like, optional
-        A correspondence JSON file (format in :mod:`charanim_usd.fit.correspondence`).
+    correspondence_pairs, correspondence_file : list and str, optional
+        The pair objects of a correspondence file
+        (:func:`charanim_usd.io.correspondences.read_correspondence_pairs`) and its name, for messages.
     silhouette : ndarray of int, shape (n,), optional
         A silhouette loop to use instead of computing it (the one stored with edited correspondences).
     annotations : Annotations, optional
-        2D joint annotations of the drawing (from :func:`charanim_usd.fit.annotations.read_annotations`).
+        2D joint annotations of the drawing (:func:`charanim_usd.io.annotations.read_annotations`).
     contour_spacing : float
         Spacing of the contour samples, in image pixels.
     contour : Contour, optional
@@ -208,154 +232,49 @@ def fit_template(
 
     Raises
     ------
-    ImageError, ContourError, SilhouetteError, CorrespondenceError, FitError
+    ContourError, SilhouetteError, CorrespondenceError, FitError
         From the step that failed; the message names the file or what is wrong.
     """
-    timings = {}
-    clock = time.perf_counter()
-
-    def lap(name):
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = now - clock
-        clock = now
-
+    clock = _Clock()
     front, faces, offsets, ji, jw = template_arrays(template)
-    lap("arrays")
-
-    # step 2: the silhouette loop S
-    if silhouette is None:
-        sil: Silhouette = silhouette_loop(front, faces)
-        loop = sil.loop
-    else:
-        loop = np.asarray(silhouette, dtype=np.int64)
-        if loop.ndim != 1 or len(loop) < 3 or loop.min() < 0 or loop.max() >= len(front):
-            raise CorrespondenceError(
-                f"the stored silhouette loop indexes vertices outside the template's {len(front)} points"
-            )
-    sil_xy = front[loop, :2]
-    lap("silhouette")
-
-    # step 1: the contour loop C, put on the template's silhouette
-    if contour is None:
-        bbox = np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)])
-        contour = extract_contour(
-            image, mask=mask, template_bbox=bbox, pixel_to_stage=pixel_to_stage, spacing=contour_spacing
-        )
+    clock.lap("arrays")
+    loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
+    clock.lap("silhouette")
+    if contour is None:  # step 1: the contour loop C, put on the template's silhouette
+        contour = _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing)
     contour_u = arc_length_parameters(contour.points)
-    lap("contour")
+    clock.lap("contour")
 
-    # step 3: correspondences
-    joints_skel = template.joint_positions()
-    joints_front = template.to_front(joints_skel)
-    source = "given"
-    if correspondences is None and correspondence_file is not None:
-        from charanim_usd.fit.correspondence import load_correspondences_json
-
-        correspondences = load_correspondences_json(correspondence_file, contour.points_px, len(loop))
-        source = "file"
-    if correspondences is None:
-        contour_joints = None
-        if annotations is not None:
-            from charanim_usd.fit.annotations import annotation_roles
-
-            contour_joints = annotation_roles(
-                annotations, lambda px: apply_transform_2d(px, contour.pixel_to_stage)
-            )
-            source = "annotations"
-        else:
-            source = "auto"
-        correspondences = auto_correspondences(
-            sil_xy,
-            contour.points,
-            joints_xy=joints_front[:, :2],
-            joint_names=template.joint_names,
-            parents=template.parents,
-            contour_joints=contour_joints,
-        )
-    # the stage stores the contour parameters as float32: fit with exactly the values it will store,
-    # so that fitting again from the written stage (the edit loop) reproduces this fit
-    correspondences.contour_u = correspondences.contour_u.astype(np.float32).astype(np.float64) % 1.0
-    correspondences.validate(len(loop))
-    lap("correspondences")
-
-    # step 3 (cont.): every silhouette vertex on C, evenly by arc length between correspondences
-    targets = arc_length_targets(
-        contour.points, len(loop), correspondences.sil_pos, correspondences.contour_u
+    # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them
+    joints_front = template.to_front(template.joint_positions())
+    file_pairs = None if correspondence_pairs is None else (correspondence_pairs, correspondence_file)
+    correspondences, source = _correspondences(
+        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations
     )
-    # an "ear" (a front-facing triangle with its three corners on the loop) that the targets turn over
-    # cannot be repaired by free vertices: nudge one corner a fraction of a pixel inwards
-    targets, ears = ear_targets(front[:, :2], targets, faces, loop, keep=correspondences.sil_pos)
-    lap("arclength")
+    clock.lap("correspondences")
+    targets, ears = _targets(front, faces, loop, contour, correspondences)
+    clock.lap("arclength")
 
-    # step 4: ARAP on T_xy with the silhouette as hard constraints
-    height = max(float(np.ptp(front[:, 1])), 1e-12)
-    links = coincident_pairs(front, 1e-6 * height)
-    deformer = ARAPDeformer(front[:, :2], faces, loop, links=links)
-    lap("arap_factor")
-    xy = deformer.solve(targets)
-    if not np.all(np.isfinite(xy)):
-        raise FitError("the ARAP solve produced non-finite positions")
-    lap("arap_solve")
+    # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
+    xy = _arap(front, faces, loop, targets, clock)
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    # mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
-    # then the monotone untangler on what is left; a second pass catches what the first one uncovered
-    reembedded = repaired = 0
-    flipped = 1
-    for k in range(2):
-        xy, regions = reembed(front[:, :2], xy, faces, loop)
-        reembedded += regions
-        if k and not regions:
-            break
-        xy, flipped, moved = untangle(front[:, :2], xy, faces, loop)
-        repaired += moved
-        if not flipped:
-            break
-    # what the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method
-    barrier_moved = 0
-    if flipped:
-        xy, flipped, barrier_moved = barrier_untangle(front[:, :2], xy, faces, loop)
-    lap("foldover")
+    xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
+    clock.lap("foldover")
 
-    # step 5: skeleton refit
-    refit = SkeletonRefit(joints_front, front, faces, ji, jw, template.parents)
-    joints_after = refit.solve(xy)
-    lap("skeleton")
-
-    # step 6: thickness refit
-    z, ratios = refit_thickness(front, xy, joints_front, joints_after, template.parents, ji, jw, loop)
-    fitted_front = np.c_[xy, z]
-    if not np.all(np.isfinite(fitted_front)):
-        raise FitError("the thickness refit produced non-finite depths")
-    lap("thickness")
-
+    # steps 5 and 6: skeleton and thickness refit
+    fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
+    bind, rest = rebuild_transforms(
+        template.bind_transforms, template.parents, template.from_front(joints_after)
+    )
     fitted_skel = template.from_front(fitted_front)
-    joints_skel_after = template.from_front(joints_after)
-    bind, rest = rebuild_transforms(template.bind_transforms, template.parents, joints_skel_after)
-    points_bind = [fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))]
-
     iou = silhouette_iou(xy, faces, contour)
-    lap("figures")
-    if repaired:
-        log.info("fold-over repair moved %d free vertices", repaired)
-    if flipped:
-        log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
-
-    parameters = {
-        "correspondenceSource": source,
-        "correspondences": int(len(correspondences.sil_pos)),
-        "contourSpacingPx": float(contour_spacing),
-        "maskSource": contour.mask_source,
-        "userPixelToStage": pixel_to_stage is not None,
-        "foldoverRepairedVertices": int(repaired),
-        "foldoverRegionsReembedded": int(reembedded),
-        "foldoverBarrierMovedVertices": int(barrier_moved),
-        "spilledVerticesPulledIn": int(spilled),
-        "earTargetsMovedInwards": int(len(ears)),
-    }
+    clock.lap("figures")
+    parameters = _parameters(
+        source, correspondences, contour, pixel_to_stage, contour_spacing, folds, spilled, ears
+    )
     return FitResult(
         template=template,
-        points_bind=points_bind,
+        points_bind=[fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))],
         bind_transforms=bind,
         rest_transforms=rest,
         front_points=fitted_front,
@@ -369,7 +288,169 @@ def fit_template(
         flipped=flipped,
         plane_depth=float(front[:, 2].max()),
         parameters=parameters,
-        timings=timings,
+        timings=clock.timings,
         joints_front=joints_after,
         joints_front_before=joints_front,
     )
+
+
+def _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock: _Clock):
+    """Steps 5 and 6: the joints follow the deformed mesh, then the depths are refitted about the bones.
+
+    Returns the fitted front-view points (n, 3), the fitted front-view joints (J, 3) and the thickness
+    ratios (J,).
+    """
+    refit = SkeletonRefit(joints_front, front, faces, ji, jw, template.parents)
+    joints_after = refit.solve(xy)
+    clock.lap("skeleton")
+    z, ratios = refit_thickness(front, xy, joints_front, joints_after, template.parents, ji, jw, loop)
+    fitted_front = np.c_[xy, z]
+    if not np.all(np.isfinite(fitted_front)):
+        raise FitError("the thickness refit produced non-finite depths")
+    clock.lap("thickness")
+    return fitted_front, joints_after, ratios
+
+
+def _parameters(source, corr, contour, pixel_to_stage, contour_spacing, folds, spilled, ears) -> dict:
+    """The options and counts of a fit, JSON-ready (``FitResult.parameters``)."""
+    return {
+        "correspondenceSource": source,
+        "correspondences": int(len(corr.sil_pos)),
+        "contourSpacingPx": float(contour_spacing),
+        "maskSource": contour.mask_source,
+        "userPixelToStage": pixel_to_stage is not None,
+        **folds,
+        "spilledVerticesPulledIn": int(spilled),
+        "earTargetsMovedInwards": int(len(ears)),
+    }
+
+
+def _silhouette_loop(front: np.ndarray, faces: np.ndarray, silhouette) -> np.ndarray:
+    """Step 2: the silhouette loop (n,) int of the front-view mesh, or the given one, checked."""
+    if silhouette is None:
+        return silhouette_loop(front, faces).loop
+    loop = np.asarray(silhouette, dtype=np.int64)
+    if loop.ndim != 1 or len(loop) < 3 or loop.min() < 0 or loop.max() >= len(front):
+        raise CorrespondenceError(
+            f"the stored silhouette loop indexes vertices outside the template's {len(front)} points"
+        )
+    return loop
+
+
+def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> Contour:
+    """Step 1: the contour loop C of the drawing, put on the bounding box of the silhouette ``sil_xy``
+    (n, 2) unless ``pixel_to_stage`` is given."""
+    return extract_contour(
+        pixels,
+        info,
+        mask=mask,
+        mask_path=mask_path,
+        template_bbox=np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)]),
+        pixel_to_stage=pixel_to_stage,
+        spacing=spacing,
+    )
+
+
+def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations):
+    """Step 3: the ``given`` correspondences, else those of a file's pairs (``file_pairs``: the pair
+    objects and the file's name), else found automatically; rounded to the float32 contour parameters
+    the stage stores and validated. Returns (Correspondences, source name)."""
+    if given is not None:
+        corr, source = given, "given"
+    elif file_pairs is not None:
+        pairs, name = file_pairs
+        corr = correspondences_from_pairs(pairs, contour.points_px, len(sil_xy), where=str(name))
+        source = "file"
+    else:
+        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations)
+    # the stage stores the contour parameters as float32: fit with exactly the values it will store,
+    # so that fitting again from the written stage (the edit loop) reproduces this fit
+    corr.contour_u = corr.contour_u.astype(np.float32).astype(np.float64) % 1.0
+    corr.validate(len(sil_xy))
+    return corr, source
+
+
+def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations):
+    """Step 3 without given pairs: correspondences from landmarks, guided on the contour by the
+    annotations when there are some. Returns (Correspondences, source name)."""
+    contour_joints = None
+    source = "auto"
+    if annotations is not None:
+        contour_joints = annotation_roles(
+            annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage)
+        )
+        source = "annotations"
+    corr = auto_correspondences(
+        sil_xy,
+        contour.points,
+        joints_xy=joints_front[:, :2],
+        joint_names=template.joint_names,
+        parents=template.parents,
+        contour_joints=contour_joints,
+    )
+    return corr, source
+
+
+def _targets(front, faces, loop, contour: Contour, corr: Correspondences):
+    """Step 3 (cont.): the target (n, 2) of every silhouette vertex on the contour, evenly by arc length
+    between the correspondences, and the loop positions moved inwards as ears (:func:`ear_targets`).
+
+    An "ear" (a front-facing triangle with its three corners on the loop) that the targets turn over
+    cannot be repaired by free vertices: one corner is nudged a fraction of a pixel inwards.
+    """
+    targets = arc_length_targets(contour.points, len(loop), corr.sil_pos, corr.contour_u)
+    return ear_targets(front[:, :2], targets, faces, loop, keep=corr.sil_pos)
+
+
+def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
+    """Step 4: ARAP of the front view's x-y (n, 2) with the silhouette ``loop`` pinned on ``targets``."""
+    height = max(float(np.ptp(front[:, 1])), 1e-12)
+    links = coincident_pairs(front, 1e-6 * height)
+    deformer = ARAPDeformer(front[:, :2], faces, loop, links=links)
+    clock.lap("arap_factor")
+    xy = deformer.solve(targets)
+    if not np.all(np.isfinite(xy)):
+        raise FitError("the ARAP solve produced non-finite positions")
+    clock.lap("arap_solve")
+    return xy
+
+
+def _repair_folds(rest_xy, xy, faces, loop):
+    """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
+
+    Mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
+    then the monotone untangler on what is left; a second pass catches what the first one uncovered.
+    What the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+    flipped : int
+        Front-facing triangles still turned over.
+    counts : dict
+        ``foldoverRepairedVertices``, ``foldoverRegionsReembedded``, ``foldoverBarrierMovedVertices``.
+    """
+    reembedded = repaired = 0
+    flipped = 1
+    for k in range(2):
+        xy, regions = reembed(rest_xy, xy, faces, loop)
+        reembedded += regions
+        if k and not regions:
+            break
+        xy, flipped, moved = untangle(rest_xy, xy, faces, loop)
+        repaired += moved
+        if not flipped:
+            break
+    barrier_moved = 0
+    if flipped:
+        xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
+    if repaired:
+        log.info("fold-over repair moved %d free vertices", repaired)
+    if flipped:
+        log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
+    counts = {
+        "foldoverRepairedVertices": int(repaired),
+        "foldoverRegionsReembedded": int(reembedded),
+        "foldoverBarrierMovedVertices": int(barrier_moved),
+    }
+    return xy, flipped, counts

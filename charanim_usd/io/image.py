@@ -3,7 +3,7 @@
 Every format OpenImageIO reads (PNG, JPEG, TIFF, EXR...) at any bit depth (8, 16 bit, half, float)
 with 1 to 4 channels comes back as an ``(H, W, C)`` float32 array. Straight (unassociated) alpha is
 read exactly: the read config sets ``oiio:UnassociatedAlpha=1`` so that OpenImageIO does not
-premultiply colour by alpha (see PERF-NOTES.md).
+premultiply colour by alpha.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import OpenImageIO as oiio
 from charanim_usd.io.atomic import atomic_path
 from charanim_usd.errors import ImageError
 
-__all__ = ["ImageInfo", "read_image", "read_image_size", "write_image"]
+__all__ = ["ImageInfo", "read_image", "read_mask", "read_image_size", "write_image"]
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,32 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
         np.nan_to_num(pixels, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
         np.clip(pixels, 0.0, 1.0, out=pixels)
     return pixels, info
+
+
+def read_mask(path) -> np.ndarray:
+    """Read a silhouette mask image as one soft channel.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any image :func:`read_image` reads; > 0.5 is character.
+
+    Returns
+    -------
+    (H, W) float32 ndarray
+        The alpha channel when the file has one that varies, otherwise the first channel.
+
+    Raises
+    ------
+    ImageError
+        As :func:`read_image`.
+    """
+    pixels, info = read_image(path)
+    ch = info.alpha_channel if info.alpha_channel is not None and pixels.shape[2] > 1 else 0
+    soft = pixels[..., ch]
+    if info.alpha_channel is not None and np.ptp(soft) == 0:
+        soft = pixels[..., 0]
+    return soft.astype(np.float32)
 
 
 _TYPES = {8: oiio.UINT8, 16: oiio.UINT16, 32: oiio.FLOAT, "half": oiio.HALF}

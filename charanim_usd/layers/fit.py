@@ -1,21 +1,24 @@
 """``fit_character``: the whole fit from files to a written stage, for pipeline scripts.
 
 The steps themselves are array functions in :mod:`charanim_usd.fit` (see
-:mod:`charanim_usd.fit.pipeline`); this module reads the inputs and writes the output.
+:mod:`charanim_usd.fit.pipeline`); this module reads the input files (:mod:`charanim_usd.io`,
+:mod:`charanim_usd.usd`), runs the fit on their arrays and writes the fitted layer and the report.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
-from charanim_usd.io.atomic import atomic_write_text
 from charanim_usd.errors import CharanimError, CorrespondenceError
+from charanim_usd.fit.contour import Contour, extract_contour
+from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import FitResult, fit_template
+from charanim_usd.io.image import read_image, read_image_size, read_mask
+from charanim_usd.io.report import write_report
 from charanim_usd.usd.template import Template, read_template
 
-__all__ = ["fit_character", "write_report", "LOW_IOU"]
+__all__ = ["fit_character", "read_contour", "write_report", "default_contour_spacing", "LOW_IOU"]
 
 #: Below this silhouette IoU a fit is reported with a warning.
 LOW_IOU = 0.95
@@ -23,17 +26,84 @@ LOW_IOU = 0.95
 log = logging.getLogger(__name__)
 
 
-def default_contour_spacing(image) -> float:
-    """Contour spacing (pixels) that gives an image about 1024 pixels' worth of outline resolution."""
-    from charanim_usd.io.image import read_image_size
-
-    width, height = read_image_size(image)
+def contour_spacing_for(width: int, height: int) -> float:
+    """Contour spacing (pixels) that gives an image of ``width`` x ``height`` pixels about 1024 pixels'
+    worth of outline resolution."""
     return max(1.0, max(width, height) / 1024.0)
 
 
-def write_report(report: dict, path) -> Path:
-    """Write a JSON report atomically."""
-    return atomic_write_text(path, json.dumps(report, indent=2) + "\n")
+def default_contour_spacing(image) -> float:
+    """:func:`contour_spacing_for` the size of an image file (read from its header)."""
+    return contour_spacing_for(*read_image_size(image))
+
+
+def read_contour(image, *, mask=None, **options) -> Contour:
+    """The contour loop C of an image file (:func:`charanim_usd.fit.contour.extract_contour` on its pixels).
+
+    Parameters
+    ----------
+    image : path-like
+        The character drawing.
+    mask : path-like, optional
+        A silhouette mask image of the same size.
+    **options
+        ``template_bbox``, ``pixel_to_stage``, ``n_points``, ``spacing``, ``smooth_sigma``,
+        ``max_border_fraction`` of :func:`~charanim_usd.fit.contour.extract_contour`.
+
+    Raises
+    ------
+    ImageError
+        The image or mask cannot be read.
+    ContourError
+        As :func:`~charanim_usd.fit.contour.extract_contour`.
+    """
+    pixels, info = read_image(image)
+    soft = None if mask is None else read_mask(mask)
+    return extract_contour(pixels, info, mask=soft, mask_path=mask, **options)
+
+
+def _check_inputs(template, image, out, mask, correspondences, from_stage, annotations):
+    """Refuse more than one correspondence source, a missing output folder, or an output that is an input."""
+    given = [
+        name
+        for name, v in (
+            ("correspondences", correspondences),
+            ("from_stage", from_stage),
+            ("annotations", annotations),
+        )
+        if v is not None
+    ]
+    if len(given) > 1:
+        raise CharanimError(
+            f"give at most one of --correspondences, --from-stage, --annotations (got {', '.join(given)})"
+        )
+    if out is None:
+        return
+    if not out.parent.resolve().is_dir():
+        raise CharanimError(f"{out}: output folder {out.parent} does not exist")
+    for src in (template if not isinstance(template, Template) else template.path, image, mask):
+        if src is not None and Path(src).resolve() == out.resolve():
+            raise CharanimError(f"{out}: refusing to overwrite an input file")
+
+
+def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
+    """The correspondences and silhouette loop a fitted stage stores, checked against the template
+    (keyword arguments of :func:`~charanim_usd.fit.pipeline.fit_template`)."""
+    from charanim_usd.usd.fit_prims import read_fit_prims
+
+    data = read_fit_prims(from_stage, skel_root=skel_root or tpl.skel_root_path)
+    n_points = sum(len(m.points) for m in tpl.meshes)
+    sil = data["silhouette"]
+    if len(sil) == 0 or sil.min() < 0 or sil.max() >= n_points:
+        raise CorrespondenceError(
+            f"{from_stage}: the CharanimSilhouette loop indexes vertices outside the template's {n_points} points"
+        )
+    corr = Correspondences(data["sil_pos"], data["contour_u"], data["source"], data["names"])
+    try:
+        corr.validate(len(sil))
+    except CorrespondenceError as exc:
+        raise CorrespondenceError(f"{from_stage}: {exc}") from None
+    return {"correspondences": corr, "silhouette": sil}
 
 
 def fit_character(
@@ -92,55 +162,30 @@ def fit_character(
     CharanimError
         Any bad input or failed step; the message names the file, prim or value.
     """
-    given = [
-        name
-        for name, v in (
-            ("correspondences", correspondences),
-            ("from_stage", from_stage),
-            ("annotations", annotations),
-        )
-        if v is not None
-    ]
-    if len(given) > 1:
-        raise CharanimError(
-            f"give at most one of --correspondences, --from-stage, --annotations (got {', '.join(given)})"
-        )
-    if out is not None:
-        out = Path(out)
-        if not out.parent.resolve().is_dir():
-            raise CharanimError(f"{out}: output folder {out.parent} does not exist")
-        for src in (template if not isinstance(template, Template) else template.path, image, mask):
-            if src is not None and Path(src).resolve() == out.resolve():
-                raise CharanimError(f"{out}: refusing to overwrite an input file")
+    out = None if out is None else Path(out)
+    _check_inputs(template, image, out, mask, correspondences, from_stage, annotations)
     tpl = template if isinstance(template, Template) else read_template(template, skel_root=skel_root)
+    pixels, info = read_image(image)
     kwargs = {}
+    if mask is not None:
+        kwargs.update(mask=read_mask(mask), mask_path=mask)
     if from_stage is not None:
-        from charanim_usd.fit.correspondence import Correspondences
-        from charanim_usd.usd.fit_prims import read_fit_prims
-
-        data = read_fit_prims(from_stage, skel_root=skel_root or tpl.skel_root_path)
-        n_points = sum(len(m.points) for m in tpl.meshes)
-        sil = data["silhouette"]
-        if len(sil) == 0 or sil.min() < 0 or sil.max() >= n_points:
-            raise CorrespondenceError(
-                f"{from_stage}: the CharanimSilhouette loop indexes vertices outside the template's {n_points} points"
-            )
-        corr = Correspondences(data["sil_pos"], data["contour_u"], data["source"], data["names"])
-        try:
-            corr.validate(len(sil))
-        except CorrespondenceError as exc:
-            raise CorrespondenceError(f"{from_stage}: {exc}") from None
-        kwargs.update(correspondences=corr, silhouette=sil)
+        kwargs.update(_stage_correspondences(from_stage, tpl, skel_root))
     if correspondences is not None:
-        kwargs["correspondence_file"] = correspondences
+        from charanim_usd.io.correspondences import read_correspondence_pairs
+
+        kwargs.update(
+            correspondence_pairs=read_correspondence_pairs(correspondences),
+            correspondence_file=Path(correspondences),
+        )
     if annotations is not None:
-        from charanim_usd.fit.annotations import read_annotations
+        from charanim_usd.io.annotations import read_annotations
 
         kwargs["annotations"] = read_annotations(annotations)
     if contour_spacing is None:
-        contour_spacing = default_contour_spacing(image)
+        contour_spacing = contour_spacing_for(info.width, info.height)
     result = fit_template(
-        tpl, image, mask=mask, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
+        tpl, pixels, info, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
     )
     if result.iou < LOW_IOU:
         log.warning(

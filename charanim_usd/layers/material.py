@@ -578,7 +578,8 @@ def texture_character(
     from pxr import Sdf, UsdGeom, UsdShade
 
     from charanim_usd.texture.atlas import build_atlas
-    from charanim_usd.fit.contour import apply_transform_2d, extract_contour
+    from charanim_usd.core.geometry import transform_points_2d as apply_transform_2d
+    from charanim_usd.layers.fit import read_contour as extract_contour
     from charanim_usd.io.image import read_image
     from charanim_usd.texture.meshcheck import check_mesh
     from charanim_usd.texture.plate import make_plate
