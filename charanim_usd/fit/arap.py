@@ -19,7 +19,7 @@ ACM SIGGRAPH 2005, sections 4.1-4.2 (the two-step closed-form method):
 A new set of constraint positions is then two back-substitutions and the vectorized rotation fit
 (:meth:`ARAPDeformer.solve`). Factorization: SuperLU (``scipy.sparse.linalg.splu``) with
 ``permc_spec='MMD_AT_PLUS_A'``, ``SymmetricMode`` and ``diag_pivot_thresh=0`` (both matrices are
-symmetric positive definite; see ``bench/bench_arap.py``).
+symmetric positive definite).
 
 The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each hazard is handled:
 
@@ -119,6 +119,18 @@ def _similarity(p: np.ndarray, q: np.ndarray, groups: np.ndarray | None = None, 
     return cp, cq, z
 
 
+def _triangle_weights(Pz: np.ndarray, Fa: np.ndarray, weighting: str) -> np.ndarray:
+    """(m,) weights of the triangles ``Fa`` (m, 3) on the complex points ``Pz``: shape quality floored at
+    ``QUALITY_FLOOR`` for 'quality', ones for 'uniform'."""
+    if weighting != "quality":
+        return np.ones(Fa.shape[0])
+    a, b, c = Pz[Fa[:, 0]], Pz[Fa[:, 1]], Pz[Fa[:, 2]]
+    area2 = np.abs(((b - a) * np.conj(c - a)).imag)  # twice the area
+    l2 = np.abs(b - a) ** 2 + np.abs(c - b) ** 2 + np.abs(a - c) ** 2
+    q = np.divide(2.0 * np.sqrt(3.0) * area2, l2, out=np.zeros_like(l2), where=l2 > 0)
+    return np.maximum(q, QUALITY_FLOOR)
+
+
 def coincident_pairs(points, tol: float = 0.0) -> np.ndarray:
     """Pairs of vertices at the same position (for the ``links`` of :class:`ARAPDeformer`).
 
@@ -188,31 +200,49 @@ class ARAPDeformer:
 
     def __init__(self, vertices_xy, faces, constrained, links=None, weighting: str = "quality"):
         t0 = time.perf_counter()
+        P, F, C, Lk = self._inputs(vertices_xy, faces, constrained, links, weighting)
+        self.n_vertices = P.shape[0]
+        self.constrained = C
+        self.rest = P
+        self._Pc = P[:, 0] + 1j * P[:, 1]
+        span = P.max(axis=0) - P.min(axis=0)
+        diag = float(np.hypot(*span)) or 1.0
+        free = self._components(F, C, Lk)
+        Fa = F[self.anchored[F[:, 0]]]  # a triangle lies wholly in one component
+        self._faces = Fa
+        wt = _triangle_weights(self._Pc, Fa, weighting)
+        wl = np.sqrt(LINK_WEIGHT * (float(wt.mean()) if wt.size else 1.0))
+        M1f, M1c, M1fH = self._similarity_terms(Fa, wt, Lk, wl, free, diag, weighting)
+        Df, Dc = self._edge_terms(Fa, wt, Lk, wl, free)
+        t1, t2 = self._factor_systems(M1f, M1c, M1fH, Df, Dc)
+        self._loose_neighbours(P)
+        self.timings = {"build": (t1 - t0) + (time.perf_counter() - t2), "factor": t2 - t1}
+
+    @classmethod
+    def _inputs(cls, vertices_xy, faces, constrained, links, weighting):
+        """The checked inputs: points (n, 2), faces (m, 3), constrained (k,), links (L, 2)."""
         P = np.asarray(vertices_xy, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] == 0:
             raise FitError(f"ARAP: vertices must be a non-empty (n, 2) array, got shape {P.shape}")
         if not np.all(np.isfinite(P)):
             raise FitError("ARAP: vertex positions contain NaN or inf")
         n = P.shape[0]
-        F = self._index_array(faces, n, "faces", 3)
-        C = self._index_array(constrained, n, "constrained", None)
+        F = cls._index_array(faces, n, "faces", 3)
+        C = cls._index_array(constrained, n, "constrained", None)
         if C.size == 0:
             raise FitError("ARAP: no constrained vertex (the deformation would be undetermined)")
         uniq, counts = np.unique(C, return_counts=True)
         if np.any(counts > 1):
             raise FitError(f"ARAP: constrained vertex {int(uniq[counts > 1][0])} is listed twice")
-        Lk = np.zeros((0, 2), np.int64) if links is None else self._index_array(links, n, "links", 2)
+        Lk = np.zeros((0, 2), np.int64) if links is None else cls._index_array(links, n, "links", 2)
         if weighting not in ("quality", "uniform"):
             raise FitError(f"ARAP: weighting must be 'quality' or 'uniform', got {weighting!r}")
+        return P, F, C, Lk
 
-        self.n_vertices = n
-        self.constrained = C
-        self.rest = P
-        self._Pc = P[:, 0] + 1j * P[:, 1]
-        span = P.max(axis=0) - P.min(axis=0)
-        diag = float(np.hypot(*span)) or 1.0
-
-        # --- components (triangle connectivity plus links) -----------------------------------
+    def _components(self, F, C, Lk) -> np.ndarray:
+        """Connected components (triangle connectivity plus links) and which are anchored by a
+        constrained vertex; returns the free vertices (the unknowns)."""
+        n = self.n_vertices
         ei = np.concatenate([F[:, 0], F[:, 1], F[:, 2], Lk[:, 0]])
         ej = np.concatenate([F[:, 1], F[:, 2], F[:, 0], Lk[:, 1]])
         adj = sp.coo_matrix((np.ones(ei.size), (ei, ej)), shape=(n, n))
@@ -220,39 +250,23 @@ class ARAPDeformer:
         is_con = np.zeros(n, dtype=bool)
         is_con[C] = True
         comp_anchored = np.bincount(labels[C], minlength=ncomp) > 0
-        anchored = comp_anchored[labels]
         self.components = labels
-        self.anchored = anchored
-        free = np.flatnonzero(anchored & ~is_con)
-        nf = free.size
-        self.n_free = nf
+        self.anchored = comp_anchored[labels]
+        free = np.flatnonzero(self.anchored & ~is_con)
+        self.n_free = free.size
         self._free = free
-        col = np.full(n, -1, dtype=np.int64)
-        col[free] = np.arange(nf)
-        ccol = np.full(n, -1, dtype=np.int64)
-        ccol[C] = np.arange(C.size)
+        return free
 
-        Fa = F[anchored[F[:, 0]]]  # a triangle lies wholly in one component
-        self._faces = Fa
-        Pz = self._Pc
-
-        # --- triangle weights -------------------------------------------------------------
-        a, b, c = Pz[Fa[:, 0]], Pz[Fa[:, 1]], Pz[Fa[:, 2]]
-        if weighting == "quality":
-            area2 = np.abs(((b - a) * np.conj(c - a)).imag)  # twice the area
-            l2 = np.abs(b - a) ** 2 + np.abs(c - b) ** 2 + np.abs(a - c) ** 2
-            q = np.divide(2.0 * np.sqrt(3.0) * area2, l2, out=np.zeros_like(l2), where=l2 > 0)
-            wt = np.maximum(q, QUALITY_FLOOR)
-        else:
-            wt = np.ones(Fa.shape[0])
-
-        # --- step 1: similarity energy ---------------------------------------------------------
+    def _similarity_terms(self, Fa, wt, Lk, wl, free, diag, weighting):
+        """Step 1's energy as a complex matrix with one row per term; returns its free and constrained
+        columns and the free columns' conjugate transpose."""
         # The residual v2' - v0' - z (v1' - v0') is complex-linear in the complex vertex positions
         # x + i y, so E1 = |M v|^2 with a complex M (one row per term) and the normal equations
         # are one Hermitian positive definite system G of n_free complex unknowns. It is factored
         # in its real form [[Re G, -Im G], [Im G, Re G]] (symmetric positive definite, 2 n_free
-        # unknowns): SuperLU's complex kernels were measured 3-4x slower than the real ones on
-        # the real form despite a quarter of the fill (bench/bench_arap.py, 20k vertices).
+        # unknowns): SuperLU's real kernels factor that faster than its complex kernels factor G,
+        # despite the larger fill.
+        Pz = self._Pc
         rows, cols, vals = [], [], []
         nrow = 0
         skipped = 0
@@ -272,7 +286,6 @@ class ARAPDeformer:
             rows += [r, r, r]
             cols += [i0, i1, i2]
             vals += [(z - 1.0) * sw, -z * sw, sw.astype(np.complex128)]
-        wl = np.sqrt(LINK_WEIGHT * (float(wt.mean()) if wt.size else 1.0))
         # links: (v_i - v_j) = (p_i - p_j)
         r = nrow + np.arange(Lk.shape[0])
         nrow += Lk.shape[0]
@@ -281,9 +294,10 @@ class ARAPDeformer:
         vals += [np.full(r.size, wl, np.complex128), np.full(r.size, -wl, np.complex128)]
         self.skipped_terms = skipped
         M1 = sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrow, n)
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(nrow, self.n_vertices),
         )
-        M1f, M1c = M1[:, free], M1[:, C]
+        M1f, M1c = M1[:, free], M1[:, self.constrained]
         M1fH = sp.csr_matrix(M1f.conj().T)
         # link rows carry a constant right-hand side: the rest offsets
         self._link_rhs1 = None
@@ -291,8 +305,12 @@ class ARAPDeformer:
             off = np.zeros(nrow, dtype=np.complex128)
             off[nrow - Lk.shape[0] :] = wl * (Pz[Lk[:, 0]] - Pz[Lk[:, 1]])
             self._link_rhs1 = M1fH @ off
+        return M1f, M1c, M1fH
 
-        # --- step 2: edge energy -------------------------------------------------------------
+    def _edge_terms(self, Fa, wt, Lk, wl, free):
+        """Step 2's edge energy: the weighted edge-difference matrix's free and constrained columns, and
+        the rest edges its targets rotate."""
+        Pz = self._Pc
         ea = np.concatenate([Fa[:, 0], Fa[:, 1], Fa[:, 2], Lk[:, 0]])
         eb = np.concatenate([Fa[:, 1], Fa[:, 2], Fa[:, 0], Lk[:, 1]])
         w2 = np.concatenate([wt, wt, wt, np.full(Lk.shape[0], wl**2)])
@@ -300,9 +318,10 @@ class ARAPDeformer:
         ne = ea.size
         r = np.arange(ne)
         D = sp.csc_matrix(
-            (np.concatenate([sw2, -sw2]), (np.concatenate([r, r]), np.concatenate([eb, ea]))), shape=(ne, n)
+            (np.concatenate([sw2, -sw2]), (np.concatenate([r, r]), np.concatenate([eb, ea]))),
+            shape=(ne, self.n_vertices),
         )
-        Df, Dc = D[:, free], D[:, C]
+        Df, Dc = D[:, free], D[:, self.constrained]
         self._edge_a, self._edge_b = ea, eb
         p3 = Pz[Fa]
         self._rest_centred = p3 - p3.sum(axis=1, keepdims=True) / 3.0
@@ -311,43 +330,50 @@ class ARAPDeformer:
         self._n_tri_edges = 3 * Fa.shape[0]
         # rhs = Df^T (sw2 * target) - Dc-part; fold sw2 into one operator
         self._W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
+        return Df, Dc
 
+    def _factor_systems(self, M1f, M1c, M1fH, Df, Dc):
+        """Both normal-equation systems with their Tikhonov terms, factored; returns the clock before
+        and after the factorizations."""
+        nf = self.n_free
         self._lu1 = self._lu2 = None
-        if nf:
-            G1c = sp.csc_matrix(M1fH @ M1f)
-            self._eps1 = TIKHONOV * float(np.mean(G1c.diagonal().real)) or TIKHONOV
-            G1c = G1c + self._eps1 * sp.identity(nf, format="csc")
-            G1 = sp.bmat([[G1c.real, -G1c.imag], [G1c.imag, G1c.real]], format="csc")
-            self._B1 = sp.csr_matrix(M1fH @ M1c)
-            G2 = sp.csc_matrix(Df.T @ Df)
-            self._eps2 = TIKHONOV * float(np.mean(G2.diagonal())) or TIKHONOV
-            G2 = G2 + self._eps2 * sp.identity(nf, format="csc")
-            self._B2 = sp.csr_matrix(Df.T @ Dc)
-            self.matrices = (G1, G2)
-            t1 = time.perf_counter()
-            self._lu1 = _factor(G1, "step 1 (similarity)")
-            self._lu2 = _factor(G2, "step 2 (scale adjustment)")
-            t2 = time.perf_counter()
-        else:
+        if not nf:
             self.matrices = ()
-            t1 = t2 = time.perf_counter()
+            t = time.perf_counter()
+            return t, t
+        G1c = sp.csc_matrix(M1fH @ M1f)
+        self._eps1 = TIKHONOV * float(np.mean(G1c.diagonal().real)) or TIKHONOV
+        G1c = G1c + self._eps1 * sp.identity(nf, format="csc")
+        G1 = sp.bmat([[G1c.real, -G1c.imag], [G1c.imag, G1c.real]], format="csc")
+        self._B1 = sp.csr_matrix(M1fH @ M1c)
+        G2 = sp.csc_matrix(Df.T @ Df)
+        self._eps2 = TIKHONOV * float(np.mean(G2.diagonal())) or TIKHONOV
+        G2 = G2 + self._eps2 * sp.identity(nf, format="csc")
+        self._B2 = sp.csr_matrix(Df.T @ Dc)
+        self.matrices = (G1, G2)
+        t1 = time.perf_counter()
+        self._lu1 = _factor(G1, "step 1 (similarity)")
+        self._lu2 = _factor(G2, "step 2 (scale adjustment)")
+        return t1, time.perf_counter()
 
-        # --- free components: neighbours in the anchored part -----------------------------------
-        loose = np.flatnonzero(~anchored)
+    def _loose_neighbours(self, P) -> None:
+        """For the components without a constrained vertex: their vertices' nearest anchored vertices
+        (``NEIGHBOURS`` each, by rest position), grouped per component."""
+        loose = np.flatnonzero(~self.anchored)
         self._loose = loose
-        if loose.size:
-            anch_idx = np.flatnonzero(anchored)
-            kq = min(NEIGHBOURS, anch_idx.size)
-            _, nb = cKDTree(P[anch_idx]).query(P[loose], k=kq)
-            nb = anch_idx[np.asarray(nb).reshape(loose.size, kq)]
-            lc = labels[loose]
-            pairs = np.unique(np.stack([np.repeat(lc, kq), nb.ravel()], axis=1), axis=0)
-            comps, group = np.unique(pairs[:, 0], return_inverse=True)
-            self._loose_group_of_vertex = np.searchsorted(comps, lc)
-            self._loose_ngroups = comps.size
-            self._loose_pair_group = group.ravel()
-            self._loose_pair_vertex = pairs[:, 1]
-        self.timings = {"build": (t1 - t0) + (time.perf_counter() - t2), "factor": t2 - t1}
+        if not loose.size:
+            return
+        anch_idx = np.flatnonzero(self.anchored)
+        kq = min(NEIGHBOURS, anch_idx.size)
+        _, nb = cKDTree(P[anch_idx]).query(P[loose], k=kq)
+        nb = anch_idx[np.asarray(nb).reshape(loose.size, kq)]
+        lc = self.components[loose]
+        pairs = np.unique(np.stack([np.repeat(lc, kq), nb.ravel()], axis=1), axis=0)
+        comps, group = np.unique(pairs[:, 0], return_inverse=True)
+        self._loose_group_of_vertex = np.searchsorted(comps, lc)
+        self._loose_ngroups = comps.size
+        self._loose_pair_group = group.ravel()
+        self._loose_pair_vertex = pairs[:, 1]
 
     @staticmethod
     def _index_array(arr, n: int, what: str, width):
@@ -431,22 +457,8 @@ class ARAPDeformer:
         return out
 
     def solve_similarity(self, constraint_positions) -> np.ndarray:
-        """Step 1 only (the similarity-transformation result of the paper).
-
-        Parameters
-        ----------
-        constraint_positions : (k, 2) array_like of float
-            Target of each constrained vertex, in the order of ``constrained``.
-
-        Returns
-        -------
-        (n, 2) ndarray of float
-
-        Raises
-        ------
-        FitError
-            Wrong shape or non-finite positions; non-finite solution.
-        """
+        """Step 1 only (the similarity-transformation result of the paper); arguments, result and
+        errors as :meth:`solve`."""
         q = self._check_q(constraint_positions)
         return self._finish(self._step1(q), "step 1")
 

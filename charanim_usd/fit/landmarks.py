@@ -413,6 +413,128 @@ def cyclic_order_keep(values: np.ndarray, period: float) -> np.ndarray:
     return keep
 
 
+_SIDES = (("screen_left", -1.0), ("screen_right", 1.0))
+
+
+def _near(loop: np.ndarray, center, radius) -> np.ndarray:
+    return np.flatnonzero(np.linalg.norm(loop - center, axis=1) <= radius)
+
+
+def _head_top(loop, J, height) -> Landmark:
+    """The highest point above the head joint (within 0.15 heights of it horizontally), else the
+    highest point of the loop."""
+    x, y = loop[:, 0], loop[:, 1]
+    head = J.get("head_top", J.get("head", J.get("neck")))
+    cand = np.array([], dtype=np.int64)
+    if head is not None:
+        cand = np.flatnonzero((np.abs(x - head[0]) < 0.15 * height) & (y > head[1]))
+    i_head = int(cand[np.argmax(y[cand])]) if cand.size else int(np.argmax(y))
+    return Landmark("head_top", i_head, np.array([0.0, 1.0]))
+
+
+def _hand_tip(loop, J, side, s, height) -> Landmark:
+    """The point farthest along the forearm within 1.2 forearm lengths of the hand, else the
+    outermost point of that side."""
+    hand, elbow = J.get(f"{side}_hand"), J.get(f"{side}_elbow")
+    if hand is not None:
+        d = (
+            _unit(hand - elbow)
+            if elbow is not None and np.linalg.norm(hand - elbow) > 0
+            else np.array([s, 0.0])
+        )
+        radius = 1.2 * np.linalg.norm(hand - elbow) if elbow is not None else 0.15 * height
+        cand = _near(loop, hand, max(radius, 1e-12))
+        if cand.size == 0:
+            cand = np.argsort(np.linalg.norm(loop - hand, axis=1))[:5]
+        i = int(cand[np.argmax((loop[cand] - hand) @ d)])
+    else:
+        d = np.array([s, 0.0])
+        i = int(np.argmax(s * loop[:, 0]))
+    return Landmark(f"{side}_hand", i, d)
+
+
+def _foot(loop, J, side, s, height, cx) -> Landmark:
+    """The lowest outer point within 0.6 shin lengths of the foot or toe, else over that screen half."""
+    d = _unit([0.3 * s, -1.0])
+    foot, toe, knee = J.get(f"{side}_foot"), J.get(f"{side}_toe"), J.get(f"{side}_knee")
+    if foot is not None or toe is not None:
+        ref = foot if foot is not None else toe
+        radius = 0.6 * np.linalg.norm(ref - knee) if knee is not None else 0.12 * height
+        radius = max(radius, 0.05 * height)
+        cand = _near(loop, ref, radius)
+        if toe is not None:
+            cand = np.union1d(cand, _near(loop, toe, radius))
+        if cand.size == 0:
+            cand = np.argsort(np.linalg.norm(loop - ref, axis=1))[:5]
+    else:
+        cand = np.flatnonzero(s * (loop[:, 0] - cx) > 0)
+        if cand.size == 0:
+            cand = np.arange(loop.shape[0])
+    return Landmark(f"{side}_foot", int(cand[np.argmax(loop[cand] @ d)]), d)
+
+
+def _armpit(loop, J, found, side, s) -> Landmark | None:
+    """On the arc from the hand tip to the foot of that side, the point nearest to the shoulder joint
+    below it, else the deepest point of the arc inside its chord."""
+    n = loop.shape[0]
+    ih, ifoot = found[f"{side}_hand"].index, found[f"{side}_foot"].index
+    arc = _arc(n, ih, ifoot) if s < 0 else _arc(n, ifoot, ih)
+    if arc.size < 3:
+        return None
+    sh = J.get(f"{side}_shoulder")
+    inner = arc[1:-1]
+    cand = inner[loop[inner, 1] < sh[1]] if sh is not None else inner[:0]
+    if cand.size:
+        i = int(cand[np.argmin(np.linalg.norm(loop[cand] - sh, axis=1))])
+    else:
+        i = _deepest_inside_chord(loop, arc)
+    return Landmark(f"{side}_armpit", i, _unit([-s, 1.0]))
+
+
+def _shoulder(loop, J, found, side, s) -> Landmark | None:
+    """On the arc from the head top to the hand tip, the lowest crossing, above the reference, of the
+    vertical through the shoulder joint (without one: through the armpit)."""
+    x, y = loop[:, 0], loop[:, 1]
+    i_head, ih = found["head_top"].index, found[f"{side}_hand"].index
+    arc = _arc(loop.shape[0], i_head, ih) if s < 0 else _arc(loop.shape[0], ih, i_head)
+    if arc.size < 3:
+        return None
+    sh = J.get(f"{side}_shoulder")
+    if sh is not None:
+        xs, ys = sh
+    elif f"{side}_armpit" in found:
+        xs, ys = loop[found[f"{side}_armpit"].index]
+    else:
+        return None
+    f = x[arc] - xs
+    cross = np.flatnonzero((np.sign(f[:-1]) != np.sign(f[1:])) | (f[:-1] == 0))
+    cross = cross[y[arc[cross]] >= ys]
+    if cross.size:
+        k = cross[np.argmin(y[arc[cross]])]
+        i = int(arc[k] if abs(f[k]) <= abs(f[k + 1]) else arc[k + 1])
+    else:
+        i = int(arc[np.argmin(np.abs(f) + 1e9 * (y[arc] < ys))])
+    return Landmark(f"{side}_shoulder", i, None)
+
+
+def _neck_side(loop, J, found, side, s) -> Landmark | None:
+    """On the arc from the head top to the shoulder, the point nearest to the neck joint, else the
+    deepest point of the arc inside its chord."""
+    if f"{side}_shoulder" not in found:
+        return None
+    i_head, ish = found["head_top"].index, found[f"{side}_shoulder"].index
+    arc = _arc(loop.shape[0], i_head, ish) if s < 0 else _arc(loop.shape[0], ish, i_head)
+    if arc.size < 3:
+        return None
+    inner = arc[1:-1]
+    neck = J.get("neck")
+    if neck is not None:
+        i = int(inner[np.argmin(np.linalg.norm(loop[inner] - neck, axis=1))])
+    else:
+        i = _deepest_inside_chord(loop, arc)
+    return Landmark(f"{side}_neck", i, np.array([-s, 0.0]))
+
+
 def find_landmarks(
     loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop"
 ) -> list[Landmark]:
@@ -457,119 +579,19 @@ def find_landmarks(
     seg = np.linalg.norm(np.roll(loop, -1, axis=0) - loop, axis=1)
     per_pt = seg.sum() / n
     refine_w = max(2, int(round(0.015 * seg.sum() / per_pt)))
-    x, y = loop[:, 0], loop[:, 1]
-    found: dict[str, Landmark] = {}
-    sides = (("screen_left", -1.0), ("screen_right", 1.0))
-
-    def near(center, radius):
-        return np.flatnonzero(np.linalg.norm(loop - center, axis=1) <= radius)
-
-    # head top
-    d_up = np.array([0.0, 1.0])
-    head = J.get("head_top", J.get("head", J.get("neck")))
-    cand = np.array([], dtype=np.int64)
-    if head is not None:
-        cand = np.flatnonzero((np.abs(x - head[0]) < 0.15 * height) & (y > head[1]))
-    i_head = int(cand[np.argmax(y[cand])]) if cand.size else int(np.argmax(y))
-    found["head_top"] = Landmark("head_top", i_head, d_up)
-
-    # hand tips and feet
-    for side, s in sides:
-        hand, elbow = J.get(f"{side}_hand"), J.get(f"{side}_elbow")
-        if hand is not None:
-            d = (
-                _unit(hand - elbow)
-                if elbow is not None and np.linalg.norm(hand - elbow) > 0
-                else np.array([s, 0.0])
-            )
-            radius = 1.2 * np.linalg.norm(hand - elbow) if elbow is not None else 0.15 * height
-            cand = near(hand, max(radius, 1e-12))
-            if cand.size == 0:
-                cand = np.argsort(np.linalg.norm(loop - hand, axis=1))[:5]
-            i = int(cand[np.argmax((loop[cand] - hand) @ d)])
-        else:
-            d = np.array([s, 0.0])
-            i = int(np.argmax(s * x))
-        found[f"{side}_hand"] = Landmark(f"{side}_hand", i, d)
-
-        d = _unit([0.3 * s, -1.0])
-        foot, toe, knee = J.get(f"{side}_foot"), J.get(f"{side}_toe"), J.get(f"{side}_knee")
-        if foot is not None or toe is not None:
-            ref = foot if foot is not None else toe
-            radius = 0.6 * np.linalg.norm(ref - knee) if knee is not None else 0.12 * height
-            radius = max(radius, 0.05 * height)
-            cand = near(ref, radius)
-            if toe is not None:
-                cand = np.union1d(cand, near(toe, radius))
-            if cand.size == 0:
-                cand = np.argsort(np.linalg.norm(loop - ref, axis=1))[:5]
-        else:
-            cand = np.flatnonzero(s * (x - cx) > 0)
-            if cand.size == 0:
-                cand = np.arange(n)
-        i = int(cand[np.argmax(loop[cand] @ d)])
-        found[f"{side}_foot"] = Landmark(f"{side}_foot", i, d)
-
-    # crotch: highest point between the feet (arc screen-left foot -> screen-right foot, CCW)
+    found: dict[str, Landmark] = {"head_top": _head_top(loop, J, height)}
+    for side, s in _SIDES:
+        found[f"{side}_hand"] = _hand_tip(loop, J, side, s, height)
+        found[f"{side}_foot"] = _foot(loop, J, side, s, height, cx)
     arc = _arc(n, found["screen_left_foot"].index, found["screen_right_foot"].index)
-    if arc.size >= 3:
+    if arc.size >= 3:  # the crotch: highest point between the feet (screen-left foot -> screen-right, CCW)
         inner = arc[1:-1]
-        found["crotch"] = Landmark("crotch", int(inner[np.argmax(y[inner])]), d_up)
-
-    # armpits
-    for side, s in sides:
-        ih, ifoot = found[f"{side}_hand"].index, found[f"{side}_foot"].index
-        arc = _arc(n, ih, ifoot) if s < 0 else _arc(n, ifoot, ih)
-        if arc.size < 3:
-            continue
-        sh = J.get(f"{side}_shoulder")
-        inner = arc[1:-1]
-        cand = inner[y[inner] < sh[1]] if sh is not None else inner[:0]
-        if cand.size:
-            i = int(cand[np.argmin(np.linalg.norm(loop[cand] - sh, axis=1))])
-        else:
-            i = _deepest_inside_chord(loop, arc)
-        found[f"{side}_armpit"] = Landmark(f"{side}_armpit", i, _unit([-s, 1.0]))
-
-    # shoulders: lowest crossing, above the reference, of the vertical through the shoulder joint
-    for side, s in sides:
-        ih = found[f"{side}_hand"].index
-        arc = _arc(n, i_head, ih) if s < 0 else _arc(n, ih, i_head)
-        if arc.size < 3:
-            continue
-        sh = J.get(f"{side}_shoulder")
-        if sh is not None:
-            xs, ys = sh
-        elif f"{side}_armpit" in found:
-            xs, ys = loop[found[f"{side}_armpit"].index]
-        else:
-            continue
-        f = x[arc] - xs
-        cross = np.flatnonzero((np.sign(f[:-1]) != np.sign(f[1:])) | (f[:-1] == 0))
-        cross = cross[y[arc[cross]] >= ys]
-        if cross.size:
-            k = cross[np.argmin(y[arc[cross]])]
-            i = int(arc[k] if abs(f[k]) <= abs(f[k + 1]) else arc[k + 1])
-        else:
-            i = int(arc[np.argmin(np.abs(f) + 1e9 * (y[arc] < ys))])
-        found[f"{side}_shoulder"] = Landmark(f"{side}_shoulder", i, None)
-
-    # neck sides
-    for side, s in sides:
-        if f"{side}_shoulder" not in found:
-            continue
-        ish = found[f"{side}_shoulder"].index
-        arc = _arc(n, i_head, ish) if s < 0 else _arc(n, ish, i_head)
-        if arc.size < 3:
-            continue
-        inner = arc[1:-1]
-        neck = J.get("neck")
-        if neck is not None:
-            i = int(inner[np.argmin(np.linalg.norm(loop[inner] - neck, axis=1))])
-        else:
-            i = _deepest_inside_chord(loop, arc)
-        found[f"{side}_neck"] = Landmark(f"{side}_neck", i, np.array([-s, 0.0]))
-
+        found["crotch"] = Landmark("crotch", int(inner[np.argmax(loop[inner, 1])]), np.array([0.0, 1.0]))
+    for step in (_armpit, _shoulder, _neck_side):
+        for side, s in _SIDES:
+            lm = step(loop, J, found, side, s)
+            if lm is not None:
+                found[lm.name] = lm
     for lm in found.values():
         if lm.direction is not None:
             lm.index = refine_extremal(loop, lm.index, lm.direction, refine_w)
