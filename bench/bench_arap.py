@@ -4,10 +4,10 @@ A triangulated ellipsoid (convex hull of Fibonacci points; front and back layers
 projection, the rim triangles are seen edge-on) projected to x-y, with the ~400 vertices nearest
 to the rim (|z| smallest) as constraints, like a silhouette loop. Prints the matrix build time,
 the factor time, the re-solve time, and the same factorization with scipy's default ``splu``
-(COLAMD, partial pivoting) as the same-run baseline. Targets (issue 3): factor <= 0.5 s,
+(COLAMD, partial pivoting) as the same-run baseline. Targets: factor <= 0.5 s,
 re-solve <= 20 ms.
 
-Run: /work/venv/bin/python bench/bench_arap.py [--vertices 20000] [--constraints 400]
+Run: python bench/bench_arap.py [--vertices 20000] [--constraints 400]
 """
 
 from __future__ import annotations

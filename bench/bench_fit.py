@@ -1,14 +1,14 @@
 """Benchmark of the whole fit (charanim_usd.fit.pipeline.fit_template): where the time goes.
 
-Runs the fit (on the image's arrays, read once beforehand) of the bundled template (16,002 points) to ``sample_stages/character.png`` (768 x 1024
-pixels) and, when the real data is present, of CesiumMan to char1 and char2, ``--repeat`` times each, and
-prints the best time of every step (``FitResult.timings``), the fold count and the IoU. Then the
+Runs the fit (on the image's arrays, read once beforehand) of the bundled template (16,002 points) to
+``sample_stages/character.png`` (768 x 1024 pixels) and, when the real data is present, of CesiumMan to
+char1 and char2, ``--repeat`` times each, and prints the best time of every step (``FitResult.timings``), the fold count and the IoU. Then the
 ARAP factorization and re-solve of the bundled template's actual system, against scipy's default
 ``splu`` (COLAMD, partial pivoting) on the same matrices as the same-run baseline. Prints the load
-average before and after: the machine is shared, compare ratios. Targets (issue 3): whole fit of a
+average before and after: the machine is shared, compare ratios. Targets: whole fit of a
 20,000-point template to a 1,000-pixel-tall image <= 2 s, factor <= 0.5 s, re-solve <= 20 ms.
 
-Run: /work/venv/bin/python bench/bench_fit.py [--repeat 3] [--template stage.usda]
+Run: python bench/bench_fit.py [--repeat 3] [--template stage.usda]
 """
 
 from __future__ import annotations

@@ -4,9 +4,9 @@ Step 3 of "Animating Character Images in 3D Space" (the arc-length fit): the m c
 silhouette vertices go exactly to their contour points; between two consecutive correspondences
 the silhouette vertices in between are evenly spaced along the contour C by arc length.
 
-Conventions (see ``notes/interfaces.md``): a contour loop C is an (N, 2) float array, closed
-implicitly (the last point connects to the first); a position on C is its normalized arc-length
-parameter u in [0, 1), measured from point 0 in the loop's direction. Silhouette loop positions
+Conventions: a contour loop C is an (N, 2) float array, closed implicitly (the last point connects to
+the first); a position on C is its normalized arc-length parameter u in [0, 1), measured from point 0
+in the loop's direction. Silhouette loop positions
 are integer indices 0 .. n-1 into the silhouette loop.
 
 Everything here is vectorized numpy; no pxr.

@@ -50,6 +50,12 @@ log = logging.getLogger(__name__)
 SOURCES = PAIR_SOURCES
 
 
+def _first_step_down(values: np.ndarray, order: np.ndarray):
+    """``(order[k], order[k + 1])`` for the first k where ``values`` (m,) does not increase, or None."""
+    down = np.flatnonzero(np.diff(values) <= 0)
+    return (int(order[down[0]]), int(order[down[0] + 1])) if down.size else None
+
+
 @dataclass
 class Correspondences:
     """m pairs (silhouette loop position, contour parameter).
@@ -146,20 +152,17 @@ class Correspondences:
                 raise CorrespondenceError(f"pairs {a} and {b} share the {what} {arr[a].item()!r}")
         if m < 3:
             return  # any 1 or 2 distinct pairs are in cyclic order
-        r = int(np.argmin(sil))
-        rot = np.roll(np.arange(m), -r)
-        s = sil[rot]
-        down = np.flatnonzero(np.diff(s) <= 0)
-        if down.size:
-            a, b = int(rot[down[0]]), int(rot[down[0] + 1])
+        rot = np.roll(np.arange(m), -int(np.argmin(sil)))
+        step = _first_step_down(sil[rot], rot)
+        if step is not None:
+            a, b = step
             raise CorrespondenceError(
                 f"silhouette positions are not cyclically increasing: pair {b} (silhouette {int(sil[b])}) "
                 f"follows pair {a} (silhouette {int(sil[a])}) but lies before it on the loop"
             )
-        off = np.mod(self.contour_u[rot] - self.contour_u[rot[0]], 1.0)
-        down = np.flatnonzero(np.diff(off) <= 0)
-        if down.size:
-            a, b = int(rot[down[0]]), int(rot[down[0] + 1])
+        step = _first_step_down(np.mod(self.contour_u[rot] - self.contour_u[rot[0]], 1.0), rot)
+        if step is not None:
+            a, b = step
             raise CorrespondenceError(
                 f"contour parameters are not cyclically increasing in silhouette order: pair {b} "
                 f"(silhouette {int(sil[b])}, contour {float(self.contour_u[b]):.6g}) follows pair {a} "

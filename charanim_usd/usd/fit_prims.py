@@ -19,7 +19,7 @@ import numpy as np
 from charanim_usd import __version__
 from charanim_usd.core import geometry
 from charanim_usd.core.geometry import transform_points
-from charanim_usd.errors import CharanimError
+from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.stage import (
     copy_stage_metadata,
@@ -286,8 +286,9 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
 
     Raises
     ------
-    CharanimError
-        No CharanimCorrespondences prim, or one whose relationships do not lead to its loops.
+    CorrespondenceError
+        No CharanimCorrespondences prim, several, one whose relationships do not lead to its loops, or
+        one whose arrays differ in length.
     """
     from pxr import Usd
 
@@ -298,9 +299,9 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
     if skel_root:
         prims = [p for p in prims if str(p.GetPath()).startswith(str(skel_root).rstrip("/") + "/")]
     if not prims:
-        raise CharanimError(f"{stage_path}: no {tk.CORRESPONDENCES} prim to fit from")
+        raise CorrespondenceError(f"{stage_path}: no {tk.CORRESPONDENCES} prim to fit from")
     if len(prims) > 1:
-        raise CharanimError(
+        raise CorrespondenceError(
             f"{stage_path}: several {tk.CORRESPONDENCES} prims ({', '.join(str(p.GetPath()) for p in prims)}); "
             "choose one with --skel-root"
         )
@@ -311,7 +312,7 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
         targets = kprim.GetRelationship(rel_name).GetForwardedTargets()
         prim = stage.GetPrimAtPath(targets[0]) if targets else None
         if not prim or prim.GetTypeName() != type_name:
-            raise CharanimError(f"{where}: {rel_name} must target a {type_name} prim")
+            raise CorrespondenceError(f"{where}: {rel_name} must target a {type_name} prim")
         return prim
 
     cprim = target(tk.CONTOUR_REL, tk.CONTOUR)
@@ -326,7 +327,7 @@ def read_fit_prims(stage_path, skel_root=None) -> dict:
     source = [str(s) for s in get(kprim, tk.SOURCES)] or [tk.SOURCE_USER] * len(sil_pos)
     names = [str(s) for s in get(kprim, tk.NAMES)] or [""] * len(sil_pos)
     if not (len(sil_pos) == len(contour_u) == len(source) == len(names)):
-        raise CharanimError(
+        raise CorrespondenceError(
             f"{where}: {tk.SILHOUETTE_POSITIONS} ({len(sil_pos)}), {tk.CONTOUR_PARAMETERS} "
             f"({len(contour_u)}), {tk.SOURCES} ({len(source)}) and {tk.NAMES} ({len(names)}) "
             "must have the same length"
