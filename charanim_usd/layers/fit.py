@@ -14,6 +14,8 @@ from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import FitResult, fit_template
+from charanim_usd.io.annotations import read_annotations
+from charanim_usd.io.correspondences import read_correspondence_pairs
 from charanim_usd.io.image import read_image, read_image_size, read_mask
 from charanim_usd.io.report import write_report
 from charanim_usd.usd.template import Template, read_template
@@ -172,15 +174,11 @@ def fit_character(
     if from_stage is not None:
         kwargs.update(_stage_correspondences(from_stage, tpl, skel_root))
     if correspondences is not None:
-        from charanim_usd.io.correspondences import read_correspondence_pairs
-
         kwargs.update(
             correspondence_pairs=read_correspondence_pairs(correspondences),
             correspondence_file=Path(correspondences),
         )
     if annotations is not None:
-        from charanim_usd.io.annotations import read_annotations
-
         kwargs["annotations"] = read_annotations(annotations)
     if contour_spacing is None:
         contour_spacing = contour_spacing_for(info.width, info.height)
