@@ -463,7 +463,7 @@ def _real_fidelity(fit, image, mask_path, out, resolution):
     stage = Usd.Stage.Open(str(fit))
     contour = [p for p in stage.Traverse() if p.GetTypeName() == "CharanimContour"][0]
     p2s = np.array(contour.GetAttribute("charanim:pixelToStage").Get())
-    from charanim_usd.fit.contour import extract_contour
+    from charanim_usd.layers.fit import read_contour as extract_contour
 
     mask = extract_contour(image, mask=mask_path, pixel_to_stage=p2s).mask
     img = read_png(image)

@@ -262,12 +262,16 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
     (not for a drawing that is transparent around its character).
     """
     from charanim_usd.fit.contour import extract_contour
-    from charanim_usd.io.image import read_image
+    from charanim_usd.io.image import read_image, read_mask
     from charanim_usd.texture.images import rgb, transparent_outside
 
+    pixels, pixel_info = read_image(data["image"])
+    mask_file = data["mask_file"] if data["mask_source"] == tokens.MASK_SOURCE_MASK else None
     contour = extract_contour(
-        data["image"],
-        mask=data["mask_file"] if data["mask_source"] == tokens.MASK_SOURCE_MASK else None,
+        pixels,
+        pixel_info,
+        mask=None if mask_file is None else read_mask(mask_file),
+        mask_path=mask_file,
         pixel_to_stage=data["pixel_to_stage"],
     )
     if contour.mask_source != data["mask_source"]:
@@ -284,7 +288,6 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
             f"{data['image']} is {w}x{h}"
         )
     mask = np.asarray(contour.mask, dtype=bool)
-    pixels, pixel_info = read_image(data["image"])
     alpha_cut = (
         backdrop
         and pixel_info.alpha_channel is not None
