@@ -11,10 +11,10 @@ from charanim_usd.usd.skel_writer import (
     JOINT_NAMES_ATTR,
     bind_animation,
     make_joint_paths,
-    save_stage,
     write_animation,
     write_skeleton,
 )
+from charanim_usd.usd.stage import save_layer
 from charanim_usd.cli import main
 from charanim_usd.commands.bvh2usd import (
     ANIMATION_PATH,
@@ -115,7 +115,7 @@ def test_skeleton_and_binding_round_trip(tmp_path):
     write_animation(stage, "/R/A", joints, m.local_translations(), m.local_quaternions())
     bind_animation(skel, "/R/A")
     out = tmp_path / "round.usda"
-    save_stage(stage, out)
+    save_layer(stage.GetRootLayer(), out)
     back = Usd.Stage.Open(str(out))
     s = UsdSkel.Skeleton(back.GetPrimAtPath("/R/S"))
     assert list(s.GetJointsAttr().Get()) == ["a_b", "a_b/c_d"]

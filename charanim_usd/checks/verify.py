@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from charanim_usd.usd.skel_writer import VARIANT_SET
+from charanim_usd.usd.variants import VARIANT_SET
 from charanim_usd.errors import TemplateError, ValidationError
 
 log = logging.getLogger("charanim_usd")

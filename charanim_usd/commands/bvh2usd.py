@@ -103,11 +103,11 @@ def convert(bvh_path, out_path, scale=None, units=None, up="y", position_mode="a
     from charanim_usd.usd.skel_writer import (
         bind_animation,
         make_joint_paths,
-        save_stage,
         set_stage_timing,
         write_animation,
         write_skeleton,
     )
+    from charanim_usd.usd.stage import save_layer
 
     out = Path(out_path)
     if out.suffix not in (".usd", ".usda", ".usdc"):
@@ -142,7 +142,7 @@ def convert(bvh_path, out_path, scale=None, units=None, up="y", position_mode="a
     prim.SetCustomDataByKey("charanim:sourceBvh", str(bvh_path))
     write_animation(stage, ANIMATION_PATH, joints, sk.translations, sk.rotations)
     bind_animation(skel, ANIMATION_PATH)
-    save_stage(stage, out)
+    save_layer(stage.GetRootLayer(), out)
     return {
         "joints": motion.num_joints,
         "frames": motion.num_frames,

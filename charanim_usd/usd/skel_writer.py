@@ -1,19 +1,18 @@
-"""Author UsdSkel skeletons and animations from arrays, fast, and save stages atomically.
+"""Author UsdSkel skeletons and animations from arrays.
 
-Arrays in (numpy), USD out. Conventions:
+Arrays in (numpy), USD out (stages are saved with :func:`charanim_usd.usd.stage.save_layer`). Conventions:
 
-* 4x4 matrices are USD row-vector matrices (``notes/interfaces.md``): translation in ``M[3, :3]``.
+* 4x4 matrices are USD row-vector matrices: translation in ``M[3, :3]``.
 * Rotations are unit quaternions, ``(w, x, y, z)`` by default (``quat_layout="wxyz"``, the layout of
   :mod:`charanim_usd.anim.bvh`); pass ``quat_layout="xyzw"`` for scipy-style ``(x, y, z, w)``. A
   quaternion ``q`` is the column-vector rotation ``R(q)``; UsdSkel composes a joint's local transform as
   ``scale * rotate * translate`` (row vectors), i.e. ``M[:3, :3] = R(q).T * s``, ``M[3, :3] = t``.
-* Animation samples are authored straight into the edit target layer with ``Sdf.Layer.SetTimeSample``
-  inside one ``Sdf.ChangeBlock`` (``shared/PERF-NOTES.md``: ~0.07 s for 60 joints x 10,000 frames).
+* Animation samples are authored straight into the edit target's layer with ``Sdf.Layer.SetTimeSample``
+  inside one ``Sdf.ChangeBlock``, rather than one ``Usd.Attribute.Set`` per sample, at the attributes'
+  stage paths (so the edit target must not be a variant's).
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, Tf, UsdSkel, Vt
@@ -21,19 +20,15 @@ from pxr import Sdf, Tf, UsdSkel, Vt
 
 __all__ = [
     "JOINT_NAMES_ATTR",
-    "VARIANT_SET",
     "make_joint_paths",
     "write_skeleton",
     "write_animation",
     "bind_animation",
     "set_stage_timing",
-    "save_stage",
 ]
 
 #: Custom attribute (string[]) on the Skeleton holding the original (e.g. BVH) joint names.
 JOINT_NAMES_ATTR = "charanim:bvhJointNames"
-#: Name of the variant set holding several motions on a SkelRoot (one variant per motion).
-VARIANT_SET = "motion"
 
 
 def make_joint_paths(names, parents) -> list:
@@ -218,30 +213,3 @@ def set_stage_timing(stage, fps: float, start: float, end: float) -> None:
     stage.SetFramesPerSecond(float(fps))
     stage.SetStartTimeCode(float(start))
     stage.SetEndTimeCode(float(end))
-
-
-def save_stage(stage, out_path) -> Path:
-    """Write the stage's root layer to ``out_path`` atomically.
-
-    The layer is exported to a temporary file in the destination folder (same extension, so the
-    same file format: ``.usd``/``.usdc`` crate, ``.usda`` text) and renamed into place with
-    ``os.replace``; on failure nothing is left at ``out_path``.
-
-    Parameters
-    ----------
-    stage : Usd.Stage
-    out_path : str or path-like
-
-    Returns
-    -------
-    Path
-        ``out_path``.
-
-    Raises
-    ------
-    CharanimError
-        The folder does not exist or the export failed.
-    """
-    from charanim_usd.usd.stage import save_layer
-
-    return save_layer(stage.GetRootLayer(), out_path)

@@ -1,0 +1,317 @@
+"""Step 8 on arrays: BVH motions retargeted onto a character's skeleton, cut and resampled to one rate.
+
+For each BVH file: read it (:func:`~charanim_usd.anim.bvh.read_bvh`), map its joints onto the
+template's (:func:`~charanim_usd.anim.retarget.build_joint_map`, with a user map), bring it into the
+stage's frame with the up axis given or detected, retarget every frame
+(:class:`~charanim_usd.anim.retarget.Retargeter`), keep the frames of ``frame_range`` and resample to
+``fps``. Numpy in and out: the character is the :class:`~charanim_usd.usd.template.Template` already
+read, and the clips' joint transforms go to the USD writer as arrays.
+
+Time codes: the stage's ``timeCodesPerSecond`` is ``fps``, or the first motion's rate; a motion at
+another rate has its samples at ``frame * timeCodesPerSecond / its rate``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from charanim_usd.anim.bvh import read_bvh, to_stage_space
+from charanim_usd.anim.retarget import (
+    Retargeter,
+    build_joint_map,
+    detect_up_axis,
+    facing_rotation,
+    read_map_file,
+    resample,
+)
+from charanim_usd.errors import RetargetError
+
+__all__ = [
+    "MotionResult",
+    "Clip",
+    "retarget_motion",
+    "retarget_clips",
+    "parse_range",
+    "check_fps",
+    "user_joint_map",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MotionResult:
+    """One motion retargeted onto a character.
+
+    Attributes
+    ----------
+    path : str
+        The BVH file.
+    joint_map : JointMap
+    retargeted : Retargeted
+        All frames of the motion.
+    fps : float
+        The motion's frame rate (``1 / Frame Time``, snapped to an integer within 0.1 %).
+    up_axis : str
+        Up axis used for the BVH (``"Y"`` or ``"Z"``).
+    """
+
+    path: str
+    joint_map: object
+    retargeted: object
+    fps: float
+    up_axis: str
+
+
+@dataclass
+class Clip:
+    """The frames of one retargeted motion that go into the stage.
+
+    Attributes
+    ----------
+    motion : MotionResult
+        The whole motion.
+    translations : ndarray, shape (F, J, 3)
+        Joint-local translations of the kept (and resampled) frames, in the template's joint order.
+    rotations : ndarray, shape (F, J, 4)
+        Joint-local unit quaternions ``(w, x, y, z)``.
+    fps : float
+        The clip's frame rate (``fps`` when resampled, else the motion's).
+    time_codes : ndarray, shape (F,)
+        Each frame's time code at the stage's time codes per second.
+    """
+
+    motion: MotionResult
+    translations: np.ndarray
+    rotations: np.ndarray
+    fps: float
+    time_codes: np.ndarray
+
+
+def _fps(frame_time: float) -> float:
+    fps = 1.0 / frame_time
+    r = round(fps)
+    return float(r) if r > 0 and abs(fps - r) <= 1e-3 * fps else fps
+
+
+def _target_to_common(template, roles) -> np.ndarray:
+    """Skeleton space -> common frame: the template's ``front`` then a quarter-turn fix from its roles."""
+    front = np.asarray(template.front, dtype=np.float64)
+    pts = template.bind_transforms[:, 3, :3] @ front[:3, :3] + front[3, :3]
+    yaw = np.eye(4)
+    yaw[:3, :3] = facing_rotation(pts, roles)
+    return front @ yaw
+
+
+def _ground_points(template):
+    """The template's skinned bind points, joint indices and weights (padded to one influence count)."""
+    if not template.meshes:
+        return None
+    weights = [m.joint_weights for m in template.meshes]
+    k = max(w.shape[1] for w in weights)
+
+    def pad(a, v):
+        return np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=v)
+
+    return (
+        np.concatenate([m.points_bind for m in template.meshes]),
+        np.concatenate([pad(m.joint_indices, 0) for m in template.meshes]),
+        np.concatenate([pad(m.joint_weights, 0.0) for m in template.meshes]),
+    )
+
+
+def retarget_motion(
+    bvh_path,
+    template,
+    user_map=None,
+    map_path=None,
+    in_place=False,
+    up="auto",
+    position_mode="auto",
+    motion=None,
+) -> MotionResult:
+    """Read a BVH and retarget all its frames onto a template's skeleton.
+
+    Parameters
+    ----------
+    bvh_path : str or path-like
+    template : charanim_usd.usd.template.Template
+    user_map : dict, optional
+        Target joint -> source joint overrides (:func:`~charanim_usd.anim.retarget.read_map_file`).
+    map_path : str, optional
+        Names the map file in messages.
+    in_place : bool
+        Remove the root's horizontal travel.
+    up : {"auto", "y", "z"}
+        Up axis of the BVH; ``auto`` detects it from the spine.
+    position_mode : {"auto", "replace", "delta"}
+        Passed to :func:`~charanim_usd.anim.bvh.read_bvh`.
+    motion : BVHMotion, optional
+        An already read motion (then ``bvh_path`` only names it).
+
+    Returns
+    -------
+    MotionResult
+
+    Raises
+    ------
+    BVHParseError
+        Malformed BVH.
+    RetargetError
+        No frames, no common joints, a bad user map.
+    """
+    if motion is None:
+        motion = read_bvh(bvh_path, position_mode=position_mode)
+    if motion.num_frames == 0:
+        raise RetargetError(f"{bvh_path}: the motion has no frames")
+    jm = build_joint_map(
+        motion.joint_names,
+        template.joint_names,
+        user_map=user_map,
+        target_paths=template.joints,
+        map_path=map_path,
+        source_path=str(bvh_path),
+    )
+    if up == "auto":
+        up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
+    else:
+        up_axis = str(up).upper()
+        if up_axis not in ("Y", "Z"):
+            raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
+    sk = to_stage_space(motion, 1.0, up_axis)
+    cs = facing_rotation(sk.bind[:, 3, :3], jm.source_roles)
+    mt = _target_to_common(template, jm.target_roles)
+    unmapped = jm.unmapped_target
+    if unmapped:
+        log.warning(
+            "%s: %d of %d target joints have no source joint and keep their rest pose: %s",
+            bvh_path,
+            len(unmapped),
+            len(jm.target_names),
+            ", ".join(unmapped),
+        )
+    solver = Retargeter(
+        motion.parents,
+        sk.bind,
+        template.parents,
+        template.bind_transforms,
+        jm.pairs,
+        source_to_common=cs,
+        target_to_common=mt,
+        ground_points=_ground_points(template),
+    )
+    result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
+    return MotionResult(
+        path=str(bvh_path), joint_map=jm, retargeted=result, fps=_fps(motion.frame_time), up_axis=up_axis
+    )
+
+
+def parse_range(text, frames: int) -> slice:
+    """Parse ``a:b`` (frame indices, half-open like a Python slice; ``a`` or ``b`` may be omitted).
+
+    Raises
+    ------
+    RetargetError
+        Not of that form, or selecting no frame of a ``frames``-frame motion.
+    """
+    m = re.fullmatch(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*", str(text))
+    if not m:
+        raise RetargetError(f"--range must be a:b (frame indices, b excluded), got {text!r}")
+    a = int(m.group(1)) if m.group(1) not in ("", "-") else None
+    b = int(m.group(2)) if m.group(2) not in ("", "-") else None
+    sl = slice(a, b)
+    n = len(range(*sl.indices(frames)))
+    if n == 0:
+        raise RetargetError(f"--range {text} selects no frame of a {frames}-frame motion")
+    return sl
+
+
+def check_fps(fps) -> None:
+    """Raise :class:`RetargetError` unless ``fps`` is None or a positive finite number."""
+    if fps is not None and not (math.isfinite(float(fps)) and float(fps) > 0):
+        raise RetargetError(f"--fps must be a positive number, got {fps}")
+
+
+def user_joint_map(map_file=None, user_map=None) -> dict:
+    """The user's joint map: ``map_file`` (:func:`~charanim_usd.anim.retarget.read_map_file`), then
+    ``user_map`` over it; empty when neither is given."""
+    umap = dict(read_map_file(map_file)) if map_file is not None else {}
+    if user_map:
+        umap.update(user_map)
+    return umap
+
+
+def retarget_clips(
+    motions,
+    template,
+    user_map=None,
+    map_path=None,
+    in_place=False,
+    frame_range=None,
+    fps=None,
+    up="auto",
+    position_mode="auto",
+):
+    """Retarget BVH motions onto a template and cut and resample them to the stage's time codes.
+
+    Parameters
+    ----------
+    motions : sequence of str
+        BVH files.
+    template : charanim_usd.usd.template.Template
+    user_map : dict, optional
+        Target joint -> source joint overrides.
+    map_path : str, optional
+        Names the map file in messages.
+    in_place : bool
+        Remove the root's horizontal travel.
+    frame_range : str, optional
+        ``a:b``, frames of each motion to keep (:func:`parse_range`).
+    fps : float, optional
+        Resample every motion to this rate (slerp rotations, lerp translations).
+    up : {"auto", "y", "z"}
+    position_mode : {"auto", "replace", "delta"}
+
+    Returns
+    -------
+    clips : list of Clip
+        One per motion, in order.
+    time_codes_per_second : float
+        ``fps``, or the first motion's rate.
+
+    Raises
+    ------
+    BVHParseError, RetargetError
+        As :func:`retarget_motion` and :func:`parse_range`.
+    """
+    found = []
+    for m in motions:
+        r = retarget_motion(
+            m,
+            template,
+            user_map=user_map,
+            map_path=map_path,
+            in_place=in_place,
+            up=up,
+            position_mode=position_mode,
+        )
+        rt = r.retargeted
+        t, q = rt.translations, rt.rotations
+        if frame_range is not None:
+            sl = parse_range(frame_range, rt.num_frames)
+            t, q = t[sl], q[sl]
+        rate = r.fps
+        if fps is not None and abs(float(fps) - rate) > 1e-9:
+            t, q = resample(t, q, rate, float(fps))
+            rate = float(fps)
+        found.append((r, t, q, rate))
+    tcps = float(fps) if fps is not None else found[0][3]
+    clips = [
+        Clip(r, t, q, rate, np.arange(len(t), dtype=np.float64) * (tcps / rate)) for r, t, q, rate in found
+    ]
+    return clips, tcps
