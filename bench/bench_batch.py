@@ -43,7 +43,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import charanim_usd  # noqa: E402,F401
-from charanim_usd.batch.graph import STAMP_SUFFIX, SUMMARY_NAME, build_graph, run_batch  # noqa: E402
+from charanim_usd.batch.graph import build_graph  # noqa: E402
+from charanim_usd.batch.scheduler import run_batch  # noqa: E402
+from charanim_usd.batch.stamps import STAMP_SUFFIX  # noqa: E402
+from charanim_usd.batch.summary import SUMMARY_NAME  # noqa: E402
 from charanim_usd.batch.manifest import OPTION_DEFAULTS, read_manifest  # noqa: E402
 
 SAMPLES = ROOT / "sample_stages"

@@ -23,18 +23,13 @@ import numpy as np
 import pytest
 import yaml
 
-from charanim_usd.batch.graph import (
-    SUMMARY_NAME,
-    STAMP_SUFFIX,
-    build_graph,
-    dashboard_available,
-    read_stamp,
-    run_batch,
-    task_key,
-)
+from charanim_usd.batch.graph import build_graph
+from charanim_usd.batch.manifest import load_manifest, read_manifest
+from charanim_usd.batch.scheduler import dashboard_available, run_batch
+from charanim_usd.batch.stamps import STAMP_SUFFIX, read_stamp, task_key
+from charanim_usd.batch.summary import SUMMARY_NAME
 from charanim_usd.cli import main
 from charanim_usd.errors import ManifestError
-from charanim_usd.batch.manifest import load_manifest, read_manifest
 from extents_check import check_animated_extents
 
 GOOD = {"a", "b"}
@@ -395,13 +390,13 @@ def test_json_manifest_and_syntax_error(work, tmp_path):
 
 
 def test_progress_bar_only_on_a_terminal(capsys):
-    from charanim_usd.batch.graph import _Bar
+    from charanim_usd.batch.summary import ProgressBar
 
-    bar = _Bar(4, enabled=None)  # pytest's captured stderr is not a terminal
+    bar = ProgressBar(4, enabled=None)  # pytest's captured stderr is not a terminal
     bar.update({"status": "done"})
     bar.close()
     assert capsys.readouterr().err == ""
-    bar = _Bar(4, enabled=True)
+    bar = ProgressBar(4, enabled=True)
     for status in ("done", "failed", "skipped"):
         bar.update({"status": status})
     bar.close()
@@ -413,7 +408,7 @@ def test_progress_bar_only_on_a_terminal(capsys):
 def test_priority_is_the_longest_remaining_chain(work):
     """Hand-computed upward ranks (KIND_COST in ms) on the test manifest's graph: a character's fit is its
     own cost plus texture, animate and verify; every task outranks the tasks that need it."""
-    from charanim_usd.batch.graph import KIND_COST, _upward_rank
+    from charanim_usd.batch.scheduler import KIND_COST, _upward_rank
 
     graph = build_graph(read_manifest(work / "in" / "batch.yaml"), work / "rank")
     rank = _upward_rank(graph.tasks)
@@ -432,7 +427,7 @@ def test_priority_is_the_longest_remaining_chain(work):
 def test_prepare_worker_limits_thread_pools():
     import OpenImageIO as oiio
 
-    from charanim_usd.batch.graph import prepare_worker
+    from charanim_usd.batch.scheduler import prepare_worker
 
     before = oiio.get_int_attribute("threads")
     try:
@@ -448,7 +443,7 @@ def test_local_cluster_of_worker_processes_leaves_this_process_alone(work, seria
     process's OpenImageIO pool is not narrowed (a serial run after it is not slowed down)."""
     import OpenImageIO as oiio
 
-    from charanim_usd.batch.graph import _local_cluster
+    from charanim_usd.batch.scheduler import _local_cluster
 
     ref_dir, _ = serial
     before = oiio.get_int_attribute("threads")
@@ -486,7 +481,8 @@ def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
     on the worker (and finds its stamp), its start after every dependency's end (Dask's task stream)."""
     from distributed import Client, LocalCluster, get_task_stream
 
-    from charanim_usd.batch.graph import _Bar, _dispatch, _upward_rank
+    from charanim_usd.batch.scheduler import _dispatch, _upward_rank
+    from charanim_usd.batch.summary import ProgressBar
 
     ref_dir, _ = serial
     for nthreads in (1, 2):
@@ -504,7 +500,7 @@ def test_dispatch_respects_dependencies_threads_and_rank(work, serial):
             Client(cluster) as client,
             get_task_stream(client) as stream,
         ):
-            _dispatch(client, tasks, list(tasks), results, _Bar(len(tasks), False))
+            _dispatch(client, tasks, list(tasks), results, ProgressBar(len(tasks), False))
         assert sorted(results) == sorted(tasks)
         ran = {n for n, r in results.items() if r["worker"] != "serial"}
         # the failed tasks' dependents are recorded by the driver; everything else ran on the worker

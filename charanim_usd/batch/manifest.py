@@ -269,6 +269,20 @@ def _entry_name(entry, where: str, seen: dict) -> str:
     return name
 
 
+def _check_keys(entry: dict, known: set, where: str) -> None:
+    """Raise ManifestError naming the first key of ``entry`` not in ``known``."""
+    bad = sorted(set(entry) - known, key=str)
+    if bad:
+        raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(known))})")
+
+
+def _resolve_map_file(opts: dict, base: Path, where: str) -> dict:
+    """``opts`` with its ``map_file`` (if any) made an absolute path to an existing file."""
+    if opts.get("map_file") is not None:
+        opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
+    return opts
+
+
 def load_manifest(data, base=".", name: str = "manifest") -> list:
     """Validate an already-parsed manifest (a dict as YAML/JSON gives it); returns its jobs.
 
@@ -293,14 +307,31 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
         raise ManifestError(
             f"{name}: the manifest must be a mapping with 'templates', 'characters' and 'motions'"
         )
-    unknown = sorted(set(data) - _TOP_KEYS, key=str)
-    if unknown:
-        raise ManifestError(f"{name}: unknown key {unknown[0]!r} (known: {', '.join(sorted(_TOP_KEYS))})")
+    _check_keys(data, _TOP_KEYS, name)
     if data.get("version", 1) != 1:
         raise ManifestError(f"{name}: version {data.get('version')!r} is not supported (1)")
     defaults = check_options(data.get("defaults"), f"{name}: defaults")
+    templates = _read_templates(data.get("templates"), base, name)
+    motions = _read_motions(data, base, name)
+    _resolve_map_file(defaults, base, f"{name}: defaults")
+    jobs = []
+    seen: dict = {}
+    for i, entry in enumerate(_entries(data, "characters", name)):
+        jobs.append(
+            _read_character(entry, f"{name}: characters[{i}]", seen, base, templates, motions, defaults)
+        )
+    for i, entry in enumerate(data["motions"]):
+        for c in entry.get("characters") or ():
+            if c not in seen:
+                raise ManifestError(
+                    f"{name}: motions[{i}] {entry['name']!r}: character {c!r} does not exist "
+                    f"in 'characters' ({', '.join(seen)})"
+                )
+    return jobs
 
-    templates_raw = data.get("templates")
+
+def _read_templates(templates_raw, base: Path, name: str) -> dict:
+    """Template name -> (absolute path, SkelRoot path or None)."""
     if not isinstance(templates_raw, dict) or not templates_raw:
         raise ManifestError(f"{name}: 'templates' must be a non-empty mapping of name: path")
     templates = {}
@@ -312,16 +343,16 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
             entry = {"path": entry}
         if not isinstance(entry, dict):
             raise ManifestError(f"{where}: must be a path or a mapping with 'path'")
-        bad = sorted(set(entry) - _TEMPLATE_KEYS, key=str)
-        if bad:
-            raise ManifestError(
-                f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_TEMPLATE_KEYS))})"
-            )
+        _check_keys(entry, _TEMPLATE_KEYS, where)
         skel_root = entry.get("skel_root")
         if skel_root is not None and (not isinstance(skel_root, str) or not skel_root.startswith("/")):
             raise ManifestError(f"{where}: skel_root must be an absolute prim path, got {skel_root!r}")
         templates[tname] = (_file(entry.get("path"), base, where, "path"), skel_root)
+    return templates
 
+
+def _read_motions(data: dict, base: Path, name: str) -> dict:
+    """Motion name -> (absolute BVH path, its options, the characters it names or None), in order."""
     motions = {}
     seen: dict = {}
     motion_allowed = set(ANIMATION_OPTIONS) | set(VERIFY_OPTIONS)
@@ -331,89 +362,81 @@ def load_manifest(data, base=".", name: str = "manifest") -> list:
             raise ManifestError(f"{where}: must be a mapping with 'name' and 'file'")
         mname = _entry_name(entry, where, seen)
         where = f"{where} {mname!r}"
-        bad = sorted(set(entry) - _MOTION_KEYS, key=str)
-        if bad:
-            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_MOTION_KEYS))})")
-        opts = check_options(entry.get("options"), where, allowed=motion_allowed)
-        if opts.get("map_file") is not None:
-            opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
+        _check_keys(entry, _MOTION_KEYS, where)
+        opts = _resolve_map_file(
+            check_options(entry.get("options"), where, allowed=motion_allowed), base, where
+        )
         chars = entry.get("characters")
         if chars is not None and (
             not isinstance(chars, list) or not chars or not all(isinstance(c, str) for c in chars)
         ):
             raise ManifestError(f"{where}: 'characters' must be a non-empty list of character names")
         motions[mname] = (_file(entry.get("file"), base, where, "file"), opts, chars)
+    return motions
 
-    if defaults.get("map_file") is not None:
-        defaults["map_file"] = _file(defaults["map_file"], base, f"{name}: defaults", "map_file")
-    jobs = []
-    seen = {}
-    for i, entry in enumerate(_entries(data, "characters", name)):
-        where = f"{name}: characters[{i}]"
-        if not isinstance(entry, dict):
-            raise ManifestError(f"{where}: must be a mapping with 'name', 'image' and 'template'")
-        cname = _entry_name(entry, where, seen)
-        where = f"{where} {cname!r}"
-        bad = sorted(set(entry) - _CHAR_KEYS, key=str)
-        if bad:
-            raise ManifestError(f"{where}: unknown key {bad[0]!r} (known: {', '.join(sorted(_CHAR_KEYS))})")
-        tname = entry.get("template")
-        if tname is None and len(templates) == 1:
-            tname = next(iter(templates))
-        if tname not in templates:
-            raise ManifestError(f"{where}: template {tname!r} is not in 'templates' ({', '.join(templates)})")
-        opts = check_options(entry.get("options"), where)
-        if opts.get("map_file") is not None:
-            opts["map_file"] = _file(opts["map_file"], base, where, "map_file")
-        image = _file(entry.get("image"), base, where, "image")
-        mask = _file(entry.get("mask"), base, where, "mask", required=False)
-        ann = _file(entry.get("annotations"), base, where, "annotations", required=False)
-        corr = _file(entry.get("correspondences"), base, where, "correspondences", required=False)
-        if ann is not None and corr is not None:
-            raise ManifestError(f"{where}: give annotations or correspondences, not both")
-        names = entry.get("motions")
-        if names is not None:
-            if not isinstance(names, list) or not names or not all(isinstance(m, str) for m in names):
-                raise ManifestError(f"{where}: 'motions' must be a non-empty list of motion names")
-            if len(set(names)) != len(names):
-                dup = next(m for m in names if names.count(m) > 1)
-                raise ManifestError(f"{where}: motion {dup!r} is listed twice")
-        # a motion naming its characters goes to them; a character listing its motions gets those;
-        # a motion naming no character goes to every character that lists none
-        named = [m for m, (_, _, chars) in motions.items() if chars is not None and cname in chars]
-        if names is None:
-            names = [m for m, (_, _, chars) in motions.items() if chars is None] + named
-        else:
-            names = names + [m for m in named if m not in names]
-        if not names:
-            raise ManifestError(f"{where}: no motion goes with this character")
-        merged = {**OPTION_DEFAULTS, **defaults, **opts}
-        job = CharacterJob(
-            name=cname,
-            template=templates[tname][0],
-            skel_root=templates[tname][1],
-            image=image,
-            mask=mask,
-            annotations=ann,
-            correspondences=corr,
-            options={k: merged[k] for k in (*FIT_OPTIONS, *TEXTURE_OPTIONS)},
-        )
-        for mname in names:
-            if mname not in motions:
-                raise ManifestError(
-                    f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})"
-                )
-            mpath, mopts, _ = motions[mname]
-            mm = {**merged, **mopts}
-            job.motions.append(
-                MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)})
+
+def _character_motions(entry: dict, where: str, cname: str, motions: dict) -> list:
+    """The names of the motions that go with a character, in order.
+
+    A motion naming its characters goes to them; a character listing its motions gets those; a motion
+    naming no character goes to every character that lists none.
+    """
+    names = entry.get("motions")
+    if names is not None:
+        if not isinstance(names, list) or not names or not all(isinstance(m, str) for m in names):
+            raise ManifestError(f"{where}: 'motions' must be a non-empty list of motion names")
+        if len(set(names)) != len(names):
+            dup = next(m for m in names if names.count(m) > 1)
+            raise ManifestError(f"{where}: motion {dup!r} is listed twice")
+    named = [m for m, (_, _, chars) in motions.items() if chars is not None and cname in chars]
+    if names is None:
+        names = [m for m, (_, _, chars) in motions.items() if chars is None] + named
+    else:
+        names = names + [m for m in named if m not in names]
+    if not names:
+        raise ManifestError(f"{where}: no motion goes with this character")
+    return names
+
+
+def _read_character(
+    entry, where: str, seen: dict, base: Path, templates: dict, motions: dict, defaults: dict
+):
+    """One ``characters`` entry as a CharacterJob with its motions."""
+    if not isinstance(entry, dict):
+        raise ManifestError(f"{where}: must be a mapping with 'name', 'image' and 'template'")
+    cname = _entry_name(entry, where, seen)
+    where = f"{where} {cname!r}"
+    _check_keys(entry, _CHAR_KEYS, where)
+    tname = entry.get("template")
+    if tname is None and len(templates) == 1:
+        tname = next(iter(templates))
+    if tname not in templates:
+        raise ManifestError(f"{where}: template {tname!r} is not in 'templates' ({', '.join(templates)})")
+    opts = _resolve_map_file(check_options(entry.get("options"), where), base, where)
+    image = _file(entry.get("image"), base, where, "image")
+    mask = _file(entry.get("mask"), base, where, "mask", required=False)
+    ann = _file(entry.get("annotations"), base, where, "annotations", required=False)
+    corr = _file(entry.get("correspondences"), base, where, "correspondences", required=False)
+    if ann is not None and corr is not None:
+        raise ManifestError(f"{where}: give annotations or correspondences, not both")
+    names = _character_motions(entry, where, cname, motions)
+    merged = {**OPTION_DEFAULTS, **defaults, **opts}
+    job = CharacterJob(
+        name=cname,
+        template=templates[tname][0],
+        skel_root=templates[tname][1],
+        image=image,
+        mask=mask,
+        annotations=ann,
+        correspondences=corr,
+        options={k: merged[k] for k in (*FIT_OPTIONS, *TEXTURE_OPTIONS)},
+    )
+    for mname in names:
+        if mname not in motions:
+            raise ManifestError(
+                f"{where}: motion {mname!r} does not exist in 'motions' ({', '.join(motions)})"
             )
-        jobs.append(job)
-    for i, entry in enumerate(data["motions"]):
-        for c in entry.get("characters") or ():
-            if c not in seen:
-                raise ManifestError(
-                    f"{name}: motions[{i}] {entry['name']!r}: character {c!r} does not exist "
-                    f"in 'characters' ({', '.join(seen)})"
-                )
-    return jobs
+        mpath, mopts, _ = motions[mname]
+        mm = {**merged, **mopts}
+        job.motions.append(MotionJob(mname, mpath, {k: mm[k] for k in (*ANIMATION_OPTIONS, *VERIFY_OPTIONS)}))
+    return job

@@ -1,6 +1,7 @@
 """``charanim batch MANIFEST.yaml -o OUTDIR [--workers N] [--scheduler tcp://HOST:PORT]``.
 
-Many characters times many motions as one Dask task graph (:mod:`charanim_usd.batch.graph`); the manifest
+Many characters times many motions as one Dask task graph (:mod:`charanim_usd.batch.graph`, run by
+:mod:`charanim_usd.batch.scheduler`); the manifest
 format is documented in :mod:`charanim_usd.batch.manifest` and ``docs/batch.md``.
 """
 
@@ -39,15 +40,15 @@ def add_parser(sub, parents):
 def run(args) -> int:
     import json
 
-    from charanim_usd.batch.graph import build_graph, run_batch
-    from charanim_usd.errors import CharanimError
+    from charanim_usd.batch.graph import build_graph
     from charanim_usd.batch.manifest import read_manifest
+    from charanim_usd.batch.scheduler import run_batch
+    from charanim_usd.errors import CharanimError
 
     if args.workers is not None and args.workers < 0:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
-    graph = build_graph(
-        read_manifest(args.manifest), args.output
-    )  # a bad manifest fails here, before any task
+    # a bad manifest fails here, before any task
+    graph = build_graph(read_manifest(args.manifest), args.output)
     summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))
