@@ -130,7 +130,7 @@ def animate_stage(
     CharanimError
         A bad output path.
     """
-    from pxr import Sdf, Usd, UsdGeom
+    from pxr import Sdf
 
     from charanim_usd.usd.template import read_template
 
@@ -155,45 +155,18 @@ def animate_stage(
     multi = len(clips) > 1
     end = max(float(c.time_codes[-1]) for c in clips)
 
-    # the stage is composed with the input at its absolute path; the saved layer refers to it
-    # relatively. Several motions: the input comes in by reference to its one root prim, so that each
-    # variant's bounds (variant opinions) are stronger than the input's static ones; else (one motion,
-    # or an input with several root prims) by sublayer
-    layer = Sdf.Layer.CreateAnonymous("charanim_animate.usda")
     referenced = single_root_prim(src) if multi else None
-    set_character(layer, str(src.resolve()), referenced)
-    stage = Usd.Stage.Open(layer)
-    UsdGeom.SetStageUpAxis(stage, template.up_axis)
-    UsdGeom.SetStageMetersPerUnit(stage, template.meters_per_unit)
-    in_layer = Sdf.Layer.FindOrOpen(str(src.resolve()))
-    if in_layer is not None and in_layer.defaultPrim:
-        layer.defaultPrim = in_layer.defaultPrim
+    layer, stage = _compose(src, template, referenced)
     root_path = Sdf.Path(template.skel_root_path)
     anim_path = _free_child(stage, root_path, ANIMATION_NAME)
     bind_animation(stage.GetPrimAtPath(template.skeleton_path), anim_path)
     author_missing_extents(stage, root_path)
-    info = []
     if multi:
-        used: set = set()
-        variants = []
-        for clip in clips:
-            name = variant_name(Path(clip.motion.path).stem, used)
-            used.add(name)
-            variants.append((name, partial(_copy_clip, stage, anim_path, template.joints, clip)))
-            info.append(_clip_info(clip, name))
-        author_motion_variants(
-            stage,
-            root_path,
-            template.skeleton_path,
-            anim_path,
-            variants,
-            (tcps, 0.0, end),
-            inside_variants=referenced is not None,
-        )
+        info = _author_variants(stage, template, anim_path, clips, (tcps, 0.0, end), referenced is not None)
     else:
         (clip,) = clips
         _write_clip(stage, anim_path, template.joints, clip)
-        info.append(_clip_info(clip, None))
+        info = [_clip_info(clip, None)]
         set_stage_timing(stage, tcps, 0.0, end)
         author_animated_extents(stage, root_path, template.skeleton_path, {None: clip.time_codes})
 
@@ -221,6 +194,42 @@ def _check_paths(stage_path, out_path):
     if out.exists() and src.exists() and os.path.samefile(out, src):
         raise CharanimError(f"{out}: the output would overwrite the input stage")
     return out, src
+
+
+def _compose(src: Path, template, referenced):
+    """The anonymous layer being written and its stage, composed with the input at its absolute path.
+
+    The saved layer refers to the input relatively (:func:`animate_stage` re-points it). With
+    ``referenced`` (several motions, an input with one root prim) the input comes in by reference to
+    that prim, so that each variant's bounds (variant opinions) are stronger than the input's static
+    ones; else by sublayer. upAxis, metersPerUnit and the default prim are the input's.
+    """
+    from pxr import Sdf, Usd, UsdGeom
+
+    layer = Sdf.Layer.CreateAnonymous("charanim_animate.usda")
+    set_character(layer, str(src.resolve()), referenced)
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, template.up_axis)
+    UsdGeom.SetStageMetersPerUnit(stage, template.meters_per_unit)
+    in_layer = Sdf.Layer.FindOrOpen(str(src.resolve()))
+    if in_layer is not None and in_layer.defaultPrim:
+        layer.defaultPrim = in_layer.defaultPrim
+    return layer, stage
+
+
+def _author_variants(stage, template, anim_path, clips, timing, inside_variants: bool) -> list:
+    """One ``motion`` variant per clip, named after its file; returns the clips' reports."""
+    used: set = set()
+    variants, info = [], []
+    for clip in clips:
+        name = variant_name(Path(clip.motion.path).stem, used)
+        used.add(name)
+        variants.append((name, partial(_copy_clip, stage, anim_path, template.joints, clip)))
+        info.append(_clip_info(clip, name))
+    author_motion_variants(
+        stage, template.skel_root_path, template.skeleton_path, anim_path, variants, timing, inside_variants
+    )
+    return info
 
 
 def _free_child(stage, parent, name):
