@@ -10,14 +10,13 @@ can be compared byte for byte):
 With ``--repeat N`` the serial and parallel runs alternate N times (same background load for both)
 and the best of each is reported; the outputs are compared after every pair.
 
-Targets (issue 7): parallel <= 0.65 x serial on a 2-core machine; the second run < 5 % of the first.
 Then the serial run's per-task durations are used to describe how the graph would spread over a
 50-node farm: the width of each level of the graph, the critical path, and a greedy list schedule
 (each ready task to the first free node) for this batch and for a season-sized one.
 
 Usage::
 
-    /work/venv/bin/python bench/bench_batch.py [--resolution N] [--verify-frames F] [--workers 2] [--repeat N] [--keep DIR]
+    python bench/bench_batch.py [--resolution N] [--verify-frames F] [--workers 2] [--repeat N] [--keep DIR]
 
 The manifest uses the tool's own option defaults (``charanim run``'s: 2048^2 textures, every frame
 verified), as a studio manifest that sets nothing would; ``--resolution`` and ``--verify-frames`` set

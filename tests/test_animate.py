@@ -1,6 +1,6 @@
 """``animate_stage`` and the ``animate`` / ``retarget-map`` commands, checked through UsdSkel on the written stage.
 
-Quality figures (issue 5): for every primary mapped bone, the mean angle between the target bone's world
+Quality thresholds: for every primary mapped bone, the mean angle between the target bone's world
 direction (UsdSkel ``SkeletonQuery.ComputeJointWorldTransforms`` on the written stage) and the source
 bone's (the BVH's own forward kinematics) is <= 2 degrees; on the walk, in every frame the lowest
 skinned point near the feet (rest height < 15 % of the character's height) is within 3 % of the
@@ -18,7 +18,9 @@ import pytest
 
 from charanim_usd.anim.bvh import read_bvh, up_axis_rotation
 from charanim_usd.anim.lbs import LinearBlendSkinner
-from charanim_usd.layers.animation import ANIMATION_NAME, VARIANT_SET, animate_stage, retarget_motion
+from charanim_usd.anim.pipeline import retarget_motion
+from charanim_usd.layers.animation import ANIMATION_NAME, animate_stage
+from charanim_usd.usd.variants import VARIANT_SET
 from charanim_usd.cli import main
 from charanim_usd.usd.template import read_template
 from extents_check import check_animated_extents

@@ -1,7 +1,7 @@
 """The interpreter exits cleanly after the texture step ran in a non-main thread (as in a Dask worker).
 
 pymeshlab's first import creates MeshLab's plugin Qt objects owned by the importing thread; when that
-thread ended before the process, their destruction at exit wrote into freed memory and glibc aborted
+thread ends before the process, their destruction at exit writes into freed memory and glibc aborts
 the exit (``malloc_consolidate(): unaligned fastbin chunk detected``, exit code 134).
 :func:`charanim_usd.texture.meshcheck.import_pymeshlab` does the first import on a thread that lives as long
 as the process. The reproduction runs in a fresh interpreter, so the first import is the thread's.

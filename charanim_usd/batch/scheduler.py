@@ -34,8 +34,6 @@ __all__ = [
     "LOCAL_CLUSTER_CONFIG",
 ]
 
-log = logging.getLogger(__name__)
-
 
 def run_batch(
     graph_or_manifest,

@@ -9,8 +9,9 @@ example:
   charanim animate character.usda walk.bvh -o character_walk.usda
   charanim animate character.usda walk.bvh jump.bvh -o moves.usd --in-place --fps 30 --range 0:240
 
-The output stage sublayers the input (relative path; the input is never modified) and adds a
-SkelAnimation <SkelRoot>/CharanimMotion bound to the Skeleton (skel:animationSource). With several
+The output stage sublayers the input (relative path; the input is never modified; with several
+motions it references the input's root prim when it has one) and adds a SkelAnimation
+<SkelRoot>/CharanimMotion bound to the Skeleton (skel:animationSource). With several
 motions each becomes a variant of the 'motion' variant set on the SkelRoot, named after its file.
 timeCodesPerSecond = framesPerSecond = the (first) motion's rate or --fps, time codes from 0.
 --range a:b keeps frames a..b-1 of each motion; --fps resamples (slerp rotations, lerp translations).

@@ -29,7 +29,6 @@ states the method and frames). This module reads the stage, authors the layer an
 
 from __future__ import annotations
 
-import logging
 import os
 from functools import partial
 from pathlib import Path
@@ -65,8 +64,6 @@ __all__ = [
     "author_animated_extents",
     "single_root_prim",
 ]
-
-log = logging.getLogger(__name__)
 
 #: Name of the SkelAnimation prim written under the SkelRoot.
 ANIMATION_NAME = "CharanimMotion"
