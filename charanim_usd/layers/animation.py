@@ -33,37 +33,14 @@ import os
 from functools import partial
 from pathlib import Path
 
-from charanim_usd.anim.pipeline import (
-    MotionResult,
-    check_fps,
-    parse_range,
-    retarget_clips,
-    retarget_motion,
-    user_joint_map,
-)
+from charanim_usd.anim.pipeline import check_fps, retarget_clips, user_joint_map
 from charanim_usd.errors import CharanimError, RetargetError
 from charanim_usd.usd.extents import author_animated_extents, author_missing_extents
 from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing, write_animation
 from charanim_usd.usd.stage import relative_asset_path, save_layer
-from charanim_usd.usd.variants import (
-    VARIANT_SET,
-    author_motion_variants,
-    set_character,
-    single_root_prim,
-    variant_name,
-)
+from charanim_usd.usd.variants import author_motion_variants, set_character, single_root_prim, variant_name
 
-__all__ = [
-    "ANIMATION_NAME",
-    "VARIANT_SET",
-    "MotionResult",
-    "retarget_motion",
-    "parse_range",
-    "variant_name",
-    "animate_stage",
-    "author_animated_extents",
-    "single_root_prim",
-]
+__all__ = ["ANIMATION_NAME", "animate_stage"]
 
 #: Name of the SkelAnimation prim written under the SkelRoot.
 ANIMATION_NAME = "CharanimMotion"
