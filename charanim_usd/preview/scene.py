@@ -30,7 +30,7 @@ import numpy as np
 
 from charanim_usd.core.geometry import transform_points, triangulate
 from charanim_usd.errors import CharanimError, ImageError, PreviewError, TemplateError
-from charanim_usd.usd.skel_writer import VARIANT_SET
+from charanim_usd.usd.variants import VARIANT_SET
 
 log = logging.getLogger(__name__)
 
