@@ -114,7 +114,8 @@ def animate_stage(
         raise RetargetError("no motion given")
     check_fps(fps)
     umap = user_joint_map(map_file, user_map)
-    template = read_template(stage_path, skel_root=skel_root)
+    # the retargeter's ground contact averages points by their weights, taken as a partition of unity
+    template = read_template(stage_path, skel_root=skel_root).normalized()
     clips, tcps = retarget_clips(
         motions,
         template,

@@ -167,6 +167,8 @@ def fit_character(
     out = None if out is None else Path(out)
     _check_inputs(template, image, out, mask, correspondences, from_stage, annotations)
     tpl = template if isinstance(template, Template) else read_template(template, skel_root=skel_root)
+    # the fit's skeleton and thickness refits take each point's weights as a partition of unity
+    tpl = tpl.normalized()
     pixels, info = read_image(image)
     kwargs = {}
     if mask is not None:
