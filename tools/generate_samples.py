@@ -956,7 +956,7 @@ def walk_rotations(skeleton, frames=WALK_CYCLE_FRAMES * WALK_CYCLES, cycle=WALK_
         phi = 2.0 * np.pi * f / cycle
         rots = [ident] * len(skeleton.names)
 
-        def setr(name, r):
+        def setr(name, r, rots=rots):
             rots[skeleton.index(name)] = r
 
         setr("Hips", _rot("y", 5.0 * np.sin(phi)) * _rot("z", 2.0 * np.cos(phi)))
