@@ -277,7 +277,7 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     seq, simple = _make_simple(seq, P, max_drop=len(seq))
     if not simple:
         log.warning("silhouette: the vertex loop of %d vertices still self-intersects", len(seq))
-    if signed_area(P[seq]) < 0:  # cannot happen for a simple subsequence of a CCW outline, but be sure
+    if signed_area(P[seq]) < 0:  # a loop left self-intersecting by _make_simple can wind either way
         seq = seq[::-1]
     loop = rep[seq]
     top = int(np.lexsort((V2[loop, 0], -V2[loop, 1]))[0])
