@@ -460,26 +460,6 @@ def rule_correspondences(ctx) -> list:
     return out
 
 
-def _bound_skeleton_joints(ctx, skel_root_prim):
-    """Joint paths of the skeletons bound under a SkelRoot (list of lists)."""
-    from pxr import Usd, UsdSkel
-
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(skel_root_prim)
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    if not cache.Populate(root, predicate):
-        return []
-    out = []
-    for b in cache.ComputeSkelBindings(root, predicate):
-        joints = b.GetSkeleton().GetJointsAttr().Get()
-        out.append([str(j) for j in (joints or [])])
-    if not out:  # skeletons present but nothing bound
-        for p in Usd.PrimRange(skel_root_prim):
-            if p.IsA(UsdSkel.Skeleton):
-                out.append([str(j) for j in (UsdSkel.Skeleton(p).GetJointsAttr().Get() or [])])
-    return out
-
-
 def rule_fit_api(ctx) -> list:
     """CharanimFitAPI attributes are present and sane.
 
@@ -488,6 +468,8 @@ def rule_fit_api(ctx) -> list:
     ``charanim:fit:joints`` are the joints of the SkelRoot's skeleton, in its order.
     """
     from pxr import UsdSkel
+
+    from charanim_usd.usd.skinning import bound_skeleton_joints
 
     out = []
     name = "charanim-fit-api"
@@ -553,7 +535,7 @@ def rule_fit_api(ctx) -> list:
                     )
                 )
         if joints is not None and prim.IsA(UsdSkel.Root):
-            skeletons = _bound_skeleton_joints(ctx, prim)
+            skeletons = bound_skeleton_joints(prim)
             if skeletons and not any(len(s) == len(joints) for s in skeletons):
                 out.append(
                     Finding(

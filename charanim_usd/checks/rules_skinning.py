@@ -353,21 +353,6 @@ def _animation_findings(ctx, skeleton_joints: dict) -> list:
     return out
 
 
-def _has_skinned_mesh(ctx) -> bool:
-    from pxr import Usd, UsdSkel
-
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    cache = UsdSkel.Cache()
-    for prim in ctx.prims:
-        if prim.IsA(UsdSkel.Root):
-            root = UsdSkel.Root(prim)
-            if cache.Populate(root, predicate) and any(
-                b.GetSkinningTargets() for b in cache.ComputeSkelBindings(root, predicate)
-            ):
-                return True
-    return False
-
-
 def rule_lbs_vs_usdskel(ctx) -> list:
     """charanim's reference linear blend skinning agrees with UsdSkel on sampled frames.
 
@@ -376,9 +361,10 @@ def rule_lbs_vs_usdskel(ctx) -> list:
     error, so is a mesh UsdSkel cannot skin or data the reference cannot read.
     """
     from charanim_usd.checks.verify import verify_stage
+    from charanim_usd.usd.skinning import has_skinned_mesh
 
     name = "lbs-vs-usdskel"
-    if not _has_skinned_mesh(ctx):
+    if not has_skinned_mesh(ctx.prims):
         return []
     try:
         report = verify_stage(ctx.stage, frames=ctx.frames, tolerance=ctx.tolerance)

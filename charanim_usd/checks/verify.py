@@ -300,13 +300,10 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
 
 def _compare(stage, character, codes, times, report, variant) -> None:
     """Skin the meshes of one SkelRoot (as composed now) both ways; append to ``report``."""
-    from pxr import Usd, UsdSkel
-
     from charanim_usd.anim.lbs import LinearBlendSkinner
+    from charanim_usd.usd.skinning import UsdSkelEvaluator
 
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    cache = UsdSkel.Cache()
-    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(character.path)), predicate)
+    usdskel = UsdSkelEvaluator(stage, character.path)
     rest_world = [
         m.points_bind @ s.skel_to_world[:3, :3] + s.skel_to_world[3, :3]
         for s in character.skeletons
@@ -320,8 +317,7 @@ def _compare(stage, character, codes, times, report, variant) -> None:
             continue
         ours_skel = skel.skel_transforms(codes)  # (F, J, 4, 4)
         to_world = skel.skel_to_world_at(codes)  # (F, 4, 4)
-        query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skel.path)))
-        theirs_xf = [query.ComputeSkinningTransforms(c) for c in codes]
+        theirs_xf = usdskel.skinning_transforms(skel.path, codes)
         for mesh in skel.meshes:
             if mesh.skinning_method != "classicLinear":
                 if variant is None or not any(x["path"] == mesh.path for x in report.skipped):
@@ -339,8 +335,7 @@ def _compare(stage, character, codes, times, report, variant) -> None:
                 mesh.points, mesh.joint_indices, mesh.joint_weights, mesh.geom_bind, skel.bind_transforms
             )
             ours = skinner.solve(ours_skel)  # (F, n, 3) skeleton space
-            skq = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh.path))
-            theirs, failed_frame = _usdskel_points(skq, mesh.points, theirs_xf, codes, len(skel.joints))
+            theirs, failed_frame = _usdskel_points(usdskel, mesh, theirs_xf, codes, len(skel.joints))
             if theirs is None:
                 where = mesh.path if variant is None else f"{mesh.path} [{VARIANT_SET}={variant}]"
                 report.failures.append(
@@ -376,14 +371,15 @@ def _compare(stage, character, codes, times, report, variant) -> None:
             )
 
 
-def _usdskel_points(skinning_query, points: np.ndarray, xforms: list, codes: list, n_joints: int):
+def _usdskel_points(usdskel, mesh, xforms: list, codes: list, n_joints: int):
     """UsdSkel's skinned points of one mesh at each time code.
 
     Parameters
     ----------
-    skinning_query : pxr.UsdSkel.SkinningQuery
-    points : ndarray, shape (n, 3)
-        Rest points (skinned as float32, as UsdSkel stores them).
+    usdskel : charanim_usd.usd.skinning.UsdSkelEvaluator
+        UsdSkel's skinning of the mesh's SkelRoot.
+    mesh : charanim_usd.usd.skel_data.SkinnedMeshData
+        The mesh; its rest ``points`` (n, 3) are skinned as float32, as UsdSkel stores them.
     xforms : list of pxr.Vt.Matrix4dArray or None
         ``SkeletonQuery.ComputeSkinningTransforms`` at each time code (None where it failed).
     codes : list of pxr.Usd.TimeCode
@@ -397,14 +393,15 @@ def _usdskel_points(skinning_query, points: np.ndarray, xforms: list, codes: lis
     failed_frame : int or None
         Index in ``codes`` of the first frame UsdSkel failed at.
     """
-    from pxr import Vt
-
-    rest32 = points.astype(np.float32)
-    skinned = np.empty((len(codes), len(points), 3), dtype=np.float64)
+    skinned = np.empty((len(codes), len(mesh.points), 3), dtype=np.float64)
     for f, code in enumerate(codes):
-        pts = Vt.Vec3fArray.FromNumpy(rest32)
         xf = xforms[f]
-        if xf is None or len(xf) != n_joints or not skinning_query.ComputeSkinnedPoints(xf, pts, code):
+        pts = (
+            usdskel.skinned_points(mesh.path, mesh.points, xf, code)
+            if xf is not None and len(xf) == n_joints
+            else None
+        )
+        if pts is None:
             return None, f
-        skinned[f] = np.asarray(pts, dtype=np.float64)
+        skinned[f] = pts
     return skinned, None

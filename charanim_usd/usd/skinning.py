@@ -79,6 +79,7 @@ __all__ = [
     "normalize_weights",
     "skel_bindings",
     "bound_skeleton_joints",
+    "authored_joints",
     "has_skinned_mesh",
     "UsdSkelEvaluator",
     "StageSkinning",
@@ -449,6 +450,26 @@ def normalize_weights(weights, where: str = "mesh") -> np.ndarray:
     return w / sums
 
 
+def authored_joints(schema) -> list:
+    """The ``joints`` authored on a Skeleton or SkelAnimation, as a list of str (empty when none)."""
+    return [str(j) for j in (schema.GetJointsAttr().Get() or [])]
+
+
+def _resolve_bindings(root_prim):
+    """UsdSkel's cache populated for a SkelRoot and the skeleton bindings it computes under it.
+
+    Returns
+    -------
+    (pxr.UsdSkel.Cache, list of pxr.UsdSkel.Binding) or None
+        None when UsdSkel cannot populate the SkelRoot.
+    """
+    root = UsdSkel.Root(root_prim)
+    cache = UsdSkel.Cache()
+    if not cache.Populate(root, _PREDICATE):
+        return None
+    return cache, cache.ComputeSkelBindings(root, _PREDICATE)
+
+
 def skel_bindings(root_prim) -> list:
     """The skeleton bindings UsdSkel resolves under a SkelRoot, without validating anything.
 
@@ -462,19 +483,19 @@ def skel_bindings(root_prim) -> list:
     list of BindingOverview
         Empty when UsdSkel cannot populate the SkelRoot.
     """
-    root = UsdSkel.Root(root_prim)
-    cache = UsdSkel.Cache()
-    if not cache.Populate(root, _PREDICATE):
+    resolved = _resolve_bindings(root_prim)
+    if resolved is None:
         return []
+    cache, bindings = resolved
     out = []
-    for binding in cache.ComputeSkelBindings(root, _PREDICATE):
+    for binding in bindings:
         skel = binding.GetSkeleton()
         query = cache.GetSkelQuery(skel)
         anim_query = query.GetAnimQuery() if query else None
         out.append(
             BindingOverview(
                 skeleton=str(skel.GetPrim().GetPath()),
-                joints=[str(j) for j in (skel.GetJointsAttr().Get() or [])],
+                joints=authored_joints(skel),
                 parents=list(query.GetTopology().GetParentIndices()) if query else [],
                 animation_source=str(anim_query.GetPrim().GetPath()) if anim_query else None,
                 targets=[
@@ -493,19 +514,28 @@ def skel_bindings(root_prim) -> list:
 def bound_skeleton_joints(root_prim) -> list:
     """Authored joint paths of the skeletons bound under a SkelRoot (a list of lists of str).
 
-    When UsdSkel binds nothing, the joints of every Skeleton under the SkelRoot.
+    When UsdSkel binds nothing, the joints of every Skeleton under the SkelRoot; none when UsdSkel
+    cannot populate the SkelRoot.
     """
-    out = [b.joints for b in skel_bindings(root_prim)]
+    resolved = _resolve_bindings(root_prim)
+    if resolved is None:
+        return []
+    out = [authored_joints(b.GetSkeleton()) for b in resolved[1]]
     if not out:  # skeletons present but nothing bound
         for p in Usd.PrimRange(root_prim):
             if p.IsA(UsdSkel.Skeleton):
-                out.append([str(j) for j in (UsdSkel.Skeleton(p).GetJointsAttr().Get() or [])])
+                out.append(authored_joints(UsdSkel.Skeleton(p)))
     return out
 
 
 def has_skinned_mesh(prims) -> bool:
     """Whether any SkelRoot among ``prims`` has a prim UsdSkel skins."""
-    return any(any(b.targets for b in skel_bindings(prim)) for prim in prims if prim.IsA(UsdSkel.Root))
+    for prim in prims:
+        if prim.IsA(UsdSkel.Root):
+            resolved = _resolve_bindings(prim)
+            if resolved is not None and any(b.GetSkinningTargets() for b in resolved[1]):
+                return True
+    return False
 
 
 class UsdSkelEvaluator:
@@ -524,6 +554,7 @@ class UsdSkelEvaluator:
 
     def __init__(self, stage, skel_root_path: str):
         self._stage = stage
+        self._skinning_queries: dict = {}
         self._cache = UsdSkel.Cache()
         self._cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(skel_root_path)), _PREDICATE)
 
@@ -556,7 +587,10 @@ class UsdSkelEvaluator:
         numpy.ndarray, shape (n, 3), float64, or None
             Skeleton space; None when UsdSkel fails.
         """
-        query = self._cache.GetSkinningQuery(self._stage.GetPrimAtPath(mesh_path))
+        query = self._skinning_queries.get(mesh_path)
+        if query is None:
+            query = self._cache.GetSkinningQuery(self._stage.GetPrimAtPath(mesh_path))
+            self._skinning_queries[mesh_path] = query
         pts = Vt.Vec3fArray.FromNumpy(np.asarray(points, dtype=np.float32))
         if transforms is None or not query.ComputeSkinnedPoints(transforms, pts, time_code(time)):
             return None
