@@ -29,13 +29,11 @@ from charanim_usd.schemas.tokens import (
     CONTOUR_REL,
     CORRESPONDENCES,
     FIT_API,
-    FIT_IMAGE,
+    FIT_ATTRIBUTES,
     FIT_JOINTS,
     FIT_PARAMETERS,
     FIT_SILHOUETTE_IOU,
-    FIT_TEMPLATE,
     FIT_THICKNESS_RATIOS,
-    FIT_VERSION,
     IMAGE_RESOLUTION,
     MESH_POINT_OFFSETS,
     MESHES,
@@ -487,15 +485,7 @@ def rule_fit_api(ctx) -> list:
                 )
             )
         values = {}
-        for attr in (
-            FIT_TEMPLATE,
-            FIT_IMAGE,
-            FIT_PARAMETERS,
-            FIT_VERSION,
-            FIT_SILHOUETTE_IOU,
-            FIT_JOINTS,
-            FIT_THICKNESS_RATIOS,
-        ):
+        for attr in FIT_ATTRIBUTES:
             value = ctx.get(prim, attr)
             if value is None:
                 out.append(Finding(name, "error", where, f"{attr} is not authored"))

@@ -49,6 +49,15 @@ FIT_VERSION = "charanim:fit:version"
 FIT_SILHOUETTE_IOU = "charanim:fit:silhouetteIoU"
 FIT_JOINTS = "charanim:fit:joints"
 FIT_THICKNESS_RATIOS = "charanim:fit:thicknessRatios"
+FIT_ATTRIBUTES = (
+    FIT_TEMPLATE,
+    FIT_IMAGE,
+    FIT_PARAMETERS,
+    FIT_VERSION,
+    FIT_SILHOUETTE_IOU,
+    FIT_JOINTS,
+    FIT_THICKNESS_RATIOS,
+)
 
 PROPERTY_NAMES = (
     POINTS_PX,
@@ -69,13 +78,7 @@ PROPERTY_NAMES = (
     NAMES,
     CONTOUR_REL,
     SILHOUETTE_REL,
-    FIT_TEMPLATE,
-    FIT_IMAGE,
-    FIT_PARAMETERS,
-    FIT_VERSION,
-    FIT_SILHOUETTE_IOU,
-    FIT_JOINTS,
-    FIT_THICKNESS_RATIOS,
+    *FIT_ATTRIBUTES,
 )
 
 # values of charanim:sources
