@@ -116,17 +116,7 @@ def rule_loops_ccw(ctx) -> list:
         if prim.GetTypeName() == CONTOUR:
             front_px = contour_front_px(ctx, prim)
             if front_px is not None and len(front_px) >= 3:
-                area = loop_signed_area(front_px)
-                if not area > 0:
-                    out.append(
-                        Finding(
-                            name,
-                            "error",
-                            where,
-                            f"{POINTS_PX} is clockwise seen from the front (signed area "
-                            f"{area:.4g} after {PIXEL_TO_STAGE}, y up; expected > 0)",
-                        )
-                    )
+                out.extend(_clockwise(name, where, POINTS_PX, front_px, f"after {PIXEL_TO_STAGE}, y up"))
         got = front_positions(ctx, prim)
         if got is None:
             continue
@@ -134,18 +124,31 @@ def rule_loops_ccw(ctx) -> list:
         if pos is None:
             out.append(Finding(name, "info", where, f"orientation not checked: {how}"))
             continue
-        area = loop_signed_area(pos)
-        if not area > 0:
-            out.append(
-                Finding(
-                    name,
-                    "error",
-                    where,
-                    f"'points' loop is clockwise seen from the front (signed area {area:.4g} in "
-                    f"the {how}; expected > 0)",
-                )
-            )
+        out.extend(_clockwise(name, where, "'points' loop", pos, f"in the {how}"))
     return out
+
+
+def _clockwise(name: str, where: str, what: str, front, frame: str) -> list:
+    """An error of rule ``name`` when a loop's front-view signed area is not positive.
+
+    Parameters
+    ----------
+    name : str
+        The rule's name.
+    where : str
+        Prim path.
+    what : str
+        The loop named in the message.
+    front : ndarray, shape (n, 2)
+        The loop's points in a front view, y up.
+    frame : str
+        The front view named in the message.
+    """
+    area = loop_signed_area(front)
+    if area > 0:
+        return []
+    message = f"{what} is clockwise seen from the front (signed area {area:.4g} {frame}; expected > 0)"
+    return [Finding(name, "error", where, message)]
 
 
 def rule_loops_simple(ctx) -> list:

@@ -179,6 +179,8 @@ def rule_skin_joint_indices(ctx) -> list:
     """
     from pxr import UsdSkel
 
+    from charanim_usd.usd.skinning import authored_joints
+
     out = []
     name = "skin-joint-indices"
     for prim in _skinned_prims(ctx):
@@ -188,7 +190,7 @@ def rule_skin_joint_indices(ctx) -> list:
         where = str(prim.GetPath())
         api = UsdSkel.BindingAPI(prim)
         skel = api.GetInheritedSkeleton()
-        skel_joints = [str(j) for j in (skel.GetJointsAttr().Get() or [])] if skel else None
+        skel_joints = authored_joints(skel) if skel else None
         mesh_joints = api.GetJointsAttr().Get() if api.GetJointsAttr().HasAuthoredValue() else None
         if mesh_joints is not None:
             mesh_joints = [str(j) for j in mesh_joints]
@@ -239,18 +241,31 @@ def rule_skel_joints(ctx) -> list:
     return out
 
 
+def _with_joints(ctx, schema):
+    """The prims of ``schema`` (UsdSkel.Skeleton or UsdSkel.Animation) with their authored joints.
+
+    Yields
+    ------
+    prim : pxr.Usd.Prim
+    where : str
+        Its path.
+    joints : list of str
+        Its ``joints`` (empty when not authored).
+    """
+    from charanim_usd.usd.skinning import authored_joints
+
+    for prim in ctx.prims:
+        if prim.IsA(schema):
+            yield prim, str(prim.GetPath()), authored_joints(schema(prim))
+
+
 def _skeleton_findings(ctx, skeleton_joints: dict) -> list:
     """``skel-joints`` on the Skeletons; fills ``skeleton_joints`` (Skeleton path -> joint names)."""
     from pxr import UsdSkel
 
     out = []
     name = "skel-joints"
-    for prim in ctx.prims:
-        if not prim.IsA(UsdSkel.Skeleton):
-            continue
-        where = str(prim.GetPath())
-        skel = UsdSkel.Skeleton(prim)
-        joints = [str(j) for j in (skel.GetJointsAttr().Get() or [])]
+    for prim, where, joints in _with_joints(ctx, UsdSkel.Skeleton):
         skeleton_joints[where] = joints
         if not joints:
             out.append(Finding(name, "error", where, "the Skeleton has no joints"))
@@ -300,12 +315,8 @@ def _animation_findings(ctx, skeleton_joints: dict) -> list:
 
     out = []
     name = "skel-joints"
-    for prim in ctx.prims:
-        if not prim.IsA(UsdSkel.Animation):
-            continue
-        where = str(prim.GetPath())
+    for prim, where, joints in _with_joints(ctx, UsdSkel.Animation):
         anim = UsdSkel.Animation(prim)
-        joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
         for attr in (anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()):
             if not attr.HasAuthoredValue():
                 continue
