@@ -29,13 +29,11 @@ from charanim_usd.schemas.tokens import (
     CONTOUR_REL,
     CORRESPONDENCES,
     FIT_API,
-    FIT_IMAGE,
+    FIT_ATTRIBUTES,
     FIT_JOINTS,
     FIT_PARAMETERS,
     FIT_SILHOUETTE_IOU,
-    FIT_TEMPLATE,
     FIT_THICKNESS_RATIOS,
-    FIT_VERSION,
     IMAGE_RESOLUTION,
     MESH_POINT_OFFSETS,
     MESHES,
@@ -118,17 +116,7 @@ def rule_loops_ccw(ctx) -> list:
         if prim.GetTypeName() == CONTOUR:
             front_px = contour_front_px(ctx, prim)
             if front_px is not None and len(front_px) >= 3:
-                area = loop_signed_area(front_px)
-                if not area > 0:
-                    out.append(
-                        Finding(
-                            name,
-                            "error",
-                            where,
-                            f"{POINTS_PX} is clockwise seen from the front (signed area "
-                            f"{area:.4g} after {PIXEL_TO_STAGE}, y up; expected > 0)",
-                        )
-                    )
+                out.extend(_clockwise(name, where, POINTS_PX, front_px, f"after {PIXEL_TO_STAGE}, y up"))
         got = front_positions(ctx, prim)
         if got is None:
             continue
@@ -136,18 +124,31 @@ def rule_loops_ccw(ctx) -> list:
         if pos is None:
             out.append(Finding(name, "info", where, f"orientation not checked: {how}"))
             continue
-        area = loop_signed_area(pos)
-        if not area > 0:
-            out.append(
-                Finding(
-                    name,
-                    "error",
-                    where,
-                    f"'points' loop is clockwise seen from the front (signed area {area:.4g} in "
-                    f"the {how}; expected > 0)",
-                )
-            )
+        out.extend(_clockwise(name, where, "'points' loop", pos, f"in the {how}"))
     return out
+
+
+def _clockwise(name: str, where: str, what: str, front, frame: str) -> list:
+    """An error of rule ``name`` when a loop's front-view signed area is not positive.
+
+    Parameters
+    ----------
+    name : str
+        The rule's name.
+    where : str
+        Prim path.
+    what : str
+        The loop named in the message.
+    front : ndarray, shape (n, 2)
+        The loop's points in a front view, y up.
+    frame : str
+        The front view named in the message.
+    """
+    area = loop_signed_area(front)
+    if area > 0:
+        return []
+    message = f"{what} is clockwise seen from the front (signed area {area:.4g} {frame}; expected > 0)"
+    return [Finding(name, "error", where, message)]
 
 
 def rule_loops_simple(ctx) -> list:
@@ -460,26 +461,6 @@ def rule_correspondences(ctx) -> list:
     return out
 
 
-def _bound_skeleton_joints(ctx, skel_root_prim):
-    """Joint paths of the skeletons bound under a SkelRoot (list of lists)."""
-    from pxr import Usd, UsdSkel
-
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(skel_root_prim)
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    if not cache.Populate(root, predicate):
-        return []
-    out = []
-    for b in cache.ComputeSkelBindings(root, predicate):
-        joints = b.GetSkeleton().GetJointsAttr().Get()
-        out.append([str(j) for j in (joints or [])])
-    if not out:  # skeletons present but nothing bound
-        for p in Usd.PrimRange(skel_root_prim):
-            if p.IsA(UsdSkel.Skeleton):
-                out.append([str(j) for j in (UsdSkel.Skeleton(p).GetJointsAttr().Get() or [])])
-    return out
-
-
 def rule_fit_api(ctx) -> list:
     """CharanimFitAPI attributes are present and sane.
 
@@ -488,6 +469,8 @@ def rule_fit_api(ctx) -> list:
     ``charanim:fit:joints`` are the joints of the SkelRoot's skeleton, in its order.
     """
     from pxr import UsdSkel
+
+    from charanim_usd.usd.skinning import bound_skeleton_joints
 
     out = []
     name = "charanim-fit-api"
@@ -505,15 +488,7 @@ def rule_fit_api(ctx) -> list:
                 )
             )
         values = {}
-        for attr in (
-            FIT_TEMPLATE,
-            FIT_IMAGE,
-            FIT_PARAMETERS,
-            FIT_VERSION,
-            FIT_SILHOUETTE_IOU,
-            FIT_JOINTS,
-            FIT_THICKNESS_RATIOS,
-        ):
+        for attr in FIT_ATTRIBUTES:
             value = ctx.get(prim, attr)
             if value is None:
                 out.append(Finding(name, "error", where, f"{attr} is not authored"))
@@ -553,7 +528,7 @@ def rule_fit_api(ctx) -> list:
                     )
                 )
         if joints is not None and prim.IsA(UsdSkel.Root):
-            skeletons = _bound_skeleton_joints(ctx, prim)
+            skeletons = bound_skeleton_joints(prim)
             if skeletons and not any(len(s) == len(joints) for s in skeletons):
                 out.append(
                     Finding(
