@@ -28,6 +28,7 @@ from charanim_usd.errors import RetargetError
 __all__ = [
     "MotionResult",
     "Clip",
+    "motion_joint_map",
     "retarget_motion",
     "retarget_clips",
     "parse_range",
@@ -119,6 +120,41 @@ def _ground_points(template):
     )
 
 
+def motion_joint_map(motion, template, user_map=None, map_path=None, source_path=None):
+    """The joint map of a read BVH motion onto a template's skeleton.
+
+    Parameters
+    ----------
+    motion : BVHMotion
+        The source motion (its ``joint_names``).
+    template : charanim_usd.usd.template.Template
+        The target (its ``joint_names`` and full joint paths ``joints``, so user map keys may be paths).
+    user_map : dict, optional
+        Target joint -> source joint overrides (:func:`~charanim_usd.anim.jointmap.read_map_file`).
+    map_path : str, optional
+        Names the map file in messages.
+    source_path : str or path-like, optional
+        Names the motion file in messages.
+
+    Returns
+    -------
+    JointMap
+
+    Raises
+    ------
+    RetargetError
+        As :func:`~charanim_usd.anim.jointmap.build_joint_map`.
+    """
+    return build_joint_map(
+        motion.joint_names,
+        template.joint_names,
+        user_map=user_map,
+        target_paths=template.joints,
+        map_path=map_path,
+        source_path=None if source_path is None else str(source_path),
+    )
+
+
 def retarget_motion(
     bvh_path,
     template,
@@ -163,14 +199,7 @@ def retarget_motion(
         motion = read_bvh(bvh_path, position_mode=position_mode)
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
-    jm = build_joint_map(
-        motion.joint_names,
-        template.joint_names,
-        user_map=user_map,
-        target_paths=template.joints,
-        map_path=map_path,
-        source_path=str(bvh_path),
-    )
+    jm = motion_joint_map(motion, template, user_map=user_map, map_path=map_path, source_path=bvh_path)
     if up == "auto":
         up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
     else:

@@ -40,20 +40,14 @@ def add_parser(subparsers, parents=()):
 def joint_map_for(bvh, target, map_file=None, skel_root=None):
     """The :class:`~charanim_usd.anim.jointmap.JointMap` of a BVH file onto a character stage."""
     from charanim_usd.anim.bvh import read_bvh
-    from charanim_usd.anim.jointmap import build_joint_map, read_map_file
+    from charanim_usd.anim.jointmap import read_map_file
+    from charanim_usd.anim.pipeline import motion_joint_map
     from charanim_usd.usd.template import read_template
 
     user = read_map_file(map_file) if map_file else None
     motion = read_bvh(bvh)
     template = read_template(target, skel_root=skel_root)
-    return build_joint_map(
-        motion.joint_names,
-        template.joint_names,
-        user_map=user,
-        target_paths=template.joints,
-        map_path=map_file,
-        source_path=str(bvh),
-    )
+    return motion_joint_map(motion, template, user_map=user, map_path=map_file, source_path=bvh)
 
 
 def run(args) -> int:
