@@ -22,6 +22,11 @@ __all__ = [
 ]
 
 
+def _mesh_arrays(points, faces) -> tuple:
+    """``points`` as float64 and ``faces`` as (m, 3) int64 arrays (no copy when they already are)."""
+    return np.asarray(points, dtype=np.float64), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+
+
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalized triangle normals ``(b - a) x (c - a)`` (twice the area times the unit normal).
 
@@ -37,8 +42,7 @@ def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     numpy.ndarray
         (m, 3) float64.
     """
-    p = np.asarray(points, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    p, f = _mesh_arrays(points, faces)
     return np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
 
 
@@ -63,8 +67,7 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray, *, normalize: bool = T
     numpy.ndarray
         (n, 3) float64.
     """
-    p = np.asarray(points, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    p, f = _mesh_arrays(points, faces)
     face_n = face_normals(p, f)
     acc = np.zeros_like(p)
     for k in range(3):
