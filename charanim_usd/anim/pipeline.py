@@ -129,21 +129,13 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
         The source motion (its ``joint_names``).
     template : charanim_usd.usd.template.Template
         The target (its ``joint_names`` and full joint paths ``joints``, so user map keys may be paths).
-    user_map : dict, optional
-        Target joint -> source joint overrides (:func:`~charanim_usd.anim.jointmap.read_map_file`).
-    map_path : str, optional
-        Names the map file in messages.
-    source_path : str or path-like, optional
-        Names the motion file in messages.
+    user_map, map_path, source_path
+        As in :func:`~charanim_usd.anim.jointmap.build_joint_map` (``source_path`` may be path-like).
 
     Returns
     -------
     JointMap
-
-    Raises
-    ------
-    RetargetError
-        As :func:`~charanim_usd.anim.jointmap.build_joint_map`.
+        What :func:`~charanim_usd.anim.jointmap.build_joint_map` returns, or raises.
     """
     return build_joint_map(
         motion.joint_names,

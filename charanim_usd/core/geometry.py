@@ -54,10 +54,8 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray, *, normalize: bool = T
 
     Parameters
     ----------
-    points : numpy.ndarray
-        (n, 3) vertex positions.
-    faces : numpy.ndarray
-        (m, 3) int triangles.
+    points, faces : numpy.ndarray
+        (n, 3) vertex positions and (m, 3) int triangles, as in :func:`face_normals`.
     normalize : bool
         Divide each sum by its length (a vertex no non-degenerate triangle uses gets (0, 0, 0));
         False returns the area-weighted sums themselves.
