@@ -35,7 +35,8 @@ COMMANDS = [
 ]
 
 #: The package's root logger: every module logs to ``logging.getLogger(__name__)``, a child of it, and
-#: the command line sends it to stderr.
+#: the command line sends it to stderr: progress lines at INFO (shown unless ``--quiet``), details at
+#: DEBUG (``--verbose``), warnings always but with ``--quiet``.
 package_log = logging.getLogger("charanim_usd")
 
 
@@ -60,16 +61,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _LineFormatter(logging.Formatter):
+    """``charanim: message`` for progress (INFO), ``charanim: warning: message`` for the others, as
+    the error line reads ``charanim: error: ...``."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        if record.levelno == logging.INFO:
+            return f"charanim: {text}"
+        return f"charanim: {record.levelname.lower()}: {text}"
+
+
 def _setup_logging(args):
     """Send the package's log to stderr for this command; returns what to restore afterwards."""
     saved = (list(package_log.handlers), package_log.level, package_log.propagate)
-    level = logging.WARNING
+    level = logging.INFO
     if getattr(args, "quiet", False):
         level = logging.ERROR
     elif getattr(args, "verbose", False):
         level = logging.DEBUG
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("charanim: %(levelname)s: %(message)s"))
+    handler.setFormatter(_LineFormatter())
     package_log.handlers[:] = [handler]
     package_log.setLevel(level)
     package_log.propagate = False

@@ -85,3 +85,29 @@ def test_public_names_resolve():
     for name in charanim_usd.__all__:
         assert getattr(charanim_usd, name) is not None, name
     assert callable(charanim_usd.fit_character) and callable(charanim_usd.run_pipeline)
+
+
+@pytest.mark.parametrize(
+    ("flags", "shown"),
+    [
+        ({}, ["charanim: step", "charanim: warning: odd"]),
+        ({"quiet": True}, []),
+        ({"verbose": True}, ["charanim: debug: detail", "charanim: step", "charanim: warning: odd"]),
+    ],
+)
+def test_log_lines_on_stderr(flags, shown, capsys):
+    """Progress (INFO) reads ``charanim: ...``; other levels name themselves, as the error line does."""
+    import argparse
+    import logging
+
+    from charanim_usd.cli import _restore_logging, _setup_logging
+
+    saved = _setup_logging(argparse.Namespace(**flags))
+    try:
+        log = logging.getLogger("charanim_usd.layers.run")
+        log.debug("detail")
+        log.info("step")
+        log.warning("odd")
+    finally:
+        _restore_logging(saved)
+    assert capsys.readouterr().err.splitlines() == shown

@@ -14,7 +14,6 @@ import contextlib
 import heapq
 import json
 import logging
-import sys
 import time
 import uuid
 
@@ -24,6 +23,8 @@ from charanim_usd.batch.steps import failed_dependency, run_task, task_result
 from charanim_usd.batch.summary import SUMMARY_NAME, ProgressBar, Summary, record
 from charanim_usd.errors import CharanimError
 from charanim_usd.io.atomic import atomic_write_text
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "run_batch",
@@ -43,7 +44,6 @@ def run_batch(
     workers: int = 2,
     scheduler=None,
     progress=None,
-    quiet: bool = True,
     write_summary: bool = True,
 ) -> Summary:
     """Run a batch graph: skip what is done, run the rest on Dask, record and write the summary.
@@ -63,8 +63,6 @@ def run_batch(
         Address of a running scheduler (``tcp://host:8786``) to connect to instead.
     progress : bool, optional
         Draw a progress bar on stderr (default: when stderr is a terminal).
-    quiet : bool
-        No lines on stderr (the dashboard address).
     write_summary : bool
         Write ``batch-summary.json`` into the output folder.
 
@@ -109,9 +107,7 @@ def run_batch(
                 results[name] = run_task(t, *[results[d] for d in t.deps])
                 bar.update(results[name])
         elif todo:
-            _run_on_dask(
-                tasks, todo, results, bar, client=client, workers=workers, scheduler=scheduler, quiet=quiet
-            )
+            _run_on_dask(tasks, todo, results, bar, client=client, workers=workers, scheduler=scheduler)
     finally:
         bar.close()
     summary = Summary(
@@ -253,7 +249,7 @@ def dashboard_available() -> bool:
     return importlib.util.find_spec("bokeh") is not None
 
 
-def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet) -> None:
+def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler) -> None:
     try:
         from distributed import Client
     except ImportError as exc:  # pragma: no cover - a dependency
@@ -275,14 +271,10 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler, quiet
     try:
         # a cluster of the user's: its scheduler says whether it serves one; ours: only with bokeh here
         dash = client.scheduler_info().get("services", {}).get("dashboard")
-        if dash and (cluster is None or dashboard_available()) and not quiet:
-            print(f"charanim: Dask dashboard at {client.dashboard_link}", file=sys.stderr, flush=True)
-        elif cluster is not None and not quiet:
-            print(
-                "charanim: no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')",
-                file=sys.stderr,
-                flush=True,
-            )
+        if dash and (cluster is None or dashboard_available()):
+            log.info("Dask dashboard at %s", client.dashboard_link)
+        elif cluster is not None:
+            log.info("no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')")
         _dispatch(client, tasks, todo, results, bar)
     finally:
         if own is not None:

@@ -49,7 +49,7 @@ def run(args) -> int:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
     # a bad manifest fails here, before any task
     graph = build_graph(read_manifest(args.manifest), args.output)
-    summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+    summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))
     elif not args.quiet or not summary.ok:

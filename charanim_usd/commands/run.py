@@ -85,7 +85,6 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         verify_frames=args.verify_frames,
         tolerance=args.tolerance,
         preview=not args.no_preview,
-        quiet=args.quiet,
     )
     if not args.quiet:
         fit = result.report["fit"]

@@ -546,7 +546,7 @@ def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -
             continue
         if alignment is None:
             alignment = align_loops(sil_xy, contour, samples=samples)
-            log.info(
+            log.debug(
                 "S/C alignment: offset %d of %d samples, mean cost %.4g",
                 alignment.offset,
                 alignment.samples,

@@ -444,7 +444,7 @@ def _repair_folds(rest_xy, xy, faces, loop):
     if flipped:
         xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
     if repaired:
-        log.info("fold-over repair moved %d free vertices", repaired)
+        log.debug("fold-over repair moved %d free vertices", repaired)
     if flipped:
         log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
     counts = {

@@ -296,7 +296,7 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
     )
     if alpha_cut:
         # no background to put behind the character
-        log.info("%s: transparent outside the character: no backdrop", data["image"])
+        log.debug("%s: transparent outside the character: no backdrop", data["image"])
         backdrop = False
     return rgb(pixels), mask, backdrop
 
@@ -357,7 +357,7 @@ def _author_meshes_st(stage, tpl, arrays, topology: str) -> list:
         if not uv.polygons:
             done = author_fan_triangulation(geom, m.faces, m.face_map, uv.fvpos)
             triangulated.append(m.path)
-            log.info(
+            log.debug(
                 "%s: authored the fan triangulation (a UV seam cuts a polygon)%s",
                 m.path,
                 ": " + ", ".join(done) if done else "",

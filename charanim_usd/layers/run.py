@@ -26,7 +26,6 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
@@ -64,12 +63,6 @@ class RunResult:
     report: dict = field(default_factory=dict)
 
 
-def _progress(quiet: bool, message: str) -> None:
-    """One progress line on stderr (stdout stays for results)."""
-    if not quiet:
-        print(f"charanim: {message}", file=sys.stderr, flush=True)
-
-
 def run_pipeline(
     template,
     image,
@@ -95,7 +88,6 @@ def run_pipeline(
     verify_frames="all",
     tolerance: float = 1e-5,
     preview: bool = True,
-    quiet: bool = True,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -123,8 +115,6 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
-    quiet : bool
-        No progress lines.
 
     Returns
     -------
@@ -147,7 +137,7 @@ def run_pipeline(
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
-        with _step(timings, "fit", quiet, f"fitting {Path(template).name} to {Path(image).name}"):
+        with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
             report["fit"] = fit_character(
                 template,
                 image,
@@ -158,7 +148,7 @@ def run_pipeline(
                 annotations=annotations,
                 contour_spacing=contour_spacing,
             ).report()
-        with _step(timings, "texture", quiet, f"texturing ({resolution} x {resolution})"):
+        with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
             report["texture"] = texture_character(
                 fit_path,
                 material_path,
@@ -168,7 +158,7 @@ def run_pipeline(
                 backdrop=backdrop,
                 skel_root=skel_root,
             ).report()
-        with _step(timings, "animation", quiet, f"animating {len(motions)} motion(s)"):
+        with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
             anim = animate_stage(
                 material_path,
                 motions,
@@ -183,7 +173,7 @@ def run_pipeline(
             report["animation"] = _jsonable(anim)
         root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
         root_path = _verify_and_finish(
-            root_path, report, timings, quiet, verify_frames, tolerance, preview, usdz=fmt == "usdz"
+            root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
         files = _move_into_place(scratch, out_dir, root_path.name)
     finally:
@@ -192,10 +182,10 @@ def run_pipeline(
 
 
 @contextmanager
-def _step(timings: dict, name: str, quiet: bool, message: str):
-    """Print the step's progress line and book its seconds under ``name`` (when it succeeds)."""
+def _step(timings: dict, name: str, message: str):
+    """Log the step's progress line (INFO) and book its seconds under ``name`` (when it succeeds)."""
     clock = time.perf_counter()
-    _progress(quiet, message)
+    log.info("%s", message)
     yield
     timings[name] = time.perf_counter() - clock
 
@@ -227,7 +217,6 @@ def _verify_and_finish(
     root_path: Path,
     report: dict,
     timings: dict,
-    quiet: bool,
     frames,
     tolerance: float,
     preview: bool,
@@ -239,13 +228,13 @@ def _verify_and_finish(
     from charanim_usd.layers.fit import write_report
 
     scratch = root_path.parent
-    with _step(timings, "verify", quiet, "verifying skinning against UsdSkel"):
+    with _step(timings, "verify", "verifying skinning against UsdSkel"):
         check = verify_stage(root_path, frames=frames, tolerance=tolerance)
         report["verify"] = check.to_dict()
     if not check.ok:
         raise CharanimError(f"{root_path.name}: verification failed: {check.format().splitlines()[-1]}")
     if preview:
-        with _step(timings, "preview", quiet, "rendering preview.png"):
+        with _step(timings, "preview", "rendering preview.png"):
             _render_preview(root_path, scratch / "preview.png", report)
     if usdz:
         root_path = _package_usdz(root_path, root_path.with_suffix(".usdz"))

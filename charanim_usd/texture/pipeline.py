@@ -186,7 +186,7 @@ def texture_arrays(
         rep = check_mesh(vs[i], fs[i] - offsets[i], name=m.name)
         reports[m.name] = rep.summary()
         skip[tri_offsets[i] : tri_offsets[i + 1]] = rep.atlas_skip
-        (log.info if rep.clean else log.warning)("%s: %s", m.name, rep.summary())
+        (log.debug if rep.clean else log.warning)("%s: %s", m.name, rep.summary())
     laps("meshcheck")
 
     atlas = build_atlas(verts, faces, resolution=resolution, padding=padding, skip_faces=skip)

@@ -350,7 +350,7 @@ def read_template(path, skel_root=None) -> Template:
     meshes = []
     for data in skel.meshes:
         if data.type_name != "Mesh":
-            log.info("%s: %s: skipping skinned %s (not a Mesh)", file, data.path, data.type_name)
+            log.debug("%s: %s: skipping skinned %s (not a Mesh)", file, data.path, data.type_name)
             continue
         meshes.append(_skinned_mesh(stage, data, file))
     if not meshes:
