@@ -127,7 +127,7 @@ def main(argv=None):
         import bvhio
     except ImportError:
         bvhio = None
-        print("bvhio is NOT installed: no baseline (install it with /work/venv/bin/pip install bvhio)")
+        print("bvhio is NOT installed: no baseline (pip install 'charanim_usd[bench]')")
 
     files = sorted((Path(args.realdata) / "bvh").glob("*.bvh"))
     if not files:
