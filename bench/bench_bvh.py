@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from charanim_usd.anim.bvh import read_bvh, to_stage_space
-from charanim_usd.commands.bvh2usd import convert
+from charanim_usd.layers.motion import convert_bvh
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -198,7 +198,7 @@ def main(argv=None):
         for k in range(3):
             out = Path(tmp) / f"synthetic{k}.usdc"
             t0 = time.perf_counter()
-            convert(src, out)
+            convert_bvh(src, out)
             totals.append(time.perf_counter() - t0)
         out_mb = out.stat().st_size / 2**20
         print(

@@ -17,6 +17,8 @@ MAX_MODULE_LINES = 800
 MAX_FUNCTION_LINES = 120
 # numpy in the middle: these packages take and return arrays and never import pxr
 ARRAY_PACKAGES = ("core", "fit", "texture", "anim", "io")
+# argparse and printing only: the commands call the library and never author or read USD themselves
+NO_PXR_PACKAGES = (*ARRAY_PACKAGES, "commands")
 # UsdSkel's skeleton and skinning queries: only the one reader runs them
 SKEL_QUERIES = ("Cache", "GetSkelQuery", "ComputeSkelBindings", "GetSkinningQuery", "BakeSkinning")
 READER = PACKAGE / "usd" / "skinning.py"
@@ -61,14 +63,14 @@ def test_function_size():
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {long}"
 
 
-def test_array_packages_do_not_import_pxr():
+def test_array_packages_and_commands_do_not_import_pxr():
     found = []
-    for package in ARRAY_PACKAGES:
+    for package in NO_PXR_PACKAGES:
         for path in sorted((PACKAGE / package).rglob("*.py")):
             for line, module in _imports(_tree(path)):
                 if module == "pxr" or module.startswith("pxr."):
                     found.append(f"{_name(path)}:{line}")
-    assert not found, f"pxr imported in an array package: {found}"
+    assert not found, f"pxr imported in an array package or a command: {found}"
 
 
 def test_only_the_commands_import_the_commands():

@@ -17,12 +17,12 @@ from charanim_usd.usd.skel_writer import (
 )
 from charanim_usd.usd.stage import save_layer
 from charanim_usd.cli import main
-from charanim_usd.commands.bvh2usd import (
+from charanim_usd.anim.bvh import frames_per_second
+from charanim_usd.layers.motion import (
     ANIMATION_PATH,
     SKEL_ROOT_PATH,
     SKELETON_PATH,
-    convert,
-    frames_per_second,
+    convert_bvh,
 )
 
 
@@ -147,7 +147,7 @@ def test_every_real_file_matches_usdskel(realdata, tmp_path):
         up = _up(f.name)
         scale = 2.5 if "walk" in f.name else None
         out = tmp_path / f"{f.stem}.usdc"
-        info = convert(f, out, scale=scale, up=up)
+        info = convert_bvh(f, out, scale=scale, up=up)
         m = read_bvh(f)
         c = np.eye(4)
         c[:3, :3] = up_axis_rotation(up).T
@@ -183,7 +183,7 @@ def test_every_real_file_matches_usdskel(realdata, tmp_path):
 
 def test_zup_source_is_y_up_in_stage(realdata, tmp_path):
     out = tmp_path / "mh.usda"
-    convert(realdata / "bvh" / "makehuman_tpose_zup.bvh", out, up="z", units="m")
+    convert_bvh(realdata / "bvh" / "makehuman_tpose_zup.bvh", out, up="z", units="m")
     stage, got = _usdskel_world(out)
     assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     pos = got[0, :, 3, :3]

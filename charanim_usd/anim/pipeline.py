@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from charanim_usd.anim.bvh import read_bvh, to_stage_space
+from charanim_usd.anim.bvh import frames_per_second, read_bvh, to_stage_space
 from charanim_usd.anim.jointmap import build_joint_map, read_map_file
 from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
 from charanim_usd.errors import RetargetError
@@ -86,12 +86,6 @@ class Clip:
     rotations: np.ndarray
     fps: float
     time_codes: np.ndarray
-
-
-def _fps(frame_time: float) -> float:
-    fps = 1.0 / frame_time
-    r = round(fps)
-    return float(r) if r > 0 and abs(fps - r) <= 1e-3 * fps else fps
 
 
 def _target_to_common(template, roles) -> np.ndarray:
@@ -222,7 +216,11 @@ def retarget_motion(
     )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
     return MotionResult(
-        path=str(bvh_path), joint_map=jm, retargeted=result, fps=_fps(motion.frame_time), up_axis=up_axis
+        path=str(bvh_path),
+        joint_map=jm,
+        retargeted=result,
+        fps=frames_per_second(motion.frame_time),
+        up_axis=up_axis,
     )
 
 

@@ -37,21 +37,10 @@ def add_parser(subparsers, parents=()):
     return p
 
 
-def joint_map_for(bvh, target, map_file=None, skel_root=None):
-    """The :class:`~charanim_usd.anim.jointmap.JointMap` of a BVH file onto a character stage."""
-    from charanim_usd.anim.bvh import read_bvh
-    from charanim_usd.anim.jointmap import read_map_file
-    from charanim_usd.anim.pipeline import motion_joint_map
-    from charanim_usd.usd.template import read_template
-
-    user = read_map_file(map_file) if map_file else None
-    motion = read_bvh(bvh)
-    template = read_template(target, skel_root=skel_root)
-    return motion_joint_map(motion, template, user_map=user, map_path=map_file, source_path=bvh)
-
-
 def run(args) -> int:
     """Entry point of ``charanim retarget-map``; returns 0."""
+    from charanim_usd.layers.animation import joint_map_for
+
     jm = joint_map_for(args.bvh, args.target, args.map_file, args.skel_root)
     d = jm.as_dict()
     if args.json:

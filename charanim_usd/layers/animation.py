@@ -40,7 +40,7 @@ from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing, write
 from charanim_usd.usd.stage import relative_asset_path, save_layer
 from charanim_usd.usd.variants import author_motion_variants, set_character, single_root_prim, variant_name
 
-__all__ = ["ANIMATION_NAME", "animate_stage"]
+__all__ = ["ANIMATION_NAME", "animate_stage", "joint_map_for"]
 
 #: Name of the SkelAnimation prim written under the SkelRoot.
 ANIMATION_NAME = "CharanimMotion"
@@ -262,7 +262,35 @@ def _clip_info(clip, variant) -> dict:
 
 def _annotate(prim, result, rate) -> None:
     """Record where a SkelAnimation came from (customData)."""
-    prim.SetCustomDataByKey("charanim:sourceBvh", Path(result.path).name)
-    prim.SetCustomDataByKey("charanim:fps", float(rate))
-    prim.SetCustomDataByKey("charanim:sourceProfile", result.joint_map.source_profile or "")
-    prim.SetCustomDataByKey("charanim:hipRatio", float(result.retargeted.hip_ratio))
+    from charanim_usd.usd.skel_writer import FPS_KEY, HIP_RATIO_KEY, SOURCE_BVH_KEY, SOURCE_PROFILE_KEY
+
+    prim.SetCustomDataByKey(SOURCE_BVH_KEY, Path(result.path).name)
+    prim.SetCustomDataByKey(FPS_KEY, float(rate))
+    prim.SetCustomDataByKey(SOURCE_PROFILE_KEY, result.joint_map.source_profile or "")
+    prim.SetCustomDataByKey(HIP_RATIO_KEY, float(result.retargeted.hip_ratio))
+
+
+def joint_map_for(bvh, target, map_file=None, skel_root=None):
+    """The :class:`~charanim_usd.anim.jointmap.JointMap` of a BVH file onto a character stage: the map
+    :func:`animate_stage` retargets with (``charanim retarget-map`` prints it).
+
+    Parameters
+    ----------
+    bvh : path-like
+        The motion.
+    target : path-like
+        The character (a template or a fitted stage).
+    map_file : path-like, optional
+        A user joint map (JSON) that overrides the automatic one.
+    skel_root : str, optional
+        The SkelRoot to use when the stage has several.
+    """
+    from charanim_usd.anim.bvh import read_bvh
+    from charanim_usd.anim.jointmap import read_map_file
+    from charanim_usd.anim.pipeline import motion_joint_map
+    from charanim_usd.usd.template import read_template
+
+    user = read_map_file(map_file) if map_file else None
+    motion = read_bvh(bvh)
+    template = read_template(target, skel_root=skel_root)
+    return motion_joint_map(motion, template, user_map=user, map_path=map_file, source_path=bvh)

@@ -20,6 +20,11 @@ from pxr import Sdf, Tf, UsdSkel, Vt
 
 __all__ = [
     "JOINT_NAMES_ATTR",
+    "POSITION_MODES_ATTR",
+    "SOURCE_BVH_KEY",
+    "FPS_KEY",
+    "SOURCE_PROFILE_KEY",
+    "HIP_RATIO_KEY",
     "make_joint_paths",
     "write_skeleton",
     "write_animation",
@@ -29,6 +34,15 @@ __all__ = [
 
 #: Custom attribute (string[]) on the Skeleton holding the original (e.g. BVH) joint names.
 JOINT_NAMES_ATTR = "charanim:bvhJointNames"
+#: Custom attribute (string[]) on a converted motion's Skeleton: the position mode used for each joint
+#: ("" for a joint without position channels).
+POSITION_MODES_ATTR = "charanim:bvhPositionModes"
+#: customData keys of the prims made from a BVH file (charanim's own, outside the schema): the file,
+#: and on a retargeted SkelAnimation its frame rate, the source's naming profile and the hip ratio.
+SOURCE_BVH_KEY = "charanim:sourceBvh"
+FPS_KEY = "charanim:fps"
+SOURCE_PROFILE_KEY = "charanim:sourceProfile"
+HIP_RATIO_KEY = "charanim:hipRatio"
 
 
 def make_joint_paths(names, parents) -> list:

@@ -27,13 +27,14 @@ Conventions
   from the data (:func:`detect_position_modes`).
 """
 
-from charanim_usd.anim.bvh.model import POSITION_MODES, BVHMotion
+from charanim_usd.anim.bvh.model import POSITION_MODES, BVHMotion, frames_per_second
 from charanim_usd.anim.bvh.parser import parse_bvh, read_bvh
 from charanim_usd.anim.bvh.positions import detect_position_modes
 from charanim_usd.anim.bvh.stage_space import SkelSpaceMotion, to_stage_space, up_axis_rotation
 
 __all__ = [
     "BVHMotion",
+    "frames_per_second",
     "read_bvh",
     "parse_bvh",
     "detect_position_modes",

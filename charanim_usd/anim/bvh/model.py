@@ -15,7 +15,7 @@ import numpy as np
 from charanim_usd.core.hierarchy import forward_kinematics, joint_depths
 from charanim_usd.core.rotations import euler_to_quat, quat_to_matrix
 
-__all__ = ["BVHMotion", "POSITION_MODES"]
+__all__ = ["BVHMotion", "POSITION_MODES", "frames_per_second"]
 
 #: Accepted values of ``position_mode``.
 POSITION_MODES = ("auto", "replace", "delta")
@@ -227,3 +227,10 @@ class BVHMotion:
         if not parts:
             return "position channels: none"
         return "position channels: " + "; ".join(parts)
+
+
+def frames_per_second(frame_time: float) -> float:
+    """``1 / frame_time``, snapped to the nearest integer when within 0.1 % (0.0083333 -> 120)."""
+    fps = 1.0 / frame_time
+    r = round(fps)
+    return float(r) if r > 0 and abs(fps - r) <= 1e-3 * fps else fps
