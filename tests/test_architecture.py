@@ -124,3 +124,37 @@ def test_schema_names_come_from_the_tokens():
             if is_text and id(node) not in docstrings and node.value in names:
                 found.append(f"{_name(path)}:{node.lineno} {node.value!r}")
     assert not found, f"schema names spelled out instead of schemas.tokens: {found}"
+
+
+def _package_graph() -> dict:
+    """Which of the package's folders (and top-level modules) each one imports."""
+    graph: dict = {}
+    for path in MODULES:
+        parts = path.relative_to(PACKAGE).parts
+        if len(parts) == 1:
+            continue  # the package's __init__, cli, errors, progress: the entry points and the base
+        src = parts[0]
+        for _, module in _imports(_tree(path)):
+            if module.startswith("charanim_usd."):
+                dst = module.split(".")[1]
+                if dst != src and (PACKAGE / dst).is_dir():
+                    graph.setdefault(src, set()).add(dst)
+    return graph
+
+
+def test_the_folders_import_each_other_without_cycles():
+    """The layers stack: no folder imports one that imports it back (directly or round a loop)."""
+    graph = _package_graph()
+    assert graph["layers"] >= {"fit", "texture", "anim", "usd"}  # the graph is really read
+    cycles = []
+
+    def visit(node, trail):
+        for nxt in sorted(graph.get(node, ())):
+            if nxt in trail:
+                cycles.append(" -> ".join([*trail[trail.index(nxt) :], nxt]))
+            else:
+                visit(nxt, [*trail, nxt])
+
+    for start in sorted(graph):
+        visit(start, [start])
+    assert not cycles, f"import cycles between folders: {sorted(set(cycles))}"

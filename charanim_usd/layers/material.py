@@ -374,6 +374,7 @@ def _bind_material(stage, tpl, tex_rel: str):
     """
     from pxr import UsdGeom, UsdShade
 
+    from charanim_usd.checks.usd_plugin import pxr_validators
     from charanim_usd.usd.material import author_material, deactivate_broken_unbound_materials
 
     material = None
@@ -390,7 +391,7 @@ def _bind_material(stage, tpl, tex_rel: str):
                 or UsdShade.MaterialBindingAPI(subset.GetPrim()).GetDirectBindingRel()
             ):
                 UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(material)
-    deactivate_broken_unbound_materials(stage, {str(material.GetPath())})
+    deactivate_broken_unbound_materials(stage, {str(material.GetPath())}, pxr_validators())
     return material
 
 

@@ -370,13 +370,27 @@ def author_backdrop_card(
     return card, material
 
 
-def deactivate_broken_unbound_materials(stage, keep) -> list:
+def deactivate_broken_unbound_materials(stage, keep, validators) -> list:
     """Deactivate (in the edit target) Materials nothing binds any more that fail USD validation.
 
     The template's own material is replaced by the new binding; when it is also invalid (e.g.
     CesiumMan's ``token`` ``inputs:varname`` where UsdPrimvarReader wants a ``string``), it would make
     the output fail ``pxr.UsdValidation`` although no prim uses it. Materials still bound by a prim,
-    and valid ones, are left alone. Returns the deactivated paths.
+    and valid ones, are left alone.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+    keep : set of str
+        Material paths to leave alone (the new one).
+    validators : sequence of pxr.UsdValidation.Validator
+        What "valid" means (the material layer passes pxr's own,
+        :func:`charanim_usd.checks.usd_plugin.pxr_validators`).
+
+    Returns
+    -------
+    list of str
+        The deactivated materials' paths.
     """
     from pxr import UsdValidation
 
@@ -391,9 +405,7 @@ def deactivate_broken_unbound_materials(stage, keep) -> list:
     unbound = [m for m in materials if str(m) not in bound]
     if not unbound:
         return []
-    from charanim_usd.checks.usd_plugin import pxr_validators
-
-    errors = UsdValidation.ValidationContext(pxr_validators()).Validate(stage)
+    errors = UsdValidation.ValidationContext(list(validators)).Validate(stage)
     broken = set()
     for err in errors:
         if err.GetType() != UsdValidation.ValidationErrorType.Error:
