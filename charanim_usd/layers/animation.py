@@ -36,7 +36,15 @@ from pathlib import Path
 from charanim_usd.anim.pipeline import check_fps, retarget_clips, user_joint_map
 from charanim_usd.errors import CharanimError, RetargetError
 from charanim_usd.usd.extents import author_animated_extents, author_missing_extents
-from charanim_usd.usd.skel_writer import bind_animation, set_stage_timing, write_animation
+from charanim_usd.usd.skel_writer import (
+    FPS_KEY,
+    HIP_RATIO_KEY,
+    SOURCE_BVH_KEY,
+    SOURCE_PROFILE_KEY,
+    bind_animation,
+    set_stage_timing,
+    write_animation,
+)
 from charanim_usd.usd.stage import relative_asset_path, save_layer
 from charanim_usd.usd.variants import author_motion_variants, set_character, single_root_prim, variant_name
 
@@ -262,8 +270,6 @@ def _clip_info(clip, variant) -> dict:
 
 def _annotate(prim, result, rate) -> None:
     """Record where a SkelAnimation came from (customData)."""
-    from charanim_usd.usd.skel_writer import FPS_KEY, HIP_RATIO_KEY, SOURCE_BVH_KEY, SOURCE_PROFILE_KEY
-
     prim.SetCustomDataByKey(SOURCE_BVH_KEY, Path(result.path).name)
     prim.SetCustomDataByKey(FPS_KEY, float(rate))
     prim.SetCustomDataByKey(SOURCE_PROFILE_KEY, result.joint_map.source_profile or "")
@@ -286,11 +292,10 @@ def joint_map_for(bvh, target, map_file=None, skel_root=None):
         The SkelRoot to use when the stage has several.
     """
     from charanim_usd.anim.bvh import read_bvh
-    from charanim_usd.anim.jointmap import read_map_file
     from charanim_usd.anim.pipeline import motion_joint_map
     from charanim_usd.usd.template import read_template
 
-    user = read_map_file(map_file) if map_file else None
+    user = user_joint_map(map_file)  # the map file read as animate_stage reads it
     motion = read_bvh(bvh)
     template = read_template(target, skel_root=skel_root)
     return motion_joint_map(motion, template, user_map=user, map_path=map_file, source_path=bvh)
