@@ -352,6 +352,8 @@ def untangle(
             nd = np.einsum("mkd,md->mk", N[sm], d)
             lim = np.where(valid[sm] & (nd < 0), np.maximum(g0[sm], 0.0) / np.where(nd < 0, -nd, 1.0), np.inf)
             new[sm] = P[sm] + np.minimum(1.0, 0.9 * lim.min(axis=1))[:, None] * d
+        ring = adj[sel]
+        new = _within_ring(P, new, xy, ring, np.diff(ring.indptr) > 0)
         xy[sel] = new
         moved[sel[np.any(new != P, axis=1)]] = True
         stuck[:] = False
@@ -360,6 +362,34 @@ def untangle(
         area[touched] = signed_areas(xy, F[touched])
         bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
+
+
+def _within_ring(P: np.ndarray, new: np.ndarray, xy: np.ndarray, ring, has: np.ndarray) -> np.ndarray:
+    """Moves ``P -> new`` (k, 2) shortened so that each vertex stays inside the bounding box of its
+    front-facing neighbours (``ring``: their rows of the adjacency, ``has``: rows with any).
+
+    The kernel of a vertex whose star is only partly front-facing (a rim vertex between the front
+    and back layers) is unbounded, and its nearest point can lie far away: unclipped, such a move
+    flings a vertex out of the body as a needle. A point on the segment from ``P`` to ``new`` keeps
+    every triangle that is positive at both ends positive (a triangle's signed area is affine in one
+    corner), so the clipped move is still monotone.
+    """
+    if not has.any():
+        return new
+    starts = ring.indptr[:-1][has]
+    nb = xy[ring.indices]
+    lo = np.full_like(P, -np.inf)
+    hi = np.full_like(P, np.inf)
+    lo[has] = np.minimum.reduceat(nb, starts, axis=0)
+    hi[has] = np.maximum.reduceat(nb, starts, axis=0)
+    lo = np.minimum(lo, P)
+    hi = np.maximum(hi, P)
+    d = new - P
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hi = np.where(d > 0, (hi - P) / d, np.inf)
+        t_lo = np.where(d < 0, (lo - P) / d, np.inf)
+    t = np.clip(np.minimum(t_hi, t_lo).min(axis=1), 0.0, 1.0)
+    return P + t[:, None] * d
 
 
 def grow_region(F: np.ndarray, seed: np.ndarray, n: int, rings: int):

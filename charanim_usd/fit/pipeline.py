@@ -258,6 +258,7 @@ def fit_template(
     xy = _arap(front, faces, loop, targets, clock)
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
+    xy, flipped, folds["containedAfterRepair"] = _contain_again(front[:, :2], xy, faces, loop, contour, flipped)
     clock.lap("foldover")
 
     # steps 5 and 6: skeleton and thickness refit
@@ -412,6 +413,19 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
         raise FitError("the ARAP solve produced non-finite positions")
     clock.lap("arap_solve")
     return xy
+
+
+def _contain_again(rest_xy, xy, faces, loop, contour: Contour, flipped: int):
+    """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
+    silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
+    leaves no more turned-over triangles than before. Returns (xy (n, 2), flipped, vertices moved)."""
+    inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
+    if not moved:
+        return xy, flipped, 0
+    inside, left, _ = untangle(rest_xy, inside, faces, loop)
+    if left > flipped:
+        return xy, flipped, 0
+    return inside, left, int(moved)
 
 
 def _repair_folds(rest_xy, xy, faces, loop):

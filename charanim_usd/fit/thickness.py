@@ -12,7 +12,9 @@ Definitions used here (front view space, distances in 2D x-y):
   bone k is the union of the segments from joint k to each of its children (a star for a joint
   with several children, e.g. hips or chest); for a leaf joint it is the joint's point itself.
   The distance from a point to bone k is the smallest 2D distance to those segments.
-* **Ratios**: ``r_k = d'_k / d_k``, clipped to ``ratio_range``. A bone with no silhouette vertex
+* **Ratios**: ``r_k = d'_k / d_k``, clipped to ``ratio_range`` (0.5-2 by default: a drawing much
+  wider than the template, common in children's drawings, would otherwise get a body several times
+  as deep as the template's and slab feet, whose depth is their length). A bone with no silhouette vertex
   bound to it (total weight ~ 0) or with ``d_k`` ~ 0 (below 1e-9 of the silhouette's size) gets
   ratio 1.
 * **Scaling about the bone**: a vertex's reference depth is the skin-weighted average, over its
@@ -113,7 +115,7 @@ def refit_thickness(
     joint_indices,
     joint_weights,
     silhouette,
-    ratio_range=(0.05, 20.0),
+    ratio_range=(0.5, 2.0),
 ):
     """New vertex depths from the change of the bones' silhouette distances.
 
