@@ -18,6 +18,7 @@ __all__ = [
     "SilhouetteError",
     "CorrespondenceError",
     "FitError",
+    "PoorFitError",
     "TextureError",
     "BVHParseError",
     "RetargetError",
@@ -101,3 +102,8 @@ class PreviewError(CharanimError):
 
 class SkinningError(CharanimError):
     """Skinning inputs are inconsistent: array shapes, joint indices out of range, a singular bind transform."""
+
+
+class PoorFitError(FitError):
+    """The quality gate judged a fit broken (:mod:`charanim_usd.checks.quality`); ``--keep-poor-fit``
+    keeps it anyway."""

@@ -40,9 +40,10 @@ def _step_fit(task: Task, deps) -> dict:
         correspondences=a["correspondences"],
         annotations=a["annotations"],
         contour_spacing=a["contour_spacing"],
+        keep_poor_fit=a.get("keep_poor_fit", False),
     )
     rep = result.report()
-    return {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
+    return {"silhouetteIoU": rep["silhouetteIoU"], "verdict": rep["quality"]["verdict"], "quality": rep["quality"]["worst"]}
 
 
 def _step_texture(task: Task, deps) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from charanim_usd.commands.gate_options import add_gate_arguments, gate_levels
+
 
 def add_parser(sub, parents):
     p = sub.add_parser(
@@ -32,6 +34,7 @@ def add_parser(sub, parents):
     )
     p.add_argument("--flatten", action="store_true", help="write one self-contained layer")
     p.add_argument("--report", metavar="JSON", help="write the fit's figures as JSON")
+    add_gate_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -50,12 +53,14 @@ def run(args) -> int:
         contour_spacing=args.contour_spacing,
         flatten=args.flatten,
         report=args.report,
+        gate=gate_levels(args),
+        keep_poor_fit=args.keep_poor_fit,
     )
     if not args.quiet:
         print(
             f"{args.output}: silhouette IoU {result.iou:.4f}, {len(result.correspondences.sil_pos)} "
             f"correspondences ({result.parameters['correspondenceSource']}), "
             f"{len(result.silhouette)} silhouette vertices, {result.flipped} flipped triangles, "
-            f"{sum(result.timings.values()):.2f} s"
+            f"quality {result.quality['verdict']}, {sum(result.timings.values()):.2f} s"
         )
     return 0

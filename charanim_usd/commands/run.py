@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from charanim_usd.commands.gate_options import add_gate_arguments, gate_levels
+
 
 def add_run_options(p) -> None:
     """Options shared by ``charanim run`` and ``charanim demo``: they reach every step."""
@@ -37,6 +39,7 @@ def add_run_options(p) -> None:
         "--tolerance", type=float, default=1e-5, help="skinning tolerance, fraction of the height"
     )
     chk.add_argument("--no-preview", action="store_true", help="do not render preview.png")
+    add_gate_arguments(chk)
 
 
 def add_parser(sub, parents):
@@ -85,12 +88,15 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         verify_frames=args.verify_frames,
         tolerance=args.tolerance,
         preview=not args.no_preview,
+        gate=gate_levels(args),
+        keep_poor_fit=args.keep_poor_fit,
     )
     if not args.quiet:
         fit = result.report["fit"]
         tex = result.report["texture"]
         print(
-            f"{result.root}: silhouette IoU {fit['silhouetteIoU']:.4f}, texture front error "
+            f"{result.root}: quality {result.report['quality']['verdict']}, "
+            f"silhouette IoU {fit['silhouetteIoU']:.4f}, texture front error "
             f"{max(tex['frontFidelityMAE255']):.2f}/255, skinning within "
             f"{result.report['verify'].get('max_relative', 0.0):.1e} of the height; "
             f'open it with: PXR_PLUGINPATH_NAME="$(charanim plugin-path)" usdview {result.root}'

@@ -69,6 +69,9 @@ class FitResult:
         The options of the fit (JSON-ready).
     timings : dict
         Seconds per step.
+    quality : dict, optional
+        The quality gate's verdict and figures, JSON-ready (set by
+        :func:`charanim_usd.layers.fit.fit_character`; see :mod:`charanim_usd.checks.quality`).
     """
 
     template: object
@@ -89,6 +92,7 @@ class FitResult:
     timings: dict = field(default_factory=dict)
     joints_front: np.ndarray | None = None
     joints_front_before: np.ndarray | None = None
+    quality: dict | None = None
 
     def report(self) -> dict:
         """The figures as a JSON-ready dict."""
@@ -111,6 +115,7 @@ class FitResult:
                 )
             ],
             "thicknessRatios": {n: round(float(r), 6) for n, r in zip(names, self.thickness_ratios)},
+            "quality": self.quality,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
             "parameters": self.parameters,
         }

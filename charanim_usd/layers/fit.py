@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError, CorrespondenceError
+from charanim_usd.errors import CharanimError, CorrespondenceError, PoorFitError
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import FitResult, fit_template
@@ -20,10 +20,7 @@ from charanim_usd.io.image import read_image, read_image_size, read_mask
 from charanim_usd.io.report import write_report
 from charanim_usd.usd.template import Template, read_template
 
-__all__ = ["fit_character", "read_contour", "write_report", "default_contour_spacing", "LOW_IOU"]
-
-#: Below this silhouette IoU a fit is reported with a warning.
-LOW_IOU = 0.95
+__all__ = ["fit_character", "read_contour", "write_report", "default_contour_spacing", "judge_fit"]
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +119,8 @@ def fit_character(
     contour_spacing: float | None = None,
     flatten: bool = False,
     report=None,
+    gate=None,
+    keep_poor_fit: bool = False,
 ) -> FitResult:
     """Fit a template to a character image and (optionally) write the fitted stage.
 
@@ -154,6 +153,11 @@ def fit_character(
         Write one self-contained layer instead of opinions over the template.
     report : path-like, optional
         Write the fit's figures as JSON.
+    gate : dict of str -> Threshold, optional
+        Levels of the quality gate (:func:`charanim_usd.checks.quality.parse_gate`); the defaults
+        otherwise.
+    keep_poor_fit : bool
+        Write a fit the gate fails (its verdict recorded on the stage) instead of raising.
 
     Returns
     -------
@@ -161,6 +165,8 @@ def fit_character(
 
     Raises
     ------
+    PoorFitError
+        The quality gate failed the fit (nothing is written), unless ``keep_poor_fit``.
     CharanimError
         Any bad input or failed step; the message names the file, prim or value.
     """
@@ -187,13 +193,7 @@ def fit_character(
     result = fit_template(
         tpl, pixels, info, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
     )
-    if result.iou < LOW_IOU:
-        log.warning(
-            "%s: silhouette IoU %.3f is low: the drawing's outline differs from what the template can "
-            "take (extra or missing limbs, props?); check the fit, or give --correspondences",
-            image,
-            result.iou,
-        )
+    judge_fit(result, image, gate=gate, keep_poor_fit=keep_poor_fit, annotations=kwargs.get("annotations"))
     if out is not None:
         from charanim_usd.usd.fit_prims import write_fit_stage
 
@@ -201,3 +201,25 @@ def fit_character(
     if report is not None:
         write_report(result.report(), report)
     return result
+
+
+def judge_fit(result: FitResult, image, *, gate=None, keep_poor_fit: bool = False, annotations=None):
+    """Run the quality gate on a fit: set ``result.quality``, log one line naming the worst figure,
+    and raise :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``.
+
+    Returns
+    -------
+    Quality
+    """
+    from charanim_usd.checks.gate import fit_quality
+
+    quality = fit_quality(result, gate, annotations=annotations)
+    result.quality = quality.to_json()
+    line = f"{image}: {quality.line()}"
+    if quality.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if quality.verdict == "pass":
+        log.info("%s", line)
+    else:
+        log.warning("%s", line)
+    return quality

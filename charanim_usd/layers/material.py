@@ -72,6 +72,9 @@ class TextureResult:
         Charts of the xatlas atlas.
     seen_fraction : float
         Fraction of the covered texels whose surface the front view sees.
+    drawing_coverage : float
+        Fraction of the drawing's silhouette the front-seen texels sample
+        (:func:`charanim_usd.checks.quality.drawing_coverage`; ``textureCoverage`` of the quality gate).
     covered_fraction : float
         Fraction of the texture's texels a triangle covers.
     front_mae : (3,) float
@@ -96,6 +99,7 @@ class TextureResult:
     resolution: int
     chart_count: int
     seen_fraction: float
+    drawing_coverage: float
     covered_fraction: float
     front_mae: np.ndarray
     fidelity_pixels: int
@@ -114,6 +118,7 @@ class TextureResult:
             "textureSize": [self.resolution, self.resolution],
             "atlasCharts": self.chart_count,
             "seenFraction": round(float(self.seen_fraction), 6),
+            "drawingCoverage": round(float(self.drawing_coverage), 6),
             "coveredFraction": round(float(self.covered_fraction), 6),
             "frontFidelityMAE255": [round(float(v) * 255.0, 4) for v in self.front_mae],
             "frontFidelityPixels": int(self.fidelity_pixels),
@@ -437,12 +442,15 @@ def _write_files(stage, out: Path, textures, laps) -> None:
     laps("write_stage")
 
 
-def _figures(arrays) -> dict:
+def _figures(arrays, mask) -> dict:
     """:class:`TextureResult` fields measured on the arrays."""
+    from charanim_usd.checks.quality import drawing_coverage
+
     bake = arrays.bake
     return {
         "chart_count": arrays.atlas.chart_count,
         "seen_fraction": float(bake.seen.sum() / max(bake.covered.sum(), 1)),
+        "drawing_coverage": drawing_coverage(bake.seen_px, mask, bake.seen.shape[0]),
         "covered_fraction": float(bake.covered.mean()),
         "front_mae": arrays.front_mae,
         "fidelity_pixels": arrays.fidelity_pixels,
@@ -562,7 +570,7 @@ def texture_character(
         resolution=resolution,
         triangulated=triangulated,
         timings=laps.timings,
-        **_figures(arrays),
+        **_figures(arrays, mask),
     )
     if report is not None:
         from charanim_usd.layers.fit import write_report

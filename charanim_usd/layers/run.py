@@ -32,7 +32,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError
+from charanim_usd.errors import CharanimError, PoorFitError
 
 __all__ = ["RunResult", "run_pipeline", "LAYERS"]
 
@@ -88,6 +88,8 @@ def run_pipeline(
     verify_frames="all",
     tolerance: float = 1e-5,
     preview: bool = True,
+    gate=None,
+    keep_poor_fit: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -115,6 +117,11 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
+    gate, keep_poor_fit
+        The quality gate's levels and whether to keep a fit it fails
+        (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
+        judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
+        root stage's CharanimFitAPI.
 
     Returns
     -------
@@ -147,6 +154,8 @@ def run_pipeline(
                 correspondences=correspondences,
                 annotations=annotations,
                 contour_spacing=contour_spacing,
+                gate=gate,
+                keep_poor_fit=keep_poor_fit,
             ).report()
         with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
             report["texture"] = texture_character(
@@ -158,6 +167,7 @@ def run_pipeline(
                 backdrop=backdrop,
                 skel_root=skel_root,
             ).report()
+        report["quality"] = _judge_texture(report, gate, keep_poor_fit, image)
         with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
             anim = animate_stage(
                 material_path,
@@ -171,7 +181,9 @@ def run_pipeline(
                 up=up,
             )
             report["animation"] = _jsonable(anim)
-        root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
+        root_path = _write_root(
+            scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path, report["quality"]
+        )
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
@@ -244,12 +256,36 @@ def _verify_and_finish(
     return root_path
 
 
-def _write_root(root_path: Path, anim_path: Path) -> Path:
-    """The root stage: it sublayers the animation layer and carries the stage metadata."""
+def _judge_texture(report: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The fit's quality with the texture's ``textureCoverage`` added; raises :class:`PoorFitError` on
+    ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.quality import Figure, Quality
+
+    quality = Quality.from_json(report["fit"]["quality"], gate)
+    quality.add(Figure("textureCoverage", float(report["texture"]["drawingCoverage"])))
+    line = f"{image}: {quality.line()}"
+    if quality.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if quality.figures["textureCoverage"].level != "pass":
+        log.warning("%s", line)
+    return quality.to_json()
+
+
+def _write_root(root_path: Path, anim_path: Path, quality: dict | None = None) -> Path:
+    """The root stage: it sublayers the animation layer, carries the stage metadata and the run's
+    quality verdict (over the fitted SkelRoot's CharanimFitAPI)."""
+    from charanim_usd.usd.fit_prims import author_quality
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, open_stage, save_layer
 
     stage = new_layer_stage(root_path, [anim_path])
-    copy_stage_metadata(open_stage(anim_path), stage)
+    src = open_stage(anim_path)
+    copy_stage_metadata(src, stage)
+    if quality is not None:
+        from charanim_usd.schemas.tokens import FIT_API
+
+        for prim in src.Traverse():
+            if prim.HasAPI(FIT_API):
+                author_quality(stage.OverridePrim(prim.GetPath()), quality)
     save_layer(stage.GetRootLayer(), root_path)
     return root_path
 

@@ -49,6 +49,12 @@ FIT_VERSION = "charanim:fit:version"
 FIT_SILHOUETTE_IOU = "charanim:fit:silhouetteIoU"
 FIT_JOINTS = "charanim:fit:joints"
 FIT_THICKNESS_RATIOS = "charanim:fit:thicknessRatios"
+FIT_VERDICT = "charanim:fit:verdict"
+FIT_QUALITY = "charanim:fit:quality"
+VERDICT_PASS = "pass"
+VERDICT_WARN = "warn"
+VERDICT_FAIL = "fail"
+VERDICTS = (VERDICT_PASS, VERDICT_WARN, VERDICT_FAIL)
 FIT_ATTRIBUTES = (
     FIT_TEMPLATE,
     FIT_IMAGE,
@@ -57,6 +63,8 @@ FIT_ATTRIBUTES = (
     FIT_SILHOUETTE_IOU,
     FIT_JOINTS,
     FIT_THICKNESS_RATIOS,
+    FIT_VERDICT,
+    FIT_QUALITY,
 )
 
 PROPERTY_NAMES = (

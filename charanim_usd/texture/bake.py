@@ -42,6 +42,7 @@ import numpy as np
 from scipy import ndimage
 
 from charanim_usd.core.raster import (
+    CENTRE,
     interpolate_triangles,
     sample_bilinear,
     st_to_pixels,
@@ -75,6 +76,8 @@ class Bake:
         Texels whose centre a triangle covers.
     seen : (R, R) bool
         Covered texels whose surface point the front view sees (front-facing and not occluded).
+    seen_px : (S, 2) float32
+        The image pixel coordinates (:mod:`charanim_usd.core.raster`) that the seen texels sample.
     timings : dict[str, float]
         Seconds per phase (``raster``, ``depth``, ``shade``, ``pad``).
     """
@@ -82,6 +85,7 @@ class Bake:
     texture: np.ndarray
     covered: np.ndarray
     seen: np.ndarray
+    seen_px: np.ndarray
     timings: dict
 
 
@@ -389,7 +393,8 @@ def bake_texture(
     elif covered.any():
         texture = pad_texture(texture, covered, factor=pad_factor)
     timings["pad"] = time.perf_counter() - t0
-    return Bake(texture=texture, covered=covered, seen=seen, timings=timings)
+    seen_px = (vals[seen_s, :2] + CENTRE).astype(np.float32)
+    return Bake(texture=texture, covered=covered, seen=seen, seen_px=seen_px, timings=timings)
 
 
 def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) -> Path:

@@ -29,7 +29,7 @@ from charanim_usd.usd.stage import (
     save_layer,
 )
 
-__all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims", "vertex_normals"]
+__all__ = ["FIT_SCOPE", "write_fit_stage", "read_fit_prims", "vertex_normals", "author_quality"]
 
 #: Name of the Scope under the SkelRoot that holds the fit's data prims.
 FIT_SCOPE = "CharanimFit"
@@ -260,6 +260,16 @@ def _author_fit_api(root, result, out: Path) -> None:
     root.GetAttribute(tk.FIT_THICKNESS_RATIOS).Set(
         Vt.FloatArray.FromNumpy(np.asarray(result.thickness_ratios, dtype=np.float32))
     )
+    if result.quality is not None:
+        author_quality(root, result.quality)
+
+
+def author_quality(root, quality: dict) -> None:
+    """The quality gate's verdict and figures (a JSON-ready dict with ``verdict``) on a SkelRoot prim
+    (``charanim:fit:verdict``, ``charanim:fit:quality``; CharanimFitAPI is applied)."""
+    root.ApplyAPI(tk.FIT_API)
+    root.GetAttribute(tk.FIT_VERDICT).Set(str(quality["verdict"]))
+    root.GetAttribute(tk.FIT_QUALITY).Set(json.dumps(quality, sort_keys=True))
 
 
 def _relativize_asset_paths(layer, out: Path) -> None:
