@@ -59,7 +59,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from charanim_usd.checks import rules_assets, rules_charanim, rules_extents, rules_skinning, rules_usd
+from charanim_usd.checks import (
+    rules_assets,
+    rules_charanim,
+    rules_extents,
+    rules_quality,
+    rules_skinning,
+    rules_usd,
+)
 from charanim_usd.checks.context import RuleContext
 from charanim_usd.checks.findings import SEVERITIES, Finding, Rule, ValidationReport
 from charanim_usd.checks.loops import loop_self_intersections, loop_signed_area
@@ -97,6 +104,7 @@ RULES: list = [
     *rules_skinning.RULES,
     *rules_assets.RULES,
     *rules_extents.RULES,
+    *rules_quality.RULES,
 ]
 
 

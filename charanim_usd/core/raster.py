@@ -31,6 +31,7 @@ __all__ = [
     "rasterize_triangles",
     "interpolate_triangles",
     "sample_bilinear",
+    "fill_polygon",
 ]
 
 #: Offset of a pixel's centre from its corner, along x and y.
@@ -298,3 +299,45 @@ def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     p01 = np.take(flat, i + dy, axis=0)
     bot = p01 + (np.take(flat, i + dy + dx, axis=0) - p01) * fx
     return top + (bot - top) * fy
+
+
+def fill_polygon(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The pixels (H, W) bool whose centre lies inside a closed polygon (even-odd rule).
+
+    Parameters
+    ----------
+    points_px : ndarray, shape (N, 2)
+        The polygon's vertices in pixel coordinates (closed implicitly: the last joins the first).
+    width, height : int
+
+    Returns
+    -------
+    ndarray of bool, shape (height, width)
+    """
+    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros((int(height), int(width)), dtype=bool)
+    if len(p) < 3:
+        return out
+    a, b = p, np.roll(p, -1, axis=0)
+    lo, hi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    # rows whose centre y = j + 0.5 an edge crosses, half-open [lo, hi) so a vertex counts once
+    j0 = np.clip(np.ceil(lo - CENTRE), 0, height).astype(np.int64)
+    j1 = np.clip(np.ceil(hi - CENTRE), 0, height).astype(np.int64)
+    n = np.maximum(j1 - j0, 0)
+    if not n.any():
+        return out
+    edge = np.repeat(np.arange(len(p)), n)
+    row = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + j0[edge]
+    y = row + CENTRE
+    t = (y - a[edge, 1]) / (b[edge, 1] - a[edge, 1])
+    x = a[edge, 0] + t * (b[edge, 0] - a[edge, 0])
+    order = np.lexsort((x, row))
+    row, x = row[order], x[order]
+    # crossings pair up along each row: fill centres i + 0.5 in [x_2k, x_2k+1)
+    starts, ends = x[0::2], x[1::2]
+    rows = row[0::2]
+    c0 = np.clip(np.ceil(starts - CENTRE), 0, width).astype(np.int64)
+    c1 = np.clip(np.ceil(ends - CENTRE), 0, width).astype(np.int64)
+    for r, s, e in zip(rows, c0, c1):
+        out[r, s:e] = True
+    return out

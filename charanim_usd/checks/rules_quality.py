@@ -1,0 +1,172 @@
+"""The fit-quality rule: the quality gate's figures recomputed from the stage itself.
+
+Nothing stored is trusted: the fitted meshes' rest points are read back through the one reader
+(:func:`charanim_usd.usd.template.read_template`), the drawing's silhouette is the CharanimContour's
+pixel loop filled in its image grid, and the template is the one ``charanim:fit:template`` names
+(the template-relative figures are left out, with a note, when it does not resolve). The stored
+verdict (``charanim:fit:verdict``) is reported too: a fit kept with ``--keep-poor-fit`` stays marked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from charanim_usd.checks.findings import Finding, Rule
+from charanim_usd.checks.gate import dominant_joints, vertex_namer
+from charanim_usd.checks.quality import Figure, Quality, mesh_figures, outside_distances, turned_over
+from charanim_usd.core.raster import fill_polygon, rasterize_triangles, to_pixels
+from charanim_usd.errors import CharanimError
+from charanim_usd.fit.pipeline import template_arrays
+from charanim_usd.schemas.tokens import (
+    CONTOUR,
+    FIT_API,
+    FIT_QUALITY,
+    FIT_TEMPLATE,
+    FIT_VERDICT,
+    IMAGE_RESOLUTION,
+    PIXEL_TO_STAGE,
+    POINTS_PX,
+    VERDICT_FAIL,
+    VERDICT_WARN,
+)
+
+__all__ = ["RULES", "rule_fit_quality", "stage_quality"]
+
+NAME = "fit-quality"
+
+
+def _contour(ctx, root):
+    """(mask (H, W) bool, pixel_to_stage (3, 3), contour prim path) of the fitted SkelRoot, or None."""
+    for prim in ctx.prims:
+        if prim.GetTypeName() != CONTOUR or not str(prim.GetPath()).startswith(str(root.GetPath()) + "/"):
+            continue
+        px, res, m = (ctx.get(prim, n) for n in (POINTS_PX, IMAGE_RESOLUTION, PIXEL_TO_STAGE))
+        if px is None or res is None or m is None or len(px) < 3:
+            return None
+        px = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+        w, h = (int(v) for v in res)
+        if w <= 0 or h <= 0 or w * h > 400_000_000:
+            return None
+        return fill_polygon(px, w, h), np.array(m, dtype=np.float64).reshape(3, 3), str(prim.GetPath())
+    return None
+
+
+def _template(root, skel_root: str):
+    """The template ``charanim:fit:template`` names, read, or None when it does not resolve."""
+    from charanim_usd.usd.template import read_template
+
+    attr = root.GetAttribute(FIT_TEMPLATE)
+    value = attr.Get() if attr else None
+    resolved = getattr(value, "resolvedPath", "") if value is not None else ""
+    if not resolved:
+        return None
+    try:
+        return read_template(resolved, skel_root=skel_root).normalized()
+    except CharanimError:
+        try:
+            return read_template(resolved).normalized()
+        except CharanimError:
+            return None
+
+
+def _iou(front_xy, faces, mask, p2s) -> float:
+    h, w = mask.shape
+    tri, x, y, _ = rasterize_triangles(to_pixels(front_xy, p2s)[faces], w, h)
+    covered = np.zeros_like(mask)
+    covered[y, x] = True
+    union = np.count_nonzero(covered | mask)
+    return float(np.count_nonzero(covered & mask) / union) if union else 0.0
+
+
+def stage_quality(stage_path: str, root, ctx=None):
+    """The quality figures of one fitted SkelRoot, recomputed from the stage.
+
+    Returns
+    -------
+    quality : Quality or None
+        None when the stage has no contour to judge against.
+    notes : list of str
+        What could not be measured and why.
+    """
+    from charanim_usd.usd.template import read_template
+
+    notes = []
+    contour = _contour(ctx, root)
+    if contour is None:
+        return None, ["no CharanimContour with pixels, resolution and pixelToStage under the SkelRoot"]
+    mask, p2s, _ = contour
+    fitted = read_template(stage_path, skel_root=str(root.GetPath())).normalized()
+    front, faces, offsets, ji, jw = template_arrays(fitted)
+    rows = np.flatnonzero(mask.any(axis=1))
+    height = float(np.ptp(np.array([[0.0, rows[0], 1.0], [0.0, rows[-1] + 1.0, 1.0]]) @ p2s[:, 1]))
+    bone = dominant_joints(ji, jw)
+    where = vertex_namer([m.path for m in fitted.meshes], offsets)
+    names = fitted.joint_names
+    quality = Quality()
+    out = outside_distances(front[:, :2], mask, p2s) / height
+    v = int(np.argmax(out))
+    quality.add(Figure("outsideSilhouette", float(out[v]), f"{where(v)}, bone {names[int(bone[v])]}"))
+    template = _template(root, str(root.GetPath()))
+    reference = None
+    if template is not None:
+        t_front, t_faces, *_ = template_arrays(template)
+        if len(t_front) == len(front) and np.array_equal(t_faces, faces):
+            reference = t_front
+        else:
+            notes.append("the template's topology differs from the fitted meshes'")
+    else:
+        notes.append("charanim:fit:template does not resolve: growth, depth and fold figures left out")
+    quality.extend(mesh_figures(front, reference, faces, height, bone=bone, names=names, where=where))
+    if reference is not None:
+        count, n_front, flipped = turned_over(reference[:, :2], front[:, :2], faces)
+        quality.add(
+            Figure(
+                "turnedOver",
+                count / max(n_front, 1),
+                f"triangle {int(flipped[0])} ({where(int(faces[flipped[0], 0]))})" if count else "",
+            )
+        )
+    quality.add(Figure("silhouetteIoU", _iou(front[:, :2], faces, mask, p2s)))
+    return quality, notes
+
+
+def rule_fit_quality(ctx) -> list:
+    """Fitted characters are not visibly broken: the quality gate's figures, recomputed from the stage.
+
+    For each SkelRoot with CharanimFitAPI: how far any vertex lies outside the CharanimContour's
+    silhouette in the front view, the longest edge, edge and triangle growth and depth against the
+    template ``charanim:fit:template`` names, triangles turned over, and the silhouette IoU, judged
+    against the gate's default levels (errors at ``fail``, warnings at ``warn``); and the verdict the
+    stage stores (a fit kept with ``--keep-poor-fit``).
+    """
+    out = []
+    for root in ctx.prims:
+        if not root.HasAPI(FIT_API):
+            continue
+        path = str(root.GetPath())
+        try:
+            quality, notes = stage_quality(ctx.path, root, ctx)
+        except CharanimError as exc:
+            out.append(Finding(NAME, "warning", path, f"the fit's quality cannot be measured: {exc}"))
+            continue
+        out.extend(Finding(NAME, "info", path, note) for note in notes)
+        if quality is not None:
+            for figure in quality.bad():
+                severity = "error" if figure.level == "fail" else "warning"
+                out.append(Finding(NAME, severity, path, quality.describe(figure)))
+        verdict = ctx.get(root, FIT_VERDICT)
+        if verdict in (VERDICT_FAIL, VERDICT_WARN):
+            stored = ctx.get(root, FIT_QUALITY) or ""
+            worst = ""
+            try:
+                import json
+
+                worst = json.loads(stored).get("worst") or ""
+            except ValueError:
+                pass
+            severity = "error" if verdict == VERDICT_FAIL else "warning"
+            out.append(Finding(NAME, severity, path, f"the stored quality verdict is {verdict}: {worst}"))
+    return out
+
+
+RULES = [Rule(NAME, rule_fit_quality)]
