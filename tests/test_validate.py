@@ -115,7 +115,7 @@ def build_good(tmp_path, name="good.usda"):
 
     scope = UsdGeom.Scope.Define(stage, "/Char/CharanimFit")
     contour = stage.DefinePrim(scope.GetPath().AppendChild("Contour"), "CharanimContour")
-    _set_contour(contour, _circle(N_CONTOUR, 0.55, cy=1.0))
+    _set_contour(contour, _circle(N_CONTOUR, 0.5, cy=1.0))
     contour.GetAttribute("charanim:image").Set(Sdf.AssetPath("./texture.png"))
     contour.GetAttribute("charanim:imageResolution").Set(Gf.Vec2i(100, 100))
     sil = stage.DefinePrim(scope.GetPath().AppendChild("Silhouette"), "CharanimSilhouette")
@@ -234,7 +234,10 @@ def test_rules_registered_with_names_and_docs():
 
 def test_good_stage_has_no_finding(good):
     report = validate_stage(good)
-    assert report.findings == [], report.format()
+    # its template file is empty: the fit-quality rule notes what it could not measure without it
+    notes = [f for f in report.findings if f.severity == "info"]
+    assert [f for f in report.findings if f.severity != "info"] == [], report.format()
+    assert [(f.rule, "template does not resolve" in f.message) for f in notes] == [("fit-quality", True)]
     assert report.rules_run == rule_names()
     assert len(report.validators_run) >= 20 and report.ok(strict=True)
 
@@ -677,9 +680,10 @@ def test_cli_json(good, tmp_path, capsys):
     assert main(["validate", str(good), str(broken), "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
     assert doc["exit_code"] == 1 and doc["errors"] == 1 and len(doc["stages"]) == 2
-    (finding,) = doc["stages"][1]["findings"]
+    (finding,) = [f for f in doc["stages"][1]["findings"] if f["severity"] != "info"]
     assert finding["rule"] == "time-range" and finding["severity"] == "error"
-    assert doc["stages"][0]["findings"] == [] and doc["stages"][0]["rules_run"] == rule_names()
+    assert [f for f in doc["stages"][0]["findings"] if f["severity"] != "info"] == []
+    assert doc["stages"][0]["rules_run"] == rule_names()
 
 
 def test_cli_junit(good, tmp_path, capsys):

@@ -43,7 +43,11 @@ def _step_fit(task: Task, deps) -> dict:
         keep_poor_fit=a.get("keep_poor_fit", False),
     )
     rep = result.report()
-    return {"silhouetteIoU": rep["silhouetteIoU"], "verdict": rep["quality"]["verdict"], "quality": rep["quality"]["worst"]}
+    return {
+        "silhouetteIoU": rep["silhouetteIoU"],
+        "verdict": rep["quality"]["verdict"],
+        "quality": rep["quality"]["worst"],
+    }
 
 
 def _step_texture(task: Task, deps) -> dict:

@@ -24,7 +24,7 @@ boneDepthRatio         largest per-bone depth extent ratio fitted / template    
 turnedOver             fraction of front-facing triangles the fit turned over   > 0      > 0.08
 silhouetteIoU          front projection against the drawing's mask              < 0.93   < 0.80
 jointError             largest annotated joint's distance, in heights           > 0.15   > 0.30
-textureCoverage        fraction of the drawing's silhouette the texture samples  < 0.90   < 0.50
+textureCoverage        fraction of the drawing's silhouette the texture samples  < 0.80   < 0.50
 animatedLongestEdge    longestEdge at sampled frames of every motion             > 0.22   > 0.25
 animatedEdgeGrowth     edgeGrowth at sampled frames of every motion              > 30     > 80
 =====================  =======================================================  =======  =======
@@ -124,7 +124,7 @@ DEFAULT_LEVELS: dict[str, Threshold] = {
     "turnedOver": Threshold(0.0, 0.08, "above", " of front triangles"),
     "silhouetteIoU": Threshold(0.93, 0.80, "below"),
     "jointError": Threshold(0.15, 0.30, "above", " heights"),
-    "textureCoverage": Threshold(0.90, 0.50, "below"),
+    "textureCoverage": Threshold(0.80, 0.50, "below"),
     "animatedLongestEdge": Threshold(0.22, 0.25, "above", " heights"),
     "animatedEdgeGrowth": Threshold(30.0, 80.0, "above", "x"),
 }
@@ -154,7 +154,9 @@ def parse_gate(specs, levels: dict | None = None) -> dict[str, Threshold]:
             else:
                 w, f = float(warn), float(fail)
         except ValueError:
-            raise CharanimError(f"--gate {spec!r}: WARN and FAIL must be numbers (LO-HI ranges for {name})") from None
+            raise CharanimError(
+                f"--gate {spec!r}: WARN and FAIL must be numbers (LO-HI ranges for {name})"
+            ) from None
         out[name] = replace(out[name], warn=w, fail=f)
     return out
 
@@ -263,7 +265,9 @@ class Quality:
         for name, fig in (data or {}).get("figures", {}).items():
             details = {k: v for k, v in fig.items() if k not in ("value", "level", "where", "warn", "fail")}
             value = fig.get("value")
-            quality.add(Figure(name, math.nan if value is None else float(value), fig.get("where", ""), details))
+            quality.add(
+                Figure(name, math.nan if value is None else float(value), fig.get("where", ""), details)
+            )
         return quality
 
     def dumps(self) -> str:
@@ -401,28 +405,30 @@ def turned_over(reference_xy: np.ndarray, xy: np.ndarray, faces: np.ndarray, rel
     return int(np.count_nonzero(flipped)), int(np.count_nonzero(front)), np.flatnonzero(flipped)
 
 
-def drawing_coverage(texel_px: np.ndarray, mask: np.ndarray, resolution: int) -> float:
+def drawing_coverage(texel_px: np.ndarray, mask: np.ndarray, per_cell: int = 16) -> float:
     """How much of the drawing's silhouette a texture samples.
 
-    The silhouette is cut into cells of about four texels' worth of a ``resolution``-square texture's
-    share (the image reduced by whole blocks to a long side of ``resolution / 4``); the coverage is the
-    fraction of silhouette cells that at least one front-seen texel samples. A healthy atlas samples
-    every cell; when a few huge triangles take the atlas, the rest of the body gets too few texels and
-    cells go unsampled.
+    The silhouette is cut into square cells (the image reduced by whole blocks) so that it has about
+    one cell per ``per_cell`` front-seen texels; the coverage is the fraction of silhouette cells that
+    at least one seen texel samples. An atlas that spreads its texels over the body samples every cell
+    whatever its resolution; when a few huge triangles (a needle, a web) take the atlas, the rest of
+    the body gets too few texels and cells go unsampled.
 
     Parameters
     ----------
     texel_px : ndarray, shape (S, 2)
         Image pixel coordinates that the front-seen texels sample.
     mask : ndarray of bool, shape (H, W)
-    resolution : int
-        The texture's size R (R x R).
+    per_cell : int
+        Seen texels per cell.
     """
     mask = np.asarray(mask, dtype=bool)
-    small, b = _reduced_mask(mask, max(8, int(resolution) // 4))
-    total = np.count_nonzero(small)
-    if total == 0:
+    inside = np.count_nonzero(mask)
+    if inside == 0 or len(texel_px) == 0:
         return 0.0
+    b = max(1, math.ceil(math.sqrt(per_cell * inside / len(texel_px))))
+    small, b = _reduced_mask(mask, math.ceil(max(mask.shape) / b))
+    total = np.count_nonzero(small)
     sh, sw = small.shape
     ij = np.floor(np.asarray(texel_px, dtype=np.float64) / b).astype(np.int64)
     ok = (ij[:, 0] >= 0) & (ij[:, 0] < sw) & (ij[:, 1] >= 0) & (ij[:, 1] < sh)
@@ -487,7 +493,11 @@ def mesh_figures(
         return out
     ratios = growth(lengths, edge_lengths(reference, edges), 1e-3 * h)
     e = int(np.argmax(ratios))
-    out.append(Figure(name("edgeGrowth"), float(ratios[e]), at_edge(e), {"above25": int(np.count_nonzero(ratios > 25))}))
+    out.append(
+        Figure(
+            name("edgeGrowth"), float(ratios[e]), at_edge(e), {"above25": int(np.count_nonzero(ratios > 25))}
+        )
+    )
     if prefix:
         return out
     tri = growth(_areas(points, faces), _areas(reference, faces), 1e-6 * h * h)

@@ -32,6 +32,8 @@ from charanim_usd.schemas.tokens import (
     FIT_ATTRIBUTES,
     FIT_JOINTS,
     FIT_PARAMETERS,
+    FIT_QUALITY,
+    FIT_VERDICT,
     FIT_SILHOUETTE_IOU,
     FIT_THICKNESS_RATIOS,
     IMAGE_RESOLUTION,
@@ -461,6 +463,28 @@ def rule_correspondences(ctx) -> list:
     return out
 
 
+def _quality_findings(name: str, where: str, verdict, quality) -> list:
+    """``charanim:fit:quality`` is a JSON object whose verdict is ``charanim:fit:verdict``."""
+    if quality is None:
+        return []
+    try:
+        data = json.loads(quality)
+        if not isinstance(data, dict):
+            raise ValueError("not an object")
+    except ValueError as exc:
+        return [Finding(name, "error", where, f"{FIT_QUALITY} is not a JSON object ({exc})")]
+    if data.get("verdict") != verdict:
+        return [
+            Finding(
+                name,
+                "error",
+                where,
+                f"{FIT_QUALITY} says verdict {data.get('verdict')!r} but {FIT_VERDICT} is {verdict!r}",
+            )
+        ]
+    return []
+
+
 def rule_fit_api(ctx) -> list:
     """CharanimFitAPI attributes are present and sane.
 
@@ -490,9 +514,10 @@ def rule_fit_api(ctx) -> list:
         values = {}
         for attr in FIT_ATTRIBUTES:
             value = ctx.get(prim, attr)
-            if value is None:
+            if value is None and attr not in (FIT_VERDICT, FIT_QUALITY):  # the gate's: optional
                 out.append(Finding(name, "error", where, f"{attr} is not authored"))
             values[attr] = value
+        out.extend(_quality_findings(name, where, values[FIT_VERDICT], values[FIT_QUALITY]))
         if values[FIT_PARAMETERS] is not None:
             try:
                 params = json.loads(values[FIT_PARAMETERS])

@@ -115,8 +115,11 @@ def stage_quality(stage_path: str, root, ctx=None):
         else:
             notes.append("the template's topology differs from the fitted meshes'")
     else:
-        notes.append("charanim:fit:template does not resolve: growth, depth and fold figures left out")
-    quality.extend(mesh_figures(front, reference, faces, height, bone=bone, names=names, where=where))
+        notes.append("charanim:fit:template does not resolve: edge, growth, depth and fold figures left out")
+    figures = mesh_figures(front, reference, faces, height, bone=bone, names=names, where=where)
+    if reference is None:  # a low-poly mesh has long edges by design: judged only against a template
+        figures = [f for f in figures if f.name != "longestEdge"]
+    quality.extend(figures)
     if reference is not None:
         count, n_front, flipped = turned_over(reference[:, :2], front[:, :2], faces)
         quality.add(

@@ -263,7 +263,9 @@ def fit_template(
     xy = _arap(front, faces, loop, targets, clock)
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
-    xy, flipped, folds["containedAfterRepair"] = _contain_again(front[:, :2], xy, faces, loop, contour, flipped)
+    xy, flipped, folds["containedAfterRepair"] = _contain_again(
+        front[:, :2], xy, faces, loop, contour, flipped
+    )
     clock.lap("foldover")
 
     # steps 5 and 6: skeleton and thickness refit

@@ -450,7 +450,7 @@ def _figures(arrays, mask) -> dict:
     return {
         "chart_count": arrays.atlas.chart_count,
         "seen_fraction": float(bake.seen.sum() / max(bake.covered.sum(), 1)),
-        "drawing_coverage": drawing_coverage(bake.seen_px, mask, bake.seen.shape[0]),
+        "drawing_coverage": drawing_coverage(bake.seen_px, mask),
         "covered_fraction": float(bake.covered.mean()),
         "front_mae": arrays.front_mae,
         "fidelity_pixels": arrays.fidelity_pixels,

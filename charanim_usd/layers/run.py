@@ -133,8 +133,6 @@ def run_pipeline(
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
     from charanim_usd.layers.animation import animate_stage
-    from charanim_usd.layers.fit import fit_character
-    from charanim_usd.layers.material import texture_character
 
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
@@ -144,30 +142,19 @@ def run_pipeline(
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
-        with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
-            report["fit"] = fit_character(
-                template,
-                image,
-                fit_path,
-                skel_root=skel_root,
-                mask=mask,
-                correspondences=correspondences,
-                annotations=annotations,
-                contour_spacing=contour_spacing,
-                gate=gate,
-                keep_poor_fit=keep_poor_fit,
-            ).report()
-        with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
-            report["texture"] = texture_character(
-                fit_path,
-                material_path,
-                resolution=resolution,
-                fmt=texture_format,
-                back=back,
-                backdrop=backdrop,
-                skel_root=skel_root,
-            ).report()
-        report["quality"] = _judge_texture(report, gate, keep_poor_fit, image)
+        fit_options = dict(
+            skel_root=skel_root,
+            mask=mask,
+            correspondences=correspondences,
+            annotations=annotations,
+            contour_spacing=contour_spacing,
+            gate=gate,
+            keep_poor_fit=keep_poor_fit,
+        )
+        texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+        _fit_and_texture(
+            template, image, fit_path, material_path, report, timings, fit_options, texture_options
+        )
         with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
             anim = animate_stage(
                 material_path,
@@ -191,6 +178,22 @@ def run_pipeline(
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+def _fit_and_texture(template, image, fit_path, material_path, report, timings, fit_options, texture_options):
+    """The fit and texture steps of a run, each judged by the quality gate (``report`` gets their
+    figures and ``quality``)."""
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.layers.material import texture_character
+
+    with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
+        report["fit"] = fit_character(template, image, fit_path, **fit_options).report()
+    resolution = texture_options["resolution"]
+    with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
+        report["texture"] = texture_character(
+            fit_path, material_path, skel_root=fit_options["skel_root"], **texture_options
+        ).report()
+    report["quality"] = _judge_texture(report, fit_options["gate"], fit_options["keep_poor_fit"], image)
 
 
 @contextmanager

@@ -1,0 +1,218 @@
+"""The quality gate: its measures on hand-made cases, its verdict on real fits (against independent
+measures written here), the validation rule on a stage with an injected spike, and the CLI's levels."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from charanim_usd.checks.quality import (
+    DEFAULT_LEVELS,
+    Threshold,
+    drawing_coverage,
+    outside_distances,
+    parse_gate,
+    unique_edges,
+)
+from charanim_usd.checks.validate import validate_stage
+from charanim_usd.cli import main
+from charanim_usd.core.raster import fill_polygon
+from charanim_usd.errors import CharanimError, PoorFitError
+from charanim_usd.fit.pipeline import template_arrays
+from charanim_usd.layers.fit import fit_character
+from charanim_usd.schemas.tokens import FIT_VERDICT
+
+
+def test_threshold_levels_by_hand():
+    above = Threshold(1.0, 2.0, "above")
+    assert [above.level(v) for v in (0.5, 1.0, 1.5, 2.0, 2.5, float("nan"))] == [
+        "pass",
+        "pass",
+        "warn",
+        "warn",
+        "fail",
+        "fail",
+    ]
+    below = Threshold(0.9, 0.5, "below")
+    assert [below.level(v) for v in (0.95, 0.7, 0.4)] == ["pass", "warn", "fail"]
+    rng = Threshold((0.5, 2.0), (0.3, 3.0), "outside")
+    assert [rng.level(v) for v in (1.0, 0.4, 2.5, 0.2, 3.5)] == ["pass", "warn", "warn", "fail", "fail"]
+
+
+def test_parse_gate_overrides_and_refusals():
+    levels = parse_gate(["longestEdge=0.3:0.5", "depthRatio=0.4-2.5:0.2-4"])
+    assert (levels["longestEdge"].warn, levels["longestEdge"].fail) == (0.3, 0.5)
+    assert levels["depthRatio"].warn == (0.4, 2.5) and levels["depthRatio"].fail == (0.2, 4.0)
+    assert levels["silhouetteIoU"] == DEFAULT_LEVELS["silhouetteIoU"]
+    for bad in ("nosuch=1:2", "longestEdge=a:b", "longestEdge", "depthRatio=1:2"):
+        with pytest.raises(CharanimError, match="--gate"):
+            parse_gate([bad])
+
+
+def test_outside_distances_by_hand():
+    mask = np.zeros((20, 30), dtype=bool)
+    mask[5:15, 10:20] = True  # pixel centres x 10.5..19.5, y 5.5..14.5
+    p2s = np.array([[2.0, 0.0, 0.0], [0.0, -2.0, 0.0], [0.0, 40.0, 1.0]])  # 2 units per pixel, y up
+    px = np.array([[15.5, 10.5], [25.5, 10.5], [15.5, 2.5], [45.5, 10.5]])  # inside, 6 right, 3 up, beyond
+    xy = np.c_[px, np.ones(4)] @ p2s[:, :2]
+    d = outside_distances(xy, mask, p2s)
+    assert d[0] == 0.0
+    assert d[1] == pytest.approx(2 * 6.0)
+    assert d[2] == pytest.approx(2 * 3.0)
+    # beyond the image (x = 45.5 > 30): distance to the image's edge plus the edge pixel's distance
+    assert d[3] == pytest.approx(2 * (45.5 - 30.0 + (29 - 19)), abs=2.0)
+
+
+def test_fill_polygon_matches_skimage():
+    from skimage.draw import polygon2mask
+
+    t = np.linspace(0, 2 * np.pi, 23, endpoint=False)
+    r = 30 + 12 * np.cos(5 * t)
+    pts = np.c_[50 + r * np.cos(t), 45 + r * np.sin(t)]
+    ours = fill_polygon(pts, 100, 90)
+    # skimage takes (row, col) with pixel centres at integers: shift ours' +0.5 centres
+    theirs = polygon2mask((90, 100), np.c_[pts[:, 1] - 0.5, pts[:, 0] - 0.5])
+    assert ours.sum() > 2000
+    assert np.count_nonzero(ours != theirs) <= 0.01 * ours.sum()
+
+
+def test_drawing_coverage_by_hand():
+    mask = np.zeros((64, 64), dtype=bool)
+    mask[:, :32] = True  # 2048 pixels
+    # 128 samples, one per 4 x 4 block of the left half: with one cell per sample, cells of 4 pixels
+    ys, xs = np.mgrid[0:64:4, 0:32:4]
+    samples = np.c_[xs.ravel() + 1.0, ys.ravel() + 1.0]
+    assert drawing_coverage(samples, mask, per_cell=1) == pytest.approx(1.0)
+    # the same number of samples crowded into the top-left quarter of the silhouette
+    crowded = np.c_[samples[:, 0] / 2, samples[:, 1] / 2]
+    assert drawing_coverage(crowded, mask, per_cell=1) == pytest.approx(0.25)
+    # one cell per 16 samples: cells of 16 x 16 pixels, 8 of them, every one sampled
+    assert drawing_coverage(samples, mask) == pytest.approx(1.0)
+    assert drawing_coverage(np.zeros((0, 2)), mask) == 0.0
+
+
+def independent_figures(result):
+    """Farthest vertex outside the silhouette (exact distance to the nearest inside pixel centre, by a
+    k-d tree of the mask's rim pixels) and longest edge, both in heights, measured here without the
+    gate's code."""
+    from scipy.spatial import cKDTree
+
+    front = result.front_points
+    contour = result.contour
+    inv = np.linalg.inv(contour.pixel_to_stage)
+    px = front[:, :2] @ inv[:2, :2] + inv[2, :2]
+    mask = np.asarray(contour.mask, dtype=bool)
+    rim = np.argwhere(mask & ~ndimage.binary_erosion(mask))[:, ::-1] + 0.5
+    h, w = mask.shape
+    ix, iy = np.floor(px[:, 0]).astype(int), np.floor(px[:, 1]).astype(int)
+    inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    inside[inside] = mask[iy[inside], ix[inside]]
+    d = np.where(inside, 0.0, cKDTree(rim).query(px)[0])
+    scale = np.sqrt(abs(np.linalg.det(contour.pixel_to_stage[:2, :2])))
+    height = np.ptp(contour.points[:, 1])
+    outside = d.max() * scale / height
+    _, faces, *_ = template_arrays(result.template)
+    e = unique_edges(faces)
+    longest = np.linalg.norm(front[e[:, 0]] - front[e[:, 1]], axis=1).max() / height
+    return outside, longest
+
+
+@pytest.mark.parametrize("template", ["bundled", "cesium"])
+@pytest.mark.parametrize("name", ["char1", "char2"])
+def test_real_drawings_pass_the_gate_and_are_clean(realdata, samples, template, name):
+    tpl = (
+        samples / "template_humanoid.usda" if template == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
+    )
+    d = realdata / "images" / name
+    result = fit_character(tpl, d / "texture.png", mask=d / "mask.png")
+    assert result.quality["verdict"] != "fail", result.quality["worst"]
+    outside, longest = independent_figures(result)
+    assert outside <= 0.05 and longest <= 0.25
+    gate = result.quality["figures"]
+    assert gate["outsideSilhouette"]["value"] == pytest.approx(outside, abs=0.004)
+    assert gate["longestEdge"]["value"] == pytest.approx(longest, abs=1e-5)
+    assert 0.6 <= gate["depthRatio"]["value"] <= 2.0
+
+
+@pytest.fixture(scope="module")
+def demo_fit(samples, tmp_path_factory):
+    out = tmp_path_factory.mktemp("quality") / "fitted.usda"
+    assert (
+        main(
+            [
+                "fit",
+                "-q",
+                str(samples / "template_humanoid.usda"),
+                str(samples / "character.png"),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    return out
+
+
+def test_demo_fit_passes_and_validates_clean(demo_fit):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(demo_fit))
+    assert stage.GetPrimAtPath("/Humanoid").GetAttribute(FIT_VERDICT).Get() == "pass"
+    report = validate_stage(str(demo_fit))
+    assert not [f for f in report.findings if f.rule == "fit-quality" and f.severity != "info"]
+
+
+def test_injected_spike_fails_validation_naming_the_vertex(demo_fit, tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(demo_fit))
+    points = np.array(
+        UsdGeom.Mesh(stage.GetPrimAtPath("/Humanoid/Body")).GetPointsAttr().Get(), dtype=np.float64
+    )
+    height = np.ptp(points[:, 1])
+    points[4321, 0] += 2.0 * height
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "spiked.usda"))
+    layer.subLayerPaths.append(str(demo_fit))
+    spiked = Usd.Stage.Open(layer)
+    UsdGeom.Mesh(spiked.GetPrimAtPath("/Humanoid/Body")).GetPointsAttr().Set(
+        points.astype(np.float32).tolist()
+    )
+    layer.Save()
+    report = validate_stage(str(tmp_path / "spiked.usda"))
+    errors = [f for f in report.findings if f.rule == "fit-quality" and f.severity == "error"]
+    assert any(
+        "outsideSilhouette" in f.message and "vertex 4321 of /Humanoid/Body" in f.message for f in errors
+    )
+    assert any("longestEdge" in f.message for f in errors)
+
+
+def test_failed_gate_writes_nothing_and_keep_poor_fit_records_the_verdict(samples, tmp_path, capsys):
+    out = tmp_path / "poor.usda"
+    args = ["fit", str(samples / "template_humanoid.usda"), str(samples / "character.png"), "-o", str(out)]
+    strict = ["--gate", "silhouetteIoU=0.9999:0.9998"]
+    assert main([*args, *strict]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "silhouetteIoU" in err[0] and "--keep-poor-fit" in err[0]
+    assert not out.exists() and not list(tmp_path.iterdir())
+    assert main([*args, "-q", *strict, "--keep-poor-fit"]) == 0
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetPrimAtPath("/Humanoid").GetAttribute(FIT_VERDICT).Get() == "fail"
+    report = validate_stage(str(out))
+    assert any(
+        "stored quality verdict is fail" in f.message for f in report.findings if f.severity == "error"
+    )
+
+
+def test_library_raises_poor_fit_error(samples):
+    with pytest.raises(PoorFitError, match="turnedOver|silhouetteIoU"):
+        fit_character(
+            samples / "template_humanoid.usda",
+            samples / "character.png",
+            gate=parse_gate(["silhouetteIoU=0.9999:0.9998"]),
+        )
+    assert json.dumps(DEFAULT_LEVELS["longestEdge"].fail)
