@@ -19,6 +19,7 @@ __all__ = [
     "CorrespondenceError",
     "FitError",
     "PoorFitError",
+    "ShapeMismatchError",
     "TextureError",
     "BVHParseError",
     "RetargetError",
@@ -102,6 +103,11 @@ class PreviewError(CharanimError):
 
 class SkinningError(CharanimError):
     """Skinning inputs are inconsistent: array shapes, joint indices out of range, a singular bind transform."""
+
+
+class ShapeMismatchError(FitError):
+    """The drawing is plainly not the kind of figure the template is (several figures, a blob, four
+    legs on a two-legged template; :mod:`charanim_usd.fit.structure`); ``--force`` fits it anyway."""
 
 
 class PoorFitError(FitError):

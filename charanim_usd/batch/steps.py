@@ -41,6 +41,7 @@ def _step_fit(task: Task, deps) -> dict:
         annotations=a["annotations"],
         contour_spacing=a["contour_spacing"],
         keep_poor_fit=a.get("keep_poor_fit", False),
+        force=a.get("force", False),
     )
     rep = result.report()
     return {

@@ -55,6 +55,7 @@ def run(args) -> int:
         report=args.report,
         gate=gate_levels(args),
         keep_poor_fit=args.keep_poor_fit,
+        force=args.force,
     )
     if not args.quiet:
         print(

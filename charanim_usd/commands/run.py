@@ -90,6 +90,7 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         preview=not args.no_preview,
         gate=gate_levels(args),
         keep_poor_fit=args.keep_poor_fit,
+        force=args.force,
     )
     if not args.quiet:
         fit = result.report["fit"]

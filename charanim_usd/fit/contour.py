@@ -149,6 +149,16 @@ def resample_closed_loop(points, n_points=None, spacing=None) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------- masks
 
 
+def second_component_ratio(mask) -> float:
+    """Size of the second-largest connected component of ``mask`` (H, W) bool over the largest's
+    (0 for one component): a second figure in the drawing."""
+    lbl, n = ndi.label(mask)
+    if n < 2:
+        return 0.0
+    sizes = np.sort(np.bincount(lbl.ravel(), minlength=n + 1)[1:])
+    return float(sizes[-2] / sizes[-1])
+
+
 def _largest_component(mask):
     lbl, n = ndi.label(mask)
     if n == 0:
@@ -493,5 +503,9 @@ def extract_contour(
         mask_source=source,
         image_path=str(info.path),
         mask_path=mask_path,
-        info={"channel_names": info.channel_names, "alpha_channel": info.alpha_channel},
+        info={
+            "channel_names": info.channel_names,
+            "alpha_channel": info.alpha_channel,
+            "second_component": second_component_ratio(soft >= 0.5),
+        },
     )

@@ -29,6 +29,7 @@ from charanim_usd.fit.correspondence import Correspondences, auto_correspondence
 from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
+from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
 
 __all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
@@ -198,6 +199,7 @@ def fit_template(
     annotations=None,
     contour_spacing: float = 1.0,
     contour=None,
+    force: bool = False,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -229,6 +231,9 @@ def fit_template(
         Spacing of the contour samples, in image pixels.
     contour : Contour, optional
         A contour already extracted (skips step 1).
+    force : bool
+        Fit a drawing that :func:`~charanim_usd.fit.structure.check_structure` refuses (several
+        figures, a blob, more legs than the template).
 
     Returns
     -------
@@ -236,6 +241,8 @@ def fit_template(
 
     Raises
     ------
+    ShapeMismatchError
+        The drawing is plainly another kind of figure than the template (unless ``force``).
     ContourError, SilhouetteError, CorrespondenceError, FitError
         From the step that failed; the message names the file or what is wrong.
     """
@@ -247,6 +254,13 @@ def fit_template(
     if contour is None:  # step 1: the contour loop C, put on the template's silhouette
         contour = _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing)
     contour_u = arc_length_parameters(contour.points)
+    if not force:
+        check_structure(
+            contour.points,
+            front[loop, :2],
+            second_component=contour.info.get("second_component", 0.0),
+            where=contour.image_path,
+        )
     clock.lap("contour")
 
     # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them

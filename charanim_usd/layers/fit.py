@@ -121,6 +121,7 @@ def fit_character(
     report=None,
     gate=None,
     keep_poor_fit: bool = False,
+    force: bool = False,
 ) -> FitResult:
     """Fit a template to a character image and (optionally) write the fitted stage.
 
@@ -158,6 +159,9 @@ def fit_character(
         otherwise.
     keep_poor_fit : bool
         Write a fit the gate fails (its verdict recorded on the stage) instead of raising.
+    force : bool
+        Fit a drawing whose silhouette is plainly another kind of figure than the template
+        (:func:`charanim_usd.fit.structure.check_structure`).
 
     Returns
     -------
@@ -191,7 +195,13 @@ def fit_character(
     if contour_spacing is None:
         contour_spacing = contour_spacing_for(info.width, info.height)
     result = fit_template(
-        tpl, pixels, info, pixel_to_stage=pixel_to_stage, contour_spacing=contour_spacing, **kwargs
+        tpl,
+        pixels,
+        info,
+        pixel_to_stage=pixel_to_stage,
+        contour_spacing=contour_spacing,
+        force=force,
+        **kwargs,
     )
     judge_fit(result, image, gate=gate, keep_poor_fit=keep_poor_fit, annotations=kwargs.get("annotations"))
     if out is not None:

@@ -90,6 +90,7 @@ def run_pipeline(
     preview: bool = True,
     gate=None,
     keep_poor_fit: bool = False,
+    force: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -117,8 +118,9 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
-    gate, keep_poor_fit
-        The quality gate's levels and whether to keep a fit it fails
+    gate, keep_poor_fit, force
+        The quality gate's levels, whether to keep a fit it fails and to fit a drawing of another
+        kind of figure
         (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
         judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
         root stage's CharanimFitAPI.
@@ -150,6 +152,7 @@ def run_pipeline(
             contour_spacing=contour_spacing,
             gate=gate,
             keep_poor_fit=keep_poor_fit,
+            force=force,
         )
         texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
         _fit_and_texture(
