@@ -123,24 +123,60 @@ def texture_figure(texel_px: np.ndarray, mask: np.ndarray, resolution: int) -> F
     return Figure("textureCoverage", drawing_coverage(texel_px, mask, resolution))
 
 
-def animation_figures(posed_frames, faces, reference, height: float, where=None) -> list:
+def animation_figures(posed_frames, height: float) -> list:
     """``animatedLongestEdge`` and ``animatedEdgeGrowth``: the worst over sampled frames.
 
     Parameters
     ----------
-    posed_frames : iterable of (label, ndarray (N, 3))
-        Skinned points at sampled frames (any frame of reference; lengths only), labelled for messages
-        (e.g. ``"walk frame 12"``).
-    faces : ndarray of int, shape (M, 3)
-    reference : ndarray, shape (N, 3)
-        The template's rest points in the same units.
+    posed_frames : iterable of (label, points (N, 3), faces (M, 3), reference (N, 3))
+        Skinned points of a mesh at a sampled frame, its triangles and its rest points (growth is
+        measured against the fitted rest shape: what the motion adds), labelled for messages (e.g.
+        ``"/Humanoid/Body, motion walk, time 12"``).
     height : float
         The character's height.
     """
     worst: dict[str, Figure] = {}
-    for label, points in posed_frames:
-        for f in mesh_figures(points, reference, faces, height, where=where, prefix="animated"):
+    for label, points, faces, reference in posed_frames:
+        for f in mesh_figures(points, reference, faces, height, prefix="animated"):
             if f.name not in worst or f.value > worst[f.name].value:
                 f.where = f"{label}, {f.where}" if f.where else label
                 worst[f.name] = f
     return list(worst.values())
+
+
+def stage_animation_figures(stage_path, frames=5) -> list:
+    """:func:`animation_figures` of a written stage: every skinned mesh, skinned by the reference LBS
+    at ``frames`` frames (see :func:`charanim_usd.checks.verify.select_frames`) of every motion."""
+    from pxr import Usd
+
+    from charanim_usd.anim.lbs import LinearBlendSkinner
+    from charanim_usd.checks.verify import each_motion, select_frames
+    from charanim_usd.usd.skinning import read_skinning
+    from charanim_usd.usd.template import read_template
+
+    rest = read_template(stage_path)
+    faces = {m.path: m.faces for m in rest.meshes}
+    skinning = read_skinning(stage_path)
+    times = select_frames(frames, skinning)
+    codes = [Usd.TimeCode.Default() if t is None else Usd.TimeCode(t) for t in times]
+
+    def posed():
+        for character, variant in each_motion(skinning):
+            for skel in character.skeletons:
+                xf = skel.skel_transforms(codes)
+                for mesh in skel.meshes:
+                    if mesh.path not in faces:
+                        continue
+                    lbs = LinearBlendSkinner(
+                        mesh.points,
+                        mesh.joint_indices,
+                        mesh.joint_weights,
+                        mesh.geom_bind,
+                        skel.bind_transforms,
+                    )
+                    reference = mesh.points @ mesh.geom_bind[:3, :3] + mesh.geom_bind[3, :3]
+                    motion = f", motion {variant}" if variant else ""
+                    for t, points in zip(times, lbs.solve(xf)):
+                        yield f"{mesh.path}{motion}, time {t:g}", points, faces[mesh.path], reference
+
+    return animation_figures(posed(), rest.height())

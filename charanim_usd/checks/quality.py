@@ -25,8 +25,8 @@ turnedOver             fraction of front-facing triangles the fit turned over   
 silhouetteIoU          front projection against the drawing's mask              < 0.93   < 0.80
 jointError             largest annotated joint's distance, in heights           > 0.15   > 0.30
 textureCoverage        fraction of the drawing's silhouette the texture samples  < 0.80   < 0.50
-animatedLongestEdge    longestEdge at sampled frames of every motion             > 0.22   > 0.25
-animatedEdgeGrowth     edgeGrowth at sampled frames of every motion              > 30     > 80
+animatedLongestEdge    longestEdge at sampled frames of every motion             > 0.25   > 0.35
+animatedEdgeGrowth     edge length ratio posed / fitted rest, sampled frames     > 12     > 30
 =====================  =======================================================  =======  =======
 
 The defaults were chosen from fits of real drawings (the shared children's drawings and photos on
@@ -125,8 +125,8 @@ DEFAULT_LEVELS: dict[str, Threshold] = {
     "silhouetteIoU": Threshold(0.93, 0.80, "below"),
     "jointError": Threshold(0.15, 0.30, "above", " heights"),
     "textureCoverage": Threshold(0.80, 0.50, "below"),
-    "animatedLongestEdge": Threshold(0.22, 0.25, "above", " heights"),
-    "animatedEdgeGrowth": Threshold(30.0, 80.0, "above", "x"),
+    "animatedLongestEdge": Threshold(0.25, 0.35, "above", " heights"),
+    "animatedEdgeGrowth": Threshold(12.0, 30.0, "above", "x"),
 }
 
 
@@ -491,7 +491,8 @@ def mesh_figures(
         out.append(Figure(name("longestEdge"), float(lengths[e] / h), at_edge(e)))
     if reference is None or not len(lengths):
         return out
-    ratios = growth(lengths, edge_lengths(reference, edges), 1e-3 * h)
+    # a motion stretching an edge shorter than a hundredth of the height is no needle
+    ratios = growth(lengths, edge_lengths(reference, edges), (1e-2 if prefix else 1e-3) * h)
     e = int(np.argmax(ratios))
     out.append(
         Figure(

@@ -267,6 +267,29 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
     times = select_frames(frames, skinning)
     codes = [Usd.TimeCode.Default() if t is None else Usd.TimeCode(t) for t in times]
     report = VerifyReport(path=skinning.path, tolerance=tolerance, frames=times, up_axis=skinning.up_axis)
+    for character in skinning.characters:
+        report.unbound.extend({"path": u.path, "reason": u.reason} for u in character.unbound_meshes)
+    for character, variant in each_motion(skinning):
+        _compare(skinning.stage, character, codes, times, report, variant)
+    return report
+
+
+def each_motion(skinning):
+    """Every character of a stage with each of its motions: ``(CharacterData, variant name or None)``.
+
+    A SkelRoot with a ``motion`` variant set is yielded once per variant, selected in turn in the
+    stage's session layer (the file is not touched; the session layer's own selection, if any, is put
+    back afterwards, also when the caller stops early); others once, with ``None``.
+
+    Parameters
+    ----------
+    skinning : StageSkinning
+        From :func:`charanim_usd.usd.skinning.read_skinning`.
+    """
+    from pxr import Usd
+
+    from charanim_usd.usd.skinning import read_skinning
+
     stage = skinning.stage
     motion_sets = {}  # SkelRoot path -> its motion variant names
     for character in skinning.characters:
@@ -274,28 +297,27 @@ def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> Ve
         if vset and vset.GetVariantNames():
             motion_sets[character.path] = vset.GetVariantNames()
     for character in skinning.characters:
-        report.unbound.extend({"path": u.path, "reason": u.reason} for u in character.unbound_meshes)
         if character.path not in motion_sets:
-            _compare(stage, character, codes, times, report, None)
+            yield character, None
     session = stage.GetSessionLayer()
     for root_path, names in motion_sets.items():
         spec = session.GetPrimAtPath(root_path)
         before = spec.variantSelections.get(VARIANT_SET) if spec else None
         vset = stage.GetPrimAtPath(root_path).GetVariantSets().GetVariantSet(VARIANT_SET)
-        with Usd.EditContext(stage, session):
-            try:
-                for name in names:
+        try:
+            for name in names:
+                with Usd.EditContext(stage, session):
                     vset.SetVariantSelection(name)
-                    (character,) = [c for c in read_skinning(stage).characters if c.path == root_path]
-                    _compare(stage, character, codes, times, report, name)
-            finally:  # the session layer as it was
+                (character,) = [c for c in read_skinning(stage).characters if c.path == root_path]
+                yield character, name
+        finally:  # the session layer as it was
+            with Usd.EditContext(stage, session):
                 if before is None:
                     vset.ClearVariantSelection()
                     if not spec:
                         session.RemoveInertSceneDescription()
                 else:
                     vset.SetVariantSelection(before)
-    return report
 
 
 def _compare(stage, character, codes, times, report, variant) -> None:

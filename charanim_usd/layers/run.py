@@ -171,6 +171,7 @@ def run_pipeline(
                 up=up,
             )
             report["animation"] = _jsonable(anim)
+        report["quality"] = _judge_animation(anim_path, report["quality"], gate, keep_poor_fit, image)
         root_path = _write_root(
             scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path, report["quality"]
         )
@@ -275,6 +276,21 @@ def _judge_texture(report: dict, gate, keep_poor_fit: bool, image) -> dict:
     if quality.figures["textureCoverage"].level != "pass":
         log.warning("%s", line)
     return quality.to_json()
+
+
+def _judge_animation(anim_path: Path, quality: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The run's quality with the animated mesh's figures at sampled frames of every motion added;
+    raises :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.gate import stage_animation_figures
+    from charanim_usd.checks.quality import Quality
+
+    judged = Quality.from_json(quality, gate).extend(stage_animation_figures(anim_path))
+    line = f"{image}: {judged.line()}"
+    if judged.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if any(f.level != "pass" for n, f in judged.figures.items() if n.startswith("animated")):
+        log.warning("%s", line)
+    return judged.to_json()
 
 
 def _write_root(root_path: Path, anim_path: Path, quality: dict | None = None) -> Path:

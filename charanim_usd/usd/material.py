@@ -405,7 +405,10 @@ def deactivate_broken_unbound_materials(stage, keep, validators) -> list:
     unbound = [m for m in materials if str(m) not in bound]
     if not unbound:
         return []
-    errors = UsdValidation.ValidationContext(list(validators)).Validate(stage)
+    # only the unbound materials' prims: the stage as a whole is not finished yet (its texture is
+    # written after this), and stage-level validators would report the missing file
+    prims = [p for m in unbound for p in Usd.PrimRange(stage.GetPrimAtPath(m))]
+    errors = UsdValidation.ValidationContext(list(validators)).Validate(prims)
     broken = set()
     for err in errors:
         if err.GetType() != UsdValidation.ValidationErrorType.Error:
