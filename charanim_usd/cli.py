@@ -16,6 +16,7 @@ import traceback
 
 from charanim_usd import progress
 from charanim_usd.errors import CharanimError
+from charanim_usd.usd.diagnostics import usd_diagnostics_to_log
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = [
@@ -115,7 +116,8 @@ def main(argv=None) -> int:
     saved = _setup_logging(args)
     progress.configure(enabled=False if getattr(args, "quiet", False) else None)
     try:
-        return int(args.func(args) or 0)
+        with usd_diagnostics_to_log():
+            return int(args.func(args) or 0)
     except CharanimError as exc:
         if getattr(args, "verbose", False):
             traceback.print_exc()

@@ -216,3 +216,15 @@ def test_library_raises_poor_fit_error(samples):
             gate=parse_gate(["silhouetteIoU=0.9999:0.9998"]),
         )
     assert json.dumps(DEFAULT_LEVELS["longestEdge"].fail)
+
+
+def test_usd_warnings_are_one_charanim_line(tmp_path, capfd):
+    stage = tmp_path / "sub.usda"
+    stage.write_text('#usda 1.0\n(\n    subLayers = [@missing_layer.usda@]\n)\ndef Xform "A" {}\n')
+    assert main(["info", str(stage)]) == 0
+    err = capfd.readouterr().err.splitlines()
+    assert not [line for line in err if line.startswith("Warning: in")]
+    (line,) = [line for line in err if "missing_layer.usda" in line]
+    assert line.startswith("charanim: warning: USD: Could not load sublayer") and "<0x" not in line
+    assert main(["info", str(stage), "-q"]) == 0
+    assert capfd.readouterr().err == ""

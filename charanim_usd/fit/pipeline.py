@@ -207,11 +207,8 @@ def fit_template(
     ----------
     template : Template
         From :func:`charanim_usd.usd.template.read_template`.
-    pixels : (H, W, C) float array
-        The character drawing (:func:`charanim_usd.io.image.read_image`); unused when ``contour`` is
-        given.
-    info : ImageInfo
-        The drawing's :class:`charanim_usd.io.image.ImageInfo`.
+    pixels, info : (H, W, C) float array and ImageInfo
+        The drawing (:func:`charanim_usd.io.image.read_image`); unused when ``contour`` is given.
     mask, mask_path : (H, W) float array and str, optional
         A silhouette mask (:func:`charanim_usd.io.image.read_mask`) and its file's name; without it the
         alpha channel or a background key is used.
@@ -221,8 +218,7 @@ def fit_template(
     correspondences : Correspondences, optional
         Pairs given directly (for example read back from an edited stage).
     correspondence_pairs, correspondence_file : list and str, optional
-        The pair objects of a correspondence file
-        (:func:`charanim_usd.io.correspondences.read_correspondence_pairs`) and its name, for messages.
+        A correspondence file's pair objects (:mod:`charanim_usd.io.correspondences`) and its name.
     silhouette : ndarray of int, shape (n,), optional
         A silhouette loop to use instead of computing it (the one stored with edited correspondences).
     annotations : Annotations, optional
@@ -232,8 +228,7 @@ def fit_template(
     contour : Contour, optional
         A contour already extracted (skips step 1).
     force : bool
-        Fit a drawing that :func:`~charanim_usd.fit.structure.check_structure` refuses (several
-        figures, a blob, more legs than the template).
+        Fit a drawing that :func:`~charanim_usd.fit.structure.check_structure` refuses.
 
     Returns
     -------
@@ -251,16 +246,12 @@ def fit_template(
     clock.lap("arrays")
     loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
     clock.lap("silhouette")
-    if contour is None:  # step 1: the contour loop C, put on the template's silhouette
-        contour = _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing)
+    # step 1: the contour loop C, put on the template's silhouette, and checked to be a figure like it
+    contour = contour or _contour(
+        pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing
+    )
+    _check_figure(contour, front[loop, :2], force)
     contour_u = arc_length_parameters(contour.points)
-    if not force:
-        check_structure(
-            contour.points,
-            front[loop, :2],
-            second_component=contour.info.get("second_component", 0.0),
-            where=contour.image_path,
-        )
     clock.lap("contour")
 
     # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them
@@ -356,6 +347,14 @@ def _silhouette_loop(front: np.ndarray, faces: np.ndarray, silhouette) -> np.nda
             f"the stored silhouette loop indexes vertices outside the template's {len(front)} points"
         )
     return loop
+
+
+def _check_figure(contour: Contour, sil_xy: np.ndarray, force: bool) -> None:
+    """Refuse a drawing that is plainly another kind of figure than the template (unless ``force``):
+    :func:`~charanim_usd.fit.structure.check_structure` of the contour against the silhouette (n, 2)."""
+    if not force:
+        second = contour.info.get("second_component", 0.0)
+        check_structure(contour.points, sil_xy, second_component=second, where=contour.image_path)
 
 
 def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> Contour:

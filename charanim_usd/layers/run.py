@@ -134,8 +134,6 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    from charanim_usd.layers.animation import animate_stage
-
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
@@ -158,20 +156,10 @@ def run_pipeline(
         _fit_and_texture(
             template, image, fit_path, material_path, report, timings, fit_options, texture_options
         )
-        with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
-            anim = animate_stage(
-                material_path,
-                motions,
-                anim_path,
-                map_file=map_file,
-                in_place=in_place,
-                frame_range=frame_range,
-                fps=fps,
-                skel_root=skel_root,
-                up=up,
-            )
-            report["animation"] = _jsonable(anim)
-        report["quality"] = _judge_animation(anim_path, report["quality"], gate, keep_poor_fit, image)
+        anim_options = dict(
+            map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
+        )
+        _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image)
         root_path = _write_root(
             scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path, report["quality"]
         )
@@ -198,6 +186,19 @@ def _fit_and_texture(template, image, fit_path, material_path, report, timings, 
             fit_path, material_path, skel_root=fit_options["skel_root"], **texture_options
         ).report()
     report["quality"] = _judge_texture(report, fit_options["gate"], fit_options["keep_poor_fit"], image)
+
+
+def _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image):
+    """The animation step of a run, judged by the quality gate in motion (``report`` gets its figures
+    and the updated ``quality``)."""
+    from charanim_usd.layers.animation import animate_stage
+
+    with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
+        anim = animate_stage(material_path, motions, anim_path, **anim_options)
+        report["animation"] = _jsonable(anim)
+    report["quality"] = _judge_animation(
+        anim_path, report["quality"], fit_options["gate"], fit_options["keep_poor_fit"], image
+    )
 
 
 @contextmanager
