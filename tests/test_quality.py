@@ -228,3 +228,43 @@ def test_usd_warnings_are_one_charanim_line(tmp_path, capfd):
     assert line.startswith("charanim: warning: USD: Could not load sublayer") and "<0x" not in line
     assert main(["info", str(stage), "-q"]) == 0
     assert capfd.readouterr().err == ""
+
+
+def test_unknown_annotation_names_are_reported(realdata, tmp_path, caplog):
+    import yaml
+
+    cfg = yaml.safe_load((realdata / "images" / "char1" / "char_cfg.yaml").read_text())
+    cfg["skeleton"].append({"loc": [10, 10], "name": "tail_tip", "parent": "hip"})
+    path = tmp_path / "char_cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    from charanim_usd.fit.annotations import annotation_roles
+    from charanim_usd.io.annotations import read_annotations
+
+    with caplog.at_level("WARNING", logger="charanim_usd"):
+        roles = annotation_roles(read_annotations(path), lambda p: p)
+    assert "tail_tip" not in roles and "head" in roles
+    (record,) = [r for r in caplog.records if "tail_tip" in r.getMessage()]
+    assert str(path) in record.getMessage()
+
+
+def test_run_report_names_files_inside_the_output_folder(samples, tmp_path):
+    from charanim_usd.layers.run import run_pipeline
+
+    out = tmp_path / "out"
+    run_pipeline(
+        samples / "template_humanoid.usda",
+        samples / "character.png",
+        [samples / "walk.bvh"],
+        out,
+        resolution=256,
+        preview=False,
+        verify_frames="3",
+    )
+    text = (out / "report.json").read_text()
+    assert ".out.run-" not in text
+    report = json.loads(text)
+    assert (out / report["texture"]["texture"]).is_file() and (out / report["texture"]["stage"]).is_file()
+    assert report["quality"]["verdict"] == "pass"
+    assert {"textureCoverage", "animatedLongestEdge", "animatedEdgeGrowth"} <= set(
+        report["quality"]["figures"]
+    )

@@ -102,7 +102,9 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
 
 def _joint_error(annotations, contour, tpl, joints_front, height) -> Figure | None:
     """Largest distance (in heights) between an annotated joint and the fitted joint of its role."""
-    ann = annotation_roles(annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage))
+    ann = annotation_roles(
+        annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage), warn_unknown=False
+    )
     roles = joint_roles(tpl.joint_names, tpl.parents)
     common = [r for r in ann if r in roles]
     if not common:

@@ -13,6 +13,7 @@ ONE arm per side, see :func:`annotation_roles`.
 
 from __future__ import annotations
 
+import logging
 import re
 from dataclasses import dataclass, field
 from collections.abc import Callable
@@ -20,6 +21,8 @@ from collections.abc import Callable
 import numpy as np
 
 from charanim_usd.errors import CorrespondenceError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "Annotations",
@@ -102,7 +105,7 @@ _LIMB_NUMBER = re.compile(r"^(.*?)(\d+)$")
 
 
 def annotation_roles(
-    annotations: Annotations, to_front: Callable[[np.ndarray], np.ndarray]
+    annotations: Annotations, to_front: Callable[[np.ndarray], np.ndarray], *, warn_unknown: bool = True
 ) -> dict[str, np.ndarray]:
     """Character-side joint roles of AnimatedDrawings annotations, mapped into the contour's frame.
 
@@ -110,10 +113,12 @@ def annotation_roles(
     ----------
     annotations : Annotations
         Read by :func:`charanim_usd.io.annotations.read_annotations`; names as in :data:`ANIMATED_DRAWINGS_ROLES`, optionally with
-        a trailing limb number (``left_hand2``). Unknown names are ignored.
+        a trailing limb number (``left_hand2``). Unknown names are not used (logged as a warning).
     to_front : callable
         ``f(pixels (k, 2)) -> (k, 2)``: pixel positions (y down) to the frame of the contour loop
         (y up), e.g. the contour's pixel -> front-view similarity or :func:`pixels_to_y_up`.
+    warn_unknown : bool
+        Log the names that are not joints charanim knows.
 
     Returns
     -------
@@ -152,6 +157,19 @@ def annotation_roles(
             best = max(sorted(hands), key=lambda k: abs(pos[hands[k]][0] - centre[0]))
             chosen[side] = best
     roles: dict[str, np.ndarray] = {}
+    unknown = sorted(
+        name
+        for base, members in groups.items()
+        if base not in ANIMATED_DRAWINGS_ROLES
+        for name in members.values()
+    )
+    if unknown and warn_unknown:
+        log.warning(
+            "%s: annotation name(s) %s are not joints charanim knows (%s); not used",
+            annotations.path,
+            ", ".join(unknown),
+            ", ".join(ANIMATED_DRAWINGS_ROLES),
+        )
     for base, members in groups.items():
         role = ANIMATED_DRAWINGS_ROLES.get(base)
         if role is None:

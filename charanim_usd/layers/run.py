@@ -260,7 +260,7 @@ def _verify_and_finish(
         root_path = _package_usdz(root_path, root_path.with_suffix(".usdz"))
     report["timings"] = {k: round(v, 3) for k, v in timings.items()}
     report["root"] = root_path.name
-    write_report(report, scratch / "report.json")
+    write_report(_outside_scratch(report, scratch), scratch / "report.json")
     return root_path
 
 
@@ -349,6 +349,23 @@ def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:
         os.replace(scratch / name, out_dir / name)
         moved.append(out_dir / name)
     return moved
+
+
+def _outside_scratch(value, scratch: Path):
+    """``value`` (JSON-ready) with every path into the scratch folder made relative to it: the files
+    end up in the output folder, and the report names them relative to it."""
+    prefix = str(scratch.resolve()) + os.sep
+    alt = str(scratch) + os.sep
+    if isinstance(value, dict):
+        return {k: _outside_scratch(v, scratch) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_outside_scratch(v, scratch) for v in value]
+    if isinstance(value, str):
+        for p in (prefix, alt):
+            if value.startswith(p):
+                return value[len(p) :]
+            value = value.replace(p, "")
+    return value
 
 
 def _jsonable(value):
