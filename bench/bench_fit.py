@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse.linalg import splu
 
+from charanim_usd.checks.gate import fit_quality
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.fit.silhouette import silhouette_loop
@@ -65,6 +66,11 @@ def bench_case(name, template_path, image, mask, repeat):
     )
     for k, v in sorted(steps.items(), key=lambda kv: -kv[1]):
         print(f"  {k:16s} {v * 1e3:8.1f} ms")
+    gate, quality = best(lambda: fit_quality(r), repeat)
+    print(
+        f"  quality gate     {gate * 1e3:8.1f} ms  ({gate / total:.1%} of the fit; target <= 5%): "
+        f"{quality.verdict}, worst {quality.describe(quality.worst())}"
+    )
     return template
 
 

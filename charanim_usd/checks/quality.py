@@ -44,7 +44,7 @@ import numpy as np
 from scipy import ndimage
 
 from charanim_usd.core.geometry import triangle_signed_areas
-from charanim_usd.core.raster import to_pixels
+from charanim_usd.core.raster import CENTRE, to_pixels
 from charanim_usd.errors import CharanimError, PoorFitError
 
 __all__ = [
@@ -67,10 +67,6 @@ __all__ = [
 
 #: Verdicts from best to worst.
 LEVELS = ("pass", "warn", "fail")
-
-#: Long side (pixels) of the mask the outside distances are measured on: a large photo's mask is
-#: reduced by whole blocks to about this size, so the distance transform costs the same on any image.
-DISTANCE_GRID = 1024
 
 
 @dataclass(frozen=True)
@@ -293,6 +289,10 @@ def _reduced_mask(mask: np.ndarray, grid: int):
 def outside_distances(front_xy: np.ndarray, mask: np.ndarray, pixel_to_stage: np.ndarray) -> np.ndarray:
     """How far each point's front projection lies outside the drawing's silhouette.
 
+    A point whose pixel is inside the mask is at 0; any other at its distance to the nearest centre
+    of a silhouette pixel on the mask's rim (a k-d tree of the rim pixels: exact, and cheap because
+    only the few points outside are queried).
+
     Parameters
     ----------
     front_xy : ndarray, shape (N, 2)
@@ -305,23 +305,25 @@ def outside_distances(front_xy: np.ndarray, mask: np.ndarray, pixel_to_stage: np
     Returns
     -------
     ndarray, shape (N,)
-        Distance in stage units to the nearest silhouette pixel (0 inside), measured on the mask reduced
-        to :data:`DISTANCE_GRID` pixels (so up to one block coarse); points beyond the image add their
-        distance to it.
+        Distances in stage units (inf for every point when the mask is empty).
     """
+    from scipy.spatial import cKDTree
+
     mask = np.asarray(mask, dtype=bool)
-    small, b = _reduced_mask(mask, DISTANCE_GRID)
-    if not small.any():
-        return np.full(len(front_xy), np.inf)
-    dist = ndimage.distance_transform_edt(~small)
-    px = to_pixels(np.asarray(front_xy, dtype=np.float64), np.asarray(pixel_to_stage, dtype=np.float64)) / b
-    sh, sw = small.shape
-    cx = np.clip(px[:, 0], 0.0, sw - 1e-9)
-    cy = np.clip(px[:, 1], 0.0, sh - 1e-9)
-    beyond = np.hypot(px[:, 0] - cx, px[:, 1] - cy)
-    d = dist[cy.astype(np.int64), cx.astype(np.int64)] + beyond
-    scale = math.sqrt(abs(np.linalg.det(np.asarray(pixel_to_stage)[:2, :2])))
-    return d * b * scale
+    p2s = np.asarray(pixel_to_stage, dtype=np.float64)
+    px = to_pixels(np.asarray(front_xy, dtype=np.float64), p2s)
+    if not mask.any():
+        return np.full(len(px), np.inf)
+    h, w = mask.shape
+    ix, iy = np.floor(px[:, 0]).astype(np.int64), np.floor(px[:, 1]).astype(np.int64)
+    inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    inside[inside] = mask[iy[inside], ix[inside]]
+    d = np.zeros(len(px))
+    out = ~inside
+    if out.any():
+        rim = np.argwhere(mask & ~ndimage.binary_erosion(mask, border_value=0))[:, ::-1] + CENTRE
+        d[out] = cKDTree(rim).query(px[out])[0]
+    return d * math.sqrt(abs(np.linalg.det(p2s[:2, :2])))
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
