@@ -268,3 +268,58 @@ def test_run_report_names_files_inside_the_output_folder(samples, tmp_path):
     assert {"textureCoverage", "animatedLongestEdge", "animatedEdgeGrowth"} <= set(
         report["quality"]["figures"]
     )
+
+
+@pytest.fixture(scope="module")
+def hard_cases(tmp_path_factory):
+    from charanim_usd.tools.hard_cases import write_cases
+
+    return write_cases(tmp_path_factory.mktemp("hard"))
+
+
+REFUSED = {"quadruped": "legs", "blob": "blob", "two_figures": "several figures"}
+
+
+@pytest.mark.parametrize("name", ["quadruped", "blob", "two_figures"])
+def test_other_kinds_of_figure_are_refused_before_fitting(samples, hard_cases, tmp_path, capsys, name):
+    out = tmp_path / "fit.usda"
+    args = ["fit", str(samples / "template_humanoid.usda"), str(hard_cases[name]), "-o", str(out)]
+    assert main(args) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert REFUSED[name] in line and "--force" in line and str(hard_cases[name]) in line
+    assert not out.exists()
+
+
+def test_force_fits_a_refused_drawing_and_the_gate_still_judges_it(samples, hard_cases):
+    result = fit_character(
+        samples / "template_humanoid.usda", hard_cases["quadruped"], force=True, keep_poor_fit=True
+    )
+    assert result.quality["verdict"] in ("pass", "warn", "fail")
+
+
+@pytest.mark.parametrize(
+    "template,name",
+    [
+        ("bundled", n)
+        for n in ("tpose", "arms_down", "arms_raised", "legs_apart", "stick_raised", "stick_tpose")
+    ]
+    + [("cesium", "arms_raised"), ("cesium", "stick_raised")],
+)
+def test_no_hard_case_is_reported_fine_and_broken(realdata, samples, hard_cases, tmp_path, template, name):
+    """Each drawing either passes the gate and is clean by the independent measures, or the gate says
+    it is broken (fail, or warn: which makes `validate --strict` fail)."""
+    tpl = (
+        samples / "template_humanoid.usda" if template == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
+    )
+    out = tmp_path / "fit.usda"
+    result = fit_character(tpl, hard_cases[name], out, keep_poor_fit=True)
+    outside, longest = independent_figures(result)
+    depth = result.quality["figures"]["depthRatio"]["value"]
+    clean = outside <= 0.05 and longest <= 0.25 and 0.5 <= depth <= 2.0
+    # the fit-quality rule's findings (CesiumMan's own material fails another rule until textured)
+    found = [f for f in validate_stage(str(out)).findings if f.rule == "fit-quality" and f.severity != "info"]
+    if result.quality["verdict"] == "pass":
+        assert clean, (outside, longest, depth)
+        assert found == []
+    else:
+        assert found, "a poor fit must make validate --strict fail"

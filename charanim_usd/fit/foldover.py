@@ -201,7 +201,8 @@ def _max_min(P, N, c, valid, soft, radius):
     )
     t = np.where(soft[:, None, :], g, np.inf).min(axis=2)
     t = np.where(ok & hard_ok, t, -np.inf)
-    t[:, -1] += 1e-12 * (1.0 + np.abs(t[:, -1]))  # on a tie, stay
+    stay = np.isfinite(t[:, -1])  # P itself may break a hard half-plane (t = -inf): no tie to break
+    t[stay, -1] += 1e-12 * (1.0 + np.abs(t[stay, -1]))  # on a tie, stay
     q = np.argmax(t, axis=1)
     return V[np.arange(m), q]
 
