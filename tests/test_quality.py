@@ -128,7 +128,7 @@ def test_real_drawings_pass_the_gate_and_are_clean(realdata, samples, template, 
     )
     d = realdata / "images" / name
     result = fit_character(tpl, d / "texture.png", mask=d / "mask.png")
-    assert result.quality["verdict"] != "fail", result.quality["worst"]
+    assert result.quality["verdict"] == "pass", result.quality["worst"]  # no false alarm
     outside, longest = independent_figures(result)
     assert outside <= 0.05 and longest <= 0.25
     gate = result.quality["figures"]
@@ -323,3 +323,17 @@ def test_no_hard_case_is_reported_fine_and_broken(realdata, samples, hard_cases,
         assert found == []
     else:
         assert found, "a poor fit must make validate --strict fail"
+
+
+def test_extra_arms_are_named_and_a_single_extra_part_is_not(realdata):
+    cesium = realdata / "rigs" / "CesiumMan.usdz"
+    d = realdata / "images"
+    five = fit_character(
+        cesium, d / "char5" / "texture.png", mask=d / "char5" / "mask.png", keep_poor_fit=True
+    )
+    extra = five.quality["figures"]["extraParts"]
+    assert extra["value"] >= 4 and extra["level"] == "warn"
+    assert extra["where"].count("pixel (") >= 4 and len(extra["tips"]) == extra["value"]
+    two = fit_character(cesium, d / "char2" / "texture.png", mask=d / "char2" / "mask.png")
+    assert two.quality["figures"]["extraParts"]["value"] <= 1  # a pigtail
+    assert two.quality["figures"]["extraParts"]["level"] == "pass"

@@ -19,6 +19,7 @@ from charanim_usd.checks.quality import (
     mesh_figures,
     outside_distances,
     turned_over,
+    uncovered_parts,
 )
 from charanim_usd.fit.annotations import annotation_roles
 from charanim_usd.fit.landmarks import joint_roles
@@ -93,11 +94,65 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
         )
     )
     quality.add(Figure("silhouetteIoU", float(result.iou)))
+    quality.add(uncovered_figure(fitted[:, :2], faces, contour.mask, contour.pixel_to_stage))
+    quality.add(
+        extra_parts_figure(contour, front_t[result.silhouette, :2], fitted[result.silhouette, :2], height)
+    )
     if annotations is not None and result.joints_front is not None:
         figure = _joint_error(annotations, contour, tpl, result.joints_front, height)
         if figure is not None:
             quality.add(figure)
     return quality
+
+
+def uncovered_figure(front_xy, faces, mask, pixel_to_stage) -> Figure:
+    """``uncoveredDrawing``: the parts of the drawing the template cannot cover, named by where they
+    are in the image (:func:`~charanim_usd.checks.quality.uncovered_parts`)."""
+    share, parts = uncovered_parts(front_xy, faces, mask, pixel_to_stage)
+    where = ", ".join(f"pixel ({x:.0f}, {y:.0f}) ({s:.1%})" for x, y, s in parts[:4])
+    if len(parts) > 4:
+        where += f" and {len(parts) - 4} more"
+    return Figure(
+        "uncoveredDrawing",
+        share,
+        f"parts of the drawing the template does not cover: {where}" if parts else "",
+        {"parts": [[round(x, 1), round(y, 1), round(s, 6)] for x, y, s in parts]},
+    )
+
+
+def extra_parts_figure(contour, template_loop, fitted_loop, height: float, near: float = 0.12) -> Figure:
+    """``extraParts``: the drawing's protrusions (:mod:`charanim_usd.fit.structure`) farther than
+    ``near`` heights from every protrusion tip of the template's silhouette where the fit put it: parts
+    of the drawing (a third arm, antennae) the template has no limb for and only stretches over.
+
+    Parameters
+    ----------
+    contour : Contour
+    template_loop, fitted_loop : ndarray, shape (n, 2)
+        The template's silhouette loop in its front view, and the same vertices fitted.
+    height : float
+    """
+    from charanim_usd.core.raster import to_pixels
+    from charanim_usd.fit.structure import silhouette_structure
+
+    drawing = silhouette_structure(contour.points)
+    template = silhouette_structure(template_loop)
+    fitted_tips = fitted_loop[template.indices]
+    if not len(drawing.tips):
+        return Figure("extraParts", 0.0)
+    if len(fitted_tips):
+        d = np.linalg.norm(drawing.tips[:, None, :] - fitted_tips[None, :, :], axis=2).min(axis=1)
+    else:
+        d = np.full(len(drawing.tips), np.inf)
+    extra = drawing.tips[d > near * height]
+    px = to_pixels(extra, contour.pixel_to_stage)
+    where = ", ".join(f"pixel ({x:.0f}, {y:.0f})" for x, y in px[:6])
+    return Figure(
+        "extraParts",
+        float(len(extra)),
+        f"parts of the drawing the template has no limb for (stretched over): {where}" if len(extra) else "",
+        {"tips": [[round(float(x), 1), round(float(y), 1)] for x, y in px]},
+    )
 
 
 def _joint_error(annotations, contour, tpl, joints_front, height) -> Figure | None:

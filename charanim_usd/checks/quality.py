@@ -23,6 +23,11 @@ depthRatio             (depth / height) fitted over the template's              
 boneDepthRatio         largest per-bone depth extent ratio fitted / template     > 2.5    > 4
 turnedOver             fraction of front-facing triangles the fit turned over   > 0      > 0.08
 silhouetteIoU          front projection against the drawing's mask              < 0.93   < 0.80
+uncoveredDrawing       share of the silhouette in parts the mesh does not cover    > 0.02   > 0.25
+                       (each part at least 0.5%; where they are is named)
+extraParts             protrusions of the drawing (arms, antennae...) that no     > 1      never
+                       protrusion of the template was fitted to (named; one
+                       pigtail, tail or hat is common and harmless)
 jointError             largest annotated joint's distance, in heights           > 0.15   > 0.30
 textureCoverage        fraction of the drawing's silhouette the texture samples  < 0.80   < 0.50
 animatedLongestEdge    longestEdge at sampled frames of every motion             > 0.25   > 0.35
@@ -44,7 +49,7 @@ import numpy as np
 from scipy import ndimage
 
 from charanim_usd.core.geometry import triangle_signed_areas
-from charanim_usd.core.raster import CENTRE, to_pixels
+from charanim_usd.core.raster import CENTRE, rasterize_triangles, to_pixels
 from charanim_usd.errors import CharanimError, PoorFitError
 
 __all__ = [
@@ -56,6 +61,7 @@ __all__ = [
     "PoorFitError",
     "parse_gate",
     "outside_distances",
+    "uncovered_parts",
     "unique_edges",
     "edge_lengths",
     "growth",
@@ -119,6 +125,8 @@ DEFAULT_LEVELS: dict[str, Threshold] = {
     "boneDepthRatio": Threshold(2.5, 4.0, "above", "x"),
     "turnedOver": Threshold(0.0, 0.08, "above", " of front triangles"),
     "silhouetteIoU": Threshold(0.93, 0.80, "below"),
+    "uncoveredDrawing": Threshold(0.02, 0.25, "above", " of the silhouette"),
+    "extraParts": Threshold(1.0, math.inf, "above", " parts"),
     "jointError": Threshold(0.15, 0.30, "above", " heights"),
     "textureCoverage": Threshold(0.80, 0.50, "below"),
     "animatedLongestEdge": Threshold(0.25, 0.35, "above", " heights"),
@@ -324,6 +332,65 @@ def outside_distances(front_xy: np.ndarray, mask: np.ndarray, pixel_to_stage: np
         rim = np.argwhere(mask & ~ndimage.binary_erosion(mask, border_value=0))[:, ::-1] + CENTRE
         d[out] = cKDTree(rim).query(px[out])[0]
     return d * math.sqrt(abs(np.linalg.det(p2s[:2, :2])))
+
+
+def uncovered_parts(
+    front_xy: np.ndarray,
+    faces: np.ndarray,
+    mask: np.ndarray,
+    pixel_to_stage: np.ndarray,
+    min_part: float = 0.005,
+):
+    """Parts of the drawing's silhouette that the fitted mesh does not cover in the front view (extra
+    arms, antennae, props the template has no geometry for).
+
+    The mesh's front projection is rasterized on every fourth pixel of the mask; uncovered silhouette
+    pixels, opened by one pixel (slivers along the outline are no part), are grouped in connected parts,
+    and those of at least ``min_part`` of the silhouette are kept.
+
+    Parameters
+    ----------
+    front_xy : ndarray, shape (N, 2)
+    faces : ndarray of int, shape (M, 3)
+    mask : ndarray of bool, shape (H, W)
+    pixel_to_stage : ndarray, shape (3, 3)
+    min_part : float
+        Smallest part kept, as a fraction of the silhouette.
+
+    Returns
+    -------
+    fraction : float
+        The kept parts' share of the silhouette.
+    parts : list of (x, y, share)
+        Each part's centre in image pixels and its share of the silhouette, largest first.
+    """
+    step = 4
+    small = np.asarray(mask, dtype=bool)[step // 2 :: step, step // 2 :: step]
+    total = np.count_nonzero(small)
+    if total == 0:
+        return 0.0, []
+    sh, sw = small.shape
+    px = (
+        to_pixels(np.asarray(front_xy, dtype=np.float64), np.asarray(pixel_to_stage, dtype=np.float64)) / step
+    )
+    _, x, y, _ = rasterize_triangles(px[np.asarray(faces, dtype=np.int64)], sw, sh)
+    covered = np.zeros_like(small)
+    covered[y, x] = True
+    gaps = ndimage.binary_opening(small & ~covered)
+    labels, n = ndimage.label(gaps)
+    if n == 0:
+        return 0.0, []
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    keep = np.flatnonzero(sizes >= min_part * total)
+    centres = ndimage.center_of_mass(gaps, labels, keep + 1) if len(keep) else []
+    parts = sorted(
+        (
+            (float(cx * step + step / 2), float(cy * step + step / 2), float(sizes[k] / total))
+            for k, (cy, cx) in zip(keep, centres)
+        ),
+        key=lambda p: -p[2],
+    )
+    return float(sum(p[2] for p in parts)), parts
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:

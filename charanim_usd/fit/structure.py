@@ -22,7 +22,7 @@ humanoid); the quality gate reports what the fit leaves uncovered.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import find_peaks
@@ -47,6 +47,8 @@ class Structure:
     ----------
     tips : ndarray, shape (k, 2)
         The tip of each protrusion (outline coordinates, y up).
+    indices : ndarray of int, shape (k,)
+        The tips' positions in the outline.
     bottom : int
         Tips in the bottom :data:`BOTTOM` of the height.
     height : float
@@ -55,6 +57,7 @@ class Structure:
     tips: np.ndarray
     bottom: int
     height: float
+    indices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def count(self) -> int:
@@ -73,9 +76,10 @@ def silhouette_structure(loop: np.ndarray, prominence: float = PROMINENCE) -> St
     # the loop is closed: find peaks on three turns and keep those of the middle one
     peaks, _ = find_peaks(np.tile(radius, 3), prominence=prominence * height)
     peaks = peaks[(peaks >= n) & (peaks < 2 * n)] - n
-    tips = p[np.sort(peaks)]
+    peaks = np.sort(peaks)
+    tips = p[peaks]
     bottom = int(np.count_nonzero(tips[:, 1] <= lo[1] + BOTTOM * height))
-    return Structure(tips, bottom, height)
+    return Structure(tips, bottom, height, peaks)
 
 
 def check_structure(
