@@ -27,6 +27,7 @@ from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
+from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.thickness import refit_thickness
@@ -193,6 +194,7 @@ def fit_template(
     annotations=None,
     contour_spacing: float = 1.0,
     contour=None,
+    proxy: bool | None = None,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -224,6 +226,9 @@ def fit_template(
         Spacing of the contour samples, in image pixels.
     contour : Contour, optional
         A contour already extracted (skips step 1).
+    proxy : bool, optional
+        Deform through a bounded-size proxy (:mod:`charanim_usd.fit.proxy`) and carry the result to
+        every vertex; by default for meshes of more than ``PROXY_THRESHOLD`` points.
 
     Returns
     -------
@@ -255,7 +260,12 @@ def fit_template(
     clock.lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
-    xy = _arap(front, faces, loop, targets, clock)
+    if proxy is None:
+        proxy = len(front) > PROXY_THRESHOLD
+    if proxy:
+        xy = _arap_proxy(front, faces, loop, targets, contour, clock)
+    else:
+        xy = _arap(front, faces, loop, targets, clock)
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
     clock.lap("foldover")
@@ -412,6 +422,25 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
         raise FitError("the ARAP solve produced non-finite positions")
     clock.lap("arap_solve")
     return xy
+
+
+def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) -> np.ndarray:
+    """Step 4 through a proxy: ARAP, containment and fold repair of the proxy, carried to every vertex
+    (n, 2); the loop lands exactly on ``targets`` (the full mesh's repair follows in the caller)."""
+    height = max(float(np.ptp(front[:, 1])), 1e-12)
+    deformer = ProxyARAPDeformer(front, faces, loop, links=coincident_pairs(front, 1e-6 * height))
+    clock.lap("arap_factor")
+    pxy = deformer.solve_proxy(targets)
+    if not np.all(np.isfinite(pxy)):
+        raise FitError("the ARAP solve produced non-finite positions")
+    clock.lap("arap_solve")
+    pv, ploop = deformer.proxy.vertices, np.arange(len(loop))
+    pxy, _ = contain(pxy, ploop, contour.mask, contour.pixel_to_stage)
+    # every proxy triangle is repaired (front- and back-facing alike): a full triangle inside a proxy
+    # triangle turns over with it, whichever way the proxy triangle faces
+    pxy, _, _ = _repair_folds(front[pv, :2], pxy, deformer.proxy.facing_front(), ploop)
+    clock.lap("proxy_foldover")
+    return deformer.carry(pxy, targets)
 
 
 def _repair_folds(rest_xy, xy, faces, loop):
