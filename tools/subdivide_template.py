@@ -33,7 +33,9 @@ def _fan(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarra
     (T,) face each triangle came from."""
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     face = np.repeat(np.arange(counts.size), np.maximum(counts - 2, 0))
-    k = np.arange(face.size) - np.repeat(np.cumsum(np.maximum(counts - 2, 0)) - np.maximum(counts - 2, 0), np.maximum(counts - 2, 0))
+    k = np.arange(face.size) - np.repeat(
+        np.cumsum(np.maximum(counts - 2, 0)) - np.maximum(counts - 2, 0), np.maximum(counts - 2, 0)
+    )
     s = starts[face]
     corners = np.stack([s, s + k + 1, s + k + 2], axis=1)
     return corners, face
@@ -55,9 +57,9 @@ def _children(F: np.ndarray, mid: np.ndarray) -> np.ndarray:
     """The four triangles (4m, 3) of each triangle (a, b, c) with midpoints (ab, bc, ca)."""
     a, b, c = F[:, 0], F[:, 1], F[:, 2]
     ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-    return np.stack([np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c], np.c_[ab, bc, ca]], axis=1).reshape(
-        -1, 3
-    )
+    return np.stack(
+        [np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c], np.c_[ab, bc, ca]], axis=1
+    ).reshape(-1, 3)
 
 
 def _mean_influences(ji: np.ndarray, jw: np.ndarray, edges: np.ndarray, n_joints: int):
@@ -102,7 +104,9 @@ def subdivide_arrays(points, tri_corners, vertex_data=(), corner_data=(), face_d
     C2 = []
     for values, idx in corner_data:
         cedges, cmid = _edge_midpoints(np.asarray(idx, np.int64), len(values))
-        vals = np.concatenate([values, (0.5 * (values[cedges[:, 0]] + values[cedges[:, 1]])).astype(values.dtype)])
+        vals = np.concatenate(
+            [values, (0.5 * (values[cedges[:, 0]] + values[cedges[:, 1]])).astype(values.dtype)]
+        )
         C2.append((vals, _children(np.asarray(idx, np.int64), cmid)))
     D2 = [np.repeat(np.asarray(d), 4, axis=0) for d in face_data]
     return P2, _children(F, mid), V2, C2, D2, edges

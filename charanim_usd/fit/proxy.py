@@ -49,6 +49,7 @@ PROXY_VERTICES = 6000  # interior seeds aimed at (the kept vertices come on top)
 PROXY_RINGS = 2  # rings of vertices around the kept ones that are proxy vertices too
 PROXY_THRESHOLD = 24000  # meshes with more vertices than this are deformed through a proxy
 _CANDIDATES = 24  # proxy triangles tried per vertex at most
+_OUTSIDE = 1.0  # how far (in barycentric terms) outside a proxy triangle a vertex may use it (extrapolated)
 
 
 def _edges(F: np.ndarray) -> np.ndarray:
@@ -74,6 +75,20 @@ def _cell_seeds(P, N, comp, keep_mask, h):
     order = cand[np.lexsort((d[cand], key[cand]))]
     first = np.r_[True, key[order][1:] != key[order][:-1]]
     return order[first]
+
+
+def _barycentric_2d(p, a, b, c):
+    """2D barycentric coordinates (..., 3) of points ``p`` in triangles ``(a, b, c)`` (all (..., 2));
+    -inf where a triangle is degenerate."""
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[..., 0] * v1[..., 1] - v0[..., 1] * v1[..., 0]
+    size = np.einsum("...i,...i", v0, v0) + np.einsum("...i,...i", v1, v1)
+    ok = np.abs(den) > 1e-9 * size
+    den = np.where(ok, den, 1.0)
+    v = (v2[..., 0] * v1[..., 1] - v2[..., 1] * v1[..., 0]) / den
+    w = (v0[..., 0] * v2[..., 1] - v0[..., 1] * v2[..., 0]) / den
+    bary = np.stack([1.0 - v - w, v, w], axis=-1)
+    return np.where(ok[..., None], bary, -np.inf)
 
 
 def _barycentric(p, a, b, c):
@@ -125,7 +140,7 @@ class ProxyMesh:
         Seconds: ``{'seeds': ..., 'regions': ..., 'weights': ...}``.
     """
 
-    def __init__(self, points, faces, keep=(), target: int = PROXY_VERTICES, rings: int = PROXY_RINGS, offsets: bool = True):
+    def __init__(self, points, faces, keep=(), target: int = PROXY_VERTICES, rings: int = PROXY_RINGS):
         t0 = time.perf_counter()
         P = np.asarray(points, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] not in (2, 3):
@@ -154,7 +169,7 @@ class ProxyMesh:
         self.region = region
         self.faces = self._dual(F, region)
         t2 = time.perf_counter()
-        self.weights = self._weights(P, seeds, region, self.faces, offsets)
+        self.weights = self._weights(P, seeds, region, self.faces, E)
         self.timings = {"seeds": t1 - t0, "regions": t2 - t1, "weights": time.perf_counter() - t2}
 
     @staticmethod
@@ -198,7 +213,7 @@ class ProxyMesh:
         return R[np.sort(first)]
 
     @staticmethod
-    def _weights(P, seeds, region, T, offsets=True):
+    def _weights(P, seeds, region, T, E):
         """The (n, p) complex interpolation matrix (class docstring)."""
         n, p = len(P), len(seeds)
         is_seed = np.zeros(n, dtype=bool)
@@ -207,10 +222,12 @@ class ProxyMesh:
         others = np.flatnonzero(~is_seed & (region >= 0))
         done = is_seed.copy()
         if len(T) and others.size:
-            others, tri, b = ProxyMesh._containing(P, seeds, region, T, others)
+            others, tri, b, in3d = ProxyMesh._containing(P, seeds, region, T, others, E)
+            w = b.astype(np.complex128)
+            w[in3d] = ProxyMesh._offset_weights(P, seeds, others[in3d], tri[in3d], b[in3d])
             rows.append(np.repeat(others, 3))
             cols.append(tri.ravel())
-            vals.append((ProxyMesh._offset_weights(P, seeds, others, tri, b) if offsets else b.astype(complex)).ravel())
+            vals.append(w.ravel())
             done[others] = True
         rest = np.flatnonzero(~done)  # no proxy triangle around their seed: carried by their seed
         rows.append(rest)
@@ -221,34 +238,53 @@ class ProxyMesh:
         return W
 
     @staticmethod
-    def _containing(P, seeds, region, T, others):
-        """For the mesh vertices ``others`` (q,): the proxy triangle (q, 3) around their region's seed that
-        holds them best and their clipped barycentric coordinates (q, 3) in it; vertices whose seed has
-        no proxy triangle are dropped (the returned ``others``)."""
-        p = len(seeds)
+    def _containing(P, seeds, region, T, others, E):
+        """For the mesh vertices ``others`` (q,): the proxy triangle (q, 3) that holds each best, among
+        those around its region's seed and the seeds of the regions next to it (``E`` (e, 2): the mesh's
+        edges), and the vertex's clipped barycentric coordinates (q, 3) in it; vertices with no
+        candidate are dropped (the returned ``others``)."""
+        n, p = len(P), len(seeds)
         inc_v = T.ravel()
         inc_t = np.repeat(np.arange(len(T)), 3)
         o = np.argsort(inc_v, kind="stable")
         inc_v, inc_t = inc_v[o], inc_t[o]
         ptr = np.searchsorted(inc_v, np.arange(p + 1))
         cnt = np.minimum(np.diff(ptr), _CANDIDATES)
-        r = region[others]
-        has = cnt[r] > 0
-        others, r = others[has], r[has]
-        k = int(cnt[r].max(initial=1))
-        j = np.minimum(np.arange(k)[None, :], cnt[r][:, None] - 1)
-        cand = inc_t[ptr[r][:, None] + j]  # (q, k)
-        corners = seeds[T[cand]]  # (q, k, 3) mesh vertices
-        a, b, c = P[corners[..., 0]], P[corners[..., 1]], P[corners[..., 2]]
-        bary, dist = _barycentric(P[others][:, None, :], a, b, c)
-        scale = np.linalg.norm(b - a, axis=-1) + np.linalg.norm(c - a, axis=-1) + 1e-300
-        score = np.minimum(bary.min(axis=-1), 0.0) - dist / scale
-        best = np.argmax(score, axis=1)
-        q = np.arange(len(others))
-        w = np.clip(bary[q, best], 0.0, None)
+        # (vertex, region) pairs: its own region and those of its neighbours
+        slot = np.full(n, -1, dtype=np.int64)
+        slot[others] = np.arange(len(others))
+        ev = np.concatenate([E[:, 0], E[:, 1], others])
+        er = np.concatenate([region[E[:, 1]], region[E[:, 0]], region[others]])
+        keep = (slot[ev] >= 0) & (er >= 0)
+        pair = np.unique(slot[ev[keep]] * np.int64(p) + er[keep])
+        pv_, pr = pair // p, pair % p
+        c = cnt[pr]
+        flat_v = np.repeat(pv_, c)
+        start = np.repeat(ptr[pr], c)
+        within = np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c)
+        flat_t = inc_t[start + within]
+        # best candidate per vertex: inside in x-y first, then 3D
+        x = P[others[flat_v]]
+        corners = seeds[T[flat_t]]
+        a, b, cc = P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]]
+        bary2 = _barycentric_2d(x[:, :2], a[:, :2], b[:, :2], cc[:, :2])
+        bary3, dist = _barycentric(x, a, b, cc)
+        scale = np.linalg.norm(b - a, axis=-1) + np.linalg.norm(cc - a, axis=-1) + 1e-300
+        score2 = bary2.min(axis=1)
+        score3 = np.minimum(bary3.min(axis=1), 0.0) - dist / scale
+        # in x-y where the vertex lies in (or next to) a proxy triangle: the map is then affine on each
+        # proxy triangle of the rest x-y, so nothing inside an unfolded one turns over
+        use2 = score2 >= -_OUTSIDE
+        score = np.where(use2, 10.0 + score2, np.maximum(score3, -9.0))
+        order = np.lexsort((-score, flat_v))
+        first = order[np.r_[True, flat_v[order][1:] != flat_v[order][:-1]]]
+        # x-y coordinates are used as they are (outside a little: extrapolated, still exact for
+        # affine maps); the 3D ones are clipped to the triangle
+        w3 = np.clip(bary3[first], 0.0, None)
+        w = np.where(use2[first, None], bary2[first], w3)
         s = w.sum(axis=1, keepdims=True)
         w = np.where(s > 0, w / np.where(s > 0, s, 1.0), 1.0 / 3.0)
-        return others, T[cand[q, best]], w
+        return others[flat_v[first]], T[flat_t[first]], w, ~use2[first]
 
     @staticmethod
     def _offset_weights(P, seeds, others, tri, b):
@@ -259,7 +295,9 @@ class ProxyMesh:
         corner = z[seeds[tri]]  # (q, 3)
         offset = z[others] - np.einsum("qk,qk->q", b, corner)
         centred = corner - corner.mean(axis=1, keepdims=True)
-        den = np.einsum("qk,qk->q", centred.real, centred.real) + np.einsum("qk,qk->q", centred.imag, centred.imag)
+        den = np.einsum("qk,qk->q", centred.real, centred.real) + np.einsum(
+            "qk,qk->q", centred.imag, centred.imag
+        )
         ok = den > 1e-24 * np.maximum(np.abs(offset) ** 2, 1e-300)
         sim = np.where(ok[:, None], np.conj(centred) / np.where(ok, den, 1.0)[:, None], 0.0)
         # a vertex whose triangle has collapsed in x-y keeps its barycentric point (no offset)
@@ -312,7 +350,9 @@ class ProxyARAPDeformer:
         Seconds: ``proxy`` (building the proxy), ``build`` and ``factor`` (the proxy's ARAP).
     """
 
-    def __init__(self, points, faces, constrained, links=None, weighting: str = "quality", target=PROXY_VERTICES):
+    def __init__(
+        self, points, faces, constrained, links=None, weighting: str = "quality", target=PROXY_VERTICES
+    ):
         t0 = time.perf_counter()
         P = np.asarray(points, dtype=np.float64)
         C = np.asarray(constrained, dtype=np.int64).ravel()
