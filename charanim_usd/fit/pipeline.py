@@ -26,7 +26,7 @@ from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
-from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
+from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
@@ -263,11 +263,13 @@ def fit_template(
     if proxy is None:
         proxy = len(front) > PROXY_THRESHOLD
     if proxy:
-        xy = _arap_proxy(front, faces, loop, targets, contour, clock)
+        xy, proxy_vertices = _arap_proxy(front, faces, loop, targets, contour, clock)
     else:
-        xy = _arap(front, faces, loop, targets, clock)
+        xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
+    repair = _repair_folds_near if proxy else _repair_folds
+    xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
+    folds["proxyVertices"] = int(proxy_vertices)
     clock.lap("foldover")
 
     # steps 5 and 6: skeleton and thickness refit
@@ -426,7 +428,8 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
 
 def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) -> np.ndarray:
     """Step 4 through a proxy: ARAP, containment and fold repair of the proxy, carried to every vertex
-    (n, 2); the loop lands exactly on ``targets`` (the full mesh's repair follows in the caller)."""
+    (n, 2); the loop lands exactly on ``targets`` (the full mesh's repair follows in the caller).
+    Returns the positions and the proxy's vertex count."""
     height = max(float(np.ptp(front[:, 1])), 1e-12)
     deformer = ProxyARAPDeformer(front, faces, loop, links=coincident_pairs(front, 1e-6 * height))
     clock.lap("arap_factor")
@@ -440,7 +443,29 @@ def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) ->
     # triangle turns over with it, whichever way the proxy triangle faces
     pxy, _, _ = _repair_folds(front[pv, :2], pxy, deformer.proxy.facing_front(), ploop)
     clock.lap("proxy_foldover")
-    return deformer.carry(pxy, targets)
+    return deformer.carry(pxy, targets), len(pv)
+
+
+def _repair_folds_near(rest_xy, xy, faces, loop):
+    """:func:`_repair_folds` on the part of the mesh around its folded triangles (8 rings at 64k points,
+    as many more as the mesh is finer), the rest held: what a proxy's interpolation folds is local, so
+    the cost follows the folded area, not the mesh's size. Returns what ``_repair_folds`` returns,
+    ``flipped`` counted on the whole mesh."""
+    bad = folded(rest_xy, xy, faces)
+    if not bad.any():
+        return _repair_folds(rest_xy, xy, faces[:0], loop[:0])
+    rings = max(8, int(round(8 * np.sqrt(len(xy) / 64000))))
+    region, held = grow_region(faces, bad, len(xy), rings)
+    verts = np.unique(faces[region])
+    local = np.full(len(xy), -1, dtype=np.int64)
+    local[verts] = np.arange(verts.size)
+    is_loop = np.zeros(len(xy), dtype=bool)
+    is_loop[loop] = True
+    fixed = np.flatnonzero(held[verts] | is_loop[verts])
+    sub, _, counts = _repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed)
+    out = xy.copy()
+    out[verts] = sub
+    return out, int(folded(rest_xy, out, faces).sum()), counts
 
 
 def _repair_folds(rest_xy, xy, faces, loop):

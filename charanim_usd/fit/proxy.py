@@ -1,34 +1,48 @@
 """A bounded-size proxy of a large template mesh, and the interpolation back to every vertex.
 
-The 2D deformation (:mod:`charanim_usd.fit.arap`) and the fold repair cost more than linearly in the
-mesh's size (sparse factorization fill, the barrier's Newton systems). A template of hundreds of
-thousands of points is deformed through a proxy of a few thousand vertices instead, and the result is
-carried to every vertex by a fixed sparse linear map ``W`` (n, p): ``xy = W @ proxy_xy``.
+Why a proxy and not a better sparse solver: on the full mesh the 2D deformation costs a sparse
+factorization whose fill grows faster than the mesh (SuperLU: 0.3 s at 16k points, 2.1 s at 64k,
+406 s at 256k), and even a back-substitution alone is too slow for an editor's drag at studio sizes
+(SuperLU 77 ms at 64k, 0.8 s at 256k; CHOLMOD with a fill-reducing ordering, measured by this
+project on the same kind of system, already 55 ms at 100k vertices), while the fold repair after it
+(local untangler, barrier Newton steps) grows with the folded area, which grows with the mesh. On a
+proxy of a few thousand vertices both stay as cheap as on the bundled 16k template whatever the
+template's size, and carrying the result to every vertex is one sparse product (3 non-zeros a row).
 
-How the proxy is made (all linear in the mesh's size, numpy and scipy only):
+How the proxy is made (linear in the mesh's size, numpy and scipy only):
 
-1. **Seeds.** The vertices that must stay exact (the silhouette loop) are seeds. The others are
-   sampled on a 3D grid: of the vertices in a grid cell that share the cell, the connected component
-   and the dominant axis and sign of their normal, the one nearest to the cell's centre is a seed.
-   The normal bin keeps the front and the back of a thin part apart (they share cells but not bins);
-   the component keeps every separate piece (eyes, accessories) represented. The cell size is set from
-   the surface area so that about ``target`` seeds come out, and refined once on the count.
+1. **Seeds.** The vertices that must stay exact (the silhouette loop) are seeds, and so are the
+   vertices within ``PROXY_RINGS`` edges of them (the rim, where the constraints pull hardest and
+   where a projected mesh is seen edge-on, is kept at full resolution). The others are sampled on a
+   3D grid: of the vertices that share a grid cell, a connected component and the dominant axis and
+   sign of their normal, the one nearest the cell's centre is a seed. The normal bin keeps the front
+   and the back of a thin part apart; the component keeps every separate piece (eyes, accessories)
+   represented. The cell size is set from the surface area for about ``target`` seeds and refined once.
 2. **Regions.** Every vertex belongs to its nearest seed along the mesh's edges (multi-source
-   Dijkstra, edge lengths in 3D): geodesic Voronoi regions, so the layers that overlap in the front
+   Dijkstra, 3D edge lengths): geodesic Voronoi regions, so the layers that overlap in the front
    projection stay apart.
-3. **Proxy triangles.** Every mesh triangle whose three corners lie in three different regions gives
-   the proxy triangle of those three seeds, with the mesh triangle's orientation (the dual of the
-   region adjacency, as in Voronoi-based remeshing). The proxy's vertices are mesh vertices, so it
-   needs no new positions and its rest shape is the template's.
-4. **Interpolation.** A seed is carried by itself (a row of ``W`` with one 1): the silhouette loop of
-   the full mesh lands exactly where the proxy's does. Every other vertex gets the 3D barycentric
-   coordinates of its rest position in the proxy triangle around its seed that contains it best
-   (largest smallest coordinate, after projection onto the triangle's plane), clipped to be
-   non-negative and renormalized, so each vertex is a convex combination of three proxy vertices
-   and a proxy triangle that keeps its orientation keeps the full triangles inside it unfolded.
+3. **Proxy triangles.** Every mesh triangle whose corners lie in three different regions gives the
+   proxy triangle of those three seeds, with the mesh triangle's orientation (the dual of the region
+   adjacency, as in Voronoi-based remeshing). Proxy vertices are mesh vertices: no new positions, and
+   in the rim band the proxy's triangles are the mesh's own.
+4. **Interpolation** ``xy = W @ proxy_xy`` (W complex, (n, p), at most 3 non-zeros a row). A seed is
+   carried by itself, so the silhouette loop lands exactly where the proxy's does. Another vertex
+   takes its x-y barycentric coordinates in the proxy triangle (around its region's seed, else around
+   a neighbouring region's) that holds it best, used as they are (a vertex a little outside is
+   extrapolated): the map is then affine on each proxy triangle, exact for every affine motion and
+   orientation-preserving inside a proxy triangle that keeps its orientation. Where no proxy triangle
+   holds the vertex in x-y (edge-on parts), it takes its clipped 3D barycentric coordinates plus its
+   offset from that barycentric point moved by the similarity that best maps the proxy triangle's rest
+   x-y to its deformed x-y (still linear in the proxy's positions, hence the complex weights; exact for
+   every similarity).
 
 :class:`ProxyARAPDeformer` is the deformer built on it, with the same ``solve`` interface as
-:class:`~charanim_usd.fit.arap.ARAPDeformer`.
+:class:`~charanim_usd.fit.arap.ARAPDeformer` (its re-solve is the proxy's back-substitution plus the
+sparse product). The fit (:func:`charanim_usd.fit.pipeline.fit_template`) repairs the proxy's folds
+(every proxy triangle, front- or back-facing: a mesh triangle inside one turns over with it), carries
+the result, and leaves what the interpolation folds at the scale of the mesh's own triangles (where
+a mesh triangle straddles two strongly distorted proxy triangles) to the fold repair of the full
+mesh, which is local.
 """
 
 from __future__ import annotations
@@ -48,33 +62,49 @@ __all__ = ["ProxyMesh", "ProxyARAPDeformer", "PROXY_VERTICES", "PROXY_THRESHOLD"
 PROXY_VERTICES = 6000  # interior seeds aimed at (the kept vertices come on top)
 PROXY_RINGS = 2  # rings of vertices around the kept ones that are proxy vertices too
 PROXY_THRESHOLD = 24000  # meshes with more vertices than this are deformed through a proxy
+_MIN_QUALITY = 0.05  # x-y shape quality of a proxy triangle under which the vertices it holds join the proxy
+_PASSES = 1  # times the proxy is remade with those vertices
+_GRADE = 2.0  # a grid cell is halved where the distance to the kept vertices is under this many cells
 _CANDIDATES = 24  # proxy triangles tried per vertex at most
 _OUTSIDE = 1.0  # how far (in barycentric terms) outside a proxy triangle a vertex may use it (extrapolated)
 
 
 def _edges(F: np.ndarray) -> np.ndarray:
     """Unique undirected edges (E, 2) of triangles ``F`` (m, 3)."""
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    n = np.int64(F.max(initial=0)) + 1
+    key = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+    return np.stack([key // n, key % n], axis=1)
 
 
-def _cell_seeds(P, N, comp, keep_mask, h):
-    """One seed per (grid cell of size ``h``, component, normal bin): the vertex nearest the cell's
-    centre; vertices in ``keep_mask`` are seeds anyway and are not sampled again."""
+def _cell_seeds(P, N, comp, keep_mask, h, level=None):
+    """One seed per (grid level, grid cell, component, normal bin): the vertex nearest the cell's centre.
+    A vertex of ``level`` L (n,) is binned in cells of size ``h / 2**L``; vertices in ``keep_mask`` are
+    seeds anyway and are not sampled again."""
+    level = np.zeros(len(P), dtype=np.int64) if level is None else level
     lo = P.min(axis=0)
-    cell = np.floor((P - lo) / h).astype(np.int64)
+    hv = (h / 2.0**level)[:, None]
+    cell = np.floor((P - lo) / hv).astype(np.int64)
     axis = np.argmax(np.abs(N), axis=1)
     sign = np.take_along_axis(N, axis[:, None], axis=1)[:, 0] >= 0
     nbin = 2 * axis + sign
-    dims = cell.max(axis=0) + 1
-    key = ((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]) * 6 + nbin
-    key = key * (int(comp.max()) + 1) + comp
-    d = np.linalg.norm(P - (lo + (cell + 0.5) * h), axis=1)
+    d = np.linalg.norm(P - (lo + (cell + 0.5) * hv), axis=1)
     cand = np.flatnonzero(~keep_mask)
-    order = cand[np.lexsort((d[cand], key[cand]))]
-    first = np.r_[True, key[order][1:] != key[order][:-1]]
-    return order[first]
+    groups = np.stack([level, cell[:, 0], cell[:, 1], cell[:, 2], nbin, comp], axis=1)[cand]
+    order = np.lexsort((d[cand], *groups.T[::-1]))
+    g = groups[order]
+    first = np.r_[True, np.any(g[1:] != g[:-1], axis=1)]
+    return cand[order[first]]
+
+
+def _quality_2d(a, b, c):
+    """Shape quality (...,) of triangles (a, b, c) (all (..., 2)): 4 sqrt(3) area / sum of squared edge
+    lengths, 1 for an equilateral triangle, 0 for a degenerate one."""
+    e0, e1, e2 = b - a, c - b, a - c
+    area = 0.5 * np.abs(e0[..., 0] * (c - a)[..., 1] - e0[..., 1] * (c - a)[..., 0])
+    l2 = (e0**2).sum(-1) + (e1**2).sum(-1) + (e2**2).sum(-1)
+    return np.divide(4.0 * np.sqrt(3.0) * area, l2, out=np.zeros_like(l2), where=l2 > 0)
 
 
 def _barycentric_2d(p, a, b, c):
@@ -110,6 +140,23 @@ def _barycentric(p, a, b, c):
     ln = np.linalg.norm(nrm, axis=-1)
     dist = np.abs(np.einsum("...i,...i", v2, nrm)) / np.maximum(ln, 1e-300)
     return bary, dist
+
+
+class _Incidence:
+    """The proxy triangles around each proxy vertex (at most ``_CANDIDATES`` each)."""
+
+    def __init__(self, T: np.ndarray, p: int):
+        v = T.ravel()
+        o = np.argsort(v, kind="stable")
+        self.tri = np.repeat(np.arange(len(T)), 3)[o]
+        self.ptr = np.searchsorted(v[o], np.arange(p + 1))
+        self.cnt = np.minimum(np.diff(self.ptr), _CANDIDATES)
+
+    def candidates(self, slots: np.ndarray, seeds: np.ndarray):
+        """Flat (slot, triangle) lists: every triangle around ``seeds[i]`` for ``slots[i]``."""
+        c = self.cnt[seeds]
+        within = np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c)
+        return np.repeat(slots, c), self.tri[np.repeat(self.ptr[seeds], c) + within]
 
 
 class ProxyMesh:
@@ -157,20 +204,32 @@ class ProxyMesh:
         graph = sp.coo_matrix((length, (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
         _, comp = connected_components(graph, directed=False)
         band = self._band(graph, keep, rings)
-        seeds = self._seeds(P, F, comp, keep, band, target)
+        seeds = self._seeds(P, F, comp, keep, band, target, graph)
         t1 = time.perf_counter()
-        _, _, src = dijkstra(graph, directed=False, indices=seeds, min_only=True, return_predecessors=True)
-        local = np.full(n, -1, dtype=np.int64)
-        local[seeds] = np.arange(seeds.size)
-        region = np.where(src >= 0, local[np.maximum(src, 0)], -1)
-        region[seeds] = np.arange(seeds.size)
+        for k in range(1 + _PASSES):
+            region = self._regions(graph, seeds)
+            T = self._dual(F, region)
+            W, poor = self._weights(P, seeds, region, T, E)
+            if not poor.size or k == _PASSES:
+                break
+            # the vertices no good proxy triangle holds become proxy vertices, and the proxy is remade
+            seeds = np.concatenate([seeds, poor])
         self.vertices = seeds
         self._rest_xy = P[seeds, :2]
         self.region = region
-        self.faces = self._dual(F, region)
-        t2 = time.perf_counter()
-        self.weights = self._weights(P, seeds, region, self.faces, E)
-        self.timings = {"seeds": t1 - t0, "regions": t2 - t1, "weights": time.perf_counter() - t2}
+        self.faces = T
+        self.weights = W
+        self.timings = {"seeds": t1 - t0, "regions_weights": time.perf_counter() - t1}
+
+    @staticmethod
+    def _regions(graph, seeds):
+        """The seed (index into ``seeds``) nearest to every vertex along the edges (n,), -1 if none."""
+        _, _, src = dijkstra(graph, directed=False, indices=seeds, min_only=True, return_predecessors=True)
+        local = np.full(graph.shape[0], -1, dtype=np.int64)
+        local[seeds] = np.arange(seeds.size)
+        region = np.where(src >= 0, local[np.maximum(src, 0)], -1)
+        region[seeds] = np.arange(seeds.size)
+        return region
 
     @staticmethod
     def _band(graph, keep, rings):
@@ -184,9 +243,11 @@ class ProxyMesh:
         return np.flatnonzero(reach & ~mask)
 
     @staticmethod
-    def _seeds(P, F, comp, keep, band, target):
+    def _seeds(P, F, comp, keep, band, target, graph=None):
         """Kept vertices first, then the band around them, then about ``target`` grid-sampled ones
-        (:func:`_cell_seeds`)."""
+        (:func:`_cell_seeds`), finer towards the kept vertices (cells halved each time the distance along
+        the edges halves, down to about the mesh's edge length) so that the proxy's triangles grade from
+        the full resolution at the rim to the coarse ones inside."""
         N = vertex_normals(P, F)
         keep_mask = np.zeros(len(P), dtype=bool)
         keep_mask[keep] = True
@@ -197,7 +258,15 @@ class ProxyMesh:
         s = _cell_seeds(P, N, comp, keep_mask, h)
         if s.size:
             h *= np.sqrt(s.size / target)
-            s = _cell_seeds(P, N, comp, keep_mask, h)
+        level = None
+        if graph is not None and keep.size and _GRADE:
+            dist = dijkstra(graph, directed=False, indices=keep, min_only=True)
+            edge = float(np.mean(graph.data)) if graph.nnz else h
+            top = max(0, int(np.floor(np.log2(max(h / (2.0 * edge), 1.0)))))
+            with np.errstate(divide="ignore"):
+                level = np.floor(np.log2(_GRADE * h / np.maximum(dist, 1e-300)))
+            level = np.clip(np.nan_to_num(level, nan=0.0, posinf=top), 0, top).astype(np.int64)
+        s = _cell_seeds(P, N, comp, keep_mask, h, level)
         return np.concatenate([keep, band, np.sort(s)])
 
     @staticmethod
@@ -214,17 +283,22 @@ class ProxyMesh:
 
     @staticmethod
     def _weights(P, seeds, region, T, E):
-        """The (n, p) complex interpolation matrix (class docstring)."""
+        """The (n, p) complex interpolation matrix (class docstring), and the vertices (r,) that no proxy
+        triangle of good shape in x-y holds (3D coordinates, a sliver seen from the front, or none)."""
         n, p = len(P), len(seeds)
         is_seed = np.zeros(n, dtype=bool)
         is_seed[seeds] = True
         rows, cols, vals = [seeds], [np.arange(p)], [np.ones(p, dtype=np.complex128)]
+        poor = []
         others = np.flatnonzero(~is_seed & (region >= 0))
         done = is_seed.copy()
         if len(T) and others.size:
             others, tri, b, in3d = ProxyMesh._containing(P, seeds, region, T, others, E)
             w = b.astype(np.complex128)
             w[in3d] = ProxyMesh._offset_weights(P, seeds, others[in3d], tri[in3d], b[in3d])
+            corner = P[seeds[tri], :2]
+            quality = _quality_2d(corner[:, 0], corner[:, 1], corner[:, 2])
+            poor.append(others[in3d | (quality < _MIN_QUALITY)])
             rows.append(np.repeat(others, 3))
             cols.append(tri.ravel())
             vals.append(w.ravel())
@@ -235,56 +309,66 @@ class ProxyMesh:
         vals.append(np.ones(rest.size, dtype=np.complex128))
         W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, p))
         W.eliminate_zeros()
-        return W
+        poor.append(rest)
+        return W, np.unique(np.concatenate(poor))
 
     @staticmethod
     def _containing(P, seeds, region, T, others, E):
-        """For the mesh vertices ``others`` (q,): the proxy triangle (q, 3) that holds each best, among
-        those around its region's seed and the seeds of the regions next to it (``E`` (e, 2): the mesh's
-        edges), and the vertex's clipped barycentric coordinates (q, 3) in it; vertices with no
-        candidate are dropped (the returned ``others``)."""
-        n, p = len(P), len(seeds)
-        inc_v = T.ravel()
-        inc_t = np.repeat(np.arange(len(T)), 3)
-        o = np.argsort(inc_v, kind="stable")
-        inc_v, inc_t = inc_v[o], inc_t[o]
-        ptr = np.searchsorted(inc_v, np.arange(p + 1))
-        cnt = np.minimum(np.diff(ptr), _CANDIDATES)
-        # (vertex, region) pairs: its own region and those of its neighbours
-        slot = np.full(n, -1, dtype=np.int64)
+        """For the mesh vertices ``others`` (q,): the proxy triangle (q, 3) that holds each best and the
+        vertex's barycentric coordinates (q, 3) in it, and whether they are 3D ones (q,) (no proxy
+        triangle holds the vertex in x-y). Candidates: the proxy triangles around the seed of the
+        vertex's region, then, for a vertex none of them holds in x-y, those around the seeds of the
+        regions next to it (``E`` (e, 2): the mesh's edges). Vertices with no candidate are dropped
+        (the returned ``others``)."""
+        inc = _Incidence(T, len(seeds))
+        slot = np.full(len(P), -1, dtype=np.int64)
         slot[others] = np.arange(len(others))
-        ev = np.concatenate([E[:, 0], E[:, 1], others])
-        er = np.concatenate([region[E[:, 1]], region[E[:, 0]], region[others]])
-        keep = (slot[ev] >= 0) & (er >= 0)
-        pair = np.unique(slot[ev[keep]] * np.int64(p) + er[keep])
-        pv_, pr = pair // p, pair % p
-        c = cnt[pr]
-        flat_v = np.repeat(pv_, c)
-        start = np.repeat(ptr[pr], c)
-        within = np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c)
-        flat_t = inc_t[start + within]
-        # best candidate per vertex: inside in x-y first, then 3D
-        x = P[others[flat_v]]
-        corners = seeds[T[flat_t]]
-        a, b, cc = P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]]
-        bary2 = _barycentric_2d(x[:, :2], a[:, :2], b[:, :2], cc[:, :2])
-        bary3, dist = _barycentric(x, a, b, cc)
-        scale = np.linalg.norm(b - a, axis=-1) + np.linalg.norm(cc - a, axis=-1) + 1e-300
-        score2 = bary2.min(axis=1)
-        score3 = np.minimum(bary3.min(axis=1), 0.0) - dist / scale
-        # in x-y where the vertex lies in (or next to) a proxy triangle: the map is then affine on each
-        # proxy triangle of the rest x-y, so nothing inside an unfolded one turns over
-        use2 = score2 >= -_OUTSIDE
-        score = np.where(use2, 10.0 + score2, np.maximum(score3, -9.0))
-        order = np.lexsort((-score, flat_v))
-        first = order[np.r_[True, flat_v[order][1:] != flat_v[order][:-1]]]
-        # x-y coordinates are used as they are (outside a little: extrapolated, still exact for
-        # affine maps); the 3D ones are clipped to the triangle
-        w3 = np.clip(bary3[first], 0.0, None)
-        w = np.where(use2[first, None], bary2[first], w3)
-        s = w.sum(axis=1, keepdims=True)
-        w = np.where(s > 0, w / np.where(s > 0, s, 1.0), 1.0 / 3.0)
-        return others[flat_v[first]], T[flat_t[first]], w, ~use2[first]
+        fv, ft = inc.candidates(np.arange(len(others)), region[others])
+        best_t, best_s = ProxyMesh._best_2d(P, seeds, T, others, fv, ft)
+        outside = np.flatnonzero(best_s < 0.0)
+        if outside.size:  # the regions next to it: neighbours' regions
+            mark = np.zeros(len(P), dtype=bool)
+            mark[others[outside]] = True
+            ev = np.concatenate([E[:, 0], E[:, 1]])
+            eu = np.concatenate([E[:, 1], E[:, 0]])
+            k = mark[ev] & (region[eu] >= 0) & (region[eu] != region[ev])
+            pair = np.unique(slot[ev[k]] * np.int64(len(seeds)) + region[eu[k]])
+            fv2, ft2 = inc.candidates(pair // len(seeds), pair % len(seeds))
+            t2, s2 = ProxyMesh._best_2d(P, seeds, T, others, fv2, ft2, len(others))
+            better = s2 > best_s
+            best_t[better], best_s[better] = t2[better], s2[better]
+        has = best_t >= 0
+        others, best_t, best_s = others[has], best_t[has], best_s[has]
+        corners = seeds[T[best_t]]
+        a, b, c = P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]]
+        x = P[others]
+        w = _barycentric_2d(x[:, :2], a[:, :2], b[:, :2], c[:, :2])
+        in3d = best_s < -_OUTSIDE
+        if in3d.any():  # x-y coordinates are used as they are (extrapolated a little); 3D ones clipped
+            w3, _ = _barycentric(x[in3d], a[in3d], b[in3d], c[in3d])
+            w3 = np.clip(w3, 0.0, None)
+            s = w3.sum(axis=1, keepdims=True)
+            w[in3d] = np.where(s > 0, w3 / np.where(s > 0, s, 1.0), 1.0 / 3.0)
+        return others, T[best_t], w, in3d
+
+    @staticmethod
+    def _best_2d(P, seeds, T, others, fv, ft, q=None):
+        """Per vertex slot (q,): the candidate triangle (``fv``, ``ft``: flat slot and triangle lists) with
+        the largest smallest x-y barycentric coordinate, and that coordinate (-inf: none)."""
+        q = len(others) if q is None else q
+        best_t = np.full(q, -1, dtype=np.int64)
+        best_s = np.full(q, -np.inf)
+        if not len(fv):
+            return best_t, best_s
+        corners = seeds[T[ft]]
+        x = P[others[fv], :2]
+        bary = _barycentric_2d(x, P[corners[:, 0], :2], P[corners[:, 1], :2], P[corners[:, 2], :2])
+        score = bary.min(axis=1)
+        order = np.lexsort((-score, fv))
+        first = order[np.r_[True, fv[order][1:] != fv[order][:-1]]]
+        best_t[fv[first]] = ft[first]
+        best_s[fv[first]] = score[first]
+        return best_t, best_s
 
     @staticmethod
     def _offset_weights(P, seeds, others, tri, b):
