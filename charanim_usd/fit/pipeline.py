@@ -260,17 +260,7 @@ def fit_template(
     clock.lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
-    if proxy is None:
-        proxy = len(front) > PROXY_THRESHOLD
-    if proxy:
-        xy, proxy_vertices = _arap_proxy(front, faces, loop, targets, contour, clock)
-    else:
-        xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
-    xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    repair = _repair_folds_near if proxy else _repair_folds
-    xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
-    folds["proxyVertices"] = int(proxy_vertices)
-    clock.lap("foldover")
+    xy, spilled, flipped, folds = _deform(front, faces, loop, targets, contour, proxy, clock)
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
@@ -424,6 +414,23 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
         raise FitError("the ARAP solve produced non-finite positions")
     clock.lap("arap_solve")
     return xy
+
+
+def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock):
+    """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
+    repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
+    if proxy is None:
+        proxy = len(front) > PROXY_THRESHOLD
+    if proxy:
+        xy, proxy_vertices = _arap_proxy(front, faces, loop, targets, contour, clock)
+    else:
+        xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
+    xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
+    repair = _repair_folds_near if proxy else _repair_folds
+    xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
+    folds["proxyVertices"] = int(proxy_vertices)
+    clock.lap("foldover")
+    return xy, spilled, flipped, folds
 
 
 def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) -> np.ndarray:
