@@ -456,8 +456,8 @@ def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) ->
 def _repair_folds_near(rest_xy, xy, faces, loop):
     """:func:`_repair_folds` on the part of the mesh around its folded triangles (8 rings at 64k points,
     as many more as the mesh is finer), the rest held: what a proxy's interpolation folds is local, so
-    the cost follows the folded area, not the mesh's size. Returns what ``_repair_folds`` returns,
-    ``flipped`` counted on the whole mesh."""
+    the cost follows the folded area, not the mesh's size. What is still folded then goes to
+    ``_repair_folds`` on the whole mesh. Returns what ``_repair_folds`` returns."""
     bad = folded(rest_xy, xy, faces)
     if not bad.any():
         return _repair_folds(rest_xy, xy, faces[:0], loop[:0])
@@ -469,18 +469,22 @@ def _repair_folds_near(rest_xy, xy, faces, loop):
     is_loop = np.zeros(len(xy), dtype=bool)
     is_loop[loop] = True
     fixed = np.flatnonzero(held[verts] | is_loop[verts])
-    sub, _, counts = _repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed)
+    sub, _, counts = _repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed, warn=False)
     out = xy.copy()
     out[verts] = sub
-    return out, int(folded(rest_xy, out, faces).sum()), counts
+    if folded(rest_xy, out, faces).any():  # what the held border kept in: the whole mesh, from there
+        out, flipped, more = _repair_folds(rest_xy, out, faces, loop)
+        return out, flipped, {k: counts[k] + more[k] for k in counts}
+    return out, 0, counts
 
 
-def _repair_folds(rest_xy, xy, faces, loop):
+def _repair_folds(rest_xy, xy, faces, loop, warn: bool = True):
     """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
 
     Mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
     then the monotone untangler on what is left; a second pass catches what the first one uncovered.
     What the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method.
+    ``warn`` logs a warning when folds are left (not for a part of a mesh that is repaired further).
 
     Returns
     -------
@@ -506,7 +510,7 @@ def _repair_folds(rest_xy, xy, faces, loop):
         xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
     if repaired:
         log.debug("fold-over repair moved %d free vertices", repaired)
-    if flipped:
+    if flipped and warn:
         log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
     counts = {
         "foldoverRepairedVertices": int(repaired),
