@@ -9,12 +9,13 @@ and each figure's ratio to the 16k figure of the same run (linear growth is 4x a
 ``--run`` it also runs ``charanim run`` (2048 texture, the bundled walk, every frame verified,
 preview) and prints its steps. With ``--full`` it also fits the 64k template with the full-mesh
 solve (``proxy=False``, the same-run baseline of the proxy path) and prints the differences: IoU and
-the largest vertex distance, in percent of the height.
+the largest vertex distance, in percent of the height. ``--cesium`` does that comparison instead for
+CesiumMan (real data) subdivided twice, fitted to char1 and char2.
 
 Targets: whole fit <= 2 s at 64k and <= 8 s at 256k, peak memory <= 2 GB at 256k, re-solve <= 10 ms
 at 64k and <= 25 ms at 256k, ``charanim run`` at 256k <= 30 s.
 
-Run: python bench/bench_scale.py [--levels 0 1 2] [--run] [--full] [--repeat 1]
+Run: python bench/bench_scale.py [--levels 0 1 2] [--run] [--full] [--repeat 1] | --cesium
 """
 
 from __future__ import annotations
@@ -106,6 +107,41 @@ def _child_fit(template: Path, repeat: int, full: bool) -> dict:
     return out
 
 
+def _cesium(folder: Path) -> None:
+    """CesiumMan subdivided twice, fitted to char1 and char2 through the proxy and with the full-mesh
+    solve (the same run's baseline): IoU, folds left, vertex distances."""
+    import charanim_usd  # noqa: F401
+    from charanim_usd.fit.pipeline import fit_template
+    from charanim_usd.io.image import read_image, read_mask
+    from charanim_usd.usd.template import read_template
+
+    real = Path(os.environ.get("CHARANIM_REALDATA", ROOT.parent / "shared" / "realdata"))
+    if not (real / "rigs" / "CesiumMan.usdz").exists():
+        print(f"\nCesiumMan: no real data at {real} (set CHARANIM_REALDATA)")
+        return
+    path = folder / "cesium_l2.usdc"
+    _subdivider().subdivide_stage(real / "rigs" / "CesiumMan.usdz", path, 2)
+    tpl = read_template(path)
+    for char in ("char1", "char2"):
+        d = real / "images" / char
+        pixels, info = read_image(d / "texture.png")
+        mask = read_mask(d / "mask.png")
+        runs = {}
+        for proxy in (True, False):
+            t = time.perf_counter()
+            r = fit_template(tpl, pixels, info, mask=mask, mask_path=d / "mask.png", proxy=proxy)
+            runs[proxy] = (r, time.perf_counter() - t)
+        (a, ta), (b, tb) = runs[True], runs[False]
+        h = float(np.ptp(b.front_points[:, 1]))
+        dev = np.linalg.norm(a.front_points[:, :2] - b.front_points[:, :2], axis=1) / h
+        print(
+            f"\nCesiumMan x4 ({len(a.front_points):,d} points) + {char}: proxy IoU {a.iou:.4f}, {a.flipped} folds, "
+            f"{ta:.1f} s | full-mesh solve IoU {b.iou:.4f}, {b.flipped} folds, {tb:.1f} s | vertex distance "
+            f"median {100 * np.median(dev):.2f}%, 99th percentile {100 * np.percentile(dev, 99):.2f}%, "
+            f"max {100 * dev.max():.2f}% of the height"
+        )
+
+
 def _child_run(template: Path, folder: Path) -> dict:
     """One size's `charanim run` figures (run in a child process)."""
     import charanim_usd  # noqa: F401
@@ -163,6 +199,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--run", action="store_true", help="also time `charanim run` at every size")
     ap.add_argument("--full", action="store_true", help="also fit the 64k template with the full-mesh solve")
+    ap.add_argument("--cesium", action="store_true", help="only CesiumMan x4 + char1/char2, proxy vs full")
     ap.add_argument("--child", nargs=3, metavar=("MODE", "TEMPLATE", "FOLDER"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -174,6 +211,10 @@ def main() -> None:
         print(json.dumps(res))
         return
     print("load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+    if args.cesium:
+        with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
+            _cesium(Path(tmp))
+        return
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
         folder = Path(tmp)
         fits, runs = {}, {}
