@@ -26,7 +26,8 @@ from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
-from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
+from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
+from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.structure import check_structure
@@ -200,6 +201,7 @@ def fit_template(
     contour_spacing: float = 1.0,
     contour=None,
     force: bool = False,
+    proxy: bool | None = None,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -229,6 +231,9 @@ def fit_template(
         A contour already extracted (skips step 1).
     force : bool
         Fit a drawing that :func:`~charanim_usd.fit.structure.check_structure` refuses.
+    proxy : bool, optional
+        Deform through a bounded-size proxy (:mod:`charanim_usd.fit.proxy`) and carry the result to
+        every vertex; by default for meshes of more than ``PROXY_THRESHOLD`` points.
 
     Returns
     -------
@@ -265,13 +270,7 @@ def fit_template(
     clock.lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
-    xy = _arap(front, faces, loop, targets, clock)
-    xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
-    xy, flipped, folds["containedAfterRepair"] = _contain_again(
-        front[:, :2], xy, faces, loop, contour, flipped
-    )
-    clock.lap("foldover")
+    xy, spilled, flipped, folds = _deform(front, faces, loop, targets, contour, proxy, clock)
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
@@ -448,12 +447,78 @@ def _contain_again(rest_xy, xy, faces, loop, contour: Contour, flipped: int):
     return inside, left, int(moved)
 
 
-def _repair_folds(rest_xy, xy, faces, loop):
+def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock):
+    """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
+    repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
+    if proxy is None:
+        proxy = len(front) > PROXY_THRESHOLD
+    if proxy:
+        xy, proxy_vertices = _arap_proxy(front, faces, loop, targets, contour, clock)
+    else:
+        xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
+    xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
+    repair = _repair_folds_near if proxy else _repair_folds
+    xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
+    xy, flipped, folds["containedAfterRepair"] = _contain_again(
+        front[:, :2], xy, faces, loop, contour, flipped
+    )
+    folds["proxyVertices"] = int(proxy_vertices)
+    clock.lap("foldover")
+    return xy, spilled, flipped, folds
+
+
+def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) -> np.ndarray:
+    """Step 4 through a proxy: ARAP, containment and fold repair of the proxy, carried to every vertex
+    (n, 2); the loop lands exactly on ``targets`` (the full mesh's repair follows in the caller).
+    Returns the positions and the proxy's vertex count."""
+    height = max(float(np.ptp(front[:, 1])), 1e-12)
+    deformer = ProxyARAPDeformer(front, faces, loop, links=coincident_pairs(front, 1e-6 * height))
+    clock.lap("arap_factor")
+    pxy = deformer.solve_proxy(targets)
+    if not np.all(np.isfinite(pxy)):
+        raise FitError("the ARAP solve produced non-finite positions")
+    clock.lap("arap_solve")
+    pv, ploop = deformer.proxy.vertices, np.arange(len(loop))
+    pxy, _ = contain(pxy, ploop, contour.mask, contour.pixel_to_stage)
+    # every proxy triangle is repaired (front- and back-facing alike): a full triangle inside a proxy
+    # triangle turns over with it, whichever way the proxy triangle faces
+    pxy, _, _ = _repair_folds(front[pv, :2], pxy, deformer.proxy.facing_front(), ploop)
+    clock.lap("proxy_foldover")
+    return deformer.carry(pxy, targets), len(pv)
+
+
+def _repair_folds_near(rest_xy, xy, faces, loop):
+    """:func:`_repair_folds` on the part of the mesh around its folded triangles (8 rings at 64k points,
+    as many more as the mesh is finer), the rest held: what a proxy's interpolation folds is local, so
+    the cost follows the folded area, not the mesh's size. What is still folded then goes to
+    ``_repair_folds`` on the whole mesh. Returns what ``_repair_folds`` returns."""
+    bad = folded(rest_xy, xy, faces)
+    if not bad.any():
+        return _repair_folds(rest_xy, xy, faces[:0], loop[:0])
+    rings = max(8, int(round(8 * np.sqrt(len(xy) / 64000))))
+    region, held = grow_region(faces, bad, len(xy), rings)
+    verts = np.unique(faces[region])
+    local = np.full(len(xy), -1, dtype=np.int64)
+    local[verts] = np.arange(verts.size)
+    is_loop = np.zeros(len(xy), dtype=bool)
+    is_loop[loop] = True
+    fixed = np.flatnonzero(held[verts] | is_loop[verts])
+    sub, _, counts = _repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed, warn=False)
+    out = xy.copy()
+    out[verts] = sub
+    if folded(rest_xy, out, faces).any():  # what the held border kept in: the whole mesh, from there
+        out, flipped, more = _repair_folds(rest_xy, out, faces, loop)
+        return out, flipped, {k: counts[k] + more[k] for k in counts}
+    return out, 0, counts
+
+
+def _repair_folds(rest_xy, xy, faces, loop, warn: bool = True):
     """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
 
     Mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
     then the monotone untangler on what is left; a second pass catches what the first one uncovered.
     What the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method.
+    ``warn`` logs a warning when folds are left (not for a part of a mesh that is repaired further).
 
     Returns
     -------
@@ -479,7 +544,7 @@ def _repair_folds(rest_xy, xy, faces, loop):
         xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
     if repaired:
         log.debug("fold-over repair moved %d free vertices", repaired)
-    if flipped:
+    if flipped and warn:
         log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
     counts = {
         "foldoverRepairedVertices": int(repaired),
