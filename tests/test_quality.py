@@ -247,10 +247,11 @@ def test_unknown_annotation_names_are_reported(realdata, tmp_path, caplog):
     assert str(path) in record.getMessage()
 
 
-def test_run_report_names_files_inside_the_output_folder(samples, tmp_path):
+@pytest.fixture(scope="module")
+def demo_run(samples, tmp_path_factory):
     from charanim_usd.layers.run import run_pipeline
 
-    out = tmp_path / "out"
+    out = tmp_path_factory.mktemp("run") / "out"
     run_pipeline(
         samples / "template_humanoid.usda",
         samples / "character.png",
@@ -260,14 +261,38 @@ def test_run_report_names_files_inside_the_output_folder(samples, tmp_path):
         preview=False,
         verify_frames="3",
     )
-    text = (out / "report.json").read_text()
+    return out
+
+
+def test_run_report_names_files_inside_the_output_folder(demo_run):
+    text = (demo_run / "report.json").read_text()
     assert ".out.run-" not in text
     report = json.loads(text)
-    assert (out / report["texture"]["texture"]).is_file() and (out / report["texture"]["stage"]).is_file()
+    assert (demo_run / report["texture"]["texture"]).is_file() and (
+        demo_run / report["texture"]["stage"]
+    ).is_file()
     assert report["quality"]["verdict"] == "pass"
     assert {"textureCoverage", "animatedLongestEdge", "animatedEdgeGrowth"} <= set(
         report["quality"]["figures"]
     )
+
+
+def test_validate_recomputes_texture_coverage_from_the_uvs(demo_run, tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    root = demo_run / "character.usda"
+    assert not [f for f in validate_stage(str(root)).findings if f.rule == "fit-quality"]
+    # squeeze the atlas of every triangle but the first thousand into one corner of the texture
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "squeezed.usda"))
+    layer.subLayerPaths.append(str(root))
+    stage = Usd.Stage.Open(layer)
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Humanoid/Body")).GetPrimvar("st")
+    st = np.array(pv.Get(), dtype=np.float64)
+    st[1000:] = st[1000:] * 0.01
+    pv.Set(st.astype(np.float32).tolist())
+    layer.Save()
+    found = [f for f in validate_stage(str(tmp_path / "squeezed.usda")).findings if f.rule == "fit-quality"]
+    assert any("textureCoverage" in f.message and f.severity == "error" for f in found), found
 
 
 @pytest.fixture(scope="module")

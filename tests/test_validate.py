@@ -237,7 +237,9 @@ def test_good_stage_has_no_finding(good):
     # its template file is empty: the fit-quality rule notes what it could not measure without it
     notes = [f for f in report.findings if f.severity == "info"]
     assert [f for f in report.findings if f.severity != "info"] == [], report.format()
-    assert [(f.rule, "template does not resolve" in f.message) for f in notes] == [("fit-quality", True)]
+    assert {f.rule for f in notes} == {"fit-quality"}
+    assert any("template does not resolve" in f.message for f in notes)
+    assert any("no charanim UV atlas" in f.message for f in notes)  # not textured
     assert report.rules_run == rule_names()
     assert len(report.validators_run) >= 20 and report.ok(strict=True)
 

@@ -13,8 +13,21 @@ import numpy as np
 
 from charanim_usd.checks.findings import Finding, Rule
 from charanim_usd.checks.gate import dominant_joints, vertex_namer
-from charanim_usd.checks.quality import Figure, Quality, mesh_figures, outside_distances, turned_over
-from charanim_usd.core.raster import fill_polygon, rasterize_triangles, to_pixels
+from charanim_usd.checks.quality import (
+    Figure,
+    Quality,
+    drawing_coverage,
+    mesh_figures,
+    outside_distances,
+    turned_over,
+)
+from charanim_usd.core.raster import (
+    fill_polygon,
+    interpolate_triangles,
+    rasterize_triangles,
+    st_to_pixels,
+    to_pixels,
+)
 from charanim_usd.errors import CharanimError
 from charanim_usd.fit.pipeline import template_arrays
 from charanim_usd.schemas.tokens import (
@@ -130,7 +143,91 @@ def stage_quality(stage_path: str, root, ctx=None):
             )
         )
     quality.add(Figure("silhouetteIoU", _iou(front[:, :2], faces, mask, p2s)))
+    coverage = _texture_coverage(ctx.stage, fitted, front, offsets, mask, p2s, _template_layers(root))
+    if coverage is None:
+        notes.append(
+            "no charanim UV atlas ('st' of the texture step) on every fitted mesh: textureCoverage left out"
+        )
+    else:
+        quality.add(Figure("textureCoverage", coverage))
     return quality, notes
+
+
+def _template_layers(root) -> set:
+    """Real paths of the layers of the template ``charanim:fit:template`` names (empty when it does not
+    resolve)."""
+    import os
+
+    from pxr import Sdf
+
+    attr = root.GetAttribute(FIT_TEMPLATE)
+    value = attr.Get() if attr else None
+    resolved = getattr(value, "resolvedPath", "") if value is not None else ""
+    layer = Sdf.Layer.FindOrOpen(resolved) if resolved else None
+    if layer is None:
+        return set()
+    out, todo = set(), [layer]
+    while todo:
+        lay = todo.pop()
+        path = os.path.realpath(lay.realPath) if lay.realPath else lay.identifier
+        if path in out:
+            continue
+        out.add(path)
+        for sub in lay.subLayerPaths:
+            found = Sdf.Layer.FindOrOpenRelativeToLayer(lay, sub)
+            if found is not None:
+                todo.append(found)
+    return out
+
+
+def _charanim_uvs(primvar, template_layers: set) -> bool:
+    """Whether a mesh's ``st`` is the texture step's atlas, not the template's own UVs: its strongest
+    opinion is authored outside the template's layers."""
+    import os
+
+    stack = primvar.GetAttr().GetPropertyStack()
+    if not stack:
+        return False
+    layer = stack[0].layer
+    return (os.path.realpath(layer.realPath) if layer.realPath else layer.identifier) not in template_layers
+
+
+def _texture_coverage(stage, fitted, front, offsets, mask, p2s, template_layers, resolution: int = 1024):
+    """``textureCoverage`` from the stage's UVs: the front-facing triangles rasterized in st space on a
+    ``resolution``-square grid, each texel's image pixel interpolated from its corners' front-view
+    positions, then :func:`~charanim_usd.checks.quality.drawing_coverage` (occlusion is not tested: an
+    upper bound of what the bake sees). None when a mesh has no usable ``st`` primvar."""
+    from pxr import UsdGeom
+
+    from charanim_usd.core.geometry import triangle_signed_areas, triangulate
+
+    texels = []
+    for i, mesh in enumerate(fitted.meshes):
+        pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(mesh.path)).GetPrimvar("st")
+        if not pv or not pv.HasValue() or not _charanim_uvs(pv, template_layers):
+            return None
+        st = np.asarray(pv.Get(), dtype=np.float64).reshape(-1, 2)
+        indices = pv.GetIndices()
+        interp = pv.GetInterpolation()
+        if interp == UsdGeom.Tokens.faceVarying:
+            n_fv = int(np.sum(mesh.face_vertex_counts))
+            corners, _ = triangulate(mesh.face_vertex_counts, np.arange(n_fv), where=mesh.path)
+        elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            corners = mesh.faces
+        else:
+            return None
+        idx = np.asarray(indices, dtype=np.int64) if indices else np.arange(len(st))
+        if corners.size and (corners.max() >= len(idx) or idx.max(initial=0) >= len(st)):
+            return None
+        pts = front[offsets[i] : offsets[i + 1], :2]
+        keep = triangle_signed_areas(pts, mesh.faces) > 0
+        tri_st = st[idx[corners[keep]]]
+        tri_img = to_pixels(pts[mesh.faces[keep]].reshape(-1, 2), p2s).reshape(-1, 3, 2)
+        _, _, vals = interpolate_triangles(
+            st_to_pixels(tri_st, resolution, resolution), tri_img, resolution, resolution
+        )
+        texels.append(vals)
+    return drawing_coverage(np.concatenate(texels) if texels else np.zeros((0, 2)), mask)
 
 
 def rule_fit_quality(ctx) -> list:
