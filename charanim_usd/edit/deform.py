@@ -1,0 +1,62 @@
+"""The editor's one coupling to the ARAP solver: built once per session, re-solved on every drag.
+
+Sliding a pair along the contour moves the targets of the silhouette vertices between its neighbours,
+but never changes WHICH vertices are constrained (the whole silhouette loop S is), so the factorization
+of :class:`charanim_usd.fit.arap.ARAPDeformer` is made once when the session opens and each drag is a
+back-substitution (:meth:`LiveDeformer.solve`). Everything the editor needs from ``fit/arap.py`` goes
+through this module, so a different solver behind the same two calls is a change here only.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
+
+__all__ = ["LiveDeformer"]
+
+#: Points closer than this fraction of the template's height are welded (as the fit does).
+WELD = 1e-6
+
+
+class LiveDeformer:
+    """ARAP of the template's front view with its silhouette loop pinned, factored once.
+
+    Parameters
+    ----------
+    front : (N, 3) ndarray
+        The template's points in front view space (all meshes concatenated).
+    faces : (M, 3) ndarray of int
+    loop : (n,) ndarray of int
+        The silhouette loop: the constrained vertices, in loop order.
+
+    Attributes
+    ----------
+    factor_seconds : float
+        Time the constructor took (build and factorization).
+    last_solve_seconds : float
+        Time the last :meth:`solve` took.
+    """
+
+    def __init__(self, front: np.ndarray, faces: np.ndarray, loop: np.ndarray):
+        t0 = time.perf_counter()
+        height = max(float(np.ptp(front[:, 1])), 1e-12)
+        links = coincident_pairs(front, WELD * height)
+        self._arap = ARAPDeformer(front[:, :2], faces, loop, links=links)
+        self.factor_seconds = time.perf_counter() - t0
+        self.last_solve_seconds = 0.0
+
+    def solve(self, targets: np.ndarray) -> np.ndarray:
+        """Deformed front-view x-y (N, 2) of every point with the loop's vertices at ``targets`` (n, 2).
+
+        Raises
+        ------
+        FitError
+            Wrong shape or non-finite targets or solution.
+        """
+        t0 = time.perf_counter()
+        xy = self._arap.solve(targets)
+        self.last_solve_seconds = time.perf_counter() - t0
+        return xy
