@@ -2,9 +2,11 @@
 # Debian packages that `charanim preview` needs to render headless on the CPU: EGL (glvnd) with
 # Mesa's EGL vendor, GBM and the llvmpipe software rasterizer (swrast_dri). moderngl (PyPI) opens a
 # standalone OpenGL 3.3 context through EGL with them; no GPU and no display are needed.
+# chromium is the headless browser the tests of `charanim edit` drive with Playwright (as its
+# executable: Playwright's own browser download is not used).
 # Idempotent and quiet: installs only what is missing, and does nothing when everything is there.
 set -euo pipefail
-packages=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1)
+packages=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1 chromium)
 missing=()
 for pkg in "${packages[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed"; then

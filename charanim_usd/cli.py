@@ -32,6 +32,7 @@ COMMANDS = [
     "retarget_map",
     "animate",
     "batch",
+    "edit",
 ]
 
 #: The package's root logger: every module logs to ``logging.getLogger(__name__)``, a child of it, and

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from charanim_usd.core.geometry import triangle_signed_areas
 from charanim_usd.core.raster import rasterize_triangles, to_pixels
-from charanim_usd.fit.foldover import folded, front_faces
+from charanim_usd.fit.foldover import front_faces
 
 __all__ = ["COARSE", "LiveFigures", "gate_figures"]
 
@@ -51,8 +52,9 @@ class LiveFigures:
         self.mask = np.asarray(contour.mask, dtype=bool)[np.ix_(ys, xs)]
 
     def folded(self, xy: np.ndarray) -> np.ndarray:
-        """Indices (f,) of the front-facing triangles that ``xy`` (N, 2) turns over."""
-        return np.flatnonzero(folded(self.rest_xy, xy, self.faces, FRONT_REL))
+        """Indices (f,) of the front-facing triangles that ``xy`` (N, 2) turns over (as
+        :func:`charanim_usd.fit.foldover.folded` counts them, with the front faces found once)."""
+        return np.flatnonzero(self.front & (triangle_signed_areas(xy, self.faces) < 0))
 
     def coarse_iou(self, xy: np.ndarray) -> tuple[float, np.ndarray]:
         """Silhouette IoU of ``xy`` (N, 2) on the coarse grid, and the grid's disagreements.
