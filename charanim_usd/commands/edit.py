@@ -34,8 +34,5 @@ def run(args) -> int:
         import webbrowser
 
         webbrowser.open(server.url)
-    try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        pass
+    server.serve_forever()  # until Ctrl-C (uvicorn stops on SIGINT and SIGTERM)
     return 0

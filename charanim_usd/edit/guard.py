@@ -125,7 +125,9 @@ class Guard:
             await send({"type": "http.response.start", "status": 307, "headers": headers + self.headers})
             await send({"type": "http.response.body", "body": b""})
             return
-        inner = dict(scope, path=scope["path"][len(prefix) :] or "/", root_path=scope.get("root_path", "") + prefix)
+        inner = dict(
+            scope, path=scope["path"][len(prefix) :] or "/", root_path=scope.get("root_path", "") + prefix
+        )
         inner["raw_path"] = inner["path"].encode()
         received = 0
         started = False

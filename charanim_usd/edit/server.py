@@ -53,7 +53,12 @@ log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
 #: A tab that has made no request for this long loses its hold on the session.
 TAB_TIMEOUT = 30.0
-_TYPES = {"text/javascript": (".js",), "text/html": (".html",), "text/css": (".css",), "text/plain": ("", ".md")}
+_TYPES = {
+    "text/javascript": (".js",),
+    "text/html": (".html",),
+    "text/css": (".css",),
+    "text/plain": ("", ".md"),
+}
 _IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
 
@@ -142,7 +147,19 @@ class EditApp:
             f"default-src 'self'; script-src 'self' {hashes}; img-src 'self' blob: data:; "
             "style-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
         )
-        post = ["solve", "slide", "add", "remove", "undo", "redo", "figures", "refit", "save", "claim", "release"]
+        post = [
+            "solve",
+            "slide",
+            "add",
+            "remove",
+            "undo",
+            "redo",
+            "figures",
+            "refit",
+            "save",
+            "claim",
+            "release",
+        ]
         routes = [
             Route("/", self.index, methods=["GET"]),
             Route("/static/{name:path}", self.static, methods=["GET"]),
@@ -150,7 +167,9 @@ class EditApp:
             Route("/api/scene", self.scene, methods=["GET"]),
             *[Route(f"/api/{name}", getattr(self, f"op_{name}"), methods=["POST"]) for name in post],
         ]
-        app = Starlette(routes=routes, exception_handlers={RequestError: self._error, CharanimError: self._error})
+        app = Starlette(
+            routes=routes, exception_handlers={RequestError: self._error, CharanimError: self._error}
+        )
         self.asgi = Guard(app, self.token, port, csp, MAX_BODY)
 
     # ------------------------------------------------------------------------------------ answers
@@ -239,7 +258,10 @@ class EditApp:
         """Refuse a request of a tab that does not hold the session."""
         with self._tab_lock:
             if self._tab is None or not secrets.compare_digest(str(tab), self._tab):
-                raise RequestError(409, "another tab is editing this session (or this tab was released): reload to take it over")
+                raise RequestError(
+                    409,
+                    "another tab is editing this session (or this tab was released): reload to take it over",
+                )
             self._tab_seen = time.monotonic()
 
     async def op_claim(self, request):
@@ -249,7 +271,9 @@ class EditApp:
         with self._tab_lock:
             now = time.monotonic()
             if self._tab is not None and now - self._tab_seen < TAB_TIMEOUT:
-                raise RequestError(409, "another tab is editing this session; close it, or wait 30 s after closing it")
+                raise RequestError(
+                    409, "another tab is editing this session; close it, or wait 30 s after closing it"
+                )
             self._tab, self._tab_seen = secrets.token_urlsafe(16), now
             return JSONResponse({"tab": self._tab})
 
@@ -394,7 +418,9 @@ class EditServer:
 
     def start(self) -> EditServer:
         """Serve from a background thread (for tests and scripts); returns once it accepts requests."""
-        self._thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True)
+        self._thread = threading.Thread(
+            target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True
+        )
         self._thread.start()
         deadline = time.monotonic() + 10.0
         while not self.server.started and time.monotonic() < deadline:

@@ -203,16 +203,22 @@ class EditSession:
     def _pair_index(self, pair) -> int:
         m = len(self._pairs)
         if isinstance(pair, bool) or not isinstance(pair, (int, np.integer)) or not 0 <= int(pair) < m:
-            raise CorrespondenceError(f"edit refused, nothing changed: pair {pair!r} is not one of 0 .. {m - 1}")
+            raise CorrespondenceError(
+                f"edit refused, nothing changed: pair {pair!r} is not one of 0 .. {m - 1}"
+            )
         return int(pair)
 
     @staticmethod
     def _parameter(u) -> float:
         if isinstance(u, bool) or not isinstance(u, (int, float, np.floating, np.integer)):
-            raise CorrespondenceError(f"edit refused, nothing changed: contour parameter {u!r} is not a number")
+            raise CorrespondenceError(
+                f"edit refused, nothing changed: contour parameter {u!r} is not a number"
+            )
         u = float(u)
         if not (np.isfinite(u) and 0.0 <= u < 1.0):
-            raise CorrespondenceError(f"edit refused, nothing changed: contour parameter {u!r} is outside [0, 1)")
+            raise CorrespondenceError(
+                f"edit refused, nothing changed: contour parameter {u!r} is outside [0, 1)"
+            )
         return u
 
     def slide(self, pair: int, u: float, *, merge_key=None) -> None:
@@ -255,12 +261,16 @@ class EditSession:
                 d[cur.sil_pos] = np.inf
                 silhouette = int(np.argmin(d))
             elif isinstance(silhouette, bool) or not isinstance(silhouette, (int, np.integer)):
-                raise CorrespondenceError(f"edit refused, nothing changed: silhouette {silhouette!r} is not an index")
+                raise CorrespondenceError(
+                    f"edit refused, nothing changed: silhouette {silhouette!r} is not an index"
+                )
+            sil = np.append(cur.sil_pos, int(silhouette))
+            order = np.argsort(sil, kind="stable")  # the pairs in silhouette order, as validate wants
             new = Correspondences(
-                np.append(cur.sil_pos, int(silhouette)),
-                np.append(cur.contour_u, u),
-                np.append(cur.source, tk.SOURCE_USER),
-                np.append(cur.names, str(name)),
+                sil[order],
+                np.append(cur.contour_u, u)[order],
+                np.append(cur.source, tk.SOURCE_USER)[order],
+                np.append(cur.names, str(name))[order],
             )
             self._apply(new)
             return int(np.flatnonzero(self._pairs.sil_pos == int(silhouette))[0])
@@ -279,7 +289,9 @@ class EditSession:
                 raise CorrespondenceError("edit refused, nothing changed: the last pair cannot be removed")
             keep = np.arange(len(self._pairs)) != k
             cur = self._pairs
-            self._apply(Correspondences(cur.sil_pos[keep], cur.contour_u[keep], cur.source[keep], cur.names[keep]))
+            self._apply(
+                Correspondences(cur.sil_pos[keep], cur.contour_u[keep], cur.source[keep], cur.names[keep])
+            )
 
     def undo(self) -> bool:
         """Undo the last edit; False when there is none."""
@@ -385,7 +397,9 @@ class EditSession:
             protected += [self.inputs.stage, fit_layer]
         for path in protected:
             if path is not None and Path(path).resolve() == out.resolve():
-                raise CharanimError(f"{out}: refusing to overwrite an input (pass in_place to replace the fit layer)")
+                raise CharanimError(
+                    f"{out}: refusing to overwrite an input (pass in_place to replace the fit layer)"
+                )
         result = self.refit()
         written = write_fit_stage(result, out)
         log.info("saved %s (IoU %.4f, %d folds)", written, result.iou, result.flipped)
