@@ -43,10 +43,6 @@ def security_headers(csp: str) -> list[tuple[bytes, bytes]]:
     ]
 
 
-class _TooLarge(Exception):
-    pass
-
-
 class Guard:
     """ASGI middleware: Host, token, Origin and body-size checks (see the module docstring).
 
@@ -129,27 +125,30 @@ class Guard:
             scope, path=scope["path"][len(prefix) :] or "/", root_path=scope.get("root_path", "") + prefix
         )
         inner["raw_path"] = inner["path"].encode()
-        received = 0
-        started = False
-
-        async def limited_receive():
-            nonlocal received
+        # the body is read here, whole and counted, before any route sees it (bodies are small)
+        body = bytearray()
+        more = True
+        while more:
             message = await receive()
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > self.max_body:
-                    raise _TooLarge
-            return message
+            if message["type"] != "http.request":
+                return  # the client went away
+            body += message.get("body", b"")
+            more = message.get("more_body", False)
+            if len(body) > self.max_body:
+                await self._refuse(send, 413, f"request body over {self.max_body} bytes")
+                return
+        replayed = False
+
+        async def replay():
+            nonlocal replayed
+            if replayed:
+                return await receive()
+            replayed = True
+            return {"type": "http.request", "body": bytes(body), "more_body": False}
 
         async def send_with_headers(message):
-            nonlocal started
             if message["type"] == "http.response.start":
-                started = True
                 message = dict(message, headers=list(message.get("headers", [])) + self.headers)
             await send(message)
 
-        try:
-            await self.app(inner, limited_receive, send_with_headers)
-        except _TooLarge:
-            if not started:
-                await self._refuse(send, 413, f"request body over {self.max_body} bytes")
+        await self.app(inner, replay, send_with_headers)
