@@ -28,11 +28,19 @@ def run(args) -> int:
     from charanim_usd.edit.server import EditServer
     from charanim_usd.edit.session import EditSession
 
-    server = EditServer(EditSession(args.stage, skel_root=args.skel_root), args.port, in_place=args.in_place)
+    # the page is served at once and its API waits for the session, so the browser loads the page
+    # while the template, the drawing and the factorization are read and made
+    server = EditServer(None, args.port, in_place=args.in_place).start()
     print(server.url, flush=True)
     if args.open:
         import webbrowser
 
         webbrowser.open(server.url)
-    server.serve_forever()  # until Ctrl-C (uvicorn stops on SIGINT and SIGTERM)
+    try:
+        session = EditSession(args.stage, skel_root=args.skel_root)
+    except BaseException:
+        server.stop()
+        raise
+    server.attach(session)
+    server.wait()  # until Ctrl-C
     return 0

@@ -53,6 +53,8 @@ log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
 #: A tab that has made no request for this long loses its hold on the session.
 TAB_TIMEOUT = 30.0
+#: Seconds an API request waits for the session to open.
+SESSION_WAIT = 120.0
 _TYPES = {
     "text/javascript": (".js",),
     "text/html": (".html",),
@@ -118,7 +120,9 @@ class EditApp:
 
     Parameters
     ----------
-    session : EditSession
+    session : EditSession or None
+        The session; None to serve the page at once and :meth:`attach` the session when it is open
+        (the API's requests wait for it, so the browser loads the page while the session loads).
     port : int
         The port the server listens on.
     token : str, optional
@@ -131,7 +135,8 @@ class EditApp:
         from starlette.applications import Starlette
         from starlette.routing import Route
 
-        self.session = session
+        self.session = None
+        self._ready = threading.Event()
         self.token = token or secrets.token_urlsafe(32)
         self.in_place = in_place
         self.files = {p.relative_to(STATIC).as_posix(): p for p in STATIC.rglob("*") if p.is_file()}
@@ -170,7 +175,31 @@ class EditApp:
         app = Starlette(
             routes=routes, exception_handlers={RequestError: self._error, CharanimError: self._error}
         )
-        self.asgi = Guard(app, self.token, port, csp, MAX_BODY)
+        self.asgi = Guard(self._gate(app), self.token, port, csp, MAX_BODY)
+        if session is not None:
+            self.attach(session)
+
+    def attach(self, session) -> None:
+        """Serve ``session`` from now on (the API's waiting requests go on)."""
+        self.session = session
+        self._ready.set()
+
+    def _gate(self, app):
+        """ASGI: requests of the API wait until a session is attached (503 after SESSION_WAIT s)."""
+        import anyio
+
+        async def gate(scope, receive, send):
+            if scope["type"] == "http" and scope["path"].startswith("/api/") and not self._ready.is_set():
+                ready = await anyio.to_thread.run_sync(self._ready.wait, SESSION_WAIT)
+                if not ready:
+                    from starlette.responses import JSONResponse
+
+                    answer = JSONResponse({"error": "the session is not open yet"}, status_code=503)
+                    await answer(scope, receive, send)
+                    return
+            await app(scope, receive, send)
+
+        return gate
 
     # ------------------------------------------------------------------------------------ answers
     async def _error(self, request, exc):
@@ -380,7 +409,8 @@ class EditServer:
 
     Parameters
     ----------
-    session : EditSession
+    session : EditSession or None
+        As :class:`EditApp` (None: :meth:`attach` it later).
     port : int
         0 for any free port.
     in_place : bool
@@ -409,12 +439,19 @@ class EditServer:
         self.server = uvicorn.Server(config)
         self._thread = None
 
-    def serve_forever(self) -> None:
-        """Serve in this thread until interrupted (Ctrl-C)."""
+    def attach(self, session) -> None:
+        """Serve ``session`` (see :meth:`EditApp.attach`)."""
+        self.app.attach(session)
+
+    def wait(self) -> None:
+        """Block until the server stops; Ctrl-C stops it."""
         try:
-            self.server.run(sockets=[self.socket])
+            while self._thread is not None and self._thread.is_alive():
+                self._thread.join(timeout=0.5)
+        except KeyboardInterrupt:
+            pass
         finally:
-            self.socket.close()
+            self.stop()
 
     def start(self) -> EditServer:
         """Serve from a background thread (for tests and scripts); returns once it accepts requests."""

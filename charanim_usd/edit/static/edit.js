@@ -6,7 +6,7 @@ import * as THREE from "three";
 import { OrbitControls } from "./vendor/three/OrbitControls.js";
 
 const $ = (id) => document.getElementById(id);
-const stats = { phases: [], latencies: [], dropped: 0, readyAt: null, solves: [], refits: 0, errors: [] };
+const stats = { marks: {}, phases: [], latencies: [], dropped: 0, readyAt: null, solves: [], refits: 0, errors: [] };
 window.editStats = stats;
 
 // ------------------------------------------------------------------------------------ transport
@@ -59,6 +59,7 @@ let xyPx = null;            // Float32Array (N*2) of the last live solve
 // ------------------------------------------------------------------------------------ 2D view
 const c2d = $("c2d");
 const r2d = new THREE.WebGLRenderer({ canvas: c2d, antialias: false });
+r2d.setClearColor(0xffffff);
 const s2d = new THREE.Scene();
 let cam2d = null;
 let meshPos = null, meshGeom = null, foldGeom = null, silGeom = null, handleGeom = null, probTex = null;
@@ -183,9 +184,10 @@ function drawHandles() {
   $("remove").disabled = selected < 0 || pairs.length < 2;
 }
 
-// screen position (client px) of handle k: for scripts and tests
-function handleClient(k) {
-  const [x, y] = contourAt(pairs[k].contour);
+// screen position (client px) of contour parameter u, and of handle k: for scripts and tests
+function handleClient(k) { return clientAt(pairs[k].contour); }
+function clientAt(u) {
+  const [x, y] = contourAt(u);
   const r = c2d.getBoundingClientRect();
   return [r.left + (x / scene.meta.width) * r.width, r.top + (y / scene.meta.height) * r.height];
 }
@@ -329,14 +331,21 @@ async function requestFigures() {
 
 // ------------------------------------------------------------------------------------ 3D view
 const c3d = $("c3d");
-const r3d = new THREE.WebGLRenderer({ canvas: c3d, antialias: false });
 const s3d = new THREE.Scene();
 const cam3d = new THREE.PerspectiveCamera(35, 1, 1, 100000);
-const orbit = new OrbitControls(cam3d, c3d);
-orbit.addEventListener("change", () => r3d.render(s3d, cam3d));
+let r3d = null, orbit = null; // made with the first fit: the 2D view is usable before
+
+function init3d() {
+  r3d = new THREE.WebGLRenderer({ canvas: c3d, antialias: false });
+  r3d.setClearColor(0x333333);
+  orbit = new OrbitControls(cam3d, c3d);
+  orbit.addEventListener("change", () => r3d.render(s3d, cam3d));
+  layout3d();
+}
 let fitMesh = null, fitFolds = null, tex3d = null;
 
 function layout3d() {
+  if (!r3d) return;
   const r = $("view3d").getBoundingClientRect();
   r3d.setSize(Math.max(64, r.width), Math.max(64, r.height), false);
   cam3d.aspect = Math.max(64, r.width) / Math.max(64, r.height);
@@ -352,6 +361,7 @@ function show3d(res) {
     uv[2 * i] = p[3 * i] / W; uv[2 * i + 1] = 1 - p[3 * i + 1] / H;
   }
   if (!fitMesh) {
+    init3d();
     tex3d = new THREE.TextureLoader().load("api/image", () => r3d.render(s3d, cam3d));
     tex3d.colorSpace = THREE.SRGBColorSpace;
     const g = new THREE.BufferGeometry();
@@ -361,7 +371,8 @@ function show3d(res) {
     const fg = new THREE.BufferGeometry();
     fitFolds = new THREE.Mesh(fg, new THREE.MeshBasicMaterial({ color: 0xff2020, side: THREE.DoubleSide }));
     s3d.add(fitFolds);
-    cam3d.position.set(0, 0, H * 1.9);
+    // a three-quarter view, so that the depth shows; drag in the view to orbit
+    cam3d.position.set(H * 0.8, H * 0.1, H * 1.7);
     orbit.target.set(0, 0, 0);
     orbit.update();
   }
@@ -389,6 +400,14 @@ async function requestRefit() {
     let res;
     do { res = await post("refit"); } while (res.meta.version !== version);
     show3d(res);
+    if (!drag && res.meta.version === version) {
+      // the 2D view shows what Save writes: the fit's mesh, after its fold repair
+      const p = res.arrays.points, xy = new Float32Array((p.length / 3) * 2);
+      for (let i = 0, j = 0; i < p.length; i += 3, j += 2) { xy[j] = p[i]; xy[j + 1] = p[i + 1]; }
+      setPositions(xy);
+      foldGeom.setIndex(new THREE.BufferAttribute(res.arrays.folded, 1));
+      render2d();
+    }
     stats.refits += 1;
     say(`fit of edit ${res.meta.version}`);
   } catch (e) {
@@ -440,9 +459,13 @@ async function firstSolve() {
 }
 
 window.editApp = {
-  handleClient, get pairs() { return pairs; }, get version() { return version; },
+  handleClient, clientAt, get pairs() { return pairs; }, get version() { return version; },
+  get width() { return scene.meta.width; }, get height() { return scene.meta.height; },
   get positions() { return xyPx; }, nearestU, contourAt, stats,
 };
+
+const mark = (name) => (stats.marks[name] = performance.now());
+mark("script");
 
 async function boot() {
   try {
@@ -455,14 +478,17 @@ async function boot() {
     window.editApp.blocked = true;
     return;
   }
+  mark("claimed");
   const res = await fetch("api/scene");
   scene = unpack(await res.arrayBuffer());
+  mark("scene");
   applyState(scene.meta);
   $("stage").textContent = `${scene.meta.stage}: Save writes ${scene.meta.saveTo}`;
   build2d();
   layout2d();
   layout3d();
   drawHandles();
+  mark("drawn");
   await firstSolve();
 }
 boot();
