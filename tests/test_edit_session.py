@@ -159,3 +159,23 @@ def test_in_place_replaces_the_fit_layer(tmp_path):
     assert session.save(in_place=True) == fitted
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fitted.usda"]
     assert np.float32(session.pairs.contour_u[1]) in read_fit_prims(fitted)["contour_u"].astype(np.float32)
+
+
+def test_a_root_stage_over_the_fit_layer_saves_beside_the_fit_layer(fitted, tmp_path):
+    """As in a ``charanim run`` folder: the stage opened sublayers the fit layer; Save (and --in-place)
+    concern the fit layer, never the root."""
+    from charanim_usd.edit import EditSession
+
+    root = fitted.parent / "character_root.usda"
+    root.write_text(f"#usda 1.0\n(\n    subLayers = [@./{fitted.name}@]\n)\n")
+    session = EditSession(root)
+    assert session.inputs.fit_layer.resolve() == fitted.resolve()
+    assert session.inputs.stage == root
+    c = session.pairs
+    session.slide(5, float((c.contour_u[5] + 0.001) % 1.0))
+    root_bytes = root.read_bytes()
+    with pytest.raises(CharanimError, match="refusing to overwrite"):
+        session.save(root)
+    saved = session.save(tmp_path / "other.usda")
+    assert saved.is_file() and root.read_bytes() == root_bytes
+    root.unlink()
