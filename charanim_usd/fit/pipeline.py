@@ -29,6 +29,7 @@ from charanim_usd.fit.correspondence import Correspondences, auto_correspondence
 from charanim_usd.fit.foldover import contain, ear_targets, reembed, untangle
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
+from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
 
 __all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
@@ -69,6 +70,9 @@ class FitResult:
         The options of the fit (JSON-ready).
     timings : dict
         Seconds per step.
+    quality : dict, optional
+        The quality gate's verdict and figures, JSON-ready (set by
+        :func:`charanim_usd.layers.fit.fit_character`; see :mod:`charanim_usd.checks.quality`).
     """
 
     template: object
@@ -89,6 +93,7 @@ class FitResult:
     timings: dict = field(default_factory=dict)
     joints_front: np.ndarray | None = None
     joints_front_before: np.ndarray | None = None
+    quality: dict | None = None
 
     def report(self) -> dict:
         """The figures as a JSON-ready dict."""
@@ -111,6 +116,7 @@ class FitResult:
                 )
             ],
             "thicknessRatios": {n: round(float(r), 6) for n, r in zip(names, self.thickness_ratios)},
+            "quality": self.quality,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
             "parameters": self.parameters,
         }
@@ -193,6 +199,7 @@ def fit_template(
     annotations=None,
     contour_spacing: float = 1.0,
     contour=None,
+    force: bool = False,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -200,11 +207,8 @@ def fit_template(
     ----------
     template : Template
         From :func:`charanim_usd.usd.template.read_template`.
-    pixels : (H, W, C) float array
-        The character drawing (:func:`charanim_usd.io.image.read_image`); unused when ``contour`` is
-        given.
-    info : ImageInfo
-        The drawing's :class:`charanim_usd.io.image.ImageInfo`.
+    pixels, info : (H, W, C) float array and ImageInfo
+        The drawing (:func:`charanim_usd.io.image.read_image`); unused when ``contour`` is given.
     mask, mask_path : (H, W) float array and str, optional
         A silhouette mask (:func:`charanim_usd.io.image.read_mask`) and its file's name; without it the
         alpha channel or a background key is used.
@@ -214,8 +218,7 @@ def fit_template(
     correspondences : Correspondences, optional
         Pairs given directly (for example read back from an edited stage).
     correspondence_pairs, correspondence_file : list and str, optional
-        The pair objects of a correspondence file
-        (:func:`charanim_usd.io.correspondences.read_correspondence_pairs`) and its name, for messages.
+        A correspondence file's pair objects (:mod:`charanim_usd.io.correspondences`) and its name.
     silhouette : ndarray of int, shape (n,), optional
         A silhouette loop to use instead of computing it (the one stored with edited correspondences).
     annotations : Annotations, optional
@@ -224,6 +227,8 @@ def fit_template(
         Spacing of the contour samples, in image pixels.
     contour : Contour, optional
         A contour already extracted (skips step 1).
+    force : bool
+        Fit a drawing that :func:`~charanim_usd.fit.structure.check_structure` refuses.
 
     Returns
     -------
@@ -231,6 +236,8 @@ def fit_template(
 
     Raises
     ------
+    ShapeMismatchError
+        The drawing is plainly another kind of figure than the template (unless ``force``).
     ContourError, SilhouetteError, CorrespondenceError, FitError
         From the step that failed; the message names the file or what is wrong.
     """
@@ -239,8 +246,11 @@ def fit_template(
     clock.lap("arrays")
     loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
     clock.lap("silhouette")
-    if contour is None:  # step 1: the contour loop C, put on the template's silhouette
-        contour = _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing)
+    # step 1: the contour loop C, put on the template's silhouette, and checked to be a figure like it
+    contour = contour or _contour(
+        pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing
+    )
+    _check_figure(contour, front[loop, :2], force)
     contour_u = arc_length_parameters(contour.points)
     clock.lap("contour")
 
@@ -258,6 +268,9 @@ def fit_template(
     xy = _arap(front, faces, loop, targets, clock)
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = _repair_folds(front[:, :2], xy, faces, loop)
+    xy, flipped, folds["containedAfterRepair"] = _contain_again(
+        front[:, :2], xy, faces, loop, contour, flipped
+    )
     clock.lap("foldover")
 
     # steps 5 and 6: skeleton and thickness refit
@@ -336,6 +349,14 @@ def _silhouette_loop(front: np.ndarray, faces: np.ndarray, silhouette) -> np.nda
     return loop
 
 
+def _check_figure(contour: Contour, sil_xy: np.ndarray, force: bool) -> None:
+    """Refuse a drawing that is plainly another kind of figure than the template (unless ``force``):
+    :func:`~charanim_usd.fit.structure.check_structure` of the contour against the silhouette (n, 2)."""
+    if not force:
+        second = contour.info.get("second_component", 0.0)
+        check_structure(contour.points, sil_xy, second_component=second, where=contour.image_path)
+
+
 def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> Contour:
     """Step 1: the contour loop C of the drawing, put on the bounding box of the silhouette ``sil_xy``
     (n, 2) unless ``pixel_to_stage`` is given."""
@@ -412,6 +433,19 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
         raise FitError("the ARAP solve produced non-finite positions")
     clock.lap("arap_solve")
     return xy
+
+
+def _contain_again(rest_xy, xy, faces, loop, contour: Contour, flipped: int):
+    """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
+    silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
+    leaves no more turned-over triangles than before. Returns (xy (n, 2), flipped, vertices moved)."""
+    inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
+    if not moved:
+        return xy, flipped, 0
+    inside, left, _ = untangle(rest_xy, inside, faces, loop)
+    if left > flipped:
+        return xy, flipped, 0
+    return inside, left, int(moved)
 
 
 def _repair_folds(rest_xy, xy, faces, loop):

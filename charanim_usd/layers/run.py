@@ -32,7 +32,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError
+from charanim_usd.errors import CharanimError, PoorFitError
 
 __all__ = ["RunResult", "run_pipeline", "LAYERS"]
 
@@ -88,6 +88,9 @@ def run_pipeline(
     verify_frames="all",
     tolerance: float = 1e-5,
     preview: bool = True,
+    gate=None,
+    keep_poor_fit: bool = False,
+    force: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -115,6 +118,12 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
+    gate, keep_poor_fit, force
+        The quality gate's levels, whether to keep a fit it fails and to fit a drawing of another
+        kind of figure
+        (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
+        judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
+        root stage's CharanimFitAPI.
 
     Returns
     -------
@@ -125,10 +134,6 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    from charanim_usd.layers.animation import animate_stage
-    from charanim_usd.layers.fit import fit_character
-    from charanim_usd.layers.material import texture_character
-
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
@@ -137,41 +142,27 @@ def run_pipeline(
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
-        with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
-            report["fit"] = fit_character(
-                template,
-                image,
-                fit_path,
-                skel_root=skel_root,
-                mask=mask,
-                correspondences=correspondences,
-                annotations=annotations,
-                contour_spacing=contour_spacing,
-            ).report()
-        with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
-            report["texture"] = texture_character(
-                fit_path,
-                material_path,
-                resolution=resolution,
-                fmt=texture_format,
-                back=back,
-                backdrop=backdrop,
-                skel_root=skel_root,
-            ).report()
-        with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
-            anim = animate_stage(
-                material_path,
-                motions,
-                anim_path,
-                map_file=map_file,
-                in_place=in_place,
-                frame_range=frame_range,
-                fps=fps,
-                skel_root=skel_root,
-                up=up,
-            )
-            report["animation"] = _jsonable(anim)
-        root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
+        fit_options = dict(
+            skel_root=skel_root,
+            mask=mask,
+            correspondences=correspondences,
+            annotations=annotations,
+            contour_spacing=contour_spacing,
+            gate=gate,
+            keep_poor_fit=keep_poor_fit,
+            force=force,
+        )
+        texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+        _fit_and_texture(
+            template, image, fit_path, material_path, report, timings, fit_options, texture_options
+        )
+        anim_options = dict(
+            map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
+        )
+        _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image)
+        root_path = _write_root(
+            scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path, report["quality"]
+        )
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
@@ -179,6 +170,35 @@ def run_pipeline(
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+def _fit_and_texture(template, image, fit_path, material_path, report, timings, fit_options, texture_options):
+    """The fit and texture steps of a run, each judged by the quality gate (``report`` gets their
+    figures and ``quality``)."""
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.layers.material import texture_character
+
+    with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
+        report["fit"] = fit_character(template, image, fit_path, **fit_options).report()
+    resolution = texture_options["resolution"]
+    with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
+        report["texture"] = texture_character(
+            fit_path, material_path, skel_root=fit_options["skel_root"], **texture_options
+        ).report()
+    report["quality"] = _judge_texture(report, fit_options["gate"], fit_options["keep_poor_fit"], image)
+
+
+def _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image):
+    """The animation step of a run, judged by the quality gate in motion (``report`` gets its figures
+    and the updated ``quality``)."""
+    from charanim_usd.layers.animation import animate_stage
+
+    with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
+        anim = animate_stage(material_path, motions, anim_path, **anim_options)
+        report["animation"] = _jsonable(anim)
+    report["quality"] = _judge_animation(
+        anim_path, report["quality"], fit_options["gate"], fit_options["keep_poor_fit"], image
+    )
 
 
 @contextmanager
@@ -240,16 +260,55 @@ def _verify_and_finish(
         root_path = _package_usdz(root_path, root_path.with_suffix(".usdz"))
     report["timings"] = {k: round(v, 3) for k, v in timings.items()}
     report["root"] = root_path.name
-    write_report(report, scratch / "report.json")
+    write_report(_outside_scratch(report, scratch), scratch / "report.json")
     return root_path
 
 
-def _write_root(root_path: Path, anim_path: Path) -> Path:
-    """The root stage: it sublayers the animation layer and carries the stage metadata."""
+def _judge_texture(report: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The fit's quality with the texture's ``textureCoverage`` added; raises :class:`PoorFitError` on
+    ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.quality import Figure, Quality
+
+    quality = Quality.from_json(report["fit"]["quality"], gate)
+    quality.add(Figure("textureCoverage", float(report["texture"]["drawingCoverage"])))
+    line = f"{image}: {quality.line()}"
+    if quality.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if quality.figures["textureCoverage"].level != "pass":
+        log.warning("%s", line)
+    return quality.to_json()
+
+
+def _judge_animation(anim_path: Path, quality: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The run's quality with the animated mesh's figures at sampled frames of every motion added;
+    raises :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.gate import stage_animation_figures
+    from charanim_usd.checks.quality import Quality
+
+    judged = Quality.from_json(quality, gate).extend(stage_animation_figures(anim_path))
+    line = f"{image}: {judged.line()}"
+    if judged.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if any(f.level != "pass" for n, f in judged.figures.items() if n.startswith("animated")):
+        log.warning("%s", line)
+    return judged.to_json()
+
+
+def _write_root(root_path: Path, anim_path: Path, quality: dict | None = None) -> Path:
+    """The root stage: it sublayers the animation layer, carries the stage metadata and the run's
+    quality verdict (over the fitted SkelRoot's CharanimFitAPI)."""
+    from charanim_usd.usd.fit_prims import author_quality
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, open_stage, save_layer
 
     stage = new_layer_stage(root_path, [anim_path])
-    copy_stage_metadata(open_stage(anim_path), stage)
+    src = open_stage(anim_path)
+    copy_stage_metadata(src, stage)
+    if quality is not None:
+        from charanim_usd.schemas.tokens import FIT_API
+
+        for prim in src.Traverse():
+            if prim.HasAPI(FIT_API):
+                author_quality(stage.OverridePrim(prim.GetPath()), quality)
     save_layer(stage.GetRootLayer(), root_path)
     return root_path
 
@@ -290,6 +349,23 @@ def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:
         os.replace(scratch / name, out_dir / name)
         moved.append(out_dir / name)
     return moved
+
+
+def _outside_scratch(value, scratch: Path):
+    """``value`` (JSON-ready) with every path into the scratch folder made relative to it: the files
+    end up in the output folder, and the report names them relative to it."""
+    prefix = str(scratch.resolve()) + os.sep
+    alt = str(scratch) + os.sep
+    if isinstance(value, dict):
+        return {k: _outside_scratch(v, scratch) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_outside_scratch(v, scratch) for v in value]
+    if isinstance(value, str):
+        for p in (prefix, alt):
+            if value.startswith(p):
+                return value[len(p) :]
+            value = value.replace(p, "")
+    return value
 
 
 def _jsonable(value):

@@ -1,0 +1,184 @@
+"""The quality gate of a fit: its figures (:mod:`charanim_usd.checks.quality`) measured on the arrays
+of a :class:`~charanim_usd.fit.pipeline.FitResult`, of the baked texture and of the animated mesh.
+
+:func:`fit_quality` runs after every fit (``charanim fit``, ``run``, ``batch``);
+:func:`texture_figure` and :func:`animation_figures` add the texture's and the motions' figures in
+``run``. The layers write the result to ``report.json`` (``quality``) and to ``CharanimFitAPI``
+(``charanim:fit:verdict``, ``charanim:fit:quality``) and raise :class:`PoorFitError` on ``fail``
+unless told to keep a poor fit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from charanim_usd.checks.quality import (
+    Figure,
+    Quality,
+    drawing_coverage,
+    mesh_figures,
+    outside_distances,
+    turned_over,
+)
+from charanim_usd.fit.annotations import annotation_roles
+from charanim_usd.fit.landmarks import joint_roles
+from charanim_usd.fit.pipeline import template_arrays
+from charanim_usd.core.geometry import transform_points_2d
+
+__all__ = ["fit_quality", "texture_figure", "animation_figures", "vertex_namer", "dominant_joints"]
+
+
+def dominant_joints(joint_indices: np.ndarray, joint_weights: np.ndarray) -> np.ndarray:
+    """The joint (N,) that moves each point most: its influence of largest weight."""
+    return joint_indices[np.arange(len(joint_indices)), np.argmax(joint_weights, axis=1)]
+
+
+def vertex_namer(mesh_paths, offsets):
+    """``name(v) -> "vertex i of /Mesh"`` for a vertex ``v`` of the meshes concatenated at ``offsets``."""
+    offsets = np.asarray(offsets)
+
+    def name(v: int) -> str:
+        m = int(np.searchsorted(offsets, v, side="right") - 1)
+        return f"vertex {v - int(offsets[m])} of {mesh_paths[m]}"
+
+    return name
+
+
+def fit_quality(result, levels=None, annotations=None) -> Quality:
+    """The figures of a fit, judged against ``levels``.
+
+    Parameters
+    ----------
+    result : FitResult
+    levels : dict of str -> Threshold, optional
+        :data:`~charanim_usd.checks.quality.DEFAULT_LEVELS` by default.
+    annotations : Annotations, optional
+        The drawing's joint annotations, for ``jointError``.
+
+    Returns
+    -------
+    Quality
+        ``outsideSilhouette``, ``longestEdge``, ``edgeGrowth``, ``triangleGrowth``, ``depthRatio``,
+        ``boneDepthRatio``, ``turnedOver``, ``silhouetteIoU`` and (with annotations) ``jointError``.
+    """
+    tpl = result.template
+    front_t, faces, offsets, ji, jw = template_arrays(tpl)
+    fitted = np.asarray(result.front_points, dtype=np.float64)
+    contour = result.contour
+    height = float(np.ptp(contour.points[:, 1]))
+    bone = dominant_joints(ji, jw)
+    names = tpl.joint_names
+    where = vertex_namer([m.path for m in tpl.meshes], offsets)
+    quality = Quality(levels)
+
+    out = outside_distances(fitted[:, :2], contour.mask, contour.pixel_to_stage) / height
+    v = int(np.argmax(out))
+    quality.add(
+        Figure(
+            "outsideSilhouette",
+            float(out[v]),
+            f"{where(v)}, bone {names[int(bone[v])]}",
+            {"above002": int(np.count_nonzero(out > 0.02))},
+        )
+    )
+    quality.extend(mesh_figures(fitted, front_t, faces, height, bone=bone, names=names, where=where))
+    count, front, flipped = turned_over(front_t[:, :2], fitted[:, :2], faces)
+    detail = {"count": count}
+    quality.add(
+        Figure(
+            "turnedOver",
+            count / max(front, 1),
+            f"triangle {int(flipped[0])} ({where(int(faces[flipped[0], 0]))})" if count else "",
+            detail,
+        )
+    )
+    quality.add(Figure("silhouetteIoU", float(result.iou)))
+    if annotations is not None and result.joints_front is not None:
+        figure = _joint_error(annotations, contour, tpl, result.joints_front, height)
+        if figure is not None:
+            quality.add(figure)
+    return quality
+
+
+def _joint_error(annotations, contour, tpl, joints_front, height) -> Figure | None:
+    """Largest distance (in heights) between an annotated joint and the fitted joint of its role."""
+    ann = annotation_roles(
+        annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage), warn_unknown=False
+    )
+    roles = joint_roles(tpl.joint_names, tpl.parents)
+    common = [r for r in ann if r in roles]
+    if not common:
+        return None
+    err = {r: float(np.linalg.norm(joints_front[roles[r], :2] - ann[r])) / height for r in common}
+    worst = max(err, key=err.get)
+    return Figure(
+        "jointError",
+        err[worst],
+        f"joint {tpl.joint_names[roles[worst]]} (annotation role {worst})",
+        {"median": round(float(np.median(list(err.values()))), 6), "joints": len(err)},
+    )
+
+
+def texture_figure(texel_px: np.ndarray, mask: np.ndarray, resolution: int) -> Figure:
+    """``textureCoverage`` of a bake: :func:`~charanim_usd.checks.quality.drawing_coverage` of the
+    pixels (S, 2) its front-seen texels sample."""
+    return Figure("textureCoverage", drawing_coverage(texel_px, mask, resolution))
+
+
+def animation_figures(posed_frames, height: float) -> list:
+    """``animatedLongestEdge`` and ``animatedEdgeGrowth``: the worst over sampled frames.
+
+    Parameters
+    ----------
+    posed_frames : iterable of (label, points (N, 3), faces (M, 3), reference (N, 3))
+        Skinned points of a mesh at a sampled frame, its triangles and its rest points (growth is
+        measured against the fitted rest shape: what the motion adds), labelled for messages (e.g.
+        ``"/Humanoid/Body, motion walk, time 12"``).
+    height : float
+        The character's height.
+    """
+    worst: dict[str, Figure] = {}
+    for label, points, faces, reference in posed_frames:
+        for f in mesh_figures(points, reference, faces, height, prefix="animated"):
+            if f.name not in worst or f.value > worst[f.name].value:
+                f.where = f"{label}, {f.where}" if f.where else label
+                worst[f.name] = f
+    return list(worst.values())
+
+
+def stage_animation_figures(stage_path, frames=5) -> list:
+    """:func:`animation_figures` of a written stage: every skinned mesh, skinned by the reference LBS
+    at ``frames`` frames (see :func:`charanim_usd.checks.verify.select_frames`) of every motion."""
+    from pxr import Usd
+
+    from charanim_usd.anim.lbs import LinearBlendSkinner
+    from charanim_usd.checks.verify import each_motion, select_frames
+    from charanim_usd.usd.skinning import read_skinning
+    from charanim_usd.usd.template import read_template
+
+    rest = read_template(stage_path)
+    faces = {m.path: m.faces for m in rest.meshes}
+    skinning = read_skinning(stage_path)
+    times = select_frames(frames, skinning)
+    codes = [Usd.TimeCode.Default() if t is None else Usd.TimeCode(t) for t in times]
+
+    def posed():
+        for character, variant in each_motion(skinning):
+            for skel in character.skeletons:
+                xf = skel.skel_transforms(codes)
+                for mesh in skel.meshes:
+                    if mesh.path not in faces:
+                        continue
+                    lbs = LinearBlendSkinner(
+                        mesh.points,
+                        mesh.joint_indices,
+                        mesh.joint_weights,
+                        mesh.geom_bind,
+                        skel.bind_transforms,
+                    )
+                    reference = mesh.points @ mesh.geom_bind[:3, :3] + mesh.geom_bind[3, :3]
+                    motion = f", motion {variant}" if variant else ""
+                    for t, points in zip(times, lbs.solve(xf)):
+                        yield f"{mesh.path}{motion}, time {t:g}", points, faces[mesh.path], reference
+
+    return animation_figures(posed(), rest.height())
