@@ -66,7 +66,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         fitted = Path(tmp) / "char5.usda"
         t = time.perf_counter()
-        auto = fit_character(template, data / "texture.png", fitted, mask=data / "mask.png")
+        auto = fit_character(
+            template, data / "texture.png", fitted, mask=data / "mask.png", force=True, keep_poor_fit=True
+        )
         print(
             f"automatic fit (baseline): IoU {auto.iou:.4f}, {auto.flipped} folds ({time.perf_counter() - t:.1f} s)"
         )

@@ -233,3 +233,13 @@ def test_slide_answers_the_live_solve(served, client, tab):
     assert arrays["folded"].shape == (live.folded.size, 3)
     meta, _ = unpack(client.post("api/undo", json={"tab": tab}).content)
     assert meta["pairs"][3]["contour"] != u and meta["canRedo"]
+
+
+def test_refit_answers_the_fit_and_the_gate(served, client, tab):
+    server, _ = served
+    s = server.app.session
+    meta, arrays = unpack(client.post("api/refit", json={"tab": tab}).content)
+    result = s.refit()
+    assert meta["version"] == s.version and meta["iou"] == result.iou and meta["folds"] == result.flipped
+    assert meta["verdict"] in ("pass", "warn", "fail") and "turnedOver" in meta["gate"]
+    assert arrays["points"].shape == (len(s.front), 3) and arrays["folded"].shape == (result.flipped, 3)

@@ -136,8 +136,17 @@ def test_save_writes_beside_the_input_and_fit_from_stage_reproduces_it(session, 
     assert main(["fit", "-q", str(TEMPLATE), str(IMAGE), "--from-stage", str(saved), "-o", str(again)]) == 0
     a, b = mesh_points(saved), mesh_points(again)
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
-    # and the saved points are those of the session's refit
+    # and the saved points are those of the session's refit, judged by the quality gate as a fit is
     result = session.refit()
+    figures = session.fit_figures(result)
+    assert figures["verdict"] == "pass" and figures["folds"] == 0 and figures["iou"] > 0.98
+    assert figures["gate"]["turnedOver"]["value"] == 0 and "longestEdge" in figures["gate"]
+    from pxr import Usd
+
+    from charanim_usd.schemas import tokens as tk
+
+    stage = Usd.Stage.Open(str(saved))
+    assert stage.GetPrimAtPath(session.inputs.skel_root).GetAttribute(tk.FIT_VERDICT).Get() == "pass"
     assert np.allclose(np.concatenate(list(a.values())), np.concatenate(result.points_bind), atol=1e-5)
 
 

@@ -80,10 +80,21 @@ class LiveFigures:
 
 
 def gate_figures(result) -> dict:
-    """The quality gate's figures of a full fit (``FitResult``), shown next to IoU and folds.
+    """The figures of a full fit (``FitResult``) as the page shows them on release and after Save.
 
-    This is the single hook for the gate: the editor shows whatever this returns, by name, on release
-    of a handle and before Save. It returns the figures the fit itself has (``iou``, ``folds``); the
-    gate's own (spikes and its verdict) are to be added here once its module is on the branch.
+    The single place the quality gate's figures join the editor's: ``iou`` and ``folds`` (what the fit
+    itself measures), then, when the gate has judged the fit (``result.quality``, set by
+    :func:`charanim_usd.layers.fit.judge_fit`), its ``verdict``, its ``worst`` figure in words, and each
+    figure's value and level (``gate``: outside the silhouette, longest edge and edge growth, the
+    spikes, triangle growth, depth ratios, turned-over triangles, IoU).
     """
-    return {"iou": float(result.iou), "folds": int(result.flipped)}
+    out = {"iou": float(result.iou), "folds": int(result.flipped)}
+    quality = getattr(result, "quality", None)
+    if quality:
+        out["verdict"] = quality.get("verdict")
+        out["worst"] = quality.get("worst")
+        out["gate"] = {
+            name: {"value": figure.get("value"), "level": figure.get("level")}
+            for name, figure in quality.get("figures", {}).items()
+        }
+    return out

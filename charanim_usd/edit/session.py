@@ -31,7 +31,7 @@ from charanim_usd.fit.contour import extract_contour
 from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.io.image import read_image, read_mask
-from charanim_usd.layers.fit import contour_spacing_for
+from charanim_usd.layers.fit import contour_spacing_for, judge_fit
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.fit_inputs import read_fit_inputs
 from charanim_usd.usd.fit_prims import read_fit_prims, write_fit_stage
@@ -341,7 +341,9 @@ class EditSession:
         """The full fit of the current pairs (``FitResult``; cached until the next edit).
 
         Runs what ``charanim fit --from-stage`` runs: the same contour, the stored silhouette loop and
-        the current pairs, then the fold repair, skeleton and thickness refit and the figures.
+        the current pairs, then the fold repair, skeleton and thickness refit, the figures and the
+        quality gate (``result.quality``; a failing verdict is kept and recorded, not refused: the
+        drawing was fitted once already, and the user is correcting it).
         """
         with self._lock:
             version, pairs = self.version, self._copy(self._pairs)
@@ -356,7 +358,9 @@ class EditSession:
             silhouette=self.loop,
             contour_spacing=self._spacing,
             contour=self.contour,
+            force=True,  # the structure check passed (or was overridden) when the stage was fitted
         )
+        judge_fit(result, self.inputs.image, keep_poor_fit=True)
         with self._lock:
             if self.version == version:
                 self._fit = (version, result)

@@ -387,8 +387,30 @@ function show3d(res) {
   $("fitIou").className = iou >= 0.95 ? "good" : "bad";
   $("fitFolds").textContent = folds;
   $("fitFolds").className = folds ? "bad" : "good";
-  const extra = Object.entries(res.meta).filter(([k]) => !["version", "iou", "folds"].includes(k));
-  $("fitMore").textContent = extra.map(([k, v]) => `${k} ${v}`).join(", ");
+  showGate(res.meta);
+}
+
+// the quality gate's verdict and figures of the fit (see edit/figures.py:gate_figures)
+function showGate(meta) {
+  const box = $("gate");
+  if (!meta.verdict) { box.textContent = ""; return; }
+  const head = document.createElement("p");
+  head.textContent = `quality gate: ${meta.verdict}${meta.worst ? ` (worst: ${meta.worst})` : ""}`;
+  head.className = meta.verdict === "pass" ? "good" : "bad";
+  const rows = Object.entries(meta.gate).map(([name, f]) => {
+    const tr = document.createElement("tr");
+    const value = typeof f.value === "number" ? f.value.toPrecision(4) : String(f.value);
+    for (const text of [name, value, f.level]) {
+      const td = document.createElement("td");
+      td.textContent = text;
+      tr.appendChild(td);
+    }
+    if (f.level && f.level !== "pass") tr.className = "bad";
+    return tr;
+  });
+  const table = document.createElement("table");
+  table.append(...rows);
+  box.replaceChildren(head, table);
 }
 
 let refitBusy = false;
