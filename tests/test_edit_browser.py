@@ -109,7 +109,8 @@ def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_p
             assert np.hypot(*(during - before).reshape(-1, 2).T).max() > 1.0
             assert js(page, "window.editStats.refits") == 1
     page.mouse.up()
-    wait_for(page, "window.editStats.refits >= 2")
+    # released: the full fit of the edited pairs is shown (2D and 3D views)
+    wait_for(page, "window.editApp.version > 0 && window.editStats.fitVersion === window.editApp.version")
     after = np.array(js(page, "Array.from(window.editApp.positions)"))
     moved = np.hypot(*(after - before).reshape(-1, 2).T)
     assert moved.max() > 2.0  # pixels: the mesh followed the handle

@@ -6,7 +6,7 @@ import * as THREE from "three";
 import { OrbitControls } from "./vendor/three/OrbitControls.js";
 
 const $ = (id) => document.getElementById(id);
-const stats = { marks: {}, phases: [], latencies: [], dropped: 0, readyAt: null, solves: [], refits: 0, errors: [] };
+const stats = { fitVersion: null, marks: {}, phases: [], latencies: [], dropped: 0, readyAt: null, solves: [], refits: 0, errors: [] };
 window.editStats = stats;
 
 // ------------------------------------------------------------------------------------ transport
@@ -82,7 +82,7 @@ function build2d() {
   quad.setAttribute("position", new THREE.Float32BufferAttribute([0, 0, -1, W, 0, -1, W, H, -1, 0, H, -1], 3));
   quad.setAttribute("uv", new THREE.Float32BufferAttribute([0, 1, 1, 1, 1, 0, 0, 0], 2));
   quad.setIndex([0, 1, 2, 0, 2, 3]);
-  s2d.add(new THREE.Mesh(quad, new THREE.MeshBasicMaterial({ map: tex, side: THREE.DoubleSide })));
+  s2d.add(new THREE.Mesh(quad, new THREE.MeshBasicMaterial({ map: tex, side: THREE.DoubleSide, transparent: true })));
 
   const [gw, gh] = scene.meta.grid, cell = scene.meta.cell;
   probTex = new THREE.DataTexture(new Uint8Array(gw * gh * 4), gw, gh);
@@ -413,29 +413,35 @@ function showGate(meta) {
   box.replaceChildren(head, table);
 }
 
-let refitBusy = false;
+let refitBusy = false, refitAgain = false;
 async function requestRefit() {
-  if (refitBusy) return;
+  if (refitBusy) { refitAgain = true; return; }
   refitBusy = true;
   say("fitting...");
   try {
-    let res;
-    do { res = await post("refit"); } while (res.meta.version !== version);
-    show3d(res);
-    if (!drag && res.meta.version === version) {
-      // the 2D view shows what Save writes: the fit's mesh, after its fold repair
-      const p = res.arrays.points, xy = new Float32Array((p.length / 3) * 2);
-      for (let i = 0, j = 0; i < p.length; i += 3, j += 2) { xy[j] = p[i]; xy[j + 1] = p[i + 1]; }
-      setPositions(xy);
-      foldGeom.setIndex(new THREE.BufferAttribute(res.arrays.folded, 1));
-      render2d();
+    const res = await post("refit");
+    if (res.meta.version !== version) {
+      refitAgain = true; // edited meanwhile: fit the current pairs
+    } else {
+      show3d(res);
+      if (!drag) {
+        // the 2D view shows what Save writes: the fit's mesh, after its fold repair
+        const p = res.arrays.points, xy = new Float32Array((p.length / 3) * 2);
+        for (let i = 0, j = 0; i < p.length; i += 3, j += 2) { xy[j] = p[i]; xy[j + 1] = p[i + 1]; }
+        setPositions(xy);
+        foldGeom.setIndex(new THREE.BufferAttribute(res.arrays.folded, 1));
+        drawHandles();
+        render2d();
+        stats.fitVersion = res.meta.version;
+      }
+      stats.refits += 1;
+      say(`fit of edit ${res.meta.version}`);
     }
-    stats.refits += 1;
-    say(`fit of edit ${res.meta.version}`);
   } catch (e) {
     say(e.message, true);
   } finally {
     refitBusy = false;
+    if (refitAgain) { refitAgain = false; requestRefit(); }
   }
 }
 
