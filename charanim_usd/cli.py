@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     noise = common.add_mutually_exclusive_group()
     noise.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     noise.add_argument("-v", "--verbose", action="store_true", help="more output; tracebacks on errors")
+    common.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY or 8G; 0: none): "
+        "past it an input fails with one line instead of exhausting the machine",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMANDS:
@@ -93,6 +99,62 @@ def _restore_logging(saved) -> None:
     package_log.setLevel(level)
 
 
+#: longest error line printed (the rest of a longer message is cut, with '...')
+MAX_LINE = 300
+
+
+def error_line(message) -> str:
+    """``charanim: error: message`` on one line of at most :data:`MAX_LINE` characters: control
+    characters (newlines in a bad name or token) shown escaped, a long message cut."""
+    text = str(message)
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text[: MAX_LINE * 2])
+    line = f"charanim: error: {text}"
+    return line if len(line) <= MAX_LINE else line[: MAX_LINE - 3] + "..."
+
+
+def _inputs_of(args) -> str:
+    """The files a command was given, for a message that cannot name the one that failed."""
+    names = []
+    for key in ("template", "image", "stage", "stages", "fitted", "bvh", "motions", "manifest"):
+        value = getattr(args, key, None)
+        if value:
+            names.extend(value if isinstance(value, list) else [value])
+    return ", ".join(str(n) for n in names[:3]) or "the command's input"
+
+
+def _unexpected(exc: BaseException, args) -> str:
+    """The one line for an exception that is not a CharanimError (a bug or a library's own error)."""
+    if isinstance(exc, MemoryError):
+        return f"{_inputs_of(args)}: out of memory (the ceiling is --max-memory / CHARANIM_MAX_MEMORY)"
+    if isinstance(exc, RecursionError):
+        return f"{_inputs_of(args)}: nested too deeply to read"
+    kind = type(exc).__module__.split(".")[0]
+    if kind == "pxr":  # a USD error that reached no translation: its reason, without the C++ location
+        text = " ".join(str(exc).split())
+        reason = text.split(" : '", 1)[-1].split("' Error in", 1)[0].rstrip("'")
+        return f"{_inputs_of(args)}: USD: {reason}"
+    return f"{_inputs_of(args)}: {type(exc).__name__}: {exc} (a bug: please report it, --verbose shows where)"
+
+
+def _memory_ceiling(args):
+    """Apply ``--max-memory`` (or CHARANIM_MAX_MEMORY); returns the limit to restore afterwards."""
+    import resource
+
+    from charanim_usd.limits import parse_size, set_memory_ceiling
+
+    saved = resource.getrlimit(resource.RLIMIT_DATA)
+    text = getattr(args, "max_memory", None)
+    if text is not None:
+        try:
+            nbytes = parse_size(text)
+        except ValueError:
+            raise CharanimError(f"--max-memory {text[:40]!r}: expected a size such as 4G, 512M or 0") from None
+        set_memory_ceiling(nbytes)
+    else:
+        set_memory_ceiling()
+    return saved
+
+
 def main(argv=None) -> int:
     """Run the ``charanim`` command line and return its exit code.
 
@@ -114,27 +176,37 @@ def main(argv=None) -> int:
         return int(exc.code or 0)
     saved = _setup_logging(args)
     progress.configure(enabled=False if getattr(args, "quiet", False) else None)
+    verbose = getattr(args, "verbose", False)
+    memory = None
     try:
+        memory = _memory_ceiling(args)
         return int(args.func(args) or 0)
     except CharanimError as exc:
-        if getattr(args, "verbose", False):
+        if verbose:
             traceback.print_exc()
-        print(f"charanim: error: {exc}", file=sys.stderr)
+        print(error_line(exc), file=sys.stderr)
+        return 1
+    except BrokenPipeError:
         return 1
     except OSError as exc:  # a file system refusal (permissions, disk full) on input or output
-        if getattr(args, "verbose", False):
+        if verbose:
             traceback.print_exc()
-        print(
-            f"charanim: error: {exc.filename or ''}: {exc.strerror or exc}".replace(": : ", ": "),
-            file=sys.stderr,
-        )
+        where = exc.filename or _inputs_of(args)
+        print(error_line(f"{where}: {exc.strerror or exc}"), file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("charanim: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
+    except Exception as exc:  # noqa: BLE001 - the promise is one line, never a traceback
+        if verbose:
+            traceback.print_exc()
+        print(error_line(_unexpected(exc, args)), file=sys.stderr)
         return 1
     finally:
+        if memory is not None:
+            import resource
+
+            resource.setrlimit(resource.RLIMIT_DATA, memory)
         _restore_logging(saved)
 
 

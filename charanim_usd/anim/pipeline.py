@@ -24,6 +24,7 @@ from charanim_usd.anim.bvh import frames_per_second, read_bvh, to_stage_space
 from charanim_usd.anim.jointmap import build_joint_map, read_map_file
 from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
 from charanim_usd.errors import RetargetError
+from charanim_usd.limits import MAX_FPS, MIN_FPS, limit
 
 __all__ = [
     "MotionResult",
@@ -245,9 +246,15 @@ def parse_range(text, frames: int) -> slice:
 
 
 def check_fps(fps) -> None:
-    """Raise :class:`RetargetError` unless ``fps`` is None or a positive finite number."""
+    """Raise :class:`RetargetError` unless ``fps`` is None or a number within the MIN_FPS .. MAX_FPS
+    limits (:mod:`charanim_usd.limits`)."""
     if fps is not None and not (math.isfinite(float(fps)) and float(fps) > 0):
         raise RetargetError(f"--fps must be a positive number, got {fps}")
+    if fps is not None and not limit(MIN_FPS) <= float(fps) <= limit(MAX_FPS):
+        raise RetargetError(
+            f"--fps {float(fps):g} is outside {limit(MIN_FPS):g} .. {limit(MAX_FPS):g} "
+            f"(CHARANIM_{MIN_FPS} / CHARANIM_{MAX_FPS})"
+        )
 
 
 def user_joint_map(map_file=None, user_map=None) -> dict:

@@ -84,7 +84,11 @@ def run(args) -> int:
     from charanim_usd.checks.junit import junit_xml
     from charanim_usd.checks.validate import select_rules, validate_stage
 
+    from charanim_usd.usd.guard import guard_stage_outputs
+
     select_rules(args.rules)  # an unknown rule name is a usage problem: stop before any work
+    if args.junit:
+        guard_stage_outputs([("--junit", args.junit)], stages=args.stages)
     reports, unopened = [], []
     quiet = getattr(args, "quiet", False)
     for path in args.stages:

@@ -2,8 +2,11 @@
 
 A writer gets a temporary path in the destination folder (same extension, so libraries that choose
 the format from the name still do), writes it, and the file is renamed over the destination only when
-the writer returns. A failure, an exception or a killed process never leaves a partial file at the
-destination. The file gets the permissions a plain ``open()`` would give it (``0o666`` less the umask),
+the writer returns and the file is on disk: it is flushed (``fsync``, so a full disk is found now and
+not at a later write-back) and must not be empty. A failure, an exception or a killed process never
+leaves a partial file at the destination; an operating system refusal (full disk, no permission, a
+read-only folder) becomes a :class:`~charanim_usd.errors.CharanimError` naming the file and the
+reason. The file gets the permissions a plain ``open()`` would give it (``0o666`` less the umask),
 not ``mkstemp``'s private ``0o600``.
 """
 
@@ -16,7 +19,7 @@ from pathlib import Path
 
 from charanim_usd.errors import CharanimError
 
-__all__ = ["atomic_path", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_text", "os_reason"]
 
 
 def _umask() -> int:
@@ -50,16 +53,41 @@ def atomic_path(out, *, what: str = "output"):
     folder = out.parent if str(out.parent) else Path(".")
     if not folder.is_dir():
         raise CharanimError(f"{out}: {what} folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=f".tmp{out.suffix}", dir=folder)
+    if out.is_dir():
+        raise CharanimError(f"{out}: is a folder; the {what} must be a file name")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.stem[:80]}.", suffix=f".tmp{out.suffix}", dir=folder)
+    except OSError as exc:
+        raise CharanimError(f"{out}: cannot write the {what}: {os_reason(exc)}") from None
     os.close(fd)
     tmp = Path(tmp)
     try:
         yield tmp
+        _flush(tmp, out, what)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, out)
+    except OSError as exc:
+        raise CharanimError(f"{out}: cannot write the {what}: {os_reason(exc)}") from None
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def os_reason(exc: OSError) -> str:
+    """What an operating system error says, without its path: 'No space left on device'."""
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def _flush(tmp: Path, out: Path, what: str) -> None:
+    """Put the written file on disk (a full disk fails here, not at write-back) and refuse an empty one."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+        size = os.fstat(fd).st_size
+    finally:
+        os.close(fd)
+    if size == 0:
+        raise CharanimError(f"{out}: the {what} was written empty (0 bytes); is the disk full?")
 
 
 def atomic_write_text(out, text: str) -> Path:

@@ -16,7 +16,9 @@ import numpy as np
 import OpenImageIO as oiio
 
 from charanim_usd.io.atomic import atomic_path
-from charanim_usd.errors import ImageError
+from charanim_usd.io.guard import check_input_file
+from charanim_usd.errors import CharanimError, ImageError
+from charanim_usd.limits import MAX_IMAGE_PIXELS, limit
 
 __all__ = ["ImageInfo", "read_image", "read_mask", "read_image_size", "write_image"]
 
@@ -56,15 +58,34 @@ def _oiio_reason(default: str) -> str:
 
 
 def _check_file(path) -> str:
-    """The path as str, or an ImageError for a folder, a missing file or an empty one."""
+    """The path as str, or an ImageError for a folder, a missing file, a FIFO or device, or an empty file."""
     path = str(path)
-    if os.path.isdir(path):
-        raise ImageError(f"{path}: is a folder, not an image")
-    if not os.path.isfile(path):
-        raise ImageError(f"{path}: no such image file")
+    try:
+        check_input_file(path, "image")
+    except CharanimError as exc:
+        raise ImageError(str(exc)) from None
     if os.path.getsize(path) == 0:
         raise ImageError(f"{path}: the file is empty (0 bytes), not an image")
     return path
+
+
+def _open(path: str, config=None):
+    """An ImageInput on ``path``, or an ImageError with OpenImageIO's reason."""
+    inp = oiio.ImageInput.open(path) if config is None else oiio.ImageInput.open(path, config)
+    if inp is None:
+        reason = (_oiio_reason("").splitlines() or [""])[0][:200]
+        raise ImageError(f"{path}: not an image OpenImageIO can read{': ' + reason if reason else ''}")
+    return inp
+
+
+def _check_pixels(path: str, spec) -> None:
+    """Refuse, from the header, an image bigger than the :data:`~charanim_usd.limits.MAX_IMAGE_PIXELS` limit."""
+    top = int(limit(MAX_IMAGE_PIXELS))
+    if int(spec.width) * int(spec.height) > top:
+        raise ImageError(
+            f"{path}: {spec.width}x{spec.height} pixels is more than the limit of {top / 1e6:g} MP "
+            f"(set CHARANIM_{MAX_IMAGE_PIXELS} to raise it)"
+        )
 
 
 def read_image(path) -> tuple[np.ndarray, ImageInfo]:
@@ -91,17 +112,20 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     path = _check_file(path)
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
-    inp = oiio.ImageInput.open(path, config)
-    if inp is None:
-        raise ImageError(f"{path}: cannot read the image: {_oiio_reason('unknown OpenImageIO error')}")
+    inp = _open(path, config)
     try:
         spec = inp.spec()
         width, height, nch = spec.width, spec.height, spec.nchannels
         if width <= 0 or height <= 0 or nch <= 0:
             raise ImageError(f"{path}: the image is empty ({width}x{height} pixels, {nch} channels)")
-        pixels = inp.read_image(0, 0, 0, nch, "float")
+        _check_pixels(path, spec)
+        try:
+            pixels = inp.read_image(0, 0, 0, nch, "float")
+        except MemoryError:
+            raise ImageError(f"{path}: out of memory reading {width}x{height} pixels") from None
         if pixels is None:
-            raise ImageError(f"{path}: cannot read the pixels: {_oiio_reason('unknown OpenImageIO error')}")
+            reason = _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
+            raise ImageError(f"{path}: cannot read the pixels: {(reason.splitlines() or [''])[0][:200]}")
         info = ImageInfo(
             path=path,
             width=width,
@@ -158,9 +182,7 @@ def read_image_size(path) -> tuple[int, int]:
         As :func:`read_image`, for a missing, empty or unreadable file.
     """
     path = _check_file(path)
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise ImageError(f"{path}: cannot read the image: {_oiio_reason('unknown OpenImageIO error')}")
+    inp = _open(path)
     spec = inp.spec()
     inp.close()
     if spec.width <= 0 or spec.height <= 0:
@@ -239,7 +261,8 @@ def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None,
             raise ImageError(f"{path}: cannot open for writing: {out.geterror() or _oiio_reason('unknown')}")
         ok = out.write_image(np.ascontiguousarray(arr))
         err = out.geterror() if not ok else ""
-        out.close()
+        ok = out.close() and ok
+        err = err or (out.geterror() if not ok else "")
         if not ok:
             raise ImageError(f"{path}: writing failed: {err or _oiio_reason('unknown')}")
     return path

@@ -45,6 +45,7 @@ from charanim_usd.usd.skel_writer import (
     set_stage_timing,
     write_animation,
 )
+from charanim_usd.usd.guard import guard_stage_outputs
 from charanim_usd.usd.stage import relative_asset_path, save_layer
 from charanim_usd.usd.variants import author_motion_variants, set_character, single_root_prim, variant_name
 
@@ -120,6 +121,7 @@ def animate_stage(
     motions = [str(m) for m in motions]
     if not motions:
         raise RetargetError("no motion given")
+    guard_stage_outputs([("-o", out)], inputs=[*motions, map_file], stages=[stage_path])
     check_fps(fps)
     umap = user_joint_map(map_file, user_map)
     # the retargeter's ground contact averages points by their weights, taken as a partition of unity

@@ -16,8 +16,10 @@ from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import FitResult, fit_template
 from charanim_usd.io.annotations import read_annotations
 from charanim_usd.io.correspondences import read_correspondence_pairs
+from charanim_usd.io.guard import check_input_file
 from charanim_usd.io.image import read_image, read_image_size, read_mask
 from charanim_usd.io.report import write_report
+from charanim_usd.usd.guard import guard_stage_outputs
 from charanim_usd.usd.template import Template, read_template
 
 __all__ = ["fit_character", "read_contour", "write_report", "default_contour_spacing", "LOW_IOU"]
@@ -64,8 +66,9 @@ def read_contour(image, *, mask=None, **options) -> Contour:
     return extract_contour(pixels, info, mask=soft, mask_path=mask, **options)
 
 
-def _check_inputs(template, image, out, mask, correspondences, from_stage, annotations):
-    """Refuse more than one correspondence source, a missing output folder, or an output that is an input."""
+def _check_inputs(template, image, out, mask, correspondences, from_stage, annotations, report=None):
+    """Refuse more than one correspondence source, a missing output folder, or an output (the stage or
+    the report) that is an input or a file any input stage composes."""
     given = [
         name
         for name, v in (
@@ -79,13 +82,18 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
         raise CharanimError(
             f"give at most one of --correspondences, --from-stage, --annotations (got {', '.join(given)})"
         )
-    if out is None:
-        return
-    if not out.parent.resolve().is_dir():
+    for path, what in ((image, "image"), (mask, "mask"), (correspondences, "correspondence"),
+                       (annotations, "annotation")):  # fmt: skip
+        if path is not None:
+            check_input_file(path, what)
+    if out is not None and not out.parent.resolve().is_dir():
         raise CharanimError(f"{out}: output folder {out.parent} does not exist")
-    for src in (template if not isinstance(template, Template) else template.path, image, mask):
-        if src is not None and Path(src).resolve() == out.resolve():
-            raise CharanimError(f"{out}: refusing to overwrite an input file")
+    template_file = template.path if isinstance(template, Template) else template
+    guard_stage_outputs(
+        [("-o", out), ("--report", report)],
+        inputs=[image, mask, correspondences, annotations],
+        stages=[template_file, from_stage],
+    )
 
 
 def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
@@ -165,7 +173,7 @@ def fit_character(
         Any bad input or failed step; the message names the file, prim or value.
     """
     out = None if out is None else Path(out)
-    _check_inputs(template, image, out, mask, correspondences, from_stage, annotations)
+    _check_inputs(template, image, out, mask, correspondences, from_stage, annotations, report)
     tpl = template if isinstance(template, Template) else read_template(template, skel_root=skel_root)
     # the fit's skeleton and thickness refits take each point's weights as a partition of unity
     tpl = tpl.normalized()

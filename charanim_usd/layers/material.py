@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from charanim_usd.errors import CharanimError, TextureError
+from charanim_usd.limits import MAX_TEXTURE_RESOLUTION, limit
 from charanim_usd.schemas import tokens
 from charanim_usd.usd.fit_prims import FIT_SCOPE
 
@@ -228,6 +229,18 @@ def _check_options(fmt: str, back: str, topology: str, resolution) -> None:
         raise TextureError(f"unknown topology mode {topology!r} (auto or triangles)")
     if int(resolution) < 16:
         raise TextureError(f"texture resolution must be at least 16, got {resolution}")
+    check_texture_resolution(resolution)
+
+
+def check_texture_resolution(resolution) -> int:
+    """``resolution`` if within 16 .. the :data:`~charanim_usd.limits.MAX_TEXTURE_RESOLUTION` limit."""
+    top = int(limit(MAX_TEXTURE_RESOLUTION))
+    if not 16 <= int(resolution) <= top:
+        raise TextureError(
+            f"--resolution {resolution}: the texture size must be 16 .. {top} texels "
+            f"(the limit is CHARANIM_{MAX_TEXTURE_RESOLUTION})"
+        )
+    return int(resolution)
 
 
 def _output_paths(out: Path, fmt: str, backdrop: bool):
@@ -248,10 +261,9 @@ def _read_inputs(fitted: Path, skel_root, targets):
     tpl = read_template(fitted, skel_root=skel_root)
     src = open_stage(fitted, "fitted stage")
     data = read_contour_prim(src, tpl.skel_root_path, str(fitted))
-    inputs = {Path(p).resolve() for p in (fitted, data["image"], data["mask_file"]) if p}
-    for target in targets:
-        if target is not None and target.resolve() in inputs:
-            raise CharanimError(f"{target}: refusing to overwrite an input file")
+    from charanim_usd.usd.guard import guard_stage_outputs
+
+    guard_stage_outputs(targets, inputs=[data["image"], data["mask_file"]], stages=[fitted])
     return tpl, src, data
 
 
@@ -521,7 +533,8 @@ def texture_character(
     resolution = int(resolution)
     fitted, out = Path(fitted_stage), Path(out_path)
     tex_path, plate_path = _output_paths(out, fmt, backdrop)
-    tpl, src, data = _read_inputs(fitted, skel_root, (out, tex_path, plate_path))
+    targets = [("-o", out), ("texture", tex_path), ("backdrop", plate_path), ("--report", report)]
+    tpl, src, data = _read_inputs(fitted, skel_root, targets)
     laps("read")
 
     image, mask, backdrop = _silhouette(data, fitted, backdrop)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from charanim_usd.errors import CharanimError
 
 __all__ = ["UNITS", "SKEL_ROOT_PATH", "SKELETON_PATH", "ANIMATION_PATH", "convert_bvh"]
@@ -61,11 +63,13 @@ def convert_bvh(bvh_path, out_path, scale=None, units=None, up="y", position_mod
         write_animation,
         write_skeleton,
     )
+    from charanim_usd.usd.guard import guard_stage_outputs
     from charanim_usd.usd.stage import save_layer
 
     out = Path(out_path)
     if out.suffix not in (".usd", ".usda", ".usdc"):
         raise CharanimError(f"{out}: output must end in .usd, .usda or .usdc")
+    guard_stage_outputs([("-o", out)], inputs=[bvh_path])
     if scale is not None and units is not None:
         raise CharanimError("--scale and --units are exclusive")
     if scale is not None:
@@ -80,6 +84,12 @@ def convert_bvh(bvh_path, out_path, scale=None, units=None, up="y", position_mod
     if motion.num_frames == 0:
         raise CharanimError(f"{bvh_path}: the motion has no frames")
     sk = to_stage_space(motion, scale=scale, up_axis=up)
+    for values in (sk.translations, sk.bind, sk.rest):
+        if not (np.isfinite(values).all() and np.abs(values).max(initial=0.0) < 1e30):
+            raise CharanimError(
+                f"{bvh_path}: lengths reach {np.abs(values).max():.3g} once scaled; "
+                "beyond what a float stage holds (check --scale and the file's values)"
+            )
     joints = make_joint_paths(motion.joint_names, motion.parents)
     fps = frames_per_second(motion.frame_time)
 

@@ -110,5 +110,6 @@ def write_gif(path, frames, fps: float) -> Path:
             pixels = np.ascontiguousarray((np.clip(frame[:, :, :3], 0, 1) * 255 + 0.5).astype(np.uint8))
             if not out.write_image(pixels):
                 raise ImageError(f"{path}: cannot write frame {i}: {out.geterror()}")
-        out.close()
+        if not out.close():
+            raise ImageError(f"{path}: cannot write the GIF: {out.geterror() or 'full disk?'}")
     return path

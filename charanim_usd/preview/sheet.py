@@ -329,6 +329,7 @@ def render_preview(
         Malformed skinning data (the message names the prim).
     """
     from charanim_usd.io.image import write_image
+    from charanim_usd.usd.guard import guard_stage_outputs
 
     t_start = _time.perf_counter()
     output = Path(output)
@@ -336,6 +337,7 @@ def render_preview(
     if gif is not None:
         gif = Path(gif)
         check_writable(gif)
+    guard_stage_outputs([("-o", output), ("--gif", gif)], stages=[stage])
     size = (int(size[0]), int(size[1]))
     scene = open_scene(stage)
     tiles = _Tiles(scene, size, background, margin)

@@ -453,7 +453,8 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
             if out is None or not out.open(tmp, spec):
                 raise TextureError(f"{path}: cannot open for writing: {oiio.geterror()}")
             ok = out.write_image(data)
-            out.close()
+            err = "" if ok else out.geterror()
+            ok = out.close() and ok
             if not ok:
-                raise TextureError(f"{path}: write failed: {oiio.geterror()}")
+                raise TextureError(f"{path}: write failed: {err or out.geterror() or oiio.geterror()}")
     return path

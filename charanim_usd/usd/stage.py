@@ -117,10 +117,16 @@ def save_layer(layer, out_path) -> Path:
     ext = out.suffix.lower()
     if ext not in (".usda", ".usdc", ".usd"):
         raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext or 'no extension'})")
-    with atomic_path(out) as tmp:
+    from pxr import Tf
+
+    with atomic_path(out, what="stage") as tmp:
         args = {"format": "usdc"} if ext == ".usd" else {}
-        if not layer.Export(str(tmp), args=args):
-            raise CharanimError(f"{out}: USD export failed")
+        try:
+            ok = layer.Export(str(tmp), args=args)
+        except Tf.ErrorException as exc:
+            raise CharanimError(f"{out}: USD could not write the layer: {_tf_reason(exc)}") from None
+        if not ok:
+            raise CharanimError(f"{out}: USD could not write the layer (full disk or no permission?)")
     return out
 
 

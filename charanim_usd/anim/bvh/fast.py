@@ -21,6 +21,7 @@ import numpy as np
 from charanim_usd.anim.bvh.decimals import plain_decimals
 from charanim_usd.anim.bvh.model import AXES, BVHMotion
 from charanim_usd.anim.bvh.positions import position_modes_of_columns
+from charanim_usd.limits import MAX_BVH_DEPTH, MAX_BVH_FRAMES, MAX_BVH_JOINTS, MAX_BVH_VALUE, limit
 
 __all__ = ["parse_fast"]
 
@@ -92,6 +93,7 @@ def parse_fast(text, path, position_mode, raw=None):
     stack = []
     total = 0
     spec_of = _CHANNEL_SPECS.get
+    max_depth = int(limit(MAX_BVH_DEPTH)) + 1
     for kind, name, xyz, count, written, closing, exyz, es_closing, junk in _FAST_ITEM.findall(
         text, head.end(), motion_kw.start()
     ):
@@ -111,6 +113,8 @@ def parse_fast(text, path, position_mode, raw=None):
             if spec[3]:
                 pos_entries.append((j, total, spec))
             total += len(spec[1])
+            if len(stack) >= max_depth:
+                return None  # deeper than the limit: the reference parser says so
             stack.append(j)
         elif junk:
             return None
@@ -132,8 +136,10 @@ def parse_fast(text, path, position_mode, raw=None):
         return None
     F = int(frames.group(1))
     frame_time = float(frames.group(2))
-    if not (math.isfinite(frame_time) and frame_time > 0):
-        return None
+    if not (math.isfinite(frame_time) and frame_time > 0) or not _within_limits(
+        F, total, len(names), len(text) if raw is None else len(raw), frames.end(), frame_time
+    ):
+        return None  # the reference parser names the limit
     data = frames.end()
     values, block_lines = _motion_fast(text, data, F, total, has_cr, raw)
     if values is None:
@@ -145,8 +151,9 @@ def parse_fast(text, path, position_mode, raw=None):
         es = np.array(list(map(float, " ".join(es_offs).split())), dtype=np.float64).reshape(-1, 3)
     except ValueError:
         return None  # not a number
-    if not (np.isfinite(offsets).all() and np.isfinite(es).all()):
-        return None  # e.g. 1e999
+    top = limit(MAX_BVH_VALUE)
+    if not ((np.abs(offsets) <= top).all() and (np.abs(es) <= top).all() and (np.abs(values) <= top).all()):
+        return None  # e.g. 1e999, or past the value limit
     end_sites = {}
     if es_parents:
         rows: dict = {}
@@ -184,6 +191,17 @@ def parse_fast(text, path, position_mode, raw=None):
         position_modes=modes,
         line_count=line_count,
     )
+
+
+def _within_limits(F, C, J, size, data, frame_time) -> bool:
+    """Whether the header's figures are within the limits, and F frames of C values fit in the bytes
+    after ``data`` (each value needs at least two bytes): checked before anything is allocated."""
+    from charanim_usd.anim.bvh.parser import frame_time_bounds
+
+    low, high = frame_time_bounds()
+    if F > limit(MAX_BVH_FRAMES) or J > limit(MAX_BVH_JOINTS) or not low <= frame_time <= high:
+        return False
+    return F * max(C, 1) * 2 <= size - data + 2 or (C == 0 and F <= limit(MAX_BVH_FRAMES))
 
 
 def _find_motion_line(text, start, has_cr):

@@ -9,6 +9,8 @@ goes to the reference parser of this module, which produces the result or the ``
 from __future__ import annotations
 
 import math
+import os
+import stat
 import warnings
 from pathlib import Path
 
@@ -18,6 +20,7 @@ from charanim_usd.anim.bvh.fast import parse_fast
 from charanim_usd.anim.bvh.model import CANONICAL, CHANNEL_NAMES, POSITION_MODES, BVHMotion
 from charanim_usd.anim.bvh.positions import detect_position_modes
 from charanim_usd.errors import BVHParseError
+from charanim_usd.limits import MAX_BVH_DEPTH, MAX_BVH_FRAMES, MAX_BVH_JOINTS, MAX_BVH_VALUE, MAX_FPS, MIN_FPS, limit
 
 __all__ = ["read_bvh", "parse_bvh", "parse_bvh_reference"]
 
@@ -49,10 +52,16 @@ def read_bvh(path, position_mode: str = "auto") -> BVHMotion:
     """
     name = path if type(path) is str else str(Path(path))  # Path(): a TypeError for what is not a path
     try:
+        st = os.stat(name)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO or a device)"
+            raise BVHParseError(str(path), None, f"is {kind}; expected a BVH file")
         with open(name, "rb") as fh:
             raw = fh.read()
     except OSError as exc:
         raise BVHParseError(str(path), None, f"cannot read file: {exc.strerror or exc}") from None
+    except MemoryError:
+        raise BVHParseError(str(path), None, "out of memory reading the file") from None
     if position_mode not in POSITION_MODES:
         raise ValueError(f"position_mode must be one of {POSITION_MODES}, got {position_mode!r}")
     if len(raw) > _HEAD_ONLY and raw.isascii():
@@ -177,6 +186,9 @@ class _Hierarchy:
         self.orders: list = []
         self.end_sites: dict = {}
         self.name_line: dict = {}
+        self.max_depth = int(limit(MAX_BVH_DEPTH))
+        self.max_joints = int(limit(MAX_BVH_JOINTS))
+        self.max_value = float(limit(MAX_BVH_VALUE))
 
     def fail(self, line, msg):
         raise BVHParseError(self.path, line, msg)
@@ -203,7 +215,7 @@ class _Hierarchy:
         chunk = self.toks[self.pos : self.pos + k]
         try:
             vals = [float(t) for t, _ in chunk]
-            if len(vals) == k and all(map(math.isfinite, vals)):
+            if len(vals) == k and all(abs(v) <= self.max_value for v in vals):
                 self.pos += k
                 return vals
         except ValueError:
@@ -217,6 +229,8 @@ class _Hierarchy:
                 self.fail(line, f"expected a number for {what}, got {tok!r}")
             if not math.isfinite(v):
                 self.fail(line, f"{what} is not finite: {tok!r}")
+            if abs(v) > self.max_value:
+                self.fail(line, f"{what} value {v:g} is beyond +-{self.max_value:g} (CHARANIM_{MAX_BVH_VALUE})")
             vals.append(v)
         return vals  # pragma: no cover
 
@@ -286,8 +300,12 @@ class _Hierarchy:
             chans.append(canon)
         return chans, count
 
-    def node(self, parent, kw_line, is_end):
+    def node(self, parent, kw_line, is_end, depth=0):
         """Read one ``ROOT``/``JOINT`` (with its children, recursively) or ``End Site`` after its keyword."""
+        if depth > self.max_depth:
+            self.fail(kw_line, f"the hierarchy is more than {self.max_depth} joints deep (CHARANIM_{MAX_BVH_DEPTH})")
+        if len(self.names) >= self.max_joints:
+            self.fail(kw_line, f"more than {self.max_joints} joints (CHARANIM_{MAX_BVH_JOINTS})")
         name = self._node_name(kw_line, is_end)
         self.expect("{")
         tok, line = self.take("'OFFSET'")
@@ -316,9 +334,9 @@ class _Hierarchy:
             tok, line = self.take("'JOINT', 'End Site' or '}'")
             up = tok.upper()
             if up == "JOINT":
-                self.node(j, line, False)
+                self.node(j, line, False, depth + 1)
             elif up == "END":
-                self.node(j, line, True)
+                self.node(j, line, True, depth + 1)
             elif tok == "}":
                 return
             elif tok.lower() in CHANNEL_NAMES:
@@ -353,14 +371,31 @@ def _motion_header(lines, motion_line, path):
         ) from None
     if F < 0:
         raise BVHParseError(path, i + 1, f"frame count must be >= 0, got {F}")
+    if F > limit(MAX_BVH_FRAMES):
+        raise BVHParseError(
+            path, i + 1, f"Frames: {F} is more than {limit(MAX_BVH_FRAMES):g} (CHARANIM_{MAX_BVH_FRAMES})"
+        )
     i, value = header(i + 1, "Frame Time")
     try:
         frame_time = float(value)
     except ValueError:
         raise BVHParseError(path, i + 1, f"expected a number after 'Frame Time:', got {value!r}") from None
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise BVHParseError(path, i + 1, f"frame time must be a positive number, got {value!r}")
+        raise BVHParseError(path, i + 1, f"frame time must be a positive number, got {value[:40]!r}")
+    bounds = frame_time_bounds()
+    if not bounds[0] <= frame_time <= bounds[1]:
+        raise BVHParseError(
+            path,
+            i + 1,
+            f"Frame Time {frame_time:g} s is outside {bounds[0]:g} .. {bounds[1]:g} s "
+            f"(CHARANIM_{MAX_FPS} / CHARANIM_{MIN_FPS} set the frame rate's bounds)",
+        )
     return F, frame_time, i + 1
+
+
+def frame_time_bounds() -> tuple:
+    """The shortest and longest frame time accepted: 1 / the MAX_FPS and MIN_FPS limits (s)."""
+    return 1.0 / limit(MAX_FPS), 1.0 / limit(MIN_FPS)
 
 
 def _motion_values(lines, data_start, F, C, path):
@@ -385,13 +420,15 @@ def _motion_values(lines, data_start, F, C, path):
         raise BVHParseError(  # pragma: no cover
             path, data_start + 1, f"MOTION data does not hold {F} frames of {C} values"
         )
-    if not np.isfinite(values).all():
-        bad = np.argwhere(~np.isfinite(values))[0]
+    top = limit(MAX_BVH_VALUE)
+    if not (np.abs(values) <= top).all():
+        bad = np.argwhere(~(np.abs(values) <= top))[0]
         row_lines = [k for k in range(data_start, len(lines)) if lines[k].strip()]
         raise BVHParseError(
             path,
             row_lines[bad[0]] + 1,
-            f"frame {bad[0]}: value {bad[1] + 1} is not finite ({values[bad[0], bad[1]]})",
+            f"frame {bad[0]}: value {bad[1] + 1} is {values[bad[0], bad[1]]:g} (not finite, or beyond "
+            f"+-{top:g}: CHARANIM_{MAX_BVH_VALUE})",
         )
     return values
 

@@ -1,0 +1,141 @@
+"""The limits charanim puts on untrusted input, each documented and overridable.
+
+A bad or hostile file must fail with one clear line, not exhaust the machine. Every limit has a
+default sized well above real production input and an environment variable that overrides it
+(``CHARANIM_MAX_IMAGE_PIXELS=400000000 charanim fit ...``); the command line's ``--max-memory``
+overrides :data:`MAX_MEMORY`.
+
+================================  ===========================  ===================================================
+limit                             default                      environment variable
+================================  ===========================  ===================================================
+image pixels (width x height)     100,000,000 (100 MP)         ``CHARANIM_MAX_IMAGE_PIXELS``
+texture resolution (texels)       16384                        ``CHARANIM_MAX_TEXTURE_RESOLUTION``
+BVH frames                        10,000,000                   ``CHARANIM_MAX_BVH_FRAMES``
+BVH joints                        10,000                       ``CHARANIM_MAX_BVH_JOINTS``
+BVH hierarchy depth               200                          ``CHARANIM_MAX_BVH_DEPTH``
+BVH value magnitude               1e18 (OFFSET and channels)   ``CHARANIM_MAX_BVH_VALUE``
+frame rate (fps, 1 / Frame Time)  1e-3 .. 10,000               ``CHARANIM_MIN_FPS``, ``CHARANIM_MAX_FPS``
+manifest file size (bytes)        16 MiB                       ``CHARANIM_MAX_MANIFEST_BYTES``
+manifest nesting depth            64                           ``CHARANIM_MAX_MANIFEST_DEPTH``
+manifest YAML alias uses          1000                         ``CHARANIM_MAX_MANIFEST_ALIASES``
+manifest nodes after expansion    1,000,000                    ``CHARANIM_MAX_MANIFEST_NODES``
+memory ceiling of a command       8 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
+================================  ===========================  ===================================================
+
+BVH frames are also checked against the file's size before anything is allocated: each frame line
+holds at least two bytes per channel value. The memory ceiling is ``resource.setrlimit`` on the
+process's data segment (``RLIMIT_DATA``: heap and anonymous mappings, not shared libraries), so an
+allocation past it fails inside the process (``MemoryError``, reported as one line naming the file
+being read) instead of the system's OOM killer taking the machine's other work with it.
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = [
+    "limit",
+    "MAX_IMAGE_PIXELS",
+    "MAX_TEXTURE_RESOLUTION",
+    "MAX_BVH_FRAMES",
+    "MAX_BVH_JOINTS",
+    "MAX_BVH_DEPTH",
+    "MAX_BVH_VALUE",
+    "MIN_FPS",
+    "MAX_FPS",
+    "MAX_MANIFEST_BYTES",
+    "MAX_MANIFEST_DEPTH",
+    "MAX_MANIFEST_ALIASES",
+    "MAX_MANIFEST_NODES",
+    "MAX_MEMORY",
+    "set_memory_ceiling",
+    "parse_size",
+]
+
+MAX_IMAGE_PIXELS = "MAX_IMAGE_PIXELS"
+MAX_TEXTURE_RESOLUTION = "MAX_TEXTURE_RESOLUTION"
+MAX_BVH_FRAMES = "MAX_BVH_FRAMES"
+MAX_BVH_JOINTS = "MAX_BVH_JOINTS"
+MAX_BVH_DEPTH = "MAX_BVH_DEPTH"
+MAX_BVH_VALUE = "MAX_BVH_VALUE"
+MIN_FPS = "MIN_FPS"
+MAX_FPS = "MAX_FPS"
+MAX_MANIFEST_BYTES = "MAX_MANIFEST_BYTES"
+MAX_MANIFEST_DEPTH = "MAX_MANIFEST_DEPTH"
+MAX_MANIFEST_ALIASES = "MAX_MANIFEST_ALIASES"
+MAX_MANIFEST_NODES = "MAX_MANIFEST_NODES"
+MAX_MEMORY = "MAX_MEMORY"
+
+_DEFAULTS = {
+    MAX_IMAGE_PIXELS: 100_000_000,
+    MAX_TEXTURE_RESOLUTION: 16384,
+    MAX_BVH_FRAMES: 10_000_000,
+    MAX_BVH_JOINTS: 10_000,
+    MAX_BVH_DEPTH: 200,
+    MAX_BVH_VALUE: 1e18,
+    MIN_FPS: 1e-3,
+    MAX_FPS: 10_000.0,
+    MAX_MANIFEST_BYTES: 16 * 2**20,
+    MAX_MANIFEST_DEPTH: 64,
+    MAX_MANIFEST_ALIASES: 1000,
+    MAX_MANIFEST_NODES: 1_000_000,
+    MAX_MEMORY: 8 * 2**30,
+}
+
+
+def limit(name: str) -> float:
+    """The value of a limit: ``CHARANIM_<name>`` from the environment, else its default.
+
+    Raises
+    ------
+    CharanimError
+        The environment variable is not a number.
+    """
+    text = os.environ.get(f"CHARANIM_{name}")
+    default = _DEFAULTS[name]
+    if text is None or not text.strip():
+        return default
+    try:
+        value = parse_size(text) if name == MAX_MEMORY else float(text)
+    except ValueError:
+        from charanim_usd.errors import CharanimError
+
+        raise CharanimError(f"CHARANIM_{name}={text[:40]!r}: not a number") from None
+    return int(value) if isinstance(default, int) else value
+
+
+def parse_size(text: str) -> int:
+    """Bytes of a size such as ``8G``, ``512M``, ``2.5GiB`` or ``1000000`` (``0``: no ceiling).
+
+    Raises
+    ------
+    ValueError
+        Not a size.
+    """
+    t = text.strip().upper().removesuffix("IB").removesuffix("B")
+    scale = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}.get(t[-1:], 1)
+    if scale != 1:
+        t = t[:-1]
+    value = float(t)
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(text)
+    return int(value * scale)
+
+
+def set_memory_ceiling(nbytes: int | None = None) -> int:
+    """Cap this process's data segment at ``nbytes`` (default: :data:`MAX_MEMORY`); 0 leaves it.
+
+    Only lowers the limit (an existing lower one is kept). Returns the ceiling in force (0: none).
+    """
+    import resource
+
+    nbytes = int(limit(MAX_MEMORY) if nbytes is None else nbytes)
+    soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
+    if nbytes <= 0:
+        return 0 if soft == resource.RLIM_INFINITY else int(soft)
+    if hard != resource.RLIM_INFINITY:
+        nbytes = min(nbytes, int(hard))
+    if soft == resource.RLIM_INFINITY or nbytes < soft:
+        resource.setrlimit(resource.RLIMIT_DATA, (nbytes, hard))
+        return nbytes
+    return int(soft)
