@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--max-memory",
         metavar="SIZE",
-        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY or 8G; 0: none): "
+        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY or 4G; 0: none): "
         "past it an input fails with one line instead of exhausting the machine",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -19,7 +19,7 @@ manifest file size (bytes)        16 MiB                       ``CHARANIM_MAX_MA
 manifest nesting depth            64                           ``CHARANIM_MAX_MANIFEST_DEPTH``
 manifest YAML alias uses          1000                         ``CHARANIM_MAX_MANIFEST_ALIASES``
 manifest nodes after expansion    1,000,000                    ``CHARANIM_MAX_MANIFEST_NODES``
-memory ceiling of a command       8 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
+memory ceiling of a command       4 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
 ================================  ===========================  ===================================================
 
 BVH frames are also checked against the file's size before anything is allocated: each frame line
@@ -79,7 +79,7 @@ _DEFAULTS = {
     MAX_MANIFEST_DEPTH: 64,
     MAX_MANIFEST_ALIASES: 1000,
     MAX_MANIFEST_NODES: 1_000_000,
-    MAX_MEMORY: 8 * 2**30,
+    MAX_MEMORY: 4 * 2**30,
 }
 
 

@@ -32,7 +32,7 @@ from charanim_usd.errors import TemplateError, ValidationError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["verify_stage", "select_frames", "VerifyReport", "MeshDeviation", "DEFAULT_TOLERANCE"]
+__all__ = ["verify_stage", "select_frames", "check_frames_spec", "VerifyReport", "MeshDeviation", "DEFAULT_TOLERANCE"]
 
 DEFAULT_TOLERANCE = 1e-5
 
@@ -148,6 +148,44 @@ def _fmt_time(t) -> str:
     return "default" if t is None else f"{t:g}"
 
 
+#: most frames a range ``a:b`` may name (a typo such as 0:1e12 would otherwise allocate without end)
+MAX_FRAMES = 10_000_000
+
+
+def check_frames_spec(spec) -> None:
+    """Refuse a malformed ``--frames`` / ``--verify-frames`` value before any stage is read.
+
+    Raises
+    ------
+    ValidationError
+        Not ``all``, ``a:b`` (a <= b, at most :data:`MAX_FRAMES` frames) or a count N >= 1.
+    """
+    if spec is None or not isinstance(spec, (str, int, np.integer)):
+        return
+    text = str(spec).strip()
+    if text == "all":
+        return
+    if ":" in text:
+        a, _, b = text.partition(":")
+        try:
+            a, b = float(a), float(b)
+        except ValueError:
+            raise ValidationError(f"--frames {spec!r}: expected 'all', 'a:b' or a count N") from None
+        if not (math.isfinite(a) and math.isfinite(b)) or b < a:
+            raise ValidationError(f"--frames {spec!r}: need a <= b")
+        if b - a >= MAX_FRAMES:
+            raise ValidationError(f"--frames {spec!r}: more than {MAX_FRAMES} frames")
+        return
+    try:
+        n = int(text)
+    except ValueError:
+        raise ValidationError(f"--frames {spec!r}: expected 'all', 'a:b' or a count N") from None
+    if n < 1:
+        raise ValidationError(f"--frames {spec!r}: the count must be at least 1")
+    if n > MAX_FRAMES:
+        raise ValidationError(f"--frames {spec!r}: more than {MAX_FRAMES} frames")
+
+
 def select_frames(spec, skinning) -> list:
     """Time codes to verify.
 
@@ -176,6 +214,7 @@ def select_frames(spec, skinning) -> list:
         if not times:
             raise ValidationError("--frames: no time code given")
         return times
+    check_frames_spec(spec)
     animated = any(s.animation is not None for s in skinning.skeletons)
     if skinning.has_time_range:
         start, end = skinning.start_time, skinning.end_time

@@ -17,22 +17,24 @@ per-frame samples, so they are written as crate (binary) files, which USD reads 
 text and NVIDIA's asset validator asks for (``UsdAsciiPerformanceChecker``); the root stage only
 sublayers and carries the stage metadata, so it stays a small ``.usda`` you can read (``--format
 usdc`` or ``usdz`` changes only it). Everything is first written into a scratch folder beside the output
-folder (at the same depth, so relative paths to the inputs stay right) and moved into place at the end,
-root stage last: a run that fails leaves no half-written stage behind.
+folder (at the same depth, so relative paths to the inputs stay right), which then replaces the output
+folder as a whole in one step (:mod:`charanim_usd.io.folders`): a run that fails, is interrupted or
+killed leaves the complete previous result or the complete new one, never a mix. Every check that needs
+no fit (motions, joint maps, options, the output guard) runs first (:mod:`charanim_usd.layers.preflight`).
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import shutil
-import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from charanim_usd.errors import CharanimError
+from charanim_usd.io.folders import replace_folder, scratch_folder
+from charanim_usd.io.guard import check_name
+from charanim_usd.layers.preflight import preflight_run as _preflight
 
 __all__ = ["RunResult", "run_pipeline", "LAYERS"]
 
@@ -132,11 +134,24 @@ def run_pipeline(
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=out_dir.resolve().parent))
+    check_name(root_name, "--name")
+    _preflight(
+        template,
+        motions,
+        out_dir,
+        inputs=[image, mask, correspondences, annotations, map_file],
+        skel_root=skel_root,
+        map_file=map_file,
+        frame_range=frame_range,
+        fps=fps,
+        up=up,
+        resolution=resolution,
+        verify_frames=verify_frames,
+    )
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
-    fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
-    try:
+    with scratch_folder(out_dir) as scratch:
+        fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
         with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
             report["fit"] = fit_character(
                 template,
@@ -175,9 +190,7 @@ def run_pipeline(
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
-        files = _move_into_place(scratch, out_dir, root_path.name)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        files = _put_in_place(scratch, out_dir)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
 
 
@@ -193,13 +206,8 @@ def _step(timings: dict, name: str, message: str):
 def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: str) -> None:
     """Fail before any work: no or malformed motions, an unknown format, an unusable output folder,
     inputs inside it."""
-    from charanim_usd.anim.bvh import read_bvh
-
     if not motions:
         raise CharanimError("charanim run needs at least one BVH motion")
-    # read every motion first: a malformed BVH fails the run before the minutes of fitting and baking
-    for motion in motions:
-        read_bvh(motion)
     if fmt not in ("usda", "usdc", "usdz"):
         raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
     parent = out_dir.resolve().parent
@@ -281,15 +289,12 @@ def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
     }
 
 
-def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:
-    """Move the scratch folder's files into ``out_dir``, the root stage last."""
-    out_dir.mkdir(exist_ok=True)
-    names = sorted(p.name for p in scratch.iterdir() if p.is_file() and p.name != root_name)
-    moved = []
-    for name in names + [root_name]:
-        os.replace(scratch / name, out_dir / name)
-        moved.append(out_dir / name)
-    return moved
+def _put_in_place(scratch: Path, out_dir: Path) -> list:
+    """The complete scratch folder becomes ``out_dir`` in one step (:func:`charanim_usd.io.folders.replace_folder`);
+    returns the files the run wrote, at their place in ``out_dir``."""
+    names = sorted(p.name for p in scratch.iterdir() if p.is_file())
+    replace_folder(scratch, out_dir)
+    return [out_dir / name for name in names]
 
 
 def _jsonable(value):

@@ -315,6 +315,23 @@ def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
     )
 
 
+def check_stage_units(stage, file: str) -> None:
+    """Refuse an up axis other than Y or Z and a metersPerUnit that is not a positive finite number.
+
+    Raises
+    ------
+    TemplateError
+    """
+    from pxr import UsdGeom
+
+    up = str(UsdGeom.GetStageUpAxis(stage))
+    if up not in ("Y", "Z"):
+        raise TemplateError(f"{file}: upAxis is {up[:20]!r}; charanim reads Y-up and Z-up stages")
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (np.isfinite(mpu) and mpu > 0):
+        raise TemplateError(f"{file}: metersPerUnit is {mpu:g}; it must be a positive number")
+
+
 def read_template(path, skel_root=None) -> Template:
     """Read a UsdSkel-rigged template into arrays.
 
@@ -346,6 +363,7 @@ def read_template(path, skel_root=None) -> Template:
 
     file = os.fspath(path)
     stage = open_stage(path, "template")
+    check_stage_units(stage, file)
     character, skel = _choose_skeleton(stage, file, skel_root)
     meshes = []
     for data in skel.meshes:

@@ -1,0 +1,115 @@
+"""Everything ``charanim run`` and ``charanim batch`` can check before the first fit, checked first.
+
+A bad BVH, an unmappable skeleton, a frame range that selects nothing, a texture resolution past its
+limit or a template with an unusable up axis would otherwise fail after the fit and the bake
+(seconds to minutes in). :func:`preflight_motions` reads every motion and maps it onto the
+template's skeleton; :func:`preflight_run` adds the options and the output folder's guard: no input
+(nor any layer or asset the template composes) may live in the output folder, which a run replaces
+as a whole, and the folder may not hold the current working folder.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from charanim_usd.errors import CharanimError, RetargetError
+
+__all__ = ["preflight_motions", "preflight_run", "check_options"]
+
+
+def check_options(*, fps=None, resolution=None, verify_frames=None) -> None:
+    """The options of a run that need no file: ``--fps``, ``--resolution``, ``--verify-frames``."""
+    from charanim_usd.anim.pipeline import check_fps
+    from charanim_usd.checks.verify import check_frames_spec
+    from charanim_usd.layers.material import check_texture_resolution
+
+    check_fps(fps)
+    if resolution is not None:
+        check_texture_resolution(resolution)
+    if verify_frames is not None:
+        check_frames_spec(verify_frames)
+
+
+def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame_range=None):
+    """Read the template and every motion, and map each motion's joints onto the template's skeleton.
+
+    Parameters
+    ----------
+    template : path-like
+    motions : sequence of path-like
+    skel_root, map_file, frame_range
+        As for :func:`charanim_usd.layers.animation.animate_stage`.
+
+    Returns
+    -------
+    charanim_usd.usd.template.Template
+
+    Raises
+    ------
+    StageReadError, TemplateError, BVHParseError, RetargetError
+        The first input that would fail the run, named.
+    """
+    from charanim_usd.anim.bvh import read_bvh
+    from charanim_usd.anim.pipeline import motion_joint_map, parse_range, user_joint_map
+    from charanim_usd.usd.template import read_template
+
+    tpl = read_template(template, skel_root=skel_root)
+    umap = user_joint_map(map_file)
+    for path in motions:
+        motion = read_bvh(path)
+        if motion.num_frames == 0:
+            raise RetargetError(f"{path}: the motion has no frames")
+        motion_joint_map(
+            motion, tpl, user_map=umap or None, map_path=str(map_file) if map_file else None, source_path=path
+        )
+        if frame_range is not None:
+            try:
+                parse_range(frame_range, motion.num_frames)
+            except RetargetError as exc:
+                raise RetargetError(f"{path}: {exc}") from None
+    return tpl
+
+
+def preflight_run(
+    template,
+    motions,
+    out_dir,
+    *,
+    inputs=(),
+    skel_root=None,
+    map_file=None,
+    frame_range=None,
+    fps=None,
+    up="auto",
+    resolution=None,
+    verify_frames=None,
+):
+    """Every check of a run that needs no fit: options, the output folder's guard, motions and map.
+
+    Raises
+    ------
+    CharanimError
+        The first problem, naming the file or option.
+    """
+    from charanim_usd.io.guard import check_input_file, inside
+    from charanim_usd.usd.guard import composed_files
+
+    check_options(fps=fps, resolution=resolution, verify_frames=verify_frames)
+    if up not in ("auto", "y", "z"):
+        raise CharanimError(f"--up {up!r}: expected auto, y or z")
+    out_dir = Path(out_dir)
+    if inside(os.getcwd(), out_dir):
+        raise CharanimError(
+            f"{out_dir}: is (or holds) the current folder; a run replaces its output folder as a whole"
+        )
+    for path in [*inputs, *motions]:
+        if path is not None:
+            check_input_file(path)
+    files = [*composed_files(template), *(p for p in inputs if p is not None), *motions]
+    for path in files:
+        if inside(path, out_dir):
+            raise CharanimError(
+                f"{path}: inputs must not live in the output folder {out_dir} (a run replaces it as a whole)"
+            )
+    preflight_motions(template, motions, skel_root=skel_root, map_file=map_file, frame_range=frame_range)
