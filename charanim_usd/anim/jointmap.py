@@ -7,7 +7,6 @@ target and source joints of the same role are paired, then a user map (a JSON or
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -89,24 +88,18 @@ def read_map_file(path) -> dict:
     RetargetError
         Unreadable file, bad syntax, or not of the form above (the message names the file).
     """
+    from charanim_usd.io.safeload import loads_json, loads_yaml, read_text
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RetargetError(f"{p}: cannot read joint map file: {exc.strerror or exc}") from None
+    text = read_text(p, RetargetError, "joint map")
     data = None
     errors = []
     kinds = {".json": ["json"], ".yaml": ["yaml"], ".yml": ["yaml"]}.get(p.suffix.lower(), ["json", "yaml"])
     for kind in kinds:
         try:
-            if kind == "json":
-                data = json.loads(text)
-            else:
-                import yaml
-
-                data = yaml.safe_load(text)
+            data = (loads_json if kind == "json" else loads_yaml)(text, str(p), RetargetError)
             break
-        except Exception as exc:  # json.JSONDecodeError, yaml.YAMLError
+        except RetargetError as exc:
             errors.append(f"{kind}: {' '.join(str(exc).split())[:200]}")
     else:
         raise RetargetError(f"{p}: not a valid joint map file ({'; '.join(errors)})")

@@ -28,13 +28,13 @@ task runs, e.g. ``batch.yaml: characters[2] 'bob': image 'bob.png' does not exis
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from charanim_usd.errors import ManifestError
+from charanim_usd.io.safeload import load_data
 
 __all__ = [
     "MotionJob",
@@ -192,26 +192,11 @@ def check_options(options, where: str, allowed=None) -> dict:
 
 
 def _load(path: Path):
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ManifestError(f"{path}: manifest does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ManifestError(f"{path}: cannot read the manifest: {exc}") from None
-    if path.suffix.lower() == ".json":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ManifestError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ManifestError(f"{path}{line}: not valid YAML: {problem}") from None
+    """The manifest's data: YAML or JSON within the size, depth and alias limits, no duplicate keys
+    (:func:`charanim_usd.io.safeload.load_data`)."""
+    if not path.exists():
+        raise ManifestError(f"{path}: manifest does not exist")
+    return load_data(path, ManifestError, "manifest")
 
 
 def read_manifest(path) -> list:
@@ -261,7 +246,7 @@ def _entries(data, key: str, name: str) -> list:
 
 def _entry_name(entry, where: str, seen: dict) -> str:
     name = entry.get("name")
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise ManifestError(f"{where}: 'name' must be letters, digits, '_' or '-' (got {name!r})")
     if name in seen:
         raise ManifestError(f"{where} {name!r}: duplicate name (also {seen[name]})")
@@ -337,7 +322,7 @@ def _read_templates(templates_raw, base: Path, name: str) -> dict:
     templates = {}
     for tname, entry in templates_raw.items():
         where = f"{name}: templates {tname!r}"
-        if not isinstance(tname, str) or not _NAME.match(tname):
+        if not isinstance(tname, str) or not _NAME.fullmatch(tname):
             raise ManifestError(f"{where}: template names must be letters, digits, '_' or '-'")
         if isinstance(entry, str):
             entry = {"path": entry}

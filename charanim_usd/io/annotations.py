@@ -22,14 +22,13 @@ top-left corner of the image):
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from charanim_usd.errors import CorrespondenceError
 from charanim_usd.fit.annotations import Annotations
+from charanim_usd.io.safeload import loads_json, loads_yaml, read_text
 
 __all__ = ["read_annotations"]
 
@@ -63,12 +62,7 @@ def _image_size(doc, path, expected: str) -> tuple[int, int]:
 
 
 def _read_yaml(path: Path) -> Annotations:
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
-        raise CorrespondenceError(f"{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    doc = loads_yaml(read_text(path, CorrespondenceError, "annotation"), str(path), CorrespondenceError)
     width, height = _image_size(doc, path, "a mapping with 'width', 'height' and 'skeleton'")
     skel = doc.get("skeleton")
     if not isinstance(skel, list) or not skel:
@@ -98,10 +92,7 @@ def _read_yaml(path: Path) -> Annotations:
 
 
 def _read_json(path: Path) -> Annotations:
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise CorrespondenceError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    doc = loads_json(read_text(path, CorrespondenceError, "annotation"), str(path), CorrespondenceError)
     width, height = _image_size(doc, path, "an object with 'width', 'height' and 'joints'")
     raw = doc.get("joints")
     if not isinstance(raw, dict) or not raw:
