@@ -148,7 +148,9 @@ def _memory_ceiling(args):
         try:
             nbytes = parse_size(text)
         except ValueError:
-            raise CharanimError(f"--max-memory {text[:40]!r}: expected a size such as 4G, 512M or 0") from None
+            raise CharanimError(
+                f"--max-memory {text[:40]!r}: expected a size such as 4G, 512M or 0"
+            ) from None
         set_memory_ceiling(nbytes)
     else:
         set_memory_ceiling()
@@ -197,7 +199,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("charanim: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - the promise is one line, never a traceback
+    except Exception as exc:
         if verbose:
             traceback.print_exc()
         print(error_line(_unexpected(exc, args)), file=sys.stderr)

@@ -59,7 +59,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from charanim_usd.checks import rules_assets, rules_charanim, rules_extents, rules_skinning, rules_usd
+from charanim_usd.checks import (
+    rules_assets,
+    rules_charanim,
+    rules_extents,
+    rules_geometry,
+    rules_skinning,
+    rules_usd,
+)
 from charanim_usd.checks.context import RuleContext
 from charanim_usd.checks.findings import SEVERITIES, Finding, Rule, ValidationReport
 from charanim_usd.checks.loops import loop_self_intersections, loop_signed_area
@@ -93,6 +100,7 @@ DEFAULT_FRAMES = 5
 #: The rules, in the order they run.
 RULES: list = [
     *rules_usd.RULES,
+    *rules_geometry.RULES,
     *rules_charanim.RULES,
     *rules_skinning.RULES,
     *rules_assets.RULES,

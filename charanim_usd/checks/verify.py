@@ -32,7 +32,14 @@ from charanim_usd.errors import TemplateError, ValidationError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["verify_stage", "select_frames", "check_frames_spec", "VerifyReport", "MeshDeviation", "DEFAULT_TOLERANCE"]
+__all__ = [
+    "verify_stage",
+    "select_frames",
+    "check_frames_spec",
+    "VerifyReport",
+    "MeshDeviation",
+    "DEFAULT_TOLERANCE",
+]
 
 DEFAULT_TOLERANCE = 1e-5
 

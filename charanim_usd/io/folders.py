@@ -91,7 +91,9 @@ def sweep(out_dir) -> list:
             continue
         if m.group(1) == "old" and not out_dir.exists():
             os.rename(entry, out_dir)
-            log.warning("%s: put back the previous result a killed run had left aside (%s)", out_dir, entry.name)
+            log.warning(
+                "%s: put back the previous result a killed run had left aside (%s)", out_dir, entry.name
+            )
         else:
             shutil.rmtree(entry, ignore_errors=True)
             log.warning("%s: removed %s, left by a killed run", out_dir, entry.name)

@@ -103,7 +103,9 @@ def _yaml_loader(name: str, error):
                 except TypeError:
                     self._fail(key_node.start_mark, "a mapping key must be a plain value")
                 if key in seen:
-                    self._fail(key_node.start_mark, f"duplicate key {str(key)[:40]!r} (also line {seen[key]})")
+                    self._fail(
+                        key_node.start_mark, f"duplicate key {str(key)[:40]!r} (also line {seen[key]})"
+                    )
                 seen[key] = key_node.start_mark.line + 1
             return super().construct_mapping(node, deep=deep)
 

@@ -75,8 +75,9 @@ def preflight_run(
     template,
     motions,
     out_dir,
-    *,
     inputs=(),
+    *,
+    root_name="character",
     skel_root=None,
     map_file=None,
     frame_range=None,
@@ -92,9 +93,10 @@ def preflight_run(
     CharanimError
         The first problem, naming the file or option.
     """
-    from charanim_usd.io.guard import check_input_file, inside
+    from charanim_usd.io.guard import check_input_file, check_name, inside
     from charanim_usd.usd.guard import composed_files
 
+    check_name(root_name, "--name")
     check_options(fps=fps, resolution=resolution, verify_frames=verify_frames)
     if up not in ("auto", "y", "z"):
         raise CharanimError(f"--up {up!r}: expected auto, y or z")

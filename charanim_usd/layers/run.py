@@ -33,7 +33,6 @@ from pathlib import Path
 
 from charanim_usd.errors import CharanimError
 from charanim_usd.io.folders import replace_folder, scratch_folder
-from charanim_usd.io.guard import check_name
 from charanim_usd.layers.preflight import preflight_run as _preflight
 
 __all__ = ["RunResult", "run_pipeline", "LAYERS"]
@@ -134,20 +133,11 @@ def run_pipeline(
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
-    check_name(root_name, "--name")
-    _preflight(
-        template,
-        motions,
-        out_dir,
-        inputs=[image, mask, correspondences, annotations, map_file],
-        skel_root=skel_root,
-        map_file=map_file,
-        frame_range=frame_range,
-        fps=fps,
-        up=up,
-        resolution=resolution,
-        verify_frames=verify_frames,
-    )
+    # everything that can fail without a fit fails now, not minutes in
+    checks = {"root_name": root_name, "resolution": resolution, "verify_frames": verify_frames, "up": up}
+    anim_options = {"skel_root": skel_root, "map_file": map_file, "frame_range": frame_range, "fps": fps}
+    inputs = [image, mask, correspondences, annotations, map_file]
+    _preflight(template, motions, out_dir, inputs, **checks, **anim_options)
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
     with scratch_folder(out_dir) as scratch:

@@ -332,6 +332,37 @@ def check_stage_units(stage, file: str) -> None:
         raise TemplateError(f"{file}: metersPerUnit is {mpu:g}; it must be a positive number")
 
 
+def _check_numbers(file: str, skel, meshes) -> None:
+    """Refuse NaN or infinite points, bind or rest transforms, and bind transforms that cannot be inverted.
+
+    Raises
+    ------
+    TemplateError
+        Naming the prim and the first bad joint or point.
+    """
+    for mesh in meshes:
+        bad = np.flatnonzero(~np.isfinite(mesh.points).all(axis=1))
+        if len(bad):
+            raise TemplateError(f"{file}: {mesh.path}: point {bad[0]} is not finite ({mesh.points[bad[0]]})")
+    for name, xf in (("bindTransforms", skel.bind_transforms), ("restTransforms", skel.rest_transforms)):
+        if xf is None:
+            continue
+        bad = np.flatnonzero(~np.isfinite(xf.reshape(len(xf), -1)).all(axis=1))
+        if len(bad):
+            raise TemplateError(
+                f"{file}: {skel.path}: {name} of joint {skel.joint_names[bad[0]]!r} is not finite"
+            )
+    lin = skel.bind_transforms[:, :3, :3]
+    scale = np.abs(lin).reshape(len(lin), -1).max(axis=1)
+    det = np.abs(np.linalg.det(lin)) if len(lin) else np.zeros(0)
+    bad = np.flatnonzero(~(det > 1e-12 * np.maximum(scale, 1e-300) ** 3))
+    if len(bad):
+        raise TemplateError(
+            f"{file}: {skel.path}: the bind transform of joint {skel.joint_names[bad[0]]!r} is singular "
+            "(it cannot be inverted)"
+        )
+
+
 def read_template(path, skel_root=None) -> Template:
     """Read a UsdSkel-rigged template into arrays.
 
@@ -374,6 +405,7 @@ def read_template(path, skel_root=None) -> Template:
     if not meshes:
         raise TemplateError(f"{file}: {character.path}: no skinned Mesh under the SkelRoot")
     bind = skel.bind_transforms
+    _check_numbers(file, skel, meshes)
     rest = skel.rest_transforms if skel.rest_transforms is not None else _local_from_world(bind, skel.parents)
     skel_to_world = skel.skel_to_world
     up_axis = str(UsdGeom.GetStageUpAxis(stage))

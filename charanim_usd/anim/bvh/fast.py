@@ -199,9 +199,10 @@ def _within_limits(F, C, J, size, data, frame_time) -> bool:
     from charanim_usd.anim.bvh.parser import frame_time_bounds
 
     low, high = frame_time_bounds()
-    if F > limit(MAX_BVH_FRAMES) or J > limit(MAX_BVH_JOINTS) or not low <= frame_time <= high:
+    max_frames, max_joints = limit(MAX_BVH_FRAMES), limit(MAX_BVH_JOINTS)
+    if max_frames < F or max_joints < J or not low <= frame_time <= high:
         return False
-    return F * max(C, 1) * 2 <= size - data + 2 or (C == 0 and F <= limit(MAX_BVH_FRAMES))
+    return F * max(C, 1) * 2 <= size - data + 2 or C == 0
 
 
 def _find_motion_line(text, start, has_cr):

@@ -20,7 +20,15 @@ from charanim_usd.anim.bvh.fast import parse_fast
 from charanim_usd.anim.bvh.model import CANONICAL, CHANNEL_NAMES, POSITION_MODES, BVHMotion
 from charanim_usd.anim.bvh.positions import detect_position_modes
 from charanim_usd.errors import BVHParseError
-from charanim_usd.limits import MAX_BVH_DEPTH, MAX_BVH_FRAMES, MAX_BVH_JOINTS, MAX_BVH_VALUE, MAX_FPS, MIN_FPS, limit
+from charanim_usd.limits import (
+    MAX_BVH_DEPTH,
+    MAX_BVH_FRAMES,
+    MAX_BVH_JOINTS,
+    MAX_BVH_VALUE,
+    MAX_FPS,
+    MIN_FPS,
+    limit,
+)
 
 __all__ = ["read_bvh", "parse_bvh", "parse_bvh_reference"]
 
@@ -230,7 +238,9 @@ class _Hierarchy:
             if not math.isfinite(v):
                 self.fail(line, f"{what} is not finite: {tok!r}")
             if abs(v) > self.max_value:
-                self.fail(line, f"{what} value {v:g} is beyond +-{self.max_value:g} (CHARANIM_{MAX_BVH_VALUE})")
+                self.fail(
+                    line, f"{what} value {v:g} is beyond +-{self.max_value:g} (CHARANIM_{MAX_BVH_VALUE})"
+                )
             vals.append(v)
         return vals  # pragma: no cover
 
@@ -303,7 +313,9 @@ class _Hierarchy:
     def node(self, parent, kw_line, is_end, depth=0):
         """Read one ``ROOT``/``JOINT`` (with its children, recursively) or ``End Site`` after its keyword."""
         if depth > self.max_depth:
-            self.fail(kw_line, f"the hierarchy is more than {self.max_depth} joints deep (CHARANIM_{MAX_BVH_DEPTH})")
+            self.fail(
+                kw_line, f"the hierarchy is more than {self.max_depth} joints deep (CHARANIM_{MAX_BVH_DEPTH})"
+            )
         if len(self.names) >= self.max_joints:
             self.fail(kw_line, f"more than {self.max_joints} joints (CHARANIM_{MAX_BVH_JOINTS})")
         name = self._node_name(kw_line, is_end)
@@ -371,9 +383,10 @@ def _motion_header(lines, motion_line, path):
         ) from None
     if F < 0:
         raise BVHParseError(path, i + 1, f"frame count must be >= 0, got {F}")
-    if F > limit(MAX_BVH_FRAMES):
+    max_frames = limit(MAX_BVH_FRAMES)
+    if max_frames < F:
         raise BVHParseError(
-            path, i + 1, f"Frames: {F} is more than {limit(MAX_BVH_FRAMES):g} (CHARANIM_{MAX_BVH_FRAMES})"
+            path, i + 1, f"Frames: {F} is more than {max_frames:g} (CHARANIM_{MAX_BVH_FRAMES})"
         )
     i, value = header(i + 1, "Frame Time")
     try:
