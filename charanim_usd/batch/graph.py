@@ -45,7 +45,7 @@ from charanim_usd.batch.stamps import task_key
 from charanim_usd.errors import ManifestError
 from charanim_usd.layers.run import LAYERS
 
-__all__ = ["KINDS", "Task", "Graph", "build_graph", "dask_setup"]
+__all__ = ["KINDS", "Task", "Graph", "build_graph", "fail_early", "dask_setup"]
 
 #: The kinds of task, in pipeline order.
 KINDS = ("fit", "texture", "animate", "verify", "assemble")
@@ -106,6 +106,24 @@ class Graph:
         for name, t in self.tasks.items():
             depth[name] = 1 + max((depth[d] for d in t.deps), default=-1)
         return depth
+
+
+def fail_early(graph: Graph, problems: dict) -> None:
+    """Make the animate tasks of motions known to be bad fail first, without waiting for their fit.
+
+    Parameters
+    ----------
+    graph : Graph
+    problems : dict
+        ``(character, motion) -> message``, as :func:`charanim_usd.layers.preflight.preflight_jobs`
+        returns them. Each such ``animate`` task loses its dependencies and fails at once with the
+        message (its ``verify`` task and the character's root stage then fail as needing it).
+    """
+    for (character, motion), message in problems.items():
+        task = graph.tasks.get(f"animate:{character}/{motion}")
+        if task is not None:
+            task.deps = []
+            task.args["preflight_error"] = message
 
 
 def build_graph(jobs, out_dir) -> Graph:

@@ -244,6 +244,9 @@ def run_task(task: Task, *deps) -> dict:
     """
     t0 = time.perf_counter()
     out = task_result(task, "failed", worker=_worker_name())
+    if task.args.get("preflight_error"):
+        out["error"] = task.args["preflight_error"]  # found before any task ran
+        return out
     blocker = failed_dependency(task, deps)
     if blocker is not None:
         out["error"] = f"needs {blocker}, which failed"

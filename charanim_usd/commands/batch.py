@@ -40,15 +40,20 @@ def add_parser(sub, parents):
 def run(args) -> int:
     import json
 
-    from charanim_usd.batch.graph import build_graph
+    from charanim_usd.batch.graph import build_graph, fail_early
     from charanim_usd.batch.manifest import read_manifest
     from charanim_usd.batch.scheduler import run_batch
     from charanim_usd.errors import CharanimError
 
     if args.workers is not None and args.workers < 0:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
-    # a bad manifest fails here, before any task
-    graph = build_graph(read_manifest(args.manifest), args.output)
+    from charanim_usd.layers.preflight import preflight_jobs
+
+    # a bad manifest, motion, joint map or option fails here, before any task
+    jobs = read_manifest(args.manifest)
+    problems = preflight_jobs(jobs, args.output)
+    graph = build_graph(jobs, args.output)
+    fail_early(graph, problems)
     summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler)
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from charanim_usd.errors import CharanimError, RetargetError
 
-__all__ = ["preflight_motions", "preflight_run", "check_options"]
+__all__ = ["preflight_motions", "preflight_run", "preflight_jobs", "check_options"]
 
 
 def check_options(*, fps=None, resolution=None, verify_frames=None) -> None:
@@ -29,6 +29,23 @@ def check_options(*, fps=None, resolution=None, verify_frames=None) -> None:
         check_texture_resolution(resolution)
     if verify_frames is not None:
         check_frames_spec(verify_frames)
+
+
+_TEMPLATES: dict = {}
+
+
+def _template(path, skel_root):
+    """The template read once per (file, modification time, SkelRoot) in this process."""
+    from charanim_usd.usd.template import read_template
+
+    try:
+        key = (os.path.realpath(path), os.stat(path).st_mtime_ns, skel_root)
+    except OSError:
+        return read_template(path, skel_root=skel_root)
+    if key not in _TEMPLATES:
+        _TEMPLATES.clear()
+        _TEMPLATES[key] = read_template(path, skel_root=skel_root)
+    return _TEMPLATES[key]
 
 
 def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame_range=None):
@@ -52,9 +69,8 @@ def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame
     """
     from charanim_usd.anim.bvh import read_bvh
     from charanim_usd.anim.pipeline import motion_joint_map, parse_range, user_joint_map
-    from charanim_usd.usd.template import read_template
 
-    tpl = read_template(template, skel_root=skel_root)
+    tpl = _template(template, skel_root)
     umap = user_joint_map(map_file)
     for path in motions:
         motion = read_bvh(path)
@@ -115,3 +131,60 @@ def preflight_run(
                 f"{path}: inputs must not live in the output folder {out_dir} (a run replaces it as a whole)"
             )
     preflight_motions(template, motions, skel_root=skel_root, map_file=map_file, frame_range=frame_range)
+
+
+def preflight_jobs(jobs, out_dir) -> dict:
+    """Check every character of a batch before any task: options, input places, templates, motions.
+
+    Parameters
+    ----------
+    jobs : sequence of charanim_usd.batch.manifest.CharacterJob
+    out_dir : path-like
+        The batch's output folder: no input may live in a character's folder.
+
+    Returns
+    -------
+    dict
+        ``(character, motion) -> message`` for each motion that cannot be read or mapped onto its
+        character's skeleton (:func:`preflight_motions`). The batch fails those motions' tasks at once
+        and runs the rest (a failed task fails only the tasks that need it).
+
+    Raises
+    ------
+    ManifestError
+        A bad option, an input inside a character's output folder, or a template that cannot be
+        read (every task of its character would fail), naming the character.
+    """
+    from charanim_usd.errors import ManifestError
+    from charanim_usd.io.guard import inside
+
+    out_dir = Path(out_dir)
+    problems = {}
+    for job in jobs:
+        try:
+            check_options(resolution=job.options.get("resolution"))
+            for path in (job.template, job.image, job.mask, job.annotations, job.correspondences):
+                if path is not None and inside(path, out_dir / job.name):
+                    raise CharanimError(
+                        f"{path}: inputs must not live in the output folder {out_dir / job.name}"
+                    )
+            for motion in job.motions:
+                check_options(
+                    fps=motion.options.get("fps"), verify_frames=motion.options.get("verify_frames")
+                )
+            _template(job.template, job.skel_root)
+        except CharanimError as exc:
+            raise ManifestError(f"character {job.name!r}: {exc}") from None
+        for motion in job.motions:
+            opts = motion.options
+            try:
+                preflight_motions(
+                    job.template,
+                    [motion.path],
+                    skel_root=job.skel_root,
+                    map_file=opts.get("map_file"),
+                    frame_range=opts.get("frame_range"),
+                )
+            except CharanimError as exc:
+                problems[(job.name, motion.name)] = str(exc)
+    return problems
