@@ -187,6 +187,7 @@ def read_image_size(path) -> tuple[int, int]:
     inp.close()
     if spec.width <= 0 or spec.height <= 0:
         raise ImageError(f"{path}: the image is {spec.width}x{spec.height} pixels (zero-sized)")
+    _check_pixels(path, spec)
     return int(spec.width), int(spec.height)
 
 

@@ -86,6 +86,9 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
                        (annotations, "annotation")):  # fmt: skip
         if path is not None:
             check_input_file(path, what)
+    for path in (image, mask):  # a bad image fails from its header, before the template is read
+        if path is not None:
+            read_image_size(path)
     if out is not None and not out.parent.resolve().is_dir():
         raise CharanimError(f"{out}: output folder {out.parent} does not exist")
     template_file = template.path if isinstance(template, Template) else template

@@ -166,9 +166,23 @@ def open_stage(path, what: str = "stage"):
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
         raise StageReadError(f"{path}: USD cannot read this file: {_tf_reason(exc)}") from None
+    except MemoryError:
+        raise StageReadError(f"{path}: out of memory reading this file") from None
     if stage is None:
         raise StageReadError(f"{path}: USD cannot read this file")
+    _check_sublayers(stage, path)
     return stage
+
+
+def _check_sublayers(stage, path) -> None:
+    """A sublayer USD could not open (it skips those with a warning) is an error naming it."""
+    from pxr import Sdf
+
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        for sub in layer.subLayerPaths:
+            if Sdf.Layer.Find(layer.ComputeAbsolutePath(sub)) is None:
+                where = "" if layer == stage.GetRootLayer() else f" (in {Path(layer.identifier).name})"
+                raise StageReadError(f"{path}: sublayer @{sub[:120]}@{where} cannot be opened")
 
 
 def as_stage(stage, what: str = "stage"):
