@@ -51,7 +51,7 @@ def run(args) -> int:
 
     # a bad manifest, motion, joint map or option fails here, before any task
     jobs = read_manifest(args.manifest)
-    problems = preflight_jobs(jobs, args.output)
+    problems = preflight_jobs(jobs, args.output, args.manifest)
     graph = build_graph(jobs, args.output)
     fail_early(graph, problems)
     summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler)

@@ -56,10 +56,9 @@ def read_correspondence_pairs(path) -> list:
         raise CorrespondenceError(
             f"{p}: cannot read correspondence file ({exc.__class__.__name__}: {exc})"
         ) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CorrespondenceError(f"{p}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    from charanim_usd.io.safeload import loads_json
+
+    doc = loads_json(text, str(p), CorrespondenceError)
     if not isinstance(doc, dict) or not isinstance(doc.get("pairs"), list):
         raise CorrespondenceError(f"{p}: expected an object with a 'pairs' list")
     if doc.get("version", 1) != 1:

@@ -116,8 +116,9 @@ def loads_yaml(text: str, name: str = "<yaml>", error=CharanimError):
     """Parse YAML text within the limits (see the module's docstring); ``name`` names it in messages."""
     import yaml
 
-    loader = _yaml_loader(name, error)(text)
+    loader = None
     try:
+        loader = _yaml_loader(name, error)(text)
         return loader.get_single_data()
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
@@ -127,7 +128,8 @@ def loads_yaml(text: str, name: str = "<yaml>", error=CharanimError):
     except RecursionError:
         raise error(f"{name}: nested too deeply") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _check_tree(data, name: str, error) -> None:

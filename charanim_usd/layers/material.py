@@ -227,8 +227,6 @@ def _check_options(fmt: str, back: str, topology: str, resolution) -> None:
         raise TextureError(f"unknown back mode {back!r} (mirror or nearest)")
     if topology not in ("auto", "triangles"):
         raise TextureError(f"unknown topology mode {topology!r} (auto or triangles)")
-    if int(resolution) < 16:
-        raise TextureError(f"texture resolution must be at least 16, got {resolution}")
     check_texture_resolution(resolution)
 
 

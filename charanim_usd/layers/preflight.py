@@ -133,7 +133,7 @@ def preflight_run(
     preflight_motions(template, motions, skel_root=skel_root, map_file=map_file, frame_range=frame_range)
 
 
-def preflight_jobs(jobs, out_dir) -> dict:
+def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
     """Check every character of a batch before any task: options, input places, templates, motions.
 
     Parameters
@@ -141,6 +141,8 @@ def preflight_jobs(jobs, out_dir) -> dict:
     jobs : sequence of charanim_usd.batch.manifest.CharacterJob
     out_dir : path-like
         The batch's output folder: no input may live in a character's folder.
+    name : str
+        The manifest's file, named in messages.
 
     Returns
     -------
@@ -174,7 +176,7 @@ def preflight_jobs(jobs, out_dir) -> dict:
                 )
             _template(job.template, job.skel_root)
         except CharanimError as exc:
-            raise ManifestError(f"character {job.name!r}: {exc}") from None
+            raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
         for motion in job.motions:
             opts = motion.options
             try:

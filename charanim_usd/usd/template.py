@@ -254,12 +254,13 @@ def _choose_skeleton(stage, file: str, skel_root):
     """
     candidates = []
     problems = []
+    refused = []
     for root in find_skel_roots(stage, file, skel_root):
         try:
             character = read_character(stage, root, file)
         except TemplateError as exc:  # another SkelRoot may still be the template
             problems.append(str(exc))
-            log.warning("%s", exc)
+            refused.append(str(exc))
             continue
         usable = [s for s in character.skeletons if s.meshes]
         if usable:
@@ -268,6 +269,8 @@ def _choose_skeleton(stage, file: str, skel_root):
             problems.append(diagnose_unbound(stage, file, root))
     if not candidates:
         raise TemplateError(problems[0])
+    for problem in refused:  # reported only when another SkelRoot is the template
+        log.warning("%s", problem)
     if len(candidates) > 1:
         names = ", ".join(c.path for c, _ in candidates)
         raise TemplateError(
@@ -294,6 +297,9 @@ def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
         raise TemplateError(f"{where}: the Mesh has no faces")
     if indices.size and (indices.min() < 0 or indices.max() >= n):
         raise TemplateError(f"{where}: faceVertexIndices reach point {indices.max()} of {n}")
+    bad = np.flatnonzero(~np.isfinite(data.points).all(axis=1))
+    if len(bad):
+        raise TemplateError(f"{where}: point {bad[0]} is not finite ({data.points[bad[0]]})")
     faces, face_map = triangulate(counts, indices, where)
     jw = data.joint_weights
     if not np.all(np.isfinite(jw)) or jw.min() < 0:
