@@ -1,0 +1,223 @@
+"""Faults during a run: kill -9 at several instants, SIGTERM, a write past the file size limit, a full
+disk (ENOSPC injected at the flush), a read-only folder.
+
+After any of them the output folder holds the complete previous result (byte for byte) or the complete
+new one, never a mix; SIGTERM removes the scratch folder; a kill -9 leaves it, and the next run sweeps
+it away with a note. Writes that fail leave no file and exit 1 with one line.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import logging
+import os
+import re
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from charanim_usd.cli import main
+from charanim_usd.io.folders import exchange, replace_folder, sweep
+
+SAMPLES = Path(__file__).resolve().parent.parent / "sample_stages"
+FAST = ["--resolution", "128", "--no-preview", "--verify-frames", "3", "--range", "0:10", "-q"]
+
+
+def _untimed(value):
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if k not in ("timings", "seconds")}
+    if isinstance(value, list):
+        return [_untimed(v) for v in value]
+    return value
+
+
+def _tree(folder: Path) -> dict:
+    """File name -> bytes; report.json without its timings and with the scratch folder's name
+    (the report names the files where they were written) replaced: what two runs do not share."""
+    out = {}
+    for p in sorted(folder.iterdir()):
+        if p.is_file():
+            data = p.read_bytes()
+            if p.name == "report.json":
+                data = json.dumps(_untimed(json.loads(data)), sort_keys=True).encode()
+                data = re.sub(rb"\.out\.run-\d+-[A-Za-z0-9_]+", b"SCRATCH", data)
+            out[p.name] = data
+    return out
+
+
+def _scratch(parent: Path, name: str) -> list:
+    return sorted(
+        p
+        for p in parent.iterdir()
+        if p.name.startswith(f".{name}.run-") or p.name.startswith(f".{name}.old-")
+    )
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    """A folder with the inputs and a complete result of ``charanim run`` in ``out``, and its duration."""
+    w = tmp_path_factory.mktemp("faults")
+    argv = ["run", *(str(SAMPLES / n) for n in ("template_humanoid.usda", "character.png", "walk.bvh"))]
+    clock = time.perf_counter()
+    assert main([*argv, "-o", str(w / "out"), *FAST]) == 0
+    return w, argv, _tree(w / "out"), time.perf_counter() - clock
+
+
+def _start(argv, out: Path):
+    cmd = [sys.executable, "-m", "charanim_usd", *argv, "-o", str(out), *FAST]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _kill(proc) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:  # it finished first
+        pass
+    proc.communicate()
+
+
+def _wait_for(predicate, proc, timeout=120.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+@pytest.mark.parametrize("when", ["early", "middle", "at-the-swap"])
+def test_kill_9_leaves_the_old_or_the_new_result_and_the_next_run_sweeps(done, when, caplog):
+    w, argv, old, seconds = done
+    out = w / "out"
+    proc = _start(argv, out)
+    try:
+        assert _wait_for(lambda: _scratch(w, "out"), proc), proc.stderr.read().decode()
+        if when == "at-the-swap":  # report.json is the last file written before the folder swap
+            _wait_for(lambda: any((s / "report.json").exists() for s in _scratch(w, "out")), proc)
+        else:
+            time.sleep({"early": 0.05, "middle": 0.5}[when] * seconds)
+    finally:
+        _kill(proc)
+    # the run is deterministic: the complete new result equals the old one byte for byte
+    assert out.is_dir() and _tree(out) == old
+    with caplog.at_level(logging.WARNING, logger="charanim_usd"):
+        swept = sweep(out)
+    assert not _scratch(w, "out")
+    assert len(swept) == len(caplog.records) and all("killed run" in r.getMessage() for r in caplog.records)
+    assert _tree(out) == old
+
+
+def test_sigterm_removes_the_scratch_folder(done):
+    w, argv, old, _ = done
+    out = w / "out"
+    proc = _start(argv, out)
+    assert _wait_for(lambda: _scratch(w, "out"), proc)
+    time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    assert err.decode().strip().splitlines()[-1] == "charanim: interrupted"
+    assert not _scratch(w, "out")
+    assert _tree(out) == old
+
+
+def test_the_swap_replaces_a_folder_as_a_whole_and_keeps_other_files(tmp_path):
+    old = tmp_path / "out"
+    old.mkdir()
+    (old / "a.txt").write_text("old a")
+    (old / "notes.txt").write_text("mine")
+    (old / "sub").mkdir()
+    (old / "sub" / "x").write_text("x")
+    new = tmp_path / ".out.run-1-x"
+    new.mkdir()
+    (new / "a.txt").write_text("new a")
+    (new / "b.txt").write_text("new b")
+    replace_folder(new, old)
+    assert not new.exists()
+    got = {p.relative_to(old).as_posix(): p.read_text() for p in old.rglob("*") if p.is_file()}
+    assert got == {"a.txt": "new a", "b.txt": "new b", "notes.txt": "mine", "sub/x": "x"}
+    # the exchange itself: two folders trade places in one call
+    a, b = tmp_path / "A", tmp_path / "B"
+    a.mkdir(), b.mkdir()
+    (a / "from_a").touch()
+    assert exchange(a, b)
+    assert (b / "from_a").exists() and not (a / "from_a").exists()
+
+
+def test_sweep_puts_back_an_old_result_left_aside(tmp_path):
+    aside = tmp_path / ".out.old-999999999-abc"  # a pid that does not run
+    aside.mkdir()
+    (aside / "character.usda").write_text("#usda 1.0\n")
+    stale = tmp_path / ".out.run-999999999-def"
+    stale.mkdir()
+    assert len(sweep(tmp_path / "out")) == 2
+    assert (tmp_path / "out" / "character.usda").is_file() and not aside.exists() and not stale.exists()
+
+
+def _limited(nbytes):
+    def apply():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+
+    return apply
+
+
+@pytest.mark.parametrize("command", ["bvh2usd", "fit-report"])
+def test_a_write_past_the_file_size_limit_fails_with_one_line_and_no_file(tmp_path, command):
+    """RLIMIT_FSIZE makes the write fail as a full disk does (EFBIG instead of ENOSPC)."""
+    out = tmp_path / "o.usda"
+    if command == "bvh2usd":
+        argv = ["bvh2usd", str(SAMPLES / "walk.bvh"), "-o", str(out)]
+    else:
+        argv = [
+            "fit",
+            str(SAMPLES / "template_humanoid.usda"),
+            str(SAMPLES / "character.png"),
+            "-o",
+            str(out),
+        ]
+    proc = subprocess.run(
+        [sys.executable, "-m", "charanim_usd", *argv],
+        capture_output=True,
+        text=True,
+        preexec_fn=_limited(2048),
+    )
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("charanim: error")]
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert len(lines) == 1 and "o.usda" in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_at_the_flush_fails_with_one_line_and_no_file(tmp_path, monkeypatch, capsys):
+    """ENOSPC where a full disk reports it for buffered writes: at the flush (fsync)."""
+    import charanim_usd.io.atomic as atomic
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    out = tmp_path / "walk.usda"
+    assert main(["bvh2usd", str(SAMPLES / "walk.bvh"), "-o", str(out)]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line == f"charanim: error: {out}: cannot write the stage: No space left on device"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_folder_fails_with_one_line(tmp_path, capsys):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        assert main(["bvh2usd", str(SAMPLES / "walk.bvh"), "-o", str(folder / "w.usda")]) == 1
+        (line,) = capsys.readouterr().err.splitlines()
+        assert "w.usda" in line and "Permission denied" in line
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o755)
