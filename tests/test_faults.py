@@ -8,6 +8,7 @@ it away with a note. Writes that fail leave no file and exit 1 with one line.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import logging
@@ -75,10 +76,8 @@ def _start(argv, out: Path):
 
 
 def _kill(proc) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError):  # it finished first
         os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:  # it finished first
-        pass
     proc.communicate()
 
 
