@@ -129,6 +129,10 @@ def _unexpected(exc: BaseException, args) -> str:
     if isinstance(exc, RecursionError):
         return f"{_inputs_of(args)}: nested too deeply to read"
     kind = type(exc).__module__.split(".")[0]
+    try:
+        str(exc)
+    except UnicodeDecodeError:
+        return f"{_inputs_of(args)}: {type(exc).__name__} (its message is not valid text)"
     if kind == "pxr":  # a USD error that reached no translation: its reason, without the C++ location
         text = " ".join(str(exc).split())
         reason = text.split(" : '", 1)[-1].split("' Error in", 1)[0].rstrip("'")

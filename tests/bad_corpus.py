@@ -312,6 +312,7 @@ def _usd_cases(w: Path) -> list:
         "no_skelroot.usda": b'#usda 1.0\n(upAxis = "Y")\ndef Xform "A" {}\n',
         "empty_skelroot.usda": b'#usda 1.0\n(upAxis = "Y")\ndef SkelRoot "A" {}\n',
         "control_chars.usda": b'#usda 1.0\ndef Xform "A\x01\x02" {}\n',
+        "not_utf8.usda": b'#usda 1.0\ndef Xform "A" {\n  custom string s = "\xf2\xac"\n  float x = \xf2\n}\n',
     }
     # a crate file whose token table claims 2**31 tokens (USD would allocate tens of GB for it)
     toc = struct.unpack("<Q", usdc[16:24])[0]

@@ -216,6 +216,10 @@ def as_stage(stage, what: str = "stage"):
 
 def _tf_reason(exc) -> str:
     """The message of a pxr Tf error without its C++ function and source location."""
-    text = " ".join(str(exc).split())
+    try:
+        text = str(exc)
+    except UnicodeDecodeError:  # the message quotes bytes of a broken file
+        text = "the file is not valid UTF-8 text"
+    text = " ".join(text.split())
     found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
     return (found[0] if found else text)[:300]
