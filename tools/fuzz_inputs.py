@@ -70,9 +70,9 @@ def mutate(data: bytes, rng: random.Random) -> bytes:
 
 def _manifest() -> bytes:
     return (
-        "version: 1\ndefaults: {resolution: 64}\ntemplates: {h: template_humanoid.usda}\n"
-        "motions: [{name: walk, file: walk.bvh}]\ncharacters:\n- {name: hero, image: character.png, template: h}\n"
-    ).encode()
+        b"version: 1\ndefaults: {resolution: 64}\ntemplates: {h: template_humanoid.usda}\n"
+        b"motions: [{name: walk, file: walk.bvh}]\ncharacters:\n- {name: hero, image: character.png, template: h}\n"
+    )
 
 
 def _targets(w: Path):
@@ -112,7 +112,7 @@ def run_round(w: Path, name: str, data: bytes, argv_of, main) -> str | None:
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             code = main([*argv_of(path), "-q"])
-    except BaseException as exc:  # noqa: BLE001 - an escaping exception is what we look for
+    except BaseException as exc:
         return f"raised {type(exc).__name__}: {exc}"[:500]
     lines = [ln for ln in err.getvalue().splitlines() if ln.startswith("charanim: error")]
     after = _hashes(w)
