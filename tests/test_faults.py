@@ -220,3 +220,16 @@ def test_a_read_only_folder_fails_with_one_line(tmp_path, capsys):
         assert list(folder.iterdir()) == []
     finally:
         folder.chmod(0o755)
+
+
+def test_a_preview_past_the_file_size_limit_fails_and_leaves_no_image(done, tmp_path):
+    """OpenImageIO reports a truncated PNG or GIF as written; the written file is read back."""
+    w, _, _, _ = done
+    cmd = [sys.executable, "-m", "charanim_usd", "preview", str(w / "out" / "character.usda")]
+    cmd += ["-o", str(tmp_path / "p.png"), "--gif", str(tmp_path / "p.gif"), "--frames", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=_limited(20000))
+    if "OpenGL" in proc.stderr:
+        pytest.skip(f"no headless OpenGL here: {proc.stderr.strip()[-200:]}")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("charanim: error")]
+    assert proc.returncode == 1 and len(lines) == 1 and "does not read back" in lines[0], proc.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -20,7 +20,7 @@ from charanim_usd.io.guard import check_input_file
 from charanim_usd.errors import CharanimError, ImageError
 from charanim_usd.limits import MAX_IMAGE_PIXELS, limit
 
-__all__ = ["ImageInfo", "read_image", "read_mask", "read_image_size", "write_image"]
+__all__ = ["ImageInfo", "read_image", "read_mask", "read_image_size", "write_image", "check_written_image"]
 
 
 @dataclass(frozen=True)
@@ -191,6 +191,35 @@ def read_image_size(path) -> tuple[int, int]:
     return int(spec.width), int(spec.height)
 
 
+def check_written_image(tmp, shown, subimages: int = 1) -> None:
+    """Read a just-written image file back, every subimage: a full disk or a file size limit can leave
+    a truncated file that OpenImageIO's writer reported as written.
+
+    Raises
+    ------
+    ImageError
+        Naming ``shown`` (the destination) and the reader's reason.
+    """
+    inp = oiio.ImageInput.open(str(tmp))
+    ok = inp is not None
+    reason = "" if ok else _oiio_reason("")
+    try:
+        for k in range(subimages if ok else 0):
+            if k and not inp.seek_subimage(k, 0):
+                ok, reason = False, inp.geterror() or f"subimage {k} missing"
+                break
+            spec = inp.spec()
+            if inp.read_image(k, 0, 0, spec.nchannels, "uint8") is None:
+                ok, reason = False, inp.geterror()
+                break
+    finally:
+        if inp is not None:
+            inp.close()
+    if not ok:
+        first = (reason.splitlines() or ["unreadable"])[0][:160]
+        raise ImageError(f"{shown}: the written file does not read back ({first}); is the disk full?")
+
+
 def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None, attributes=None) -> Path:
     """Write an array as an image file, atomically (temporary file in the destination folder, then rename).
 
@@ -266,4 +295,5 @@ def write_image(path, pixels, *, bits=8, channel_names=None, alpha_channel=None,
         err = err or (out.geterror() if not ok else "")
         if not ok:
             raise ImageError(f"{path}: writing failed: {err or _oiio_reason('unknown')}")
+        check_written_image(tmp, path)
     return path

@@ -254,10 +254,15 @@ def _write_root(root_path: Path, anim_path: Path) -> Path:
 
 def _package_usdz(root_path: Path, package: Path) -> Path:
     """Package the root stage with every layer and image it uses into ``package``."""
-    from pxr import Sdf, UsdUtils
+    from pxr import Sdf, Tf, UsdUtils
 
-    if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package)):
-        raise CharanimError(f"{package.name}: USD could not package the stage")
+    try:
+        ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package))
+    except Tf.ErrorException as exc:
+        reason = " ".join(str(exc).split())[-200:]
+        raise CharanimError(f"{package.name}: USD could not package the stage: {reason}") from None
+    if not ok or not package.is_file() or package.stat().st_size == 0:
+        raise CharanimError(f"{package.name}: USD could not package the stage (full disk?)")
     return package
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from charanim_usd.errors import ImageError
 from charanim_usd.io.atomic import atomic_path
+from charanim_usd.io.image import check_written_image
 
 __all__ = ["check_writable", "gif_times", "write_gif"]
 
@@ -112,4 +113,5 @@ def write_gif(path, frames, fps: float) -> Path:
                 raise ImageError(f"{path}: cannot write frame {i}: {out.geterror()}")
         if not out.close():
             raise ImageError(f"{path}: cannot write the GIF: {out.geterror() or 'full disk?'}")
+        check_written_image(tmp, path, subimages=len(frames))
     return path

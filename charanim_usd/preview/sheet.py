@@ -350,11 +350,12 @@ def render_preview(
         rows.append(tiles.motion_row(motion, times))
         labels.append((motion.name, times))
     sheet = _compose_sheet(rows, size, gap)
-    write_image(output, sheet, attributes={"png:compressionLevel": 6})
 
     gif_frames, gif_fps, gif_name = 0, 0.0, None
     if gif is not None:
         gif_frames, gif_fps, gif_name = _write_gif(tiles, gif, rest, gif_motion, max_gif_fps, max_gif_frames)
+    # the sheet last: a GIF that cannot be written leaves no new sheet either
+    write_image(output, sheet, attributes={"png:compressionLevel": 6})
     scene.select_motion(None)
     tiles.renderer.release()
     return PreviewResult(

@@ -48,8 +48,9 @@ from charanim_usd.core.raster import (
     to_centres,
     to_pixels,
 )
-from charanim_usd.errors import TextureError
+from charanim_usd.errors import CharanimError, TextureError
 from charanim_usd.io.atomic import atomic_path
+from charanim_usd.io.image import check_written_image
 from charanim_usd.texture.images import image_and_mask
 
 __all__ = [
@@ -457,4 +458,8 @@ def write_texture(path, texture: np.ndarray, compression_level: int | None = 1) 
             ok = out.close() and ok
             if not ok:
                 raise TextureError(f"{path}: write failed: {err or out.geterror() or oiio.geterror()}")
+        try:
+            check_written_image(tmp_path, path)
+        except CharanimError as exc:
+            raise TextureError(str(exc)) from None
     return path
