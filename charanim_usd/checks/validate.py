@@ -215,7 +215,7 @@ def validate_stage(
         path = layer.realPath or layer.identifier
     else:
         path = str(path_or_stage)
-        stage = open_stage(path, "stage")
+        stage = open_stage(path, "stage", sublayers=False)  # a missing sublayer is a finding
     ctx = RuleContext(stage, path, frames, float(tolerance))
     report = ValidationReport(path=path)
     for rule in selected:

@@ -74,7 +74,7 @@ def _open(path: str, config=None):
     inp = oiio.ImageInput.open(path) if config is None else oiio.ImageInput.open(path, config)
     if inp is None:
         reason = (_oiio_reason("").splitlines() or [""])[0][:200]
-        raise ImageError(f"{path}: not an image OpenImageIO can read{': ' + reason if reason else ''}")
+        raise ImageError(f"{path}: cannot read the image: {reason or 'not a format OpenImageIO reads'}")
     return inp
 
 

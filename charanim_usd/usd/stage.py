@@ -130,7 +130,7 @@ def save_layer(layer, out_path) -> Path:
     return out
 
 
-def open_stage(path, what: str = "stage"):
+def open_stage(path, what: str = "stage", *, sublayers: bool = True):
     """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
 
     Parameters
@@ -139,6 +139,9 @@ def open_stage(path, what: str = "stage"):
         A ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
     what : str
         How the message names the file's role ("template", "stage").
+    sublayers : bool
+        Refuse a stage with a sublayer USD cannot open (it would skip it with a warning); validation
+        opens such stages to report them.
 
     Returns
     -------
@@ -170,7 +173,8 @@ def open_stage(path, what: str = "stage"):
         raise StageReadError(f"{path}: out of memory reading this file") from None
     if stage is None:
         raise StageReadError(f"{path}: USD cannot read this file")
-    _check_sublayers(stage, path)
+    if sublayers:
+        _check_sublayers(stage, path)
     return stage
 
 
