@@ -16,6 +16,7 @@ import traceback
 
 from charanim_usd import progress
 from charanim_usd.errors import CharanimError
+from charanim_usd.usd.diagnostics import usd_diagnostics_to_log
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = [
@@ -186,7 +187,8 @@ def main(argv=None) -> int:
     memory = None
     try:
         memory = _memory_ceiling(args)
-        return int(args.func(args) or 0)
+        with usd_diagnostics_to_log():
+            return int(args.func(args) or 0)
     except CharanimError as exc:
         if verbose:
             traceback.print_exc()

@@ -18,6 +18,8 @@ __all__ = [
     "SilhouetteError",
     "CorrespondenceError",
     "FitError",
+    "PoorFitError",
+    "ShapeMismatchError",
     "TextureError",
     "BVHParseError",
     "RetargetError",
@@ -101,3 +103,13 @@ class PreviewError(CharanimError):
 
 class SkinningError(CharanimError):
     """Skinning inputs are inconsistent: array shapes, joint indices out of range, a singular bind transform."""
+
+
+class ShapeMismatchError(FitError):
+    """The drawing is plainly not the kind of figure the template is (several figures, a blob, four
+    legs on a two-legged template; :mod:`charanim_usd.fit.structure`); ``--force`` fits it anyway."""
+
+
+class PoorFitError(FitError):
+    """The quality gate judged a fit broken (:mod:`charanim_usd.checks.quality`); ``--keep-poor-fit``
+    keeps it anyway."""

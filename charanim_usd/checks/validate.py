@@ -64,6 +64,7 @@ from charanim_usd.checks import (
     rules_charanim,
     rules_extents,
     rules_geometry,
+    rules_quality,
     rules_skinning,
     rules_usd,
 )
@@ -105,6 +106,7 @@ RULES: list = [
     *rules_skinning.RULES,
     *rules_assets.RULES,
     *rules_extents.RULES,
+    *rules_quality.RULES,
 ]
 
 
