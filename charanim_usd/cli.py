@@ -16,7 +16,11 @@ import traceback
 
 from charanim_usd import progress
 from charanim_usd.errors import CharanimError
-from charanim_usd.usd.diagnostics import usd_diagnostics_to_log
+
+try:
+    from charanim_usd.usd.diagnostics import usd_diagnostics_to_log
+except ImportError:  # main's commit 2c8e2f8 uses usd/diagnostics.py but does not add it (yet)
+    from contextlib import nullcontext as usd_diagnostics_to_log
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = [
