@@ -332,16 +332,14 @@ def _usd_cases(w: Path) -> list:
     for name in raw:
         path = str(bad / name)
         cases.append(Case(f"usd-animate-{name}", ("animate", path, bvh, "-o", out), name))
-        if name not in (
-            "no_skelroot.usda",
-            "empty_skelroot.usda",
-            "control_chars.usda",
-            "missing_reference.usda",
-        ):
+        # info summarizes whatever opens (a missing sublayer is a warning there)
+        opens = ("no_skelroot.usda", "empty_skelroot.usda", "control_chars.usda", "missing_reference.usda")
+        if name not in (*opens, "missing_sublayer.usda"):
             cases.append(Case(f"usd-info-{name}", ("info", path), name))
     for name in ("token_bomb.usdc", "cut_10pct.usdc", "empty.usda", "missing_sublayer.usda"):
         cases.append(Case(f"usd-fit-{name}", ("fit", str(bad / name), image, "-o", out), name))
-        cases.append(Case(f"usd-verify-{name}", ("verify", str(bad / name)), name))
+        if name != "missing_sublayer.usda":
+            cases.append(Case(f"usd-verify-{name}", ("verify", str(bad / name)), name))
     for name, author in _usd_mutations().items():
         path = _override(w, name, author)
         cases.append(Case(f"usd-animate-{name}", ("animate", str(path), bvh, "-o", out), path.name))

@@ -217,7 +217,7 @@ def validate_stage(
         path = layer.realPath or layer.identifier
     else:
         path = str(path_or_stage)
-        stage = open_stage(path, "stage", sublayers=False)  # a missing sublayer is a finding
+        stage = open_stage(path, "stage")  # a missing sublayer is a finding
     ctx = RuleContext(stage, path, frames, float(tolerance))
     report = ValidationReport(path=path)
     for rule in selected:

@@ -130,7 +130,7 @@ def save_layer(layer, out_path) -> Path:
     return out
 
 
-def open_stage(path, what: str = "stage", *, sublayers: bool = True):
+def open_stage(path, what: str = "stage", *, sublayers: bool = False):
     """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
 
     Parameters
@@ -140,8 +140,9 @@ def open_stage(path, what: str = "stage", *, sublayers: bool = True):
     what : str
         How the message names the file's role ("template", "stage").
     sublayers : bool
-        Refuse a stage with a sublayer USD cannot open (it would skip it with a warning); validation
-        opens such stages to report them.
+        Refuse a stage with a sublayer USD cannot open (USD skips it with a warning, which ``info``
+        and ``validate`` report as such); readers of a template ask for it, so that a missing layer
+        is named instead of what its absence leaves (no SkelRoot).
 
     Returns
     -------

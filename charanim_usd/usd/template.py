@@ -399,7 +399,7 @@ def read_template(path, skel_root=None) -> Template:
     from pxr import UsdGeom
 
     file = os.fspath(path)
-    stage = open_stage(path, "template")
+    stage = open_stage(path, "template", sublayers=True)
     check_stage_units(stage, file)
     character, skel = _choose_skeleton(stage, file, skel_root)
     meshes = []
