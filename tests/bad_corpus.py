@@ -620,6 +620,13 @@ def _output_cases(w: Path) -> list:
             "--name",
         ),
     }
+    summary = w / "osum" / "batch-summary.json"  # the manifest where the batch writes its summary
+    summary.parent.mkdir(exist_ok=True)
+    summary.write_text(json.dumps(_manifest()))
+    argvs["batch_summary_is_manifest"] = (
+        ("batch", str(summary), "-o", str(summary.parent)),
+        "batch-summary.json",
+    )
     cases = []
     for name, (argv, want) in argvs.items():
         if want is not None:

@@ -49,7 +49,13 @@ def run(args) -> int:
         raise CharanimError(f"--workers must be 0 or more, got {args.workers}")
     from charanim_usd.layers.preflight import preflight_jobs
 
+    from pathlib import Path
+
+    from charanim_usd.batch.summary import SUMMARY_NAME
+    from charanim_usd.io.guard import guard_outputs
+
     # a bad manifest, motion, joint map or option fails here, before any task
+    guard_outputs([("the batch summary", Path(args.output) / SUMMARY_NAME)], [args.manifest])
     jobs = read_manifest(args.manifest)
     problems = preflight_jobs(jobs, args.output, args.manifest)
     graph = build_graph(jobs, args.output)
