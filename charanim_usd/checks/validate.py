@@ -63,6 +63,7 @@ from charanim_usd.checks import (
     rules_assets,
     rules_charanim,
     rules_extents,
+    rules_geometry,
     rules_quality,
     rules_skinning,
     rules_usd,
@@ -100,6 +101,7 @@ DEFAULT_FRAMES = 5
 #: The rules, in the order they run.
 RULES: list = [
     *rules_usd.RULES,
+    *rules_geometry.RULES,
     *rules_charanim.RULES,
     *rules_skinning.RULES,
     *rules_assets.RULES,
@@ -215,7 +217,7 @@ def validate_stage(
         path = layer.realPath or layer.identifier
     else:
         path = str(path_or_stage)
-        stage = open_stage(path, "stage")
+        stage = open_stage(path, "stage")  # a missing sublayer is a finding
     ctx = RuleContext(stage, path, frames, float(tolerance))
     report = ValidationReport(path=path)
     for rule in selected:

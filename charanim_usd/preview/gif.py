@@ -10,6 +10,7 @@ import numpy as np
 
 from charanim_usd.errors import ImageError
 from charanim_usd.io.atomic import atomic_path
+from charanim_usd.io.image import check_written_image
 
 __all__ = ["check_writable", "gif_times", "write_gif"]
 
@@ -110,5 +111,7 @@ def write_gif(path, frames, fps: float) -> Path:
             pixels = np.ascontiguousarray((np.clip(frame[:, :, :3], 0, 1) * 255 + 0.5).astype(np.uint8))
             if not out.write_image(pixels):
                 raise ImageError(f"{path}: cannot write frame {i}: {out.geterror()}")
-        out.close()
+        if not out.close():
+            raise ImageError(f"{path}: cannot write the GIF: {out.geterror() or 'full disk?'}")
+        check_written_image(tmp, path, subimages=len(frames))
     return path

@@ -329,6 +329,7 @@ def render_preview(
         Malformed skinning data (the message names the prim).
     """
     from charanim_usd.io.image import write_image
+    from charanim_usd.usd.guard import guard_stage_outputs
 
     t_start = _time.perf_counter()
     output = Path(output)
@@ -336,6 +337,7 @@ def render_preview(
     if gif is not None:
         gif = Path(gif)
         check_writable(gif)
+    guard_stage_outputs([("-o", output), ("--gif", gif)], stages=[stage])
     size = (int(size[0]), int(size[1]))
     scene = open_scene(stage)
     tiles = _Tiles(scene, size, background, margin)
@@ -348,11 +350,12 @@ def render_preview(
         rows.append(tiles.motion_row(motion, times))
         labels.append((motion.name, times))
     sheet = _compose_sheet(rows, size, gap)
-    write_image(output, sheet, attributes={"png:compressionLevel": 6})
 
     gif_frames, gif_fps, gif_name = 0, 0.0, None
     if gif is not None:
         gif_frames, gif_fps, gif_name = _write_gif(tiles, gif, rest, gif_motion, max_gif_fps, max_gif_frames)
+    # the sheet last: a GIF that cannot be written leaves no new sheet either
+    write_image(output, sheet, attributes={"png:compressionLevel": 6})
     scene.select_motion(None)
     tiles.renderer.release()
     return PreviewResult(

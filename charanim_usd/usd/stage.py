@@ -117,14 +117,20 @@ def save_layer(layer, out_path) -> Path:
     ext = out.suffix.lower()
     if ext not in (".usda", ".usdc", ".usd"):
         raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext or 'no extension'})")
-    with atomic_path(out) as tmp:
+    from pxr import Tf
+
+    with atomic_path(out, what="stage") as tmp:
         args = {"format": "usdc"} if ext == ".usd" else {}
-        if not layer.Export(str(tmp), args=args):
-            raise CharanimError(f"{out}: USD export failed")
+        try:
+            ok = layer.Export(str(tmp), args=args)
+        except Tf.ErrorException as exc:
+            raise CharanimError(f"{out}: USD could not write the layer: {_tf_reason(exc)}") from None
+        if not ok:
+            raise CharanimError(f"{out}: USD could not write the layer (full disk or no permission?)")
     return out
 
 
-def open_stage(path, what: str = "stage"):
+def open_stage(path, what: str = "stage", *, sublayers: bool = False):
     """Open a USD file read-only, turning every failure into a :class:`StageReadError`.
 
     Parameters
@@ -133,6 +139,10 @@ def open_stage(path, what: str = "stage"):
         A ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
     what : str
         How the message names the file's role ("template", "stage").
+    sublayers : bool
+        Refuse a stage with a sublayer USD cannot open (USD skips it with a warning, which ``info``
+        and ``validate`` report as such); readers of a template ask for it, so that a missing layer
+        is named instead of what its absence leaves (no SkelRoot).
 
     Returns
     -------
@@ -160,9 +170,24 @@ def open_stage(path, what: str = "stage"):
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
         raise StageReadError(f"{path}: USD cannot read this file: {_tf_reason(exc)}") from None
+    except MemoryError:
+        raise StageReadError(f"{path}: out of memory reading this file") from None
     if stage is None:
         raise StageReadError(f"{path}: USD cannot read this file")
+    if sublayers:
+        _check_sublayers(stage, path)
     return stage
+
+
+def _check_sublayers(stage, path) -> None:
+    """A sublayer USD could not open (it skips those with a warning) is an error naming it."""
+    from pxr import Sdf
+
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        for sub in layer.subLayerPaths:
+            if Sdf.Layer.Find(layer.ComputeAbsolutePath(sub)) is None:
+                where = "" if layer == stage.GetRootLayer() else f" (in {Path(layer.identifier).name})"
+                raise StageReadError(f"{path}: sublayer @{sub[:120]}@{where} cannot be opened")
 
 
 def as_stage(stage, what: str = "stage"):
@@ -196,6 +221,10 @@ def as_stage(stage, what: str = "stage"):
 
 def _tf_reason(exc) -> str:
     """The message of a pxr Tf error without its C++ function and source location."""
-    text = " ".join(str(exc).split())
+    try:
+        text = str(exc)
+    except UnicodeDecodeError:  # the message quotes bytes of a broken file
+        text = "the file is not valid UTF-8 text"
+    text = " ".join(text.split())
     found = re.findall(r" : '(.*?)'(?= Error in |$)", text)
     return (found[0] if found else text)[:300]

@@ -254,12 +254,13 @@ def _choose_skeleton(stage, file: str, skel_root):
     """
     candidates = []
     problems = []
+    refused = []
     for root in find_skel_roots(stage, file, skel_root):
         try:
             character = read_character(stage, root, file)
         except TemplateError as exc:  # another SkelRoot may still be the template
             problems.append(str(exc))
-            log.warning("%s", exc)
+            refused.append(str(exc))
             continue
         usable = [s for s in character.skeletons if s.meshes]
         if usable:
@@ -268,6 +269,8 @@ def _choose_skeleton(stage, file: str, skel_root):
             problems.append(diagnose_unbound(stage, file, root))
     if not candidates:
         raise TemplateError(problems[0])
+    for problem in refused:  # reported only when another SkelRoot is the template
+        log.warning("%s", problem)
     if len(candidates) > 1:
         names = ", ".join(c.path for c, _ in candidates)
         raise TemplateError(
@@ -294,6 +297,9 @@ def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
         raise TemplateError(f"{where}: the Mesh has no faces")
     if indices.size and (indices.min() < 0 or indices.max() >= n):
         raise TemplateError(f"{where}: faceVertexIndices reach point {indices.max()} of {n}")
+    bad = np.flatnonzero(~np.isfinite(data.points).all(axis=1))
+    if len(bad):
+        raise TemplateError(f"{where}: point {bad[0]} is not finite ({data.points[bad[0]]})")
     faces, face_map = triangulate(counts, indices, where)
     jw = data.joint_weights
     if not np.all(np.isfinite(jw)) or jw.min() < 0:
@@ -313,6 +319,54 @@ def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
         geom_bind=data.geom_bind,
         interpolation=data.interpolation,
     )
+
+
+def check_stage_units(stage, file: str) -> None:
+    """Refuse an up axis other than Y or Z and a metersPerUnit that is not a positive finite number.
+
+    Raises
+    ------
+    TemplateError
+    """
+    from pxr import UsdGeom
+
+    up = str(UsdGeom.GetStageUpAxis(stage))
+    if up not in ("Y", "Z"):
+        raise TemplateError(f"{file}: upAxis is {up[:20]!r}; charanim reads Y-up and Z-up stages")
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (np.isfinite(mpu) and mpu > 0):
+        raise TemplateError(f"{file}: metersPerUnit is {mpu:g}; it must be a positive number")
+
+
+def _check_numbers(file: str, skel, meshes) -> None:
+    """Refuse NaN or infinite points, bind or rest transforms, and bind transforms that cannot be inverted.
+
+    Raises
+    ------
+    TemplateError
+        Naming the prim and the first bad joint or point.
+    """
+    for mesh in meshes:
+        bad = np.flatnonzero(~np.isfinite(mesh.points).all(axis=1))
+        if len(bad):
+            raise TemplateError(f"{file}: {mesh.path}: point {bad[0]} is not finite ({mesh.points[bad[0]]})")
+    for name, xf in (("bindTransforms", skel.bind_transforms), ("restTransforms", skel.rest_transforms)):
+        if xf is None:
+            continue
+        bad = np.flatnonzero(~np.isfinite(xf.reshape(len(xf), -1)).all(axis=1))
+        if len(bad):
+            raise TemplateError(
+                f"{file}: {skel.path}: {name} of joint {skel.joint_names[bad[0]]!r} is not finite"
+            )
+    lin = skel.bind_transforms[:, :3, :3]
+    scale = np.abs(lin).reshape(len(lin), -1).max(axis=1)
+    det = np.abs(np.linalg.det(lin)) if len(lin) else np.zeros(0)
+    bad = np.flatnonzero(~(det > 1e-12 * np.maximum(scale, 1e-300) ** 3))
+    if len(bad):
+        raise TemplateError(
+            f"{file}: {skel.path}: the bind transform of joint {skel.joint_names[bad[0]]!r} is singular "
+            "(it cannot be inverted)"
+        )
 
 
 def read_template(path, skel_root=None) -> Template:
@@ -345,7 +399,8 @@ def read_template(path, skel_root=None) -> Template:
     from pxr import UsdGeom
 
     file = os.fspath(path)
-    stage = open_stage(path, "template")
+    stage = open_stage(path, "template", sublayers=True)
+    check_stage_units(stage, file)
     character, skel = _choose_skeleton(stage, file, skel_root)
     meshes = []
     for data in skel.meshes:
@@ -356,6 +411,7 @@ def read_template(path, skel_root=None) -> Template:
     if not meshes:
         raise TemplateError(f"{file}: {character.path}: no skinned Mesh under the SkelRoot")
     bind = skel.bind_transforms
+    _check_numbers(file, skel, meshes)
     rest = skel.rest_transforms if skel.rest_transforms is not None else _local_from_world(bind, skel.parents)
     skel_to_world = skel.skel_to_world
     up_axis = str(UsdGeom.GetStageUpAxis(stage))

@@ -1,0 +1,192 @@
+"""Everything ``charanim run`` and ``charanim batch`` can check before the first fit, checked first.
+
+A bad BVH, an unmappable skeleton, a frame range that selects nothing, a texture resolution past its
+limit or a template with an unusable up axis would otherwise fail after the fit and the bake
+(seconds to minutes in). :func:`preflight_motions` reads every motion and maps it onto the
+template's skeleton; :func:`preflight_run` adds the options and the output folder's guard: no input
+(nor any layer or asset the template composes) may live in the output folder, which a run replaces
+as a whole, and the folder may not hold the current working folder.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from charanim_usd.errors import CharanimError, RetargetError
+
+__all__ = ["preflight_motions", "preflight_run", "preflight_jobs", "check_options"]
+
+
+def check_options(*, fps=None, resolution=None, verify_frames=None) -> None:
+    """The options of a run that need no file: ``--fps``, ``--resolution``, ``--verify-frames``."""
+    from charanim_usd.anim.pipeline import check_fps
+    from charanim_usd.checks.verify import check_frames_spec
+    from charanim_usd.layers.material import check_texture_resolution
+
+    check_fps(fps)
+    if resolution is not None:
+        check_texture_resolution(resolution)
+    if verify_frames is not None:
+        check_frames_spec(verify_frames)
+
+
+_TEMPLATES: dict = {}
+
+
+def _template(path, skel_root):
+    """The template read once per (file, modification time, SkelRoot) in this process."""
+    from charanim_usd.usd.template import read_template
+
+    try:
+        key = (os.path.realpath(path), os.stat(path).st_mtime_ns, skel_root)
+    except OSError:
+        return read_template(path, skel_root=skel_root)
+    if key not in _TEMPLATES:
+        _TEMPLATES.clear()
+        _TEMPLATES[key] = read_template(path, skel_root=skel_root)
+    return _TEMPLATES[key]
+
+
+def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame_range=None):
+    """Read the template and every motion, and map each motion's joints onto the template's skeleton.
+
+    Parameters
+    ----------
+    template : path-like
+    motions : sequence of path-like
+    skel_root, map_file, frame_range
+        As for :func:`charanim_usd.layers.animation.animate_stage`.
+
+    Returns
+    -------
+    charanim_usd.usd.template.Template
+
+    Raises
+    ------
+    StageReadError, TemplateError, BVHParseError, RetargetError
+        The first input that would fail the run, named.
+    """
+    from charanim_usd.anim.bvh import read_bvh
+    from charanim_usd.anim.pipeline import motion_joint_map, parse_range, user_joint_map
+
+    tpl = _template(template, skel_root)
+    umap = user_joint_map(map_file)
+    for path in motions:
+        motion = read_bvh(path)
+        if motion.num_frames == 0:
+            raise RetargetError(f"{path}: the motion has no frames")
+        motion_joint_map(
+            motion, tpl, user_map=umap or None, map_path=str(map_file) if map_file else None, source_path=path
+        )
+        if frame_range is not None:
+            try:
+                parse_range(frame_range, motion.num_frames)
+            except RetargetError as exc:
+                raise RetargetError(f"{path}: {exc}") from None
+    return tpl
+
+
+def preflight_run(
+    template,
+    motions,
+    out_dir,
+    inputs=(),
+    *,
+    root_name="character",
+    skel_root=None,
+    map_file=None,
+    frame_range=None,
+    fps=None,
+    up="auto",
+    resolution=None,
+    verify_frames=None,
+):
+    """Every check of a run that needs no fit: options, the output folder's guard, motions and map.
+
+    Raises
+    ------
+    CharanimError
+        The first problem, naming the file or option.
+    """
+    from charanim_usd.io.guard import check_input_file, check_name, inside
+    from charanim_usd.usd.guard import composed_files
+
+    check_name(root_name, "--name")
+    check_options(fps=fps, resolution=resolution, verify_frames=verify_frames)
+    if up not in ("auto", "y", "z"):
+        raise CharanimError(f"--up {up!r}: expected auto, y or z")
+    out_dir = Path(out_dir)
+    if inside(os.getcwd(), out_dir):
+        raise CharanimError(
+            f"{out_dir}: is (or holds) the current folder; a run replaces its output folder as a whole"
+        )
+    for path in [*inputs, *motions]:
+        if path is not None:
+            check_input_file(path)
+    files = [*composed_files(template), *(p for p in inputs if p is not None), *motions]
+    for path in files:
+        if inside(path, out_dir):
+            raise CharanimError(
+                f"{path}: inputs must not live in the output folder {out_dir} (a run replaces it as a whole)"
+            )
+    preflight_motions(template, motions, skel_root=skel_root, map_file=map_file, frame_range=frame_range)
+
+
+def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
+    """Check every character of a batch before any task: options, input places, templates, motions.
+
+    Parameters
+    ----------
+    jobs : sequence of charanim_usd.batch.manifest.CharacterJob
+    out_dir : path-like
+        The batch's output folder: no input may live in a character's folder.
+    name : str
+        The manifest's file, named in messages.
+
+    Returns
+    -------
+    dict
+        ``(character, motion) -> message`` for each motion that cannot be read or mapped onto its
+        character's skeleton (:func:`preflight_motions`). The batch fails those motions' tasks at once
+        and runs the rest (a failed task fails only the tasks that need it).
+
+    Raises
+    ------
+    ManifestError
+        A bad option, an input inside a character's output folder, or a template that cannot be
+        read (every task of its character would fail), naming the character.
+    """
+    from charanim_usd.errors import ManifestError
+    from charanim_usd.io.guard import inside
+
+    out_dir = Path(out_dir)
+    problems = {}
+    for job in jobs:
+        try:
+            check_options(resolution=job.options.get("resolution"))
+            for path in (job.template, job.image, job.mask, job.annotations, job.correspondences):
+                if path is not None and inside(path, out_dir / job.name):
+                    raise CharanimError(
+                        f"{path}: inputs must not live in the output folder {out_dir / job.name}"
+                    )
+            for motion in job.motions:
+                check_options(
+                    fps=motion.options.get("fps"), verify_frames=motion.options.get("verify_frames")
+                )
+            _template(job.template, job.skel_root)
+        except CharanimError as exc:
+            raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
+        for motion in job.motions:
+            opts = motion.options
+            try:
+                preflight_motions(
+                    job.template,
+                    [motion.path],
+                    skel_root=job.skel_root,
+                    map_file=opts.get("map_file"),
+                    frame_range=opts.get("frame_range"),
+                )
+            except CharanimError as exc:
+                problems[(job.name, motion.name)] = str(exc)
+    return problems
