@@ -56,7 +56,9 @@ def test_layered_files_and_formats(demo):
         assert (demo / name).read_bytes()[:8] == b"PXR-USDC"
         assert Sdf.Layer.FindOrOpen(str(demo / name)).GetFileFormat().formatId == "usdc"
     root = (demo / "character.usda").read_text()
-    assert root.startswith("#usda 1.0") and len(root) < 4000  # a small text layer (the gate's figures ~1.5 KB)
+    assert (
+        root.startswith("#usda 1.0") and len(root) < 4000
+    )  # a small text layer (the gate's figures ~1.5 KB)
 
 
 def test_layer_stack_is_root_animation_material_fit_template(stage, demo, samples):
