@@ -1,7 +1,16 @@
-"""Which source joint drives each target joint: name matching through profiles, user map files (no pxr).
+"""Which source joint drives each target joint: roles from names and shape, user map files (no pxr).
 
-Both skeletons' profiles are detected from their joint names (:mod:`charanim_usd.anim.profiles`);
-target and source joints of the same role are paired, then a user map (a JSON or YAML file,
+Each skeleton's joints get roles (:func:`assign_roles`) in three passes, each filling only the roles
+and joints the previous ones left:
+
+1. ``profile``: the built-in naming convention matching the most names (:mod:`charanim_usd.anim.profiles`),
+   unless the words of the names give more joints a role (a profile that matches a few generic
+   names such as ``Spine1`` is then not the skeleton's convention, and is not used);
+2. ``names``: the words of the names, any convention (:mod:`charanim_usd.anim.names`);
+3. ``structure``: the skeleton's shape in a standing pose, when given
+   (:mod:`charanim_usd.anim.structure`).
+
+Target and source joints of the same role are paired, then a user map (a JSON or YAML file,
 :func:`read_map_file`) overrides and extends the pairs (:func:`build_joint_map`).
 """
 
@@ -11,10 +20,52 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from charanim_usd.anim.names import roles_from_names
 from charanim_usd.anim.profiles import detect_profile, name_candidates
+from charanim_usd.anim.structure import roles_from_structure
 from charanim_usd.errors import RetargetError
 
-__all__ = ["JointMap", "read_map_file", "build_joint_map"]
+__all__ = ["JointMap", "read_map_file", "build_joint_map", "assign_roles"]
+
+
+def assign_roles(names, parents=None, positions=None):
+    """Roles of a skeleton's joints by profile, then by the words of the names, then by shape.
+
+    Parameters
+    ----------
+    names : sequence of str, length J
+    parents : sequence of int, length J, optional
+        Parent indices (parents precede children); needed for the ``structure`` pass.
+    positions : ndarray, shape (J, 3), optional
+        Joint positions of a standing pose; needed for the ``structure`` pass.
+
+    Returns
+    -------
+    profile : Profile or None
+        The detected profile.
+    roles : dict of int to str
+        Joint index -> role.
+    how : dict of int to str
+        Joint index -> ``"profile"``, ``"names"`` or ``"structure"``: the pass that gave its role.
+    """
+    names = [str(n) for n in names]
+    profile, roles = detect_profile(names)
+    words = roles_from_names(names, parents)
+    passes = [("names", lambda: words)]
+    if len(words) > len(roles):  # a profile matching a few names is not the skeleton's convention
+        profile, roles = None, {}
+    roles = dict(roles)
+    how = {i: "profile" for i in roles}
+    if parents is not None and positions is not None and len(names) == len(positions):
+        passes.append(("structure", lambda: roles_from_structure(parents, positions)))
+    for label, compute in passes:
+        taken = set(roles.values())
+        for i, role in sorted(compute().items()):
+            if i not in roles and role not in taken:
+                roles[i] = role
+                how[i] = label
+                taken.add(role)
+    return profile, roles, how
 
 
 @dataclass
@@ -32,7 +83,11 @@ class JointMap:
     source_roles, target_roles : dict of int to str
         Joint index -> role under those profiles.
     origin : dict of int to str
-        Target joint index -> ``"profile"`` or ``"user"`` (from the map file).
+        Target joint index -> ``"user"`` (from the map file), else how the pair's roles were found:
+        ``"structure"`` when either joint's role came from the skeleton's shape, else ``"names"``
+        (a profile or the words of the names).
+    source_how, target_how : dict of int to str
+        Joint index -> ``"profile"``, ``"names"`` or ``"structure"`` (:func:`assign_roles`).
     """
 
     source_names: list
@@ -43,6 +98,8 @@ class JointMap:
     source_roles: dict = field(default_factory=dict)
     target_roles: dict = field(default_factory=dict)
     origin: dict = field(default_factory=dict)
+    source_how: dict = field(default_factory=dict)
+    target_how: dict = field(default_factory=dict)
 
     @property
     def unmapped_target(self) -> list:
@@ -63,7 +120,14 @@ class JointMap:
                 for t, n in enumerate(self.target_names)
             },
             "roles": {self.target_names[t]: self.target_roles.get(t) for t in sorted(self.pairs)},
-            "origin": {self.target_names[t]: self.origin.get(t, "profile") for t in sorted(self.pairs)},
+            "origin": {self.target_names[t]: self.origin.get(t, "names") for t in sorted(self.pairs)},
+            "by": {
+                self.target_names[t]: {
+                    "target": self.target_how.get(t),
+                    "source": self.source_how.get(s),
+                }
+                for t, s in sorted(self.pairs.items())
+            },
             "unmapped": self.unmapped_target,
         }
 
@@ -125,9 +189,16 @@ def read_map_file(path) -> dict:
 
 
 def build_joint_map(
-    source_names, target_names, user_map=None, target_paths=None, map_path=None, source_path=None
+    source_names,
+    target_names,
+    user_map=None,
+    target_paths=None,
+    map_path=None,
+    source_path=None,
+    source_skeleton=None,
+    target_skeleton=None,
 ) -> JointMap:
-    """Map target joints to source joints through the detected profiles, then apply a user map.
+    """Map target joints to source joints through their roles (:func:`assign_roles`), then apply a user map.
 
     Parameters
     ----------
@@ -143,6 +214,8 @@ def build_joint_map(
         Names the map file in error messages.
     source_path : str, optional
         Names the motion file in error messages.
+    source_skeleton, target_skeleton : tuple (parents (J,), positions (J, 3)), optional
+        Hierarchy and a standing pose of each skeleton, for the ``structure`` pass.
 
     Returns
     -------
@@ -155,13 +228,15 @@ def build_joint_map(
     """
     source_names = [str(n) for n in source_names]
     target_names = [str(n) for n in target_names]
-    sprof, sroles = detect_profile(source_names)
-    tprof, troles = detect_profile(target_names)
+    sprof, sroles, show = assign_roles(source_names, *(source_skeleton or (None, None)))
+    tprof, troles, thow = assign_roles(target_names, *(target_skeleton or (None, None)))
     by_role = {}
     for i, role in sroles.items():
         by_role.setdefault(role, i)
     pairs = {t: by_role[role] for t, role in troles.items() if role in by_role}
-    origin = {t: "profile" for t in pairs}
+    origin = {
+        t: "structure" if "structure" in (thow.get(t), show.get(s)) else "names" for t, s in pairs.items()
+    }
     where = map_path or "joint map"
     if user_map:
         tindex = {n: i for i, n in enumerate(target_names)}
@@ -198,4 +273,6 @@ def build_joint_map(
         source_roles=sroles,
         target_roles=troles,
         origin=origin,
+        source_how=show,
+        target_how=thow,
     )

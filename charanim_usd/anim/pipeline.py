@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from charanim_usd.anim.bvh import frames_per_second, read_bvh, to_stage_space
-from charanim_usd.anim.jointmap import build_joint_map, read_map_file
+from charanim_usd.anim.jointmap import assign_roles, build_joint_map, read_map_file
 from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
 from charanim_usd.errors import RetargetError
 
@@ -114,8 +114,58 @@ def _ground_points(template):
     )
 
 
+def _standing(positions, roles) -> bool:
+    """Whether a pose (J, 3) is a standing figure: the legs point away from the spine (> 120 degrees).
+
+    A BVH whose joint frames were turned so that every ``OFFSET`` lies along one axis (joint orients
+    baked into the channels, as some exporters write) has a rest pose that is a line, not a figure.
+    """
+    idx = {r: i for i, r in roles.items()}
+    top = next((idx[r] for r in ("head", "neck", "chest", "spine1", "spine") if r in idx), None)
+    feet = [idx[r] for r in ("l_foot", "r_foot", "l_shin", "r_shin") if r in idx]
+    if "hips" not in idx or top is None or not feet:
+        return True
+    up = positions[top] - positions[idx["hips"]]
+    down = positions[feet].mean(axis=0) - positions[idx["hips"]]
+    n = np.linalg.norm(up) * np.linalg.norm(down)
+    return bool(n > 0 and float(up @ down) / n < -0.5)
+
+
+def source_reference(motion):
+    """The source pose the rest alignment is taken from: ``(frame, positions (J, 3))`` in BVH space.
+
+    ``frame`` is None for the rest pose (``OFFSET`` only), used when it is a standing figure
+    (:func:`_standing`, judged with the roles from the names, else from the rest pose's shape).
+    Else it is the frame of the motion where both feet are most level (the feet and toes of the two
+    sides at the most equal heights along the hips -> head direction; the first such frame): a world
+    pose, which does not depend on how the file chose its joint frames, with both feet down so that
+    the feet's rest heights (the floor contact of the retargeter) are those of standing.
+    """
+    rest = motion.rest_world_transforms()[:, 3, :3]
+    _, roles, _ = assign_roles(motion.joint_names, motion.parents)
+    if len(roles) < 6:
+        _, roles, _ = assign_roles(motion.joint_names, motion.parents, rest)
+    if _standing(rest, roles) or motion.num_frames == 0:
+        return None, rest
+    pos = motion.world_positions()
+    idx = {r: i for i, r in roles.items()}
+    if motion.num_frames > 1 and "hips" in idx and "head" in idx and "l_foot" in idx and "r_foot" in idx:
+        up = np.mean(pos[:, idx["head"]] - pos[:, idx["hips"]], axis=0)
+        up = up / max(float(np.linalg.norm(up)), 1e-12)
+        score = np.abs((pos[:, idx["l_foot"]] - pos[:, idx["r_foot"]]) @ up)
+        if "l_toe" in idx and "r_toe" in idx:
+            score += np.abs((pos[:, idx["l_toe"]] - pos[:, idx["r_toe"]]) @ up)
+        frame = int(np.argmin(score))
+    else:
+        frame = 0
+    return frame, pos[frame]
+
+
 def motion_joint_map(motion, template, user_map=None, map_path=None, source_path=None):
     """The joint map of a read BVH motion onto a template's skeleton.
+
+    The structure pass (:func:`~charanim_usd.anim.jointmap.assign_roles`) sees the source in its
+    reference pose (:func:`source_reference`) and the target in its bind pose.
 
     Parameters
     ----------
@@ -131,6 +181,7 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
     JointMap
         What :func:`~charanim_usd.anim.jointmap.build_joint_map` returns, or raises.
     """
+    _, ref = source_reference(motion)
     return build_joint_map(
         motion.joint_names,
         template.joint_names,
@@ -138,6 +189,8 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
         target_paths=template.joints,
         map_path=map_path,
         source_path=None if source_path is None else str(source_path),
+        source_skeleton=(motion.parents, ref),
+        target_skeleton=(template.parents, template.bind_transforms[:, 3, :3]),
     )
 
 
@@ -186,14 +239,16 @@ def retarget_motion(
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
     jm = motion_joint_map(motion, template, user_map=user_map, map_path=map_path, source_path=bvh_path)
+    ref_frame, ref = source_reference(motion)
     if up == "auto":
-        up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
+        up_axis = detect_up_axis(ref, jm.source_roles)
     else:
         up_axis = str(up).upper()
         if up_axis not in ("Y", "Z"):
             raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
     sk = to_stage_space(motion, 1.0, up_axis)
-    cs = facing_rotation(sk.bind[:, 3, :3], jm.source_roles)
+    source_bind = sk.bind if ref_frame is None else sk.world_transforms()[ref_frame]
+    cs = facing_rotation(source_bind[:, 3, :3], jm.source_roles)
     mt = _target_to_common(template, jm.target_roles)
     unmapped = jm.unmapped_target
     if unmapped:
@@ -206,7 +261,7 @@ def retarget_motion(
         )
     solver = Retargeter(
         motion.parents,
-        sk.bind,
+        source_bind,
         template.parents,
         template.bind_transforms,
         jm.pairs,
