@@ -12,7 +12,8 @@ this module reads any other humanoid's names by their words (:func:`tokens`, :fu
    :data:`CENTRE_WORDS`): ``UpperArm``/``UpArm``/``Arm``/``Shoulder``/``Shldr``, ``LowerArm``/
    ``LoArm``/``ForeArm``/``Elbow``, ``UpperLeg``/``UpLeg``/``Thigh``/``Hip``, ``LowerLeg``/
    ``LoLeg``/``Leg``/``Shin``/``Calf``/``Knee``, ``Foot``/``Ankle``, ``Toe``/``ToeBase``/``Ball``,
-   ``Clavicle``/``Collar``/``Shoulder``, ``Hand``/``Wrist``; centre ``Hips``/``Pelvis``/``Root``,
+   ``Clavicle``/``Collar``/``Shoulder``, ``Hand``/``Wrist``; centre ``Hips``/``Hip``/``Pelvis`` (not ``Root``: often a
+   joint on the ground under the hips),
    ``Spine``/``Chest``/``Abdomen``/``Torso``/``Back``/``Waist``, ``Neck``, ``Head``. A name with
    any other word (``Roll``, ``Twist``, ``End``, ``Thumb``, ``Index`` ...) has no role.
 4. Words that mean different joints in different conventions are settled per side by what else the
@@ -94,7 +95,6 @@ CENTRE_WORDS = {
     "hips": "hips",
     "hip": "hips",
     "pelvis": "hips",
-    "root": "root",
     "spine": "spine",
     "chest": "spine",
     "upperchest": "spine",
@@ -214,8 +214,6 @@ def _ancestors(j, parents):
 def _centre_roles(centre, parents, depth, out) -> None:
     """Add hips, spine..chest, neck, neck1 and head roles to ``out`` (joint index -> role), in place."""
     hips = [i for i, k in centre.items() if k == "hips"]
-    if not hips:
-        hips = [i for i, k in centre.items() if k == "root"]
     if hips:
         out[min(hips, key=lambda i: (depth[i], i))] = "hips"
     spine = sorted((i for i, k in centre.items() if k == "spine"), key=lambda i: (depth[i], i))

@@ -161,6 +161,43 @@ def source_reference(motion):
     return frame, pos[frame]
 
 
+def _closest_frame(positions, template, target_to_common, jm) -> int:
+    """The frame whose mapped bones point most as the target's rest bones do (smallest summed angle).
+
+    A source without a standing rest pose is aligned to the target at this frame: the shortest turns
+    from the target's rest bones to the source's are then small, and so is the roll they leave
+    undetermined. Each bone is compared by its angle to the figure's own hips -> chest axis (the
+    figure's heading and lean do not count): the summed difference of the cosines is smallest.
+    """
+    t = template.bind_transforms[:, 3, :3] @ target_to_common[:3, :3]
+    bones = []
+    for j, s in jm.pairs.items():
+        p = template.parents[j]
+        while p >= 0 and p not in jm.pairs:
+            p = template.parents[p]
+        if p >= 0:
+            bones.append((p, j, jm.pairs[p], s))
+    if not bones:
+        return 0
+    tp, tj, sp, sj = (np.array(x) for x in zip(*bones))
+    dt = t[tj] - t[tp]
+    dt /= np.maximum(np.linalg.norm(dt, axis=1, keepdims=True), 1e-12)
+    ds = positions[:, sj] - positions[:, sp]  # (F, B, 3)
+    ds /= np.maximum(np.linalg.norm(ds, axis=2, keepdims=True), 1e-12)
+    # bone directions relative to each figure's own hips -> chest axis: heading-free comparison
+    idx_t = {r: i for i, r in jm.target_roles.items()}
+    idx_s = {r: i for i, r in jm.source_roles.items()}
+    top = next((r for r in ("chest", "neck", "head", "spine1", "spine") if r in idx_t and r in idx_s), None)
+    if "hips" not in idx_t or "hips" not in idx_s or top is None:
+        return 0
+    ut = t[idx_t[top]] - t[idx_t["hips"]]
+    ut /= max(float(np.linalg.norm(ut)), 1e-12)
+    us = positions[:, idx_s[top]] - positions[:, idx_s["hips"]]
+    us /= np.maximum(np.linalg.norm(us, axis=1, keepdims=True), 1e-12)
+    score = np.abs(np.einsum("fbc,fc->fb", ds, us) - dt @ ut).sum(axis=1)
+    return int(np.argmin(score))
+
+
 def motion_joint_map(motion, template, user_map=None, map_path=None, source_path=None):
     """The joint map of a read BVH motion onto a template's skeleton.
 
@@ -247,9 +284,14 @@ def retarget_motion(
         if up_axis not in ("Y", "Z"):
             raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
     sk = to_stage_space(motion, 1.0, up_axis)
-    source_bind = sk.bind if ref_frame is None else sk.world_transforms()[ref_frame]
-    cs = facing_rotation(source_bind[:, 3, :3], jm.source_roles)
     mt = _target_to_common(template, jm.target_roles)
+    if ref_frame is None:
+        source_bind = sk.bind
+    else:
+        world = sk.world_transforms()
+        ref_frame = _closest_frame(world[:, :, 3, :3], template, mt, jm)
+        source_bind = world[ref_frame]
+    cs = facing_rotation(source_bind[:, 3, :3], jm.source_roles)
     unmapped = jm.unmapped_target
     if unmapped:
         log.warning(
@@ -268,6 +310,7 @@ def retarget_motion(
         source_to_common=cs,
         target_to_common=mt,
         ground_points=_ground_points(template),
+        rest_reference=ref_frame is None,
     )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
     return MotionResult(

@@ -306,6 +306,10 @@ class Retargeter:
         joint indices, weights summing to 1). When given, the target's ground contact is the lowest
         skinned point near the feet (rest height within 15 % of the root height above the lowest
         point) rather than the lowest foot joint: what a viewer sees touching the ground.
+    rest_reference : bool
+        True when ``source_bind`` is the source's rest pose; False when it is a frame of the motion
+        (a BVH whose rest pose is no standing figure): a joint whose main bone is extended then takes
+        its ancestor's rest alignment unchanged (:meth:`_inherited`).
 
     Raises
     ------
@@ -324,7 +328,9 @@ class Retargeter:
         target_to_common=None,
         foot_joints=None,
         ground_points=None,
+        rest_reference=True,
     ):
+        self.rest_reference = bool(rest_reference)
         self.sp = np.asarray(source_parents, dtype=int)
         self.tp = np.asarray(target_parents, dtype=int)
         _check_order(self.sp, "source skeleton")
@@ -382,6 +388,7 @@ class Retargeter:
         self.primary = {}
         self.branches = []
         self._build_bones()
+        self.inherit = {j: self._inherited(j) for j in self.pairs if j not in self.align}
         low = min(self.pt0[t, 1] for t in self.pairs)
         h = self.pt0[self.root, 1] - low
         if foot_joints is None:
@@ -497,7 +504,8 @@ class Retargeter:
                 p = self.tp[p]
             k = int(np.argmax([float(vt @ ref) for _, _, vt, _ in cands]))
             c, e, vt, vs = cands[k]
-            swing = _swing(vt, vs)[0]
+            base = self._inherited(j)
+            swing = _swing(base.apply(vt), vs)[0] * base
             others = [x for i, x in enumerate(cands) if i != k]
             twist = Rotation.identity()
             if others:
@@ -509,12 +517,29 @@ class Retargeter:
                 cos = float(np.sum(u * v))
                 if abs(sin) + abs(cos) > 1e-12:
                     twist = Rotation.from_rotvec(math.atan2(sin, cos) * vs)
-            self.align[j] = twist * swing
+            extended = e != self.pairs[c]
+            # a source aligned at a motion frame: an extended segment's direction there includes the
+            # turns of the joints it passes (a bent neck), which are no part of this joint's rest
+            self.align[j] = base if extended and not self.rest_reference else twist * swing
             self.primary[j] = (c, e, vs)
             for i, (cc, ee, _, _) in enumerate(cands):
                 self.bones.append(Bone(j, cc, s, ee, ee == self.pairs[cc], i == k))
                 if i != k and ee == self.pairs[cc]:
                     self._add_branch(j, cc, s, ee)
+
+    def _inherited(self, j) -> Rotation:
+        """Rest alignment of ``j``'s nearest ancestor that has one (identity for none).
+
+        A joint's own alignment starts from it, so that a joint turns with its parent's alignment and
+        only the shortest swing is added: no bone is rolled about its axis against its parent where
+        the rest poses differ (a source aligned at a frame where the figure is turned).
+        """
+        p = self.tp[j]
+        while p >= 0:
+            if p in self.align:
+                return self.align[p]
+            p = self.tp[p]
+        return Rotation.identity()
 
     def _add_branch(self, j, c, s, e):
         """Record side branch ``j -> c`` (source ``s -> e``) whose child translation follows the source.
@@ -546,7 +571,7 @@ class Retargeter:
                 elif j in self.align:  # extended source bone: the joint follows its source joint only
                     g = d * (self.align[j] * self.gt0[j])
                 else:
-                    g = d * self.gt0[j]
+                    g = d * (self.inherit[j] * self.gt0[j])
             else:
                 p = self.tp[j]
                 if p >= 0:

@@ -1,0 +1,318 @@
+"""Retargeting BVH files as other capture systems and exporters write them (issue 16).
+
+The variants are generated from the shared BVH files by :mod:`charanim_usd.anim.bvh.variants`
+(deterministic): joints renamed in other conventions (side suffixes, short words, prefixes,
+namespaces, ``.L``/``.R``, ``Lft``/``Rt``, camelCase, ``joint<k>`` only) and joint frames turned so
+that every main ``OFFSET`` lies along +X with a roll (joint orients baked into the channels).
+
+Figures:
+
+* joints mapped: >= 18 of the bundled template's 25 on every humanoid file and variant, and as many
+  of CesiumMan's 19 as the file has body parts for;
+* bone direction (mean over frames <= 2 degrees) and roll (<= 5 degrees at every frame) of every
+  mapped bone, measured on the written stage through :mod:`charanim_usd.usd.skinning` against the
+  forward kinematics of this file (:func:`_fk`, scipy Euler angles from the channel columns). The
+  roll of bone ``p -> j`` is the twist about the bone of the turn of joint ``p`` since the first
+  frame, target against source (so the source's choice of joint frames does not enter); for a
+  variant with turned frames the absolute roll is also compared with the original file's result.
+
+Run as a script to print the figures: ``.venv/bin/python tests/test_retarget_variants.py``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from charanim_usd.anim.bvh import parse_bvh, read_bvh, up_axis_rotation
+from charanim_usd.anim.bvh.variants import SCHEMES, as_parts, bvh_text, renamed, rotated_frames
+from charanim_usd.anim.pipeline import motion_joint_map
+
+HUMANOIDS = [
+    "bvhio_example.bvh",
+    "cmu_jumping_jacks.bvh",
+    "cmu_walk.bvh",
+    "makehuman_tpose_zup.bvh",
+    "mixamo_prefixed_freebvh.bvh",
+    "mocapbank_crlf.bvh",
+    "samba_mixed_orders.bvh",
+]
+VARIANTS = list(SCHEMES) + ["rotated", "rotated+structural"]
+
+
+def variant_text(motion, kind: str) -> str:
+    """BVH text of one variant of ``motion``."""
+    if kind == "original":
+        return bvh_text(**as_parts(motion))
+    if kind.startswith("rotated"):
+        parts = rotated_frames(motion)
+        if kind.endswith("structural"):
+            parts["names"] = renamed(motion, "structural")[0]
+        return bvh_text(**parts)
+    return bvh_text(**as_parts(motion, renamed(motion, kind)[0]))
+
+
+def _fk(motion):
+    """World rotations (F, J) as scipy Rotations and positions (F, J, 3), BVH space, from the channels."""
+    F, J = motion.num_frames, motion.num_joints
+    pos = np.zeros((F, J, 3))
+    rots = [None] * J
+    for j in range(J):
+        chans = motion.channels[j]
+        base = int(motion.channel_start[j])
+        t = np.tile(motion.offsets[j], (F, 1))
+        order, cols = "", []
+        for k, c in enumerate(chans):
+            axis = "XYZ".index(c[0].upper())
+            if c.lower().endswith("position"):
+                col = motion.motion[:, base + k]
+                t[:, axis] = col if motion.position_modes[j] == "replace" else t[:, axis] + col
+            else:
+                order += "XYZ"[axis]
+                cols.append(base + k)
+        local = (
+            Rotation.from_euler(order, motion.motion[:, cols], degrees=True)
+            if order
+            else Rotation.identity(F)
+        )
+        p = motion.parents[j]
+        if p < 0:
+            rots[j], pos[:, j] = local, t
+        else:
+            rots[j] = rots[p] * local
+            pos[:, j] = pos[:, p] + rots[p].apply(t)
+    return rots, pos
+
+
+def _twist(rot, axis):
+    """Twist angle (degrees, (F,)) of rotations ``rot`` about unit ``axis`` ((3,) or (F, 3))."""
+    q = rot.as_quat(scalar_first=True)
+    a = np.broadcast_to(axis, q[:, 1:].shape)
+    ang = 2.0 * np.arctan2(np.sum(q[:, 1:] * a, axis=1), q[:, 0])
+    return np.degrees((ang + np.pi) % (2 * np.pi) - np.pi)
+
+
+def _target_world(stage_path):
+    """World joint rotations (list of Rotation (F,)) and positions (F, J, 3) of the written stage."""
+    from pxr import Usd
+
+    from charanim_usd.usd.skinning import read_skinning
+
+    sk = read_skinning(Usd.Stage.Open(str(stage_path))).skeletons[0]
+    times = sk.animation.time_samples
+    w = sk.skel_transforms(times) @ sk.skel_to_world
+    m = np.swapaxes(w[..., :3, :3], -1, -2)  # column-vector
+    m = m / np.linalg.norm(m, axis=-2, keepdims=True)
+    return [Rotation.from_matrix(m[:, j]) for j in range(m.shape[1])], w[..., 3, :3], sk
+
+
+def measure(target_path, bvh_text_, out_dir, name, up="Y"):
+    """Animate ``target_path`` with a BVH text; per mapped bone: direction mean/max and roll max (degrees).
+
+    Returns
+    -------
+    figures : dict of str to (float, float, float)
+        ``"parent->child"`` target joint names -> (mean direction angle, max direction angle, max roll).
+    target_rotations : list of Rotation
+        The target's world joint rotations per frame (for comparing two sources).
+    jm : JointMap
+    """
+    from charanim_usd.layers.animation import animate_stage
+    from charanim_usd.usd.template import read_template
+
+    bvh = Path(out_dir) / f"{name}.bvh"
+    bvh.write_text(bvh_text_)
+    out = Path(out_dir) / f"{name}.usda"
+    animate_stage(target_path, [bvh], out)
+    template = read_template(target_path)
+    motion = read_bvh(bvh)
+    jm = motion_joint_map(motion, template)
+    rt, pt, sk = _target_world(out)
+    rs, ps = _fk(motion)
+    up_rot = Rotation.from_matrix(up_axis_rotation(up))  # BVH -> Y up, column-vector
+    ps = ps @ up_axis_rotation(up).T
+    rs = [up_rot * r for r in rs]
+    # the axis-aligned turn taking the target's world to the source's (their rest facing), as
+    # test_retarget_bones: estimated from the first frame's left and up axes, snapped to axes
+    turn = _facing(pt[0], jm.target_roles, ps[0], jm.source_roles)
+    pt = pt @ turn.as_matrix().T
+    rt = [turn * r for r in rt]
+    figures = {}
+    for j, s in sorted(jm.pairs.items()):
+        p = template.parents[j]
+        while p >= 0 and p not in jm.pairs:
+            p = template.parents[p]
+        if p < 0:
+            continue
+        sp = jm.pairs[p]
+        ds = ps[:, s] - ps[:, sp]
+        if np.linalg.norm(ds, axis=1).max() < 1e-3 * np.ptp(ps[0], axis=0).max():
+            continue  # zero-length source bone: no direction to follow
+        dt = pt[:, j] - pt[:, p]
+        if np.linalg.norm(dt, axis=1).min() < 1e-6 * np.ptp(pt[0], axis=0).max():
+            continue  # zero-length target segment: not a bone
+        cos = np.sum(dt * ds, 1) / np.linalg.norm(dt, axis=1) / np.linalg.norm(ds, axis=1)
+        ang = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        r_t = rt[p] * rt[p][0].inv()
+        r_s = rs[sp] * rs[sp][0].inv()
+        d0 = ds[0] / np.linalg.norm(ds[0])
+        roll = np.abs(_twist(r_s.inv() * r_t, d0))
+        figures[f"{template.joint_names[p]}->{template.joint_names[j]}"] = (
+            float(ang.mean()),
+            float(ang.max()),
+            float(roll.max()),
+        )
+    return figures, rt, jm
+
+
+def _snap(v):
+    out = np.zeros(3)
+    k = int(np.argmax(np.abs(v)))
+    out[k] = np.sign(v[k])
+    return out
+
+
+def _axes(points, roles):
+    idx = {r: i for i, r in roles.items()}
+    up = _snap(points[idx["head"]] - points[idx["hips"]])
+    left = sum(
+        points[idx["l_" + p]] - points[idx["r_" + p]]
+        for p in ("thigh", "upperarm", "foot", "hand")
+        if "l_" + p in idx and "r_" + p in idx
+    )
+    left = _snap(left - (left @ up) * up)
+    return np.array([left, up, np.cross(left, up)])
+
+
+def _facing(pt, troles, ps, sroles):
+    """Column-vector Rotation taking the target's snapped axes onto the source's."""
+    return Rotation.from_matrix(_axes(ps, sroles).T @ _axes(pt, troles))
+
+
+# ------------------------------------------------------------------------------------------ tests
+@pytest.mark.parametrize("name", HUMANOIDS)
+def test_every_variant_maps_the_body(realdata, samples, name):
+    from charanim_usd.usd.template import read_template
+
+    template = read_template(samples / "template_humanoid.usda")
+    cesium = read_template(realdata / "rigs" / "CesiumMan.usdz")
+    motion = read_bvh(realdata / "bvh" / name)
+    base = motion_joint_map(motion, template)
+    base_c = motion_joint_map(motion, cesium)
+    # CesiumMan's roles this file has a joint for
+    have = set(base.source_roles.values())
+    mappable_c = sum(1 for r in base_c.target_roles.values() if r in have)
+    for kind in VARIANTS:
+        v = parse_bvh(variant_text(motion, kind), path=f"{name}:{kind}")
+        jm = motion_joint_map(v, template)
+        assert len(jm.pairs) >= 18, (name, kind, len(jm.pairs), jm.unmapped_target)
+        jc = motion_joint_map(v, cesium)
+        assert len(jc.pairs) >= min(mappable_c, 18) - 1, (name, kind, len(jc.pairs), mappable_c)
+        if kind in ("suffix", "short", "prefix", "namespaced", "dot", "lft", "camel", "rotated"):
+            # what the names say is what the original's names said: the same source joint per target joint
+            # (bvhio's Chest: its profile calls it the lower spine, its words and shape the chest)
+            differ = [template.joint_names[t] for t in base.pairs if base.pairs[t] != jm.pairs.get(t)]
+            assert len(differ) <= 2, (name, kind, differ)
+        if kind == "structural":
+            assert set(jm.source_how.values()) <= {"structure"}
+
+
+def test_retarget_map_shows_where_roles_came_from(realdata, samples, tmp_path, capsys):
+    from charanim_usd.cli import main
+
+    motion = read_bvh(realdata / "bvh" / "cmu_walk.bvh")
+    f = tmp_path / "walk_structural.bvh"
+    f.write_text(variant_text(motion, "structural"))
+    assert main(["retarget-map", str(f), str(samples / "template_humanoid.usda")]) == 0
+    out = capsys.readouterr().out
+    assert "LeftUpLeg" in out and "<- joint2" in out and "structure" in out
+    g = tmp_path / "walk_suffix.bvh"
+    g.write_text(variant_text(motion, "suffix"))
+    assert main(["retarget-map", str(g), str(samples / "template_humanoid.usda")]) == 0
+    out = capsys.readouterr().out
+    assert "<- UpperLeg_L" in out and "names" in out
+
+
+def _walk(realdata, name, stride):
+    motion = read_bvh(realdata / "bvh" / name)
+    motion.motion = motion.motion[::stride]  # the figures are per frame; fewer frames, same check
+    motion._cache.clear()
+    return motion
+
+
+def absolute_roll(target_path, rt, rt0, jm0):
+    """Per mapped target joint with a child: max twist (degrees) about its bone between two results."""
+    from charanim_usd.usd.template import read_template
+
+    template = read_template(target_path)
+    out = {}
+    for j in jm0.pairs:
+        kids = [k for k in range(len(template.parents)) if template.parents[k] == j]
+        if not kids:
+            continue
+        axis = template.bind_transforms[kids[0], 3, :3] - template.bind_transforms[j, 3, :3]
+        axis = axis @ np.linalg.inv(template.bind_transforms[j, :3, :3])
+        if np.linalg.norm(axis) < 1e-6:
+            continue
+        local = rt0[j].inv() * rt[j]  # the second result's turn in the first's joint frame
+        out[jm0.target_roles.get(j, template.joint_names[j])] = float(
+            np.abs(_twist(local, axis / np.linalg.norm(axis))).max()
+        )
+    return out
+
+
+TARGETS = {
+    "template": ("samples", "template_humanoid.usda"),
+    "CesiumMan": ("realdata", "rigs/CesiumMan.usdz"),
+}
+
+
+@pytest.mark.parametrize("kind", ["original", "suffix", "structural", "rotated"])
+@pytest.mark.parametrize("bvh", ["cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"])
+@pytest.mark.parametrize("target", sorted(TARGETS))
+def test_direction_and_roll_of_every_mapped_bone(realdata, samples, tmp_path, target, bvh, kind):
+    where, rel = TARGETS[target]
+    target_path = (samples if where == "samples" else realdata) / rel
+    motion = _walk(realdata, bvh, 4 if bvh == "cmu_walk.bvh" else 1)
+    figures, rt, jm = measure(target_path, variant_text(motion, kind), tmp_path, kind)
+    assert len(figures) >= 12, figures
+    worst_dir = max(v[0] for v in figures.values())
+    worst_roll = max(v[2] for v in figures.values())
+    assert worst_dir <= 2.0, figures
+    assert worst_roll <= 5.0, figures
+    if kind == "rotated":
+        # turned joint frames: the torso turns as the original file's result does (no corkscrew);
+        # the limbs' rest roll is an estimate (the file does not tell it), printed by the script
+        _, rt0, jm0 = measure(target_path, variant_text(motion, "original"), tmp_path, "original")
+        rolls = absolute_roll(target_path, rt, rt0, jm0)
+        torso = {r: v for r, v in rolls.items() if r in ("hips", "spine", "spine1", "spine2", "neck")}
+        assert torso and max(torso.values()) <= 8.0, rolls
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent
+    realdata = Path(__import__("os").environ.get("CHARANIM_REALDATA", root.parent / "shared" / "realdata"))
+    with tempfile.TemporaryDirectory() as tmp:
+        for target in (
+            root / "sample_stages" / "template_humanoid.usda",
+            realdata / "rigs" / "CesiumMan.usdz",
+        ):
+            for bvh in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
+                m = read_bvh(realdata / "bvh" / bvh)
+                results = {}
+                for kind in sys.argv[1:] or ["original", "suffix", "structural", "rotated"]:
+                    figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
+                    results[kind] = (rt, jm)
+                    print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
+                    for k, (mean, mx, roll) in figs.items():
+                        print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
+                if "rotated" in results and "original" in results:
+                    rolls = absolute_roll(target, results["rotated"][0], *results["original"])
+                    print("  rotated frames against the original file, roll (degrees):")
+                    print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
