@@ -55,12 +55,24 @@ def add_parser(sub, parents):
         metavar="WxH",
         help=f"tile size in pixels (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",
     )
+    p.add_argument(
+        "--views",
+        default="front",
+        metavar="V1,V2",
+        help="views of each motion's frames, among front, side, back (default front): one row per view",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     result = render_preview(
-        args.stage, args.output, frames=args.frames, gif=args.gif, size=args.size, gif_motion=args.gif_motion
+        args.stage,
+        args.output,
+        frames=args.frames,
+        gif=args.gif,
+        size=args.size,
+        gif_motion=args.gif_motion,
+        motion_views=[v.strip() for v in args.views.split(",") if v.strip()],
     )
     if not getattr(args, "quiet", False):
         print(result.format())

@@ -1,5 +1,8 @@
 """What a preview draws: the visible meshes of a stage, their looks, and their points over time.
 
+A stage with Skeletons and no visible mesh (``charanim bvh2usd`` output) is drawn as its bones
+(:mod:`charanim_usd.preview.skeleton`), posed by the same skinning as a mesh.
+
 - every visible Mesh (purpose default or render); a mesh UsdSkel skins is posed by
   :func:`charanim_usd.usd.skinning.read_skinning` + :class:`charanim_usd.anim.lbs.LinearBlendSkinner`
   (UsdSkel's linear blend skinning in numpy) and taken to world space by its skeleton's
@@ -202,7 +205,7 @@ class PreviewScene:
     TemplateError
         A skeleton or skinned mesh is malformed, or a mesh's topology is (message names the prim).
     PreviewError
-        Nothing to draw (no visible mesh with faces).
+        Nothing to draw (no visible mesh with faces and no skeleton with a bone).
     """
 
     def __init__(self, stage):
@@ -290,9 +293,28 @@ class PreviewScene:
             else:
                 mesh = PreviewMesh(path, parts, False, _prim=prim)
             meshes.append(mesh)
+        self._bare = not meshes and self._skinning is not None
+        if self._bare:
+            meshes = [self._bones(skel) for skel in self._skinning.bare_skeletons]
+            meshes = [m for m in meshes if m is not None]
         if not meshes:
-            raise PreviewError(f"{self.path}: nothing to draw (no visible Mesh with faces)")
+            raise PreviewError(
+                f"{self.path}: nothing to draw (no visible Mesh with faces, no Skeleton with bones)"
+            )
         self.meshes = meshes
+
+    def _bones(self, skel):
+        """A skeleton with no mesh drawn as sticks (:mod:`charanim_usd.preview.skeleton`), or None."""
+        from charanim_usd.anim.lbs import LinearBlendSkinner
+        from charanim_usd.preview.skeleton import bone_sticks
+
+        points, tris, idx, colours = bone_sticks(skel.bind_transforms, skel.parents, skel.joint_names)
+        if not len(tris):
+            return None
+        corner = np.repeat(colours[:, None, :], 3, axis=1).astype(np.float32)
+        part = MeshPart(tris, None, corner, Look())
+        skinner = LinearBlendSkinner(points, idx, np.ones(idx.shape), np.eye(4), skel.bind_transforms)
+        return PreviewMesh(f"{skel.path}/bones", [part], True, _skinner=skinner, _skeleton=skel, _rest=points)
 
     def _read_parts(self, prim):
         from pxr import Usd, UsdGeom, UsdShade
@@ -500,6 +522,10 @@ class PreviewScene:
         if self._skinning is None:
             return []
         times = self._skinning.animation_times()
+        if not times and self._bare:
+            times = sorted(
+                {t for s in self._skinning.bare_skeletons if s.animation for t in s.animation.time_samples}
+            )
         if len(times) <= 1:
             return []
         return [float(t) for t in times]

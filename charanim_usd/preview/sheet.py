@@ -198,10 +198,12 @@ class _Tiles:
             row.append(self.draw(rest if yaw == 0 else alone, cam))
         return row
 
-    def motion_row(self, motion, times, desc: str | None = None) -> list:
-        """Frames of ``motion`` from the front at ``times``; ``desc`` labels a progress bar."""
+    def motion_row(self, motion, times, desc: str | None = None, yaw: float = 0.0) -> list:
+        """Frames of ``motion`` at ``times`` seen from ``yaw`` degrees (0: the front); ``desc`` labels a
+        progress bar."""
         posed = self.scene.points_at(times, motion)
-        pairs = list(zip(posed, frame_cameras(posed, self.mask, self.front, self.size, self.margin)))
+        view = self.front if yaw == 0.0 else view_matrix(self.scene.world_to_front, yaw)
+        pairs = list(zip(posed, frame_cameras(posed, self.mask, view, self.size, self.margin)))
         if desc is not None:
             pairs = progress(pairs, desc=desc, unit="frame")
         return [self.draw(p, c) for p, c in pairs]
@@ -284,12 +286,13 @@ def render_preview(
     background=BACKGROUND,
     margin: float = 0.06,
     gap: int = 4,
+    motion_views=("front",),
 ) -> PreviewResult:
     """Render a contact sheet of a character (and optionally an animated GIF of one motion).
 
     The sheet's first row is the rest (bind) pose from the front, side (+90 degrees) and back (one
-    scale for the three); each further row is one motion seen from the front at ``frames`` time
-    codes. The GIF plays a motion (``gif_motion``, default the first) from the front at its sampled
+    scale for the three); each further row is one motion seen from the front (and the other
+    ``motion_views``) at ``frames`` time codes. The GIF plays a motion (``gif_motion``, default the first) from the front at its sampled
     time codes (at most ``max_gif_fps`` and ``max_gif_frames``); a stage without motion gets a
     turntable of the rest pose (:data:`TURNTABLE_FRAMES` frames).
 
@@ -312,6 +315,9 @@ def render_preview(
         Free border around the character, as a fraction of its framed size.
     gap : int
         Pixels between tiles.
+    motion_views : sequence of str
+        Views of each motion's frames, names of :data:`REST_VIEWS` (``front``, ``side``, ``back``):
+        one row per motion and view.
 
     Returns
     -------
@@ -337,6 +343,12 @@ def render_preview(
         gif = Path(gif)
         check_writable(gif)
     size = (int(size[0]), int(size[1]))
+    yaws = dict(REST_VIEWS)
+    unknown = [v for v in motion_views if v not in yaws]
+    if unknown or not motion_views:
+        raise PreviewError(
+            f"motion views must be among {', '.join(yaws)}, got {', '.join(motion_views) or 'none'}"
+        )
     scene = open_scene(stage)
     tiles = _Tiles(scene, size, background, margin)
 
@@ -345,8 +357,9 @@ def render_preview(
     rows, labels = [tiles.rest_row(rest)], [("rest", [name for name, _ in REST_VIEWS])]
     for motion in scene.motions:
         times = _even_times(motion.times, frames) if isinstance(frames, int) else [float(t) for t in frames]
-        rows.append(tiles.motion_row(motion, times))
-        labels.append((motion.name, times))
+        for view in motion_views:
+            rows.append(tiles.motion_row(motion, times, yaw=yaws[view]))
+            labels.append((motion.name if view == "front" else f"{motion.name} ({view})", times))
     sheet = _compose_sheet(rows, size, gap)
     write_image(output, sheet, attributes={"png:compressionLevel": 6})
 

@@ -243,11 +243,13 @@ class SkeletonData:
 
 @dataclass
 class CharacterData:
-    """One SkelRoot: its skeletons (with their meshes) and the meshes UsdSkel does not skin."""
+    """One SkelRoot: its skeletons (with their meshes), the meshes UsdSkel does not skin, and the
+    Skeletons that skin no mesh (``bare_skeletons``: a motion converted by ``bvh2usd``, a bare rig)."""
 
     path: str
     skeletons: list
     unbound_meshes: list
+    bare_skeletons: list = field(default_factory=list)
 
 
 @dataclass
@@ -281,6 +283,11 @@ class StageSkinning:
     def skeletons(self) -> list:
         """Every SkeletonData of every character."""
         return [s for c in self.characters for s in c.skeletons]
+
+    @property
+    def bare_skeletons(self) -> list:
+        """Every Skeleton of every character that skins no mesh (its ``meshes`` is empty)."""
+        return [s for c in self.characters for s in c.bare_skeletons]
 
     def animation_times(self) -> list:
         """Sorted union of the joint-transform time samples of every bound animation."""

@@ -107,8 +107,8 @@ def _matrices(value, what: str, expected: int, where: str) -> np.ndarray:
     return arr
 
 
-def _read_skeleton(cache, binding, file: str) -> SkeletonData:
-    skeleton = binding.GetSkeleton()
+def _read_skeleton(cache, skeleton, targets, file: str) -> SkeletonData:
+    """One Skeleton with its animation and the skinning queries ``targets`` of its bound meshes."""
     prim = skeleton.GetPrim()
     where = f"{file}: {prim.GetPath()}"
     query = cache.GetSkelQuery(skeleton)
@@ -149,7 +149,7 @@ def _read_skeleton(cache, binding, file: str) -> SkeletonData:
             _stage=prim.GetStage(),
         )
 
-    meshes = [_read_skinned_mesh(q, joints, file) for q in binding.GetSkinningTargets()]
+    meshes = [_read_skinned_mesh(q, joints, file) for q in targets]
     return SkeletonData(
         path=str(prim.GetPath()),
         joints=joints,
@@ -369,10 +369,16 @@ def read_character(stage, root_prim, file: str) -> CharacterData:
     cache = UsdSkel.Cache()
     if not cache.Populate(root, _PREDICATE):
         raise TemplateError(f"{file}: {root_prim.GetPath()}: UsdSkel cannot populate this SkelRoot")
-    skeletons = [_read_skeleton(cache, b, file) for b in cache.ComputeSkelBindings(root, _PREDICATE)]
+    skeletons = [
+        _read_skeleton(cache, b.GetSkeleton(), b.GetSkinningTargets(), file)
+        for b in cache.ComputeSkelBindings(root, _PREDICATE)
+    ]
     skinned = {m.path for s in skeletons for m in s.meshes}
-    unbound = []
+    bound = {s.path for s in skeletons}
+    unbound, bare = [], []
     for prim in Usd.PrimRange(root_prim, _PREDICATE):
+        if prim.IsA(UsdSkel.Skeleton) and str(prim.GetPath()) not in bound:
+            bare.append(_read_skeleton(cache, UsdSkel.Skeleton(prim), [], file))
         if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in skinned:
             has_influences = bool(UsdSkel.BindingAPI(prim).GetJointIndicesAttr().HasAuthoredValue())
             reason = (
@@ -384,7 +390,7 @@ def read_character(stage, root_prim, file: str) -> CharacterData:
                 else "no skeleton binding"
             )
             unbound.append(_unbound_mesh(prim, reason))
-    return CharacterData(str(root_prim.GetPath()), skeletons, unbound)
+    return CharacterData(str(root_prim.GetPath()), skeletons, unbound, bare)
 
 
 def read_skinning(stage) -> StageSkinning:
