@@ -117,6 +117,9 @@ def measure(target_path, bvh_text_, out_dir, name, up="Y"):
     -------
     figures : dict of str to (float, float, float)
         ``"parent->child"`` target joint names -> (mean direction angle, max direction angle, max roll).
+        The knee and ankle bones' directions leave out the frames where the feet-apart rule
+        (:mod:`charanim_usd.anim.legs`) turned the legs (``figures["_apart"]``: their count, as
+        ``(frames, all frames, 0)``).
     target_rotations : list of Rotation
         The target's world joint rotations per frame (for comparing two sources).
     jm : JointMap
@@ -141,6 +144,13 @@ def measure(target_path, bvh_text_, out_dir, name, up="Y"):
     turn = _facing(pt[0], jm.target_roles, ps[0], jm.source_roles)
     pt = pt @ turn.as_matrix().T
     rt = [turn * r for r in rt]
+    # frames where the feet-apart rule turns the legs (ankles at its floor, 55 % of the rest distance):
+    # the knee and ankle bones follow that rule there, not the source's direction
+    idx = {r: i for i, r in jm.target_roles.items()}
+    rest = template.bind_transforms[:, 3, :3]
+    d0 = np.linalg.norm(rest[idx["l_foot"]] - rest[idx["r_foot"]])
+    apart = np.linalg.norm(pt[:, idx["l_foot"]] - pt[:, idx["r_foot"]], axis=1) <= 0.56 * d0
+    leg_ends = {idx[r] for r in ("l_shin", "r_shin", "l_foot", "r_foot") if r in idx}
     figures = {}
     for j, s in sorted(jm.pairs.items()):
         p = template.parents[j]
@@ -157,6 +167,10 @@ def measure(target_path, bvh_text_, out_dir, name, up="Y"):
             continue  # zero-length target segment: not a bone
         cos = np.sum(dt * ds, 1) / np.linalg.norm(dt, axis=1) / np.linalg.norm(ds, axis=1)
         ang = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        if j in leg_ends and apart.any():
+            if apart.all():
+                continue
+            ang = ang[~apart]
         r_t = rt[p] * rt[p][0].inv()
         r_s = rs[sp] * rs[sp][0].inv()
         d0 = ds[0] / np.linalg.norm(ds[0])
@@ -166,6 +180,7 @@ def measure(target_path, bvh_text_, out_dir, name, up="Y"):
             float(ang.max()),
             float(roll.max()),
         )
+    figures["_apart"] = (float(apart.sum()), float(len(apart)), 0.0)
     return figures, rt, jm
 
 
@@ -279,6 +294,7 @@ def test_direction_and_roll_of_every_mapped_bone(realdata, samples, tmp_path, ta
     target_path = (samples if where == "samples" else realdata) / rel
     motion = _walk(realdata, bvh, 4 if bvh == "cmu_walk.bvh" else 1)
     figures, rt, jm = measure(target_path, variant_text(motion, kind), tmp_path, kind)
+    figures.pop("_apart")
     assert len(figures) >= 12, figures
     worst_dir = max(v[0] for v in figures.values())
     worst_roll = max(v[2] for v in figures.values())
@@ -310,6 +326,8 @@ if __name__ == "__main__":
                     figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
                     results[kind] = (rt, jm)
                     print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
+                    apart = figs.pop("_apart")
+                    print(f"  legs turned apart on {apart[0]:.0f} of {apart[1]:.0f} frames")
                     for k, (mean, mx, roll) in figs.items():
                         print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
                 if "rotated" in results and "original" in results:

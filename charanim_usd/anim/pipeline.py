@@ -161,6 +161,15 @@ def source_reference(motion):
     return frame, pos[frame]
 
 
+def _legs(roles):
+    """``((l_thigh, l_foot), (r_thigh, r_foot))`` target joints, or None when a role is missing."""
+    idx = {r: i for i, r in roles.items()}
+    need = ("l_thigh", "l_foot", "r_thigh", "r_foot")
+    if not all(r in idx for r in need):
+        return None
+    return ((idx["l_thigh"], idx["l_foot"]), (idx["r_thigh"], idx["r_foot"]))
+
+
 def _closest_frame(positions, template, target_to_common, jm) -> int:
     """The frame whose mapped bones point most as the target's rest bones do (smallest summed angle).
 
@@ -311,6 +320,7 @@ def retarget_motion(
         target_to_common=mt,
         ground_points=_ground_points(template),
         rest_reference=ref_frame is None,
+        legs=_legs(jm.target_roles),
     )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
     return MotionResult(

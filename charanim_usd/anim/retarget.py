@@ -88,6 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from charanim_usd.anim.legs import FeetApart
 from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp
 from charanim_usd.errors import RetargetError
 
@@ -310,6 +311,8 @@ class Retargeter:
         True when ``source_bind`` is the source's rest pose; False when it is a frame of the motion
         (a BVH whose rest pose is no standing figure): a joint whose main bone is extended then takes
         its ancestor's rest alignment unchanged (:meth:`_inherited`).
+    legs : tuple of two (thigh, foot) target joints, optional
+        The left and right legs: the ankles are then kept apart (:class:`~charanim_usd.anim.legs.FeetApart`).
 
     Raises
     ------
@@ -329,6 +332,7 @@ class Retargeter:
         foot_joints=None,
         ground_points=None,
         rest_reference=True,
+        legs=None,
     ):
         self.rest_reference = bool(rest_reference)
         self.sp = np.asarray(source_parents, dtype=int)
@@ -400,6 +404,10 @@ class Retargeter:
             self.feet_rest_s = ys - ys.min()
             self.feet_rest_t = np.array([self.pt0[t, 1] for t in self.feet]) - self.ground
         self.hip_ratio = self._hip_ratio()
+        self.feet_apart = None
+        if legs is not None and all(j in self.pairs for leg in legs for j in leg):
+            slegs = [(self.pairs[t], self.pairs[f]) for t, f in legs]
+            self.feet_apart = FeetApart(self.tp, legs, self.pt0, slegs, self.ps0, pelvis=self.root)
         self.ground_points = None
         if ground_points is not None and self.feet:
             self._set_ground_points(*ground_points, height=h)
@@ -666,6 +674,9 @@ class Retargeter:
         sr = self.pairs[self.root]
         rest_root = np.broadcast_to(self.pt0[self.root], (F, 3))
         pos = self._positions(rots, rest_root, off)
+        if self.feet_apart is not None:
+            rots = self.feet_apart.solve(rots, pos, ps)
+            pos = self._positions(rots, rest_root, off)
         root = rest_root.copy()
         k = self.hip_ratio
         if not in_place:
@@ -718,19 +729,21 @@ def _floor(height, window: float, frame_time) -> np.ndarray:
     """The source's floor height at every frame, from the height of its lowest foot joint (F,).
 
     Mocap floors are rarely level (a calibration tilt makes the floor of a long walk rise or sink by
-    a few percent of the body height), so the floor is the lower envelope of the foot height: its minimum over a
-    sliding window of ``window`` seconds, smoothed by a moving average over the same window, and
-    never above the foot itself. Flight phases shorter than the window (jumps, runs) keep their
-    height. Without ``frame_time`` the floor is the global minimum.
+    a few percent of the body height), so the floor is a lower envelope of the foot height: its 10th
+    percentile over a sliding window of ``window`` seconds (a low percentile rather than the minimum,
+    so that a single odd frame, such as the T-pose frame opening many CMU files, does not pull the
+    floor down around it), smoothed by a moving average over the same window, and never above the
+    foot itself. Flight phases shorter than most of the window (jumps, runs) keep their height.
+    Without ``frame_time`` the floor is the global minimum.
     """
-    from scipy.ndimage import minimum_filter1d, uniform_filter1d
+    from scipy.ndimage import percentile_filter, uniform_filter1d
 
     h = np.asarray(height, dtype=np.float64)
     if frame_time is None or not (frame_time > 0) or len(h) < 3:
         return np.full_like(h, h.min())
     size = max(1, int(round(window / frame_time)))
     size += 1 - size % 2
-    env = uniform_filter1d(minimum_filter1d(h, size, mode="nearest"), size, mode="nearest")
+    env = uniform_filter1d(percentile_filter(h, 10, size=size, mode="reflect"), size, mode="reflect")
     return np.minimum(env, h)
 
 

@@ -1,0 +1,143 @@
+"""Feet kept apart: a retargeted pose's legs turned outward where the ankles would come too close (no pxr).
+
+A motion's legs, carried bone direction by bone direction onto a character with wider hips or
+longer legs (or a bind pose with the legs spread, so that the motion's straight legs look pressed
+together), can bring one foot through the other. :class:`FeetApart` keeps, at every frame, the
+distance between the two ankles at least
+
+    ``d_min(f) = max(min_ratio * d_t0, follow * d_s(f) * w_t / w_s)``
+
+with ``d_t0`` the target's rest ankle distance, ``d_s(f)`` the source's ankle distance at the frame
+and ``w_t``, ``w_s`` the hip widths (distance between the two thigh joints, target rest and source
+reference pose): never under ``min_ratio`` of the rest distance, and apart in proportion to the
+hips (a wide-hipped character keeps a wide stance). Where the ankles are closer, each leg turns about
+its hip joint (thigh and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest rotation that moves its
+ankle half the missing distance, horizontally and away from the other ankle (along the ankles'
+horizontal separation, or the pelvis's left axis when the ankles are one above the other). Frames
+where the ankles are far enough are not changed: bone directions stay the source's there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["FeetApart"]
+
+_UP = np.array([0.0, 1.0, 0.0])
+
+
+def _horizontal(v):
+    return v - np.outer(v @ _UP, _UP) if v.ndim > 1 else v - (v @ _UP) * _UP
+
+
+def _swing(a, b):
+    """Shortest rotations (F,) taking unit vectors ``a`` to ``b`` (F, 3); nearly parallel -> identity."""
+    c = np.cross(a, b)
+    s = np.linalg.norm(c, axis=1)
+    ang = np.arctan2(s, np.sum(a * b, axis=1))
+    axis = np.where(s[:, None] > 1e-12, c / np.maximum(s, 1e-12)[:, None], 0.0)
+    return Rotation.from_rotvec(axis * ang[:, None])
+
+
+class FeetApart:
+    """Keep the ankles of a retargeted pose apart (the rule of the module docstring).
+
+    Parameters
+    ----------
+    parents : array-like of int, shape (J,)
+        Target hierarchy (parents precede children).
+    legs : tuple of two (thigh, foot) target joint indices
+        The left and the right leg.
+    rest_positions : ndarray, shape (J, 3)
+        Target rest joint positions (common frame, Y up).
+    source_legs : tuple of two (thigh, foot) source joints
+        Source joints driving the two thighs and feet.
+    source_rest : ndarray, shape (Js, 3)
+        Source rest (reference) positions, common frame.
+    pelvis : int
+        Target joint whose left axis (+X at rest) is the fallback push direction.
+    min_ratio, follow : float
+        Of the formula above.
+    """
+
+    def __init__(
+        self, parents, legs, rest_positions, source_legs, source_rest, pelvis, min_ratio=0.55, follow=0.9
+    ):
+        self.parents = np.asarray(parents, dtype=int)
+        self.legs = [(int(a), int(b)) for a, b in legs]
+        pt0 = np.asarray(rest_positions, dtype=np.float64)
+        ps0 = np.asarray(source_rest, dtype=np.float64)
+        (tl, fl), (tr, fr) = self.legs
+        self.d_t0 = float(np.linalg.norm(pt0[fl] - pt0[fr]))
+        (sl, sfl), (sr, sfr) = source_legs
+        self.source_feet = (int(sfl), int(sfr))
+        w_s = float(np.linalg.norm(ps0[sl] - ps0[sr]))
+        self.hips = float(np.linalg.norm(pt0[tl] - pt0[tr])) / w_s if w_s > 0 else 0.0
+        self.pelvis = int(pelvis)
+        self.min_ratio = float(min_ratio)
+        self.follow = float(follow)
+        # the thigh and the joints down to the foot turn; the foot and below keep their orientation
+        self.subtrees = [self._chain(t, f) for t, f in self.legs]
+        #: frames changed by the last :meth:`solve`
+        self.adjusted = 0
+
+    def _chain(self, thigh, foot):
+        """Joints from ``thigh`` down to ``foot``'s parent (the foot itself excluded)."""
+        out, j = [], self.parents[foot]
+        while j >= 0 and j != thigh:
+            out.append(int(j))
+            j = self.parents[j]
+        return [int(thigh)] + out[::-1]
+
+    def minimum(self, source_positions) -> np.ndarray:
+        """``d_min`` (F,) from the source joint positions (F, Js, 3)."""
+        sl, sr = self.source_feet
+        d_s = np.linalg.norm(source_positions[:, sl] - source_positions[:, sr], axis=1)
+        return np.maximum(self.min_ratio * self.d_t0, self.follow * self.hips * d_s)
+
+    def solve(self, rots, pos, source_positions) -> list:
+        """World rotations with the legs turned where the ankles are too close.
+
+        Parameters
+        ----------
+        rots : list of Rotation (F,), length J
+            Target world rotations (common frame).
+        pos : ndarray, shape (F, J, 3)
+            Target joint positions of that pose.
+        source_positions : ndarray, shape (F, Js, 3)
+
+        Returns
+        -------
+        list of Rotation (F,)
+            ``rots`` with the leg joints' rotations turned (a new list; the input is unchanged).
+        """
+        if self.d_t0 <= 0:
+            return rots
+        (tl, fl), (tr, fr) = self.legs
+        sep = pos[:, fl] - pos[:, fr]
+        d = np.linalg.norm(sep, axis=1)
+        d_min = self.minimum(source_positions)
+        short = d < d_min
+        self.adjusted = int(short.sum())
+        if not short.any():
+            return rots
+        h = _horizontal(sep)
+        hn = np.linalg.norm(h, axis=1)
+        left = _horizontal(rots[self.pelvis].apply([1.0, 0.0, 0.0]))
+        left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), 1e-12)
+        direction = np.where(hn[:, None] > 1e-3 * self.d_t0, h / np.maximum(hn, 1e-12)[:, None], left)
+        v = sep @ _UP
+        want = np.sqrt(np.maximum(d_min**2 - v**2, 0.0))
+        push = np.where(short, np.maximum(want - hn, 0.0) / 2.0, 0.0)
+        out = list(rots)
+        for (thigh, foot), sub, sign in zip(self.legs, self.subtrees, (1.0, -1.0)):
+            a = pos[:, foot] - pos[:, thigh]
+            length = np.linalg.norm(a, axis=1, keepdims=True)
+            b = a + sign * push[:, None] * direction
+            turn = _swing(
+                a / np.maximum(length, 1e-12), b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
+            )
+            for k in sub:
+                out[k] = turn * out[k]
+        return out
