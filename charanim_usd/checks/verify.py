@@ -15,6 +15,9 @@ to the character's height: the extent of the rest points (``points @ geomBindTra
 space) along the stage's up axis (the largest extent when that one is zero, e.g. a flat grid).
 The stage fails when the largest relative deviation exceeds the tolerance.
 
+Animated skeletons also get the stance-foot sliding figure (:mod:`charanim_usd.checks.feet`),
+reported per foot, never failing the stage.
+
 Meshes skinned with ``dualQuaternion`` are listed as skipped; meshes UsdSkel does not skin
 (no binding) are listed as unbound and compared to nothing.
 """
@@ -83,6 +86,9 @@ class VerifyReport:
         ``{"path", "reason"}`` for meshes under a SkelRoot that UsdSkel does not skin.
     failures : list of dict
         ``{"path", "time", "reason"}`` where UsdSkel could not skin a mesh; any failure fails the stage.
+    feet : list of dict
+        Stance-foot sliding per foot of each animated skeleton (and ``variant``), in heights per
+        second (:func:`charanim_usd.checks.feet.foot_sliding`); reported, never failing the stage.
     """
 
     path: str
@@ -93,6 +99,7 @@ class VerifyReport:
     skipped: list = field(default_factory=list)
     unbound: list = field(default_factory=list)
     failures: list = field(default_factory=list)
+    feet: list = field(default_factory=list)
 
     @property
     def max_relative(self) -> float:
@@ -139,6 +146,12 @@ class VerifyReport:
             lines.append(f"  {u['path']}: not skinned, follows its own xform ({u['reason']})")
         for f in self.failures:
             lines.append(f"  {f['path']}: UsdSkel failed at t={_fmt_time(f['time'])}: {f['reason']}")
+        for f in self.feet:
+            variant = f" [{VARIANT_SET}={f['variant']}]" if f.get("variant") is not None else ""
+            lines.append(
+                f"  foot sliding{variant} {f['foot']}: {f['stance_steps']} stance steps, median "
+                f"{f['median_speed']:.3g}, 95th percentile {f['p95_speed']:.3g}, max {f['max_speed']:.3g} heights/s"
+            )
         verdict = "OK" if self.ok else "FAIL"
         lines.append(f"result: {verdict} (largest deviation {self.max_relative:.3g} of height)")
         return "\n".join(lines)
@@ -312,6 +325,13 @@ def _compare(stage, character, codes, times, report, variant) -> None:
     if not rest_world:
         return
     height = _height(np.vstack(rest_world), report.up_axis)
+    if None not in times:
+        from charanim_usd.checks.feet import foot_sliding
+
+        tcps = float(stage.GetTimeCodesPerSecond())
+        for skel in character.skeletons:
+            for f in foot_sliding(skel, times, tcps, report.up_axis, height):
+                report.feet.append({**f, "variant": variant})
     for skel in character.skeletons:
         if not skel.meshes:
             continue
