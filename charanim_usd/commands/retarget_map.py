@@ -10,8 +10,11 @@ example:
   charanim retarget-map walk.bvh character.usda
   charanim retarget-map walk.bvh character.usda --json > map.json   # edit, then: animate --map map.json
 
-Profiles are detected separately for the motion and the target (the one naming the most joints:
-cmu, mixamo, biovision, cmu_daz, daz, makehuman, cesiumman). A map file is JSON or YAML:
+Roles are found separately for the motion and the target, in three passes: a built-in profile
+(cmu, mixamo, biovision, cmu_daz, daz, makehuman, cesiumman), then the words of the names (side
+markers and limb words in any convention: UpperLeg_L, L_Thigh, thigh.L, LftKnee, leftUpperArm,
+mixamorig:LeftArm ...), then the skeleton's shape (legs, arms, neck by structure, left and right by
+side). Each line says which pass found the source and the target joint. A map file is JSON or YAML:
   {"map": {"TargetJoint": "SourceJoint", "OtherTarget": null}}
 keys are target joint names (or full UsdSkel joint paths), values BVH joint names; null unmaps.
 Its entries override and extend the automatic map. Unmapped target joints keep their rest pose.
@@ -46,14 +49,24 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(d, indent=2))
         return 0
-    print(f"source profile: {d['source_profile'] or 'none'} ({len(jm.source_names)} joints)")
-    print(f"target profile: {d['target_profile'] or 'none'} ({len(jm.target_names)} joints)")
+    for side, names, how, prof in (
+        ("source", jm.source_names, jm.source_how, d["source_profile"]),
+        ("target", jm.target_names, jm.target_how, d["target_profile"]),
+    ):
+        counts = {k: sum(1 for v in how.values() if v == k) for k in ("profile", "names", "structure")}
+        found = ", ".join(f"{n} by {k}" for k, n in counts.items() if n)
+        print(f"{side}: {len(names)} joints, profile {prof or 'none'}; roles: {found or 'none'}")
     width = max((len(t) for t in d["map"]), default=0)
     for t, s in d["map"].items():
         if s is None:
             continue
         role = d["roles"].get(t) or "-"
-        print(f"  {t:<{width}}  <- {s}  ({role}, {d['origin'][t]})")
+        if d["origin"][t] == "user":
+            how = "user map"
+        else:
+            by = d["by"][t]
+            how = f"{d['origin'][t]}: source by {by['source']}, target by {by['target']}"
+        print(f"  {t:<{width}}  <- {s}  ({role}; {how})")
     if d["unmapped"]:
         print(f"unmapped target joints (rest pose): {', '.join(d['unmapped'])}")
     else:
