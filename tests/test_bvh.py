@@ -571,7 +571,7 @@ def test_latin1_file_reads(tmp_path):
 
 
 def test_position_modes_follow_the_documented_rule():
-    # per joint: "delta" exactly when |median v| < 0.5 |median v - offset| over its position axes
+    # per joint: "delta" exactly when |v| < 0.5 |v - offset| over its position axes, v the first frame
     rng = np.random.default_rng(3)
     for trial in range(300):
         F = int(rng.integers(0, 6))
@@ -582,7 +582,7 @@ def test_position_modes_follow_the_documented_rule():
         cols, axes = [3, 4, 5][: 1 + trial % 3], [2, 0, 1][: 1 + trial % 3]
         joints = [1] * len(cols)
         got = position_modes_of_columns(offsets, motion, cols, joints, axes, 3)
-        v = np.median(motion[:, cols], axis=0) if F else np.zeros(len(cols))
+        v = motion[0, cols] if F else np.zeros(len(cols))
         want = "delta" if np.linalg.norm(v) < 0.5 * np.linalg.norm(v - offsets[1, axes]) else "replace"
         assert got == [None, want, None]
 

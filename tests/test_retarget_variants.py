@@ -334,3 +334,28 @@ if __name__ == "__main__":
                     rolls = absolute_roll(target, results["rotated"][0], *results["original"])
                     print("  rotated frames against the original file, roll (degrees):")
                     print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
+
+
+def test_a_datasets_files_read_alike_when_the_root_offset_is_the_start_position(realdata):
+    # one capture system's files: the root OFFSET is the world start position (1 m up, 4 m back of
+    # the origin), the channels the whole translation; one file a long walk, the other a short take
+    motion = read_bvh(realdata / "bvh" / "cmu_walk.bvh")
+    parts = as_parts(motion)
+    values = parts["values"].copy()
+    start = np.array([0.0, 100.0, -400.0])
+    values[:, :3] = values[:, :3] - values[0, :3] + start
+    values[:, 2] += np.linspace(0.0, 800.0, len(values))  # walks 8 m, through the origin
+    offsets = parts["offsets"].copy()
+    offsets[0] = start
+    modes = {}
+    for name, rows in (("long", values), ("short", values[:40])):
+        text = bvh_text(**{**parts, "offsets": offsets, "values": rows})
+        m = parse_bvh(text, path=name)
+        modes[name] = m.position_modes[0]
+        np.testing.assert_allclose(m.world_positions()[:, 0], rows[:, :3], atol=1e-5)  # no float, no shift
+    assert modes == {"long": "replace", "short": "replace"}
+    # the long walk's median position is near the origin, far from the offset: a statistic over the
+    # motion would call it a delta (the root 1 m up and 4 m back), the short take a replace
+    for rows, want in ((values, True), (values[:40], False)):
+        v = np.median(rows[:, :3], axis=0)
+        assert (np.linalg.norm(v) < 0.5 * np.linalg.norm(v - start)) == want

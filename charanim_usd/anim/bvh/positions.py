@@ -2,7 +2,19 @@
 
 Exporters disagree: Blender, the Bandai Namco dataset and usdBVHAnim write the whole local
 translation (``"replace"``), MakeHuman writes a delta added to ``OFFSET`` (``"delta"``). The data
-tells them apart joint by joint (:func:`detect_position_modes`).
+tells them apart joint by joint (:func:`detect_position_modes`), by a rule that reads every file of
+one dataset alike, however far each motion travels:
+
+For every joint with position channels, the values of the *first frame* ``v`` are compared with the
+``OFFSET`` components ``o`` of the same axes: replacing values sit near the offset (``|v - o|``
+small: the OFFSET is the start position, or the rest position the motion starts from), deltas sit
+near zero (``|v|`` small). ``"delta"`` is chosen only when the evidence is clear,
+``|v| < 0.5 |v - o|``; otherwise ``"replace"`` (the convention of Blender and usdBVHAnim). The
+first frame, not a statistic over the motion: a walk that travels far from its start (metres, in a
+file whose root OFFSET is the world start position) must not read as a delta, while a shorter take
+of the same dataset reads as replace. A zero offset gives the same translation either way.
+
+``position_mode="replace"`` or ``"delta"`` (``--position-mode``) overrides the rule for every joint.
 """
 
 from __future__ import annotations
@@ -15,14 +27,8 @@ __all__ = ["detect_position_modes"]
 
 
 def detect_position_modes(offsets, channels, channel_start, motion, joint_names=None) -> list:
-    """Decide joint by joint whether position channels replace ``OFFSET`` or add to it.
-
-    For every joint with position channels, the per-channel median over frames ``v`` is compared
-    with the offset components ``o`` of the same axes: replacing values sit near the offset
-    (``|v - o|`` small), deltas sit near zero (``|v|`` small). ``"delta"`` is chosen only when the
-    evidence is clear, ``|v| < 0.5 |v - o|``; otherwise ``"replace"`` (the convention of Blender and
-    usdBVHAnim, and the only sensible reading of a root that travels far from its offset). A zero
-    offset gives the same translation either way.
+    """Decide joint by joint whether position channels replace ``OFFSET`` or add to it (the rule of
+    the module docstring).
 
     Parameters
     ----------
@@ -72,13 +78,7 @@ def position_modes_of_columns(offsets, motion, cols, joints, axes, J):
     if len(cols) == 0:
         return modes
     F = motion.shape[0]
-    if F == 0:
-        v = np.zeros(len(cols))
-    elif F == 1:
-        v = motion[0, cols]
-    else:  # np.median's result (middle value, or the mean of the two middle ones), without its overhead
-        a = np.sort(motion[:, cols], axis=0)
-        v = a[F // 2] if F % 2 else (a[F // 2 - 1] + a[F // 2]) / 2
+    v = motion[0, cols] if F else np.zeros(len(cols))
     joints, axes = np.asarray(joints, dtype=np.int64), np.asarray(axes, dtype=np.int64)
     first = np.flatnonzero(np.concatenate(([True], joints[1:] != joints[:-1])))
     d = v - offsets[joints, axes]
