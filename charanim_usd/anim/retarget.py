@@ -18,10 +18,13 @@ common frame, ``G`` a joint's world orientation, subscript 0 the rest pose)::
     G_t[j](f) = S_j(f) * D_s(f) * A_j * G_t0[j]      with   D_s(f) = G_s[s](f) * G_s0[s]^-1
 
 * ``D_s`` is the source joint's world-space motion relative to its own rest pose.
-* ``A_j`` is the *rest alignment*, computed once: the swing that turns the target's rest bone
-  direction onto the source's rest bone direction (so a T-pose source drives an A-pose target),
-  followed, for a joint with several branches (hips, chest), by the twist about that bone that best
-  aligns the other branches (least squares, in the plane normal to the bone).
+* ``A_j`` is the *rest alignment*, computed once, parents first: the nearest mapped ancestor's
+  alignment ``A_p`` (so no joint is rolled about its bone against its parent), then the swing that
+  turns the target's rest bone direction (turned by ``A_p``) onto the source's (so a T-pose source
+  drives an A-pose target), then, for a joint with several branches (hips, chest), the twist about
+  that bone that best aligns the other branches (least squares, in the plane normal to the bone).
+  The source's "rest" is its BVH rest pose, or, when that is no standing figure (joint orients
+  baked into the channels), a frame of the motion (``rest_reference=False``).
 * ``S_j(f)`` is a per-frame swing that makes the main bone direction exact when the source has
   joints between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack
   and Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone, and
@@ -57,7 +60,7 @@ mismatch, about 7-20 degrees, up to 2 % of the height on CesiumMan) and does not
 to frame. Targets whose side branches already match (the bundled template) are untouched. Every
 mapped bone of the accuracy figure then has the source's world direction at every frame.
 
-A joint without a bone (a hand, a head) just applies ``D_s``. Unmapped target joints keep their
+A joint without a bone (a hand, a head) applies ``D_s`` after its ancestor's ``A_p``. Unmapped target joints keep their
 rest local rotation and translation. World orientations are turned into local ones through the
 target hierarchy.
 
@@ -72,7 +75,9 @@ when the mesh is given, else the lowest foot joint), and the root is placed acco
 target's own leg pose:
 the feet stay on the ground (no floating, no sinking) even when leg proportions differ, and this
 equals scaling the root height by ``k`` when they do not. *Foot joints* are the mapped target joints
-whose rest height is within 15 % of the root's height above the lowest mapped joint.
+whose rest height is within 15 % of the root's height above the lowest mapped joint. Before the
+root is placed, the legs are turned apart where the ankles come too close (``legs``,
+:class:`~charanim_usd.anim.legs.FeetApart`).
 
 Quaternions are ``(w, x, y, z)`` and matrices exchanged with callers follow USD's row-vector
 convention (:mod:`charanim_usd.core.rotations`); inside, orientations are scipy ``Rotation`` objects,
