@@ -16,11 +16,16 @@ this module reads any other humanoid's names by their words (:func:`tokens`, :fu
    joint on the ground under the hips),
    ``Spine``/``Chest``/``Abdomen``/``Torso``/``Back``/``Waist``, ``Neck``, ``Head``. A name with
    any other word (``Roll``, ``Twist``, ``End``, ``Thumb``, ``Index`` ...) has no role.
+   A first word most names share that names no body part is a prefix and is dropped (``Bip01 L
+   Thigh``, ``DEF-thigh.L``); a side letter glued to a limb word is split (``lfemur``, ``LUArm``);
+   ``Bend`` is ignored (Daz's ``lThighBend``) and ``Lower``/``Upper`` around a centre word name a
+   part of it (``abdomenLower``); Kinect's ``SpineBase`` is the hips.
 4. Words that mean different joints in different conventions are settled per side by what else the
    skeleton has: ``Shoulder`` is the collar bone when an upper-arm word (``Arm``, ``UpArm`` ...) is
    also present, else the upper arm; ``Hip`` is the pelvis side joint when a thigh word is present
    (CMU's ``LHipJoint`` with ``LeftUpLeg``), else the thigh (Biovision's ``LeftHip``); ``Leg`` is
-   the shin when a thigh word is present, else the thigh (with ``Knee`` or ``Shin`` as shin).
+   the shin when a thigh word is present, else the thigh (with ``Knee`` or ``Shin`` as shin);
+   ``Foot`` is the toe when an ``Ankle`` is also present (Kinect's ``AnkleLeft``, ``FootLeft``).
 5. Spine and neck joints are ordered along the hierarchy from the hips: the spine joint the arms
    hang from (or the last) is ``chest``, those below it are ``spine``, ``spine1``, ``spine2`` from
    the bottom; the first neck joint is ``neck``, the next ``neck1``.
@@ -46,6 +51,7 @@ LIMB_WORDS = {
     "shldr": "upperarm",
     "humerus": "upperarm",
     "armupper": "upperarm",
+    "uarm": "upperarm",
     "shoulder": "?shoulder",
     # forearm
     "lowerarm": "forearm",
@@ -54,6 +60,8 @@ LIMB_WORDS = {
     "forearm": "forearm",
     "elbow": "forearm",
     "armlower": "forearm",
+    "farm": "forearm",
+    "radius": "forearm",
     # hand
     "hand": "hand",
     "wrist": "hand",
@@ -96,6 +104,11 @@ CENTRE_WORDS = {
     "hip": "hips",
     "pelvis": "hips",
     "spine": "spine",
+    "spinemid": "spine",
+    "spineshoulder": "spine",
+    "spinebase": "hips",
+    "thorax": "spine",
+    "ab": "spine",
     "chest": "spine",
     "upperchest": "spine",
     "abdomen": "spine",
@@ -112,9 +125,13 @@ CENTRE_WORDS = {
 }
 
 _THIGH_WORDS = {"upperleg", "upleg", "thigh", "legupper", "femur"}
-_UPPERARM_WORDS = {"upperarm", "uparm", "arm", "shldr", "humerus", "armupper"}
+_UPPERARM_WORDS = {"upperarm", "uparm", "arm", "shldr", "humerus", "armupper", "uarm"}
 
 _CAMEL = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+")
+#: words that qualify a joint without changing which it is (Daz's ``lThighBend``)
+_NOISE = {"bend"}
+#: words before or after a centre word that name a part of it (Daz's ``abdomenLower``, ``chestUpper``)
+_PARTS_OF = ("lower", "upper")
 
 
 def tokens(name: str) -> list:
@@ -135,8 +152,15 @@ def tokens(name: str) -> list:
 def split_side(words) -> tuple:
     """``(side, rest)``: ``"l"``, ``"r"`` or None from the side markers among ``words``, and the other words.
 
-    A name with markers of both sides has no side.
+    A name with markers of both sides has no side. A first word that is a side letter glued to a
+    limb word (``lfemur``, ``rhand`` of the CMU ASF names; ``LUArm`` of OptiTrack, read as ``lu arm``)
+    is split when the rest names a limb.
     """
+    words = list(words)
+    if words and len(words[0]) >= 2 and words[0][0] in "lr" and words[0] not in _LEFT | _RIGHT:
+        glued = words[0][1:] + "".join(words[1:])
+        if glued in LIMB_WORDS and "".join(words) not in LIMB_WORDS and "".join(words) not in CENTRE_WORDS:
+            words = [words[0][0], words[0][1:]] + words[1:]
     sides = {"l" for w in words if w in _LEFT} | {"r" for w in words if w in _RIGHT}
     rest = [w for w in words if w not in _LEFT and w not in _RIGHT]
     if len(sides) != 1:
@@ -149,6 +173,31 @@ def _depths(parents):
     for p in parents:
         d.append(0 if p < 0 else d[p] + 1)
     return d
+
+
+def _common_prefix(words_of) -> str | None:
+    """A first word that most names share and that names no body part (``Bip01``, ``DEF``), or None."""
+    firsts = [w[0] for w in words_of if len(w) > 1]
+    if not firsts:
+        return None
+    top = max(set(firsts), key=firsts.count)
+    vocabulary = _LEFT | _RIGHT | set(LIMB_WORDS) | set(CENTRE_WORDS)
+    if firsts.count(top) >= 0.6 * len(words_of) and top not in vocabulary and not any(
+        k.startswith(top) for k in LIMB_WORDS
+    ):
+        return top
+    return None
+
+
+def _centre_key(key: str) -> str | None:
+    """The centre word a key names: itself, or without a leading/trailing ``lower``/``upper``."""
+    if key in CENTRE_WORDS:
+        return CENTRE_WORDS[key]
+    for part in _PARTS_OF:
+        for k in (key.removeprefix(part), key.removesuffix(part)):
+            if k != key and k in CENTRE_WORDS:
+                return CENTRE_WORDS[k]
+    return None
 
 
 def roles_from_names(names, parents=None) -> dict:
@@ -172,13 +221,17 @@ def roles_from_names(names, parents=None) -> dict:
     depth = _depths(parents)
     parsed = {}
     centre = {}
-    for i, n in enumerate(names):
-        side, rest = split_side(tokens(n))
-        key = "".join(rest)
+    words_of = [tokens(n) for n in names]
+    prefix = _common_prefix(words_of)
+    for i, words in enumerate(words_of):
+        if prefix is not None and words and words[0] == prefix:
+            words = words[1:]
+        side, rest = split_side(words)
+        key = "".join(w for w in rest if w not in _NOISE)
         if side is not None and key in LIMB_WORDS:
             parsed[i] = (side, LIMB_WORDS[key], key)
-        elif side is None and key in CENTRE_WORDS:
-            centre[i] = CENTRE_WORDS[key]
+        elif side is None and _centre_key(key) is not None:
+            centre[i] = _centre_key(key)
     out: dict = {}
     for side in ("l", "r"):
         mine = {i: (part, key) for i, (s, part, key) in parsed.items() if s == side}
@@ -186,8 +239,11 @@ def roles_from_names(names, parents=None) -> dict:
         has_thigh = bool(keys & _THIGH_WORDS)
         has_upperarm = bool(keys & _UPPERARM_WORDS)
         has_shin = bool(keys & {"lowerleg", "loleg", "lowleg", "leglower", "shin", "calf", "knee", "tibia"})
+        has_ankle = "ankle" in keys
         for i, (part, key) in mine.items():
-            if part == "?shoulder":
+            if key == "foot" and has_ankle:
+                part = "toe"  # Kinect: AnkleLeft is the ankle, FootLeft the front of the foot
+            elif part == "?shoulder":
                 part = "clavicle" if has_upperarm else "upperarm"
             elif part == "?hip":
                 part = "hip" if has_thigh else "thigh"
