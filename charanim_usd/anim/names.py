@@ -182,8 +182,10 @@ def _common_prefix(words_of) -> str | None:
         return None
     top = max(set(firsts), key=firsts.count)
     vocabulary = _LEFT | _RIGHT | set(LIMB_WORDS) | set(CENTRE_WORDS)
-    if firsts.count(top) >= 0.6 * len(words_of) and top not in vocabulary and not any(
-        k.startswith(top) for k in LIMB_WORDS
+    if (
+        firsts.count(top) >= 0.6 * len(words_of)
+        and top not in vocabulary
+        and not any(k.startswith(top) for k in LIMB_WORDS)
     ):
         return top
     return None
