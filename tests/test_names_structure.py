@@ -377,3 +377,19 @@ def test_names_of_other_systems(convention):
         if name is not None:
             assert by_role.get(role) == name, (convention, role, by_role.get(role))
     assert len(roles) >= 19, (convention, sorted(set(names) - set(by_role.values())))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 30.0, 150.0])
+def test_structure_without_toes_takes_forward_from_the_knees(yaw):
+    from scipy.spatial.transform import Rotation
+
+    names, parents, pos = _figure()
+    keep = [i for i, n in enumerate(names) if n not in ("d", "h")]  # no toe joints
+    remap = {old: new for new, old in enumerate(keep)}
+    names = [names[i] for i in keep]
+    parents = [remap.get(parents[i], -1) for i in keep]
+    pos = pos[keep].copy()
+    pos[[names.index("b"), names.index("f")], 2] = 0.06  # knees bent forward (+Z, the figure's front)
+    roles = roles_from_structure(parents, Rotation.from_euler("y", yaw, degrees=True).apply(pos))
+    want = {k: v for k, v in WANT.items() if k not in ("d", "h")}
+    assert {names[i]: r for i, r in roles.items()} == want

@@ -18,7 +18,8 @@
 4. The neck chain: the first joint is ``neck`` and the next ``neck1``; ``head`` is the first joint
    of the chain with two or more children (eyes, jaw, head top), else its last joint.
 5. Left and right: the character's left is ``up x forward``, forward being the direction the toes
-   point from the feet (the horizontal +Z of the BVH convention when the legs have no toe joint).
+   point from the feet; without toe joints the direction the knees stand out of their hip-ankle
+   lines (knees bend forward), and with straight legs too the horizontal +Z of the BVH convention.
 """
 
 from __future__ import annotations
@@ -126,7 +127,15 @@ def roles_from_structure(parents, positions) -> dict:
             fwd += pos[inv["toe"]] - pos[inv["foot"]]
     fwd -= (fwd @ up) * up
     if np.linalg.norm(fwd) < 1e-9:
-        fwd = np.array([0.0, 0.0, 1.0]) - up[2] * up
+        # no toes: the knees bend forward (the knee ahead of its hip-ankle line), when they bend
+        bend = np.zeros(3)
+        for r in leg_roles:
+            inv = {v: k for k, v in r.items()}
+            if all(k in inv for k in ("thigh", "shin", "foot")):
+                bend += pos[inv["shin"]] - 0.5 * (pos[inv["thigh"]] + pos[inv["foot"]])
+        bend -= (bend @ up) * up
+        leg = np.ptp(pos, axis=0).max()
+        fwd = bend if np.linalg.norm(bend) > 0.01 * leg else np.array([0.0, 0.0, 1.0]) - up[2] * up
     left = np.cross(up, _unit(fwd))
     _sided(out, legs, leg_roles, pos, left)
 
