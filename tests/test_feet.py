@@ -150,3 +150,22 @@ def test_foot_sliding_of_a_known_speed(tmp_path, speed):
         # speed units per frame at 10 fps, over the height: exactly the sliding figure
         assert f["median_speed"] == pytest.approx(speed * 10 / height)
         assert f["max_speed"] == pytest.approx(speed * 10 / height)
+
+
+def test_verify_reports_foot_sliding(samples, tmp_path, capsys):
+    import json
+
+    from charanim_usd.cli import main
+    from charanim_usd.layers.animation import animate_stage
+
+    out = tmp_path / "walk.usda"
+    animate_stage(samples / "template_humanoid.usda", [samples / "walk.bvh"], out)
+    assert main(["verify", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    feet = {f["foot"]: f for f in report["feet"]}
+    assert set(feet) == {"LeftFoot", "RightFoot"}
+    for f in feet.values():
+        assert f["stance_steps"] > 0 and f["variant"] is None
+        assert 0.0 <= f["median_speed"] <= f["p95_speed"] <= f["max_speed"]
+    assert main(["verify", str(out)]) == 0
+    assert "foot sliding LeftFoot" in capsys.readouterr().out
