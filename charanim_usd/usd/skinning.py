@@ -378,7 +378,10 @@ def read_character(stage, root_prim, file: str) -> CharacterData:
     unbound, bare = [], []
     for prim in Usd.PrimRange(root_prim, _PREDICATE):
         if prim.IsA(UsdSkel.Skeleton) and str(prim.GetPath()) not in bound:
-            bare.append(_read_skeleton(cache, UsdSkel.Skeleton(prim), [], file))
+            try:  # a Skeleton that skins nothing is only drawn (preview); a broken one is left out
+                bare.append(_read_skeleton(cache, UsdSkel.Skeleton(prim), [], file))
+            except TemplateError as exc:
+                log.debug("%s", exc)
         if prim.IsA(UsdGeom.Mesh) and str(prim.GetPath()) not in skinned:
             has_influences = bool(UsdSkel.BindingAPI(prim).GetJointIndicesAttr().HasAuthoredValue())
             reason = (
