@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from charanim_usd.anim.bvh import frames_per_second, read_bvh, to_stage_space
-from charanim_usd.anim.jointmap import build_joint_map, read_map_file
+from charanim_usd.anim.jointmap import assign_roles, build_joint_map, read_map_file
 from charanim_usd.anim.retarget import Retargeter, detect_up_axis, facing_rotation, resample
 from charanim_usd.errors import RetargetError
 from charanim_usd.limits import MAX_FPS, MIN_FPS, limit
@@ -115,8 +115,104 @@ def _ground_points(template):
     )
 
 
+def _standing(positions, roles) -> bool:
+    """Whether a pose (J, 3) is a standing figure: the legs point away from the spine (> 120 degrees).
+
+    A BVH whose joint frames were turned so that every ``OFFSET`` lies along one axis (joint orients
+    baked into the channels, as some exporters write) has a rest pose that is a line, not a figure.
+    """
+    idx = {r: i for i, r in roles.items()}
+    top = next((idx[r] for r in ("head", "neck", "chest", "spine1", "spine") if r in idx), None)
+    feet = [idx[r] for r in ("l_foot", "r_foot", "l_shin", "r_shin") if r in idx]
+    if "hips" not in idx or top is None or not feet:
+        return True
+    up = positions[top] - positions[idx["hips"]]
+    down = positions[feet].mean(axis=0) - positions[idx["hips"]]
+    n = np.linalg.norm(up) * np.linalg.norm(down)
+    return bool(n > 0 and float(up @ down) / n < -0.5)
+
+
+def source_reference(motion):
+    """The source pose the rest alignment is taken from: ``(frame, positions (J, 3))`` in BVH space.
+
+    ``frame`` is None for the rest pose (``OFFSET`` only), used when it is a standing figure
+    (:func:`_standing`, judged with the roles from the names, else from the rest pose's shape).
+    Else it is the frame of the motion where both feet are most level (the feet and toes of the two
+    sides at the most equal heights along the hips -> head direction; the first such frame): a world
+    pose, which does not depend on how the file chose its joint frames, with both feet down so that
+    the feet's rest heights (the floor contact of the retargeter) are those of standing.
+    """
+    rest = motion.rest_world_transforms()[:, 3, :3]
+    _, roles, _ = assign_roles(motion.joint_names, motion.parents)
+    if len(roles) < 6:
+        _, roles, _ = assign_roles(motion.joint_names, motion.parents, rest)
+    if _standing(rest, roles) or motion.num_frames == 0:
+        return None, rest
+    pos = motion.world_positions()
+    idx = {r: i for i, r in roles.items()}
+    if motion.num_frames > 1 and "hips" in idx and "head" in idx and "l_foot" in idx and "r_foot" in idx:
+        up = np.mean(pos[:, idx["head"]] - pos[:, idx["hips"]], axis=0)
+        up = up / max(float(np.linalg.norm(up)), 1e-12)
+        score = np.abs((pos[:, idx["l_foot"]] - pos[:, idx["r_foot"]]) @ up)
+        if "l_toe" in idx and "r_toe" in idx:
+            score += np.abs((pos[:, idx["l_toe"]] - pos[:, idx["r_toe"]]) @ up)
+        frame = int(np.argmin(score))
+    else:
+        frame = 0
+    return frame, pos[frame]
+
+
+def _legs(roles):
+    """``((l_thigh, l_foot), (r_thigh, r_foot))`` target joints, or None when a role is missing."""
+    idx = {r: i for i, r in roles.items()}
+    need = ("l_thigh", "l_foot", "r_thigh", "r_foot")
+    if not all(r in idx for r in need):
+        return None
+    return ((idx["l_thigh"], idx["l_foot"]), (idx["r_thigh"], idx["r_foot"]))
+
+
+def _closest_frame(positions, template, target_to_common, jm) -> int:
+    """The frame whose mapped bones point most as the target's rest bones do (smallest summed angle).
+
+    A source without a standing rest pose is aligned to the target at this frame: the shortest turns
+    from the target's rest bones to the source's are then small, and so is the roll they leave
+    undetermined. Each bone is compared by its angle to the figure's own hips -> chest axis (the
+    figure's heading and lean do not count): the summed difference of the cosines is smallest.
+    """
+    t = template.bind_transforms[:, 3, :3] @ target_to_common[:3, :3]
+    bones = []
+    for j, s in jm.pairs.items():
+        p = template.parents[j]
+        while p >= 0 and p not in jm.pairs:
+            p = template.parents[p]
+        if p >= 0:
+            bones.append((p, j, jm.pairs[p], s))
+    if not bones:
+        return 0
+    tp, tj, sp, sj = (np.array(x) for x in zip(*bones))
+    dt = t[tj] - t[tp]
+    dt /= np.maximum(np.linalg.norm(dt, axis=1, keepdims=True), 1e-12)
+    ds = positions[:, sj] - positions[:, sp]  # (F, B, 3)
+    ds /= np.maximum(np.linalg.norm(ds, axis=2, keepdims=True), 1e-12)
+    # bone directions relative to each figure's own hips -> chest axis: heading-free comparison
+    idx_t = {r: i for i, r in jm.target_roles.items()}
+    idx_s = {r: i for i, r in jm.source_roles.items()}
+    top = next((r for r in ("chest", "neck", "head", "spine1", "spine") if r in idx_t and r in idx_s), None)
+    if "hips" not in idx_t or "hips" not in idx_s or top is None:
+        return 0
+    ut = t[idx_t[top]] - t[idx_t["hips"]]
+    ut /= max(float(np.linalg.norm(ut)), 1e-12)
+    us = positions[:, idx_s[top]] - positions[:, idx_s["hips"]]
+    us /= np.maximum(np.linalg.norm(us, axis=1, keepdims=True), 1e-12)
+    score = np.abs(np.einsum("fbc,fc->fb", ds, us) - dt @ ut).sum(axis=1)
+    return int(np.argmin(score))
+
+
 def motion_joint_map(motion, template, user_map=None, map_path=None, source_path=None):
     """The joint map of a read BVH motion onto a template's skeleton.
+
+    The structure pass (:func:`~charanim_usd.anim.jointmap.assign_roles`) sees the source in its
+    reference pose (:func:`source_reference`) and the target in its bind pose.
 
     Parameters
     ----------
@@ -132,6 +228,7 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
     JointMap
         What :func:`~charanim_usd.anim.jointmap.build_joint_map` returns, or raises.
     """
+    _, ref = source_reference(motion)
     return build_joint_map(
         motion.joint_names,
         template.joint_names,
@@ -139,6 +236,8 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
         target_paths=template.joints,
         map_path=map_path,
         source_path=None if source_path is None else str(source_path),
+        source_skeleton=(motion.parents, ref),
+        target_skeleton=(template.parents, template.bind_transforms[:, 3, :3]),
     )
 
 
@@ -187,15 +286,22 @@ def retarget_motion(
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
     jm = motion_joint_map(motion, template, user_map=user_map, map_path=map_path, source_path=bvh_path)
+    ref_frame, ref = source_reference(motion)
     if up == "auto":
-        up_axis = detect_up_axis(motion.rest_world_transforms()[:, 3, :3], jm.source_roles)
+        up_axis = detect_up_axis(ref, jm.source_roles)
     else:
         up_axis = str(up).upper()
         if up_axis not in ("Y", "Z"):
             raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
     sk = to_stage_space(motion, 1.0, up_axis)
-    cs = facing_rotation(sk.bind[:, 3, :3], jm.source_roles)
     mt = _target_to_common(template, jm.target_roles)
+    if ref_frame is None:
+        source_bind = sk.bind
+    else:
+        world = sk.world_transforms()
+        ref_frame = _closest_frame(world[:, :, 3, :3], template, mt, jm)
+        source_bind = world[ref_frame]
+    cs = facing_rotation(source_bind[:, 3, :3], jm.source_roles)
     unmapped = jm.unmapped_target
     if unmapped:
         log.warning(
@@ -207,13 +313,15 @@ def retarget_motion(
         )
     solver = Retargeter(
         motion.parents,
-        sk.bind,
+        source_bind,
         template.parents,
         template.bind_transforms,
         jm.pairs,
         source_to_common=cs,
         target_to_common=mt,
         ground_points=_ground_points(template),
+        rest_reference=ref_frame is None,
+        legs=_legs(jm.target_roles),
     )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
     return MotionResult(

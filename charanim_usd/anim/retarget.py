@@ -18,10 +18,13 @@ common frame, ``G`` a joint's world orientation, subscript 0 the rest pose)::
     G_t[j](f) = S_j(f) * D_s(f) * A_j * G_t0[j]      with   D_s(f) = G_s[s](f) * G_s0[s]^-1
 
 * ``D_s`` is the source joint's world-space motion relative to its own rest pose.
-* ``A_j`` is the *rest alignment*, computed once: the swing that turns the target's rest bone
-  direction onto the source's rest bone direction (so a T-pose source drives an A-pose target),
-  followed, for a joint with several branches (hips, chest), by the twist about that bone that best
-  aligns the other branches (least squares, in the plane normal to the bone).
+* ``A_j`` is the *rest alignment*, computed once, parents first: the nearest mapped ancestor's
+  alignment ``A_p`` (so no joint is rolled about its bone against its parent), then the swing that
+  turns the target's rest bone direction (turned by ``A_p``) onto the source's (so a T-pose source
+  drives an A-pose target), then, for a joint with several branches (hips, chest), the twist about
+  that bone that best aligns the other branches (least squares, in the plane normal to the bone).
+  The source's "rest" is its BVH rest pose, or, when that is no standing figure (joint orients
+  baked into the channels), a frame of the motion (``rest_reference=False``).
 * ``S_j(f)`` is a per-frame swing that makes the main bone direction exact when the source has
   joints between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack
   and Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone, and
@@ -57,7 +60,7 @@ mismatch, about 7-20 degrees, up to 2 % of the height on CesiumMan) and does not
 to frame. Targets whose side branches already match (the bundled template) are untouched. Every
 mapped bone of the accuracy figure then has the source's world direction at every frame.
 
-A joint without a bone (a hand, a head) just applies ``D_s``. Unmapped target joints keep their
+A joint without a bone (a hand, a head) applies ``D_s`` after its ancestor's ``A_p``. Unmapped target joints keep their
 rest local rotation and translation. World orientations are turned into local ones through the
 target hierarchy.
 
@@ -72,7 +75,9 @@ when the mesh is given, else the lowest foot joint), and the root is placed acco
 target's own leg pose:
 the feet stay on the ground (no floating, no sinking) even when leg proportions differ, and this
 equals scaling the root height by ``k`` when they do not. *Foot joints* are the mapped target joints
-whose rest height is within 15 % of the root's height above the lowest mapped joint.
+whose rest height is within 15 % of the root's height above the lowest mapped joint. Before the
+root is placed, the legs are turned apart where the ankles come too close (``legs``,
+:class:`~charanim_usd.anim.legs.FeetApart`).
 
 Quaternions are ``(w, x, y, z)`` and matrices exchanged with callers follow USD's row-vector
 convention (:mod:`charanim_usd.core.rotations`); inside, orientations are scipy ``Rotation`` objects,
@@ -88,6 +93,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from charanim_usd.anim.legs import FeetApart
 from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp
 from charanim_usd.errors import RetargetError
 
@@ -306,6 +312,12 @@ class Retargeter:
         joint indices, weights summing to 1). When given, the target's ground contact is the lowest
         skinned point near the feet (rest height within 15 % of the root height above the lowest
         point) rather than the lowest foot joint: what a viewer sees touching the ground.
+    rest_reference : bool
+        True when ``source_bind`` is the source's rest pose; False when it is a frame of the motion
+        (a BVH whose rest pose is no standing figure): a joint whose main bone is extended then takes
+        its ancestor's rest alignment unchanged (:meth:`_inherited`).
+    legs : tuple of two (thigh, foot) target joints, optional
+        The left and right legs: the ankles are then kept apart (:class:`~charanim_usd.anim.legs.FeetApart`).
 
     Raises
     ------
@@ -324,7 +336,10 @@ class Retargeter:
         target_to_common=None,
         foot_joints=None,
         ground_points=None,
+        rest_reference=True,
+        legs=None,
     ):
+        self.rest_reference = bool(rest_reference)
         self.sp = np.asarray(source_parents, dtype=int)
         self.tp = np.asarray(target_parents, dtype=int)
         _check_order(self.sp, "source skeleton")
@@ -382,6 +397,7 @@ class Retargeter:
         self.primary = {}
         self.branches = []
         self._build_bones()
+        self.inherit = {j: self._inherited(j) for j in self.pairs if j not in self.align}
         low = min(self.pt0[t, 1] for t in self.pairs)
         h = self.pt0[self.root, 1] - low
         if foot_joints is None:
@@ -393,6 +409,10 @@ class Retargeter:
             self.feet_rest_s = ys - ys.min()
             self.feet_rest_t = np.array([self.pt0[t, 1] for t in self.feet]) - self.ground
         self.hip_ratio = self._hip_ratio()
+        self.feet_apart = None
+        if legs is not None and all(j in self.pairs for leg in legs for j in leg):
+            slegs = [(self.pairs[t], self.pairs[f]) for t, f in legs]
+            self.feet_apart = FeetApart(self.tp, legs, self.pt0, slegs, self.ps0, pelvis=self.root)
         self.ground_points = None
         if ground_points is not None and self.feet:
             self._set_ground_points(*ground_points, height=h)
@@ -497,7 +517,8 @@ class Retargeter:
                 p = self.tp[p]
             k = int(np.argmax([float(vt @ ref) for _, _, vt, _ in cands]))
             c, e, vt, vs = cands[k]
-            swing = _swing(vt, vs)[0]
+            base = self._inherited(j)
+            swing = _swing(base.apply(vt), vs)[0] * base
             others = [x for i, x in enumerate(cands) if i != k]
             twist = Rotation.identity()
             if others:
@@ -509,12 +530,29 @@ class Retargeter:
                 cos = float(np.sum(u * v))
                 if abs(sin) + abs(cos) > 1e-12:
                     twist = Rotation.from_rotvec(math.atan2(sin, cos) * vs)
-            self.align[j] = twist * swing
+            extended = e != self.pairs[c]
+            # a source aligned at a motion frame: an extended segment's direction there includes the
+            # turns of the joints it passes (a bent neck), which are no part of this joint's rest
+            self.align[j] = base if extended and not self.rest_reference else twist * swing
             self.primary[j] = (c, e, vs)
             for i, (cc, ee, _, _) in enumerate(cands):
                 self.bones.append(Bone(j, cc, s, ee, ee == self.pairs[cc], i == k))
                 if i != k and ee == self.pairs[cc]:
                     self._add_branch(j, cc, s, ee)
+
+    def _inherited(self, j) -> Rotation:
+        """Rest alignment of ``j``'s nearest ancestor that has one (identity for none).
+
+        A joint's own alignment starts from it, so that a joint turns with its parent's alignment and
+        only the shortest swing is added: no bone is rolled about its axis against its parent where
+        the rest poses differ (a source aligned at a frame where the figure is turned).
+        """
+        p = self.tp[j]
+        while p >= 0:
+            if p in self.align:
+                return self.align[p]
+            p = self.tp[p]
+        return Rotation.identity()
 
     def _add_branch(self, j, c, s, e):
         """Record side branch ``j -> c`` (source ``s -> e``) whose child translation follows the source.
@@ -546,7 +584,7 @@ class Retargeter:
                 elif j in self.align:  # extended source bone: the joint follows its source joint only
                     g = d * (self.align[j] * self.gt0[j])
                 else:
-                    g = d * self.gt0[j]
+                    g = d * (self.inherit[j] * self.gt0[j])
             else:
                 p = self.tp[j]
                 if p >= 0:
@@ -641,6 +679,9 @@ class Retargeter:
         sr = self.pairs[self.root]
         rest_root = np.broadcast_to(self.pt0[self.root], (F, 3))
         pos = self._positions(rots, rest_root, off)
+        if self.feet_apart is not None:
+            rots = self.feet_apart.solve(rots, pos, ps)
+            pos = self._positions(rots, rest_root, off)
         root = rest_root.copy()
         k = self.hip_ratio
         if not in_place:
@@ -693,19 +734,21 @@ def _floor(height, window: float, frame_time) -> np.ndarray:
     """The source's floor height at every frame, from the height of its lowest foot joint (F,).
 
     Mocap floors are rarely level (a calibration tilt makes the floor of a long walk rise or sink by
-    a few percent of the body height), so the floor is the lower envelope of the foot height: its minimum over a
-    sliding window of ``window`` seconds, smoothed by a moving average over the same window, and
-    never above the foot itself. Flight phases shorter than the window (jumps, runs) keep their
-    height. Without ``frame_time`` the floor is the global minimum.
+    a few percent of the body height), so the floor is a lower envelope of the foot height: its 10th
+    percentile over a sliding window of ``window`` seconds (a low percentile rather than the minimum,
+    so that a single odd frame, such as the T-pose frame opening many CMU files, does not pull the
+    floor down around it), smoothed by a moving average over the same window, and never above the
+    foot itself. Flight phases shorter than most of the window (jumps, runs) keep their height.
+    Without ``frame_time`` the floor is the global minimum.
     """
-    from scipy.ndimage import minimum_filter1d, uniform_filter1d
+    from scipy.ndimage import percentile_filter, uniform_filter1d
 
     h = np.asarray(height, dtype=np.float64)
     if frame_time is None or not (frame_time > 0) or len(h) < 3:
         return np.full_like(h, h.min())
     size = max(1, int(round(window / frame_time)))
     size += 1 - size % 2
-    env = uniform_filter1d(minimum_filter1d(h, size, mode="nearest"), size, mode="nearest")
+    env = uniform_filter1d(percentile_filter(h, 10, size=size, mode="reflect"), size, mode="reflect")
     return np.minimum(env, h)
 
 
