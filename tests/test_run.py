@@ -62,7 +62,10 @@ def test_layered_files_and_formats(demo):
 def test_layer_stack_is_root_animation_material_fit_template(stage, demo, samples):
     stack = [_real(layer) for layer in stage.GetLayerStack(includeSessionLayers=False)]
     expected = [demo / n for n in ("character.usda", "animation.usdc", "material.usdc", "fit.usdc")]
-    expected += [samples / n for n in TEMPLATE_LAYERS]
+    # the template localized into the output folder, byte for byte the bundled one
+    expected += [demo / "template" / n for n in TEMPLATE_LAYERS]
+    for name in TEMPLATE_LAYERS:
+        assert (demo / "template" / name).read_bytes() == (samples / name).read_bytes()
     assert stack == [p.resolve() for p in expected]
     # each layer sublayers exactly the one below it
     layers = stage.GetLayerStack(includeSessionLayers=False)

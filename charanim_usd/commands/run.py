@@ -7,6 +7,11 @@ def add_run_options(p) -> None:
     """Options shared by ``charanim run`` and ``charanim demo``: they reach every step."""
     p.add_argument("--name", default="character", help="file stem of the root stage (default character)")
     p.add_argument("--format", choices=["usda", "usdc", "usdz"], default="usda", help="root stage format")
+    p.add_argument(
+        "--reference-template",
+        action="store_true",
+        help="sublayer the template where it is (relative path) instead of copying it into OUTDIR/template/",
+    )
     fit = p.add_argument_group("fit")
     fit.add_argument("--mask", help="silhouette mask image")
     src = fit.add_mutually_exclusive_group()
@@ -85,6 +90,7 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         verify_frames=args.verify_frames,
         tolerance=args.tolerance,
         preview=not args.no_preview,
+        reference_template=args.reference_template,
     )
     if not args.quiet:
         fit = result.report["fit"]

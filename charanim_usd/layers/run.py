@@ -28,7 +28,7 @@ import os
 import shutil
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -88,6 +88,7 @@ def run_pipeline(
     verify_frames="all",
     tolerance: float = 1e-5,
     preview: bool = True,
+    reference_template: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -115,6 +116,11 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
+    reference_template : bool
+        Sublayer the template where it is (by a relative path) instead of localizing it into
+        ``out_dir/template/`` (:func:`charanim_usd.usd.localize.localize_template`), for pipelines
+        that manage their own asset library; the folder then needs the template at the same relative
+        place.
 
     Returns
     -------
@@ -132,18 +138,22 @@ def run_pipeline(
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
+    made = _make_parents(out_dir)
     scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=out_dir.resolve().parent))
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
+        fit_from = (template, image, mask)
+        if not reference_template:
+            fit_from = _localize_inputs(template, image, mask, scratch, timings)
         with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
             report["fit"] = fit_character(
-                template,
-                image,
+                fit_from[0],
+                fit_from[1],
                 fit_path,
                 skel_root=skel_root,
-                mask=mask,
+                mask=fit_from[2],
                 correspondences=correspondences,
                 annotations=annotations,
                 contour_spacing=contour_spacing,
@@ -172,10 +182,18 @@ def run_pipeline(
             )
             report["animation"] = _jsonable(anim)
         root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
+        _write_motion_roots(root_path, report, usdz=fmt == "usdz")
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
-        files = _move_into_place(scratch, out_dir, root_path.name)
+        files = _move_folders_into_place(scratch, out_dir)
+        files += _move_into_place(scratch, out_dir, root_path.name)
+    except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)
+        for folder in made:  # the parent folders this run made, deepest first, when left empty
+            with suppress(OSError):
+                folder.rmdir()
+        raise
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
@@ -190,6 +208,21 @@ def _step(timings: dict, name: str, message: str):
     timings[name] = time.perf_counter() - clock
 
 
+def _make_parents(out_dir: Path) -> list:
+    """Make the missing parent folders of ``out_dir`` (the scratch folder sits beside it); returns
+    the folders made, deepest first."""
+    missing = []
+    for folder in out_dir.resolve().parents:
+        if folder.is_dir():
+            break
+        if folder.exists():
+            raise CharanimError(f"{out_dir}: {folder} exists and is not a folder")
+        missing.append(folder)
+    for folder in reversed(missing):
+        folder.mkdir()
+    return missing
+
+
 def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: str) -> None:
     """Fail before any work: no or malformed motions, an unknown format, an unusable output folder,
     inputs inside it."""
@@ -202,9 +235,6 @@ def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: 
         read_bvh(motion)
     if fmt not in ("usda", "usdc", "usdz"):
         raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
-    parent = out_dir.resolve().parent
-    if not parent.is_dir():
-        raise CharanimError(f"{out_dir}: its parent folder {parent} does not exist")
     if out_dir.exists() and not out_dir.is_dir():
         raise CharanimError(f"{out_dir}: exists and is not a folder")
     for src in [template, image, mask, *motions]:
@@ -261,6 +291,46 @@ def _package_usdz(root_path: Path, package: Path) -> Path:
     if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(root_path)), str(package)):
         raise CharanimError(f"{package.name}: USD could not package the stage")
     return package
+
+
+def _localize_inputs(template, image, mask, scratch: Path, timings: dict) -> tuple:
+    """The template and what it composes, copied into the run's ``template/`` folder, and the drawing
+    (and mask) into ``drawing/``: the inputs the fit is made from, so that the output folder holds
+    every layer and asset its stages name. Returns the copies' (template, image, mask)."""
+    from charanim_usd.usd.localize import DRAWING_FOLDER, TEMPLATE_FOLDER, copy_files, localize_template
+
+    with _step(timings, "localize", f"copying {Path(template).name} into {TEMPLATE_FOLDER}/"):
+        copies = copy_files([image, mask], scratch / DRAWING_FOLDER)
+        return (localize_template(template, scratch / TEMPLATE_FOLDER), *copies)
+
+
+def _write_motion_roots(root_path: Path, report: dict, usdz: bool) -> None:
+    """One root stage per motion variant beside ``root_path`` (none for a single motion), each
+    packaged as a usdz too when the root stage is."""
+    from charanim_usd.usd.variants import write_motion_stages
+
+    paths = write_motion_stages(root_path)
+    if usdz:
+        paths = [_package_usdz(p, p.with_suffix(".usdz")) for p in paths]
+    report["motion_roots"] = [p.name for p in paths]
+
+
+def _move_folders_into_place(scratch: Path, out_dir: Path) -> list:
+    """Move the scratch folder's sub-folders (the localized template) into ``out_dir``, replacing
+    folders of the same names; returns the files they hold."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    moved = []
+    for folder in sorted(p for p in scratch.iterdir() if p.is_dir()):
+        dst = out_dir / folder.name
+        if dst.is_dir():
+            old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old-", dir=out_dir))
+            os.replace(dst, old / folder.name)
+            os.replace(folder, dst)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(folder, dst)
+        moved += sorted(p for p in dst.rglob("*") if p.is_file())
+    return moved
 
 
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:

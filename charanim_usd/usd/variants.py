@@ -5,6 +5,10 @@ variant per motion. Every variant puts its SkelAnimation at the same prim path, 
 ``skel:animationSource`` targets, and holds that motion's animated bounds, so switching the variant
 switches the bound animation and its extents. The first motion is selected.
 
+A DCC importer without variant selection (Blender's) reaches every motion through the per-motion root
+stages of :func:`write_motion_stages`: ``character.walk.usda`` sublayers ``character.usda``, selects
+its variant and carries that motion's time range.
+
 The bounds can live inside the variants only when the character comes into the stage by reference
 (variant opinions are stronger than referenced ones, weaker than a sublayer's local opinions):
 :func:`set_character` brings it in by reference to its root prim when it has one root prim, as an
@@ -17,7 +21,15 @@ import re
 
 from pxr import Sdf, Usd, UsdSkel
 
-__all__ = ["VARIANT_SET", "variant_name", "single_root_prim", "set_character", "author_motion_variants"]
+__all__ = [
+    "VARIANT_SET",
+    "variant_name",
+    "single_root_prim",
+    "set_character",
+    "author_motion_variants",
+    "motion_variants",
+    "write_motion_stages",
+]
 
 #: Name of the variant set holding several motions on a SkelRoot (one variant per motion).
 VARIANT_SET = "motion"
@@ -120,3 +132,71 @@ def author_motion_variants(
     vset.SetVariantSelection(names[0])
     author_animated_extents(stage, root_path, skeleton_path, times, inside_variants=inside_variants)
     return names
+
+
+def motion_variants(stage) -> dict:
+    """Prim path -> variant names of every prim of ``stage`` with a :data:`VARIANT_SET` variant set."""
+    found = {}
+    for prim in stage.Traverse():
+        vsets = prim.GetVariantSets()
+        if vsets.HasVariantSet(VARIANT_SET):
+            found[prim.GetPath()] = list(vsets.GetVariantSet(VARIANT_SET).GetVariantNames())
+    return found
+
+
+def _animation_time_range(stage) -> tuple:
+    """(first, last) time sample of the stage's SkelAnimations as composed, or None without samples."""
+    times = []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdSkel.Animation):
+            anim = UsdSkel.Animation(prim)
+            for attr in (anim.GetRotationsAttr(), anim.GetTranslationsAttr(), anim.GetScalesAttr()):
+                samples = attr.GetTimeSamples()
+                if samples:
+                    times += [samples[0], samples[-1]]
+    return (min(times), max(times)) if times else None
+
+
+def write_motion_stages(root_path) -> list:
+    """One root stage per motion beside a root stage with a ``motion`` variant set.
+
+    ``<stem>.<variant><suffix>`` (``character.walk.usda`` beside ``character.usda``) sublayers the root
+    stage, selects that variant on every prim that has the variant set, and sets the stage's time range
+    to that motion's (its animated bounds are the variant's). A stage without the variant set (one
+    motion) gets none.
+
+    Parameters
+    ----------
+    root_path : path-like
+        A ``.usda`` or ``.usdc`` root stage.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The stages written, in variant order.
+    """
+    from pathlib import Path
+
+    from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, open_stage, save_layer
+
+    root_path = Path(root_path)
+    stage = open_stage(root_path)
+    found = motion_variants(stage)
+    if not found:
+        return []
+    names = next(iter(found.values()))
+    written = []
+    for name in names:
+        out = root_path.with_name(f"{root_path.stem}.{name}{root_path.suffix}")
+        motion = new_layer_stage(out, [root_path])
+        copy_stage_metadata(stage, motion)
+        for path, variants in found.items():
+            if name in variants:
+                motion.OverridePrim(path).GetVariantSet(VARIANT_SET).SetVariantSelection(name)
+        span = _animation_time_range(motion)
+        if span is not None:
+            motion.SetStartTimeCode(span[0])
+            motion.SetEndTimeCode(span[1])
+        save_layer(motion.GetRootLayer(), out)
+        written.append(out)
+    return written
