@@ -29,6 +29,18 @@ _LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
 _HIGH = _U64(0x8080808080808080)
 _DOTS = _U64(0x2E2E2E2E2E2E2E2E)
 _BIT4 = _U64(0x1010101010101010)
+
+
+def _swar_popcount(x: np.ndarray) -> np.ndarray:
+    """Set bits of each uint64 (numpy < 2 has no ``np.bitwise_count``); uint8, as bitwise_count."""
+    x = x - ((x >> _U64(1)) & _U64(0x5555555555555555))
+    x = (x & _U64(0x3333333333333333)) + ((x >> _U64(2)) & _U64(0x3333333333333333))
+    x = (x + (x >> _U64(4))) & _U64(0x0F0F0F0F0F0F0F0F)
+    return ((x * _U64(0x0101010101010101)) >> _U64(56)).astype(np.uint8)
+
+
+#: ``np.bitwise_count`` (numpy >= 2), else the same count in a few array operations.
+_popcount = getattr(np, "bitwise_count", _swar_popcount)
 #: _KEEP[n]: the n most significant bytes of a word (a token's last n characters)
 _KEEP = np.array([0] + [(1 << 64) - (1 << (8 * (8 - n))) for n in range(1, 9)], dtype=np.uint64)
 _POW10_U = np.array([10**k for k in range(17)], dtype=np.uint64)
@@ -93,14 +105,12 @@ def _long_decimals(words, e, n, neg):
         flags.append(fl)
     f1 = _swar8(parts[1]) * _U64(10**8) + _swar8(parts[0])
     fl_lo, fl_hi = flags
-    dots = np.bitwise_count(fl_lo) + np.bitwise_count(fl_hi)
+    dots = _popcount(fl_lo) + _popcount(fl_hi)
     if dots.max() > 1:
         return None
     has_lo = fl_lo != 0
     hasdot = has_lo | (fl_hi != 0)
-    col = np.where(
-        has_lo, 8 + (np.bitwise_count(fl_lo - _U64(1)) >> 3), np.bitwise_count(fl_hi - _U64(1)) >> 3
-    )
+    col = np.where(has_lo, 8 + (_popcount(fl_lo - _U64(1)) >> 3), _popcount(fl_hi - _U64(1)) >> 3)
     k = np.where(hasdot, 15 - col.astype(np.intp), 0)
     frac = f1 % _POW10_U[k + 1]
     m = np.where(hasdot, (f1 - frac) // _U64(10) + frac, f1)  # exact: f1 < 10**16 < 2**64
@@ -207,7 +217,7 @@ def _plain_piece(whole, words, start, stop, C, out, done):
         w &= _KEEP.take(np.minimum(n, 8))
     one = w & _BIT4  # bit 4 of its non-digits
     one >>= _U64(4)  # (bit 0)
-    if np.bitwise_count(one).max() > 1:
+    if _popcount(one).max() > 1:
         return None  # two dots, or a dot and a sign inside
     below = one - _U64(1)  # the bytes below its dot (all of them without a dot)
     hasdot = one != 0
@@ -219,7 +229,7 @@ def _plain_piece(whole, words, start, stop, C, out, done):
     w &= below
     w ^= up  # bytes above the dot moved one down over it (a 0 enters at the top)
     m = _swar8(w)
-    j = np.bitwise_count(below).astype(np.intp)
+    j = _popcount(below).astype(np.intp)
     j += _SIGN_INDEX.take(first)
     res = out[done : done + T]
     try:
