@@ -319,8 +319,20 @@ def test_skeleton_hierarchy_and_transforms(skeleton_arrays):
     ):
         assert name in names
     assert "Hips/LowerBack/Spine/Spine1/Neck/Neck1/Head" in joints
-    # Bind: identity rotations; rest local = bind_j @ inv(bind_parent) (row-vector convention).
-    np.testing.assert_allclose(bind[:, :3, :3], np.broadcast_to(np.eye(3), (len(joints), 3, 3)))
+    # Bind: rotations (orthonormal, right-handed) whose local +Y points at the joint's only child
+    # (a leaf: its end site beyond it; several children: up); rest local = bind_j @ inv(bind_parent).
+    rot = bind[:, :3, :3]
+    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-11)
+    np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-11)
+    for j in range(len(joints)):
+        children = np.flatnonzero(parents == j)
+        if len(children) == 1 and np.linalg.norm(bind[children[0], 3, :3] - bind[j, 3, :3]) > 1e-9:
+            to_child = bind[children[0], 3, :3] - bind[j, 3, :3]
+            np.testing.assert_allclose(rot[j, 1], to_child / np.linalg.norm(to_child), atol=1e-11)
+        elif len(children) > 1:
+            np.testing.assert_allclose(rot[j, 1], [0.0, 1.0, 0.0], atol=1e-12)
+        # roll: local +Z forward (+Z) or, for the feet, up (+Y), whichever is further from the bone
+        assert max(rot[j, 2, 2], rot[j, 2, 1]) > 0.4
     for j, p in enumerate(parents):
         expected = bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p])
         np.testing.assert_allclose(rest[j], expected, atol=1e-9)

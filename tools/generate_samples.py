@@ -16,10 +16,14 @@ Writes, next to this script (or into ``--out DIR``):
 Every run writes the same bytes: there is no randomness, no timestamp, and floats are rounded to fixed
 decimals before they are written. Run it as ``python tools/generate_samples.py``.
 
-Joint orientation convention: every bind transform (skeleton space) is a pure translation (identity
-rotation), as BVH joints are; the rest transforms are the local offsets ``bind_j @ inv(bind_parent)``
-(row-vector convention), so the skeleton's rest pose is its bind pose, which is also the rest pose of
-``walk.bvh`` (its OFFSETs are the same offsets).
+Joint orientation convention (what DCCs such as Blender expect, whose bones follow their joint's local
++Y): each joint's local +Y points along its bone, toward its only child (a leaf: toward its end site;
+Hips and Spine1, which have several children: up, +Y); local +Z is the character's forward axis (+Z)
+made orthogonal to the bone, except for bones within 30 degrees of forward (foot to toe, toe), whose
++Z is the up axis made orthogonal to the bone; +X = Y x Z. The rest transforms are the local
+transforms ``bind_j @ inv(bind_parent)`` (row-vector convention), so the skeleton's rest pose is its
+bind pose: the T-pose of ``walk.bvh``, whose joints keep BVH's identity orientation (the retargeter
+maps world directions, so the two orientations need not agree).
 """
 
 from __future__ import annotations
@@ -614,26 +618,92 @@ def _translation(p):
     return m
 
 
+#: Decimals of the bind and rest transforms as written: the same bytes whatever the BLAS/LAPACK build.
+TRANSFORM_DECIMALS = 12
+#: A bone within this angle of the forward axis (+Z) takes the up axis (+Y) as its roll reference.
+ROLL_SWITCH_DEGREES = 30.0
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.sqrt((v * v).sum())
+
+
+def bone_direction(skeleton, j):
+    """Skeleton-space unit direction of joint ``j``'s bone.
+
+    Toward its only child; a leaf toward its end site; a joint with several children (Hips, Spine1),
+    or a child at the joint's own position, up the body (+Y).
+    """
+    children = np.flatnonzero(skeleton.parents == j)
+    name = skeleton.names[j]
+    if len(children) == 1:
+        target = skeleton.positions[children[0]]
+    elif len(children) == 0 and name in skeleton.end_sites:
+        target = skeleton.end_sites[name]
+    else:
+        return np.array([0.0, 1.0, 0.0])
+    d = np.asarray(target, dtype=np.float64) - skeleton.positions[j]
+    if (d * d).sum() < 1e-12:
+        return np.array([0.0, 1.0, 0.0])
+    return _unit(d)
+
+
+def joint_frame(direction):
+    """The rotation (rows: the joint's local x, y, z in skeleton space) of a joint whose bone points
+    along ``direction``.
+
+    Local +Y is the bone; local +Z is the character's forward axis (+Z) made orthogonal to it, or, for
+    a bone within ``ROLL_SWITCH_DEGREES`` of the forward axis (the feet), the up axis (+Y) made
+    orthogonal to it; local +X = Y x Z (right-handed).
+    """
+    y = _unit(direction)
+    ref = np.array([0.0, 0.0, 1.0])
+    if abs(y @ ref) > np.cos(np.radians(ROLL_SWITCH_DEGREES)):
+        ref = np.array([0.0, 1.0, 0.0])
+    z = _unit(ref - (ref @ y) * y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z])
+
+
+def _compose(a, b):
+    """``a @ b`` of 4x4 matrices by explicit products and sums (no BLAS: the same bits everywhere)."""
+    return (a[:, :, None] * b[None, :, :]).sum(axis=1)
+
+
+def _rigid_inverse(m):
+    """Inverse of a rotation-and-translation 4x4 matrix (row-vector convention), formed exactly."""
+    inv = np.identity(4)
+    inv[:3, :3] = m[:3, :3].T
+    inv[3, :3] = -(m[3, :3][:, None] * m[:3, :3].T).sum(axis=0)
+    return inv
+
+
 def bind_and_rest(skeleton):
     """Bind (skeleton space) and rest (local) transforms, row-vector convention.
 
     Returns
     -------
     bind : numpy.ndarray
-        (J, 4, 4): identity rotation, translation = joint position.
+        (J, 4, 4): rotation :func:`joint_frame` of :func:`bone_direction` (each joint's local +Y along
+        its bone), translation = joint position.
     rest : numpy.ndarray
-        (J, 4, 4): ``bind_j @ inv(bind_parent)`` (the root's rest is its bind), i.e. the translation
-        ``position_j - position_parent``, formed exactly rather than through ``numpy.linalg.inv``, whose
-        last bits depend on the LAPACK build (one build wrote ``0.9999999999999999`` and ``6e-18``
-        where another wrote 1 and 0, so the committed bytes were not reproducible).
+        (J, 4, 4): ``bind_j @ inv(bind_parent)`` (the root's rest is its bind); both are formed with
+        explicit products (:func:`_compose`, :func:`_rigid_inverse`) and rounded to
+        ``TRANSFORM_DECIMALS``, because the last bits of ``numpy.linalg.inv`` and of BLAS products
+        depend on the build (one build wrote ``0.9999999999999999`` and ``6e-18`` where another wrote
+        1 and 0, so the committed bytes were not reproducible).
     """
     positions = np.asarray(skeleton.positions, dtype=np.float64)
     bind = np.stack([_translation(p) for p in positions])
+    for j in range(len(positions)):
+        bind[j, :3, :3] = joint_frame(bone_direction(skeleton, j))
+    bind = np.round(bind, TRANSFORM_DECIMALS) + 0.0  # + 0.0: no negative zeros in the text
     rest = bind.copy()
     for j, p in enumerate(skeleton.parents):
         if p >= 0:
-            rest[j] = _translation(positions[j] - positions[p])
-    return bind, rest
+            rest[j] = _compose(bind[j], _rigid_inverse(bind[p]))
+    return bind, np.round(rest, TRANSFORM_DECIMALS) + 0.0
 
 
 def vertex_normals(points, faces):
