@@ -166,6 +166,77 @@ def test_root_stage_variants_compose_each_motion_layer(serial):
     assert not root.GetCompositionErrors()
 
 
+def test_moved_batch_folder_is_whole_with_one_stage_per_motion(serial, tmp_path):
+    """A character's folder holds its template and drawing; moved elsewhere, its root stage and its
+    per-motion stages resolve every layer and asset inside it, each per-motion stage with its
+    variant selected and that motion's time range."""
+    from pxr import Usd
+
+    from charanim_usd.usd.localize import dependencies_outside
+
+    out, _ = serial
+    moved = tmp_path / "elsewhere" / "a"
+    shutil.copytree(out / "a", moved)
+    assert (moved / "template" / "template_humanoid.usda").is_file()
+    assert (moved / "drawing" / "character.png").is_file()
+    ranges = {}
+    for name in ("character.usda", "character.walk.usda", "character.stride.usda"):
+        assert dependencies_outside(moved / name, moved) == [], name
+        stage = Usd.Stage.Open(str(moved / name))
+        assert not stage.GetCompositionErrors()
+        assert stage.GetPrimAtPath("/Humanoid/Body").GetAttribute("points").Get() is not None
+        vset = stage.GetDefaultPrim().GetVariantSets().GetVariantSet("motion")
+        ranges[name] = (vset.GetVariantSelection(), stage.GetStartTimeCode(), stage.GetEndTimeCode())
+        assert stage.GetTimeCodesPerSecond() == stage.GetFramesPerSecond() == 30.0
+    # walk keeps frames 0-5 (6 frames), stride 4-9 (5 frames), both from time code 0
+    assert ranges == {
+        "character.usda": ("walk", 0.0, 5.0),
+        "character.walk.usda": ("walk", 0.0, 5.0),
+        "character.stride.usda": ("stride", 0.0, 4.0),
+    }
+
+
+def test_dashboard_address_only_when_a_page_answers(work):
+    """``dashboard_answers``: a page that answers 200, one that answers 404, a port nobody serves; and
+    a Dask scheduler here: its dashboard address answers only with bokeh installed."""
+    import http.server
+    import socket
+    import threading
+
+    from distributed import Client, LocalCluster
+
+    from charanim_usd.batch.scheduler import dashboard_answers
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_response(200 if self.path == "/status" else 404)
+            self.end_headers()
+            self.wfile.write(b"ok")
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        port = server.server_address[1]
+        assert dashboard_answers(f"http://127.0.0.1:{port}/status")
+        assert not dashboard_answers(f"http://127.0.0.1:{port}/missing")
+    finally:
+        server.shutdown()
+        server.server_close()
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        free = sock.getsockname()[1]
+    assert not dashboard_answers(f"http://127.0.0.1:{free}/status", timeout=1.0)
+    with (
+        LocalCluster(n_workers=0, processes=False, dashboard_address="127.0.0.1:0") as cluster,
+        Client(cluster) as client,
+    ):
+        assert dashboard_answers(client.dashboard_link) == dashboard_available()
+
+
 def test_keys_follow_inputs_and_options(work):
     jobs = read_manifest(work / "in" / "batch.yaml")
     g1 = build_graph(jobs, work / "keys")

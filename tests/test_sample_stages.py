@@ -322,7 +322,9 @@ def test_skeleton_hierarchy_and_transforms(skeleton_arrays):
     # Bind: rotations (orthonormal, right-handed) whose local +Y points at the joint's only child
     # (a leaf: its end site beyond it; several children: up); rest local = bind_j @ inv(bind_parent).
     rot = bind[:, :3, :3]
-    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-11)
+    np.testing.assert_allclose(
+        rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-11
+    )
     np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-11)
     for j in range(len(joints)):
         children = np.flatnonzero(parents == j)

@@ -88,7 +88,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp
+from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp, swing_quat
 from charanim_usd.errors import RetargetError
 
 __all__ = [
@@ -165,21 +165,7 @@ def facing_rotation(positions, roles) -> np.ndarray:
 
 def _swing(a, b):
     """Rotations (scipy) taking unit vectors ``a`` to ``b``, shapes (..., 3), the shortest arc."""
-    a = np.atleast_2d(a)
-    b = np.atleast_2d(b)
-    a, b = np.broadcast_arrays(a, b)
-    d = np.sum(a * b, axis=-1)
-    c = np.cross(a, b)
-    w = 1.0 + d
-    q = np.concatenate([w[:, None], c], axis=1)
-    opposite = w < 1e-9
-    if np.any(opposite):
-        aa = a[opposite]
-        perp = np.cross(aa, np.array([1.0, 0.0, 0.0]))
-        small = np.linalg.norm(perp, axis=1) < 1e-6
-        perp[small] = np.cross(aa[small], np.array([0.0, 1.0, 0.0]))
-        q[opposite] = np.concatenate([np.zeros((len(aa), 1)), perp], axis=1)
-    return Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True), scalar_first=True)
+    return Rotation.from_quat(swing_quat(a, b), scalar_first=True)
 
 
 def _unit(v):

@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Options of each step, with their defaults (those of ``charanim run``).
-FIT_OPTIONS = {"contour_spacing": 1.0}
+FIT_OPTIONS = {"contour_spacing": 1.0, "reference_template": False}
 TEXTURE_OPTIONS = {"resolution": 2048, "texture_format": "png", "backdrop": True, "back": "mirror"}
 ANIMATION_OPTIONS = {"map_file": None, "in_place": False, "frame_range": None, "fps": None, "up": "auto"}
 VERIFY_OPTIONS = {"verify_frames": "all", "tolerance": 1e-5}
@@ -115,7 +115,7 @@ def _check_value(key, value, where) -> object:
     def bad(expected):
         return ManifestError(f"{where}: option {key!r} must be {expected}, got {value!r}")
 
-    if key in ("backdrop", "in_place"):
+    if key in ("backdrop", "in_place", "reference_template"):
         if not isinstance(value, bool):
             raise bad("true or false")
         return value

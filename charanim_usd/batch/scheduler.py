@@ -31,6 +31,7 @@ __all__ = [
     "prepare_worker",
     "dask_setup",
     "dashboard_available",
+    "dashboard_answers",
     "KIND_COST",
     "LOCAL_CLUSTER_CONFIG",
 ]
@@ -269,18 +270,41 @@ def _run_on_dask(tasks, todo, results, bar, *, client, workers, scheduler) -> No
             # worker processes to spawn and import, before the first task could start
             own = client = Client(cluster.scheduler_address)
     try:
-        # a cluster of the user's: its scheduler says whether it serves one; ours: only with bokeh here
-        dash = client.scheduler_info().get("services", {}).get("dashboard")
-        if dash and (cluster is None or dashboard_available()):
-            log.info("Dask dashboard at %s", client.dashboard_link)
-        elif cluster is not None:
-            log.info("no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')")
+        _log_dashboard(client, own_cluster=cluster is not None)
         _dispatch(client, tasks, todo, results, bar)
     finally:
         if own is not None:
             own.close()
         if cluster is not None:
             cluster.close()
+
+
+def _log_dashboard(client, own_cluster: bool) -> None:
+    """Log the dashboard's address when a page answers there, else why there is none.
+
+    A scheduler serves the dashboard's address whether or not its environment has bokeh; without it
+    the pages answer 404, so the address is checked (one HTTP request) before it is given.
+    """
+    dash = client.scheduler_info().get("services", {}).get("dashboard")
+    link = client.dashboard_link if dash else None
+    if link and (not own_cluster or dashboard_available()) and dashboard_answers(link):
+        log.info("Dask dashboard at %s", link)
+    elif own_cluster:
+        log.info("no Dask dashboard: it needs bokeh>=3.1 (pip install 'charanim_usd[dashboard]')")
+    elif link:
+        log.info("no Dask dashboard: %s does not answer (the scheduler's environment needs bokeh>=3.1)", link)
+
+
+def dashboard_answers(url: str, timeout: float = 3.0) -> bool:
+    """Whether an HTTP GET of ``url`` answers with a page (status 2xx after redirects)."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as response:
+            return 200 <= response.status < 300
+    except (urllib.error.URLError, OSError, ValueError):
+        return False
 
 
 def _free_slots(client) -> int:

@@ -111,7 +111,8 @@ def read_stamp(task: Task):
     if not isinstance(recorded, dict) or not {Path(o).name for o in task.outputs} <= set(recorded):
         return None
     for name, digest in recorded.items():
-        if Path(name).name != name:
+        parts = Path(name).parts
+        if not parts or Path(name).is_absolute() or ".." in parts:
             return None
         try:
             if _sha256_file(folder / name) != digest:
@@ -129,11 +130,16 @@ def write_stamp(task: Task, result: dict, seconds: float) -> None:
     """
     from charanim_usd import __version__
 
+    folder = Path(task.outputs[0]).parent
     stamp = {
         "task": task.name,
         "key": task.key,
         "charanim": __version__,
-        "outputs": {Path(o).name: _sha256_file(o) for o in [*task.outputs, *result.pop("files", [])]},
+        # by path relative to the task's folder (the localized template lives in a sub-folder)
+        "outputs": {
+            Path(os.path.relpath(o, folder)).as_posix(): _sha256_file(o)
+            for o in [*task.outputs, *result.pop("files", [])]
+        },
         "seconds": round(seconds, 3),
         "result": result,
     }

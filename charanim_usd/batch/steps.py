@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import sys
 import time
 import traceback
@@ -26,23 +27,64 @@ __all__ = ["run_task", "task_result", "failed_dependency"]
 log = logging.getLogger(__name__)
 
 
+def _localized_inputs(task: Task) -> tuple:
+    """The fit's (template, image, mask, files): the inputs copied into the character's folder
+    (``template/``, ``drawing/``), so that it holds everything its stages name, or the inputs where
+    they are with the ``reference_template`` option."""
+    from charanim_usd.usd.localize import DRAWING_FOLDER, TEMPLATE_FOLDER, copy_files, localize_template
+
+    a = task.args
+    if a.get("reference_template"):
+        return a["template"], a["image"], a["mask"], []
+    cdir = Path(task.outputs[0]).parent
+    # a fresh copy each time: a template that lost a dependency leaves no stale one behind
+    _remove_localized(cdir)
+    try:
+        template = localize_template(a["template"], cdir / TEMPLATE_FOLDER)
+        image, mask = copy_files([a["image"], a["mask"]], cdir / DRAWING_FOLDER)
+    except BaseException:
+        _remove_localized(cdir)
+        raise
+    files = sorted(
+        str(p) for f in (TEMPLATE_FOLDER, DRAWING_FOLDER) for p in (cdir / f).rglob("*") if p.is_file()
+    )
+    return template, image, mask, files
+
+
+def _remove_localized(cdir: Path) -> None:
+    """Remove the localized inputs of a character's folder (before a new copy, after a failed fit)."""
+    from charanim_usd.usd.localize import DRAWING_FOLDER, TEMPLATE_FOLDER
+
+    for name in (TEMPLATE_FOLDER, DRAWING_FOLDER):
+        shutil.rmtree(cdir / name, ignore_errors=True)
+
+
 def _step_fit(task: Task, deps) -> dict:
     from charanim_usd.layers.fit import fit_character
 
     a = task.args
     Path(task.outputs[0]).parent.mkdir(parents=True, exist_ok=True)
-    result = fit_character(
-        a["template"],
-        a["image"],
-        task.outputs[0],
-        skel_root=a["skel_root"],
-        mask=a["mask"],
-        correspondences=a["correspondences"],
-        annotations=a["annotations"],
-        contour_spacing=a["contour_spacing"],
-    )
+    template, image, mask, files = _localized_inputs(task)
+    try:
+        result = fit_character(
+            template,
+            image,
+            task.outputs[0],
+            skel_root=a["skel_root"],
+            mask=mask,
+            correspondences=a["correspondences"],
+            annotations=a["annotations"],
+            contour_spacing=a["contour_spacing"],
+        )
+    except BaseException:
+        if files:  # a failed fit leaves nothing behind, its copies of the inputs neither
+            _remove_localized(Path(task.outputs[0]).parent)
+        raise
     rep = result.report()
-    return {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
+    out = {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
+    if files:
+        out["files"] = files
+    return out
 
 
 def _step_texture(task: Task, deps) -> dict:
@@ -123,6 +165,7 @@ def _step_assemble(task: Task, deps) -> dict:
         set_character,
         single_root_prim,
         variant_name,
+        write_motion_stages,
     )
 
     root = Path(task.outputs[0])
@@ -161,7 +204,8 @@ def _step_assemble(task: Task, deps) -> dict:
         inside_variants=referenced is not None,
     )
     save_layer(stage.GetRootLayer(), root)
-    out = {"variants": names}
+    # one root stage per motion beside it, for importers without variant selection
+    out = {"variants": names, "files": [str(p) for p in write_motion_stages(root)]}
     if missing:
         out["partial"] = True
         out["note"] = "written without motion(s) " + ", ".join(d["motion"] for d in missing) + " (failed)"

@@ -28,6 +28,7 @@ __all__ = [
     "nearest_rotation",
     "slerp",
     "sign_continuous",
+    "swing_quat",
 ]
 
 _AXES = "XYZ"
@@ -251,3 +252,35 @@ def sign_continuous(q) -> np.ndarray:
     flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
     sign = np.concatenate([np.ones((1, q.shape[1])), np.where(np.cumsum(flip, axis=0) % 2, -1.0, 1.0)])
     return q * sign[..., None]
+
+
+def swing_quat(a, b) -> np.ndarray:
+    """Shortest-arc rotations taking unit vectors ``a`` to ``b``.
+
+    Parameters
+    ----------
+    a, b : array_like
+        (..., 3) unit vectors (broadcast together).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, 4) unit quaternions ``(w, x, y, z)``, ``n`` the broadcast count (at least 1); opposite
+        vectors turn by 180 degrees about an axis perpendicular to ``a``.
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=np.float64))
+    b = np.atleast_2d(np.asarray(b, dtype=np.float64))
+    a, b = np.broadcast_arrays(a, b)
+    a, b = a.reshape(-1, 3), b.reshape(-1, 3)
+    d = np.sum(a * b, axis=-1)
+    c = np.cross(a, b)
+    w = 1.0 + d
+    q = np.concatenate([w[:, None], c], axis=1)
+    opposite = w < 1e-9
+    if np.any(opposite):
+        aa = a[opposite]
+        perp = np.cross(aa, np.array([1.0, 0.0, 0.0]))
+        small = np.linalg.norm(perp, axis=1) < 1e-6
+        perp[small] = np.cross(aa[small], np.array([0.0, 1.0, 0.0]))
+        q[opposite] = np.concatenate([np.zeros((len(aa), 1)), perp], axis=1)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)

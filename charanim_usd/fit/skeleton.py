@@ -22,9 +22,13 @@ Depth: the fit changes x-y only (ARAP in the front view), so a moved joint keeps
 thickness refit (:mod:`charanim_usd.fit.thickness`) scales vertex depth about the bones, so the
 bones' depth is what the character keeps.
 
-New transforms (:func:`rebuild_transforms`): the bind transforms keep their rotation (and any
-scale) rows and get the new joint positions as translation; the rest transforms are made
-consistent with them, ``rest_j = bind_j @ inv(bind_parent(j))`` (roots: ``rest_j = bind_j``), so
+New transforms (:func:`rebuild_transforms`): the bind transforms get the new joint positions as
+translation and keep the template's orientations: a joint whose local +Y points at its only child in
+the template (the convention of the bundled template and of DCCs such as Blender, which draw a bone
+along its joint's +Y) is turned by the shortest arc that keeps it pointing at its moved child
+(:func:`aim_bones`), so the fitted rig poses as well as the template's; every other joint (a
+CesiumMan-like rig's own convention, leaves, joints with several children) keeps its rotation and
+any scale exactly. The rest transforms are made consistent with them, ``rest_j = bind_j @ inv(bind_parent(j))`` (roots: ``rest_j = bind_j``), so
 the fitted character's rest pose is its bind pose and skinning it there is the identity.
 
 Matrices follow USD's row-vector convention: a point transforms as
@@ -37,11 +41,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from charanim_usd.core.hierarchy import check_parents
+from charanim_usd.core.rotations import quat_to_matrix, swing_quat
 from charanim_usd.errors import FitError, HierarchyError
 
 __all__ = [
     "SkeletonRefit",
     "rebuild_transforms",
+    "aim_bones",
+    "AIMED_DEGREES",
     "joint_positions",
     "checked_parents",
     "skin_weight_matrix",
@@ -246,7 +253,8 @@ def rebuild_transforms(bind_transforms, parents, joints) -> tuple[np.ndarray, np
     Returns
     -------
     bind : (J, 4, 4) ndarray
-        Upper 3x3 (rotation and any scale) kept, translation row ``bind[j, 3, :3] = joints[j]``.
+        Upper 3x3 (rotation and any scale) kept or turned with its bone (:func:`aim_bones`),
+        translation row ``bind[j, 3, :3] = joints[j]``.
     rest : (J, 4, 4) ndarray
         Local transforms consistent with ``bind``: ``rest[j] = bind[j] @ inv(bind[parents[j]])``,
         ``rest[j] = bind[j]`` for roots; forward kinematics of ``rest`` gives ``bind`` back.
@@ -264,6 +272,7 @@ def rebuild_transforms(bind_transforms, parents, joints) -> tuple[np.ndarray, np
     X = np.asarray(joints, dtype=np.float64)
     if X.shape != (J, 3) or not np.all(np.isfinite(X)):
         raise FitError(f"skeleton: joints must be a finite ({J}, 3) array, got {X.shape}")
+    B[:, :3, :3] = aim_bones(B, par, X)
     B[:, 3, :3] = X
     try:
         inv = np.linalg.inv(B)
@@ -273,3 +282,46 @@ def rebuild_transforms(bind_transforms, parents, joints) -> tuple[np.ndarray, np
     has = par >= 0
     rest[has] = B[has] @ inv[par[has]]
     return B, rest
+
+
+#: A template joint whose local +Y is within this angle of its only child is kept aimed at it.
+AIMED_DEGREES = 1.0
+
+
+def aim_bones(bind_transforms, parents, joints) -> np.ndarray:
+    """The upper 3x3 of the bind transforms for moved joints, each aimed bone kept aimed at its child.
+
+    Parameters
+    ----------
+    bind_transforms : (J, 4, 4) array_like of float
+        Template bind transforms, skeleton space, row-vector convention (rows 0-2: the joint's local
+        axes, row 3: its position).
+    parents : (J,) array_like of int
+        Parent index, -1 for roots (checked).
+    joints : (J, 3) array_like of float
+        New joint positions in skeleton space.
+
+    Returns
+    -------
+    (J, 3, 3) ndarray
+        For a joint with one child (at another position, before and after) whose local +Y (row 1) is
+        within :data:`AIMED_DEGREES` of it in the template: the template's 3x3 followed by the
+        shortest-arc rotation from the old bone direction to the new one (row 1 then points at the
+        moved child, scale and roll carried along); every other joint: the template's 3x3.
+    """
+    B = np.asarray(bind_transforms, dtype=np.float64)
+    X = np.asarray(joints, dtype=np.float64)
+    par = np.asarray(parents)
+    upper = B[:, :3, :3].copy()
+    children = [np.flatnonzero(par == j) for j in range(len(B))]
+    cos_aimed = np.cos(np.radians(AIMED_DEGREES))
+    for j, kids in enumerate(children):
+        if len(kids) != 1:
+            continue
+        old, new = B[kids[0], 3, :3] - B[j, 3, :3], X[kids[0]] - X[j]
+        y = upper[j, 1]
+        lengths = np.linalg.norm(old), np.linalg.norm(new), np.linalg.norm(y)
+        if min(lengths) < 1e-9 or old @ y < cos_aimed * lengths[0] * lengths[2]:
+            continue
+        upper[j] = upper[j] @ quat_to_matrix(swing_quat(old / lengths[0], new / lengths[1]))[0]
+    return upper
