@@ -117,10 +117,7 @@ def run_pipeline(
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
     reference_template : bool
-        Sublayer the template where it is (by a relative path) instead of localizing it into
-        ``out_dir/template/`` (:func:`charanim_usd.usd.localize.localize_template`), for pipelines
-        that manage their own asset library; the folder then needs the template at the same relative
-        place.
+        Sublayer the template where it is (relative path) instead of copying it into ``out_dir`` (:func:`_fit_inputs`).
 
     Returns
     -------
@@ -138,19 +135,15 @@ def run_pipeline(
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
-    made = _make_parents(out_dir)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=out_dir.resolve().parent))
+    scratch, made = _make_scratch(out_dir)
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
-        fit_from = (template, image, mask)
-        if not reference_template:
-            fit_from = _localize_inputs(template, image, mask, scratch, timings)
+        fit_from = _fit_inputs(template, image, mask, scratch, timings, reference_template)
         with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
             report["fit"] = fit_character(
-                fit_from[0],
-                fit_from[1],
+                *fit_from[:2],
                 fit_path,
                 skel_root=skel_root,
                 mask=fit_from[2],
@@ -181,21 +174,14 @@ def run_pipeline(
                 up=up,
             )
             report["animation"] = _jsonable(anim)
-        root_path = _write_root(scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path)
-        _write_motion_roots(root_path, report, usdz=fmt == "usdz")
+        root_path = _write_roots(scratch / f"{root_name}.{fmt}", anim_path, report)
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
         files = _move_folders_into_place(scratch, out_dir)
         files += _move_into_place(scratch, out_dir, root_path.name)
-    except BaseException:
-        shutil.rmtree(scratch, ignore_errors=True)
-        for folder in made:  # the parent folders this run made, deepest first, when left empty
-            with suppress(OSError):
-                folder.rmdir()
-        raise
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        _remove_scratch(scratch, made)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
 
 
@@ -208,9 +194,10 @@ def _step(timings: dict, name: str, message: str):
     timings[name] = time.perf_counter() - clock
 
 
-def _make_parents(out_dir: Path) -> list:
-    """Make the missing parent folders of ``out_dir`` (the scratch folder sits beside it); returns
-    the folders made, deepest first."""
+def _make_scratch(out_dir: Path) -> tuple:
+    """The scratch folder beside ``out_dir`` (at the same depth, so relative paths to the inputs stay
+    right), after making the missing parent folders of ``out_dir``: (scratch, folders made, deepest
+    first)."""
     missing = []
     for folder in out_dir.resolve().parents:
         if folder.is_dir():
@@ -220,7 +207,15 @@ def _make_parents(out_dir: Path) -> list:
         missing.append(folder)
     for folder in reversed(missing):
         folder.mkdir()
-    return missing
+    return Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.run-", dir=out_dir.resolve().parent)), missing
+
+
+def _remove_scratch(scratch: Path, made: list) -> None:
+    """The scratch folder, and the parent folders the run made when they are left empty (it failed)."""
+    shutil.rmtree(scratch, ignore_errors=True)
+    for folder in made:  # deepest first
+        with suppress(OSError):
+            folder.rmdir()
 
 
 def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: str) -> None:
@@ -293,26 +288,37 @@ def _package_usdz(root_path: Path, package: Path) -> Path:
     return package
 
 
-def _localize_inputs(template, image, mask, scratch: Path, timings: dict) -> tuple:
-    """The template and what it composes, copied into the run's ``template/`` folder, and the drawing
-    (and mask) into ``drawing/``: the inputs the fit is made from, so that the output folder holds
-    every layer and asset its stages name. Returns the copies' (template, image, mask)."""
+def _fit_inputs(template, image, mask, scratch: Path, timings: dict, reference: bool) -> tuple:
+    """The (template, image, mask) the fit is made from.
+
+    By default the template and what it composes are copied into the run's ``template/`` folder
+    (:func:`charanim_usd.usd.localize.localize_template`) and the drawing and mask into ``drawing/``,
+    so that the output folder holds every layer and asset its stages name and can be copied, moved
+    or zipped alone. With ``reference`` (``--reference-template``), for pipelines that manage their own
+    asset library, the inputs where they are: the fit layer sublayers the template by a relative path.
+    """
     from charanim_usd.usd.localize import DRAWING_FOLDER, TEMPLATE_FOLDER, copy_files, localize_template
 
+    if reference:
+        return template, image, mask
     with _step(timings, "localize", f"copying {Path(template).name} into {TEMPLATE_FOLDER}/"):
         copies = copy_files([image, mask], scratch / DRAWING_FOLDER)
         return (localize_template(template, scratch / TEMPLATE_FOLDER), *copies)
 
 
-def _write_motion_roots(root_path: Path, report: dict, usdz: bool) -> None:
-    """One root stage per motion variant beside ``root_path`` (none for a single motion), each
-    packaged as a usdz too when the root stage is."""
+def _write_roots(root_path: Path, anim_path: Path, report: dict) -> Path:
+    """The root stage (:func:`_write_root`) and one root stage per motion variant beside it (none for
+    a single motion). For a ``.usdz`` the root stage is written as ``.usda`` (packaged at the end)
+    and each per-motion stage is packaged as a usdz too. Returns the root stage written."""
     from charanim_usd.usd.variants import write_motion_stages
 
+    usdz = root_path.suffix == ".usdz"
+    root_path = _write_root(root_path.with_suffix(".usda") if usdz else root_path, anim_path)
     paths = write_motion_stages(root_path)
     if usdz:
         paths = [_package_usdz(p, p.with_suffix(".usdz")) for p in paths]
     report["motion_roots"] = [p.name for p in paths]
+    return root_path
 
 
 def _move_folders_into_place(scratch: Path, out_dir: Path) -> list:

@@ -59,7 +59,7 @@ def localize_template(template, folder) -> Path:
         USD could not localize it (an unreadable layer), or the copy still depends on a file outside
         ``folder``.
     """
-    from pxr import UsdUtils
+    from pxr import Tf, UsdUtils
 
     src = Path(template)
     if not src.is_file():
@@ -70,7 +70,13 @@ def localize_template(template, folder) -> Path:
     if src.suffix.lower() == ".usdz":  # a package holds its layers and assets already
         shutil.copyfile(src, dst)
         return dst
-    if not UsdUtils.LocalizeAsset(str(src.resolve()), str(folder.resolve())):
+    try:
+        ok = UsdUtils.LocalizeAsset(str(src.resolve()), str(folder.resolve()))
+    except Tf.ErrorException as exc:
+        raise StageReadError(
+            f"{src}: USD cannot read the template or a layer it composes: {_reason(exc)}"
+        ) from None
+    if not ok:
         raise CharanimError(f"{src}: USD could not copy the template and its dependencies into {folder}")
     if not dst.is_file():
         raise CharanimError(f"{src}: localizing the template into {folder} did not write {dst.name}")
@@ -141,6 +147,12 @@ def dependencies_outside(stage_path, folder) -> list:
         if not on_disk.is_relative_to(folder):
             outside.append(str(on_disk))
     return sorted(set(outside)) + [f"unresolved: {p}" for p in unresolved]
+
+
+def _reason(exc) -> str:
+    """The first line of a Tf error's message, without its C++ location."""
+    text = " ".join(str(exc).split())
+    return text.rsplit(" : ", 1)[-1].strip("'")[:300]
 
 
 def folder_size(folder) -> int:
