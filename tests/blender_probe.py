@@ -33,7 +33,7 @@ def _top(ob):
 def _images(mesh) -> list:
     found = []
     for mat in mesh.data.materials:
-        if mat is None or not mat.use_nodes:
+        if mat is None or mat.node_tree is None:
             continue
         for node in mat.node_tree.nodes:
             if node.type == "TEX_IMAGE" and node.image is not None:

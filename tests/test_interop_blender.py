@@ -198,12 +198,32 @@ def test_moved_demo_imports_whole(blender, demo, tmp_path):
 
 
 def test_bones_point_at_their_child(blender, demo, tmp_path):
-    """Blender aims each bone along its joint's local +Y: on the bundled template (localized into the
-    demo), at least 16 of its 18 single-child bones are within 10 degrees of their child."""
+    """Blender aims each bone along its joint's local +Y. The bundled template: every one of its 18
+    single-child bones points at its child (0.1 degrees); the demo's fitted rig (the template's
+    orientations, aimed bones turned with their moved child): at least 16 of 18 within 10 degrees."""
+    template = SAMPLES / "template_humanoid.usda"
+    report, _ = _probe(blender, template, tmp_path, frames=())
+    angles = _bone_angles(report, _expected(template, ())["parents"])
+    assert len(angles) == 18 and max(angles) < 0.1, sorted(round(a, 2) for a in angles)
     report, _ = _probe(blender, demo / "character.usda", tmp_path, frames=())
     angles = _bone_angles(report, _expected(demo / "character.usda", ())["parents"])
     assert len(angles) == 18
     assert sum(a <= 10.0 for a in angles) >= 16, sorted(round(a, 1) for a in angles)
+
+
+def test_frame_rate_metadata_and_what_blender_does(blender, demo, tmp_path):
+    """The stage says 30 frames per second (timeCodesPerSecond and framesPerSecond); Blender's
+    importer (4.5, 5.0) takes the stage's frame range but not its rate: the scene stays at Blender's
+    24 fps, which the README documents (set the scene's frame rate to the stage's)."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(demo / "character.usda"))
+    layer = stage.GetRootLayer()
+    assert layer.HasTimeCodesPerSecond() and layer.HasFramesPerSecond()
+    assert stage.GetTimeCodesPerSecond() == stage.GetFramesPerSecond() == 30.0
+    report, _ = _probe(blender, demo / "character.usda", tmp_path, frames=())
+    assert (report["frame_start"], report["frame_end"]) == (0, 71)
+    assert report["fps"] in (24.0, 30.0)  # 24 in Blender 4.5 and 5.0: a Blender that reads the rate passes
 
 
 def test_every_motion_imports_through_its_own_stage(blender, two_motions, tmp_path):

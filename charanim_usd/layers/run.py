@@ -10,8 +10,11 @@ Each step writes its own layer and each layer sublayers the one before it::
     fit.usdc              the fitted SkelRoot (points, normals, extents) and the Charanim* prims,
                           over the template
     material_texture.png, material_backdrop.png, report.json, preview.png
+    character.<motion>.usda   with several motions, one root stage per motion (its variant selected)
+    template/, drawing/   the template (and what it composes) and the drawing, localized
 
-so a later step can be redone (``charanim texture fit.usdc -o material.usdc``, ``charanim animate``)
+so that the folder is self-contained (``--reference-template`` refers to the template where it is
+instead), and so a later step can be redone (``charanim texture fit.usdc -o material.usdc``, ``charanim animate``)
 without redoing the ones before. The three step layers hold big arrays (points, UVs, weights) and
 per-frame samples, so they are written as crate (binary) files, which USD reads much faster than
 text and NVIDIA's asset validator asks for (``UsdAsciiPerformanceChecker``); the root stage only
