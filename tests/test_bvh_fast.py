@@ -412,3 +412,19 @@ def test_plain_decimals_declines_every_other_byte_anywhere():
                     assert got is None, (byte, line[:20])
                     checked += 1
     assert checked == 2 * len(edits) * (256 - len(allowed))
+
+
+def test_swar_popcount_counts_bits_as_python_does():
+    """The numpy < 2 stand-in for ``np.bitwise_count``: every uint64 edge value and 2000 random ones
+    against ``int.bit_count``."""
+    from charanim_usd.anim.bvh.decimals import _swar_popcount
+
+    rng = np.random.default_rng(7)
+    values = rng.integers(0, 2**63, 2000, dtype=np.uint64) * np.uint64(2) + rng.integers(0, 2, 2000).astype(
+        np.uint64
+    )
+    edges = [0, 1, 2**63, 2**64 - 1, 0x5555555555555555, 0xAAAAAAAAAAAAAAAA, 0x0101010101010101]
+    values = np.concatenate([values, np.array(edges, dtype=np.uint64)])
+    got = _swar_popcount(values)
+    assert got.dtype == np.uint8
+    assert got.tolist() == [int(v).bit_count() for v in values.tolist()]

@@ -147,3 +147,30 @@ def test_bad_input_refused():
     refit = SkeletonRefit(joints, V, F, ji, jw, parents)
     with pytest.raises(FitError, match="fitted vertices"):
         refit.solve(V[:10, :2])
+
+
+def test_aim_bones_turns_aimed_bones_with_their_child_and_keeps_the_others():
+    """Hand case: joint 0 at the origin aims +Y at joint 1 (0, 2, 0); joint 1 has an identity
+    rotation and its child (0, 2, 3) is not along its +Y; joint 2 is a leaf. Joint 1 moves to
+    (2, 2, 0): joint 0 turns by 45 degrees about -Z (its +Y now (1, 1, 0)/sqrt 2, its +X turned
+    alike, its scale of 2 kept), joint 1 and the leaf keep their rotations exactly."""
+    from charanim_usd.fit.skeleton import aim_bones
+
+    bind = np.stack([np.identity(4) for _ in range(3)])
+    bind[0, :3, :3] *= 2.0  # a scaled joint: the scale goes along
+    bind[1, 3, :3] = (0.0, 2.0, 0.0)
+    bind[2, 3, :3] = (0.0, 2.0, 3.0)
+    parents = np.array([-1, 0, 1])
+    joints = np.array([[0.0, 0.0, 0.0], [2.0, 2.0, 0.0], [2.0, 2.0, 3.0]])
+    upper = aim_bones(bind, parents, joints)
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(
+        upper[0], 2.0 * np.array([[s, -s, 0.0], [s, s, 0.0], [0.0, 0.0, 1.0]]), atol=1e-12
+    )
+    np.testing.assert_array_equal(upper[1], bind[1, :3, :3])
+    np.testing.assert_array_equal(upper[2], bind[2, :3, :3])
+    # and rebuild_transforms uses it: rest is consistent, FK of rest gives bind back
+    B, rest = rebuild_transforms(bind, parents, joints)
+    np.testing.assert_allclose(B[0, :3, :3], upper[0], atol=1e-12)
+    np.testing.assert_allclose(rest[1] @ B[0], B[1], atol=1e-12)
+    np.testing.assert_allclose(rest[2] @ B[1], B[2], atol=1e-12)
