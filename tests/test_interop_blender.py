@@ -3,8 +3,9 @@ and the usdz, moved away from where they were written, imported into Blender hea
 ``interop`` extra) and compared with what pxr and UsdSkel make of the same files.
 
 Blender runs in its own process (``tests/blender_probe.py``): ``bpy`` carries its own USD libraries,
-which are kept out of the process that uses pxr. The tests skip, saying why, where no Python with
-``bpy`` is found (``bpy`` is published for one CPython minor version at a time: 3.11 for 4.5 LTS).
+which are kept out of the process that uses pxr, and its own environment (``.venv-blender``, which
+``.ci/run`` makes; ``bpy`` pins numpy 1.26). The tests skip, saying why, where no Python with ``bpy`` is
+found (``bpy`` is published for one CPython minor version at a time: 3.11 for 4.5 LTS).
 """
 
 from __future__ import annotations
@@ -22,16 +23,21 @@ import pytest
 
 import charanim_usd  # noqa: F401  (registers the schemas before pxr's registry is built)
 
+ROOT = Path(__file__).resolve().parents[1]
 PROBE = Path(__file__).with_name("blender_probe.py")
 FRAMES = (0, 19, 45)
 TOLERANCE = 1e-5  # of the character's height, the tolerance of charanim verify
 
 
 def _blender_python() -> str | None:
-    """A Python that can import bpy: ``$CHARANIM_BLENDER_PYTHON``, else this one when bpy is installed."""
+    """A Python that can import bpy: ``$CHARANIM_BLENDER_PYTHON``, else the repository's
+    ``.venv-blender`` (``.ci/run`` makes it), else this one when bpy is installed here."""
     given = os.environ.get("CHARANIM_BLENDER_PYTHON")
     if given:
         return given
+    own = ROOT / ".venv-blender" / "bin" / "python"
+    if own.is_file():
+        return str(own)
     return sys.executable if importlib.util.find_spec("bpy") is not None else None
 
 
@@ -40,8 +46,9 @@ def blender():
     python = _blender_python()
     if python is None:
         pytest.skip(
-            f"bpy is not importable by this Python {sys.version_info.major}.{sys.version_info.minor} "
-            "(pip install '.[interop]' where a bpy wheel exists: CPython 3.11; or set CHARANIM_BLENDER_PYTHON)"
+            "no Python with bpy: make .venv-blender (python3 -m venv .venv-blender && "
+            ".venv-blender/bin/pip install '.[interop]'; bpy 4.5 is published for CPython 3.11 only) "
+            "or set CHARANIM_BLENDER_PYTHON"
         )
     return python
 
@@ -85,7 +92,7 @@ def _moved(folder: Path, to: Path) -> Path:
     return to
 
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
+SAMPLES = ROOT / "sample_stages"
 
 
 @pytest.fixture(scope="module")
