@@ -41,9 +41,19 @@ def _blender_python() -> str | None:
     return sys.executable if importlib.util.find_spec("bpy") is not None else None
 
 
+def _imports_bpy(python: str) -> bool:
+    try:
+        proc = subprocess.run([python, "-c", "import bpy"], capture_output=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return proc.returncode == 0
+
+
 @pytest.fixture(scope="module")
 def blender():
     python = _blender_python()
+    if python is not None and not _imports_bpy(python):
+        pytest.skip(f"{python} cannot import bpy (a half-made .venv-blender, or another Python)")
     if python is None:
         pytest.skip(
             "no Python with bpy: make .venv-blender (python3 -m venv .venv-blender && "
