@@ -75,13 +75,19 @@ def _step_fit(task: Task, deps) -> dict:
             correspondences=a["correspondences"],
             annotations=a["annotations"],
             contour_spacing=a["contour_spacing"],
+            keep_poor_fit=a.get("keep_poor_fit", False),
+            force=a.get("force", False),
         )
     except BaseException:
         if files:  # a failed fit leaves nothing behind, its copies of the inputs neither
             _remove_localized(Path(task.outputs[0]).parent)
         raise
     rep = result.report()
-    out = {k: rep[k] for k in ("silhouetteIoU",) if k in rep}
+    out = {
+        "silhouetteIoU": rep["silhouetteIoU"],
+        "verdict": rep["quality"]["verdict"],
+        "quality": rep["quality"]["worst"],
+    }
     if files:
         out["files"] = files
     return out

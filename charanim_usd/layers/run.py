@@ -35,7 +35,7 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError
+from charanim_usd.errors import CharanimError, PoorFitError
 
 __all__ = ["RunResult", "run_pipeline", "LAYERS"]
 
@@ -91,6 +91,9 @@ def run_pipeline(
     verify_frames="all",
     tolerance: float = 1e-5,
     preview: bool = True,
+    gate=None,
+    keep_poor_fit: bool = False,
+    force: bool = False,
     reference_template: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
@@ -119,8 +122,14 @@ def run_pipeline(
         The verification of the written stage (:func:`charanim_usd.checks.verify.verify_stage`).
     preview : bool
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
+    gate, keep_poor_fit, force
+        The quality gate's levels, whether to keep a fit it fails and to fit a drawing of another
+        kind of figure
+        (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
+        judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
+        root stage's CharanimFitAPI.
     reference_template : bool
-        Sublayer the template where it is (relative path) instead of copying it into ``out_dir`` (:func:`_fit_inputs`).
+        Sublayer the template where it is (relative path) instead of copying it into ``out_dir`` (:func:`_localize_inputs`).
 
     Returns
     -------
@@ -131,10 +140,6 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    from charanim_usd.layers.animation import animate_stage
-    from charanim_usd.layers.fit import fit_character
-    from charanim_usd.layers.material import texture_character
-
     motions = [Path(m) for m in motions]
     out_dir = Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
@@ -143,40 +148,26 @@ def run_pipeline(
     timings = {}
     fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
     try:
-        fit_from = _fit_inputs(template, image, mask, scratch, timings, reference_template)
-        with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
-            report["fit"] = fit_character(
-                *fit_from[:2],
-                fit_path,
-                skel_root=skel_root,
-                mask=fit_from[2],
-                correspondences=correspondences,
-                annotations=annotations,
-                contour_spacing=contour_spacing,
-            ).report()
-        with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
-            report["texture"] = texture_character(
-                fit_path,
-                material_path,
-                resolution=resolution,
-                fmt=texture_format,
-                back=back,
-                backdrop=backdrop,
-                skel_root=skel_root,
-            ).report()
-        with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
-            anim = animate_stage(
-                material_path,
-                motions,
-                anim_path,
-                map_file=map_file,
-                in_place=in_place,
-                frame_range=frame_range,
-                fps=fps,
-                skel_root=skel_root,
-                up=up,
-            )
-            report["animation"] = _jsonable(anim)
+        fit_options = dict(
+            skel_root=skel_root,
+            mask=mask,
+            correspondences=correspondences,
+            annotations=annotations,
+            contour_spacing=contour_spacing,
+            gate=gate,
+            keep_poor_fit=keep_poor_fit,
+            force=force,
+        )
+        texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+        _fit_and_texture(
+            template, image, fit_path, material_path, report, timings, fit_options, texture_options
+        )
+        anim_options = dict(
+            map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
+        )
+        _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image)
+        if not reference_template:
+            _localize_inputs(scratch, fit_path, (template, image, mask), timings)
         root_path = _write_roots(scratch / f"{root_name}.{fmt}", anim_path, report)
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
@@ -186,6 +177,35 @@ def run_pipeline(
     finally:
         _remove_scratch(scratch, made)
     return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+def _fit_and_texture(template, image, fit_path, material_path, report, timings, fit_options, texture_options):
+    """The fit and texture steps of a run, each judged by the quality gate (``report`` gets their
+    figures and ``quality``)."""
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.layers.material import texture_character
+
+    with _step(timings, "fit", f"fitting {Path(template).name} to {Path(image).name}"):
+        report["fit"] = fit_character(template, image, fit_path, **fit_options).report()
+    resolution = texture_options["resolution"]
+    with _step(timings, "texture", f"texturing ({resolution} x {resolution})"):
+        report["texture"] = texture_character(
+            fit_path, material_path, skel_root=fit_options["skel_root"], **texture_options
+        ).report()
+    report["quality"] = _judge_texture(report, fit_options["gate"], fit_options["keep_poor_fit"], image)
+
+
+def _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image):
+    """The animation step of a run, judged by the quality gate in motion (``report`` gets its figures
+    and the updated ``quality``)."""
+    from charanim_usd.layers.animation import animate_stage
+
+    with _step(timings, "animation", f"animating {len(motions)} motion(s)"):
+        anim = animate_stage(material_path, motions, anim_path, **anim_options)
+        report["animation"] = _jsonable(anim)
+    report["quality"] = _judge_animation(
+        anim_path, report["quality"], fit_options["gate"], fit_options["keep_poor_fit"], image
+    )
 
 
 @contextmanager
@@ -268,16 +288,55 @@ def _verify_and_finish(
         root_path = _package_usdz(root_path, root_path.with_suffix(".usdz"))
     report["timings"] = {k: round(v, 3) for k, v in timings.items()}
     report["root"] = root_path.name
-    write_report(report, scratch / "report.json")
+    write_report(_outside_scratch(report, scratch), scratch / "report.json")
     return root_path
 
 
-def _write_root(root_path: Path, anim_path: Path) -> Path:
-    """The root stage: it sublayers the animation layer and carries the stage metadata."""
+def _judge_texture(report: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The fit's quality with the texture's ``textureCoverage`` added; raises :class:`PoorFitError` on
+    ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.quality import Figure, Quality
+
+    quality = Quality.from_json(report["fit"]["quality"], gate)
+    quality.add(Figure("textureCoverage", float(report["texture"]["drawingCoverage"])))
+    line = f"{image}: {quality.line()}"
+    if quality.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if quality.figures["textureCoverage"].level != "pass":
+        log.warning("%s", line)
+    return quality.to_json()
+
+
+def _judge_animation(anim_path: Path, quality: dict, gate, keep_poor_fit: bool, image) -> dict:
+    """The run's quality with the animated mesh's figures at sampled frames of every motion added;
+    raises :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.gate import stage_animation_figures
+    from charanim_usd.checks.quality import Quality
+
+    judged = Quality.from_json(quality, gate).extend(stage_animation_figures(anim_path))
+    line = f"{image}: {judged.line()}"
+    if judged.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if any(f.level != "pass" for n, f in judged.figures.items() if n.startswith("animated")):
+        log.warning("%s", line)
+    return judged.to_json()
+
+
+def _write_root(root_path: Path, anim_path: Path, quality: dict | None = None) -> Path:
+    """The root stage: it sublayers the animation layer, carries the stage metadata and the run's
+    quality verdict (over the fitted SkelRoot's CharanimFitAPI)."""
+    from charanim_usd.usd.fit_prims import author_quality
     from charanim_usd.usd.stage import copy_stage_metadata, new_layer_stage, open_stage, save_layer
 
     stage = new_layer_stage(root_path, [anim_path])
-    copy_stage_metadata(open_stage(anim_path), stage)
+    src = open_stage(anim_path)
+    copy_stage_metadata(src, stage)
+    if quality is not None:
+        from charanim_usd.schemas.tokens import FIT_API
+
+        for prim in src.Traverse():
+            if prim.HasAPI(FIT_API):
+                author_quality(stage.OverridePrim(prim.GetPath()), quality)
     save_layer(stage.GetRootLayer(), root_path)
     return root_path
 
@@ -291,22 +350,26 @@ def _package_usdz(root_path: Path, package: Path) -> Path:
     return package
 
 
-def _fit_inputs(template, image, mask, scratch: Path, timings: dict, reference: bool) -> tuple:
-    """The (template, image, mask) the fit is made from.
+def _localize_inputs(scratch: Path, fit_path: Path, inputs: tuple, timings: dict) -> None:
+    """Make the run's folder self-contained: the template and what it composes copied into
+    ``template/`` (:func:`charanim_usd.usd.localize.localize_template`), the drawing and mask into
+    ``drawing/``, and the fit layer's asset paths to them (its sublayer, the Charanim* prims' image,
+    mask and template) pointed at the copies, so that the folder can be copied, moved or zipped alone.
+    The fit is made from the inputs where they are, so that its messages name them.
+    (``--reference-template`` skips this: the fit layer keeps its relative paths to the inputs.)"""
+    from charanim_usd.usd.localize import (
+        DRAWING_FOLDER,
+        TEMPLATE_FOLDER,
+        copy_files,
+        localize_template,
+        repoint_asset_paths,
+    )
 
-    By default the template and what it composes are copied into the run's ``template/`` folder
-    (:func:`charanim_usd.usd.localize.localize_template`) and the drawing and mask into ``drawing/``,
-    so that the output folder holds every layer and asset its stages name and can be copied, moved
-    or zipped alone. With ``reference`` (``--reference-template``), for pipelines that manage their own
-    asset library, the inputs where they are: the fit layer sublayers the template by a relative path.
-    """
-    from charanim_usd.usd.localize import DRAWING_FOLDER, TEMPLATE_FOLDER, copy_files, localize_template
-
-    if reference:
-        return template, image, mask
+    template, image, mask = inputs
     with _step(timings, "localize", f"copying {Path(template).name} into {TEMPLATE_FOLDER}/"):
-        copies = copy_files([image, mask], scratch / DRAWING_FOLDER)
-        return (localize_template(template, scratch / TEMPLATE_FOLDER), *copies)
+        copies = [localize_template(template, scratch / TEMPLATE_FOLDER)]
+        copies += copy_files([image, mask], scratch / DRAWING_FOLDER)
+        repoint_asset_paths(fit_path, {src: dst for src, dst in zip(inputs, copies) if src is not None})
 
 
 def _write_roots(root_path: Path, anim_path: Path, report: dict) -> Path:
@@ -316,7 +379,9 @@ def _write_roots(root_path: Path, anim_path: Path, report: dict) -> Path:
     from charanim_usd.usd.variants import write_motion_stages
 
     usdz = root_path.suffix == ".usdz"
-    root_path = _write_root(root_path.with_suffix(".usda") if usdz else root_path, anim_path)
+    root_path = _write_root(
+        root_path.with_suffix(".usda") if usdz else root_path, anim_path, report["quality"]
+    )
     paths = write_motion_stages(root_path)
     if usdz:
         paths = [_package_usdz(p, p.with_suffix(".usdz")) for p in paths]
@@ -369,6 +434,23 @@ def _move_into_place(scratch: Path, out_dir: Path, root_name: str) -> list:
         os.replace(scratch / name, out_dir / name)
         moved.append(out_dir / name)
     return moved
+
+
+def _outside_scratch(value, scratch: Path):
+    """``value`` (JSON-ready) with every path into the scratch folder made relative to it: the files
+    end up in the output folder, and the report names them relative to it."""
+    prefix = str(scratch.resolve()) + os.sep
+    alt = str(scratch) + os.sep
+    if isinstance(value, dict):
+        return {k: _outside_scratch(v, scratch) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_outside_scratch(v, scratch) for v in value]
+    if isinstance(value, str):
+        for p in (prefix, alt):
+            if value.startswith(p):
+                return value[len(p) :]
+            value = value.replace(p, "")
+    return value
 
 
 def _jsonable(value):

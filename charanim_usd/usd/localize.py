@@ -24,6 +24,7 @@ __all__ = [
     "DRAWING_FOLDER",
     "localize_template",
     "copy_files",
+    "repoint_asset_paths",
     "dependencies_outside",
     "folder_size",
 ]
@@ -117,6 +118,40 @@ def copy_files(files, folder) -> list:
         shutil.copyfile(src, folder / src.name)
         copies.append(folder / src.name)
     return copies
+
+
+def repoint_asset_paths(layer_path, targets: dict) -> None:
+    """Point the asset paths of a layer file that resolve to given files at other files instead.
+
+    Parameters
+    ----------
+    layer_path : path-like
+        The layer, rewritten in place (atomically, :func:`charanim_usd.usd.stage.save_layer`).
+    targets : dict
+        Original file (path-like) -> its replacement (path-like); every sublayer, reference, payload
+        and asset-valued attribute of the layer that resolves to an original is written as the
+        replacement's path relative to the layer.
+    """
+    from pxr import Sdf, UsdUtils
+
+    from charanim_usd.usd.stage import relative_asset_path, save_layer
+
+    layer = Sdf.Layer.FindOrOpen(str(layer_path))
+    if layer is None:
+        raise StageReadError(f"{layer_path}: USD cannot read this layer")
+    moved = {str(Path(src).resolve()): Path(dst) for src, dst in targets.items()}
+
+    def repoint(asset: str) -> str:
+        if not asset:
+            return asset
+        outer, bracket, inner = asset.partition("[")
+        found = moved.get(str(Path(layer.ComputeAbsolutePath(outer)).resolve()))
+        if found is None:
+            return asset
+        return relative_asset_path(found, layer_path) + (bracket + inner if bracket else "")
+
+    UsdUtils.ModifyAssetPaths(layer, repoint)
+    save_layer(layer, layer_path)
 
 
 def dependencies_outside(stage_path, folder) -> list:
