@@ -9,6 +9,11 @@ def add_run_options(p) -> None:
     """Options shared by ``charanim run`` and ``charanim demo``: they reach every step."""
     p.add_argument("--name", default="character", help="file stem of the root stage (default character)")
     p.add_argument("--format", choices=["usda", "usdc", "usdz"], default="usda", help="root stage format")
+    p.add_argument(
+        "--reference-template",
+        action="store_true",
+        help="sublayer the template where it is (relative path) instead of copying it into OUTDIR/template/",
+    )
     fit = p.add_argument_group("fit")
     fit.add_argument("--mask", help="silhouette mask image")
     src = fit.add_mutually_exclusive_group()
@@ -91,6 +96,7 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         gate=gate_levels(args),
         keep_poor_fit=args.keep_poor_fit,
         force=args.force,
+        reference_template=args.reference_template,
     )
     if not args.quiet:
         fit = result.report["fit"]

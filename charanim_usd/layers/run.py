@@ -10,8 +10,11 @@ Each step writes its own layer and each layer sublayers the one before it::
     fit.usdc              the fitted SkelRoot (points, normals, extents) and the Charanim* prims,
                           over the template
     material_texture.png, material_backdrop.png, report.json, preview.png
+    character.<motion>.usda   with several motions, one root stage per motion (its variant selected)
+    template/, drawing/   the template (and what it composes) and the drawing, localized
 
-so a later step can be redone (``charanim texture fit.usdc -o material.usdc``, ``charanim animate``)
+so that the folder is self-contained (``--reference-template`` refers to the template where it is
+instead), and so a later step can be redone (``charanim texture fit.usdc -o material.usdc``, ``charanim animate``)
 without redoing the ones before. The three step layers hold big arrays (points, UVs, weights) and
 per-frame samples, so they are written as crate (binary) files, which USD reads much faster than
 text and NVIDIA's asset validator asks for (``UsdAsciiPerformanceChecker``); the root stage only
@@ -28,7 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,6 +96,7 @@ def run_pipeline(
     gate=None,
     keep_poor_fit: bool = False,
     force: bool = False,
+    reference_template: bool = False,
 ) -> RunResult:
     """Run every step of charanim and write the layered result into ``out_dir``.
 
@@ -126,6 +130,8 @@ def run_pipeline(
         (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
         judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
         root stage's CharanimFitAPI.
+    reference_template : bool
+        Sublayer the template where it is (relative path) instead of copying it into ``out_dir`` (:func:`_localize_inputs`).
 
     Returns
     -------
@@ -144,36 +150,105 @@ def run_pipeline(
     motion_checks = {"skel_root": skel_root, "map_file": map_file, "frame_range": frame_range, "fps": fps}
     inputs = [image, mask, correspondences, annotations, map_file]
     _preflight(template, motions, out_dir, inputs, **checks, **motion_checks)
+    fit_options = dict(
+        skel_root=skel_root,
+        mask=mask,
+        correspondences=correspondences,
+        annotations=annotations,
+        contour_spacing=contour_spacing,
+        gate=gate,
+        keep_poor_fit=keep_poor_fit,
+        force=force,
+    )
+    texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+    anim_options = dict(
+        map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
+    )
+    made = _make_parents(out_dir)
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
+    try:
+        root_path, files = _run_steps(
+            template,
+            image,
+            motions,
+            out_dir,
+            report,
+            timings,
+            root_name,
+            fmt,
+            fit_options,
+            texture_options,
+            anim_options,
+            reference_template,
+            verify_frames,
+            tolerance,
+            preview,
+        )
+    except BaseException:
+        _remove_made(made)
+        raise
+    return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+
+
+def _run_steps(
+    template,
+    image,
+    motions,
+    out_dir,
+    report,
+    timings,
+    root_name,
+    fmt,
+    fit_options,
+    texture_options,
+    anim_options,
+    reference_template,
+    verify_frames,
+    tolerance,
+    preview,
+):
+    """Every step of a run in a scratch folder beside ``out_dir``, which then replaces ``out_dir`` as a
+    whole. Returns (the root stage in the scratch folder, the files now in ``out_dir``)."""
     with scratch_folder(out_dir) as scratch:
         fit_path, material_path, anim_path = (scratch / LAYERS[k] for k in ("fit", "material", "animation"))
-        fit_options = dict(
-            skel_root=skel_root,
-            mask=mask,
-            correspondences=correspondences,
-            annotations=annotations,
-            contour_spacing=contour_spacing,
-            gate=gate,
-            keep_poor_fit=keep_poor_fit,
-            force=force,
-        )
-        texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
         _fit_and_texture(
             template, image, fit_path, material_path, report, timings, fit_options, texture_options
         )
-        anim_options = dict(
-            map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
-        )
         _animate(material_path, motions, anim_path, report, timings, anim_options, fit_options, image)
-        root_path = _write_root(
-            scratch / f"{root_name}.{'usdc' if fmt == 'usdc' else 'usda'}", anim_path, report["quality"]
-        )
+        if not reference_template:
+            _localize_inputs(scratch, fit_path, (template, image, fit_options["mask"]), timings)
+        root_path = _write_roots(scratch / f"{root_name}.{fmt}", anim_path, report)
         root_path = _verify_and_finish(
             root_path, report, timings, verify_frames, tolerance, preview, usdz=fmt == "usdz"
         )
-        files = _put_in_place(scratch, out_dir)
-    return RunResult(out_dir=out_dir, root=out_dir / root_path.name, files=files, report=report)
+        return root_path, _put_in_place(scratch, out_dir)
+
+
+def _make_parents(out_dir: Path) -> list:
+    """Make the missing parent folders of ``out_dir``; returns them, deepest first."""
+    missing = []
+    for folder in out_dir.resolve().parents:
+        if folder.is_dir():
+            break
+        if folder.exists():
+            raise CharanimError(f"{out_dir}: {folder} exists and is not a folder")
+        missing.append(folder)
+    for folder in reversed(missing):
+        try:
+            folder.mkdir()
+        except OSError as exc:
+            raise CharanimError(
+                f"{out_dir}: cannot make the folder {folder}: {exc.strerror or exc}"
+            ) from None
+    return missing
+
+
+def _remove_made(made: list) -> None:
+    """The parent folders a failed run made, when they are left empty (deepest first)."""
+    for folder in made:
+        with suppress(OSError):
+            folder.rmdir()
 
 
 def _fit_and_texture(template, image, fit_path, material_path, report, timings, fit_options, texture_options):
@@ -221,9 +296,6 @@ def _check_run_inputs(template, image, mask, motions: list, out_dir: Path, fmt: 
         raise CharanimError("charanim run needs at least one BVH motion")
     if fmt not in ("usda", "usdc", "usdz"):
         raise CharanimError(f"unknown root stage format {fmt!r} (usda, usdc or usdz)")
-    parent = out_dir.resolve().parent
-    if not parent.is_dir():
-        raise CharanimError(f"{out_dir}: its parent folder {parent} does not exist")
     if out_dir.exists() and not out_dir.is_dir():
         raise CharanimError(f"{out_dir}: exists and is not a folder")
     for src in [template, image, mask, *motions]:
@@ -326,6 +398,45 @@ def _package_usdz(root_path: Path, package: Path) -> Path:
     return package
 
 
+def _localize_inputs(scratch: Path, fit_path: Path, inputs: tuple, timings: dict) -> None:
+    """Make the run's folder self-contained: the template and what it composes copied into
+    ``template/`` (:func:`charanim_usd.usd.localize.localize_template`), the drawing and mask into
+    ``drawing/``, and the fit layer's asset paths to them (its sublayer, the Charanim* prims' image,
+    mask and template) pointed at the copies, so that the folder can be copied, moved or zipped alone.
+    The fit is made from the inputs where they are, so that its messages name them.
+    (``--reference-template`` skips this: the fit layer keeps its relative paths to the inputs.)"""
+    from charanim_usd.usd.localize import (
+        DRAWING_FOLDER,
+        TEMPLATE_FOLDER,
+        copy_files,
+        localize_template,
+        repoint_asset_paths,
+    )
+
+    template, image, mask = inputs
+    with _step(timings, "localize", f"copying {Path(template).name} into {TEMPLATE_FOLDER}/"):
+        copies = [localize_template(template, scratch / TEMPLATE_FOLDER)]
+        copies += copy_files([image, mask], scratch / DRAWING_FOLDER)
+        repoint_asset_paths(fit_path, {src: dst for src, dst in zip(inputs, copies) if src is not None})
+
+
+def _write_roots(root_path: Path, anim_path: Path, report: dict) -> Path:
+    """The root stage (:func:`_write_root`) and one root stage per motion variant beside it (none for
+    a single motion). For a ``.usdz`` the root stage is written as ``.usda`` (packaged at the end)
+    and each per-motion stage is packaged as a usdz too. Returns the root stage written."""
+    from charanim_usd.usd.variants import write_motion_stages
+
+    usdz = root_path.suffix == ".usdz"
+    root_path = _write_root(
+        root_path.with_suffix(".usda") if usdz else root_path, anim_path, report["quality"]
+    )
+    paths = write_motion_stages(root_path)
+    if usdz:
+        paths = [_package_usdz(p, p.with_suffix(".usdz")) for p in paths]
+    report["motion_roots"] = [p.name for p in paths]
+    return root_path
+
+
 def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
     """Render the contact sheet; no headless OpenGL here is a warning, not a failed run."""
     from charanim_usd.errors import PreviewError
@@ -347,7 +458,7 @@ def _render_preview(stage_path: Path, png: Path, report: dict) -> None:
 def _put_in_place(scratch: Path, out_dir: Path) -> list:
     """The complete scratch folder becomes ``out_dir`` in one step (:func:`charanim_usd.io.folders.replace_folder`);
     returns the files the run wrote, at their place in ``out_dir``."""
-    names = sorted(p.name for p in scratch.iterdir() if p.is_file())
+    names = sorted(p.relative_to(scratch) for p in scratch.rglob("*") if p.is_file())
     replace_folder(scratch, out_dir)
     return [out_dir / name for name in names]
 
