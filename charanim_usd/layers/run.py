@@ -126,12 +126,10 @@ def run_pipeline(
         Render ``preview.png`` (needs the headless renderer; skipped with a warning when unavailable).
     gate, keep_poor_fit, force
         The quality gate's levels, whether to keep a fit it fails and to fit a drawing of another
-        kind of figure
-        (:func:`charanim_usd.layers.fit.fit_character`); the texture's coverage of the drawing is
-        judged after the bake. The verdict is written to ``report.json`` (``quality``) and to the
-        root stage's CharanimFitAPI.
+        kind of figure (:func:`charanim_usd.layers.fit.fit_character`); the texture and the motions
+        are judged too. The verdict goes to ``report.json`` and the root stage's CharanimFitAPI.
     reference_template : bool
-        Sublayer the template where it is (relative path) instead of copying it into ``out_dir`` (:func:`_localize_inputs`).
+        Sublayer the template where it is instead of copying it into ``out_dir`` (:func:`_localize_inputs`).
 
     Returns
     -------
