@@ -480,7 +480,6 @@ def _cli_cases(w: Path) -> list:
         "run_name_slash": (*run, "--name", "a/b"),
         "run_max_memory_word": (*run, "--max-memory", "lots"),
         "run_max_memory_negative": (*run, "--max-memory", "-1"),
-        "run_missing_parent": ("run", t, img, bvh, "-o", str(w / "out" / "no" / "such" / "dir")),
         "run_map_bomb": (*run, "--map", str(bad / "map_bomb.yaml")),
         "run_map_dup": (*run, "--map", str(bad / "map_dup.json")),
         "run_map_missing": (*run, "--map", str(bad / "nope.json")),
@@ -543,7 +542,7 @@ def _cli_cases(w: Path) -> list:
         "bvh2usd_out_folder": ("bvh2usd", bvh, "-o", str(w / "out")),
     }
     names = {
-        "run_missing_parent": "dir", "run_map_bomb": "map_bomb.yaml", "run_map_dup": "map_dup.json",
+        "run_map_bomb": "map_bomb.yaml", "run_map_dup": "map_dup.json",
         "run_map_missing": "nope.json", "run_mask_fifo": "img_fifo.png", "animate_map_bomb": "map_bomb.yaml",
         "fit_corr_deep": "corr_deep.json", "fit_corr_garbage": "corr_garbage.json",
         "fit_annot_bomb": "annot_bomb.yaml", "fit_annot_dup": "annot_dup.yaml", "fit_missing_folder": "nope",

@@ -585,7 +585,13 @@ def test_real_drawing_with_annotations(realdata):
     roles = annotation_roles(ann, pixels_to_y_up(h))
     S = loop[::5]
     c = auto_correspondences(S, loop, contour_joints=roles)
-    assert set(c.source) == {"annotation"} and len(c) >= 10
+    assert set(c.source) <= {"annotation", "auto"} and len(c) >= 10
+    # 'annotation' exactly where the annotations moved the landmark from where the outline alone puts it
+    plain = {lm.name: lm.index for lm in find_landmarks(loop)}
+    guided = {lm.name: lm.index for lm in find_landmarks(loop, screen_roles(roles))}
+    for name, src in zip(c.names, c.source):
+        assert (src == "annotation") == (name in guided and guided[name] != plain.get(name)), name
+    assert "annotation" in set(c.source)
     c.validate(len(S))
     got = dict(zip(c.names, point_at(loop, c.contour_u)))
     joints = screen_roles(roles)

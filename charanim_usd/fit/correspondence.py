@@ -527,6 +527,18 @@ def auto_correspondences(
     return corr
 
 
+def _quietly(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with the landmark finder's warnings held back (a second look at a loop
+    whose warnings were already given)."""
+    logger = logging.getLogger("charanim_usd.fit.landmarks")
+    before = logger.disabled
+    logger.disabled = True
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        logger.disabled = before
+
+
 def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -> list[tuple]:
     """One (silhouette position, contour parameter, source, name) row per silhouette landmark: from the
     annotation-guided contour landmark of the same name, else from the loop alignment (refined to the
@@ -535,14 +547,21 @@ def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -
     u_sil = arc_length_parameters(sil_xy)
     u_con = arc_length_parameters(contour)
     con_by_name: dict[str, Landmark] = {}
+    guided: set = set()  # the contour landmarks the annotations moved
     if contour_joints is not None:
+        plain = {lm.name: lm.index for lm in _quietly(find_landmarks, contour, None, what="contour")}
         for lm in find_landmarks(contour, screen_roles(contour_joints), what="contour"):
             con_by_name[lm.name] = lm
+            if plain.get(lm.name) != lm.index:
+                guided.add(lm.name)
     alignment = None
     rows = []
     for lm in sil_lms:
         if lm.name in con_by_name:
-            rows.append((lm.index, float(u_con[con_by_name[lm.name].index]), SOURCE_ANNOTATION, lm.name))
+            # 'annotation' only where the annotations decided the place (a landmark found by the
+            # outline's geometry alone, the annotations notwithstanding, is 'auto')
+            source = SOURCE_ANNOTATION if lm.name in guided else SOURCE_AUTO
+            rows.append((lm.index, float(u_con[con_by_name[lm.name].index]), source, lm.name))
             continue
         if alignment is None:
             alignment = align_loops(sil_xy, contour, samples=samples)

@@ -3,8 +3,9 @@
 USD's C++ libraries print warnings straight to stderr (``Warning: in SdfPath at line 129 of ...``),
 which breaks the command line's one-line messages and cannot be silenced with ``-q``. Inside
 :func:`usd_diagnostics_to_log`, a ``Tf.DiagnosticTrap`` holds them, and on leaving each becomes one
-record of the ``charanim_usd.usd`` logger: warnings at WARNING (``charanim: warning: USD: ...``),
-status messages at DEBUG (shown with ``-v``). Errors are left alone: USD raises them as
+record of the ``charanim_usd.usd`` logger: warnings at WARNING (``charanim: warning: USD: ...``), or at
+DEBUG when the block failed (its error is then the one line shown), status messages at DEBUG (shown
+with ``-v``). Errors are left alone: USD raises them as
 ``Tf.ErrorException``, which charanim translates.
 
 The trap sees diagnostics of the thread that enters it; the CLI wraps every command in it.
@@ -29,16 +30,21 @@ def usd_diagnostics_to_log(logger: logging.Logger | None = None):
     from pxr import Tf
 
     out = logger or log
+    failed = True
     with Tf.DiagnosticTrap() as trap:
         try:
             yield
+            failed = False
         finally:
+            # when the block fails, its error is the one line to show: USD's warnings on the way there
+            # are details (DEBUG, shown with -v)
+            level = logging.DEBUG if failed else logging.WARNING
             seen = set()
             for w in trap.GetWarnings():
                 text = _ADDRESS.sub("", " ".join(str(w.commentary).split()))
                 if text not in seen:  # USD repeats some warnings once per prim or per call
                     seen.add(text)
-                    out.warning("USD: %s", text)
+                    out.log(level, "USD: %s", text)
             for s in trap.GetStatuses():
                 out.debug("USD: %s", " ".join(str(s.commentary).split()))
             trap.ClearWarnings()
