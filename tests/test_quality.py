@@ -362,3 +362,22 @@ def test_extra_arms_are_named_and_a_single_extra_part_is_not(realdata):
     two = fit_character(cesium, d / "char2" / "texture.png", mask=d / "char2" / "mask.png")
     assert two.quality["figures"]["extraParts"]["value"] <= 1  # a pigtail
     assert two.quality["figures"]["extraParts"]["level"] == "pass"
+
+
+def test_uncovered_parts_of_a_mesh_with_holes(samples):
+    """A third of the triangles kept: the silhouette gets holes, named by where they are; the fit's own
+    IoU raster and a fresh raster give the same parts."""
+    from charanim_usd.checks.quality import uncovered_parts
+    from charanim_usd.fit.pipeline import silhouette_coverage
+
+    result = fit_character(samples / "template_humanoid.usda", samples / "character.png")
+    assert result.quality["figures"]["uncoveredDrawing"]["value"] == 0.0
+    _, faces, *_ = template_arrays(result.template)
+    holes = faces[::3]
+    xy, contour = result.front_points[:, :2], result.contour
+    fresh = uncovered_parts(xy, holes, contour.mask, contour.pixel_to_stage)
+    _, covered = silhouette_coverage(xy, holes, contour)
+    reused = uncovered_parts(xy, holes, contour.mask, contour.pixel_to_stage, covered=covered)
+    assert fresh[0] > 0 and fresh == reused
+    h, w = contour.mask.shape
+    assert all(0 <= x < w and 0 <= y < h and contour.mask[int(y), int(x)] for x, y, _ in fresh[1])

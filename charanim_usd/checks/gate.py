@@ -94,7 +94,7 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
         )
     )
     quality.add(Figure("silhouetteIoU", float(result.iou)))
-    quality.add(uncovered_figure(fitted[:, :2], faces, contour.mask, contour.pixel_to_stage))
+    quality.add(uncovered_figure(fitted[:, :2], faces, contour.mask, contour.pixel_to_stage, result.covered))
     quality.add(
         extra_parts_figure(contour, front_t[result.silhouette, :2], fitted[result.silhouette, :2], height)
     )
@@ -105,10 +105,10 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
     return quality
 
 
-def uncovered_figure(front_xy, faces, mask, pixel_to_stage) -> Figure:
+def uncovered_figure(front_xy, faces, mask, pixel_to_stage, covered=None) -> Figure:
     """``uncoveredDrawing``: the parts of the drawing the template cannot cover, named by where they
     are in the image (:func:`~charanim_usd.checks.quality.uncovered_parts`)."""
-    share, parts = uncovered_parts(front_xy, faces, mask, pixel_to_stage)
+    share, parts = uncovered_parts(front_xy, faces, mask, pixel_to_stage, covered=covered)
     where = ", ".join(f"pixel ({x:.0f}, {y:.0f}) ({s:.1%})" for x, y, s in parts[:4])
     if len(parts) > 4:
         where += f" and {len(parts) - 4} more"

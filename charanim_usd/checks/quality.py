@@ -340,6 +340,7 @@ def uncovered_parts(
     mask: np.ndarray,
     pixel_to_stage: np.ndarray,
     min_part: float = 0.005,
+    covered: np.ndarray | None = None,
 ):
     """Parts of the drawing's silhouette that the fitted mesh does not cover in the front view (extra
     arms, antennae, props the template has no geometry for).
@@ -356,6 +357,8 @@ def uncovered_parts(
     pixel_to_stage : ndarray, shape (3, 3)
     min_part : float
         Smallest part kept, as a fraction of the silhouette.
+    covered : ndarray of bool, shape (H, W), optional
+        The pixels the projection covers, when already rasterized (the fit's IoU raster).
 
     Returns
     -------
@@ -369,14 +372,17 @@ def uncovered_parts(
     total = np.count_nonzero(small)
     if total == 0:
         return 0.0, []
-    sh, sw = small.shape
-    px = (
-        to_pixels(np.asarray(front_xy, dtype=np.float64), np.asarray(pixel_to_stage, dtype=np.float64)) / step
-    )
-    _, x, y, _ = rasterize_triangles(px[np.asarray(faces, dtype=np.int64)], sw, sh)
-    covered = np.zeros_like(small)
-    covered[y, x] = True
-    gaps = ndimage.binary_opening(small & ~covered)
+    if covered is not None:
+        hit = np.asarray(covered, dtype=bool)[step // 2 :: step, step // 2 :: step]
+    else:
+        sh, sw = small.shape
+        px = to_pixels(np.asarray(front_xy, dtype=np.float64), np.asarray(pixel_to_stage, dtype=np.float64))
+        # small pixel (i, j) is full pixel (step i + step / 2, step j + step / 2): its centre, in small
+        # pixel units, is (i + 0.5 + 0.5 / step, ...)
+        _, x, y, _ = rasterize_triangles((px / step - 0.5 / step)[np.asarray(faces, dtype=np.int64)], sw, sh)
+        hit = np.zeros_like(small)
+        hit[y, x] = True
+    gaps = ndimage.binary_opening(small & ~hit)
     labels, n = ndimage.label(gaps)
     if n == 0:
         return 0.0, []

@@ -33,7 +33,7 @@ from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
 
-__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou"]
+__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou", "silhouette_coverage"]
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +71,8 @@ class FitResult:
         The options of the fit (JSON-ready).
     timings : dict
         Seconds per step.
+    covered : ndarray of bool, shape (H, W), optional
+        The image pixels the fitted mesh's front projection covers (what the IoU was measured on).
     quality : dict, optional
         The quality gate's verdict and figures, JSON-ready (set by
         :func:`charanim_usd.layers.fit.fit_character`; see :mod:`charanim_usd.checks.quality`).
@@ -95,6 +97,7 @@ class FitResult:
     joints_front: np.ndarray | None = None
     joints_front_before: np.ndarray | None = None
     quality: dict | None = None
+    covered: np.ndarray | None = None
 
     def report(self) -> dict:
         """The figures as a JSON-ready dict."""
@@ -147,6 +150,11 @@ def template_arrays(template):
 
 
 def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) -> float:
+    """IoU of a mesh's front projection against the image's mask (:func:`silhouette_coverage`)."""
+    return silhouette_coverage(front_xy, faces, contour)[0]
+
+
+def silhouette_coverage(front_xy: np.ndarray, faces: np.ndarray, contour: Contour):
     """IoU of a mesh's front projection, rasterized in the image's pixel grid, against the image's mask.
 
     Parameters
@@ -159,8 +167,10 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
 
     Returns
     -------
-    float
+    iou : float
         |A and B| / |A or B| over pixels (a pixel is covered when its centre is).
+    covered : ndarray of bool, shape (H, W)
+        The pixels the projection covers.
     """
     width, height = (int(v) for v in contour.resolution)
     px = transform_points_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
@@ -169,7 +179,7 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
     covered[y, x] = True
     mask = np.asarray(contour.mask, dtype=bool)
     union = np.count_nonzero(covered | mask)
-    return float(np.count_nonzero(covered & mask) / union) if union else 0.0
+    return (float(np.count_nonzero(covered & mask) / union) if union else 0.0), covered
 
 
 class _Clock:
@@ -278,7 +288,7 @@ def fit_template(
         template.bind_transforms, template.parents, template.from_front(joints_after)
     )
     fitted_skel = template.from_front(fitted_front)
-    iou = silhouette_iou(xy, faces, contour)
+    iou, covered = silhouette_coverage(xy, faces, contour)
     clock.lap("figures")
     parameters = _parameters(
         source, correspondences, contour, pixel_to_stage, contour_spacing, folds, spilled, ears
@@ -302,6 +312,7 @@ def fit_template(
         timings=clock.timings,
         joints_front=joints_after,
         joints_front_before=joints_front,
+        covered=covered,
     )
 
 
