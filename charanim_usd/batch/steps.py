@@ -19,6 +19,8 @@ from pathlib import Path
 
 from charanim_usd.batch.graph import Task
 from charanim_usd.batch.stamps import read_stamp, remove_stale_temporaries, write_stamp
+from charanim_usd.checks.gate import stage_animation_figures
+from charanim_usd.checks.quality import Figure, Quality
 from charanim_usd.errors import CharanimError
 from charanim_usd.io.atomic import atomic_write_text
 
@@ -108,6 +110,7 @@ def _step_texture(task: Task, deps) -> dict:
     )
     rep = tex.report()
     out = {k: rep[k] for k in ("frontFidelityMAE255",) if k in rep}
+    out["quality"] = _judged([Figure("textureCoverage", float(rep["drawingCoverage"]))], a["fit"])
     if tex.backdrop_path is not None:
         out["files"] = [str(tex.backdrop_path)]
     return out
@@ -130,7 +133,9 @@ def _step_animate(task: Task, deps) -> dict:
         up=a["up"],
     )
     m = info["motions"][0]
+    quality = _judged(stage_animation_figures(task.outputs[0]), task.outputs[0])
     return {
+        "quality": quality,
         "skel_root": info["skel_root"],
         "skeleton": info["skeleton"],
         "animation": info["animation"],
@@ -139,6 +144,15 @@ def _step_animate(task: Task, deps) -> dict:
         "frames": int(m["frames"]),
         "mapped": int(m["mapped"]),
     }
+
+
+def _judged(figures, where) -> dict:
+    """The quality gate's figures of a texture or animate task, judged at the default levels and
+    reported (a warning line for any not at ``pass``; the fit task is the one that fails on ``fail``)."""
+    quality = Quality().extend(figures)
+    for figure in quality.bad():
+        log.warning("%s: fit quality: %s: %s", where, figure.level, quality.describe(figure))
+    return {n: f.to_json() for n, f in quality.figures.items()}
 
 
 def _step_verify(task: Task, deps) -> dict:
