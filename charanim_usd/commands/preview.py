@@ -1,4 +1,4 @@
-"""``charanim preview STAGE -o preview.png [--frames ...] [--gif preview.gif] [--size WxH]``.
+"""``charanim preview STAGE -o preview.png [--frames ...] [--gif preview.gif] [--size WxH] [--turntable N]``.
 
 Renders the character headless (OpenGL on EGL, Mesa's software rasterizer when there is no GPU):
 a contact sheet of the rest pose from the front, side and back and a few frames of each motion,
@@ -61,6 +61,13 @@ def add_parser(sub, parents):
         metavar="V1,V2",
         help="views of each motion's frames, among front, side, back (default front): one row per view",
     )
+    p.add_argument(
+        "--turntable",
+        type=int,
+        default=0,
+        metavar="N",
+        help="add a row of N views of the rest pose evenly spaced around the character (front first)",
+    )
     p.set_defaults(func=run)
 
 
@@ -73,6 +80,7 @@ def run(args) -> int:
         size=args.size,
         gif_motion=args.gif_motion,
         motion_views=[v.strip() for v in args.views.split(",") if v.strip()],
+        turntable=args.turntable,
     )
     if not getattr(args, "quiet", False):
         print(result.format())

@@ -3,7 +3,8 @@
 On a machine without a GPU or a display, Mesa's llvmpipe software rasterizer (Debian ``libegl1``,
 ``libegl-mesa0``, ``libgl1-mesa-dri``, ``libgbm1``; ``.ci/system-deps.sh`` installs them) draws the
 triangles, with depth test, 4x multisampling and mipmapped texture sampling. Nothing is rasterized
-by hand. Meshes are lit by a headlight and ambient light (Lambert, two-sided), orthographic camera.
+by hand. Meshes are lit by a headlight and ambient light (Lambert, two-sided), orthographic camera;
+a surface's emissive colour (texture or constant) is added unlit.
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ in vec3 in_pos;
 in vec3 in_nrm;
 in vec2 in_st;
 in vec3 in_col;
+in vec2 in_est;
 out vec3 v_nrm;
 out vec2 v_st;
 out vec3 v_col;
+out vec2 v_est;
 void main() {
     float x = 2.0 * (in_pos.x - window.x) / (window.y - window.x) - 1.0;
     float y = 2.0 * (in_pos.y - window.z) / (window.w - window.z) - 1.0;
@@ -43,6 +46,7 @@ void main() {
     v_nrm = in_nrm;
     v_st = in_st;
     v_col = in_col;
+    v_est = in_est;
 }
 """
 
@@ -53,9 +57,15 @@ uniform bool use_tex;
 uniform vec3 tex_scale;
 uniform vec3 tex_bias;
 uniform float ambient;
+uniform sampler2D emit_tex;
+uniform bool use_emit_tex;
+uniform vec3 emit_scale;
+uniform vec3 emit_bias;
+uniform vec3 emit_colour;
 in vec3 v_nrm;
 in vec2 v_st;
 in vec3 v_col;
+in vec2 v_est;
 out vec4 f_colour;
 void main() {
     vec3 base = v_col;
@@ -64,7 +74,12 @@ void main() {
     }
     float len = length(v_nrm);
     float lambert = len > 0.0 ? abs(v_nrm.z) / len : 1.0;   // headlight along the view axis, two-sided
-    f_colour = vec4(clamp(base, 0.0, 1.0) * (ambient + (1.0 - ambient) * lambert), 1.0);
+    vec3 emit = emit_colour;   // UsdPreviewSurface emissiveColor: added, unlit
+    if (use_emit_tex) {
+        emit = texture(emit_tex, vec2(v_est.x, 1.0 - v_est.y)).rgb * emit_scale + emit_bias;
+    }
+    vec3 lit = clamp(base, 0.0, 1.0) * (ambient + (1.0 - ambient) * lambert);
+    f_colour = vec4(clamp(lit + max(emit, 0.0), 0.0, 1.0), 1.0);
 }
 """
 
@@ -168,6 +183,20 @@ class Renderer:
         tex.repeat_x, tex.repeat_y = bool(repeat[0]), bool(repeat[1])
         return tex
 
+    def _emission(self, scene, part) -> None:
+        """Set the emissive uniforms of one part (texture on unit 1, or a constant; black: none)."""
+        prog = self.program
+        emit = part.look.emissive
+        use = emit is not None and emit.texture is not None and part.emissive_st is not None
+        prog["use_emit_tex"].value = use
+        colour = emit.colour if emit is not None and emit.colour is not None and not use else (0.0, 0.0, 0.0)
+        prog["emit_colour"].value = tuple(float(v) for v in colour)
+        if use:
+            self._texture(scene, emit.texture, emit.repeat).use(1)
+            prog["emit_tex"].value = 1
+            prog["emit_scale"].value = tuple(float(v) for v in emit.scale)
+            prog["emit_bias"].value = tuple(float(v) for v in emit.bias)
+
     def render(self, scene: PreviewScene, points_list, camera: Camera) -> np.ndarray:
         """Render the scene's meshes at the given world points.
 
@@ -216,13 +245,15 @@ class Renderer:
             for part in mesh.parts:
                 t = part.triangles
                 m = len(t)
-                data = np.empty((m, 3, 11), dtype=np.float32)
+                data = np.empty((m, 3, 13), dtype=np.float32)
                 data[..., 0:3] = pv[t]
                 data[..., 3:6] = normals[t]
                 data[..., 6:8] = part.st if part.st is not None else 0.0
                 data[..., 8:11] = part.colour
+                data[..., 11:13] = part.emissive_st if part.emissive_st is not None else 0.0
                 vbo = ctx.buffer(data.tobytes())
-                vao = ctx.vertex_array(prog, [(vbo, "3f 3f 2f 3f", "in_pos", "in_nrm", "in_st", "in_col")])
+                layout = (vbo, "3f 3f 2f 3f 2f", "in_pos", "in_nrm", "in_st", "in_col", "in_est")
+                vao = ctx.vertex_array(prog, [layout])
                 use_tex = part.st is not None and part.look.texture is not None
                 prog["use_tex"].value = use_tex
                 if use_tex:
@@ -230,6 +261,7 @@ class Renderer:
                     prog["tex"].value = 0
                     prog["tex_scale"].value = tuple(float(v) for v in part.look.scale)
                     prog["tex_bias"].value = tuple(float(v) for v in part.look.bias)
+                self._emission(scene, part)
                 vao.render(moderngl.TRIANGLES)
                 vao.release()
                 vbo.release()

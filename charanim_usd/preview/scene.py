@@ -13,6 +13,9 @@ A stage with Skeletons and no visible mesh (``charanim bvh2usd`` output) is draw
   resolved by Ar, also inside a ``.usdz`` package; ``scale``/``bias``; ``wrapS``/``wrapT``) read by
   the primvar its UsdPrimvarReader_float2 names, or a constant ``diffuseColor``; else
   ``primvars:displayColor``; else neutral grey. Primvars of any interpolation, indexed or not.
+  Its ``emissiveColor`` (texture or constant, read the same way) is added unlit to the lit
+  diffuse colour, as UsdPreviewSurface defines it: a backdrop card whose photo drives the emission
+  over a black diffuse shows the photo; an emitter with no authored diffuse shows its emission alone.
 
 "Rest" is the bind pose (``points @ geomBindTransform`` in skeleton space, the shape the fit works
 on). Motions are the variants of a ``motion`` variant set on a SkelRoot (or one of its ancestors),
@@ -61,6 +64,9 @@ class Look:
         Constant ``diffuseColor`` of the surface (used when there is no texture).
     material : str or None
         Prim path of the bound material.
+    emissive : Look or None
+        The surface's ``emissiveColor`` when it is authored and not black: its texture (and st,
+        scale, bias, wrap) or constant ``colour``; drawn unlit, added to the lit diffuse colour.
     """
 
     texture: str | None = None
@@ -70,6 +76,7 @@ class Look:
     repeat: tuple = (True, True)
     colour: tuple | None = None
     material: str | None = None
+    emissive: Look | None = None
 
 
 @dataclass
@@ -85,12 +92,15 @@ class MeshPart:
     colour : ndarray of float32, shape (m, 3, 3)
         Base colour at the corners (used where there is no texture).
     look : Look
+    emissive_st : ndarray of float32, shape (m, 3, 2), or None
+        Texture coordinates of the look's emissive texture at the corners.
     """
 
     triangles: np.ndarray
     st: np.ndarray | None
     colour: np.ndarray
     look: Look
+    emissive_st: np.ndarray | None = None
 
 
 @dataclass
@@ -375,9 +385,31 @@ class PreviewScene:
                 colour = colour[..., :3]
             else:
                 colour = np.broadcast_to(np.asarray(NEUTRAL_GREY, np.float32), (sel.size, 3, 3))
-        if st is None:
-            look = Look(colour=look.colour, material=look.material)
-        return MeshPart(triangles[sel], st, np.ascontiguousarray(colour, dtype=np.float32), look)
+        emissive, emissive_st = look.emissive, None
+        if emissive is not None and emissive.texture is not None:
+            emissive_st = self._corners(prim, emissive.st_name or "st", sel, info)
+            if emissive_st is None:
+                log.warning(
+                    "%s: no usable primvar '%s' for the emissive texture; drawn without it",
+                    where,
+                    emissive.st_name,
+                )
+                emissive = None
+            else:
+                emissive_st = emissive_st[..., :2].astype(np.float32)
+        if st is None or emissive is not look.emissive:
+            look = Look(
+                texture=look.texture if st is not None else None,
+                st_name=look.st_name,
+                scale=look.scale,
+                bias=look.bias,
+                repeat=look.repeat,
+                colour=look.colour,
+                material=look.material,
+                emissive=emissive,
+            )
+        colour = np.ascontiguousarray(colour, dtype=np.float32)
+        return MeshPart(triangles[sel], st, colour, look, emissive_st)
 
     def _corners(self, prim, name, sel, info):
         """A primvar's values at the corners of triangles ``sel``: (len(sel), 3, D), or None."""
@@ -420,35 +452,51 @@ class PreviewScene:
         surface = material.ComputeSurfaceSource()[0]
         if not surface or _shader_id(surface) != "UsdPreviewSurface":
             return look
-        texture = _connected_shader(surface, "diffuseColor")
+        diffuse = self._channel(surface, "diffuseColor", where)
+        emissive = self._channel(surface, "emissiveColor", where)
+        if emissive.texture is None and (emissive.colour is None or not any(emissive.colour)):
+            emissive = None
+        for name in ("texture", "st_name", "scale", "bias", "repeat", "colour"):
+            setattr(look, name, getattr(diffuse, name))
+        if emissive is not None:
+            look.emissive = emissive
+            if look.texture is None and look.colour is None:  # an emitter with no authored diffuse
+                look.colour = (0.0, 0.0, 0.0)
+        return look
+
+    def _channel(self, surface, name, where) -> Look:
+        """Input ``name`` of a UsdPreviewSurface: a UsdUVTexture (texture, st, scale, bias, wrap) or a
+        constant colour (``colour``); a Look with neither when it is unauthored or unreadable."""
+        out = Look()
+        texture = _connected_shader(surface, name)
         if texture is None:
-            value = _input_value(surface, "diffuseColor")
+            value = _input_value(surface, name)
             if value is not None:
-                look.colour = _vec3(value, NEUTRAL_GREY)
-            return look
+                out.colour = _vec3(value, NEUTRAL_GREY)
+            return out
         if _shader_id(texture) != "UsdUVTexture":
             log.warning(
-                "%s: diffuseColor comes from a %s shader, not a UsdUVTexture; drawn grey",
+                "%s: %s comes from a %s shader, not a UsdUVTexture; ignored",
                 where,
+                name,
                 _shader_id(texture) or "unknown",
             )
-            return look
+            return out
         fallback = _input_value(texture, "fallback")
-        asset = _input_value(texture, "file")
-        key = self._texture(asset, texture, where)
+        key = self._texture(_input_value(texture, "file"), texture, where)
         if key is None:
-            look.colour = _vec3(fallback, NEUTRAL_GREY) if fallback is not None else None
-            return look
-        look.texture = key
+            out.colour = _vec3(fallback, NEUTRAL_GREY) if fallback is not None else None
+            return out
+        out.texture = key
         reader = _connected_shader(texture, "st")
         varname = _input_value(reader, "varname") if reader is not None else None
-        look.st_name = str(varname) if varname else "st"
-        look.scale = _vec3(_input_value(texture, "scale"), (1.0, 1.0, 1.0))
-        look.bias = _vec3(_input_value(texture, "bias"), (0.0, 0.0, 0.0))
-        look.repeat = tuple(
+        out.st_name = str(varname) if varname else "st"
+        out.scale = _vec3(_input_value(texture, "scale"), (1.0, 1.0, 1.0))
+        out.bias = _vec3(_input_value(texture, "bias"), (0.0, 0.0, 0.0))
+        out.repeat = tuple(
             str(_input_value(texture, w) or "repeat") not in ("clamp", "black") for w in ("wrapS", "wrapT")
         )
-        return look
+        return out
 
     def _texture(self, asset, shader, where):
         """Read the image of an asset path (resolved relative to its layer) into the cache; its key."""

@@ -20,7 +20,15 @@ from charanim_usd.preview.gl import BACKGROUND, DEFAULT_SIZE, Renderer
 from charanim_usd.preview.scene import PreviewScene, open_scene
 from charanim_usd.progress import progress
 
-__all__ = ["REST_VIEWS", "SHEET_COLOUR", "PreviewResult", "parse_frames", "parse_size", "render_preview"]
+__all__ = [
+    "REST_VIEWS",
+    "SHEET_COLOUR",
+    "PreviewResult",
+    "parse_frames",
+    "parse_size",
+    "render_preview",
+    "turntable_yaws",
+]
 
 #: Colour of the gaps between tiles of the contact sheet.
 SHEET_COLOUR = (0.30, 0.30, 0.32)
@@ -208,24 +216,27 @@ class _Tiles:
             pairs = progress(pairs, desc=desc, unit="frame")
         return [self.draw(p, c) for p, c in pairs]
 
-    def turntable(self, rest) -> list:
-        """The rest pose turning once about the up axis, at one scale (the character's radius)."""
+    def turntable(self, rest, n: int = TURNTABLE_FRAMES, alone: bool = False) -> list:
+        """The rest pose turning once about the up axis in ``n`` views (yaw ``360 k / n`` degrees), at
+        one scale (the character's radius); ``alone``: views other than the front leave out the
+        meshes that do not frame the camera (a backdrop card would hide the character from behind)."""
         chars, others = _split(rest, self.mask)
         self.scene.select_motion(None)
-        turn = [
-            view_matrix(self.scene.world_to_front, a)
-            for a in np.arange(TURNTABLE_FRAMES) * (360.0 / TURNTABLE_FRAMES)
-        ]
         box = np.diff(Camera.bounds(chars, self.front), axis=0)[0]
         radius = max(float(np.linalg.norm(box[[0, 2]])), 1e-9)
         height = float(box[1])
-        return [
-            self.draw(
-                rest,
-                Camera.fit(chars, v, self.size, self.margin, extent=(radius, height), depth_points=others),
-            )
-            for v in turn
-        ]
+        without = [p if keep else np.zeros((0, 3)) for p, keep in zip(rest, self.mask)]
+        tiles = []
+        for yaw in turntable_yaws(n):
+            v = view_matrix(self.scene.world_to_front, yaw)
+            cam = Camera.fit(chars, v, self.size, self.margin, extent=(radius, height), depth_points=others)
+            tiles.append(self.draw(without if alone and yaw != 0.0 else rest, cam))
+        return tiles
+
+
+def turntable_yaws(n: int) -> list:
+    """Yaws in degrees of ``n`` views evenly spaced around the character, the front first."""
+    return [float(a) for a in np.arange(int(n)) * (360.0 / int(n))]
 
 
 def _compose_sheet(rows, size, gap: int) -> np.ndarray:
@@ -273,6 +284,20 @@ def _write_gif(tiles: _Tiles, gif: Path, rest, name, max_fps: float, max_frames:
     return len(images), fps, motion.name if motion is not None else None
 
 
+def _check_views(motion_views, turntable) -> dict:
+    """The yaw of each of :data:`REST_VIEWS` by name, once ``motion_views`` and ``turntable`` are
+    known to be valid (else PreviewError naming what is wrong)."""
+    yaws = dict(REST_VIEWS)
+    unknown = [v for v in motion_views if v not in yaws]
+    if unknown or not motion_views:
+        raise PreviewError(
+            f"motion views must be among {', '.join(yaws)}, got {', '.join(motion_views) or 'none'}"
+        )
+    if not 0 <= int(turntable) <= 72:
+        raise PreviewError(f"--turntable N must be between 0 and 72 views (got {turntable})")
+    return yaws
+
+
 def render_preview(
     stage,
     output,
@@ -287,11 +312,12 @@ def render_preview(
     margin: float = 0.06,
     gap: int = 4,
     motion_views=("front",),
+    turntable: int = 0,
 ) -> PreviewResult:
     """Render a contact sheet of a character (and optionally an animated GIF of one motion).
 
     The sheet's first row is the rest (bind) pose from the front, side (+90 degrees) and back (one
-    scale for the three); each further row is one motion seen from the front (and the other
+    scale for the three); then, with ``turntable``, a row of views all around it; each further row is one motion seen from the front (and the other
     ``motion_views``) at ``frames`` time codes. The GIF plays a motion (``gif_motion``, default the first) from the front at its sampled
     time codes (at most ``max_gif_fps`` and ``max_gif_frames``); a stage without motion gets a
     turntable of the rest pose (:data:`TURNTABLE_FRAMES` frames).
@@ -318,6 +344,9 @@ def render_preview(
     motion_views : sequence of str
         Views of each motion's frames, names of :data:`REST_VIEWS` (``front``, ``side``, ``back``):
         one row per motion and view.
+    turntable : int
+        When > 0, a row of that many views of the rest pose around the character (see
+        :func:`turntable_yaws`), after the rest row; at most 72.
 
     Returns
     -------
@@ -345,18 +374,16 @@ def render_preview(
         check_writable(gif)
     guard_stage_outputs([("-o", output), ("--gif", gif)], stages=[stage])
     size = (int(size[0]), int(size[1]))
-    yaws = dict(REST_VIEWS)
-    unknown = [v for v in motion_views if v not in yaws]
-    if unknown or not motion_views:
-        raise PreviewError(
-            f"motion views must be among {', '.join(yaws)}, got {', '.join(motion_views) or 'none'}"
-        )
+    yaws = _check_views(motion_views, turntable)
     scene = open_scene(stage)
     tiles = _Tiles(scene, size, background, margin)
 
     scene.select_motion(None)
     rest = scene.rest_points()
     rows, labels = [tiles.rest_row(rest)], [("rest", [name for name, _ in REST_VIEWS])]
+    if turntable:
+        rows.append(tiles.turntable(rest, int(turntable), alone=True))
+        labels.append(("turntable", [f"{yaw:g} deg" for yaw in turntable_yaws(int(turntable))]))
     for motion in scene.motions:
         times = _even_times(motion.times, frames) if isinstance(frames, int) else [float(t) for t in frames]
         for view in motion_views:
