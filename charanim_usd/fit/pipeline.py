@@ -447,6 +447,36 @@ def _contain_again(rest_xy, xy, faces, loop, contour: Contour, flipped: int):
     return inside, left, int(moved)
 
 
+def _lift_to_ground(rest_xy, xy, faces, loop, contour: Contour, flipped: int, rounds: int = 3):
+    """Free vertices below the drawing's lowest point go up onto it, so the soles stand on the ground.
+
+    The silhouette loop lies on the contour, whose lowest point is the ground line the character
+    stands on (the template's, unless a pixel-to-stage map was given); the fold repair can still carry
+    free vertices of the soles' back layer below it (where a foot is drawn smaller than the
+    template's: a few centimetres on real drawings), which puts the feet through the floor at rest.
+    Each round sets those vertices' y to the ground line and untangles what that turns over (the local
+    untangler, then the barrier method); the result is kept when it leaves no more turned-over
+    triangles than before. Returns (xy (n, 2), flipped, vertices lifted).
+    """
+    ground = float(contour.points[:, 1].min())
+    free = np.ones(len(xy), dtype=bool)
+    free[loop] = False
+    out, left, lifted = xy, flipped, 0
+    for _ in range(rounds):
+        low = free & (out[:, 1] < ground)
+        if not low.any():
+            break
+        out = out.copy()
+        out[low, 1] = ground
+        lifted += int(low.sum())
+        out, left, _ = untangle(rest_xy, out, faces, loop)
+        if left:
+            out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
+    if left > flipped:
+        return xy, flipped, 0
+    return out, left, lifted
+
+
 def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
     repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
@@ -462,6 +492,7 @@ def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock)
     xy, flipped, folds["containedAfterRepair"] = _contain_again(
         front[:, :2], xy, faces, loop, contour, flipped
     )
+    xy, flipped, folds["liftedToGround"] = _lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
     folds["proxyVertices"] = int(proxy_vertices)
     clock.lap("foldover")
     return xy, spilled, flipped, folds
