@@ -10,6 +10,8 @@ unless told to keep a poor fit.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from charanim_usd.checks.quality import (
@@ -21,12 +23,49 @@ from charanim_usd.checks.quality import (
     turned_over,
     uncovered_parts,
 )
+from charanim_usd.errors import PoorFitError
 from charanim_usd.fit.annotations import annotation_roles
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
 from charanim_usd.core.geometry import transform_points_2d
 
-__all__ = ["fit_quality", "texture_figure", "animation_figures", "vertex_namer", "dominant_joints"]
+__all__ = [
+    "fit_quality",
+    "enforce",
+    "outside_figure",
+    "turned_over_figure",
+    "texture_figure",
+    "animation_figures",
+    "vertex_namer",
+    "dominant_joints",
+]
+
+log = logging.getLogger(__name__)
+
+
+def enforce(quality: Quality, where, keep_poor_fit: bool = False, added=None) -> dict:
+    """Act on a verdict: raise :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``, else log
+    one line naming the worst figure and return the figures, JSON-ready.
+
+    Parameters
+    ----------
+    quality : Quality
+    where : str or path-like
+        Names the drawing in the line.
+    keep_poor_fit : bool
+    added : sequence of str, optional
+        The figures a later step just added to a judged fit (the texture's, the motions'): the line
+        is logged (as a warning) only when one of them is not at ``pass``. Without it the line is
+        logged at INFO on ``pass`` and as a warning otherwise.
+    """
+    line = f"{where}: {quality.line()}"
+    if quality.verdict == "fail" and not keep_poor_fit:
+        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
+    if added is None:
+        log.log(logging.INFO if quality.verdict == "pass" else logging.WARNING, "%s", line)
+    elif any(quality.figures[n].level != "pass" for n in added if n in quality.figures):
+        log.warning("%s", line)
+    return quality.to_json()
 
 
 def dominant_joints(joint_indices: np.ndarray, joint_weights: np.ndarray) -> np.ndarray:
@@ -72,27 +111,11 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
     where = vertex_namer([m.path for m in tpl.meshes], offsets)
     quality = Quality(levels)
 
-    out = outside_distances(fitted[:, :2], contour.mask, contour.pixel_to_stage) / height
-    v = int(np.argmax(out))
     quality.add(
-        Figure(
-            "outsideSilhouette",
-            float(out[v]),
-            f"{where(v)}, bone {names[int(bone[v])]}",
-            {"above002": int(np.count_nonzero(out > 0.02))},
-        )
+        outside_figure(fitted[:, :2], contour.mask, contour.pixel_to_stage, height, where, bone, names)
     )
     quality.extend(mesh_figures(fitted, front_t, faces, height, bone=bone, names=names, where=where))
-    count, front, flipped = turned_over(front_t[:, :2], fitted[:, :2], faces)
-    detail = {"count": count}
-    quality.add(
-        Figure(
-            "turnedOver",
-            count / max(front, 1),
-            f"triangle {int(flipped[0])} ({where(int(faces[flipped[0], 0]))})" if count else "",
-            detail,
-        )
-    )
+    quality.add(turned_over_figure(front_t[:, :2], fitted[:, :2], faces, where))
     quality.add(Figure("silhouetteIoU", float(result.iou)))
     quality.add(uncovered_figure(fitted[:, :2], faces, contour.mask, contour.pixel_to_stage, result.covered))
     quality.add(
@@ -152,6 +175,31 @@ def extra_parts_figure(contour, template_loop, fitted_loop, height: float, near:
         float(len(extra)),
         f"parts of the drawing the template has no limb for (stretched over): {where}" if len(extra) else "",
         {"tips": [[round(float(x), 1), round(float(y), 1)] for x, y in px]},
+    )
+
+
+def outside_figure(front_xy, mask, pixel_to_stage, height: float, where, bone, names) -> Figure:
+    """``outsideSilhouette``: the farthest point (N, 2) outside the silhouette, in heights, with its
+    vertex and bone named (``where(v)``, ``names[bone[v]]``)."""
+    out = outside_distances(front_xy, mask, pixel_to_stage) / height
+    v = int(np.argmax(out))
+    return Figure(
+        "outsideSilhouette",
+        float(out[v]),
+        f"{where(v)}, bone {names[int(bone[v])]}",
+        {"above002": int(np.count_nonzero(out > 0.02))},
+    )
+
+
+def turned_over_figure(reference_xy, xy, faces, where) -> Figure:
+    """``turnedOver``: the fraction of the template's front-facing triangles the fit turned over, the
+    first of them named."""
+    count, front, flipped = turned_over(reference_xy, xy, faces)
+    return Figure(
+        "turnedOver",
+        count / max(front, 1),
+        f"triangle {int(flipped[0])} ({where(int(faces[flipped[0], 0]))})" if count else "",
+        {"count": count},
     )
 
 

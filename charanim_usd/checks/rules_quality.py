@@ -12,24 +12,21 @@ from __future__ import annotations
 import numpy as np
 
 from charanim_usd.checks.findings import Finding, Rule
-from charanim_usd.checks.gate import dominant_joints, vertex_namer
+from charanim_usd.checks.gate import dominant_joints, outside_figure, turned_over_figure, vertex_namer
 from charanim_usd.checks.quality import (
     Figure,
     Quality,
     drawing_coverage,
     mesh_figures,
-    outside_distances,
-    turned_over,
 )
 from charanim_usd.core.raster import (
     fill_polygon,
     interpolate_triangles,
-    rasterize_triangles,
     st_to_pixels,
     to_pixels,
 )
 from charanim_usd.errors import CharanimError
-from charanim_usd.fit.pipeline import template_arrays
+from charanim_usd.fit.pipeline import projection_coverage, template_arrays
 from charanim_usd.schemas.tokens import (
     CONTOUR,
     FIT_API,
@@ -64,13 +61,18 @@ def _contour(ctx, root):
     return None
 
 
+def _template_path(root) -> str:
+    """The resolved path of the template ``charanim:fit:template`` names ("" when it does not resolve)."""
+    attr = root.GetAttribute(FIT_TEMPLATE)
+    value = attr.Get() if attr else None
+    return getattr(value, "resolvedPath", "") if value is not None else ""
+
+
 def _template(root, skel_root: str):
     """The template ``charanim:fit:template`` names, read, or None when it does not resolve."""
     from charanim_usd.usd.template import read_template
 
-    attr = root.GetAttribute(FIT_TEMPLATE)
-    value = attr.Get() if attr else None
-    resolved = getattr(value, "resolvedPath", "") if value is not None else ""
+    resolved = _template_path(root)
     if not resolved:
         return None
     try:
@@ -80,15 +82,6 @@ def _template(root, skel_root: str):
             return read_template(resolved).normalized()
         except CharanimError:
             return None
-
-
-def _iou(front_xy, faces, mask, p2s) -> float:
-    h, w = mask.shape
-    tri, x, y, _ = rasterize_triangles(to_pixels(front_xy, p2s)[faces], w, h)
-    covered = np.zeros_like(mask)
-    covered[y, x] = True
-    union = np.count_nonzero(covered | mask)
-    return float(np.count_nonzero(covered & mask) / union) if union else 0.0
 
 
 def stage_quality(stage_path: str, root, ctx=None):
@@ -116,9 +109,7 @@ def stage_quality(stage_path: str, root, ctx=None):
     where = vertex_namer([m.path for m in fitted.meshes], offsets)
     names = fitted.joint_names
     quality = Quality()
-    out = outside_distances(front[:, :2], mask, p2s) / height
-    v = int(np.argmax(out))
-    quality.add(Figure("outsideSilhouette", float(out[v]), f"{where(v)}, bone {names[int(bone[v])]}"))
+    quality.add(outside_figure(front[:, :2], mask, p2s, height, where, bone, names))
     template = _template(root, str(root.GetPath()))
     reference = None
     if template is not None:
@@ -134,15 +125,8 @@ def stage_quality(stage_path: str, root, ctx=None):
         figures = [f for f in figures if f.name != "longestEdge"]
     quality.extend(figures)
     if reference is not None:
-        count, n_front, flipped = turned_over(reference[:, :2], front[:, :2], faces)
-        quality.add(
-            Figure(
-                "turnedOver",
-                count / max(n_front, 1),
-                f"triangle {int(flipped[0])} ({where(int(faces[flipped[0], 0]))})" if count else "",
-            )
-        )
-    quality.add(Figure("silhouetteIoU", _iou(front[:, :2], faces, mask, p2s)))
+        quality.add(turned_over_figure(reference[:, :2], front[:, :2], faces, where))
+    quality.add(Figure("silhouetteIoU", projection_coverage(front[:, :2], faces, mask, p2s)[0]))
     coverage = _texture_coverage(ctx.stage, fitted, front, offsets, mask, p2s, _template_layers(root))
     if coverage is None:
         notes.append(
@@ -160,9 +144,7 @@ def _template_layers(root) -> set:
 
     from pxr import Sdf
 
-    attr = root.GetAttribute(FIT_TEMPLATE)
-    value = attr.Get() if attr else None
-    resolved = getattr(value, "resolvedPath", "") if value is not None else ""
+    resolved = _template_path(root)
     layer = Sdf.Layer.FindOrOpen(resolved) if resolved else None
     if layer is None:
         return set()

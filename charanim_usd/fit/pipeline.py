@@ -33,7 +33,14 @@ from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
 
-__all__ = ["FitResult", "fit_template", "template_arrays", "silhouette_iou", "silhouette_coverage"]
+__all__ = [
+    "FitResult",
+    "fit_template",
+    "template_arrays",
+    "silhouette_iou",
+    "silhouette_coverage",
+    "projection_coverage",
+]
 
 log = logging.getLogger(__name__)
 
@@ -155,15 +162,24 @@ def silhouette_iou(front_xy: np.ndarray, faces: np.ndarray, contour: Contour) ->
 
 
 def silhouette_coverage(front_xy: np.ndarray, faces: np.ndarray, contour: Contour):
-    """IoU of a mesh's front projection, rasterized in the image's pixel grid, against the image's mask.
+    """:func:`projection_coverage` against the contour's mask, in its image's pixel grid."""
+    return projection_coverage(front_xy, faces, contour.mask, contour.pixel_to_stage)
+
+
+def projection_coverage(
+    front_xy: np.ndarray, faces: np.ndarray, mask: np.ndarray, pixel_to_stage: np.ndarray
+):
+    """IoU of a mesh's front projection, rasterized in a mask's pixel grid, against the mask.
 
     Parameters
     ----------
     front_xy : ndarray, shape (N, 2)
         Front-view x-y of the mesh's points.
     faces : ndarray of int, shape (M, 3)
-    contour : Contour
-        Gives the pixel-to-stage similarity, the resolution and the mask.
+    mask : ndarray of bool, shape (H, W)
+        The silhouette.
+    pixel_to_stage : ndarray, shape (3, 3)
+        Pixel-to-front-view similarity (row vectors).
 
     Returns
     -------
@@ -172,12 +188,12 @@ def silhouette_coverage(front_xy: np.ndarray, faces: np.ndarray, contour: Contou
     covered : ndarray of bool, shape (H, W)
         The pixels the projection covers.
     """
-    width, height = (int(v) for v in contour.resolution)
-    px = transform_points_2d(front_xy, np.linalg.inv(contour.pixel_to_stage))
+    mask = np.asarray(mask, dtype=bool)
+    height, width = mask.shape
+    px = transform_points_2d(front_xy, np.linalg.inv(pixel_to_stage))
     tri, x, y, _ = rasterize_triangles(px[faces], width, height)
     covered = np.zeros((height, width), dtype=bool)
     covered[y, x] = True
-    mask = np.asarray(contour.mask, dtype=bool)
     union = np.count_nonzero(covered | mask)
     return (float(np.count_nonzero(covered & mask) / union) if union else 0.0), covered
 

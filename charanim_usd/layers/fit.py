@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError, CorrespondenceError, PoorFitError
+from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.fit.pipeline import FitResult, fit_template
@@ -232,15 +232,8 @@ def judge_fit(result: FitResult, image, *, gate=None, keep_poor_fit: bool = Fals
     -------
     Quality
     """
-    from charanim_usd.checks.gate import fit_quality
+    from charanim_usd.checks.gate import enforce, fit_quality
 
     quality = fit_quality(result, gate, annotations=annotations)
-    result.quality = quality.to_json()
-    line = f"{image}: {quality.line()}"
-    if quality.verdict == "fail" and not keep_poor_fit:
-        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
-    if quality.verdict == "pass":
-        log.info("%s", line)
-    else:
-        log.warning("%s", line)
+    result.quality = enforce(quality, image, keep_poor_fit)
     return quality

@@ -35,7 +35,7 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from charanim_usd.errors import CharanimError, PoorFitError
+from charanim_usd.errors import CharanimError
 from charanim_usd.io.folders import replace_folder, scratch_folder
 from charanim_usd.layers.preflight import preflight_run as _preflight
 
@@ -336,31 +336,23 @@ def _verify_and_finish(
 def _judge_texture(report: dict, gate, keep_poor_fit: bool, image) -> dict:
     """The fit's quality with the texture's ``textureCoverage`` added; raises :class:`PoorFitError` on
     ``fail`` unless ``keep_poor_fit``."""
+    from charanim_usd.checks.gate import enforce
     from charanim_usd.checks.quality import Figure, Quality
 
     quality = Quality.from_json(report["fit"]["quality"], gate)
     quality.add(Figure("textureCoverage", float(report["texture"]["drawingCoverage"])))
-    line = f"{image}: {quality.line()}"
-    if quality.verdict == "fail" and not keep_poor_fit:
-        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
-    if quality.figures["textureCoverage"].level != "pass":
-        log.warning("%s", line)
-    return quality.to_json()
+    return enforce(quality, image, keep_poor_fit, added=["textureCoverage"])
 
 
 def _judge_animation(anim_path: Path, quality: dict, gate, keep_poor_fit: bool, image) -> dict:
     """The run's quality with the animated mesh's figures at sampled frames of every motion added;
     raises :class:`PoorFitError` on ``fail`` unless ``keep_poor_fit``."""
-    from charanim_usd.checks.gate import stage_animation_figures
+    from charanim_usd.checks.gate import enforce, stage_animation_figures
     from charanim_usd.checks.quality import Quality
 
-    judged = Quality.from_json(quality, gate).extend(stage_animation_figures(anim_path))
-    line = f"{image}: {judged.line()}"
-    if judged.verdict == "fail" and not keep_poor_fit:
-        raise PoorFitError(f"{line}; nothing written (--keep-poor-fit keeps it, --gate changes a level)")
-    if any(f.level != "pass" for n, f in judged.figures.items() if n.startswith("animated")):
-        log.warning("%s", line)
-    return judged.to_json()
+    figures = stage_animation_figures(anim_path)
+    judged = Quality.from_json(quality, gate).extend(figures)
+    return enforce(judged, image, keep_poor_fit, added=[f.name for f in figures])
 
 
 def _write_root(root_path: Path, anim_path: Path, quality: dict | None = None) -> Path:
