@@ -180,11 +180,16 @@ def check_frames_spec(spec) -> None:
     ValidationError
         Not ``all``, ``a:b`` (a <= b, at most :data:`MAX_FRAMES` frames) or a count N >= 1.
     """
-    if spec is None or not isinstance(spec, (str, int, np.integer)):
-        return
+    if spec is not None and isinstance(spec, (str, int, np.integer)):
+        _parse_frames_spec(spec)
+
+
+def _parse_frames_spec(spec):
+    """A ``--frames`` value as ``"all"``, a range ``(a, b)`` or a count ``n`` (see
+    :func:`check_frames_spec`)."""
     text = str(spec).strip()
     if text == "all":
-        return
+        return "all"
     if ":" in text:
         a, _, b = text.partition(":")
         try:
@@ -195,7 +200,7 @@ def check_frames_spec(spec) -> None:
             raise ValidationError(f"--frames {spec!r}: need a <= b")
         if b - a >= MAX_FRAMES:
             raise ValidationError(f"--frames {spec!r}: more than {MAX_FRAMES} frames")
-        return
+        return a, b
     try:
         n = int(text)
     except ValueError:
@@ -204,6 +209,7 @@ def check_frames_spec(spec) -> None:
         raise ValidationError(f"--frames {spec!r}: the count must be at least 1")
     if n > MAX_FRAMES:
         raise ValidationError(f"--frames {spec!r}: more than {MAX_FRAMES} frames")
+    return n
 
 
 def select_frames(spec, skinning) -> list:
@@ -234,35 +240,23 @@ def select_frames(spec, skinning) -> list:
         if not times:
             raise ValidationError("--frames: no time code given")
         return times
-    check_frames_spec(spec)
+    parsed = "all" if spec is None else _parse_frames_spec(spec)
     animated = any(s.animation is not None for s in skinning.skeletons)
     if skinning.has_time_range:
         start, end = skinning.start_time, skinning.end_time
     else:
         samples = skinning.animation_times()
         start, end = (samples[0], samples[-1]) if samples else (0.0, 0.0)
-    text = "all" if spec is None else str(spec).strip()
-    if text == "all":
+    if parsed == "all":
         if not animated:
             return [None]
         if skinning.has_time_range:
             return [float(t) for t in np.arange(start, end + 0.5)]
         return [float(t) for t in skinning.animation_times()] or [None]
-    if ":" in text:
-        a, _, b = text.partition(":")
-        try:
-            a, b = float(a), float(b)
-        except ValueError:
-            raise ValidationError(f"--frames {spec!r}: expected 'all', 'a:b' or a count N") from None
-        if not (math.isfinite(a) and math.isfinite(b)) or b < a:
-            raise ValidationError(f"--frames {spec!r}: need a <= b")
+    if isinstance(parsed, tuple):
+        a, b = parsed
         return [float(t) for t in np.arange(a, b + 0.5)]
-    try:
-        n = int(text)
-    except ValueError:
-        raise ValidationError(f"--frames {spec!r}: expected 'all', 'a:b' or a count N") from None
-    if n < 1:
-        raise ValidationError(f"--frames {spec!r}: the count must be at least 1")
+    n = parsed
     if not animated and not skinning.has_time_range:
         return [None]
     return [float(t) for t in np.unique(np.round(np.linspace(start, end, n)))]
