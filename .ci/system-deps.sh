@@ -4,9 +4,10 @@
 # standalone OpenGL 3.3 context through EGL with them; no GPU and no display are needed.
 # chromium is the headless browser the tests of `charanim edit` drive with Playwright (as its
 # executable: Playwright's own browser download is not used).
+# libsuitesparse-dev is what scikit-sparse (CHOLMOD, the ARAP solver) builds and links against.
 # Idempotent and quiet: installs only what is missing, and does nothing when everything is there.
 set -euo pipefail
-packages=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1 chromium)
+packages=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1 chromium libsuitesparse-dev)
 missing=()
 for pkg in "${packages[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed"; then

@@ -17,9 +17,14 @@ ACM SIGGRAPH 2005, sections 4.1-4.2 (the two-step closed-form method):
   factored once.
 
 A new set of constraint positions is then two back-substitutions and the vectorized rotation fit
-(:meth:`ARAPDeformer.solve`). Factorization: SuperLU (``scipy.sparse.linalg.splu``) with
-``permc_spec='MMD_AT_PLUS_A'``, ``SymmetricMode`` and ``diag_pivot_thresh=0`` (both matrices are
-symmetric positive definite).
+(:meth:`ARAPDeformer.solve`). Factorization: CHOLMOD (SuiteSparse, through scikit-sparse), simplicial
+LDL^T with the AMD fill-reducing ordering; step 1's Hermitian matrix is factored in complex form (n_free
+unknowns), step 2's real one once for x and y. Measured on the bundled template and its subdivisions
+(``bench/bench_arap.py``, same run): against SuperLU (``MMD_AT_PLUS_A``, symmetric mode, step 1 in its
+real form) the factorization is 3-7x faster and a back-substitution 3-4x faster; CHOLMOD's supernodal
+mode factors a little faster at 64k points but its solves (dense BLAS on small supernodes) are 2-3x
+slower than the simplicial ones, and METIS/nested dissection orderings give more fill than AMD on these
+meshes.
 
 The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each hazard is handled:
 
@@ -67,8 +72,8 @@ import time
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
+from sksparse.cholmod import CholmodError, cholesky
 
 from charanim_usd.errors import FitError
 
@@ -82,15 +87,13 @@ _EDGE_TOL = 1e-12  # relative to the mesh's bounding-box diagonal
 
 
 def _factor(matrix: sp.spmatrix, what: str):
-    """SuperLU factorization of a symmetric positive definite matrix (symmetric mode)."""
+    """CHOLMOD factorization (simplicial LDL^T, AMD ordering) of a symmetric or Hermitian positive
+    definite matrix; the returned factor solves ``factor(b)`` for (n,) or (n, r) right-hand sides."""
+    A = sp.csc_matrix(matrix)
+    A.sort_indices()
     try:
-        return splu(
-            sp.csc_matrix(matrix),
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options=dict(SymmetricMode=True),
-        )
-    except RuntimeError as exc:  # "Factor is exactly singular"
+        return cholesky(A, mode="simplicial", ordering_method="amd")
+    except CholmodError as exc:  # not positive definite, out of memory
         raise FitError(f"ARAP {what} matrix could not be factored: {exc}") from exc
 
 
@@ -191,9 +194,8 @@ class ARAPDeformer:
     skipped_terms : int
         Step-1 terms skipped for a zero-length base edge.
     matrices : tuple of scipy.sparse matrices
-        (G1 (2*n_free, 2*n_free), G2 (n_free, n_free)): the factored systems, G1 the real form of
-        step 1's Hermitian matrix (unknowns all x then all y), G2 step 2's (shared by x and y);
-        empty if n_free == 0.
+        (G1 (n_free, n_free) complex Hermitian, G2 (n_free, n_free) real): the factored systems of
+        step 1 (unknowns x + i y) and step 2 (shared by x and y); empty if n_free == 0.
     timings : dict
         Seconds spent in the constructor: ``{'build': ..., 'factor': ...}``.
     """
@@ -262,10 +264,8 @@ class ARAPDeformer:
         columns and the free columns' conjugate transpose."""
         # The residual v2' - v0' - z (v1' - v0') is complex-linear in the complex vertex positions
         # x + i y, so E1 = |M v|^2 with a complex M (one row per term) and the normal equations
-        # are one Hermitian positive definite system G of n_free complex unknowns. It is factored
-        # in its real form [[Re G, -Im G], [Im G, Re G]] (symmetric positive definite, 2 n_free
-        # unknowns): SuperLU's real kernels factor that faster than its complex kernels factor G,
-        # despite the larger fill.
+        # are one Hermitian positive definite system G of n_free complex unknowns, factored as it
+        # is (CHOLMOD's complex kernels: a quarter of the real form's fill in half the memory).
         Pz = self._Pc
         rows, cols, vals = [], [], []
         nrow = 0
@@ -322,29 +322,37 @@ class ARAPDeformer:
             shape=(ne, self.n_vertices),
         )
         Df, Dc = D[:, free], D[:, self.constrained]
-        self._edge_a, self._edge_b = ea, eb
+        # Per solve, step 2 needs every triangle's rotation R_t = z_t / |z_t| with z_t = sum_c
+        # conj(p_c) q_c (centred rest corners p_c, step-1 positions q_c): z = Rz @ q, one complex
+        # sparse product (3 non-zeros a row). Its right-hand side Df^T (sw2 * R_t e) (e the rest edges)
+        # is linear in the rotations: Wz @ R (complex, 3 non-zeros a column), plus the links' constant
+        # term; both matrices are formed here so that a solve is two sparse products and the solve.
+        m = Fa.shape[0]
         p3 = Pz[Fa]
-        self._rest_centred = p3 - p3.sum(axis=1, keepdims=True) / 3.0
-        self._rest_edges = Pz[eb] - Pz[ea]
-        self._link_edges = self._rest_edges[3 * Fa.shape[0] :]
-        self._n_tri_edges = 3 * Fa.shape[0]
-        # rhs = Df^T (sw2 * target) - Dc-part; fold sw2 into one operator
-        self._W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
+        centred = p3 - p3.sum(axis=1, keepdims=True) / 3.0
+        tri = np.repeat(np.arange(m), 3)
+        self._Rz = sp.csr_matrix((np.conj(centred).ravel(), (tri, Fa.ravel())), shape=(m, self.n_vertices))
+        edges = Pz[eb] - Pz[ea]
+        W2 = sp.csr_matrix(Df.T @ sp.diags(sw2))
+        tile = sp.csr_matrix(
+            (edges[: 3 * m], (np.arange(3 * m), np.tile(np.arange(m), 3))), shape=(ne, m), dtype=np.complex128
+        )
+        self._Wz = sp.csr_matrix(W2 @ tile)
+        self._link_rhs2 = W2[:, 3 * m :] @ edges[3 * m :]
         return Df, Dc
 
     def _factor_systems(self, M1f, M1c, M1fH, Df, Dc):
         """Both normal-equation systems with their Tikhonov terms, factored; returns the clock before
         and after the factorizations."""
         nf = self.n_free
-        self._lu1 = self._lu2 = None
+        self._chol1 = self._chol2 = None
         if not nf:
             self.matrices = ()
             t = time.perf_counter()
             return t, t
-        G1c = sp.csc_matrix(M1fH @ M1f)
-        self._eps1 = TIKHONOV * float(np.mean(G1c.diagonal().real)) or TIKHONOV
-        G1c = G1c + self._eps1 * sp.identity(nf, format="csc")
-        G1 = sp.bmat([[G1c.real, -G1c.imag], [G1c.imag, G1c.real]], format="csc")
+        G1 = sp.csc_matrix(M1fH @ M1f)
+        self._eps1 = TIKHONOV * float(np.mean(G1.diagonal().real)) or TIKHONOV
+        G1 = G1 + self._eps1 * sp.identity(nf, format="csc")
         self._B1 = sp.csr_matrix(M1fH @ M1c)
         G2 = sp.csc_matrix(Df.T @ Df)
         self._eps2 = TIKHONOV * float(np.mean(G2.diagonal())) or TIKHONOV
@@ -352,8 +360,8 @@ class ARAPDeformer:
         self._B2 = sp.csr_matrix(Df.T @ Dc)
         self.matrices = (G1, G2)
         t1 = time.perf_counter()
-        self._lu1 = _factor(G1, "step 1 (similarity)")
-        self._lu2 = _factor(G2, "step 2 (scale adjustment)")
+        self._chol1 = _factor(G1, "step 1 (similarity)")
+        self._chol2 = _factor(G2, "step 2 (scale adjustment)")
         return t1, time.perf_counter()
 
     def _loose_neighbours(self, P) -> None:
@@ -404,57 +412,56 @@ class ARAPDeformer:
         return q
 
     def _place_loose(self, out: np.ndarray) -> None:
+        """Move the loose components (complex positions ``out`` (n,), in place) with their neighbours."""
         if not self._loose.size:
             return
         P = self._Pc
         v = self._loose_pair_vertex
-        qv = out[v, 0] + 1j * out[v, 1]
-        cp, cq, z = _similarity(P[v], qv, self._loose_pair_group, self._loose_ngroups)
+        cp, cq, z = _similarity(P[v], out[v], self._loose_pair_group, self._loose_ngroups)
         g = self._loose_group_of_vertex
-        w = cq[g] + z[g] * (P[self._loose] - cp[g])
-        out[self._loose, 0] = w.real
-        out[self._loose, 1] = w.imag
+        out[self._loose] = cq[g] + z[g] * (P[self._loose] - cp[g])
 
     def _step1(self, q: np.ndarray) -> np.ndarray:
-        n, f, nf = self.n_vertices, self._free, self.n_free
-        out = np.empty((n, 2))
-        out[self.constrained] = q
-        if nf:
-            cp, cq, z = _similarity(self._Pc[self.constrained], q[:, 0] + 1j * q[:, 1])
-            tgt = cq[0] + z[0] * (self._Pc[f] - cp[0])
-            rhs = self._eps1 * tgt - self._B1 @ (q[:, 0] + 1j * q[:, 1])
+        """Step 1: every vertex's complex position (n,) (the loose ones not placed yet)."""
+        f = self._free
+        qz = q[:, 0] + 1j * q[:, 1]
+        out = np.zeros(self.n_vertices, dtype=np.complex128)
+        out[self.constrained] = qz
+        if self.n_free:
+            cp, cq, z = _similarity(self._Pc[self.constrained], qz)
+            rhs = self._eps1 * (cq[0] + z[0] * (self._Pc[f] - cp[0]))
+            rhs -= self._B1 @ qz
             if self._link_rhs1 is not None:
                 rhs += self._link_rhs1
-            x = self._lu1.solve(np.concatenate([rhs.real, rhs.imag]))
-            out[f, 0] = x[:nf]
-            out[f, 1] = x[nf:]
+            out[f] = self._chol1(rhs)
         return out
 
     def _step2(self, q: np.ndarray, inter: np.ndarray) -> np.ndarray:
-        f, nf = self._free, self.n_free
+        """Step 2 from step 1's complex positions ``inter`` (n,): the complex positions (n,)."""
+        f = self._free
         out = inter.copy()
-        if not nf:
+        if not self.n_free:
             return out
-        Q = inter[:, 0] + 1j * inter[:, 1]
         # sum conj(p_c) q_c == sum conj(p_c) q because the centred rest coordinates sum to 0
-        zt = np.einsum("ij,ij->i", np.conj(self._rest_centred), Q[self._faces])
+        zt = self._Rz @ inter
         az = np.abs(zt)
         tiny = 1e-30 + 1e-24 * (az.max(initial=0.0))
-        ok = az > tiny
-        rot = np.ones_like(zt)
-        rot[ok] = zt[ok] / az[ok]
-        tgt = np.concatenate([np.tile(rot, 3) * self._rest_edges[: self._n_tri_edges], self._link_edges])
-        rhs = self._W2 @ np.stack([tgt.real, tgt.imag], axis=1)
-        rhs -= self._B2 @ q
+        rot = np.divide(zt, az, out=np.ones_like(zt), where=az > tiny)
+        rhs = self._Wz @ rot
+        rhs += self._link_rhs2
+        rhs -= self._B2 @ (q[:, 0] + 1j * q[:, 1])
         rhs += self._eps2 * inter[f]
-        out[f] = self._lu2.solve(np.ascontiguousarray(rhs))
+        x = self._chol2(rhs.view(np.float64).reshape(-1, 2))
+        out[f] = x[:, 0] + 1j * x[:, 1]
         return out
 
     def _finish(self, out: np.ndarray, what: str) -> np.ndarray:
+        """The complex positions ``out`` (n,) with the loose components placed, as (n, 2)."""
         self._place_loose(out)
-        if not np.all(np.isfinite(out)):
+        xy = np.ascontiguousarray(out).view(np.float64).reshape(-1, 2)
+        if not np.all(np.isfinite(xy)):
             raise FitError(f"ARAP {what}: the solution is not finite")
-        return out
+        return xy
 
     def solve_similarity(self, constraint_positions) -> np.ndarray:
         """Step 1 only (the similarity-transformation result of the paper); arguments, result and
