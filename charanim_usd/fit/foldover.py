@@ -116,6 +116,39 @@ def _half_planes(xy, faces, verts, ptr, face_of, corner_of, tau):
     return f, N, c, valid
 
 
+_GROUP_ROWS = 64  # batches of fewer rows are not split by width
+
+
+def _by_width(fn, P, N, c, valid, *extra):
+    """``fn(P, N, c, valid, *extra)`` evaluated per group of rows of equal width (the last valid column
+    of ``valid`` (m, K), plus one), the (m, K, ...) arrays ``N``, ``c``, ``valid`` and a first extra
+    (m, K) mask cut to that width, the (m, ...) ``P`` and a second extra taken by row. The local solvers
+    enumerate pairs and triples of a row's half-planes, a cost of K^3 to K^4 a row: padded to the
+    largest star of a batch (10 triangles on the bundled template) every row pays for it, cut to its
+    own (6 for most vertices) it costs about a quarter."""
+    m, k = valid.shape
+    width = np.where(valid.any(axis=1), k - np.argmax(valid[:, ::-1], axis=1), 1)
+    # a call costs more than the rows of a small batch: few groups (stars of up to 6, of up to 8,
+    # the rest), and none for a small batch
+    width = np.where(width <= 6, min(6, k), np.where(width <= 8, min(8, k), k))
+    groups = np.unique(width)
+    if len(groups) <= 1 or m < _GROUP_ROWS:
+        w = int(groups.max()) if len(groups) else k
+        more = [e[:, :w] if i == 0 else e for i, e in enumerate(extra)]
+        return fn(P, N[:, :w], c[:, :w], valid[:, :w], *more)
+    out = None
+    for w in groups:
+        rows = np.flatnonzero(width == w)
+        more = [e[rows, :w] if i == 0 else e[rows] for i, e in enumerate(extra)]
+        res = fn(P[rows], N[rows, :w], c[rows, :w], valid[rows, :w], *more)
+        res = res if isinstance(res, tuple) else (res,)
+        if out is None:
+            out = [np.zeros((m, *r.shape[1:]), dtype=r.dtype) for r in res]
+        for o, r in zip(out, res, strict=True):
+            o[rows] = r
+    return tuple(out) if len(out) > 1 else out[0]
+
+
 def _nearest_in_kernel(P, N, c, valid):
     """Nearest point to each P (m, 2) of the polygon {v : N_k . v >= c_k for valid k}.
 
@@ -339,12 +372,12 @@ def untangle(
         g0 = np.einsum("mkd,md->mk", N, P) - c
         viol = valid & (g0 < 0) & (area[f] <= 0)
         has_viol = viol.any(axis=1)
-        X, found = _nearest_in_kernel(P, N, c, valid)
+        X, found = _by_width(_nearest_in_kernel, P, N, c, valid)
         new = np.where((found & has_viol)[:, None], X, P)
         lp = has_viol & ~found
         if lp.any():
             radius = np.where(valid[lp], np.sqrt(np.einsum("mkd,mkd->mk", N[lp], N[lp])), 0.0).max(axis=1)
-            new[lp] = _max_min(P[lp], N[lp], c[lp], valid[lp], viol[lp], radius)
+            new[lp] = _by_width(_max_min, P[lp], N[lp], c[lp], valid[lp], viol[lp], radius)
         sm = ~has_viol & (degree[sel] > 0)
         if sm.any():
             # make room for a stuck neighbour: a Laplacian step, clipped so that every front-facing
