@@ -256,3 +256,21 @@ def test_bad_constraint_positions_refused():
         arap.solve(P[bd][:-1])
     with pytest.raises(FitError, match="NaN"):
         arap.solve(np.full((len(bd), 2), np.inf))
+
+
+def test_factored_systems_are_hermitian_and_solved_to_rounding():
+    """Step 1's system is the complex Hermitian one (n_free unknowns x + i y), step 2's the real one;
+    the CHOLMOD factors solve both to rounding (residual against the matrices themselves)."""
+    P, F, bd = grid(9, 8)
+    rng = np.random.default_rng(2)
+    P = P + rng.normal(scale=0.1, size=P.shape)
+    arap = ARAPDeformer(P, F, bd)
+    G1, G2 = arap.matrices
+    nf = arap.n_free
+    assert G1.shape == (nf, nf) and np.iscomplexobj(G1.data) and G2.shape == (nf, nf)
+    assert abs(G1 - G1.conj().T).max() < 1e-12 * abs(G1).max()
+    assert abs(G2 - G2.T).max() < 1e-12 * abs(G2).max()
+    b1 = rng.normal(size=nf) + 1j * rng.normal(size=nf)
+    b2 = rng.normal(size=(nf, 2))
+    assert np.abs(G1 @ arap._chol1(b1) - b1).max() < 1e-9 * np.abs(b1).max()
+    assert np.abs(G2 @ arap._chol2(b2) - b2).max() < 1e-9 * np.abs(b2).max()

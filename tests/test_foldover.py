@@ -293,3 +293,35 @@ def test_closed_form_eigensystem_is_the_energy_hessian():
         V, lam = _eigensystem(j0[None], np.array([d]), a, c, c / s, np.array([0.5 * eps * eps / s**3]))
         np.testing.assert_allclose(V[0].T @ V[0], np.eye(4), atol=1e-12)
         np.testing.assert_allclose((V[0] * lam[0]) @ V[0].T, fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+def test_local_solvers_grouped_by_star_size_equal_the_padded_batch():
+    """The nearest kernel point and the max-min move are the same whether a batch of stars of mixed
+    sizes is padded to its largest star or cut per group (foldover._by_width)."""
+    from charanim_usd.fit.foldover import _GROUP_ROWS, _by_width, _max_min
+
+    rng = np.random.default_rng(3)
+    m, k = 3 * _GROUP_ROWS, 10
+    sizes = rng.choice([4, 5, 6, 7, 8, 10], size=m)
+    valid = np.arange(k)[None, :] < sizes[:, None]
+    ang = rng.uniform(0, 2 * np.pi, size=(m, k))
+    N = np.stack([np.cos(ang), np.sin(ang)], axis=-1) * rng.uniform(0.5, 2.0, size=(m, k, 1))
+    P = rng.normal(size=(m, 2))
+    c = np.einsum("mkd,md->mk", N, P) + rng.normal(scale=0.5, size=(m, k))  # some violated
+    X0, f0 = _nearest_in_kernel(P, N, c, valid)
+    X1, f1 = _by_width(_nearest_in_kernel, P, N, c, valid)
+    np.testing.assert_array_equal(f0, f1)
+    np.testing.assert_allclose(X1[f0], X0[f0], atol=1e-12)
+    soft = valid & (np.einsum("mkd,md->mk", N, P) < c)
+    radius = np.full(m, 1.0)
+    V0 = _max_min(P, N, c, valid, soft, radius)
+    V1 = _by_width(_max_min, P, N, c, valid, soft, radius)
+    # the same optimum value (ties between equally good vertices may be broken differently)
+    nrm = np.linalg.norm(N, axis=2)
+
+    def worst(V):
+        d = (np.einsum("mkd,md->mk", N, V) - c) / nrm
+        return np.where(soft, d, np.inf).min(axis=1)
+
+    np.testing.assert_allclose(worst(V1), worst(V0), atol=1e-9)
+    assert len(np.unique(np.minimum(sizes, 9))) > 2  # the batch really had several groups
