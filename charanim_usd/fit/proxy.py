@@ -367,9 +367,15 @@ class ProxyMesh:
         corners = seeds[T[ft]]
         x = P[others[fv], :2]
         bary = _barycentric_2d(x, P[corners[:, 0], :2], P[corners[:, 1], :2], P[corners[:, 2], :2])
-        score = bary.min(axis=1)
-        order = np.lexsort((-score, fv))
-        first = order[np.r_[True, fv[order][1:] != fv[order][:-1]]]
+        score = np.nan_to_num(bary.min(axis=1), nan=-np.inf)
+        if np.all(fv[1:] >= fv[:-1]):  # as :meth:`_Incidence.candidates` makes them: one pass, no sort
+            starts = np.flatnonzero(np.r_[True, fv[1:] != fv[:-1]])
+            top = np.maximum.reduceat(score, starts)
+            hit = np.flatnonzero(score == np.repeat(top, np.diff(np.r_[starts, len(fv)])))
+            first = hit[np.r_[True, fv[hit][1:] != fv[hit][:-1]]]  # the first of equal scores
+        else:
+            order = np.lexsort((-score, fv))
+            first = order[np.r_[True, fv[order][1:] != fv[order][:-1]]]
         best_t[fv[first]] = ft[first]
         best_s[fv[first]] = score[first]
         return best_t, best_s
