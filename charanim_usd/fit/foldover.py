@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from charanim_usd.core.arrays import unique
 from charanim_usd.core.geometry import signed_area, transform_points_2d
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 
@@ -392,7 +393,7 @@ def untangle(
         moved[sel[np.any(new != P, axis=1)]] = True
         stuck[:] = False
         stuck[sel[lp]] = True
-        touched = np.unique(f[valid])
+        touched = unique(f[valid])
         area[touched] = signed_areas(xy, F[touched])
         bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))

@@ -53,6 +53,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from charanim_usd.core.arrays import unique
 from charanim_usd.core.geometry import triangle_signed_areas, vertex_normals
 from charanim_usd.errors import FitError
 from charanim_usd.fit.arap import ARAPDeformer
@@ -78,7 +79,7 @@ def _edges(F: np.ndarray) -> np.ndarray:
     a = F.ravel()
     b = F[:, [1, 2, 0]].ravel()
     n = np.int64(F.max(initial=0)) + 1
-    key = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+    key = unique(np.minimum(a, b) * n + np.maximum(a, b))
     return np.stack([key // n, key % n], axis=1)
 
 
@@ -314,7 +315,7 @@ class ProxyMesh:
         W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, p))
         W.eliminate_zeros()
         poor.append(rest)
-        return W, np.unique(np.concatenate(poor))
+        return W, unique(np.concatenate(poor))
 
     @staticmethod
     def _containing(P, seeds, region, T, others, E):
@@ -336,7 +337,7 @@ class ProxyMesh:
             ev = np.concatenate([E[:, 0], E[:, 1]])
             eu = np.concatenate([E[:, 1], E[:, 0]])
             k = mark[ev] & (region[eu] >= 0) & (region[eu] != region[ev])
-            pair = np.unique(slot[ev[k]] * np.int64(len(seeds)) + region[eu[k]])
+            pair = unique(slot[ev[k]] * np.int64(len(seeds)) + region[eu[k]])
             fv2, ft2 = inc.candidates(pair // len(seeds), pair % len(seeds))
             t2, s2 = ProxyMesh._best_2d(P, seeds, T, others, fv2, ft2, len(others))
             better = s2 > best_s
@@ -452,7 +453,7 @@ class ProxyARAPDeformer:
         C = np.asarray(constrained, dtype=np.int64).ravel()
         if C.size and (C.min() < 0 or C.max() >= len(P)):
             raise FitError(f"ARAP: constrained index outside the {len(P)} vertices")
-        if np.unique(C).size != C.size:
+        if unique(C).size != C.size:
             raise FitError("ARAP: a constrained vertex is listed twice")
         self.proxy = ProxyMesh(P, faces, keep=C, target=target)
         self.n_vertices = len(P)

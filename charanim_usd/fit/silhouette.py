@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from charanim_usd.core.arrays import unique
 from charanim_usd.core.geometry import signed_area
 from charanim_usd.errors import SilhouetteError
 
@@ -237,7 +238,7 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     if F.min() < 0 or F.max() >= len(V):
         raise SilhouetteError(f"faces index vertices outside 0..{len(V) - 1} (min {F.min()}, max {F.max()})")
     V2 = np.ascontiguousarray(V[:, :2])
-    used = np.unique(F)
+    used = unique(F)
     if not np.all(np.isfinite(V2[used])):
         raise SilhouetteError("vertices used by faces have non-finite coordinates")
     diag = float(np.linalg.norm(V2[used].max(axis=0) - V2[used].min(axis=0)))
