@@ -1,13 +1,14 @@
 """A bounded-size proxy of a large template mesh, and the interpolation back to every vertex.
 
-Why a proxy and not a better sparse solver: on the full mesh the 2D deformation costs a sparse
-factorization whose fill grows faster than the mesh (SuperLU: 0.3 s at 16k points, 2.1 s at 64k,
-406 s at 256k), and even a back-substitution alone is too slow for an editor's drag at studio sizes
-(SuperLU 77 ms at 64k, 0.8 s at 256k; CHOLMOD with a fill-reducing ordering, measured by this
-project on the same kind of system, already 55 ms at 100k vertices), while the fold repair after it
-(local untangler, barrier Newton steps) grows with the folded area, which grows with the mesh. On a
-proxy of a few thousand vertices both stay as cheap as on the bundled 16k template whatever the
-template's size, and carrying the result to every vertex is one sparse product (3 non-zeros a row).
+Why a proxy on top of a better sparse solver: the full mesh's ARAP is factored by CHOLMOD
+(:mod:`charanim_usd.fit.arap`; about 40 s of a heavily shared machine at 256k points, where SuperLU took
+406 s unshared), but its fill still grows faster than the mesh (L has 9.5M non-zeros for step 2 alone
+at 256k) and a back-substitution at 256k takes 0.15-0.35 s, too slow for an editor's drag; and the fold
+repair after it (local untangler, barrier Newton steps) grows with the folded area, which grows with the
+mesh. On a proxy of a bounded number of interior vertices (plus the rim) both stay near the cost of the
+bundled 16k template, and carrying the result to every vertex is one sparse product (3 non-zeros a row).
+The price is accuracy: the proxy's ARAP is a coarser energy, so vertices land up to a few percent of the
+height from where the full-mesh solve puts them (``bench/bench_scale.py --full``).
 
 How the proxy is made (linear in the mesh's size, numpy and scipy only):
 
@@ -62,10 +63,10 @@ __all__ = ["ProxyMesh", "ProxyARAPDeformer", "PROXY_VERTICES", "PROXY_THRESHOLD"
 
 PROXY_VERTICES = 6000  # interior seeds aimed at (the kept vertices come on top)
 PROXY_RINGS = 2  # rings of vertices around the kept ones that are proxy vertices too
-# meshes with more vertices than this are deformed through a proxy: below it the full solve is both
-# affordable (8.8 s at 64k points) and better (CesiumMan subdivided to 41k points fits closer to the
-# drawing with the full solve, IoU 0.995 against 0.970 through the proxy); above it the full solve's
-# factorization grows out of reach (448 s at 256k)
+# meshes with more vertices than this are deformed through a proxy: below it the full solve is
+# affordable (CHOLMOD) and closer to itself by definition (CesiumMan subdivided to 41k points fits the
+# drawing closer with the full solve, IoU 0.995 against 0.970 through the proxy); above it the full
+# mesh's fold repair dominates the fit (about 200 s of a shared machine at 256k)
 PROXY_THRESHOLD = 100_000
 _MIN_QUALITY = 0.05  # x-y shape quality of a proxy triangle under which the vertices it holds join the proxy
 _PASSES = 1  # times the proxy is remade with those vertices
