@@ -7,7 +7,8 @@ the editor calls per drag: the same constrained vertices, new targets), then, in
 same two systems factored and back-substituted by the alternatives that were measured to choose the
 solver: SuperLU (``splu`` with ``MMD_AT_PLUS_A``, symmetric mode, step 1 in its real form of twice the
 unknowns) and CHOLMOD's supernodal mode. SuperLU is skipped above ``--superlu-max`` points (it takes
-minutes at 256k). Targets: re-solve <= 10 ms at 20k points (the editor).
+minutes at 256k). Last, the editor's case of ``bench/bench_edit.py``: a projected ellipsoid of 20k
+points with 400 pinned vertices. Target: re-solve <= 10 ms at 20k points (the editor).
 
 Run: python bench/bench_arap.py [--levels 0 1] [--superlu-max 100000] [--repeat 9]
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
+from scipy.spatial import ConvexHull
 from sksparse.cholmod import cholesky
 
 import charanim_usd  # noqa: F401
@@ -46,6 +48,29 @@ def _template(level: int, folder: Path) -> Path:
     out = folder / f"template_l{level}.usdc"
     mod.subdivide_stage(src, out, level)
     return out
+
+
+def ellipsoid(n: int):
+    """A triangulated ellipsoid of ``n`` points (convex hull of Fibonacci points): (n, 3), (m, 3); the
+    projected closed mesh of ``bench/bench_edit.py``'s 20k re-solve."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    th = np.pi * (1 + 5**0.5) * i
+    X = np.c_[np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)]
+    return X * [0.4, 1.0, 0.25], ConvexHull(X).simplices
+
+
+def bench_ellipsoid(n: int, k: int, repeat: int) -> None:
+    """The editor's 20k case: the ellipsoid's x-y with the ``k`` vertices nearest the rim pinned."""
+    V, F = ellipsoid(n)
+    con = np.argsort(np.abs(V[:, 2]))[:k]
+    arap = ARAPDeformer(V[:, :2], F, con)
+    q = V[con, :2] * [1.3, 0.9] + np.random.default_rng(0).normal(scale=0.01, size=(k, 2))
+    arap.solve(q)
+    print(
+        f"\nellipsoid {n:,d} points, {k} pinned: factor {arap.timings['factor']:.2f} s,"
+        f" re-solve {median_ms(lambda: arap.solve(q), repeat):.1f} ms (target <= 10 ms)"
+    )
 
 
 def median_ms(fn, repeat: int) -> float:
@@ -118,11 +143,13 @@ def main() -> None:
     ap.add_argument("--levels", type=int, nargs="+", default=[0, 1], help="subdivision levels (0 = bundled)")
     ap.add_argument("--superlu-max", type=int, default=100_000, help="largest size SuperLU is timed at")
     ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument("--ellipsoid", type=int, default=20000, help="points of the editor's ellipsoid case")
     args = ap.parse_args()
     print("load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     with tempfile.TemporaryDirectory(prefix="bench_arap_") as tmp:
         for lv in args.levels:
             bench(_template(lv, Path(tmp)), args.repeat, args.superlu_max)
+    bench_ellipsoid(args.ellipsoid, 400, args.repeat)
     print("load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
 
 
