@@ -21,10 +21,10 @@ A new set of constraint positions is then two back-substitutions and the vectori
 LDL^T with the AMD fill-reducing ordering; step 1's Hermitian matrix is factored in complex form (n_free
 unknowns), step 2's real one once for x and y. Measured on the bundled template and its subdivisions
 (``bench/bench_arap.py``, same run): against SuperLU (``MMD_AT_PLUS_A``, symmetric mode, step 1 in its
-real form) the factorization is 3-7x faster and a back-substitution 3-4x faster; CHOLMOD's supernodal
-mode factors a little faster at 64k points but its solves (dense BLAS on small supernodes) are 2-3x
-slower than the simplicial ones, and METIS/nested dissection orderings give more fill than AMD on these
-meshes.
+real form) the factorization is 5-7x faster and the back-substitutions 2-5x faster at 16k-64k points;
+CHOLMOD's supernodal mode factors and solves (dense BLAS on small supernodes) up to 2x slower than the
+simplicial one on these meshes; METIS and nested dissection give 7% more fill than AMD at 16k points and
+17% less at 256k, but factor 1.6-2x slower there.
 
 The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each hazard is handled:
 
