@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 from scipy.spatial import ConvexHull
 
@@ -274,3 +275,20 @@ def test_factored_systems_are_hermitian_and_solved_to_rounding():
     b2 = rng.normal(size=(nf, 2))
     assert np.abs(G1 @ arap._chol1(b1) - b1).max() < 1e-9 * np.abs(b1).max()
     assert np.abs(G2 @ arap._chol2(b2) - b2).max() < 1e-9 * np.abs(b2).max()
+
+
+def test_factor_takes_a_hermitian_matrix_with_rounding_in_its_diagonal():
+    """A Hermitian positive definite matrix formed as P^H G P carries imaginary parts of rounding size
+    on its diagonal; the factorization drops them (CHOLMOD's simplicial kernel refuses them) and solves."""
+    from charanim_usd.fit.arap import _factor
+
+    rng = np.random.default_rng(4)
+    n = 40
+    B = sp.random(3 * n, n, density=0.2, random_state=5) + 1j * sp.random(
+        3 * n, n, density=0.2, random_state=6
+    )
+    G = sp.csc_matrix(B.conj().T @ B + sp.identity(n))
+    noisy = sp.csc_matrix(G + sp.diags(1j * 1e-13 * rng.standard_normal(n)))
+    b = rng.normal(size=n) + 1j * rng.normal(size=n)
+    x = _factor(noisy, "test")(b)
+    assert np.abs(G @ x - b).max() < 1e-9 * np.abs(b).max()

@@ -90,6 +90,11 @@ def _factor(matrix: sp.spmatrix, what: str):
     """CHOLMOD factorization (simplicial LDL^T, AMD ordering) of a symmetric or Hermitian positive
     definite matrix; the returned factor solves ``factor(b)`` for (n,) or (n, r) right-hand sides."""
     A = sp.csc_matrix(matrix)
+    if np.iscomplexobj(A.data):
+        # a Hermitian matrix's diagonal is real; CHOLMOD's simplicial complex kernel refuses as "not
+        # positive definite" one whose diagonal carries rounding-level imaginary parts (measured on a
+        # Galerkin product P^H G P), so they are dropped
+        A = sp.csc_matrix(A - sp.diags(1j * A.diagonal().imag))
     A.sort_indices()
     try:
         return cholesky(A, mode="simplicial", ordering_method="amd")
