@@ -292,3 +292,15 @@ def test_factor_takes_a_hermitian_matrix_with_rounding_in_its_diagonal():
     b = rng.normal(size=n) + 1j * rng.normal(size=n)
     x = _factor(noisy, "test")(b)
     assert np.abs(G @ x - b).max() < 1e-9 * np.abs(b).max()
+
+
+def test_factor_falls_back_to_lu_where_cholesky_refuses():
+    """A symmetric matrix that is not positive definite (what rounding can make of a nearly singular
+    system) is still factored and solved, exactly on a hand-computed diagonal case."""
+    from charanim_usd.fit.arap import _factor
+
+    A = sp.csc_matrix(np.array([[2.0, 0.0, 0.0], [0.0, -1e-14, 0.0], [0.0, 0.0, 4.0]]))
+    x = _factor(A, "test")(np.array([2.0, 1e-14, 8.0]))
+    np.testing.assert_allclose(x, [1.0, -1.0, 2.0], rtol=1e-12)
+    with pytest.raises(FitError):
+        _factor(sp.csc_matrix((3, 3)), "test")  # exactly singular: no factor at all

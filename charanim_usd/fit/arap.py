@@ -19,7 +19,8 @@ ACM SIGGRAPH 2005, sections 4.1-4.2 (the two-step closed-form method):
 A new set of constraint positions is then two back-substitutions and the vectorized rotation fit
 (:meth:`ARAPDeformer.solve`). Factorization: CHOLMOD (SuiteSparse, through scikit-sparse), simplicial
 LDL^T with the AMD fill-reducing ordering; step 1's Hermitian matrix is factored in complex form (n_free
-unknowns), step 2's real one once for x and y. Measured on the bundled template and its subdivisions
+unknowns), step 2's real one once for x and y (SuperLU where CHOLMOD finds a matrix not positive
+definite in rounding: a nearly singular system). Measured on the bundled template and its subdivisions
 (``bench/bench_arap.py``, same run): against SuperLU (``MMD_AT_PLUS_A``, symmetric mode, step 1 in its
 real form) the factorization is 5-7x faster and the back-substitutions 2-5x faster at 16k-64k points;
 CHOLMOD's supernodal mode factors and solves (dense BLAS on small supernodes) up to 2x slower than the
@@ -67,15 +68,19 @@ The input is a 3D template mesh projected to x-y, not a clean 2D mesh. How each 
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
-from sksparse.cholmod import CholmodError, cholesky
+from scipy.sparse.linalg import splu
+from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
 
 from charanim_usd.errors import FitError
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ARAPDeformer", "coincident_pairs", "QUALITY_FLOOR", "TIKHONOV", "NEIGHBOURS", "LINK_WEIGHT"]
 
@@ -88,7 +93,8 @@ _EDGE_TOL = 1e-12  # relative to the mesh's bounding-box diagonal
 
 def _factor(matrix: sp.spmatrix, what: str):
     """CHOLMOD factorization (simplicial LDL^T, AMD ordering) of a symmetric or Hermitian positive
-    definite matrix; the returned factor solves ``factor(b)`` for (n,) or (n, r) right-hand sides."""
+    definite matrix; the returned factor solves ``factor(b)`` for (n,) or (n, r) right-hand sides. A
+    matrix that CHOLMOD finds not positive definite (rounding) is LU-factored by SuperLU instead."""
     A = sp.csc_matrix(matrix)
     if np.iscomplexobj(A.data):
         # a Hermitian matrix's diagonal is real; CHOLMOD's simplicial complex kernel refuses as "not
@@ -98,8 +104,17 @@ def _factor(matrix: sp.spmatrix, what: str):
     A.sort_indices()
     try:
         return cholesky(A, mode="simplicial", ordering_method="amd")
-    except CholmodError as exc:  # not positive definite, out of memory
+    except CholmodNotPositiveDefiniteError:
+        # positive definite in exact arithmetic (the Tikhonov term), not in rounding: a nearly singular
+        # system (slivers, weakly attached pieces); LU factors it without asking for definiteness
+        log.debug("ARAP %s matrix: CHOLMOD found it not positive definite; factoring with SuperLU", what)
+    except CholmodError as exc:  # out of memory, too large
         raise FitError(f"ARAP {what} matrix could not be factored: {exc}") from exc
+    try:
+        lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    except RuntimeError as exc:  # "Factor is exactly singular"
+        raise FitError(f"ARAP {what} matrix could not be factored: {exc}") from exc
+    return lu.solve
 
 
 def _similarity(p: np.ndarray, q: np.ndarray, groups: np.ndarray | None = None, ngroups: int = 1):
