@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 from scipy.spatial import ConvexHull
 
@@ -256,3 +257,50 @@ def test_bad_constraint_positions_refused():
         arap.solve(P[bd][:-1])
     with pytest.raises(FitError, match="NaN"):
         arap.solve(np.full((len(bd), 2), np.inf))
+
+
+def test_factored_systems_are_hermitian_and_solved_to_rounding():
+    """Step 1's system is the complex Hermitian one (n_free unknowns x + i y), step 2's the real one;
+    the CHOLMOD factors solve both to rounding (residual against the matrices themselves)."""
+    P, F, bd = grid(9, 8)
+    rng = np.random.default_rng(2)
+    P = P + rng.normal(scale=0.1, size=P.shape)
+    arap = ARAPDeformer(P, F, bd)
+    G1, G2 = arap.matrices
+    nf = arap.n_free
+    assert G1.shape == (nf, nf) and np.iscomplexobj(G1.data) and G2.shape == (nf, nf)
+    assert abs(G1 - G1.conj().T).max() < 1e-12 * abs(G1).max()
+    assert abs(G2 - G2.T).max() < 1e-12 * abs(G2).max()
+    b1 = rng.normal(size=nf) + 1j * rng.normal(size=nf)
+    b2 = rng.normal(size=(nf, 2))
+    assert np.abs(G1 @ arap._chol1(b1) - b1).max() < 1e-9 * np.abs(b1).max()
+    assert np.abs(G2 @ arap._chol2(b2) - b2).max() < 1e-9 * np.abs(b2).max()
+
+
+def test_factor_takes_a_hermitian_matrix_with_rounding_in_its_diagonal():
+    """A Hermitian positive definite matrix formed as P^H G P carries imaginary parts of rounding size
+    on its diagonal; the factorization drops them (CHOLMOD's simplicial kernel refuses them) and solves."""
+    from charanim_usd.fit.arap import _factor
+
+    rng = np.random.default_rng(4)
+    n = 40
+    B = sp.random(3 * n, n, density=0.2, random_state=5) + 1j * sp.random(
+        3 * n, n, density=0.2, random_state=6
+    )
+    G = sp.csc_matrix(B.conj().T @ B + sp.identity(n))
+    noisy = sp.csc_matrix(G + sp.diags(1j * 1e-13 * rng.standard_normal(n)))
+    b = rng.normal(size=n) + 1j * rng.normal(size=n)
+    x = _factor(noisy, "test")(b)
+    assert np.abs(G @ x - b).max() < 1e-9 * np.abs(b).max()
+
+
+def test_factor_falls_back_to_lu_where_cholesky_refuses():
+    """A symmetric matrix that is not positive definite (what rounding can make of a nearly singular
+    system) is still factored and solved, exactly on a hand-computed diagonal case."""
+    from charanim_usd.fit.arap import _factor
+
+    A = sp.csc_matrix(np.array([[2.0, 0.0, 0.0], [0.0, -1e-14, 0.0], [0.0, 0.0, 4.0]]))
+    x = _factor(A, "test")(np.array([2.0, 1e-14, 8.0]))
+    np.testing.assert_allclose(x, [1.0, -1.0, 2.0], rtol=1e-12)
+    with pytest.raises(FitError):
+        _factor(sp.csc_matrix((3, 3)), "test")  # exactly singular: no factor at all

@@ -1,13 +1,14 @@
 """A bounded-size proxy of a large template mesh, and the interpolation back to every vertex.
 
-Why a proxy and not a better sparse solver: on the full mesh the 2D deformation costs a sparse
-factorization whose fill grows faster than the mesh (SuperLU: 0.3 s at 16k points, 2.1 s at 64k,
-406 s at 256k), and even a back-substitution alone is too slow for an editor's drag at studio sizes
-(SuperLU 77 ms at 64k, 0.8 s at 256k; CHOLMOD with a fill-reducing ordering, measured by this
-project on the same kind of system, already 55 ms at 100k vertices), while the fold repair after it
-(local untangler, barrier Newton steps) grows with the folded area, which grows with the mesh. On a
-proxy of a few thousand vertices both stay as cheap as on the bundled 16k template whatever the
-template's size, and carrying the result to every vertex is one sparse product (3 non-zeros a row).
+Why a proxy on top of a better sparse solver: the full mesh's ARAP is factored by CHOLMOD
+(:mod:`charanim_usd.fit.arap`; about 40 s of a heavily shared machine at 256k points, where SuperLU took
+406 s unshared), but its fill still grows faster than the mesh (L has 9.5M non-zeros for step 2 alone
+at 256k) and a back-substitution at 256k takes 0.15-0.35 s, too slow for an editor's drag; and the fold
+repair after it (local untangler, barrier Newton steps) grows with the folded area, which grows with the
+mesh. On a proxy of a bounded number of interior vertices (plus the rim) both stay near the cost of the
+bundled 16k template, and carrying the result to every vertex is one sparse product (3 non-zeros a row).
+The price is accuracy: the proxy's ARAP is a coarser energy, so vertices land up to a few percent of the
+height from where the full-mesh solve puts them (``bench/bench_scale.py --full``).
 
 How the proxy is made (linear in the mesh's size, numpy and scipy only):
 
@@ -53,6 +54,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from charanim_usd.core.arrays import unique
 from charanim_usd.core.geometry import triangle_signed_areas, vertex_normals
 from charanim_usd.errors import FitError
 from charanim_usd.fit.arap import ARAPDeformer
@@ -61,10 +63,10 @@ __all__ = ["ProxyMesh", "ProxyARAPDeformer", "PROXY_VERTICES", "PROXY_THRESHOLD"
 
 PROXY_VERTICES = 6000  # interior seeds aimed at (the kept vertices come on top)
 PROXY_RINGS = 2  # rings of vertices around the kept ones that are proxy vertices too
-# meshes with more vertices than this are deformed through a proxy: below it the full solve is both
-# affordable (8.8 s at 64k points) and better (CesiumMan subdivided to 41k points fits closer to the
-# drawing with the full solve, IoU 0.995 against 0.970 through the proxy); above it the full solve's
-# factorization grows out of reach (448 s at 256k)
+# meshes with more vertices than this are deformed through a proxy: below it the full solve is
+# affordable (CHOLMOD) and closer to itself by definition (CesiumMan subdivided to 41k points fits the
+# drawing closer with the full solve, IoU 0.995 against 0.970 through the proxy); above it the full
+# mesh's fold repair dominates the fit (about 200 s of a shared machine at 256k)
 PROXY_THRESHOLD = 100_000
 _MIN_QUALITY = 0.05  # x-y shape quality of a proxy triangle under which the vertices it holds join the proxy
 _PASSES = 1  # times the proxy is remade with those vertices
@@ -78,7 +80,7 @@ def _edges(F: np.ndarray) -> np.ndarray:
     a = F.ravel()
     b = F[:, [1, 2, 0]].ravel()
     n = np.int64(F.max(initial=0)) + 1
-    key = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+    key = unique(np.minimum(a, b) * n + np.maximum(a, b))
     return np.stack([key // n, key % n], axis=1)
 
 
@@ -314,7 +316,7 @@ class ProxyMesh:
         W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, p))
         W.eliminate_zeros()
         poor.append(rest)
-        return W, np.unique(np.concatenate(poor))
+        return W, unique(np.concatenate(poor))
 
     @staticmethod
     def _containing(P, seeds, region, T, others, E):
@@ -336,7 +338,7 @@ class ProxyMesh:
             ev = np.concatenate([E[:, 0], E[:, 1]])
             eu = np.concatenate([E[:, 1], E[:, 0]])
             k = mark[ev] & (region[eu] >= 0) & (region[eu] != region[ev])
-            pair = np.unique(slot[ev[k]] * np.int64(len(seeds)) + region[eu[k]])
+            pair = unique(slot[ev[k]] * np.int64(len(seeds)) + region[eu[k]])
             fv2, ft2 = inc.candidates(pair // len(seeds), pair % len(seeds))
             t2, s2 = ProxyMesh._best_2d(P, seeds, T, others, fv2, ft2, len(others))
             better = s2 > best_s
@@ -367,9 +369,15 @@ class ProxyMesh:
         corners = seeds[T[ft]]
         x = P[others[fv], :2]
         bary = _barycentric_2d(x, P[corners[:, 0], :2], P[corners[:, 1], :2], P[corners[:, 2], :2])
-        score = bary.min(axis=1)
-        order = np.lexsort((-score, fv))
-        first = order[np.r_[True, fv[order][1:] != fv[order][:-1]]]
+        score = np.nan_to_num(bary.min(axis=1), nan=-np.inf)
+        if np.all(fv[1:] >= fv[:-1]):  # as :meth:`_Incidence.candidates` makes them: one pass, no sort
+            starts = np.flatnonzero(np.r_[True, fv[1:] != fv[:-1]])
+            top = np.maximum.reduceat(score, starts)
+            hit = np.flatnonzero(score == np.repeat(top, np.diff(np.r_[starts, len(fv)])))
+            first = hit[np.r_[True, fv[hit][1:] != fv[hit][:-1]]]  # the first of equal scores
+        else:
+            order = np.lexsort((-score, fv))
+            first = order[np.r_[True, fv[order][1:] != fv[order][:-1]]]
         best_t[fv[first]] = ft[first]
         best_s[fv[first]] = score[first]
         return best_t, best_s
@@ -446,7 +454,7 @@ class ProxyARAPDeformer:
         C = np.asarray(constrained, dtype=np.int64).ravel()
         if C.size and (C.min() < 0 or C.max() >= len(P)):
             raise FitError(f"ARAP: constrained index outside the {len(P)} vertices")
-        if np.unique(C).size != C.size:
+        if unique(C).size != C.size:
             raise FitError("ARAP: a constrained vertex is listed twice")
         self.proxy = ProxyMesh(P, faces, keep=C, target=target)
         self.n_vertices = len(P)
