@@ -26,7 +26,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 from scipy.spatial import ConvexHull
-from sksparse.cholmod import cholesky
+
+try:
+    from sksparse.cholmod import cholesky
+except ImportError:
+    raise SystemExit(
+        "bench_arap.py compares CHOLMOD with SuperLU: pip install '.[fast]' (scikit-sparse)"
+    ) from None
 
 import charanim_usd  # noqa: F401
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs

@@ -304,3 +304,30 @@ def test_factor_falls_back_to_lu_where_cholesky_refuses():
     np.testing.assert_allclose(x, [1.0, -1.0, 2.0], rtol=1e-12)
     with pytest.raises(FitError):
         _factor(sp.csc_matrix((3, 3)), "test")  # exactly singular: no factor at all
+
+
+def test_superlu_and_cholmod_solve_the_same_systems():
+    """SuperLU (always there) and CHOLMOD (the ``fast`` extra) factor the same step-1 and step-2 systems:
+    SuperLU alone keeps the rest mesh under rest constraints and a rigid motion exact; a non-rigid
+    deformation of the hazardous projected character agrees between the two to rounding; an unknown
+    solver name is refused."""
+    from charanim_usd.fit.arap import cholmod_available
+
+    V, F, con, _, _ = projected_character()
+    P = V[:, :2]
+    scale = np.abs(P).max()
+    with pytest.raises(FitError, match="unknown solver"):
+        ARAPDeformer(P, F, con, solver="umfpack")
+    lu = ARAPDeformer(P, F, con, solver="superlu")
+    np.testing.assert_allclose(lu.solve(P[con]), P, atol=1e-9 * scale, rtol=0)
+    Rg = similarity(P, s=1.0, th=-2.1, t=(0.5, 3.0))
+    np.testing.assert_allclose(lu.solve(Rg[con]), Rg, atol=1e-8)
+    rng = np.random.default_rng(3)
+    targets = P[con] * [1.2, 0.8] + rng.normal(scale=0.05, size=(len(con), 2))
+    out_lu = lu.solve(targets)
+    assert np.abs(out_lu - P).max() > 0.05  # a real deformation, not the rest mesh
+    if not cholmod_available():
+        pytest.skip("scikit-sparse (the 'fast' extra) is not installed: no CHOLMOD to compare with")
+    ch = ARAPDeformer(P, F, con, solver="cholmod")
+    np.testing.assert_allclose(ch.solve(targets), out_lu, atol=1e-8 * scale, rtol=0)
+    np.testing.assert_allclose(ch.solve_similarity(targets), lu.solve_similarity(targets), atol=1e-8 * scale)

@@ -74,15 +74,28 @@ import time
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 from scipy.sparse.linalg import splu
-from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
+from scipy.spatial import cKDTree
+
+try:  # the 'fast' extra: CHOLMOD through scikit-sparse, built against the system's SuiteSparse
+    from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
+except ImportError:  # pragma: no cover - depends on the installation
+    cholesky = None
 
 from charanim_usd.errors import FitError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ARAPDeformer", "coincident_pairs", "QUALITY_FLOOR", "TIKHONOV", "NEIGHBOURS", "LINK_WEIGHT"]
+__all__ = [
+    "ARAPDeformer",
+    "coincident_pairs",
+    "cholmod_available",
+    "SOLVERS",
+    "QUALITY_FLOOR",
+    "TIKHONOV",
+    "NEIGHBOURS",
+    "LINK_WEIGHT",
+]
 
 QUALITY_FLOOR = 1e-3
 TIKHONOV = 1e-8
@@ -91,11 +104,30 @@ LINK_WEIGHT = 1e3  # relative to the mean triangle weight
 _EDGE_TOL = 1e-12  # relative to the mesh's bounding-box diagonal
 
 
-def _factor(matrix: sp.spmatrix, what: str):
-    """CHOLMOD factorization (simplicial LDL^T, AMD ordering) of a symmetric or Hermitian positive
-    definite matrix; the returned factor solves ``factor(b)`` for (n,) or (n, r) right-hand sides. A
-    matrix that CHOLMOD finds not positive definite (rounding) is LU-factored by SuperLU instead."""
+#: The factorizations ``ARAPDeformer(solver=...)`` can ask for: ``'auto'`` is CHOLMOD where scikit-sparse
+#: is installed (the ``fast`` extra), SuperLU otherwise.
+SOLVERS = ("auto", "cholmod", "superlu")
+
+
+def cholmod_available() -> bool:
+    """Whether CHOLMOD (scikit-sparse, the ``fast`` extra) can be imported here."""
+    return cholesky is not None
+
+
+def _factor(matrix: sp.spmatrix, what: str, solver: str = "auto"):
+    """Factor a symmetric or Hermitian positive definite matrix; the returned callable solves
+    ``factor(b)`` for (n,) or (n, r) right-hand sides.
+
+    CHOLMOD (simplicial LDL^T, AMD ordering) where available and ``solver`` is not ``'superlu'``; SuperLU
+    (``MMD_AT_PLUS_A``, symmetric mode) otherwise, and for a matrix CHOLMOD finds not positive definite
+    in rounding."""
+    if solver not in SOLVERS:
+        raise FitError(f"ARAP: unknown solver {solver!r} (one of {', '.join(SOLVERS)})")
+    if solver == "cholmod" and cholesky is None:
+        raise FitError("ARAP: solver 'cholmod' needs scikit-sparse (pip install 'charanim_usd[fast]')")
     A = sp.csc_matrix(matrix)
+    if solver == "superlu" or cholesky is None:
+        return _superlu(A, what)
     if np.iscomplexobj(A.data):
         # a Hermitian matrix's diagonal is real; CHOLMOD's simplicial complex kernel refuses as "not
         # positive definite" one whose diagonal carries rounding-level imaginary parts (measured on a
@@ -110,6 +142,11 @@ def _factor(matrix: sp.spmatrix, what: str):
         log.debug("ARAP %s matrix: CHOLMOD found it not positive definite; factoring with SuperLU", what)
     except CholmodError as exc:  # out of memory, too large
         raise FitError(f"ARAP {what} matrix could not be factored: {exc}") from exc
+    return _superlu(A, what)
+
+
+def _superlu(A: sp.csc_matrix, what: str):
+    """SuperLU's solve of ``A`` (symmetric mode: diagonal pivots, the ordering of ``A + A^T``)."""
     try:
         lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
     except RuntimeError as exc:  # "Factor is exactly singular"
@@ -195,6 +232,9 @@ class ARAPDeformer:
     weighting : {'quality', 'uniform'}
         'quality' (default) weights triangles by shape quality and normalizes step-1 terms (robust
         on projected meshes); 'uniform' is the paper's unweighted energy.
+    solver : {'auto', 'cholmod', 'superlu'}
+        The factorization (:data:`SOLVERS`): 'auto' (default) is CHOLMOD where scikit-sparse is
+        installed, SuperLU otherwise; both solve the same systems to rounding.
 
     Raises
     ------
@@ -220,8 +260,12 @@ class ARAPDeformer:
         Seconds spent in the constructor: ``{'build': ..., 'factor': ...}``.
     """
 
-    def __init__(self, vertices_xy, faces, constrained, links=None, weighting: str = "quality"):
+    def __init__(
+        self, vertices_xy, faces, constrained, links=None, weighting: str = "quality", solver: str = "auto"
+    ):
         t0 = time.perf_counter()
+        if solver not in SOLVERS:
+            raise FitError(f"ARAP: unknown solver {solver!r} (one of {', '.join(SOLVERS)})")
         P, F, C, Lk = self._inputs(vertices_xy, faces, constrained, links, weighting)
         self.n_vertices = P.shape[0]
         self.constrained = C
@@ -236,7 +280,7 @@ class ARAPDeformer:
         wl = np.sqrt(LINK_WEIGHT * (float(wt.mean()) if wt.size else 1.0))
         M1f, M1c, M1fH = self._similarity_terms(Fa, wt, Lk, wl, free, diag, weighting)
         Df, Dc = self._edge_terms(Fa, wt, Lk, wl, free)
-        t1, t2 = self._factor_systems(M1f, M1c, M1fH, Df, Dc)
+        t1, t2 = self._factor_systems(M1f, M1c, M1fH, Df, Dc, solver)
         self._loose_neighbours(P)
         self.timings = {"build": (t1 - t0) + (time.perf_counter() - t2), "factor": t2 - t1}
 
@@ -361,7 +405,7 @@ class ARAPDeformer:
         self._link_rhs2 = W2[:, 3 * m :] @ edges[3 * m :]
         return Df, Dc
 
-    def _factor_systems(self, M1f, M1c, M1fH, Df, Dc):
+    def _factor_systems(self, M1f, M1c, M1fH, Df, Dc, solver):
         """Both normal-equation systems with their Tikhonov terms, factored; returns the clock before
         and after the factorizations."""
         nf = self.n_free
@@ -380,8 +424,8 @@ class ARAPDeformer:
         self._B2 = sp.csr_matrix(Df.T @ Dc)
         self.matrices = (G1, G2)
         t1 = time.perf_counter()
-        self._chol1 = _factor(G1, "step 1 (similarity)")
-        self._chol2 = _factor(G2, "step 2 (scale adjustment)")
+        self._chol1 = _factor(G1, "step 1 (similarity)", solver)
+        self._chol2 = _factor(G2, "step 2 (scale adjustment)", solver)
         return t1, time.perf_counter()
 
     def _loose_neighbours(self, P) -> None:
