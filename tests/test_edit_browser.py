@@ -59,6 +59,7 @@ def edit_command(tmp_path_factory):
     )
     url = proc.stdout.readline().strip()
     assert url.startswith("http://127.0.0.1:") and "/s/" in url, url
+    print(f"\ncharanim edit printed its URL {time.perf_counter() - t0:.2f} s after it was run")
     yield url, fitted, t0
     proc.terminate()
     proc.wait(timeout=30)
@@ -139,6 +140,10 @@ def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_p
         f"over {len(lat)} updates ({stats['dropped']} pointer events coalesced); server solve median "
         f"{_percentile(stats['solves'], 50):.1f} ms"
     )
+    marks = ", ".join(f"{k} {v / 1e3:.2f}" for k, v in {**stats["marks"], "ready": stats["readyAt"]}.items())
+    print(f"page timeline (s after navigation): {marks}")
+    phases = {k: _percentile([p[k] for p in stats["phases"]], 50) for k in stats["phases"][0]}
+    print("drag phases, medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items()))
     page.close()
 
 

@@ -29,7 +29,7 @@ def run(args) -> int:
     from charanim_usd.edit.session import EditSession
 
     # the page is served at once and its API waits for the session, so the browser loads the page
-    # while the template, the drawing and the factorization are read and made
+    # while the template and the drawing are read, and draws them while the solver is factored
     server = EditServer(None, args.port, in_place=args.in_place).start()
     print(server.url, flush=True)
     if args.open:
@@ -37,10 +37,12 @@ def run(args) -> int:
 
         webbrowser.open(server.url)
     try:
-        session = EditSession(args.stage, skel_root=args.skel_root)
+        # the inputs are read here; the factorization goes on in a thread while the page draws them
+        session = EditSession(args.stage, skel_root=args.skel_root, background=True)
+        server.attach(session)
+        session.wait_ready()
     except BaseException:
         server.stop()
         raise
-    server.attach(session)
     server.wait()  # until Ctrl-C
     return 0

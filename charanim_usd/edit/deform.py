@@ -3,8 +3,12 @@
 Sliding a pair along the contour moves the targets of the silhouette vertices between its neighbours,
 but never changes WHICH vertices are constrained (the whole silhouette loop S is), so the factorization
 of :class:`charanim_usd.fit.arap.ARAPDeformer` is made once when the session opens and each drag is a
-back-substitution (:meth:`LiveDeformer.solve`). Everything the editor needs from ``fit/arap.py`` goes
-through this module, so a different solver behind the same two calls is a change here only.
+back-substitution (:meth:`LiveDeformer.solve`). The deformer is the one the fit uses for a template of
+this size (:func:`charanim_usd.fit.proxy.make_deformer`: the full mesh's ARAP up to
+``PROXY_THRESHOLD`` points, a proxy's above), with the whole two-step solve on every drag: step 1 alone
+(the similarity result) was measured 6-7 px (median) and 37 px (95th percentile) away from it on the
+bundled template, too far for a preview of what release shows. Everything the editor needs from
+``fit/`` goes through this module, so a different solver behind the same two calls is a change here only.
 """
 
 from __future__ import annotations
@@ -13,7 +17,8 @@ import time
 
 import numpy as np
 
-from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
+from charanim_usd.fit.arap import coincident_pairs
+from charanim_usd.fit.proxy import make_deformer
 
 __all__ = ["LiveDeformer"]
 
@@ -44,7 +49,7 @@ class LiveDeformer:
         t0 = time.perf_counter()
         height = max(float(np.ptp(front[:, 1])), 1e-12)
         links = coincident_pairs(front, WELD * height)
-        self._arap = ARAPDeformer(front[:, :2], faces, loop, links=links)
+        self._arap = make_deformer(front, faces, loop, links=links)
         self.factor_seconds = time.perf_counter() - t0
         self.last_solve_seconds = 0.0
 

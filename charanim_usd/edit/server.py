@@ -316,15 +316,22 @@ class EditApp:
         return JSONResponse({"released": True})
 
     # ------------------------------------------------------------------------------------ edits
-    async def _live(self, edit=None):
+    async def _live(self, edit=None, t0=None):
         from starlette.concurrency import run_in_threadpool
+
+        t0 = time.perf_counter() if t0 is None else t0
 
         def work():
             if edit is not None:
                 edit()
             live = self.session.solve()
             tris = self.session.faces[live.folded]
-            meta = {**self._state(), "folds": int(live.folded.size), "solveMs": live.seconds * 1e3}
+            meta = {
+                **self._state(),
+                "folds": int(live.folded.size),
+                "solveMs": live.seconds * 1e3,
+                "serverMs": (time.perf_counter() - t0) * 1e3,
+            }
             return self._binary(meta, {"xy": self._px(live.xy), "folded": tris})
 
         return await run_in_threadpool(work)
@@ -334,9 +341,11 @@ class EditApp:
         return await self._live()
 
     async def op_slide(self, request):
+        t0 = time.perf_counter()
         data = _fields(await request.body(), {"tab": str, "pair": int, "u": (int, float), "drag": int})
         self._hold(data["tab"])
-        return await self._live(lambda: self.session.slide(data["pair"], data["u"], merge_key=data["drag"]))
+        edit = lambda: self.session.slide(data["pair"], data["u"], merge_key=data["drag"])  # noqa: E731
+        return await self._live(edit, t0)
 
     async def op_add(self, request):
         data = _fields(await request.body(), {"tab": str, "u": (int, float)})

@@ -29,9 +29,7 @@ from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets, silhouette_parameters
 from charanim_usd.fit.contour import extract_contour
 from charanim_usd.fit.correspondence import Correspondences
-from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.io.image import read_image, read_mask
-from charanim_usd.layers.fit import contour_spacing_for, judge_fit
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.fit_inputs import read_fit_inputs
 from charanim_usd.usd.fit_prims import read_fit_prims, write_fit_stage
@@ -81,6 +79,10 @@ class EditSession:
         A fitted stage (``charanim fit``'s output, or a ``charanim run`` folder's root stage).
     skel_root : str, optional
         The fitted SkelRoot, when the stage has several.
+    background : bool
+        Factor the live deformer in a thread of its own and return once the inputs are read (the
+        editor's page is drawn meanwhile); :meth:`solve` waits for it (:meth:`wait_ready`). By default
+        the constructor factors it.
 
     Attributes
     ----------
@@ -96,8 +98,10 @@ class EditSession:
         The drawing's contour loop C; ``contour_u`` (K,) its arc-length parameters.
     version : int
         Number of edits applied (undo and redo count as edits).
+    deformer : LiveDeformer or None
+        The live solver (None until factored).
     timings : dict
-        Seconds spent opening: ``read``, ``contour``, ``factor``.
+        Seconds spent opening: ``read``, ``contour``, ``factor`` (the last once it is factored).
 
     Raises
     ------
@@ -105,11 +109,12 @@ class EditSession:
         The stage, its template or its drawing cannot be read, or its pairs are invalid.
     """
 
-    def __init__(self, stage, *, skel_root=None):
+    def __init__(self, stage, *, skel_root=None, background: bool = False):
         t0 = time.perf_counter()
         self.inputs = read_fit_inputs(stage, skel_root)
         self.template = read_template(self.inputs.template, skel_root=skel_root).normalized()
-        self.front, self.faces, *_ = template_arrays(self.template)
+        points, self.faces, _ = self.template.concatenated()  # what fit.pipeline.template_arrays does
+        self.front = self.template.to_front(points)
         stored = read_fit_prims(stage, skel_root=self.inputs.skel_root)
         self.loop = np.asarray(stored["silhouette"], dtype=np.int64)
         if len(self.loop) < 3 or self.loop.min() < 0 or self.loop.max() >= len(self.front):
@@ -126,10 +131,17 @@ class EditSession:
         self.pixels, self.info = read_image(self.inputs.image)
         self.contour = self._contour()
         self.contour_u = arc_length_parameters(self.contour.points)
-        t2 = time.perf_counter()
-        self.deformer = LiveDeformer(self.front, self.faces, self.loop)
         self.figures = LiveFigures(self.front[:, :2], self.faces, self.contour)
-        self.timings = {"read": t1 - t0, "contour": t2 - t1, "factor": time.perf_counter() - t2}
+        t2 = time.perf_counter()
+        self.timings = {"read": t1 - t0, "contour": t2 - t1}
+        self.deformer = None
+        self._factored = threading.Event()
+        self._factor_error = None
+        if background:
+            threading.Thread(target=self._factor, name="charanim-edit-factor", daemon=True).start()
+        else:
+            self._factor()
+            self.wait_ready()
         self._pairs = corr.canonical()
         self._undo: list[Correspondences] = []
         self._redo: list[Correspondences] = []
@@ -137,14 +149,45 @@ class EditSession:
         self.version = 0
         self._lock = threading.RLock()
         self._fit = None  # (version, FitResult) of the last refit
+        self._live = None  # the last LiveSolve (the figures of a drag reuse it)
 
     # ------------------------------------------------------------------------------------ inputs
+    def _factor(self) -> None:
+        """Build and factor the live deformer (in the constructor, or in its own thread)."""
+        t = time.perf_counter()
+        try:
+            self.deformer = LiveDeformer(self.front, self.faces, self.loop)
+        except CharanimError as exc:
+            self._factor_error = exc
+        self.timings["factor"] = time.perf_counter() - t
+        self._factored.set()
+
+    @property
+    def ready(self) -> bool:
+        """The live deformer is factored (always True unless opened with ``background=True``)."""
+        return self._factored.is_set() and self._factor_error is None
+
+    def wait_ready(self, timeout: float | None = None) -> None:
+        """Wait until the live deformer is factored.
+
+        Raises
+        ------
+        CharanimError
+            The factorization failed (its error), or ``timeout`` seconds passed first.
+        """
+        if not self._factored.wait(timeout):
+            raise CharanimError(f"{self.inputs.stage}: the live solver is not ready after {timeout} s")
+        if self._factor_error is not None:
+            raise self._factor_error
+
     def _contour(self):
         """The contour loop C exactly as ``charanim fit`` extracts it for this template and drawing."""
         mask_path = self.inputs.mask
         mask = None if mask_path is None else read_mask(mask_path)
         spacing = self.inputs.parameters.get("contourSpacingPx")
         if spacing is None:
+            from charanim_usd.layers.fit import contour_spacing_for
+
             spacing = contour_spacing_for(self.info.width, self.info.height)
         sil_xy = self.front[self.loop, :2]
         self._spacing = float(spacing)
@@ -322,15 +365,22 @@ class EditSession:
         return arc_length_targets(self.contour.points, len(self.loop), c.sil_pos, c.contour_u)
 
     def solve(self) -> LiveSolve:
-        """The live ARAP solve of the current pairs (no fold repair): factored once, back-substitution."""
+        """The live ARAP solve of the current pairs (no fold repair): factored once, back-substitution.
+
+        Solved once per edit: asking again before the next edit returns the same :class:`LiveSolve`.
+        """
+        self.wait_ready()
         with self._lock:
+            if self._live is not None and self._live.version == self.version:
+                return self._live
             version = self.version
             c = self._pairs
             t0 = time.perf_counter()
             targets = arc_length_targets(self.contour.points, len(self.loop), c.sil_pos, c.contour_u)
             xy = self.deformer.solve(targets)
             seconds = time.perf_counter() - t0
-        return LiveSolve(version, xy, self.figures.folded(xy), seconds)
+            self._live = LiveSolve(version, xy, self.figures.folded(xy), seconds)
+            return self._live
 
     def live_figures(self, live: LiveSolve) -> dict:
         """Folds and coarse IoU of a live solve, and the coarse grid's problem cells (see :mod:`figures`)."""
@@ -349,6 +399,11 @@ class EditSession:
             version, pairs = self.version, self._copy(self._pairs)
             if self._fit is not None and self._fit[0] == version:
                 return self._fit[1]
+        # the fit's modules are imported here, not when the session opens: the live solve does not
+        # need them, and importing them (scipy.signal and more) would delay the first usable page
+        from charanim_usd.fit.pipeline import fit_template
+        from charanim_usd.layers.fit import judge_fit
+
         result = fit_template(
             self.template,
             self.pixels,

@@ -241,16 +241,23 @@ async function sendSlide() {
   pending = null;
   inFlight = true;
   try {
+    const tSend = performance.now();
     const res = await post("slide", { pair: drag.pair, u, drag: drag.id });
     const t1 = performance.now();
     applyLive(res);
+    const tApply = performance.now();
     render2d();
+    const tRender = performance.now();
     r2d.getContext().finish(); // the mesh is drawn: the latency includes the GPU's work
     const t2 = performance.now();
     stats.latencies.push(t2 - t0);
-    stats.phases.push([t1 - t0, t2 - t1]);
-    // the figures (coarse IoU, problem cells) follow the drag, but never hold up the mesh
-    if (!pending || t2 - lastFigures > 250) requestFigures();
+    stats.phases.push({
+      wait: tSend - t0, request: t1 - tSend, server: res.meta.serverMs, solve: res.meta.solveMs,
+      apply: tApply - t1, render: tRender - tApply, finish: t2 - tRender,
+    });
+    // the figures (coarse IoU, problem cells) follow the drag at most every FIGURES_EVERY ms, so that
+    // their request seldom runs beside a slide's on the server (and all of them on release)
+    if (t2 - lastFigures > FIGURES_EVERY) requestFigures();
   } catch (e) {
     say(e.message, true);
   } finally {
@@ -296,13 +303,14 @@ c2d.addEventListener("pointermove", (ev) => {
 
 function endDrag() {
   if (!drag) return;
-  const wait = () => (inFlight || pending ? setTimeout(wait, 5) : ((drag = null), requestRefit()));
+  const wait = () => (inFlight || pending ? setTimeout(wait, 5) : ((drag = null), requestFigures(), requestRefit()));
   wait();
 }
 c2d.addEventListener("pointerup", endDrag);
 c2d.addEventListener("pointercancel", endDrag);
 
 // ------------------------------------------------------------------------------------ figures
+const FIGURES_EVERY = 300;
 let figBusy = false, figAgain = false, lastFigures = 0;
 async function requestFigures() {
   if (figBusy) { figAgain = true; return; }
@@ -517,6 +525,7 @@ async function boot() {
   layout3d();
   drawHandles();
   mark("drawn");
+  say("preparing the live solver...");
   await firstSolve();
 }
 boot();
