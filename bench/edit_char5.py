@@ -7,7 +7,11 @@ positions of every pair in its arc, as a user trying positions with the mouse wo
 fit of the edited pairs. Prints the automatic fit's figures (the baseline, same run) and the edited
 fit's; the goal is 0 turned-over triangles and IoU >= 0.95.
 
-Run: python bench/edit_char5.py [--drags 8] [--candidates 9] [--save OUT.usda]
+With ``--verify N`` the N best slides by the live figures are each fitted in full and the one with the
+fewest turned-over triangles after the fit's fold repair (then the best IoU) is kept, as a user looking
+at the fit shown on release keeps the better of a few tries; a drag is still one slide.
+
+Run: python bench/edit_char5.py [--drags 8] [--candidates 9] [--verify 0] [--save OUT.usda]
 """
 
 from __future__ import annotations
@@ -34,11 +38,11 @@ def live_score(session) -> tuple[float, int, float]:
     return live.folded.size / 1000.0 - 3.0 * iou, int(live.folded.size), iou
 
 
-def best_slide(session, candidates: int):
-    """The single slide (pair, u, score) that lowers the live objective most."""
+def ranked_slides(session, candidates: int) -> list:
+    """Every tried slide (pair, u, live score), best live objective first."""
     c = session.pairs
     m = len(c.sil_pos)
-    best = None
+    tried = []
     for k in range(m):
         lo, hi = c.contour_u[k - 1], c.contour_u[(k + 1) % m]
         span = (hi - lo) % 1.0 or 1.0
@@ -48,10 +52,32 @@ def best_slide(session, candidates: int):
                 session.slide(k, u)
             except CorrespondenceError:
                 continue
-            score = live_score(session)
+            tried.append((k, u, live_score(session)))
             session.undo()
-            if best is None or score[0] < best[2][0]:
-                best = (k, u, score)
+    return sorted(tried, key=lambda t: t[2][0])
+
+
+def fit_score(session) -> tuple[int, float]:
+    """(turned-over triangles, -IoU) of the full fit of the current pairs (what release shows)."""
+    result = session.refit()
+    return int(result.flipped), -float(result.iou)
+
+
+def best_slide(session, candidates: int, verify: int):
+    """The slide (pair, u, live score, fit score) to make: the best live one, or with ``verify`` > 0
+    the one among the ``verify`` best live ones whose full fit has the fewest folds (then best IoU),
+    as a user who looks at the fit shown on release would keep the better of a few tries."""
+    ranked = ranked_slides(session, candidates)
+    if not verify:
+        k, u, score = ranked[0]
+        return k, u, score, None
+    best = None
+    for k, u, score in ranked[:verify]:
+        session.slide(k, u)
+        fit = fit_score(session)
+        session.undo()
+        if best is None or fit < best[3]:
+            best = (k, u, score, fit)
     return best
 
 
@@ -59,6 +85,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drags", type=int, default=8)
     ap.add_argument("--candidates", type=int, default=9)
+    ap.add_argument(
+        "--verify",
+        type=int,
+        default=0,
+        help="refit the N best live slides of each drag and keep the best fit",
+    )
     ap.add_argument("--save", help="write the edited fit here")
     args = ap.parse_args()
     data = Path(os.environ.get("CHARANIM_REALDATA", ROOT.parent / "shared" / "realdata")) / "images" / "char5"
@@ -76,14 +108,18 @@ def main() -> None:
         base = live_score(session)
         print(f"live figures: {base[1]} folds before repair, coarse IoU {base[2]:.4f}")
         t = time.perf_counter()
+        current = fit_score(session) if args.verify else None
         for drag in range(1, args.drags + 1):
-            k, u, score = best_slide(session, args.candidates)
-            if score[0] >= live_score(session)[0]:
-                print(f"drag {drag}: no slide improves the live figures; stopping")
+            k, u, score, fit = best_slide(session, args.candidates, args.verify)
+            if (fit is None and score[0] >= live_score(session)[0]) or (fit is not None and fit >= current):
+                print(f"drag {drag}: no slide improves the figures; stopping")
                 break
             session.slide(k, u)
+            current = fit
+            shown = "" if fit is None else f"; fit {fit[0]} folds, IoU {-fit[1]:.4f}"
             print(
-                f"drag {drag}: pair {k} ({session.pairs.names[k]}) to {u:.4f}: live {score[1]} folds, IoU {score[2]:.4f}"
+                f"drag {drag}: pair {k} ({session.pairs.names[k]}) to {u:.4f}: live {score[1]} folds, "
+                f"IoU {score[2]:.4f}{shown}"
             )
         print(f"search {time.perf_counter() - t:.1f} s")
         t = time.perf_counter()

@@ -2,16 +2,20 @@
 
 A request reaches the editor only when all of these hold, else it is answered here and goes no further:
 
-* it is HTTP (no WebSocket or other scope: 403);
+* it is HTTP, or a WebSocket to one of ``websockets`` (the page's live channel; any other is closed);
 * its ``Host`` is the server's own address, ``127.0.0.1:PORT`` or ``localhost:PORT`` (403 otherwise: a
   page of another site whose name resolves to 127.0.0.1, DNS rebinding, sends its own name);
 * its path starts with ``/s/TOKEN/`` where TOKEN is the session's random token (401 without a token,
   403 with a wrong one; compared in constant time). The token is in the path, not a cookie, so that
   the page's relative URLs (its scripts, its module imports, its API calls) all carry it, and no
   other local server on another port is ever sent it;
-* an ``Origin`` header, if any, is the server's own origin, and every POST has one (403 otherwise:
-  no cross-site request); ``Sec-Fetch-Site: cross-site`` is refused the same way;
+* an ``Origin`` header, if any, is the server's own origin, and every POST and WebSocket has one (403
+  otherwise: no cross-site request; a browser always sends it on both); ``Sec-Fetch-Site: cross-site``
+  is refused the same way;
 * its body is at most ``max_body`` bytes (413), counted as it arrives, not only from Content-Length.
+
+A WebSocket that fails a check is closed before it is accepted (the browser sees the handshake fail,
+code 1008 to the server's side); its messages are size-limited by the server (uvicorn's ``ws_max_size``).
 
 Every answer carries ``Cache-Control: no-store``, ``Referrer-Policy: no-referrer`` (the token never
 leaves in a Referer), ``X-Content-Type-Options: nosniff``, ``X-Frame-Options: DENY`` and the page's
@@ -21,9 +25,12 @@ Content-Security-Policy (scripts from the server only).
 from __future__ import annotations
 
 import json
+import logging
 import secrets
 
 __all__ = ["Guard", "PREFIX", "MAX_BODY", "security_headers"]
+
+log = logging.getLogger(__name__)
 
 #: The token's path segment: ``/s/TOKEN/...``.
 PREFIX = "/s/"
@@ -58,10 +65,13 @@ class Guard:
         The Content-Security-Policy of every response.
     max_body : int
         Largest request body, bytes.
+    websockets : iterable of str
+        The paths (after ``/s/TOKEN``) a WebSocket may be opened to.
     """
 
-    def __init__(self, app, token: str, port: int, csp: str, max_body: int = MAX_BODY):
+    def __init__(self, app, token: str, port: int, csp: str, max_body: int = MAX_BODY, websockets=()):
         self.app = app
+        self.websockets = set(websockets)
         self.token = token
         self.hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
         self.origins = {f"http://{h}" for h in self.hosts}
@@ -92,6 +102,12 @@ class Guard:
         origin = headers.get("origin")
         if origin is not None and origin not in self.origins:
             return 403, "refused: cross-origin request"
+        if scope["type"] == "websocket":
+            if origin is None:
+                return 403, "refused: a WebSocket must carry this server's Origin"
+            if path[len(PREFIX) + len(self.token) :] not in self.websockets:
+                return 404, "no such WebSocket"
+            return None
         if scope.get("method") not in ("GET", "HEAD", "POST"):
             return 405, f"method {scope.get('method')} not allowed"
         if scope.get("method") == "POST" and origin is None:
@@ -107,15 +123,24 @@ class Guard:
         if scope["type"] == "lifespan":
             await self.app(scope, receive, send)
             return
-        if scope["type"] != "http":
-            if scope["type"] == "websocket":
-                await send({"type": "websocket.close", "code": 1008})
+        if scope["type"] not in ("http", "websocket"):
             return
         failed = self._check(scope)
         if failed is not None:
-            await self._refuse(send, *failed)
+            if scope["type"] == "websocket":
+                log.info("WebSocket refused: %s", failed[1])
+                await send({"type": "websocket.close", "code": 1008})
+            else:
+                await self._refuse(send, *failed)
             return
         prefix = PREFIX + self.token
+        if scope["type"] == "websocket":
+            inner = dict(
+                scope, path=scope["path"][len(prefix) :], root_path=scope.get("root_path", "") + prefix
+            )
+            inner["raw_path"] = inner["path"].encode()
+            await self.app(inner, receive, send)
+            return
         if scope["path"] == prefix:  # the page's relative URLs need the trailing slash
             headers = [(b"location", (prefix + "/").encode()), (b"content-length", b"0")]
             await send({"type": "http.response.start", "status": 307, "headers": headers + self.headers})

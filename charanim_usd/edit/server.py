@@ -13,6 +13,10 @@ served by uvicorn on 127.0.0.1 only. Every path below is under ``/s/TOKEN``:
 ``/api/release``    POST  give it back
 ``/api/solve``      POST  ``{"tab"}``: the live solve of the current pairs
 ``/api/slide``      POST  ``{"tab", "pair", "u", "drag"}``: slide a pair; answers the live solve
+``/api/live``       WS    the same slides over one WebSocket (what the page drags with): text messages
+                          ``{"tab", "pair", "u", "drag", "seq"}``, binary answers (the live solve, its
+                          ``seq`` echoed); slides that arrive while one is solved are coalesced (only
+                          the latest is solved); a refused message gets ``{"error", "status", "seq"}``
 ``/api/add``        POST  ``{"tab", "u"}``: add a pair at contour parameter u
 ``/api/remove``     POST  ``{"tab", "pair"}``
 ``/api/undo``       POST  ``{"tab"}``; ``/api/redo`` likewise
@@ -133,7 +137,7 @@ class EditApp:
 
     def __init__(self, session, port: int, token: str | None = None, in_place: bool = False):
         from starlette.applications import Starlette
-        from starlette.routing import Route
+        from starlette.routing import Route, WebSocketRoute
 
         self.session = None
         self._ready = threading.Event()
@@ -150,7 +154,8 @@ class EditApp:
         )
         csp = (
             f"default-src 'self'; script-src 'self' {hashes}; img-src 'self' blob: data:; "
-            "style-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+            f"style-src 'self'; connect-src 'self' ws://127.0.0.1:{port} ws://localhost:{port}; "
+            "frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
         )
         post = [
             "solve",
@@ -171,11 +176,12 @@ class EditApp:
             Route("/api/image", self.image, methods=["GET"]),
             Route("/api/scene", self.scene, methods=["GET"]),
             *[Route(f"/api/{name}", getattr(self, f"op_{name}"), methods=["POST"]) for name in post],
+            WebSocketRoute("/api/live", self.live_socket),
         ]
         app = Starlette(
             routes=routes, exception_handlers={RequestError: self._error, CharanimError: self._error}
         )
-        self.asgi = Guard(self._gate(app), self.token, port, csp, MAX_BODY)
+        self.asgi = Guard(self._gate(app), self.token, port, csp, MAX_BODY, websockets={"/api/live"})
         if session is not None:
             self.attach(session)
 
@@ -189,8 +195,11 @@ class EditApp:
         import anyio
 
         async def gate(scope, receive, send):
-            if scope["type"] == "http" and scope["path"].startswith("/api/") and not self._ready.is_set():
+            if scope["path"].startswith("/api/") and not self._ready.is_set():
                 ready = await anyio.to_thread.run_sync(self._ready.wait, SESSION_WAIT)
+                if not ready and scope["type"] == "websocket":
+                    await send({"type": "websocket.close", "code": 1013})
+                    return
                 if not ready:
                     from starlette.responses import JSONResponse
 
@@ -316,25 +325,81 @@ class EditApp:
         return JSONResponse({"released": True})
 
     # ------------------------------------------------------------------------------------ edits
+    def _live_body(self, edit, t0: float, extra: dict | None = None) -> bytes:
+        """Apply ``edit`` (or nothing), solve, and pack the live solve (:func:`pack`)."""
+        if edit is not None:
+            edit()
+        live = self.session.solve()
+        tris = self.session.faces[live.folded]
+        meta = {
+            **self._state(),
+            **(extra or {}),
+            "folds": int(live.folded.size),
+            "solveMs": live.seconds * 1e3,
+            "serverMs": (time.perf_counter() - t0) * 1e3,
+        }
+        return pack(meta, {"xy": self._px(live.xy), "folded": tris})
+
     async def _live(self, edit=None, t0=None):
         from starlette.concurrency import run_in_threadpool
+        from starlette.responses import Response
 
         t0 = time.perf_counter() if t0 is None else t0
+        body = await run_in_threadpool(self._live_body, edit, t0)
+        return Response(body, media_type="application/octet-stream")
 
-        def work():
-            if edit is not None:
-                edit()
-            live = self.session.solve()
-            tris = self.session.faces[live.folded]
-            meta = {
-                **self._state(),
-                "folds": int(live.folded.size),
-                "solveMs": live.seconds * 1e3,
-                "serverMs": (time.perf_counter() - t0) * 1e3,
-            }
-            return self._binary(meta, {"xy": self._px(live.xy), "folded": tris})
+    async def live_socket(self, ws):
+        """The page's drag channel (see the module docstring): one reader keeps only the latest slide,
+        one loop solves it and sends the answer, so a slow solve never queues stale positions."""
+        import asyncio
 
-        return await run_in_threadpool(work)
+        from starlette.concurrency import run_in_threadpool
+        from starlette.websockets import WebSocketDisconnect
+
+        await ws.accept()
+        slot = {"message": None, "closed": False, "at": 0.0}
+        wake = asyncio.Event()
+
+        async def reader():
+            try:
+                while True:
+                    text = await ws.receive_text()
+                    slot["message"], slot["at"] = text, time.perf_counter()
+                    wake.set()
+            except (WebSocketDisconnect, RuntimeError, KeyError):
+                slot["closed"] = True  # a binary or malformed frame closes the channel too
+                wake.set()
+
+        task = asyncio.create_task(reader())
+        spec = {"tab": str, "pair": int, "u": (int, float), "drag": int, "seq": int}
+        try:
+            while True:
+                await wake.wait()
+                wake.clear()
+                if slot["closed"]:
+                    return
+                text, t0 = slot["message"], slot["at"]
+                slot["message"] = None
+                if text is None:
+                    continue
+                seq = None
+                try:
+                    data = _fields(text.encode("utf-8"), spec)
+                    seq = data["seq"]
+                    self._hold(data["tab"])
+
+                    def edit(d=data):
+                        self.session.slide(d["pair"], d["u"], merge_key=d["drag"])
+
+                    body = await run_in_threadpool(self._live_body, edit, t0, {"seq": seq})
+                    await ws.send_bytes(body)
+                except CharanimError as exc:
+                    status = getattr(exc, "status", 422)
+                    await ws.send_text(json.dumps({"error": str(exc), "status": status, "seq": seq}))
+        except WebSocketDisconnect:
+            return
+        finally:
+            task.cancel()
 
     async def op_solve(self, request):
         self._hold(_fields(await request.body(), {"tab": str})["tab"])
@@ -344,7 +409,7 @@ class EditApp:
         t0 = time.perf_counter()
         data = _fields(await request.body(), {"tab": str, "pair": int, "u": (int, float), "drag": int})
         self._hold(data["tab"])
-        edit = lambda: self.session.slide(data["pair"], data["u"], merge_key=data["drag"])  # noqa: E731
+        edit = lambda: self.session.slide(data["pair"], data["u"], merge_key=data["drag"])
         return await self._live(edit, t0)
 
     async def op_add(self, request):
@@ -444,7 +509,14 @@ class EditServer:
         self.port = self.socket.getsockname()[1]
         self.app = EditApp(session, self.port, token=token, in_place=in_place)
         self.url = f"http://127.0.0.1:{self.port}/s/{self.app.token}/"
-        config = uvicorn.Config(self.app.asgi, log_level="warning", lifespan="off", access_log=False)
+        config = uvicorn.Config(
+            self.app.asgi,
+            log_level="warning",
+            lifespan="off",
+            access_log=False,
+            ws_max_size=MAX_BODY,
+            ws_per_message_deflate=False,  # the answers are float arrays: compressing them costs, saves little
+        )
         self.server = uvicorn.Server(config)
         self._thread = None
 

@@ -25,13 +25,28 @@ function unpack(buffer) {
 }
 
 let tab = null;
-async function post(name, body = {}, binary = true) {
+function request(name, body = {}) {
   const payload = name === "claim" ? {} : { tab, ...body };
-  const res = await fetch(`api/${name}`, {
+  return fetch(`api/${name}`, {
     method: "POST",
     headers: { "Content-Type": "application/json" },
     body: JSON.stringify(payload),
   });
+}
+
+async function post(name, body = {}, binary = true) {
+  return answer(await request(name, body), binary);
+}
+
+// the early request boot.js made for `name`, when it made one and it answered, else a new one
+async function early(name, body = {}, binary = true) {
+  const made = window.editEarly && window.editEarly[name];
+  window.editEarly && (window.editEarly[name] = null); // each is taken once
+  const res = made ? await made.catch(() => null) : null;
+  return answer(res || (await request(name, body)), binary);
+}
+
+async function answer(res, binary) {
   if (!res.ok) {
     let msg = `${res.status}`;
     try { msg = (await res.json()).error; } catch (e) { /* not JSON */ }
@@ -40,6 +55,39 @@ async function post(name, body = {}, binary = true) {
     throw err;
   }
   return binary ? unpack(await res.arrayBuffer()) : res.json();
+}
+
+// the drag channel: slides over one WebSocket (api/live), one at a time; HTTP until it is open
+let live = null, liveWaiting = null, liveSeq = 0;
+function openLive() {
+  const url = new URL("api/live", location.href);
+  url.protocol = "ws:";
+  const ws = new WebSocket(url);
+  ws.binaryType = "arraybuffer";
+  ws.onopen = () => { live = ws; stats.live = true; };
+  ws.onclose = () => {
+    if (live === ws) live = null;
+    stats.live = false;
+    if (liveWaiting) { liveWaiting.reject(new Error("the live channel closed")); liveWaiting = null; }
+  };
+  ws.onmessage = (ev) => {
+    const waiting = liveWaiting;
+    liveWaiting = null;
+    if (!waiting) return;
+    if (typeof ev.data === "string") {
+      const e = JSON.parse(ev.data), err = new Error(e.error);
+      err.status = e.status;
+      waiting.reject(err);
+    } else waiting.resolve(unpack(ev.data));
+  };
+}
+
+function slideRequest(body) {
+  if (!live || live.readyState !== WebSocket.OPEN || liveWaiting) return post("slide", body);
+  return new Promise((resolve, reject) => {
+    liveWaiting = { resolve, reject };
+    live.send(JSON.stringify({ tab, ...body, seq: ++liveSeq }));
+  });
 }
 
 function say(text, bad = false) {
@@ -78,6 +126,8 @@ function build2d() {
   cam2d = new THREE.OrthographicCamera(0, W, 0, H, -10, 10); // pixels, y down
   const tex = new THREE.TextureLoader().load("api/image", () => render2d());
   tex.colorSpace = THREE.SRGBColorSpace;
+  tex.generateMipmaps = false; // a software GL makes mipmaps on the CPU; the view never minifies much
+  tex.minFilter = THREE.LinearFilter;
   const quad = new THREE.BufferGeometry();
   quad.setAttribute("position", new THREE.Float32BufferAttribute([0, 0, -1, W, 0, -1, W, H, -1, 0, H, -1], 3));
   quad.setAttribute("uv", new THREE.Float32BufferAttribute([0, 1, 1, 1, 1, 0, 0, 0], 2));
@@ -242,7 +292,7 @@ async function sendSlide() {
   inFlight = true;
   try {
     const tSend = performance.now();
-    const res = await post("slide", { pair: drag.pair, u, drag: drag.id });
+    const res = await slideRequest({ pair: drag.pair, u, drag: drag.id });
     const t1 = performance.now();
     applyLive(res);
     const tApply = performance.now();
@@ -252,6 +302,7 @@ async function sendSlide() {
     const t2 = performance.now();
     stats.latencies.push(t2 - t0);
     stats.phases.push({
+      ws: res.meta.seq !== undefined ? 1 : 0,
       wait: tSend - t0, request: t1 - tSend, server: res.meta.serverMs, solve: res.meta.solveMs,
       apply: tApply - t1, render: tRender - tApply, finish: t2 - tRender,
     });
@@ -372,6 +423,8 @@ function show3d(res) {
     init3d();
     tex3d = new THREE.TextureLoader().load("api/image", () => r3d.render(s3d, cam3d));
     tex3d.colorSpace = THREE.SRGBColorSpace;
+    tex3d.generateMipmaps = false;
+    tex3d.minFilter = THREE.LinearFilter;
     const g = new THREE.BufferGeometry();
     g.setIndex(new THREE.BufferAttribute(scene.arrays.faces, 1));
     fitMesh = new THREE.Mesh(g, new THREE.MeshBasicMaterial({ map: tex3d, side: THREE.DoubleSide }));
@@ -484,9 +537,11 @@ window.addEventListener("pagehide", () => {
 // ------------------------------------------------------------------------------------ start
 // the first live solve, of the pairs as they are
 async function firstSolve() {
-  const res = await post("solve");
+  const res = await early("solve");
+  mark("solved");
   applyLive(res);
   render2d();
+  r2d.getContext().finish();
   stats.readyAt = performance.now();
   say("ready");
   requestFigures();
@@ -505,7 +560,7 @@ mark("script");
 
 async function boot() {
   try {
-    tab = (await post("claim", {}, false)).tab;
+    tab = (await early("claim", {}, false)).tab;
   } catch (e) {
     $("banner").hidden = false;
     $("banner").textContent = e.status === 409 ? `This session is open in another tab: ${e.message}` : e.message;
@@ -515,7 +570,9 @@ async function boot() {
     return;
   }
   mark("claimed");
-  const res = await fetch("api/scene");
+  openLive();
+  const made = window.editEarly && window.editEarly.scene;
+  const res = (made && (await made.catch(() => null))) || (await fetch("api/scene"));
   scene = unpack(await res.arrayBuffer());
   mark("scene");
   applyState(scene.meta);
