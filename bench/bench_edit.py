@@ -6,7 +6,8 @@ and ARAP back-substitution, turned-over triangles, pixels and the binary answer)
 the page asks for next (coarse IoU). Baselines measured in the same run: the full fit of the same pairs
 (what Save and the 3D view's refresh on release run) and the ARAP factorization a re-solve avoids.
 Then the re-solve alone at 20,000 points (bench_arap's projected ellipsoid, 400 pinned vertices),
-through the editor's coupling module :class:`charanim_usd.edit.deform.LiveDeformer`.
+through the editor's coupling module :class:`charanim_usd.edit.deform.LiveDeformer`, and the cheaper
+per-drag path that was considered, step 1 of ARAP alone, with how far its mesh is from the full solve.
 
 Run: python bench/bench_edit.py [--repeat 21]
 """
@@ -83,6 +84,16 @@ def main() -> None:
             s.refit()
             refit.append(time.perf_counter() - t)
         print(f"baseline: full fit          {ms(refit)}  (on release and Save)")
+        arap = s.deformer._arap
+        targets = s.targets()
+        m = s.contour.pixel_to_stage
+        off_px = np.hypot(
+            *(to_pixels(arap.solve_similarity(targets), m) - to_pixels(arap.solve(targets), m)).T
+        )
+        print(
+            f"step 1 only vs the full solve: {np.median(off_px):.1f} px median, "
+            f"{np.percentile(off_px, 95):.1f} px p95 apart (why every drag runs both steps)"
+        )
 
     V, F = ellipsoid(20000)
     con = np.argsort(np.abs(V[:, 2]))[:400]
@@ -97,6 +108,19 @@ def main() -> None:
         solve.append(d.last_solve_seconds)
     print(f"20,000 points: re-solve     {ms(solve)}  (target <= 10 ms)")
     print(f"baseline: build + factor    {factor * 1e3:6.1f} ms  (what a re-solve avoids)")
+    # the cheaper per-drag path considered: step 1 of ARAP alone (the similarity result), same deformer
+    arap = d._arap
+    step1 = []
+    for _ in range(args.repeat):
+        q = V[con, :2] * 1.1 + rng.normal(scale=0.01, size=(len(con), 2))
+        t = time.perf_counter()
+        one = arap.solve_similarity(q)
+        step1.append(time.perf_counter() - t)
+    off = np.hypot(*(one - arap.solve(q)).T) / np.ptp(V[:, 1])
+    print(
+        f"20,000 points: step 1 only  {ms(step1)}  (not used: {np.median(off) * 100:.2f}% of the height "
+        f"from the full solve, median; {np.percentile(off, 95) * 100:.2f}% p95)"
+    )
 
 
 if __name__ == "__main__":

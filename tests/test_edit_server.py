@@ -243,3 +243,82 @@ def test_refit_answers_the_fit_and_the_gate(served, client, tab):
     assert meta["version"] == s.version and meta["iou"] == result.iou and meta["folds"] == result.flipped
     assert meta["verdict"] in ("pass", "warn", "fail") and "turnedOver" in meta["gate"]
     assert arrays["points"].shape == (len(s.front), 3) and arrays["folded"].shape == (result.flipped, 3)
+
+
+def _live_url(server, token=None, path="api/live") -> str:
+    return f"ws://127.0.0.1:{server.port}/s/{token or server.app.token}/{path}"
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["foreign origin", "no origin", "wrong token", "no such socket", "foreign host"],
+)
+def test_the_drag_websocket_refuses_what_the_api_refuses(served, case):
+    ws_client = pytest.importorskip("websockets.sync.client")
+    from websockets.exceptions import InvalidStatus
+
+    server, fitted = served
+    before = folder_state(fitted.parent)
+    own = f"http://127.0.0.1:{server.port}"
+    if case == "foreign host":  # sent byte for byte: a client library writes its own Host
+        with socket.create_connection(("127.0.0.1", server.port), timeout=30) as s:
+            s.sendall(
+                f"GET /s/{server.app.token}/api/live HTTP/1.1\r\nHost: evil.example:{server.port}\r\n"
+                f"Origin: http://evil.example:{server.port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n".encode()
+            )
+            assert int(s.recv(64).split()[1]) == 403
+        assert folder_state(fitted.parent) == before
+        return
+    url, origin = _live_url(server), own
+    if case == "foreign origin":
+        origin = "http://evil.example"
+    elif case == "no origin":
+        origin = None
+    elif case == "wrong token":
+        url = _live_url(server, token="not-the-token")
+    elif case == "no such socket":
+        url = _live_url(server, path="api/other")
+    with pytest.raises(InvalidStatus) as refused:
+        with ws_client.connect(url, origin=origin, open_timeout=30):
+            pass
+    assert refused.value.response.status_code == 403
+    assert folder_state(fitted.parent) == before
+
+
+def test_the_drag_websocket_slides_coalesces_and_refuses_bad_messages(served, tab):
+    ws_client = pytest.importorskip("websockets.sync.client")
+
+    server, _ = served
+    session = server.app.session
+    pairs, version = session.pair_list(), session.version
+    k = 3
+    lo, hi = pairs[k]["contour"], pairs[k + 1]["contour"]
+    own = f"http://127.0.0.1:{server.port}"
+    with ws_client.connect(_live_url(server), origin=own, open_timeout=30) as ws:
+        bad = [
+            "not json",
+            json.dumps({"tab": tab, "pair": k, "u": 1.5, "drag": 1, "seq": 1}),  # u out of range
+            json.dumps({"tab": tab, "pair": 99, "u": lo, "drag": 1, "seq": 2}),  # no such pair
+            json.dumps({"tab": "other", "pair": k, "u": lo, "drag": 1, "seq": 3}),  # not the tab's
+            json.dumps({"tab": tab, "pair": k, "u": lo, "drag": 1}),  # no seq
+        ]
+        for message, status in zip(bad, [400, 422, 422, 409, 422]):
+            ws.send(message)
+            answer = json.loads(ws.recv(timeout=60))
+            assert answer["status"] == status and answer["error"], answer
+        assert session.pair_list() == pairs and session.version == version
+        # a burst of slides: every answer is a live solve of one of them, the last one's among them
+        goals = [lo + (hi - lo) * f for f in (0.2, 0.3, 0.4, 0.5)]
+        for i, u in enumerate(goals):
+            ws.send(json.dumps({"tab": tab, "pair": k, "u": u, "drag": 7, "seq": 10 + i}))
+        seen = []
+        while 13 not in seen:
+            meta, arrays = unpack(ws.recv(timeout=60))
+            seen.append(meta["seq"])
+            assert arrays["xy"].shape == (len(session.front), 2)
+        assert seen == sorted(seen) and 1 <= len(seen) <= 4
+        assert session.pair_list()[k]["contour"] == pytest.approx(goals[-1])
+        assert session.pair_list()[k]["source"] == "user"
+    session.undo()  # the burst was one drag: one undo step puts the pairs back
+    assert session.pair_list() == pairs

@@ -58,7 +58,7 @@ async function answer(res, binary) {
 }
 
 // the drag channel: slides over one WebSocket (api/live), one at a time; HTTP until it is open
-let live = null, liveWaiting = null, liveSeq = 0;
+let live = null, liveWaiting = null, liveSeq = 0, httpOnly = false;
 function openLive() {
   const url = new URL("api/live", location.href);
   url.protocol = "ws:";
@@ -83,7 +83,7 @@ function openLive() {
 }
 
 function slideRequest(body) {
-  if (!live || live.readyState !== WebSocket.OPEN || liveWaiting) return post("slide", body);
+  if (httpOnly || !live || live.readyState !== WebSocket.OPEN || liveWaiting) return post("slide", body);
   return new Promise((resolve, reject) => {
     liveWaiting = { resolve, reject };
     live.send(JSON.stringify({ tab, ...body, seq: ++liveSeq }));
@@ -553,6 +553,7 @@ window.editApp = {
   handleClient, clientAt, get pairs() { return pairs; }, get version() { return version; },
   get width() { return scene.meta.width; }, get height() { return scene.meta.height; },
   get positions() { return xyPx; }, nearestU, contourAt, stats,
+  set httpOnly(v) { httpOnly = !!v; }, // drag over HTTP posts instead of the WebSocket (to compare them)
 };
 
 const mark = (name) => (stats.marks[name] = performance.now());
