@@ -59,8 +59,8 @@ def edit_command(tmp_path_factory):
     )
     url = proc.stdout.readline().strip()
     assert url.startswith("http://127.0.0.1:") and "/s/" in url, url
-    print(f"\ncharanim edit printed its URL {time.perf_counter() - t0:.2f} s after it was run")
-    yield url, fitted, t0
+    printed = time.perf_counter() - t0
+    yield url, fitted, t0, printed
     proc.terminate()
     proc.wait(timeout=30)
     proc.stdout.close()
@@ -82,7 +82,7 @@ def _percentile(values, q):
 def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_path):
     from charanim_usd.usd.fit_prims import read_fit_prims
 
-    url, fitted, t0 = edit_command
+    url, fitted, t0, printed = edit_command
     before_files = folder_state(fitted.parent)
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     errors = []
@@ -90,6 +90,8 @@ def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_p
     assert page.goto(url).status == 200
     wait_for(page, "window.editStats.readyAt !== null")
     usable = time.perf_counter() - t0
+    # what a user with the browser already open waits: the URL, then the page from navigation to ready
+    page_ready = js(page, "window.editStats.readyAt") / 1e3
     wait_for(page, "window.editStats.refits >= 1")  # the 3D view of the fit as it is
     before = np.array(js(page, "Array.from(window.editApp.positions)"))
     pairs = js(page, "window.editApp.pairs")
@@ -133,9 +135,13 @@ def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_p
     assert {n: b for n, b in folder_state(fitted.parent).items() if n != saved.name} == before_files
     stats = json.loads(js(page, "JSON.stringify(window.editStats)"))
     assert not errors and not stats["errors"], (errors, stats["errors"])
+    # the drag went over the page's WebSocket (the CSP lets it connect, the Guard let it in)
+    assert stats["live"] and all(p["ws"] == 1 for p in stats["phases"]), stats["phases"][:3]
     lat = stats["latencies"]
     print(
-        f"\ncharanim edit, bundled template ({len(before) // 2} points): start to usable page {usable:.2f} s; "
+        f"\ncharanim edit, bundled template ({len(before) // 2} points): start to usable page "
+        f"{printed + page_ready:.2f} s (URL printed {printed:.2f} s after the command ran, page usable "
+        f"{page_ready:.2f} s after navigation; {usable:.2f} s with this test opening its tab); "
         f"drag to drawn mesh median {_percentile(lat, 50):.0f} ms, p95 {_percentile(lat, 95):.0f} ms "
         f"over {len(lat)} updates ({stats['dropped']} pointer events coalesced); server solve median "
         f"{_percentile(stats['solves'], 50):.1f} ms"
@@ -148,7 +154,7 @@ def test_drag_a_handle_see_the_mesh_follow_and_save(browser, edit_command, tmp_p
 
 
 def test_a_second_tab_is_told_and_cannot_edit(browser, edit_command):
-    url, _, _ = edit_command
+    url, *_ = edit_command
     first = browser.new_page()
     first.goto(url)
     wait_for(first, "window.editStats.readyAt !== null")
@@ -162,7 +168,7 @@ def test_a_second_tab_is_told_and_cannot_edit(browser, edit_command):
 
 
 def test_the_page_needs_the_token(browser, edit_command):
-    url, _, _ = edit_command
+    url, *_ = edit_command
     page = browser.new_page()
     assert page.goto(url.split("/s/")[0] + "/").status == 401
     assert page.goto(url.split("/s/")[0] + "/s/wrong/").status == 403

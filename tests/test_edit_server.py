@@ -279,9 +279,8 @@ def test_the_drag_websocket_refuses_what_the_api_refuses(served, case):
         url = _live_url(server, token="not-the-token")
     elif case == "no such socket":
         url = _live_url(server, path="api/other")
-    with pytest.raises(InvalidStatus) as refused:
-        with ws_client.connect(url, origin=origin, open_timeout=30):
-            pass
+    with pytest.raises(InvalidStatus) as refused, ws_client.connect(url, origin=origin, open_timeout=30):
+        pass
     assert refused.value.response.status_code == 403
     assert folder_state(fitted.parent) == before
 
