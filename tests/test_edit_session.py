@@ -188,3 +188,17 @@ def test_a_root_stage_over_the_fit_layer_saves_beside_the_fit_layer(fitted, tmp_
     saved = session.save(tmp_path / "other.usda")
     assert saved.is_file() and root.read_bytes() == root_bytes
     root.unlink()
+
+
+def test_a_session_factored_in_the_background_solves_the_same(session, fitted):
+    from charanim_usd.edit import EditSession
+
+    later = EditSession(fitted, background=True)
+    # the inputs are there at once (the page draws them); the solve waits for the factorization
+    assert np.array_equal(later.loop, session.loop) and later.pair_list() == session.pair_list()
+    live = later.solve()
+    assert later.ready and later.deformer is not None and "factor" in later.timings
+    np.testing.assert_array_equal(live.xy, session.solve().xy)
+    assert later.solve() is live  # solved once per edit: the figures reuse it
+    later.slide(3, session.pairs.contour_u[3])
+    assert later.solve() is not live
