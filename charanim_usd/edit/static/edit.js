@@ -579,7 +579,9 @@ async function boot() {
   applyState(scene.meta);
   $("stage").textContent = `${scene.meta.stage}: Save writes ${scene.meta.saveTo}`;
   build2d();
+  mark("built");
   layout2d();
+  mark("laid");
   layout3d();
   drawHandles();
   mark("drawn");
