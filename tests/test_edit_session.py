@@ -202,3 +202,16 @@ def test_a_session_factored_in_the_background_solves_the_same(session, fitted):
     assert later.solve() is live  # solved once per edit: the figures reuse it
     later.slide(3, session.pairs.contour_u[3])
     assert later.solve() is not live
+
+
+def test_the_live_fold_check_counts_what_the_fit_counts(session):
+    from charanim_usd.edit.figures import FRONT_REL
+    from charanim_usd.fit.foldover import folded
+
+    k = 3
+    c = session.pairs
+    session.slide(k, float((c.contour_u[k] + 0.4 * ((c.contour_u[k + 1] - c.contour_u[k]) % 1.0)) % 1.0))
+    live = session.solve()
+    expected = np.flatnonzero(folded(session.front[:, :2], live.xy, session.faces, FRONT_REL))
+    assert live.folded.size > 0  # the bundled fit's ARAP solve before fold repair turns some over
+    np.testing.assert_array_equal(live.folded, expected)

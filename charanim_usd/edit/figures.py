@@ -43,6 +43,9 @@ class LiveFigures:
         self.rest_xy = np.asarray(rest_xy, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.front, _ = front_faces(self.rest_xy, self.faces, FRONT_REL)
+        # a drag's fold check looks at the front-facing triangles only (half the mesh's)
+        self._front_index = np.flatnonzero(self.front)
+        self._front_faces = self.faces[self._front_index]
         self.pixel_to_stage = np.asarray(contour.pixel_to_stage, dtype=np.float64)
         width, height = (int(v) for v in contour.resolution)
         self.cell = int(cell)
@@ -54,7 +57,7 @@ class LiveFigures:
     def folded(self, xy: np.ndarray) -> np.ndarray:
         """Indices (f,) of the front-facing triangles that ``xy`` (N, 2) turns over (as
         :func:`charanim_usd.fit.foldover.folded` counts them, with the front faces found once)."""
-        return np.flatnonzero(self.front & (triangle_signed_areas(xy, self.faces) < 0))
+        return self._front_index[triangle_signed_areas(xy, self._front_faces) < 0]
 
     def coarse_iou(self, xy: np.ndarray) -> tuple[float, np.ndarray]:
         """Silhouette IoU of ``xy`` (N, 2) on the coarse grid, and the grid's disagreements.
