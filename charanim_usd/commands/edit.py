@@ -26,7 +26,6 @@ def add_parser(sub, parents):
 
 def run(args) -> int:
     from charanim_usd.edit.server import EditServer
-    from charanim_usd.edit.session import EditSession
 
     # the page is served at once and its API waits for the session, so the browser loads the page
     # while the template and the drawing are read, and draws them while the solver is factored
@@ -37,6 +36,8 @@ def run(args) -> int:
 
         webbrowser.open(server.url)
     try:
+        from charanim_usd.edit.session import EditSession  # the solver's modules: after the URL
+
         # the inputs are read here; the factorization goes on in a thread while the page draws them
         session = EditSession(args.stage, skel_root=args.skel_root, background=True)
         server.attach(session)
