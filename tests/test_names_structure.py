@@ -393,3 +393,39 @@ def test_structure_without_toes_takes_forward_from_the_knees(yaw):
     roles = roles_from_structure(parents, Rotation.from_euler("y", yaw, degrees=True).apply(pos))
     want = {k: v for k, v in WANT.items() if k not in ("d", "h")}
     assert {names[i]: r for i, r in roles.items()} == want
+
+
+@pytest.mark.parametrize("bent", [False, True])
+def test_structure_with_twist_and_zero_length_joints(bent):
+    # the stick figure with a twist joint inside every upper arm, forearm, thigh and shin (on the
+    # bone, 30 % of the way), a zero-length joint on each hand and ankle; straight or bent limbs
+    names, parents, pos = _figure()
+    pos = pos.copy()
+    if bent:
+        pos[[names.index("b"), names.index("f")], 2] = 0.08  # knees forward
+        pos[[names.index("hn"), names.index("hr")], 1] = 1.25  # forearms down
+    names, parents, pos = list(names), list(parents), list(pos)
+    for child in ("b", "c", "f", "g", "fa", "hn", "fr", "hr"):  # split the bone into each of these
+        k = names.index(child)
+        p = parents[k]
+        names.append(child + "_twist")
+        parents.append(p)
+        pos.append(pos[p] + 0.3 * (pos[k] - pos[p]))
+        parents[k] = len(names) - 1
+    for j in ("c", "g", "hn", "hr"):  # zero-length joint under the ankle and the hand
+        names.append(j + "_zero")
+        parents.append(names.index(j))
+        pos.append(pos[names.index(j)].copy())
+    # parents must precede children: order by depth
+    depth = []
+    for j in range(len(names)):
+        d, p = 0, parents[j]
+        while p >= 0:
+            d, p = d + 1, parents[p]
+        depth.append(d)
+    order = sorted(range(len(names)), key=lambda j: (depth[j], j))
+    new = {old: i for i, old in enumerate(order)}
+    names = [names[j] for j in order]
+    parents = [new[parents[j]] if parents[j] >= 0 else -1 for j in order]
+    roles = roles_from_structure(parents, np.array([pos[j] for j in order]))
+    assert {names[i]: r for i, r in roles.items()} == WANT

@@ -29,7 +29,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.bvh import parse_bvh, read_bvh, up_axis_rotation
-from charanim_usd.anim.bvh.variants import SCHEMES, as_parts, bvh_text, renamed, rotated_frames
+from charanim_usd.anim.bvh.variants import SCHEMES, as_parts, bvh_text, renamed, rotated_frames, with_helpers
 from charanim_usd.anim.pipeline import motion_joint_map
 
 HUMANOIDS = [
@@ -227,13 +227,50 @@ def test_every_variant_maps_the_body(realdata, samples, name):
         assert len(jm.pairs) >= 18, (name, kind, len(jm.pairs), jm.unmapped_target)
         jc = motion_joint_map(v, cesium)
         assert len(jc.pairs) >= min(mappable_c, 18) - 1, (name, kind, len(jc.pairs), mappable_c)
-        if kind in ("suffix", "short", "prefix", "namespaced", "dot", "lft", "camel", "rotated"):
-            # what the names say is what the original's names said: the same source joint per target joint
-            # (bvhio's Chest: its profile calls it the lower spine, its words and shape the chest)
+        if kind != "original":
+            # what the names (or the shape alone) say is what the original's names said: the same
+            # source joint per target joint, compared with the true one (bvhio's Chest: its profile
+            # calls it the lower spine, its words and shape the chest)
             differ = [template.joint_names[t] for t in base.pairs if base.pairs[t] != jm.pairs.get(t)]
             assert len(differ) <= 2, (name, kind, differ)
         if kind == "structural":
             assert set(jm.source_how.values()) <= {"structure"}
+
+
+@pytest.mark.parametrize("name", HUMANOIDS)
+def test_numbered_joints_with_twist_zero_length_and_end_joints_map_as_the_names_do(realdata, samples, name):
+    # MakeHuman-style rigs: twist joints splitting each limb bone, zero-length joints, End Sites as
+    # joints; every joint named only by its number. Each structural pair is compared with the pair the
+    # original file's names give (the true source joint), not just counted.
+    from charanim_usd.usd.template import read_template
+
+    motion = read_bvh(realdata / "bvh" / name)
+    parts, origin = with_helpers(motion)
+    helped = parse_bvh(bvh_text(**parts), path=f"{name}:helpers")
+    keep = [i for i, o in enumerate(origin) if o is not None]
+    np.testing.assert_allclose(  # the original joints move as before
+        helped.world_positions()[:, keep], motion.world_positions()[:, [origin[i] for i in keep]], atol=1e-4
+    )
+    assert helped.num_joints >= motion.num_joints + 12
+    parts["names"] = [f"joint{k}" for k in range(len(parts["names"]))]
+    numbered = parse_bvh(bvh_text(**parts), path=f"{name}:numbered")
+    new_index = {o: i for i, o in enumerate(origin) if o is not None}
+    for target in (samples / "template_humanoid.usda", realdata / "rigs" / "CesiumMan.usdz"):
+        template = read_template(target)
+        truth = motion_joint_map(motion, template)
+        jm = motion_joint_map(numbered, template)
+        assert set(jm.source_how.values()) <= {"structure"}
+        right = [t for t, s in truth.pairs.items() if jm.pairs.get(t) == new_index[s]]
+        wrong = {
+            template.joint_names[t]: numbered.joint_names[jm.pairs[t]] for t in jm.pairs if t not in right
+        }
+        # at least 18 right where the file has the body parts (bvhio has 18: no toes, neck1, lower spine)
+        assert len(right) >= min(18, len(truth.pairs) - 1) and len(right) >= len(truth.pairs) - 1, (
+            target.name,
+            wrong,
+        )
+        # no helper joint drives a target joint
+        assert all(origin[s] is not None for s in jm.pairs.values()), wrong
 
 
 def test_retarget_map_shows_where_roles_came_from(realdata, samples, tmp_path, capsys):

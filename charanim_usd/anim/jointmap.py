@@ -27,7 +27,7 @@ from charanim_usd.errors import RetargetError
 __all__ = ["JointMap", "read_map_file", "build_joint_map", "assign_roles"]
 
 
-def assign_roles(names, parents=None, positions=None):
+def assign_roles(names, parents=None, positions=None, ends=()):
     """Roles of a skeleton's joints by profile, then by the words of the names, then by shape.
 
     Parameters
@@ -37,6 +37,9 @@ def assign_roles(names, parents=None, positions=None):
         Parent indices (parents precede children); needed for the ``structure`` pass.
     positions : ndarray, shape (J, 3), optional
         Joint positions of a standing pose; needed for the ``structure`` pass.
+    ends : collection of int
+        Leaf joints that are End Sites in all but name, for the ``structure`` pass
+        (:func:`~charanim_usd.anim.structure.roles_from_structure`).
 
     Returns
     -------
@@ -56,7 +59,7 @@ def assign_roles(names, parents=None, positions=None):
     roles = dict(roles)
     how = {i: "profile" for i in roles}
     if parents is not None and positions is not None and len(names) == len(positions):
-        passes.append(("structure", lambda: roles_from_structure(parents, positions)))
+        passes.append(("structure", lambda: roles_from_structure(parents, positions, ends)))
     for label, compute in passes:
         taken = set(roles.values())
         for i, role in sorted(compute().items()):
@@ -207,8 +210,9 @@ def build_joint_map(
         Names the map file in error messages.
     source_path : str, optional
         Names the motion file in error messages.
-    source_skeleton, target_skeleton : tuple (parents (J,), positions (J, 3)), optional
-        Hierarchy and a standing pose of each skeleton, for the ``structure`` pass.
+    source_skeleton, target_skeleton : tuple (parents (J,), positions (J, 3)[, ends]), optional
+        Hierarchy and a standing pose of each skeleton, and optionally the leaf joints that are End
+        Sites in all but name, for the ``structure`` pass.
 
     Returns
     -------

@@ -145,7 +145,7 @@ def source_reference(motion):
     rest = motion.rest_world_transforms()[:, 3, :3]
     _, roles, _ = assign_roles(motion.joint_names, motion.parents)
     if len(roles) < 6:
-        _, roles, _ = assign_roles(motion.joint_names, motion.parents, rest)
+        _, roles, _ = assign_roles(motion.joint_names, motion.parents, rest, end_joints(motion))
     if _standing(rest, roles) or motion.num_frames == 0:
         return None, rest
     pos = motion.world_positions()
@@ -160,6 +160,21 @@ def source_reference(motion):
     else:
         frame = 0
     return frame, pos[frame]
+
+
+def end_joints(motion) -> list:
+    """Leaf joints whose rotation never changes over a motion of two or more frames (``HeadTop_End``).
+
+    Some exporters write each End Site as a joint with channels that stay zero; nothing hangs on it,
+    so its rotation does not matter: for the shape of the skeleton it is an End Site.
+    """
+    if motion.num_frames < 2:
+        return []
+    q = motion.local_quaternions()
+    has_child = np.zeros(motion.num_joints, dtype=bool)
+    has_child[[p for p in motion.parents if p >= 0]] = True
+    still = np.abs(np.einsum("fjc,jc->fj", q, q[0])).min(axis=0) > 1.0 - 1e-9
+    return [j for j in range(motion.num_joints) if still[j] and not has_child[j]]
 
 
 def _legs(roles):
@@ -236,7 +251,7 @@ def motion_joint_map(motion, template, user_map=None, map_path=None, source_path
         target_paths=template.joints,
         map_path=map_path,
         source_path=None if source_path is None else str(source_path),
-        source_skeleton=(motion.parents, ref),
+        source_skeleton=(motion.parents, ref, end_joints(motion)),
         target_skeleton=(template.parents, template.bind_transforms[:, 3, :3]),
     )
 

@@ -5,7 +5,7 @@
 1. The *hips* is the first joint, down from the root, with two or more children. Its branch with
    the most joints is the spine (it carries the arms and the head); of the others (a branch that
    itself forks into two, a pelvis joint carrying both legs, is opened), the two whose end reaches
-   lowest along the body's up (hips -> centroid of the spine branch) are the legs.
+   lowest along the body's up (hips -> chest) are the legs.
 2. Up the spine (following the child with the largest subtree) the *chest* is the first joint with
    two children of three or more joints each. The arms are the largest two of its children with
    subtrees of equal size (mirror limbs; else the two largest); of the others, the one whose
@@ -54,22 +54,19 @@ def _subtree(j, kids):
     return out
 
 
-def _chain(j, kids, size):
+def _chain(j, kids, size, pos=None):
+    """Joints from ``j`` down the child with the largest subtree; among children of equal largest
+    subtrees (toes), with ``pos``, the one pointing most as all the children's mean direction (the middle toe)."""
     out = [j]
     while kids[out[-1]]:
-        out.append(max(kids[out[-1]], key=lambda k: (size[k], -k)))
+        top = max(size[k] for k in kids[out[-1]])
+        tied = [k for k in kids[out[-1]] if size[k] == top]
+        if pos is not None and len(tied) > 2:
+            mean = np.mean([_unit(pos[k] - pos[out[-1]]) for k in kids[out[-1]]], axis=0)
+            out.append(max(tied, key=lambda k: float(_unit(pos[k] - pos[out[-1]]) @ mean)))
+        else:
+            out.append(min(tied))
     return out
-
-
-def _long_pair(chain, pos):
-    """Index ``i`` of the chain where segments ``i`` and ``i + 1`` are longest together (a joint follows)."""
-    seg = np.linalg.norm(np.diff(pos[chain], axis=0), axis=1)
-    best, best_len = None, -1.0
-    for i in range(len(chain) - 2):
-        s = seg[i] + seg[i + 1]
-        if s > best_len + 1e-9:
-            best, best_len = i, s
-    return best
 
 
 def _unit(v):
@@ -77,7 +74,7 @@ def _unit(v):
     return v / n if n > 0 else v
 
 
-def roles_from_structure(parents, positions) -> dict:
+def roles_from_structure(parents, positions, ends=()) -> dict:
     """Roles (:data:`charanim_usd.anim.profiles.ROLES`) of a humanoid's joints from its shape.
 
     Parameters
@@ -87,6 +84,9 @@ def roles_from_structure(parents, positions) -> dict:
     positions : ndarray, shape (J, 3)
         Joint positions of one pose with the body upright (a rest pose, or a frame of the motion when
         the rest pose is not a standing figure), any up axis.
+    ends : collection of int
+        Leaf joints that are End Sites in all but name (``HeadTop_End``: joints whose rotation never
+        changes); they are left out of the chains, so a chain's last joint is the head or the hand.
 
     Returns
     -------
@@ -98,7 +98,9 @@ def roles_from_structure(parents, positions) -> dict:
     J = len(parents)
     if J < 6:
         return {}
-    kids, size = _children(parents), _sizes(parents)
+    ends = {int(j) for j in ends}
+    kids = [[k for k in ks if k not in ends] for ks in _children(parents)]
+    size = _sizes([-1 if j in ends else p for j, p in enumerate(parents)])
     roots = [j for j in range(J) if parents[j] < 0]
     hips = max(roots, key=lambda j: (size[j], -j))
     while len(kids[hips]) == 1:
@@ -107,7 +109,12 @@ def roles_from_structure(parents, positions) -> dict:
         return {}
     branches = sorted(kids[hips], key=lambda k: (-size[k], k))
     spine0, others = branches[0], branches[1:]
-    up = _unit(pos[_subtree(spine0, kids)].mean(axis=0) - pos[hips])
+    # up: hips -> chest (the spine's first fork into two large branches), else -> the spine's centroid
+    # (hanging arms with many joints can pull the centroid below the hips)
+    top = next((j for j in _chain(spine0, kids, size) if sum(size[k] >= 3 for k in kids[j]) >= 2), None)
+    up = _unit(pos[top] - pos[hips]) if top is not None else np.zeros(3)
+    if np.linalg.norm(up) == 0:
+        up = _unit(pos[_subtree(spine0, kids)].mean(axis=0) - pos[hips])
     if len(others) == 1:  # a pelvis joint carrying both legs
         j = others[0]
         while len(kids[j]) == 1:
@@ -162,7 +169,7 @@ def roles_from_structure(parents, positions) -> dict:
         ]
         _sided(out, arms, arm_roles, pos, left)
     nchain = _chain(neck, kids, size)
-    head = next((j for j in nchain if len(kids[j]) >= 2), nchain[-1])
+    head = next((j for j in nchain if len(kids[j]) >= 2), _nodes(nchain, pos)[-1])
     before = nchain[: nchain.index(head)]
     for j, role in zip(before, ("neck", "neck1")):
         out[j] = role
@@ -180,29 +187,104 @@ def _arms(children, size) -> list:
     return by_size[:2]
 
 
+def _nodes(chain, pos):
+    """The chain's joints with each zero-length run kept as its first joint (positions (J, 3))."""
+    span = float(np.linalg.norm(np.ptp(pos[chain], axis=0))) or 1.0
+    out = [chain[0]]
+    for j in chain[1:]:
+        if np.linalg.norm(pos[j] - pos[out[-1]]) >= 1e-3 * span:
+            out.append(j)
+    return out
+
+
+def _runs(nodes, pos, straight):
+    """Split ``nodes`` into runs (lists of nodes) at each junction turning more than ``straight`` degrees.
+
+    A twist or roll joint (a joint whose bone continues its parent's, as ``upperarm01`` ->
+    ``upperarm02``) turns by a few degrees at most, so it stays inside the run of its limb segment.
+    """
+    runs = [[nodes[0]]]
+    cos_max = np.cos(np.radians(straight))
+    for k in range(1, len(nodes)):
+        if k >= 2:
+            a = _unit(pos[nodes[k - 1]] - pos[nodes[k - 2]])
+            b = _unit(pos[nodes[k]] - pos[nodes[k - 1]])
+            if float(a @ b) < cos_max:
+                runs.append([nodes[k - 1]])
+        runs[-1].append(nodes[k])
+    return runs
+
+
+def _length(run, pos):
+    return float(sum(np.linalg.norm(pos[b] - pos[a]) for a, b in zip(run, run[1:])))
+
+
+def _split_middle(run, pos):
+    """Two runs from one, cut at its inner node nearest half its length (a straight limb's knee or
+    elbow: the bones either side of it are of about equal length, twist joints sit off the middle)."""
+    total = _length(run, pos)
+    at = [_length(run[: k + 1], pos) for k in range(1, len(run) - 1)]
+    k = 1 + int(np.argmin([abs(a - 0.5 * total) for a in at]))
+    return [run[: k + 1], run[k:]]
+
+
+def _bones(nodes, pos):
+    """Runs of one limb (lists of nodes from the joint to the next bone's start), straight limbs cut in two.
+
+    A run at least twice as long as each neighbouring run and holding inner nodes is a straight limb
+    (a rest pose with the knee or elbow unbent): it is cut at its middle (:func:`_split_middle`).
+    """
+    runs = _runs(nodes, pos, 12.0)
+    k = 0
+    while k < len(runs):
+        run = runs[k]
+        n = [_length(r, pos) for r in runs[max(k - 1, 0) : k] + runs[k + 1 : k + 2]]
+        if len(run) > 2 and all(_length(run, pos) >= 2.0 * x for x in n):
+            runs[k : k + 1] = _split_middle(run, pos)
+            k += 2
+        else:
+            k += 1
+    return runs
+
+
 def _limb(branch, kids, size, pos, names) -> dict:
     """Joint -> part of one limb chain: ``names`` = (before, long 1, long 2, end, after the end).
 
-    For an arm (``names[4]`` None) whose chain has a joint with two or more children past its second
-    joint (a hand with fingers), that joint (or the first joint of a zero-length run ending at it)
-    is the hand and the two bones before it the long ones; else the longest consecutive pair decides.
+    The chain (zero-length runs kept as their first joint) is cut into bones where it turns
+    (:func:`_bones`), so twist and roll joints inside a segment get no part. For an arm
+    (``names[4]`` None) whose chain has a joint with two or more children past its second joint (a
+    hand with fingers), that joint is the hand and the two bones before it the long ones; else the
+    longest consecutive pair of bones decides. The joint before the first long bone is the chain's
+    first (a collar or pelvis side joint). A first long bone starting at the chain's first joint and
+    holding inner joints gives its first segment to that joint for an arm (a collar in line with the
+    upper arm: twist joints come after the collar), for a leg when it is over 1.35 times the second.
     """
-    chain = _chain(branch, kids, size)
-    i = _long_pair(chain, pos)
+    chain = _chain(branch, kids, size, pos)
+    end = None
     if names[4] is None:
-        hand = next((k for k in range(2, len(chain)) if len(kids[chain[k]]) >= 2), None)
-        span = float(np.linalg.norm(np.ptp(pos[chain], axis=0))) or 1.0
-        if hand is not None:
-            while hand > 2 and np.linalg.norm(pos[chain[hand]] - pos[chain[hand - 1]]) < 1e-3 * span:
-                hand -= 1
-            i = hand - 2
-    if i is None:
+        end = next((k for k in range(2, len(chain)) if len(kids[chain[k]]) >= 2), None)
+    nodes = _nodes(chain if end is None else chain[: end + 1], pos)
+    if len(nodes) < 3:
         return {}
-    out = {chain[i]: names[1], chain[i + 1]: names[2], chain[i + 2]: names[3]}
-    if i >= 1:
-        out[chain[i - 1]] = names[0]
-    if names[4] is not None and i + 3 < len(chain):
-        out[chain[i + 3]] = names[4]
+    bones = _bones(nodes, pos)
+    if end is not None:
+        i = len(bones) - 2
+        if i < 0:
+            return {}
+    else:
+        lens = [_length(b, pos) for b in bones]
+        i = max(range(len(bones) - 1), key=lambda k: (lens[k] + lens[k + 1], -k), default=None)
+        if i is None:
+            return {}
+    upper, lower = bones[i], bones[i + 1]
+    arm = names[4] is None
+    if upper[0] == chain[0] and len(upper) > 2 and (arm or _length(upper, pos) > 1.35 * _length(lower, pos)):
+        upper = upper[1:]
+    out = {upper[0]: names[1], lower[0]: names[2], lower[-1]: names[3]}
+    if upper[0] != chain[0]:
+        out[chain[0]] = names[0]
+    if names[4] is not None and i + 2 < len(bones):
+        out[bones[i + 2][-1]] = names[4]
     return out
 
 

@@ -13,6 +13,10 @@ retargeter on files the repository does not have (numpy and scipy only):
   rotation channels, as Maya-style exporters write). The world motion is the same:
   ``G'_j = G_j C_j``, local rotations ``L'_j = C_parent^-1 L_j C_j``, offsets
   ``t'_j = C_parent^-1 t_j``; the rest pose (all channels zero) is then no standing figure.
+* :func:`with_helpers`: the motion with the helper joints other rigs carry (MakeHuman's
+  ``upperarm01``/``upperarm02``): a twist joint inside each upper arm, forearm, thigh and shin
+  (splitting the bone, turning about it), a zero-length joint under each hand and foot and a joint
+  for every End Site. The world motion of the original joints is the same.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.profiles import detect_profile
 
-__all__ = ["SCHEMES", "bvh_text", "as_parts", "renamed", "rotated_frames"]
+__all__ = ["SCHEMES", "bvh_text", "as_parts", "renamed", "rotated_frames", "with_helpers"]
 
 _PARTS = {
     "thigh": ("UpperLeg", "UpLeg", "Thigh", "LeftUpLeg", "thigh", "Thigh", "UpperLeg"),
@@ -194,6 +198,112 @@ def rotated_frames(motion, roll_step: float = 37.0) -> dict:
         "frame_time": motion.frame_time,
         "values": values,
     }
+
+
+_TWIST_AT = {"upperarm": 0.3, "forearm": 0.5, "thigh": 0.2, "shin": 0.5}
+
+
+def with_helpers(motion, twist_deg: float = 30.0) -> tuple:
+    """The motion with twist, zero-length and end joints added (the same world motion).
+
+    * Twist joints: the bone of each upper arm, forearm, thigh and shin (to its main child) is
+      split at a fraction of its length (:data:`_TWIST_AT`) by a joint ``<name>Twist`` whose rotation
+      is a turn about the bone, ``twist_deg`` times a sine over the motion; the child's rotation
+      takes that turn back, so the child and everything below it move as before.
+    * Zero-length joints: ``<name>Zero`` at the hand's and the foot's position, between them and
+      their children, with no rotation.
+    * End joints: every End Site becomes a joint ``<name>End`` (no rotation) with a zero End Site.
+
+    Only the root keeps position channels (another joint's translation is that of the first frame).
+
+    Parameters
+    ----------
+    motion : BVHMotion
+        A motion whose names a built-in profile reads (its roles choose the bones).
+    twist_deg : float
+
+    Returns
+    -------
+    parts : dict
+        The arguments of :func:`bvh_text`.
+    origin : list of (int or None)
+        For each joint of the new file (in file order), the original joint it is, None for a helper.
+    """
+    _, roles = detect_profile(motion.joint_names)
+    J, F = motion.num_joints, motion.num_frames
+    parents = motion.parents
+    kids = [[] for _ in range(J)]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    size = np.ones(J, dtype=int)
+    for j in range(J - 1, -1, -1):
+        if parents[j] >= 0:
+            size[parents[j]] += size[j]
+    local = motion.local_quaternions()
+    trans = motion.local_translations()
+    wave = np.sin(np.linspace(0.0, 2.0 * np.pi, F)) if F > 1 else np.zeros(F)
+    joints = []  # (name, parent, offset (3,), rotation (F,) Rotation, translation (F, 3) or None, origin)
+
+    def add(name, parent, offset, rot, tr, origin):
+        joints.append((name, parent, np.asarray(offset, dtype=np.float64), rot, tr, origin))
+        return len(joints) - 1
+
+    def node(j, parent, turn_back):
+        rot = Rotation.from_quat(local[:, j], scalar_first=True)
+        if turn_back is not None:
+            rot = turn_back.inv() * rot
+        # the root keeps its position channels; other joints' translations (rare) stay those of frame 0
+        tr = trans[:, j] if motion.position_modes[j] is not None and parents[j] < 0 else None
+        offset = trans[0, j]
+        if parent is not None and parent[1] is not None:
+            offset = (1.0 - parent[1]) * offset  # the rest of a split bone, after the twist joint
+        me = add(motion.joint_names[j], -1 if parent is None else parent[0], offset, rot, tr, j)
+        role = roles.get(j, "")
+        part = role.split("_", 1)[-1]
+        main = max(kids[j], key=lambda k: (size[k], -k)) if kids[j] else None
+        below = me
+        if part in ("hand", "foot") and kids[j]:
+            below = add(motion.joint_names[j] + "Zero", me, np.zeros(3), Rotation.identity(F), None, None)
+        for k in kids[j]:
+            if k == main and part in _TWIST_AT:
+                f = _TWIST_AT[part]
+                axis = motion.offsets[k] / max(float(np.linalg.norm(motion.offsets[k])), 1e-12)
+                turn = Rotation.from_rotvec(np.radians(twist_deg) * wave[:, None] * axis)
+                t = add(motion.joint_names[j] + "Twist", below, f * motion.offsets[k], turn, None, None)
+                node(k, (t, f), turn)
+            else:
+                node(k, (below, None), None)
+        for e in np.atleast_2d(motion.end_sites.get(j, np.zeros((0, 3)))):
+            add(motion.joint_names[j] + "End", below, e, Rotation.identity(F), None, None)
+
+    for j in range(J):
+        if parents[j] < 0:
+            node(j, None, None)
+    names, new_parents, offsets, channels, cols, origin = [], [], [], [], [], []
+    for name, parent, offset, rot, tr, org in joints:
+        names.append(name)
+        new_parents.append(parent)
+        offsets.append(offset)
+        origin.append(org)
+        channels.append(
+            (["Xposition", "Yposition", "Zposition"] if tr is not None else [])
+            + ["Zrotation", "Xrotation", "Yrotation"]
+        )
+        if tr is not None:
+            cols.append(tr)
+        cols.append(rot.as_euler("ZXY", degrees=True))
+    end_sites = {i: np.zeros((1, 3)) for i, x in enumerate(joints) if x[5] is None and x[0].endswith("End")}
+    parts = {
+        "names": names,
+        "parents": np.asarray(new_parents),
+        "offsets": np.array(offsets),
+        "channels": channels,
+        "end_sites": end_sites,
+        "frame_time": motion.frame_time,
+        "values": np.concatenate(cols, axis=1),
+    }
+    return parts, origin
 
 
 def bvh_text(names, parents, offsets, channels, end_sites, frame_time, values) -> str:
