@@ -14,7 +14,8 @@ Figures:
   forward kinematics of this file (:func:`_fk`, scipy Euler angles from the channel columns). The
   roll of bone ``p -> j`` is the twist about the bone of the turn of joint ``p`` since the first
   frame, target against source (so the source's choice of joint frames does not enter); for a
-  variant with turned frames the absolute roll is also compared with the original file's result.
+  variant with turned frames the absolute roll (and direction) is also compared with the original
+  file's result, bone by bone: within 5 degrees.
 
 Run as a script to print the figures: ``.venv/bin/python tests/test_retarget_variants.py``.
 """
@@ -338,12 +339,11 @@ def test_direction_and_roll_of_every_mapped_bone(realdata, samples, tmp_path, ta
     assert worst_dir <= 2.0, figures
     assert worst_roll <= 5.0, figures
     if kind == "rotated":
-        # turned joint frames: the torso turns as the original file's result does (no corkscrew);
-        # the limbs' rest roll is an estimate (the file does not tell it), printed by the script
+        # turned joint frames (orients baked): every bone turns as in the original file's result,
+        # about its own axis too (the rest alignment is taken at a world pose of the motion)
         _, rt0, jm0 = measure(target_path, variant_text(motion, "original"), tmp_path, "original")
         rolls = absolute_roll(target_path, rt, rt0, jm0)
-        torso = {r: v for r, v in rolls.items() if r in ("hips", "spine", "spine1", "spine2", "neck")}
-        assert torso and max(torso.values()) <= 8.0, rolls
+        assert len(rolls) >= 12 and max(rolls.values()) <= 5.0, rolls
 
 
 if __name__ == "__main__":

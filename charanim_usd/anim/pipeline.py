@@ -133,7 +133,8 @@ def _standing(positions, roles) -> bool:
 
 
 def source_reference(motion):
-    """The source pose the rest alignment is taken from: ``(frame, positions (J, 3))`` in BVH space.
+    """The source pose the joint map's structure pass and the up axis are read from: ``(frame,
+    positions (J, 3))`` in BVH space.
 
     ``frame`` is None for the rest pose (``OFFSET`` only), used when it is a standing figure
     (:func:`_standing`, judged with the roles from the names, else from the rest pose's shape).
@@ -149,17 +150,30 @@ def source_reference(motion):
     if _standing(rest, roles) or motion.num_frames == 0:
         return None, rest
     pos = motion.world_positions()
-    idx = {r: i for i, r in roles.items()}
-    if motion.num_frames > 1 and "hips" in idx and "head" in idx and "l_foot" in idx and "r_foot" in idx:
-        up = np.mean(pos[:, idx["head"]] - pos[:, idx["hips"]], axis=0)
-        up = up / max(float(np.linalg.norm(up)), 1e-12)
-        score = np.abs((pos[:, idx["l_foot"]] - pos[:, idx["r_foot"]]) @ up)
-        if "l_toe" in idx and "r_toe" in idx:
-            score += np.abs((pos[:, idx["l_toe"]] - pos[:, idx["r_toe"]]) @ up)
-        frame = int(np.argmin(score))
-    else:
-        frame = 0
+    frame = level_feet_frame(pos, roles)
     return frame, pos[frame]
+
+
+def level_feet_frame(positions, roles) -> int:
+    """The frame where both feet are most level: the feet and toes of the two sides at the most equal
+    heights along the hips -> head direction (the first such frame; 0 when a role is missing).
+
+    Parameters
+    ----------
+    positions : ndarray, shape (F, J, 3)
+        World joint positions, any up axis.
+    roles : dict of int to str
+    """
+    pos = np.asarray(positions)
+    idx = {r: i for i, r in roles.items()}
+    if len(pos) < 2 or not all(r in idx for r in ("hips", "head", "l_foot", "r_foot")):
+        return 0
+    up = np.mean(pos[:, idx["head"]] - pos[:, idx["hips"]], axis=0)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    score = np.abs((pos[:, idx["l_foot"]] - pos[:, idx["r_foot"]]) @ up)
+    if "l_toe" in idx and "r_toe" in idx:
+        score += np.abs((pos[:, idx["l_toe"]] - pos[:, idx["r_toe"]]) @ up)
+    return int(np.argmin(score))
 
 
 def end_joints(motion) -> list:
@@ -268,6 +282,12 @@ def retarget_motion(
 ) -> MotionResult:
     """Read a BVH and retarget all its frames onto a template's skeleton.
 
+    The rest alignment is taken at the frame whose bones point most as the target's rest bones do
+    (:func:`_closest_frame`) and the feet's rest heights at the frame where they are most level
+    (:func:`level_feet_frame`): world poses of the motion, so the same motion written with other
+    joint frames (joint orients baked into the channels) gives the same result
+    (:mod:`charanim_usd.anim.retarget`).
+
     Parameters
     ----------
     bvh_path : str or path-like
@@ -301,7 +321,7 @@ def retarget_motion(
     if motion.num_frames == 0:
         raise RetargetError(f"{bvh_path}: the motion has no frames")
     jm = motion_joint_map(motion, template, user_map=user_map, map_path=map_path, source_path=bvh_path)
-    ref_frame, ref = source_reference(motion)
+    _, ref = source_reference(motion)
     if up == "auto":
         up_axis = detect_up_axis(ref, jm.source_roles)
     else:
@@ -310,12 +330,12 @@ def retarget_motion(
             raise RetargetError(f"up axis must be auto, y or z, got {up!r}")
     sk = to_stage_space(motion, 1.0, up_axis)
     mt = _target_to_common(template, jm.target_roles)
-    if ref_frame is None:
-        source_bind = sk.bind
-    else:
-        world = sk.world_transforms()
-        ref_frame = _closest_frame(world[:, :, 3, :3], template, mt, jm)
-        source_bind = world[ref_frame]
+    # the rest alignment is taken at a frame of the motion, never at the file's rest pose: a world
+    # pose, so the same motion written with other joint frames (orients baked) retargets alike
+    world = sk.world_transforms()
+    ref_frame = _closest_frame(world[:, :, 3, :3], template, mt, jm)
+    source_bind = world[ref_frame]
+    stand = world[level_feet_frame(world[:, :, 3, :3], jm.source_roles), :, 3, :3]
     cs = facing_rotation(source_bind[:, 3, :3], jm.source_roles)
     unmapped = jm.unmapped_target
     if unmapped:
@@ -335,8 +355,9 @@ def retarget_motion(
         source_to_common=cs,
         target_to_common=mt,
         ground_points=_ground_points(template),
-        rest_reference=ref_frame is None,
+        rest_reference=False,
         legs=_legs(jm.target_roles),
+        stand=stand,
     )
     result = solver.solve(sk.world_transforms(), in_place=in_place, frame_time=motion.frame_time)
     return MotionResult(

@@ -23,8 +23,15 @@ common frame, ``G`` a joint's world orientation, subscript 0 the rest pose)::
   turns the target's rest bone direction (turned by ``A_p``) onto the source's (so a T-pose source
   drives an A-pose target), then, for a joint with several branches (hips, chest), the twist about
   that bone that best aligns the other branches (least squares, in the plane normal to the bone).
-  The source's "rest" is its BVH rest pose, or, when that is no standing figure (joint orients
-  baked into the channels), a frame of the motion (``rest_reference=False``).
+  The source's "rest" (``source_bind``) is what the caller gives: the pipeline gives a frame of
+  the motion (``rest_reference=False``, :func:`charanim_usd.anim.pipeline.retarget_motion`), a
+  world pose, so the result does not depend on the file's joint frames. If every source joint's
+  frame is turned by a constant ``C_s`` (joint orients baked into the channels), ``G'_s = G_s C_s``
+  at every frame, so ``D'_s = G'_s(f) G'_s(f0)^-1 = D_s`` and the positions at ``f0`` are the same:
+  the result is identical. The file's own rest pose (all channels zero) does not have this
+  property: its world rotations are the identity whatever the frames, so a turned file's rest
+  pose is another figure (a line of +X offsets), and even two files whose rest poses have the same
+  shape can differ by a turn of each limb joint about its bone.
 * ``S_j(f)`` is a per-frame swing that makes the main bone direction exact when the source has
   joints between ``s`` and the bone's end that the target lacks (e.g. CMU's Spine between LowerBack
   and Spine1 for a target with fewer spine joints); it is the identity for a rigid source bone, and
@@ -304,6 +311,10 @@ class Retargeter:
         its ancestor's rest alignment unchanged (:meth:`_inherited`).
     legs : tuple of two (thigh, foot) target joints, optional
         The left and right legs: the ankles are then kept apart (:class:`~charanim_usd.anim.legs.FeetApart`).
+    stand : ndarray, shape (Js, 3), optional
+        Source joint positions (stage space) of a pose with both feet down: the source feet's rest
+        heights (each foot joint's height above the lowest) are taken there rather than in
+        ``source_bind`` (a frame of the motion where a foot may be lifted).
 
     Raises
     ------
@@ -324,6 +335,7 @@ class Retargeter:
         ground_points=None,
         rest_reference=True,
         legs=None,
+        stand=None,
     ):
         self.rest_reference = bool(rest_reference)
         self.sp = np.asarray(source_parents, dtype=int)
@@ -391,7 +403,8 @@ class Retargeter:
         self.feet = [int(t) for t in foot_joints if int(t) in self.pairs]
         self.ground = float(min(self.pt0[t, 1] for t in self.feet)) if self.feet else None
         if self.feet:
-            ys = np.array([self.ps0[self.pairs[t], 1] for t in self.feet])
+            ps_stand = self.ps0 if stand is None else np.asarray(stand, dtype=np.float64) @ self.cs
+            ys = np.array([ps_stand[self.pairs[t], 1] for t in self.feet])
             self.feet_rest_s = ys - ys.min()
             self.feet_rest_t = np.array([self.pt0[t, 1] for t in self.feet]) - self.ground
         self.hip_ratio = self._hip_ratio()
