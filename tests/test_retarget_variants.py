@@ -396,3 +396,80 @@ def test_a_datasets_files_read_alike_when_the_root_offset_is_the_start_position(
     for rows, want in ((values, True), (values[:40], False)):
         v = np.median(rows[:, :3], axis=0)
         assert (np.linalg.norm(v) < 0.5 * np.linalg.norm(v - start)) == want
+
+
+# exporters' conventions the variants module does not write (held out from the names the tokenizer
+# was written against): 3ds Max Biped, Blender, Unreal, Rokoko, Xsens, Mixamo's own
+_SIDE = {"l": ("L", "l", "Left"), "r": ("R", "r", "Right")}
+_HELD_OUT = {
+    "biped": (
+        ("Bip01 Pelvis", "Bip01 Spine", "Bip01 Spine1", "Bip01 Spine2", "Bip01 Spine3", "Bip01 Neck",
+         "Bip01 Neck1", "Bip01 Head"),
+        ("Pelvis", "Thigh", "Calf", "Foot", "Toe0", "Clavicle", "UpperArm", "Forearm", "Hand"),
+        "Bip01 {S} {w}",
+    ),
+    "blender": (
+        ("hips", "spine", "spine.001", "spine.002", "chest", "neck", "neck.001", "head"),
+        ("pelvis", "thigh", "shin", "foot", "toe", "shoulder", "upper_arm", "forearm", "hand"),
+        "{w}.{S}",
+    ),
+    "unreal": (
+        ("pelvis", "spine_01", "spine_02", "spine_03", "spine_04", "neck_01", "neck_02", "head"),
+        ("pelvis", "thigh", "calf", "foot", "ball", "clavicle", "upperarm", "lowerarm", "hand"),
+        "{w}_{s}",
+    ),
+    "rokoko": (
+        ("Hips", "Spine1", "Spine2", "Spine3", "Spine4", "Neck", "Neck2", "Head"),
+        ("Hip", "Thigh", "Shin", "Foot", "Toe", "Shoulder", "Arm", "ForeArm", "Hand"),
+        "{Side}{w}",
+    ),
+    "xsens": (
+        ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Neck2", "Head"),
+        ("Hip", "UpperLeg", "LowerLeg", "Foot", "Toe", "Shoulder", "UpperArm", "ForeArm", "Hand"),
+        "{Side}{w}",
+    ),
+    "mixamo": (
+        tuple("mixamorig:" + n for n in ("Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head")),
+        ("HipJoint", "UpLeg", "Leg", "Foot", "ToeBase", "Shoulder", "Arm", "ForeArm", "Hand"),
+        "mixamorig:{Side}{w}",
+    ),
+}  # fmt: skip
+_CENTRE_ROLES = ("hips", "spine", "spine1", "spine2", "chest", "neck", "neck1", "head")
+_SIDE_PARTS = ("hip", "thigh", "shin", "foot", "toe", "clavicle", "upperarm", "forearm", "hand")
+
+
+def _held_out_names(motion, convention):
+    from charanim_usd.anim.profiles import detect_profile
+
+    centre, parts, pattern = _HELD_OUT[convention]
+    _, roles = detect_profile(motion.joint_names)
+    names = []
+    for j in range(motion.num_joints):
+        role = roles.get(j)
+        if role is None:  # other joints (fingers, eyes) as the exporter names them: its prefix, a number
+            names.append(pattern.split("{")[0] + f"Xtra{j}")
+        elif role in _CENTRE_ROLES:
+            names.append(centre[_CENTRE_ROLES.index(role)])
+        else:
+            side, part = role.split("_", 1)
+            S, s, Side = _SIDE[side]
+            names.append(pattern.format(S=S, s=s, Side=Side, w=parts[_SIDE_PARTS.index(part)]))
+    return names
+
+
+@pytest.mark.parametrize("convention", sorted(_HELD_OUT))
+def test_held_out_exporter_conventions_map_as_the_original(realdata, samples, convention):
+    from charanim_usd.usd.template import read_template
+
+    for target in (samples / "template_humanoid.usda", realdata / "rigs" / "CesiumMan.usdz"):
+        template = read_template(target)
+        for name in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
+            motion = read_bvh(realdata / "bvh" / name)
+            names = _held_out_names(motion, convention)
+            renamed_motion = parse_bvh(bvh_text(**as_parts(motion, names)), path=f"{name}:{convention}")
+            base = motion_joint_map(motion, template)
+            jm = motion_joint_map(renamed_motion, template)
+            assert jm.pairs == base.pairs, (convention, name, target.name)
+            assert len(jm.pairs) >= 18
+            by = [jm.source_how[s] for s in jm.pairs.values()]
+            assert by.count("structure") <= 1, (convention, name, by)  # the names decide

@@ -19,7 +19,8 @@ this module reads any other humanoid's names by their words (:func:`tokens`, :fu
    A first word most names share that names no body part is a prefix and is dropped (``Bip01 L
    Thigh``, ``DEF-thigh.L``); a side letter glued to a limb word is split (``lfemur``, ``LUArm``);
    ``Bend`` is ignored (Daz's ``lThighBend``) and ``Lower``/``Upper`` around a centre word name a
-   part of it (``abdomenLower``); Kinect's ``SpineBase`` is the hips.
+   part of it (``abdomenLower``); Kinect's ``SpineBase`` is the hips; a vertebra's name (Xsens's
+   ``L5``, ``L3``, ``T12``, ``T8``; ``C7``) is a spine (a neck) joint.
 4. Words that mean different joints in different conventions are settled per side by what else the
    skeleton has: ``Shoulder`` is the collar bone when an upper-arm word (``Arm``, ``UpArm`` ...) is
    also present, else the upper arm; ``Hip`` is the pelvis side joint when a thigh word is present
@@ -127,6 +128,8 @@ CENTRE_WORDS = {
 _THIGH_WORDS = {"upperleg", "upleg", "thigh", "legupper", "femur"}
 _UPPERARM_WORDS = {"upperarm", "uparm", "arm", "shldr", "humerus", "armupper", "uarm"}
 
+#: a vertebra's name (Xsens MVN): lumbar ``L5``/``L3``, thoracic ``T12``/``T8``, cervical ``C7``
+_VERTEBRA = re.compile(r"([LTC])([1-9]|1[0-2])")
 _CAMEL = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+")
 #: words that qualify a joint without changing which it is (Daz's ``lThighBend``)
 _NOISE = {"bend"}
@@ -226,6 +229,10 @@ def roles_from_names(names, parents=None) -> dict:
     words_of = [tokens(n) for n in names]
     prefix = _common_prefix(words_of)
     for i, words in enumerate(words_of):
+        vertebra = _VERTEBRA.fullmatch(re.split(r"[:|]", names[i])[-1])
+        if vertebra:  # Xsens: L5, L3, T12, T8 along the spine; C7 the neck
+            centre[i] = "neck" if vertebra.group(1) == "C" else "spine"
+            continue
         if prefix is not None and words and words[0] == prefix:
             words = words[1:]
         side, rest = split_side(words)
