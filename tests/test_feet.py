@@ -23,7 +23,7 @@ def test_feet_apart_pushes_crossing_ankles_to_the_floor_distance():
     rest = np.array(
         [[0, 10, 0], [1, 10, 0], [2, 5, 0], [3, 0, 0], [-1, 10, 0], [-2, 5, 0], [-3, 0, 0]], float
     )
-    solver = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), rest, pelvis=0, min_ratio=0.5)
+    solver = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), rest, min_ratio=0.5)
     assert solver.d_t0 == pytest.approx(6.0)
     # frame 0: legs straight down (ankles 2 apart: too close); frame 1: the rest pose (far enough)
     pos = np.stack([rest, rest])
@@ -43,6 +43,35 @@ def test_feet_apart_pushes_crossing_ankles_to_the_floor_distance():
     ankle_r = pos[0, 4] + out[4][0].apply(pos[0, 6] - pos[0, 4])
     assert np.linalg.norm(ankle_l - ankle_r) == pytest.approx(3.0, abs=0.05)
     assert ankle_l[0] > 1 and ankle_r[0] < -1  # each pushed away from the other
+
+
+def test_feet_apart_in_proportion_to_the_hips_across_the_body_not_along_the_stride():
+    # a stride: left ankle 3 ahead, right 3 behind, 0.4 apart across the body. The source's hips are
+    # half as wide (w_s = 1, target w_t = 2) with the same 0.4: in proportion the target's ankles
+    # should be 0.9 * 2 * 0.4 = 0.72 apart across; the front-back stride is the source's and stays
+    parents = [-1, 0, 1, 2, 0, 4, 5]
+    rest = np.array(
+        [[0, 10, 0], [1, 10, 0], [1, 5, 0], [1, 0, 0], [-1, 10, 0], [-1, 5, 0], [-1, 0, 0]], float
+    )
+    src = rest.copy()
+    src[[1, 2, 3], 0], src[[4, 5, 6], 0] = 0.5, -0.5
+    pose = rest.copy()
+    pose[2], pose[3] = [0.6, 5, 1.5], [0.2, 0.4, 3.0]
+    pose[5], pose[6] = [-0.6, 5, -1.5], [-0.2, 0.4, -3.0]
+    spose = pose.copy()
+    spose[[1, 4], 0] = 0.5, -0.5
+    solver = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), src)
+    assert solver.hips == pytest.approx(2.0)
+    rots = [Rotation.identity(1) for _ in parents]
+    out = solver.solve(rots, pose[None], spose[None])
+    assert solver.adjusted == 1
+    ankle = [pose[h] + out[h][0].apply(pose[a] - pose[h]) for h, a in ((1, 3), (4, 6))]
+    assert ankle[0][0] - ankle[1][0] == pytest.approx(0.72, abs=0.01)  # apart across the body
+    assert abs(ankle[0][2] - 3.0) < 0.02 and abs(ankle[1][2] + 3.0) < 0.02  # the stride kept
+    # the source's own proportions (hips as wide): nothing to do
+    same = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), rest)
+    same.solve(rots, pose[None], pose[None])
+    assert same.adjusted == 0
 
 
 def feet_figures(target, bvh, out):

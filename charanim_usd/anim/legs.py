@@ -3,18 +3,19 @@
 A motion's legs, carried bone direction by bone direction onto a character with wider hips or
 longer legs (or a bind pose with the legs spread, so that the motion's straight legs look pressed
 together), can bring one foot through the other. :class:`FeetApart` keeps, at every frame, the
-distance between the two ankles at least
+distance between the two ankles at least ``min_ratio * d_t0`` (``d_t0`` the target's rest ankle
+distance: no foot through the other), and their separation across the body (along the horizontal
+line from the right hip joint to the left one) at least
 
-    ``d_min(f) = max(min_ratio * d_t0, follow * d_s(f) * w_t / w_s)``
+    ``follow * l_s(f) * w_t / w_s``
 
-with ``d_t0`` the target's rest ankle distance, ``d_s(f)`` the source's ankle distance at the frame
-and ``w_t``, ``w_s`` the hip widths (distance between the two thigh joints, target rest and source
-reference pose): never under ``min_ratio`` of the rest distance, and apart in proportion to the
-hips (a wide-hipped character keeps a wide stance). Where the ankles are closer, each leg turns about
-its hip joint (thigh and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest rotation that moves its
-ankle half the missing distance, horizontally and away from the other ankle (along the ankles'
-horizontal separation, or the pelvis's left axis when the ankles are one above the other). Frames
-where the ankles are far enough are not changed: bone directions stay the source's there.
+with ``l_s(f)`` the source ankles' separation across the body at the frame and ``w_t``, ``w_s`` the
+hip widths (distance between the two thigh joints, target rest and source reference pose): apart
+in proportion to the hips (a wide-hipped character keeps a wide stance); the stride (front-back) is
+the source's, as the root travel is. Where either fails, each leg turns about its hip joint (thigh
+and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest
+rotation that moves its ankle half the missing separation across the body, away from the other
+ankle. Frames where the ankles are far enough are not changed: bone directions stay the source's.
 """
 
 from __future__ import annotations
@@ -55,15 +56,11 @@ class FeetApart:
         Source joints driving the two thighs and feet.
     source_rest : ndarray, shape (Js, 3)
         Source rest (reference) positions, common frame.
-    pelvis : int
-        Target joint whose left axis (+X at rest) is the fallback push direction.
     min_ratio, follow : float
         Of the formula above.
     """
 
-    def __init__(
-        self, parents, legs, rest_positions, source_legs, source_rest, pelvis, min_ratio=0.55, follow=0.9
-    ):
+    def __init__(self, parents, legs, rest_positions, source_legs, source_rest, min_ratio=0.55, follow=0.9):
         self.parents = np.asarray(parents, dtype=int)
         self.legs = [(int(a), int(b)) for a, b in legs]
         pt0 = np.asarray(rest_positions, dtype=np.float64)
@@ -74,7 +71,6 @@ class FeetApart:
         self.source_feet = (int(sfl), int(sfr))
         w_s = float(np.linalg.norm(ps0[sl] - ps0[sr]))
         self.hips = float(np.linalg.norm(pt0[tl] - pt0[tr])) / w_s if w_s > 0 else 0.0
-        self.pelvis = int(pelvis)
         self.min_ratio = float(min_ratio)
         self.follow = float(follow)
         # the thigh and the joints down to the foot turn; the foot and below keep their orientation
@@ -90,11 +86,13 @@ class FeetApart:
             j = self.parents[j]
         return [int(thigh)] + out[::-1]
 
-    def minimum(self, source_positions) -> np.ndarray:
-        """``d_min`` (F,) from the source joint positions (F, Js, 3)."""
+    def minimum(self, source_positions, left) -> tuple:
+        """The floor ``min_ratio * d_t0`` (F,) of the ankle distance and the lateral minimum
+        ``follow * w_t / w_s * l_s(f)`` (F,), ``l_s`` the source ankles' separation along ``left`` (F, 3)."""
         sl, sr = self.source_feet
-        d_s = np.linalg.norm(source_positions[:, sl] - source_positions[:, sr], axis=1)
-        return np.maximum(self.min_ratio * self.d_t0, self.follow * self.hips * d_s)
+        lateral_s = np.sum((source_positions[:, sl] - source_positions[:, sr]) * left, axis=1)
+        floor = np.full(len(left), self.min_ratio * self.d_t0)
+        return floor, self.follow * self.hips * np.maximum(lateral_s, 0.0)
 
     def solve(self, rots, pos, source_positions) -> list:
         """World rotations with the legs turned where the ankles are too close.
@@ -116,20 +114,19 @@ class FeetApart:
             return rots
         (tl, fl), (tr, fr) = self.legs
         sep = pos[:, fl] - pos[:, fr]
-        d = np.linalg.norm(sep, axis=1)
-        d_min = self.minimum(source_positions)
-        short = d < d_min
+        left = _horizontal(pos[:, tl] - pos[:, tr])  # across the body: from the right hip to the left
+        left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), 1e-12)
+        lateral = np.sum(sep * left, axis=1)  # left ankle minus right ankle across the body
+        others = np.sum(sep**2, axis=1) - lateral**2  # front-back and vertical parts, kept
+        floor, follow = self.minimum(source_positions, left)
+        # the lateral separation that gives the floor distance, and the one in proportion to the hips
+        want = np.maximum(np.sqrt(np.maximum(floor**2 - others, 0.0)), follow)
+        short = (np.sqrt(lateral**2 + others) < floor) | (lateral < follow)
         self.adjusted = int(short.sum())
         if not short.any():
             return rots
-        h = _horizontal(sep)
-        hn = np.linalg.norm(h, axis=1)
-        left = _horizontal(rots[self.pelvis].apply([1.0, 0.0, 0.0]))
-        left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), 1e-12)
-        direction = np.where(hn[:, None] > 1e-3 * self.d_t0, h / np.maximum(hn, 1e-12)[:, None], left)
-        v = sep @ _UP
-        want = np.sqrt(np.maximum(d_min**2 - v**2, 0.0))
-        push = np.where(short, np.maximum(want - hn, 0.0) / 2.0, 0.0)
+        push = np.where(short, np.maximum(want - lateral, 0.0) / 2.0, 0.0)
+        direction = left
         out = list(rots)
         for (thigh, foot), sub, sign in zip(self.legs, self.subtrees, (1.0, -1.0)):
             a = pos[:, foot] - pos[:, thigh]

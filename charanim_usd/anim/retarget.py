@@ -411,7 +411,7 @@ class Retargeter:
         self.feet_apart = None
         if legs is not None and all(j in self.pairs for leg in legs for j in leg):
             slegs = [(self.pairs[t], self.pairs[f]) for t, f in legs]
-            self.feet_apart = FeetApart(self.tp, legs, self.pt0, slegs, self.ps0, pelvis=self.root)
+            self.feet_apart = FeetApart(self.tp, legs, self.pt0, slegs, self.ps0)
         self.ground_points = None
         if ground_points is not None and self.feet:
             self._set_ground_points(*ground_points, height=h)
