@@ -11,8 +11,8 @@ line from the right hip joint to the left one) at least
 
 with ``l_s(f)`` the source ankles' separation across the body at the frame and ``w_t``, ``w_s`` the
 hip widths (distance between the two thigh joints, target rest and source reference pose): apart
-in proportion to the hips (a wide-hipped character keeps a wide stance); the stride (front-back) is
-the source's, as the root travel is. Where either fails, each leg turns about its hip joint (thigh
+in proportion to the hips (a wide-hipped character keeps a wide stance; none when the source's feet
+are crossed, as in a dance step); the stride (front-back) is the source's, as the root travel is. Where either fails, each leg turns about its hip joint (thigh
 and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest
 rotation that moves its ankle half the missing separation across the body, away from the other
 ankle. Frames where the ankles are far enough are not changed: bone directions stay the source's.
@@ -121,7 +121,8 @@ class FeetApart:
         floor, follow = self.minimum(source_positions, left)
         # the lateral separation that gives the floor distance, and the one in proportion to the hips
         want = np.maximum(np.sqrt(np.maximum(floor**2 - others, 0.0)), follow)
-        short = (np.sqrt(lateral**2 + others) < floor) | (lateral < follow)
+        # a source with its feet crossed (a dance step) has no lateral minimum: only the floor holds
+        short = (np.sqrt(lateral**2 + others) < floor) | ((follow > 0) & (lateral < follow))
         self.adjusted = int(short.sum())
         if not short.any():
             return rots
