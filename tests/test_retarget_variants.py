@@ -346,33 +346,6 @@ def test_direction_and_roll_of_every_mapped_bone(realdata, samples, tmp_path, ta
         assert len(rolls) >= 12 and max(rolls.values()) <= 5.0, rolls
 
 
-if __name__ == "__main__":
-    import tempfile
-
-    root = Path(__file__).resolve().parent.parent
-    realdata = Path(__import__("os").environ.get("CHARANIM_REALDATA", root.parent / "shared" / "realdata"))
-    with tempfile.TemporaryDirectory() as tmp:
-        for target in (
-            root / "sample_stages" / "template_humanoid.usda",
-            realdata / "rigs" / "CesiumMan.usdz",
-        ):
-            for bvh in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
-                m = read_bvh(realdata / "bvh" / bvh)
-                results = {}
-                for kind in sys.argv[1:] or ["original", "suffix", "structural", "rotated"]:
-                    figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
-                    results[kind] = (rt, jm)
-                    print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
-                    apart = figs.pop("_apart")
-                    print(f"  legs turned apart on {apart[0]:.0f} of {apart[1]:.0f} frames")
-                    for k, (mean, mx, roll) in figs.items():
-                        print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
-                if "rotated" in results and "original" in results:
-                    rolls = absolute_roll(target, results["rotated"][0], *results["original"])
-                    print("  rotated frames against the original file, roll (degrees):")
-                    print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
-
-
 def test_a_datasets_files_read_alike_when_the_root_offset_is_the_start_position(realdata):
     # one capture system's files: the root OFFSET is the world start position (1 m up, 4 m back of
     # the origin), the channels the whole translation; one file a long walk, the other a short take
@@ -473,3 +446,99 @@ def test_held_out_exporter_conventions_map_as_the_original(realdata, samples, co
             assert len(jm.pairs) >= 18
             by = [jm.source_how[s] for s in jm.pairs.values()]
             assert by.count("structure") <= 1, (convention, name, by)  # the names decide
+
+
+def _helpers_text(motion) -> str:
+    """The motion with twist, zero-length and end joints, every joint named ``joint<k>``."""
+    parts, _ = with_helpers(motion)
+    parts["names"] = [f"joint{k}" for k in range(len(parts["names"]))]
+    return bvh_text(**parts)
+
+
+def sweep(targets, out_dir):
+    """Figures of every shared humanoid file and variant on each target; feet on the whole walk.
+
+    Prints one line per (target, file, variant): joints mapped, the largest per-bone direction mean
+    and max, the largest roll, and for the turned frames the largest absolute roll against the
+    original file's result; then the walk's feet (ankle distance over rest, lowest point over height).
+    """
+    from test_feet import feet_figures
+
+    kinds = ["original", "suffix", "structural", "rotated", "rotated+structural", "helpers"]
+    realdata = Path(__import__("os").environ["CHARANIM_REALDATA"])
+    for tname, target in targets.items():
+        for name in HUMANOIDS:
+            m = read_bvh(realdata / "bvh" / name)
+            if m.num_frames > 300:
+                m.motion = m.motion[::4]
+                m._cache.clear()
+            base = None
+            for kind in kinds:
+                text = _helpers_text(m) if kind == "helpers" else variant_text(m, kind)
+                figs, rt, jm = measure(target, text, out_dir, f"{tname}_{kind}".replace("+", "_"))
+                figs.pop("_apart")
+                line = (
+                    f"{tname} {name} {kind}: {len(jm.pairs)} mapped, direction mean "
+                    f"{max(v[0] for v in figs.values()):.2f} max {max(v[1] for v in figs.values()):.2f}, "
+                    f"roll {max(v[2] for v in figs.values()):.2f}"
+                )
+                if kind == "original":
+                    base = (rt, jm)
+                elif kind == "rotated":
+                    line += f", absolute roll against the original {max(absolute_roll(target, rt, *base).values()):.2g}"
+                print(line, flush=True)
+        walk = read_bvh(realdata / "bvh" / "cmu_walk.bvh")
+        for kind in ("original", "rotated", "helpers"):
+            f = Path(out_dir) / f"feet_{kind}.bvh"
+            f.write_text(_helpers_text(walk) if kind == "helpers" else variant_text(walk, kind))
+            ratio, ground = feet_figures(target, f, Path(out_dir) / f"feet_{kind}.usda")
+            print(
+                f"{tname} cmu_walk {kind}: ankles >= {ratio.min():.3f} of rest apart, lowest point "
+                f"{100 * ground.min():.2g}% .. {100 * ground.max():.2f}% of the height"
+            )
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent
+    realdata = Path(__import__("os").environ.get("CHARANIM_REALDATA", root.parent / "shared" / "realdata"))
+    with tempfile.TemporaryDirectory() as tmp:
+        if "--all" in sys.argv:  # every file and variant; --char2: also on char2 fitted on the template
+            targets = {
+                "template": root / "sample_stages" / "template_humanoid.usda",
+                "CesiumMan": realdata / "rigs" / "CesiumMan.usdz",
+            }
+            if "--char2" in sys.argv:
+                from charanim_usd.layers.fit import fit_character
+
+                images = realdata / "images" / "char2"
+                targets["char2"] = Path(tmp) / "char2_fit.usda"
+                fit_character(
+                    targets["template"],
+                    images / "texture.png",
+                    targets["char2"],
+                    mask=images / "mask.png",
+                    annotations=images / "char_cfg.yaml",
+                )
+            sweep(targets, tmp)
+            sys.exit(0)
+        for target in (
+            root / "sample_stages" / "template_humanoid.usda",
+            realdata / "rigs" / "CesiumMan.usdz",
+        ):
+            for bvh in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
+                m = read_bvh(realdata / "bvh" / bvh)
+                results = {}
+                for kind in sys.argv[1:] or ["original", "suffix", "structural", "rotated"]:
+                    figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
+                    results[kind] = (rt, jm)
+                    print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
+                    apart = figs.pop("_apart")
+                    print(f"  legs turned apart on {apart[0]:.0f} of {apart[1]:.0f} frames")
+                    for k, (mean, mx, roll) in figs.items():
+                        print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
+                if "rotated" in results and "original" in results:
+                    rolls = absolute_roll(target, results["rotated"][0], *results["original"])
+                    print("  rotated frames against the original file, roll (degrees):")
+                    print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
