@@ -430,22 +430,31 @@ def _held_out_names(motion, convention):
     return names
 
 
-@pytest.mark.parametrize("convention", sorted(_HELD_OUT))
-def test_held_out_exporter_conventions_map_as_the_original(realdata, samples, convention):
+@pytest.fixture(scope="module")
+def maps_of_the_originals(realdata, samples):
+    """``(template, motion, its joint map)`` for the two targets and two motions, read once."""
     from charanim_usd.usd.template import read_template
 
+    out = []
     for target in (samples / "template_humanoid.usda", realdata / "rigs" / "CesiumMan.usdz"):
         template = read_template(target)
         for name in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
             motion = read_bvh(realdata / "bvh" / name)
-            names = _held_out_names(motion, convention)
-            renamed_motion = parse_bvh(bvh_text(**as_parts(motion, names)), path=f"{name}:{convention}")
-            base = motion_joint_map(motion, template)
-            jm = motion_joint_map(renamed_motion, template)
-            assert jm.pairs == base.pairs, (convention, name, target.name)
-            assert len(jm.pairs) >= 18
-            by = [jm.source_how[s] for s in jm.pairs.values()]
-            assert by.count("structure") <= 1, (convention, name, by)  # the names decide
+            out.append((template, motion, motion_joint_map(motion, template)))
+    return out
+
+
+@pytest.mark.parametrize("convention", sorted(_HELD_OUT))
+def test_held_out_exporter_conventions_map_as_the_original(maps_of_the_originals, convention):
+    for template, motion, base in maps_of_the_originals:
+        name = Path(motion.path).name
+        names = _held_out_names(motion, convention)
+        renamed_motion = parse_bvh(bvh_text(**as_parts(motion, names)), path=f"{name}:{convention}")
+        jm = motion_joint_map(renamed_motion, template)
+        assert jm.pairs == base.pairs, (convention, name, template.joint_names[0])
+        assert len(jm.pairs) >= 18
+        by = [jm.source_how[s] for s in jm.pairs.values()]
+        assert by.count("structure") <= 1, (convention, name, by)  # the names decide
 
 
 def _helpers_text(motion) -> str:
