@@ -1,6 +1,7 @@
 """Joint roles from a humanoid skeleton's shape when its names do not tell them (no pxr).
 
-:func:`roles_from_structure` reads the hierarchy and one pose (joint positions):
+:func:`roles_from_structure` reads the hierarchy and one pose (joint positions); leaf joints that
+are End Sites in all but name (``HeadTop_End``, given by the caller) are left out:
 
 1. The *hips* is the first joint, down from the root, with two or more children. Its branch with
    the most joints is the spine (it carries the arms and the head); of the others (a branch that
@@ -11,12 +12,20 @@
    subtrees of equal size (mirror limbs; else the two largest); of the others, the one whose
    subtree reaches highest is the neck and head. Spine joints between the hips and the chest are ``spine``,
    ``spine1``, ``spine2`` from the bottom.
-3. A limb chain (following the child with the largest subtree) has its two long bones where the sum
-   of two consecutive segment lengths is largest: for a leg ``thigh``, ``shin``, then ``foot`` and
-   ``toe`` after them and ``hip`` (a pelvis side joint) before; for an arm ``upperarm``, ``forearm``,
-   ``hand``, and ``clavicle`` before; an arm whose chain forks into fingers has its hand at the fork.
+3. A limb chain (following the child with the largest subtree; at a fork into several equal toes,
+   the middle one) is cut into *bones*: zero-length runs count as their first joint, and the chain
+   is cut only where it turns by more than 12 degrees, so a twist or roll joint inside a segment
+   (MakeHuman's ``upperarm01`` -> ``upperarm02`` -> ``lowerarm01``) gets no role; a bone at least
+   twice as long as its neighbours that holds inner joints is a straight limb (knee or elbow unbent
+   at rest) and is cut at its inner joint nearest half its length. The two long bones are the
+   consecutive pair of largest summed length: for a leg ``thigh``, ``shin``, then ``foot`` and
+   ``toe`` at the ends of that bone and the next, and ``hip`` (a pelvis side joint) for the chain's
+   first joint before them; for an arm ``upperarm``, ``forearm``, ``hand``, and ``clavicle`` before
+   (a collar in line with the upper arm gives it its first segment); an arm whose chain forks into
+   fingers has its hand at the fork and the two bones before it.
 4. The neck chain: the first joint is ``neck`` and the next ``neck1``; ``head`` is the first joint
-   of the chain with two or more children (eyes, jaw, head top), else its last joint.
+   of the chain with two or more children (eyes, jaw, head top), else its last joint (zero-length
+   end joints counting as it).
 5. Left and right: the character's left is ``up x forward``, forward being the direction the toes
    point from the feet; without toe joints the direction the knees stand out of their hip-ankle
    lines (knees bend forward), and with straight legs too the horizontal +Z of the BVH convention.
