@@ -177,17 +177,18 @@ def level_feet_frame(positions, roles) -> int:
 
 
 def end_joints(motion) -> list:
-    """Leaf joints whose rotation never changes over a motion of two or more frames (``HeadTop_End``).
+    """Leaf joints that never rotate over a motion of two or more frames (``HeadTop_End``).
 
     Some exporters write each End Site as a joint with channels that stay zero; nothing hangs on it,
-    so its rotation does not matter: for the shape of the skeleton it is an End Site.
+    so its rotation does not matter: for the shape of the skeleton it is an End Site. (A head that
+    holds still at a turn is kept: only the identity counts.)
     """
     if motion.num_frames < 2:
         return []
     q = motion.local_quaternions()
     has_child = np.zeros(motion.num_joints, dtype=bool)
     has_child[[p for p in motion.parents if p >= 0]] = True
-    still = np.abs(np.einsum("fjc,jc->fj", q, q[0])).min(axis=0) > 1.0 - 1e-9
+    still = np.abs(q[..., 0]).min(axis=0) > 1.0 - 1e-9  # no rotation at any frame
     return [j for j in range(motion.num_joints) if still[j] and not has_child[j]]
 
 
