@@ -47,8 +47,9 @@ def test_feet_apart_pushes_crossing_ankles_to_the_floor_distance():
 
 def test_feet_apart_in_proportion_to_the_hips_across_the_body_not_along_the_stride():
     # a stride: left ankle 3 ahead, right 3 behind, 0.4 apart across the body. The source's hips are
-    # half as wide (w_s = 1, target w_t = 2) with the same 0.4: in proportion the target's ankles
-    # should be 0.9 * 2 * 0.4 = 0.72 apart across; the front-back stride is the source's and stays
+    # half as wide (w_s = 1, target w_t = 2), its legs as long, its ankles 0.4 apart: the feet stand
+    # 0.6 inside the hips, so the target's should be at least 0.9 * (2 - 0.6) = 1.26 apart across;
+    # the front-back stride is the source's and stays
     parents = [-1, 0, 1, 2, 0, 4, 5]
     rest = np.array(
         [[0, 10, 0], [1, 10, 0], [1, 5, 0], [1, 0, 0], [-1, 10, 0], [-1, 5, 0], [-1, 0, 0]], float
@@ -61,12 +62,12 @@ def test_feet_apart_in_proportion_to_the_hips_across_the_body_not_along_the_stri
     spose = pose.copy()
     spose[[1, 4], 0] = 0.5, -0.5
     solver = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), src)
-    assert solver.hips == pytest.approx(2.0)
+    assert solver.hips == pytest.approx(2.0) and solver.leg_ratio == pytest.approx(1.0)
     rots = [Rotation.identity(1) for _ in parents]
     out = solver.solve(rots, pose[None], spose[None])
     assert solver.adjusted == 1
     ankle = [pose[h] + out[h][0].apply(pose[a] - pose[h]) for h, a in ((1, 3), (4, 6))]
-    assert ankle[0][0] - ankle[1][0] == pytest.approx(0.72, abs=0.01)  # apart across the body
+    assert ankle[0][0] - ankle[1][0] == pytest.approx(1.26, abs=0.01)  # apart across the body
     assert abs(ankle[0][2] - 3.0) < 0.02 and abs(ankle[1][2] + 3.0) < 0.02  # the stride kept
     # the source's own proportions (hips as wide): nothing to do
     same = FeetApart(parents, ((1, 3), (4, 6)), rest, ((1, 3), (4, 6)), rest)

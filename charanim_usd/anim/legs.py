@@ -7,12 +7,15 @@ distance between the two ankles at least ``min_ratio * d_t0`` (``d_t0`` the targ
 distance: no foot through the other), and their separation across the body (along the horizontal
 line from the right hip joint to the left one) at least
 
-    ``follow * l_s(f) * w_t / w_s``
+    ``follow * (w_t + (l_s(f) - w_s) * r)``
 
-with ``l_s(f)`` the source ankles' separation across the body at the frame and ``w_t``, ``w_s`` the
-hip widths (distance between the two thigh joints, target rest and source reference pose): apart
-in proportion to the hips (a wide-hipped character keeps a wide stance; none when the source's feet
-are crossed, as in a dance step); the stride (front-back) is the source's, as the root travel is. Where either fails, each leg turns about its hip joint (thigh
+with ``l_s(f)`` the source ankles' separation across the body at the frame, ``w_t``, ``w_s`` the
+hip widths (distance between the two thigh joints, target rest and source reference pose) and
+``r`` the ratio of leg lengths (hip joint to ankle): the hips' part of the stance in proportion to
+the hips, the legs' part (how far the feet stand in or out of the hips) in proportion to the legs,
+so a wide-hipped character keeps a wide stance and its legs do not cross under it (none when the
+source's feet are crossed, as in a dance step); the stride (front-back) is the source's, as the
+root travel is. Where either fails, each leg turns about its hip joint (thigh
 and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest
 rotation that moves its ankle half the missing separation across the body, away from the other
 ankle. Frames where the ankles are far enough are not changed: bone directions stay the source's.
@@ -69,8 +72,13 @@ class FeetApart:
         self.d_t0 = float(np.linalg.norm(pt0[fl] - pt0[fr]))
         (sl, sfl), (sr, sfr) = source_legs
         self.source_feet = (int(sfl), int(sfr))
-        w_s = float(np.linalg.norm(ps0[sl] - ps0[sr]))
-        self.hips = float(np.linalg.norm(pt0[tl] - pt0[tr])) / w_s if w_s > 0 else 0.0
+        self.w_s = float(np.linalg.norm(ps0[sl] - ps0[sr]))
+        self.w_t = float(np.linalg.norm(pt0[tl] - pt0[tr]))
+        self.hips = self.w_t / self.w_s if self.w_s > 0 else 0.0
+        # leg length ratio (hip joint to ankle, mean of the two legs), target over source
+        l_s = np.mean([np.linalg.norm(ps0[f] - ps0[t]) for t, f in ((sl, sfl), (sr, sfr))])
+        l_t = np.mean([np.linalg.norm(pt0[f] - pt0[t]) for t, f in self.legs])
+        self.leg_ratio = float(l_t / l_s) if l_s > 0 else 0.0
         self.min_ratio = float(min_ratio)
         self.follow = float(follow)
         # the thigh and the joints down to the foot turn; the foot and below keep their orientation
@@ -88,11 +96,13 @@ class FeetApart:
 
     def minimum(self, source_positions, left) -> tuple:
         """The floor ``min_ratio * d_t0`` (F,) of the ankle distance and the lateral minimum
-        ``follow * w_t / w_s * l_s(f)`` (F,), ``l_s`` the source ankles' separation along ``left`` (F, 3)."""
+        ``follow * (w_t + (l_s(f) - w_s) * r)`` (F,; 0 where ``l_s <= 0``), ``l_s`` the source
+        ankles' separation along ``left`` (F, 3), ``r`` the leg length ratio."""
         sl, sr = self.source_feet
         lateral_s = np.sum((source_positions[:, sl] - source_positions[:, sr]) * left, axis=1)
         floor = np.full(len(left), self.min_ratio * self.d_t0)
-        return floor, self.follow * self.hips * np.maximum(lateral_s, 0.0)
+        want = self.w_t + (lateral_s - self.w_s) * self.leg_ratio
+        return floor, np.where(lateral_s > 0, self.follow * np.maximum(want, 0.0), 0.0)
 
     def solve(self, rots, pos, source_positions) -> list:
         """World rotations with the legs turned where the ankles are too close.
