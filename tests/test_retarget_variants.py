@@ -14,7 +14,8 @@ Figures:
   forward kinematics of this file (:func:`_fk`, scipy Euler angles from the channel columns). The
   roll of bone ``p -> j`` is the twist about the bone of the turn of joint ``p`` since the first
   frame, target against source (so the source's choice of joint frames does not enter); for a
-  variant with turned frames the absolute roll is also compared with the original file's result.
+  variant with turned frames the absolute roll (and direction) is also compared with the original
+  file's result, bone by bone: within 5 degrees.
 
 Run as a script to print the figures: ``.venv/bin/python tests/test_retarget_variants.py``.
 """
@@ -29,7 +30,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.bvh import parse_bvh, read_bvh, up_axis_rotation
-from charanim_usd.anim.bvh.variants import SCHEMES, as_parts, bvh_text, renamed, rotated_frames
+from charanim_usd.anim.bvh.variants import SCHEMES, as_parts, bvh_text, renamed, rotated_frames, with_helpers
 from charanim_usd.anim.pipeline import motion_joint_map
 
 HUMANOIDS = [
@@ -227,13 +228,50 @@ def test_every_variant_maps_the_body(realdata, samples, name):
         assert len(jm.pairs) >= 18, (name, kind, len(jm.pairs), jm.unmapped_target)
         jc = motion_joint_map(v, cesium)
         assert len(jc.pairs) >= min(mappable_c, 18) - 1, (name, kind, len(jc.pairs), mappable_c)
-        if kind in ("suffix", "short", "prefix", "namespaced", "dot", "lft", "camel", "rotated"):
-            # what the names say is what the original's names said: the same source joint per target joint
-            # (bvhio's Chest: its profile calls it the lower spine, its words and shape the chest)
+        if kind != "original":
+            # what the names (or the shape alone) say is what the original's names said: the same
+            # source joint per target joint, compared with the true one (bvhio's Chest: its profile
+            # calls it the lower spine, its words and shape the chest)
             differ = [template.joint_names[t] for t in base.pairs if base.pairs[t] != jm.pairs.get(t)]
             assert len(differ) <= 2, (name, kind, differ)
         if kind == "structural":
             assert set(jm.source_how.values()) <= {"structure"}
+
+
+@pytest.mark.parametrize("name", HUMANOIDS)
+def test_numbered_joints_with_twist_zero_length_and_end_joints_map_as_the_names_do(realdata, samples, name):
+    # MakeHuman-style rigs: twist joints splitting each limb bone, zero-length joints, End Sites as
+    # joints; every joint named only by its number. Each structural pair is compared with the pair the
+    # original file's names give (the true source joint), not just counted.
+    from charanim_usd.usd.template import read_template
+
+    motion = read_bvh(realdata / "bvh" / name)
+    parts, origin = with_helpers(motion)
+    helped = parse_bvh(bvh_text(**parts), path=f"{name}:helpers")
+    keep = [i for i, o in enumerate(origin) if o is not None]
+    np.testing.assert_allclose(  # the original joints move as before
+        helped.world_positions()[:, keep], motion.world_positions()[:, [origin[i] for i in keep]], atol=1e-4
+    )
+    assert helped.num_joints >= motion.num_joints + 12
+    parts["names"] = [f"joint{k}" for k in range(len(parts["names"]))]
+    numbered = parse_bvh(bvh_text(**parts), path=f"{name}:numbered")
+    new_index = {o: i for i, o in enumerate(origin) if o is not None}
+    for target in (samples / "template_humanoid.usda", realdata / "rigs" / "CesiumMan.usdz"):
+        template = read_template(target)
+        truth = motion_joint_map(motion, template)
+        jm = motion_joint_map(numbered, template)
+        assert set(jm.source_how.values()) <= {"structure"}
+        right = [t for t, s in truth.pairs.items() if jm.pairs.get(t) == new_index[s]]
+        wrong = {
+            template.joint_names[t]: numbered.joint_names[jm.pairs[t]] for t in jm.pairs if t not in right
+        }
+        # at least 18 right where the file has the body parts (bvhio has 18: no toes, neck1, lower spine)
+        assert len(right) >= min(18, len(truth.pairs) - 1) and len(right) >= len(truth.pairs) - 1, (
+            target.name,
+            wrong,
+        )
+        # no helper joint drives a target joint
+        assert all(origin[s] is not None for s in jm.pairs.values()), wrong
 
 
 def test_retarget_map_shows_where_roles_came_from(realdata, samples, tmp_path, capsys):
@@ -301,39 +339,11 @@ def test_direction_and_roll_of_every_mapped_bone(realdata, samples, tmp_path, ta
     assert worst_dir <= 2.0, figures
     assert worst_roll <= 5.0, figures
     if kind == "rotated":
-        # turned joint frames: the torso turns as the original file's result does (no corkscrew);
-        # the limbs' rest roll is an estimate (the file does not tell it), printed by the script
+        # turned joint frames (orients baked): every bone turns as in the original file's result,
+        # about its own axis too (the rest alignment is taken at a world pose of the motion)
         _, rt0, jm0 = measure(target_path, variant_text(motion, "original"), tmp_path, "original")
         rolls = absolute_roll(target_path, rt, rt0, jm0)
-        torso = {r: v for r, v in rolls.items() if r in ("hips", "spine", "spine1", "spine2", "neck")}
-        assert torso and max(torso.values()) <= 8.0, rolls
-
-
-if __name__ == "__main__":
-    import tempfile
-
-    root = Path(__file__).resolve().parent.parent
-    realdata = Path(__import__("os").environ.get("CHARANIM_REALDATA", root.parent / "shared" / "realdata"))
-    with tempfile.TemporaryDirectory() as tmp:
-        for target in (
-            root / "sample_stages" / "template_humanoid.usda",
-            realdata / "rigs" / "CesiumMan.usdz",
-        ):
-            for bvh in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
-                m = read_bvh(realdata / "bvh" / bvh)
-                results = {}
-                for kind in sys.argv[1:] or ["original", "suffix", "structural", "rotated"]:
-                    figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
-                    results[kind] = (rt, jm)
-                    print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
-                    apart = figs.pop("_apart")
-                    print(f"  legs turned apart on {apart[0]:.0f} of {apart[1]:.0f} frames")
-                    for k, (mean, mx, roll) in figs.items():
-                        print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
-                if "rotated" in results and "original" in results:
-                    rolls = absolute_roll(target, results["rotated"][0], *results["original"])
-                    print("  rotated frames against the original file, roll (degrees):")
-                    print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
+        assert len(rolls) >= 12 and max(rolls.values()) <= 5.0, rolls
 
 
 def test_a_datasets_files_read_alike_when_the_root_offset_is_the_start_position(realdata):
@@ -359,3 +369,185 @@ def test_a_datasets_files_read_alike_when_the_root_offset_is_the_start_position(
     for rows, want in ((values, True), (values[:40], False)):
         v = np.median(rows[:, :3], axis=0)
         assert (np.linalg.norm(v) < 0.5 * np.linalg.norm(v - start)) == want
+
+
+# exporters' conventions the variants module does not write (held out from the names the tokenizer
+# was written against): 3ds Max Biped, Blender, Unreal, Rokoko, Xsens, Mixamo's own
+_SIDE = {"l": ("L", "l", "Left"), "r": ("R", "r", "Right")}
+_HELD_OUT = {
+    "biped": (
+        ("Bip01 Pelvis", "Bip01 Spine", "Bip01 Spine1", "Bip01 Spine2", "Bip01 Spine3", "Bip01 Neck",
+         "Bip01 Neck1", "Bip01 Head"),
+        ("Pelvis", "Thigh", "Calf", "Foot", "Toe0", "Clavicle", "UpperArm", "Forearm", "Hand"),
+        "Bip01 {S} {w}",
+    ),
+    "blender": (
+        ("hips", "spine", "spine.001", "spine.002", "chest", "neck", "neck.001", "head"),
+        ("pelvis", "thigh", "shin", "foot", "toe", "shoulder", "upper_arm", "forearm", "hand"),
+        "{w}.{S}",
+    ),
+    "unreal": (
+        ("pelvis", "spine_01", "spine_02", "spine_03", "spine_04", "neck_01", "neck_02", "head"),
+        ("pelvis", "thigh", "calf", "foot", "ball", "clavicle", "upperarm", "lowerarm", "hand"),
+        "{w}_{s}",
+    ),
+    "rokoko": (
+        ("Hips", "Spine1", "Spine2", "Spine3", "Spine4", "Neck", "Neck2", "Head"),
+        ("Hip", "Thigh", "Shin", "Foot", "Toe", "Shoulder", "Arm", "ForeArm", "Hand"),
+        "{Side}{w}",
+    ),
+    "xsens": (
+        ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Neck2", "Head"),
+        ("Hip", "UpperLeg", "LowerLeg", "Foot", "Toe", "Shoulder", "UpperArm", "ForeArm", "Hand"),
+        "{Side}{w}",
+    ),
+    "mixamo": (
+        tuple("mixamorig:" + n for n in ("Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head")),
+        ("HipJoint", "UpLeg", "Leg", "Foot", "ToeBase", "Shoulder", "Arm", "ForeArm", "Hand"),
+        "mixamorig:{Side}{w}",
+    ),
+}  # fmt: skip
+_CENTRE_ROLES = ("hips", "spine", "spine1", "spine2", "chest", "neck", "neck1", "head")
+_SIDE_PARTS = ("hip", "thigh", "shin", "foot", "toe", "clavicle", "upperarm", "forearm", "hand")
+
+
+def _held_out_names(motion, convention):
+    from charanim_usd.anim.profiles import detect_profile
+
+    centre, parts, pattern = _HELD_OUT[convention]
+    _, roles = detect_profile(motion.joint_names)
+    names = []
+    for j in range(motion.num_joints):
+        role = roles.get(j)
+        if role is None:  # other joints (fingers, eyes) as the exporter names them: its prefix, a number
+            names.append(pattern.split("{")[0] + f"Xtra{j}")
+        elif role in _CENTRE_ROLES:
+            names.append(centre[_CENTRE_ROLES.index(role)])
+        else:
+            side, part = role.split("_", 1)
+            S, s, Side = _SIDE[side]
+            names.append(pattern.format(S=S, s=s, Side=Side, w=parts[_SIDE_PARTS.index(part)]))
+    return names
+
+
+@pytest.fixture(scope="module")
+def maps_of_the_originals(realdata, samples):
+    """``(template, motion, its joint map)`` for the two targets and two motions, read once."""
+    from charanim_usd.usd.template import read_template
+
+    out = []
+    for target in (samples / "template_humanoid.usda", realdata / "rigs" / "CesiumMan.usdz"):
+        template = read_template(target)
+        for name in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
+            motion = read_bvh(realdata / "bvh" / name)
+            out.append((template, motion, motion_joint_map(motion, template)))
+    return out
+
+
+@pytest.mark.parametrize("convention", sorted(_HELD_OUT))
+def test_held_out_exporter_conventions_map_as_the_original(maps_of_the_originals, convention):
+    for template, motion, base in maps_of_the_originals:
+        name = Path(motion.path).name
+        names = _held_out_names(motion, convention)
+        renamed_motion = parse_bvh(bvh_text(**as_parts(motion, names)), path=f"{name}:{convention}")
+        jm = motion_joint_map(renamed_motion, template)
+        assert jm.pairs == base.pairs, (convention, name, template.joint_names[0])
+        assert len(jm.pairs) >= 18
+        by = [jm.source_how[s] for s in jm.pairs.values()]
+        assert by.count("structure") <= 1, (convention, name, by)  # the names decide
+
+
+def _helpers_text(motion) -> str:
+    """The motion with twist, zero-length and end joints, every joint named ``joint<k>``."""
+    parts, _ = with_helpers(motion)
+    parts["names"] = [f"joint{k}" for k in range(len(parts["names"]))]
+    return bvh_text(**parts)
+
+
+def sweep(targets, out_dir):
+    """Figures of every shared humanoid file and variant on each target; feet on the whole walk.
+
+    Prints one line per (target, file, variant): joints mapped, the largest per-bone direction mean
+    and max, the largest roll, and for the turned frames the largest absolute roll against the
+    original file's result; then the walk's feet (ankle distance over rest, lowest point over height).
+    """
+    from test_feet import feet_figures
+
+    kinds = ["original", "suffix", "structural", "rotated", "rotated+structural", "helpers"]
+    realdata = Path(__import__("os").environ["CHARANIM_REALDATA"])
+    for tname, target in targets.items():
+        for name in HUMANOIDS:
+            m = read_bvh(realdata / "bvh" / name)
+            if m.num_frames > 300:
+                m.motion = m.motion[::4]
+                m._cache.clear()
+            base = None
+            for kind in kinds:
+                text = _helpers_text(m) if kind == "helpers" else variant_text(m, kind)
+                figs, rt, jm = measure(target, text, out_dir, f"{tname}_{kind}".replace("+", "_"))
+                figs.pop("_apart")
+                line = (
+                    f"{tname} {name} {kind}: {len(jm.pairs)} mapped, direction mean "
+                    f"{max(v[0] for v in figs.values()):.2f} max {max(v[1] for v in figs.values()):.2f}, "
+                    f"roll {max(v[2] for v in figs.values()):.2f}"
+                )
+                if kind == "original":
+                    base = (rt, jm)
+                elif kind == "rotated":
+                    line += f", absolute roll against the original {max(absolute_roll(target, rt, *base).values()):.2g}"
+                print(line, flush=True)
+        walk = read_bvh(realdata / "bvh" / "cmu_walk.bvh")
+        for kind in ("original", "rotated", "helpers"):
+            f = Path(out_dir) / f"feet_{kind}.bvh"
+            f.write_text(_helpers_text(walk) if kind == "helpers" else variant_text(walk, kind))
+            ratio, ground = feet_figures(target, f, Path(out_dir) / f"feet_{kind}.usda")
+            print(
+                f"{tname} cmu_walk {kind}: ankles >= {ratio.min():.3f} of rest apart, lowest point "
+                f"{100 * ground.min():.2g}% .. {100 * ground.max():.2f}% of the height"
+            )
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    root = Path(__file__).resolve().parent.parent
+    realdata = Path(__import__("os").environ.get("CHARANIM_REALDATA", root.parent / "shared" / "realdata"))
+    with tempfile.TemporaryDirectory() as tmp:
+        if "--all" in sys.argv:  # every file and variant; --char2: also on char2 fitted on the template
+            targets = {
+                "template": root / "sample_stages" / "template_humanoid.usda",
+                "CesiumMan": realdata / "rigs" / "CesiumMan.usdz",
+            }
+            if "--char2" in sys.argv:
+                from charanim_usd.layers.fit import fit_character
+
+                images = realdata / "images" / "char2"
+                targets["char2"] = Path(tmp) / "char2_fit.usda"
+                fit_character(
+                    targets["template"],
+                    images / "texture.png",
+                    targets["char2"],
+                    mask=images / "mask.png",
+                    annotations=images / "char_cfg.yaml",
+                )
+            sweep(targets, tmp)
+            sys.exit(0)
+        for target in (
+            root / "sample_stages" / "template_humanoid.usda",
+            realdata / "rigs" / "CesiumMan.usdz",
+        ):
+            for bvh in ("cmu_walk.bvh", "mixamo_prefixed_freebvh.bvh"):
+                m = read_bvh(realdata / "bvh" / bvh)
+                results = {}
+                for kind in sys.argv[1:] or ["original", "suffix", "structural", "rotated"]:
+                    figs, rt, jm = measure(target, variant_text(m, kind), tmp, kind)
+                    results[kind] = (rt, jm)
+                    print(f"{target.name} {bvh} {kind}: {len(figs)} bones")
+                    apart = figs.pop("_apart")
+                    print(f"  legs turned apart on {apart[0]:.0f} of {apart[1]:.0f} frames")
+                    for k, (mean, mx, roll) in figs.items():
+                        print(f"  {k:<44} direction mean {mean:5.2f} max {mx:5.2f}  roll max {roll:5.2f}")
+                if "rotated" in results and "original" in results:
+                    rolls = absolute_roll(target, results["rotated"][0], *results["original"])
+                    print("  rotated frames against the original file, roll (degrees):")
+                    print("   ", ", ".join(f"{r} {v:.1f}" for r, v in rolls.items()))
