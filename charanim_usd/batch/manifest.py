@@ -51,7 +51,7 @@ __all__ = [
 
 #: Options of each step, with their defaults (those of ``charanim run``).
 FIT_OPTIONS = {"contour_spacing": 1.0, "keep_poor_fit": False, "force": False, "reference_template": False}
-TEXTURE_OPTIONS = {"resolution": 2048, "texture_format": "png", "backdrop": True, "back": "mirror"}
+TEXTURE_OPTIONS = {"resolution": 2048, "texture_format": "png", "backdrop": True, "back": "clean"}
 ANIMATION_OPTIONS = {"map_file": None, "in_place": False, "frame_range": None, "fps": None, "up": "auto"}
 VERIFY_OPTIONS = {"verify_frames": "all", "tolerance": 1e-5}
 OPTION_DEFAULTS = {**FIT_OPTIONS, **TEXTURE_OPTIONS, **ANIMATION_OPTIONS, **VERIFY_OPTIONS}
@@ -136,7 +136,7 @@ def _check_value(key, value, where) -> object:
         return float(value)
     choices = {
         "texture_format": ("png", "exr", "tx"),
-        "back": ("mirror", "nearest"),
+        "back": ("clean", "mirror", "nearest"),
         "up": ("auto", "y", "z"),
     }
     if key in choices:

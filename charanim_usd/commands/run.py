@@ -30,7 +30,10 @@ def add_run_options(p) -> None:
     tex.add_argument("--texture-format", choices=["png", "exr", "tx"], default="png")
     tex.add_argument("--no-backdrop", action="store_true", help="leave out the background plate card")
     tex.add_argument(
-        "--back", choices=["mirror", "nearest"], default="mirror", help="colour of unseen surface"
+        "--back",
+        choices=["clean", "mirror", "nearest"],
+        default="clean",
+        help="colour of unseen surface (see 'charanim texture --help')",
     )
     anim = p.add_argument_group("animation")
     anim.add_argument("--map", dest="map_file", metavar="FILE", help="joint map file (JSON or YAML)")

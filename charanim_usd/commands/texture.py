@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 
 def add_parser(sub, parents):
     p = sub.add_parser(
@@ -27,10 +29,18 @@ def add_parser(sub, parents):
     )
     p.add_argument(
         "--back",
-        choices=("mirror", "nearest"),
-        default="mirror",
-        help="colour of surface the front does not see: the image at the same x-y (mirror, "
-        "default) or the nearest seen texel",
+        choices=("clean", "mirror", "nearest"),
+        default="clean",
+        help="colour of surface the front does not see: the drawing at the same x-y with its strokes "
+        "and fine interior detail (eyes, mouth, buttons) inpainted (clean, default), the drawing "
+        "itself (mirror) or the nearest seen texel",
+    )
+    p.add_argument(
+        "--outline",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="remove the drawing's outline from the texture and restore it as an inverted-hull outline "
+        "shell skinned like the character (default: when the drawing has an outline)",
     )
     p.add_argument(
         "--no-backdrop",
@@ -55,6 +65,7 @@ def run(args) -> int:
         backdrop=args.backdrop,
         skel_root=args.skel_root,
         report=args.report,
+        outline=args.outline,
     )
     if not args.quiet:
         mae = ", ".join(f"{v * 255:.2f}" for v in result.front_mae)

@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: Texture file extension per ``fmt``.
 FORMATS = {"png": ".png", "exr": ".exr", "tx": ".tx"}
+#: Colours of the surface the front does not see (:func:`charanim_usd.texture.pipeline.texture_arrays`).
+BACK_MODES = ("clean", "mirror", "nearest")
 #: Name of the backdrop card prim.
 BACKDROP_NAME = "CharanimBackdrop"
 
@@ -90,6 +92,10 @@ class TextureResult:
         Mesh path -> hygiene summary line.
     timings : dict[str, float]
         Seconds per phase.
+    outline : Outline or None
+        The drawing's outline (:func:`charanim_usd.texture.strokes.find_outline`).
+    outline_shells : list of str
+        The outline shell prims written.
     """
 
     stage_path: Path
@@ -107,6 +113,8 @@ class TextureResult:
     triangulated: list = field(default_factory=list)
     mesh_reports: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    outline: object = None
+    outline_shells: list = field(default_factory=list)
 
     def report(self) -> dict:
         """JSON-ready figures."""
@@ -124,6 +132,14 @@ class TextureResult:
             "frontFidelityMAE255": [round(float(v) * 255.0, 4) for v in self.front_mae],
             "frontFidelityPixels": int(self.fidelity_pixels),
             "triangulatedMeshes": list(self.triangulated),
+            "outline": None
+            if self.outline is None
+            else {
+                "present": bool(self.outline.present),
+                "colour": [round(float(c), 4) for c in self.outline.colour],
+                "widthPixels": round(float(self.outline.width_px), 3),
+                "shells": list(self.outline_shells),
+            },
             "meshHygiene": dict(self.mesh_reports),
             "timings": {k: round(float(v), 4) for k, v in self.timings.items()},
         }
@@ -228,8 +244,8 @@ def read_contour_prim(stage, skel_root_path: str, where: str) -> dict:
 def _check_options(fmt: str, back: str, topology: str, resolution) -> None:
     if fmt not in FORMATS:
         raise TextureError(f"unknown texture format {fmt!r} (png, exr or tx)")
-    if back not in ("mirror", "nearest"):
-        raise TextureError(f"unknown back mode {back!r} (mirror or nearest)")
+    if back not in BACK_MODES:
+        raise TextureError(f"unknown back mode {back!r} ({', '.join(BACK_MODES)})")
     if topology not in ("auto", "triangles"):
         raise TextureError(f"unknown topology mode {topology!r} (auto or triangles)")
     check_texture_resolution(resolution)
@@ -432,6 +448,41 @@ def _author_backdrop(stage, out: Path, tpl, p2s, shape, arrays, plate_path, marg
     return str(card.GetPath())
 
 
+def _author_outline(stage, tpl, meshes, arrays, p2s, outline) -> list:
+    """The outline shells (:mod:`charanim_usd.usd.outline`) of every mesh when the drawing has an
+    outline (``outline`` None) or when asked (True); returns their paths."""
+    from charanim_usd.core.geometry import transform_points
+    from charanim_usd.texture.shell import inflate
+    from charanim_usd.texture.strokes import srgb_to_linear
+    from charanim_usd.usd.outline import author_outline_shell
+
+    found = arrays.outline
+    if outline is False or found is None or not found.present:
+        if outline is True:
+            log.warning("the drawing has no outline: no outline shell written")
+        return []
+    pixel = float(np.sqrt(abs(np.linalg.det(np.asarray(p2s)[:2, :2]))))
+    # half the drawn line lies inside the silhouette: the shell adds the other half outside it
+    width = max(0.5 * float(found.width_px), 1.0) * pixel
+    colour = srgb_to_linear(found.colour)
+    paths, material = [], None
+    for m, fm in zip(tpl.meshes, meshes):
+        faces = np.asarray(fm.faces, dtype=np.int64)
+        outward = faces[:, [0, 2, 1]] if fm.flip else faces
+        inflated, keep = inflate(fm.points, outward, width)
+        local = transform_points(tpl.from_front(inflated), np.linalg.inv(m.geom_bind))
+        prim, material = author_outline_shell(
+            stage,
+            m.path,
+            local,
+            np.asarray(m.faces)[keep],
+            colour,
+            None if material is None else material.GetPath(),
+        )
+        paths.append(str(prim.GetPath()))
+    return paths
+
+
 def _write_files(stage, out: Path, textures, laps) -> None:
     """Textures first, the layer last; a failure removes what this call wrote."""
     from charanim_usd.texture.bake import write_texture
@@ -465,6 +516,7 @@ def _figures(arrays, mask) -> dict:
         "front_mae": arrays.front_mae,
         "fidelity_pixels": arrays.fidelity_pixels,
         "mesh_reports": arrays.mesh_reports,
+        "outline": arrays.outline,
     }
 
 
@@ -477,7 +529,7 @@ def texture_character(
     *,
     resolution: int = 2048,
     fmt: str = "png",
-    back: str = "mirror",
+    back: str = "clean",
     backdrop: bool = True,
     skel_root=None,
     topology: str = "auto",
@@ -485,6 +537,7 @@ def texture_character(
     backdrop_margin: float = 0.1,
     plate_method: str = "pushpull",
     report=None,
+    outline: bool | None = None,
 ) -> TextureResult:
     """Re-texture a fitted character from its drawing and write the result as a new layer.
 
@@ -516,6 +569,10 @@ def texture_character(
         Hole filling of the plate (:func:`charanim_usd.texture.plate.make_plate`).
     report : path-like, optional
         Also write :meth:`TextureResult.report` as JSON.
+    outline : bool, optional
+        Remove the drawing's outline from the baked colours and restore it as an outline shell
+        (:mod:`charanim_usd.usd.outline`): None when the drawing has an outline, False never, True
+        whenever one is found.
 
     Returns
     -------
@@ -548,8 +605,9 @@ def texture_character(
     p2s = data["pixel_to_stage"]
     laps("silhouette")
 
+    meshes = _front_meshes(tpl, src)
     arrays = texture_arrays(
-        _front_meshes(tpl, src),
+        meshes,
         image,
         mask,
         p2s,
@@ -560,12 +618,14 @@ def texture_character(
         backdrop=backdrop,
         plate_method=plate_method,
         laps=laps,
+        outline=outline,
     )
 
     stage = _new_layer(src, out, fitted, tpl.skel_root_path)
     triangulated = _author_meshes_st(stage, tpl, arrays, topology)
     material = _bind_material(stage, tpl, relative_asset_path(tex_path, out))
     backdrop_prim = _author_backdrop(stage, out, tpl, p2s, mask.shape, arrays, plate_path, backdrop_margin)
+    shells = _author_outline(stage, tpl, meshes, arrays, p2s, outline)
     laps("author")
 
     textures = [(tex_path, arrays.bake.texture)] + ([(plate_path, arrays.plate)] if backdrop else [])
@@ -580,6 +640,7 @@ def texture_character(
         material_path=str(material.GetPath()),
         resolution=resolution,
         triangulated=triangulated,
+        outline_shells=shells,
         timings=laps.timings,
         **_figures(arrays, mask),
     )

@@ -84,7 +84,7 @@ def run_pipeline(
     resolution: int = 2048,
     texture_format: str = "png",
     backdrop: bool = True,
-    back: str = "mirror",
+    back: str = "clean",
     map_file=None,
     in_place: bool = False,
     frame_range=None,

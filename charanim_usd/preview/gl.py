@@ -4,7 +4,9 @@ On a machine without a GPU or a display, Mesa's llvmpipe software rasterizer (De
 ``libegl-mesa0``, ``libgl1-mesa-dri``, ``libgbm1``; ``.ci/system-deps.sh`` installs them) draws the
 triangles, with depth test, 4x multisampling and mipmapped texture sampling. Nothing is rasterized
 by hand. Meshes are lit by a headlight and ambient light (Lambert, two-sided), orthographic camera;
-a surface's emissive colour (texture or constant) is added unlit.
+a surface's emissive colour (texture or constant) is added unlit. A mesh that authors
+``doubleSided = false`` is drawn with back-face culling (an inverted-hull outline shell then shows
+as the silhouette line, as in Storm).
 """
 
 from __future__ import annotations
@@ -240,6 +242,12 @@ class Renderer:
         for mesh, pv in zip(scene.meshes, in_view):
             if not len(pv):  # left out of this view
                 continue
+            if mesh.cull:  # single-sided: front faces counter-clockwise on screen unless flipped
+                ctx.enable(moderngl.CULL_FACE)
+                ctx.front_face = "cw" if mesh.flip else "ccw"
+                ctx.cull_face = "back"
+            else:
+                ctx.disable(moderngl.CULL_FACE)
             all_tris = np.concatenate([p.triangles for p in mesh.parts])
             normals = vertex_normals(pv, all_tris, normalize=False)
             for part in mesh.parts:

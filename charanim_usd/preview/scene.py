@@ -113,11 +113,19 @@ class PreviewMesh:
     parts : list of MeshPart
     skinned : bool
         Posed by a skeleton (else by its own transform).
+    cull : bool
+        Back faces are not drawn: the mesh authors ``doubleSided = false`` (an outline shell); a
+        mesh that leaves ``doubleSided`` unauthored is drawn from both sides, leniently.
+    flip : bool
+        Its front faces are clockwise in world space (``orientation = leftHanded`` or a mirroring
+        transform, not both).
     """
 
     path: str
     parts: list
     skinned: bool
+    cull: bool = False
+    flip: bool = False
     _skinner: object = field(default=None, repr=False)
     _skeleton: object = field(default=None, repr=False)
     _rest: np.ndarray | None = field(default=None, repr=False)  # bind-pose points, skeleton space
@@ -283,6 +291,9 @@ class PreviewScene:
             parts = self._read_parts(prim)
             if not parts:
                 continue
+            sided = UsdGeom.Mesh(prim).GetDoubleSidedAttr()
+            cull = bool(sided.HasAuthoredValue() and not sided.Get())
+            left = UsdGeom.Mesh(prim).GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
             if path in skinned:
                 skel, data = skinned[path]
                 mesh = PreviewMesh(
@@ -300,8 +311,12 @@ class PreviewScene:
                     _rest=data.points_bind,
                     _prim=prim,
                 )
+                linear = np.asarray(data.geom_bind)[:3, :3] @ np.asarray(skel.skel_to_world)[:3, :3]
             else:
                 mesh = PreviewMesh(path, parts, False, _prim=prim)
+                linear = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(earliest))[:3, :3]
+            mesh.cull = cull
+            mesh.flip = left != bool(np.linalg.det(linear) < 0)
             meshes.append(mesh)
         self._bare = not meshes and self._skinning is not None
         if self._bare:

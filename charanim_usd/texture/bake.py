@@ -65,6 +65,10 @@ __all__ = [
 ]
 
 
+#: Triangles whose unit normal has |z| below this face sideways (:func:`bake_texture`'s ``unseen``).
+SIDE = 0.3
+
+
 @dataclass(frozen=True)
 class Bake:
     """Result of :func:`bake_texture`.
@@ -276,15 +280,45 @@ def _seen_texels(corners, tri, vals, depth, p2s, depth_epsilon):
     return seen_s
 
 
-def _shade(image, mask, key, pix, seen_s, r):
+def _side_triangles(corners) -> np.ndarray:
+    """(m,) bool: triangles whose unit normal's z (toward the front camera) is below :data:`SIDE`."""
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    nz = np.divide(normal[:, 2], norm, out=np.zeros(len(corners)), where=norm > 0)
+    return np.abs(nz) < SIDE
+
+
+def _pulled_inside(pix, mask, inset):
+    """Pixel positions (N, 2) moved to the nearest pixel ``inset`` pixels inside ``mask``."""
+    h, w = mask.shape
+    inner = ndimage.binary_erosion(mask, iterations=int(inset))
+    if not inner.any():
+        inner = mask
+    iy, ix = ndimage.distance_transform_edt(~inner, return_distances=False, return_indices=True)
+    px = np.clip(np.rint(pix[:, 0]), 0, w - 1).astype(np.int64)
+    py = np.clip(np.rint(pix[:, 1]), 0, h - 1).astype(np.int64)
+    return np.stack([ix[py, px], iy[py, px]], axis=1).astype(np.float32)
+
+
+def _shade(image, mask, key, pix, seen_s, r, unseen=None, side_s=None, side=None, inset=3):
     """Texel colours: every covered texel takes the (outside-filled) image's colour at its pixel.
 
-    Returns ``texture`` (r, r, C) float32, ``covered`` and ``seen`` (r, r) bool. A texel on an edge
-    shared by two triangles is written twice; either sample is right, but seen wins over unseen
-    (written last).
+    ``unseen`` (H, W, C), when given, colours the texels the front does not see (at the same x-y);
+    ``side_s`` (N,) bool marks texels of side-facing triangles, which take ``side``'s colour
+    (default ``unseen``'s) at the nearest pixel ``inset`` pixels inside the silhouette (the nearest
+    front surface), seen or not. Returns ``texture`` (r, r, C) float32, ``covered`` and ``seen`` (r, r) bool. A texel on an
+    edge shared by two triangles is written twice; either sample is right, but seen wins over
+    unseen (written last).
     """
     filled = fill_outside(image.astype(np.float32, copy=False), mask)
     colour = sample_bilinear(filled, pix)
+    if unseen is not None:
+        other = fill_outside(unseen.astype(np.float32, copy=False), mask)
+        back = ~seen_s
+        colour[back] = sample_bilinear(other, pix[back])
+        if side_s is not None and side_s.any():
+            src = other if side is None else fill_outside(side.astype(np.float32, copy=False), mask)
+            colour[side_s] = sample_bilinear(src, _pulled_inside(pix[side_s], mask, inset))
     c = image.shape[2]
     texture = np.zeros((r * r, c), dtype=np.float32)
     covered = np.zeros(r * r, dtype=bool)
@@ -308,6 +342,9 @@ def bake_texture(
     back: str = "mirror",
     depth_epsilon: float | None = None,
     pad_factor: int = 2,
+    unseen: np.ndarray | None = None,
+    side: np.ndarray | None = None,
+    side_inset: int = 3,
 ) -> Bake:
     """Bake the image onto the mesh's UV atlas (front projection, depth-tested).
 
@@ -330,14 +367,25 @@ def bake_texture(
     resolution : int
         Texture size R (R x R texels).
     back : {"mirror", "nearest"}
-        Colour of unseen texels: ``"mirror"`` the image at the same x-y (outside the silhouette:
-        its nearest inside colour); ``"nearest"`` the colour of the nearest seen texel in texture
-        space.
+        Colour of unseen texels: ``"mirror"`` the image (or ``unseen``) at the same x-y (outside
+        the silhouette: its nearest inside colour); ``"nearest"`` the colour of the nearest seen
+        texel in texture space.
     depth_epsilon : float, optional
         Base depth tolerance in front-view units; default half a pixel's size. A slope term (one
         pixel times the triangle's depth gradient) is added per texel.
     pad_factor : int
         Cell size of the gutter fill (:func:`pad_texture`); 1 is the exact nearest covered texel.
+    unseen : (H, W, C) float, optional
+        The colours of surface the front does not see and of side-facing surface (the drawing with
+        its strokes and fine detail removed, :func:`charanim_usd.texture.strokes.find_strokes`).
+        Given, texels of triangles whose normal makes |n.z| < :data:`SIDE` with the view take its
+        colour at the nearest pixel 3 pixels inside the silhouette (the front surface next to
+        them), not the one image pixel their whole triangle projects to; unseen texels take it at
+        their x-y.
+    side : (H, W, C) float, optional
+        The colours of side-facing surface instead of ``unseen``'s (with ``unseen`` given).
+    side_inset : int
+        How far inside the silhouette side-facing texels sample, in pixels.
 
     Returns
     -------
@@ -384,7 +432,16 @@ def bake_texture(
 
     t0 = time.perf_counter()
     seen_s = _seen_texels(corners, tri, vals, depth, p2s, depth_epsilon)
-    texture, covered, seen = _shade(image, mask, key, vals[:, :2], seen_s, r)
+    if unseen is not None:
+        unseen, _ = image_and_mask(unseen, mask, "bake (unseen colours)")
+        side_s = _side_triangles(corners)[tri]
+    else:
+        side_s = None
+    if side is not None:
+        side, _ = image_and_mask(side, mask, "bake (side colours)")
+    texture, covered, seen = _shade(
+        image, mask, key, vals[:, :2], seen_s, r, unseen, side_s, side, inset=side_inset
+    )
     timings["shade"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

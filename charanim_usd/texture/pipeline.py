@@ -23,6 +23,7 @@ from charanim_usd.texture.atlas import Atlas, build_atlas
 from charanim_usd.texture.bake import Bake, bake_texture, sample_texture
 from charanim_usd.texture.meshcheck import check_mesh
 from charanim_usd.texture.plate import make_plate
+from charanim_usd.texture.strokes import find_strokes
 
 __all__ = [
     "Laps",
@@ -105,6 +106,9 @@ class TexturedArrays:
         The background plate (None without a backdrop).
     mesh_reports : dict
         Mesh name -> hygiene summary line.
+    outline : Outline or None
+        The drawing's outline (:func:`charanim_usd.texture.strokes.find_outline`); its band is
+        inpainted in the baked colours and left out of the fidelity.
     """
 
     vertices: np.ndarray
@@ -116,6 +120,7 @@ class TexturedArrays:
     fidelity_pixels: int
     plate: np.ndarray | None
     mesh_reports: dict = field(default_factory=dict)
+    outline: object = None
 
 
 def written_values(texture: np.ndarray, fmt: str) -> np.ndarray:
@@ -138,6 +143,7 @@ def texture_arrays(
     backdrop: bool,
     plate_method: str,
     laps: Laps,
+    outline: bool | None = None,
 ) -> TexturedArrays:
     """Atlas, bake, fidelity and plate of the fitted meshes, as one mesh (occlusion between meshes counts).
 
@@ -150,9 +156,14 @@ def texture_arrays(
         The character's silhouette.
     pixel_to_stage : (3, 3) float
         The fit's row-vector map of pixel coordinates to front view (:mod:`charanim_usd.core.raster`).
-    resolution, back, padding
-        Texture size, colour of unseen surface, texels between charts
-        (:func:`charanim_usd.texture.bake.bake_texture`, :func:`charanim_usd.texture.atlas.build_atlas`).
+    resolution, padding
+        Texture size and texels between charts (:func:`charanim_usd.texture.bake.bake_texture`,
+        :func:`charanim_usd.texture.atlas.build_atlas`).
+    back : {"clean", "mirror", "nearest"}
+        Colour of surface the front does not see: ``"clean"`` the drawing at the same x-y with its
+        strokes and fine interior detail inpainted (:func:`charanim_usd.texture.strokes.find_strokes`);
+        ``"mirror"`` the drawing (outline removed) at the same x-y; ``"nearest"`` the nearest seen
+        texel. Side-facing surface takes the same colours as the back (pulled inside the silhouette).
     fmt : {"png", "exr", "tx"}
         The texture's file format: the fidelity is measured on the values it will hold.
     backdrop : bool
@@ -160,7 +171,9 @@ def texture_arrays(
     plate_method : str
         :func:`charanim_usd.texture.plate.make_plate`'s method.
     laps : Laps
-        Books ``meshcheck``, ``atlas``, ``bake_<phase>``, ``fidelity``, ``plate``.
+        Books ``meshcheck``, ``atlas``, ``strokes``, ``bake_<phase>``, ``fidelity``, ``plate``.
+    outline : bool, optional
+        Remove the drawing's outline from the baked colours: None when it has one, False never.
 
     Returns
     -------
@@ -193,14 +206,30 @@ def texture_arrays(
     laps("atlas")
     st_idx = atlas.st_indices.reshape(-1, 3)
     bake_idx = np.where(flipped[:, None], st_idx[:, [0, 2, 1]], st_idx).ravel()
+    strokes = find_strokes(image, mask, outline=outline)
+    laps("strokes")
     bake = bake_texture(
-        verts, bake_faces, atlas.st, bake_idx, image, mask, pixel_to_stage, resolution=resolution, back=back
+        verts,
+        bake_faces,
+        atlas.st,
+        bake_idx,
+        strokes.front,
+        mask,
+        pixel_to_stage,
+        resolution=resolution,
+        back="nearest" if back == "nearest" else "mirror",
+        unseen=strokes.back if back == "clean" else strokes.front,
+        side=strokes.side if back == "clean" else None,
+        side_inset=max(3, strokes.side_px),
     )
     for k, v in bake.timings.items():
         laps.timings[f"bake_{k}"] = v
     laps.restart()
     written = written_values(bake.texture, fmt)
-    mae, count = front_fidelity(verts, faces, atlas.corner_st, written, image, mask, pixel_to_stage)
+    band = strokes.outline.band
+    removed = outline is not False and band.any()
+    keep = mask & ~ndimage.binary_dilation(band, iterations=2) if removed else mask
+    mae, count = front_fidelity(verts, faces, atlas.corner_st, written, image, keep, pixel_to_stage)
     laps("fidelity")
     plate = make_plate(image, mask, method=plate_method) if backdrop else None
     laps("plate")
@@ -214,6 +243,7 @@ def texture_arrays(
         fidelity_pixels=count,
         plate=plate,
         mesh_reports=reports,
+        outline=strokes.outline,
     )
 
 
@@ -243,7 +273,8 @@ def front_fidelity(
     pixel_to_stage : (3, 3) float
         Row-vector map of pixel coordinates to front view (:mod:`charanim_usd.core.raster`).
     inset : int
-        Pixels measured are ``inset`` pixels inside the mask (binary erosion).
+        Pixels measured are ``inset`` pixels inside the mask (binary erosion). A mask with the
+        outline band taken out measures the fidelity away from the band.
 
     Returns
     -------

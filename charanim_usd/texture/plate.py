@@ -17,7 +17,7 @@ from scipy import ndimage
 from charanim_usd.errors import ImageError
 from charanim_usd.texture.images import image_and_mask
 
-__all__ = ["make_plate", "hole_mask"]
+__all__ = ["make_plate", "hole_mask", "pushpull_fill"]
 
 
 def hole_mask(mask: np.ndarray, dilate: int = 3) -> np.ndarray:
@@ -58,7 +58,7 @@ def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str
     if hole.all():
         raise ImageError("plate: the (dilated) mask covers the whole image; no background to fill from")
     if method == "pushpull":
-        filled = _pushpull(img, hole)
+        filled = pushpull_fill(img, hole)
     elif method == "biharmonic":
         from skimage.restoration import inpaint_biharmonic
 
@@ -72,7 +72,13 @@ def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str
     return plate
 
 
-def _pushpull(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
+def pushpull_fill(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """Fill ``hole`` (H, W) bool of ``img`` (H, W, C) float from the pixels around it.
+
+    OpenImageIO's push-pull hole filling (``ImageBufAlgo.fillholes_pushpull``) on the colours
+    weighted by ``~hole``. Returns (H, W, C) float32; pixels outside the hole come back equal to
+    ``img`` up to float rounding (callers that need them exact copy them back).
+    """
     import OpenImageIO as oiio
 
     h, w, c = img.shape

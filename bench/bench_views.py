@@ -1,0 +1,86 @@
+"""Benchmark: view quality of textured characters, measured from their written stages.
+
+Run: python bench/bench_views.py RUN_DIR [RUN_DIR ...]  (directories written by ``charanim demo``
+or ``charanim run``: ``character.usda`` with its animation, ``fit.usdc``)
+
+For each run: :func:`charanim_usd.checks.views.view_quality` of ``character.usda`` at rest and at
+the middle of its time range (mid-walk), read through UsdSkel and the bound texture
+(:func:`charanim_usd.usd.view_stage.read_view_stage`), next to the same-run baseline: ``fit.usdc``
+re-textured with ``back="mirror"`` and no outline (the front mirrored onto the back, the outline
+left in the colours), measured at rest with the same outline colour. Targets (issue 15): back detail
+correlation <= 0.2, side-facing area in outline colour <= 1 % (every view, rest and mid-walk),
+front fidelity <= 2/255 away from the outline band. Prints the load average: the machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from charanim_usd.checks.views import view_quality
+from charanim_usd.layers.material import texture_character
+from charanim_usd.usd.view_stage import read_view_stage
+
+
+def measure(stage, times=(), colour=None):
+    """(ViewQuality, ViewStage) of one stage."""
+    vs = read_view_stage(stage, times)
+    ink = vs.outline_colour if colour is None else colour
+    if ink is None:  # no shell: the colour along the silhouette is what a smear would show
+        from scipy import ndimage
+
+        ring = vs.mask & (ndimage.distance_transform_edt(vs.mask) <= 2)
+        ink = np.median(vs.drawing[ring], axis=0)
+    band = 2.0 * vs.outline_px + 2.0 if vs.outline_px > 0 else 0.0
+    q = view_quality(
+        vs.corners,
+        vs.corner_st,
+        vs.texture,
+        vs.drawing,
+        vs.mask,
+        vs.pixel_to_stage,
+        ink,
+        band_px=band,
+        posed_corners=[vs.posed[t] for t in times],
+    )
+    return q, vs, ink
+
+
+def line(name, q):
+    side = max(q.side_outline_share.values(), default=0.0)
+    mae = max(q.front_mae) * 255
+    return f"{name:28s} back corr {q.back_detail_correlation:6.3f}  side outline {side * 100:6.2f} %  front {mae:5.2f}/255"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    args = ap.parse_args(argv)
+    print(f"load average {os.getloadavg()[0]:.2f}")
+    for run in args.runs:
+        stage = run / "character.usda"
+        from pxr import Usd
+
+        s = Usd.Stage.Open(str(stage))
+        mid = 0.5 * (s.GetStartTimeCode() + s.GetEndTimeCode())
+        del s
+        t0 = time.perf_counter()
+        q, vs, ink = measure(stage, times=[mid])
+        dt = time.perf_counter() - t0
+        print(line(f"{run.name} (default)", q), f" [{dt:.1f} s, outline {vs.outline_px:.1f} px]")
+        with tempfile.TemporaryDirectory(prefix="bench_views_") as tmp:
+            out = Path(tmp) / "mirror.usda"
+            texture_character(run / "fit.usdc", out, back="mirror", outline=False, resolution=1024)
+            qb, _, _ = measure(out, colour=ink)
+            print(line(f"{run.name} (mirror baseline)", qb))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""View quality of a textured character: front fidelity, the back's detail, the sides' outline colour.
+
+Measured on what a renderer sees, from arrays read off the written stage
+(:mod:`charanim_usd.usd.view_stage`: UsdSkel's skinned points, the bound texture, the mesh's
+``st``), never from the bake's own arrays:
+
+- **front fidelity**: every pixel of the drawing is rasterised against the posed mesh in front
+  view (orthographic, the fit's pixel-to-stage map); the texture at the front-most surface point is
+  compared with the pixel (mean absolute error per channel), over pixels 2 pixels inside the
+  silhouette and away from the outline band (``band_px`` pixels of the silhouette's edge: the
+  outline shell draws that line);
+- **back detail correlation**: the same rasterisation keeps the rear-most surface point (the back
+  seen through the character), its texture colour is the back view at the same front-view position;
+  fine detail is luminance minus its local mean (a Gaussian of ``detail_sigma`` times the
+  silhouette's size, normalised by the mask so the silhouette's edge is no detail); the figure is
+  the Pearson correlation of the back's and the drawing's fine detail over pixels covered by
+  back-facing surface (1: the front mirrored, 0: unrelated);
+- **side outline share**: for views around the vertical axis, the share of the area of triangles
+  facing sideways (|n . v| < 0.3) whose texture is within ``tolerance`` (RGB distance) of the
+  outline colour, sampled at 4 points per triangle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from charanim_usd.core.raster import rasterize_triangles, sample_bilinear, st_to_pixels, to_centres, to_pixels
+
+__all__ = ["ViewQuality", "luminance", "fine_detail_map", "view_quality", "side_outline_share"]
+
+#: Barycentric sample points per triangle of the side measure.
+_SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [0.6, 0.2, 0.2], [0.2, 0.6, 0.2], [0.2, 0.2, 0.6]])
+
+
+@dataclass
+class ViewQuality:
+    """Figures of :func:`view_quality`.
+
+    Attributes
+    ----------
+    front_mae : (3,) float
+        Front fidelity per channel (in [0, 1] units).
+    front_pixels : int
+    back_detail_correlation : float
+    back_pixels : int
+    side_outline_share : dict
+        View azimuth in degrees -> share of the side-facing area in outline colour.
+    """
+
+    front_mae: np.ndarray
+    front_pixels: int
+    back_detail_correlation: float
+    back_pixels: int
+    side_outline_share: dict
+
+    def report(self) -> dict:
+        """JSON-ready figures."""
+        return {
+            "frontMAE255": [round(float(v) * 255, 3) for v in self.front_mae],
+            "frontPixels": int(self.front_pixels),
+            "backDetailCorrelation": round(float(self.back_detail_correlation), 4),
+            "backPixels": int(self.back_pixels),
+            "sideOutlineShare": {str(k): round(float(v), 5) for k, v in self.side_outline_share.items()},
+            "sideOutlineShareMax": round(float(max(self.side_outline_share.values(), default=0.0)), 5),
+        }
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """Rec. 709 luma of (..., 3) values."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
+
+
+def fine_detail_map(lum: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
+    """Luminance minus its local mean (a Gaussian of ``sigma`` pixels over ``valid`` pixels only).
+
+    Parameters
+    ----------
+    lum, valid : (H, W) float and bool
+    sigma : float
+
+    Returns
+    -------
+    (H, W) float64, 0 outside ``valid``.
+    """
+    w = valid.astype(np.float64)
+    num = ndimage.gaussian_filter(np.where(valid, lum, 0.0), sigma)
+    den = ndimage.gaussian_filter(w, sigma)
+    mean = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-9)
+    return np.where(valid, lum - mean, 0.0)
+
+
+def _sample(texture, st):
+    h, w = texture.shape[:2]
+    return sample_bilinear(texture, to_centres(st_to_pixels(st, w, h)))
+
+
+def _front_and_back(corners, corner_st, texture, p2s, shape):
+    """Per pixel of the drawing: texture colour at the front-most and at the rear-most surface
+    point, (H, W, 3) each (NaN where no triangle covers), and whether the rear-most one faces back."""
+    h, w = shape
+    px = to_pixels(corners[..., :2].reshape(-1, 2), p2s).reshape(-1, 3, 2)
+    tri, x, y, bary = rasterize_triangles(px, w, h)
+    z = np.einsum("ij,ij->i", bary, corners[tri, :, 2])
+    key = y * w + x
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    out = []
+    for sign in (-1.0, 1.0):  # front-most (largest z) first, then rear-most
+        order = np.lexsort((sign * z, key))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        sel = order[first]
+        st = np.einsum("ij,ijk->ik", bary[sel], corner_st[tri[sel]])
+        img = np.full((h * w, 3), np.nan)
+        img[key[sel]] = _sample(texture, st)[:, :3]
+        faces_back = np.zeros(h * w, dtype=bool)
+        faces_back[key[sel]] = normal[tri[sel], 2] < 0
+        out.append((img.reshape(h, w, 3), faces_back.reshape(h, w)))
+    return out
+
+
+def side_outline_share(
+    corners: np.ndarray,
+    corner_st: np.ndarray,
+    texture: np.ndarray,
+    colour,
+    azimuths=(0, 45, 90, 135, 180, 225, 270, 315),
+    tolerance: float = 0.15,
+    side: float = 0.3,
+) -> dict:
+    """Share of the side-facing area in outline colour, per view azimuth (degrees about +y).
+
+    Parameters
+    ----------
+    corners : (m, 3, 3) float
+        Triangle corners in front view space (y up, the front camera on +z), outward winding.
+    corner_st : (m, 3, 2) float
+    texture : (R, S, C) float
+    colour : (3,) float
+        The outline colour, encoded as the texture is.
+    azimuths : sequence of float
+    tolerance : float
+        RGB distance within which a texel is in outline colour.
+    side : float
+        |n . v| below this faces sideways.
+
+    Returns
+    -------
+    dict
+        azimuth -> share in [0, 1] (0 when no triangle faces sideways).
+    """
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = np.linalg.norm(normal, axis=1)
+    unit = np.divide(normal, area[:, None], out=np.zeros_like(normal), where=area[:, None] > 0)
+    st = np.einsum("kj,mjs->mks", _SAMPLES, corner_st).reshape(-1, 2)
+    tex = _sample(np.asarray(texture, dtype=np.float32), st)[:, :3].reshape(len(corners), len(_SAMPLES), 3)
+    near = np.linalg.norm(tex - np.asarray(colour, dtype=np.float64)[:3], axis=2) < tolerance
+    inked = near.mean(axis=1)
+    shares = {}
+    for a in azimuths:
+        t = np.radians(a)
+        v = np.array([np.sin(t), 0.0, np.cos(t)])
+        facing = (np.abs(unit @ v) < side) & (area > 0)
+        total = float(area[facing].sum())
+        shares[a] = float((area[facing] * inked[facing]).sum() / total) if total > 0 else 0.0
+    return shares
+
+
+def view_quality(
+    corners: np.ndarray,
+    corner_st: np.ndarray,
+    texture: np.ndarray,
+    drawing: np.ndarray,
+    mask: np.ndarray,
+    pixel_to_stage: np.ndarray,
+    outline_colour,
+    *,
+    band_px: float = 0.0,
+    detail_sigma: float = 0.005,
+    posed_corners: list | None = None,
+) -> ViewQuality:
+    """The three figures of the module's description for one textured character.
+
+    Parameters
+    ----------
+    corners : (m, 3, 3) float
+        The character's triangles at rest (the fitted shape) in front view space, outward winding.
+    corner_st : (m, 3, 2) float
+    texture : (R, S, C) float, values in [0, 1]
+    drawing : (H, W, C) float
+    mask : (H, W) bool
+    pixel_to_stage : (3, 3) float
+        The fit's pixel-to-front-view map.
+    outline_colour : (3,) float
+    band_px : float
+        Width of the outline band left out of the front fidelity.
+    detail_sigma : float
+        The local mean's Gaussian, as a share of the square root of the silhouette's area.
+    posed_corners : list of (m, 3, 3), optional
+        More poses (e.g. mid-walk) whose side-facing area is measured too; their azimuth keys get
+        a ``"@<index>"`` suffix.
+
+    Returns
+    -------
+    ViewQuality
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    corner_st = np.asarray(corner_st, dtype=np.float64)
+    tex = np.asarray(texture, dtype=np.float32)
+    drawing = np.asarray(drawing, dtype=np.float64)[..., :3]
+    mask = np.asarray(mask, dtype=bool)
+    (front, _), (back, back_facing) = _front_and_back(corners, corner_st, tex, pixel_to_stage, mask.shape)
+    inner = ndimage.binary_erosion(mask, iterations=2)
+    if band_px > 0:
+        inner &= ndimage.distance_transform_edt(mask) > band_px
+    sel = inner & np.isfinite(front[..., 0])
+    mae = np.abs(front[sel] - drawing[sel]).mean(axis=0) if sel.any() else np.full(3, np.nan)
+
+    sigma = max(1.0, detail_sigma * float(np.sqrt(mask.sum())))
+    deep = ndimage.binary_erosion(mask, iterations=int(np.ceil(2 * sigma)))
+    valid = deep & back_facing & np.isfinite(back[..., 0])
+    corr = np.nan
+    if valid.sum() > 16:
+        d_draw = fine_detail_map(luminance(drawing), mask, sigma)[valid]
+        d_back = fine_detail_map(luminance(np.nan_to_num(back)), mask & np.isfinite(back[..., 0]), sigma)[
+            valid
+        ]
+        sd, sb = d_draw.std(), d_back.std()
+        corr = (
+            float(((d_draw - d_draw.mean()) * (d_back - d_back.mean())).mean() / (sd * sb))
+            if sd * sb > 0
+            else 0.0
+        )
+    shares = side_outline_share(corners, corner_st, tex, outline_colour)
+    for i, pc in enumerate(posed_corners or []):
+        for a, v in side_outline_share(
+            np.asarray(pc, dtype=np.float64), corner_st, tex, outline_colour
+        ).items():
+            shares[f"{a}@{i + 1}"] = v
+    return ViewQuality(
+        front_mae=mae,
+        front_pixels=int(sel.sum()),
+        back_detail_correlation=corr,
+        back_pixels=int(valid.sum()),
+        side_outline_share=shares,
+    )

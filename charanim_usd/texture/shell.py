@@ -1,0 +1,81 @@
+"""The outline shell's geometry: the mesh inflated along its outward normals.
+
+An inverted-hull outline is a copy of the mesh pushed out by the line's width, with its faces
+reversed: a rasterizer that culls back faces draws only the part of the copy that lies behind the
+character, seen around its silhouette as a line of the copy's colour
+(:mod:`charanim_usd.usd.outline` writes it). Points that share a position (UV or normal seams of
+the authored mesh) move together, along the normal of the welded surface, so the shell has no
+cracks where the mesh has seams.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+from charanim_usd.core.geometry import vertex_normals
+from charanim_usd.errors import TextureError
+
+__all__ = ["inflate"]
+
+
+def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20):
+    """Points moved ``width`` along the outward unit normal of the welded surface, and the faces
+    worth keeping in the shell.
+
+    The normals are smoothed over ``smooth`` rounds of averaging with their neighbours along the
+    mesh's edges (renormalised each round): a wrinkled surface's raw normals cross each other, and
+    an offset along them folds the shell through the mesh, where it would show as dark hairs.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    faces : (m, 3) int
+        Triangles counter-clockwise seen from outside (outward normals).
+    width : float
+        Distance in the points' units (>= 0).
+    smooth : int
+        Rounds of normal smoothing.
+
+    Returns
+    -------
+    points : (n, 3) float64
+        A point no non-degenerate triangle uses stays where it is.
+    keep : (m,) bool
+        Faces that face the way the smoothed normals do at their corners. A face turned over (a
+        fold of the fitted surface) would face outward once the shell is reversed and show in
+        front of the character: it is left out of the shell (its hole lies behind the mesh).
+
+    Raises
+    ------
+    TextureError
+        A negative or non-finite width, malformed arrays.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if p.ndim != 2 or p.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise TextureError(f"shell: need points (n, 3) and faces (m, 3), got {p.shape} and {f.shape}")
+    if not np.isfinite(width) or width < 0:
+        raise TextureError(f"shell: the width must be finite and >= 0, got {width}")
+    if len(p) == 0 or len(f) == 0:
+        return p.copy(), np.ones(len(f), dtype=bool)
+    size = float(np.ptp(p, axis=0).max()) or 1.0
+    key = np.rint(p / (1e-7 * size)).astype(np.int64)
+    _, weld = np.unique(key, axis=0, return_inverse=True)
+    weld = weld.ravel()
+    welded_faces = weld[f]
+    centre = np.zeros((weld.max() + 1, 3))
+    centre[weld] = p
+    normals = vertex_normals(centre, welded_faces)
+    n = len(centre)
+    i = welded_faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+    j = welded_faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    adjacency = sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
+    adjacency = adjacency + sparse.identity(n, format="csr")
+    for _ in range(int(smooth)):
+        summed = adjacency @ normals
+        length = np.linalg.norm(summed, axis=1, keepdims=True)
+        normals = np.divide(summed, length, out=np.zeros_like(summed), where=length > 0)
+    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    keep = np.einsum("ij,ij->i", face_n, normals[welded_faces].sum(axis=1)) > 0
+    return p + width * normals[weld], keep

@@ -1,0 +1,327 @@
+"""The drawing's outline strokes and fine interior detail, found and inpainted.
+
+A drawn outline (the line along the silhouette, and the strokes joined to it that separate parts)
+is view-dependent: seen from the front it is the silhouette, not paint on the side of the body.
+Fine interior detail (eyes, mouth, buttons, lettering) belongs to the front only. This module
+finds both in the image and gives the colour fields the bake samples:
+
+- ``front``: the image with the silhouette's outline band inpainted from the colours inside it
+  (the outline is restored as a view-dependent outline shell, :mod:`charanim_usd.usd.outline`);
+- ``clean``: the image with every outline stroke and every piece of fine interior detail inpainted,
+  and the outside filled from the inside: the colour of surface seen from the side or the back.
+
+Outline: the colours of the silhouette's inner ring (pixels within 2 pixels of the outside) are
+one ink colour when most of them lie close to their median; the ink-coloured pixels connected to
+the ring are the outline strokes, and their mean thickness (area over ring length, within a depth
+cap) is the line width. A drawing whose ring holds many colours (flat-shaded parts running up to
+the silhouette) has no outline.
+
+Fine detail: the image (outline removed) is quantised to a few colours (k-means), split into
+connected regions, and a region is detail when a single other region encloses it (its outer ring
+lies at >= 85 % in that region) and it is smaller than ``detail_area`` of the silhouette, or when
+it is tiny (noise). Stripes, belts and other bands that touch several regions or the outside are
+kept: the back keeps each part's colours and large patterns but not its interior detail.
+
+All fills are OpenImageIO's push-pull (:func:`charanim_usd.texture.plate.pushpull_fill`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.cluster.vq import kmeans2
+
+from charanim_usd.texture.images import image_and_mask
+from charanim_usd.texture.plate import pushpull_fill
+
+__all__ = [
+    "Outline",
+    "Strokes",
+    "find_outline",
+    "fine_detail",
+    "find_strokes",
+    "srgb_to_linear",
+    "linear_to_srgb",
+]
+
+#: Share of the inner ring that must lie close to its median colour for the drawing to have an outline.
+RING_SHARE = 0.6
+#: The back's Gaussian softening, as a share of the square root of the silhouette's area.
+BACK_SOFTNESS = 0.02
+#: Largest colour distance (RGB in [0, 1]) of an ink pixel from the outline colour.
+INK_TOLERANCE = 0.22
+
+
+@dataclass(frozen=True)
+class Outline:
+    """The drawing's outline.
+
+    Attributes
+    ----------
+    present : bool
+        The silhouette's inner ring is one ink colour.
+    colour : (3,) float64
+        Median colour of the ring (as the image encodes it, sRGB for a PNG).
+    width_px : float
+        Mean stroke thickness in pixels (0 without an outline).
+    band : (H, W) bool
+        Ink pixels joined to the ring within the depth cap, grown by one pixel: the silhouette line.
+    strokes : (H, W) bool
+        All ink pixels joined to the ring (interior part-separating strokes too), grown by one pixel.
+    ring_share : float
+        Share of ring pixels close to the median colour.
+    """
+
+    present: bool
+    colour: np.ndarray
+    width_px: float
+    band: np.ndarray
+    strokes: np.ndarray
+    ring_share: float
+
+
+@dataclass(frozen=True)
+class Strokes:
+    """What :func:`find_strokes` gives the bake.
+
+    Attributes
+    ----------
+    outline : Outline
+    detail : (H, W) bool
+        Fine interior detail pixels.
+    front : (H, W, C) float32
+        The image with the outline band inpainted (the image itself without an outline).
+    clean : (H, W, C) float32
+        Strokes and detail inpainted, outside the silhouette filled from the inside.
+    side : (H, W, C) float32
+        ``clean`` median-filtered over about 1.5 % of the image's longer side: the colour of
+        side-facing surface, which shows no band thinner than that (a sole's rim line, a seam).
+    side_px : int
+        That filter's size in image pixels.
+    back : (H, W, C) float32
+        ``clean`` smoothed by a Gaussian of :data:`BACK_SOFTNESS` times the square root of the
+        silhouette's area: the colour of the back, whose parts and large patterns (stripes, belts)
+        show with soft edges and none of the front's fine edges.
+    """
+
+    outline: Outline
+    detail: np.ndarray
+    front: np.ndarray
+    clean: np.ndarray
+    side: np.ndarray
+    side_px: int
+    back: np.ndarray
+
+
+def srgb_to_linear(c) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] -> linear (the IEC 61966-2-1 curve)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _ink_layer(rgb, mask, depth, cap):
+    """The depth layer (1-pixel shell inside the silhouette) most concentrated on one colour that
+    differs from the interior: (colour, share) or (None, best share)."""
+    interior = mask & (depth > cap)
+    inner = np.median(rgb[interior], axis=0) if interior.sum() > 8 else None
+    best, best_share = None, 0.0
+    for d in range(1, int(np.ceil(cap)) + 1):
+        layer = mask & (depth > d - 1) & (depth <= d)
+        if layer.sum() < 8:
+            continue
+        colour = np.median(rgb[layer], axis=0).astype(np.float64)
+        share = float((np.linalg.norm(rgb[layer] - colour, axis=1) < INK_TOLERANCE).mean())
+        distinct = inner is None or float(np.linalg.norm(inner - colour)) > INK_TOLERANCE
+        if distinct and share > best_share:
+            best, best_share = colour, share
+    return best, best_share
+
+
+def linear_to_srgb(c) -> np.ndarray:
+    """Linear values in [0, 1] -> sRGB-encoded (the inverse of :func:`srgb_to_linear`)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def find_outline(image: np.ndarray, mask: np.ndarray) -> Outline:
+    """Find the outline of a drawing (see the module's description).
+
+    Parameters
+    ----------
+    image : (H, W, C) float, values in [0, 1]
+    mask : (H, W) bool
+
+    Returns
+    -------
+    Outline
+    """
+    img, mask = image_and_mask(image, mask, "outline", dtype=np.float32)
+    rgb = img[..., :3]
+    depth = ndimage.distance_transform_edt(mask)
+    none = np.zeros(mask.shape, dtype=bool)
+    cap = max(3.0, 0.04 * float(np.sqrt(mask.sum())))
+    colour, share = _ink_layer(rgb, mask, depth, cap)
+    if colour is None or share < RING_SHARE:
+        return Outline(False, np.zeros(3) if colour is None else colour, 0.0, none, none, share)
+    ink = mask & (np.linalg.norm(rgb - colour.astype(np.float32), axis=2) < INK_TOLERANCE)
+    labels, _ = ndimage.label(ink, structure=np.ones((3, 3), bool))
+    near = ink & (depth <= cap)
+    joined = np.unique(labels[near])
+    joined = joined[joined > 0]
+    sizes = np.bincount(labels[near], minlength=labels.max() + 1)
+    joined = joined[sizes[joined] >= 0.01 * near.sum()]  # specks near the edge are not the line
+    strokes = np.isin(labels, joined)
+    near = strokes & (depth <= cap)
+    edge = mask & (depth <= 1.0)
+    width = float(near.sum()) / max(float(edge.sum()), 1.0)
+    grow = np.ones((3, 3), bool)
+    band = ndimage.binary_dilation(near, grow) & mask
+    # the margin between the line and the mask's edge belongs to the line's band too
+    band |= mask & (depth <= cap) & (ndimage.distance_transform_edt(~near) > 0) & _outside_of(near, mask)
+    strokes = ndimage.binary_dilation(strokes, grow) & mask
+    return Outline(True, colour, width, band, strokes | band, share)
+
+
+def _outside_of(line, mask):
+    """Mask pixels that the ``line`` separates from the silhouette's interior (between it and the edge)."""
+    free = mask & ~line
+    labels, _ = ndimage.label(free)
+    depth = ndimage.distance_transform_edt(mask)
+    deep = np.unique(labels[depth >= depth.max() * 0.5])
+    return free & ~np.isin(labels, deep[deep > 0])
+
+
+def _outer_ring_owner(labels, n, outside_label, examine):
+    """Per region: the region that holds >= 85 % of its outer ring, else -1 (index 0 unused).
+    Only regions with ``examine[i]`` are looked at."""
+    owner = np.full(n + 1, -1, dtype=np.int64)
+    grow = np.ones((3, 3), bool)
+    for i, sl in enumerate(ndimage.find_objects(labels), start=1):
+        if sl is None or not examine[i]:
+            continue
+        sl = tuple(slice(max(s.start - 2, 0), s.stop + 2) for s in sl)
+        sub = labels[sl]
+        filled = ndimage.binary_fill_holes(sub == i)
+        ring = ndimage.binary_dilation(filled, grow, iterations=2) & ~filled
+        around = sub[ring]
+        if around.size == 0:
+            continue
+        counts = np.bincount(around, minlength=n + 1)
+        top = int(np.argmax(counts))
+        if top != outside_label and counts[top] >= 0.85 * around.size:
+            owner[i] = top
+    return owner
+
+
+def fine_detail(
+    image: np.ndarray, mask: np.ndarray, *, colours: int = 10, detail_area: float = 0.03, scale_px: int = 384
+) -> np.ndarray:
+    """Fine interior detail: small regions that one other region encloses (see the module's description).
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        The drawing with its outline removed.
+    mask : (H, W) bool
+    colours : int
+        k-means colours of the quantisation.
+    detail_area : float
+        Largest enclosed region, as a share of the silhouette's area.
+    scale_px : int
+        The analysis runs on the image scaled so that its longer side is at most this many pixels.
+
+    Returns
+    -------
+    (H, W) bool
+        Detail pixels (holes of detail regions included), inside ``mask``.
+    """
+    img, mask = image_and_mask(image, mask, "detail", dtype=np.float32)
+    h, w = mask.shape
+    step = max(1, int(np.ceil(max(h, w) / float(scale_px))))
+    small = img[::step, ::step, :3]
+    m_small = mask[::step, ::step]
+    if m_small.sum() < 16:
+        return np.zeros(mask.shape, dtype=bool)
+    pix = small[m_small].astype(np.float64)
+    rng = np.random.default_rng(0)
+    sample = pix[rng.choice(len(pix), size=min(len(pix), 20000), replace=False)]
+    k = int(min(colours, len(np.unique(np.round(sample * 64), axis=0))))
+    centres, _ = kmeans2(sample, k, minit="++", seed=rng)
+    d = ((pix[:, None, :] - centres[None]) ** 2).sum(axis=2)
+    quant = np.full(m_small.shape, -1, dtype=np.int64)
+    quant[m_small] = np.argmin(d, axis=1)
+    labels = np.zeros(m_small.shape, dtype=np.int64)
+    n = 0
+    for c in range(k):
+        lab, nc = ndimage.label(quant == c)
+        labels[lab > 0] = lab[lab > 0] + n
+        n += nc
+    outside = n + 1
+    labels[~m_small] = outside
+    area = np.bincount(labels.ravel(), minlength=n + 2)
+    total = float(m_small.sum())
+    ids = np.arange(n + 2)
+    region = (ids <= n) & (ids > 0)
+    tiny = region & (area < 0.0004 * total)
+    owner = _outer_ring_owner(labels, outside, outside, region & ~tiny & (area < detail_area * total))
+    detail_ids = tiny | (owner >= 0)
+    small_detail = detail_ids[labels]
+    small_detail = ndimage.binary_fill_holes(small_detail) & m_small
+    full = np.repeat(np.repeat(small_detail, step, axis=0), step, axis=1)[:h, :w]
+    full = ndimage.binary_dilation(full, np.ones((3, 3), bool), iterations=max(1, step // 2 + 1))
+    return full & mask
+
+
+def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = None) -> Strokes:
+    """The outline, the fine detail and the two colour fields the bake samples.
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+    mask : (H, W) bool
+    outline : bool, optional
+        None: remove the outline band from ``front`` when the drawing has one; False: ``front`` is
+        the image (the strokes are still left out of ``clean``).
+
+    Returns
+    -------
+    Strokes
+    """
+    img, mask = image_and_mask(image, mask, "strokes", dtype=np.float32)
+    found = find_outline(img, mask)
+    front = img if outline is False or not found.present else _fill(img, found.band | ~mask)
+    unstroked = _fill(front, found.strokes | ~mask) if found.strokes.any() else front
+    detail = fine_detail(unstroked, mask)
+    clean = _fill(front, found.strokes | detail | ~mask)
+    side, side_px = _band_free(clean)
+    sigma = BACK_SOFTNESS * float(np.sqrt(mask.sum()))
+    back = ndimage.gaussian_filter(clean, sigma=(sigma, sigma, 0), mode="nearest", truncate=3.0)
+    return Strokes(
+        outline=found, detail=detail, front=front, clean=clean, side=side, side_px=side_px, back=back
+    )
+
+
+def _band_free(img, scale_px: int = 384, size: int = 5):
+    """``img`` median-filtered with a ``size`` window on a copy scaled to ``scale_px`` pixels, then
+    scaled back (linear): (H, W, C) float32, and the window in full-resolution pixels."""
+    h, w = img.shape[:2]
+    step = max(1, int(np.ceil(max(h, w) / float(scale_px))))
+    small = img[::step, ::step]
+    med = ndimage.median_filter(small, size=(size, size, 1), mode="nearest")
+    zoom = (h / med.shape[0], w / med.shape[1], 1)
+    big = ndimage.zoom(med, zoom, order=1, mode="nearest", grid_mode=True)[:h, :w]
+    if big.shape[:2] != (h, w):
+        big = np.pad(big, ((0, h - big.shape[0]), (0, w - big.shape[1]), (0, 0)), mode="edge")
+    return big.astype(np.float32), int(size * step)
+
+
+def _fill(img, hole):
+    """``img`` with ``hole`` push-pull filled from the pixels outside it (unchanged there)."""
+    if not hole.any() or hole.all():
+        return img
+    filled = pushpull_fill(img, hole)
+    out = img.copy()
+    out[hole] = filled[hole]
+    return out
