@@ -310,14 +310,14 @@ def _shade(image, mask, key, pix, seen_s, r, unseen=None, side_s=None, side=None
     edge shared by two triangles is written twice; either sample is right, but seen wins over
     unseen (written last).
     """
-    filled = fill_outside(image.astype(np.float32, copy=False), mask)
-    colour = sample_bilinear(filled, pix)
+    iy, ix = ndimage.distance_transform_edt(~mask, return_distances=False, return_indices=True)
+    colour = sample_bilinear(image.astype(np.float32, copy=False)[iy, ix], pix)
     if unseen is not None:
-        other = fill_outside(unseen.astype(np.float32, copy=False), mask)
+        other = unseen.astype(np.float32, copy=False)[iy, ix]
         back = ~seen_s
         colour[back] = sample_bilinear(other, pix[back])
         if side_s is not None and side_s.any():
-            src = other if side is None else fill_outside(side.astype(np.float32, copy=False), mask)
+            src = other if side is None else side.astype(np.float32, copy=False)[iy, ix]
             colour[side_s] = sample_bilinear(src, _pulled_inside(pix[side_s], mask, inset))
     c = image.shape[2]
     texture = np.zeros((r * r, c), dtype=np.float32)

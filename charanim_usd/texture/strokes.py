@@ -125,14 +125,19 @@ def _ink_layer(rgb, mask, depth, cap):
     """The depth layer (1-pixel shell inside the silhouette) most concentrated on one colour that
     differs from the interior: (colour, share) or (None, best share)."""
     interior = mask & (depth > cap)
-    inner = np.median(rgb[interior], axis=0) if interior.sum() > 8 else None
+    inner = np.median(rgb[interior][::7], axis=0) if interior.sum() > 8 else None
+    near = np.flatnonzero((mask & (depth <= np.ceil(cap))).ravel())
+    layer_of = np.ceil(depth.ravel()[near]).astype(np.int64)
+    colours = rgb.reshape(-1, rgb.shape[-1])[near]
+    order = np.argsort(layer_of, kind="stable")
+    bounds = np.searchsorted(layer_of[order], np.arange(1, int(np.ceil(cap)) + 2))
     best, best_share = None, 0.0
     for d in range(1, int(np.ceil(cap)) + 1):
-        layer = mask & (depth > d - 1) & (depth <= d)
-        if layer.sum() < 8:
+        layer = colours[order[bounds[d - 1] : bounds[d]]]
+        if len(layer) < 8:
             continue
-        colour = np.median(rgb[layer], axis=0).astype(np.float64)
-        share = float((np.linalg.norm(rgb[layer] - colour, axis=1) < INK_TOLERANCE).mean())
+        colour = np.median(layer, axis=0).astype(np.float64)
+        share = float((np.linalg.norm(layer - colour, axis=1) < INK_TOLERANCE).mean())
         distinct = inner is None or float(np.linalg.norm(inner - colour)) > INK_TOLERANCE
         if distinct and share > best_share:
             best, best_share = colour, share
@@ -239,7 +244,7 @@ def fine_detail(
     """
     img, mask = image_and_mask(image, mask, "detail", dtype=np.float32)
     h, w = mask.shape
-    step = max(1, int(np.ceil(max(h, w) / float(scale_px))))
+    step = _analysis_step((h, w), scale_px)
     small = img[::step, ::step, :3]
     m_small = mask[::step, ::step]
     if m_small.sum() < 16:
@@ -295,33 +300,69 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
     unstroked = _fill(front, found.strokes | ~mask) if found.strokes.any() else front
     detail = fine_detail(unstroked, mask)
     clean = _fill(front, found.strokes | detail | ~mask)
-    side, side_px = _band_free(clean)
-    sigma = BACK_SOFTNESS * float(np.sqrt(mask.sum()))
-    back = ndimage.gaussian_filter(clean, sigma=(sigma, sigma, 0), mode="nearest", truncate=3.0)
+    step = _analysis_step(mask.shape)
+    side_small = ndimage.median_filter(clean[::step, ::step], size=(5, 5, 1), mode="nearest")
+    sigma = BACK_SOFTNESS * float(np.sqrt(mask.sum())) / step
+    back_small = ndimage.gaussian_filter(
+        clean[::step, ::step], (sigma, sigma, 0), mode="nearest", truncate=3.0
+    )
     return Strokes(
-        outline=found, detail=detail, front=front, clean=clean, side=side, side_px=side_px, back=back
+        outline=found,
+        detail=detail,
+        front=front,
+        clean=clean,
+        side=_upsample(side_small, mask.shape),
+        side_px=5 * step,
+        back=_upsample(back_small, mask.shape),
     )
 
 
-def _band_free(img, scale_px: int = 384, size: int = 5):
-    """``img`` median-filtered with a ``size`` window on a copy scaled to ``scale_px`` pixels, then
-    scaled back (linear): (H, W, C) float32, and the window in full-resolution pixels."""
-    h, w = img.shape[:2]
-    step = max(1, int(np.ceil(max(h, w) / float(scale_px))))
-    small = img[::step, ::step]
-    med = ndimage.median_filter(small, size=(size, size, 1), mode="nearest")
-    zoom = (h / med.shape[0], w / med.shape[1], 1)
-    big = ndimage.zoom(med, zoom, order=1, mode="nearest", grid_mode=True)[:h, :w]
-    if big.shape[:2] != (h, w):
-        big = np.pad(big, ((0, h - big.shape[0]), (0, w - big.shape[1]), (0, 0)), mode="edge")
-    return big.astype(np.float32), int(size * step)
+def _analysis_step(shape, scale_px: int = 384) -> int:
+    """The stride that brings an image's longer side to at most ``scale_px`` pixels."""
+    return max(1, int(np.ceil(max(shape[:2]) / float(scale_px))))
+
+
+def _upsample(small, shape):
+    """A smaller image (h, w, C) back to ``shape`` (H, W) by bilinear interpolation between pixel
+    centres (edges clamped): (H, W, C) float32."""
+    h, w = shape[:2]
+    sh, sw = small.shape[:2]
+
+    def axis(n, m):
+        c = np.clip((np.arange(n) + 0.5) * (m / n) - 0.5, 0, m - 1)
+        i0 = np.floor(c).astype(np.int64)
+        i1 = np.minimum(i0 + 1, m - 1)
+        return i0, i1, (c - i0).astype(np.float32)
+
+    y0, y1, fy = axis(h, sh)
+    x0, x1, fx = axis(w, sw)
+    s = np.asarray(small, dtype=np.float32)
+    rows = s[:, x0] * (1 - fx)[None, :, None] + s[:, x1] * fx[None, :, None]  # (sh, W, C)
+    out = rows[y0]
+    out *= (1 - fy)[:, None, None]
+    out += rows[y1] * fy[:, None, None]
+    return out
 
 
 def _fill(img, hole):
-    """``img`` with ``hole`` push-pull filled from the pixels outside it (unchanged there)."""
+    """``img`` with ``hole`` push-pull filled from the pixels outside it (unchanged there).
+
+    An image over 768 pixels is filled at half resolution (a 2 x 2 cell is known when all its
+    pixels are), the fill scaled back linearly: the fill is smooth, and push-pull costs 4 times less.
+    """
     if not hole.any() or hole.all():
         return img
-    filled = pushpull_fill(img, hole)
+    h, w = hole.shape
+    if max(h, w) > 768 and not (hole[: h // 2 * 2 : 2, : w // 2 * 2 : 2]).all():
+        hh, ww = h // 2 * 2, w // 2 * 2
+        cells = hole[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2).any(axis=(1, 3))
+        small = img[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, -1).mean(axis=(1, 3))
+        if cells.all():
+            filled = pushpull_fill(img, hole)
+        else:
+            filled = _upsample(pushpull_fill(small, cells), hole.shape)
+    else:
+        filled = pushpull_fill(img, hole)
     out = img.copy()
     out[hole] = filled[hole]
     return out

@@ -1,0 +1,235 @@
+"""Outline strokes removed and restored as an outline shell; a back of its own; sides without the
+outline's colour: on a drawn ellipsoid (dark outline ring, two eyes, one stripe) fitted as a
+one-joint skinned template, measured from the written stage (UsdSkel points, bound texture), and
+the preview drawing the shell with back-face culling.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom, UsdShade, UsdSkel
+from scipy import ndimage
+
+from charanim_usd.checks.views import _front_and_back, fine_detail_map, view_quality
+from charanim_usd.layers.material import texture_character
+from charanim_usd.texture.shell import inflate
+from charanim_usd.texture.strokes import find_outline, find_strokes, linear_to_srgb, srgb_to_linear
+from charanim_usd.usd.view_stage import read_view_stage
+from test_layer_material import H, W, ellipse_mask, make_fitted, write_png
+
+SKIN = np.float32([0.92, 0.72, 0.55])
+INK = np.float32([0.12, 0.06, 0.32])
+STRIPE = np.float32([0.15, 0.55, 0.25])
+RING_PX = 4  # the outline's width in the drawing
+EYES = [(80, 60), (120, 60)]  # (x, y) centres, radius 5
+
+
+def drawing():
+    """The ellipse mask's drawing: skin, a 4 px ink ring along the silhouette, two ink eyes and a
+    16 px stripe across the body (touching the silhouette at both ends)."""
+    mask = ellipse_mask()
+    yy, xx = np.mgrid[0:H, 0:W]
+    img = np.ones((H, W, 3), np.float32)
+    img[mask] = SKIN
+    img[mask & (yy >= 130) & (yy < 146)] = STRIPE
+    for x, y in EYES:
+        img[(xx - x) ** 2 + (yy - y) ** 2 <= 25] = INK
+    depth = ndimage.distance_transform_edt(mask)
+    img[mask & (depth <= RING_PX)] = INK
+    return img, mask
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("outline")
+    fit = make_fitted(folder, quads=False)
+    img, mask = drawing()
+    write_png(folder / "drawing.png", img)
+    (folder / "out").mkdir()
+    default = folder / "out" / "default.usda"
+    result = texture_character(fit, default, resolution=512, backdrop=False)
+    mirror = folder / "out" / "mirror.usda"
+    texture_character(fit, mirror, resolution=512, back="mirror", outline=False, backdrop=False)
+    return fit, default, mirror, result, img, mask
+
+
+def test_outline_found_with_its_colour_and_width():
+    img, mask = drawing()
+    found = find_outline(img, mask)
+    assert found.present
+    assert np.abs(found.colour - INK).max() < 0.02
+    assert abs(found.width_px - RING_PX) <= 1.5, found.width_px
+    depth = ndimage.distance_transform_edt(mask)
+    assert found.band[mask & (depth <= RING_PX)].mean() > 0.99
+    assert not found.band[mask & (depth > RING_PX + 3)].any()  # the eyes are not the outline
+
+
+def test_no_outline_on_flat_parts_running_to_the_silhouette():
+    mask = ellipse_mask()
+    xx = np.mgrid[0:H, 0:W][1]
+    img = np.ones((H, W, 3), np.float32)
+    for k, colour in enumerate([SKIN, STRIPE, INK, [0.9, 0.2, 0.2]]):
+        img[mask & (xx // 25 % 4 == k)] = colour
+    assert not find_outline(img, mask).present
+
+
+def test_strokes_and_detail_inpainted_stripe_kept():
+    img, mask = drawing()
+    s = find_strokes(img, mask)
+    for x, y in EYES:  # the front keeps the eyes, the clean colours lose them
+        assert np.abs(s.front[y, x] - INK).max() < 1e-6
+        assert np.abs(s.clean[y, x] - SKIN).max() < 0.06, s.clean[y, x]
+    assert np.abs(s.clean[138, 100] - STRIPE).max() < 0.03  # a large pattern stays
+    ring = mask & (ndimage.distance_transform_edt(mask) <= 2)
+    far = np.linalg.norm(s.front[ring] - INK, axis=1)
+    assert (far > 0.3).mean() > 0.95  # the outline band is inpainted from inside colours
+    kept = mask & ~s.outline.band  # inside the silhouette and off the band: the drawing itself
+    assert np.array_equal(s.front[kept], img[kept])
+
+
+def test_srgb_round_trip():
+    c = np.linspace(0, 1, 11)
+    assert np.allclose(linear_to_srgb(srgb_to_linear(c)), c, atol=1e-9)
+    assert abs(srgb_to_linear(0.5) - 0.21404) < 1e-4
+
+
+def test_inflate_sphere_with_seam_and_fold():
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(subdiv=3)
+    v = ms.current_mesh().vertex_matrix()
+    f = ms.current_mesh().face_matrix().astype(np.int64)
+    # split vertex 0 into a duplicate used by one of its faces (a seam)
+    dup = np.flatnonzero((f == 0).any(axis=1))[0]
+    v2 = np.vstack([v, v[:1]])
+    f2 = f.copy()
+    f2[dup] = np.where(f[dup] == 0, len(v), f[dup])
+    out, keep = inflate(v2, f2, 0.05, smooth=0)
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.05, atol=2e-3)
+    assert np.allclose(out[0], out[-1])  # the seam's copies move together
+    assert keep.all()
+    f3 = f.copy()
+    f3[7] = f3[7, ::-1]  # a turned-over face
+    _, keep3 = inflate(v, f3, 0.05)
+    assert not keep3[7] and keep3.sum() == len(f) - 1
+
+
+def test_shell_prim_skinned_like_the_mesh(runs):
+    fit, default, mirror, result, img, mask = runs
+    stage = Usd.Stage.Open(str(default))
+    body, shell = stage.GetPrimAtPath("/Char/Body"), stage.GetPrimAtPath("/Char/Body_Outline")
+    assert result.outline_shells == ["/Char/Body_Outline"] and shell.IsValid()
+    assert shell.GetCustomDataByKey("charanim:outlineShell") is True
+    mesh = UsdGeom.Mesh(shell)
+    assert mesh.GetDoubleSidedAttr().Get() is False
+    a, b = UsdSkel.BindingAPI(body), UsdSkel.BindingAPI(shell)
+    assert b.GetSkeletonRel().GetTargets() == a.GetSkeletonRel().GetTargets()
+    assert list(b.GetJointIndicesPrimvar().Get()) == list(a.GetJointIndicesPrimvar().Get())
+    assert list(b.GetJointWeightsPrimvar().Get()) == list(a.GetJointWeightsPrimvar().Get())
+    # reversed winding: the shell encloses negative volume where the mesh encloses positive
+    pts = np.asarray(mesh.GetPointsAttr().Get(), float)
+    tri = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    vol = np.einsum("ij,ij->i", pts[tri[:, 0]], np.cross(pts[tri[:, 1]], pts[tri[:, 2]])).sum()
+    assert vol < 0
+    # offset: half the drawn line (0.5 * 4 px * 0.01 stage units per pixel) outward
+    src = np.asarray(UsdGeom.Mesh(body).GetPointsAttr().Get(), float)
+    offset = np.linalg.norm(pts - src, axis=1)
+    assert abs(np.median(offset) - 0.5 * RING_PX * 0.01) < 0.006, np.median(offset)
+    centre = src.mean(axis=0)
+    assert (np.linalg.norm(pts - centre, axis=1) > np.linalg.norm(src - centre, axis=1)).mean() > 0.99
+    material = UsdShade.MaterialBindingAPI(shell).ComputeBoundMaterial()[0]
+    surface = material.ComputeSurfaceSource()[0]
+    emit = np.asarray(surface.GetInput("emissiveColor").Get())
+    assert np.abs(linear_to_srgb(emit) - INK).max() < 0.03
+    assert np.allclose(surface.GetInput("diffuseColor").Get(), 0.0)
+
+
+def test_no_outline_option_writes_no_shell(runs):
+    fit, default, mirror, result, img, mask = runs
+    stage = Usd.Stage.Open(str(mirror))
+    assert not stage.GetPrimAtPath("/Char/Body_Outline")
+
+
+def test_view_quality_from_the_written_stage(runs):
+    fit, default, mirror, result, img, mask = runs
+    vs = read_view_stage(default)
+    assert abs(vs.outline_px - 0.5 * RING_PX) < 0.6
+    band = 2 * vs.outline_px + 2
+    q = view_quality(
+        vs.corners, vs.corner_st, vs.texture, vs.drawing, vs.mask, vs.pixel_to_stage, INK, band_px=band
+    )
+    vm = read_view_stage(mirror)
+    qm = view_quality(
+        vm.corners, vm.corner_st, vm.texture, vm.drawing, vm.mask, vm.pixel_to_stage, INK, band_px=band
+    )
+    assert qm.back_detail_correlation > 0.8  # the mirror puts the eyes on the back
+    assert q.back_detail_correlation <= 0.2, q.back_detail_correlation
+    assert q.front_pixels > 5000 and max(q.front_mae) <= 2 / 255, q.front_mae * 255
+    # side-facing area seen from the front (and the back): none in ink; the mirror smears the ring there
+    assert q.side_outline_share[0] <= 0.01 and q.side_outline_share[180] <= 0.01, q.side_outline_share
+    # the back: skin where the eyes are, the stripe continues
+    (_, _), (back, facing) = _front_and_back(
+        vs.corners, vs.corner_st, vs.texture, vs.pixel_to_stage, vs.mask.shape
+    )
+    for x, y in EYES:
+        assert facing[y, x] and np.abs(back[y, x] - SKIN).max() < 0.08, back[y, x]
+    assert np.abs(back[138, 100] - STRIPE).max() < 0.1, back[138, 100]
+
+
+def test_side_texels_from_inside_not_the_silhouette_pixel():
+    from charanim_usd.checks.views import side_outline_share
+    from charanim_usd.texture.atlas import build_atlas
+    from charanim_usd.texture.bake import bake_texture
+    from test_layer_material import M, cube_sphere
+
+    pts, polys = cube_sphere()
+    faces = np.concatenate([polys[:, [0, 1, 2]], polys[:, [0, 2, 3]]])
+    img, mask = drawing()
+    atlas = build_atlas(pts, faces, resolution=256, padding=4)
+    corners = pts[faces]
+    corner_st = atlas.st[atlas.st_indices].reshape(-1, 3, 2)
+    plain = bake_texture(pts, faces, atlas.st, atlas.st_indices, img, mask, M, resolution=256)
+    clean = find_strokes(img, mask).clean
+    pulled = bake_texture(pts, faces, atlas.st, atlas.st_indices, img, mask, M, resolution=256, unseen=clean)
+    smeared = side_outline_share(corners, corner_st, plain.texture, INK, azimuths=(0,))[0]
+    inside = side_outline_share(corners, corner_st, pulled.texture, INK, azimuths=(0,))[0]
+    assert smeared > 0.5, smeared  # one silhouette pixel (ink) stretched over every side triangle
+    assert inside <= 0.01, inside
+
+
+def test_fine_detail_map_hand_case():
+    lum = np.zeros((21, 21))
+    lum[10, 10] = 1.0
+    valid = np.ones_like(lum, bool)
+    d = fine_detail_map(lum, valid, 1.0)
+    assert d[10, 10] > 0.8 and d[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert abs(d.sum()) < 1e-6  # a mean-removing filter
+
+
+def test_preview_draws_the_shell_as_a_silhouette_line(runs):
+    from charanim_usd.preview.camera import Camera, view_matrix
+    from charanim_usd.preview.gl import BACKGROUND, Renderer, renderer_status
+    from charanim_usd.preview.scene import open_scene
+
+    status = renderer_status()
+    if status is not None:
+        pytest.skip(status)
+    fit, default, mirror, result, img, mask = runs
+    scene = open_scene(default)
+    shell = [m for m in scene.meshes if m.path.endswith("_Outline")]
+    assert len(shell) == 1 and shell[0].cull and not [m for m in scene.meshes if m.cull and m is not shell[0]]
+    rest = scene.rest_points()
+    size = (120, 160)
+    renderer = Renderer(size, ambient=1.0, samples=0)
+    for yaw in (0.0, 90.0, 180.0):
+        cam = Camera.fit(rest, view_matrix(scene.world_to_front, yaw), size, margin=0.05)
+        pic = renderer.render(scene, rest, cam)
+        covered = np.abs(pic - np.float32(BACKGROUND)).max(axis=-1) > 3 / 255
+        # the preview shows constant colours as stored: the shell's emission is the linear ink
+        ink = np.linalg.norm(pic - srgb_to_linear(INK), axis=-1) < 0.12
+        inner = ndimage.binary_erosion(covered, iterations=4)
+        rim = covered & ~ndimage.binary_erosion(covered, iterations=1)
+        assert ink[rim].mean() > 0.8, (yaw, ink[rim].mean())  # the line around the silhouette
+        assert ink[inner].mean() < 0.15, (yaw, ink[inner].mean())  # the shell does not cover the body
