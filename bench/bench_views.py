@@ -5,7 +5,7 @@ or ``charanim run``: ``character.usda`` with its animation, ``fit.usdc``)
 
 For each run: :func:`charanim_usd.checks.views.view_quality` of ``character.usda`` at rest and at
 the middle of its time range (mid-walk), read through UsdSkel and the bound texture
-(:func:`charanim_usd.usd.view_stage.read_view_stage`), next to the same-run baseline: ``fit.usdc``
+(:func:`charanim_usd.layers.view_stage.read_view_stage`), next to the same-run baseline: ``fit.usdc``
 re-textured with ``back="mirror"`` and no outline (the front mirrored onto the back, the outline
 left in the colours), measured at rest with the same outline colour. Targets (issue 15): back detail
 correlation <= 0.2, side-facing area in outline colour <= 1 % (every view, rest and mid-walk),
@@ -25,7 +25,7 @@ import numpy as np
 
 from charanim_usd.checks.views import view_quality
 from charanim_usd.layers.material import texture_character
-from charanim_usd.usd.view_stage import read_view_stage
+from charanim_usd.layers.view_stage import read_view_stage
 
 
 def measure(stage, times=(), colour=None):

@@ -15,7 +15,7 @@ from charanim_usd.checks.views import _front_and_back, fine_detail_map, view_qua
 from charanim_usd.layers.material import texture_character
 from charanim_usd.texture.shell import inflate
 from charanim_usd.texture.strokes import find_outline, find_strokes, linear_to_srgb, srgb_to_linear
-from charanim_usd.usd.view_stage import read_view_stage
+from charanim_usd.layers.view_stage import read_view_stage
 from test_layer_material import H, W, ellipse_mask, make_fitted, write_png
 
 SKIN = np.float32([0.92, 0.72, 0.55])

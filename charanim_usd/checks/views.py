@@ -1,7 +1,7 @@
 """View quality of a textured character: front fidelity, the back's detail, the sides' outline colour.
 
 Measured on what a renderer sees, from arrays read off the written stage
-(:mod:`charanim_usd.usd.view_stage`: UsdSkel's skinned points, the bound texture, the mesh's
+(:mod:`charanim_usd.layers.view_stage`: UsdSkel's skinned points, the bound texture, the mesh's
 ``st``), never from the bake's own arrays:
 
 - **front fidelity**: every pixel of the drawing is rasterised against the posed mesh in front

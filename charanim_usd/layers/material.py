@@ -552,8 +552,8 @@ def texture_character(
         Texture size (R x R texels).
     fmt : {"png", "exr", "tx"}
         8-bit PNG, half-float EXR, or tiled mip-mapped 8-bit ``.tx`` (OpenImageIO maketx).
-    back : {"mirror", "nearest"}
-        Colour of surface the front view does not see (see :func:`charanim_usd.texture.bake.bake_texture`).
+    back : {"clean", "mirror", "nearest"}
+        Colour of surface the front does not see (:func:`charanim_usd.texture.pipeline.texture_arrays`).
     backdrop : bool
         Write the background plate and its card behind the character.
     skel_root : str, optional
@@ -570,9 +570,8 @@ def texture_character(
     report : path-like, optional
         Also write :meth:`TextureResult.report` as JSON.
     outline : bool, optional
-        Remove the drawing's outline from the baked colours and restore it as an outline shell
-        (:mod:`charanim_usd.usd.outline`): None when the drawing has an outline, False never, True
-        whenever one is found.
+        Outline band out of the colours, restored as a shell (:mod:`charanim_usd.usd.outline`):
+        None when the drawing has an outline, False never.
 
     Returns
     -------
@@ -606,19 +605,9 @@ def texture_character(
     laps("silhouette")
 
     meshes = _front_meshes(tpl, src)
+    options = dict(resolution=resolution, fmt=fmt, back=back, padding=padding, backdrop=backdrop)
     arrays = texture_arrays(
-        meshes,
-        image,
-        mask,
-        p2s,
-        resolution=resolution,
-        fmt=fmt,
-        back=back,
-        padding=padding,
-        backdrop=backdrop,
-        plate_method=plate_method,
-        laps=laps,
-        outline=outline,
+        meshes, image, mask, p2s, plate_method=plate_method, laps=laps, outline=outline, **options
     )
 
     stage = _new_layer(src, out, fitted, tpl.skel_root_path)

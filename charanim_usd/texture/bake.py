@@ -376,16 +376,12 @@ def bake_texture(
     pad_factor : int
         Cell size of the gutter fill (:func:`pad_texture`); 1 is the exact nearest covered texel.
     unseen : (H, W, C) float, optional
-        The colours of surface the front does not see and of side-facing surface (the drawing with
-        its strokes and fine detail removed, :func:`charanim_usd.texture.strokes.find_strokes`).
-        Given, texels of triangles whose normal makes |n.z| < :data:`SIDE` with the view take its
-        colour at the nearest pixel 3 pixels inside the silhouette (the front surface next to
-        them), not the one image pixel their whole triangle projects to; unseen texels take it at
-        their x-y.
+        Colours of unseen surface (at its x-y; :func:`charanim_usd.texture.strokes.find_strokes`).
+        Given, texels of triangles with |n.z| < :data:`SIDE` take ``side`` (default ``unseen``) at
+        the nearest pixel ``side_inset`` pixels inside the silhouette (the front surface next to
+        them), not the one image pixel their whole triangle projects to.
     side : (H, W, C) float, optional
-        The colours of side-facing surface instead of ``unseen``'s (with ``unseen`` given).
     side_inset : int
-        How far inside the silhouette side-facing texels sample, in pixels.
 
     Returns
     -------
