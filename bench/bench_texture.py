@@ -9,7 +9,8 @@ fitted once to ``sample_stages/character.png`` with :func:`charanim_usd.layers.f
 wall and CPU seconds, with the load average (the machine is shared). Same-run baselines: xatlas
 with its default chart growing (``max_iterations=1``) vs the tuned default (0), the exact
 nearest-texel gutter (``pad_factor=1``) vs the coarse one (2), PNG at OpenImageIO's default
-compression vs level 1. Front fidelity (``charanim_usd.texture.pipeline.front_fidelity`` on the 8-bit
+compression vs level 1; the default texturing (strokes found and inpainted, the bake with back
+and side colours, ``--back clean``) vs the plain projection. Front fidelity (``charanim_usd.texture.pipeline.front_fidelity`` on the 8-bit
 texture) is printed for each atlas, so a faster option that costs quality shows.
 """
 
@@ -130,6 +131,15 @@ def run_case(case, r, n):
         )
         bakes[pf] = (b, t, c)
     bake, t_bake, c_bake = bakes[2]
+    from charanim_usd.texture.strokes import find_strokes
+
+    strokes, t_str, c_str = best_of(n, find_strokes, image, mask)
+    line("strokes (outline, detail, fills)", t_str, c_str, f"outline found: {strokes.outline.present}")
+    kw = dict(unseen=strokes.back, side=strokes.side, side_inset=max(3, strokes.side_px))
+    _, t_clean, c_clean = best_of(
+        n, bake_texture, v, f, atlas.st, atlas.st_indices, strokes.front, mask, p2s, resolution=r, **kw
+    )
+    line("bake with back and side colours", t_clean, c_clean, "(the default --back clean)")
     for k, t in bake.timings.items():
         print(f"    bake {k:<30s} {t:6.2f} s wall")
     line(
@@ -170,6 +180,11 @@ def run_case(case, r, n):
     total = t_check + t_atlas + t_bake + t_png
     ctotal = c_check + c_atlas + c_bake + c_png
     base = t_check + atl[1][1] + bakes[1][1] + t_def
+    default = t_check + t_atlas + t_str + t_clean + t_png
+    print(
+        f"  TOTAL of the default (--back clean): meshcheck + atlas + strokes + bake + PNG level 1: "
+        f"{default:.2f} s wall, {c_check + c_atlas + c_str + c_clean + c_png:.2f} s cpu"
+    )
     print(
         f"  TOTAL meshcheck + atlas + bake + PNG level 1: {total:.2f} s wall, {ctotal:.2f} s cpu "
         f"(xatlas {t_atlas / total:.0%}, rasterisation and shading {t_bake / total:.0%}, "

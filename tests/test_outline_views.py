@@ -124,6 +124,7 @@ def test_shell_prim_skinned_like_the_mesh(runs):
     assert shell.GetCustomDataByKey("charanim:outlineShell") is True
     mesh = UsdGeom.Mesh(shell)
     assert mesh.GetDoubleSidedAttr().Get() is False
+    assert mesh.GetPurposeAttr().Get() == UsdGeom.Tokens.proxy  # shown by usdview, left out by Blender
     a, b = UsdSkel.BindingAPI(body), UsdSkel.BindingAPI(shell)
     assert b.GetSkeletonRel().GetTargets() == a.GetSkeletonRel().GetTargets()
     assert list(b.GetJointIndicesPrimvar().Get()) == list(a.GetJointIndicesPrimvar().Get())

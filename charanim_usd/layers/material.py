@@ -277,8 +277,15 @@ def _read_inputs(fitted: Path, skel_root, targets):
     from charanim_usd.usd.stage import open_stage
     from charanim_usd.usd.template import read_template
 
+    import dataclasses
+
+    from charanim_usd.usd.outline import is_outline_shell
+
     tpl = read_template(fitted, skel_root=skel_root)
     src = open_stage(fitted, "fitted stage")
+    # a stage textured before carries outline shells: they are written again, not textured
+    meshes = [m for m in tpl.meshes if not is_outline_shell(src.GetPrimAtPath(m.path))]
+    tpl = dataclasses.replace(tpl, meshes=meshes)
     data = read_contour_prim(src, tpl.skel_root_path, str(fitted))
     from charanim_usd.usd.guard import guard_stage_outputs
 

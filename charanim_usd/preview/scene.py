@@ -3,7 +3,8 @@
 A stage with Skeletons and no visible mesh (``charanim bvh2usd`` output) is drawn as its bones
 (:mod:`charanim_usd.preview.skeleton`), posed by the same skinning as a mesh.
 
-- every visible Mesh (purpose default or render); a mesh UsdSkel skins is posed by
+- every visible Mesh (purpose default or render, and an outline shell of purpose proxy,
+  :mod:`charanim_usd.usd.outline`, as usdview shows it); a mesh UsdSkel skins is posed by
   :func:`charanim_usd.usd.skinning.read_skinning` + :class:`charanim_usd.anim.lbs.LinearBlendSkinner`
   (UsdSkel's linear blend skinning in numpy) and taken to world space by its skeleton's
   local-to-world transform; any other mesh (a backdrop card, a prop) by its own local-to-world
@@ -268,6 +269,7 @@ class PreviewScene:
         from pxr import Usd, UsdGeom, UsdSkel
 
         from charanim_usd.anim.lbs import LinearBlendSkinner
+        from charanim_usd.usd.outline import is_outline_shell
         from charanim_usd.usd.skinning import read_skinning
 
         self._skinning = None
@@ -285,7 +287,10 @@ class PreviewScene:
             img = UsdGeom.Imageable(prim)
             if img.ComputeVisibility(earliest) == UsdGeom.Tokens.invisible:
                 continue
-            if img.ComputePurpose() not in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render):
+            purpose = img.ComputePurpose()
+            if purpose not in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render) and not (
+                purpose == UsdGeom.Tokens.proxy and is_outline_shell(prim)
+            ):
                 continue
             path = str(prim.GetPath())
             parts = self._read_parts(prim)

@@ -9,6 +9,13 @@ and the line's colour as ``emissiveColor`` (``primvars:displayColor`` too, for r
 materials). Renderers that cull back faces of single-sided gprims (Storm, the preview) draw only
 its far side, around the silhouette: the drawing's outline seen from any view. The prims carry
 ``customData`` ``charanim:outlineShell = True``.
+
+The shell's ``purpose`` is ``proxy``. Renderers that cull back faces show it: usdview (Storm) draws
+the proxy purpose by default, and so does charanim's preview for a shell. Blender's USD importer
+(4.5) sets no back-face culling on what it imports (``use_backface_culling`` stays False, and Cycles
+has none), so a shell there would hide the character behind a dark hull; it leaves the proxy
+purpose out by default (``import_proxy=False``), and the character imports without its line. A
+renderer that draws only the ``render`` purpose leaves the line out the same way.
 """
 
 from __future__ import annotations
@@ -98,6 +105,7 @@ def author_outline_shell(stage, mesh_path: str, points, triangles, colour_linear
     shell.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(tris.ravel().astype(np.int32)))
     shell.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     shell.CreateDoubleSidedAttr(False)
+    shell.CreatePurposeAttr(UsdGeom.Tokens.proxy)
     orient = UsdGeom.Mesh(src).GetOrientationAttr().Get()
     shell.CreateOrientationAttr(orient or UsdGeom.Tokens.rightHanded)
     xform = UsdGeom.Xformable(src)
