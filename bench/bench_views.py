@@ -37,7 +37,9 @@ def measure(stage, times=(), colour=None):
 
         ring = vs.mask & (ndimage.distance_transform_edt(vs.mask) <= 2)
         ink = np.median(vs.drawing[ring], axis=0)
-    band = 2.0 * vs.outline_px + 2.0 if vs.outline_px > 0 else 0.0
+    # the shell stands out by half the drawn line: the band is twice the line's width (a mask drawn
+    # a little wider than the line leaves a margin before it) plus 2 pixels
+    band = 4.0 * vs.outline_px + 2.0 if vs.outline_px > 0 else 0.0
     q = view_quality(
         vs.corners,
         vs.corner_st,

@@ -157,7 +157,7 @@ def test_view_quality_from_the_written_stage(runs):
     fit, default, mirror, result, img, mask = runs
     vs = read_view_stage(default)
     assert abs(vs.outline_px - 0.5 * RING_PX) < 0.6
-    band = 2 * vs.outline_px + 2
+    band = 4 * vs.outline_px + 2  # as bench/bench_views.py: twice the drawn line plus 2 pixels
     q = view_quality(
         vs.corners, vs.corner_st, vs.texture, vs.drawing, vs.mask, vs.pixel_to_stage, INK, band_px=band
     )

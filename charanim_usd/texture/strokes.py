@@ -181,21 +181,31 @@ def find_outline(image: np.ndarray, mask: np.ndarray) -> Outline:
     near = strokes & (depth <= cap)
     edge = mask & (depth <= 1.0)
     width = float(near.sum()) / max(float(edge.sum()), 1.0)
+    # the line starts at the first 1-pixel layer that is mostly ink (a mask drawn a little wider
+    # than the line leaves a margin before it) and is about ``width`` deep
+    layers = np.ceil(depth[mask & (depth <= cap)]).astype(np.int64)
+    inked = np.bincount(layers, weights=near[mask & (depth <= cap)], minlength=int(cap) + 2)
+    counts = np.maximum(np.bincount(layers, minlength=int(cap) + 2), 1)
+    start = int(np.argmax(inked / counts >= 0.5)) - 1 if (inked / counts >= 0.5).any() else 0
+    near &= depth <= max(start, 0) + 1.5 * width + 1.0
     grow = np.ones((3, 3), bool)
     band = ndimage.binary_dilation(near, grow) & mask
-    # the margin between the line and the mask's edge belongs to the line's band too
-    band |= mask & (depth <= cap) & (ndimage.distance_transform_edt(~near) > 0) & _outside_of(near, mask)
+    band |= _margin(near, mask, depth, max(start, 0) + 1.0)
     strokes = ndimage.binary_dilation(strokes, grow) & mask
     return Outline(True, colour, width, band, strokes | band, share)
 
 
-def _outside_of(line, mask):
-    """Mask pixels that the ``line`` separates from the silhouette's interior (between it and the edge)."""
+def _margin(line, mask, depth, deepest):
+    """Mask pixels between the ``line`` and the silhouette's edge: regions the line cuts off whose
+    pixels all lie within ``deepest`` pixels of the edge (the margin of a mask drawn a little wider
+    than the line; a limb the line encloses is deeper and stays)."""
     free = mask & ~line
-    labels, _ = ndimage.label(free)
-    depth = ndimage.distance_transform_edt(mask)
-    deep = np.unique(labels[depth >= depth.max() * 0.5])
-    return free & ~np.isin(labels, deep[deep > 0])
+    labels, n = ndimage.label(free)
+    if n == 0:
+        return np.zeros(mask.shape, dtype=bool)
+    top = ndimage.maximum(depth, labels, index=np.arange(1, n + 1))
+    thin = np.concatenate([[False], np.asarray(top) <= deepest])
+    return thin[labels] & free
 
 
 def _outer_ring_owner(labels, n, outside_label, examine):
