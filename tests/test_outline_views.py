@@ -234,3 +234,18 @@ def test_preview_draws_the_shell_as_a_silhouette_line(runs):
         rim = covered & ~ndimage.binary_erosion(covered, iterations=1)
         assert ink[rim].mean() > 0.8, (yaw, ink[rim].mean())  # the line around the silhouette
         assert ink[inner].mean() < 0.15, (yaw, ink[inner].mean())  # the shell does not cover the body
+
+
+@pytest.mark.slow
+def test_blender_imports_the_character_without_its_shell(runs, tmp_path):
+    """Blender's importer sets no back-face culling (a shell there would hide the character behind a
+    dark hull) and leaves the proxy purpose out by default: the character imports, the shell not."""
+    from test_interop_blender import _blender_python, _imports_bpy, _probe
+
+    python = _blender_python()
+    if python is None or not _imports_bpy(python):
+        pytest.skip("no Python with bpy (see tests/test_interop_blender.py)")
+    fit, default, mirror, result, img, mask = runs
+    report, _ = _probe(python, default, tmp_path, frames=(0,))
+    names = {m["name"] for m in report["meshes"]}
+    assert "Body" in names and not any(n.endswith("_Outline") for n in names), names
