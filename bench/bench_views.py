@@ -7,7 +7,11 @@ For each run: :func:`charanim_usd.checks.views.view_quality` of ``character.usda
 the middle of its time range (mid-walk), read through UsdSkel and the bound texture
 (:func:`charanim_usd.layers.view_stage.read_view_stage`), next to the same-run baseline: ``fit.usdc``
 re-textured with ``back="mirror"`` and no outline (the front mirrored onto the back, the outline
-left in the colours), measured at rest with the same outline colour. Targets (issue 15): back detail
+left in the colours; its sides still take the colours inside the silhouette), measured at rest
+with the same outline colour. The side figure is given for the front and back views (side-facing
+relative to the drawing's view, where a projection smears the silhouette's pixel) and as the largest
+over 8 views around the character at rest and mid-walk (at 90 degrees the front itself faces
+sideways, with the drawing's interior strokes on it). Targets (issue 15): back detail
 correlation <= 0.2, side-facing area in outline colour <= 1 % (every view, rest and mid-walk),
 front fidelity <= 2/255 away from the outline band. Prints the load average: the machine is shared.
 """
@@ -55,9 +59,15 @@ def measure(stage, times=(), colour=None):
 
 
 def line(name, q):
-    side = max(q.side_outline_share.values(), default=0.0)
+    shares = q.side_outline_share
+    front_view = max(shares.get(0, 0.0), shares.get(180, 0.0))
+    every = max(shares.values(), default=0.0)
     mae = max(q.front_mae) * 255
-    return f"{name:28s} back corr {q.back_detail_correlation:6.3f}  side outline {side * 100:6.2f} %  front {mae:5.2f}/255"
+    return (
+        f"{name:28s} back corr {q.back_detail_correlation:6.3f}  side outline: front/back view "
+        f"{front_view * 100:5.2f} %, any of 8 views at rest and mid-walk {every * 100:5.2f} %  "
+        f"front {mae:5.2f}/255"
+    )
 
 
 def main(argv=None) -> int:
@@ -78,7 +88,7 @@ def main(argv=None) -> int:
         print(line(f"{run.name} (default)", q), f" [{dt:.1f} s, outline {vs.outline_px:.1f} px]")
         with tempfile.TemporaryDirectory(prefix="bench_views_") as tmp:
             out = Path(tmp) / "mirror.usda"
-            texture_character(run / "fit.usdc", out, back="mirror", outline=False, resolution=1024)
+            texture_character(run / "fit.usdc", out, back="mirror", outline=False)
             qb, _, _ = measure(out, colour=ink)
             print(line(f"{run.name} (mirror baseline)", qb))
     return 0
