@@ -465,7 +465,13 @@ def _real_fidelity(fit, image, mask_path, out, resolution):
     p2s = np.array(contour.GetAttribute("charanim:pixelToStage").Get())
     from charanim_usd.layers.fit import read_contour as extract_contour
 
-    mask = extract_contour(image, mask=mask_path, pixel_to_stage=p2s).mask
+    mask = np.asarray(extract_contour(image, mask=mask_path, pixel_to_stage=p2s).mask, dtype=bool)
+    if result.outline is not None and result.outline.present:
+        # the outline is inpainted out of the texture (the outline shell draws it): measured away
+        # from its band, twice the drawn line plus 2 pixels from the silhouette's edge
+        from scipy import ndimage
+
+        mask &= ndimage.distance_transform_edt(mask) > 2 * result.outline.width_px + 2
     img = read_png(image)
     mae, count = measured_fidelity(verts, faces, corner_st, texture, img, mask, p2s)
     assert validation_errors(Usd.Stage.Open(str(out))) == []
