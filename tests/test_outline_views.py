@@ -249,3 +249,47 @@ def test_blender_imports_the_character_without_its_shell(runs, tmp_path):
     report, _ = _probe(python, default, tmp_path, frames=(0,))
     names = {m["name"] for m in report["meshes"]}
     assert "Body" in names and not any(n.endswith("_Outline") for n in names), names
+
+
+def test_back_image_is_put_behind_mirrored(runs, tmp_path):
+    """``--back image FILE``: a drawing of the back (transparent around it) on the same silhouette,
+    with a brown patch on its right half: seen from behind that is the character's right, the
+    front drawing's left half."""
+    from charanim_usd.cli import main
+
+    fit, default, mirror, result, img, mask = runs
+    xx = np.mgrid[0:H, 0:W][1]
+    centre = int(round(np.nonzero(mask)[1].mean()))
+    back = np.zeros((H, W, 4), np.float32)
+    back[mask, :3] = SKIN
+    back[mask & (xx > centre + 10), :3] = [0.4, 0.25, 0.1]
+    back[..., 3] = mask
+    write_png(tmp_path / "back.png", back)
+    out = tmp_path / "back.usda"
+    assert (
+        main(
+            [
+                "texture",
+                str(fit),
+                "-o",
+                str(out),
+                "--resolution",
+                "256",
+                "--back",
+                "image",
+                str(tmp_path / "back.png"),
+                "-q",
+            ]
+        )
+        == 0
+    )
+    vs = read_view_stage(out)
+    (_, _), (rear, facing) = _front_and_back(
+        vs.corners, vs.corner_st, vs.texture, vs.pixel_to_stage, vs.mask.shape
+    )
+    y = 150
+    left, right = centre - 30, centre + 30
+    assert facing[y, left] and facing[y, right]
+    assert np.abs(rear[y, left] - [0.4, 0.25, 0.1]).max() < 0.08, rear[y, left]
+    assert np.abs(rear[y, right] - SKIN).max() < 0.08, rear[y, right]
+    assert main(["texture", str(fit), "-o", str(tmp_path / "bad.usda"), "--back", "image", "-q"]) == 1

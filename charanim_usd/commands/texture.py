@@ -11,8 +11,8 @@ def add_parser(sub, parents):
         parents=parents,
         help="UV atlas, projected texture bake, UsdPreviewSurface material and backdrop for a fitted stage",
         description="Re-texture a stage written by 'charanim fit': a UV atlas of the fitted mesh (xatlas), "
-        "the drawing baked onto it through the fit's pixel-to-stage map (unseen surface mirrored from the "
-        "front), a UsdPreviewSurface material, and the drawing's background (character removed, hole "
+        "the drawing baked onto it through the fit's pixel-to-stage map (its outline restored as an outline "
+        "shell, a back of its own), a UsdPreviewSurface material, and the drawing's background (character removed, hole "
         "filled) on a card behind the character. Writes a new layer over FITTED, the texture and the "
         "plate next to it.",
         epilog="example: charanim texture fitted.usda -o textured.usda --resolution 2048 --report texture.json",
@@ -29,11 +29,13 @@ def add_parser(sub, parents):
     )
     p.add_argument(
         "--back",
-        choices=("clean", "mirror", "nearest"),
-        default="clean",
-        help="colour of surface the front does not see: the drawing at the same x-y with its strokes "
-        "and fine interior detail (eyes, mouth, buttons) inpainted (clean, default), the drawing "
-        "itself (mirror) or the nearest seen texel",
+        nargs="+",
+        metavar="MODE",
+        default=["clean"],
+        help="colour of surface the front does not see: clean (default: the drawing at the same x-y "
+        "with its strokes and fine interior detail, eyes, mouth, buttons, inpainted and softened), "
+        "mirror (the drawing itself), nearest (the nearest seen texel), or 'image FILE' (a drawing of "
+        "the back, put on the front silhouette's box by the fit's contour similarity)",
     )
     p.add_argument(
         "--outline",
@@ -53,15 +55,28 @@ def add_parser(sub, parents):
     p.set_defaults(func=run)
 
 
+def _back(values):
+    """``--back`` values -> (mode, back image or None)."""
+    from charanim_usd.errors import CharanimError
+
+    if len(values) == 1 and values[0] in ("clean", "mirror", "nearest"):
+        return values[0], None
+    if len(values) == 2 and values[0] == "image":
+        return "image", values[1]
+    raise CharanimError(f"--back {' '.join(values)}: expected clean, mirror, nearest or 'image FILE'")
+
+
 def run(args) -> int:
     from charanim_usd.layers.material import texture_character
 
+    back, back_image = _back(args.back)
     result = texture_character(
         args.fitted,
         args.output,
         resolution=args.resolution,
         fmt=args.fmt,
-        back=args.back,
+        back=back,
+        back_image=back_image,
         backdrop=args.backdrop,
         skel_root=args.skel_root,
         report=args.report,

@@ -50,7 +50,7 @@ log = logging.getLogger(__name__)
 #: Texture file extension per ``fmt``.
 FORMATS = {"png": ".png", "exr": ".exr", "tx": ".tx"}
 #: Colours of the surface the front does not see (:func:`charanim_usd.texture.pipeline.texture_arrays`).
-BACK_MODES = ("clean", "mirror", "nearest")
+BACK_MODES = ("clean", "mirror", "nearest", "image")
 #: Name of the backdrop card prim.
 BACKDROP_NAME = "CharanimBackdrop"
 
@@ -241,11 +241,13 @@ def read_contour_prim(stage, skel_root_path: str, where: str) -> dict:
 # ------------------------------------------------------------------------------------------ inputs
 
 
-def _check_options(fmt: str, back: str, topology: str, resolution) -> None:
+def _check_options(fmt: str, back: str, topology: str, resolution, back_image=None) -> None:
     if fmt not in FORMATS:
         raise TextureError(f"unknown texture format {fmt!r} (png, exr or tx)")
     if back not in BACK_MODES:
         raise TextureError(f"unknown back mode {back!r} ({', '.join(BACK_MODES)})")
+    if (back == "image") != (back_image is not None):
+        raise TextureError("--back image needs a drawing of the back (and only it takes one)")
     if topology not in ("auto", "triangles"):
         raise TextureError(f"unknown topology mode {topology!r} (auto or triangles)")
     check_texture_resolution(resolution)
@@ -272,7 +274,7 @@ def _output_paths(out: Path, fmt: str, backdrop: bool):
     return tex_path, plate_path
 
 
-def _read_inputs(fitted: Path, skel_root, targets):
+def _read_inputs(fitted: Path, skel_root, targets, back_image=None):
     """The fitted template, its stage and its contour data; refuses ``targets`` that are inputs."""
     from charanim_usd.usd.stage import open_stage
     from charanim_usd.usd.template import read_template
@@ -289,7 +291,7 @@ def _read_inputs(fitted: Path, skel_root, targets):
     data = read_contour_prim(src, tpl.skel_root_path, str(fitted))
     from charanim_usd.usd.guard import guard_stage_outputs
 
-    guard_stage_outputs(targets, inputs=[data["image"], data["mask_file"]], stages=[fitted])
+    guard_stage_outputs(targets, inputs=[data["image"], data["mask_file"], back_image], stages=[fitted])
     return tpl, src, data
 
 
@@ -337,6 +339,19 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
         log.debug("%s: transparent outside the character: no backdrop", data["image"])
         backdrop = False
     return rgb(pixels), mask, backdrop
+
+
+def _back_colours(path, mask, p2s):
+    """A drawing of the back in the front drawing's grid (:mod:`charanim_usd.texture.backimage`)."""
+    from charanim_usd.fit.contour import extract_contour
+    from charanim_usd.io.image import read_image
+    from charanim_usd.texture.backimage import back_colours, back_view_map
+    from charanim_usd.texture.images import rgb
+
+    pixels, info = read_image(path)
+    contour = extract_contour(pixels, info, template_bbox=back_view_map(mask, p2s))
+    colours, _ = back_colours(rgb(pixels), contour.mask, contour.pixel_to_stage, mask.shape, p2s)
+    return colours
 
 
 def _front_meshes(tpl, src) -> list:
@@ -545,6 +560,7 @@ def texture_character(
     plate_method: str = "pushpull",
     report=None,
     outline: bool | None = None,
+    back_image=None,
 ) -> TextureResult:
     """Re-texture a fitted character from its drawing and write the result as a new layer.
 
@@ -579,6 +595,8 @@ def texture_character(
     outline : bool, optional
         Outline band out of the colours, restored as a shell (:mod:`charanim_usd.usd.outline`):
         None when the drawing has an outline, False never.
+    back_image : path-like, optional
+        With ``back="image"``: a drawing of the back (:mod:`charanim_usd.texture.backimage`).
 
     Returns
     -------
@@ -598,12 +616,12 @@ def texture_character(
     from charanim_usd.usd.stage import relative_asset_path
 
     laps = Laps()
-    _check_options(fmt, back, topology, resolution)
+    _check_options(fmt, back, topology, resolution, back_image)
     resolution = int(resolution)
     fitted, out = Path(fitted_stage), Path(out_path)
     tex_path, plate_path = _output_paths(out, fmt, backdrop)
     targets = [("-o", out), ("texture", tex_path), ("backdrop", plate_path), ("--report", report)]
-    tpl, src, data = _read_inputs(fitted, skel_root, targets)
+    tpl, src, data = _read_inputs(fitted, skel_root, targets, back_image)
     laps("read")
 
     image, mask, backdrop = _silhouette(data, fitted, backdrop)
@@ -613,6 +631,7 @@ def texture_character(
 
     meshes = _front_meshes(tpl, src)
     options = dict(resolution=resolution, fmt=fmt, back=back, padding=padding, backdrop=backdrop)
+    options["back_colours"] = None if back_image is None else _back_colours(back_image, mask, p2s)
     arrays = texture_arrays(
         meshes, image, mask, p2s, plate_method=plate_method, laps=laps, outline=outline, **options
     )

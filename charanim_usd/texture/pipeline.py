@@ -144,6 +144,7 @@ def texture_arrays(
     plate_method: str,
     laps: Laps,
     outline: bool | None = None,
+    back_colours: np.ndarray | None = None,
 ) -> TexturedArrays:
     """Atlas, bake, fidelity and plate of the fitted meshes, as one mesh (occlusion between meshes counts).
 
@@ -159,11 +160,12 @@ def texture_arrays(
     resolution, padding
         Texture size and texels between charts (:func:`charanim_usd.texture.bake.bake_texture`,
         :func:`charanim_usd.texture.atlas.build_atlas`).
-    back : {"clean", "mirror", "nearest"}
+    back : {"clean", "mirror", "nearest", "image"}
         Colour of surface the front does not see: ``"clean"`` the drawing at the same x-y with its
         strokes and fine interior detail inpainted (:func:`charanim_usd.texture.strokes.find_strokes`);
         ``"mirror"`` the drawing (outline removed) at the same x-y; ``"nearest"`` the nearest seen
-        texel. Side-facing surface takes the same colours as the back (pulled inside the silhouette).
+        texel; ``"image"`` ``back_colours``. Side-facing surface takes the back's colours (``clean``:
+        band-free), pulled inside the silhouette.
     fmt : {"png", "exr", "tx"}
         The texture's file format: the fidelity is measured on the values it will hold.
     backdrop : bool
@@ -174,6 +176,9 @@ def texture_arrays(
         Books ``meshcheck``, ``atlas``, ``strokes``, ``bake_<phase>``, ``fidelity``, ``plate``.
     outline : bool, optional
         Remove the drawing's outline from the baked colours: None when it has one, False never.
+    back_colours : (H, W, C) float, optional
+        With ``back="image"``: a drawing of the back in the drawing's pixel grid
+        (:func:`charanim_usd.texture.backimage.back_colours`), the colour of unseen surface.
 
     Returns
     -------
@@ -218,8 +223,8 @@ def texture_arrays(
         pixel_to_stage,
         resolution=resolution,
         back="nearest" if back == "nearest" else "mirror",
-        unseen=strokes.back if back == "clean" else strokes.front,
-        side=strokes.side if back == "clean" else None,
+        unseen={"clean": strokes.back, "image": back_colours}.get(back, strokes.front),
+        side=strokes.side if back in ("clean", "image") else None,
         side_inset=max(3, strokes.side_px),
     )
     for k, v in bake.timings.items():
