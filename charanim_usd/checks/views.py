@@ -7,8 +7,8 @@ Measured on what a renderer sees, from arrays read off the written stage
 - **front fidelity**: every pixel of the drawing is rasterised against the posed mesh in front
   view (orthographic, the fit's pixel-to-stage map); the texture at the front-most surface point is
   compared with the pixel (mean absolute error per channel), over pixels 2 pixels inside the
-  silhouette and away from the outline band (``band_px`` pixels of the silhouette's edge: the
-  outline shell draws that line);
+  silhouette and away from the outline band (``band_px`` pixels of the silhouette's edge, and half
+  that of any pixel in the outline's colour: the outline shell draws those lines);
 - **back detail correlation**: the same rasterisation keeps the rear-most surface point (the back
   seen through the character), its texture colour is the back view at the same front-view position;
   fine detail is luminance minus its local mean (a Gaussian of ``detail_sigma`` times the
@@ -17,7 +17,8 @@ Measured on what a renderer sees, from arrays read off the written stage
   back-facing surface (1: the front mirrored, 0: unrelated);
 - **side outline share**: for views around the vertical axis, the share of the area of triangles
   facing sideways (|n . v| < 0.3) whose texture is within ``tolerance`` (RGB distance) of the
-  outline colour, sampled at 4 points per triangle.
+  outline colour, sampled at 4 points per triangle; and the same share over the side-facing pixels
+  each view shows (rasterised, front-most surface), what a person looking at the turntable sees.
 """
 
 from __future__ import annotations
@@ -29,7 +30,14 @@ from scipy import ndimage
 
 from charanim_usd.core.raster import rasterize_triangles, sample_bilinear, st_to_pixels, to_centres, to_pixels
 
-__all__ = ["ViewQuality", "luminance", "fine_detail_map", "view_quality", "side_outline_share"]
+__all__ = [
+    "ViewQuality",
+    "luminance",
+    "fine_detail_map",
+    "view_quality",
+    "side_outline_share",
+    "seen_side_outline_share",
+]
 
 #: Barycentric sample points per triangle of the side measure.
 _SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [0.6, 0.2, 0.2], [0.2, 0.6, 0.2], [0.2, 0.2, 0.6]])
@@ -48,6 +56,9 @@ class ViewQuality:
     back_pixels : int
     side_outline_share : dict
         View azimuth in degrees -> share of the side-facing area in outline colour.
+    side_outline_seen : dict
+        The same share over the visible side-facing pixels of each view
+        (:func:`seen_side_outline_share`).
     """
 
     front_mae: np.ndarray
@@ -55,6 +66,7 @@ class ViewQuality:
     back_detail_correlation: float
     back_pixels: int
     side_outline_share: dict
+    side_outline_seen: dict = None
 
     def report(self) -> dict:
         """JSON-ready figures."""
@@ -65,6 +77,9 @@ class ViewQuality:
             "backPixels": int(self.back_pixels),
             "sideOutlineShare": {str(k): round(float(v), 5) for k, v in self.side_outline_share.items()},
             "sideOutlineShareMax": round(float(max(self.side_outline_share.values(), default=0.0)), 5),
+            "sideOutlineSeen": {
+                str(k): round(float(v), 5) for k, v in (self.side_outline_seen or {}).items()
+            },
         }
 
 
@@ -169,6 +184,63 @@ def side_outline_share(
     return shares
 
 
+def seen_side_outline_share(
+    corners: np.ndarray,
+    corner_st: np.ndarray,
+    texture: np.ndarray,
+    colour,
+    azimuths=(0, 45, 90, 135, 180, 225, 270, 315),
+    tolerance: float = 0.15,
+    side: float = 0.3,
+    size: int = 400,
+) -> dict:
+    """Share of the *visible* side-facing surface in outline colour, per view: what a person sees.
+
+    Each view (orthographic, camera at ``azimuth`` degrees about +y, ``size`` pixels per character
+    height) is rasterised; of the pixels whose front-most triangle faces sideways (|n . v| < ``side``),
+    the share whose texture colour is within ``tolerance`` of ``colour``. Parameters as
+    :func:`side_outline_share`.
+
+    Returns
+    -------
+    dict
+        azimuth -> share in [0, 1] (0 when no visible pixel faces sideways).
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    unit = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
+    tex = np.asarray(texture, dtype=np.float32)
+    height = float(np.ptp(corners[..., 1])) or 1.0
+    scale = size / height
+    shares = {}
+    for a in azimuths:
+        t = np.radians(a)
+        v = np.array([np.sin(t), 0.0, np.cos(t)])
+        right = np.array([np.cos(t), 0.0, -np.sin(t)])
+        x, y, depth = corners @ right, corners[..., 1], corners @ v
+        px = np.stack([(x - x.min()) * scale + 1, (y.max() - y) * scale + 1], axis=-1)
+        w, h = int(np.ceil(px[..., 0].max())) + 2, int(np.ceil(px[..., 1].max())) + 2
+        tri, xs, ys, bary = rasterize_triangles(px, w, h)
+        z = np.einsum("ij,ij->i", bary, depth[tri])
+        key = ys * w + xs
+        order = np.lexsort((-z, key))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        sel = order[first]
+        sideways = np.abs(unit[tri[sel]] @ v) < side
+        if not sideways.any():
+            shares[a] = 0.0
+            continue
+        sel = sel[sideways]
+        st = np.einsum("ij,ijk->ik", bary[sel], corner_st[tri[sel]])
+        got = _sample(tex, st)[:, :3]
+        shares[a] = float(
+            (np.linalg.norm(got - np.asarray(colour, np.float64)[:3], axis=1) < tolerance).mean()
+        )
+    return shares
+
+
 def view_quality(
     corners: np.ndarray,
     corner_st: np.ndarray,
@@ -196,7 +268,8 @@ def view_quality(
         The fit's pixel-to-front-view map.
     outline_colour : (3,) float
     band_px : float
-        Width of the outline band left out of the front fidelity.
+        Width of the outline band left out of the front fidelity (from the silhouette's edge; half
+        of it around pixels within 0.25 of ``outline_colour``).
     detail_sigma : float
         The local mean's Gaussian, as a share of the square root of the silhouette's area.
     posed_corners : list of (m, 3, 3), optional
@@ -214,8 +287,10 @@ def view_quality(
     mask = np.asarray(mask, dtype=bool)
     (front, _), (back, back_facing) = _front_and_back(corners, corner_st, tex, pixel_to_stage, mask.shape)
     inner = ndimage.binary_erosion(mask, iterations=2)
-    if band_px > 0:
+    if band_px > 0:  # away from the silhouette's band and from the drawing's ink (the shell's lines)
+        ink = np.linalg.norm(drawing - np.asarray(outline_colour, np.float64)[:3], axis=2) < 0.25
         inner &= ndimage.distance_transform_edt(mask) > band_px
+        inner &= ndimage.distance_transform_edt(~ink) > 0.5 * band_px
     sel = inner & np.isfinite(front[..., 0])
     mae = np.abs(front[sel] - drawing[sel]).mean(axis=0) if sel.any() else np.full(3, np.nan)
 
@@ -235,15 +310,18 @@ def view_quality(
             else 0.0
         )
     shares = side_outline_share(corners, corner_st, tex, outline_colour)
+    seen = seen_side_outline_share(corners, corner_st, tex, outline_colour)
     for i, pc in enumerate(posed_corners or []):
-        for a, v in side_outline_share(
-            np.asarray(pc, dtype=np.float64), corner_st, tex, outline_colour
-        ).items():
+        pc = np.asarray(pc, dtype=np.float64)
+        for a, v in side_outline_share(pc, corner_st, tex, outline_colour).items():
             shares[f"{a}@{i + 1}"] = v
+        for a, v in seen_side_outline_share(pc, corner_st, tex, outline_colour).items():
+            seen[f"{a}@{i + 1}"] = v
     return ViewQuality(
         front_mae=mae,
         front_pixels=int(sel.sum()),
         back_detail_correlation=corr,
         back_pixels=int(valid.sum()),
         side_outline_share=shares,
+        side_outline_seen=seen,
     )

@@ -107,7 +107,7 @@ class TexturedArrays:
     mesh_reports : dict
         Mesh name -> hygiene summary line.
     outline : Outline or None
-        The drawing's outline (:func:`charanim_usd.texture.strokes.find_outline`); its band is
+        The drawing's outline (:func:`charanim_usd.texture.strokes.find_outline`); its strokes are
         inpainted in the baked colours and left out of the fidelity.
     """
 
@@ -231,7 +231,7 @@ def texture_arrays(
         laps.timings[f"bake_{k}"] = v
     laps.restart()
     written = written_values(bake.texture, fmt)
-    band = strokes.outline.band
+    band = strokes.outline.strokes
     removed = outline is not False and band.any()
     keep = mask & ~ndimage.binary_dilation(band, iterations=2) if removed else mask
     mae, count = front_fidelity(verts, faces, atlas.corner_st, written, image, keep, pixel_to_stage)

@@ -5,8 +5,9 @@ is view-dependent: seen from the front it is the silhouette, not paint on the si
 Fine interior detail (eyes, mouth, buttons, lettering) belongs to the front only. This module
 finds both in the image and gives the colour fields the bake samples:
 
-- ``front``: the image with the silhouette's outline band inpainted from the colours inside it
-  (the outline is restored as a view-dependent outline shell, :mod:`charanim_usd.usd.outline`);
+- ``front``: the image with the outline and the strokes joined to it (lines between parts)
+  inpainted from the colours around them (the line is restored as a view-dependent outline shell,
+  :mod:`charanim_usd.usd.outline`);
 - ``clean``: the image with every outline stroke and every piece of fine interior detail inpainted,
   and the outside filled from the inside: the colour of surface seen from the side or the back.
 
@@ -92,7 +93,8 @@ class Strokes:
     detail : (H, W) bool
         Fine interior detail pixels.
     front : (H, W, C) float32
-        The image with the outline band inpainted (the image itself without an outline).
+        The image with the outline and the strokes joined to it inpainted (the image itself
+        without an outline).
     clean : (H, W, C) float32
         Strokes and detail inpainted, outside the silhouette filled from the inside.
     side : (H, W, C) float32
@@ -306,8 +308,10 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
     """
     img, mask = image_and_mask(image, mask, "strokes", dtype=np.float32)
     found = find_outline(img, mask)
-    front = img if outline is False or not found.present else _fill(img, found.band | ~mask)
-    unstroked = _fill(front, found.strokes | ~mask) if found.strokes.any() else front
+    # the outline and the strokes joined to it (lines between parts) are view-dependent: out of the
+    # front's colours too (the outline shell draws the line wherever the surface turns away)
+    front = img if outline is False or not found.present else _fill(img, found.strokes | ~mask)
+    unstroked = _fill(img, found.strokes | ~mask) if outline is False and found.strokes.any() else front
     detail = fine_detail(unstroked, mask)
     clean = _fill(front, found.strokes | detail | ~mask)
     step = _analysis_step(mask.shape)
