@@ -468,10 +468,13 @@ def _real_fidelity(fit, image, mask_path, out, resolution):
     mask = np.asarray(extract_contour(image, mask=mask_path, pixel_to_stage=p2s).mask, dtype=bool)
     if result.outline is not None and result.outline.present:
         # the outline is inpainted out of the texture (the outline shell draws it): measured away
-        # from its band, twice the drawn line plus 2 pixels from the silhouette's edge
+        # from its band, twice the drawn line plus 2 pixels from the silhouette's edge,
         from scipy import ndimage
 
         mask &= ndimage.distance_transform_edt(mask) > 2 * result.outline.width_px + 2
+        # and from the drawing's ink (the lines between parts go too: the shell draws them)
+        ink = np.linalg.norm(read_png(image)[..., :3] - result.outline.colour, axis=2) < 0.25
+        mask &= ndimage.distance_transform_edt(~ink) > result.outline.width_px + 1
     img = read_png(image)
     mae, count = measured_fidelity(verts, faces, corner_st, texture, img, mask, p2s)
     assert validation_errors(Usd.Stage.Open(str(out))) == []
@@ -486,7 +489,8 @@ def test_real_cesiumman_char1(realdata, tmp_path):
     fit = tmp_path / "fitted.usda"
     fit_character(realdata / "rigs" / "CesiumMan.usdz", image, fit, mask=mask)
     result, mae, count = _real_fidelity(fit, image, mask, tmp_path / "textured.usda", 1024)
-    assert count > 50000
+    assert result.outline.present  # a marker drawing: its lines are left out of the measure
+    assert count > 30000
     assert mae.max() <= 2.0 / 255, mae * 255
     # the backdrop is a sibling of the nested SkelRoot, not under it
     assert result.backdrop_prim == f"/CesiumMan/Geom/Z_UP/Armature/{BACKDROP_NAME}"
