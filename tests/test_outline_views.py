@@ -106,8 +106,10 @@ def test_inflate_sphere_with_seam_and_fold():
     v2 = np.vstack([v, v[:1]])
     f2 = f.copy()
     f2[dup] = np.where(f[dup] == 0, len(v), f[dup])
-    out, keep = inflate(v2, f2, 0.05, smooth=0)
+    out, keep = inflate(v2, f2, 0.05, smooth=0, fair=0)
     assert np.allclose(np.linalg.norm(out, axis=1), 1.05, atol=2e-3)
+    faired, _ = inflate(v2, f2, 0.05)  # Taubin smoothing keeps the size
+    assert np.allclose(np.linalg.norm(faired, axis=1), 1.05, atol=0.01)
     assert np.allclose(out[0], out[-1])  # the seam's copies move together
     assert keep.all()
     f3 = f.copy()

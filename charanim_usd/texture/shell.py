@@ -19,7 +19,7 @@ from charanim_usd.errors import TextureError
 __all__ = ["inflate"]
 
 
-def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20):
+def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20, fair: int = 10):
     """Points moved ``width`` along the outward unit normal of the welded surface, and the faces
     worth keeping in the shell.
 
@@ -36,6 +36,9 @@ def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 2
         Distance in the points' units (>= 0).
     smooth : int
         Rounds of normal smoothing.
+    fair : int
+        Rounds of Taubin (lambda 0.5, mu -0.53) smoothing of the shell's points: a fold of the
+        fitted surface narrower than the line would otherwise show its own little silhouette line.
 
     Returns
     -------
@@ -78,4 +81,12 @@ def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 2
         normals = np.divide(summed, length, out=np.zeros_like(summed), where=length > 0)
     face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
     keep = np.einsum("ij,ij->i", face_n, normals[welded_faces].sum(axis=1)) > 0
-    return p + width * normals[weld], keep
+    shell = centre + width * normals
+    if fair > 0:  # Taubin's lambda/mu smoothing: flattens wrinkles without shrinking the shell
+        off = adjacency - sparse.identity(n, format="csr")
+        degree = np.asarray(off.sum(axis=1)).ravel()
+        mean_of = sparse.diags(np.divide(1.0, degree, out=np.zeros(n), where=degree > 0)) @ off
+        for _ in range(int(fair)):
+            for factor in (0.5, -0.53):
+                shell = shell + factor * (mean_of @ shell - shell)
+    return shell[weld], keep

@@ -70,7 +70,7 @@ class Outline:
     band : (H, W) bool
         Ink pixels joined to the ring within the depth cap, grown by one pixel: the silhouette line.
     strokes : (H, W) bool
-        All ink pixels joined to the ring (interior part-separating strokes too), grown by one pixel.
+        All ink pixels joined to the ring (interior part-separating strokes too), grown by two pixels.
     ring_share : float
         Share of ring pixels close to the median colour.
     """
@@ -193,7 +193,7 @@ def find_outline(image: np.ndarray, mask: np.ndarray) -> Outline:
     grow = np.ones((3, 3), bool)
     band = ndimage.binary_dilation(near, grow) & mask
     band |= _margin(near, mask, depth, max(start, 0) + 1.0)
-    strokes = ndimage.binary_dilation(strokes, grow) & mask
+    strokes = ndimage.binary_dilation(strokes, grow, iterations=2) & mask  # the anti-aliased rim too
     return Outline(True, colour, width, band, strokes | band, share)
 
 
