@@ -84,7 +84,7 @@ def test_strokes_and_detail_inpainted_stripe_kept():
     ring = mask & (ndimage.distance_transform_edt(mask) <= 2)
     far = np.linalg.norm(s.front[ring] - INK, axis=1)
     assert (far > 0.3).mean() > 0.95  # the outline band is inpainted from inside colours
-    kept = mask & ~s.outline.band  # inside the silhouette and off the band: the drawing itself
+    kept = mask & ~s.outline.strokes  # inside the silhouette and off the strokes: the drawing itself
     assert np.array_equal(s.front[kept], img[kept])
 
 
