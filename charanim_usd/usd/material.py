@@ -347,7 +347,9 @@ def author_backdrop_card(
     card.CreateFaceVertexCountsAttr().Set(Vt.IntArray([4]))
     card.CreateFaceVertexIndicesAttr().Set(Vt.IntArray(order))
     card.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
-    card.CreateDoubleSidedAttr().Set(True)
+    # one-sided: seen from behind the character (a back view, a turntable) the card is culled
+    # instead of hiding the character from the camera
+    card.CreateDoubleSidedAttr().Set(False)
     # a polygonal mesh (no subdivision) needs authored normals (NVIDIA's NormalsExistChecker)
     quad = np.array([[order[0], order[1], order[2]], [order[0], order[2], order[3]]])
     normals = vertex_normals(local, quad).astype(np.float32)
