@@ -62,11 +62,12 @@ def line(name, q):
     shares = q.side_outline_share
     front_view = max(shares.get(0, 0.0), shares.get(180, 0.0))
     every = max(shares.values(), default=0.0)
+    seen = max((q.side_outline_seen or {}).values(), default=0.0)
     mae = max(q.front_mae) * 255
     return (
         f"{name:28s} back corr {q.back_detail_correlation:6.3f}  side outline: front/back view "
-        f"{front_view * 100:5.2f} %, any of 8 views at rest and mid-walk {every * 100:5.2f} %  "
-        f"front {mae:5.2f}/255"
+        f"{front_view * 100:5.2f} %, largest of 8 views at rest and mid-walk {every * 100:5.2f} % "
+        f"(seen pixels {seen * 100:5.2f} %)  front {mae:5.2f}/255"
     )
 
 
