@@ -3,7 +3,8 @@
 A stage with Skeletons and no visible mesh (``charanim bvh2usd`` output) is drawn as its bones
 (:mod:`charanim_usd.preview.skeleton`), posed by the same skinning as a mesh.
 
-- every visible Mesh (purpose default or render); a mesh UsdSkel skins is posed by
+- every visible Mesh (purpose default or render, and an outline shell of purpose proxy,
+  :mod:`charanim_usd.usd.outline`, as usdview shows it); a mesh UsdSkel skins is posed by
   :func:`charanim_usd.usd.skinning.read_skinning` + :class:`charanim_usd.anim.lbs.LinearBlendSkinner`
   (UsdSkel's linear blend skinning in numpy) and taken to world space by its skeleton's
   local-to-world transform; any other mesh (a backdrop card, a prop) by its own local-to-world
@@ -113,11 +114,19 @@ class PreviewMesh:
     parts : list of MeshPart
     skinned : bool
         Posed by a skeleton (else by its own transform).
+    cull : bool
+        Back faces are not drawn: the mesh authors ``doubleSided = false`` (an outline shell); a
+        mesh that leaves ``doubleSided`` unauthored is drawn from both sides, leniently.
+    flip : bool
+        Its front faces are clockwise in world space (``orientation = leftHanded`` or a mirroring
+        transform, not both).
     """
 
     path: str
     parts: list
     skinned: bool
+    cull: bool = False
+    flip: bool = False
     _skinner: object = field(default=None, repr=False)
     _skeleton: object = field(default=None, repr=False)
     _rest: np.ndarray | None = field(default=None, repr=False)  # bind-pose points, skeleton space
@@ -260,6 +269,7 @@ class PreviewScene:
         from pxr import Usd, UsdGeom, UsdSkel
 
         from charanim_usd.anim.lbs import LinearBlendSkinner
+        from charanim_usd.usd.outline import is_outline_shell
         from charanim_usd.usd.skinning import read_skinning
 
         self._skinning = None
@@ -277,12 +287,18 @@ class PreviewScene:
             img = UsdGeom.Imageable(prim)
             if img.ComputeVisibility(earliest) == UsdGeom.Tokens.invisible:
                 continue
-            if img.ComputePurpose() not in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render):
+            purpose = img.ComputePurpose()
+            if purpose not in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render) and not (
+                purpose == UsdGeom.Tokens.proxy and is_outline_shell(prim)
+            ):
                 continue
             path = str(prim.GetPath())
             parts = self._read_parts(prim)
             if not parts:
                 continue
+            sided = UsdGeom.Mesh(prim).GetDoubleSidedAttr()
+            cull = bool(sided.HasAuthoredValue() and not sided.Get())
+            left = UsdGeom.Mesh(prim).GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
             if path in skinned:
                 skel, data = skinned[path]
                 mesh = PreviewMesh(
@@ -300,8 +316,12 @@ class PreviewScene:
                     _rest=data.points_bind,
                     _prim=prim,
                 )
+                linear = np.asarray(data.geom_bind)[:3, :3] @ np.asarray(skel.skel_to_world)[:3, :3]
             else:
                 mesh = PreviewMesh(path, parts, False, _prim=prim)
+                linear = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(earliest))[:3, :3]
+            mesh.cull = cull
+            mesh.flip = left != bool(np.linalg.det(linear) < 0)
             meshes.append(mesh)
         self._bare = not meshes and self._skinning is not None
         if self._bare:
