@@ -295,15 +295,15 @@ def _read_inputs(fitted: Path, skel_root, targets, back_image=None):
     return tpl, src, data
 
 
-def _silhouette(data: dict, fitted: Path, backdrop: bool):
-    """The drawing's colours and the silhouette, rebuilt the way the fit made it (same source, same map).
+def rebuild_contour(data: dict):
+    """The drawing and its contour rebuilt the way the fit made them (same image, same silhouette
+    source, same pixel-to-stage map), from :func:`read_contour_prim`'s ``data``.
 
-    Returns ``image`` (H, W, 3) float32, ``mask`` (H, W) bool and whether a backdrop can be made
-    (not for a drawing that is transparent around its character).
+    Returns the pixels (H, W, C), their :class:`~charanim_usd.io.image.ImageInfo` and the
+    :class:`~charanim_usd.fit.contour.Contour`.
     """
     from charanim_usd.fit.contour import extract_contour
     from charanim_usd.io.image import read_image, read_mask
-    from charanim_usd.texture.images import rgb, transparent_outside
 
     pixels, pixel_info = read_image(data["image"])
     mask_file = data["mask_file"] if data["mask_source"] == tokens.MASK_SOURCE_MASK else None
@@ -314,6 +314,18 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
         mask_path=mask_file,
         pixel_to_stage=data["pixel_to_stage"],
     )
+    return pixels, pixel_info, contour
+
+
+def _silhouette(data: dict, fitted: Path, backdrop: bool):
+    """The drawing's colours and the silhouette, rebuilt the way the fit made it (same source, same map).
+
+    Returns ``image`` (H, W, 3) float32, ``mask`` (H, W) bool and whether a backdrop can be made
+    (not for a drawing that is transparent around its character).
+    """
+    from charanim_usd.texture.images import rgb, transparent_outside
+
+    pixels, pixel_info, contour = rebuild_contour(data)
     if contour.mask_source != data["mask_source"]:
         log.warning(
             "%s: the fit's silhouette came from %s but the image now gives %s",

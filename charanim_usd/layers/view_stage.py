@@ -105,22 +105,11 @@ def _shell_colour(stage, prim):
 
 def _drawing(stage, tpl, path):
     """The drawing, its silhouette (rebuilt as the fit made it) and the pixel-to-stage map."""
-    from charanim_usd.fit.contour import extract_contour
-    from charanim_usd.io.image import read_image, read_mask
-    from charanim_usd.layers.material import read_contour_prim
-    from charanim_usd.schemas import tokens
+    from charanim_usd.layers.material import read_contour_prim, rebuild_contour
     from charanim_usd.texture.images import rgb
 
     data = read_contour_prim(stage, tpl.skel_root_path, str(path))
-    pixels, info = read_image(data["image"])
-    mask_file = data["mask_file"] if data["mask_source"] == tokens.MASK_SOURCE_MASK else None
-    contour = extract_contour(
-        pixels,
-        info,
-        mask=None if mask_file is None else read_mask(mask_file),
-        mask_path=mask_file,
-        pixel_to_stage=data["pixel_to_stage"],
-    )
+    pixels, _info, contour = rebuild_contour(data)
     return rgb(pixels), np.asarray(contour.mask, dtype=bool), data["pixel_to_stage"]
 
 
