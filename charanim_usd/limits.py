@@ -9,6 +9,7 @@ overrides :data:`MAX_MEMORY`.
 limit                             default                      environment variable
 ================================  ===========================  ===================================================
 image pixels (width x height)     100,000,000 (100 MP)         ``CHARANIM_MAX_IMAGE_PIXELS``
+working resolution of a drawing   16,000,000 pixels (16 MP)    ``CHARANIM_MAX_WORK_PIXELS``
 texture resolution (texels)       16384                        ``CHARANIM_MAX_TEXTURE_RESOLUTION``
 BVH frames                        10,000,000                   ``CHARANIM_MAX_BVH_FRAMES``
 BVH joints                        10,000                       ``CHARANIM_MAX_BVH_JOINTS``
@@ -21,6 +22,10 @@ manifest YAML alias uses          1000                         ``CHARANIM_MAX_MA
 manifest nodes after expansion    1,000,000                    ``CHARANIM_MAX_MANIFEST_NODES``
 memory ceiling of a command       4 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
 ================================  ===========================  ===================================================
+
+A drawing past the working resolution is read downscaled by an integer factor to within it
+(:func:`charanim_usd.io.image.working_scale`): the fit, the bake and the editor then hold 16 MP at
+most, whatever the file's size (a 95 MP drawing: under 2 GB).
 
 BVH frames are also checked against the file's size before anything is allocated: each frame line
 holds at least two bytes per channel value. The memory ceiling is ``resource.setrlimit`` on the
@@ -36,6 +41,7 @@ import os
 __all__ = [
     "limit",
     "MAX_IMAGE_PIXELS",
+    "MAX_WORK_PIXELS",
     "MAX_TEXTURE_RESOLUTION",
     "MAX_BVH_FRAMES",
     "MAX_BVH_JOINTS",
@@ -53,6 +59,7 @@ __all__ = [
 ]
 
 MAX_IMAGE_PIXELS = "MAX_IMAGE_PIXELS"
+MAX_WORK_PIXELS = "MAX_WORK_PIXELS"
 MAX_TEXTURE_RESOLUTION = "MAX_TEXTURE_RESOLUTION"
 MAX_BVH_FRAMES = "MAX_BVH_FRAMES"
 MAX_BVH_JOINTS = "MAX_BVH_JOINTS"
@@ -68,6 +75,7 @@ MAX_MEMORY = "MAX_MEMORY"
 
 _DEFAULTS = {
     MAX_IMAGE_PIXELS: 100_000_000,
+    MAX_WORK_PIXELS: 16_000_000,
     MAX_TEXTURE_RESOLUTION: 16384,
     MAX_BVH_FRAMES: 10_000_000,
     MAX_BVH_JOINTS: 10_000,

@@ -29,6 +29,8 @@ class Case:
     id: str
     argv: tuple
     names: str
+    #: run in a child process whose peak memory is measured (tests/test_bad_inputs.py)
+    heavy: bool = False
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
@@ -43,6 +45,64 @@ def huge_png(width: int, height: int) -> bytes:
     raw = zlib.compress(b"\0" + b"\0" * 3 * min(width, 64))
     return (
         b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", raw) + _png_chunk(b"IEND", b"")
+    )
+
+
+#: a stick figure as horizontal bands ``(top, bottom, [(left, right), ...])`` of ink, in fractions
+FIGURE_BANDS = (
+    (0.1, 0.2, [(0.45, 0.55)]),
+    (0.2, 0.22, [(0.48, 0.52)]),
+    (0.22, 0.28, [(0.2, 0.8)]),
+    (0.28, 0.5, [(0.2, 0.26), (0.4, 0.6), (0.74, 0.8)]),
+    (0.5, 0.55, [(0.4, 0.6)]),
+    (0.55, 0.9, [(0.4, 0.48), (0.52, 0.6)]),
+)
+
+
+def banded_png(width: int, height: int, bands=FIGURE_BANDS, block: int = 16) -> bytes:
+    """A real ``width`` x ``height`` RGB PNG of dark ink ``bands`` on white paper, a few hundred KB
+    for 100 MP: every ``block`` rows of one band compress once (a full flush resets deflate's
+    history, so the same rows give the same bytes) and the stream repeats them; the Adler-32 of the
+    whole is computed. Deterministic, and ~0.3 s for 100 MP."""
+    paper, ink = b"\xff\xff\xff", b"\x1e\x1e\x28"
+
+    def row(spans) -> bytes:
+        r = bytearray(paper * width)
+        for a, b in spans:
+            x0, x1 = int(a * width), int(b * width)
+            r[3 * x0 : 3 * x1] = ink * (x1 - x0)
+        return b"\0" + bytes(r)
+
+    rows, y = [], 0
+    for top, bottom, spans in bands:
+        y0, y1 = int(round(top * height)), int(round(bottom * height))
+        rows += [((), y0 - y)] if y0 > y else []
+        rows.append((spans, y1 - y0))
+        y = y1
+    rows += [((), height - y)] if height > y else []
+    c = zlib.compressobj(6)
+    parts, adler = [c.compress(b"") + c.flush(zlib.Z_FULL_FLUSH)], 1  # the zlib header alone
+    for spans, n in rows:
+        r = row(spans)
+        full, rest = divmod(n, block)
+        if full:
+            data = r * block
+            once = c.compress(data) + c.flush(zlib.Z_FULL_FLUSH)
+            parts += [once] * full
+            for _ in range(full):
+                adler = zlib.adler32(data, adler)
+        if rest:
+            parts.append(c.compress(r * rest) + c.flush(zlib.Z_FULL_FLUSH))
+            adler = zlib.adler32(r * rest, adler)
+    end = c.flush()  # the final empty block, then the Adler-32 of what this compressor saw
+    parts.append(end[:-4] + struct.pack(">I", adler & 0xFFFFFFFF))
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = b"".join(parts)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", ihdr)
+        + _png_chunk(b"IDAT", idat)
+        + _png_chunk(b"IEND", b"")
     )
 
 
@@ -207,6 +267,13 @@ def _image_cases(w: Path) -> list:
     cases = [Case(f"image-{n}", ("fit", template, str(bad / n), "-o", out), n) for n in files]
     for n in ("empty.png", "text.png", "cut_after_header.png", "huge_20000.png", "tiff_magic.tif"):
         cases.append(Case(f"mask-{n}", ("fit", template, image, "--mask", str(bad / n), "-o", out), n))
+    # drawings just under the 100 MP limit: read in bands at the 16 MP working resolution
+    (bad / "paper_95MP.png").write_bytes(banded_png(10000, 9500, bands=()))
+    (bad / "mask_60MP.png").write_bytes(banded_png(8000, 7500))
+    cases.append(Case("image-big-paper_95MP", ("fit", template, str(bad / "paper_95MP.png"), "-o", out),
+                      "paper_95MP.png", heavy=True))  # fmt: skip
+    cases.append(Case("mask-big-60MP", ("fit", template, image, "--mask", str(bad / "mask_60MP.png"), "-o", out),
+                      "mask_60MP.png", heavy=True))  # fmt: skip
     (bad / "img_folder.png").mkdir()
     os.mkfifo(bad / "img_fifo.png")
     for name, path in (("folder", bad / "img_folder.png"), ("fifo", bad / "img_fifo.png"),
@@ -402,6 +469,31 @@ def _manifest_cases(w: Path) -> list:
         "template_up_x": _manifest(templates={"humanoid": "up_axis_x.usda"}),
         "template_nan": _manifest(templates={"humanoid": "nan_point.usda"}),
         "duplicate_names": _manifest(characters=_char() + _char()),
+        # found by reading every input before the first fit (layers/preflight.py)
+        "motion_malformed": _manifest(motions=[{"name": "walk", "file": "typo_joint.bvh"}]),
+        "motion_frames_huge": _manifest(motions=[{"name": "walk", "file": "frames_huge.bvh"}]),
+        "motion_deep": _manifest(motions=[{"name": "walk", "file": "deep_5000.bvh"}]),
+        "motion_range_past_end": _manifest(
+            motions=[{"name": "walk", "file": "../in/walk.bvh", "options": {"frame_range": "5000:6000"}}]
+        ),
+        "second_motion_malformed": _manifest(
+            motions=[{"name": "walk", "file": "../in/walk.bvh"}, {"name": "bad", "file": "value_1e308.bvh"}]
+        ),
+        "image_text": _manifest(characters=_char(image="text.png")),
+        "image_huge": _manifest(characters=_char(image="huge_20000.png")),
+        "mask_text": _manifest(characters=_char(mask="text.png")),
+        "annotations_bad": _manifest(characters=_char(annotations="syntax.yaml")),
+    }
+    want = {
+        "motion_malformed": "typo_joint.bvh",
+        "motion_frames_huge": "frames_huge.bvh",
+        "motion_deep": "deep_5000.bvh",
+        "motion_range_past_end": "walk.bvh",
+        "second_motion_malformed": "value_1e308.bvh",
+        "image_text": "text.png",
+        "image_huge": "huge_20000.png",
+        "mask_text": "text.png",
+        "annotations_bad": "syntax.yaml",
     }
     cases = []
     out = str(w / "out" / "batch")
@@ -410,7 +502,11 @@ def _manifest_cases(w: Path) -> list:
             path = bad / f"m_{name}{ext}"
             path.write_text(json.dumps(doc) if ext == ".json" else _yaml(doc))
             cases.append(
-                Case(f"manifest-{name}{ext}", ("batch", str(path), "-o", out, "--workers", "0"), path.name)
+                Case(
+                    f"manifest-{name}{ext}",
+                    ("batch", str(path), "-o", out, "--workers", "0"),
+                    want.get(name, path.name),
+                )
             )
     texts = {
         "alias_bomb.yaml": "a: &a [x, x, x, x, x, x, x, x, x, x]\n"

@@ -3,7 +3,9 @@ error line of at most 300 characters naming the file or option, prints no traceb
 and leaves no output.
 
 The commands run in this process through ``charanim_usd.cli.main`` (the same code path as the
-``charanim`` executable, without its start-up time).
+``charanim`` executable, without its start-up time); the heavy cases (drawings of 60-100 MP, just
+under the pixel limit) run as ``charanim`` child processes whose peak resident memory must stay
+within 2 GB with the default limits.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 import hashlib
 import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,6 +23,9 @@ from bad_corpus import build, copy_inputs
 from charanim_usd.cli import MAX_LINE, main
 
 _CASES: list = []
+_HEAVY: list = []
+#: the most resident memory a bad input may take with the default limits (bytes)
+PEAK_BOUND = 2 * 10**9
 
 
 def _tree(w: Path, deep: bool) -> dict:
@@ -71,12 +78,18 @@ def _case_ids():
             copy_inputs(w)
             (w / "in" / "fit.usda").write_text("#usda 1.0\n")
             (w / "in" / "textured.usda").write_text("#usda 1.0\n")
-            _CASES.extend(c.id for c in build(w))
+            for c in build(w):
+                (_HEAVY if c.heavy else _CASES).append(c.id)
     return _CASES
 
 
+def _heavy_ids():
+    _case_ids()
+    return _HEAVY
+
+
 def test_the_corpus_is_big_and_broad():
-    ids = _case_ids()
+    ids = _case_ids() + _heavy_ids()
     assert len(ids) >= 200, len(ids)
     assert len(set(ids)) == len(ids)
     for family in ("bvh-", "image-", "usd-", "manifest-", "cli-", "output-"):
@@ -103,3 +116,30 @@ def test_bad_input_fails_with_one_line(case_id, corpus, capsys):
 def test_no_input_changed_over_the_whole_corpus(corpus):
     w, _, before = corpus
     assert _tree(w, deep=True) == before
+
+
+_PEAK = """
+import resource, subprocess, sys
+proc = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+sys.stdout.write(f"{proc.returncode} {peak}\\n")
+sys.stdout.write(proc.stderr)
+"""
+
+
+@pytest.mark.parametrize("case_id", _heavy_ids())
+def test_a_drawing_near_the_pixel_limit_fails_in_bounded_memory(case_id, corpus):
+    """A fresh interpreter runs ``charanim`` and reports its child's peak RSS (RUSAGE_CHILDREN of a
+    process with that one child), with the default limits (no CHARANIM_* variable set)."""
+    w, cases, _ = corpus
+    case = cases[case_id]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CHARANIM_MAX")}
+    cmd = [sys.executable, "-c", _PEAK, sys.executable, "-m", "charanim_usd", *case.argv]
+    before = _tree(w, deep=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    head, *lines = proc.stdout.splitlines()
+    code, peak = (int(v) for v in head.split())
+    assert code == 1 and len(lines) == 1 and case.names in lines[0], proc.stdout[-800:]
+    assert lines[0].startswith("charanim: error: ") and len(lines[0]) <= MAX_LINE, lines[0]
+    assert 100e6 < peak <= PEAK_BOUND, peak / 1e6
+    assert _tree(w, deep=False) == before

@@ -314,6 +314,7 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
         str(out),
         "--workers",
         "2",
+        "--keep-going",
         "-q",
     ]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -348,7 +349,7 @@ def test_killed_batch_resumes_on_a_cluster_and_matches_serial(work, serial, caps
     assert [k for k in ref if ref[k] != got[k]] == []
 
     capsys.readouterr()
-    assert main(["batch", str(manifest), "-o", str(out), "--workers", "2"]) == 1
+    assert main(["batch", str(manifest), "-o", str(out), "--workers", "2", "--keep-going"]) == 1
     err = capsys.readouterr().err
     assert "batch: 1 done, 13 skipped, 7 failed of 21 tasks" in err and "FAILED animate:a/broken: " in err
     # the dashboard's address only when it can serve pages (Dask's needs bokeh), else why not

@@ -185,3 +185,52 @@ def test_a_duplicate_key_is_refused(doc, data):
             + ", ".join([*(f"{json.dumps(k)}: {v}" for k, v in doc.items()), f"{json.dumps(key)}: 0"])
             + "}"
         )
+
+
+@st.composite
+def small_images(draw):
+    """(uint8 pixels (H, W, C), working pixel limit) with a limit that forces a downscale."""
+    h, w, c = draw(st.integers(2, 14)), draw(st.integers(2, 14)), draw(st.sampled_from([1, 3, 4]))
+    flat = draw(st.lists(st.integers(0, 255), min_size=h * w * c, max_size=h * w * c))
+    top = draw(st.integers(1, max(1, (h * w) // 2)))
+    return np.array(flat, dtype=np.uint8).reshape(h, w, c), top
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(small_images())
+def test_a_drawing_past_the_working_resolution_reads_as_its_block_means(case):
+    """The banded downscale against a direct mean over f x f blocks (colour weighted by alpha),
+    f the smallest factor within the limit."""
+    import os
+    import tempfile
+
+    from charanim_usd.io.image import read_image, read_image_size, working_scale, write_image
+
+    pixels, top = case
+    h, w, c = pixels.shape
+    old = os.environ.get("CHARANIM_MAX_WORK_PIXELS")
+    os.environ["CHARANIM_MAX_WORK_PIXELS"] = str(top)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = write_image(f"{tmp}/d.png", pixels)
+            got, info = read_image(path)
+            size = read_image_size(path, working=True)
+            f = working_scale(w, h)
+    finally:
+        if old is None:
+            del os.environ["CHARANIM_MAX_WORK_PIXELS"]
+        else:
+            os.environ["CHARANIM_MAX_WORK_PIXELS"] = old
+    assert (w // f) * (h // f) <= top and (f == 1 or (w // (f - 1)) * (h // (f - 1)) > top)
+    blocks = pixels[: h // f * f, : w // f * f].astype(np.float64) / 255.0
+    blocks = blocks.reshape(h // f, f, w // f, f, c)
+    want = blocks.mean(axis=(1, 3))
+    if c == 4:
+        a = blocks[..., 3:]
+        mean_a = a.mean(axis=(1, 3))
+        weighted = (blocks * a).mean(axis=(1, 3)) / np.where(mean_a > 0, mean_a, 1.0)
+        want = np.where(mean_a > 0, weighted, want)
+        want[..., 3] = mean_a[..., 0]
+    assert info.scale == f and got.shape == want.shape == (h // f, w // f, c)
+    assert size == (w // f, h // f) and (info.width, info.height) == size
+    np.testing.assert_allclose(got, want, atol=2e-6)

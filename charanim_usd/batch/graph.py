@@ -109,18 +109,20 @@ class Graph:
 
 
 def fail_early(graph: Graph, problems: dict) -> None:
-    """Make the animate tasks of motions known to be bad fail first, without waiting for their fit.
+    """Make the tasks of inputs known to be bad fail first, without waiting for the tasks they need.
 
     Parameters
     ----------
     graph : Graph
     problems : dict
         ``(character, motion) -> message``, as :func:`charanim_usd.layers.preflight.preflight_jobs`
-        returns them. Each such ``animate`` task loses its dependencies and fails at once with the
-        message (its ``verify`` task and the character's root stage then fail as needing it).
+        returns them with ``keep_going``. Each such ``animate`` task (the ``fit`` task for a motion
+        of None: a bad drawing) loses its dependencies and fails at once with the message (the tasks
+        that need it then fail as needing it).
     """
     for (character, motion), message in problems.items():
-        task = graph.tasks.get(f"animate:{character}/{motion}")
+        name = f"fit:{character}" if motion is None else f"animate:{character}/{motion}"
+        task = graph.tasks.get(name)
         if task is not None:
             task.deps = []
             task.args["preflight_error"] = message

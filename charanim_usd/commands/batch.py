@@ -33,6 +33,12 @@ def add_parser(sub, parents):
         help="worker processes of the local Dask cluster (default 2; 0 runs serially in this process)",
     )
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
+    p.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="run the rest when a motion cannot be read or mapped (its tasks fail at once) instead of "
+        "refusing the batch before the first task",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=run)
 
@@ -54,10 +60,10 @@ def run(args) -> int:
     from charanim_usd.batch.summary import SUMMARY_NAME
     from charanim_usd.io.guard import guard_outputs
 
-    # a bad manifest, motion, joint map or option fails here, before any task
+    # a bad manifest, image header, template, motion, joint map or option fails here, before any task
     guard_outputs([("the batch summary", Path(args.output) / SUMMARY_NAME)], [args.manifest])
     jobs = read_manifest(args.manifest)
-    problems = preflight_jobs(jobs, args.output, args.manifest)
+    problems = preflight_jobs(jobs, args.output, args.manifest, keep_going=args.keep_going)
     graph = build_graph(jobs, args.output)
     fail_early(graph, problems)
     summary = run_batch(graph, workers=args.workers, scheduler=args.scheduler)

@@ -4,6 +4,14 @@ Every format OpenImageIO reads (PNG, JPEG, TIFF, EXR...) at any bit depth (8, 16
 with 1 to 4 channels comes back as an ``(H, W, C)`` float32 array. Straight (unassociated) alpha is
 read exactly: the read config sets ``oiio:UnassociatedAlpha=1`` so that OpenImageIO does not
 premultiply colour by alpha.
+
+Drawings bigger than the working resolution (the :data:`~charanim_usd.limits.MAX_WORK_PIXELS` limit,
+16 MP by default) are read downscaled by the smallest integer factor ``f`` that brings them within it:
+each working pixel is the mean of an ``f`` x ``f`` block (colour weighted by alpha), read a band of
+scanlines at a time, so a 100 MP file never exists in memory at full resolution. Every step that
+reads the drawing through :func:`read_image` (the fit, the texture bake, the editor) then works in
+the same pixel grid; :attr:`ImageInfo.scale` is ``f`` (a pixel position in the file is ``f`` times
+the working one), and files' pixel positions (annotations, ``contour_px``) are divided by it.
 """
 
 from __future__ import annotations
@@ -18,9 +26,17 @@ import OpenImageIO as oiio
 from charanim_usd.io.atomic import atomic_path
 from charanim_usd.io.guard import check_input_file
 from charanim_usd.errors import CharanimError, ImageError
-from charanim_usd.limits import MAX_IMAGE_PIXELS, limit
+from charanim_usd.limits import MAX_IMAGE_PIXELS, MAX_WORK_PIXELS, limit
 
-__all__ = ["ImageInfo", "read_image", "read_mask", "read_image_size", "write_image", "check_written_image"]
+__all__ = [
+    "ImageInfo",
+    "read_image",
+    "read_mask",
+    "read_image_size",
+    "working_scale",
+    "write_image",
+    "check_written_image",
+]
 
 
 @dataclass(frozen=True)
@@ -32,7 +48,7 @@ class ImageInfo:
     path : str
         The file read.
     width, height : int
-        Resolution in pixels.
+        Resolution in pixels of the array read (the working resolution: the file's divided by ``scale``).
     channel_names : tuple of str
         One name per channel, as the file names them (e.g. ``('R', 'G', 'B', 'A')``, ``('Y',)``).
     alpha_channel : int or None
@@ -41,6 +57,9 @@ class ImageInfo:
         OpenImageIO's name of the file format (``'png'``, ``'openexr'``...).
     pixel_type : str
         The stored pixel data type (``'uint8'``, ``'uint16'``, ``'half'``, ``'float'``...).
+    scale : int
+        File pixels per working pixel along each axis (1 unless the file is past the working
+        resolution, :func:`working_scale`).
     """
 
     path: str
@@ -50,6 +69,7 @@ class ImageInfo:
     alpha_channel: int | None
     format: str
     pixel_type: str
+    scale: int = 1
 
 
 def _oiio_reason(default: str) -> str:
@@ -88,6 +108,60 @@ def _check_pixels(path: str, spec) -> None:
         )
 
 
+def working_scale(width: int, height: int) -> int:
+    """The smallest integer factor ``f`` with ``(width // f) * (height // f)`` within the
+    :data:`~charanim_usd.limits.MAX_WORK_PIXELS` limit (1 for every image within it)."""
+    top = max(int(limit(MAX_WORK_PIXELS)), 1)
+    f = 1
+    while (int(width) // f) * (int(height) // f) > top:
+        f += 1
+    return f
+
+
+def _read_downscaled(inp, path: str, spec, f: int) -> np.ndarray:
+    """The image's mean over ``f`` x ``f`` blocks, ``(H // f, W // f, C)`` float32, read in bands of
+    scanlines (about 32 MB each); the last ``W % f`` columns and ``H % f`` rows are left out. Colour
+    is averaged weighted by alpha (so a transparent pixel's colour does not bleed into its block)."""
+    width, height, nch = spec.width, spec.height, spec.nchannels
+    ow, oh = width // f, height // f
+    alpha = spec.alpha_channel if 0 <= spec.alpha_channel < nch else None
+    out = np.empty((oh, ow, nch), dtype=np.float32)
+    rows = max(1, (32 * 2**20) // max(1, width * nch * 4 * f))
+    floating = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+    for r0 in range(0, oh, rows):
+        r1 = min(oh, r0 + rows)
+        band = inp.read_scanlines(0, 0, r0 * f, r1 * f, 0, 0, nch, "float")
+        if band is None:
+            reason = _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
+            raise ImageError(f"{path}: cannot read the pixels: {(reason.splitlines() or [''])[0][:200]}")
+        band = np.asarray(band, dtype=np.float32).reshape(r1 * f - r0 * f, width, nch)[:, : ow * f]
+        if floating:
+            band = np.clip(np.nan_to_num(band, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        if alpha is None:
+            out[r0:r1] = _block_mean(band, f)
+            continue
+        a = band[..., alpha : alpha + 1]
+        mean_a = _block_mean(a, f)
+        weighted = _block_mean(band * a, f) / np.maximum(mean_a, 1e-12)
+        out[r0:r1] = np.where(mean_a > 0, weighted, _block_mean(band, f))
+        out[r0:r1, :, alpha] = mean_a[..., 0]
+    return out
+
+
+def _block_mean(band: np.ndarray, f: int) -> np.ndarray:
+    """``(R * f, W * f, C)`` -> ``(R, W, C)`` means of ``f`` x ``f`` blocks, as sums of strided slices
+    (several times faster than ``mean`` over the axes of a 5-D reshape)."""
+    rows, cols = band.shape[0] // f, band.shape[1] // f
+    acc = band[0::f].astype(np.float32, copy=True)
+    for k in range(1, f):
+        acc += band[k::f]
+    out = acc[:, 0::f].copy()
+    for k in range(1, f):
+        out += acc[:, k::f]
+    out *= 1.0 / (f * f)
+    return out[:rows, :cols]
+
+
 def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     """Read an image file as float32 pixels in [0, 1].
 
@@ -100,8 +174,9 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     -------
     pixels : (H, W, C) float32 ndarray
         Values in [0, 1] (float images are clipped; NaN becomes 0). Alpha is straight (not premultiplied).
+        At the working resolution: the file's, downscaled by :func:`working_scale` when past it.
     info : ImageInfo
-        Channel names, which channel is alpha, resolution and format.
+        Channel names, which channel is alpha, resolution, format and scale.
 
     Raises
     ------
@@ -119,8 +194,13 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
         if width <= 0 or height <= 0 or nch <= 0:
             raise ImageError(f"{path}: the image is empty ({width}x{height} pixels, {nch} channels)")
         _check_pixels(path, spec)
+        scale = working_scale(width, height)
         try:
-            pixels = inp.read_image(0, 0, 0, nch, "float")
+            if scale > 1:
+                pixels = _read_downscaled(inp, path, spec, scale)
+                width, height = width // scale, height // scale
+            else:
+                pixels = inp.read_image(0, 0, 0, nch, "float")
         except MemoryError:
             raise ImageError(f"{path}: out of memory reading {width}x{height} pixels") from None
         if pixels is None:
@@ -134,11 +214,12 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
             alpha_channel=spec.alpha_channel if 0 <= spec.alpha_channel < nch else None,
             format=inp.format_name(),
             pixel_type=str(spec.format),
+            scale=scale,
         )
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32).reshape(height, width, nch)
-    if spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE):  # integer pixels arrive in [0, 1]
+    if scale == 1 and spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE):  # integers: in [0, 1]
         np.nan_to_num(pixels, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
         np.clip(pixels, 0.0, 1.0, out=pixels)
     return pixels, info
@@ -173,8 +254,9 @@ def read_mask(path) -> np.ndarray:
 _TYPES = {8: oiio.UINT8, 16: oiio.UINT16, 32: oiio.FLOAT, "half": oiio.HALF}
 
 
-def read_image_size(path) -> tuple[int, int]:
-    """Width and height of an image, from its header only.
+def read_image_size(path, working: bool = False) -> tuple[int, int]:
+    """Width and height of an image, from its header only (``working``: of the array
+    :func:`read_image` returns, the file's divided by :func:`working_scale`).
 
     Raises
     ------
@@ -188,6 +270,9 @@ def read_image_size(path) -> tuple[int, int]:
     if spec.width <= 0 or spec.height <= 0:
         raise ImageError(f"{path}: the image is {spec.width}x{spec.height} pixels (zero-sized)")
     _check_pixels(path, spec)
+    if working:
+        f = working_scale(spec.width, spec.height)
+        return int(spec.width) // f, int(spec.height) // f
     return int(spec.width), int(spec.height)
 
 

@@ -35,7 +35,7 @@ def contour_spacing_for(width: int, height: int) -> float:
 
 def default_contour_spacing(image) -> float:
     """:func:`contour_spacing_for` the size of an image file (read from its header)."""
-    return contour_spacing_for(*read_image_size(image))
+    return contour_spacing_for(*read_image_size(image, working=True))
 
 
 def read_contour(image, *, mask=None, **options) -> Contour:
@@ -94,6 +94,31 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
         inputs=[image, mask, correspondences, annotations],
         stages=[template_file, from_stage],
     )
+
+
+def _to_working_pixels(kwargs: dict, scale: int) -> None:
+    """Divide the pixel positions files give (annotation joints, ``contour_px`` pairs) by the
+    drawing's working scale (:func:`charanim_usd.io.image.working_scale`; 1: nothing to do)."""
+    if scale == 1:
+        return
+    import dataclasses
+
+    ann = kwargs.get("annotations")
+    if ann is not None:
+        joints = {k: (x / scale, y / scale) for k, (x, y) in ann.joints.items()}
+        kwargs["annotations"] = dataclasses.replace(
+            ann, width=ann.width // scale, height=ann.height // scale, joints=joints
+        )
+    pairs = kwargs.get("correspondence_pairs")
+    if pairs:
+        kwargs["correspondence_pairs"] = [
+            {**p, "contour_px": [float(v) / scale for v in p["contour_px"]]}
+            if isinstance(p, dict)
+            and isinstance(p.get("contour_px"), (list, tuple))
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p["contour_px"])
+            else p
+            for p in pairs
+        ]
 
 
 def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
@@ -203,6 +228,7 @@ def fit_character(
         )
     if annotations is not None:
         kwargs["annotations"] = read_annotations(annotations)
+    _to_working_pixels(kwargs, info.scale)
     if contour_spacing is None:
         contour_spacing = contour_spacing_for(info.width, info.height)
     result = fit_template(

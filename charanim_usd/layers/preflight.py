@@ -3,9 +3,12 @@
 A bad BVH, an unmappable skeleton, a frame range that selects nothing, a texture resolution past its
 limit or a template with an unusable up axis would otherwise fail after the fit and the bake
 (seconds to minutes in). :func:`preflight_motions` reads every motion and maps it onto the
-template's skeleton; :func:`preflight_run` adds the options and the output folder's guard: no input
-(nor any layer or asset the template composes) may live in the output folder, which a run replaces
-as a whole, and the folder may not hold the current working folder.
+template's skeleton; :func:`preflight_inputs` reads the drawing's and the mask's headers and the
+annotation, correspondence and joint map files; :func:`preflight_run` adds the options and the
+output folder's guard: no input (nor any layer or asset the template composes) may live in the
+output folder, which a run replaces as a whole, and the folder may not hold the current working
+folder. :func:`preflight_jobs` does all of it for every character and motion of a batch manifest
+before its first task.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 
 from charanim_usd.errors import CharanimError, RetargetError
 
-__all__ = ["preflight_motions", "preflight_run", "preflight_jobs", "check_options"]
+__all__ = ["preflight_motions", "preflight_inputs", "preflight_run", "preflight_jobs", "check_options"]
 
 
 def check_options(*, fps=None, resolution=None, verify_frames=None) -> None:
@@ -48,7 +51,45 @@ def _template(path, skel_root):
     return _TEMPLATES[key]
 
 
-def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame_range=None):
+def preflight_inputs(image=None, mask=None, annotations=None, correspondences=None) -> None:
+    """Read what the fit reads first, cheaply: the image headers (size within the pixel limit, a
+    format OpenImageIO reads), the annotation file and the correspondence file.
+
+    Raises
+    ------
+    ImageError, AnnotationError, CorrespondenceError, CharanimError
+        The first input that would fail the fit, named.
+    """
+    from charanim_usd.io.annotations import read_annotations
+    from charanim_usd.io.correspondences import read_correspondence_pairs
+    from charanim_usd.io.image import read_image_size
+
+    for path in (image, mask):
+        if path is not None:
+            read_image_size(path)
+    if annotations is not None:
+        read_annotations(annotations)
+    if correspondences is not None:
+        read_correspondence_pairs(correspondences)
+
+
+def _read_motion(path, cache):
+    from charanim_usd.anim.bvh import read_bvh
+
+    if cache is None:
+        return read_bvh(path)
+    try:
+        key = (os.path.realpath(path), os.stat(path).st_mtime_ns)
+    except OSError:
+        return read_bvh(path)
+    if key not in cache:
+        cache[key] = read_bvh(path)
+    return cache[key]
+
+
+def preflight_motions(
+    template, motions, *, skel_root=None, map_file=None, frame_range=None, cache: dict | None = None
+):
     """Read the template and every motion, and map each motion's joints onto the template's skeleton.
 
     Parameters
@@ -57,6 +98,8 @@ def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame
     motions : sequence of path-like
     skel_root, map_file, frame_range
         As for :func:`charanim_usd.layers.animation.animate_stage`.
+    cache : dict, optional
+        Motions already read, by (real path, modification time): a batch reads each file once.
 
     Returns
     -------
@@ -67,13 +110,12 @@ def preflight_motions(template, motions, *, skel_root=None, map_file=None, frame
     StageReadError, TemplateError, BVHParseError, RetargetError
         The first input that would fail the run, named.
     """
-    from charanim_usd.anim.bvh import read_bvh
     from charanim_usd.anim.pipeline import motion_joint_map, parse_range, user_joint_map
 
     tpl = _template(template, skel_root)
     umap = user_joint_map(map_file)
     for path in motions:
-        motion = read_bvh(path)
+        motion = _read_motion(path, cache)
         if motion.num_frames == 0:
             raise RetargetError(f"{path}: the motion has no frames")
         motion_joint_map(
@@ -130,11 +172,15 @@ def preflight_run(
             raise CharanimError(
                 f"{path}: inputs must not live in the output folder {out_dir} (a run replaces it as a whole)"
             )
+    image, mask, correspondences, annotations = (list(inputs) + [None] * 4)[:4]
+    preflight_inputs(image, mask, annotations, correspondences)
     preflight_motions(template, motions, skel_root=skel_root, map_file=map_file, frame_range=frame_range)
 
 
-def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
-    """Check every character of a batch before any task: options, input places, templates, motions.
+def preflight_jobs(jobs, out_dir, name: str = "manifest", *, keep_going: bool = False) -> dict:
+    """Check every character and motion of a batch before any task: options, input places, image
+    headers, annotation and correspondence files, templates (up axis, units), motions (read and
+    mapped onto their character's skeleton, the frame range applied).
 
     Parameters
     ----------
@@ -143,25 +189,29 @@ def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
         The batch's output folder: no input may live in a character's folder.
     name : str
         The manifest's file, named in messages.
+    keep_going : bool
+        Return the drawings and motions that cannot be read (or mapped) instead of raising for the
+        first one: the batch then fails those fit and animate tasks at once and runs the rest.
 
     Returns
     -------
     dict
-        ``(character, motion) -> message`` for each motion that cannot be read or mapped onto its
-        character's skeleton (:func:`preflight_motions`). The batch fails those motions' tasks at once
-        and runs the rest (a failed task fails only the tasks that need it).
+        With ``keep_going``: ``(character, motion) -> message`` for each bad motion and
+        ``(character, None) -> message`` for each character whose drawing, mask, annotation or
+        correspondence file cannot be read; else empty.
 
     Raises
     ------
     ManifestError
-        A bad option, an input inside a character's output folder, or a template that cannot be
-        read (every task of its character would fail), naming the character.
+        The first problem, naming the manifest, the character (and the motion) and the file: a bad
+        option, an input inside a character's output folder or a template that cannot be read; unless
+        ``keep_going``, also a drawing (header), annotation file or motion that cannot be read or mapped.
     """
     from charanim_usd.errors import ManifestError
     from charanim_usd.io.guard import inside
 
     out_dir = Path(out_dir)
-    problems = {}
+    problems, motions_read = {}, {}
     for job in jobs:
         try:
             check_options(resolution=job.options.get("resolution"))
@@ -177,6 +227,12 @@ def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
             _template(job.template, job.skel_root)
         except CharanimError as exc:
             raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
+        try:
+            preflight_inputs(job.image, job.mask, job.annotations, job.correspondences)
+        except CharanimError as exc:
+            if not keep_going:
+                raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
+            problems[(job.name, None)] = str(exc)
         for motion in job.motions:
             opts = motion.options
             try:
@@ -186,7 +242,12 @@ def preflight_jobs(jobs, out_dir, name: str = "manifest") -> dict:
                     skel_root=job.skel_root,
                     map_file=opts.get("map_file"),
                     frame_range=opts.get("frame_range"),
+                    cache=motions_read,
                 )
             except CharanimError as exc:
+                if not keep_going:
+                    raise ManifestError(
+                        f"{name}: character {job.name!r}, motion {motion.name!r}: {exc}"
+                    ) from None
                 problems[(job.name, motion.name)] = str(exc)
     return problems
