@@ -10,7 +10,7 @@ limit                             default                      environment varia
 ================================  ===========================  ===================================================
 image pixels (width x height)     100,000,000 (100 MP)         ``CHARANIM_MAX_IMAGE_PIXELS``
 working resolution of a drawing   16,000,000 pixels (16 MP)    ``CHARANIM_MAX_WORK_PIXELS``
-texture resolution (texels)       16384                        ``CHARANIM_MAX_TEXTURE_RESOLUTION``
+texture resolution (texels)       4096                         ``CHARANIM_MAX_TEXTURE_RESOLUTION``
 BVH frames                        10,000,000                   ``CHARANIM_MAX_BVH_FRAMES``
 BVH joints                        10,000                       ``CHARANIM_MAX_BVH_JOINTS``
 BVH hierarchy depth               200                          ``CHARANIM_MAX_BVH_DEPTH``
@@ -25,7 +25,9 @@ memory ceiling of a command       4 GiB (``--max-memory``)     ``CHARANIM_MAX_ME
 
 A drawing past the working resolution is read downscaled by an integer factor to within it
 (:func:`charanim_usd.io.image.working_scale`): the fit, the bake and the editor then hold 16 MP at
-most, whatever the file's size (a 95 MP drawing: under 2 GB).
+most, whatever the file's size (a 95 MP drawing: under 2 GB). The texture bake holds about 90 bytes
+a texel (a 4096 texture: 1.6 GB at its peak), hence its limit of 4096: past it a bake would end at
+the memory ceiling after a minute of work instead of being refused at once.
 
 BVH frames are also checked against the file's size before anything is allocated: each frame line
 holds at least two bytes per channel value. The memory ceiling is ``resource.setrlimit`` on the
@@ -76,7 +78,7 @@ MAX_MEMORY = "MAX_MEMORY"
 _DEFAULTS = {
     MAX_IMAGE_PIXELS: 100_000_000,
     MAX_WORK_PIXELS: 16_000_000,
-    MAX_TEXTURE_RESOLUTION: 16384,
+    MAX_TEXTURE_RESOLUTION: 4096,
     MAX_BVH_FRAMES: 10_000_000,
     MAX_BVH_JOINTS: 10_000,
     MAX_BVH_DEPTH: 200,

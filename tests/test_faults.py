@@ -1,5 +1,6 @@
 """Faults during a run: kill -9 at several instants, SIGTERM, a write past the file size limit, a full
-disk (ENOSPC injected at the flush), a read-only folder.
+disk (a real one: a small tmpfs, where mounting is permitted; and ENOSPC injected at the flush), a
+read-only folder (a read-only bind mount when running as root, who writes through permissions).
 
 After any of them the output folder holds the complete previous result (byte for byte) or the complete
 new one, never a mix; SIGTERM removes the scratch folder; a kill -9 leaves it, and the next run sweeps
@@ -15,6 +16,7 @@ import logging
 import os
 import re
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -208,18 +210,153 @@ def test_a_full_disk_at_the_flush_fails_with_one_line_and_no_file(tmp_path, monk
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_a_read_only_folder_fails_with_one_line(tmp_path, capsys):
-    folder = tmp_path / "ro"
-    folder.mkdir()
+def _mount(*args) -> str:
+    """Run ``mount`` with ``args``; its error text, empty when it worked."""
+    try:
+        proc = subprocess.run(["mount", *args], capture_output=True, text=True, timeout=30)
+    except OSError as exc:
+        return str(exc)
+    return "" if proc.returncode == 0 else (proc.stderr.strip() or f"exit {proc.returncode}")
+
+
+def _snapshot(folder: Path) -> dict:
+    """Relative path -> bytes of every file under ``folder``."""
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+@contextlib.contextmanager
+def _read_only(folder: Path):
+    """``folder`` made read-only: a read-only bind mount over itself as root (root writes through
+    permissions), else its permissions."""
+    if os.geteuid() == 0:
+        err = _mount("--bind", str(folder), str(folder))
+        if err:
+            pytest.skip(f"cannot bind-mount here ({err})")
+        try:
+            err = _mount("-o", "remount,bind,ro", str(folder))
+            if err:
+                pytest.skip(f"cannot remount read-only here ({err})")
+            yield "Read-only file system"
+        finally:
+            subprocess.run(["umount", "-l", str(folder)], check=False)
+        return
     folder.chmod(0o555)
     try:
-        assert main(["bvh2usd", str(SAMPLES / "walk.bvh"), "-o", str(folder / "w.usda")]) == 1
-        (line,) = capsys.readouterr().err.splitlines()
-        assert "w.usda" in line and "Permission denied" in line
-        assert list(folder.iterdir()) == []
+        yield "Permission denied"
     finally:
         folder.chmod(0o755)
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("charanim: error")]
+    assert len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["bvh2usd", "run"])
+def test_a_read_only_folder_fails_with_one_line_and_keeps_the_old_result(done, tmp_path, capsys, command):
+    w, argv, _, _ = done
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    (folder / "w.usda").write_text("#usda 1.0\n(doc = 'old')\n")
+    shutil.copytree(w / "out", folder / "out")
+    old = _snapshot(folder)
+    with _read_only(folder) as reason:
+        if command == "bvh2usd":
+            code = main(["bvh2usd", str(SAMPLES / "walk.bvh"), "-o", str(folder / "w.usda")])
+        else:
+            code = main([*argv, "-o", str(folder / "out"), *FAST])
+        line = _one_error_line(capsys.readouterr().err)
+        assert code == 1 and reason in line, line
+        assert ("w.usda" if command == "bvh2usd" else str(folder)) in line, line
+        assert _snapshot(folder) == old
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 12 MiB tmpfs mounted in ``tmp_path`` (skips where mounting is not permitted) and a function
+    that fills it up to ``free`` bytes left."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    err = _mount("-t", "tmpfs", "-o", "size=12m,mode=0755", "tmpfs", str(disk))
+    if err:
+        pytest.skip(f"cannot mount a tmpfs here ({err}); the injected ENOSPC tests stand in")
+
+    def fill(free: int) -> None:
+        st = os.statvfs(disk)
+        room = st.f_bavail * st.f_frsize - free
+        with open(disk / "filler", "wb") as fh:
+            fh.truncate(0)
+            fh.write(b"\0" * max(room, 0))  # written, not sparse: tmpfs counts the pages
+        assert os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize <= free + 8192
+
+    try:
+        yield disk, fill
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+class _Ran:
+    def __init__(self, returncode: int, stderr: str):
+        self.returncode, self.stderr = returncode, stderr
+
+
+def _charanim(capsys, *argv) -> _Ran:
+    """``charanim *argv`` in this process (a real full disk needs no child process)."""
+    capsys.readouterr()
+    code = main([str(a) for a in argv])
+    return _Ran(code, capsys.readouterr().err)
+
+
+def _entries(folder: Path) -> dict:
+    """Relative path -> bytes (None for a folder) of everything under ``folder`` but the filler."""
+    return {
+        p.relative_to(folder).as_posix(): (p.read_bytes() if p.is_file() else None)
+        for p in sorted(folder.rglob("*"))
+        if p.name != "filler"
+    }
+
+
+@pytest.mark.parametrize("command", ["run", "fit", "texture", "preview-png", "preview-gif"])
+def test_a_real_full_disk_fails_with_one_line_and_keeps_the_old_result(done, small_disk, command, capsys):
+    """The disk fills up during the command: exit 1, one line, the old result byte for byte, no
+    other file (no 0-byte or truncated one, no scratch folder)."""
+    w, argv, _, _ = done
+    disk, fill = small_disk
+    src = w / "out"
+    sheet = ["preview", src / "character.usda", "-o", disk / "p.png", "--frames", "4", "-q"]
+    if command == "run":
+        shutil.copytree(src, disk / "out")
+        cmd, free = [*argv, "-o", disk / "out", *FAST], 300_000  # the fit's crate layer alone is bigger
+    elif command == "fit":
+        (disk / "f.usda").write_text("#usda 1.0\n(doc = 'old')\n")
+        cmd = ["fit", SAMPLES / "template_humanoid.usda", SAMPLES / "character.png", "-o", disk / "f.usda"]
+        free = 64_000
+    elif command == "texture":
+        (disk / "m.usda").write_text("#usda 1.0\n(doc = 'old')\n")
+        cmd = ["texture", next(src.glob("fit.usd*")), "-o", disk / "m.usda", "--resolution", "128"]
+        free = 48_000
+    else:
+        proc = _charanim(capsys, *sheet)  # the old result, and the size of a sheet
+        if "OpenGL" in proc.stderr:
+            pytest.skip(f"no headless OpenGL here: {proc.stderr.strip()[-200:]}")
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        size = (disk / "p.png").stat().st_size
+        cmd = sheet + (["--gif", disk / "p.gif"] if command == "preview-gif" else [])
+        free = size // 2 if command == "preview-png" else size + 8_000  # the GIF does not fit
+    old = _entries(disk)
+    fill(free)
+    filler = (disk / "filler").stat().st_size
+    proc = _charanim(capsys, *cmd)
+    line = _one_error_line(proc.stderr)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "No space left on device" in line or "is the disk full" in line, line
+    assert str(disk) in line, line
+    assert (disk / "filler").stat().st_size == filler
+    got = _entries(disk)
+    assert got == old, (line, sorted(set(got) ^ set(old)) or [k for k in got if got[k] != old[k]])
 
 
 def test_a_preview_past_the_file_size_limit_fails_and_leaves_no_image(done, tmp_path):

@@ -8,6 +8,9 @@ leaves a partial file at the destination; an operating system refusal (full disk
 read-only folder) becomes a :class:`~charanim_usd.errors.CharanimError` naming the file and the
 reason. The file gets the permissions a plain ``open()`` would give it (``0o666`` less the umask),
 not ``mkstemp``'s private ``0o600``.
+
+Within :func:`atomic_group` the renames wait for the end of the block: a command writing several
+files (a preview's sheet and GIF) leaves all of them new or all of them as they were.
 """
 
 from __future__ import annotations
@@ -19,7 +22,10 @@ from pathlib import Path
 
 from charanim_usd.errors import CharanimError
 
-__all__ = ["atomic_path", "atomic_write_text", "os_reason"]
+__all__ = ["atomic_path", "atomic_group", "atomic_write_text", "os_reason"]
+
+#: the open :func:`atomic_group` blocks, innermost last: lists of (written temporary, destination)
+_GROUPS: list = []
 
 
 def _umask() -> int:
@@ -61,16 +67,52 @@ def atomic_path(out, *, what: str = "output"):
         raise CharanimError(f"{out}: cannot write the {what}: {os_reason(exc)}") from None
     os.close(fd)
     tmp = Path(tmp)
+    deferred = False
     try:
         yield tmp
         _flush(tmp, out, what)
         os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, out)
+        if _GROUPS:
+            _GROUPS[-1].append((tmp, out, what))
+            deferred = True
+        else:
+            os.replace(tmp, out)
     except OSError as exc:
         raise CharanimError(f"{out}: cannot write the {what}: {os_reason(exc)}") from None
     finally:
-        if tmp.exists():
+        if not deferred and tmp.exists():
             tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_group():
+    """Hold back the renames of every :func:`atomic_path` in the block until it succeeds.
+
+    On success each written file replaces its destination (in the order written); when the block
+    raises, every file written in it is removed and no destination changes.
+    """
+    pending: list = []
+    _GROUPS.append(pending)
+    try:
+        yield
+    except BaseException:
+        _GROUPS.remove(pending)
+        for tmp, _, _ in pending:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        raise
+    _GROUPS.remove(pending)
+    try:
+        for tmp, out, what in pending:
+            try:
+                os.replace(tmp, out)
+            except OSError as exc:
+                raise CharanimError(f"{out}: cannot write the {what}: {os_reason(exc)}") from None
+    finally:
+        for tmp, _, _ in pending:
+            with contextlib.suppress(OSError):
+                if tmp.exists():
+                    tmp.unlink()
 
 
 def os_reason(exc: OSError) -> str:

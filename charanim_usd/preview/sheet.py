@@ -363,6 +363,7 @@ def render_preview(
     TemplateError
         Malformed skinning data (the message names the prim).
     """
+    from charanim_usd.io.atomic import atomic_group
     from charanim_usd.io.image import write_image
     from charanim_usd.usd.guard import guard_stage_outputs
 
@@ -392,10 +393,12 @@ def render_preview(
     sheet = _compose_sheet(rows, size, gap)
 
     gif_frames, gif_fps, gif_name = 0, 0.0, None
-    if gif is not None:
-        gif_frames, gif_fps, gif_name = _write_gif(tiles, gif, rest, gif_motion, max_gif_fps, max_gif_frames)
-    # the sheet last: a GIF that cannot be written leaves no new sheet either
-    write_image(output, sheet, attributes={"png:compressionLevel": 6})
+    with atomic_group():  # both files new, or neither (a full disk at the second one)
+        if gif is not None:
+            gif_frames, gif_fps, gif_name = _write_gif(
+                tiles, gif, rest, gif_motion, max_gif_fps, max_gif_frames
+            )
+        write_image(output, sheet, attributes={"png:compressionLevel": 6})
     scene.select_motion(None)
     tiles.renderer.release()
     return PreviewResult(
