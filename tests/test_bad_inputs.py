@@ -143,3 +143,41 @@ def test_a_drawing_near_the_pixel_limit_fails_in_bounded_memory(case_id, corpus)
     assert lines[0].startswith("charanim: error: ") and len(lines[0]) <= MAX_LINE, lines[0]
     assert 100e6 < peak <= PEAK_BOUND, peak / 1e6
     assert _tree(w, deep=False) == before
+
+
+def test_a_batch_with_a_bad_drawing_and_motion_keeps_going_only_when_asked(corpus):
+    """The preflight of a manifest: the first bad input raises, naming manifest, character, motion
+    and file; with keep_going each is recorded and its fit or animate task fails at once."""
+    from charanim_usd.batch.graph import build_graph, fail_early
+    from charanim_usd.batch.manifest import load_manifest
+    from charanim_usd.errors import ManifestError
+    from charanim_usd.layers.preflight import preflight_jobs
+
+    w, _, _ = corpus
+    i, bad = w / "in", w / "bad"
+    doc = {
+        "version": 1,
+        "templates": {"h": str(i / "template_humanoid.usda")},
+        "motions": [
+            {"name": "walk", "file": str(i / "walk.bvh")},
+            {"name": "typo", "file": str(bad / "typo_joint.bvh"), "characters": ["good"]},
+        ],
+        "characters": [
+            {"name": "good", "image": str(i / "character.png"), "template": "h"},
+            {"name": "text", "image": str(bad / "text.png"), "template": "h", "motions": ["walk"]},
+        ],
+    }
+    jobs = load_manifest(doc, base=w, name="m.yaml")
+    with pytest.raises(ManifestError) as err:
+        preflight_jobs(jobs, w / "out" / "b", "m.yaml")
+    assert str(err.value).startswith(
+        "m.yaml: character 'good', motion 'typo': "
+    ) and "typo_joint.bvh:" in str(err.value)
+    problems = preflight_jobs(jobs, w / "out" / "b", "m.yaml", keep_going=True)
+    assert set(problems) == {("good", "typo"), ("text", None)}
+    assert "text.png" in problems[("text", None)]
+    graph = build_graph(jobs, w / "out" / "b")
+    fail_early(graph, problems)
+    early = {n for n, t in graph.tasks.items() if t.args.get("preflight_error")}
+    assert early == {"animate:good/typo", "fit:text"}
+    assert graph.tasks["fit:text"].deps == [] and graph.tasks["animate:good/walk"].deps

@@ -83,9 +83,10 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
                        (annotations, "annotation")):  # fmt: skip
         if path is not None:
             check_input_file(path, what)
-    for path in (image, mask):  # a bad image fails from its header, before the template is read
-        if path is not None:
-            read_image_size(path)
+    # a bad image, or a mask of another size, fails from its header, before the template is read
+    from charanim_usd.layers.preflight import preflight_inputs
+
+    preflight_inputs(image, mask)
     if out is not None and not out.parent.resolve().is_dir():
         raise CharanimError(f"{out}: output folder {out.parent} does not exist")
     template_file = template.path if isinstance(template, Template) else template

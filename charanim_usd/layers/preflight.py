@@ -53,7 +53,8 @@ def _template(path, skel_root):
 
 def preflight_inputs(image=None, mask=None, annotations=None, correspondences=None) -> None:
     """Read what the fit reads first, cheaply: the image headers (size within the pixel limit, a
-    format OpenImageIO reads), the annotation file and the correspondence file.
+    format OpenImageIO reads, the mask of the drawing's size), the annotation file and the
+    correspondence file.
 
     Raises
     ------
@@ -64,9 +65,14 @@ def preflight_inputs(image=None, mask=None, annotations=None, correspondences=No
     from charanim_usd.io.correspondences import read_correspondence_pairs
     from charanim_usd.io.image import read_image_size
 
-    for path in (image, mask):
-        if path is not None:
-            read_image_size(path)
+    sizes = [None if path is None else read_image_size(path) for path in (image, mask)]
+    if None not in sizes and sizes[0] != sizes[1]:
+        from charanim_usd.errors import ContourError
+
+        (w, h), (mw, mh) = sizes
+        raise ContourError(
+            f"{mask}: the mask is {mw}x{mh} pixels but the image {image} is {w}x{h}: pass a mask of the same size"
+        )
     if annotations is not None:
         read_annotations(annotations)
     if correspondences is not None:
