@@ -119,7 +119,7 @@ def guard_outputs(outputs, inputs) -> None:
     ------
     CharanimError
         ``OUT: --report would overwrite the input IN``, two outputs that are one file, or an
-        output that is an existing folder.
+        output that is an existing folder, FIFO or device.
     """
     inputs = [Path(i) for i in inputs if i is not None]
     seen: list = []
@@ -129,6 +129,13 @@ def guard_outputs(outputs, inputs) -> None:
         out = Path(out)
         if out.is_dir():
             raise CharanimError(f"{_short(out)}: {role} names a folder; give a file name")
+        try:
+            mode = os.stat(out).st_mode
+        except OSError:
+            mode = None
+        if mode is not None and not stat.S_ISREG(mode):
+            kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device or socket"
+            raise CharanimError(f"{_short(out)}: {role} is {kind}, not a regular file")
         if str(out.name) and any(ord(c) < 32 for c in out.name):
             raise CharanimError(f"{_short(out)}: {role} holds a control character")
         for src in inputs:

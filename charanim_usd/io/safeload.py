@@ -127,6 +127,8 @@ def loads_yaml(text: str, name: str = "<yaml>", error=CharanimError):
         raise error(f"{name}{line}: not valid YAML: {problem}") from None
     except RecursionError:
         raise error(f"{name}: nested too deeply") from None
+    except ValueError as exc:  # a number beyond Python's digits limit, a bad !!binary or timestamp
+        raise error(f"{name}: not valid YAML: {str(exc).split(';')[0][:120]}") from None
     finally:
         if loader is not None:
             loader.dispose()
@@ -168,6 +170,8 @@ def loads_json(text: str, name: str = "<json>", error=CharanimError):
         raise error(f"{name}:{exc.lineno}: not valid JSON: {exc.msg}") from None
     except RecursionError:
         raise error(f"{name}: nested too deeply") from None
+    except ValueError as exc:  # a number beyond Python's digits limit
+        raise error(f"{name}: not valid JSON: {str(exc).split(';')[0][:120]}") from None
     _check_tree(data, name, error)
     return data
 
