@@ -181,3 +181,13 @@ def test_a_batch_with_a_bad_drawing_and_motion_keeps_going_only_when_asked(corpu
     early = {n for n, t in graph.tasks.items() if t.args.get("preflight_error")}
     assert early == {"animate:good/typo", "fit:text"}
     assert graph.tasks["fit:text"].deps == [] and graph.tasks["animate:good/walk"].deps
+
+
+def test_validate_names_a_stage_it_cannot_open_in_one_short_line(tmp_path, capsys):
+    """USD's parse error of a truncated layer quotes the prim path: the line is still cut to
+    MAX_LINE (validate prints it itself, then goes on with the other stages; exit 2)."""
+    path = tmp_path / "long_prim_truncated.usda"
+    path.write_text('#usda 1.0\ndef Xform "' + "A" * 250 + '"\n{\n    float3[] extent = [(0, 0, 0), (1, 1')
+    assert main(["validate", str(path)]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("charanim: error")]
+    assert len(lines) == 1 and len(lines[0]) <= MAX_LINE and str(path) in lines[0], lines

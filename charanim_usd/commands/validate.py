@@ -95,7 +95,9 @@ def run(args) -> int:
         try:
             report = validate_stage(path, rules=args.rules, frames=args.frames)
         except StageReadError as exc:
-            print(f"charanim: error: {exc}", file=sys.stderr)
+            from charanim_usd.cli import error_line
+
+            print(error_line(exc), file=sys.stderr)
             unopened.append((path, str(exc)))
             continue
         reports.append(report)
