@@ -765,6 +765,12 @@ def _mutated_cases(w: Path) -> list:
     files["mask_other_size.png"] = huge_png(100, 80)
     for name, data in files.items():
         (bad / name).write_bytes(data)
+    from charanim_usd.io.image import read_image, write_image
+
+    jpeg = write_image(bad / "whole.jpg", read_image(i / "character.png")[0][..., :3]).read_bytes()
+    (bad / "whole.jpg").unlink()
+    for name in ("half_jpeg.jpg", "half_jpeg_named.png"):  # the reader fills in the rest, and says so
+        (bad / name).write_bytes(jpeg[: len(jpeg) // 2])
     loop = bad / "loop.usda"
     os.symlink(loop, loop)
     os.symlink(bad / "nowhere.bvh", bad / "dangling.bvh")
@@ -783,6 +789,19 @@ def _mutated_cases(w: Path) -> list:
             "mask_other_size.png",
         ),
         Case("usd-symlink_loop", ("info", str(loop)), "loop.usda"),
+        Case("cli-fit-o-png", ("fit", t, img, "-o", str(out / "f.png")), "f.png"),
+        Case("cli-texture-o-png", ("texture", str(i / "fit.usda"), "-o", str(out / "t.png")), "t.png"),
+        Case("cli-animate-o-png", ("animate", t, bvh, "-o", str(out / "a.png")), "a.png"),
+        Case(
+            "image-half_jpeg",
+            ("fit", t, str(bad / "half_jpeg.jpg"), "-o", str(out / "f.usda")),
+            "half_jpeg.jpg",
+        ),
+        Case(
+            "image-half_jpeg_named_png",
+            ("fit", t, str(bad / "half_jpeg_named.png"), "-o", str(out / "f.usda")),
+            "half_jpeg_named.png",
+        ),
         Case(
             "bvh-dangling_link",
             ("bvh2usd", str(bad / "dangling.bvh"), "-o", str(out / "m.usda")),

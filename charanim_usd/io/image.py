@@ -98,6 +98,15 @@ def _open(path: str, config=None):
     return inp
 
 
+def _pending_error(inp) -> str:
+    """The error a reader recorded while still returning pixels (a truncated JPEG is read to the
+    end, the missing part filled in), or an empty string."""
+    flag = getattr(inp, "has_error", False)
+    if callable(flag):
+        flag = flag()
+    return (inp.geterror() or "the file is truncated or corrupt") if flag else ""
+
+
 def _check_pixels(path: str, spec) -> None:
     """Refuse, from the header, an image bigger than the :data:`~charanim_usd.limits.MAX_IMAGE_PIXELS` limit."""
     top = int(limit(MAX_IMAGE_PIXELS))
@@ -131,8 +140,9 @@ def _read_downscaled(inp, path: str, spec, f: int) -> np.ndarray:
     for r0 in range(0, oh, rows):
         r1 = min(oh, r0 + rows)
         band = inp.read_scanlines(0, 0, r0 * f, r1 * f, 0, 0, nch, "float")
-        if band is None:
-            reason = _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
+        reason = _pending_error(inp)
+        if band is None or reason:
+            reason = reason or _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
             raise ImageError(f"{path}: cannot read the pixels: {(reason.splitlines() or [''])[0][:200]}")
         band = np.asarray(band, dtype=np.float32).reshape(r1 * f - r0 * f, width, nch)[:, : ow * f]
         if floating:
@@ -203,8 +213,11 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
                 pixels = inp.read_image(0, 0, 0, nch, "float")
         except MemoryError:
             raise ImageError(f"{path}: out of memory reading {width}x{height} pixels") from None
-        if pixels is None:
-            reason = _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
+        reason = (
+            "" if pixels is not None else _oiio_reason(inp.geterror() or "the file is truncated or corrupt")
+        )
+        reason = reason or _pending_error(inp)
+        if reason:
             raise ImageError(f"{path}: cannot read the pixels: {(reason.splitlines() or [''])[0][:200]}")
         info = ImageInfo(
             path=path,

@@ -46,7 +46,7 @@ from charanim_usd.usd.skel_writer import (
     write_animation,
 )
 from charanim_usd.usd.guard import guard_stage_outputs
-from charanim_usd.usd.stage import relative_asset_path, save_layer
+from charanim_usd.usd.stage import check_layer_name, relative_asset_path, save_layer
 from charanim_usd.usd.variants import author_motion_variants, set_character, single_root_prim, variant_name
 
 __all__ = ["ANIMATION_NAME", "animate_stage", "joint_map_for"]
@@ -117,7 +117,7 @@ def animate_stage(
 
     from charanim_usd.usd.template import read_template
 
-    out, src = _check_paths(stage_path, out_path)
+    out, src = _check_paths(stage_path, check_layer_name(out_path))
     motions = [str(m) for m in motions]
     if not motions:
         raise RetargetError("no motion given")

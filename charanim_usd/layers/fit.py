@@ -20,6 +20,7 @@ from charanim_usd.io.guard import check_input_file
 from charanim_usd.io.image import read_image, read_image_size, read_mask
 from charanim_usd.io.report import write_report
 from charanim_usd.usd.guard import guard_stage_outputs
+from charanim_usd.usd.stage import check_layer_name
 from charanim_usd.usd.template import Template, read_template
 
 __all__ = ["fit_character", "read_contour", "write_report", "default_contour_spacing", "judge_fit"]
@@ -87,6 +88,8 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
     from charanim_usd.layers.preflight import preflight_inputs
 
     preflight_inputs(image, mask)
+    if out is not None:
+        check_layer_name(out)
     if out is not None and not out.parent.resolve().is_dir():
         raise CharanimError(f"{out}: output folder {out.parent} does not exist")
     template_file = template.path if isinstance(template, Template) else template

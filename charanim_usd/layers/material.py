@@ -532,12 +532,12 @@ def texture_character(
         The image or mask cannot be read, or no silhouette can be rebuilt from them.
     """
     from charanim_usd.texture.pipeline import Laps, texture_arrays
-    from charanim_usd.usd.stage import relative_asset_path
+    from charanim_usd.usd.stage import check_layer_name, relative_asset_path
 
     laps = Laps()
     _check_options(fmt, back, topology, resolution)
     resolution = int(resolution)
-    fitted, out = Path(fitted_stage), Path(out_path)
+    fitted, out = Path(fitted_stage), check_layer_name(out_path)
     tex_path, plate_path = _output_paths(out, fmt, backdrop)
     targets = [("-o", out), ("texture", tex_path), ("backdrop", plate_path), ("--report", report)]
     tpl, src, data = _read_inputs(fitted, skel_root, targets)

@@ -20,6 +20,7 @@ from charanim_usd.errors import CharanimError, StageReadError
 USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 
 __all__ = [
+    "check_layer_name",
     "USD_EXTENSIONS",
     "open_stage",
     "as_stage",
@@ -28,6 +29,16 @@ __all__ = [
     "new_layer_stage",
     "copy_stage_metadata",
 ]
+
+
+def check_layer_name(out_path) -> Path:
+    """``out_path`` as a Path if its extension is one a layer is written as (``.usda``, ``.usdc``,
+    ``.usd``), else a :class:`CharanimError`: checked before any work, not after it."""
+    out = Path(out_path)
+    ext = out.suffix.lower()
+    if ext not in (".usda", ".usdc", ".usd"):
+        raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext or 'no extension'})")
+    return out
 
 
 def relative_asset_path(target, out_path) -> str:
@@ -113,14 +124,11 @@ def save_layer(layer, out_path) -> Path:
     CharanimError
         The output folder does not exist or the export failed; nothing is left at ``out_path``.
     """
-    out = Path(out_path)
-    ext = out.suffix.lower()
-    if ext not in (".usda", ".usdc", ".usd"):
-        raise CharanimError(f"{out}: write .usda, .usdc or .usd (got {ext or 'no extension'})")
+    out = check_layer_name(out_path)
     from pxr import Tf
 
     with atomic_path(out, what="stage") as tmp:
-        args = {"format": "usdc"} if ext == ".usd" else {}
+        args = {"format": "usdc"} if out.suffix.lower() == ".usd" else {}
         try:
             ok = layer.Export(str(tmp), args=args)
         except Tf.ErrorException as exc:
