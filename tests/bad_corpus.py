@@ -272,8 +272,8 @@ def _image_cases(w: Path) -> list:
     (bad / "mask_60MP.png").write_bytes(banded_png(8000, 7500))
     cases.append(Case("image-big-paper_95MP", ("fit", template, str(bad / "paper_95MP.png"), "-o", out),
                       "paper_95MP.png", heavy=True))  # fmt: skip
-    cases.append(Case("mask-big-60MP", ("fit", template, image, "--mask", str(bad / "mask_60MP.png"), "-o", out),
-                      "mask_60MP.png", heavy=True))  # fmt: skip
+    cases.append(Case("mask-60MP_other_size", ("fit", template, image, "--mask", str(bad / "mask_60MP.png"), "-o", out),
+                      "mask_60MP.png"))  # fmt: skip
     (bad / "img_folder.png").mkdir()
     os.mkfifo(bad / "img_fifo.png")
     for name, path in (("folder", bad / "img_folder.png"), ("fifo", bad / "img_fifo.png"),

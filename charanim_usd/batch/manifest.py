@@ -231,7 +231,8 @@ def _file(value, base: Path, where: str, role: str, required: bool = True):
     p = Path(value)
     p = p if p.is_absolute() else base / p
     if not p.is_file():
-        raise ManifestError(f"{where}: {role} {value!r} does not exist")
+        problem = "is not a regular file (a folder, FIFO or device)" if p.exists() else "does not exist"
+        raise ManifestError(f"{where}: {role} {value!r} {problem}")
     return str(p.resolve())
 
 
