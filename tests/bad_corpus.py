@@ -771,6 +771,7 @@ def _mutated_cases(w: Path) -> list:
     (bad / "whole.jpg").unlink()
     for name in ("half_jpeg.jpg", "half_jpeg_named.png"):  # the reader fills in the rest, and says so
         (bad / name).write_bytes(jpeg[: len(jpeg) // 2])
+    (bad / "annot_other.json").write_text('{"width": 508, "height": 602, "joints": {"neck": [250, 100]}}')
     loop = bad / "loop.usda"
     os.symlink(loop, loop)
     os.symlink(bad / "nowhere.bvh", bad / "dangling.bvh")
@@ -790,6 +791,11 @@ def _mutated_cases(w: Path) -> list:
         ),
         Case("usd-symlink_loop", ("info", str(loop)), "loop.usda"),
         Case("cli-fit-o-png", ("fit", t, img, "-o", str(out / "f.png")), "f.png"),
+        Case(
+            "cli-annotations-other_image",
+            ("fit", t, img, "--annotations", str(bad / "annot_other.json"), "-o", str(out / "f.usda")),
+            "annot_other.json",
+        ),  # fmt: skip
         Case("cli-texture-o-png", ("texture", str(i / "fit.usda"), "-o", str(out / "t.png")), "t.png"),
         Case("cli-animate-o-png", ("animate", t, bvh, "-o", str(out / "a.png")), "a.png"),
         Case(

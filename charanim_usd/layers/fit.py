@@ -87,7 +87,7 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
     # a bad image, or a mask of another size, fails from its header, before the template is read
     from charanim_usd.layers.preflight import preflight_inputs
 
-    preflight_inputs(image, mask)
+    preflight_inputs(image, mask, annotations)
     if out is not None:
         check_layer_name(out)
     if out is not None and not out.parent.resolve().is_dir():

@@ -53,8 +53,8 @@ def _template(path, skel_root):
 
 def preflight_inputs(image=None, mask=None, annotations=None, correspondences=None) -> None:
     """Read what the fit reads first, cheaply: the image headers (size within the pixel limit, a
-    format OpenImageIO reads, the mask of the drawing's size), the annotation file and the
-    correspondence file.
+    format OpenImageIO reads, the mask of the drawing's size), the annotation file (made for an
+    image of the drawing's size) and the correspondence file.
 
     Raises
     ------
@@ -74,7 +74,14 @@ def preflight_inputs(image=None, mask=None, annotations=None, correspondences=No
             f"{mask}: the mask is {mw}x{mh} pixels but the image {image} is {w}x{h}: pass a mask of the same size"
         )
     if annotations is not None:
-        read_annotations(annotations)
+        ann = read_annotations(annotations)
+        if sizes[0] is not None and (ann.width, ann.height) != sizes[0]:
+            from charanim_usd.errors import CorrespondenceError
+
+            raise CorrespondenceError(
+                f"{annotations}: the annotations are for a {ann.width}x{ann.height} image but "
+                f"{image} is {sizes[0][0]}x{sizes[0][1]}: give the annotations of this drawing"
+            )
     if correspondences is not None:
         read_correspondence_pairs(correspondences)
 
