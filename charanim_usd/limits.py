@@ -25,7 +25,8 @@ memory ceiling of a command       4 GiB (``--max-memory``)     ``CHARANIM_MAX_ME
 
 A drawing past the working resolution is read downscaled by an integer factor to within it
 (:func:`charanim_usd.io.image.working_scale`): the fit, the bake and the editor then hold 16 MP at
-most, whatever the file's size (a 95 MP drawing: under 2 GB). The texture bake holds about 90 bytes
+most, whatever the file's size (a 95 MP drawing: under 2 GB). The fitted stage's pixel positions are
+in that grid, so every step of one character must run with the same ``CHARANIM_MAX_WORK_PIXELS``. The texture bake holds about 90 bytes
 a texel (a 4096 texture: 1.6 GB at its peak), hence its limit of 4096: past it a bake would end at
 the memory ceiling after a minute of work instead of being refused at once.
 
