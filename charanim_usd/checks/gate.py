@@ -103,6 +103,8 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
     """
     tpl = result.template
     front_t, faces, offsets, ji, jw = template_arrays(tpl)
+    if getattr(result, "reference_front", None) is not None:
+        front_t = np.asarray(result.reference_front, dtype=np.float64)
     fitted = np.asarray(result.front_points, dtype=np.float64)
     contour = result.contour
     height = float(np.ptp(contour.points[:, 1]))

@@ -25,6 +25,7 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
+from charanim_usd.fit.posing import pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -58,7 +59,8 @@ class FitResult:
     bind_transforms, rest_transforms : ndarray, shape (J, 4, 4)
         Fitted skeleton-space bind and joint-local rest transforms (rest pose = bind pose).
     front_points : ndarray, shape (N, 3)
-        All fitted points in front view space (meshes concatenated).
+        All fitted points in front view space (meshes concatenated), in the drawing's pose (on the
+        drawing); ``points_bind`` are the same points carried back to the template's rest pose.
     contour : Contour
     contour_u : ndarray, shape (K,)
         Arc-length parameter of each contour point.
@@ -80,6 +82,11 @@ class FitResult:
         Seconds per step.
     covered : ndarray of bool, shape (H, W), optional
         The image pixels the fitted mesh's front projection covers (what the IoU was measured on).
+    reference_front : ndarray, shape (N, 3), optional
+        The template's front view the fit started from (posed like the drawing when it was posed):
+        what turned-over triangles and edge growth are measured against.
+    drawing_pose : DrawingPose, optional
+        The drawing's 2D pose (:mod:`charanim_usd.fit.pose`) when the template was posed.
     quality : dict, optional
         The quality gate's verdict and figures, JSON-ready (set by
         :func:`charanim_usd.layers.fit.fit_character`; see :mod:`charanim_usd.checks.quality`).
@@ -105,6 +112,8 @@ class FitResult:
     joints_front_before: np.ndarray | None = None
     quality: dict | None = None
     covered: np.ndarray | None = None
+    reference_front: np.ndarray | None = None
+    drawing_pose: object | None = None
 
     def report(self) -> dict:
         """The figures as a JSON-ready dict."""
@@ -129,6 +138,7 @@ class FitResult:
             "thicknessRatios": {n: round(float(r), 6) for n, r in zip(names, self.thickness_ratios)},
             "quality": self.quality,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
+            "drawingPose": None if self.drawing_pose is None else self.drawing_pose.report(),
             "parameters": self.parameters,
         }
 
@@ -228,6 +238,8 @@ def fit_template(
     contour=None,
     force: bool = False,
     proxy: bool | None = None,
+    pose: bool = True,
+    pose_angles: dict | None = None,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -261,6 +273,14 @@ def fit_template(
         Deform through a bounded-size proxy (:mod:`charanim_usd.fit.proxy`) and carry the result to
         every vertex; by default for meshes of more than ``PROXY_THRESHOLD`` points.
 
+    pose : bool
+        Pose the template like the drawing before fitting its shape (:mod:`charanim_usd.fit.pose`,
+        :mod:`charanim_usd.fit.posing`); not with a given silhouette loop or correspondences (an
+        edited fit), whose pose is ``pose_angles``.
+    pose_angles : dict of str -> float, optional
+        Joint name -> front-plane rotation in degrees (the ``poseAngles`` a posed fit stores in its
+        parameters): pose the template so instead of estimating the drawing's pose.
+
     Returns
     -------
     FitResult
@@ -273,11 +293,24 @@ def fit_template(
         From the step that failed; the message names the file or what is wrong.
     """
     clock = _Clock()
-    front, faces, offsets, ji, jw = template_arrays(template)
+    rest_front, faces, offsets, ji, jw = template_arrays(template)
+    rest_joints = template.to_front(template.joint_positions())
     clock.lap("arrays")
+    # step 0: the drawing's 2D pose, and the template posed like it (front-plane limb rotations, LBS)
+    posing = None
+    if pose_angles is not None or (pose and silhouette is None and correspondences is None):
+        contour = contour or _contour(
+            pixels, info, mask, mask_path, rest_front[:, :2], pixel_to_stage, contour_spacing
+        )
+        posing = pose_step(template, rest_front, faces, rest_joints, contour, annotations, pose_angles)
+        clock.lap("pose")
+    front = rest_front if posing is None else posing.pose.pose(rest_front, ji, jw)
+    joints_front = rest_joints if posing is None else posing.pose.joints
     loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
     clock.lap("silhouette")
     # step 1: the contour loop C, put on the template's silhouette, and checked to be a figure like it
+    if posing is not None and not posing.pose.is_rest and pixel_to_stage is None:
+        contour = replace_placement(contour, front[loop, :2])
     contour = contour or _contour(
         pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing
     )
@@ -286,10 +319,10 @@ def fit_template(
     clock.lap("contour")
 
     # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them
-    joints_front = template.to_front(template.joint_positions())
     file_pairs = None if correspondence_pairs is None else (correspondence_pairs, correspondence_file)
+    rejected = () if posing is None else tuple(posing.drawing.rejected)
     correspondences, source = _correspondences(
-        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations
+        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations, rejected
     )
     clock.lap("correspondences")
     targets, ears = _targets(front, faces, loop, contour, correspondences)
@@ -300,15 +333,21 @@ def fit_template(
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
+    # back to the template's rest pose: the bind pose the stage stores and the retargeting measures
+    rest_fitted, rest_joints_after = fitted_front, joints_after
+    if posing is not None and not posing.pose.is_rest:
+        rest_fitted, rest_joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
     bind, rest = rebuild_transforms(
-        template.bind_transforms, template.parents, template.from_front(joints_after)
+        template.bind_transforms, template.parents, template.from_front(rest_joints_after)
     )
-    fitted_skel = template.from_front(fitted_front)
+    fitted_skel = template.from_front(rest_fitted)
     iou, covered = silhouette_coverage(xy, faces, contour)
     clock.lap("figures")
     parameters = _parameters(
         source, correspondences, contour, pixel_to_stage, contour_spacing, folds, spilled, ears
     )
+    if posing is not None:
+        parameters.update(posing.parameters(template.joint_names))
     return FitResult(
         template=template,
         points_bind=[fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))],
@@ -329,6 +368,8 @@ def fit_template(
         joints_front=joints_after,
         joints_front_before=joints_front,
         covered=covered,
+        reference_front=front,
+        drawing_pose=None if posing is None else posing.drawing,
     )
 
 
@@ -397,7 +438,7 @@ def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> 
     )
 
 
-def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations):
+def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations, rejected=()):
     """Step 3: the ``given`` correspondences, else those of a file's pairs (``file_pairs``: the pair
     objects and the file's name), else found automatically; rounded to the float32 contour parameters
     the stage stores and validated. Returns (Correspondences, source name)."""
@@ -408,7 +449,7 @@ def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs,
         corr = correspondences_from_pairs(pairs, contour.points_px, len(sil_xy), where=str(name))
         source = "file"
     else:
-        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations)
+        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations, rejected)
     # the stage stores the contour parameters as float32: fit with exactly the values it will store,
     # so that fitting again from the written stage (the edit loop) reproduces this fit
     corr.contour_u = corr.contour_u.astype(np.float32).astype(np.float64) % 1.0
@@ -416,15 +457,17 @@ def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs,
     return corr, source
 
 
-def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations):
+def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations, rejected=()):
     """Step 3 without given pairs: correspondences from landmarks, guided on the contour by the
-    annotations when there are some. Returns (Correspondences, source name)."""
+    annotations when there are some (less the ``rejected`` roles, which contradict the drawing).
+    Returns (Correspondences, source name)."""
     contour_joints = None
     source = "auto"
     if annotations is not None:
         contour_joints = annotation_roles(
             annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage)
         )
+        contour_joints = {r: p for r, p in contour_joints.items() if r not in rejected}
         source = "annotations"
     corr = auto_correspondences(
         sil_xy,
