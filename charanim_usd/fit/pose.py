@@ -30,6 +30,7 @@ import scipy.ndimage as ndi
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from charanim_usd.core.geometry import signed_area
 from charanim_usd.core.raster import rasterize_triangles
 
 __all__ = ["DrawingPose", "PoseEstimator", "WORK_PX", "OUTSIDE_TOLERANCE"]
@@ -292,7 +293,7 @@ class PoseEstimator:
         ----------
         mask : ndarray of bool, shape (H, W)
         contour_px : ndarray, shape (K, 2)
-            The drawing's outline in pixels, in loop order.
+            The drawing's outline in pixels, in loop order (either direction).
         pixel_to_stage : ndarray, shape (3, 3)
             The drawing's pixels onto the template's rest front view (puts the template's joints on
             the drawing as priors).
@@ -300,6 +301,9 @@ class PoseEstimator:
             Annotated joints by role, pixels.
         """
         pose = DrawingPose()
+        contour_px = np.asarray(contour_px, dtype=np.float64)
+        if signed_area(contour_px * [1.0, -1.0]) < 0:  # the tips' order assumes a loop CCW with y up
+            contour_px = contour_px[::-1]
         trace = _trace(np.asarray(mask, dtype=bool))
         if trace is not None:
             inv = np.linalg.inv(pixel_to_stage)

@@ -174,6 +174,17 @@ class FrontPose:
         out[:, :2] = np.einsum("ni,nij->nj", q[:, :2] - t, inv)
         return out, rest
 
+    @classmethod
+    def from_degrees(cls, joints, parents, joint_names, degrees: dict) -> FrontPose:
+        """A pose from joint name -> degrees (the ``poseAngles`` of a fit's parameters); names not in
+        ``joint_names`` are ignored."""
+        names = [str(n) for n in joint_names]
+        angles = np.zeros(len(names))
+        for name, deg in (degrees or {}).items():
+            if name in names:
+                angles[names.index(name)] = np.radians(float(deg))
+        return cls(joints, parents, angles)
+
     def reposed(self, rest_joints) -> FrontPose:
         """The same angles on other rest joints (J, 3) (e.g. the fitted skeleton's)."""
         return FrontPose(rest_joints, self.parents, self.angles)
@@ -284,11 +295,8 @@ def pose_step(template, rest_front, faces, rest_joints, contour, annotations=Non
 
     names = list(template.joint_names)
     if pose_angles is not None:
-        angles = np.zeros(len(names))
-        for name, deg in pose_angles.items():
-            if name in names:
-                angles[names.index(name)] = np.radians(float(deg))
-        return Posing(FrontPose(rest_joints, template.parents, angles), DrawingPose(), "given")
+        pose = FrontPose.from_degrees(rest_joints, template.parents, names, pose_angles)
+        return Posing(pose, DrawingPose(), "given")
     roles = joint_roles(names, template.parents)
     estimator = PoseEstimator(rest_front[:, :2], faces, rest_joints[:, :2], roles)
     ann = None

@@ -1,0 +1,141 @@
+"""Posing the template like the drawing (fit/posing.py) and the drawing's 2D pose (fit/pose.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from charanim_usd.fit.landmarks import joint_roles
+from charanim_usd.fit.pipeline import template_arrays
+from charanim_usd.fit.pose import PoseEstimator
+from charanim_usd.fit.posing import FrontPose, solve_front_pose
+from charanim_usd.tools.pose_set import FIGURE_PX, PoseCase, draw_pose_case
+from charanim_usd.usd.template import read_template
+
+ROOT = Path(__file__).resolve().parents[1]
+TEMPLATE = ROOT / "sample_stages" / "template_humanoid.usda"
+
+
+@pytest.fixture(scope="module")
+def tpl():
+    t = read_template(TEMPLATE).normalized()
+    front, faces, _, ji, jw = template_arrays(t)
+    joints = t.to_front(t.joint_positions())
+    return t, front, faces, ji, jw, joints, joint_roles(t.joint_names, t.parents)
+
+
+def test_chain_of_three_by_hand():
+    """Two bones along x; 90 degrees at the root puts the tip on +y; a point bound half to each of two
+    joints follows the blend of their transforms."""
+    joints = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    parents = np.array([-1, 0, 1])
+    pose = FrontPose(joints, parents, np.radians([90.0, 0.0, 0.0]))
+    np.testing.assert_allclose(pose.joints[:, :2], [[0, 0], [0, 1], [0, 2]], atol=1e-12)
+    pts = np.array([[1.5, 0.0, 0.3]])
+    out = pose.pose(pts, np.array([[0, 1]]), np.array([[0.5, 0.5]]))
+    np.testing.assert_allclose(out, [[0.0, 1.5, 0.3]], atol=1e-12)  # both joints turn the same way
+    bent = FrontPose(joints, parents, np.radians([0.0, 90.0, 0.0]))
+    out = bent.pose(pts, np.array([[0, 1]]), np.array([[0.5, 0.5]]))
+    # joint 0 keeps (1.5, 0); joint 1 takes it to (1, 0.5): the blend is the midpoint
+    np.testing.assert_allclose(out[0, :2], [1.25, 0.25], atol=1e-12)
+
+
+def test_unpose_inverts_pose_on_the_template(tpl):
+    t, front, faces, ji, jw, joints, roles = tpl
+    angles = np.zeros(len(joints))
+    for role, deg in (("left_shoulder", 70), ("left_elbow", -40), ("right_upleg", -25), ("right_knee", 30)):
+        angles[roles[role]] = np.radians(deg)
+    pose = FrontPose(joints, t.parents, angles)
+    posed = pose.pose(front, ji, jw)
+    assert np.ptp(posed[:, :2] - front[:, :2]) > 10  # it moved
+    np.testing.assert_array_equal(posed[:, 2], front[:, 2])  # about the viewing axis: depth kept
+    back, rest_joints = pose.unpose(posed, pose.joints, ji, jw)
+    np.testing.assert_allclose(rest_joints, joints, atol=1e-9)
+    np.testing.assert_allclose(back, front, atol=1e-6 * t.height())
+    # a changed shape (scaled about the pelvis) goes back and comes again to the same points
+    scaled = posed.copy()
+    scaled[:, :2] *= 1.1
+    sj = pose.joints.copy()
+    sj[:, :2] *= 1.1
+    back, rj = pose.unpose(scaled, sj, ji, jw)
+    again = pose.reposed(rj)
+    np.testing.assert_allclose(again.joints, sj, atol=1e-9)
+    np.testing.assert_allclose(again.pose(back, ji, jw), scaled, atol=1e-6 * t.height())
+    # bone lengths of the carried-back skeleton are the posed ones
+    par = t.parents
+    has = par >= 0
+    np.testing.assert_allclose(
+        np.linalg.norm(rj[has] - rj[par[has]], axis=1), np.linalg.norm(sj[has] - sj[par[has]], axis=1)
+    )
+
+
+def test_solve_front_pose_hits_directions_within_limits(tpl):
+    t, front, faces, ji, jw, joints, roles = tpl
+    sh, el, ha = (joints[roles[f"left_{r}"], :2] for r in ("shoulder", "elbow", "hand"))
+    up = np.array([np.cos(np.radians(60)), np.sin(np.radians(60))])
+    targets = {"left_shoulder": sh, "left_elbow": sh + 10 * up, "left_hand": sh + 10 * up + [0, 7]}
+    pose, degrees = solve_front_pose(joints, t.parents, roles, targets)
+    d1 = pose.joints[roles["left_elbow"], :2] - pose.joints[roles["left_shoulder"], :2]
+    d2 = pose.joints[roles["left_hand"], :2] - pose.joints[roles["left_elbow"], :2]
+    assert np.degrees(np.arccos(d1 @ up / np.linalg.norm(d1))) < 0.5
+    assert np.degrees(np.arccos(d2[1] / np.linalg.norm(d2))) < 0.5
+    assert abs(degrees["left_shoulder"] - 60) < 0.5
+    # the elbow turned by the rest: 90 - 60 = 30 degrees
+    assert abs(degrees["left_elbow"] - 30) < 0.5
+    # beyond the limits: a thigh turned 170 degrees is held at 100
+    foot = joints[roles["right_foot"], :2]
+    knee = joints[roles["right_knee"], :2]
+    hip = joints[roles["right_upleg"], :2]
+    flipped = {"right_upleg": hip, "right_knee": 2 * hip - knee, "right_foot": 2 * hip - foot}
+    _, deg = solve_front_pose(joints, t.parents, roles, flipped)
+    assert abs(abs(deg["right_upleg"]) - 100.0) < 1e-9
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        PoseCase("arms_up", arms=(70, 70), legs=(20, 20)),
+        PoseCase("bent", arms=(-40, 30), elbows=(0, 60), legs=(30, 10)),
+        PoseCase("stick", arms=(50, -50), legs=(20, 20), stroke=4),
+    ],
+    ids=lambda c: c.name,
+)
+def test_drawing_pose_finds_the_true_joints(tpl, case):
+    """On drawings made by posing the template, the skeleton-traced joints are within 3 % (silhouettes)
+    / 8 % (stick figures, whose hands end at the wrist) of the height of the truth."""
+    t, front, faces, ji, jw, joints, roles = tpl
+    rgba, truth = draw_pose_case(t, case)
+    mask = rgba[..., 3] > 0.5
+    est = PoseEstimator(front[:, :2], faces, joints[:, :2], roles)
+    box = np.array([front[:, :2].min(axis=0), front[:, :2].max(axis=0)])
+    from charanim_usd.fit.contour import similarity_to_bbox, trace_outer_boundary
+
+    outline = trace_outer_boundary(mask.astype(np.float32), mask)
+    pose = est.estimate(mask, outline, similarity_to_bbox(outline, box))
+    errs = {
+        r: np.linalg.norm(pose.joints[r] - truth[r]) / FIGURE_PX
+        for r in ("left_elbow", "left_hand", "right_elbow", "right_hand", "left_knee", "right_foot")
+    }
+    limit = 0.08 if case.stroke else 0.03
+    assert max(errs.values()) < limit, errs
+    assert set(pose.sources.values()) == {"skeleton"}
+
+
+def test_annotations_outside_are_rejected(tpl):
+    t, front, faces, ji, jw, joints, roles = tpl
+    rgba, truth = draw_pose_case(t, PoseCase("p", arms=(40, 40)))
+    mask = rgba[..., 3] > 0.5
+    est = PoseEstimator(front[:, :2], faces, joints[:, :2], roles)
+    box = np.array([front[:, :2].min(axis=0), front[:, :2].max(axis=0)])
+    from charanim_usd.fit.contour import similarity_to_bbox, trace_outer_boundary
+
+    outline = trace_outer_boundary(mask.astype(np.float32), mask)
+    given = {"left_hand": np.array(truth["left_hand"]) + [1.0, 1.0], "right_hand": np.array([2.0, 500.0])}
+    pose = est.estimate(mask, outline, similarity_to_bbox(outline, box), given)
+    assert pose.sources["left_hand"] == "annotation"
+    np.testing.assert_allclose(pose.joints["left_hand"], given["left_hand"])
+    assert pose.sources["right_hand"] == "annotationRejected"
+    assert "outside the silhouette" in pose.rejected["right_hand"]
+    assert np.linalg.norm(pose.joints["right_hand"] - truth["right_hand"]) < 0.03 * FIGURE_PX
