@@ -26,7 +26,7 @@ from charanim_usd.core.raster import to_pixels
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import fit_template
 from charanim_usd.io.image import read_image
-from charanim_usd.tools.pose_set import CASES, FIGURE_PX, STICK_CASES, write_pose_set
+from charanim_usd.tools.pose_set import FIGURE_PX, write_pose_set
 from charanim_usd.usd.template import read_template
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,7 +92,7 @@ def main() -> None:
                 continue
             try:
                 m = run_case(tpl, entry["image"], entry["joints"], pose=not args.no_pose)
-            except Exception as exc:  # noqa: BLE001 - a benchmark reports and goes on
+            except Exception as exc:
                 print(f"{fit_name:8s} {case:28s} FAILED: {exc}")
                 rows.append((fit_name, case, entry["stroke"], None))
                 continue

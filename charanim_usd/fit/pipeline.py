@@ -302,7 +302,9 @@ def fit_template(
         contour = contour or _contour(
             pixels, info, mask, mask_path, rest_front[:, :2], pixel_to_stage, contour_spacing
         )
-        posing = pose_step(template, rest_front, faces, rest_joints, contour, annotations, pose_angles)
+        posing = pose_step(
+            template, rest_front, faces, (ji, jw), rest_joints, contour, annotations, pose_angles
+        )
         clock.lap("pose")
     front = rest_front if posing is None else posing.pose.pose(rest_front, ji, jw)
     joints_front = rest_joints if posing is None else posing.pose.joints

@@ -1,8 +1,8 @@
 """The drawing's 2D pose: where its head, arms and legs are, from the silhouette alone or annotations.
 
 No learned model: the silhouette's skeleton (:func:`skimage.morphology.skeletonize` of the mask,
-max-pooled to about :data:`WORK_PX` pixels tall so that 2-pixel strokes stay connected, short spurs
-pruned) is a graph whose end points are the tips of the drawing's limbs. Five of them are the head
+max-pooled to about :data:`WORK_PX` pixels tall so that 2-pixel strokes stay connected) is a graph;
+its ends whose own branch is long enough (:func:`_significant_tips`) are the tips of the drawing's limbs. Five of them are the head
 and the four limb ends: they are chosen in the order in which the outline visits them (head, screen-left
 hand, screen-left foot, screen-right foot, screen-right hand: the order of
 :data:`~charanim_usd.fit.landmarks.LANDMARK_ORDER`), the choice closest to the template's own tips
@@ -42,7 +42,7 @@ WORK_PX = 256
 #: An annotated joint farther than this fraction of the drawing's height outside the silhouette is
 #: not used.
 OUTSIDE_TOLERANCE = 0.03
-_SPUR = 0.06  # skeleton branches shorter than this fraction of the height are pruned
+_SPUR = 0.06  # skeleton branches shorter than this fraction of the height are not limbs
 _MISSING = 0.25  # cost of a tip role left out (squared heights)
 
 _LIMBS = {
@@ -123,27 +123,31 @@ def _graph(skel: np.ndarray):
     return rc, g, np.diff(g.indptr)
 
 
-def _prune(skel: np.ndarray, length: float, rounds: int = 3) -> np.ndarray:
-    """The skeleton without end branches shorter than ``length`` pixels (repeated ``rounds`` times)."""
-    skel = skel.copy()
-    for _ in range(rounds):
-        rc, g, deg = _graph(skel)
-        removed = False
-        for e in np.flatnonzero(deg == 1):
-            path, prev, cur = [e], -1, e
-            while len(path) <= length:
-                nbs = [v for v in g.indices[g.indptr[cur] : g.indptr[cur + 1]] if v != prev and v not in path]
-                if deg[cur] >= 3 or not nbs:
-                    break
-                prev, cur = cur, nbs[0]
-                path.append(cur)
-            if deg[cur] >= 3 and len(path) <= length:
-                drop = rc[path[:-1]]
-                skel[drop[:, 0], drop[:, 1]] = False
-                removed = True
-        if not removed:
-            break
-    return skel
+def _significant_tips(g, dist, pred, length: float) -> np.ndarray:
+    """Skeleton ends (pixels no neighbour of which is farther from the root) whose own branch is at
+    least ``length`` long: taken from the farthest, each one's branch is its path up to the first pixel
+    a path taken before covers (spurs of a blunt end or a bumpy outline are shorter)."""
+    n = len(dist)
+    reach = np.where(np.isfinite(dist), dist, -1.0)
+    nb_max = np.full(n, -1.0)
+    rows = np.repeat(np.arange(n), np.diff(g.indptr))
+    np.maximum.at(nb_max, rows, reach[g.indices])
+    ends = np.flatnonzero((reach > nb_max) & (reach > 0))
+    covered = np.zeros(n, dtype=bool)
+    kept = []
+    for e in ends[np.argsort(-reach[ends])]:
+        v = e
+        while v >= 0 and not covered[v]:
+            v = pred[v]
+        base = reach[v] if v >= 0 else 0.0
+        if kept and reach[e] - base < length:
+            continue
+        kept.append(e)
+        v = e
+        while v >= 0 and not covered[v]:
+            covered[v] = True
+            v = pred[v]
+    return np.asarray(kept, dtype=np.int64)
 
 
 @dataclass
@@ -168,8 +172,7 @@ def _trace(mask: np.ndarray) -> _Trace | None:
 
     work, k, (x0, y0) = _work_mask(mask)
     height = float(np.ptp(np.nonzero(mask)[0]) + 1)
-    skel = _prune(skeletonize(work), _SPUR * height / k)
-    rc, g, deg = _graph(skel)
+    rc, g, deg = _graph(skeletonize(work))
     if len(rc) < 3:
         return None
     labels = sp.csgraph.connected_components(g, directed=False)[1]
@@ -179,7 +182,7 @@ def _trace(mask: np.ndarray) -> _Trace | None:
     root = int(cand[np.argmin(np.linalg.norm(rc[cand] - centroid, axis=1))])
     dist, pred = dijkstra(g, indices=root, return_predecessors=True)
     pred = np.where(pred < 0, -1, pred)
-    tips = np.flatnonzero((deg == 1) & big)
+    tips = _significant_tips(g, dist, pred, _SPUR * height / k)
     xy = np.column_stack([(rc[:, 1] + 0.5) * k + x0, (rc[:, 0] + 0.5) * k + y0])
     return _Trace(xy=xy, tips=tips, pred=pred, dist=dist * k, height=height)
 
@@ -194,9 +197,7 @@ def _assign(trace: _Trace, contour_px: np.ndarray, priors: dict, order: list) ->
     tips = tips[np.argsort(at)]
     h2 = trace.height**2
     roles = [r for r in order if r in priors]
-    cost = {
-        (r, t): float(np.sum((trace.xy[t] - priors[r]) ** 2)) / h2 for r in roles for t in tips
-    }
+    cost = {(r, t): float(np.sum((trace.xy[t] - priors[r]) ** 2)) / h2 for r in roles for t in tips}
     best, best_cost = {}, _MISSING * len(roles)
     m = min(len(roles), len(tips))
     for chosen in combinations(range(len(tips)), m):
@@ -255,9 +256,11 @@ class PoseEstimator:
         mask = np.zeros((WORK_PX, w), dtype=bool)
         mask[y, x] = True
         self.template_px = {r: self._to_px(joints_xy[j][None])[0] for r, j in self.roles.items()}
-        left = "left" if self.template_px.get("left_hand", [1, 0])[0] < self.template_px.get(
-            "right_hand", [0, 0]
-        )[0] else "right"
+        left = (
+            "left"
+            if self.template_px.get("left_hand", [1, 0])[0] < self.template_px.get("right_hand", [0, 0])[0]
+            else "right"
+        )
         right = "right" if left == "left" else "left"
         #: Tip roles in the outline's order (image y down: the loop is clockwise on screen).
         self.order = ["head", f"{left}_hand", f"{left}_foot", f"{right}_foot", f"{right}_hand"]
@@ -346,9 +349,10 @@ class PoseEstimator:
             if outside[y, x] > OUTSIDE_TOLERANCE * height:
                 why = f"{outside[y, x]:.0f} px outside the silhouette"
             side = role.split("_", 1)[0]
-            if why is None and side in auto_sides and role.split("_", 1)[-1] in ("hand", "foot"):
-                if np.sign(p[0] - centre) == -auto_sides[side] and abs(p[0] - centre) > 0.1 * height:
-                    why = "on the other screen side than the drawing's limb"
+            limb_end = side in auto_sides and role.split("_", 1)[-1] in ("hand", "foot")
+            crossed = limb_end and np.sign(p[0] - centre) == -auto_sides[side]
+            if why is None and crossed and abs(p[0] - centre) > 0.1 * height:
+                why = "on the other screen side than the drawing's limb"
             if why is None:
                 pose.joints[role] = p
                 pose.sources[role] = "annotation"

@@ -167,9 +167,10 @@ class FrontPose:
         a, t = self._blend(joint_indices, joint_weights, rest, pj)
         det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
         det = np.where(np.abs(det) < 1e-6, 1e-6, det)
-        inv = np.stack(
-            [np.stack([a[:, 1, 1], -a[:, 0, 1]], -1), np.stack([-a[:, 1, 0], a[:, 0, 0]], -1)], -2
-        ) / det[:, None, None]
+        inv = (
+            np.stack([np.stack([a[:, 1, 1], -a[:, 0, 1]], -1), np.stack([-a[:, 1, 0], a[:, 0, 0]], -1)], -2)
+            / det[:, None, None]
+        )
         out = q.copy()
         out[:, :2] = np.einsum("ni,nij->nj", q[:, :2] - t, inv)
         return out, rest
@@ -254,6 +255,7 @@ class Posing:
     pose: FrontPose
     drawing: object
     source: str
+    checks: dict = dataclasses.field(default_factory=dict)
 
     def parameters(self, joint_names) -> dict:
         """``poseAngles`` (joint name -> degrees, the non-zero ones) and ``poseSource``, JSON-ready."""
@@ -262,13 +264,15 @@ class Posing:
             for j, a in enumerate(self.pose.angles)
             if a != 0.0
         }
-        out = {"poseAngles": angles, "poseSource": self.source}
+        out = {"poseAngles": angles, "poseSource": self.source, "poseLimbChecks": self.checks}
         if self.drawing.rejected:
             out["rejectedAnnotations"] = dict(self.drawing.rejected)
         return out
 
 
-def pose_step(template, rest_front, faces, rest_joints, contour, annotations=None, pose_angles=None):
+def pose_step(
+    template, rest_front, faces, influences, rest_joints, contour, annotations=None, pose_angles=None
+):
     """The fit's first step: the drawing's pose and the template posed like it.
 
     Parameters
@@ -277,6 +281,8 @@ def pose_step(template, rest_front, faces, rest_joints, contour, annotations=Non
     rest_front : ndarray, shape (N, 3)
         The template's front view (:func:`~charanim_usd.fit.pipeline.template_arrays`).
     faces : ndarray of int, shape (M, 3)
+    influences : (ndarray (N, k) of int, ndarray (N, k))
+        Joint indices and weights of every point.
     rest_joints : ndarray, shape (J, 3)
         The template's front-view joints.
     contour : Contour
@@ -294,6 +300,7 @@ def pose_step(template, rest_front, faces, rest_joints, contour, annotations=Non
     from charanim_usd.fit.pose import DrawingPose, PoseEstimator
 
     names = list(template.joint_names)
+    ji, jw = influences
     if pose_angles is not None:
         pose = FrontPose.from_degrees(rest_joints, template.parents, names, pose_angles)
         return Posing(pose, DrawingPose(), "given")
@@ -308,7 +315,60 @@ def pose_step(template, rest_front, faces, rest_joints, contour, annotations=Non
         for r, p in drawing.joints.items()
     }
     pose, _ = solve_front_pose(rest_joints, template.parents, roles, targets, MIN_DEGREES)
-    return Posing(pose, drawing, "drawing")
+    pose, checks = _kept_limbs(pose, rest_front, faces, ji, jw, contour, roles, template.parents)
+    return Posing(pose, drawing, "drawing", checks)
+
+
+#: A limb's rotation is kept when it raises the overlap of the template with the drawing by this much.
+KEEP_GAIN = 0.002
+
+
+def _overlap(front_xy, faces, contour, rows: int = 192) -> float:
+    """IoU of a front view (n, 2), put on the drawing like the contour is put on it, with the mask,
+    on a grid of about ``rows`` rows."""
+    from charanim_usd.core.raster import rasterize_triangles
+    from charanim_usd.fit.contour import similarity_to_bbox
+
+    mask = np.asarray(contour.mask, dtype=bool)
+    ys, xs = np.nonzero(mask)
+    k = max(1, int(np.ptp(ys) // rows))
+    small = mask[::k, ::k]
+    box = np.array([front_xy.min(axis=0), front_xy.max(axis=0)])
+    m = similarity_to_bbox(contour.points_px, box)
+    px = (transform_points_2d(front_xy, np.linalg.inv(m)) - 0.5) / k + 0.5
+    _, x, y, _ = rasterize_triangles(px[faces], small.shape[1], small.shape[0])
+    covered = np.zeros(small.shape, dtype=bool)
+    covered[y, x] = True
+    union = np.count_nonzero(covered | small)
+    return float(np.count_nonzero(covered & small) / union) if union else 0.0
+
+
+def _kept_limbs(pose: FrontPose, rest_front, faces, ji, jw, contour, roles: dict, parents):
+    """The pose with only the limbs whose rotation brings the template closer to the drawing.
+
+    A limb (an arm: its shoulder and elbow; a leg: its hip and knee) keeps the estimated rotation when
+    the posed template's front view overlaps the drawing's silhouette more than without it (by
+    :data:`KEEP_GAIN` IoU): a wrong estimate (a tuft of hair taken for a hand) is not applied.
+    Returns the pose and, per limb, ``[IoU without, IoU with, kept]``.
+    """
+    angles = np.zeros_like(pose.angles)
+    checks = {}
+    best = _overlap(rest_front[:, :2], faces, contour)
+    for side in ("left", "right"):
+        for limb, parts in (("arm", ("elbow", "hand")), ("leg", ("knee", "foot"))):
+            joints = [int(parents[roles[f"{side}_{p}"]]) for p in parts if f"{side}_{p}" in roles]
+            joints = [j for j in joints if j >= 0 and pose.angles[j] != 0.0]
+            if not joints:
+                continue
+            trial = angles.copy()
+            trial[joints] = pose.angles[joints]
+            posed = FrontPose(pose.rest_joints, parents, trial)
+            score = _overlap(posed.pose(rest_front, ji, jw)[:, :2], faces, contour)
+            keep = score > best + KEEP_GAIN
+            checks[f"{side}_{limb}"] = [round(best, 4), round(score, 4), bool(keep)]
+            if keep:
+                angles, best = trial, score
+    return FrontPose(pose.rest_joints, parents, angles), checks
 
 
 def replace_placement(contour, sil_xy):

@@ -344,9 +344,7 @@ def _front_meshes(tpl, src) -> list:
         prim = src.GetPrimAtPath(m.path)
         left = UsdGeom.Mesh(prim).GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
         mirror = np.linalg.det(m.geom_bind[:3, :3]) * np.linalg.det(tpl.front[:3, :3]) < 0
-        meshes.append(
-            FrontMesh(name=m.path, points=points, faces=m.faces, flip=left != mirror)
-        )
+        meshes.append(FrontMesh(name=m.path, points=points, faces=m.faces, flip=left != mirror))
     return meshes
 
 
