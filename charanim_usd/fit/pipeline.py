@@ -297,24 +297,15 @@ def fit_template(
     rest_joints = template.to_front(template.joint_positions())
     clock.lap("arrays")
     # step 0: the drawing's 2D pose, and the template posed like it (front-plane limb rotations, LBS)
-    posing = None
-    if pose_angles is not None or (pose and silhouette is None and correspondences is None):
-        contour = contour or _contour(
-            pixels, info, mask, mask_path, rest_front[:, :2], pixel_to_stage, contour_spacing
-        )
-        posing = pose_step(
-            template, rest_front, faces, (ji, jw), rest_joints, contour, annotations, pose_angles
-        )
-        clock.lap("pose")
-    front = rest_front if posing is None else posing.pose.pose(rest_front, ji, jw)
-    joints_front = rest_joints if posing is None else posing.pose.joints
-    loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
-    clock.lap("silhouette")
-    # step 1: the contour loop C, put on the template's silhouette, and checked to be a figure like it
-    if posing is not None and not posing.pose.is_rest and pixel_to_stage is None:
-        contour = replace_placement(contour, front[loop, :2])
-    contour = contour or _contour(
-        pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing
+    # step 2: the silhouette loop S; step 1: the contour loop C, put on the template's silhouette
+    posing, front, joints_front, loop, contour = _start(
+        template,
+        (rest_front, faces, ji, jw, rest_joints),
+        (pixels, info, mask, mask_path, pixel_to_stage, contour_spacing, contour),
+        silhouette,
+        annotations,
+        (pose_angles, pose and silhouette is None and correspondences is None),
+        clock,
     )
     _check_figure(contour, front[loop, :2], force)
     contour_u = arc_length_parameters(contour.points)
@@ -336,12 +327,7 @@ def fit_template(
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
     # back to the template's rest pose: the bind pose the stage stores and the retargeting measures
-    rest_fitted, rest_joints_after = fitted_front, joints_after
-    if posing is not None and not posing.pose.is_rest:
-        rest_fitted, rest_joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
-    bind, rest = rebuild_transforms(
-        template.bind_transforms, template.parents, template.from_front(rest_joints_after)
-    )
+    rest_fitted, bind, rest = _to_rest(template, posing, fitted_front, joints_after, ji, jw)
     fitted_skel = template.from_front(rest_fitted)
     iou, covered = silhouette_coverage(xy, faces, contour)
     clock.lap("figures")
@@ -373,6 +359,49 @@ def fit_template(
         reference_front=front,
         drawing_pose=None if posing is None else posing.drawing,
     )
+
+
+def _start(template, arrays, drawing, silhouette, annotations, posing_opts, clock: _Clock):
+    """Steps 0-2: the pose the fit starts from, the silhouette loop S of the template in it and the
+    contour loop C put on that silhouette.
+
+    ``arrays`` are the template's rest front view, faces, influences and joints; ``drawing`` the
+    image, mask, their names, a user pixel-to-stage map, the contour spacing and a contour already
+    extracted; ``posing_opts`` the given pose angles and whether to estimate the drawing's pose.
+    Returns (Posing or None, front (N, 3), joints (J, 3), loop (n,), Contour).
+    """
+    rest_front, faces, ji, jw, rest_joints = arrays
+    pixels, info, mask, mask_path, pixel_to_stage, spacing, contour = drawing
+    pose_angles, estimate = posing_opts
+    posing = None
+    if pose_angles is not None or estimate:
+        contour = contour or _contour(
+            pixels, info, mask, mask_path, rest_front[:, :2], pixel_to_stage, spacing
+        )
+        posing = pose_step(
+            template, rest_front, faces, (ji, jw), rest_joints, contour, annotations, pose_angles
+        )
+        clock.lap("pose")
+    front = rest_front if posing is None else posing.pose.pose(rest_front, ji, jw)
+    joints = rest_joints if posing is None else posing.pose.joints
+    loop = _silhouette_loop(front, faces, silhouette)
+    clock.lap("silhouette")
+    if posing is not None and not posing.pose.is_rest and pixel_to_stage is None:
+        contour = replace_placement(contour, front[loop, :2])
+    contour = contour or _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, spacing)
+    return posing, front, joints, loop, contour
+
+
+def _to_rest(template, posing, fitted_front, joints_after, ji, jw):
+    """The fitted front view (N, 3) and joints (J, 3) carried back from the pose the fit started in
+    to the template's rest pose (:meth:`~charanim_usd.fit.posing.FrontPose.unpose`), and the
+    skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints."""
+    if posing is not None and not posing.pose.is_rest:
+        fitted_front, joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
+    bind, rest = rebuild_transforms(
+        template.bind_transforms, template.parents, template.from_front(joints_after)
+    )
+    return fitted_front, bind, rest
 
 
 def _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock: _Clock):

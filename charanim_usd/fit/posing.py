@@ -319,22 +319,22 @@ def pose_step(
     return Posing(pose, drawing, "drawing", checks)
 
 
-#: A limb's rotation is kept when it raises the overlap of the template with the drawing by this much.
-KEEP_GAIN = 0.002
+#: A limb's rotation is kept when it raises the posed template's overlap (IoU) with the drawing by
+#: more than this.
+KEEP_GAIN = 0.003
 
 
-def _overlap(front_xy, faces, contour, rows: int = 192) -> float:
-    """IoU of a front view (n, 2), put on the drawing like the contour is put on it, with the mask,
-    on a grid of about ``rows`` rows."""
+def _overlap(front_xy, faces, contour, place, rows: int = 192) -> float:
+    """IoU of a front view (n, 2) with the drawing's mask, the drawing put on the bounding box of
+    ``place`` (n, 2) like the contour is put on the template, on a grid of about ``rows`` rows."""
     from charanim_usd.core.raster import rasterize_triangles
     from charanim_usd.fit.contour import similarity_to_bbox
 
     mask = np.asarray(contour.mask, dtype=bool)
-    ys, xs = np.nonzero(mask)
+    ys = np.nonzero(mask.any(axis=1))[0]
     k = max(1, int(np.ptp(ys) // rows))
     small = mask[::k, ::k]
-    box = np.array([front_xy.min(axis=0), front_xy.max(axis=0)])
-    m = similarity_to_bbox(contour.points_px, box)
+    m = similarity_to_bbox(contour.points_px, np.array([place.min(axis=0), place.max(axis=0)]))
     px = (transform_points_2d(front_xy, np.linalg.inv(m)) - 0.5) / k + 0.5
     _, x, y, _ = rasterize_triangles(px[faces], small.shape[1], small.shape[0])
     covered = np.zeros(small.shape, dtype=bool)
@@ -344,29 +344,32 @@ def _overlap(front_xy, faces, contour, rows: int = 192) -> float:
 
 
 def _kept_limbs(pose: FrontPose, rest_front, faces, ji, jw, contour, roles: dict, parents):
-    """The pose with only the limbs whose rotation brings the template closer to the drawing.
+    """The pose without the limbs whose rotation takes the template away from the drawing.
 
-    A limb (an arm: its shoulder and elbow; a leg: its hip and knee) keeps the estimated rotation when
-    the posed template's front view overlaps the drawing's silhouette more than without it (by
-    :data:`KEEP_GAIN` IoU): a wrong estimate (a tuft of hair taken for a hand) is not applied.
-    Returns the pose and, per limb, ``[IoU without, IoU with, kept]``.
+    Starting from the whole estimated pose, a limb (an arm: its shoulder and elbow; a leg: its hip and
+    knee) goes back to the rest pose when that makes the posed template's front view overlap the
+    drawing's silhouette at least as well (the rotation must earn more than :data:`KEEP_GAIN` IoU,
+    the drawing placed on the whole pose's box): a wrong estimate (a tuft of hair taken for a hand)
+    is not applied.
+    Returns the pose and, per limb, ``[IoU posed, IoU with the limb at rest, kept]``.
     """
-    angles = np.zeros_like(pose.angles)
+    angles = pose.angles.copy()
+    place = pose.pose(rest_front, ji, jw)[:, :2]
+    best = _overlap(place, faces, contour, place)
     checks = {}
-    best = _overlap(rest_front[:, :2], faces, contour)
     for side in ("left", "right"):
         for limb, parts in (("arm", ("elbow", "hand")), ("leg", ("knee", "foot"))):
             joints = [int(parents[roles[f"{side}_{p}"]]) for p in parts if f"{side}_{p}" in roles]
-            joints = [j for j in joints if j >= 0 and pose.angles[j] != 0.0]
+            joints = [j for j in joints if j >= 0 and angles[j] != 0.0]
             if not joints:
                 continue
             trial = angles.copy()
-            trial[joints] = pose.angles[joints]
-            posed = FrontPose(pose.rest_joints, parents, trial)
-            score = _overlap(posed.pose(rest_front, ji, jw)[:, :2], faces, contour)
-            keep = score > best + KEEP_GAIN
+            trial[joints] = 0.0
+            posed = FrontPose(pose.rest_joints, parents, trial).pose(rest_front, ji, jw)
+            score = _overlap(posed[:, :2], faces, contour, place)
+            keep = best - score > KEEP_GAIN
             checks[f"{side}_{limb}"] = [round(best, 4), round(score, 4), bool(keep)]
-            if keep:
+            if not keep:
                 angles, best = trial, score
     return FrontPose(pose.rest_joints, parents, angles), checks
 
