@@ -29,6 +29,7 @@ from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets, silhouette_parameters
 from charanim_usd.fit.contour import extract_contour
 from charanim_usd.fit.correspondence import Correspondences
+from charanim_usd.fit.posing import FrontPose
 from charanim_usd.fit.pipeline import fit_template, template_arrays
 from charanim_usd.io.image import read_image, read_mask
 from charanim_usd.layers.fit import contour_spacing_for, judge_fit
@@ -109,7 +110,12 @@ class EditSession:
         t0 = time.perf_counter()
         self.inputs = read_fit_inputs(stage, skel_root)
         self.template = read_template(self.inputs.template, skel_root=skel_root).normalized()
-        self.front, self.faces, *_ = template_arrays(self.template)
+        self.front, self.faces, _, ji, jw = template_arrays(self.template)
+        angles = self.inputs.parameters.get("poseAngles")
+        if angles:  # the fit started from the template posed like the drawing: so does the live solve
+            joints = self.template.to_front(self.template.joint_positions())
+            pose = FrontPose.from_degrees(joints, self.template.parents, self.template.joint_names, angles)
+            self.front = pose.pose(self.front, ji, jw)
         stored = read_fit_prims(stage, skel_root=self.inputs.skel_root)
         self.loop = np.asarray(stored["silhouette"], dtype=np.int64)
         if len(self.loop) < 3 or self.loop.min() < 0 or self.loop.max() >= len(self.front):
@@ -356,6 +362,7 @@ class EditSession:
             pixel_to_stage=self.inputs.pixel_to_stage,
             correspondences=pairs,
             silhouette=self.loop,
+            pose_angles=self.inputs.parameters.get("poseAngles") or None,
             contour_spacing=self._spacing,
             contour=self.contour,
             force=True,  # the structure check passed (or was overridden) when the stage was fitted

@@ -97,8 +97,9 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
 
 
 def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
-    """The correspondences and silhouette loop a fitted stage stores, checked against the template
-    (keyword arguments of :func:`~charanim_usd.fit.pipeline.fit_template`)."""
+    """The correspondences, silhouette loop and pose a fitted stage stores, checked against the
+    template (keyword arguments of :func:`~charanim_usd.fit.pipeline.fit_template`)."""
+    from charanim_usd.usd.fit_inputs import read_fit_inputs
     from charanim_usd.usd.fit_prims import read_fit_prims
 
     data = read_fit_prims(from_stage, skel_root=skel_root or tpl.skel_root_path)
@@ -113,7 +114,10 @@ def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
         corr.validate(len(sil))
     except CorrespondenceError as exc:
         raise CorrespondenceError(f"{from_stage}: {exc}") from None
-    return {"correspondences": corr, "silhouette": sil}
+    angles = read_fit_inputs(from_stage, skel_root=skel_root or tpl.skel_root_path).parameters.get(
+        "poseAngles"
+    )
+    return {"correspondences": corr, "silhouette": sil, "pose_angles": angles or None}
 
 
 def fit_character(
