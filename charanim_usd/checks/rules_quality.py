@@ -27,6 +27,8 @@ from charanim_usd.core.raster import (
 )
 from charanim_usd.errors import CharanimError
 from charanim_usd.fit.pipeline import projection_coverage, template_arrays
+from charanim_usd.fit.posing import pose_front
+from charanim_usd.usd.fit_inputs import stored_pose_angles
 from charanim_usd.schemas.tokens import (
     CONTOUR,
     FIT_API,
@@ -103,6 +105,9 @@ def stage_quality(stage_path: str, root, ctx=None):
     mask, p2s, _ = contour
     fitted = read_template(stage_path, skel_root=str(root.GetPath())).normalized()
     front, faces, offsets, ji, jw = template_arrays(fitted)
+    # a fit that posed the template like the drawing is judged in that pose (its rest is another)
+    angles = stored_pose_angles(root)
+    front = pose_front(fitted, front, ji, jw, angles)
     rows = np.flatnonzero(mask.any(axis=1))
     height = float(np.ptp(np.array([[0.0, rows[0], 1.0], [0.0, rows[-1] + 1.0, 1.0]]) @ p2s[:, 1]))
     bone = dominant_joints(ji, jw)
@@ -113,9 +118,9 @@ def stage_quality(stage_path: str, root, ctx=None):
     template = _template(root, str(root.GetPath()))
     reference = None
     if template is not None:
-        t_front, t_faces, *_ = template_arrays(template)
+        t_front, t_faces, _, t_ji, t_jw = template_arrays(template)
         if len(t_front) == len(front) and np.array_equal(t_faces, faces):
-            reference = t_front
+            reference = pose_front(template, t_front, t_ji, t_jw, angles)
         else:
             notes.append("the template's topology differs from the fitted meshes'")
     else:

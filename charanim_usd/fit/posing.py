@@ -36,6 +36,7 @@ __all__ = [
     "FrontPose",
     "Posing",
     "solve_front_pose",
+    "pose_front",
     "pose_step",
     "replace_placement",
 ]
@@ -189,6 +190,16 @@ class FrontPose:
     def reposed(self, rest_joints) -> FrontPose:
         """The same angles on other rest joints (J, 3) (e.g. the fitted skeleton's)."""
         return FrontPose(rest_joints, self.parents, self.angles)
+
+
+def pose_front(template, front, joint_indices, joint_weights, degrees) -> np.ndarray:
+    """A template's (or a fitted stage's) front view (N, 3) skinned into a fit's ``poseAngles``
+    (joint name -> degrees; empty or None: unchanged), about its own rest joints."""
+    if not degrees:
+        return front
+    joints = template.to_front(template.joint_positions())
+    pose = FrontPose.from_degrees(joints, template.parents, template.joint_names, degrees)
+    return pose.pose(front, joint_indices, joint_weights)
 
 
 def solve_front_pose(joints, parents, roles: dict, targets: dict, min_degrees: float = 0.0):

@@ -322,25 +322,16 @@ def _front_meshes(tpl, src) -> list:
     A fit that posed the template like the drawing stores its ``poseAngles``: the rest-pose meshes are
     skinned into that pose (:class:`~charanim_usd.fit.posing.FrontPose`), where they lie on the drawing.
     """
-    import json
-
     from pxr import UsdGeom
 
-    from charanim_usd.fit.posing import FrontPose
+    from charanim_usd.fit.posing import pose_front
     from charanim_usd.texture.pipeline import FrontMesh
+    from charanim_usd.usd.fit_inputs import stored_pose_angles
 
-    attr = src.GetPrimAtPath(tpl.skel_root_path).GetAttribute(tokens.FIT_PARAMETERS)
-    params = json.loads((attr.Get() if attr else None) or "{}")
-    angles = params.get("poseAngles") if isinstance(params, dict) else None
-    pose = None
-    if angles:
-        joints = tpl.to_front(tpl.joint_positions())
-        pose = FrontPose.from_degrees(joints, tpl.parents, tpl.joint_names, angles)
+    angles = stored_pose_angles(src.GetPrimAtPath(tpl.skel_root_path))
     meshes = []
     for m in tpl.meshes:
-        points = tpl.to_front(m.points_bind)
-        if pose is not None:
-            points = pose.pose(points, m.joint_indices, m.joint_weights)
+        points = pose_front(tpl, tpl.to_front(m.points_bind), m.joint_indices, m.joint_weights, angles)
         prim = src.GetPrimAtPath(m.path)
         left = UsdGeom.Mesh(prim).GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
         mirror = np.linalg.det(m.geom_bind[:3, :3]) * np.linalg.det(tpl.front[:3, :3]) < 0

@@ -17,7 +17,7 @@ from charanim_usd.errors import CorrespondenceError
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.stage import open_stage
 
-__all__ = ["FitInputs", "read_fit_inputs"]
+__all__ = ["FitInputs", "read_fit_inputs", "stored_pose_angles"]
 
 
 @dataclass
@@ -130,3 +130,16 @@ def read_fit_inputs(stage_path, skel_root=None) -> FitInputs:
         parameters=parameters,
         pixel_to_stage=pixel_to_stage,
     )
+
+
+def stored_pose_angles(root) -> dict:
+    """The ``poseAngles`` of a fitted SkelRoot prim's ``charanim:fit:parameters`` (joint name ->
+    degrees of the front-plane pose the fit started from, :mod:`charanim_usd.fit.posing`); {} when
+    the fit was not posed or the parameters are not readable JSON."""
+    attr = root.GetAttribute(tk.FIT_PARAMETERS) if root else None
+    try:
+        params = json.loads((attr.Get() if attr else None) or "{}")
+    except ValueError:
+        return {}
+    angles = params.get("poseAngles") if isinstance(params, dict) else None
+    return angles if isinstance(angles, dict) else {}

@@ -18,7 +18,7 @@ import numpy as np
 
 from charanim_usd import __version__
 from charanim_usd.core import geometry
-from charanim_usd.core.geometry import transform_points
+from charanim_usd.core.geometry import transform_points, transform_points_2d
 from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.stage import (
@@ -178,6 +178,7 @@ def write_fit_stage(result, out_path, *, flatten: bool = False) -> Path:
     cprim = _author_contour(stage, scope_path, result, to_local, width, out)
     sprim = _author_silhouette(stage, scope_path, result, to_local, width)
     _author_correspondences(stage, scope_path, result.correspondences, cprim, sprim)
+    _author_drawing_pose(stage, scope_path, result, to_local, width)
     _author_fit_api(root, result, out)
     # the refitted joints and the fitted meshes and curves move the Skeleton's and the SkelRoot's bounds
     _author_extent(UsdGeom.Boundable(skel))
@@ -229,6 +230,32 @@ def _author_silhouette(stage, scope_path, result, to_local, width):
     sprim.GetAttribute(tk.MESH_POINT_OFFSETS).Set(Vt.IntArray.FromNumpy(offsets[:-1].astype(np.int32)))
     sprim.GetRelationship(tk.MESHES).SetTargets([Sdf.Path(m.path) for m in template.meshes])
     return sprim
+
+
+def _author_drawing_pose(stage, scope_path, result, to_local, width) -> None:
+    """``DrawingPose``: the drawing's 2D skeleton the template was posed by (one open linear guide
+    curve per limb path, tip to junction, on the contour's plane), when the fit estimated it."""
+    from pxr import Gf, UsdGeom, Vt
+
+    pose = getattr(result, "drawing_pose", None)
+    if pose is None or not pose.curves:
+        return
+    p2s = result.contour.pixel_to_stage
+    paths = [transform_points_2d(np.asarray(c, dtype=np.float64), p2s) for c in pose.curves if len(c) >= 2]
+    if not paths:
+        return
+    pts = np.concatenate(paths)
+    pts3 = transform_points(np.c_[pts, np.full(len(pts), result.plane_depth)], to_local)
+    curves = UsdGeom.BasisCurves.Define(stage, scope_path.AppendChild("DrawingPose"))
+    curves.CreateTypeAttr().Set(UsdGeom.Tokens.linear)
+    curves.CreateWrapAttr().Set(UsdGeom.Tokens.nonperiodic)
+    curves.CreateCurveVertexCountsAttr().Set(Vt.IntArray([len(c) for c in paths]))
+    curves.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts3.astype(np.float32)))
+    curves.CreateWidthsAttr().Set(Vt.FloatArray([width]))
+    curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    curves.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+    curves.CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.8, 0.2)]))
+    _author_extent(curves)
 
 
 def _author_correspondences(stage, scope_path, corr, cprim, sprim) -> None:
