@@ -276,7 +276,9 @@ def fit_template(
     pose : bool
         Pose the template like the drawing before fitting its shape (:mod:`charanim_usd.fit.pose`,
         :mod:`charanim_usd.fit.posing`); not with a given silhouette loop or correspondences (an
-        edited fit), whose pose is ``pose_angles``.
+        edited fit), whose pose is ``pose_angles``. A posed fit that leaves turned-over triangles is
+        fitted again from the rest pose, and the better of the two (fewer folds, then the higher IoU)
+        is returned (``parameters["poseRejected"]`` says so).
     pose_angles : dict of str -> float, optional
         Joint name -> front-plane rotation in degrees (the ``poseAngles`` a posed fit stores in its
         parameters): pose the template so instead of estimating the drawing's pose.
@@ -292,6 +294,50 @@ def fit_template(
     ContourError, SilhouetteError, CorrespondenceError, FitError
         From the step that failed; the message names the file or what is wrong.
     """
+    kwargs = dict(
+        mask=mask,
+        mask_path=mask_path,
+        pixel_to_stage=pixel_to_stage,
+        correspondences=correspondences,
+        correspondence_pairs=correspondence_pairs,
+        correspondence_file=correspondence_file,
+        silhouette=silhouette,
+        annotations=annotations,
+        contour_spacing=contour_spacing,
+        contour=contour,
+        force=force,
+        proxy=proxy,
+    )
+    result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
+    posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
+    if posed and result.flipped:
+        # the pose must not make the fit worse: with folds left, the fit from the rest pose is tried
+        # too and the better one (fewer folds, then the higher IoU) is kept
+        rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, **kwargs)
+        log.info(
+            "posed fit left %d folds (IoU %.4f); from the rest pose %d (IoU %.4f)",
+            result.flipped,
+            result.iou,
+            rest.flipped,
+            rest.iou,
+        )
+        if (rest.flipped, -rest.iou) < (result.flipped, -result.iou):
+            rest.parameters["poseRejected"] = {
+                "poseAngles": result.parameters["poseAngles"],
+                "flippedTriangles": int(result.flipped),
+                "silhouetteIoU": round(float(result.iou), 6),
+            }
+            rest.drawing_pose = result.drawing_pose
+            return rest
+    return result
+
+
+def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
+    """One fit (:func:`fit_template`), from the drawing's pose or from the rest pose."""
+    mask, mask_path, pixel_to_stage = kw["mask"], kw["mask_path"], kw["pixel_to_stage"]
+    correspondences, silhouette, annotations = kw["correspondences"], kw["silhouette"], kw["annotations"]
+    correspondence_pairs, correspondence_file = kw["correspondence_pairs"], kw["correspondence_file"]
+    contour_spacing, contour, force, proxy = kw["contour_spacing"], kw["contour"], kw["force"], kw["proxy"]
     clock = _Clock()
     rest_front, faces, offsets, ji, jw = template_arrays(template)
     rest_joints = template.to_front(template.joint_positions())
