@@ -420,20 +420,23 @@ def _start(template, arrays, drawing, silhouette, annotations, posing_opts, cloc
     pixels, info, mask, mask_path, pixel_to_stage, spacing, contour = drawing
     pose_angles, estimate = posing_opts
     posing = None
+    loop = _silhouette_loop(rest_front, faces, silhouette)
+    clock.lap("silhouette")
     if pose_angles is not None or estimate:
         contour = contour or _contour(
-            pixels, info, mask, mask_path, rest_front[:, :2], pixel_to_stage, spacing
+            pixels, info, mask, mask_path, rest_front[loop, :2], pixel_to_stage, spacing
         )
         posing = pose_step(
             template, rest_front, faces, (ji, jw), rest_joints, contour, annotations, pose_angles
         )
         clock.lap("pose")
-    front = rest_front if posing is None else posing.pose.pose(rest_front, ji, jw)
-    joints = rest_joints if posing is None else posing.pose.joints
-    loop = _silhouette_loop(front, faces, silhouette)
-    clock.lap("silhouette")
-    if posing is not None and not posing.pose.is_rest and pixel_to_stage is None:
-        contour = replace_placement(contour, front[loop, :2])
+    front, joints = rest_front, rest_joints
+    if posing is not None and not posing.pose.is_rest:
+        front, joints = posing.pose.pose(rest_front, ji, jw), posing.pose.joints
+        loop = _silhouette_loop(front, faces, silhouette)
+        clock.lap("posed_silhouette")
+        if pixel_to_stage is None:
+            contour = replace_placement(contour, front[loop, :2])
     contour = contour or _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, spacing)
     return posing, front, joints, loop, contour
 
