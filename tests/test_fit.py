@@ -103,17 +103,23 @@ def test_silhouette_lands_on_contour(fitted_char1):
     )
 
 
-def stage_front_triangles(path, template):
-    """Every skinned mesh's triangles in front view, read from a stage with pxr: (t, 3, 2)."""
+def stage_front_triangles(path, template, pose_angles=None):
+    """Every skinned mesh's triangles in front view, read from a stage with pxr: (t, 3, 2); with
+    ``pose_angles`` (a posed fit's), skinned into that pose about the stage's own joints."""
     from pxr import Usd, UsdGeom
 
+    from charanim_usd.fit.posing import pose_front
+
     stage = Usd.Stage.Open(str(path))
+    own = read_template(path) if pose_angles else None
     tris = []
     for mesh in template.meshes:
         prim = stage.GetPrimAtPath(mesh.path)
         points = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
         world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
-        front = np.c_[points, np.ones(len(points))] @ world @ template.world_to_front
+        front = (np.c_[points, np.ones(len(points))] @ world @ template.world_to_front)[:, :3]
+        if pose_angles:
+            front = pose_front(own, front, mesh.joint_indices, mesh.joint_weights, pose_angles)
         tris.append(front[:, :2][mesh.faces])
     return np.concatenate(tris)
 
@@ -136,7 +142,10 @@ def tri_areas(t):
     ],
 )
 def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, rig, char):
-    """Counted from the written stage against the template's own stage, both read with pxr."""
+    """Counted from the written stage against the template's own stage, both read with pxr, in the
+    pose the fit was made in (a posed fit's ``poseAngles``: on the drawing); carried back to the
+    rest pose, a posed fit turns over at most a few triangles where the blend of two joints' turns
+    squeezes the mesh (the inverse of each vertex's blended transform)."""
     template_path = (
         samples / "template_humanoid.usda" if rig == "bundled" else realdata / "rigs" / "CesiumMan.usdz"
     )
@@ -147,12 +156,17 @@ def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, ri
         image, mask = realdata / "images" / char / "texture.png", realdata / "images" / char / "mask.png"
     out = tmp_path / "fit.usdc"
     result = fit_character(template, image, out, mask=mask)
-    rest = tri_areas(stage_front_triangles(template_path, template))
-    fitted = tri_areas(stage_front_triangles(out, template))
+    angles = result.parameters.get("poseAngles")
+    rest = tri_areas(stage_front_triangles(template_path, template, angles))
+    fitted = tri_areas(stage_front_triangles(out, template, angles))
     assert np.all(np.isfinite(fitted))
     front_facing = rest > 1e-6 * np.abs(rest).max()
     turned = np.count_nonzero(front_facing & (fitted < 0))
     assert turned == 0 == result.flipped, f"{rig} + {char}: {turned} front-facing triangles turned over"
+    rest = tri_areas(stage_front_triangles(template_path, template))
+    fitted = tri_areas(stage_front_triangles(out, template))
+    front_facing = rest > 1e-6 * np.abs(rest).max()
+    assert np.count_nonzero(front_facing & (fitted < 0)) <= 0.001 * np.count_nonzero(front_facing)
     assert result.iou >= (0.97 if char == "character" else 0.93)
 
 

@@ -25,7 +25,7 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
-from charanim_usd.fit.posing import pose_step, replace_placement
+from charanim_usd.fit.posing import FrontPose, pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -310,6 +310,8 @@ def fit_template(
     )
     result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
+    if posed:
+        result.flipped = max(result.flipped, _stored_folds(result))
     if posed and result.flipped:
         # the pose must not make the fit worse: with folds left, the fit from the rest pose is tried
         # too and the better one (fewer folds, then the higher IoU) is kept
@@ -330,6 +332,21 @@ def fit_template(
             rest.drawing_pose = result.drawing_pose
             return rest
     return result
+
+
+def _stored_folds(result: FitResult) -> int:
+    """Front-facing triangles turned over once a posed fit is stored (its rest points as float32) and
+    skinned back into its pose: where a vertex's blended transform is nearly singular, the rounding
+    can turn a tiny triangle over that the fit left unfolded."""
+    template = result.template
+    _, faces, _, ji, jw = template_arrays(template)
+    rest = template.to_front(np.concatenate(result.points_bind).astype(np.float32).astype(np.float64))
+    joints = template.to_front(result.bind_transforms[:, 3, :3])
+    pose = FrontPose.from_degrees(
+        joints, template.parents, template.joint_names, result.parameters["poseAngles"]
+    )
+    again = pose.pose(rest, ji, jw)
+    return int(np.count_nonzero(folded(result.reference_front[:, :2], again[:, :2], faces)))
 
 
 def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
