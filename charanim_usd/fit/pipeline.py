@@ -276,8 +276,8 @@ def fit_template(
     pose : bool
         Pose the template like the drawing before fitting its shape (:mod:`charanim_usd.fit.pose`,
         :mod:`charanim_usd.fit.posing`); not with a given silhouette loop or correspondences (an
-        edited fit), whose pose is ``pose_angles``. A posed fit that leaves turned-over triangles is
-        fitted again from the rest pose, and the better of the two (fewer folds, then the higher IoU)
+        edited fit), whose pose is ``pose_angles``. A posed fit that leaves turned-over triangles or
+        an IoU below :data:`POSE_CHECK_IOU` is fitted again from the rest pose, and the better of the two (fewer folds, then the higher IoU)
         is returned (``parameters["poseRejected"]`` says so).
     pose_angles : dict of str -> float, optional
         Joint name -> front-plane rotation in degrees (the ``poseAngles`` a posed fit stores in its
@@ -312,9 +312,9 @@ def fit_template(
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     if posed:
         result.flipped = max(result.flipped, _stored_folds(result))
-    if posed and result.flipped:
-        # the pose must not make the fit worse: with folds left, the fit from the rest pose is tried
-        # too and the better one (fewer folds, then the higher IoU) is kept
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU):
+        # the pose must not make the fit worse: with folds left or a poor IoU, the fit from the rest
+        # pose is tried too and the better one (fewer folds, then the higher IoU) is kept
         rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, **kwargs)
         log.info(
             "posed fit left %d folds (IoU %.4f); from the rest pose %d (IoU %.4f)",
@@ -332,6 +332,10 @@ def fit_template(
             rest.drawing_pose = result.drawing_pose
             return rest
     return result
+
+
+#: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
+POSE_CHECK_IOU = 0.97
 
 
 def _stored_folds(result: FitResult) -> int:
