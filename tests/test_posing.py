@@ -139,3 +139,36 @@ def test_annotations_outside_are_rejected(tpl):
     assert pose.sources["right_hand"] == "annotationRejected"
     assert "outside the silhouette" in pose.rejected["right_hand"]
     assert np.linalg.norm(pose.joints["right_hand"] - truth["right_hand"]) < 0.03 * FIGURE_PX
+
+
+def test_posed_fit_round_trip_through_the_stage(tpl, tmp_path):
+    """A drawing with the arms down is fitted from the template posed so (given angles: the estimate
+    is tested above); the stage keeps the template's T-pose at rest (hands level with the
+    shoulders), and its rest meshes skinned into the stored ``poseAngles`` lie on the drawing again."""
+    from charanim_usd.fit.pipeline import fit_template, projection_coverage
+    from charanim_usd.fit.posing import pose_front
+    from charanim_usd.io.image import read_image, write_image
+    from charanim_usd.usd.fit_prims import write_fit_stage
+
+    t, front, faces, ji, jw, joints, roles = tpl
+    rgba, truth = draw_pose_case(t, PoseCase("down", arms=(-70, -70), legs=(4, 4)))
+    path = tmp_path / "down.png"
+    write_image(path, rgba)
+    pixels, info = read_image(path)
+    result = fit_template(t, pixels, info, pose_angles={"LeftArm": -63.0, "RightArm": 63.0})
+    angles = result.parameters["poseAngles"]  # re-solved on the fitted joints: near the given ones
+    assert {"LeftArm", "RightArm"} <= set(angles) <= {"LeftArm", "RightArm", "LeftForeArm", "RightForeArm"}
+    assert abs(angles["LeftArm"] + 63) < 8 and abs(angles["RightArm"] - 63) < 8, angles
+    assert result.iou > 0.98
+    out = write_fit_stage(result, tmp_path / "fit.usda")
+    fitted = read_template(out).normalized()
+    fj = fitted.to_front(fitted.joint_positions())
+    fr = joint_roles(fitted.joint_names, fitted.parents)
+    for side in ("left", "right"):  # the rest pose is the template's T-pose: arms level
+        d = fj[fr[f"{side}_hand"], :2] - fj[fr[f"{side}_shoulder"], :2]
+        assert abs(np.degrees(np.arctan2(d[1], abs(d[0])))) < 0.5
+    ffront, ffaces, _, fji, fjw = template_arrays(fitted)
+    posed = pose_front(fitted, ffront, fji, fjw, angles)
+    iou, _ = projection_coverage(posed[:, :2], ffaces, result.contour.mask, result.contour.pixel_to_stage)
+    assert iou > result.iou - 0.002
+    np.testing.assert_allclose(posed, result.front_points, atol=1e-4 * t.height())

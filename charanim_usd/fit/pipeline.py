@@ -25,7 +25,8 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
-from charanim_usd.fit.posing import FrontPose, pose_step, replace_placement
+from charanim_usd.fit.landmarks import joint_roles
+from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -464,9 +465,13 @@ def _start(template, arrays, drawing, silhouette, annotations, posing_opts, cloc
 
 def _to_rest(template, posing, fitted_front, joints_after, ji, jw):
     """The fitted front view (N, 3) and joints (J, 3) carried back from the pose the fit started in
-    to the template's rest pose (:meth:`~charanim_usd.fit.posing.FrontPose.unpose`), and the
+    to the template's rest pose (:func:`~charanim_usd.fit.posing.fitted_pose`, whose angles the
+    parameters then store, and :meth:`~charanim_usd.fit.posing.FrontPose.unpose`), and the
     skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints."""
     if posing is not None and not posing.pose.is_rest:
+        posing.pose = fitted_pose(
+            posing.pose, joints_after, joint_roles(template.joint_names, template.parents)
+        )
         fitted_front, joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
     bind, rest = rebuild_transforms(
         template.bind_transforms, template.parents, template.from_front(joints_after)

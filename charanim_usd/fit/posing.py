@@ -37,6 +37,7 @@ __all__ = [
     "Posing",
     "solve_front_pose",
     "pose_front",
+    "fitted_pose",
     "pose_step",
     "replace_placement",
 ]
@@ -190,6 +191,28 @@ class FrontPose:
     def reposed(self, rest_joints) -> FrontPose:
         """The same angles on other rest joints (J, 3) (e.g. the fitted skeleton's)."""
         return FrontPose(rest_joints, self.parents, self.angles)
+
+
+def fitted_pose(pose: FrontPose, fitted_joints, roles: dict) -> FrontPose:
+    """The pose of a fitted skeleton: the posed limbs' angles re-solved so that the template's rest
+    bones point like the fitted (posed) joints ``fitted_joints`` (J, 3), every bone of a limb that
+    was posed (the forearm of a posed arm too). Carrying the fit back with it gives those limbs the
+    template's rest directions exactly (a clean T- or A-pose), whatever the fit moved the joints
+    by; limbs the pose left at rest stay so."""
+    posed = {int(j) for j in np.flatnonzero(pose.angles)}
+    chains = {}  # (side, limb) -> its bones; a limb any bone of which was posed is re-solved whole
+    for a, b in LIMB_BONES:
+        limb = "arm" if b.endswith(("elbow", "hand")) else "leg"
+        chains.setdefault((a.split("_", 1)[0], limb), []).append((a, b))
+    targets = {}
+    for bones in chains.values():
+        bones = [(a, b) for a, b in bones if a in roles and b in roles]
+        if any(int(pose.parents[roles[b]]) in posed for _, b in bones):
+            for a, b in bones:
+                targets[a] = fitted_joints[roles[a], :2]
+                targets[b] = fitted_joints[roles[b], :2]
+    refined, _ = solve_front_pose(pose.rest_joints, pose.parents, roles, targets)
+    return refined
 
 
 def pose_front(template, front, joint_indices, joint_weights, degrees) -> np.ndarray:
