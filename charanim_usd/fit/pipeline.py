@@ -395,7 +395,8 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
     # back to the template's rest pose: the bind pose the stage stores and the retargeting measures
-    rest_fitted, bind, rest = _to_rest(template, posing, fitted_front, joints_after, ji, jw)
+    ground = float(rest_front[:, 1].min())
+    rest_fitted, bind, rest = _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground)
     fitted_skel = template.from_front(rest_fitted)
     iou, covered = silhouette_coverage(xy, faces, contour)
     clock.lap("figures")
@@ -463,16 +464,19 @@ def _start(template, arrays, drawing, silhouette, annotations, posing_opts, cloc
     return posing, front, joints, loop, contour
 
 
-def _to_rest(template, posing, fitted_front, joints_after, ji, jw):
+def _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground: float):
     """The fitted front view (N, 3) and joints (J, 3) carried back from the pose the fit started in
     to the template's rest pose (:func:`~charanim_usd.fit.posing.fitted_pose`, whose angles the
     parameters then store, and :meth:`~charanim_usd.fit.posing.FrontPose.unpose`), and the
-    skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints."""
+    skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints. No point
+    goes below ``ground`` (the template's lowest point) at rest."""
     if posing is not None and not posing.pose.is_rest:
         posing.pose = fitted_pose(
             posing.pose, joints_after, joint_roles(template.joint_names, template.parents)
         )
         fitted_front, joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
+        # the soles stand on the template's ground at rest (turning a leg back can take a sole below)
+        fitted_front[:, 1] = np.maximum(fitted_front[:, 1], ground)
     bind, rest = rebuild_transforms(
         template.bind_transforms, template.parents, template.from_front(joints_after)
     )
