@@ -313,9 +313,10 @@ def fit_template(
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     if posed:
         result.flipped = max(result.flipped, _stored_folds(result))
-    if posed and (result.flipped or result.iou < POSE_CHECK_IOU):
-        # the pose must not make the fit worse: with folds left or a poor IoU, the fit from the rest
-        # pose is tried too and the better one (fewer folds, then the higher IoU) is kept
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result)):
+        # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
+        # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
+        # and the better one (fewer folds, then fewer such tips, then the higher IoU) is kept
         rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, **kwargs)
         log.info(
             "posed fit left %d folds (IoU %.4f); from the rest pose %d (IoU %.4f)",
@@ -324,7 +325,7 @@ def fit_template(
             rest.flipped,
             rest.iou,
         )
-        if (rest.flipped, -rest.iou) < (result.flipped, -result.iou):
+        if (rest.flipped, _untipped(rest), -rest.iou) < (result.flipped, _untipped(result), -result.iou):
             rest.parameters["poseRejected"] = {
                 "poseAngles": result.parameters["poseAngles"],
                 "flippedTriangles": int(result.flipped),
@@ -337,6 +338,21 @@ def fit_template(
 
 #: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
 POSE_CHECK_IOU = 0.97
+
+
+def _untipped(result: FitResult, near: float = 0.12) -> int:
+    """Protrusion tips of the drawing (:mod:`~charanim_usd.fit.structure`) farther than ``near``
+    heights from every protrusion tip of the template's silhouette where the fit put it."""
+    from charanim_usd.fit.structure import silhouette_structure
+
+    drawing = silhouette_structure(result.contour.points).tips
+    reference = result.reference_front[result.silhouette, :2]
+    tips = result.front_points[result.silhouette, :2][silhouette_structure(reference).indices]
+    if not len(drawing) or not len(tips):
+        return int(len(drawing))
+    height = float(np.ptp(result.contour.points[:, 1]))
+    d = np.linalg.norm(drawing[:, None, :] - tips[None, :, :], axis=2).min(axis=1)
+    return int(np.count_nonzero(d > near * height))
 
 
 def _stored_folds(result: FitResult) -> int:
