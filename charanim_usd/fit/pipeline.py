@@ -26,7 +26,7 @@ from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.landmarks import joint_roles
-from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_step, replace_placement
+from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_front, pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -312,7 +312,7 @@ def fit_template(
     result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     if posed:
-        result.flipped = max(result.flipped, _stored_folds(result))
+        _as_stored(result)
     if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result)):
         # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
         # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
@@ -355,19 +355,22 @@ def _untipped(result: FitResult, near: float = 0.12) -> int:
     return int(np.count_nonzero(d > near * height))
 
 
-def _stored_folds(result: FitResult) -> int:
-    """Front-facing triangles turned over once a posed fit is stored (its rest points as float32) and
-    skinned back into its pose: where a vertex's blended transform is nearly singular, the rounding
-    can turn a tiny triangle over that the fit left unfolded."""
+def _as_stored(result: FitResult) -> None:
+    """A posed fit as its stage gives it back: its rest points (as the float32 they are stored as)
+    skinned into the stored ``poseAngles`` about the fitted joints (``front_points``), against the
+    template skinned into the same angles about its own joints (``reference_front``), and the
+    front-facing triangles that turns over counted in ``flipped`` (the validator's measure: where a
+    vertex's blended transform is nearly singular, rounding can turn a tiny triangle over)."""
     template = result.template
-    _, faces, _, ji, jw = template_arrays(template)
+    t_front, faces, _, ji, jw = template_arrays(template)
+    angles = result.parameters["poseAngles"]
     rest = template.to_front(np.concatenate(result.points_bind).astype(np.float32).astype(np.float64))
     joints = template.to_front(result.bind_transforms[:, 3, :3])
-    pose = FrontPose.from_degrees(
-        joints, template.parents, template.joint_names, result.parameters["poseAngles"]
-    )
-    again = pose.pose(rest, ji, jw)
-    return int(np.count_nonzero(folded(result.reference_front[:, :2], again[:, :2], faces)))
+    pose = FrontPose.from_degrees(joints, template.parents, template.joint_names, angles)
+    result.front_points = pose.pose(rest, ji, jw)
+    result.reference_front = pose_front(template, t_front, ji, jw, angles)
+    again = int(np.count_nonzero(folded(result.reference_front[:, :2], result.front_points[:, :2], faces)))
+    result.flipped = max(result.flipped, again)
 
 
 def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
