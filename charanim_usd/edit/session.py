@@ -111,7 +111,7 @@ class EditSession:
         self.inputs = read_fit_inputs(stage, skel_root)
         self.template = read_template(self.inputs.template, skel_root=skel_root).normalized()
         self.front, self.faces, _, ji, jw = template_arrays(self.template)
-        angles = self.inputs.parameters.get("poseAngles")
+        angles = self.inputs.parameters.get("poseStartAngles")
         if angles:  # the fit started from the template posed like the drawing: so does the live solve
             joints = self.template.to_front(self.template.joint_positions())
             pose = FrontPose.from_degrees(joints, self.template.parents, self.template.joint_names, angles)
@@ -362,7 +362,7 @@ class EditSession:
             pixel_to_stage=self.inputs.pixel_to_stage,
             correspondences=pairs,
             silhouette=self.loop,
-            pose_angles=self.inputs.parameters.get("poseAngles") or None,
+            pose_angles=self.inputs.parameters.get("poseStartAngles") or None,
             contour_spacing=self._spacing,
             contour=self.contour,
             force=True,  # the structure check passed (or was overridden) when the stage was fitted

@@ -310,9 +310,9 @@ def fit_template(
         proxy=proxy,
     )
     result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
-    posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
-    if posed:
+    if result.parameters.get("poseAngles"):
         _as_stored(result)
+    posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result)):
         # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
         # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
@@ -490,6 +490,7 @@ def _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground: float
     skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints. No point
     goes below ``ground`` (the template's lowest point) at rest."""
     if posing is not None and not posing.pose.is_rest:
+        posing.start = posing.pose
         posing.pose = fitted_pose(
             posing.pose, joints_after, joint_roles(template.joint_names, template.parents)
         )

@@ -290,15 +290,27 @@ class Posing:
     drawing: object
     source: str
     checks: dict = dataclasses.field(default_factory=dict)
+    start: FrontPose | None = None
 
     def parameters(self, joint_names) -> dict:
-        """``poseAngles`` (joint name -> degrees, the non-zero ones) and ``poseSource``, JSON-ready."""
-        angles = {
-            str(joint_names[j]): round(float(np.degrees(a)), 6)
-            for j, a in enumerate(self.pose.angles)
-            if a != 0.0
+        """JSON-ready: ``poseAngles`` (joint name -> degrees, the non-zero ones: the fitted skeleton's
+        pose, which skins the stored rest meshes onto the drawing), ``poseStartAngles`` (the pose the
+        fit started from: a refit from the stage starts there again), ``poseSource`` and
+        ``poseLimbChecks``."""
+
+        def named(pose):
+            return {
+                str(joint_names[j]): round(float(np.degrees(a)), 6)
+                for j, a in enumerate(pose.angles)
+                if a != 0.0
+            }
+
+        out = {
+            "poseAngles": named(self.pose),
+            "poseStartAngles": named(self.start or self.pose),
+            "poseSource": self.source,
+            "poseLimbChecks": self.checks,
         }
-        out = {"poseAngles": angles, "poseSource": self.source, "poseLimbChecks": self.checks}
         if self.drawing.rejected:
             out["rejectedAnnotations"] = dict(self.drawing.rejected)
         return out

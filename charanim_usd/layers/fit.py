@@ -115,7 +115,7 @@ def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
     except CorrespondenceError as exc:
         raise CorrespondenceError(f"{from_stage}: {exc}") from None
     angles = read_fit_inputs(from_stage, skel_root=skel_root or tpl.skel_root_path).parameters.get(
-        "poseAngles"
+        "poseStartAngles"
     )
     return {"correspondences": corr, "silhouette": sil, "pose_angles": angles or None}
 
