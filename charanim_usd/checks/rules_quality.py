@@ -120,7 +120,8 @@ def stage_quality(stage_path: str, root, ctx=None):
     if template is not None:
         t_front, t_faces, _, t_ji, t_jw = template_arrays(template)
         if len(t_front) == len(front) and np.array_equal(t_faces, faces):
-            reference = pose_front(template, t_front, t_ji, t_jw, angles)
+            # the template in the pose the fit started from: what its folds are counted against
+            reference = pose_front(template, t_front, t_ji, t_jw, stored_pose_angles(root, "poseStartAngles"))
         else:
             notes.append("the template's topology differs from the fitted meshes'")
     else:

@@ -358,7 +358,7 @@ def _untipped(result: FitResult, near: float = 0.12) -> int:
 def _as_stored(result: FitResult) -> None:
     """A posed fit as its stage gives it back: its rest points (as the float32 they are stored as)
     skinned into the stored ``poseAngles`` about the fitted joints (``front_points``), against the
-    template skinned into the same angles about its own joints (``reference_front``), and the
+    template skinned into the pose the fit started from (``poseStartAngles``, ``reference_front``), and the
     front-facing triangles that turns over counted in ``flipped`` (the validator's measure: where a
     vertex's blended transform is nearly singular, rounding can turn a tiny triangle over)."""
     template = result.template
@@ -368,7 +368,8 @@ def _as_stored(result: FitResult) -> None:
     joints = template.to_front(result.bind_transforms[:, 3, :3])
     pose = FrontPose.from_degrees(joints, template.parents, template.joint_names, angles)
     result.front_points = pose.pose(rest, ji, jw)
-    result.reference_front = pose_front(template, t_front, ji, jw, angles)
+    start = result.parameters.get("poseStartAngles", angles)
+    result.reference_front = pose_front(template, t_front, ji, jw, start)
     again = int(np.count_nonzero(folded(result.reference_front[:, :2], result.front_points[:, :2], faces)))
     result.flipped = max(result.flipped, again)
 

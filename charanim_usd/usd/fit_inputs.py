@@ -132,14 +132,17 @@ def read_fit_inputs(stage_path, skel_root=None) -> FitInputs:
     )
 
 
-def stored_pose_angles(root) -> dict:
+def stored_pose_angles(root, key: str = "poseAngles") -> dict:
     """The ``poseAngles`` of a fitted SkelRoot prim's ``charanim:fit:parameters`` (joint name ->
-    degrees of the front-plane pose the fit started from, :mod:`charanim_usd.fit.posing`); {} when
-    the fit was not posed or the parameters are not readable JSON."""
+    degrees of the fitted skeleton's front-plane pose, :mod:`charanim_usd.fit.posing`; ``key=
+    "poseStartAngles"``: the pose the fit started from); {} when the fit was not posed or the
+    parameters are not readable JSON."""
     attr = root.GetAttribute(tk.FIT_PARAMETERS) if root else None
     try:
         params = json.loads((attr.Get() if attr else None) or "{}")
     except ValueError:
         return {}
-    angles = params.get("poseAngles") if isinstance(params, dict) else None
+    angles = params.get(key) if isinstance(params, dict) else None
+    if angles is None and key != "poseAngles" and isinstance(params, dict):
+        angles = params.get("poseAngles")
     return angles if isinstance(angles, dict) else {}
