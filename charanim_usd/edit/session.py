@@ -115,6 +115,15 @@ class EditSession:
         self.template = read_template(self.inputs.template, skel_root=skel_root).normalized()
         points, self.faces, _ = self.template.concatenated()  # what fit.pipeline.template_arrays does
         self.front = self.template.to_front(points)
+        angles = self.inputs.parameters.get("poseStartAngles")
+        if angles:  # the fit started from the template posed like the drawing: so does the live solve
+            from charanim_usd.fit.pipeline import template_arrays
+            from charanim_usd.fit.posing import FrontPose
+
+            _, _, _, ji, jw = template_arrays(self.template)
+            joints = self.template.to_front(self.template.joint_positions())
+            pose = FrontPose.from_degrees(joints, self.template.parents, self.template.joint_names, angles)
+            self.front = pose.pose(self.front, ji, jw)
         stored = read_fit_prims(stage, skel_root=self.inputs.skel_root)
         self.loop = np.asarray(stored["silhouette"], dtype=np.int64)
         if len(self.loop) < 3 or self.loop.min() < 0 or self.loop.max() >= len(self.front):
@@ -411,6 +420,7 @@ class EditSession:
             pixel_to_stage=self.inputs.pixel_to_stage,
             correspondences=pairs,
             silhouette=self.loop,
+            pose_angles=self.inputs.parameters.get("poseStartAngles") or None,
             contour_spacing=self._spacing,
             contour=self.contour,
             force=True,  # the structure check passed (or was overridden) when the stage was fitted

@@ -25,6 +25,8 @@ from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
+from charanim_usd.fit.landmarks import joint_roles
+from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_front, pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
 from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -58,7 +60,8 @@ class FitResult:
     bind_transforms, rest_transforms : ndarray, shape (J, 4, 4)
         Fitted skeleton-space bind and joint-local rest transforms (rest pose = bind pose).
     front_points : ndarray, shape (N, 3)
-        All fitted points in front view space (meshes concatenated).
+        All fitted points in front view space (meshes concatenated), in the drawing's pose (on the
+        drawing); ``points_bind`` are the same points carried back to the template's rest pose.
     contour : Contour
     contour_u : ndarray, shape (K,)
         Arc-length parameter of each contour point.
@@ -80,6 +83,11 @@ class FitResult:
         Seconds per step.
     covered : ndarray of bool, shape (H, W), optional
         The image pixels the fitted mesh's front projection covers (what the IoU was measured on).
+    reference_front : ndarray, shape (N, 3), optional
+        The template's front view the fit started from (posed like the drawing when it was posed):
+        what turned-over triangles and edge growth are measured against.
+    drawing_pose : DrawingPose, optional
+        The drawing's 2D pose (:mod:`charanim_usd.fit.pose`) when the template was posed.
     quality : dict, optional
         The quality gate's verdict and figures, JSON-ready (set by
         :func:`charanim_usd.layers.fit.fit_character`; see :mod:`charanim_usd.checks.quality`).
@@ -105,6 +113,8 @@ class FitResult:
     joints_front_before: np.ndarray | None = None
     quality: dict | None = None
     covered: np.ndarray | None = None
+    reference_front: np.ndarray | None = None
+    drawing_pose: object | None = None
 
     def report(self) -> dict:
         """The figures as a JSON-ready dict."""
@@ -129,6 +139,7 @@ class FitResult:
             "thicknessRatios": {n: round(float(r), 6) for n, r in zip(names, self.thickness_ratios)},
             "quality": self.quality,
             "timings": {k: round(v, 4) for k, v in self.timings.items()},
+            "drawingPose": None if self.drawing_pose is None else self.drawing_pose.report(),
             "parameters": self.parameters,
         }
 
@@ -228,6 +239,8 @@ def fit_template(
     contour=None,
     force: bool = False,
     proxy: bool | None = None,
+    pose: bool = True,
+    pose_angles: dict | None = None,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -261,6 +274,16 @@ def fit_template(
         Deform through a bounded-size proxy (:mod:`charanim_usd.fit.proxy`) and carry the result to
         every vertex; by default for meshes of more than ``PROXY_THRESHOLD`` points.
 
+    pose : bool
+        Pose the template like the drawing before fitting its shape (:mod:`charanim_usd.fit.pose`,
+        :mod:`charanim_usd.fit.posing`); not with a given silhouette loop or correspondences (an
+        edited fit), whose pose is ``pose_angles``. A posed fit that leaves turned-over triangles or
+        an IoU below :data:`POSE_CHECK_IOU` is fitted again from the rest pose, and the better of the two (fewer folds, then the higher IoU)
+        is returned (``parameters["poseRejected"]`` says so).
+    pose_angles : dict of str -> float, optional
+        Joint name -> front-plane rotation in degrees (the ``poseAngles`` a posed fit stores in its
+        parameters): pose the template so instead of estimating the drawing's pose.
+
     Returns
     -------
     FitResult
@@ -272,24 +295,115 @@ def fit_template(
     ContourError, SilhouetteError, CorrespondenceError, FitError
         From the step that failed; the message names the file or what is wrong.
     """
+    kwargs = dict(
+        mask=mask,
+        mask_path=mask_path,
+        pixel_to_stage=pixel_to_stage,
+        correspondences=correspondences,
+        correspondence_pairs=correspondence_pairs,
+        correspondence_file=correspondence_file,
+        silhouette=silhouette,
+        annotations=annotations,
+        contour_spacing=contour_spacing,
+        contour=contour,
+        force=force,
+        proxy=proxy,
+    )
+    result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
+    if result.parameters.get("poseAngles"):
+        _as_stored(result)
+    posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result)):
+        # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
+        # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
+        # and the better one (fewer folds, then fewer such tips, then the higher IoU) is kept
+        rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, **kwargs)
+        log.info(
+            "posed fit left %d folds (IoU %.4f); from the rest pose %d (IoU %.4f)",
+            result.flipped,
+            result.iou,
+            rest.flipped,
+            rest.iou,
+        )
+        if (rest.flipped, _untipped(rest), -rest.iou) < (result.flipped, _untipped(result), -result.iou):
+            rest.parameters["poseRejected"] = {
+                "poseAngles": result.parameters["poseAngles"],
+                "flippedTriangles": int(result.flipped),
+                "silhouetteIoU": round(float(result.iou), 6),
+            }
+            rest.drawing_pose = result.drawing_pose
+            return rest
+    return result
+
+
+#: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
+POSE_CHECK_IOU = 0.97
+
+
+def _untipped(result: FitResult, near: float = 0.12) -> int:
+    """Protrusion tips of the drawing (:mod:`~charanim_usd.fit.structure`) farther than ``near``
+    heights from every protrusion tip of the template's silhouette where the fit put it."""
+    from charanim_usd.fit.structure import silhouette_structure
+
+    drawing = silhouette_structure(result.contour.points).tips
+    reference = result.reference_front[result.silhouette, :2]
+    tips = result.front_points[result.silhouette, :2][silhouette_structure(reference).indices]
+    if not len(drawing) or not len(tips):
+        return int(len(drawing))
+    height = float(np.ptp(result.contour.points[:, 1]))
+    d = np.linalg.norm(drawing[:, None, :] - tips[None, :, :], axis=2).min(axis=1)
+    return int(np.count_nonzero(d > near * height))
+
+
+def _as_stored(result: FitResult) -> None:
+    """A posed fit as its stage gives it back: its rest points (as the float32 they are stored as)
+    skinned into the stored ``poseAngles`` about the fitted joints (``front_points``), against the
+    template skinned into the pose the fit started from (``poseStartAngles``, ``reference_front``), and the
+    front-facing triangles that turns over counted in ``flipped`` (the validator's measure: where a
+    vertex's blended transform is nearly singular, rounding can turn a tiny triangle over)."""
+    template = result.template
+    t_front, faces, _, ji, jw = template_arrays(template)
+    angles = result.parameters["poseAngles"]
+    rest = template.to_front(np.concatenate(result.points_bind).astype(np.float32).astype(np.float64))
+    joints = template.to_front(result.bind_transforms[:, 3, :3])
+    pose = FrontPose.from_degrees(joints, template.parents, template.joint_names, angles)
+    result.front_points = pose.pose(rest, ji, jw)
+    start = result.parameters.get("poseStartAngles", angles)
+    result.reference_front = pose_front(template, t_front, ji, jw, start)
+    again = int(np.count_nonzero(folded(result.reference_front[:, :2], result.front_points[:, :2], faces)))
+    result.flipped = max(result.flipped, again)
+
+
+def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
+    """One fit (:func:`fit_template`), from the drawing's pose or from the rest pose."""
+    mask, mask_path, pixel_to_stage = kw["mask"], kw["mask_path"], kw["pixel_to_stage"]
+    correspondences, silhouette, annotations = kw["correspondences"], kw["silhouette"], kw["annotations"]
+    correspondence_pairs, correspondence_file = kw["correspondence_pairs"], kw["correspondence_file"]
+    contour_spacing, contour, force, proxy = kw["contour_spacing"], kw["contour"], kw["force"], kw["proxy"]
     clock = _Clock()
-    front, faces, offsets, ji, jw = template_arrays(template)
+    rest_front, faces, offsets, ji, jw = template_arrays(template)
+    rest_joints = template.to_front(template.joint_positions())
     clock.lap("arrays")
-    loop = _silhouette_loop(front, faces, silhouette)  # step 2: the silhouette loop S
-    clock.lap("silhouette")
-    # step 1: the contour loop C, put on the template's silhouette, and checked to be a figure like it
-    contour = contour or _contour(
-        pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, contour_spacing
+    # step 0: the drawing's 2D pose, and the template posed like it (front-plane limb rotations, LBS)
+    # step 2: the silhouette loop S; step 1: the contour loop C, put on the template's silhouette
+    posing, front, joints_front, loop, contour = _start(
+        template,
+        (rest_front, faces, ji, jw, rest_joints),
+        (pixels, info, mask, mask_path, pixel_to_stage, contour_spacing, contour),
+        silhouette,
+        annotations,
+        (pose_angles, pose and silhouette is None and correspondences is None),
+        clock,
     )
     _check_figure(contour, front[loop, :2], force)
     contour_u = arc_length_parameters(contour.points)
     clock.lap("contour")
 
     # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them
-    joints_front = template.to_front(template.joint_positions())
     file_pairs = None if correspondence_pairs is None else (correspondence_pairs, correspondence_file)
+    rejected = () if posing is None else tuple(posing.drawing.rejected)
     correspondences, source = _correspondences(
-        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations
+        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations, rejected
     )
     clock.lap("correspondences")
     targets, ears = _targets(front, faces, loop, contour, correspondences)
@@ -300,15 +414,17 @@ def fit_template(
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
-    bind, rest = rebuild_transforms(
-        template.bind_transforms, template.parents, template.from_front(joints_after)
-    )
-    fitted_skel = template.from_front(fitted_front)
+    # back to the template's rest pose: the bind pose the stage stores and the retargeting measures
+    ground = float(rest_front[:, 1].min())
+    rest_fitted, bind, rest = _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground)
+    fitted_skel = template.from_front(rest_fitted)
     iou, covered = silhouette_coverage(xy, faces, contour)
     clock.lap("figures")
     parameters = _parameters(
         source, correspondences, contour, pixel_to_stage, contour_spacing, folds, spilled, ears
     )
+    if posing is not None:
+        parameters.update(posing.parameters(template.joint_names))
     return FitResult(
         template=template,
         points_bind=[fitted_skel[offsets[i] : offsets[i + 1]] for i in range(len(template.meshes))],
@@ -329,7 +445,63 @@ def fit_template(
         joints_front=joints_after,
         joints_front_before=joints_front,
         covered=covered,
+        reference_front=front,
+        drawing_pose=None if posing is None else posing.drawing,
     )
+
+
+def _start(template, arrays, drawing, silhouette, annotations, posing_opts, clock: _Clock):
+    """Steps 0-2: the pose the fit starts from, the silhouette loop S of the template in it and the
+    contour loop C put on that silhouette.
+
+    ``arrays`` are the template's rest front view, faces, influences and joints; ``drawing`` the
+    image, mask, their names, a user pixel-to-stage map, the contour spacing and a contour already
+    extracted; ``posing_opts`` the given pose angles and whether to estimate the drawing's pose.
+    Returns (Posing or None, front (N, 3), joints (J, 3), loop (n,), Contour).
+    """
+    rest_front, faces, ji, jw, rest_joints = arrays
+    pixels, info, mask, mask_path, pixel_to_stage, spacing, contour = drawing
+    pose_angles, estimate = posing_opts
+    posing = None
+    loop = _silhouette_loop(rest_front, faces, silhouette)
+    clock.lap("silhouette")
+    if pose_angles is not None or estimate:
+        contour = contour or _contour(
+            pixels, info, mask, mask_path, rest_front[loop, :2], pixel_to_stage, spacing
+        )
+        posing = pose_step(
+            template, rest_front, faces, (ji, jw), rest_joints, contour, annotations, pose_angles
+        )
+        clock.lap("pose")
+    front, joints = rest_front, rest_joints
+    if posing is not None and not posing.pose.is_rest:
+        front, joints = posing.pose.pose(rest_front, ji, jw), posing.pose.joints
+        loop = _silhouette_loop(front, faces, silhouette)
+        clock.lap("posed_silhouette")
+        if pixel_to_stage is None:
+            contour = replace_placement(contour, front[loop, :2])
+    contour = contour or _contour(pixels, info, mask, mask_path, front[loop, :2], pixel_to_stage, spacing)
+    return posing, front, joints, loop, contour
+
+
+def _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground: float):
+    """The fitted front view (N, 3) and joints (J, 3) carried back from the pose the fit started in
+    to the template's rest pose (:func:`~charanim_usd.fit.posing.fitted_pose`, whose angles the
+    parameters then store, and :meth:`~charanim_usd.fit.posing.FrontPose.unpose`), and the
+    skeleton-space bind and joint-local rest transforms (J, 4, 4) of the fitted joints. No point
+    goes below ``ground`` (the template's lowest point) at rest."""
+    if posing is not None and not posing.pose.is_rest:
+        posing.start = posing.pose
+        posing.pose = fitted_pose(
+            posing.pose, joints_after, joint_roles(template.joint_names, template.parents)
+        )
+        fitted_front, joints_after = posing.pose.unpose(fitted_front, joints_after, ji, jw)
+        # the soles stand on the template's ground at rest (turning a leg back can take a sole below)
+        fitted_front[:, 1] = np.maximum(fitted_front[:, 1], ground)
+    bind, rest = rebuild_transforms(
+        template.bind_transforms, template.parents, template.from_front(joints_after)
+    )
+    return fitted_front, bind, rest
 
 
 def _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock: _Clock):
@@ -397,7 +569,7 @@ def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> 
     )
 
 
-def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations):
+def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations, rejected=()):
     """Step 3: the ``given`` correspondences, else those of a file's pairs (``file_pairs``: the pair
     objects and the file's name), else found automatically; rounded to the float32 contour parameters
     the stage stores and validated. Returns (Correspondences, source name)."""
@@ -408,7 +580,7 @@ def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs,
         corr = correspondences_from_pairs(pairs, contour.points_px, len(sil_xy), where=str(name))
         source = "file"
     else:
-        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations)
+        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations, rejected)
     # the stage stores the contour parameters as float32: fit with exactly the values it will store,
     # so that fitting again from the written stage (the edit loop) reproduces this fit
     corr.contour_u = corr.contour_u.astype(np.float32).astype(np.float64) % 1.0
@@ -416,15 +588,17 @@ def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs,
     return corr, source
 
 
-def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations):
+def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations, rejected=()):
     """Step 3 without given pairs: correspondences from landmarks, guided on the contour by the
-    annotations when there are some. Returns (Correspondences, source name)."""
+    annotations when there are some (less the ``rejected`` roles, which contradict the drawing).
+    Returns (Correspondences, source name)."""
     contour_joints = None
     source = "auto"
     if annotations is not None:
         contour_joints = annotation_roles(
             annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage)
         )
+        contour_joints = {r: p for r, p in contour_joints.items() if r not in rejected}
         source = "annotations"
     corr = auto_correspondences(
         sil_xy,

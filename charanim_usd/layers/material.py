@@ -367,19 +367,25 @@ def _back_colours(path, mask, p2s):
 
 
 def _front_meshes(tpl, src) -> list:
-    """The template's meshes in front view space, each with whether the bake reverses its winding."""
+    """The template's meshes in front view space, each with whether the bake reverses its winding.
+
+    A fit that posed the template like the drawing stores its ``poseAngles``: the rest-pose meshes are
+    skinned into that pose (:class:`~charanim_usd.fit.posing.FrontPose`), where they lie on the drawing.
+    """
     from pxr import UsdGeom
 
+    from charanim_usd.fit.posing import pose_front
     from charanim_usd.texture.pipeline import FrontMesh
+    from charanim_usd.usd.fit_inputs import stored_pose_angles
 
+    angles = stored_pose_angles(src.GetPrimAtPath(tpl.skel_root_path))
     meshes = []
     for m in tpl.meshes:
+        points = pose_front(tpl, tpl.to_front(m.points_bind), m.joint_indices, m.joint_weights, angles)
         prim = src.GetPrimAtPath(m.path)
         left = UsdGeom.Mesh(prim).GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
         mirror = np.linalg.det(m.geom_bind[:3, :3]) * np.linalg.det(tpl.front[:3, :3]) < 0
-        meshes.append(
-            FrontMesh(name=m.path, points=tpl.to_front(m.points_bind), faces=m.faces, flip=left != mirror)
-        )
+        meshes.append(FrontMesh(name=m.path, points=points, faces=m.faces, flip=left != mirror))
     return meshes
 
 
