@@ -88,16 +88,17 @@ def _check_inputs(template, image, out, mask, correspondences, from_stage, annot
     from charanim_usd.layers.preflight import preflight_inputs
 
     preflight_inputs(image, mask, annotations)
-    if out is not None:
-        check_layer_name(out)
-    if out is not None and not out.parent.resolve().is_dir():
-        raise CharanimError(f"{out}: output folder {out.parent} does not exist")
+    # an output that is an input is named as such first: the worst of the mistakes an -o can be
     template_file = template.path if isinstance(template, Template) else template
     guard_stage_outputs(
         [("-o", out), ("--report", report)],
         inputs=[image, mask, correspondences, annotations],
         stages=[template_file, from_stage],
     )
+    if out is not None:
+        check_layer_name(out)
+    if out is not None and not out.parent.resolve().is_dir():
+        raise CharanimError(f"{out}: output folder {out.parent} does not exist")
 
 
 def _to_working_pixels(kwargs: dict, scale: int) -> None:
