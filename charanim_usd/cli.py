@@ -59,8 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--max-memory",
         metavar="SIZE",
-        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY or 4G; 0: none): "
-        "past it an input fails with one line instead of exhausting the machine",
+        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY, else 2G raised by "
+        "12K per point of a valid template; 0: none): past it an input fails with one line instead of "
+        "exhausting the machine",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -214,9 +215,9 @@ def main(argv=None) -> int:
         return 1
     finally:
         if memory is not None:
-            import resource
+            from charanim_usd.limits import release_memory_ceiling
 
-            resource.setrlimit(resource.RLIMIT_DATA, memory)
+            release_memory_ceiling(memory)
         _restore_logging(saved)
 
 

@@ -20,7 +20,8 @@ manifest file size (bytes)        16 MiB                       ``CHARANIM_MAX_MA
 manifest nesting depth            64                           ``CHARANIM_MAX_MANIFEST_DEPTH``
 manifest YAML alias uses          1000                         ``CHARANIM_MAX_MANIFEST_ALIASES``
 manifest nodes after expansion    1,000,000                    ``CHARANIM_MAX_MANIFEST_NODES``
-memory ceiling of a command       4 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
+memory ceiling of a command       2 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
+memory granted per template point 12 KiB (default ceiling only) ``CHARANIM_MEMORY_PER_POINT``
 ================================  ===========================  ===================================================
 
 A drawing past the working resolution is read downscaled by an integer factor to within it
@@ -35,6 +36,15 @@ holds at least two bytes per channel value. The memory ceiling is ``resource.set
 process's data segment (``RLIMIT_DATA``: heap and anonymous mappings, not shared libraries), so an
 allocation past it fails inside the process (``MemoryError``, reported as one line naming the file
 being read) instead of the system's OOM killer taking the machine's other work with it.
+
+The default ceiling is what reading any input may take: 2 GiB, so a hostile file (a crate claiming
+billions of tokens, a header promising a huge image) fails inside that bound. A valid template earns
+more for the work it really is: once the reader of skinning has read and checked a SkelRoot's
+skeletons and skinned meshes, :func:`grant_memory` raises the ceiling to 2 GiB plus
+:data:`MEMORY_PER_POINT` (12 KiB) per point of them, the measured cost of a whole ``run`` per point
+(fit, texture, verify and preview: 2.93 GB at 256k points), so a studio-size template is not stopped
+by a bound meant for bad files. A ceiling given explicitly (``--max-memory``, ``CHARANIM_MAX_MEMORY``)
+is the user's and is never raised.
 """
 
 from __future__ import annotations
@@ -57,7 +67,9 @@ __all__ = [
     "MAX_MANIFEST_ALIASES",
     "MAX_MANIFEST_NODES",
     "MAX_MEMORY",
+    "MEMORY_PER_POINT",
     "set_memory_ceiling",
+    "grant_memory",
     "parse_size",
 ]
 
@@ -75,6 +87,7 @@ MAX_MANIFEST_DEPTH = "MAX_MANIFEST_DEPTH"
 MAX_MANIFEST_ALIASES = "MAX_MANIFEST_ALIASES"
 MAX_MANIFEST_NODES = "MAX_MANIFEST_NODES"
 MAX_MEMORY = "MAX_MEMORY"
+MEMORY_PER_POINT = "MEMORY_PER_POINT"
 
 _DEFAULTS = {
     MAX_IMAGE_PIXELS: 100_000_000,
@@ -90,8 +103,12 @@ _DEFAULTS = {
     MAX_MANIFEST_DEPTH: 64,
     MAX_MANIFEST_ALIASES: 1000,
     MAX_MANIFEST_NODES: 1_000_000,
-    MAX_MEMORY: 4 * 2**30,
+    MAX_MEMORY: 2 * 2**30,
+    MEMORY_PER_POINT: 12 * 2**10,
 }
+
+# [base, most points granted, the limit grants stop at] while the default ceiling is in force; else None
+_grantable: list | None = None
 
 
 def limit(name: str) -> float:
@@ -107,7 +124,7 @@ def limit(name: str) -> float:
     if text is None or not text.strip():
         return default
     try:
-        value = parse_size(text) if name == MAX_MEMORY else float(text)
+        value = parse_size(text) if name in (MAX_MEMORY, MEMORY_PER_POINT) else float(text)
     except ValueError:
         from charanim_usd.errors import CharanimError
 
@@ -136,17 +153,57 @@ def parse_size(text: str) -> int:
 def set_memory_ceiling(nbytes: int | None = None) -> int:
     """Cap this process's data segment at ``nbytes`` (default: :data:`MAX_MEMORY`); 0 leaves it.
 
-    Only lowers the limit (an existing lower one is kept). Returns the ceiling in force (0: none).
+    Only lowers the limit (an existing lower one is kept). With neither ``nbytes`` nor
+    ``CHARANIM_MAX_MEMORY`` given, the ceiling is the default one that :func:`grant_memory` may raise
+    for a validated template. Returns the ceiling in force (0: none).
     """
     import resource
 
+    global _grantable
+    explicit = nbytes is not None or bool(os.environ.get(f"CHARANIM_{MAX_MEMORY}", "").strip())
     nbytes = int(limit(MAX_MEMORY) if nbytes is None else nbytes)
+    _grantable = None
     soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
     if nbytes <= 0:
         return 0 if soft == resource.RLIM_INFINITY else int(soft)
     if hard != resource.RLIM_INFINITY:
         nbytes = min(nbytes, int(hard))
-    if soft == resource.RLIM_INFINITY or nbytes < soft:
+    if soft == resource.RLIM_INFINITY or nbytes <= soft:
         resource.setrlimit(resource.RLIMIT_DATA, (nbytes, hard))
+        if not explicit:  # grants may raise it back up to the limit found, never past it
+            _grantable = [nbytes, 0, hard if soft == resource.RLIM_INFINITY else soft]
         return nbytes
+    return int(soft)
+
+
+def release_memory_ceiling(saved) -> None:
+    """Restore the data-segment limit ``saved`` (``resource.getrlimit``) and end the grants."""
+    import resource
+
+    global _grantable
+    _grantable = None
+    resource.setrlimit(resource.RLIMIT_DATA, saved)
+
+
+def grant_memory(points: int) -> int:
+    """Raise the default ceiling to cover the work of ``points`` validated template points.
+
+    The ceiling becomes the default plus :data:`MEMORY_PER_POINT` per point of the largest such
+    work seen by this command (reading the same character again, as ``run`` does to verify and
+    preview it, grants nothing more). Called by the reader of skinning once a SkelRoot's skeletons
+    and meshes are read and checked; a no-op under an explicit ceiling or none. Returns the ceiling
+    in force (0: none).
+    """
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
+    if _grantable is None or points <= _grantable[1]:
+        return 0 if soft == resource.RLIM_INFINITY else int(soft)
+    _grantable[1] = int(points)
+    want = _grantable[0] + _grantable[1] * int(limit(MEMORY_PER_POINT))
+    if _grantable[2] != resource.RLIM_INFINITY:
+        want = min(want, int(_grantable[2]))
+    if soft != resource.RLIM_INFINITY and want > soft:
+        resource.setrlimit(resource.RLIMIT_DATA, (want, hard))
+        return want
     return int(soft)

@@ -57,6 +57,7 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdSkel, Vt
 
 from charanim_usd.errors import TemplateError
+from charanim_usd.limits import grant_memory
 from charanim_usd.usd.skel_data import (
     AnimationData,
     BindingOverview,
@@ -373,6 +374,8 @@ def read_character(stage, root_prim, file: str) -> CharacterData:
         _read_skeleton(cache, b.GetSkeleton(), b.GetSkinningTargets(), file)
         for b in cache.ComputeSkelBindings(root, _PREDICATE)
     ]
+    # checked skeletons and meshes: the memory ceiling follows the work they are (limits.grant_memory)
+    grant_memory(sum(len(m.points) for s in skeletons for m in s.meshes))
     skinned = {m.path for s in skeletons for m in s.meshes}
     bound = {s.path for s in skeletons}
     unbound, bare = [], []
