@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--max-memory",
         metavar="SIZE",
-        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY, else 2G raised by "
+        help="memory ceiling of the command, e.g. 4G (default CHARANIM_MAX_MEMORY, else 1.75G raised by "
         "12K per point of a valid template; 0: none): past it an input fails with one line instead of "
         "exhausting the machine",
     )

@@ -20,8 +20,9 @@ manifest file size (bytes)        16 MiB                       ``CHARANIM_MAX_MA
 manifest nesting depth            64                           ``CHARANIM_MAX_MANIFEST_DEPTH``
 manifest YAML alias uses          1000                         ``CHARANIM_MAX_MANIFEST_ALIASES``
 manifest nodes after expansion    1,000,000                    ``CHARANIM_MAX_MANIFEST_NODES``
-memory ceiling of a command       2 GiB (``--max-memory``)     ``CHARANIM_MAX_MEMORY`` (0: none)
+memory ceiling of a command       1.75 GiB (``--max-memory``)   ``CHARANIM_MAX_MEMORY`` (0: none)
 memory granted per template point 12 KiB (default ceiling only) ``CHARANIM_MEMORY_PER_POINT``
+memory granted per drawing pixel  96 bytes (default ceiling only) ``CHARANIM_MEMORY_PER_PIXEL``
 ================================  ===========================  ===================================================
 
 A drawing past the working resolution is read downscaled by an integer factor to within it
@@ -37,13 +38,16 @@ process's data segment (``RLIMIT_DATA``: heap and anonymous mappings, not shared
 allocation past it fails inside the process (``MemoryError``, reported as one line naming the file
 being read) instead of the system's OOM killer taking the machine's other work with it.
 
-The default ceiling is what reading any input may take: 2 GiB, so a hostile file (a crate claiming
-billions of tokens, a header promising a huge image) fails inside that bound. A valid template earns
+The default ceiling is what reading any input may take: 1.75 GiB, so a hostile file (a crate claiming
+billions of tokens, a header promising a huge image) fails inside that bound: the process's resident
+memory, libraries included, stays under 1.8 GB (measured: a process allocating until it fails). A valid template earns
 more for the work it really is: once the reader of skinning has read and checked a SkelRoot's
-skeletons and skinned meshes, :func:`grant_memory` raises the ceiling to 2 GiB plus
+skeletons and skinned meshes, :func:`grant_memory` raises the ceiling to 1.75 GiB plus
 :data:`MEMORY_PER_POINT` (12 KiB) per point of them, the measured cost of a whole ``run`` per point
 (fit, texture, verify and preview: 2.93 GB at 256k points), so a studio-size template is not stopped
-by a bound meant for bad files. A ceiling given explicitly (``--max-memory``, ``CHARANIM_MAX_MEMORY``)
+by a bound meant for bad files; likewise the image reader grants :data:`MEMORY_PER_PIXEL` (96 bytes)
+per pixel of a drawing it has read (the texture's backdrop plate costs about 85 bytes a working
+pixel: a 16 MP drawing's ``run`` peaks at 2.0 GB). A ceiling given explicitly (``--max-memory``, ``CHARANIM_MAX_MEMORY``)
 is the user's and is never raised.
 """
 
@@ -68,6 +72,8 @@ __all__ = [
     "MAX_MANIFEST_NODES",
     "MAX_MEMORY",
     "MEMORY_PER_POINT",
+    "MEMORY_PER_PIXEL",
+    "reserve_memory",
     "set_memory_ceiling",
     "grant_memory",
     "parse_size",
@@ -88,6 +94,7 @@ MAX_MANIFEST_ALIASES = "MAX_MANIFEST_ALIASES"
 MAX_MANIFEST_NODES = "MAX_MANIFEST_NODES"
 MAX_MEMORY = "MAX_MEMORY"
 MEMORY_PER_POINT = "MEMORY_PER_POINT"
+MEMORY_PER_PIXEL = "MEMORY_PER_PIXEL"
 
 _DEFAULTS = {
     MAX_IMAGE_PIXELS: 100_000_000,
@@ -103,11 +110,12 @@ _DEFAULTS = {
     MAX_MANIFEST_DEPTH: 64,
     MAX_MANIFEST_ALIASES: 1000,
     MAX_MANIFEST_NODES: 1_000_000,
-    MAX_MEMORY: 2 * 2**30,
+    MAX_MEMORY: 7 * 2**28,  # 1.75 GiB
     MEMORY_PER_POINT: 12 * 2**10,
+    MEMORY_PER_PIXEL: 96,
 }
 
-# [base, most points granted, the limit grants stop at] while the default ceiling is in force; else None
+# [base, most points, most pixels granted, the limit grants stop at] while the default ceiling is in force; else None
 _grantable: list | None = None
 
 
@@ -124,7 +132,7 @@ def limit(name: str) -> float:
     if text is None or not text.strip():
         return default
     try:
-        value = parse_size(text) if name in (MAX_MEMORY, MEMORY_PER_POINT) else float(text)
+        value = parse_size(text) if name in (MAX_MEMORY, MEMORY_PER_POINT, MEMORY_PER_PIXEL) else float(text)
     except ValueError:
         from charanim_usd.errors import CharanimError
 
@@ -171,7 +179,7 @@ def set_memory_ceiling(nbytes: int | None = None) -> int:
     if soft == resource.RLIM_INFINITY or nbytes <= soft:
         resource.setrlimit(resource.RLIMIT_DATA, (nbytes, hard))
         if not explicit:  # grants may raise it back up to the limit found, never past it
-            _grantable = [nbytes, 0, hard if soft == resource.RLIM_INFINITY else soft]
+            _grantable = [nbytes, 0, 0, hard if soft == resource.RLIM_INFINITY else soft]
         return nbytes
     return int(soft)
 
@@ -185,25 +193,44 @@ def release_memory_ceiling(saved) -> None:
     resource.setrlimit(resource.RLIMIT_DATA, saved)
 
 
-def grant_memory(points: int) -> int:
-    """Raise the default ceiling to cover the work of ``points`` validated template points.
+def grant_memory(points: int = 0, pixels: int = 0) -> int:
+    """Raise the default ceiling to cover the work of validated input: template points, drawing pixels.
 
-    The ceiling becomes the default plus :data:`MEMORY_PER_POINT` per point of the largest such
-    work seen by this command (reading the same character again, as ``run`` does to verify and
-    preview it, grants nothing more). Called by the reader of skinning once a SkelRoot's skeletons
-    and meshes are read and checked; a no-op under an explicit ceiling or none. Returns the ceiling
-    in force (0: none).
+    The ceiling becomes the default plus :data:`MEMORY_PER_POINT` per point and
+    :data:`MEMORY_PER_PIXEL` per pixel of the largest template and drawing seen by this command
+    (reading the same character again, as ``run`` does to verify and preview it, grants nothing more).
+    Called by the reader of skinning once a SkelRoot's skeletons and meshes are read and checked, and by
+    the image reader once a drawing's pixels are read; a no-op under an explicit ceiling or none.
+    Returns the ceiling in force (0: none).
     """
     import resource
 
     soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
-    if _grantable is None or points <= _grantable[1]:
+    if _grantable is None or (points <= _grantable[1] and pixels <= _grantable[2]):
         return 0 if soft == resource.RLIM_INFINITY else int(soft)
-    _grantable[1] = int(points)
-    want = _grantable[0] + _grantable[1] * int(limit(MEMORY_PER_POINT))
-    if _grantable[2] != resource.RLIM_INFINITY:
-        want = min(want, int(_grantable[2]))
+    _grantable[1] = max(_grantable[1], int(points))
+    _grantable[2] = max(_grantable[2], int(pixels))
+    want = (
+        _grantable[0]
+        + _grantable[1] * int(limit(MEMORY_PER_POINT))
+        + _grantable[2] * int(limit(MEMORY_PER_PIXEL))
+    )
+    if _grantable[3] != resource.RLIM_INFINITY:
+        want = min(want, int(_grantable[3]))
     if soft != resource.RLIM_INFINITY and want > soft:
         resource.setrlimit(resource.RLIMIT_DATA, (want, hard))
         return want
     return int(soft)
+
+
+def reserve_memory(nbytes: int) -> None:
+    """Raise :class:`MemoryError` unless ``nbytes`` more could be allocated under the ceiling now.
+
+    For libraries that do not fail cleanly when an allocation is refused (OpenImageIO's push-pull
+    fill dies of SIGFPE): the probe maps ``nbytes`` untouched and frees them at once, so its cost is
+    an address-space reservation, not memory.
+    """
+    import numpy as np
+
+    probe = np.empty(max(int(nbytes), 0), dtype=np.uint8)
+    del probe

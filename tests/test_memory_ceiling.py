@@ -1,4 +1,4 @@
-"""The memory ceiling: 2 GiB for reading any input, raised per point of a template once it is checked.
+"""The memory ceiling: 1.75 GiB for reading any input, raised per point of a template once it is checked.
 
 Every case runs in a fresh interpreter: a data-segment limit set in the test process would bind the
 rest of the suite.
@@ -15,6 +15,7 @@ import pytest
 from pxr import Usd, UsdGeom, UsdSkel
 
 GiB = 2**30
+BASE = 7 * 2**28  # the default ceiling, 1.75 GiB
 KiB = 2**10
 
 
@@ -38,6 +39,7 @@ out["soft"] = soft()
 out["g1000"] = limits.grant_memory(1000)
 out["g500"] = limits.grant_memory(500)
 out["after"] = soft()
+out["pixels"] = limits.grant_memory(pixels=10**6)
 limits.set_memory_ceiling(3 * 2**30)
 out["explicit"] = limits.grant_memory(10**6)
 out["explicit_soft"] = soft()
@@ -47,11 +49,12 @@ print(json.dumps(out))
 
 def test_the_default_ceiling_grows_with_the_largest_template_and_never_past_an_explicit_one():
     r = _child(_GRANTS)
-    assert r["set"] == r["soft"] == 2 * GiB
-    assert r["g1000"] == 2 * GiB + 1000 * 12 * KiB  # 12 KiB a point over the reading ceiling
+    assert r["set"] == r["soft"] == BASE
+    assert r["g1000"] == BASE + 1000 * 12 * KiB  # 12 KiB a point over the reading ceiling
     assert r["g500"] == r["after"] == r["g1000"]  # the largest work seen, not the sum of reads
+    assert r["pixels"] == r["g1000"] + 10**6 * 96  # 96 bytes a drawing pixel, on top
     # an explicit ceiling only lowers (3 GiB is above the one in force: kept) and grants stop under it
-    assert r["explicit"] == r["explicit_soft"] == r["g1000"]
+    assert r["explicit"] == r["explicit_soft"] == r["pixels"]
 
 
 def test_an_environment_ceiling_is_never_raised():
@@ -70,9 +73,9 @@ def fits(nbytes):
         return False
     del a
     return True
-out = {"before": fits(int(2.5 * 2**30)), "small": fits(2**30)}
-limits.grant_memory(200_000)  # 2 GiB + 2.3 GiB
-out["after"] = fits(int(2.5 * 2**30))
+out = {"before": fits(2 * 2**30), "small": fits(2**30)}
+limits.grant_memory(200_000)  # 1.75 GiB + 2.3 GiB
+out["after"] = fits(3 * 2**30)
 print(json.dumps(out))
 """
 
@@ -107,4 +110,56 @@ def test_reading_a_template_grants_its_skinned_points(name, samples, request):
     )
     assert points > 1000
     r = _child(_READ.format(path=str(path)))
-    assert r["soft"] == 2 * GiB + points * 12 * KiB
+    assert r["soft"] == BASE + points * 12 * KiB
+
+
+_WORST = """
+import json, resource
+import numpy as np
+from pxr import Usd, UsdGeom, UsdSkel
+import OpenImageIO, scipy.sparse.linalg
+from charanim_usd import limits
+limits.set_memory_ceiling()
+keep = []
+try:
+    while True:  # what a reader over-allocating for a hostile file does, 16 MiB at a time, touched
+        keep.append(np.ones(2**21))
+except MemoryError:
+    pass
+print(json.dumps({"peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "held": 16 * 2**20 * len(keep)}))
+"""
+
+
+def test_whatever_a_bad_input_allocates_the_process_stays_under_2_gb():
+    """The issue's bound (peak resident memory <= 2 GB for any bad input under the default limits),
+    for the worst a reader can do: allocate until the ceiling stops it, with pxr, OpenImageIO and
+    scipy loaded."""
+    r = _child(_WORST)
+    assert 1.2 * GiB < r["held"] <= BASE  # it got close to the ceiling, and no further
+    assert r["peak"] <= 2e9
+
+
+_PLATE = """
+import json, numpy as np
+import OpenImageIO
+from charanim_usd import limits
+from charanim_usd.texture.plate import pushpull_fill
+img = np.full((2000, 2000, 3), 0.5, dtype=np.float32)
+hole = np.zeros((2000, 2000), bool)
+hole[500:1500, 500:1500] = True
+status = open("/proc/self/status").read().split("VmData:")[1]
+used = int(status.split()[0]) * 1024  # the data segment so far, which the ceiling counts
+limits.set_memory_ceiling(used + 3 * img.nbytes)  # room for the RGBA copy, not for the pyramid
+try:
+    pushpull_fill(img, hole)
+    print(json.dumps({"raised": False}))
+except MemoryError:
+    print(json.dumps({"raised": True}))
+"""
+
+
+def test_the_backdrop_fill_past_the_ceiling_is_a_memory_error_not_a_crash():
+    """OpenImageIO's push-pull fails with a RuntimeError when an allocation is refused, or dies of
+    SIGFPE (a 16 MP drawing under 1.5G): the fill probes its room first, so the command ends with
+    its one out-of-memory line (a crash would fail ``_child``)."""
+    assert _child(_PLATE) == {"raised": True}

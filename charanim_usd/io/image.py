@@ -26,7 +26,7 @@ import OpenImageIO as oiio
 from charanim_usd.io.atomic import atomic_path
 from charanim_usd.io.guard import check_input_file
 from charanim_usd.errors import CharanimError, ImageError
-from charanim_usd.limits import MAX_IMAGE_PIXELS, MAX_WORK_PIXELS, limit
+from charanim_usd.limits import MAX_IMAGE_PIXELS, MAX_WORK_PIXELS, grant_memory, limit
 
 __all__ = [
     "ImageInfo",
@@ -232,6 +232,7 @@ def read_image(path) -> tuple[np.ndarray, ImageInfo]:
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32).reshape(height, width, nch)
+    grant_memory(pixels=width * height)  # read and checked: the ceiling follows the work it is
     if scale == 1 and spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE):  # integers: in [0, 1]
         np.nan_to_num(pixels, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
         np.clip(pixels, 0.0, 1.0, out=pixels)

@@ -81,7 +81,10 @@ def pushpull_fill(img: np.ndarray, hole: np.ndarray) -> np.ndarray:
     """
     import OpenImageIO as oiio
 
+    from charanim_usd.limits import reserve_memory
+
     h, w, c = img.shape
+    reserve_memory(6 * h * w * (c + 1) * 4)  # with its pyramid and copies: measured 5.4x the RGBA image
     rgba = np.empty((h, w, c + 1), dtype=np.float32)
     keep = (~hole).astype(np.float32)[:, :, None]
     rgba[:, :, :c] = img * keep  # push-pull expects associated (premultiplied) colours

@@ -375,7 +375,7 @@ def read_character(stage, root_prim, file: str) -> CharacterData:
         for b in cache.ComputeSkelBindings(root, _PREDICATE)
     ]
     # checked skeletons and meshes: the memory ceiling follows the work they are (limits.grant_memory)
-    grant_memory(sum(len(m.points) for s in skeletons for m in s.meshes))
+    grant_memory(points=sum(len(m.points) for s in skeletons for m in s.meshes))
     skinned = {m.path for s in skeletons for m in s.meshes}
     bound = {s.path for s in skeletons}
     unbound, bare = [], []
