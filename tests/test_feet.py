@@ -136,6 +136,25 @@ def test_walk_feet_apart_and_on_the_ground(realdata, samples, tmp_path, request,
     assert np.abs(ground).max() <= 0.02, (ground.min(), ground.max())
 
 
+def test_a_wide_hipped_fit_walks_with_the_source_leg_directions(char2_fit, realdata, tmp_path):
+    """char2's hips are twice as wide for its legs as CMU's: the walk's legs keep the source's
+    directions (within 2 degrees, through UsdSkel on the written stage) on every frame where the
+    feet-apart rule does not hold the ankles at its floor, and those frames are few."""
+    from test_retarget_variants import measure, variant_text
+
+    from charanim_usd.anim.bvh import read_bvh
+
+    motion = read_bvh(realdata / "bvh" / "cmu_walk.bvh")
+    motion.motion = motion.motion[::4]
+    motion._cache.clear()
+    figures, _, _ = measure(char2_fit, variant_text(motion, "original"), tmp_path, "walk")
+    held, frames, _ = figures.pop("_apart")
+    assert held <= 0.2 * frames, (held, frames)
+    legs = {k: v for k, v in figures.items() if k.split("->")[0].endswith(("UpLeg", "Leg"))}
+    assert len(legs) == 4, sorted(figures)
+    assert max(mean for mean, _, _ in legs.values()) <= 2.0, legs
+
+
 def _bvh_walker(speed):
     """A standing figure whose hips move along +X by ``speed`` units per frame (10 frames, 10 fps)."""
     legs = []

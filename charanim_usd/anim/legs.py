@@ -10,11 +10,13 @@ line from the right hip joint to the left one) at least
     ``follow * (w_t + (l_s(f) - w_s) * r)``
 
 with ``l_s(f)`` the source ankles' separation across the body at the frame, ``w_t``, ``w_s`` the
-hip widths (distance between the two thigh joints, target rest and source reference pose) and
-``r`` the ratio of leg lengths (hip joint to ankle): the hips' part of the stance in proportion to
-the hips, the legs' part (how far the feet stand in or out of the hips) in proportion to the legs,
-so a wide-hipped character keeps a wide stance and its legs do not cross under it (none when the
-source's feet are crossed, as in a dance step); the stride (front-back) is the source's, as the
+hip widths at the frame (the two thigh joints' separation across the body, target and source: the
+retarget turns the hip sockets with the source's) and ``r`` the ratio of leg lengths (hip joint to
+ankle): the hips' part of the stance in proportion to the hips, the legs' part (how far the feet
+stand in or out of the hips) in proportion to the legs. The source's leg directions give exactly
+that stance, so the rule turns nothing while the legs go no further in than the source's (a
+wide-hipped character walks with the source's leg directions) and keeps the feet from crossing
+under it where they would (none when the source's feet are crossed, as in a dance step); the stride (front-back) is the source's, as the
 root travel is. Where either fails, each leg turns about its hip joint (thigh
 and shin together, so the knee's bend is kept; the foot keeps its orientation) by the shortest
 rotation that moves its ankle half the missing separation across the body, away from the other
@@ -72,6 +74,7 @@ class FeetApart:
         self.d_t0 = float(np.linalg.norm(pt0[fl] - pt0[fr]))
         (sl, sfl), (sr, sfr) = source_legs
         self.source_feet = (int(sfl), int(sfr))
+        self.source_hips = (int(sl), int(sr))
         self.w_s = float(np.linalg.norm(ps0[sl] - ps0[sr]))
         self.w_t = float(np.linalg.norm(pt0[tl] - pt0[tr]))
         self.hips = self.w_t / self.w_s if self.w_s > 0 else 0.0
@@ -94,14 +97,29 @@ class FeetApart:
             j = self.parents[j]
         return [int(thigh)] + out[::-1]
 
-    def minimum(self, source_positions, left) -> tuple:
+    def minimum(self, source_positions, left, positions=None) -> tuple:
         """The floor ``min_ratio * d_t0`` (F,) of the ankle distance and the lateral minimum
         ``follow * (w_t + (l_s(f) - w_s) * r)`` (F,; 0 where ``l_s <= 0``), ``l_s`` the source
-        ankles' separation along ``left`` (F, 3), ``r`` the leg length ratio."""
+        ankles' separation along ``left`` (F, 3), ``r`` the leg length ratio.
+
+        With the target's joint ``positions`` (F, J, 3), ``w_t`` and ``w_s`` are the two hip joints'
+        separations along ``left`` at each frame (the retarget turns the hip sockets with the
+        source's, which changes the hips' width across the body), else the rest widths: the legs'
+        part of the stance is then exactly what the source's leg directions give, and the rule acts
+        only where the legs turn in further than the source's do.
+        """
         sl, sr = self.source_feet
         lateral_s = np.sum((source_positions[:, sl] - source_positions[:, sr]) * left, axis=1)
         floor = np.full(len(left), self.min_ratio * self.d_t0)
-        want = self.w_t + (lateral_s - self.w_s) * self.leg_ratio
+        w_t, w_s = self.w_t, self.w_s
+        if positions is not None:
+            (tl, _), (tr, _) = self.legs
+            w_t = np.sum((positions[:, tl] - positions[:, tr]) * left, axis=1)
+            w_s = np.sum(
+                (source_positions[:, self.source_hips[0]] - source_positions[:, self.source_hips[1]]) * left,
+                axis=1,
+            )
+        want = w_t + (lateral_s - w_s) * self.leg_ratio
         return floor, np.where(lateral_s > 0, self.follow * np.maximum(want, 0.0), 0.0)
 
     def solve(self, rots, pos, source_positions) -> list:
@@ -128,7 +146,7 @@ class FeetApart:
         left /= np.maximum(np.linalg.norm(left, axis=1, keepdims=True), 1e-12)
         lateral = np.sum(sep * left, axis=1)  # left ankle minus right ankle across the body
         others = np.sum(sep**2, axis=1) - lateral**2  # front-back and vertical parts, kept
-        floor, follow = self.minimum(source_positions, left)
+        floor, follow = self.minimum(source_positions, left, pos)
         # the lateral separation that gives the floor distance, and the one in proportion to the hips
         want = np.maximum(np.sqrt(np.maximum(floor**2 - others, 0.0)), follow)
         # a source with its feet crossed (a dance step) has no lateral minimum: only the floor holds
