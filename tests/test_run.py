@@ -372,3 +372,53 @@ def test_python_m_demo_exits_zero(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert (out / "character.usda").is_file() and (out / "animation.usdc").is_file()
+
+
+def _snake_bvh(joints: int = 6) -> str:
+    """A hips joint and a chain of ``joints`` segments: a skeleton with no limbs."""
+    text, close = (
+        "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 10 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n",
+        "}\n",
+    )
+    for k in range(joints):
+        text += f"JOINT Seg{k}\n{{\n  OFFSET 0 0 -2\n  CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        close = "}\n" + close
+    text += "End Site\n{\n  OFFSET 0 0 -1\n}\n" + close
+    return text + "MOTION\nFrames: 2\nFrame Time: 0.1\n" + ("0 10 0 0 0 0" + " 0 5 0" * joints + "\n") * 2
+
+
+def test_a_motion_that_leaves_the_body_undriven_fails_before_the_fit(tmp_path, samples, capsys):
+    """A limbless skeleton maps a handful of the template's 25 joints: `run` refuses it at once,
+    naming the file, with nothing written (the fit would take seconds, the result a rest pose)."""
+    from charanim_usd.cli import main
+
+    snake = tmp_path / "snake.bvh"
+    snake.write_text(_snake_bvh())
+    out = tmp_path / "out"
+    code = main(
+        [
+            "run",
+            str(samples / "template_humanoid.usda"),
+            str(samples / "character.png"),
+            str(snake),
+            "-o",
+            str(out),
+        ]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1, err
+    assert "snake.bvh: maps " in err[0] and "of the target's 25 body joints" in err[0] and "--map" in err[0]
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["snake.bvh"]
+
+
+@pytest.mark.parametrize("target", ["template", "CesiumMan"])
+def test_every_shared_humanoid_motion_drives_the_body(realdata, samples, target):
+    from charanim_usd.layers.preflight import preflight_motions
+
+    path = (
+        samples / "template_humanoid.usda" if target == "template" else realdata / "rigs" / "CesiumMan.usdz"
+    )
+    from test_retarget_variants import HUMANOIDS
+
+    for name in HUMANOIDS:  # the shared files with a body (usdbvhanim_minimal.bvh has 2 joints)
+        preflight_motions(path, [realdata / "bvh" / name])

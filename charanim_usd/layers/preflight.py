@@ -131,15 +131,33 @@ def preflight_motions(
         motion = _read_motion(path, cache)
         if motion.num_frames == 0:
             raise RetargetError(f"{path}: the motion has no frames")
-        motion_joint_map(
+        jm = motion_joint_map(
             motion, tpl, user_map=umap or None, map_path=str(map_file) if map_file else None, source_path=path
         )
+        if not umap:
+            _check_coverage(jm, path)
         if frame_range is not None:
             try:
                 parse_range(frame_range, motion.num_frames)
             except RetargetError as exc:
                 raise RetargetError(f"{path}: {exc}") from None
     return tpl
+
+
+def _check_coverage(jm, path) -> None:
+    """Refuse a joint map found by names and structure that leaves the body undriven: the target's
+    hips unmapped, or fewer than half of its joints with a body role (a motion of another
+    convention that neither its names nor its shape decide would play as a twisted rest pose)."""
+    body = [t for t, role in jm.target_roles.items() if role]
+    mapped = [t for t in body if t in jm.pairs]
+    hips = [t for t in body if jm.target_roles[t] == "hips"]
+    if (hips and hips[0] not in jm.pairs) or 2 * len(mapped) < len(body):
+        missing = [jm.target_names[t] for t in body if t not in jm.pairs]
+        raise RetargetError(
+            f"{path}: maps {len(mapped)} of the target's {len(body)} body joints (none for "
+            f"{', '.join(missing[:6])}{', ...' if len(missing) > 6 else ''}): the motion would play as a "
+            "twisted rest pose; give a joint map file (--map), see `charanim retarget-map`"
+        )
 
 
 def preflight_run(
