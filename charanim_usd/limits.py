@@ -48,7 +48,7 @@ skeletons and skinned meshes, :func:`grant_memory` raises the ceiling to 1.75 Gi
 by a bound meant for bad files; likewise the image reader grants :data:`MEMORY_PER_PIXEL` (96 bytes)
 per pixel of a drawing it has read (the texture's backdrop plate costs about 85 bytes a working
 pixel: a 16 MP drawing's ``run`` peaks at 2.0 GB). A ceiling given explicitly (``--max-memory``, ``CHARANIM_MAX_MEMORY``)
-is the user's and is never raised.
+is the user's and is never raised. No grant takes the ceiling past 3/4 of the machine's memory.
 """
 
 from __future__ import annotations
@@ -217,10 +217,19 @@ def grant_memory(points: int = 0, pixels: int = 0) -> int:
     )
     if _grantable[3] != resource.RLIM_INFINITY:
         want = min(want, int(_grantable[3]))
+    want = min(want, _physical_memory() * 3 // 4)  # never a ceiling the machine cannot hold
     if soft != resource.RLIM_INFINITY and want > soft:
         resource.setrlimit(resource.RLIMIT_DATA, (want, hard))
         return want
     return int(soft)
+
+
+def _physical_memory() -> int:
+    """Bytes of physical memory (the largest ceiling a grant reaches is 3/4 of it)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 2**62
 
 
 def reserve_memory(nbytes: int) -> None:
