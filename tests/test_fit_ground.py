@@ -3,7 +3,7 @@ the height of the template's lowest point (the ground plane it stands on), on th
 real drawings fitted to the bundled template and to CesiumMan.
 
 The fold repair can carry free vertices of the soles' back layer below the drawing's lowest point
-(char2 on the bundled template: 2.3 cm of 171 cm); ``fit.pipeline._lift_to_ground`` puts them back
+(char2 on the bundled template: 2.3 cm of 171 cm); ``fit.repair.lift_to_ground`` puts them back
 on it without turning triangles over.
 """
 

@@ -146,9 +146,12 @@ def uncovered_figure(front_xy, faces, mask, pixel_to_stage, covered=None) -> Fig
 
 
 def extra_parts_figure(contour, template_loop, fitted_loop, height: float, near: float = 0.12) -> Figure:
-    """``extraParts``: the drawing's protrusions (:mod:`charanim_usd.fit.structure`) farther than
-    ``near`` heights from every protrusion tip of the template's silhouette where the fit put it: parts
-    of the drawing (a third arm, antennae) the template has no limb for and only stretches over.
+    """``extraParts``: parts of the drawing (a third pair of arms, antennae) the template has no limb
+    for: those the fit cut off its contour and left uncovered (``contour.extra_parts``,
+    :mod:`charanim_usd.fit.extra_parts`), and the protrusions of the fitted contour
+    (:mod:`charanim_usd.fit.structure`) farther than ``near`` heights from every protrusion tip of the
+    template's silhouette where the fit put it (stretched over). Each is named by its tip's pixel and
+    where it is on the drawing (``upper left``...).
 
     Parameters
     ----------
@@ -163,21 +166,47 @@ def extra_parts_figure(contour, template_loop, fitted_loop, height: float, near:
     drawing = silhouette_structure(contour.points)
     template = silhouette_structure(template_loop)
     fitted_tips = fitted_loop[template.indices]
-    if not len(drawing.tips):
-        return Figure("extraParts", 0.0)
-    if len(fitted_tips):
+    if len(fitted_tips) and len(drawing.tips):
         d = np.linalg.norm(drawing.tips[:, None, :] - fitted_tips[None, :, :], axis=2).min(axis=1)
     else:
         d = np.full(len(drawing.tips), np.inf)
-    extra = drawing.tips[d > near * height]
-    px = to_pixels(extra, contour.pixel_to_stage)
-    where = ", ".join(f"pixel ({x:.0f}, {y:.0f})" for x, y in px[:6])
+    cut = list(contour.extra_parts or ())
+    # a contour with parts cut off has its protrusions matched to the template's already (its own
+    # radius peaks along a kept, bent arm are no extra parts)
+    far = drawing.tips[d > near * height] if not cut else np.zeros((0, 2))
+    stretched = to_pixels(far, contour.pixel_to_stage).reshape(-1, 2)
+    rows, cols = np.nonzero(np.asarray(contour.mask, dtype=bool))
+    box = np.array([[cols.min(), rows.min()], [cols.max() + 1, rows.max() + 1]], dtype=np.float64)
+    names = [
+        f"{_screen_place(p.tip, box)} at pixel ({p.tip[0]:.0f}, {p.tip[1]:.0f}), {p.share:.1%} of the drawing, not covered"
+        for p in cut
+    ]
+    names += [
+        f"{_screen_place(xy, box)} at pixel ({xy[0]:.0f}, {xy[1]:.0f}), stretched over" for xy in stretched
+    ]
+    where = "; ".join(names[:8]) + (f" and {len(names) - 8} more" if len(names) > 8 else "")
     return Figure(
         "extraParts",
-        float(len(extra)),
-        f"parts of the drawing the template has no limb for (stretched over): {where}" if len(extra) else "",
-        {"tips": [[round(float(x), 1), round(float(y), 1)] for x, y in px]},
+        float(len(names)),
+        f"parts of the drawing the template has no limb for: {where}" if names else "",
+        {
+            "tips": [[round(float(x), 1), round(float(y), 1)] for x, y in stretched],
+            "cut": [p.to_json() for p in cut],
+        },
     )
+
+
+def _screen_place(px, box) -> str:
+    """Where a pixel (2,) is on a drawing of box ``[[x0, y0], [x1, y1]]`` (pixels, y down): ``top``,
+    ``upper left``, ``lower right``, ``bottom``..."""
+    (x0, y0), (x1, y1) = box
+    fx = (float(px[0]) - x0) / max(x1 - x0, 1e-9)
+    fy = (float(px[1]) - y0) / max(y1 - y0, 1e-9)
+    vertical = "top" if fy < 0.2 else "upper" if fy < 0.45 else "lower" if fy < 0.8 else "bottom"
+    side = "left" if fx < 0.4 else "right" if fx > 0.6 else ""
+    if not side:
+        return {"upper": "upper middle", "lower": "lower middle"}.get(vertical, vertical)
+    return f"{vertical} {side}"
 
 
 def outside_figure(front_xy, mask, pixel_to_stage, height: float, where, bone, names) -> Figure:

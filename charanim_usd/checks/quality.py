@@ -25,9 +25,10 @@ turnedOver             fraction of front-facing triangles the fit turned over   
 silhouetteIoU          front projection against the drawing's mask              < 0.93   < 0.80
 uncoveredDrawing       share of the silhouette in parts the mesh does not cover    > 0.02   > 0.25
                        (each part at least 0.5%; where they are is named)
-extraParts             protrusions of the drawing (arms, antennae...) that no     > 1      never
-                       protrusion of the template was fitted to (named; one
-                       pigtail, tail or hat is common and harmless)
+extraParts             protrusions of the drawing (arms, antennae...) the fit     > 1      never
+                       cut off its contour (left uncovered) or fitted no
+                       protrusion of the template to (named by place and
+                       pixel; one pigtail, tail or hat is common and harmless)
 jointError             largest annotated joint's distance, in heights           > 0.15   > 0.30
 textureCoverage        fraction of the drawing's silhouette the texture samples  < 0.80   < 0.50
 animatedLongestEdge    longestEdge at sampled frames of every motion             > 0.25   > 0.35

@@ -28,6 +28,7 @@ from charanim_usd.edit.figures import LiveFigures, gate_figures
 from charanim_usd.errors import CharanimError, CorrespondenceError
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets, silhouette_parameters
 from charanim_usd.fit.contour import extract_contour
+from charanim_usd.fit.extra_parts import cut_extra_parts, parts_from_json
 from charanim_usd.fit.correspondence import Correspondences
 from charanim_usd.io.image import read_image, read_mask
 from charanim_usd.schemas import tokens as tk
@@ -200,15 +201,21 @@ class EditSession:
             spacing = contour_spacing_for(self.info.width, self.info.height)
         sil_xy = self.front[self.loop, :2]
         self._spacing = float(spacing)
-        return extract_contour(
+        box = np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)])
+        contour = extract_contour(
             self.pixels,
             self.info,
             mask=mask,
             mask_path=None if mask_path is None else str(mask_path),
-            template_bbox=np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)]),
+            template_bbox=box,
             pixel_to_stage=self.inputs.pixel_to_stage,
             spacing=self._spacing,
         )
+        # the fit's extra parts (protrusions the template has no limb for) cut off as it cut them
+        parts = parts_from_json(
+            self.inputs.parameters.get("extraParts"), len(contour.points_px), where=str(self.inputs.stage)
+        )
+        return cut_extra_parts(contour, parts, None if self.inputs.pixel_to_stage is not None else box)
 
     # ------------------------------------------------------------------------------------ pairs
     @property

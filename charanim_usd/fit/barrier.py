@@ -51,6 +51,21 @@ def _fatten(P: np.ndarray, quality: float) -> np.ndarray:
     return P
 
 
+def _non_degenerate(P: np.ndarray, height: float) -> np.ndarray:
+    """Reference triangles (t, 3, 2) whose corners coincide (a zero-area group, coincident template
+    points) replaced by a small right triangle, 1e-4 of ``height`` on a side: their edge matrix must
+    be invertible."""
+    d = (P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1]) - (P[:, 2, 0] - P[:, 0, 0]) * (
+        P[:, 1, 1] - P[:, 0, 1]
+    )
+    side = 1e-4 * max(height, 1e-12)
+    bad = ~(np.abs(d) > 1e-12 * side * side)
+    if bad.any():
+        P = P.copy()
+        P[bad] = P[bad, :1] + np.array([[0.0, 0.0], [side, 0.0], [0.0, side]])
+    return P
+
+
 def _eigensystem(j, d, a, c, c1, c2):
     """Eigenvectors (t, 4, 4), as columns, and eigenvalues (t, 4) of the untangling energy's Hessian in J.
 
@@ -386,8 +401,9 @@ def barrier_untangle(
         # reference: rest triangles scaled per group to the group's current area
         area_now = np.bincount(group, np.abs(signed_areas(xy, T)), minlength=ngroups)
         area_rest = np.bincount(group, signed_areas(rest_xy, T), minlength=ngroups)
-        scale = np.sqrt(area_now / np.maximum(area_rest, 1e-300))[group]
-        ref = _fatten(rest_xy[T] * scale[:, None, None], quality)
+        ok = (area_now > 0) & (area_rest > 0)
+        scale = np.sqrt(np.where(ok, area_now, 1.0) / np.where(ok, area_rest, 1.0))[group]
+        ref = _non_degenerate(_fatten(rest_xy[T] * scale[:, None, None], quality), height)
         bar = _Barrier(ref, xy, T, free, group)
         x, _ = _barrier_solve(bar, xy[free].ravel(), ngroups, stages, newton, margin, budget)
         new = xy.copy()

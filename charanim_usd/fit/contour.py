@@ -57,6 +57,12 @@ class Contour:
         Name of the mask file when ``mask_source == 'mask'``.
     info : dict
         ``channel_names`` and ``alpha_channel`` of the image.
+    extra_parts : tuple of ExtraPart or None
+        The protrusions cut off the loop (:mod:`charanim_usd.fit.extra_parts`: ``points_px`` and
+        ``points`` are then the cut loop, ``mask`` still the whole drawing's); None when the loop has
+        not been looked at for them.
+    fit_mask : (H, W) bool or None
+        The silhouette without the extra parts (None: ``mask``).
     """
 
     points_px: np.ndarray
@@ -68,6 +74,13 @@ class Contour:
     image_path: str
     mask_path: str | None = None
     info: dict = field(default_factory=dict)
+    extra_parts: tuple | None = None
+    fit_mask: np.ndarray | None = None
+
+    @property
+    def shape_mask(self) -> np.ndarray:
+        """The silhouette the template is fitted to: ``fit_mask`` when parts were cut, else ``mask``."""
+        return self.mask if self.fit_mask is None else self.fit_mask
 
 
 # ----------------------------------------------------------------------------------------------- geometry

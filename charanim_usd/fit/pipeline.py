@@ -23,12 +23,13 @@ from charanim_usd.errors import CorrespondenceError, FitError
 from charanim_usd.fit.annotations import annotation_roles
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
-from charanim_usd.fit.barrier import barrier_untangle
 from charanim_usd.fit.contour import Contour, extract_contour
+from charanim_usd.fit.extra_parts import STUB, cut_extra_parts, find_extra_parts, parts_from_json
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_front, pose_step, replace_placement
 from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
-from charanim_usd.fit.foldover import contain, ear_targets, folded, grow_region, reembed, untangle
+from charanim_usd.fit.foldover import contain, ear_targets, folded
+from charanim_usd.fit.repair import contain_again, lift_to_ground, repair_folds, repair_folds_near
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
 from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
@@ -241,6 +242,7 @@ def fit_template(
     proxy: bool | None = None,
     pose: bool = True,
     pose_angles: dict | None = None,
+    extra_parts: list | None = None,
 ) -> FitResult:
     """Fit a template's shape and skeleton to the character in an image.
 
@@ -283,6 +285,12 @@ def fit_template(
     pose_angles : dict of str -> float, optional
         Joint name -> front-plane rotation in degrees (the ``poseAngles`` a posed fit stores in its
         parameters): pose the template so instead of estimating the drawing's pose.
+    extra_parts : list of dict, optional
+        The ``extraParts`` a fit stores in its parameters (:mod:`charanim_usd.fit.extra_parts`): cut
+        them off the contour and fit that. Without them (and without given correspondences, a
+        silhouette loop or a contour), a fit that leaves turned-over triangles is tried again on
+        the contour without the drawing's extra parts (protrusions the template has no limb for),
+        and the better one (fewer folds, then the higher IoU) is kept.
 
     Returns
     -------
@@ -309,6 +317,20 @@ def fit_template(
         force=force,
         proxy=proxy,
     )
+    if extra_parts is not None and contour is None:
+        kwargs["contour"] = _stored_cut(template, pixels, info, kwargs, extra_parts)
+    result = _fit_posed(template, pixels, info, pose, pose_angles, kwargs)
+    edited = correspondences is not None or silhouette is not None or correspondence_pairs is not None
+    if result.flipped and not edited and kwargs["contour"] is None:
+        result = _fit_without_extra_parts(template, pixels, info, pose, pose_angles, kwargs, result)
+    if result.contour.extra_parts:
+        result.parameters["extraParts"] = [p.to_json() for p in result.contour.extra_parts]
+    return result
+
+
+def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
+    """:func:`fit_template` on one contour: from the drawing's pose, and from the rest pose when the
+    pose made it worse."""
     result = _fit_once(template, pixels, info, pose=pose, pose_angles=pose_angles, **kwargs)
     if result.parameters.get("poseAngles"):
         _as_stored(result)
@@ -335,6 +357,87 @@ def fit_template(
             return rest
     return result
 
+
+def _rest_view(template, silhouette):
+    """The template's rest front view (N, 3), faces, joints (J, 3) and silhouette loop (the given one)."""
+    front, faces, _, _, _ = template_arrays(template)
+    return (
+        front,
+        faces,
+        template.to_front(template.joint_positions()),
+        _silhouette_loop(front, faces, silhouette),
+    )
+
+
+def _stored_cut(template, pixels, info, kw, stored) -> Contour:
+    """The contour a fit that stored ``extraParts`` fitted: the drawing's, the parts cut off, put on
+    the template's rest silhouette (or the user's pixel-to-stage map)."""
+    front, _, _, loop = _rest_view(template, kw["silhouette"])
+    user = kw["pixel_to_stage"]
+    full = extract_contour(
+        pixels,
+        info,
+        mask=kw["mask"],
+        mask_path=kw["mask_path"],
+        pixel_to_stage=user,
+        spacing=kw["contour_spacing"],
+    )
+    parts = parts_from_json(stored, len(full.points_px), where=f"{full.image_path}: the stored fit's")
+    box = None if user is not None else np.array([front[loop, :2].min(axis=0), front[loop, :2].max(axis=0)])
+    return cut_extra_parts(full, parts, box)
+
+
+def _fit_without_extra_parts(template, pixels, info, pose, pose_angles, kwargs, result) -> FitResult:
+    """A fit that left folds, tried again with the drawing's extra parts cut off its contour
+    (:mod:`charanim_usd.fit.extra_parts`), a stub of each left (``STUB``) and, if that folds, cut at
+    their base; the best (fewer folds, then the higher IoU; one that still folds only within
+    :data:`CUT_IOU_LOSS` of ``result``'s IoU) of these and ``result`` is kept."""
+    front, faces, joints, loop = _rest_view(template, None)
+    roles = joint_roles(template.joint_names, template.parents)
+    user = kwargs["pixel_to_stage"] is not None
+    box = None if user else np.array([front[loop, :2].min(axis=0), front[loop, :2].max(axis=0)])
+    best, tried = result, []
+    for stub in (STUB, 0.0):
+        parts = find_extra_parts(result.contour, front[:, :2], faces, joints[:, :2], roles, stub=stub)
+        if not parts:
+            break
+        contour = cut_extra_parts(result.contour, parts, box)
+        cut = _fit_posed(template, pixels, info, pose, pose_angles, {**kwargs, "contour": contour})
+        log.info(
+            "fit left %d folds (IoU %.4f); %d extra parts cut off the contour (stub %g): %d (IoU %.4f)",
+            result.flipped,
+            result.iou,
+            len(parts),
+            stub,
+            cut.flipped,
+            cut.iou,
+        )
+        tried.append(
+            {
+                "stub": stub,
+                "parts": len(parts),
+                "flippedTriangles": int(cut.flipped),
+                "silhouetteIoU": round(float(cut.iou), 6),
+            }
+        )
+        better = (cut.flipped, -cut.iou) < (best.flipped, -best.iou)
+        if better and (not cut.flipped or cut.iou >= result.iou - CUT_IOU_LOSS):
+            best = cut
+        if not cut.flipped:
+            break
+    if tried:
+        best.parameters["extraPartsTried"] = tried
+        best.parameters["extraPartsUncut"] = {
+            "flippedTriangles": int(result.flipped),
+            "silhouetteIoU": round(float(result.iou), 6),
+        }
+    return best
+
+
+#: A fit with extra parts cut off that still folds is kept (having fewer folds) only when its IoU is
+#: at most this much below the fit that did not cut: uncovering more of the drawing is paid for by
+#: leaving no folds, not by leaving fewer.
+CUT_IOU_LOSS = 0.02
 
 #: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
 POSE_CHECK_IOU = 0.97
@@ -635,49 +738,6 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
     return xy
 
 
-def _contain_again(rest_xy, xy, faces, loop, contour: Contour, flipped: int):
-    """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
-    silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
-    leaves no more turned-over triangles than before. Returns (xy (n, 2), flipped, vertices moved)."""
-    inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    if not moved:
-        return xy, flipped, 0
-    inside, left, _ = untangle(rest_xy, inside, faces, loop)
-    if left > flipped:
-        return xy, flipped, 0
-    return inside, left, int(moved)
-
-
-def _lift_to_ground(rest_xy, xy, faces, loop, contour: Contour, flipped: int, rounds: int = 3):
-    """Free vertices below the drawing's lowest point go up onto it, so the soles stand on the ground.
-
-    The silhouette loop lies on the contour, whose lowest point is the ground line the character
-    stands on (the template's, unless a pixel-to-stage map was given); the fold repair can still carry
-    free vertices of the soles' back layer below it (where a foot is drawn smaller than the
-    template's: a few centimetres on real drawings), which puts the feet through the floor at rest.
-    Each round sets those vertices' y to the ground line and untangles what that turns over (the local
-    untangler, then the barrier method); the result is kept when it leaves no more turned-over
-    triangles than before. Returns (xy (n, 2), flipped, vertices lifted).
-    """
-    ground = float(contour.points[:, 1].min())
-    free = np.ones(len(xy), dtype=bool)
-    free[loop] = False
-    out, left, lifted = xy, flipped, 0
-    for _ in range(rounds):
-        low = free & (out[:, 1] < ground)
-        if not low.any():
-            break
-        out = out.copy()
-        out[low, 1] = ground
-        lifted += int(low.sum())
-        out, left, _ = untangle(rest_xy, out, faces, loop)
-        if left:
-            out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
-    if left > flipped:
-        return xy, flipped, 0
-    return out, left, lifted
-
-
 def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
     repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
@@ -688,12 +748,12 @@ def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock)
     else:
         xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    repair = _repair_folds_near if proxy else _repair_folds
+    repair = repair_folds_near if proxy else repair_folds
     xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
-    xy, flipped, folds["containedAfterRepair"] = _contain_again(
+    xy, flipped, folds["containedAfterRepair"] = contain_again(
         front[:, :2], xy, faces, loop, contour, flipped
     )
-    xy, flipped, folds["liftedToGround"] = _lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
+    xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
     folds["proxyVertices"] = int(proxy_vertices)
     clock.lap("foldover")
     return xy, spilled, flipped, folds
@@ -714,73 +774,6 @@ def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) ->
     pxy, _ = contain(pxy, ploop, contour.mask, contour.pixel_to_stage)
     # every proxy triangle is repaired (front- and back-facing alike): a full triangle inside a proxy
     # triangle turns over with it, whichever way the proxy triangle faces
-    pxy, _, _ = _repair_folds(front[pv, :2], pxy, deformer.proxy.facing_front(), ploop)
+    pxy, _, _ = repair_folds(front[pv, :2], pxy, deformer.proxy.facing_front(), ploop)
     clock.lap("proxy_foldover")
     return deformer.carry(pxy, targets), len(pv)
-
-
-def _repair_folds_near(rest_xy, xy, faces, loop):
-    """:func:`_repair_folds` on the part of the mesh around its folded triangles (8 rings at 64k points,
-    as many more as the mesh is finer), the rest held: what a proxy's interpolation folds is local, so
-    the cost follows the folded area, not the mesh's size. What is still folded then goes to
-    ``_repair_folds`` on the whole mesh. Returns what ``_repair_folds`` returns."""
-    bad = folded(rest_xy, xy, faces)
-    if not bad.any():
-        return _repair_folds(rest_xy, xy, faces[:0], loop[:0])
-    rings = max(8, int(round(8 * np.sqrt(len(xy) / 64000))))
-    region, held = grow_region(faces, bad, len(xy), rings)
-    verts = np.unique(faces[region])
-    local = np.full(len(xy), -1, dtype=np.int64)
-    local[verts] = np.arange(verts.size)
-    is_loop = np.zeros(len(xy), dtype=bool)
-    is_loop[loop] = True
-    fixed = np.flatnonzero(held[verts] | is_loop[verts])
-    sub, _, counts = _repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed, warn=False)
-    out = xy.copy()
-    out[verts] = sub
-    if folded(rest_xy, out, faces).any():  # what the held border kept in: the whole mesh, from there
-        out, flipped, more = _repair_folds(rest_xy, out, faces, loop)
-        return out, flipped, {k: counts[k] + more[k] for k in counts}
-    return out, 0, counts
-
-
-def _repair_folds(rest_xy, xy, faces, loop, warn: bool = True):
-    """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
-
-    Mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
-    then the monotone untangler on what is left; a second pass catches what the first one uncovered.
-    What the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method.
-    ``warn`` logs a warning when folds are left (not for a part of a mesh that is repaired further).
-
-    Returns
-    -------
-    xy : ndarray, shape (n, 2)
-    flipped : int
-        Front-facing triangles still turned over.
-    counts : dict
-        ``foldoverRepairedVertices``, ``foldoverRegionsReembedded``, ``foldoverBarrierMovedVertices``.
-    """
-    reembedded = repaired = 0
-    flipped = 1
-    for k in range(2):
-        xy, regions = reembed(rest_xy, xy, faces, loop)
-        reembedded += regions
-        if k and not regions:
-            break
-        xy, flipped, moved = untangle(rest_xy, xy, faces, loop)
-        repaired += moved
-        if not flipped:
-            break
-    barrier_moved = 0
-    if flipped:
-        xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
-    if repaired:
-        log.debug("fold-over repair moved %d free vertices", repaired)
-    if flipped and warn:
-        log.warning("the fit turned over %d front-facing triangles that could not be repaired", flipped)
-    counts = {
-        "foldoverRepairedVertices": int(repaired),
-        "foldoverRegionsReembedded": int(reembedded),
-        "foldoverBarrierMovedVertices": int(barrier_moved),
-    }
-    return xy, flipped, counts

@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import dijkstra
 from charanim_usd.core.geometry import signed_area
 from charanim_usd.core.raster import rasterize_triangles
 
-__all__ = ["DrawingPose", "PoseEstimator", "WORK_PX", "OUTSIDE_TOLERANCE"]
+__all__ = ["DrawingPose", "PoseEstimator", "WORK_PX", "OUTSIDE_TOLERANCE", "trace_skeleton"]
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +159,7 @@ class _Trace:
     pred: np.ndarray  # (n,) predecessor toward the root
     dist: np.ndarray  # (n,) geodesic distance to the root
     height: float
+    radius: np.ndarray | None = None  # (n,) distance to the outside, image pixels
 
     def path(self, tip: int) -> list:
         out = [tip]
@@ -184,7 +185,12 @@ def _trace(mask: np.ndarray) -> _Trace | None:
     pred = np.where(pred < 0, -1, pred)
     tips = _significant_tips(g, dist, pred, _SPUR * height / k)
     xy = np.column_stack([(rc[:, 1] + 0.5) * k + x0, (rc[:, 0] + 0.5) * k + y0])
-    return _Trace(xy=xy, tips=tips, pred=pred, dist=dist * k, height=height)
+    radius = ndi.distance_transform_edt(work)[rc[:, 0], rc[:, 1]] * k
+    return _Trace(xy=xy, tips=tips, pred=pred, dist=dist * k, height=height, radius=radius)
+
+
+#: The skeleton of a mask (:class:`_Trace`: pixels, limb tips, paths to a root, radii), for other steps.
+trace_skeleton = _trace
 
 
 def _assign(trace: _Trace, contour_px: np.ndarray, priors: dict, order: list) -> dict:

@@ -355,7 +355,7 @@ def pose_step(
     ann = None
     if annotations is not None:
         ann = annotation_roles(annotations, lambda px: np.asarray(px, float), warn_unknown=False)
-    drawing = estimator.estimate(contour.mask, contour.points_px, contour.pixel_to_stage, ann)
+    drawing = estimator.estimate(contour.shape_mask, contour.points_px, contour.pixel_to_stage, ann)
     targets = {
         r: transform_points_2d(np.asarray(p, float)[None], contour.pixel_to_stage)[0]
         for r, p in drawing.joints.items()
@@ -376,7 +376,7 @@ def _overlap(front_xy, faces, contour, place, rows: int = 192) -> float:
     from charanim_usd.core.raster import rasterize_triangles
     from charanim_usd.fit.contour import similarity_to_bbox
 
-    mask = np.asarray(contour.mask, dtype=bool)
+    mask = np.asarray(contour.shape_mask, dtype=bool)
     ys = np.nonzero(mask.any(axis=1))[0]
     k = max(1, int(np.ptp(ys) // rows))
     small = mask[::k, ::k]

@@ -144,10 +144,14 @@ def _stage_correspondences(from_stage, tpl: Template, skel_root) -> dict:
         corr.validate(len(sil))
     except CorrespondenceError as exc:
         raise CorrespondenceError(f"{from_stage}: {exc}") from None
-    angles = read_fit_inputs(from_stage, skel_root=skel_root or tpl.skel_root_path).parameters.get(
-        "poseStartAngles"
-    )
-    return {"correspondences": corr, "silhouette": sil, "pose_angles": angles or None}
+    parameters = read_fit_inputs(from_stage, skel_root=skel_root or tpl.skel_root_path).parameters
+    angles = parameters.get("poseStartAngles")
+    return {
+        "correspondences": corr,
+        "silhouette": sil,
+        "pose_angles": angles or None,
+        "extra_parts": parameters.get("extraParts") or None,
+    }
 
 
 def fit_character(

@@ -1,5 +1,6 @@
 """Synthetic hard drawings for the quality gate's tests: figures far from the template's T-pose,
-stick figures, a four-legged animal, a blob, two figures side by side.
+stick figures, figures with more arms than the template (and antennae), a four-legged animal, a
+blob, two figures side by side.
 
 Each drawing is built from capsules (segments with a radius) and discs, filled with a striped
 pattern and given an alpha channel, at a fixed size: deterministic, no randomness. Run as a script
@@ -34,10 +35,28 @@ def _humanoid(arm_angle_deg: float, leg_spread: float, limb_r: float, body_r: fl
     return list(head), caps
 
 
+def _extra_arms(pairs, antennae: bool = False):
+    """The T-posed figure with ``pairs`` more pairs of arms below its own (shoulders lower on the
+    trunk, pointing down and out) and, with ``antennae``, two thin antennae on the head."""
+    discs, caps = _humanoid(0, 40, 16, 48)
+    for k in range(pairs):
+        y = 200 + 45 * k
+        a = np.radians(-25 - 15 * k)
+        for s in (-1, 1):
+            caps.append((256 + s * 30, y, 256 + s * (30 + 140 * np.cos(a)), y - 140 * np.sin(a), 14))
+    if antennae:
+        for s in (-1, 1):
+            caps.append((256 + s * 20, 50, 256 + s * 75, 8, 5))
+    return discs, caps
+
+
 CASES = {
     # a figure posed like the template (the control): must pass
     "tpose": _humanoid(0, 40, 16, 48),
     "arms_down": _humanoid(-70, 30, 18, 50),
+    # more limbs than a humanoid template has: fitted without them, named by the gate
+    "four_arms": _extra_arms(1),
+    "six_arms_antennae": _extra_arms(2, antennae=True),
     "arms_raised": _humanoid(60, 40, 16, 48),
     "legs_apart": _humanoid(10, 110, 18, 50),
     "stick_raised": _humanoid(55, 45, 3, 4, head=[(256, 80, 36)]),
