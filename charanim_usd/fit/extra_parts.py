@@ -24,10 +24,13 @@ six-armed drawing). Here:
    :data:`MISSING`. Plus :data:`CUT_WEIGHT` times the share of the silhouette cut off.
 4. :func:`cut_extra_parts` replaces each extra part's arc of the contour by its chord; the contour
    keeps the whole drawing's mask (the IoU is measured against it) and gets the cut one as
-   ``fit_mask`` (what the pose step reads).
+   ``fit_mask`` (what the pose step reads). The chord is put ``stub`` base widths beyond the base
+   (:data:`STUB` by default, at most half the part's length): a stub that short the template's
+   outline bulges over without folding, and it covers that much more of the drawing.
 
 Whether the fit uses the cut contour is decided by measurement
-(:func:`~charanim_usd.fit.pipeline.fit_template`). The parts are stored in the fit's parameters
+(:func:`~charanim_usd.fit.pipeline.fit_template`: only a fit that leaves folds is tried again, and
+the cut one is kept when it folds less). The parts are stored in the fit's parameters
 (``extraParts``: index spans of the full contour, which a refit from the stage and the editor cut
 again, exactly) and named by the quality gate's ``extraParts`` figure.
 """
