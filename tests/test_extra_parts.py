@@ -171,3 +171,20 @@ def test_the_stage_stores_the_cut_contour_and_refits_exactly(four_arms_fit, draw
     session = EditSession(out)
     np.testing.assert_array_equal(session.contour.points_px, result.contour.points_px)
     np.testing.assert_array_equal(session.contour.pixel_to_stage, result.contour.pixel_to_stage)
+
+
+def test_the_validator_measures_against_the_whole_drawing(four_arms_fit):
+    """The stored contour is the cut one; the validator adds the stored parts' outlines back, so
+    its IoU (recomputed from the stage) is the fit's, against the whole drawing."""
+    from pxr import Usd
+
+    from charanim_usd.checks.context import RuleContext
+    from charanim_usd.checks.rules_quality import stage_quality
+
+    result, out = four_arms_fit
+    stage = Usd.Stage.Open(str(out))
+    root = stage.GetPrimAtPath(result.template.skel_root_path)
+    quality, _ = stage_quality(str(out), root, RuleContext(stage, str(out), None, 1e-5))
+    figures = quality.to_json()["figures"]
+    assert figures["silhouetteIoU"]["value"] == pytest.approx(result.iou, abs=2e-3)
+    assert figures["turnedOver"]["value"] == 0.0

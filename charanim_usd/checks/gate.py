@@ -191,7 +191,7 @@ def extra_parts_figure(contour, template_loop, fitted_loop, height: float, near:
         f"parts of the drawing the template has no limb for: {where}" if names else "",
         {
             "tips": [[round(float(x), 1), round(float(y), 1)] for x, y in stretched],
-            "cut": [p.to_json() for p in cut],
+            "cut": [{k: v for k, v in p.to_json().items() if k != "outlinePx"} for p in cut],
         },
     )
 

@@ -28,7 +28,8 @@ from charanim_usd.core.raster import (
 from charanim_usd.errors import CharanimError
 from charanim_usd.fit.pipeline import projection_coverage, template_arrays
 from charanim_usd.fit.posing import pose_front
-from charanim_usd.usd.fit_inputs import stored_pose_angles
+from charanim_usd.fit.extra_parts import stored_outlines
+from charanim_usd.usd.fit_inputs import stored_parameters, stored_pose_angles
 from charanim_usd.schemas.tokens import (
     CONTOUR,
     FIT_API,
@@ -48,7 +49,10 @@ NAME = "fit-quality"
 
 
 def _contour(ctx, root):
-    """(mask (H, W) bool, pixel_to_stage (3, 3), contour prim path) of the fitted SkelRoot, or None."""
+    """(mask (H, W) bool, pixel_to_stage (3, 3), contour prim path, rows (2,): the first and last
+    image row the contour loop covers) of the fitted SkelRoot, or None. The mask is the loop's, with
+    the extra parts the fit cut off it (``extraParts`` outlines) added back: the whole drawing; the
+    rows are the fitted character's height (the loop's)."""
     for prim in ctx.prims:
         if prim.GetTypeName() != CONTOUR or not str(prim.GetPath()).startswith(str(root.GetPath()) + "/"):
             continue
@@ -59,7 +63,14 @@ def _contour(ctx, root):
         w, h = (int(v) for v in res)
         if w <= 0 or h <= 0 or w * h > 400_000_000:
             return None
-        return fill_polygon(px, w, h), np.array(m, dtype=np.float64).reshape(3, 3), str(prim.GetPath())
+        mask = fill_polygon(px, w, h)
+        rows = np.flatnonzero(mask.any(axis=1))
+        if not len(rows):
+            return None
+        # the parts of the drawing the fit cut off its contour (extra arms...) are still the drawing's
+        for outline in stored_outlines(stored_parameters(root)):
+            mask |= fill_polygon(outline, w, h)
+        return mask, np.array(m, dtype=np.float64).reshape(3, 3), str(prim.GetPath()), rows[[0, -1]]
     return None
 
 
@@ -102,13 +113,12 @@ def stage_quality(stage_path: str, root, ctx=None):
     contour = _contour(ctx, root)
     if contour is None:
         return None, ["no CharanimContour with pixels, resolution and pixelToStage under the SkelRoot"]
-    mask, p2s, _ = contour
+    mask, p2s, _, rows = contour
     fitted = read_template(stage_path, skel_root=str(root.GetPath())).normalized()
     front, faces, offsets, ji, jw = template_arrays(fitted)
     # a fit that posed the template like the drawing is judged in that pose (its rest is another)
     angles = stored_pose_angles(root)
     front = pose_front(fitted, front, ji, jw, angles)
-    rows = np.flatnonzero(mask.any(axis=1))
     height = float(np.ptp(np.array([[0.0, rows[0], 1.0], [0.0, rows[-1] + 1.0, 1.0]]) @ p2s[:, 1]))
     bone = dominant_joints(ji, jw)
     where = vertex_namer([m.path for m in fitted.meshes], offsets)

@@ -60,6 +60,8 @@ __all__ = [
     "CUT_WEIGHT",
     "MISSING",
     "STUB",
+    "OUTLINE_POINTS",
+    "stored_outlines",
 ]
 
 #: A protrusion is cut only when it reaches at least this fraction of the height beyond its base.
@@ -78,6 +80,8 @@ CUT_WEIGHT = 0.2
 MISSING = 0.25
 #: Extra parts are cut this many base widths beyond their base by default (a stub is left).
 STUB = 0.75
+#: At most about this many points of a part's outline are stored (``outlinePx``).
+OUTLINE_POINTS = 160
 #: A single part is not cut when it takes more than this share of the silhouette.
 MAX_SHARE = 0.25
 _TIP_ROLES = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
@@ -97,19 +101,28 @@ class ExtraPart:
         The protrusion's tip, image pixels.
     share : float
         Its share of the silhouette's area.
+    outline : ndarray, shape (k, 2), optional
+        The arc cut off, image pixels (:func:`cut_extra_parts` sets it): with the stored contour
+        loop it gives back the whole drawing's silhouette (what the validator measures against).
     """
 
     start: int
     end: int
     tip: tuple
     share: float
+    outline: np.ndarray | None = dataclasses.field(default=None, compare=False)
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "contour": [int(self.start), int(self.end)],
             "tipPx": [round(float(self.tip[0]), 2), round(float(self.tip[1]), 2)],
             "share": round(float(self.share), 6),
         }
+        if self.outline is not None:
+            step = max(1, -(-len(self.outline) // OUTLINE_POINTS))
+            pts = np.vstack([self.outline[:-1:step], self.outline[-1:]])
+            out["outlinePx"] = np.round(pts, 2).tolist()
+        return out
 
 
 def parts_from_json(items, n_points: int, where: str = "stage") -> tuple:
@@ -456,14 +469,31 @@ def cut_extra_parts(contour, parts, template_bbox=None):
     loop, stage = np.roll(loop, -start, axis=0), np.roll(stage, -start, axis=0)
     w, h = contour.resolution
     cut = np.zeros((h, w), dtype=bool)
+    outlined = []
     for p in parts:
         arc = (p.start + np.arange((p.end - p.start) % n + 1)) % n
         cut |= fill_polygon(px[arc], w, h)
+        outlined.append(dataclasses.replace(p, outline=px[arc]))
     return dataclasses.replace(
         contour,
         points_px=loop,
         points=stage,
         pixel_to_stage=m,
         fit_mask=np.asarray(contour.mask, dtype=bool) & ~cut,
-        extra_parts=parts,
+        extra_parts=tuple(outlined),
     )
+
+
+def stored_outlines(parameters) -> list:
+    """The outlines (each (k, 2), image pixels) of the extra parts a fit's parameters store
+    (``extraParts[i]["outlinePx"]``); the malformed ones are left out."""
+    items = parameters.get("extraParts") if isinstance(parameters, dict) else None
+    out = []
+    for item in items if isinstance(items, list) else ():
+        try:
+            pts = np.asarray(item["outlinePx"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            continue
+        if pts.ndim == 2 and pts.shape[1] == 2 and len(pts) >= 3 and np.isfinite(pts).all():
+            out.append(pts)
+    return out

@@ -17,7 +17,7 @@ from charanim_usd.errors import CorrespondenceError
 from charanim_usd.schemas import tokens as tk
 from charanim_usd.usd.stage import open_stage
 
-__all__ = ["FitInputs", "read_fit_inputs", "stored_pose_angles"]
+__all__ = ["FitInputs", "read_fit_inputs", "stored_parameters", "stored_pose_angles"]
 
 
 @dataclass
@@ -130,6 +130,16 @@ def read_fit_inputs(stage_path, skel_root=None) -> FitInputs:
         parameters=parameters,
         pixel_to_stage=pixel_to_stage,
     )
+
+
+def stored_parameters(root) -> dict:
+    """A fitted SkelRoot prim's ``charanim:fit:parameters`` as a dict ({} when absent or not JSON)."""
+    attr = root.GetAttribute(tk.FIT_PARAMETERS) if root else None
+    try:
+        params = json.loads((attr.Get() if attr else None) or "{}")
+    except ValueError:
+        return {}
+    return params if isinstance(params, dict) else {}
 
 
 def stored_pose_angles(root, key: str = "poseAngles") -> dict:
