@@ -751,7 +751,7 @@ def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock)
     repair = repair_folds_near if proxy else repair_folds
     xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
     xy, flipped, folds["containedAfterRepair"] = contain_again(
-        front[:, :2], xy, faces, loop, contour, flipped
+        front[:, :2], xy, faces, loop, contour, flipped, iou=lambda p: silhouette_iou(p, faces, contour)
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
     folds["proxyVertices"] = int(proxy_vertices)

@@ -20,27 +20,42 @@ __all__ = ["contain_again", "lift_to_ground", "repair_folds", "repair_folds_near
 log = logging.getLogger(__name__)
 
 
-def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3):
+def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3, iou=None):
     """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
-    silhouette; pull them back in (:func:`contain`) and untangle what that turns over (the local
-    untangler, then the barrier method, whose result is pulled in again: up to ``rounds`` times),
-    kept when it leaves no more turned-over triangles than before. Returns (xy (n, 2), flipped,
-    vertices moved)."""
-    out, moved = xy, 0
-    for _ in range(rounds):
-        inside, more = contain(out, loop, contour.mask, contour.pixel_to_stage)
-        if not more:
-            break
-        moved += int(more)
-        out, left, _ = untangle(rest_xy, inside, faces, loop)
-        if left:
-            out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
+    silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
+    leaves no more turned-over triangles than before.
+
+    When the local untangler alone leaves more, the barrier method untangles it and its result is
+    pulled in and untangled again (up to ``rounds`` times in all); that result is kept only when it
+    leaves no more turned-over triangles, fewer vertices outside and, with ``iou`` (a callable:
+    x-y (n, 2) -> IoU with the drawing), an IoU at least :data:`IOU_KEPT` of the original's (the
+    barrier method can shrink a limb to lift a fold). Returns (xy (n, 2), flipped, vertices moved).
+    """
+    inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     if not moved:
         return xy, flipped, 0
-    left = int(np.count_nonzero(folded(rest_xy, out, faces)))
-    if left > flipped:
+    out, left, _ = untangle(rest_xy, inside, faces, loop)
+    if left <= flipped:
+        return out, left, int(moved)
+    best = None  # (vertices outside, xy, folds) of the best try that folds no more than before
+    for _ in range(rounds - 1):
+        out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
+        again, outside = contain(out, loop, contour.mask, contour.pixel_to_stage)
+        if left <= flipped and (best is None or outside < best[0]):
+            best = (outside, out, left)
+        if not outside:
+            break
+        out, left, _ = untangle(rest_xy, again, faces, loop)
+        if left <= flipped:
+            best = (contain(out, loop, contour.mask, contour.pixel_to_stage)[1], out, left)
+            break
+    if best is None or best[0] >= moved or (iou is not None and iou(best[1]) < iou(xy) - IOU_KEPT):
         return xy, flipped, 0
-    return out, left, moved
+    return best[1], best[2], int(moved - best[0])
+
+
+#: How much IoU the barrier round of :func:`contain_again` may cost.
+IOU_KEPT = 0.002
 
 
 def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3):
