@@ -135,7 +135,7 @@ def run_case(case, r, n):
 
     strokes, t_str, c_str = best_of(n, find_strokes, image, mask)
     line("strokes (outline, detail, fills)", t_str, c_str, f"outline found: {strokes.outline.present}")
-    kw = dict(unseen=strokes.back, side=strokes.side, side_inset=max(3, strokes.side_px))
+    kw = dict(unseen=strokes.back, side=strokes.side, side_inset=strokes.side_inset)
     _, t_clean, c_clean = best_of(
         n, bake_texture, v, f, atlas.st, atlas.st_indices, strokes.front, mask, p2s, resolution=r, **kw
     )

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from charanim_usd.checks.views import view_quality
+from charanim_usd.checks.views import extremity_detail, view_quality
 from charanim_usd.layers.material import texture_character
 from charanim_usd.layers.view_stage import read_view_stage
 
@@ -56,6 +56,23 @@ def measure(stage, times=(), colour=None):
         posed_corners=[vs.posed[t] for t in times],
     )
     return q, vs, ink
+
+
+def extremities(vs, times):
+    """Fine detail of the feet and hands seen around the character over the drawing's there
+    (:func:`charanim_usd.checks.views.extremity_detail`), at rest and at each time: largest ratio."""
+    out = {}
+    for name, part in vs.extremities.items():
+        if part.sum() < 4:
+            continue
+        ratios = [
+            extremity_detail(
+                c, vs.corner_st, vs.texture, vs.drawing, vs.pixel_to_stage, part, rest_corners=vs.corners
+            )["ratio"]
+            for c in [vs.corners] + [vs.posed[t] for t in times]
+        ]
+        out[name] = max(ratios)
+    return out
 
 
 def line(name, q):
@@ -87,6 +104,8 @@ def main(argv=None) -> int:
         q, vs, ink = measure(stage, times=[mid])
         dt = time.perf_counter() - t0
         print(line(f"{run.name} (default)", q), f" [{dt:.1f} s, outline {vs.outline_px:.1f} px]")
+        ext = extremities(vs, [mid])
+        print(f"{'':28s} detail seen around / drawn: " + ", ".join(f"{k} {v:.2f}" for k, v in ext.items()))
         with tempfile.TemporaryDirectory(prefix="bench_views_") as tmp:
             out = Path(tmp) / "mirror.usda"
             texture_character(run / "fit.usdc", out, back="mirror", outline=False)

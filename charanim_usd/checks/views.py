@@ -37,6 +37,7 @@ __all__ = [
     "view_quality",
     "side_outline_share",
     "seen_side_outline_share",
+    "extremity_detail",
 ]
 
 #: Barycentric sample points per triangle of the side measure.
@@ -184,6 +185,27 @@ def side_outline_share(
     return shares
 
 
+def _render_view(corners, azimuth, scale):
+    """Orthographic view of triangles from ``azimuth`` degrees about +y, ``scale`` pixels per unit.
+
+    Returns ``(w, h, key, tri, bary)`` of the front-most surface point at every covered pixel
+    (``key = y * w + x``), and the view direction (3,)."""
+    t = np.radians(azimuth)
+    v = np.array([np.sin(t), 0.0, np.cos(t)])
+    right = np.array([np.cos(t), 0.0, -np.sin(t)])
+    x, y, depth = corners @ right, corners[..., 1], corners @ v
+    px = np.stack([(x - x.min()) * scale + 1, (y.max() - y) * scale + 1], axis=-1)
+    w, h = int(np.ceil(px[..., 0].max())) + 2, int(np.ceil(px[..., 1].max())) + 2
+    tri, xs, ys, bary = rasterize_triangles(px, w, h)
+    z = np.einsum("ij,ij->i", bary, depth[tri])
+    key = ys * w + xs
+    order = np.lexsort((-z, key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    sel = order[first]
+    return w, h, key[sel], tri[sel], bary[sel], v
+
+
 def seen_side_outline_share(
     corners: np.ndarray,
     corner_st: np.ndarray,
@@ -211,34 +233,120 @@ def seen_side_outline_share(
     length = np.linalg.norm(normal, axis=1, keepdims=True)
     unit = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
     tex = np.asarray(texture, dtype=np.float32)
-    height = float(np.ptp(corners[..., 1])) or 1.0
-    scale = size / height
+    scale = size / (float(np.ptp(corners[..., 1])) or 1.0)
     shares = {}
     for a in azimuths:
-        t = np.radians(a)
-        v = np.array([np.sin(t), 0.0, np.cos(t)])
-        right = np.array([np.cos(t), 0.0, -np.sin(t)])
-        x, y, depth = corners @ right, corners[..., 1], corners @ v
-        px = np.stack([(x - x.min()) * scale + 1, (y.max() - y) * scale + 1], axis=-1)
-        w, h = int(np.ceil(px[..., 0].max())) + 2, int(np.ceil(px[..., 1].max())) + 2
-        tri, xs, ys, bary = rasterize_triangles(px, w, h)
-        z = np.einsum("ij,ij->i", bary, depth[tri])
-        key = ys * w + xs
-        order = np.lexsort((-z, key))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = key[order][1:] != key[order][:-1]
-        sel = order[first]
-        sideways = np.abs(unit[tri[sel]] @ v) < side
+        _, _, _, tri, bary, v = _render_view(corners, a, scale)
+        sideways = np.abs(unit[tri] @ v) < side
         if not sideways.any():
             shares[a] = 0.0
             continue
-        sel = sel[sideways]
-        st = np.einsum("ij,ijk->ik", bary[sel], corner_st[tri[sel]])
+        st = np.einsum("ij,ijk->ik", bary[sideways], corner_st[tri[sideways]])
         got = _sample(tex, st)[:, :3]
         shares[a] = float(
             (np.linalg.norm(got - np.asarray(colour, np.float64)[:3], axis=1) < tolerance).mean()
         )
     return shares
+
+
+def _detail_rms(image, region, sigma):
+    """RMS of ``image`` (h, w, 3) minus its local mean (a Gaussian of ``sigma`` pixels over
+    ``region`` only), over ``region`` eroded by one pixel (the region's own edge is no detail)."""
+    w = region.astype(np.float64)
+    den = ndimage.gaussian_filter(w, sigma)
+    inner = ndimage.binary_erosion(region) & (den > 1e-9)
+    if inner.sum() < 16:
+        return np.nan
+    out = 0.0
+    for c in range(3):
+        num = ndimage.gaussian_filter(np.where(region, image[..., c], 0.0), sigma)
+        mean = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-9)
+        out += float(((image[..., c] - mean)[inner] ** 2).mean())
+    return float(np.sqrt(out / 3.0))
+
+
+def extremity_detail(
+    corners: np.ndarray,
+    corner_st: np.ndarray,
+    texture: np.ndarray,
+    drawing: np.ndarray,
+    pixel_to_stage: np.ndarray,
+    part: np.ndarray,
+    azimuths=(45, 90, 135, 225, 270, 315),
+    size: int = 400,
+    sigma: float = 1.5,
+    rest_corners: np.ndarray | None = None,
+) -> dict:
+    """Fine detail of the texture over some triangles (the feet, the hands) seen from around the
+    character, against the drawing's own fine detail over the same triangles seen from the front.
+
+    Each view is rendered as :func:`seen_side_outline_share` renders it (``size`` pixels per
+    character height, the texture's colour, no shading); over the pixels whose front-most triangle
+    is in ``part``, the colour minus its local mean (a Gaussian of ``sigma`` pixels over those
+    pixels) is the fine detail, and its RMS the figure. The reference is the drawing itself,
+    sampled at the front view's pixels of the same triangles (prefiltered to the view's scale),
+    measured alike. A torn or spiky texture (stripes of unrelated colours, one triangle's colour
+    against its neighbour's) scores a ratio well above 1; a texture that continues the drawing's
+    colours round the part, about 1 or below.
+
+    Parameters
+    ----------
+    corners : (m, 3, 3) float
+        Triangle corners in front view space (y up, the front camera on +z).
+    corner_st : (m, 3, 2) float
+    texture : (R, S, C) float
+    drawing : (H, W, C) float
+    pixel_to_stage : (3, 3) float
+    part : (m,) bool
+        The triangles measured.
+    azimuths : sequence of float
+    size : int
+    sigma : float
+    rest_corners : (m, 3, 3) float, optional
+        The triangles at rest, where the drawing's reference is taken when ``corners`` is a pose
+        (default ``corners``).
+
+    Returns
+    -------
+    dict
+        ``drawing``: the drawing's RMS; ``views``: azimuth -> the texture's RMS; ``ratio``: the
+        largest view's over the drawing's (NaN when the part shows fewer than 16 pixels).
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    part = np.asarray(part, dtype=bool)
+    tex = np.asarray(texture, dtype=np.float32)
+    drawing = np.asarray(drawing, dtype=np.float32)[..., :3]
+    rest = corners if rest_corners is None else np.asarray(rest_corners, dtype=np.float64)
+    scale = size / (float(np.ptp(rest[..., 1])) or 1.0)  # the rest pose's height: one scale per character
+    pixel = float(np.sqrt(abs(np.linalg.det(np.asarray(pixel_to_stage)[:2, :2]))))
+    shrink = 1.0 / max(scale * pixel, 1e-12)  # drawing pixels per view pixel
+    blurred = drawing
+    if shrink > 1.0:
+        blurred = ndimage.gaussian_filter(drawing, (0.5 * shrink, 0.5 * shrink, 0))
+    inv = np.linalg.inv(np.asarray(pixel_to_stage, dtype=np.float64))
+
+    def rms(a, colour_of, where=corners):
+        w, h, key, tri, bary, _ = _render_view(where, a, scale)
+        keep = part[tri]
+        img = np.zeros((h * w, 3))
+        img[key[keep]] = colour_of(tri[keep], bary[keep])
+        region = np.zeros(h * w, dtype=bool)
+        region[key[keep]] = True
+        return _detail_rms(img.reshape(h, w, 3), region.reshape(h, w), sigma)
+
+    def from_texture(tri, bary):
+        return _sample(tex, np.einsum("ij,ijk->ik", bary, corner_st[tri]))[:, :3]
+
+    def from_drawing(tri, bary):
+        xy = np.einsum("ij,ijk->ik", bary, rest[tri, :, :2])
+        px = np.c_[xy, np.ones(len(xy))] @ inv
+        return sample_bilinear(blurred, to_centres(px[:, :2]))[:, :3]
+
+    reference = rms(0, from_drawing, rest)
+    views = {a: rms(a, from_texture) for a in azimuths}
+    worst = max((v for v in views.values() if np.isfinite(v)), default=np.nan)
+    ratio = worst / reference if np.isfinite(worst) and reference > 0 else np.nan
+    return {"drawing": reference, "views": views, "ratio": float(ratio)}
 
 
 def view_quality(

@@ -18,7 +18,7 @@ import numpy as np
 from charanim_usd.core.geometry import triangulate
 from charanim_usd.errors import TextureError
 
-__all__ = ["ViewStage", "read_view_stage"]
+__all__ = ["ViewStage", "read_view_stage", "extremity_joints"]
 
 
 @dataclass
@@ -42,6 +42,9 @@ class ViewStage:
         Mean offset of the shell from the mesh in drawing pixels (0 without a shell).
     time_range : (float, float)
         The stage's start and end time codes.
+    extremities : dict
+        ``"feet"``, ``"hands"`` -> (m,) bool: triangles all of whose corners are skinned mostly to
+        a foot, toe or hand joint or a joint below one (:func:`extremity_joints`).
     """
 
     corners: np.ndarray
@@ -54,6 +57,25 @@ class ViewStage:
     outline_colour: np.ndarray | None
     outline_px: float
     time_range: tuple = field(default=(0.0, 0.0))
+    extremities: dict = field(default_factory=dict)
+
+
+def extremity_joints(names, parents, positions) -> dict:
+    """``"feet"``, ``"hands"`` -> (J,) bool: the joints with the roles ``l_foot``, ``r_foot``,
+    ``l_toe``, ``r_toe`` (``l_hand``, ``r_hand``) and every joint below one
+    (:func:`charanim_usd.anim.jointmap.assign_roles`)."""
+    from charanim_usd.anim.jointmap import assign_roles
+
+    _, roles, _ = assign_roles(names, parents, positions)
+    parents = np.asarray(parents, dtype=np.int64)
+    out = {}
+    for name, wanted in (("feet", ("foot", "toe")), ("hands", ("hand",))):
+        flag = np.array([roles.get(i, "").split("_")[-1] in wanted for i in range(len(names))])
+        for j in range(len(names)):  # parents precede children
+            if parents[j] >= 0 and flag[parents[j]]:
+                flag[j] = True
+        out[name] = flag
+    return out
 
 
 def _bound_texture(prim, where):
@@ -148,6 +170,8 @@ def read_view_stage(path, times=()) -> ViewStage:
     posed_xf = {t: evaluator.skinning_transforms(tpl.skeleton_path, [t])[0] for t in times}
     earliest = Usd.TimeCode.EarliestTime()
     corners, posed, sts, colour, offsets, texture_path = [], {t: [] for t in times}, [], None, [], None
+    joint_flags = extremity_joints(tpl.joint_names, tpl.parents, tpl.bind_transforms[:, 3, :3])
+    extremities = {k: [] for k in joint_flags}
     for m in tpl.meshes:
         prim = stage.GetPrimAtPath(m.path)
         if is_outline_shell(prim):
@@ -164,6 +188,9 @@ def read_view_stage(path, times=()) -> ViewStage:
         if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:  # inward winding: reverse
             tri_fv, tris = tri_fv[:, ::-1], tris[:, ::-1]
         corners.append(rest[tris])
+        dominant = _dominant_joint(m)
+        for k, flag in joint_flags.items():
+            extremities[k].append(flag[dominant][tris].all(axis=1))
         for t, xf in posed_xf.items():
             posed[t].append(tpl.to_front(evaluator.skinned_points(m.path, points, xf, t))[tris])
         tex, name = _bound_texture(prim, where)
@@ -189,4 +216,12 @@ def read_view_stage(path, times=()) -> ViewStage:
         outline_colour=colour,
         outline_px=float(np.mean(offsets)) / pixel if offsets else 0.0,
         time_range=(float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())),
+        extremities={k: np.concatenate(v) for k, v in extremities.items()},
     )
+
+
+def _dominant_joint(mesh) -> np.ndarray:
+    """(n,) int: the skeleton joint of each point's largest skinning weight."""
+    idx = np.asarray(mesh.joint_indices, dtype=np.int64)
+    best = np.argmax(np.asarray(mesh.joint_weights, dtype=np.float64), axis=1)
+    return idx[np.arange(len(idx)), best]

@@ -62,11 +62,17 @@ __all__ = [
     "fill_outside",
     "pad_texture",
     "write_texture",
+    "side_weight",
 ]
 
 
-#: Triangles whose unit normal has |z| below this face sideways (:func:`bake_texture`'s ``unseen``).
+#: Surface whose unit normal has |z| below this faces sideways (:func:`bake_texture`'s ``unseen``).
 SIDE = 0.3
+#: The side colour blends in from |n.z| = SIDE_HIGH (none) to SIDE_LOW (all): a crumpled patch (a
+#: fitted sole, a hand) whose triangles' facing flips about the threshold shows a gradual change,
+#: not one triangle of projected colour against its neighbour of side colour. Surface facing the
+#: front more than :data:`SIDE` keeps the projection (the front view shows it).
+SIDE_LOW, SIDE_HIGH = 0.2, 0.3
 
 
 @dataclass(frozen=True)
@@ -280,12 +286,13 @@ def _seen_texels(corners, tri, vals, depth, p2s, depth_epsilon):
     return seen_s
 
 
-def _side_triangles(corners) -> np.ndarray:
-    """(m,) bool: triangles whose unit normal's z (toward the front camera) is below :data:`SIDE`."""
+def side_weight(corners: np.ndarray) -> np.ndarray:
+    """(m,) float32: weight of the side colour of each triangle (m, 3, 3) by its unit normal's |z|
+    (facing the front camera): 1 up to :data:`SIDE_LOW`, 0 from :data:`SIDE_HIGH`, linear between."""
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.linalg.norm(normal, axis=1)
-    nz = np.divide(normal[:, 2], norm, out=np.zeros(len(corners)), where=norm > 0)
-    return np.abs(nz) < SIDE
+    facing = np.abs(np.divide(normal[:, 2], norm, out=np.zeros(len(corners)), where=norm > 0))
+    return np.clip((SIDE_HIGH - np.asarray(facing, dtype=np.float32)) / (SIDE_HIGH - SIDE_LOW), 0.0, 1.0)
 
 
 def _pulled_inside(pix, mask, inset):
@@ -300,15 +307,15 @@ def _pulled_inside(pix, mask, inset):
     return np.stack([ix[py, px], iy[py, px]], axis=1).astype(np.float32)
 
 
-def _shade(image, mask, key, pix, seen_s, r, unseen=None, side_s=None, side=None, inset=3):
+def _shade(image, mask, key, pix, seen_s, r, unseen=None, side_w=None, side=None, inset=3):
     """Texel colours: every covered texel takes the (outside-filled) image's colour at its pixel.
 
     ``unseen`` (H, W, C), when given, colours the texels the front does not see (at the same x-y);
-    ``side_s`` (N,) bool marks texels of side-facing triangles, which take ``side``'s colour
-    (default ``unseen``'s) at the nearest pixel ``inset`` pixels inside the silhouette (the nearest
-    front surface), seen or not. Returns ``texture`` (r, r, C) float32, ``covered`` and ``seen`` (r, r) bool. A texel on an
-    edge shared by two triangles is written twice; either sample is right, but seen wins over
-    unseen (written last).
+    ``side_w`` (N,) float in [0, 1] is the share of the side colour in each texel: ``side``'s
+    colour (default ``unseen``'s) at the nearest pixel ``inset`` pixels inside the silhouette (the
+    nearest front surface), seen or not. Returns ``texture`` (r, r, C) float32, ``covered`` and
+    ``seen`` (r, r) bool. A texel on an edge shared by two triangles is written twice; either
+    sample is right, but seen wins over unseen (written last).
     """
     iy, ix = ndimage.distance_transform_edt(~mask, return_distances=False, return_indices=True)
     colour = sample_bilinear(image.astype(np.float32, copy=False)[iy, ix], pix)
@@ -316,9 +323,12 @@ def _shade(image, mask, key, pix, seen_s, r, unseen=None, side_s=None, side=None
         other = unseen.astype(np.float32, copy=False)[iy, ix]
         back = ~seen_s
         colour[back] = sample_bilinear(other, pix[back])
-        if side_s is not None and side_s.any():
+        part = np.flatnonzero(side_w > 0) if side_w is not None else np.zeros(0, np.int64)
+        if len(part):
             src = other if side is None else side.astype(np.float32, copy=False)[iy, ix]
-            colour[side_s] = sample_bilinear(src, _pulled_inside(pix[side_s], mask, inset))
+            w = side_w[part, None].astype(np.float32)
+            side_colour = sample_bilinear(src, _pulled_inside(pix[part], mask, inset))
+            colour[part] = colour[part] * (1.0 - w) + side_colour * w
     c = image.shape[2]
     texture = np.zeros((r * r, c), dtype=np.float32)
     covered = np.zeros(r * r, dtype=bool)
@@ -377,9 +387,11 @@ def bake_texture(
         Cell size of the gutter fill (:func:`pad_texture`); 1 is the exact nearest covered texel.
     unseen : (H, W, C) float, optional
         Colours of unseen surface (at its x-y; :func:`charanim_usd.texture.strokes.find_strokes`).
-        Given, texels of triangles with |n.z| < :data:`SIDE` take ``side`` (default ``unseen``) at
-        the nearest pixel ``side_inset`` pixels inside the silhouette (the front surface next to
-        them), not the one image pixel their whole triangle projects to.
+        Given, triangles facing sideways (unit normal's |z| below :data:`SIDE`) take ``side``
+        (default ``unseen``) at the nearest pixel ``side_inset`` pixels inside the silhouette (the
+        front surface next to them), not the one image pixel their whole triangle projects to; the
+        side colour blends in between :data:`SIDE_HIGH` and :data:`SIDE_LOW` (:func:`side_weight`),
+        so a crumpled patch whose facing flips between triangles shows no torn seam.
     side : (H, W, C) float, optional
     side_inset : int
 
@@ -428,15 +440,14 @@ def bake_texture(
 
     t0 = time.perf_counter()
     seen_s = _seen_texels(corners, tri, vals, depth, p2s, depth_epsilon)
+    side_w = None
     if unseen is not None:
         unseen, _ = image_and_mask(unseen, mask, "bake (unseen colours)")
-        side_s = _side_triangles(corners)[tri]
-    else:
-        side_s = None
+        side_w = side_weight(corners)[tri]
     if side is not None:
         side, _ = image_and_mask(side, mask, "bake (side colours)")
     texture, covered, seen = _shade(
-        image, mask, key, vals[:, :2], seen_s, r, unseen, side_s, side, inset=side_inset
+        image, mask, key, vals[:, :2], seen_s, r, unseen, side_w, side, inset=side_inset
     )
     timings["shade"] = time.perf_counter() - t0
 

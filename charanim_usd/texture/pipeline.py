@@ -225,7 +225,7 @@ def texture_arrays(
         back="nearest" if back == "nearest" else "mirror",
         unseen={"clean": strokes.back, "image": back_colours}.get(back, strokes.front),
         side=strokes.side if back in ("clean", "image") else None,
-        side_inset=max(3, strokes.side_px),
+        side_inset=strokes.side_inset,
     )
     for k, v in bake.timings.items():
         laps.timings[f"bake_{k}"] = v

@@ -51,6 +51,11 @@ __all__ = [
 RING_SHARE = 0.6
 #: The back's Gaussian softening, as a share of the square root of the silhouette's area.
 BACK_SOFTNESS = 0.02
+#: The side colour's median filter, in pixels of the image scaled to 384 pixels: a band up to
+#: about half as thick (a sole's rim line, a seam, a stroke) does not show on side-facing surface.
+SIDE_MEDIAN = 9
+#: Share of its surroundings' contrast to the ink by which a faint ink pixel is darker than them.
+FAINT_SHARE = 0.35
 #: Largest colour distance (RGB in [0, 1]) of an ink pixel from the outline colour.
 INK_TOLERANCE = 0.22
 
@@ -98,10 +103,13 @@ class Strokes:
     clean : (H, W, C) float32
         Strokes and detail inpainted, outside the silhouette filled from the inside.
     side : (H, W, C) float32
-        ``clean`` median-filtered over about 1.5 % of the image's longer side: the colour of
+        ``clean`` median-filtered over :data:`SIDE_MEDIAN` / 384 of the image's longer side: the colour of
         side-facing surface, which shows no band thinner than that (a sole's rim line, a seam).
     side_px : int
         That filter's size in image pixels.
+    side_inset : int
+        How far inside the silhouette side-facing surface takes its colour, in image pixels: past
+        the silhouette's band (5 pixels of the image scaled to 384, 3 at least).
     back : (H, W, C) float32
         ``clean`` smoothed by a Gaussian of :data:`BACK_SOFTNESS` times the square root of the
         silhouette's area: the colour of the back, whose parts and large patterns (stripes, belts)
@@ -115,6 +123,7 @@ class Strokes:
     side: np.ndarray
     side_px: int
     back: np.ndarray
+    side_inset: int = 3
 
 
 def srgb_to_linear(c) -> np.ndarray:
@@ -183,6 +192,7 @@ def find_outline(image: np.ndarray, mask: np.ndarray) -> Outline:
     near = strokes & (depth <= cap)
     edge = mask & (depth <= 1.0)
     width = float(near.sum()) / max(float(edge.sum()), 1.0)
+    strokes = _grown_strokes(rgb, mask, strokes, colour, width)
     # the line starts at the first 1-pixel layer that is mostly ink (a mask drawn a little wider
     # than the line leaves a margin before it) and is about ``width`` deep
     layers = np.ceil(depth[mask & (depth <= cap)]).astype(np.int64)
@@ -195,6 +205,36 @@ def find_outline(image: np.ndarray, mask: np.ndarray) -> Outline:
     band |= _margin(near, mask, depth, max(start, 0) + 1.0)
     strokes = ndimage.binary_dilation(strokes, grow, iterations=2) & mask  # the anti-aliased rim too
     return Outline(True, colour, width, band, strokes | band, share)
+
+
+def _grown_strokes(rgb, mask, seeds, colour, width):
+    """The strokes ``seeds`` grown through the faint parts of the same lines (hysteresis).
+
+    A pencil or pen line fades along its length and where it crosses another: pixels there are
+    farther from the ink colour than :data:`INK_TOLERANCE` but still a line. A *faint ink* pixel
+    is darker than its surroundings with thin dark lines removed (a grey closing of the luminance
+    over about twice the line's width) by at least :data:`FAINT_SHARE` of that surrounding's
+    contrast to the ink, or at least as dark as the ink (a line in shadow, pressed harder), and
+    within twice :data:`INK_TOLERANCE` of the ink colour. Faint ink
+    connected to a stroke, or within 2 pixels of one (a break in the line), joins it. Large
+    dark regions are no faint ink (the closing keeps them), so only lines grow.
+    """
+    lum = rgb @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    ink_lum = float(np.dot(colour[:3], [0.2126, 0.7152, 0.0722]))
+    k = 2 * int(np.ceil(width)) + 3
+    paper = ndimage.grey_closing(lum, size=(k, k))
+    contrast = paper - ink_lum
+    faint = mask & (((contrast > 0.08) & (lum < paper - FAINT_SHARE * contrast)) | (lum <= ink_lum))
+    faint &= np.linalg.norm(rgb - colour.astype(np.float32), axis=2) < 2.0 * INK_TOLERANCE
+    faint &= ~seeds
+    if not faint.any() or not seeds.any():
+        return seeds
+    eight = np.ones((3, 3), bool)
+    labels, _ = ndimage.label(faint, structure=eight)
+    gap = 2
+    reach = ndimage.binary_dilation(seeds, eight, iterations=gap)
+    joined = np.unique(labels[reach & (labels > 0)])
+    return seeds | np.isin(labels, joined[joined > 0])
 
 
 def _margin(line, mask, depth, deepest):
@@ -315,7 +355,9 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
     detail = fine_detail(unstroked, mask)
     clean = _fill(front, found.strokes | detail | ~mask)
     step = _analysis_step(mask.shape)
-    side_small = ndimage.median_filter(clean[::step, ::step], size=(5, 5, 1), mode="nearest")
+    side_small = ndimage.median_filter(
+        clean[::step, ::step], size=(SIDE_MEDIAN, SIDE_MEDIAN, 1), mode="nearest"
+    )
     sigma = BACK_SOFTNESS * float(np.sqrt(mask.sum())) / step
     back_small = ndimage.gaussian_filter(
         clean[::step, ::step], (sigma, sigma, 0), mode="nearest", truncate=3.0
@@ -326,7 +368,8 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
         front=front,
         clean=clean,
         side=_upsample(side_small, mask.shape),
-        side_px=5 * step,
+        side_px=SIDE_MEDIAN * step,
+        side_inset=max(3, 5 * step),
         back=_upsample(back_small, mask.shape),
     )
 
