@@ -136,6 +136,48 @@ def _with_skipped_faces(st, indices, vmapping, faces, skip, n_points):
     return st, st_indices, vmapping
 
 
+def _groups(vertices, faces, kept, priority, other_scale):
+    """The meshes xatlas gets: ``(points, faces, face ids, point ids)`` per group of kept faces
+    (one group without ``priority``; else the priority faces, then the others scaled)."""
+    if priority is None:
+        return [(vertices, faces[kept], kept, np.arange(len(vertices)))]
+    priority = np.asarray(priority, dtype=bool)
+    if priority.shape != (len(faces),) or not 0.0 < float(other_scale) <= 1.0:
+        raise TextureError(
+            f"atlas: priority must have shape ({len(faces)},) and other_scale be in (0, 1], "
+            f"got {priority.shape} and {other_scale}"
+        )
+    out = []
+    for ids, scale in ((kept[priority[kept]], 1.0), (kept[~priority[kept]], float(other_scale))):
+        if len(ids) == 0:
+            continue
+        used, local = np.unique(faces[ids], return_inverse=True)
+        pts = vertices[used]
+        pts = pts.mean(axis=0) + (pts - pts.mean(axis=0)) * scale
+        out.append((pts, local.reshape(-1, 3), ids, used))
+    return out
+
+
+def _joined_meshes(atlas, groups, faces, kept):
+    """xatlas's output meshes as one: ``vmapping`` (k,) into the input points, ``indices``
+    (len(kept), 3) in ``kept`` order, ``uvs`` (k, 2)."""
+    vm, ind, uv, order = [], [], [], []
+    base = 0
+    for i, (_, sub_faces, ids, used) in enumerate(groups):
+        vmapping, indices, uvs = atlas.get_mesh(i)
+        vmapping = vmapping.astype(np.int64)
+        indices = indices.astype(np.int64)
+        if indices.shape != sub_faces.shape or not np.array_equal(vmapping[indices], sub_faces):
+            raise TextureError("atlas: xatlas changed the face order or corners; cannot map UVs back")
+        vm.append(used[vmapping])
+        ind.append(indices + base)
+        uv.append(uvs)
+        order.append(ids)
+        base += len(vmapping)
+    rank = np.argsort(np.concatenate(order), kind="stable")  # back to kept order
+    return np.concatenate(vm), np.concatenate(ind)[rank], np.concatenate(uv)
+
+
 def build_atlas(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -146,6 +188,8 @@ def build_atlas(
     chart_faces: int | None = 200,
     pack_resolution: int | None = 1024,
     max_iterations: int = 0,
+    priority: np.ndarray | None = None,
+    other_scale: float = 1.0,
 ) -> Atlas:
     """Parametrize a triangle mesh with xatlas into one square atlas.
 
@@ -178,6 +222,14 @@ def build_atlas(
         ``ChartOptions.max_iterations``: rounds of re-seeding and re-growing the charts after the
         first growth (xatlas's default is 1). 0 keeps the first charts: less time for somewhat more
         charts at the same utilization and front fidelity (``bench/bench_texture.py`` prints both).
+    priority : (m,) bool, optional
+        Faces parametrized at the full texel density; the others (given to xatlas as a second mesh,
+        scaled by ``other_scale`` about the centroid, so their charts are as many times smaller) get
+        less texture. The character gives its front-facing faces priority: they show the drawing at
+        its own resolution, while its back and sides show softened colours. The two sets never
+        share a chart.
+    other_scale : float
+        In (0, 1]: linear size of the non-priority faces' charts relative to priority ones.
 
     Returns
     -------
@@ -213,21 +265,19 @@ def build_atlas(
         vertices, faces[kept], resolution, padding, bilinear, chart_faces, pack_resolution
     )
     charts.max_iterations = int(max_iterations)
+    groups = _groups(vertices, faces, kept, priority, other_scale)
     atlas = xatlas.Atlas()
-    atlas.add_mesh(
-        np.ascontiguousarray(vertices, dtype=np.float32), np.ascontiguousarray(faces[kept], dtype=np.uint32)
-    )
+    for pts, sub_faces, _, _ in groups:
+        atlas.add_mesh(
+            np.ascontiguousarray(pts, dtype=np.float32), np.ascontiguousarray(sub_faces, dtype=np.uint32)
+        )
     try:
         atlas.generate(chart_options=charts, pack_options=pack)
     except Exception as exc:  # xatlas raises RuntimeError on bad meshes
         raise TextureError(f"atlas: xatlas failed: {exc}") from exc
     if atlas.atlas_count != 1:
         raise TextureError(f"atlas: xatlas made {atlas.atlas_count} atlases, expected one")
-    vmapping, indices, uvs = atlas.get_mesh(0)
-    vmapping = vmapping.astype(np.int64)
-    indices = indices.astype(np.int64)
-    if indices.shape != (len(kept), 3) or not np.array_equal(vmapping[indices], faces[kept]):
-        raise TextureError("atlas: xatlas changed the face order or corners; cannot map UVs back")
+    vmapping, indices, uvs = _joined_meshes(atlas, groups, faces, kept)
 
     width, height = int(atlas.width), int(atlas.height)
     # xatlas normalizes u by width and v by height; rescale uniformly so texels stay square.

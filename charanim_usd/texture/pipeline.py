@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from charanim_usd.core.geometry import triangulate
+from charanim_usd.core.geometry import face_normals, triangulate
 from charanim_usd.core.raster import rasterize_triangles, to_pixels
 from charanim_usd.errors import TextureError
 from charanim_usd.texture.atlas import Atlas, build_atlas
-from charanim_usd.texture.bake import Bake, bake_texture, sample_texture
+from charanim_usd.texture.bake import SIDE, Bake, bake_texture, sample_texture
 from charanim_usd.texture.meshcheck import check_mesh
 from charanim_usd.texture.plate import make_plate
 from charanim_usd.texture.strokes import find_strokes
@@ -39,6 +39,11 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: Linear texel density of the faces that do not face the front (|n.z| <= SIDE or away: their
+#: colours are the softened back and the median-filtered side) relative to the front-facing ones,
+#: whose texels show the drawing: the front gets the larger share of the texture.
+OTHER_SCALE = 0.5
 
 
 class Laps:
@@ -207,7 +212,18 @@ def texture_arrays(
         (log.debug if rep.clean else log.warning)("%s: %s", m.name, rep.summary())
     laps("meshcheck")
 
-    atlas = build_atlas(verts, faces, resolution=resolution, padding=padding, skip_faces=skip)
+    normal = face_normals(verts, bake_faces)
+    length = np.linalg.norm(normal, axis=1)
+    front_facing = normal[:, 2] > SIDE * length  # the faces the drawing shows at its resolution
+    atlas = build_atlas(
+        verts,
+        faces,
+        resolution=resolution,
+        padding=padding,
+        skip_faces=skip,
+        priority=front_facing,
+        other_scale=OTHER_SCALE,
+    )
     laps("atlas")
     st_idx = atlas.st_indices.reshape(-1, 3)
     bake_idx = np.where(flipped[:, None], st_idx[:, [0, 2, 1]], st_idx).ravel()
