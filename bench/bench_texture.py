@@ -11,7 +11,9 @@ with its default chart growing (``max_iterations=1``) vs the tuned default (0), 
 nearest-texel gutter (``pad_factor=1``) vs the coarse one (2), PNG at OpenImageIO's default
 compression vs level 1; the default texturing (strokes found and inpainted, the bake with back
 and side colours, ``--back clean``) vs the plain projection. Front fidelity (``charanim_usd.texture.pipeline.front_fidelity`` on the 8-bit
-texture) is printed for each atlas, so a faster option that costs quality shows.
+texture) is printed for each atlas, so a faster option that costs quality shows. Both atlases
+chart the front-facing faces at full density and the others at ``OTHER_SCALE``, in charts of
+``SPLIT_CHART_FACES`` faces (as ``charanim texture`` does with its default ``--back clean``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import pymeshlab
 
 from charanim_usd.texture.atlas import build_atlas
 from charanim_usd.texture.meshcheck import check_mesh
-from charanim_usd.texture.bake import bake_texture, depth_buffer, write_texture
+from charanim_usd.texture.bake import SIDE, bake_texture, depth_buffer, write_texture
+from charanim_usd.texture.pipeline import OTHER_SCALE, SPLIT_CHART_FACES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -117,9 +120,23 @@ def run_case(case, r, n):
     rep, t_check, c_check = best_of(n, check_mesh, v, f)
     line("meshcheck", t_check, c_check, rep.summary()[:60])
     atl = {}
+    normal = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    prio = dict(
+        priority=normal[:, 2] > SIDE * np.linalg.norm(normal, axis=1),
+        other_scale=OTHER_SCALE,
+        chart_faces=SPLIT_CHART_FACES,
+    )
     for label, it in (("xatlas max_iterations=1 (baseline)", 1), ("xatlas max_iterations=0", 0)):
         a, t, c = best_of(
-            n, build_atlas, v, f, resolution=r, padding=8, skip_faces=rep.atlas_skip, max_iterations=it
+            n,
+            build_atlas,
+            v,
+            f,
+            resolution=r,
+            padding=8,
+            skip_faces=rep.atlas_skip,
+            max_iterations=it,
+            **prio,
         )
         atl[it] = (a, t, c)
         line(label, t, c, f"{a.chart_count} charts, gap {a.gap_texels:.1f} texels")

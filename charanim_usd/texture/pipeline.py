@@ -40,10 +40,13 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Linear texel density of the faces that do not face the front (|n.z| <= SIDE or away: their
-#: colours are the softened back and the median-filtered side) relative to the front-facing ones,
-#: whose texels show the drawing: the front gets the larger share of the texture.
-OTHER_SCALE = 0.5
+#: With ``back="clean"``: linear texel density of the faces that do not face the front
+#: (|n.z| <= SIDE or away: their colours are the softened back and the median-filtered side)
+#: relative to the front-facing ones, whose texels show the drawing: the front gets the larger
+#: share of the texture (the back's softening spans tens of texels, the side's median about ten).
+OTHER_SCALE = 0.4
+#: Largest chart (in mean face areas) of the front-priority atlas (:func:`_character_atlas`).
+SPLIT_CHART_FACES = 100
 
 
 class Laps:
@@ -212,18 +215,7 @@ def texture_arrays(
         (log.debug if rep.clean else log.warning)("%s: %s", m.name, rep.summary())
     laps("meshcheck")
 
-    normal = face_normals(verts, bake_faces)
-    length = np.linalg.norm(normal, axis=1)
-    front_facing = normal[:, 2] > SIDE * length  # the faces the drawing shows at its resolution
-    atlas = build_atlas(
-        verts,
-        faces,
-        resolution=resolution,
-        padding=padding,
-        skip_faces=skip,
-        priority=front_facing,
-        other_scale=OTHER_SCALE,
-    )
+    atlas = _character_atlas(verts, faces, bake_faces, skip, resolution, padding, back)
     laps("atlas")
     st_idx = atlas.st_indices.reshape(-1, 3)
     bake_idx = np.where(flipped[:, None], st_idx[:, [0, 2, 1]], st_idx).ravel()
@@ -265,6 +257,27 @@ def texture_arrays(
         plate=plate,
         mesh_reports=reports,
         outline=strokes.outline,
+    )
+
+
+def _character_atlas(verts, faces, bake_faces, skip, resolution, padding, back) -> Atlas:
+    """The atlas of the character's triangles: with ``back="clean"`` the front-facing ones (|n.z|
+    above :data:`SIDE` in the bake's winding ``bake_faces``) charted at full density and the others
+    at :data:`OTHER_SCALE`, in charts of at most :data:`SPLIT_CHART_FACES` faces (the two meshes
+    xatlas then packs cost as much as one with the default charts); else one mesh."""
+    if back != "clean":  # the other backs show a drawing's detail: the same density
+        return build_atlas(verts, faces, resolution=resolution, padding=padding, skip_faces=skip)
+    normal = face_normals(verts, bake_faces)
+    front_facing = normal[:, 2] > SIDE * np.linalg.norm(normal, axis=1)
+    return build_atlas(
+        verts,
+        faces,
+        resolution=resolution,
+        padding=padding,
+        skip_faces=skip,
+        chart_faces=SPLIT_CHART_FACES,
+        priority=front_facing,
+        other_scale=OTHER_SCALE,
     )
 
 

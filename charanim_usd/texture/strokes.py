@@ -51,9 +51,10 @@ __all__ = [
 RING_SHARE = 0.6
 #: The back's Gaussian softening, as a share of the square root of the silhouette's area.
 BACK_SOFTNESS = 0.02
-#: The side colour's median filter, in pixels of the image scaled to 384 pixels: a band up to
-#: about half as thick (a sole's rim line, a seam, a stroke) does not show on side-facing surface.
-SIDE_MEDIAN = 9
+#: The side colour's median filter: 5 pixels of the image scaled to 384 / SIDE_COARSE pixels (10
+#: of 384): a band up to about half as thick (a sole's rim line, a seam, a stroke) does not show on
+#: side-facing surface. The coarser grid makes the filter 13 times cheaper than 9 pixels at 384.
+SIDE_COARSE = 2
 #: Share of its surroundings' contrast to the ink by which a faint ink pixel is darker than them.
 FAINT_SHARE = 0.35
 #: Largest colour distance (RGB in [0, 1]) of an ink pixel from the outline colour.
@@ -103,7 +104,7 @@ class Strokes:
     clean : (H, W, C) float32
         Strokes and detail inpainted, outside the silhouette filled from the inside.
     side : (H, W, C) float32
-        ``clean`` median-filtered over :data:`SIDE_MEDIAN` / 384 of the image's longer side: the colour of
+        ``clean`` median-filtered over 10 / 384 of the image's longer side (:data:`SIDE_COARSE`): the colour of
         side-facing surface, which shows no band thinner than that (a sole's rim line, a seam).
     side_px : int
         That filter's size in image pixels.
@@ -355,9 +356,8 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
     detail = fine_detail(unstroked, mask)
     clean = _fill(front, found.strokes | detail | ~mask)
     step = _analysis_step(mask.shape)
-    side_small = ndimage.median_filter(
-        clean[::step, ::step], size=(SIDE_MEDIAN, SIDE_MEDIAN, 1), mode="nearest"
-    )
+    coarse = SIDE_COARSE * step
+    side_small = ndimage.median_filter(clean[::coarse, ::coarse], size=(5, 5, 1), mode="nearest")
     sigma = BACK_SOFTNESS * float(np.sqrt(mask.sum())) / step
     back_small = ndimage.gaussian_filter(
         clean[::step, ::step], (sigma, sigma, 0), mode="nearest", truncate=3.0
@@ -368,7 +368,7 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
         front=front,
         clean=clean,
         side=_upsample(side_small, mask.shape),
-        side_px=SIDE_MEDIAN * step,
+        side_px=5 * coarse,
         side_inset=max(3, 5 * step),
         back=_upsample(back_small, mask.shape),
     )
