@@ -97,9 +97,9 @@ def test_priority_faces_get_the_given_density_ratio():
     ratio = np.median(d[front]) / np.median(d[~front])
     assert ratio == pytest.approx(2.0, rel=0.1), ratio
     plain = _density(build_atlas(pts, faces, resolution=512, padding=2), pts, faces)
-    assert np.median(d[front]) > 1.3 * np.median(
-        plain[front]
-    )  # the front has more texels than with no priority
+    # the front's share of the texture rises from 1/2 to 1/1.25: sqrt(1.6) = 1.26 times the density
+    # at equal packing
+    assert np.median(d[front]) > 1.1 * np.median(plain[front])
 
 
 def test_extremity_detail_flat_and_torn():
