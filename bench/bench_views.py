@@ -13,7 +13,10 @@ relative to the drawing's view, where a projection smears the silhouette's pixel
 over 8 views around the character at rest and mid-walk (at 90 degrees the front itself faces
 sideways, with the drawing's interior strokes on it). Targets (issue 15): back detail
 correlation <= 0.2, side-facing area in outline colour <= 1 % (every view, rest and mid-walk),
-front fidelity <= 2/255 away from the outline band. Prints the load average: the machine is shared.
+front fidelity <= 2/255 away from the outline band. Also: the fine detail of the feet and hands seen
+from around (:func:`charanim_usd.checks.views.extremity_detail`, over the drawing's own: a torn
+or spiky texture is well above 1) and the soles at rest (the lowest point over the template's,
+in heights; target within 0.5 %). Prints the load average: the machine is shared.
 """
 
 from __future__ import annotations
@@ -75,6 +78,40 @@ def extremities(vs, times):
     return out
 
 
+def lowest_and_height(path):
+    """(lowest y, height) of a stage's skinned meshes at the bind pose in front view (y up),
+    through UsdSkel, outline shells left out."""
+    from pxr import Gf, Usd, Vt
+
+    from charanim_usd.usd.outline import is_outline_shell
+    from charanim_usd.usd.skinning import UsdSkelEvaluator
+    from charanim_usd.usd.stage import open_stage
+    from charanim_usd.usd.template import read_template
+
+    tpl = read_template(path)
+    stage = open_stage(path, "stage")
+    evaluator = UsdSkelEvaluator(stage, tpl.skel_root_path)
+    identity = Vt.Matrix4dArray([Gf.Matrix4d(1.0)] * len(tpl.joints))
+    ys = [
+        tpl.to_front(evaluator.skinned_points(m.path, m.points, identity, Usd.TimeCode.EarliestTime()))[:, 1]
+        for m in tpl.meshes
+        if not is_outline_shell(stage.GetPrimAtPath(m.path))
+    ]
+    y = np.concatenate(ys)
+    return float(y.min()), float(np.ptp(y))
+
+
+def soles(run):
+    """The character's lowest point at rest above the template's (the ground it stands on), as a
+    share of the character's height (issue 15: within 0.5 %); None without the run's template copy."""
+    copies = sorted((run / "template").glob("*.usd*"))
+    if not copies:
+        return None
+    ground, _ = lowest_and_height(copies[0])
+    low, height = lowest_and_height(run / "character.usda")
+    return (low - ground) / height
+
+
 def line(name, q):
     shares = q.side_outline_share
     front_view = max(shares.get(0, 0.0), shares.get(180, 0.0))
@@ -105,7 +142,12 @@ def main(argv=None) -> int:
         dt = time.perf_counter() - t0
         print(line(f"{run.name} (default)", q), f" [{dt:.1f} s, outline {vs.outline_px:.1f} px]")
         ext = extremities(vs, [mid])
-        print(f"{'':28s} detail seen around / drawn: " + ", ".join(f"{k} {v:.2f}" for k, v in ext.items()))
+        sole = soles(run)
+        print(
+            f"{'':28s} detail seen around / drawn: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in ext.items())
+            + ("" if sole is None else f"; soles at rest {sole * 100:+.2f} % of the height off the ground")
+        )
         with tempfile.TemporaryDirectory(prefix="bench_views_") as tmp:
             out = Path(tmp) / "mirror.usda"
             texture_character(run / "fit.usdc", out, back="mirror", outline=False)
