@@ -131,3 +131,15 @@ def test_extremity_joints_below_feet_and_hands():
     flags = extremity_joints(names, parents, np.zeros((len(names), 3)))
     assert [names[i] for i in np.flatnonzero(flags["feet"])] == ["LeftFoot", "LeftToeBase"]
     assert [names[i] for i in np.flatnonzero(flags["hands"])] == ["LeftHand", "LeftHandIndex1"]
+
+
+def test_a_region_darker_than_the_ink_is_not_a_stroke():
+    img, mask, _, _, _ = pencil_drawing()
+    yy, xx = np.mgrid[0:H, 0:W]
+    hair = mask & (yy < 60)  # a dark region (hair, shoes) running up to the outline, darker than the ink
+    img[hair] = INK * 0.5
+    img[mask & (ndimage.distance_transform_edt(mask) <= 2)] = INK
+    found = find_outline(img, mask)
+    core = ndimage.binary_erosion(hair, iterations=6)
+    assert core.sum() > 100
+    assert found.strokes[core].mean() < 0.05

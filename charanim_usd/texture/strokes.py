@@ -215,8 +215,8 @@ def _grown_strokes(rgb, mask, seeds, colour, width):
     farther from the ink colour than :data:`INK_TOLERANCE` but still a line. A *faint ink* pixel
     is darker than its surroundings with thin dark lines removed (a grey closing of the luminance
     over about twice the line's width) by at least :data:`FAINT_SHARE` of that surrounding's
-    contrast to the ink, or at least as dark as the ink (a line in shadow, pressed harder), and
-    within twice :data:`INK_TOLERANCE` of the ink colour. Faint ink
+    contrast to the ink, or at least as dark as the ink and darker than its surroundings (a line
+    in shadow, pressed harder), and within twice :data:`INK_TOLERANCE` of the ink colour. Faint ink
     connected to a stroke, or within 2 pixels of one (a break in the line), joins it. Large
     dark regions are no faint ink (the closing keeps them), so only lines grow.
     """
@@ -225,7 +225,8 @@ def _grown_strokes(rgb, mask, seeds, colour, width):
     k = 2 * int(np.ceil(width)) + 3
     paper = ndimage.grey_closing(lum, size=(k, k))
     contrast = paper - ink_lum
-    faint = mask & (((contrast > 0.08) & (lum < paper - FAINT_SHARE * contrast)) | (lum <= ink_lum))
+    darker = lum < paper - 0.02  # darker than the surroundings: a line, not a region the closing kept
+    faint = mask & darker & (((contrast > 0.08) & (lum < paper - FAINT_SHARE * contrast)) | (lum <= ink_lum))
     faint &= np.linalg.norm(rgb - colour.astype(np.float32), axis=2) < 2.0 * INK_TOLERANCE
     faint &= ~seeds
     if not faint.any() or not seeds.any():
