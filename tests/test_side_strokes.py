@@ -9,7 +9,7 @@ import pytest
 from scipy import ndimage
 
 from charanim_usd.checks.views import extremity_detail
-from charanim_usd.layers.view_stage import extremity_joints
+from charanim_usd.layers.view_stage import extremity_joints, read_view_stage
 from charanim_usd.texture.atlas import build_atlas
 from charanim_usd.texture.bake import SIDE_HIGH, SIDE_LOW, bake_texture, side_weight
 from charanim_usd.texture.strokes import INK_TOLERANCE, find_outline
@@ -143,3 +143,37 @@ def test_a_region_darker_than_the_ink_is_not_a_stroke():
     core = ndimage.binary_erosion(hair, iterations=6)
     assert core.sum() > 100
     assert found.strokes[core].mean() < 0.05
+
+
+def test_run_takes_a_drawing_of_the_back(tmp_path):
+    """``charanim run --back-image FILE``: the drawing given as its own back puts the drawing's
+    fine detail on the back (it is seen from behind: the same detail at the mirrored position)
+    where the default back has none; a missing back drawing fails before the fit, naming it."""
+    from pathlib import Path
+
+    from charanim_usd.checks.views import view_quality
+    from charanim_usd.cli import main
+
+    samples = Path(__file__).resolve().parents[1] / "sample_stages"
+    args = [
+        str(samples / "template_humanoid.usda"),
+        str(samples / "character.png"),
+        str(samples / "walk.bvh"),
+    ]
+    quick = ["--no-preview", "--verify-frames", "2", "--range", "0:4", "--resolution", "512", "-q"]
+    missing = tmp_path / "nope.png"
+    assert main(["run", *args, "-o", str(tmp_path / "x"), "--back-image", str(missing), *quick]) == 1
+    assert not (tmp_path / "x").exists()
+    out = tmp_path / "run"
+    assert main(["run", *args, "-o", str(out), "--back-image", str(samples / "character.png"), *quick]) == 0
+    vs = read_view_stage(out / "character.usda")
+    q = view_quality(vs.corners, vs.corner_st, vs.texture, vs.drawing, vs.mask, vs.pixel_to_stage, [0, 0, 0])
+    mirrored = vs.drawing[:, ::-1]  # seen from behind, the back drawing's left is the front's right
+    qm = view_quality(
+        vs.corners, vs.corner_st, vs.texture, mirrored, vs.mask[:, ::-1], vs.pixel_to_stage, [0, 0, 0]
+    )
+    assert q.back_pixels > 1000
+    assert max(q.back_detail_correlation, qm.back_detail_correlation) > 0.3, (
+        q.back_detail_correlation,
+        qm.back_detail_correlation,
+    )

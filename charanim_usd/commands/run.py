@@ -35,6 +35,11 @@ def add_run_options(p) -> None:
         default="clean",
         help="colour of unseen surface (see 'charanim texture --help')",
     )
+    tex.add_argument(
+        "--back-image",
+        metavar="FILE",
+        help="a drawing of the back: the colour of unseen surface (texture's '--back image FILE')",
+    )
     anim = p.add_argument_group("animation")
     anim.add_argument("--map", dest="map_file", metavar="FILE", help="joint map file (JSON or YAML)")
     anim.add_argument("--in-place", action="store_true", help="remove horizontal root travel")
@@ -87,7 +92,8 @@ def run_from_args(args, template, image, motions, out_dir) -> int:
         resolution=args.resolution,
         texture_format=args.texture_format,
         backdrop=not args.no_backdrop,
-        back=args.back,
+        back="image" if args.back_image else args.back,
+        back_image=args.back_image,
         map_file=args.map_file,
         in_place=args.in_place,
         frame_range=args.frame_range,

@@ -85,6 +85,7 @@ def run_pipeline(
     texture_format: str = "png",
     backdrop: bool = True,
     back: str = "clean",
+    back_image=None,
     map_file=None,
     in_place: bool = False,
     frame_range=None,
@@ -116,8 +117,9 @@ def run_pipeline(
         Format of the root stage; ``usdz`` packages every layer and image into one file.
     mask, correspondences, annotations, skel_root, contour_spacing
         Options of the fit (:func:`charanim_usd.layers.fit.fit_character`).
-    resolution, texture_format, backdrop, back
-        Options of the texture step (:func:`charanim_usd.layers.material.texture_character`).
+    resolution, texture_format, backdrop, back, back_image
+        Options of the texture step (:func:`charanim_usd.layers.material.texture_character`;
+        ``back="image"`` with ``back_image`` a drawing of the back).
     map_file, in_place, frame_range, fps, up
         Options of the animation step (:func:`charanim_usd.layers.animation.animate_stage`).
     verify_frames, tolerance
@@ -146,7 +148,7 @@ def run_pipeline(
     # everything that can fail without a fit fails now, not minutes in
     checks = {"root_name": root_name, "resolution": resolution, "verify_frames": verify_frames, "up": up}
     motion_checks = {"skel_root": skel_root, "map_file": map_file, "frame_range": frame_range, "fps": fps}
-    inputs = [image, mask, correspondences, annotations, map_file]
+    inputs = [image, mask, correspondences, annotations, map_file, back_image]
     _preflight(template, motions, out_dir, inputs, **checks, **motion_checks)
     fit_options = dict(
         skel_root=skel_root,
@@ -158,7 +160,9 @@ def run_pipeline(
         keep_poor_fit=keep_poor_fit,
         force=force,
     )
-    texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+    texture_options = dict(
+        resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop, back_image=back_image
+    )
     anim_options = dict(
         map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
     )
