@@ -177,3 +177,41 @@ def test_run_takes_a_drawing_of_the_back(tmp_path):
         q.back_detail_correlation,
         qm.back_detail_correlation,
     )
+
+
+def _ellipse(rx, ry, n=400):
+    """A counter-clockwise ellipse loop in front view about (0, 1), the ellipse mask's centre."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([rx * np.cos(t), 1.0 + ry * np.sin(t)], axis=1)
+
+
+def test_back_drawing_warped_onto_the_front_silhouette():
+    """A back drawn 20 % narrower than the front, with a blue band 8-20 px inside its outline: the
+    contour warp puts it 12-16 px inside the front's outline too, where the box similarity
+    alone leaves it short of the sides."""
+    from charanim_usd.core.geometry import transform_points_2d
+    from charanim_usd.texture.backimage import back_colours, contour_warp
+    from test_layer_material import RADII
+
+    yy, xx = np.mgrid[0:H, 0:W] + 0.5
+    xy = transform_points_2d(np.c_[xx.ravel(), yy.ravel()], M).reshape(H, W, 2)
+    rx, ry = 0.8 * RADII[0], RADII[1]
+    back_mask = (xy[..., 0] / rx) ** 2 + ((xy[..., 1] - 1.0) / ry) ** 2 <= 1.0
+    depth = ndimage.distance_transform_edt(back_mask)
+    back = np.zeros((H, W, 3), np.float32)
+    back[back_mask] = PAPER
+    band = back_mask & (depth >= 8) & (depth <= 20)
+    back[band] = [0.1, 0.2, 0.9]
+    front = ellipse_mask()
+    front_depth = ndimage.distance_transform_edt(front)
+    sides = front & (front_depth >= 12) & (front_depth <= 16) & (np.abs(xy[..., 0]) > 0.5 * RADII[0])
+    assert sides.sum() > 20
+
+    def blue_share(warp):
+        colours, _ = back_colours(back, back_mask, M, (H, W), M, warp)
+        return float((np.linalg.norm(colours[sides] - [0.1, 0.2, 0.9], axis=1) < 0.2).mean())
+
+    warp = contour_warp(_ellipse(RADII[0], RADII[1]), _ellipse(rx, ry))
+    assert np.abs(warp(_ellipse(RADII[0], RADII[1]))[:, 0]).max() > 0.1 * RADII[0]  # the sides move in
+    assert blue_share(warp) > 0.9
+    assert blue_share(None) < 0.2

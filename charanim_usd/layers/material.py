@@ -353,16 +353,20 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
     return rgb(pixels), mask, backdrop
 
 
-def _back_colours(path, mask, p2s):
-    """A drawing of the back in the front drawing's grid (:mod:`charanim_usd.texture.backimage`)."""
+def _back_colours(path, mask, p2s, data):
+    """A drawing of the back in the front drawing's grid, warped onto the front silhouette by the
+    two contour loops (:mod:`charanim_usd.texture.backimage`)."""
     from charanim_usd.fit.contour import extract_contour
     from charanim_usd.io.image import read_image
-    from charanim_usd.texture.backimage import back_colours, back_view_map
+    from charanim_usd.texture.backimage import back_colours, back_view_map, contour_warp
     from charanim_usd.texture.images import rgb
 
     pixels, info = read_image(path)
     contour = extract_contour(pixels, info, template_bbox=back_view_map(mask, p2s))
-    colours, _ = back_colours(rgb(pixels), contour.mask, contour.pixel_to_stage, mask.shape, p2s)
+    front = rebuild_contour(data)[2].points
+    back = contour.points * [-1.0, 1.0]  # seen from behind: mirrored, clockwise
+    warp = contour_warp(front, back[::-1])
+    colours, _ = back_colours(rgb(pixels), contour.mask, contour.pixel_to_stage, mask.shape, p2s, warp)
     return colours
 
 
@@ -649,7 +653,7 @@ def texture_character(
 
     meshes = _front_meshes(tpl, src)
     options = dict(resolution=resolution, fmt=fmt, back=back, padding=padding, backdrop=backdrop)
-    options["back_colours"] = None if back_image is None else _back_colours(back_image, mask, p2s)
+    options["back_colours"] = None if back_image is None else _back_colours(back_image, mask, p2s, data)
     arrays = texture_arrays(
         meshes, image, mask, p2s, plate_method=plate_method, laps=laps, outline=outline, **options
     )

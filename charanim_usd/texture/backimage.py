@@ -8,6 +8,14 @@ centre), seen from behind: the back view's x axis is the front's mirrored. Every
 drawing's grid then takes the back drawing's colour at the same front-view point, which is what the
 bake samples for surface the front does not see (its strokes and fine detail are kept: it is a
 drawing of the back, not the front's).
+
+The similarity puts the two silhouettes on the same box; a back drawn a little wider, or with its
+arms a little lower, still differs from the front's silhouette inside that box. With both contour
+loops given (:func:`contour_warp`), the back drawing is also warped onto the front silhouette: the
+loops (evenly spaced by arc length, the back's mirrored) are paired point by point at the cyclic
+shift that brings them closest, and the displacement between paired points is carried over the
+whole picture by a smoothing thin-plate spline, so the back drawing's outline lands on the
+front's and its inside follows smoothly.
 """
 
 from __future__ import annotations
@@ -19,7 +27,10 @@ from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.texture.bake import fill_outside
 from charanim_usd.texture.images import image_and_mask
 
-__all__ = ["back_view_map", "back_colours"]
+__all__ = ["back_view_map", "back_colours", "contour_warp"]
+
+#: Loop points paired between the front's and the back's contours.
+WARP_POINTS = 256
 
 
 def back_view_map(front_mask: np.ndarray, front_p2s: np.ndarray) -> np.ndarray:
@@ -50,8 +61,50 @@ def back_view_map(front_mask: np.ndarray, front_p2s: np.ndarray) -> np.ndarray:
     return np.array([[-xy[:, 0].max(), xy[:, 1].min()], [-xy[:, 0].min(), xy[:, 1].max()]])
 
 
+def _resampled(loop, n):
+    """(n, 2): a closed loop resampled at ``n`` points evenly spaced by arc length."""
+    loop = np.asarray(loop, dtype=np.float64)
+    closed = np.vstack([loop, loop[:1]])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    t = np.linspace(0.0, s[-1], n, endpoint=False)
+    return np.stack([np.interp(t, s, closed[:, k]) for k in range(2)], axis=1)
+
+
+def contour_warp(front_loop: np.ndarray, back_loop: np.ndarray, n: int = WARP_POINTS):
+    """The displacement that carries the front silhouette onto the back drawing's, in front view.
+
+    Parameters
+    ----------
+    front_loop : (N, 2) float
+        The front contour in front view (counter-clockwise).
+    back_loop : (M, 2) float
+        The back drawing's contour in front view (already mirrored: counter-clockwise too).
+    n : int
+        Points paired.
+
+    Returns
+    -------
+    callable
+        ``(K, 2) front-view points -> (K, 2) displacements``: a paired front loop point moves (to
+        within the spline's smoothing) onto its back loop point.
+    """
+    from scipy.interpolate import RBFInterpolator
+
+    f, b = _resampled(front_loop, n), _resampled(back_loop, n)
+    cost = [float(((f - np.roll(b, -k, axis=0)) ** 2).sum()) for k in range(n)]
+    b = np.roll(b, -int(np.argmin(cost)), axis=0)
+    scale = float(np.sqrt(np.ptp(f, axis=0).prod())) or 1.0
+    spline = RBFInterpolator(f / scale, (b - f) / scale, kernel="thin_plate_spline", smoothing=1e-3)
+    return lambda xy: spline(np.asarray(xy, dtype=np.float64) / scale) * scale
+
+
 def back_colours(
-    back_image: np.ndarray, back_mask: np.ndarray, back_p2s: np.ndarray, front_shape, front_p2s: np.ndarray
+    back_image: np.ndarray,
+    back_mask: np.ndarray,
+    back_p2s: np.ndarray,
+    front_shape,
+    front_p2s: np.ndarray,
+    warp=None,
 ):
     """The back drawing resampled into the front drawing's pixel grid.
 
@@ -63,6 +116,9 @@ def back_colours(
         Back pixels -> back-view (X, Y) (X pointing to the character's left seen from behind).
     front_shape : (H, W)
     front_p2s : (3, 3) float
+    warp : callable, optional
+        :func:`contour_warp` of the two silhouettes: evaluated on a grid of at most 128 cells a
+        side and interpolated bilinearly between (the spline is smooth).
 
     Returns
     -------
@@ -77,6 +133,8 @@ def back_colours(
     yy, xx = np.mgrid[0:h, 0:w]
     centres = np.stack([xx.ravel() + 0.5, yy.ravel() + 0.5], axis=1).astype(np.float64)
     xy = transform_points_2d(centres, front_p2s)
+    if warp is not None:
+        xy += _coarse_field(warp, (h, w), front_p2s).reshape(-1, 2)
     xy[:, 0] = -xy[:, 0]  # seen from behind
     px = to_pixels(xy, np.asarray(back_p2s, dtype=np.float64))
     filled = fill_outside(img, mask)
@@ -87,3 +145,17 @@ def back_colours(
     inside = np.zeros(h * w, dtype=bool)
     inside[ok] = mask[iy[ok], ix[ok]]
     return colours.astype(np.float32), inside.reshape(h, w)
+
+
+def _coarse_field(warp, shape, p2s, cells: int = 128):
+    """``warp`` at every pixel centre of a ``shape`` grid (H, W, 2): evaluated on a grid of at most
+    ``cells`` a side and interpolated bilinearly."""
+    h, w = shape
+    step = max(1, int(np.ceil(max(h, w) / cells)))
+    gy = np.arange(0, h + step, step, dtype=np.float64)
+    gx = np.arange(0, w + step, step, dtype=np.float64)
+    yy, xx = np.meshgrid(gy + 0.5, gx + 0.5, indexing="ij")
+    grid = warp(transform_points_2d(np.stack([xx.ravel(), yy.ravel()], axis=1), p2s))
+    grid = grid.reshape(len(gy), len(gx), 2)
+    py, px = np.mgrid[0:h, 0:w]
+    return sample_bilinear(grid, np.stack([px.ravel() / step, py.ravel() / step], axis=1)).reshape(h, w, 2)
