@@ -35,7 +35,8 @@ def add_parser(sub, parents):
         help="colour of surface the front does not see: clean (default: the drawing at the same x-y "
         "with its strokes and fine interior detail, eyes, mouth, buttons, inpainted and softened), "
         "mirror (the drawing itself), nearest (the nearest seen texel), or 'image FILE' (a drawing of "
-        "the back, put on the front silhouette's box by the fit's contour similarity)",
+        "the back, put on the front silhouette's box by the fit's contour similarity and warped onto "
+        "the front silhouette by the two contours)",
     )
     p.add_argument(
         "--outline",

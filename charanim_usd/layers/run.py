@@ -118,8 +118,7 @@ def run_pipeline(
     mask, correspondences, annotations, skel_root, contour_spacing
         Options of the fit (:func:`charanim_usd.layers.fit.fit_character`).
     resolution, texture_format, backdrop, back, back_image
-        Options of the texture step (:func:`charanim_usd.layers.material.texture_character`;
-        ``back="image"`` with ``back_image`` a drawing of the back).
+        Options of the texture step (:func:`charanim_usd.layers.material.texture_character`).
     map_file, in_place, frame_range, fps, up
         Options of the animation step (:func:`charanim_usd.layers.animation.animate_stage`).
     verify_frames, tolerance
@@ -142,8 +141,7 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    motions = [Path(m) for m in motions]
-    out_dir = Path(out_dir)
+    motions, out_dir = [Path(m) for m in motions], Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
     # everything that can fail without a fit fails now, not minutes in
     checks = {"root_name": root_name, "resolution": resolution, "verify_frames": verify_frames, "up": up}
@@ -160,15 +158,14 @@ def run_pipeline(
         keep_poor_fit=keep_poor_fit,
         force=force,
     )
-    texture_options = dict(
-        resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop, back_image=back_image
-    )
+    texture_options = dict(resolution=resolution, fmt=texture_format, backdrop=backdrop, back=back)
     anim_options = dict(
         map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
     )
     made = _make_parents(out_dir)
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
+    texture_options["back_image"] = back_image
     try:
         root_path, files = _run_steps(
             template,
