@@ -85,6 +85,7 @@ def run_pipeline(
     texture_format: str = "png",
     backdrop: bool = True,
     back: str = "clean",
+    back_image=None,
     map_file=None,
     in_place: bool = False,
     frame_range=None,
@@ -116,7 +117,7 @@ def run_pipeline(
         Format of the root stage; ``usdz`` packages every layer and image into one file.
     mask, correspondences, annotations, skel_root, contour_spacing
         Options of the fit (:func:`charanim_usd.layers.fit.fit_character`).
-    resolution, texture_format, backdrop, back
+    resolution, texture_format, backdrop, back, back_image
         Options of the texture step (:func:`charanim_usd.layers.material.texture_character`).
     map_file, in_place, frame_range, fps, up
         Options of the animation step (:func:`charanim_usd.layers.animation.animate_stage`).
@@ -140,13 +141,12 @@ def run_pipeline(
     CharanimError
         From the step that failed (nothing is left in ``out_dir`` from this run).
     """
-    motions = [Path(m) for m in motions]
-    out_dir = Path(out_dir)
+    motions, out_dir = [Path(m) for m in motions], Path(out_dir)
     _check_run_inputs(template, image, mask, motions, out_dir, fmt)
     # everything that can fail without a fit fails now, not minutes in
     checks = {"root_name": root_name, "resolution": resolution, "verify_frames": verify_frames, "up": up}
     motion_checks = {"skel_root": skel_root, "map_file": map_file, "frame_range": frame_range, "fps": fps}
-    inputs = [image, mask, correspondences, annotations, map_file]
+    inputs = [image, mask, correspondences, annotations, map_file, back_image]
     _preflight(template, motions, out_dir, inputs, **checks, **motion_checks)
     fit_options = dict(
         skel_root=skel_root,
@@ -158,13 +158,14 @@ def run_pipeline(
         keep_poor_fit=keep_poor_fit,
         force=force,
     )
-    texture_options = dict(resolution=resolution, fmt=texture_format, back=back, backdrop=backdrop)
+    texture_options = dict(resolution=resolution, fmt=texture_format, backdrop=backdrop, back=back)
     anim_options = dict(
         map_file=map_file, in_place=in_place, frame_range=frame_range, fps=fps, skel_root=skel_root, up=up
     )
     made = _make_parents(out_dir)
     report: dict = {"template": str(template), "image": str(image), "motions": [str(m) for m in motions]}
     timings = {}
+    texture_options["back_image"] = back_image
     try:
         root_path, files = _run_steps(
             template,

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from charanim_usd.core.geometry import triangulate
+from charanim_usd.core.geometry import face_normals, triangulate
 from charanim_usd.core.raster import rasterize_triangles, to_pixels
 from charanim_usd.errors import TextureError
 from charanim_usd.texture.atlas import Atlas, build_atlas
-from charanim_usd.texture.bake import Bake, bake_texture, sample_texture
+from charanim_usd.texture.bake import SIDE, Bake, bake_texture, sample_texture
 from charanim_usd.texture.meshcheck import check_mesh
 from charanim_usd.texture.plate import make_plate
 from charanim_usd.texture.strokes import find_strokes
@@ -39,6 +39,14 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: With ``back="clean"``: linear texel density of the faces that do not face the front
+#: (|n.z| <= SIDE or away: their colours are the softened back and the median-filtered side)
+#: relative to the front-facing ones, whose texels show the drawing: the front gets the larger
+#: share of the texture (the back's softening spans tens of texels, the side's median about ten).
+OTHER_SCALE = 0.4
+#: Largest chart (in mean face areas) of the front-priority atlas (:func:`_character_atlas`).
+SPLIT_CHART_FACES = 100
 
 
 class Laps:
@@ -207,7 +215,7 @@ def texture_arrays(
         (log.debug if rep.clean else log.warning)("%s: %s", m.name, rep.summary())
     laps("meshcheck")
 
-    atlas = build_atlas(verts, faces, resolution=resolution, padding=padding, skip_faces=skip)
+    atlas = _character_atlas(verts, faces, bake_faces, skip, resolution, padding, back)
     laps("atlas")
     st_idx = atlas.st_indices.reshape(-1, 3)
     bake_idx = np.where(flipped[:, None], st_idx[:, [0, 2, 1]], st_idx).ravel()
@@ -225,7 +233,7 @@ def texture_arrays(
         back="nearest" if back == "nearest" else "mirror",
         unseen={"clean": strokes.back, "image": back_colours}.get(back, strokes.front),
         side=strokes.side if back in ("clean", "image") else None,
-        side_inset=max(3, strokes.side_px),
+        side_inset=strokes.side_inset,
     )
     for k, v in bake.timings.items():
         laps.timings[f"bake_{k}"] = v
@@ -249,6 +257,27 @@ def texture_arrays(
         plate=plate,
         mesh_reports=reports,
         outline=strokes.outline,
+    )
+
+
+def _character_atlas(verts, faces, bake_faces, skip, resolution, padding, back) -> Atlas:
+    """The atlas of the character's triangles: with ``back="clean"`` the front-facing ones (|n.z|
+    above :data:`SIDE` in the bake's winding ``bake_faces``) charted at full density and the others
+    at :data:`OTHER_SCALE`, in charts of at most :data:`SPLIT_CHART_FACES` faces (the two meshes
+    xatlas then packs cost as much as one with the default charts); else one mesh."""
+    if back != "clean":  # the other backs show a drawing's detail: the same density
+        return build_atlas(verts, faces, resolution=resolution, padding=padding, skip_faces=skip)
+    normal = face_normals(verts, bake_faces)
+    front_facing = normal[:, 2] > SIDE * np.linalg.norm(normal, axis=1)
+    return build_atlas(
+        verts,
+        faces,
+        resolution=resolution,
+        padding=padding,
+        skip_faces=skip,
+        chart_faces=SPLIT_CHART_FACES,
+        priority=front_facing,
+        other_scale=OTHER_SCALE,
     )
 
 
