@@ -101,6 +101,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.legs import FeetApart
+from charanim_usd.anim.structure import children
 from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp, swing_quat
 from charanim_usd.errors import RetargetError
 
@@ -183,14 +184,6 @@ def _swing(a, b):
 
 def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _children(parents):
-    kids = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    return kids
 
 
 def _subtree_sums(parents, counts):
@@ -473,8 +466,8 @@ class Retargeter:
         return max(tops, key=lambda t: (count[t], -t))
 
     def _first_mapped(self, j):
-        out, stack = [], list(reversed(_children(self.tp)[j]))
-        kids = _children(self.tp)
+        kids = children(self.tp)
+        out, stack = [], list(reversed(kids[j]))
         while stack:
             c = stack.pop()
             if c in self.pairs:
@@ -484,7 +477,7 @@ class Retargeter:
         return out
 
     def _build_bones(self):
-        skids = _children(self.sp)
+        skids = children(self.sp)
         ssize = _subtree_sums(self.sp, np.ones(len(self.sp), dtype=int))
         for j, s in self.pairs.items():
             cands = []

@@ -35,10 +35,11 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["roles_from_structure"]
+__all__ = ["roles_from_structure", "children", "subtree_sizes"]
 
 
-def _children(parents):
+def children(parents) -> list:
+    """Each joint's children (lists of joint indices), from ``parents`` (-1 for a root)."""
     kids = [[] for _ in parents]
     for j, p in enumerate(parents):
         if p >= 0:
@@ -46,7 +47,8 @@ def _children(parents):
     return kids
 
 
-def _sizes(parents):
+def subtree_sizes(parents) -> np.ndarray:
+    """Joints in each joint's subtree, itself included (J,); parents precede children."""
     size = np.ones(len(parents), dtype=int)
     for j in range(len(parents) - 1, -1, -1):
         if parents[j] >= 0:
@@ -108,8 +110,8 @@ def roles_from_structure(parents, positions, ends=()) -> dict:
     if J < 6:
         return {}
     ends = {int(j) for j in ends}
-    kids = [[k for k in ks if k not in ends] for ks in _children(parents)]
-    size = _sizes([-1 if j in ends else p for j, p in enumerate(parents)])
+    kids = [[k for k in ks if k not in ends] for ks in children(parents)]
+    size = subtree_sizes([-1 if j in ends else p for j, p in enumerate(parents)])
     roots = [j for j in range(J) if parents[j] < 0]
     hips = max(roots, key=lambda j: (size[j], -j))
     while len(kids[hips]) == 1:

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.profiles import detect_profile
+from charanim_usd.anim.structure import children, subtree_sizes
 
 __all__ = ["SCHEMES", "bvh_text", "as_parts", "renamed", "rotated_frames", "with_helpers"]
 
@@ -141,14 +142,8 @@ def rotated_frames(motion, roll_step: float = 37.0) -> dict:
     """
     J, F = motion.num_joints, motion.num_frames
     parents = motion.parents
-    kids = [[] for _ in range(J)]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    size = np.ones(J, dtype=int)
-    for j in range(J - 1, -1, -1):
-        if parents[j] >= 0:
-            size[parents[j]] += size[j]
+    kids = children(parents)
+    size = subtree_sizes(parents)
     q = motion.local_quaternions()  # (F, J, 4) w x y z, column-vector
     t = motion.local_translations()  # (F, J, 3)
     C = []
@@ -232,14 +227,8 @@ def with_helpers(motion, twist_deg: float = 30.0) -> tuple:
     _, roles = detect_profile(motion.joint_names)
     J, F = motion.num_joints, motion.num_frames
     parents = motion.parents
-    kids = [[] for _ in range(J)]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    size = np.ones(J, dtype=int)
-    for j in range(J - 1, -1, -1):
-        if parents[j] >= 0:
-            size[parents[j]] += size[j]
+    kids = children(parents)
+    size = subtree_sizes(parents)
     local = motion.local_quaternions()
     trans = motion.local_translations()
     wave = np.sin(np.linspace(0.0, 2.0 * np.pi, F)) if F > 1 else np.zeros(F)
@@ -326,10 +315,7 @@ def bvh_text(names, parents, offsets, channels, end_sites, frame_time, values) -
     str
     """
     J = len(names)
-    kids = [[] for _ in range(J)]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
+    kids = children(parents)
     lines = ["HIERARCHY"]
 
     def node(j, depth):
