@@ -101,7 +101,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.legs import FeetApart
-from charanim_usd.anim.structure import children
+from charanim_usd.core.hierarchy import children
 from charanim_usd.core.rotations import nearest_rotation, sign_continuous, slerp, swing_quat
 from charanim_usd.errors import RetargetError
 

@@ -35,25 +35,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["roles_from_structure", "children", "subtree_sizes"]
+from charanim_usd.core.hierarchy import children, subtree_sizes
 
-
-def children(parents) -> list:
-    """Each joint's children (lists of joint indices), from ``parents`` (-1 for a root)."""
-    kids = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    return kids
-
-
-def subtree_sizes(parents) -> np.ndarray:
-    """Joints in each joint's subtree, itself included (J,); parents precede children."""
-    size = np.ones(len(parents), dtype=int)
-    for j in range(len(parents) - 1, -1, -1):
-        if parents[j] >= 0:
-            size[parents[j]] += size[j]
-    return size
+__all__ = ["roles_from_structure"]
 
 
 def _subtree(j, kids):

@@ -1,4 +1,5 @@
-"""Joint hierarchies as parent arrays: validation, depths, topological order, forward kinematics.
+"""Joint hierarchies as parent arrays: validation, depths, topological order, children and subtree
+sizes, forward kinematics.
 
 A hierarchy of J joints is an int array ``parents`` of shape (J,): the parent's index, -1 for a root.
 Transforms follow USD's row-vector convention, so a joint's world transform is
@@ -11,7 +12,14 @@ import numpy as np
 
 from charanim_usd.errors import HierarchyError
 
-__all__ = ["check_parents", "joint_depths", "topological_order", "forward_kinematics"]
+__all__ = [
+    "check_parents",
+    "joint_depths",
+    "topological_order",
+    "forward_kinematics",
+    "children",
+    "subtree_sizes",
+]
 
 
 def check_parents(parents, n_joints: int, where: str = "skeleton") -> np.ndarray:
@@ -115,3 +123,21 @@ def forward_kinematics(local: np.ndarray, parents) -> np.ndarray:
         idx = np.nonzero(depth == d)[0]
         world[:, idx] = local[:, idx] @ world[:, parents[idx]]
     return world
+
+
+def children(parents) -> list:
+    """Each joint's children (lists of joint indices, in index order), from ``parents`` (-1: a root)."""
+    kids = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    return kids
+
+
+def subtree_sizes(parents) -> np.ndarray:
+    """Joints in each joint's subtree, itself included (J,) int; parents precede children."""
+    size = np.ones(len(parents), dtype=int)
+    for j in range(len(parents) - 1, -1, -1):
+        if parents[j] >= 0:
+            size[parents[j]] += size[j]
+    return size

@@ -24,6 +24,7 @@ import numpy as np
 
 from charanim_usd.core.raster import sample_bilinear, to_centres, to_pixels
 from charanim_usd.core.geometry import transform_points_2d
+from charanim_usd.fit.contour import resample_closed_loop
 from charanim_usd.texture.bake import fill_outside
 from charanim_usd.texture.images import image_and_mask
 
@@ -61,15 +62,6 @@ def back_view_map(front_mask: np.ndarray, front_p2s: np.ndarray) -> np.ndarray:
     return np.array([[-xy[:, 0].max(), xy[:, 1].min()], [-xy[:, 0].min(), xy[:, 1].max()]])
 
 
-def _resampled(loop, n):
-    """(n, 2): a closed loop resampled at ``n`` points evenly spaced by arc length."""
-    loop = np.asarray(loop, dtype=np.float64)
-    closed = np.vstack([loop, loop[:1]])
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-    t = np.linspace(0.0, s[-1], n, endpoint=False)
-    return np.stack([np.interp(t, s, closed[:, k]) for k in range(2)], axis=1)
-
-
 def contour_warp(front_loop: np.ndarray, back_loop: np.ndarray, n: int = WARP_POINTS):
     """The displacement that carries the front silhouette onto the back drawing's, in front view.
 
@@ -90,7 +82,7 @@ def contour_warp(front_loop: np.ndarray, back_loop: np.ndarray, n: int = WARP_PO
     """
     from scipy.interpolate import RBFInterpolator
 
-    f, b = _resampled(front_loop, n), _resampled(back_loop, n)
+    f, b = resample_closed_loop(front_loop, n), resample_closed_loop(back_loop, n)
     cost = [float(((f - np.roll(b, -k, axis=0)) ** 2).sum()) for k in range(n)]
     b = np.roll(b, -int(np.argmin(cost)), axis=0)
     scale = float(np.sqrt(np.ptp(f, axis=0).prod())) or 1.0

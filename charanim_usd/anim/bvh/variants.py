@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from charanim_usd.anim.profiles import detect_profile
-from charanim_usd.anim.structure import children, subtree_sizes
+from charanim_usd.core.hierarchy import children, subtree_sizes
 
 __all__ = ["SCHEMES", "bvh_text", "as_parts", "renamed", "rotated_frames", "with_helpers"]
 
