@@ -325,3 +325,123 @@ def test_local_solvers_grouped_by_star_size_equal_the_padded_batch():
 
     np.testing.assert_allclose(worst(V1), worst(V0), atol=1e-9)
     assert len(np.unique(np.minimum(sizes, 9))) > 2  # the batch really had several groups
+
+
+def test_max_min_enumerates_only_triples_with_a_soft_constraint():
+    """The max-min move enumerates the triples whose first member is one of the row's soft
+    constraints; against every triple (written here), the same optimum on rows whose start point
+    keeps every hard half-plane, as the untangler's are."""
+    import itertools
+
+    from charanim_usd.fit.foldover import _max_min
+
+    rng = np.random.default_rng(11)
+    m, k = 200, 7
+    P = rng.normal(size=(m, 2))
+    N = rng.normal(size=(m, k, 2))
+    valid = rng.random((m, k)) < 0.9
+    soft = valid & (rng.random((m, k)) < 0.3)
+    dot = np.einsum("mkd,md->mk", N, P)
+    gap = np.abs(rng.normal(size=(m, k)))
+    c = np.where(soft, dot + gap, dot - gap)  # soft lines violated at P, hard ones kept
+    radius = np.full(m, 0.7)
+    V = _max_min(P, N, c, valid, soft, radius)
+    nrm = np.linalg.norm(N, axis=2)
+
+    def value(v, i):
+        d = (N[i] @ v - c[i]) / nrm[i]
+        hard = valid[i] & ~soft[i]
+        if np.any(d[hard] < -1e-9) or np.any(np.abs(v - P[i]) > radius[i] + 1e-9):
+            return -np.inf
+        return np.min(np.where(soft[i], d, np.inf)) if soft[i].any() else np.inf
+
+    for i in range(m):
+        if not soft[i].any():
+            np.testing.assert_array_equal(V[i], P[i])
+            continue
+        rows = [np.r_[N[i, j] / nrm[i, j], -1.0 if soft[i, j] else 0.0] for j in range(k) if valid[i, j]]
+        rhs = [c[i, j] / nrm[i, j] for j in range(k) if valid[i, j]]
+        for e in np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]):  # |v - P|_inf <= radius
+            rows.append(np.r_[e, 0.0])
+            rhs.append(e @ P[i] - radius[i])
+        best = value(P[i], i)
+        for a, b, d in itertools.combinations(range(len(rows)), 3):
+            A = np.array([rows[a], rows[b], rows[d]])
+            if abs(np.linalg.det(A)) > 1e-12:
+                x = np.linalg.solve(A, [rhs[a], rhs[b], rhs[d]])
+                best = max(best, value(x[:2], i))
+        assert value(V[i], i) == pytest.approx(best, abs=1e-7)
+
+
+def test_nearest_inside_pixel_map_is_the_exact_transform():
+    """The nearest-inside-pixel map kept for the last mask gives what a fresh Euclidean distance
+    transform gives (the same distance), inside its box and outside it."""
+    from scipy import ndimage
+
+    from charanim_usd.fit.foldover import _nearest_inside
+
+    rng = np.random.default_rng(5)
+    mask = np.zeros((120, 90), dtype=bool)
+    yy, xx = np.mgrid[:120, :90]
+    mask[((yy - 50) / 30.0) ** 2 + ((xx - 40) / 18.0) ** 2 < 1] = True
+    mask[70:100, 35:45] = True
+    dist = ndimage.distance_transform_edt(~mask)
+    row, col = rng.integers(0, 120, 400), rng.integers(0, 90, 400)
+    for _ in range(2):  # the first call makes the map, the second reads it
+        r, c = _nearest_inside(mask, row, col)
+        assert mask[r, c].all()
+        np.testing.assert_allclose(np.hypot(r - row, c - col), dist[row, col], atol=1e-9)
+    far_row, far_col = np.array([0, 119, 5]), np.array([0, 89, 88])  # outside the grown box
+    r, c = _nearest_inside(mask, far_row, far_col)
+    np.testing.assert_allclose(np.hypot(r - far_row, c - far_col), dist[far_row, far_col], atol=1e-9)
+    changed = mask.copy()
+    changed[10:14, 70:74] = True  # a new mask: not the kept map
+    r, c = _nearest_inside(changed, np.array([12]), np.array([80]))
+    assert changed[r, c].all() and c[0] <= 73 and abs(r[0] - 12) <= 2
+
+
+def test_a_repair_on_a_region_moves_only_the_region_and_keeps_the_front_faces():
+    """on_region: the fold in the region is lifted, the one outside it and every vertex outside the
+    region are left as they were, and the region sees exactly the whole mesh's front-facing
+    triangles (its threshold rescaled to the whole mesh's largest triangle)."""
+    from charanim_usd.fit.foldover import front_faces, grow_region
+    from charanim_usd.fit.repair import on_region
+
+    P, F, idx, boundary = grid(16, 9)
+    X = P.copy()
+    X[idx[4, 3]] += [1.6, 0.3]  # a fold on the left
+    X[idx[4, 12]] += [-1.6, 0.3]  # and one on the right
+    bad = folded(P, X, F)
+    left = bad & (X[F][:, :, 0].mean(axis=1) < 8)
+    assert left.any() and (bad & ~left).any()
+    seen = {}
+
+    def fn(r_xy, sub, f, fixed, rel, embed):
+        seen["whole"] = embed(sub)
+        out, remaining, _ = untangle(r_xy, sub, f, fixed, rel=rel)
+        return out, remaining
+
+    Y, (remaining,) = on_region(fn, P, X, F, boundary, left, rings=2)
+    assert remaining == 0
+    np.testing.assert_array_equal(seen["whole"], X)
+    now = folded(P, Y, F)
+    assert not (now & left).any()
+    np.testing.assert_array_equal(now & ~left, bad & ~left)  # the right fold is still there
+    region, held = grow_region(F, left, len(P), 2)
+    moved = np.any(Y != X, axis=1)
+    assert moved.any() and not (moved & held).any()
+
+    # the threshold: with the largest triangle outside the region (a stretched corner) and a
+    # threshold above the region's own triangles, the region has no front face, as in the whole mesh
+    Q = P.copy()
+    Q[idx[0, 15]] += [6.0, -6.0]
+    rel = 0.5
+    whole = front_faces(Q, F, rel)[0]
+    assert not whole[region].any() and whole.any()
+
+    def count(r_xy, sub, f, fixed, r, embed):
+        seen["front"] = int(front_faces(r_xy, f, r)[0].sum())
+        return sub, 0
+
+    on_region(count, Q, X, F, boundary, left, rings=2, rel=rel)
+    assert seen["front"] == 0

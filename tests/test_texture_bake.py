@@ -169,6 +169,28 @@ def test_rasterize_matches_brute_force():
     assert np.all(np.diff(t * 10**6 + y * 1000 + x) > 0)
 
 
+def test_rasterize_sub_pixel_triangles_matches_brute_force():
+    """A fine mesh seen on a coarse grid (triangles smaller than a pixel, most holding no pixel
+    centre, which the rasterizer skips before its per-triangle work): the same pixels, barycentric
+    coordinates and values as the brute-force test, in triangle order."""
+    from charanim_usd.core.raster import interpolate_triangles
+
+    rng = np.random.default_rng(21)
+    m = 4000
+    tri = rng.uniform(-2, 34, size=(m, 1, 2)) + rng.normal(scale=0.4, size=(m, 3, 2))
+    tri[::50] = tri[::50].round()  # some corners on pixel centres
+    t, x, y, b = rasterize_triangles(tri + 0.5, 32, 30)
+    want, bary = brute_force_raster(tri, 32, 30)
+    got = list(zip(t.tolist(), x.tolist(), y.tolist()))
+    assert set(got) == want and 0 < len(want) < m  # many triangles cover no centre
+    np.testing.assert_allclose(b, [bary[k] for k in got], atol=1e-12)
+    values = rng.normal(size=(m, 3, 2))
+    ti, key, vals = interpolate_triangles(tri + 0.5, values, 32, 30)
+    np.testing.assert_array_equal(ti, t)
+    np.testing.assert_array_equal(key, y * 32 + x)
+    np.testing.assert_allclose(vals, np.einsum("nc,ncq->nq", b, values[t]), atol=1e-9)
+
+
 def test_bake_covers_every_rasterized_texel(baked_sphere):
     v, f, atlas, img, mask, bake = baked_sphere
     uv = atlas.corner_st

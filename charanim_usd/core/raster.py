@@ -96,28 +96,33 @@ def _row_spans(tri_xy: np.ndarray, width: int, height: int, widen: float = 1e-6)
 
     Returns
     -------
-    k : (m, 3, 3) float64
-        Barycentric coefficients (see :func:`_edge_coefficients`).
-    row_tri, row_y, row_x0, row_n : (R,) int64
-        For each non-empty span: its triangle, its row, its first column and its length, in
-        triangle then row order.
+    k : (c, 3, 3) float64
+        Barycentric coefficients (see :func:`_edge_coefficients`) of the c triangles whose bounding
+        box holds a pixel centre (the others cover nothing: on a fine mesh seen at a coarse grid,
+        most of them), in triangle order.
+    cand : (c,) int64
+        Those triangles (the rows of ``k``).
+    row_k, row_y, row_x0, row_n : (R,) int64
+        For each non-empty span: its triangle's row of ``k`` (its triangle: ``cand[row_k]``), its row,
+        its first column and its length, in triangle then row order.
     """
-    k, valid = _edge_coefficients(tri_xy)
+    xs, ys = tri_xy[..., 0], tri_xy[..., 1]
+    with np.errstate(invalid="ignore"):  # (np.minimum of the columns: a reduction over 3 is slower)
+        y0 = np.clip(np.ceil(np.minimum(np.minimum(ys[:, 0], ys[:, 1]), ys[:, 2]) - 1e-9), 0, height)
+        y1 = np.clip(np.floor(np.maximum(np.maximum(ys[:, 0], ys[:, 1]), ys[:, 2]) + 1e-9), -1, height - 1)
+        x0 = np.clip(np.ceil(np.minimum(np.minimum(xs[:, 0], xs[:, 1]), xs[:, 2]) - 1e-9), 0, width)
+        x1 = np.clip(np.floor(np.maximum(np.maximum(xs[:, 0], xs[:, 1]), xs[:, 2]) + 1e-9), -1, width - 1)
+    cand = np.flatnonzero((y1 >= y0) & (x1 >= x0))  # NaN corners compare False: no candidate
+    k, valid = _edge_coefficients(tri_xy[cand])
+    y0, y1, x0, x1 = y0[cand], y1[cand], x0[cand], x1[cand]
     big = np.float64(4.0 * (width + height + 8))
-    with np.errstate(invalid="ignore"):
-        y0 = np.clip(np.ceil(tri_xy[..., 1].min(1) - 1e-9), 0, height)
-        y1 = np.clip(np.floor(tri_xy[..., 1].max(1) + 1e-9), -1, height - 1)
-        x0 = np.clip(np.ceil(tri_xy[..., 0].min(1) - 1e-9), 0, width)
-        x1 = np.clip(np.floor(tri_xy[..., 0].max(1) + 1e-9), -1, width - 1)
     nrows = np.where(valid, np.maximum(y1 - y0 + 1, 0), 0).astype(np.int64)
     empty = np.zeros(0, dtype=np.int64)
     if nrows.sum() == 0:
-        return k, empty, empty, empty, empty
-    row_tri = np.repeat(np.arange(len(nrows)), nrows)
-    row_y = (
-        np.arange(len(row_tri)) - np.repeat(np.cumsum(nrows) - nrows, nrows) + y0.astype(np.int64)[row_tri]
-    )
-    kr = k[row_tri]  # (R, 3, 3)
+        return k, cand, empty, empty, empty, empty
+    row_k = np.repeat(np.arange(len(nrows)), nrows)
+    row_y = np.arange(len(row_k)) - np.repeat(np.cumsum(nrows) - nrows, nrows) + y0.astype(np.int64)[row_k]
+    kr = k[row_k]  # (R, 3, 3)
     a = kr[:, :, 0]
     # inside: l_i = a_i x + cst_i >= 0 for the three i, with cst_i = b_i y + c_i + eps
     cst = kr[:, :, 1] * row_y[:, None].astype(np.float64) + kr[:, :, 2] + _EPS
@@ -126,11 +131,11 @@ def _row_spans(tri_xy: np.ndarray, width: int, height: int, widen: float = 1e-6)
     lo = np.where(a > 0, bound, -big).max(axis=1)
     hi = np.where(a < 0, bound, big).min(axis=1)
     flat_out = ((a == 0) & (cst < 0)).any(axis=1)  # an edge parallel to the row, row outside it
-    xs = np.maximum(np.ceil(np.clip(lo, -big, big) - widen), x0[row_tri])
-    xe = np.minimum(np.floor(np.clip(hi, -big, big) + widen), x1[row_tri])
+    xs = np.maximum(np.ceil(np.clip(lo, -big, big) - widen), x0[row_k])
+    xe = np.minimum(np.floor(np.clip(hi, -big, big) + widen), x1[row_k])
     n = np.where(flat_out, 0, np.maximum(xe - xs + 1, 0)).astype(np.int64)
     keep = n > 0
-    return k, row_tri[keep], row_y[keep], xs[keep].astype(np.int64), n[keep]
+    return k, cand, row_k[keep], row_y[keep], xs[keep].astype(np.int64), n[keep]
 
 
 def _span_chunks(row_n: np.ndarray, chunk: int = _CHUNK):
@@ -179,7 +184,8 @@ def rasterize_triangles(tri_px: np.ndarray, width: int, height: int):
     and the exact barycentric test keeps the covered ones. Pixels come in triangle, row, column order.
     """
     tri_xy = to_centres(np.asarray(tri_px, dtype=np.float64))
-    k, row_tri, row_y, row_x0, row_n = _row_spans(tri_xy, width, height)
+    k, cand, row_k, row_y, row_x0, row_n = _row_spans(tri_xy, width, height)
+    row_tri = cand[row_k]
     out_t, out_x, out_y, out_b = [], [], [], []
     chunks = _span_chunks(row_n)
     if len(chunks) > 4:  # a long raster: a progress bar in a terminal
@@ -188,7 +194,7 @@ def rasterize_triangles(tri_px: np.ndarray, width: int, height: int):
         rows, x = _expand(row_x0, row_n, s, e)
         t = row_tri[rows]
         y = row_y[rows]
-        kk = k[t]
+        kk = k[row_k[rows]]
         xf = x.astype(np.float64)
         yf = y.astype(np.float64)
         l1 = kk[:, 1, 0] * xf + kk[:, 1, 1] * yf + kk[:, 1, 2]
@@ -241,11 +247,12 @@ def interpolate_triangles(
     """
     tri_xy = to_centres(np.asarray(tri_px, dtype=np.float64))
     values = np.asarray(values, dtype=np.float64)
-    k, row_tri, row_y, row_x0, row_n = _row_spans(tri_xy, width, height, widen=1e-7)
+    k, cand, row_k, row_y, row_x0, row_n = _row_spans(tri_xy, width, height, widen=1e-7)
+    row_tri = cand[row_k]
     q = values.shape[2]
     # value(x, y) = sum_i l_i(x, y) V_i = gx x + gy y + g0 per triangle
-    g = np.einsum("mic,miq->mcq", k, values)  # (m, 3 [x, y, 1], q)
-    gr = g[row_tri]
+    g = np.einsum("mic,miq->mcq", k, values[cand])  # (c, 3 [x, y, 1], q)
+    gr = g[row_k]
     slope = np.ascontiguousarray(gr[:, 0], dtype=dtype)  # (R, q)
     # the row's value at column 0, in float64 before the cast: per pixel only slope * x is added
     base = (gr[:, 1] * row_y[:, None].astype(np.float64) + gr[:, 2]).astype(dtype)

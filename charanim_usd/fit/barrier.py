@@ -328,6 +328,7 @@ def barrier_untangle(
     newton: int = 4,
     max_move: float = 0.1,
     work: int = 1_500_000,
+    height: float | None = None,
 ):
     """Lift the folds that are left by a global barrier method on the regions around them.
 
@@ -369,6 +370,9 @@ def barrier_untangle(
     work : int
         Bound on the whole call's effort, in triangle-steps (triangles of a region times Newton steps;
         deterministic, unlike a time limit).
+    height : float, optional
+        The character's height ``max_move`` is relative to; by default the height of ``fixed`` (give
+        it when ``xy`` is a part of the character, :func:`charanim_usd.fit.repair.on_region`).
 
     Returns
     -------
@@ -385,7 +389,8 @@ def barrier_untangle(
     if not len(F):
         return xy, 0, 0
     is_fixed = vertex_flags(n, fixed)
-    height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
+    if height is None:
+        height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
     moved = np.zeros(n, dtype=bool)
     budget = [int(work)]
     for r in rings:

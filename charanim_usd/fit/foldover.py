@@ -209,7 +209,14 @@ def _max_min(P, N, c, valid, soft, radius):
     cn = np.concatenate([cn, np.einsum("bd,md->mb", box, P) - radius[:, None]], axis=1)
     valid = np.concatenate([valid, np.ones((m, 4), bool)], axis=1)
     soft = np.concatenate([soft & valid[:, :k], np.zeros((m, 4), bool)], axis=1)
+    # the optimum is a vertex with a soft constraint active (t is bounded by those only): with each
+    # row's soft constraints first, only the triples whose first member may be soft are enumerated
+    # (a row has one to three soft constraints: 78-186 triples of 14 constraints instead of 364)
+    order = np.argsort(~soft, axis=1, kind="stable")
+    Nn = np.take_along_axis(Nn, order[..., None], axis=1)
+    cn, valid, soft = (np.take_along_axis(a, order, axis=1) for a in (cn, valid, soft))
     tr = _triples(k + 4)
+    tr = tr[tr[:, 0] < max(int(soft.sum(axis=1).max(initial=0)), 1)]
     # Cramer's rule on the 3x3 systems [n_x n_y s] (x, y, t) = c, one per triple (s = -1 soft, 0 hard)
     nx, ny, b = Nn[..., 0][:, tr], Nn[..., 1][:, tr], cn[:, tr]
     sv = np.where(soft, -1.0, 0.0)[:, tr]
@@ -604,10 +611,6 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
     moved : int
         Number of vertices moved.
     """
-    from scipy import ndimage
-
-    from charanim_usd.fit.contour import mask_box
-
     xy = np.array(xy, dtype=np.float64, copy=True)
     mask = np.asarray(mask, dtype=bool)
     h, w = mask.shape
@@ -621,17 +624,53 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
         return xy, 0
     if not mask.any():
         return xy, 0
-    # nearest inside pixel of every outside vertex's pixel, and the direction toward the inside; on the
-    # bounding box of the mask and those pixels (it holds every inside pixel: the same nearest ones),
-    # not on the whole image (a photograph's character may cover a small part of it)
-    rows, cols = mask_box(mask, 0)
-    r0, r1 = min(rows.start, row[out].min()), max(rows.stop, row[out].max() + 1)
-    c0, c1 = min(cols.start, col[out].min()), max(cols.stop, col[out].max() + 1)
-    _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
-    tr, tc = ir[row[out] - r0, col[out] - c0] + r0, ic[row[out] - r0, col[out] - c0] + c0
+    tr, tc = _nearest_inside(mask, row[out], col[out])
     target = np.c_[tc + 0.5, tr + 0.5]
     step = target - px[out]
     norm = np.linalg.norm(step, axis=1, keepdims=True)
     target = target + inset * step / np.maximum(norm, 1e-12)
     xy[out] = transform_points_2d(target, pixel_to_stage)
     return xy, int(np.count_nonzero(out))
+
+
+#: Largest mask box (pixels) whose nearest-inside-pixel map :func:`_nearest_inside` keeps between calls
+#: (two int32 planes: 128 MB at this size).
+_KEPT_BOX = 16_000_000
+_INSIDE_MAPS: list = []  # [(mask, (r0, c0, r1, c1), rows, cols, pixels set)]: the last mask's map
+
+
+def _nearest_inside(mask: np.ndarray, row: np.ndarray, col: np.ndarray):
+    """The nearest True pixel of ``mask`` (H, W) to each pixel (``row``, ``col``) (k,): (rows, cols).
+
+    A Euclidean distance transform of the mask's bounding box grown by a quarter of its size, kept
+    for the last mask: the fit pulls vertices in several times per drawing (after the deformation,
+    after each repair round), and the transform is most of a call's cost. For pixels outside the
+    kept box, the transform of the box holding the mask and those pixels is computed for that call
+    (it holds every inside pixel, so both give the nearest one); never the whole image, of which a
+    photograph's character may cover a small part.
+    """
+    from scipy import ndimage
+
+    from charanim_usd.fit.contour import mask_box
+
+    h, w = mask.shape
+    count = int(np.count_nonzero(mask))  # a mask changed in place is not the kept one
+    kept = next((m for m in _INSIDE_MAPS if m[0] is mask and m[4] == count), None)
+    if kept is None:
+        rows, cols = mask_box(mask, 0)
+        pad = max(rows.stop - rows.start, cols.stop - cols.start) // 4 + 1
+        r0, r1 = max(rows.start - pad, 0), min(rows.stop + pad, h)
+        c0, c1 = max(cols.start - pad, 0), min(cols.stop + pad, w)
+        if (r1 - r0) * (c1 - c0) <= _KEPT_BOX:
+            _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
+            kept = (mask, (r0, c0, r1, c1), (ir + r0).astype(np.int32), (ic + c0).astype(np.int32), count)
+            _INSIDE_MAPS[:] = [kept]
+    if kept is not None:
+        r0, c0, r1, c1 = kept[1]
+        if row.min() >= r0 and row.max() < r1 and col.min() >= c0 and col.max() < c1:
+            return kept[2][row - r0, col - c0].astype(np.int64), kept[3][row - r0, col - c0].astype(np.int64)
+    rows, cols = mask_box(mask, 0)
+    r0, r1 = min(rows.start, row.min()), max(rows.stop, row.max() + 1)
+    c0, c1 = min(cols.start, col.min()), max(cols.stop, col.max() + 1)
+    _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
+    return ir[row - r0, col - c0] + r0, ic[row - r0, col - c0] + c0

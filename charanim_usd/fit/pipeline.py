@@ -278,8 +278,9 @@ def fit_template(
 
     pose : bool
         Pose the template like the drawing before fitting its shape (:mod:`charanim_usd.fit.pose`,
-        :mod:`charanim_usd.fit.posing`); not with a given silhouette loop or correspondences (an
-        edited fit), whose pose is ``pose_angles``. A posed fit that leaves turned-over triangles or
+        :mod:`charanim_usd.fit.posing`); not with a given silhouette loop, correspondences or
+        correspondence pairs (an edited fit: their silhouette positions are positions in the loop of
+        the rest pose, or of ``pose_angles``). A posed fit that leaves turned-over triangles or
         an IoU below :data:`POSE_CHECK_IOU` is fitted again from the rest pose, and the better of the two (fewer folds, then the higher IoU)
         is returned (``parameters["poseRejected"]`` says so).
     pose_angles : dict of str -> float, optional
@@ -495,7 +496,10 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
         (pixels, info, mask, mask_path, pixel_to_stage, contour_spacing, contour),
         silhouette,
         annotations,
-        (pose_angles, pose and silhouette is None and correspondences is None),
+        (
+            pose_angles,
+            pose and silhouette is None and correspondences is None and correspondence_pairs is None,
+        ),
         clock,
     )
     _check_figure(contour, front[loop, :2], force)
@@ -748,8 +752,7 @@ def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock)
     else:
         xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
-    repair = repair_folds_near if proxy else repair_folds
-    xy, flipped, folds = repair(front[:, :2], xy, faces, loop)
+    xy, flipped, folds = repair_folds_near(front[:, :2], xy, faces, loop)
     xy, flipped, folds["containedAfterRepair"] = contain_again(
         front[:, :2], xy, faces, loop, contour, flipped, iou=lambda p: silhouette_iou(p, faces, contour)
     )

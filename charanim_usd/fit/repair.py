@@ -12,12 +12,94 @@ import logging
 
 import numpy as np
 
+from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 from charanim_usd.fit.barrier import barrier_untangle
-from charanim_usd.fit.foldover import contain, folded, grow_region, reembed, untangle
+from charanim_usd.fit.foldover import contain, folded, grow_region, reembed, untangle, vertex_flags
 
-__all__ = ["contain_again", "lift_to_ground", "repair_folds", "repair_folds_near"]
+__all__ = [
+    "contain_again",
+    "lift_to_ground",
+    "on_region",
+    "region_rings",
+    "repair_folds",
+    "repair_folds_near",
+]
 
 log = logging.getLogger(__name__)
+
+
+def region_rings(n: int) -> int:
+    """How many rings around a problem a local repair takes in: 8 at 64k points, as many more as the
+    mesh is finer (its triangles are smaller, a fold's neighbourhood has more rings)."""
+    return max(8, int(round(8 * np.sqrt(n / 64000))))
+
+
+#: A region of more than this share of the mesh's vertices is the whole mesh (:func:`on_region`).
+WHOLE_SHARE = 0.5
+
+
+def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6):
+    """``fn`` run on the part of the mesh within ``rings`` rings of the ``seed`` triangles, the rest held.
+
+    ``fn(rest_xy, xy, faces, fixed, rel, embed)`` takes the arrays of a mesh and returns its x-y
+    first; here it gets the region's vertices (every triangle of theirs is in the region, or they are
+    held with ``fixed``), so what it moves never touches a triangle outside the region and the folds
+    outside it stay as they were; ``embed(sub)`` gives the whole mesh's x-y (n, 2) with a region x-y
+    written in. ``rel`` is rescaled so that the region's triangles are front-facing exactly where
+    they are in the whole mesh. A region of more than :data:`WHOLE_SHARE` of the vertices is the
+    whole mesh (nothing held but ``fixed``). The cost follows the region's size, not the mesh's: every repair
+    step builds its incidence and adjacency once per call and walks its candidates per round, which
+    on a 256k-point mesh is most of a call that has a few dozen folds to lift.
+
+    Parameters
+    ----------
+    fn : callable
+    rest_xy, xy : ndarray, shape (n, 2)
+    faces : ndarray of int, shape (m, 3)
+    fixed : ndarray of int
+        Vertices that must not move.
+    seed : ndarray of bool, shape (m,)
+        The triangles the region grows from.
+    rings : int
+    rel : float
+        Front-facing threshold of the whole mesh, as in :func:`~charanim_usd.fit.foldover.folded`.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+        ``xy`` with the region's result written in.
+    more : tuple
+        The rest of what ``fn`` returned (counts on the region).
+    """
+    n = len(xy)
+    xy = np.asarray(xy, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    region, held = grow_region(faces, seed, n, rings)
+    verts = np.flatnonzero(np.bincount(faces[region].ravel(), minlength=n))
+    if verts.size > WHOLE_SHARE * n:  # most of the mesh: the whole of it, without a held border
+        sub, *more = fn(rest_xy, xy, faces, fixed, rel, lambda p: p)
+        return sub, tuple(more)
+    local = np.full(n, -1, dtype=np.int64)
+    local[verts] = np.arange(verts.size)
+    sub_faces = local[faces[region]]
+    largest = np.abs(signed_areas(rest_xy, faces)).max(initial=0.0)
+    local_largest = np.abs(signed_areas(rest_xy[verts], sub_faces)).max(initial=0.0)
+    sub_rel = rel * largest / local_largest if local_largest > 0 else rel
+    sub_fixed = np.flatnonzero(held[verts] | vertex_flags(n, fixed)[verts])
+
+    def embed(sub):
+        out = xy.copy()
+        out[verts] = sub
+        return out
+
+    sub, *more = fn(rest_xy[verts], xy[verts], sub_faces, sub_fixed, sub_rel, embed)
+    return embed(sub), tuple(more)
+
+
+def _moved_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """(m,) bool: the triangles of ``faces`` (m, 3) with a corner that moved from ``before`` to
+    ``after`` (n, 2)."""
+    return np.any(before != after, axis=1)[faces].any(axis=1)
 
 
 def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3, iou=None):
@@ -29,25 +111,55 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int =
     pulled in and untangled again (up to ``rounds`` times in all); that result is kept only when it
     leaves no more turned-over triangles, fewer vertices outside and, with ``iou`` (a callable:
     x-y (n, 2) -> IoU with the drawing), an IoU at least :data:`IOU_KEPT` of the original's (the
-    barrier method can shrink a limb to lift a fold). Returns (xy (n, 2), flipped, vertices moved).
+    barrier method can shrink a limb to lift a fold). All of it runs on the part of the mesh around
+    the vertices pulled in (:func:`on_region`). Returns (xy (n, 2), flipped, vertices moved).
     """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     if not moved:
         return xy, flipped, 0
-    out, left, _ = untangle(rest_xy, inside, faces, loop)
+    seed = _moved_faces(faces, xy, inside)
+    height = _height(xy, loop)
+
+    def local(r_xy, sub, f, fixed, rel, embed):
+        before = int(np.count_nonzero(folded(r_xy, sub, f, rel)))
+        region_iou = None if iou is None else (lambda p: iou(embed(p)))
+        out, left, n_in = _contain_again(
+            r_xy, sub, f, fixed, rel, contour, before, rounds, region_iou, height
+        )
+        return out, left, n_in, before
+
+    out, (left, moved_in, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
+    if not moved_in:
+        return xy, flipped, 0
+    return out, flipped - before + left, moved_in
+
+
+def _height(xy: np.ndarray, loop) -> float:
+    """The character's height: the y extent of its silhouette loop (of every point without one)."""
+    pts = np.asarray(xy)[np.asarray(loop, dtype=np.int64)] if len(loop) else np.asarray(xy)
+    return float(np.ptp(pts[:, 1])) if len(pts) else 0.0
+
+
+def _contain_again(rest_xy, xy, faces, fixed, rel, contour, flipped, rounds, iou, height):
+    """:func:`contain_again` on a mesh (or a region of one); returns (xy, flipped, vertices moved)."""
+    inside, moved = contain(xy, fixed, contour.mask, contour.pixel_to_stage)
+    if not moved:
+        return xy, flipped, 0
+    out, left, _ = untangle(rest_xy, inside, faces, fixed, rel=rel)
     if left <= flipped:
         return out, left, int(moved)
     best = None  # (vertices outside, xy, folds) of the best try that folds no more than before
     for _ in range(rounds - 1):
-        out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
-        again, outside = contain(out, loop, contour.mask, contour.pixel_to_stage)
+        out, left, _ = barrier_untangle(rest_xy, out, faces, fixed, rel=rel, height=height)
+        again, outside = contain(out, fixed, contour.mask, contour.pixel_to_stage)
         if left <= flipped and (best is None or outside < best[0]):
             best = (outside, out, left)
         if not outside:
             break
-        out, left, _ = untangle(rest_xy, again, faces, loop)
+        out, left, _ = untangle(rest_xy, again, faces, fixed, rel=rel)
         if left <= flipped:
-            best = (contain(out, loop, contour.mask, contour.pixel_to_stage)[1], out, left)
+            best = (contain(out, fixed, contour.mask, contour.pixel_to_stage)[1], out, left)
             break
     if best is None or best[0] >= moved or (iou is not None and iou(best[1]) < iou(xy) - IOU_KEPT):
         return xy, flipped, 0
@@ -58,7 +170,7 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int =
 IOU_KEPT = 0.002
 
 
-def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3):
+def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 6):
     """Free vertices below the drawing's lowest point go up onto it, so the soles stand on the ground.
 
     The silhouette loop lies on the contour, whose lowest point is the ground line the character
@@ -66,12 +178,36 @@ def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int 
     free vertices of the soles' back layer below it (where a foot is drawn smaller than the
     template's: a few centimetres on real drawings), which puts the feet through the floor at rest.
     Each round sets those vertices' y to the ground line and untangles what that turns over (the local
-    untangler, then the barrier method); the result is kept when it leaves no more turned-over
-    triangles than before. Returns (xy (n, 2), flipped, vertices lifted).
+    untangler, then the barrier method) with the lifted vertices held there; the result is kept when it leaves no more turned-over
+    triangles than before. It runs on the part of the mesh around the low vertices
+    (:func:`on_region`). Returns (xy (n, 2), flipped, vertices lifted).
     """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     ground = float(contour.points[:, 1].min())
-    free = np.ones(len(xy), dtype=bool)
-    free[loop] = False
+    low = ~vertex_flags(len(xy), loop) & (np.asarray(xy)[:, 1] < ground)
+    if not low.any():
+        return xy, flipped, 0
+    height = _height(xy, loop)
+
+    def local(r_xy, sub, f, fixed, rel, embed):
+        before = int(np.count_nonzero(folded(r_xy, sub, f, rel)))
+        return (*_lift(r_xy, sub, f, fixed, rel, ground, before, rounds, height), before)
+
+    seed = low[faces].any(axis=1)
+    out, (left, lifted, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
+    if not lifted:
+        return xy, flipped, 0
+    return out, flipped - before + left, lifted
+
+
+def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
+    """:func:`lift_to_ground` on a mesh (or a region of one); returns (xy, flipped, vertices lifted).
+
+    A lifted vertex is held on the ground line by the untangling that follows (and by every later
+    round), so what the untangling moves cannot carry it below again; a vertex it pushes below is
+    lifted by the next round."""
+    free = ~vertex_flags(len(xy), fixed)
+    held = ~free
     out, left, lifted = xy, flipped, 0
     for _ in range(rounds):
         low = free & (out[:, 1] < ground)
@@ -80,46 +216,46 @@ def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int 
         out = out.copy()
         out[low, 1] = ground
         lifted += int(low.sum())
-        out, left, _ = untangle(rest_xy, out, faces, loop)
+        held |= low
+        hold = np.flatnonzero(held)
+        out, left, _ = untangle(rest_xy, out, faces, hold, rel=rel)
         if left:
-            out, left, _ = barrier_untangle(rest_xy, out, faces, loop)
+            out, left, _ = barrier_untangle(rest_xy, out, faces, hold, rel=rel, height=height)
     if left > flipped:
         return xy, flipped, 0
     return out, left, lifted
 
 
 def repair_folds_near(rest_xy, xy, faces, loop):
-    """:func:`repair_folds` on the part of the mesh around its folded triangles (8 rings at 64k points,
-    as many more as the mesh is finer), the rest held: what a proxy's interpolation folds is local, so
-    the cost follows the folded area, not the mesh's size. What is still folded then goes to
-    ``repair_folds`` on the whole mesh. Returns what ``repair_folds`` returns."""
+    """:func:`repair_folds` on the part of the mesh around its folded triangles (:func:`region_rings`
+    rings: 8 at 64k points, as many more as the mesh is finer), the rest held: what a deformation
+    folds is local, so the cost follows the folded area, not the mesh's size. What is still folded
+    then goes to ``repair_folds`` on the whole mesh. Returns what ``repair_folds`` returns."""
     bad = folded(rest_xy, xy, faces)
     if not bad.any():
         return repair_folds(rest_xy, xy, faces[:0], loop[:0])
-    rings = max(8, int(round(8 * np.sqrt(len(xy) / 64000))))
-    region, held = grow_region(faces, bad, len(xy), rings)
-    verts = np.unique(faces[region])
-    local = np.full(len(xy), -1, dtype=np.int64)
-    local[verts] = np.arange(verts.size)
-    is_loop = np.zeros(len(xy), dtype=bool)
-    is_loop[loop] = True
-    fixed = np.flatnonzero(held[verts] | is_loop[verts])
-    sub, _, counts = repair_folds(rest_xy[verts], xy[verts], local[faces[region]], fixed, warn=False)
-    out = xy.copy()
-    out[verts] = sub
+    height = _height(xy, loop)
+
+    def local(r_xy, sub, f, fixed, rel, embed):
+        return repair_folds(r_xy, sub, f, fixed, warn=False, rel=rel, height=height)
+
+    out, (_, counts) = on_region(local, rest_xy, xy, faces, loop, bad, region_rings(len(xy)))
     if folded(rest_xy, out, faces).any():  # what the held border kept in: the whole mesh, from there
         out, flipped, more = repair_folds(rest_xy, out, faces, loop)
         return out, flipped, {k: counts[k] + more[k] for k in counts}
     return out, 0, counts
 
 
-def repair_folds(rest_xy, xy, faces, loop, warn: bool = True):
+def repair_folds(rest_xy, xy, faces, loop, warn: bool = True, rel: float = 1e-6, height=None):
     """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
 
     Mirrored patches first (a Tutte re-embedding of each folded region, kept where it folds less),
     then the monotone untangler on what is left; a second pass catches what the first one uncovered.
     What the local steps leave stuck (folds hemmed in by the pinned rim) goes to the barrier method.
     ``warn`` logs a warning when folds are left (not for a part of a mesh that is repaired further).
+    ``rel`` is the front-facing threshold (:func:`~charanim_usd.fit.foldover.folded`) and ``height``
+    the character's height the barrier method's moves are bounded by (its default: the height of
+    ``loop``), both given for a region of a mesh (:func:`on_region`).
 
     Returns
     -------
@@ -132,17 +268,17 @@ def repair_folds(rest_xy, xy, faces, loop, warn: bool = True):
     reembedded = repaired = 0
     flipped = 1
     for k in range(2):
-        xy, regions = reembed(rest_xy, xy, faces, loop)
+        xy, regions = reembed(rest_xy, xy, faces, loop, rel=rel)
         reembedded += regions
         if k and not regions:
             break
-        xy, flipped, moved = untangle(rest_xy, xy, faces, loop)
+        xy, flipped, moved = untangle(rest_xy, xy, faces, loop, rel=rel)
         repaired += moved
         if not flipped:
             break
     barrier_moved = 0
     if flipped:
-        xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop)
+        xy, flipped, barrier_moved = barrier_untangle(rest_xy, xy, faces, loop, rel=rel, height=height)
     if repaired:
         log.debug("fold-over repair moved %d free vertices", repaired)
     if flipped and warn:
