@@ -203,9 +203,10 @@ def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int 
 def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
     """:func:`lift_to_ground` on a mesh (or a region of one); returns (xy, flipped, vertices lifted).
 
-    A lifted vertex is held on the ground line by the untangling that follows (and by every later
-    round), so what the untangling moves cannot carry it below again; a vertex it pushes below is
-    lifted by the next round."""
+    A lifted vertex is held on the ground line by the local untangler that follows (and in every later
+    round), so what it moves cannot carry the vertex below again; what that leaves stuck goes to the
+    barrier method with only ``fixed`` held, and a vertex it pushes below is lifted by the next
+    round."""
     free = ~vertex_flags(len(xy), fixed)
     held = ~free
     out, left, lifted = xy, flipped, 0
@@ -219,8 +220,8 @@ def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
         held |= low
         hold = np.flatnonzero(held)
         out, left, _ = untangle(rest_xy, out, faces, hold, rel=rel)
-        if left:
-            out, left, _ = barrier_untangle(rest_xy, out, faces, hold, rel=rel, height=height)
+        if left:  # what holding them leaves stuck, the barrier method may move them for (lifted again)
+            out, left, _ = barrier_untangle(rest_xy, out, faces, fixed, rel=rel, height=height)
     if left > flipped:
         return xy, flipped, 0
     return out, left, lifted
