@@ -240,6 +240,8 @@ def test_barrier_energy_derivatives_match_finite_differences():
     # the projected Hessian is positive semi-definite (Newton steps go downhill)
     _, _, Hp = bar.energy(x, eps, 1, derivatives=True)
     assert np.linalg.eigvalsh(Hp.toarray()).min() > -1e-9 * np.abs(fdH).max()
+    # the upper triangle the factorization is given, from the pattern: numpy's triu of the matrix
+    np.testing.assert_array_equal(bar.upper(Hp).toarray(), np.triu(Hp.toarray()))
 
 
 def test_fatten_lifts_only_slivers_and_keeps_orientation():
@@ -400,14 +402,21 @@ def test_nearest_inside_pixel_map_is_the_exact_transform():
     assert changed[r, c].all() and c[0] <= 73 and abs(r[0] - 12) <= 2
 
 
-def test_a_repair_on_a_region_moves_only_the_region_and_keeps_the_front_faces():
+def test_a_repair_on_a_region_moves_only_the_region_and_keeps_the_front_faces(monkeypatch):
     """on_region: the fold in the region is lifted, the one outside it and every vertex outside the
     region are left as they were, and the region sees exactly the whole mesh's front-facing
     triangles (its threshold rescaled to the whole mesh's largest triangle)."""
+    from charanim_usd.fit import repair
     from charanim_usd.fit.foldover import front_faces, grow_region
     from charanim_usd.fit.repair import on_region
 
     P, F, idx, boundary = grid(16, 9)
+    sizes = []
+    on_region(
+        lambda r, sub, f, fixed, rel, embed: (sub, sizes.append(len(sub))), P, P, F, boundary, F[:, 0] == 0, 1
+    )
+    assert sizes == [len(P)]  # a small mesh: the whole of it
+    monkeypatch.setattr(repair, "REGION_MIN_POINTS", 0)
     X = P.copy()
     X[idx[4, 3]] += [1.6, 0.3]  # a fold on the left
     X[idx[4, 12]] += [-1.6, 0.3]  # and one on the right

@@ -163,6 +163,11 @@ class _Barrier:
         keys, self.slot = np.unique(cols * nf + rows, return_inverse=True)
         self.indices = (keys % nf).astype(np.int32)
         self.indptr = np.searchsorted(keys // nf, np.arange(nf + 1)).astype(np.int32)
+        # its upper triangle's pattern, which the LDL^T factorization takes as it is (given the whole
+        # matrix, QDLDL cuts the triangle out at every Newton step)
+        self.up = np.flatnonzero(keys % nf <= keys // nf)
+        self.indices_up = self.indices[self.up]
+        self.indptr_up = np.searchsorted(keys[self.up] // nf, np.arange(nf + 1)).astype(np.int32)
         # a proximity term keeps free vertices near where they start: without it a vertex that only
         # a few front-facing triangles hold can shoot far out (a spike) to lift a fold elsewhere;
         # moving every vertex of a group by one mean edge length costs ``proximity``
@@ -238,6 +243,10 @@ class _Barrier:
         H = sp.csc_matrix((data, self.indices, self.indptr), shape=(nf, nf))
         return per, g, H
 
+    def upper(self, H: sp.csc_matrix) -> sp.csc_matrix:
+        """The upper triangle of a Hessian :meth:`energy` assembled (its entries in the pattern's order)."""
+        return sp.csc_matrix((H.data[self.up], self.indices_up, self.indptr_up), shape=H.shape)
+
 
 def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, patience=8):
     """Minimize the barrier energy with a decreasing eps per component (Garanzha et al. 2021, section 3),
@@ -273,13 +282,14 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
             budget[0] -= len(bar.T)
             E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
             act = np.flatnonzero(active[comp_dof])
-            Ha = H if len(act) == H.shape[0] else H[act][:, act].tocsc()
+            Hu = bar.upper(H)  # (a principal submatrix of an upper triangle is upper triangular)
+            Ha = Hu if len(act) == H.shape[0] else Hu[act][:, act].tocsc()
             diag = Ha.diagonal()  # every diagonal entry is stored (the proximity term)
             Ha.setdiag(diag + 1e-12 * np.abs(diag).max())
             if solver is not None and np.array_equal(act, solver_act):
-                solver.update(Ha)
+                solver.update(Ha, upper=True)
             else:
-                solver, solver_act = qdldl.Solver(Ha), act
+                solver, solver_act = qdldl.Solver(Ha, upper=True), act
             dx = np.zeros_like(x)
             dx[act] = -solver.solve(g[act])
             slope = np.bincount(comp_dof, g * dx, minlength=ncomp)

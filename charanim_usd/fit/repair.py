@@ -36,6 +36,10 @@ def region_rings(n: int) -> int:
 
 #: A region of more than this share of the mesh's vertices is the whole mesh (:func:`on_region`).
 WHOLE_SHARE = 0.5
+#: Below this many points :func:`on_region` works on the whole mesh: a whole-mesh repair call's setup
+#: is then a few milliseconds, and a held border can leave the local untangler a fold the whole mesh
+#: would not (measured on the bundled template: the clean-up cost 0.9 s instead of 0.15 s).
+REGION_MIN_POINTS = 32_000
 
 
 def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6):
@@ -46,8 +50,9 @@ def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6
     held with ``fixed``), so what it moves never touches a triangle outside the region and the folds
     outside it stay as they were; ``embed(sub)`` gives the whole mesh's x-y (n, 2) with a region x-y
     written in. ``rel`` is rescaled so that the region's triangles are front-facing exactly where
-    they are in the whole mesh. A region of more than :data:`WHOLE_SHARE` of the vertices is the
-    whole mesh (nothing held but ``fixed``). The cost follows the region's size, not the mesh's: every repair
+    they are in the whole mesh. A region of more than :data:`WHOLE_SHARE` of the vertices, or any
+    region of a mesh of fewer than :data:`REGION_MIN_POINTS` points, is the whole mesh (nothing held
+    but ``fixed``). The cost follows the region's size, not the mesh's: every repair
     step builds its incidence and adjacency once per call and walks its candidates per round, which
     on a 256k-point mesh is most of a call that has a few dozen folds to lift.
 
@@ -74,9 +79,11 @@ def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6
     n = len(xy)
     xy = np.asarray(xy, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    region, held = grow_region(faces, seed, n, rings)
-    verts = np.flatnonzero(np.bincount(faces[region].ravel(), minlength=n))
-    if verts.size > WHOLE_SHARE * n:  # most of the mesh: the whole of it, without a held border
+    verts = None
+    if n >= REGION_MIN_POINTS:
+        region, held = grow_region(faces, seed, n, rings)
+        verts = np.flatnonzero(np.bincount(faces[region].ravel(), minlength=n))
+    if verts is None or verts.size > WHOLE_SHARE * n:  # the whole mesh, without a held border
         sub, *more = fn(rest_xy, xy, faces, fixed, rel, lambda p: p)
         return sub, tuple(more)
     local = np.full(n, -1, dtype=np.int64)
