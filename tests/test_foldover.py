@@ -242,6 +242,9 @@ def test_barrier_energy_derivatives_match_finite_differences():
     assert np.linalg.eigvalsh(Hp.toarray()).min() > -1e-9 * np.abs(fdH).max()
     # the upper triangle the factorization is given, from the pattern: numpy's triu of the matrix
     np.testing.assert_array_equal(bar.upper(Hp).toarray(), np.triu(Hp.toarray()))
+    act = np.flatnonzero(np.arange(len(x)) % 3 != 1)  # some dofs' rows and columns
+    for _ in range(2):  # the kept pattern, then reused
+        np.testing.assert_array_equal(bar.upper(Hp, act).toarray(), np.triu(Hp.toarray()[np.ix_(act, act)]))
 
 
 def test_fatten_lifts_only_slivers_and_keeps_orientation():

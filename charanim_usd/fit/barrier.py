@@ -243,9 +243,27 @@ class _Barrier:
         H = sp.csc_matrix((data, self.indices, self.indptr), shape=(nf, nf))
         return per, g, H
 
-    def upper(self, H: sp.csc_matrix) -> sp.csc_matrix:
-        """The upper triangle of a Hessian :meth:`energy` assembled (its entries in the pattern's order)."""
-        return sp.csc_matrix((H.data[self.up], self.indices_up, self.indptr_up), shape=H.shape)
+    def upper(self, H: sp.csc_matrix, act: np.ndarray | None = None) -> sp.csc_matrix:
+        """The upper triangle of a Hessian :meth:`energy` assembled (its entries in the pattern's order),
+        restricted to the rows and columns ``act`` (sorted dofs; all by default).
+
+        The restriction's pattern is kept for the last ``act`` (it changes only when a component is
+        solved), so a Newton step takes one gather of the values instead of sparse fancy indexing."""
+        nf = H.shape[0]
+        if act is None or len(act) == nf:
+            return sp.csc_matrix((H.data[self.up], self.indices_up, self.indptr_up), shape=H.shape)
+        kept = getattr(self, "_kept_act", None)
+        if kept is None or not np.array_equal(kept[0], act):
+            loc = np.full(nf, -1, dtype=np.int64)
+            loc[act] = np.arange(len(act))
+            col = np.repeat(np.arange(nf), np.diff(self.indptr_up))
+            take = np.flatnonzero((loc[self.indices_up] >= 0) & (loc[col] >= 0))
+            indptr = np.zeros(len(act) + 1, dtype=np.int64)
+            np.add.at(indptr, loc[col[take]] + 1, 1)
+            kept = (act.copy(), self.up[take], loc[self.indices_up[take]].astype(np.int32), np.cumsum(indptr))
+            self._kept_act = kept
+        _, slots, indices, indptr = kept
+        return sp.csc_matrix((H.data[slots], indices, indptr), shape=(len(act), len(act)))
 
 
 def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, patience=8):
@@ -282,8 +300,7 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
             budget[0] -= len(bar.T)
             E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
             act = np.flatnonzero(active[comp_dof])
-            Hu = bar.upper(H)  # (a principal submatrix of an upper triangle is upper triangular)
-            Ha = Hu if len(act) == H.shape[0] else Hu[act][:, act].tocsc()
+            Ha = bar.upper(H, act)  # (a principal submatrix of an upper triangle is upper triangular)
             diag = Ha.diagonal()  # every diagonal entry is stored (the proximity term)
             Ha.setdiag(diag + 1e-12 * np.abs(diag).max())
             if solver is not None and np.array_equal(act, solver_act):
