@@ -58,9 +58,8 @@ def _template(level: int, folder: Path) -> Path:
 def _child_fit(template: Path, repeat: int, full: bool) -> dict:
     """One size's fit figures (run in a child process)."""
     import charanim_usd  # noqa: F401
-    from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
-    from charanim_usd.fit.pipeline import PROXY_THRESHOLD, fit_template, template_arrays
-    from charanim_usd.fit.proxy import ProxyARAPDeformer
+    from charanim_usd.edit.deform import LiveDeformer
+    from charanim_usd.fit.pipeline import fit_template, template_arrays
     from charanim_usd.io.image import read_image
     from charanim_usd.usd.template import read_template
 
@@ -80,11 +79,7 @@ def _child_fit(template: Path, repeat: int, full: bool) -> dict:
         "steps": {k: min(run.timings[k] for _, run in runs) for k in r.timings},
     }
     front, faces, *_ = template_arrays(tpl)
-    links = coincident_pairs(front, 1e-6 * np.ptp(front[:, 1]))
-    if len(front) > PROXY_THRESHOLD:
-        deformer = ProxyARAPDeformer(front, faces, r.silhouette, links=links)
-    else:
-        deformer = ARAPDeformer(front[:, :2], faces, r.silhouette, links=links)
+    deformer = LiveDeformer(front, faces, r.silhouette)  # what the editor solves per drag
     rng = np.random.default_rng(0)
     ts = []
     for _ in range(20):  # a drag: the same constrained vertices, targets moved a little each time

@@ -146,3 +146,27 @@ def test_proxy_fit_of_a_64k_template(template_64k):
     dev = np.linalg.norm(prox.front_points[:, :2] - full.front_points[:, :2], axis=1) / h
     assert np.median(dev) < 0.005  # the issue asks this of every vertex; met by the median only
     assert np.percentile(dev, 95) < 0.02
+
+
+def test_the_editor_drags_a_64k_template_through_a_proxy(template_64k):
+    """Above LIVE_PROXY_THRESHOLD the editor's live solve is the proxy's: the loop exactly on its
+    targets, and the rest near the full mesh's two-step solve (the preview release replaces)."""
+    from charanim_usd.edit.deform import LIVE_PROXY_THRESHOLD, LiveDeformer
+    from charanim_usd.fit.silhouette import silhouette_loop
+
+    front, faces, *_ = template_arrays(template_64k)
+    assert len(front) > LIVE_PROXY_THRESHOLD and len(front) <= PROXY_THRESHOLD
+    loop = silhouette_loop(front, faces).loop
+    live = LiveDeformer(front, faces, loop)
+    assert isinstance(live._arap, ProxyARAPDeformer)
+    full = make_deformer(front, faces, loop)  # the fit's deformer at this size: the full mesh
+    assert isinstance(full, ARAPDeformer)
+    h = np.ptp(front[:, 1])
+    rng = np.random.default_rng(4)
+    # a drag-like change of the targets: the loop stretched sideways and the arms raised a little
+    targets = front[loop, :2] * [1.15, 1.0] + rng.normal(scale=1e-4 * h, size=(len(loop), 2))
+    targets[:, 1] += 0.05 * np.abs(front[loop, 0])
+    a, b = live.solve(targets), full.solve(targets)
+    assert np.abs(a[loop] - targets).max() < 1e-9
+    dev = np.linalg.norm(a - b, axis=1) / h
+    assert np.median(dev) < 0.005 and np.percentile(dev, 95) < 0.02

@@ -3,11 +3,15 @@
 Sliding a pair along the contour moves the targets of the silhouette vertices between its neighbours,
 but never changes WHICH vertices are constrained (the whole silhouette loop S is), so the factorization
 of :class:`charanim_usd.fit.arap.ARAPDeformer` is made once when the session opens and each drag is a
-back-substitution (:meth:`LiveDeformer.solve`). The deformer is the one the fit uses for a template of
-this size (:func:`charanim_usd.fit.proxy.make_deformer`: the full mesh's ARAP up to
-``PROXY_THRESHOLD`` points, a proxy's above), with the whole two-step solve on every drag: step 1 alone
-(the similarity result) was measured 6-7 px (median) and 37 px (95th percentile) away from it on the
-bundled template, too far for a preview of what release shows. Everything the editor needs from
+back-substitution (:meth:`LiveDeformer.solve`), the whole two-step solve: step 1 alone (the similarity
+result) was measured 6-7 px (median) and 37 px (95th percentile) away from it on the bundled template,
+too far for a preview of what release shows. Up to :data:`LIVE_PROXY_THRESHOLD` points the drag
+solves the full mesh; above it, a bounded-size proxy's ARAP carried to every vertex
+(:func:`charanim_usd.fit.proxy.make_deformer`): the full mesh's back-substitutions grow faster than
+the mesh (41 ms a drag at 64k points against 7.5 ms through the proxy, ``bench/bench_scale.py``),
+and the proxy's preview is 2.1 px (median) and 7.7 px (95th percentile) from the full solve on the
+64k template and ``character.png``, closer than step 1. Release runs the full fit, at the fit's own
+threshold. Everything the editor needs from
 ``fit/`` goes through this module, so a different solver behind the same two calls is a change here only.
 """
 
@@ -20,10 +24,12 @@ import numpy as np
 from charanim_usd.fit.arap import coincident_pairs
 from charanim_usd.fit.proxy import make_deformer
 
-__all__ = ["LiveDeformer"]
+__all__ = ["LIVE_PROXY_THRESHOLD", "LiveDeformer"]
 
 #: Points closer than this fraction of the template's height are welded (as the fit does).
 WELD = 1e-6
+#: Above this many points a drag solves a proxy (see the module docstring).
+LIVE_PROXY_THRESHOLD = 32_000
 
 
 class LiveDeformer:
@@ -49,7 +55,7 @@ class LiveDeformer:
         t0 = time.perf_counter()
         height = max(float(np.ptp(front[:, 1])), 1e-12)
         links = coincident_pairs(front, WELD * height)
-        self._arap = make_deformer(front, faces, loop, links=links)
+        self._arap = make_deformer(front, faces, loop, links=links, threshold=LIVE_PROXY_THRESHOLD)
         self.factor_seconds = time.perf_counter() - t0
         self.last_solve_seconds = 0.0
 

@@ -506,10 +506,13 @@ class ProxyARAPDeformer:
         return out
 
 
-def make_deformer(points, faces, constrained, links=None, weighting: str = "quality"):
+def make_deformer(
+    points, faces, constrained, links=None, weighting: str = "quality", threshold: int | None = None
+):
     """The deformer for a mesh of this size: :class:`~charanim_usd.fit.arap.ARAPDeformer` up to
-    ``PROXY_THRESHOLD`` vertices, :class:`ProxyARAPDeformer` above; both have ``solve(targets)``."""
+    ``threshold`` vertices (by default ``PROXY_THRESHOLD``, the fit's), :class:`ProxyARAPDeformer`
+    above; both have ``solve(targets)``."""
     P = np.asarray(points, dtype=np.float64)
-    if len(P) <= PROXY_THRESHOLD:
+    if len(P) <= (PROXY_THRESHOLD if threshold is None else threshold):
         return ARAPDeformer(P[:, :2], faces, constrained, links=links, weighting=weighting)
     return ProxyARAPDeformer(P, faces, constrained, links=links, weighting=weighting)
