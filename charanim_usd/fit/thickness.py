@@ -1,9 +1,12 @@
-"""Thickness refit: scale each vertex's depth by how much its bones' silhouette widened or narrowed.
+"""Thickness refit: each part's depth follows its drawn width, with ratios bounded and smoothed along
+the skeleton and the whole body's depth kept within bounds of the template's.
 
 Follows "Animating Character Images in 3D Space" (thickness refit step): for every bone b_k,
 d_k is the skin-weighted average distance from the silhouette vertices bound to it to the bone
 before the fit, d'_k after the fit (fitted silhouette positions, refitted joints); each vertex's
-depth is scaled by ``s_v = sum_k w_vk * d'_k / d_k``.
+depth is scaled by ``s_v = sum_k w_vk * s_k``, where ``s_k`` is bone k's depth ratio. The
+paper's ``s_k = d'_k / d_k`` keeps every part's cross-section (depth over width) as the template's;
+this module adds what a drawing's widths need to stay a plausible body in 3D.
 
 Definitions used here (front view space, distances in 2D x-y):
 
@@ -12,11 +15,30 @@ Definitions used here (front view space, distances in 2D x-y):
   bone k is the union of the segments from joint k to each of its children (a star for a joint
   with several children, e.g. hips or chest); for a leaf joint it is the joint's point itself.
   The distance from a point to bone k is the smallest 2D distance to those segments.
-* **Ratios**: ``r_k = d'_k / d_k``, clipped to ``ratio_range`` (0.5-2 by default: a drawing much
-  wider than the template, common in children's drawings, would otherwise get a body several times
-  as deep as the template's and slab feet, whose depth is their length). A bone with no silhouette vertex
-  bound to it (total weight ~ 0) or with ``d_k`` ~ 0 (below 1e-9 of the silhouette's size) gets
-  ratio 1.
+* **Width ratio** ``r_k = d'_k / d_k`` (weighted sums over bone k's silhouette vertices). For a
+  leaf joint whose axis (from its parent to it) lies in the front plane, the distance is measured
+  across that axis (to the line through the joint along it): the half width of a head or a hand,
+  not its radius from the joint, which would mix the part's length into its width.
+* **Parts that point into the depth** (a foot, toes: the bone's 3D direction ``b`` has a large z
+  share ``|b_z| / |b|``): their depth is their length, not a cross-section, and a foot drawn wide
+  in the front view is not a deep foot. Their depth follows the length ratio ``L_k`` of the nearest
+  bone above them that lies in the front plane (2D length after the fit over before: the shin's for
+  a foot), blended by ``c_k``, which ramps from 0 at a z share of 0.4 (about 24 degrees out of the
+  front plane) to 1 at 0.8 (about 53 degrees).
+* **Smoothing along the skeleton**: the log ratios ``x_k`` minimise
+  ``sum_k a_k (x_k - log r_k)^2 + c_k (x_k - log L_k)^2 + smoothing * sum_(parent, child) (x_p - x_c)^2
+  + 1e-6 * sum_k x_k^2`` with ``a_k = (1 - c_k) min(1, m_k / 4)`` (``m_k`` the silhouette weight
+  of bone k: four silhouette vertices' worth is full confidence): a bone with no silhouette vertex
+  (a short hip or clavicle bone) takes its neighbours' ratio, and neighbouring parts differ by
+  no more than their drawn widths do. ``d_k`` below 1e-9 of the silhouette's size counts as no data.
+* **Bounds**: the ratios are clipped to ``ratio_range`` (0.15-2.5 by default: a limb drawn as a
+  stroke gets a thin round limb, not a blade of the template's depth; a part several times as wide
+  as the template's is not made several times as deep). Then the whole body's depth-to-height ratio
+  over the template's is kept in ``body_range`` (0.7-1.5 by default, inside the 0.6-1.6 a plausible
+  body keeps; a wide children's drawing would otherwise get a body as deep as it is wide): the
+  ratios above a cap are lowered to it (or those below a floor raised to it), the cap found by
+  bisection, so the parts that make the body too deep give way first and the others keep their
+  cross-section.
 * **Scaling about the bone**: a vertex's reference depth is the skin-weighted average, over its
   influences k, of the depth of bone k at the vertex's nearest point on it (interpolated along
   the segment; measured before the fit). The new depth is
@@ -32,10 +54,31 @@ from __future__ import annotations
 
 import numpy as np
 
+from charanim_usd.core.hierarchy import children, topological_order
 from charanim_usd.errors import FitError
 from charanim_usd.fit.skeleton import checked_parents
 
-__all__ = ["bone_segments", "distance_to_bones", "refit_thickness"]
+__all__ = [
+    "bone_segments",
+    "distance_to_bones",
+    "refit_thickness",
+    "RATIO_RANGE",
+    "BODY_RANGE",
+    "SMOOTHING",
+    "SLAB",
+    "part_extents",
+    "bone_axes_2d",
+]
+
+#: Bounds of the per-bone depth ratios.
+RATIO_RANGE = (0.15, 2.5)
+#: Bounds of the whole body's depth-to-height ratio over the template's.
+BODY_RANGE = (0.7, 1.5)
+#: A part deeper than this many times its drawn width is a slab (unless the template's own part is
+#: deeper still: a foot is longer than it is wide).
+SLAB = 1.6
+#: Weight of the differences between neighbouring bones' log ratios (against 1 for a bone's own data).
+SMOOTHING = 0.25
 
 
 def bone_segments(joints, parents):
@@ -106,49 +149,68 @@ def distance_to_bones(points_xy, joint_ids, joints, parents):
     return dist[pick], z[pick]
 
 
-def refit_thickness(
-    vertices,
-    fitted_xy,
-    joints_before,
-    joints_after,
-    parents,
-    joint_indices,
-    joint_weights,
-    silhouette,
-    ratio_range=(0.5, 2.0),
-):
-    """New vertex depths from the change of the bones' silhouette distances.
+def bone_axes_2d(joints, parents, plane: float = 0.5) -> np.ndarray:
+    """(J, 2) unit in-plane direction of each joint's bone: from the joint to its children's mean,
+    for a leaf from its parent to it; a bone whose 2D length is below ``plane`` of its 3D length
+    (it points into the depth: a foot) takes the direction of the nearest bone above it that does
+    not, and (0, 1) when none does."""
+    X = np.asarray(joints, dtype=np.float64)
+    par = np.asarray(parents, dtype=np.int64)
+    kids = children(par)
+    out = np.zeros((len(X), 2))
+    for j in range(len(X)):
+        k = j
+        while k >= 0:
+            if kids[k]:
+                v = X[kids[k]].mean(axis=0) - X[k]
+            elif par[k] >= 0:
+                v = X[k] - X[par[k]]
+            else:
+                v = np.zeros(3)
+            n2 = float(np.linalg.norm(v[:2]))
+            if n2 > 0 and n2 >= plane * float(np.linalg.norm(v)):
+                out[j] = v[:2] / n2
+                break
+            k = par[k]
+        else:
+            out[j] = (0.0, 1.0)
+    return out
+
+
+def part_extents(points, dominant, joints, parents, min_points: int = 12) -> dict:
+    """Per part: joint -> (depth, drawn width) of front-view points.
+
+    A part is the points whose largest skin weight is on one joint (at least ``min_points`` of
+    them); its drawn width is their extent across its bone in the front view (along the in-plane
+    normal of :func:`bone_axes_2d`), its depth their extent in z.
 
     Parameters
     ----------
-    vertices : (n, 3) array_like of float
-        Front-view vertices before the fit (their z is the depth to rescale).
-    fitted_xy : (n, 2) array_like of float
-        Front-view x-y after the fit (ARAP result).
-    joints_before, joints_after : (J, 3) array_like of float
-        Front-view joint positions before the fit and after the skeleton refit.
+    points : (N, 3) array_like of float
+    dominant : (N,) array_like of int
+        Each point's joint of largest skin weight.
+    joints : (J, 3) array_like of float
+        Front-view joint positions giving the bones' directions.
     parents : (J,) array_like of int
-        Parent joint, -1 for roots.
-    joint_indices, joint_weights : (n, k) array_like
-        Skin influences (indices into the J joints; weights summing to 1 per vertex, or 0 for
-        unbound vertices).
-    silhouette : (s,) array_like of int
-        Vertex indices of the silhouette loop S.
-    ratio_range : (float, float)
-        Bounds of the ratios d'_k / d_k.
-
-    Returns
-    -------
-    z : (n,) ndarray of float
-        New front-view depth of every vertex (x-y are ``fitted_xy``).
-    ratios : (J,) ndarray of float
-        d'_k / d_k per joint's bone (1 where guarded).
-
-    Raises
-    ------
-    FitError
-        Shapes that do not match, indices out of range, non-finite input.
+    min_points : int
     """
+    P = np.asarray(points, dtype=np.float64)
+    dom = np.asarray(dominant, dtype=np.int64)
+    axes = bone_axes_2d(joints, parents)
+    out = {}
+    for j in np.unique(dom):
+        sel = dom == j
+        if np.count_nonzero(sel) < min_points:
+            continue
+        normal = np.array([-axes[j, 1], axes[j, 0]])
+        out[int(j)] = (float(np.ptp(P[sel, 2])), float(np.ptp(P[sel, :2] @ normal)))
+    return out
+
+
+def _check(
+    vertices, fitted_xy, joints_before, joints_after, parents, joint_indices, joint_weights, silhouette
+):
+    """The arrays of :func:`refit_thickness`, checked: (V, Q, X0, X1, parents, ji, jw, sil)."""
     V = np.asarray(vertices, dtype=np.float64)
     Q = np.asarray(fitted_xy, dtype=np.float64)
     X0 = np.asarray(joints_before, dtype=np.float64)
@@ -176,27 +238,322 @@ def refit_thickness(
     sil = np.asarray(silhouette)
     if sil.ndim != 1 or sil.dtype.kind not in "iu" or (sil.size and (sil.min() < 0 or sil.max() >= n)):
         raise FitError(f"thickness: silhouette must be a 1-D array of vertex indices in [0, {n})")
-    ji = ji.astype(np.int64)
-    lo, hi = float(ratio_range[0]), float(ratio_range[1])
+    return V, Q, X0, X1, par, ji.astype(np.int64), jw, sil
 
-    # --- d_k and d'_k over the silhouette vertices ------------------------------------------
+
+def bone_directions(joints, parents):
+    """Each joint's bone direction and how much of it points into the depth.
+
+    Parameters
+    ----------
+    joints : (J, 3) array_like of float
+    parents : (J,) array_like of int
+
+    Returns
+    -------
+    axis : (J, 3) ndarray of float
+        The bone's vector: to its child (the mean over several children), for a leaf from its
+        parent to it (zero for a lone root).
+    depth_share : (J,) ndarray of float
+        ``|axis_z| / |axis|`` for a joint with one child or a leaf, the mean of the children's
+        shares for several children (0 for a zero axis).
+    """
+    X = np.asarray(joints, dtype=np.float64)
+    par = np.asarray(parents, dtype=np.int64)
+    kids = children(par)
+    axis = np.zeros_like(X)
+    share = np.zeros(len(X))
+    for j, ks in enumerate(kids):
+        vecs = X[ks] - X[j] if ks else (X[j] - X[par[j]])[None] if par[j] >= 0 else np.zeros((1, 3))
+        norm = np.linalg.norm(vecs, axis=1)
+        ok = norm > 0
+        axis[j] = vecs.mean(axis=0)
+        share[j] = float(np.mean(np.abs(vecs[ok, 2]) / norm[ok])) if ok.any() else 0.0
+    return axis, share
+
+
+def length_ratios(joints_before, joints_after, parents, depth_share, plane: float = 0.5):
+    """2D length ratio (after over before) of each bone that lies in the front plane, inherited down
+    the skeleton by the bones that do not (depth share above ``plane``) and by leaves.
+
+    Returns (J,) float (1 for a root with no in-plane bone).
+    """
+    X0 = np.asarray(joints_before, dtype=np.float64)
+    X1 = np.asarray(joints_after, dtype=np.float64)
+    par = np.asarray(parents, dtype=np.int64)
+    kids = children(par)
+    out = np.ones(len(X0))
+    for j in topological_order(par):
+        inherited = out[par[j]] if par[j] >= 0 else 1.0
+        ks = [k for k in kids[j] if np.linalg.norm(X0[k, :2] - X0[j, :2]) > 1e-12]
+        if not ks or depth_share[j] > plane:
+            out[j] = inherited
+            continue
+        l0 = np.linalg.norm(X0[ks, :2] - X0[j, :2], axis=1)
+        l1 = np.linalg.norm(X1[ks, :2] - X1[j, :2], axis=1)
+        out[j] = float(np.exp(np.mean(np.log(np.maximum(l1, 1e-12) / l0))))
+    return out
+
+
+def _half_widths(points_xy, joint_ids, joints, parents, leaf_axis):
+    """Distances of silhouette points to their bones (:func:`distance_to_bones`), measured across
+    the axis for leaves with an in-plane axis (``leaf_axis`` (J, 2) unit, zero where not)."""
+    d, _ = distance_to_bones(points_xy, joint_ids, joints, parents)
+    a = leaf_axis[joint_ids]
+    rel = np.asarray(points_xy, dtype=np.float64) - np.asarray(joints)[joint_ids, :2]
+    across = np.abs(a[:, 0] * rel[:, 1] - a[:, 1] * rel[:, 0])
+    return np.where(np.any(a != 0, axis=1), across, d)
+
+
+def _smoothed(log_r, data, log_l, share, parents, smoothing):
+    """The log ratios of the module's smoothing (a J x J symmetric positive definite system)."""
+    J = len(log_r)
+    A = np.diag(data + share + 1e-6)
+    for c, p in enumerate(parents):
+        if p >= 0:
+            A[[p, c], [p, c]] += smoothing
+            A[p, c] -= smoothing
+            A[c, p] -= smoothing
+    return np.linalg.solve(A, data * log_r + share * log_l) if J else log_r
+
+
+def _body_bounded(depth_of, ratios, base, body_range, steps: int = 40):
+    """Ratios (J,) with the body's depth ratio over ``base`` inside ``body_range``: those above a
+    cap lowered to it (or below a floor raised to it), the cap found by bisection."""
+    lo, hi = body_range
+
+    def body(r):
+        return float(np.ptp(depth_of(r))) / base
+
+    b = body(ratios)
+    if lo <= b <= hi or base <= 0:
+        return ratios
+    if b > hi:
+        a, c = 0.0, float(ratios.max())  # body(min(ratios, a)) <= hi < body(min(ratios, c))
+        for _ in range(steps):
+            m = 0.5 * (a + c)
+            a, c = (m, c) if body(np.minimum(ratios, m)) <= hi else (a, m)
+        return np.minimum(ratios, a)
+    a, c = float(ratios.min()), float(ratios.max()) * lo / max(b, 1e-6) + 1.0
+    if body(np.maximum(ratios, c)) < lo:
+        return ratios
+    for _ in range(steps):
+        m = 0.5 * (a + c)
+        a, c = (a, m) if body(np.maximum(ratios, m)) >= lo else (m, c)
+    return np.maximum(ratios, c)
+
+
+def rounded_heights(points_xy, loop_xy, loop_part, pair_point, pair_part, part, subdivide: int = 4):
+    """Heights of a round cross-section over each part's drawn outline, per (point, part) pair.
+
+    A point at 2D distance ``D`` from the outline's stretch of part k (the loop's segments that
+    start at a vertex of part k), where the farthest point of part k is ``M`` from it, gets
+    ``sqrt(D (2 M - D))`` for part k (``D`` clipped to ``M``): the front view of a sphere or a
+    cylinder of radius ``M`` gives its own depth back. Distances to the part's own stretch, not to
+    the whole outline: a neck drawn inside the silhouette, between a head and a collar, is no wide
+    part. A part with no stretch gives 0.
+
+    Parameters
+    ----------
+    points_xy : (n, 2) array_like of float
+    loop_xy : (s, 2) array_like of float
+        The outline, a closed polyline.
+    loop_part : (s,) array_like of int
+        Part of each outline vertex.
+    pair_point, pair_part : (p,) array_like of int
+        The pairs to evaluate (a point and one of its skin influences).
+    part : (n,) array_like of int
+        Part (dominant joint) of each point: M is taken over these.
+    subdivide : int
+        Samples per outline segment for the distances.
+
+    Returns
+    -------
+    (p,) ndarray of float
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points_xy, dtype=np.float64)
+    pv, pk = np.asarray(pair_point, dtype=np.int64), np.asarray(pair_part, dtype=np.int64)
+    part = np.asarray(part, dtype=np.int64)
+    a = np.asarray(loop_xy, dtype=np.float64)
+    b = np.roll(a, -1, axis=0)
+    t = np.arange(subdivide) / subdivide
+    samples = (a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 2)
+    labels = np.repeat(np.asarray(loop_part, dtype=np.int64), subdivide)
+    out = np.zeros(len(pv))
+    for k in np.intersect1d(np.unique(pk), labels):
+        tree = cKDTree(samples[labels == k])
+        own = np.flatnonzero(part == k)
+        m = float(tree.query(p[own])[0].max()) if own.size else 0.0
+        sel = np.flatnonzero(pk == k)
+        d = np.minimum(tree.query(p[pv[sel]])[0], m)
+        out[sel] = np.sqrt(np.maximum(d * (2.0 * m - d), 0.0))
+    return out
+
+
+def _rounded_depths(V, Q, sil, ji, jw, share, offset, flat, unclipped):
+    """``depth_of(ratios) -> (n,)`` offsets from the bones: the template's offsets scaled by the
+    ratios, or the round cross-section over the drawn outline where that is deeper, blended over
+    each vertex's influences like the skinning (see the module)."""
+    vv, jj, ww, vsum, bound = flat
+    n, J = len(V), len(share)
+    part = part_of(ji, jw)
+    if sil.size < 3 or not n:
+        return lambda r: offset * _blend(r, flat, n)
+    h0 = rounded_heights(V[:, :2], V[sil, :2], part[sil], vv, jj, part)
+    h1 = rounded_heights(Q, Q[sil], part[sil], vv, jj, part)
+    # the template's depth over its own round heights, per part (least squares), at most 1.6
+    num = np.bincount(jj, ww * np.abs(offset[vv]) * h0, minlength=J)
+    den = np.bincount(jj, ww * h0 * h0, minlength=J)
+    aspect = np.clip(np.divide(num, den, out=np.zeros(J), where=den > 0), 0.0, 1.6) * (1.0 - share)
+    reach = np.zeros(J)
+    np.maximum.at(reach, part, np.abs(offset))
+
+    def per_vertex(values):
+        return np.divide(np.bincount(vv, ww * values, minlength=n), vsum, out=np.zeros(n), where=bound)
+
+    side = np.clip(np.divide(offset, 0.1 * reach[part], out=np.zeros(n), where=reach[part] > 0), -1.0, 1.0)
+    free = _blend(unclipped, flat, n)
+    # how much rounder the drawn outline is than the template's, scaled: the flange a stretched rim
+    # leaves (rim vertices on the outline, the front and back ones far inside) is filled
+    grow = np.abs(side) * per_vertex(aspect[jj] * np.maximum(h1 - unclipped[jj] * h0, 0.0))
+    reach_v = per_vertex(reach[jj])
+
+    def depth_of(r):
+        scale = _blend(r, flat, n)
+        extra = grow * np.minimum(1.0, scale / np.maximum(free, 1e-300))
+        # no deeper than the parts' scaled depth
+        return np.sign(offset) * np.minimum(
+            scale * np.abs(offset) + extra, np.maximum(scale * reach_v, scale * np.abs(offset))
+        )
+
+    return depth_of
+
+
+def _blend(ratios, flat, n):
+    """Per-vertex skin-weighted ratio (n,) (1 for unbound vertices)."""
+    vv, jj, ww, vsum, bound = flat
+    return np.divide(np.bincount(vv, ww * ratios[jj], minlength=n), vsum, out=np.ones(n), where=bound)
+
+
+def part_of(joint_indices, joint_weights) -> np.ndarray:
+    """(n,) int: each vertex's joint of largest skin weight."""
+    ji, jw = np.asarray(joint_indices), np.asarray(joint_weights)
+    return ji[np.arange(len(ji)), np.argmax(jw, axis=1)] if len(ji) else np.zeros(0, dtype=np.int64)
+
+
+def _parts_bounded(V, Q, zref, depth_of, ratios, part, joints, parents, rounds: int = 6):
+    """Ratios (J,) lowered so that no part is deeper than 0.9 :data:`SLAB` times its drawn width (or
+    than 0.9 times the template's own part's proportion, where that is larger; :func:`part_extents`)."""
+    before = part_extents(V, part, joints, parents)
+    # 10 % inside the bound: the parts are judged again at rest, after the fit's pose is undone
+    allowed = {j: 0.9 * max(SLAB, d / w) if w > 0 else np.inf for j, (d, w) in before.items()}
+    ratios = ratios.copy()
+    for _ in range(rounds):
+        now = part_extents(np.c_[Q, zref + depth_of(ratios)], part, joints, parents)
+        over = {j: allowed[j] * w / d for j, (d, w) in now.items() if j in allowed and d > allowed[j] * w}
+        if not over:
+            break
+        for j, f in over.items():
+            ratios[j] *= f
+    return ratios
+
+
+def refit_thickness(
+    vertices,
+    fitted_xy,
+    joints_before,
+    joints_after,
+    parents,
+    joint_indices,
+    joint_weights,
+    silhouette,
+    ratio_range=RATIO_RANGE,
+    body_range=BODY_RANGE,
+    smoothing=SMOOTHING,
+    rounding=True,
+):
+    """New vertex depths from the change of the bones' silhouette widths (see the module).
+
+    Parameters
+    ----------
+    vertices : (n, 3) array_like of float
+        Front-view vertices before the fit (their z is the depth to rescale).
+    fitted_xy : (n, 2) array_like of float
+        Front-view x-y after the fit (ARAP result).
+    joints_before, joints_after : (J, 3) array_like of float
+        Front-view joint positions before the fit and after the skeleton refit.
+    parents : (J,) array_like of int
+        Parent joint, -1 for roots.
+    joint_indices, joint_weights : (n, k) array_like
+        Skin influences (indices into the J joints; weights summing to 1 per vertex, or 0 for
+        unbound vertices).
+    silhouette : (s,) array_like of int
+        Vertex indices of the silhouette loop S.
+    ratio_range : (float, float)
+        Bounds of the per-bone depth ratios.
+    body_range : (float, float) or None
+        Bounds of the body's (depth / height) over the template's; None: not bounded.
+    smoothing : float
+        Weight of the neighbouring bones' differences (0: each bone on its own).
+    rounding : bool
+        Give a part the round cross-section of its drawn outline where that is deeper than the
+        template's scaled depth (see the module).
+
+    Returns
+    -------
+    z : (n,) ndarray of float
+        New front-view depth of every vertex (x-y are ``fitted_xy``).
+    ratios : (J,) ndarray of float
+        The depth ratio of every joint's bone.
+
+    Raises
+    ------
+    FitError
+        Shapes that do not match, indices out of range, non-finite input.
+    """
+    V, Q, X0, X1, par, ji, jw, sil = _check(
+        vertices, fitted_xy, joints_before, joints_after, parents, joint_indices, joint_weights, silhouette
+    )
+    J, n = X0.shape[0], V.shape[0]
+    lo, hi = float(ratio_range[0]), float(ratio_range[1])
+    axis0, slope = bone_directions(X0, par)
+    # within about 24 degrees of the front plane a bone counts as in it, beyond about 53 as along z
+    share = np.clip((slope - 0.4) / 0.4, 0.0, 1.0)
+    is_leaf = np.array([not k for k in children(par)]) & (par >= 0)
+
+    def leaf_axes(X):
+        a = np.zeros((J, 2))
+        v = X[is_leaf] - X[par[is_leaf]]
+        norm = np.linalg.norm(v[:, :2], axis=1)
+        flat = norm >= 0.5 * np.linalg.norm(v, axis=1)
+        a[np.flatnonzero(is_leaf)[flat & (norm > 0)]] = (v[:, :2] / np.maximum(norm, 1e-300)[:, None])[
+            flat & (norm > 0)
+        ]
+        return a
+
+    # --- width ratios over the silhouette vertices --------------------------------------------
     sj, sw = ji[sil].ravel(), jw[sil].ravel()
     sv = np.repeat(sil, ji.shape[1])
     keep = sw > 0
     sj, sw, sv = sj[keep], sw[keep], sv[keep]
-    d0, _ = distance_to_bones(V[sv, :2], sj, X0, par)
-    d1, _ = distance_to_bones(Q[sv], sj, X1, par)
+    ax0 = leaf_axes(X0)
+    ax1 = leaf_axes(X1) * np.any(ax0 != 0, axis=1)[:, None]
+    d0 = _half_widths(V[sv, :2], sj, X0, par, ax0)
+    d1 = _half_widths(Q[sv], sj, X1, par, ax1)
     wsum = np.bincount(sj, sw, minlength=J)
     dk0 = np.bincount(sj, sw * d0, minlength=J)
     dk1 = np.bincount(sj, sw * d1, minlength=J)
     span = np.ptp(V[sil, :2], axis=0) if sil.size else np.ones(2)
     size = float(np.hypot(*span)) or 1.0
-    ok = wsum > 1e-12
-    dk0 = np.divide(dk0, wsum, out=np.zeros(J), where=ok)
-    dk1 = np.divide(dk1, wsum, out=np.zeros(J), where=ok)
-    ok &= dk0 > 1e-9 * size
-    ratios = np.ones(J)
-    ratios[ok] = np.clip(dk1[ok] / dk0[ok], lo, hi)
+    ok = (wsum > 1e-12) & (dk0 > 1e-9 * size * np.maximum(wsum, 1e-12))
+    log_r = np.zeros(J)
+    log_r[ok] = np.log(np.maximum(dk1[ok], 1e-300) / dk0[ok])
+    data = np.where(ok, (1.0 - share) * np.minimum(1.0, wsum / 4.0), 0.0)
+    log_l = np.log(length_ratios(X0, X1, par, share))
+    x = _smoothed(log_r, data, log_l, share * (np.linalg.norm(axis0, axis=1) > 0), par, float(smoothing))
+    ratios = np.clip(np.exp(x), lo, hi)
 
     # --- depth about the bones ----------------------------------------------------------------
     k = ji.shape[1]
@@ -208,6 +565,13 @@ def refit_thickness(
     vsum = np.bincount(vv, ww, minlength=n)
     bound = vsum > 1e-12
     zref = np.divide(np.bincount(vv, ww * zb, minlength=n), vsum, out=V[:, 2].copy(), where=bound)
-    scale = np.divide(np.bincount(vv, ww * ratios[jj], minlength=n), vsum, out=np.ones(n), where=bound)
-    z = zref + scale * (V[:, 2] - zref)
-    return z, ratios
+    offset = V[:, 2] - zref
+    depth_of = _rounded_depths(V, Q, sil, ji, jw, share, offset, (vv, jj, ww, vsum, bound), np.exp(x))
+    if not rounding:
+        depth_of = lambda r: offset * _blend(r, (vv, jj, ww, vsum, bound), n)
+    if body_range is not None and n:
+        h0, h1 = float(np.ptp(V[:, 1])), float(np.ptp(Q[:, 1]))
+        base = float(np.ptp(V[:, 2])) * h1 / h0 if h0 > 0 else 0.0
+        ratios = _body_bounded(lambda r: zref + depth_of(r), ratios, base, body_range)
+    ratios = _parts_bounded(V, Q, zref, depth_of, ratios, part_of(ji, jw), X0, par)
+    return zref + depth_of(ratios), ratios

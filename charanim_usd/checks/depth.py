@@ -1,0 +1,100 @@
+"""Depth shape of a fitted character: how deep each part is against how wide it is drawn.
+
+A fit changes the front view only; the thickness refit (:mod:`charanim_usd.fit.thickness`) makes
+up the depth. These figures say whether the result is a plausible body seen from the side, from
+front-view points at rest (the fit's arrays, or a written stage read through UsdSkel):
+
+* **part**, its **drawn width** and **depth**: as :func:`charanim_usd.fit.thickness.part_extents`
+  measures them (the points of one dominant joint; their extent across the bone in the front view,
+  and in z, what a side view shows).
+* ``body``: (depth / height) of all points over the template's (the gate's ``depthRatio``);
+  plausible within 0.6-1.6.
+* ``parts``: per part, depth / drawn width; ``part_excess``: the largest, over what is allowed,
+  ``max(1.6, the template's own part's proportion)`` (a foot is longer than it is wide): above 1,
+  a part is a slab.
+* ``head``: the head's depth / drawn width (its roundness from the side: about 1 for a round
+  head, near 0 for a plate), and ``head_over_template`` that over the template's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from charanim_usd.fit.thickness import SLAB, part_extents
+
+__all__ = ["DepthShape", "depth_shape"]
+
+
+@dataclass
+class DepthShape:
+    """What :func:`depth_shape` measured (see the module)."""
+
+    body: float
+    part_excess: float
+    worst_part: int
+    head: float
+    head_over_template: float
+    parts: dict = field(default_factory=dict)
+
+    def to_json(self, names=None) -> dict:
+        def name(j):
+            return names[j] if names is not None else str(j)
+
+        return {
+            "body": round(self.body, 4),
+            "partExcess": round(self.part_excess, 4),
+            "worstPart": name(self.worst_part) if self.worst_part >= 0 else "",
+            "head": round(self.head, 4),
+            "headOverTemplate": round(self.head_over_template, 4),
+            "parts": {name(j): round(v, 4) for j, v in self.parts.items()},
+        }
+
+
+def depth_shape(points, reference, dominant, joints, reference_joints, parents, head=None) -> DepthShape:
+    """The depth figures of fitted front-view points against the template's (see the module).
+
+    Parameters
+    ----------
+    points, reference : (N, 3) array_like of float
+        Fitted and template points in front view at rest (z is depth).
+    dominant : (N,) array_like of int
+        The joint of each point's largest skin weight.
+    joints, reference_joints : (J, 3) array_like of float
+        Fitted and template joint positions in front view.
+    parents : (J,) array_like of int
+    head : int, optional
+        The head joint (for ``head``; NaN without it or when it has too few points).
+
+    Returns
+    -------
+    DepthShape
+    """
+    P = np.asarray(points, dtype=np.float64)
+    R = np.asarray(reference, dtype=np.float64)
+
+    def ratio(X):
+        h = float(np.ptp(X[:, 1]))
+        return float(np.ptp(X[:, 2])) / h if h > 0 else np.inf
+
+    body = ratio(P) / ratio(R) if ratio(R) > 0 else np.inf
+    # the bones' directions at rest are the template's (fitted joints only move along them)
+    fitted = part_extents(P, dominant, reference_joints, parents)
+    template = part_extents(R, dominant, reference_joints, parents)
+    parts, excess, worst = {}, 0.0, -1
+    for j, (d, w) in fitted.items():
+        parts[j] = d / w if w > 0 else np.inf
+        if j in template:
+            d0, w0 = template[j]
+            allowed = max(SLAB, d0 / w0 if w0 > 0 else SLAB)
+            if parts[j] / allowed > excess:
+                excess, worst = parts[j] / allowed, j
+    h, h_rel = np.nan, np.nan
+    if head is not None and head in fitted and head in template:
+        h = parts[head]
+        d0, w0 = template[head]
+        h_rel = h / (d0 / w0) if d0 > 0 and w0 > 0 else np.nan
+    return DepthShape(
+        body=body, part_excess=excess, worst_part=worst, head=h, head_over_template=h_rel, parts=parts
+    )
