@@ -12,6 +12,7 @@ front-view points at rest (the fit's arrays, or a written stage read through Usd
 * ``parts``: per part, depth / drawn width; ``part_excess``: the largest, over what is allowed,
   ``max(1.6, the template's own part's proportion)`` (a foot is longer than it is wide): above 1,
   a part is a slab.
+* the gate's ``partDepth`` is ``part_excess`` (:func:`depth_figure`).
 * ``head``: the head's depth / drawn width (its roundness from the side: about 1 for a round
   head, near 0 for a plate), and ``head_over_template`` that over the template's.
 """
@@ -24,7 +25,7 @@ import numpy as np
 
 from charanim_usd.fit.thickness import SLAB, part_extents
 
-__all__ = ["DepthShape", "depth_shape"]
+__all__ = ["DepthShape", "depth_shape", "depth_figure"]
 
 
 @dataclass
@@ -98,3 +99,16 @@ def depth_shape(points, reference, dominant, joints, reference_joints, parents, 
     return DepthShape(
         body=body, part_excess=excess, worst_part=worst, head=h, head_over_template=h_rel, parts=parts
     )
+
+
+def depth_figure(points, reference, dominant, joints, reference_joints, parents, names=None, head=None):
+    """``partDepth``: :attr:`DepthShape.part_excess` as a gate figure, naming the worst part, with
+    the body's ratio and the head's roundness as details (arguments as :func:`depth_shape`, ``names``
+    the joints' names)."""
+    from charanim_usd.checks.quality import Figure
+
+    s = depth_shape(points, reference, dominant, joints, reference_joints, parents, head)
+    label = "" if s.worst_part < 0 else f"bone {names[s.worst_part] if names is not None else s.worst_part}"
+    details = s.to_json(names)
+    details.pop("parts")
+    return Figure("partDepth", float(s.part_excess), label, details)

@@ -14,6 +14,7 @@ import logging
 
 import numpy as np
 
+from charanim_usd.checks.depth import depth_figure
 from charanim_usd.checks.quality import (
     Figure,
     Quality,
@@ -99,10 +100,12 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
     -------
     Quality
         ``outsideSilhouette``, ``longestEdge``, ``edgeGrowth``, ``triangleGrowth``, ``depthRatio``,
-        ``boneDepthRatio``, ``turnedOver``, ``silhouetteIoU`` and (with annotations) ``jointError``.
+        ``boneDepthRatio``, ``turnedOver``, ``partDepth``, ``silhouetteIoU`` and (with annotations)
+        ``jointError``.
     """
     tpl = result.template
     front_t, faces, offsets, ji, jw = template_arrays(tpl)
+    rest_t = front_t
     if getattr(result, "reference_front", None) is not None:
         front_t = np.asarray(result.reference_front, dtype=np.float64)
     fitted = np.asarray(result.front_points, dtype=np.float64)
@@ -118,6 +121,19 @@ def fit_quality(result, levels=None, annotations=None) -> Quality:
     )
     quality.extend(mesh_figures(fitted, front_t, faces, height, bone=bone, names=names, where=where))
     quality.add(turned_over_figure(front_t[:, :2], fitted[:, :2], faces, where))
+    if result.joints_front is not None:
+        quality.add(
+            depth_figure(
+                fitted,
+                rest_t,
+                bone,
+                result.joints_front,
+                tpl.to_front(tpl.joint_positions()),
+                tpl.parents,
+                names,
+                joint_roles(names, tpl.parents).get("head"),
+            )
+        )
     quality.add(Figure("silhouetteIoU", float(result.iou)))
     quality.add(uncovered_figure(fitted[:, :2], faces, contour.mask, contour.pixel_to_stage, result.covered))
     quality.add(

@@ -21,6 +21,9 @@ triangleGrowth         largest triangle area ratio fitted / template            
 depthRatio             (depth / height) fitted over the template's               outside  outside
                                                                                  0.5-2.0  0.3-3.0
 boneDepthRatio         largest per-bone depth extent ratio fitted / template     > 2.5    > 4
+partDepth              largest part's depth over its drawn width, over 1.6 (or   > 1      > 2
+                       the template's own part's proportion where larger:
+                       :mod:`charanim_usd.checks.depth`)
 turnedOver             fraction of front-facing triangles the fit turned over   > 0      > 0.08
 silhouetteIoU          front projection against the drawing's mask              < 0.93   < 0.80
 uncoveredDrawing       share of the silhouette in parts the mesh does not cover    > 0.02   > 0.25
@@ -124,6 +127,7 @@ DEFAULT_LEVELS: dict[str, Threshold] = {
     "triangleGrowth": Threshold(200.0, 1000.0, "above", "x"),
     "depthRatio": Threshold((0.5, 2.0), (0.3, 3.0), "outside", "x"),
     "boneDepthRatio": Threshold(2.5, 4.0, "above", "x"),
+    "partDepth": Threshold(1.0, 2.0, "above", "x"),
     "turnedOver": Threshold(0.0, 0.08, "above", " of front triangles"),
     "silhouetteIoU": Threshold(0.93, 0.80, "below"),
     "uncoveredDrawing": Threshold(0.02, 0.25, "above", " of the silhouette"),

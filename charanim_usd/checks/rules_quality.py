@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from charanim_usd.checks.depth import depth_figure
 from charanim_usd.checks.findings import Finding, Rule
 from charanim_usd.checks.gate import dominant_joints, outside_figure, turned_over_figure, vertex_namer
 from charanim_usd.checks.quality import (
@@ -29,6 +30,7 @@ from charanim_usd.errors import CharanimError
 from charanim_usd.fit.pipeline import projection_coverage, template_arrays
 from charanim_usd.fit.posing import pose_front
 from charanim_usd.fit.extra_parts import stored_outlines
+from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.usd.fit_inputs import stored_parameters, stored_pose_angles
 from charanim_usd.schemas.tokens import (
     CONTOUR,
@@ -116,6 +118,7 @@ def stage_quality(stage_path: str, root, ctx=None):
     mask, p2s, _, rows = contour
     fitted = read_template(stage_path, skel_root=str(root.GetPath())).normalized()
     front, faces, offsets, ji, jw = template_arrays(fitted)
+    rest = front
     # a fit that posed the template like the drawing is judged in that pose (its rest is another)
     angles = stored_pose_angles(root)
     front = pose_front(fitted, front, ji, jw, angles)
@@ -142,6 +145,18 @@ def stage_quality(stage_path: str, root, ctx=None):
     quality.extend(figures)
     if reference is not None:
         quality.add(turned_over_figure(reference[:, :2], front[:, :2], faces, where))
+        quality.add(
+            depth_figure(
+                rest,
+                t_front,
+                bone,
+                fitted.to_front(fitted.joint_positions()),
+                template.to_front(template.joint_positions()),
+                fitted.parents,
+                names,
+                joint_roles(names, fitted.parents).get("head"),
+            )
+        )
     quality.add(Figure("silhouetteIoU", projection_coverage(front[:, :2], faces, mask, p2s)[0]))
     coverage = _texture_coverage(ctx.stage, fitted, front, offsets, mask, p2s, _template_layers(root))
     if coverage is None:

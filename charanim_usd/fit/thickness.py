@@ -38,7 +38,23 @@ Definitions used here (front view space, distances in 2D x-y):
   body keeps; a wide children's drawing would otherwise get a body as deep as it is wide): the
   ratios above a cap are lowered to it (or those below a floor raised to it), the cap found by
   bisection, so the parts that make the body too deep give way first and the others keep their
-  cross-section.
+  cross-section. Last, no part (the vertices of one dominant joint, :func:`part_extents`) is left
+  deeper than ``0.9 * max(slab, d0 / w0)`` times its drawn width (``slab`` 1.6; ``d0 / w0`` the
+  template's own part's proportion, larger for a foot; 0.9 because the gate judges the parts again
+  at rest, after the fit's pose is undone): its ratio is lowered until it is not.
+* **Round cross-sections** (``rounding``): ARAP keeps the template's triangles as rigid as it can,
+  so when a drawing is much wider than the template (a big head) the silhouette vertices go out
+  to the drawn outline while the front and back vertices stay near the middle, and the band
+  between them, made of the template's rim, keeps the rim's zero depth: a flat flange, a wedge seen
+  from the side. Each vertex's depth offset ``s_v |z - z_ref|`` is therefore raised by
+  ``a_k * max(h1 - r_k h0, 0)`` (blended over the influences like the ratios, times the share the
+  bounds left of the unbounded ratio), where ``h0``, ``h1`` are the heights of a round
+  cross-section over the part's stretch of the outline before and after the fit
+  (:func:`rounded_heights`) and ``a_k`` (at most 1.6) the template part's depth over them: the
+  fitted outline's roundness where it is rounder than the scaled template, and no change for a
+  fit that scales a part uniformly. Vertices within a tenth of the part's depth of its rim get
+  a share of it fading to 0 (their side, front or back, is undecided), parts pointing into the
+  depth none, and no offset exceeds the part's largest template offset scaled by ``s_v``.
 * **Scaling about the bone**: a vertex's reference depth is the skin-weighted average, over its
   influences k, of the depth of bone k at the vertex's nearest point on it (interpolated along
   the segment; measured before the fit). The new depth is
@@ -443,12 +459,12 @@ def part_of(joint_indices, joint_weights) -> np.ndarray:
     return ji[np.arange(len(ji)), np.argmax(jw, axis=1)] if len(ji) else np.zeros(0, dtype=np.int64)
 
 
-def _parts_bounded(V, Q, zref, depth_of, ratios, part, joints, parents, rounds: int = 6):
-    """Ratios (J,) lowered so that no part is deeper than 0.9 :data:`SLAB` times its drawn width (or
+def _parts_bounded(V, Q, zref, depth_of, ratios, part, joints, parents, slab, rounds: int = 6):
+    """Ratios (J,) lowered so that no part is deeper than 0.9 ``slab`` times its drawn width (or
     than 0.9 times the template's own part's proportion, where that is larger; :func:`part_extents`)."""
     before = part_extents(V, part, joints, parents)
     # 10 % inside the bound: the parts are judged again at rest, after the fit's pose is undone
-    allowed = {j: 0.9 * max(SLAB, d / w) if w > 0 else np.inf for j, (d, w) in before.items()}
+    allowed = {j: 0.9 * max(slab, d / w) if w > 0 else np.inf for j, (d, w) in before.items()}
     ratios = ratios.copy()
     for _ in range(rounds):
         now = part_extents(np.c_[Q, zref + depth_of(ratios)], part, joints, parents)
@@ -473,6 +489,7 @@ def refit_thickness(
     body_range=BODY_RANGE,
     smoothing=SMOOTHING,
     rounding=True,
+    slab=SLAB,
 ):
     """New vertex depths from the change of the bones' silhouette widths (see the module).
 
@@ -500,6 +517,9 @@ def refit_thickness(
     rounding : bool
         Give a part the round cross-section of its drawn outline where that is deeper than the
         template's scaled depth (see the module).
+    slab : float or None
+        No part deeper than 0.9 times this many times its drawn width (or than 0.9 times the
+        template's own part's proportion, where larger); None: not bounded.
 
     Returns
     -------
@@ -573,5 +593,6 @@ def refit_thickness(
         h0, h1 = float(np.ptp(V[:, 1])), float(np.ptp(Q[:, 1]))
         base = float(np.ptp(V[:, 2])) * h1 / h0 if h0 > 0 else 0.0
         ratios = _body_bounded(lambda r: zref + depth_of(r), ratios, base, body_range)
-    ratios = _parts_bounded(V, Q, zref, depth_of, ratios, part_of(ji, jw), X0, par)
+    if slab is not None:
+        ratios = _parts_bounded(V, Q, zref, depth_of, ratios, part_of(ji, jw), X0, par, float(slab))
     return zref + depth_of(ratios), ratios
