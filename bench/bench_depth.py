@@ -7,12 +7,12 @@ and by CesiumMan: silhouette IoU, turned-over triangles, and the depth figures o
 body's depth-to-height ratio over the template's (target 0.6-1.6), the worst part's depth over its
 drawn width against what is allowed (``partExcess``, target <= 1: no part deeper than 1.6x its drawn
 width, or than the template's own part's proportion where that is larger, a foot), and the head's
-depth over its drawn width (its roundness from the side) and that over the template's. With
-``--baseline`` the same fits with the paper's thickness refit (per-bone width ratios clipped to
-0.5-2, no smoothing, no rounding, no body or part bound) are measured in the same run. Prints the
-load average: the machine is shared.
+depth over its drawn width (its roundness from the side), that over the template's and the
+fullness of its side profile (about 0.79 for a round head, 0.5 for a wedge). Prints the
+load average: the machine is shared. (A baseline: the same script with ``PYTHONPATH`` naming an
+export of an older commit, given ``checks/depth.py`` and ``fit/thickness.part_extents``.)
 
-Run: python bench/bench_depth.py [--templates bundled,cesium] [--drawings char1,char2,char5,garlic,demo] [--baseline]
+Run: python bench/bench_depth.py [--templates bundled,cesium] [--drawings char1,char2,char5,garlic,demo]
 """
 
 from __future__ import annotations
@@ -24,10 +24,8 @@ from pathlib import Path
 
 from charanim_usd.checks.depth import depth_shape
 from charanim_usd.checks.gate import dominant_joints
-from charanim_usd.fit import pipeline
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import fit_template, template_arrays
-from charanim_usd.fit.thickness import refit_thickness
 from charanim_usd.io.image import read_image, read_mask
 from charanim_usd.usd.template import read_template
 
@@ -45,13 +43,6 @@ DRAWINGS = {
     "garlic": (REALDATA / "images" / "garlic_nomask.png", None),
     "demo": (ROOT / "sample_stages" / "character.png", None),
 }
-
-
-def paper_refit(*args, **kwargs):
-    """The paper's refit: clipped per-bone ratios only."""
-    return refit_thickness(
-        *args, ratio_range=(0.5, 2.0), body_range=None, smoothing=0.0, rounding=False, slab=None
-    )
 
 
 def measure(tpl, name):
@@ -75,7 +66,8 @@ def measure(tpl, name):
     worst = tpl.joint_names[s.worst_part] if s.worst_part >= 0 else "-"
     return (
         f"IoU {r.iou:.4f} folds {r.flipped:4d}  body {s.body:.2f}  part excess {s.part_excess:.2f} ({worst})  "
-        f"head {s.head:.2f} (over template {s.head_over_template:.2f})  {seconds:.1f} s"
+        f"head {s.head:.2f} (over template {s.head_over_template:.2f}, side fullness {s.head_fullness:.2f})  "
+        f"{seconds:.1f} s"
     )
 
 
@@ -83,19 +75,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--templates", default="bundled,cesium")
     ap.add_argument("--drawings", default="char1,char2,char5,garlic,demo")
-    ap.add_argument("--baseline", action="store_true", help="also measure the paper's refit (same run)")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f}")
     for tn in args.templates.split(","):
         tpl = read_template(TEMPLATES[tn])
         for dn in args.drawings.split(","):
             print(f"{tn:8s} {dn:7s} {measure(tpl, dn)}", flush=True)
-            if args.baseline:
-                pipeline.refit_thickness = paper_refit
-                try:
-                    print(f"{'':8s} {'(paper)':7s} {measure(tpl, dn)}", flush=True)
-                finally:
-                    pipeline.refit_thickness = refit_thickness
     print(f"load average {os.getloadavg()[0]:.2f}")
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from charanim_usd.checks.depth import depth_shape
+from charanim_usd.checks.depth import depth_shape, side_fullness
 from charanim_usd.checks.gate import dominant_joints
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
@@ -32,6 +32,23 @@ def test_hand_case_slab_head_and_body():
     assert s.part_excess == pytest.approx(4.0 / 1.6) and s.worst_part == 1
     assert s.head == pytest.approx(4.0) and s.head_over_template == pytest.approx(4.0)
     assert s.body == pytest.approx((2.0 / 2.0) / (1.0 / 2.0))  # depth over height 1 against 0.5
+
+
+def test_side_fullness_of_a_box_a_ball_and_a_diamond():
+    g = np.linspace(-1, 1, 41)
+    Y, Z = np.meshgrid(g, g, indexing="ij")
+    square = np.c_[np.zeros(Y.size), Y.ravel(), Z.ravel()]
+    assert side_fullness(square) == pytest.approx(1.0)
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    ring = np.c_[np.zeros(2000), np.sin(t), np.cos(t)]
+    # ten slices of a circle: the mean chord over the diameter (pi / 4 in the limit)
+    y = np.linspace(-1, 1, 11)
+    chords = [2 * np.sqrt(1 - min(a * a, b * b)) for a, b in zip(y, y[1:])]  # each slice's widest chord
+    assert side_fullness(ring) == pytest.approx(np.mean(chords) / max(chords), abs=0.01)
+    diamond = ring.copy()
+    diamond[:, 2] = np.sign(ring[:, 2]) * (1 - np.abs(ring[:, 1]))  # |z| = 1 - |y|
+    # each slice's extent is its widest, 2 (1 - |inner edge|): 0.4, 0.8, ... 2, 2, ... 0.4 over 2
+    assert side_fullness(diamond) == pytest.approx(0.6, abs=0.01)
 
 
 def test_a_part_the_template_makes_long_in_depth_is_judged_against_its_own_proportion():
@@ -76,5 +93,6 @@ def test_written_stage_keeps_a_plausible_depth(realdata, samples, tmp_path, temp
     roundness = np.ptp(front[sel, 2]) / np.ptp(front[sel, 0])
     assert s.head == pytest.approx(roundness, rel=1e-6)  # the head's bone is upright: width is along x
     assert s.head >= 0.6
+    assert s.head_fullness >= 0.7  # round from the side, not a wedge (0.5)
     # the gate judged the same figure at fit time
     assert result.quality["figures"]["partDepth"]["value"] == pytest.approx(s.part_excess, abs=0.02)

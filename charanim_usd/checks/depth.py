@@ -14,7 +14,8 @@ front-view points at rest (the fit's arrays, or a written stage read through Usd
   a part is a slab.
 * the gate's ``partDepth`` is ``part_excess`` (:func:`depth_figure`).
 * ``head``: the head's depth / drawn width (its roundness from the side: about 1 for a round
-  head, near 0 for a plate), and ``head_over_template`` that over the template's.
+  head, near 0 for a plate), ``head_over_template`` that over the template's, and ``head_fullness``
+  the head's side profile (:func:`side_fullness`: about 0.79 for a round head, 0.5 for a wedge).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 
 from charanim_usd.fit.thickness import SLAB, part_extents
 
-__all__ = ["DepthShape", "depth_shape", "depth_figure"]
+__all__ = ["DepthShape", "depth_shape", "depth_figure", "side_fullness"]
 
 
 @dataclass
@@ -37,6 +38,7 @@ class DepthShape:
     worst_part: int
     head: float
     head_over_template: float
+    head_fullness: float = float("nan")
     parts: dict = field(default_factory=dict)
 
     def to_json(self, names=None) -> dict:
@@ -49,8 +51,29 @@ class DepthShape:
             "worstPart": name(self.worst_part) if self.worst_part >= 0 else "",
             "head": round(self.head, 4),
             "headOverTemplate": round(self.head_over_template, 4),
+            "headFullness": round(self.head_fullness, 4),
             "parts": {name(j): round(v, 4) for j, v in self.parts.items()},
         }
+
+
+def side_fullness(points, bins: int = 10) -> float:
+    """How full a part's side profile is: over ``bins`` equal slices of its height, the mean depth
+    extent of a slice over the largest (slices with fewer than 3 points skipped): 1 for a box,
+    pi / 4 for an ellipsoid, 0.5 for a wedge or a diamond; NaN for fewer than 2 slices.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like of float
+        Front-view points of the part (y up, z depth).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if len(P) == 0 or np.ptp(P[:, 1]) <= 0:
+        return float("nan")
+    k = np.minimum(((P[:, 1] - P[:, 1].min()) / np.ptp(P[:, 1]) * bins).astype(int), bins - 1)
+    extents = [np.ptp(P[k == b, 2]) for b in range(bins) if np.count_nonzero(k == b) >= 3]
+    if len(extents) < 2 or max(extents) <= 0:
+        return float("nan")
+    return float(np.mean(extents) / max(extents))
 
 
 def depth_shape(points, reference, dominant, joints, reference_joints, parents, head=None) -> DepthShape:
@@ -91,13 +114,20 @@ def depth_shape(points, reference, dominant, joints, reference_joints, parents, 
             allowed = max(SLAB, d0 / w0 if w0 > 0 else SLAB)
             if parts[j] / allowed > excess:
                 excess, worst = parts[j] / allowed, j
-    h, h_rel = np.nan, np.nan
+    h, h_rel, full = np.nan, np.nan, np.nan
     if head is not None and head in fitted and head in template:
         h = parts[head]
         d0, w0 = template[head]
         h_rel = h / (d0 / w0) if d0 > 0 and w0 > 0 else np.nan
+        full = side_fullness(P[np.asarray(dominant) == head])
     return DepthShape(
-        body=body, part_excess=excess, worst_part=worst, head=h, head_over_template=h_rel, parts=parts
+        body=body,
+        part_excess=excess,
+        worst_part=worst,
+        head=h,
+        head_over_template=h_rel,
+        head_fullness=full,
+        parts=parts,
     )
 
 
