@@ -214,10 +214,9 @@ def part_extents(points, dominant, joints, parents, min_points: int = 12) -> dic
     dom = np.asarray(dominant, dtype=np.int64)
     axes = bone_axes_2d(joints, parents)
     out = {}
-    for j in np.unique(dom):
-        sel = dom == j
-        if np.count_nonzero(sel) < min_points:
-            continue
+    order, starts = _groups(dom)
+    for j in np.flatnonzero(np.diff(starts) >= min_points):
+        sel = order[starts[j] : starts[j + 1]]
         normal = np.array([-axes[j, 1], axes[j, 0]])
         out[int(j)] = (float(np.ptp(P[sel, 2])), float(np.ptp(P[sel, :2] @ normal)))
     return out
@@ -333,7 +332,7 @@ def _smoothed(log_r, data, log_l, share, parents, smoothing):
     return np.linalg.solve(A, data * log_r + share * log_l) if J else log_r
 
 
-def _body_bounded(depth_of, ratios, base, body_range, steps: int = 40):
+def _body_bounded(depth_of, ratios, base, body_range, steps: int = 24):
     """Ratios (J,) with the body's depth ratio over ``base`` inside ``body_range``: those above a
     cap lowered to it (or below a floor raised to it), the cap found by bisection."""
     lo, hi = body_range
@@ -359,7 +358,7 @@ def _body_bounded(depth_of, ratios, base, body_range, steps: int = 40):
     return np.maximum(ratios, c)
 
 
-def rounded_heights(points_xy, loop_xy, loop_part, pair_point, pair_part, part, subdivide: int = 4):
+def rounded_heights(points_xy, loop_xy, loop_part, pair_point, pair_part, part, subdivide: int = 2):
     """Heights of a round cross-section over each part's drawn outline, per (point, part) pair.
 
     A point at 2D distance ``D`` from the outline's stretch of part k (the loop's segments that
@@ -398,14 +397,26 @@ def rounded_heights(points_xy, loop_xy, loop_part, pair_point, pair_part, part, 
     samples = (a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 2)
     labels = np.repeat(np.asarray(loop_part, dtype=np.int64), subdivide)
     out = np.zeros(len(pv))
-    for k in np.intersect1d(np.unique(pk), labels):
-        tree = cKDTree(samples[labels == k])
-        own = np.flatnonzero(part == k)
-        m = float(tree.query(p[own])[0].max()) if own.size else 0.0
-        sel = np.flatnonzero(pk == k)
-        d = np.minimum(tree.query(p[pv[sel]])[0], m)
+    pairs, starts = _groups(pk)
+    stretch, stretch_starts = _groups(labels)
+    own = part[pv] == pk  # the pairs of a point with its own dominant joint
+    for k in np.intersect1d(pk, labels):
+        tree = cKDTree(samples[stretch[stretch_starts[k] : stretch_starts[k + 1]]])
+        sel = pairs[starts[k] : starts[k + 1]]
+        d = tree.query(p[pv[sel]])[0]
+        m = float(d[own[sel]].max()) if own[sel].any() else 0.0
+        d = np.minimum(d, m)
         out[sel] = np.sqrt(np.maximum(d * (2.0 * m - d), 0.0))
     return out
+
+
+def _groups(labels):
+    """Indices sorted by label and where each label's run starts: ``order[starts[k]:starts[k + 1]]``
+    are the positions of label k (labels are small non-negative ints)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    order = np.argsort(labels, kind="stable")
+    counts = np.bincount(labels, minlength=int(labels.max(initial=-1)) + 2)
+    return order, np.concatenate(([0], np.cumsum(counts)))
 
 
 def _rounded_depths(V, Q, sil, ji, jw, share, offset, flat, unclipped):
@@ -417,24 +428,29 @@ def _rounded_depths(V, Q, sil, ji, jw, share, offset, flat, unclipped):
     part = part_of(ji, jw)
     if sil.size < 3 or not n:
         return lambda r: offset * _blend(r, flat, n)
-    h0 = rounded_heights(V[:, :2], V[sil, :2], part[sil], vv, jj, part)
-    h1 = rounded_heights(Q, Q[sil], part[sil], vv, jj, part)
+    # the influences of weight 0.05 and more carry the rounding (the others change it by a few %)
+    big = ww >= 0.05
+    rv, rj, rw = vv[big], jj[big], ww[big]
+    rsum = np.bincount(rv, rw, minlength=n)
+    h0 = rounded_heights(V[:, :2], V[sil, :2], part[sil], rv, rj, part)
+    h1 = rounded_heights(Q, Q[sil], part[sil], rv, rj, part)
     # the template's depth over its own round heights, per part (least squares), at most 1.6
-    num = np.bincount(jj, ww * np.abs(offset[vv]) * h0, minlength=J)
-    den = np.bincount(jj, ww * h0 * h0, minlength=J)
+    num = np.bincount(rj, rw * np.abs(offset[rv]) * h0, minlength=J)
+    den = np.bincount(rj, rw * h0 * h0, minlength=J)
     aspect = np.clip(np.divide(num, den, out=np.zeros(J), where=den > 0), 0.0, 1.6) * (1.0 - share)
     reach = np.zeros(J)
     np.maximum.at(reach, part, np.abs(offset))
 
-    def per_vertex(values):
-        return np.divide(np.bincount(vv, ww * values, minlength=n), vsum, out=np.zeros(n), where=bound)
+    def per_vertex(values, full=False):
+        v, w, total = (vv, ww, vsum) if full else (rv, rw, rsum)
+        return np.divide(np.bincount(v, w * values, minlength=n), total, out=np.zeros(n), where=total > 1e-12)
 
     side = np.clip(np.divide(offset, 0.1 * reach[part], out=np.zeros(n), where=reach[part] > 0), -1.0, 1.0)
     free = _blend(unclipped, flat, n)
     # how much rounder the drawn outline is than the template's, scaled: the flange a stretched rim
     # leaves (rim vertices on the outline, the front and back ones far inside) is filled
-    grow = np.abs(side) * per_vertex(aspect[jj] * np.maximum(h1 - unclipped[jj] * h0, 0.0))
-    reach_v = per_vertex(reach[jj])
+    grow = np.abs(side) * per_vertex(aspect[rj] * np.maximum(h1 - unclipped[rj] * h0, 0.0))
+    reach_v = per_vertex(reach[jj], full=True)
 
     def depth_of(r):
         scale = _blend(r, flat, n)
