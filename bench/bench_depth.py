@@ -8,7 +8,7 @@ body's depth-to-height ratio over the template's (target 0.6-1.6), the worst par
 drawn width against what is allowed (``partExcess``, target <= 1: no part deeper than 1.6x its drawn
 width, or than the template's own part's proportion where that is larger, a foot), and the head's
 depth over its drawn width (its roundness from the side), that over the template's and the
-fullness of its side profile (about 0.79 for a round head, 0.5 for a wedge). Prints the
+fullness of its side profile (about 0.86 for a round head, 0.6 for a wedge). Prints the
 load average: the machine is shared. (A baseline: the same script with ``PYTHONPATH`` naming an
 export of an older commit, given ``checks/depth.py`` and ``fit/thickness.part_extents``.)
 

@@ -41,7 +41,7 @@ def test_side_fullness_of_a_box_a_ball_and_a_diamond():
     assert side_fullness(square) == pytest.approx(1.0)
     t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
     ring = np.c_[np.zeros(2000), np.sin(t), np.cos(t)]
-    # ten slices of a circle: the mean chord over the diameter (pi / 4 in the limit)
+    # ten slices of a circle: the mean of each slice's widest chord over the diameter (0.86)
     y = np.linspace(-1, 1, 11)
     chords = [2 * np.sqrt(1 - min(a * a, b * b)) for a, b in zip(y, y[1:])]  # each slice's widest chord
     assert side_fullness(ring) == pytest.approx(np.mean(chords) / max(chords), abs=0.01)
@@ -93,6 +93,6 @@ def test_written_stage_keeps_a_plausible_depth(realdata, samples, tmp_path, temp
     roundness = np.ptp(front[sel, 2]) / np.ptp(front[sel, 0])
     assert s.head == pytest.approx(roundness, rel=1e-6)  # the head's bone is upright: width is along x
     assert s.head >= 0.6
-    assert s.head_fullness >= 0.7  # round from the side, not a wedge (0.5)
+    assert s.head_fullness >= 0.7  # round from the side (0.86), not a wedge (0.6)
     # the gate judged the same figure at fit time
     assert result.quality["figures"]["partDepth"]["value"] == pytest.approx(s.part_excess, abs=0.02)

@@ -15,7 +15,8 @@ front-view points at rest (the fit's arrays, or a written stage read through Usd
 * the gate's ``partDepth`` is ``part_excess`` (:func:`depth_figure`).
 * ``head``: the head's depth / drawn width (its roundness from the side: about 1 for a round
   head, near 0 for a plate), ``head_over_template`` that over the template's, and ``head_fullness``
-  the head's side profile (:func:`side_fullness`: about 0.79 for a round head, 0.5 for a wedge).
+  the head's side profile (:func:`side_fullness`: about 0.86 for a round head, 0.6 for a wedge, 1
+  for a box).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ class DepthShape:
 def side_fullness(points, bins: int = 10) -> float:
     """How full a part's side profile is: over ``bins`` equal slices of its height, the mean depth
     extent of a slice over the largest (slices with fewer than 3 points skipped): 1 for a box,
-    pi / 4 for an ellipsoid, 0.5 for a wedge or a diamond; NaN for fewer than 2 slices.
+    0.86 for an ellipsoid (pi / 4 in the limit of thin slices), 0.6 for a wedge or a diamond; NaN
+    for fewer than 2 slices.
 
     Parameters
     ----------
