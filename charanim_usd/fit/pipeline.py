@@ -509,11 +509,11 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
         template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations, rejected
     )
     clock.lap("correspondences")
-    targets, ears = _targets(front, faces, loop, contour, correspondences)
+    targets, ears = contour_targets(front, faces, loop, contour, correspondences)
     clock.lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
-    xy, spilled, flipped, folds = _deform(front, faces, loop, targets, contour, proxy, clock)
+    xy, spilled, flipped, folds = deform_to_targets(front, faces, loop, targets, contour, proxy, clock)
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
@@ -714,7 +714,7 @@ def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations, r
     return corr, source
 
 
-def _targets(front, faces, loop, contour: Contour, corr: Correspondences):
+def contour_targets(front, faces, loop, contour: Contour, corr: Correspondences):
     """Step 3 (cont.): the target (n, 2) of every silhouette vertex on the contour, evenly by arc length
     between the correspondences, and the loop positions moved inwards as ears (:func:`ear_targets`).
 
@@ -738,9 +738,10 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
     return xy
 
 
-def _deform(front, faces, loop, targets, contour: Contour, proxy, clock: _Clock):
+def deform_to_targets(front, faces, loop, targets, contour: Contour, proxy=None, clock: _Clock | None = None):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
     repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
+    clock = _Clock() if clock is None else clock
     if proxy is None:
         proxy = len(front) > PROXY_THRESHOLD
     if proxy:

@@ -88,6 +88,7 @@ def check_structure(
     *,
     second_component: float = 0.0,
     where: str = "drawing",
+    hint: str = "; --force fits it anyway",
 ) -> tuple[Structure, Structure]:
     """Refuse a drawing whose silhouette is plainly not the template's kind of figure.
 
@@ -99,6 +100,8 @@ def check_structure(
         Size of the drawing's second-largest silhouette component over the largest's.
     where : str
         Names the drawing in the message.
+    hint : str
+        Ends the message (how to go on anyway).
 
     Returns
     -------
@@ -110,7 +113,7 @@ def check_structure(
     ShapeMismatchError
         Several figures, a blob, or more legs than the template (see the module docstring).
     """
-    force = "; --force fits it anyway"
+    force = hint
     if second_component >= SECOND_FIGURE:
         raise ShapeMismatchError(
             f"{where}: the silhouette has several figures (a second one {second_component:.0%} the size of "

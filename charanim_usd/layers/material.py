@@ -353,21 +353,45 @@ def _silhouette(data: dict, fitted: Path, backdrop: bool):
     return rgb(pixels), mask, backdrop
 
 
-def _back_colours(path, mask, p2s, data):
-    """A drawing of the back in the front drawing's grid, warped onto the front silhouette by the
-    two contour loops (:mod:`charanim_usd.texture.backimage`)."""
-    from charanim_usd.fit.contour import extract_contour
+def _back_colours(path, tpl, src, meshes, mask, p2s):
+    """A drawing of the back in the front drawing's grid: the fitted mesh seen from behind fitted to
+    it (:func:`charanim_usd.fit.backview.fit_back_view`), its colours at the rear-most surface's
+    places in it (:func:`charanim_usd.texture.backimage.back_colours`); None without one."""
+    if path is None:
+        return None
+    from charanim_usd.errors import ContourError, CorrespondenceError, FitError
+    from charanim_usd.fit.backview import fit_back_view
+    from charanim_usd.fit.posing import FrontPose
     from charanim_usd.io.image import read_image
-    from charanim_usd.texture.backimage import back_colours, back_view_map, contour_warp
+    from charanim_usd.texture.backimage import back_colours
     from charanim_usd.texture.images import rgb
+    from charanim_usd.usd.fit_inputs import stored_pose_angles
 
     pixels, info = read_image(path)
-    contour = extract_contour(pixels, info, template_bbox=back_view_map(mask, p2s))
-    front = rebuild_contour(data)[2].points
-    back = contour.points * [-1.0, 1.0]  # seen from behind: mirrored, clockwise
-    warp = contour_warp(front, back[::-1])
-    colours, _ = back_colours(rgb(pixels), contour.mask, contour.pixel_to_stage, mask.shape, p2s, warp)
+    points, faces = _joined(meshes)
+    joints = tpl.to_front(tpl.joint_positions())
+    angles = stored_pose_angles(src.GetPrimAtPath(tpl.skel_root_path))
+    if angles:
+        joints = FrontPose.from_degrees(joints, tpl.parents, tpl.joint_names, angles).joints
+    try:
+        fit = fit_back_view(points, faces, joints, tpl.joint_names, tpl.parents, pixels, info)
+    except (ContourError, CorrespondenceError, FitError) as exc:
+        msg = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+        raise TextureError(f"--back image: {msg}") from exc
+    colours, _ = back_colours(rgb(pixels), fit.contour.mask, fit.pixels, points, faces, mask.shape, p2s)
+    log.debug("%s: the back fitted with %d correspondences", path, len(fit.correspondences.sil_pos))
     return colours
+
+
+def _joined(meshes):
+    """The front meshes as one: points (N, 3) and triangles (M, 3) counter-clockwise seen from outside."""
+    offsets, points, faces = 0, [], []
+    for m in meshes:
+        f = np.asarray(m.faces, dtype=np.int64)
+        faces.append((f[:, [0, 2, 1]] if m.flip else f) + offsets)
+        points.append(m.points)
+        offsets += len(m.points)
+    return np.concatenate(points), np.concatenate(faces)
 
 
 def _front_meshes(tpl, src) -> list:
@@ -653,7 +677,7 @@ def texture_character(
 
     meshes = _front_meshes(tpl, src)
     options = dict(resolution=resolution, fmt=fmt, back=back, padding=padding, backdrop=backdrop)
-    options["back_colours"] = None if back_image is None else _back_colours(back_image, mask, p2s, data)
+    options["back_colours"] = _back_colours(back_image, tpl, src, meshes, mask, p2s)
     arrays = texture_arrays(
         meshes, image, mask, p2s, plate_method=plate_method, laps=laps, outline=outline, **options
     )

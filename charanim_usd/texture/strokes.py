@@ -43,6 +43,7 @@ __all__ = [
     "find_outline",
     "fine_detail",
     "find_strokes",
+    "without_outline",
     "srgb_to_linear",
     "linear_to_srgb",
 ]
@@ -400,6 +401,15 @@ def _upsample(small, shape):
     out *= (1 - fy)[:, None, None]
     out += rows[y1] * fy[:, None, None]
     return out
+
+
+def without_outline(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``image`` (H, W, C) with its outline strokes (:func:`find_outline` in ``mask`` (H, W))
+    inpainted from the colours around them, as :func:`find_strokes` gives ``front``; unchanged when
+    the drawing has no outline."""
+    img, mask = image_and_mask(image, mask, "strokes", dtype=np.float32)
+    found = find_outline(img, mask)
+    return _fill(img, found.strokes | ~mask) if found.present else img
 
 
 def _fill(img, hole):
