@@ -47,6 +47,7 @@ MANIFEST = {
         {
             "name": "b",
             "image": "character.png",
+            "back_image": "character.png",
             "options": {"contour_spacing": 4.0},
             "motions": ["walk", "stride"],
         },
@@ -403,6 +404,14 @@ CASES = [
         "characters[1] 'b': option 'resolution' must be an integer >= 16, got 'big'",
     ),
     (lambda d: d["defaults"].update(speed=2), "defaults: unknown option 'speed'"),
+    (
+        lambda d: d["characters"][0].update(back_image="nope.png"),
+        "characters[0] 'a': back_image 'nope.png' does not exist",
+    ),
+    (
+        lambda d: d["characters"][1]["options"].update(back="mirror"),
+        "characters[1] 'b': give back_image or the option 'back', not both",
+    ),
     (lambda d: d["characters"][0].update(template="robot"), "characters[0] 'a': template 'robot' is not in"),
 ]
 
@@ -420,6 +429,31 @@ def test_malformed_manifest_one_line_error(work, tmp_path, capsys, edit, message
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
     assert not out.exists()  # nothing ran
+
+
+def test_back_image_per_character(work, tmp_path, capsys):
+    """A character's ``back_image`` reaches its texture task (``back: image``, the file's content in
+    the key); one that cannot be read fails the batch before any task, in one line naming the
+    manifest, the character and the file."""
+    jobs = {j.name: j for j in read_manifest(work / "in" / "batch.yaml")}
+    assert jobs["a"].back_image is None and jobs["a"].options["back"] == "clean"
+    assert jobs["b"].back_image == str((work / "in" / "character.png").resolve())
+    assert jobs["b"].options["back"] == "image"
+    graph = build_graph(list(jobs.values()), work / "keys")
+    tex = graph.tasks["texture:b"]
+    assert tex.args["back"] == "image" and tex.args["back_image"] == jobs["b"].back_image
+    assert "back_image" not in graph.tasks["texture:a"].args
+    back = tmp_path / "back.png"
+    back.write_bytes((work / "in" / "character.png").read_bytes())
+    jobs["b"].back_image = str(back)
+    before = build_graph(list(jobs.values()), work / "keys").tasks["texture:b"].key
+    back.write_bytes(back.read_bytes() + b"\0")
+    assert build_graph(list(jobs.values()), work / "keys").tasks["texture:b"].key != before
+    path = _bad(work, tmp_path, lambda d: d["characters"][0].update(back_image="walk.bvh"))
+    assert main(["batch", str(path), "-o", str(tmp_path / "out")]) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"{path}: character 'a': " in lines[0] and "walk.bvh" in lines[0], lines
+    assert not (tmp_path / "out").exists()
 
 
 def test_manifest_assignment_rules(work):
@@ -454,6 +488,8 @@ def test_json_manifest_and_syntax_error(work, tmp_path):
         entry["file"] = str(work / "in" / entry["file"])
     for entry in data["characters"]:
         entry["image"] = str(work / "in" / entry["image"])
+        if "back_image" in entry:
+            entry["back_image"] = str(work / "in" / entry["back_image"])
     path.write_text(json.dumps(data))
     assert [j.name for j in read_manifest(path)] == ["a", "b", "bad"]
     path.write_text('{"templates": {')

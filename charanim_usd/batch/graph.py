@@ -180,8 +180,8 @@ def _check_job(job, seen: set) -> None:
     seen.add(c)
     if not job.motions:
         raise ManifestError(f"character {c!r}: no motion")
-    for role in _INPUT_ROLES:
-        p = getattr(job, role)
+    for role in (*_INPUT_ROLES, "back_image"):
+        p = getattr(job, role, None)
         if p is not None and not Path(p).is_file():
             raise ManifestError(f"character {c!r}: {role} {str(p)!r} does not exist")
 
@@ -206,9 +206,12 @@ def _character_tasks(job, cdir: Path, hashes: dict, deps_cache: dict):
     outs = [str(tex_out), str(cdir / f"material_texture{ext}")]
     # the backdrop plate (written unless the image is transparent outside the character) is recorded
     # in the stamp by the step itself
-    tex = Task(f"texture:{c}", "texture", c, None, [fit.name], {"fit": str(fit_out), **tex_opts}, outs)
+    back = {} if job.back_image is None else {"back_image": job.back_image}
+    tex = Task(
+        f"texture:{c}", "texture", c, None, [fit.name], {"fit": str(fit_out), **tex_opts, **back}, outs
+    )
     # the image and mask are read again by the texture step: their content is in fit.key already
-    tex.key = task_key("texture", tex_opts, {}, str(tex_out), deps=[fit.key])
+    tex.key = task_key("texture", tex_opts, back, str(tex_out), deps=[fit.key], hashes=hashes)
     return fit, tex
 
 

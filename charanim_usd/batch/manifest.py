@@ -14,6 +14,7 @@ A manifest names every input once and says which motions go with which character
       - name: hero
         image: drawings/hero.png
         mask: drawings/hero_mask.png               # optional
+        back_image: drawings/hero_back.png         # optional: a drawing of the back (--back image)
         annotations: drawings/hero.yaml            # optional (or correspondences:)
         template: humanoid
         motions: [walk, jump]                      # optional: every motion that names no characters
@@ -58,7 +59,17 @@ OPTION_DEFAULTS = {**FIT_OPTIONS, **TEXTURE_OPTIONS, **ANIMATION_OPTIONS, **VERI
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _TOP_KEYS = {"version", "defaults", "templates", "characters", "motions"}
-_CHAR_KEYS = {"name", "image", "mask", "annotations", "correspondences", "template", "motions", "options"}
+_CHAR_KEYS = {
+    "name",
+    "image",
+    "mask",
+    "back_image",
+    "annotations",
+    "correspondences",
+    "template",
+    "motions",
+    "options",
+}
 _MOTION_KEYS = {"name", "file", "options", "characters"}
 _TEMPLATE_KEYS = {"path", "skel_root"}
 
@@ -93,6 +104,8 @@ class CharacterJob:
     template, image : str
         Absolute paths.
     mask, annotations, correspondences, skel_root : str or None
+    back_image : str or None
+        A drawing of the back: the texture's ``back`` option is then ``"image"``.
     options : dict
         Fit and texture options (every key of ``FIT_OPTIONS`` and ``TEXTURE_OPTIONS``).
     motions : list of MotionJob
@@ -102,6 +115,7 @@ class CharacterJob:
     template: str
     image: str
     mask: str | None = None
+    back_image: str | None = None
     annotations: str | None = None
     correspondences: str | None = None
     skel_root: str | None = None
@@ -401,18 +415,24 @@ def _read_character(
     opts = _resolve_map_file(check_options(entry.get("options"), where), base, where)
     image = _file(entry.get("image"), base, where, "image")
     mask = _file(entry.get("mask"), base, where, "mask", required=False)
+    back_image = _file(entry.get("back_image"), base, where, "back_image", required=False)
+    if back_image is not None and "back" in opts:
+        raise ManifestError(f"{where}: give back_image or the option 'back', not both")
     ann = _file(entry.get("annotations"), base, where, "annotations", required=False)
     corr = _file(entry.get("correspondences"), base, where, "correspondences", required=False)
     if ann is not None and corr is not None:
         raise ManifestError(f"{where}: give annotations or correspondences, not both")
     names = _character_motions(entry, where, cname, motions)
     merged = {**OPTION_DEFAULTS, **defaults, **opts}
+    if back_image is not None:
+        merged["back"] = "image"
     job = CharacterJob(
         name=cname,
         template=templates[tname][0],
         skel_root=templates[tname][1],
         image=image,
         mask=mask,
+        back_image=back_image,
         annotations=ann,
         correspondences=corr,
         options={k: merged[k] for k in (*FIT_OPTIONS, *TEXTURE_OPTIONS)},

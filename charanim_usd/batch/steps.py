@@ -105,6 +105,7 @@ def _step_texture(task: Task, deps) -> dict:
         resolution=a["resolution"],
         fmt=a["texture_format"],
         back=a["back"],
+        back_image=a.get("back_image"),
         backdrop=a["backdrop"],
         skel_root=a["skel_root"],
     )

@@ -240,13 +240,21 @@ def preflight_jobs(jobs, out_dir, name: str = "manifest", *, keep_going: bool = 
     """
     from charanim_usd.errors import ManifestError
     from charanim_usd.io.guard import inside
+    from charanim_usd.io.image import read_image_size
 
     out_dir = Path(out_dir)
     problems, motions_read = {}, {}
     for job in jobs:
         try:
             check_options(resolution=job.options.get("resolution"))
-            for path in (job.template, job.image, job.mask, job.annotations, job.correspondences):
+            for path in (
+                job.template,
+                job.image,
+                job.mask,
+                job.back_image,
+                job.annotations,
+                job.correspondences,
+            ):
                 if path is not None and inside(path, out_dir / job.name):
                     raise CharanimError(
                         f"{path}: inputs must not live in the output folder {out_dir / job.name}"
@@ -260,6 +268,8 @@ def preflight_jobs(jobs, out_dir, name: str = "manifest", *, keep_going: bool = 
             raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
         try:
             preflight_inputs(job.image, job.mask, job.annotations, job.correspondences)
+            if job.back_image is not None:
+                read_image_size(job.back_image)
         except CharanimError as exc:
             if not keep_going:
                 raise ManifestError(f"{name}: character {job.name!r}: {exc}") from None
