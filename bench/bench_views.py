@@ -16,7 +16,11 @@ correlation <= 0.2, side-facing area in outline colour <= 1 % (every view, rest 
 front fidelity <= 2/255 away from the outline band. Also: the fine detail of the feet and hands seen
 from around (:func:`charanim_usd.checks.views.extremity_detail`, over the drawing's own: a torn
 or spiky texture is well above 1) and the soles at rest (the lowest point over the template's,
-in heights; target within 0.5 %). Prints the load average: the machine is shared.
+in heights; target within 0.5 %). And the outline shell's line from the front and the back at
+rest (:func:`charanim_usd.checks.views.outline_line`, renders with and without the shell): its
+pieces (a clean line is one), the share of the silhouette's rim it covers, the share of the shell
+drawn over the body, its thickness in pixels (600 x 700 views), next to the pieces of the
+drawing's own outline band. Prints the load average: the machine is shared.
 """
 
 from __future__ import annotations
@@ -112,6 +116,29 @@ def soles(run):
     return (low - ground) / height
 
 
+def shell_line(run):
+    """The outline shell's line in the front and back views at rest, and the drawing's own line's
+    pieces; None where no preview renderer works or the run has no shell."""
+    from scipy import ndimage
+
+    from charanim_usd.checks.views import outline_line
+    from charanim_usd.preview.gl import BACKGROUND, renderer_status
+    from charanim_usd.preview.sheet import shell_views
+    from charanim_usd.texture.strokes import find_outline
+
+    if renderer_status() is not None:
+        return None
+    vs = read_view_stage(run / "character.usda")
+    if vs.outline_colour is None:
+        return None
+    figures = {
+        yaw: outline_line(a, b, BACKGROUND) for yaw, (a, b) in shell_views(run / "character.usda").items()
+    }
+    band = find_outline(vs.drawing, vs.mask).band
+    drawn = int((np.bincount(ndimage.label(band, structure=np.ones((3, 3)))[0].ravel())[1:] >= 4).sum())
+    return figures, drawn
+
+
 def line(name, q):
     shares = q.side_outline_share
     front_view = max(shares.get(0, 0.0), shares.get(180, 0.0))
@@ -148,6 +175,18 @@ def main(argv=None) -> int:
             + ", ".join(f"{k} {v:.2f}" for k, v in ext.items())
             + ("" if sole is None else f"; soles at rest {sole * 100:+.2f} % of the height off the ground")
         )
+        shell = shell_line(run)
+        if shell is not None:
+            figures, drawn = shell
+            print(
+                f"{'':28s} outline line (front, back): "
+                + ", ".join(
+                    f"{int(yaw)} deg {f['pieces']} pieces, rim {f['rim'] * 100:.1f} %, over the body "
+                    f"{f['overBody'] * 100:.1f} %, {f['thickness']:.1f} px"
+                    for yaw, f in figures.items()
+                )
+                + f"; the drawing's line {drawn} pieces"
+            )
         with tempfile.TemporaryDirectory(prefix="bench_views_") as tmp:
             out = Path(tmp) / "mirror.usda"
             texture_character(run / "fit.usdc", out, back="mirror", outline=False)

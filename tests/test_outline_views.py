@@ -295,3 +295,52 @@ def test_back_image_is_put_behind_mirrored(runs, tmp_path):
     assert np.abs(rear[y, left] - [0.4, 0.25, 0.1]).max() < 0.08, rear[y, left]
     assert np.abs(rear[y, right] - SKIN).max() < 0.08, rear[y, right]
     assert main(["texture", str(fit), "-o", str(tmp_path / "bad.usda"), "--back", "image", "-q"]) == 1
+
+
+def _projected(points, faces, size=400, extent=1.4):
+    """Orthographic front projection of a mesh: the (size, size) pixels its triangles cover."""
+    from charanim_usd.core.raster import rasterize_triangles
+
+    px = (points[:, :2] + extent) / (2 * extent) * size
+    _, x, y, _ = rasterize_triangles(px[faces], size, size)
+    out = np.zeros((size, size), dtype=bool)
+    out[y, x] = True
+    return out
+
+
+def test_shell_envelopes_a_wrinkled_thin_body():
+    """A thin body (an ellipsoid 0.25 deep) whose rim is wrinkled (radius 1 +- 0.08, 48 ridges),
+    line width 0.04: the shell's projection covers the whole rim just outside the body's, as one
+    piece (a clean line). The offset smoothed on its own (Taubin on the offset points) cuts
+    through the ridges, and the faces the offset turns over leave holes: its line breaks."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(subdiv=5)
+    v = ms.current_mesh().vertex_matrix().copy()
+    f = ms.current_mesh().face_matrix().astype(np.int64)
+    theta = np.arctan2(v[:, 1], v[:, 0])
+    v[:, :2] *= (1.0 + 0.08 * np.sin(48 * theta))[:, None]
+    v[:, 2] *= 0.25
+    width = 0.04
+    shell, keep = inflate(v, f, width)
+    body = _projected(v, f)
+    rim = ndimage.binary_dilation(body, iterations=1) & ~body
+    line = _projected(shell, f[keep]) & ~body
+    assert line[rim].mean() > 0.99, line[rim].mean()
+    assert ndimage.label(line, structure=np.ones((3, 3)))[1] == 1
+    # the line is about the width wide: 0.04 of 2.8 over 400 pixels is 5.7 pixels (more over valleys)
+    assert 4.0 < line.sum() / rim.sum() < 12.0, line.sum() / rim.sum()
+    # the offset points themselves smoothed, the faces the offset turns over left out
+    plain, keep_plain = inflate(v, f, width, fair=0)
+    from scipy import sparse
+
+    i, j = f[:, [0, 1, 2]].ravel(), f[:, [1, 2, 0]].ravel()
+    adj = sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(len(v), len(v))).tocsr()
+    adj = ((adj + adj.T) > 0).astype(float)
+    mean_of = sparse.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
+    for _ in range(10):
+        for factor in (0.5, -0.53):
+            plain = plain + factor * (mean_of @ plain - plain)
+    old = _projected(plain, f[keep_plain]) & ~body
+    assert old[rim].mean() < 0.9 and ndimage.label(old, structure=np.ones((3, 3)))[1] > 20, old[rim].mean()

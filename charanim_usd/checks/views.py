@@ -15,6 +15,10 @@ Measured on what a renderer sees, from arrays read off the written stage
   silhouette's size, normalised by the mask so the silhouette's edge is no detail); the figure is
   the Pearson correlation of the back's and the drawing's fine detail over pixels covered by
   back-facing surface (1: the front mirrored, 0: unrelated);
+- **outline line** (:func:`outline_line`): from a render with the outline shell and one without
+  it, the line the shell draws: its pieces (a clean line is one piece around the silhouette, a
+  line broken by the surface's wrinkles is many), the share of the silhouette's rim it covers and
+  the share of it drawn over the body (dark hairs);
 - **side outline share**: for views around the vertical axis, the share of the area of triangles
   facing sideways (|n . v| < 0.3) whose texture is within ``tolerance`` (RGB distance) of the
   outline colour, sampled at 4 points per triangle; and the same share over the side-facing pixels
@@ -38,6 +42,7 @@ __all__ = [
     "side_outline_share",
     "seen_side_outline_share",
     "extremity_detail",
+    "outline_line",
 ]
 
 #: Barycentric sample points per triangle of the side measure.
@@ -433,3 +438,41 @@ def view_quality(
         side_outline_share=shares,
         side_outline_seen=seen,
     )
+
+
+def outline_line(with_shell: np.ndarray, without_shell: np.ndarray, background, min_piece: int = 4) -> dict:
+    """The line an outline shell draws, from two renders of one view.
+
+    Parameters
+    ----------
+    with_shell, without_shell : (H, W, 3) float
+        The same view rendered with and without the outline shell (the character alone: no backdrop).
+    background : (3,) float
+        The renders' background colour.
+    min_piece : int
+        Pieces of fewer pixels are not counted (a pixel or two of rasterisation noise).
+
+    Returns
+    -------
+    dict
+        ``pieces``: connected pieces (8-neighbours) of the line outside the body; ``rim``: share of
+        the pixels just outside the body's silhouette that the line covers; ``overBody``: share of
+        the shell's pixels drawn more than a pixel inside the body; ``thickness``: line pixels per
+        rim pixel; ``pixels``: line pixels.
+    """
+    a = np.asarray(with_shell, dtype=np.float64)
+    b = np.asarray(without_shell, dtype=np.float64)
+    body = np.abs(b - np.asarray(background, dtype=np.float64)).max(axis=-1) > 3 / 255
+    drawn = np.abs(a - b).max(axis=-1) > 3 / 255
+    line = drawn & ~body
+    over = drawn & ndimage.binary_erosion(body, iterations=1)
+    labels, count = ndimage.label(line, structure=np.ones((3, 3)))
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
+    rim = ndimage.binary_dilation(body, iterations=1) & ~body
+    return {
+        "pieces": int((sizes >= min_piece).sum()),
+        "rim": float(line[rim].mean()) if rim.any() else 0.0,
+        "overBody": float(over.sum() / max(int(drawn.sum()), 1)),
+        "thickness": float(line.sum() / max(int(rim.sum()), 1)),
+        "pixels": int(line.sum()),
+    }

@@ -27,6 +27,7 @@ __all__ = [
     "parse_frames",
     "parse_size",
     "render_preview",
+    "shell_views",
     "turntable_yaws",
 ]
 
@@ -415,3 +416,47 @@ def render_preview(
         total_seconds=_time.perf_counter() - t_start,
         renderer=tiles.renderer.info,
     )
+
+
+def shell_views(stage, size=(600, 700), yaws=(0.0, 180.0), margin: float = 0.05) -> dict:
+    """The character at rest, unlit, with and without its outline shells, from each yaw: what
+    :func:`charanim_usd.checks.views.outline_line` measures.
+
+    Parameters
+    ----------
+    stage : path-like or pxr.Usd.Stage
+    size : (width, height)
+    yaws : sequence of float
+        Degrees about the up axis (0: the drawing's view).
+    margin : float
+
+    Returns
+    -------
+    dict
+        yaw -> ``(with_shell, without_shell)``, (H, W, 3) float32 each, on :data:`BACKGROUND`;
+        the skinned meshes only (no backdrop card).
+    """
+    import copy
+
+    from charanim_usd.usd.outline import SHELL_SUFFIX
+
+    scene = open_scene(stage)
+    rest = scene.rest_points()
+    keep = [i for i, m in enumerate(scene.meshes) if m.skinned]
+    body = [i for i in keep if not scene.meshes[i].path.endswith(SHELL_SUFFIX)]
+    renderer = Renderer(size, ambient=1.0, samples=0)
+    out = {}
+    try:
+        for yaw in yaws:
+            cam = Camera.fit(
+                [rest[i] for i in keep], view_matrix(scene.world_to_front, yaw), size, margin=margin
+            )
+            pics = []
+            for chosen in (keep, body):
+                part = copy.copy(scene)
+                part.meshes = [scene.meshes[i] for i in chosen]
+                pics.append(renderer.render(part, [rest[i] for i in chosen], cam))
+            out[float(yaw)] = tuple(pics)
+    finally:
+        renderer.release()
+    return out

@@ -19,7 +19,9 @@ from charanim_usd.errors import TextureError
 __all__ = ["inflate"]
 
 
-def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20, fair: int = 10):
+def inflate(
+    points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20, fair: int = 10, reach: int = 3
+):
     """Points moved ``width`` along the outward unit normal of the welded surface, and the faces
     worth keeping in the shell.
 
@@ -37,17 +39,20 @@ def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 2
     smooth : int
         Rounds of normal smoothing.
     fair : int
-        Rounds of Taubin (lambda 0.5, mu -0.53) smoothing of the shell's points: a fold of the
-        fitted surface narrower than the line would otherwise show its own little silhouette line.
+        Rounds of Taubin (lambda 0.5, mu -0.53) smoothing of the surface the shell envelopes
+        (:func:`_enveloped`): a fold of the fitted surface narrower than the line would otherwise
+        show its own little silhouette line; 0 offsets the surface itself.
+    reach : int
+        Rings of neighbours over which the envelope clears the surface's ridges.
 
     Returns
     -------
     points : (n, 3) float64
         A point no non-degenerate triangle uses stays where it is.
     keep : (m,) bool
-        Faces that face the way the smoothed normals do at their corners. A face turned over (a
-        fold of the fitted surface) would face outward once the shell is reversed and show in
-        front of the character: it is left out of the shell (its hole lies behind the mesh).
+        Shell faces that face the way the smoothed normals do at their corners. A face turned over
+        (a fold the shell keeps) would face outward once the shell is reversed and show in front
+        of the character: it is left out of the shell (its hole lies behind the mesh).
 
     Raises
     ------
@@ -79,14 +84,46 @@ def inflate(points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 2
         summed = adjacency @ normals
         length = np.linalg.norm(summed, axis=1, keepdims=True)
         normals = np.divide(summed, length, out=np.zeros_like(summed), where=length > 0)
-    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    keep = np.einsum("ij,ij->i", face_n, normals[welded_faces].sum(axis=1)) > 0
     shell = centre + width * normals
-    if fair > 0:  # Taubin's lambda/mu smoothing: flattens wrinkles without shrinking the shell
-        off = adjacency - sparse.identity(n, format="csr")
-        degree = np.asarray(off.sum(axis=1)).ravel()
-        mean_of = sparse.diags(np.divide(1.0, degree, out=np.zeros(n), where=degree > 0)) @ off
-        for _ in range(int(fair)):
-            for factor in (0.5, -0.53):
-                shell = shell + factor * (mean_of @ shell - shell)
-    return shell[weld], keep
+    if fair > 0:
+        shell = _enveloped(centre, normals, adjacency, width, int(fair), int(reach))
+    out = shell[weld]
+    face_n = np.cross(out[f[:, 1]] - out[f[:, 0]], out[f[:, 2]] - out[f[:, 0]])
+    keep = np.einsum("ij,ij->i", face_n, normals[welded_faces].sum(axis=1)) > 0
+    return out, keep
+
+
+def _taubin(points, mean_of, rounds: int):
+    """``rounds`` of Taubin's lambda/mu smoothing (0.5, -0.53) of ``points`` (n, 3) with the
+    neighbour-mean operator ``mean_of`` (n, n): flattens wrinkles without shrinking a smooth surface."""
+    out = points
+    for _ in range(rounds):
+        for factor in (0.5, -0.53):
+            out = out + factor * (mean_of @ out - out)
+    return out
+
+
+def _enveloped(centre, normals, adjacency, width: float, fair: int, reach: int):
+    """The shell as a smooth envelope of the surface: the surface's Taubin-smoothed copy, pushed out
+    along the smoothed normals by ``width`` plus how far the surface stands out of that copy nearby.
+
+    A wrinkled surface's silhouette is the tops of its ridges; a shell smoothed on its own cuts
+    through them (and through a thin body's rim, which smoothing rounds inward), so the line
+    breaks into dashes in the valleys between ridges. Here the standing-out height (along the
+    normal) is taken at its largest over ``reach`` rings of neighbours, then averaged over as many:
+    the shell clears every ridge top near a point by about ``width`` and stays smooth, so the line
+    is whole (a little wider over the valleys) and has no folds of its own.
+    """
+    n = len(centre)
+    off = adjacency - sparse.identity(n, format="csr")
+    degree = np.asarray(off.sum(axis=1)).ravel()
+    mean_of = sparse.diags(np.divide(1.0, degree, out=np.zeros(n), where=degree > 0)) @ off
+    smooth = _taubin(centre, mean_of, fair)
+    height = np.einsum("ij,ij->i", centre - smooth, normals)
+    rows = adjacency.tocsr()
+    for _ in range(reach):  # the largest over the ring (the identity is in the adjacency)
+        height = np.maximum.reduceat(height[rows.indices], rows.indptr[:-1])
+    ring = sparse.diags(1.0 / np.maximum(np.asarray(rows.sum(axis=1)).ravel(), 1.0)) @ rows
+    for _ in range(reach):
+        height = ring @ height
+    return smooth + (width + np.maximum(height, 0.0))[:, None] * normals
