@@ -39,7 +39,9 @@ class ViewStage:
     outline_colour : (3,) float64 or None
         The shell material's ``emissiveColor`` encoded as sRGB (None without a shell).
     outline_px : float
-        Mean offset of the shell from the mesh in drawing pixels (0 without a shell).
+        The shell's offset from the mesh where it is least (the 10th percentile of its points'),
+        in drawing pixels: half the drawn line's width (the shell stands further out over a
+        wrinkled surface's valleys); 0 without a shell.
     time_range : (float, float)
         The stage's start and end time codes.
     extremities : dict
@@ -201,7 +203,7 @@ def read_view_stage(path, times=()) -> ViewStage:
             colour = _shell_colour(stage, shell)
             sp = np.asarray(UsdGeom.Mesh(shell).GetPointsAttr().Get(earliest), dtype=np.float64)
             shell_front = tpl.to_front(evaluator.skinned_points(str(shell.GetPath()), sp, identity, earliest))
-            offsets.append(np.linalg.norm(shell_front - rest, axis=1).mean())
+            offsets.append(np.percentile(np.linalg.norm(shell_front - rest, axis=1), 10))
     pixels, _ = read_image(texture_path)
     drawing, mask, p2s = _drawing(stage, tpl, path)
     pixel = float(np.sqrt(abs(np.linalg.det(np.asarray(p2s)[:2, :2]))))
