@@ -344,3 +344,39 @@ def test_shell_envelopes_a_wrinkled_thin_body():
             plain = plain + factor * (mean_of @ plain - plain)
     old = _projected(plain, f[keep_plain]) & ~body
     assert old[rim].mean() < 0.9 and ndimage.label(old, structure=np.ones((3, 3)))[1] > 20, old[rim].mean()
+
+
+def test_wrinkled_real_fit_outline_is_one_line(realdata, samples, tmp_path):
+    """char1 (a marker drawing fitted with wrinkled arm and leg rims): the shell's line, rendered
+    from the front and the back (600 x 700), is one piece round the silhouette like the drawing's
+    own line, covers the rim, and draws few hairs over the body."""
+    from charanim_usd.checks.views import outline_line
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.preview.gl import BACKGROUND, renderer_status
+    from charanim_usd.preview.sheet import shell_views
+
+    status = renderer_status()
+    if status is not None:
+        pytest.skip(status)
+    drawing = realdata / "images" / "char1"
+    fit_character(
+        samples / "template_humanoid.usda",
+        drawing / "texture.png",
+        tmp_path / "fit.usdc",
+        mask=drawing / "mask.png",
+    )
+    texture_character(tmp_path / "fit.usdc", tmp_path / "m.usda", resolution=256, backdrop=False)
+    drawn = find_outline(*_drawing_and_mask(drawing))
+    pieces = ndimage.label(drawn.band, structure=np.ones((3, 3)))[1]
+    for yaw, (with_shell, without) in shell_views(tmp_path / "m.usda").items():
+        got = outline_line(with_shell, without, BACKGROUND)
+        assert got["pieces"] <= max(3, pieces + 2), (yaw, got, pieces)
+        assert got["rim"] > 0.98 and got["overBody"] < 0.06, (yaw, got)
+
+
+def _drawing_and_mask(folder):
+    from test_layer_material import read_png
+
+    img = read_png(folder / "texture.png")[..., :3]
+    mask = read_png(folder / "mask.png")
+    return img, (mask[..., 0] if mask.ndim == 3 else mask) > 0.5

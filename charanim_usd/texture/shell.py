@@ -20,7 +20,7 @@ __all__ = ["inflate"]
 
 
 def inflate(
-    points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20, fair: int = 10, reach: int = 3
+    points: np.ndarray, faces: np.ndarray, width: float, smooth: int = 20, fair: int = 10, reach: int = 1
 ):
     """Points moved ``width`` along the outward unit normal of the welded surface, and the faces
     worth keeping in the shell.
