@@ -1,11 +1,15 @@
-"""The outline shell's geometry: the mesh inflated along its outward normals.
+"""The outline shell's geometry: a smooth envelope of the mesh, the line's width outside it.
 
 An inverted-hull outline is a copy of the mesh pushed out by the line's width, with its faces
 reversed: a rasterizer that culls back faces draws only the part of the copy that lies behind the
 character, seen around its silhouette as a line of the copy's colour
-(:mod:`charanim_usd.usd.outline` writes it). Points that share a position (UV or normal seams of
-the authored mesh) move together, along the normal of the welded surface, so the shell has no
-cracks where the mesh has seams.
+(:mod:`charanim_usd.usd.outline` writes it). A fitted surface is often wrinkled along its rim (the
+fit's ridges on arms and legs): a copy that follows the wrinkles shows their little silhouettes as
+hairs, and a copy smoothed on its own sinks between the ridges, so the line breaks into dashes.
+The shell is therefore the surface's smoothed copy pushed out by the width plus the height its
+nearby ridges stand out of that copy: one smooth line that clears every ridge. Points that share a
+position (UV or normal seams of the authored mesh) move together, along the normal of the welded
+surface, so the shell has no cracks where the mesh has seams.
 """
 
 from __future__ import annotations
