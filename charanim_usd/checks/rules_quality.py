@@ -107,6 +107,9 @@ def stage_quality(stage_path: str, root, ctx=None):
     notes : list of str
         What could not be measured and why.
     """
+    import dataclasses
+
+    from charanim_usd.usd.outline import is_outline_shell
     from charanim_usd.usd.template import read_template
 
     notes = []
@@ -115,6 +118,10 @@ def stage_quality(stage_path: str, root, ctx=None):
         return None, ["no CharanimContour with pixels, resolution and pixelToStage under the SkelRoot"]
     mask, p2s, _, rows = contour
     fitted = read_template(stage_path, skel_root=str(root.GetPath())).normalized()
+    # the outline shells (the line restored around the silhouette) are not the fitted surface
+    surface = [m for m in fitted.meshes if not is_outline_shell(root.GetStage().GetPrimAtPath(m.path))]
+    if len(surface) < len(fitted.meshes):
+        fitted = dataclasses.replace(fitted, meshes=surface)
     front, faces, offsets, ji, jw = template_arrays(fitted)
     # a fit that posed the template like the drawing is judged in that pose (its rest is another)
     angles = stored_pose_angles(root)
