@@ -1,7 +1,8 @@
 """The preview's contact sheet: the rest pose from three sides and frames of each motion (and a GIF).
 
 :func:`render_preview` is what ``charanim preview`` and ``charanim run`` call; :func:`parse_size`
-and :func:`parse_frames` read its command-line values.
+and :func:`parse_frames` read its command-line values. :func:`shell_views` renders the character with and without
+its outline shells, what the outline line's measure compares.
 """
 
 from __future__ import annotations
