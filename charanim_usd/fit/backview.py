@@ -25,6 +25,7 @@ from behind takes its colour. The mesh itself is not moved (its shape is the fro
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,8 @@ from charanim_usd.fit.silhouette import silhouette_loop
 from charanim_usd.fit.structure import check_structure
 
 __all__ = ["BackFit", "back_view", "fit_back_view"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -144,6 +147,18 @@ def fit_back_view(
     except CorrespondenceError as exc:
         raise CorrespondenceError(f"{where}: {exc}") from exc
     targets, _ = contour_targets(view, faces, loop, contour, corr)
-    xy, _, _, _ = deform_to_targets(view, faces, loop, targets, contour)
+    repair_log = logging.getLogger("charanim_usd.fit.repair")
+    before, repair_log.disabled = repair_log.disabled, True  # said below, as the back's
+    try:
+        xy, _, flipped, _ = deform_to_targets(view, faces, loop, targets, contour)
+    finally:
+        repair_log.disabled = before
+    if flipped:
+        log.warning(
+            "%s: the back fit left %d triangles seen from behind turned over (the back drawing's "
+            "colours are mirrored on them)",
+            where,
+            flipped,
+        )
     px = to_pixels(xy, contour.pixel_to_stage)
     return BackFit(xy=xy, pixels=px, contour=contour, loop=loop, correspondences=corr, targets=targets)
