@@ -350,3 +350,29 @@ def test_random_triangle_soups_on_a_grid(seed):
         check_silhouette(V, F, s, loop_area_tol=10, max_dropped=len(V), raster=False)
         checked += 1
     assert checked > 50
+
+
+def test_the_kept_loop_is_the_loop_of_the_same_mesh_only(monkeypatch):
+    """cached_silhouette_loop: a second call with the same mesh does not trace it again and gives
+    an equal, separate result; a mesh moved by a hair (or with other faces) is traced anew."""
+    from charanim_usd.fit import silhouette as sil
+
+    calls = []
+    real = sil.silhouette_loop
+    monkeypatch.setattr(sil, "silhouette_loop", lambda v, f: calls.append(1) or real(v, f))
+    V, F = grid_mesh(6, 5)
+    a = sil.cached_silhouette_loop(V, F)
+    b = sil.cached_silhouette_loop(V.copy(), F.copy())
+    assert len(calls) == 1
+    np.testing.assert_array_equal(a.loop, b.loop)
+    b.loop[:] = -1  # the caller's copy: the kept one is untouched
+    np.testing.assert_array_equal(sil.cached_silhouette_loop(V, F).loop, a.loop)
+    assert len(calls) == 1
+    W = V.copy()
+    W[0, 0] -= 0.5  # a corner pulled out: another outline
+    c = sil.cached_silhouette_loop(W, F)
+    assert len(calls) == 2
+    np.testing.assert_array_equal(c.loop, real(W, F).loop)
+    assert c.area > a.area
+    sil.cached_silhouette_loop(V, F[::-1])
+    assert len(calls) == 3

@@ -31,7 +31,7 @@ from charanim_usd.fit.correspondence import Correspondences, auto_correspondence
 from charanim_usd.fit.foldover import contain, ear_targets, folded
 from charanim_usd.fit.repair import contain_again, lift_to_ground, repair_folds, repair_folds_near
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
-from charanim_usd.fit.silhouette import silhouette_loop
+from charanim_usd.fit.silhouette import cached_silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
 from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
@@ -645,7 +645,7 @@ def _parameters(source, corr, contour, pixel_to_stage, contour_spacing, folds, s
 def _silhouette_loop(front: np.ndarray, faces: np.ndarray, silhouette) -> np.ndarray:
     """Step 2: the silhouette loop (n,) int of the front-view mesh, or the given one, checked."""
     if silhouette is None:
-        return silhouette_loop(front, faces).loop
+        return cached_silhouette_loop(front, faces).loop
     loop = np.asarray(silhouette, dtype=np.int64)
     if loop.ndim != 1 or len(loop) < 3 or loop.min() < 0 or loop.max() >= len(front):
         raise CorrespondenceError(

@@ -39,7 +39,7 @@ from charanim_usd.core.arrays import unique
 from charanim_usd.core.geometry import signed_area
 from charanim_usd.errors import SilhouetteError
 
-__all__ = ["Silhouette", "silhouette_loop"]
+__all__ = ["Silhouette", "cached_silhouette_loop", "silhouette_loop"]
 
 log = logging.getLogger(__name__)
 
@@ -292,3 +292,32 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
         outline=np.roll(ring, -start, axis=0),
         component_areas=areas[rank[:max_components]].astype(np.float64),
     )
+
+
+#: How many meshes' loops :func:`cached_silhouette_loop` keeps.
+_KEPT_LOOPS = 8
+_LOOPS: dict = {}  # content digest of (x-y, faces) -> Silhouette, oldest first
+
+
+def cached_silhouette_loop(vertices, faces) -> Silhouette:
+    """:func:`silhouette_loop` of a mesh, kept for the last few meshes (by their content).
+
+    A template's rest-pose silhouette is the same for every drawing fitted to it: a drawing whose
+    posed fit is not kept is fitted again from the rest pose, one that leaves folds is fitted again
+    without its extra parts, and a batch fits many drawings to one template. The key is a digest of
+    the x-y and faces (milliseconds at 256k points, against seconds for the loop), so a changed mesh
+    is never served another's loop. The result is a copy (the caller may change it).
+    """
+    import copy
+    import hashlib
+
+    xy = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[:, :2])
+    f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64))
+    key = hashlib.blake2b(
+        xy.tobytes() + f.tobytes() + repr((xy.shape, f.shape)).encode(), digest_size=20
+    ).digest()
+    if key not in _LOOPS:
+        _LOOPS[key] = silhouette_loop(vertices, faces)
+        while len(_LOOPS) > _KEPT_LOOPS:
+            del _LOOPS[next(iter(_LOOPS))]
+    return copy.deepcopy(_LOOPS[key])
