@@ -127,7 +127,7 @@ def test_back_drawing_that_is_not_the_figure_is_refused(textured, tmp_path):
         )
     assert "\n" not in str(e.value) and "--force" not in str(e.value)
     write_png(tmp_path / "empty.png", np.zeros((h, w, 4), np.float32))
-    with pytest.raises(TextureError, match=r"--back image: .*empty\.png.*empty"):
+    with pytest.raises(TextureError, match=r"--back image: .*empty\.png.*empty") as e:
         texture_character(
             folder / "fit.usdc",
             tmp_path / "m.usda",
@@ -135,6 +135,8 @@ def test_back_drawing_that_is_not_the_figure_is_refused(textured, tmp_path):
             back="image",
             back_image=tmp_path / "empty.png",
         )
+    # the back drawing has no mask option: the line says what to do instead of passing --mask
+    assert "--mask" not in str(e.value) and "alpha channel" in str(e.value), str(e.value)
 
 
 def test_rear_surface_map_takes_the_rear_most_surface():

@@ -40,6 +40,9 @@ from charanim_usd.fit.structure import check_structure
 
 __all__ = ["BackFit", "back_view", "fit_back_view"]
 
+#: What a back drawing whose silhouette cannot be found is told to do (the commands take no mask for it).
+BACK_MASK_HINT = "give the back drawing an alpha channel (the character opaque, the rest transparent)"
+
 log = logging.getLogger(__name__)
 
 
@@ -135,6 +138,7 @@ def fit_back_view(
         mask=mask,
         mask_path=mask_path,
         template_bbox=np.array([sil_xy.min(axis=0), sil_xy.max(axis=0)]),
+        mask_hint=None if mask is not None else BACK_MASK_HINT,
     )
     where = f"{info.path} (the back drawing)"
     if not force:

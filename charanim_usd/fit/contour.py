@@ -403,7 +403,7 @@ _HINTS = {
 }
 
 
-def _silhouette_component(soft, source, where, max_border_fraction):
+def _silhouette_component(soft, source, where, max_border_fraction, mask_hint=None):
     """The largest connected component of ``soft >= 0.5``, holes filled, (H, W) bool.
 
     Raises
@@ -412,7 +412,7 @@ def _silhouette_component(soft, source, where, max_border_fraction):
         The mask is empty, covers the whole image or more than ``max_border_fraction`` of its border,
         or has fewer than 9 pixels; ``where`` names the file in the message.
     """
-    hint = _HINTS[source]
+    hint = _HINTS[source] if mask_hint is None or source == MASK_SOURCE_MASK else mask_hint
     binary = soft >= 0.5
     if not binary.any():
         raise ContourError(f"{where}: the silhouette mask (from {source}) is empty: {hint}")
@@ -454,6 +454,7 @@ def extract_contour(
     spacing=None,
     smooth_sigma=1.0,
     max_border_fraction=0.5,
+    mask_hint=None,
 ) -> Contour:
     """The contour loop C of a character image.
 
@@ -483,6 +484,9 @@ def extract_contour(
         Gaussian smoothing (pixels) of the mask before sub-pixel tracing.
     max_border_fraction : float
         Refuse a mask that covers more than this fraction of the image border.
+    mask_hint : str, optional
+        What a refusal of a silhouette found without a mask file suggests (by default passing
+        ``--mask``: for an image the command takes no mask for, say what to do instead).
 
     Returns
     -------
@@ -497,7 +501,7 @@ def extract_contour(
     h, w = pixels.shape[:2]
     mask_path = str(mask_path) if mask is not None and mask_path is not None else None
     soft, source = silhouette_mask(pixels, info, mask, mask_path)
-    comp = _silhouette_component(soft, source, mask_path or info.path, max_border_fraction)
+    comp = _silhouette_component(soft, source, mask_path or info.path, max_border_fraction, mask_hint)
     outline = trace_outer_boundary(soft, comp, smooth_sigma)
     m = _pixel_to_stage(outline, h, template_bbox, pixel_to_stage)
     # Counter-clockwise in stage space.
