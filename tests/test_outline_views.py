@@ -382,3 +382,24 @@ def _drawing_and_mask(folder):
     img = read_png(folder / "texture.png")[..., :3]
     mask = read_png(folder / "mask.png")
     return img, (mask[..., 0] if mask.ndim == 3 else mask) > 0.5
+
+
+def test_the_outline_shell_is_read_as_a_shell_and_does_not_stand_on_the_ground(runs):
+    """The one reader of skinning marks the texture step's outline shells; the retargeter's ground
+    contact leaves them out, so an outlined character stands on its feet, not on its line."""
+    from charanim_usd.anim.pipeline import _ground_points
+    from charanim_usd.usd.template import read_template
+
+    fit, default, mirror, *_ = runs
+    template = read_template(default)
+    shells = [m for m in template.meshes if m.outline_shell]
+    body = [m for m in template.meshes if not m.outline_shell]
+    assert shells and body
+    assert not any(m.outline_shell for m in read_template(mirror).meshes)  # --no-outline: none
+    points, ji, jw = _ground_points(template)
+    assert len(points) == sum(len(m.points_bind) for m in body)
+    lowest_body = min(float(m.points_bind[:, 1].min()) for m in body)
+    lowest_shell = min(float(m.points_bind[:, 1].min()) for m in shells)
+    assert lowest_shell < lowest_body  # the shell reaches below the soles: the height it would add
+    assert float(points[:, 1].min()) == lowest_body
+    assert ji.shape == jw.shape == (len(points), ji.shape[1])

@@ -99,19 +99,22 @@ def _target_to_common(template, roles) -> np.ndarray:
 
 
 def _ground_points(template):
-    """The template's skinned bind points, joint indices and weights (padded to one influence count)."""
-    if not template.meshes:
+    """The template's skinned bind points, joint indices and weights (padded to one influence count),
+    without its outline shells: a drawn line around the character does not stand on the ground (with
+    it, an outlined character would stand on its line, raised by the shell's offset)."""
+    meshes = [m for m in template.meshes if not m.outline_shell] or list(template.meshes)
+    if not meshes:
         return None
-    weights = [m.joint_weights for m in template.meshes]
+    weights = [m.joint_weights for m in meshes]
     k = max(w.shape[1] for w in weights)
 
     def pad(a, v):
         return np.pad(a, ((0, 0), (0, k - a.shape[1])), constant_values=v)
 
     return (
-        np.concatenate([m.points_bind for m in template.meshes]),
-        np.concatenate([pad(m.joint_indices, 0) for m in template.meshes]),
-        np.concatenate([pad(m.joint_weights, 0.0) for m in template.meshes]),
+        np.concatenate([m.points_bind for m in meshes]),
+        np.concatenate([pad(m.joint_indices, 0) for m in meshes]),
+        np.concatenate([pad(m.joint_weights, 0.0) for m in meshes]),
     )
 
 

@@ -72,6 +72,9 @@ class SkinnedMesh:
         The authored influence interpolation, ``"vertex"`` or ``"constant"``.
     weights_normalized : bool
         Whether ``joint_weights`` were rescaled to sum to 1 per point (:meth:`normalized`).
+    outline_shell : bool
+        Whether the mesh is an outline shell the texture step wrote (:mod:`charanim_usd.usd.outline`):
+        a drawn line, not the character's surface.
     """
 
     path: str
@@ -86,6 +89,7 @@ class SkinnedMesh:
     geom_bind: np.ndarray
     interpolation: str
     weights_normalized: bool = False
+    outline_shell: bool = False
 
     @property
     def influences(self) -> int:
@@ -306,7 +310,10 @@ def _skinned_mesh(stage, data, file: str) -> SkinnedMesh:
         raise TemplateError(f"{where}: skin weights must be finite and non-negative")
     if np.any(jw.sum(axis=1) <= 0):
         raise TemplateError(f"{where}: point {int(np.argmax(jw.sum(axis=1) <= 0))} has all-zero skin weights")
+    from charanim_usd.usd.outline import is_outline_shell
+
     return SkinnedMesh(
+        outline_shell=is_outline_shell(mesh.GetPrim()),
         path=data.path,
         points=data.points,
         points_bind=transform_points(data.points, data.geom_bind),
