@@ -117,24 +117,18 @@ def test_back_drawing_that_is_not_the_figure_is_refused(textured, tmp_path):
     disc = (xx - w / 2) ** 2 + (yy - h / 2) ** 2 < (0.3 * w) ** 2
     blob[disc] = [0.5, 0.6, 0.7, 1.0]
     write_png(tmp_path / "blob.png", blob)
-    with pytest.raises(TextureError, match=r"--back image: .*blob\.png.*blob with no head or limbs") as e:
+
+    def texture_with_back(name):
         texture_character(
-            folder / "fit.usdc",
-            tmp_path / "m.usda",
-            resolution=64,
-            back="image",
-            back_image=tmp_path / "blob.png",
+            folder / "fit.usdc", tmp_path / "m.usda", resolution=64, back="image", back_image=tmp_path / name
         )
+
+    with pytest.raises(TextureError, match=r"--back image: .*blob\.png.*blob with no head or limbs") as e:
+        texture_with_back("blob.png")
     assert "\n" not in str(e.value) and "--force" not in str(e.value)
     write_png(tmp_path / "empty.png", np.zeros((h, w, 4), np.float32))
     with pytest.raises(TextureError, match=r"--back image: .*empty\.png.*empty") as e:
-        texture_character(
-            folder / "fit.usdc",
-            tmp_path / "m.usda",
-            resolution=64,
-            back="image",
-            back_image=tmp_path / "empty.png",
-        )
+        texture_with_back("empty.png")
     # the back drawing has no mask option: the line says what to do instead of passing --mask
     assert "--mask" not in str(e.value) and "alpha channel" in str(e.value), str(e.value)
 

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 from charanim_usd.fit.foldover import folds_per_group, grow_region, prepare, vertex_flags
 
-__all__ = ["barrier_untangle"]
+__all__ = ["barrier_untangle", "character_height"]
 
 _THETA = 1.0 / 128.0  # weight of the area term against the shape term (Garanzha et al. 2021)
 # Hessian of det(J) with respect to vec(J) = (J00, J01, J10, J11)
@@ -49,6 +49,15 @@ def _fatten(P: np.ndarray, quality: float) -> np.ndarray:
     lifted = foot + (2.0 * want / L)[:, None] * nrm
     P[r[thin], (k[thin] + 2) % 3] = lifted[thin]
     return P
+
+
+def character_height(xy: np.ndarray, fixed) -> float:
+    """The character's height: the y extent of its ``fixed`` points (the silhouette loop), of every
+    point without any."""
+    xy = np.asarray(xy)
+    fixed = np.asarray(fixed, dtype=np.int64)
+    pts = xy[fixed] if len(fixed) else xy
+    return float(np.ptp(pts[:, 1])) if len(pts) else 0.0
 
 
 def _non_degenerate(P: np.ndarray, height: float) -> np.ndarray:
@@ -417,7 +426,7 @@ def barrier_untangle(
         return xy, 0, 0
     is_fixed = vertex_flags(n, fixed)
     if height is None:
-        height = float(np.ptp(xy[is_fixed, 1])) if is_fixed.any() else float(np.ptp(xy[:, 1]))
+        height = character_height(xy, fixed)
     moved = np.zeros(n, dtype=bool)
     budget = [int(work)]
     for r in rings:

@@ -636,7 +636,26 @@ def contain(xy, fixed, mask, pixel_to_stage, inset: float = 0.5):
 #: Largest mask box (pixels) whose nearest-inside-pixel map :func:`_nearest_inside` keeps between calls
 #: (two int32 planes: 128 MB at this size).
 _KEPT_BOX = 16_000_000
-_INSIDE_MAPS: list = []  # [(mask, (r0, c0, r1, c1), rows, cols, pixels set)]: the last mask's map
+_INSIDE_MAPS: list = []  # [(mask, its pixel count, _InsideMap)]: the last mask's map
+
+
+class _InsideMap:
+    """The nearest True pixel of a mask to every pixel of a box of it (one distance transform)."""
+
+    def __init__(self, mask: np.ndarray, r0: int, r1: int, c0: int, c1: int):
+        from scipy import ndimage
+
+        _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
+        self.box = (r0, r1, c0, c1)
+        self.rows, self.cols = (ir + r0).astype(np.int32), (ic + c0).astype(np.int32)
+
+    def holds(self, row: np.ndarray, col: np.ndarray) -> bool:
+        r0, r1, c0, c1 = self.box
+        return bool(row.min() >= r0 and row.max() < r1 and col.min() >= c0 and col.max() < c1)
+
+    def __call__(self, row: np.ndarray, col: np.ndarray):
+        r0, _, c0, _ = self.box
+        return self.rows[row - r0, col - c0].astype(np.int64), self.cols[row - r0, col - c0].astype(np.int64)
 
 
 def _nearest_inside(mask: np.ndarray, row: np.ndarray, col: np.ndarray):
@@ -649,28 +668,21 @@ def _nearest_inside(mask: np.ndarray, row: np.ndarray, col: np.ndarray):
     (it holds every inside pixel, so both give the nearest one); never the whole image, of which a
     photograph's character may cover a small part.
     """
-    from scipy import ndimage
-
     from charanim_usd.fit.contour import mask_box
 
     h, w = mask.shape
+    rows, cols = mask_box(mask, 0)
     count = int(np.count_nonzero(mask))  # a mask changed in place is not the kept one
-    kept = next((m for m in _INSIDE_MAPS if m[0] is mask and m[4] == count), None)
+    kept = next((m for k, n, m in _INSIDE_MAPS if k is mask and n == count), None)
     if kept is None:
-        rows, cols = mask_box(mask, 0)
         pad = max(rows.stop - rows.start, cols.stop - cols.start) // 4 + 1
         r0, r1 = max(rows.start - pad, 0), min(rows.stop + pad, h)
         c0, c1 = max(cols.start - pad, 0), min(cols.stop + pad, w)
         if (r1 - r0) * (c1 - c0) <= _KEPT_BOX:
-            _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
-            kept = (mask, (r0, c0, r1, c1), (ir + r0).astype(np.int32), (ic + c0).astype(np.int32), count)
-            _INSIDE_MAPS[:] = [kept]
-    if kept is not None:
-        r0, c0, r1, c1 = kept[1]
-        if row.min() >= r0 and row.max() < r1 and col.min() >= c0 and col.max() < c1:
-            return kept[2][row - r0, col - c0].astype(np.int64), kept[3][row - r0, col - c0].astype(np.int64)
-    rows, cols = mask_box(mask, 0)
-    r0, r1 = min(rows.start, row.min()), max(rows.stop, row.max() + 1)
-    c0, c1 = min(cols.start, col.min()), max(cols.stop, col.max() + 1)
-    _, (ir, ic) = ndimage.distance_transform_edt(~mask[r0:r1, c0:c1], return_indices=True)
-    return ir[row - r0, col - c0] + r0, ic[row - r0, col - c0] + c0
+            kept = _InsideMap(mask, r0, r1, c0, c1)
+            _INSIDE_MAPS[:] = [(mask, count, kept)]
+    if kept is not None and kept.holds(row, col):
+        return kept(row, col)
+    box = (min(rows.start, row.min()), max(rows.stop, row.max() + 1))
+    box += (min(cols.start, col.min()), max(cols.stop, col.max() + 1))
+    return _InsideMap(mask, *box)(row, col)

@@ -13,7 +13,7 @@ import logging
 import numpy as np
 
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
-from charanim_usd.fit.barrier import barrier_untangle
+from charanim_usd.fit.barrier import barrier_untangle, character_height
 from charanim_usd.fit.foldover import contain, folded, grow_region, reembed, untangle, vertex_flags
 
 __all__ = [
@@ -126,26 +126,29 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int =
     if not moved:
         return xy, flipped, 0
     seed = _moved_faces(faces, xy, inside)
-    height = _height(xy, loop)
+    height = character_height(xy, loop)
+
+    def step(r_xy, sub, f, fixed, rel, embed, before):
+        region_iou = None if iou is None else (lambda p: iou(embed(p)))
+        return _contain_again(r_xy, sub, f, fixed, rel, contour, before, rounds, region_iou, height)
+
+    return _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped)
+
+
+def _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped: int):
+    """A clean-up ``step(rest_xy, xy, faces, fixed, rel, embed, folds_before) -> (xy, folds, count)``
+    run on the region around the ``seed`` triangles (:func:`on_region`), its folds counted there and
+    the whole mesh's total kept: ``flipped`` less the region's folds before plus those after.
+    Returns (xy (n, 2), flipped, count); the input unchanged when the step did nothing."""
 
     def local(r_xy, sub, f, fixed, rel, embed):
         before = int(np.count_nonzero(folded(r_xy, sub, f, rel)))
-        region_iou = None if iou is None else (lambda p: iou(embed(p)))
-        out, left, n_in = _contain_again(
-            r_xy, sub, f, fixed, rel, contour, before, rounds, region_iou, height
-        )
-        return out, left, n_in, before
+        return (*step(r_xy, sub, f, fixed, rel, embed, before), before)
 
-    out, (left, moved_in, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
-    if not moved_in:
+    out, (left, count, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
+    if not count:
         return xy, flipped, 0
-    return out, flipped - before + left, moved_in
-
-
-def _height(xy: np.ndarray, loop) -> float:
-    """The character's height: the y extent of its silhouette loop (of every point without one)."""
-    pts = np.asarray(xy)[np.asarray(loop, dtype=np.int64)] if len(loop) else np.asarray(xy)
-    return float(np.ptp(pts[:, 1])) if len(pts) else 0.0
+    return out, flipped - before + left, count
 
 
 def _contain_again(rest_xy, xy, faces, fixed, rel, contour, flipped, rounds, iou, height):
@@ -194,17 +197,12 @@ def lift_to_ground(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int 
     low = ~vertex_flags(len(xy), loop) & (np.asarray(xy)[:, 1] < ground)
     if not low.any():
         return xy, flipped, 0
-    height = _height(xy, loop)
+    height = character_height(xy, loop)
 
-    def local(r_xy, sub, f, fixed, rel, embed):
-        before = int(np.count_nonzero(folded(r_xy, sub, f, rel)))
-        return (*_lift(r_xy, sub, f, fixed, rel, ground, before, rounds, height), before)
+    def step(r_xy, sub, f, fixed, rel, embed, before):
+        return _lift(r_xy, sub, f, fixed, rel, ground, before, rounds, height)
 
-    seed = low[faces].any(axis=1)
-    out, (left, lifted, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
-    if not lifted:
-        return xy, flipped, 0
-    return out, flipped - before + left, lifted
+    return _clean_up_on_region(step, rest_xy, xy, faces, loop, low[faces].any(axis=1), flipped)
 
 
 def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
@@ -242,7 +240,7 @@ def repair_folds_near(rest_xy, xy, faces, loop):
     bad = folded(rest_xy, xy, faces)
     if not bad.any():
         return repair_folds(rest_xy, xy, faces[:0], loop[:0])
-    height = _height(xy, loop)
+    height = character_height(xy, loop)
 
     def local(r_xy, sub, f, fixed, rel, embed):
         return repair_folds(r_xy, sub, f, fixed, warn=False, rel=rel, height=height)
