@@ -6,6 +6,7 @@ import numpy as np
 import pymeshlab
 import pytest
 
+from charanim_usd.core.geometry import face_normals
 from charanim_usd.errors import TextureError
 from charanim_usd.texture.atlas import build_atlas, zero_area_faces
 
@@ -146,39 +147,73 @@ def test_meshcheck_agrees_with_row_unique_edge_count():
     assert rep.non_manifold_edges == int((count > 2).sum()) > 0
 
 
+def _uv_areas(a):
+    uv = a.corner_st
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def _assert_disjoint_charts(a, f, res=256):
+    """No texel is covered by two charts' triangles, and the charts are the st components."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from charanim_usd.core.raster import rasterize_triangles
+
+    # faces of one chart share st values (seams split them): connected components over st indices
+    idx = a.st_indices.reshape(-1, 3)
+    rows = np.repeat(np.arange(len(f)), 3)
+    g = coo_matrix((np.ones(rows.size), (rows, len(f) + idx.ravel())), shape=(len(f) + len(a.st),) * 2)
+    _, label = connected_components(g, directed=False)
+    chart_of = label[: len(f)]
+    uv = a.corner_st
+    xy = np.stack([uv[..., 0] * res, (1 - uv[..., 1]) * res], -1)
+    t, x, y, bary = rasterize_triangles(xy, res, res)
+    interior = bary.min(axis=1) > 1e-3  # not on a shared edge
+    key = y[interior] * res + x[interior]
+    pairs = np.unique(np.c_[key, chart_of[t[interior]]], axis=0)
+    assert len(np.unique(pairs[:, 0])) == len(pairs)  # one chart per texel
+    assert len(np.unique(chart_of)) == a.chart_count
+    return chart_of
+
+
 @pytest.mark.parametrize("iterations", [0, 1])
 def test_chart_iterations_give_valid_atlases(iterations):
     v, f = sphere(3)
     a = build_atlas(v, f, resolution=256, padding=2, max_iterations=iterations)
     np.testing.assert_array_equal(a.vmapping[a.st_indices], f.ravel())
-    uv = a.corner_st
-    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    area = _uv_areas(a)
     assert 0.3 < area.sum() <= 1.0 and (area > 1e-9).all()
-    # charts do not overlap: rasterised at 256, no texel is covered by two charts' triangles
-    from charanim_usd.core.raster import rasterize_triangles
+    _assert_disjoint_charts(a, f)
 
-    chart_of = np.full(len(f), -1)
-    # faces of one chart share st values (seams split them): connected components over st indices
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
-    idx = a.st_indices.reshape(-1, 3)
-    rows = np.repeat(np.arange(len(f)), 3)
-    g = coo_matrix((np.ones(rows.size), (rows, len(f) + idx.ravel())), shape=(len(f) + len(a.st),) * 2)
-    _, label = connected_components(g, directed=False)
-    chart_of[:] = label[: len(f)]
-    xy = np.stack([uv[..., 0] * 256, (1 - uv[..., 1]) * 256], -1)
-    t, x, y, bary = rasterize_triangles(xy, 256, 256)
-    interior = bary.min(axis=1) > 1e-3  # not on a shared edge
-    key = y[interior] * 256 + x[interior]
-    charts = chart_of[t[interior]]
-    pairs = np.unique(np.c_[key, charts], axis=0)
-    assert len(np.unique(pairs[:, 0])) == len(pairs)  # one chart per texel
-    assert len(np.unique(label[: len(f)])) == a.chart_count
+@pytest.mark.parametrize("other_scale", [0.4, 0.7])
+def test_priority_faces_get_the_texel_density_and_the_others_their_scale(other_scale):
+    v, f = sphere(3)
+    front = face_normals(v, f)[:, 2] > 0
+    a = build_atlas(v, f, resolution=512, padding=2, priority=front, other_scale=other_scale)
+    np.testing.assert_array_equal(a.vmapping[a.st_indices], f.ravel())
+    chart_of = _assert_disjoint_charts(a, f, res=512)
+    assert not np.intersect1d(chart_of[front], chart_of[~front]).size  # never one chart for both
+    # texel density: uv area per surface area, the others' at other_scale**2 of the priority's
+    density = _uv_areas(a) / (0.5 * np.linalg.norm(face_normals(v, f), axis=1))
+    ratio = np.median(density[~front]) / np.median(density[front])
+    assert ratio == pytest.approx(other_scale**2, rel=0.1)
+    # each chart is the same shape as its faces: per-chart density spread stays small
+    assert np.percentile(density[front], 95) / np.percentile(density[front], 5) < 3.0
 
 
 def test_max_iterations_must_be_non_negative():
     v, f = sphere(1)
     with pytest.raises(TextureError, match="max_iterations"):
         build_atlas(v, f, max_iterations=-1)
+
+
+def test_priority_atlas_with_more_padding_than_room_is_still_one_atlas():
+    # 2 texels of padding per side at 32 texels cannot hold a sphere's charts: the atlas grows
+    v, f = sphere(3)
+    front = face_normals(v, f)[:, 2] > 0
+    a = build_atlas(v, f, resolution=32, padding=4, priority=front, other_scale=0.5, chart_faces=4)
+    np.testing.assert_array_equal(a.vmapping[a.st_indices], f.ravel())
+    assert a.chart_count > 100 and 0.0 < a.gap_texels < 4
+    _assert_disjoint_charts(a, f, res=1024)

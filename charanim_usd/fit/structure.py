@@ -25,11 +25,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from charanim_usd.errors import ShapeMismatchError
 
-__all__ = ["Structure", "silhouette_structure", "check_structure", "PROMINENCE", "BOTTOM", "SECOND_FIGURE"]
+__all__ = [
+    "Structure",
+    "silhouette_structure",
+    "prominent_peaks",
+    "check_structure",
+    "PROMINENCE",
+    "BOTTOM",
+    "SECOND_FIGURE",
+]
 
 #: A protrusion's tip stands out from the dips on either side by at least this fraction of the height.
 PROMINENCE = 0.06
@@ -64,6 +71,40 @@ class Structure:
         return len(self.tips)
 
 
+def prominent_peaks(x: np.ndarray, prominence: float) -> np.ndarray:
+    """Indices of the peaks of ``x`` (n,) whose prominence is at least ``prominence``.
+
+    The same peaks as ``scipy.signal.find_peaks(x, prominence=prominence)[0]``
+    (``tests/test_structure.py`` checks it against scipy): a peak is a sample, or the middle of a
+    flat run, higher than its neighbours on both sides (never the first or last sample); its
+    prominence is its height over the higher of the lowest points between it and the nearest
+    higher sample on either side (or the signal's end). Written here because importing
+    ``scipy.signal`` costs every command about 0.8 s (it imports ``scipy.stats``).
+    """
+    x = np.asarray(x, dtype=np.float64).ravel()
+    n = len(x)
+    if n < 3:
+        return np.zeros(0, dtype=np.int64)
+    rises = np.flatnonzero(x[1:-1] > x[:-2]) + 1  # samples higher than the one before
+    peaks = []
+    for i in rises:
+        j = i + 1
+        while j < n and x[j] == x[i]:
+            j += 1
+        if j < n and x[j] < x[i]:
+            peaks.append((i + j - 1) // 2)
+    out = []
+    for k in peaks:
+        higher_left = np.flatnonzero(x[:k] > x[k])
+        higher_right = np.flatnonzero(x[k + 1 :] > x[k])
+        lo = higher_left[-1] + 1 if len(higher_left) else 0
+        hi = k + 1 + higher_right[0] if len(higher_right) else n
+        base = max(x[lo : k + 1].min(), x[k:hi].min())
+        if x[k] - base >= prominence:
+            out.append(k)
+    return np.asarray(out, dtype=np.int64)
+
+
 def silhouette_structure(loop: np.ndarray, prominence: float = PROMINENCE) -> Structure:
     """The protrusions of a closed outline (N, 2), y up (see the module docstring)."""
     p = np.asarray(loop, dtype=np.float64).reshape(-1, 2)
@@ -74,7 +115,7 @@ def silhouette_structure(loop: np.ndarray, prominence: float = PROMINENCE) -> St
         return Structure(np.zeros((0, 2)), 0, height)
     radius = np.linalg.norm(p - p.mean(axis=0), axis=1)
     # the loop is closed: find peaks on three turns and keep those of the middle one
-    peaks, _ = find_peaks(np.tile(radius, 3), prominence=prominence * height)
+    peaks = prominent_peaks(np.tile(radius, 3), prominence * height)
     peaks = peaks[(peaks >= n) & (peaks < 2 * n)] - n
     peaks = np.sort(peaks)
     tips = p[peaks]

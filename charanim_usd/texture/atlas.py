@@ -23,6 +23,15 @@ from charanim_usd.errors import TextureError
 
 __all__ = ["Atlas", "build_atlas"]
 
+#: Resolution of the first packing when groups are packed at different scales (``other_scale``):
+#: only the charts' shapes are kept from it, so it is coarse (packing cost grows with it).
+FIRST_PACK_RESOLUTION = 256
+#: Total area of the padded chart boxes over the atlas's area, when packed again. xatlas packs
+#: the charts' shapes, tighter than their boxes: at 1.3 the bundled template's atlas comes out
+#: about 1.3x the packing resolution, its gaps 6 texels at 2048 for the 8 asked (about what
+#: xatlas's own packing of the 3D charts gives).
+PACK_FILL = 1.3
+
 
 @dataclass(frozen=True)
 class Atlas:
@@ -136,31 +145,117 @@ def _with_skipped_faces(st, indices, vmapping, faces, skip, n_points):
     return st, st_indices, vmapping
 
 
-def _groups(vertices, faces, kept, priority, other_scale):
-    """The meshes xatlas gets: ``(points, faces, face ids, point ids)`` per group of kept faces
-    (one group without ``priority``; else the priority faces, then the others scaled)."""
+def _groups(vertices, faces, kept, priority):
+    """The meshes xatlas charts: ``(points, faces, face ids, point ids)`` per group of kept faces
+    (one group without ``priority``; else the priority faces, then the others)."""
     if priority is None:
         return [(vertices, faces[kept], kept, np.arange(len(vertices)))]
-    priority = np.asarray(priority, dtype=bool)
-    if priority.shape != (len(faces),) or not 0.0 < float(other_scale) <= 1.0:
-        raise TextureError(
-            f"atlas: priority must have shape ({len(faces)},) and other_scale be in (0, 1], "
-            f"got {priority.shape} and {other_scale}"
-        )
     out = []
-    for ids, scale in ((kept[priority[kept]], 1.0), (kept[~priority[kept]], float(other_scale))):
+    for ids in (kept[priority[kept]], kept[~priority[kept]]):
         if len(ids) == 0:
             continue
         used, local = np.unique(faces[ids], return_inverse=True)
-        pts = vertices[used]
-        pts = pts.mean(axis=0) + (pts - pts.mean(axis=0)) * scale
-        out.append((pts, local.reshape(-1, 3), ids, used))
+        out.append((vertices[used], local.reshape(-1, 3), ids, used))
     return out
+
+
+def _check_priority(priority, other_scale, m):
+    """``priority`` as a bool array of shape (m,), or None; TextureError when malformed."""
+    if priority is None:
+        return None
+    priority = np.asarray(priority, dtype=bool)
+    if priority.shape != (m,) or not 0.0 < float(other_scale) <= 1.0:
+        raise TextureError(
+            f"atlas: priority must have shape ({m},) and other_scale be in (0, 1], "
+            f"got {priority.shape} and {other_scale}"
+        )
+    return priority
+
+
+def _repacked(atlas, scales, pack, size):
+    """Pack ``atlas``'s charts again with each group's UVs scaled by its entry in ``scales``.
+
+    xatlas takes one chart-size bound for every mesh of an atlas, so the charts are grown on the
+    groups at their true size (the same bound in faces for each) and only this packing sees the
+    smaller groups smaller. xatlas's own estimate of the texel scale for UV input misses the
+    requested resolution by up to 2x, so the scale is solved here (:func:`_texels_per_unit`) from
+    ``size`` and :data:`PACK_FILL`, packed as one atlas of whatever size it needs. Returns a
+    second ``xatlas.Atlas`` holding one UV mesh whose vertices are the first atlas's output
+    vertices of every group in turn (same faces, same order).
+    """
+    import xatlas
+
+    uvs, indices, base = [], [], 0
+    for i, scale in enumerate(scales):
+        _, ind, uv = atlas.get_mesh(i)
+        uvs.append(uv.astype(np.float64) * np.array([atlas.width, atlas.height]) * scale)
+        indices.append(ind.astype(np.int64) + base)
+        base += len(uv)
+    uvs, indices = np.concatenate(uvs), np.concatenate(indices)
+    pack.texels_per_unit = _texels_per_unit(uvs, indices, size, pack.padding)
+    pack.resolution = 0
+    again = xatlas.Atlas()
+    again.add_uv_mesh(
+        np.ascontiguousarray(uvs, dtype=np.float32), np.ascontiguousarray(indices, dtype=np.uint32)
+    )
+    charts = xatlas.ChartOptions()
+    charts.use_input_mesh_uvs = True
+    try:
+        again.generate(chart_options=charts, pack_options=pack)
+    except Exception as exc:  # xatlas raises RuntimeError on bad meshes
+        raise TextureError(f"atlas: xatlas failed to pack: {exc}") from exc
+    if again.atlas_count != 1:
+        raise TextureError(f"atlas: xatlas made {again.atlas_count} atlases, expected one")
+    return again
+
+
+def _texels_per_unit(uvs, indices, size, padding, fill=PACK_FILL):
+    """The texel scale ``t`` at which the charts' boxes, each grown by ``padding`` ``p``, add up
+    to ``fill`` times the area of a ``size``-square atlas: the positive root of
+    ``sum((w t + p)(h t + p)) = fill size^2`` over the charts' box sizes (w, h) in ``uvs`` (n, 2)
+    units, the charts being the connected components of ``indices`` (k, 3). ``size`` grows where
+    the padding alone would take more than half of it."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(uvs)
+    links = coo_matrix((np.ones(indices.size), (indices.ravel(), np.repeat(indices[:, 0], 3))), shape=(n, n))
+    k, label = connected_components(links, directed=False)
+    lo = np.full((k, 2), np.inf)
+    hi = np.full((k, 2), -np.inf)
+    np.minimum.at(lo, label, uvs)
+    np.maximum.at(hi, label, uvs)
+    w, h = (hi - lo).T
+    # padding alone may not fit many charts into a small atlas: let it take at most half the room
+    size = max(float(size), np.sqrt(2.0 * k * padding**2 / fill))
+    a, b, c = float((w * h).sum()), padding * float((w + h).sum()), k * padding**2 - fill * size**2
+    if a <= 0.0:
+        raise TextureError(f"atlas: the {k} charts to pack have no area")
+    return float((-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a))
+
+
+def _generate(groups, charts, pack):
+    """An ``xatlas.Atlas`` of ``groups`` (one input mesh each), charted and packed."""
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    for pts, sub_faces, _, _ in groups:
+        atlas.add_mesh(
+            np.ascontiguousarray(pts, dtype=np.float32), np.ascontiguousarray(sub_faces, dtype=np.uint32)
+        )
+    try:
+        atlas.generate(chart_options=charts, pack_options=pack)
+    except Exception as exc:  # xatlas raises RuntimeError on bad meshes
+        raise TextureError(f"atlas: xatlas failed: {exc}") from exc
+    if atlas.atlas_count != 1:
+        raise TextureError(f"atlas: xatlas made {atlas.atlas_count} atlases, expected one")
+    return atlas
 
 
 def _joined_meshes(atlas, groups, faces, kept):
     """xatlas's output meshes as one: ``vmapping`` (k,) into the input points, ``indices``
-    (len(kept), 3) in ``kept`` order, ``uvs`` (k, 2)."""
+    (len(kept), 3) in group order, ``uvs`` (k, 2) and ``rank`` (len(kept),), which puts group
+    order back into ``kept`` order (``indices[rank]``)."""
     vm, ind, uv, order = [], [], [], []
     base = 0
     for i, (_, sub_faces, ids, used) in enumerate(groups):
@@ -175,7 +270,7 @@ def _joined_meshes(atlas, groups, faces, kept):
         order.append(ids)
         base += len(vmapping)
     rank = np.argsort(np.concatenate(order), kind="stable")  # back to kept order
-    return np.concatenate(vm), np.concatenate(ind)[rank], np.concatenate(uv)
+    return np.concatenate(vm), np.concatenate(ind), np.concatenate(uv), rank
 
 
 def build_atlas(
@@ -223,11 +318,13 @@ def build_atlas(
         first growth (xatlas's default is 1). 0 keeps the first charts: less time for somewhat more
         charts at the same utilization and front fidelity (``bench/bench_texture.py`` prints both).
     priority : (m,) bool, optional
-        Faces parametrized at the full texel density; the others (given to xatlas as a second mesh,
-        scaled by ``other_scale`` about the centroid, so their charts are as many times smaller) get
-        less texture. The character gives its front-facing faces priority: they show the drawing at
-        its own resolution, while its back and sides show softened colours. The two sets never
-        share a chart.
+        Faces parametrized at the full texel density; the others get less texture. The two sets
+        are charted as two meshes (so they never share a chart) at their true size, with the same
+        chart bound, and packed again with the others' charts scaled by ``other_scale``. The
+        character gives its front-facing faces priority: they show the drawing at its own
+        resolution, while its back and sides show softened colours. Charting the others scaled
+        down instead would let the one area bound (``chart_faces``) hold ``1 / other_scale**2``
+        times more of their faces, and chart growing costs more than linearly in a chart's size.
     other_scale : float
         In (0, 1]: linear size of the non-priority faces' charts relative to priority ones.
 
@@ -265,19 +362,25 @@ def build_atlas(
         vertices, faces[kept], resolution, padding, bilinear, chart_faces, pack_resolution
     )
     charts.max_iterations = int(max_iterations)
-    groups = _groups(vertices, faces, kept, priority, other_scale)
-    atlas = xatlas.Atlas()
-    for pts, sub_faces, _, _ in groups:
-        atlas.add_mesh(
-            np.ascontiguousarray(pts, dtype=np.float32), np.ascontiguousarray(sub_faces, dtype=np.uint32)
-        )
-    try:
-        atlas.generate(chart_options=charts, pack_options=pack)
-    except Exception as exc:  # xatlas raises RuntimeError on bad meshes
-        raise TextureError(f"atlas: xatlas failed: {exc}") from exc
-    if atlas.atlas_count != 1:
-        raise TextureError(f"atlas: xatlas made {atlas.atlas_count} atlases, expected one")
-    vmapping, indices, uvs = _joined_meshes(atlas, groups, faces, kept)
+    priority = _check_priority(priority, other_scale, m)
+    groups = _groups(vertices, faces, kept, priority)
+    scales = [1.0 if priority is None or priority[ids[0]] else float(other_scale) for _, _, ids, _ in groups]
+    repack = any(s != 1.0 for s in scales)
+    first_pack = xatlas.PackOptions()  # repack: only the charts' shapes are kept from the first
+    first_pack.resolution, first_pack.padding, first_pack.bilinear = FIRST_PACK_RESOLUTION, 1, False
+    atlas = _generate(groups, charts, first_pack if repack else pack)
+    vmapping, indices, uvs, rank = _joined_meshes(atlas, groups, faces, kept)
+    if repack:
+        atlas = _repacked(atlas, scales, pack, pack.resolution)
+        vm2, ind2, uvs = atlas.get_mesh(0)
+        ind2 = ind2.astype(np.int64)
+        if ind2.shape != indices.shape or not np.array_equal(vm2[ind2], indices):
+            raise TextureError(
+                "atlas: xatlas's packing changed the face order or corners; cannot map UVs back"
+            )
+        vmapping, indices = vmapping[vm2.astype(np.int64)], ind2
+    indices = indices[rank]
+    chart_count = int(atlas.chart_count)
 
     width, height = int(atlas.width), int(atlas.height)
     # xatlas normalizes u by width and v by height; rescale uniformly so texels stay square.
@@ -292,7 +395,7 @@ def build_atlas(
         st=st,
         st_indices=st_indices.ravel(),
         vmapping=vmapping,
-        chart_count=int(atlas.chart_count),
+        chart_count=chart_count,
         width=width,
         height=height,
         skipped_faces=skip,
