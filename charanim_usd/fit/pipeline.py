@@ -33,6 +33,7 @@ from charanim_usd.fit.repair import contain_again, lift_to_ground, repair_folds,
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
 from charanim_usd.fit.silhouette import cached_silhouette_loop
 from charanim_usd.fit.skeleton import SkeletonRefit, rebuild_transforms
+from charanim_usd.fit.endon import EndOnParts
 from charanim_usd.fit.structure import check_structure
 from charanim_usd.fit.thickness import refit_thickness
 
@@ -517,7 +518,8 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
     clock.lap("arclength")
 
     # step 4: ARAP on T_xy with the silhouette as hard constraints, then the fold-over repair
-    xy, spilled, flipped, folds = deform_to_targets(front, faces, loop, targets, contour, proxy, clock)
+    parts = EndOnParts(front, joints_front, template.parents, ji, jw, loop)
+    xy, spilled, flipped, folds = deform_to_targets(front, faces, loop, targets, contour, proxy, clock, parts)
 
     # steps 5 and 6: skeleton and thickness refit
     fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
@@ -742,9 +744,13 @@ def _arap(front, faces, loop, targets, clock: _Clock) -> np.ndarray:
     return xy
 
 
-def deform_to_targets(front, faces, loop, targets, contour: Contour, proxy=None, clock: _Clock | None = None):
-    """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), containment and fold
-    repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left and the repair's counts."""
+def deform_to_targets(
+    front, faces, loop, targets, contour: Contour, proxy=None, clock: _Clock | None = None, parts=None
+):
+    """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), the parts seen
+    end-on put on their outline's affine map (``parts``, an :class:`~charanim_usd.fit.endon.EndOnParts`),
+    containment and fold repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left
+    and the repair's counts."""
     clock = _Clock() if clock is None else clock
     if proxy is None:
         proxy = len(front) > PROXY_THRESHOLD
@@ -752,6 +758,10 @@ def deform_to_targets(front, faces, loop, targets, contour: Contour, proxy=None,
         xy, proxy_vertices = _arap_proxy(front, faces, loop, targets, contour, clock)
     else:
         xy, proxy_vertices = _arap(front, faces, loop, targets, clock), 0
+    end_on = 0
+    if parts is not None:
+        xy, end_on = parts.solve(xy)
+        clock.lap("end_on")
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = repair_folds_near(front[:, :2], xy, faces, loop)
     xy, flipped, folds["containedAfterRepair"] = contain_again(
@@ -759,6 +769,7 @@ def deform_to_targets(front, faces, loop, targets, contour: Contour, proxy=None,
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
     folds["proxyVertices"] = int(proxy_vertices)
+    folds["endOnParts"] = int(end_on)
     clock.lap("foldover")
     return xy, spilled, flipped, folds
 

@@ -96,6 +96,10 @@ SLAB = 1.6
 #: Weight of the differences between neighbouring bones' log ratios (against 1 for a bone's own data).
 SMOOTHING = 0.25
 
+#: The z share of a bone's direction where it starts to count (first value) and fully counts
+#: (second) as pointing into the depth (:func:`end_on_share`).
+DEPTH_SHARE = (0.4, 0.8)
+
 
 def bone_segments(joints, parents):
     """Segments of every joint's bone (joint -> each child; a point for a leaf).
@@ -285,6 +289,14 @@ def bone_directions(joints, parents):
         axis[j] = vecs.mean(axis=0)
         share[j] = float(np.mean(np.abs(vecs[ok, 2]) / norm[ok])) if ok.any() else 0.0
     return axis, share
+
+
+def end_on_share(depth_share) -> np.ndarray:
+    """How much a bone counts as pointing into the depth, from its z share ``|b_z| / |b|``
+    (:func:`bone_directions`): 0 up to :data:`DEPTH_SHARE`'s first value (within about 24
+    degrees of the front plane), 1 from its second (beyond about 53 degrees), linear between."""
+    lo, hi = DEPTH_SHARE
+    return np.clip((np.asarray(depth_share, dtype=np.float64) - lo) / (hi - lo), 0.0, 1.0)
 
 
 def length_ratios(joints_before, joints_after, parents, depth_share, plane: float = 0.5):
@@ -555,8 +567,7 @@ def refit_thickness(
     J, n = X0.shape[0], V.shape[0]
     lo, hi = float(ratio_range[0]), float(ratio_range[1])
     axis0, slope = bone_directions(X0, par)
-    # within about 24 degrees of the front plane a bone counts as in it, beyond about 53 as along z
-    share = np.clip((slope - 0.4) / 0.4, 0.0, 1.0)
+    share = end_on_share(slope)
     is_leaf = np.array([not k for k in children(par)]) & (par >= 0)
 
     def leaf_axes(X):
