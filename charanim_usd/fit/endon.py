@@ -18,7 +18,8 @@ the shoe to the drawn width and height; its bending follows an outline that is n
 image of the template's (a foot drawn pointing sideways), so the inside stays within it. A
 vertex's share of the warp is its skin weight on the part's joints times how much each joint
 points into the depth (:func:`charanim_usd.fit.thickness.end_on_share`, the thickness refit's
-ramp), so the ankle blends into the leg ARAP placed. Silhouette vertices stay on the contour.
+ramp), so the ankle blends into the leg ARAP placed. Silhouette vertices stay on the contour,
+and no vertex goes below the part's lowest one (the drawn sole).
 A part with too few silhouette vertices, or whose best affine map would turn it over or flatten
 it, keeps ARAP's positions. The fold repair runs after it as after ARAP alone.
 """
@@ -90,7 +91,11 @@ class EndOnParts:
                 continue
             free = ~self.on_loop[ids]
             v, s = ids[free], share[free, None]
-            out[v] = (1.0 - s) * out[v] + s * warp(self.rest[v])
+            to = warp(self.rest[v])
+            # the spline may carry a sole's inside below the drawn sole: no lower than the part's
+            # lowest silhouette vertex (the ground the fit's clean-up would lift it back to)
+            to[:, 1] = np.maximum(to[:, 1], dst[:, 1].min())
+            out[v] = (1.0 - s) * out[v] + s * to
             moved += 1
         return out, moved
 
