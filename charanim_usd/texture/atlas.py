@@ -27,10 +27,10 @@ __all__ = ["Atlas", "build_atlas"]
 #: only the charts' shapes are kept from it, so it is coarse (packing cost grows with it).
 FIRST_PACK_RESOLUTION = 256
 #: Total area of the padded chart boxes over the atlas's area, when packed again. xatlas packs
-#: the charts' shapes, tighter than their boxes: at 1.3 the bundled template's atlas comes out
-#: about 1.3x the packing resolution, its gaps 6 texels at 2048 for the 8 asked (about what
-#: xatlas's own packing of the 3D charts gives).
-PACK_FILL = 1.3
+#: the charts' shapes, tighter than their boxes: at 2.0 the bundled template's atlas comes out
+#: about 1.5x the packing resolution, its gaps 5.3 texels at 2048 for the 8 asked (xatlas's own
+#: packing of the 3D charts leaves 5.6), with the front fidelity of that packing.
+PACK_FILL = 2.0
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 #: (|n.z| <= SIDE or away: their colours are the softened back and the median-filtered side)
 #: relative to the front-facing ones, whose texels show the drawing: the front gets the larger
 #: share of the texture (the back's softening spans tens of texels, the side's median about ten).
-OTHER_SCALE = 0.4
+OTHER_SCALE = 0.3
 #: Largest chart (in mean face areas) of the front-priority atlas (:func:`_character_atlas`).
 SPLIT_CHART_FACES = 100
 
