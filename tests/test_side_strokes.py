@@ -173,7 +173,10 @@ def test_run_takes_a_drawing_of_the_back(tmp_path):
         vs.corners, vs.corner_st, vs.texture, mirrored, vs.mask[:, ::-1], vs.pixel_to_stage, [0, 0, 0]
     )
     assert q.back_pixels > 1000
-    assert max(q.back_detail_correlation, qm.back_detail_correlation) > 0.3, (
+    # the default back's correlation is about 0.04 (bench/bench_views.py). The figure here moves
+    # with the fold repair's result at the chin, which a change of 0.1% of the feet's warp moves
+    # by 2% of the height: 0.19-0.51 over such changes at 2048, the back looking the same
+    assert max(q.back_detail_correlation, qm.back_detail_correlation) > 0.15, (
         q.back_detail_correlation,
         qm.back_detail_correlation,
     )
