@@ -273,6 +273,32 @@ def _joined_meshes(atlas, groups, faces, kept):
     return np.concatenate(vm), np.concatenate(ind), np.concatenate(uv), rank
 
 
+def _charted_and_packed(vertices, faces, kept, priority, other_scale, charts, pack):
+    """xatlas's charts of the kept faces (two groups with ``priority``), packed once, or twice when
+    the groups are packed at different scales (:func:`_repacked`). Returns the last
+    ``xatlas.Atlas``, ``vmapping`` (k,) into the input points, ``indices`` (len(kept), 3) in
+    ``kept`` order and ``uvs`` (k, 2) as xatlas normalized them."""
+    import xatlas
+
+    groups = _groups(vertices, faces, kept, priority)
+    scales = [1.0 if priority is None or priority[ids[0]] else float(other_scale) for _, _, ids, _ in groups]
+    repack = any(s != 1.0 for s in scales)
+    first_pack = xatlas.PackOptions()  # repack: only the charts' shapes are kept from the first
+    first_pack.resolution, first_pack.padding, first_pack.bilinear = FIRST_PACK_RESOLUTION, 1, False
+    atlas = _generate(groups, charts, first_pack if repack else pack)
+    vmapping, indices, uvs, rank = _joined_meshes(atlas, groups, faces, kept)
+    if repack:
+        atlas = _repacked(atlas, scales, pack, pack.resolution)
+        vm2, ind2, uvs = atlas.get_mesh(0)
+        ind2 = ind2.astype(np.int64)
+        if ind2.shape != indices.shape or not np.array_equal(vm2[ind2], indices):
+            raise TextureError(
+                "atlas: xatlas's packing changed the face order or corners; cannot map UVs back"
+            )
+        vmapping, indices = vmapping[vm2.astype(np.int64)], ind2
+    return atlas, vmapping, indices[rank], uvs
+
+
 def build_atlas(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -337,7 +363,6 @@ def build_atlas(
     TextureError
         On malformed arrays, when every face is skipped, or when xatlas fails or reorders faces.
     """
-    import xatlas
 
     vertices, faces = _check_mesh(vertices, faces)
     m = len(faces)
@@ -363,23 +388,9 @@ def build_atlas(
     )
     charts.max_iterations = int(max_iterations)
     priority = _check_priority(priority, other_scale, m)
-    groups = _groups(vertices, faces, kept, priority)
-    scales = [1.0 if priority is None or priority[ids[0]] else float(other_scale) for _, _, ids, _ in groups]
-    repack = any(s != 1.0 for s in scales)
-    first_pack = xatlas.PackOptions()  # repack: only the charts' shapes are kept from the first
-    first_pack.resolution, first_pack.padding, first_pack.bilinear = FIRST_PACK_RESOLUTION, 1, False
-    atlas = _generate(groups, charts, first_pack if repack else pack)
-    vmapping, indices, uvs, rank = _joined_meshes(atlas, groups, faces, kept)
-    if repack:
-        atlas = _repacked(atlas, scales, pack, pack.resolution)
-        vm2, ind2, uvs = atlas.get_mesh(0)
-        ind2 = ind2.astype(np.int64)
-        if ind2.shape != indices.shape or not np.array_equal(vm2[ind2], indices):
-            raise TextureError(
-                "atlas: xatlas's packing changed the face order or corners; cannot map UVs back"
-            )
-        vmapping, indices = vmapping[vm2.astype(np.int64)], ind2
-    indices = indices[rank]
+    atlas, vmapping, indices, uvs = _charted_and_packed(
+        vertices, faces, kept, priority, other_scale, charts, pack
+    )
     chart_count = int(atlas.chart_count)
 
     width, height = int(atlas.width), int(atlas.height)
