@@ -187,14 +187,30 @@ class _Barrier:
         self.vcomp2 = np.repeat(vcomp, 2)
         self.x0 = xy[free].ravel().copy()
         self.wv = np.repeat(proximity / (np.bincount(vcomp)[vcomp] * max(edge2, 1e-300)), 2)
+        self.entry_tri = np.repeat(np.arange(t), ok.sum(axis=(1, 2)))  # triangle of each Hessian entry
+        self._whole = _Part(self, None)
+        self._parts: dict = {}
 
-    def jacobians(self, x):
-        """vec(J) (t, 4) = (J00, J01, J10, J11) of every triangle: J = Ds Dm^-1, elementwise."""
+    def part(self, comps: np.ndarray | None) -> _Part:
+        """The arrays of the components ``comps`` ((ncomp,) bool; None: all), kept for the last few masks."""
+        if comps is None or comps.all():
+            return self._whole
+        key = np.packbits(comps).tobytes()
+        if key not in self._parts:
+            if len(self._parts) >= 4:  # the active components' and a few line searches'
+                self._parts.pop(next(iter(self._parts)))
+            self._parts[key] = _Part(self, comps)
+        return self._parts[key]
+
+    def jacobians(self, x, part: _Part | None = None):
+        """vec(J) (t, 4) = (J00, J01, J10, J11) of every triangle (of ``part``'s: (s, 4)):
+        J = Ds Dm^-1, elementwise."""
+        part = self._whole if part is None else part
         q = self.xy.copy()
         q[self.free] = x.reshape(-1, 2)
-        P = q[self.T]
+        P = q[part.T]
+        D = part.Dinv_cols
         e1, e2 = (P[:, 1] - P[:, 0]).T, (P[:, 2] - P[:, 0]).T  # Ds's columns, as rows
-        D = self.Dinv_cols
         return np.stack(
             [
                 e1[0] * D[0] + e2[0] * D[2],
@@ -209,15 +225,24 @@ class _Barrier:
         j = self.jacobians(x)
         return j[:, 0] * j[:, 3] - j[:, 1] * j[:, 2]
 
-    def energy(self, x, eps_t, ncomp, derivatives=False, project=True):
-        j = self.jacobians(x)
+    def energy(self, x, eps_t, ncomp, derivatives=False, project=True, comps=None):
+        """The energy per component (ncomp,) at the free dofs ``x`` (2 f,) with the per-triangle
+        ``eps_t`` (t,); with ``derivatives`` also the gradient (2 f,) and the Hessian (2 f, 2 f) (its
+        PSD projection with ``project``). ``comps`` ((ncomp,) bool) evaluates only those components:
+        the others' energies are 0 and their gradient and Hessian entries are left out (each
+        component's terms are its own, so what is evaluated is exactly what the whole call gives)."""
+        part = self.part(comps)
+        dofs, w = part.dofs, part.w
+        j = self.jacobians(x, part)
+        eps_t = eps_t[part.tri]
         d = j[:, 0] * j[:, 3] - j[:, 1] * j[:, 2]
         c = _chi(d, eps_t)
         a = (1 - _THETA) * np.einsum("tr,tr->t", j, j) + _THETA * (d * d + 1)
         f = a / c
-        dx = x - self.x0
-        per = np.bincount(self.comp, self.w * f, minlength=ncomp) + np.bincount(
-            self.vcomp2, self.wv * dx * dx, minlength=ncomp
+        dx = (x - self.x0)[dofs]
+        wv = self.wv[dofs]
+        per = np.bincount(part.comp, w * f, minlength=ncomp) + np.bincount(
+            part.vcomp2, wv * dx * dx, minlength=ncomp
         )
         if not derivatives:
             return per
@@ -230,8 +255,8 @@ class _Barrier:
             vecs, lam = _eigensystem(j, d, a, c, c1, c2)
             lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
             # B^T (V diag(lam) V^T) B = W diag(lam) W^T with W = B^T V, the eigenvectors in corner space
-            W = self.Bt @ vecs  # (t, 6, 4)
-            Hq = (W * (lam * self.w[:, None])[:, None, :]) @ W.transpose(0, 2, 1)
+            W = part.Bt @ vecs  # (t, 6, 4)
+            Hq = (W * (lam * w[:, None])[:, None, :]) @ W.transpose(0, 2, 1)
         else:  # the exact Hessian in J
             dd = gd[:, :, None] * gd[:, None, :]
             ad = ga[:, :, None] * gd[:, None, :]
@@ -242,13 +267,12 @@ class _Barrier:
                 - (a / c**2)[:, None, None] * (c2[:, None, None] * dd + c1[:, None, None] * _HDET)
                 + (2 * a * c1**2 / c**3)[:, None, None] * dd
             )
-            Hq = (self.Bt @ Hf @ self.B) * self.w[:, None, None]
-        gq = np.einsum("tqk,tk->tq", self.Bt, gf) * self.w[:, None]
+            Hq = (part.Bt @ Hf @ part.B) * w[:, None, None]
+        gq = np.einsum("tqk,tk->tq", part.Bt, gf) * w[:, None]
         nf = 2 * len(self.free)
-        g = np.bincount(self.dof[self.has], gq[self.has], minlength=nf) + 2.0 * self.wv * dx
-        data = np.bincount(
-            self.slot, np.concatenate([Hq[self.ok], 2.0 * self.wv]), minlength=len(self.indices)
-        )
+        g = np.bincount(part.dof_has, gq[part.has], minlength=nf)
+        g[dofs] += 2.0 * wv * dx
+        data = np.bincount(part.slot, np.concatenate([Hq[part.ok], 2.0 * wv]), minlength=len(self.indices))
         H = sp.csc_matrix((data, self.indices, self.indptr), shape=(nf, nf))
         return per, g, H
 
@@ -273,6 +297,28 @@ class _Barrier:
             self._kept_act = kept
         _, slots, indices, indptr = kept
         return sp.csc_matrix((H.data[slots], indices, indptr), shape=(len(act), len(act)))
+
+
+class _Part:
+    """The arrays of :class:`_Barrier` restricted to the triangles and dofs of some components
+    (``comps`` (ncomp,) bool, None: all of them), in their order: what :meth:`_Barrier.energy`
+    evaluates when only those components are still being solved."""
+
+    def __init__(self, bar: _Barrier, comps: np.ndarray | None):
+        if comps is None:
+            tri = entries = dofs = slice(None)
+        else:
+            tri = np.flatnonzero(comps[bar.comp])
+            entries = np.flatnonzero(comps[bar.comp[bar.entry_tri]])
+            dofs = np.flatnonzero(comps[bar.vcomp2])
+        self.tri, self.dofs = tri, dofs
+        self.T, self.Dinv_cols = bar.T[tri], bar.Dinv_cols[:, tri]
+        self.comp, self.w, self.vcomp2 = bar.comp[tri], bar.w[tri], bar.vcomp2[dofs]
+        self.B, self.Bt, self.ok, self.has = bar.B[tri], bar.Bt[tri], bar.ok[tri], bar.has[tri]
+        self.dof_has = bar.dof[tri][self.has]
+        # the Hessian's entries then its diagonal, as :class:`_Barrier`'s pattern orders them
+        diag = bar.slot[len(bar.rows) :]
+        self.slot = bar.slot if comps is None else np.concatenate([bar.slot[entries], diag[dofs]])
 
 
 def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, patience=8):
@@ -302,12 +348,13 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
     for _ in range(stages):
         if not active.any():
             break
-        E0 = bar.energy(x, eps[comp_t], ncomp)
+        # only the active components are evaluated (the others' energies are 0, their dofs held)
+        E0 = bar.energy(x, eps[comp_t], ncomp, comps=active)
         for _ in range(newton):
             if budget[0] <= 0:
                 break
             budget[0] -= len(bar.T)
-            E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True)
+            E, g, H = bar.energy(x, eps[comp_t], ncomp, derivatives=True, comps=active)
             act = np.flatnonzero(active[comp_dof])
             Ha = bar.upper(H, act)  # (a principal submatrix of an upper triangle is upper triangular)
             diag = Ha.diagonal()  # every diagonal entry is stored (the proximity term)
@@ -320,20 +367,25 @@ def _barrier_solve(bar: _Barrier, x, ncomp, stages, newton, margin, budget, pati
             dx[act] = -solver.solve(g[act])
             slope = np.bincount(comp_dof, g * dx, minlength=ncomp)
             step = np.where(active, 1.0, 0.0)
-            for _ in range(40):
-                En = bar.energy(x + step[comp_dof] * dx, eps[comp_t], ncomp)
+            trying = active
+            En = np.zeros(ncomp)
+            for _ in range(40):  # each try evaluates the components whose step was halved
+                En = np.where(
+                    trying, bar.energy(x + step[comp_dof] * dx, eps[comp_t], ncomp, comps=trying), En
+                )
                 good = np.isfinite(En) & (En <= E + 1e-4 * step * slope)
                 retry = active & ~good & (step > 1e-10)
                 if not retry.any():
                     break
                 step = np.where(retry, 0.5 * step, step)
+                trying = retry
             step = np.where(np.isfinite(En) & (En <= E + 1e-4 * step * slope), step, 0.0)
             x = x + step[comp_dof] * dx
             if np.all(np.abs(E - En)[active] <= 1e-9 * np.abs(E[active])):
                 break
-        E1 = bar.energy(x, eps[comp_t], ncomp)
+        E1 = bar.energy(x, eps[comp_t], ncomp, comps=active)
         dm = dmin(x)
-        sigma = np.maximum(1.0 - E1 / E0, 0.6)
+        sigma = np.maximum(1.0 - np.divide(E1, E0, out=np.ones(ncomp), where=active), 0.6)
         mu = (1.0 - sigma) * _chi(dm, eps)
         eps = np.where(dm < mu, 2.0 * np.sqrt(np.maximum(mu * (mu - dm), 0.0)), 1e-10)
         solved |= active & (dm > margin)
