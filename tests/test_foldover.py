@@ -457,3 +457,71 @@ def test_a_repair_on_a_region_moves_only_the_region_and_keeps_the_front_faces(mo
 
     on_region(count, Q, X, F, boundary, left, rings=2, rel=rel)
     assert seen["front"] == 0
+
+
+def test_region_iou_is_the_whole_mesh_rasterized_again(monkeypatch):
+    """_RegionIoU (the still triangles rasterized once, the moving ones per call) gives the IoU of
+    rasterizing the whole mesh (the fit's projection_coverage) for moves inside the region, and
+    mask_iou is |A and B| / |A or B|."""
+    from types import SimpleNamespace
+
+    from charanim_usd.core.raster import mask_iou
+    from charanim_usd.fit import repair
+    from charanim_usd.fit.pipeline import projection_coverage
+
+    a = np.zeros((4, 5), dtype=bool)
+    b = np.zeros((4, 5), dtype=bool)
+    a[:2, :3] = True  # 6 pixels
+    b[1:3, 1:4] = True  # 6 pixels, 2 shared
+    assert mask_iou(a, b) == pytest.approx(2 / 10)
+    assert mask_iou(np.zeros_like(a), np.zeros_like(b)) == 0.0
+
+    P, F, idx, boundary = grid(16, 9)
+    p2s = np.array([[0.25, 0.0, 0.0], [0.0, -0.25, 0.0], [-2.0, 12.0, 1.0]])  # 4 pixels a cell
+    mask = np.zeros((60, 80), dtype=bool)
+    mask[8:40, 10:50] = True
+    contour = SimpleNamespace(mask=mask, pixel_to_stage=p2s)
+    monkeypatch.setattr(repair, "REGION_MIN_POINTS", 0)
+    seed = np.zeros(len(F), dtype=bool)
+    seed[np.any(idx[2, 6] == F, axis=1)] = True  # where the mask's lower edge crosses the mesh
+    rng = np.random.default_rng(3)
+    figures = []
+
+    def fn(r_xy, sub, f, fixed, rel, embed):
+        assert embed.verts is not None and len(sub) < len(P)  # a region, not the whole mesh
+        riou = repair._RegionIoU(F, embed, contour)
+        for _ in range(3):
+            moved = sub + rng.normal(scale=0.4, size=sub.shape)
+            figures.append((riou(moved), projection_coverage(embed(moved), F, mask, p2s)[0]))
+        return sub, 0
+
+    repair.on_region(fn, P, P, F, boundary, seed, rings=2)
+    got, want = np.array(figures).T
+    np.testing.assert_array_equal(got, want)
+    assert len(np.unique(want)) > 1  # the moves change the figure
+
+
+def test_barrier_energy_of_some_components_is_theirs_in_the_whole():
+    """_Barrier.energy with ``comps``: the evaluated components' energies, gradient entries and
+    Hessian entries are exactly the whole call's; the others' energies are 0."""
+    P, F, idx, boundary = grid(12, 6)
+    rng = np.random.default_rng(7)
+    X = P + rng.normal(scale=0.12, size=P.shape)
+    held = np.zeros(len(P), dtype=bool)
+    held[boundary] = True
+    held[idx[:, 6]] = True  # a held column splits the free vertices into two components
+    free = np.flatnonzero(~held)
+    T = F[np.any(~held[F], axis=1)]
+    comp = (P[T][:, :, 0].mean(axis=1) > 6).astype(np.int64)
+    bar = _Barrier(_fatten(P[T], 0.05), X, T, free, comp)
+    x = X[free].ravel() + rng.normal(scale=0.01, size=2 * len(free))
+    eps = np.full(len(T), 0.2)
+    E, g, H = bar.energy(x, eps, 2, derivatives=True)
+    for k in (0, 1):
+        comps = np.arange(2) == k
+        Ek, gk, Hk = bar.energy(x, eps, 2, derivatives=True, comps=comps)
+        assert Ek[k] == E[k] and Ek[1 - k] == 0.0
+        dofs = np.flatnonzero(comps[bar.vcomp2])
+        np.testing.assert_array_equal(gk[dofs], g[dofs])
+        np.testing.assert_array_equal(Hk.toarray()[np.ix_(dofs, dofs)], H.toarray()[np.ix_(dofs, dofs)])
+        np.testing.assert_array_equal(bar.energy(x, eps, 2, comps=comps), Ek)

@@ -29,6 +29,8 @@ __all__ = [
     "to_centres",
     "st_to_pixels",
     "rasterize_triangles",
+    "covered_pixels",
+    "mask_iou",
     "interpolate_triangles",
     "sample_bilinear",
     "fill_polygon",
@@ -209,6 +211,22 @@ def rasterize_triangles(tri_px: np.ndarray, width: int, height: int):
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty, np.zeros((0, 3))
     return (np.concatenate(out_t), np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_b))
+
+
+def covered_pixels(tri_px: np.ndarray, width: int, height: int, out: np.ndarray | None = None) -> np.ndarray:
+    """The pixels (height, width) bool whose centres the triangles ``tri_px`` (m, 3, 2) (pixel
+    coordinates) cover (:func:`rasterize_triangles`), set in ``out`` when given (its other pixels kept:
+    the union with what it holds)."""
+    _, x, y, _ = rasterize_triangles(tri_px, width, height)
+    out = np.zeros((height, width), dtype=bool) if out is None else out
+    out[y, x] = True
+    return out
+
+
+def mask_iou(covered: np.ndarray, mask: np.ndarray) -> float:
+    """|covered and mask| / |covered or mask| of two (H, W) bool images (0 when both are empty)."""
+    union = np.count_nonzero(covered | mask)
+    return float(np.count_nonzero(covered & mask) / union) if union else 0.0
 
 
 def interpolate_triangles(

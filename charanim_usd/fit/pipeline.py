@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from charanim_usd.core.raster import rasterize_triangles
+from charanim_usd.core.raster import covered_pixels, mask_iou
 from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.errors import CorrespondenceError, FitError
 from charanim_usd.fit.annotations import annotation_roles
@@ -203,11 +203,8 @@ def projection_coverage(
     mask = np.asarray(mask, dtype=bool)
     height, width = mask.shape
     px = transform_points_2d(front_xy, np.linalg.inv(pixel_to_stage))
-    tri, x, y, _ = rasterize_triangles(px[faces], width, height)
-    covered = np.zeros((height, width), dtype=bool)
-    covered[y, x] = True
-    union = np.count_nonzero(covered | mask)
-    return (float(np.count_nonzero(covered & mask) / union) if union else 0.0), covered
+    covered = covered_pixels(px[faces], width, height)
+    return mask_iou(covered, mask), covered
 
 
 class _Clock:
@@ -755,7 +752,7 @@ def deform_to_targets(front, faces, loop, targets, contour: Contour, proxy=None,
     xy, spilled = contain(xy, loop, contour.mask, contour.pixel_to_stage)
     xy, flipped, folds = repair_folds_near(front[:, :2], xy, faces, loop)
     xy, flipped, folds["containedAfterRepair"] = contain_again(
-        front[:, :2], xy, faces, loop, contour, flipped, iou=lambda p: silhouette_iou(p, faces, contour)
+        front[:, :2], xy, faces, loop, contour, flipped
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
     folds["proxyVertices"] = int(proxy_vertices)

@@ -12,7 +12,9 @@ import logging
 
 import numpy as np
 
+from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
+from charanim_usd.core.raster import covered_pixels, mask_iou
 from charanim_usd.fit.barrier import barrier_untangle, character_height
 from charanim_usd.fit.foldover import contain, folded, grow_region, reembed, untangle, vertex_flags
 
@@ -84,7 +86,7 @@ def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6
         region, held = grow_region(faces, seed, n, rings)
         verts = np.flatnonzero(np.bincount(faces[region].ravel(), minlength=n))
     if verts is None or verts.size > WHOLE_SHARE * n:  # the whole mesh, without a held border
-        sub, *more = fn(rest_xy, xy, faces, fixed, rel, lambda p: p)
+        sub, *more = fn(rest_xy, xy, faces, fixed, rel, _Embed(xy, None))
         return sub, tuple(more)
     local = np.full(n, -1, dtype=np.int64)
     local[verts] = np.arange(verts.size)
@@ -93,14 +95,51 @@ def on_region(fn, rest_xy, xy, faces, fixed, seed, rings: int, rel: float = 1e-6
     local_largest = np.abs(signed_areas(rest_xy[verts], sub_faces)).max(initial=0.0)
     sub_rel = rel * largest / local_largest if local_largest > 0 else rel
     sub_fixed = np.flatnonzero(held[verts] | vertex_flags(n, fixed)[verts])
-
-    def embed(sub):
-        out = xy.copy()
-        out[verts] = sub
-        return out
-
+    embed = _Embed(xy, verts)
     sub, *more = fn(rest_xy[verts], xy[verts], sub_faces, sub_fixed, sub_rel, embed)
     return embed(sub), tuple(more)
+
+
+class _Embed:
+    """``embed(sub)``: the whole mesh's x-y (n, 2) with a region's x-y (r, 2) written in at its
+    vertices ``verts`` (r,) (None: the region is the whole mesh, ``sub`` is returned as it is)."""
+
+    def __init__(self, xy: np.ndarray, verts: np.ndarray | None):
+        self.xy, self.verts = xy, verts
+
+    def __call__(self, sub: np.ndarray) -> np.ndarray:
+        if self.verts is None:
+            return sub
+        out = self.xy.copy()
+        out[self.verts] = sub
+        return out
+
+
+class _RegionIoU:
+    """IoU with the drawing's mask (:func:`~charanim_usd.core.raster.mask_iou` of the pixels whose
+    centres the mesh's triangles cover) of the whole mesh, for x-y that differ from ``embed.xy`` only
+    at the region's vertices (``embed.verts``): the triangles without a corner there are rasterized
+    once (at the first call), a call rasterizes the others. The same figure as rasterizing every
+    triangle each time."""
+
+    def __init__(self, faces: np.ndarray, embed: _Embed, contour):
+        self.mask = np.asarray(contour.mask, dtype=bool)
+        self.to_px = np.linalg.inv(contour.pixel_to_stage)
+        self.embed, self.faces = embed, faces
+        self.moving, self.still = faces, None
+
+    def _cover(self, xy, faces, out=None):
+        h, w = self.mask.shape
+        return covered_pixels(transform_points_2d(xy, self.to_px)[faces], w, h, out)
+
+    def __call__(self, sub: np.ndarray) -> float:
+        if self.still is None:
+            self.still = np.zeros(self.mask.shape, dtype=bool)
+            if self.embed.verts is not None:
+                moves = vertex_flags(len(self.embed.xy), self.embed.verts)[self.faces].any(axis=1)
+                self.moving = self.faces[moves]
+                self._cover(self.embed.xy, self.faces[~moves], self.still)
+        return mask_iou(self._cover(self.embed(sub), self.moving, self.still.copy()), self.mask)
 
 
 def _moved_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
@@ -109,17 +148,18 @@ def _moved_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np
     return np.any(before != after, axis=1)[faces].any(axis=1)
 
 
-def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3, iou=None):
+def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3, keep_iou: bool = True):
     """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
     silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
     leaves no more turned-over triangles than before.
 
     When the local untangler alone leaves more, the barrier method untangles it and its result is
     pulled in and untangled again (up to ``rounds`` times in all); that result is kept only when it
-    leaves no more turned-over triangles, fewer vertices outside and, with ``iou`` (a callable:
-    x-y (n, 2) -> IoU with the drawing), an IoU at least :data:`IOU_KEPT` of the original's (the
-    barrier method can shrink a limb to lift a fold). All of it runs on the part of the mesh around
-    the vertices pulled in (:func:`on_region`). Returns (xy (n, 2), flipped, vertices moved).
+    leaves no more turned-over triangles, fewer vertices outside and, with ``keep_iou``, an IoU of
+    the whole mesh with the drawing's mask at least :data:`IOU_KEPT` of the original's (the barrier
+    method can shrink a limb to lift a fold). All of it runs on the part of the mesh around the
+    vertices pulled in (:func:`on_region`), the IoU too (:class:`_RegionIoU`). Returns
+    (xy (n, 2), flipped, vertices moved).
     """
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     inside, moved = contain(xy, loop, contour.mask, contour.pixel_to_stage)
@@ -129,7 +169,7 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int =
     height = character_height(xy, loop)
 
     def step(r_xy, sub, f, fixed, rel, embed, before):
-        region_iou = None if iou is None else (lambda p: iou(embed(p)))
+        region_iou = _RegionIoU(faces, embed, contour) if keep_iou else None
         return _contain_again(r_xy, sub, f, fixed, rel, contour, before, rounds, region_iou, height)
 
     return _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped)
