@@ -119,27 +119,34 @@ class _RegionIoU:
     """IoU with the drawing's mask (:func:`~charanim_usd.core.raster.mask_iou` of the pixels whose
     centres the mesh's triangles cover) of the whole mesh, for x-y that differ from ``embed.xy`` only
     at the region's vertices (``embed.verts``): the triangles without a corner there are rasterized
-    once (at the first call), a call rasterizes the others. The same figure as rasterizing every
-    triangle each time."""
+    once (at the first call), a call maps the region's vertices to pixels and rasterizes the
+    triangles that have a corner among them. The same figure as rasterizing every triangle each time."""
 
     def __init__(self, faces: np.ndarray, embed: _Embed, contour):
         self.mask = np.asarray(contour.mask, dtype=bool)
         self.to_px = np.linalg.inv(contour.pixel_to_stage)
         self.embed, self.faces = embed, faces
-        self.moving, self.still = faces, None
+        self.moving, self.still, self.px = faces, None, None
 
-    def _cover(self, xy, faces, out=None):
+    def _cover(self, px, faces, out):
         h, w = self.mask.shape
-        return covered_pixels(transform_points_2d(xy, self.to_px)[faces], w, h, out)
+        return covered_pixels(px[faces], w, h, out)
 
     def __call__(self, sub: np.ndarray) -> float:
+        verts = self.embed.verts
         if self.still is None:
             self.still = np.zeros(self.mask.shape, dtype=bool)
-            if self.embed.verts is not None:
-                moves = vertex_flags(len(self.embed.xy), self.embed.verts)[self.faces].any(axis=1)
+            if verts is not None:
+                self.px = transform_points_2d(self.embed.xy, self.to_px)
+                moves = vertex_flags(len(self.px), verts)[self.faces].any(axis=1)
                 self.moving = self.faces[moves]
-                self._cover(self.embed.xy, self.faces[~moves], self.still)
-        return mask_iou(self._cover(self.embed(sub), self.moving, self.still.copy()), self.mask)
+                self._cover(self.px, self.faces[~moves], self.still)
+        if verts is None:
+            px = transform_points_2d(sub, self.to_px)
+        else:
+            px = self.px.copy()
+            px[verts] = transform_points_2d(sub, self.to_px)
+        return mask_iou(self._cover(px, self.moving, self.still.copy()), self.mask)
 
 
 def _moved_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
