@@ -283,6 +283,33 @@ def _adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
     return adj
 
 
+class _Rows:
+    """Rows of a CSR matrix of ones (a vertex adjacency) gathered with numpy: scipy's row indexing
+    costs a constant tens of microseconds a call, which the untangler pays several times a round."""
+
+    def __init__(self, adj: sp.csr_matrix):
+        self.indptr, self.indices = adj.indptr.astype(np.int64), adj.indices.astype(np.int64)
+
+    def rows(self, rows: np.ndarray):
+        """The rows ``rows`` (r,): their CSR ``indptr`` (r + 1,) and ``indices``, in the stored order."""
+        start = self.indptr[rows]
+        count = self.indptr[rows + 1] - start
+        ptr = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(count, out=ptr[1:])
+        return ptr, self.indices[np.repeat(start - ptr[:-1], count) + np.arange(ptr[-1])]
+
+    def sums(self, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """``(adj @ values)[rows]`` (r, d) for rows that each have an entry: the rows' neighbours'
+        ``values`` (n, d) summed in the stored order (as the sparse product adds them)."""
+        start = self.indptr[rows]
+        count = self.indptr[rows + 1] - start
+        out = values[self.indices[start]].copy()
+        for k in range(1, int(count.max(initial=0))):  # left to right, as the sparse product adds
+            more = np.flatnonzero(count > k)
+            out[more] += values[self.indices[start[more] + k]]
+        return out
+
+
 def folds_per_group(xy: np.ndarray, tris: np.ndarray, group: np.ndarray, ngroups: int) -> np.ndarray:
     """Turned-over triangles of ``tris`` (t, 3) on ``xy`` counted per group (``group`` (t,) in
     ``[0, ngroups)``): (ngroups,) int."""
@@ -344,7 +371,7 @@ def untangle(
     scale2 = np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300)
     eps = margin * s0[front] * scale2
     ptr, face_of, corner_of = _incidence(F, n)
-    adj = _adjacency(F, n)
+    adj = _Rows(_adjacency(F, n))
     degree = np.diff(adj.indptr).astype(np.float64)
     rng = np.random.default_rng(seed)
     moved = np.zeros(n, dtype=bool)
@@ -360,18 +387,18 @@ def untangle(
         cand = np.zeros(n, dtype=bool)
         cand[F[bad].ravel()] = True
         if stuck.any():
-            cand[adj[np.flatnonzero(stuck)].indices] = True
+            cand[adj.rows(np.flatnonzero(stuck))[1]] = True
         cand &= ~is_fixed
         cv = np.flatnonzero(cand)
         if not len(cv):
             break
         # an independent set: higher priority than every candidate sharing a front-facing triangle
         prio = rng.random(n) * cand
-        sub = adj[cv]
+        sub_ptr, sub_idx = adj.rows(cv)
         nb = np.zeros(len(cv))
-        has = np.diff(sub.indptr) > 0
-        if sub.nnz:
-            nb[has] = np.maximum.reduceat(prio[sub.indices], sub.indptr[:-1][has])
+        has = np.diff(sub_ptr) > 0
+        if len(sub_idx):
+            nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
         sel = cv[prio[cv] > nb]
         f, N, c, valid = _half_planes(
             xy, F, sel, ptr, face_of, corner_of, np.where(area > 0, np.minimum(eps, area), eps)
@@ -390,12 +417,12 @@ def untangle(
         if sm.any():
             # make room for a stuck neighbour: a Laplacian step, clipped so that every front-facing
             # triangle around the vertex stays at least at its current area or the margin
-            d = (adj[sel[sm]] @ xy) / degree[sel[sm], None] - P[sm]
+            d = adj.sums(sel[sm], xy) / degree[sel[sm], None] - P[sm]
             nd = np.einsum("mkd,md->mk", N[sm], d)
             lim = np.where(valid[sm] & (nd < 0), np.maximum(g0[sm], 0.0) / np.where(nd < 0, -nd, 1.0), np.inf)
             new[sm] = P[sm] + np.minimum(1.0, 0.9 * lim.min(axis=1))[:, None] * d
-        ring = adj[sel]
-        new = _within_ring(P, new, xy, ring, np.diff(ring.indptr) > 0)
+        ring = adj.rows(sel)
+        new = _within_ring(P, new, xy, ring, np.diff(ring[0]) > 0)
         xy[sel] = new
         moved[sel[np.any(new != P, axis=1)]] = True
         stuck[:] = False
@@ -408,7 +435,8 @@ def untangle(
 
 def _within_ring(P: np.ndarray, new: np.ndarray, xy: np.ndarray, ring, has: np.ndarray) -> np.ndarray:
     """Moves ``P -> new`` (k, 2) shortened so that each vertex stays inside the bounding box of its
-    front-facing neighbours (``ring``: their rows of the adjacency, ``has``: rows with any).
+    front-facing neighbours (``ring``: their rows of the adjacency, as ``(indptr, indices)``; ``has``: rows
+    with any).
 
     The kernel of a vertex whose star is only partly front-facing (a rim vertex between the front
     and back layers) is unbounded, and its nearest point can lie far away: unclipped, such a move
@@ -418,8 +446,9 @@ def _within_ring(P: np.ndarray, new: np.ndarray, xy: np.ndarray, ring, has: np.n
     """
     if not has.any():
         return new
-    starts = ring.indptr[:-1][has]
-    nb = xy[ring.indices]
+    indptr, indices = ring
+    starts = indptr[:-1][has]
+    nb = xy[indices]
     lo = np.full_like(P, -np.inf)
     hi = np.full_like(P, np.inf)
     lo[has] = np.minimum.reduceat(nb, starts, axis=0)
