@@ -302,3 +302,23 @@ def test_cli_subprocess(built):
     )
     assert proc.returncode == 0, proc.stderr
     assert "result: OK" in proc.stdout and "/Char/Hat" in proc.stdout
+
+
+def test_world_distances_are_those_of_the_mapped_points():
+    """verify's distances: both point sets mapped by each frame's affine transform (row vectors,
+    translation included), then subtracted, point by point."""
+    from charanim_usd.checks.verify import _world_distances
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(3, 50, 3))
+    b = a + rng.normal(scale=1e-3, size=a.shape)
+    xf = np.tile(np.eye(4), (3, 1, 1))
+    xf[:, :3, :3] = rng.normal(size=(3, 3, 3))
+    xf[:, 3, :3] = rng.normal(scale=10.0, size=(3, 3))
+    want = np.array(
+        [
+            [np.linalg.norm((np.r_[p, 1.0] @ m)[:3] - (np.r_[q, 1.0] @ m)[:3]) for p, q in zip(pa, pb)]
+            for pa, pb, m in zip(a, b, xf)
+        ]
+    )
+    np.testing.assert_allclose(_world_distances(a, b, xf), want, rtol=1e-9)

@@ -271,9 +271,19 @@ def _height(points_world: np.ndarray, up_axis: str) -> float:
     return h if h > 0 else 1.0
 
 
-def _to_world(points: np.ndarray, xf: np.ndarray) -> np.ndarray:
-    """(F, n, 3) points times (F, 4, 4) affine transforms."""
-    return np.einsum("fnc,fcd->fnd", points, xf[:, :3, :3]) + xf[:, None, 3, :3]
+def _world_distances(a: np.ndarray, b: np.ndarray, xf: np.ndarray) -> np.ndarray:
+    """Distances (F, n) between two sets of (F, n, 3) points once both are mapped by the (F, 4, 4)
+    affine transforms (row vectors): their difference times the linear part, the translation
+    cancelling (no second map, no subtraction of two large world-space arrays). Frame by frame and
+    elementwise: a BLAS product of (n, 3) by (3, 3) gains nothing from BLAS's threads and, on a shared
+    machine, loses much to them."""
+    out = np.empty(a.shape[:2], dtype=np.float64)
+    for f in range(len(a)):
+        d = a[f] - b[f]
+        m = xf[f, :3, :3]
+        w = d[:, :1] * m[0] + d[:, 1:2] * m[1] + d[:, 2:3] * m[2]
+        out[f] = np.sqrt(np.einsum("ij,ij->i", w, w))
+    return out
 
 
 def verify_stage(path, frames="all", tolerance: float = DEFAULT_TOLERANCE) -> VerifyReport:
@@ -428,7 +438,7 @@ def _compare(stage, character, codes, times, report, variant) -> None:
                     }
                 )
                 continue
-            dist = np.linalg.norm(_to_world(ours, to_world) - _to_world(theirs, to_world), axis=-1)  # (F, n)
+            dist = _world_distances(ours, theirs, to_world)  # (F, n)
             worst_f, worst_p = np.unravel_index(int(np.argmax(dist)), dist.shape)
             max_dev = float(dist[worst_f, worst_p])
             rms_dev = float(np.sqrt(np.mean(dist**2)))
