@@ -7,9 +7,10 @@ prints every step's time of ``fit_template`` (``FitResult.timings``), the whole 
 the deformer an editor calls per drag (same constrained vertices, new targets), the peak memory,
 and each figure's ratio to the 16k figure of the same run (linear growth is 4x and 16x). With
 ``--run`` it also runs ``charanim run`` (2048 texture, the bundled walk, every frame verified,
-preview) and prints its steps. With ``--full`` it also fits the 64k template with the full-mesh
-solve (``proxy=False``, the same-run baseline of the proxy path) and prints the differences: IoU and
-the largest vertex distance, in percent of the height. ``--cesium`` does that comparison instead for
+preview) and prints its steps. With ``--full`` it also fits the 64k template through the proxy
+(``proxy=True``) and with the full-mesh solve (``proxy=False``, the same run's baseline of the proxy
+path) and prints the differences: IoU and the vertex distances, in percent of the height, next to how
+far the full solve's own fold repair carries vertices from its ARAP solution. ``--cesium`` does that comparison instead for
 CesiumMan (real data) subdivided twice, fitted to char1 and char2.
 
 Targets: whole fit <= 2 s at 64k and <= 8 s at 256k, peak memory <= 2 GB at 256k, re-solve <= 10 ms
@@ -88,18 +89,47 @@ def _child_fit(template: Path, repeat: int, full: bool) -> dict:
         deformer.solve(q)
         ts.append(time.perf_counter() - t)
     out["resolve"] = float(np.median(ts[2:]))
-    if full:
-        t = time.perf_counter()
-        f = fit_template(tpl, pixels, info, proxy=False)
-        out["full_fit"] = time.perf_counter() - t
+    if full:  # the proxy path and the full-mesh solve, whichever the size picks by default
+        fits = {}
+        for proxy in (True, False):
+            t = time.perf_counter()
+            fits[proxy] = (fit_template(tpl, pixels, info, proxy=proxy), time.perf_counter() - t)
+        (p, tp), (f, tf) = fits[True], fits[False]
         h = float(np.ptp(f.front_points[:, 1]))
-        dev = np.linalg.norm(r.front_points[:, :2] - f.front_points[:, :2], axis=1) / h
-        out["full_iou"] = f.iou
-        out["full_flipped"] = f.flipped
-        out["dev_max"] = float(dev.max())
+        dev = np.linalg.norm(p.front_points[:, :2] - f.front_points[:, :2], axis=1) / h
+        out.update(proxy_fit=tp, proxy_iou=p.iou, proxy_flipped=p.flipped, full_fit=tf, full_iou=f.iou)
+        out.update(full_flipped=f.flipped, dev_median=float(np.median(dev)), dev_max=float(dev.max()))
         out["dev_p99"] = float(np.percentile(dev, 99))
+        # how far the full solve's own fold repair and clean-up carry vertices from its ARAP solution:
+        # the scale of what a different (but as valid) repair path can differ by
+        moved = _repair_moves(tpl, pixels, info) / h
+        out["repair_p99"], out["repair_max"] = float(np.percentile(moved, 99)), float(moved.max())
     out["peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     return out
+
+
+def _repair_moves(tpl, pixels, info) -> np.ndarray:
+    """Distance (n,) of every vertex of the full-mesh fit from its plain ARAP solution: what the fold
+    repair and the clean-up after it move (the fit's step 4 run on its own inputs)."""
+    from charanim_usd.fit import pipeline
+
+    seen = {}
+    step4 = pipeline.deform_to_targets
+
+    def spy(front, faces, loop, targets, contour, proxy=None, clock=None):
+        seen["args"] = (front, faces, loop, targets, contour)
+        out = step4(front, faces, loop, targets, contour, proxy, clock)
+        seen["xy"] = out[0]
+        return out
+
+    pipeline.deform_to_targets = spy
+    try:
+        pipeline.fit_template(tpl, pixels, info, proxy=False)
+    finally:
+        pipeline.deform_to_targets = step4
+    front, faces, loop, targets, _ = seen["args"]
+    plain = pipeline._arap(front, faces, loop, targets, pipeline._Clock())
+    return np.linalg.norm(seen["xy"] - plain, axis=1)
 
 
 def _cesium(folder: Path) -> None:
@@ -228,10 +258,13 @@ def main() -> None:
             print(f"  {f['points']:,d} points: IoU {f['iou']:.4f}, {f['flipped']} turned-over triangles")
             if "full_fit" in f:
                 print(
-                    f"    full-mesh solve (baseline): {f['full_fit']:.2f} s, IoU {f['full_iou']:.4f}, "
-                    f"{f['full_flipped']} turned over; proxy - full: IoU {f['iou'] - f['full_iou']:+.4f}, "
-                    f"vertex distance max {100 * f['dev_max']:.2f}% / 99th percentile {100 * f['dev_p99']:.2f}% "
-                    "of the height"
+                    f"    proxy: {f['proxy_fit']:.2f} s, IoU {f['proxy_iou']:.4f}, {f['proxy_flipped']} turned "
+                    f"over | full-mesh solve: {f['full_fit']:.2f} s, IoU {f['full_iou']:.4f}, "
+                    f"{f['full_flipped']} turned over\n    proxy - full: IoU "
+                    f"{f['proxy_iou'] - f['full_iou']:+.4f}, vertex distance median {100 * f['dev_median']:.2f}% "
+                    f"/ 99th percentile {100 * f['dev_p99']:.2f}% / max {100 * f['dev_max']:.2f}% of the height"
+                    f"\n    (the full solve's own repair moves vertices from its ARAP solution by "
+                    f"{100 * f['repair_p99']:.2f}% at the 99th percentile, {100 * f['repair_max']:.2f}% at most)"
                 )
         if runs:
             rsteps = list(dict.fromkeys(s for lv in args.levels for s in runs[lv]["steps"])) + ["run"]
