@@ -31,9 +31,14 @@ log = logging.getLogger(__name__)
 
 
 def region_rings(n: int) -> int:
-    """How many rings around a problem a local repair takes in: 8 at 64k points, as many more as the
-    mesh is finer (its triangles are smaller, a fold's neighbourhood has more rings)."""
-    return max(8, int(round(8 * np.sqrt(n / 64000))))
+    """How many rings around a problem a local repair takes in (``n``: the mesh's points): 8 at every
+    size. A fold the region's held border keeps in goes on to the whole mesh
+    (:func:`repair_folds_near`), and a clean-up that would leave more folds is not kept, so more
+    rings only cost: on the bundled template subdivided to 256k points, 16 rings (the 64k
+    region's width in the coarser mesh's units) gave the same folds (0), IoU (0.9991) and distances
+    from the full-mesh solve (median 0.39%, worst 7.3% of the height) as 8, for 4.1 s more of the
+    repair and clean-up (19.7 s against 15.6 s CPU)."""
+    return 8
 
 
 #: A region of more than this share of the mesh's vertices is the whole mesh (:func:`on_region`).
@@ -281,9 +286,9 @@ def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
 
 def repair_folds_near(rest_xy, xy, faces, loop):
     """:func:`repair_folds` on the part of the mesh around its folded triangles (:func:`region_rings`
-    rings: 8 at 64k points, as many more as the mesh is finer), the rest held: what a deformation
-    folds is local, so the cost follows the folded area, not the mesh's size. What is still folded
-    then goes to ``repair_folds`` on the whole mesh. Returns what ``repair_folds`` returns."""
+    rings), the rest held: what a deformation folds is local, so the cost follows the folded area,
+    not the mesh's size. What is still folded then goes to ``repair_folds`` on the whole mesh.
+    Returns what ``repair_folds`` returns."""
     bad = folded(rest_xy, xy, faces)
     if not bad.any():
         return repair_folds(rest_xy, xy, faces[:0], loop[:0])
