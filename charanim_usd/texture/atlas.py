@@ -200,13 +200,7 @@ def _repacked(atlas, scales, pack, size):
     )
     charts = xatlas.ChartOptions()
     charts.use_input_mesh_uvs = True
-    try:
-        again.generate(chart_options=charts, pack_options=pack)
-    except Exception as exc:  # xatlas raises RuntimeError on bad meshes
-        raise TextureError(f"atlas: xatlas failed to pack: {exc}") from exc
-    if again.atlas_count != 1:
-        raise TextureError(f"atlas: xatlas made {again.atlas_count} atlases, expected one")
-    return again
+    return _generated(again, charts, pack)
 
 
 def _texels_per_unit(uvs, indices, size, padding, fill=PACK_FILL):
@@ -243,6 +237,11 @@ def _generate(groups, charts, pack):
         atlas.add_mesh(
             np.ascontiguousarray(pts, dtype=np.float32), np.ascontiguousarray(sub_faces, dtype=np.uint32)
         )
+    return _generated(atlas, charts, pack)
+
+
+def _generated(atlas, charts, pack):
+    """``atlas`` after ``generate``; TextureError when xatlas fails or makes more than one atlas."""
     try:
         atlas.generate(chart_options=charts, pack_options=pack)
     except Exception as exc:  # xatlas raises RuntimeError on bad meshes
