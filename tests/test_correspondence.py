@@ -436,6 +436,47 @@ def test_screen_sides_follow_positions_not_names():
     np.testing.assert_array_equal(scr["screen_right_foot"], [1.0, -5.0])
 
 
+def test_screen_sides_of_legs_from_one_hip_joint():
+    """Both thighs hanging from one hip joint (the bundled template's): the knees and feet decide."""
+    roles = {
+        "left_upleg": (0.0, 90.0),
+        "right_upleg": (0.0, 90.0),
+        "left_knee": (11.0, 50.0),
+        "right_knee": (-11.0, 50.0),
+        "left_foot": (12.0, 9.0),
+        "right_foot": (-12.0, 9.0),
+    }
+    scr = screen_roles(roles)
+    np.testing.assert_array_equal(scr["screen_right_knee"], [11.0, 50.0])
+    np.testing.assert_array_equal(scr["screen_left_foot"], [-12.0, 9.0])
+
+
+def test_limb_joint_landmarks_on_a_hand_made_arm():
+    """A horizontal arm (a 10 x 1 bar out of a square body, counter-clockwise): the elbow at x = 5 gets
+    the bar's top point above it between the shoulder and the hand tip, and its bottom point between
+    the hand tip and the armpit; a joint out of reach gets none."""
+    from charanim_usd.fit.landmarks import FULL_ORDER, LIMB_JOINT_LANDMARKS, limb_joint_landmarks
+
+    top = [(x, 1.0) for x in np.arange(0.0, -10.5, -0.5)]  # from the shoulder (0, 1) out to the tip
+    bottom = [(x, 0.0) for x in np.arange(-10.0, 0.5, 0.5)]  # back to the armpit (0, 0)
+    loop = np.array(top + bottom + [(0.0, -3.0), (3.0, -3.0), (3.0, 4.0), (0.0, 4.0)])
+    ends = {
+        "screen_left_shoulder": 0,
+        "screen_left_hand": len(top) - 1,
+        "screen_left_armpit": len(top) + len(bottom) - 1,
+    }
+    found = {
+        lm.name: loop[lm.index] for lm in limb_joint_landmarks(loop, {"screen_left_elbow": (-5.0, 0.5)}, ends)
+    }
+    assert set(found) == {"screen_left_elbow_upper", "screen_left_elbow_lower"}
+    np.testing.assert_allclose(found["screen_left_elbow_upper"], [-5.0, 1.0])
+    np.testing.assert_allclose(found["screen_left_elbow_lower"], [-5.0, 0.0])
+    assert limb_joint_landmarks(loop, {"screen_left_elbow": (-5.0, 30.0)}, ends) == []
+    # every limb-joint landmark sits in the full order between the two ends of its arc
+    for name, (_, a, b) in LIMB_JOINT_LANDMARKS.items():
+        assert FULL_ORDER.index(a) < FULL_ORDER.index(name) < FULL_ORDER.index(b), name
+
+
 def test_cyclic_order_keep():
     v = np.array([0.1, 0.3, 0.2, 0.5, 0.05])  # offsets from 0.1: 0, .2, .1, .4, .95
     keep = cyclic_order_keep(v, 1.0)

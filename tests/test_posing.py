@@ -118,9 +118,49 @@ def test_drawing_pose_finds_the_true_joints(tpl, case):
         r: np.linalg.norm(pose.joints[r] - truth[r]) / FIGURE_PX
         for r in ("left_elbow", "left_hand", "right_elbow", "right_hand", "left_knee", "right_foot")
     }
-    limit = 0.08 if case.stroke else 0.03
-    assert max(errs.values()) < limit, errs
+    assert max(errs.values()) < 0.03, errs
     assert set(pose.sources.values()) == {"skeleton"}
+    # a stroke limb is told from a drawn one by its width: the stick figure's four, none of the others
+    expected = {"left_hand", "right_hand", "left_foot", "right_foot"} if case.stroke else set()
+    assert set(pose.strokes) == expected
+    assert set(pose.stroke_joints()) == (
+        {f"{s}_{j}" for s in ("left", "right") for j in ("elbow", "hand", "knee", "foot")}
+        if case.stroke
+        else set()
+    )
+
+
+def test_stick_figure_fit_puts_the_joints_on_the_strokes(tmp_path):
+    """A stick figure fitted from the rest template: the fitted skeleton's elbows, hands, knees and
+    feet within 3 % of the height of the true joints (the stroke is the bones: its tip is the hand),
+    and every pinned joint's pairs are in the correspondences."""
+    from charanim_usd.fit.pipeline import fit_template
+    from charanim_usd.io.image import read_image, write_image
+
+    t = read_template(TEMPLATE)
+    rgba, truth = draw_pose_case(t, PoseCase("stick", arms=(40, -30), legs=(20, 20), stroke=5))
+    write_image(tmp_path / "stick.png", rgba)
+    result = fit_template(t, *read_image(tmp_path / "stick.png"))
+    roles = joint_roles(t.joint_names, t.parents)
+    from charanim_usd.core.raster import to_pixels
+
+    fitted = to_pixels(result.joints_front[:, :2], result.contour.pixel_to_stage)
+    errs = {
+        r: float(np.linalg.norm(fitted[roles[r]] - truth[r]) / FIGURE_PX)
+        for r in (
+            "left_elbow",
+            "left_hand",
+            "right_elbow",
+            "right_hand",
+            "left_knee",
+            "left_foot",
+            "right_knee",
+            "right_foot",
+        )
+    }
+    assert np.median(list(errs.values())) < 0.03 and max(errs.values()) < 0.05, errs
+    names = set(result.correspondences.names)
+    assert {"screen_left_elbow_upper", "screen_right_knee_inner"} <= names, names
 
 
 def test_annotations_outside_are_rejected(tpl):

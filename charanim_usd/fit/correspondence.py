@@ -26,11 +26,13 @@ from charanim_usd.errors import ContourError, CorrespondenceError
 from charanim_usd.schemas.tokens import PAIR_SOURCES, SOURCE_ANNOTATION, SOURCE_AUTO, SOURCE_USER
 from charanim_usd.fit.arclength import arc_length_parameters, point_at
 from charanim_usd.fit.landmarks import (
+    LIMB_JOINT_LANDMARKS,
     Landmark,
     cyclic_order_keep,
     find_landmarks,
     refine_extremal,
     screen_roles,
+    limb_joint_landmarks,
     skeleton_landmarks,
 )
 
@@ -460,6 +462,9 @@ def auto_correspondences(
     contour_joints: Mapping[str, np.ndarray] | None = None,
     samples: int = 256,
     window: float = 0.03,
+    pins: Mapping[str, np.ndarray] | None = None,
+    pinned: Sequence[str] = (),
+    pins_annotated: Sequence[str] = (),
 ) -> Correspondences:
     """Correspondences found without a user.
 
@@ -494,6 +499,17 @@ def auto_correspondences(
         Arc-length samples of the alignment.
     window : float
         Half-width, as a fraction of C's perimeter, of the extremum search around a mapped landmark.
+    pins : mapping of str -> (2,) array_like, optional
+        CHARACTER-side joint roles of the drawing in the contour's frame (its estimated pose, all of
+        its joints: they decide the screen sides) for the limb-joint landmarks
+        (:data:`~charanim_usd.fit.landmarks.LIMB_JOINT_LANDMARKS`) of the ``pinned`` roles: each is
+        found on S from the template's joint and on C from the drawing's, between the contour
+        positions of the pairs already made (source ``"auto"``, ``"annotation"`` for the roles in
+        ``pins_annotated``).
+    pinned : sequence of str
+        Character-side roles (``left_elbow``, ``right_foot``, ...) to pin.
+    pins_annotated : sequence of str
+        The ``pinned`` roles whose position is an annotation.
 
     Returns
     -------
@@ -512,10 +528,14 @@ def auto_correspondences(
     if joints_xy is not None:
         if joint_names is None or parents is None:
             raise CorrespondenceError("joints_xy needs joint_names and parents")
-        sil_lms = skeleton_landmarks(sil_xy, joints_xy, joint_names, parents)
+        sil_lms = skeleton_landmarks(sil_xy, joints_xy, joint_names, parents, limb_joints=bool(pinned))
     else:
         sil_lms = find_landmarks(sil_xy, what="silhouette")
+    limb_lms = [lm for lm in sil_lms if lm.name in LIMB_JOINT_LANDMARKS]
+    sil_lms = [lm for lm in sil_lms if lm.name not in LIMB_JOINT_LANDMARKS]
     rows = _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window)
+    if pins is not None and pinned and limb_lms:
+        rows = _with_pins(rows, contour, limb_lms, pins, pinned, pins_annotated)
     rows = _consistent_pairs(rows)
     corr = Correspondences(
         np.array([r[0] for r in rows], dtype=np.int64),
@@ -580,6 +600,34 @@ def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -
                 u = float(u_con[k])
         rows.append((lm.index, u, SOURCE_AUTO, lm.name))
     return rows
+
+
+def _pinned_screen_roles(pins, roles) -> set:
+    """The screen-side roles (:func:`screen_roles` of all ``pins``) of the character-side ``roles``."""
+    screen = screen_roles(pins)
+    given = [np.asarray(pins[r], dtype=np.float64).reshape(2) for r in roles if r in pins]
+    return {k for k, v in screen.items() if any(np.array_equal(v, g) for g in given)}
+
+
+def _with_pins(rows, contour, limb_lms, pins, pinned, annotated) -> list[tuple]:
+    """``rows`` and the limb-joint pairs of the ``pinned`` roles, in the silhouette's order (the
+    contour landmarks found between the contour positions of ``rows``' landmarks)."""
+    u_con = arc_length_parameters(contour)
+    ends = {r[3]: int(np.argmin(np.abs(np.mod(u_con - r[1] + 0.5, 1.0) - 0.5))) for r in rows}
+    screen = screen_roles(pins)
+    keep = _pinned_screen_roles(pins, pinned)
+    by_annotation = _pinned_screen_roles(pins, annotated)
+    joints = {k: v for k, v in screen.items() if k in keep}
+    found = {lm.name: lm for lm in limb_joint_landmarks(contour, joints, ends)}
+    out = list(rows)
+    for lm in limb_lms:
+        c = found.get(lm.name)
+        if c is None:
+            continue
+        role = LIMB_JOINT_LANDMARKS[lm.name][0]
+        source = SOURCE_ANNOTATION if role in by_annotation else SOURCE_AUTO
+        out.append((lm.index, float(u_con[c.index]), source, lm.name))
+    return sorted(out, key=lambda r: r[0])
 
 
 def _consistent_pairs(rows: list[tuple]) -> list[tuple]:

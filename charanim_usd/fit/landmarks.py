@@ -28,6 +28,14 @@ top, :data:`LANDMARK_ORDER`):
 - ``screen_*_neck``: on the arc between the head top and the shoulder, the point nearest to the neck
   joint; without a neck joint the deepest point of the arc inside its chord.
 
+With ``limb_joints`` (:func:`find_landmarks`), the limbs' middle and end joints get a landmark on each
+side of the limb, :data:`LIMB_JOINT_LANDMARKS`: ``screen_*_elbow_upper`` / ``screen_*_wrist_upper``
+on the arc from the shoulder to the hand tip and ``*_lower`` on the arc from the hand tip to the
+armpit, ``screen_*_knee_outer`` / ``screen_*_ankle_outer`` on the arc from the armpit to the foot and
+``*_inner`` on the arc from the foot to the crotch; each is the point of its arc nearest to its joint
+(elbow, hand, knee, foot). Pairing these pins a limb's joints along the outline where the drawing has
+them (a stroke's whole length is bone, a raised arm's elbow is not where arc length would put it).
+
 Landmarks with a direction (all but the shoulders) are then moved to the local maximum of
 ``dot(point, direction)`` within 1.5 % of the perimeter, so that both loops use the same extremal
 characterization (see :attr:`Landmark.direction`).
@@ -49,11 +57,15 @@ from charanim_usd.errors import CorrespondenceError
 __all__ = [
     "ROLES",
     "LANDMARK_ORDER",
+    "LIMB_JOINT_LANDMARKS",
+    "FULL_ORDER",
+    "LIMB_JOINT_REACH",
     "Landmark",
     "joint_roles",
     "screen_roles",
     "find_landmarks",
     "skeleton_landmarks",
+    "limb_joint_landmarks",
     "refine_extremal",
     "cyclic_order_keep",
 ]
@@ -82,6 +94,40 @@ LANDMARK_ORDER: tuple[str, ...] = (
     "screen_right_shoulder",
     "screen_right_neck",
 )
+
+
+#: Landmark -> (joint role, first landmark of its arc, last landmark) for the limb-joint landmarks,
+#: screen sides; the arc is walked forward (counter-clockwise) and the landmarks of one arc are listed
+#: in that order.
+LIMB_JOINT_LANDMARKS: dict[str, tuple[str, str, str]] = {}
+for _side, _s in (("screen_left", -1), ("screen_right", 1)):
+    _arcs = (
+        (("elbow", "elbow", "upper"), ("wrist", "hand", "upper"), "shoulder", "hand"),
+        (("wrist", "hand", "lower"), ("elbow", "elbow", "lower"), "hand", "armpit"),
+        (("knee", "knee", "outer"), ("ankle", "foot", "outer"), "armpit", "foot"),
+        (("ankle", "foot", "inner"), ("knee", "knee", "inner"), "foot", None),
+    )
+    for _first, _second, _a, _b in _arcs:
+        a = f"{_side}_{_a}"
+        b = f"{_side}_{_b}" if _b else "crotch"
+        pair = (_first, _second)
+        if _s > 0:  # the screen-right side is walked the other way round
+            a, b, pair = b, a, pair[::-1]
+        for name, role, where in pair:
+            LIMB_JOINT_LANDMARKS[f"{_side}_{name}_{where}"] = (f"{_side}_{role}", a, b)
+
+
+def _full_order() -> tuple[str, ...]:
+    out = []
+    for name in LANDMARK_ORDER:
+        out.append(name)
+        # the limb-joint landmarks of the arcs that start here, in their arc order
+        out.extend(k for k, (_, a, _) in LIMB_JOINT_LANDMARKS.items() if a == name)
+    return tuple(out)
+
+
+#: :data:`LANDMARK_ORDER` with the limb-joint landmarks in their places along the loop.
+FULL_ORDER: tuple[str, ...] = _full_order()
 
 
 @dataclass
@@ -272,8 +318,9 @@ def screen_roles(roles: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     -------
     dict of str -> (2,) ndarray
         Central roles unchanged; ``screen_left_<r>`` / ``screen_right_<r>`` for the sided ones. An arm's
-        (leg's) screen side is decided by the x of its shoulder (upper leg) joint, else of its hand
-        (foot): the smaller x is screen left. A limb present on one side only is placed by comparing
+        (leg's) screen side is decided by the x of its shoulder (upper leg) joint, else (a joint both
+        sides share, or one missing) of its hand (foot), then elbow (knee, toe): the smaller x is
+        screen left. A limb present on one side only is placed by comparing
         its x with the mean x of all the given joints.
     """
     pos = {k: np.asarray(v, dtype=np.float64).reshape(2) for k, v in roles.items()}
@@ -281,12 +328,18 @@ def screen_roles(roles: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     centre_x = float(np.mean([v[0] for v in pos.values()])) if pos else 0.0
     for limb, keys in (("arm", ("shoulder", "elbow", "hand")), ("leg", ("upleg", "knee", "foot", "toe"))):
         ref = {}
-        for side in ("left", "right"):
-            order = ("shoulder", "hand", "elbow") if limb == "arm" else ("upleg", "foot", "knee", "toe")
-            for k in order:
-                if f"{side}_{k}" in pos:
-                    ref[side] = pos[f"{side}_{k}"][0]
-                    break
+        order = ("shoulder", "hand", "elbow") if limb == "arm" else ("upleg", "foot", "knee", "toe")
+        for k in order:  # the first joint both sides have at different x (hips at one point do not tell)
+            xs = {side: pos[f"{side}_{k}"][0] for side in ("left", "right") if f"{side}_{k}" in pos}
+            if len(xs) == 2 and xs["left"] != xs["right"]:
+                ref = xs
+                break
+        if not ref:
+            for side in ("left", "right"):
+                for k in order:
+                    if f"{side}_{k}" in pos:
+                        ref[side] = pos[f"{side}_{k}"][0]
+                        break
         if "left" in ref and "right" in ref:
             left_is_screen_left = ref["left"] <= ref["right"]
             mapping = {
@@ -535,8 +588,48 @@ def _neck_side(loop, J, found, side, s) -> Landmark | None:
     return Landmark(f"{side}_neck", i, np.array([-s, 0.0]))
 
 
+#: A limb-joint landmark farther than this (heights) from its joint is not used.
+LIMB_JOINT_REACH = 0.12
+
+
+def limb_joint_landmarks(loop, joints: Mapping[str, np.ndarray], ends: Mapping[str, int]) -> list[Landmark]:
+    """The limb-joint landmarks (:data:`LIMB_JOINT_LANDMARKS`) whose joint and arc ends are known.
+
+    Parameters
+    ----------
+    loop : (n, 2) array_like of float
+        Closed loop, counter-clockwise, y up.
+    joints : mapping of str -> (2,) array_like
+        SCREEN-side joint roles (:func:`screen_roles`) -> positions in the loop's frame.
+    ends : mapping of str -> int
+        Landmark name (:data:`LANDMARK_ORDER`) -> position in the loop.
+
+    Returns
+    -------
+    list of Landmark
+        Each the interior point of its arc nearest to its joint, when within
+        :data:`LIMB_JOINT_REACH` heights of it (no direction).
+    """
+    loop = np.asarray(loop, dtype=np.float64)
+    n = loop.shape[0]
+    height = float(np.ptp(loop[:, 1])) or 1.0
+    out = []
+    for name, (role, a, b) in LIMB_JOINT_LANDMARKS.items():
+        if role not in joints or a not in ends or b not in ends:
+            continue
+        arc = _arc(n, int(ends[a]), int(ends[b]))
+        if arc.size < 3 or arc.size > n // 2:
+            continue
+        inner = arc[1:-1]
+        d = np.linalg.norm(loop[inner] - np.asarray(joints[role], dtype=np.float64).reshape(2), axis=1)
+        k = int(np.argmin(d))
+        if d[k] <= LIMB_JOINT_REACH * height:
+            out.append(Landmark(name, int(inner[k]), None))
+    return out
+
+
 def find_landmarks(
-    loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop"
+    loop, joints: Mapping[str, np.ndarray] | None = None, *, what: str = "loop", limb_joints: bool = False
 ) -> list[Landmark]:
     """Find the landmarks of :data:`LANDMARK_ORDER` on a closed counter-clockwise loop.
 
@@ -550,11 +643,13 @@ def find_landmarks(
         docstring).
     what : str
         Name of the loop in error and log messages.
+    limb_joints : bool
+        Also the limb-joint landmarks (:data:`LIMB_JOINT_LANDMARKS`) of the joints given.
 
     Returns
     -------
     list of Landmark
-        In loop order starting from ``head_top``, strictly cyclically increasing positions; a
+        In loop order (:data:`FULL_ORDER`) starting from ``head_top``, strictly cyclically increasing positions; a
         landmark that would break that order is dropped with a logged warning.
 
     Raises
@@ -595,8 +690,11 @@ def find_landmarks(
     for lm in found.values():
         if lm.direction is not None:
             lm.index = refine_extremal(loop, lm.index, lm.direction, refine_w)
+    if limb_joints:
+        ends = {k: lm.index for k, lm in found.items()}
+        found.update({lm.name: lm for lm in limb_joint_landmarks(loop, J, ends)})
 
-    ordered = [found[k] for k in LANDMARK_ORDER if k in found]
+    ordered = [found[k] for k in FULL_ORDER if k in found]
     idx = np.array([lm.index for lm in ordered], dtype=np.float64)
     keep = cyclic_order_keep(idx, float(n))
     for lm, k in zip(ordered, keep):
@@ -608,7 +706,13 @@ def find_landmarks(
 
 
 def skeleton_landmarks(
-    loop, joints_xy, joint_names: Sequence[str], parents, *, what: str = "silhouette"
+    loop,
+    joints_xy,
+    joint_names: Sequence[str],
+    parents,
+    *,
+    what: str = "silhouette",
+    limb_joints: bool = False,
 ) -> list[Landmark]:
     """Landmarks of a silhouette loop guided by the template's skeleton.
 
@@ -620,6 +724,8 @@ def skeleton_landmarks(
         Front-view positions of the joints.
     joint_names : sequence of str, length J
     parents : (J,) array_like of int
+    limb_joints : bool
+        See :func:`find_landmarks`.
 
     Returns
     -------
@@ -635,4 +741,5 @@ def skeleton_landmarks(
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] != len(joint_names):
         raise CorrespondenceError(f"joints_xy must be ({len(joint_names)}, 2), got shape {xy.shape}")
     roles = joint_roles(joint_names, parents)
-    return find_landmarks(loop, screen_roles({r: xy[j] for r, j in roles.items()}), what=what)
+    joints = screen_roles({r: xy[j] for r, j in roles.items()})
+    return find_landmarks(loop, joints, what=what, limb_joints=limb_joints)

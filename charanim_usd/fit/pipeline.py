@@ -20,14 +20,14 @@ import numpy as np
 from charanim_usd.core.raster import rasterize_triangles
 from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.errors import CorrespondenceError, FitError
-from charanim_usd.fit.annotations import annotation_roles
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.extra_parts import STUB, cut_extra_parts, find_extra_parts, parts_from_json
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.posing import FrontPose, fitted_pose, pose_front, pose_step, replace_placement
-from charanim_usd.fit.correspondence import Correspondences, auto_correspondences, correspondences_from_pairs
+from charanim_usd.fit.correspondence import Correspondences
+from charanim_usd.fit.pairs import fit_correspondences
 from charanim_usd.fit.foldover import contain, ear_targets, folded
 from charanim_usd.fit.repair import contain_again, lift_to_ground, repair_folds, repair_folds_near
 from charanim_usd.fit.proxy import PROXY_THRESHOLD, ProxyARAPDeformer
@@ -336,11 +336,12 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
     if result.parameters.get("poseAngles"):
         _as_stored(result)
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
-    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result)):
+    drawn = result.drawing_pose
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result, drawn=drawn)):
         # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
         # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
         # and the better one (fewer folds, then fewer such tips, then the higher IoU) is kept
-        rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, **kwargs)
+        rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, drawn=drawn, **kwargs)
         log.info(
             "posed fit left %d folds (IoU %.4f); from the rest pose %d (IoU %.4f)",
             result.flipped,
@@ -348,7 +349,11 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
             rest.flipped,
             rest.iou,
         )
-        if (rest.flipped, _untipped(rest), -rest.iou) < (result.flipped, _untipped(result), -result.iou):
+        if (rest.flipped, _untipped(rest, drawn=drawn), -rest.iou) < (
+            result.flipped,
+            _untipped(result, drawn=drawn),
+            -result.iou,
+        ):
             rest.parameters["poseRejected"] = {
                 "poseAngles": result.parameters["poseAngles"],
                 "flippedTriangles": int(result.flipped),
@@ -444,10 +449,31 @@ CUT_IOU_LOSS = 0.02
 POSE_CHECK_IOU = 0.97
 
 
-def _untipped(result: FitResult, near: float = 0.12) -> int:
-    """Protrusion tips of the drawing (:mod:`~charanim_usd.fit.structure`) farther than ``near``
-    heights from every protrusion tip of the template's silhouette where the fit put it."""
+#: The limb ends (and head) whose fitted joint :func:`_untipped` compares with the drawing's pose.
+TIP_ROLES = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
+
+
+def _untipped(result: FitResult, near: float = 0.12, drawn=None) -> int:
+    """Limb ends of the drawing the fit did not put a limb end of the template on.
+
+    With the drawing's estimated pose ``drawn`` (a :class:`~charanim_usd.fit.pose.DrawingPose`),
+    the :data:`TIP_ROLES` whose fitted joint is farther than ``near`` heights from the drawing's; else
+    the protrusion tips of the drawing (:mod:`~charanim_usd.fit.structure`) farther than ``near``
+    heights from every protrusion tip of the template's silhouette where the fit put it (the
+    outline's protrusions alone take the corner of a stick figure's shoulder for a tip, and miss a
+    hand hanging down)."""
     from charanim_usd.fit.structure import silhouette_structure
+
+    if drawn is not None and drawn.joints:
+        roles = joint_roles(result.template.joint_names, result.template.parents)
+        height = float(np.ptp(result.contour.points_px[:, 1]))
+        fitted = transform_points_2d(result.joints_front[:, :2], np.linalg.inv(result.contour.pixel_to_stage))
+        far = [
+            np.linalg.norm(fitted[roles[r]] - np.asarray(drawn.joints[r])) > near * height
+            for r in TIP_ROLES
+            if r in roles and r in drawn.joints
+        ]
+        return int(np.count_nonzero(far))
 
     drawing = silhouette_structure(result.contour.points).tips
     reference = result.reference_front[result.silhouette, :2]
@@ -478,8 +504,10 @@ def _as_stored(result: FitResult) -> None:
     result.flipped = max(result.flipped, again)
 
 
-def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
-    """One fit (:func:`fit_template`), from the drawing's pose or from the rest pose."""
+def _fit_once(template, pixels, info, *, pose, pose_angles, drawn=None, **kw) -> FitResult:
+    """One fit (:func:`fit_template`), from the drawing's pose or from the rest pose; ``drawn`` (a
+    :class:`~charanim_usd.fit.pose.DrawingPose` of the same contour) guides the correspondences of a
+    fit from the rest pose."""
     mask, mask_path, pixel_to_stage = kw["mask"], kw["mask_path"], kw["pixel_to_stage"]
     correspondences, silhouette, annotations = kw["correspondences"], kw["silhouette"], kw["annotations"]
     correspondence_pairs, correspondence_file = kw["correspondence_pairs"], kw["correspondence_file"]
@@ -508,9 +536,9 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, **kw) -> FitResult:
 
     # step 3: correspondences, then every silhouette vertex on C, evenly by arc length between them
     file_pairs = None if correspondence_pairs is None else (correspondence_pairs, correspondence_file)
-    rejected = () if posing is None else tuple(posing.drawing.rejected)
-    correspondences, source = _correspondences(
-        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations, rejected
+    drawn = drawn if posing is None else posing.drawing
+    correspondences, source = fit_correspondences(
+        template, front[loop, :2], contour, joints_front, correspondences, file_pairs, annotations, drawn
     )
     clock.lap("correspondences")
     targets, ears = contour_targets(front, faces, loop, contour, correspondences)
@@ -674,48 +702,6 @@ def _contour(pixels, info, mask, mask_path, sil_xy, pixel_to_stage, spacing) -> 
         pixel_to_stage=pixel_to_stage,
         spacing=spacing,
     )
-
-
-def _correspondences(template, sil_xy, contour, joints_front, given, file_pairs, annotations, rejected=()):
-    """Step 3: the ``given`` correspondences, else those of a file's pairs (``file_pairs``: the pair
-    objects and the file's name), else found automatically; rounded to the float32 contour parameters
-    the stage stores and validated. Returns (Correspondences, source name)."""
-    if given is not None:
-        corr, source = given, "given"
-    elif file_pairs is not None:
-        pairs, name = file_pairs
-        corr = correspondences_from_pairs(pairs, contour.points_px, len(sil_xy), where=str(name))
-        source = "file"
-    else:
-        corr, source = _auto_pairs(template, sil_xy, contour, joints_front, annotations, rejected)
-    # the stage stores the contour parameters as float32: fit with exactly the values it will store,
-    # so that fitting again from the written stage (the edit loop) reproduces this fit
-    corr.contour_u = corr.contour_u.astype(np.float32).astype(np.float64) % 1.0
-    corr.validate(len(sil_xy))
-    return corr, source
-
-
-def _auto_pairs(template, sil_xy, contour: Contour, joints_front, annotations, rejected=()):
-    """Step 3 without given pairs: correspondences from landmarks, guided on the contour by the
-    annotations when there are some (less the ``rejected`` roles, which contradict the drawing).
-    Returns (Correspondences, source name)."""
-    contour_joints = None
-    source = "auto"
-    if annotations is not None:
-        contour_joints = annotation_roles(
-            annotations, lambda px: transform_points_2d(px, contour.pixel_to_stage)
-        )
-        contour_joints = {r: p for r, p in contour_joints.items() if r not in rejected}
-        source = "annotations"
-    corr = auto_correspondences(
-        sil_xy,
-        contour.points,
-        joints_xy=joints_front[:, :2],
-        joint_names=template.joint_names,
-        parents=template.parents,
-        contour_joints=contour_joints,
-    )
-    return corr, source
 
 
 def contour_targets(front, faces, loop, contour: Contour, corr: Correspondences):

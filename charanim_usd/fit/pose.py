@@ -11,6 +11,12 @@ limb's joints are placed along the skeleton path from its tip to where it meets 
 at the arc-length fractions the same procedure measures on the template's own front view
 (:class:`PoseEstimator` precomputes them), so the elbow of a bent arm lands on the bend.
 
+A limb drawn as a stroke (its median half-width along the path, in heights, under
+:data:`STROKE_RATIO` of the template's own limb there) has no hand or foot mass beyond its last
+joint: the stroke is the bones, so its tip is the hand (foot) joint. Its joints are then placed at the
+template's fractions rescaled so that the limb's root keeps its fraction and the last joint lands on
+the tip (``DrawingPose.strokes`` names such limbs).
+
 Annotated joints (:mod:`charanim_usd.fit.annotations`) are used where they agree with the drawing: a
 joint outside the silhouette (by more than :data:`OUTSIDE_TOLERANCE` of the height) or on the wrong
 screen side of the body is reported and the automatic estimate is used instead. Every joint's source
@@ -33,7 +39,7 @@ from scipy.sparse.csgraph import dijkstra
 from charanim_usd.core.geometry import signed_area
 from charanim_usd.core.raster import rasterize_triangles
 
-__all__ = ["DrawingPose", "PoseEstimator", "WORK_PX", "OUTSIDE_TOLERANCE", "trace_skeleton"]
+__all__ = ["DrawingPose", "PoseEstimator", "WORK_PX", "OUTSIDE_TOLERANCE", "STROKE_RATIO", "trace_skeleton"]
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +48,8 @@ WORK_PX = 256
 #: An annotated joint farther than this fraction of the drawing's height outside the silhouette is
 #: not used.
 OUTSIDE_TOLERANCE = 0.03
+#: A limb whose drawn half-width is under this fraction of the template's is a stroke.
+STROKE_RATIO = 0.5
 _SPUR = 0.06  # skeleton branches shorter than this fraction of the height are not limbs
 _MISSING = 0.25  # cost of a tip role left out (squared heights)
 
@@ -69,12 +77,21 @@ class DrawingPose:
         The skeleton paths used (tip to junction), pixels, for a guide curve.
     rejected : dict of str -> str
         Why each rejected annotation was not used.
+    strokes : list of str
+        The limbs (by tip role: ``left_hand``, ``right_foot``, ...) drawn as strokes.
     """
 
     joints: dict = field(default_factory=dict)
     sources: dict = field(default_factory=dict)
     curves: list = field(default_factory=list)
     rejected: dict = field(default_factory=dict)
+    strokes: list = field(default_factory=list)
+
+    def stroke_joints(self) -> list[str]:
+        """The middle and end joints (elbow and hand, knee and foot) of the limbs drawn as strokes
+        that have a position: where the fit pins the template's joints on the drawing's (the outline's
+        arc length says little about where along a stroke a joint is)."""
+        return [r for tip in self.strokes for r in _LIMBS[tip][1:] if r in self.joints]
 
     def report(self) -> dict:
         """JSON-ready: every joint with its position and source."""
@@ -84,6 +101,7 @@ class DrawingPose:
                 for r, p in sorted(self.joints.items())
             },
             "rejectedAnnotations": dict(self.rejected),
+            "strokeLimbs": sorted(self.strokes),
         }
 
 
@@ -270,6 +288,8 @@ class PoseEstimator:
         right = "right" if left == "left" else "left"
         #: Tip roles in the outline's order (image y down: the loop is clockwise on screen).
         self.order = ["head", f"{left}_hand", f"{left}_foot", f"{right}_foot", f"{right}_hand"]
+        #: Tip role -> the template's median half-width along that limb's path (heights).
+        self.widths: dict[str, float] = {}
         self.fractions = self._calibrate(mask)
 
     def _to_px(self, xy):
@@ -293,7 +313,20 @@ class PoseEstimator:
                 if role in self.template_px and s[-1] > 0:
                     i = int(np.argmin(np.linalg.norm(path - self.template_px[role], axis=1)))
                     fractions[role] = s[i] / s[-1]
+            self.widths[tip] = _half_width(trace, path, s)
         return fractions
+
+    def _limb_fractions(self, tip: str, trace: _Trace, path, s) -> tuple[dict, bool]:
+        """Role -> fraction along a drawn limb's path (from its tip), and whether it is a stroke."""
+        roles = [r for r in _LIMBS[tip] if r in self.fractions]
+        fr = {r: self.fractions[r] for r in roles}
+        own = self.widths.get(tip, 0.0)
+        if len(roles) < 2 or own <= 0 or _half_width(trace, path, s) >= STROKE_RATIO * own:
+            return fr, False
+        root, last = fr[roles[0]], fr[roles[-1]]
+        if root - last <= 1e-6:
+            return fr, False
+        return {r: max(0.0, root * (f - last) / (root - last)) for r, f in fr.items()}, True
 
     def estimate(self, mask, contour_px, pixel_to_stage, annotations=None) -> DrawingPose:
         """The drawing's pose.
@@ -325,13 +358,15 @@ class PoseEstimator:
             for tip, path in paths.items():
                 pose.curves.append(path)
                 s = _arc(path)
-                for role in _LIMBS[tip]:
-                    if role in self.fractions and s[-1] > 0:
-                        at = self.fractions[role] * s[-1]
-                        pose.joints[role] = np.array(
-                            [np.interp(at, s, path[:, 0]), np.interp(at, s, path[:, 1])]
-                        )
-                        pose.sources[role] = "skeleton"
+                if s[-1] <= 0:
+                    continue
+                fractions, stroke = self._limb_fractions(tip, trace, path, s)
+                if stroke:
+                    pose.strokes.append(tip)
+                for role, f in fractions.items():
+                    at = f * s[-1]
+                    pose.joints[role] = np.array([np.interp(at, s, path[:, 0]), np.interp(at, s, path[:, 1])])
+                    pose.sources[role] = "skeleton"
         if annotations:
             self._use_annotations(pose, annotations, mask)
         return pose
@@ -366,6 +401,18 @@ class PoseEstimator:
                 pose.rejected[role] = why
                 pose.sources[role] = "annotationRejected"
                 log.warning("annotation %s not used: %s", role, why)
+
+
+def _half_width(trace: _Trace, path, s) -> float:
+    """Median distance to the outside (heights) along the middle of a limb's path (fractions 0.15-0.75
+    from the tip: the hand or foot and the junction left out)."""
+    if trace.radius is None or s[-1] <= 0:
+        return 0.0
+    keep = (s >= 0.15 * s[-1]) & (s <= 0.75 * s[-1])
+    if not keep.any():
+        return 0.0
+    idx = np.argmin(np.linalg.norm(trace.xy[None, :, :] - path[keep][:, None, :], axis=2), axis=1)
+    return float(np.median(trace.radius[idx])) / trace.height
 
 
 def _assign_template(trace: _Trace, priors: dict, contour) -> dict:
