@@ -456,15 +456,15 @@ TIP_ROLES = ("head", "left_hand", "right_hand", "left_foot", "right_foot")
 def _untipped(result: FitResult, near: float = 0.12, drawn=None) -> int:
     """Limb ends of the drawing the fit did not put a limb end of the template on.
 
-    With the drawing's estimated pose ``drawn`` (a :class:`~charanim_usd.fit.pose.DrawingPose`),
-    the :data:`TIP_ROLES` whose fitted joint is farther than ``near`` heights from the drawing's; else
-    the protrusion tips of the drawing (:mod:`~charanim_usd.fit.structure`) farther than ``near``
-    heights from every protrusion tip of the template's silhouette where the fit put it (the
-    outline's protrusions alone take the corner of a stick figure's shoulder for a tip, and miss a
-    hand hanging down)."""
+    On a drawing with limbs drawn as strokes (``drawn``, a :class:`~charanim_usd.fit.pose.DrawingPose`
+    with ``strokes``), the :data:`TIP_ROLES` whose fitted joint is farther than ``near`` heights from
+    the drawing's pose (the outline's protrusions take the corner of a stick figure's shoulder for a
+    tip, and miss a hand hanging down); else the protrusion tips of the drawing
+    (:mod:`~charanim_usd.fit.structure`) farther than ``near`` heights from every protrusion tip of
+    the template's silhouette where the fit put it."""
     from charanim_usd.fit.structure import silhouette_structure
 
-    if drawn is not None and drawn.joints:
+    if drawn is not None and drawn.joints and drawn.strokes:
         roles = joint_roles(result.template.joint_names, result.template.parents)
         height = float(np.ptp(result.contour.points_px[:, 1]))
         fitted = transform_points_2d(result.joints_front[:, :2], np.linalg.inv(result.contour.pixel_to_stage))
