@@ -252,6 +252,12 @@ def test_front_fidelity(baked_sphere):
     want = img[yy, xx]
     mae = np.abs(got - want).mean(axis=0)
     assert (mae <= 2 / 255).all(), mae
+    # the pipeline's own figure (z-buffered fragments) agrees with this ray-cast one
+    from charanim_usd.texture.pipeline import front_fidelity
+
+    own, count = front_fidelity(v, f, atlas.corner_st, bake.texture, img, mask, P)
+    assert count == len(yy)
+    np.testing.assert_allclose(own, mae, atol=2e-4)
 
 
 def test_no_holes_and_no_background(baked_sphere):

@@ -324,10 +324,11 @@ def front_fidelity(
     tri, x, y, bary = rasterize_triangles(pix[f], w, h)
     z = np.einsum("ij,ij->i", bary, v[f[tri], 2])
     key = y * w + x
-    order = np.lexsort((-z, key))  # per pixel, the largest z first
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
-    sel = order[first]
+    # per pixel, the fragment of the largest z (the first of equals): a z-buffer, then one per key
+    zbuf = np.full(h * w, -np.inf)
+    np.maximum.at(zbuf, key, z)
+    front = np.flatnonzero(z >= zbuf[key])
+    sel = front[np.unique(key[front], return_index=True)[1]]
     inner = ndimage.binary_erosion(mask, iterations=int(inset)) if inset > 0 else mask
     sel = sel[inner[y[sel], x[sel]]]
     if len(sel) == 0:
