@@ -172,14 +172,15 @@ def _check_priority(priority, other_scale, m):
     return priority
 
 
-def _repacked(atlas, scales, pack, size):
+def _repacked(atlas, scales, pack):
     """Pack ``atlas``'s charts again with each group's UVs scaled by its entry in ``scales``.
 
     xatlas takes one chart-size bound for every mesh of an atlas, so the charts are grown on the
     groups at their true size (the same bound in faces for each) and only this packing sees the
     smaller groups smaller. xatlas's own estimate of the texel scale for UV input misses the
     requested resolution by up to 2x, so the scale is solved here (:func:`_texels_per_unit`) from
-    ``size`` and :data:`PACK_FILL`, packed as one atlas of whatever size it needs. Returns a
+    ``pack``'s resolution and :data:`PACK_FILL`, packed as one atlas of whatever size it needs
+    (``pack``'s padding and bilinear kept; ``pack`` itself is left as it is). Returns a
     second ``xatlas.Atlas`` holding one UV mesh whose vertices are the first atlas's output
     vertices of every group in turn (same faces, same order).
     """
@@ -192,15 +193,16 @@ def _repacked(atlas, scales, pack, size):
         indices.append(ind.astype(np.int64) + base)
         base += len(uv)
     uvs, indices = np.concatenate(uvs), np.concatenate(indices)
-    pack.texels_per_unit = _texels_per_unit(uvs, indices, size, pack.padding)
-    pack.resolution = 0
+    scaled = xatlas.PackOptions()
+    scaled.padding, scaled.bilinear, scaled.resolution = pack.padding, pack.bilinear, 0
+    scaled.texels_per_unit = _texels_per_unit(uvs, indices, pack.resolution, pack.padding)
     again = xatlas.Atlas()
     again.add_uv_mesh(
         np.ascontiguousarray(uvs, dtype=np.float32), np.ascontiguousarray(indices, dtype=np.uint32)
     )
     charts = xatlas.ChartOptions()
     charts.use_input_mesh_uvs = True
-    return _generated(again, charts, pack)
+    return _generated(again, charts, scaled)
 
 
 def _texels_per_unit(uvs, indices, size, padding, fill=PACK_FILL):
@@ -287,7 +289,7 @@ def _charted_and_packed(vertices, faces, kept, priority, other_scale, charts, pa
     atlas = _generate(groups, charts, first_pack if repack else pack)
     vmapping, indices, uvs, rank = _joined_meshes(atlas, groups, faces, kept)
     if repack:
-        atlas = _repacked(atlas, scales, pack, pack.resolution)
+        atlas = _repacked(atlas, scales, pack)
         vm2, ind2, uvs = atlas.get_mesh(0)
         ind2 = ind2.astype(np.int64)
         if ind2.shape != indices.shape or not np.array_equal(vm2[ind2], indices):
@@ -362,7 +364,6 @@ def build_atlas(
     TextureError
         On malformed arrays, when every face is skipped, or when xatlas fails or reorders faces.
     """
-
     vertices, faces = _check_mesh(vertices, faces)
     m = len(faces)
     if skip_faces is None:
@@ -390,7 +391,6 @@ def build_atlas(
     atlas, vmapping, indices, uvs = _charted_and_packed(
         vertices, faces, kept, priority, other_scale, charts, pack
     )
-    chart_count = int(atlas.chart_count)
 
     width, height = int(atlas.width), int(atlas.height)
     # xatlas normalizes u by width and v by height; rescale uniformly so texels stay square.
@@ -405,7 +405,7 @@ def build_atlas(
         st=st,
         st_indices=st_indices.ravel(),
         vmapping=vmapping,
-        chart_count=chart_count,
+        chart_count=int(atlas.chart_count),
         width=width,
         height=height,
         skipped_faces=skip,
