@@ -602,9 +602,9 @@ def _landmark_pairs(sil_xy, contour, sil_lms, contour_joints, samples, window) -
     return rows
 
 
-def _pinned_screen_roles(pins, roles) -> set:
-    """The screen-side roles (:func:`screen_roles` of all ``pins``) of the character-side ``roles``."""
-    screen = screen_roles(pins)
+def _pinned_screen_roles(screen, pins, roles) -> set:
+    """The screen-side roles (``screen``: :func:`screen_roles` of all ``pins``) of the
+    character-side ``roles``."""
     given = [np.asarray(pins[r], dtype=np.float64).reshape(2) for r in roles if r in pins]
     return {k for k, v in screen.items() if any(np.array_equal(v, g) for g in given)}
 
@@ -615,8 +615,8 @@ def _with_pins(rows, contour, limb_lms, pins, pinned, annotated) -> list[tuple]:
     u_con = arc_length_parameters(contour)
     ends = {r[3]: int(np.argmin(np.abs(np.mod(u_con - r[1] + 0.5, 1.0) - 0.5))) for r in rows}
     screen = screen_roles(pins)
-    keep = _pinned_screen_roles(pins, pinned)
-    by_annotation = _pinned_screen_roles(pins, annotated)
+    keep = _pinned_screen_roles(screen, pins, pinned)
+    by_annotation = _pinned_screen_roles(screen, pins, annotated)
     joints = {k: v for k, v in screen.items() if k in keep}
     found = {lm.name: lm for lm in limb_joint_landmarks(contour, joints, ends)}
     out = list(rows)

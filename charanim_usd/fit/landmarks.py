@@ -96,25 +96,30 @@ LANDMARK_ORDER: tuple[str, ...] = (
 )
 
 
+def _limb_joint_table() -> dict[str, tuple[str, str, str]]:
+    out = {}
+    for side, s in (("screen_left", -1), ("screen_right", 1)):
+        arcs = (
+            (("elbow", "elbow", "upper"), ("wrist", "hand", "upper"), "shoulder", "hand"),
+            (("wrist", "hand", "lower"), ("elbow", "elbow", "lower"), "hand", "armpit"),
+            (("knee", "knee", "outer"), ("ankle", "foot", "outer"), "armpit", "foot"),
+            (("ankle", "foot", "inner"), ("knee", "knee", "inner"), "foot", None),
+        )
+        for first, second, start, end in arcs:
+            a = f"{side}_{start}"
+            b = f"{side}_{end}" if end else "crotch"
+            pair = (first, second)
+            if s > 0:  # the screen-right side is walked the other way round
+                a, b, pair = b, a, pair[::-1]
+            for name, role, where in pair:
+                out[f"{side}_{name}_{where}"] = (f"{side}_{role}", a, b)
+    return out
+
+
 #: Landmark -> (joint role, first landmark of its arc, last landmark) for the limb-joint landmarks,
 #: screen sides; the arc is walked forward (counter-clockwise) and the landmarks of one arc are listed
 #: in that order.
-LIMB_JOINT_LANDMARKS: dict[str, tuple[str, str, str]] = {}
-for _side, _s in (("screen_left", -1), ("screen_right", 1)):
-    _arcs = (
-        (("elbow", "elbow", "upper"), ("wrist", "hand", "upper"), "shoulder", "hand"),
-        (("wrist", "hand", "lower"), ("elbow", "elbow", "lower"), "hand", "armpit"),
-        (("knee", "knee", "outer"), ("ankle", "foot", "outer"), "armpit", "foot"),
-        (("ankle", "foot", "inner"), ("knee", "knee", "inner"), "foot", None),
-    )
-    for _first, _second, _a, _b in _arcs:
-        a = f"{_side}_{_a}"
-        b = f"{_side}_{_b}" if _b else "crotch"
-        pair = (_first, _second)
-        if _s > 0:  # the screen-right side is walked the other way round
-            a, b, pair = b, a, pair[::-1]
-        for name, role, where in pair:
-            LIMB_JOINT_LANDMARKS[f"{_side}_{name}_{where}"] = (f"{_side}_{role}", a, b)
+LIMB_JOINT_LANDMARKS: dict[str, tuple[str, str, str]] = _limb_joint_table()
 
 
 def _full_order() -> tuple[str, ...]:

@@ -22,7 +22,7 @@ __all__ = [
     "contain_again",
     "lift_to_ground",
     "on_region",
-    "region_rings",
+    "REGION_RINGS",
     "repair_folds",
     "repair_folds_near",
 ]
@@ -30,15 +30,13 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def region_rings(n: int) -> int:
-    """How many rings around a problem a local repair takes in (``n``: the mesh's points): 8 at every
-    size. A fold the region's held border keeps in goes on to the whole mesh
-    (:func:`repair_folds_near`), and a clean-up that would leave more folds is not kept, so more
-    rings only cost: on the bundled template subdivided to 256k points, 16 rings (the 64k
-    region's width in the coarser mesh's units) gave the same folds (0), IoU (0.9991) and distances
-    from the full-mesh solve (median 0.39%, worst 7.3% of the height) as 8, for 4.1 s more of the
-    repair and clean-up (19.7 s against 15.6 s CPU)."""
-    return 8
+#: How many rings around a problem a local repair takes in, at every size. A fold the region's
+#: held border keeps in goes on to the whole mesh (:func:`repair_folds_near`), and a clean-up that
+#: would leave more folds is not kept, so more rings only cost: on the bundled template subdivided
+#: to 256k points, 16 rings (the 64k region's width in the coarser mesh's units) gave the same
+#: folds (0), IoU (0.9991) and distances from the full-mesh solve (median 0.39%, worst 7.3% of the
+#: height) as 8, for 4.1 s more of the repair and clean-up (19.7 s against 15.6 s CPU).
+REGION_RINGS = 8
 
 
 #: A region of more than this share of the mesh's vertices is the whole mesh (:func:`on_region`).
@@ -197,7 +195,7 @@ def _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped: int):
         before = int(np.count_nonzero(folded(r_xy, sub, f, rel)))
         return (*step(r_xy, sub, f, fixed, rel, embed, before), before)
 
-    out, (left, count, before) = on_region(local, rest_xy, xy, faces, loop, seed, region_rings(len(xy)))
+    out, (left, count, before) = on_region(local, rest_xy, xy, faces, loop, seed, REGION_RINGS)
     if not count:
         return xy, flipped, 0
     return out, flipped - before + left, count
@@ -285,7 +283,7 @@ def _lift(rest_xy, xy, faces, fixed, rel, ground, flipped, rounds, height):
 
 
 def repair_folds_near(rest_xy, xy, faces, loop):
-    """:func:`repair_folds` on the part of the mesh around its folded triangles (:func:`region_rings`
+    """:func:`repair_folds` on the part of the mesh around its folded triangles (:data:`REGION_RINGS`
     rings), the rest held: what a deformation folds is local, so the cost follows the folded area,
     not the mesh's size. What is still folded then goes to ``repair_folds`` on the whole mesh.
     Returns what ``repair_folds`` returns."""
@@ -297,7 +295,7 @@ def repair_folds_near(rest_xy, xy, faces, loop):
     def local(r_xy, sub, f, fixed, rel, embed):
         return repair_folds(r_xy, sub, f, fixed, warn=False, rel=rel, height=height)
 
-    out, (_, counts) = on_region(local, rest_xy, xy, faces, loop, bad, region_rings(len(xy)))
+    out, (_, counts) = on_region(local, rest_xy, xy, faces, loop, bad, REGION_RINGS)
     if folded(rest_xy, out, faces).any():  # what the held border kept in: the whole mesh, from there
         out, flipped, more = repair_folds(rest_xy, out, faces, loop)
         return out, flipped, {k: counts[k] + more[k] for k in counts}
