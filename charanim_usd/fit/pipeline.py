@@ -335,7 +335,8 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
         _as_stored(result)
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     drawn = result.drawing_pose
-    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or _untipped(result, drawn=drawn)):
+    untipped = _untipped(result, drawn=drawn) if posed else 0
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or untipped):
         # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
         # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
         # and the better one (fewer folds, then fewer such tips, then the higher IoU) is kept
@@ -347,11 +348,7 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
             rest.flipped,
             rest.iou,
         )
-        if (rest.flipped, _untipped(rest, drawn=drawn), -rest.iou) < (
-            result.flipped,
-            _untipped(result, drawn=drawn),
-            -result.iou,
-        ):
+        if (rest.flipped, _untipped(rest, drawn=drawn), -rest.iou) < (result.flipped, untipped, -result.iou):
             rest.parameters["poseRejected"] = {
                 "poseAngles": result.parameters["poseAngles"],
                 "flippedTriangles": int(result.flipped),
@@ -731,7 +728,7 @@ def deform_to_targets(
     front, faces, loop, targets, contour: Contour, proxy=None, clock: _Clock | None = None, parts=None
 ):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), the parts seen
-    end-on put on their outline's affine map (``parts``, an :class:`~charanim_usd.fit.endon.EndOnParts`),
+    end-on carried onto their outline by its warp (``parts``, an :class:`~charanim_usd.fit.endon.EndOnParts`),
     containment and fold repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left
     and the repair's counts."""
     clock = _Clock() if clock is None else clock
