@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from charanim_usd.fit.landmarks import joint_roles
 from charanim_usd.fit.pipeline import template_arrays
@@ -15,6 +16,7 @@ from charanim_usd.tools.pose_set import FIGURE_PX, PoseCase, draw_pose_case
 from charanim_usd.usd.template import read_template
 
 ROOT = Path(__file__).resolve().parents[1]
+INK_PX = 3  # the outline drawn round a posed drawing
 TEMPLATE = ROOT / "sample_stages" / "template_humanoid.usda"
 
 
@@ -192,6 +194,7 @@ def test_posed_fit_round_trip_through_the_stage(tpl, tmp_path):
 
     t, front, faces, ji, jw, joints, roles = tpl
     rgba, truth = draw_pose_case(t, PoseCase("down", arms=(-70, -70), legs=(4, 4)))
+    rgba[..., :3][ndimage.distance_transform_edt(rgba[..., 3] > 0.5) <= INK_PX] = 0.05  # an outline
     path = tmp_path / "down.png"
     write_image(path, rgba)
     pixels, info = read_image(path)
@@ -212,3 +215,25 @@ def test_posed_fit_round_trip_through_the_stage(tpl, tmp_path):
     iou, _ = projection_coverage(posed[:, :2], ffaces, result.contour.mask, result.contour.pixel_to_stage)
     assert iou > result.iou - 0.002
     np.testing.assert_allclose(posed, result.front_points, atol=1e-4 * t.height())
+    _the_outline_shell_is_made_at_rest(out, tmp_path, result.contour.pixel_to_stage)
+
+
+def _the_outline_shell_is_made_at_rest(fit, tmp_path, pixel_to_stage):
+    """The outline shell, skinned like its mesh, is inflated around the rest points the stage
+    authors (half the drawn line out), not around the drawing's pose the bake projects."""
+    from pxr import Usd, UsdGeom
+
+    from charanim_usd.layers.material import texture_character
+
+    result = texture_character(fit, tmp_path / "m.usda", resolution=128, backdrop=False)
+    assert len(result.outline_shells) == 1
+    stage = Usd.Stage.Open(str(tmp_path / "m.usda"))
+    shell = stage.GetPrimAtPath(result.outline_shells[0])
+    body = stage.GetPrimAtPath(str(shell.GetPath()).removesuffix("_Outline"))
+    a = np.asarray(UsdGeom.Mesh(body).GetPointsAttr().Get(), float)
+    b = np.asarray(UsdGeom.Mesh(shell).GetPointsAttr().Get(), float)
+    offset = np.linalg.norm(b - a, axis=1)
+    pixel = np.sqrt(abs(np.linalg.det(np.asarray(pixel_to_stage)[:2, :2])))
+    width = 0.5 * INK_PX * pixel  # the shell adds the half of the line that lies outside
+    assert 0.5 * width < np.median(offset) < 2 * width, (np.median(offset), width)
+    assert offset.max() < 6 * width, (offset.max(), width)  # the arms posed down would be 0.3 heights

@@ -518,7 +518,8 @@ def _author_backdrop(stage, out: Path, tpl, p2s, shape, arrays, plate_path, marg
 
 def _author_outline(stage, tpl, meshes, arrays, p2s, outline) -> list:
     """The outline shells (:mod:`charanim_usd.usd.outline`) of every mesh when the drawing has an
-    outline (``outline`` None) or when asked (True); returns their paths."""
+    outline (``outline`` None) or when asked (True), inflated around the mesh's rest points; returns
+    their paths."""
     from charanim_usd.core.geometry import transform_points
     from charanim_usd.texture.shell import inflate
     from charanim_usd.texture.strokes import srgb_to_linear
@@ -537,7 +538,9 @@ def _author_outline(stage, tpl, meshes, arrays, p2s, outline) -> list:
     for m, fm in zip(tpl.meshes, meshes):
         faces = np.asarray(fm.faces, dtype=np.int64)
         outward = faces[:, [0, 2, 1]] if fm.flip else faces
-        inflated, keep = inflate(fm.points, outward, width)
+        # the shell is skinned like its mesh, so it is made around the rest points, not around the
+        # drawing's pose the bake projects (``fm.points``, posed where the fit posed the template)
+        inflated, keep = inflate(tpl.to_front(m.points_bind), outward, width)
         local = transform_points(tpl.from_front(inflated), np.linalg.inv(m.geom_bind))
         prim, material = author_outline_shell(
             stage,
