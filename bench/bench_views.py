@@ -61,6 +61,7 @@ def measure(stage, times=(), colour=None):
         ink,
         band_px=band,
         posed_corners=[vs.posed[t] for t in times],
+        drawn_corners=vs.drawn,
     )
     return q, vs, ink
 
@@ -74,7 +75,7 @@ def extremities(vs, times):
             continue
         ratios = [
             extremity_detail(
-                c, vs.corner_st, vs.texture, vs.drawing, vs.pixel_to_stage, part, rest_corners=vs.corners
+                c, vs.corner_st, vs.texture, vs.drawing, vs.pixel_to_stage, part, rest_corners=vs.on_drawing
             )["ratio"]
             for c in [vs.corners] + [vs.posed[t] for t in times]
         ]

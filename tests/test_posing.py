@@ -225,7 +225,7 @@ def _the_outline_shell_is_made_at_rest(fit, tmp_path, pixel_to_stage):
 
     from charanim_usd.layers.material import texture_character
 
-    result = texture_character(fit, tmp_path / "m.usda", resolution=128, backdrop=False)
+    result = texture_character(fit, tmp_path / "m.usda", resolution=512, backdrop=False)
     assert len(result.outline_shells) == 1
     stage = Usd.Stage.Open(str(tmp_path / "m.usda"))
     shell = stage.GetPrimAtPath(result.outline_shells[0])
@@ -237,3 +237,22 @@ def _the_outline_shell_is_made_at_rest(fit, tmp_path, pixel_to_stage):
     width = 0.5 * INK_PX * pixel  # the shell adds the half of the line that lies outside
     assert 0.5 * width < np.median(offset) < 2 * width, (np.median(offset), width)
     assert offset.max() < 6 * width, (offset.max(), width)  # the arms posed down would be 0.3 heights
+    _the_view_measure_compares_the_drawn_pose(tmp_path / "m.usda")
+
+
+def _the_view_measure_compares_the_drawn_pose(textured):
+    """The view-quality measure, read off the written stage, compares the front with the drawing
+    in the pose the fit stored (the arms down), where the mesh lies on the drawing; at rest (the
+    T-pose) the arms fall on the background and the figure is meaningless."""
+    from charanim_usd.checks.views import view_quality
+    from charanim_usd.layers.view_stage import read_view_stage
+
+    vs = read_view_stage(textured)
+    assert vs.drawn is not None and vs.drawn.shape == vs.corners.shape
+    args = (vs.corner_st, vs.texture, vs.drawing, vs.mask, vs.pixel_to_stage, [0, 0, 0])
+    drawn = view_quality(vs.corners, *args, drawn_corners=vs.drawn, band_px=2 * INK_PX)
+    rest = view_quality(vs.corners, *args, band_px=2 * INK_PX)
+    # measured: 22,085 pixels against 20,442 (the arms hang where the T-pose leaves background), a
+    # mean error of 0.010 against 0.015 (the T-pose's arms over the drawing's shoulders and sides)
+    assert drawn.front_pixels > 1.05 * rest.front_pixels, (drawn.front_pixels, rest.front_pixels)
+    assert drawn.front_mae.mean() < 0.8 * rest.front_mae.mean(), (drawn.front_mae, rest.front_mae)

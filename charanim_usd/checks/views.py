@@ -308,8 +308,9 @@ def extremity_detail(
     size : int
     sigma : float
     rest_corners : (m, 3, 3) float, optional
-        The triangles at rest, where the drawing's reference is taken when ``corners`` is a pose
-        (default ``corners``).
+        The triangles in the pose that lies on the drawing (the bind pose, or the drawing's pose
+        where the fit posed the template), where the drawing's reference is taken and the scale
+        measured, when ``corners`` is another pose (default ``corners``).
 
     Returns
     -------
@@ -366,6 +367,7 @@ def view_quality(
     band_px: float = 0.0,
     detail_sigma: float = 0.005,
     posed_corners: list | None = None,
+    drawn_corners: np.ndarray | None = None,
 ) -> ViewQuality:
     """The three figures of the module's description for one textured character.
 
@@ -388,6 +390,10 @@ def view_quality(
     posed_corners : list of (m, 3, 3), optional
         More poses (e.g. mid-walk) whose side-facing area is measured too; their azimuth keys get
         a ``"@<index>"`` suffix.
+    drawn_corners : (m, 3, 3) float, optional
+        The triangles in the pose that lies on the drawing, where the fit posed the template like
+        the drawing (:attr:`charanim_usd.layers.view_stage.ViewStage.drawn`): the front fidelity
+        and the back's detail are compared with the drawing there (default ``corners``).
 
     Returns
     -------
@@ -398,7 +404,8 @@ def view_quality(
     tex = np.asarray(texture, dtype=np.float32)
     drawing = np.asarray(drawing, dtype=np.float64)[..., :3]
     mask = np.asarray(mask, dtype=bool)
-    (front, _), (back, back_facing) = _front_and_back(corners, corner_st, tex, pixel_to_stage, mask.shape)
+    on_drawing = corners if drawn_corners is None else np.asarray(drawn_corners, dtype=np.float64)
+    (front, _), (back, back_facing) = _front_and_back(on_drawing, corner_st, tex, pixel_to_stage, mask.shape)
     inner = ndimage.binary_erosion(mask, iterations=2)
     if band_px > 0:  # away from the silhouette's band and from the drawing's ink (the shell's lines)
         ink = np.linalg.norm(drawing - np.asarray(outline_colour, np.float64)[:3], axis=2) < 0.25

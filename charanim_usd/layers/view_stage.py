@@ -47,6 +47,11 @@ class ViewStage:
     extremities : dict
         ``"feet"``, ``"hands"`` -> (m,) bool: triangles all of whose corners are skinned mostly to
         a foot, toe or hand joint or a joint below one (:func:`extremity_joints`).
+    drawn : (m, 3, 3) float64 or None
+        The corners in the drawing's pose: where a fit posed the template like the drawing (its
+        stored ``poseAngles``), the bind pose skinned into those angles
+        (:func:`charanim_usd.fit.posing.pose_front`), the pose in which the mesh lies on the drawing;
+        None when the fit did not pose (the bind pose lies on it).
     """
 
     corners: np.ndarray
@@ -60,6 +65,12 @@ class ViewStage:
     outline_px: float
     time_range: tuple = field(default=(0.0, 0.0))
     extremities: dict = field(default_factory=dict)
+    drawn: np.ndarray | None = None
+
+    @property
+    def on_drawing(self) -> np.ndarray:
+        """(m, 3, 3) corners in the pose that lies on the drawing: :attr:`drawn`, else the bind pose."""
+        return self.corners if self.drawn is None else self.drawn
 
 
 def extremity_joints(names, parents, positions) -> dict:
@@ -158,7 +169,9 @@ def read_view_stage(path, times=()) -> ViewStage:
     """
     from pxr import Gf, Usd, UsdGeom, Vt
 
+    from charanim_usd.fit.posing import pose_front
     from charanim_usd.io.image import read_image
+    from charanim_usd.usd.fit_inputs import stored_pose_angles
     from charanim_usd.usd.outline import SHELL_SUFFIX, is_outline_shell
     from charanim_usd.usd.skinning import UsdSkelEvaluator
     from charanim_usd.usd.stage import open_stage
@@ -171,6 +184,8 @@ def read_view_stage(path, times=()) -> ViewStage:
     identity = Vt.Matrix4dArray([Gf.Matrix4d(1.0)] * n_joints)
     posed_xf = {t: evaluator.skinning_transforms(tpl.skeleton_path, [t])[0] for t in times}
     earliest = Usd.TimeCode.EarliestTime()
+    angles = stored_pose_angles(stage.GetPrimAtPath(tpl.skel_root_path))
+    drawn = []
     corners, posed, sts, colour, offsets, texture_path = [], {t: [] for t in times}, [], None, [], None
     joint_flags = extremity_joints(tpl.joint_names, tpl.parents, tpl.bind_transforms[:, 3, :3])
     extremities = {k: [] for k in joint_flags}
@@ -190,6 +205,8 @@ def read_view_stage(path, times=()) -> ViewStage:
         if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:  # inward winding: reverse
             tri_fv, tris = tri_fv[:, ::-1], tris[:, ::-1]
         corners.append(rest[tris])
+        if angles:
+            drawn.append(pose_front(tpl, rest, m.joint_indices, m.joint_weights, angles)[tris])
         dominant = _dominant_joint(m)
         for k, flag in joint_flags.items():
             extremities[k].append(flag[dominant][tris].all(axis=1))
@@ -219,6 +236,7 @@ def read_view_stage(path, times=()) -> ViewStage:
         outline_px=float(np.mean(offsets)) / pixel if offsets else 0.0,
         time_range=(float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())),
         extremities={k: np.concatenate(v) for k, v in extremities.items()},
+        drawn=np.concatenate(drawn) if drawn else None,
     )
 
 
