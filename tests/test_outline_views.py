@@ -406,3 +406,26 @@ def test_the_outline_shell_is_read_as_a_shell_and_does_not_stand_on_the_ground(r
     assert lowest_shell < lowest_body  # the shell reaches below the soles: the height it would add
     assert float(points[:, 1].min()) == lowest_body
     assert ji.shape == jw.shape == (len(points), ji.shape[1])
+
+
+def test_detail_between_two_parts_found_on_grainy_paper():
+    """A photographed drawing's detail: a button on the line between two coloured halves (enclosed by
+    the inside, by neither half alone) is detail; a stripe running to the silhouette is not; the
+    paper's grain (noise of 0.06 per pixel, 4 pixels per analysis pixel) makes no detail."""
+    from charanim_usd.texture.strokes import fine_detail
+
+    h, w = 900, 1200
+    yy, xx = np.mgrid[0:h, 0:w]
+    mask = ((xx - 600) / 500.0) ** 2 + ((yy - 450) / 400.0) ** 2 <= 1.0
+    img = np.where((xx < 600)[..., None], SKIN, STRIPE).astype(np.float32)
+    stripe = mask & (np.abs(yy - 650) < 25)
+    img[stripe] = [0.85, 0.2, 0.2]
+    button = (xx - 600) ** 2 + (yy - 350) ** 2 <= 30**2
+    img[button] = INK
+    img += np.random.default_rng(3).normal(0.0, 0.06, img.shape).astype(np.float32)
+    detail = fine_detail(np.clip(img, 0, 1), mask)
+    assert detail[button].mean() > 0.95
+    core = stripe & (np.abs(yy - 650) < 12)  # its edges' blended colours may go with the fill
+    assert detail[core].mean() < 0.02, detail[core].mean()
+    rest = mask & ~ndimage.binary_dilation(button | stripe, iterations=12)
+    assert detail[rest].mean() < 0.02, detail[rest].mean()

@@ -17,11 +17,14 @@ the ring are the outline strokes, and their mean thickness (area over ring lengt
 cap) is the line width. A drawing whose ring holds many colours (flat-shaded parts running up to
 the silhouette) has no outline.
 
-Fine detail: the image (outline removed) is quantised to a few colours (k-means), split into
-connected regions, and a region is detail when a single other region encloses it (its outer ring
-lies at >= 85 % in that region) and it is smaller than ``detail_area`` of the silhouette, or when
-it is tiny (noise). Stripes, belts and other bands that touch several regions or the outside are
-kept: the back keeps each part's colours and large patterns but not its interior detail.
+Fine detail: the image (outline removed), averaged over the analysis grid's cells and median
+filtered (a paper's grain is no region), is quantised to a few colours (k-means, centres closer
+than :data:`COLOUR_MERGE` taken as one), split into
+connected regions, and a region is detail when the inside encloses it (less than 10 % of its
+outer ring lies outside the silhouette: an eye on a face, a button between two stripes) and it is
+smaller than ``detail_area`` of the silhouette, or when it is tiny (noise). Stripes, belts and
+other bands that run to the silhouette are kept: the back keeps each part's colours and large
+patterns but not its interior detail.
 
 All fills are OpenImageIO's push-pull (:func:`charanim_usd.texture.plate.pushpull_fill`).
 """
@@ -33,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 from scipy.cluster.vq import kmeans2
+from scipy.sparse.csgraph import connected_components
 
 from charanim_usd.texture.images import image_and_mask
 from charanim_usd.texture.plate import pushpull_fill
@@ -58,6 +62,8 @@ BACK_SOFTNESS = 0.02
 SIDE_COARSE = 2
 #: Share of its surroundings' contrast to the ink by which a faint ink pixel is darker than them.
 FAINT_SHARE = 0.35
+#: k-means colours of the detail's quantisation closer than this (RGB in [0, 1]) are one colour.
+COLOUR_MERGE = 0.1
 #: Largest colour distance (RGB in [0, 1]) of an ink pixel from the outline colour.
 INK_TOLERANCE = 0.22
 
@@ -253,26 +259,22 @@ def _margin(line, mask, depth, deepest):
     return thin[labels] & free
 
 
-def _outer_ring_owner(labels, n, outside_label, examine):
-    """Per region: the region that holds >= 85 % of its outer ring, else -1 (index 0 unused).
-    Only regions with ``examine[i]`` are looked at."""
-    owner = np.full(n + 1, -1, dtype=np.int64)
+def _enclosed(labels, n, outside_label, examine, outside_share: float = 0.1):
+    """Per region (index 0 unused): whether less than ``outside_share`` of its outer ring lies
+    outside the silhouette, i.e. the inside encloses it (one region or several: an eye on a face,
+    a button on the line between two stripes). Only regions with ``examine[i]`` are looked at."""
+    enclosed = np.zeros(n + 1, dtype=bool)
     grow = np.ones((3, 3), bool)
     for i, sl in enumerate(ndimage.find_objects(labels), start=1):
-        if sl is None or not examine[i]:
+        if sl is None or i > n or not examine[i]:
             continue
         sl = tuple(slice(max(s.start - 2, 0), s.stop + 2) for s in sl)
         sub = labels[sl]
         filled = ndimage.binary_fill_holes(sub == i)
         ring = ndimage.binary_dilation(filled, grow, iterations=2) & ~filled
         around = sub[ring]
-        if around.size == 0:
-            continue
-        counts = np.bincount(around, minlength=n + 1)
-        top = int(np.argmax(counts))
-        if top != outside_label and counts[top] >= 0.85 * around.size:
-            owner[i] = top
-    return owner
+        enclosed[i] = around.size > 0 and float((around == outside_label).mean()) < outside_share
+    return enclosed
 
 
 def fine_detail(
@@ -300,8 +302,12 @@ def fine_detail(
     img, mask = image_and_mask(image, mask, "detail", dtype=np.float32)
     h, w = mask.shape
     step = _analysis_step((h, w), scale_px)
-    small = img[::step, ::step, :3]
-    m_small = mask[::step, ::step]
+    hh, ww = h // step * step, w // step * step
+    # each analysis pixel the mean of its cell and a 3 x 3 median over those: a photographed
+    # paper's grain and a pen's speckle are not regions of their own
+    small = img[:hh, :ww, :3].reshape(hh // step, step, ww // step, step, 3).mean(axis=(1, 3))
+    small = ndimage.median_filter(small, size=(3, 3, 1), mode="nearest")
+    m_small = mask[:hh, :ww].reshape(hh // step, step, ww // step, step).mean(axis=(1, 3)) > 0.5
     if m_small.sum() < 16:
         return np.zeros(mask.shape, dtype=bool)
     pix = small[m_small].astype(np.float64)
@@ -310,8 +316,11 @@ def fine_detail(
     k = int(min(colours, len(np.unique(np.round(sample * 64), axis=0))))
     centres, _ = kmeans2(sample, k, minit="++", seed=rng)
     d = ((pix[:, None, :] - centres[None]) ** 2).sum(axis=2)
+    # k-means splits one noisy colour into several: centres closer than COLOUR_MERGE are one colour
+    close = np.linalg.norm(centres[:, None] - centres[None], axis=2) < COLOUR_MERGE
+    k, group = connected_components(close, directed=False)
     quant = np.full(m_small.shape, -1, dtype=np.int64)
-    quant[m_small] = np.argmin(d, axis=1)
+    quant[m_small] = group[np.argmin(d, axis=1)]
     labels = np.zeros(m_small.shape, dtype=np.int64)
     n = 0
     for c in range(k):
@@ -325,11 +334,11 @@ def fine_detail(
     ids = np.arange(n + 2)
     region = (ids <= n) & (ids > 0)
     tiny = region & (area < 0.0004 * total)
-    owner = _outer_ring_owner(labels, outside, outside, region & ~tiny & (area < detail_area * total))
-    detail_ids = tiny | (owner >= 0)
+    detail_ids = tiny | _enclosed(labels, outside, outside, region & ~tiny & (area < detail_area * total))
     small_detail = detail_ids[labels]
     small_detail = ndimage.binary_fill_holes(small_detail) & m_small
-    full = np.repeat(np.repeat(small_detail, step, axis=0), step, axis=1)[:h, :w]
+    full = np.zeros((h, w), dtype=bool)
+    full[:hh, :ww] = np.repeat(np.repeat(small_detail, step, axis=0), step, axis=1)
     full = ndimage.binary_dilation(full, np.ones((3, 3), bool), iterations=max(1, step // 2 + 1))
     return full & mask
 
