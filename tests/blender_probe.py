@@ -5,8 +5,9 @@ Run as a script in its own process, so that Blender's own USD libraries never me
     python tests/blender_probe.py STAGE OUT.npz FRAME [FRAME ...]
 
 ``OUT.npz`` holds ``report`` (a JSON text: scene frame rate and range, objects, bones with their rest
-heads and tails in the armature's space, each mesh's vertex groups, the images its materials use and
-whether they loaded, each armature's action range) and, per mesh ``i`` and frame ``f``,
+heads and tails in the armature's space, each mesh's vertex groups, the images its materials use,
+which inputs they feed and whether they loaded, its Principled BSDFs' base colour and emission
+strength, each armature's action range) and, per mesh ``i`` and frame ``f``,
 ``points_<i>_<f>``: the evaluated (armature-deformed) vertices in the stage's own coordinates, that is
 with the transforms of the importer's top-level object (the up-axis and units conversion) undone.
 """
@@ -41,10 +42,28 @@ def _images(mesh) -> list:
                 found.append(
                     {
                         "material": mat.name,
+                        "feeds": sorted(link.to_socket.name for link in node.outputs["Color"].links),
                         "file": bpy.path.abspath(img.filepath),
                         "packed": img.packed_file is not None,
                         "size": list(img.size),
                         "has_data": bool(img.has_data) or img.size[0] > 0,
+                    }
+                )
+    return found
+
+
+def _base_colours(mesh) -> list:
+    """Each Principled BSDF's unconnected Base Color and its Emission Strength."""
+    found = []
+    for mat in mesh.data.materials:
+        for node in mat.node_tree.nodes if mat is not None and mat.node_tree is not None else []:
+            if node.type == "BSDF_PRINCIPLED":
+                base = node.inputs["Base Color"]
+                found.append(
+                    {
+                        "material": mat.name,
+                        "base": None if base.is_linked else list(base.default_value)[:3],
+                        "emission_strength": float(node.inputs["Emission Strength"].default_value),
                     }
                 )
     return found
@@ -91,6 +110,7 @@ def main(stage: str, out: str, frames: list) -> None:
                 "vertex_groups": [g.name for g in ob.vertex_groups],
                 "modifiers": [m.type for m in ob.modifiers],
                 "images": _images(ob),
+                "base_colours": _base_colours(ob),
                 "vertices": len(ob.data.vertices),
             }
         )

@@ -271,3 +271,28 @@ def test_moved_usdz_imports_whole(blender, tmp_path):
     # Blender unpacks a usdz's textures beside it (its default textures mode)
     _check_import(report, points, expected, package.parent)
     assert len(report["armatures"][0]["bones"]) == 25
+
+
+def test_photographed_drawings_backdrop_is_emissive_in_blender(blender, realdata, tmp_path):
+    """A photographed drawing's backdrop card (char1: a mask, the paper around the figure) imports
+    into Blender as an emissive card: the plate image feeds the Principled BSDF's Emission Color at
+    strength 1 over a black base, as ``charanim preview`` draws it (unlit, not black); the character
+    takes its texture as Base Color."""
+    from charanim_usd.layers.fit import fit_character
+    from charanim_usd.layers.material import texture_character
+
+    drawing = realdata / "images" / "char1"
+    fit = tmp_path / "fit.usdc"
+    fit_character(SAMPLES / "template_humanoid.usda", drawing / "texture.png", fit, mask=drawing / "mask.png")
+    result = texture_character(fit, tmp_path / "m.usda", resolution=128)
+    assert result.backdrop_prim is not None
+    report, _ = _probe(blender, tmp_path / "m.usda", tmp_path, frames=(0,))
+    meshes = {m["name"]: m for m in report["meshes"]}
+    card = meshes[result.backdrop_prim.rsplit("/", 1)[-1]]
+    (image,) = card["images"]
+    assert Path(image["file"]).name == result.backdrop_path.name and image["has_data"]
+    assert image["feeds"] == ["Emission Color"], image
+    (bsdf,) = card["base_colours"]
+    assert bsdf["emission_strength"] == 1.0 and bsdf["base"] == [0.0, 0.0, 0.0], bsdf
+    body = next(m for m in report["meshes"] if m is not card and m["images"])
+    assert [i["feeds"] for i in body["images"]] == [["Base Color"]]
