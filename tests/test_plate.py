@@ -78,3 +78,26 @@ def test_bad_masks():
         make_plate(img, np.ones((5, 10), bool))
     with pytest.raises(ImageError, match="unknown method"):
         make_plate(img, disc(10, 10, 5, 5, 2), method="magic")
+
+
+def test_fill_on_a_coarser_grid_matches_the_full_size_fill():
+    """fill_holes on a grid of cells (a 600 x 450 image on at most 100 pixels a side: 6 x 6 cells,
+    padded by the edge) leaves every pixel outside the hole as it was and fills the hole about as
+    close to the true smooth field as the push-pull fill at full size, also where the image is not
+    a whole number of cells and the hole runs off its edge."""
+    from charanim_usd.texture.plate import fill_holes, pushpull_fill
+
+    h, w = 453, 601
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    img = np.stack([xx / w, yy / h, np.sin(xx / 90.0) * 0.5 + 0.5], axis=-1).astype(np.float32)
+    hole = ((xx - 300) / 140) ** 2 + ((yy - 220) / 110) ** 2 <= 1.0
+    hole |= (xx > 560) & (yy > 400)  # a hole at the corner, in the cells past the image's edge
+    coarse = fill_holes(img, hole, work_px=100)
+    assert np.array_equal(coarse[~hole], img[~hole])
+    full = pushpull_fill(img, hole)
+    # against the field itself: measured mean 0.071 against 0.061, largest 0.24 against 0.20
+    err_coarse, err_full = (np.abs(f[hole] - img[hole]).max(axis=1) for f in (coarse, full))
+    assert err_coarse.mean() < 1.3 * err_full.mean(), (err_coarse.mean(), err_full.mean())
+    assert err_coarse.max() < 1.3 * err_full.max(), (err_coarse.max(), err_full.max())
+    same = fill_holes(img, hole, work_px=1000)  # one grid cell per pixel: the full-size fill itself
+    np.testing.assert_allclose(same[hole], full[hole], atol=1e-6)

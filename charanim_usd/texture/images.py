@@ -7,7 +7,7 @@ from scipy import ndimage
 
 from charanim_usd.errors import ImageError
 
-__all__ = ["image_and_mask", "rgb", "transparent_outside"]
+__all__ = ["image_and_mask", "rgb", "transparent_outside", "upsample"]
 
 
 def image_and_mask(image, mask, what: str, dtype=None):
@@ -72,3 +72,25 @@ def transparent_outside(mask: np.ndarray, alpha: np.ndarray, margin: int = 3) ->
     """
     outside = ~ndimage.binary_dilation(mask, iterations=margin)
     return bool(outside.any() and float(np.mean(alpha[outside] < 1.0 / 255.0)) > 0.99)
+
+
+def upsample(small, shape):
+    """A smaller image (h, w, C) back to ``shape`` (H, W) by bilinear interpolation between pixel
+    centres (edges clamped): (H, W, C) float32."""
+    h, w = shape[:2]
+    sh, sw = small.shape[:2]
+
+    def axis(n, m):
+        c = np.clip((np.arange(n) + 0.5) * (m / n) - 0.5, 0, m - 1)
+        i0 = np.floor(c).astype(np.int64)
+        i1 = np.minimum(i0 + 1, m - 1)
+        return i0, i1, (c - i0).astype(np.float32)
+
+    y0, y1, fy = axis(h, sh)
+    x0, x1, fx = axis(w, sw)
+    s = np.asarray(small, dtype=np.float32)
+    rows = s[:, x0] * (1 - fx)[None, :, None] + s[:, x1] * fx[None, :, None]  # (sh, W, C)
+    out = rows[y0]
+    out *= (1 - fy)[:, None, None]
+    out += rows[y1] * fy[:, None, None]
+    return out

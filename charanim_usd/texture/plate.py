@@ -4,7 +4,8 @@ The method cuts the character out of the image and inpaints where it was, so tha
 character can play in front of its own drawing's background. The mask is dilated a few pixels (the
 anti-aliased outline and pencil strokes around it belong to the character), then the hole is filled
 with OpenImageIO's push-pull hole filling (``ImageBufAlgo.fillholes_pushpull``: a pyramid of
-alpha-weighted downsamplings, pulled back up; Gortler et al. 1996's push-pull). scikit-image's
+alpha-weighted downsamplings, pulled back up; Gortler et al. 1996's push-pull), on a grid of at most
+:data:`FILL_PX` pixels a side (:func:`fill_holes`). scikit-image's
 biharmonic inpainting (``method="biharmonic"``) is offered for comparison; ``bench/bench_texture.py``
 measures both (time, and error on a hole cut in known background).
 """
@@ -17,7 +18,13 @@ from scipy import ndimage
 from charanim_usd.errors import ImageError
 from charanim_usd.texture.images import image_and_mask
 
-__all__ = ["make_plate", "hole_mask", "pushpull_fill"]
+__all__ = ["make_plate", "hole_mask", "fill_holes", "pushpull_fill"]
+
+#: Longest side, in pixels, of the grid :func:`fill_holes` fills on: a larger image is filled on the
+#: means of square cells of its pixels (a cell known when all its pixels are) and the fill scaled
+#: back bilinearly. A push-pull fill is smooth, so a 12-megapixel photograph's holes come out alike
+#: at 36 times less cost.
+FILL_PX = 768
 
 
 def hole_mask(mask: np.ndarray, dilate: int = 3) -> np.ndarray:
@@ -58,7 +65,7 @@ def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str
     if hole.all():
         raise ImageError("plate: the (dilated) mask covers the whole image; no background to fill from")
     if method == "pushpull":
-        filled = pushpull_fill(img, hole)
+        filled = fill_holes(img, hole)
     elif method == "biharmonic":
         from skimage.restoration import inpaint_biharmonic
 
@@ -70,6 +77,40 @@ def make_plate(image: np.ndarray, mask: np.ndarray, dilate: int = 3, method: str
     plate = img.copy()
     plate[hole] = np.clip(filled[hole], lo, hi)
     return plate
+
+
+def fill_holes(img: np.ndarray, hole: np.ndarray, work_px: int = FILL_PX) -> np.ndarray:
+    """``img`` (H, W, C) with ``hole`` (H, W) bool push-pull filled from the pixels outside it, on a
+    grid of at most ``work_px`` pixels a side (:data:`FILL_PX`).
+
+    Returns (H, W, C) float32, equal to ``img`` outside the hole. Where the image is larger, it is
+    averaged over cells of ``f x f`` pixels (``f = ceil(longest side / work_px)``; the image padded
+    by its edge to whole cells), a cell is known when none of its pixels is in the hole, the cells
+    are filled by :func:`pushpull_fill` and the fill is scaled back by bilinear interpolation
+    (:func:`charanim_usd.texture.images.upsample`) into the hole's pixels. When no cell is known
+    (a hole through every cell) the image is filled at its own size.
+    """
+    from charanim_usd.texture.images import upsample
+
+    img = np.asarray(img, dtype=np.float32)
+    hole = np.asarray(hole, dtype=bool)
+    h, w = hole.shape
+    f = max(1, int(np.ceil(max(h, w) / float(work_px))))
+    if f > 1:
+        ph, pw = -h % f, -w % f
+        padded = np.pad(img, ((0, ph), (0, pw), (0, 0)), mode="edge")
+        cells = np.pad(hole, ((0, ph), (0, pw)), mode="edge")
+        gh, gw = (h + ph) // f, (w + pw) // f
+        cells = cells.reshape(gh, f, gw, f).any(axis=(1, 3))
+        if not cells.all():
+            small = padded.reshape(gh, f, gw, f, -1).mean(axis=(1, 3))
+            filled = upsample(pushpull_fill(small, cells), (h + ph, w + pw))[:h, :w]
+            out = img.copy()
+            out[hole] = filled[hole]
+            return out
+    out = img.copy()
+    out[hole] = pushpull_fill(img, hole)[hole]
+    return out
 
 
 def pushpull_fill(img: np.ndarray, hole: np.ndarray) -> np.ndarray:

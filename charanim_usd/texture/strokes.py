@@ -26,7 +26,7 @@ smaller than ``detail_area`` of the silhouette, or when it is tiny (noise). Stri
 other bands that run to the silhouette are kept: the back keeps each part's colours and large
 patterns but not its interior detail.
 
-All fills are OpenImageIO's push-pull (:func:`charanim_usd.texture.plate.pushpull_fill`).
+All fills are OpenImageIO's push-pull (:func:`charanim_usd.texture.plate.fill_holes`).
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ from scipy import ndimage
 from scipy.cluster.vq import kmeans2
 from scipy.sparse.csgraph import connected_components
 
-from charanim_usd.texture.images import image_and_mask
-from charanim_usd.texture.plate import pushpull_fill
+from charanim_usd.texture.images import image_and_mask, upsample
+from charanim_usd.texture.plate import fill_holes
 
 __all__ = [
     "Outline",
@@ -378,38 +378,16 @@ def find_strokes(image: np.ndarray, mask: np.ndarray, *, outline: bool | None = 
         detail=detail,
         front=front,
         clean=clean,
-        side=_upsample(side_small, mask.shape),
+        side=upsample(side_small, mask.shape),
         side_px=5 * coarse,
         side_inset=max(3, 5 * step),
-        back=_upsample(back_small, mask.shape),
+        back=upsample(back_small, mask.shape),
     )
 
 
 def _analysis_step(shape, scale_px: int = 384) -> int:
     """The stride that brings an image's longer side to at most ``scale_px`` pixels."""
     return max(1, int(np.ceil(max(shape[:2]) / float(scale_px))))
-
-
-def _upsample(small, shape):
-    """A smaller image (h, w, C) back to ``shape`` (H, W) by bilinear interpolation between pixel
-    centres (edges clamped): (H, W, C) float32."""
-    h, w = shape[:2]
-    sh, sw = small.shape[:2]
-
-    def axis(n, m):
-        c = np.clip((np.arange(n) + 0.5) * (m / n) - 0.5, 0, m - 1)
-        i0 = np.floor(c).astype(np.int64)
-        i1 = np.minimum(i0 + 1, m - 1)
-        return i0, i1, (c - i0).astype(np.float32)
-
-    y0, y1, fy = axis(h, sh)
-    x0, x1, fx = axis(w, sw)
-    s = np.asarray(small, dtype=np.float32)
-    rows = s[:, x0] * (1 - fx)[None, :, None] + s[:, x1] * fx[None, :, None]  # (sh, W, C)
-    out = rows[y0]
-    out *= (1 - fy)[:, None, None]
-    out += rows[y1] * fy[:, None, None]
-    return out
 
 
 def without_outline(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -422,24 +400,7 @@ def without_outline(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def _fill(img, hole):
-    """``img`` with ``hole`` push-pull filled from the pixels outside it (unchanged there).
-
-    An image over 768 pixels is filled at half resolution (a 2 x 2 cell is known when all its
-    pixels are), the fill scaled back linearly: the fill is smooth, and push-pull costs 4 times less.
-    """
+    """``img`` with ``hole`` filled from the pixels outside it (:func:`charanim_usd.texture.plate.fill_holes`)."""
     if not hole.any() or hole.all():
         return img
-    h, w = hole.shape
-    if max(h, w) > 768 and not (hole[: h // 2 * 2 : 2, : w // 2 * 2 : 2]).all():
-        hh, ww = h // 2 * 2, w // 2 * 2
-        cells = hole[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2).any(axis=(1, 3))
-        small = img[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2, -1).mean(axis=(1, 3))
-        if cells.all():
-            filled = pushpull_fill(img, hole)
-        else:
-            filled = _upsample(pushpull_fill(small, cells), hole.shape)
-    else:
-        filled = pushpull_fill(img, hole)
-    out = img.copy()
-    out[hole] = filled[hole]
-    return out
+    return fill_holes(img, hole)
