@@ -150,7 +150,8 @@ def tri_areas(t):
 )
 def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, rig, char):
     """Counted from the written stage against the template's own stage, both read with pxr, in the
-    pose the fit was made in (a posed fit's ``poseAngles``: on the drawing); carried back to the
+    pose the fit was made in (a posed fit's ``poseAngles``: on the drawing; the template in the pose
+    it started from, ``poseStartAngles``); carried back to the
     rest pose, a posed fit turns over at most a few triangles where the blend of two joints' turns
     squeezes the mesh (the inverse of each vertex's blended transform)."""
     template_path = (
@@ -164,7 +165,11 @@ def test_no_front_facing_triangle_is_turned_over(realdata, samples, tmp_path, ri
     out = tmp_path / "fit.usdc"
     result = fit_character(template, image, out, mask=mask)
     angles = result.parameters.get("poseAngles")
-    rest = tri_areas(stage_front_triangles(template_path, template, angles))
+    # the template in the pose the fit started from (``poseStartAngles``, as the quality rule takes
+    # it); the fitted rest skinned into the stored ``poseAngles``, re-solved on the fitted joints
+    # (char1's legs: 37 and 25 degrees to start, 52 and 41 stored), lies on the drawing
+    start = result.parameters.get("poseStartAngles", angles)
+    rest = tri_areas(stage_front_triangles(template_path, template, start))
     fitted = tri_areas(stage_front_triangles(out, template, angles))
     assert np.all(np.isfinite(fitted))
     front_facing = rest > 1e-6 * np.abs(rest).max()
