@@ -7,7 +7,7 @@ import pytest
 
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 from charanim_usd.fit.barrier import _THETA, _Barrier, _chi, _eigensystem, _fatten, barrier_untangle
-from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, reembed, untangle
+from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, pull_towards, reembed, untangle
 
 
 def grid(nx=8, ny=7):
@@ -525,3 +525,38 @@ def test_barrier_energy_of_some_components_is_theirs_in_the_whole():
         np.testing.assert_array_equal(gk[dofs], g[dofs])
         np.testing.assert_array_equal(Hk.toarray()[np.ix_(dofs, dofs)], H.toarray()[np.ix_(dofs, dofs)])
         np.testing.assert_array_equal(bar.energy(x, eps, 2, comps=comps), Ek)
+
+
+def test_pull_towards_stops_where_a_triangle_would_thin_past_the_margin():
+    """One interior vertex of a unit grid pulled 3 cells right: its right neighbours' lines stop it
+    short of the column x = 4 (every triangle keeps at least the 2% margin of its rest area); a vertex
+    pulled half a cell down and left gets there; nothing turns over and the pins stay."""
+    P, F, idx, boundary = grid()
+    v, w = idx[3, 3], idx[5, 5]
+    goal = np.array([P[v] + [3.0, 0.0], P[w] + [-0.5, -0.5]])
+    Y, reached = pull_towards(P, P, F, boundary, np.array([v, w]), goal)
+    assert reached.tolist() == [False, True]
+    np.testing.assert_allclose(Y[w], goal[1])
+    assert 3.5 < Y[v, 0] < 4.0 and Y[v, 1] == P[v, 1]  # on its straight path, past half the way
+    assert signed_areas(Y, F).min() > 0.0
+    np.testing.assert_array_equal(Y[boundary], P[boundary])
+    rest = np.setdiff1d(np.arange(len(P)), [v, w])
+    np.testing.assert_array_equal(Y[rest], P[rest])
+
+
+def test_pull_towards_never_adds_a_fold():
+    """Random pulls of a folded grid: the folded count never grows, pinned vertices never move."""
+    P, F, idx, boundary = grid(9, 8)
+    rng = np.random.default_rng(3)
+    X = P + rng.normal(scale=0.35, size=P.shape)
+    X[boundary] = P[boundary]
+    before = int(folded(P, X, F).sum())
+    moving = rng.choice(len(P), size=25, replace=False)
+    goal = X[moving] + rng.normal(scale=2.0, size=(25, 2))
+    Y, reached = pull_towards(P, X, F, boundary, moving, goal)
+    assert int(folded(P, Y, F).sum()) <= before
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+    assert reached[np.isin(moving, boundary)].all()  # pinned ones count as done, unmoved
+    np.testing.assert_allclose(
+        Y[moving[reached & ~np.isin(moving, boundary)]], goal[reached & ~np.isin(moving, boundary)]
+    )

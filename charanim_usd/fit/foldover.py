@@ -56,6 +56,7 @@ __all__ = [
     "folds_per_group",
     "reembed",
     "untangle",
+    "pull_towards",
     "contain",
     "ear_targets",
 ]
@@ -431,6 +432,86 @@ def untangle(
         area[touched] = signed_areas(xy, F[touched])
         bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
+
+
+def pull_towards(
+    rest_xy, xy, faces, fixed, moving, goal, rounds: int = 12, margin: float = 0.02, rel: float = 1e-6
+):
+    """Move vertices ``moving`` (q,) towards ``goal`` (q, 2), each as far along its straight path as
+    its front-facing triangles allow: monotone, like :func:`untangle` (a triangle that is
+    counter-clockwise keeps at least ``margin`` times its rest area, scaled as there, or its current
+    area if smaller; a turned-over one gets no worse), so no triangle turns over and the fold count
+    cannot grow.
+
+    Per round an independent set of the vertices still short of their goal (no two on a common
+    front-facing triangle, Luby's random priorities) moves at once; a move of one vertex can make
+    room for its neighbour's in the next round. The cost is that of the moving vertices' stars per
+    round, not the mesh's.
+
+    Parameters
+    ----------
+    rest_xy, xy : ndarray, shape (n, 2)
+        Projected rest points (front-facing test, as :func:`folded`) and the points; ``xy`` is not
+        modified.
+    faces : ndarray of int, shape (m, 3)
+    fixed : ndarray of int
+        Vertices that must not move (dropped from ``moving``).
+    moving : ndarray of int, shape (q,)
+    goal : ndarray, shape (q, 2)
+    rounds, margin, rel
+        Round bound; margin and front-facing threshold as in :func:`untangle`.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+    reached : ndarray of bool, shape (q,)
+        Whether each vertex got to its goal (a fixed one counts as done, where it is).
+    """
+    rest_xy, xy, faces, front, s0 = prepare(rest_xy, xy, faces, rel)
+    n = len(xy)
+    moving = np.asarray(moving, dtype=np.int64)
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1, 2)
+    free = ~vertex_flags(n, fixed)[moving]
+    reached = ~free
+    F = faces[front]
+    area = signed_areas(xy, F)
+    scale2 = np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300)
+    tau = margin * s0[front] * scale2
+    ptr, face_of, corner_of = _incidence(F, n)
+    adj = _Rows(_adjacency(F, n))
+    rng = np.random.default_rng(0)
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[moving] = np.arange(moving.size)
+    for _ in range(rounds):
+        left = np.flatnonzero(~reached)
+        if not left.size:
+            break
+        cv = moving[left]
+        prio = np.zeros(n)
+        prio[cv] = rng.random(cv.size) + 1.0
+        sub_ptr, sub_idx = adj.rows(cv)
+        nb = np.zeros(cv.size)
+        has = np.diff(sub_ptr) > 0
+        if len(sub_idx):
+            nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
+        sel = cv[prio[cv] > nb]
+        f, N, c, valid = _half_planes(xy, F, sel, ptr, face_of, corner_of, tau)
+        P = xy[sel]
+        d = goal[slot[sel]] - P
+        g0 = np.einsum("mkd,md->mk", N, P) - c
+        nd = np.einsum("mkd,md->mk", N, d)
+        # the slack each half-plane has left; none for a triangle already under the margin (turned
+        # over, or so thin that rounding decides its sign): it may not get thinner
+        slack = np.where(area[f] > tau[f], np.maximum(g0, 0.0), 0.0)
+        lim = np.where(valid & (nd < 0), slack / np.where(nd < 0, -nd, 1.0), np.inf)
+        step = np.minimum(1.0, lim.min(axis=1, initial=np.inf))
+        full = step >= 1.0
+        step = np.where(full, 1.0, 0.9 * step)  # short of a blocking line: rounding keeps it positive
+        xy[sel] = P + step[:, None] * d
+        reached[slot[sel[full]]] = True
+        touched = unique(f[valid])
+        area[touched] = signed_areas(xy, F[touched])
+    return xy, reached
 
 
 def _within_ring(P: np.ndarray, new: np.ndarray, xy: np.ndarray, ring, has: np.ndarray) -> np.ndarray:

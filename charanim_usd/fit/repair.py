@@ -16,7 +16,15 @@ from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 from charanim_usd.core.raster import covered_pixels, mask_iou
 from charanim_usd.fit.barrier import barrier_untangle, character_height
-from charanim_usd.fit.foldover import contain, folded, grow_region, reembed, untangle, vertex_flags
+from charanim_usd.fit.foldover import (
+    contain,
+    folded,
+    grow_region,
+    pull_towards,
+    reembed,
+    untangle,
+    vertex_flags,
+)
 
 __all__ = [
     "contain_again",
@@ -158,16 +166,16 @@ def _moved_faces(faces: np.ndarray, before: np.ndarray, after: np.ndarray) -> np
     return np.any(before != after, axis=1)[faces].any(axis=1)
 
 
-def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int = 3, keep_iou: bool = True):
+def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, keep_iou: bool = True):
     """The fold repair's last resort (the barrier method) may push free vertices out of the drawing's
-    silhouette; pull them back in (:func:`contain`) and untangle what that turns over, kept when it
-    leaves no more turned-over triangles than before.
+    silhouette; pull them back in, each towards its nearest inside point (:func:`contain`) only as
+    far as its front-facing triangles allow (:func:`pull_towards`).
 
-    When the local untangler alone leaves more, the barrier method untangles it and its result is
-    pulled in and untangled again (up to ``rounds`` times in all); that result is kept only when it
-    leaves no more turned-over triangles, fewer vertices outside and, with ``keep_iou``, an IoU of
-    the whole mesh with the drawing's mask at least :data:`IOU_KEPT` of the original's (the barrier
-    method can shrink a limb to lift a fold). All of it runs on the part of the mesh around the
+    The pull is monotone: it turns nothing over, so it needs no untangling afterwards. (Pulling them
+    all the way in folds what the untangler cannot always lift, and the barrier method that lifts it
+    moves the freed vertices out again.) It is kept when fewer vertices are left outside and, with
+    ``keep_iou``, the IoU of the whole mesh with the drawing's mask is no more than
+    :data:`IOU_KEPT` below the original's. All of it runs on the part of the mesh around the
     vertices pulled in (:func:`on_region`), the IoU too (:class:`_RegionIoU`). Returns
     (xy (n, 2), flipped, vertices moved).
     """
@@ -176,11 +184,10 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, rounds: int =
     if not moved:
         return xy, flipped, 0
     seed = _moved_faces(faces, xy, inside)
-    height = character_height(xy, loop)
 
     def step(r_xy, sub, f, fixed, rel, embed, before):
         region_iou = _RegionIoU(faces, embed, contour) if keep_iou else None
-        return _contain_again(r_xy, sub, f, fixed, rel, contour, before, rounds, region_iou, height)
+        return _contain_again(r_xy, sub, f, fixed, rel, contour, before, region_iou)
 
     return _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped)
 
@@ -201,32 +208,53 @@ def _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped: int):
     return out, flipped - before + left, count
 
 
-def _contain_again(rest_xy, xy, faces, fixed, rel, contour, flipped, rounds, iou, height):
+def _contain_again(rest_xy, xy, faces, fixed, rel, contour, flipped, iou):
     """:func:`contain_again` on a mesh (or a region of one); returns (xy, flipped, vertices moved)."""
     inside, moved = contain(xy, fixed, contour.mask, contour.pixel_to_stage)
     if not moved:
         return xy, flipped, 0
-    out, left, _ = untangle(rest_xy, inside, faces, fixed, rel=rel)
-    if left <= flipped:
-        return out, left, int(moved)
-    best = None  # (vertices outside, xy, folds) of the best try that folds no more than before
-    for _ in range(rounds - 1):
-        out, left, _ = barrier_untangle(rest_xy, out, faces, fixed, rel=rel, height=height)
-        again, outside = contain(out, fixed, contour.mask, contour.pixel_to_stage)
-        if left <= flipped and (best is None or outside < best[0]):
-            best = (outside, out, left)
-        if not outside:
+    pulled = np.flatnonzero(np.any(inside != xy, axis=1))
+    out, reached = pull_towards(rest_xy, xy, faces, fixed, pulled, inside[pulled], rel=rel)
+    for _ in range(DRAG_PASSES):
+        if reached.all():
             break
-        out, left, _ = untangle(rest_xy, again, faces, fixed, rel=rel)
-        if left <= flipped:
-            best = (contain(out, fixed, contour.mask, contour.pixel_to_stage)[1], out, left)
-            break
-    if best is None or best[0] >= moved or (iou is not None and iou(best[1]) < iou(xy) - IOU_KEPT):
+        out = _drag(rest_xy, out, faces, fixed, pulled[~reached], inside[pulled[~reached]], rel)
+        out, reached = pull_towards(rest_xy, out, faces, fixed, pulled, inside[pulled], rel=rel)
+    left = int(np.count_nonzero(folded(rest_xy, out, faces, rel)))
+    outside = contain(out, fixed, contour.mask, contour.pixel_to_stage)[1]
+    if outside >= moved or (iou is not None and iou(out) < iou(xy) - IOU_KEPT):
         return xy, flipped, 0
-    return best[1], best[2], int(moved - best[0])
+    return out, left, int(moved - outside)
 
 
-#: How much IoU the barrier round of :func:`contain_again` may cost.
+#: Times :func:`contain_again` drags the neighbours of the vertices its pull left short.
+DRAG_PASSES = 3
+
+
+def _drag(rest_xy, xy, faces, fixed, short, goal, rel):
+    """Make room for the vertices ``short`` (s,) that a monotone pull left short of ``goal`` (s, 2): each
+    of their neighbours moves (monotonely, :func:`pull_towards`) by half the mean of the moves its
+    short neighbours still have to make. Returns the x-y (n, 2)."""
+    n = len(xy)
+    e = np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    e = np.concatenate([e, e[:, ::-1]])
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[short] = np.arange(short.size)
+    e = e[(slot[e[:, 0]] >= 0) & (slot[e[:, 1]] < 0)]  # short vertex -> a neighbour not short
+    if not len(e):
+        return xy
+    rest = goal - xy[short]
+    total = np.zeros((n, 2))
+    np.add.at(total, e[:, 1], rest[slot[e[:, 0]]])
+    count = np.bincount(e[:, 1], minlength=n)
+    nb = np.flatnonzero(count)
+    moved, _ = pull_towards(
+        rest_xy, xy, faces, fixed, nb, xy[nb] + 0.5 * total[nb] / count[nb, None], rel=rel
+    )
+    return moved
+
+
+#: How much IoU the monotone pull of :func:`contain_again` may cost.
 IOU_KEPT = 0.002
 
 
