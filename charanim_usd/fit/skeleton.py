@@ -170,28 +170,41 @@ class SkeletonRefit:
         inside = np.zeros(J, dtype=bool)
         tier_out = np.zeros(J, dtype=np.int64)
         tol = 1e-9
-        for j in range(J):  # loop over joints; vectorized over triangles
-            d = X[j, :2] - ag[:, :2]
-            l1 = (d[:, 0] * e2[:, 1] - e2[:, 0] * d[:, 1]) / den
-            l2 = (e1[:, 0] * d[:, 1] - d[:, 0] * e1[:, 1]) / den
+        # x-y boxes of the triangles, grown by what a barycentric tolerance of ``tol`` can reach
+        # outside them: only the triangles whose box holds a joint are tried for it
+        xy3 = np.stack([ag[:, :2], ag[:, :2] + e1, ag[:, :2] + e2], axis=1)
+        lo, hi = xy3.min(axis=1), xy3.max(axis=1)
+        grow = (4.0 * tol * (hi - lo).sum(axis=1))[:, None]
+        lo, hi = lo - grow, hi + grow
+        for j in range(J):  # loop over joints; vectorized over the triangles whose box holds it
+            p = X[j, :2]
+            near = np.flatnonzero(
+                (lo[:, 0] <= p[0]) & (hi[:, 0] >= p[0]) & (lo[:, 1] <= p[1]) & (hi[:, 1] >= p[1])
+            )
+            d = p - ag[near, :2]
+            l1 = (d[:, 0] * e2[near, 1] - e2[near, 0] * d[:, 1]) / den[near]
+            l2 = (e1[near, 0] * d[:, 1] - d[:, 0] * e1[near, 1]) / den[near]
             l0 = 1.0 - l1 - l2
-            cont = np.flatnonzero((l0 >= -tol) & (l1 >= -tol) & (l2 >= -tol))
+            hit = (l0 >= -tol) & (l1 >= -tol) & (l2 >= -tol)
+            cont = near[hit]
+            l0, l1, l2 = l0[hit], l1[hit], l2[hit]
             wj = Wc[:, j].toarray().ravel()
             if par[j] >= 0:
                 wj = wj + Wc[:, par[j]].toarray().ravel()
             if cont.size:
                 nb = (wj[Fg[cont]] > 0).sum(axis=1)
-                zt = l0[cont] * zg[cont, 0] + l1[cont] * zg[cont, 1] + l2[cont] * zg[cont, 2]
+                zt = l0 * zg[cont, 0] + l1 * zg[cont, 1] + l2 * zg[cont, 2]
                 tier = (nb == 3).astype(np.int64) + (nb > 0)  # 2 all bound, 1 some, 0 none
                 order = np.lexsort((np.abs(zt - X[j, 2]), -tier))  # best tier, then nearest
                 best = cont[order[0]]
+                bary[j] = (l0[order[0]], l1[order[0]], l2[order[0]])
                 inside[j] = True
             else:
-                best = int(np.argmin(self._dist_to_triangles(X[j, :2], ag[:, :2], e1, e2)))
+                best = int(np.argmin(self._dist_to_triangles(p, ag[:, :2], e1, e2)))
+                bary[j] = self._barycentric(p, ag[best, :2], e1[best], e2[best], den[best])
             nbb = int((wj[Fg[best]] > 0).sum())
             tier_out[j] = 2 if nbb == 3 else (1 if nbb else 0)
             tri[j] = gi[best]
-            bary[j] = (l0[best], l1[best], l2[best])
         self.triangle = tri
         self.barycentric = bary
         self.inside = inside
@@ -199,6 +212,15 @@ class SkeletonRefit:
         self._faces = F
         self._z = X[:, 2].copy()
         self.n_vertices = V.shape[0]
+
+    @staticmethod
+    def _barycentric(p, a, e1, e2, den) -> tuple:
+        """Barycentric coordinates (l0, l1, l2) of the point p (2,) in the triangle a, a + e1, a + e2
+        (``den`` its doubled signed area), as the joint loop computes them."""
+        d = p - a
+        l1 = (d[0] * e2[1] - e2[0] * d[1]) / den
+        l2 = (e1[0] * d[1] - d[0] * e1[1]) / den
+        return 1.0 - l1 - l2, l1, l2
 
     @staticmethod
     def _dist_to_triangles(p, a, e1, e2) -> np.ndarray:
