@@ -116,9 +116,9 @@ def _repair_moves(tpl, pixels, info) -> np.ndarray:
     seen = {}
     step4 = pipeline.deform_to_targets
 
-    def spy(front, faces, loop, targets, contour, proxy=None, clock=None):
+    def spy(front, faces, loop, targets, contour, proxy=None, clock=None, parts=None):
         seen["args"] = (front, faces, loop, targets, contour)
-        out = step4(front, faces, loop, targets, contour, proxy, clock)
+        out = step4(front, faces, loop, targets, contour, proxy, clock, parts)
         seen["xy"] = out[0]
         return out
 

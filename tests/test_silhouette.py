@@ -96,7 +96,15 @@ def brute_outline(V2, F):
     parts = shapely.get_parts(box.difference(union))
     outside = parts[np.argmax(shapely.area(parts))]
     holes = [shapely.Polygon(r) for r in outside.interiors]
-    return max(holes, key=lambda h: h.area)
+    # the largest; among equal ones (to 1e-9) the one reaching highest, then furthest left
+    big = max(h.area for h in holes)
+
+    def top(h):
+        xy = np.asarray(h.exterior.coords)
+        y = xy[:, 1].max()
+        return y, -xy[xy[:, 1] == y, 0].min()
+
+    return max((h for h in holes if round(h.area / (1e-9 * big)) == round(big / (1e-9 * big))), key=top)
 
 
 def check_silhouette(V2, F, s, area_tol=0.015, loop_area_tol=0.02, max_dropped=0, raster=True):
@@ -376,3 +384,32 @@ def test_the_kept_loop_is_the_loop_of_the_same_mesh_only(monkeypatch):
     assert c.area > a.area
     sil.cached_silhouette_loop(V, F[::-1])
     assert len(calls) == 3
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_contour_edge_arrangement_gives_the_triangle_unions_rings(seed):
+    """The outer rings from the contour edges' arrangement (what silhouette_loop uses) enclose the
+    same pieces as the shapely union of the contour triangles (its fallback), on triangle soups with
+    T-junctions and overlaps and on two overlapping closed meshes."""
+    from charanim_usd.fit import silhouette as sil
+
+    rng = np.random.default_rng(seed)
+    A, FA = _pymeshlab("create_sphere", subdiv=2)
+    B, FB = _pymeshlab("create_torus", hradius=1.0, vradius=0.25, hsubdiv=32, vsubdiv=12)
+    B = B @ np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0]]) + [1.2, 0.4, 0.3]
+    cases = [(np.vstack([A, B])[:, :2], np.vstack([FA, FB + len(A)]))]
+    for _ in range(20):
+        k = int(rng.integers(3, 14))
+        cases.append((rng.integers(0, 6, size=(3 * k, 2)).astype(float), np.arange(3 * k).reshape(k, 3)))
+    compared = 0
+    for V, F in cases:
+        P, inv = np.unique(V, axis=0, return_inverse=True)
+        kept, tris, edges = sil._contour_triangles(P, inv.ravel()[F])
+        if not len(kept):
+            continue
+        a = shapely.polygons(sil._outer_rings(P, tris, 1e-9, edges))
+        b = shapely.polygons(sil._outer_rings(P, tris, 1e-9))
+        np.testing.assert_allclose(np.sort(shapely.area(a)), np.sort(shapely.area(b)), atol=1e-9)
+        assert shapely.area(shapely.symmetric_difference(shapely.union_all(a), shapely.union_all(b))) < 1e-9
+        compared += 1
+    assert compared >= 15

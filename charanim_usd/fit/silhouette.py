@@ -79,9 +79,10 @@ def _cross(a, b):
 
 
 def _contour_triangles(P, T):
-    """Non-degenerate triangles of ``T`` (node indices into ``P`` (q, 2)) and those incident to a contour edge.
+    """Non-degenerate triangles of ``T`` (node indices into ``P`` (q, 2)), those incident to a contour
+    edge, and the contour edges.
 
-    Returns ``(kept (t, 3), contour (c, 3))``.
+    Returns ``(kept (t, 3), contour (c, 3), edges (e, 2))``.
     """
     a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
     area2 = _cross(b - a, c - a)
@@ -96,17 +97,36 @@ def _contour_triangles(P, T):
     left = np.tile(area2 > 0, 3) == (E[:, 0] < E[:, 1])
     E = np.sort(E, axis=1)
     key = E[:, 0] * np.int64(len(P)) + E[:, 1]
-    _, inv = np.unique(key, return_inverse=True)
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
     bits = np.zeros(int(inv.max()) + 1 if len(inv) else 0, dtype=np.int8)
     np.bitwise_or.at(bits, inv, np.where(left, 1, 2).astype(np.int8))
     on_contour = bits[inv] != 3
     incident = np.zeros(m, bool)
     np.logical_or.at(incident, np.tile(np.arange(m), 3), on_contour)
-    return T, T[incident]
+    return T, T[incident], E[first[bits != 3]]
 
 
-def _outer_rings(P, T, eps):
-    """Exterior rings of the filled pieces of the union of triangles ``P[T]`` (shapely LinearRings)."""
+def _outer_rings(P, T, eps, edges=None):
+    """Exterior rings of the filled pieces of the union of triangles ``P[T]`` (shapely LinearRings).
+
+    With the contour ``edges`` (e, 2) they come from the planar arrangement of those segments: noded
+    (a union of the line strings) and polygonized, its bounded faces tile the filled pieces, so their
+    coverage union (no overlaps: a cheap merge) has the same exterior rings. The union's boundary is
+    made of contour edges only, so the arrangement's unbounded face is the union's outside. That is
+    an overlay of e segments instead of c triangles overlapping along the rim's layers (at 256k
+    points: 0.2 s against 2 s). Should GEOS fail on it, the triangles' union is computed instead.
+    """
+    if edges is not None and len(edges):
+        try:
+            noded = shapely.union_all(shapely.linestrings(P[edges]))
+            faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+            if len(faces):
+                pieces = shapely.get_parts(shapely.coverage_union_all(faces))
+                return shapely.get_exterior_ring(pieces)
+        except shapely.errors.GEOSException as exc:
+            log.debug(
+                "silhouette: the contour edges' arrangement failed in GEOS (%s); unioning triangles", exc
+            )
     polys = shapely.polygons(P[T])
     lo, hi = P.min(axis=0), P.max(axis=0)
     pad = float((hi - lo).max())
@@ -127,6 +147,22 @@ def _outer_rings(P, T, eps):
     o = outside[int(np.argmax(ext_area))]
     n = int(shapely.get_num_interior_rings(o))
     return shapely.get_interior_ring(o, np.arange(n))
+
+
+def _largest_first(rings, areas) -> np.ndarray:
+    """Order (r,) of the rings by area, largest first; rings whose areas agree to 1e-9 of the largest
+    by their topmost point (higher first, then the leftmost), so that the choice among equal pieces
+    depends on the geometry only, not on the order an overlay returned them in."""
+    if not len(rings):
+        return np.zeros(0, dtype=np.int64)
+    top = np.empty(len(rings))
+    left = np.empty(len(rings))
+    for i, r in enumerate(rings):
+        xy = shapely.get_coordinates(r)
+        top[i] = xy[:, 1].max()
+        left[i] = xy[xy[:, 1] == top[i], 0].min()
+    level = np.round(areas / (1e-9 * max(float(areas.max()), 1e-300)))
+    return np.lexsort((left, -top, -level))
 
 
 def _vertices_on_outline(P, rep, ring, eps):
@@ -254,18 +290,18 @@ def silhouette_loop(vertices, faces, *, eps=None, max_components=64) -> Silhouet
     rep = used[first]  # np.unique's first occurrence in ascending ``used`` is the lowest index
     node_of = np.full(len(V), -1, dtype=np.int64)
     node_of[used] = inv
-    kept, contour = _contour_triangles(P, node_of[F])
+    kept, contour, edges = _contour_triangles(P, node_of[F])
     if len(kept) == 0:
         raise SilhouetteError(
             "every triangle is degenerate seen from the front (zero projected area): "
             "no front-facing silhouette"
         )
 
-    rings = _outer_rings(P, contour, eps)
+    rings = _outer_rings(P, contour, eps, edges)
     if len(rings) == 0:
         raise SilhouetteError("the projected triangles enclose no area: no front-facing silhouette")
     areas = shapely.area(shapely.polygons(rings))
-    rank = np.argsort(-areas, kind="stable")
+    rank = _largest_first(rings, areas)
     ring = shapely.get_coordinates(rings[rank[0]])[:-1]
     if signed_area(ring) < 0:
         ring = ring[::-1]
