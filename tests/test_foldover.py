@@ -560,3 +560,23 @@ def test_pull_towards_never_adds_a_fold():
     np.testing.assert_allclose(
         Y[moving[reached & ~np.isin(moving, boundary)]], goal[reached & ~np.isin(moving, boundary)]
     )
+
+
+def test_untangle_stops_when_a_window_of_rounds_lifts_too_few(monkeypatch):
+    """With ``window`` w the untangler stops after round w at the earliest when the last w rounds
+    took away less than ``progress`` of the folds (here: all of them, which they do not); without it,
+    it goes on and ends with no more folds than where the window stopped."""
+    from charanim_usd.fit import foldover
+
+    P, F, _, boundary = grid(12, 10)
+    X = P + np.random.default_rng(2).normal(scale=0.45, size=P.shape)
+    X[boundary] = P[boundary]
+    rounds = []
+    half_planes = foldover._half_planes
+    monkeypatch.setattr(foldover, "_half_planes", lambda *a: rounds.append(1) or half_planes(*a))
+    Y, stopped, _ = untangle(P, X, F, boundary, window=3, progress=1.0)
+    assert len(rounds) == 3 and stopped > 0
+    assert stopped == folded(P, Y, F).sum() <= folded(P, X, F).sum()
+    rounds.clear()
+    _, full, _ = untangle(P, X, F, boundary)
+    assert len(rounds) > 3 and full <= stopped

@@ -327,6 +327,8 @@ def untangle(
     rel: float = 1e-6,
     seed: int = 0,
     patience: int = 15,
+    window: int = 0,
+    progress: float = 0.02,
 ):
     """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
 
@@ -350,6 +352,11 @@ def untangle(
         Seed of the random priorities (the result is deterministic).
     patience : int
         Stop after this many rounds without fewer folded triangles.
+    window, progress : int and float
+        With ``window`` > 0, also stop when the last ``window`` rounds took away less than
+        ``progress`` of the folded triangles there were before them: the slow tail of a large
+        repair (a fold or two every few rounds, each round costing its candidates' stars), which
+        the barrier method that follows lifts for less.
 
     Returns
     -------
@@ -378,12 +385,16 @@ def untangle(
     moved = np.zeros(n, dtype=bool)
     stuck = np.zeros(n, dtype=bool)
     best, since = int(bad.sum()), 0
+    history = []  # folded triangles at the start of each round
     for _ in range(iterations):
         nbad = int(np.count_nonzero(bad))
         if not nbad:
             break
         best, since = (nbad, 0) if nbad < best else (best, since + 1)
         if since > patience:
+            break
+        history.append(nbad)
+        if window and len(history) > window and history[-1 - window] - nbad < progress * history[-1 - window]:
             break
         cand = np.zeros(n, dtype=bool)
         cand[F[bad].ravel()] = True

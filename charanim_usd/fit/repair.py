@@ -330,6 +330,18 @@ def repair_folds_near(rest_xy, xy, faces, loop):
     return out, 0, counts
 
 
+#: Rounds over which the fold repair's untangler must take away 2% of the folds to go on
+#: (:func:`~charanim_usd.fit.foldover.untangle`'s ``window``), in a repair that starts with at least
+#: :data:`STALL_FOLDS` folded triangles; what it leaves goes to the barrier method. On the bundled
+#: template subdivided to 256k points the untangler's tail took 4 s for the last 9% of the folds
+#: (941 -> 858 in 136 rounds; 3,750 at the start), and the barrier method lifted them for less. In a
+#: smaller repair (a few hundred folds on the bundled template, 1,500 at 64k) the tail is cheap and
+#: what it lifts the barrier method would lift by pushing vertices out of the drawing (the farthest
+#: vertex outside 0.3% -> 1.6% of the height on character.png), so it runs to the end there.
+STALL_ROUNDS = 16
+STALL_FOLDS = 2000
+
+
 def repair_folds(rest_xy, xy, faces, loop, warn: bool = True, rel: float = 1e-6, height=None):
     """The fold-over repair of a deformed x-y (n, 2) with ``loop`` pinned.
 
@@ -356,7 +368,8 @@ def repair_folds(rest_xy, xy, faces, loop, warn: bool = True, rel: float = 1e-6,
         reembedded += regions
         if k and not regions:
             break
-        xy, flipped, moved = untangle(rest_xy, xy, faces, loop, rel=rel)
+        window = STALL_ROUNDS if np.count_nonzero(folded(rest_xy, xy, faces, rel)) >= STALL_FOLDS else 0
+        xy, flipped, moved = untangle(rest_xy, xy, faces, loop, rel=rel, window=window)
         repaired += moved
         if not flipped:
             break
