@@ -493,6 +493,13 @@ def test_region_iou_is_the_whole_mesh_rasterized_again(monkeypatch):
         for _ in range(3):
             moved = sub + rng.normal(scale=0.4, size=sub.shape)
             figures.append((riou(moved), projection_coverage(embed(moved), F, mask, p2s)[0]))
+        # told which vertices may differ, it rasterizes only their triangles per call: the same figure
+        few = rng.choice(len(sub), size=6, replace=False)
+        riou = repair._RegionIoU(F, embed, contour, embed.verts[few])
+        for _ in range(3):
+            moved = sub.copy()
+            moved[few] += rng.normal(scale=0.6, size=(6, 2))
+            figures.append((riou(moved), projection_coverage(embed(moved), F, mask, p2s)[0]))
         return sub, 0
 
     repair.on_region(fn, P, P, F, boundary, seed, rings=2)

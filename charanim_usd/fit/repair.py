@@ -131,12 +131,16 @@ class _RegionIoU:
     centres the mesh's triangles cover) of the whole mesh, for x-y that differ from ``embed.xy`` only
     at the region's vertices (``embed.verts``): the triangles without a corner there are rasterized
     once (at the first call), a call maps the region's vertices to pixels and rasterizes the
-    triangles that have a corner among them. The same figure as rasterizing every triangle each time."""
+    triangles that have a corner among them. The same figure as rasterizing every triangle each time.
 
-    def __init__(self, faces: np.ndarray, embed: _Embed, contour):
+    With ``changed`` (indices into the whole mesh), only those vertices may differ from
+    ``embed.xy`` in the x-y a call is given, and only the triangles with a corner among them are
+    rasterized per call."""
+
+    def __init__(self, faces: np.ndarray, embed: _Embed, contour, changed: np.ndarray | None = None):
         self.mask = np.asarray(contour.mask, dtype=bool)
         self.to_px = np.linalg.inv(contour.pixel_to_stage)
-        self.embed, self.faces = embed, faces
+        self.embed, self.faces, self.changed = embed, faces, changed
         self.moving, self.still, self.px = faces, None, None
 
     def _cover(self, px, faces, out):
@@ -147,9 +151,10 @@ class _RegionIoU:
         verts = self.embed.verts
         if self.still is None:
             self.still = np.zeros(self.mask.shape, dtype=bool)
-            if verts is not None:
+            may = verts if self.changed is None else self.changed
+            if may is not None:
                 self.px = transform_points_2d(self.embed.xy, self.to_px)
-                moves = vertex_flags(len(self.px), verts)[self.faces].any(axis=1)
+                moves = vertex_flags(len(self.px), may)[self.faces].any(axis=1)
                 self.moving = self.faces[moves]
                 self._cover(self.px, self.faces[~moves], self.still)
         if verts is None:
@@ -186,8 +191,10 @@ def contain_again(rest_xy, xy, faces, loop, contour, flipped: int, keep_iou: boo
     seed = _moved_faces(faces, xy, inside)
 
     def step(r_xy, sub, f, fixed, rel, embed, before):
-        region_iou = _RegionIoU(faces, embed, contour) if keep_iou else None
-        return _contain_again(r_xy, sub, f, fixed, rel, contour, before, region_iou)
+        def region_iou(changed):  # the IoU for x-y of the region that differ at ``changed`` (its own indices)
+            return _RegionIoU(faces, embed, contour, changed if embed.verts is None else embed.verts[changed])
+
+        return _contain_again(r_xy, sub, f, fixed, rel, contour, before, region_iou if keep_iou else None)
 
     return _clean_up_on_region(step, rest_xy, xy, faces, loop, seed, flipped)
 
@@ -222,8 +229,12 @@ def _contain_again(rest_xy, xy, faces, fixed, rel, contour, flipped, iou):
         out, reached = pull_towards(rest_xy, out, faces, fixed, pulled, inside[pulled], rel=rel)
     left = int(np.count_nonzero(folded(rest_xy, out, faces, rel)))
     outside = contain(out, fixed, contour.mask, contour.pixel_to_stage)[1]
-    if outside >= moved or (iou is not None and iou(out) < iou(xy) - IOU_KEPT):
+    if outside >= moved:
         return xy, flipped, 0
+    if iou is not None:
+        measure = iou(np.flatnonzero(np.any(out != xy, axis=1)))
+        if measure(out) < measure(xy) - IOU_KEPT:
+            return xy, flipped, 0
     return out, left, int(moved - outside)
 
 
