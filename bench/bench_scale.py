@@ -3,7 +3,8 @@
 The larger templates are made from the bundled one by ``tools/subdivide_template.py`` (midpoint
 subdivision, skin weights carried over; deterministic, written to a temporary folder, not kept). Each
 size runs in its own process so that its peak memory (``ru_maxrss``) is its own. For every size it
-prints every step's time of ``fit_template`` (``FitResult.timings``), the whole fit, the re-solve of
+prints every step's time of ``fit_template`` (``FitResult.timings``), the whole fit (wall and CPU time:
+on a shared machine the CPU time is the steadier figure), the re-solve of
 the deformer an editor calls per drag (same constrained vertices, new targets), the peak memory,
 and each figure's ratio to the 16k figure of the same run (linear growth is 4x and 16x). With
 ``--run`` it also runs ``charanim run`` (2048 texture, the bundled walk, every frame verified,
@@ -68,15 +69,17 @@ def _child_fit(template: Path, repeat: int, full: bool) -> dict:
     pixels, info = read_image(SAMPLES / "character.png")
     runs = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = fit_template(tpl, pixels, info)
-        runs.append((time.perf_counter() - t, r))
-    total, r = min(runs, key=lambda x: x[0])
+        runs.append((time.perf_counter() - t, time.process_time() - c, r))
+    total, cpu, r = min(runs, key=lambda x: x[0])
+    runs = [(w, run) for w, _, run in runs]
     out = {
         "points": len(r.front_points),
         "iou": r.iou,
         "flipped": r.flipped,
         "fit": total,
+        "fit_cpu": cpu,
         "steps": {k: min(run.timings[k] for _, run in runs) for k in r.timings},
     }
     front, faces, *_ = template_arrays(tpl)
@@ -255,7 +258,10 @@ def main() -> None:
         _print_table("fit_template of character.png (ratio to the first size)", fits, steps)
         for lv in args.levels:
             f = fits[lv]
-            print(f"  {f['points']:,d} points: IoU {f['iou']:.4f}, {f['flipped']} turned-over triangles")
+            print(
+                f"  {f['points']:,d} points: IoU {f['iou']:.4f}, {f['flipped']} turned-over triangles, "
+                f"fit {f['fit']:.2f} s wall / {f['fit_cpu']:.2f} s CPU"
+            )
             if "full_fit" in f:
                 print(
                     f"    proxy: {f['proxy_fit']:.2f} s, IoU {f['proxy_iou']:.4f}, {f['proxy_flipped']} turned "
