@@ -10,14 +10,21 @@ the UNION of all projected triangles (x-y). It is computed in three steps:
    outline; the other edges (boundary edges, fold edges where the surface turns away from the viewer,
    non-manifold edges) are the contour edges. Every outline point lies on a contour edge (or on a vertex
    of one), so the outer boundary of the union of the triangles incident to contour edges is the outer
-   boundary of the union of all triangles: those few hundred triangles (of tens of thousands) are all
-   that is unioned. The side of each edge a triangle lies on comes from the sign of the triangle's
+   boundary of the union of all triangles: only the contour edges (and, should step 2 fall back, the
+   few hundred triangles of tens of thousands incident to them) are used. The side of each edge a triangle lies on comes from the sign of the triangle's
    area, so every triangle is either used whole or dropped (zero or near-zero projected area) whole.
-2. **Union** of those triangles with shapely 2 (GEOS OverlayNG, robust predicates); on a GEOS topology
-   failure, again with snap rounding on a grid of ``eps``. The outer boundary is the boundary of the
-   unbounded piece of ``bounding box - union``: its holes are the filled outlines of the disjoint pieces
-   (this also holds where pieces of the union touch only at points, e.g. the chain of edge-on slivers
-   along the rim of a smooth closed mesh). The largest one is the outline.
+2. **Outer rings** (shapely 2, GEOS). The union's boundary is made of contour edges only, so the
+   planar arrangement of the contour edges (their line strings noded by a union, then polygonized)
+   has the union's outside as its unbounded face, and its bounded faces tile the filled pieces of the
+   union: their coverage union (faces that do not overlap: a cheap merge) gives each piece's outer
+   ring. That overlays a few thousand segments instead of the triangles, which overlap along the
+   rim's layers (at 256k points 0.2 s against 2 s for the triangles' union). Should GEOS fail on it,
+   the union of the contour triangles is computed instead (GEOS OverlayNG, robust predicates; on a
+   topology failure, again with snap rounding on a grid of ``eps``): the outer boundary is then the
+   boundary of the unbounded piece of ``bounding box - union``, whose holes are the filled outlines of
+   the disjoint pieces (this also holds where pieces of the union touch only at points, e.g. the chain
+   of edge-on slivers along the rim of a smooth closed mesh). The largest piece's ring is the outline
+   (of pieces of equal area, the one reaching highest, then furthest left).
 3. **Loop**: the outline's coordinates that are mesh vertices (within ``eps``), in boundary order, mapped
    to vertex indices. Outline corners where two projected edges cross are no mesh vertices and are left
    out (they stay in ``outline``). Leaving one out replaces two outline segments by a chord; where such a
