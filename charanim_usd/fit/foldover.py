@@ -26,7 +26,9 @@ triangle whose three corners are all constrained cannot be repaired here: :func:
 the middle vertex of such an "ear" (three consecutive silhouette vertices where the drawing turns the
 other way than the template) a fraction of a pixel inwards before the solve.
 
-:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside.
+:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside;
+:func:`pull_towards` moves vertices towards such goals monotonely, each only as far as its
+front-facing triangles allow (the clean-up after the repair, :mod:`charanim_usd.fit.repair`).
 
 A patch that the deformation mirrored as a whole is a local minimum of the monotone untangler (no
 vertex can move without turning another triangle over). :func:`reembed` runs first: each folded region
