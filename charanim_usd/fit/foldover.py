@@ -470,6 +470,7 @@ def pull_towards(
     fixed : ndarray of int
         Vertices that must not move (dropped from ``moving``).
     moving : ndarray of int, shape (q,)
+        Distinct vertices.
     goal : ndarray, shape (q, 2)
     rounds, margin, rel
         Round bound; margin and front-facing threshold as in :func:`untangle`.
