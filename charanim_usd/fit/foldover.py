@@ -355,10 +355,8 @@ def untangle(
     patience : int
         Stop after this many rounds without fewer folded triangles.
     window, progress : int and float
-        With ``window`` > 0, also stop when the last ``window`` rounds took away less than
-        ``progress`` of the folded triangles there were before them: the slow tail of a large
-        repair (a fold or two every few rounds, each round costing its candidates' stars), which
-        the barrier method that follows lifts for less.
+        With ``window`` > 0, also stop when the last ``window`` rounds took away less than ``progress``
+        of the folds there were before them (a large repair's slow tail: the barrier method lifts it for less).
 
     Returns
     -------
@@ -407,13 +405,7 @@ def untangle(
         if not len(cv):
             break
         # an independent set: higher priority than every candidate sharing a front-facing triangle
-        prio = rng.random(n) * cand
-        sub_ptr, sub_idx = adj.rows(cv)
-        nb = np.zeros(len(cv))
-        has = np.diff(sub_ptr) > 0
-        if len(sub_idx):
-            nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
-        sel = cv[prio[cv] > nb]
+        sel = _independent(adj, cv, rng.random(n) * cand)
         f, N, c, valid = _half_planes(
             xy, F, sel, ptr, face_of, corner_of, np.where(area > 0, np.minimum(eps, area), eps)
         )
@@ -447,25 +439,30 @@ def untangle(
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
 
 
+def _independent(adj: _Rows, cv: np.ndarray, prio: np.ndarray) -> np.ndarray:
+    """The candidates ``cv`` whose priority (``prio`` (n,), 0 off the candidates) is above every
+    neighbour's in ``adj``: an independent set (Luby)."""
+    sub_ptr, sub_idx = adj.rows(cv)
+    nb = np.zeros(len(cv))
+    has = np.diff(sub_ptr) > 0
+    if len(sub_idx):
+        nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
+    return cv[prio[cv] > nb]
+
+
 def pull_towards(
     rest_xy, xy, faces, fixed, moving, goal, rounds: int = 12, margin: float = 0.02, rel: float = 1e-6
 ):
     """Move vertices ``moving`` (q,) towards ``goal`` (q, 2), each as far along its straight path as
-    its front-facing triangles allow: monotone, like :func:`untangle` (a triangle that is
-    counter-clockwise keeps at least ``margin`` times its rest area, scaled as there, or its current
-    area if smaller; a turned-over one gets no worse), so no triangle turns over and the fold count
-    cannot grow.
-
-    Per round an independent set of the vertices still short of their goal (no two on a common
-    front-facing triangle, Luby's random priorities) moves at once; a move of one vertex can make
-    room for its neighbour's in the next round. The cost is that of the moving vertices' stars per
-    round, not the mesh's.
+    its front-facing triangles allow: monotone, like :func:`untangle` (a counter-clockwise triangle
+    keeps ``margin`` times its rest area, scaled as there; one under that gets no thinner), so no
+    triangle turns over. Per round an independent set of the vertices short of their goal moves at
+    once (a move can make room for a neighbour's in the next round); a round costs their stars.
 
     Parameters
     ----------
     rest_xy, xy : ndarray, shape (n, 2)
-        Projected rest points (front-facing test, as :func:`folded`) and the points; ``xy`` is not
-        modified.
+        Projected rest points (front-facing test, as :func:`folded`) and the points (not modified).
     faces : ndarray of int, shape (m, 3)
     fixed : ndarray of int
         Vertices that must not move (dropped from ``moving``).
@@ -483,39 +480,29 @@ def pull_towards(
     """
     rest_xy, xy, faces, front, s0 = prepare(rest_xy, xy, faces, rel)
     n = len(xy)
-    moving = np.asarray(moving, dtype=np.int64)
-    goal = np.asarray(goal, dtype=np.float64).reshape(-1, 2)
-    free = ~vertex_flags(n, fixed)[moving]
-    reached = ~free
+    moving, goal = np.asarray(moving, dtype=np.int64), np.asarray(goal, dtype=np.float64).reshape(-1, 2)
+    reached = vertex_flags(n, fixed)[moving]
     F = faces[front]
     area = signed_areas(xy, F)
-    scale2 = np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300)
-    tau = margin * s0[front] * scale2
+    tau = margin * s0[front] * (np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300))
     ptr, face_of, corner_of = _incidence(F, n)
     adj = _Rows(_adjacency(F, n))
     rng = np.random.default_rng(0)
     slot = np.full(n, -1, dtype=np.int64)
     slot[moving] = np.arange(moving.size)
     for _ in range(rounds):
-        left = np.flatnonzero(~reached)
-        if not left.size:
+        cv = moving[~reached]
+        if not cv.size:
             break
-        cv = moving[left]
         prio = np.zeros(n)
         prio[cv] = rng.random(cv.size) + 1.0
-        sub_ptr, sub_idx = adj.rows(cv)
-        nb = np.zeros(cv.size)
-        has = np.diff(sub_ptr) > 0
-        if len(sub_idx):
-            nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
-        sel = cv[prio[cv] > nb]
+        sel = _independent(adj, cv, prio)
         f, N, c, valid = _half_planes(xy, F, sel, ptr, face_of, corner_of, tau)
         P = xy[sel]
         d = goal[slot[sel]] - P
         g0 = np.einsum("mkd,md->mk", N, P) - c
         nd = np.einsum("mkd,md->mk", N, d)
-        # the slack each half-plane has left; none for a triangle already under the margin (turned
-        # over, or so thin that rounding decides its sign): it may not get thinner
+        # the slack of each half-plane; none for a triangle under the margin (it may not get thinner)
         slack = np.where(area[f] > tau[f], np.maximum(g0, 0.0), 0.0)
         lim = np.where(valid & (nd < 0), slack / np.where(nd < 0, -nd, 1.0), np.inf)
         step = np.minimum(1.0, lim.min(axis=1, initial=np.inf))
