@@ -7,7 +7,7 @@ import pytest
 
 from charanim_usd.core.geometry import triangle_signed_areas as signed_areas
 from charanim_usd.fit.barrier import _THETA, _Barrier, _chi, _eigensystem, _fatten, barrier_untangle
-from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, reembed, untangle
+from charanim_usd.fit.foldover import _nearest_in_kernel, ear_targets, folded, pull_towards, reembed, untangle
 
 
 def grid(nx=8, ny=7):
@@ -493,6 +493,13 @@ def test_region_iou_is_the_whole_mesh_rasterized_again(monkeypatch):
         for _ in range(3):
             moved = sub + rng.normal(scale=0.4, size=sub.shape)
             figures.append((riou(moved), projection_coverage(embed(moved), F, mask, p2s)[0]))
+        # told which vertices may differ, it rasterizes only their triangles per call: the same figure
+        few = rng.choice(len(sub), size=6, replace=False)
+        riou = repair._RegionIoU(F, embed, contour, embed.verts[few])
+        for _ in range(3):
+            moved = sub.copy()
+            moved[few] += rng.normal(scale=0.6, size=(6, 2))
+            figures.append((riou(moved), projection_coverage(embed(moved), F, mask, p2s)[0]))
         return sub, 0
 
     repair.on_region(fn, P, P, F, boundary, seed, rings=2)
@@ -525,3 +532,58 @@ def test_barrier_energy_of_some_components_is_theirs_in_the_whole():
         np.testing.assert_array_equal(gk[dofs], g[dofs])
         np.testing.assert_array_equal(Hk.toarray()[np.ix_(dofs, dofs)], H.toarray()[np.ix_(dofs, dofs)])
         np.testing.assert_array_equal(bar.energy(x, eps, 2, comps=comps), Ek)
+
+
+def test_pull_towards_stops_where_a_triangle_would_thin_past_the_margin():
+    """One interior vertex of a unit grid pulled 3 cells right: its right neighbours' lines stop it
+    short of the column x = 4 (every triangle keeps at least the 2% margin of its rest area); a vertex
+    pulled half a cell down and left gets there; nothing turns over and the pins stay."""
+    P, F, idx, boundary = grid()
+    v, w = idx[3, 3], idx[5, 5]
+    goal = np.array([P[v] + [3.0, 0.0], P[w] + [-0.5, -0.5]])
+    Y, reached = pull_towards(P, P, F, boundary, np.array([v, w]), goal)
+    assert reached.tolist() == [False, True]
+    np.testing.assert_allclose(Y[w], goal[1])
+    assert 3.5 < Y[v, 0] < 4.0 and Y[v, 1] == P[v, 1]  # on its straight path, past half the way
+    assert signed_areas(Y, F).min() > 0.0
+    np.testing.assert_array_equal(Y[boundary], P[boundary])
+    rest = np.setdiff1d(np.arange(len(P)), [v, w])
+    np.testing.assert_array_equal(Y[rest], P[rest])
+
+
+def test_pull_towards_never_adds_a_fold():
+    """Random pulls of a folded grid: the folded count never grows, pinned vertices never move."""
+    P, F, idx, boundary = grid(9, 8)
+    rng = np.random.default_rng(3)
+    X = P + rng.normal(scale=0.35, size=P.shape)
+    X[boundary] = P[boundary]
+    before = int(folded(P, X, F).sum())
+    moving = rng.choice(len(P), size=25, replace=False)
+    goal = X[moving] + rng.normal(scale=2.0, size=(25, 2))
+    Y, reached = pull_towards(P, X, F, boundary, moving, goal)
+    assert int(folded(P, Y, F).sum()) <= before
+    np.testing.assert_array_equal(Y[boundary], X[boundary])
+    assert reached[np.isin(moving, boundary)].all()  # pinned ones count as done, unmoved
+    np.testing.assert_allclose(
+        Y[moving[reached & ~np.isin(moving, boundary)]], goal[reached & ~np.isin(moving, boundary)]
+    )
+
+
+def test_untangle_stops_when_a_window_of_rounds_lifts_too_few(monkeypatch):
+    """With ``window`` w the untangler stops after round w at the earliest when the last w rounds
+    took away less than ``progress`` of the folds (here: all of them, which they do not); without it,
+    it goes on and ends with no more folds than where the window stopped."""
+    from charanim_usd.fit import foldover
+
+    P, F, _, boundary = grid(12, 10)
+    X = P + np.random.default_rng(2).normal(scale=0.45, size=P.shape)
+    X[boundary] = P[boundary]
+    rounds = []
+    half_planes = foldover._half_planes
+    monkeypatch.setattr(foldover, "_half_planes", lambda *a: rounds.append(1) or half_planes(*a))
+    Y, stopped, _ = untangle(P, X, F, boundary, window=3, progress=1.0)
+    assert len(rounds) == 3 and stopped > 0
+    assert stopped == folded(P, Y, F).sum() <= folded(P, X, F).sum()
+    rounds.clear()
+    _, full, _ = untangle(P, X, F, boundary)
+    assert len(rounds) > 3 and full <= stopped

@@ -26,7 +26,9 @@ triangle whose three corners are all constrained cannot be repaired here: :func:
 the middle vertex of such an "ear" (three consecutive silhouette vertices where the drawing turns the
 other way than the template) a fraction of a pixel inwards before the solve.
 
-:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside.
+:func:`contain` pulls free vertices that ended up outside the drawing's silhouette back inside;
+:func:`pull_towards` moves vertices towards such goals monotonely, each only as far as its
+front-facing triangles allow (the clean-up after the repair, :mod:`charanim_usd.fit.repair`).
 
 A patch that the deformation mirrored as a whole is a local minimum of the monotone untangler (no
 vertex can move without turning another triangle over). :func:`reembed` runs first: each folded region
@@ -56,6 +58,7 @@ __all__ = [
     "folds_per_group",
     "reembed",
     "untangle",
+    "pull_towards",
     "contain",
     "ear_targets",
 ]
@@ -326,6 +329,8 @@ def untangle(
     rel: float = 1e-6,
     seed: int = 0,
     patience: int = 15,
+    window: int = 0,
+    progress: float = 0.02,
 ):
     """Lift fold-overs by monotone local moves of free vertices (see the module docstring).
 
@@ -349,6 +354,9 @@ def untangle(
         Seed of the random priorities (the result is deterministic).
     patience : int
         Stop after this many rounds without fewer folded triangles.
+    window, progress : int and float
+        With ``window`` > 0, also stop when the last ``window`` rounds took away less than ``progress``
+        of the folds there were before them (a large repair's slow tail: the barrier method lifts it for less).
 
     Returns
     -------
@@ -377,12 +385,16 @@ def untangle(
     moved = np.zeros(n, dtype=bool)
     stuck = np.zeros(n, dtype=bool)
     best, since = int(bad.sum()), 0
+    history = []  # folded triangles at the start of each round
     for _ in range(iterations):
         nbad = int(np.count_nonzero(bad))
         if not nbad:
             break
         best, since = (nbad, 0) if nbad < best else (best, since + 1)
         if since > patience:
+            break
+        history.append(nbad)
+        if window and len(history) > window and history[-1 - window] - nbad < progress * history[-1 - window]:
             break
         cand = np.zeros(n, dtype=bool)
         cand[F[bad].ravel()] = True
@@ -393,13 +405,7 @@ def untangle(
         if not len(cv):
             break
         # an independent set: higher priority than every candidate sharing a front-facing triangle
-        prio = rng.random(n) * cand
-        sub_ptr, sub_idx = adj.rows(cv)
-        nb = np.zeros(len(cv))
-        has = np.diff(sub_ptr) > 0
-        if len(sub_idx):
-            nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
-        sel = cv[prio[cv] > nb]
+        sel = _independent(adj, cv, rng.random(n) * cand)
         f, N, c, valid = _half_planes(
             xy, F, sel, ptr, face_of, corner_of, np.where(area > 0, np.minimum(eps, area), eps)
         )
@@ -431,6 +437,82 @@ def untangle(
         area[touched] = signed_areas(xy, F[touched])
         bad = area < 0
     return xy, int(np.count_nonzero(bad)), int(np.count_nonzero(moved))
+
+
+def _independent(adj: _Rows, cv: np.ndarray, prio: np.ndarray) -> np.ndarray:
+    """The candidates ``cv`` whose priority (``prio`` (n,), 0 off the candidates) is above every
+    neighbour's in ``adj``: an independent set (Luby)."""
+    sub_ptr, sub_idx = adj.rows(cv)
+    nb = np.zeros(len(cv))
+    has = np.diff(sub_ptr) > 0
+    if len(sub_idx):
+        nb[has] = np.maximum.reduceat(prio[sub_idx], sub_ptr[:-1][has])
+    return cv[prio[cv] > nb]
+
+
+def pull_towards(
+    rest_xy, xy, faces, fixed, moving, goal, rounds: int = 12, margin: float = 0.02, rel: float = 1e-6
+):
+    """Move vertices ``moving`` (q,) towards ``goal`` (q, 2), each as far along its straight path as
+    its front-facing triangles allow: monotone, like :func:`untangle` (a counter-clockwise triangle
+    keeps ``margin`` times its rest area, scaled as there; one under that gets no thinner), so no
+    triangle turns over. Per round an independent set of the vertices short of their goal moves at
+    once (a move can make room for a neighbour's in the next round); a round costs their stars.
+
+    Parameters
+    ----------
+    rest_xy, xy : ndarray, shape (n, 2)
+        Projected rest points (front-facing test, as :func:`folded`) and the points (not modified).
+    faces : ndarray of int, shape (m, 3)
+    fixed : ndarray of int
+        Vertices that must not move (dropped from ``moving``).
+    moving : ndarray of int, shape (q,)
+        Distinct vertices.
+    goal : ndarray, shape (q, 2)
+    rounds, margin, rel
+        Round bound; margin and front-facing threshold as in :func:`untangle`.
+
+    Returns
+    -------
+    xy : ndarray, shape (n, 2)
+    reached : ndarray of bool, shape (q,)
+        Whether each vertex got to its goal (a fixed one counts as done, where it is).
+    """
+    rest_xy, xy, faces, front, s0 = prepare(rest_xy, xy, faces, rel)
+    n = len(xy)
+    moving, goal = np.asarray(moving, dtype=np.int64), np.asarray(goal, dtype=np.float64).reshape(-1, 2)
+    reached = vertex_flags(n, fixed)[moving]
+    F = faces[front]
+    area = signed_areas(xy, F)
+    tau = margin * s0[front] * (np.abs(signed_areas(xy, faces)).sum() / max(np.abs(s0).sum(), 1e-300))
+    ptr, face_of, corner_of = _incidence(F, n)
+    adj = _Rows(_adjacency(F, n))
+    rng = np.random.default_rng(0)
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[moving] = np.arange(moving.size)
+    for _ in range(rounds):
+        cv = moving[~reached]
+        if not cv.size:
+            break
+        prio = np.zeros(n)
+        prio[cv] = rng.random(cv.size) + 1.0
+        sel = _independent(adj, cv, prio)
+        f, N, c, valid = _half_planes(xy, F, sel, ptr, face_of, corner_of, tau)
+        P = xy[sel]
+        d = goal[slot[sel]] - P
+        g0 = np.einsum("mkd,md->mk", N, P) - c
+        nd = np.einsum("mkd,md->mk", N, d)
+        # the slack of each half-plane; none for a triangle under the margin (it may not get thinner)
+        slack = np.where(area[f] > tau[f], np.maximum(g0, 0.0), 0.0)
+        lim = np.where(valid & (nd < 0), slack / np.where(nd < 0, -nd, 1.0), np.inf)
+        step = np.minimum(1.0, lim.min(axis=1, initial=np.inf))
+        full = step >= 1.0
+        step = np.where(full, 1.0, 0.9 * step)  # short of a blocking line: rounding keeps it positive
+        xy[sel] = P + step[:, None] * d
+        reached[slot[sel[full]]] = True
+        touched = unique(f[valid])
+        area[touched] = signed_areas(xy, F[touched])
+    return xy, reached
 
 
 def _within_ring(P: np.ndarray, new: np.ndarray, xy: np.ndarray, ring, has: np.ndarray) -> np.ndarray:
