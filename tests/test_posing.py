@@ -215,6 +215,17 @@ def test_posed_fit_round_trip_through_the_stage(tpl, tmp_path):
     iou, _ = projection_coverage(posed[:, :2], ffaces, result.contour.mask, result.contour.pixel_to_stage)
     assert iou > result.iou - 0.002
     np.testing.assert_allclose(posed, result.front_points, atol=1e-4 * t.height())
+    # the silhouette guide lies where the loop was fitted: on the drawing, in its pose
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(out))
+    sil = next(p for p in stage.Traverse() if p.GetTypeName() == "CharanimSilhouette")
+    xf = np.array(UsdGeom.Xformable(sil).ComputeLocalToWorldTransform(0), dtype=np.float64)
+    curve = (
+        np.array(UsdGeom.BasisCurves(sil).GetPointsAttr().Get(), dtype=np.float64) @ xf[:3, :3] + xf[3, :3]
+    )
+    drawn = fitted.to_front(curve)
+    np.testing.assert_allclose(drawn, result.front_points[result.silhouette], atol=1e-4 * t.height())
     _the_outline_shell_is_made_at_rest(out, tmp_path, result.contour.pixel_to_stage)
 
 
@@ -236,7 +247,9 @@ def _the_outline_shell_is_made_at_rest(fit, tmp_path, pixel_to_stage):
     pixel = np.sqrt(abs(np.linalg.det(np.asarray(pixel_to_stage)[:2, :2])))
     width = 0.5 * INK_PX * pixel  # the shell adds the half of the line that lies outside
     assert 0.5 * width < np.median(offset) < 2 * width, (np.median(offset), width)
-    assert offset.max() < 6 * width, (offset.max(), width)  # the arms posed down would be 0.3 heights
+    # the shell stands further out over a wrinkled rim's valleys (measured up to 6x the half line);
+    # inflated around the drawing's pose, the arms' points would be 0.3 heights off (120x)
+    assert offset.max() < 20 * width, (offset.max(), width)
     _the_view_measure_compares_the_drawn_pose(tmp_path / "m.usda")
 
 

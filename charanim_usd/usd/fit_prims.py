@@ -215,15 +215,17 @@ def _author_contour(stage, scope_path, result, to_local, width, out: Path):
 
 def _author_silhouette(stage, scope_path, result, to_local, width):
     """The CharanimSilhouette prim: the silhouette loop of the fitted meshes as a guide curve, with its
-    vertex indices into the concatenated meshes."""
+    vertex indices into the concatenated meshes. The curve lies where the loop was fitted, on the
+    drawing: a posed fit's loop in the drawing's pose (``front_points``), like the contour and the
+    ``DrawingPose`` guide, not carried back to the rest pose, where limbs turned back toward the
+    body can cross it."""
     from pxr import Gf, Sdf, UsdGeom, Vt
 
     template = result.template
     sil = result.silhouette
     sprim = stage.DefinePrim(scope_path.AppendChild("Silhouette"), tk.SILHOUETTE)
     _, _, offsets = template.concatenated()
-    fitted_all = np.concatenate(result.points_bind)
-    sil_front = template.to_front(fitted_all[sil])
+    sil_front = np.asarray(result.front_points, dtype=np.float64)[sil]
     _curve(UsdGeom.BasisCurves(sprim), transform_points(sil_front, to_local), width)
     UsdGeom.Gprim(sprim).CreateDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.1, 0.5, 1.0)]))
     sprim.GetAttribute(tk.VERTEX_INDICES).Set(Vt.IntArray.FromNumpy(np.asarray(sil, dtype=np.int32)))
