@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -669,3 +670,25 @@ def test_auto_pairs_across_different_shapes(figure, arm_drop, fat):
     got = dict(zip(c.names, point_at(C, c.contour_u)))
     err = {k: float(np.linalg.norm(got[k] - truth[k]) / perimeter(C)) for k in got}
     assert max(err.values()) < 0.01, err
+
+
+def test_a_hand_raised_above_the_head_is_not_the_head_top():
+    # a stick figure waving with its forearm beside the head and its hand above the head's top
+    from charanim_usd.tools.pose_set import PoseCase, draw_pose_case
+    from charanim_usd.usd.template import read_template
+
+    tpl = read_template(Path(__file__).resolve().parents[1] / "sample_stages" / "template_humanoid.usda")
+    case = PoseCase("wave", arms=(70, -20), elbows=(30, 0), legs=(25, 25), stroke=3)
+    rgba, truth = draw_pose_case(tpl, case)
+    mask = rgba[..., 3] > 0.5
+    h = mask.shape[0]
+    loop = loop_from_mask(mask)
+    joints = screen_roles({r: np.array([p[0], h - p[1]]) for r, p in truth.items() if r != "head_centre"})
+    hands = [truth[f"{s}_hand"] for s in ("left", "right")]
+    assert min(p[1] for p in hands) < truth["head_centre"][1] - 0.075 * 440  # above the head's top
+    found = {lm.name: loop[lm.index] for lm in find_landmarks(loop, joints)}
+    centre = np.array([truth["head_centre"][0], h - truth["head_centre"][1]])
+    # on the head disc's top (radius 33 px), and every landmark kept in order
+    assert np.linalg.norm(found["head_top"] - centre) < 0.075 * 440 + 3
+    assert found["head_top"][1] > centre[1]
+    assert {"screen_left_hand", "screen_right_hand", "head_top"} <= set(found)

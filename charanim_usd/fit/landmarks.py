@@ -478,14 +478,30 @@ def _near(loop: np.ndarray, center, radius) -> np.ndarray:
     return np.flatnonzero(np.linalg.norm(loop - center, axis=1) <= radius)
 
 
+def _forearm_distance(points: np.ndarray, J) -> np.ndarray:
+    """Distance (k,) of points (k, 2) to the nearest forearm (elbow to hand segment) of ``J``
+    (screen-side roles), infinite without one."""
+    out = np.full(len(points), np.inf)
+    for side, _ in _SIDES:
+        a, b = J.get(f"{side}_elbow"), J.get(f"{side}_hand")
+        if a is None or b is None:
+            continue
+        ab = b - a
+        t = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+        out = np.minimum(out, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+    return out
+
+
 def _head_top(loop, J, height) -> Landmark:
-    """The highest point above the head joint (within 0.15 heights of it horizontally), else the
-    highest point of the loop."""
+    """The highest point above the head joint (within 0.15 heights of it horizontally and nearer to
+    it than to either forearm), else the highest point of the loop."""
     x, y = loop[:, 0], loop[:, 1]
     head = J.get("head_top", J.get("head", J.get("neck")))
     cand = np.array([], dtype=np.int64)
     if head is not None:
         cand = np.flatnonzero((np.abs(x - head[0]) < 0.15 * height) & (y > head[1]))
+        # a hand raised beside the head is not the head: points nearer a forearm than the head go
+        cand = cand[np.linalg.norm(loop[cand] - head, axis=1) < _forearm_distance(loop[cand], J)]
     i_head = int(cand[np.argmax(y[cand])]) if cand.size else int(np.argmax(y))
     return Landmark("head_top", i_head, np.array([0.0, 1.0]))
 
