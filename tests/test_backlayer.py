@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from charanim_usd.core.geometry import triangle_signed_areas
-from charanim_usd.fit.backlayer import BACK_FACING, follow_front, front_surface_in_front
+from charanim_usd.fit.backlayer import BACK_FACING, follow_front, follow_front_kept, front_surface_in_front
 
 
 def uv_sphere(nu=40, nv=21, radii=(1.0, 1.0, 1.0), centre=(0.0, 0.0, 0.0)):
@@ -114,3 +114,22 @@ def test_hits_are_the_nearest_front_triangle_above():
     assert face.tolist() == [0, -1]
     np.testing.assert_allclose(bary[0], [0.5, 0.25, 0.25])
     np.testing.assert_array_equal(bary[1], 0.0)
+
+
+def test_kept_only_when_the_score_does_not_drop():
+    pts, F = uv_sphere(radii=(0.6, 1.0, 0.4))
+    xy = pts[:, :2] * [1.2, 0.9]
+    _, sheet = follow_front(pts, xy, F, np.zeros(0, dtype=np.int64))
+    scrambled = xy.copy()
+    scrambled[sheet] += 0.2
+    calls = []
+
+    def score(p):  # how far the back sheet is from where the front sheet's map takes it (negated)
+        calls.append(1)
+        return -float(np.abs(p - xy).sum())
+
+    out, moved = follow_front_kept(pts, scrambled, F, np.zeros(0, dtype=np.int64), score)
+    assert moved > 0 and np.abs(out - xy).sum() < 1e-9 and len(calls) == 2
+    out, moved = follow_front_kept(pts, scrambled, F, np.zeros(0, dtype=np.int64), lambda p: -score(p))
+    assert moved == 0
+    np.testing.assert_array_equal(out, scrambled)

@@ -25,7 +25,7 @@ import numpy as np
 
 from charanim_usd.core.geometry import triangle_signed_areas
 
-__all__ = ["BACK_FACING", "follow_front", "front_surface_in_front"]
+__all__ = ["BACK_FACING", "follow_front", "follow_front_kept", "front_surface_in_front"]
 
 #: A triangle is of the back sheet when its normal points away from the viewer by more than this
 #: (minus the z component of its unit normal): the triangles on edge at the rim keep their
@@ -157,3 +157,14 @@ def follow_front(rest: np.ndarray, xy: np.ndarray, faces: np.ndarray, loop, rel:
     corners = xy[faces[face[ok]]]  # (k, 3, 2)
     xy[query[ok]] = np.einsum("kc,kcd->kd", bary[ok], corners)
     return xy, query[ok]
+
+
+def follow_front_kept(rest, xy, faces, loop, score):
+    """:func:`follow_front`, kept when it does not lower ``score`` (the fit's IoU with the drawing,
+    a function of the x-y (n, 2)): on a coarse mesh the rim triangles between the two sheets can
+    spread further than the crumpled back did. Returns the x-y (n, 2) and the number of vertices
+    moved (0 when not kept)."""
+    followed, moved = follow_front(rest, xy, faces, loop)
+    if not len(moved) or score(followed) < score(xy):
+        return np.asarray(xy, dtype=np.float64), 0
+    return followed, int(len(moved))

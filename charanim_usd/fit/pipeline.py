@@ -21,7 +21,7 @@ from charanim_usd.core.raster import covered_pixels, mask_iou
 from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.errors import CorrespondenceError, FitError
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
-from charanim_usd.fit.backlayer import follow_front
+from charanim_usd.fit.backlayer import follow_front_kept
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.extra_parts import STUB, cut_extra_parts, find_extra_parts, parts_from_json
@@ -730,8 +730,9 @@ def deform_to_targets(
 ):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), the parts seen
     end-on carried onto their outline by its warp (``parts``, an :class:`~charanim_usd.fit.endon.EndOnParts`),
-    containment and fold repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left
-    and the repair's counts."""
+    containment, fold repair, and the back sheet carried by the front sheet
+    (:func:`~charanim_usd.fit.backlayer.follow_front_kept`). Returns the x-y (n, 2), the vertices
+    pulled inside, the folds left and the repair's counts."""
     clock = _Clock() if clock is None else clock
     if proxy is None:
         proxy = len(front) > PROXY_THRESHOLD
@@ -749,22 +750,13 @@ def deform_to_targets(
         front[:, :2], xy, faces, loop, contour, flipped
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
-    xy, folds["backFollowedFront"] = _back_follows_front(front, xy, faces, loop, contour)
+    xy, folds["backFollowedFront"] = follow_front_kept(
+        front, xy, faces, loop, lambda p: silhouette_iou(p, faces, contour)
+    )
     folds["proxyVertices"] = int(proxy_vertices)
     folds["endOnParts"] = int(end_on)
     clock.lap("foldover")
     return xy, spilled, flipped, folds
-
-
-def _back_follows_front(front, xy, faces, loop, contour: Contour):
-    """The back sheet carried by the front sheet's deformation (:func:`~charanim_usd.fit.backlayer.follow_front`),
-    kept when that does not lower the IoU with the drawing (a coarse mesh's rim triangles between
-    the two sheets can spread further than the crumpled back did). Returns the x-y (n, 2) and the
-    vertices moved (0 when not kept)."""
-    followed, moved = follow_front(front, xy, faces, loop)
-    if not len(moved) or silhouette_iou(followed, faces, contour) < silhouette_iou(xy, faces, contour):
-        return xy, 0
-    return followed, int(len(moved))
 
 
 def _arap_proxy(front, faces, loop, targets, contour: Contour, clock: _Clock) -> np.ndarray:
