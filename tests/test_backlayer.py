@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from charanim_usd.core.geometry import triangle_signed_areas
-from charanim_usd.fit.backlayer import BACK_FACING, follow_front, follow_front_kept, front_surface_in_front
+from charanim_usd.fit.backlayer import (
+    BACK_FACING,
+    coarse_overlap,
+    follow_front,
+    follow_front_kept,
+    front_surface_in_front,
+)
 
 
 def uv_sphere(nu=40, nv=21, radii=(1.0, 1.0, 1.0), centre=(0.0, 0.0, 0.0)):
@@ -133,3 +139,17 @@ def test_kept_only_when_the_score_does_not_drop():
     out, moved = follow_front_kept(pts, scrambled, F, np.zeros(0, dtype=np.int64), lambda p: -score(p))
     assert moved == 0
     np.testing.assert_array_equal(out, scrambled)
+
+
+def test_coarse_overlap_is_the_fits_iou_on_a_coarser_grid():
+    from charanim_usd.fit.pipeline import projection_coverage
+
+    pts, F = uv_sphere(radii=(0.6, 1.0, 0.4))
+    mask = np.zeros((400, 300), dtype=bool)
+    mask[60:340, 90:230] = True  # a box: the sphere's disc (radii 0.6 x 1.0 at 150 px a unit) overlaps it
+    pixel_to_stage = np.array([[1 / 150, 0, 0], [0, -1 / 150, 0], [-1.0, 400 / 300, 1]])
+    xy = pts[:, :2]
+    full = projection_coverage(xy, F, mask, pixel_to_stage)[0]
+    assert 0.5 < full < 0.95
+    assert coarse_overlap(mask, pixel_to_stage, F, rows=400)(xy) == full  # every pixel: the same figure
+    assert abs(coarse_overlap(mask, pixel_to_stage, F, rows=100)(xy) - full) < 0.02

@@ -23,15 +23,28 @@ from __future__ import annotations
 
 import numpy as np
 
-from charanim_usd.core.geometry import triangle_signed_areas
+from charanim_usd.core.geometry import transform_points_2d, triangle_signed_areas
+from charanim_usd.core.raster import covered_pixels, mask_iou
 
-__all__ = ["BACK_FACING", "follow_front", "follow_front_kept", "front_surface_in_front"]
+__all__ = [
+    "BACK_FACING",
+    "SCORE_ROWS",
+    "coarse_overlap",
+    "follow_front",
+    "follow_front_kept",
+    "front_surface_in_front",
+]
 
 #: A triangle is of the back sheet when its normal points away from the viewer by more than this
 #: (minus the z component of its unit normal): the triangles on edge at the rim keep their
 #: vertices, so that a front-plane turn of a limb (which changes the facing of the rim's triangles
 #: a little where two joints' turns blend) cannot make a moved triangle front-facing.
 BACK_FACING = 0.1
+
+#: Rows of the grid on which :func:`coarse_overlap` compares a fit's coverage of the drawing (the
+#: choice between two x-y of one mesh needs no more; the full raster of a 1024-pixel drawing costs
+#: a few tenths of a second).
+SCORE_ROWS = 256
 
 
 def _cells(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray, size: float):
@@ -168,3 +181,19 @@ def follow_front_kept(rest, xy, faces, loop, score):
     if not len(moved) or score(followed) < score(xy):
         return np.asarray(xy, dtype=np.float64), 0
     return followed, int(len(moved))
+
+
+def coarse_overlap(mask, pixel_to_stage, faces, rows: int = SCORE_ROWS):
+    """A function of a mesh's x-y (n, 2) giving the IoU of its front projection with ``mask`` (H, W)
+    bool on a grid of about ``rows`` rows (every k-th pixel of the mask, k = H // rows);
+    ``pixel_to_stage`` (3, 3) maps the mask's pixels to the x-y (row vectors, centres at +0.5)."""
+    mask = np.asarray(mask, dtype=bool)
+    k = max(1, mask.shape[0] // rows)
+    small = mask[::k, ::k]
+    to_px = np.linalg.inv(np.asarray(pixel_to_stage, dtype=np.float64))
+
+    def score(xy):
+        px = (transform_points_2d(xy, to_px) - 0.5) / k + 0.5
+        return mask_iou(covered_pixels(px[faces], small.shape[1], small.shape[0]), small)
+
+    return score

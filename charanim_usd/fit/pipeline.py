@@ -21,7 +21,7 @@ from charanim_usd.core.raster import covered_pixels, mask_iou
 from charanim_usd.core.geometry import transform_points_2d
 from charanim_usd.errors import CorrespondenceError, FitError
 from charanim_usd.fit.arap import ARAPDeformer, coincident_pairs
-from charanim_usd.fit.backlayer import follow_front_kept
+from charanim_usd.fit.backlayer import coarse_overlap, follow_front_kept
 from charanim_usd.fit.arclength import arc_length_parameters, arc_length_targets
 from charanim_usd.fit.contour import Contour, extract_contour
 from charanim_usd.fit.extra_parts import STUB, cut_extra_parts, find_extra_parts, parts_from_json
@@ -750,9 +750,8 @@ def deform_to_targets(
         front[:, :2], xy, faces, loop, contour, flipped
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
-    xy, folds["backFollowedFront"] = follow_front_kept(
-        front, xy, faces, loop, lambda p: silhouette_iou(p, faces, contour)
-    )
+    score = coarse_overlap(contour.mask, contour.pixel_to_stage, faces)
+    xy, folds["backFollowedFront"] = follow_front_kept(front, xy, faces, loop, score)
     folds["proxyVertices"] = int(proxy_vertices)
     folds["endOnParts"] = int(end_on)
     clock.lap("foldover")
