@@ -545,12 +545,14 @@ def _fit_once(template, pixels, info, *, pose, pose_angles, drawn=None, **kw) ->
     xy, spilled, flipped, folds = deform_to_targets(front, faces, loop, targets, contour, proxy, clock, parts)
 
     # steps 5 and 6: skeleton and thickness refit
-    fitted_front, joints_after, ratios = _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock)
+    fitted_front, joints_after, ratios, folds["backFollowedFront"] = _refit(
+        template, (front, faces, ji, jw, loop), xy, joints_front, contour, clock
+    )
     # back to the template's rest pose: the bind pose the stage stores and the retargeting measures
     ground = float(rest_front[:, 1].min())
     rest_fitted, bind, rest = _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground)
     fitted_skel = template.from_front(rest_fitted)
-    iou, covered = silhouette_coverage(xy, faces, contour)
+    iou, covered = silhouette_coverage(fitted_front[:, :2], faces, contour)
     clock.lap("figures")
     parameters = _parameters(
         source, correspondences, contour, pixel_to_stage, contour_spacing, folds, spilled, ears
@@ -636,21 +638,29 @@ def _to_rest(template, posing, fitted_front, joints_after, ji, jw, ground: float
     return fitted_front, bind, rest
 
 
-def _refit(template, front, faces, ji, jw, xy, joints_front, loop, clock: _Clock):
-    """Steps 5 and 6: the joints follow the deformed mesh, then the depths are refitted about the bones.
+def _refit(template, mesh, xy, joints_front, contour: Contour, clock: _Clock):
+    """Steps 5 and 6: the joints follow the deformed mesh, then the back sheet follows the front
+    sheet (:func:`~charanim_usd.fit.backlayer.follow_front_kept`; after the joints, which keep the
+    triangles they were recorded in as the repair left them) and the depths are refitted about the
+    bones. ``mesh`` is the front view the fit started from (n, 3), its faces, influences and
+    silhouette loop.
 
-    Returns the fitted front-view points (n, 3), the fitted front-view joints (J, 3) and the thickness
-    ratios (J,).
+    Returns the fitted front-view points (n, 3), the fitted front-view joints (J, 3), the thickness
+    ratios (J,) and the vertices the back sheet's step moved.
     """
+    front, faces, ji, jw, loop = mesh
     refit = SkeletonRefit(joints_front, front, faces, ji, jw, template.parents)
     joints_after = refit.solve(xy)
     clock.lap("skeleton")
+    score = coarse_overlap(contour.mask, contour.pixel_to_stage, faces)
+    xy, followed = follow_front_kept(front, xy, faces, loop, score)
+    clock.lap("back_sheet")
     z, ratios = refit_thickness(front, xy, joints_front, joints_after, template.parents, ji, jw, loop)
     fitted_front = np.c_[xy, z]
     if not np.all(np.isfinite(fitted_front)):
         raise FitError("the thickness refit produced non-finite depths")
     clock.lap("thickness")
-    return fitted_front, joints_after, ratios
+    return fitted_front, joints_after, ratios, followed
 
 
 def _parameters(source, corr, contour, pixel_to_stage, contour_spacing, folds, spilled, ears) -> dict:
@@ -730,9 +740,8 @@ def deform_to_targets(
 ):
     """Step 4: ARAP (through a proxy for a large mesh, or when ``proxy`` says so), the parts seen
     end-on carried onto their outline by its warp (``parts``, an :class:`~charanim_usd.fit.endon.EndOnParts`),
-    containment, fold repair, and the back sheet carried by the front sheet
-    (:func:`~charanim_usd.fit.backlayer.follow_front_kept`). Returns the x-y (n, 2), the vertices
-    pulled inside, the folds left and the repair's counts."""
+    containment and fold repair. Returns the x-y (n, 2), the vertices pulled inside, the folds left
+    and the repair's counts."""
     clock = _Clock() if clock is None else clock
     if proxy is None:
         proxy = len(front) > PROXY_THRESHOLD
@@ -750,8 +759,6 @@ def deform_to_targets(
         front[:, :2], xy, faces, loop, contour, flipped
     )
     xy, flipped, folds["liftedToGround"] = lift_to_ground(front[:, :2], xy, faces, loop, contour, flipped)
-    score = coarse_overlap(contour.mask, contour.pixel_to_stage, faces)
-    xy, folds["backFollowedFront"] = follow_front_kept(front, xy, faces, loop, score)
     folds["proxyVertices"] = int(proxy_vertices)
     folds["endOnParts"] = int(end_on)
     clock.lap("foldover")
