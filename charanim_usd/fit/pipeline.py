@@ -337,8 +337,10 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
     posed = bool(result.parameters.get("poseAngles")) and result.parameters.get("poseSource") == "drawing"
     drawn = result.drawing_pose
     untipped = _untipped(result, drawn=drawn) if posed else 0
-    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or untipped):
-        # the pose must not make the fit worse: with folds left, a poor IoU or a limb tip of the
+    at_rest = _rest_folds(result) if posed else 0
+    if posed and (result.flipped or result.iou < POSE_CHECK_IOU or untipped or at_rest > REST_FOLDS):
+        # the pose must not make the fit worse: with folds left (in the drawing's pose, or more than
+        # a few at rest, where the carry back squeezed a joint), a poor IoU or a limb tip of the
         # drawing no limb tip of the template was fitted to, the fit from the rest pose is tried too
         # and the better one (fewer folds, then fewer such tips, then the higher IoU) is kept
         rest = _fit_once(template, pixels, info, pose=False, pose_angles=None, drawn=drawn, **kwargs)
@@ -349,10 +351,12 @@ def _fit_posed(template, pixels, info, pose, pose_angles, kwargs) -> FitResult:
             rest.flipped,
             rest.iou,
         )
-        if (rest.flipped, _untipped(rest, drawn=drawn), -rest.iou) < (result.flipped, untipped, -result.iou):
+        folds = result.flipped + (at_rest if at_rest > REST_FOLDS else 0)
+        if (rest.flipped, _untipped(rest, drawn=drawn), -rest.iou) < (folds, untipped, -result.iou):
             rest.parameters["poseRejected"] = {
                 "poseAngles": result.parameters["poseAngles"],
                 "flippedTriangles": int(result.flipped),
+                "flippedAtRest": int(at_rest),
                 "silhouetteIoU": round(float(result.iou), 6),
             }
             rest.drawing_pose = result.drawing_pose
@@ -443,6 +447,9 @@ CUT_IOU_LOSS = 0.02
 
 #: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
 POSE_CHECK_IOU = 0.97
+#: Turned-over triangles a posed fit may leave at rest (:func:`_rest_folds`) before the fit from the
+#: rest pose is tried too: a few where a joint's blend squeezes a sliver are harmless.
+REST_FOLDS = 8
 
 
 #: The limb ends (and head) whose fitted joint :func:`_untipped` compares with the drawing's pose.
@@ -479,6 +486,17 @@ def _untipped(result: FitResult, near: float = 0.12, drawn=None) -> int:
     height = float(np.ptp(result.contour.points[:, 1]))
     d = np.linalg.norm(drawing[:, None, :] - tips[None, :, :], axis=2).min(axis=1)
     return int(np.count_nonzero(d > near * height))
+
+
+def _rest_folds(result: FitResult) -> int:
+    """Front-facing triangles of the template's rest pose that a posed fit's rest points (carried
+    back through the inverse of each vertex's blended transform) turn over: where two joints' turns
+    blend, the carry back can squeeze the mesh (char1's thighs turned 40-52 degrees: 342 at the
+    crotch), and the rest pose is what every motion starts from."""
+    template = result.template
+    t_front, faces, _, _, _ = template_arrays(template)
+    rest = template.to_front(np.concatenate(result.points_bind))
+    return int(np.count_nonzero(folded(t_front[:, :2], rest[:, :2], faces)))
 
 
 def _as_stored(result: FitResult) -> None:
