@@ -447,8 +447,7 @@ CUT_IOU_LOSS = 0.02
 
 #: A posed fit below this IoU (or with folds) is checked against the fit from the rest pose.
 POSE_CHECK_IOU = 0.97
-#: Turned-over triangles a posed fit may leave at rest (:func:`_rest_folds`) before the fit from the
-#: rest pose is tried too: a few where a joint's blend squeezes a sliver are harmless.
+#: Turned-over triangles a posed fit may leave at rest (:func:`_rest_folds`) before the rest fit is tried.
 REST_FOLDS = 8
 
 
@@ -489,13 +488,10 @@ def _untipped(result: FitResult, near: float = 0.12, drawn=None) -> int:
 
 
 def _rest_folds(result: FitResult) -> int:
-    """Front-facing triangles of the template's rest pose that a posed fit's rest points (carried
-    back through the inverse of each vertex's blended transform) turn over: where two joints' turns
-    blend, the carry back can squeeze the mesh (char1's thighs turned 40-52 degrees: 342 at the
-    crotch), and the rest pose is what every motion starts from."""
-    template = result.template
-    t_front, faces, _, _, _ = template_arrays(template)
-    rest = template.to_front(np.concatenate(result.points_bind))
+    """Template front-facing triangles a posed fit's rest points turn over: the carry back through
+    the inverse blended transforms can squeeze a joint, and every motion starts from the rest."""
+    t_front, faces, _, _, _ = template_arrays(result.template)
+    rest = result.template.to_front(np.concatenate(result.points_bind))
     return int(np.count_nonzero(folded(t_front[:, :2], rest[:, :2], faces)))
 
 
