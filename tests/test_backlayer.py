@@ -12,28 +12,13 @@ from charanim_usd.fit.backlayer import (
     follow_front_kept,
     front_surface_in_front,
 )
+from test_silhouette import uv_sphere as unit_sphere
 
 
 def uv_sphere(nu=40, nv=21, radii=(1.0, 1.0, 1.0), centre=(0.0, 0.0, 0.0)):
     """A closed UV sphere (points (n, 3), faces (m, 3)) wound outwards: its triangles facing +z have
     positive signed area in x-y."""
-    th = np.linspace(0, np.pi, nv + 1)[1:-1]
-    ph = np.linspace(0, 2 * np.pi, nu, endpoint=False)
-    T, PH = np.meshgrid(th, ph, indexing="ij")
-    pts = np.column_stack(
-        [(np.sin(T) * np.cos(PH)).ravel(), np.cos(T).ravel(), (np.sin(T) * np.sin(PH)).ravel()]
-    )
-    pts = np.vstack([pts, [[0, 1, 0], [0, -1, 0]]])
-    n = len(pts)
-    F = []
-    for i in range(nv - 2):
-        for j in range(nu):
-            a, b = i * nu + j, i * nu + (j + 1) % nu
-            c, d = (i + 1) * nu + j, (i + 1) * nu + (j + 1) % nu
-            F += [[a, c, b], [b, c, d]]
-    for j in range(nu):
-        F += [[n - 2, j, (j + 1) % nu], [n - 1, (nv - 2) * nu + (j + 1) % nu, (nv - 2) * nu + j]]
-    F = np.array(F)
+    pts, F = unit_sphere(nu, nv)
     pts = pts * np.asarray(radii) + np.asarray(centre)
     # outward winding: the 3D normal points away from the centre
     tri = pts[F]
