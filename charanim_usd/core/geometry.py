@@ -113,6 +113,21 @@ def triangle_signed_areas(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
 
 
+def barycentric_2d(p, a, b, c, degenerate: float = 1e-9) -> np.ndarray:
+    """2D barycentric coordinates (..., 3) of points ``p`` in triangles ``(a, b, c)`` (all (..., 2));
+    -inf where a triangle is degenerate: its doubled area at most ``degenerate`` times the sum of
+    its two edges' squared lengths from ``a`` (0: only a zero area)."""
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[..., 0] * v1[..., 1] - v0[..., 1] * v1[..., 0]
+    size = np.einsum("...i,...i", v0, v0) + np.einsum("...i,...i", v1, v1)
+    ok = np.abs(den) > degenerate * size
+    den = np.where(ok, den, 1.0)
+    v = (v2[..., 0] * v1[..., 1] - v2[..., 1] * v1[..., 0]) / den
+    w = (v0[..., 0] * v2[..., 1] - v0[..., 1] * v2[..., 0]) / den
+    bary = np.stack([1.0 - v - w, v, w], axis=-1)
+    return np.where(ok[..., None], bary, -np.inf)
+
+
 def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """Map (n, 3) points by a 4x4 row-vector matrix: ``[x, y, z, 1] @ matrix`` (affine, no divide)."""
     p = np.asarray(points, dtype=np.float64)

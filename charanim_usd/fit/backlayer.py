@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from charanim_usd.core.geometry import transform_points_2d, triangle_signed_areas
+from charanim_usd.core.geometry import barycentric_2d, transform_points_2d, triangle_signed_areas
 from charanim_usd.core.raster import covered_pixels, mask_iou
 
 __all__ = [
@@ -97,16 +97,9 @@ def front_surface_in_front(points: np.ndarray, faces: np.ndarray, query: np.ndar
     qi = np.repeat(np.arange(len(query)), n)
     ti = owner[np.repeat(start, n) + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)]
     a, b, c = tri[ti, 0], tri[ti, 1], tri[ti, 2]
-    p = q_xy[qi]
-    v0, v1, v2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], p - a[:, :2]
-    den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
-    ok = np.abs(den) > 1e-300
-    den = np.where(ok, den, 1.0)
-    w1 = (v2[:, 0] * v1[:, 1] - v2[:, 1] * v1[:, 0]) / den
-    w2 = (v0[:, 0] * v2[:, 1] - v0[:, 1] * v2[:, 0]) / den
-    w0 = 1.0 - w1 - w2
-    tol = -1e-9
-    inside = ok & (w0 >= tol) & (w1 >= tol) & (w2 >= tol)
+    coords = barycentric_2d(q_xy[qi], a[:, :2], b[:, :2], c[:, :2], degenerate=0.0)
+    inside = (coords >= -1e-9).all(axis=1)  # -inf in a degenerate triangle
+    w0, w1, w2 = np.where(inside[:, None], coords, 0.0).T
     z = w0 * a[:, 2] + w1 * b[:, 2] + w2 * c[:, 2]
     gap = z - points[query[qi], 2]
     height = float(np.ptp(points[:, 1])) or 1.0

@@ -55,7 +55,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from charanim_usd.core.arrays import unique
-from charanim_usd.core.geometry import triangle_signed_areas, vertex_normals
+from charanim_usd.core.geometry import barycentric_2d, triangle_signed_areas, vertex_normals
 from charanim_usd.errors import FitError
 from charanim_usd.fit.arap import ARAPDeformer
 
@@ -111,20 +111,6 @@ def _quality_2d(a, b, c):
     area = 0.5 * np.abs(e0[..., 0] * (c - a)[..., 1] - e0[..., 1] * (c - a)[..., 0])
     l2 = (e0**2).sum(-1) + (e1**2).sum(-1) + (e2**2).sum(-1)
     return np.divide(4.0 * np.sqrt(3.0) * area, l2, out=np.zeros_like(l2), where=l2 > 0)
-
-
-def _barycentric_2d(p, a, b, c):
-    """2D barycentric coordinates (..., 3) of points ``p`` in triangles ``(a, b, c)`` (all (..., 2));
-    -inf where a triangle is degenerate."""
-    v0, v1, v2 = b - a, c - a, p - a
-    den = v0[..., 0] * v1[..., 1] - v0[..., 1] * v1[..., 0]
-    size = np.einsum("...i,...i", v0, v0) + np.einsum("...i,...i", v1, v1)
-    ok = np.abs(den) > 1e-9 * size
-    den = np.where(ok, den, 1.0)
-    v = (v2[..., 0] * v1[..., 1] - v2[..., 1] * v1[..., 0]) / den
-    w = (v0[..., 0] * v2[..., 1] - v0[..., 1] * v2[..., 0]) / den
-    bary = np.stack([1.0 - v - w, v, w], axis=-1)
-    return np.where(ok[..., None], bary, -np.inf)
 
 
 def _barycentric(p, a, b, c):
@@ -348,7 +334,7 @@ class ProxyMesh:
         corners = seeds[T[best_t]]
         a, b, c = P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]]
         x = P[others]
-        w = _barycentric_2d(x[:, :2], a[:, :2], b[:, :2], c[:, :2])
+        w = barycentric_2d(x[:, :2], a[:, :2], b[:, :2], c[:, :2])
         in3d = best_s < -_OUTSIDE
         if in3d.any():  # x-y coordinates are used as they are (extrapolated a little); 3D ones clipped
             w3, _ = _barycentric(x[in3d], a[in3d], b[in3d], c[in3d])
@@ -368,7 +354,7 @@ class ProxyMesh:
             return best_t, best_s
         corners = seeds[T[ft]]
         x = P[others[fv], :2]
-        bary = _barycentric_2d(x, P[corners[:, 0], :2], P[corners[:, 1], :2], P[corners[:, 2], :2])
+        bary = barycentric_2d(x, P[corners[:, 0], :2], P[corners[:, 1], :2], P[corners[:, 2], :2])
         score = np.nan_to_num(bary.min(axis=1), nan=-np.inf)
         if np.all(fv[1:] >= fv[:-1]):  # as :meth:`_Incidence.candidates` makes them: one pass, no sort
             starts = np.flatnonzero(np.r_[True, fv[1:] != fv[:-1]])
