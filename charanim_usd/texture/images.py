@@ -7,7 +7,7 @@ from scipy import ndimage
 
 from charanim_usd.errors import ImageError
 
-__all__ = ["image_and_mask", "rgb", "transparent_outside", "upsample"]
+__all__ = ["image_and_mask", "rgb", "transparent_outside", "cell_means", "upsample"]
 
 
 def image_and_mask(image, mask, what: str, dtype=None):
@@ -72,6 +72,14 @@ def transparent_outside(mask: np.ndarray, alpha: np.ndarray, margin: int = 3) ->
     """
     outside = ~ndimage.binary_dilation(mask, iterations=margin)
     return bool(outside.any() and float(np.mean(alpha[outside] < 1.0 / 255.0)) > 0.99)
+
+
+def cell_means(a, f: int) -> np.ndarray:
+    """The means of ``a``'s (H, W, ...) whole ``f`` x ``f`` cells: (H // f, W // f, ...) float, a
+    remainder of rows or columns left out (a bool array gives each cell's share of True)."""
+    a = np.asarray(a)
+    h, w = a.shape[0] // f, a.shape[1] // f
+    return a[: h * f, : w * f].reshape(h, f, w, f, *a.shape[2:]).mean(axis=(1, 3))
 
 
 def upsample(small, shape):

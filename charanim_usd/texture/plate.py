@@ -90,26 +90,23 @@ def fill_holes(img: np.ndarray, hole: np.ndarray, work_px: int = FILL_PX) -> np.
     (:func:`charanim_usd.texture.images.upsample`) into the hole's pixels. When no cell is known
     (a hole through every cell) the image is filled at its own size.
     """
-    from charanim_usd.texture.images import upsample
+    from charanim_usd.texture.images import cell_means, upsample
 
     img = np.asarray(img, dtype=np.float32)
     hole = np.asarray(hole, dtype=bool)
     h, w = hole.shape
     f = max(1, int(np.ceil(max(h, w) / float(work_px))))
+    filled = None
     if f > 1:
-        ph, pw = -h % f, -w % f
-        padded = np.pad(img, ((0, ph), (0, pw), (0, 0)), mode="edge")
-        cells = np.pad(hole, ((0, ph), (0, pw)), mode="edge")
-        gh, gw = (h + ph) // f, (w + pw) // f
-        cells = cells.reshape(gh, f, gw, f).any(axis=(1, 3))
+        pad = ((0, -h % f), (0, -w % f))
+        cells = cell_means(np.pad(hole, pad, mode="edge"), f) > 0  # any pixel in the hole
         if not cells.all():
-            small = padded.reshape(gh, f, gw, f, -1).mean(axis=(1, 3))
-            filled = upsample(pushpull_fill(small, cells), (h + ph, w + pw))[:h, :w]
-            out = img.copy()
-            out[hole] = filled[hole]
-            return out
+            small = cell_means(np.pad(img, pad + ((0, 0),), mode="edge"), f)
+            filled = upsample(pushpull_fill(small, cells), (h + pad[0][1], w + pad[1][1]))[:h, :w]
+    if filled is None:
+        filled = pushpull_fill(img, hole)
     out = img.copy()
-    out[hole] = pushpull_fill(img, hole)[hole]
+    out[hole] = filled[hole]
     return out
 
 

@@ -38,7 +38,7 @@ from scipy import ndimage
 from scipy.cluster.vq import kmeans2
 from scipy.sparse.csgraph import connected_components
 
-from charanim_usd.texture.images import image_and_mask, upsample
+from charanim_usd.texture.images import cell_means, image_and_mask, upsample
 from charanim_usd.texture.plate import fill_holes
 
 __all__ = [
@@ -305,9 +305,8 @@ def fine_detail(
     hh, ww = h // step * step, w // step * step
     # each analysis pixel the mean of its cell and a 3 x 3 median over those: a photographed
     # paper's grain and a pen's speckle are not regions of their own
-    small = img[:hh, :ww, :3].reshape(hh // step, step, ww // step, step, 3).mean(axis=(1, 3))
-    small = ndimage.median_filter(small, size=(3, 3, 1), mode="nearest")
-    m_small = mask[:hh, :ww].reshape(hh // step, step, ww // step, step).mean(axis=(1, 3)) > 0.5
+    small = ndimage.median_filter(cell_means(img[..., :3], step), size=(3, 3, 1), mode="nearest")
+    m_small = cell_means(mask, step) > 0.5
     if m_small.sum() < 16:
         return np.zeros(mask.shape, dtype=bool)
     pix = small[m_small].astype(np.float64)
